@@ -1,0 +1,218 @@
+"""The generic m-triangular backstepping controller (report Section V, SPEC §3).
+
+Lemma 1 is checked along trajectories of *random* m-triangular systems: random
+numbers of chains, levels and widths, random smooth f(x) and x-dependent g(x)
+of full row rank, random ū(t), with the command filters' magnitude and rate
+limits active.  The lemma is an identity for these systems
+(V̇ = −Σ vᵀk v + v̄ᵀū), so the margin ∫(v̄ᵀū − ε_b v̄ᵀv̄ − V̇)dt must be ≥ 0 up to
+the RK4 integration error.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from numba import njit
+from scipy import signal
+
+from vehicle.backstepping import ChainSpec, ChainSystem, command_filter_accel, simulate_triangular
+from vehicle.params import FilterParams
+
+
+@njit(cache=False)
+def random_fg(x, p, f, g):
+    """f = F·tanh(x) + f0,  g_k(x) = G0_k + amp·sin(C_k·x + φ_k)  (entry-wise, flat layout)."""
+    nx = int(p[0])
+    ng = int(p[1])
+    amp = p[2]
+    off = 3
+    for r in range(nx):
+        acc = p[off + nx * nx + r]
+        for c in range(nx):
+            acc += p[off + r * nx + c] * math.tanh(x[c])
+        f[r] = acc
+    off += nx * nx + nx
+    for k in range(ng):
+        arg = p[off + ng + ng * nx + k]
+        for c in range(nx):
+            arg += p[off + ng + k * nx + c] * x[c]
+        g[k] = p[off + k] + amp * math.sin(arg)
+
+
+def _random_system(rng, n_chains, max_levels, max_width, tight_limits):
+    chains = []
+    for _ in range(n_chains):
+        levels = int(rng.integers(1, max_levels + 1))
+        widths = [int(rng.integers(1, max_width + 1))]
+        for _ in range(levels):
+            widths.append(widths[-1] + int(rng.integers(0, 2)))
+        gains = []
+        for i in range(levels):
+            w = widths[i]
+            if rng.random() < 0.5:
+                gains.append(float(rng.uniform(0.5, 4.0)))
+            else:
+                a = rng.normal(size=(w, w))
+                gains.append(a @ a.T + 0.5 * np.eye(w))
+        filters = []
+        for i in range(levels - 1):
+            wn = widths[i + 1]
+            lim = 0.3 if tight_limits else 50.0
+            filters.append(FilterParams(
+                omega_n=float(rng.uniform(10, 40)), zeta=float(rng.uniform(0.5, 1.0)),
+                magnitude=tuple((-lim, lim) for _ in range(wn)),
+                rate=tuple((-5 * lim, 5 * lim) for _ in range(wn))))
+        chains.append(ChainSpec(tuple(widths), tuple(gains), tuple(filters)))
+    return ChainSystem(chains)
+
+
+def _random_params(rng, system: ChainSystem, amp: float):
+    lay = system.layout
+    nx, ng = lay.n_state, lay.n_g
+    F = rng.normal(scale=0.5, size=(nx, nx))
+    f0 = rng.normal(scale=0.2, size=nx)
+    g0 = np.zeros(ng)
+    for row in lay.table:
+        w, wn, go = int(row[0]), int(row[1]), int(row[3])
+        block = rng.normal(scale=0.3, size=(w, wn))
+        block[:, :w] += np.eye(w) * rng.choice([-1.0, 1.0]) * 1.5  # keeps full row rank for small amp
+        g0[go:go + w * wn] = block.ravel()
+    C = rng.normal(scale=0.5, size=(ng, nx))
+    phase = rng.uniform(0, 2 * np.pi, size=ng)
+    return np.concatenate([[nx, ng, amp], F.ravel(), f0, g0, C.ravel(), phase])
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), n_chains=st.integers(1, 3), max_levels=st.integers(1, 4),
+       max_width=st.integers(1, 3), tight=st.booleans())
+def test_lemma1_random_m_triangular(seed, n_chains, max_levels, max_width, tight):
+    rng = np.random.default_rng(seed)
+    system = _random_system(rng, n_chains, max_levels, max_width, tight)
+    lay = system.layout
+    params = _random_params(rng, system, amp=0.2)
+    x0 = rng.normal(scale=0.3, size=lay.n_state)
+    steps, h = 2000, 1e-3
+    t = np.arange(steps) * h
+    freqs = rng.uniform(0.2, 3.0, size=lay.n_bar)
+    ubar = np.sin(np.outer(t, freqs) * 2 * np.pi) * rng.uniform(0.2, 2.0, size=lay.n_bar)
+    traj, storage, singular = simulate_triangular(system, random_fg, params, x0, np.zeros(lay.n_ctrl),
+                                                  ubar, h)
+    assume(not singular and np.all(np.isfinite(traj)))
+    supply = traj[:, -1]
+    margin = supply - (storage - storage[0])
+    # RK4 at h = 1 ms on these O(1) dynamics: global error ~1e-9 relative; allow 1e-6
+    # of the energy scale so the bound is not tighter than the integrator.
+    scale = 1.0 + np.abs(storage).max() + np.abs(supply).max()
+    assert margin.min() >= -1e-6 * scale
+
+
+def test_lemma1_margin_fails_without_xi_compensation():
+    """Negative control: dropping the ξ terms (v = x̃) breaks the Lemma 1 inequality.
+
+    With saturating command filters x_(j,i+1),c ≠ α_(j,i), and only ξ absorbs the
+    difference; evaluating V with v = x̃ must show a violation, which proves the
+    margin test above can fail.
+    """
+    rng = np.random.default_rng(7)
+    system = _random_system(rng, 1, 3, 1, tight_limits=True)
+    # force three levels so that filters exist
+    while system.chains[0].levels < 3:
+        system = _random_system(rng, 1, 3, 1, tight_limits=True)
+    lay = system.layout
+    params = _random_params(rng, system, amp=0.0)
+    steps, h = 3000, 1e-3
+    ubar = np.full((steps, lay.n_bar), 3.0)
+    traj, storage, singular = simulate_triangular(system, random_fg, params, np.zeros(lay.n_state),
+                                                  np.zeros(lay.n_ctrl), ubar, h)
+    assert not singular
+    # recompute V with ξ removed: v = x − x_c
+    nx = lay.n_state
+    xs = traj[:, :nx]
+    cs = traj[:, nx:nx + lay.n_ctrl]
+    v_no_xi = xs.copy()
+    for level in range(1, system.chains[0].levels):
+        sl = system.level_slice(0, level)
+        q1, _ = system.filter_slices(0, level - 1)
+        v_no_xi[:, sl] -= cs[:, q1]
+    storage_wrong = 0.5 * np.sum(v_no_xi ** 2, axis=1)
+    supply_wrong = np.concatenate([[0.0], np.cumsum(
+        h * (np.sum(v_no_xi[:-1, :1] * ubar[:, :1], axis=1) - lay.epsilon_b * v_no_xi[:-1, 0] ** 2))])
+    margin_wrong = supply_wrong - (storage_wrong - storage_wrong[0])
+    margin_right = traj[:, -1] - (storage - storage[0])
+    assert margin_right.min() >= -1e-6
+    assert margin_wrong.min() < -1e-3
+
+
+def _filter_step(omega, zeta, target, limits, t_end=1.0, h=1e-4):
+    a, b = 2 * zeta * omega, omega / (2 * zeta)
+    mlo, mhi, rlo, rhi = limits
+    q1 = q2 = 0.0
+    out = []
+
+    def acc(q1_, q2_):
+        return command_filter_accel(q1_, q2_, target, a, b, mlo, mhi, rlo, rhi)
+
+    for _ in range(int(round(t_end / h))):
+        k1 = (q2, acc(q1, q2))
+        k2 = (q2 + 0.5 * h * k1[1], acc(q1 + 0.5 * h * k1[0], q2 + 0.5 * h * k1[1]))
+        k3 = (q2 + 0.5 * h * k2[1], acc(q1 + 0.5 * h * k2[0], q2 + 0.5 * h * k2[1]))
+        k4 = (q2 + h * k3[1], acc(q1 + h * k3[0], q2 + h * k3[1]))
+        q1 += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        q2 += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+        out.append((q1, q2))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("omega", [5.0, 25.0, 60.0])
+@pytest.mark.parametrize("zeta", [0.5, 0.9, 1.0])
+def test_command_filter_is_second_order_when_unsaturated(omega, zeta):
+    h = 1e-4
+    got = _filter_step(omega, zeta, 0.7, (-1e9, 1e9, -1e9, 1e9), t_end=1.0, h=h)
+    t = np.arange(0, got.shape[0] + 1) * h  # scipy's response starts at t[0] = 0
+    _, ref = signal.step(signal.lti([omega ** 2], [1, 2 * zeta * omega, omega ** 2]), T=t)
+    ref = ref[1:]
+    # RK4 at h = 1e-4 s vs scipy's exact matrix-exponential step: agreement to 1e-6
+    # of the step size is far above rounding and far below any modelling error.
+    np.testing.assert_allclose(got[:, 0], 0.7 * ref, atol=1e-6 * 0.7)
+
+
+@pytest.mark.parametrize("target", [-5.0, 0.2, 5.0])
+def test_command_filter_respects_limits(target):
+    mag, rate = (-0.5, 0.5), (-1.0, 1.0)
+    got = _filter_step(30.0, 1.0, target, (*mag, *rate), t_end=3.0)
+    q1, q2 = got[:, 0], got[:, 1]
+    # q2 approaches the clamped rate command from below: exact bound (first-order lag of a clamped input)
+    assert q2.max() <= rate[1] + 1e-12 and q2.min() >= rate[0] - 1e-12
+    # ζ = 1: no overshoot, q1 settles on the clamped α
+    expected = min(max(target, mag[0]), mag[1])
+    assert abs(q1[-1] - expected) < 1e-3
+    assert q1.max() <= mag[1] + 1e-9 and q1.min() >= mag[0] - 1e-9
+
+
+def test_singular_g_is_reported():
+    """g_(1,1) = x_1 (zero at the origin) has no right inverse: the run says so."""
+
+    @njit(cache=False)
+    def degenerate_fg(x, p, f, g):
+        f[0] = 0.0
+        g[0] = x[0]
+
+    system = ChainSystem([ChainSpec((1, 1), (1.0,), ())])
+    _, _, singular = simulate_triangular(system, degenerate_fg, np.zeros(1), np.zeros(1), np.zeros(0),
+                                         np.ones((10, 1)), 1e-3)
+    assert singular
+
+
+def test_chain_spec_validation_names_the_problem():
+    with pytest.raises(ValueError, match="widths must not shrink"):
+        ChainSpec((2, 1), (1.0,), ())
+    with pytest.raises(ValueError, match="positive definite"):
+        ChainSpec((1, 1), (-1.0,), ())
+    with pytest.raises(ValueError, match="command filters"):
+        ChainSpec((1, 1, 1), (1.0, 1.0), ())
+    with pytest.raises(ValueError, match="zeta"):
+        FilterParams(10.0, 1.5, ((-1, 1),), ((-1, 1),))

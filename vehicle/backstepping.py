@@ -1,0 +1,624 @@
+"""Generic backstepping controller for m-triangular systems (report Section V, SPEC §3).
+
+An m-triangular system is a list of chains j = 1..m; chain j has levels i = 1..n_j
+with states x_(j,i) ∈ R^{n_(j,i)}:
+
+    ẋ_(j,i)   = f_(j,i)(x) + g_(j,i)(x) x_(j,i+1),     i < n_j
+    ẋ_(j,n_j) = f_(j,n_j)(x) + g_(j,n_j)(x) u_j,
+
+with every g_(j,i) of full row rank (its right inverse is used).  The controller
+is written once here, for any such list of chains.  Per chain, with filtered
+references x_(j,1),c = ẋ_(j,1),c = 0 and x_(j,i+1),c = q1_(j,i):
+
+    x̃ = x − x_c,   v_(j,i) = x̃_(j,i) − ξ_(j,i)   (ξ_(j,n_j) ≡ 0)
+    α_(j,1) = g⁻¹[ẋ_c − k x̃ − f + ū_(j,1)]
+    α_(j,i) = g⁻¹[ẋ_c − k x̃ − f − g_(j,i−1)ᵀ v_(j,i−1)],      u_j = α_(j,n_j)
+    q̇1 = q2,   q̇2 = a[S^R(b[S^M(α_(j,i)) − q1]) − q2]           (Fig. 1)
+    ξ̇_(j,i) = g_(j,i)[(x_(j,i+1),c − α_(j,i)) + ξ_(j,i+1)] − k_(j,i) ξ_(j,i)
+
+Lemma 1: V = ½vᵀv satisfies V̇ ≤ −ε_b v̄ᵀv̄ + v̄ᵀū with v̄ = [v_(1,1); …; v_(m,1)]
+and ε_b = λ_min(diag k_(j,1)): the map ū → v̄ (ū the "virtual desired setpoint")
+is strictly output passive.
+
+Implementation
+--------------
+:class:`ChainSystem` describes the structure (widths, gains, filters) and packs it
+into flat arrays (:class:`Layout`).  :func:`controller_eval` is a numba kernel
+that evaluates the whole controller (α, u, v, filter and ξ derivatives) for one
+state without allocating; the plant's f and g come from a caller-supplied kernel
+``fg(x, params, f, g)`` filling flat buffers laid out by :class:`Layout`.
+:func:`simulate_triangular` closes the loop on a plant that *is* the triangular
+model (used to check Lemma 1 on random systems); ``vehicle.quadrotor`` closes it
+on the physical quadrotor.  Without numba installed the kernels run as plain
+Python (same code, much slower).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .params import FilterParams
+
+try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
+    from numba import njit
+except ImportError:  # pragma: no cover
+    def njit(*args, **kwargs):
+        if args and callable(args[0]):
+            return args[0]
+        return lambda fn: fn
+
+# Layout columns (one row per level, levels of a chain consecutive, chains in order)
+W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
+N_LAYOUT = 14
+
+SINGULAR = 1  # controller_eval status: a g_(j,i) had no right inverse
+
+
+@dataclass(frozen=True)
+class ChainSpec:
+    """One chain j of an m-triangular system.
+
+    Parameters
+    ----------
+    widths : sequence of int
+        n_(j,1), …, n_(j,n_j), m_j: state widths per level then the input width
+        (length n_j + 1, non-decreasing as required for full row rank g).
+    gains : sequence of float or (w, w) array
+        k_(j,i) for i = 1..n_j: positive scalars (× I) or symmetric positive
+        definite matrices.
+    filters : sequence of FilterParams
+        Command filters for i = 1..n_j − 1; filter i produces x_(j,i+1),c, so its
+        width is n_(j,i+1).
+    """
+
+    widths: tuple[int, ...]
+    gains: tuple
+    filters: tuple[FilterParams, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.widths) - 1
+        if n < 1:
+            raise ValueError("a chain needs at least one level and an input width")
+        if any(int(w) != w or w < 1 for w in self.widths):
+            raise ValueError(f"widths must be positive integers, got {self.widths}")
+        for a, b in zip(self.widths[:-1], self.widths[1:]):
+            if b < a:
+                raise ValueError(f"widths must not shrink along a chain (full row rank g), got {self.widths}")
+        if len(self.gains) != n:
+            raise ValueError(f"chain with {n} levels needs {n} gains, got {len(self.gains)}")
+        if len(self.filters) != n - 1:
+            raise ValueError(f"chain with {n} levels needs {n - 1} command filters, got {len(self.filters)}")
+        for i, flt in enumerate(self.filters):
+            if flt.width != self.widths[i + 1]:
+                raise ValueError(
+                    f"filter {i + 1} has width {flt.width}, level {i + 2} has width {self.widths[i + 1]}"
+                )
+        for i, k in enumerate(self.gains):
+            _gain_matrix(k, self.widths[i])
+
+    @property
+    def levels(self) -> int:
+        return len(self.widths) - 1
+
+
+def _gain_matrix(k, w: int) -> np.ndarray:
+    mat = np.asarray(k, dtype=float)
+    if mat.ndim == 0:
+        mat = float(mat) * np.eye(w)
+    if mat.shape != (w, w) or not np.all(np.isfinite(mat)):
+        raise ValueError(f"gain must be a positive scalar or a finite {w}x{w} matrix, got {k!r}")
+    if not np.allclose(mat, mat.T):
+        raise ValueError("gain matrices k_(j,i) must be symmetric")
+    if np.linalg.eigvalsh(mat).min() <= 0:
+        raise ValueError(f"gain matrices k_(j,i) must be positive definite, got eigenvalues {np.linalg.eigvalsh(mat)}")
+    return mat
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Flat-array packing of a :class:`ChainSystem` for the numba kernels."""
+
+    table: np.ndarray        # int64 (levels, N_LAYOUT)
+    gains: np.ndarray        # flat k matrices
+    filter_a: np.ndarray     # a = 2ζω_n per level (0 for last levels)
+    filter_b: np.ndarray     # b = ω_n/(2ζ)
+    mag_lo: np.ndarray
+    mag_hi: np.ndarray
+    rate_lo: np.ndarray
+    rate_hi: np.ndarray
+    n_state: int             # total width of x
+    n_ctrl: int              # controller state: q1, q2 per filter, ξ per non-last level
+    n_g: int                 # flat size of all g matrices
+    n_alpha: int
+    n_input: int             # total width of u = (u_1, …, u_m)
+    n_bar: int               # width of ū and v̄
+    max_width: int
+    epsilon_b: float         # λ_min(diag k_(j,1))
+
+    def buffers(self) -> "Workspace":
+        return Workspace(
+            f=np.zeros(self.n_state), g=np.zeros(self.n_g), v=np.zeros(self.n_state),
+            alpha=np.zeros(self.n_alpha), u=np.zeros(self.n_input),
+            work=np.zeros(4 * self.max_width * self.max_width + 4 * self.max_width),
+        )
+
+
+@dataclass
+class Workspace:
+    """Scratch buffers so the kernels never allocate in the inner loop."""
+
+    f: np.ndarray
+    g: np.ndarray
+    v: np.ndarray
+    alpha: np.ndarray
+    u: np.ndarray
+    work: np.ndarray
+
+
+class ChainSystem:
+    """Structure of an m-triangular system plus its controller design.
+
+    Parameters
+    ----------
+    chains : sequence of ChainSpec
+    """
+
+    def __init__(self, chains: Sequence[ChainSpec]):
+        if not chains:
+            raise ValueError("an m-triangular system needs at least one chain")
+        self.chains = tuple(chains)
+        rows, kflat = [], []
+        fa, fb, mlo, mhi, rlo, rhi = [], [], [], [], [], []
+        xo = go = ko = qo = ao = ubo = uo = limo = 0
+        first_gains = []
+        for j, chain in enumerate(self.chains):
+            n = chain.levels
+            for i in range(n):
+                w, wn = chain.widths[i], chain.widths[i + 1]
+                last = i == n - 1
+                kmat = _gain_matrix(chain.gains[i], w)
+                if i == 0:
+                    first_gains.append(np.linalg.eigvalsh(kmat).min())
+                row = [0] * N_LAYOUT
+                row[W], row[WN], row[XO], row[GO], row[KO] = w, wn, xo, go, ko
+                row[AO], row[FIRST], row[LAST], row[CHAIN] = ao, int(i == 0), int(last), j
+                row[UBO] = ubo if i == 0 else -1
+                row[UO] = uo if last else -1
+                if last:
+                    row[QO] = row[XIO] = row[LIMO] = -1
+                    fa.append(0.0)
+                    fb.append(0.0)
+                else:
+                    flt = chain.filters[i]
+                    row[QO] = qo
+                    qo += 2 * wn
+                    row[LIMO] = limo
+                    limo += wn
+                    fa.append(2 * flt.zeta * flt.omega_n)
+                    fb.append(flt.omega_n / (2 * flt.zeta))
+                    mlo.extend(lo for lo, _ in flt.magnitude)
+                    mhi.extend(hi for _, hi in flt.magnitude)
+                    rlo.extend(lo for lo, _ in flt.rate)
+                    rhi.extend(hi for _, hi in flt.rate)
+                rows.append(row)
+                kflat.extend(kmat.ravel())
+                if i == 0:
+                    ubo += w
+                if last:
+                    uo += wn
+                xo += w
+                go += w * wn
+                ko += w * w
+                ao += wn
+        # ξ offsets follow all filter states
+        xio = qo
+        for row in rows:
+            if not row[LAST]:
+                row[XIO] = xio
+                xio += row[W]
+        widths = [r[W] for r in rows] + [r[WN] for r in rows]
+        self.layout = Layout(
+            table=np.array(rows, dtype=np.int64),
+            gains=np.array(kflat, dtype=np.float64),
+            filter_a=np.array(fa), filter_b=np.array(fb),
+            mag_lo=np.array(mlo, dtype=np.float64), mag_hi=np.array(mhi, dtype=np.float64),
+            rate_lo=np.array(rlo, dtype=np.float64), rate_hi=np.array(rhi, dtype=np.float64),
+            n_state=xo, n_ctrl=xio, n_g=go, n_alpha=ao, n_input=uo, n_bar=ubo,
+            max_width=max(widths), epsilon_b=float(min(first_gains)),
+        )
+
+    @property
+    def epsilon_b(self) -> float:
+        """ε_b = λ_min(diag k_(j,1)) of Lemma 1."""
+        return self.layout.epsilon_b
+
+    def level_slice(self, chain: int, level: int) -> slice:
+        """Slice of x (and of v) holding x_(chain+1, level+1) (0-based arguments)."""
+        for row in self.layout.table:
+            if row[CHAIN] == chain:
+                if level == 0:
+                    return slice(int(row[XO]), int(row[XO] + row[W]))
+                level -= 1
+        raise IndexError("no such level")
+
+    def filter_slices(self, chain: int, level: int) -> tuple[slice, slice]:
+        """Slices of the controller state holding (q1, q2) of filter (chain, level), 0-based."""
+        rows = [r for r in self.layout.table if r[CHAIN] == chain]
+        row = rows[level]
+        if row[LAST]:
+            raise IndexError("the last level has no command filter")
+        qo, wn = int(row[QO]), int(row[WN])
+        return slice(qo, qo + wn), slice(qo + wn, qo + 2 * wn)
+
+    def xi_slice(self, chain: int, level: int) -> slice:
+        rows = [r for r in self.layout.table if r[CHAIN] == chain]
+        row = rows[level]
+        if row[LAST]:
+            raise IndexError("ξ_(j,n_j) ≡ 0 has no state")
+        return slice(int(row[XIO]), int(row[XIO] + row[W]))
+
+
+# ----------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def _solve_inplace(a, b, n):
+    """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
+
+    Overwrites ``a`` and leaves y in ``b``.  Returns False if a pivot is
+    (numerically) zero.
+    """
+    scale = 0.0
+    for r in range(n):
+        for c in range(n):
+            if abs(a[r, c]) > scale:
+                scale = abs(a[r, c])
+    if scale == 0.0 or not np.isfinite(scale):
+        return False
+    tol = 1e-12 * scale
+    for col in range(n):
+        piv = col
+        best = abs(a[col, col])
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > best:
+                best = abs(a[r, col])
+                piv = r
+        if best <= tol:
+            return False
+        if piv != col:
+            for c in range(n):
+                tmp = a[col, c]
+                a[col, c] = a[piv, c]
+                a[piv, c] = tmp
+            tmp = b[col]
+            b[col] = b[piv]
+            b[piv] = tmp
+        for r in range(col + 1, n):
+            fac = a[r, col] / a[col, col]
+            if fac != 0.0:
+                for c in range(col, n):
+                    a[r, c] -= fac * a[col, c]
+                b[r] -= fac * b[col]
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for c in range(r + 1, n):
+            acc -= a[r, c] * b[c]
+        b[r] = acc / a[r, r]
+    return True
+
+
+@njit(cache=True)
+def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
+    """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
+
+    For square g this is g⁻¹.  Returns False when g is singular.
+    """
+    if w == 1 and wn == 1:
+        d = g[go]
+        if d == 0.0 or not np.isfinite(d) or abs(d) < 1e-300:
+            return False
+        out[ao] = rhs[0] / d
+        return True
+    a = work[: w * w].reshape((w, w))
+    b = work[w * w: w * w + w]
+    if w == wn:
+        for r in range(w):
+            b[r] = rhs[r]
+            for c in range(w):
+                a[r, c] = g[go + r * wn + c]
+        if not _solve_inplace(a, b, w):
+            return False
+        for r in range(w):
+            out[ao + r] = b[r]
+        return True
+    for r in range(w):
+        b[r] = rhs[r]
+        for c in range(w):
+            acc = 0.0
+            for k in range(wn):
+                acc += g[go + r * wn + k] * g[go + c * wn + k]
+            a[r, c] = acc
+    if not _solve_inplace(a, b, w):
+        return False
+    for k in range(wn):
+        acc = 0.0
+        for r in range(w):
+            acc += g[go + r * wn + k] * b[r]
+        out[ao + k] = acc
+    return True
+
+
+@njit(cache=True)
+def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
+    """q̇2 of the Fig. 1 command filter for one component (q̇1 = q2).
+
+    q̇2 = a[S^R(b[S^M(α) − q1]) − q2] with S^M, S^R clamps to [mag_lo, mag_hi]
+    and [rate_lo, rate_hi]; a = 2ζω_n, b = ω_n/(2ζ) so that, unsaturated, the
+    filter is ω_n²/(s² + 2ζω_n s + ω_n²) from α to q1.
+    """
+    if alpha < mag_lo:
+        alpha = mag_lo
+    elif alpha > mag_hi:
+        alpha = mag_hi
+    rate = b * (alpha - q1)
+    if rate < rate_lo:
+        rate = rate_lo
+    elif rate > rate_hi:
+        rate = rate_hi
+    return a * (rate - q2)
+
+
+@njit(cache=True)
+def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                    dcs, u, v, alpha, work):
+    """Evaluate the Section V controller at one instant.
+
+    Parameters
+    ----------
+    x : (n_state,) triangular state;  f, g : flat f_(j,i), g_(j,i) (from the plant's fg kernel)
+    cs : (n_ctrl,) controller state [q1, q2 per filter ..., ξ per level ...]
+    ubar : (n_bar,) ū, the virtual desired setpoint
+    table, kmat, fa, fb, mlo, mhi, rlo, rhi : :class:`Layout` arrays
+
+    Outputs (written in place)
+    --------------------------
+    dcs : controller-state derivative;  u : actuator input (u_1, …, u_m);
+    v : augmented outputs v_(j,i) laid out like x;  alpha : virtual controls.
+
+    Returns
+    -------
+    int
+        0, or SINGULAR if some g_(j,i) had no right inverse (u is then left 0).
+    """
+    nlev = table.shape[0]
+    mw = 0
+    for l in range(nlev):
+        if table[l, WN] > mw:
+            mw = table[l, WN]
+        if table[l, W] > mw:
+            mw = table[l, W]
+    rhs = work[4 * mw * mw + mw: 4 * mw * mw + 2 * mw]
+    status = 0
+    for l in range(nlev):
+        w = table[l, W]
+        wn = table[l, WN]
+        xo = table[l, XO]
+        ko = table[l, KO]
+        first = table[l, FIRST] == 1
+        last = table[l, LAST] == 1
+        # x̃ and v at this level
+        for r in range(w):
+            xc = 0.0
+            if not first:
+                xc = cs[table[l - 1, QO] + r]
+            xt = x[xo + r] - xc
+            xi = 0.0
+            if not last:
+                xi = cs[table[l, XIO] + r]
+            v[xo + r] = xt - xi
+        # rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1})
+        for r in range(w):
+            acc = -f[xo + r]
+            if not first:
+                acc += cs[table[l - 1, QO] + table[l - 1, WN] + r]
+            for c in range(w):
+                xc = 0.0
+                if not first:
+                    xc = cs[table[l - 1, QO] + c]
+                acc -= kmat[ko + r * w + c] * (x[xo + c] - xc)
+            if first:
+                acc += ubar[table[l, UBO] + r]
+            else:
+                pgo = table[l - 1, GO]
+                pw = table[l - 1, W]
+                pxo = table[l - 1, XO]
+                for k in range(pw):
+                    acc -= g[pgo + k * w + r] * v[pxo + k]
+            rhs[r] = acc
+        ok = _right_inverse_apply(g, table[l, GO], w, wn, rhs, alpha, table[l, AO], work)
+        if not ok:
+            status = SINGULAR
+            for k in range(wn):
+                alpha[table[l, AO] + k] = 0.0
+        if last:
+            for k in range(wn):
+                u[table[l, UO] + k] = alpha[table[l, AO] + k]
+    # filter and ξ derivatives
+    for l in range(nlev):
+        if table[l, LAST] == 1:
+            continue
+        w = table[l, W]
+        wn = table[l, WN]
+        qo = table[l, QO]
+        lo = table[l, LIMO]
+        ao = table[l, AO]
+        a = fa[l]
+        b = fb[l]
+        for k in range(wn):
+            dcs[qo + k] = cs[qo + wn + k]
+            dcs[qo + wn + k] = command_filter_accel(
+                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b,
+                mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k])
+        # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
+        nxt_last = table[l + 1, LAST] == 1
+        xio = table[l, XIO]
+        go = table[l, GO]
+        ko = table[l, KO]
+        for r in range(w):
+            acc = 0.0
+            for k in range(wn):
+                d = cs[qo + k] - alpha[ao + k]
+                if not nxt_last:
+                    d += cs[table[l + 1, XIO] + k]
+                acc += g[go + r * wn + k] * d
+            for c in range(w):
+                acc -= kmat[ko + r * w + c] * cs[xio + c]
+            dcs[xio + r] = acc
+    return status
+
+
+@njit(cache=True)
+def storage_value(v):
+    """V = ½vᵀv, the storage function of Lemma 1."""
+    s = 0.0
+    for k in range(v.shape[0]):
+        s += v[k] * v[k]
+    return 0.5 * s
+
+
+@njit(cache=True)
+def supply_rate(v, ubar, table, epsilon_b):
+    """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
+    s = 0.0
+    for l in range(table.shape[0]):
+        if table[l, FIRST] == 1:
+            xo = table[l, XO]
+            uo = table[l, UBO]
+            for r in range(table[l, W]):
+                vb = v[xo + r]
+                s += vb * ubar[uo + r] - epsilon_b * vb * vb
+    return s
+
+
+@njit(cache=True)
+def extract_vbar(v, table, out):
+    for l in range(table.shape[0]):
+        if table[l, FIRST] == 1:
+            xo = table[l, XO]
+            uo = table[l, UBO]
+            for r in range(table[l, W]):
+                out[uo + r] = v[xo + r]
+
+
+@njit(cache=True)
+def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                    epsilon_b, nx, nc, f, g, v, alpha, u, work, dz):
+    """Closed loop of the controller with a plant that *is* the triangular model.
+
+    z = [x (nx), controller state (nc), ∫ supply].  Returns the controller status.
+    """
+    x = z[:nx]
+    cs = z[nx:nx + nc]
+    fg(x, fg_params, f, g)
+    status = controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                             dz[nx:nx + nc], u, v, alpha, work)
+    for l in range(table.shape[0]):
+        w = table[l, W]
+        wn = table[l, WN]
+        xo = table[l, XO]
+        go = table[l, GO]
+        last = table[l, LAST] == 1
+        for r in range(w):
+            acc = f[xo + r]
+            for k in range(wn):
+                if last:
+                    acc += g[go + r * wn + k] * u[table[l, UO] + k]
+                else:
+                    acc += g[go + r * wn + k] * x[xo + w + k]
+            dz[xo + r] = acc
+    dz[nx + nc] = supply_rate(v, ubar, table, epsilon_b)
+    return status
+
+
+@njit(cache=True)
+def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi,
+                         rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work):
+    """RK4 with ū held per step; returns (trajectory of z, V per step, status)."""
+    nsteps = ubar_seq.shape[0]
+    nz = z0.shape[0]
+    traj = np.empty((nsteps + 1, nz))
+    storage = np.empty(nsteps + 1)
+    traj[0] = z0
+    z = z0.copy()
+    k1 = np.empty(nz)
+    k2 = np.empty(nz)
+    k3 = np.empty(nz)
+    k4 = np.empty(nz)
+    tmp = np.empty(nz)
+    # V at t = 0
+    fg(z[:nx], fg_params, f, g)
+    controller_eval(z[:nx], f, g, z[nx:nx + nc], ubar_seq[0], table, kmat, fa, fb, mlo, mhi,
+                    rlo, rhi, k1[nx:nx + nc], u, v, alpha, work)
+    storage[0] = storage_value(v)
+    status = 0
+    for n in range(nsteps):
+        ub = ubar_seq[n]
+        status |= _triangular_rhs(z, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k1)
+        for k in range(nz):
+            tmp[k] = z[k] + 0.5 * h * k1[k]
+        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k2)
+        for k in range(nz):
+            tmp[k] = z[k] + 0.5 * h * k2[k]
+        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k3)
+        for k in range(nz):
+            tmp[k] = z[k] + h * k3[k]
+        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k4)
+        for k in range(nz):
+            z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+        traj[n + 1] = z
+        # storage at the new state (the supply integral needs V(t) − V(0))
+        fg(z[:nx], fg_params, f, g)
+        controller_eval(z[:nx], f, g, z[nx:nx + nc], ub, table, kmat, fa, fb, mlo, mhi,
+                        rlo, rhi, tmp[nx:nx + nc], u, v, alpha, work)
+        storage[n + 1] = storage_value(v)
+    return traj, storage, status
+
+
+def simulate_triangular(system: ChainSystem, fg, fg_params: np.ndarray, x0: np.ndarray,
+                        ctrl0: np.ndarray, ubar_seq: np.ndarray, step_s: float):
+    """Integrate the controller in closed loop with its own triangular model.
+
+    Parameters
+    ----------
+    system : ChainSystem
+    fg : numba kernel ``fg(x, params, f, g)`` filling f_(j,i)(x) and g_(j,i)(x)
+    fg_params : float64 array passed to ``fg``
+    x0, ctrl0 : initial plant and controller state
+    ubar_seq : (steps, n_bar) ū held over each step
+    step_s : RK4 step
+
+    Returns
+    -------
+    traj : (steps+1, nx + nc + 1) states; the last column is ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt
+    storage : (steps+1,) V = ½vᵀv
+    singular : bool
+    """
+    lay = system.layout
+    buf = lay.buffers()
+    z0 = np.concatenate([np.asarray(x0, float), np.asarray(ctrl0, float), [0.0]])
+    if z0.shape[0] != lay.n_state + lay.n_ctrl + 1:
+        raise ValueError("x0/ctrl0 have the wrong size for this system")
+    ubar_seq = np.ascontiguousarray(ubar_seq, dtype=np.float64)
+    traj, storage, status = _simulate_triangular(
+        z0, ubar_seq, float(step_s), fg, np.asarray(fg_params, dtype=np.float64), lay.table,
+        lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi,
+        lay.epsilon_b, lay.n_state, lay.n_ctrl, buf.f, buf.g, buf.v, buf.alpha, buf.u, buf.work,
+    )
+    return traj, storage, bool(status & SINGULAR)

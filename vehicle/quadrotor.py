@@ -1,0 +1,522 @@
+"""The quadrotor plant (Section VII) and its 3-triangular realisation (Section VIII).
+
+Physical state (16 floats, NED inertial frame, body frame x forward / z down)::
+
+    s = [ζ_N, ζ_E, ζ_D,  v_N, v_E, v_D,  φ, θ, ψ,  p, q, r,  T_1, T_2, T_3, T_4]
+
+Equations (8)–(15): ζ̇ = v_I; m v̇_I = m g e_D − T Rᵀ(η) e_z with R of (11);
+I_b ω̇ = −ω × I_b ω + Γ (9); η̇ = J(η) ω with J of (12); the "+"-frame mixing (14)
+maps rotor thrusts to (γ_x, γ_y, γ_z, T); each rotor follows T_i = T_id/(τs + 1)
+(15) with T_id clipped to [0, T_max].
+
+The triangular coordinates (Section VIII) are
+
+    chain 1: (ζ_N, ζ_E) → (v_N, v_E) → (φ, θ) → (p, q) → (γ_x, γ_y) → u_1 = (γ_xd, γ_yd)
+    chain 2: ζ_D → v_D → T → u_2 = T_d
+    chain 3: ψ → r → γ_z → u_3 = γ_zd
+
+Two variants of f, g (:class:`ModelVariant`): ``paper`` uses the printed small-angle
+forms of (v̇_N, v̇_E) and ψ̇ ≈ qφ + r; ``exact`` moves the neglected terms into f, so
+the design model equals the plant and Lemma 1 holds for the real plant up to rotor
+saturation.  The remaining levels are printed exactly in the report already.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+
+from .backstepping import (
+    SINGULAR, ChainSpec, ChainSystem, controller_eval, njit, storage_value, supply_rate,
+    FIRST, W, XO, XIO, UBO,
+)
+from .params import VehicleConfig
+
+N_PLANT = 16
+CHANNELS = 4  # ū, v̄ ordered (N, E, D, ψ)
+
+# status bits returned by the block integrator
+STATUS_SINGULAR = SINGULAR      # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = ±90°)
+STATUS_SATURATED = 2            # some rotor command was clipped to [0, T_max]
+STATUS_NONFINITE = 4            # the state became NaN/inf
+
+
+class ModelVariant(str, enum.Enum):
+    """Design model used by the backstepping controller."""
+
+    PAPER = "paper"
+    EXACT = "exact"
+
+
+class LoopMode(enum.IntEnum):
+    """How ū is formed on board."""
+
+    PASSIVE = 0  # ū = −y_dc = √(2ε)·v_p − ε·v̄  (wave transform (16), r_p = 0)
+    NAIVE = 1    # ū = the held command from the non-passive baseline
+
+
+def quadrotor_system(config: VehicleConfig) -> ChainSystem:
+    """The 3-triangular realisation of Section VIII with the configured gains and filters."""
+    f1, f2, f3 = config.resolved_filters()
+    k1, k2, k3 = config.gains.as_chains()
+    return ChainSystem([
+        ChainSpec(widths=(2, 2, 2, 2, 2, 2), gains=k1, filters=f1),
+        ChainSpec(widths=(1, 1, 1, 1), gains=k2, filters=f2),
+        ChainSpec(widths=(1, 1, 1, 1), gains=k3, filters=f3),
+    ])
+
+
+def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> np.ndarray:
+    """Float vector read by :func:`quad_fg` and the plant kernels."""
+    variant = ModelVariant(variant)
+    return np.concatenate([config.quad.as_array(), [1.0 if variant is ModelVariant.EXACT else 0.0]])
+
+
+# parameter vector indices
+P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT = range(10)
+
+
+@njit(cache=True)
+def to_triangular(s, p, x):
+    """Map the physical state s to the triangular state x (rotor thrusts → γ, T by (14))."""
+    arm = p[P_ARM]
+    kt = p[P_KT]
+    t1 = s[12]
+    t2 = s[13]
+    t3 = s[14]
+    t4 = s[15]
+    x[0] = s[0]
+    x[1] = s[1]
+    x[2] = s[3]
+    x[3] = s[4]
+    x[4] = s[6]
+    x[5] = s[7]
+    x[6] = s[9]
+    x[7] = s[10]
+    x[8] = arm * (t4 - t2)
+    x[9] = arm * (t1 - t3)
+    x[10] = s[2]
+    x[11] = s[5]
+    x[12] = t1 + t2 + t3 + t4
+    x[13] = s[8]
+    x[14] = s[11]
+    x[15] = kt * (-t1 + t2 - t3 + t4)
+
+
+@njit(cache=True)
+def quad_fg(x, p, f, g):
+    """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~vehicle.backstepping.Layout` order."""
+    m = p[P_M]
+    ixx = p[P_IXX]
+    iyy = p[P_IYY]
+    izz = p[P_IZZ]
+    tau = p[P_TAU]
+    grav = p[P_G]
+    exact = p[P_EXACT] > 0.5
+    phi = x[4]
+    theta = x[5]
+    pr = x[6]
+    qr = x[7]
+    thrust = x[12]
+    psi = x[13]
+    rr = x[14]
+    cphi = math.cos(phi)
+    sphi = math.sin(phi)
+    cth = math.cos(theta)
+    sth = math.sin(theta)
+    tth = sth / cth
+    cpsi = math.cos(psi)
+    spsi = math.sin(psi)
+    # chain 1 ------------------------------------------------------------ level (1,1)
+    f[0] = 0.0
+    f[1] = 0.0
+    g[0] = 1.0
+    g[1] = 0.0
+    g[2] = 0.0
+    g[3] = 1.0
+    # level (1,2): v̇_NE = f + g (φ, θ); g = −T/m [[sψ, cφcψ], [−cψ, cφsψ]]
+    c = -thrust / m
+    g[4] = c * spsi
+    g[5] = c * cphi * cpsi
+    g[6] = -c * cpsi
+    g[7] = c * cphi * spsi
+    if exact:
+        an = c * (cphi * sth * cpsi + sphi * spsi)
+        ae = c * (cphi * sth * spsi - sphi * cpsi)
+        f[2] = an - (g[4] * phi + g[5] * theta)
+        f[3] = ae - (g[6] * phi + g[7] * theta)
+    else:
+        f[2] = 0.0
+        f[3] = 0.0
+    # level (1,3): (φ̇, θ̇) from J(η), exact as printed
+    f[4] = rr * cphi * tth
+    f[5] = -rr * sphi
+    g[8] = 1.0
+    g[9] = sphi * tth
+    g[10] = 0.0
+    g[11] = cphi
+    # level (1,4): (ṗ, q̇)
+    f[6] = (iyy - izz) / ixx * rr * qr
+    f[7] = (izz - ixx) / iyy * rr * pr
+    g[12] = 1.0 / ixx
+    g[13] = 0.0
+    g[14] = 0.0
+    g[15] = 1.0 / iyy
+    # level (1,5): rotor lag on (γ_x, γ_y)
+    f[8] = -x[8] / tau
+    f[9] = -x[9] / tau
+    g[16] = 1.0 / tau
+    g[17] = 0.0
+    g[18] = 0.0
+    g[19] = 1.0 / tau
+    # chain 2 ------------------------------------------------------------
+    f[10] = 0.0
+    g[20] = 1.0
+    f[11] = grav
+    g[21] = -cphi * cth / m
+    f[12] = -thrust / tau
+    g[22] = 1.0 / tau
+    # chain 3 ------------------------------------------------------------
+    if exact:
+        f[13] = (sphi * qr + cphi * rr) / cth - rr
+    else:
+        f[13] = qr * phi
+    g[23] = 1.0
+    f[14] = (ixx - iyy) / izz * pr * qr
+    g[24] = 1.0 / izz
+    f[15] = -x[15] / tau
+    g[25] = 1.0 / tau
+
+
+@njit(cache=True)
+def rotor_commands(u, p, out):
+    """Inverse of the mixing (14): (γ_xd, γ_yd, T_d, γ_zd) → T_id, clipped to [0, T_max].
+
+    ``u`` is the controller output (u_1 = (γ_xd, γ_yd), u_2 = T_d, u_3 = γ_zd).
+    Returns True when a command was clipped.
+    """
+    arm = p[P_ARM]
+    kt = p[P_KT]
+    tmax = p[P_TMAX]
+    gx = u[0]
+    gy = u[1]
+    td = u[2]
+    gz = u[3]
+    out[0] = 0.25 * td + gy / (2.0 * arm) - gz / (4.0 * kt)
+    out[1] = 0.25 * td - gx / (2.0 * arm) + gz / (4.0 * kt)
+    out[2] = 0.25 * td - gy / (2.0 * arm) - gz / (4.0 * kt)
+    out[3] = 0.25 * td + gx / (2.0 * arm) + gz / (4.0 * kt)
+    clipped = False
+    for i in range(4):
+        if out[i] < 0.0:
+            out[i] = 0.0
+            clipped = True
+        elif out[i] > tmax:
+            out[i] = tmax
+            clipped = True
+    return clipped
+
+
+@njit(cache=True)
+def plant_rhs(s, tid, p, ds):
+    """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
+    m = p[P_M]
+    ixx = p[P_IXX]
+    iyy = p[P_IYY]
+    izz = p[P_IZZ]
+    arm = p[P_ARM]
+    kt = p[P_KT]
+    tau = p[P_TAU]
+    grav = p[P_G]
+    phi = s[6]
+    theta = s[7]
+    psi = s[8]
+    pr = s[9]
+    qr = s[10]
+    rr = s[11]
+    t1 = s[12]
+    t2 = s[13]
+    t3 = s[14]
+    t4 = s[15]
+    thrust = t1 + t2 + t3 + t4
+    gx = arm * (t4 - t2)
+    gy = arm * (t1 - t3)
+    gz = kt * (-t1 + t2 - t3 + t4)
+    cphi = math.cos(phi)
+    sphi = math.sin(phi)
+    cth = math.cos(theta)
+    sth = math.sin(theta)
+    cpsi = math.cos(psi)
+    spsi = math.sin(psi)
+    ds[0] = s[3]
+    ds[1] = s[4]
+    ds[2] = s[5]
+    c = -thrust / m
+    ds[3] = c * (cphi * sth * cpsi + sphi * spsi)
+    ds[4] = c * (cphi * sth * spsi - sphi * cpsi)
+    ds[5] = grav + c * cth * cphi
+    ds[6] = pr + (sphi * qr + cphi * rr) * sth / cth
+    ds[7] = cphi * qr - sphi * rr
+    ds[8] = (sphi * qr + cphi * rr) / cth
+    ds[9] = ((iyy - izz) * qr * rr + gx) / ixx
+    ds[10] = ((izz - ixx) * pr * rr + gy) / iyy
+    ds[11] = ((ixx - iyy) * pr * qr + gz) / izz
+    for i in range(4):
+        ds[12 + i] = (tid[i] - s[12 + i]) / tau
+
+
+@njit(cache=True)
+def _vbar_of(x, cs, table, out):
+    """v̄ = [v_(1,1); v_(2,1); v_(3,1)] = x_(j,1) − ξ_(j,1) (x_(j,1),c = 0)."""
+    for l in range(table.shape[0]):
+        if table[l, FIRST] == 1:
+            xo = table[l, XO]
+            uo = table[l, UBO]
+            for r in range(table[l, W]):
+                out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
+
+
+@njit(cache=True)
+def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
+              x, f, g, v, alpha, u, work, ubar, vbar, tid, dz):
+    """Closed loop: physical plant + backstepping + on-board wave transform (16).
+
+    z = [s (16), controller (nc), ∫supply, ∫u_p over the step (4), ∫|u_p|² over the step].
+    Returns status bits.
+    """
+    s = z[:N_PLANT]
+    cs = z[N_PLANT:N_PLANT + nc]
+    to_triangular(s, p, x)
+    quad_fg(x, p, f, g)
+    _vbar_of(x, cs, table, vbar)
+    root = math.sqrt(2.0 * eps)
+    if mode == 0:
+        for k in range(CHANNELS):
+            ubar[k] = root * inp[k] - eps * vbar[k]
+    else:
+        for k in range(CHANNELS):
+            ubar[k] = inp[k]
+    status = controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                             dz[N_PLANT:N_PLANT + nc], u, v, alpha, work)
+    if rotor_commands(u, p, tid):
+        status |= STATUS_SATURATED
+    plant_rhs(s, tid, p, dz[:N_PLANT])
+    base = N_PLANT + nc
+    dz[base] = supply_rate(v, ubar, table, epsilon_b)
+    sq = 0.0
+    for k in range(CHANNELS):
+        up = -inp[k] + root * vbar[k]
+        dz[base + 1 + k] = up
+        sq += up * up
+    dz[base + 5] = sq
+    return status
+
+
+@njit(cache=True)
+def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                  epsilon_b, nc, fast_out, ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work,
+                  ws_ubar, ws_vbar, ws_tid, k1, k2, k3, k4, tmp):
+    """Integrate ``nsteps`` RK4 steps of length h with the hold input ``inp`` constant.
+
+    Writes the fast IPES samples u(i) = (1/√h)∫u_p dt of each step into
+    ``fast_out[i]`` and returns (status bits, Σ∫|u_p|² dt over the block,
+    number of steps with a clipped rotor).
+    """
+    nz = z.shape[0]
+    base = N_PLANT + nc
+    inv_root_h = 1.0 / math.sqrt(h)
+    status = 0
+    energy = 0.0
+    saturated_steps = 0
+    for n in range(nsteps):
+        for k in range(5):
+            z[base + 1 + k] = 0.0
+        st = _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
+                       ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k1)
+        for k in range(nz):
+            tmp[k] = z[k] + 0.5 * h * k1[k]
+        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
+                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k2)
+        for k in range(nz):
+            tmp[k] = z[k] + 0.5 * h * k2[k]
+        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
+                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k3)
+        for k in range(nz):
+            tmp[k] = z[k] + h * k3[k]
+        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
+                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k4)
+        finite = True
+        for k in range(nz):
+            z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
+            if not np.isfinite(z[k]):
+                finite = False
+        if st & STATUS_SATURATED:
+            saturated_steps += 1
+        status |= st
+        for k in range(CHANNELS):
+            fast_out[n, k] = z[base + 1 + k] * inv_root_h
+        energy += z[base + 5]
+        if not finite:
+            status |= STATUS_NONFINITE
+            for m in range(n, nsteps):
+                for k in range(CHANNELS):
+                    fast_out[m, k] = 0.0
+            break
+        if status & SINGULAR:
+            break
+    return status, energy, saturated_steps
+
+
+@njit(cache=True)
+def evaluate_outputs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, nc,
+                     ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, scratch):
+    """At the current state: fill ws_vbar (v̄), ws_ubar (ū), ws_u, ws_tid; return V = ½vᵀv."""
+    s = z[:N_PLANT]
+    cs = z[N_PLANT:N_PLANT + nc]
+    to_triangular(s, p, ws_x)
+    quad_fg(ws_x, p, ws_f, ws_g)
+    _vbar_of(ws_x, cs, table, ws_vbar)
+    root = math.sqrt(2.0 * eps)
+    for k in range(CHANNELS):
+        ws_ubar[k] = root * inp[k] - eps * ws_vbar[k] if mode == 0 else inp[k]
+    controller_eval(ws_x, ws_f, ws_g, cs, ws_ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
+                    scratch, ws_u, ws_v, ws_alpha, ws_work)
+    rotor_commands(ws_u, p, ws_tid)
+    return storage_value(ws_v)
+
+
+class QuadrotorLoop:
+    """The vehicle's continuous-time side: plant + backstepping + wave transform (16).
+
+    This is H_cl: ū → v̄ of Theorem 1 wrapped by the on-board wave transform.  The
+    caller (simulator or real-time vehicle process) supplies the held input of
+    each block and receives the fast IPES samples of u_p for the passive sampler.
+
+    Parameters
+    ----------
+    config : VehicleConfig
+    variant : ModelVariant or str
+        ``"exact"`` or ``"paper"`` design model.
+    mode : LoopMode
+        PASSIVE (wave variables) or NAIVE (ū applied directly).
+    epsilon : float
+        ε, the scattering gain of (16) (ignored in NAIVE mode except for reporting).
+    start_ned : sequence of 3 floats
+        Initial position (hover there).
+    """
+
+    def __init__(self, config: VehicleConfig | None = None, variant: ModelVariant | str = "exact",
+                 mode: LoopMode = LoopMode.PASSIVE, epsilon: float = 6.0,
+                 start_ned=(0.0, 0.0, 0.0), start_yaw: float = 0.0):
+        self.config = config or VehicleConfig()
+        self.variant = ModelVariant(variant)
+        self.mode = LoopMode(mode)
+        if not (math.isfinite(epsilon) and epsilon > 0):
+            raise ValueError(f"epsilon (scattering gain ε) must be finite and > 0, got {epsilon!r}")
+        self.epsilon = float(epsilon)
+        self.system = quadrotor_system(self.config)
+        lay = self.system.layout
+        self.layout = lay
+        self.params = kernel_params(self.config, self.variant)
+        self.nc = lay.n_ctrl
+        self.z = np.zeros(N_PLANT + self.nc + 6)
+        start = np.asarray(start_ned, dtype=float)
+        if start.shape != (3,) or not np.all(np.isfinite(start)) or not math.isfinite(start_yaw):
+            raise ValueError(f"start position must be 3 finite NED values, got {start_ned!r}")
+        self.z[0:3] = start
+        self.z[8] = start_yaw
+        hover = self.config.quad.hover_thrust_n
+        self.z[12:16] = hover / 4.0
+        # thrust command filter (chain 2, filter 2) starts at m·g (theory.md §4 ambiguity 5)
+        q1, _ = self.system.filter_slices(1, 1)
+        self.z[N_PLANT + q1.start] = hover
+        buf = lay.buffers()
+        self._ws = (np.zeros(lay.n_state), buf.f, buf.g, buf.v, buf.alpha, buf.u, buf.work,
+                    np.zeros(CHANNELS), np.zeros(CHANNELS), np.zeros(4))
+        nz = self.z.shape[0]
+        self._rk = tuple(np.zeros(nz) for _ in range(5))
+        self._scratch = np.zeros(self.nc)
+        self._inp = np.zeros(CHANNELS)
+        self.status = 0
+        self.saturated_steps = 0
+        self.steps = 0
+        self._lay_args = (lay.table, lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi,
+                          lay.rate_lo, lay.rate_hi)
+        self.storage0 = self.storage()
+
+    # ------------------------------------------------------------------ stepping
+    def advance(self, inp, nsteps: int, fast_out: np.ndarray | None = None):
+        """Integrate ``nsteps`` vehicle steps with the hold input ``inp`` (4,) constant.
+
+        In PASSIVE mode ``inp`` is v_p, the held downlink wave level v_c/√T_N; in
+        NAIVE mode it is ū itself.
+
+        Returns
+        -------
+        fast : (nsteps, 4) array of fast IPES samples u(i) = (1/√h)∫u_p dt
+        energy : float, ∫|u_p|² dt over the block
+        """
+        self._inp[:] = inp
+        if fast_out is None:
+            fast_out = np.zeros((nsteps, CHANNELS))
+        ws = self._ws
+        k1, k2, k3, k4, tmp = self._rk
+        status, energy, sat = advance_block(
+            self.z, int(self.mode), self._inp, self.epsilon, int(nsteps), self.config.step_s,
+            self.params, *self._lay_args, self.layout.epsilon_b, self.nc, fast_out,
+            *ws, k1, k2, k3, k4, tmp)
+        self.status |= status
+        self.saturated_steps += sat
+        self.steps += nsteps
+        return fast_out, energy
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self):
+        """(v̄, ū, V, rotor commands) at the current state with the current hold input."""
+        ws = self._ws
+        storage = evaluate_outputs(self.z, int(self.mode), self._inp, self.epsilon, self.params,
+                                   *self._lay_args, self.nc, *ws, self._scratch)
+        return ws[8].copy(), ws[7].copy(), float(storage), ws[9].copy()
+
+    def storage(self) -> float:
+        return self.outputs()[2]
+
+    @property
+    def supply_integral(self) -> float:
+        """∫(v̄ᵀū − ε_b v̄ᵀv̄) dt since the start."""
+        return float(self.z[N_PLANT + self.nc])
+
+    @property
+    def lemma1_margin(self) -> float:
+        """∫(v̄ᵀū − ε_b v̄ᵀv̄ − V̇) dt = ∫supply − (V(t) − V(0)); ≥ 0 when Lemma 1 holds."""
+        return self.supply_integral - (self.storage() - self.storage0)
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.z[0:3].copy()
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.z[3:6].copy()
+
+    @property
+    def attitude(self) -> np.ndarray:
+        return self.z[6:9].copy()
+
+    @property
+    def rates(self) -> np.ndarray:
+        return self.z[9:12].copy()
+
+    @property
+    def rotor_thrusts(self) -> np.ndarray:
+        return self.z[12:16].copy()
+
+    @property
+    def singular(self) -> bool:
+        return bool(self.status & STATUS_SINGULAR)
+
+    @property
+    def nonfinite(self) -> bool:
+        return bool(self.status & STATUS_NONFINITE)
