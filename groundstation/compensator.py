@@ -1,0 +1,674 @@
+"""Ground-station lag compensator and its wave-variable controller port.
+
+The compensator is the strictly-output-passive lag of SPEC §6,
+
+    H_c(s)   = K_P + K_I (s + ω_I)/s = K_a + K_b/s,   K_a = K_P + K_I,  K_b = K_I ω_I,
+    H_sop(s) = H_c(s) / (1 + ε_b H_c(s)),
+
+applied as one SISO filter per channel (N, E, D, ψ) and discretised at the network period T_N
+by Tustin (theory.md §3.2) or by the IPESH transform (theory.md §3.3).  :class:`WaveCompensator`
+closes the controller side of the loop of SPEC §1 (Fig. 3): it receives the wave u_c, forms
+e_c = r_c + y_dp, runs the lag to get y_c and returns the wave v_c, solving the algebraic loop
+through the wave transform (17) exactly (SPEC §6, theory.md §3.4).
+
+Everything here is pure: no I/O, no clocks, no module-level state.  Symbols of the report are
+named once in the docstrings and then used under plain Python names: ``epsilon_b`` (ε_b),
+``epsilon`` (ε), ``period_s`` / ``T_s`` (T_N), ``r_c``, ``e_c``, ``y_c``, ``y_dp``, ``u_c``,
+``v_c``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from numbers import Integral, Real
+
+import numpy as np
+from scipy.linalg import expm
+
+__all__ = [
+    "LagGains",
+    "lag_continuous",
+    "ipesh_transform",
+    "lag_tustin",
+    "lag_ipesh",
+    "lag_coefficients",
+    "DiscreteLag",
+    "WaveCompensator",
+    "recommended_epsilon",
+    "METHODS",
+]
+
+#: Discretisation methods accepted by :func:`lag_coefficients` and the compensators.
+METHODS = ("tustin", "ipesh")
+
+_F64 = np.dtype(np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# validation helpers (private)
+# --------------------------------------------------------------------------------------------
+
+
+def _finite_float(value, name: str) -> float:
+    """Return ``value`` as a float, or raise ValueError naming it if it is not a finite real."""
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise ValueError(f"{name} must be a finite real number, got {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
+
+
+def _positive_float(value, name: str) -> float:
+    out = _finite_float(value, name)
+    if out <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return out
+
+
+def _channel_count(channels) -> int:
+    if isinstance(channels, bool) or not isinstance(channels, Integral) or channels < 1:
+        raise ValueError(f"channels must be a positive integer, got {channels!r}")
+    return int(channels)
+
+
+def _method_name(method) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return method
+
+
+def _channel_values(x, n: int, name: str) -> list:
+    """Return ``x`` as a list of ``n`` finite floats, or raise ValueError naming it.
+
+    The fast path (a float64 ndarray of shape ``(n,)``) costs well under a microsecond; it is
+    what the simulators pass at every step.
+    """
+    if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n,):
+        vals = x.tolist()
+    else:
+        arr = np.asarray(x)
+        if arr.dtype.kind not in "iuf":
+            raise ValueError(f"{name} must be a real numeric vector of shape ({n},), got {x!r}")
+        if arr.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
+        vals = arr.astype(np.float64).tolist()
+    for i, v in enumerate(vals):
+        if not math.isfinite(v):
+            raise ValueError(f"{name}[{i}] must be finite, got {v!r} in {name}={vals!r}")
+    return vals
+
+
+def _as_matrix(m, name: str) -> np.ndarray:
+    arr = np.asarray(m)
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be a real numeric matrix, got {m!r}")
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix (or a scalar), got shape {arr.shape}")
+    arr = arr.astype(np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr!r}")
+    return arr
+
+
+# --------------------------------------------------------------------------------------------
+# gains and continuous lag
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LagGains:
+    """Gains of the ground-station PI made strictly output passive (SPEC §6, theory.md §3.1).
+
+    H_c(s) = K_P + K_I (s + ω_I)/s = K_a + K_b/s and H_sop(s) = H_c(s)/(1 + ε_b H_c(s)).
+    H_sop lies in the sector [0, 1/ε_b] and has DC gain 1/ε_b.  This ε_b belongs to the
+    compensator; it is unrelated to the vehicle's Lemma-1 ε_b (SPEC §3).
+
+    Parameters
+    ----------
+    kp : float
+        K_P, proportional gain, ``>= 0``.
+    ki : float
+        K_I, gain of the lag term, ``> 0``.
+    omega_i : float
+        ω_I [rad/s], zero of the lag term, ``> 0``.
+    epsilon_b : float
+        ε_b, output-passivity index of the compensator, ``> 0``; 1/ε_b is its DC gain.
+
+    Raises
+    ------
+    ValueError
+        If a gain is non-finite or outside the ranges above (the message names it).
+    """
+
+    kp: float = 2.0
+    ki: float = 4.0
+    omega_i: float = 3.0
+    epsilon_b: float = 0.002
+
+    def __post_init__(self) -> None:
+        kp = _finite_float(self.kp, "kp")
+        if kp < 0.0:
+            raise ValueError(f"kp must be >= 0, got {self.kp!r}")
+        object.__setattr__(self, "kp", kp)
+        object.__setattr__(self, "ki", _positive_float(self.ki, "ki"))
+        object.__setattr__(self, "omega_i", _positive_float(self.omega_i, "omega_i"))
+        object.__setattr__(self, "epsilon_b", _positive_float(self.epsilon_b, "epsilon_b"))
+
+    @property
+    def ka(self) -> float:
+        """K_a = K_P + K_I, the PI's high-frequency gain."""
+        return self.kp + self.ki
+
+    @property
+    def kb(self) -> float:
+        """K_b = K_I ω_I, the PI's integral gain."""
+        return self.ki * self.omega_i
+
+    @property
+    def high_frequency_gain(self) -> float:
+        """H_sop(∞) = K_a / (1 + ε_b K_a)."""
+        return self.ka / (1.0 + self.epsilon_b * self.ka)
+
+    @property
+    def dc_gain(self) -> float:
+        """H_sop(0) = 1/ε_b."""
+        return 1.0 / self.epsilon_b
+
+    @property
+    def pole(self) -> float:
+        """p = ε_b K_b / (1 + ε_b K_a) [rad/s]; H_sop has its pole at s = −p."""
+        return self.epsilon_b * self.kb / (1.0 + self.epsilon_b * self.ka)
+
+
+def _lag_partial_fractions(gains: LagGains) -> tuple[float, float, float]:
+    """H_sop(s) = d + c/(s + p); returns ``(d, c, p)`` (theory.md §3.3)."""
+    den = 1.0 + gains.epsilon_b * gains.ka
+    d = gains.ka / den
+    c = gains.kb / (den * den)  # = (K_b - K_a p)/(1 + ε_b K_a), simplified; always > 0
+    return d, c, gains.pole
+
+
+def lag_continuous(gains: LagGains) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """First-order state-space realisation of H_sop(s).
+
+    Parameters
+    ----------
+    gains : LagGains
+
+    Returns
+    -------
+    A, B, C, D : ndarray, each of shape (1, 1)
+        ``x' = A x + B e``, ``y = C x + D e`` with A = −p, B = 1, C = c, D = d, where
+        H_sop(s) = d + c/(s + p) (theory.md §3.3).
+    """
+    if not isinstance(gains, LagGains):
+        raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
+    d, c, p = _lag_partial_fractions(gains)
+    return np.array([[-p]]), np.array([[1.0]]), np.array([[c]]), np.array([[d]])
+
+
+# --------------------------------------------------------------------------------------------
+# discretisation
+# --------------------------------------------------------------------------------------------
+
+
+def ipesh_transform(A, B, C, D, T_s):
+    """IPESH transform of a continuous state-space system (theory.md §3.3).
+
+    The discrete system is the exact sampled-data equivalent of the pairing
+    u(t) = u_d(k)/√T on [kT, (k+1)T) (passive hold) and
+    y_d(k) = (1/√T) ∫_{kT}^{(k+1)T} y dt (passive sampler), so that Σ u_d y_d = ∫ u y.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like
+        Continuous system ``x' = A x + B u``, ``y = C x + D u`` with shapes (n, n), (n, m),
+        (p, n), (p, m).  Scalars are read as 1×1 matrices; n = 0 (a static gain) is allowed.
+    T_s : float
+        Sampling period T [s], ``> 0``.
+
+    Returns
+    -------
+    Ad, Bd, Cd, Dd : ndarray
+        ``Ad = e^{AT}``, ``Bd = Ψ B/√T``, ``Cd = C Ψ/√T``, ``Dd = D + C Λ B/T`` with
+        Ψ = ∫₀^T e^{Aσ} dσ and Λ = ∫₀^T ∫₀^τ e^{Aσ} dσ dτ, both read off one augmented
+        matrix exponential.
+
+    Raises
+    ------
+    ValueError
+        On non-finite entries, inconsistent shapes or a non-positive ``T_s``.
+    """
+    T = _positive_float(T_s, "T_s")
+    A = _as_matrix(A, "A")
+    B = _as_matrix(B, "B")
+    C = _as_matrix(C, "C")
+    D = _as_matrix(D, "D")
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    if B.shape[0] != n:
+        raise ValueError(f"B must have {n} rows to match A, got shape {B.shape}")
+    if C.shape[1] != n:
+        raise ValueError(f"C must have {n} columns to match A, got shape {C.shape}")
+    if D.shape != (C.shape[0], B.shape[1]):
+        raise ValueError(
+            f"D must have shape {(C.shape[0], B.shape[1])} to match C and B, got shape {D.shape}"
+        )
+    if n == 0:
+        return A.copy(), B.copy(), C.copy(), D.copy()
+    # expm([[A, I, 0], [0, 0, I], [0, 0, 0]] T) = [[e^{AT}, Ψ, Λ], [0, I, T I], [0, 0, I]]
+    eye = np.eye(n)
+    M = np.zeros((3 * n, 3 * n))
+    M[:n, :n] = A * T
+    M[:n, n : 2 * n] = eye * T
+    M[n : 2 * n, 2 * n :] = eye * T
+    E = expm(M)
+    phi = E[:n, :n]
+    psi = E[:n, n : 2 * n]
+    lam = E[:n, 2 * n :]
+    rt = math.sqrt(T)
+    return phi, psi @ B / rt, C @ psi / rt, D + C @ lam @ B / T
+
+
+def lag_tustin(gains: LagGains, T_s) -> tuple[float, float, float]:
+    """Tustin (bilinear) discretisation of H_sop, closed form of theory.md §3.2.
+
+    Parameters
+    ----------
+    gains : LagGains
+    T_s : float
+        Period T_N [s], ``> 0``.
+
+    Returns
+    -------
+    b0, b1, a1 : float
+        H(z) = (b0 + b1 z⁻¹)/(1 + a1 z⁻¹) = H_sop(s) at s = (2/T)(z − 1)/(z + 1).
+    """
+    if not isinstance(gains, LagGains):
+        raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
+    T = _positive_float(T_s, "T_s")
+    ka, kb, eb = gains.ka, gains.kb, gains.epsilon_b
+    den0 = 2.0 * (1.0 + eb * ka) / T + eb * kb
+    b0 = (2.0 * ka / T + kb) / den0
+    b1 = (kb - 2.0 * ka / T) / den0
+    a1 = (eb * kb - 2.0 * (1.0 + eb * ka) / T) / den0
+    return b0, b1, a1
+
+
+def _phi1(x: float) -> float:
+    """(1 − e^{−x})/x for x > 0, without cancellation."""
+    return -math.expm1(-x) / x
+
+
+def _phi2(x: float) -> float:
+    """(x − 1 + e^{−x})/x² for x > 0, without cancellation (series below 0.1)."""
+    if x < 0.1:
+        # Σ_{n≥0} (−x)^n/(n+2)!, truncated after n = 10 (error < 1e-19 for x < 0.1)
+        acc = 0.0
+        for n in range(10, -1, -1):
+            acc = acc * (-x) + 1.0 / math.factorial(n + 2)
+        return acc
+    return (x + math.expm1(-x)) / (x * x)
+
+
+def lag_ipesh(gains: LagGains, T_s) -> tuple[float, float, float]:
+    """IPESH-transform discretisation of H_sop, closed form of theory.md §3.3.
+
+    With H_sop(s) = d + c/(s + p), x = pT and β = e^{−x}:
+    κ0 = c(pT − 1 + β)/(p²T), κ1 = c(1 − β)²/(p²T), b0 = d + κ0, b1 = −β b0 + κ1, a1 = −β.
+    The small-x cancellations are evaluated with expm1 and a series; the result equals
+    :func:`ipesh_transform` applied to :func:`lag_continuous`.
+
+    Parameters
+    ----------
+    gains : LagGains
+    T_s : float
+        Period T_N [s], ``> 0``.
+
+    Returns
+    -------
+    b0, b1, a1 : float
+        H(z) = (b0 + b1 z⁻¹)/(1 + a1 z⁻¹); the DC gain 1/ε_b is preserved.
+    """
+    if not isinstance(gains, LagGains):
+        raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
+    T = _positive_float(T_s, "T_s")
+    d, c, p = _lag_partial_fractions(gains)
+    x = p * T
+    beta = math.exp(-x)
+    kappa0 = c * T * _phi2(x)
+    kappa1 = c * T * _phi1(x) ** 2
+    b0 = d + kappa0
+    return b0, -beta * b0 + kappa1, -beta
+
+
+def lag_coefficients(gains: LagGains, T_s, method: str = "tustin") -> tuple[float, float, float]:
+    """``(b0, b1, a1)`` of H_sop discretised at ``T_s`` by ``method`` ("tustin" or "ipesh")."""
+    method = _method_name(method)
+    return lag_tustin(gains, T_s) if method == "tustin" else lag_ipesh(gains, T_s)
+
+
+def recommended_epsilon(gains: LagGains) -> float:
+    """Default wave impedance ε = K_P + K_I (SPEC §1: ε ≈ the compensator's high-frequency gain).
+
+    theory.md §1.7 reports the best tracking near this matched impedance.  Note that it is the
+    PI's K_a, slightly above H_sop's own high-frequency gain K_a/(1 + ε_b K_a).
+    """
+    if not isinstance(gains, LagGains):
+        raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
+    return gains.ka
+
+
+# --------------------------------------------------------------------------------------------
+# stateful filters
+# --------------------------------------------------------------------------------------------
+
+
+class DiscreteLag:
+    """Per-channel first-order discrete filter H(z) = (b0 + b1 z⁻¹)/(1 + a1 z⁻¹).
+
+    Realised in transposed direct form: ``x⁺ = a x + b e``, ``y = c x + d e`` with
+    a = −a1, b = b1 − a1 b0, c = 1, d = b0; ``x`` is the per-channel state, zero at start.
+
+    Parameters
+    ----------
+    coeffs : tuple of float
+        ``(b0, b1, a1)``, e.g. from :func:`lag_tustin` or :func:`lag_ipesh`.  Any finite values
+        are accepted; stability (|a1| < 1) is the caller's business.
+    channels : int
+        Number of independent channels (4: N, E, D, ψ).
+    """
+
+    __slots__ = ("_coeffs", "_n", "_a", "_b", "_c", "_d", "_x")
+
+    def __init__(self, coeffs, channels: int = 4) -> None:
+        try:
+            b0, b1, a1 = coeffs
+        except (TypeError, ValueError):
+            raise ValueError(f"coeffs must be a triple (b0, b1, a1), got {coeffs!r}") from None
+        b0 = _finite_float(b0, "b0")
+        b1 = _finite_float(b1, "b1")
+        a1 = _finite_float(a1, "a1")
+        self._coeffs = (b0, b1, a1)
+        self._n = _channel_count(channels)
+        self._a = -a1
+        self._b = b1 - a1 * b0
+        self._c = 1.0
+        self._d = b0
+        self._x = [0.0] * self._n
+
+    @property
+    def coeffs(self) -> tuple[float, float, float]:
+        """``(b0, b1, a1)``."""
+        return self._coeffs
+
+    @property
+    def channels(self) -> int:
+        return self._n
+
+    @property
+    def a(self) -> float:
+        return self._a
+
+    @property
+    def b(self) -> float:
+        return self._b
+
+    @property
+    def c(self) -> float:
+        return self._c
+
+    @property
+    def d(self) -> float:
+        return self._d
+
+    @property
+    def state_space(self) -> tuple[float, float, float, float]:
+        """``(a, b, c, d)`` with ``x⁺ = a x + b e``, ``y = c x + d e``."""
+        return self._a, self._b, self._c, self._d
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the per-channel state ``x``, shape (channels,)."""
+        return np.array(self._x)
+
+    def output(self, e) -> np.ndarray:
+        """Output ``y = c x + d e`` for input ``e`` (shape (channels,)) without updating ``x``."""
+        ev = _channel_values(e, self._n, "e")
+        c, d = self._c, self._d
+        return np.array([c * x + d * ei for x, ei in zip(self._x, ev)])
+
+    def step(self, e) -> np.ndarray:
+        """Advance one period with input ``e`` (shape (channels,)); return the output ``y``.
+
+        Raises
+        ------
+        ValueError
+            If ``e`` has the wrong shape or a non-finite entry; the state is then unchanged.
+        """
+        ev = _channel_values(e, self._n, "e")
+        a, b, c, d = self._a, self._b, self._c, self._d
+        xs = self._x
+        y = [c * x + d * ei for x, ei in zip(xs, ev)]
+        self._x = [a * x + b * ei for x, ei in zip(xs, ev)]
+        return np.array(y)
+
+    def reset(self) -> None:
+        """Zero the state."""
+        self._x = [0.0] * self._n
+
+    def __repr__(self) -> str:
+        return f"DiscreteLag(coeffs={self._coeffs!r}, channels={self._n})"
+
+
+class WaveCompensator:
+    """Controller side of the wave-variable loop (SPEC §1 Fig. 3, SPEC §6), one step per period.
+
+    Per channel, with the discrete lag ``x⁺ = a x + b e_c``, ``y_c = c x + d e_c`` and the wave
+    transform (17) ``v_c = u_c − √(2/ε) y_c``, ``y_dp = √(2/ε) u_c − y_c/ε``, the summing
+    junction ``e_c = r_c + y_dp`` closes an algebraic loop that is solved exactly
+    (theory.md §3.4; M = (I + D_c/ε)⁻¹ reduces to ε/(ε + d) per channel):
+
+        y_c  = (c x + d (r_c + √(2/ε) u_c)) · ε/(ε + d)
+        y_dp = √(2/ε) u_c − y_c/ε,   e_c = r_c + y_dp,   v_c = u_c − √(2/ε) y_c,
+        x⁺   = a x + b e_c.
+
+    The controller port then obeys y_dpᵀ y_c = ½(|u_c|² − |v_c|²) (SPEC §1).
+
+    Parameters
+    ----------
+    gains : LagGains
+        Lag gains (K_P, K_I, ω_I, ε_b).
+    period_s : float
+        T_N, the network/controller period [s], ``> 0``.
+    epsilon : float
+        ε, the wave impedance, ``> 0`` (see :func:`recommended_epsilon`).
+    channels : int
+        Number of channels (4: N, E, D, ψ).
+    method : {"tustin", "ipesh"}
+        Discretisation of H_sop.
+
+    Notes
+    -----
+    ``supply_energy`` accumulates Σ e_cᵀ y_c and ``output_energy`` Σ |y_c|²; from the zero
+    state a strictly output passive lag keeps ``supply_energy >= epsilon_b * output_energy``
+    (a passivity monitor can check this).  Plain float arithmetic per channel is used because
+    it is several times faster than numpy for four channels.
+    """
+
+    __slots__ = (
+        "_gains", "_period", "_eps", "_n", "_method", "_coeffs",
+        "_a", "_b", "_c", "_d", "_s", "_inv_eps", "_g",
+        "_x", "_yc", "_ydp", "_ec", "_supply", "_out_energy", "_steps",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        gains: LagGains,
+        period_s: float,
+        epsilon: float,
+        channels: int = 4,
+        method: str = "tustin",
+    ) -> None:
+        if not isinstance(gains, LagGains):
+            raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
+        self._gains = gains
+        self._period = _positive_float(period_s, "period_s")
+        self._eps = _positive_float(epsilon, "epsilon")
+        self._method = _method_name(method)
+        lag = DiscreteLag(lag_coefficients(gains, self._period, self._method), channels)
+        self._n = lag.channels
+        self._coeffs = lag.coeffs
+        self._a, self._b, self._c, self._d = lag.state_space
+        if not self._eps + self._d > 0.0:  # d > 0 for H_sop; kept as a guard for well-posedness
+            raise ValueError(f"epsilon + d must be > 0 (epsilon={self._eps!r}, d={self._d!r})")
+        self._s = math.sqrt(2.0 / self._eps)
+        self._inv_eps = 1.0 / self._eps
+        self._g = self._eps / (self._eps + self._d)
+        self.reset()
+
+    # ---- configuration -------------------------------------------------------------------
+    @property
+    def gains(self) -> LagGains:
+        return self._gains
+
+    @property
+    def period_s(self) -> float:
+        return self._period
+
+    @property
+    def epsilon(self) -> float:
+        return self._eps
+
+    @property
+    def channels(self) -> int:
+        return self._n
+
+    @property
+    def method(self) -> str:
+        return self._method
+
+    @property
+    def coeffs(self) -> tuple[float, float, float]:
+        """``(b0, b1, a1)`` of the discrete lag."""
+        return self._coeffs
+
+    @property
+    def state_space(self) -> tuple[float, float, float, float]:
+        """``(a, b, c, d)`` of the discrete lag (see :class:`DiscreteLag`)."""
+        return self._a, self._b, self._c, self._d
+
+    # ---- signals -------------------------------------------------------------------------
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of the lag state ``x`` (shape (channels,))."""
+        return np.array(self._x)
+
+    @property
+    def y_c(self) -> np.ndarray:
+        """Copy of the last controller output y_c (zeros before the first step)."""
+        return np.array(self._yc)
+
+    @property
+    def y_dp(self) -> np.ndarray:
+        """Copy of the last wave-transform output y_dp."""
+        return np.array(self._ydp)
+
+    @property
+    def e_c(self) -> np.ndarray:
+        """Copy of the last controller input e_c = r_c + y_dp."""
+        return np.array(self._ec)
+
+    @property
+    def supply_energy(self) -> float:
+        """Σ over steps and channels of e_c · y_c since the last reset."""
+        return self._supply
+
+    @property
+    def output_energy(self) -> float:
+        """Σ over steps and channels of y_c² since the last reset."""
+        return self._out_energy
+
+    @property
+    def steps(self) -> int:
+        """Number of completed steps since the last reset."""
+        return self._steps
+
+    # ---- stepping ------------------------------------------------------------------------
+    def step(self, u_c, r_c) -> np.ndarray:
+        """One controller period: received wave ``u_c`` and reference ``r_c`` in, ``v_c`` out.
+
+        Parameters
+        ----------
+        u_c : array_like, shape (channels,)
+            Wave sample from the vehicle after the receiver (0 when nothing usable arrived).
+        r_c : array_like, shape (channels,)
+            Reference, e.g. :func:`groundstation.setpoint.ipes_reference`.
+
+        Returns
+        -------
+        ndarray, shape (channels,)
+            The wave v_c to send to the vehicle.
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape or a non-finite entry; nothing (state, energies, last signals)
+            is changed, so the caller can count the fault and carry on.
+        """
+        n = self._n
+        uv = _channel_values(u_c, n, "u_c")
+        rv = _channel_values(r_c, n, "r_c")
+        a, b, c, d = self._a, self._b, self._c, self._d
+        s, inv_eps, g = self._s, self._inv_eps, self._g
+        xs = self._x
+        xn = [0.0] * n
+        yc = [0.0] * n
+        ydp = [0.0] * n
+        ec = [0.0] * n
+        vc = [0.0] * n
+        supply = 0.0
+        out_e = 0.0
+        for i in range(n):
+            u = uv[i]
+            r = rv[i]
+            y = (c * xs[i] + d * (r + s * u)) * g
+            yd = s * u - y * inv_eps
+            e = r + yd
+            xn[i] = a * xs[i] + b * e
+            yc[i] = y
+            ydp[i] = yd
+            ec[i] = e
+            vc[i] = u - s * y
+            supply += e * y
+            out_e += y * y
+        self._x = xn
+        self._yc = yc
+        self._ydp = ydp
+        self._ec = ec
+        self._supply += supply
+        self._out_energy += out_e
+        self._steps += 1
+        return np.array(vc)
+
+    def reset(self) -> None:
+        """Zero the state, the last signals and the energy counters."""
+        n = self._n
+        self._x = [0.0] * n
+        self._yc = [0.0] * n
+        self._ydp = [0.0] * n
+        self._ec = [0.0] * n
+        self._supply = 0.0
+        self._out_energy = 0.0
+        self._steps = 0
+
+    def __repr__(self) -> str:
+        return (
+            f"WaveCompensator(gains={self._gains!r}, period_s={self._period!r}, "
+            f"epsilon={self._eps!r}, channels={self._n}, method={self._method!r})"
+        )

@@ -1,0 +1,219 @@
+"""Setpoints x_d(t) and the non-causal IPES reference r_c (SPEC §1, theory.md §1.6).
+
+A setpoint is x_d = (N, E, D, ψ): NED position [m] and yaw [rad].  At steady state the loop of
+SPEC §1 gives v̄ = x̄ → −r_c/√T_N (as ε_b → 0⁺), so the ground station commands x_d(t) with
+
+    r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt        (= −√T_N · x_d for a held x_d).
+
+Yaw is a plain real number here (no wrapping): ψ is a continuous plant state, and a jump of 2π
+in the setpoint would command a full turn.  Pure module: no I/O, no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left, bisect_right
+from numbers import Integral, Real
+
+import numpy as np
+
+__all__ = ["SetpointSchedule", "ipes_reference", "parse_setpoint", "SETPOINT_SIZE"]
+
+#: Components of a setpoint: N, E, D [m] and yaw [rad].
+SETPOINT_SIZE = 4
+
+
+def _time(t, name: str = "t") -> float:
+    if isinstance(t, bool) or not isinstance(t, Real):
+        raise ValueError(f"{name} must be a finite real number of seconds, got {t!r}")
+    out = float(t)
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {t!r}")
+    return out
+
+
+def _setpoint(value, name: str) -> tuple[float, float, float, float]:
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "iuf" or arr.shape != (SETPOINT_SIZE,):
+        raise ValueError(
+            f"{name} must be 4 real numbers (n, e, d, yaw), got {value!r}"
+        )
+    vals = tuple(float(v) for v in arr.astype(np.float64))
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return vals  # type: ignore[return-value]
+
+
+class SetpointSchedule:
+    """Piecewise-constant, right-continuous setpoint x_d(t) ∈ R⁴ (N, E, D [m], yaw [rad]).
+
+    Parameters
+    ----------
+    start : array_like, shape (4,)
+        Setpoint held before the first entry (typically the initial hover point).
+    entries : iterable of (t_s, (n, e, d, yaw))
+        From time ``t_s`` (seconds, ``>= 0``) on, the setpoint is the given value, until the
+        next entry.  Entries are sorted by time (stable); when several share a time, the last
+        one given wins.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite or negative time, or a value that is not 4 finite numbers.
+    """
+
+    __slots__ = ("_start", "_times", "_values")
+
+    def __init__(self, start, entries=()) -> None:
+        self._start = _setpoint(start, "start")
+        parsed = []
+        for k, item in enumerate(entries):
+            try:
+                t, value = item
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"entries[{k}] must be a pair (t_s, (n, e, d, yaw)), got {item!r}"
+                ) from None
+            parsed.append(self._check_entry(t, value, f"entries[{k}]"))
+        parsed.sort(key=lambda tv: tv[0])  # stable: equal times keep input order
+        self._times: list[float] = []
+        self._values: list[tuple[float, float, float, float]] = []
+        for t, v in parsed:
+            if self._times and self._times[-1] == t:
+                self._values[-1] = v
+            else:
+                self._times.append(t)
+                self._values.append(v)
+
+    @staticmethod
+    def _check_entry(t, value, name: str):
+        ts = _time(t, f"{name} time")
+        if ts < 0.0:
+            raise ValueError(f"{name} time must be >= 0, got {t!r}")
+        return ts, _setpoint(value, f"{name} value")
+
+    @property
+    def start(self) -> np.ndarray:
+        """Copy of the setpoint held before the first entry."""
+        return np.array(self._start)
+
+    @property
+    def entries(self) -> tuple[tuple[float, tuple[float, float, float, float]], ...]:
+        """The sorted entries as ``((t_s, (n, e, d, yaw)), ...)`` (an immutable copy)."""
+        return tuple(zip(self._times, self._values))
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def __repr__(self) -> str:
+        return f"SetpointSchedule(start={self._start!r}, entries={list(self.entries)!r})"
+
+    def add(self, t_s, value) -> None:
+        """Live setpoint: from ``t_s`` on the setpoint is ``value``.
+
+        Every entry at or after ``t_s`` is discarded (the new command supersedes the plan).
+        """
+        ts, v = self._check_entry(t_s, value, "setpoint")
+        k = bisect_left(self._times, ts)
+        del self._times[k:]
+        del self._values[k:]
+        self._times.append(ts)
+        self._values.append(v)
+
+    def _value_tuple(self, t: float):
+        k = bisect_right(self._times, t) - 1
+        return self._start if k < 0 else self._values[k]
+
+    def value_at(self, t) -> np.ndarray:
+        """x_d(t), shape (4,).  At an entry's time the new value already holds."""
+        return np.array(self._value_tuple(_time(t)))
+
+    def integral(self, t0, t1) -> np.ndarray:
+        """∫_{t0}^{t1} x_d(t) dt, exact for the piecewise-constant x_d; requires t0 <= t1."""
+        a = _time(t0, "t0")
+        b = _time(t1, "t1")
+        if b < a:
+            raise ValueError(f"integral needs t0 <= t1, got t0={t0!r}, t1={t1!r}")
+        times, values = self._times, self._values
+        k = bisect_right(times, a)  # first entry strictly after a
+        cur = self._start if k == 0 else values[k - 1]
+        acc = [0.0, 0.0, 0.0, 0.0]
+        t = a
+        while k < len(times) and times[k] < b:
+            dt = times[k] - t
+            for i in range(SETPOINT_SIZE):
+                acc[i] += cur[i] * dt
+            t = times[k]
+            cur = values[k]
+            k += 1
+        dt = b - t
+        for i in range(SETPOINT_SIZE):
+            acc[i] += cur[i] * dt
+        return np.array(acc)
+
+
+def ipes_reference(schedule: SetpointSchedule, j, period_s) -> np.ndarray:
+    """Non-causal IPES reference r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt.
+
+    See SPEC §1 and theory.md §1.6.  Computed as −√T_N times the mean of x_d over the period,
+    so a held setpoint gives −√T_N · x_d to rounding; a period straddling a change gives the
+    time-weighted mix.
+
+    Parameters
+    ----------
+    schedule : SetpointSchedule
+    j : int
+        Controller step index, ``>= 0``; the period is [j T_N, (j+1) T_N).
+    period_s : float
+        T_N [s], ``> 0``.
+
+    Returns
+    -------
+    ndarray, shape (4,)
+    """
+    if not isinstance(schedule, SetpointSchedule):
+        raise TypeError(f"schedule must be a SetpointSchedule, got {type(schedule).__name__}")
+    if isinstance(j, bool) or not isinstance(j, Integral) or j < 0:
+        raise ValueError(f"j must be an integer >= 0, got {j!r}")
+    T = _time(period_s, "period_s")
+    if T <= 0.0:
+        raise ValueError(f"period_s must be > 0, got {period_s!r}")
+    t0 = int(j) * T
+    t1 = (int(j) + 1) * T
+    mean = schedule.integral(t0, t1) / (t1 - t0)
+    return -math.sqrt(T) * mean
+
+
+def parse_setpoint(text: str) -> tuple[float, tuple[float, float, float, float]]:
+    """Parse the command-line form ``T:N,E,D,YAW``, e.g. ``"1:1,0.5,-1,0.3"``.
+
+    Returns
+    -------
+    (t_s, (n, e, d, yaw)) : tuple
+        Time [s] (``>= 0``), NED position [m] and yaw [rad], all finite floats.
+
+    Raises
+    ------
+    ValueError
+        For malformed, negative-time or non-finite text; the message quotes the text.
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"setpoint must be text 'T:N,E,D,YAW', got {text!r}")
+    head, sep, tail = text.strip().partition(":")
+    fields = tail.split(",")
+    if not sep or ":" in tail or len(fields) != SETPOINT_SIZE:
+        raise ValueError(
+            f"invalid setpoint {text!r}: expected 'T:N,E,D,YAW', e.g. '1:1,0.5,-1,0.3'"
+        )
+    try:
+        t = float(head)
+        vals = tuple(float(f) for f in fields)
+    except ValueError:
+        raise ValueError(
+            f"invalid setpoint {text!r}: T, N, E, D and YAW must be numbers"
+        ) from None
+    if not (math.isfinite(t) and all(math.isfinite(v) for v in vals)):
+        raise ValueError(f"invalid setpoint {text!r}: values must be finite")
+    if t < 0.0:
+        raise ValueError(f"invalid setpoint {text!r}: time must be >= 0")
+    return t, vals  # type: ignore[return-value]
