@@ -1,0 +1,512 @@
+"""Wave receivers with energy ledgers (SPEC §5, theory notes §2.3).
+
+A receiver turns the decoded packets of one direction into exactly one wave
+sample per receiver tick. The network may delay, reorder, duplicate or lose
+them. Passivity of the loop needs the **energy ledger**: for every prefix of
+ticks,
+``sum |emitted|^2 <= sum |sent|^2``. Every packet carries the sender's
+cumulative energy E_s(seq), so the receiver knows a lower bound ``sent_known``
+of what has been sent. The passive policies keep
+``ledger.emitted <= ledger.sent_known`` exactly in float64 after every tick:
+each output is checked against the budget with the same float sums that
+update the ledger.
+
+Policies (:class:`ReceiverPolicy`):
+
+``zero``
+    The report's rule (theory notes §2.3 a). At each tick, emit the newest
+    packet whose seq is higher than any used before, else 0. Each sample is
+    used at most once.
+``budget`` (default)
+    Emit the newest value; scale it down when the emitted energy would exceed
+    ``sent_known`` (theory notes §2.3 c).
+``playout``
+    Playout buffer of ``D`` ticks (theory notes §2.3 d). At tick ``j``, emit
+    seq ``j - D`` if it has arrived, else fall back to the budget rule.
+``hold_last``
+    Re-emit the newest value with no budget. This is **not passive**. It is
+    offered only for the non-passive baseline and for tests that show it
+    breaks the ledger.
+
+Tick ``j`` and packet ``seq`` must count the same network periods (the
+sender's period index). ``playout`` depends on this; the other policies only
+compare sequence numbers with each other.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import operator
+from typing import ClassVar
+
+import numpy as np
+
+from .packets import WavePacket, sample_energy
+
+__all__ = [
+    "BudgetReceiver",
+    "EnergyLedger",
+    "HoldLastReceiver",
+    "PlayoutReceiver",
+    "Receiver",
+    "ReceiverPolicy",
+    "ZeroReceiver",
+    "make_receiver",
+]
+
+#: Duplicates are detected within this many sequence numbers below the highest
+#: seq seen. Older copies are always stale too, so they are counted as stale.
+DUPLICATE_WINDOW = 1024
+_WINDOW_MASK = (1 << DUPLICATE_WINDOW) - 1
+#: Relative shrink applied when rounding makes a scaled output overshoot the
+#: budget by an ulp or so.
+_SHRINK = 1.0 - 8.0 * 2.0 ** -52
+
+
+class ReceiverPolicy(str, enum.Enum):
+    """Receiver policies of SPEC §5. ``HOLD_LAST`` is not passive."""
+
+    ZERO = "zero"
+    BUDGET = "budget"
+    PLAYOUT = "playout"
+    HOLD_LAST = "hold_last"
+
+    @property
+    def passive(self) -> bool:
+        """True if the policy keeps the energy ledger (all except ``HOLD_LAST``)."""
+        return self is not ReceiverPolicy.HOLD_LAST
+
+
+class EnergyLedger:
+    """Energy bookkeeping of one receiver (SPEC §5).
+
+    Attributes
+    ----------
+    sent_known : float
+        The largest cumulative sent energy E_s seen in any offered packet.
+        It is a lower bound on the energy the sender has sent.
+    emitted : float
+        Sum of ``|out|^2`` over all ticks.
+    """
+
+    __slots__ = ("sent_known", "emitted")
+
+    def __init__(self) -> None:
+        self.sent_known = 0.0
+        self.emitted = 0.0
+
+    @property
+    def margin(self) -> float:
+        """``sent_known - emitted``. A passive policy keeps it >= 0."""
+        return self.sent_known - self.emitted
+
+    def __repr__(self) -> str:
+        return f"EnergyLedger(sent_known={self.sent_known!r}, emitted={self.emitted!r})"
+
+
+class Receiver:
+    """Base class: packet intake, duplicate detection, counters, budget clamp.
+
+    Parameters
+    ----------
+    channels : int
+        Number of wave values per packet and per output sample.
+
+    Attributes
+    ----------
+    ledger : EnergyLedger
+        Energy bookkeeping.
+    offered : int
+        Packets offered.
+    used : int
+        Packets whose values were emitted as fresh samples.
+    stale : int
+        Packets discarded without being emitted fresh. Either they arrived
+        with a seq at or below the one already used (late or reordered), or
+        a higher seq superseded them before their tick.
+    duplicates : int
+        Packets whose seq had already been offered.
+    empty_ticks : int
+        Ticks with no fresh sample: the output was zero, a held value, or a
+        budget-scaled held value.
+    scaled_ticks : int
+        Ticks where the budget scaled the output down.
+    overflow : int
+        Packets dropped because a bounded buffer was full (playout only).
+    """
+
+    policy: ClassVar[ReceiverPolicy]
+
+    def __init__(self, channels: int) -> None:
+        if isinstance(channels, bool) or not isinstance(channels, int) or channels <= 0:
+            raise ValueError(f"channels must be a positive integer, got {channels!r}")
+        self._channels = channels
+        self._zeros = (0.0,) * channels
+        self.ledger = EnergyLedger()
+        self.offered = 0
+        self.used = 0
+        self.stale = 0
+        self.duplicates = 0
+        self.empty_ticks = 0
+        self.scaled_ticks = 0
+        self.overflow = 0
+        self._hi = -1        # highest seq seen
+        self._seen = 0       # bit k set <=> seq (hi - k) seen
+        self._last_tick: int | None = None
+
+    @property
+    def channels(self) -> int:
+        """Number of channels."""
+        return self._channels
+
+    @property
+    def passive(self) -> bool:
+        """Whether this receiver keeps the energy ledger."""
+        return self.policy.passive
+
+    # -- intake ----------------------------------------------------------------
+    def offer(self, packet: WavePacket) -> None:
+        """Hand one decoded packet to the receiver (at its arrival).
+
+        Raises
+        ------
+        ValueError
+            If the packet's value count differs from ``channels``.
+        """
+        if len(packet.values) != self._channels:
+            raise ValueError(f"packet seq {packet.seq} has {len(packet.values)} values, "
+                             f"receiver expects {self._channels}")
+        self.offered += 1
+        led = self.ledger
+        if packet.energy > led.sent_known:
+            led.sent_known = packet.energy
+        seq = packet.seq
+        hi = self._hi
+        if seq > hi:
+            shift = seq - hi
+            self._seen = ((self._seen << shift) | 1) & _WINDOW_MASK if shift < DUPLICATE_WINDOW else 1
+            self._hi = seq
+        else:
+            off = hi - seq
+            if off < DUPLICATE_WINDOW:
+                bit = 1 << off
+                if self._seen & bit:
+                    self.duplicates += 1
+                    return
+                self._seen |= bit
+        self._accept(packet)
+
+    def _accept(self, packet: WavePacket) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    # -- output ----------------------------------------------------------------
+    def tick(self, j: int) -> np.ndarray:
+        """Emit exactly one output sample for receiver tick ``j``.
+
+        Parameters
+        ----------
+        j : int
+            Tick index. It must increase strictly from call to call; gaps
+            are allowed.
+
+        Returns
+        -------
+        numpy.ndarray, shape (channels,)
+        """
+        if type(j) is not int:
+            j = operator.index(j)
+        if self._last_tick is not None and j <= self._last_tick:
+            raise ValueError(f"tick index must increase strictly, got {j} after {self._last_tick}")
+        self._last_tick = j
+        return np.array(self._emit(j))
+
+    def _emit(self, j: int):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _budget(self, values):
+        """Return ``values`` or a scaled-down copy that fits the energy budget.
+
+        The result satisfies ``emitted + |out|^2 <= sent_known`` in float64
+        arithmetic, and the ledger is updated with exactly that sum, so the
+        stored ledger never goes negative. The output is never scaled up.
+        """
+        led = self.ledger
+        e = sample_energy(values)
+        new = led.emitted + e
+        if new <= led.sent_known:
+            led.emitted = new
+            return values
+        self.scaled_ticks += 1
+        rem = led.sent_known - led.emitted
+        if rem > 0.0 and e < math.inf:
+            s = math.sqrt(rem / e)
+            for _ in range(8):
+                out = [x * s for x in values]
+                new = led.emitted + sample_energy(out)
+                if new <= led.sent_known:
+                    led.emitted = new
+                    return out
+                s *= _SHRINK
+        return self._zeros
+
+
+class ZeroReceiver(Receiver):
+    """The report's receiver, "newest else zero" (SPEC §5 ``zero``, theory notes §2.3 a).
+
+    At tick ``j``, among the packets that arrived with a seq higher than the
+    last one used, take the newest (highest seq), use it, and emit its
+    values. If there is none, emit 0. Stale and duplicate packets are
+    discarded and counted.
+
+    Every sample is emitted at most once, so the ledger holds in exact
+    arithmetic. The budget clamp is still applied as a rounding guard. With
+    an honest sender it can bind only at the level of float rounding.
+    """
+
+    policy = ReceiverPolicy.ZERO
+
+    def __init__(self, channels: int) -> None:
+        super().__init__(channels)
+        self._last_used = -1
+        self._pending: WavePacket | None = None
+
+    def _accept(self, packet: WavePacket) -> None:
+        seq = packet.seq
+        if seq <= self._last_used:
+            self.stale += 1
+            return
+        pending = self._pending
+        if pending is None:
+            self._pending = packet
+        else:
+            self.stale += 1          # one of the two will never be used
+            if seq > pending.seq:
+                self._pending = packet
+
+    def _emit(self, j: int):
+        p = self._pending
+        if p is None:
+            self.empty_ticks += 1
+            return self._zeros
+        self._pending = None
+        self._last_used = p.seq
+        self.used += 1
+        return self._budget(p.values)
+
+
+class BudgetReceiver(Receiver):
+    """Energy-budget receiver (SPEC §5 ``budget``, the default; theory notes §2.3 c).
+
+    Keeps the newest value ``w`` (highest seq seen so far, not necessarily
+    new). It emits ``w`` if ``emitted + |w|^2 <= sent_known``, and otherwise
+    ``w * sqrt(max(0, sent_known - emitted) / |w|^2)``. It emits 0 before the
+    first packet.
+
+    With a constant delay and no loss, each new sample arrives with exactly
+    the energy it needs, so the output is the input delayed (transparency).
+    After a loss, the lost sample's energy is known from the next packet's
+    E_s, and it pays for holding the value.
+    """
+
+    policy = ReceiverPolicy.BUDGET
+
+    def __init__(self, channels: int) -> None:
+        super().__init__(channels)
+        self._newest: tuple[float, ...] | None = None
+        self._newest_seq = -1
+        self._fresh = False
+
+    def _accept(self, packet: WavePacket) -> None:
+        if packet.seq <= self._newest_seq:
+            self.stale += 1
+            return
+        if self._fresh:
+            self.stale += 1          # superseded before it was emitted
+        self._newest = packet.values
+        self._newest_seq = packet.seq
+        self._fresh = True
+
+    def _emit(self, j: int):
+        w = self._newest
+        if w is None:
+            self.empty_ticks += 1
+            return self._zeros
+        if self._fresh:
+            self._fresh = False
+            self.used += 1
+        else:
+            self.empty_ticks += 1
+        return self._budget(w)
+
+
+class PlayoutReceiver(Receiver):
+    """Playout buffer with a budget fallback (SPEC §5 ``playout D``; theory notes §2.3 d).
+
+    At tick ``j`` the receiver emits the sample with ``seq == j - D`` if it
+    has arrived. Otherwise it falls back to the budget rule on the most
+    recent *due* value (the highest seq ``<= j - D`` received so far; 0 if
+    none). Every output, played or fallback, goes through the budget clamp,
+    so the ledger always holds.
+
+    The fallback uses the newest *due* value, not the newest arrived one. A
+    packet that arrived early (seq > j - D) waits for its slot. Emitting it
+    early would undo the constant delay D that the buffer exists to provide.
+    A packet that arrives after its slot is discarded (stale), but it still
+    becomes the fallback value if it is newer than the current one.
+
+    Parameters
+    ----------
+    channels : int
+        Number of channels.
+    delay_ticks : int
+        Playout delay ``D >= 0`` in ticks.
+    max_pending : int
+        Bound on buffered future packets (default 256). When the buffer is
+        full, the packet with the highest seq is dropped and counted in
+        ``overflow``.
+    """
+
+    policy = ReceiverPolicy.PLAYOUT
+
+    def __init__(self, channels: int, delay_ticks: int = 2, max_pending: int = 256) -> None:
+        super().__init__(channels)
+        if isinstance(delay_ticks, bool) or not isinstance(delay_ticks, int) or delay_ticks < 0:
+            raise ValueError(f"delay_ticks must be an integer >= 0, got {delay_ticks!r}")
+        if isinstance(max_pending, bool) or not isinstance(max_pending, int) or max_pending <= 0:
+            raise ValueError(f"max_pending must be a positive integer, got {max_pending!r}")
+        self._delay = delay_ticks
+        self._max_pending = max_pending
+        self._buf: dict[int, tuple[float, ...]] = {}
+        self._last_slot = -1                 # nothing with seq <= this can still be played
+        self._held: tuple[float, ...] | None = None
+        self._held_seq = -1
+
+    @property
+    def delay_ticks(self) -> int:
+        """Playout delay ``D`` in ticks."""
+        return self._delay
+
+    @property
+    def pending(self) -> int:
+        """Number of buffered packets waiting for their slot."""
+        return len(self._buf)
+
+    def _late(self, seq: int, values: tuple[float, ...]) -> None:
+        """A packet that missed its slot: discard it, but keep it as fallback if newer."""
+        self.stale += 1
+        if seq > self._held_seq:
+            self._held = values
+            self._held_seq = seq
+
+    def _accept(self, packet: WavePacket) -> None:
+        seq = packet.seq
+        if seq <= self._last_slot:
+            self._late(seq, packet.values)
+            return
+        buf = self._buf
+        if len(buf) >= self._max_pending:
+            far = max(buf)
+            self.overflow += 1
+            if seq > far:
+                return
+            del buf[far]
+        buf[seq] = packet.values
+
+    def _emit(self, j: int):
+        slot = j - self._delay
+        buf = self._buf
+        if slot > self._last_slot + 1 and buf:
+            # ticks were skipped: samples due in (last_slot, slot) missed their slot
+            for s in sorted(k for k in buf if k < slot):
+                self._late(s, buf.pop(s))
+        if slot > self._last_slot:
+            self._last_slot = slot
+        values = buf.pop(slot, None)
+        if values is not None:
+            self.used += 1
+            self._held = values
+            self._held_seq = slot
+            return self._budget(values)
+        self.empty_ticks += 1
+        if self._held is None:
+            return self._zeros
+        return self._budget(self._held)
+
+
+class HoldLastReceiver(Receiver):
+    """Hold-last-sample with no budget. **Not passive** (theory notes §2.3 b).
+
+    It re-emits the newest value every tick, so one sample's energy can be
+    spent many times and ``ledger.margin`` goes negative. Use it only for
+    the non-passive baseline and for tests that show the violation.
+    """
+
+    policy = ReceiverPolicy.HOLD_LAST
+
+    def __init__(self, channels: int) -> None:
+        super().__init__(channels)
+        self._newest: tuple[float, ...] | None = None
+        self._newest_seq = -1
+        self._fresh = False
+
+    def _accept(self, packet: WavePacket) -> None:
+        if packet.seq <= self._newest_seq:
+            self.stale += 1
+            return
+        if self._fresh:
+            self.stale += 1
+        self._newest = packet.values
+        self._newest_seq = packet.seq
+        self._fresh = True
+
+    def _emit(self, j: int):
+        w = self._newest
+        if w is None:
+            self.empty_ticks += 1
+            return self._zeros
+        if self._fresh:
+            self._fresh = False
+            self.used += 1
+        else:
+            self.empty_ticks += 1
+        self.ledger.emitted += sample_energy(w)
+        return w
+
+
+_CLASSES: dict[ReceiverPolicy, type[Receiver]] = {
+    ReceiverPolicy.ZERO: ZeroReceiver,
+    ReceiverPolicy.BUDGET: BudgetReceiver,
+    ReceiverPolicy.PLAYOUT: PlayoutReceiver,
+    ReceiverPolicy.HOLD_LAST: HoldLastReceiver,
+}
+
+
+def make_receiver(policy: ReceiverPolicy | str, channels: int,
+                  playout_delay_ticks: int = 2) -> Receiver:
+    """Build a receiver for a policy given by enum member or name.
+
+    Parameters
+    ----------
+    policy : ReceiverPolicy or str
+        ``"zero"``, ``"budget"``, ``"playout"`` or ``"hold_last"``. Names are
+        case-insensitive.
+    channels : int
+        Number of channels.
+    playout_delay_ticks : int
+        ``D`` for the playout policy (ignored otherwise).
+
+    Raises
+    ------
+    ValueError
+        For an unknown policy name. The message lists the valid names.
+    """
+    if not isinstance(policy, ReceiverPolicy):
+        try:
+            policy = ReceiverPolicy(str(policy).strip().lower())
+        except ValueError:
+            valid = ", ".join(p.value for p in ReceiverPolicy)
+            raise ValueError(f"unknown receiver policy {policy!r}; valid: {valid}") from None
+    if policy is ReceiverPolicy.PLAYOUT:
+        return PlayoutReceiver(channels, playout_delay_ticks)
+    return _CLASSES[policy](channels)

@@ -1,0 +1,434 @@
+"""Multi-rate passive sampler and passive hold (SPEC §4, theory notes §2.2 variant A).
+
+The vehicle runs at a fast step ``h``; the network at ``T_N = N h``. Per channel:
+
+* The vehicle integrator produces the fast IPES samples
+  ``u(i) = (1/sqrt(h)) * integral of u_p over fast step i``. By Cauchy–Schwarz
+  ``u(i)^2 <= integral of u_p^2`` over the step.
+* :class:`PassiveSampler` filters them with an optional anti-aliasing filter
+  ``H_aa`` (``max |H_aa| <= 1``, zero initial state), giving ``u_f``. It then
+  applies the passive downsampler ``u_s(j) = (1/sqrt(N)) * sum_{k<N} u_f(jN - k)``.
+* :class:`PassiveHold` turns a received wave sample ``v_c(j)`` into the constant
+  level ``v_p = v_c(j)/sqrt(T_N)`` over the next hold interval. This is lossless.
+
+For every prefix of blocks this gives (theory notes §2.2)
+``sum u_s^2 <= sum u_f^2 <= sum u(i)^2 <= integral u_p^2`` and
+``integral v_p^2 = sum v_c^2``. The downsampler step is Cauchy–Schwarz on each
+block. The filter step holds because a causal filter with gain at most 1,
+started from rest, cannot raise the energy of any prefix. The ratio may change
+between blocks, because each block satisfies the inequalities on its own.
+
+A constant wave ``U`` maps to ``u_s = sqrt(T_N) * U``, the same as a slow IPES
+(DC consistency). The anti-aliasing filter keeps this after its transient
+because it has unity DC gain.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+from scipy import signal
+
+__all__ = [
+    "AA_GAIN_TOLERANCE",
+    "PassiveHold",
+    "PassiveSampler",
+    "aa_peak_gain",
+    "default_aa_filter",
+    "validate_aa_filter",
+]
+
+#: Allowed excess of ``max |H_aa(e^{jw})|`` over 1. This covers the float64
+#: rounding of a unity-DC design such as a Butterworth, whose DC gain is only
+#: 1 up to a few ulp.
+AA_GAIN_TOLERANCE = 1e-9
+
+_GRID_POINTS = 8192
+
+
+def _positive_int(name: str, value) -> int:
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}") from None
+    if n <= 0:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return n
+
+
+def _positive_float(name: str, value) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}") from None
+    if not (x > 0.0 and math.isfinite(x)):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return x
+
+
+def _autocorr_cheb(c: np.ndarray) -> np.ndarray:
+    """Chebyshev coefficients (in x = cos w) of |C(e^{jw})|^2 for real coefficients c."""
+    r = np.correlate(c, c, mode="full")[c.size - 1:]
+    cheb = r.copy()
+    cheb[1:] *= 2.0
+    return cheb
+
+
+def _gain_at(b: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    zb = np.exp(-1j * np.outer(w, np.arange(b.size)))
+    za = np.exp(-1j * np.outer(w, np.arange(a.size)))
+    return np.abs((zb @ b) / (za @ a))
+
+
+def aa_peak_gain(b: Sequence[float], a: Sequence[float]) -> float:
+    """Return the peak magnitude ``max_w |H(e^{jw})|`` of a real discrete filter.
+
+    Two methods are combined. First, the magnitude is evaluated on a dense
+    grid of 8192 frequencies in ``[0, pi]``. Second, every stationary point
+    of ``|H|^2`` is found: it is a rational function of ``x = cos w``, so its
+    stationary points are the real roots in ``[-1, 1]`` of a polynomial. The
+    gain is evaluated directly at those points, so narrow resonances between
+    grid points are not missed.
+
+    Parameters
+    ----------
+    b, a : sequence of float
+        Numerator and denominator coefficients in powers of ``z^-1``
+        (scipy convention). ``a[0]`` must be non-zero.
+
+    Returns
+    -------
+    float
+        The peak gain. It is meaningful only for a stable filter; see
+        :func:`validate_aa_filter`.
+    """
+    b = np.asarray(b, dtype=float)
+    a = np.asarray(a, dtype=float)
+    w = np.linspace(0.0, math.pi, _GRID_POINTS)
+    peak = float(np.max(_gain_at(b, a, w)))
+    nb = C.Chebyshev(_autocorr_cheb(b))
+    na = C.Chebyshev(_autocorr_cheb(a))
+    stationary = nb.deriv() * na - nb * na.deriv()
+    if np.any(stationary.coef):
+        roots = stationary.roots()
+        x = roots.real[(np.abs(roots.imag) <= 1e-9) & (np.abs(roots.real) <= 1.0 + 1e-12)]
+        if x.size:
+            wx = np.arccos(np.clip(x, -1.0, 1.0))
+            peak = max(peak, float(np.max(_gain_at(b, a, wx))))
+    return peak
+
+
+def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Check that ``(b, a)`` is an admissible anti-aliasing filter H_aa (SPEC §4).
+
+    Admissible means: real, finite coefficients; ``a[0] != 0``; all poles
+    strictly inside the unit circle; and a peak gain
+    ``max |H_aa(e^{jw})| <= 1 + AA_GAIN_TOLERANCE`` (see :func:`aa_peak_gain`).
+
+    Parameters
+    ----------
+    b, a : sequence of float
+        Numerator and denominator coefficients in powers of ``z^-1``.
+
+    Returns
+    -------
+    b, a : numpy.ndarray
+        The coefficients normalised so that ``a[0] == 1``.
+
+    Raises
+    ------
+    ValueError
+        If any of the conditions above fails. The message names the value.
+    """
+    try:
+        bb = np.array(b, dtype=float)
+        aa = np.array(a, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"aa_filter must be two real coefficient sequences (b, a), "
+                         f"got b={b!r}, a={a!r}") from None
+    if bb.ndim != 1 or aa.ndim != 1 or bb.size == 0 or aa.size == 0:
+        raise ValueError(f"aa_filter b and a must be non-empty 1-D sequences, got b={b!r}, a={a!r}")
+    if not (np.isfinite(bb).all() and np.isfinite(aa).all()):
+        raise ValueError(f"aa_filter coefficients must be finite, got b={b!r}, a={a!r}")
+    if aa[0] == 0.0:
+        raise ValueError(f"aa_filter a[0] must be non-zero, got a={a!r}")
+    bb, aa = bb / aa[0], aa / aa[0]
+    if aa.size > 1:
+        radius = float(np.max(np.abs(np.roots(aa)))) if np.any(aa[1:]) else 0.0
+        if not radius < 1.0:
+            raise ValueError(f"aa_filter must be stable (poles inside the unit circle), "
+                             f"got a={a!r} with pole radius {radius:.6g}")
+    peak = aa_peak_gain(bb, aa)
+    if peak > 1.0 + AA_GAIN_TOLERANCE:
+        raise ValueError(f"aa_filter peak gain max|H_aa| must be <= 1 (passivity, SPEC §4), "
+                         f"got {peak:.12g} for b={b!r}, a={a!r}")
+    return bb, aa
+
+
+def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Return the default anti-aliasing filter for a downsampling ratio.
+
+    The default is a 2nd-order Butterworth low-pass from ``scipy.signal.butter``.
+    Its cutoff ``Wn = 1/ratio`` is normalised to the fast Nyquist frequency, so
+    the -3 dB point is the network Nyquist frequency ``1/(2 T_N)``. This is
+    the reference prototype's choice (theory notes §5.3: 25 Hz for
+    ``T_N = 20 ms``). A Butterworth magnitude response is monotone with unity
+    DC gain, so ``max |H_aa| = 1`` up to rounding, which meets the passivity
+    bound, and the sampler stays DC consistent.
+
+    Parameters
+    ----------
+    ratio : int
+        The downsampling ratio ``N >= 1``. For ``N = 1`` there is no
+        downsampling and so no aliasing, and the identity filter
+        ``((1.0,), (1.0,))`` is returned.
+
+    Returns
+    -------
+    (b, a) : tuple of tuple of float
+        Coefficients in powers of ``z^-1``.
+    """
+    n = _positive_int("ratio", ratio)
+    if n == 1:
+        return (1.0,), (1.0,)
+    b, a = signal.butter(2, 1.0 / n)
+    return tuple(float(x) for x in b), tuple(float(x) for x in a)
+
+
+class PassiveSampler:
+    """Multi-rate passive sampler: anti-aliasing filter then passive downsampler.
+
+    This is the plant-side sampler of SPEC §4 (theory notes §2.2, variant A).
+    The input is the block of ``N`` fast IPES samples
+    ``u(i) = (1/sqrt(h)) * integral of u_p dt``, where u_p is the plant-side
+    outgoing wave of eq. (16). The vehicle integrator computes these samples.
+    The output is one network-rate sample per block,
+    ``u_s(j) = (1/sqrt(N)) * sum_{k<N} u_f(jN - k)``.
+
+    Parameters
+    ----------
+    channels : int
+        Number of wave channels ``m`` (4 for the quadrotor).
+    fast_period_s : float
+        The fast (vehicle) step ``h`` in seconds, > 0.
+    ratio : int
+        Initial downsampling ratio ``N`` >= 1, so ``T_N = N h``.
+    aa_filter : (b, a) or None
+        Optional discrete anti-aliasing filter ``H_aa`` at the fast rate,
+        applied per channel, stateful across blocks, starting from rest.
+        It is checked by :func:`validate_aa_filter` (gain at most 1, stable).
+        :func:`default_aa_filter` gives a suitable one.
+
+    Attributes
+    ----------
+    fast_energy : float
+        Sum of ``u(i)^2`` over all channels and all fast samples so far.
+    filtered_energy : float
+        Sum of ``u_f(i)^2`` (the same as ``fast_energy`` without a filter).
+    sent_energy : float
+        Sum of ``u_s(j)^2`` over all channels and blocks so far.
+
+    Notes
+    -----
+    For every prefix of blocks,
+    ``sent_energy <= filtered_energy <= fast_energy``. This is exact in real
+    arithmetic; in float64 it holds up to rounding, about 1e-15 relative.
+    The filter is not redesigned when the ratio changes.
+    """
+
+    __slots__ = ("_channels", "_h", "_ratio", "_inv_sqrt_n", "_b", "_a", "_zi", "_gain",
+                 "fast_energy", "filtered_energy", "sent_energy", "blocks")
+
+    def __init__(self, channels: int, fast_period_s: float, ratio: int,
+                 aa_filter: tuple[Sequence[float], Sequence[float]] | None = None) -> None:
+        self._channels = _positive_int("channels", channels)
+        self._h = _positive_float("fast_period_s", fast_period_s)
+        self._ratio = _positive_int("ratio", ratio)
+        self._inv_sqrt_n = 1.0 / math.sqrt(self._ratio)
+        self._b: np.ndarray | None = None
+        self._a: np.ndarray | None = None
+        self._gain: float | None = None
+        if aa_filter is not None:
+            try:
+                b, a = aa_filter
+            except (TypeError, ValueError):
+                raise ValueError(f"aa_filter must be a pair (b, a) or None, got {aa_filter!r}") from None
+            self._b, self._a = validate_aa_filter(b, a)
+            if max(self._b.size, self._a.size) == 1:
+                self._gain = float(self._b[0])   # static gain |g| <= 1: no state needed
+        self.reset()
+
+    def reset(self) -> None:
+        """Return the filter to rest and zero the energy bookkeeping."""
+        self._zi = None
+        if self._b is not None and self._gain is None:
+            order = max(self._b.size, self._a.size) - 1
+            self._zi = np.zeros((order, self._channels))
+        self.fast_energy = 0.0
+        self.filtered_energy = 0.0
+        self.sent_energy = 0.0
+        self.blocks = 0
+
+    @property
+    def channels(self) -> int:
+        """Number of channels ``m``."""
+        return self._channels
+
+    @property
+    def fast_period_s(self) -> float:
+        """Fast step ``h`` in seconds."""
+        return self._h
+
+    @property
+    def ratio(self) -> int:
+        """Downsampling ratio ``N`` used for the next block."""
+        return self._ratio
+
+    @property
+    def network_period_s(self) -> float:
+        """Network period ``T_N = N h`` of the next block, in seconds."""
+        return self._ratio * self._h
+
+    @property
+    def aa_filter(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
+        """The normalised anti-aliasing filter ``(b, a)``, or None."""
+        if self._b is None:
+            return None
+        return tuple(self._b.tolist()), tuple(self._a.tolist())
+
+    def set_ratio(self, ratio: int) -> None:
+        """Change ``N`` for the following blocks.
+
+        Call this between blocks only (SPEC §4: N changes at block boundaries).
+        The filter state carries over unchanged.
+        """
+        self._ratio = _positive_int("ratio", ratio)
+        self._inv_sqrt_n = 1.0 / math.sqrt(self._ratio)
+
+    def sample_block(self, fast: np.ndarray) -> np.ndarray:
+        """Filter and downsample one block of fast IPES samples.
+
+        Parameters
+        ----------
+        fast : numpy.ndarray, shape (ratio, channels)
+            The fast samples ``u(i)`` of the block, oldest first (row ``k``
+            is ``u(jN - N + 1 + k)``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (channels,)
+            The network sample ``u_s(j)``.
+
+        Raises
+        ------
+        ValueError
+            If the shape is wrong or a value is not finite.
+        """
+        u = np.asarray(fast, dtype=float)
+        if u.shape != (self._ratio, self._channels):
+            raise ValueError(f"fast block must have shape (ratio, channels) = "
+                             f"{(self._ratio, self._channels)}, got {u.shape}")
+        if not np.isfinite(u).all():
+            raise ValueError(f"fast block must be finite, got {u!r}")
+        e_fast = float(np.vdot(u, u))
+        if self._zi is not None:
+            uf, self._zi = signal.lfilter(self._b, self._a, u, axis=0, zi=self._zi)
+            e_filt = float(np.vdot(uf, uf))
+        elif self._gain is not None:
+            uf = u * self._gain
+            e_filt = float(np.vdot(uf, uf))
+        else:
+            uf = u
+            e_filt = e_fast
+        us = uf.sum(axis=0) * self._inv_sqrt_n
+        self.fast_energy += e_fast
+        self.filtered_energy += e_filt
+        self.sent_energy += float(np.vdot(us, us))
+        self.blocks += 1
+        return us
+
+
+class PassiveHold:
+    """Passive hold: a wave sample becomes a constant level over the hold interval.
+
+    This is the plant-side hold of SPEC §4. ``hold(v_c)`` returns
+    ``v_p = v_c / sqrt(T_N)``, the level of v_p, the held incoming wave at the
+    plant port of eq. (16). The vehicle applies it over the next interval of
+    length ``T_N``. The energy is then
+    ``integral of v_p^2 = (v_c/sqrt(T_N))^2 * T_N = v_c^2``: the hold is lossless.
+
+    Parameters
+    ----------
+    channels : int
+        Number of wave channels ``m``.
+    period_s : float
+        Hold interval ``T_N`` in seconds, > 0.
+
+    Attributes
+    ----------
+    received_energy : float
+        Sum of ``|v_c|^2`` over all held samples.
+    held_energy : float
+        Integral of ``|v_p|^2`` over all hold intervals. It assumes each level
+        is applied for the period that was in force when :meth:`hold` was
+        called. It equals ``received_energy`` up to float rounding.
+    """
+
+    __slots__ = ("_channels", "_period", "_inv_sqrt_t", "received_energy", "held_energy", "holds")
+
+    def __init__(self, channels: int, period_s: float) -> None:
+        self._channels = _positive_int("channels", channels)
+        self.set_period(period_s)
+        self.received_energy = 0.0
+        self.held_energy = 0.0
+        self.holds = 0
+
+    @property
+    def channels(self) -> int:
+        """Number of channels ``m``."""
+        return self._channels
+
+    @property
+    def period_s(self) -> float:
+        """Current hold interval ``T_N`` in seconds."""
+        return self._period
+
+    def set_period(self, period_s: float) -> None:
+        """Change the hold interval. Call it at a block boundary (SPEC §4)."""
+        self._period = _positive_float("period_s", period_s)
+        self._inv_sqrt_t = 1.0 / math.sqrt(self._period)
+
+    def hold(self, v_c: np.ndarray) -> np.ndarray:
+        """Convert one received wave sample into the level to hold.
+
+        Parameters
+        ----------
+        v_c : numpy.ndarray, shape (channels,)
+            The wave sample from the downlink receiver.
+
+        Returns
+        -------
+        numpy.ndarray, shape (channels,)
+            The constant ``v_p = v_c / sqrt(T_N)`` for the next interval.
+
+        Raises
+        ------
+        ValueError
+            If the shape is wrong or a value is not finite.
+        """
+        v = np.asarray(v_c, dtype=float)
+        if v.shape != (self._channels,):
+            raise ValueError(f"v_c must have shape ({self._channels},), got {v.shape}")
+        if not np.isfinite(v).all():
+            raise ValueError(f"v_c must be finite, got {v!r}")
+        vp = v * self._inv_sqrt_t
+        self.received_energy += float(np.vdot(v, v))
+        self.held_energy += float(np.vdot(vp, vp)) * self._period
+        self.holds += 1
+        return vp

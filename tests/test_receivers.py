@@ -1,0 +1,316 @@
+"""Tests for shared.receivers: receiver policies and the energy ledger (SPEC §5, theory notes §2.3)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from shared.packets import Direction, PacketSequencer, WavePacket, sample_energy
+from shared.receivers import (
+    BudgetReceiver,
+    HoldLastReceiver,
+    PlayoutReceiver,
+    ReceiverPolicy,
+    ZeroReceiver,
+    make_receiver,
+)
+
+M = 4
+# Relative tolerance when comparing the receiver's ledger with energies recomputed here by another
+# summation order (numpy dot + running sum): both are float64 sums of <= a few hundred squares, so
+# they differ by < 1e-13 relative. The receiver's own ledger (emitted <= sent_known) is checked exactly.
+REL = 1e-12
+
+val = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False, allow_infinity=False)
+sample = st.tuples(val, val, val, val)
+
+
+def _packets(samples, period_us=20000):
+    seqr = PacketSequencer(1, Direction.UP, M, period_us)
+    return [seqr.make(s, k * period_us) for k, s in enumerate(samples)]
+
+
+@st.composite
+def channels(draw):
+    """A random impaired channel: per sample loss, delay (ticks), duplicates, arrival order."""
+    samples = draw(st.lists(sample, min_size=1, max_size=40))
+    pkts = _packets(samples)
+    max_delay = draw(st.integers(0, 6))
+    loss_one_in = draw(st.integers(2, 10))
+    arrivals: dict[int, list[tuple[float, WavePacket]]] = {}
+    for p in pkts:
+        copies = 0 if draw(st.integers(0, loss_one_in - 1)) == 0 else 1
+        copies += draw(st.integers(0, 2)) if copies else 0       # duplicates of delivered packets
+        for _ in range(copies):
+            d = draw(st.integers(0, max_delay))
+            key = draw(st.floats(0.0, 1.0))                       # order within the tick
+            arrivals.setdefault(p.seq + d, []).append((key, p))   # sent at tick seq, causal
+    schedule = {t: [p for _, p in sorted(lst, key=lambda kp: kp[0])] for t, lst in arrivals.items()}
+    return pkts, schedule, len(pkts) + max_delay + 3
+
+
+def _run_and_check_ledger(rx, pkts, schedule, ticks):
+    """Drive a receiver; after every tick check the ledger against what was actually sent."""
+    sent_cum = [p.energy for p in pkts]                      # E_s(k), from the sender
+    emitted = 0.0
+    outs = []
+    for t in range(ticks):
+        for p in schedule.get(t, []):
+            rx.offer(p)
+        out = rx.tick(t)
+        assert out.shape == (M,)
+        outs.append(out)
+        emitted += float(out @ out)
+        sent_by_t = sent_cum[min(t, len(pkts) - 1)]          # everything sent at ticks <= t
+        led = rx.ledger
+        assert led.sent_known <= sent_by_t                   # causality of the test channel
+        assert led.emitted <= led.sent_known                 # exact: the clamp is float-exact
+        assert led.margin >= 0.0
+        assert emitted <= led.sent_known * (1 + REL) + 1e-300
+        assert emitted <= sent_by_t * (1 + REL) + 1e-300
+        assert math.isclose(led.emitted, emitted, rel_tol=REL, abs_tol=1e-300)
+    return outs
+
+
+def _parallel_shrink_of_some_sample(out, pkts):
+    """True if out == c * w for some sent sample w and 0 <= c <= 1 (never scaled up)."""
+    if not np.any(out):
+        return True
+    for p in pkts:
+        w = np.array(p.values)
+        ww = float(w @ w)
+        if ww == 0.0:
+            continue
+        c = float(out @ w) / ww
+        # 1e-15: c is exactly 1 or a float scale factor; the residual is a few ulp of |w|
+        if -1e-15 <= c <= 1.0 + 1e-15 and np.max(np.abs(out - c * w)) <= 1e-13 * np.max(np.abs(w)):
+            return True
+    return False
+
+
+def _count_invariant(rx, pending):
+    assert rx.offered == rx.used + rx.stale + rx.duplicates + rx.overflow + pending
+
+
+@settings(max_examples=150, deadline=None)
+@given(ch=channels())
+def test_zero_ledger_every_prefix(ch):
+    pkts, schedule, ticks = ch
+    rx = ZeroReceiver(M)
+    outs = _run_and_check_ledger(rx, pkts, schedule, ticks)
+    sent = {p.values for p in pkts}
+    for o in outs:                                           # each output is a sample or zero
+        assert not np.any(o) or tuple(o.tolist()) in sent
+    _count_invariant(rx, 0)
+    assert rx.empty_ticks + rx.used == ticks
+
+
+@settings(max_examples=150, deadline=None)
+@given(ch=channels())
+def test_budget_ledger_every_prefix(ch):
+    pkts, schedule, ticks = ch
+    rx = BudgetReceiver(M)
+    outs = _run_and_check_ledger(rx, pkts, schedule, ticks)
+    assert all(_parallel_shrink_of_some_sample(o, pkts) for o in outs)
+    _count_invariant(rx, 0)
+    assert rx.empty_ticks + rx.used == ticks
+
+
+@settings(max_examples=150, deadline=None)
+@given(ch=channels(), delay=st.integers(0, 4))
+def test_playout_ledger_every_prefix(ch, delay):
+    pkts, schedule, ticks = ch
+    rx = PlayoutReceiver(M, delay)
+    outs = _run_and_check_ledger(rx, pkts, schedule, ticks + delay)
+    assert all(_parallel_shrink_of_some_sample(o, pkts) for o in outs)
+    _count_invariant(rx, rx.pending)
+    assert rx.empty_ticks + rx.used == ticks + delay
+
+
+def test_hold_last_violates_ledger():
+    # one sample of energy 1, then 5 ticks: hold-last emits it 5 times (energy 5 > 1 sent)
+    rx = HoldLastReceiver(M)
+    assert not rx.passive and not ReceiverPolicy.HOLD_LAST.passive
+    rx.offer(_packets([(1.0, 0.0, 0.0, 0.0)])[0])
+    outs = [rx.tick(t) for t in range(5)]
+    assert all(np.array_equal(o, [1.0, 0.0, 0.0, 0.0]) for o in outs)
+    assert rx.ledger.sent_known == 1.0 and rx.ledger.emitted == 5.0
+    assert rx.ledger.margin == -4.0
+    # the same channel through the budget receiver keeps the ledger
+    b = BudgetReceiver(M)
+    b.offer(_packets([(1.0, 0.0, 0.0, 0.0)])[0])
+    outs = [b.tick(t) for t in range(5)]
+    assert np.array_equal(outs[0], [1.0, 0, 0, 0]) and all(not np.any(o) for o in outs[1:])
+    assert b.ledger.emitted == 1.0 and b.ledger.margin == 0.0
+
+
+def test_zero_no_impairment_is_identity():
+    rng = np.random.default_rng(1)
+    samples = [tuple(rng.normal(size=M)) for _ in range(50)]
+    rx = ZeroReceiver(M)
+    for t, p in enumerate(_packets(samples)):
+        rx.offer(p)
+        np.testing.assert_array_equal(rx.tick(t), samples[t])    # exact: no arithmetic on values
+    assert rx.used == 50 and rx.stale == rx.duplicates == rx.empty_ticks == rx.scaled_ticks == 0
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 7])
+def test_budget_constant_delay_is_transparent(k):
+    rng = np.random.default_rng(k)
+    samples = [tuple(rng.normal(size=M)) for _ in range(60)]
+    pkts = _packets(samples)
+    rx = BudgetReceiver(M)
+    for t in range(len(samples) + k):
+        if t - k >= 0 and t - k < len(pkts):
+            rx.offer(pkts[t - k])
+        out = rx.tick(t)
+        expected = samples[t - k] if t >= k else (0.0,) * M
+        # exact: emitted and E_s are the same fsum-based running sums, so the budget never binds
+        np.testing.assert_array_equal(out, expected)
+    assert rx.scaled_ticks == 0 and rx.ledger.margin == 0.0
+    assert rx.used == 60 and rx.empty_ticks == k
+
+
+@pytest.mark.parametrize("delay", [0, 2, 5])
+def test_playout_absorbs_jitter_up_to_d(delay):
+    # random delays 0..D with reordering and no loss: output = input delayed by exactly D
+    rng = np.random.default_rng(delay)
+    samples = [tuple(rng.normal(size=M)) for _ in range(60)]
+    pkts = _packets(samples)
+    arrivals: dict[int, list] = {}
+    for p in pkts:
+        arrivals.setdefault(p.seq + int(rng.integers(0, delay + 1)), []).append(p)
+    rx = PlayoutReceiver(M, delay)
+    for t in range(len(samples) + delay):
+        lst = arrivals.get(t, [])
+        for i in rng.permutation(len(lst)):
+            rx.offer(lst[i])
+        out = rx.tick(t)
+        expected = samples[t - delay] if t >= delay else (0.0,) * M
+        np.testing.assert_array_equal(out, expected)
+    assert rx.used == 60 and rx.stale == 0 and rx.empty_ticks == delay and rx.pending == 0
+
+
+def test_zero_stale_and_duplicate_counting():
+    p = _packets([(float(k), 0.0, 0.0, 0.0) for k in range(7)])
+    schedule = {0: [p[0]], 1: [p[1], p[0]], 2: [p[3], p[2]], 3: [p[2]], 4: [p[4], p[4]],
+                5: [p[6]], 6: [p[5]]}
+    rx = ZeroReceiver(M)
+    firsts = []
+    for t in range(7):
+        for q in schedule.get(t, []):
+            rx.offer(q)
+        firsts.append(rx.tick(t)[0])
+    assert firsts == [0.0, 1.0, 3.0, 0.0, 4.0, 6.0, 0.0]
+    # dup: p0 at t1, p2 at t3, second p4; stale: p2 superseded by p3 at t2, p5 late at t6
+    assert (rx.used, rx.stale, rx.duplicates, rx.empty_ticks) == (5, 2, 3, 2)
+    _count_invariant(rx, 0)
+
+
+def test_budget_stale_duplicate_and_scaling():
+    # samples: w0 = (1,0,0,0), w1 lost, w2 = (2,0,0,0); energies E_s = 1, 2, 6 (exact)
+    p = _packets([(1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.0)])
+    rx = BudgetReceiver(M)
+    rx.offer(p[0])
+    assert rx.tick(0)[0] == 1.0                     # emitted 1 = known 1
+    assert rx.tick(1)[0] == 0.0                     # holding w0 would exceed the budget: scaled to 0
+    rx.offer(p[2])                                  # known 6: the lost w1's energy is now known
+    rx.offer(p[0])                                  # duplicate
+    assert rx.tick(2)[0] == 2.0                     # emitted 1 + 4 = 5 <= 6
+    assert rx.tick(3)[0] == 1.0                     # held w2 scaled by sqrt(1/4): energy 1 left
+    assert rx.tick(4)[0] == 0.0
+    rx.offer(p[1])                                  # late, older than the newest: stale
+    assert rx.tick(5)[0] == 0.0
+    assert rx.ledger.emitted == rx.ledger.sent_known == 6.0
+    assert (rx.used, rx.stale, rx.duplicates, rx.empty_ticks) == (2, 1, 1, 4)
+    assert rx.scaled_ticks == 4                     # ticks 1, 3, 4, 5
+
+
+def test_playout_fallback_late_and_overflow():
+    p = _packets([(float(k + 1), 0.0, 0.0, 0.0) for k in range(6)])
+    rx = PlayoutReceiver(M, delay_ticks=1, max_pending=2)
+    rx.offer(p[0])
+    assert rx.tick(0)[0] == 0.0                     # slot -1: nothing due yet
+    assert rx.tick(1)[0] == 1.0                     # slot 0 played
+    # p1 missing at slot 1: fallback holds w0 under the budget (known E_s(0) = 1, all spent)
+    assert rx.tick(2)[0] == 0.0
+    rx.offer(p[1])                                  # late for slot 1: stale, but becomes fallback
+    rx.offer(p[3]); rx.offer(p[4]); rx.offer(p[5])  # buffer of 2: p5 (farthest) dropped
+    assert (rx.stale, rx.overflow, rx.pending) == (1, 1, 2)
+    # the dropped p5 was still sent: its E_s counts, known = E_s(5) = 1+4+9+16+25+36 = 91
+    assert rx.ledger.sent_known == 91.0
+    assert rx.tick(3)[0] == 2.0                     # slot 2 missing: fallback w1 = 2 (energy 4)
+    assert rx.tick(4)[0] == 4.0                     # slot 3 played
+    assert rx.tick(5)[0] == 5.0                     # slot 4 played
+    assert rx.ledger.emitted == 1 + 4 + 16 + 25
+    _count_invariant(rx, rx.pending)
+    rx.offer(p[5])                                  # a copy of a seq already offered: duplicate
+    assert rx.duplicates == 1 and rx.pending == 0
+    assert rx.tick(9)[0] == 5.0                     # slot 8 missing: hold w4 (71 <= 91)
+    out = rx.tick(10)[0]                            # 71 + 25 > 91: scaled to sqrt(20)
+    assert out == pytest.approx(math.sqrt(20.0), rel=1e-15)
+    assert rx.ledger.emitted <= rx.ledger.sent_known == 91.0
+    assert rx.tick(11)[0] == pytest.approx(0.0, abs=1e-7)   # budget spent (up to rounding)
+    _count_invariant(rx, rx.pending)
+
+
+def test_playout_skipped_ticks():
+    # D = 0 and the ticks jump over slots. A buffered sample whose slot was skipped is stale, but
+    # as the newest due value it becomes the fallback.
+    p = _packets([(float(k + 1), 0.0, 0.0, 0.0) for k in range(4)])   # E_s = 1, 5, 14, 30
+    rx = PlayoutReceiver(M, 0)
+    for q in p[:3]:
+        rx.offer(q)
+    assert rx.tick(0)[0] == 1.0
+    assert rx.tick(2)[0] == 3.0                     # slot 1 skipped, slot 2 played
+    assert (rx.used, rx.stale, rx.pending) == (2, 1, 0)
+    # slot 3 missing: hold w2 = 3 (energy 9), but only 14 - 10 = 4 is left: scaled to 2
+    assert rx.tick(3)[0] == pytest.approx(2.0, rel=1e-15)
+    assert rx.ledger.emitted <= rx.ledger.sent_known == 14.0
+
+    rx2 = PlayoutReceiver(M, 0)
+    rx2.offer(p[0]); rx2.offer(p[1])
+    assert rx2.tick(0)[0] == 1.0
+    rx2.offer(p[3])                                 # known 30; waits for slot 3
+    assert rx2.tick(2)[0] == 2.0                    # slot 1 skipped -> w1 is the fallback, in full
+    assert (rx2.used, rx2.stale, rx2.pending, rx2.empty_ticks) == (1, 1, 1, 1)
+    assert rx2.tick(3)[0] == 4.0                    # slot 3 played
+    _count_invariant(rx2, rx2.pending)
+
+
+def test_factory_and_policy():
+    assert isinstance(make_receiver("budget", M), BudgetReceiver)
+    assert isinstance(make_receiver(ReceiverPolicy.ZERO, M), ZeroReceiver)
+    assert isinstance(make_receiver(" Hold_Last ", M), HoldLastReceiver)
+    rx = make_receiver("playout", M, playout_delay_ticks=5)
+    assert isinstance(rx, PlayoutReceiver) and rx.delay_ticks == 5
+    assert [p.passive for p in ReceiverPolicy] == [True, True, True, False]
+    assert ReceiverPolicy("zero") is ReceiverPolicy.ZERO and ReceiverPolicy.ZERO == "zero"
+    with pytest.raises(ValueError, match="zero, budget, playout, hold_last"):
+        make_receiver("newest", M)
+    with pytest.raises(ValueError, match="delay_ticks"):
+        make_receiver("playout", M, playout_delay_ticks=-1)
+
+
+def test_input_validation():
+    rx = BudgetReceiver(M)
+    with pytest.raises(ValueError, match="values"):
+        rx.offer(WavePacket(1, Direction.UP, 0, 0, (1.0, 2.0), 5.0, 1000))
+    rx.tick(3)
+    with pytest.raises(ValueError, match="increase"):
+        rx.tick(3)
+    with pytest.raises(ValueError, match="channels"):
+        ZeroReceiver(0)
+
+
+def test_lying_sender_cannot_break_budget_ledger():
+    # A sender that under-reports E_s (here energy 0.25 for a sample of energy 1): budget and zero
+    # clamp to the known energy, so the ledger holds exactly.
+    for cls in (BudgetReceiver, ZeroReceiver, lambda m: PlayoutReceiver(m, 0)):
+        rx = cls(M)
+        rx.offer(WavePacket(1, Direction.UP, 0, 0, (1.0, 0.0, 0.0, 0.0), 0.25, 1000))
+        out = rx.tick(0)
+        assert out[0] == pytest.approx(0.5, rel=1e-15) and rx.ledger.emitted <= 0.25
+        assert sample_energy(out.tolist()) <= 0.25
