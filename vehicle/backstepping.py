@@ -264,7 +264,7 @@ class ChainSystem:
 # ----------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve_inplace(a, b, n):
     """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
 
@@ -310,7 +310,7 @@ def _solve_inplace(a, b, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
@@ -351,7 +351,7 @@ def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
     """q̇2 of the Fig. 1 command filter for one component (q̇1 = q2).
 
@@ -371,7 +371,7 @@ def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
     return a * (rate - q2)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
                     dcs, u, v, alpha, work):
     """Evaluate the Section V controller at one instant.
@@ -480,7 +480,7 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def storage_value(v):
     """V = ½vᵀv, the storage function of Lemma 1."""
     s = 0.0
@@ -489,7 +489,7 @@ def storage_value(v):
     return 0.5 * s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def supply_rate(v, ubar, table, epsilon_b):
     """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
     s = 0.0
@@ -503,7 +503,7 @@ def supply_rate(v, ubar, table, epsilon_b):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def extract_vbar(v, table, out):
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
@@ -513,7 +513,7 @@ def extract_vbar(v, table, out):
                 out[uo + r] = v[xo + r]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
                     epsilon_b, nx, nc, f, g, v, alpha, u, work, dz):
     """Closed loop of the controller with a plant that *is* the triangular model.
@@ -543,7 +543,7 @@ def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, 
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi,
                          rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work):
     """RK4 with ū held per step; returns (trajectory of z, V per step, status)."""

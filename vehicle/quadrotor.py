@@ -78,7 +78,7 @@ def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> np.ndar
 P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT = range(10)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def to_triangular(s, p, x):
     """Map the physical state s to the triangular state x (rotor thrusts → γ, T by (14))."""
     arm = p[P_ARM]
@@ -105,7 +105,7 @@ def to_triangular(s, p, x):
     x[15] = kt * (-t1 + t2 - t3 + t4)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def quad_fg(x, p, f, g):
     """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~vehicle.backstepping.Layout` order."""
     m = p[P_M]
@@ -190,7 +190,7 @@ def quad_fg(x, p, f, g):
     g[25] = 1.0 / tau
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rotor_commands(u, p, out):
     """Inverse of the mixing (14): (γ_xd, γ_yd, T_d, γ_zd) → T_id, clipped to [0, T_max].
 
@@ -219,7 +219,7 @@ def rotor_commands(u, p, out):
     return clipped
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def plant_rhs(s, tid, p, ds):
     """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
     m = p[P_M]
@@ -267,7 +267,7 @@ def plant_rhs(s, tid, p, ds):
         ds[12 + i] = (tid[i] - s[12 + i]) / tau
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _vbar_of(x, cs, table, out):
     """v̄ = [v_(1,1); v_(2,1); v_(3,1)] = x_(j,1) − ξ_(j,1) (x_(j,1),c = 0)."""
     for l in range(table.shape[0]):
@@ -278,7 +278,7 @@ def _vbar_of(x, cs, table, out):
                 out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
               x, f, g, v, alpha, u, work, ubar, vbar, tid, dz):
     """Closed loop: physical plant + backstepping + on-board wave transform (16).
@@ -314,7 +314,7 @@ def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, eps
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
                   epsilon_b, nc, fast_out, ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work,
                   ws_ubar, ws_vbar, ws_tid, k1, k2, k3, k4, tmp):
@@ -369,7 +369,7 @@ def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi
     return status, energy, saturated_steps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaluate_outputs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, nc,
                      ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, scratch):
     """At the current state: fill ws_vbar (v̄), ws_ubar (ū), ws_u, ws_tid; return V = ½vᵀv."""

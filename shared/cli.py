@@ -1,0 +1,276 @@
+"""``wavehil`` command line.
+
+``wavehil sim`` runs the loop in virtual time (see ``shared.simulator``).  Every
+flag states its unit; bad values give a one-line error naming the value (exit 2),
+never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from .options import ControllerKind, choices
+
+RECEIVERS = ["zero", "budget", "playout"]
+JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
+
+
+class CliError(Exception):
+    """A user-facing error: printed as ``wavehil: error: …``, exit status 2."""
+
+
+def _float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def _nonneg(text: str) -> float:
+    value = _float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def _probability(text: str) -> float:
+    value = _float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"probability must be in [0, 1], got {text!r}")
+    return value
+
+
+def _setpoint(text: str):
+    from groundstation.setpoint import parse_setpoint
+
+    try:
+        return parse_setpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_link_flags(parser: argparse.ArgumentParser) -> None:
+    """Impairment flags: both directions, with --up-… / --down-… overrides."""
+    g = parser.add_argument_group("network impairment (both directions; --up-X / --down-X override one)")
+    specs = [
+        ("delay-ms", _nonneg, "one-way base delay [ms]"),
+        ("jitter-ms", _nonneg, "delay jitter scale [ms] (see --jitter-dist)"),
+        ("loss", _probability, "packet loss probability [0..1]"),
+        ("loss-corr", _probability, "loss correlation [0..1) (bursty loss, same mean rate)"),
+        ("duplicate", _probability, "duplication probability [0..1]"),
+        ("corrupt", _probability, "probability of a one-bit corruption per packet [0..1]"),
+    ]
+    for name, typ, helptext in specs:
+        g.add_argument(f"--{name}", type=typ, default=None, metavar="X", help=helptext)
+        g.add_argument(f"--up-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
+        g.add_argument(f"--down-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
+    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform",
+                   help="jitter distribution (default uniform ±jitter)")
+    g.add_argument("--reorder", action="store_true",
+                   help="let jittered packets overtake each other (default FIFO)")
+    g.add_argument("--blackout", action="append", default=[], metavar="START:END",
+                   help="drop every packet sent in [START, END) seconds, both directions (repeatable)")
+
+
+def _blackouts(items) -> tuple[tuple[float, float], ...]:
+    out = []
+    for text in items:
+        try:
+            a, b = (float(x) for x in text.split(":"))
+        except ValueError:
+            raise CliError(f"--blackout expects START:END in seconds, got {text!r}") from None
+        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
+            raise CliError(f"--blackout needs 0 <= START < END, got {text!r}")
+        out.append((a, b))
+    return tuple(out)
+
+
+def link_profiles(args):
+    """Build the (up, down) LinkProfile pair from parsed flags."""
+    from netem.model import LinkProfile
+
+    fields = {"delay-ms": "delay_ms", "jitter-ms": "jitter_ms", "loss": "loss", "loss-corr": "loss_corr",
+              "duplicate": "duplicate", "corrupt": "corrupt"}
+    blackouts = _blackouts(args.blackout)
+    profiles = []
+    for direction in ("up", "down"):
+        kwargs = {"jitter_dist": args.jitter_dist, "reorder": bool(args.reorder), "blackouts": blackouts}
+        for flag, attr in fields.items():
+            dest = flag.replace("-", "_")
+            specific = getattr(args, f"{direction}_{dest}")
+            both = getattr(args, dest)
+            value = specific if specific is not None else both
+            if value is not None:
+                kwargs[attr] = value
+        if kwargs.get("loss_corr", 0.0) >= 1.0:
+            raise CliError("--loss-corr must be < 1")
+        try:
+            profiles.append(LinkProfile(**kwargs))
+        except ValueError as exc:
+            raise CliError(f"{direction}link: {exc}") from None
+    return profiles[0], profiles[1]
+
+
+def add_loop_flags(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("loop")
+    g.add_argument("--duration", type=_positive, default=30.0, metavar="S", help="run length [s] (default 30)")
+    g.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
+                   help="from time T [s] hold position N,E,D [m, NED: D<0 is up] and yaw [rad]; repeatable; "
+                        "before the first one the start position is held")
+    g.add_argument("--controller", choices=choices(ControllerKind), default="passive",
+                   help="passive: wave variables + strictly output passive lag; naive: ordinary networked PI "
+                        "baseline (not passive)")
+    g.add_argument("--receiver", choices=RECEIVERS, default="budget",
+                   help="wave receiver policy (passive loop): zero, budget (default), playout")
+    g.add_argument("--playout-ticks", type=int, default=2, metavar="D",
+                   help="playout receiver delay in network periods (default 2)")
+    g.add_argument("--model", choices=["exact", "paper"], default="exact",
+                   help="design model of the backstepping controller (default exact)")
+    g.add_argument("--epsilon", type=_positive, default=None, metavar="EPS",
+                   help="scattering gain ε of the wave transform (default K_P+K_I = 6)")
+    g.add_argument("--period-ms", type=_positive, default=20.0, metavar="MS",
+                   help="network/ground-station period T_N [ms] (default 20)")
+    g.add_argument("--step-ms", type=_positive, default=1.0, metavar="MS", help="vehicle step h [ms] (default 1)")
+    g.add_argument("--discretisation", choices=["tustin", "ipesh"], default="tustin",
+                   help="lag compensator discretisation (default tustin)")
+    g.add_argument("--kp", type=_nonneg, default=2.0, help="compensator K_P (default 2)")
+    g.add_argument("--ki", type=_positive, default=4.0, help="compensator K_I (default 4)")
+    g.add_argument("--omega-i", type=_positive, default=3.0, help="compensator ω_I [rad/s] (default 3)")
+    g.add_argument("--epsilon-b", type=_positive, default=0.002,
+                   help="compensator ε_b making it strictly output passive (default 0.002)")
+    g.add_argument("--seed", type=int, default=0, help="random seed of the impairment model (default 0)")
+
+
+def sim_config(args):
+    from groundstation.compensator import LagGains
+    from vehicle.params import VehicleConfig
+
+    from .simulator import SimConfig
+
+    up, down = link_profiles(args)
+    try:
+        gains = LagGains(kp=args.kp, ki=args.ki, omega_i=args.omega_i, epsilon_b=args.epsilon_b)
+        vehicle = VehicleConfig(step_s=args.step_ms / 1000.0)
+        return SimConfig(
+            duration_s=args.duration,
+            setpoints=tuple(args.setpoint),
+            controller=args.controller,
+            receiver=args.receiver,
+            playout_delay_ticks=args.playout_ticks,
+            model=args.model,
+            epsilon=args.epsilon,
+            period_s=args.period_ms / 1000.0,
+            up=up,
+            down=down,
+            seed=args.seed,
+            telemetry_period_s=args.period_ms / 1000.0,
+            vehicle=vehicle,
+            gains=gains,
+            discretisation=args.discretisation,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _progress_printer(stream):
+    def show(t: float, total: float, factor: float) -> None:
+        stream.write(f"\r[wavehil sim] {t:7.1f}/{total:.1f} s  ({100 * t / total:5.1f} %)  {factor:6.0f}x real time")
+        stream.flush()
+    return show
+
+
+def cmd_sim(args) -> int:
+    from .simulator import simulate
+
+    config = sim_config(args)
+    show_progress = not args.quiet and sys.stderr.isatty()
+    progress = _progress_printer(sys.stderr) if show_progress else None
+    result = simulate(config, progress=progress)
+    if show_progress:
+        sys.stderr.write("\r" + " " * 72 + "\r")
+    summary = result.summary
+    if args.out:
+        result.write(args.out)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(summary, fh, indent=2)
+            fh.write("\n")
+    if not args.quiet:
+        print(format_summary(summary))
+    return 0
+
+
+def format_summary(s: dict) -> str:
+    def num(x, fmt="{:.3f}"):
+        return "n/a" if x is None else fmt.format(x)
+
+    lines = [
+        f"verdict       {s['verdict']}",
+        f"controller    {s['controller']}  receiver {s['receiver']}  model {s['model']}  ε {s['epsilon']:g}",
+        f"final error   {num(s['final_error_m'])} m   max {num(s['max_error_m'])} m   rms {num(s['rms_error_m'])} m"
+        f"   yaw {num(s['final_yaw_error_rad'])} rad",
+    ]
+    for d in ("up", "down"):
+        p = s["packets"][d]
+        led = s["ledger"][d]
+        lines.append(
+            f"{d + 'link':<13} sent {p['sent']}  delivered {p['delivered']}  dropped {p['dropped']}  "
+            f"dup {p['duplicated']}  reordered {p['reordered']}  corrupted {p['corrupted']}   "
+            f"energy sent {led['sent']:.4g} emitted {led['emitted']:.4g}"
+        )
+    rej = s["rejected"]
+    lines.append(f"rejected      {sum(rej.values())} {rej if rej else ''}".rstrip())
+    lines.append(f"ledgers hold  {s['ledger_holds']}   Lemma 1 margin {num(s['lemma1_margin'], '{:.4g}')}")
+    lines.append(f"speed         {num(s['realtime_factor'], '{:.0f}')}x real time ({s['simulated_s']:.1f} s simulated)")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wavehil",
+        description="Passivity-based networked control of a quadrotor: wave variables over a bad network.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sim = sub.add_parser("sim", help="run the closed loop in virtual time (deterministic, fast)",
+                         description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.")
+    add_loop_flags(sim)
+    add_link_flags(sim)
+    out = sim.add_argument_group("output")
+    out.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
+    out.add_argument("--out", metavar="DIR", help="write timeseries.csv (one row per T_N) and summary.json into DIR")
+    out.add_argument("--quiet", action="store_true", help="print nothing (use --json/--out)")
+    sim.set_defaults(func=cmd_sim)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except CliError as exc:
+        print(f"wavehil: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("wavehil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,414 @@
+"""Deterministic virtual-time simulator: vehicle ⇄ impairment model ⇄ ground station.
+
+One process, as fast as the machine allows, the same pure components the
+real-time processes use (SPEC §8).  Timing per network tick j (t_j = j·T_N,
+T_N = N·h), following ``../shared/notes/theory.md`` §1.5:
+
+1. the vehicle's passive sampler emits u_s(j) covering ((j−1)T_N, jT_N] (passive
+   loop) or the instantaneous v̄(t_j) (naive loop); it is encoded and handed to the
+   uplink impairment model;
+2. the ground station takes what the uplink delivered by t_j, its receiver emits
+   u_c(j), the compensator solves the algebraic loop with (17) against
+   r_c(j) = −(1/√T_N)∫x_d over the period (non-causal IPES) and sends v_c(j)
+   (passive) — or y_c(j) = H(v̄ − x_d) (naive) — down;
+3. the vehicle takes what the downlink delivered by t_j, its receiver emits one
+   sample, and the passive hold applies v_p = v_c/√T_N over [t_j, t_j+1)
+   (naive: ū = −y_c held);
+4. the plant + backstepping loop integrates N RK4 steps of h.
+
+Bytes cross the impairment model, so every packet is encoded and decoded (the
+codec seam: any object with ``encode(packet) -> bytes`` and
+``decode(data, vehicle_id=, direction=) -> WavePacket`` raising
+``RejectedFrame``).  The same seed gives the same result, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from groundstation.baseline import NaiveCompensator
+from groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
+from groundstation.setpoint import SetpointSchedule, ipes_reference
+from netem.model import DelayLossTrace, ImpairedLink, LinkProfile
+from vehicle.params import VehicleConfig
+from vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
+
+from .options import ControllerKind, Verdict
+from .packets import BinaryCodec, Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from .receivers import ReceiverPolicy, make_receiver
+from .sampling import PassiveHold, PassiveSampler, default_aa_filter
+
+
+@dataclass(frozen=True)
+class VerdictLimits:
+    """Thresholds that turn a trajectory into a verdict."""
+
+    fly_away_m: float = 25.0       # distance from the setpoint that counts as lost
+    tilt_rad: float = 1.2          # |roll| or |pitch| beyond this: lost attitude
+    diverging_m: float = 3.0       # last-quarter error above this and twice the middle half's: diverging
+    tracking_m: float = 0.5        # final error above this: bounded but not tracking
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything a virtual-time run needs.  Validated at construction."""
+
+    duration_s: float = 30.0
+    setpoints: tuple[tuple[float, tuple[float, float, float, float]], ...] = ()
+    start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    controller: ControllerKind = ControllerKind.PASSIVE
+    receiver: ReceiverPolicy = ReceiverPolicy.BUDGET
+    playout_delay_ticks: int = 2
+    model: ModelVariant = ModelVariant.EXACT
+    epsilon: float | None = None            # ε; None: K_P + K_I (SPEC §1 default)
+    period_s: float = 0.02                  # T_N
+    up: LinkProfile = field(default_factory=LinkProfile)
+    down: LinkProfile = field(default_factory=LinkProfile)
+    up_schedule: tuple = ()                 # ((t_s, LinkProfile | dict of changes), ...) per direction
+    down_schedule: tuple = ()
+    up_trace: DelayLossTrace | None = None  # replay of a recorded delay/loss trace
+    down_trace: DelayLossTrace | None = None
+    seed: int = 0
+    telemetry_period_s: float = 0.02
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    gains: LagGains = field(default_factory=LagGains)
+    discretisation: str = "tustin"          # or "ipesh"
+    anti_aliasing: bool = True
+    vehicle_id: int = 1
+    limits: VerdictLimits = field(default_factory=VerdictLimits)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"duration must be a finite positive number of seconds, got {self.duration_s!r}")
+        object.__setattr__(self, "controller", ControllerKind(self.controller))
+        object.__setattr__(self, "receiver", ReceiverPolicy(self.receiver))
+        object.__setattr__(self, "model", ModelVariant(self.model))
+        if self.epsilon is not None and not (math.isfinite(self.epsilon) and self.epsilon > 0):
+            raise ValueError(f"epsilon (scattering gain ε) must be finite and > 0, got {self.epsilon!r}")
+        h = self.vehicle.step_s
+        ratio = self.period_s / h
+        if not (math.isfinite(self.period_s) and self.period_s > 0) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(
+                f"network period T_N={self.period_s!r} s must be a positive whole multiple of the vehicle step h={h} s"
+            )
+        tel = self.telemetry_period_s / self.period_s
+        if not (math.isfinite(self.telemetry_period_s) and self.telemetry_period_s > 0) or abs(tel - round(tel)) > 1e-9:
+            raise ValueError(
+                f"telemetry period {self.telemetry_period_s!r} s must be a positive whole multiple of T_N={self.period_s} s"
+            )
+        if self.playout_delay_ticks < 0:
+            raise ValueError(f"playout delay must be >= 0 ticks, got {self.playout_delay_ticks}")
+        start = np.asarray(self.start, dtype=float)
+        if start.shape != (4,) or not np.all(np.isfinite(start)):
+            raise ValueError(f"start must be 4 finite values (N, E, D, yaw), got {self.start!r}")
+        if self.discretisation not in ("tustin", "ipesh"):
+            raise ValueError(f"discretisation must be 'tustin' or 'ipesh', got {self.discretisation!r}")
+        self.up.validate()
+        self.down.validate()
+
+    @property
+    def ratio(self) -> int:
+        """N = T_N / h."""
+        return int(round(self.period_s / self.vehicle.step_s))
+
+    @property
+    def scattering_gain(self) -> float:
+        return self.epsilon if self.epsilon is not None else recommended_epsilon(self.gains)
+
+
+@dataclass
+class RunResult:
+    """Summary (JSON-able dict) and time series (column names + 2-D array)."""
+
+    summary: dict
+    columns: list[str]
+    rows: np.ndarray
+
+    def write(self, out_dir) -> None:
+        """Write ``timeseries.csv`` (pandas-readable) and ``summary.json`` into ``out_dir``."""
+        import json
+        import os
+
+        os.makedirs(out_dir, exist_ok=True)
+        np.savetxt(os.path.join(out_dir, "timeseries.csv"), self.rows, delimiter=",",
+                   header=",".join(self.columns), comments="", fmt="%.9g")
+        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+            json.dump(self.summary, fh, indent=2)
+            fh.write("\n")
+
+
+COLUMNS = [
+    "t", "n", "e", "d", "vn", "ve", "vd", "roll", "pitch", "yaw",
+    "sp_n", "sp_e", "sp_d", "sp_yaw",
+    "ubar_n", "ubar_e", "ubar_d", "ubar_yaw", "vbar_n", "vbar_e", "vbar_d", "vbar_yaw",
+    "storage_V", "lemma1_margin",
+    "up_sent_energy", "up_emitted_energy", "down_sent_energy", "down_emitted_energy",
+    "up_delivered", "up_dropped", "down_delivered", "down_dropped", "rejected",
+    "rotor1", "rotor2", "rotor3", "rotor4", "error_m",
+]
+
+
+class _Side:
+    """One receiving end: decode, count rejections, feed the receiver."""
+
+    def __init__(self, codec, direction: Direction, vehicle_id: int, receiver, rejects: RejectCounter):
+        self.codec = codec
+        self.direction = direction
+        self.vehicle_id = vehicle_id
+        self.receiver = receiver
+        self.rejects = rejects
+
+    def take(self, deliveries) -> None:
+        for item in deliveries:
+            try:
+                packet = self.codec.decode(item.payload, vehicle_id=self.vehicle_id, direction=self.direction)
+            except RejectedFrame as exc:
+                self.rejects.add(exc.reason)
+                continue
+            self.receiver.offer(packet)
+
+
+class Simulation:
+    """A configured run; :meth:`run` executes it and returns a :class:`RunResult`."""
+
+    def __init__(self, config: SimConfig, codec=None):
+        self.config = config
+        cfg = config
+        self.codec = codec if codec is not None else BinaryCodec(CHANNELS)
+        self.period = cfg.period_s
+        self.ratio = cfg.ratio
+        self.passive = cfg.controller is ControllerKind.PASSIVE
+        self.epsilon = cfg.scattering_gain
+        start = np.asarray(cfg.start, dtype=float)
+        self.schedule = SetpointSchedule(start, list(cfg.setpoints))
+        self.vehicle = QuadrotorLoop(cfg.vehicle, cfg.model,
+                                     LoopMode.PASSIVE if self.passive else LoopMode.NAIVE,
+                                     self.epsilon, start_ned=start[:3], start_yaw=start[3])
+        seeds = np.random.SeedSequence(cfg.seed).generate_state(2)
+        self.up_link = ImpairedLink(cfg.up, seed=int(seeds[0]), schedule=cfg.up_schedule, trace=cfg.up_trace)
+        self.down_link = ImpairedLink(cfg.down, seed=int(seeds[1]), schedule=cfg.down_schedule,
+                                      trace=cfg.down_trace)
+        self.rejects = RejectCounter()
+        if self.passive:
+            up_policy = down_policy = cfg.receiver
+            aa = default_aa_filter(self.ratio) if cfg.anti_aliasing else None
+            self.sampler = PassiveSampler(CHANNELS, cfg.vehicle.step_s, self.ratio, aa)
+            self.hold = PassiveHold(CHANNELS, self.period)
+            self.compensator = WaveCompensator(cfg.gains, self.period, self.epsilon, CHANNELS,
+                                               method=cfg.discretisation)
+        else:
+            # the baseline holds whatever arrived last: the ordinary networked PI loop
+            up_policy = down_policy = ReceiverPolicy.HOLD_LAST
+            self.sampler = None
+            self.hold = None
+            self.compensator = NaiveCompensator(cfg.gains, self.period, CHANNELS, method=cfg.discretisation)
+        self.rx_up = make_receiver(up_policy, CHANNELS, cfg.playout_delay_ticks)
+        self.rx_down = make_receiver(down_policy, CHANNELS, cfg.playout_delay_ticks)
+        self.ground_side = _Side(self.codec, Direction.UP, cfg.vehicle_id, self.rx_up, self.rejects)
+        self.vehicle_side = _Side(self.codec, Direction.DOWN, cfg.vehicle_id, self.rx_down, self.rejects)
+        self.sent_energy = {Direction.UP: 0.0, Direction.DOWN: 0.0}
+        self.ledger_violations = 0
+        self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
+
+    # ------------------------------------------------------------------ helpers
+    def _send(self, link: ImpairedLink, direction: Direction, seq: int, t: float, values) -> None:
+        values = tuple(float(x) for x in values)
+        energy = self.sent_energy[direction] + sample_energy(values)
+        self.sent_energy[direction] = energy
+        packet = WavePacket(self.config.vehicle_id, direction, seq, int(round(t * 1e6)), values, energy,
+                            int(round(self.period * 1e6)))
+        link.send(t, self.codec.encode(packet))
+
+    def _ledgers_hold(self) -> bool:
+        tol = 1e-9
+        up_ok = self.rx_up.ledger.emitted <= self.sent_energy[Direction.UP] * (1 + tol) + tol
+        down_ok = self.rx_down.ledger.emitted <= self.sent_energy[Direction.DOWN] * (1 + tol) + tol
+        return up_ok and down_ok
+
+    # ------------------------------------------------------------------ run
+    def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
+        cfg = self.config
+        period = self.period
+        ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
+        tel_every = int(round(cfg.telemetry_period_s / period))
+        fast = np.zeros((self.ratio, CHANNELS))
+        hold_input = np.zeros(CHANNELS)
+        rows = []
+        verdict = Verdict.OK
+        limits = cfg.limits
+        wall0 = time.perf_counter()
+        last_progress = wall0
+        errors = []
+        ticks_done = 0
+        for j in range(ticks + 1):
+            t = j * period
+            # 1. vehicle → uplink
+            if self.passive:
+                if j >= 1:
+                    u_s = self.sampler.sample_block(fast)
+                    self._send(self.up_link, Direction.UP, j, t, u_s)
+            else:
+                vbar, _, _, _ = self.vehicle.outputs()
+                self._send(self.up_link, Direction.UP, j, t, vbar)
+            # 2. ground station
+            self.ground_side.take(self.up_link.deliver(t))
+            received_up = self.rx_up.tick(j)
+            if self.passive:
+                r_c = ipes_reference(self.schedule, j, period)
+                out = self.compensator.step(received_up, r_c)
+            else:
+                out = self.compensator.step(received_up, self.schedule.value_at(t))
+            self._send(self.down_link, Direction.DOWN, j, t, out)
+            # 3. vehicle ← downlink
+            self.vehicle_side.take(self.down_link.deliver(t))
+            received_down = self.rx_down.tick(j)
+            if self.passive:
+                hold_input[:] = self.hold.hold(received_down)
+            else:
+                hold_input[:] = -received_down
+            if not self._ledgers_hold() and self.passive:
+                self.ledger_violations += 1
+            # telemetry at t_j
+            position = self.vehicle.z[0:3]
+            setpoint = self.schedule.value_at(t)
+            err = float(np.linalg.norm(position - setpoint[:3]))
+            errors.append(err)
+            if j % tel_every == 0:
+                rows.append(self._row(t, setpoint, err))
+            # verdict checks at t_j
+            verdict = self._check(err, limits)
+            if verdict is not Verdict.OK or j == ticks:
+                ticks_done = j
+                break
+            # 4. integrate the block [t_j, t_j+1)
+            _, energy = self.vehicle.advance(hold_input, self.ratio, fast)
+            self.fast_energy += energy
+            if progress is not None and (j & 63) == 0:
+                now = time.perf_counter()
+                if now - last_progress > 0.5:
+                    last_progress = now
+                    progress(t, cfg.duration_s, t / max(now - wall0, 1e-9))
+        wall = time.perf_counter() - wall0
+        simulated = ticks_done * period
+        if rows and rows[-1][0] != simulated:
+            rows.append(self._row(simulated, self.schedule.value_at(simulated), errors[-1]))
+        errors_arr = np.asarray(errors)
+        if verdict is Verdict.OK:
+            verdict = self._diverging(errors_arr, limits)
+        if verdict is Verdict.OK and errors_arr[-1] > limits.tracking_m:
+            verdict = Verdict.BOUNDED
+        summary = self._summary(verdict, errors_arr, simulated, wall)
+        return RunResult(summary, list(COLUMNS), np.asarray(rows, dtype=float))
+
+    def _check(self, err: float, limits: VerdictLimits) -> Verdict:
+        veh = self.vehicle
+        if veh.nonfinite or not np.all(np.isfinite(veh.z)):
+            return Verdict.NAN
+        if veh.singular:
+            return Verdict.SINGULAR
+        roll, pitch = veh.z[6], veh.z[7]
+        if abs(roll) > limits.tilt_rad or abs(pitch) > limits.tilt_rad:
+            return Verdict.TILT
+        if err > limits.fly_away_m:
+            return Verdict.FLY_AWAY
+        return Verdict.OK
+
+    @staticmethod
+    def _diverging(errors: np.ndarray, limits: VerdictLimits) -> Verdict:
+        n = errors.shape[0]
+        if n < 8:
+            return Verdict.OK
+        quarter = max(n // 4, 1)
+        late = errors[-quarter:].max()
+        middle = errors[quarter:n - quarter].max()
+        if late > limits.diverging_m and late > 2.0 * middle:
+            return Verdict.DIVERGING
+        return Verdict.OK
+
+    def _row(self, t: float, setpoint: np.ndarray, err: float) -> list[float]:
+        veh = self.vehicle
+        vbar, ubar, storage, _ = veh.outputs()
+        z = veh.z
+        up, down = self.up_link.stats, self.down_link.stats
+        margin = veh.supply_integral - (storage - veh.storage0)
+        return [
+            t, *z[0:9], *setpoint, *ubar, *vbar, storage, margin,
+            self.sent_energy[Direction.UP], self.rx_up.ledger.emitted,
+            self.sent_energy[Direction.DOWN], self.rx_down.ledger.emitted,
+            up.delivered, up.dropped, down.delivered, down.dropped, self.rejects.total,
+            *z[12:16], err,
+        ]
+
+    def _summary(self, verdict: Verdict, errors: np.ndarray, simulated: float, wall: float) -> dict:
+        cfg = self.config
+        veh = self.vehicle
+        final_sp = self.schedule.value_at(simulated)
+        pos = veh.z[0:3]
+        yaw_err = float((veh.z[8] - final_sp[3] + math.pi) % (2 * math.pi) - math.pi)
+
+        def link_dict(link: ImpairedLink) -> dict:
+            st = link.stats.as_dict()
+            return {k: st[k] for k in ("sent", "delivered", "dropped", "duplicated", "reordered", "corrupted")} | {
+                "delay_p50_ms": st.get("delay_p50_ms"), "delay_p99_ms": st.get("delay_p99_ms")}
+
+        def clean(x: float):
+            return float(x) if math.isfinite(x) else None
+
+        reasons = {
+            Verdict.OK: "stable: bounded and tracking",
+            Verdict.BOUNDED: f"stable but not tracking: final error above {cfg.limits.tracking_m} m",
+            Verdict.NAN: "state became NaN/inf",
+            Verdict.SINGULAR: "a g_(j,i) lost full row rank (thrust or tilt out of range)",
+            Verdict.TILT: f"attitude beyond {cfg.limits.tilt_rad} rad",
+            Verdict.FLY_AWAY: f"more than {cfg.limits.fly_away_m} m from the setpoint",
+            Verdict.DIVERGING: "tracking error grew to more than "
+                               f"{cfg.limits.diverging_m} m in the last quarter of the run",
+        }
+        lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
+        ledger = {
+            "up": {"sent": self.sent_energy[Direction.UP], "emitted": self.rx_up.ledger.emitted},
+            "down": {"sent": self.sent_energy[Direction.DOWN], "emitted": self.rx_down.ledger.emitted},
+        }
+        ledger_ok = self.passive and self.ledger_violations == 0 and self._ledgers_hold()
+        return {
+            "duration_s": cfg.duration_s,
+            "simulated_s": simulated,
+            "controller": cfg.controller.value,
+            "receiver": self.rx_up.policy.value,
+            "model": cfg.model.value,
+            "epsilon": self.epsilon,
+            "period_s": self.period,
+            "step_s": cfg.vehicle.step_s,
+            "seed": cfg.seed,
+            "stable": verdict.stable,
+            "verdict": verdict.value + ": " + reasons[verdict],
+            "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))),
+            "max_error_m": clean(float(errors.max())) if errors.size else None,
+            "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+            "final_yaw_error_rad": clean(yaw_err),
+            "final_position_ned": [clean(x) for x in pos],
+            "ledger": ledger,
+            "ledger_holds": bool(ledger_ok),
+            "lemma1_margin": clean(lemma),
+            "rotor_saturated_steps": int(veh.saturated_steps),
+            "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
+            "rejected": self.rejects.as_dict(),
+            "receiver_counts": {"up": _receiver_counts(self.rx_up), "down": _receiver_counts(self.rx_down)},
+            "realtime_factor": simulated / wall if wall > 0 else None,
+            "wall_s": wall,
+        }
+
+
+def _receiver_counts(receiver) -> dict:
+    return {name: int(getattr(receiver, name)) for name in
+            ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+
+
+def simulate(config: SimConfig, progress=None, codec=None) -> RunResult:
+    """Run one virtual-time simulation (see :class:`Simulation`)."""
+    return Simulation(config, codec=codec).run(progress)
