@@ -8,6 +8,7 @@ never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
@@ -15,6 +16,9 @@ import sys
 from .options import ControllerKind, choices
 
 RECEIVERS = ["zero", "budget", "playout"]
+
+# modules that add subcommands: each has ``register(subparsers)``
+SUBCOMMAND_MODULES: list[str] = []
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 
@@ -195,6 +199,10 @@ def _progress_printer(stream):
 def cmd_sim(args) -> int:
     from .simulator import simulate
 
+    if args.scenario:
+        from .scenario import run_scenario_cli
+
+        return run_scenario_cli(args, harness="sim")
     config = sim_config(args)
     show_progress = not args.quiet and sys.stderr.isatty()
     progress = _progress_printer(sys.stderr) if show_progress else None
@@ -246,6 +254,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim = sub.add_parser("sim", help="run the closed loop in virtual time (deterministic, fast)",
                          description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.")
+    sim.add_argument("scenario", nargs="?", metavar="SCENARIO.toml",
+                     help="run a scenario file (see scenarios/); explicit flags override it")
     add_loop_flags(sim)
     add_link_flags(sim)
     out = sim.add_argument_group("output")
@@ -253,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--out", metavar="DIR", help="write timeseries.csv (one row per T_N) and summary.json into DIR")
     out.add_argument("--quiet", action="store_true", help="print nothing (use --json/--out)")
     sim.set_defaults(func=cmd_sim)
+    for module in SUBCOMMAND_MODULES:
+        importlib.import_module(module).register(sub)
     return parser
 
 
