@@ -17,7 +17,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-__all__ = ["SetpointSchedule", "ipes_reference", "parse_setpoint", "SETPOINT_SIZE"]
+__all__ = ["SetpointSchedule", "SetpointLimits", "ipes_reference", "parse_setpoint", "SETPOINT_SIZE"]
 
 #: Components of a setpoint: N, E, D [m] and yaw [rad].
 SETPOINT_SIZE = 4
@@ -217,3 +217,53 @@ def parse_setpoint(text: str) -> tuple[float, tuple[float, float, float, float]]
     if t < 0.0:
         raise ValueError(f"invalid setpoint {text!r}: time must be >= 0")
     return t, vals  # type: ignore[return-value]
+
+
+class SetpointLimits:
+    """Validation applied to every live setpoint (dashboard, Zenoh, GCS) before the loop sees it.
+
+    Parameters
+    ----------
+    geofence_m : float
+        Maximum horizontal distance √(N² + E²) from the origin [m].
+    max_altitude_m : float
+        Highest allowed altitude −D [m] (D is down, so D ≥ −max_altitude_m).
+    min_altitude_m : float
+        Lowest allowed altitude −D [m] (0: never below the take-off point).
+    max_step_m : float
+        Largest jump from the current setpoint in one command [m] (speed-of-change guard).
+
+    Yaw is wrapped to (−π, π] relative to the current setpoint's yaw, so a command
+    never asks for more than half a turn.
+    """
+
+    def __init__(self, geofence_m: float = 50.0, max_altitude_m: float = 30.0, min_altitude_m: float = 0.0,
+                 max_step_m: float = 20.0):
+        for name, value in (("geofence_m", geofence_m), ("max_altitude_m", max_altitude_m),
+                            ("max_step_m", max_step_m)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        if not (math.isfinite(min_altitude_m) and min_altitude_m < max_altitude_m):
+            raise ValueError(f"min_altitude_m must be finite and below max_altitude_m, got {min_altitude_m!r}")
+        self.geofence_m = float(geofence_m)
+        self.max_altitude_m = float(max_altitude_m)
+        self.min_altitude_m = float(min_altitude_m)
+        self.max_step_m = float(max_step_m)
+
+    def check(self, value, current=None) -> tuple[float, float, float, float]:
+        """Return the validated setpoint (yaw wrapped near ``current``) or raise ValueError saying why."""
+        n, e, d, yaw = _setpoint(value, "setpoint")
+        if math.hypot(n, e) > self.geofence_m:
+            raise ValueError(f"setpoint N={n:g}, E={e:g} is outside the {self.geofence_m:g} m geofence")
+        altitude = -d
+        if altitude > self.max_altitude_m:
+            raise ValueError(f"setpoint altitude {altitude:g} m (D={d:g}) is above the {self.max_altitude_m:g} m limit")
+        if altitude < self.min_altitude_m:
+            raise ValueError(f"setpoint altitude {altitude:g} m (D={d:g}) is below the {self.min_altitude_m:g} m floor")
+        if current is not None:
+            cur = _setpoint(current, "current setpoint")
+            jump = math.dist((n, e, d), cur[:3])
+            if jump > self.max_step_m:
+                raise ValueError(f"setpoint jump of {jump:.1f} m exceeds the {self.max_step_m:g} m step limit")
+            yaw = cur[3] + math.remainder(yaw - cur[3], 2 * math.pi)
+        return (n, e, d, yaw)

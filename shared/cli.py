@@ -18,7 +18,7 @@ from .options import ControllerKind, choices
 RECEIVERS = ["zero", "budget", "playout"]
 
 # modules that add subcommands: each has ``register(subparsers)``
-SUBCOMMAND_MODULES: list[str] = []
+SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 

@@ -153,6 +153,49 @@ COLUMNS = [
 ]
 
 
+def judge(errors: np.ndarray, limits: VerdictLimits, verdict: Verdict = Verdict.OK) -> Verdict:
+    """Turn a tracking-error history into a verdict (shared by both harnesses).
+
+    A hard verdict found during the run (nan, singular, tilt, fly-away) stands.
+    Otherwise: fly-away if the error ever exceeded ``fly_away_m``; diverging if the
+    last quarter's error exceeds ``diverging_m`` and twice the middle half's;
+    bounded (stable but not tracking) if the final error exceeds ``tracking_m``.
+    """
+    if verdict is not Verdict.OK:
+        return verdict
+    n = errors.shape[0]
+    if n == 0:
+        return Verdict.OK
+    if not np.all(np.isfinite(errors)):
+        return Verdict.NAN
+    if errors.max() > limits.fly_away_m:
+        return Verdict.FLY_AWAY
+    if n >= 8:
+        quarter = max(n // 4, 1)
+        late = errors[-quarter:].max()
+        middle = errors[quarter:n - quarter].max()
+        if late > limits.diverging_m and late > 2.0 * middle:
+            return Verdict.DIVERGING
+    if errors[-1] > limits.tracking_m:
+        return Verdict.BOUNDED
+    return Verdict.OK
+
+
+VERDICT_REASONS = {
+    Verdict.OK: "stable: bounded and tracking",
+    Verdict.BOUNDED: "stable but not tracking: final error above {tracking_m} m",
+    Verdict.NAN: "state became NaN/inf",
+    Verdict.SINGULAR: "a g_(j,i) lost full row rank (thrust or tilt out of range)",
+    Verdict.TILT: "attitude beyond {tilt_rad} rad",
+    Verdict.FLY_AWAY: "more than {fly_away_m} m from the setpoint",
+    Verdict.DIVERGING: "tracking error grew to more than {diverging_m} m in the last quarter of the run",
+}
+
+
+def verdict_text(verdict: Verdict, limits: VerdictLimits) -> str:
+    return verdict.value + ": " + VERDICT_REASONS[verdict].format(**limits.__dict__)
+
+
 class _Side:
     """One receiving end: decode, count rejections, feed the receiver."""
 
@@ -298,10 +341,7 @@ class Simulation:
         if rows and rows[-1][0] != simulated:
             rows.append(self._row(simulated, self.schedule.value_at(simulated), errors[-1]))
         errors_arr = np.asarray(errors)
-        if verdict is Verdict.OK:
-            verdict = self._diverging(errors_arr, limits)
-        if verdict is Verdict.OK and errors_arr[-1] > limits.tracking_m:
-            verdict = Verdict.BOUNDED
+        verdict = judge(errors_arr, limits, verdict)
         summary = self._summary(verdict, errors_arr, simulated, wall)
         return RunResult(summary, list(COLUMNS), np.asarray(rows, dtype=float))
 
@@ -316,18 +356,6 @@ class Simulation:
             return Verdict.TILT
         if err > limits.fly_away_m:
             return Verdict.FLY_AWAY
-        return Verdict.OK
-
-    @staticmethod
-    def _diverging(errors: np.ndarray, limits: VerdictLimits) -> Verdict:
-        n = errors.shape[0]
-        if n < 8:
-            return Verdict.OK
-        quarter = max(n // 4, 1)
-        late = errors[-quarter:].max()
-        middle = errors[quarter:n - quarter].max()
-        if late > limits.diverging_m and late > 2.0 * middle:
-            return Verdict.DIVERGING
         return Verdict.OK
 
     def _row(self, t: float, setpoint: np.ndarray, err: float) -> list[float]:
@@ -359,16 +387,6 @@ class Simulation:
         def clean(x: float):
             return float(x) if math.isfinite(x) else None
 
-        reasons = {
-            Verdict.OK: "stable: bounded and tracking",
-            Verdict.BOUNDED: f"stable but not tracking: final error above {cfg.limits.tracking_m} m",
-            Verdict.NAN: "state became NaN/inf",
-            Verdict.SINGULAR: "a g_(j,i) lost full row rank (thrust or tilt out of range)",
-            Verdict.TILT: f"attitude beyond {cfg.limits.tilt_rad} rad",
-            Verdict.FLY_AWAY: f"more than {cfg.limits.fly_away_m} m from the setpoint",
-            Verdict.DIVERGING: "tracking error grew to more than "
-                               f"{cfg.limits.diverging_m} m in the last quarter of the run",
-        }
         lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
         ledger = {
             "up": {"sent": self.sent_energy[Direction.UP], "emitted": self.rx_up.ledger.emitted},
@@ -386,7 +404,7 @@ class Simulation:
             "step_s": cfg.vehicle.step_s,
             "seed": cfg.seed,
             "stable": verdict.stable,
-            "verdict": verdict.value + ": " + reasons[verdict],
+            "verdict": verdict_text(verdict, cfg.limits),
             "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))),
             "max_error_m": clean(float(errors.max())) if errors.size else None,
             "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,

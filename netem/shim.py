@@ -1,0 +1,209 @@
+"""``wavehil netem``: the application-level impairment shim between raw and delivered keys.
+
+Relays ``wave/<dir>/raw`` → ``wave/<dir>/delivered`` through an
+:class:`~netem.model.ImpairedLink` per direction, on the wall clock (the kernel
+here has no netem qdisc, and this keeps the model identical to the virtual-time
+simulator's).  Reconfigurable live by WAVEHIL_LINK_CONFIG on ``netem/control``;
+publishes WAVEHIL_LINK_STATS per direction on ``netem/stats``.
+
+Arrival times are stamped in the Zenoh callback (which only enqueues); the main
+loop sleeps until the next arrival or the next due delivery, whichever is first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import time
+
+from shared.runtime import Clock, StopFlag, cpu_seconds, log, wait_for_start, write_json
+from shared.transport import Keys, Node, add_transport_flags, transport_from_args
+
+from .model import ImpairedLink, LinkProfile
+
+DIRECTIONS = ("up", "down")
+
+
+class Shim:
+    """The relay loop.  Pure bookkeeping here; ``run`` does the I/O."""
+
+    def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1):
+        from shared.mavcodec import MavEndpoint
+
+        self.node = node
+        self.keys = node.keys
+        self.clock = clock
+        self.links = {d: ImpairedLink(profiles[d], seed=seed + i) for i, d in enumerate(DIRECTIONS)}
+        self.base_profiles = dict(profiles)
+        self.endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=200)
+        self.pubs = {d: node.publisher(self.keys.wave(d, "delivered")) for d in DIRECTIONS}
+        self.stats_pub = node.publisher(self.keys.netem_stats, realtime=False)
+        self.events_pub = node.publisher(self.keys.events, realtime=False)
+        for d in DIRECTIONS:
+            node.subscribe(self.keys.wave(d, "raw"), d)
+        node.subscribe(self.keys.netem_control, "control")
+        self.stats_period_s = stats_period_s
+        self.next_stats = 0.0
+        self.control_applied = 0
+        self.control_rejected = 0
+        self.forwarded = {d: 0 for d in DIRECTIONS}
+        self.lateness_ms = {d: [] for d in DIRECTIONS}  # publish time − due time, for the delay-error benchmark
+
+    # ------------------------------------------------------------------ control
+    def apply_control(self, payload: bytes) -> None:
+        from shared.mavcodec import link_config_changes
+
+        for msg in self.endpoint.parse(payload):
+            if msg.get_type() != "WAVEHIL_LINK_CONFIG":
+                self.control_rejected += 1
+                continue
+            if msg.vehicle_id != self.keys.vehicle_id:
+                self.control_rejected += 1
+                continue
+            try:
+                changes = link_config_changes(msg)
+                reset = changes.pop("reset")
+                blackout = changes.pop("blackout_s", 0.0)
+                targets = tuple(DIRECTIONS[int(d)] for d in changes.pop("directions"))
+                changes.pop("vehicle_id", None)
+                if not (math.isfinite(blackout) and blackout >= 0):
+                    raise ValueError(f"blackout_s must be finite and >= 0, got {blackout}")
+                now = self.clock.now()
+                for d in targets:
+                    link = self.links[d]
+                    base = LinkProfile() if reset else link.profile
+                    new = base.replace(**changes) if changes else base
+                    if blackout > 0:
+                        new = new.replace(blackouts=tuple(new.blackouts) + ((now, now + blackout),))
+                    link.set_profile(new, t_s=now)
+                self.control_applied += 1
+                self.event(f"netem: {'+'.join(targets)} {changes or ''}{' blackout %.1fs' % blackout if blackout else ''}"
+                           f"{' reset' if reset else ''}")
+            except (ValueError, IndexError, TypeError) as exc:
+                self.control_rejected += 1
+                self.event(f"netem: rejected link config: {exc}")
+
+    def event(self, text: str) -> None:
+        log("netem", text)
+        self.events_pub.put(self.endpoint.statustext(6, text[:50]))
+
+    # ------------------------------------------------------------------ stats
+    def publish_stats(self, now: float) -> None:
+        for i, d in enumerate(DIRECTIONS):
+            link = self.links[d]
+            st = link.stats.as_dict()
+            prof = link.profile
+            active = any(a <= now < b for a, b in prof.blackouts)
+
+            def f(x):
+                return float("nan") if x is None else float(x)
+
+            frame = self.endpoint.link_stats(
+                time_usec=int(now * 1e6), vehicle_id=self.keys.vehicle_id, direction=i,
+                sent=st["sent"], delivered=st["delivered"], dropped=st["dropped"], duplicated=st["duplicated"],
+                reordered=st["reordered"], corrupted=st["corrupted"], in_flight=link.in_flight,
+                delay_p50_ms=f(st["delay_p50_ms"]), delay_p99_ms=f(st["delay_p99_ms"]),
+                delay_mean_ms=f(st["delay_mean_ms"]), delay_ms=prof.delay_ms, jitter_ms=prof.jitter_ms,
+                loss=prof.loss if prof.gilbert_elliott is None else prof.mean_loss,
+                blackout_active=int(active), loss_dropped=st["loss_dropped"],
+                blackout_dropped=st["blackout_dropped"], queue_dropped=st["queue_dropped"])
+            self.stats_pub.put(frame)
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop: StopFlag, duration_s: float | None = None) -> None:
+        clock = self.clock
+        inbox = self.node.inbox
+        links = self.links
+        last_send = {d: -math.inf for d in DIRECTIONS}
+        while not stop.is_set():
+            now = clock.now()
+            if duration_s is not None and now >= duration_s:
+                break
+            due = [t for t in (links[d].next_due() for d in DIRECTIONS) if t is not None]
+            wait = min(min(due) - now if due else 0.05, self.next_stats - now, 0.05)
+            items = []
+            try:
+                items.append(inbox.get(timeout=max(wait, 0.0)) if wait > 0 else inbox.get_nowait())
+            except queue.Empty:
+                pass
+            items.extend(self.node.drain())
+            for item in items:
+                if item.tag in links:
+                    # callbacks stamp arrivals; clamp so each link sees non-decreasing send times
+                    t_arr = max(item.t_mono - clock.mono0, last_send[item.tag])
+                    last_send[item.tag] = t_arr
+                    links[item.tag].send(t_arr, item.payload)
+                elif item.tag == "control":
+                    self.apply_control(item.payload)
+            now = clock.now()
+            for d in DIRECTIONS:
+                for delivery in links[d].deliver(now):
+                    self.pubs[d].put(delivery.payload)
+                    self.forwarded[d] += 1
+                    late = (clock.now() - delivery.due_s) * 1e3
+                    if len(self.lateness_ms[d]) < 200000:
+                        self.lateness_ms[d].append(late)
+            if now >= self.next_stats:
+                self.publish_stats(now)
+                self.next_stats = now + self.stats_period_s
+
+    def summary(self) -> dict:
+        return {
+            "role": "netem",
+            "links": {d: self.links[d].stats.as_dict() for d in DIRECTIONS},
+            "forwarded": dict(self.forwarded),
+            "control_applied": self.control_applied,
+            "control_rejected": self.control_rejected,
+            "publish_lateness_ms": {d: _quantiles(v) for d, v in self.lateness_ms.items()},
+        }
+
+
+def _quantiles(values) -> dict:
+    import numpy as np
+
+    if not values:
+        return {"count": 0}
+    arr = np.asarray(values)
+    return {"count": int(arr.size), "p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
+            "max": float(arr.max())}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("netem", help="run the impairment shim process (raw → delivered wave keys)",
+                       description="Application-level netem shim between the vehicle and the ground station.")
+    from shared.cli import add_link_flags
+
+    add_link_flags(p)
+    p.add_argument("--seed", type=int, default=0, help="impairment random seed")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
+    p.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
+    p.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
+    p.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
+    add_transport_flags(p)
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from shared.cli import link_profiles
+
+    up, down = link_profiles(args)
+    stop = StopFlag().install()
+    keys = Keys(args.vehicle_id)
+    transport = transport_from_args(args, "netem")
+    cpu0, wall0 = cpu_seconds(), time.monotonic()
+    with Node("netem", keys, transport) as node:
+        epoch = args.epoch
+        if args.wait_start:
+            epoch = wait_for_start(node, stop)
+            if epoch is None:
+                log("netem", "no start message from the launcher; exiting")
+                return 1
+        shim = Shim(node, {"up": up, "down": down}, args.seed, Clock(epoch))
+        node.announce("netem.running")
+        log("netem", f"relaying {keys.base}/wave/*/raw → delivered  up={up} down={down}")
+        shim.run(stop, args.duration)
+        summary = shim.summary()
+        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+        write_json(args.summary_file, summary)
+    return 0

@@ -1,0 +1,392 @@
+"""``wavehil up``: start vehicle, ground station and netem shim locally, fly, report.
+
+Takes the same loop / impairment / setpoint flags and gives the same ``--json``
+summary as ``wavehil sim``.  Each child runs in its own process group; readiness
+is observed through Zenoh liveliness tokens (``alive/<role>`` when the session is
+up, ``alive/<role>.running`` once its loop runs), and the shared epoch is handed
+out as a SYSTEM_TIME message on ``<base>/start``.  Every child is stopped
+cleanly (SIGINT, then SIGKILL after a grace period) on Ctrl-C, at the end of
+``--duration``, or as soon as one child dies — and which one and why is reported.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from .options import Verdict
+from .runtime import StopFlag, log, write_json
+from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
+from .transport import Keys, Node, TransportConfig, add_transport_flags, local_endpoint
+
+ROLES = ("netem", "vehicle", "ground")
+
+
+def _flag(name: str, value) -> list[str]:
+    return [] if value is None else [f"--{name}", str(value)]
+
+
+def child_commands(args, run_dir: str) -> dict[str, list[str]]:
+    """Command lines of the three children, forwarding the relevant flags."""
+    py = [sys.executable, "-m", "shared.cli"]
+    common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start"]
+    for ep in args.connect:
+        common += ["--connect", ep]
+    if args.zenoh_mode != "peer":
+        common += ["--zenoh-mode", args.zenoh_mode]
+    loop = ["--controller", args.controller, "--receiver", args.receiver, "--playout-ticks", str(args.playout_ticks),
+            "--period-ms", str(args.period_ms)] + _flag("epsilon", args.epsilon)
+    vehicle = py + ["vehicle"] + loop + ["--model", args.model, "--step-ms", str(args.step_ms),
+                                         "--kp", str(args.kp), "--ki", str(args.ki)]
+    ground = py + ["ground"] + loop + ["--discretisation", args.discretisation, "--kp", str(args.kp),
+                                       "--ki", str(args.ki), "--omega-i", str(args.omega_i),
+                                       "--epsilon-b", str(args.epsilon_b)]
+    for t, (n, e, d, yaw) in args.setpoint:
+        ground += ["--setpoint", f"{t!r}:{n!r},{e!r},{d!r},{yaw!r}"]
+    netem = py + ["netem", "--seed", str(args.seed), "--jitter-dist", args.jitter_dist]
+    if args.reorder:
+        netem.append("--reorder")
+    for name in ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corrupt"):
+        flag = name.replace("_", "-")
+        for prefix in ("", "up_", "down_"):
+            value = getattr(args, prefix + name)
+            if value is not None:
+                netem += [f"--{prefix.replace('_', '-')}{flag}", repr(value)]
+    for b in args.blackout:
+        netem += ["--blackout", b]
+    out = {"netem": netem, "vehicle": vehicle, "ground": ground}
+    for role, cmd in out.items():
+        cmd += common + ["--summary-file", os.path.join(run_dir, f"{role}.json")]
+    return out
+
+
+class Recorder:
+    """Builds the ``wavehil sim``-style time series from live telemetry."""
+
+    def __init__(self, endpoint):
+        self.ep = endpoint
+        self.rows: list[list[float]] = []
+        self.attitude = [math.nan] * 3
+        self.loop = None
+        self.ground = None
+        self.stats = {0: None, 1: None}
+        self.events: list[str] = []
+        self.setpoint = np.zeros(4)
+
+    def take(self, item) -> None:
+        for msg in self.ep.parse(item.payload):
+            kind = msg.get_type()
+            if kind == "ATTITUDE":
+                self.attitude = [msg.roll, msg.pitch, msg.yaw]
+            elif kind == "WAVEHIL_LOOP_STATUS":
+                self.loop = msg
+            elif kind == "WAVEHIL_GROUND_STATUS":
+                self.ground = msg
+                self.setpoint = np.array(msg.setpoint, dtype=float)
+            elif kind == "WAVEHIL_LINK_STATS":
+                self.stats[msg.direction] = msg
+            elif kind == "STATUSTEXT":
+                self.events.append(msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace"))
+            elif kind == "LOCAL_POSITION_NED":
+                self._row(msg)
+
+    def _row(self, pos) -> None:
+        nan4 = [math.nan] * 4
+        lp, gs = self.loop, self.ground
+        up, down = self.stats[0], self.stats[1]
+        sp = self.setpoint
+        err = math.dist((pos.x, pos.y, pos.z), sp[:3])
+        self.rows.append([
+            pos.time_boot_ms / 1000.0, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz, *self.attitude, *sp,
+            *(lp.ubar if lp else nan4), *(lp.vbar if lp else nan4),
+            lp.storage if lp else math.nan, lp.lemma1_margin if lp else math.nan,
+            lp.up_sent_energy if lp else math.nan, gs.up_emitted_energy if gs else math.nan,
+            gs.down_sent_energy if gs else math.nan, lp.down_emitted_energy if lp else math.nan,
+            up.delivered if up else math.nan, up.dropped if up else math.nan,
+            down.delivered if down else math.nan, down.dropped if down else math.nan,
+            gs.rejected if gs else math.nan, *(lp.rotor_thrust if lp else nan4), err,
+        ])
+
+
+def _tail(path: str, lines: int = 8) -> str:
+    try:
+        with open(path, errors="replace") as fh:
+            return "".join(fh.readlines()[-lines:]).strip()
+    except OSError:
+        return ""
+
+
+def _read_json(path: str) -> dict | None:
+    import json
+
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None
+
+
+class Launcher:
+    def __init__(self, args, run_dir: str):
+        self.args = args
+        self.run_dir = run_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, str] = {}
+        self.died: tuple[str, int] | None = None
+
+    def start_children(self) -> None:
+        for role, cmd in child_commands(self.args, self.run_dir).items():
+            path = os.path.join(self.run_dir, f"{role}.log")
+            self.logs[role] = path
+            fh = open(path, "w")
+            self.procs[role] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                                start_new_session=True)
+            fh.close()
+
+    def check_children(self) -> tuple[str, int] | None:
+        for role, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None:
+                self.died = (role, code)
+                return self.died
+        return None
+
+    def stop_children(self, grace_s: float = 8.0) -> dict[str, int]:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + grace_s
+        codes = {}
+        for role, proc in self.procs.items():
+            try:
+                codes[role] = proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                codes[role] = proc.wait()
+                log("up", f"{role} did not stop within {grace_s:.0f} s: killed")
+        return codes
+
+
+def run(args) -> int:
+    from .mavcodec import MavEndpoint
+
+    stop = StopFlag().install()
+    keep_dir = args.out is not None
+    run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
+    os.makedirs(run_dir, exist_ok=True)
+    keys = Keys(args.vehicle_id)
+    if args.connect:
+        transport = TransportConfig(mode=args.zenoh_mode, connect=tuple(args.connect))
+    else:
+        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, args.base_port) for r in ROLES))
+    launcher = Launcher(args, run_dir)
+    ep = MavEndpoint(system_id=254, component_id=191)
+    recorder = Recorder(ep)
+    status = 0
+    reason = ""
+    t_started = None
+    with Node("launcher", keys, transport) as node:
+        node.watch_presence()
+        for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
+            node.subscribe(key, "tel")
+        launcher.start_children()
+        try:
+            # 1. sessions up (liveliness), while watching for early deaths
+            deadline = time.monotonic() + args.ready_timeout
+            while not stop.is_set():
+                missing = set(ROLES) - node.presence.snapshot()
+                if not missing:
+                    break
+                if launcher.check_children() or time.monotonic() > deadline:
+                    break
+                node.presence.changed.wait(0.1)
+                node.presence.changed.clear()
+            missing = set(ROLES) - node.presence.snapshot()
+            if launcher.died or missing:
+                role = launcher.died[0] if launcher.died else sorted(missing)[0]
+                reason = (f"{role} exited with code {launcher.died[1]}" if launcher.died
+                          else f"{', '.join(sorted(missing))} not up after {args.ready_timeout:.0f} s")
+                raise RuntimeError(reason)
+            # 2. hand out the epoch until every loop runs
+            epoch = time.time() + 0.3
+            start_pub = node.publisher(f"{keys.base}/start", realtime=False)
+            start_msg = ep.system_time(int(epoch * 1e6), 0)
+            running = {f"{r}.running" for r in ROLES}
+            deadline = time.monotonic() + args.ready_timeout
+            while not stop.is_set() and not running <= node.presence.snapshot():
+                start_pub.put(start_msg)
+                if launcher.check_children() or time.monotonic() > deadline:
+                    break
+                node.presence.changed.wait(0.2)
+                node.presence.changed.clear()
+            if launcher.died or not running <= node.presence.snapshot():
+                if launcher.died:
+                    raise RuntimeError(f"{launcher.died[0]} exited with code {launcher.died[1]}")
+                raise RuntimeError(f"{', '.join(sorted(running - node.presence.snapshot()))} did not start")
+            t_started = time.monotonic()
+            log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
+            # 3. fly
+            end_unix = epoch + args.duration
+            while not stop.is_set() and time.time() < end_unix:
+                try:
+                    item = node.inbox.get(timeout=0.05)
+                    recorder.take(item)
+                except Exception:
+                    pass
+                for item in node.drain():
+                    recorder.take(item)
+                if launcher.check_children():
+                    role, code = launcher.died
+                    raise RuntimeError(f"{role} exited with code {code} during the run")
+            if stop.is_set():
+                reason = f"interrupted ({stop.reason})"
+                status = 130
+        except RuntimeError as exc:
+            reason = str(exc)
+            status = 1
+            if launcher.died:
+                tail = _tail(launcher.logs[launcher.died[0]])
+                if tail:
+                    reason += f"; its last output:\n{tail}"
+            log("up", f"error: {reason}")
+        finally:
+            codes = launcher.stop_children()
+            for item in node.drain():
+                recorder.take(item)
+    summaries = {role: _read_json(os.path.join(run_dir, f"{role}.json")) for role in ROLES}
+    summary = merge_summary(args, recorder, summaries, codes, reason, t_started)
+    if args.out:
+        np.savetxt(os.path.join(run_dir, "timeseries.csv"), np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),
+                   delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+        write_json(os.path.join(run_dir, "summary.json"), summary)
+    if args.json:
+        write_json(args.json, summary)
+    if not args.quiet:
+        from .cli import format_summary
+
+        print(format_summary(summary))
+        for role in ROLES:
+            s = summaries.get(role) or {}
+            print(f"{role:<13} exit {codes.get(role)}  cpu {100 * s.get('cpu_share', float('nan')):.0f} %"
+                  + (f"  step lateness p99 {s['lateness']['p99_ms']} ms" if role == "vehicle" and s.get("lateness") else ""))
+    if not keep_dir:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    if status == 0 and any(code not in (0, None) for code in codes.values()):
+        status = 1
+    return status
+
+
+def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t_started) -> dict:
+    veh, gnd, net = (s.get(r) or {} for r in ("vehicle", "ground", "netem"))
+    rows = np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS))
+    errors = rows[:, -1] if rows.size else np.zeros(0)
+    limits = VerdictLimits()
+    hard = Verdict(veh.get("verdict", "ok")) if veh.get("verdict") in {v.value for v in Verdict} else Verdict.OK
+    verdict = judge(errors, limits, hard)
+    text = verdict_text(verdict, limits)
+    if reason:
+        text = f"{verdict.value}: run incomplete: {reason.splitlines()[0]}"
+    final_sp = rows[-1, 10:14] if rows.size else np.zeros(4)
+    pos = np.array(veh.get("position_ned", [math.nan] * 3), dtype=float)
+    rejected: dict = {}
+    for part in (veh.get("rejected", {}), gnd.get("rejected", {})):
+        for k, v in part.items():
+            rejected[k] = rejected.get(k, 0) + v
+
+    def link(direction):
+        st = (net.get("links") or {}).get(direction, {})
+        return {k: st.get(k) for k in ("sent", "delivered", "dropped", "duplicated", "reordered", "corrupted",
+                                       "delay_p50_ms", "delay_p99_ms")}
+
+    def clean(x):
+        return float(x) if x is not None and math.isfinite(x) else None
+
+    h = args.step_ms / 1000.0
+    expected_steps = args.duration / h
+    return {
+        "harness": "up",
+        "duration_s": args.duration,
+        "simulated_s": float(rows[-1, 0]) if rows.size else 0.0,
+        "controller": args.controller,
+        "receiver": veh.get("receiver", args.receiver if args.controller == "passive" else "hold_last"),
+        "model": args.model,
+        "epsilon": veh.get("epsilon"),
+        "period_s": args.period_ms / 1000.0,
+        "step_s": h,
+        "seed": args.seed,
+        "stable": verdict.stable and not reason,
+        "verdict": text,
+        "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))) if pos.size == 3 else None,
+        "max_error_m": clean(float(errors.max())) if errors.size else None,
+        "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+        "final_yaw_error_rad": clean(float(math.remainder(veh.get("yaw", math.nan) - final_sp[3], 2 * math.pi))),
+        "final_position_ned": [clean(x) for x in pos],
+        "ledger": {
+            "up": {"sent": veh.get("up_sent_energy"), "emitted": gnd.get("up_emitted_energy")},
+            "down": {"sent": gnd.get("down_sent_energy"), "emitted": veh.get("down_emitted_energy")},
+        },
+        "ledger_holds": bool(args.controller == "passive" and veh and gnd
+                             and gnd["up_emitted_energy"] <= gnd["up_known_energy"] <= veh["up_sent_energy"] + 1e-9
+                             and veh["down_emitted_energy"] <= veh["down_known_energy"] <= gnd["down_sent_energy"] + 1e-9),
+        "lemma1_margin": veh.get("lemma1_margin"),
+        "packets": {"up": link("up"), "down": link("down")},
+        "rejected": rejected,
+        "receiver_counts": {"up": gnd.get("receiver_counts"), "down": veh.get("receiver_counts")},
+        "realtime_factor": (veh.get("steps", 0) + veh.get("skipped_steps", 0)) / expected_steps if veh else None,
+        "processes": {
+            role: {"exit_code": codes.get(role), "cpu_share": (s.get(role) or {}).get("cpu_share")}
+            for role in ROLES
+        },
+        "vehicle_lateness": veh.get("lateness"),
+        "skipped_steps": veh.get("skipped_steps"),
+        "events": recorder.events[-50:],
+        "wall_s": time.monotonic() - t_started if t_started else None,
+    }
+
+
+def register(sub) -> None:
+    from .cli import add_link_flags, add_loop_flags
+
+    p = sub.add_parser("up", help="start vehicle, ground station and netem shim locally and fly",
+                       description="Launch the real-time system on this machine (Zenoh peers on loopback).")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO.toml", help="run a scenario file with real processes")
+    add_loop_flags(p)
+    add_link_flags(p)
+    add_transport_flags(p)
+    g = p.add_argument_group("launcher")
+    g.add_argument("--headless", action="store_true", help="no dashboard")
+    g.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
+                   help="how long to wait for every process to come up (default 60 s)")
+    g.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
+    g.add_argument("--out", metavar="DIR", help="run directory: timeseries.csv, summary.json, process logs")
+    g.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from .cli import CliError, sim_config
+
+    if args.scenario:
+        from .scenario import run_scenario_cli
+
+        return run_scenario_cli(args, harness="up")
+    sim_config(args)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
+    if not (1 <= args.vehicle_id <= 255):
+        raise CliError(f"--vehicle-id must be in 1..255, got {args.vehicle_id}")
+    if not args.headless:
+        log("up", "dashboard not available in this build; running headless")
+    return run(args)

@@ -1,0 +1,185 @@
+"""Scaffolding shared by the real-time processes (vehicle, ground, netem, launcher).
+
+I/O lives here and in the process modules; the control math stays in the pure
+packages.  Time: every process of one system shares an *epoch* (Unix time of
+t = 0, handed out by the launcher), so tick j happens at epoch + j·T_N in every
+process; pacing uses the monotonic clock.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+
+
+class Clock:
+    """Seconds since a shared epoch, on the monotonic clock."""
+
+    def __init__(self, epoch_unix: float | None = None):
+        now_unix = time.time()
+        now_mono = time.monotonic()
+        self.epoch_unix = now_unix if epoch_unix is None else float(epoch_unix)
+        self.mono0 = now_mono - (now_unix - self.epoch_unix)
+
+    def now(self) -> float:
+        return time.monotonic() - self.mono0
+
+    def mono_at(self, t: float) -> float:
+        return self.mono0 + t
+
+    def sleep_until(self, t: float, stop: threading.Event | None = None) -> float:
+        """Sleep until clock time t (or until ``stop`` is set); return the lateness in seconds."""
+        target = self.mono0 + t
+        while True:
+            remaining = target - time.monotonic()
+            if remaining <= 0:
+                return -remaining
+            if stop is not None and stop.is_set():
+                return 0.0
+            time.sleep(min(remaining, 0.05))
+
+
+class StopFlag:
+    """SIGINT/SIGTERM → a threading.Event the loops poll; a second signal exits at once."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.reason = ""
+
+    def install(self) -> "StopFlag":
+        def handler(signum, _frame):
+            if self.event.is_set():
+                os._exit(128 + signum)
+            self.reason = signal.Signals(signum).name
+            self.event.set()
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        return self
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+    def set(self, reason: str) -> None:
+        self.reason = reason
+        self.event.set()
+
+
+class LatencyStats:
+    """Fixed-bin histogram (10 µs bins up to 1 s) of non-negative durations in seconds."""
+
+    def __init__(self, bin_s: float = 1e-5, max_s: float = 1.0):
+        self.bin_s = bin_s
+        self.counts = np.zeros(int(max_s / bin_s) + 1, dtype=np.int64)
+        self.n = 0
+        self.total = 0.0
+        self.maximum = 0.0
+
+    def add(self, value_s: float) -> None:
+        if not math.isfinite(value_s):
+            return
+        value_s = max(value_s, 0.0)
+        idx = min(int(value_s / self.bin_s), self.counts.shape[0] - 1)
+        self.counts[idx] += 1
+        self.n += 1
+        self.total += value_s
+        if value_s > self.maximum:
+            self.maximum = value_s
+
+    def quantile(self, q: float) -> float:
+        if self.n == 0:
+            return float("nan")
+        target = q * self.n
+        cum = np.cumsum(self.counts)
+        idx = int(np.searchsorted(cum, target, side="left"))
+        return (idx + 1) * self.bin_s  # upper edge of the bin: never optimistic
+
+    def summary_ms(self) -> dict:
+        def ms(x):
+            return None if not math.isfinite(x) else round(x * 1e3, 4)
+
+        return {"count": self.n, "p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
+                "max_ms": ms(self.maximum) if self.n else None,
+                "mean_ms": ms(self.total / self.n) if self.n else None}
+
+
+def write_json(path: str | None, data: dict) -> None:
+    """Write atomically (tmp + rename) so a reader never sees half a file."""
+    if not path:
+        return
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, default=_jsonable)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def _jsonable(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def log(role: str, message: str) -> None:
+    sys.stderr.write(f"[{role}] {message}\n")
+    sys.stderr.flush()
+
+
+def wait_for_start(node, stop: StopFlag, timeout_s: float = 120.0) -> float | None:
+    """Block until the launcher publishes the shared epoch on ``<base>/start``.
+
+    The epoch travels as a SYSTEM_TIME message (time_unix_usec = epoch).
+    Returns the epoch (Unix seconds) or None if stopped / timed out.
+    """
+    from .mavcodec import MavEndpoint
+
+    endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=250)
+    node.subscribe(f"{node.keys.base}/start", "start")
+    deadline = time.monotonic() + timeout_s
+    pending = []
+    while not stop.is_set() and time.monotonic() < deadline:
+        try:
+            item = node.inbox.get(timeout=0.1)
+        except Exception:
+            continue
+        if item.tag == "start":
+            for msg in endpoint.parse(item.payload):
+                if msg.get_type() == "SYSTEM_TIME" and msg.time_unix_usec > 0:
+                    return msg.time_unix_usec / 1e6
+            continue
+        pending.append(item)
+    for item in pending:
+        node.inbox.put(item)
+    return None
+
+
+def cpu_seconds() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def raise_priority(role: str) -> str:
+    """Best effort: run the calling thread under SCHED_FIFO (needs root/CAP_SYS_NICE), else nice -5.
+
+    The vehicle's 1 kHz loop sleeps most of each step, so a real-time priority
+    only removes scheduling jitter; it cannot starve the machine.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return "SCHED_FIFO"
+    except (AttributeError, PermissionError, OSError):
+        pass
+    try:
+        os.nice(-5)
+        return "nice -5"
+    except (PermissionError, OSError):
+        return "normal"

@@ -1,0 +1,314 @@
+"""One place that builds Zenoh configuration and key expressions for every process.
+
+Key space (``<v>`` is the vehicle id)::
+
+    wavehil/<v>/wave/up/raw          vehicle → shim     WAVEHIL_WAVE_SAMPLE (u_s samples)
+    wavehil/<v>/wave/up/delivered    shim → ground      the same frames after impairment
+    wavehil/<v>/wave/down/raw        ground → shim      WAVEHIL_WAVE_SAMPLE (v_c samples, or y_c for naive)
+    wavehil/<v>/wave/down/delivered  shim → vehicle
+    wavehil/<v>/telemetry            vehicle            HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, WAVEHIL_LOOP_STATUS
+    wavehil/<v>/ground               ground station     WAVEHIL_GROUND_STATUS
+    wavehil/<v>/setpoint             anyone → ground    SET_POSITION_TARGET_LOCAL_NED (position + yaw)
+    wavehil/<v>/mode                 anyone             WAVEHIL_MODE (switch passive/naive, receiver, ε)
+    wavehil/<v>/netem/control        anyone → shim      WAVEHIL_LINK_CONFIG
+    wavehil/<v>/netem/stats          shim               WAVEHIL_LINK_STATS (one per direction)
+    wavehil/<v>/events               every process      STATUSTEXT
+    wavehil/<v>/alive/<role>         liveliness tokens  role ∈ vehicle, ground, netem, dashboard, launcher
+
+Every payload is exactly one MAVLink 2 frame.  Topology: by default every
+process is a Zenoh *peer* listening on its own explicit loopback endpoint and
+connecting to the others' (a full mesh, no router, multicast scouting off).
+``--connect``/``--listen``/``--mode client`` put processes behind a router for
+several hosts or containers.
+
+Rules kept here so every process obeys them: subscriber callbacks only enqueue
+(nothing is published or closed from inside a Zenoh callback); sessions always
+close (``Node`` is a context manager).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+ROLES = ("netem", "vehicle", "ground", "dashboard", "launcher", "router")
+DEFAULT_BASE_PORT = 17447
+PORT_OFFSET = {"router": 0, "netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5}
+PEER_ROLES = ("netem", "vehicle", "ground")  # the roles that listen in the default mesh
+
+
+class Keys:
+    """Key expressions of one vehicle (see the module docstring)."""
+
+    def __init__(self, vehicle_id: int = 1, prefix: str = "wavehil"):
+        if not (isinstance(vehicle_id, int) and 1 <= vehicle_id <= 255):
+            raise ValueError(f"vehicle id must be an integer in 1..255 (a MAVLink system id), got {vehicle_id!r}")
+        self.vehicle_id = vehicle_id
+        self.base = f"{prefix}/{vehicle_id}"
+
+    def wave(self, direction: str, stage: str) -> str:
+        if direction not in ("up", "down") or stage not in ("raw", "delivered"):
+            raise ValueError(f"no wave key for {direction!r}/{stage!r}")
+        return f"{self.base}/wave/{direction}/{stage}"
+
+    @property
+    def telemetry(self) -> str:
+        return f"{self.base}/telemetry"
+
+    @property
+    def ground(self) -> str:
+        return f"{self.base}/ground"
+
+    @property
+    def setpoint(self) -> str:
+        return f"{self.base}/setpoint"
+
+    @property
+    def mode(self) -> str:
+        return f"{self.base}/mode"
+
+    @property
+    def netem_control(self) -> str:
+        return f"{self.base}/netem/control"
+
+    @property
+    def netem_stats(self) -> str:
+        return f"{self.base}/netem/stats"
+
+    @property
+    def events(self) -> str:
+        return f"{self.base}/events"
+
+    def alive(self, role: str = "*") -> str:
+        return f"{self.base}/alive/{role}"
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """How a process joins the Zenoh network."""
+
+    mode: str = "peer"                       # peer | client | router
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast: bool = False
+    lease_ms: int | None = 2000              # detect a silent (SIGSTOPped) peer in ~2 s
+    extra: tuple[tuple[str, object], ...] = ()  # (json5 key path, value) pairs, e.g. TLS or auth settings
+
+    def __post_init__(self):
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh mode must be peer, client or router, got {self.mode!r}")
+        for ep in self.listen + self.connect:
+            if not isinstance(ep, str) or "/" not in ep:
+                raise ValueError(f"zenoh endpoint must look like tcp/127.0.0.1:7447, got {ep!r}")
+        if self.lease_ms is not None and self.lease_ms < 100:
+            raise ValueError(f"lease must be >= 100 ms, got {self.lease_ms}")
+
+    def zenoh_config(self):
+        import zenoh
+
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps(self.mode))
+        cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
+        # a connect-only peer would otherwise still listen on tcp/[::]:0 (all interfaces)
+        cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if self.connect:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.lease_ms is not None:
+            cfg.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
+        for key, value in self.extra:
+            cfg.insert_json5(key, json.dumps(value))
+        return cfg
+
+
+def local_endpoint(role: str, base_port: int = DEFAULT_BASE_PORT) -> str:
+    return f"tcp/127.0.0.1:{base_port + PORT_OFFSET[role]}"
+
+
+def local_mesh(role: str, base_port: int = DEFAULT_BASE_PORT) -> TransportConfig:
+    """Default single-machine topology: each peer role listens on its own port, all connect to each other."""
+    listen = (local_endpoint(role, base_port),) if role in PEER_ROLES else ()
+    connect = tuple(local_endpoint(r, base_port) for r in PEER_ROLES if r != role)
+    return TransportConfig(mode="peer", listen=listen, connect=connect)
+
+
+def add_transport_flags(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("transport (Zenoh)")
+    g.add_argument("--vehicle-id", type=int, default=1, metavar="ID", help="vehicle id / MAVLink system id (default 1)")
+    g.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="PORT",
+                   help=f"first loopback port of the default local mesh (default {DEFAULT_BASE_PORT}; "
+                        "router +0, netem +1, vehicle +2, ground +3)")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="connect to this Zenoh endpoint instead of the local mesh (repeatable), e.g. tcp/10.0.0.2:7447")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="listen on this Zenoh endpoint (repeatable)")
+    g.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer",
+                   help="peer (default) or client (through a router given by --connect)")
+    g.add_argument("--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)")
+    g.add_argument("--zenoh-config", metavar="FILE",
+                   help="JSON5 file of extra Zenoh settings as {\"key/path\": value} (TLS, auth, access control)")
+
+
+def transport_from_args(args, role: str) -> TransportConfig:
+    extra: tuple = ()
+    if getattr(args, "zenoh_config", None):
+        extra = tuple(_load_extra(args.zenoh_config).items())
+    if args.connect or args.listen or args.zenoh_mode != "peer":
+        return TransportConfig(mode=args.zenoh_mode, listen=tuple(args.listen), connect=tuple(args.connect),
+                               multicast=args.multicast, extra=extra)
+    mesh = local_mesh(role, args.base_port)
+    return TransportConfig(mode="peer", listen=mesh.listen, connect=mesh.connect, multicast=args.multicast,
+                           extra=extra)
+
+
+def _load_extra(path: str) -> dict:
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read Zenoh settings file {path!r}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"Zenoh settings file {path!r} must hold an object of key paths")
+    return data
+
+
+@dataclass
+class Inbound:
+    """One received sample, queued by a Zenoh callback for the owning loop."""
+
+    tag: str
+    t_mono: float
+    payload: bytes
+
+
+@dataclass
+class Presence:
+    """Liveliness of the other roles, updated from a liveliness subscriber."""
+
+    alive: set = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    changed: threading.Event = field(default_factory=threading.Event)
+
+    def update(self, role: str, present: bool) -> None:
+        with self.lock:
+            if present:
+                self.alive.add(role)
+            else:
+                self.alive.discard(role)
+        self.changed.set()
+
+    def snapshot(self) -> set:
+        with self.lock:
+            return set(self.alive)
+
+    def wait_for(self, roles, timeout_s: float) -> set:
+        """Block until every role in ``roles`` is present or the timeout passes; returns the missing ones."""
+        deadline = time.monotonic() + timeout_s
+        wanted = set(roles)
+        while True:
+            missing = wanted - self.snapshot()
+            remaining = deadline - time.monotonic()
+            if not missing or remaining <= 0:
+                return missing
+            self.changed.wait(min(remaining, 0.2))
+            self.changed.clear()
+
+
+class Node:
+    """A process's Zenoh session: publishers, queued subscribers, liveliness.
+
+    Callbacks never publish: they put :class:`Inbound` items on ``inbox`` (a
+    thread-safe queue) that the process's own loop drains.
+    """
+
+    def __init__(self, role: str, keys: Keys, transport: TransportConfig, announce: bool = True):
+        import zenoh
+
+        self.role = role
+        self.keys = keys
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.presence = Presence()
+        self._zenoh = zenoh
+        self.session = zenoh.open(transport.zenoh_config())
+        self._declared = []
+        self._closed = False
+        self.token = self.session.liveliness().declare_token(keys.alive(role)) if announce else None
+
+    # ------------------------------------------------------------------ declarations
+    def publisher(self, key: str, realtime: bool = True):
+        z = self._zenoh
+        kwargs = {"congestion_control": z.CongestionControl.BLOCK if realtime else z.CongestionControl.DROP}
+        if realtime:
+            kwargs.update(priority=z.Priority.REAL_TIME, express=True)
+        pub = self.session.declare_publisher(key, **kwargs)
+        self._declared.append(pub)
+        return pub
+
+    def subscribe(self, key: str, tag: str | None = None):
+        inbox = self.inbox
+        tag = tag or key
+        monotonic = time.monotonic
+
+        def on_sample(sample):
+            inbox.put(Inbound(tag, monotonic(), sample.payload.to_bytes()))
+
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    def watch_presence(self):
+        """Track which roles of this vehicle are alive (``self.presence``)."""
+        prefix = self.keys.alive("")
+        presence = self.presence
+        put_kind = self._zenoh.SampleKind.PUT
+
+        def on_token(sample):
+            role = str(sample.key_expr)[len(prefix):]
+            presence.update(role, sample.kind == put_kind)
+
+        sub = self.session.liveliness().declare_subscriber(self.keys.alive("*"), on_token, history=True)
+        self._declared.append(sub)
+        return sub
+
+    def announce(self, role: str):
+        """Declare an extra liveliness token (e.g. ``vehicle.running`` once the loop runs)."""
+        token = self.session.liveliness().declare_token(self.keys.alive(role))
+        self._declared.append(token)
+        return token
+
+    def drain(self, limit: int = 100000) -> list[Inbound]:
+        out = []
+        inbox = self.inbox
+        for _ in range(limit):
+            try:
+                out.append(inbox.get_nowait())
+            except queue.Empty:
+                break
+        return out
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for item in reversed(self._declared):
+            try:
+                item.undeclare()
+            except Exception:  # already gone with the session: nothing to do
+                pass
+        if self.token is not None:
+            try:
+                self.token.undeclare()
+            except Exception:
+                pass
+        self.session.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

@@ -1,0 +1,325 @@
+"""``wavehil vehicle``: the real-time vehicle process.
+
+A 1/h loop (1 kHz by default) paced on the monotonic clock around the same
+pure objects the virtual-time simulator uses: :class:`~vehicle.quadrotor.QuadrotorLoop`
+(plant + backstepping + wave transform (16)), the passive sampler and hold and a
+receiver.  Every T_N it publishes the sampled wave u_s(j) (passive) or v̄(t_j)
+(naive) on ``wave/up/raw``, drains what the shim delivered on ``wave/down/delivered``
+and sets the hold for the next period.  Telemetry (HEARTBEAT, ATTITUDE,
+LOCAL_POSITION_NED, WAVEHIL_LOOP_STATUS) goes out every telemetry period.
+
+Lateness of every step against its deadline is recorded; after a stall longer
+than ``max_catchup`` steps (e.g. SIGSTOP) the plant is frozen for the missed time
+and the loop resynchronises to the wall clock (counted as ``skipped_steps``), so
+the network ticks stay aligned with the other processes.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from shared.options import ControllerKind
+from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from shared.receivers import ReceiverPolicy, make_receiver
+from shared.runtime import Clock, LatencyStats, StopFlag, cpu_seconds, log, raise_priority, wait_for_start, write_json
+from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
+from shared.transport import Keys, Node, add_transport_flags, transport_from_args
+
+from .params import VehicleConfig
+from .quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
+
+MAV_TYPE_QUADROTOR = 2
+MAV_AUTOPILOT_GENERIC = 0
+
+
+class VehicleProcess:
+    """State and per-tick logic of the vehicle (I/O through ``node``)."""
+
+    def __init__(self, node: Node, args, clock: Clock):
+        from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+
+        self.node = node
+        self.keys = node.keys
+        self.clock = clock
+        self.vid = self.keys.vehicle_id
+        self.step_s = args.step_ms / 1000.0
+        self.period_s = args.period_ms / 1000.0
+        ratio = self.period_s / self.step_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"T_N={self.period_s} s must be a whole multiple of h={self.step_s} s")
+        self.ratio = int(round(ratio))
+        self.tel_every = max(1, int(round(1.0 / (args.telemetry_hz * self.period_s))))
+        self.controller = ControllerKind(args.controller)
+        self.policy = ReceiverPolicy(args.receiver)
+        self.playout = args.playout_ticks
+        self.epsilon = args.epsilon if args.epsilon is not None else args.kp + args.ki
+        self.model = ModelVariant(args.model)
+        self.loop = QuadrotorLoop(VehicleConfig(step_s=self.step_s), self.model, self._loop_mode(),
+                                  self.epsilon)
+        self.sampler = PassiveSampler(CHANNELS, self.step_s, self.ratio, default_aa_filter(self.ratio))
+        self.hold = PassiveHold(CHANNELS, self.period_s)
+        self.rx = self._make_receiver()
+        self.codec = MavlinkWaveCodec(CHANNELS, system_id=self.vid, component_id=1)
+        self.ep = MavEndpoint(system_id=self.vid, component_id=1)
+        self.pub_up = node.publisher(self.keys.wave("up", "raw"))
+        self.pub_tel = node.publisher(self.keys.telemetry, realtime=False)
+        self.pub_evt = node.publisher(self.keys.events, realtime=False)
+        node.subscribe(self.keys.wave("down", "delivered"), "down")
+        node.subscribe(self.keys.mode, "mode")
+        node.watch_presence()
+        self.rejects = RejectCounter()
+        self.sent_energy = 0.0
+        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
+        self.fast = np.zeros((self.ratio, CHANNELS))
+        self.hold_input = np.zeros(CHANNELS)
+        self.late = LatencyStats()
+        self.skipped_steps = 0
+        self.frozen = False
+        self.ticks = 0
+        self.sent = 0
+        self.ground_seen = False
+        self.last_heartbeat = -1.0
+
+    # ------------------------------------------------------------------ modes
+    def _loop_mode(self) -> LoopMode:
+        return LoopMode.PASSIVE if self.controller is ControllerKind.PASSIVE else LoopMode.NAIVE
+
+    def _make_receiver(self):
+        policy = self.policy if self.controller is ControllerKind.PASSIVE else ReceiverPolicy.HOLD_LAST
+        return make_receiver(policy, CHANNELS, self.playout)
+
+    def apply_mode(self, msg) -> None:
+        from shared.mavcodec import controller_name, receiver_name
+
+        if msg.vehicle_id != self.vid:
+            self.rejects.add("wrong_vehicle")
+            return
+        changed = []
+        if msg.controller != 255:
+            self.controller = ControllerKind(controller_name(msg.controller))
+            self.loop.mode = self._loop_mode()
+            changed.append(self.controller.value)
+        if msg.receiver != 255:
+            self.policy = ReceiverPolicy(receiver_name(msg.receiver))
+            changed.append(self.policy.value)
+        if msg.epsilon == msg.epsilon and msg.epsilon > 0:
+            self.epsilon = float(msg.epsilon)
+            self.loop.epsilon = self.epsilon
+            changed.append(f"ε={self.epsilon:g}")
+        if changed:
+            self.emitted_offset += self.rx.ledger.emitted
+            self.rx = self._make_receiver()
+            self.event(f"vehicle: mode {' '.join(changed)}")
+
+    def event(self, text: str) -> None:
+        log("vehicle", text)
+        self.pub_evt.put(self.ep.statustext(6, text[:50]))
+
+    # ------------------------------------------------------------------ per tick
+    def tick(self, j: int, t: float) -> None:
+        passive = self.controller is ControllerKind.PASSIVE
+        # 1. uplink sample
+        if passive:
+            if j >= 1:
+                self._send(j, t, self.sampler.sample_block(self.fast))
+        else:
+            vbar, _, _, _ = self.loop.outputs()
+            self._send(j, t, vbar)
+        # 2. what the shim delivered
+        for item in self.node.drain():
+            if item.tag == "down":
+                try:
+                    packet = self.codec.decode(item.payload, vehicle_id=self.vid, direction=Direction.DOWN)
+                except RejectedFrame as exc:
+                    self.rejects.add(exc.reason)
+                    continue
+                self.rx.offer(packet)
+                self.ground_seen = True
+            elif item.tag == "mode":
+                for msg in self.ep.parse(item.payload):
+                    if msg.get_type() == "WAVEHIL_MODE":
+                        self.apply_mode(msg)
+                    else:
+                        self.rejects.add("foreign_message")
+        # 3. hold for [t_j, t_j+1)
+        received = self.rx.tick(j)
+        if self.controller is ControllerKind.PASSIVE:
+            self.hold_input[:] = self.hold.hold(received)
+        else:
+            self.hold_input[:] = -received
+        self.ticks += 1
+        if j % self.tel_every == 0:
+            self.telemetry(t)
+
+    def _send(self, j: int, t: float, values) -> None:
+        values = tuple(float(x) for x in values)
+        if not all(math.isfinite(x) for x in values):
+            self.rejects.add("non_finite_outgoing")
+            return
+        self.sent_energy += sample_energy(values)
+        packet = WavePacket(self.vid, Direction.UP, j, int(t * 1e6), values, self.sent_energy,
+                            int(round(self.period_s * 1e6)))
+        self.pub_up.put(self.codec.encode(packet))
+        self.sent += 1
+
+    def verdict(self) -> str:
+        loop = self.loop
+        if loop.nonfinite:
+            return "nan"
+        if loop.singular:
+            return "singular"
+        if abs(loop.z[6]) > 1.2 or abs(loop.z[7]) > 1.2:
+            return "tilt"
+        return "ok"
+
+    def telemetry(self, t: float) -> None:
+        from shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
+
+        loop = self.loop
+        z = loop.z
+        ms = int(max(t, 0.0) * 1000) & 0xFFFFFFFF
+        ep = self.ep
+        pub = self.pub_tel
+        if t - self.last_heartbeat >= 1.0 or self.last_heartbeat < 0:
+            self.last_heartbeat = t
+            pub.put(ep.heartbeat())
+        pub.put(ep.attitude(ms, z[6], z[7], z[8], z[9], z[10], z[11]))
+        pub.put(ep.local_position_ned(ms, z[0], z[1], z[2], z[3], z[4], z[5]))
+        vbar, ubar, storage, tid = loop.outputs()
+        tmax = loop.config.quad.thrust_max_n
+        saturated = sum(1 << i for i in range(4) if tid[i] <= 0.0 or tid[i] >= tmax)
+        policy = self.rx.policy
+        pub.put(ep.loop_status(
+            time_usec=int(max(t, 0.0) * 1e6), vehicle_id=self.vid,
+            controller=controller_code(self.controller.value), receiver=receiver_code(policy.value),
+            model=model_code(self.model.value), verdict=verdict_code(self.verdict()),
+            epsilon=self.epsilon, period_ms=self.period_s * 1e3, ubar=[float(x) for x in ubar],
+            vbar=[float(x) for x in vbar], storage=storage, lemma1_margin=loop.supply_integral - (storage - loop.storage0),
+            rotor_thrust=[float(x) for x in z[12:16]], saturated=saturated,
+            up_sent_energy=self.sent_energy, down_emitted_energy=self.emitted_offset + self.rx.ledger.emitted,
+            down_known_energy=self.rx.ledger.sent_known,
+            step_late_p99_us=self.late.quantile(0.99) * 1e6 if self.late.n else 0.0,
+            steps=loop.steps & 0xFFFFFFFF, playout_d=self.playout if policy is ReceiverPolicy.PLAYOUT else 0))
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop: StopFlag, duration_s: float | None, max_catchup: int = 200) -> None:
+        clock = self.clock
+        h = self.step_s
+        ratio = self.ratio
+        k = max(0, int(math.ceil(clock.now() / h)))
+        k -= k % ratio  # start on a tick boundary
+        while not stop.is_set():
+            deadline = k * h
+            if duration_s is not None and deadline >= duration_s:
+                break
+            lateness = clock.sleep_until(deadline, stop.event)
+            if stop.is_set():
+                break
+            if lateness > max_catchup * h:
+                # stalled (SIGSTOP, overload): freeze the plant for the missed time, resync on a tick boundary
+                now_k = int(clock.now() / h)
+                now_k += (-now_k) % ratio
+                self.skipped_steps += now_k - k
+                self.event(f"vehicle: stalled {lateness * 1e3:.0f} ms, resynchronised")
+                k = now_k
+                continue
+            self.late.add(lateness)
+            idx = k % ratio
+            if idx == 0:
+                self.tick(k // ratio, deadline)
+            if not (self.loop.nonfinite or self.loop.singular):
+                self.loop.advance(self.hold_input, 1, self.fast[idx:idx + 1])
+            elif not self.frozen:
+                self.frozen = True
+                self.event(f"vehicle: {self.verdict()}, plant frozen")
+            k += 1
+
+    def summary(self) -> dict:
+        loop = self.loop
+        return {
+            "role": "vehicle",
+            "vehicle_id": self.vid,
+            "controller": self.controller.value,
+            "receiver": self.rx.policy.value,
+            "model": self.model.value,
+            "epsilon": self.epsilon,
+            "verdict": self.verdict(),
+            "steps": loop.steps,
+            "ticks": self.ticks,
+            "skipped_steps": self.skipped_steps,
+            "lateness": self.late.summary_ms(),
+            "position_ned": loop.position.tolist(),
+            "yaw": float(loop.z[8]),
+            "lemma1_margin": loop.lemma1_margin if not loop.nonfinite else None,
+            "up_sent": self.sent,
+            "up_sent_energy": self.sent_energy,
+            "down_emitted_energy": self.emitted_offset + self.rx.ledger.emitted,
+            "down_known_energy": self.rx.ledger.sent_known,
+            "rejected": self.rejects.as_dict(),
+            "receiver_counts": {n: int(getattr(self.rx, n)) for n in
+                                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
+            "rotor_saturated_steps": loop.saturated_steps,
+        }
+
+
+def add_vehicle_flags(p) -> None:
+    p.add_argument("--controller", choices=["passive", "naive"], default="passive")
+    p.add_argument("--receiver", choices=["zero", "budget", "playout"], default="budget")
+    p.add_argument("--playout-ticks", type=int, default=2)
+    p.add_argument("--model", choices=["exact", "paper"], default="exact")
+    p.add_argument("--epsilon", type=float, default=None, help="scattering gain ε (default K_P + K_I)")
+    p.add_argument("--kp", type=float, default=2.0, help=argparse_hidden())
+    p.add_argument("--ki", type=float, default=4.0, help=argparse_hidden())
+    p.add_argument("--period-ms", type=float, default=20.0, help="network period T_N [ms]")
+    p.add_argument("--step-ms", type=float, default=1.0, help="vehicle step h [ms] (1 kHz loop by default)")
+    p.add_argument("--telemetry-hz", type=float, default=50.0, help="telemetry rate [Hz] (default 50)")
+
+
+def argparse_hidden():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def register(sub) -> None:
+    p = sub.add_parser("vehicle", help="run the real-time vehicle process",
+                       description="Quadrotor + backstepping + wave transform, 1 kHz real-time loop.")
+    add_vehicle_flags(p)
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
+    p.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
+    p.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
+    p.add_argument("--no-realtime", dest="realtime", action="store_false",
+                   help="do not try SCHED_FIFO / nice for the step loop")
+    add_transport_flags(p)
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    stop = StopFlag().install()
+    keys = Keys(args.vehicle_id)
+    transport = transport_from_args(args, "vehicle")
+    cpu0, wall0 = cpu_seconds(), time.monotonic()
+    with Node("vehicle", keys, transport) as node:
+        epoch = args.epoch
+        if args.wait_start:
+            epoch = wait_for_start(node, stop)
+            if epoch is None:
+                log("vehicle", "no start message from the launcher; exiting")
+                return 1
+        proc = VehicleProcess(node, args, Clock(epoch))
+        priority = raise_priority("vehicle") if args.realtime else "normal"
+        # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
+        sys.setswitchinterval(0.00025)
+        node.announce("vehicle.running")
+        proc.event(f"vehicle {keys.vehicle_id}: {proc.controller.value}/{proc.rx.policy.value} "
+                   f"h={proc.step_s * 1e3:g}ms T_N={proc.period_s * 1e3:g}ms {priority}")
+        proc.run(stop, args.duration)
+        summary = proc.summary()
+        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+        write_json(args.summary_file, summary)
+    return 0
