@@ -153,6 +153,8 @@ class GroundProcess:
         self.ticks += 1
         if j % self.tel_every == 0:
             self.status(t)
+        if not self.vehicle_seen and j == int(round(3.0 / self.period_s)):
+            self.event("ground: no uplink from the vehicle after 3 s")
 
     def status(self, t: float) -> None:
         from shared.mavcodec import controller_code, receiver_code
@@ -198,6 +200,7 @@ class GroundProcess:
             "rejected": self.rejects.as_dict(),
             "setpoint_rejected": self.setpoint_rejects,
             "setpoints": [list(x) for x in self.schedule.entries],
+            "vehicle_seen": self.vehicle_seen,
             "receiver_counts": {n: int(getattr(self.rx, n)) for n in
                                 ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
         }
@@ -241,13 +244,13 @@ def main(args) -> int:
     transport = transport_from_args(args, "ground")
     cpu0, wall0 = cpu_seconds(), time.monotonic()
     with Node("ground", keys, transport) as node:
-        epoch = args.epoch
+        proc = GroundProcess(node, args, Clock(args.epoch))  # build (imports, numba cache) before t = 0
         if args.wait_start:
             epoch = wait_for_start(node, stop)
             if epoch is None:
                 log("ground", "no start message from the launcher; exiting")
                 return 1
-        proc = GroundProcess(node, args, Clock(epoch))
+            proc.clock = Clock(epoch)
         node.announce("ground.running")
         proc.event(f"ground: {proc.controller.value}/{proc.rx.policy.value} ε={proc.epsilon:g}")
         proc.run(stop, args.duration)

@@ -1037,3 +1037,14 @@ class ImpairedLink:
 
     def __repr__(self) -> str:
         return f"ImpairedLink(profile={self._profile!r}, in_flight={len(self._heap)})"
+
+
+def link_seeds(seed: int) -> tuple[int, int]:
+    """Seeds of the (up, down) links for one run seed.
+
+    Both harnesses (the virtual-time simulator and the real-time shim) derive
+    their per-direction seeds here, so the same ``--seed`` drops the same
+    packets (by send index) in both.
+    """
+    up, down = np.random.SeedSequence(int(seed)).generate_state(2)
+    return int(up), int(down)

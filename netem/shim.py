@@ -20,7 +20,7 @@ import time
 from shared.runtime import Clock, StopFlag, cpu_seconds, log, wait_for_start, write_json
 from shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
-from .model import ImpairedLink, LinkProfile
+from .model import ImpairedLink, LinkProfile, link_seeds
 
 DIRECTIONS = ("up", "down")
 
@@ -34,7 +34,8 @@ class Shim:
         self.node = node
         self.keys = node.keys
         self.clock = clock
-        self.links = {d: ImpairedLink(profiles[d], seed=seed + i) for i, d in enumerate(DIRECTIONS)}
+        seeds = link_seeds(seed)
+        self.links = {d: ImpairedLink(profiles[d], seed=seeds[i]) for i, d in enumerate(DIRECTIONS)}
         self.base_profiles = dict(profiles)
         self.endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=200)
         self.pubs = {d: node.publisher(self.keys.wave(d, "delivered")) for d in DIRECTIONS}
@@ -193,13 +194,13 @@ def main(args) -> int:
     transport = transport_from_args(args, "netem")
     cpu0, wall0 = cpu_seconds(), time.monotonic()
     with Node("netem", keys, transport) as node:
-        epoch = args.epoch
+        shim = Shim(node, {"up": up, "down": down}, args.seed, Clock(args.epoch))
         if args.wait_start:
             epoch = wait_for_start(node, stop)
             if epoch is None:
                 log("netem", "no start message from the launcher; exiting")
                 return 1
-        shim = Shim(node, {"up": up, "down": down}, args.seed, Clock(epoch))
+            shim.clock = Clock(epoch)
         node.announce("netem.running")
         log("netem", f"relaying {keys.base}/wave/*/raw → delivered  up={up} down={down}")
         shim.run(stop, args.duration)

@@ -222,7 +222,7 @@ def run(args) -> int:
                           else f"{', '.join(sorted(missing))} not up after {args.ready_timeout:.0f} s")
                 raise RuntimeError(reason)
             # 2. hand out the epoch until every loop runs
-            epoch = time.time() + 0.3
+            epoch = time.time() + 1.0  # every child is built already; this only covers message delivery
             start_pub = node.publisher(f"{keys.base}/start", realtime=False)
             start_msg = ep.system_time(int(epoch * 1e6), 0)
             running = {f"{r}.running" for r in ROLES}
@@ -306,6 +306,10 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
     for part in (veh.get("rejected", {}), gnd.get("rejected", {})):
         for k, v in part.items():
             rejected[k] = rejected.get(k, 0) + v
+    for key, value in (("setpoint_rejected", gnd.get("setpoint_rejected")),
+                       ("control_rejected", net.get("control_rejected"))):
+        if value:
+            rejected[key] = value
 
     def link(direction):
         st = (net.get("links") or {}).get(direction, {})

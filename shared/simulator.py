@@ -34,7 +34,7 @@ import numpy as np
 from groundstation.baseline import NaiveCompensator
 from groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
 from groundstation.setpoint import SetpointSchedule, ipes_reference
-from netem.model import DelayLossTrace, ImpairedLink, LinkProfile
+from netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 from vehicle.params import VehicleConfig
 from vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
 
@@ -42,6 +42,12 @@ from .options import ControllerKind, Verdict
 from .packets import BinaryCodec, Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
 from .receivers import ReceiverPolicy, make_receiver
 from .sampling import PassiveHold, PassiveSampler, default_aa_filter
+
+
+# A packet due "at" a tick must be delivered on that tick: j·T_N + delay is computed in
+# floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
+# 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
+TICK_SLACK_S = 1e-9
 
 
 @dataclass(frozen=True)
@@ -232,9 +238,9 @@ class Simulation:
         self.vehicle = QuadrotorLoop(cfg.vehicle, cfg.model,
                                      LoopMode.PASSIVE if self.passive else LoopMode.NAIVE,
                                      self.epsilon, start_ned=start[:3], start_yaw=start[3])
-        seeds = np.random.SeedSequence(cfg.seed).generate_state(2)
-        self.up_link = ImpairedLink(cfg.up, seed=int(seeds[0]), schedule=cfg.up_schedule, trace=cfg.up_trace)
-        self.down_link = ImpairedLink(cfg.down, seed=int(seeds[1]), schedule=cfg.down_schedule,
+        seeds = link_seeds(cfg.seed)
+        self.up_link = ImpairedLink(cfg.up, seed=seeds[0], schedule=cfg.up_schedule, trace=cfg.up_trace)
+        self.down_link = ImpairedLink(cfg.down, seed=seeds[1], schedule=cfg.down_schedule,
                                       trace=cfg.down_trace)
         self.rejects = RejectCounter()
         if self.passive:
@@ -299,7 +305,7 @@ class Simulation:
                 vbar, _, _, _ = self.vehicle.outputs()
                 self._send(self.up_link, Direction.UP, j, t, vbar)
             # 2. ground station
-            self.ground_side.take(self.up_link.deliver(t))
+            self.ground_side.take(self.up_link.deliver(t + TICK_SLACK_S))
             received_up = self.rx_up.tick(j)
             if self.passive:
                 r_c = ipes_reference(self.schedule, j, period)
@@ -308,7 +314,7 @@ class Simulation:
                 out = self.compensator.step(received_up, self.schedule.value_at(t))
             self._send(self.down_link, Direction.DOWN, j, t, out)
             # 3. vehicle ← downlink
-            self.vehicle_side.take(self.down_link.deliver(t))
+            self.vehicle_side.take(self.down_link.deliver(t + TICK_SLACK_S))
             received_down = self.rx_down.tick(j)
             if self.passive:
                 hold_input[:] = self.hold.hold(received_down)

@@ -76,6 +76,7 @@ class VehicleProcess:
         self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
         self.fast = np.zeros((self.ratio, CHANNELS))
         self.hold_input = np.zeros(CHANNELS)
+        self.loop.advance(self.hold_input, 0, self.fast[0:0])  # load the compiled kernels now, not at t = 0
         self.late = LatencyStats()
         self.skipped_steps = 0
         self.frozen = False
@@ -154,6 +155,8 @@ class VehicleProcess:
         self.ticks += 1
         if j % self.tel_every == 0:
             self.telemetry(t)
+        if not self.ground_seen and j == int(round(3.0 / self.period_s)):
+            self.event("vehicle: no downlink from a ground station after 3 s (holding position)")
 
     def _send(self, j: int, t: float, values) -> None:
         values = tuple(float(x) for x in values)
@@ -263,6 +266,7 @@ class VehicleProcess:
             "receiver_counts": {n: int(getattr(self.rx, n)) for n in
                                 ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
             "rotor_saturated_steps": loop.saturated_steps,
+            "ground_seen": self.ground_seen,
         }
 
 
@@ -305,13 +309,13 @@ def main(args) -> int:
     transport = transport_from_args(args, "vehicle")
     cpu0, wall0 = cpu_seconds(), time.monotonic()
     with Node("vehicle", keys, transport) as node:
-        epoch = args.epoch
+        proc = VehicleProcess(node, args, Clock(args.epoch))  # build (imports, numba cache) before t = 0
         if args.wait_start:
             epoch = wait_for_start(node, stop)
             if epoch is None:
                 log("vehicle", "no start message from the launcher; exiting")
                 return 1
-        proc = VehicleProcess(node, args, Clock(epoch))
+            proc.clock = Clock(epoch)
         priority = raise_priority("vehicle") if args.realtime else "normal"
         # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
         sys.setswitchinterval(0.00025)
