@@ -66,6 +66,8 @@ class GroundProcess:
         node.subscribe(self.keys.mode, "mode")
         node.watch_presence()
         self.rejects = RejectCounter()
+        self.shared_epoch = bool(args.wait_start or args.epoch is not None)
+        self.max_lead_ticks = int(round(2.0 / self.period_s))  # 2 s of clock disagreement tolerated
         self.setpoint_rejects = 0
         self.sent_energy = 0.0
         self.emitted_offset = 0.0
@@ -127,6 +129,11 @@ class GroundProcess:
                     packet = self.codec.decode(item.payload, vehicle_id=self.vid, direction=Direction.UP)
                 except RejectedFrame as exc:
                     self.rejects.add(exc.reason)
+                    continue
+                if self.shared_epoch and packet.seq > j + self.max_lead_ticks:
+                    # with a shared epoch no honest sender is ahead of our tick: a far-future seq would
+                    # make every later sample look stale
+                    self.rejects.add("future_seq")
                     continue
                 self.rx.offer(packet)
                 self.vehicle_seen = True

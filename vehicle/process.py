@@ -72,6 +72,8 @@ class VehicleProcess:
         node.subscribe(self.keys.mode, "mode")
         node.watch_presence()
         self.rejects = RejectCounter()
+        self.shared_epoch = bool(args.wait_start or args.epoch is not None)
+        self.max_lead_ticks = int(round(2.0 / self.period_s))  # 2 s of clock disagreement tolerated
         self.sent_energy = 0.0
         self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
         self.fast = np.zeros((self.ratio, CHANNELS))
@@ -137,6 +139,11 @@ class VehicleProcess:
                     packet = self.codec.decode(item.payload, vehicle_id=self.vid, direction=Direction.DOWN)
                 except RejectedFrame as exc:
                     self.rejects.add(exc.reason)
+                    continue
+                if self.shared_epoch and packet.seq > j + self.max_lead_ticks:
+                    # with a shared epoch no honest sender is ahead of our tick: a far-future seq would
+                    # make every later sample look stale
+                    self.rejects.add("future_seq")
                     continue
                 self.rx.offer(packet)
                 self.ground_seen = True

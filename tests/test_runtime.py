@@ -1,0 +1,235 @@
+"""Real processes on loopback: vehicle, ground station and netem shim launched by `wavehil up`.
+
+Readiness is observed through Zenoh liveliness tokens, never fixed sleeps; every
+test checks that no process it started is left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from shared.packets import Direction, WavePacket
+from shared.transport import Keys, Node, TransportConfig, local_endpoint
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CLI = [sys.executable, "-m", "shared.cli"]
+_next_port = [20000 + (os.getpid() % 500) * 20]
+
+
+def free_base_port() -> int:
+    """A base port whose six loopback ports are free right now."""
+    while True:
+        base = _next_port[0]
+        _next_port[0] += 10
+        socks = []
+        try:
+            for k in range(6):
+                s = socket.socket()
+                s.bind(("127.0.0.1", base + k))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+
+
+def leftover(base_port: int) -> list[str]:
+    """Command lines of live processes that belong to the system on ``base_port``."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+            with open(f"/proc/{pid}/stat") as fh:
+                state = fh.read().split(")")[-1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and f"--base-port {base_port}" in cmd and "shared.cli" in cmd:
+            found.append(cmd)
+    return found
+
+
+def run_up(tmp_path, base, *flags, timeout=120):
+    out = tmp_path / "summary.json"
+    proc = subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out), *flags],
+                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert not leftover(base), "processes left behind"
+    assert out.exists(), f"no summary; exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    return json.loads(out.read_text()), proc
+
+
+def test_hover_holds(tmp_path):
+    base = free_base_port()
+    s, proc = run_up(tmp_path, base, "--duration", "5")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["stable"], s["verdict"]
+    assert s["max_error_m"] < 1e-3  # hover at the origin is an equilibrium: nothing should move it
+    assert all(p["exit_code"] == 0 for p in s["processes"].values())
+
+
+def test_acceptance_200ms_10pct_loss(tmp_path):
+    base = free_base_port()
+    s, proc = run_up(tmp_path, base, "--duration", "25", "--setpoint", "1:1,0.5,-1,0.3",
+                     "--delay-ms", "200", "--loss", "0.1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["stable"], s["verdict"]
+    assert s["final_error_m"] < 0.25
+    assert s["ledger_holds"]
+    for d in ("up", "down"):
+        assert s["ledger"][d]["emitted"] <= s["ledger"][d]["sent"]
+        assert s["packets"][d]["delivered"] > 100
+        assert s["packets"][d]["dropped"] > 0
+
+
+def test_naive_baseline_500ms_diverges_and_is_reported(tmp_path):
+    base = free_base_port()
+    s, proc = run_up(tmp_path, base, "--duration", "12", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "500",
+                     "--controller", "naive")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert not s["stable"]
+    assert s["verdict"].split(":")[0] in ("tilt", "fly-away", "diverging", "nan", "singular")
+
+
+def test_sim_and_up_agree(tmp_path):
+    """Same flags and seed in both harnesses give the same trajectory.
+
+    The real-time ground station ticks half a period after the vehicle, so its
+    v_c(j) reaches the vehicle one period later than in the simulator; the
+    simulated downlink gets that period (20 ms) added.  With no jitter, both
+    harnesses then see the same packets on the same ticks (same seeds → same
+    losses), so the trajectories agree to the float32 precision of the
+    LOCAL_POSITION_NED telemetry (~1e-7 m).  1 mm would still be exceeded by a
+    single packet landing on a different tick (that moves the vehicle by cm).
+    """
+    base = free_base_port()
+    flags = ["--duration", "12", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "100", "--loss", "0.1", "--seed", "4"]
+    s_up, proc = run_up(tmp_path, base, *flags, "--out", str(tmp_path / "up"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    subprocess.run(CLI + ["sim", "--quiet", "--out", str(tmp_path / "sim"), "--down-delay-ms", "120", *flags],
+                   cwd=ROOT, check=True, timeout=120)
+    up = np.genfromtxt(tmp_path / "up" / "timeseries.csv", delimiter=",", names=True)
+    sim = np.genfromtxt(tmp_path / "sim" / "timeseries.csv", delimiter=",", names=True)
+    assert up.shape[0] > 500
+    for col in ("n", "e", "d", "yaw"):
+        ref = np.interp(up["t"], sim["t"], sim[col])
+        worst = float(np.max(np.abs(up[col] - ref)))
+        assert worst < 1e-3, f"{col} differs by {worst:.3g} (receiver counts {s_up['receiver_counts']})"
+    s_sim = json.loads((tmp_path / "sim" / "summary.json").read_text())
+    assert s_up["packets"]["up"]["dropped"] == s_sim["packets"]["up"]["dropped"]
+
+
+def _attach(base: int) -> Node:
+    transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
+    node = Node("tester", Keys(1), transport)
+    node.watch_presence()
+    return node
+
+
+def test_bad_payloads_are_dropped_and_counted(tmp_path):
+    base = free_base_port()
+    out = tmp_path / "summary.json"
+    up = subprocess.Popen(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out),
+                                 "--duration", "12", "--setpoint", "1:0.5,0,-0.5,0"],
+                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    keys = Keys(1)
+    try:
+        with _attach(base) as node:
+            missing = node.presence.wait_for({"vehicle.running", "ground.running", "netem.running"}, 60)
+            assert not missing, f"not running: {missing}"
+            codec = MavlinkWaveCodec(4, system_id=1)
+            good = codec.encode(WavePacket(1, Direction.DOWN, 10**6, 0, (0.1, 0.0, 0.0, 0.0), 1.0, 20000))
+            flipped = bytearray(good)
+            flipped[20] ^= 0x10
+            nan_frame = MavEndpoint(1, 1).wave_sample(time_usec=0, energy=1.0, seq=5, period_us=20000, vehicle_id=1,
+                                                     direction=1, channels=4,
+                                                     values=[float("nan"), 0, 0, 0, 0, 0, 0, 0])
+            other_vehicle = codec.encode(WavePacket(7, Direction.DOWN, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
+            wrong_dir = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
+            heartbeat = MavEndpoint(1, 1).heartbeat()
+            future_up = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
+            bad = [b"", b"\x00" * 7, b"garbage not mavlink", good[:15], bytes(flipped), nan_frame, other_vehicle,
+                   heartbeat, good + good]
+            pubs = {d: node.publisher(keys.wave(d, "delivered")) for d in ("up", "down")}
+            for payload in bad:
+                pubs["down"].put(payload)
+                pubs["up"].put(payload)
+            # well-formed frames in the wrong place: an up frame on the downlink, a down frame on the
+            # uplink, and a seq far beyond the shared clock (would otherwise make every later sample stale)
+            pubs["down"].put(wrong_dir)
+            pubs["up"].put(good)
+            pubs["down"].put(good)
+            pubs["up"].put(future_up)
+            ep = MavEndpoint(255, 190)
+            sp = node.publisher(keys.setpoint)
+            sp.put(ep.set_position_target_local_ned(0, 1, float("nan"), 0.0, -1.0, 0.0))   # non-finite
+            sp.put(ep.set_position_target_local_ned(0, 1, 500.0, 0.0, -1.0, 0.0))          # outside geofence
+            sp.put(b"\xfd\x01junk")
+            node.publisher(keys.netem_control).put(ep.link_config(vehicle_id=1, direction=0, loss=1.5))
+            node.publisher(keys.mode).put(b"not a frame")
+        up.wait(timeout=90)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert not leftover(base)
+    assert up.returncode == 0, up.stderr[-2000:]
+    s = json.loads(out.read_text())
+    assert s["stable"], s["verdict"]
+    rejected = s["rejected"]
+    # each bad wave payload was published on both delivered keys: one rejection per payload per side
+    wave_rejections = sum(v for k, v in rejected.items() if k not in ("setpoint_rejected", "control_rejected"))
+    assert wave_rejections >= 2 * len(bad) + 4, rejected
+    assert rejected.get("future_seq", 0) >= 2
+    for reason in ("truncated", "bad_magic", "bad_crc", "non_finite", "wrong_vehicle", "wrong_direction",
+                   "foreign_message", "trailing_bytes"):
+        assert rejected.get(reason, 0) >= 1, (reason, rejected)
+    assert rejected.get("setpoint_rejected", 0) >= 2
+    assert rejected.get("control_rejected", 0) >= 1
+    assert all(p["exit_code"] == 0 for p in s["processes"].values())
+
+
+def test_missing_peer_is_reported_not_a_hang(tmp_path):
+    base = free_base_port()
+    summary = tmp_path / "vehicle.json"
+    t0 = time.monotonic()
+    proc = subprocess.run(CLI + ["vehicle", "--base-port", str(base), "--duration", "4", "--summary-file", str(summary)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert time.monotonic() - t0 < 30
+    s = json.loads(summary.read_text())
+    assert s["ground_seen"] is False
+    assert "no downlink from a ground station" in proc.stderr
+    assert np.abs(np.array(s["position_ned"])).max() < 1e-6  # with no downlink the wave input is 0: it hovers
+
+
+def test_child_that_cannot_start_is_reported(tmp_path):
+    """The shim's port is taken: its session cannot listen, `up` says which child died and why."""
+    base = free_base_port()
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", base + 1))  # the netem port
+    blocker.listen()
+    try:
+        out = tmp_path / "s.json"
+        proc = subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out),
+                                     "--duration", "5", "--ready-timeout", "20"],
+                              cwd=ROOT, capture_output=True, text=True, timeout=90)
+    finally:
+        blocker.close()
+    assert proc.returncode == 1
+    assert "netem" in proc.stderr and "exited with code" in proc.stderr
+    assert not leftover(base)
+    s = json.loads(out.read_text())
+    assert s["stable"] is False and "netem" in s["verdict"]
