@@ -15,9 +15,10 @@ from __future__ import annotations
 import argparse
 import math
 import queue
+import sys
 import time
 
-from shared.runtime import Clock, StopFlag, cpu_seconds, log, wait_for_start, write_json
+from shared.runtime import Clock, StopFlag, cpu_seconds, log, raise_priority, wait_for_start, write_json
 from shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
 from .model import ImpairedLink, LinkProfile, link_seeds
@@ -201,8 +202,10 @@ def main(args) -> int:
                 log("netem", "no start message from the launcher; exiting")
                 return 1
             shim.clock = Clock(epoch)
+        priority = raise_priority("netem")
+        sys.setswitchinterval(0.00025)  # hand the GIL back from Zenoh's callback threads quickly
         node.announce("netem.running")
-        log("netem", f"relaying {keys.base}/wave/*/raw → delivered  up={up} down={down}")
+        log("netem", f"relaying {keys.base}/wave/*/raw → delivered ({priority})  up={up} down={down}")
         shim.run(stop, args.duration)
         summary = shim.summary()
         summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
