@@ -11,6 +11,7 @@ import argparse
 import importlib
 import json
 import math
+import os
 import sys
 
 from .options import ControllerKind, choices
@@ -156,6 +157,10 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--epsilon-b", type=_positive, default=0.002,
                    help="compensator ε_b making it strictly output passive (default 0.002)")
     g.add_argument("--seed", type=int, default=0, help="random seed of the impairment model (default 0)")
+    g.add_argument("--failsafe", choices=["hold", "rtl", "land", "none"], default="hold",
+                   help="vehicle's link-loss failsafe (default hold position)")
+    g.add_argument("--failsafe-after-s", type=_positive, default=2.0, metavar="S",
+                   help="downlink silence that triggers the failsafe [s] (default 2)")
 
 
 def sim_config(args):
@@ -184,6 +189,8 @@ def sim_config(args):
             vehicle=vehicle,
             gains=gains,
             discretisation=args.discretisation,
+            failsafe=args.failsafe,
+            failsafe_after_s=args.failsafe_after_s,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -282,6 +289,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("wavehil: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into `head` and closed: not an error
+        sys.stdout = open(os.devnull, "w")
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -45,7 +45,8 @@ def child_commands(args, run_dir: str) -> dict[str, list[str]]:
     loop = ["--controller", args.controller, "--receiver", args.receiver, "--playout-ticks", str(args.playout_ticks),
             "--period-ms", str(args.period_ms)] + _flag("epsilon", args.epsilon)
     vehicle = py + ["vehicle"] + loop + ["--model", args.model, "--step-ms", str(args.step_ms),
-                                         "--kp", str(args.kp), "--ki", str(args.ki)]
+                                         "--kp", str(args.kp), "--ki", str(args.ki),
+                                         "--failsafe", args.failsafe, "--failsafe-after-s", str(args.failsafe_after_s)]
     ground = py + ["ground"] + loop + ["--discretisation", args.discretisation, "--kp", str(args.kp),
                                        "--ki", str(args.ki), "--omega-i", str(args.omega_i),
                                        "--epsilon-b", str(args.epsilon_b)]
@@ -357,6 +358,7 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         },
         "vehicle_lateness": veh.get("lateness"),
         "skipped_steps": veh.get("skipped_steps"),
+        "failsafe": veh.get("failsafe"),
         "events": recorder.events[-50:],
         "wall_s": time.monotonic() - t_started if t_started else None,
     }
@@ -373,6 +375,7 @@ def register(sub) -> None:
     add_transport_flags(p)
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
+
     g.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60 s)")
     g.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")

@@ -35,6 +35,7 @@ from groundstation.baseline import NaiveCompensator
 from groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
 from groundstation.setpoint import SetpointSchedule, ipes_reference
 from netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
+from vehicle.failsafe import LinkLossFailsafe
 from vehicle.params import VehicleConfig
 from vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
 
@@ -87,6 +88,8 @@ class SimConfig:
     anti_aliasing: bool = True
     vehicle_id: int = 1
     limits: VerdictLimits = field(default_factory=VerdictLimits)
+    failsafe: str = "hold"                  # link-loss failsafe: hold | rtl | land | none
+    failsafe_after_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -212,7 +215,9 @@ class _Side:
         self.receiver = receiver
         self.rejects = rejects
 
-    def take(self, deliveries) -> None:
+    def take(self, deliveries) -> int:
+        """Decode and offer every delivery; returns how many were valid."""
+        accepted = 0
         for item in deliveries:
             try:
                 packet = self.codec.decode(item.payload, vehicle_id=self.vehicle_id, direction=self.direction)
@@ -220,6 +225,8 @@ class _Side:
                 self.rejects.add(exc.reason)
                 continue
             self.receiver.offer(packet)
+            accepted += 1
+        return accepted
 
 
 class Simulation:
@@ -260,6 +267,8 @@ class Simulation:
         self.rx_down = make_receiver(down_policy, CHANNELS, cfg.playout_delay_ticks)
         self.ground_side = _Side(self.codec, Direction.UP, cfg.vehicle_id, self.rx_up, self.rejects)
         self.vehicle_side = _Side(self.codec, Direction.DOWN, cfg.vehicle_id, self.rx_down, self.rejects)
+        self.failsafe = LinkLossFailsafe(cfg.failsafe, self.period, cfg.failsafe_after_s, gains=cfg.gains)
+        self.block_in_failsafe = False
         self.sent_energy = {Direction.UP: 0.0, Direction.DOWN: 0.0}
         self.ledger_violations = 0
         self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
@@ -296,8 +305,10 @@ class Simulation:
         ticks_done = 0
         for j in range(ticks + 1):
             t = j * period
-            # 1. vehicle → uplink
-            if self.passive:
+            # 1. vehicle → uplink (nothing for a block the failsafe flew: its wave is not the loop's)
+            if self.block_in_failsafe:
+                pass
+            elif self.passive:
                 if j >= 1:
                     u_s = self.sampler.sample_block(fast)
                     self._send(self.up_link, Direction.UP, j, t, u_s)
@@ -314,12 +325,25 @@ class Simulation:
                 out = self.compensator.step(received_up, self.schedule.value_at(t))
             self._send(self.down_link, Direction.DOWN, j, t, out)
             # 3. vehicle ← downlink
-            self.vehicle_side.take(self.down_link.deliver(t + TICK_SLACK_S))
+            fresh = self.vehicle_side.take(self.down_link.deliver(t + TICK_SLACK_S)) > 0
             received_down = self.rx_down.tick(j)
-            if self.passive:
-                hold_input[:] = self.hold.hold(received_down)
+            was_active = self.failsafe.active
+            self.failsafe.tick(fresh, self.vehicle.z[0:3], self.vehicle.z[8])
+            if self.failsafe.active:
+                if not was_active:
+                    self.vehicle.mode = LoopMode.NAIVE
+                vbar, _, _, _ = self.vehicle.outputs()
+                hold_input[:] = self.failsafe.command(vbar, self.vehicle.z[0:3])
             else:
-                hold_input[:] = -received_down
+                if was_active:
+                    self.vehicle.mode = LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
+                    if self.sampler is not None:
+                        self.sampler.reset()
+                if self.passive:
+                    hold_input[:] = self.hold.hold(received_down)
+                else:
+                    hold_input[:] = -received_down
+            self.block_in_failsafe = self.failsafe.active
             if not self._ledgers_hold() and self.passive:
                 self.ledger_violations += 1
             # telemetry at t_j
@@ -420,6 +444,9 @@ class Simulation:
             "ledger_holds": bool(ledger_ok),
             "lemma1_margin": clean(lemma),
             "rotor_saturated_steps": int(veh.saturated_steps),
+            "failsafe": {"action": self.failsafe.action.value, "activations": self.failsafe.activations,
+                         "recoveries": self.failsafe.recoveries,
+                         "state_at_exit": self.failsafe.state.name.lower()},
             "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
             "rejected": self.rejects.as_dict(),
             "receiver_counts": {"up": _receiver_counts(self.rx_up), "down": _receiver_counts(self.rx_down)},

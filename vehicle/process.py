@@ -29,6 +29,9 @@ from shared.runtime import Clock, LatencyStats, StopFlag, cpu_seconds, log, rais
 from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
+from groundstation.compensator import LagGains
+
+from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
 from .quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
 
@@ -71,6 +74,9 @@ class VehicleProcess:
         node.subscribe(self.keys.wave("down", "delivered"), "down")
         node.subscribe(self.keys.mode, "mode")
         node.watch_presence()
+        self.failsafe = LinkLossFailsafe(args.failsafe, self.period_s, args.failsafe_after_s,
+                                         gains=LagGains(kp=args.kp, ki=args.ki))
+        self.block_in_failsafe = False
         self.rejects = RejectCounter()
         self.shared_epoch = bool(args.wait_start or args.epoch is not None)
         self.max_lead_ticks = int(round(2.0 / self.period_s))  # 2 s of clock disagreement tolerated
@@ -125,14 +131,17 @@ class VehicleProcess:
     # ------------------------------------------------------------------ per tick
     def tick(self, j: int, t: float) -> None:
         passive = self.controller is ControllerKind.PASSIVE
-        # 1. uplink sample
-        if passive:
+        # 1. uplink sample (none for a block flown by the failsafe: its wave is not the loop's)
+        if self.block_in_failsafe:
+            pass
+        elif passive:
             if j >= 1:
                 self._send(j, t, self.sampler.sample_block(self.fast))
         else:
             vbar, _, _, _ = self.loop.outputs()
             self._send(j, t, vbar)
         # 2. what the shim delivered
+        fresh = False
         for item in self.node.drain():
             if item.tag == "down":
                 try:
@@ -147,6 +156,7 @@ class VehicleProcess:
                     continue
                 self.rx.offer(packet)
                 self.ground_seen = True
+                fresh = True
             elif item.tag == "mode":
                 for msg in self.ep.parse(item.payload):
                     if msg.get_type() == "WAVEHIL_MODE":
@@ -155,10 +165,24 @@ class VehicleProcess:
                         self.rejects.add("foreign_message")
         # 3. hold for [t_j, t_j+1)
         received = self.rx.tick(j)
-        if self.controller is ControllerKind.PASSIVE:
-            self.hold_input[:] = self.hold.hold(received)
+        was_active = self.failsafe.active
+        state = self.failsafe.tick(fresh, self.loop.z[0:3], self.loop.z[8])
+        if self.failsafe.active:
+            if not was_active:
+                self.loop.mode = LoopMode.NAIVE
+                self.event(f"vehicle: FAILSAFE {state.name}: no downlink for {self.failsafe.link_silence_s():.1f} s")
+            vbar, _, _, _ = self.loop.outputs()
+            self.hold_input[:] = self.failsafe.command(vbar, self.loop.z[0:3])
         else:
-            self.hold_input[:] = -received
+            if was_active:
+                self.loop.mode = self._loop_mode()
+                self.sampler.reset()
+                self.event("vehicle: downlink back, wave loop resumed")
+            if self.controller is ControllerKind.PASSIVE:
+                self.hold_input[:] = self.hold.hold(received)
+            else:
+                self.hold_input[:] = -received
+        self.block_in_failsafe = self.failsafe.active
         self.ticks += 1
         if j % self.tel_every == 0:
             self.telemetry(t)
@@ -213,7 +237,8 @@ class VehicleProcess:
             up_sent_energy=self.sent_energy, down_emitted_energy=self.emitted_offset + self.rx.ledger.emitted,
             down_known_energy=self.rx.ledger.sent_known,
             step_late_p99_us=self.late.quantile(0.99) * 1e6 if self.late.n else 0.0,
-            steps=loop.steps & 0xFFFFFFFF, playout_d=self.playout if policy is ReceiverPolicy.PLAYOUT else 0))
+            steps=loop.steps & 0xFFFFFFFF, playout_d=self.playout if policy is ReceiverPolicy.PLAYOUT else 0,
+            failsafe=int(self.failsafe.state), link_silence_s=self.failsafe.link_silence_s()))
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: StopFlag, duration_s: float | None, max_catchup: int = 200) -> None:
@@ -274,6 +299,8 @@ class VehicleProcess:
                                 ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
             "rotor_saturated_steps": loop.saturated_steps,
             "ground_seen": self.ground_seen,
+            "failsafe": {"action": self.failsafe.action.value, "activations": self.failsafe.activations,
+                         "recoveries": self.failsafe.recoveries, "state_at_exit": self.failsafe.state.name.lower()},
         }
 
 
@@ -288,6 +315,10 @@ def add_vehicle_flags(p) -> None:
     p.add_argument("--period-ms", type=float, default=20.0, help="network period T_N [ms]")
     p.add_argument("--step-ms", type=float, default=1.0, help="vehicle step h [ms] (1 kHz loop by default)")
     p.add_argument("--telemetry-hz", type=float, default=50.0, help="telemetry rate [Hz] (default 50)")
+    p.add_argument("--failsafe", choices=["hold", "rtl", "land", "none"], default="hold",
+                   help="what to do when the ground station is gone (default hold position)")
+    p.add_argument("--failsafe-after-s", type=float, default=2.0, metavar="S",
+                   help="downlink silence that triggers the failsafe [s] (default 2)")
 
 
 def argparse_hidden():

@@ -142,6 +142,21 @@
         <description>Attitude beyond the tilt limit.</description>
       </entry>
     </enum>
+    <enum name="WAVEHIL_FAILSAFE">
+      <description>Link-loss failsafe state of the vehicle.</description>
+      <entry value="0" name="WAVEHIL_FAILSAFE_NONE">
+        <description>Link up: the passive wave loop is in control.</description>
+      </entry>
+      <entry value="1" name="WAVEHIL_FAILSAFE_HOLD">
+        <description>Ground station lost: holding the position where the link was lost.</description>
+      </entry>
+      <entry value="2" name="WAVEHIL_FAILSAFE_RTL">
+        <description>Ground station lost: returning home at the current altitude, then landing.</description>
+      </entry>
+      <entry value="3" name="WAVEHIL_FAILSAFE_LAND">
+        <description>Ground station lost: landing where it is.</description>
+      </entry>
+    </enum>
   </enums>
   <messages>
     <message id="25000" name="WAVEHIL_WAVE_SAMPLE">
@@ -223,6 +238,9 @@
       <field type="float" name="step_late_p99_us" units="us">99th percentile lateness of the vehicle step (us).</field>
       <field type="uint32_t" name="steps">Vehicle steps taken.</field>
       <field type="uint16_t" name="playout_d">Playout depth D in network periods (receiver = playout), else 0.</field>
+      <extensions/>
+      <field type="uint8_t" name="failsafe" enum="WAVEHIL_FAILSAFE">Link-loss failsafe state.</field>
+      <field type="float" name="link_silence_s" units="s">Time since the last valid downlink sample (s).</field>
     </message>
     <message id="25004" name="WAVEHIL_GROUND_STATUS">
       <description>Ground-station status of the networked loop, at telemetry rate.</description>

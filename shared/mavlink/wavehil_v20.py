@@ -470,6 +470,20 @@ enums["WAVEHIL_VERDICT"][6] = EnumEntry("WAVEHIL_VERDICT_TILT", """Attitude beyo
 WAVEHIL_VERDICT_ENUM_END = 7
 enums["WAVEHIL_VERDICT"][7] = EnumEntry("WAVEHIL_VERDICT_ENUM_END", """""")
 
+# WAVEHIL_FAILSAFE
+enums["WAVEHIL_FAILSAFE"] = Enum()
+enums["WAVEHIL_FAILSAFE"].bitmask = False
+WAVEHIL_FAILSAFE_NONE = 0
+enums["WAVEHIL_FAILSAFE"][0] = EnumEntry("WAVEHIL_FAILSAFE_NONE", """Link up: the passive wave loop is in control.""")
+WAVEHIL_FAILSAFE_HOLD = 1
+enums["WAVEHIL_FAILSAFE"][1] = EnumEntry("WAVEHIL_FAILSAFE_HOLD", """Ground station lost: holding the position where the link was lost.""")
+WAVEHIL_FAILSAFE_RTL = 2
+enums["WAVEHIL_FAILSAFE"][2] = EnumEntry("WAVEHIL_FAILSAFE_RTL", """Ground station lost: returning home at the current altitude, then landing.""")
+WAVEHIL_FAILSAFE_LAND = 3
+enums["WAVEHIL_FAILSAFE"][3] = EnumEntry("WAVEHIL_FAILSAFE_LAND", """Ground station lost: landing where it is.""")
+WAVEHIL_FAILSAFE_ENUM_END = 4
+enums["WAVEHIL_FAILSAFE"][4] = EnumEntry("WAVEHIL_FAILSAFE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6819,22 +6833,22 @@ class MAVLink_wavehil_loop_status_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_WAVEHIL_LOOP_STATUS
     msgname = "WAVEHIL_LOOP_STATUS"
-    fieldnames = ["time_usec", "vehicle_id", "controller", "receiver", "model", "verdict", "epsilon", "period_ms", "ubar", "vbar", "storage", "lemma1_margin", "rotor_thrust", "saturated", "up_sent_energy", "down_emitted_energy", "down_known_energy", "step_late_p99_us", "steps", "playout_d"]
-    ordered_fieldnames = ["time_usec", "up_sent_energy", "down_emitted_energy", "down_known_energy", "epsilon", "period_ms", "ubar", "vbar", "storage", "lemma1_margin", "rotor_thrust", "step_late_p99_us", "steps", "playout_d", "vehicle_id", "controller", "receiver", "model", "verdict", "saturated"]
-    fieldtypes = ["uint64_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "double", "double", "double", "float", "uint32_t", "uint16_t"]
+    fieldnames = ["time_usec", "vehicle_id", "controller", "receiver", "model", "verdict", "epsilon", "period_ms", "ubar", "vbar", "storage", "lemma1_margin", "rotor_thrust", "saturated", "up_sent_energy", "down_emitted_energy", "down_known_energy", "step_late_p99_us", "steps", "playout_d", "failsafe", "link_silence_s"]
+    ordered_fieldnames = ["time_usec", "up_sent_energy", "down_emitted_energy", "down_known_energy", "epsilon", "period_ms", "ubar", "vbar", "storage", "lemma1_margin", "rotor_thrust", "step_late_p99_us", "steps", "playout_d", "vehicle_id", "controller", "receiver", "model", "verdict", "saturated", "failsafe", "link_silence_s"]
+    fieldtypes = ["uint64_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "float", "float", "float", "float", "float", "float", "float", "uint8_t", "double", "double", "double", "float", "uint32_t", "uint16_t", "uint8_t", "float"]
     fielddisplays_by_name: Dict[str, str] = {}
-    fieldenums_by_name: Dict[str, str] = {"controller": "WAVEHIL_CONTROLLER", "receiver": "WAVEHIL_RECEIVER", "model": "WAVEHIL_MODEL", "verdict": "WAVEHIL_VERDICT"}
-    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "period_ms": "ms", "rotor_thrust": "N", "step_late_p99_us": "us"}
-    native_format = bytearray(b"<QdddffffffffIHBBBBBB")
-    orders = [0, 14, 15, 16, 17, 18, 4, 5, 6, 7, 8, 9, 10, 19, 1, 2, 3, 11, 12, 13]
-    lengths = [1, 1, 1, 1, 1, 1, 4, 4, 1, 1, 4, 1, 1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 4, 4, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    fieldenums_by_name: Dict[str, str] = {"controller": "WAVEHIL_CONTROLLER", "receiver": "WAVEHIL_RECEIVER", "model": "WAVEHIL_MODEL", "verdict": "WAVEHIL_VERDICT", "failsafe": "WAVEHIL_FAILSAFE"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "period_ms": "ms", "rotor_thrust": "N", "step_late_p99_us": "us", "link_silence_s": "s"}
+    native_format = bytearray(b"<QdddffffffffIHBBBBBBBf")
+    orders = [0, 14, 15, 16, 17, 18, 4, 5, 6, 7, 8, 9, 10, 19, 1, 2, 3, 11, 12, 13, 20, 21]
+    lengths = [1, 1, 1, 1, 1, 1, 4, 4, 1, 1, 4, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 4, 4, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 151
-    unpacker = struct.Struct("<Qdddff4f4fff4ffIHBBBBBB")
+    unpacker = struct.Struct("<Qdddff4f4fff4ffIHBBBBBBBf")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int):
+    def __init__(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int, failsafe: int = 0, link_silence_s: float = 0):
         MAVLink_message.__init__(self, MAVLink_wavehil_loop_status_message.id, MAVLink_wavehil_loop_status_message.msgname)
         self._fieldnames = MAVLink_wavehil_loop_status_message.fieldnames
         self._instance_field = MAVLink_wavehil_loop_status_message.instance_field
@@ -6859,9 +6873,11 @@ class MAVLink_wavehil_loop_status_message(MAVLink_message):
         self.step_late_p99_us = step_late_p99_us
         self.steps = steps
         self.playout_d = playout_d
+        self.failsafe = failsafe
+        self.link_silence_s = link_silence_s
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.up_sent_energy, self.down_emitted_energy, self.down_known_energy, self.epsilon, self.period_ms, self.ubar[0], self.ubar[1], self.ubar[2], self.ubar[3], self.vbar[0], self.vbar[1], self.vbar[2], self.vbar[3], self.storage, self.lemma1_margin, self.rotor_thrust[0], self.rotor_thrust[1], self.rotor_thrust[2], self.rotor_thrust[3], self.step_late_p99_us, self.steps, self.playout_d, self.vehicle_id, self.controller, self.receiver, self.model, self.verdict, self.saturated), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.up_sent_energy, self.down_emitted_energy, self.down_known_energy, self.epsilon, self.period_ms, self.ubar[0], self.ubar[1], self.ubar[2], self.ubar[3], self.vbar[0], self.vbar[1], self.vbar[2], self.vbar[3], self.storage, self.lemma1_margin, self.rotor_thrust[0], self.rotor_thrust[1], self.rotor_thrust[2], self.rotor_thrust[3], self.step_late_p99_us, self.steps, self.playout_d, self.vehicle_id, self.controller, self.receiver, self.model, self.verdict, self.saturated, self.failsafe, self.link_silence_s), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17802,7 +17818,7 @@ class MAVLink(object):
         """
         self.send(self.wavehil_link_stats_encode(time_usec, vehicle_id, direction, sent, delivered, dropped, duplicated, reordered, corrupted, in_flight, delay_p50_ms, delay_p99_ms, delay_mean_ms, delay_ms, jitter_ms, loss, blackout_active, loss_dropped, blackout_dropped, queue_dropped), force_mavlink1=force_mavlink1)
 
-    def wavehil_loop_status_encode(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int) -> MAVLink_wavehil_loop_status_message:
+    def wavehil_loop_status_encode(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int, failsafe: int = 0, link_silence_s: float = 0) -> MAVLink_wavehil_loop_status_message:
         """
         Vehicle-side status of the networked loop, at telemetry rate.
 
@@ -17826,11 +17842,13 @@ class MAVLink(object):
         step_late_p99_us          : 99th percentile lateness of the vehicle step (us). [us] (type:float)
         steps                     : Vehicle steps taken. (type:uint32_t)
         playout_d                 : Playout depth D in network periods (receiver = playout), else 0. (type:uint16_t)
+        failsafe                  : Link-loss failsafe state. (type:uint8_t, values:WAVEHIL_FAILSAFE)
+        link_silence_s            : Time since the last valid downlink sample (s). [s] (type:float)
 
         """
-        return MAVLink_wavehil_loop_status_message(time_usec, vehicle_id, controller, receiver, model, verdict, epsilon, period_ms, ubar, vbar, storage, lemma1_margin, rotor_thrust, saturated, up_sent_energy, down_emitted_energy, down_known_energy, step_late_p99_us, steps, playout_d)
+        return MAVLink_wavehil_loop_status_message(time_usec, vehicle_id, controller, receiver, model, verdict, epsilon, period_ms, ubar, vbar, storage, lemma1_margin, rotor_thrust, saturated, up_sent_energy, down_emitted_energy, down_known_energy, step_late_p99_us, steps, playout_d, failsafe, link_silence_s)
 
-    def wavehil_loop_status_send(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int, force_mavlink1: bool = False) -> None:
+    def wavehil_loop_status_send(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, model: int, verdict: int, epsilon: float, period_ms: float, ubar: Sequence[float], vbar: Sequence[float], storage: float, lemma1_margin: float, rotor_thrust: Sequence[float], saturated: int, up_sent_energy: float, down_emitted_energy: float, down_known_energy: float, step_late_p99_us: float, steps: int, playout_d: int, failsafe: int = 0, link_silence_s: float = 0, force_mavlink1: bool = False) -> None:
         """
         Vehicle-side status of the networked loop, at telemetry rate.
 
@@ -17854,9 +17872,11 @@ class MAVLink(object):
         step_late_p99_us          : 99th percentile lateness of the vehicle step (us). [us] (type:float)
         steps                     : Vehicle steps taken. (type:uint32_t)
         playout_d                 : Playout depth D in network periods (receiver = playout), else 0. (type:uint16_t)
+        failsafe                  : Link-loss failsafe state. (type:uint8_t, values:WAVEHIL_FAILSAFE)
+        link_silence_s            : Time since the last valid downlink sample (s). [s] (type:float)
 
         """
-        self.send(self.wavehil_loop_status_encode(time_usec, vehicle_id, controller, receiver, model, verdict, epsilon, period_ms, ubar, vbar, storage, lemma1_margin, rotor_thrust, saturated, up_sent_energy, down_emitted_energy, down_known_energy, step_late_p99_us, steps, playout_d), force_mavlink1=force_mavlink1)
+        self.send(self.wavehil_loop_status_encode(time_usec, vehicle_id, controller, receiver, model, verdict, epsilon, period_ms, ubar, vbar, storage, lemma1_margin, rotor_thrust, saturated, up_sent_energy, down_emitted_energy, down_known_energy, step_late_p99_us, steps, playout_d, failsafe, link_silence_s), force_mavlink1=force_mavlink1)
 
     def wavehil_ground_status_encode(self, time_usec: int, vehicle_id: int, controller: int, receiver: int, epsilon: float, setpoint: Sequence[float], up_emitted_energy: float, up_known_energy: float, down_sent_energy: float, ticks: int, rejected: int, playout_d: int) -> MAVLink_wavehil_ground_status_message:
         """
