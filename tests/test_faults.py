@@ -1,0 +1,198 @@
+"""Fault injection with real processes: kill -9 and restart a peer, SIGSTOP/SIGCONT, a long blackout.
+
+The processes are started by hand with a shared ``--epoch`` (what ``wavehil up``
+hands out), so a restarted peer rejoins on the same network ticks.  The test
+process is a Zenoh peer too: it waits on liveliness and records the vehicle's
+LOCAL_POSITION_NED to measure recovery.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from shared.mavcodec import MavEndpoint
+from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from tests.test_runtime import ROOT, free_base_port, leftover
+
+CLI = [sys.executable, "-m", "shared.cli"]
+TARGET = (1.0, 0.5, -1.0)
+
+
+class System:
+    def __init__(self, tmp_path, base: int, extra: dict | None = None):
+        self.tmp = tmp_path
+        self.base = base
+        self.epoch = time.time() + 4.0  # every process is built well before t = 0
+        self.extra = extra or {}
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.generation = {"netem": 0, "vehicle": 0, "ground": 0}
+
+    def start(self, role: str) -> None:
+        self.generation[role] += 1
+        args = {"vehicle": ["vehicle"], "ground": ["ground", "--setpoint", "1:1,0.5,-1,0"],
+                "netem": ["netem", "--delay-ms", "50"]}[role] + self.extra.get(role, [])
+        summary = self.tmp / f"{role}{self.generation[role]}.json"
+        log = open(self.tmp / f"{role}{self.generation[role]}.log", "w")
+        self.procs[role] = subprocess.Popen(CLI + args + ["--base-port", str(self.base), "--epoch", repr(self.epoch),
+                                                          "--summary-file", str(summary)],
+                                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        log.close()
+
+    def summary(self, role: str) -> dict:
+        return json.loads((self.tmp / f"{role}{self.generation[role]}.json").read_text())
+
+    def stop_all(self) -> dict[str, int]:
+        codes = {}
+        for role, proc in self.procs.items():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        for role, proc in self.procs.items():
+            try:
+                codes[role] = proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                codes[role] = proc.wait()
+        return codes
+
+
+class Watcher:
+    """The test's own Zenoh peer: presence and the vehicle's position over time."""
+
+    def __init__(self, base: int):
+        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
+        self.node = Node("tester", Keys(1), transport)
+        self.node.watch_presence()
+        self.node.subscribe(Keys(1).telemetry, "tel")
+        self.ep = MavEndpoint(254, 1)
+        self.track: list[tuple[float, float]] = []  # (t, error)
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                item = self.node.inbox.get(timeout=0.05)
+            except Exception:
+                continue
+            for msg in self.ep.parse(item.payload):
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    self.track.append((msg.time_boot_ms / 1000.0, math.dist((msg.x, msg.y, msg.z), TARGET)))
+
+    def error_at(self, t: float) -> float:
+        return min(self.track, key=lambda p: abs(p[0] - t))[1]
+
+    def recovered_after(self, t_fault: float, tol_m: float = 0.1) -> float | None:
+        """Seconds from t_fault until the error is below tol_m and stays there to the end."""
+        after = [p for p in self.track if p[0] >= t_fault]
+        for i, (t, _) in enumerate(after):
+            if all(e < tol_m for _, e in after[i:]):
+                return t - t_fault
+        return None
+
+    def close(self):
+        self.node.close()
+
+
+def _fly(tmp_path, fault, extra=None, settle_s=10.0, after_s=14.0):
+    base = free_base_port()
+    system = System(tmp_path, base, extra)
+    watcher = Watcher(base)
+    try:
+        for role in ("netem", "vehicle", "ground"):
+            system.start(role)
+        assert not watcher.node.presence.wait_for({"vehicle.running", "ground.running", "netem.running"}, 60)
+        watcher.pump(max(0.0, system.epoch - time.time()) + settle_s)     # fly to the setpoint
+        assert watcher.track and watcher.track[-1][1] < 0.1, "did not reach the setpoint before the fault"
+        t_fault = time.time() - system.epoch
+        fault(system, watcher)
+        watcher.pump(after_s)
+        codes = system.stop_all()
+    finally:
+        for proc in system.procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        watcher.close()
+    assert not leftover(base)
+    return system, watcher, codes, t_fault
+
+
+def _check(system, watcher, codes, t_fault, max_error_m):
+    """Bounded, recovered, ledger intact.
+
+    ``max_error_m`` = 2.5 m: while the downlink is silent the wave loop relaxes v̄
+    towards 0, i.e. towards the origin 1.5 m from the setpoint, until the failsafe
+    (2 s) flies back; the hand-over and the return add up to ~0.5 m of overshoot.
+    A loop that lost stability would leave by metres per second (fly-away is 25 m).
+    """
+    assert all(code == 0 for code in codes.values()), codes
+    veh = system.summary("vehicle")
+    assert veh["verdict"] == "ok"
+    worst = max(e for t, e in watcher.track if t >= t_fault)
+    assert worst < max_error_m, f"excursion {worst:.2f} m"
+    recovery = watcher.recovered_after(t_fault)
+    assert recovery is not None, "never recovered tracking"
+    # the vehicle's downlink receiver never emitted more than the ground stations sent
+    assert veh["down_emitted_energy"] <= veh["down_known_energy"] + 1e-9
+    print(f"recovery {recovery:.2f} s, worst excursion {worst:.3f} m, failsafe {veh['failsafe']}")
+    return recovery, worst, veh
+
+
+def test_kill9_and_restart_ground_station(tmp_path):
+    def fault(system, watcher):
+        system.procs["ground"].send_signal(signal.SIGKILL)
+        system.procs["ground"].wait()
+        watcher.pump(3.0)
+        system.start("ground")
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault)
+    codes.pop("ground", None)  # the killed generation's code is not the restarted one's
+    recovery, _, veh = _check(system, watcher, codes, t_fault, max_error_m=2.5)
+    assert veh["failsafe"]["activations"] >= 1 and veh["failsafe"]["recoveries"] >= 1
+
+
+def test_kill9_and_restart_shim(tmp_path):
+    def fault(system, watcher):
+        system.procs["netem"].send_signal(signal.SIGKILL)
+        system.procs["netem"].wait()
+        watcher.pump(1.0)
+        system.start("netem")
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault)
+    _check(system, watcher, codes, t_fault, max_error_m=2.5)
+
+
+def test_sigstop_sigcont_ground_station(tmp_path):
+    def fault(system, watcher):
+        os.kill(system.procs["ground"].pid, signal.SIGSTOP)
+        watcher.pump(4.0)
+        os.kill(system.procs["ground"].pid, signal.SIGCONT)
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault)
+    _, _, veh = _check(system, watcher, codes, t_fault, max_error_m=2.5)
+    gnd = system.summary("ground")
+    assert gnd["ticks"] > 0
+
+
+def test_ten_second_blackout_with_real_processes(tmp_path):
+    """A 10 s blackout on both links, live, through the shim's control key."""
+
+    def fault(system, watcher):
+        ep = MavEndpoint(255, 190)
+        watcher.node.publisher(Keys(1).netem_control).put(ep.link_config(vehicle_id=1, direction=2, blackout_s=10.0))
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault, after_s=18.0)
+    _, _, veh = _check(system, watcher, codes, t_fault, max_error_m=2.5)
+    assert veh["failsafe"]["activations"] == 1 and veh["failsafe"]["recoveries"] == 1
+    net = system.summary("netem")
+    # the ground keeps sending through the whole 10 s (≈ 500 frames at 50 Hz); the vehicle only until
+    # its failsafe engages after 2 s of silence (≈ 100 frames), then sends no wave it is not closing
+    assert net["links"]["down"]["blackout_dropped"] > 400
+    assert 50 < net["links"]["up"]["blackout_dropped"] < 200
