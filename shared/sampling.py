@@ -201,6 +201,32 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
     return tuple(float(x) for x in b), tuple(float(x) for x in a)
 
 
+try:
+    from numba import njit as _njit
+except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
+    def _njit(*args, **kwargs):
+        return args[0] if args and callable(args[0]) else (lambda fn: fn)
+
+
+@_njit(cache=True)
+def _lfilter_df2t(b, a, x, zi, y):
+    """y = H(z)x column-wise, transposed direct form II, state ``zi`` (order, channels) updated in place.
+
+    The same recursion as ``scipy.signal.lfilter(b, a, x, axis=0, zi=zi)`` for a
+    normalised ``a`` (a[0] = 1), without its per-call overhead.
+    """
+    order = b.shape[0] - 1
+    n, m = x.shape
+    for c in range(m):
+        for k in range(n):
+            xk = x[k, c]
+            yk = b[0] * xk + zi[0, c]
+            for i in range(1, order):
+                zi[i - 1, c] = b[i] * xk - a[i] * yk + zi[i, c]
+            zi[order - 1, c] = b[order] * xk - a[order] * yk
+            y[k, c] = yk
+
+
 class PassiveSampler:
     """Multi-rate passive sampler: anti-aliasing filter then passive downsampler.
 
@@ -260,7 +286,11 @@ class PassiveSampler:
             except (TypeError, ValueError):
                 raise ValueError(f"aa_filter must be a pair (b, a) or None, got {aa_filter!r}") from None
             self._b, self._a = validate_aa_filter(b, a)
-            if max(self._b.size, self._a.size) == 1:
+            size = max(self._b.size, self._a.size)
+            # equal lengths for the compiled recursion (trailing zeros change nothing)
+            self._b = np.pad(self._b, (0, size - self._b.size))
+            self._a = np.pad(self._a, (0, size - self._a.size))
+            if size == 1:
                 self._gain = float(self._b[0])   # static gain |g| <= 1: no state needed
         self.reset()
 
@@ -338,7 +368,8 @@ class PassiveSampler:
             raise ValueError(f"fast block must be finite, got {u!r}")
         e_fast = float(np.vdot(u, u))
         if self._zi is not None:
-            uf, self._zi = signal.lfilter(self._b, self._a, u, axis=0, zi=self._zi)
+            uf = np.empty_like(u)
+            _lfilter_df2t(self._b, self._a, u, self._zi, uf)  # scipy.signal.lfilter's form, compiled
             e_filt = float(np.vdot(uf, uf))
         elif self._gain is not None:
             uf = u * self._gain

@@ -235,3 +235,33 @@ def test_hold_validation():
     with pytest.raises(ValueError, match="period_s"):
         h.set_period(math.inf)
     assert h.period_s == 0.02
+
+
+def test_compiled_filter_matches_scipy_lfilter():
+    """The sampler's compiled recursion is scipy.signal.lfilter's transposed direct form II.
+
+    Same arithmetic, different evaluation order at most: agreement to 1e-12 of O(1) signals.
+    """
+    from scipy import signal as _signal
+
+    from shared.sampling import _lfilter_df2t
+
+    rng = np.random.default_rng(5)
+    b, a = (np.asarray(c, dtype=float) for c in default_aa_filter(20))
+    x = rng.normal(size=(20, 4))
+    zi = rng.normal(size=(len(a) - 1, 4))
+    want_y, want_z = _signal.lfilter(b, a, x, axis=0, zi=zi.copy())
+    got_y, got_z = np.empty_like(x), zi.copy()
+    _lfilter_df2t(b, a, x, got_z, got_y)
+    np.testing.assert_allclose(got_y, want_y, atol=1e-12)
+    np.testing.assert_allclose(got_z, want_z, atol=1e-12)
+
+
+def test_filters_with_unequal_numerator_and_denominator_lengths():
+    """b shorter than a (a pure lag) and a shorter than b (FIR): both run and keep the energy chain."""
+    rng = np.random.default_rng(9)
+    for b, a in (((0.5,), (1.0, -0.5)), ((0.25, 0.5, 0.25), (1.0,))):
+        sampler = PassiveSampler(2, 0.001, 4, (b, a))
+        for _ in range(20):
+            sampler.sample_block(rng.normal(size=(4, 2)))
+        assert sampler.sent_energy <= sampler.filtered_energy <= sampler.fast_energy
