@@ -233,3 +233,14 @@ def test_child_that_cannot_start_is_reported(tmp_path):
     assert not leftover(base)
     s = json.loads(out.read_text())
     assert s["stable"] is False and "netem" in s["verdict"]
+
+
+def test_corruption_end_to_end_is_rejected_and_stays_stable(tmp_path):
+    """`up --corrupt 0.05`: every corrupted frame is caught (by CRC or framing) and counted; the loop flies on."""
+    base = free_base_port()
+    s, proc = run_up(tmp_path, base, "--duration", "10", "--setpoint", "1:0.5,0,-0.5,0", "--corrupt", "0.05")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["stable"], s["verdict"]
+    corrupted = s["packets"]["up"]["corrupted"] + s["packets"]["down"]["corrupted"]
+    assert corrupted > 20  # 5 % of ~1000 frames
+    assert sum(s["rejected"].values()) == corrupted
