@@ -16,8 +16,8 @@ T_N = N·h), following ``../shared/notes/theory.md`` §1.5:
    (naive: ū = −y_c held);
 4. the plant + backstepping loop integrates N RK4 steps of h.
 
-Bytes cross the impairment model, so every packet is encoded and decoded (the
-codec seam: any object with ``encode(packet) -> bytes`` and
+Bytes cross the impairment model: every packet is a MAVLink 2 WAVEHIL_WAVE_SAMPLE
+frame, encoded and decoded as in the real-time processes (the codec seam: any object with ``encode(packet) -> bytes`` and
 ``decode(data, vehicle_id=, direction=) -> WavePacket`` raising
 ``RejectedFrame``).  The same seed gives the same result, bit for bit.
 """
@@ -40,7 +40,8 @@ from vehicle.params import VehicleConfig
 from vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
 
 from .options import ControllerKind, Verdict
-from .packets import BinaryCodec, Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from .mavcodec import MavlinkWaveCodec
+from .packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
 from .receivers import ReceiverPolicy, make_receiver
 from .sampling import PassiveHold, PassiveSampler, default_aa_filter
 
@@ -235,7 +236,7 @@ class Simulation:
     def __init__(self, config: SimConfig, codec=None):
         self.config = config
         cfg = config
-        self.codec = codec if codec is not None else BinaryCodec(CHANNELS)
+        self.codec = codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id)
         self.period = cfg.period_s
         self.ratio = cfg.ratio
         self.passive = cfg.controller is ControllerKind.PASSIVE
