@@ -17,15 +17,14 @@ STATUSTEXT saying why.
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 
 from shared.options import ControllerKind
 from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, StopFlag, cpu_seconds, log, wait_for_start, write_json
-from shared.transport import Keys, Node, add_transport_flags, transport_from_args
+from shared.runtime import Clock, StopFlag, add_process_flags, log, serve
+from shared.transport import Node
 
 from .baseline import NaiveCompensator
 from .compensator import LagGains, WaveCompensator, recommended_epsilon
@@ -82,6 +81,9 @@ class GroundProcess:
         else:
             self.compensator = NaiveCompensator(self.gains, self.period_s, CHANNELS, method=self.method)
             self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.playout)
+
+    def started(self, priority: str) -> None:
+        self.event(f"ground: {self.controller.value}/{self.rx.policy.value} eps={self.epsilon:g}")
 
     def event(self, text: str) -> None:
         log("ground", text)
@@ -237,31 +239,9 @@ def register(sub) -> None:
     p = sub.add_parser("ground", help="run the real-time ground-station process",
                        description="Strictly output passive lag compensator ticking at T_N, setpoints in.")
     add_ground_flags(p)
-    p.add_argument("--duration", type=float, default=None)
-    p.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
-    p.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
-    p.add_argument("--summary-file", metavar="FILE")
-    add_transport_flags(p)
+    add_process_flags(p)
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    stop = StopFlag().install()
-    keys = Keys(args.vehicle_id)
-    transport = transport_from_args(args, "ground")
-    cpu0, wall0 = cpu_seconds(), time.monotonic()
-    with Node("ground", keys, transport) as node:
-        proc = GroundProcess(node, args, Clock(args.epoch))  # build (imports, numba cache) before t = 0
-        if args.wait_start:
-            epoch = wait_for_start(node, stop)
-            if epoch is None:
-                log("ground", "no start message from the launcher; exiting")
-                return 1
-            proc.clock = Clock(epoch)
-        node.announce("ground.running")
-        proc.event(f"ground: {proc.controller.value}/{proc.rx.policy.value} ε={proc.epsilon:g}")
-        proc.run(stop, args.duration)
-        summary = proc.summary()
-        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
-        write_json(args.summary_file, summary)
-    return 0
+    return serve("ground", args, lambda node, clock: GroundProcess(node, args, clock))

@@ -12,14 +12,11 @@ loop sleeps until the next arrival or the next due delivery, whichever is first.
 
 from __future__ import annotations
 
-import argparse
 import math
 import queue
-import sys
-import time
 
-from shared.runtime import Clock, StopFlag, cpu_seconds, log, raise_priority, wait_for_start, write_json
-from shared.transport import Keys, Node, add_transport_flags, transport_from_args
+from shared.runtime import Clock, StopFlag, add_process_flags, log, serve
+from shared.transport import Node
 
 from .model import ImpairedLink, LinkProfile, link_seeds
 
@@ -85,6 +82,10 @@ class Shim:
             except (ValueError, IndexError, TypeError) as exc:
                 self.control_rejected += 1
                 self.event(f"netem: rejected link config: {exc}")
+
+    def started(self, priority: str) -> None:
+        log("netem", f"relaying {self.keys.base}/wave/*/raw -> delivered ({priority}) "
+                     f"up={self.links['up'].profile} down={self.links['down'].profile}")
 
     def event(self, text: str) -> None:
         log("netem", text)
@@ -178,11 +179,7 @@ def register(sub) -> None:
 
     add_link_flags(p)
     p.add_argument("--seed", type=int, default=0, help="impairment random seed")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
-    p.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
-    p.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
-    p.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
-    add_transport_flags(p)
+    add_process_flags(p)
     p.set_defaults(func=main)
 
 
@@ -190,24 +187,5 @@ def main(args) -> int:
     from shared.cli import link_profiles
 
     up, down = link_profiles(args)
-    stop = StopFlag().install()
-    keys = Keys(args.vehicle_id)
-    transport = transport_from_args(args, "netem")
-    cpu0, wall0 = cpu_seconds(), time.monotonic()
-    with Node("netem", keys, transport) as node:
-        shim = Shim(node, {"up": up, "down": down}, args.seed, Clock(args.epoch))
-        if args.wait_start:
-            epoch = wait_for_start(node, stop)
-            if epoch is None:
-                log("netem", "no start message from the launcher; exiting")
-                return 1
-            shim.clock = Clock(epoch)
-        priority = raise_priority("netem")
-        sys.setswitchinterval(0.00025)  # hand the GIL back from Zenoh's callback threads quickly
-        node.announce("netem.running")
-        log("netem", f"relaying {keys.base}/wave/*/raw → delivered ({priority})  up={up} down={down}")
-        shim.run(stop, args.duration)
-        summary = shim.summary()
-        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
-        write_json(args.summary_file, summary)
-    return 0
+    return serve("netem", args, lambda node, clock: Shim(node, {"up": up, "down": down}, args.seed, clock),
+                 realtime=True)

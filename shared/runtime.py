@@ -183,3 +183,50 @@ def raise_priority(role: str) -> str:
         return "nice -5"
     except (PermissionError, OSError):
         return "normal"
+
+
+def add_process_flags(parser) -> None:
+    """Flags every real-time process takes: run length, shared clock, summary file, transport."""
+    from .transport import add_transport_flags
+
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)")
+    parser.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
+    parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
+    parser.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
+    add_transport_flags(parser)
+
+
+def serve(role: str, args, build, realtime: bool = False) -> int:
+    """The life of one process: open the session, build, wait for t = 0, run, summarise, close.
+
+    ``build(node, clock)`` returns an object with ``run(stop, duration_s)``,
+    ``summary() -> dict``, a settable ``clock`` and ``started(priority: str)``
+    (called once its loop is about to run).  The object is built *before* the
+    start message arrives, so imports and compiled-kernel loading never delay t = 0.
+    """
+    from .transport import Keys, Node, transport_from_args
+
+    stop = StopFlag().install()
+    keys = Keys(args.vehicle_id)
+    transport = transport_from_args(args, role)
+    cpu0, wall0 = cpu_seconds(), time.monotonic()
+    with Node(role, keys, transport) as node:
+        proc = build(node, Clock(args.epoch))
+        if args.wait_start:
+            epoch = wait_for_start(node, stop)
+            if epoch is None:
+                log(role, "no start message from the launcher; exiting")
+                return 1
+            proc.clock = Clock(epoch)
+        priority = "normal"
+        if realtime:
+            priority = raise_priority(role)
+            # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
+            sys.setswitchinterval(0.00025)
+        node.announce(f"{role}.running")
+        proc.started(priority)
+        proc.run(stop, args.duration)
+        summary = proc.summary()
+        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+        write_json(args.summary_file, summary)
+    return 0

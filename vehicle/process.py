@@ -17,17 +17,15 @@ the network ticks stay aligned with the other processes.
 from __future__ import annotations
 
 import math
-import sys
-import time
 
 import numpy as np
 
 from shared.options import ControllerKind
 from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, LatencyStats, StopFlag, cpu_seconds, log, raise_priority, wait_for_start, write_json
+from shared.runtime import Clock, LatencyStats, StopFlag, add_process_flags, log, serve
 from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
-from shared.transport import Keys, Node, add_transport_flags, transport_from_args
+from shared.transport import Node
 
 from groundstation.compensator import LagGains
 
@@ -123,6 +121,10 @@ class VehicleProcess:
             self.emitted_offset += self.rx.ledger.emitted
             self.rx = self._make_receiver()
             self.event(f"vehicle: mode {' '.join(changed)}")
+
+    def started(self, priority: str) -> None:
+        self.event(f"vehicle {self.vid}: {self.controller.value}/{self.rx.policy.value} "
+                   f"h={self.step_s * 1e3:g}ms T_N={self.period_s * 1e3:g}ms {priority}")
 
     def event(self, text: str) -> None:
         log("vehicle", text)
@@ -331,37 +333,11 @@ def register(sub) -> None:
     p = sub.add_parser("vehicle", help="run the real-time vehicle process",
                        description="Quadrotor + backstepping + wave transform, 1 kHz real-time loop.")
     add_vehicle_flags(p)
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    p.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
-    p.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
-    p.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
                    help="do not try SCHED_FIFO / nice for the step loop")
-    add_transport_flags(p)
+    add_process_flags(p)
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    stop = StopFlag().install()
-    keys = Keys(args.vehicle_id)
-    transport = transport_from_args(args, "vehicle")
-    cpu0, wall0 = cpu_seconds(), time.monotonic()
-    with Node("vehicle", keys, transport) as node:
-        proc = VehicleProcess(node, args, Clock(args.epoch))  # build (imports, numba cache) before t = 0
-        if args.wait_start:
-            epoch = wait_for_start(node, stop)
-            if epoch is None:
-                log("vehicle", "no start message from the launcher; exiting")
-                return 1
-            proc.clock = Clock(epoch)
-        priority = raise_priority("vehicle") if args.realtime else "normal"
-        # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
-        sys.setswitchinterval(0.00025)
-        node.announce("vehicle.running")
-        proc.event(f"vehicle {keys.vehicle_id}: {proc.controller.value}/{proc.rx.policy.value} "
-                   f"h={proc.step_s * 1e3:g}ms T_N={proc.period_s * 1e3:g}ms {priority}")
-        proc.run(stop, args.duration)
-        summary = proc.summary()
-        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
-        write_json(args.summary_file, summary)
-    return 0
+    return serve("vehicle", args, lambda node, clock: VehicleProcess(node, args, clock), realtime=args.realtime)
