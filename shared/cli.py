@@ -19,7 +19,8 @@ from .options import ControllerKind, choices
 RECEIVERS = ["zero", "budget", "playout"]
 
 # modules that add subcommands: each has ``register(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher"]
+SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher",
+                                  "shared.sweep", "shared.report"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 
@@ -278,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args._argv = list(sys.argv[1:] if argv is None else argv)  # lets scenario runs tell given flags from defaults
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -1,0 +1,575 @@
+"""Scenario files: loader validation, evaluation logic, the shipped library, and that its
+criteria are meaningful (a deliberately broken loop fails them)."""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import math
+import os
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from shared import cli
+from shared.scenario import (
+    Criteria,
+    Scenario,
+    ScenarioError,
+    apply_cli_overrides,
+    blackout_end_s,
+    evaluate,
+    expand_trajectory,
+    explicit_cli_flags,
+    load_scenario,
+    recovery_time_s,
+)
+from shared.simulator import COLUMNS, RunResult, SimConfig, simulate
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SCENARIO_DIR = os.path.join(os.path.dirname(HERE), "scenarios")
+FILES = sorted(glob.glob(os.path.join(SCENARIO_DIR, "*.toml")))
+NAMES = [os.path.splitext(os.path.basename(f))[0] for f in FILES]
+
+
+def _path(name: str) -> str:
+    return os.path.join(SCENARIO_DIR, f"{name}.toml")
+
+
+_RUNS: dict = {}
+
+
+def _run(name: str):
+    """Run a shipped scenario once per test session (deterministic, so caching is exact)."""
+    if name not in _RUNS:
+        sc = load_scenario(_path(name))
+        _RUNS[name] = (sc, simulate(sc.sim_config))
+    return _RUNS[name]
+
+
+def _mutated(name: str, **changes):
+    sc = load_scenario(_path(name))
+    cfg = dataclasses.replace(sc.sim_config, **changes)
+    return evaluate(sc, simulate(cfg), cfg)
+
+
+# --------------------------------------------------------------------------- the shipped library
+def test_library_covers_the_issue():
+    """At least 12 scenarios including every family the issue asks for and two naive pairs."""
+    required = {"ideal", "delay_50ms", "delay_250ms", "delay_500ms", "delay_1s", "jitter_reorder", "loss_20",
+                "loss_bursty", "blackout_recovery", "blackout_no_failsafe", "delay_ramp", "asymmetric", "dup_corrupt", "trace_replay",
+                "example"}
+    assert required <= set(NAMES)
+    assert len(FILES) >= 12
+    pairs = [n for n in NAMES if n.startswith("naive_") and n[len("naive_"):] in NAMES]
+    assert len(pairs) >= 2, pairs
+    for n in pairs:
+        naive, passive = load_scenario(_path(n)), load_scenario(_path(n[len("naive_"):]))
+        assert naive.criteria.expect_unstable and naive.sim_config.controller.value == "naive"
+        assert passive.sim_config.controller.value == "passive"
+        # "same network": identical link configuration and setpoints in both halves
+        for attr in ("up", "down", "up_schedule", "down_schedule", "setpoints", "duration_s", "seed"):
+            assert getattr(naive.sim_config, attr) == getattr(passive.sim_config, attr), (n, attr)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_shipped_scenario_passes(name):
+    sc, result = _run(name)
+    ev = evaluate(sc, result)
+    assert ev.passed, ev.verdict
+    assert 15.0 <= sc.sim_config.duration_s <= 40.0  # keeps the library well under a minute
+    if not sc.criteria.expect_unstable:
+        # every passive scenario demands stability, passivity and Lemma 1
+        assert sc.criteria.stable is True and sc.criteria.ledgers_hold is True
+        assert sc.criteria.lemma1_margin_min == 0.0
+        assert sc.criteria.final_error_m is not None and sc.criteria.rms_error_m is not None
+
+
+def test_trace_scenario_really_replays_the_trace():
+    sc, result = _run("trace_replay")
+    assert sc.sim_config.up_trace is not None and sc.sim_config.down_trace is not None
+    assert len(sc.sim_config.up_trace) > 1000
+    # the trace has 3 % random loss and a 0.6 s burst (30 rows): drops must show up
+    assert result.summary["packets"]["up"]["dropped"] >= 40
+
+
+# --------------------------------------------------------------------------- criteria are meaningful
+# Forcing the naive controller on the passive scenarios with >= 250 ms of delay loses the
+# vehicle (the naive loop is measured unstable at 250 ms one-way in test_simulator too).
+NAIVE_DIVERGES = ["delay_250ms", "delay_500ms", "delay_1s", "delay_ramp", "asymmetric", "trace_replay",
+                  "figure8_250ms"]
+
+
+@pytest.mark.parametrize("name", NAIVE_DIVERGES)
+def test_forcing_naive_fails_the_delay_scenarios(name):
+    ev = _mutated(name, controller="naive")
+    assert not ev.passed
+    failed = {c.criterion for c in ev.failed}
+    assert "stable" in failed, ev.verdict
+    assert "ledgers_hold" in failed  # the naive loop is never passive
+
+
+# hold_last re-emits the newest sample with no budget. It is not *guaranteed* to overdraw on a
+# given realisation: the ledger breaks when losses or gaps (reordering, a growing delay) hit
+# while the wave amplitude is falling, so the held sample is larger than the ones it replaces.
+# Measured over seeds 0-9: example 10/10, jitter_reorder 7/10, dup_corrupt 5/10, loss_20 4/10,
+# loss_bursty 1/10, delay_ramp (no randomness) always. The criterion must catch it on some
+# realisation of each of these networks: the shipped seed first, then seeds 0, 1, 2, ... (this
+# keeps the test independent of how the impairment model draws its random streams). Scenarios
+# with a constant delay and no loss are not listed: there hold_last emits exactly what was sent.
+HOLD_LAST_BREAKS_LEDGER = ["jitter_reorder", "loss_20", "loss_bursty", "dup_corrupt", "delay_ramp", "example"]
+
+
+def test_simulator_accepts_hold_last_in_the_passive_loop():
+    cfg = SimConfig(receiver="hold_last", duration_s=1.0)
+    assert cfg.receiver.value == "hold_last" and cfg.controller.value == "passive"
+    assert simulate(cfg).summary["receiver"] == "hold_last"
+
+
+@pytest.mark.parametrize("name", HOLD_LAST_BREAKS_LEDGER)
+def test_non_passive_hold_last_receiver_fails_the_ledger(name):
+    sc = load_scenario(_path(name))
+    seeds = [sc.sim_config.seed] + [s for s in range(10) if s != sc.sim_config.seed]
+    verdicts = []
+    for seed in seeds:
+        cfg = dataclasses.replace(sc.sim_config, receiver="hold_last", seed=seed)
+        ev = evaluate(sc, simulate(cfg), cfg)
+        if "ledgers_hold" in {c.criterion for c in ev.failed}:
+            break
+        verdicts.append((seed, ev.verdict))
+    else:
+        pytest.fail(f"hold_last never broke the ledger of {name}: {verdicts}")
+    # and the budget receiver on that very realisation keeps it
+    cfg = dataclasses.replace(sc.sim_config, seed=seed)
+    assert simulate(cfg).summary["ledger_holds"]
+
+
+# The report's zero-insertion receiver collapses under loss/jitter (theory notes §5.3): the
+# tracking criteria of every lossy or jittery scenario must catch it.
+ZERO_FAILS_TRACKING = ["jitter_reorder", "loss_20", "loss_bursty", "asymmetric", "dup_corrupt", "trace_replay",
+                       "figure8_250ms", "example"]
+
+
+@pytest.mark.parametrize("name", ZERO_FAILS_TRACKING)
+def test_zero_receiver_fails_tracking_of_lossy_scenarios(name):
+    ev = _mutated(name, receiver="zero")
+    failed = {c.criterion for c in ev.failed}
+    assert failed & {"final_error_m", "rms_error_m"}, ev.verdict
+    assert "ledgers_hold" not in failed  # zero is passive: it fails on performance, not on energy
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if n.startswith("naive_")])
+def test_passive_controller_fails_the_naive_half_of_a_pair(name):
+    """expect_unstable can fail: the passive loop on the same network is stable."""
+    ev = _mutated(name, controller="passive")
+    assert [c.criterion for c in ev.failed] == ["expect_unstable"], ev.verdict
+
+
+@pytest.mark.parametrize("name", ["blackout_recovery", "blackout_no_failsafe"])
+def test_recovery_criterion_fails_when_the_blackout_lasts_to_the_end(name):
+    sc = load_scenario(_path(name))
+    # a blackout that covers the rest of the run shows no recovery (even if the failsafe holds)
+    cfg = dataclasses.replace(sc.sim_config, down=sc.sim_config.down.replace(blackouts=((10.0, 25.0),)),
+                              up=sc.sim_config.up.replace(blackouts=((10.0, 25.0),)))
+    ev = evaluate(sc, simulate(cfg), cfg)
+    check = {c.criterion: c for c in ev.checks}["recover_after_blackout_s"]
+    assert not check.passed
+
+
+@pytest.mark.parametrize("name", ["blackout_recovery", "blackout_no_failsafe"])
+def test_recovery_criterion_fails_for_a_slow_loop(name):
+    """The same blackout over a 1 s link (instead of 50 ms) still ends stable but needs 10.5 s
+    (no failsafe) / 11.2 s (hold failsafe) to get back within 0.1 m (measured): the 6.5 s
+    limit (measured 5.3 s / 5.5 s on the 50 ms link) is a real limit."""
+    sc = load_scenario(_path(name))
+    base = sc.sim_config
+    cfg = dataclasses.replace(base, up=base.up.replace(delay_ms=1000.0), down=base.down.replace(delay_ms=1000.0))
+    ev = evaluate(sc, simulate(cfg), cfg)
+    assert "recover_after_blackout_s" in {c.criterion for c in ev.failed}, ev.verdict
+
+
+def test_rejected_min_fails_without_corruption():
+    sc = load_scenario(_path("dup_corrupt"))
+    cfg = dataclasses.replace(sc.sim_config, up=sc.sim_config.up.replace(corrupt=0.0),
+                              down=sc.sim_config.down.replace(corrupt=0.0))
+    ev = evaluate(sc, simulate(cfg), cfg)
+    assert [c.criterion for c in ev.failed] == ["rejected_min"], ev.verdict
+
+
+# --------------------------------------------------------------------------- loader: good files
+def _write(tmp_path, text: str, name="s.toml") -> str:
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return str(p)
+
+
+MINIMAL_CRITERIA = "\n[criteria]\nstable = true\n"
+
+
+def test_minimal_file_uses_sim_defaults(tmp_path):
+    sc = load_scenario(_write(tmp_path, MINIMAL_CRITERIA, "minimal.toml"))
+    assert sc.name == "minimal" and sc.description == ""
+    default = SimConfig()
+    cfg = sc.sim_config
+    for attr in ("duration_s", "controller", "receiver", "model", "epsilon", "period_s", "up", "down", "seed",
+                 "discretisation", "playout_delay_ticks", "gains", "limits", "start", "failsafe",
+                 "failsafe_after_s", "vehicle", "telemetry_period_s", "anti_aliasing"):
+        assert getattr(cfg, attr) == getattr(default, attr), attr
+    assert sc.criteria == Criteria(stable=True)
+
+
+def test_link_merging_schedules_and_trace(tmp_path):
+    (tmp_path / "traces").mkdir()
+    (tmp_path / "traces" / "t.csv").write_text("t_s,delay_ms\n0,10\n1,lost\n2,30\n")
+    path = _write(tmp_path, """
+        [link.both]
+        delay_ms = 100
+        loss = 0.1
+        [[link.both.at]]
+        t = 5.0
+        delay_ms = 300.0
+        [link.up]
+        loss = 0.3
+        gilbert_elliott = { p = 0.1, r = 0.5 }
+        [[link.up.at]]
+        t = 5.0
+        gilbert_elliott = "off"
+        [[link.up.at]]
+        t = 2.0
+        blackouts = [[2.0, 3.0]]
+        [link.down]
+        trace = "traces/t.csv"
+        rate_kbps = 64
+        [criteria]
+        stable = true
+    """)
+    cfg = load_scenario(path).sim_config
+    assert cfg.up.delay_ms == 100.0 and cfg.up.loss == 0.3 and cfg.up.gilbert_elliott.p == 0.1
+    assert cfg.down.delay_ms == 100.0 and cfg.down.loss == 0.1 and cfg.down.rate_kbps == 64.0
+    # both.at first, then up.at, stably sorted by time: the up change at 5 s follows the both one
+    assert [t for t, _ in cfg.up_schedule] == [2.0, 5.0, 5.0]
+    assert cfg.up_schedule[1][1] == {"delay_ms": 300.0}
+    assert cfg.up_schedule[2][1] == {"gilbert_elliott": None}
+    assert cfg.down_schedule == ((5.0, {"delay_ms": 300.0}),)
+    assert cfg.up_trace is None and cfg.down_trace is not None and math.isnan(cfg.down_trace.lookup(1.5))
+    assert blackout_end_s(cfg) == 3.0
+    simulate(dataclasses.replace(cfg, duration_s=6.0))  # the simulator takes the schedules as they are
+
+
+def test_setpoints_yaw_carry_forward_and_trajectory_merge(tmp_path):
+    path = _write(tmp_path, """
+        [run]
+        start = { ned = [0, 0, -1], yaw = 0.2 }
+        [[setpoints]]
+        t = 1.0
+        ned = [1, 0, -1]
+        [[setpoints]]
+        t = 2.0
+        ned = [1, 1, -1]
+        yaw = 0.5
+        [[trajectory]]
+        kind = "circle"
+        t = 3.0
+        size_m = 2.0
+        period_s = 4.0
+        step_s = 1.0
+        [[setpoints]]
+        t = 7.0
+        ned = [0, 0, -2]
+        [criteria]
+        stable = true
+    """)
+    sp = load_scenario(path).sim_config.setpoints
+    assert sp[0] == (1.0, (1.0, 0.0, -1.0, 0.2))    # yaw from the start point
+    assert sp[1] == (2.0, (1.0, 1.0, -1.0, 0.5))
+    times = [t for t, _ in sp]
+    assert times == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 7.0]
+    assert all(v[3] == 0.5 for _, v in sp[2:])       # the trajectory and later setpoints keep yaw 0.5
+    assert sp[-1] == (7.0, (0.0, 0.0, -2.0, 0.5))    # the later setpoint at the trajectory's end wins
+
+
+@pytest.mark.parametrize("kind", ["square", "circle", "figure8"])
+def test_trajectory_generators(kind):
+    size, period, step = 2.0, 8.0, 0.5
+    pts = expand_trajectory(kind, 3.0, size, period, altitude_m=1.5, center=(1.0, -1.0), yaw=0.1, laps=2,
+                            step_s=step)
+    times = np.array([t for t, _ in pts])
+    xyz = np.array([v for _, v in pts])
+    assert times[0] == 3.0 and times[-1] == pytest.approx(3.0 + 2 * period)
+    assert np.allclose(np.diff(times), step)
+    assert np.allclose(xyz[:, 2], -1.5) and np.allclose(xyz[:, 3], 0.1)
+    assert np.allclose(xyz[0], xyz[-1])             # closed: the final waypoint is the start point
+    n, e = xyz[:, 0] - 1.0, xyz[:, 1] + 1.0
+    if kind == "circle":
+        assert np.allclose(np.hypot(n, e), size / 2)
+        assert (n[0], e[0]) == pytest.approx((1.0, 0.0))
+        assert e[int(period / step / 4)] == pytest.approx(1.0)   # a quarter lap later: east (clockwise)
+    elif kind == "square":
+        assert np.allclose(np.maximum(abs(n), abs(e)), size / 2)
+        assert (n[0], e[0]) == pytest.approx((1.0, -1.0))         # NW corner
+        assert (n[4], e[4]) == pytest.approx((1.0, 1.0))          # NE corner after a quarter lap
+    else:
+        assert (n[0], e[0]) == pytest.approx((0.0, 0.0))
+        assert n.max() == pytest.approx(size / 2) and e.max() == pytest.approx(size / 4)
+
+
+# --------------------------------------------------------------------------- loader: bad files
+BAD = [
+    # (toml body, key path that must be named, bad value that must be quoted)
+    ("[run]\nduraton_s = 5\n", "run.duraton_s", "unknown key"),
+    ("colour = 'red'\n", "colour", "unknown key"),
+    ("[link.up]\ndelay_ms = '50'\n", "link.up.delay_ms", "'50'"),
+    ("[run]\nseed = 1.5\n", "run.seed", "1.5"),
+    ("[run]\ncontroller = 'pid'\n", "run.controller", "'pid'"),
+    ("[run]\nreceiver = 'hold_last'\n", "run.receiver", "'hold_last'"),  # not passive: not offered
+    ("[link.both]\nreorder = 1\n", "link.both.reorder", "1"),
+    ("[link.down]\nloss = 1.5\n", "link.down.loss", "1.5"),
+    ("[link.up]\nloss_corr = 1.0\n", "link.up.loss_corr", "1.0"),
+    ("[link.up]\n" + "[[link.up.at]]\nt = 1\ndelay_ms = 5\n" * 2 + "[[link.up.at]]\nt = 3\nloss = 1.5\n",
+     "link.up.at[2].loss", "1.5"),
+    ("[[link.both.at]]\nt = 1\nlossy = 0.1\n", "link.both.at[0].lossy", "unknown key"),
+    ("[[link.both.at]]\nt = -2.0\ndelay_ms = 5\n", "link.both.at[0].t", "-2.0"),
+    ("[[link.both.at]]\ndelay_ms = 5\n", "link.both.at[0]", "'t'"),
+    ("[[link.both.at]]\nt = 2\n", "link.both.at[0]", "at least one field"),
+    ("[link.both]\ntrace = 'traces/none.csv'\n", "link.both.trace", "none.csv"),
+    ("[link.both]\nblackouts = [[-1.0, 2.0]]\n", "link.both.blackouts[0][0]", "-1.0"),
+    ("[link.both]\nblackouts = [[3.0, 2.0]]\n", "link.both.blackouts[0]", "[3.0, 2.0]"),
+    ("[link.both]\ngilbert_elliott = { p = 0.1 }\n", "link.both.gilbert_elliott", "'r'"),
+    ("[link.both]\njitter_dist = 'gauss'\n", "link.both.jitter_dist", "'gauss'"),
+    ("[link.sideways]\ndelay_ms = 1\n", "link.sideways", "unknown key"),
+    ("[[setpoints]]\nt = -1.0\nned = [0, 0, -1]\n", "setpoints[0].t", "-1.0"),
+    ("[[setpoints]]\nt = 1.0\nned = [0, 0]\n", "setpoints[0].ned", "[0, 0]"),
+    ("[[setpoints]]\nt = 1.0\nned = [0, 0, 'up']\n", "setpoints[0].ned[2]", "'up'"),
+    ("[[trajectory]]\nkind = 'spiral'\nt = 0\nsize_m = 1\nperiod_s = 5\n", "trajectory[0].kind", "'spiral'"),
+    ("[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n"
+     "[[trajectory]]\nkind = 'square'\nt = 4\nsize_m = 1\nperiod_s = 5\n", "trajectory[1]", "overlaps"),
+    ("[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n"
+     "[[setpoints]]\nt = 2.0\nned = [0, 0, -1]\n", "setpoints[0].t", "inside trajectory[0]"),
+    ("[run]\nperiod_ms = 2.5\n", "run.period_ms", "2.5"),
+    ("[run]\nduration_s = inf\n", "run.duration_s", "inf"),
+    ("[run]\nfailsafe = 'panic'\n", "run.failsafe", "'panic'"),
+]
+
+
+@pytest.mark.parametrize("body,key,value", BAD, ids=[b[1] for b in BAD])
+def test_bad_file_names_file_key_and_value(tmp_path, body, key, value):
+    path = _write(tmp_path, body + MINIMAL_CRITERIA, "bad.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    msg = str(info.value)
+    assert path in msg and f": {key}: " in msg and value in msg, msg
+    assert info.value.key == key and isinstance(info.value, ValueError)
+
+
+@pytest.mark.parametrize("body,key,value", [
+    ("", "criteria", "missing"),
+    ("[criteria]\n", "criteria", "no criteria"),
+    ("[criteria]\nfinal_error = 0.1\n", "criteria.final_error", "unknown key"),
+    ("[criteria]\nfinal_error_m = -0.1\n", "criteria.final_error_m", "-0.1"),
+    ("[criteria]\nstable = 'yes'\n", "criteria.stable", "'yes'"),
+    ("[criteria]\nexpect_unstable = true\nstable = true\n", "criteria.expect_unstable", "stable"),
+    ("[criteria]\nrecover_after_blackout_s = 3.0\n", "criteria", "together"),
+    ("[criteria]\nrecover_after_blackout_s = 3.0\nrecover_error_m = 0.1\n", "criteria.recover_after_blackout_s",
+     "no blackout"),
+])
+def test_bad_criteria(tmp_path, body, key, value):
+    path = _write(tmp_path, body, "crit.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert f": {key}: " in str(info.value) and value in str(info.value), str(info.value)
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "missing.toml")
+    with pytest.raises(ScenarioError, match="not valid TOML.*line 1"):
+        load_scenario(_write(tmp_path, "[run\nduration_s = 3\n"))
+    (tmp_path / "traces").mkdir()
+    (tmp_path / "traces" / "bad.csv").write_text("time,delay\n0,1\n")
+    with pytest.raises(ScenarioError, match=r"link\.up\.trace: bad trace file"):
+        load_scenario(_write(tmp_path, "[link.up]\ntrace = 'traces/bad.csv'\n" + MINIMAL_CRITERIA))
+
+
+# --------------------------------------------------------------------------- evaluate() on synthetic results
+def _synthetic(t, err, **summary):
+    rows = np.zeros((len(t), len(COLUMNS)))
+    rows[:, COLUMNS.index("t")] = t
+    rows[:, COLUMNS.index("error_m")] = err
+    base = {"stable": True, "verdict": "ok: stable", "final_error_m": float(err[-1]), "rms_error_m": 0.3,
+            "max_error_m": float(np.max(err)), "final_yaw_error_rad": -0.004, "ledger_holds": True,
+            "lemma1_margin": 1.0, "rejected": {"crc": 3, "length": 2}}
+    base.update(summary)
+    return RunResult(base, list(COLUMNS), rows)
+
+
+def _scenario(cfg=None, **criteria):
+    return Scenario("synthetic", "", cfg if cfg is not None else SimConfig(), Criteria(**criteria), "<mem>")
+
+
+def test_evaluate_every_criterion_passes_and_fails():
+    t = np.arange(0, 10.0001, 0.5)
+    err = np.full(t.size, 0.01)
+    res = _synthetic(t, err)
+    all_pass = dict(stable=True, final_error_m=0.02, rms_error_m=0.3, max_error_m=0.01, final_yaw_error_rad=0.004,
+                    ledgers_hold=True, lemma1_margin_min=0.0, rejected_min=5)
+    ev = evaluate(_scenario(**all_pass), res)
+    assert ev.passed and len(ev.checks) == 8 and ev.verdict.startswith("PASS synthetic")
+    assert [tuple(c) for c in ev.checks][0] == ("stable", True, True, True)
+    # limits are inclusive; now tighten each one just below the measured value
+    tight = dict(stable=False, final_error_m=0.0099, rms_error_m=0.29, max_error_m=0.0099,
+                 final_yaw_error_rad=0.0039, ledgers_hold=False, lemma1_margin_min=1.01, rejected_min=6)
+    for key, value in tight.items():
+        ev = evaluate(_scenario(**(all_pass | {key: value})), res)
+        assert not ev.passed and [c.criterion for c in ev.failed] == [key], (key, ev.verdict)
+        assert ev.verdict.startswith("FAIL synthetic: " + key)
+
+
+def test_evaluate_names_every_failed_criterion_and_handles_missing_values():
+    t = np.arange(0, 5.0001, 0.5)
+    res = _synthetic(t, np.full(t.size, 1.0), stable=False, verdict="nan: state became NaN/inf",
+                     final_error_m=None, rms_error_m=float("nan"), lemma1_margin=None, ledger_holds=False)
+    ev = evaluate(_scenario(stable=True, final_error_m=1.0, rms_error_m=1.0, ledgers_hold=True,
+                            lemma1_margin_min=0.0), res)
+    names = [c.criterion for c in ev.failed]
+    assert names == ["stable", "final_error_m", "rms_error_m", "ledgers_hold", "lemma1_margin_min"]
+    for n in names:
+        assert n in ev.verdict
+    assert "n/a" in ev.verdict  # a missing measurement is shown, and fails
+    json.dumps(ev.as_dict())    # JSON-able for --json
+
+
+def test_expect_unstable_logic():
+    t = np.arange(0, 5.0001, 0.5)
+    sc = _scenario(expect_unstable=True)
+    assert evaluate(sc, _synthetic(t, np.ones(t.size), stable=False, verdict="tilt: x")).passed
+    ev = evaluate(sc, _synthetic(t, np.ones(t.size)))
+    assert not ev.passed and "expect_unstable" in ev.verdict
+
+
+def test_recovery_time_from_rows():
+    from netem.model import LinkProfile
+
+    link = LinkProfile(blackouts=((2.0, 4.0),))
+    cfg = SimConfig(duration_s=10.0, up=link, down=LinkProfile(blackouts=((1.0, 3.0),)))
+    assert blackout_end_s(cfg) == 4.0
+    t = np.round(np.arange(0, 10.0001, 0.02), 10)
+    err = np.where((t >= 3.0) & (t < 6.5), 1.0, 0.02)
+    err[np.isclose(t, 5.0)] = 0.05   # dips below the threshold do not count as recovered
+    res = _synthetic(t, err)
+    assert recovery_time_s(res, 4.0, 0.1) == pytest.approx(2.5)
+    sc = _scenario(cfg, recover_after_blackout_s=2.5, recover_error_m=0.1)
+    assert evaluate(sc, res).passed
+    sc = _scenario(cfg, recover_after_blackout_s=2.48, recover_error_m=0.1)
+    assert not evaluate(sc, res).passed
+    assert recovery_time_s(res, 4.0, 2.0) == 0.0                    # never above the threshold
+    assert recovery_time_s(_synthetic(t, np.ones(t.size)), 4.0, 0.1) is None   # never recovers
+    assert recovery_time_s(_synthetic(t[:100], err[:100]), 4.0, 0.1) is None  # run ended before the blackout did
+    nan_err = err.copy()
+    nan_err[-1] = np.nan
+    assert recovery_time_s(_synthetic(t, nan_err), 4.0, 0.1) is None  # NaN is not "below"
+
+
+def test_timed_blackout_changes_replace_the_list():
+    from netem.model import LinkProfile
+
+    cfg = SimConfig(duration_s=10.0, up=LinkProfile(blackouts=((1.0, 8.0),)),
+                    up_schedule=((5.0, {"blackouts": ((6.0, 7.0),)}), (6.5, {"blackouts": ()})))
+    # the base window is cut at 5 s, the timed one at 6.5 s
+    assert blackout_end_s(cfg) == 6.5
+
+
+# --------------------------------------------------------------------------- the CLI
+def test_cli_runs_a_scenario_and_writes_the_evaluation(tmp_path, capsys):
+    out = tmp_path / "run"
+    js = tmp_path / "s.json"
+    rc = cli.main(["sim", _path("ideal"), "--out", str(out), "--json", str(js)])
+    text = capsys.readouterr().out
+    assert rc == 0
+    assert "verdict       ok" in text and "PASS ideal" in text and "ok   final_error_m" in text
+    for f in (js, out / "summary.json"):
+        s = json.loads(f.read_text())
+        assert s["scenario"]["passed"] is True and s["scenario"]["name"] == "ideal"
+        assert {c["criterion"] for c in s["scenario"]["checks"]} >= {"stable", "final_error_m"}
+    assert (out / "timeseries.csv").exists()
+
+
+def test_cli_override_makes_a_passive_scenario_fail(capsys):
+    rc = cli.main(["sim", _path("delay_500ms"), "--controller", "naive"])
+    text = capsys.readouterr().out
+    assert rc == 1
+    assert "FAIL delay_500ms" in text and "FAIL stable" in text and "--controller=naive" in text
+
+
+def test_cli_override_equal_to_the_default_is_seen_via_argv(monkeypatch, capsys):
+    """--controller passive (the parser default) on a naive scenario must still override it."""
+    argv = ["sim", _path("naive_delay_500ms"), "--controller", "passive", "--quiet"]
+    monkeypatch.setattr(sys, "argv", ["wavehil", *argv])
+    assert cli.main(argv) == 1   # the passive loop is stable: expect_unstable fails
+
+
+def test_explicit_flag_detection():
+    parser = cli.build_parser()
+    argv = ["sim", "x.toml", "--duration", "30", "--up-loss", "0.1", "--reorder"]
+    args = parser.parse_args(argv)
+    assert explicit_cli_flags(args, argv=argv) == {"duration", "up_loss", "reorder"}
+    # without the command line: the fallback sees only values that differ from the defaults
+    assert explicit_cli_flags(args, argv=["not", "a", "sim", "command"]) == {"up_loss", "reorder"}
+    args._argv = argv
+    assert explicit_cli_flags(args) == {"duration", "up_loss", "reorder"}
+
+
+def test_apply_cli_overrides_changes_only_what_was_given():
+    sc = load_scenario(_path("asymmetric"))
+    parser = cli.build_parser()
+    argv = ["sim", "x", "--loss", "0.3", "--down-delay-ms", "10", "--seed", "9", "--kp", "1.5",
+            "--setpoint", "2:0,0,-2,0", "--blackout", "3:4"]
+    args = parser.parse_args(argv)
+    cfg = apply_cli_overrides(sc.sim_config, args, explicit_cli_flags(args, argv=argv))
+    base = sc.sim_config
+    assert cfg.up == base.up.replace(loss=0.3, blackouts=((3.0, 4.0),))
+    assert cfg.down == base.down.replace(loss=0.3, delay_ms=10.0, blackouts=((3.0, 4.0),))
+    assert cfg.seed == 9 and cfg.gains.kp == 1.5 and cfg.gains.ki == base.gains.ki
+    assert cfg.setpoints == ((2.0, (0.0, 0.0, -2.0, 0.0)),)
+    assert (cfg.duration_s, cfg.controller, cfg.receiver) == (base.duration_s, base.controller, base.receiver)
+
+
+def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
+    path = _write(tmp_path, "[link.up]\nloss = 1.5\n" + MINIMAL_CRITERIA)
+    assert cli.main(["sim", path]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("wavehil: error: ") and "link.up.loss" in err and "1.5" in err
+    assert cli.main(["sim", str(tmp_path / "absent.toml")]) == 2
+
+
+# --------------------------------------------------------------------------- the real-process harness adapter
+def test_up_args_forward_what_flags_can_express():
+    from shared.scenario import up_args_for
+
+    sc = load_scenario(_path("figure8_250ms"))
+    args = cli.build_parser().parse_args(["sim", _path("figure8_250ms")])
+    ns = up_args_for(sc.sim_config, args)
+    assert ns.setpoint == [(t, tuple(v)) for t, v in sc.sim_config.setpoints] and len(ns.setpoint) > 40
+    assert (ns.duration, ns.controller, ns.receiver, ns.seed) == (40.0, "passive", "budget", 6)
+    assert (ns.up_delay_ms, ns.down_delay_ms, ns.up_loss, ns.down_loss) == (250.0, 250.0, 0.1, 0.1)
+    assert ns.delay_ms is None and ns.loss is None and ns.blackout == []
+    assert args.duration == 30.0  # the caller's namespace is not modified
+    # the forwarded flags rebuild the same configuration through the ordinary CLI path
+    rebuilt = cli.sim_config(ns)
+    for attr in ("duration_s", "setpoints", "controller", "receiver", "up", "down", "seed", "period_s", "gains"):
+        assert getattr(rebuilt, attr) == getattr(sc.sim_config, attr), attr
+    bo = load_scenario(_path("blackout_recovery"))
+    assert up_args_for(bo.sim_config, args).blackout == ["10.0:13.0"]
+
+
+@pytest.mark.parametrize("name,what", [("delay_ramp", "timed link changes"), ("trace_replay", "trace replay"),
+                                       ("loss_bursty", "gilbert_elliott"), ("asymmetric", "jitter_dist per direction")])
+def test_up_args_refuse_what_flags_cannot_express(name, what):
+    from shared.scenario import up_args_for
+
+    args = cli.build_parser().parse_args(["sim"])
+    with pytest.raises(cli.CliError, match=what):
+        up_args_for(load_scenario(_path(name)).sim_config, args)
