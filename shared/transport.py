@@ -18,7 +18,7 @@ Key space (``<v>`` is the vehicle id)::
 Every payload is exactly one MAVLink 2 frame.  Topology: by default every
 process is a Zenoh *peer* listening on its own explicit loopback endpoint and
 connecting to the others' (a full mesh, no router, multicast scouting off).
-``--connect``/``--listen``/``--mode client`` put processes behind a router for
+``--connect``/``--listen``/``--zenoh-mode client`` put processes behind a router for
 several hosts or containers.
 
 Rules kept here so every process obeys them: subscriber callbacks only enqueue
