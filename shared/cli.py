@@ -297,4 +297,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # `python -m shared.cli` runs this file as __main__; use the importable module so that
+    # CliError raised by subcommand modules (which import shared.cli) is the one caught here
+    from shared.cli import main as _main
+
+    sys.exit(_main())

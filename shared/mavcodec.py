@@ -30,9 +30,20 @@ module's stateless ``MAVLink.decode``). No pymavlink exception escapes.
 
 What is not accepted (both classes): MAVLink 1 frames (magic ``0xFE``; a
 MAVLink 1 frame cannot carry ids > 255 anyway) and frames with any
-``incompat_flags`` bit set, which includes *signed* frames: the project does
-not sign, and pymavlink would accept a signed frame without checking its
-signature when no key is configured.
+``incompat_flags`` bit set, which includes *signed* frames, unless a
+:class:`shared.signing.Verifier` is given (pymavlink would accept a signed
+frame without checking its signature when no key is configured).
+
+Signing (:mod:`shared.signing`): both classes take optional ``signer=`` and
+``verifier=``. With a signer every frame sent is signed (``incompat_flags``
+0x01, +13 bytes: link id, 48-bit timestamp, 6-byte SHA-256 signature). With a
+verifier the signed flag is accepted (any other incompat bit is still
+``bad_flags``), and after the CRC check each frame goes through
+:meth:`shared.signing.Verifier.check`, which rejects ``unsigned``,
+``bad_signature``, ``replayed`` and ``stale_timestamp`` frames; a verifier
+keeps per-stream timestamps, so decoding is then no longer independent of
+earlier calls. Without either, behaviour and output are byte for byte what
+they were before signing existed.
 
 Wave-sample frame (``WAVEHIL_WAVE_SAMPLE``, payload 91 bytes, frame 103 bytes)::
 
@@ -99,6 +110,10 @@ WAVE_REJECT_REASONS: tuple[str, ...] = (
     "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
     "bad_crc",          # CRC mismatch (checked for every message id the dialect knows)
     "foreign_message",  # a valid frame of another message (e.g. HEARTBEAT) or an unknown id
+    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
+    "bad_signature",    # with a verifier: signature does not match the key
+    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
+    "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
     "bad_length",       # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
     "bad_channels",     # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
     "bad_direction",    # direction byte is not 0 or 1
@@ -118,6 +133,10 @@ PARSE_REJECT_REASONS: tuple[str, ...] = (
     "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
     "unknown_message",  # message id not in the dialect (CRC cannot be checked)
     "bad_crc",          # CRC mismatch; the frame's declared length is skipped
+    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
+    "bad_signature",    # with a verifier: signature does not match the key
+    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
+    "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
     "bad_payload",      # pymavlink could not unpack the payload
     "malformed",        # anything else (defensive; not expected)
 )
@@ -337,6 +356,11 @@ class MavlinkWaveCodec:
         header.
     component_id : int
         MAVLink ``srcComponent`` of every frame.
+    signer : shared.signing.Signer or None
+        Sign every encoded frame (116 bytes instead of 103).
+    verifier : shared.signing.Verifier or None
+        Verify every decoded frame (see the module docstring); without one,
+        signed frames are rejected as ``bad_flags``.
 
     Notes
     -----
@@ -355,9 +379,10 @@ class MavlinkWaveCodec:
     Not thread-safe (the sequence counters); use one codec per thread.
     """
 
-    __slots__ = ("_channels", "_system_id", "_component_id", "_seq", "_pad")
+    __slots__ = ("_channels", "_system_id", "_component_id", "_seq", "_pad", "_signer", "_verifier")
 
-    def __init__(self, channels: int = 4, system_id: int = 1, component_id: int = 1) -> None:
+    def __init__(self, channels: int = 4, system_id: int = 1, component_id: int = 1,
+                 signer=None, verifier=None) -> None:
         if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= _WAVE_MAX_CH:
             raise ValueError(f"channels must be an integer in 1..{_WAVE_MAX_CH}, got {channels!r}")
         for name, v in (("system_id", system_id), ("component_id", component_id)):
@@ -368,6 +393,8 @@ class MavlinkWaveCodec:
         self._component_id = component_id
         self._seq = [0, 0]
         self._pad = _ZERO_PAD[_WAVE_MAX_CH - channels]
+        self._signer = signer
+        self._verifier = verifier
 
     @property
     def channels(self) -> int:
@@ -375,9 +402,19 @@ class MavlinkWaveCodec:
         return self._channels
 
     @property
+    def signer(self):
+        """The :class:`shared.signing.Signer` or None."""
+        return self._signer
+
+    @property
+    def verifier(self):
+        """The :class:`shared.signing.Verifier` or None."""
+        return self._verifier
+
+    @property
     def frame_size(self) -> int:
-        """Length in bytes of every frame this codec encodes (103)."""
-        return _MIN_FRAME + _WAVE_LEN
+        """Length in bytes of every frame this codec encodes (103; 116 when signing)."""
+        return _MIN_FRAME + _WAVE_LEN + (_SIG_LEN if self._signer is not None else 0)
 
     def encode(self, pkt: WavePacket) -> bytes:
         """Serialise a packet into one MAVLink 2 frame.
@@ -408,11 +445,15 @@ class MavlinkWaveCodec:
             payload = payload.rstrip(b"\x00") or payload[:1]
         seq = self._seq[d]
         self._seq[d] = (seq + 1) & 0xFF
-        header = _HEADER.pack(_MAGIC, len(payload), 0, 0, seq,
+        signer = self._signer
+        header = _HEADER.pack(_MAGIC, len(payload), 0 if signer is None else 1, 0, seq,
                               pkt.vehicle_id if d == 0 else self._system_id,
                               self._component_id, _WAVE_ID & 0xFFFF, _WAVE_ID >> 16)
         body = header + payload
-        return body + _CRC.pack(_crc16(body[1:] + _WAVE_EXTRA))
+        frame = body + _CRC.pack(_crc16(body[1:] + _WAVE_EXTRA))
+        if signer is None:
+            return frame
+        return frame + signer.sign_block(frame)
 
     def decode(self, data: bytes, vehicle_id: int | None = None,
                direction: Direction | None = None) -> WavePacket:
@@ -440,7 +481,8 @@ class MavlinkWaveCodec:
             For any malformed, corrupted or unwanted frame, with a reason
             from :data:`WAVE_REJECT_REASONS`. No other exception is raised
             for any byte string. Each call is independent of all earlier
-            ones.
+            ones (unless a verifier is set: it remembers stream
+            timestamps).
         TypeError
             If ``data`` is not bytes-like (a programming error).
         """
@@ -471,8 +513,10 @@ class MavlinkWaveCodec:
             raise RejectedFrame("truncated", f"{n} bytes, the header announces {total}")
         if n > total:
             raise RejectedFrame("trailing_bytes", f"{n} bytes, one frame is {total}")
-        if flags:
-            raise RejectedFrame("bad_flags", f"incompat_flags 0x{flags:02x} (signing is not supported)")
+        verifier = self._verifier
+        if flags and (verifier is None or flags & ~1):
+            raise RejectedFrame("bad_flags", f"incompat_flags 0x{flags:02x}" +
+                                (" (no signing verifier configured)" if verifier is None else ""))
         msgid = data[7] | (data[8] << 8) | (data[9] << 16)
         (crc,) = _CRC.unpack_from(data, end)
         if msgid != _WAVE_ID:
@@ -483,6 +527,8 @@ class MavlinkWaveCodec:
             raise RejectedFrame("foreign_message", f"msgid {msgid} ({name})")
         if _crc16(data[1:end] + _WAVE_EXTRA) != crc:
             raise RejectedFrame("bad_crc")
+        if verifier is not None:
+            verifier.check(data)
         if mlen > _WAVE_LEN:
             raise RejectedFrame("bad_length", f"payload {mlen} bytes > {_WAVE_LEN}")
         payload = data[_HEADER_LEN:end]
@@ -665,6 +711,13 @@ class MavEndpoint:
         (vehicle: its vehicle id and ``MAV_COMP_ID_AUTOPILOT1`` = 1; ground
         station: 255 and ``MAV_COMP_ID_MISSIONPLANNER`` = 190 by MAVLink
         convention).
+    signer : shared.signing.Signer or None
+        Sign every frame :meth:`pack` (and so every builder) returns.
+    verifier : shared.signing.Verifier or None
+        Verify every frame :meth:`parse` sees; frames failing verification
+        are dropped and counted in :attr:`rejects` by reason (``unsigned``,
+        ``bad_signature``, ``replayed``, ``stale_timestamp``). Without one,
+        signed frames are dropped as ``bad_flags``.
 
     Attributes
     ----------
@@ -690,13 +743,15 @@ class MavEndpoint:
     :meth:`parse` is guaranteed never to raise. Not thread-safe.
     """
 
-    def __init__(self, system_id: int = 1, component_id: int = 1) -> None:
+    def __init__(self, system_id: int = 1, component_id: int = 1, signer=None, verifier=None) -> None:
         for name, v in (("system_id", system_id), ("component_id", component_id)):
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255:
                 raise ValueError(f"{name} must be an integer in 0..255, got {v!r}")
         self.mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.rejects = RejectCounter()
         self.received = 0
+        self.signer = signer
+        self.verifier = verifier
 
     @property
     def system_id(self) -> int:
@@ -723,6 +778,8 @@ class MavEndpoint:
         except (struct.error, IndexError, TypeError, AttributeError) as exc:
             raise ValueError(f"cannot pack {getattr(msg, 'msgname', msg)!r}: {exc}") from None
         self.mav.seq = (self.mav.seq + 1) % 256
+        if self.signer is not None:
+            frame = self.signer.sign(frame, msg.crc_extra)
         return frame
 
     def build(self, msgname: str, **fields: Any) -> bytes:
@@ -966,7 +1023,8 @@ class MavEndpoint:
                     break
                 frame = data[i:total]
                 i = total
-                if flags:
+                verifier = self.verifier
+                if flags and (verifier is None or flags & ~1):
                     self.rejects.add("bad_flags")
                     continue
                 msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
@@ -974,10 +1032,17 @@ class MavEndpoint:
                 if cls is None:
                     self.rejects.add("unknown_message")
                     continue
-                (crc,) = _CRC.unpack_from(frame, len(frame) - 2)
-                if _crc16(frame[1:-2] + bytes((cls.crc_extra,))) != crc:
+                cend = _HEADER_LEN + mlen  # the CRC follows the payload (then the signature, if any)
+                (crc,) = _CRC.unpack_from(frame, cend)
+                if _crc16(frame[1:cend] + bytes((cls.crc_extra,))) != crc:
                     self.rejects.add("bad_crc")
                     continue
+                if verifier is not None:
+                    try:
+                        verifier.check(frame)
+                    except RejectedFrame as exc:
+                        self.rejects.add(exc.reason)
+                        continue
                 try:
                     msg = self.mav.decode(bytearray(frame))
                 except Exception:
