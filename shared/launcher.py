@@ -204,6 +204,12 @@ def run(args) -> int:
         node.watch_presence()
         for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
             node.subscribe(key, "tel")
+        from .gcs import bridge_from_args
+        from .tlog import attach
+
+        tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
+        tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
+        bridge = bridge_from_args(node, args)                    # None without --gcs; runs on its own thread
         launcher.start_children()
         try:
             # 1. sessions up (liveliness), while watching for early deaths
@@ -268,8 +274,19 @@ def run(args) -> int:
             codes = launcher.stop_children()
             for item in node.drain():
                 recorder.take(item)
+            gcs_summary = tlog_summary = None
+            if bridge is not None:
+                bridge.close()
+                gcs_summary = bridge.summary()
+            if tap is not None:
+                tap.wait_idle(0.2, 2.0)
+                tlog_summary = tap.close()
     summaries = {role: _read_json(os.path.join(run_dir, f"{role}.json")) for role in ROLES}
     summary = merge_summary(args, recorder, summaries, codes, reason, t_started)
+    if tlog_summary:
+        summary["tlog"] = tlog_summary
+    if gcs_summary:
+        summary["gcs"] = gcs_summary
     if args.out:
         np.savetxt(os.path.join(run_dir, "timeseries.csv"), np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),
                    delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
@@ -373,8 +390,14 @@ def register(sub) -> None:
     add_loop_flags(p)
     add_link_flags(p)
     add_transport_flags(p)
+    from .gcs import add_gcs_flags
+
+    add_gcs_flags(p)        # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
+    g.add_argument("--tlog", metavar="FILE", default=None,
+                   help="record every frame of the run as a .tlog (default <--out DIR>/run.tlog)")
+    g.add_argument("--no-tlog", dest="tlog_enabled", action="store_false", help="do not write run.tlog")
 
     g.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
                    help="how long to wait for every process to come up (default 60 s)")

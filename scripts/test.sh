@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Install wavehil and its test tools into .venv, then run the whole test suite.
+#   bash scripts/test.sh [pytest args]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+python3 -m venv .venv
+.venv/bin/pip install -q -e '.[test]'
+# MAVProxy is the real GCS of the interop test.  Headless it needs none of its GUI and
+# map dependencies (vtk, opencv, ~1 GB), so it is installed without them.
+.venv/bin/pip install -q --no-deps MAVProxy==1.8.75 pyserial pynmeagps defusedxml
+exec .venv/bin/python -m pytest -q "$@"

@@ -1,0 +1,1180 @@
+"""Bridge to a real ground-control station: standard MAVLink 2 on UDP.
+
+:class:`GcsBridge` makes the emulated vehicle look like a PX4 quadrotor to
+QGroundControl, MAVProxy, MAVSDK or a pymavlink script.  It is a component that
+lives in any process that has a :class:`~shared.transport.Node` (the launcher,
+the ground station, or its own ``wavehil gcs-bridge`` process):
+
+Zenoh side (through the node's session)
+    subscribes ``telemetry`` (ATTITUDE, LOCAL_POSITION_NED,
+    WAVEHIL_LOOP_STATUS), ``ground`` (WAVEHIL_GROUND_STATUS: current setpoint,
+    controller, receiver, ε) and ``events`` (STATUSTEXT, forwarded to the
+    GCS); publishes SET_POSITION_TARGET_LOCAL_NED on ``setpoint``,
+    WAVEHIL_MODE on ``mode`` and its own STATUSTEXT on ``events``.  The
+    subscriptions feed the bridge's *own* queue (not ``node.inbox``, which the
+    owner's loop drains for its own keys); the Zenoh callbacks only enqueue.
+
+UDP side (common.xml messages only, sysid = vehicle id, compid 1)
+    ``udp:HOST:PORT`` (or ``udpout:``) *sends* to a GCS listening on
+    HOST:PORT, the way PX4 SITL sends to QGroundControl on 14550; replies
+    come back to the bridge's own ephemeral port.  ``udpin:HOST:PORT``
+    listens on HOST:PORT and answers whoever sent the last valid frame.
+    (Note that pymavlink's ``mavutil`` reads a bare ``udp:`` as *listen*;
+    here it means *send*, as in PX4's and QGroundControl's usage.)
+
+Sent streams (default rates; ``MAV_CMD_SET_MESSAGE_INTERVAL`` changes them):
+HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, ATTITUDE 20 Hz, LOCAL_POSITION_NED 20 Hz,
+GLOBAL_POSITION_INT 10 Hz, GPS_RAW_INT 2 Hz (3D fix), POSITION_TARGET_LOCAL_NED
+2 Hz (the ground station's current setpoint), HOME_POSITION 0.5 Hz;
+AUTOPILOT_VERSION on request.  Streams run only while the vehicle's telemetry
+is fresh (< 1.5 s old): when the vehicle stops, the GCS sees the link go quiet
+instead of a heartbeat from a bridge that does not know the vehicle's state
+(mavlink devguide, heartbeat service).
+
+Identity: ``MAV_TYPE_QUADROTOR`` with ``MAV_AUTOPILOT_PX4``.  The bridge
+implements PX4's *offboard* contract - position + yaw
+SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, PX4's SITL ports and
+default home - and PX4's custom_mode encoding (main mode << 16 | sub mode <<
+24) names exactly what it does: OFFBOARD while following GCS setpoints,
+AUTO.TAKEOFF / AUTO.LOITER / AUTO.LAND / AUTO.RTL after the matching commands
+(GCSs decode these to names; MAVProxy prints ``Mode OFFBOARD``).  ArduPilot's
+id would make GCSs expect ArduPilot's parameter set and mode numbers.
+Armed (SAFETY_ARMED) while the loop runs; system_status ACTIVE, CRITICAL on a
+tilt verdict, EMERGENCY when the plant is frozen (nan/singular).
+
+Received: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (table
+:data:`PARAMS`, all MAV_PARAM_TYPE_REAL32), COMMAND_LONG and COMMAND_INT
+(answered with COMMAND_ACK, see :meth:`GcsBridge._command`),
+SET_POSITION_TARGET_LOCAL_NED (position + yaw only, validated with the same
+:class:`~groundstation.setpoint.SetpointLimits` as the dashboard, the ground
+station validates again), MISSION_REQUEST_LIST (``MISSION_COUNT 0``: no mission
+support, but GCSs stop waiting), FILE_TRANSFER_PROTOCOL (answered with a NAK so
+MAVProxy falls back to PARAM_REQUEST_LIST at once instead of after a 10 s FTP
+timeout), HEARTBEAT (GCS presence).  Everything else is counted in
+``ignored``; undecodable input (garbage, other dialects' messages, signed or
+MAVLink 1 frames, bad CRC) in ``rx_rejects``; frames for another system or
+component in ``wrong_target`` - never an exception.
+
+Threading: either call :meth:`GcsBridge.poll` from the owner's loop (it never
+blocks: drains UDP, drains the bridge's queue, sends what is due; wake it at
+least every 20 ms, :meth:`GcsBridge.fileno` and :meth:`GcsBridge.next_wakeup`
+help with ``select``), or :meth:`GcsBridge.start` a thread that does exactly
+that.  That thread publishes on Zenoh with ``put`` (allowed: it is not a Zenoh
+callback); it never declares or closes anything.  Close the bridge before the
+node.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import select
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from shared.mavcodec import MavEndpoint, mav
+
+__all__ = [
+    "DEFAULT_HOME",
+    "EARTH_RADIUS_M",
+    "PARAMS",
+    "PX4_MODES",
+    "GcsBridge",
+    "Param",
+    "add_gcs_flags",
+    "bridge_from_args",
+    "limits_from_args",
+    "ned_to_geodetic",
+    "params_from_args",
+    "parse_endpoint",
+    "parse_home",
+    "register",
+]
+
+#: PX4 SITL's default home (lat °, lon °, alt m AMSL), ecosystem.md §5.2.
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+#: Radius of the flat-earth conversion (WGS-84 equatorial radius): 1 m north = 8.983e-6° latitude.
+EARTH_RADIUS_M = 6378137.0
+TELEMETRY_TIMEOUT_S = 1.5
+SETPOINT_RESEND_S = 1.0      # a repeated identical GCS setpoint is forwarded at most this often
+TEXT_REPEAT_S = 1.0          # an identical STATUSTEXT is sent at most this often
+MIN_INTERVAL_S = 0.01        # SET_MESSAGE_INTERVAL: at most 100 Hz
+TYPE_MASK_POSITION_YAW = 2552
+_VEL_ACC_BITS = 0b1_1111_1000   # ignore vx vy vz afx afy afz
+_POS_BITS = 0b111
+_YAW_BIT = 1 << 10
+_UINT16_MAX = 65535
+_BRIDGE_COMPONENT = mav.MAV_COMP_ID_UDP_BRIDGE   # 240: the bridge's id on the Zenoh side (sysid 255)
+
+
+def _px4_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+#: PX4 custom_mode values the bridge reports (px4_custom_mode.h: main OFFBOARD 6, AUTO 4 with
+#: sub modes TAKEOFF 2, LOITER 3, RTL 5, LAND 6).
+PX4_MODES = {
+    "OFFBOARD": _px4_mode(6),
+    "TAKEOFF": _px4_mode(4, 2),
+    "LOITER": _px4_mode(4, 3),
+    "RTL": _px4_mode(4, 5),
+    "LAND": _px4_mode(4, 6),
+}
+_BASE_MODE = (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_AUTO_ENABLED
+              | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED)   # 29, as PX4 sends
+
+_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_GEOFENCE | mav.MAV_SYS_STATUS_AHRS
+            | mav.MAV_SYS_STATUS_PREARM_CHECK)
+_CONTROL_BITS = (mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                 | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                 | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_AHRS)
+
+#: Streams and their default intervals [s].
+DEFAULT_STREAMS: dict[int, float] = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 0.05,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.05,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5,
+    mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.5,
+    mav.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+}
+#: Messages MAV_CMD_REQUEST_MESSAGE can ask for.
+REQUESTABLE = set(DEFAULT_STREAMS) | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+# MAVFTP (mavlink devguide, file transfer protocol): header <HBBBBBBI then data
+_FTP_HEADER = struct.Struct("<HBBBBBBI")
+_FTP_NAK = 129
+_FTP_ERR_UNKNOWN_COMMAND = 7
+
+
+# --------------------------------------------------------------------------- geodesy
+def ned_to_geodetic(n: float, e: float, d: float, home=DEFAULT_HOME) -> tuple[float, float, float]:
+    """Flat-earth NED [m] around ``home`` -> (lat °, lon °, alt m AMSL).
+
+    ``lat = lat0 + n/R``, ``lon = lon0 + e/(R cos lat0)``, ``alt = alt0 - d``
+    with R = :data:`EARTH_RADIUS_M`; good to well below a metre within the
+    geofence (tens of metres) away from the poles.
+    """
+    lat0, lon0, alt0 = home
+    lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
+    lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+    return lat, lon, alt0 - d
+
+
+def parse_home(text) -> tuple[float, float, float]:
+    """``"LAT,LON,ALT"`` (°, °, m AMSL) -> tuple; ValueError saying what is wrong."""
+    if isinstance(text, (tuple, list)):
+        parts = list(text)
+    else:
+        parts = str(text).split(",")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except (TypeError, ValueError):
+        raise ValueError(f"home must be LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}") from None
+    if not (math.isfinite(lat) and -89.0 <= lat <= 89.0):
+        raise ValueError(f"home latitude must be in [-89, 89] degrees, got {lat!r}")
+    if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
+        raise ValueError(f"home longitude must be in [-180, 180] degrees, got {lon!r}")
+    if not (math.isfinite(alt) and -1000.0 <= alt <= 10000.0):
+        raise ValueError(f"home altitude must be in [-1000, 10000] m AMSL, got {alt!r}")
+    return lat, lon, alt
+
+
+def parse_endpoint(spec: str) -> tuple[str, str, int]:
+    """``udp:HOST:PORT`` / ``udpout:`` (send to) or ``udpin:HOST:PORT`` (listen) -> (mode, host, port)."""
+    if not isinstance(spec, str):
+        raise ValueError(f"GCS endpoint must be text like udp:127.0.0.1:14550, got {spec!r}")
+    scheme, _, rest = spec.strip().partition(":")
+    host, _, port_text = rest.rpartition(":")
+    scheme = scheme.lower()
+    if scheme not in ("udp", "udpout", "udpin") or not host or not port_text:
+        raise ValueError(f"GCS endpoint must be udp:HOST:PORT (send to a GCS) or udpin:HOST:PORT (listen), "
+                         f"got {spec!r}")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"GCS endpoint port must be an integer, got {spec!r}") from None
+    mode = "in" if scheme == "udpin" else "out"
+    if not (0 <= port <= 65535) or (mode == "out" and port == 0):
+        raise ValueError(f"GCS endpoint port out of range in {spec!r}")
+    return mode, host.strip("[]"), port
+
+
+# --------------------------------------------------------------------------- parameters
+@dataclass(frozen=True)
+class Param:
+    """One GCS parameter (sent as MAV_PARAM_TYPE_REAL32).
+
+    ``live`` names the WAVEHIL_MODE field a PARAM_SET switches at once
+    (``controller``, ``receiver``, ``epsilon``), ``"bridge"`` a setting of
+    the bridge itself, None a value that is only stored and reported (it
+    applies at the next start).  ``readonly`` ones reject every PARAM_SET.
+    """
+
+    name: str
+    default: float
+    lo: float
+    hi: float
+    integer: bool = False
+    lo_open: bool = False
+    live: str | None = None
+    readonly: bool = False
+    doc: str = ""
+
+    def check(self, value) -> float:
+        """The accepted value, or ValueError saying why not."""
+        if self.readonly:
+            raise ValueError("read-only")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"not a number: {value!r}") from None
+        if not math.isfinite(v):
+            raise ValueError("not finite")
+        if self.integer:
+            if v != round(v):
+                raise ValueError("must be an integer")
+            v = float(round(v))
+        if v < self.lo or v > self.hi or (self.lo_open and v == self.lo):
+            lo = "(" if self.lo_open else "["
+            raise ValueError(f"outside {lo}{self.lo:g}, {self.hi:g}]")
+        return v
+
+
+#: The parameter table, in PARAM_VALUE index order.
+PARAMS: tuple[Param, ...] = (
+    Param("WH_CONTROLLER", 0, 0, 1, integer=True, live="controller", doc="0 passive (wave variables), 1 naive"),
+    Param("WH_RECEIVER", 1, 0, 2, integer=True, live="receiver", doc="wave receiver: 0 zero, 1 budget, 2 playout"),
+    Param("WH_EPSILON", 6.0, 0.0, 1000.0, lo_open=True, live="epsilon", doc="scattering gain ε"),
+    Param("WH_KP", 2.0, 0.0, 1000.0, doc="compensator K_P"),
+    Param("WH_KI", 4.0, 0.0, 1000.0, lo_open=True, doc="compensator K_I"),
+    Param("WH_OMEGA_I", 3.0, 0.0, 1000.0, lo_open=True, doc="compensator ω_I [rad/s]"),
+    Param("WH_EPSILON_B", 0.002, 0.0, 1.0, lo_open=True, doc="compensator ε_b"),
+    Param("WH_PERIOD_MS", 20.0, 0.0, 1000.0, lo_open=True, doc="network period T_N [ms]"),
+    Param("WH_STEP_MS", 1.0, 0.0, 100.0, lo_open=True, doc="vehicle step h [ms]"),
+    Param("WH_TELEM_HZ", 50.0, 0.0, 1000.0, lo_open=True, doc="vehicle telemetry rate [Hz]"),
+    Param("WH_PLAYOUT_D", 2, 0, 1000, integer=True, doc="playout receiver delay [periods]"),
+    Param("WH_TKOFF_ALT", 2.5, -1000.0, 1000.0, live="bridge",
+          doc="NAV_TAKEOFF altitude above home when param7 is NaN [m]"),
+    Param("WH_FENCE_M", 50.0, 0, 0, readonly=True, doc="horizontal geofence radius [m]"),
+    Param("WH_ALT_MAX_M", 30.0, 0, 0, readonly=True, doc="highest setpoint altitude [m]"),
+    Param("WH_ALT_MIN_M", -5.0, 0, 0, readonly=True, doc="lowest setpoint altitude [m]"),
+    Param("WH_MAX_STEP_M", 20.0, 0, 0, readonly=True, doc="largest setpoint jump [m]"),
+)
+_PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+# --------------------------------------------------------------------------- argparse helpers
+def params_from_args(args) -> dict:
+    """Initial parameter values from a parsed ``up`` / ``ground`` namespace (missing flags: defaults)."""
+    from shared.mavcodec import controller_code, receiver_code
+
+    out: dict = {}
+    if getattr(args, "controller", None) is not None:
+        out["WH_CONTROLLER"] = controller_code(args.controller)
+    if getattr(args, "receiver", None) is not None:
+        out["WH_RECEIVER"] = receiver_code(args.receiver)
+    for attr, name in (("kp", "WH_KP"), ("ki", "WH_KI"), ("omega_i", "WH_OMEGA_I"),
+                       ("epsilon_b", "WH_EPSILON_B"), ("period_ms", "WH_PERIOD_MS"), ("step_ms", "WH_STEP_MS"),
+                       ("telemetry_hz", "WH_TELEM_HZ"), ("playout_ticks", "WH_PLAYOUT_D")):
+        value = getattr(args, attr, None)
+        if value is not None:
+            out[name] = value
+    eps = getattr(args, "epsilon", None)
+    if eps is None and getattr(args, "kp", None) is not None and getattr(args, "ki", None) is not None:
+        eps = args.kp + args.ki      # the processes' default ε = K_P + K_I
+    if eps is not None:
+        out["WH_EPSILON"] = eps
+    return out
+
+
+def limits_from_args(args):
+    """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
+    from groundstation.setpoint import SetpointLimits
+
+    return SetpointLimits(getattr(args, "geofence_m", None) or 50.0, getattr(args, "max_altitude_m", None) or 30.0,
+                          _first(getattr(args, "min_altitude_m", None), -5.0),
+                          getattr(args, "max_step_m", None) or 20.0)
+
+
+def _first(value, default):
+    return default if value is None else value
+
+
+def _home_arg(text: str):
+    try:
+        return parse_home(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _endpoint_arg(text: str) -> str:
+    try:
+        parse_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
+    """``--gcs ENDPOINT`` (default: no bridge) and ``--gcs-home LAT,LON,ALT`` for ``up`` / ``ground``."""
+    g = parser.add_argument_group("ground-control station (MAVLink on UDP)") \
+        if isinstance(parser, argparse.ArgumentParser) else parser
+    g.add_argument("--gcs", type=_endpoint_arg, default=None, metavar="udp:HOST:PORT",
+                   help="speak standard MAVLink 2 to a GCS: udp:HOST:PORT sends to a GCS listening there "
+                        "(QGroundControl: udp:127.0.0.1:14550), udpin:HOST:PORT listens")
+    g.add_argument(home_flag, dest="gcs_home", type=_home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+                   help="geodetic position of the NED origin shown to the GCS (default PX4 SITL's "
+                        f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]},{DEFAULT_HOME[2]:g})")
+
+
+def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge | None":
+    """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
+
+    ``signing``: the process's ``shared.signing.SigningSetup`` when Zenoh frames are signed.
+    """
+    spec = getattr(args, "gcs", None)
+    if not spec:
+        return None
+    bridge = GcsBridge(node, spec, home=getattr(args, "gcs_home", DEFAULT_HOME),
+                       vehicle_id=getattr(args, "vehicle_id", None), params=params_from_args(args),
+                       limits=limits_from_args(args), signing=signing)
+    if start:
+        bridge.start()
+    return bridge
+
+
+# --------------------------------------------------------------------------- the bridge
+class GcsBridge:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    node : shared.transport.Node
+    endpoint_spec : str
+        ``udp:HOST:PORT`` (send to a listening GCS), ``udpin:HOST:PORT``
+        (listen; port 0 picks a free one, see :attr:`local_address`).
+    home : (lat °, lon °, alt m AMSL)
+        Geodetic position of the NED origin.
+    vehicle_id : int, optional
+        MAVLink system id and Zenoh key prefix (default ``node.keys.vehicle_id``).
+    params : dict, optional
+        Initial values by parameter name (see :data:`PARAMS`), e.g. from
+        :func:`params_from_args`.  ValueError for unknown names or invalid values.
+    limits : groundstation.setpoint.SetpointLimits, optional
+        Validation of every GCS setpoint (default: the dashboard's).
+    clock : callable
+        Monotonic seconds (tests may pass a fake).
+    signing : shared.signing.SigningSetup, optional
+        When the Zenoh side signs (``signing.enabled``): what the bridge
+        publishes is signed with link id ``LINK_IDS["gcs"]`` and each of its
+        three subscriptions verifies with its own verifier (frames of one
+        sender arrive on several keys).  The UDP side is not signed.
+    """
+
+    def __init__(self, node, endpoint_spec: str = "udp:127.0.0.1:14550", home=DEFAULT_HOME,
+                 vehicle_id: int | None = None, params: dict | None = None, limits=None,
+                 clock: Callable[[], float] = time.monotonic, signing=None):
+        from groundstation.setpoint import SetpointLimits
+        from shared.transport import Keys
+
+        self.node = node
+        self.vid = node.keys.vehicle_id if vehicle_id is None else int(vehicle_id)
+        self.keys = node.keys if self.vid == node.keys.vehicle_id else Keys(self.vid)
+        self.home = parse_home(home)
+        self.limits = limits if limits is not None else SetpointLimits(min_altitude_m=-5.0)
+        self.clock = clock
+        self.mode, host, port = parse_endpoint(endpoint_spec)
+        self.endpoint_spec = endpoint_spec
+        # parameters
+        self.values = [float(p.default) for p in PARAMS]
+        lim = self.limits
+        for name, value in (("WH_FENCE_M", lim.geofence_m), ("WH_ALT_MAX_M", lim.max_altitude_m),
+                            ("WH_ALT_MIN_M", lim.min_altitude_m), ("WH_MAX_STEP_M", lim.max_step_m)):
+            self.values[_PARAM_INDEX[name]] = float(value)
+        for name, value in (params or {}).items():
+            idx = _PARAM_INDEX.get(name)
+            if idx is None:
+                raise ValueError(f"unknown GCS parameter {name!r}; known: {', '.join(_PARAM_INDEX)}")
+            try:
+                self.values[idx] = PARAMS[idx].check(value)
+            except ValueError as exc:
+                raise ValueError(f"GCS parameter {name}={value!r}: {exc}") from None
+        self._pending: dict[int, float] = {}      # param index -> time of a live PARAM_SET
+        # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
+        self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
+        self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
+        signed = signing is not None and getattr(signing, "enabled", False)
+        tx_kw = {"signer": signing.signer(_gcs_link_id())} if signed else {}
+        self.zep = MavEndpoint(255, _BRIDGE_COMPONENT, **tx_kw)
+        self.zenoh_rx = {}
+        for tag in ("telemetry", "ground", "events"):
+            rx_kw = {"verifier": signing.verifier()} if signed else {}
+            self.zenoh_rx[tag] = MavEndpoint(255, _BRIDGE_COMPONENT, **rx_kw)
+        # UDP
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            if self.mode == "in":
+                self.sock.bind((host, port))
+                self.remote = None
+            else:
+                self.remote = (socket.gethostbyname(host), port)
+                local = "127.0.0.1" if self.remote[0].startswith("127.") else "0.0.0.0"
+                self.sock.bind((local, 0))
+        except OSError:
+            self.sock.close()
+            raise
+        self.local_address = self.sock.getsockname()
+        # Zenoh
+        self.pub_setpoint = node.publisher(self.keys.setpoint)
+        self.pub_mode = node.publisher(self.keys.mode)
+        self.pub_events = node.publisher(self.keys.events, realtime=False)
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._subs = []
+        inbox = self._inbox
+        for key, tag in ((self.keys.telemetry, "telemetry"), (self.keys.ground, "ground"),
+                         (self.keys.events, "events")):
+            def on_sample(sample, tag=tag):  # Zenoh thread: enqueue only
+                inbox.put((tag, sample.payload.to_bytes()))
+
+            self._subs.append(node.session.declare_subscriber(key, on_sample))
+        # vehicle state from Zenoh
+        self.attitude = None
+        self.position = None
+        self.loop_status = None
+        self.ground_status = None
+        self.last_telemetry = -math.inf
+        # commanded state
+        self.custom_mode = PX4_MODES["OFFBOARD"]
+        self.target: tuple | None = None       # last setpoint forwarded (n, e, d, yaw)
+        self.target_t = -math.inf
+        self._auto_target = None               # takeoff / RTL target to switch to LOITER at
+        # streams
+        self.intervals = dict(DEFAULT_STREAMS)
+        self._next_due = {mid: 0.0 for mid in self.intervals}
+        # counters
+        self.rx_datagrams = 0
+        self.rx_messages: dict[str, int] = {}
+        self.ignored: dict[str, int] = {}
+        self.wrong_target = 0
+        self.tx: dict[str, int] = {}
+        self.tx_errors = 0
+        self.tx_no_remote = 0
+        self.setpoints_forwarded = 0
+        self.setpoints_rejected = 0
+        self.modes_published = 0
+        self.internal_errors = 0
+        self.texts_suppressed = 0
+        self.gcs_heartbeats = 0
+        self.gcs_address = None
+        self._text_times: dict[str, float] = {}
+        self._text_id = 0
+        self._thread = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()   # poll() vs summary() from another thread
+        self._closed = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> "GcsBridge":
+        """Run :meth:`poll` on a thread of its own (sleeps in ``select`` on the socket, ≤ 20 ms)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=f"gcs-bridge-{self.vid}", daemon=True)
+            self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.wait(0.02)
+            if self._stop.is_set():
+                break
+            self.poll()
+
+    def wait(self, max_s: float = 0.02) -> None:
+        """Sleep until UDP input arrives, a stream is due, or ``max_s`` passes."""
+        timeout = max(0.0, min(max_s, self.next_wakeup()))
+        try:
+            select.select([self.sock], [], [], timeout)
+        except (OSError, ValueError):  # socket closed under us: close() is running
+            time.sleep(timeout)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def next_wakeup(self, now: float | None = None) -> float:
+        """Seconds until the next stream is due (0 if one is due now)."""
+        now = self.clock() if now is None else now
+        due = [t for mid, t in self._next_due.items() if self.intervals.get(mid, -1) > 0]
+        return max(0.0, min(due) - now) if due else 1.0
+
+    def close(self) -> None:
+        """Stop the thread, undeclare the subscriptions, close the socket (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self.sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # ------------------------------------------------------------------ the loop body
+    def poll(self, now: float | None = None) -> None:
+        """One non-blocking round: drain UDP and the Zenoh queue, send due streams."""
+        if self._closed:
+            return
+        now = self.clock() if now is None else now
+        try:
+            with self._lock:
+                self._drain_zenoh(now)
+                self._drain_udp(now)
+                self._send_streams(now)
+        except Exception as exc:  # a bug must not kill the owner's loop or the thread; count and report once
+            self.internal_errors += 1
+            if self.internal_errors == 1:
+                from shared.runtime import log
+
+                log("gcs", f"internal error (counted, continuing): {type(exc).__name__}: {exc}")
+
+    def _drain_zenoh(self, now: float) -> None:
+        inbox = self._inbox
+        for _ in range(10000):
+            try:
+                tag, payload = inbox.get_nowait()
+            except queue.Empty:
+                return
+            for msg in self.zenoh_rx[tag].parse(payload):
+                self._take_zenoh(tag, msg, now)
+
+    def _take_zenoh(self, tag: str, msg, now: float) -> None:
+        kind = msg.get_type()
+        if tag == "telemetry":
+            if msg.get_srcSystem() != self.vid:
+                return
+            self.last_telemetry = now
+            if kind == "ATTITUDE":
+                self.attitude = msg
+            elif kind == "LOCAL_POSITION_NED":
+                self.position = msg
+                self._check_auto_target()
+            elif kind == "WAVEHIL_LOOP_STATUS":
+                self.loop_status = msg
+        elif tag == "ground" and kind == "WAVEHIL_GROUND_STATUS":
+            if msg.vehicle_id != self.vid:
+                return
+            self.ground_status = msg
+            self._sync_live_params(msg, now)
+        elif tag == "events" and kind == "STATUSTEXT":
+            if msg.get_srcSystem() == 255 and msg.get_srcComponent() == _BRIDGE_COMPONENT:
+                return  # our own
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            self._statustext(msg.severity, text.rstrip("\x00"), now)
+
+    def _drain_udp(self, now: float) -> None:
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable reported on the socket
+                self.tx_errors += 1
+                return
+            self.rx_datagrams += 1
+            msgs = self.rx_ep.parse(data)
+            if msgs and self.mode == "in":
+                self.remote = addr
+            for msg in msgs:
+                self._handle(msg, addr, now)
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, frame: bytes, kind: str) -> None:
+        if self.remote is None:
+            self.tx_no_remote += 1
+            return
+        try:
+            self.sock.sendto(frame, self.remote)
+        except OSError:
+            self.tx_errors += 1
+            return
+        self.tx[kind] = self.tx.get(kind, 0) + 1
+
+    def _pack(self, msg) -> bytes:
+        return self.gcs_ep.pack(msg)
+
+    def _send_msg(self, msg) -> None:
+        self._send(self._pack(msg), msg.get_type())
+
+    def _statustext(self, severity: int, text: str, now: float, zenoh: bool = False) -> None:
+        """STATUSTEXT to the GCS (chunked past 50 characters); identical texts at most once per second."""
+        if now - self._text_times.get(text, -math.inf) < TEXT_REPEAT_S:
+            self.texts_suppressed += 1
+            return
+        self._text_times[text] = now
+        if len(self._text_times) > 256:
+            self._text_times = {t: s for t, s in self._text_times.items() if now - s < TEXT_REPEAT_S}
+        raw = text.encode("ascii", errors="replace")
+        m = self.gcs_ep.mav
+        if len(raw) <= 50:
+            self._send_msg(m.statustext_encode(severity, raw))
+        else:
+            self._text_id = self._text_id % 65535 + 1
+            chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+            if len(raw) % 50 == 0:
+                chunks.append(b"")
+            for seq, chunk in enumerate(chunks):
+                self._send_msg(m.statustext_encode(severity, chunk, id=self._text_id, chunk_seq=seq))
+        if zenoh:
+            self.pub_events.put(self.zep.statustext(severity, ("gcs: " + text)[:50]))
+
+    def fresh(self, now: float | None = None) -> bool:
+        """True while the vehicle's telemetry is recent enough to speak for it."""
+        now = self.clock() if now is None else now
+        return now - self.last_telemetry < TELEMETRY_TIMEOUT_S
+
+    def _send_streams(self, now: float) -> None:
+        if not self.fresh(now) or self.remote is None:
+            return
+        for mid, interval in self.intervals.items():
+            if interval <= 0:
+                continue
+            due = self._next_due.get(mid, 0.0)
+            if now < due:
+                continue
+            nxt = due + interval
+            self._next_due[mid] = nxt if nxt > now else now + interval
+            msg = self.build(mid, now)
+            if msg is not None:
+                self._send_msg(msg)
+
+    # ------------------------------------------------------------------ message builders
+    def _time_boot_ms(self) -> int:
+        src = self.position or self.attitude
+        return int(src.time_boot_ms) if src is not None else 0
+
+    def verdict(self) -> str:
+        from shared.mavcodec import verdict_name
+
+        if self.loop_status is None:
+            return "ok"
+        try:
+            return verdict_name(self.loop_status.verdict)
+        except ValueError:
+            return "ok"
+
+    def inside_limits(self) -> bool:
+        """Is the vehicle (not the setpoint) inside the geofence and altitude band?"""
+        if self.position is None:
+            return True
+        p = self.position
+        lim = self.limits
+        return math.hypot(p.x, p.y) <= lim.geofence_m and lim.min_altitude_m <= -p.z <= lim.max_altitude_m
+
+    def build(self, mid: int, now: float):
+        """The message object for stream / request ``mid`` (None if there is no data for it yet)."""
+        m = self.gcs_ep.mav
+        pos = self.position
+        if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            verdict = self.verdict()
+            status = (mav.MAV_STATE_EMERGENCY if verdict in ("nan", "singular")
+                      else mav.MAV_STATE_CRITICAL if verdict == "tilt" else mav.MAV_STATE_ACTIVE)
+            base = _BASE_MODE | (mav.MAV_MODE_FLAG_SAFETY_ARMED if self.fresh(now) else 0)
+            return m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, self.custom_mode, status)
+        if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
+            health = _SENSORS
+            if self.verdict() != "ok":
+                health &= ~_CONTROL_BITS
+            if not self.inside_limits():
+                health &= ~mav.MAV_SYS_STATUS_GEOFENCE
+            bad = self.rx_ep.rejects.total + self.wrong_target
+            return m.sys_status_encode(_SENSORS, _SENSORS, health, 0, _UINT16_MAX, -1, -1, 0,
+                                       min(bad, _UINT16_MAX), 0, 0, 0, 0)
+        if mid == mav.MAVLINK_MSG_ID_ATTITUDE:
+            a = self.attitude
+            if a is None:
+                return None
+            return m.attitude_encode(a.time_boot_ms, a.roll, a.pitch, a.yaw, a.rollspeed, a.pitchspeed, a.yawspeed)
+        if mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if pos is None:
+                return None
+            return m.local_position_ned_encode(pos.time_boot_ms, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz)
+        if mid == mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if pos is None:
+                return None
+            lat, lon, alt = ned_to_geodetic(pos.x, pos.y, pos.z, self.home)
+            hdg = _UINT16_MAX
+            if self.attitude is not None:
+                hdg = int(round(math.degrees(self.attitude.yaw) * 100)) % 36000
+            return m.global_position_int_encode(pos.time_boot_ms, _deg_e7(lat), _deg_e7(lon), _mm(alt), _mm(-pos.z),
+                                                _cm_s(pos.vx), _cm_s(pos.vy), _cm_s(pos.vz), hdg)
+        if mid == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
+            if pos is None:
+                return None
+            lat, lon, alt = ned_to_geodetic(pos.x, pos.y, pos.z, self.home)
+            speed = math.hypot(pos.vx, pos.vy)
+            cog = int(round(math.degrees(math.atan2(pos.vy, pos.vx)) * 100)) % 36000 if speed > 0.2 else _UINT16_MAX
+            return m.gps_raw_int_encode(pos.time_boot_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, _deg_e7(lat), _deg_e7(lon),
+                                        _mm(alt), 80, 120, min(int(round(speed * 100)), _UINT16_MAX - 1), cog, 12)
+        if mid == mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            sp = self.reported_setpoint()
+            if sp is None:
+                return None
+            n, e, d, yaw = sp
+            return m.position_target_local_ned_encode(self._time_boot_ms(), mav.MAV_FRAME_LOCAL_NED,
+                                                      TYPE_MASK_POSITION_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
+        if mid == mav.MAVLINK_MSG_ID_HOME_POSITION:
+            lat, lon, alt = self.home
+            return m.home_position_encode(_deg_e7(lat), _deg_e7(lon), _mm(alt), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                          0.0, 0.0, 0.0, time_usec=self._time_boot_ms() * 1000)
+        if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return m.autopilot_version_encode(
+                mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                _version_word(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.vid)
+        return None
+
+    # ------------------------------------------------------------------ parameters
+    def param_value(self, index: int):
+        p = PARAMS[index]
+        return self.gcs_ep.mav.param_value_encode(p.name.encode(), self.values[index], mav.MAV_PARAM_TYPE_REAL32,
+                                                  len(PARAMS), index)
+
+    def param(self, name: str) -> float:
+        """Current value of a parameter by name."""
+        return self.values[_PARAM_INDEX[name]]
+
+    def _sync_live_params(self, gs, now: float) -> None:
+        """Follow mode switches made elsewhere (dashboard): the ground status is the truth."""
+        reported = {"WH_CONTROLLER": float(gs.controller), "WH_EPSILON": float(gs.epsilon)}
+        if gs.receiver <= 2:   # 3 = hold_last (naive loop): not a settable receiver
+            reported["WH_RECEIVER"] = float(gs.receiver)
+        for name, value in reported.items():
+            idx = _PARAM_INDEX[name]
+            if now - self._pending.get(idx, -math.inf) < 2.0 or not math.isfinite(value):
+                continue
+            if _f32(self.values[idx]) != _f32(value):
+                self.values[idx] = value
+                self._send_msg(self.param_value(idx))
+
+    def _param_set(self, msg, now: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        idx = _PARAM_INDEX.get(name)
+        if idx is None:
+            self._statustext(mav.MAV_SEVERITY_WARNING, f"unknown parameter {name}", now)
+            return
+        p = PARAMS[idx]
+        try:
+            value = p.check(msg.param_value)
+        except ValueError as exc:
+            self._statustext(mav.MAV_SEVERITY_WARNING, f"{name} rejected: {exc}", now, zenoh=True)
+            self._send_msg(self.param_value(idx))  # the old value, so the GCS shows what holds
+            return
+        if p.live in ("controller", "receiver", "epsilon"):
+            kwargs = {p.live: int(value) if p.integer else value}
+            self.pub_mode.put(self.zep.mode(self.vid, **kwargs))
+            self.modes_published += 1
+            self._pending[idx] = now
+            self._statustext(mav.MAV_SEVERITY_INFO, f"{name}={value:g} sent to the loop", now, zenoh=True)
+        elif p.live is None:
+            self._statustext(mav.MAV_SEVERITY_INFO, f"{name}={value:g} stored (applies at next start)", now)
+        self.values[idx] = value
+        self._send_msg(self.param_value(idx))
+
+    # ------------------------------------------------------------------ setpoints
+    def reported_setpoint(self) -> tuple | None:
+        gs = self.ground_status
+        if gs is None:
+            return None
+        sp = tuple(float(x) for x in gs.setpoint)
+        return sp if all(math.isfinite(x) for x in sp) else None
+
+    def current_setpoint(self, now: float) -> tuple:
+        """What a new setpoint is checked against (as the dashboard does): ours if sent in the
+        last 2 s, else the ground station's report, else ours, else the origin."""
+        reported = self.reported_setpoint()
+        if self.target is not None and (reported is None or now - self.target_t < 2.0):
+            return self.target
+        if reported is not None:
+            return reported
+        return self.target if self.target is not None else (0.0, 0.0, 0.0, 0.0)
+
+    def submit_setpoint(self, value, now: float) -> str | None:
+        """Validate and publish a setpoint; returns None or why it was rejected."""
+        try:
+            checked = self.limits.check(value, self.current_setpoint(now))
+        except ValueError as exc:
+            self.setpoints_rejected += 1
+            return str(exc)
+        if checked != self.target or now - self.target_t >= SETPOINT_RESEND_S:
+            n, e, d, yaw = checked
+            ms = self._time_boot_ms() & 0xFFFFFFFF
+            self.pub_setpoint.put(self.zep.set_position_target_local_ned(ms, self.vid, n, e, d, yaw))
+            self.setpoints_forwarded += 1
+            self.target_t = now
+        self.target = checked
+        return None
+
+    def _set_position_target(self, msg, now: float) -> None:
+        mask = msg.type_mask
+        if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            self.setpoints_rejected += 1
+            self._statustext(mav.MAV_SEVERITY_WARNING,
+                             f"setpoint frame {msg.coordinate_frame} ignored: only MAV_FRAME_LOCAL_NED (1)", now)
+            return
+        if mask & _POS_BITS or mask & _YAW_BIT or (mask & _VEL_ACC_BITS) != _VEL_ACC_BITS:
+            self.setpoints_rejected += 1
+            self._statustext(mav.MAV_SEVERITY_WARNING,
+                             f"setpoint type_mask {mask} ignored: only position+yaw ({TYPE_MASK_POSITION_YAW})", now)
+            return
+        why = self.submit_setpoint((msg.x, msg.y, msg.z, msg.yaw), now)
+        if why is not None:
+            self._statustext(mav.MAV_SEVERITY_WARNING, f"setpoint rejected: {why}", now, zenoh=True)
+            return
+        self.custom_mode = PX4_MODES["OFFBOARD"]
+        self._auto_target = None
+
+    def _check_auto_target(self) -> None:
+        """AUTO.TAKEOFF / AUTO.RTL become AUTO.LOITER on arrival (as PX4 switches to Hold)."""
+        if self._auto_target is None or self.position is None:
+            return
+        p = self.position
+        if math.dist((p.x, p.y, p.z), self._auto_target[:3]) < 0.3:
+            self.custom_mode = PX4_MODES["LOITER"]
+            self._auto_target = None
+
+    # ------------------------------------------------------------------ commands
+    def _command(self, command: int, params: list, frame: int | None, now: float) -> tuple[int, list]:
+        """Result code and messages to send after the COMMAND_ACK."""
+        m = self.gcs_ep.mav
+        if command in (mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH):
+            if self.position is None or not self.fresh(now):
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED, []
+            p = self.position
+            yaw = self.current_setpoint(now)[3]
+            if command == mav.MAV_CMD_NAV_TAKEOFF:
+                if math.isfinite(params[3]):
+                    yaw = math.radians(params[3])
+                target = (p.x, p.y, -self._takeoff_altitude(params[6], frame), yaw)
+                mode = "TAKEOFF"
+            elif command == mav.MAV_CMD_NAV_LAND:
+                target = (p.x, p.y, 0.0, yaw)
+                mode = "LAND"
+            else:
+                target = (0.0, 0.0, p.z, yaw)
+                mode = "RTL"
+            why = self.submit_setpoint(target, now)
+            if why is not None:
+                self._statustext(mav.MAV_SEVERITY_WARNING, f"{mode.lower()} rejected: {why}", now, zenoh=True)
+                return mav.MAV_RESULT_DENIED, []
+            self.custom_mode = PX4_MODES[mode]
+            self._auto_target = self.target if mode != "LAND" else None
+            return mav.MAV_RESULT_ACCEPTED, []
+        if command == mav.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(params[0]) if math.isfinite(params[0]) else -1
+            if mid not in REQUESTABLE:
+                return mav.MAV_RESULT_DENIED, []
+            msg = self.build(mid, now)
+            return (mav.MAV_RESULT_ACCEPTED, [msg]) if msg is not None else (mav.MAV_RESULT_TEMPORARILY_REJECTED, [])
+        if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return mav.MAV_RESULT_ACCEPTED, [self.build(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now)]
+        if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid = int(params[0]) if math.isfinite(params[0]) else -1
+            interval_us = params[1]
+            if mid not in DEFAULT_STREAMS or not math.isfinite(interval_us):
+                return mav.MAV_RESULT_DENIED, []
+            if interval_us == 0:
+                interval = DEFAULT_STREAMS[mid]
+            elif interval_us < 0:
+                interval = -1.0
+            else:
+                interval = max(interval_us / 1e6, MIN_INTERVAL_S)
+            self.intervals[mid] = interval
+            self._next_due[mid] = now
+            return mav.MAV_RESULT_ACCEPTED, []
+        if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(params[0]) if math.isfinite(params[0]) else -1
+            if mid not in DEFAULT_STREAMS:
+                return mav.MAV_RESULT_ACCEPTED, [m.message_interval_encode(max(mid, 0) & 0xFFFF, 0)]
+            interval = self.intervals[mid]
+            return mav.MAV_RESULT_ACCEPTED, [m.message_interval_encode(mid, -1 if interval <= 0 else
+                                                                       int(round(interval * 1e6)))]
+        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not self.fresh(now):
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED, []
+            if params[0] == 1:
+                return mav.MAV_RESULT_ACCEPTED, []   # the loop runs: already armed
+            self._statustext(mav.MAV_SEVERITY_WARNING, "disarm denied: the emulated loop runs until stopped", now)
+            return mav.MAV_RESULT_DENIED, []
+        return mav.MAV_RESULT_UNSUPPORTED, []
+
+    def _takeoff_altitude(self, value: float, frame: int | None) -> float:
+        """Takeoff altitude above home [m] from param7 / z.
+
+        NaN: ``WH_TKOFF_ALT``.  COMMAND_INT says which: GLOBAL frames are AMSL,
+        *_RELATIVE_ALT frames relative.  COMMAND_LONG has no frame: PX4 reads
+        AMSL (QGroundControl sends home + relative) while ArduPilot-style
+        clients (MAVProxy ``takeoff 10``) send a relative altitude; a value that
+        is a valid AMSL altitude within the altitude band is taken as AMSL,
+        anything else as relative.
+        """
+        if not math.isfinite(value):
+            return self.param("WH_TKOFF_ALT")
+        home_alt = self.home[2]
+        if frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
+            return value - home_alt
+        if frame in (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return value
+        rel = value - home_alt
+        if self.limits.min_altitude_m <= rel <= self.limits.max_altitude_m:
+            return rel
+        return value
+
+    # ------------------------------------------------------------------ dispatch
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", None)
+        if ts is None:
+            return True
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.vid) or tc not in (0, mav.MAV_COMP_ID_AUTOPILOT1):
+            self.wrong_target += 1
+            return False
+        return True
+
+    def _handle(self, msg, addr, now: float) -> None:
+        kind = msg.get_type()
+        self.rx_messages[kind] = self.rx_messages.get(kind, 0) + 1
+        if kind == "HEARTBEAT":
+            if msg.type == mav.MAV_TYPE_GCS:
+                self.gcs_heartbeats += 1
+                self.gcs_address = addr
+            return
+        if not self._for_us(msg):
+            return
+        m = self.gcs_ep.mav
+        src, srccomp = msg.get_srcSystem(), msg.get_srcComponent()
+        if kind == "PARAM_REQUEST_LIST":
+            for i in range(len(PARAMS)):
+                self._send_msg(self.param_value(i))
+        elif kind == "PARAM_REQUEST_READ":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            idx = msg.param_index if msg.param_index >= 0 else _PARAM_INDEX.get(name.rstrip("\x00"), -1)
+            if 0 <= idx < len(PARAMS):
+                self._send_msg(self.param_value(idx))
+            else:
+                self._count_ignored("PARAM_REQUEST_READ(unknown)")
+        elif kind == "PARAM_SET":
+            self._param_set(msg, now)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if kind == "COMMAND_LONG":
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+                frame = None
+            else:
+                params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+                frame = msg.frame
+            result, after = self._command(msg.command, params, frame, now)
+            self._send_msg(m.command_ack_encode(msg.command, result, target_system=src, target_component=srccomp))
+            for extra in after:
+                if extra is not None:
+                    self._send_msg(extra)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._set_position_target(msg, now)
+        elif kind == "MISSION_REQUEST_LIST":
+            self._send_msg(m.mission_count_encode(src, srccomp, 0, msg.mission_type))
+        elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
+            result = mav.MAV_MISSION_UNSUPPORTED if kind == "MISSION_COUNT" else mav.MAV_MISSION_ACCEPTED
+            self._send_msg(m.mission_ack_encode(src, srccomp, result, msg.mission_type))
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            self._ftp_nak(msg, src, srccomp)
+        else:
+            self._count_ignored(kind)
+
+    def _count_ignored(self, kind: str) -> None:
+        self.ignored[kind] = self.ignored.get(kind, 0) + 1
+
+    def _ftp_nak(self, msg, src: int, srccomp: int) -> None:
+        """MAVFTP is not offered (no FTP capability bit): NAK every request at once."""
+        payload = bytes(msg.payload)
+        if len(payload) < _FTP_HEADER.size:
+            self._count_ignored("FILE_TRANSFER_PROTOCOL(short)")
+            return
+        seq, session, opcode, _size, _req, _burst, _pad, _offset = _FTP_HEADER.unpack_from(payload)
+        head = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
+        body = list(head + bytes((_FTP_ERR_UNKNOWN_COMMAND,)))
+        body += [0] * (251 - len(body))
+        self._send_msg(self.gcs_ep.mav.file_transfer_protocol_encode(0, src, srccomp, body))
+
+    # ------------------------------------------------------------------ reporting
+    def describe(self) -> str:
+        where = (f"sending to {self.remote[0]}:{self.remote[1]}" if self.mode == "out"
+                 else f"listening on {self.local_address[0]}:{self.local_address[1]}")
+        lat, lon, alt = self.home
+        return f"GCS bridge for vehicle {self.vid}: MAVLink 2 {where}, home {lat:.6f},{lon:.6f},{alt:g}"
+
+    def summary(self) -> dict:
+        """Counters (JSON-ready); safe to call from any thread."""
+        with self._lock:
+            return self._summary()
+
+    def _summary(self) -> dict:
+        return {
+            "endpoint": self.endpoint_spec,
+            "local_address": list(self.local_address),
+            "rx_datagrams": self.rx_datagrams,
+            "rx_messages": dict(self.rx_messages),
+            "rx_rejects": self.rx_ep.rejects.as_dict(),
+            "zenoh_rejects": {tag: ep.rejects.as_dict() for tag, ep in self.zenoh_rx.items() if ep.rejects.total},
+            "wrong_target": self.wrong_target,
+            "ignored": dict(self.ignored),
+            "tx": dict(self.tx),
+            "tx_errors": self.tx_errors,
+            "setpoints_forwarded": self.setpoints_forwarded,
+            "setpoints_rejected": self.setpoints_rejected,
+            "modes_published": self.modes_published,
+            "gcs_heartbeats": self.gcs_heartbeats,
+            "texts_suppressed": self.texts_suppressed,
+            "internal_errors": self.internal_errors,
+            "params": {p.name: self.values[i] for i, p in enumerate(PARAMS)},
+        }
+
+    @property
+    def bad_input(self) -> int:
+        """Undecodable datagram content plus frames addressed elsewhere."""
+        return self.rx_ep.rejects.total + self.wrong_target
+
+
+def _gcs_link_id() -> int:
+    try:
+        from shared.signing import LINK_IDS
+
+        return LINK_IDS.get("gcs", 6)
+    except ImportError:  # pragma: no cover - signing not installed: no signer is asked for either
+        return 6
+
+
+def _deg_e7(deg: float) -> int:
+    return int(round(deg * 1e7))
+
+
+def _mm(m: float) -> int:
+    return max(-(1 << 31), min(int(round(m * 1000)), (1 << 31) - 1))
+
+
+def _cm_s(v: float) -> int:
+    return max(-32768, min(int(round(v * 100)), 32767))
+
+
+def _version_word() -> int:
+    """AUTOPILOT_VERSION.flight_sw_version: the project version as major<<24|minor<<16|patch<<8|DEV."""
+    try:
+        from importlib.metadata import version
+
+        parts = [int(x) for x in version("wavehil").split(".")[:3]]
+    except Exception:
+        parts = [0, 1, 0]
+    parts += [0] * (3 - len(parts))
+    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | mav.FIRMWARE_VERSION_TYPE_DEV
+
+
+# --------------------------------------------------------------------------- its own process
+def register(sub) -> None:
+    """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
+    from shared.transport import add_transport_flags
+
+    p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
+                       description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
+                                   "MAVProxy or MAVSDK, relaying telemetry and setpoints through Zenoh.")
+    p.add_argument("--gcs", type=_endpoint_arg, default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT",
+                   help="udp:HOST:PORT sends to a GCS listening there (default udp:127.0.0.1:14550, "
+                        "QGroundControl's port); udpin:HOST:PORT listens for a GCS")
+    p.add_argument("--home", dest="gcs_home", type=_home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+                   help="geodetic position of the NED origin (default PX4 SITL's home)")
+    p.add_argument("--geofence-m", type=float, default=50.0, help="horizontal geofence radius for GCS setpoints [m]")
+    p.add_argument("--max-altitude-m", type=float, default=30.0, help="highest allowed setpoint altitude [m]")
+    p.add_argument("--min-altitude-m", type=float, default=-5.0, help="lowest allowed setpoint altitude [m]")
+    p.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m]")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many seconds (default: until signalled)")
+    p.add_argument("--summary-file", metavar="FILE", help="write the counters as JSON here on exit")
+    add_transport_flags(p)
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from shared.cli import CliError
+    from shared.runtime import StopFlag, log, write_json
+    from shared.transport import Keys, Node, transport_from_args
+
+    stop = StopFlag().install()
+    try:
+        keys = Keys(args.vehicle_id)
+        limits = limits_from_args(args)
+        transport = transport_from_args(args, "gcs")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    with Node("gcs", keys, transport) as node:
+        try:
+            bridge = GcsBridge(node, args.gcs, home=args.gcs_home, limits=limits)
+        except (OSError, ValueError) as exc:
+            raise CliError(f"cannot start the GCS bridge on {args.gcs}: {exc}") from None
+        try:
+            log("gcs", bridge.describe())
+            node.announce("gcs.running")
+            end = None if args.duration is None else time.monotonic() + args.duration
+            while not stop.is_set() and (end is None or time.monotonic() < end):
+                bridge.wait(0.02)
+                bridge.poll()
+        finally:
+            bridge.close()
+        summary = bridge.summary()
+        log("gcs", f"stopped: {summary['rx_datagrams']} datagrams in, {sum(summary['tx'].values())} messages out, "
+                   f"{bridge.bad_input} bad, {summary['setpoints_forwarded']} setpoints forwarded")
+        write_json(args.summary_file, summary)
+    return 0
+
+
+def _main(argv=None) -> int:
+    """``python -m shared.gcs [gcs-bridge flags]`` (same as ``wavehil gcs-bridge``)."""
+    import sys
+
+    from shared.cli import CliError
+
+    parser = argparse.ArgumentParser(prog="python -m shared.gcs")
+    sub = parser.add_subparsers(dest="command")
+    register(sub)
+    args = parser.parse_args(["gcs-bridge", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except CliError as exc:
+        print(f"wavehil: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())
