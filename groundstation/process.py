@@ -73,6 +73,9 @@ class GroundProcess:
         self.ticks = 0
         self.sent = 0
         self.vehicle_seen = False
+        from shared.gcs import bridge_from_args
+
+        self.bridge = bridge_from_args(node, args)  # a GCS on UDP (--gcs), or None
 
     def _build_loop(self) -> None:
         if self.controller is ControllerKind.PASSIVE:
@@ -178,6 +181,13 @@ class GroundProcess:
             playout_d=self.playout if self.rx.policy is ReceiverPolicy.PLAYOUT else 0))
 
     def run(self, stop: StopFlag, duration_s: float | None) -> None:
+        try:
+            self._run(stop, duration_s)
+        finally:
+            if self.bridge is not None:
+                self.bridge.close()
+
+    def _run(self, stop: StopFlag, duration_s: float | None) -> None:
         clock = self.clock
         T = self.period_s
         j = max(0, int(math.ceil(clock.now() / T)))
@@ -210,6 +220,7 @@ class GroundProcess:
             "setpoint_rejected": self.setpoint_rejects,
             "setpoints": [list(x) for x in self.schedule.entries],
             "vehicle_seen": self.vehicle_seen,
+            "gcs": self.bridge.summary() if self.bridge is not None else None,
             "receiver_counts": {n: int(getattr(self.rx, n)) for n in
                                 ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
         }
@@ -239,6 +250,9 @@ def register(sub) -> None:
     p = sub.add_parser("ground", help="run the real-time ground-station process",
                        description="Strictly output passive lag compensator ticking at T_N, setpoints in.")
     add_ground_flags(p)
+    from shared.gcs import add_gcs_flags
+
+    add_gcs_flags(p)
     add_process_flags(p)
     p.set_defaults(func=main)
 
