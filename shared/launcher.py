@@ -117,6 +117,48 @@ class Recorder:
         ])
 
 
+def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
+    """What can be said about a run from its telemetry alone (a replayed or foreign .tlog)."""
+    from .mavcodec import enum_name
+
+    errors = rows[:, -1] if rows.size else np.zeros(0)
+    limits = VerdictLimits()
+    lp, gs = recorder.loop, recorder.ground
+    hard = Verdict.OK
+    if lp is not None:
+        name = enum_name("verdict", lp.verdict)
+        hard = Verdict(name) if name in {v.value for v in Verdict} else Verdict.OK
+    verdict = judge(errors, limits, hard)
+
+    def clean(x):
+        return float(x) if x is not None and math.isfinite(x) else None
+
+    stats = {d: recorder.stats[i] for i, d in enumerate(("up", "down"))}
+    return {
+        "harness": "tlog",
+        "simulated_s": float(rows[-1, 0] - rows[0, 0]) if rows.size else 0.0,
+        "controller": enum_name("controller", lp.controller) if lp else None,
+        "receiver": enum_name("receiver", lp.receiver) if lp else None,
+        "model": enum_name("model", lp.model) if lp else None,
+        "epsilon": clean(lp.epsilon) if lp else None,
+        "period_s": clean(lp.period_ms / 1e3) if lp else None,
+        "stable": verdict.stable,
+        "verdict": verdict_text(verdict, limits),
+        "final_error_m": clean(float(errors[-1])) if errors.size else None,
+        "max_error_m": clean(float(errors.max())) if errors.size else None,
+        "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+        "ledger": {
+            "up": {"sent": lp.up_sent_energy if lp else None, "emitted": gs.up_emitted_energy if gs else None},
+            "down": {"sent": gs.down_sent_energy if gs else None, "emitted": lp.down_emitted_energy if lp else None},
+        },
+        "lemma1_margin": clean(lp.lemma1_margin) if lp else None,
+        "packets": {d: ({k: getattr(st, k) for k in ("sent", "delivered", "dropped", "duplicated", "reordered",
+                                                      "corrupted", "delay_p50_ms", "delay_p99_ms")} if st else {})
+                    for d, st in stats.items()},
+        "events": recorder.events[-50:],
+    }
+
+
 def _tail(path: str, lines: int = 8) -> str:
     try:
         with open(path, errors="replace") as fh:

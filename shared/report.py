@@ -379,6 +379,15 @@ def write_report(run_dir, out_dir=None) -> list[str]:
     ReportError
         For a missing or broken run directory.
     """
+    run_dir = os.fspath(run_dir)
+    if os.path.isfile(run_dir) and run_dir.endswith(".tlog"):
+        # a recorded run: rebuild the time series from its telemetry first
+        from .tlog import tlog_to_run_dir
+
+        try:
+            run_dir = tlog_to_run_dir(run_dir, out_dir if out_dir is not None else run_dir + ".report")
+        except (OSError, ValueError) as exc:
+            raise ReportError(f"{run_dir}: cannot read the log: {exc}") from None
     run = load_run(run_dir)
     out = os.fspath(out_dir) if out_dir is not None else run.path
     try:
@@ -405,7 +414,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("report", help="plots and a Markdown summary of a wavehil sim --out directory",
                               description="Write trajectory, track, energy, network and wave plots and report.md "
                                           "for a run directory written by `wavehil sim --out DIR`.")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="directory with timeseries.csv and summary.json")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="directory with timeseries.csv and summary.json, "
+                                                      "or a run.tlog (replayed into RUN.tlog.report/)")
     p.add_argument("--out", metavar="DIR", default=None, help="write the report here (default RUN_DIR)")
     p.add_argument("--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=cmd_report)

@@ -732,6 +732,86 @@ def _add_actions(p) -> None:
     s = tsub.add_parser("stats", help="records per key and message type (JSON)")
     s.add_argument("file", metavar="FILE")
     s.set_defaults(func=_cmd_stats)
+    r = tsub.add_parser("replay", help="re-publish a recorded run on Zenoh with its original timing "
+                                       "(watch it with wavehil dashboard)",
+                        description="Every frame goes back on the key it was recorded from; the dashboard "
+                                    "(same --base-port / --connect) shows the run as it happened.")
+    r.add_argument("file", metavar="FILE")
+    r.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast, 0 = no waiting)")
+    r.add_argument("--wait-s", type=float, default=10.0, metavar="S",
+                   help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)")
+    from .transport import add_transport_flags
+
+    add_transport_flags(r)
+    r.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args) -> int:
+    """Publish the log's frames on their recorded keys (needs the ``.keys`` index)."""
+    from .cli import CliError
+    from .runtime import StopFlag, log
+    from .transport import Keys, Node, transport_from_args
+
+    if not os.path.isfile(args.file):
+        raise CliError(f"{args.file}: no such file")
+    if not os.path.isfile(args.file + ".keys"):
+        raise CliError(f"{args.file}.keys: missing; replay needs the key index written beside the log")
+    if not (args.speed >= 0):
+        raise CliError(f"--speed must be >= 0, got {args.speed}")
+    stop = StopFlag().install()
+    # listen where a dashboard looks for the vehicle in the local mesh
+    transport = transport_from_args(args, "vehicle")
+    with Node("replay", Keys(args.vehicle_id), transport) as node:
+        # telemetry, ground status, netem stats and events only: a replay never steers a live system
+        publish = zenoh_publisher(node)
+        # wait (bounded) for someone to watch: a peer subscribed to the vehicle's telemetry
+        probe = node.publisher(node.keys.telemetry, realtime=False)
+        deadline = time.monotonic() + args.wait_s
+        while not stop.is_set() and time.monotonic() < deadline and not (
+                node.session.info.peers_zid() and probe.matching_status.matching):
+            time.sleep(0.05)
+        if not probe.matching_status.matching:
+            log("replay", f"nobody subscribed within {args.wait_s:g} s; replaying anyway")
+        log("replay", f"replaying {args.file} at {args.speed:g}x")
+        stats = replay(args.file, speed=args.speed, publish=publish, stop=stop.event)
+    print(json.dumps(stats))
+    return 0
+
+
+def tlog_to_run_dir(path: str, out_dir: str) -> str:
+    """Rebuild a ``timeseries.csv`` + ``summary.json`` run directory from a run's ``.tlog``.
+
+    The rows are made by the same recorder ``wavehil up`` uses on live telemetry,
+    so ``wavehil report`` can plot a recorded (or someone else's) run.
+    """
+    import numpy as np
+
+    from .launcher import Recorder, summary_from_rows
+    from .mavcodec import MavEndpoint
+    from .simulator import COLUMNS
+
+    class _Item:
+        __slots__ = ("payload",)
+
+        def __init__(self, payload):
+            self.payload = payload
+
+    recorder = Recorder(MavEndpoint(system_id=254, component_id=191))
+    records = 0
+    for rec in iter_records(path, keys=False):
+        recorder.take(_Item(rec.frame))
+        records += 1
+    rows = np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS))
+    os.makedirs(out_dir, exist_ok=True)
+    np.savetxt(os.path.join(out_dir, "timeseries.csv"), rows, delimiter=",", header=",".join(COLUMNS),
+               comments="", fmt="%.9g")
+    summary = summary_from_rows(recorder, rows)
+    summary["source_tlog"] = os.path.abspath(path)
+    summary["tlog_records"] = records
+    with open(os.path.join(out_dir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+        fh.write("\n")
+    return out_dir
 
 
 def register(sub) -> None:

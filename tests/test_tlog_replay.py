@@ -1,0 +1,53 @@
+"""A recorded run can be reported on and replayed into Zenoh (for the dashboard)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+
+from shared.mavcodec import MavEndpoint
+from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from tests.test_runtime import ROOT, free_base_port, leftover
+
+CLI = [sys.executable, "-m", "shared.cli"]
+
+
+def test_report_and_replay_of_a_recorded_run(tmp_path):
+    base = free_base_port()
+    run = tmp_path / "run"
+    subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--duration", "6",
+                          "--setpoint", "1:0.5,0,-0.5,0", "--out", str(run)], cwd=ROOT, check=True, timeout=120)
+    tlog = run / "run.tlog"
+    assert tlog.exists() and (run / "run.tlog.keys").exists()
+    # report straight from the log: rows rebuilt from the recorded telemetry
+    subprocess.run(CLI + ["report", str(tlog), "--quiet"], cwd=ROOT, check=True, timeout=120)
+    rep = tmp_path / "run" / "run.tlog.report"
+    assert (rep / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = json.loads((rep / "summary.json").read_text())
+    live = json.loads((run / "summary.json").read_text())
+    assert summary["stable"] and summary["controller"] == "passive"
+    # the last recorded position is ≤ one telemetry period before the end, with the vehicle at rest:
+    # the same final error as the live summary's (from the vehicle's own final state) to 1 mm
+    assert abs(summary["final_error_m"] - live["final_error_m"]) < 1e-3
+    assert abs(summary["packets"]["up"]["sent"] - live["packets"]["up"]["sent"]) <= 10  # stats are sampled at 10 Hz
+    # replay into Zenoh at 4x and receive the vehicle's positions as a dashboard would
+    rbase = free_base_port()
+    transport = TransportConfig(mode="peer", connect=(local_endpoint("vehicle", rbase),))
+    ep = MavEndpoint(254, 1)
+    seen = []
+    # the replay listens where a dashboard looks for the vehicle and waits for a subscriber
+    proc = subprocess.Popen(CLI + ["tlog", "replay", str(tlog), "--speed", "4", "--base-port", str(rbase)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with Node("tester", Keys(1), transport) as node:
+        node.subscribe(Keys(1).telemetry, "tel")
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err
+        for item in node.drain():
+            seen += [m for m in ep.parse(item.payload) if m.get_type() == "LOCAL_POSITION_NED"]
+    stats = json.loads(out.strip().splitlines()[-1])
+    assert stats["records"] > 1000
+    assert len(seen) >= 295  # 6 s of 50 Hz positions: all of them (the replay waited for us)
+    assert abs(seen[-1].x - 0.5) < 0.05
+    assert not leftover(base) and not leftover(rbase)
