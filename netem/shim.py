@@ -23,17 +23,62 @@ from .model import ImpairedLink, LinkProfile, link_seeds
 DIRECTIONS = ("up", "down")
 
 
+def write_links_file(path: str, config) -> None:
+    """Everything the shim needs from a SimConfig-like ``config`` as JSON: both profiles, the
+    timed changes and the replay traces.  Lets ``wavehil up`` run any scenario's network."""
+    import json
+
+    def sched(entries):
+        return [[t, p.as_dict() if isinstance(p, LinkProfile) else dict(p)] for t, p in entries]
+
+    def trace(tr):
+        return None if tr is None else {"t_s": list(map(float, tr.t_s)), "delay_ms": list(map(float, tr.delay_ms))}
+
+    data = {"seed": int(config.seed)}
+    for d in DIRECTIONS:
+        data[d] = {"profile": getattr(config, d).as_dict(), "schedule": sched(getattr(config, f"{d}_schedule")),
+                   "trace": trace(getattr(config, f"{d}_trace"))}
+    with open(path, "w") as fh:
+        json.dump(data, fh)
+
+
+def read_links_file(path: str) -> tuple[dict, int]:
+    """``({direction: (profile, schedule, trace)}, seed)`` from :func:`write_links_file`'s JSON."""
+    import json
+
+    from .model import DelayLossTrace
+
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+        out = {}
+        for d in DIRECTIONS:
+            part = data[d]
+            tr = part.get("trace")
+            out[d] = (LinkProfile(**part["profile"]),
+                      # a full profile written as a dict of every field changes the link to exactly it
+                      [(float(t), dict(p)) for t, p in part["schedule"]],
+                      DelayLossTrace(tr["t_s"], tr["delay_ms"]) if tr else None)
+        return out, int(data.get("seed", 0))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"links file {path!r}: {exc}") from None
+
+
 class Shim:
     """The relay loop.  Pure bookkeeping here; ``run`` does the I/O."""
 
-    def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1):
+    def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
+                 schedules: dict | None = None, traces: dict | None = None):
         from shared.mavcodec import MavEndpoint
 
         self.node = node
         self.keys = node.keys
         self.clock = clock
         seeds = link_seeds(seed)
-        self.links = {d: ImpairedLink(profiles[d], seed=seeds[i]) for i, d in enumerate(DIRECTIONS)}
+        schedules = schedules or {}
+        traces = traces or {}
+        self.links = {d: ImpairedLink(profiles[d], seed=seeds[i], schedule=schedules.get(d, ()), trace=traces.get(d))
+                      for i, d in enumerate(DIRECTIONS)}
         self.base_profiles = dict(profiles)
         self.endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=200)
         self.pubs = {d: node.publisher(self.keys.wave(d, "delivered")) for d in DIRECTIONS}
@@ -179,13 +224,26 @@ def register(sub) -> None:
 
     add_link_flags(p)
     p.add_argument("--seed", type=int, default=0, help="impairment random seed")
+    p.add_argument("--links-file", metavar="FILE", default=None,
+                   help="take both links (profiles, timed changes, traces, seed) from this JSON file "
+                        "(written by wavehil up for scenario runs) instead of the flags")
     add_process_flags(p)
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    from shared.cli import link_profiles
+    from shared.cli import CliError, link_profiles
 
-    up, down = link_profiles(args)
-    return serve("netem", args, lambda node, clock: Shim(node, {"up": up, "down": down}, args.seed, clock),
-                 realtime=True)
+    if args.links_file:
+        try:
+            links, seed = read_links_file(args.links_file)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        profiles = {d: links[d][0] for d in DIRECTIONS}
+        schedules = {d: links[d][1] for d in DIRECTIONS}
+        traces = {d: links[d][2] for d in DIRECTIONS}
+    else:
+        up, down = link_profiles(args)
+        profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
+    return serve("netem", args, lambda node, clock: Shim(node, profiles, seed, clock, schedules=schedules,
+                                                         traces=traces), realtime=True)

@@ -53,6 +53,8 @@ def child_commands(args, run_dir: str) -> dict[str, list[str]]:
     for t, (n, e, d, yaw) in args.setpoint:
         ground += ["--setpoint", f"{t!r}:{n!r},{e!r},{d!r},{yaw!r}"]
     netem = py + ["netem", "--seed", str(args.seed), "--jitter-dist", args.jitter_dist]
+    if getattr(args, "links_file", None):
+        netem += ["--links-file", args.links_file]
     if args.reorder:
         netem.append("--reorder")
     for name in ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corrupt"):

@@ -1072,22 +1072,8 @@ def up_args_for(config, args) -> argparse.Namespace:
 
     problems = []
     up, down = config.up, config.down
-    if config.up_schedule or config.down_schedule:
-        problems.append("timed link changes (link.*.at)")
-    if config.up_trace is not None or config.down_trace is not None:
-        problems.append("trace replay (link.*.trace)")
-    for d, prof in (("up", up), ("down", down)):
-        if prof.gilbert_elliott is not None:
-            problems.append(f"link.{d}.gilbert_elliott")
-        if prof.rate_kbps is not None:
-            problems.append(f"link.{d}.rate_kbps")
-        if prof.queue_limit != 1000:
-            problems.append(f"link.{d}.queue_limit")
-        if prof.jitter_corr != 0.0:
-            problems.append(f"link.{d}.jitter_corr")
-    for attr in ("jitter_dist", "reorder", "blackouts"):
-        if getattr(up, attr) != getattr(down, attr):
-            problems.append(f"different {attr} per direction")
+    # the network in full (profiles, timed changes, traces) reaches the shim as a links file
+    # (netem.shim.write_links_file); only the rest has to be expressible as flags
     if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
         problems.append("run.start")
     if not config.anti_aliasing:
@@ -1139,9 +1125,14 @@ def _up_runner(args):
     def run(config):
         from .launcher import run as launch
 
+        from netem.shim import write_links_file
+
         ns = up_args_for(config, args)
         keep = args.out is not None
         ns.out = args.out if keep else tempfile.mkdtemp(prefix="wavehil-up-scenario-")
+        os.makedirs(ns.out, exist_ok=True)
+        ns.links_file = os.path.join(ns.out, "links.json")
+        write_links_file(ns.links_file, config)
         ns.json = None
         ns.quiet = True
         try:

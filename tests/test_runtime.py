@@ -250,3 +250,18 @@ def test_corruption_end_to_end_is_rejected_and_stays_stable(tmp_path):
     corrupted = s["packets"]["up"]["corrupted"] + s["packets"]["down"]["corrupted"]
     assert corrupted > 20  # 5 % of ~1000 frames
     assert sum(s["rejected"].values()) == corrupted
+
+
+@pytest.mark.parametrize("name", ["loss_bursty", "naive_delay_500ms"])
+def test_shipped_scenarios_pass_with_real_processes(name, tmp_path):
+    """A representative subset of scenarios/ through `wavehil up`: bursty Gilbert–Elliott loss
+    (reaches the shim as a links file), and a naive-baseline scenario that must diverge."""
+    base = free_base_port()
+    out = tmp_path / "s.json"
+    proc = subprocess.run(CLI + ["up", os.path.join(ROOT, "scenarios", f"{name}.toml"), "--headless", "--quiet",
+                                 "--base-port", str(base), "--json", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert not leftover(base)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    s = json.loads(out.read_text())
+    assert s["scenario"]["passed"], s["scenario"]["verdict"]

@@ -565,11 +565,39 @@ def test_up_args_forward_what_flags_can_express():
     assert up_args_for(bo.sim_config, args).blackout == ["10.0:13.0"]
 
 
-@pytest.mark.parametrize("name,what", [("delay_ramp", "timed link changes"), ("trace_replay", "trace replay"),
-                                       ("loss_bursty", "gilbert_elliott"), ("asymmetric", "jitter_dist per direction")])
-def test_up_args_refuse_what_flags_cannot_express(name, what):
+@pytest.mark.parametrize("name", ["delay_ramp", "trace_replay", "loss_bursty", "asymmetric"])
+def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
+    """Timed changes, traces, Gilbert–Elliott and per-direction shapes reach the shim as a links
+    file; the shim's links then drop and delay exactly the packets the simulator's would."""
+    from netem.model import ImpairedLink, link_seeds
+    from netem.shim import read_links_file, write_links_file
     from shared.scenario import up_args_for
 
-    args = cli.build_parser().parse_args(["sim"])
-    with pytest.raises(cli.CliError, match=what):
-        up_args_for(load_scenario(_path(name)).sim_config, args)
+    cfg = load_scenario(_path(name)).sim_config
+    up_args_for(cfg, cli.build_parser().parse_args(["sim"]))  # accepted
+    path = tmp_path / "links.json"
+    write_links_file(str(path), cfg)
+    links, seed = read_links_file(str(path))
+    assert seed == cfg.seed
+    seeds = link_seeds(seed)
+    for i, d in enumerate(("up", "down")):
+        profile, schedule, trace = links[d]
+        a = ImpairedLink(profile, seed=seeds[i], schedule=schedule, trace=trace)
+        b = ImpairedLink(getattr(cfg, d), seed=seeds[i], schedule=getattr(cfg, f"{d}_schedule"),
+                         trace=getattr(cfg, f"{d}_trace"))
+        for k in range(1500):  # 30 s at 50 Hz
+            a.send(k * 0.02, b"x%d" % k)
+            b.send(k * 0.02, b"x%d" % k)
+        got = [(x.payload, x.due_s) for x in a.deliver(1e9)]
+        want = [(x.payload, x.due_s) for x in b.deliver(1e9)]
+        assert got == want
+
+
+def test_up_args_refuse_what_the_processes_cannot_take(tmp_path):
+    from shared.scenario import up_args_for
+
+    text = open(_path("ideal")).read().replace("[run]", "[run]\nstart = { ned = [1.0, 0.0, 0.0], yaw = 0.0 }", 1)
+    f = tmp_path / "start.toml"
+    f.write_text(text)
+    with pytest.raises(cli.CliError, match="run.start"):
+        up_args_for(load_scenario(str(f)).sim_config, cli.build_parser().parse_args(["sim"]))
