@@ -20,7 +20,8 @@ RECEIVERS = ["zero", "budget", "playout"]
 
 # modules that add subcommands: each has ``register(subparsers)``
 SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher",
-                                  "shared.sweep", "shared.report", "shared.router", "shared.gcs", "shared.tlog"]
+                                  "shared.sweep", "shared.report", "shared.router", "shared.gcs", "shared.tlog",
+                                  "shared.dashboard"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 

@@ -119,6 +119,18 @@ class Recorder:
         ])
 
 
+def _stop_dashboard(dash) -> None:
+    """SIGTERM ends the dashboard cleanly (terminal restored, Zenoh closed); kill if it hangs."""
+    if dash is None or dash.poll() is not None:
+        return
+    dash.terminate()
+    try:
+        dash.wait(5)
+    except subprocess.TimeoutExpired:
+        dash.kill()
+        dash.wait()
+
+
 def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
     """What can be said about a run from its telemetry alone (a replayed or foreign .tlog)."""
     from .mavcodec import enum_name
@@ -244,6 +256,7 @@ def run(args) -> int:
     status = 0
     reason = ""
     t_started = None
+    dash = None
     with Node("launcher", keys, transport) as node:
         node.watch_presence()
         for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
@@ -289,10 +302,18 @@ def run(args) -> int:
                     raise RuntimeError(f"{launcher.died[0]} exited with code {launcher.died[1]}")
                 raise RuntimeError(f"{', '.join(sorted(running - node.presence.snapshot()))} did not start")
             t_started = time.monotonic()
-            log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
-            # 3. fly
-            end_unix = epoch + args.duration
+            if args.headless:
+                log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
+            else:
+                from .dashboard import dashboard_command
+
+                # a child in the terminal's foreground group (no new session): it owns the screen
+                dash = subprocess.Popen(dashboard_command(args))
+            # 3. fly (until --duration, or until the operator quits the dashboard)
+            end_unix = epoch + args.duration if args.duration is not None else math.inf
             while not stop.is_set() and time.time() < end_unix:
+                if dash is not None and dash.poll() is not None:
+                    break
                 try:
                     item = node.inbox.get(timeout=0.05)
                     recorder.take(item)
@@ -307,6 +328,7 @@ def run(args) -> int:
                 reason = f"interrupted ({stop.reason})"
                 status = 130
         except RuntimeError as exc:
+            _stop_dashboard(dash)
             reason = str(exc)
             status = 1
             if launcher.died:
@@ -315,6 +337,7 @@ def run(args) -> int:
                     reason += f"; its last output:\n{tail}"
             log("up", f"error: {reason}")
         finally:
+            _stop_dashboard(dash)
             codes = launcher.stop_children()
             for item in node.drain():
                 recorder.take(item)
@@ -382,10 +405,11 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         return float(x) if x is not None and math.isfinite(x) else None
 
     h = args.step_ms / 1000.0
-    expected_steps = args.duration / h
+    flown_s = float(rows[-1, 0]) if rows.size else 0.0
+    expected_steps = max(flown_s, h) / h
     return {
         "harness": "up",
-        "duration_s": args.duration,
+        "duration_s": args.duration if args.duration is not None else flown_s,
         "simulated_s": float(rows[-1, 0]) if rows.size else 0.0,
         "controller": args.controller,
         "receiver": veh.get("receiver", args.receiver if args.controller == "passive" else "hold_last"),
@@ -448,7 +472,8 @@ def register(sub) -> None:
     g.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
     g.add_argument("--out", metavar="DIR", help="run directory: timeseries.csv, summary.json, process logs")
     g.add_argument("--quiet", action="store_true")
-    p.set_defaults(func=main)
+    # headless runs default to 30 s; with the dashboard the run lasts until you quit it
+    p.set_defaults(func=main, duration=None)
 
 
 def main(args) -> int:
@@ -458,9 +483,15 @@ def main(args) -> int:
         from .scenario import run_scenario_cli
 
         return run_scenario_cli(args, harness="up")
-    sim_config(args)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
+    if args.duration is None and args.headless:
+        args.duration = 30.0      # with the dashboard, the run lasts until the operator quits
+    import argparse
+
+    check = argparse.Namespace(**vars(args))
+    check.duration = args.duration if args.duration is not None else 30.0
+    sim_config(check)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
     if not (1 <= args.vehicle_id <= 255):
         raise CliError(f"--vehicle-id must be in 1..255, got {args.vehicle_id}")
-    if not args.headless:
-        log("up", "dashboard not available in this build; running headless")
+    if not args.headless and not sys.stdin.isatty():
+        raise CliError("the dashboard needs a terminal; use --headless (with --duration) for scripted runs")
     return run(args)

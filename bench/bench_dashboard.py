@@ -1,0 +1,234 @@
+"""Dashboard cost and display lag, headless (``App.run_test``) with the real Zenoh feed.
+
+Two sources:
+
+* ``synthetic`` (default): a child process joins the local mesh as role ``vehicle`` and
+  publishes what the real processes do at their default rates — HEARTBEAT 1 Hz, ATTITUDE,
+  LOCAL_POSITION_NED and WAVEHIL_LOOP_STATUS at 50 Hz, WAVEHIL_GROUND_STATUS at 50 Hz,
+  WAVEHIL_LINK_STATS for both directions at 10 Hz (``--rate-hz`` scales the 50 Hz streams,
+  e.g. 1000 to check that a 1 kHz source does not flood the UI).
+* ``--live``: a real ``wavehil up --headless`` run (vehicle, ground station, shim).
+
+Printed: the dashboard process's CPU share (all its threads: Textual, feed, Zenoh; the
+source runs in other processes), snapshots shown per second, and the display lag — from a
+LOCAL_POSITION_NED's publish time (epoch + time_boot_ms) to the screen refresh after the
+snapshot holding it was applied (``call_after_refresh``).  The synthetic source is told
+the epoch; in ``--live`` mode the epoch is read from the launcher's start message.
+
+Run: ``.venv/bin/python bench/bench_dashboard.py [--live] [--duration 15] [--size 120x40]``
+(``BENCH_PAUSED=1``: measure with the view paused, i.e. transport + feed only;
+``BENCH_PROFILE=1``: cProfile of the UI thread while measuring).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
+
+FAST_RETRY = (("connect/retry", {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}),)
+
+
+def free_base_port() -> int:
+    for base in range(31000 + (os.getpid() % 100) * 10, 45000, 10):
+        socks = []
+        try:
+            for off in range(6):
+                s = socket.socket()
+                s.bind(("127.0.0.1", base + off))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ports")
+
+
+# --------------------------------------------------------------------------- synthetic source (child)
+def run_source(base: int, epoch: float, duration: float, rate_hz: float) -> int:
+    from shared.dashboard.synthetic import SyntheticSystem
+    from shared.runtime import StopFlag
+
+    stop = StopFlag().install()
+    keys = Keys(1)
+    system = SyntheticSystem(delay_ms=150.0, loss=0.05)
+    with Node("vehicle", keys, local_mesh("vehicle", base)) as node:
+        node.announce("vehicle.running")
+        pubs = {k: node.publisher(k, realtime=False) for k in (keys.telemetry, keys.ground, keys.netem_stats)}
+        period = 1.0 / rate_hz
+        stats_every = max(1, int(round(rate_hz / 10.0)))
+        k = 0
+        while not stop.is_set():
+            t_due = k * period
+            now = time.time() - epoch
+            if now < t_due:
+                time.sleep(min(t_due - now, 0.05))
+                continue
+            if t_due > duration:
+                break
+            t = time.time() - epoch   # stamp with the real publish time
+            hb = k % int(round(rate_hz)) == 0
+            for key, payload in system.vehicle(t, heartbeat=hb) + system.ground(t):
+                pubs[key].put(payload)
+            if k % stats_every == 0:
+                for key, payload in system.link(t):
+                    pubs[key].put(payload)
+            k += 1
+    return 0
+
+
+# --------------------------------------------------------------------------- measurement
+async def measure(base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0) -> dict:
+    from shared.dashboard.app import DashboardApp
+    from shared.dashboard.feed import ZenohFeed
+
+    feed = ZenohFeed(Keys(1), TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
+                                              extra=FAST_RETRY))
+    app = DashboardApp(feed, record_frames=True)
+    try:
+        async with app.run_test(size=size) as pilot:
+            t_wait = time.monotonic() + 60
+            while not np.isfinite(app.snapshot.vehicle_t_s) and time.monotonic() < t_wait:
+                await pilot.pause(0.05)
+            if not np.isfinite(app.snapshot.vehicle_t_s):
+                raise RuntimeError("no telemetry reached the dashboard")
+            await pilot.pause(warmup_s)
+            if os.environ.get("BENCH_PAUSED"):
+                await pilot.press("p")
+            app.frame_log.clear()
+            shown0 = app.updates
+            cpu0, wall0 = time.process_time(), time.monotonic()
+            if os.environ.get("BENCH_PROFILE"):
+                import cProfile
+                import pstats
+
+                prof = cProfile.Profile()
+                prof.enable()
+                await pilot.pause(duration)
+                prof.disable()
+                pstats.Stats(prof).sort_stats("tottime").print_stats(30)
+            else:
+                await pilot.pause(duration)
+            cpu = time.process_time() - cpu0
+            wall = time.monotonic() - wall0
+            shown = app.updates - shown0
+            log = list(app.frame_log)
+            ingested = feed.pump.ingested
+    finally:
+        feed.close()
+    epoch = epoch_getter()
+    mono_to_unix = time.time() - time.monotonic()
+    lags = np.array([(m + mono_to_unix) - (epoch + t) for m, t in log if np.isfinite(t)]) * 1e3
+    return {
+        "cpu_share": cpu / wall, "wall_s": wall, "snapshots_shown_per_s": shown / wall,
+        "messages_ingested": ingested, "frames": len(log),
+        "lag_ms": {"p50": float(np.percentile(lags, 50)), "p90": float(np.percentile(lags, 90)),
+                   "p99": float(np.percentile(lags, 99)), "max": float(lags.max())} if lags.size else None,
+    }
+
+
+def bench_synthetic(args) -> dict:
+    base = free_base_port()
+    epoch = time.time() + 1.0
+    total = args.duration + 10.0
+    child = subprocess.Popen([sys.executable, __file__, "--source", "--base-port", str(base), "--epoch", repr(epoch),
+                              "--duration", str(total), "--rate-hz", str(args.rate_hz)],
+                             cwd=ROOT, start_new_session=True)
+    try:
+        return asyncio.run(measure(base, args.duration, args.size, lambda: epoch))
+    finally:
+        _stop(child)
+
+
+def bench_live(args) -> dict:
+    """Against ``wavehil up``.  The processes share the launcher's epoch but the dashboard is not
+    told it, so a probe estimates it from the shim's WAVEHIL_LINK_STATS (shim clock = time since
+    the epoch): epoch ≈ min(arrival − time_usec), which is early by the shim→probe latency only
+    (~0.2 ms on loopback), so the vehicle→dashboard path stays fully inside the measured lag."""
+    base = free_base_port()
+    keys = Keys(1)
+    probe = Node("bench", keys, TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
+                                                extra=FAST_RETRY), announce=False)
+    probe.subscribe(keys.netem_stats, "stats")
+    child = subprocess.Popen([sys.executable, "-m", "shared.cli", "up", "--headless", "--quiet", "--base-port", str(base),
+                              "--duration", str(args.duration + 20), "--setpoint", "1:1,0.5,-1,0.3",
+                              "--delay-ms", "100", "--loss", "0.05"],
+                             cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
+
+    def epoch() -> float:
+        from shared.mavcodec import MavEndpoint
+
+        ep = MavEndpoint()
+        mono_to_unix = time.time() - time.monotonic()
+        offsets = [item.t_mono + mono_to_unix - msg.time_usec / 1e6
+                   for item in probe.drain() for msg in ep.parse(item.payload)
+                   if msg.get_type() == "WAVEHIL_LINK_STATS"]
+        if not offsets:
+            raise RuntimeError("no WAVEHIL_LINK_STATS reached the probe")
+        return min(offsets)
+
+    try:
+        return asyncio.run(measure(base, args.duration, args.size, epoch))
+    finally:
+        probe.close()
+        _stop(child)
+
+
+def _stop(child: subprocess.Popen) -> None:
+    if child.poll() is None:
+        os.killpg(child.pid, signal.SIGINT)
+    try:
+        child.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--live", action="store_true", help="measure against a real `wavehil up --headless` run")
+    p.add_argument("--duration", type=float, default=15.0, help="measured seconds (default 15)")
+    p.add_argument("--size", default="120x40", help="terminal size WxH (default 120x40; 160x48 = full layout)")
+    p.add_argument("--rate-hz", type=float, default=50.0, help="synthetic telemetry rate (default 50)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--source", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--base-port", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.source:
+        return run_source(args.base_port, args.epoch, args.duration, args.rate_hz)
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    args.size = (w, h)
+    res = bench_live(args) if args.live else bench_synthetic(args)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    src = "live wavehil up" if args.live else f"synthetic {args.rate_hz:g} Hz telemetry + 10 Hz stats"
+    lag = res["lag_ms"]
+    print(f"source          {src}, terminal {w}x{h}, {res['wall_s']:.1f} s measured")
+    print(f"dashboard CPU   {100 * res['cpu_share']:.1f} % of one core (target < 20 %)")
+    print(f"redraws         {res['snapshots_shown_per_s']:.1f} snapshots/s shown; {res['messages_ingested']} messages in")
+    if lag:
+        print(f"display lag     p50 {lag['p50']:.0f} ms  p90 {lag['p90']:.0f} ms  p99 {lag['p99']:.0f} ms  "
+              f"max {lag['max']:.0f} ms  (publish → rendered)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""The dashboard's transport side: a feed thread between Zenoh and the UI.
+
+:class:`FeedPump` is transport-agnostic: one thread drains an inbox of
+:class:`shared.transport.Inbound` items (what a :class:`~shared.transport.Node`'s
+subscriber callbacks enqueue), ingests them into a
+:class:`~shared.dashboard.model.DashboardState` and, at most ``rate_hz`` times
+a second and only when something changed (or once a second, for the ages),
+delivers one :class:`~shared.dashboard.model.Snapshot`.  Delivery goes
+through a latest-wins slot: while the UI has not taken the previous snapshot
+no new message is posted, the slot is just overwritten — so a 1 kHz source
+costs the UI at most ``rate_hz`` updates a second whatever happens.
+
+:class:`ZenohFeed` owns the Zenoh :class:`~shared.transport.Node` (role
+``dashboard``), its subscriptions and the command publishers.  It must be
+closed (the app does it in ``on_unmount``); a leaked session keeps the
+process alive at exit (notes/ecosystem.md §2.6).
+
+:class:`QueueFeed` is the same pump fed from a plain queue, for tests and the
+synthetic benchmark: put ``Inbound`` items in ``feed.inbox``; published
+commands are recorded in ``feed.sent``.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Callable
+
+from shared.transport import Inbound, Keys, Node, TransportConfig
+
+from .model import DashboardState, RecordingPublisher, Snapshot
+
+__all__ = ["FeedPump", "LatestSlot", "QueueFeed", "ZenohFeed"]
+
+
+class LatestSlot:
+    """A one-item, latest-wins hand-over between a producer thread and the UI.
+
+    ``put(item)`` returns True when the consumer must be notified (the slot was
+    empty); otherwise the pending item is replaced and no notification is
+    needed. ``take()`` empties the slot.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._item = None
+        self._full = False
+        self.replaced = 0
+
+    def put(self, item) -> bool:
+        with self._lock:
+            was_full = self._full
+            self._item = item
+            self._full = True
+            if was_full:
+                self.replaced += 1
+            return not was_full
+
+    def take(self):
+        with self._lock:
+            item, self._item, self._full = self._item, None, False
+            return item
+
+
+class FeedPump:
+    """Drain ``inbox`` into ``state`` on a thread and deliver snapshots at a bounded rate.
+
+    Parameters
+    ----------
+    state : DashboardState
+    inbox : queue-like with ``get(timeout=)`` / ``get_nowait()`` of :class:`Inbound`
+    presence : callable returning the set of live roles, or None
+    rate_hz : float
+        Maximum snapshots per second (default 10).
+    idle_s : float
+        Deliver at least this often even when nothing changed (ages, staleness).
+    """
+
+    def __init__(self, state: DashboardState, inbox, presence: Callable[[], set] | None = None,
+                 rate_hz: float = 10.0, idle_s: float = 1.0) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        self.state = state
+        self.inbox = inbox
+        self.presence = presence
+        self.period_s = 1.0 / float(rate_hz)
+        self.idle_s = float(idle_s)
+        self.slot = LatestSlot()
+        self.ingested = 0
+        self.delivered = 0
+        self.errors = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._notify: Callable[[], None] | None = None
+        self._last_version = -1
+        self._last_post = -1e18
+
+    def start(self, notify: Callable[[], None], thread: bool = True) -> None:
+        """Start the thread; ``notify()`` is called (from the thread) when the slot fills.
+        With ``thread=False`` nothing runs by itself: call :meth:`drain` and :meth:`frame`."""
+        self._notify = notify
+        if self._thread is not None or not thread:
+            return
+        self._thread = threading.Thread(target=self._run, name="dashboard-feed", daemon=True)
+        self._thread.start()
+
+    def take(self) -> Snapshot | None:
+        """UI side: the newest snapshot, or None if it was already taken."""
+        return self.slot.take()
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout_s)
+
+    def _ingest(self, item: Inbound) -> None:
+        try:
+            self.state.ingest(item.t_mono, item.payload)
+        except Exception:  # noqa: BLE001 - a bad payload must never stop the feed
+            self.errors += 1
+        self.ingested += 1
+
+    def frame(self, now: float, force: bool = False) -> bool:
+        """One frame: refresh presence and, if anything changed (or ``idle_s`` passed, or
+        ``force``), put a snapshot in the slot; True if one was put.  The thread calls this
+        every ``1/rate_hz``; tests call it directly for deterministic frames."""
+        state = self.state
+        if self.presence is not None:
+            try:
+                state.set_presence(self.presence())
+            except Exception:  # noqa: BLE001
+                self.errors += 1
+        if not (force or state.version != self._last_version or now - self._last_post >= self.idle_s):
+            return False
+        self._last_version = state.version
+        self._last_post = now
+        snap = state.snapshot(now)
+        self.delivered += 1
+        if self.slot.put(snap) and self._notify is not None:
+            try:
+                self._notify()
+            except Exception:  # noqa: BLE001 - app closing
+                self.errors += 1
+        return True
+
+    def drain(self, deadline: float | None = None) -> int:
+        """Ingest what is queued (until ``deadline`` on the monotonic clock, if given)."""
+        n = 0
+        clock = time.monotonic
+        while deadline is None or clock() < deadline:
+            try:
+                self._ingest(self.inbox.get_nowait())
+            except queue.Empty:
+                break
+            n += 1
+        return n
+
+    def _run(self) -> None:
+        inbox = self.inbox
+        period = self.period_s
+        clock = time.monotonic
+        next_frame = clock() + period
+        while not self._stop.is_set():
+            wait = next_frame - clock()
+            if wait > 0:
+                try:
+                    self._ingest(inbox.get(timeout=min(wait, 0.1)))
+                except queue.Empty:
+                    pass
+            self.drain(next_frame)  # what is queued, but never past the frame deadline
+            now = clock()
+            if now < next_frame:
+                continue
+            next_frame = max(next_frame + period, now + 0.5 * period)
+            self.frame(now)
+
+
+class _FeedBase:
+    """What the app uses: ``keys``, ``state``, ``start(notify)``, ``take()``, ``publish()``, ``close()``."""
+
+    keys: Keys
+    pump: FeedPump
+
+    @property
+    def state(self) -> DashboardState:
+        return self.pump.state
+
+    def start(self, notify: Callable[[], None]) -> None:
+        self.pump.start(notify)
+
+    def take(self) -> Snapshot | None:
+        return self.pump.take()
+
+
+class QueueFeed(_FeedBase):
+    """A feed from a plain queue (tests, synthetic benchmarks); records what is published."""
+
+    def __init__(self, keys: Keys | None = None, rate_hz: float = 10.0, presence=None, threaded: bool = True,
+                 **state_kw) -> None:
+        self.keys = keys or Keys(1)
+        self.threaded = threaded
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.roles = set(presence or ())
+        self.pump = FeedPump(DashboardState(self.keys.vehicle_id, **state_kw), self.inbox,
+                             lambda: self.roles, rate_hz)
+        self.recorder = RecordingPublisher()
+        self.closed = False
+
+    def start(self, notify) -> None:
+        self.pump.start(notify, thread=self.threaded)
+
+    @property
+    def sent(self) -> list[tuple[str, bytes]]:
+        return self.recorder.sent
+
+    def put(self, payload: bytes, t: float | None = None, tag: str = "test") -> None:
+        self.inbox.put(Inbound(tag, time.monotonic() if t is None else t, payload))
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.recorder.publish(key, payload)
+
+    def close(self) -> None:
+        self.pump.stop()
+        self.closed = True
+
+
+class ZenohFeed(_FeedBase):
+    """The live feed: a Zenoh node as role ``dashboard`` (always :meth:`close` it).
+
+    Subscribes to ``telemetry``, ``ground``, ``netem/stats`` and ``events``,
+    watches liveliness, and declares publishers for ``setpoint``, ``mode`` and
+    ``netem/control``.
+    """
+
+    def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, **state_kw) -> None:
+        self.keys = keys
+        self.node = Node("dashboard", keys, transport)
+        try:
+            for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
+                self.node.subscribe(key)
+            self.node.watch_presence()
+            self._pubs = {key: self.node.publisher(key) for key in (keys.setpoint, keys.mode, keys.netem_control)}
+            self.pump = FeedPump(DashboardState(keys.vehicle_id, **state_kw), self.node.inbox,
+                                 self.node.presence.snapshot, rate_hz)
+        except BaseException:
+            self.node.close()
+            raise
+        self._closed = False
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            raise KeyError(f"the dashboard does not publish on {key!r}")
+        pub.put(payload)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.pump.stop()
+        self.node.close()

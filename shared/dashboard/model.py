@@ -1,0 +1,840 @@
+"""Pure data model of the terminal dashboard: no Textual, no Zenoh, no clocks.
+
+:class:`DashboardState` ingests MAVLink 2 payloads (one Zenoh sample each, as
+published by the vehicle, the ground station and the netem shim) together with
+the time they were received, keeps time series in fixed-size ring buffers
+(:class:`Ring`), checks the passivity bookkeeping every time a status message
+arrives, latches an alarm on the first violation (:class:`AlarmLatch`) and
+hands out immutable :class:`Snapshot` objects that the UI renders.
+
+:class:`Commands` validates operator input and builds the messages the
+dashboard sends, each as a ``(key, payload)`` pair: setpoints
+(SET_POSITION_TARGET_LOCAL_NED, checked with
+:class:`groundstation.setpoint.SetpointLimits` before anything is sent),
+impairments (WAVEHIL_LINK_CONFIG) and controller switches (WAVEHIL_MODE).
+A :class:`Publisher` is anything with ``publish(key, payload)``: the Zenoh
+feed in production, a recorder in tests.
+
+Passivity checks (SPEC §1; the receiver ledgers of ``shared.receivers``)
+------------------------------------------------------------------------
+Per direction, with E_s the sender's cumulative sent energy, K the largest E_s
+the receiver has seen ("known") and E_e the energy the receiver emitted:
+
+* receiver ledger ``E_e <= K`` — both numbers come from the same status
+  message of the receiving process, so the check is exact (tolerance 1e-9
+  relative).  The displayed *margin* is ``K - E_e``.  Checked only while the
+  receiving process runs the passive controller with a passive receiver
+  (zero, budget, playout); the naive baseline holds its last value without a
+  budget.  A process that rebuilds its receiver (a mode switch) keeps adding
+  the old receiver's emitted energy, so the check re-baselines: it then tests
+  ``E_e(t) - E_e(t_switch) <= K(t)``, which a passive receiver still
+  satisfies.
+* transport ``K <= E_s`` — K from the receiver's status, E_s from the
+  sender's; K received at time r is compared with an E_s received at least
+  ``lag_s`` later (E_s is non-decreasing, so this cannot fail spuriously
+  because the two processes' status messages race each other).
+* Lemma 1 — the vehicle's ``lemma1_margin`` = ∫(v̄ᵀū − ε_b|v̄|²)dt − (V(t) − V(0))
+  must stay >= 0 (tolerance 1e-6, it travels as a float32).  The lemma assumes the
+  rotors do not saturate; a violation within 3 s of a saturated rotor command says so.
+
+Any violation latches the alarm until the operator acknowledges it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+
+from groundstation.setpoint import SetpointLimits
+from shared.mavcodec import (
+    MavEndpoint,
+    controller_name,
+    direction_code,
+    receiver_name,
+    verdict_name,
+)
+from shared.transport import Keys
+
+__all__ = [
+    "AlarmLatch",
+    "Commands",
+    "DashboardState",
+    "LedgerCheck",
+    "LedgerView",
+    "LinkView",
+    "Publisher",
+    "RecordingPublisher",
+    "Ring",
+    "SERIES_COLUMNS",
+    "Snapshot",
+    "WaypointRunner",
+    "parse_impairment",
+    "parse_setpoint_fields",
+    "preset_waypoints",
+    "PRESETS",
+]
+
+#: Columns of :attr:`Snapshot.series`: vehicle time [s], position N, E, D [m], yaw [rad],
+#: then the ground station's setpoint N, E, D [m], yaw [rad] at that time (NaN until known).
+SERIES_COLUMNS: tuple[str, ...] = ("t", "n", "e", "d", "yaw", "sp_n", "sp_e", "sp_d", "sp_yaw")
+
+PASSIVE_RECEIVERS = frozenset({"zero", "budget", "playout"})
+ROLES_SHOWN = ("vehicle", "ground", "netem")
+NAN4 = (math.nan,) * 4
+
+
+# --------------------------------------------------------------------------- ring buffer
+class Ring:
+    """Fixed-capacity ring buffer of float rows (newest overwrites oldest).
+
+    Parameters
+    ----------
+    capacity : int
+        Rows kept, ``>= 1``.
+    width : int
+        Floats per row, ``>= 1``.
+
+    Examples
+    --------
+    >>> r = Ring(3, 1)
+    >>> for x in range(5): r.append((x,))
+    >>> r.array()[:, 0].tolist(), len(r)
+    ([2.0, 3.0, 4.0], 3)
+    """
+
+    __slots__ = ("_buf", "_next", "_count")
+
+    def __init__(self, capacity: int, width: int) -> None:
+        if capacity < 1 or width < 1:
+            raise ValueError(f"ring needs capacity >= 1 and width >= 1, got {capacity}, {width}")
+        self._buf = np.full((int(capacity), int(width)), np.nan)
+        self._next = 0
+        self._count = 0
+
+    @property
+    def capacity(self) -> int:
+        return self._buf.shape[0]
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, row) -> None:
+        self._buf[self._next] = row
+        self._next = (self._next + 1) % self._buf.shape[0]
+        if self._count < self._buf.shape[0]:
+            self._count += 1
+
+    def clear(self) -> None:
+        self._next = 0
+        self._count = 0
+
+    def last(self) -> np.ndarray | None:
+        if not self._count:
+            return None
+        return self._buf[(self._next - 1) % self._buf.shape[0]].copy()
+
+    def array(self, newest: int | None = None) -> np.ndarray:
+        """Copy of the rows in time order (oldest first); only the ``newest`` rows if given."""
+        n = self._count if newest is None else max(0, min(int(newest), self._count))
+        if n == 0:
+            return self._buf[:0].copy()
+        cap = self._buf.shape[0]
+        start = (self._next - n) % cap
+        if start + n <= cap:
+            return self._buf[start:start + n].copy()
+        return np.concatenate((self._buf[start:], self._buf[:(start + n) - cap]))
+
+
+# --------------------------------------------------------------------------- alarm + ledgers
+@dataclass(frozen=True)
+class AlarmView:
+    latched: bool = False
+    first: str = ""          # text of the first violation since the last acknowledgement
+    first_t: float = math.nan  # receipt time of that violation (monotonic s)
+    last: str = ""
+    count: int = 0           # violations since start (never reset)
+    acknowledged: int = 0    # how many times the operator acknowledged
+
+
+class AlarmLatch:
+    """Latches the first violation until :meth:`acknowledge`; counts all of them."""
+
+    def __init__(self) -> None:
+        self._view = AlarmView()
+
+    def trip(self, t: float, text: str) -> None:
+        v = self._view
+        if v.latched:
+            self._view = replace(v, last=text, count=v.count + 1)
+        else:
+            self._view = replace(v, latched=True, first=text, first_t=t, last=text, count=v.count + 1)
+
+    def acknowledge(self) -> None:
+        v = self._view
+        if v.latched:
+            self._view = replace(v, latched=False, acknowledged=v.acknowledged + 1)
+
+    @property
+    def view(self) -> AlarmView:
+        return self._view
+
+
+@dataclass(frozen=True)
+class LedgerView:
+    """Energy ledger of one direction as last reported."""
+
+    direction: str
+    sent: float = math.nan       # sender's cumulative E_s
+    known: float = math.nan      # largest E_s the receiver has seen
+    emitted: float = math.nan    # receiver's cumulative emitted energy
+    checked: bool = False        # receiver ledger currently checked (passive loop, passive receiver)
+    receiver: str = ""           # receiver policy of the receiving process
+    checks: int = 0              # checks done so far
+    baseline: float = 0.0        # E_e when the receiver was last rebuilt (mode switch), else 0
+
+    @property
+    def margin(self) -> float:
+        """``K - (E_e - baseline)``: >= 0 for a passive receiver (E_e counted from the last
+        mode switch, see :class:`LedgerCheck`); NaN until both are known."""
+        return self.known - (self.emitted - self.baseline)
+
+
+def _tol(x: float) -> float:
+    return 1e-9 * max(1.0, abs(x)) + 1e-12
+
+
+class LedgerCheck:
+    """Checks of one direction's energy ledger (see the module docstring).
+
+    Parameters
+    ----------
+    direction : {"up", "down"}
+    lag_s : float
+        Minimum receipt-time gap between a K and the E_s it is compared with.
+    rebaseline_s : float
+        After :meth:`expect_switch`, re-baseline on every receiver status for this long.
+    """
+
+    def __init__(self, direction: str, lag_s: float = 0.5, rebaseline_s: float = 0.5) -> None:
+        self.direction = direction
+        self.lag_s = float(lag_s)
+        self.rebaseline_s = float(rebaseline_s)
+        self.view = LedgerView(direction)
+        self._mode: tuple | None = None
+        self._baseline = 0.0
+        self._rebaseline_until = -math.inf
+        self._pending: deque = deque(maxlen=4096)  # (receipt time, known)
+        self._last_sent = -math.inf
+
+    def expect_switch(self, t: float) -> None:
+        """The dashboard just asked for a mode switch: re-baseline for a while."""
+        self._rebaseline_until = t + self.rebaseline_s
+
+    def receiver(self, t: float, controller: str, receiver: str, epsilon: float,
+                 known: float, emitted: float) -> list[str]:
+        """Status of the receiving process; returns violation texts (empty if fine)."""
+        out: list[str] = []
+        mode = (controller, receiver, round(float(epsilon), 6))
+        if mode != self._mode or t <= self._rebaseline_until:
+            if self._mode is not None or t <= self._rebaseline_until:
+                self._baseline = emitted if math.isfinite(emitted) else 0.0
+            self._mode = mode
+        checked = controller == "passive" and receiver in PASSIVE_RECEIVERS
+        checks = self.view.checks
+        if checked:
+            checks += 1
+            if not (math.isfinite(known) and math.isfinite(emitted)):
+                out.append(f"{self.direction} ledger not finite (K={known:.6g}, E_e={emitted:.6g})")
+            elif emitted - self._baseline > known + _tol(known):
+                out.append(f"{self.direction} receiver emitted {emitted - self._baseline:.6g} > known {known:.6g}")
+        if math.isfinite(known):
+            self._pending.append((t, known))
+        self.view = replace(self.view, known=known, emitted=emitted, checked=checked, receiver=receiver,
+                            checks=checks, baseline=self._baseline)
+        return out
+
+    def sender(self, t: float, sent: float) -> list[str]:
+        """Status of the sending process; returns violation texts (empty if fine)."""
+        out: list[str] = []
+        if not math.isfinite(sent):
+            out.append(f"{self.direction} sent energy not finite ({sent})")
+        else:
+            if sent < self._last_sent:  # the sender restarted: its counters began again
+                self._pending.clear()
+            self._last_sent = sent
+            pending = self._pending
+            worst = -math.inf
+            while pending and pending[0][0] <= t - self.lag_s:
+                worst = max(worst, pending.popleft()[1])
+            if worst > sent + _tol(sent):
+                out.append(f"{self.direction} known {worst:.6g} > sent {sent:.6g}")
+        self.view = replace(self.view, sent=sent)
+        return out
+
+
+# --------------------------------------------------------------------------- views
+@dataclass(frozen=True)
+class LinkView:
+    """One direction of the shim, from WAVEHIL_LINK_STATS (+ a 5 s loss window)."""
+
+    direction: str
+    sent: int = 0
+    delivered: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    corrupted: int = 0
+    in_flight: int = 0
+    delay_p50_ms: float = math.nan
+    delay_p99_ms: float = math.nan
+    delay_mean_ms: float = math.nan
+    delay_ms: float = math.nan     # configured
+    jitter_ms: float = math.nan    # configured
+    loss: float = math.nan         # configured mean loss (GE mean when a GE model is set)
+    blackout_active: bool = False
+    loss_dropped: int = 0
+    blackout_dropped: int = 0
+    queue_dropped: int = 0
+    loss_window: float = math.nan  # measured drop fraction over the last ~5 s
+    t_s: float = math.nan          # shim clock
+
+    @property
+    def loss_total(self) -> float:
+        return self.dropped / self.sent if self.sent else math.nan
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything the UI shows, frozen at one instant (``now``, monotonic s)."""
+
+    now: float = 0.0
+    version: int = 0
+    vehicle_id: int = 1
+    presence: frozenset = frozenset()
+    heard_age_s: dict = field(default_factory=dict)   # source -> seconds since its last message
+    # vehicle
+    vehicle_t_s: float = math.nan                     # vehicle clock of the newest position
+    position: tuple = (math.nan,) * 3                 # N, E, D [m]
+    velocity: tuple = (math.nan,) * 3                 # m/s
+    attitude: tuple = (math.nan,) * 3                 # roll, pitch, yaw [rad]
+    thrust: tuple = NAN4                              # T1..T4 [N]
+    saturated: int = 0                                # bitmask
+    thrust_max_n: float = 3.07
+    verdict: str = ""
+    # loop
+    controller: str = ""                              # vehicle's loop ("" until heard)
+    ground_controller: str = ""
+    receiver_down: str = ""
+    receiver_up: str = ""
+    epsilon: float = math.nan
+    period_ms: float = math.nan
+    model: str = ""
+    playout_d: int = 0
+    steps: int = 0
+    step_late_p99_us: float = math.nan
+    storage: float = math.nan
+    lemma1_margin: float = math.nan
+    setpoint: tuple | None = None                     # ground station's current setpoint (rad yaw)
+    ground_rejected: int = 0
+    # series, links, ledgers, alarm, events
+    series: np.ndarray = field(default_factory=lambda: np.zeros((0, len(SERIES_COLUMNS))))
+    links: dict = field(default_factory=dict)         # "up"/"down" -> LinkView
+    ledgers: dict = field(default_factory=dict)       # "up"/"down" -> LedgerView
+    alarm: AlarmView = AlarmView()
+    lemma_checks: int = 0
+    events: tuple = ()
+    parse_rejects: int = 0
+    received: int = 0
+
+
+# --------------------------------------------------------------------------- state
+class DashboardState:
+    """Live state built from received MAVLink payloads.
+
+    Parameters
+    ----------
+    vehicle_id : int
+        Messages for other vehicles are ignored.
+    capacity : int
+        Rows kept in the position/setpoint series (default 6000 = 2 min at 50 Hz).
+    window_s : float
+        Seconds of series a snapshot carries (default 30).
+    thrust_max_n : float
+        Rotor thrust limit used to scale the thrust bars.
+
+    Not thread-safe: one thread ingests and snapshots (the feed thread);
+    :meth:`acknowledge` and :meth:`expect_switch` are single attribute updates
+    the UI thread may call (the feed applies them on its next ingest).
+    """
+
+    LEMMA_TOL = 1e-6
+    SATURATION_WINDOW_S = 3.0
+
+    def __init__(self, vehicle_id: int = 1, capacity: int = 6000, window_s: float = 30.0,
+                 thrust_max_n: float = 3.07) -> None:
+        self.vehicle_id = int(vehicle_id)
+        self.ep = MavEndpoint(system_id=255, component_id=192)
+        self.series = Ring(capacity, len(SERIES_COLUMNS))
+        self.window_s = float(window_s)
+        self.version = 0
+        self.alarm = AlarmLatch()
+        self.ledgers = {"up": LedgerCheck("up"), "down": LedgerCheck("down")}
+        self.links: dict[str, LinkView] = {}
+        self._link_hist = {"up": deque(maxlen=64), "down": deque(maxlen=64)}
+        self.presence: frozenset = frozenset()
+        self.heard: dict[str, float] = {}
+        self.events: deque = deque(maxlen=8)
+        self.lemma_checks = 0
+        self._ack_requested = False
+        self._switch_requested: float | None = None
+        self._last_saturation_t = -math.inf
+        self._v = dict(position=(math.nan,) * 3, velocity=(math.nan,) * 3, attitude=(math.nan,) * 3,
+                       vehicle_t_s=math.nan, thrust=NAN4, saturated=0, verdict="", controller="",
+                       receiver_down="", epsilon=math.nan, period_ms=math.nan, model="", playout_d=0, steps=0,
+                       step_late_p99_us=math.nan, storage=math.nan, lemma1_margin=math.nan,
+                       ground_controller="", receiver_up="", setpoint=None, ground_rejected=0,
+                       thrust_max_n=float(thrust_max_n))
+
+    # ------------------------------------------------------------------ requests from the UI thread
+    def acknowledge(self) -> None:
+        """Operator acknowledged the latched alarm (applied on the next ingest/snapshot)."""
+        self._ack_requested = True
+
+    def expect_switch(self, t: float) -> None:
+        """The dashboard sent a WAVEHIL_MODE at monotonic time ``t`` (re-baseline the ledgers)."""
+        self._switch_requested = t
+
+    def _apply_requests(self) -> None:
+        if self._ack_requested:
+            self._ack_requested = False
+            self.alarm.acknowledge()
+            self.version += 1
+        t = self._switch_requested
+        if t is not None:
+            self._switch_requested = None
+            for check in self.ledgers.values():
+                check.expect_switch(t)
+
+    # ------------------------------------------------------------------ input
+    def set_presence(self, roles) -> None:
+        roles = frozenset(roles)
+        if roles != self.presence:
+            self.presence = roles
+            self.version += 1
+
+    def ingest(self, t: float, payload: bytes) -> None:
+        """Take one received payload (one or more MAVLink frames) received at monotonic ``t``."""
+        self._apply_requests()
+        for msg in self.ep.parse(payload):
+            self.ingest_message(t, msg)
+
+    def ingest_message(self, t: float, msg) -> None:
+        kind = msg.get_type()
+        handler = self._HANDLERS.get(kind)
+        if handler is None:
+            return
+        if handler(self, t, msg) is not False:
+            self.version += 1
+
+    def _trip(self, t: float, texts) -> None:
+        for text in texts:
+            self.alarm.trip(t, text)
+
+    def _heard(self, source: str, t: float) -> None:
+        self.heard[source] = t
+
+    def _own_vehicle(self, msg) -> bool:
+        return msg.get_srcSystem() == self.vehicle_id
+
+    def _on_heartbeat(self, t, msg):
+        if not self._own_vehicle(msg):
+            return False
+        self._heard("vehicle", t)
+
+    def _on_attitude(self, t, msg):
+        if not self._own_vehicle(msg):
+            return False
+        self._v["attitude"] = (msg.roll, msg.pitch, msg.yaw)
+        self._heard("vehicle", t)
+
+    def _on_position(self, t, msg):
+        if not self._own_vehicle(msg):
+            return False
+        v = self._v
+        v["position"] = (msg.x, msg.y, msg.z)
+        v["velocity"] = (msg.vx, msg.vy, msg.vz)
+        v["vehicle_t_s"] = msg.time_boot_ms / 1000.0
+        sp = v["setpoint"] or NAN4
+        self.series.append((v["vehicle_t_s"], msg.x, msg.y, msg.z, v["attitude"][2], *sp))
+        self._heard("vehicle", t)
+
+    def _on_loop(self, t, msg):
+        if msg.vehicle_id != self.vehicle_id:
+            return False
+        v = self._v
+        ctrl = _name(controller_name, msg.controller)
+        rx = _name(receiver_name, msg.receiver)
+        v.update(controller=ctrl, receiver_down=rx, epsilon=msg.epsilon, period_ms=msg.period_ms,
+                 verdict=_name(verdict_name, msg.verdict), playout_d=msg.playout_d, steps=msg.steps,
+                 step_late_p99_us=msg.step_late_p99_us, storage=msg.storage, lemma1_margin=msg.lemma1_margin,
+                 thrust=tuple(msg.rotor_thrust), saturated=msg.saturated, model=_model_name(msg.model))
+        self._heard("vehicle", t)
+        violations = []
+        margin = msg.lemma1_margin
+        t_vehicle = msg.time_usec / 1e6
+        if msg.saturated:
+            self._last_saturation_t = t_vehicle
+        self.lemma_checks += 1
+        if not math.isfinite(margin):
+            violations.append(f"Lemma 1 margin not finite ({margin})")
+        elif margin < -self.LEMMA_TOL:
+            # Lemma 1 assumes unsaturated rotors: a deficit built up while they saturated shows here
+            sat = t_vehicle - self._last_saturation_t
+            why = f" (rotors saturated {sat:.1f} s before)" if 0 <= sat < self.SATURATION_WINDOW_S else ""
+            violations.append(f"Lemma 1 margin {margin:.3g} < 0{why}")
+        violations += self.ledgers["down"].receiver(t, ctrl, rx, msg.epsilon, msg.down_known_energy,
+                                                    msg.down_emitted_energy)
+        violations += self.ledgers["up"].sender(t, msg.up_sent_energy)
+        self._trip(t, violations)
+
+    def _on_ground(self, t, msg):
+        if msg.vehicle_id != self.vehicle_id:
+            return False
+        v = self._v
+        ctrl = _name(controller_name, msg.controller)
+        rx = _name(receiver_name, msg.receiver)
+        sp = tuple(float(x) for x in msg.setpoint)
+        v.update(ground_controller=ctrl, receiver_up=rx, setpoint=sp, ground_rejected=msg.rejected)
+        if not math.isfinite(v["epsilon"]):
+            v["epsilon"] = msg.epsilon
+        self._heard("ground", t)
+        violations = self.ledgers["up"].receiver(t, ctrl, rx, msg.epsilon, msg.up_known_energy,
+                                                 msg.up_emitted_energy)
+        violations += self.ledgers["down"].sender(t, msg.down_sent_energy)
+        self._trip(t, violations)
+
+    def _on_link(self, t, msg):
+        if msg.vehicle_id != self.vehicle_id or msg.direction not in (0, 1):
+            return False
+        d = ("up", "down")[msg.direction]
+        ts = msg.time_usec / 1e6
+        hist = self._link_hist[d]
+        hist.append((ts, msg.sent, msg.dropped))
+        while len(hist) > 2 and hist[1][0] <= ts - 5.0:
+            hist.popleft()
+        t0, s0, d0 = hist[0]
+        ds = msg.sent - s0
+        window = (msg.dropped - d0) / ds if ds > 0 else math.nan
+        self.links[d] = LinkView(
+            direction=d, sent=msg.sent, delivered=msg.delivered, dropped=msg.dropped,
+            duplicated=msg.duplicated, reordered=msg.reordered, corrupted=msg.corrupted,
+            in_flight=msg.in_flight, delay_p50_ms=msg.delay_p50_ms, delay_p99_ms=msg.delay_p99_ms,
+            delay_mean_ms=msg.delay_mean_ms, delay_ms=msg.delay_ms, jitter_ms=msg.jitter_ms, loss=msg.loss,
+            blackout_active=bool(msg.blackout_active), loss_dropped=msg.loss_dropped,
+            blackout_dropped=msg.blackout_dropped, queue_dropped=msg.queue_dropped,
+            loss_window=window, t_s=ts)
+        self._heard("netem", t)
+
+    def _on_statustext(self, t, msg):
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", errors="replace")
+        self.events.append(text.rstrip("\x00"))
+
+    _HANDLERS = {
+        "HEARTBEAT": _on_heartbeat,
+        "ATTITUDE": _on_attitude,
+        "LOCAL_POSITION_NED": _on_position,
+        "WAVEHIL_LOOP_STATUS": _on_loop,
+        "WAVEHIL_GROUND_STATUS": _on_ground,
+        "WAVEHIL_LINK_STATS": _on_link,
+        "STATUSTEXT": _on_statustext,
+    }
+
+    # ------------------------------------------------------------------ output
+    def snapshot(self, now: float) -> Snapshot:
+        """Immutable view at monotonic time ``now`` (series: the last ``window_s`` seconds)."""
+        self._apply_requests()
+        rows = self.series.array()
+        if rows.shape[0]:
+            t_last = rows[-1, 0]
+            rows = rows[rows[:, 0] >= t_last - self.window_s]
+        v = self._v
+        return Snapshot(
+            now=now, version=self.version, vehicle_id=self.vehicle_id, presence=self.presence,
+            heard_age_s={k: now - t for k, t in self.heard.items()},
+            series=rows, links=dict(self.links),
+            ledgers={d: c.view for d, c in self.ledgers.items()}, alarm=self.alarm.view,
+            lemma_checks=self.lemma_checks, events=tuple(self.events),
+            parse_rejects=self.ep.rejects.total, received=self.ep.received, **v)
+
+
+def _name(fn, code) -> str:
+    try:
+        return fn(code)
+    except ValueError:
+        return f"?{code}"
+
+
+def _model_name(code) -> str:
+    from shared.mavcodec import model_name
+
+    return _name(model_name, code)
+
+
+# --------------------------------------------------------------------------- operator input
+class Publisher(Protocol):
+    """Where commands go: the Zenoh feed, or a recorder in tests."""
+
+    def publish(self, key: str, payload: bytes) -> None: ...
+
+
+class RecordingPublisher:
+    """A :class:`Publisher` that keeps every ``(key, payload)`` (tests, dry runs)."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.sent.append((key, bytes(payload)))
+
+
+def _number(label: str, text: str) -> float:
+    s = str(text).strip()
+    if not s:
+        raise ValueError(f"{label} is empty")
+    try:
+        x = float(s)
+    except ValueError:
+        raise ValueError(f"{label} {s!r} is not a number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{label} must be finite, got {s!r}")
+    return x
+
+
+def parse_setpoint_fields(n: str, e: str, d: str, yaw_deg: str) -> tuple[float, float, float, float]:
+    """Parse the form's four texts into (N, E, D [m], yaw [rad]); yaw is typed in degrees.
+
+    Raises
+    ------
+    ValueError
+        Naming the field, for empty, non-numeric or non-finite text ("nan", "inf").
+
+    Examples
+    --------
+    >>> parse_setpoint_fields("1", "0.5", "-1", "90")[3] == math.pi / 2
+    True
+    """
+    return (_number("N", n), _number("E", e), _number("D", d), math.radians(_number("yaw", yaw_deg)))
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """Parsed impairment form: only the fields that were filled in are set."""
+
+    delay_ms: float | None = None
+    jitter_ms: float | None = None
+    loss: float | None = None          # probability 0..1 (typed as %)
+
+    def fields(self) -> dict:
+        return {k: v for k, v in (("delay_ms", self.delay_ms), ("jitter_ms", self.jitter_ms),
+                                  ("loss", self.loss)) if v is not None}
+
+
+MAX_DELAY_MS = 10000.0
+MAX_BLACKOUT_S = 600.0
+
+
+def parse_impairment(delay_ms: str = "", jitter_ms: str = "", loss_pct: str = "") -> Impairment:
+    """Parse the impairment form (empty fields are left unchanged).
+
+    Raises
+    ------
+    ValueError
+        For a non-numeric or out-of-range value (delay and jitter 0..10000 ms, loss 0..100 %),
+        or when every field is empty.
+    """
+    out = {}
+    for label, text, hi, key, scale in (("delay", delay_ms, MAX_DELAY_MS, "delay_ms", 1.0),
+                                        ("jitter", jitter_ms, MAX_DELAY_MS, "jitter_ms", 1.0),
+                                        ("loss %", loss_pct, 100.0, "loss", 0.01)):
+        if str(text).strip():
+            x = _number(label, text)
+            if not 0.0 <= x <= hi:
+                raise ValueError(f"{label} must be in 0..{hi:g}, got {x:g}")
+            out[key] = x * scale
+    if not out:
+        raise ValueError("type a delay, jitter or loss first")
+    return Impairment(**out)
+
+
+def parse_blackout(text: str) -> float:
+    """Blackout length in seconds from the form (default 2 s when empty)."""
+    if not str(text).strip():
+        return 2.0
+    x = _number("blackout", text)
+    if not 0.0 < x <= MAX_BLACKOUT_S:
+        raise ValueError(f"blackout must be in (0, {MAX_BLACKOUT_S:g}] s, got {x:g}")
+    return x
+
+
+#: Gilbert–Elliott burst preset: P(G→B) 5 %, P(B→G) 30 % per packet, all lost in Bad:
+#: mean loss 14.3 %, mean burst 3.3 packets (66 ms at T_N = 20 ms).
+GE_PRESET = {"ge_p": 0.05, "ge_r": 0.3, "ge_loss_bad": 1.0, "ge_loss_good": 0.0}
+
+
+class Commands:
+    """Build validated commands as ``(key, payload)`` pairs.
+
+    Parameters
+    ----------
+    keys : Keys
+    limits : SetpointLimits
+        Applied to every setpoint before it is built (the ground station checks again).
+    home : (n, e, d, yaw)
+        "Go home" target (validated like any setpoint).
+    """
+
+    def __init__(self, keys: Keys, limits: SetpointLimits | None = None,
+                 home=(0.0, 0.0, 0.0, 0.0)) -> None:
+        self.keys = keys
+        self.limits = limits or SetpointLimits(min_altitude_m=-5.0)
+        self.home = tuple(float(x) for x in home)
+        self.ep = MavEndpoint(system_id=255, component_id=192)
+        self.commanded: tuple | None = None   # last setpoint we sent
+        self.commanded_t = -math.inf
+
+    def current_setpoint(self, reported, now: float, fresh_s: float = 2.0) -> tuple:
+        """The setpoint nudges start from: ours if sent in the last ``fresh_s`` s, else the
+        ground station's report, else ours, else home."""
+        if self.commanded is not None and (reported is None or now - self.commanded_t < fresh_s):
+            return self.commanded
+        if reported is not None and all(math.isfinite(x) for x in reported):
+            return tuple(reported)
+        return self.commanded if self.commanded is not None else self.home
+
+    def check_setpoint(self, value, current) -> tuple:
+        """Validated (yaw wrapped near ``current``) or ValueError saying why."""
+        return self.limits.check(value, current)
+
+    def setpoint(self, value, current, now: float) -> tuple[str, bytes]:
+        """Validate ``value`` against ``current`` and build SET_POSITION_TARGET_LOCAL_NED."""
+        n, e, d, yaw = self.check_setpoint(value, current)
+        ms = int(max(now, 0.0) * 1000) & 0xFFFFFFFF
+        frame = self.ep.set_position_target_local_ned(ms, self.keys.vehicle_id, n, e, d, yaw)
+        self.commanded = (n, e, d, yaw)
+        self.commanded_t = now
+        return self.keys.setpoint, frame
+
+    def nudge(self, delta, reported, now: float) -> tuple[str, bytes]:
+        cur = self.current_setpoint(reported, now)
+        target = tuple(c + dc for c, dc in zip(cur, delta))
+        return self.setpoint(target, cur, now)
+
+    def go_home(self, reported, now: float) -> tuple[str, bytes]:
+        return self.setpoint(self.home, self.current_setpoint(reported, now), now)
+
+    def link(self, direction: str, **fields) -> tuple[str, bytes]:
+        """WAVEHIL_LINK_CONFIG for ``direction`` (up, down, both) changing only ``fields``."""
+        frame = self.ep.link_config(vehicle_id=self.keys.vehicle_id, direction=direction_code(direction),
+                                    **fields)
+        return self.keys.netem_control, frame
+
+    def impairment(self, direction: str, imp: Impairment) -> tuple[str, bytes]:
+        return self.link(direction, **imp.fields())
+
+    def burst(self, direction: str) -> tuple[str, bytes]:
+        return self.link(direction, **GE_PRESET)
+
+    def blackout(self, direction: str, seconds: float) -> tuple[str, bytes]:
+        return self.link(direction, blackout_s=float(seconds))
+
+    def reset_link(self, direction: str) -> tuple[str, bytes]:
+        return self.link(direction, reset=True)
+
+    def controller(self, name: str) -> tuple[str, bytes]:
+        return self.keys.mode, self.ep.mode(self.keys.vehicle_id, controller=name)
+
+
+# --------------------------------------------------------------------------- trajectories
+#: name -> (waypoint generator, dwell per waypoint [s])
+PRESETS = ("square", "circle", "figure-8")
+PRESET_DWELL_S = {"square": 4.0, "circle": 1.0, "figure-8": 1.0}
+
+
+def preset_waypoints(name: str, centre, size_m: float = 1.5) -> list[tuple[float, float, float, float]]:
+    """Waypoints of a preset trajectory around ``centre`` (n, e, d, yaw), ending back at it.
+
+    ``square``: the four corners of a square of side 2·size_m, then the centre;
+    ``circle``: 16 points on a circle of radius size_m starting north of the centre;
+    ``figure-8``: 24 points on a lemniscate of Gerono (E = size·sin θ, N = size·sin θ cos θ:
+    ±size_m east-west, ±size_m/2 north-south, through the centre). Altitude and yaw stay the
+    centre's.
+    """
+    n0, e0, d0, yaw0 = (float(x) for x in centre)
+    a = float(size_m)
+    if name == "square":
+        pts = [(a, a), (a, -a), (-a, -a), (-a, a), (a, a)]
+    elif name == "circle":
+        pts = [(a * math.cos(2 * math.pi * k / 16), a * math.sin(2 * math.pi * k / 16)) for k in range(17)]
+    elif name in ("figure-8", "figure8", "eight"):
+        pts = [(a * math.sin(2 * math.pi * k / 24) * math.cos(2 * math.pi * k / 24),
+                a * math.sin(2 * math.pi * k / 24)) for k in range(25)]
+    else:
+        raise ValueError(f"unknown preset {name!r}; one of {list(PRESETS)}")
+    out = [(n0 + dn, e0 + de, d0, yaw0) for dn, de in pts]
+    out.append((n0, e0, d0, yaw0))
+    return out
+
+
+class WaypointRunner:
+    """Steps through a waypoint list, one waypoint every ``dwell_s`` seconds.
+
+    Pure bookkeeping: the app's timer calls :meth:`next`; the runner says which
+    waypoint to send (or None when finished).
+    """
+
+    def __init__(self) -> None:
+        self.waypoints: list[tuple] = []
+        self.name = ""
+        self.index = -1          # waypoint last sent, -1 = not running
+        self.dwell_s = 2.0
+
+    @property
+    def active(self) -> bool:
+        return 0 <= self.index < len(self.waypoints)
+
+    def load(self, waypoints, name: str = "waypoints", dwell_s: float = 2.0) -> None:
+        self.waypoints = [tuple(float(x) for x in w) for w in waypoints]
+        self.name = name
+        self.dwell_s = float(dwell_s)
+        self.index = -1
+
+    def add(self, waypoint) -> None:
+        if self.name != "waypoints":
+            self.waypoints, self.name, self.index = [], "waypoints", -1
+        self.waypoints.append(tuple(float(x) for x in waypoint))
+
+    def clear(self) -> None:
+        self.waypoints, self.index = [], -1
+
+    def start(self) -> tuple | None:
+        if not self.waypoints:
+            return None
+        self.index = 0
+        return self.waypoints[0]
+
+    def next(self) -> tuple | None:
+        """Advance; the next waypoint to send, or None (and stop) after the last."""
+        if not self.active:
+            return None
+        self.index += 1
+        if self.index >= len(self.waypoints):
+            self.index = -1
+            return None
+        return self.waypoints[self.index]
+
+    def stop(self) -> None:
+        self.index = -1

@@ -1,0 +1,400 @@
+"""Renderers: :class:`~shared.dashboard.model.Snapshot` → Rich text for each panel.
+
+Pure functions (no Textual), so the panels can be tested and benchmarked
+without an app.  Every number says its unit; NaN/unknown shows as ``–``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from rich.text import Text
+
+from .model import LedgerView, LinkView, Snapshot
+from .plot import Canvas, bar, equal_limits, fit_runs, heading_arrow, nice_limits
+
+DASH = "–"
+ROLE_LABELS = (("vehicle", "veh"), ("ground", "gnd"), ("netem", "net"))
+STALE_S = 2.0
+
+
+def num(x, fmt: str = "{:+.2f}", width: int = 0) -> str:
+    try:
+        ok = x is not None and math.isfinite(x)
+    except TypeError:
+        ok = False
+    s = fmt.format(x) if ok else DASH
+    if ok and s.lstrip().startswith("-") and not any(c in s for c in "123456789"):
+        s = s.replace("-", "+" if "+" in fmt else " ", 1)   # no "-0.00"
+    return s.rjust(width) if width else s
+
+
+def deg(rad) -> float:
+    return math.degrees(rad) if rad is not None and math.isfinite(rad) else math.nan
+
+
+def role_state(snap: Snapshot, role: str) -> tuple[str, str]:
+    """(symbol, style) of a role: running, present, stale data, or absent."""
+    present = role in snap.presence
+    running = f"{role}.running" in snap.presence
+    age = snap.heard_age_s.get(role, math.inf)
+    if present and running and age < STALE_S:
+        return "●", "bold green"
+    if present and running:
+        return "●", "bold yellow"   # running but silent
+    if present:
+        return "◐", "yellow"        # session up, loop not running (yet)
+    if age < STALE_S:
+        return "○", "yellow"        # data but no liveliness token (another router path?)
+    return "○", "red"
+
+
+def status_line(snap: Snapshot, paused: bool, direction: str, width: int = 80) -> Text:
+    """One line: presence, controller, receivers, ε, T_N, verdict, passivity, time, link direction."""
+    t = Text(no_wrap=True, overflow="ellipsis")
+    if paused:
+        t.append(" PAUSED ", style="bold black on yellow")
+        t.append(f" {snap.vehicle_id} ", style="bold reverse")
+    else:
+        t.append(f" wavehil {snap.vehicle_id} ", style="bold reverse")
+    for role, label in ROLE_LABELS:
+        sym, style = role_state(snap, role)
+        t.append(" " + sym, style=style)
+        t.append(label)
+    t.append(" │ ", style="dim")
+    ctrl = snap.controller or snap.ground_controller
+    if ctrl == "naive":
+        t.append("NAIVE", style="bold white on red")
+    elif ctrl:
+        t.append("PASSIVE", style="bold green")
+    else:
+        t.append("no loop", style="dim")
+    if snap.receiver_down or snap.receiver_up:
+        rx = {snap.receiver_up or DASH, snap.receiver_down or DASH}
+        t.append(" " + (rx.pop() if len(rx) == 1 else f"{snap.receiver_up or DASH}/{snap.receiver_down or DASH}"))
+    t.append(f" ε{num(snap.epsilon, '{:g}')} T_N{num(snap.period_ms, '{:g}')}ms")
+    t.append(" │ ", style="dim")
+    verdict = snap.verdict or DASH
+    t.append(verdict, style="bold green" if verdict in ("ok", "bounded") else
+             ("dim" if verdict == DASH else "bold white on red"))
+    t.append(" │ ", style="dim")
+    if snap.alarm.latched:
+        t.append("ALARM", style="bold white on red")
+    elif snap.lemma_checks:
+        t.append("passive✓", style="green")
+    else:
+        t.append("passive?", style="dim")
+    t.append(f" │ ⇄{direction}")
+    return t
+
+
+def naive_banner(snap: Snapshot) -> Text | None:
+    ctrl = (snap.controller, snap.ground_controller)
+    if "naive" not in ctrl:
+        return None
+    where = " and ".join(w for w, c in zip(("vehicle", "ground"), ctrl) if c == "naive")
+    return Text(f" NAIVE controller ({where}): NOT passive — delay can destabilise it.  m: back to passive ",
+                style="bold white on red", justify="center", no_wrap=True, overflow="ellipsis")
+
+
+def alarm_banner(snap: Snapshot) -> Text | None:
+    a = snap.alarm
+    if not a.latched:
+        return None
+    more = f" (+{a.count - 1} more)" if a.count > 1 else ""
+    return Text(f" ⚠ PASSIVITY VIOLATED (latched): {a.first}{more}  —  A: acknowledge ",
+                style="bold white on dark_red", no_wrap=True, overflow="ellipsis")
+
+
+def page_bar(current: str, pages, message: str = "", error: bool = False) -> Text:
+    """Page tabs, then the latest operator message (so it is seen from every page)."""
+    t = Text(no_wrap=True, overflow="ellipsis")
+    for k, (name, title) in enumerate(pages, 1):
+        style = "bold reverse" if name == current else "dim"
+        t.append(f" {k} {title} ", style=style)
+        t.append(" ")
+    if message:
+        t.append("│ ", style="dim")
+        t.append(message, style="bold red" if error else "green")
+    else:
+        t.append("│ ? help", style="dim")
+    return t
+
+
+# --------------------------------------------------------------------------- vehicle
+def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
+    n, e, d = snap.position
+    vn, ve, vd = snap.velocity
+    r, p, y = snap.attitude
+    t = Text(no_wrap=True, overflow="crop")
+    t.append("N ", style="bold")
+    t.append(num(n, "{:+7.2f}"))
+    t.append("  E ", style="bold")
+    t.append(num(e, "{:+7.2f}"))
+    t.append("  D ", style="bold")
+    t.append(num(d, "{:+7.2f}"))
+    t.append(" m\n")
+    t.append(f"v {num(vn, '{:+6.2f}')} {num(ve, '{:+6.2f}')} {num(vd, '{:+6.2f}')} m/s\n")
+    t.append(f"φ {num(deg(r), '{:+6.1f}')}° θ {num(deg(p), '{:+6.1f}')}° ψ {num(deg(y), '{:+7.1f}')}°\n")
+    bar_w = max(width - 17, 4)
+    tmax = snap.thrust_max_n if snap.thrust_max_n > 0 else 1.0
+    for i, thrust in enumerate(snap.thrust):
+        sat = bool(snap.saturated & (1 << i))
+        t.append(f"T{i + 1} ")
+        t.append(bar(thrust / tmax, bar_w), style="bold red" if sat else "green")
+        t.append(f" {num(thrust, '{:4.2f}')}N")
+        t.append(" SAT" if sat else "    ", style="bold white on red" if sat else "")
+        t.append("\n")
+    verdict = snap.verdict or DASH
+    t.append("verdict ")
+    t.append(verdict, style="bold green" if verdict in ("ok", "bounded") else
+             ("dim" if verdict == DASH else "bold white on red"))
+    t.append(f"   t {num(snap.vehicle_t_s, '{:.1f}')} s\n")
+    sp = snap.setpoint
+    if sp is not None:
+        t.append(f"sp {sp[0]:+6.2f} {sp[1]:+6.2f} {sp[2]:+6.2f} ψ {deg(sp[3]):+.0f}°", style="yellow")
+    else:
+        t.append("sp –", style="dim")
+    return t
+
+
+# --------------------------------------------------------------------------- tracking
+SERIES = (("N", 1, 5, 1.0, "m", 0.5), ("E", 2, 6, 1.0, "m", 0.5), ("D", 3, 7, 1.0, "m", 0.5),
+          ("ψ", 4, 8, 180.0 / math.pi, "°", 10.0))
+LABEL_W = 13
+
+
+def series_plot(snap: Snapshot, channel: int, width: int, height: int, window_s: float = 30.0) -> list:
+    """One channel (0 N, 1 E, 2 D, 3 ψ): actual (cyan) and setpoint (yellow) over the last
+    ``window_s`` seconds, with the current values in a label column.  Rows of (text, style) runs."""
+    name, col, sp_col, scale, unit, min_span = SERIES[channel]
+    rows = snap.series
+    plot_w = max(width - LABEL_W, 1)
+    canvas = Canvas(plot_w, height)
+    act_now = sp_now = math.nan
+    ylim = (math.nan, math.nan)
+    if rows.shape[0]:
+        t = rows[:, 0]
+        act = rows[:, col] * scale
+        sp = rows[:, sp_col] * scale
+        t1 = t[-1]
+        xlim = (t1 - window_s, t1)
+        ylim = nice_limits(np.concatenate((act, sp)), min_span)
+        canvas.plot(t, sp, xlim, ylim, "yellow")
+        canvas.plot(t, act, xlim, ylim, "bold cyan")
+        act_now, sp_now = act[-1], sp[-1]
+    labels = [
+        [(f"{name} ", "bold"), (num(act_now, "{:+7.2f}"), "cyan"), (unit, "")],
+        [("sp", "dim"), (num(sp_now, "{:+7.2f}").rjust(7), "yellow"), (unit, "")],
+        [(f"{num(ylim[1], '{:+.1f}')}..{num(ylim[0], '{:+.1f}')}", "dim")],
+    ]
+    out = []
+    for i, line in enumerate(canvas.runs()):
+        lab = labels[i] if i < len(labels) and (height > 2 or i < 2) else []
+        out.append(fit_runs(lab, LABEL_W) + line)
+    return out
+
+
+def track_plot(snap: Snapshot, width: int, height: int, waypoints=(), active: int = -1,
+               track_s: float = 60.0) -> list:
+    """Top-down N–E map (north up, east right): track, setpoint, waypoints, vehicle heading.
+    Rows of (text, style) runs; the last row is a scale legend."""
+    rows = snap.series
+    if rows.shape[0]:
+        rows = rows[rows[:, 0] >= rows[-1, 0] - track_s]
+    n, e = (rows[:, 1], rows[:, 2]) if rows.shape[0] else (np.zeros(0), np.zeros(0))
+    xs = [e]
+    ys = [n]
+    sp = snap.setpoint
+    if sp is not None:
+        xs.append(np.array([sp[1]]))
+        ys.append(np.array([sp[0]]))
+    if waypoints:
+        wp = np.asarray(waypoints, dtype=float)
+        xs.append(wp[:, 1])
+        ys.append(wp[:, 0])
+    xs.append(np.array([0.0]))
+    ys.append(np.array([0.0]))
+    canvas = Canvas(width, max(height - 1, 1))
+    xlim, ylim = equal_limits(np.concatenate(xs), np.concatenate(ys), canvas.w, canvas.h)
+    if sp is not None and rows.shape[0]:
+        canvas.plot(rows[:, 6], rows[:, 5], xlim, ylim, "yellow")
+    canvas.plot(e, n, xlim, ylim, "cyan")
+    canvas.mark(0.0, 0.0, xlim, ylim, "H", "dim")
+    for k, w in enumerate(waypoints):
+        style = "bold black on magenta" if k == active else "magenta"
+        canvas.mark(w[1], w[0], xlim, ylim, str((k + 1) % 10) if len(waypoints) <= 10 else "∘", style)
+    if sp is not None:
+        canvas.mark(sp[1], sp[0], xlim, ylim, "✚", "bold yellow")
+    if e.size:
+        canvas.mark(e[-1], n[-1], xlim, ylim, heading_arrow(snap.attitude[2]), "bold white")
+    span = xlim[1] - xlim[0]
+    foot = fit_runs([(f"↑N →E  {span:.1f} m across  H home ✚ sp", "dim")], width)
+    return canvas.runs() + [foot]
+
+
+# --------------------------------------------------------------------------- link
+def _link_cells(v: LinkView | None) -> list:
+    """Cells of one direction, each a list of (text, style) runs."""
+    if v is None:
+        return [[(DASH, "dim")]] * 8
+    spread = v.delay_p99_ms - v.delay_p50_ms
+    return [
+        [(f"{num(v.delay_ms, '{:.0f}')} │ {num(v.delay_p50_ms, '{:.1f}')} / {num(v.delay_p99_ms, '{:.1f}')}", "")],
+        [(f"{num(v.jitter_ms, '{:.0f}')} │ p99−p50 {num(spread, '{:.1f}')}", "")],
+        [(f"{num(100 * v.loss, '{:.1f}')} │ 5 s {num(100 * v.loss_window, '{:.1f}')}  "
+          f"all {num(100 * v.loss_total, '{:.1f}')}", "")],
+        [(f"loss {v.loss_dropped}  blk {v.blackout_dropped}  queue {v.queue_dropped}", "")],
+        [("ACTIVE", "bold white on red")] if v.blackout_active else [("no", "dim")],
+        [(f"reord {v.reordered}  dup {v.duplicated}  corrupt {v.corrupted}", "")],
+        [(f"{v.in_flight}", "")],
+        [(f"{v.sent} / {v.delivered}", "")],
+    ]
+
+
+LINK_ROWS = ("delay ms cfg│p50/p99", "jitter ms cfg│meas", "loss % cfg│meas", "drops", "blackout",
+             "order/copies", "in flight", "sent / deliv")
+
+
+def _grid(rows, widths, styles=None) -> Text:
+    """Rows of cells (each a list of runs) as fixed-width columns (cheaper than a Rich Table)."""
+    t = Text(no_wrap=True, overflow="ellipsis")
+    for r, cells in enumerate(rows):
+        if r:
+            t.append("\n")
+        for c, (cell, w) in enumerate(zip(cells, widths)):
+            fitted = fit_runs(cell, w) if c < len(widths) - 1 else cell
+            for chunk, style in fitted:
+                t.append(chunk, style=style or (styles[c] if styles else None) or None)
+            if c < len(widths) - 1:
+                t.append(" ")
+    return t
+
+
+def link_panel(snap: Snapshot, last_cmd: dict | None = None) -> Text:
+    up = _link_cells(snap.links.get("up"))
+    down = _link_cells(snap.links.get("down"))
+    rows = [[[("", "")], [("uplink (veh→gnd)", "bold")], [("downlink (gnd→veh)", "bold")]]]
+    rows += [[[(label, "bold")], a, b] for label, a, b in zip(LINK_ROWS, up, down)]
+    rows.append([[("rejected", "bold")], [(f"{snap.ground_rejected} at ground" if snap.ledgers else DASH, "")],
+                 [("(vehicle: not reported)", "dim")]])
+    if last_cmd:
+        rows.append([[("last command", "bold")], [(last_cmd.get("up", ""), "cyan")],
+                     [(last_cmd.get("down", ""), "cyan")]])
+    return _grid(rows, (20, 28, 28))
+
+
+def direction_selector(direction: str) -> Text:
+    t = Text(no_wrap=True, overflow="ellipsis")
+    t.append("applies to (u): ")
+    for d in ("both", "up", "down"):
+        t.append(f" {d} ", style="bold black on cyan" if d == direction else "dim")
+        t.append(" ")
+    return t
+
+
+# --------------------------------------------------------------------------- passivity
+def _ledger_row(v: LedgerView | None) -> list:
+    if v is None:
+        return [[(DASH, "dim")]] * 5
+    margin = v.margin
+    if not v.checked:
+        mark = [(f"not checked ({v.receiver or DASH})", "dim")]
+    elif math.isfinite(margin) and margin >= -1e-9 * max(1.0, abs(v.known)):
+        mark = [(f"✓ {v.receiver}", "green")]
+    else:
+        mark = [(f"✗ {v.receiver}", "bold white on red")]
+    star = "*" if v.baseline else " "
+    return [[(num(x, fmt).rjust(11), "")] for x, fmt in ((v.sent, "{:.6g}"), (v.known, "{:.6g}"),
+                                                         (v.emitted, "{:.6g}"))] + \
+        [[(num(margin, "{:.4g}").rjust(10) + star, "")], mark]
+
+
+def passivity_panel(snap: Snapshot) -> Text:
+    head = [[(h.rjust(w) if k else h, "bold")] for k, (h, w) in enumerate(
+        (("energy", 9), ("sent E_s", 11), ("known K", 11), ("emitted E_e", 11), ("K − E_e", 11), ("receiver", 8)))]
+    rows = [head]
+    for d in ("up", "down"):
+        rows.append([[(d, "bold")]] + _ledger_row(snap.ledgers.get(d)))
+    lemma = snap.lemma1_margin
+    ok = math.isfinite(lemma) and lemma >= -1e-6
+    verdict = [("≥ 0 ✓", "green")] if ok else ([("≥ 0 ✗", "bold white on red")] if snap.lemma_checks
+                                               else [(DASH, "dim")])
+    rows.append([[("storage V", "bold")], [(num(snap.storage, "{:.4g}").rjust(11), "")],
+                 [("Lemma 1".rjust(11), "bold")], [(num(lemma, "{:.4g}").rjust(11), "")],
+                 [(" " * 6, "")] + verdict, [(f"{snap.lemma_checks} checks", "dim")]])
+    if any(v.baseline for v in snap.ledgers.values()):
+        rows.append([[("", "")], [("* E_e counted from the last controller/receiver switch", "dim")]])
+    return _grid(rows, (9, 11, 11, 11, 11, 20))
+
+
+def alarm_panel(snap: Snapshot) -> Text:
+    a = snap.alarm
+    if a.latched:
+        t = Text("⚠ VIOLATED (latched) ", style="bold white on red")
+        t.append(f" first: {a.first}", style="bold red")
+        if a.count > 1:
+            t.append(f"\n  {a.count} violations, last: {a.last}", style="red")
+        t.append("\n  A acknowledges and re-arms", style="dim")
+        return t
+    if a.count:
+        return Text(f"✓ no violation since acknowledgement #{a.acknowledged} ({a.count} before; last: {a.last})",
+                    style="yellow")
+    if snap.lemma_checks:
+        return Text("✓ no violation since the dashboard started", style="green")
+    return Text("waiting for vehicle status…", style="dim")
+
+
+def process_panel(snap: Snapshot) -> Text:
+    t = Text(no_wrap=True, overflow="ellipsis")
+    desc = {
+        "vehicle": f"controller {snap.controller or DASH}  rx {snap.receiver_down or DASH}  model {snap.model or DASH}",
+        "ground": f"controller {snap.ground_controller or DASH}  rx {snap.receiver_up or DASH}",
+        "netem": "impairment shim",
+    }
+    for role, _ in ROLE_LABELS:
+        sym, style = role_state(snap, role)
+        age = snap.heard_age_s.get(role, math.inf)
+        state = ("running" if f"{role}.running" in snap.presence else
+                 "up" if role in snap.presence else "absent")
+        t.append(f"{sym} ", style=style)
+        t.append(f"{role:<8}", style="bold")
+        t.append(f"{state:<8}")
+        heard = ("never heard" if not math.isfinite(age) else "heard < 1 s" if age < 1.0 else
+                 f"heard {age:.0f} s ago")
+        t.append(f"{heard:<15}", style="dim" if age < STALE_S else "yellow")
+        t.append(desc[role] + "\n")
+    playout = f"  playout D {snap.playout_d}" if snap.playout_d else ""
+    t.append(f"ε {num(snap.epsilon, '{:g}')}  T_N {num(snap.period_ms, '{:g}')} ms{playout}  "
+             f"vehicle step late p99 {num(snap.step_late_p99_us / 1e3, '{:.2f}')} ms")
+    others = sorted(r for r in snap.presence if "." not in r and r not in ("vehicle", "ground", "netem"))
+    if others:
+        t.append(f"\nalso: {', '.join(others)}", style="dim")
+    return t
+
+
+def events_panel(snap: Snapshot, lines: int = 4) -> Text:
+    ev = list(snap.events)[-lines:]
+    if not ev:
+        return Text("no events yet", style="dim")
+    return Text("\n".join(ev), no_wrap=True, overflow="ellipsis")
+
+
+def waypoint_panel(waypoints, active: int, name: str, dwell_s: float, lines: int = 6) -> Text:
+    t = Text(no_wrap=True, overflow="ellipsis")
+    if not waypoints:
+        t.append("no waypoints: r square, o circle, 8 figure-8, a adds the form's setpoint", style="dim")
+        return t
+    state = f"flying {active + 1}/{len(waypoints)}" if active >= 0 else "stopped (w flies the list)"
+    t.append(f"{name}: {len(waypoints)} points, {dwell_s:g} s each — {state}\n",
+             style="bold magenta" if active >= 0 else "")
+    start = max(0, min(active - 1, len(waypoints) - lines)) if active >= 0 else 0
+    shown = waypoints[start:start + lines]
+    for k, w in enumerate(shown, start):
+        style = "bold black on magenta" if k == active else ""
+        t.append(f"{k + 1:>2} N {num(w[0], '{:+6.2f}')} E {num(w[1], '{:+6.2f}')} D {num(w[2], '{:+6.2f}')} "
+                 f"ψ {num(deg(w[3]), '{:+4.0f}')}°", style=style)
+        if k < start + len(shown) - 1:
+            t.append("\n")
+    return t

@@ -1,0 +1,813 @@
+"""Terminal dashboard: pure model, renderers, every control, layouts, coalescing, and one live run.
+
+The app is driven headless with ``App.run_test`` (asyncio.run, no pytest plugin).  Controls
+are checked on the wire: each test decodes the recorded (key, payload) pairs with
+``MavEndpoint.parse`` and asserts the fields.  Screens are checked as text
+(``DashboardApp.export_text``) built from deterministic synthetic traffic: the feed runs
+without its thread (``QueueFeed(threaded=False)``) and frames are taken at fixed times.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from textual.widgets import Input, Static
+
+from groundstation.setpoint import SetpointLimits
+from shared.dashboard import dashboard_command
+from shared.dashboard.app import KEYMAP, DashboardApp, HelpScreen, keymap_markdown, keymap_rows
+from shared.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
+from shared.dashboard.model import (
+    GE_PRESET,
+    Commands,
+    DashboardState,
+    LedgerCheck,
+    Ring,
+    preset_waypoints,
+    parse_impairment,
+    parse_setpoint_fields,
+)
+from shared.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
+from shared.dashboard.synthetic import SyntheticSystem, fill_state
+from shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
+from shared.transport import Keys, local_mesh
+
+ROOT = Path(__file__).resolve().parents[1]
+ROLES = frozenset({"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"})
+T_END = 12.0
+SP = (1.0, 0.5, -1.0, 0.3)          # the synthetic ground station's setpoint
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def decode(payload: bytes):
+    msgs = MavEndpoint().parse(payload)
+    assert len(msgs) == 1, msgs
+    return msgs[0]
+
+
+def sent_messages(feed, key: str | None = None):
+    return [decode(p) for k, p in feed.sent if key is None or k == key]
+
+
+def make_feed(t_end: float = T_END, **system_kw) -> tuple[QueueFeed, SyntheticSystem]:
+    feed = QueueFeed(presence=ROLES, threaded=False)
+    system = SyntheticSystem(**system_kw)
+    fill_state(feed.state, system, t_end, events=["ground: setpoint 1.00,0.50,-1.00,0.30"])
+    return feed, system
+
+
+async def frame(app, pilot, now: float = T_END) -> None:
+    app.feed.pump.frame(now, force=True)
+    await pilot.pause()
+
+
+class Harness:
+    """An app on deterministic data, ready for keys: ``async with Harness() as (app, pilot, feed)``."""
+
+    def __init__(self, size=(80, 24), t_end=T_END, limits=None, **system_kw):
+        self.feed, self.system = make_feed(t_end, **system_kw)
+        self.app = DashboardApp(self.feed, limits=limits, dwell_scale=0.01)
+        self.size = size
+        self.t_end = t_end
+
+    async def __aenter__(self):
+        self._ctx = self.app.run_test(size=self.size)
+        pilot = await self._ctx.__aenter__()
+        await frame(self.app, pilot, self.t_end)
+        return self.app, pilot, self.feed
+
+    async def __aexit__(self, *exc):
+        await self._ctx.__aexit__(*exc)
+        assert self.feed.closed, "the app must close its feed on exit"
+
+
+async def type_into(pilot, app, wid: str, text: str) -> None:
+    inp = app.query_one(f"#{wid}", Input)
+    inp.focus()
+    inp.value = ""
+    await pilot.press(*text)
+
+
+async def wait_until(pilot, cond, timeout_s: float, step_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        await pilot.pause(step_s)
+    return cond()
+
+
+# =========================================================================== pure model
+def test_ring_keeps_newest_rows_in_order():
+    r = Ring(4, 2)
+    assert len(r) == 0 and r.array().shape == (0, 2) and r.last() is None
+    for k in range(10):
+        r.append((k, -k))
+    assert len(r) == 4 and r.capacity == 4
+    assert r.array()[:, 0].tolist() == [6, 7, 8, 9]
+    assert r.array(newest=2)[:, 1].tolist() == [-8, -9]
+    assert r.last().tolist() == [9, -9]
+
+
+def test_state_builds_views_from_synthetic_traffic():
+    feed, system = make_feed()
+    snap = feed.state.snapshot(T_END)
+    assert snap.setpoint == pytest.approx(SP, abs=1e-6)
+    assert snap.position[0] == pytest.approx(system._state(T_END)[0], abs=1e-5)
+    assert snap.controller == "passive" and snap.receiver_down == "budget" and snap.receiver_up == "budget"
+    assert snap.epsilon == 6 and snap.period_ms == 20 and snap.verdict == "ok"
+    assert snap.saturated == 0b0100 and snap.thrust[2] == pytest.approx(3.07, abs=1e-6)
+    assert snap.links["up"].delay_ms == 200 and snap.links["down"].duplicated == 2
+    assert snap.links["up"].loss_window == pytest.approx(0.1, abs=0.02)
+    assert not snap.alarm.latched and snap.lemma_checks > 500
+    assert snap.ledgers["up"].checked and snap.ledgers["down"].margin > 0
+    # series: 30 s window of 50 Hz positions with the setpoint beside them
+    assert snap.series.shape[1] == 9 and snap.series.shape[0] == int(T_END * 50) + 1
+    assert np.all(np.diff(snap.series[:, 0]) > 0)
+    assert snap.series[-1, 5:9] == pytest.approx(SP, abs=1e-6)
+    assert snap.events[-1].startswith("ground: setpoint")
+
+
+def test_state_ignores_other_vehicles_and_garbage():
+    state = DashboardState(vehicle_id=1)
+    other = SyntheticSystem(vehicle_id=2)
+    for _, payload in other.vehicle(1.0) + other.ground(1.0) + other.link(1.0):
+        state.ingest(1.0, payload)
+    state.ingest(1.0, b"\x00garbage\xfd\x01")
+    snap = state.snapshot(1.0)
+    assert snap.setpoint is None and math.isnan(snap.position[0]) and not snap.links
+    assert snap.parse_rejects >= 1 and snap.version == 0
+
+
+@pytest.mark.parametrize("broken", ["up", "down"])
+def test_broken_receiver_ledger_latches_alarm_until_acknowledged(broken):
+    feed, system = make_feed(t_end=2.0)
+    state = feed.state
+    assert not state.snapshot(2.0).alarm.latched
+    system.break_ledger = broken
+    for _, payload in system.vehicle(2.02) + system.ground(2.02):
+        state.ingest(2.02, payload)
+    snap = state.snapshot(2.02)
+    assert snap.alarm.latched and f"{broken} receiver emitted" in snap.alarm.first
+    system.break_ledger = None
+    for _, payload in system.vehicle(2.04) + system.ground(2.04):
+        state.ingest(2.04, payload)
+    assert state.snapshot(2.04).alarm.latched, "the alarm stays latched after the violation ends"
+    state.acknowledge()
+    snap = state.snapshot(2.06)
+    assert not snap.alarm.latched and snap.alarm.count >= 1 and snap.alarm.acknowledged == 1
+
+
+@pytest.mark.parametrize("saturated", [0, 0b0100])
+def test_lemma1_violation_latches_and_says_if_rotors_saturated(saturated):
+    system = SyntheticSystem()
+    state = DashboardState()
+    system.saturated = saturated
+    for t, _, payload in system.frames_until(1.0):
+        state.ingest(t, payload)
+    assert not state.snapshot(1.0).alarm.latched
+    system.break_lemma, system.saturated = True, 0
+    for _, payload in system.vehicle(1.02):
+        state.ingest(1.02, payload)
+    alarm = state.snapshot(1.02).alarm
+    assert alarm.latched and alarm.first.startswith("Lemma 1 margin -0.5 < 0")
+    assert ("rotors saturated 0.0 s before" in alarm.first) == bool(saturated)
+
+
+def test_ledger_known_above_sent_is_caught_only_after_the_lag():
+    check = LedgerCheck("up", lag_s=0.5)
+    assert check.receiver(1.0, "passive", "budget", 6.0, known=10.0, emitted=9.0) == []
+    assert check.sender(1.2, sent=9.5) == [], "a sender status racing the receiver's is not compared"
+    assert check.sender(1.6, sent=9.5) == ["up known 10 > sent 9.5"]
+    assert check.sender(2.0, sent=12.0) == []
+
+
+def test_ledger_not_checked_for_naive_and_rebaselined_after_a_switch():
+    check = LedgerCheck("down")
+    # naive: hold_last emits without a budget; nothing is checked
+    assert check.receiver(1.0, "naive", "hold_last", 6.0, known=5.0, emitted=50.0) == []
+    assert not check.view.checked
+    # back to passive: the old receiver's 50 stay in the emitted total, the new one starts at 0
+    assert check.receiver(2.0, "passive", "budget", 6.0, known=8.0, emitted=50.0) == []
+    assert check.receiver(3.0, "passive", "budget", 6.0, known=12.0, emitted=58.0) == []
+    assert check.view.checked and check.view.checks == 2
+    assert check.view.baseline == 50.0 and check.view.margin == pytest.approx(12.0 - 8.0)
+    assert check.receiver(4.0, "passive", "budget", 6.0, known=12.0, emitted=63.0) != []
+
+
+@pytest.mark.parametrize("texts, match", [
+    (("nan", "0", "-1", "0"), "N must be finite"),
+    (("1", "inf", "-1", "0"), "E must be finite"),
+    (("1", "0", "", "0"), "D is empty"),
+    (("1", "0", "-1", "abc"), "yaw 'abc' is not a number"),
+])
+def test_setpoint_text_rejects(texts, match):
+    with pytest.raises(ValueError, match=match):
+        parse_setpoint_fields(*texts)
+
+
+def test_setpoint_fields_and_limits():
+    assert parse_setpoint_fields(" 1 ", "0.5", "-1", "180") == pytest.approx((1, 0.5, -1, math.pi))
+    cmds = Commands(Keys(3), SetpointLimits(geofence_m=10.0, max_altitude_m=5.0, min_altitude_m=0.0))
+    with pytest.raises(ValueError, match="geofence"):
+        cmds.setpoint((8, 8, -1, 0), (0, 0, -1, 0), 0.0)
+    with pytest.raises(ValueError, match="above"):
+        cmds.setpoint((0, 0, -6, 0), (0, 0, -1, 0), 0.0)
+    key, payload = cmds.setpoint((1, 2, -3, 3 * math.pi / 2), (0, 0, -1, 0), 1.5)  # yaw wraps to -π/2
+    msg = decode(payload)
+    assert key == "wavehil/3/setpoint" and msg.target_system == 3 and msg.time_boot_ms == 1500
+    assert msg.type_mask == TYPE_MASK_POSITION_YAW and msg.coordinate_frame == mav.MAV_FRAME_LOCAL_NED
+    assert (msg.x, msg.y, msg.z, msg.yaw) == pytest.approx((1, 2, -3, -math.pi / 2), abs=1e-6)
+
+
+@pytest.mark.parametrize("args, match", [
+    (("", "", ""), "type a delay"),
+    (("-5", "", ""), "delay must be in"),
+    (("", "x", ""), "not a number"),
+    (("", "", "150"), "loss % must be in"),
+    (("nan", "", ""), "finite"),
+])
+def test_impairment_text_rejects(args, match):
+    with pytest.raises(ValueError, match=match):
+        parse_impairment(*args)
+
+
+@pytest.mark.parametrize("name, count", [("square", 6), ("circle", 18), ("figure-8", 26)])
+def test_presets_stay_around_the_centre_and_come_back(name, count):
+    centre = (1.0, -2.0, -1.5, 0.4)
+    wps = preset_waypoints(name, centre, size_m=1.5)
+    assert len(wps) == count and wps[-1] == centre
+    arr = np.asarray(wps)
+    assert np.all(np.hypot(arr[:, 0] - 1.0, arr[:, 1] + 2.0) <= 1.5 * math.sqrt(2) + 1e-9)
+    assert np.all(arr[:, 2] == -1.5) and np.all(arr[:, 3] == 0.4)
+    assert len({(round(w[0], 6), round(w[1], 6)) for w in wps}) >= 5
+    with pytest.raises(ValueError):
+        preset_waypoints("zigzag", centre)
+
+
+def test_canvas_draws_braille_lines_and_marks():
+    c = Canvas(10, 2)
+    c.plot([0, 1], [0.5, 0.5], (0, 1), (0, 1), "cyan")
+    c.mark(0.0, 1.0, (0, 1), (0, 1), "X", "red")
+    lines = [t.plain for t in c.render()]
+    assert len(lines) == 2 and all(len(s) == 10 for s in lines)
+    assert lines[0][0] == "X"
+    # y = 0.5 of 8 dot rows rounds to dot row 4 (top of cell row 1): dots 0x01|0x08 in every cell
+    assert set(lines[1]) == {chr(0x2809)} and set(lines[0][1:]) == {chr(0x2800)}
+    xlim, ylim = equal_limits([0, 4], [0, 1], 20, 5)
+    assert (xlim[1] - xlim[0]) / 39 == pytest.approx((ylim[1] - ylim[0]) / 19)
+    assert heading_arrow(0.0) == "↑" and heading_arrow(math.pi / 2) == "→" and heading_arrow(math.nan) == "●"
+    assert bar(0.5, 4) == "██  " and bar(1.0, 3) == "███" and bar(math.nan, 2) == "  "
+
+
+def test_keymap_lists_every_binding_once():
+    keys = [k for entry in KEYMAP for k in entry[0].split(",")]
+    assert len(keys) == len(set(keys))
+    table = keymap_markdown()
+    assert table.count("\n") == len(keymap_rows()) + 1
+    assert "`Shift+A`" in table and "`PgUp`" in table and "`[`" in table
+
+
+def test_dashboard_command_forwards_transport_flags():
+    class A:
+        vehicle_id, base_port, connect, zenoh_mode, multicast, zenoh_config = 4, 24000, ["tcp/h:1"], "client", True, None
+
+    cmd = dashboard_command(A())
+    assert cmd[1:4] == ["-m", "shared.cli", "dashboard"]
+    assert cmd[4:] == ["--vehicle-id", "4", "--base-port", "24000", "--connect", "tcp/h:1", "--zenoh-mode",
+                       "client", "--multicast"]
+
+
+def test_cli_registers_dashboard_subcommand():
+    import argparse
+
+    from shared.dashboard import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["dashboard", "--vehicle-id", "2", "--base-port", "25000", "--rate-hz", "5"])
+    assert args.vehicle_id == 2 and args.base_port == 25000 and args.rate_hz == 5 and callable(args.func)
+    assert local_mesh("dashboard", 25000).listen == ()
+
+
+# =========================================================================== controls (80×24)
+def test_setpoint_form_typed_and_sent():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("s")
+            assert app.page == "command" and app.focused.id == "sp-n"
+            # the form starts at the current setpoint; focus selects the text, typing replaces it
+            assert app.query_one("#sp-n", Input).value == "1"
+            await pilot.press("2", "tab", "-", "1", "tab", "-", "2", ".", "5", "tab", "9", "0", "enter")
+            msgs = sent_messages(feed)
+            assert [m.get_type() for m in msgs] == ["SET_POSITION_TARGET_LOCAL_NED"]
+            m = msgs[0]
+            assert feed.sent[0][0] == "wavehil/1/setpoint" and m.target_system == 1
+            assert (m.x, m.y, m.z, m.yaw) == pytest.approx((2, -1, -2.5, math.pi / 2), abs=1e-6)
+            assert m.type_mask == TYPE_MASK_POSITION_YAW
+            assert "sent N +2.00 E -1.00 D -2.50" in app.export_text()
+            await pilot.press("escape")
+            assert app.focused is None
+    run(go())
+
+
+NUDGES = [
+    (("up",), (1.5, 0.5, -1.0, 0.3)),
+    (("down",), (0.5, 0.5, -1.0, 0.3)),
+    (("right",), (1.0, 1.0, -1.0, 0.3)),
+    (("left",), (1.0, 0.0, -1.0, 0.3)),
+    (("pageup",), (1.0, 0.5, -1.5, 0.3)),
+    (("pagedown",), (1.0, 0.5, -0.5, 0.3)),
+    (("right_square_bracket",), (1.0, 0.5, -1.0, 0.3 + math.radians(15))),
+    (("left_square_bracket",), (1.0, 0.5, -1.0, 0.3 - math.radians(15))),
+    (("up", "up", "left"), (2.0, 0.0, -1.0, 0.3)),      # nudges accumulate on what we sent
+    (("h",), (0.0, 0.0, 0.0, 0.0)),
+]
+
+
+def test_nudge_and_home_keys():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            for keys, expected in NUDGES:
+                app.commands.commanded = None           # start each case from the ground's setpoint
+                feed.sent.clear()
+                await pilot.press(*keys)
+                msgs = sent_messages(feed, "wavehil/1/setpoint")
+                assert len(msgs) == len(keys), keys
+                m = msgs[-1]
+                assert (m.x, m.y, m.z, m.yaw) == pytest.approx(expected, abs=1e-6), keys
+    run(go())
+
+
+def test_preset_trajectories_publish_successive_waypoints():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            for key, name in (("r", "square"), ("o", "circle"), ("8", "figure-8")):
+                app.commands.commanded = None
+                feed.sent.clear()
+                await pilot.press(key)
+                want = preset_waypoints(name, SP)
+                assert app.runner.name == name and feed.sent
+                assert await wait_until(pilot, lambda: not app.runner.active, 10.0)
+                got = [(m.x, m.y, m.z, m.yaw) for m in sent_messages(feed, "wavehil/1/setpoint")]
+                assert len(got) == len(want), name
+                for g, w in zip(got, want):
+                    assert g == pytest.approx(w, abs=1e-5), name
+                assert f"{name} finished" in app.export_text()
+    run(go())
+
+
+def test_stop_trajectory_key():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            app.dwell_scale = 1.0
+            await pilot.press("r")
+            assert len(feed.sent) == 1 and app.runner.active
+            await pilot.press("z")
+            assert not app.runner.active
+            await pilot.pause(0.3)
+            assert len(feed.sent) == 1
+    run(go())
+
+
+def test_waypoint_list_add_fly_clear():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("w")                      # nothing to fly yet
+            assert feed.sent == [] and "no waypoint list" in app.export_text()
+            for values in (("2", "0", "-1", "0"), ("2", "2", "-1.5", "45")):
+                for wid, text in zip(("sp-n", "sp-e", "sp-d", "sp-yaw"), values):
+                    await type_into(pilot, app, wid, text)
+                await pilot.press("escape", "a")
+            assert len(app.runner.waypoints) == 2 and feed.sent == []
+            await pilot.press("4")
+            assert "waypoints: 2 points" in app.export_text()
+            await pilot.press("w")
+            assert await wait_until(pilot, lambda: not app.runner.active, 5.0)
+            got = [(m.x, m.y, m.z, m.yaw) for m in sent_messages(feed)]
+            assert len(got) == 2
+            assert got[0] == pytest.approx((2, 0, -1, 0), abs=1e-6)
+            assert got[1] == pytest.approx((2, 2, -1.5, math.radians(45)), abs=1e-6)
+            await pilot.press("x")
+            assert app.runner.waypoints == [] and "no waypoints" in app.export_text()
+    run(go())
+
+
+def link_msgs(feed):
+    msgs = sent_messages(feed, "wavehil/1/netem/control")
+    assert all(m.get_type() == "WAVEHIL_LINK_CONFIG" and m.vehicle_id == 1 for m in msgs)
+    return msgs
+
+
+def test_direction_selector_and_delay_steps():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("plus")
+            await pilot.press("u", "minus")             # up only
+            await pilot.press("u", "plus")              # down only
+            await pilot.press("u")                      # back to both
+            assert app.direction == "both"
+            msgs = link_msgs(feed)
+            assert [m.direction for m in msgs] == [2, 0, 1]
+            assert [m.delay_ms for m in msgs] == [250.0, 150.0, 250.0]   # from the configured 200 ms
+            assert all(m.flags == LINK_CONFIG_FLAGS["delay_ms"] for m in msgs)
+    run(go())
+
+
+def test_impairment_form_applies_delay_jitter_loss():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("u")                      # up
+            await pilot.press("i")
+            assert app.page == "link" and app.focused.id == "imp-delay"
+            await pilot.press("3", "0", "0", "tab", "2", "5", "tab", "1", "2", ".", "5", "enter")
+            (m,) = link_msgs(feed)
+            assert m.direction == 0
+            assert m.flags == LINK_CONFIG_FLAGS["delay_ms"] | LINK_CONFIG_FLAGS["jitter_ms"] | LINK_CONFIG_FLAGS["loss"]
+            assert (m.delay_ms, m.jitter_ms, m.loss) == pytest.approx((300, 25, 0.125), abs=1e-6)
+            # a single field changes only that parameter
+            await type_into(pilot, app, "imp-jitter", "")
+            await type_into(pilot, app, "imp-loss", "")
+            await type_into(pilot, app, "imp-delay", "40")
+            await pilot.press("enter")
+            m = link_msgs(feed)[-1]
+            assert m.flags == LINK_CONFIG_FLAGS["delay_ms"] and m.delay_ms == 40
+            assert "up: delay 40ms" in app.export_text()
+    run(go())
+
+
+def test_burst_blackout_reset_keys():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("g", "b")
+            await type_into(pilot, app, "imp-blackout", "5.5")
+            await pilot.press("enter")                  # enter in the blackout field starts it
+            await pilot.press("escape", "n")
+            ge, b1, b2, reset = link_msgs(feed)
+            assert ge.flags == mav.WAVEHIL_LINK_CONFIG_FLAG_GE and ge.direction == 2
+            assert (ge.ge_p, ge.ge_r, ge.ge_loss_bad, ge.ge_loss_good) == pytest.approx(
+                tuple(GE_PRESET[k] for k in ("ge_p", "ge_r", "ge_loss_bad", "ge_loss_good")), abs=1e-6)
+            assert b1.flags == mav.WAVEHIL_LINK_CONFIG_FLAG_BLACKOUT and b1.blackout_s == 2.0
+            assert b2.blackout_s == 5.5
+            assert reset.reset == 1 and reset.flags == 0
+    run(go())
+
+
+def test_controller_switch_and_naive_banner():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            assert "NAIVE controller" not in app.export_text()
+            await pilot.press("m")
+            (m,) = sent_messages(feed, "wavehil/1/mode")
+            assert m.get_type() == "WAVEHIL_MODE" and m.vehicle_id == 1
+            assert m.controller == 1 and m.receiver == 255 and math.isnan(m.epsilon) and m.playout_d == 65535
+            # the loop reports naive: a red banner, and m goes back to passive
+            app.feed.state.ingest(T_END, SyntheticSystem(controller="naive").vehicle(T_END + 0.02)[-1][1])
+            await frame(app, pilot)
+            text = app.export_text()
+            assert "NAIVE controller (vehicle): NOT passive" in text and "NAIVE" in text.splitlines()[0]
+            await pilot.press("m")
+            assert sent_messages(feed, "wavehil/1/mode")[-1].controller == 0
+    run(go())
+
+
+def test_alarm_banner_and_acknowledge_key():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            sys_ = SyntheticSystem()
+            sys_.break_lemma = True
+            feed.state.ingest(T_END + 0.02, sys_.vehicle(T_END + 0.02)[-1][1])
+            await frame(app, pilot, T_END + 0.02)
+            text = app.export_text()
+            assert "PASSIVITY VIOLATED (latched): Lemma 1 margin -0.5 < 0" in text and "ALARM" in text
+            await pilot.press("A")
+            await frame(app, pilot, T_END + 0.04)
+            assert "PASSIVITY VIOLATED" not in app.export_text()
+            await pilot.press("3")
+            assert "no violation since acknowledgement #1" in app.export_text()
+    run(go())
+
+
+def test_pause_freezes_the_view_and_resume_shows_latest():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            shown = app.updates
+            await pilot.press("p")
+            assert "PAUSED" in app.export_text()
+            feed.state.ingest(T_END + 1, SyntheticSystem(setpoint=(3, 3, -2, 0)).ground(T_END + 1)[0][1])
+            await frame(app, pilot, T_END + 1)
+            assert app.updates == shown and app.snapshot.setpoint == pytest.approx(SP, abs=1e-6)
+            await pilot.press("p")
+            assert app.updates == shown + 1 and app.snapshot.setpoint == pytest.approx((3, 3, -2, 0))
+            assert "PAUSED" not in app.export_text()
+    run(go())
+
+
+def test_page_keys_and_help_screen_and_quit():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            titles = {"1": "Vehicle", "2": "Link per direction", "3": "Passivity ledgers", "4": "Waypoints & presets"}
+            for key, title in titles.items():
+                await pilot.press(key)
+                text = app.export_text()
+                assert title in text
+                for other in set(titles.values()) - {title}:
+                    assert other not in text
+            await pilot.press("question_mark")
+            assert isinstance(app.screen, HelpScreen)
+            assert "wavehil dashboard — keys" in app.export_text()
+            body = app.screen.query_one("#help-body", Static).render()
+            for keys, what in keymap_rows():      # every key is listed (the body scrolls at 80×24)
+                assert keys in str(body) and what in str(body)
+            scroll = app.screen.query_one("#help-scroll")
+            assert scroll.max_scroll_y > 0
+            await pilot.press("pagedown")
+            assert scroll.scroll_y > 0 or scroll.scroll_target_y > 0
+            await pilot.press("escape")
+            assert not isinstance(app.screen, HelpScreen)
+            await pilot.press("q")
+            await pilot.pause()
+            assert not app.is_running
+    run(go())
+
+
+def test_help_blocks_other_keys_survives_updates_and_ctrl_c_quits():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("f1")
+            assert isinstance(app.screen, HelpScreen)
+            await pilot.press("m", "h", "up")          # no command while the help is open
+            assert feed.sent == []
+            feed.state.ingest(T_END + 1, SyntheticSystem(setpoint=(2, 2, -2, 0)).ground(T_END + 1)[0][1])
+            await frame(app, pilot, T_END + 1)          # the main screen keeps updating underneath
+            assert app.snapshot.setpoint == pytest.approx((2, 2, -2, 0))
+            await pilot.press("q")                      # q closes the help first
+            assert not isinstance(app.screen, HelpScreen) and app.is_running
+            await pilot.press("ctrl+c")
+            await pilot.pause()
+            assert not app.is_running
+    run(go())
+
+
+def test_run_dashboard_rejects_bad_flags_before_opening_zenoh():
+    import argparse
+
+    from shared.cli import CliError
+    from shared.dashboard import register
+    from shared.dashboard.app import run_dashboard
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    for argv, match in ((["--home", "1,2"], "--home expects"), (["--home", "99,0,0,0"], "geofence"),
+                        (["--rate-hz", "0"], "--rate-hz"), (["--geofence-m", "-1"], "geofence_m")):
+        with pytest.raises(CliError, match=match):
+            run_dashboard(parser.parse_args(["dashboard", *argv]))
+
+
+# =========================================================================== validation
+def test_setpoint_outside_geofence_or_nan_publishes_nothing():
+    async def go():
+        async with Harness(limits=SetpointLimits(geofence_m=1.2, min_altitude_m=-5)) as (app, pilot, feed):
+            await pilot.press("up")                     # (1.5, 0.5) is 1.58 m out: beyond the 1.2 m fence
+            assert feed.sent == []
+            await pilot.press("4")
+            assert "✗ setpoint N=1.5, E=0.5 is outside the 1.2 m geofence" in app.export_text()
+            await pilot.press("s")
+            await type_into(pilot, app, "sp-n", "nan")
+            await pilot.press("enter")
+            assert feed.sent == []
+            assert "✗ N must be finite, got 'nan'" in app.export_text()
+            await type_into(pilot, app, "sp-n", "5")
+            await pilot.press("enter")
+            assert feed.sent == [] and "outside the 1.2 m geofence" in app.export_text()
+            await pilot.press("escape", "r")            # the square leaves the fence: rejected before flying
+            assert feed.sent == [] and not app.runner.active
+            assert "waypoint 1:" in app.export_text()
+    run(go())
+
+
+def test_bad_impairment_values_publish_nothing():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            await pilot.press("i", "1", "5", "0", "0", "0", "enter")
+            assert feed.sent == [] and "✗ delay must be in 0..10000" in app.export_text()
+            await type_into(pilot, app, "imp-delay", "")
+            await type_into(pilot, app, "imp-loss", "abc")
+            await pilot.press("enter")
+            assert feed.sent == [] and "✗ loss % 'abc' is not a number" in app.export_text()
+            await type_into(pilot, app, "imp-blackout", "-1")
+            await pilot.press("enter")
+            assert feed.sent == [] and "✗ blackout must be in (0, 600] s" in app.export_text()
+    run(go())
+
+
+# =========================================================================== screens
+def _check_frame(text: str, size) -> list[str]:
+    lines = text.rstrip("\n").split("\n")
+    assert len(lines) == size[1] and max(len(s) for s in lines) <= size[0]
+    return lines
+
+
+def test_screens_80x24_deterministic():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            pages = {}
+            for key in "1234":
+                await pilot.press(key)
+                pages[key] = _check_frame(app.export_text(), (80, 24))
+            top = pages["1"][0]
+            for needle in ("●veh", "●gnd", "●net", "PASSIVE budget ε6 T_N20ms", "ok", "passive✓"):
+                assert needle in top
+            assert top.rstrip().endswith("⇄both"), top
+            flight = "\n".join(pages["1"])
+            for needle in ("N   +0.97  E   +0.53  D   -1.00 m", "ψ   +17.2°", "3.07N SAT", "verdict ok",
+                           "sp  +1.00  +0.50  -1.00 ψ +17°", "N–E map", "m across", "sp  +1.00m", "ψ  +17.18°"):
+                assert needle in flight, needle
+            link = "\n".join(pages["2"])
+            for needle in ("200 │ 200.4 / 201.6", "10.0 │ 5 s 10.0", "reord 1  dup 2  corrupt 1", "600 / 531",
+                           "3 at ground", "applies to (u):  both"):
+                assert needle in link, needle
+            passivity = "\n".join(pages["3"])
+            for needle in ("up                 48        47.2      45.312      1.888  ✓ budget", "Lemma 1",
+                           "601 checks", "no violation since the dashboard started", "vehicle running heard < 1 s",
+                           "step late p99 0.85 ms",
+                           "ground: setpoint 1.00"):
+                assert needle in passivity, needle
+            command = "\n".join(pages["4"])
+            for needle in ("now +1.00 +0.50 -1.00 +17°", "fence 50 m  alt -5..30 m", "controller PASSIVE"):
+                assert needle in command, needle
+    run(go())
+
+
+def test_full_layout_on_a_big_terminal_shows_every_panel():
+    async def go():
+        async with Harness(size=(160, 48)) as (app, pilot, feed):
+            assert app.full_layout
+            lines = _check_frame(app.export_text(), (160, 48))
+            text = "\n".join(lines)
+            for title in ("Vehicle", "N–E map", "N E D ψ vs setpoint", "Link per direction", "Impairments",
+                          "Passivity ledgers", "Processes", "Setpoint", "Waypoints", "Controller"):
+                assert title in text, title
+            assert "1 Flight" not in text          # no page bar: everything is on screen
+            await pilot.press("o")                  # waypoints appear on the map as digits
+            await frame(app, pilot)
+            assert "circle: 18 points" in app.export_text()
+            await pilot.resize_terminal(80, 24)
+            await pilot.pause()
+            assert not app.full_layout and "1 Flight" in app.export_text()
+    run(go())
+
+
+# =========================================================================== coalescing
+def test_latest_slot_notifies_once_until_taken():
+    slot = LatestSlot()
+    assert slot.put(1) is True and slot.put(2) is False and slot.put(3) is False
+    assert slot.take() == 3 and slot.take() is None and slot.replaced == 2
+    assert slot.put(4) is True
+
+
+def test_ten_thousand_messages_give_a_bounded_number_of_ui_updates():
+    async def go():
+        feed = QueueFeed(presence=ROLES, rate_hz=10.0)  # the real feed thread
+        system = SyntheticSystem()
+        app = DashboardApp(feed)
+        async with app.run_test(size=(80, 24)) as pilot:
+            t0 = time.monotonic()
+            n = 0
+            k = 0
+            while n < 10000:
+                t = k / 1000.0                      # a 1 kHz source, delivered as fast as possible
+                for _, payload in system.vehicle(t, position_only=True):
+                    feed.put(payload)
+                    n += 1
+                k += 1
+            last_n = float(np.float32(system._state((k - 1) / 1000.0)[0]))   # LOCAL_POSITION_NED is float32
+            assert await wait_until(pilot, lambda: feed.inbox.empty() and app.snapshot.position[0] == last_n, 20.0)
+            await pilot.pause(0.3)
+            elapsed = time.monotonic() - t0
+            assert feed.pump.ingested == n
+            bound = 10.0 * elapsed + 3
+            assert 1 <= app.received_updates <= bound, (app.received_updates, elapsed)
+            assert app.updates == app.received_updates
+            assert app.snapshot.series.shape[0] == feed.state.series.capacity  # 10 s at 1 kHz > 6000 rows kept
+    run(go())
+
+
+# =========================================================================== live, real processes
+def _free_base_port() -> int:
+    for base in range(27000 + (os.getpid() % 200) * 10, 40000, 10):
+        socks = []
+        try:
+            for off in range(6):
+                s = socket.socket()
+                s.bind(("127.0.0.1", base + off))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free ports")
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _processes_with(needle: str) -> list[int]:
+    out = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if needle in cmd and int(pid) != os.getpid():
+            out.append(int(pid))
+    return out
+
+
+def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
+    base = _free_base_port()
+    cmd = [sys.executable, "-m", "shared.cli", "up", "--headless", "--duration", "25", "--base-port", str(base),
+           "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 45
+        while not _port_open(base + 2) and time.monotonic() < deadline:  # the vehicle listens
+            assert proc.poll() is None, "wavehil up exited early"
+            time.sleep(0.1)
+
+        async def go():
+            feed = ZenohFeed(Keys(1), local_mesh("dashboard", base))
+            app = DashboardApp(feed)
+            try:
+                async with app.run_test(size=(100, 30)) as pilot:
+                    assert await wait_until(pilot, lambda: "vehicle.running" in app.snapshot.presence
+                                            and math.isfinite(app.snapshot.position[0]), 40.0), \
+                        f"vehicle not seen: {sorted(app.snapshot.presence)}"
+                    await pilot.press("s")
+                    for wid, text in zip(("sp-n", "sp-e", "sp-d", "sp-yaw"), ("1", "0.5", "-1", "0")):
+                        await type_into(pilot, app, wid, text)
+                    await pilot.press("enter")
+                    target = (1.0, 0.5, -1.0)
+
+                    def arrived():
+                        s = app.snapshot
+                        return (s.setpoint is not None and s.setpoint[:3] == pytest.approx(target, abs=1e-6)
+                                and math.dist(s.position, target) < 0.3)
+
+                    assert await wait_until(pilot, arrived, 20.0), (app.snapshot.position, app.snapshot.setpoint)
+                    # the energy ledgers must hold; Lemma 1 may dip only after rotor saturation
+                    # (its assumption), and the alarm must then say so
+                    alarm = app.snapshot.alarm
+                    assert not alarm.latched or all("rotors saturated" in a for a in (alarm.first, alarm.last)), alarm
+                    assert app.snapshot.controller == "passive" and app.snapshot.links
+                    # the other two command channels reach the shim and the loop
+                    await pilot.press("escape", "plus", "b")   # leave the form; +50 ms both ways; 2 s blackout
+                    assert await wait_until(pilot, lambda: all(
+                        v.delay_ms == 50 for v in app.snapshot.links.values()) and any(
+                        v.blackout_active for v in app.snapshot.links.values()), 8.0), app.snapshot.links
+                    await pilot.press("m")
+                    assert await wait_until(pilot, lambda: app.snapshot.controller == "naive"
+                                            and app.snapshot.ground_controller == "naive", 8.0)
+                    assert "NAIVE controller (vehicle and ground)" in app.export_text()
+                    await pilot.press("q")
+                    await pilot.pause()
+            finally:
+                feed.close()
+            assert feed._closed
+
+        run(go())
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    deadline = time.monotonic() + 10
+    while _processes_with(f"--base-port {base}") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _processes_with(f"--base-port {base}") == [], "leftover wavehil processes"
+    assert proc.returncode in (0, 130), proc.returncode
