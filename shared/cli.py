@@ -60,6 +60,27 @@ def _probability(text: str) -> float:
     return value
 
 
+def _bounded(lo: float, hi: float, lo_open: bool = False):
+    """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail here, not deep in the math."""
+    def parse(text: str) -> float:
+        value = _float(text)
+        if value < lo or value > hi or (lo_open and value == lo):
+            left = "(" if lo_open else "["
+            raise argparse.ArgumentTypeError(f"must be in {left}{lo:g}, {hi:g}], got {text!r}")
+        return value
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"seed must be in [0, 2^63), got {text!r}")
+    return value
+
+
 def _setpoint(text: str):
     from groundstation.setpoint import parse_setpoint
 
@@ -133,7 +154,8 @@ def link_profiles(args):
 
 def add_loop_flags(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("loop")
-    g.add_argument("--duration", type=_positive, default=30.0, metavar="S", help="run length [s] (default 30)")
+    g.add_argument("--duration", type=_bounded(0, 1e7, lo_open=True), default=30.0, metavar="S",
+                   help="run length [s] (default 30)")
     g.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
                    help="from time T [s] hold position N,E,D [m, NED: D<0 is up] and yaw [rad]; repeatable; "
                         "before the first one the start position is held")
@@ -146,22 +168,22 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
                    help="playout receiver delay in network periods (default 2)")
     g.add_argument("--model", choices=["exact", "paper"], default="exact",
                    help="design model of the backstepping controller (default exact)")
-    g.add_argument("--epsilon", type=_positive, default=None, metavar="EPS",
+    g.add_argument("--epsilon", type=_bounded(1e-6, 1e6), default=None, metavar="EPS",
                    help="scattering gain ε of the wave transform (default K_P+K_I = 6)")
-    g.add_argument("--period-ms", type=_positive, default=20.0, metavar="MS",
+    g.add_argument("--period-ms", type=_bounded(0, 10000, lo_open=True), default=20.0, metavar="MS",
                    help="network/ground-station period T_N [ms] (default 20)")
-    g.add_argument("--step-ms", type=_positive, default=1.0, metavar="MS", help="vehicle step h [ms] (default 1)")
+    g.add_argument("--step-ms", type=_bounded(0.01, 1000), default=1.0, metavar="MS", help="vehicle step h [ms] (default 1)")
     g.add_argument("--discretisation", choices=["tustin", "ipesh"], default="tustin",
                    help="lag compensator discretisation (default tustin)")
-    g.add_argument("--kp", type=_nonneg, default=2.0, help="compensator K_P (default 2)")
-    g.add_argument("--ki", type=_positive, default=4.0, help="compensator K_I (default 4)")
-    g.add_argument("--omega-i", type=_positive, default=3.0, help="compensator ω_I [rad/s] (default 3)")
-    g.add_argument("--epsilon-b", type=_positive, default=0.002,
+    g.add_argument("--kp", type=_bounded(0, 1e6), default=2.0, help="compensator K_P (default 2)")
+    g.add_argument("--ki", type=_bounded(0, 1e6, lo_open=True), default=4.0, help="compensator K_I (default 4)")
+    g.add_argument("--omega-i", type=_bounded(0, 1e6, lo_open=True), default=3.0, help="compensator ω_I [rad/s] (default 3)")
+    g.add_argument("--epsilon-b", type=_bounded(0, 1e3, lo_open=True), default=0.002,
                    help="compensator ε_b making it strictly output passive (default 0.002)")
-    g.add_argument("--seed", type=int, default=0, help="random seed of the impairment model (default 0)")
+    g.add_argument("--seed", type=_seed, default=0, help="random seed of the impairment model (default 0)")
     g.add_argument("--failsafe", choices=["hold", "rtl", "land", "none"], default="hold",
                    help="vehicle's link-loss failsafe (default hold position)")
-    g.add_argument("--failsafe-after-s", type=_positive, default=2.0, metavar="S",
+    g.add_argument("--failsafe-after-s", type=_bounded(0, 1e6, lo_open=True), default=2.0, metavar="S",
                    help="downlink silence that triggers the failsafe [s] (default 2)")
 
 
@@ -206,7 +228,7 @@ def _progress_printer(stream):
 
 
 def cmd_sim(args) -> int:
-    from .simulator import simulate
+    from .simulator import Simulation
 
     if args.scenario:
         from .scenario import run_scenario_cli
@@ -215,7 +237,11 @@ def cmd_sim(args) -> int:
     config = sim_config(args)
     show_progress = not args.quiet and sys.stderr.isatty()
     progress = _progress_printer(sys.stderr) if show_progress else None
-    result = simulate(config, progress=progress)
+    try:
+        sim = Simulation(config)  # builds every component: a value they refuse is a one-line error
+    except (ValueError, OverflowError) as exc:
+        raise CliError(str(exc)) from None
+    result = sim.run(progress)
     if show_progress:
         sys.stderr.write("\r" + " " * 72 + "\r")
     summary = result.summary

@@ -211,7 +211,11 @@ def serve(role: str, args, build, realtime: bool = False) -> int:
     transport = transport_from_args(args, role)
     cpu0, wall0 = cpu_seconds(), time.monotonic()
     with Node(role, keys, transport) as node:
-        proc = build(node, Clock(args.epoch))
+        try:
+            proc = build(node, Clock(args.epoch))
+        except (ValueError, OverflowError) as exc:  # a flag the components refuse: say which, no traceback
+            log(role, f"error: {exc}")
+            return 2
         if args.wait_start:
             epoch = wait_for_start(node, stop)
             if epoch is None:
