@@ -3,6 +3,11 @@
 #   bash scripts/test.sh [pytest args]
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# the Zenoh TLS tests make their certificates with the openssl command
+if ! command -v openssl >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ]; then apt-get update -q && apt-get install -y -q openssl; else
+        echo "scripts/test.sh: the Zenoh TLS tests need the openssl command (apt-get install openssl)" >&2; fi
+fi
 python3 -m venv .venv
 .venv/bin/pip install -q -e '.[test]'
 # MAVProxy is the real GCS of the interop test.  Headless it needs none of its GUI and
