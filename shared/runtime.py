@@ -167,17 +167,18 @@ def cpu_seconds() -> float:
     return t.user + t.system
 
 
-def raise_priority(role: str) -> str:
+def raise_priority(role: str, fifo: bool = True) -> str:
     """Best effort: run the calling thread under SCHED_FIFO (needs root/CAP_SYS_NICE), else nice -5.
 
     The vehicle's 1 kHz loop sleeps most of each step, so a real-time priority
     only removes scheduling jitter; it cannot starve the machine.
     """
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        return "SCHED_FIFO"
-    except (AttributeError, PermissionError, OSError):
-        pass
+    if fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            return "SCHED_FIFO"
+        except (AttributeError, PermissionError, OSError):
+            pass
     try:
         os.nice(-5)
         return "nice -5"
@@ -196,7 +197,7 @@ def add_process_flags(parser) -> None:
     add_transport_flags(parser)
 
 
-def serve(role: str, args, build, realtime: bool = False) -> int:
+def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> int:
     """The life of one process: open the session, build, wait for t = 0, run, summarise, close.
 
     ``build(node, clock)`` returns an object with ``run(stop, duration_s)``,
@@ -224,7 +225,7 @@ def serve(role: str, args, build, realtime: bool = False) -> int:
             proc.clock = Clock(epoch)
         priority = "normal"
         if realtime:
-            priority = raise_priority(role)
+            priority = raise_priority(role, fifo)
             # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
             sys.setswitchinterval(0.00025)
         node.announce(f"{role}.running")

@@ -239,8 +239,15 @@ class Node:
 
     # ------------------------------------------------------------------ declarations
     def publisher(self, key: str, realtime: bool = True):
+        """A publisher; ``realtime``: highest priority, no batching.
+
+        Congestion control is DROP everywhere: with BLOCK a dead or stalled peer
+        (kill -9, SIGSTOP) can block ``put`` for seconds, which would stall a 1 kHz
+        loop or the shim — and keep it from seeing SIGINT.  A frame dropped under
+        congestion is a lost packet, which the wave loop is built to survive.
+        """
         z = self._zenoh
-        kwargs = {"congestion_control": z.CongestionControl.BLOCK if realtime else z.CongestionControl.DROP}
+        kwargs = {"congestion_control": z.CongestionControl.DROP}
         if realtime:
             kwargs.update(priority=z.Priority.REAL_TIME, express=True)
         pub = self.session.declare_publisher(key, **kwargs)

@@ -58,9 +58,20 @@ class System:
             try:
                 codes[role] = proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
+                _dump_stacks(role, proc.pid)
                 os.killpg(proc.pid, signal.SIGKILL)
                 codes[role] = proc.wait()
         return codes
+
+
+def _dump_stacks(role: str, pid: int) -> None:
+    """Print where a process that ignored SIGINT is stuck (py-spy, when installed) before it is killed."""
+    import shutil
+
+    spy = shutil.which("py-spy") or os.path.join(os.path.dirname(sys.executable), "py-spy")
+    if os.path.exists(spy):
+        out = subprocess.run([spy, "dump", "--pid", str(pid)], capture_output=True, text=True, timeout=30)
+        print(f"--- {role} (pid {pid}) did not stop on SIGINT:\n{out.stdout}{out.stderr}")
 
 
 class Watcher:
