@@ -27,7 +27,6 @@ import asyncio
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -39,25 +38,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
+from tests.support import free_base_port as _free_base_port  # noqa: E402
 
 FAST_RETRY = (("connect/retry", {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}),)
 
 
 def free_base_port() -> int:
-    for base in range(31000 + (os.getpid() % 100) * 10, 45000, 10):
-        socks = []
-        try:
-            for off in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + off))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free ports")
+    return _free_base_port(31000)
 
 
 # --------------------------------------------------------------------------- synthetic source (child)

@@ -42,6 +42,8 @@ from shared.dashboard.synthetic import SyntheticSystem, fill_state
 from shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
 from shared.transport import Keys, local_mesh
 
+from tests.support import free_base_port  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 ROLES = frozenset({"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"})
 T_END = 12.0
@@ -708,20 +710,7 @@ def test_ten_thousand_messages_give_a_bounded_number_of_ui_updates():
 
 # =========================================================================== live, real processes
 def _free_base_port() -> int:
-    for base in range(27000 + (os.getpid() % 200) * 10, 40000, 10):
-        socks = []
-        try:
-            for off in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + off))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free ports")
+    return free_base_port(27000)
 
 
 def _port_open(port: int) -> bool:

@@ -16,7 +16,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 
 from shared.mavcodec import MavEndpoint
 from shared.transport import Keys, Node, TransportConfig, local_endpoint

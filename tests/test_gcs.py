@@ -32,10 +32,12 @@ from shared.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodet
 from shared.mavcodec import MavEndpoint, mav
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
+from tests.support import leftover  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
 MAVPROXY = os.path.join(os.path.dirname(PY), "mavproxy.py")
-_next_port = [13000 + (os.getpid() % 200) * 20]   # 13000-17000: apart from test_runtime (20000+) and 17447
 
 
 # --------------------------------------------------------------------------- fakes and helpers
@@ -540,21 +542,7 @@ def test_udpin_mode_and_thread():
 
 # --------------------------------------------------------------------------- integration: real processes
 def free_base_port() -> int:
-    while True:
-        base = _next_port[0]
-        _next_port[0] += 10
-        socks = []
-        try:
-            for k in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
+    return _free_base_port(13000)
 
 
 def free_udp_port() -> int:
@@ -573,21 +561,6 @@ def alive_pids(pids) -> list[int]:
         except OSError:
             pass
     return out
-
-
-def leftover(base_port: int) -> list[str]:
-    found = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if alive_pids([int(pid)]) and f"--base-port {base_port}" in cmd:
-            found.append(cmd)
-    return found
 
 
 def stop(proc: subprocess.Popen, grace=10.0) -> int:

@@ -20,46 +20,15 @@ from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
 from shared.packets import Direction, WavePacket
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
+from tests.support import leftover  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "shared.cli"]
-_next_port = [20000 + (os.getpid() % 500) * 20]
 
 
 def free_base_port() -> int:
-    """A base port whose six loopback ports are free right now."""
-    while True:
-        base = _next_port[0]
-        _next_port[0] += 10
-        socks = []
-        try:
-            for k in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-
-
-def leftover(base_port: int) -> list[str]:
-    """Command lines of live processes that belong to the system on ``base_port``."""
-    found = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-            with open(f"/proc/{pid}/stat") as fh:
-                state = fh.read().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        if state != "Z" and f"--base-port {base_port}" in cmd and "shared.cli" in cmd:
-            found.append(cmd)
-    return found
+    return _free_base_port(20000)
 
 
 def run_up(tmp_path, base, *flags, timeout=120):

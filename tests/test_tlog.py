@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import struct
 import subprocess
 import sys
@@ -26,45 +25,16 @@ from shared.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRe
                          read_index, read_tlog, replay, split_frames, tlog_counts, zenoh_publisher)
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
+from tests.support import leftover  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
-_next_port = [10000 + (os.getpid() % 150) * 20]   # 10000-13000: apart from test_runtime (20000+) and 17447
 WAVE = "WAVEHIL_WAVE_SAMPLE"
 
 
 def free_base_port() -> int:
-    while True:
-        base = _next_port[0]
-        _next_port[0] += 10
-        socks = []
-        try:
-            for k in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-
-
-def leftover(base_port: int) -> list[str]:
-    found = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-            with open(f"/proc/{pid}/stat") as fh:
-                state = fh.read().split(")")[-1].split()[0]
-        except OSError:
-            continue
-        if state != "Z" and f"--base-port {base_port}" in cmd:
-            found.append(cmd)
-    return found
+    return _free_base_port(10000)
 
 
 def fast_retry(connect=(), listen=()) -> TransportConfig:

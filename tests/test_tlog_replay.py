@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 
 from shared.mavcodec import MavEndpoint
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
