@@ -482,6 +482,8 @@ def main(args) -> int:
     if args.scenario:
         from .scenario import run_scenario_cli
 
+        if args.duration is None:
+            args.duration = 30.0  # the CLI default: the scenario's own duration applies unless --duration is given
         return run_scenario_cli(args, harness="up")
     if args.duration is None and args.headless:
         args.duration = 30.0      # with the dashboard, the run lasts until the operator quits

@@ -659,7 +659,7 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
             return
         pub = pubs.get(rec.key)
         if pub is None:
-            pub = pubs[rec.key] = node.publisher(f"{base}/{rec.key}", realtime=reliable)
+            pub = pubs[rec.key] = node.publisher(f"{base}/{rec.key}", realtime=reliable, block=reliable)
         pub.put(rec.frame)
 
     return publish

@@ -238,16 +238,17 @@ class Node:
         self.token = self.session.liveliness().declare_token(keys.alive(role)) if announce else None
 
     # ------------------------------------------------------------------ declarations
-    def publisher(self, key: str, realtime: bool = True):
+    def publisher(self, key: str, realtime: bool = True, block: bool = False):
         """A publisher; ``realtime``: highest priority, no batching.
 
-        Congestion control is DROP everywhere: with BLOCK a dead or stalled peer
-        (kill -9, SIGSTOP) can block ``put`` for seconds, which would stall a 1 kHz
-        loop or the shim — and keep it from seeing SIGINT.  A frame dropped under
-        congestion is a lost packet, which the wave loop is built to survive.
+        Congestion control is DROP unless ``block``: with BLOCK a dead or stalled
+        peer (kill -9, SIGSTOP) can block ``put`` for seconds, which would stall a
+        1 kHz loop or the shim — and keep it from seeing SIGINT.  A frame dropped
+        under congestion is a lost packet, which the wave loop is built to survive.
+        ``block=True`` is for bulk senders that must not lose frames (a log replay).
         """
         z = self._zenoh
-        kwargs = {"congestion_control": z.CongestionControl.DROP}
+        kwargs = {"congestion_control": z.CongestionControl.BLOCK if block else z.CongestionControl.DROP}
         if realtime:
             kwargs.update(priority=z.Priority.REAL_TIME, express=True)
         pub = self.session.declare_publisher(key, **kwargs)

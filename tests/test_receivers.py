@@ -80,10 +80,12 @@ def _parallel_shrink_of_some_sample(out, pkts):
         return True
     for p in pkts:
         w = np.array(p.values)
-        ww = float(w @ w)
-        if ww == 0.0:
+        scale = float(np.max(np.abs(w)))
+        if scale == 0.0:
             continue
-        c = float(out @ w) / ww
+        # normalise first: |w|² of a tiny (e.g. 1e-277) sample underflows to 0 in float64
+        wn, on = w / scale, out / scale
+        c = float(on @ wn) / float(wn @ wn)
         # 1e-15: c is exactly 1 or a float scale factor; the residual is a few ulp of |w|
         if -1e-15 <= c <= 1.0 + 1e-15 and np.max(np.abs(out - c * w)) <= 1e-13 * np.max(np.abs(w)):
             return True
