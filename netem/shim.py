@@ -246,4 +246,4 @@ def main(args) -> int:
         up, down = link_profiles(args)
         profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
     return serve("netem", args, lambda node, clock: Shim(node, profiles, seed, clock, schedules=schedules,
-                                                         traces=traces), realtime=True, fifo=False)
+                                                         traces=traces))

@@ -446,7 +446,7 @@ class GcsBridge:
         self.pub_setpoint = node.publisher(self.keys.setpoint)
         self.pub_mode = node.publisher(self.keys.mode)
         self.pub_events = node.publisher(self.keys.events, realtime=False)
-        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._inbox: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
         self._subs = []
         inbox = self._inbox
         for key, tag in ((self.keys.telemetry, "telemetry"), (self.keys.ground, "ground"),

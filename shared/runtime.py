@@ -8,6 +8,7 @@ process; pacing uses the monotonic clock.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import math
 import os
@@ -59,6 +60,8 @@ class StopFlag:
                 os._exit(128 + signum)
             self.reason = signal.Signals(signum).name
             self.event.set()
+            # should the process not be gone in 8 s, print every thread's stack (works without the GIL)
+            faulthandler.dump_traceback_later(8.0, exit=False)
 
         signal.signal(signal.SIGINT, handler)
         signal.signal(signal.SIGTERM, handler)

@@ -323,7 +323,7 @@ class TlogTap:
         self._own_recorder = not isinstance(recorder, TlogRecorder)
         self.base = node.keys.base
         self._prefix = self.base + "/"
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queue: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
         # one fixed offset maps the callback's monotonic stamps to Unix time, so
         # spacing between records is not disturbed by wall-clock steps during a run
         self.unix_offset = time.time() - time.monotonic()

@@ -229,7 +229,7 @@ class Node:
 
         self.role = role
         self.keys = keys
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox: queue.Queue = queue.Queue()  # not SimpleQueue: its get(timeout) can hang for good after a signal (seen in the shim)
         self.presence = Presence()
         self._zenoh = zenoh
         self.session = zenoh.open(transport.zenoh_config())

@@ -201,7 +201,7 @@ class QueueFeed(_FeedBase):
                  **state_kw) -> None:
         self.keys = keys or Keys(1)
         self.threaded = threaded
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.inbox: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
         self.roles = set(presence or ())
         self.pump = FeedPump(DashboardState(self.keys.vehicle_id, **state_kw), self.inbox,
                              lambda: self.roles, rate_hz)
