@@ -21,9 +21,9 @@ import math
 import numpy as np
 
 from shared.options import ControllerKind
-from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, StopFlag, add_process_flags, log, serve
+from shared.runtime import Clock, accept_wave, StopFlag, add_process_flags, log, serve
 from shared.transport import Node
 
 from .baseline import NaiveCompensator
@@ -130,15 +130,9 @@ class GroundProcess:
     def tick(self, j: int, t: float) -> None:
         for item in self.node.drain():
             if item.tag == "up":
-                try:
-                    packet = self.codec.decode(item.payload, vehicle_id=self.vid, direction=Direction.UP)
-                except RejectedFrame as exc:
-                    self.rejects.add(exc.reason)
-                    continue
-                if self.shared_epoch and packet.seq > j + self.max_lead_ticks:
-                    # with a shared epoch no honest sender is ahead of our tick: a far-future seq would
-                    # make every later sample look stale
-                    self.rejects.add("future_seq")
+                packet = accept_wave(self.codec, item.payload, self.vid, Direction.UP, j,
+                                     self.max_lead_ticks if self.shared_epoch else None, self.rejects)
+                if packet is None:
                     continue
                 self.rx.offer(packet)
                 self.vehicle_seen = True

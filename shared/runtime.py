@@ -238,3 +238,22 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
         summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
         write_json(args.summary_file, summary)
     return 0
+
+
+def accept_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, max_lead_ticks: int | None, rejects):
+    """Decode one delivered wave frame for this process, or count why not and return None.
+
+    ``max_lead_ticks`` (None without a shared epoch): with a shared epoch no honest sender
+    is ahead of our tick, and a far-future seq would make every later sample look stale.
+    """
+    from .packets import RejectedFrame
+
+    try:
+        packet = codec.decode(payload, vehicle_id=vehicle_id, direction=direction)
+    except RejectedFrame as exc:
+        rejects.add(exc.reason)
+        return None
+    if max_lead_ticks is not None and packet.seq > tick + max_lead_ticks:
+        rejects.add("future_seq")
+        return None
+    return packet

@@ -21,9 +21,9 @@ import math
 import numpy as np
 
 from shared.options import ControllerKind
-from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, LatencyStats, StopFlag, add_process_flags, log, serve
+from shared.runtime import Clock, accept_wave, LatencyStats, StopFlag, add_process_flags, log, serve
 from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from shared.transport import Node
 
@@ -146,15 +146,9 @@ class VehicleProcess:
         fresh = False
         for item in self.node.drain():
             if item.tag == "down":
-                try:
-                    packet = self.codec.decode(item.payload, vehicle_id=self.vid, direction=Direction.DOWN)
-                except RejectedFrame as exc:
-                    self.rejects.add(exc.reason)
-                    continue
-                if self.shared_epoch and packet.seq > j + self.max_lead_ticks:
-                    # with a shared epoch no honest sender is ahead of our tick: a far-future seq would
-                    # make every later sample look stale
-                    self.rejects.add("future_seq")
+                packet = accept_wave(self.codec, item.payload, self.vid, Direction.DOWN, j,
+                                     self.max_lead_ticks if self.shared_epoch else None, self.rejects)
+                if packet is None:
                     continue
                 self.rx.offer(packet)
                 self.ground_seen = True
