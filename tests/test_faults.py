@@ -95,6 +95,13 @@ class Watcher:
                 if msg.get_type() == "LOCAL_POSITION_NED":
                     self.track.append((msg.time_boot_ms / 1000.0, math.dist((msg.x, msg.y, msg.z), TARGET)))
 
+    def settled(self, tol_m: float, for_s: float) -> bool:
+        """The error has been below tol_m over the last for_s seconds of vehicle time."""
+        if not self.track or self.track[-1][0] - self.track[0][0] < for_s:
+            return False
+        t_end = self.track[-1][0]
+        return all(e < tol_m for t, e in self.track if t >= t_end - for_s)
+
     def error_at(self, t: float) -> float:
         return min(self.track, key=lambda p: abs(p[0] - t))[1]
 
@@ -110,7 +117,7 @@ class Watcher:
         self.node.close()
 
 
-def _fly(tmp_path, fault, extra=None, settle_s=10.0, after_s=14.0):
+def _fly(tmp_path, fault, extra=None, settle_s=30.0, after_s=14.0):
     base = free_base_port()
     system = System(tmp_path, base, extra)
     watcher = Watcher(base)
@@ -118,8 +125,13 @@ def _fly(tmp_path, fault, extra=None, settle_s=10.0, after_s=14.0):
         for role in ("netem", "vehicle", "ground"):
             system.start(role)
         assert not watcher.node.presence.wait_for({"vehicle.running", "ground.running", "netem.running"}, 60)
-        watcher.pump(max(0.0, system.epoch - time.time()) + settle_s)     # fly to the setpoint
-        assert watcher.track and watcher.track[-1][1] < 0.1, "did not reach the setpoint before the fault"
+        watcher.pump(max(0.0, system.epoch - time.time()))
+        # fly to the setpoint: ~8 s in the simulator (error 5 mm at t = 8 s); a loaded machine is given
+        # up to settle_s to get there, because what is tested is the recovery from the fault, not the rise
+        deadline = time.monotonic() + settle_s
+        while not watcher.settled(tol_m=0.1, for_s=1.0) and time.monotonic() < deadline:
+            watcher.pump(0.5)
+        assert watcher.settled(tol_m=0.1, for_s=1.0), f"did not reach the setpoint before the fault: {watcher.track[-3:]}"
         t_fault = time.time() - system.epoch
         fault(system, watcher)
         watcher.pump(after_s)
