@@ -28,6 +28,9 @@ x-env: &env
   VEHICLE_ID: ${VEHICLE_ID:-1}
   WAVEHIL_ZENOH_CONFIG: ${WAVEHIL_ZENOH_CONFIG:-}
   WAVEHIL_SUMMARY_DIR: /run/wavehil
+  # MAVLink signing (on in every process): the key, made once with
+  # `wavehil keygen --out docker/config/signing.key` (the config directory is mounted at /config)
+  WAVEHIL_SIGNING_KEY_FILE: ${WAVEHIL_SIGNING_KEY_FILE:-/config/signing.key}
   WAVEHIL_ARGS: ""
 
 x-loop-env: &loop-env

@@ -54,16 +54,24 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=float, default=3.0, metavar="S", help="must hold this long [s] (default 3)")
     p.add_argument("--min-samples", type=int, default=10, metavar="N")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="give up after [s] (default 30)")
+    from shared.signing import add_signing_flags
+
+    add_signing_flags(p)
     args = p.parse_args(argv)
     target = args.target or (last_setpoint_target(env_target) if env_target.strip() else None)
 
     import zenoh
-    from shared.mavcodec import MavEndpoint
+    from shared.signing import SigningKeyError, signing_from_args
     from shared.transport import Keys, TransportConfig
 
     keys = Keys(args.vehicle_id)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
-    ep = MavEndpoint(system_id=254, component_id=192)
+    try:  # the telemetry is signed: verify it with the stack's key ($WAVEHIL_SIGNING_KEY_FILE)
+        signing = signing_from_args(args)
+    except SigningKeyError as exc:
+        print(json.dumps({"ok": False, "reason": str(exc).splitlines()[0]}))
+        return 1
+    ep = signing.endpoint("tools", system_id=254, component_id=192)
     config = TransportConfig(mode="client", connect=(args.connect,)).zenoh_config()
     result = {"target_ned": target, "tolerance_m": args.tolerance, "window_s": args.window, "samples": 0}
     try:

@@ -36,7 +36,7 @@ POSITION_YAW_MASK = 0b0000_1001_1111_1000  # ignore velocity, acceleration, yaw 
 
 class GroundProcess:
     def __init__(self, node: Node, args, clock: Clock):
-        from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+        from shared.signing import process_signing
 
         self.node = node
         self.keys = node.keys
@@ -55,8 +55,10 @@ class GroundProcess:
         self.limits = SetpointLimits(args.geofence_m, args.max_altitude_m, args.min_altitude_m)
         self.tel_every = max(1, int(round(1.0 / (args.telemetry_hz * self.period_s))))
         self._build_loop()
-        self.codec = MavlinkWaveCodec(CHANNELS, system_id=255, component_id=190)
-        self.ep = MavEndpoint(system_id=255, component_id=190)
+        signing = process_signing(args)  # MAVLink 2 signing of every frame sent, checked on every frame taken
+        self.codec = signing.wave_codec("ground", CHANNELS, system_id=255, component_id=190)
+        self.ep = signing.endpoint("ground", system_id=255, component_id=190)
+        self.signed = signing.enabled
         self.pub_down = node.publisher(self.keys.wave("down", "raw"))
         self.pub_status = node.publisher(self.keys.ground, realtime=False)
         self.pub_evt = node.publisher(self.keys.events, realtime=False)
@@ -75,7 +77,7 @@ class GroundProcess:
         self.vehicle_seen = False
         from shared.gcs import bridge_from_args
 
-        self.bridge = bridge_from_args(node, args)  # a GCS on UDP (--gcs), or None
+        self.bridge = bridge_from_args(node, args, signing=signing)  # a GCS on UDP (--gcs), or None
 
     def _build_loop(self) -> None:
         if self.controller is ControllerKind.PASSIVE:
@@ -171,7 +173,7 @@ class GroundProcess:
             receiver=receiver_code(self.rx.policy.value), epsilon=self.epsilon, setpoint=[float(x) for x in sp],
             up_emitted_energy=self.emitted_offset + self.rx.ledger.emitted, up_known_energy=self.rx.ledger.sent_known,
             down_sent_energy=self.sent_energy, ticks=self.ticks & 0xFFFFFFFF,
-            rejected=(self.rejects.total + self.setpoint_rejects) & 0xFFFFFFFF,
+            rejected=(self.rejects.total + self.setpoint_rejects + self.ep.rejects.total) & 0xFFFFFFFF,
             playout_d=self.playout if self.rx.policy is ReceiverPolicy.PLAYOUT else 0))
 
     def run(self, stop: StopFlag, duration_s: float | None) -> None:
@@ -212,6 +214,8 @@ class GroundProcess:
             "up_known_energy": self.rx.ledger.sent_known,
             "rejected": self.rejects.as_dict(),
             "setpoint_rejected": self.setpoint_rejects,
+            "message_rejected": self.ep.rejects.as_dict(),
+            "signed": self.signed,
             "setpoints": [list(x) for x in self.schedule.entries],
             "vehicle_seen": self.vehicle_seen,
             "gcs": self.bridge.summary() if self.bridge is not None else None,

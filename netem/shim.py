@@ -68,8 +68,8 @@ class Shim:
     """The relay loop.  Pure bookkeeping here; ``run`` does the I/O."""
 
     def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
-                 schedules: dict | None = None, traces: dict | None = None):
-        from shared.mavcodec import MavEndpoint
+                 schedules: dict | None = None, traces: dict | None = None, signing=None):
+        from shared.signing import OFF
 
         self.node = node
         self.keys = node.keys
@@ -80,7 +80,8 @@ class Shim:
         self.links = {d: ImpairedLink(profiles[d], seed=seeds[i], schedule=schedules.get(d, ()), trace=traces.get(d))
                       for i, d in enumerate(DIRECTIONS)}
         self.base_profiles = dict(profiles)
-        self.endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=200)
+        # signs the shim's own stats and events, verifies link configs; wave frames pass unchanged
+        self.endpoint = (signing or OFF).endpoint("netem", system_id=node.keys.vehicle_id, component_id=200)
         self.pubs = {d: node.publisher(self.keys.wave(d, "delivered")) for d in DIRECTIONS}
         self.stats_pub = node.publisher(self.keys.netem_stats, realtime=False)
         self.events_pub = node.publisher(self.keys.events, realtime=False)
@@ -203,6 +204,7 @@ class Shim:
             "forwarded": dict(self.forwarded),
             "control_applied": self.control_applied,
             "control_rejected": self.control_rejected,
+            "message_rejected": self.endpoint.rejects.as_dict(),
             "publish_lateness_ms": {d: _quantiles(v) for d, v in self.lateness_ms.items()},
         }
 
@@ -245,5 +247,7 @@ def main(args) -> int:
     else:
         up, down = link_profiles(args)
         profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
+    from shared.signing import process_signing
+
     return serve("netem", args, lambda node, clock: Shim(node, profiles, seed, clock, schedules=schedules,
-                                                         traces=traces))
+                                                         traces=traces, signing=process_signing(args)))

@@ -33,10 +33,14 @@ export WAVEHIL_SETPOINTS="${WAVEHIL_SETPOINTS:-2:1,0.5,-2,0}"
 export WAVEHIL_TOLERANCE_M="${WAVEHIL_TOLERANCE_M:-0.3}"
 export WAVEHIL_CHECK_TIMEOUT_S="${WAVEHIL_CHECK_TIMEOUT_S:-20}"
 export WAVEHIL_RUN_DIR="$WORK/run"
-export WAVEHIL_CONFIG_DIR="$REPO/docker/config"
+export WAVEHIL_CONFIG_DIR="$WORK/config"   # holds this test's MAVLink signing key (signing.key)
 FLY_S="${FLY_S:-20}"
 FLEET="${FLEET:-0}"
 mkdir -p "$WAVEHIL_RUN_DIR"
+mkdir -p "$WAVEHIL_CONFIG_DIR"
+# every container signs and verifies with the key the compose file names (/config/signing.key), as
+# `wavehil keygen --out docker/config/signing.key` would make it; a test key, used by this run only
+( umask 077; python3 -c 'import secrets; print(secrets.token_hex(32))' >"$WAVEHIL_CONFIG_DIR/signing.key" )
 
 T_START=$(date +%s.%N)
 PHASES=()
@@ -227,8 +231,9 @@ v, g, n = (json.load(open(f"{d}/{r}-1.json")) for r in ("vehicle", "ground", "ne
 up = n.get("links", {}).get("up", {})
 print(f"vehicle verdict {v.get('verdict')}, {v.get('steps')} steps, skipped {v.get('skipped_steps')}, "
       f"cpu {100 * v.get('cpu_share', 0):.0f} %; uplink sent {up.get('sent')} delivered {up.get('delivered')} "
-      f"dropped {up.get('dropped')}; ground ticks {g.get('ticks')}")
-sys.exit(0 if v.get("verdict") == "ok" else 1)
+      f"dropped {up.get('dropped')}; ground ticks {g.get('ticks')}; signed {v.get('signed')}/{g.get('signed')}, "
+      f"rejected {v.get('rejected')} {g.get('rejected')}")
+sys.exit(0 if v.get("verdict") == "ok" and v.get("signed") and g.get("signed") else 1)
 EOF
 ) || die "vehicle summary says: $summary"
 log "$summary"

@@ -21,7 +21,7 @@ RECEIVERS = ["zero", "budget", "playout"]
 # modules that add subcommands: each has ``register(subparsers)``
 SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher",
                                   "shared.sweep", "shared.report", "shared.router", "shared.gcs", "shared.tlog",
-                                  "shared.dashboard"]
+                                  "shared.dashboard", "shared.signing"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 

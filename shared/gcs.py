@@ -1105,6 +1105,7 @@ def _version_word() -> int:
 # --------------------------------------------------------------------------- its own process
 def register(sub) -> None:
     """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
+    from shared.signing import add_signing_flags
     from shared.transport import add_transport_flags
 
     p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
@@ -1123,12 +1124,14 @@ def register(sub) -> None:
                    help="stop after this many seconds (default: until signalled)")
     p.add_argument("--summary-file", metavar="FILE", help="write the counters as JSON here on exit")
     add_transport_flags(p)
+    add_signing_flags(p)
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
     from shared.cli import CliError
     from shared.runtime import StopFlag, log, write_json
+    from shared.signing import signing_from_args
     from shared.transport import Keys, Node, transport_from_args
 
     stop = StopFlag().install()
@@ -1136,11 +1139,13 @@ def main(args) -> int:
         keys = Keys(args.vehicle_id)
         limits = limits_from_args(args)
         transport = transport_from_args(args, "gcs")
-    except ValueError as exc:
+        signing = signing_from_args(args)
+    except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
         raise CliError(str(exc)) from None
+    log("gcs", signing.describe())
     with Node("gcs", keys, transport) as node:
         try:
-            bridge = GcsBridge(node, args.gcs, home=args.gcs_home, limits=limits)
+            bridge = GcsBridge(node, args.gcs, home=args.gcs_home, limits=limits, signing=signing)
         except (OSError, ValueError) as exc:
             raise CliError(f"cannot start the GCS bridge on {args.gcs}: {exc}") from None
         try:

@@ -34,10 +34,12 @@ def _flag(name: str, value) -> list[str]:
     return [] if value is None else [f"--{name}", str(value)]
 
 
-def child_commands(args, run_dir: str) -> dict[str, list[str]]:
-    """Command lines of the three children, forwarding the relevant flags."""
+def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[str, list[str]]:
+    """Command lines of the three children, forwarding the relevant flags (``signing_flags`` from
+    :func:`run_signing`)."""
     py = [sys.executable, "-m", "shared.cli"]
-    common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start"]
+    common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start",
+              *signing_flags]
     for ep in args.connect:
         common += ["--connect", ep]
     if args.zenoh_mode != "peer":
@@ -69,6 +71,40 @@ def child_commands(args, run_dir: str) -> dict[str, list[str]]:
     for role, cmd in out.items():
         cmd += common + ["--summary-file", os.path.join(run_dir, f"{role}.json")]
     return out
+
+
+def run_signing(args, run_dir: str):
+    """This run's MAVLink signing: ``(SigningSetup, flags for every child)``.
+
+    ``--no-signing`` is passed on; an explicit ``--signing-key`` too; a key found in
+    the environment or the default path is found the same way by the children.
+    With no key anywhere the run signs with a fresh key written to
+    ``RUN_DIR/signing.key`` (mode 0600), and says so: the demo works on a fresh
+    machine, and a process started by hand later needs ``--signing-key`` or a
+    ``wavehil keygen`` key. A key that exists but is unreadable is an error.
+    """
+    from .cli import CliError
+    from .signing import MissingKeyError, SigningKeyError, create_key, key_fingerprint, signing_from_args
+
+    if not args.signing:
+        return signing_from_args(args), ["--no-signing"]
+    extra = ["--allow-unsigned"] if args.allow_unsigned else []
+    try:
+        setup = signing_from_args(args)
+        return setup, (["--signing-key", args.signing_key] if args.signing_key else []) + extra
+    except MissingKeyError:
+        if args.signing_key:  # named explicitly but absent: the operator meant that file
+            raise CliError(f"--signing-key {args.signing_key}: no such file; create it with "
+                           f"`wavehil keygen --out {args.signing_key}`") from None
+    except SigningKeyError as exc:
+        raise CliError(str(exc)) from None
+    path = str(create_key(os.path.join(run_dir, "signing.key")))
+    args.signing_key = path
+    setup = signing_from_args(args)
+    log("up", f"no MAVLink signing key found: this run signs with a fresh key {path} "
+              f"(key id {key_fingerprint(setup.key)}). Create a lasting one with `wavehil keygen`; "
+              "a dashboard or tool started by hand for this run needs --signing-key " + path)
+    return setup, ["--signing-key", path] + extra
 
 
 class Recorder:
@@ -192,15 +228,16 @@ def _read_json(path: str) -> dict | None:
 
 
 class Launcher:
-    def __init__(self, args, run_dir: str):
+    def __init__(self, args, run_dir: str, signing_flags: list[str] = ()):
         self.args = args
         self.run_dir = run_dir
+        self.signing_flags = list(signing_flags)
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, str] = {}
         self.died: tuple[str, int] | None = None
 
     def start_children(self) -> None:
-        for role, cmd in child_commands(self.args, self.run_dir).items():
+        for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags).items():
             path = os.path.join(self.run_dir, f"{role}.log")
             self.logs[role] = path
             fh = open(path, "w")
@@ -239,19 +276,23 @@ class Launcher:
 
 
 def run(args) -> int:
-    from .mavcodec import MavEndpoint
-
     stop = StopFlag().install()
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
     os.makedirs(run_dir, exist_ok=True)
+    try:
+        signing, signing_flags = run_signing(args, run_dir)
+    except Exception:
+        if not keep_dir:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
     keys = Keys(args.vehicle_id)
     if args.connect:
         transport = TransportConfig(mode=args.zenoh_mode, connect=tuple(args.connect))
     else:
         transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, args.base_port) for r in ROLES))
-    launcher = Launcher(args, run_dir)
-    ep = MavEndpoint(system_id=254, component_id=191)
+    launcher = Launcher(args, run_dir, signing_flags)
+    ep = signing.endpoint("launcher", system_id=254, component_id=191)
     recorder = Recorder(ep)
     status = 0
     reason = ""
@@ -266,7 +307,7 @@ def run(args) -> int:
 
         tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
         tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
-        bridge = bridge_from_args(node, args)                    # None without --gcs; runs on its own thread
+        bridge = bridge_from_args(node, args, signing=signing)   # None without --gcs; runs on its own thread
         launcher.start_children()
         try:
             # 1. sessions up (liveliness), while watching for early deaths
@@ -288,11 +329,10 @@ def run(args) -> int:
             # 2. hand out the epoch until every loop runs
             epoch = time.time() + 1.0  # every child is built already; this only covers message delivery
             start_pub = node.publisher(f"{keys.base}/start", realtime=False)
-            start_msg = ep.system_time(int(epoch * 1e6), 0)
             running = {f"{r}.running" for r in ROLES}
             deadline = time.monotonic() + args.ready_timeout
             while not stop.is_set() and not running <= node.presence.snapshot():
-                start_pub.put(start_msg)
+                start_pub.put(ep.system_time(int(epoch * 1e6), 0))  # signed afresh: a resent copy is a replay
                 if launcher.check_children() or time.monotonic() > deadline:
                     break
                 node.presence.changed.wait(0.2)
@@ -308,7 +348,7 @@ def run(args) -> int:
                 from .dashboard import dashboard_command
 
                 # a child in the terminal's foreground group (no new session): it owns the screen
-                dash = subprocess.Popen(dashboard_command(args))
+                dash = subprocess.Popen(dashboard_command(args) + signing_flags)
             # 3. fly (until --duration, or until the operator quits the dashboard)
             end_unix = epoch + args.duration if args.duration is not None else math.inf
             while not stop.is_set() and time.time() < end_unix:
@@ -388,7 +428,8 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
     final_sp = rows[-1, 10:14] if rows.size else np.zeros(4)
     pos = np.array(veh.get("position_ned", [math.nan] * 3), dtype=float)
     rejected: dict = {}
-    for part in (veh.get("rejected", {}), gnd.get("rejected", {})):
+    for part in (veh.get("rejected", {}), gnd.get("rejected", {}), veh.get("message_rejected", {}),
+                 gnd.get("message_rejected", {}), net.get("message_rejected", {})):
         for k, v in part.items():
             rejected[k] = rejected.get(k, 0) + v
     for key, value in (("setpoint_rejected", gnd.get("setpoint_rejected")),
@@ -461,6 +502,9 @@ def register(sub) -> None:
     from .gcs import add_gcs_flags
 
     add_gcs_flags(p)        # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
+    from .signing import add_signing_flags
+
+    add_signing_flags(p)    # on by default; a per-run key when there is none (see run_signing)
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
     g.add_argument("--tlog", metavar="FILE", default=None,

@@ -137,15 +137,18 @@ def log(role: str, message: str) -> None:
     sys.stderr.flush()
 
 
-def wait_for_start(node, stop: StopFlag, timeout_s: float = 120.0) -> float | None:
+def wait_for_start(node, stop: StopFlag, signing=None, timeout_s: float = 120.0) -> float | None:
     """Block until the launcher publishes the shared epoch on ``<base>/start``.
 
-    The epoch travels as a SYSTEM_TIME message (time_unix_usec = epoch).
+    The epoch travels as a SYSTEM_TIME message (time_unix_usec = epoch), signed
+    like every control message when ``signing`` (a SigningSetup) is on: a forged
+    start would shift every network tick of the process.
     Returns the epoch (Unix seconds) or None if stopped / timed out.
     """
     from .mavcodec import MavEndpoint
 
-    endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=250)
+    verifier = signing.verifier() if signing is not None else None
+    endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=250, verifier=verifier)
     node.subscribe(f"{node.keys.base}/start", "start")
     deadline = time.monotonic() + timeout_s
     pending = []
@@ -191,6 +194,7 @@ def raise_priority(role: str, fifo: bool = True) -> str:
 
 def add_process_flags(parser) -> None:
     """Flags every real-time process takes: run length, shared clock, summary file, transport."""
+    from .signing import add_signing_flags
     from .transport import add_transport_flags
 
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)")
@@ -198,6 +202,20 @@ def add_process_flags(parser) -> None:
     parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
     parser.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
     add_transport_flags(parser)
+    add_signing_flags(parser)
+
+
+def resolve_signing(role: str, args) -> bool:
+    """Resolve the signing key into ``args.signing_setup``; False (after saying why) when it cannot be."""
+    from .signing import SigningKeyError, signing_from_args
+
+    try:
+        args.signing_setup = signing_from_args(args)
+    except SigningKeyError as exc:  # MissingKeyError included: the message says how to make one
+        log(role, f"error: {exc}")
+        return False
+    log(role, args.signing_setup.describe())
+    return True
 
 
 def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> int:
@@ -210,6 +228,8 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
     """
     from .transport import Keys, Node, transport_from_args
 
+    if not resolve_signing(role, args):
+        return 2
     stop = StopFlag().install()
     keys = Keys(args.vehicle_id)
     transport = transport_from_args(args, role)
@@ -221,7 +241,7 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
             log(role, f"error: {exc}")
             return 2
         if args.wait_start:
-            epoch = wait_for_start(node, stop)
+            epoch = wait_for_start(node, stop, getattr(args, "signing_setup", None))
             if epoch is None:
                 log(role, "no start message from the launcher; exiting")
                 return 1

@@ -98,6 +98,10 @@ __all__ = [
     "key_from_text",
     "load_key",
     "missing_key_message",
+    "resign",
+    "strip_signature",
+    "UncheckedSignatures",
+    "process_signing",
     "passphrase_key",
     "register",
     "signing_from_args",
@@ -279,6 +283,54 @@ class Signer:
 
     def __repr__(self) -> str:
         return f"Signer(link_id={self._link_id}, key={key_fingerprint(self._key)}, signed={self.signed})"
+
+
+class UncheckedSignatures:
+    """Stands in for a :class:`Verifier` when a *recorded* log is read offline: signed frames are
+    taken without checking the signature (offline there is no key, and a log holds each wave frame
+    twice, raw and delivered, which a verifier would call a replay). Never use it on live input."""
+
+    __slots__ = ("accepted",)
+
+    def __init__(self) -> None:
+        self.accepted = 0
+
+    def check(self, frame: bytes) -> None:
+        self.accepted += 1
+
+
+def strip_signature(frame: bytes, crc_extra: int | None = None) -> bytes:
+    """The unsigned form of a MAVLink 2 frame (flag cleared, CRC recomputed); unsigned frames unchanged.
+
+    Raises ValueError as :meth:`Signer.sign` does for a frame that is not one MAVLink 2 frame.
+    """
+    frame = bytes(frame)
+    if len(frame) < _HEADER_LEN + 2 or frame[0] != _MAGIC_V2:
+        raise ValueError("not a MAVLink 2 frame")
+    if not frame[2] & _SIGNED_FLAG:
+        return frame
+    end = _HEADER_LEN + frame[1]
+    if len(frame) != end + 2 + SIGNATURE_BLOCK_LEN:
+        raise ValueError(f"frame is {len(frame)} bytes, a signed frame of this payload has "
+                         f"{end + 2 + SIGNATURE_BLOCK_LEN}")
+    if crc_extra is None:
+        from shared.mavcodec import mav
+
+        cls = mav.mavlink_map.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        if cls is None:
+            raise ValueError("unknown message id: pass crc_extra")
+        crc_extra = cls.crc_extra
+    body = bytearray(frame[:end])
+    body[2] &= ~_SIGNED_FLAG & 0xFF
+    body += _CRC.pack(_crc16(bytes(body[1:]) + bytes((crc_extra,))))
+    return bytes(body)
+
+
+def resign(frame: bytes, signer: "Signer | None") -> bytes:
+    """A recorded frame made fit to send again now: its old signature (stale, and a replay by
+    definition) removed and, with a ``signer``, signed afresh (``wavehil tlog replay``)."""
+    plain = strip_signature(frame)
+    return plain if signer is None else signer.sign(plain)
 
 
 _crc_fn: Callable[[bytes], int] | None = None
@@ -607,6 +659,12 @@ def create_key(path: str | os.PathLike | None = None, overwrite: bool = False) -
 
 
 # --------------------------------------------------------------------------- process glue
+#: Reorder window of the verifiers of wave streams and of control/telemetry endpoints (1 s in 10 µs
+#: units): the shim reorders and delays wave samples and one sender's frames reach a subscriber on
+#: several keys, so the strict MAVLink rule would turn reordering into loss; exact duplicates
+#: (a replay, or the shim's duplication) are still rejected as ``replayed``.
+STREAM_REORDER_WINDOW = 100_000
+
 @dataclass(frozen=True)
 class SigningSetup:
     """What a process needs for signing: the key (None = signing off) and options."""
@@ -629,6 +687,21 @@ class SigningSetup:
             return None
         window = self.reorder_window if reorder_window is None else reorder_window
         return Verifier(self.key, allow_unsigned=self.allow_unsigned, reorder_window=window)
+
+    def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
+        """A :class:`~shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
+        and, with ``verify``, checks what it parses with its own verifier."""
+        from .mavcodec import MavEndpoint
+
+        return MavEndpoint(system_id, component_id, signer=self.signer(LINK_IDS[role]),
+                           verifier=self.verifier() if verify else None)
+
+    def wave_codec(self, role: str, channels: int, system_id: int, component_id: int):
+        """A :class:`~shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
+        from .mavcodec import MavlinkWaveCodec
+
+        return MavlinkWaveCodec(channels, system_id, component_id, signer=self.signer(LINK_IDS[role]),
+                                verifier=self.verifier())
 
     def describe(self) -> str:
         if self.key is None:
@@ -663,7 +736,18 @@ def signing_from_args(args) -> SigningSetup:
     if not getattr(args, "signing", True):
         return SigningSetup(None)
     key = load_key(getattr(args, "signing_key", None))
-    return SigningSetup(key, allow_unsigned=bool(getattr(args, "allow_unsigned", False)))
+    return SigningSetup(key, allow_unsigned=bool(getattr(args, "allow_unsigned", False)),
+                        reorder_window=STREAM_REORDER_WINDOW)
+
+
+OFF = SigningSetup(None)
+
+
+def process_signing(args) -> SigningSetup:
+    """The setup :func:`shared.runtime.serve` resolved into ``args.signing_setup``; signing off
+    for objects built without it (unit tests that construct a process directly)."""
+    setup = getattr(args, "signing_setup", None)
+    return setup if isinstance(setup, SigningSetup) else OFF
 
 
 def cmd_keygen(args) -> int:

@@ -639,7 +639,7 @@ def replay(path: str, speed: float = 1.0, publish: Callable[[TlogRecord], Any] =
 
 
 def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | None = None,
-                    reliable: bool = True):
+                    reliable: bool = True, signer=None):
     """A ``publish`` callable for :func:`replay` that puts each frame back on Zenoh.
 
     Records are published on ``<base>/<record key>`` (``base`` defaults to
@@ -648,8 +648,13 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
     telemetry, ground status, netem stats, events); records without a key
     are skipped.  ``reliable`` publishers block instead of dropping when a
     fast replay outruns the link (``Node.publisher(realtime=True)``).  Call
-    it from the replaying thread, never from a Zenoh callback.
+    it from the replaying thread, never from a Zenoh callback.  Every frame
+    goes out with its recorded signature replaced: signed afresh by
+    ``signer`` (a :class:`shared.signing.Signer`), or unsigned without one —
+    a recorded signature is stale, and a replay, to any live verifier.
     """
+    from .signing import resign
+
     base = base or node.keys.base
     allowed = set(keys)
     pubs: dict = {}
@@ -660,7 +665,11 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
         pub = pubs.get(rec.key)
         if pub is None:
             pub = pubs[rec.key] = node.publisher(f"{base}/{rec.key}", realtime=reliable, block=reliable)
-        pub.put(rec.frame)
+        try:
+            frame = resign(rec.frame, signer)
+        except ValueError:  # not one MAVLink 2 frame of the dialect: sent as recorded
+            frame = rec.frame
+        pub.put(frame)
 
     return publish
 
@@ -740,9 +749,11 @@ def _add_actions(p) -> None:
     r.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast, 0 = no waiting)")
     r.add_argument("--wait-s", type=float, default=10.0, metavar="S",
                    help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)")
+    from .signing import add_signing_flags
     from .transport import add_transport_flags
 
     add_transport_flags(r)
+    add_signing_flags(r)    # the replayed frames are signed afresh with this key (or unsigned: --no-signing)
     r.set_defaults(func=_cmd_replay)
 
 
@@ -758,12 +769,18 @@ def _cmd_replay(args) -> int:
         raise CliError(f"{args.file}.keys: missing; replay needs the key index written beside the log")
     if not (args.speed >= 0):
         raise CliError(f"--speed must be >= 0, got {args.speed}")
+    from .signing import LINK_IDS, signing_from_args
+
+    try:
+        signing = signing_from_args(args)
+    except ValueError as exc:  # no key / a bad one: the message says what to do
+        raise CliError(str(exc)) from None
     stop = StopFlag().install()
     # listen where a dashboard looks for the vehicle in the local mesh
     transport = transport_from_args(args, "vehicle")
     with Node("replay", Keys(args.vehicle_id), transport) as node:
         # telemetry, ground status, netem stats and events only: a replay never steers a live system
-        publish = zenoh_publisher(node)
+        publish = zenoh_publisher(node, signer=signing.signer(LINK_IDS["tools"]))
         # wait (bounded) for someone to watch: a peer subscribed to the vehicle's telemetry
         probe = node.publisher(node.keys.telemetry, realtime=False)
         deadline = time.monotonic() + args.wait_s
@@ -796,7 +813,10 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
         def __init__(self, payload):
             self.payload = payload
 
-    recorder = Recorder(MavEndpoint(system_id=254, component_id=191))
+    from .signing import UncheckedSignatures
+
+    # a signed run's frames are read without their signatures checked: offline there is no key
+    recorder = Recorder(MavEndpoint(system_id=254, component_id=191, verifier=UncheckedSignatures()))
     records = 0
     for rec in iter_records(path, keys=False):
         recorder.take(_Item(rec.frame))

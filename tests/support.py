@@ -48,3 +48,25 @@ def leftover(base_port: int) -> list[str]:
         if state != "Z" and f"--base-port {base_port} " in cmd + " ":
             found.append(cmd)
     return found
+
+
+#: The signing key every test process uses (tests/conftest.py puts it in WAVEHIL_SIGNING_KEY).
+TEST_SIGNING_KEY = bytes.fromhex("5761766548494c2074657374206b6579206f6e6c79202d206e6f742073656372")
+
+
+def signing_for_tests():
+    """The :class:`~shared.signing.SigningSetup` of the test key, as the processes resolve it."""
+    from shared.signing import STREAM_REORDER_WINDOW, SigningSetup
+
+    return SigningSetup(TEST_SIGNING_KEY, reorder_window=STREAM_REORDER_WINDOW)
+
+
+def signed_endpoint(system_id: int = 254, component_id: int = 1, verify: bool = True):
+    """A MavEndpoint of the test process itself (link id ``tools``): signs with the test key and
+    verifies what it parses, as every process of the system does."""
+    return signing_for_tests().endpoint("tools", system_id, component_id, verify=verify)
+
+
+def signed_codec(system_id: int = 1, component_id: int = 1):
+    """A wave codec signing and verifying with the test key (link id ``tools``)."""
+    return signing_for_tests().wave_codec("tools", 4, system_id, component_id)

@@ -17,8 +17,8 @@ import sys
 import time
 
 
-from shared.mavcodec import MavEndpoint
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
 
 CLI = [sys.executable, "-m", "shared.cli"]
@@ -81,7 +81,7 @@ class Watcher:
         self.node = Node("tester", Keys(1), transport)
         self.node.watch_presence()
         self.node.subscribe(Keys(1).telemetry, "tel")
-        self.ep = MavEndpoint(254, 1)
+        self.ep = signed_endpoint(254, 1)
         self.track: list[tuple[float, float]] = []  # (t, error)
 
     def pump(self, seconds: float) -> None:
@@ -207,7 +207,7 @@ def test_ten_second_blackout_with_real_processes(tmp_path):
     """A 10 s blackout on both links, live, through the shim's control key."""
 
     def fault(system, watcher):
-        ep = MavEndpoint(255, 190)
+        ep = signed_endpoint(255, 190)
         watcher.node.publisher(Keys(1).netem_control).put(ep.link_config(vehicle_id=1, direction=2, blackout_s=10.0))
 
     system, watcher, codes, t_fault = _fly(tmp_path, fault, after_s=18.0)

@@ -33,7 +33,7 @@ from shared.mavcodec import MavEndpoint, mav
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
-from tests.support import leftover  # noqa: E402
+from tests.support import leftover, signing_for_tests  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
@@ -689,7 +689,8 @@ def test_gcs_setpoint_moves_the_vehicle(system):
     from pymavlink import mavutil
 
     port = free_udp_port()
-    bridge = GcsBridge(system.node, f"udp:127.0.0.1:{port}", limits=SetpointLimits(50.0, 30.0, -5.0, 20.0))
+    bridge = GcsBridge(system.node, f"udp:127.0.0.1:{port}", limits=SetpointLimits(50.0, 30.0, -5.0, 20.0),
+                       signing=signing_for_tests())  # the system signs: the bridge verifies and signs too
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
                                       dialect="common")
     try:

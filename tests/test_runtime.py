@@ -16,12 +16,11 @@ import time
 import numpy as np
 import pytest
 
-from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
 from shared.packets import Direction, WavePacket
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
-from tests.support import leftover  # noqa: E402
+from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "shared.cli"]
@@ -124,16 +123,16 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
         with _attach(base) as node:
             missing = node.presence.wait_for({"vehicle.running", "ground.running", "netem.running"}, 60)
             assert not missing, f"not running: {missing}"
-            codec = MavlinkWaveCodec(4, system_id=1)
+            codec = signed_codec(system_id=1)  # signed: these must get past the signature check
             good = codec.encode(WavePacket(1, Direction.DOWN, 10**6, 0, (0.1, 0.0, 0.0, 0.0), 1.0, 20000))
             flipped = bytearray(good)
             flipped[20] ^= 0x10
-            nan_frame = MavEndpoint(1, 1).wave_sample(time_usec=0, energy=1.0, seq=5, period_us=20000, vehicle_id=1,
+            nan_frame = signed_endpoint(1, 1).wave_sample(time_usec=0, energy=1.0, seq=5, period_us=20000, vehicle_id=1,
                                                      direction=1, channels=4,
                                                      values=[float("nan"), 0, 0, 0, 0, 0, 0, 0])
             other_vehicle = codec.encode(WavePacket(7, Direction.DOWN, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
             wrong_dir = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
-            heartbeat = MavEndpoint(1, 1).heartbeat()
+            heartbeat = signed_endpoint(1, 1).heartbeat()
             future_up = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
             bad = [b"", b"\x00" * 7, b"garbage not mavlink", good[:15], bytes(flipped), nan_frame, other_vehicle,
                    heartbeat, good + good]
@@ -147,7 +146,7 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
             pubs["up"].put(good)
             pubs["down"].put(good)
             pubs["up"].put(future_up)
-            ep = MavEndpoint(255, 190)
+            ep = signed_endpoint(255, 190)
             sp = node.publisher(keys.setpoint)
             sp.put(ep.set_position_target_local_ned(0, 1, float("nan"), 0.0, -1.0, 0.0))   # non-finite
             sp.put(ep.set_position_target_local_ned(0, 1, 500.0, 0.0, -1.0, 0.0))          # outside geofence

@@ -26,6 +26,7 @@ from shared.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRe
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
+from shared.signing import strip_signature  # noqa: E402
 from tests.support import leftover  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -303,7 +304,9 @@ def test_replay_into_zenoh_for_a_dashboard(recorded):
             probe.put(b"probe")
             time.sleep(0.05)
         stats = replay(recorded.path, speed=20.0, publish=zenoh_publisher(pub_node))
-        wanted = [r.frame for r in iter_records(recorded.path, decode=False) if r.key in REPLAY_SAFE_KEYS]
+        # without a signer the replay sends each frame unsigned: its recorded signature is stale
+        wanted = [strip_signature(r.frame) for r in iter_records(recorded.path, decode=False)
+                  if r.key in REPLAY_SAFE_KEYS]
         assert stats["records"] == len(list(iter_records(recorded.path, decode=False)))
         got = []
         deadline = time.monotonic() + 10

@@ -6,8 +6,8 @@ import json
 import subprocess
 import sys
 
-from shared.mavcodec import MavEndpoint
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
 
 CLI = [sys.executable, "-m", "shared.cli"]
@@ -34,7 +34,7 @@ def test_report_and_replay_of_a_recorded_run(tmp_path):
     # replay into Zenoh at 4x and receive the vehicle's positions as a dashboard would
     rbase = free_base_port()
     transport = TransportConfig(mode="peer", connect=(local_endpoint("vehicle", rbase),))
-    ep = MavEndpoint(254, 1)
+    ep = signed_endpoint(254, 1)  # the replay signs afresh: a live verifier takes its frames
     seen = []
     # the replay listens where a dashboard looks for the vehicle and waits for a subscriber
     proc = subprocess.Popen(CLI + ["tlog", "replay", str(tlog), "--speed", "4", "--base-port", str(rbase)],
@@ -49,4 +49,5 @@ def test_report_and_replay_of_a_recorded_run(tmp_path):
     assert stats["records"] > 1000
     assert len(seen) >= 295  # 6 s of 50 Hz positions: all of them (the replay waited for us)
     assert abs(seen[-1].x - 0.5) < 0.05
+    assert ep.rejects.total == 0, ep.rejects.as_dict()  # no recorded (stale, replayed) signature was sent
     assert not leftover(base) and not leftover(rbase)

@@ -41,7 +41,7 @@ class VehicleProcess:
     """State and per-tick logic of the vehicle (I/O through ``node``)."""
 
     def __init__(self, node: Node, args, clock: Clock):
-        from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+        from shared.signing import process_signing
 
         self.node = node
         self.keys = node.keys
@@ -64,8 +64,10 @@ class VehicleProcess:
         self.sampler = PassiveSampler(CHANNELS, self.step_s, self.ratio, default_aa_filter(self.ratio))
         self.hold = PassiveHold(CHANNELS, self.period_s)
         self.rx = self._make_receiver()
-        self.codec = MavlinkWaveCodec(CHANNELS, system_id=self.vid, component_id=1)
-        self.ep = MavEndpoint(system_id=self.vid, component_id=1)
+        signing = process_signing(args)  # MAVLink 2 signing of every frame sent, checked on every frame taken
+        self.codec = signing.wave_codec("vehicle", CHANNELS, system_id=self.vid, component_id=1)
+        self.ep = signing.endpoint("vehicle", system_id=self.vid, component_id=1)
+        self.signed = signing.enabled
         self.pub_up = node.publisher(self.keys.wave("up", "raw"))
         self.pub_tel = node.publisher(self.keys.telemetry, realtime=False)
         self.pub_evt = node.publisher(self.keys.events, realtime=False)
@@ -291,6 +293,8 @@ class VehicleProcess:
             "down_emitted_energy": self.emitted_offset + self.rx.ledger.emitted,
             "down_known_energy": self.rx.ledger.sent_known,
             "rejected": self.rejects.as_dict(),
+            "message_rejected": self.ep.rejects.as_dict(),
+            "signed": self.signed,
             "receiver_counts": {n: int(getattr(self.rx, n)) for n in
                                 ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks")},
             "rotor_saturated_steps": loop.saturated_steps,
