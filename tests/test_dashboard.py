@@ -37,12 +37,13 @@ from shared.dashboard.model import (
     parse_impairment,
     parse_setpoint_fields,
 )
+from shared.dashboard import views
 from shared.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
 from shared.dashboard.synthetic import SyntheticSystem, fill_state
 from shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
 from shared.transport import Keys, local_mesh
 
-from tests.support import free_base_port  # noqa: E402
+from tests.support import free_base_port, signing_for_tests  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ROLES = frozenset({"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"})
@@ -281,6 +282,7 @@ def test_keymap_lists_every_binding_once():
     table = keymap_markdown()
     assert table.count("\n") == len(keymap_rows()) + 1
     assert "`Shift+A`" in table and "`PgUp`" in table and "`[`" in table
+    assert table in (ROOT / "README.md").read_text(encoding="utf-8"), "README key map out of date"
 
 
 def test_dashboard_command_forwards_transport_flags():
@@ -303,6 +305,183 @@ def test_cli_registers_dashboard_subcommand():
     args = parser.parse_args(["dashboard", "--vehicle-id", "2", "--base-port", "25000", "--rate-hz", "5"])
     assert args.vehicle_id == 2 and args.base_port == 25000 and args.rate_hz == 5 and callable(args.func)
     assert local_mesh("dashboard", 25000).listen == ()
+
+
+# =========================================================================== failsafe, fault history
+VEH = MavEndpoint(system_id=1, component_id=1)
+NET = MavEndpoint(system_id=1, component_id=200)
+GND = MavEndpoint(system_id=255, component_id=190)
+
+
+#: WAVEHIL_LOOP_STATUS payload length without its extension fields (failsafe uint8, link_silence_s float)
+LOOP_BASE_LEN = mav.MAVLink_wavehil_loop_status_message.unpacker.size - 5
+
+
+def loop_frame(t: float, **ext) -> bytes:
+    """A WAVEHIL_LOOP_STATUS of vehicle 1 at vehicle time ``t``; ``ext``: failsafe / link_silence_s."""
+    return VEH.loop_status(time_usec=int(t * 1e6), vehicle_id=1, controller="passive", receiver="budget",
+                           epsilon=6.0, period_ms=20.0, **ext)
+
+
+def fault_texts(snap) -> list[str]:
+    return [f.text for f in snap.faults]
+
+
+def test_failsafe_engage_and_clear_give_one_history_entry_per_transition():
+    state = DashboardState()
+    for k in range(5):                                  # link up: a period of silence at most
+        state.ingest(1.0 + 0.02 * k, loop_frame(1.0 + 0.02 * k, failsafe=0, link_silence_s=0.02))
+    snap = state.snapshot(1.1)
+    assert snap.failsafe == "none" and snap.link_silence_s == pytest.approx(0.02)
+    assert snap.faults == () and "link ok" in views.vehicle_panel(snap).plain
+    assert views.failsafe_banner(snap) is None
+    for k in range(10):                                 # repeated HOLD frames: one entry
+        t = 3.0 + 0.1 * k
+        state.ingest(t, loop_frame(t, failsafe=mav.WAVEHIL_FAILSAFE_HOLD, link_silence_s=2.0 + 0.1 * k))
+    snap = state.snapshot(4.0)
+    assert snap.failsafe == "hold" and snap.link_silence_s == pytest.approx(2.9)
+    (engaged,) = snap.faults
+    assert engaged.text == "FAILSAFE HOLD: no downlink for 2.0 s" and engaged.level == "error"
+    assert (engaged.t, engaged.vehicle_t_s) == (3.0, 3.0)
+    assert "verdict ok  FAILSAFE HOLD 2.9 s" in views.vehicle_panel(snap).plain
+    assert "⚠ FAILSAFE HOLD (no downlink 2.9 s) — holding its position" in views.failsafe_banner(snap).plain
+    # recovery: failsafe NONE with zero silence is cut from the frame by MAVLink 2 truncation,
+    # and still reads as "none" (not unknown) once the sender has shown the extension
+    assert loop_frame(9.0, failsafe=0, link_silence_s=0.0)[1] == loop_frame(9.0)[1] <= LOOP_BASE_LEN
+    for k in range(5):
+        state.ingest(9.0 + 0.02 * k, loop_frame(9.0 + 0.02 * k))
+    snap = state.snapshot(9.1)
+    assert snap.failsafe == "none" and snap.link_silence_s == 0.0
+    assert fault_texts(snap) == ["FAILSAFE HOLD: no downlink for 2.0 s",
+                                 "failsafe cleared after 6.0 s (HOLD): downlink back"]
+    assert snap.faults[1].level == "ok" and snap.faults[1].t == 9.0
+    assert "verdict ok  link ok" in views.vehicle_panel(snap).plain and views.failsafe_banner(snap) is None
+    # RTL turning into LAND near home is a transition too
+    state.ingest(20.0, loop_frame(20.0, failsafe=mav.WAVEHIL_FAILSAFE_RTL, link_silence_s=2.0))
+    state.ingest(25.0, loop_frame(25.0, failsafe=mav.WAVEHIL_FAILSAFE_LAND, link_silence_s=7.0))
+    state.ingest(25.1, loop_frame(25.1, failsafe=mav.WAVEHIL_FAILSAFE_LAND, link_silence_s=7.1))
+    assert fault_texts(state.snapshot(25.1))[2:] == ["FAILSAFE RTL: no downlink for 2.0 s", "FAILSAFE RTL → LAND"]
+
+
+def test_link_quiet_is_shown_before_the_failsafe_engages():
+    state = DashboardState()
+    state.ingest(1.0, loop_frame(1.0, failsafe=0, link_silence_s=1.2))
+    snap = state.snapshot(1.0)
+    assert "link quiet 1.2 s" in views.vehicle_panel(snap).plain and snap.faults == ()
+
+
+def test_peer_running_token_lost_and_back_gives_two_history_entries():
+    state = DashboardState()
+    state.set_presence({"vehicle", "ground", "netem"}, 0.5)
+    state.set_presence(ROLES, 1.0)                      # first start of the loops: not a fault
+    assert state.snapshot(1.0).faults == ()
+    for t in (2.0, 2.1, 2.2):                           # the ground loop stops, its session stays
+        state.set_presence(ROLES - {"ground.running"}, t)
+    state.set_presence(ROLES, 4.0)
+    state.set_presence(ROLES, 4.1)
+    snap = state.snapshot(5.0)
+    assert fault_texts(snap) == ["ground stopped (running token lost, session up)", "ground running again"]
+    assert [(f.t, f.level) for f in snap.faults] == [(2.0, "error"), (4.0, "ok")]
+    state.set_presence(ROLES - {"vehicle", "vehicle.running"}, 6.0)   # the vehicle process killed
+    assert fault_texts(state.snapshot(6.0))[-1] == "vehicle gone (running token and session lost)"
+
+
+def test_blackout_start_and_end_per_direction():
+    state = DashboardState()
+
+    def stats(t, direction, active, blackout_dropped=0):
+        state.ingest(t, NET.link_stats(time_usec=int(t * 1e6), vehicle_id=1, direction=direction, sent=int(50 * t),
+                                       blackout_active=active, blackout_dropped=blackout_dropped))
+
+    stats(1.0, 0, False)
+    stats(1.0, 1, False)
+    for k in range(5):                                  # 0 → 1 on the uplink, repeated
+        stats(2.0 + 0.1 * k, 0, True, 5 * k)
+        stats(2.0 + 0.1 * k, 1, False)
+    snap = state.snapshot(2.5)
+    assert fault_texts(snap) == ["uplink blackout started"]
+    assert "now link" not in views.faults_panel(snap).plain                # failsafe not reported here
+    assert "uplink BLACKOUT" in views.faults_panel(snap).plain and "downlink BLACKOUT" not in views.faults_panel(snap).plain
+    stats(12.0, 0, False, 500)                          # 1 → 0
+    stats(12.1, 0, False, 500)
+    snap = state.snapshot(12.1)
+    assert fault_texts(snap) == ["uplink blackout started", "uplink blackout ended after 10.0 s (500 dropped)"]
+    assert [f.level for f in snap.faults] == ["warning", "ok"]
+    assert "BLACKOUT" not in views.faults_panel(snap).plain
+
+
+def test_ground_rejected_counter_is_summarised_at_most_once_a_second():
+    state = DashboardState()
+    for t, rejected in ((1.0, 3), (1.2, 5), (1.5, 9), (2.0, 9), (2.3, 12), (2.4, 12),
+                        (5.0, 0), (7.0, 1)):             # 5.0: the ground station restarted
+        state.ingest(t, GND.ground_status(time_usec=int(t * 1e6), vehicle_id=1, rejected=rejected))
+    snap = state.snapshot(7.0)
+    assert fault_texts(snap) == ["ground rejected +2 frames (5 total)", "ground rejected +7 frames (12 total)",
+                                 "ground rejected +1 frames (1 total)"]
+    assert [f.t for f in snap.faults] == [1.2, 2.3, 7.0]
+
+
+def test_fault_history_is_bounded_and_the_panel_shows_the_newest_last():
+    state = DashboardState()
+    for k in range(60):
+        state.set_presence(ROLES if k % 2 == 0 else ROLES - {"netem.running"}, float(k))
+    snap = state.snapshot(60.0)
+    assert len(snap.faults) == DashboardState.FAULTS_KEPT
+    lines = views.faults_panel(snap, lines=3).plain.split("\n")
+    assert len(lines) == 4 and "(+47 older)" in lines[0]
+    assert lines[-1].endswith("netem stopped (running token lost, session up)") and "1 s ago" in lines[-1]
+    assert "netem running again" in lines[-2]
+
+
+def test_loop_status_without_extension_fields_shows_failsafe_unknown():
+    system = SyntheticSystem()
+    system.failsafe = None                              # an older vehicle: no failsafe / link_silence_s
+    state = DashboardState()
+    payload = system.vehicle(1.0)[-1][1]
+    assert payload[1] <= LOOP_BASE_LEN                  # the payload length: no extension bytes
+    state.ingest(1.0, payload)
+    snap = state.snapshot(1.0)
+    assert snap.controller == "passive" and snap.lemma_checks == 1      # the rest of the frame is used
+    assert snap.failsafe == "" and math.isnan(snap.link_silence_s) and snap.faults == ()
+    assert "verdict ok  failsafe –" in views.vehicle_panel(snap).plain
+    assert views.faults_panel(snap).plain.startswith("now failsafe – (not reported)")
+    assert views.failsafe_banner(snap) is None
+    # a message object of a dialect without the fields at all
+    msg = MavEndpoint().parse(payload)[0]
+    del msg.failsafe, msg.link_silence_s
+    state.ingest_message(1.1, msg)
+    assert state.snapshot(1.1).failsafe == ""
+
+
+def test_failsafe_banner_flight_panel_and_faults_page_in_the_app():
+    async def go():
+        async with Harness() as (app, pilot, feed):
+            assert "verdict ok  link ok" in app.export_text()
+            system = SyntheticSystem()
+            system.failsafe, system.link_silence_s = mav.WAVEHIL_FAILSAFE_HOLD, 2.3
+            feed.state.ingest(T_END + 0.02, system.vehicle(T_END + 0.02)[-1][1])
+            feed.roles = set(ROLES - {"ground.running"})
+            await frame(app, pilot, T_END + 0.02)
+            lines = _check_frame(app.export_text(), (80, 24))
+            text = "\n".join(lines)
+            assert "⚠ FAILSAFE HOLD (no downlink 2.3 s) — holding its position · 5: faults" in text
+            assert "verdict ok  FAILSAFE HOLD 2.3 s" in text and "t 12.0 s" in text
+            await pilot.press("5")
+            text = "\n".join(_check_frame(app.export_text(), (80, 24)))
+            assert "Fault history" in text and "Vehicle" not in text
+            assert "now FAILSAFE HOLD (no downlink 2.3 s)" in text
+            assert "t   12.0 s    0 s ago  FAILSAFE HOLD: no downlink for 2.3 s" in text
+            assert "t   12.0 s    0 s ago  ground stopped (running token lost, session up)" in text
+            order = [text.index(s) for s in ("FAILSAFE HOLD: no downlink", "ground stopped")]
+            assert order == sorted(order), "newest last"
+            feed.state.ingest(T_END + 5, SyntheticSystem().vehicle(T_END + 5)[-1][1])   # downlink back
+            feed.roles = set(ROLES)
+            await frame(app, pilot, T_END + 5)
+            text = app.export_text()
+            assert "now link ok" in text and "FAILSAFE HOLD (no downlink" not in text
+            assert "failsafe cleared after 5.0 s (HOLD): downlink back" in text and "ground running again" in text
+            assert "5 s ago  FAILSAFE HOLD: no downlink" in text
+    run(go())
 
 
 # =========================================================================== controls (80×24)
@@ -521,7 +700,8 @@ def test_pause_freezes_the_view_and_resume_shows_latest():
 def test_page_keys_and_help_screen_and_quit():
     async def go():
         async with Harness() as (app, pilot, feed):
-            titles = {"1": "Vehicle", "2": "Link per direction", "3": "Passivity ledgers", "4": "Waypoints & presets"}
+            titles = {"1": "Vehicle", "2": "Link per direction", "3": "Passivity ledgers", "4": "Waypoints & presets",
+                      "5": "Fault history"}
             for key, title in titles.items():
                 await pilot.press(key)
                 text = app.export_text()
@@ -635,7 +815,8 @@ def test_screens_80x24_deterministic():
                 assert needle in top
             assert top.rstrip().endswith("⇄both"), top
             flight = "\n".join(pages["1"])
-            for needle in ("N   +0.97  E   +0.53  D   -1.00 m", "ψ   +17.2°", "3.07N SAT", "verdict ok",
+            for needle in ("N   +0.97  E   +0.53  D   -1.00 m", "ψ   +17.2°", "3.07N SAT", "verdict ok  link ok",
+                           "t 12.0 s",
                            "sp  +1.00  +0.50  -1.00 ψ +17°", "N–E map", "m across", "sp  +1.00m", "ψ  +17.18°"):
                 assert needle in flight, needle
             link = "\n".join(pages["2"])
@@ -661,8 +842,9 @@ def test_full_layout_on_a_big_terminal_shows_every_panel():
             lines = _check_frame(app.export_text(), (160, 48))
             text = "\n".join(lines)
             for title in ("Vehicle", "N–E map", "N E D ψ vs setpoint", "Link per direction", "Impairments",
-                          "Passivity ledgers", "Processes", "Setpoint", "Waypoints", "Controller"):
+                          "Passivity ledgers", "Processes", "Setpoint", "Waypoints", "Controller", "Fault history"):
                 assert title in text, title
+            assert "no faults since the dashboard started" in text
             assert "1 Flight" not in text          # no page bar: everything is on screen
             await pilot.press("o")                  # waypoints appear on the map as digits
             await frame(app, pilot)
@@ -747,7 +929,7 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
             time.sleep(0.1)
 
         async def go():
-            feed = ZenohFeed(Keys(1), local_mesh("dashboard", base))
+            feed = ZenohFeed(Keys(1), local_mesh("dashboard", base), signing=signing_for_tests())
             app = DashboardApp(feed)
             try:
                 async with app.run_test(size=(100, 30)) as pilot:

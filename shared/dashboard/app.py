@@ -4,8 +4,8 @@ Thin shell: the data live in :mod:`shared.dashboard.model` (built on the feed
 thread, handed over as immutable snapshots at ≤ 10 Hz through a latest-wins
 slot), the text in :mod:`shared.dashboard.views`, commands are built and
 validated by :class:`~shared.dashboard.model.Commands` and published through
-the feed.  At 80×24 the panels are four pages (keys 1–4); from 150×40 on all
-four are shown at once.
+the feed.  At 80×24 the panels are five pages (keys 1–5); from 150×40 on the
+first four are shown at once, with the fault history (page 5) under the controller.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ from .model import (
 )
 from .widgets import Plot, TextPanel
 
-PAGES = (("flight", "Flight"), ("link", "Link"), ("passivity", "Passivity"), ("command", "Command"))
+PAGES = (("flight", "Flight"), ("link", "Link"), ("passivity", "Passivity"), ("command", "Command"),
+         ("faults", "Faults"))
 NUDGE_M = 0.5
 NUDGE_YAW_DEG = 15.0
 DELAY_STEP_MS = 50.0
@@ -56,6 +57,7 @@ KEYMAP: tuple[tuple[str, str, str, str], ...] = (
     ("2", "page('link')", "page Link: per-direction link stats + impairment form", ""),
     ("3", "page('passivity')", "page Passivity: energy ledgers, V, Lemma 1, processes", ""),
     ("4", "page('command')", "page Command: setpoint form, waypoints, controller", ""),
+    ("5", "page('faults')", "page Faults: failsafe state, fault history (failsafe, peers, blackouts, rejects)", ""),
     ("s", "edit_setpoint", "edit the setpoint (N, E, D m; ψ deg); enter sends", "Setpoint"),
     ("escape", "leave_form", "leave a form / close help", "Leave form"),
     ("up", "nudge(1, 0, 0, 0)", "nudge setpoint north +0.5 m", ""),
@@ -101,8 +103,9 @@ def _display_key(keys: str) -> str:
 def keymap_rows() -> list[tuple[str, str]]:
     """(keys as typed, what they do) for every binding, plus the form keys."""
     rows = [(_display_key(k), d) for k, _, d, _ in KEYMAP]
-    rows.insert(8, ("Enter", "in a form: send the setpoint / apply the impairment / start the blackout"))
-    rows.insert(9, ("Tab / Shift+Tab", "next / previous form field"))
+    at = 1 + next(i for i, (k, *_) in enumerate(KEYMAP) if k == "s")   # the form keys follow "s"
+    rows.insert(at, ("Enter", "in a form: send the setpoint / apply the impairment / start the blackout"))
+    rows.insert(at + 1, ("Tab / Shift+Tab", "next / previous form field"))
     return rows
 
 
@@ -170,7 +173,7 @@ class DashboardApp(App):
         super().__init__()
         self.feed = feed
         self.keys = feed.keys
-        self.commands = Commands(feed.keys, limits, home)
+        self.commands = Commands(feed.keys, limits, home, endpoint=getattr(feed, "command_endpoint", None))
         self.runner = WaypointRunner()
         self.dwell_scale = float(dwell_scale)
         self.handle_signals = handle_signals
@@ -198,6 +201,7 @@ class DashboardApp(App):
         yield TextPanel(id="status")
         yield TextPanel(id="naive-banner")
         yield TextPanel(id="alarm-banner")
+        yield TextPanel(id="failsafe-banner")
         yield TextPanel(id="pages")
         with Vertical(id="body"):
             with Vertical(id="page-flight", classes="page -current"):
@@ -241,6 +245,9 @@ class DashboardApp(App):
                     yield TextPanel(id="sp-info", classes="msg")
                 yield TextPanel(id="waypoints", classes="panel")
                 yield TextPanel(id="mode", classes="panel")
+                yield TextPanel(id="faults-wide", classes="panel")   # the full layout's page 5
+            with Vertical(id="page-faults", classes="page"):
+                yield TextPanel(id="faults", classes="panel")
         yield Footer()
 
     def _q(self, selector: str, _type=None):
@@ -262,7 +269,8 @@ class DashboardApp(App):
         titles = {"vehicle": "Vehicle", "track": "N–E map", "series": "N E D ψ vs setpoint (30 s)",
                   "link": "Link per direction", "impair": "Impairments → shim", "ledger": "Passivity ledgers",
                   "alarm": "Alarm", "procs": "Processes", "events": "Events", "sp-panel": "Setpoint",
-                  "waypoints": "Waypoints & presets", "mode": "Controller"}
+                  "waypoints": "Waypoints & presets", "mode": "Controller", "faults": "Fault history",
+                  "faults-wide": "Fault history"}
         for wid, title in titles.items():
             self._q(f"#{wid}").border_title = title
         self._q("#impair").border_subtitle = "i edit · u dir · +/- delay · g burst · b blackout · n reset"
@@ -347,10 +355,16 @@ class DashboardApp(App):
         self._q("#alarm-banner").set_class(alarm is not None, "-on")
         if alarm is not None:
             self._put("#alarm-banner", alarm)
+        failsafe = views.failsafe_banner(snap)
+        self._q("#failsafe-banner").set_class(failsafe is not None, "-on")
+        if failsafe is not None:
+            self._put("#failsafe-banner", failsafe)
         self._update_pages()
         wp, active = self.runner.waypoints, self.runner.index
         if self._visible("flight"):
-            self._put("#vehicle", views.vehicle_panel(snap, self._q("#vehicle").content_size.width or 34))
+            vehicle = self._q("#vehicle")
+            self._put("#vehicle", views.vehicle_panel(snap, vehicle.content_size.width or 34))
+            vehicle.border_subtitle = views.vehicle_clock(snap)
             self._q("#track", Plot).show(snap, wp, active)
             for k in range(4):
                 self._q(f"#series-{k}", Plot).show(snap)
@@ -364,6 +378,10 @@ class DashboardApp(App):
             self._put("#events", views.events_panel(snap))
         if self._visible("command"):
             self._update_command(snap)
+        if self._visible("faults"):
+            panel = "#faults-wide" if self.full_layout else "#faults"
+            height = self._q(panel).content_size.height
+            self._put(panel, views.faults_panel(snap, height - 1 if height > 1 else 6))
 
     def _update_status(self) -> None:
         self._put("#status", views.status_line(self.snapshot, self.paused, self.direction, self.size.width))
@@ -414,7 +432,7 @@ class DashboardApp(App):
 
     def on_resize(self, _event: events.Resize) -> None:
         if self._main is not None:
-            self.call_after_refresh(self._refresh_all, self.snapshot)
+            self.call_after_refresh(lambda: self._refresh_all(self.snapshot))
 
     def _publish(self, cmd: tuple[str, bytes]) -> None:
         key, payload = cmd
@@ -425,6 +443,7 @@ class DashboardApp(App):
         for name, _ in PAGES:
             self._q(f"#page-{name}").set_class(name == page, "-current")
         self._refresh_all(self.snapshot)
+        self.call_after_refresh(lambda: self._refresh_all(self.snapshot))   # panels sized to the new page
 
     def action_page(self, page: str) -> None:
         self._show_page(page)
@@ -700,6 +719,7 @@ def run_dashboard(args) -> int:
     session is closed in every case.
     """
     from shared.cli import CliError
+    from shared.signing import signing_from_args
     from shared.transport import Keys, transport_from_args
 
     from .feed import ZenohFeed
@@ -714,9 +734,10 @@ def run_dashboard(args) -> int:
             raise ValueError(f"--rate-hz must be in (0, 60], got {rate:g}")
         limits.check(home)
         transport = transport_from_args(args, "dashboard")
-    except ValueError as exc:
+        signing = signing_from_args(args)
+    except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
         raise CliError(str(exc)) from None
-    feed = ZenohFeed(keys, transport, rate_hz=rate)
+    feed = ZenohFeed(keys, transport, rate_hz=rate, signing=signing)
     app = DashboardApp(feed, limits=limits, home=home, handle_signals=True)
     try:
         app.run()
@@ -730,6 +751,7 @@ def main(args) -> int:
 
 
 def register(sub) -> None:
+    from shared.signing import add_signing_flags
     from shared.transport import add_transport_flags
 
     p = sub.add_parser("dashboard", help="terminal dashboard of a running system (Zenoh)",
@@ -737,4 +759,5 @@ def register(sub) -> None:
                                    "tracking, link, passivity; setpoints, presets, impairments, controller.")
     add_dashboard_flags(p)
     add_transport_flags(p)
+    add_signing_flags(p)
     p.set_defaults(func=main)

@@ -129,7 +129,7 @@ class FeedPump:
         state = self.state
         if self.presence is not None:
             try:
-                state.set_presence(self.presence())
+                state.set_presence(self.presence(), now)
             except Exception:  # noqa: BLE001
                 self.errors += 1
         if not (force or state.version != self._last_version or now - self._last_post >= self.idle_s):
@@ -234,8 +234,15 @@ class ZenohFeed(_FeedBase):
     ``netem/control``.
     """
 
-    def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, **state_kw) -> None:
+    def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, signing=None,
+                 **state_kw) -> None:
+        from shared.signing import OFF
+
         self.keys = keys
+        signing = signing or OFF
+        #: signs setpoints, mode switches and link configs (``Commands`` builds with it)
+        self.command_endpoint = signing.endpoint("dashboard", 255, 192, verify=False)
+        state_kw.setdefault("endpoint", signing.endpoint("dashboard", 255, 192))
         self.node = Node("dashboard", keys, transport)
         try:
             for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):

@@ -38,14 +38,29 @@ the receiver has seen ("known") and E_e the energy the receiver emitted:
   rotors do not saturate; a violation within 3 s of a saturated rotor command says so.
 
 Any violation latches the alarm until the operator acknowledges it.
+
+Failsafe and fault history
+--------------------------
+WAVEHIL_LOOP_STATUS carries the vehicle's link-loss failsafe state and its
+downlink silence as MAVLink 2 extension fields.  MAVLink 2 drops trailing zero
+bytes, so a frame with ``failsafe = NONE`` and a silence of exactly 0 looks on
+the wire like one from a sender without the extensions: the state is unknown
+(``""``) until a frame has carried the extension bytes once, and ``none`` after
+that.  :attr:`DashboardState.faults` keeps the last :attr:`~DashboardState.FAULTS_KEPT`
+transitions an operator wants to see after a fault (:class:`FaultEvent`):
+failsafe engaged / changed / cleared, a ``<role>.running`` liveliness token of
+the vehicle, ground station or shim lost / back, a blackout starting / ending
+per direction, and the ground station's rejected-frame counter growing
+(summarised at most once a second).  Steady states add nothing.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -54,6 +69,7 @@ from shared.mavcodec import (
     MavEndpoint,
     controller_name,
     direction_code,
+    mav,
     receiver_name,
     verdict_name,
 )
@@ -63,6 +79,7 @@ __all__ = [
     "AlarmLatch",
     "Commands",
     "DashboardState",
+    "FaultEvent",
     "LedgerCheck",
     "LedgerView",
     "LinkView",
@@ -85,6 +102,11 @@ SERIES_COLUMNS: tuple[str, ...] = ("t", "n", "e", "d", "yaw", "sp_n", "sp_e", "s
 PASSIVE_RECEIVERS = frozenset({"zero", "budget", "playout"})
 ROLES_SHOWN = ("vehicle", "ground", "netem")
 NAN4 = (math.nan,) * 4
+DIRECTION_LABELS = {"up": "uplink", "down": "downlink"}
+#: WAVEHIL_LOOP_STATUS payload bytes before its extension fields (failsafe uint8, link_silence_s float)
+_LOOP_BASE_LEN = mav.MAVLink_wavehil_loop_status_message.unpacker.size - struct.calcsize("<Bf")
+_FAILSAFE_NAMES = {code: e.name.removeprefix("WAVEHIL_FAILSAFE_").lower()
+                   for code, e in mav.enums["WAVEHIL_FAILSAFE"].items() if not e.name.endswith("_ENUM_END")}
 
 
 # --------------------------------------------------------------------------- ring buffer
@@ -307,6 +329,15 @@ class LinkView:
         return self.dropped / self.sent if self.sent else math.nan
 
 
+class FaultEvent(NamedTuple):
+    """One entry of the fault history: a transition, not a state."""
+
+    t: float                 # receipt time (monotonic s, the clock of Snapshot.now)
+    vehicle_t_s: float       # vehicle clock then (NaN before the vehicle was heard)
+    text: str
+    level: str = "warning"   # "error", "warning" or "ok" (a recovery)
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """Everything the UI shows, frozen at one instant (``now``, monotonic s)."""
@@ -340,6 +371,8 @@ class Snapshot:
     lemma1_margin: float = math.nan
     setpoint: tuple | None = None                     # ground station's current setpoint (rad yaw)
     ground_rejected: int = 0
+    failsafe: str = ""                                # "none", "hold", "rtl", "land"; "" = not reported
+    link_silence_s: float = math.nan                  # vehicle: seconds since the last downlink sample
     # series, links, ledgers, alarm, events
     series: np.ndarray = field(default_factory=lambda: np.zeros((0, len(SERIES_COLUMNS))))
     links: dict = field(default_factory=dict)         # "up"/"down" -> LinkView
@@ -347,6 +380,7 @@ class Snapshot:
     alarm: AlarmView = AlarmView()
     lemma_checks: int = 0
     events: tuple = ()
+    faults: tuple = ()                                # FaultEvent, oldest first
     parse_rejects: int = 0
     received: int = 0
 
@@ -373,11 +407,14 @@ class DashboardState:
 
     LEMMA_TOL = 1e-6
     SATURATION_WINDOW_S = 3.0
+    FAULTS_KEPT = 50
+    REJECTED_EVERY_S = 1.0   # the ground's rejected counter goes into the history at most this often
 
     def __init__(self, vehicle_id: int = 1, capacity: int = 6000, window_s: float = 30.0,
-                 thrust_max_n: float = 3.07) -> None:
+                 thrust_max_n: float = 3.07, endpoint: MavEndpoint | None = None) -> None:
         self.vehicle_id = int(vehicle_id)
-        self.ep = MavEndpoint(system_id=255, component_id=192)
+        # ``endpoint``: one with a verifier when the system signs (see shared.signing)
+        self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
         self.series = Ring(capacity, len(SERIES_COLUMNS))
         self.window_s = float(window_s)
         self.version = 0
@@ -388,7 +425,16 @@ class DashboardState:
         self.presence: frozenset = frozenset()
         self.heard: dict[str, float] = {}
         self.events: deque = deque(maxlen=8)
+        self.faults: deque = deque(maxlen=self.FAULTS_KEPT)
         self.lemma_checks = 0
+        self._t = math.nan                        # latest receipt / presence time
+        self._vehicle_clock = math.nan            # latest vehicle time of any vehicle message
+        self._failsafe_reported = False           # a LOOP_STATUS carried the extension bytes once
+        self._failsafe_since = math.nan           # vehicle time the failsafe engaged
+        self._running: dict[str, bool] = {}       # role -> its ".running" token is up
+        self._blackout_start: dict[str, tuple[float, int]] = {}   # direction -> (shim time, blackout_dropped)
+        self._rejected_reported: int | None = None
+        self._rejected_t = -math.inf
         self._ack_requested = False
         self._switch_requested: float | None = None
         self._last_saturation_t = -math.inf
@@ -397,7 +443,7 @@ class DashboardState:
                        receiver_down="", epsilon=math.nan, period_ms=math.nan, model="", playout_d=0, steps=0,
                        step_late_p99_us=math.nan, storage=math.nan, lemma1_margin=math.nan,
                        ground_controller="", receiver_up="", setpoint=None, ground_rejected=0,
-                       thrust_max_n=float(thrust_max_n))
+                       failsafe="", link_silence_s=math.nan, thrust_max_n=float(thrust_max_n))
 
     # ------------------------------------------------------------------ requests from the UI thread
     def acknowledge(self) -> None:
@@ -420,15 +466,38 @@ class DashboardState:
                 check.expect_switch(t)
 
     # ------------------------------------------------------------------ input
-    def set_presence(self, roles) -> None:
+    def set_presence(self, roles, t: float | None = None) -> None:
+        """Live liveliness roles at monotonic ``t`` (default: the latest receipt time).
+
+        A ``<role>.running`` token of the vehicle, ground station or shim that goes away,
+        or comes back after that, is a fault-history entry; the first appearance is not.
+        """
         roles = frozenset(roles)
-        if roles != self.presence:
-            self.presence = roles
-            self.version += 1
+        if t is not None:
+            self._t = t
+        if roles == self.presence:
+            return
+        self.presence = roles
+        self.version += 1
+        for role in ROLES_SHOWN:
+            running = f"{role}.running" in roles
+            was = self._running.get(role)
+            if was is None and not running:    # not running yet: its first start is not a fault
+                continue
+            self._running[role] = running
+            if was is None or was == running:
+                continue
+            if running:
+                self._fault(self._t, f"{role} running again", "ok")
+            elif role in roles:
+                self._fault(self._t, f"{role} stopped (running token lost, session up)", "error")
+            else:
+                self._fault(self._t, f"{role} gone (running token and session lost)", "error")
 
     def ingest(self, t: float, payload: bytes) -> None:
         """Take one received payload (one or more MAVLink frames) received at monotonic ``t``."""
         self._apply_requests()
+        self._t = t
         for msg in self.ep.parse(payload):
             self.ingest_message(t, msg)
 
@@ -446,6 +515,9 @@ class DashboardState:
 
     def _heard(self, source: str, t: float) -> None:
         self.heard[source] = t
+
+    def _fault(self, t: float, text: str, level: str = "warning") -> None:
+        self.faults.append(FaultEvent(t, self._vehicle_clock, text, level))
 
     def _own_vehicle(self, msg) -> bool:
         return msg.get_srcSystem() == self.vehicle_id
@@ -467,7 +539,7 @@ class DashboardState:
         v = self._v
         v["position"] = (msg.x, msg.y, msg.z)
         v["velocity"] = (msg.vx, msg.vy, msg.vz)
-        v["vehicle_t_s"] = msg.time_boot_ms / 1000.0
+        v["vehicle_t_s"] = self._vehicle_clock = msg.time_boot_ms / 1000.0
         sp = v["setpoint"] or NAN4
         self.series.append((v["vehicle_t_s"], msg.x, msg.y, msg.z, v["attitude"][2], *sp))
         self._heard("vehicle", t)
@@ -485,7 +557,8 @@ class DashboardState:
         self._heard("vehicle", t)
         violations = []
         margin = msg.lemma1_margin
-        t_vehicle = msg.time_usec / 1e6
+        t_vehicle = self._vehicle_clock = msg.time_usec / 1e6
+        self._on_failsafe(t, t_vehicle, *self._failsafe_fields(msg))
         if msg.saturated:
             self._last_saturation_t = t_vehicle
         self.lemma_checks += 1
@@ -501,6 +574,37 @@ class DashboardState:
         violations += self.ledgers["up"].sender(t, msg.up_sent_energy)
         self._trip(t, violations)
 
+    def _failsafe_fields(self, msg) -> tuple[str, float]:
+        """(state name, link silence s) of a LOOP_STATUS; ("", NaN) while not reported (see the
+        module docstring: MAVLink 2 truncation hides a zero failsafe and a zero silence)."""
+        code = getattr(msg, "failsafe", None)
+        silence = getattr(msg, "link_silence_s", None)
+        if code is None or silence is None:           # a dialect without the extensions
+            return "", math.nan
+        buf = msg.get_msgbuf()
+        if buf is None or len(buf) < 2 or buf[1] > _LOOP_BASE_LEN:
+            self._failsafe_reported = True
+        elif not self._failsafe_reported:             # no extension bytes from this sender yet
+            return "", math.nan
+        return _FAILSAFE_NAMES.get(code, f"?{code}"), float(silence)
+
+    def _on_failsafe(self, t: float, t_vehicle: float, state: str, silence: float) -> None:
+        v = self._v
+        prev = v["failsafe"]
+        v["failsafe"], v["link_silence_s"] = state, silence
+        if not state or state == prev:
+            return
+        active, was_active = state != "none", prev not in ("", "none")
+        if active and not was_active:
+            self._failsafe_since = t_vehicle
+            self._fault(t, f"FAILSAFE {state.upper()}: no downlink for {silence:.1f} s", "error")
+        elif active:
+            self._fault(t, f"FAILSAFE {prev.upper()} → {state.upper()}", "error")
+        elif was_active:
+            lasted = t_vehicle - self._failsafe_since
+            how_long = f" after {lasted:.1f} s" if math.isfinite(lasted) and lasted >= 0 else ""
+            self._fault(t, f"failsafe cleared{how_long} ({prev.upper()}): downlink back", "ok")
+
     def _on_ground(self, t, msg):
         if msg.vehicle_id != self.vehicle_id:
             return False
@@ -512,10 +616,19 @@ class DashboardState:
         if not math.isfinite(v["epsilon"]):
             v["epsilon"] = msg.epsilon
         self._heard("ground", t)
+        self._on_rejected(t, msg.rejected)
         violations = self.ledgers["up"].receiver(t, ctrl, rx, msg.epsilon, msg.up_known_energy,
                                                  msg.up_emitted_energy)
         violations += self.ledgers["down"].sender(t, msg.down_sent_energy)
         self._trip(t, violations)
+
+    def _on_rejected(self, t: float, rejected: int) -> None:
+        reported = self._rejected_reported
+        if reported is None or rejected < reported:     # first status, or the ground station restarted
+            self._rejected_reported = rejected
+        elif rejected > reported and t - self._rejected_t >= self.REJECTED_EVERY_S:
+            self._fault(t, f"ground rejected +{rejected - reported} frames ({rejected} total)")
+            self._rejected_reported, self._rejected_t = rejected, t
 
     def _on_link(self, t, msg):
         if msg.vehicle_id != self.vehicle_id or msg.direction not in (0, 1):
@@ -529,6 +642,19 @@ class DashboardState:
         t0, s0, d0 = hist[0]
         ds = msg.sent - s0
         window = (msg.dropped - d0) / ds if ds > 0 else math.nan
+        prev = self.links.get(d)
+        active = bool(msg.blackout_active)
+        if active != (prev is not None and prev.blackout_active):
+            name = DIRECTION_LABELS[d]
+            if active:
+                self._blackout_start[d] = (ts, msg.blackout_dropped)
+                self._fault(t, f"{name} blackout started")
+            else:
+                t_start, dropped0 = self._blackout_start.pop(d, (math.nan, msg.blackout_dropped))
+                lasted = f" after {ts - t_start:.1f} s" if ts >= t_start else ""
+                dropped = msg.blackout_dropped - dropped0
+                lost = f" ({dropped} dropped)" if dropped >= 0 else ""
+                self._fault(t, f"{name} blackout ended{lasted}{lost}", "ok")
         self.links[d] = LinkView(
             direction=d, sent=msg.sent, delivered=msg.delivered, dropped=msg.dropped,
             duplicated=msg.duplicated, reordered=msg.reordered, corrupted=msg.corrupted,
@@ -567,7 +693,7 @@ class DashboardState:
             heard_age_s={k: now - t for k, t in self.heard.items()},
             series=rows, links=dict(self.links),
             ledgers={d: c.view for d, c in self.ledgers.items()}, alarm=self.alarm.view,
-            lemma_checks=self.lemma_checks, events=tuple(self.events),
+            lemma_checks=self.lemma_checks, events=tuple(self.events), faults=tuple(self.faults),
             parse_rejects=self.ep.rejects.total, received=self.ep.received, **v)
 
 
@@ -698,11 +824,12 @@ class Commands:
     """
 
     def __init__(self, keys: Keys, limits: SetpointLimits | None = None,
-                 home=(0.0, 0.0, 0.0, 0.0)) -> None:
+                 home=(0.0, 0.0, 0.0, 0.0), endpoint: MavEndpoint | None = None) -> None:
         self.keys = keys
         self.limits = limits or SetpointLimits(min_altitude_m=-5.0)
         self.home = tuple(float(x) for x in home)
-        self.ep = MavEndpoint(system_id=255, component_id=192)
+        # ``endpoint``: one with a signer when the system signs (see shared.signing)
+        self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
         self.commanded: tuple | None = None   # last setpoint we sent
         self.commanded_t = -math.inf
 

@@ -44,6 +44,8 @@ class SyntheticSystem:
         self.break_ledger = None   # "up" / "down": make that receiver emit more than it knows
         self.break_lemma = False
         self.saturated = 0b0100    # rotor 3 at its limit
+        self.failsafe = 0           # WAVEHIL_FAILSAFE code; None: an older vehicle (no extension fields)
+        self.link_silence_s = 0.02  # one network period since the last downlink sample
 
     def _state(self, t: float):
         a = 1.0 - math.exp(-max(t, 0.0) / 1.5)
@@ -71,6 +73,7 @@ class SyntheticSystem:
         if self.break_ledger == "down":
             down_emitted = 9.0 * t + 5.0
         hover = 0.5 * 9.81 / 4 * 1.25
+        ext = {} if self.failsafe is None else {"failsafe": self.failsafe, "link_silence_s": self.link_silence_s}
         out.append((key, self.veh.loop_status(
             time_usec=int(t * 1e6), vehicle_id=self.vid, controller=self.controller,
             receiver="budget" if self.controller == "passive" else "hold_last", model="exact", verdict="ok",
@@ -78,7 +81,7 @@ class SyntheticSystem:
             storage=0.5 * (n * n + e * e + d * d) + 0.01, lemma1_margin=-0.5 if self.break_lemma else 0.2 * t,
             rotor_thrust=[hover + 0.1, hover - 0.1, 3.07, hover], saturated=self.saturated,
             up_sent_energy=energy, down_emitted_energy=down_emitted, down_known_energy=9.0 * max(t - 0.2, 0.0)
-            if self.break_ledger == "down" else 9.0 * t, step_late_p99_us=850.0, steps=int(t * 1000))))
+            if self.break_ledger == "down" else 9.0 * t, step_late_p99_us=850.0, steps=int(t * 1000), **ext)))
         return out
 
     def ground(self, t: float) -> list[tuple[str, bytes]]:

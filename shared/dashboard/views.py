@@ -17,6 +17,9 @@ from .plot import Canvas, bar, equal_limits, fit_runs, heading_arrow, nice_limit
 DASH = "–"
 ROLE_LABELS = (("vehicle", "veh"), ("ground", "gnd"), ("netem", "net"))
 STALE_S = 2.0
+QUIET_S = 0.5          # downlink silence shown as "quiet" before the failsafe engages
+FAILSAFE_DOES = {"hold": "holding its position", "rtl": "flying home to land", "land": "landing in place"}
+FAULT_STYLES = {"error": "bold red", "warning": "yellow", "ok": "green"}
 
 
 def num(x, fmt: str = "{:+.2f}", width: int = 0) -> str:
@@ -107,6 +110,34 @@ def alarm_banner(snap: Snapshot) -> Text | None:
                 style="bold white on dark_red", no_wrap=True, overflow="ellipsis")
 
 
+def failsafe_active(snap: Snapshot) -> bool:
+    return snap.failsafe not in ("", "none")
+
+
+def failsafe_text(snap: Snapshot, short: bool = False) -> tuple[str, str]:
+    """(text, style) of the vehicle's link-loss failsafe state: ``FAILSAFE HOLD (no downlink 2.3 s)``
+    (``short``: ``FAILSAFE HOLD 2.3 s``), ``link quiet 0.8 s`` before it engages, ``link ok``."""
+    silence = num(snap.link_silence_s, "{:.1f}")
+    if failsafe_active(snap):
+        name = snap.failsafe.upper()
+        return (f"FAILSAFE {name} {silence} s" if short else f"FAILSAFE {name} (no downlink {silence} s)",
+                "bold white on red")
+    if snap.failsafe == "none":
+        if math.isfinite(snap.link_silence_s) and snap.link_silence_s >= QUIET_S:
+            return f"link quiet {silence} s", "bold yellow"
+        return "link ok", "green"
+    return (f"failsafe {DASH}" if short else f"failsafe {DASH} (not reported)"), "dim"
+
+
+def failsafe_banner(snap: Snapshot) -> Text | None:
+    if not failsafe_active(snap):
+        return None
+    does = FAILSAFE_DOES.get(snap.failsafe, "")
+    text, _ = failsafe_text(snap)
+    return Text(f" ⚠ {text}{' — ' + does if does else ''} · 5: faults ",
+                style="bold white on dark_orange3", justify="center", no_wrap=True, overflow="ellipsis")
+
+
 def page_bar(current: str, pages, message: str = "", error: bool = False) -> Text:
     """Page tabs, then the latest operator message (so it is seen from every page)."""
     t = Text(no_wrap=True, overflow="ellipsis")
@@ -123,6 +154,11 @@ def page_bar(current: str, pages, message: str = "", error: bool = False) -> Tex
 
 
 # --------------------------------------------------------------------------- vehicle
+def vehicle_clock(snap: Snapshot) -> str:
+    """The vehicle panel's subtitle: the vehicle clock."""
+    return f"t {num(snap.vehicle_t_s, '{:.1f}')} s"
+
+
 def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
     n, e, d = snap.position
     vn, ve, vd = snap.velocity
@@ -150,7 +186,9 @@ def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
     t.append("verdict ")
     t.append(verdict, style="bold green" if verdict in ("ok", "bounded") else
              ("dim" if verdict == DASH else "bold white on red"))
-    t.append(f"   t {num(snap.vehicle_t_s, '{:.1f}')} s\n")
+    t.append("  ")
+    t.append(*failsafe_text(snap, short=True))   # the vehicle clock is the panel's subtitle
+    t.append("\n")
     sp = snap.setpoint
     if sp is not None:
         t.append(f"sp {sp[0]:+6.2f} {sp[1]:+6.2f} {sp[2]:+6.2f} ψ {deg(sp[3]):+.0f}°", style="yellow")
@@ -379,6 +417,41 @@ def events_panel(snap: Snapshot, lines: int = 4) -> Text:
     if not ev:
         return Text("no events yet", style="dim")
     return Text("\n".join(ev), no_wrap=True, overflow="ellipsis")
+
+
+def _ago(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return DASH
+    seconds = max(seconds, 0.0)
+    if seconds < 60:
+        return f"{seconds:.0f} s ago"
+    if seconds < 3600:
+        return f"{seconds / 60:.0f} min ago"
+    return f"{seconds / 3600:.1f} h ago"
+
+
+def faults_panel(snap: Snapshot, lines: int = 6) -> Text:
+    """The failsafe state and blackouts now, then the newest ``lines`` fault-history entries
+    (newest last), each with the vehicle clock and how long ago it was received."""
+    t = Text(no_wrap=True, overflow="ellipsis")
+    t.append("now ", style="bold")
+    t.append(*failsafe_text(snap))
+    for d, label in (("up", "uplink"), ("down", "downlink")):
+        v = snap.links.get(d)
+        if v is not None and v.blackout_active:
+            t.append("  ")
+            t.append(f"{label} BLACKOUT", style="bold white on red")
+    faults = list(snap.faults)[-max(lines, 0):] if lines > 0 else []
+    if not faults:
+        t.append("\nno faults since the dashboard started", style="dim")
+        return t
+    hidden = len(snap.faults) - len(faults)
+    if hidden:
+        t.append(f"  (+{hidden} older)", style="dim")
+    for f in faults:
+        t.append(f"\nt {num(f.vehicle_t_s, '{:.1f}', 6)} s {_ago(snap.now - f.t):>10}  ", style="dim")
+        t.append(f.text, style=FAULT_STYLES.get(f.level, ""))
+    return t
 
 
 def waypoint_panel(waypoints, active: int, name: str, dwell_s: float, lines: int = 6) -> Text:
