@@ -26,13 +26,39 @@ TARGET = (1.0, 0.5, -1.0)
 
 
 class System:
-    def __init__(self, tmp_path, base: int, extra: dict | None = None):
+    """netem, vehicle and ground as Zenoh peers (``wavehil up``'s topology) or, with ``routed``,
+    as Zenoh clients of a ``wavehil router`` on ``base`` (the compose topology)."""
+
+    def __init__(self, tmp_path, base: int, extra: dict | None = None, routed: bool = False):
         self.tmp = tmp_path
         self.base = base
         self.epoch = time.time() + 4.0  # every process is built well before t = 0
-        self.extra = extra or {}
+        self.extra = dict(extra or {})
+        self.routed = routed
         self.procs: dict[str, subprocess.Popen] = {}
-        self.generation = {"netem": 0, "vehicle": 0, "ground": 0}
+        self.generation = {"netem": 0, "vehicle": 0, "ground": 0, "router": 0}
+        if routed:
+            client = ["--zenoh-mode", "client", "--connect", local_endpoint("router", base)]
+            for role in ("netem", "vehicle", "ground"):
+                self.extra[role] = client + self.extra.get(role, [])
+
+    def start_router(self, timeout_s: float = 30.0) -> None:
+        """Start the router on its port and wait (bounded) until it accepts connections."""
+        import socket
+
+        self.generation["router"] += 1
+        log = open(self.tmp / f"router{self.generation['router']}.log", "w")
+        self.procs["router"] = subprocess.Popen(CLI + ["router", "--base-port", str(self.base)], cwd=ROOT,
+                                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        log.close()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            assert self.procs["router"].poll() is None, (self.tmp / f"router{self.generation['router']}.log").read_text()
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", self.base)) == 0:
+                    return
+            time.sleep(0.1)
+        raise AssertionError("the router did not listen within 30 s")
 
     def start(self, role: str) -> None:
         self.generation[role] += 1
@@ -76,8 +102,12 @@ def _dump_stacks(role: str, pid: int) -> None:
 class Watcher:
     """The test's own Zenoh peer: presence and the vehicle's position over time."""
 
-    def __init__(self, base: int):
-        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
+    def __init__(self, base: int, routed: bool = False):
+        if routed:
+            transport = TransportConfig(mode="client", connect=(local_endpoint("router", base),))
+        else:
+            transport = TransportConfig(mode="peer",
+                                        connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
         self.node = Node("tester", Keys(1), transport)
         self.node.watch_presence()
         self.node.subscribe(Keys(1).telemetry, "tel")
@@ -117,10 +147,12 @@ class Watcher:
         self.node.close()
 
 
-def _fly(tmp_path, fault, extra=None, settle_s=30.0, after_s=14.0):
+def _fly(tmp_path, fault, extra=None, settle_s=30.0, after_s=14.0, routed=False):
     base = free_base_port()
-    system = System(tmp_path, base, extra)
-    watcher = Watcher(base)
+    system = System(tmp_path, base, extra, routed=routed)
+    if routed:
+        system.start_router()
+    watcher = Watcher(base, routed=routed)
     try:
         for role in ("netem", "vehicle", "ground"):
             system.start(role)
@@ -189,6 +221,25 @@ def test_kill9_and_restart_shim(tmp_path):
 
     system, watcher, codes, t_fault = _fly(tmp_path, fault)
     _check(system, watcher, codes, t_fault, max_error_m=2.5)
+
+
+def test_kill9_and_restart_router(tmp_path):
+    """The compose topology: every process a Zenoh client of one router, which is killed and restarted.
+
+    Zenoh clients reconnect to the restarted router on their own (measured ~1 s after it listens);
+    the outage is ~2-3 s, so the failsafe may hold the vehicle meanwhile.
+    """
+    def fault(system, watcher):
+        system.procs["router"].send_signal(signal.SIGKILL)
+        system.procs["router"].wait()
+        time.sleep(1.0)
+        system.start_router()
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault, routed=True)
+    codes.pop("router", None)  # SIGINT ends the restarted router; the code of interest is the loops'
+    _, _, veh = _check(system, watcher, codes, t_fault, max_error_m=2.5)
+    # the uplink kept flowing after the restart: the ground station saw the vehicle again
+    assert system.summary("ground")["receiver_counts"]["used"] > 0
 
 
 def test_sigstop_sigcont_ground_station(tmp_path):
