@@ -11,7 +11,6 @@ legitimate streams go on steering the vehicle.
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import time
 
@@ -20,7 +19,7 @@ from shared.packets import Direction, WavePacket
 from shared.signing import LINK_IDS, Signer
 from shared.transport import Keys
 from tests.support import TEST_SIGNING_KEY, free_base_port, leftover
-from tests.test_faults import CLI, ROOT, System, Watcher
+from tests.test_faults import CLI, ROOT, _fly
 
 WRONG_KEY = bytes(range(32))
 ATTACK_TARGET = (5.0, 5.0, -3.0, 0.0)   # where a forged setpoint would send the vehicle
@@ -31,23 +30,13 @@ def _far_future():
 
 
 def test_only_signed_frames_steer_the_vehicle(tmp_path):
-    base = free_base_port(31000)
-    system = System(tmp_path, base)
-    watcher = Watcher(base)
     keys = Keys(1)
-    setpoints = watcher.node.publisher(keys.setpoint, realtime=False)
-    waves_in = watcher.node.publisher(keys.wave("down", "delivered"))
     dashboard = MavEndpoint(255, 192, signer=Signer(TEST_SIGNING_KEY, LINK_IDS["dashboard"]))
-    try:
-        for role in ("netem", "vehicle", "ground"):
-            system.start(role)
-        assert not watcher.node.presence.wait_for({"vehicle.running", "ground.running", "netem.running"}, 60)
-        watcher.pump(max(0.0, system.epoch - time.time()))
-        deadline = time.monotonic() + 30
-        while not watcher.settled(0.1, 1.0) and time.monotonic() < deadline:
-            watcher.pump(0.5)
-        assert watcher.settled(0.1, 1.0), watcher.track[-3:]
+    measured = {}
 
+    def attack(system, watcher):
+        setpoints = watcher.node.publisher(keys.setpoint, realtime=False)
+        waves_in = watcher.node.publisher(keys.wave("down", "delivered"))
         # 1. setpoints: unsigned, signed with another key, and signed with another key at a far-future
         #    timestamp on the dashboard's own stream (link id, sysid, compid): pymavlink's order of checks
         #    would let that one lock the dashboard out for good
@@ -66,22 +55,15 @@ def test_only_signed_frames_steer_the_vehicle(tmp_path):
             for codec in (plain_codec, forged_codec):
                 waves_in.put(codec.encode(WavePacket(1, Direction.DOWN, j, 0, (40.0, 40.0, -40.0, 3.0), 1e4, 20000)))
             watcher.pump(0.02)
-        worst_under_attack = max(e for t, e in watcher.track if t >= t_attack)
+        measured["worst_under_attack"] = max(e for t, e in watcher.track if t >= t_attack)
         # 3. a legitimate setpoint right after the far-future forgery is obeyed (no lockout) ...
         good = dashboard.set_position_target_local_ned(0, 1, 1.0, 0.5, -1.5, 0.0)
         setpoints.put(good)
         watcher.pump(1.0)
         # ... and its exact copy, sent again later, is a replay
         setpoints.put(good)
-        watcher.pump(8.0)
-        codes = system.stop_all()
-    finally:
-        for proc in system.procs.values():
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        watcher.close()
-    assert not leftover(base)
+
+    system, watcher, codes, _ = _fly(tmp_path, attack, after_s=8.0)
     assert all(code == 0 for code in codes.values()), codes
     veh, gnd = system.summary("vehicle"), system.summary("ground")
     assert veh["signed"] and gnd["signed"]
@@ -93,7 +75,7 @@ def test_only_signed_frames_steer_the_vehicle(tmp_path):
     # the ground station took exactly the start setpoint and the legitimate one
     assert [tuple(sp[1]) for sp in gnd["setpoints"]] == [(1.0, 0.5, -1.0, 0.0), (1.0, 0.5, -1.5, 0.0)]
     # 2 s of 40 m/s-class forged samples moved the vehicle by less than the 0.1 m tracking tolerance
-    assert worst_under_attack < 0.1, worst_under_attack
+    assert measured["worst_under_attack"] < 0.1, measured
     # and it flew to the legitimate setpoint: 0.5 m step, 8 s (5 mm after 7 s in the simulator)
     n, e, d = veh["position_ned"]
     assert abs(n - 1.0) < 0.1 and abs(e - 0.5) < 0.1 and abs(d + 1.5) < 0.1, veh["position_ned"]
