@@ -346,7 +346,7 @@ def test_failsafe_engage_and_clear_give_one_history_entry_per_transition():
     assert "verdict ok  FAILSAFE HOLD 2.9 s" in views.vehicle_panel(snap).plain
     assert "⚠ FAILSAFE HOLD (no downlink 2.9 s) — holding its position" in views.failsafe_banner(snap).plain
     # recovery: failsafe NONE with zero silence is cut from the frame by MAVLink 2 truncation,
-    # and still reads as "none" (not unknown) once the sender has shown the extension
+    # and reads as "none" (the receiver zero-fills what was trimmed)
     assert loop_frame(9.0, failsafe=0, link_silence_s=0.0)[1] == loop_frame(9.0)[1] <= LOOP_BASE_LEN
     for k in range(5):
         state.ingest(9.0 + 0.02 * k, loop_frame(9.0 + 0.02 * k))
@@ -433,7 +433,10 @@ def test_fault_history_is_bounded_and_the_panel_shows_the_newest_last():
     assert "netem running again" in lines[-2]
 
 
-def test_loop_status_without_extension_fields_shows_failsafe_unknown():
+def test_loop_status_without_extension_bytes_reads_as_no_failsafe():
+    """A frame without the extension bytes (an older vehicle, or a healthy one whose zeros MAVLink 2
+    trimmed) means failsafe NONE, silence 0, as the receiver zero-fills; only a message object of a
+    dialect without the fields at all leaves the state unknown."""
     system = SyntheticSystem()
     system.failsafe = None                              # an older vehicle: no failsafe / link_silence_s
     state = DashboardState()
@@ -442,15 +445,18 @@ def test_loop_status_without_extension_fields_shows_failsafe_unknown():
     state.ingest(1.0, payload)
     snap = state.snapshot(1.0)
     assert snap.controller == "passive" and snap.lemma_checks == 1      # the rest of the frame is used
+    assert snap.failsafe == "none" and snap.link_silence_s == 0.0 and snap.faults == ()
+    assert "verdict ok  link ok" in views.vehicle_panel(snap).plain
+    assert views.failsafe_banner(snap) is None
+    # a message object of a dialect without the fields at all
+    other = DashboardState()
+    msg = MavEndpoint().parse(payload)[0]
+    del msg.failsafe, msg.link_silence_s
+    other.ingest_message(1.1, msg)
+    snap = other.snapshot(1.1)
     assert snap.failsafe == "" and math.isnan(snap.link_silence_s) and snap.faults == ()
     assert "verdict ok  failsafe –" in views.vehicle_panel(snap).plain
     assert views.faults_panel(snap).plain.startswith("now failsafe – (not reported)")
-    assert views.failsafe_banner(snap) is None
-    # a message object of a dialect without the fields at all
-    msg = MavEndpoint().parse(payload)[0]
-    del msg.failsafe, msg.link_silence_s
-    state.ingest_message(1.1, msg)
-    assert state.snapshot(1.1).failsafe == ""
 
 
 def test_failsafe_banner_flight_panel_and_faults_page_in_the_app():

@@ -43,10 +43,10 @@ Failsafe and fault history
 --------------------------
 WAVEHIL_LOOP_STATUS carries the vehicle's link-loss failsafe state and its
 downlink silence as MAVLink 2 extension fields.  MAVLink 2 drops trailing zero
-bytes, so a frame with ``failsafe = NONE`` and a silence of exactly 0 looks on
-the wire like one from a sender without the extensions: the state is unknown
-(``""``) until a frame has carried the extension bytes once, and ``none`` after
-that.  :attr:`DashboardState.faults` keeps the last :attr:`~DashboardState.FAULTS_KEPT`
+bytes and a receiver fills them in as zeros, so a healthy vehicle's frame
+(``failsafe = NONE``, silence 0) carries no extension bytes and reads, as the
+protocol means it to, as ``none``; only a message object without the fields at
+all (another dialect) leaves the state unknown (``""``).  :attr:`DashboardState.faults` keeps the last :attr:`~DashboardState.FAULTS_KEPT`
 transitions an operator wants to see after a fault (:class:`FaultEvent`):
 failsafe engaged / changed / cleared, a ``<role>.running`` liveliness token of
 the vehicle, ground station or shim lost / back, a blackout starting / ending
@@ -57,7 +57,6 @@ per direction, and the ground station's rejected-frame counter growing
 from __future__ import annotations
 
 import math
-import struct
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple, Protocol
@@ -103,8 +102,6 @@ PASSIVE_RECEIVERS = frozenset({"zero", "budget", "playout"})
 ROLES_SHOWN = ("vehicle", "ground", "netem")
 NAN4 = (math.nan,) * 4
 DIRECTION_LABELS = {"up": "uplink", "down": "downlink"}
-#: WAVEHIL_LOOP_STATUS payload bytes before its extension fields (failsafe uint8, link_silence_s float)
-_LOOP_BASE_LEN = mav.MAVLink_wavehil_loop_status_message.unpacker.size - struct.calcsize("<Bf")
 _FAILSAFE_NAMES = {code: e.name.removeprefix("WAVEHIL_FAILSAFE_").lower()
                    for code, e in mav.enums["WAVEHIL_FAILSAFE"].items() if not e.name.endswith("_ENUM_END")}
 
@@ -429,7 +426,6 @@ class DashboardState:
         self.lemma_checks = 0
         self._t = math.nan                        # latest receipt / presence time
         self._vehicle_clock = math.nan            # latest vehicle time of any vehicle message
-        self._failsafe_reported = False           # a LOOP_STATUS carried the extension bytes once
         self._failsafe_since = math.nan           # vehicle time the failsafe engaged
         self._running: dict[str, bool] = {}       # role -> its ".running" token is up
         self._blackout_start: dict[str, tuple[float, int]] = {}   # direction -> (shim time, blackout_dropped)
@@ -574,17 +570,13 @@ class DashboardState:
         violations += self.ledgers["up"].sender(t, msg.up_sent_energy)
         self._trip(t, violations)
 
-    def _failsafe_fields(self, msg) -> tuple[str, float]:
-        """(state name, link silence s) of a LOOP_STATUS; ("", NaN) while not reported (see the
-        module docstring: MAVLink 2 truncation hides a zero failsafe and a zero silence)."""
+    @staticmethod
+    def _failsafe_fields(msg) -> tuple[str, float]:
+        """(state name, link silence s) of a LOOP_STATUS; ("", NaN) for a message object of a
+        dialect without the fields (trimmed zero bytes decode as zeros: see the module docstring)."""
         code = getattr(msg, "failsafe", None)
         silence = getattr(msg, "link_silence_s", None)
-        if code is None or silence is None:           # a dialect without the extensions
-            return "", math.nan
-        buf = msg.get_msgbuf()
-        if buf is None or len(buf) < 2 or buf[1] > _LOOP_BASE_LEN:
-            self._failsafe_reported = True
-        elif not self._failsafe_reported:             # no extension bytes from this sender yet
+        if code is None or silence is None:
             return "", math.nan
         return _FAILSAFE_NAMES.get(code, f"?{code}"), float(silence)
 

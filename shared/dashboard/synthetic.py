@@ -44,7 +44,7 @@ class SyntheticSystem:
         self.break_ledger = None   # "up" / "down": make that receiver emit more than it knows
         self.break_lemma = False
         self.saturated = 0b0100    # rotor 3 at its limit
-        self.failsafe = 0           # WAVEHIL_FAILSAFE code; None: an older vehicle (no extension fields)
+        self.failsafe = 0           # WAVEHIL_FAILSAFE code; None: an older vehicle (no extension bytes on the wire)
         self.link_silence_s = 0.02  # one network period since the last downlink sample
 
     def _state(self, t: float):
