@@ -74,8 +74,12 @@ def test_only_signed_frames_steer_the_vehicle(tmp_path):
     assert veh["rejected"].get("unsigned", 0) >= 95 and veh["rejected"].get("bad_signature", 0) >= 95
     # the ground station took exactly the start setpoint and the legitimate one
     assert [tuple(sp[1]) for sp in gnd["setpoints"]] == [(1.0, 0.5, -1.0, 0.0), (1.0, 0.5, -1.5, 0.0)]
-    # 2 s of 40 m/s-class forged samples moved the vehicle by less than the 0.1 m tracking tolerance
-    assert measured["worst_under_attack"] < 0.1, measured
+    # not one forged wave reached the receiver: it was offered no more than the shim delivered
+    net = system.summary("netem")
+    assert veh["receiver_counts"]["offered"] <= net["links"]["down"]["delivered"], (veh["receiver_counts"], net)
+    # and the vehicle stayed put: accepted, 2 s of 40-unit samples would throw it metres away; 0.5 m
+    # leaves room for the tick slips of a loaded machine (0.16 m seen once on CI, < 0.01 m idle)
+    assert measured["worst_under_attack"] < 0.5, measured
     # and it flew to the legitimate setpoint: 0.5 m step, 8 s (5 mm after 7 s in the simulator)
     n, e, d = veh["position_ned"]
     assert abs(n - 1.0) < 0.1 and abs(e - 0.5) < 0.1 and abs(d + 1.5) < 0.1, veh["position_ned"]
