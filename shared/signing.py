@@ -70,7 +70,7 @@ import struct
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -672,14 +672,22 @@ class SigningSetup:
     key: bytes | None
     allow_unsigned: bool = False
     reorder_window: int = 0
+    _signers: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def enabled(self) -> bool:
         return self.key is not None
 
     def signer(self, link_id: int) -> Signer | None:
-        """A new :class:`Signer` (None when signing is off)."""
-        return None if self.key is None else Signer(self.key, link_id)
+        """The :class:`Signer` of ``link_id`` (None when signing is off), one per link id and setup:
+        the codec and the endpoint of one process sign one stream (link id, sysid, compid), so they
+        must share its strictly increasing timestamp (a Signer is thread-safe)."""
+        if self.key is None:
+            return None
+        signer = self._signers.get(link_id)
+        if signer is None:
+            signer = self._signers.setdefault(link_id, Signer(self.key, link_id))
+        return signer
 
     def verifier(self, reorder_window: int | None = None) -> Verifier | None:
         """A new :class:`Verifier` (None when signing is off); use one per subscription."""

@@ -210,6 +210,16 @@ def test_signing_flags_and_setup(no_key_env, monkeypatch):
     assert setup.enabled and setup.key == KEY and key_fingerprint(KEY) in setup.describe()
     signer, verifier = setup.signer(signing.LINK_IDS["vehicle"]), setup.verifier()
     assert signer.link_id == 2 and verifier.allow_unsigned
+    # one process's wave codec and endpoint sign one stream with one signer: timestamps never tie or
+    # go back across the two, so a verifier seeing both never takes one for a replay
+    assert setup.signer(2) is signer and setup.signer(3) is not signer
+    codec, ep = setup.wave_codec("vehicle", 4, 1, 1), setup.endpoint("vehicle", 1, 1)
+    stamps = []
+    for k in range(50):
+        frame = (codec.encode(WavePacket(1, Direction.UP, k, 0, (0.0,) * 4, 0.0, 20000)) if k % 2
+                 else ep.heartbeat())
+        stamps.append(int.from_bytes(frame[-12:-6], "little"))
+    assert all(b > a for a, b in zip(stamps, stamps[1:]))
     key_file = create_key(no_key_env / "k")
     assert signing.signing_from_args(parser.parse_args(["--signing-key", str(key_file)])).key == load_key(key_file)
 
