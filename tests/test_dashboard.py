@@ -965,8 +965,11 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
                         v.delay_ms == 50 for v in app.snapshot.links.values()) and any(
                         v.blackout_active for v in app.snapshot.links.values()), 8.0), app.snapshot.links
                     await pilot.press("m")
+                    # 15 s: a loaded CI machine once missed 8 s (the diagnostic below says what was seen)
                     assert await wait_until(pilot, lambda: app.snapshot.controller == "naive"
-                                            and app.snapshot.ground_controller == "naive", 8.0)
+                                            and app.snapshot.ground_controller == "naive", 15.0), (
+                        app.snapshot.controller, app.snapshot.ground_controller, app.snapshot.failsafe,
+                        [f.text for f in app.snapshot.faults], app.snapshot.events)
                     assert "NAIVE controller (vehicle and ground)" in app.export_text()
                     await pilot.press("q")
                     await pilot.pause()
