@@ -234,7 +234,12 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
     keys = Keys(args.vehicle_id)
     transport = transport_from_args(args, role)
     cpu0, wall0 = cpu_seconds(), time.monotonic()
-    with Node(role, keys, transport) as node:
+    try:
+        node = Node(role, keys, transport)
+    except Exception as exc:  # zenoh.ZError: port in use, bad endpoint, router unreachable
+        log(role, f"error: cannot open the Zenoh session: {str(exc).split(' at /')[0]}")
+        return 2
+    with node:
         try:
             proc = build(node, Clock(args.epoch))
         except (ValueError, OverflowError) as exc:  # a flag the components refuse: say which, no traceback

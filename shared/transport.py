@@ -29,6 +29,7 @@ close (``Node`` is a context manager).
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import queue
 import threading
@@ -235,6 +236,7 @@ class Node:
         self.session = zenoh.open(transport.zenoh_config())
         self._declared = []
         self._closed = False
+        self.close_error: str | None = None   # what session.close() reported, if it failed
         self.token = self.session.liveliness().declare_token(keys.alive(role)) if announce else None
 
     # ------------------------------------------------------------------ declarations
@@ -312,7 +314,12 @@ class Node:
                 self.token.undeclare()
             except Exception:
                 pass
-        self.session.close()
+        try:
+            self.session.close()
+        except self._zenoh.ZError as exc:  # e.g. "close operation timed out" with a peer stuck mid-handshake
+            # the process is ending anyway: say so and let it write its summary rather than crash
+            self.close_error = str(exc).split(" at ")[0]
+            sys.stderr.write(f"[{self.role}] zenoh session close: {self.close_error}\n")
 
     def __enter__(self):
         return self

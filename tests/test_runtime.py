@@ -204,8 +204,9 @@ def test_child_that_cannot_start_is_reported(tmp_path):
         blocker.close()
     assert proc.returncode == 1
     assert "netem" in proc.stderr and "exited with code" in proc.stderr
+    assert "cannot open the Zenoh session" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
     assert not leftover(base)
-    s = json.loads(out.read_text())
+    s = json.loads(out.read_text())  # written even when a Zenoh session close times out (seen on CI)
     assert s["stable"] is False and "netem" in s["verdict"]
 
 
