@@ -420,13 +420,12 @@ class GcsBridge:
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
         self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
-        signed = signing is not None and getattr(signing, "enabled", False)
-        tx_kw = {"signer": signing.signer(_gcs_link_id())} if signed else {}
-        self.zep = MavEndpoint(255, _BRIDGE_COMPONENT, **tx_kw)
-        self.zenoh_rx = {}
-        for tag in ("telemetry", "ground", "events"):
-            rx_kw = {"verifier": signing.verifier()} if signed else {}
-            self.zenoh_rx[tag] = MavEndpoint(255, _BRIDGE_COMPONENT, **rx_kw)
+        from shared.signing import OFF
+
+        signing = signing or OFF
+        self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
+        self.zenoh_rx = {tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT)
+                         for tag in ("telemetry", "ground", "events")}
         # UDP
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -1067,15 +1066,6 @@ class GcsBridge:
     def bad_input(self) -> int:
         """Undecodable datagram content plus frames addressed elsewhere."""
         return self.rx_ep.rejects.total + self.wrong_target
-
-
-def _gcs_link_id() -> int:
-    try:
-        from shared.signing import LINK_IDS
-
-        return LINK_IDS.get("gcs", 6)
-    except ImportError:  # pragma: no cover - signing not installed: no signer is asked for either
-        return 6
 
 
 def _deg_e7(deg: float) -> int:

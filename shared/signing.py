@@ -267,18 +267,7 @@ class Signer:
                              " (already signed, or not exactly one frame)")
         if frame[2] & _SIGNED_FLAG:
             raise ValueError("frame is already signed")
-        if crc_extra is None:
-            from shared.mavcodec import mav
-
-            msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-            cls = mav.mavlink_map.get(msgid)
-            if cls is None:
-                raise ValueError(f"unknown message id {msgid}: pass crc_extra")
-            crc_extra = cls.crc_extra
-        body = bytearray(frame[:-2])
-        body[2] |= _SIGNED_FLAG
-        body += _CRC.pack(_crc16(bytes(body[1:]) + bytes((crc_extra,))))
-        body = bytes(body)
+        body = _reflag(frame[:-2], True, crc_extra)
         return body + self.sign_block(body)
 
     def __repr__(self) -> str:
@@ -313,17 +302,24 @@ def strip_signature(frame: bytes, crc_extra: int | None = None) -> bytes:
     if len(frame) != end + 2 + SIGNATURE_BLOCK_LEN:
         raise ValueError(f"frame is {len(frame)} bytes, a signed frame of this payload has "
                          f"{end + 2 + SIGNATURE_BLOCK_LEN}")
+    return _reflag(frame[:end], False, crc_extra)
+
+
+def _reflag(body: bytes, signed: bool, crc_extra: int | None) -> bytes:
+    """Header + payload (no CRC) with the signed flag set or cleared, and the CRC recomputed over
+    it (the flag is covered by the CRC); ``crc_extra`` defaults to the dialect's for the message id."""
     if crc_extra is None:
         from shared.mavcodec import mav
 
-        cls = mav.mavlink_map.get(frame[7] | (frame[8] << 8) | (frame[9] << 16))
+        msgid = body[7] | (body[8] << 8) | (body[9] << 16)
+        cls = mav.mavlink_map.get(msgid)
         if cls is None:
-            raise ValueError("unknown message id: pass crc_extra")
+            raise ValueError(f"unknown message id {msgid}: pass crc_extra")
         crc_extra = cls.crc_extra
-    body = bytearray(frame[:end])
-    body[2] &= ~_SIGNED_FLAG & 0xFF
-    body += _CRC.pack(_crc16(bytes(body[1:]) + bytes((crc_extra,))))
-    return bytes(body)
+    out = bytearray(body)
+    out[2] = out[2] | _SIGNED_FLAG if signed else out[2] & ~_SIGNED_FLAG & 0xFF
+    out += _CRC.pack(_crc16(bytes(out[1:]) + bytes((crc_extra,))))
+    return bytes(out)
 
 
 def resign(frame: bytes, signer: "Signer | None") -> bytes:
