@@ -197,6 +197,7 @@ class GroundProcess:
             if late > 5 * T:  # stalled: skip the missed ticks rather than bursting them out
                 j = int(math.ceil((clock.now() - 0.5 * T) / T))
                 self.event(f"ground: stalled {late * 1e3:.0f} ms, resynchronised")
+                self.node.reannounce()   # in case a peer dropped the session meanwhile
                 continue
             self.tick(j, t)
             j += 1

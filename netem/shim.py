@@ -67,6 +67,8 @@ def read_links_file(path: str) -> tuple[dict, int]:
 class Shim:
     """The relay loop.  Pure bookkeeping here; ``run`` does the I/O."""
 
+    STALL_S = 1.0   # a loop pass longer than this is reported as a stall
+
     def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
                  schedules: dict | None = None, traces: dict | None = None, signing=None):
         from shared.signing import OFF
@@ -165,10 +167,15 @@ class Shim:
         inbox = self.node.inbox
         links = self.links
         last_send = {d: -math.inf for d in DIRECTIONS}
+        last_pass = clock.now()
         while not stop.is_set():
             now = clock.now()
             if duration_s is not None and now >= duration_s:
                 break
+            if now - last_pass > self.STALL_S:   # a pass waits 50 ms at most: this was a stall
+                self.event(f"netem: stalled {(now - last_pass) * 1e3:.0f} ms")
+                self.node.reannounce()   # in case a peer dropped the session meanwhile
+            last_pass = now
             due = [t for t in (links[d].next_due() for d in DIRECTIONS) if t is not None]
             wait = min(min(due) - now if due else 0.05, self.next_stats - now, 0.05)
             items = []

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import queue
 import shutil
 import signal
 import subprocess
@@ -25,7 +26,8 @@ import numpy as np
 from .options import Verdict
 from .runtime import StopFlag, log, write_json
 from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
-from .transport import Keys, Node, TransportConfig, add_transport_flags, local_endpoint
+from .health import StallWatch
+from .transport import LOCAL_HANDSHAKE_TIMEOUT_MS, Keys, Node, TransportConfig, add_transport_flags, local_endpoint
 
 ROLES = ("netem", "vehicle", "ground")
 
@@ -39,7 +41,7 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
     :func:`run_signing`)."""
     py = [sys.executable, "-m", "shared.cli"]
     common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start",
-              *signing_flags]
+              "--parent-pid", str(os.getpid()), *signing_flags]
     for ep in args.connect:
         common += ["--connect", ep]
     if args.zenoh_mode != "peer":
@@ -217,6 +219,38 @@ def _tail(path: str, lines: int = 8) -> str:
         return ""
 
 
+def startup_error(role: str, log_path: str) -> str | None:
+    """The one-line reason a child gave for not starting (its last ``[role] error: …`` line)."""
+    try:
+        with open(log_path, errors="replace") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    prefix = f"[{role}] error: "
+    for line in reversed(lines):
+        if line.startswith(prefix):
+            return f"{role}: {line[len(prefix):].strip()}"
+    return None
+
+
+def held_ports(args) -> str | None:
+    """``role: endpoint is in use by another program`` for the first child listen port another
+    program holds now (default local mesh only), so ``up`` refuses at once, before starting anything."""
+    from .transport import PEER_ROLES, local_mesh, tcp_endpoint_in_use
+
+    if args.connect:
+        return None
+    for role in PEER_ROLES:
+        for endpoint in local_mesh(role, args.base_port).listen:
+            if tcp_endpoint_in_use(endpoint):
+                return f"{role}: {endpoint} is in use by another program"
+    return None
+
+
+class StartupError(RuntimeError):
+    """A child could not start: reported as one line, exit status 2."""
+
+
 def _read_json(path: str) -> dict | None:
     import json
 
@@ -235,6 +269,7 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, str] = {}
         self.died: tuple[str, int] | None = None
+        self.epoch = math.nan     # Unix time of t = 0, once handed out
 
     def start_children(self) -> None:
         for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags).items():
@@ -276,7 +311,7 @@ class Launcher:
 
 
 def run(args) -> int:
-    stop = StopFlag().install()
+    stop = StopFlag().install()   # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
     os.makedirs(run_dir, exist_ok=True)
@@ -290,106 +325,72 @@ def run(args) -> int:
     if args.connect:
         transport = TransportConfig(mode=args.zenoh_mode, connect=tuple(args.connect))
     else:
-        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, args.base_port) for r in ROLES))
+        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
+                                    handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS)
     launcher = Launcher(args, run_dir, signing_flags)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
     recorder = Recorder(ep)
+    health = StallWatch(ROLES)
     status = 0
     reason = ""
     t_started = None
     dash = None
-    with Node("launcher", keys, transport) as node:
-        node.watch_presence()
-        for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
-            node.subscribe(key, "tel")
-        from .gcs import bridge_from_args
-        from .tlog import attach
+    codes: dict = {}
+    gcs_summary = tlog_summary = None
+    held = held_ports(args)
+    if held:
+        reason, status = held, 2
+        log("up", f"error: {held}")
+    else:
+        with Node("launcher", keys, transport) as node:
+            node.watch_presence()
+            for key, tag in ((keys.telemetry, "vehicle"), (keys.ground, "ground"), (keys.netem_stats, "netem"),
+                             (keys.events, "events")):
+                node.subscribe(key, tag)
+            from .gcs import bridge_from_args
+            from .tlog import attach
 
-        tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
-        tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
-        bridge = bridge_from_args(node, args, signing=signing)   # None without --gcs; runs on its own thread
-        launcher.start_children()
-        try:
-            # 1. sessions up (liveliness), while watching for early deaths
-            deadline = time.monotonic() + args.ready_timeout
-            while not stop.is_set():
-                missing = set(ROLES) - node.presence.snapshot()
-                if not missing:
-                    break
-                if launcher.check_children() or time.monotonic() > deadline:
-                    break
-                node.presence.changed.wait(0.1)
-                node.presence.changed.clear()
-            missing = set(ROLES) - node.presence.snapshot()
-            if launcher.died or missing:
-                role = launcher.died[0] if launcher.died else sorted(missing)[0]
-                reason = (f"{role} exited with code {launcher.died[1]}" if launcher.died
-                          else f"{', '.join(sorted(missing))} not up after {args.ready_timeout:.0f} s")
-                raise RuntimeError(reason)
-            # 2. hand out the epoch until every loop runs
-            epoch = time.time() + 1.0  # every child is built already; this only covers message delivery
-            start_pub = node.publisher(f"{keys.base}/start", realtime=False)
-            running = {f"{r}.running" for r in ROLES}
-            deadline = time.monotonic() + args.ready_timeout
-            while not stop.is_set() and not running <= node.presence.snapshot():
-                start_pub.put(ep.system_time(int(epoch * 1e6), 0))  # signed afresh: a resent copy is a replay
-                if launcher.check_children() or time.monotonic() > deadline:
-                    break
-                node.presence.changed.wait(0.2)
-                node.presence.changed.clear()
-            if launcher.died or not running <= node.presence.snapshot():
-                if launcher.died:
-                    raise RuntimeError(f"{launcher.died[0]} exited with code {launcher.died[1]}")
-                raise RuntimeError(f"{', '.join(sorted(running - node.presence.snapshot()))} did not start")
-            t_started = time.monotonic()
-            if args.headless:
-                log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
-            else:
-                from .dashboard import dashboard_command
+            tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
+            tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
+            bridge = bridge_from_args(node, args, signing=signing)   # None without --gcs; runs on its own thread
+            launcher.start_children()
+            try:
+                _bring_up(args, node, launcher, stop, ep, keys)
+                t_started = time.monotonic()
+                if args.headless:
+                    log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
+                else:
+                    from .dashboard import dashboard_command
 
-                # a child in the terminal's foreground group (no new session): it owns the screen
-                dash = subprocess.Popen(dashboard_command(args) + signing_flags)
-            # 3. fly (until --duration, or until the operator quits the dashboard)
-            end_unix = epoch + args.duration if args.duration is not None else math.inf
-            while not stop.is_set() and time.time() < end_unix:
-                if dash is not None and dash.poll() is not None:
-                    break
-                try:
-                    item = node.inbox.get(timeout=0.05)
-                    recorder.take(item)
-                except Exception:
-                    pass
+                    # a child in the terminal's foreground group (no new session): it owns the screen
+                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
+                _fly(args, node, launcher, stop, recorder, health, dash)
+                if stop.is_set():
+                    reason = f"interrupted ({stop.reason})"
+                    status = 130
+            except RuntimeError as exc:
+                _stop_dashboard(dash)
+                reason = str(exc)
+                status = 2 if isinstance(exc, StartupError) else 1
+                if launcher.died and not isinstance(exc, StartupError):
+                    tail = _tail(launcher.logs[launcher.died[0]])
+                    if tail:
+                        reason += f"; its last output:\n{tail}"
+                log("up", f"error: {reason}")
+            finally:
+                _stop_dashboard(dash)
+                codes = launcher.stop_children()
                 for item in node.drain():
-                    recorder.take(item)
-                if launcher.check_children():
-                    role, code = launcher.died
-                    raise RuntimeError(f"{role} exited with code {code} during the run")
-            if stop.is_set():
-                reason = f"interrupted ({stop.reason})"
-                status = 130
-        except RuntimeError as exc:
-            _stop_dashboard(dash)
-            reason = str(exc)
-            status = 1
-            if launcher.died:
-                tail = _tail(launcher.logs[launcher.died[0]])
-                if tail:
-                    reason += f"; its last output:\n{tail}"
-            log("up", f"error: {reason}")
-        finally:
-            _stop_dashboard(dash)
-            codes = launcher.stop_children()
-            for item in node.drain():
-                recorder.take(item)
-            gcs_summary = tlog_summary = None
-            if bridge is not None:
-                bridge.close()
-                gcs_summary = bridge.summary()
-            if tap is not None:
-                tap.wait_idle(0.2, 2.0)
-                tlog_summary = tap.close()
+                    _take(item, recorder, health)
+                if bridge is not None:
+                    bridge.close()
+                    gcs_summary = bridge.summary()
+                if tap is not None:
+                    tap.wait_idle(0.2, 2.0)
+                    tlog_summary = tap.close()
     summaries = {role: _read_json(os.path.join(run_dir, f"{role}.json")) for role in ROLES}
     summary = merge_summary(args, recorder, summaries, codes, reason, t_started)
+    summary["health"] = health.summary()
     if tlog_summary:
         summary["tlog"] = tlog_summary
     if gcs_summary:
@@ -401,18 +402,96 @@ def run(args) -> int:
     if args.json:
         write_json(args.json, summary)
     if not args.quiet:
-        from .cli import format_summary
-
-        print(format_summary(summary))
-        for role in ROLES:
-            s = summaries.get(role) or {}
-            print(f"{role:<13} exit {codes.get(role)}  cpu {100 * s.get('cpu_share', float('nan')):.0f} %"
-                  + (f"  step lateness p99 {s['lateness']['p99_ms']} ms" if role == "vehicle" and s.get("lateness") else ""))
+        _print_summary(summary, summaries, codes)
     if not keep_dir:
         shutil.rmtree(run_dir, ignore_errors=True)
     if status == 0 and any(code not in (0, None) for code in codes.values()):
         status = 1
     return status
+
+
+def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
+    """Wait for every child's session, then hand out the epoch until every loop runs.
+
+    A child that dies on the way is a :class:`StartupError` naming it and its reason.
+    """
+    def died() -> None:
+        if launcher.check_children():
+            role, code = launcher.died
+            raise StartupError(startup_error(role, launcher.logs[role]) or f"{role} exited with code {code}")
+
+    # 1. sessions up (liveliness), while watching for early deaths
+    deadline = time.monotonic() + args.ready_timeout
+    while not stop.is_set():
+        died()
+        missing = set(ROLES) - node.presence.snapshot()
+        if not missing:
+            break
+        if time.monotonic() > deadline:
+            raise StartupError(f"{', '.join(sorted(missing))} not up after {args.ready_timeout:.0f} s")
+        node.presence.changed.wait(0.1)
+        node.presence.changed.clear()
+    if stop.is_set():
+        return
+    # 2. hand out the epoch until every loop runs
+    epoch = time.time() + 1.0  # every child is built already; this only covers message delivery
+    launcher.epoch = epoch
+    start_pub = node.publisher(f"{keys.base}/start", realtime=False)
+    running = {f"{r}.running" for r in ROLES}
+    deadline = time.monotonic() + args.ready_timeout
+    while not stop.is_set() and not running <= node.presence.snapshot():
+        start_pub.put(ep.system_time(int(epoch * 1e6), 0))  # signed afresh: a resent copy is a replay
+        died()
+        if time.monotonic() > deadline:
+            raise StartupError(f"{', '.join(sorted(running - node.presence.snapshot()))} did not start")
+        node.presence.changed.wait(0.2)
+        node.presence.changed.clear()
+
+
+def _take(item, recorder: Recorder, health: StallWatch) -> None:
+    health.heard(item.tag, item.t_mono)   # the tag is the sending role (events: no role)
+    recorder.take(item)
+
+
+def _fly(args, node, launcher: Launcher, stop: StopFlag, recorder: Recorder, health: StallWatch, dash) -> None:
+    """Record until --duration, or until the operator quits the dashboard; report stalls as they happen."""
+    end_unix = launcher.epoch + args.duration if args.duration is not None else math.inf
+    while not stop.is_set() and time.time() < end_unix:
+        if dash is not None and dash.poll() is not None:
+            break
+        try:
+            _take(node.inbox.get(timeout=0.05), recorder, health)
+        except queue.Empty:
+            pass
+        for item in node.drain():
+            _take(item, recorder, health)
+        now = time.monotonic()
+        health.presence(node.presence.snapshot(), now)
+        for event in health.poll(now):
+            log("up", event.text)
+            recorder.events.append(f"up: {event.text}")
+        if launcher.check_children():
+            role, code = launcher.died
+            raise RuntimeError(f"{role} exited with code {code} during the run")
+
+
+def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
+    """The summary on stdout; a terminal that is gone (SIGHUP) is no reason to fail after the files are written."""
+    from .cli import format_summary
+
+    def pct(x):
+        return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and math.isfinite(x) else "—"
+
+    lines = [format_summary(summary)]
+    for role in ROLES:
+        s = summaries.get(role) or {}
+        late = s.get("lateness") or {}
+        lines.append(f"{role:<13} exit {codes.get(role, '—')}  cpu {pct(s.get('cpu_share'))}"
+                     + (f"  step lateness p99 {late.get('p99_ms')} ms" if role == "vehicle" and late else ""))
+    try:
+        print("\n".join(lines), flush=True)
+    except (OSError, ValueError):
+        pass
 
 
 def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t_started) -> dict:
@@ -479,7 +558,8 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         "receiver_counts": {"up": gnd.get("receiver_counts"), "down": veh.get("receiver_counts")},
         "realtime_factor": (veh.get("steps", 0) + veh.get("skipped_steps", 0)) / expected_steps if veh else None,
         "processes": {
-            role: {"exit_code": codes.get(role), "cpu_share": (s.get(role) or {}).get("cpu_share")}
+            role: {"exit_code": codes.get(role), "cpu_share": (s.get(role) or {}).get("cpu_share"),
+                   "liveliness_reannounced": (s.get(role) or {}).get("liveliness_reannounced")}
             for role in ROLES
         },
         "vehicle_lateness": veh.get("lateness"),

@@ -24,7 +24,7 @@ import sys
 import time
 
 from .runtime import StopFlag, log
-from .transport import DEFAULT_BASE_PORT, TransportConfig, _load_extra, local_endpoint
+from .transport import DEFAULT_BASE_PORT, DEFAULT_LEASE_MS, TransportConfig, _load_extra, local_endpoint
 
 ALIVE_KEY = "wavehil/router/alive"
 READY_LINE = "router: listening on"
@@ -42,8 +42,9 @@ def add_router_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)")
     g.add_argument("--zenoh-config", metavar="FILE",
                    help="JSON file of extra Zenoh settings as {\"key/path\": value} (TLS, auth, access control)")
-    g.add_argument("--lease-ms", type=int, default=2000, metavar="MS",
-                   help="transport lease: a silent client is dropped after this long (default 2000)")
+    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
+                   help=f"transport lease: a silent client is dropped after this long (default {DEFAULT_LEASE_MS}; "
+                        "longer than the worst stall a client should survive)")
     g.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after this many seconds (default: run until signalled)")
     g.add_argument("--status-every", type=float, default=0.0, metavar="S",

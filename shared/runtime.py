@@ -48,23 +48,33 @@ class Clock:
 
 
 class StopFlag:
-    """SIGINT/SIGTERM → a threading.Event the loops poll; a second signal exits at once."""
+    """SIGINT, SIGTERM or SIGHUP → a threading.Event the loops poll; a second signal exits at once.
+
+    The three are one clean stop: Ctrl-C, ``kill``, a closed terminal (SIGHUP) and the
+    kernel's parent-death signal (SIGTERM, see ``shared.supervision``) all end a process
+    the same way, summary written.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
     def __init__(self):
         self.event = threading.Event()
         self.reason = ""
+        self.signalled = False   # a signal (not just a stop request) has arrived
 
     def install(self) -> "StopFlag":
         def handler(signum, _frame):
-            if self.event.is_set():
+            if self.signalled:   # the second signal: the operator insists
                 os._exit(128 + signum)
-            self.reason = signal.Signals(signum).name
-            self.event.set()
+            self.signalled = True
+            if not self.event.is_set():   # a stop already asked for (launcher gone) keeps its reason
+                self.reason = signal.Signals(signum).name
+                self.event.set()
             # should the process not be gone in 8 s, print every thread's stack (works without the GIL)
             faulthandler.dump_traceback_later(8.0, exit=False)
 
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
+        for signum in self.SIGNALS:
+            signal.signal(signum, handler)
         return self
 
     def is_set(self) -> bool:
@@ -195,12 +205,14 @@ def raise_priority(role: str, fifo: bool = True) -> str:
 def add_process_flags(parser) -> None:
     """Flags every real-time process takes: run length, shared clock, summary file, transport."""
     from .signing import add_signing_flags
+    from .supervision import add_parent_flag
     from .transport import add_transport_flags
 
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)")
     parser.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
     parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
     parser.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
+    add_parent_flag(parser)
     add_transport_flags(parser)
     add_signing_flags(parser)
 
@@ -218,6 +230,48 @@ def resolve_signing(role: str, args) -> bool:
     return True
 
 
+def open_node(role: str, keys, transport, stop: StopFlag):
+    """Open the process's Zenoh session without losing Ctrl-C.
+
+    ``zenoh.open`` runs in native code that a Python signal handler cannot interrupt,
+    so it runs on a helper thread while this one waits on ``stop``.  Returns the
+    :class:`~shared.transport.Node`, or None (after saying why) when the session could
+    not be opened or a stop was asked for first.
+    """
+    from .transport import Node
+
+    result: dict = {}
+
+    def opener():
+        try:
+            result["node"] = Node(role, keys, transport)
+        except Exception as exc:  # zenoh.ZError: port in use, bad endpoint, router unreachable
+            result["error"] = exc
+
+    thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(0.05)
+        if stop.is_set() and thread.is_alive():
+            log(role, f"stopped ({stop.reason}) while the Zenoh session was opening")
+            return None
+    if "error" in result:
+        log(role, f"error: {zenoh_error_text(result['error'])}")
+        return None
+    return result["node"]
+
+
+def zenoh_error_text(exc: Exception) -> str:
+    """Zenoh's error as one line: a held port is named plainly, the Rust source locations are cut."""
+    import re
+
+    text = str(exc)
+    held = re.search(r"bound to ((?:tcp|udp)/[^:\s]+:\d+)\S*: .*Address already in use", text)
+    if held:
+        return f"{held.group(1)} is in use by another program"
+    return "cannot open the Zenoh session: " + re.sub(r" at /\S+", "", text).strip()
+
+
 def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> int:
     """The life of one process: open the session, build, wait for t = 0, run, summarise, close.
 
@@ -225,43 +279,74 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
     ``summary() -> dict``, a settable ``clock`` and ``started(priority: str)``
     (called once its loop is about to run).  The object is built *before* the
     start message arrives, so imports and compiled-kernel loading never delay t = 0.
-    """
-    from .transport import Keys, Node, transport_from_args
 
+    Started by ``wavehil up`` (``--parent-pid``), the process stops when the launcher
+    dies (``shared.supervision``).  A listen port held by another program is reported
+    as one line before Zenoh is asked (exit 2).  Should the session not close, the
+    process still ends once its summary is written.
+    """
+    from .supervision import watch_parent
+    from .transport import Keys, tcp_endpoint_in_use, transport_from_args
+
+    stop = StopFlag().install()
+
+    def launcher_gone(reason: str) -> None:
+        log(role, f"stopping: {reason}")
+        stop.set(reason)
+
+    watch_parent(getattr(args, "parent_pid", None), launcher_gone)
     if not resolve_signing(role, args):
         return 2
-    stop = StopFlag().install()
     keys = Keys(args.vehicle_id)
     transport = transport_from_args(args, role)
-    cpu0, wall0 = cpu_seconds(), time.monotonic()
-    try:
-        node = Node(role, keys, transport)
-    except Exception as exc:  # zenoh.ZError: port in use, bad endpoint, router unreachable
-        log(role, f"error: cannot open the Zenoh session: {str(exc).split(' at /')[0]}")
-        return 2
-    with node:
-        try:
-            proc = build(node, Clock(args.epoch))
-        except (ValueError, OverflowError) as exc:  # a flag the components refuse: say which, no traceback
-            log(role, f"error: {exc}")
+    for endpoint in transport.listen:
+        if tcp_endpoint_in_use(endpoint):
+            log(role, f"error: {endpoint} is in use by another program")
             return 2
-        if args.wait_start:
-            epoch = wait_for_start(node, stop, getattr(args, "signing_setup", None))
-            if epoch is None:
-                log(role, "no start message from the launcher; exiting")
-                return 1
-            proc.clock = Clock(epoch)
-        priority = "normal"
-        if realtime:
-            priority = raise_priority(role, fifo)
-            # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
-            sys.setswitchinterval(0.00025)
-        node.announce(f"{role}.running")
-        proc.started(priority)
-        proc.run(stop, args.duration)
-        summary = proc.summary()
-        summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
-        write_json(args.summary_file, summary)
+    cpu0, wall0 = cpu_seconds(), time.monotonic()
+    node = open_node(role, keys, transport, stop)
+    if node is None:
+        if stop.is_set():
+            sys.stderr.flush()
+            os._exit(1)    # the half-opened session's threads would hold the interpreter's exit
+        return 2
+    status = 0
+    with node:
+        status = _serve_open(role, args, build, node, stop, realtime, fifo, cpu0, wall0)
+    if node.close_hung:
+        sys.stderr.flush()
+        os._exit(status)   # everything is written; a session that will not close must not keep us alive
+    return status
+
+
+def _serve_open(role, args, build, node, stop: StopFlag, realtime: bool, fifo: bool, cpu0: float,
+                wall0: float) -> int:
+    try:
+        proc = build(node, Clock(args.epoch))
+    except (ValueError, OverflowError) as exc:  # a flag the components refuse: say which, no traceback
+        log(role, f"error: {exc}")
+        return 2
+    if args.wait_start:
+        epoch = wait_for_start(node, stop, getattr(args, "signing_setup", None))
+        if epoch is None:
+            log(role, "stopped before the start message" if stop.is_set()
+                else "no start message from the launcher; exiting")
+            return 0 if stop.is_set() else 1
+        proc.clock = Clock(epoch)
+    priority = "normal"
+    if realtime:
+        priority = raise_priority(role, fifo)
+        # hand the GIL back from Zenoh's callback threads within 0.25 ms, not the default 5 ms
+        sys.setswitchinterval(0.00025)
+    node.announce(f"{role}.running")
+    proc.started(priority)
+    proc.run(stop, args.duration)
+    summary = proc.summary()
+    summary["cpu_share"] = (cpu_seconds() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+    summary["liveliness_reannounced"] = node.reannounced
+    if stop.reason:
+        summary["stopped_by"] = stop.reason
+    write_json(args.summary_file, summary)
     return 0
 
 

@@ -41,6 +41,20 @@ DEFAULT_BASE_PORT = 17447
 PORT_OFFSET = {"router": 0, "netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5}
 PEER_ROLES = ("netem", "vehicle", "ground")  # the roles that listen in the default mesh
 
+#: Zenoh transport lease.  A peer that sends nothing (not even a keep-alive, sent lease/4
+#: apart by Zenoh's own threads) for this long is dropped with its liveliness tokens.  It
+#: is longer than the worst starvation the system rides out (a process stopped or starved
+#: for 5 s keeps its session); a process that is only late is told apart by
+#: ``shared.health`` from its silence, a dead one (kill -9) by its closed TCP connection.
+DEFAULT_LEASE_MS = 10_000
+#: Handshake timeout of the local mesh, both ways (Zenoh's default is 10 s).  On loopback a
+#: handshake takes milliseconds; a listener that accepts and never answers (a foreign program
+#: on a peer's port) would otherwise hold ``session.close()`` for up to 10 s, and a connection
+#: that never speaks would hold one of our accept slots as long.
+LOCAL_HANDSHAKE_TIMEOUT_MS = 3_000
+#: How long ``Node.close`` waits for the session to close before giving up on it.
+CLOSE_TIMEOUT_S = 4.0
+
 
 class Keys:
     """Key expressions of one vehicle (see the module docstring)."""
@@ -96,7 +110,8 @@ class TransportConfig:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     multicast: bool = False
-    lease_ms: int | None = 2000              # detect a silent (SIGSTOPped) peer in ~2 s
+    lease_ms: int | None = DEFAULT_LEASE_MS
+    handshake_timeout_ms: int | None = None  # open and accept timeouts (None: Zenoh's 10 s)
     extra: tuple[tuple[str, object], ...] = ()  # (json5 key path, value) pairs, e.g. TLS or auth settings
 
     def __post_init__(self):
@@ -107,6 +122,8 @@ class TransportConfig:
                 raise ValueError(f"zenoh endpoint must look like tcp/127.0.0.1:7447, got {ep!r}")
         if self.lease_ms is not None and self.lease_ms < 100:
             raise ValueError(f"lease must be >= 100 ms, got {self.lease_ms}")
+        if self.handshake_timeout_ms is not None and self.handshake_timeout_ms < 100:
+            raise ValueError(f"handshake timeout must be >= 100 ms, got {self.handshake_timeout_ms}")
 
     def zenoh_config(self):
         import zenoh
@@ -120,6 +137,9 @@ class TransportConfig:
             cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.lease_ms is not None:
             cfg.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
+        if self.handshake_timeout_ms is not None:
+            for key in ("open_timeout", "accept_timeout"):
+                cfg.insert_json5(f"transport/unicast/{key}", json.dumps(int(self.handshake_timeout_ms)))
         for key, value in self.extra:
             cfg.insert_json5(key, json.dumps(value))
         return cfg
@@ -133,7 +153,33 @@ def local_mesh(role: str, base_port: int = DEFAULT_BASE_PORT) -> TransportConfig
     """Default single-machine topology: each peer role listens on its own port, all connect to each other."""
     listen = (local_endpoint(role, base_port),) if role in PEER_ROLES else ()
     connect = tuple(local_endpoint(r, base_port) for r in PEER_ROLES if r != role)
-    return TransportConfig(mode="peer", listen=listen, connect=connect)
+    return TransportConfig(mode="peer", listen=listen, connect=connect, handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS)
+
+
+def tcp_endpoint_in_use(endpoint: str) -> bool:
+    """True when ``tcp/HOST:PORT`` is held by a listener right now (what Zenoh's listen would hit).
+
+    Binds with SO_REUSEADDR, as Zenoh does, so a port left in TIME_WAIT by a previous run of
+    the same process does not count as in use.  Other protocols and unparsable endpoints: False
+    (Zenoh itself reports those).
+    """
+    import socket
+
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto != "tcp" or not port.isdigit() or not host:
+        return False
+    host = host.strip("[]")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, int(port)))
+        except OSError as exc:
+            import errno
+
+            return exc.errno == errno.EADDRINUSE
+    return False
 
 
 def add_transport_flags(parser: argparse.ArgumentParser) -> None:
@@ -162,7 +208,7 @@ def transport_from_args(args, role: str) -> TransportConfig:
                                multicast=args.multicast, extra=extra)
     mesh = local_mesh(role, args.base_port)
     return TransportConfig(mode="peer", listen=mesh.listen, connect=mesh.connect, multicast=args.multicast,
-                           extra=extra)
+                           handshake_timeout_ms=mesh.handshake_timeout_ms, extra=extra)
 
 
 def _load_extra(path: str) -> dict:
@@ -237,7 +283,11 @@ class Node:
         self._declared = []
         self._closed = False
         self.close_error: str | None = None   # what session.close() reported, if it failed
-        self.token = self.session.liveliness().declare_token(keys.alive(role)) if announce else None
+        self.close_hung = False               # session.close() did not return within CLOSE_TIMEOUT_S
+        self._tokens: dict[str, object] = {}  # liveliness tokens by role name (see announce / reannounce)
+        self.reannounced = 0
+        if announce:
+            self.announce(role)
 
     # ------------------------------------------------------------------ declarations
     def publisher(self, key: str, realtime: bool = True, block: bool = False):
@@ -284,10 +334,25 @@ class Node:
         return sub
 
     def announce(self, role: str):
-        """Declare an extra liveliness token (e.g. ``vehicle.running`` once the loop runs)."""
+        """Declare a liveliness token (the role's own, or e.g. ``vehicle.running`` once the loop runs)."""
         token = self.session.liveliness().declare_token(self.keys.alive(role))
-        self._declared.append(token)
+        self._tokens[role] = token
         return token
+
+    def reannounce(self) -> None:
+        """Declare every token afresh, then drop the old ones (after a detected stall).
+
+        Should a peer have dropped this session while the process was starved, the new
+        declarations reach it when the session is re-established; a peer that still has
+        the tokens sees no change (a token and its replacement on one key are one presence).
+        """
+        for role, old in list(self._tokens.items()):
+            try:
+                self._tokens[role] = self.session.liveliness().declare_token(self.keys.alive(role))
+                old.undeclare()
+            except self._zenoh.ZError as exc:
+                sys.stderr.write(f"[{self.role}] liveliness re-announce of {role}: {str(exc).split(' at ')[0]}\n")
+        self.reannounced += 1
 
     def drain(self, limit: int = 100000) -> list[Inbound]:
         out = []
@@ -309,16 +374,29 @@ class Node:
                 item.undeclare()
             except Exception:  # already gone with the session: nothing to do
                 pass
-        if self.token is not None:
+        for token in self._tokens.values():
             try:
-                self.token.undeclare()
+                token.undeclare()
             except Exception:
                 pass
-        try:
-            self.session.close()
-        except self._zenoh.ZError as exc:  # e.g. "close operation timed out" with a peer stuck mid-handshake
-            # the process is ending anyway: say so and let it write its summary rather than crash
-            self.close_error = str(exc).split(" at ")[0]
+        # close on a helper thread, bounded: a peer stuck mid-handshake can hold close() for the
+        # whole handshake timeout, and the process is ending anyway (it says so and carries on)
+        errors: list[str] = []
+
+        def close_session():
+            try:
+                self.session.close()
+            except self._zenoh.ZError as exc:  # e.g. "close operation timed out"
+                errors.append(str(exc).split(" at ")[0])
+
+        closer = threading.Thread(target=close_session, name="zenoh-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            self.close_hung = True
+            errors.append(f"did not close within {CLOSE_TIMEOUT_S:g} s")
+        if errors:
+            self.close_error = errors[0]
             sys.stderr.write(f"[{self.role}] zenoh session close: {self.close_error}\n")
 
     def __enter__(self):

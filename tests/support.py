@@ -2,38 +2,77 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import socket
+import tempfile
 
-_cursor: dict[int, int] = {}
+#: Where the test processes of this machine record which port blocks they hold.
+PORT_LOCK_DIR = os.path.join(tempfile.gettempdir(), "wavehil-test-ports")
+#: Port blocks are taken from here: below the kernel's ephemeral range (32768 and up on
+#: Linux), so no outgoing connection of any program is ever given one of them.
+PORT_RANGE = (10000, 32000)
+BLOCK = 10      # ports per block: router … launcher use base + 0 … base + 5
+_held: list = []   # lock files of the blocks this process holds (released when it exits)
 
 
-def free_base_port(start: int) -> int:
-    """A base port whose six loopback ports (router … launcher) are free right now.
+def _ephemeral_low() -> int:
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range") as fh:
+            return int(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
 
-    Each test module searches from its own ``start`` (offset by the pid), so modules
-    and parallel runs on one machine keep apart; successive calls move on by 10.
+
+def _block_free(base: int) -> bool:
+    for port in range(base, base + BLOCK):
+        with socket.socket() as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def free_base_port(start: int | None = None) -> int:
+    """A block of ten loopback ports (base … base + 9) that this test process owns.
+
+    No bind-and-release race with other test runs: a block is claimed by an exclusive
+    ``flock`` on ``PORT_LOCK_DIR/<base>.lock``, held until this process exits, and only
+    then checked to be free of foreign listeners.  The blocks lie below the ephemeral
+    port range, so no program's outgoing connection lands on one.  Every call returns a
+    new block; ``start`` (optional) is where the search begins.
     """
-    base = _cursor.get(start, start + (os.getpid() % 100) * 20)
-    while base < 65000:
-        socks = []
+    os.makedirs(PORT_LOCK_DIR, exist_ok=True)
+    low, high = PORT_RANGE
+    high = min(high, _ephemeral_low() - BLOCK)
+    first = low if start is None else max(low, min(int(start), high))
+    first -= (first - low) % BLOCK
+    span = (high - low) // BLOCK
+    offset = ((first - low) // BLOCK + (os.getpid() % 64) * 7) % span  # parallel runs start apart
+    for i in range(span):
+        base = low + ((offset + i) % span) * BLOCK
+        fh = open(os.path.join(PORT_LOCK_DIR, f"{base}.lock"), "w")
         try:
-            for k in range(6):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            _cursor[start] = base + 10
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.close()
+            continue
+        if _block_free(base):
+            _held.append(fh)
             return base
-        except OSError:
-            base += 10
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError(f"no six free loopback ports from {start}")
+        fh.close()
+    raise RuntimeError(f"no free block of {BLOCK} loopback ports in {low}..{high}")
 
 
-def leftover(base_port: int) -> list[str]:
-    """Command lines of live (non-zombie) processes started with ``--base-port base_port``."""
+def free_port() -> int:
+    """One loopback port this test process owns (the first of a fresh block)."""
+    return free_base_port()
+
+
+def processes(base_port: int) -> list[tuple[int, str]]:
+    """(pid, command line) of live (non-zombie) processes started with ``--base-port base_port``."""
     found = []
     for pid in os.listdir("/proc"):
         if not pid.isdigit() or int(pid) == os.getpid():
@@ -46,8 +85,27 @@ def leftover(base_port: int) -> list[str]:
         except OSError:
             continue
         if state != "Z" and f"--base-port {base_port} " in cmd + " ":
-            found.append(cmd)
+            found.append((int(pid), cmd))
     return found
+
+
+def leftover(base_port: int) -> list[str]:
+    """Command lines of live (non-zombie) processes started with ``--base-port base_port``."""
+    return [cmd for _, cmd in processes(base_port)]
+
+
+def wait_until(predicate, timeout_s: float, poll_s: float = 0.05, what: str = "condition"):
+    """Poll ``predicate`` until it returns something truthy (returned) or ``timeout_s`` passes
+    (AssertionError naming ``what`` and the last value seen)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    value = predicate()
+    while not value and time.monotonic() < deadline:
+        time.sleep(poll_s)
+        value = predicate()
+    assert value, f"{what}: not within {timeout_s:g} s (last seen: {value!r})"
+    return value
 
 
 #: The signing key every test process uses (tests/conftest.py puts it in WAVEHIL_SIGNING_KEY).

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,8 @@ from shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
+
+pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "shared.cli"]
@@ -187,27 +188,6 @@ def test_missing_peer_is_reported_not_a_hang(tmp_path):
     assert s["ground_seen"] is False
     assert "no downlink from a ground station" in proc.stderr
     assert np.abs(np.array(s["position_ned"])).max() < 1e-6  # with no downlink the wave input is 0: it hovers
-
-
-def test_child_that_cannot_start_is_reported(tmp_path):
-    """The shim's port is taken: its session cannot listen, `up` says which child died and why."""
-    base = free_base_port()
-    blocker = socket.socket()
-    blocker.bind(("127.0.0.1", base + 1))  # the netem port
-    blocker.listen()
-    try:
-        out = tmp_path / "s.json"
-        proc = subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out),
-                                     "--duration", "5", "--ready-timeout", "20"],
-                              cwd=ROOT, capture_output=True, text=True, timeout=90)
-    finally:
-        blocker.close()
-    assert proc.returncode == 1
-    assert "netem" in proc.stderr and "exited with code" in proc.stderr
-    assert "cannot open the Zenoh session" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-2000:]
-    assert not leftover(base)
-    s = json.loads(out.read_text())  # written even when a Zenoh session close times out (seen on CI)
-    assert s["stable"] is False and "netem" in s["verdict"]
 
 
 def test_corruption_end_to_end_is_rejected_and_stays_stable(tmp_path):

@@ -258,6 +258,7 @@ class VehicleProcess:
                 now_k += (-now_k) % ratio
                 self.skipped_steps += now_k - k
                 self.event(f"vehicle: stalled {lateness * 1e3:.0f} ms, resynchronised")
+                self.node.reannounce()   # in case a peer dropped the session meanwhile
                 k = now_k
                 continue
             self.late.add(lateness)
