@@ -43,7 +43,7 @@ from shared.dashboard.synthetic import SyntheticSystem, fill_state
 from shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
 from shared.transport import Keys, local_mesh
 
-from tests.support import free_base_port, signing_for_tests  # noqa: E402
+from tests.support import free_base_port, leftover, signing_for_tests  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ROLES = frozenset({"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"})
@@ -292,7 +292,46 @@ def test_dashboard_command_forwards_transport_flags():
     cmd = dashboard_command(A())
     assert cmd[1:4] == ["-m", "shared.cli", "dashboard"]
     assert cmd[4:] == ["--vehicle-id", "4", "--base-port", "24000", "--connect", "tcp/h:1", "--zenoh-mode",
-                       "client", "--multicast"]
+                       "client", "--multicast", "--parent-pid", str(os.getpid())]   # the launcher is the parent
+    import argparse
+
+    from shared.dashboard import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(cmd[3:])               # the dashboard accepts every flag it is given
+    assert args.parent_pid == os.getpid() and args.connect == ["tcp/h:1"] and args.base_port == 24000
+
+
+def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
+    import argparse
+
+    import shared.dashboard.feed as feed_module
+    from shared import supervision
+    from shared.dashboard import register
+    from shared.dashboard.app import run_dashboard
+
+    calls = []
+    monkeypatch.setattr(feed_module, "ZenohFeed", lambda keys, transport, rate_hz, signing: QueueFeed(keys))
+    monkeypatch.setattr(supervision, "watch_parent", lambda pid, on_gone: calls.append(("watch", pid, on_gone)))
+    monkeypatch.setattr(DashboardApp, "run", lambda self: calls.append(("run", self.handle_signals)))
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    assert run_dashboard(parser.parse_args(["dashboard", "--parent-pid", "4242"])) == 0
+    assert [c[:2] for c in calls] == [("watch", 4242), ("run", True)]
+    got = []                                        # the parent's death is a SIGTERM to the dashboard itself
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
+    try:
+        calls[0][2]("launcher (pid 4242) gone")
+        deadline = time.monotonic() + 2
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert got == [signal.SIGTERM]
+    calls.clear()
+    assert run_dashboard(parser.parse_args(["dashboard"])) == 0
+    assert [c[:2] for c in calls] == [("watch", None), ("run", True)]   # watch_parent(None): not watched
 
 
 def test_cli_registers_dashboard_subcommand():
@@ -304,6 +343,7 @@ def test_cli_registers_dashboard_subcommand():
     register(parser.add_subparsers())
     args = parser.parse_args(["dashboard", "--vehicle-id", "2", "--base-port", "25000", "--rate-hz", "5"])
     assert args.vehicle_id == 2 and args.base_port == 25000 and args.rate_hz == 5 and callable(args.func)
+    assert args.parent_pid is None                  # started by hand: not watched
     assert local_mesh("dashboard", 25000).listen == ()
 
 
@@ -383,7 +423,165 @@ def test_peer_running_token_lost_and_back_gives_two_history_entries():
     assert fault_texts(snap) == ["ground stopped (running token lost, session up)", "ground running again"]
     assert [(f.t, f.level) for f in snap.faults] == [(2.0, "error"), (4.0, "ok")]
     state.set_presence(ROLES - {"vehicle", "vehicle.running"}, 6.0)   # the vehicle process killed
-    assert fault_texts(state.snapshot(6.0))[-1] == "vehicle gone (running token and session lost)"
+    snap = state.snapshot(6.0)
+    assert fault_texts(snap)[2:] == ["vehicle gone (session lost)"]   # one entry for both tokens
+    assert snap.faults[-1].level == "error"
+
+
+# --------------------------------------------------------------------------- late, not gone (StallWatch)
+class Traffic:
+    """Synthetic traffic at the real rates through a threadless feed, with the feed's 10 Hz frames.
+
+    ``silent``: role -> (t0, t1), a role that sends nothing for t0 < t < t1."""
+
+    def __init__(self, roles=ROLES, **state_kw):
+        self.feed = QueueFeed(presence=roles, threaded=False, **state_kw)
+        self.state = self.feed.state
+        self.system = SyntheticSystem()
+        self.k = 0                                  # next 50 Hz tick
+
+    def until(self, t_end: float, silent=None) -> None:
+        silent = silent or {}
+        while self.k / 50 <= t_end + 1e-9:
+            t = self.k / 50
+
+            def sends(role, t=t):
+                t0, t1 = silent.get(role, (math.inf, -math.inf))
+                return not t0 < t < t1
+
+            frames = []
+            if sends("vehicle"):
+                frames += self.system.vehicle(t)
+            if sends("ground"):
+                frames += self.system.ground(t)
+            if self.k % 5 == 0 and sends("netem"):   # link stats at the shim's 10 Hz
+                frames += self.system.link(t)
+            for _, payload in frames:
+                self.state.ingest(t, payload)
+            if self.k % 5 == 0:
+                self.feed.pump.frame(t)             # set_presence(roles, t) and a snapshot, as the thread does
+            self.k += 1
+
+    def faults(self) -> list[tuple[float, str, str]]:
+        return [(round(f.t, 6), f.text, f.level) for f in self.state.faults]
+
+
+def test_vehicle_silent_4_s_with_its_tokens_up_is_stalled_then_back_never_gone():
+    tr = Traffic()
+    tr.until(2.0)
+    assert tr.faults() == [] and tr.state.snapshot(2.0).health == dict.fromkeys(("vehicle", "ground", "netem"),
+                                                                                  "running")
+    tr.until(4.0, silent={"vehicle": (2.0, 6.0)})   # SIGSTOP: nothing for 4 s, the session stays up
+    snap = tr.state.snapshot(4.0)
+    assert snap.health == {"vehicle": "stalled", "ground": "running", "netem": "running"}
+    assert views.role_state(snap, "vehicle") == ("●", "bold yellow")
+    assert views.role_word(snap, "vehicle") == ("stalled", "bold yellow")
+    procs = views.process_panel(snap).plain
+    assert "vehicle stalled heard 2 s ago" in procs and "ground  running heard < 1 s" in procs, procs
+    assert "gone" not in procs
+    # the first receipt more than 1 s after the last one (ground status at 3.02 s) tells
+    assert tr.faults() == [(3.02, "vehicle stalled (silent 1.0 s, session up)", "warning")]
+    tr.until(10.0, silent={"vehicle": (2.0, 6.0)})
+    snap = tr.state.snapshot(10.0)
+    assert tr.faults() == [(3.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
+                           (6.0, "vehicle back after 4.0 s stalled", "ok")]
+    assert snap.health["vehicle"] == "running" and views.role_state(snap, "vehicle") == ("●", "bold green")
+    assert "vehicle running heard < 1 s" in views.process_panel(snap).plain
+    assert tr.state.health.counts["vehicle"] == {"stalls": 1, "longest_stall_s": 4.0, "gone": 0}
+    assert not any("gone" in text for _, text, _ in tr.faults())
+
+
+def test_lost_tokens_are_one_gone_entry_and_a_restart_one_running_again():
+    tr = Traffic()
+    tr.until(2.0)
+    killed = ROLES - {"vehicle", "vehicle.running"}
+    tr.feed.roles = set(killed)                      # kill -9: both tokens go (seen at the 2.1 s frame)
+    tr.until(8.0, silent={"vehicle": (2.0, math.inf)})
+    snap = tr.state.snapshot(8.0)
+    assert tr.faults() == [(2.1, "vehicle gone (session lost)", "error")]   # no "stalled", no second "gone"
+    assert snap.health["vehicle"] == "gone"
+    assert views.role_state(snap, "vehicle") == ("○", "red") and views.role_word(snap, "vehicle") == ("gone", "bold red")
+    tr.feed.roles = set(killed | {"vehicle"})        # restarted: its session first ...
+    tr.until(8.4, silent={"vehicle": (2.0, math.inf)})
+    tr.feed.roles = set(ROLES)                       # ... then its loop, and data again
+    tr.until(12.0, silent={"vehicle": (2.0, 8.6)})
+    assert tr.faults() == [(2.1, "vehicle gone (session lost)", "error"),
+                           (8.1, "vehicle session back", "ok"),
+                           (8.5, "vehicle running again", "ok")]
+    assert tr.state.snapshot(12.0).health["vehicle"] == "running"
+    # both tokens back at once: one entry; then a stall of the restarted vehicle is told as usual
+    tr.feed.roles = set(killed)
+    tr.until(13.0, silent={"vehicle": (12.0, math.inf)})
+    tr.feed.roles = set(ROLES)
+    tr.until(14.0, silent={"vehicle": (12.0, 13.3)})
+    tr.until(16.0, silent={"vehicle": (14.0, 15.5)})
+    assert tr.faults()[3:] == [(12.1, "vehicle gone (session lost)", "error"),
+                               (13.1, "vehicle running again", "ok"),
+                               (15.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
+                               (15.5, "vehicle back after 1.5 s stalled", "ok")]
+    assert tr.state.health.counts["vehicle"] == {"stalls": 1, "longest_stall_s": 1.5, "gone": 2}
+
+
+def test_a_stall_that_ends_in_a_lost_session_is_stalled_then_gone():
+    tr = Traffic()
+    tr.until(2.0)
+    tr.until(5.0, silent={"ground": (2.0, math.inf)})
+    tr.feed.roles = set(ROLES - {"ground", "ground.running"})   # the lease expired
+    tr.until(7.0, silent={"ground": (2.0, math.inf)})
+    assert tr.faults() == [(3.02, "ground stalled (silent 1.0 s, session up)", "warning"),
+                           (5.1, "ground gone (session lost)", "error")]
+    assert tr.state.health.counts["ground"] == {"stalls": 1, "longest_stall_s": 0.0, "gone": 1}
+
+
+def test_a_stopped_loop_is_stopped_not_also_stalled():
+    tr = Traffic()
+    tr.until(2.0)
+    tr.feed.roles = set(ROLES - {"netem.running"})  # the shim's loop ends, its session stays
+    tr.until(6.0, silent={"netem": (2.0, math.inf)})
+    snap = tr.state.snapshot(6.0)
+    assert tr.faults() == [(2.1, "netem stopped (running token lost, session up)", "error")]
+    assert views.role_word(snap, "netem") == ("up", "yellow") and views.role_state(snap, "netem") == ("◐", "yellow")
+    tr.feed.roles = set(ROLES)                      # running again, but silent: judged afresh from then
+    tr.until(8.0, silent={"netem": (2.0, 7.5)})
+    assert tr.faults()[1:] == [(6.1, "netem running again", "ok"),
+                               (7.12, "netem stalled (silent 1.0 s, session up)", "warning"),
+                               (7.5, "netem back after 1.4 s stalled", "ok")]
+
+
+def test_a_silence_seen_only_between_two_receipts_is_one_stall():
+    """No frame tick in between (the feed thread was busy): the gap between two messages still tells."""
+    state = DashboardState()
+    state.set_presence(ROLES, 0.5)
+    state.ingest(1.0, loop_frame(1.0))
+    state.ingest(5.0, loop_frame(5.0))
+    assert [(f.t, f.text, f.level) for f in state.snapshot(5.0).faults] == [
+        (5.0, "vehicle stalled (silent 4.0 s, session up)", "warning"),
+        (5.0, "vehicle back after 4.0 s stalled", "ok")]
+
+
+def test_data_without_a_running_token_is_never_called_stalled():
+    """Without a ``<role>.running`` token the dashboard cannot say "session up": no stall entries."""
+    state = DashboardState()
+    state.ingest(1.0, loop_frame(1.0))
+    state.ingest(5.0, loop_frame(5.0))              # 4 s of silence, no liveliness at all
+    snap = state.snapshot(10.0)
+    assert snap.faults == () and snap.health["vehicle"] == "stalled"
+    assert views.role_word(snap, "vehicle") == ("absent", "")
+
+
+def test_stall_threshold_is_well_above_every_publish_period():
+    import inspect
+
+    from netem.shim import Shim
+    from shared.health import DEFAULT_STALL_AFTER_S
+
+    stats_period_s = inspect.signature(Shim.__init__).parameters["stats_period_s"].default
+    assert DashboardState().health.stall_after_s == DEFAULT_STALL_AFTER_S
+    assert 5 * stats_period_s <= DEFAULT_STALL_AFTER_S, "the shim's link stats would look like stalls"
+    assert 5 * (1 / 50) <= DEFAULT_STALL_AFTER_S                      # vehicle telemetry and ground status
+    assert DashboardState(stall_after_s=3.0).health.stall_after_s == 3.0
+    with pytest.raises(ValueError, match="stall_after_s"):
+        DashboardState(stall_after_s=0.0)
 
 
 def test_blackout_start_and_end_per_direction():
@@ -897,41 +1095,45 @@ def test_ten_thousand_messages_give_a_bounded_number_of_ui_updates():
 
 
 # =========================================================================== live, real processes
-def _free_base_port() -> int:
-    return free_base_port(27000)
-
-
 def _port_open(port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.2)
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _processes_with(needle: str) -> list[int]:
-    out = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if needle in cmd and int(pid) != os.getpid():
-            out.append(int(pid))
+def _seen(app, t0: float, log_path: Path | None = None) -> str:
+    """What the dashboard saw, for a failure message: presence, health, the fault history, events."""
+    s = app.snapshot
+    ages = {k: round(v, 1) for k, v in sorted(s.heard_age_s.items())}
+    faults = "".join(f"\n    t+{f.t - t0:6.1f} s [{f.level}] {f.text}" for f in s.faults) or " (none)"
+    out = (f"\n  {time.monotonic() - t0:.1f} s after the launch"
+           f"\n  presence {sorted(s.presence)}\n  health {s.health}  heard ages {ages}"
+           f"\n  controller vehicle {s.controller!r} ground {s.ground_controller!r}  failsafe {s.failsafe!r}"
+           f"\n  position {s.position}  setpoint {s.setpoint}  links {sorted(s.links)}"
+           f"\n  fault history:{faults}\n  events {list(s.events)}")
+    if log_path is not None and log_path.exists():
+        tail = log_path.read_text(errors="replace").splitlines()[-15:]
+        out += "\n  wavehil up output (last lines):" + "".join(f"\n    {line}" for line in tail)
     return out
 
 
-def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
-    base = _free_base_port()
-    cmd = [sys.executable, "-m", "shared.cli", "up", "--headless", "--duration", "25", "--base-port", str(base),
+@pytest.mark.system
+def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
+    base = free_base_port()
+    # the run must outlast every wait below (worst case ~45 s after the vehicle is seen): a run that
+    # ends mid-test would look like a lost vehicle.  The test stops it with SIGINT when done.
+    cmd = [sys.executable, "-m", "shared.cli", "up", "--headless", "--duration", "120", "--base-port", str(base),
            "--quiet"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            stdin=subprocess.DEVNULL, start_new_session=True)
+    log_path = tmp_path / "up.log"
+    t0 = time.monotonic()
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 45
-        while not _port_open(base + 2) and time.monotonic() < deadline:  # the vehicle listens
-            assert proc.poll() is None, "wavehil up exited early"
+        while not _port_open(base + 2):                  # the vehicle listens
+            assert proc.poll() is None, f"wavehil up exited early ({proc.returncode}): {log_path.read_text()}"
+            assert time.monotonic() < deadline, f"the vehicle does not listen after 45 s: {log_path.read_text()}"
             time.sleep(0.1)
 
         async def go():
@@ -939,9 +1141,12 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
             app = DashboardApp(feed)
             try:
                 async with app.run_test(size=(100, 30)) as pilot:
+                    def seen() -> str:
+                        return _seen(app, t0, log_path)
+
                     assert await wait_until(pilot, lambda: "vehicle.running" in app.snapshot.presence
                                             and math.isfinite(app.snapshot.position[0]), 40.0), \
-                        f"vehicle not seen: {sorted(app.snapshot.presence)}"
+                        f"vehicle not seen:{seen()}"
                     await pilot.press("s")
                     for wid, text in zip(("sp-n", "sp-e", "sp-d", "sp-yaw"), ("1", "0.5", "-1", "0")):
                         await type_into(pilot, app, wid, text)
@@ -953,24 +1158,28 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
                         return (s.setpoint is not None and s.setpoint[:3] == pytest.approx(target, abs=1e-6)
                                 and math.dist(s.position, target) < 0.3)
 
-                    assert await wait_until(pilot, arrived, 20.0), (app.snapshot.position, app.snapshot.setpoint)
+                    assert await wait_until(pilot, arrived, 20.0), f"not arrived at {target}:{seen()}"
                     # the energy ledgers must hold; Lemma 1 may dip only after rotor saturation
                     # (its assumption), and the alarm must then say so
                     alarm = app.snapshot.alarm
-                    assert not alarm.latched or all("rotors saturated" in a for a in (alarm.first, alarm.last)), alarm
-                    assert app.snapshot.controller == "passive" and app.snapshot.links
+                    assert not alarm.latched or all("rotors saturated" in a for a in (alarm.first, alarm.last)), \
+                        f"{alarm}{seen()}"
+                    assert app.snapshot.controller == "passive" and app.snapshot.links, seen()
                     # the other two command channels reach the shim and the loop
                     await pilot.press("escape", "plus", "b")   # leave the form; +50 ms both ways; 2 s blackout
                     assert await wait_until(pilot, lambda: all(
                         v.delay_ms == 50 for v in app.snapshot.links.values()) and any(
-                        v.blackout_active for v in app.snapshot.links.values()), 8.0), app.snapshot.links
+                        v.blackout_active for v in app.snapshot.links.values()), 8.0), \
+                        f"no +50 ms and blackout on the links {app.snapshot.links}:{seen()}"
                     await pilot.press("m")
-                    # 15 s: a loaded CI machine once missed 8 s (the diagnostic below says what was seen)
+                    # 15 s: a loaded CI machine once missed 8 s (the message says what was seen)
                     assert await wait_until(pilot, lambda: app.snapshot.controller == "naive"
-                                            and app.snapshot.ground_controller == "naive", 15.0), (
-                        app.snapshot.controller, app.snapshot.ground_controller, app.snapshot.failsafe,
-                        [f.text for f in app.snapshot.faults], app.snapshot.events)
-                    assert "NAIVE controller (vehicle and ground)" in app.export_text()
+                                            and app.snapshot.ground_controller == "naive", 15.0), \
+                        f"the switch to naive was not confirmed:{seen()}"
+                    assert "NAIVE controller (vehicle and ground)" in app.export_text(), seen()
+                    # late is fine (stalled → back); a lost session is not
+                    gone = [f.text for f in app.snapshot.faults if " gone " in f.text or "stopped" in f.text]
+                    assert gone == [], f"a process was lost during the run:{seen()}"
                     await pilot.press("q")
                     await pilot.pause()
             finally:
@@ -987,7 +1196,7 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle():
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     deadline = time.monotonic() + 10
-    while _processes_with(f"--base-port {base}") and time.monotonic() < deadline:
+    while leftover(base) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _processes_with(f"--base-port {base}") == [], "leftover wavehil processes"
-    assert proc.returncode in (0, 130), proc.returncode
+    assert leftover(base) == [], "leftover wavehil processes"
+    assert proc.returncode in (0, 130), f"{proc.returncode}: {log_path.read_text(errors='replace')[-3000:]}"

@@ -13,6 +13,7 @@ network as role ``dashboard``.  Layout of the package:
 
 from __future__ import annotations
 
+import os
 import sys
 
 
@@ -27,7 +28,9 @@ def dashboard_command(args) -> list[str]:
     """Command line that starts the dashboard as a child process of ``wavehil up``.
 
     Forwards the transport flags of the launcher's ``args`` (vehicle id, base
-    port, connect endpoints, Zenoh mode, multicast, extra config).
+    port, connect endpoints, Zenoh mode, multicast, extra config) and passes the
+    calling process (the launcher) as ``--parent-pid``: the dashboard stops when it
+    dies (:mod:`shared.supervision`).
     """
     cmd = [sys.executable, "-m", "shared.cli", "dashboard", "--vehicle-id", str(args.vehicle_id),
            "--base-port", str(args.base_port)]
@@ -39,6 +42,7 @@ def dashboard_command(args) -> list[str]:
         cmd.append("--multicast")
     if getattr(args, "zenoh_config", None):
         cmd += ["--zenoh-config", args.zenoh_config]
+    cmd += ["--parent-pid", str(os.getpid())]
     return cmd
 
 

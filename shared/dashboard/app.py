@@ -716,10 +716,12 @@ def run_dashboard(args) -> int:
     ``args`` needs the transport flags (:func:`shared.transport.add_transport_flags`)
     and may carry the dashboard flags (:func:`add_dashboard_flags`; defaults apply
     when missing).  Blocks until the user quits or SIGTERM/SIGHUP arrives; the Zenoh
-    session is closed in every case.
+    session is closed in every case.  With ``--parent-pid`` (``wavehil up`` passes it)
+    the death of that process sends this one SIGTERM (:mod:`shared.supervision`).
     """
     from shared.cli import CliError
     from shared.signing import signing_from_args
+    from shared.supervision import signal_self, watch_parent
     from shared.transport import Keys, transport_from_args
 
     from .feed import ZenohFeed
@@ -740,6 +742,8 @@ def run_dashboard(args) -> int:
     feed = ZenohFeed(keys, transport, rate_hz=rate, signing=signing)
     app = DashboardApp(feed, limits=limits, home=home, handle_signals=True)
     try:
+        # the app's SIGTERM handler exits cleanly (closing the Zenoh session)
+        watch_parent(getattr(args, "parent_pid", None), signal_self(signal.SIGTERM))
         app.run()
     finally:
         app.close_feed()
@@ -752,6 +756,7 @@ def main(args) -> int:
 
 def register(sub) -> None:
     from shared.signing import add_signing_flags
+    from shared.supervision import add_parent_flag
     from shared.transport import add_transport_flags
 
     p = sub.add_parser("dashboard", help="terminal dashboard of a running system (Zenoh)",
@@ -760,4 +765,5 @@ def register(sub) -> None:
     add_dashboard_flags(p)
     add_transport_flags(p)
     add_signing_flags(p)
+    add_parent_flag(p)
     p.set_defaults(func=main)

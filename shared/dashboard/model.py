@@ -52,6 +52,19 @@ failsafe engaged / changed / cleared, a ``<role>.running`` liveliness token of
 the vehicle, ground station or shim lost / back, a blackout starting / ending
 per direction, and the ground station's rejected-frame counter growing
 (summarised at most once a second).  Steady states add nothing.
+
+Late or gone (:class:`shared.health.StallWatch`)
+------------------------------------------------
+Every message of the vehicle, ground station or shim is a receipt of that role;
+their liveliness tokens say whether its session is up.  A role whose loop runs
+(``<role>.running`` present) and that has sent nothing for ``stall_after_s``
+(default :data:`shared.health.DEFAULT_STALL_AFTER_S`, 1 s: 10 periods of the
+shim's 10 Hz link stats, 50 of the 50 Hz telemetry and ground status) is
+``stalled``, and ``back`` when it sends again; it is ``gone`` only when its
+session token is lost.  One history entry per transition: a stopped loop
+(running token lost, session up) is "stopped", not also "stalled"; a killed
+process is one "gone" entry, not one per token; a session and loop coming back
+together is one "running again".  :attr:`Snapshot.health` carries the states.
 """
 
 from __future__ import annotations
@@ -64,6 +77,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from groundstation.setpoint import SetpointLimits
+from shared.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
 from shared.mavcodec import (
     MavEndpoint,
     controller_name,
@@ -344,6 +358,7 @@ class Snapshot:
     vehicle_id: int = 1
     presence: frozenset = frozenset()
     heard_age_s: dict = field(default_factory=dict)   # source -> seconds since its last message
+    health: dict = field(default_factory=dict)        # role -> StallWatch state: waiting, running, stalled, gone
     # vehicle
     vehicle_t_s: float = math.nan                     # vehicle clock of the newest position
     position: tuple = (math.nan,) * 3                 # N, E, D [m]
@@ -396,6 +411,9 @@ class DashboardState:
         Seconds of series a snapshot carries (default 30).
     thrust_max_n : float
         Rotor thrust limit used to scale the thrust bars.
+    stall_after_s : float
+        Silence after which a running vehicle, ground station or shim is ``stalled``
+        (:class:`shared.health.StallWatch`; every one of them publishes at 10 Hz or more).
 
     Not thread-safe: one thread ingests and snapshots (the feed thread);
     :meth:`acknowledge` and :meth:`expect_switch` are single attribute updates
@@ -408,7 +426,8 @@ class DashboardState:
     REJECTED_EVERY_S = 1.0   # the ground's rejected counter goes into the history at most this often
 
     def __init__(self, vehicle_id: int = 1, capacity: int = 6000, window_s: float = 30.0,
-                 thrust_max_n: float = 3.07, endpoint: MavEndpoint | None = None) -> None:
+                 thrust_max_n: float = 3.07, endpoint: MavEndpoint | None = None,
+                 stall_after_s: float = DEFAULT_STALL_AFTER_S) -> None:
         self.vehicle_id = int(vehicle_id)
         # ``endpoint``: one with a verifier when the system signs (see shared.signing)
         self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
@@ -428,6 +447,9 @@ class DashboardState:
         self._vehicle_clock = math.nan            # latest vehicle time of any vehicle message
         self._failsafe_since = math.nan           # vehicle time the failsafe engaged
         self._running: dict[str, bool] = {}       # role -> its ".running" token is up
+        self.health = StallWatch(ROLES_SHOWN, stall_after_s)
+        self._gone: set[str] = set()              # roles whose session loss is in the history
+        self._stall_hidden: set[str] = set()      # roles silent because their loop stopped (not a stall)
         self._blackout_start: dict[str, tuple[float, int]] = {}   # direction -> (shim time, blackout_dropped)
         self._rejected_reported: int | None = None
         self._rejected_t = -math.inf
@@ -467,35 +489,78 @@ class DashboardState:
 
         A ``<role>.running`` token of the vehicle, ground station or shim that goes away,
         or comes back after that, is a fault-history entry; the first appearance is not.
+        The loss of a role's session is one ``gone`` entry (:class:`StallWatch`), whether
+        its running token went with it or before.  Also judges stalls at ``t`` (the feed
+        calls this every frame).
         """
         roles = frozenset(roles)
         if t is not None:
             self._t = t
+        t = self._t
+        self._poll_health(t)                     # silences up to now, judged with the tokens known so far
         if roles == self.presence:
             return
-        self.presence = roles
+        before, self.presence = self.presence, roles
         self.version += 1
+        self.health.presence(roles, t)
+        session_events = {}
+        for event in self.health.poll(t):        # gone / returned (stalls were polled just above)
+            if event.kind in ("gone", "returned"):
+                session_events[event.role] = event
+            else:
+                self._health_event(event)
         for role in ROLES_SHOWN:
             running = f"{role}.running" in roles
+            session = role in roles
+            event = session_events.get(role)
             was = self._running.get(role)
-            if was is None and not running:    # not running yet: its first start is not a fault
-                continue
-            self._running[role] = running
-            if was is None or was == running:
-                continue
-            if running:
-                self._fault(self._t, f"{role} running again", "ok")
-            elif role in roles:
-                self._fault(self._t, f"{role} stopped (running token lost, session up)", "error")
-            else:
-                self._fault(self._t, f"{role} gone (running token and session lost)", "error")
+            if was is not None or running:       # not running yet: its first start is not a fault
+                self._running[role] = running
+            running_again = was is False and running
+            if event is not None and event.kind == "gone":
+                self._health_event(event)
+            elif was is not None and role in before and not session:
+                self._health_event(HealthEvent(t, role, "gone"))   # not heard since: StallWatch had no say
+            if session:
+                self._gone.discard(role)
+            if event is not None and event.kind == "returned" and not running_again:
+                self._health_event(event)        # the session is back, its loop not yet
+            if running_again:
+                self._fault(t, f"{role} running again", "ok")
+                if role in self._stall_hidden:   # judge the restarted loop afresh from now
+                    self.health.heard(role, t)   # (its "back" is dropped: the stall was never shown)
+            elif was and not running and session:
+                self._fault(t, f"{role} stopped (running token lost, session up)", "error")
+
+    def _poll_health(self, t: float) -> None:
+        for event in self.health.poll(t):
+            self._health_event(event)
+
+    def _health_event(self, event: HealthEvent) -> None:
+        """A StallWatch transition into the history (at most one entry per transition)."""
+        role = event.role
+        if event.kind == "stalled" and f"{role}.running" not in self.presence:
+            self._stall_hidden.add(role)         # its loop stopped (or never said it runs): no stall
+            return
+        if event.kind == "back" and role in self._stall_hidden:
+            self._stall_hidden.discard(role)
+            return
+        if event.kind == "gone":
+            if role in self._gone:
+                return
+            self._gone.add(role)
+            self._stall_hidden.discard(role)
+        self._fault(event.t, event.text, event.level)
+        self.version += 1
 
     def ingest(self, t: float, payload: bytes) -> None:
         """Take one received payload (one or more MAVLink frames) received at monotonic ``t``."""
         self._apply_requests()
         self._t = t
+        self._poll_health(t)          # a silence that ends with this payload was a stall up to now
         for msg in self.ep.parse(payload):
             self.ingest_message(t, msg)
+        self._poll_health(t)          # ... and its end ("back") goes into the history at once
 
     def ingest_message(self, t: float, msg) -> None:
         kind = msg.get_type()
@@ -511,6 +576,7 @@ class DashboardState:
 
     def _heard(self, source: str, t: float) -> None:
         self.heard[source] = t
+        self.health.heard(source, t)
 
     def _fault(self, t: float, text: str, level: str = "warning") -> None:
         self.faults.append(FaultEvent(t, self._vehicle_clock, text, level))
@@ -675,6 +741,7 @@ class DashboardState:
     def snapshot(self, now: float) -> Snapshot:
         """Immutable view at monotonic time ``now`` (series: the last ``window_s`` seconds)."""
         self._apply_requests()
+        self._poll_health(now)
         rows = self.series.array()
         if rows.shape[0]:
             t_last = rows[-1, 0]
@@ -683,6 +750,7 @@ class DashboardState:
         return Snapshot(
             now=now, version=self.version, vehicle_id=self.vehicle_id, presence=self.presence,
             heard_age_s={k: now - t for k, t in self.heard.items()},
+            health={r: self.health.state(r) for r in self.health.roles},
             series=rows, links=dict(self.links),
             ledgers={d: c.view for d, c in self.ledgers.items()}, alarm=self.alarm.view,
             lemma_checks=self.lemma_checks, events=tuple(self.events), faults=tuple(self.faults),

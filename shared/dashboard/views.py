@@ -38,19 +38,39 @@ def deg(rad) -> float:
 
 
 def role_state(snap: Snapshot, role: str) -> tuple[str, str]:
-    """(symbol, style) of a role: running, present, stale data, or absent."""
+    """(symbol, style) of a role: running, stalled (late, session up), present, stale data, or absent.
+
+    Red only without a session: a process that is only late (:class:`shared.health.StallWatch`
+    says ``stalled``) is yellow.
+    """
     present = role in snap.presence
     running = f"{role}.running" in snap.presence
     age = snap.heard_age_s.get(role, math.inf)
-    if present and running and age < STALE_S:
-        return "●", "bold green"
+    health = snap.health.get(role)
     if present and running:
-        return "●", "bold yellow"   # running but silent
+        if health == "stalled" or (health in (None, "waiting", "gone") and age >= STALE_S):
+            return "●", "bold yellow"   # running but silent: stalled, or not heard yet
+        return "●", "bold green"
     if present:
         return "◐", "yellow"        # session up, loop not running (yet)
     if age < STALE_S:
         return "○", "yellow"        # data but no liveliness token (another router path?)
     return "○", "red"
+
+
+def role_word(snap: Snapshot, role: str) -> tuple[str, str]:
+    """(word, style) of a role in the process panel: ``running``, ``stalled`` (running token and
+    session up, nothing heard for the stall threshold), ``up`` (session, no loop), ``gone``
+    (session lost after it was heard) or ``absent``."""
+    if f"{role}.running" in snap.presence:
+        if snap.health.get(role) == "stalled":
+            return "stalled", "bold yellow"
+        return "running", ""
+    if role in snap.presence:
+        return "up", "yellow"
+    if snap.health.get(role) == "gone":
+        return "gone", "bold red"
+    return "absent", ""
 
 
 def status_line(snap: Snapshot, paused: bool, direction: str, width: int = 80) -> Text:
@@ -394,11 +414,10 @@ def process_panel(snap: Snapshot) -> Text:
     for role, _ in ROLE_LABELS:
         sym, style = role_state(snap, role)
         age = snap.heard_age_s.get(role, math.inf)
-        state = ("running" if f"{role}.running" in snap.presence else
-                 "up" if role in snap.presence else "absent")
+        state, state_style = role_word(snap, role)
         t.append(f"{sym} ", style=style)
         t.append(f"{role:<8}", style="bold")
-        t.append(f"{state:<8}")
+        t.append(f"{state:<8}", style=state_style or None)
         heard = ("never heard" if not math.isfinite(age) else "heard < 1 s" if age < 1.0 else
                  f"heard {age:.0f} s ago")
         t.append(f"{heard:<15}", style="dim" if age < STALE_S else "yellow")
