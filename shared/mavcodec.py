@@ -612,8 +612,11 @@ def _f32(x: float) -> float:
     bits = struct.pack("<f", x)
     for digits in range(1, 10):
         y = float(f"{x:.{digits}g}")
-        if struct.pack("<f", y) == bits:
-            return y
+        try:
+            if struct.pack("<f", y) == bits:
+                return y
+        except OverflowError:   # near the float32 maximum a short decimal can round past it
+            continue
     return x  # pragma: no cover - 9 digits always round-trip a float32
 
 

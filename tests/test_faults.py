@@ -8,6 +8,8 @@ LOCAL_POSITION_NED to measure recovery.
 
 from __future__ import annotations
 
+import pytest
+
 import json
 import math
 import os
@@ -20,6 +22,8 @@ import time
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
+
+pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 CLI = [sys.executable, "-m", "shared.cli"]
 TARGET = (1.0, 0.5, -1.0)

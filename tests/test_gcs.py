@@ -635,6 +635,7 @@ def system(tmp_path_factory):
         assert not leftover(base), "processes left behind"
 
 
+@pytest.mark.system
 def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
     port = free_udp_port()
     summary = tmp_path / "gcs.json"
@@ -684,6 +685,7 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
     assert s["rx_rejects"] == {} and s["internal_errors"] == 0
 
 
+@pytest.mark.system
 def test_gcs_setpoint_moves_the_vehicle(system):
     """A pymavlink GCS (udpin) streams position+yaw setpoints at 5 Hz; the vehicle gets within 0.3 m."""
     from pymavlink import mavutil

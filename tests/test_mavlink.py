@@ -562,3 +562,16 @@ def test_simulator_behaves_identically_with_the_mavlink_codec():
     assert (a.rows == b.rows).all()                       # same bytes-independent behaviour, bit for bit
     corrupted = sum(b.summary["packets"][d]["corrupted"] for d in ("up", "down"))
     assert corrupted > 0 and sum(b.summary["rejected"].values()) == corrupted
+
+
+def test_f32_decimal_near_the_float32_maximum():
+    """A float32 just under the maximum (3.4025e38): a shorter decimal such as 3.403e38 would round
+    past float32's range; the shortest decimal that does round-trip is returned (found by test_fuzz)."""
+    import struct
+
+    from shared.mavcodec import _f32
+
+    x = struct.unpack("<f", struct.pack("<f", 3.4025001647762064e+38))[0]
+    y = _f32(x)
+    assert struct.pack("<f", y) == struct.pack("<f", x)
+    assert _f32(0.10000000149011612) == 0.1

@@ -24,6 +24,7 @@ zenoh = pytest.importorskip("zenoh")
 
 from shared.router import ALIVE_KEY, READY_LINE, add_router_flags, router_config  # noqa: E402
 from shared.transport import TransportConfig  # noqa: E402
+from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -33,12 +34,6 @@ def _load(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def router_command(*args: str) -> list[str]:
@@ -109,6 +104,7 @@ def client(endpoint: str):
     return zenoh.open(TransportConfig(mode="client", connect=(endpoint,)).zenoh_config())
 
 
+@pytest.mark.system
 def test_two_clients_exchange_ten_messages_and_router_stops_on_sigint(router):
     received: queue.SimpleQueue = queue.SimpleQueue()
     sub_session = client(router.endpoint)
@@ -141,6 +137,7 @@ def test_two_clients_exchange_ten_messages_and_router_stops_on_sigint(router):
     assert "stopped (SIGINT)" in router.output()
 
 
+@pytest.mark.system
 def test_router_stops_on_sigterm_and_its_liveliness_token_is_visible(router):
     healthcheck = _load("healthcheck")
     ok, text = healthcheck.check(router.endpoint, healthcheck.token_key("router", 1), timeout_s=3.0)
@@ -181,6 +178,7 @@ def _bound_sockets(pid: int) -> list[tuple[str, str, str]]:
     return found
 
 
+@pytest.mark.system
 @pytest.mark.skipif(not os.path.exists("/proc/self/net/tcp"), reason="needs Linux /proc")
 def test_router_listens_on_loopback_only_by_default():
     port = free_port()
@@ -200,6 +198,7 @@ def test_router_listens_on_loopback_only_by_default():
         assert r.stop() == 0
 
 
+@pytest.mark.system
 def test_router_port_in_use_fails_at_once():
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -211,6 +210,7 @@ def test_router_port_in_use_fails_at_once():
     assert "cannot open a router session" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.system
 def test_router_bad_endpoint_is_a_one_line_error():
     proc = subprocess.run(router_command("--listen", "127.0.0.1:7447"), cwd=ROOT, capture_output=True, text=True,
                           timeout=30, stdin=subprocess.DEVNULL)
@@ -218,6 +218,7 @@ def test_router_bad_endpoint_is_a_one_line_error():
     assert "zenoh endpoint must look like" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.system
 def test_router_duration_ends_it():
     proc = subprocess.run(router_command("--base-port", str(free_port()), "--duration", "0.5"), cwd=ROOT,
                           capture_output=True, text=True, timeout=30, stdin=subprocess.DEVNULL)

@@ -10,6 +10,8 @@ legitimate streams go on steering the vehicle.
 
 from __future__ import annotations
 
+import pytest
+
 import os
 import subprocess
 import time
@@ -20,6 +22,8 @@ from shared.signing import LINK_IDS, Signer
 from shared.transport import Keys
 from tests.support import TEST_SIGNING_KEY, free_base_port, leftover
 from tests.test_faults import CLI, ROOT, _fly
+
+pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 WRONG_KEY = bytes(range(32))
 ATTACK_TARGET = (5.0, 5.0, -3.0, 0.0)   # where a forged setpoint would send the vehicle

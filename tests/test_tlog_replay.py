@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import json
 import subprocess
 import sys
@@ -9,6 +11,8 @@ import sys
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
+
+pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 CLI = [sys.executable, "-m", "shared.cli"]
 

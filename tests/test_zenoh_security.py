@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import socket
 import subprocess
 import time
 from pathlib import Path
@@ -36,6 +35,9 @@ from shared.transport import (  # noqa: E402
     add_transport_flags,
     transport_from_args,
 )
+from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
+
+pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "docs" / "zenoh-security"
@@ -44,12 +46,6 @@ POSITIVE_WAIT_S = 8.0
 #: How long data that must be blocked is waited for, after the allowed data arrived.
 NEGATIVE_WAIT_S = 1.5
 PLACEHOLDER_DIR = "/etc/wavehil/"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # --------------------------------------------------------------------------- certificates
