@@ -15,8 +15,14 @@ LOCAL_POSITION_NED's publish time (epoch + time_boot_ms) to the screen refresh a
 snapshot holding it was applied (``call_after_refresh``).  The synthetic source is told
 the epoch; in ``--live`` mode the epoch is read from the launcher's start message.
 
-Run: ``.venv/bin/python bench/bench_dashboard.py [--live] [--duration 15] [--size 120x40]``
-(``BENCH_PAUSED=1``: measure with the view paused, i.e. transport + feed only;
+MAVLink signing is on, as in a deployed system: the bench makes a fresh key for the run (in a
+temporary directory) and gives it to every process it starts (``--signing-key``); the synthetic
+source signs what it publishes and the dashboard's feed verifies it, as ``wavehil dashboard``
+does.  ``--no-signing`` runs everything unsigned.
+
+Run: ``.venv/bin/python bench/bench_dashboard.py [--live] [--duration 15] [--size 120x40] [--quick]``
+(``--quick``: 5 s measured after a 1 s warm-up, the CI smoke;
+``BENCH_PAUSED=1``: measure with the view paused, i.e. transport + feed only;
 ``BENCH_PROFILE=1``: cProfile of the UI thread while measuring).
 """
 
@@ -29,6 +35,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
 from shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 
@@ -47,14 +55,33 @@ def free_base_port() -> int:
     return _free_base_port(31000)
 
 
+def resolve_signing(signing_key: str | None, enabled: bool = True) -> SigningSetup:
+    """The setup of a key file, resolved as the processes resolve ``--signing-key``."""
+    if not enabled:
+        return OFF
+    return signing_from_args(argparse.Namespace(signing=True, signing_key=signing_key, allow_unsigned=False))
+
+
+def run_signing(tmp: str, enabled: bool = True) -> tuple[SigningSetup, list[str]]:
+    """This run's signing: a fresh key in ``tmp`` and the flags that give it to a process."""
+    if not enabled:
+        return OFF, ["--no-signing"]
+    path = str(create_key(os.path.join(tmp, "signing.key")))
+    return resolve_signing(path), ["--signing-key", path]
+
+
 # --------------------------------------------------------------------------- synthetic source (child)
-def run_source(base: int, epoch: float, duration: float, rate_hz: float) -> int:
+def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing: SigningSetup = OFF) -> int:
     from shared.dashboard.synthetic import SyntheticSystem
     from shared.runtime import StopFlag
 
     stop = StopFlag().install()
     keys = Keys(1)
     system = SyntheticSystem(delay_ms=150.0, loss=0.05)
+    # sign as the three real processes do (one link id each, their system and component ids)
+    system.veh = signing.endpoint("vehicle", system.vid, 1, verify=False)
+    system.gnd = signing.endpoint("ground", 255, 190, verify=False)
+    system.net = signing.endpoint("netem", system.vid, 200, verify=False)
     with Node("vehicle", keys, local_mesh("vehicle", base)) as node:
         node.announce("vehicle.running")
         pubs = {k: node.publisher(k, realtime=False) for k in (keys.telemetry, keys.ground, keys.netem_stats)}
@@ -81,12 +108,14 @@ def run_source(base: int, epoch: float, duration: float, rate_hz: float) -> int:
 
 
 # --------------------------------------------------------------------------- measurement
-async def measure(base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0) -> dict:
+async def measure(base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0,
+                  signing: SigningSetup = OFF) -> dict:
     from shared.dashboard.app import DashboardApp
     from shared.dashboard.feed import ZenohFeed
 
+    endpoint = signing.endpoint("dashboard", 255, 192)   # what ZenohFeed builds; kept to read its rejects
     feed = ZenohFeed(Keys(1), TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
-                                              extra=FAST_RETRY))
+                                              extra=FAST_RETRY), signing=signing, endpoint=endpoint)
     app = DashboardApp(feed, record_frames=True)
     try:
         async with app.run_test(size=size) as pilot:
@@ -94,7 +123,8 @@ async def measure(base: int, duration: float, size, epoch_getter, warmup_s: floa
             while not np.isfinite(app.snapshot.vehicle_t_s) and time.monotonic() < t_wait:
                 await pilot.pause(0.05)
             if not np.isfinite(app.snapshot.vehicle_t_s):
-                raise RuntimeError("no telemetry reached the dashboard")
+                raise RuntimeError("no telemetry reached the dashboard (frames rejected: "
+                                   f"{ {k: v for k, v in endpoint.rejects.as_dict().items() if v} })")
             await pilot.pause(warmup_s)
             if os.environ.get("BENCH_PAUSED"):
                 await pilot.press("p")
@@ -117,6 +147,7 @@ async def measure(base: int, duration: float, size, epoch_getter, warmup_s: floa
             shown = app.updates - shown0
             log = list(app.frame_log)
             ingested = feed.pump.ingested
+            rejects = {k: v for k, v in endpoint.rejects.as_dict().items() if v}
     finally:
         feed.close()
     epoch = epoch_getter()
@@ -124,26 +155,26 @@ async def measure(base: int, duration: float, size, epoch_getter, warmup_s: floa
     lags = np.array([(m + mono_to_unix) - (epoch + t) for m, t in log if np.isfinite(t)]) * 1e3
     return {
         "cpu_share": cpu / wall, "wall_s": wall, "snapshots_shown_per_s": shown / wall,
-        "messages_ingested": ingested, "frames": len(log),
+        "messages_ingested": ingested, "frames": len(log), "rejected": rejects,
         "lag_ms": {"p50": float(np.percentile(lags, 50)), "p90": float(np.percentile(lags, 90)),
                    "p99": float(np.percentile(lags, 99)), "max": float(lags.max())} if lags.size else None,
     }
 
 
-def bench_synthetic(args) -> dict:
+def bench_synthetic(args, signing: SigningSetup, signing_flags: list[str]) -> dict:
     base = free_base_port()
     epoch = time.time() + 1.0
-    total = args.duration + 10.0
+    total = args.duration + args.warmup + 10.0
     child = subprocess.Popen([sys.executable, __file__, "--source", "--base-port", str(base), "--epoch", repr(epoch),
-                              "--duration", str(total), "--rate-hz", str(args.rate_hz)],
+                              "--duration", str(total), "--rate-hz", str(args.rate_hz), *signing_flags],
                              cwd=ROOT, start_new_session=True)
     try:
-        return asyncio.run(measure(base, args.duration, args.size, lambda: epoch))
+        return asyncio.run(measure(base, args.duration, args.size, lambda: epoch, args.warmup, signing))
     finally:
         _stop(child)
 
 
-def bench_live(args) -> dict:
+def bench_live(args, signing: SigningSetup, signing_flags: list[str]) -> dict:
     """Against ``wavehil up``.  The processes share the launcher's epoch but the dashboard is not
     told it, so a probe estimates it from the shim's WAVEHIL_LINK_STATS (shim clock = time since
     the epoch): epoch ≈ min(arrival − time_usec), which is early by the shim→probe latency only
@@ -154,24 +185,22 @@ def bench_live(args) -> dict:
                                                 extra=FAST_RETRY), announce=False)
     probe.subscribe(keys.netem_stats, "stats")
     child = subprocess.Popen([sys.executable, "-m", "shared.cli", "up", "--headless", "--quiet", "--base-port", str(base),
-                              "--duration", str(args.duration + 20), "--setpoint", "1:1,0.5,-1,0.3",
-                              "--delay-ms", "100", "--loss", "0.05"],
+                              "--duration", str(args.duration + args.warmup + 20), "--setpoint", "1:1,0.5,-1,0.3",
+                              "--delay-ms", "100", "--loss", "0.05", *signing_flags],
                              cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
 
     def epoch() -> float:
-        from shared.mavcodec import MavEndpoint
-
-        ep = MavEndpoint()
+        ep = signing.endpoint("tools", 254, 1)   # verifies the shim's signed stats
         mono_to_unix = time.time() - time.monotonic()
         offsets = [item.t_mono + mono_to_unix - msg.time_usec / 1e6
                    for item in probe.drain() for msg in ep.parse(item.payload)
                    if msg.get_type() == "WAVEHIL_LINK_STATS"]
         if not offsets:
-            raise RuntimeError("no WAVEHIL_LINK_STATS reached the probe")
+            raise RuntimeError(f"no WAVEHIL_LINK_STATS reached the probe (rejected: {ep.rejects.as_dict()})")
         return min(offsets)
 
     try:
-        return asyncio.run(measure(base, args.duration, args.size, epoch))
+        return asyncio.run(measure(base, args.duration, args.size, epoch, args.warmup, signing))
     finally:
         probe.close()
         _stop(child)
@@ -190,30 +219,47 @@ def _stop(child: subprocess.Popen) -> None:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--live", action="store_true", help="measure against a real `wavehil up --headless` run")
-    p.add_argument("--duration", type=float, default=15.0, help="measured seconds (default 15)")
+    p.add_argument("--quick", action="store_true", help="5 s measured after a 1 s warm-up (CI smoke)")
+    p.add_argument("--duration", type=float, default=None, help="measured seconds (default 15; 5 with --quick)")
+    p.add_argument("--warmup", type=float, default=None, help="seconds before measuring (default 2; 1 with --quick)")
     p.add_argument("--size", default="120x40", help="terminal size WxH (default 120x40; 160x48 = full layout)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="synthetic telemetry rate (default 50)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--no-signing", dest="signing", action="store_false",
+                   help="run everything unsigned (default: sign with a fresh per-run key)")
+    p.add_argument("--signing-key", help=argparse.SUPPRESS)   # the source child's key
     p.add_argument("--source", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--base-port", type=int, help=argparse.SUPPRESS)
     p.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args.duration is None:
+        args.duration = 5.0 if args.quick else 15.0
+    if args.warmup is None:
+        args.warmup = 1.0 if args.quick else 2.0
     if args.source:
-        return run_source(args.base_port, args.epoch, args.duration, args.rate_hz)
+        return run_source(args.base_port, args.epoch, args.duration, args.rate_hz,
+                          resolve_signing(args.signing_key, args.signing))
     w, h = (int(x) for x in args.size.lower().split("x"))
     args.size = (w, h)
-    res = bench_live(args) if args.live else bench_synthetic(args)
+    with tempfile.TemporaryDirectory(prefix="wavehil-bench-dashboard-") as tmp:
+        signing, signing_flags = run_signing(tmp, args.signing)
+        res = (bench_live if args.live else bench_synthetic)(args, signing, signing_flags)
+    res["signing"] = key_fingerprint(signing.key) if signing.enabled else None
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     src = "live wavehil up" if args.live else f"synthetic {args.rate_hz:g} Hz telemetry + 10 Hz stats"
     lag = res["lag_ms"]
     print(f"source          {src}, terminal {w}x{h}, {res['wall_s']:.1f} s measured")
+    print("signing         " + (f"on (fresh run key {res['signing']}); the feed verifies every frame"
+                                if res["signing"] else "off"))
     print(f"dashboard CPU   {100 * res['cpu_share']:.1f} % of one core (target < 20 %)")
     print(f"redraws         {res['snapshots_shown_per_s']:.1f} snapshots/s shown; {res['messages_ingested']} messages in")
     if lag:
         print(f"display lag     p50 {lag['p50']:.0f} ms  p90 {lag['p90']:.0f} ms  p99 {lag['p99']:.0f} ms  "
               f"max {lag['max']:.0f} ms  (publish → rendered)")
+    if res["rejected"]:
+        print(f"rejected        {res['rejected']}")
     return 0
 
 

@@ -1,14 +1,18 @@
 """Throughput of the netem model: send + deliver of 100k packets (no timing assertions).
 
-Run: ``.venv/bin/python bench/bench_netem.py [n_packets]``
+Run: ``.venv/bin/python bench/bench_netem.py [n_packets] [--quick]`` (``--quick``: 20 000 packets, CI smoke)
 """
 
 from __future__ import annotations
 
+import argparse
+import os
 import sys
 import time
 
-from netem.model import GilbertElliott, ImpairedLink, LinkProfile
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from netem.model import GilbertElliott, ImpairedLink, LinkProfile  # noqa: E402
 
 PROFILES = {
     "jitter+loss (normal, corr, FIFO)": LinkProfile(
@@ -39,12 +43,21 @@ def bench(profile: LinkProfile, n: int, dt_s: float = 0.001, payload: bytes = by
     return n / elapsed
 
 
-def main() -> None:
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 100_000
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("n_packets", nargs="?", type=int, default=None,
+                   help="packets per profile (default 100000; 20000 with --quick)")
+    p.add_argument("--quick", action="store_true", help="20 000 packets per profile (CI smoke)")
+    args = p.parse_args(argv)
+    n = args.n_packets if args.n_packets is not None else (20_000 if args.quick else 100_000)
+    if n < 1:
+        p.error("n_packets must be >= 1")
+    print(f"{n} packets per profile")
     for name, prof in PROFILES.items():
         rate = bench(prof, n)
         print(f"{name:60s} {rate:12,.0f} packets/s  ({1e6 / rate:.2f} us per send+deliver)")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -8,7 +8,13 @@
    p99 ≤ 1 ms.
 3. Vehicle loop lateness p99 (< 1 ms) and CPU shares, from a 15 s `wavehil up`.
 
-    python bench/bench_runtime.py [--quick]
+    python bench/bench_runtime.py [--quick] [--base-port N] [--no-signing]
+
+MAVLink signing is on, as in a deployed system: the bench makes a fresh key for the
+run (in a temporary directory), passes it to every process it starts
+(``--signing-key``) and signs and verifies its own wave samples with it, so the
+latencies include the signing cost.  ``--no-signing`` runs everything unsigned.
+``--quick``: fewer samples and a shorter ``wavehil up`` (about 40 s in all).
 
 Prints figures; asserts nothing (machines here are noisy).
 """
@@ -29,29 +35,65 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from shared.mavcodec import MavlinkWaveCodec  # noqa: E402
 from shared.packets import Direction, WavePacket  # noqa: E402
+from shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
 from shared.transport import Keys, Node, TransportConfig, local_endpoint  # noqa: E402
+from tests.support import free_base_port  # noqa: E402
 
 CLI = [sys.executable, "-m", "shared.cli"]
 
 
-def start_shim(base: int, delay_ms: float) -> subprocess.Popen:
-    return subprocess.Popen(CLI + ["netem", "--base-port", str(base), "--delay-ms", str(delay_ms)], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+def run_signing(tmp: str, enabled: bool = True) -> tuple[SigningSetup, list[str]]:
+    """This run's signing: a fresh key in ``tmp`` and the flags that give it to a process
+    (``--no-signing`` when disabled).  The setup is resolved as the processes resolve it."""
+    if not enabled:
+        return OFF, ["--no-signing"]
+    path = str(create_key(os.path.join(tmp, "signing.key")))
+    setup = signing_from_args(argparse.Namespace(signing=True, signing_key=path, allow_unsigned=False))
+    return setup, ["--signing-key", path]
 
 
-def measure(base: int, rate_hz: float, count: int, direction: str) -> np.ndarray:
-    """One-way latencies [ms] raw → shim → delivered for ``count`` samples sent at ``rate_hz``."""
+class Shim:
+    """``wavehil netem`` as a child process; its output goes to a log file, shown if it does not start."""
+
+    def __init__(self, base: int, delay_ms: float, signing_flags: list[str], tmp: str):
+        self.log_path = os.path.join(tmp, f"netem-{base}.log")
+        with open(self.log_path, "wb") as log:
+            self.proc = subprocess.Popen(CLI + ["netem", "--base-port", str(base), "--delay-ms", str(delay_ms),
+                                                *signing_flags], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                         start_new_session=True)
+
+    def describe_failure(self) -> str:
+        state = "running" if self.proc.poll() is None else f"exited with {self.proc.returncode}"
+        with open(self.log_path, errors="replace") as fh:
+            tail = fh.read().strip().splitlines()[-10:]
+        return f"shim not running (process {state}); its output:\n  " + "\n  ".join(tail or ["(none)"])
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def measure(shim: Shim, base: int, rate_hz: float, count: int, direction: str, signing: SigningSetup) -> np.ndarray:
+    """One-way latencies [ms] raw → shim → delivered for ``count`` samples sent at ``rate_hz``.
+
+    The samples are signed and verified with ``signing`` as the vehicle (up) or the ground
+    station (down) would; the shim passes wave frames unchanged."""
     keys = Keys(1)
     transport = TransportConfig(mode="peer", listen=(local_endpoint("vehicle", base),),
                                 connect=(local_endpoint("netem", base),))
-    codec = MavlinkWaveCodec(4, system_id=1)
+    role = "vehicle" if direction == "up" else "ground"
+    codec = signing.wave_codec(role, 4, 1, 1)
     d = Direction.UP if direction == "up" else Direction.DOWN
-    with Node("vehicle" if direction == "up" else "ground", keys, transport) as node:
+    with Node(role, keys, transport) as node:
         node.watch_presence()
         if node.presence.wait_for({"netem.running"}, 30):
-            raise RuntimeError("shim not running")
+            raise RuntimeError(shim.describe_failure())
         node.subscribe(keys.wave(direction, "delivered"), "rx")
         pub = node.publisher(keys.wave(direction, "raw"))
         # the shim's subscriber must be matched before timing starts
@@ -93,40 +135,48 @@ def fmt(arr: np.ndarray) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--base-port", type=int, default=26000)
+    parser.add_argument("--quick", action="store_true", help="fewer samples, an 8 s `wavehil up` (CI smoke)")
+    parser.add_argument("--base-port", type=int, default=None,
+                        help="first of three base ports (N, N+10, N+20; default: free ones from 26000)")
+    parser.add_argument("--no-signing", dest="signing", action="store_false",
+                        help="run every process unsigned (default: sign with a fresh per-run key)")
     args = parser.parse_args()
     n_fast = 1500 if args.quick else 5000
     n_slow = 200 if args.quick else 750
-    base = args.base_port
-    shim = start_shim(base, 0.0)
-    try:
-        zero = {}
-        for direction in ("up", "down"):
-            fast = measure(base, 1000.0, n_fast, direction)
-            slow = measure(base, 50.0, n_slow, direction)
-            zero[direction] = np.median(fast)
-            print(f"stack-added latency {direction:>4} @1 kHz : {fmt(fast)}")
-            print(f"stack-added latency {direction:>4} @50 Hz : {fmt(slow)}")
-    finally:
-        shim.terminate()
-        shim.wait(timeout=10)
-    shim = start_shim(base + 10, 50.0)
-    try:
-        for direction in ("up", "down"):
-            lat = measure(base + 10, 200.0, n_slow * 2, direction)
-            err = lat - 50.0
-            print(f"shim delay error {direction:>4} (50 ms)  : raw {fmt(err)}")
-            print(f"                      minus stack median: {fmt(err - zero[direction])}")
-    finally:
-        shim.terminate()
-        shim.wait(timeout=10)
-    with tempfile.TemporaryDirectory() as tmp:
+    if args.base_port is None:
+        bases = [free_base_port(26000) for _ in range(3)]
+    else:
+        bases = [args.base_port + 10 * k for k in range(3)]
+    with tempfile.TemporaryDirectory(prefix="wavehil-bench-runtime-") as tmp:
+        signing, signing_flags = run_signing(tmp, args.signing)
+        print(f"signing                    : "
+              + (f"on (fresh run key {key_fingerprint(signing.key)})" if signing.enabled else "off"))
+        shim = Shim(bases[0], 0.0, signing_flags, tmp)
+        try:
+            zero = {}
+            for direction in ("up", "down"):
+                fast = measure(shim, bases[0], 1000.0, n_fast, direction, signing)
+                slow = measure(shim, bases[0], 50.0, n_slow, direction, signing)
+                zero[direction] = np.median(fast)
+                print(f"stack-added latency {direction:>4} @1 kHz : {fmt(fast)}")
+                print(f"stack-added latency {direction:>4} @50 Hz : {fmt(slow)}")
+        finally:
+            shim.stop()
+        shim = Shim(bases[1], 50.0, signing_flags, tmp)
+        try:
+            for direction in ("up", "down"):
+                lat = measure(shim, bases[1], 200.0, n_slow * 2, direction, signing)
+                err = lat - 50.0
+                print(f"shim delay error {direction:>4} (50 ms)  : raw {fmt(err)}")
+                print(f"                      minus stack median: {fmt(err - zero[direction])}")
+        finally:
+            shim.stop()
         out = os.path.join(tmp, "s.json")
         duration = "8" if args.quick else "15"
-        subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base + 20), "--duration", duration,
-                              "--setpoint", "1:1,0.5,-1,0.3", "--json", out], cwd=ROOT, check=True)
-        s = json.load(open(out))
+        subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(bases[2]), "--duration", duration,
+                              "--setpoint", "1:1,0.5,-1,0.3", "--json", out, *signing_flags], cwd=ROOT, check=True)
+        with open(out) as fh:
+            s = json.load(fh)
     late = s["vehicle_lateness"]
     print(f"vehicle step lateness      : p50 {late['p50_ms']} ms  p99 {late['p99_ms']} ms  max {late['max_ms']} ms "
           f"({late['count']} steps, skipped {s['skipped_steps']})")

@@ -18,6 +18,7 @@ encode + verify of one wave sample, next to the unsigned round trip.
 
     python bench/soak_decoders.py                 # 100 000 frames per decoder
     python bench/soak_decoders.py --frames 20000  # quicker
+    python bench/soak_decoders.py --quick         # 10 000 frames, shorter cost timing (CI smoke)
 """
 
 from __future__ import annotations
@@ -231,10 +232,15 @@ def signing_cost(number: int = 20_000, repeat: int = 5) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--frames", type=int, default=100_000, metavar="N", help="inputs per decoder (default 100000)")
+    p.add_argument("--quick", action="store_true",
+                   help="10 000 inputs per decoder and a shorter signing cost timing (CI smoke)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="inputs per decoder (default 100000; 10000 with --quick)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--no-cost", action="store_true", help="skip the signing cost measurement")
     args = p.parse_args(argv)
+    if args.frames is None:
+        args.frames = 10_000 if args.quick else 100_000
     if args.frames < 1:
         p.error("--frames must be >= 1")
     n, seed = args.frames, args.seed
@@ -250,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in results:
         report(r)
     if not args.no_cost:
-        signing_cost()
+        signing_cost(*((2_000, 3) if args.quick else (20_000, 5)))
     crashes = sum(len(r["crashes"]) for r in results)
     print(f"\ntotal: {sum(r['frames'] for r in results)} inputs through {len(results)} decoders, {crashes} crashes")
     return 1 if crashes else 0
