@@ -23,7 +23,7 @@ import numpy as np
 from shared.options import ControllerKind
 from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, accept_wave, StopFlag, add_process_flags, log, serve
+from shared.runtime import Clock, DeliveryLog, StopFlag, accept_wave, add_process_flags, log, serve
 from shared.transport import Node
 
 from .baseline import NaiveCompensator
@@ -67,6 +67,7 @@ class GroundProcess:
         node.subscribe(self.keys.mode, "mode")
         node.watch_presence()
         self.rejects = RejectCounter()
+        self.deliveries = DeliveryLog(getattr(args, "deliveries_file", None))
         self.shared_epoch = bool(args.wait_start or args.epoch is not None)
         self.max_lead_ticks = int(round(2.0 / self.period_s))  # 2 s of clock disagreement tolerated
         self.setpoint_rejects = 0
@@ -137,6 +138,7 @@ class GroundProcess:
                 if packet is None:
                     continue
                 self.rx.offer(packet)
+                self.deliveries.add(packet.seq, j)
                 self.vehicle_seen = True
             elif item.tag in ("setpoint", "mode"):
                 for msg in self.ep.parse(item.payload):
@@ -203,6 +205,7 @@ class GroundProcess:
             j += 1
 
     def summary(self) -> dict:
+        self.deliveries.write()
         return {
             "role": "ground",
             "controller": self.controller.value,
@@ -257,4 +260,5 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    return serve("ground", args, lambda node, clock: GroundProcess(node, args, clock))
+    # nice -5 for the process and its Zenoh threads (the loop thread ticks at T_N: no SCHED_FIFO)
+    return serve("ground", args, lambda node, clock: GroundProcess(node, args, clock), realtime=True, fifo=False)

@@ -194,6 +194,16 @@ def sim_config(args):
     from .simulator import SimConfig
 
     up, down = link_profiles(args)
+    deliveries = {"up": None, "down": None}
+    run_dir = getattr(args, "deliveries_from", None)
+    if run_dir:
+        from .simulator import read_deliveries
+
+        try:   # the ground station took in the uplink, the vehicle the downlink
+            deliveries = {d: read_deliveries(os.path.join(run_dir, f"{role}-deliveries.csv"))
+                          for d, role in (("up", "ground"), ("down", "vehicle"))}
+        except ValueError as exc:
+            raise CliError(f"--deliveries-from: {exc}") from None
     try:
         gains = LagGains(kp=args.kp, ki=args.ki, omega_i=args.omega_i, epsilon_b=args.epsilon_b)
         vehicle = VehicleConfig(step_s=args.step_ms / 1000.0)
@@ -213,6 +223,8 @@ def sim_config(args):
             vehicle=vehicle,
             gains=gains,
             discretisation=args.discretisation,
+            up_deliveries=deliveries["up"],
+            down_deliveries=deliveries["down"],
             failsafe=args.failsafe,
             failsafe_after_s=args.failsafe_after_s,
         )
@@ -317,6 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     out.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
     out.add_argument("--out", metavar="DIR", help="write timeseries.csv (one row per T_N) and summary.json into DIR")
     out.add_argument("--quiet", action="store_true", help="print nothing (use --json/--out)")
+    sim.add_argument("--deliveries-from", metavar="DIR",
+                     help="offer every wave packet at the tick a real-time run took it in (DIR: a `wavehil up "
+                          "--out` run directory with vehicle-deliveries.csv and ground-deliveries.csv); the same "
+                          "flags and seed as that run fly the same trajectory, tick slips included")
     sim.set_defaults(func=cmd_sim)
     for module in SUBCOMMAND_MODULES:
         importlib.import_module(module).register(sub)

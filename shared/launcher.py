@@ -72,6 +72,9 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
     out = {"netem": netem, "vehicle": vehicle, "ground": ground}
     for role, cmd in out.items():
         cmd += common + ["--summary-file", os.path.join(run_dir, f"{role}.json")]
+    if getattr(args, "out", None):   # a kept run dir: the deliveries, for `wavehil sim --deliveries-from`
+        for role in ("vehicle", "ground"):
+            out[role] += ["--deliveries-file", os.path.join(run_dir, f"{role}-deliveries.csv")]
     return out
 
 

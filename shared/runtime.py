@@ -183,23 +183,42 @@ def cpu_seconds() -> float:
     return t.user + t.system
 
 
+#: Nice value of the loop processes (vehicle, ground, shim) and of every thread they start.
+LOOP_NICE = -5
+
+
+def raise_process_priority() -> str:
+    """Best effort (needs root / CAP_SYS_NICE): nice −5 for the calling thread, called before the
+    process starts any other thread.
+
+    Linux keeps the nice value per thread and a new thread inherits its creator's, so every
+    thread made afterwards runs at −5 too: Zenoh's network threads and the Python callback
+    thread through which every delivered frame passes.  Raising only the loop thread (as
+    before) left that delivery path at normal priority, where a CPU hog delayed frames past
+    their tick.  Returns ``"nice -5"`` or ``"normal"``.
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)   # on Linux: this thread, inherited by later ones
+        return f"nice {LOOP_NICE}"
+    except (AttributeError, PermissionError, OSError):
+        return "normal"
+
+
 def raise_priority(role: str, fifo: bool = True) -> str:
-    """Best effort: run the calling thread under SCHED_FIFO (needs root/CAP_SYS_NICE), else nice -5.
+    """Best effort: run the calling (loop) thread under SCHED_FIFO (needs root/CAP_SYS_NICE).
 
     The vehicle's 1 kHz loop sleeps most of each step, so a real-time priority
-    only removes scheduling jitter; it cannot starve the machine.
+    only removes scheduling jitter; it cannot starve the machine.  Returns the
+    loop thread's resulting priority.
     """
+    nice = os.getpriority(os.PRIO_PROCESS, 0)
     if fifo:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
             return "SCHED_FIFO"
         except (AttributeError, PermissionError, OSError):
             pass
-    try:
-        os.nice(-5)
-        return "nice -5"
-    except (PermissionError, OSError):
-        return "normal"
+    return f"nice {nice}" if nice else "normal"
 
 
 def add_process_flags(parser) -> None:
@@ -212,6 +231,9 @@ def add_process_flags(parser) -> None:
     parser.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
     parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
     parser.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
+    parser.add_argument("--deliveries-file", metavar="FILE",
+                        help="write the tick at which each wave packet was taken in, as CSV (seq,tick), on exit "
+                             "(vehicle and ground; wavehil up --out does this for `wavehil sim --deliveries-from`)")
     add_parent_flag(parser)
     add_transport_flags(parser)
     add_signing_flags(parser)
@@ -288,6 +310,8 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
     from .supervision import watch_parent
     from .transport import Keys, tcp_endpoint_in_use, transport_from_args
 
+    if realtime:
+        raise_process_priority()   # first, so that every thread made from here on inherits it
     stop = StopFlag().install()
 
     def launcher_gone(reason: str) -> None:
@@ -348,6 +372,42 @@ def _serve_open(role, args, build, node, stop: StopFlag, realtime: bool, fifo: b
         summary["stopped_by"] = stop.reason
     write_json(args.summary_file, summary)
     return 0
+
+
+class DeliveryLog:
+    """The tick at which each accepted wave packet was offered to this process's receiver.
+
+    ``wavehil up --out DIR`` has the vehicle and the ground station write it
+    (``--deliveries-file``); ``wavehil sim --deliveries-from DIR`` then offers every packet
+    at exactly those ticks, so a real-time run (with the tick slips a loaded machine gives
+    it) can be flown again in virtual time from the same deliveries.
+    """
+
+    LIMIT = 2_000_000   # ~11 h at T_N = 20 ms; beyond that the log says it was cut
+
+    def __init__(self, path: str | None):
+        self.path = path
+        self.rows: list[tuple[int, int]] = []
+        self.cut = False
+
+    def add(self, seq: int, tick: int) -> None:
+        if self.path is None:
+            return
+        if len(self.rows) < self.LIMIT:
+            self.rows.append((seq, tick))
+        else:
+            self.cut = True
+
+    def write(self) -> None:
+        if self.path is None:
+            return
+        tmp = f"{self.path}.tmp{os.getpid()}"
+        with open(tmp, "w") as fh:
+            fh.write("seq,tick\n")
+            fh.writelines(f"{seq},{tick}\n" for seq, tick in self.rows)
+            if self.cut:
+                fh.write("# cut at the row limit\n")
+        os.replace(tmp, self.path)
 
 
 def accept_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, max_lead_ticks: int | None, rejects):

@@ -91,6 +91,9 @@ class SimConfig:
     limits: VerdictLimits = field(default_factory=VerdictLimits)
     failsafe: str = "hold"                  # link-loss failsafe: hold | rtl | land | none
     failsafe_after_s: float = 2.0
+    # a real-time run's deliveries ((seq, tick), ...), see DeliveryReplay; None: the link's own timing
+    up_deliveries: tuple | None = None
+    down_deliveries: tuple | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -206,6 +209,73 @@ def verdict_text(verdict: Verdict, limits: VerdictLimits) -> str:
     return verdict.value + ": " + VERDICT_REASONS[verdict].format(**limits.__dict__)
 
 
+@dataclass(frozen=True)
+class _Replayed:
+    payload: bytes
+
+
+class DeliveryReplay:
+    """Offer each packet at the ticks a real-time run's receiver took it in.
+
+    ``rows`` are the ``(seq, tick)`` pairs a vehicle or ground process logged
+    (``shared.runtime.DeliveryLog``).  The simulated link still runs (same seeds,
+    so its counters are the run's), but what the receiver is offered at tick j is
+    exactly what the real-time receiver took in at tick j: the packets sent with
+    those sequence numbers, re-sent by this simulation.  A tick slip of a loaded
+    machine is thereby reproduced rather than guessed at.  A logged sequence number
+    this run never sent is counted as ``missing``.
+    """
+
+    def __init__(self, rows):
+        self.at: dict[int, list[int]] = {}
+        for seq, tick in rows:
+            self.at.setdefault(int(tick), []).append(int(seq))
+        self.rows = sum(len(v) for v in self.at.values())
+        self.frames: dict[int, bytes] = {}
+        self.offered = 0
+        self.missing = 0
+
+    def sent(self, seq: int, frame: bytes) -> None:
+        self.frames[seq] = frame
+
+    def due(self, tick: int) -> list[_Replayed]:
+        out = []
+        for seq in self.at.pop(tick, ()):
+            frame = self.frames.get(seq)
+            if frame is None:
+                self.missing += 1
+                continue
+            out.append(_Replayed(frame))
+        self.offered += len(out)
+        return out
+
+    def counts(self) -> dict:
+        return {"rows": self.rows, "offered": self.offered, "missing": self.missing,
+                "not_reached": sum(len(v) for v in self.at.values())}
+
+
+def read_deliveries(path: str) -> tuple[tuple[int, int], ...]:
+    """The ``seq,tick`` CSV a process wrote with ``--deliveries-file``; ValueError naming the problem."""
+    rows = []
+    try:
+        with open(path) as fh:
+            header = fh.readline().strip()
+            if header != "seq,tick":
+                raise ValueError(f"{path}: not a deliveries file (first line {header[:40]!r}, expected 'seq,tick')")
+            for n, line in enumerate(fh, start=2):
+                line = line.strip()
+                if not line or line.startswith("#"):
+                    continue
+                seq, _, tick = line.partition(",")
+                try:
+                    rows.append((int(seq), int(tick)))
+                except ValueError:
+                    raise ValueError(f"{path}:{n}: expected two integers 'seq,tick', got {line[:40]!r}") from None
+    except OSError as exc:
+        raise ValueError(f"cannot read deliveries file {path}: {exc.strerror}") from None
+    return tuple(rows)
+
+
 class _Side:
     """One receiving end: decode, count rejections, feed the receiver."""
 
@@ -273,6 +343,8 @@ class Simulation:
         self.sent_energy = {Direction.UP: 0.0, Direction.DOWN: 0.0}
         self.ledger_violations = 0
         self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
+        self.replay = {Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
+                       Direction.DOWN: None if cfg.down_deliveries is None else DeliveryReplay(cfg.down_deliveries)}
 
     # ------------------------------------------------------------------ helpers
     def _send(self, link: ImpairedLink, direction: Direction, seq: int, t: float, values) -> None:
@@ -281,7 +353,16 @@ class Simulation:
         self.sent_energy[direction] = energy
         packet = WavePacket(self.config.vehicle_id, direction, seq, int(round(t * 1e6)), values, energy,
                             int(round(self.period * 1e6)))
-        link.send(t, self.codec.encode(packet))
+        frame = self.codec.encode(packet)
+        link.send(t, frame)
+        replay = self.replay[direction]
+        if replay is not None:
+            replay.sent(seq, frame)
+
+    def _delivered(self, link: ImpairedLink, direction: Direction, j: int, t: float):
+        deliveries = link.deliver(t + TICK_SLACK_S)
+        replay = self.replay[direction]
+        return deliveries if replay is None else replay.due(j)
 
     def _ledgers_hold(self) -> bool:
         tol = 1e-9
@@ -317,7 +398,7 @@ class Simulation:
                 vbar, _, _, _ = self.vehicle.outputs()
                 self._send(self.up_link, Direction.UP, j, t, vbar)
             # 2. ground station
-            self.ground_side.take(self.up_link.deliver(t + TICK_SLACK_S))
+            self.ground_side.take(self._delivered(self.up_link, Direction.UP, j, t))
             received_up = self.rx_up.tick(j)
             if self.passive:
                 r_c = ipes_reference(self.schedule, j, period)
@@ -326,7 +407,7 @@ class Simulation:
                 out = self.compensator.step(received_up, self.schedule.value_at(t))
             self._send(self.down_link, Direction.DOWN, j, t, out)
             # 3. vehicle ← downlink
-            fresh = self.vehicle_side.take(self.down_link.deliver(t + TICK_SLACK_S)) > 0
+            fresh = self.vehicle_side.take(self._delivered(self.down_link, Direction.DOWN, j, t)) > 0
             received_down = self.rx_down.tick(j)
             was_active = self.failsafe.active
             self.failsafe.tick(fresh, self.vehicle.z[0:3], self.vehicle.z[8])
@@ -451,6 +532,8 @@ class Simulation:
             "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
             "rejected": self.rejects.as_dict(),
             "receiver_counts": {"up": _receiver_counts(self.rx_up), "down": _receiver_counts(self.rx_down)},
+            **({"deliveries_replayed": {d.name.lower(): r.counts() for d, r in self.replay.items() if r is not None}}
+               if any(r is not None for r in self.replay.values()) else {}),
             "realtime_factor": simulated / wall if wall > 0 else None,
             "wall_s": wall,
         }

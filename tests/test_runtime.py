@@ -75,35 +75,49 @@ def test_naive_baseline_500ms_diverges_and_is_reported(tmp_path):
 def test_sim_and_up_agree(tmp_path):
     """Same flags and seed in both harnesses give the same trajectory.
 
-    The real-time ground station ticks half a period after the vehicle, so its
-    v_c(j) reaches the vehicle one period later than in the simulator; the
-    simulated downlink gets that period (20 ms) added.  With no jitter, both
-    harnesses then see the same packets on the same ticks (same seeds → same
-    losses), so the trajectories agree to the float32 precision of the
-    LOCAL_POSITION_NED telemetry (~1e-7 m): asserted as ≤ 1 mm whenever no
-    packet missed its tick.  Under CPU contention a packet can arrive more than
-    the half-period headroom late and land one tick later (the receivers count it
-    stale); each such slip moves the vehicle by a few centimetres, so with slips
-    the bound is 10 cm on this 1.5 m move.
+    1. Replayed deliveries (any load): ``up --out`` logs the tick at which the vehicle and the
+       ground station took in each wave packet; ``sim --deliveries-from`` offers every packet at
+       exactly those ticks.  The trajectories then agree to the float32 precision of the
+       LOCAL_POSITION_NED telemetry (~1e-7 m; asserted ≤ 1 mm) however many tick slips a loaded
+       machine caused.
+    2. The timing model (when the machine allowed it): the real-time ground station ticks half a
+       period after the vehicle, so its v_c(j) reaches the vehicle one period later than in the
+       simulator; a simulated downlink with that period (20 ms) added, on its own timing, then
+       agrees as closely — provided no packet arrived more than the half-period headroom late
+       (a tick slip, counted stale by a receiver).  With slips this comparison says nothing
+       (how far a slip moves the vehicle depends on the slip), so it is printed, not asserted.
     """
     base = free_base_port()
     flags = ["--duration", "12", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "100", "--loss", "0.1", "--seed", "4"]
     s_up, proc = run_up(tmp_path, base, *flags, "--out", str(tmp_path / "up"))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    subprocess.run(CLI + ["sim", "--quiet", "--out", str(tmp_path / "sim"), "--down-delay-ms", "120", *flags],
-                   cwd=ROOT, check=True, timeout=120)
+    for name in ("replay", "timing"):
+        extra = ["--deliveries-from", str(tmp_path / "up")] if name == "replay" else []
+        subprocess.run(CLI + ["sim", "--quiet", "--out", str(tmp_path / name), "--down-delay-ms", "120", *flags, *extra],
+                       cwd=ROOT, check=True, timeout=120)
     up = np.genfromtxt(tmp_path / "up" / "timeseries.csv", delimiter=",", names=True)
-    sim = np.genfromtxt(tmp_path / "sim" / "timeseries.csv", delimiter=",", names=True)
     assert up.shape[0] > 500
-    s_sim_counts = json.loads((tmp_path / "sim" / "summary.json").read_text())["receiver_counts"]
-    slips = sum(s_up["receiver_counts"][d]["stale"] - s_sim_counts[d]["stale"] for d in ("up", "down"))
-    bound = 1e-3 if slips == 0 else 0.1
-    for col in ("n", "e", "d", "yaw"):
-        ref = np.interp(up["t"], sim["t"], sim[col])
-        worst = float(np.max(np.abs(up[col] - ref)))
-        assert worst < bound, f"{col} differs by {worst:.3g} with {slips} tick slips ({s_up['receiver_counts']})"
-    s_sim = json.loads((tmp_path / "sim" / "summary.json").read_text())
-    assert s_up["packets"]["up"]["dropped"] == s_sim["packets"]["up"]["dropped"]
+
+    def worst(run: str) -> dict:
+        sim = np.genfromtxt(tmp_path / run / "timeseries.csv", delimiter=",", names=True)
+        return {col: float(np.max(np.abs(up[col] - np.interp(up["t"], sim["t"], sim[col]))))
+                for col in ("n", "e", "d", "yaw")}
+
+    s_replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    s_timing = json.loads((tmp_path / "timing" / "summary.json").read_text())
+    slips = sum(s_up["receiver_counts"][d]["stale"] - s_timing["receiver_counts"][d]["stale"] for d in ("up", "down"))
+    replayed, timed = worst("replay"), worst("timing")
+    print(f"sim vs up: {slips} tick slips; replayed deliveries {s_replay['deliveries_replayed']}: worst difference "
+          f"{max(replayed.values()):.3g}; own timing: {max(timed.values()):.3g}")
+    counts = s_replay["deliveries_replayed"]
+    assert counts["up"]["missing"] == 0 and counts["down"]["missing"] == 0, counts
+    assert counts["up"]["offered"] > 400 and counts["down"]["offered"] > 400, counts
+    for col, value in replayed.items():
+        assert value < 1e-3, f"{col} differs by {value:.3g} with the run's own deliveries ({slips} tick slips)"
+    if slips == 0:
+        for col, value in timed.items():
+            assert value < 1e-3, f"{col} differs by {value:.3g} with no tick slip"
+    assert s_up["packets"]["up"]["dropped"] == s_timing["packets"]["up"]["dropped"]
 
 
 def _attach(base: int) -> Node:

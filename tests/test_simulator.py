@@ -134,3 +134,43 @@ def test_bad_flags_give_a_clear_error(argv, needle, capsys):
     err = capsys.readouterr().err
     assert needle in err
     assert "Traceback" not in err
+
+
+def test_replayed_deliveries_reproduce_a_link_delay_exactly():
+    """Deliveries logged as 'every packet one tick after it was sent' on a zero-delay link fly
+    exactly the trajectory of a 20 ms (one T_N) link: the replay, not the link, sets the timing."""
+    sp = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
+    ticks = int(8.0 / 0.02) + 1
+    late = tuple((j, j + 1) for j in range(ticks))
+    late_up = late[1:]   # the uplink starts at tick 1 (the first sampled block)
+    replayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up_deliveries=late_up, down_deliveries=late)).run()
+    delayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up=LinkProfile(delay_ms=20.0),
+                                   down=LinkProfile(delay_ms=20.0))).run()
+    from shared.simulator import COLUMNS
+
+    # everything but the link's own counters (its zero-delay link delivers a tick earlier)
+    flight = [i for i, c in enumerate(COLUMNS) if not c.endswith(("_delivered", "_dropped"))]
+    assert replayed.rows.shape == delayed.rows.shape
+    assert np.max(np.abs(replayed.rows[:, flight] - delayed.rows[:, flight])) < 1e-12
+    counts = replayed.summary["deliveries_replayed"]
+    assert counts["up"]["missing"] == 0 and counts["down"]["missing"] == 0
+    assert {d: counts[d]["offered"] for d in ("up", "down")} == \
+        {d: delayed.summary["receiver_counts"][d]["offered"] for d in ("up", "down")}
+    # and a replay that shifts the downlink by two ticks instead is a different flight
+    later = tuple((j, j + 2) for j in range(ticks))
+    other = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up_deliveries=late_up, down_deliveries=later)).run()
+    assert np.max(np.abs(other.rows[:, flight] - delayed.rows[:, flight])) > 1e-3
+
+
+def test_deliveries_file_errors_are_one_line(tmp_path, capsys):
+    from shared.simulator import read_deliveries
+
+    good = tmp_path / "vehicle-deliveries.csv"
+    good.write_text("seq,tick\n1,2\n# a comment\n3,5\n")
+    assert read_deliveries(str(good)) == ((1, 2), (3, 5))
+    (tmp_path / "ground-deliveries.csv").write_text("seq,tick\n1,x\n")
+    assert main(["sim", "--duration", "1", "--deliveries-from", str(tmp_path), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "ground-deliveries.csv:2: expected two integers" in err and "Traceback" not in err
+    assert main(["sim", "--duration", "1", "--deliveries-from", str(tmp_path / "nowhere"), "--quiet"]) == 2
+    assert "cannot read deliveries file" in capsys.readouterr().err

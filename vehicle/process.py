@@ -23,7 +23,7 @@ import numpy as np
 from shared.options import ControllerKind
 from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
 from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, accept_wave, LatencyStats, StopFlag, add_process_flags, log, serve
+from shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, accept_wave, add_process_flags, log, serve
 from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from shared.transport import Node
 
@@ -78,6 +78,7 @@ class VehicleProcess:
                                          gains=LagGains(kp=args.kp, ki=args.ki))
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
+        self.deliveries = DeliveryLog(getattr(args, "deliveries_file", None))
         self.shared_epoch = bool(args.wait_start or args.epoch is not None)
         self.max_lead_ticks = int(round(2.0 / self.period_s))  # 2 s of clock disagreement tolerated
         self.sent_energy = 0.0
@@ -153,6 +154,7 @@ class VehicleProcess:
                 if packet is None:
                     continue
                 self.rx.offer(packet)
+                self.deliveries.add(packet.seq, j)
                 self.ground_seen = True
                 fresh = True
             elif item.tag == "mode":
@@ -274,6 +276,7 @@ class VehicleProcess:
 
     def summary(self) -> dict:
         loop = self.loop
+        self.deliveries.write()
         return {
             "role": "vehicle",
             "vehicle_id": self.vid,
