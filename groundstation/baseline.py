@@ -1,10 +1,11 @@
-"""Non-passive baseline ground station (SPEC §1), for comparison only.
+"""Non-passive baseline ground station (docs/theory.md §6), for comparison only.
 
 The ground station receives sampled v̄ directly (no wave variables), computes
 y_c = H(v̄ − x_d) with the same discrete lag H as the passive loop, and the vehicle applies
 ū = −y_c (held).  This is the classical sampled PI-like loop: it is **not passive** once the
-network delays or drops samples, and theory.md §5.3 shows it diverging at 0.5 s of delay where
-the wave-variable loop stays bounded.  Never present it as a passive option.
+network delays or drops samples: ``scenarios/naive_delay_500ms.toml`` shows it diverging at
+0.5 s of delay where the wave-variable loop (``scenarios/delay_500ms.toml``) stays bounded.
+Never present it as a passive option.
 """
 
 from __future__ import annotations

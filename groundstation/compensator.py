@@ -1,15 +1,16 @@
 """Ground-station lag compensator and its wave-variable controller port.
 
-The compensator is the strictly-output-passive lag of SPEC §6,
+The compensator is the strictly-output-passive lag of ISIS-11-104 Sec. IX (docs/theory.md §5),
 
     H_c(s)   = K_P + K_I (s + ω_I)/s = K_a + K_b/s,   K_a = K_P + K_I,  K_b = K_I ω_I,
     H_sop(s) = H_c(s) / (1 + ε_b H_c(s)),
 
 applied as one SISO filter per channel (N, E, D, ψ) and discretised at the network period T_N
-by Tustin (theory.md §3.2) or by the IPESH transform (theory.md §3.3).  :class:`WaveCompensator`
-closes the controller side of the loop of SPEC §1 (Fig. 3): it receives the wave u_c, forms
-e_c = r_c + y_dp, runs the lag to get y_c and returns the wave v_c, solving the algebraic loop
-through the wave transform (17) exactly (SPEC §6, theory.md §3.4).
+by Tustin (docs/theory.md §5.2) or by the IPESH transform (docs/theory.md §5.3).
+:class:`WaveCompensator` closes the controller side of the loop of ISIS-11-104 Fig. 3
+(docs/theory.md §1.1): it receives the wave u_c, forms e_c = r_c + y_dp, runs the lag to get
+y_c and returns the wave v_c, solving the algebraic loop through the wave transform (17) exactly
+(docs/theory.md §5.4).
 
 Everything here is pure: no I/O, no clocks, no module-level state.  Symbols of the report are
 named once in the docstrings and then used under plain Python names: ``epsilon_b`` (ε_b),
@@ -121,11 +122,11 @@ def _as_matrix(m, name: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class LagGains:
-    """Gains of the ground-station PI made strictly output passive (SPEC §6, theory.md §3.1).
+    """Gains of the ground-station PI made strictly output passive (docs/theory.md §5.1).
 
     H_c(s) = K_P + K_I (s + ω_I)/s = K_a + K_b/s and H_sop(s) = H_c(s)/(1 + ε_b H_c(s)).
     H_sop lies in the sector [0, 1/ε_b] and has DC gain 1/ε_b.  This ε_b belongs to the
-    compensator; it is unrelated to the vehicle's Lemma-1 ε_b (SPEC §3).
+    compensator; it is unrelated to the vehicle's Lemma-1 ε_b (docs/theory.md §2.4).
 
     Parameters
     ----------
@@ -185,7 +186,7 @@ class LagGains:
 
 
 def _lag_partial_fractions(gains: LagGains) -> tuple[float, float, float]:
-    """H_sop(s) = d + c/(s + p); returns ``(d, c, p)`` (theory.md §3.3)."""
+    """H_sop(s) = d + c/(s + p); returns ``(d, c, p)`` (docs/theory.md §5.1)."""
     den = 1.0 + gains.epsilon_b * gains.ka
     d = gains.ka / den
     c = gains.kb / (den * den)  # = (K_b - K_a p)/(1 + ε_b K_a), simplified; always > 0
@@ -203,7 +204,7 @@ def lag_continuous(gains: LagGains) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     -------
     A, B, C, D : ndarray, each of shape (1, 1)
         ``x' = A x + B e``, ``y = C x + D e`` with A = −p, B = 1, C = c, D = d, where
-        H_sop(s) = d + c/(s + p) (theory.md §3.3).
+        H_sop(s) = d + c/(s + p) (docs/theory.md §5.1).
     """
     if not isinstance(gains, LagGains):
         raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
@@ -217,7 +218,7 @@ def lag_continuous(gains: LagGains) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 
 
 def ipesh_transform(A, B, C, D, T_s):
-    """IPESH transform of a continuous state-space system (theory.md §3.3).
+    """IPESH transform of a continuous state-space system (docs/theory.md §5.3).
 
     The discrete system is the exact sampled-data equivalent of the pairing
     u(t) = u_d(k)/√T on [kT, (k+1)T) (passive hold) and
@@ -276,7 +277,7 @@ def ipesh_transform(A, B, C, D, T_s):
 
 
 def lag_tustin(gains: LagGains, T_s) -> tuple[float, float, float]:
-    """Tustin (bilinear) discretisation of H_sop, closed form of theory.md §3.2.
+    """Tustin (bilinear) discretisation of H_sop, closed form of docs/theory.md §5.2.
 
     Parameters
     ----------
@@ -317,7 +318,7 @@ def _phi2(x: float) -> float:
 
 
 def lag_ipesh(gains: LagGains, T_s) -> tuple[float, float, float]:
-    """IPESH-transform discretisation of H_sop, closed form of theory.md §3.3.
+    """IPESH-transform discretisation of H_sop, closed form of docs/theory.md §5.3.
 
     With H_sop(s) = d + c/(s + p), x = pT and β = e^{−x}:
     κ0 = c(pT − 1 + β)/(p²T), κ1 = c(1 − β)²/(p²T), b0 = d + κ0, b1 = −β b0 + κ1, a1 = −β.
@@ -354,10 +355,11 @@ def lag_coefficients(gains: LagGains, T_s, method: str = "tustin") -> tuple[floa
 
 
 def recommended_epsilon(gains: LagGains) -> float:
-    """Default wave impedance ε = K_P + K_I (SPEC §1: ε ≈ the compensator's high-frequency gain).
+    """Default wave impedance ε = K_P + K_I, the compensator's high-frequency gain (matched impedance).
 
-    theory.md §1.7 reports the best tracking near this matched impedance.  Note that it is the
-    PI's K_a, slightly above H_sop's own high-frequency gain K_a/(1 + ε_b K_a).
+    Any ε > 0 gives a stable loop (Lemma 2-I of ISIS-11-104); tracking is best near this matched
+    impedance (docs/theory.md §1.7).  Note that it is the PI's K_a, slightly above H_sop's own
+    high-frequency gain K_a/(1 + ε_b K_a).
     """
     if not isinstance(gains, LagGains):
         raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
@@ -467,18 +469,18 @@ class DiscreteLag:
 
 
 class WaveCompensator:
-    """Controller side of the wave-variable loop (SPEC §1 Fig. 3, SPEC §6), one step per period.
+    """Controller side of the wave-variable loop (docs/theory.md §1.1, §5.4), one step per period.
 
     Per channel, with the discrete lag ``x⁺ = a x + b e_c``, ``y_c = c x + d e_c`` and the wave
     transform (17) ``v_c = u_c − √(2/ε) y_c``, ``y_dp = √(2/ε) u_c − y_c/ε``, the summing
     junction ``e_c = r_c + y_dp`` closes an algebraic loop that is solved exactly
-    (theory.md §3.4; M = (I + D_c/ε)⁻¹ reduces to ε/(ε + d) per channel):
+    (docs/theory.md §5.4; M = (I + D_c/ε)⁻¹ reduces to ε/(ε + d) per channel):
 
         y_c  = (c x + d (r_c + √(2/ε) u_c)) · ε/(ε + d)
         y_dp = √(2/ε) u_c − y_c/ε,   e_c = r_c + y_dp,   v_c = u_c − √(2/ε) y_c,
         x⁺   = a x + b e_c.
 
-    The controller port then obeys y_dpᵀ y_c = ½(|u_c|² − |v_c|²) (SPEC §1).
+    The controller port then obeys y_dpᵀ y_c = ½(|u_c|² − |v_c|²) (docs/theory.md §1.2).
 
     Parameters
     ----------

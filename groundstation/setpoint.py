@@ -1,7 +1,7 @@
-"""Setpoints x_d(t) and the non-causal IPES reference r_c (SPEC §1, theory.md §1.6).
+"""Setpoints x_d(t) and the non-causal IPES reference r_c (ISIS-11-104 Sec. X; docs/theory.md §1.6).
 
-A setpoint is x_d = (N, E, D, ψ): NED position [m] and yaw [rad].  At steady state the loop of
-SPEC §1 gives v̄ = x̄ → −r_c/√T_N (as ε_b → 0⁺), so the ground station commands x_d(t) with
+A setpoint is x_d = (N, E, D, ψ): NED position [m] and yaw [rad].  At steady state the
+wave-variable loop gives v̄ = x̄ → −r_c/√T_N (as ε_b → 0⁺), so the ground station commands x_d(t) with
 
     r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt        (= −√T_N · x_d for a held x_d).
 
@@ -155,7 +155,7 @@ class SetpointSchedule:
 def ipes_reference(schedule: SetpointSchedule, j, period_s) -> np.ndarray:
     """Non-causal IPES reference r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt.
 
-    See SPEC §1 and theory.md §1.6.  Computed as −√T_N times the mean of x_d over the period,
+    See docs/theory.md §1.6.  Computed as −√T_N times the mean of x_d over the period,
     so a held setpoint gives −√T_N · x_d to rounding; a period straddling a change gives the
     time-weighted mix.
 

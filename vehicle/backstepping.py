@@ -1,4 +1,4 @@
-"""Generic backstepping controller for m-triangular systems (report Section V, SPEC §3).
+"""Generic backstepping controller for m-triangular systems (ISIS-11-104 Sec. V; docs/theory.md §2.3).
 
 An m-triangular system is a list of chains j = 1..m; chain j has levels i = 1..n_j
 with states x_(j,i) ∈ R^{n_(j,i)}:

@@ -1,8 +1,8 @@
 """Quadrotor and controller parameters: one documented, overridable place.
 
-The defaults are the Hummingbird "set A" of the handbook (``../shared/SPEC.md`` §2,
-``../shared/notes/theory.md`` §5.1) and a gain / limit set that flies well at
-h = 1 ms (theory.md §5.3, tuned here for the generic framework).
+The defaults are the Hummingbird parameters of the UPenn GRASP lab
+(``docs/theory.md`` §2.1) and a gain / limit set that flies well at h = 1 ms,
+tuned here for the generic framework (``docs/theory.md`` §2.3).
 
 Everything is a frozen dataclass: build a variant with :func:`dataclasses.replace`.
 """
@@ -22,7 +22,7 @@ def _finite_positive(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class QuadrotorParams:
-    """Physical parameters of the plant of SPEC §2 (eqs. (8)–(15)).
+    """Physical parameters of the plant of ISIS-11-104 Sec. VII (eqs. (8)–(15)).
 
     Attributes
     ----------
@@ -81,7 +81,7 @@ class QuadrotorParams:
 
 @dataclass(frozen=True)
 class FilterParams:
-    """Command filter of Fig. 1 for one level (SPEC §3).
+    """Command filter of Fig. 1 for one level (ISIS-11-104 Sec. V; docs/theory.md §2.3).
 
     q̇1 = q2, q̇2 = a[S^R(b[S^M(α) − q1]) − q2] with a = 2ζω_n, b = ω_n/(2ζ).
     Unsaturated it is ω_n²/(s² + 2ζω_n s + ω_n²).
@@ -129,7 +129,7 @@ def default_filters(quad: QuadrotorParams) -> tuple[tuple[FilterParams, ...], ..
     Chain 1 filters produce (v_N, v_E), (φ, θ), (p, q), (γ_x, γ_y) references;
     chain 2 produces v_D and T; chain 3 produces r and γ_z.  The limits keep the
     references inside what the rotors can deliver around hover, so actuator
-    limits act through S^M/S^R (theory.md §4, ambiguity 2).
+    limits act through S^M/S^R (docs/theory.md §2.3, point 2).
     """
     mg = quad.hover_thrust_n
     # differential thrust available around hover bounds the roll/pitch torque

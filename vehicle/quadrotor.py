@@ -429,7 +429,7 @@ class QuadrotorLoop:
         self.z[8] = start_yaw
         hover = self.config.quad.hover_thrust_n
         self.z[12:16] = hover / 4.0
-        # thrust command filter (chain 2, filter 2) starts at m·g (theory.md §4 ambiguity 5)
+        # thrust command filter (chain 2, filter 2) starts at m·g (docs/theory.md §2.3, point 4)
         q1, _ = self.system.filter_slices(1, 1)
         self.z[N_PLANT + q1.start] = hover
         buf = lay.buffers()
