@@ -96,7 +96,7 @@ __all__ = [
     "register",
 ]
 
-#: PX4 SITL's default home (lat °, lon °, alt m AMSL), ecosystem.md §5.2.
+#: PX4 SITL's default home (lat °, lon °, alt m AMSL).
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
 #: Radius of the flat-earth conversion (WGS-84 equatorial radius): 1 m north = 8.983e-6° latitude.
 EARTH_RADIUS_M = 6378137.0

@@ -1,4 +1,4 @@
-"""MAVLink 2 wire format for wavehil (SPEC §8).
+"""MAVLink 2 wire format for wavehil (docs/architecture.md §3, §4).
 
 Two pieces, both built on the committed dialect module
 :mod:`shared.mavlink.wavehil_v20` (generated from ``shared/mavlink/wavehil.xml``

@@ -8,7 +8,7 @@ import enum
 class ControllerKind(str, enum.Enum):
     """Which ground-station loop closes the network.
 
-    PASSIVE: wave variables, the strictly output passive lag (SPEC §1, §6).
+    PASSIVE: wave variables, the strictly output passive lag (docs/theory.md §1, §5).
     NAIVE: the non-passive baseline — sampled v̄ goes up, ū = −y_c comes down.
     """
 

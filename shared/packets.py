@@ -1,13 +1,13 @@
-"""Wave-sample packets and a temporary binary codec (SPEC §5, §8).
+"""Wave-sample packets and a temporary binary codec (docs/theory.md §4.1).
 
 Every wave sample that crosses the network is a :class:`WavePacket`. It carries
 the vehicle id, the direction, the sequence number ``j``, the sender time, the
 ``m`` wave values, the sender's cumulative sent energy
-``E_s(j) = sum_{k<=j} |w(k)|^2`` and the sender's network period (SPEC §5).
+``E_s(j) = sum_{k<=j} |w(k)|^2`` and the sender's network period (docs/theory.md §4.1).
 
-:class:`BinaryCodec` is a stand-in wire format until the MAVLink dialect
-(SPEC §8) replaces it. Any replacement only needs the same two methods,
-``encode(packet) -> bytes`` and
+:class:`BinaryCodec` is a stand-in wire format; the MAVLink dialect
+(:class:`shared.mavcodec.MavlinkWaveCodec`, docs/architecture.md §4) replaces it.
+Any replacement only needs the same two methods, ``encode(packet) -> bytes`` and
 ``decode(data, vehicle_id=None, direction=None) -> WavePacket``, and must raise
 :class:`RejectedFrame` for every bad frame (see :class:`WaveCodec`).
 
@@ -98,7 +98,7 @@ def _check_int(name: str, value, low: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class WavePacket:
-    """One wave sample as sent over the network (SPEC §5).
+    """One wave sample as sent over the network (docs/theory.md §4.1).
 
     Parameters
     ----------
@@ -377,7 +377,7 @@ class PacketSequencer:
 
     This is a helper for senders. It keeps ``seq`` and
     ``E_s(seq) = sum_{k<=seq} |w(k)|^2``, using :func:`sample_energy`,
-    so every sender computes the energy the way receivers expect (SPEC §5).
+    so every sender computes the energy the way receivers expect (docs/theory.md §4.1).
 
     Parameters
     ----------

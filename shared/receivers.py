@@ -1,4 +1,4 @@
-"""Wave receivers with energy ledgers (SPEC §5, theory notes §2.3).
+"""Wave receivers with energy ledgers (docs/theory.md §4).
 
 A receiver turns the decoded packets of one direction into exactly one wave
 sample per receiver tick. The network may delay, reorder, duplicate or lose
@@ -14,14 +14,14 @@ update the ledger.
 Policies (:class:`ReceiverPolicy`):
 
 ``zero``
-    The report's rule (theory notes §2.3 a). At each tick, emit the newest
+    The report's rule (docs/theory.md §4.3). At each tick, emit the newest
     packet whose seq is higher than any used before, else 0. Each sample is
     used at most once.
 ``budget`` (default)
     Emit the newest value; scale it down when the emitted energy would exceed
-    ``sent_known`` (theory notes §2.3 c).
+    ``sent_known`` (docs/theory.md §4.3).
 ``playout``
-    Playout buffer of ``D`` ticks (theory notes §2.3 d). At tick ``j``, emit
+    Playout buffer of ``D`` ticks (docs/theory.md §4.3). At tick ``j``, emit
     seq ``j - D`` if it has arrived, else fall back to the budget rule.
 ``hold_last``
     Re-emit the newest value with no budget. This is **not passive**. It is
@@ -65,7 +65,7 @@ _SHRINK = 1.0 - 8.0 * 2.0 ** -52
 
 
 class ReceiverPolicy(str, enum.Enum):
-    """Receiver policies of SPEC §5. ``HOLD_LAST`` is not passive."""
+    """Receiver policies (docs/theory.md §4.3). ``HOLD_LAST`` is not passive."""
 
     ZERO = "zero"
     BUDGET = "budget"
@@ -79,7 +79,7 @@ class ReceiverPolicy(str, enum.Enum):
 
 
 class EnergyLedger:
-    """Energy bookkeeping of one receiver (SPEC §5).
+    """Energy bookkeeping of one receiver (docs/theory.md §4.1).
 
     Attributes
     ----------
@@ -252,7 +252,7 @@ class Receiver:
 
 
 class ZeroReceiver(Receiver):
-    """The report's receiver, "newest else zero" (SPEC §5 ``zero``, theory notes §2.3 a).
+    """The report's receiver, "newest else zero" (``zero``; docs/theory.md §4.3).
 
     At tick ``j``, among the packets that arrived with a seq higher than the
     last one used, take the newest (highest seq), use it, and emit its
@@ -296,7 +296,7 @@ class ZeroReceiver(Receiver):
 
 
 class BudgetReceiver(Receiver):
-    """Energy-budget receiver (SPEC §5 ``budget``, the default; theory notes §2.3 c).
+    """Energy-budget receiver (``budget``, the default; docs/theory.md §4.3).
 
     Keeps the newest value ``w`` (highest seq seen so far, not necessarily
     new). It emits ``w`` if ``emitted + |w|^2 <= sent_known``, and otherwise
@@ -341,7 +341,7 @@ class BudgetReceiver(Receiver):
 
 
 class PlayoutReceiver(Receiver):
-    """Playout buffer with a budget fallback (SPEC §5 ``playout D``; theory notes §2.3 d).
+    """Playout buffer with a budget fallback (``playout D``; docs/theory.md §4.3).
 
     At tick ``j`` the receiver emits the sample with ``seq == j - D`` if it
     has arrived. Otherwise it falls back to the budget rule on the most
@@ -435,7 +435,7 @@ class PlayoutReceiver(Receiver):
 
 
 class HoldLastReceiver(Receiver):
-    """Hold-last-sample with no budget. **Not passive** (theory notes §2.3 b).
+    """Hold-last-sample with no budget. **Not passive** (docs/theory.md §4.3).
 
     It re-emits the newest value every tick, so one sample's energy can be
     spent many times and ``ledger.margin`` goes negative. Use it only for

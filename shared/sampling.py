@@ -1,4 +1,4 @@
-"""Multi-rate passive sampler and passive hold (SPEC §4, theory notes §2.2 variant A).
+"""Multi-rate passive sampler and passive hold (ISIS-11-104 Fig. 4; docs/theory.md §3).
 
 The vehicle runs at a fast step ``h``; the network at ``T_N = N h``. Per channel:
 
@@ -11,7 +11,7 @@ The vehicle runs at a fast step ``h``; the network at ``T_N = N h``. Per channel
 * :class:`PassiveHold` turns a received wave sample ``v_c(j)`` into the constant
   level ``v_p = v_c(j)/sqrt(T_N)`` over the next hold interval. This is lossless.
 
-For every prefix of blocks this gives (theory notes §2.2)
+For every prefix of blocks this gives (docs/theory.md §3.4)
 ``sum u_s^2 <= sum u_f^2 <= sum u(i)^2 <= integral u_p^2`` and
 ``integral v_p^2 = sum v_c^2``. The downsampler step is Cauchy–Schwarz on each
 block. The filter step holds because a causal filter with gain at most 1,
@@ -125,7 +125,7 @@ def aa_peak_gain(b: Sequence[float], a: Sequence[float]) -> float:
 
 
 def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """Check that ``(b, a)`` is an admissible anti-aliasing filter H_aa (SPEC §4).
+    """Check that ``(b, a)`` is an admissible anti-aliasing filter H_aa (docs/theory.md §3.2).
 
     Admissible means: real, finite coefficients; ``a[0] != 0``; all poles
     strictly inside the unit circle; and a peak gain
@@ -166,7 +166,7 @@ def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarr
                              f"got a={a!r} with pole radius {radius:.6g}")
     peak = aa_peak_gain(bb, aa)
     if peak > 1.0 + AA_GAIN_TOLERANCE:
-        raise ValueError(f"aa_filter peak gain max|H_aa| must be <= 1 (passivity, SPEC §4), "
+        raise ValueError(f"aa_filter peak gain max|H_aa| must be <= 1 (passivity, docs/theory.md §3.2), "
                          f"got {peak:.12g} for b={b!r}, a={a!r}")
     return bb, aa
 
@@ -176,11 +176,10 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
 
     The default is a 2nd-order Butterworth low-pass from ``scipy.signal.butter``.
     Its cutoff ``Wn = 1/ratio`` is normalised to the fast Nyquist frequency, so
-    the -3 dB point is the network Nyquist frequency ``1/(2 T_N)``. This is
-    the reference prototype's choice (theory notes §5.3: 25 Hz for
-    ``T_N = 20 ms``). A Butterworth magnitude response is monotone with unity
-    DC gain, so ``max |H_aa| = 1`` up to rounding, which meets the passivity
-    bound, and the sampler stays DC consistent.
+    the -3 dB point is the network Nyquist frequency ``1/(2 T_N)``: 25 Hz for
+    ``T_N = 20 ms`` (docs/theory.md §3.2). A Butterworth magnitude response is
+    monotone with unity DC gain, so ``max |H_aa| = 1`` up to rounding, which
+    meets the passivity bound, and the sampler stays DC consistent.
 
     Parameters
     ----------
@@ -230,7 +229,7 @@ def _lfilter_df2t(b, a, x, zi, y):
 class PassiveSampler:
     """Multi-rate passive sampler: anti-aliasing filter then passive downsampler.
 
-    This is the plant-side sampler of SPEC §4 (theory notes §2.2, variant A).
+    This is the plant-side sampler of ISIS-11-104 Fig. 4 (docs/theory.md §3.2).
     The input is the block of ``N`` fast IPES samples
     ``u(i) = (1/sqrt(h)) * integral of u_p dt``, where u_p is the plant-side
     outgoing wave of eq. (16). The vehicle integrator computes these samples.
@@ -335,7 +334,7 @@ class PassiveSampler:
     def set_ratio(self, ratio: int) -> None:
         """Change ``N`` for the following blocks.
 
-        Call this between blocks only (SPEC §4: N changes at block boundaries).
+        Call this between blocks only (docs/theory.md §3.4: N changes at block boundaries).
         The filter state carries over unchanged.
         """
         self._ratio = _positive_int("ratio", ratio)
@@ -388,7 +387,7 @@ class PassiveSampler:
 class PassiveHold:
     """Passive hold: a wave sample becomes a constant level over the hold interval.
 
-    This is the plant-side hold of SPEC §4. ``hold(v_c)`` returns
+    This is the plant-side hold of ISIS-11-104 Fig. 4 (docs/theory.md §3.3). ``hold(v_c)`` returns
     ``v_p = v_c / sqrt(T_N)``, the level of v_p, the held incoming wave at the
     plant port of eq. (16). The vehicle applies it over the next interval of
     length ``T_N``. The energy is then
@@ -431,7 +430,7 @@ class PassiveHold:
         return self._period
 
     def set_period(self, period_s: float) -> None:
-        """Change the hold interval. Call it at a block boundary (SPEC §4)."""
+        """Change the hold interval. Call it at a block boundary (docs/theory.md §3.4)."""
         self._period = _positive_float("period_s", period_s)
         self._inv_sqrt_t = 1.0 / math.sqrt(self._period)
 

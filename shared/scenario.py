@@ -81,7 +81,7 @@ TRAJECTORY_KINDS = ("square", "circle", "figure8")
 DEFAULT_TRAJECTORY_STEP_S = 0.5
 
 _CONTROLLERS = ("passive", "naive")
-# hold_last is deliberately absent: it is not passive (SPEC §5) and is not offered as a policy.
+# hold_last is deliberately absent: it is not passive (docs/theory.md §4.3) and is not offered as a policy.
 _RECEIVERS = ("zero", "budget", "playout")
 _MODELS = ("exact", "paper")
 _DISCRETISATIONS = ("tustin", "ipesh")

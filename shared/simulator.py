@@ -1,8 +1,8 @@
 """Deterministic virtual-time simulator: vehicle ⇄ impairment model ⇄ ground station.
 
 One process, as fast as the machine allows, the same pure components the
-real-time processes use (SPEC §8).  Timing per network tick j (t_j = j·T_N,
-T_N = N·h), following ``../shared/notes/theory.md`` §1.5:
+real-time processes use (docs/architecture.md §2).  Timing per network tick j (t_j = j·T_N,
+T_N = N·h), as in docs/theory.md §1.5:
 
 1. the vehicle's passive sampler emits u_s(j) covering ((j−1)T_N, jT_N] (passive
    loop) or the instantaneous v̄(t_j) (naive loop); it is encoded and handed to the
@@ -73,7 +73,7 @@ class SimConfig:
     receiver: ReceiverPolicy = ReceiverPolicy.BUDGET
     playout_delay_ticks: int = 2
     model: ModelVariant = ModelVariant.EXACT
-    epsilon: float | None = None            # ε; None: K_P + K_I (SPEC §1 default)
+    epsilon: float | None = None            # ε; None: K_P + K_I (default, docs/theory.md §1.7)
     period_s: float = 0.02                  # T_N
     up: LinkProfile = field(default_factory=LinkProfile)
     down: LinkProfile = field(default_factory=LinkProfile)

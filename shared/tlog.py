@@ -1,8 +1,9 @@
 """``.tlog`` recording and replay of the Zenoh traffic of one vehicle.
 
-File format (the QGroundControl / MAVProxy telemetry log that pymavlink reads,
-ecosystem.md §1.8): a sequence of records, each an 8-byte **big-endian** uint64
-timestamp in µs since the Unix epoch followed by one raw MAVLink frame.  Every
+File format (the QGroundControl / MAVProxy telemetry log that pymavlink reads):
+a sequence of records, each an 8-byte **big-endian** uint64 timestamp in µs since
+the Unix epoch followed by one raw MAVLink frame (big-endian because pymavlink's
+``mavutil.mavlogfile``, the de-facto reader, unpacks it as ``'>Q'``).  Every
 Zenoh payload of the project is exactly one MAVLink 2 frame, so one sample is
 one record (a payload holding several concatenated frames gives one record per
 frame, all with the sample's arrival time).

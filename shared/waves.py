@@ -1,19 +1,19 @@
 """Wave (scattering) transforms of the networked loop.
 
 The vehicle and the ground station never exchange the physical port signals
-(``y_p``, ``y_c``); they exchange *wave variables* only (SPEC §1). This module
+(``y_p``, ``y_c``); they exchange *wave variables* only (docs/theory.md §1.1). This module
 holds the two algebraic transforms of the report, eq. (16) on the plant side
 and eq. (17) on the controller side, for a wave impedance ``epsilon`` > 0.
 
 Both functions are elementwise and accept scalars or numpy arrays of any shape
 (the two signal arguments must have the same shape). They satisfy, for every
-sample (theory notes §1.2):
+sample (docs/theory.md §1.2):
 
 * plant side      ``y_dc . y_p = (|u_p|^2 - |v_p|^2) / 2``
 * controller side ``y_dp . y_c = (|u_c|^2 - |v_c|^2) / 2``
 
 and with zero delay (``u_c = u_p``, ``v_p = v_c``) they give ``y_dc = y_c``
-and ``y_dp = y_p`` (theory notes §1.4), so the wave channel is transparent.
+and ``y_dp = y_p`` (docs/theory.md §1.4), so the wave channel is transparent.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def check_epsilon(epsilon: float) -> float:
     ----------
     epsilon : float
         epsilon, the wave impedance of eqs. (16)/(17). Any finite value
-        > 0 gives an L2-stable loop (SPEC §1).
+        > 0 gives an L2-stable loop (Lemma 2-I of ISIS-11-104; docs/theory.md §1.7).
 
     Returns
     -------
@@ -80,7 +80,7 @@ def plant_wave(v_p, y_p, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
         v_p, the incoming (held) wave at the plant port, eq. (16).
     y_p : array_like
         y_p, the plant output (for the quadrotor the backstepping output
-        ``v̄``, SPEC §1). Same shape as the incoming wave.
+        ``v̄``, docs/theory.md §1.1). Same shape as the incoming wave.
     epsilon : float
         Wave impedance, finite and > 0.
 
@@ -101,7 +101,7 @@ def plant_wave(v_p, y_p, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
     Notes
     -----
     Per sample ``y_dc . y_p = (|u_p|^2 - |v_p|^2)/2`` holds exactly
-    (theory notes §1.2): the power leaving the plant into the channel.
+    (docs/theory.md §1.2): the power leaving the plant into the channel.
     """
     eps = check_epsilon(epsilon)
     v, y = _pair(v_p, y_p, "v_p", "y_p")
@@ -144,9 +144,9 @@ def controller_wave(u_c, y_c, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
     -----
     The compensator has a direct feedthrough, so in the ground station
     ``y_c`` and ``y_dp`` form an algebraic loop; it is solved exactly in
-    closed form by the compensator (SPEC §6), which then uses this function
+    closed form by the compensator (docs/theory.md §5.4), which then uses this function
     (or the same formulas) for the outgoing wave. Per sample
-    ``y_dp . y_c = (|u_c|^2 - |v_c|^2)/2`` (theory notes §1.2).
+    ``y_dp . y_c = (|u_c|^2 - |v_c|^2)/2`` (docs/theory.md §1.2).
     """
     eps = check_epsilon(epsilon)
     u, y = _pair(u_c, y_c, "u_c", "y_c")

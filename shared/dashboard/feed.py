@@ -13,7 +13,8 @@ costs the UI at most ``rate_hz`` updates a second whatever happens.
 :class:`ZenohFeed` owns the Zenoh :class:`~shared.transport.Node` (role
 ``dashboard``), its subscriptions and the command publishers.  It must be
 closed (the app does it in ``on_unmount``); a leaked session keeps the
-process alive at exit (notes/ecosystem.md §2.6).
+process alive at exit: callback subscribers run on threads that end only
+when the session closes (docs/architecture.md §6).
 
 :class:`QueueFeed` is the same pump fed from a plain queue, for tests and the
 synthetic benchmark: put ``Inbound`` items in ``feed.inbox``; published

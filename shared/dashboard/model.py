@@ -15,8 +15,8 @@ impairments (WAVEHIL_LINK_CONFIG) and controller switches (WAVEHIL_MODE).
 A :class:`Publisher` is anything with ``publish(key, payload)``: the Zenoh
 feed in production, a recorder in tests.
 
-Passivity checks (SPEC §1; the receiver ledgers of ``shared.receivers``)
-------------------------------------------------------------------------
+Passivity checks (docs/theory.md §4; the receiver ledgers of ``shared.receivers``)
+----------------------------------------------------------------------------------
 Per direction, with E_s the sender's cumulative sent energy, K the largest E_s
 the receiver has seen ("known") and E_e the energy the receiver emitted:
 

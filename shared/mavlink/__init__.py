@@ -1,4 +1,4 @@
-"""The wavehil MAVLink 2 dialect (SPEC §8).
+"""The wavehil MAVLink 2 dialect (messages and keys: docs/architecture.md §3).
 
 ``wavehil.xml`` defines the project messages (ids 25000..25099) on top of
 pymavlink's ``common.xml``; ``wavehil_v20.py`` is the module mavgen generates
