@@ -1,4 +1,4 @@
-"""Real-time stack figures on loopback (SPEC §9).
+"""Real-time stack figures on loopback (targets: docs/architecture.md §7).
 
 1. Stack-added one-way latency per direction: encode a WAVEHIL_WAVE_SAMPLE →
    Zenoh → netem shim at zero delay → Zenoh → decode, at 1 kHz and at the default

@@ -9,7 +9,7 @@ compiled kernels' pay-off is a ratio measured in one run.
     python bench/bench_sim.py            # full
     python bench/bench_sim.py --quick    # shorter runs (CI smoke)
 
-Target (SPEC §9): ≥ 20× real time to resolve the control-core issue, goal 100×.
+Target (docs/architecture.md §7): ≥ 20× real time as the bar for the control core, goal 100×.
 """
 
 from __future__ import annotations

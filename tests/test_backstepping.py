@@ -1,4 +1,4 @@
-"""The generic m-triangular backstepping controller (report Section V, SPEC §3).
+"""The generic m-triangular backstepping controller (ISIS-11-104 Sec. V; docs/theory.md §2.3).
 
 Lemma 1 is checked along trajectories of *random* m-triangular systems: random
 numbers of chains, levels and widths, random smooth f(x) and x-dependent g(x)

@@ -1,6 +1,6 @@
 """Tests of groundstation.compensator and groundstation.baseline.
 
-Each test checks a defining property (SPEC §6, theory.md §1.6, §3.2–§3.4) against a reference
+Each test checks a defining property (docs/theory.md §1.6, §5.1–§5.4) against a reference
 computed independently of the code under test; each tolerance is justified where it is used.
 """
 
@@ -46,7 +46,7 @@ PERIODS = [0.005, 0.02, 0.1]
 
 
 def h_sop(gains: LagGains, s):
-    """H_sop(s) = H_c/(1 + ε_b H_c) with H_c = K_P + K_I (s + ω_I)/s, written from theory §3.1."""
+    """H_sop(s) = H_c/(1 + ε_b H_c) with H_c = K_P + K_I (s + ω_I)/s, written from docs/theory.md §5.1."""
     hc = gains.kp + gains.ki * (s + gains.omega_i) / s
     return hc / (1.0 + gains.epsilon_b * hc)
 
@@ -76,7 +76,7 @@ def unit_circle(T, n=400, include_dc=False):
 
 
 def ipesh_impulse_from_g(g, T, n):
-    """Theory §3.3: h[0] = g(T)/T, h[k] = [g((k+1)T) − 2 g(kT) + g((k−1)T)]/T."""
+    """docs/theory.md §5.3: h[0] = g(T)/T, h[k] = [g((k+1)T) − 2 g(kT) + g((k−1)T)]/T."""
     t = T * np.arange(n + 1)
     gv = np.array([g(tk) for tk in t])
     h = np.empty(n)
@@ -95,7 +95,7 @@ def g_lag(gains: LagGains):
 
 
 def wave17(u_c, y_c, eps):
-    """Wave transform (17) written inline (SPEC §1): returns (v_c, y_dp)."""
+    """Wave transform (17) written inline (docs/theory.md §1.2): returns (v_c, y_dp)."""
     return u_c - math.sqrt(2.0 / eps) * y_c, math.sqrt(2.0 / eps) * u_c - y_c / eps
 
 
@@ -106,7 +106,7 @@ def wave17(u_c, y_c, eps):
 
 def test_tustin_coefficients_match_theory_example():
     b0, b1, a1 = lag_tustin(LagGains(kp=2, ki=4, omega_i=3, epsilon_b=0.002), 0.02)
-    # theory.md §3.2 prints 7 significant digits: allow half a unit in the last printed digit.
+    # docs/theory.md §5.2 prints 7 significant digits: allow half a unit in the last printed digit.
     assert abs(b0 - 6.045997) <= 5e-7
     assert abs(b1 - -5.808899) <= 5e-7
     assert abs(a1 - -0.9995258) <= 5e-8
@@ -114,11 +114,11 @@ def test_tustin_coefficients_match_theory_example():
 
 def test_ipesh_coefficients_match_theory_example():
     b0, b1, a1 = lag_ipesh(LagGains(kp=2, ki=4, omega_i=3, epsilon_b=0.002), 0.02)
-    # theory.md §3.3 prints 7 significant digits: half a unit in the last printed digit.
+    # docs/theory.md §5.3 prints 7 significant digits: half a unit in the last printed digit.
     assert abs(b0 - 6.046006) <= 5e-7
     assert abs(b1 - -5.808908) <= 5e-7
     assert abs(a1 - -0.9995258) <= 5e-8
-    # ... and it differs from Tustin by ~1e-5 (theory §3.3), which the check above resolves.
+    # ... and it differs from Tustin by ~1e-5 (docs/theory.md §5.3), which the check above resolves.
     assert abs(b0 - lag_tustin(LagGains(), 0.02)[0]) > 5e-6
 
 
@@ -137,7 +137,7 @@ def test_discrete_lag_frequency_response_is_its_definition(gains, T, method):
         # defining property of Tustin: H(z) = H_sop(s) at s = (2/T)(z − 1)/(z + 1)
         ref = h_sop(gains, (2.0 / T) * (z - 1.0) / (z + 1.0))
     else:
-        # closed form of theory §3.3 against the general expm-based IPESH state space
+        # closed form of docs/theory.md §5.3 against the general expm-based IPESH state space
         ref = ss_response(*ipesh_transform(*lag_continuous(gains), T), z)
     # Both sides evaluate the same rational function in double precision; the conditioning loss
     # is the cancellation 1 + a1 z⁻¹ ≈ pT near DC, ~eps/(pT) relative (measured ≤ 8e-12 for
@@ -199,7 +199,7 @@ def test_ipesh_lag_impulse_response_matches_scipy_impulse_of_h_over_s2():
 @pytest.mark.parametrize("T", PERIODS)
 @pytest.mark.parametrize("gains", GAIN_SETS, ids=GAIN_IDS)
 def test_ipesh_closed_form_is_accurate_to_rounding(gains, T):
-    """Closed form of theory §3.3 evaluated in 40-digit decimal arithmetic as the reference."""
+    """Closed form of docs/theory.md §5.3 evaluated in 40-digit decimal arithmetic as the reference."""
     from decimal import Decimal, localcontext
 
     with localcontext() as ctx:
@@ -355,7 +355,7 @@ def test_lag_gains_properties_and_continuous_realisation():
     assert D[0, 0] == pytest.approx(g.high_frequency_gain, rel=1e-15)
     assert g.high_frequency_gain == pytest.approx(6.0 / 1.012, rel=1e-15)
     assert (D - C @ np.linalg.solve(A, B))[0, 0] == pytest.approx(g.dc_gain, rel=1e-12)
-    assert recommended_epsilon(g) == 6.0  # SPEC §1: K_P + K_I
+    assert recommended_epsilon(g) == 6.0  # docs/theory.md §1.7: K_P + K_I
 
 
 @pytest.mark.parametrize(
@@ -472,11 +472,11 @@ def test_wave_compensator_solves_algebraic_loop_exactly(gains, eps, method):
         v17, ydp17 = wave17(u, y, eps)
         np.testing.assert_allclose(v, v17, rtol=1e-13, atol=1e-13 * np.abs(u).max())
         np.testing.assert_allclose(ydp, ydp17, rtol=1e-13, atol=1e-13 * np.abs(s * u).max())
-        # SPEC §6 matrix form: y_c = (I + D_c/ε)⁻¹ [C_c x + D_c (r_c + √(2/ε) u_c)]
+        # docs/theory.md §5.4 matrix form: y_c = (I + D_c/ε)⁻¹ [C_c x + D_c (r_c + √(2/ε) u_c)]
         Dc, Cc = d * np.eye(4), c * np.eye(4)
         y_m = np.linalg.solve(np.eye(4) + Dc / eps, Cc @ x + Dc @ (r + s * u))
         np.testing.assert_allclose(y, y_m, rtol=1e-12, atol=1e-12 * np.abs(y_m).max())
-        # energy identity y_dpᵀ y_c = ½(|u_c|² − |v_c|²) (SPEC §1), to rounding of the squares
+        # energy identity y_dpᵀ y_c = ½(|u_c|² − |v_c|²) (docs/theory.md §1.2), to rounding of the squares
         lhs, rhs = ydp @ y, 0.5 * (u @ u - v @ v)
         assert abs(lhs - rhs) <= 1e-12 * (u @ u + v @ v + abs(ydp) @ abs(y))
         supply += e @ y
@@ -550,12 +550,12 @@ def test_wave_compensator_copies_reset_and_validation():
 
 
 # ---------------------------------------------------------------------------------------------
-# closed loop against a trivial passive plant (theory §1.6 steady-state ratio)
+# closed loop against a trivial passive plant (docs/theory.md §1.6 steady-state ratio)
 # ---------------------------------------------------------------------------------------------
 
 
 def run_sampled_loop(comp, schedule, P0, a, steps):
-    """Exact sampled-data loop of SPEC §1/§4 with zero network delay and N = 1.
+    """Exact sampled-data loop of docs/theory.md §1 and §3 with zero network delay and N = 1.
 
     Plant per channel: y_p = x, x' = −a x + a P0 e_p (passive, DC gain P0), with the plant-side
     wave transform (16) and e_p = −y_dc, i.e. x' = −a(1 + P0 ε) x + a P0 √(2ε) v_p, and
@@ -589,11 +589,11 @@ def test_closed_loop_converges_to_theory_ratio(gains, eps_choice, method):
     T = 0.02
     comp = WaveCompensator(gains, T, eps, method=method)
     x_d = np.array([2.0, 1.0, -1.0, 0.5])
-    P0 = np.array([0.9475, 0.9475, 0.7727, 0.9998])  # theory §4 steady-state plant gains
+    P0 = np.array([0.9475, 0.9475, 0.7727, 0.9998])  # docs/theory.md §2.5 steady-state plant gains
     x = run_sampled_loop(comp, SetpointSchedule(x_d), P0, a=2.0, steps=1000)
     k_c = 1.0 / gains.epsilon_b
     expected = x_d * P0 * k_c / (1.0 + P0 * k_c)
-    # theory §1.6: y_p(∞) = x_d · P0 k_c/(1 + P0 k_c).  Required within 1e-3; the loop converges
+    # docs/theory.md §1.6: y_p(∞) = x_d · P0 k_c/(1 + P0 k_c).  Required within 1e-3; the loop converges
     # geometrically (to ~1e-11 by t = 10 s, 20 s simulated), so 1e-6 is asserted.
     np.testing.assert_allclose(x, expected, rtol=0, atol=1e-6)
     if gains.epsilon_b == 0.05:

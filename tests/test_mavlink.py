@@ -1,4 +1,4 @@
-"""MAVLink 2 dialect, wave-sample codec and endpoint (SPEC §5, §8)."""
+"""MAVLink 2 dialect, wave-sample codec and endpoint (docs/theory.md §4.1, docs/architecture.md §4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests for shared.packets: packet model, binary codec, reject counting (SPEC §5)."""
+"""Tests for shared.packets: packet model, binary codec, reject counting (docs/theory.md §4.1)."""
 
 import math
 import struct

@@ -105,7 +105,7 @@ def test_steady_state_gain_matches_lemma1_dynamics():
     """v̄ = x̄ = P0·ū at steady state, P0 from the skew-symmetric v-dynamics of Lemma 1's proof.
 
     Independent reference: the continued fraction of the gains and the hover
-    couplings g_(j,i) (theory.md §4 quotes P0_NE = 0.9475, P0_D = 0.7727, P0_ψ = 0.9998).
+    couplings g_(j,i) (docs/theory.md §2.5 quotes P0_NE = 0.9475, P0_D = 0.7727, P0_ψ = 0.9998).
     """
     config = VehicleConfig()
     quad = config.quad

@@ -1,4 +1,4 @@
-"""Tests for shared.receivers: receiver policies and the energy ledger (SPEC §5, theory notes §2.3)."""
+"""Tests for shared.receivers: receiver policies and the energy ledger (docs/theory.md §4)."""
 
 import math
 

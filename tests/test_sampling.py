@@ -1,4 +1,4 @@
-"""Tests for shared.sampling: passive sampler and passive hold (SPEC §4, theory notes §2.2)."""
+"""Tests for shared.sampling: passive sampler and passive hold (docs/theory.md §3)."""
 
 import math
 
@@ -70,7 +70,7 @@ def test_sampler_energy_chain_every_prefix(data, channels, h, ratios, kind):
         fast_prefix = float((fast[:i] ** 2).sum())
         assert math.isclose(sampler.fast_energy, fast_prefix, rel_tol=REL, abs_tol=1e-300)
         assert math.isclose(sampler.sent_energy, sent_direct, rel_tol=REL, abs_tol=1e-300)
-        # the chain of SPEC §4 / theory §2.2, for this prefix
+        # the chain of docs/theory.md §3.4, for this prefix
         assert _le(sampler.sent_energy, sampler.filtered_energy)
         assert _le(sampler.filtered_energy, sampler.fast_energy)
         assert _le(sampler.fast_energy, cont_prefix)

@@ -147,7 +147,7 @@ def test_non_passive_hold_last_receiver_fails_the_ledger(name):
     assert simulate(cfg).summary["ledger_holds"]
 
 
-# The report's zero-insertion receiver collapses under loss/jitter (theory notes §5.3): the
+# The report's zero-insertion receiver collapses under loss/jitter (docs/theory.md §2.5, §4.3): the
 # tracking criteria of every lossy or jittery scenario must catch it.
 ZERO_FAILS_TRACKING = ["jitter_reorder", "loss_20", "loss_bursty", "asymmetric", "dup_corrupt", "trace_replay",
                        "figure8_250ms", "example"]

@@ -138,7 +138,7 @@ def test_value_at_rejects_non_finite_time():
 def test_ipes_reference_of_held_setpoint_is_minus_sqrt_t_times_setpoint(T, j):
     x_d = np.array([2.0, 1.0, -1.0, 0.5])
     r = ipes_reference(SetpointSchedule(x_d), j, T)
-    # theory §1.6: r_c = −√T·x_d for a held setpoint; computed as −√T × mean, so the only
+    # docs/theory.md §1.6: r_c = −√T·x_d for a held setpoint; computed as −√T × mean, so the only
     # rounding is the mean of a constant (1 ulp): rtol 1e-15.
     np.testing.assert_allclose(r, -math.sqrt(T) * x_d, rtol=1e-15)
 

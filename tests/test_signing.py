@@ -431,7 +431,7 @@ def test_forged_future_frame_does_not_lock_out_the_stream():
 
 @pytest.mark.parametrize("dialect", ["stock common", "wavehil"])
 def test_pymavlink_2_4_50_has_the_lockout_flaw(dialect):
-    """Stock pymavlink 2.4.48-2.4.50 stores the timestamp before checking the hash (ecosystem §1.7).
+    """Stock pymavlink 2.4.48-2.4.50 stores the timestamp before checking the hash (docs/security.md §1).
 
     Shown here with pymavlink's own ``common`` dialect and with our generated
     module: after one forged far-future frame, every legitimate frame of

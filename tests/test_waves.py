@@ -1,4 +1,4 @@
-"""Tests for shared.waves: the wave transforms (16)/(17) (SPEC §1)."""
+"""Tests for shared.waves: the wave transforms (16)/(17) (ISIS-11-104 Sec. IX; docs/theory.md §1.2)."""
 
 import math
 
