@@ -256,5 +256,9 @@ def main(args) -> int:
         profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
     from shared.signing import process_signing
 
+    # nice -5 for the relay and its Zenoh threads: every wave frame passes through them, and at
+    # normal priority a CPU hog held the transmit threads past Zenoh's 1 ms wait-before-drop
+    # (frames lost under congestion). No SCHED_FIFO and the default GIL interval, as before.
     return serve("netem", args, lambda node, clock: Shim(node, profiles, seed, clock, schedules=schedules,
-                                                         traces=traces, signing=process_signing(args)))
+                                                         traces=traces, signing=process_signing(args)),
+                 nice=True)

@@ -294,13 +294,16 @@ def zenoh_error_text(exc: Exception) -> str:
     return "cannot open the Zenoh session: " + re.sub(r" at /\S+", "", text).strip()
 
 
-def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> int:
+def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nice: bool = False) -> int:
     """The life of one process: open the session, build, wait for t = 0, run, summarise, close.
 
     ``build(node, clock)`` returns an object with ``run(stop, duration_s)``,
     ``summary() -> dict``, a settable ``clock`` and ``started(priority: str)``
     (called once its loop is about to run).  The object is built *before* the
     start message arrives, so imports and compiled-kernel loading never delay t = 0.
+
+    ``realtime``: nice −5 for the whole process (every thread), SCHED_FIFO for the loop thread
+    (``fifo``) and a short GIL switch interval; ``nice`` alone: only the nice −5.
 
     Started by ``wavehil up`` (``--parent-pid``), the process stops when the launcher
     dies (``shared.supervision``).  A listen port held by another program is reported
@@ -310,7 +313,7 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True) -> 
     from .supervision import watch_parent
     from .transport import Keys, tcp_endpoint_in_use, transport_from_args
 
-    if realtime:
+    if realtime or nice:
         raise_process_priority()   # first, so that every thread made from here on inherits it
     stop = StopFlag().install()
 

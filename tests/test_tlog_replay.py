@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 
+from shared.tlog import iter_records
 from shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
@@ -52,6 +53,13 @@ def test_report_and_replay_of_a_recorded_run(tmp_path):
     stats = json.loads(out.strip().splitlines()[-1])
     assert stats["records"] > 1000
     assert len(seen) >= 295  # 6 s of 50 Hz positions: all of them (the replay waited for us)
-    assert abs(seen[-1].x - 0.5) < 0.05
+    # every replayed position is the recorded one of its time stamp, to the bit (float32 telemetry),
+    # the last one included: what the replay sends is the recording, wherever a loaded machine had
+    # flown the vehicle by then (it need not be at the setpoint)
+    recorded = {r.msg.time_boot_ms: (r.msg.x, r.msg.y, r.msg.z)
+                for r in iter_records(str(tlog)) if r.type == "LOCAL_POSITION_NED"}
+    print(f"replayed {len(seen)} of {len(recorded)} recorded positions; last x {seen[-1].x:.4f} m")
+    assert all((m.x, m.y, m.z) == recorded[m.time_boot_ms] for m in seen)
+    assert seen[-1].time_boot_ms == max(recorded)
     assert ep.rejects.total == 0, ep.rejects.as_dict()  # no recorded (stale, replayed) signature was sent
     assert not leftover(base) and not leftover(rbase)
