@@ -52,6 +52,12 @@ DEFAULT_LEASE_MS = 10_000
 #: on a peer's port) would otherwise hold ``session.close()`` for up to 10 s, and a connection
 #: that never speaks would hold one of our accept slots as long.
 LOCAL_HANDSHAKE_TIMEOUT_MS = 3_000
+#: Batches the transmit queue of each link holds for REAL_TIME frames (Zenoh's default: 2,
+#: maximum 16).  A publisher with DROP congestion control waits 1 ms for room and then drops;
+#: a relay that wakes late sends the frames that fell due meanwhile back to back, and with two
+#: places a short burst was dropped (a loaded machine lost 4–29 of 300 delivered frames).  A
+#: dead or stopped peer still only costs queue space: once it is full, frames are dropped.
+REAL_TIME_QUEUE_BATCHES = 16
 #: How long ``Node.close`` waits for the session to close before giving up on it.
 CLOSE_TIMEOUT_S = 4.0
 
@@ -135,6 +141,7 @@ class TransportConfig:
         cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         if self.connect:
             cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        cfg.insert_json5("transport/link/tx/queue/size/real_time", json.dumps(REAL_TIME_QUEUE_BATCHES))
         if self.lease_ms is not None:
             cfg.insert_json5("transport/link/tx/lease", json.dumps(int(self.lease_ms)))
         if self.handshake_timeout_ms is not None:

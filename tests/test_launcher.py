@@ -14,8 +14,8 @@ import pytest
 from shared.cli import DASH, format_summary
 from shared.launcher import held_ports, merge_summary, startup_error
 from shared.runtime import StopFlag, zenoh_error_text
-from shared.transport import (DEFAULT_LEASE_MS, LOCAL_HANDSHAKE_TIMEOUT_MS, TransportConfig, local_mesh,
-                              tcp_endpoint_in_use)
+from shared.transport import (DEFAULT_LEASE_MS, LOCAL_HANDSHAKE_TIMEOUT_MS, REAL_TIME_QUEUE_BATCHES, TransportConfig,
+                              local_mesh, tcp_endpoint_in_use)
 from tests.support import free_base_port, wait_until
 
 
@@ -110,5 +110,6 @@ def test_transport_settings_lease_and_local_handshake_timeout():
     for key in ("open_timeout", "accept_timeout"):
         assert json.loads(cfg.get_json(f"transport/unicast/{key}")) == LOCAL_HANDSHAKE_TIMEOUT_MS
     assert json.loads(cfg.get_json("transport/link/tx/lease")) == DEFAULT_LEASE_MS
+    assert json.loads(cfg.get_json("transport/link/tx/queue/size/real_time")) == REAL_TIME_QUEUE_BATCHES
     with pytest.raises(ValueError, match="handshake timeout"):
         TransportConfig(handshake_timeout_ms=5)

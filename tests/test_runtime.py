@@ -151,7 +151,9 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
             future_up = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
             bad = [b"", b"\x00" * 7, b"garbage not mavlink", good[:15], bytes(flipped), nan_frame, other_vehicle,
                    heartbeat, good + good]
-            pubs = {d: node.publisher(keys.wave(d, "delivered")) for d in ("up", "down")}
+            # BLOCK: a burst of 26 frames from this (normal-priority) test process must all arrive; with
+            # DROP a loaded machine dropped most of them at the sender, which tests nothing of the receivers
+            pubs = {d: node.publisher(keys.wave(d, "delivered"), block=True) for d in ("up", "down")}
             for payload in bad:
                 pubs["down"].put(payload)
                 pubs["up"].put(payload)
@@ -162,12 +164,12 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
             pubs["down"].put(good)
             pubs["up"].put(future_up)
             ep = signed_endpoint(255, 190)
-            sp = node.publisher(keys.setpoint)
+            sp = node.publisher(keys.setpoint, block=True)
             sp.put(ep.set_position_target_local_ned(0, 1, float("nan"), 0.0, -1.0, 0.0))   # non-finite
             sp.put(ep.set_position_target_local_ned(0, 1, 500.0, 0.0, -1.0, 0.0))          # outside geofence
             sp.put(b"\xfd\x01junk")
-            node.publisher(keys.netem_control).put(ep.link_config(vehicle_id=1, direction=0, loss=1.5))
-            node.publisher(keys.mode).put(b"not a frame")
+            node.publisher(keys.netem_control, block=True).put(ep.link_config(vehicle_id=1, direction=0, loss=1.5))
+            node.publisher(keys.mode, block=True).put(b"not a frame")
         up.wait(timeout=90)
     finally:
         if up.poll() is None:
