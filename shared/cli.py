@@ -314,10 +314,17 @@ def format_summary(s: dict) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import importlib.metadata
+
+    try:
+        __version__ = importlib.metadata.version("wavehil")
+    except importlib.metadata.PackageNotFoundError:  # running from a checkout that was never installed
+        __version__ = "0.1.0"  # keep in step with pyproject.toml
     parser = argparse.ArgumentParser(
         prog="wavehil",
         description="Passivity-based networked control of a quadrotor: wave variables over a bad network.",
     )
+    parser.add_argument("--version", action="version", version=f"wavehil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sim = sub.add_parser("sim", help="run the closed loop in virtual time (deterministic, fast)",
                          description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.")
