@@ -423,21 +423,25 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
             role, code = launcher.died
             raise StartupError(startup_error(role, launcher.logs[role]) or f"{role} exited with code {code}")
 
-    # 1. sessions up (liveliness), while watching for early deaths
+    # 1. every child built and listening for the epoch (its ``<role>.ready`` token), while
+    #    watching for early deaths; a session alone is not enough: building (compiled kernels)
+    #    can take seconds on a loaded machine
     deadline = time.monotonic() + args.ready_timeout
+    ready = {f"{r}.ready" for r in ROLES}
     while not stop.is_set():
         died()
-        missing = set(ROLES) - node.presence.snapshot()
+        missing = ready - node.presence.snapshot()
         if not missing:
             break
         if time.monotonic() > deadline:
-            raise StartupError(f"{', '.join(sorted(missing))} not up after {args.ready_timeout:.0f} s")
+            names = sorted(m.split(".")[0] for m in missing)
+            raise StartupError(f"{', '.join(names)} not ready after {args.ready_timeout:.0f} s")
         node.presence.changed.wait(0.1)
         node.presence.changed.clear()
     if stop.is_set():
         return
     # 2. hand out the epoch until every loop runs
-    epoch = time.time() + 1.0  # every child is built already; this only covers message delivery
+    epoch = time.time() + 1.0  # every child is built and subscribed: this only covers message delivery
     launcher.epoch = epoch
     start_pub = node.publisher(f"{keys.base}/start", realtime=False)
     running = {f"{r}.running" for r in ROLES}

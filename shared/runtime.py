@@ -160,6 +160,9 @@ def wait_for_start(node, stop: StopFlag, signing=None, timeout_s: float = 120.0)
     verifier = signing.verifier() if signing is not None else None
     endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=250, verifier=verifier)
     node.subscribe(f"{node.keys.base}/start", "start")
+    # built and listening for the epoch: only now may the launcher choose t = 0 (a vehicle still
+    # loading its compiled kernels on a loaded machine would otherwise start seconds late)
+    node.announce(f"{node.role}.ready")
     deadline = time.monotonic() + timeout_s
     pending = []
     while not stop.is_set() and time.monotonic() < deadline:
