@@ -56,6 +56,15 @@ def _children_gone_within(base: int, seconds: float, t0: float) -> float:
     return time.monotonic() - t0
 
 
+def _kill_leftovers(proc: subprocess.Popen | None, base: int) -> None:
+    """After a test, whatever happened: the process it started and anything of its run."""
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    for pid, _ in processes(base):
+        os.kill(pid, signal.SIGKILL)
+
+
 def test_the_kernel_offers_a_parent_death_signal():
     assert set_parent_death_signal(signal.SIGTERM) is True   # Linux prctl(PR_SET_PDEATHSIG)
     set_parent_death_signal(0)                                # and clear it again for the test process
@@ -78,11 +87,7 @@ def test_a_signal_to_up_leaves_no_process(tmp_path, signum):
         gone_s = _children_gone_within(base, NO_ORPHANS_AFTER_S, t_signal)
         print(f"{signum.name}: up exited {code} after {up_s:.2f} s, its children gone {gone_s:.2f} s after the signal")
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for pid, _ in processes(base):
-            os.kill(pid, signal.SIGKILL)
+        _kill_leftovers(proc, base)
     if signum == signal.SIGKILL:
         assert code == -signal.SIGKILL
         return
@@ -150,11 +155,7 @@ def test_kill9_of_an_intermediate_parent_stops_the_child_through_the_kernel(tmp_
         assert stopped_by in ("SIGTERM", f"launcher (pid {parent.pid}) gone")
     finally:
         watcher.close()
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait()
-        for pid, _ in processes(base):
-            os.kill(pid, signal.SIGKILL)
+        _kill_leftovers(parent, base)
 
 
 def test_a_port_held_by_another_program_is_one_line_and_exit_2(tmp_path):
@@ -263,11 +264,7 @@ def test_a_stopped_vehicle_is_stalled_and_back_never_gone(tmp_path):
         os.kill(vehicle[0], signal.SIGCONT)
         code = proc.wait(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for pid, _ in processes(base):
-            os.kill(pid, signal.SIGKILL)
+        _kill_leftovers(proc, base)
     text = log.read_text()
     summary = json.loads((tmp_path / "s.json").read_text())
     print("health:", summary["health"], "events:", [e for e in summary["events"] if "stall" in e or "back" in e])
@@ -322,9 +319,5 @@ def test_kill9_of_up_also_ends_its_dashboard(tmp_path):
         print(f"dashboard {dash} and children gone {gone_s:.2f} s after kill -9 of up")
     finally:
         done.set()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        for pid, _ in processes(base):
-            os.kill(pid, signal.SIGKILL)
+        _kill_leftovers(proc, base)
         os.close(master)
