@@ -239,14 +239,14 @@ def startup_error(role: str, log_path: str) -> str | None:
 def held_ports(args) -> str | None:
     """``role: endpoint is in use by another program`` for the first child listen port another
     program holds now (default local mesh only), so ``up`` refuses at once, before starting anything."""
-    from .transport import PEER_ROLES, local_mesh, tcp_endpoint_in_use
+    from .transport import PEER_ROLES, held_endpoint, local_mesh
 
     if args.connect:
         return None
     for role in PEER_ROLES:
-        for endpoint in local_mesh(role, args.base_port).listen:
-            if tcp_endpoint_in_use(endpoint):
-                return f"{role}: {endpoint} is in use by another program"
+        held = held_endpoint(local_mesh(role, args.base_port).listen)
+        if held:
+            return f"{role}: {held} is in use by another program"
     return None
 
 

@@ -314,7 +314,7 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     process still ends once its summary is written.
     """
     from .supervision import watch_parent
-    from .transport import Keys, tcp_endpoint_in_use, transport_from_args
+    from .transport import Keys, held_endpoint, transport_from_args
 
     if realtime or nice:
         raise_process_priority()   # first, so that every thread made from here on inherits it
@@ -329,10 +329,10 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
         return 2
     keys = Keys(args.vehicle_id)
     transport = transport_from_args(args, role)
-    for endpoint in transport.listen:
-        if tcp_endpoint_in_use(endpoint):
-            log(role, f"error: {endpoint} is in use by another program")
-            return 2
+    held = held_endpoint(transport.listen)
+    if held:
+        log(role, f"error: {held} is in use by another program")
+        return 2
     cpu0, wall0 = cpu_seconds(), time.monotonic()
     node = open_node(role, keys, transport, stop)
     if node is None:
@@ -340,7 +340,6 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
             sys.stderr.flush()
             os._exit(1)    # the half-opened session's threads would hold the interpreter's exit
         return 2
-    status = 0
     with node:
         status = _serve_open(role, args, build, node, stop, realtime, fifo, cpu0, wall0)
     if node.close_hung:

@@ -189,6 +189,11 @@ def tcp_endpoint_in_use(endpoint: str) -> bool:
     return False
 
 
+def held_endpoint(endpoints) -> str | None:
+    """The first of ``endpoints`` another program listens on now (see :func:`tcp_endpoint_in_use`)."""
+    return next((ep for ep in endpoints if tcp_endpoint_in_use(ep)), None)
+
+
 def add_transport_flags(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("transport (Zenoh)")
     g.add_argument("--vehicle-id", type=int, default=1, metavar="ID", help="vehicle id / MAVLink system id (default 1)")
