@@ -31,6 +31,7 @@ RUN set -e; \
 
 # 2. the project, from the build context
 COPY pyproject.toml README.md /src/
+COPY wavehil/ /src/wavehil/
 COPY shared/ /src/shared/
 COPY vehicle/ /src/vehicle/
 COPY groundstation/ /src/groundstation/

@@ -44,8 +44,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
-from shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
+from wavehil.shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 
 FAST_RETRY = (("connect/retry", {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}),)
@@ -72,8 +72,8 @@ def run_signing(tmp: str, enabled: bool = True) -> tuple[SigningSetup, list[str]
 
 # --------------------------------------------------------------------------- synthetic source (child)
 def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing: SigningSetup = OFF) -> int:
-    from shared.dashboard.synthetic import SyntheticSystem
-    from shared.runtime import StopFlag
+    from wavehil.app.dashboard.synthetic import SyntheticSystem
+    from wavehil.shared.runtime import StopFlag
 
     stop = StopFlag().install()
     keys = Keys(1)
@@ -110,8 +110,8 @@ def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing
 # --------------------------------------------------------------------------- measurement
 async def measure(base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0,
                   signing: SigningSetup = OFF) -> dict:
-    from shared.dashboard.app import DashboardApp
-    from shared.dashboard.feed import ZenohFeed
+    from wavehil.app.dashboard.app import DashboardApp
+    from wavehil.app.dashboard.feed import ZenohFeed
 
     endpoint = signing.endpoint("dashboard", 255, 192)   # what ZenohFeed builds; kept to read its rejects
     feed = ZenohFeed(Keys(1), TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
@@ -184,7 +184,7 @@ def bench_live(args, signing: SigningSetup, signing_flags: list[str]) -> dict:
     probe = Node("bench", keys, TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
                                                 extra=FAST_RETRY), announce=False)
     probe.subscribe(keys.netem_stats, "stats")
-    child = subprocess.Popen([sys.executable, "-m", "shared.cli", "up", "--headless", "--quiet", "--base-port", str(base),
+    child = subprocess.Popen([sys.executable, "-m", "wavehil", "up", "--headless", "--quiet", "--base-port", str(base),
                               "--duration", str(args.duration + args.warmup + 20), "--setpoint", "1:1,0.5,-1,0.3",
                               "--delay-ms", "100", "--loss", "0.05", *signing_flags],
                              cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)

@@ -19,8 +19,8 @@ import timeit
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from shared.mavcodec import MavEndpoint, MavlinkWaveCodec, mav  # noqa: E402
-from shared.packets import BinaryCodec, Direction, WavePacket  # noqa: E402
+from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, mav  # noqa: E402
+from wavehil.shared.packets import BinaryCodec, Direction, WavePacket  # noqa: E402
 
 
 def best_us(fn, number: int, repeat: int) -> float:

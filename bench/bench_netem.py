@@ -12,7 +12,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from netem.model import GilbertElliott, ImpairedLink, LinkProfile  # noqa: E402
+from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile  # noqa: E402
 
 PROFILES = {
     "jitter+loss (normal, corr, FIFO)": LinkProfile(

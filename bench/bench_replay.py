@@ -23,8 +23,8 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from shared.mavcodec import MavEndpoint  # noqa: E402
-from shared.tlog import TlogRecorder, replay  # noqa: E402
+from wavehil.shared.mavcodec import MavEndpoint  # noqa: E402
+from wavehil.app.tlog import TlogRecorder, replay  # noqa: E402
 
 
 def write_log(path: str, seconds: float) -> int:
@@ -44,7 +44,7 @@ def write_log(path: str, seconds: float) -> int:
 
 
 def measure(path: str, speed: float) -> dict:
-    from shared.tlog import iter_records
+    from wavehil.app.tlog import iter_records
 
     sched = [r.t_unix for r in iter_records(path, decode=False)]
     emitted: list[float] = []

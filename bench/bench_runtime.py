@@ -35,12 +35,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from shared.packets import Direction, WavePacket  # noqa: E402
-from shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
-from shared.transport import Keys, Node, TransportConfig, local_endpoint  # noqa: E402
+from wavehil.shared.packets import Direction, WavePacket  # noqa: E402
+from wavehil.shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint  # noqa: E402
 from tests.support import free_base_port  # noqa: E402
 
-CLI = [sys.executable, "-m", "shared.cli"]
+CLI = [sys.executable, "-m", "wavehil"]
 
 
 def run_signing(tmp: str, enabled: bool = True) -> tuple[SigningSetup, list[str]]:

@@ -27,8 +27,8 @@ sys.path.insert(0, ROOT)
 
 
 def run_once(duration: float, impaired: bool) -> float:
-    from netem.model import LinkProfile
-    from shared.simulator import SimConfig, simulate
+    from wavehil.netem.model import LinkProfile
+    from wavehil.app.simulator import SimConfig, simulate
 
     link = LinkProfile(delay_ms=200, jitter_ms=20, loss=0.1) if impaired else LinkProfile()
     config = SimConfig(duration_s=duration, setpoints=((1.0, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link)

@@ -24,7 +24,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from shared.sweep import DEFAULT_SETPOINT, build_grid, plot_sweep, point_config, run_sweep, write_results  # noqa: E402
+from wavehil.app.sweep import DEFAULT_SETPOINT, build_grid, plot_sweep, point_config, run_sweep, write_results  # noqa: E402
 
 
 def sweep(name, delays, losses, jitters, duration, jobs, out_dir, plots):

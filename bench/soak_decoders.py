@@ -35,9 +35,9 @@ from collections import Counter
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from shared.mavcodec import MavEndpoint, MavlinkWaveCodec  # noqa: E402
-from shared.packets import BinaryCodec, Direction, RejectedFrame, WavePacket  # noqa: E402
-from shared.signing import Signer, Verifier  # noqa: E402
+from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec  # noqa: E402
+from wavehil.shared.packets import BinaryCodec, Direction, RejectedFrame, WavePacket  # noqa: E402
+from wavehil.shared.signing import Signer, Verifier  # noqa: E402
 
 KEY = bytes(range(32))
 CHANNELS = 4

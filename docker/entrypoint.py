@@ -117,17 +117,17 @@ def build_argv(argv: list[str], env) -> list[str]:
 
 def router_registered() -> bool:
     try:
-        from shared.cli import SUBCOMMAND_MODULES
+        from wavehil.app.cli import SUBCOMMAND_MODULES
     except ImportError:
         return True
-    return "shared.router" in SUBCOMMAND_MODULES
+    return "wavehil.app.router" in SUBCOMMAND_MODULES
 
 
 def main() -> None:
     argv = build_argv(sys.argv[1:], os.environ)
     if argv[1:2] == ["router"] and not router_registered():
-        # `wavehil router` before shared.router is in shared.cli.SUBCOMMAND_MODULES: same flags, same code
-        argv = [sys.executable, "-m", "shared.router", *argv[2:]]
+        # `wavehil router` before wavehil.app.router is in wavehil.app.cli.SUBCOMMAND_MODULES: same flags, same code
+        argv = [sys.executable, "-m", "wavehil.app.router", *argv[2:]]
     if os.environ.get("WAVEHIL_ENTRYPOINT_QUIET", "").strip().lower() not in TRUE:
         print("[entrypoint] " + shlex.join(argv), file=sys.stderr, flush=True)
     os.execvp(argv[0], argv)

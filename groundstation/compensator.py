@@ -610,7 +610,7 @@ class WaveCompensator:
         u_c : array_like, shape (channels,)
             Wave sample from the vehicle after the receiver (0 when nothing usable arrived).
         r_c : array_like, shape (channels,)
-            Reference, e.g. :func:`groundstation.setpoint.ipes_reference`.
+            Reference, e.g. :func:`wavehil.groundstation.setpoint.ipes_reference`.
 
         Returns
         -------

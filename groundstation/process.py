@@ -10,7 +10,7 @@ sends y_c = H(v̄ − x_d) (naive).
 
 Setpoints arrive as SET_POSITION_TARGET_LOCAL_NED on ``setpoint`` (dashboard,
 GCS bridge, scripts) and from ``--setpoint`` on the command line; every live one
-passes :class:`~groundstation.setpoint.SetpointLimits` or is rejected with a
+passes :class:`~wavehil.groundstation.setpoint.SetpointLimits` or is rejected with a
 STATUSTEXT saying why.
 """
 
@@ -20,11 +20,11 @@ import math
 
 import numpy as np
 
-from shared.options import ControllerKind
-from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
-from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, DeliveryLog, StopFlag, accept_wave, add_process_flags, log, serve
-from shared.transport import Node
+from wavehil.shared.options import ControllerKind
+from wavehil.shared.packets import Direction, RejectCounter, WavePacket, sample_energy
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, accept_wave, add_process_flags, log, serve
+from wavehil.shared.transport import Node
 
 from .baseline import NaiveCompensator
 from .compensator import LagGains, WaveCompensator, recommended_epsilon
@@ -36,7 +36,7 @@ POSITION_YAW_MASK = 0b0000_1001_1111_1000  # ignore velocity, acceleration, yaw 
 
 class GroundProcess:
     def __init__(self, node: Node, args, clock: Clock):
-        from shared.signing import process_signing
+        from wavehil.shared.signing import process_signing
 
         self.node = node
         self.keys = node.keys
@@ -76,7 +76,7 @@ class GroundProcess:
         self.ticks = 0
         self.sent = 0
         self.vehicle_seen = False
-        from shared.gcs import bridge_from_args
+        from wavehil.app.gcs import bridge_from_args
 
         self.bridge = bridge_from_args(node, args, signing=signing)  # a GCS on UDP (--gcs), or None
 
@@ -114,7 +114,7 @@ class GroundProcess:
         self.event(f"ground: setpoint {value[0]:.2f},{value[1]:.2f},{value[2]:.2f},{value[3]:.2f}")
 
     def apply_mode(self, msg) -> None:
-        from shared.mavcodec import controller_name, receiver_name
+        from wavehil.shared.mavcodec import controller_name, receiver_name
 
         if msg.vehicle_id != self.vid:
             self.rejects.add("wrong_vehicle")
@@ -167,7 +167,7 @@ class GroundProcess:
             self.event("ground: no uplink from the vehicle after 3 s")
 
     def status(self, t: float) -> None:
-        from shared.mavcodec import controller_code, receiver_code
+        from wavehil.shared.mavcodec import controller_code, receiver_code
 
         sp = self.schedule.value_at(t)
         self.pub_status.put(self.ep.ground_status(
@@ -229,7 +229,7 @@ class GroundProcess:
 
 
 def add_ground_flags(p) -> None:
-    from shared.cli import _setpoint
+    from wavehil.app.cli import _setpoint
 
     p.add_argument("--controller", choices=["passive", "naive"], default="passive")
     p.add_argument("--receiver", choices=["zero", "budget", "playout"], default="budget")
@@ -252,7 +252,7 @@ def register(sub) -> None:
     p = sub.add_parser("ground", help="run the real-time ground-station process",
                        description="Strictly output passive lag compensator ticking at T_N, setpoints in.")
     add_ground_flags(p)
-    from shared.gcs import add_gcs_flags
+    from wavehil.app.gcs import add_gcs_flags
 
     add_gcs_flags(p)
     add_process_flags(p)

@@ -177,7 +177,7 @@ class LinkProfile:
         Jitter scale in ms, finite and >= 0. The packet delay is
         ``max(0, delay_ms + jitter_ms * T)`` with ``T`` of shape ``jitter_dist``.
     jitter_dist : {"uniform", "normal", "pareto", "paretonormal"}
-        Shape of ``T`` (precise definitions in :mod:`netem.jitter`):
+        Shape of ``T`` (precise definitions in :mod:`wavehil.netem.jitter`):
         ``uniform`` = uniform on (-1, 1), i.e. ``delay_ms ± jitter_ms`` (std
         ``jitter_ms / sqrt(3)``); ``normal`` = N(0, 1) (std ``jitter_ms``);
         ``pareto`` = netem's Pareto shape (``a = 3``) standardised to mean 0 and
@@ -190,7 +190,7 @@ class LinkProfile:
         [0, 1). Implemented as an AR(1) chain on a standard normal mapped
         through the shape (Gaussian copula), so the marginal distribution is
         exactly preserved; the AR coefficient is calibrated per shape
-        (:func:`netem.jitter.gaussian_corr`).
+        (:func:`wavehil.netem.jitter.gaussian_corr`).
     reorder : bool, default False
         False = FIFO: a packet's due time is ``max(own, latest due time so
         far)``, so it is never delivered before one sent earlier. True =

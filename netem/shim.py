@@ -1,7 +1,7 @@
 """``wavehil netem``: the application-level impairment shim between raw and delivered keys.
 
 Relays ``wave/<dir>/raw`` → ``wave/<dir>/delivered`` through an
-:class:`~netem.model.ImpairedLink` per direction, on the wall clock (the kernel
+:class:`~wavehil.netem.model.ImpairedLink` per direction, on the wall clock (the kernel
 here has no netem qdisc, and this keeps the model identical to the virtual-time
 simulator's).  Reconfigurable live by WAVEHIL_LINK_CONFIG on ``netem/control``;
 publishes WAVEHIL_LINK_STATS per direction on ``netem/stats``.
@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 import queue
 
-from shared.runtime import Clock, StopFlag, add_process_flags, log, serve
-from shared.transport import Node
+from wavehil.shared.runtime import Clock, StopFlag, add_process_flags, log, serve
+from wavehil.shared.transport import Node
 
 from .model import ImpairedLink, LinkProfile, link_seeds
 
@@ -71,7 +71,7 @@ class Shim:
 
     def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
                  schedules: dict | None = None, traces: dict | None = None, signing=None):
-        from shared.signing import OFF
+        from wavehil.shared.signing import OFF
 
         self.node = node
         self.keys = node.keys
@@ -99,7 +99,7 @@ class Shim:
 
     # ------------------------------------------------------------------ control
     def apply_control(self, payload: bytes) -> None:
-        from shared.mavcodec import link_config_changes
+        from wavehil.shared.mavcodec import link_config_changes
 
         for msg in self.endpoint.parse(payload):
             if msg.get_type() != "WAVEHIL_LINK_CONFIG":
@@ -229,7 +229,7 @@ def _quantiles(values) -> dict:
 def register(sub) -> None:
     p = sub.add_parser("netem", help="run the impairment shim process (raw → delivered wave keys)",
                        description="Application-level netem shim between the vehicle and the ground station.")
-    from shared.cli import add_link_flags
+    from wavehil.app.cli import add_link_flags
 
     add_link_flags(p)
     p.add_argument("--seed", type=int, default=0, help="impairment random seed")
@@ -241,7 +241,7 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from shared.cli import CliError, link_profiles
+    from wavehil.app.cli import CliError, link_profiles
 
     if args.links_file:
         try:
@@ -254,7 +254,7 @@ def main(args) -> int:
     else:
         up, down = link_profiles(args)
         profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
-    from shared.signing import process_signing
+    from wavehil.shared.signing import process_signing
 
     # nice -5 for the relay and its Zenoh threads: every wave frame passes through them, and at
     # normal priority a CPU hog held the transmit threads past Zenoh's 1 ms wait-before-drop

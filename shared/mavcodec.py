@@ -1,12 +1,12 @@
 """MAVLink 2 wire format for wavehil (docs/architecture.md §3, §4).
 
 Two pieces, both built on the committed dialect module
-:mod:`shared.mavlink.wavehil_v20` (generated from ``shared/mavlink/wavehil.xml``
+:mod:`wavehil.shared.mavlink.wavehil_v20` (generated from ``shared/mavlink/wavehil.xml``
 by ``tools/gen_dialect.py``; imported directly, never through ``mavutil``):
 
 :class:`MavlinkWaveCodec`
-    A drop-in replacement for :class:`shared.packets.BinaryCodec` (the
-    :class:`shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
+    A drop-in replacement for :class:`wavehil.shared.packets.BinaryCodec` (the
+    :class:`wavehil.shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
     complete MAVLink 2 frame of ``WAVEHIL_WAVE_SAMPLE`` (id 25000). Values and
     the cumulative energy are doubles on the wire, so the round trip is bit
     exact and the receivers' energy ledgers see the sender's numbers.
@@ -31,15 +31,15 @@ module's stateless ``MAVLink.decode``). No pymavlink exception escapes.
 What is not accepted (both classes): MAVLink 1 frames (magic ``0xFE``; a
 MAVLink 1 frame cannot carry ids > 255 anyway) and frames with any
 ``incompat_flags`` bit set, which includes *signed* frames, unless a
-:class:`shared.signing.Verifier` is given (pymavlink would accept a signed
+:class:`wavehil.shared.signing.Verifier` is given (pymavlink would accept a signed
 frame without checking its signature when no key is configured).
 
-Signing (:mod:`shared.signing`): both classes take optional ``signer=`` and
+Signing (:mod:`wavehil.shared.signing`): both classes take optional ``signer=`` and
 ``verifier=``. With a signer every frame sent is signed (``incompat_flags``
 0x01, +13 bytes: link id, 48-bit timestamp, 6-byte SHA-256 signature). With a
 verifier the signed flag is accepted (any other incompat bit is still
 ``bad_flags``), and after the CRC check each frame goes through
-:meth:`shared.signing.Verifier.check`, which rejects ``unsigned``,
+:meth:`wavehil.shared.signing.Verifier.check`, which rejects ``unsigned``,
 ``bad_signature``, ``replayed`` and ``stale_timestamp`` frames; a verifier
 keeps per-stream timestamps, so decoding is then no longer independent of
 earlier calls. Without either, behaviour and output are byte for byte what
@@ -65,8 +65,8 @@ import struct
 from functools import lru_cache
 from typing import Any
 
-from shared.mavlink import wavehil_v20 as mav
-from shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket
+from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket
 
 __all__ = [
     "CONTROLLERS",
@@ -176,7 +176,7 @@ _ZERO_PAD = tuple((0.0,) * k for k in range(_WAVE_MAX_CH + 1))
 
 
 # --------------------------------------------------------------------------- enums <-> strings
-#: Names used throughout the project (shared.options, shared.receivers, netem),
+#: Names used throughout the project (wavehil.shared.options, wavehil.shared.receivers, netem),
 #: indexed by the wire code of the matching WAVEHIL_* enum.
 CONTROLLERS: tuple[str, ...] = ("passive", "naive")
 RECEIVERS: tuple[str, ...] = ("zero", "budget", "playout", "hold_last")
@@ -197,7 +197,7 @@ for _kind, (_enum, _names) in _ENUM_TABLES.items():  # the tables must match the
     _xml = {v: e.name for v, e in mav.enums[_enum].items() if not e.name.endswith("_ENUM_END")}
     _want = {i: f"{_enum}_{n.upper().replace('-', '_')}" for i, n in enumerate(_names)}
     if _xml != _want:  # pragma: no cover - guards a dialect edit
-        raise ImportError(f"{_enum} in wavehil.xml differs from shared.mavcodec tables")
+        raise ImportError(f"{_enum} in wavehil.xml differs from wavehil.shared.mavcodec tables")
 del _kind, _enum, _names, _xml, _want
 
 #: Wire value meaning "leave unchanged" in WAVEHIL_MODE (controller, receiver)
@@ -215,7 +215,7 @@ def enum_name(kind: str, code: int) -> str:
 
     ``kind`` is one of ``controller``, ``receiver``, ``model``, ``verdict``,
     ``jitter_dist``, ``direction``. Names are the project's spellings
-    (``shared.options.Verdict`` values, e.g. ``"fly-away"``).
+    (``wavehil.shared.options.Verdict`` values, e.g. ``"fly-away"``).
 
     Raises
     ------
@@ -336,7 +336,7 @@ def direction_code(name: Any) -> int:
 class MavlinkWaveCodec:
     """:class:`WavePacket` as one MAVLink 2 ``WAVEHIL_WAVE_SAMPLE`` frame.
 
-    Same seam as :class:`shared.packets.BinaryCodec`: ``encode(packet) ->
+    Same seam as :class:`wavehil.shared.packets.BinaryCodec`: ``encode(packet) ->
     bytes`` and ``decode(data, vehicle_id=None, direction=None) ->
     WavePacket`` raising :class:`RejectedFrame`.
 
@@ -356,9 +356,9 @@ class MavlinkWaveCodec:
         header.
     component_id : int
         MAVLink ``srcComponent`` of every frame.
-    signer : shared.signing.Signer or None
+    signer : wavehil.shared.signing.Signer or None
         Sign every encoded frame (116 bytes instead of 103).
-    verifier : shared.signing.Verifier or None
+    verifier : wavehil.shared.signing.Verifier or None
         Verify every decoded frame (see the module docstring); without one,
         signed frames are rejected as ``bad_flags``.
 
@@ -403,12 +403,12 @@ class MavlinkWaveCodec:
 
     @property
     def signer(self):
-        """The :class:`shared.signing.Signer` or None."""
+        """The :class:`wavehil.shared.signing.Signer` or None."""
         return self._signer
 
     @property
     def verifier(self):
-        """The :class:`shared.signing.Verifier` or None."""
+        """The :class:`wavehil.shared.signing.Verifier` or None."""
         return self._verifier
 
     @property
@@ -625,7 +625,7 @@ def link_config_changes(msg) -> dict[str, Any]:
 
     Returns a dict with the keys ``vehicle_id`` (int), ``directions`` (a
     tuple of :class:`Direction`, both for direction 2), ``reset`` (bool), and
-    only the *flagged* parameters, named like ``netem.model.LinkProfile``
+    only the *flagged* parameters, named like ``wavehil.netem.model.LinkProfile``
     fields: ``delay_ms``, ``jitter_ms``, ``jitter_dist`` (str), ``jitter_corr``,
     ``reorder`` (bool), ``loss``, ``loss_corr``, ``duplicate``, ``corrupt``,
     ``rate_kbps`` (None = unlimited), ``queue_limit`` (int),
@@ -714,9 +714,9 @@ class MavEndpoint:
         (vehicle: its vehicle id and ``MAV_COMP_ID_AUTOPILOT1`` = 1; ground
         station: 255 and ``MAV_COMP_ID_MISSIONPLANNER`` = 190 by MAVLink
         convention).
-    signer : shared.signing.Signer or None
+    signer : wavehil.shared.signing.Signer or None
         Sign every frame :meth:`pack` (and so every builder) returns.
-    verifier : shared.signing.Verifier or None
+    verifier : wavehil.shared.signing.Verifier or None
         Verify every frame :meth:`parse` sees; frames failing verification
         are dropped and counted in :attr:`rejects` by reason (``unsigned``,
         ``bad_signature``, ``replayed``, ``stale_timestamp``). Without one,
@@ -724,7 +724,7 @@ class MavEndpoint:
 
     Attributes
     ----------
-    mav : shared.mavlink.wavehil_v20.MAVLink
+    mav : wavehil.shared.mavlink.wavehil_v20.MAVLink
         The generated MAVLink object (``*_encode`` helpers build message
         objects for :meth:`pack`). Do not call its ``*_send`` helpers or
         ``parse_*`` methods through this endpoint.
@@ -934,7 +934,7 @@ class MavEndpoint:
         the parameters passed (``link_config(vehicle_id=1, direction="both",
         delay_ms=200)`` changes only the delay). ``rate_kbps=None`` means
         unlimited (sent as 0). When any ``ge_*`` is given, ``ge_loss_bad``
-        defaults to 1.0 as in ``netem.model.GilbertElliott``. Booleans are
+        defaults to 1.0 as in ``wavehil.netem.model.GilbertElliott``. Booleans are
         accepted for ``reorder`` and ``reset``.
         """
         if "flags" not in fields:

@@ -6,7 +6,7 @@ the vehicle id, the direction, the sequence number ``j``, the sender time, the
 ``E_s(j) = sum_{k<=j} |w(k)|^2`` and the sender's network period (docs/theory.md §4.1).
 
 :class:`BinaryCodec` is a stand-in wire format; the MAVLink dialect
-(:class:`shared.mavcodec.MavlinkWaveCodec`, docs/architecture.md §4) replaces it.
+(:class:`wavehil.shared.mavcodec.MavlinkWaveCodec`, docs/architecture.md §4) replaces it.
 Any replacement only needs the same two methods, ``encode(packet) -> bytes`` and
 ``decode(data, vehicle_id=None, direction=None) -> WavePacket``, and must raise
 :class:`RejectedFrame` for every bad frame (see :class:`WaveCodec`).

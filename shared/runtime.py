@@ -51,7 +51,7 @@ class StopFlag:
     """SIGINT, SIGTERM or SIGHUP → a threading.Event the loops poll; a second signal exits at once.
 
     The three are one clean stop: Ctrl-C, ``kill``, a closed terminal (SIGHUP) and the
-    kernel's parent-death signal (SIGTERM, see ``shared.supervision``) all end a process
+    kernel's parent-death signal (SIGTERM, see ``wavehil.shared.supervision``) all end a process
     the same way, summary written.
     """
 
@@ -260,7 +260,7 @@ def open_node(role: str, keys, transport, stop: StopFlag):
 
     ``zenoh.open`` runs in native code that a Python signal handler cannot interrupt,
     so it runs on a helper thread while this one waits on ``stop``.  Returns the
-    :class:`~shared.transport.Node`, or None (after saying why) when the session could
+    :class:`~wavehil.shared.transport.Node`, or None (after saying why) when the session could
     not be opened or a stop was asked for first.
     """
     from .transport import Node
@@ -309,7 +309,7 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     (``fifo``) and a short GIL switch interval; ``nice`` alone: only the nice −5.
 
     Started by ``wavehil up`` (``--parent-pid``), the process stops when the launcher
-    dies (``shared.supervision``).  A listen port held by another program is reported
+    dies (``wavehil.shared.supervision``).  A listen port held by another program is reported
     as one line before Zenoh is asked (exit 2).  Should the session not close, the
     process still ends once its summary is written.
     """

@@ -46,10 +46,10 @@ Keys
 Examples
 --------
 >>> key = bytes(range(32))
->>> from shared.mavcodec import MavlinkWaveCodec
+>>> from wavehil.shared.mavcodec import MavlinkWaveCodec
 >>> tx = MavlinkWaveCodec(4, signer=Signer(key, link_id=1))
 >>> rx = MavlinkWaveCodec(4, verifier=Verifier(key))
->>> from shared.packets import WavePacket, Direction
+>>> from wavehil.shared.packets import WavePacket, Direction
 >>> pkt = WavePacket(1, Direction.UP, 0, 0, (0.1, 0.2, 0.3, 0.4), 0.3, 20000)
 >>> frame = tx.encode(pkt)
 >>> len(frame), frame[2]
@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from shared.packets import RejectCounter, RejectedFrame
+from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [
     "DEFAULT_ENV",
@@ -239,7 +239,7 @@ class Signer:
 
         ``frame`` is a complete MAVLink 2 frame *without* its signature whose
         ``incompat_flags`` already has bit 0x01 set and whose CRC covers that
-        flag (what :class:`shared.mavcodec.MavlinkWaveCodec` builds). Use
+        flag (what :class:`wavehil.shared.mavcodec.MavlinkWaveCodec` builds). Use
         :meth:`sign` for an ordinary unsigned frame.
         """
         tail = self._link + _TS.pack(self.next_timestamp())[:6]
@@ -309,7 +309,7 @@ def _reflag(body: bytes, signed: bool, crc_extra: int | None) -> bytes:
     """Header + payload (no CRC) with the signed flag set or cleared, and the CRC recomputed over
     it (the flag is covered by the CRC); ``crc_extra`` defaults to the dialect's for the message id."""
     if crc_extra is None:
-        from shared.mavcodec import mav
+        from wavehil.shared.mavcodec import mav
 
         msgid = body[7] | (body[8] << 8) | (body[9] << 16)
         cls = mav.mavlink_map.get(msgid)
@@ -335,7 +335,7 @@ _crc_fn: Callable[[bytes], int] | None = None
 def _crc16(buf: bytes) -> int:
     global _crc_fn
     if _crc_fn is None:
-        from shared.mavcodec import _crc16 as crc
+        from wavehil.shared.mavcodec import _crc16 as crc
 
         _crc_fn = crc
     return _crc_fn(buf)
@@ -693,7 +693,7 @@ class SigningSetup:
         return Verifier(self.key, allow_unsigned=self.allow_unsigned, reorder_window=window)
 
     def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
-        """A :class:`~shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
+        """A :class:`~wavehil.shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
         and, with ``verify``, checks what it parses with its own verifier."""
         from .mavcodec import MavEndpoint
 
@@ -701,7 +701,7 @@ class SigningSetup:
                            verifier=self.verifier() if verify else None)
 
     def wave_codec(self, role: str, channels: int, system_id: int, component_id: int):
-        """A :class:`~shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
+        """A :class:`~wavehil.shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
         from .mavcodec import MavlinkWaveCodec
 
         return MavlinkWaveCodec(channels, system_id, component_id, signer=self.signer(LINK_IDS[role]),
@@ -748,7 +748,7 @@ OFF = SigningSetup(None)
 
 
 def process_signing(args) -> SigningSetup:
-    """The setup :func:`shared.runtime.serve` resolved into ``args.signing_setup``; signing off
+    """The setup :func:`wavehil.shared.runtime.serve` resolved into ``args.signing_setup``; signing off
     for objects built without it (unit tests that construct a process directly)."""
     setup = getattr(args, "signing_setup", None)
     return setup if isinstance(setup, SigningSetup) else OFF

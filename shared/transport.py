@@ -45,7 +45,7 @@ PEER_ROLES = ("netem", "vehicle", "ground")  # the roles that listen in the defa
 #: apart by Zenoh's own threads) for this long is dropped with its liveliness tokens.  It
 #: is longer than the worst starvation the system rides out (a process stopped or starved
 #: for 5 s keeps its session); a process that is only late is told apart by
-#: ``shared.health`` from its silence, a dead one (kill -9) by its closed TCP connection.
+#: ``wavehil.app.health`` from its silence, a dead one (kill -9) by its closed TCP connection.
 DEFAULT_LEASE_MS = 10_000
 #: Handshake timeout of the local mesh, both ways (Zenoh's default is 10 s).  On loopback a
 #: handshake takes milliseconds; a listener that accepts and never answers (a foreign program

@@ -1,6 +1,6 @@
 """Every test runs with a MAVLink signing key in the environment, as a deployed system would.
 
-Signing is on by default in every real-time process (``shared.signing``), so the
+Signing is on by default in every real-time process (``wavehil.shared.signing``), so the
 processes the tests start need a key; they inherit it from ``WAVEHIL_SIGNING_KEY``.
 Session scope, so module-scoped fixtures that start a system see it too. A test
 about key lookup removes or replaces it with ``monkeypatch`` (undone after it).

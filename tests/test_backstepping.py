@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 from numba import njit
 from scipy import signal
 
-from vehicle.backstepping import ChainSpec, ChainSystem, command_filter_accel, simulate_triangular
-from vehicle.params import FilterParams
+from wavehil.vehicle.backstepping import ChainSpec, ChainSystem, command_filter_accel, simulate_triangular
+from wavehil.vehicle.params import FilterParams
 
 
 @njit(cache=False)

@@ -1,4 +1,4 @@
-"""Tests of groundstation.compensator and groundstation.baseline.
+"""Tests of wavehil.groundstation.compensator and wavehil.groundstation.baseline.
 
 Each test checks a defining property (docs/theory.md §1.6, §5.1–§5.4) against a reference
 computed independently of the code under test; each tolerance is justified where it is used.
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy import linalg, signal
 
-from groundstation.baseline import NaiveCompensator
-from groundstation.compensator import (
+from wavehil.groundstation.baseline import NaiveCompensator
+from wavehil.groundstation.compensator import (
     METHODS,
     DiscreteLag,
     LagGains,
@@ -25,7 +25,7 @@ from groundstation.compensator import (
     lag_tustin,
     recommended_epsilon,
 )
-from groundstation.setpoint import SetpointSchedule, ipes_reference
+from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
 
 # Gain sets: the report's default, no proportional part, a fast lag, and a large ε_b whose
 # pole p·T reaches 0.1–0.3 (exercises the non-series branch of the IPESH closed form).

@@ -23,11 +23,11 @@ import numpy as np
 import pytest
 from textual.widgets import Input, Static
 
-from groundstation.setpoint import SetpointLimits
-from shared.dashboard import dashboard_command
-from shared.dashboard.app import KEYMAP, DashboardApp, HelpScreen, keymap_markdown, keymap_rows
-from shared.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
-from shared.dashboard.model import (
+from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.app.dashboard import dashboard_command
+from wavehil.app.dashboard.app import KEYMAP, DashboardApp, HelpScreen, keymap_markdown, keymap_rows
+from wavehil.app.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
+from wavehil.app.dashboard.model import (
     GE_PRESET,
     Commands,
     DashboardState,
@@ -37,11 +37,11 @@ from shared.dashboard.model import (
     parse_impairment,
     parse_setpoint_fields,
 )
-from shared.dashboard import views
-from shared.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
-from shared.dashboard.synthetic import SyntheticSystem, fill_state
-from shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
-from shared.transport import Keys, local_mesh
+from wavehil.app.dashboard import views
+from wavehil.app.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
+from wavehil.app.dashboard.synthetic import SyntheticSystem, fill_state
+from wavehil.shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
+from wavehil.shared.transport import Keys, local_mesh
 
 from tests.support import free_base_port, leftover, signing_for_tests  # noqa: E402
 
@@ -290,12 +290,12 @@ def test_dashboard_command_forwards_transport_flags():
         vehicle_id, base_port, connect, zenoh_mode, multicast, zenoh_config = 4, 24000, ["tcp/h:1"], "client", True, None
 
     cmd = dashboard_command(A())
-    assert cmd[1:4] == ["-m", "shared.cli", "dashboard"]
+    assert cmd[1:4] == ["-m", "wavehil", "dashboard"]
     assert cmd[4:] == ["--vehicle-id", "4", "--base-port", "24000", "--connect", "tcp/h:1", "--zenoh-mode",
                        "client", "--multicast", "--parent-pid", str(os.getpid())]   # the launcher is the parent
     import argparse
 
-    from shared.dashboard import register
+    from wavehil.app.dashboard import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
@@ -306,10 +306,10 @@ def test_dashboard_command_forwards_transport_flags():
 def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
     import argparse
 
-    import shared.dashboard.feed as feed_module
-    from shared import supervision
-    from shared.dashboard import register
-    from shared.dashboard.app import run_dashboard
+    import wavehil.app.dashboard.feed as feed_module
+    from wavehil.shared import supervision
+    from wavehil.app.dashboard import register
+    from wavehil.app.dashboard.app import run_dashboard
 
     calls = []
     monkeypatch.setattr(feed_module, "ZenohFeed", lambda keys, transport, rate_hz, signing: QueueFeed(keys))
@@ -337,7 +337,7 @@ def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
 def test_cli_registers_dashboard_subcommand():
     import argparse
 
-    from shared.dashboard import register
+    from wavehil.app.dashboard import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
@@ -572,8 +572,8 @@ def test_data_without_a_running_token_is_never_called_stalled():
 def test_stall_threshold_is_well_above_every_publish_period():
     import inspect
 
-    from netem.shim import Shim
-    from shared.health import DEFAULT_STALL_AFTER_S
+    from wavehil.netem.shim import Shim
+    from wavehil.app.health import DEFAULT_STALL_AFTER_S
 
     stats_period_s = inspect.signature(Shim.__init__).parameters["stats_period_s"].default
     assert DashboardState().health.stall_after_s == DEFAULT_STALL_AFTER_S
@@ -951,9 +951,9 @@ def test_help_blocks_other_keys_survives_updates_and_ctrl_c_quits():
 def test_run_dashboard_rejects_bad_flags_before_opening_zenoh():
     import argparse
 
-    from shared.cli import CliError
-    from shared.dashboard import register
-    from shared.dashboard.app import run_dashboard
+    from wavehil.app.cli import CliError
+    from wavehil.app.dashboard import register
+    from wavehil.app.dashboard.app import run_dashboard
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
@@ -1122,7 +1122,7 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
     base = free_base_port()
     # the run must outlast every wait below (worst case ~45 s after the vehicle is seen): a run that
     # ends mid-test would look like a lost vehicle.  The test stops it with SIGINT when done.
-    cmd = [sys.executable, "-m", "shared.cli", "up", "--headless", "--duration", "120", "--base-port", str(base),
+    cmd = [sys.executable, "-m", "wavehil", "up", "--headless", "--duration", "120", "--base-port", str(base),
            "--quiet"]
     log_path = tmp_path / "up.log"
     t0 = time.monotonic()

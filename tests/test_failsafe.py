@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.simulator import SimConfig, simulate
-from vehicle.failsafe import FailsafeState, LinkLossFailsafe
+from wavehil.app.simulator import SimConfig, simulate
+from wavehil.vehicle.failsafe import FailsafeState, LinkLossFailsafe
 
 T = 0.02
 
@@ -91,6 +91,6 @@ def test_hold_keeps_the_vehicle_near_where_the_link_was_lost():
 
 
 def _blackout():
-    from netem.model import LinkProfile
+    from wavehil.netem.model import LinkProfile
 
     return LinkProfile(blackouts=((5.0, 15.0),))

@@ -19,13 +19,13 @@ import sys
 import time
 
 
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
 
 pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
-CLI = [sys.executable, "-m", "shared.cli"]
+CLI = [sys.executable, "-m", "wavehil"]
 TARGET = (1.0, 0.5, -1.0)
 
 

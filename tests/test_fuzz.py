@@ -38,8 +38,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from netem.model import GilbertElliott, LinkProfile
-from shared.mavcodec import (
+from wavehil.netem.model import GilbertElliott, LinkProfile
+from wavehil.shared.mavcodec import (
     PARSE_REJECT_REASONS,
     WAVE_REJECT_REASONS,
     MavEndpoint,
@@ -48,9 +48,9 @@ from shared.mavcodec import (
     mav,
     mode_changes,
 )
-from shared.packets import REJECT_REASONS, BinaryCodec, Direction, RejectedFrame, WavePacket
-from shared.receivers import ReceiverPolicy, make_receiver
-from shared.signing import SIGNING_REJECT_REASONS, Signer, Verifier
+from wavehil.shared.packets import REJECT_REASONS, BinaryCodec, Direction, RejectedFrame, WavePacket
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.signing import SIGNING_REJECT_REASONS, Signer, Verifier
 
 FUZZ = settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 FEW = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -521,7 +521,7 @@ def scenario_docs(draw):
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(doc=scenario_docs())
 def test_scenario_loader_on_random_documents(doc, tmp_path):
-    from shared.scenario import Scenario, ScenarioError, load_scenario
+    from wavehil.app.scenario import Scenario, ScenarioError, load_scenario
 
     path = tmp_path / "fuzz.toml"
     path.write_text(to_toml(doc))
@@ -539,7 +539,7 @@ def test_scenario_loader_on_random_documents(doc, tmp_path):
                       st.sampled_from(["[criteria]\nverdict = 'ok'\n", "[criteria]\n[run]\nduration_s = -1\n",
                                        "criteria = 1", "[[criteria]]", "\x00", "[link.up]\nat = [{t = 1}]\n"])))
 def test_scenario_loader_on_random_text(text, tmp_path):
-    from shared.scenario import Scenario, ScenarioError, load_scenario
+    from wavehil.app.scenario import Scenario, ScenarioError, load_scenario
 
     path = tmp_path / "text.toml"
     path.write_bytes(text.encode("utf-8", errors="surrogatepass"))
@@ -550,7 +550,7 @@ def test_scenario_loader_on_random_text(text, tmp_path):
 
 
 def test_scenario_loader_bad_paths(tmp_path):
-    from shared.scenario import ScenarioError, load_scenario
+    from wavehil.app.scenario import ScenarioError, load_scenario
 
     (tmp_path / "bin.toml").write_bytes(b"\xff\xfe[criteria]")
     for p in (tmp_path / "missing.toml", tmp_path, tmp_path / "bin.toml"):
@@ -621,7 +621,7 @@ KNOWN_CLI_CRASHES: dict[tuple[str, str], str] = {  # were tracebacks before the 
 
 
 def _run_cli(argv):
-    from shared.cli import main
+    from wavehil.app.cli import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

@@ -1,4 +1,4 @@
-"""GCS bridge: standard MAVLink 2 on UDP (shared.gcs).
+"""GCS bridge: standard MAVLink 2 on UDP (wavehil.app.gcs).
 
 Unit tests drive a bridge in poll mode with a fake Zenoh node, a fake clock and
 a raw UDP client on loopback.  The integration tests run a real system
@@ -27,10 +27,10 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere in this process
 
-from groundstation.setpoint import SetpointLimits
-from shared.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodetic, parse_endpoint, parse_home
-from shared.mavcodec import MavEndpoint, mav
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.app.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodetic, parse_endpoint, parse_home
+from wavehil.shared.mavcodec import MavEndpoint, mav
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 from tests.support import leftover, signing_for_tests  # noqa: E402
@@ -75,7 +75,7 @@ class FakeSession:
 
 
 class FakeNode:
-    """What GcsBridge uses of shared.transport.Node: keys, session.declare_subscriber, publisher."""
+    """What GcsBridge uses of wavehil.shared.transport.Node: keys, session.declare_subscriber, publisher."""
 
     def __init__(self, vehicle_id=1):
         self.keys = Keys(vehicle_id)
@@ -614,7 +614,7 @@ def system(tmp_path_factory):
     base = free_base_port()
     log_path = tmp_path_factory.mktemp("up") / "up.log"
     log = open(log_path, "w")
-    up = subprocess.Popen([PY, "-m", "shared.cli", "up", "--headless", "--quiet", "--duration", "40",
+    up = subprocess.Popen([PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "40",
                            "--base-port", str(base)], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
                           start_new_session=True)
     log.close()
@@ -639,7 +639,7 @@ def system(tmp_path_factory):
 def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
     port = free_udp_port()
     summary = tmp_path / "gcs.json"
-    bridge = subprocess.Popen([PY, "-m", "shared.gcs", "--gcs", f"udp:127.0.0.1:{port}",
+    bridge = subprocess.Popen([PY, "-m", "wavehil.app.gcs", "--gcs", f"udp:127.0.0.1:{port}",
                                "--base-port", str(system.base), "--duration", "60", "--summary-file", str(summary)],
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               start_new_session=True)

@@ -1,4 +1,4 @@
-"""shared.health.StallWatch: a process that is only late (stalled → back) versus one whose session is gone.
+"""wavehil.app.health.StallWatch: a process that is only late (stalled → back) versus one whose session is gone.
 
 Pure bookkeeping on given monotonic times: every test drives it with exact binary times and
 asserts the exact events.
@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from shared.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
+from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
 
 ROLES = ("vehicle", "ground", "netem")
 

@@ -11,10 +11,10 @@ import types
 
 import pytest
 
-from shared.cli import DASH, format_summary
-from shared.launcher import held_ports, merge_summary, startup_error
-from shared.runtime import StopFlag, zenoh_error_text
-from shared.transport import (DEFAULT_LEASE_MS, LOCAL_HANDSHAKE_TIMEOUT_MS, REAL_TIME_QUEUE_BATCHES, TransportConfig,
+from wavehil.app.cli import DASH, format_summary
+from wavehil.app.launcher import held_ports, merge_summary, startup_error
+from wavehil.shared.runtime import StopFlag, zenoh_error_text
+from wavehil.shared.transport import (DEFAULT_LEASE_MS, LOCAL_HANDSHAKE_TIMEOUT_MS, REAL_TIME_QUEUE_BATCHES, TransportConfig,
                               local_mesh, tcp_endpoint_in_use)
 from tests.support import free_base_port, wait_until
 

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared import mavcodec
-from shared.mavcodec import (
+from wavehil.shared import mavcodec
+from wavehil.shared.mavcodec import (
     PARSE_REJECT_REASONS,
     TYPE_MASK_POSITION_YAW,
     WAVE_REJECT_REASONS,
@@ -24,7 +24,7 @@ from shared.mavcodec import (
     mav,
     mode_changes,
 )
-from shared.packets import Direction, RejectedFrame, WavePacket
+from wavehil.shared.packets import Direction, RejectedFrame, WavePacket
 
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -117,9 +117,9 @@ def test_message_ids_are_ours_and_free():
 
 
 def test_enum_tables_match_the_project_and_the_xml():
-    from netem.jitter import JITTER_DISTS
-    from shared.options import ControllerKind, Verdict
-    from shared.receivers import ReceiverPolicy
+    from wavehil.netem.jitter import JITTER_DISTS
+    from wavehil.shared.options import ControllerKind, Verdict
+    from wavehil.shared.receivers import ReceiverPolicy
 
     assert mavcodec.CONTROLLERS == tuple(k.value for k in ControllerKind)
     assert mavcodec.VERDICTS == tuple(v.value for v in Verdict)
@@ -551,9 +551,9 @@ def test_every_other_message_has_a_generic_builder():
 
 # --------------------------------------------------------------------------- the simulator seam
 def test_simulator_behaves_identically_with_the_mavlink_codec():
-    from netem.model import LinkProfile
-    from shared.packets import BinaryCodec
-    from shared.simulator import SimConfig, simulate
+    from wavehil.netem.model import LinkProfile
+    from wavehil.shared.packets import BinaryCodec
+    from wavehil.app.simulator import SimConfig, simulate
 
     link = LinkProfile(delay_ms=60, jitter_ms=10, loss=0.1, duplicate=0.05, corrupt=0.1)
     cfg = SimConfig(duration_s=2.0, setpoints=((0.5, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link, seed=3)
@@ -569,7 +569,7 @@ def test_f32_decimal_near_the_float32_maximum():
     past float32's range; the shortest decimal that does round-trip is returned (found by test_fuzz)."""
     import struct
 
-    from shared.mavcodec import _f32
+    from wavehil.shared.mavcodec import _f32
 
     x = struct.unpack("<f", struct.pack("<f", 3.4025001647762064e+38))[0]
     y = _f32(x)

@@ -18,14 +18,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, special
 
-from netem.jitter import (
+from wavehil.netem.jitter import (
     JITTER_DISTS,
     PARETONORMAL_SCALE,
     gaussian_corr,
     lag1_corr,
     standard_jitter,
 )
-from netem.model import (
+from wavehil.netem.model import (
     BLOCK,
     DelayLossTrace,
     Delivery,

@@ -1,4 +1,4 @@
-"""Tests for shared.packets: packet model, binary codec, reject counting (docs/theory.md §4.1)."""
+"""Tests for wavehil.shared.packets: packet model, binary codec, reject counting (docs/theory.md §4.1)."""
 
 import math
 import struct
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.packets import (
+from wavehil.shared.packets import (
     REJECT_REASONS,
     BinaryCodec,
     Direction,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicle.params import QuadrotorParams, VehicleConfig
-from vehicle.quadrotor import (
+from wavehil.vehicle.params import QuadrotorParams, VehicleConfig
+from wavehil.vehicle.quadrotor import (
     LoopMode, ModelVariant, QuadrotorLoop, kernel_params, plant_rhs, quad_fg, quadrotor_system,
     rotor_commands, to_triangular,
 )

@@ -1,4 +1,4 @@
-"""Tests for shared.receivers: receiver policies and the energy ledger (docs/theory.md §4)."""
+"""Tests for wavehil.shared.receivers: receiver policies and the energy ledger (docs/theory.md §4)."""
 
 import math
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared.packets import Direction, PacketSequencer, WavePacket, sample_energy
-from shared.receivers import (
+from wavehil.shared.packets import Direction, PacketSequencer, WavePacket, sample_energy
+from wavehil.shared.receivers import (
     BudgetReceiver,
     HoldLastReceiver,
     PlayoutReceiver,

@@ -22,8 +22,8 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from shared.router import ALIVE_KEY, READY_LINE, add_router_flags, router_config  # noqa: E402
-from shared.transport import TransportConfig  # noqa: E402
+from wavehil.app.router import ALIVE_KEY, READY_LINE, add_router_flags, router_config  # noqa: E402
+from wavehil.shared.transport import TransportConfig  # noqa: E402
 from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,11 +37,11 @@ def _load(name: str):
 
 
 def router_command(*args: str) -> list[str]:
-    from shared.cli import SUBCOMMAND_MODULES
+    from wavehil.app.cli import SUBCOMMAND_MODULES
 
-    if "shared.router" in SUBCOMMAND_MODULES:
-        return [sys.executable, "-m", "shared.cli", "router", *args]
-    return [sys.executable, "-m", "shared.router", *args]  # same flags, before the subcommand is registered
+    if "wavehil.app.router" in SUBCOMMAND_MODULES:
+        return [sys.executable, "-m", "wavehil", "router", *args]
+    return [sys.executable, "-m", "wavehil.app.router", *args]  # same flags, before the subcommand is registered
 
 
 class Router:
@@ -266,7 +266,7 @@ def test_entrypoint_maps_environment_to_flags():
 
 
 def test_entrypoint_flags_parse_with_the_real_cli():
-    from shared.cli import build_parser
+    from wavehil.app.cli import build_parser
 
     ep = _load("entrypoint")
     env = {"WAVEHIL_ROUTER": "tcp/127.0.0.1:7447", "VEHICLE_ID": "2", "WAVEHIL_DELAY_MS": "200",

@@ -15,8 +15,8 @@ import time
 import numpy as np
 import pytest
 
-from shared.packets import Direction, WavePacket
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.shared.packets import Direction, WavePacket
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
@@ -24,7 +24,7 @@ from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
 pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLI = [sys.executable, "-m", "shared.cli"]
+CLI = [sys.executable, "-m", "wavehil"]
 
 
 def free_base_port() -> int:

@@ -1,4 +1,4 @@
-"""Tests for shared.sampling: passive sampler and passive hold (docs/theory.md §3)."""
+"""Tests for wavehil.shared.sampling: passive sampler and passive hold (docs/theory.md §3)."""
 
 import math
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from shared.sampling import (
+from wavehil.shared.sampling import (
     PassiveHold,
     PassiveSampler,
     aa_peak_gain,
@@ -244,7 +244,7 @@ def test_compiled_filter_matches_scipy_lfilter():
     """
     from scipy import signal as _signal
 
-    from shared.sampling import _lfilter_df2t
+    from wavehil.shared.sampling import _lfilter_df2t
 
     rng = np.random.default_rng(5)
     b, a = (np.asarray(c, dtype=float) for c in default_aa_filter(20))

@@ -14,8 +14,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from shared import cli
-from shared.scenario import (
+from wavehil.app import cli
+from wavehil.app.scenario import (
     Criteria,
     Scenario,
     ScenarioError,
@@ -27,7 +27,7 @@ from shared.scenario import (
     load_scenario,
     recovery_time_s,
 )
-from shared.simulator import COLUMNS, RunResult, SimConfig, simulate
+from wavehil.app.simulator import COLUMNS, RunResult, SimConfig, simulate
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SCENARIO_DIR = os.path.join(os.path.dirname(HERE), "scenarios")
@@ -450,7 +450,7 @@ def test_expect_unstable_logic():
 
 
 def test_recovery_time_from_rows():
-    from netem.model import LinkProfile
+    from wavehil.netem.model import LinkProfile
 
     link = LinkProfile(blackouts=((2.0, 4.0),))
     cfg = SimConfig(duration_s=10.0, up=link, down=LinkProfile(blackouts=((1.0, 3.0),)))
@@ -473,7 +473,7 @@ def test_recovery_time_from_rows():
 
 
 def test_timed_blackout_changes_replace_the_list():
-    from netem.model import LinkProfile
+    from wavehil.netem.model import LinkProfile
 
     cfg = SimConfig(duration_s=10.0, up=LinkProfile(blackouts=((1.0, 8.0),)),
                     up_schedule=((5.0, {"blackouts": ((6.0, 7.0),)}), (6.5, {"blackouts": ()})))
@@ -547,7 +547,7 @@ def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- the real-process harness adapter
 def test_up_args_forward_what_flags_can_express():
-    from shared.scenario import up_args_for
+    from wavehil.app.scenario import up_args_for
 
     sc = load_scenario(_path("figure8_250ms"))
     args = cli.build_parser().parse_args(["sim", _path("figure8_250ms")])
@@ -569,9 +569,9 @@ def test_up_args_forward_what_flags_can_express():
 def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
     """Timed changes, traces, Gilbert–Elliott and per-direction shapes reach the shim as a links
     file; the shim's links then drop and delay exactly the packets the simulator's would."""
-    from netem.model import ImpairedLink, link_seeds
-    from netem.shim import read_links_file, write_links_file
-    from shared.scenario import up_args_for
+    from wavehil.netem.model import ImpairedLink, link_seeds
+    from wavehil.netem.shim import read_links_file, write_links_file
+    from wavehil.app.scenario import up_args_for
 
     cfg = load_scenario(_path(name)).sim_config
     up_args_for(cfg, cli.build_parser().parse_args(["sim"]))  # accepted
@@ -594,7 +594,7 @@ def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
 
 
 def test_up_args_refuse_what_the_processes_cannot_take(tmp_path):
-    from shared.scenario import up_args_for
+    from wavehil.app.scenario import up_args_for
 
     text = open(_path("ideal")).read().replace("[run]", "[run]\nstart = { ned = [1.0, 0.0, 0.0], yaw = 0.0 }", 1)
     f = tmp_path / "start.toml"

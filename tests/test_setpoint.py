@@ -1,4 +1,4 @@
-"""Tests of groundstation.setpoint: piecewise-constant x_d(t), the IPES reference, the CLI form."""
+"""Tests of wavehil.groundstation.setpoint: piecewise-constant x_d(t), the IPES reference, the CLI form."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation.setpoint import SetpointSchedule, ipes_reference, parse_setpoint
+from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference, parse_setpoint
 
 START = (0.0, 0.0, 0.0, 0.0)
 A = (1.0, 2.0, 3.0, 4.0)

@@ -16,10 +16,10 @@ import os
 import subprocess
 import time
 
-from shared.mavcodec import MavEndpoint, MavlinkWaveCodec
-from shared.packets import Direction, WavePacket
-from shared.signing import LINK_IDS, Signer
-from shared.transport import Keys
+from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from wavehil.shared.packets import Direction, WavePacket
+from wavehil.shared.signing import LINK_IDS, Signer
+from wavehil.shared.transport import Keys
 from tests.support import TEST_SIGNING_KEY, free_base_port, leftover
 from tests.test_faults import CLI, ROOT, _fly
 

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing (shared.signing) and its codec/endpoint integration.
+"""MAVLink 2 signing (wavehil.shared.signing) and its codec/endpoint integration.
 
 The wire format is checked against an independent computation (hashlib on the
 bytes the MAVLink 2 signing spec names) and against pymavlink's own signing
@@ -20,16 +20,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared import signing
-from shared.mavcodec import (
+from wavehil.shared import signing
+from wavehil.shared.mavcodec import (
     PARSE_REJECT_REASONS,
     WAVE_REJECT_REASONS,
     MavEndpoint,
     MavlinkWaveCodec,
     mav,
 )
-from shared.packets import Direction, RejectedFrame, WavePacket
-from shared.signing import (
+from wavehil.shared.packets import Direction, RejectedFrame, WavePacket
+from wavehil.shared.signing import (
     EPOCH_2015_UNIX,
     NEW_STREAM_MAX_AGE,
     SIGNING_REJECT_REASONS,

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from netem.model import LinkProfile
-from shared.cli import main
-from shared.simulator import SimConfig, Simulation, simulate
+from wavehil.netem.model import LinkProfile
+from wavehil.app.cli import main
+from wavehil.app.simulator import SimConfig, Simulation, simulate
 
 STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
 
@@ -146,7 +146,7 @@ def test_replayed_deliveries_reproduce_a_link_delay_exactly():
     replayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up_deliveries=late_up, down_deliveries=late)).run()
     delayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up=LinkProfile(delay_ms=20.0),
                                    down=LinkProfile(delay_ms=20.0))).run()
-    from shared.simulator import COLUMNS
+    from wavehil.app.simulator import COLUMNS
 
     # everything but the link's own counters (its zero-delay link delivers a tick earlier)
     flight = [i for i, c in enumerate(COLUMNS) if not c.endswith(("_delivered", "_dropped"))]
@@ -163,7 +163,7 @@ def test_replayed_deliveries_reproduce_a_link_delay_exactly():
 
 
 def test_deliveries_file_errors_are_one_line(tmp_path, capsys):
-    from shared.simulator import read_deliveries
+    from wavehil.app.simulator import read_deliveries
 
     good = tmp_path / "vehicle-deliveries.csv"
     good.write_text("seq,tick\n1,2\n# a comment\n3,5\n")

@@ -16,14 +16,14 @@ import time
 
 import pytest
 
-from shared.supervision import set_parent_death_signal
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.shared.supervision import set_parent_death_signal
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import free_base_port, leftover, processes, wait_until
 
 pytestmark = pytest.mark.system   # real processes on loopback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CLI = [sys.executable, "-m", "shared.cli"]
+CLI = [sys.executable, "-m", "wavehil"]
 #: Bring-up of `wavehil up` takes ~10 s idle and ~20 s on a loaded CI machine: allow twice that.
 BRING_UP_S = 90.0
 #: What the issue promises: nothing of a run is left this long after its launcher got the signal.
@@ -117,7 +117,7 @@ def test_a_child_whose_launcher_dies_stops_even_without_the_kernel_signal():
 
 def test_a_process_that_does_not_stop_is_ended_after_the_grace_period():
     """ParentWatch's last resort: should the clean stop not end the process, os._exit does."""
-    code = ("import time; from shared.supervision import ParentWatch\n"
+    code = ("import time; from wavehil.shared.supervision import ParentWatch\n"
             "ParentWatch(1, on_gone=lambda r: print('gone:', r, flush=True), grace_s=0.5).start()\n"
             "time.sleep(60)\n")
     t0 = time.monotonic()

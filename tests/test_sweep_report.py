@@ -8,8 +8,8 @@ import os
 
 import pytest
 
-from shared import cli
-from shared.sweep import RESULT_COLUMNS, build_grid
+from wavehil.app import cli
+from wavehil.app.sweep import RESULT_COLUMNS, build_grid
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # An empty 10x5 in figure with one blank axes saves to ~9 kB at 100 dpi (measured); the plots
@@ -20,7 +20,7 @@ MIN_PNG_BYTES = 15_000
 @pytest.fixture
 def wavehil(monkeypatch):
     """cli.main with sweep and report registered the way the lead wires them up."""
-    modules = list(dict.fromkeys([*cli.SUBCOMMAND_MODULES, "shared.sweep", "shared.report"]))
+    modules = list(dict.fromkeys([*cli.SUBCOMMAND_MODULES, "wavehil.app.sweep", "wavehil.app.report"]))
     monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", modules)
     return cli.main
 

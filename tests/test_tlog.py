@@ -1,4 +1,4 @@
-""".tlog recording and replay (shared.tlog).
+""".tlog recording and replay (wavehil.app.tlog).
 
 A real `wavehil up` run is recorded by a tap on a separate Zenoh node; the log is
 then read back three ways (our reader, pymavlink's mavlogdump through the dump
@@ -20,13 +20,13 @@ from types import SimpleNamespace
 
 import pytest
 
-from shared.mavcodec import MavEndpoint
-from shared.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRecorder, attach, iter_records,
+from wavehil.shared.mavcodec import MavEndpoint
+from wavehil.app.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRecorder, attach, iter_records,
                          read_index, read_tlog, replay, split_frames, tlog_counts, zenoh_publisher)
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402
-from shared.signing import strip_signature  # noqa: E402
+from wavehil.shared.signing import strip_signature  # noqa: E402
 from tests.support import leftover  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -99,7 +99,7 @@ def test_recorder_reader_roundtrip(tmp_path):
 def test_signed_frames_are_recorded_and_read(tmp_path):
     """A signed frame (incompat flag 1, +13 bytes) is one record and decodes; the signature is not checked
     offline (a log holds each signed wave frame twice, raw and delivered, which a verifier calls a replay)."""
-    from shared.mavlink import wavehil_v20 as mav
+    from wavehil.shared.mavlink import wavehil_v20 as mav
 
     signer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     signer.signing.secret_key = bytes(range(32))
@@ -135,7 +135,7 @@ def recorded(tmp_path_factory):
     try:
         tap = attach(node, path)
         t_start = time.time()
-        proc = subprocess.run([PY, "-m", "shared.cli", "up", "--headless", "--quiet", "--duration", "6",
+        proc = subprocess.run([PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "6",
                                "--base-port", str(base), "--setpoint", "1:1,0.5,-1,0.3", "--out", str(run_dir),
                                "--json", str(tmp / "summary.json")],
                               cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -224,7 +224,7 @@ def test_timestamps_monotonic_and_in_the_run(recorded):
 
 @pytest.mark.system
 def test_mavlogdump_reads_the_log_with_the_project_dialect(recorded):
-    proc = subprocess.run([PY, "-m", "shared.tlog", "dump", recorded.path], cwd=ROOT, capture_output=True,
+    proc = subprocess.run([PY, "-m", "wavehil.app.tlog", "dump", recorded.path], cwd=ROOT, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
     dumped = Counter()
@@ -239,7 +239,7 @@ def test_mavlogdump_reads_the_log_with_the_project_dialect(recorded):
         assert dumped[kind] > 0, kind
     assert not any(k.startswith("UNKNOWN_") for k in dumped) and "BAD_DATA" not in dumped
     # mavlogdump's own filters work too
-    proc = subprocess.run([PY, "-m", "shared.tlog", "dump", recorded.path, "--types", "WAVEHIL_LOOP_STATUS",
+    proc = subprocess.run([PY, "-m", "wavehil.app.tlog", "dump", recorded.path, "--types", "WAVEHIL_LOOP_STATUS",
                            "--format", "json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
     rows = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     assert len(rows) == ours["WAVEHIL_LOOP_STATUS"] and rows[-1]["data"]["controller"] == 0

@@ -8,14 +8,14 @@ import json
 import subprocess
 import sys
 
-from shared.tlog import iter_records
-from shared.transport import Keys, Node, TransportConfig, local_endpoint
+from wavehil.app.tlog import iter_records
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
 
 pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
 
-CLI = [sys.executable, "-m", "shared.cli"]
+CLI = [sys.executable, "-m", "wavehil"]
 
 
 def test_report_and_replay_of_a_recorded_run(tmp_path):

@@ -1,15 +1,11 @@
-"""``wavehil --version``: the installed distribution's version, or pyproject.toml's when not installed."""
+"""``wavehil --version``: one version, ``wavehil.__version__``, which the wheel's metadata is built from."""
 
 import importlib.metadata
-import tomllib
-from pathlib import Path
 
 import pytest
 
-from shared import cli
-
-PYPROJECT_VERSION = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"][
-    "version"]
+import wavehil
+from wavehil.app import cli
 
 
 def _version_output(capsys) -> str:
@@ -21,16 +17,10 @@ def _version_output(capsys) -> str:
     return captured.out
 
 
-def test_version_prints_the_installed_distribution_version(capsys):
-    out = _version_output(capsys)
-    assert out == f"wavehil {importlib.metadata.version('wavehil')}\n"
-    assert out == "wavehil 0.1.0\n"
+def test_version_prints_the_package_version(capsys):
+    assert _version_output(capsys) == f"wavehil {wavehil.__version__}\n"
 
 
-def test_version_falls_back_to_pyproject_when_not_installed(capsys, monkeypatch):
-    def not_installed(name):
-        raise importlib.metadata.PackageNotFoundError(name)
-
-    monkeypatch.setattr(importlib.metadata, "version", not_installed)
-    # the fallback constant in shared/cli.py must track pyproject.toml's version
-    assert _version_output(capsys) == f"wavehil {PYPROJECT_VERSION}\n"
+def test_installed_metadata_carries_the_same_version():
+    # pyproject.toml reads the version from wavehil.__version__ (dynamic), so the two cannot drift
+    assert importlib.metadata.version("wavehil") == wavehil.__version__

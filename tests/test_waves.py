@@ -1,4 +1,4 @@
-"""Tests for shared.waves: the wave transforms (16)/(17) (ISIS-11-104 Sec. IX; docs/theory.md §1.2)."""
+"""Tests for wavehil.shared.waves: the wave transforms (16)/(17) (ISIS-11-104 Sec. IX; docs/theory.md §1.2)."""
 
 import math
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from shared.waves import controller_wave, plant_wave
+from wavehil.shared.waves import controller_wave, plant_wave
 
 M = 4
 finite = st.floats(min_value=-1e3, max_value=1e3, allow_nan=False, allow_infinity=False)

@@ -1,6 +1,6 @@
 """Zenoh transport security on loopback: TLS, mTLS, user/password, access control.
 
-Every case runs two (or three) real ``shared.transport.Node`` sessions with
+Every case runs two (or three) real ``wavehil.shared.transport.Node`` sessions with
 the settings passed exactly as ``--zenoh-config FILE`` passes them
 (``TransportConfig(extra=...)``), several of them loaded from the example
 files in ``docs/zenoh-security/``. Certificates are made per test session with
@@ -27,7 +27,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
-from shared.transport import (  # noqa: E402
+from wavehil.shared.transport import (  # noqa: E402
     Keys,
     Node,
     TransportConfig,
@@ -296,7 +296,7 @@ def test_zenoh_config_flag_reaches_the_session(pki, tmp_path):
 
 def test_local_demo_is_unsecured_by_default():
     """Security is opt-in: the default local mesh has no TLS/auth/ACL settings and uses tcp on 127.0.0.1."""
-    from shared.transport import local_mesh
+    from wavehil.shared.transport import local_mesh
 
     for role in ("vehicle", "ground", "netem", "dashboard"):
         cfg = local_mesh(role)

@@ -21,10 +21,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from shared.dashboard.app import DashboardApp  # noqa: E402
-from shared.dashboard.feed import QueueFeed  # noqa: E402
-from shared.dashboard.model import PRESET_DWELL_S, preset_waypoints  # noqa: E402
-from shared.dashboard.synthetic import SyntheticSystem  # noqa: E402
+from wavehil.app.dashboard.app import DashboardApp  # noqa: E402
+from wavehil.app.dashboard.feed import QueueFeed  # noqa: E402
+from wavehil.app.dashboard.model import PRESET_DWELL_S, preset_waypoints  # noqa: E402
+from wavehil.app.dashboard.synthetic import SyntheticSystem  # noqa: E402
 
 ROLES = {"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"}
 HOVER = (0.0, 0.0, -1.5, 0.0)

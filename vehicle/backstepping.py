@@ -28,7 +28,7 @@ that evaluates the whole controller (α, u, v, filter and ξ derivatives) for on
 state without allocating; the plant's f and g come from a caller-supplied kernel
 ``fg(x, params, f, g)`` filling flat buffers laid out by :class:`Layout`.
 :func:`simulate_triangular` closes the loop on a plant that *is* the triangular
-model (used to check Lemma 1 on random systems); ``vehicle.quadrotor`` closes it
+model (used to check Lemma 1 on random systems); ``wavehil.vehicle.quadrotor`` closes it
 on the physical quadrotor.  Without numba installed the kernels run as plain
 Python (same code, much slower).
 """

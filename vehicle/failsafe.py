@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from groundstation.baseline import NaiveCompensator
-from groundstation.compensator import LagGains
+from wavehil.groundstation.baseline import NaiveCompensator
+from wavehil.groundstation.compensator import LagGains
 
 
 class FailsafeAction(str, enum.Enum):

@@ -70,7 +70,7 @@ class QuadrotorParams:
         return self.mass_kg * self.gravity
 
     def as_array(self) -> np.ndarray:
-        """Packed float64 vector read by the compiled kernels (see ``vehicle.quadrotor``)."""
+        """Packed float64 vector read by the compiled kernels (see ``wavehil.vehicle.quadrotor``)."""
         ixx, iyy, izz = self.inertia_kgm2
         return np.array(
             [self.mass_kg, ixx, iyy, izz, self.arm_m, self.yaw_moment_m,

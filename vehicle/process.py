@@ -1,7 +1,7 @@
 """``wavehil vehicle``: the real-time vehicle process.
 
 A 1/h loop (1 kHz by default) paced on the monotonic clock around the same
-pure objects the virtual-time simulator uses: :class:`~vehicle.quadrotor.QuadrotorLoop`
+pure objects the virtual-time simulator uses: :class:`~wavehil.vehicle.quadrotor.QuadrotorLoop`
 (plant + backstepping + wave transform (16)), the passive sampler and hold and a
 receiver.  Every T_N it publishes the sampled wave u_s(j) (passive) or v̄(t_j)
 (naive) on ``wave/up/raw``, drains what the shim delivered on ``wave/down/delivered``
@@ -20,14 +20,14 @@ import math
 
 import numpy as np
 
-from shared.options import ControllerKind
-from shared.packets import Direction, RejectCounter, WavePacket, sample_energy
-from shared.receivers import ReceiverPolicy, make_receiver
-from shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, accept_wave, add_process_flags, log, serve
-from shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
-from shared.transport import Node
+from wavehil.shared.options import ControllerKind
+from wavehil.shared.packets import Direction, RejectCounter, WavePacket, sample_energy
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, accept_wave, add_process_flags, log, serve
+from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
+from wavehil.shared.transport import Node
 
-from groundstation.compensator import LagGains
+from wavehil.groundstation.compensator import LagGains
 
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
@@ -41,7 +41,7 @@ class VehicleProcess:
     """State and per-tick logic of the vehicle (I/O through ``node``)."""
 
     def __init__(self, node: Node, args, clock: Clock):
-        from shared.signing import process_signing
+        from wavehil.shared.signing import process_signing
 
         self.node = node
         self.keys = node.keys
@@ -103,7 +103,7 @@ class VehicleProcess:
         return make_receiver(policy, CHANNELS, self.playout)
 
     def apply_mode(self, msg) -> None:
-        from shared.mavcodec import controller_name, receiver_name
+        from wavehil.shared.mavcodec import controller_name, receiver_name
 
         if msg.vehicle_id != self.vid:
             self.rejects.add("wrong_vehicle")
@@ -211,7 +211,7 @@ class VehicleProcess:
         return "ok"
 
     def telemetry(self, t: float) -> None:
-        from shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
+        from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
 
         loop = self.loop
         z = loop.z

@@ -107,7 +107,7 @@ def to_triangular(s, p, x):
 
 @njit(cache=True, error_model="numpy")
 def quad_fg(x, p, f, g):
-    """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~vehicle.backstepping.Layout` order."""
+    """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~wavehil.vehicle.backstepping.Layout` order."""
     m = p[P_M]
     ixx = p[P_IXX]
     iyy = p[P_IYY]

@@ -1,6 +1,6 @@
 """``wavehil`` command line.
 
-``wavehil sim`` runs the loop in virtual time (see ``shared.simulator``).  Every
+``wavehil sim`` runs the loop in virtual time (see ``wavehil.app.simulator``).  Every
 flag states its unit; bad values give a one-line error naming the value (exit 2),
 never a traceback.
 """
@@ -14,14 +14,14 @@ import math
 import os
 import sys
 
-from .options import ControllerKind, choices
+from wavehil.shared.options import ControllerKind, choices
 
 RECEIVERS = ["zero", "budget", "playout"]
 
 # modules that add subcommands: each has ``register(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["vehicle.process", "groundstation.process", "netem.shim", "shared.launcher",
-                                  "shared.sweep", "shared.report", "shared.router", "shared.gcs", "shared.tlog",
-                                  "shared.dashboard", "shared.signing"]
+SUBCOMMAND_MODULES: list[str] = ["wavehil.vehicle.process", "wavehil.groundstation.process", "wavehil.netem.shim", "wavehil.app.launcher",
+                                  "wavehil.app.sweep", "wavehil.app.report", "wavehil.app.router", "wavehil.app.gcs", "wavehil.app.tlog",
+                                  "wavehil.app.dashboard", "wavehil.shared.signing"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
 
 
@@ -82,7 +82,7 @@ def _seed(text: str) -> int:
 
 
 def _setpoint(text: str):
-    from groundstation.setpoint import parse_setpoint
+    from wavehil.groundstation.setpoint import parse_setpoint
 
     try:
         return parse_setpoint(text)
@@ -128,7 +128,7 @@ def _blackouts(items) -> tuple[tuple[float, float], ...]:
 
 def link_profiles(args):
     """Build the (up, down) LinkProfile pair from parsed flags."""
-    from netem.model import LinkProfile
+    from wavehil.netem.model import LinkProfile
 
     fields = {"delay-ms": "delay_ms", "jitter-ms": "jitter_ms", "loss": "loss", "loss-corr": "loss_corr",
               "duplicate": "duplicate", "corrupt": "corrupt"}
@@ -188,8 +188,8 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def sim_config(args):
-    from groundstation.compensator import LagGains
-    from vehicle.params import VehicleConfig
+    from wavehil.groundstation.compensator import LagGains
+    from wavehil.vehicle.params import VehicleConfig
 
     from .simulator import SimConfig
 
@@ -314,12 +314,8 @@ def format_summary(s: dict) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import importlib.metadata
+    from wavehil import __version__
 
-    try:
-        __version__ = importlib.metadata.version("wavehil")
-    except importlib.metadata.PackageNotFoundError:  # running from a checkout that was never installed
-        __version__ = "0.1.0"  # keep in step with pyproject.toml
     parser = argparse.ArgumentParser(
         prog="wavehil",
         description="Passivity-based networked control of a quadrotor: wave variables over a bad network.",
@@ -367,8 +363,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # `python -m shared.cli` runs this file as __main__; use the importable module so that
-    # CliError raised by subcommand modules (which import shared.cli) is the one caught here
-    from shared.cli import main as _main
+    # `python -m wavehil.app.cli` runs this file as __main__; use the importable module so that
+    # CliError raised by subcommand modules (which import wavehil.app.cli) is the one caught here
+    from wavehil.app.cli import main as _main
 
     sys.exit(_main())

@@ -23,11 +23,11 @@ import time
 
 import numpy as np
 
-from .options import Verdict
-from .runtime import StopFlag, log, write_json
+from wavehil.shared.options import Verdict
+from wavehil.shared.runtime import StopFlag, log, write_json
 from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
 from .health import StallWatch
-from .transport import LOCAL_HANDSHAKE_TIMEOUT_MS, Keys, Node, TransportConfig, add_transport_flags, local_endpoint
+from wavehil.shared.transport import LOCAL_HANDSHAKE_TIMEOUT_MS, Keys, Node, TransportConfig, add_transport_flags, local_endpoint
 
 ROLES = ("netem", "vehicle", "ground")
 
@@ -39,7 +39,7 @@ def _flag(name: str, value) -> list[str]:
 def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[str, list[str]]:
     """Command lines of the three children, forwarding the relevant flags (``signing_flags`` from
     :func:`run_signing`)."""
-    py = [sys.executable, "-m", "shared.cli"]
+    py = [sys.executable, "-m", "wavehil"]
     common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start",
               "--parent-pid", str(os.getpid()), *signing_flags]
     for ep in args.connect:
@@ -89,7 +89,7 @@ def run_signing(args, run_dir: str):
     ``wavehil keygen`` key. A key that exists but is unreadable is an error.
     """
     from .cli import CliError
-    from .signing import MissingKeyError, SigningKeyError, create_key, key_fingerprint, signing_from_args
+    from wavehil.shared.signing import MissingKeyError, SigningKeyError, create_key, key_fingerprint, signing_from_args
 
     if not args.signing:
         return signing_from_args(args), ["--no-signing"]
@@ -174,7 +174,7 @@ def _stop_dashboard(dash) -> None:
 
 def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
     """What can be said about a run from its telemetry alone (a replayed or foreign .tlog)."""
-    from .mavcodec import enum_name
+    from wavehil.shared.mavcodec import enum_name
 
     errors = rows[:, -1] if rows.size else np.zeros(0)
     limits = VerdictLimits()
@@ -239,7 +239,7 @@ def startup_error(role: str, log_path: str) -> str | None:
 def held_ports(args) -> str | None:
     """``role: endpoint is in use by another program`` for the first child listen port another
     program holds now (default local mesh only), so ``up`` refuses at once, before starting anything."""
-    from .transport import PEER_ROLES, held_endpoint, local_mesh
+    from wavehil.shared.transport import PEER_ROLES, held_endpoint, local_mesh
 
     if args.connect:
         return None
@@ -589,7 +589,7 @@ def register(sub) -> None:
     from .gcs import add_gcs_flags
 
     add_gcs_flags(p)        # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
-    from .signing import add_signing_flags
+    from wavehil.shared.signing import add_signing_flags
 
     add_signing_flags(p)    # on by default; a per-run key when there is none (see run_signing)
     g = p.add_argument_group("launcher")

@@ -2,7 +2,7 @@
 
 :class:`GcsBridge` makes the emulated vehicle look like a PX4 quadrotor to
 QGroundControl, MAVProxy, MAVSDK or a pymavlink script.  It is a component that
-lives in any process that has a :class:`~shared.transport.Node` (the launcher,
+lives in any process that has a :class:`~wavehil.shared.transport.Node` (the launcher,
 the ground station, or its own ``wavehil gcs-bridge`` process):
 
 Zenoh side (through the node's session)
@@ -46,7 +46,7 @@ Received: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (table
 :data:`PARAMS`, all MAV_PARAM_TYPE_REAL32), COMMAND_LONG and COMMAND_INT
 (answered with COMMAND_ACK, see :meth:`GcsBridge._command`),
 SET_POSITION_TARGET_LOCAL_NED (position + yaw only, validated with the same
-:class:`~groundstation.setpoint.SetpointLimits` as the dashboard, the ground
+:class:`~wavehil.groundstation.setpoint.SetpointLimits` as the dashboard, the ground
 station validates again), MISSION_REQUEST_LIST (``MISSION_COUNT 0``: no mission
 support, but GCSs stop waiting), FILE_TRANSFER_PROTOCOL (answered with a NAK so
 MAVProxy falls back to PARAM_REQUEST_LIST at once instead of after a 10 s FTP
@@ -77,7 +77,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from shared.mavcodec import MavEndpoint, mav
+from wavehil.shared.mavcodec import MavEndpoint, mav
 
 __all__ = [
     "DEFAULT_HOME",
@@ -283,7 +283,7 @@ def _f32(x: float) -> float:
 # --------------------------------------------------------------------------- argparse helpers
 def params_from_args(args) -> dict:
     """Initial parameter values from a parsed ``up`` / ``ground`` namespace (missing flags: defaults)."""
-    from shared.mavcodec import controller_code, receiver_code
+    from wavehil.shared.mavcodec import controller_code, receiver_code
 
     out: dict = {}
     if getattr(args, "controller", None) is not None:
@@ -306,7 +306,7 @@ def params_from_args(args) -> dict:
 
 def limits_from_args(args):
     """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
-    from groundstation.setpoint import SetpointLimits
+    from wavehil.groundstation.setpoint import SetpointLimits
 
     return SetpointLimits(getattr(args, "geofence_m", None) or 50.0, getattr(args, "max_altitude_m", None) or 30.0,
                           _first(getattr(args, "min_altitude_m", None), -5.0),
@@ -347,7 +347,7 @@ def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
 def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge | None":
     """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
 
-    ``signing``: the process's ``shared.signing.SigningSetup`` when Zenoh frames are signed.
+    ``signing``: the process's ``wavehil.shared.signing.SigningSetup`` when Zenoh frames are signed.
     """
     spec = getattr(args, "gcs", None)
     if not spec:
@@ -366,7 +366,7 @@ class GcsBridge:
 
     Parameters
     ----------
-    node : shared.transport.Node
+    node : wavehil.shared.transport.Node
     endpoint_spec : str
         ``udp:HOST:PORT`` (send to a listening GCS), ``udpin:HOST:PORT``
         (listen; port 0 picks a free one, see :attr:`local_address`).
@@ -377,11 +377,11 @@ class GcsBridge:
     params : dict, optional
         Initial values by parameter name (see :data:`PARAMS`), e.g. from
         :func:`params_from_args`.  ValueError for unknown names or invalid values.
-    limits : groundstation.setpoint.SetpointLimits, optional
+    limits : wavehil.groundstation.setpoint.SetpointLimits, optional
         Validation of every GCS setpoint (default: the dashboard's).
     clock : callable
         Monotonic seconds (tests may pass a fake).
-    signing : shared.signing.SigningSetup, optional
+    signing : wavehil.shared.signing.SigningSetup, optional
         When the Zenoh side signs (``signing.enabled``): what the bridge
         publishes is signed with link id ``LINK_IDS["gcs"]`` and each of its
         three subscriptions verifies with its own verifier (frames of one
@@ -391,8 +391,8 @@ class GcsBridge:
     def __init__(self, node, endpoint_spec: str = "udp:127.0.0.1:14550", home=DEFAULT_HOME,
                  vehicle_id: int | None = None, params: dict | None = None, limits=None,
                  clock: Callable[[], float] = time.monotonic, signing=None):
-        from groundstation.setpoint import SetpointLimits
-        from shared.transport import Keys
+        from wavehil.groundstation.setpoint import SetpointLimits
+        from wavehil.shared.transport import Keys
 
         self.node = node
         self.vid = node.keys.vehicle_id if vehicle_id is None else int(vehicle_id)
@@ -420,7 +420,7 @@ class GcsBridge:
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
         self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
-        from shared.signing import OFF
+        from wavehil.shared.signing import OFF
 
         signing = signing or OFF
         self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
@@ -445,7 +445,7 @@ class GcsBridge:
         self.pub_setpoint = node.publisher(self.keys.setpoint)
         self.pub_mode = node.publisher(self.keys.mode)
         self.pub_events = node.publisher(self.keys.events, realtime=False)
-        self._inbox: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
+        self._inbox: queue.Queue = queue.Queue()  # see wavehil.shared.transport.Node.inbox
         self._subs = []
         inbox = self._inbox
         for key, tag in ((self.keys.telemetry, "telemetry"), (self.keys.ground, "ground"),
@@ -558,7 +558,7 @@ class GcsBridge:
         except Exception as exc:  # a bug must not kill the owner's loop or the thread; count and report once
             self.internal_errors += 1
             if self.internal_errors == 1:
-                from shared.runtime import log
+                from wavehil.shared.runtime import log
 
                 log("gcs", f"internal error (counted, continuing): {type(exc).__name__}: {exc}")
 
@@ -678,7 +678,7 @@ class GcsBridge:
         return int(src.time_boot_ms) if src is not None else 0
 
     def verdict(self) -> str:
-        from shared.mavcodec import verdict_name
+        from wavehil.shared.mavcodec import verdict_name
 
         if self.loop_status is None:
             return "ok"
@@ -1095,8 +1095,8 @@ def _version_word() -> int:
 # --------------------------------------------------------------------------- its own process
 def register(sub) -> None:
     """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
-    from shared.signing import add_signing_flags
-    from shared.transport import add_transport_flags
+    from wavehil.shared.signing import add_signing_flags
+    from wavehil.shared.transport import add_transport_flags
 
     p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
                        description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
@@ -1119,10 +1119,10 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from shared.cli import CliError
-    from shared.runtime import StopFlag, log, write_json
-    from shared.signing import signing_from_args
-    from shared.transport import Keys, Node, transport_from_args
+    from wavehil.app.cli import CliError
+    from wavehil.shared.runtime import StopFlag, log, write_json
+    from wavehil.shared.signing import signing_from_args
+    from wavehil.shared.transport import Keys, Node, transport_from_args
 
     stop = StopFlag().install()
     try:
@@ -1155,12 +1155,12 @@ def main(args) -> int:
 
 
 def _main(argv=None) -> int:
-    """``python -m shared.gcs [gcs-bridge flags]`` (same as ``wavehil gcs-bridge``)."""
+    """``python -m wavehil.app.gcs [gcs-bridge flags]`` (same as ``wavehil gcs-bridge``)."""
     import sys
 
-    from shared.cli import CliError
+    from wavehil.app.cli import CliError
 
-    parser = argparse.ArgumentParser(prog="python -m shared.gcs")
+    parser = argparse.ArgumentParser(prog="python -m wavehil.app.gcs")
     sub = parser.add_subparsers(dest="command")
     register(sub)
     args = parser.parse_args(["gcs-bridge", *(sys.argv[1:] if argv is None else argv)])

@@ -5,7 +5,7 @@ token disappears: kill -9, a clean exit, or a lease that expired).  It is
 *stalled* when its session is still up but it has sent nothing for longer than
 ``stall_after_s`` (SIGSTOP, a starved CPU), and *back* when data flows again.
 The Zenoh lease is set longer than the worst starvation the system is meant to
-ride out (see ``shared.transport.DEFAULT_LEASE_MS``), so a stall shows up here
+ride out (see ``wavehil.shared.transport.DEFAULT_LEASE_MS``), so a stall shows up here
 as ``stalled`` → ``back``, never as ``gone``.
 
 Pure bookkeeping on monotonic times given by the caller: no clocks, no I/O.  The
@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 
 #: Silence after which a running process is called stalled.  Every process publishes
-#: something at least every 0.1 s (telemetry 50 Hz, ground status 50 Hz, link stats 10 Hz: netem.shim
+#: something at least every 0.1 s (telemetry 50 Hz, ground status 50 Hz, link stats 10 Hz: wavehil.netem.shim
 #: Shim.stats_period_s = 0.1 s), so 1 s is ten periods of the slowest of them.
 DEFAULT_STALL_AFTER_S = 1.0
 

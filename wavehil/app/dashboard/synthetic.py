@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import math
 
-from shared.mavcodec import MavEndpoint
-from shared.transport import Keys
+from wavehil.shared.mavcodec import MavEndpoint
+from wavehil.shared.transport import Keys
 
 
 class SyntheticSystem:

@@ -10,12 +10,12 @@ hands out immutable :class:`Snapshot` objects that the UI renders.
 :class:`Commands` validates operator input and builds the messages the
 dashboard sends, each as a ``(key, payload)`` pair: setpoints
 (SET_POSITION_TARGET_LOCAL_NED, checked with
-:class:`groundstation.setpoint.SetpointLimits` before anything is sent),
+:class:`wavehil.groundstation.setpoint.SetpointLimits` before anything is sent),
 impairments (WAVEHIL_LINK_CONFIG) and controller switches (WAVEHIL_MODE).
 A :class:`Publisher` is anything with ``publish(key, payload)``: the Zenoh
 feed in production, a recorder in tests.
 
-Passivity checks (docs/theory.md §4; the receiver ledgers of ``shared.receivers``)
+Passivity checks (docs/theory.md §4; the receiver ledgers of ``wavehil.shared.receivers``)
 ----------------------------------------------------------------------------------
 Per direction, with E_s the sender's cumulative sent energy, K the largest E_s
 the receiver has seen ("known") and E_e the energy the receiver emitted:
@@ -53,12 +53,12 @@ the vehicle, ground station or shim lost / back, a blackout starting / ending
 per direction, and the ground station's rejected-frame counter growing
 (summarised at most once a second).  Steady states add nothing.
 
-Late or gone (:class:`shared.health.StallWatch`)
+Late or gone (:class:`wavehil.app.health.StallWatch`)
 ------------------------------------------------
 Every message of the vehicle, ground station or shim is a receipt of that role;
 their liveliness tokens say whether its session is up.  A role whose loop runs
 (``<role>.running`` present) and that has sent nothing for ``stall_after_s``
-(default :data:`shared.health.DEFAULT_STALL_AFTER_S`, 1 s: 10 periods of the
+(default :data:`wavehil.app.health.DEFAULT_STALL_AFTER_S`, 1 s: 10 periods of the
 shim's 10 Hz link stats, 50 of the 50 Hz telemetry and ground status) is
 ``stalled``, and ``back`` when it sends again; it is ``gone`` only when its
 session token is lost.  One history entry per transition: a stopped loop
@@ -76,9 +76,9 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from groundstation.setpoint import SetpointLimits
-from shared.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from shared.mavcodec import (
+from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
+from wavehil.shared.mavcodec import (
     MavEndpoint,
     controller_name,
     direction_code,
@@ -86,7 +86,7 @@ from shared.mavcodec import (
     receiver_name,
     verdict_name,
 )
-from shared.transport import Keys
+from wavehil.shared.transport import Keys
 
 __all__ = [
     "AlarmLatch",
@@ -413,7 +413,7 @@ class DashboardState:
         Rotor thrust limit used to scale the thrust bars.
     stall_after_s : float
         Silence after which a running vehicle, ground station or shim is ``stalled``
-        (:class:`shared.health.StallWatch`; every one of them publishes at 10 Hz or more).
+        (:class:`wavehil.app.health.StallWatch`; every one of them publishes at 10 Hz or more).
 
     Not thread-safe: one thread ingests and snapshots (the feed thread);
     :meth:`acknowledge` and :meth:`expect_switch` are single attribute updates
@@ -429,7 +429,7 @@ class DashboardState:
                  thrust_max_n: float = 3.07, endpoint: MavEndpoint | None = None,
                  stall_after_s: float = DEFAULT_STALL_AFTER_S) -> None:
         self.vehicle_id = int(vehicle_id)
-        # ``endpoint``: one with a verifier when the system signs (see shared.signing)
+        # ``endpoint``: one with a verifier when the system signs (see wavehil.shared.signing)
         self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
         self.series = Ring(capacity, len(SERIES_COLUMNS))
         self.window_s = float(window_s)
@@ -765,7 +765,7 @@ def _name(fn, code) -> str:
 
 
 def _model_name(code) -> str:
-    from shared.mavcodec import model_name
+    from wavehil.shared.mavcodec import model_name
 
     return _name(model_name, code)
 
@@ -888,7 +888,7 @@ class Commands:
         self.keys = keys
         self.limits = limits or SetpointLimits(min_altitude_m=-5.0)
         self.home = tuple(float(x) for x in home)
-        # ``endpoint``: one with a signer when the system signs (see shared.signing)
+        # ``endpoint``: one with a signer when the system signs (see wavehil.shared.signing)
         self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
         self.commanded: tuple | None = None   # last setpoint we sent
         self.commanded_t = -math.inf

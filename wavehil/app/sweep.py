@@ -5,7 +5,7 @@ Grid flags take comma lists; the grid is their Cartesian product::
     wavehil sweep --delay-ms 0,250,500 --loss 0,0.2 --jitter-ms 0,50 \\
                   --controller passive,naive --receiver budget,zero --duration 30 --out DIR
 
-Every point is one virtual-time run (:func:`shared.simulator.simulate`) with the same
+Every point is one virtual-time run (:func:`wavehil.app.simulator.simulate`) with the same
 impairment in both directions (``LinkProfile(delay_ms, jitter_ms, loss, …)`` up and down).
 
 The naive controller
@@ -20,7 +20,7 @@ Setpoints
 Parallelism
     ``--jobs N`` worker processes (default ``os.cpu_count()``) from a ``forkserver``
     multiprocessing context (``spawn`` where forkserver is unavailable) whose server preloads
-    :mod:`shared.simulator` once, so each worker starts with the compiled (numba-cached) plant
+    :mod:`wavehil.app.simulator` once, so each worker starts with the compiled (numba-cached) plant
     already imported.  ``--jobs 1`` runs in this process.  Progress goes to stderr as plain
     text (a ``\\r`` bar on a terminal, a line per 10 % otherwise).
 
@@ -97,7 +97,7 @@ def build_grid(delays_ms, losses, jitters_ms, controllers, receivers, seeds=(0,)
 def point_config(point: SweepPoint, duration_s: float, setpoints, reorder: bool = False,
                  jitter_dist: str = "uniform", model: str = "exact"):
     """The SimConfig of a grid point (raises ValueError for bad values)."""
-    from netem.model import LinkProfile
+    from wavehil.netem.model import LinkProfile
 
     from .simulator import SimConfig
 
@@ -171,7 +171,7 @@ def _context():
     methods = mp.get_all_start_methods()
     if "forkserver" in methods:
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["shared.simulator"])
+        ctx.set_forkserver_preload(["wavehil.app.simulator"])
         return ctx
     return mp.get_context("spawn")
 
@@ -502,7 +502,7 @@ def _subparsers_action(parser):
 
 
 def main(argv=None) -> int:
-    """``python -m shared.sweep …`` (same as ``wavehil sweep …``)."""
+    """``python -m wavehil.app.sweep …`` (same as ``wavehil sweep …``)."""
     from . import cli
 
     parser = cli.build_parser()

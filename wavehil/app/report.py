@@ -1,7 +1,7 @@
 """``wavehil report RUN_DIR``: plots and a Markdown summary of one run.
 
 ``RUN_DIR`` is a directory written by ``wavehil sim --out`` (``timeseries.csv`` with one row per
-telemetry period and the columns of :data:`shared.simulator.COLUMNS`, and ``summary.json``).
+telemetry period and the columns of :data:`wavehil.app.simulator.COLUMNS`, and ``summary.json``).
 The report is written into ``RUN_DIR`` (or ``--out DIR``):
 
 ``trajectory.png``
@@ -436,7 +436,7 @@ def cmd_report(args) -> int:
 
 
 def main(argv=None) -> int:
-    """``python -m shared.report RUN_DIR`` (same as ``wavehil report RUN_DIR``)."""
+    """``python -m wavehil.app.report RUN_DIR`` (same as ``wavehil report RUN_DIR``)."""
     from . import cli
     from .sweep import _subparsers_action
 

@@ -30,9 +30,9 @@ def dashboard_command(args) -> list[str]:
     Forwards the transport flags of the launcher's ``args`` (vehicle id, base
     port, connect endpoints, Zenoh mode, multicast, extra config) and passes the
     calling process (the launcher) as ``--parent-pid``: the dashboard stops when it
-    dies (:mod:`shared.supervision`).
+    dies (:mod:`wavehil.shared.supervision`).
     """
-    cmd = [sys.executable, "-m", "shared.cli", "dashboard", "--vehicle-id", str(args.vehicle_id),
+    cmd = [sys.executable, "-m", "wavehil", "dashboard", "--vehicle-id", str(args.vehicle_id),
            "--base-port", str(args.base_port)]
     for ep in getattr(args, "connect", None) or []:
         cmd += ["--connect", ep]

@@ -1,4 +1,4 @@
-"""Renderers: :class:`~shared.dashboard.model.Snapshot` → Rich text for each panel.
+"""Renderers: :class:`~wavehil.app.dashboard.model.Snapshot` → Rich text for each panel.
 
 Pure functions (no Textual), so the panels can be tested and benchmarked
 without an app.  Every number says its unit; NaN/unknown shows as ``–``.
@@ -40,7 +40,7 @@ def deg(rad) -> float:
 def role_state(snap: Snapshot, role: str) -> tuple[str, str]:
     """(symbol, style) of a role: running, stalled (late, session up), present, stale data, or absent.
 
-    Red only without a session: a process that is only late (:class:`shared.health.StallWatch`
+    Red only without a session: a process that is only late (:class:`wavehil.app.health.StallWatch`
     says ``stalled``) is yellow.
     """
     present = role in snap.presence

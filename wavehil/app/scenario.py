@@ -10,18 +10,18 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     playout), ``playout_ticks``, ``model`` (exact | paper), ``epsilon``, ``period_ms``,
     ``step_ms``, ``discretisation`` (tustin | ipesh), ``anti_aliasing``, ``start = {ned, yaw}``,
     ``failsafe`` (hold | rtl | land | none) and ``failsafe_after_s`` (the vehicle's link-loss
-    failsafe, see :mod:`vehicle.failsafe`).
+    failsafe, see :mod:`wavehil.vehicle.failsafe`).
     Defaults are the ``wavehil sim`` defaults.
 ``[gains]``, ``[limits]``
     Ground-station lag gains (kp, ki, omega_i, epsilon_b) and verdict thresholds
-    (fly_away_m, tilt_rad, diverging_m, tracking_m) of :class:`shared.simulator.VerdictLimits`.
+    (fly_away_m, tilt_rad, diverging_m, tracking_m) of :class:`wavehil.app.simulator.VerdictLimits`.
 ``[[setpoints]]``
     ``{t = 1.0, ned = [1, 0.5, -1], yaw = 0.3}``; ``yaw`` defaults to the previous setpoint's.
 ``[[trajectory]]``
     Generators ``square``, ``circle``, ``figure8`` expanded into piecewise-constant waypoints
     every ``step_s`` (default 0.5 s); see :func:`expand_trajectory`.
 ``[link.both]``, ``[link.up]``, ``[link.down]``
-    Base :class:`netem.model.LinkProfile` fields per direction (``both`` applies to up and
+    Base :class:`wavehil.netem.model.LinkProfile` fields per direction (``both`` applies to up and
     down, a direction's own keys override it), ``trace = "traces/x.csv"`` (relative to the
     scenario file) for replay, and ``[[link.<dir>.at]]`` timed changes ``{t = 10.0, <fields>}``
     which become the ``ImpairedLink`` schedule (``both.at`` entries go to both directions;
@@ -231,7 +231,7 @@ class Scenario:
     Attributes
     ----------
     name, description : str
-    sim_config : shared.simulator.SimConfig
+    sim_config : wavehil.app.simulator.SimConfig
         The complete virtual-time configuration.
     criteria : Criteria
     path : str
@@ -367,13 +367,13 @@ def _nonneg(ctx, key, v):
 
 
 def _jitter_dist(ctx, key, v):
-    from netem.jitter import JITTER_DISTS
+    from wavehil.netem.jitter import JITTER_DISTS
 
     return _choice(ctx, key, v, tuple(JITTER_DISTS))
 
 
 def _gilbert(ctx, key, v):
-    from netem.model import GilbertElliott
+    from wavehil.netem.model import GilbertElliott
 
     if v == "off":
         return None
@@ -596,7 +596,7 @@ def _parse_fields(ctx, key, table: dict) -> dict:
 
 def _parse_link(ctx, raw, base_dir):
     """Per direction: (base field dict, trace or None, schedule entries)."""
-    from netem.trace import DelayLossTrace
+    from wavehil.netem.trace import DelayLossTrace
 
     link = _table(ctx, "link", raw)
     _keys(ctx, "link", link, _DIRECTIONS)
@@ -631,7 +631,7 @@ def _parse_link(ctx, raw, base_dir):
 
 
 def _build_links(ctx, parsed):
-    from netem.model import ImpairedLink, LinkProfile
+    from wavehil.netem.model import ImpairedLink, LinkProfile
 
     both_fields, both_trace, both_sched = parsed["both"]
     out = {}
@@ -702,8 +702,8 @@ def load_scenario(path) -> Scenario:
         out-of-range value, a negative time or a missing/bad trace file.  The message names the
         file, the key path and the bad value.
     """
-    from groundstation.compensator import LagGains
-    from vehicle.params import VehicleConfig
+    from wavehil.groundstation.compensator import LagGains
+    from wavehil.vehicle.params import VehicleConfig
 
     from .simulator import SimConfig, VerdictLimits
 
@@ -861,7 +861,7 @@ def evaluate(scenario: Scenario, result, config=None) -> Evaluation:
     Parameters
     ----------
     scenario : Scenario
-    result : shared.simulator.RunResult
+    result : wavehil.app.simulator.RunResult
         Its ``summary`` gives the scalar measures; ``rows``/``columns`` (``t``, ``error_m``)
         the recovery time.
     config : SimConfig, optional
@@ -1002,7 +1002,7 @@ def apply_cli_overrides(config, args, explicit: set[str]):
 
     Raises
     ------
-    shared.cli.CliError
+    wavehil.app.cli.CliError
         For a combination SimConfig / LinkProfile rejects (message names the value).
     """
     from .cli import CliError, _blackouts
@@ -1060,12 +1060,12 @@ def up_args_for(config, args) -> argparse.Namespace:
 
     Raises
     ------
-    shared.cli.CliError
+    wavehil.app.cli.CliError
         Naming every scenario feature that cannot be forwarded (timed changes, traces,
         Gilbert–Elliott, rate, queue limit, jitter correlation, per-direction jitter shape /
         reordering / blackouts, a start point other than the origin, custom verdict limits …).
     """
-    from vehicle.params import VehicleConfig
+    from wavehil.vehicle.params import VehicleConfig
 
     from .cli import CliError
     from .simulator import VerdictLimits
@@ -1073,7 +1073,7 @@ def up_args_for(config, args) -> argparse.Namespace:
     problems = []
     up, down = config.up, config.down
     # the network in full (profiles, timed changes, traces) reaches the shim as a links file
-    # (netem.shim.write_links_file); only the rest has to be expressible as flags
+    # (wavehil.netem.shim.write_links_file); only the rest has to be expressible as flags
     if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
         problems.append("run.start")
     if not config.anti_aliasing:
@@ -1115,7 +1115,7 @@ def up_args_for(config, args) -> argparse.Namespace:
 
 
 def _up_runner(args):
-    """Runner for ``harness="up"``: forward the config as flags to :func:`shared.launcher.run`
+    """Runner for ``harness="up"``: forward the config as flags to :func:`wavehil.app.launcher.run`
     and read the run directory back as a RunResult."""
     import shutil
     import tempfile
@@ -1125,7 +1125,7 @@ def _up_runner(args):
     def run(config):
         from .launcher import run as launch
 
-        from netem.shim import write_links_file
+        from wavehil.netem.shim import write_links_file
 
         ns = up_args_for(config, args)
         keep = args.out is not None
@@ -1187,7 +1187,7 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     args : argparse.Namespace
         Parsed ``wavehil sim`` arguments (``args.scenario`` is the file).
     harness : str
-        ``"sim"`` runs :func:`shared.simulator.simulate`; ``"up"`` forwards the configuration
+        ``"sim"`` runs :func:`wavehil.app.simulator.simulate`; ``"up"`` forwards the configuration
         as flags to the real-process launcher (:func:`up_args_for`: scenarios with features
         flags cannot express are refused with exit 2).  Other harnesses pass ``runner``.
     runner : callable, optional

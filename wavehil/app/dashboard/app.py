@@ -1,9 +1,9 @@
 """``wavehil dashboard``: the Textual terminal dashboard.
 
-Thin shell: the data live in :mod:`shared.dashboard.model` (built on the feed
+Thin shell: the data live in :mod:`wavehil.app.dashboard.model` (built on the feed
 thread, handed over as immutable snapshots at ≤ 10 Hz through a latest-wins
-slot), the text in :mod:`shared.dashboard.views`, commands are built and
-validated by :class:`~shared.dashboard.model.Commands` and published through
+slot), the text in :mod:`wavehil.app.dashboard.views`, commands are built and
+validated by :class:`~wavehil.app.dashboard.model.Commands` and published through
 the feed.  At 80×24 the panels are five pages (keys 1–5); from 150×40 on the
 first four are shown at once, with the fault history (page 5) under the controller.
 """
@@ -25,7 +25,7 @@ from textual.message import Message
 from textual.screen import ModalScreen
 from textual.widgets import Footer, Input, Label, Static
 
-from groundstation.setpoint import SetpointLimits
+from wavehil.groundstation.setpoint import SetpointLimits
 
 from . import views
 from .model import (
@@ -154,8 +154,8 @@ class HelpScreen(ModalScreen):
 
 
 class DashboardApp(App):
-    """The dashboard.  ``feed``: a :class:`~shared.dashboard.feed.ZenohFeed` or
-    :class:`~shared.dashboard.feed.QueueFeed` (anything with ``keys``, ``state``,
+    """The dashboard.  ``feed``: a :class:`~wavehil.app.dashboard.feed.ZenohFeed` or
+    :class:`~wavehil.app.dashboard.feed.QueueFeed` (anything with ``keys``, ``state``,
     ``start(notify)``, ``take()``, ``publish(key, payload)``, ``close()``).
     """
 
@@ -713,16 +713,16 @@ def _home(text: str):
 def run_dashboard(args) -> int:
     """Run the dashboard against a live system; returns the exit status.
 
-    ``args`` needs the transport flags (:func:`shared.transport.add_transport_flags`)
+    ``args`` needs the transport flags (:func:`wavehil.shared.transport.add_transport_flags`)
     and may carry the dashboard flags (:func:`add_dashboard_flags`; defaults apply
     when missing).  Blocks until the user quits or SIGTERM/SIGHUP arrives; the Zenoh
     session is closed in every case.  With ``--parent-pid`` (``wavehil up`` passes it)
-    the death of that process sends this one SIGTERM (:mod:`shared.supervision`).
+    the death of that process sends this one SIGTERM (:mod:`wavehil.shared.supervision`).
     """
-    from shared.cli import CliError
-    from shared.signing import signing_from_args
-    from shared.supervision import signal_self, watch_parent
-    from shared.transport import Keys, transport_from_args
+    from wavehil.app.cli import CliError
+    from wavehil.shared.signing import signing_from_args
+    from wavehil.shared.supervision import signal_self, watch_parent
+    from wavehil.shared.transport import Keys, transport_from_args
 
     from .feed import ZenohFeed
 
@@ -755,9 +755,9 @@ def main(args) -> int:
 
 
 def register(sub) -> None:
-    from shared.signing import add_signing_flags
-    from shared.supervision import add_parent_flag
-    from shared.transport import add_transport_flags
+    from wavehil.shared.signing import add_signing_flags
+    from wavehil.shared.supervision import add_parent_flag
+    from wavehil.shared.transport import add_transport_flags
 
     p = sub.add_parser("dashboard", help="terminal dashboard of a running system (Zenoh)",
                        description="Live view and operator controls of a running wavehil system: vehicle, "

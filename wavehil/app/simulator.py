@@ -31,19 +31,19 @@ from typing import Callable
 
 import numpy as np
 
-from groundstation.baseline import NaiveCompensator
-from groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
-from groundstation.setpoint import SetpointSchedule, ipes_reference
-from netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
-from vehicle.failsafe import LinkLossFailsafe
-from vehicle.params import VehicleConfig
-from vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
+from wavehil.groundstation.baseline import NaiveCompensator
+from wavehil.groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
+from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
+from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
+from wavehil.vehicle.failsafe import LinkLossFailsafe
+from wavehil.vehicle.params import VehicleConfig
+from wavehil.vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
 
-from .options import ControllerKind, Verdict
-from .mavcodec import MavlinkWaveCodec
-from .packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
-from .receivers import ReceiverPolicy, make_receiver
-from .sampling import PassiveHold, PassiveSampler, default_aa_filter
+from wavehil.shared.options import ControllerKind, Verdict
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+from wavehil.shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 
 
 # A packet due "at" a tick must be delivered on that tick: j·T_N + delay is computed in
@@ -218,7 +218,7 @@ class DeliveryReplay:
     """Offer each packet at the ticks a real-time run's receiver took it in.
 
     ``rows`` are the ``(seq, tick)`` pairs a vehicle or ground process logged
-    (``shared.runtime.DeliveryLog``).  The simulated link still runs (same seeds,
+    (``wavehil.shared.runtime.DeliveryLog``).  The simulated link still runs (same seeds,
     so its counters are the run's), but what the receiver is offered at tick j is
     exactly what the real-time receiver took in at tick j: the packets sent with
     those sequence numbers, re-sent by this simulation.  A tick slip of a loaded

@@ -38,7 +38,7 @@ Pieces
 :func:`attach` / :class:`TlogTap`
     Zenoh side: subscribes ``wavehil/<v>/**`` (wave raw/delivered, setpoint,
     telemetry, ground, netem stats/control, events, mode, start) through the
-    owner's :class:`~shared.transport.Node` session.  Its Zenoh callback only
+    owner's :class:`~wavehil.shared.transport.Node` session.  Its Zenoh callback only
     stamps the arrival (monotonic clock) and enqueues on the tap's *own* queue
     (never ``node.inbox``, which the owner's loop drains for its own keys);
     the queue is written either by the tap's own thread (``thread=True``, the
@@ -46,14 +46,14 @@ Pieces
     Zenoh) or by the owner calling :meth:`TlogTap.pump`.
 :func:`read_tlog`, :func:`iter_records`
     Read a log with the project dialect module
-    :mod:`shared.mavlink.wavehil_v20` directly (no ``MAVLINK_DIALECT``).
+    :mod:`wavehil.shared.mavlink.wavehil_v20` directly (no ``MAVLINK_DIALECT``).
 :func:`replay`
     Re-emit the records with their original timing (scaled by ``speed``)
     to a callable, e.g. :func:`zenoh_publisher` for the dashboard.
-``python -m shared.tlog dump FILE [mavlogdump options]``
+``python -m wavehil.app.tlog dump FILE [mavlogdump options]``
     pymavlink's own ``mavlogdump.py`` with the project dialect registered
     in-process (see :func:`register_dialect`); nothing is written to
-    site-packages.  ``python -m shared.tlog stats FILE`` prints the counts.
+    site-packages.  ``python -m wavehil.app.tlog stats FILE`` prints the counts.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator
 
-from shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.mavlink import wavehil_v20 as mav
 
 __all__ = [
     "INDEX_SUFFIX",
@@ -303,7 +303,7 @@ class TlogTap:
 
     Parameters
     ----------
-    node : shared.transport.Node
+    node : wavehil.shared.transport.Node
         Its session is used to declare the tap's own subscriber(s).
     recorder : TlogRecorder or str
         A recorder, or a path (then the tap owns the recorder and closes it).
@@ -324,7 +324,7 @@ class TlogTap:
         self._own_recorder = not isinstance(recorder, TlogRecorder)
         self.base = node.keys.base
         self._prefix = self.base + "/"
-        self._queue: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
+        self._queue: queue.Queue = queue.Queue()  # see wavehil.shared.transport.Node.inbox
         # one fixed offset maps the callback's monotonic stamps to Unix time, so
         # spacing between records is not disturbed by wall-clock steps during a run
         self.unix_offset = time.time() - time.monotonic()
@@ -651,10 +651,10 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
     fast replay outruns the link (``Node.publisher(realtime=True)``).  Call
     it from the replaying thread, never from a Zenoh callback.  Every frame
     goes out with its recorded signature replaced: signed afresh by
-    ``signer`` (a :class:`shared.signing.Signer`), or unsigned without one —
+    ``signer`` (a :class:`wavehil.shared.signing.Signer`), or unsigned without one —
     a recorded signature is stale, and a replay, to any live verifier.
     """
-    from .signing import resign
+    from wavehil.shared.signing import resign
 
     base = base or node.keys.base
     allowed = set(keys)
@@ -679,7 +679,7 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
 def register_dialect(name: str = "wavehil") -> None:
     """Make ``mavutil.mavlink_connection(..., dialect=name)`` use the project module.
 
-    Registers :mod:`shared.mavlink.wavehil_v20` as
+    Registers :mod:`wavehil.shared.mavlink.wavehil_v20` as
     ``pymavlink.dialects.v20.<name>`` in ``sys.modules`` *and* as an attribute
     of the package (mavutil's ``set_dialect`` needs both), in this process
     only: nothing is generated into or copied to site-packages.  Sets
@@ -750,8 +750,8 @@ def _add_actions(p) -> None:
     r.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast, 0 = no waiting)")
     r.add_argument("--wait-s", type=float, default=10.0, metavar="S",
                    help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)")
-    from .signing import add_signing_flags
-    from .transport import add_transport_flags
+    from wavehil.shared.signing import add_signing_flags
+    from wavehil.shared.transport import add_transport_flags
 
     add_transport_flags(r)
     add_signing_flags(r)    # the replayed frames are signed afresh with this key (or unsigned: --no-signing)
@@ -761,8 +761,8 @@ def _add_actions(p) -> None:
 def _cmd_replay(args) -> int:
     """Publish the log's frames on their recorded keys (needs the ``.keys`` index)."""
     from .cli import CliError
-    from .runtime import StopFlag, log
-    from .transport import Keys, Node, transport_from_args
+    from wavehil.shared.runtime import StopFlag, log
+    from wavehil.shared.transport import Keys, Node, transport_from_args
 
     if not os.path.isfile(args.file):
         raise CliError(f"{args.file}: no such file")
@@ -770,7 +770,7 @@ def _cmd_replay(args) -> int:
         raise CliError(f"{args.file}.keys: missing; replay needs the key index written beside the log")
     if not (args.speed >= 0):
         raise CliError(f"--speed must be >= 0, got {args.speed}")
-    from .signing import LINK_IDS, signing_from_args
+    from wavehil.shared.signing import LINK_IDS, signing_from_args
 
     try:
         signing = signing_from_args(args)
@@ -805,7 +805,7 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
     import numpy as np
 
     from .launcher import Recorder, summary_from_rows
-    from .mavcodec import MavEndpoint
+    from wavehil.shared.mavcodec import MavEndpoint
     from .simulator import COLUMNS
 
     class _Item:
@@ -814,7 +814,7 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
         def __init__(self, payload):
             self.payload = payload
 
-    from .signing import UncheckedSignatures
+    from wavehil.shared.signing import UncheckedSignatures
 
     # a signed run's frames are read without their signatures checked: offline there is no key
     recorder = Recorder(MavEndpoint(system_id=254, component_id=191, verifier=UncheckedSignatures()))
@@ -843,8 +843,8 @@ def register(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m shared.tlog dump|stats FILE ...`` (same as ``wavehil tlog ...``)."""
-    parser = argparse.ArgumentParser(prog="python -m shared.tlog",
+    """``python -m wavehil.app.tlog dump|stats FILE ...`` (same as ``wavehil tlog ...``)."""
+    parser = argparse.ArgumentParser(prog="python -m wavehil.app.tlog",
                                      description="Read .tlog files written by wavehil (or any MAVLink tlog).")
     _add_actions(parser)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)

@@ -1,7 +1,7 @@
 """``wavehil router``: a Zenoh router for processes in client mode (containers, several hosts).
 
 The default single-machine topology is a router-less mesh of peers (see
-:mod:`shared.transport`).  For containers, or for processes on several hosts,
+:mod:`wavehil.shared.transport`).  For containers, or for processes on several hosts,
 every process can instead run in *client* mode and connect to one router::
 
     wavehil router                                   # listens on tcp/127.0.0.1:<base-port>
@@ -23,8 +23,8 @@ import argparse
 import sys
 import time
 
-from .runtime import StopFlag, log
-from .transport import DEFAULT_BASE_PORT, DEFAULT_LEASE_MS, TransportConfig, _load_extra, local_endpoint
+from wavehil.shared.runtime import StopFlag, log
+from wavehil.shared.transport import DEFAULT_BASE_PORT, DEFAULT_LEASE_MS, TransportConfig, _load_extra, local_endpoint
 
 ALIVE_KEY = "wavehil/router/alive"
 READY_LINE = "router: listening on"

@@ -1,16 +1,16 @@
 """The dashboard's transport side: a feed thread between Zenoh and the UI.
 
 :class:`FeedPump` is transport-agnostic: one thread drains an inbox of
-:class:`shared.transport.Inbound` items (what a :class:`~shared.transport.Node`'s
+:class:`wavehil.shared.transport.Inbound` items (what a :class:`~wavehil.shared.transport.Node`'s
 subscriber callbacks enqueue), ingests them into a
-:class:`~shared.dashboard.model.DashboardState` and, at most ``rate_hz`` times
+:class:`~wavehil.app.dashboard.model.DashboardState` and, at most ``rate_hz`` times
 a second and only when something changed (or once a second, for the ages),
-delivers one :class:`~shared.dashboard.model.Snapshot`.  Delivery goes
+delivers one :class:`~wavehil.app.dashboard.model.Snapshot`.  Delivery goes
 through a latest-wins slot: while the UI has not taken the previous snapshot
 no new message is posted, the slot is just overwritten — so a 1 kHz source
 costs the UI at most ``rate_hz`` updates a second whatever happens.
 
-:class:`ZenohFeed` owns the Zenoh :class:`~shared.transport.Node` (role
+:class:`ZenohFeed` owns the Zenoh :class:`~wavehil.shared.transport.Node` (role
 ``dashboard``), its subscriptions and the command publishers.  It must be
 closed (the app does it in ``on_unmount``); a leaked session keeps the
 process alive at exit: callback subscribers run on threads that end only
@@ -28,7 +28,7 @@ import threading
 import time
 from typing import Callable
 
-from shared.transport import Inbound, Keys, Node, TransportConfig
+from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
 
 from .model import DashboardState, RecordingPublisher, Snapshot
 
@@ -202,7 +202,7 @@ class QueueFeed(_FeedBase):
                  **state_kw) -> None:
         self.keys = keys or Keys(1)
         self.threaded = threaded
-        self.inbox: queue.Queue = queue.Queue()  # see shared.transport.Node.inbox
+        self.inbox: queue.Queue = queue.Queue()  # see wavehil.shared.transport.Node.inbox
         self.roles = set(presence or ())
         self.pump = FeedPump(DashboardState(self.keys.vehicle_id, **state_kw), self.inbox,
                              lambda: self.roles, rate_hz)
@@ -237,7 +237,7 @@ class ZenohFeed(_FeedBase):
 
     def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, signing=None,
                  **state_kw) -> None:
-        from shared.signing import OFF
+        from wavehil.shared.signing import OFF
 
         self.keys = keys
         signing = signing or OFF
