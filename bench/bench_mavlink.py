@@ -20,7 +20,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, mav  # noqa: E402
-from wavehil.shared.packets import BinaryCodec, Direction, WavePacket  # noqa: E402
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.packets import BinaryCodec  # noqa: E402
 
 
 def best_us(fn, number: int, repeat: int) -> float:

@@ -36,7 +36,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec  # noqa: E402
-from wavehil.shared.packets import BinaryCodec, Direction, RejectedFrame, WavePacket  # noqa: E402
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.packets import BinaryCodec, RejectedFrame  # noqa: E402
 from wavehil.shared.signing import Signer, Verifier  # noqa: E402
 
 KEY = bytes(range(32))

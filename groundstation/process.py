@@ -21,13 +21,16 @@ import math
 import numpy as np
 
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import Direction, RejectCounter, WavePacket, sample_energy
+from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.packets import RejectCounter
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, accept_wave, add_process_flags, log, serve
 from wavehil.shared.transport import Node
 
-from .baseline import NaiveCompensator
-from .compensator import LagGains, WaveCompensator, recommended_epsilon
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.lag import LagGains, recommended_epsilon
+
+from .compensator import WaveCompensator
 from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference
 
 CHANNELS = 4

@@ -46,16 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from .jitter import (
-    _INV_SQRT2,
-    _NEG_INV_A,
-    _PARETO_MEAN,
-    _PARETO_STD,
-    _TINY,
-    JITTER_DISTS,
-    PARETONORMAL_SCALE,
-    gaussian_corr,
-)
+from .jitter import _INV_SQRT2, _NEG_INV_A, _PARETO_MEAN, _PARETO_STD, _TINY, JITTER_DISTS, PARETONORMAL_SCALE, gaussian_corr
 from .trace import DelayLossTrace
 
 __all__ = [

@@ -66,7 +66,8 @@ from functools import lru_cache
 from typing import Any
 
 from wavehil.shared.mavlink import wavehil_v20 as mav
-from wavehil.shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [
     "CONTROLLERS",

@@ -42,7 +42,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from .packets import WavePacket, sample_energy
+from .samples import WavePacket, sample_energy
 
 __all__ = [
     "BudgetReceiver",

@@ -12,19 +12,9 @@ import numpy as np
 import pytest
 from scipy import linalg, signal
 
-from wavehil.groundstation.baseline import NaiveCompensator
-from wavehil.groundstation.compensator import (
-    METHODS,
-    DiscreteLag,
-    LagGains,
-    WaveCompensator,
-    ipesh_transform,
-    lag_coefficients,
-    lag_continuous,
-    lag_ipesh,
-    lag_tustin,
-    recommended_epsilon,
-)
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.lag import METHODS, DiscreteLag, LagGains, ipesh_transform, lag_coefficients, lag_continuous, lag_ipesh, lag_tustin, recommended_epsilon
+from wavehil.groundstation.compensator import WaveCompensator
 from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
 
 # Gain sets: the report's default, no proportional part, a fast lag, and a large ε_b whose

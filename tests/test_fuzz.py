@@ -39,16 +39,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from wavehil.netem.model import GilbertElliott, LinkProfile
-from wavehil.shared.mavcodec import (
-    PARSE_REJECT_REASONS,
-    WAVE_REJECT_REASONS,
-    MavEndpoint,
-    MavlinkWaveCodec,
-    link_config_changes,
-    mav,
-    mode_changes,
-)
-from wavehil.shared.packets import REJECT_REASONS, BinaryCodec, Direction, RejectedFrame, WavePacket
+from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, link_config_changes, mav, mode_changes
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.packets import REJECT_REASONS, BinaryCodec, RejectedFrame
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
 from wavehil.shared.signing import SIGNING_REJECT_REASONS, Signer, Verifier
 

@@ -12,19 +12,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from wavehil.shared import mavcodec
-from wavehil.shared.mavcodec import (
-    PARSE_REJECT_REASONS,
-    TYPE_MASK_POSITION_YAW,
-    WAVE_REJECT_REASONS,
-    MavEndpoint,
-    MavlinkWaveCodec,
-    enum_code,
-    enum_name,
-    link_config_changes,
-    mav,
-    mode_changes,
-)
-from wavehil.shared.packets import Direction, RejectedFrame, WavePacket
+from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, TYPE_MASK_POSITION_YAW, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, enum_code, enum_name, link_config_changes, mav, mode_changes
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.packets import RejectedFrame
 
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

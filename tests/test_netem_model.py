@@ -18,22 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, special
 
-from wavehil.netem.jitter import (
-    JITTER_DISTS,
-    PARETONORMAL_SCALE,
-    gaussian_corr,
-    lag1_corr,
-    standard_jitter,
-)
-from wavehil.netem.model import (
-    BLOCK,
-    DelayLossTrace,
-    Delivery,
-    GilbertElliott,
-    ImpairedLink,
-    LinkProfile,
-    LinkStats,
-)
+from wavehil.netem.jitter import JITTER_DISTS, PARETONORMAL_SCALE, gaussian_corr, lag1_corr, standard_jitter
+from wavehil.netem.model import BLOCK, DelayLossTrace, Delivery, GilbertElliott, ImpairedLink, LinkProfile, LinkStats
 
 SEED = 20240613
 

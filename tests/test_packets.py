@@ -8,16 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wavehil.shared.packets import (
-    REJECT_REASONS,
-    BinaryCodec,
-    Direction,
-    PacketSequencer,
-    RejectCounter,
-    RejectedFrame,
-    WavePacket,
-    sample_energy,
-)
+from wavehil.shared.samples import Direction, PacketSequencer, WavePacket, sample_energy
+from wavehil.shared.packets import REJECT_REASONS, BinaryCodec, RejectCounter, RejectedFrame
 
 finite = st.floats(allow_nan=False, allow_infinity=False)
 packets = st.builds(

@@ -7,15 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wavehil.shared.packets import Direction, PacketSequencer, WavePacket, sample_energy
-from wavehil.shared.receivers import (
-    BudgetReceiver,
-    HoldLastReceiver,
-    PlayoutReceiver,
-    ReceiverPolicy,
-    ZeroReceiver,
-    make_receiver,
-)
+from wavehil.shared.samples import Direction, PacketSequencer, WavePacket, sample_energy
+from wavehil.shared.receivers import BudgetReceiver, HoldLastReceiver, PlayoutReceiver, ReceiverPolicy, ZeroReceiver, make_receiver
 
 M = 4
 # Relative tolerance when comparing the receiver's ledger with energies recomputed here by another

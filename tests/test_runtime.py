@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from wavehil.shared.packets import Direction, WavePacket
+from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402

@@ -8,13 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from wavehil.shared.sampling import (
-    PassiveHold,
-    PassiveSampler,
-    aa_peak_gain,
-    default_aa_filter,
-    validate_aa_filter,
-)
+from wavehil.shared.sampling import PassiveHold, PassiveSampler, aa_peak_gain, default_aa_filter, validate_aa_filter
 
 # Relative tolerance for energy inequalities that hold exactly in real arithmetic: every energy is a
 # float64 sum of at most a few thousand squares, so rounding is < 1e-13 relative; 1e-12 leaves margin

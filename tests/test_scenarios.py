@@ -15,18 +15,7 @@ import numpy as np
 import pytest
 
 from wavehil.app import cli
-from wavehil.app.scenario import (
-    Criteria,
-    Scenario,
-    ScenarioError,
-    apply_cli_overrides,
-    blackout_end_s,
-    evaluate,
-    expand_trajectory,
-    explicit_cli_flags,
-    load_scenario,
-    recovery_time_s,
-)
+from wavehil.app.scenario import Criteria, Scenario, ScenarioError, apply_cli_overrides, blackout_end_s, evaluate, expand_trajectory, explicit_cli_flags, load_scenario, recovery_time_s
 from wavehil.app.simulator import COLUMNS, RunResult, SimConfig, simulate
 
 HERE = os.path.dirname(os.path.abspath(__file__))

@@ -17,7 +17,7 @@ import subprocess
 import time
 
 from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
-from wavehil.shared.packets import Direction, WavePacket
+from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.signing import LINK_IDS, Signer
 from wavehil.shared.transport import Keys
 from tests.support import TEST_SIGNING_KEY, free_base_port, leftover

@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from wavehil.groundstation.baseline import NaiveCompensator
-from wavehil.groundstation.compensator import LagGains
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.lag import LagGains
 
 
 class FailsafeAction(str, enum.Enum):

@@ -21,13 +21,14 @@ import math
 import numpy as np
 
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import Direction, RejectCounter, WavePacket, sample_energy
+from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.packets import RejectCounter
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, accept_wave, add_process_flags, log, serve
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from wavehil.shared.transport import Node
 
-from wavehil.groundstation.compensator import LagGains
+from wavehil.shared.lag import LagGains
 
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig

@@ -28,10 +28,7 @@ import math
 
 import numpy as np
 
-from .backstepping import (
-    SINGULAR, ChainSpec, ChainSystem, controller_eval, njit, storage_value, supply_rate,
-    FIRST, W, XO, XIO, UBO,
-)
+from .backstepping import SINGULAR, ChainSpec, ChainSystem, controller_eval, njit, storage_value, supply_rate, FIRST, W, XO, XIO, UBO
 from .params import VehicleConfig
 
 N_PLANT = 16

@@ -188,7 +188,7 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def sim_config(args):
-    from wavehil.groundstation.compensator import LagGains
+    from wavehil.shared.lag import LagGains
     from wavehil.vehicle.params import VehicleConfig
 
     from .simulator import SimConfig

@@ -702,7 +702,7 @@ def load_scenario(path) -> Scenario:
         out-of-range value, a negative time or a missing/bad trace file.  The message names the
         file, the key path and the bad value.
     """
-    from wavehil.groundstation.compensator import LagGains
+    from wavehil.shared.lag import LagGains
     from wavehil.vehicle.params import VehicleConfig
 
     from .simulator import SimConfig, VerdictLimits

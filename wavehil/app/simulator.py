@@ -31,8 +31,9 @@ from typing import Callable
 
 import numpy as np
 
-from wavehil.groundstation.baseline import NaiveCompensator
-from wavehil.groundstation.compensator import LagGains, WaveCompensator, recommended_epsilon
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.lag import LagGains, recommended_epsilon
+from wavehil.groundstation.compensator import WaveCompensator
 from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 from wavehil.vehicle.failsafe import LinkLossFailsafe
@@ -41,7 +42,8 @@ from wavehil.vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, Quadroto
 
 from wavehil.shared.options import ControllerKind, Verdict
 from wavehil.shared.mavcodec import MavlinkWaveCodec
-from wavehil.shared.packets import Direction, RejectCounter, RejectedFrame, WavePacket, sample_energy
+from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.packets import RejectCounter, RejectedFrame
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 

@@ -28,16 +28,7 @@ from textual.widgets import Footer, Input, Label, Static
 from wavehil.groundstation.setpoint import SetpointLimits
 
 from . import views
-from .model import (
-    PRESET_DWELL_S,
-    Commands,
-    Snapshot,
-    WaypointRunner,
-    parse_blackout,
-    parse_impairment,
-    parse_setpoint_fields,
-    preset_waypoints,
-)
+from .model import PRESET_DWELL_S, Commands, Snapshot, WaypointRunner, parse_blackout, parse_impairment, parse_setpoint_fields, preset_waypoints
 from .widgets import Plot, TextPanel
 
 PAGES = (("flight", "Flight"), ("link", "Link"), ("passivity", "Passivity"), ("command", "Command"),

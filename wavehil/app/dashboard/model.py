@@ -78,14 +78,7 @@ import numpy as np
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from wavehil.shared.mavcodec import (
-    MavEndpoint,
-    controller_name,
-    direction_code,
-    mav,
-    receiver_name,
-    verdict_name,
-)
+from wavehil.shared.mavcodec import MavEndpoint, controller_name, direction_code, mav, receiver_name, verdict_name
 from wavehil.shared.transport import Keys
 
 __all__ = [

@@ -12,14 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .compensator import (
-    DiscreteLag,
-    LagGains,
-    _channel_values,
-    _method_name,
-    _positive_float,
-    lag_coefficients,
-)
+from .lag import DiscreteLag, LagGains, _channel_values, _method_name, _positive_float, lag_coefficients
 
 __all__ = ["NaiveCompensator"]
 
