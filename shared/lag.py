@@ -23,6 +23,8 @@ from numbers import Integral, Real
 import numpy as np
 from scipy.linalg import expm
 
+from .options import Discretisation, choices
+
 __all__ = [
     "LagGains",
     "lag_continuous",
@@ -36,7 +38,7 @@ __all__ = [
 ]
 
 #: Discretisation methods accepted by :func:`lag_coefficients` and the compensators.
-METHODS = ("tustin", "ipesh")
+METHODS = tuple(choices(Discretisation))
 
 _F64 = np.dtype(np.float64)
 

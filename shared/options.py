@@ -1,4 +1,4 @@
-"""Option enums shared by the simulator, the processes and the CLI."""
+"""Option enums of the loop: one place drives the CLI choices, validation and the wire tables."""
 
 from __future__ import annotations
 
@@ -31,6 +31,29 @@ class Verdict(str, enum.Enum):
     def stable(self) -> bool:
         """Bounded (the L2-stability claim): OK, or BOUNDED without tracking."""
         return self in (Verdict.OK, Verdict.BOUNDED)
+
+
+class ModelVariant(str, enum.Enum):
+    """Design model used by the backstepping controller."""
+
+    PAPER = "paper"
+    EXACT = "exact"
+
+
+class FailsafeAction(str, enum.Enum):
+    """What the vehicle flies when the downlink has been silent too long."""
+
+    NONE = "none"
+    HOLD = "hold"
+    RTL = "rtl"
+    LAND = "land"
+
+
+class Discretisation(str, enum.Enum):
+    """How the lag compensator is discretised at T_N (docs/theory.md §5.2, §5.3)."""
+
+    TUSTIN = "tustin"
+    IPESH = "ipesh"
 
 
 def choices(enum_cls) -> list[str]:

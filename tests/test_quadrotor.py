@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from wavehil.vehicle.params import QuadrotorParams, VehicleConfig
-from wavehil.vehicle.quadrotor import LoopMode, ModelVariant, QuadrotorLoop, kernel_params, plant_rhs, quad_fg, quadrotor_system, rotor_commands, to_triangular
+from wavehil.shared.options import ModelVariant
+from wavehil.vehicle.quadrotor import LoopMode, QuadrotorLoop, kernel_params, plant_rhs, quad_fg, quadrotor_system, rotor_commands, to_triangular
 
 RNG = np.random.default_rng(2011)
 

@@ -28,13 +28,7 @@ import numpy as np
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.lag import LagGains
-
-
-class FailsafeAction(str, enum.Enum):
-    NONE = "none"
-    HOLD = "hold"
-    RTL = "rtl"
-    LAND = "land"
+from wavehil.shared.options import FailsafeAction
 
 
 class FailsafeState(enum.IntEnum):

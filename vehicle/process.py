@@ -32,7 +32,9 @@ from wavehil.shared.lag import LagGains
 
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
-from .quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
+from wavehil.shared.options import ModelVariant
+
+from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_GENERIC = 0

@@ -29,6 +29,8 @@ import math
 import numpy as np
 
 from .backstepping import SINGULAR, ChainSpec, ChainSystem, controller_eval, njit, storage_value, supply_rate, FIRST, W, XO, XIO, UBO
+from wavehil.shared.options import ModelVariant
+
 from .params import VehicleConfig
 
 N_PLANT = 16
@@ -38,13 +40,6 @@ CHANNELS = 4  # ū, v̄ ordered (N, E, D, ψ)
 STATUS_SINGULAR = SINGULAR      # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = ±90°)
 STATUS_SATURATED = 2            # some rotor command was clipped to [0, T_max]
 STATUS_NONFINITE = 4            # the state became NaN/inf
-
-
-class ModelVariant(str, enum.Enum):
-    """Design model used by the backstepping controller."""
-
-    PAPER = "paper"
-    EXACT = "exact"
 
 
 class LoopMode(enum.IntEnum):

@@ -38,7 +38,8 @@ from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 from wavehil.vehicle.failsafe import LinkLossFailsafe
 from wavehil.vehicle.params import VehicleConfig
-from wavehil.vehicle.quadrotor import CHANNELS, LoopMode, ModelVariant, QuadrotorLoop
+from wavehil.shared.options import ModelVariant
+from wavehil.vehicle.quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 
 from wavehil.shared.options import ControllerKind, Verdict
 from wavehil.shared.mavcodec import MavlinkWaveCodec

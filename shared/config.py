@@ -1,0 +1,285 @@
+"""The loop configuration: one frozen, validated record that both harnesses and every side read.
+
+Resolved once, defaults → scenario file → flags, by whoever starts the loop (``wavehil sim``,
+``wavehil up``, a scenario); ``wavehil up`` writes it to ``RUN_DIR/loop.json`` and hands the
+file to its children with ``--loop-config``, as it does the links file.  The command-line
+flags are generated from :data:`FLAGS`, one table: a flag that is not given leaves the value
+alone (its argparse default is ``SUPPRESS``), so "given explicitly" needs no parser internals.
+
+Symbols: ``period_s`` is the network period T_N, ``step_s`` the vehicle step h (T_N = N·h),
+``epsilon`` the scattering gain ε of the wave transforms (16)/(17) (None: K_P + K_I,
+docs/theory.md §1.7), ``kp``/``ki``/``omega_i``/``epsilon_b`` the lag's K_P, K_I, ω_I, ε_b
+(ISIS-11-104 Sec. IX, docs/theory.md §5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from .lag import LagGains, recommended_epsilon
+from .options import ControllerKind, Discretisation, FailsafeAction, ModelVariant, choices
+from .receivers import ReceiverPolicy
+
+__all__ = ["FLAGS", "ConfigError", "Flag", "LoopConfig", "add_loop_config_flags", "loop_config_from_args",
+           "read_loop_config", "write_loop_config"]
+
+
+class ConfigError(ValueError):
+    """A loop configuration value that cannot be flown; the message names the setting."""
+
+
+#: Receiver policies a user may pick; ``hold_last`` is the baseline's own, not an option.
+RECEIVER_CHOICES = [p.value for p in ReceiverPolicy if p.passive]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Everything that shapes the closed loop, the same in ``sim``, ``up`` and each process."""
+
+    controller: ControllerKind = ControllerKind.PASSIVE
+    receiver: ReceiverPolicy = ReceiverPolicy.BUDGET
+    playout_ticks: int = 2
+    model: ModelVariant = ModelVariant.EXACT
+    epsilon: float | None = None
+    period_s: float = 0.02
+    step_s: float = 0.001
+    discretisation: Discretisation = Discretisation.TUSTIN
+    kp: float = 2.0
+    ki: float = 4.0
+    omega_i: float = 3.0
+    epsilon_b: float = 0.002
+    anti_aliasing: bool = True
+    failsafe: FailsafeAction = FailsafeAction.HOLD
+    failsafe_after_s: float = 2.0
+    telemetry_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        for name, enum_cls in (("controller", ControllerKind), ("receiver", ReceiverPolicy),
+                               ("model", ModelVariant), ("discretisation", Discretisation),
+                               ("failsafe", FailsafeAction)):
+            value = getattr(self, name)
+            try:
+                object.__setattr__(self, name, enum_cls(value))
+            except ValueError:
+                raise ConfigError(f"{name} must be one of {', '.join(choices(enum_cls))}, got {value!r}") from None
+        if isinstance(self.playout_ticks, bool) or not isinstance(self.playout_ticks, int) or self.playout_ticks < 0:
+            raise ConfigError(f"playout delay must be a whole number of ticks >= 0, got {self.playout_ticks!r}")
+        for name in ("period_s", "step_s", "kp", "ki", "omega_i", "epsilon_b", "failsafe_after_s", "telemetry_hz"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.kp < 0:
+            raise ConfigError(f"K_P must be >= 0, got {self.kp!r}")
+        for name in ("period_s", "step_s", "ki", "omega_i", "epsilon_b", "failsafe_after_s", "telemetry_hz"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if self.epsilon is not None:
+            if isinstance(self.epsilon, bool) or not isinstance(self.epsilon, (int, float)) \
+                    or not (math.isfinite(self.epsilon) and self.epsilon > 0):
+                raise ConfigError(f"epsilon (scattering gain ε) must be finite and > 0, got {self.epsilon!r}")
+            object.__setattr__(self, "epsilon", float(self.epsilon))
+        if not isinstance(self.anti_aliasing, bool):
+            raise ConfigError(f"anti_aliasing must be true or false, got {self.anti_aliasing!r}")
+        ratio = self.period_s / self.step_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(f"network period T_N={self.period_s * 1e3:g} ms must be a positive whole multiple "
+                              f"of the vehicle step h={self.step_s * 1e3:g} ms")
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def ratio(self) -> int:
+        """N = T_N / h, vehicle steps per network period."""
+        return int(round(self.period_s / self.step_s))
+
+    @property
+    def gains(self) -> LagGains:
+        """The lag's gains (K_P, K_I, ω_I, ε_b): the ground station's and the failsafe's, always the same."""
+        return LagGains(kp=self.kp, ki=self.ki, omega_i=self.omega_i, epsilon_b=self.epsilon_b)
+
+    @property
+    def scattering_gain(self) -> float:
+        """ε: the configured one, or K_P + K_I (docs/theory.md §1.7)."""
+        return self.epsilon if self.epsilon is not None else recommended_epsilon(self.gains)
+
+    @property
+    def effective_receiver(self) -> ReceiverPolicy:
+        """The receiver both ends run: the configured policy, or ``hold_last`` for the naive baseline."""
+        return self.receiver if self.controller is ControllerKind.PASSIVE else ReceiverPolicy.HOLD_LAST
+
+    def replace(self, **changes: Any) -> LoopConfig:
+        """A copy with ``changes`` applied and validated; ConfigError for an unknown name."""
+        unknown = sorted(set(changes) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ConfigError(f"unknown loop setting(s): {', '.join(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = value.value if hasattr(value, "value") else value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "loop configuration") -> LoopConfig:
+        if not isinstance(data, dict):
+            raise ConfigError(f"{source}: expected a table of loop settings, got {type(data).__name__}")
+        try:
+            return cls().replace(**data)
+        except ConfigError as exc:
+            raise ConfigError(f"{source}: {exc}") from None
+        except TypeError as exc:  # pragma: no cover - replace() names unknown fields first
+            raise ConfigError(f"{source}: {exc}") from None
+
+
+def write_loop_config(config: LoopConfig, path: str) -> None:
+    with open(path, "w") as fh:
+        json.dump(config.to_dict(), fh, indent=2)
+        fh.write("\n")
+
+
+def read_loop_config(path: str) -> LoopConfig:
+    """The configuration a launcher wrote; ConfigError naming the file and the problem."""
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise ConfigError(f"cannot read loop configuration {path}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{path}: not a loop configuration (JSON error at line {exc.lineno}: {exc.msg})") from None
+    return LoopConfig.from_dict(data, source=path)
+
+
+# ---------------------------------------------------------------------- flags
+def _number(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], float]:
+    """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail at the flag, not in the math."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+        if value < lo or value > hi or (lo_open and value == lo):
+            left = "(" if lo_open else "["
+            raise argparse.ArgumentTypeError(f"must be in {left}{lo:g}, {hi:g}], got {text!r}")
+        return value
+    return parse
+
+
+def _ticks(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number of ticks: {text!r}") from None
+    if not 0 <= value <= 10000:
+        raise argparse.ArgumentTypeError(f"must be in [0, 10000] ticks, got {text!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Flag:
+    """One command-line flag of a :class:`LoopConfig` field (``scale`` turns the flag's unit into the field's)."""
+
+    field: str
+    flag: str
+    parse: Callable[[str], Any] | None
+    help: str
+    metavar: str | None = None
+    choices: tuple[str, ...] | None = None
+    scale: float = 1.0
+
+
+FLAGS: tuple[Flag, ...] = (
+    Flag("controller", "--controller", None, "passive: wave variables + strictly output passive lag; "
+         "naive: the ordinary networked PI baseline (not passive)", choices=tuple(choices(ControllerKind))),
+    Flag("receiver", "--receiver", None, "wave receiver policy of the passive loop", choices=tuple(RECEIVER_CHOICES)),
+    Flag("playout_ticks", "--playout-ticks", _ticks, "playout receiver delay in network periods", "D"),
+    Flag("model", "--model", None, "design model of the backstepping controller", choices=tuple(choices(ModelVariant))),
+    Flag("epsilon", "--epsilon", _number(1e-6, 1e6), "scattering gain ε of the wave transforms (default K_P + K_I)",
+         "EPS"),
+    Flag("period_s", "--period-ms", _number(0, 10000, lo_open=True), "network period T_N [ms]", "MS", scale=1e-3),
+    Flag("step_s", "--step-ms", _number(0.01, 1000), "vehicle step h [ms]", "MS", scale=1e-3),
+    Flag("discretisation", "--discretisation", None, "lag compensator discretisation",
+         choices=tuple(choices(Discretisation))),
+    Flag("kp", "--kp", _number(0, 1e6), "lag compensator K_P"),
+    Flag("ki", "--ki", _number(0, 1e6, lo_open=True), "lag compensator K_I"),
+    Flag("omega_i", "--omega-i", _number(0, 1e6, lo_open=True), "lag compensator ω_I [rad/s]"),
+    Flag("epsilon_b", "--epsilon-b", _number(0, 1e3, lo_open=True),
+         "lag compensator ε_b, which makes it strictly output passive"),
+    Flag("failsafe", "--failsafe", None, "the vehicle's link-loss failsafe", choices=tuple(choices(FailsafeAction))),
+    Flag("failsafe_after_s", "--failsafe-after-s", _number(0, 1e6, lo_open=True),
+         "downlink silence that triggers the failsafe [s]", "S"),
+    Flag("telemetry_hz", "--telemetry-hz", _number(0, 1000, lo_open=True), "telemetry rate of the processes [Hz]",
+         "HZ"),
+)
+
+
+def _default_text(flag: Flag) -> str:
+    value = getattr(LoopConfig(), flag.field)
+    if value is None:
+        return ""
+    if hasattr(value, "value"):
+        value = value.value
+    if flag.scale != 1.0:
+        value = value / flag.scale
+    return f" (default {value:g})" if isinstance(value, float) else f" (default {value})"
+
+
+def add_loop_config_flags(parser: Any, config_file: bool = True) -> None:
+    """Add one flag per :data:`FLAGS` entry (and ``--loop-config FILE``) to ``parser`` or an argument group."""
+    for flag in FLAGS:
+        kwargs: dict[str, Any] = {"dest": "loop_" + flag.field, "default": argparse.SUPPRESS,
+                                  "help": flag.help + _default_text(flag)}
+        if flag.choices is not None:
+            kwargs["choices"] = list(flag.choices)
+        else:
+            kwargs["type"] = flag.parse
+            kwargs["metavar"] = flag.metavar or "X"
+        parser.add_argument(flag.flag, **kwargs)
+    parser.add_argument("--no-anti-aliasing", dest="loop_anti_aliasing", action="store_false",
+                        default=argparse.SUPPRESS, help="sample without the passive anti-aliasing filter")
+    if config_file:
+        parser.add_argument("--loop-config", metavar="FILE", default=None,
+                            help="start from this loop configuration (JSON, as wavehil up writes it); "
+                                 "flags given here override it")
+
+
+def loop_flag_changes(args: Any) -> dict[str, Any]:
+    """The loop settings given explicitly on the command line, in the fields' units."""
+    changes: dict[str, Any] = {}
+    for flag in FLAGS:
+        if hasattr(args, "loop_" + flag.field):
+            value = getattr(args, "loop_" + flag.field)
+            changes[flag.field] = value * flag.scale if flag.scale != 1.0 else value
+    if hasattr(args, "loop_anti_aliasing"):
+        changes["anti_aliasing"] = bool(args.loop_anti_aliasing)
+    return changes
+
+
+def loop_config_from_args(args: Any, base: LoopConfig | None = None) -> LoopConfig:
+    """Resolve the loop configuration: ``base`` (or ``--loop-config FILE``, or the defaults) → flags.
+
+    Raises ConfigError with a one-line message for a value that cannot be flown.
+    """
+    if base is None:
+        path = getattr(args, "loop_config", None)
+        base = read_loop_config(path) if path else LoopConfig()
+    return base.replace(**loop_flag_changes(args))
+
+
+def flag_for(field: str) -> str:
+    """The command-line flag of a :class:`LoopConfig` field (for messages)."""
+    for flag in FLAGS:
+        if flag.field == field:
+            return flag.flag
+    if field == "anti_aliasing":
+        return "--no-anti-aliasing"
+    raise KeyError(field)
