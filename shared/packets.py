@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import struct
 import zlib
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from .samples import Direction, WavePacket
@@ -238,5 +239,41 @@ class RejectCounter:
         """Total number of rejections."""
         return self._total
 
+    def merged(self, other: RejectCounter) -> RejectCounter:
+        """A new counter holding both counters' rejections."""
+        out = RejectCounter()
+        for counter in (self, other):
+            for reason, n in counter._counts.items():
+                out._counts[reason] = out._counts.get(reason, 0) + n
+            out._total += counter._total
+        return out
+
     def __repr__(self) -> str:
         return f"RejectCounter({self._counts!r})"
+
+
+def decode_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, max_lead_ticks: int | None,
+                rejects: RejectCounter):
+    """Decode one delivered wave frame for this receiver, or count why not and return None.
+
+    ``max_lead_ticks`` (None without a shared epoch): with a shared epoch no honest sender
+    is ahead of our tick, and a far-future seq would make every later sample look stale.
+    """
+    try:
+        packet = codec.decode(payload, vehicle_id=vehicle_id, direction=direction)
+    except RejectedFrame as exc:
+        rejects.add(exc.reason)
+        return None
+    if max_lead_ticks is not None and packet.seq > tick + max_lead_ticks:
+        rejects.add("future_seq")
+        return None
+    return packet
+
+
+@dataclass
+class TickOutput:
+    """What one call of a vehicle or ground node returns to its harness."""
+
+    frames: list[bytes] = field(default_factory=list)   # wave frames to send
+    events: list[str] = field(default_factory=list)     # one-line operator events
+    accepted: list[int] = field(default_factory=list)   # seqs of the wave samples taken in (delivery log)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from wavehil.app.simulator import SimConfig, simulate
+from wavehil.shared.config import LoopConfig
 from wavehil.vehicle.failsafe import FailsafeState, LinkLossFailsafe
 
 T = 0.02
@@ -70,7 +71,7 @@ STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
 def test_ten_second_blackout_in_the_simulator(action):
     """The vehicle stays bounded during a 10 s blackout and tracks again once the link is back."""
     s = simulate(SimConfig(duration_s=32.0, setpoints=STEP, up=_blackout(), down=_blackout(),
-                           failsafe=action)).summary
+                           loop=LoopConfig(failsafe=action))).summary
     assert s["stable"], s["verdict"]
     assert s["failsafe"]["activations"] == 1 and s["failsafe"]["recoveries"] == 1
     assert s["final_error_m"] < 0.05
@@ -78,7 +79,8 @@ def test_ten_second_blackout_in_the_simulator(action):
 
 
 def test_hold_keeps_the_vehicle_near_where_the_link_was_lost():
-    res = simulate(SimConfig(duration_s=16.0, setpoints=STEP, up=_blackout(), down=_blackout(), failsafe="hold"))
+    res = simulate(SimConfig(duration_s=16.0, setpoints=STEP, up=_blackout(), down=_blackout(),
+                           loop=LoopConfig(failsafe="hold")))
     cols = res.columns
     t = res.rows[:, cols.index("t")]
     pos = res.rows[:, [cols.index(c) for c in ("n", "e", "d")]]

@@ -9,6 +9,8 @@ import signal
 import socket
 import types
 
+from wavehil.shared.config import LoopConfig
+
 import pytest
 
 from wavehil.app.cli import DASH, format_summary
@@ -20,8 +22,7 @@ from tests.support import free_base_port, wait_until
 
 
 def _args(**kw):
-    base = dict(step_ms=1.0, period_ms=20.0, controller="passive", receiver="budget", model="exact", seed=0,
-                duration=5.0, connect=[], base_port=17447)
+    base = dict(loop=LoopConfig(), seed=0, duration=5.0, connect=[], base_port=17447)
     base.update(kw)
     return types.SimpleNamespace(**base)
 

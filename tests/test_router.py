@@ -280,7 +280,7 @@ def test_entrypoint_flags_parse_with_the_real_cli():
     netem = parser.parse_args(ep.build_argv(["netem"], env)[1:])
     assert (netem.delay_ms, netem.loss, netem.jitter_dist, netem.seed, netem.blackout) == (200, 0.1, "normal", 7, ["5:6"])
     ground = parser.parse_args(ep.build_argv(["ground"], env)[1:])
-    assert ground.receiver == "playout" and len(ground.setpoint) == 1
+    assert ground.loop_receiver == "playout" and len(ground.setpoint) == 1
 
 
 def test_healthcheck_keys_and_verdict_target():

@@ -17,6 +17,7 @@ import pytest
 from wavehil.app import cli
 from wavehil.app.scenario import Criteria, Scenario, ScenarioError, apply_cli_overrides, blackout_end_s, evaluate, expand_trajectory, explicit_cli_flags, load_scenario, recovery_time_s
 from wavehil.app.simulator import COLUMNS, RunResult, SimConfig, simulate
+from wavehil.shared.config import LoopConfig
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SCENARIO_DIR = os.path.join(os.path.dirname(HERE), "scenarios")
@@ -41,7 +42,8 @@ def _run(name: str):
 
 def _mutated(name: str, **changes):
     sc = load_scenario(_path(name))
-    cfg = dataclasses.replace(sc.sim_config, **changes)
+    loop_changes = {k: changes.pop(k) for k in list(changes) if k in ("controller", "receiver", "model")}
+    cfg = dataclasses.replace(sc.sim_config, loop=sc.sim_config.loop.replace(**loop_changes), **changes)
     return evaluate(sc, simulate(cfg), cfg)
 
 
@@ -57,8 +59,8 @@ def test_library_covers_the_issue():
     assert len(pairs) >= 2, pairs
     for n in pairs:
         naive, passive = load_scenario(_path(n)), load_scenario(_path(n[len("naive_"):]))
-        assert naive.criteria.expect_unstable and naive.sim_config.controller.value == "naive"
-        assert passive.sim_config.controller.value == "passive"
+        assert naive.criteria.expect_unstable and naive.sim_config.loop.controller.value == "naive"
+        assert passive.sim_config.loop.controller.value == "passive"
         # "same network": identical link configuration and setpoints in both halves
         for attr in ("up", "down", "up_schedule", "down_schedule", "setpoints", "duration_s", "seed"):
             assert getattr(naive.sim_config, attr) == getattr(passive.sim_config, attr), (n, attr)
@@ -113,8 +115,8 @@ HOLD_LAST_BREAKS_LEDGER = ["jitter_reorder", "loss_20", "loss_bursty", "dup_corr
 
 
 def test_simulator_accepts_hold_last_in_the_passive_loop():
-    cfg = SimConfig(receiver="hold_last", duration_s=1.0)
-    assert cfg.receiver.value == "hold_last" and cfg.controller.value == "passive"
+    cfg = SimConfig(loop=LoopConfig(receiver="hold_last"), duration_s=1.0)
+    assert cfg.loop.receiver.value == "hold_last" and cfg.loop.controller.value == "passive"
     assert simulate(cfg).summary["receiver"] == "hold_last"
 
 
@@ -124,7 +126,7 @@ def test_non_passive_hold_last_receiver_fails_the_ledger(name):
     seeds = [sc.sim_config.seed] + [s for s in range(10) if s != sc.sim_config.seed]
     verdicts = []
     for seed in seeds:
-        cfg = dataclasses.replace(sc.sim_config, receiver="hold_last", seed=seed)
+        cfg = dataclasses.replace(sc.sim_config, loop=sc.sim_config.loop.replace(receiver="hold_last"), seed=seed)
         ev = evaluate(sc, simulate(cfg), cfg)
         if "ledgers_hold" in {c.criterion for c in ev.failed}:
             break
@@ -203,9 +205,7 @@ def test_minimal_file_uses_sim_defaults(tmp_path):
     assert sc.name == "minimal" and sc.description == ""
     default = SimConfig()
     cfg = sc.sim_config
-    for attr in ("duration_s", "controller", "receiver", "model", "epsilon", "period_s", "up", "down", "seed",
-                 "discretisation", "playout_delay_ticks", "gains", "limits", "start", "failsafe",
-                 "failsafe_after_s", "vehicle", "telemetry_period_s", "anti_aliasing"):
+    for attr in ("duration_s", "loop", "up", "down", "seed", "limits", "start", "vehicle", "telemetry_period_s"):
         assert getattr(cfg, attr) == getattr(default, attr), attr
     assert sc.criteria == Criteria(stable=True)
 
@@ -500,14 +500,13 @@ def test_cli_override_equal_to_the_default_is_seen_via_argv(monkeypatch, capsys)
 
 
 def test_explicit_flag_detection():
+    """What was given is read off the namespace alone: a flag equal to its default still counts."""
     parser = cli.build_parser()
-    argv = ["sim", "x.toml", "--duration", "30", "--up-loss", "0.1", "--reorder"]
+    argv = ["sim", "x.toml", "--duration", "30", "--up-loss", "0.1", "--reorder", "--controller", "passive",
+            "--period-ms", "20"]
     args = parser.parse_args(argv)
-    assert explicit_cli_flags(args, argv=argv) == {"duration", "up_loss", "reorder"}
-    # without the command line: the fallback sees only values that differ from the defaults
-    assert explicit_cli_flags(args, argv=["not", "a", "sim", "command"]) == {"up_loss", "reorder"}
-    args._argv = argv
-    assert explicit_cli_flags(args) == {"duration", "up_loss", "reorder"}
+    assert explicit_cli_flags(args) == {"duration", "up_loss", "reorder", "loop_controller", "loop_period_s"}
+    assert explicit_cli_flags(parser.parse_args(["sim", "x.toml"])) == set()
 
 
 def test_apply_cli_overrides_changes_only_what_was_given():
@@ -516,13 +515,14 @@ def test_apply_cli_overrides_changes_only_what_was_given():
     argv = ["sim", "x", "--loss", "0.3", "--down-delay-ms", "10", "--seed", "9", "--kp", "1.5",
             "--setpoint", "2:0,0,-2,0", "--blackout", "3:4"]
     args = parser.parse_args(argv)
-    cfg = apply_cli_overrides(sc.sim_config, args, explicit_cli_flags(args, argv=argv))
+    cfg = apply_cli_overrides(sc.sim_config, args, explicit_cli_flags(args))
     base = sc.sim_config
     assert cfg.up == base.up.replace(loss=0.3, blackouts=((3.0, 4.0),))
     assert cfg.down == base.down.replace(loss=0.3, delay_ms=10.0, blackouts=((3.0, 4.0),))
-    assert cfg.seed == 9 and cfg.gains.kp == 1.5 and cfg.gains.ki == base.gains.ki
+    assert cfg.seed == 9 and cfg.loop.gains.kp == 1.5 and cfg.loop.gains.ki == base.loop.gains.ki
     assert cfg.setpoints == ((2.0, (0.0, 0.0, -2.0, 0.0)),)
-    assert (cfg.duration_s, cfg.controller, cfg.receiver) == (base.duration_s, base.controller, base.receiver)
+    assert (cfg.duration_s, cfg.loop.controller, cfg.loop.receiver) == (base.duration_s, base.loop.controller,
+                                                                        base.loop.receiver)
 
 
 def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
@@ -542,13 +542,13 @@ def test_up_args_forward_what_flags_can_express():
     args = cli.build_parser().parse_args(["sim", _path("figure8_250ms")])
     ns = up_args_for(sc.sim_config, args)
     assert ns.setpoint == [(t, tuple(v)) for t, v in sc.sim_config.setpoints] and len(ns.setpoint) > 40
-    assert (ns.duration, ns.controller, ns.receiver, ns.seed) == (40.0, "passive", "budget", 6)
+    assert (ns.duration, ns.loop, ns.seed) == (40.0, sc.sim_config.loop, 6)
     assert (ns.up_delay_ms, ns.down_delay_ms, ns.up_loss, ns.down_loss) == (250.0, 250.0, 0.1, 0.1)
     assert ns.delay_ms is None and ns.loss is None and ns.blackout == []
-    assert args.duration == 30.0  # the caller's namespace is not modified
+    assert args.duration is None  # the caller's namespace is not modified
     # the forwarded flags rebuild the same configuration through the ordinary CLI path
     rebuilt = cli.sim_config(ns)
-    for attr in ("duration_s", "setpoints", "controller", "receiver", "up", "down", "seed", "period_s", "gains"):
+    for attr in ("duration_s", "setpoints", "loop", "up", "down", "seed"):
         assert getattr(rebuilt, attr) == getattr(sc.sim_config, attr), attr
     bo = load_scenario(_path("blackout_recovery"))
     assert up_args_for(bo.sim_config, args).blackout == ["10.0:13.0"]

@@ -10,12 +10,17 @@ import pytest
 from wavehil.netem.model import LinkProfile
 from wavehil.app.cli import main
 from wavehil.app.simulator import SimConfig, Simulation, simulate
+from wavehil.shared.config import LoopConfig
 
 STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
 
 
+LOOP_FIELDS = {"controller", "receiver", "model"}
+
+
 def _run(**kw):
-    return simulate(SimConfig(setpoints=STEP, **kw)).summary
+    loop = LoopConfig(**{k: kw.pop(k) for k in list(kw) if k in LOOP_FIELDS})
+    return simulate(SimConfig(setpoints=STEP, loop=loop, **kw)).summary
 
 
 def test_ideal_link_tracks_within_5cm():
@@ -123,7 +128,7 @@ def test_out_dir_writes_a_table_and_summary(tmp_path):
     (["--epsilon", "0"], "0"),
     (["--duration", "inf"], "inf"),
     (["--blackout", "5:2"], "5:2"),
-    (["--period-ms", "2.5"], "T_N=0.0025"),
+    (["--period-ms", "2.5"], "T_N=2.5 ms"),
     (["--controller", "pid"], "pid"),
 ])
 def test_bad_flags_give_a_clear_error(argv, needle, capsys):

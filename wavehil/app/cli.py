@@ -19,10 +19,14 @@ from wavehil.shared.options import ControllerKind, choices
 RECEIVERS = ["zero", "budget", "playout"]
 
 # modules that add subcommands: each has ``register(subparsers)``
-SUBCOMMAND_MODULES: list[str] = ["wavehil.vehicle.process", "wavehil.groundstation.process", "wavehil.netem.shim", "wavehil.app.launcher",
+SUBCOMMAND_MODULES: list[str] = ["wavehil.app.sides", "wavehil.netem.shim", "wavehil.app.launcher",
                                   "wavehil.app.sweep", "wavehil.app.report", "wavehil.app.router", "wavehil.app.gcs", "wavehil.app.tlog",
                                   "wavehil.app.dashboard", "wavehil.shared.signing"]
 JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
+
+
+#: run length of ``sim`` and of a headless ``up`` when --duration is not given
+DEFAULT_DURATION_S = 30.0
 
 
 class CliError(Exception):
@@ -105,7 +109,7 @@ def add_link_flags(parser: argparse.ArgumentParser) -> None:
         g.add_argument(f"--{name}", type=typ, default=None, metavar="X", help=helptext)
         g.add_argument(f"--up-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
         g.add_argument(f"--down-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
-    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform",
+    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default=None,
                    help="jitter distribution (default uniform ±jitter)")
     g.add_argument("--reorder", action="store_true",
                    help="let jittered packets overtake each other (default FIFO)")
@@ -135,7 +139,7 @@ def link_profiles(args):
     blackouts = _blackouts(args.blackout)
     profiles = []
     for direction in ("up", "down"):
-        kwargs = {"jitter_dist": args.jitter_dist, "reorder": bool(args.reorder), "blackouts": blackouts}
+        kwargs = {"jitter_dist": args.jitter_dist or "uniform", "reorder": bool(args.reorder), "blackouts": blackouts}
         for flag, attr in fields.items():
             dest = flag.replace("-", "_")
             specific = getattr(args, f"{direction}_{dest}")
@@ -153,44 +157,31 @@ def link_profiles(args):
 
 
 def add_loop_flags(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("loop")
-    g.add_argument("--duration", type=_bounded(0, 1e7, lo_open=True), default=30.0, metavar="S",
-                   help="run length [s] (default 30)")
+    """The run flags (duration, setpoints, seed) and the loop's, generated from LoopConfig's table."""
+    from wavehil.shared.config import add_loop_config_flags
+
+    g = parser.add_argument_group("run")
+    g.add_argument("--duration", type=_bounded(0, 1e7, lo_open=True), default=None, metavar="S",
+                   help="run length [s] (default 30, or the scenario's)")
     g.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
                    help="from time T [s] hold position N,E,D [m, NED: D<0 is up] and yaw [rad]; repeatable; "
                         "before the first one the start position is held")
-    g.add_argument("--controller", choices=choices(ControllerKind), default="passive",
-                   help="passive: wave variables + strictly output passive lag; naive: ordinary networked PI "
-                        "baseline (not passive)")
-    g.add_argument("--receiver", choices=RECEIVERS, default="budget",
-                   help="wave receiver policy (passive loop): zero, budget (default), playout")
-    g.add_argument("--playout-ticks", type=int, default=2, metavar="D",
-                   help="playout receiver delay in network periods (default 2)")
-    g.add_argument("--model", choices=["exact", "paper"], default="exact",
-                   help="design model of the backstepping controller (default exact)")
-    g.add_argument("--epsilon", type=_bounded(1e-6, 1e6), default=None, metavar="EPS",
-                   help="scattering gain ε of the wave transform (default K_P+K_I = 6)")
-    g.add_argument("--period-ms", type=_bounded(0, 10000, lo_open=True), default=20.0, metavar="MS",
-                   help="network/ground-station period T_N [ms] (default 20)")
-    g.add_argument("--step-ms", type=_bounded(0.01, 1000), default=1.0, metavar="MS", help="vehicle step h [ms] (default 1)")
-    g.add_argument("--discretisation", choices=["tustin", "ipesh"], default="tustin",
-                   help="lag compensator discretisation (default tustin)")
-    g.add_argument("--kp", type=_bounded(0, 1e6), default=2.0, help="compensator K_P (default 2)")
-    g.add_argument("--ki", type=_bounded(0, 1e6, lo_open=True), default=4.0, help="compensator K_I (default 4)")
-    g.add_argument("--omega-i", type=_bounded(0, 1e6, lo_open=True), default=3.0, help="compensator ω_I [rad/s] (default 3)")
-    g.add_argument("--epsilon-b", type=_bounded(0, 1e3, lo_open=True), default=0.002,
-                   help="compensator ε_b making it strictly output passive (default 0.002)")
-    g.add_argument("--seed", type=_seed, default=0, help="random seed of the impairment model (default 0)")
-    g.add_argument("--failsafe", choices=["hold", "rtl", "land", "none"], default="hold",
-                   help="vehicle's link-loss failsafe (default hold position)")
-    g.add_argument("--failsafe-after-s", type=_bounded(0, 1e6, lo_open=True), default=2.0, metavar="S",
-                   help="downlink silence that triggers the failsafe [s] (default 2)")
+    g.add_argument("--seed", type=_seed, default=None, help="random seed of the impairment model (default 0)")
+    add_loop_config_flags(parser.add_argument_group("loop (defaults → --loop-config FILE or scenario → these flags)"))
+
+
+def resolve_loop(args):
+    """``args.loop``: the LoopConfig resolved once from ``--loop-config`` and the loop flags (CliError if bad)."""
+    from wavehil.shared.config import ConfigError, loop_config_from_args
+
+    try:
+        args.loop = loop_config_from_args(args)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    return args.loop
 
 
 def sim_config(args):
-    from wavehil.shared.lag import LagGains
-    from wavehil.vehicle.params import VehicleConfig
-
     from .simulator import SimConfig
 
     up, down = link_profiles(args)
@@ -204,29 +195,17 @@ def sim_config(args):
                           for d, role in (("up", "ground"), ("down", "vehicle"))}
         except ValueError as exc:
             raise CliError(f"--deliveries-from: {exc}") from None
+    loop = getattr(args, "loop", None) or resolve_loop(args)
     try:
-        gains = LagGains(kp=args.kp, ki=args.ki, omega_i=args.omega_i, epsilon_b=args.epsilon_b)
-        vehicle = VehicleConfig(step_s=args.step_ms / 1000.0)
         return SimConfig(
-            duration_s=args.duration,
+            duration_s=args.duration if args.duration is not None else DEFAULT_DURATION_S,
             setpoints=tuple(args.setpoint),
-            controller=args.controller,
-            receiver=args.receiver,
-            playout_delay_ticks=args.playout_ticks,
-            model=args.model,
-            epsilon=args.epsilon,
-            period_s=args.period_ms / 1000.0,
+            loop=loop,
             up=up,
             down=down,
-            seed=args.seed,
-            telemetry_period_s=args.period_ms / 1000.0,
-            vehicle=vehicle,
-            gains=gains,
-            discretisation=args.discretisation,
+            seed=args.seed or 0,
             up_deliveries=deliveries["up"],
             down_deliveries=deliveries["down"],
-            failsafe=args.failsafe,
-            failsafe_after_s=args.failsafe_after_s,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -350,6 +329,8 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
+        if hasattr(args, "loop_config"):   # a command with loop flags: resolve them once, here
+            resolve_loop(args)
         return args.func(args)
     except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)

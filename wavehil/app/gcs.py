@@ -282,26 +282,24 @@ def _f32(x: float) -> float:
 
 # --------------------------------------------------------------------------- argparse helpers
 def params_from_args(args) -> dict:
-    """Initial parameter values from a parsed ``up`` / ``ground`` namespace (missing flags: defaults)."""
+    """Initial parameter values from the loop configuration of a parsed ``up`` / ``ground`` namespace.
+
+    ``args.loop`` (a LoopConfig) when the command resolved one; otherwise the loop flags given.
+    """
+    from wavehil.shared.config import LoopConfig, loop_flag_changes
     from wavehil.shared.mavcodec import controller_code, receiver_code
 
-    out: dict = {}
-    if getattr(args, "controller", None) is not None:
-        out["WH_CONTROLLER"] = controller_code(args.controller)
-    if getattr(args, "receiver", None) is not None:
-        out["WH_RECEIVER"] = receiver_code(args.receiver)
-    for attr, name in (("kp", "WH_KP"), ("ki", "WH_KI"), ("omega_i", "WH_OMEGA_I"),
-                       ("epsilon_b", "WH_EPSILON_B"), ("period_ms", "WH_PERIOD_MS"), ("step_ms", "WH_STEP_MS"),
-                       ("telemetry_hz", "WH_TELEM_HZ"), ("playout_ticks", "WH_PLAYOUT_D")):
-        value = getattr(args, attr, None)
-        if value is not None:
-            out[name] = value
-    eps = getattr(args, "epsilon", None)
-    if eps is None and getattr(args, "kp", None) is not None and getattr(args, "ki", None) is not None:
-        eps = args.kp + args.ki      # the processes' default ε = K_P + K_I
-    if eps is not None:
-        out["WH_EPSILON"] = eps
-    return out
+    loop = getattr(args, "loop", None)
+    if not isinstance(loop, LoopConfig):
+        loop = LoopConfig().replace(**loop_flag_changes(args))   # ConfigError (a ValueError) names a bad value
+    return {
+        "WH_CONTROLLER": controller_code(loop.controller.value),
+        "WH_RECEIVER": receiver_code(loop.receiver.value),
+        "WH_KP": loop.kp, "WH_KI": loop.ki, "WH_OMEGA_I": loop.omega_i, "WH_EPSILON_B": loop.epsilon_b,
+        "WH_PERIOD_MS": loop.period_s * 1e3, "WH_STEP_MS": loop.step_s * 1e3,
+        "WH_TELEM_HZ": loop.telemetry_hz, "WH_PLAYOUT_D": loop.playout_ticks,
+        "WH_EPSILON": loop.scattering_gain,
+    }
 
 
 def limits_from_args(args):

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from wavehil.shared.config import write_loop_config
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
 from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
@@ -46,17 +47,14 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
         common += ["--connect", ep]
     if args.zenoh_mode != "peer":
         common += ["--zenoh-mode", args.zenoh_mode]
-    loop = ["--controller", args.controller, "--receiver", args.receiver, "--playout-ticks", str(args.playout_ticks),
-            "--period-ms", str(args.period_ms)] + _flag("epsilon", args.epsilon)
-    vehicle = py + ["vehicle"] + loop + ["--model", args.model, "--step-ms", str(args.step_ms),
-                                         "--kp", str(args.kp), "--ki", str(args.ki),
-                                         "--failsafe", args.failsafe, "--failsafe-after-s", str(args.failsafe_after_s)]
-    ground = py + ["ground"] + loop + ["--discretisation", args.discretisation, "--kp", str(args.kp),
-                                       "--ki", str(args.ki), "--omega-i", str(args.omega_i),
-                                       "--epsilon-b", str(args.epsilon_b)]
+    # the loop configuration, resolved once by this launcher, reaches both sides as one file
+    loop_file = os.path.join(run_dir, "loop.json")
+    write_loop_config(args.loop, loop_file)
+    vehicle = py + ["vehicle", "--loop-config", loop_file]
+    ground = py + ["ground", "--loop-config", loop_file]
     for t, (n, e, d, yaw) in args.setpoint:
         ground += ["--setpoint", f"{t!r}:{n!r},{e!r},{d!r},{yaw!r}"]
-    netem = py + ["netem", "--seed", str(args.seed), "--jitter-dist", args.jitter_dist]
+    netem = py + ["netem", "--seed", str(args.seed or 0), "--jitter-dist", args.jitter_dist or "uniform"]
     if getattr(args, "links_file", None):
         netem += ["--links-file", args.links_file]
     if args.reorder:
@@ -531,20 +529,21 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
     def clean(x):
         return float(x) if x is not None and math.isfinite(x) else None
 
-    h = args.step_ms / 1000.0
+    loop = args.loop
+    h = loop.step_s
     flown_s = float(rows[-1, 0]) if rows.size else 0.0
     expected_steps = max(flown_s, h) / h
     return {
         "harness": "up",
         "duration_s": args.duration if args.duration is not None else flown_s,
         "simulated_s": float(rows[-1, 0]) if rows.size else 0.0,
-        "controller": args.controller,
-        "receiver": veh.get("receiver", args.receiver if args.controller == "passive" else "hold_last"),
-        "model": args.model,
+        "controller": loop.controller.value,
+        "receiver": veh.get("receiver", loop.effective_receiver.value),
+        "model": loop.model.value,
         "epsilon": veh.get("epsilon"),
-        "period_s": args.period_ms / 1000.0,
+        "period_s": loop.period_s,
         "step_s": h,
-        "seed": args.seed,
+        "seed": args.seed or 0,
         "stable": verdict.stable and not reason,
         "verdict": text,
         "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))) if pos.size == 3 else None,
@@ -556,7 +555,7 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
             "up": {"sent": veh.get("up_sent_energy"), "emitted": gnd.get("up_emitted_energy")},
             "down": {"sent": gnd.get("down_sent_energy"), "emitted": veh.get("down_emitted_energy")},
         },
-        "ledger_holds": bool(args.controller == "passive" and veh and gnd
+        "ledger_holds": bool(loop.controller.value == "passive" and veh and gnd
                              and gnd["up_emitted_energy"] <= gnd["up_known_energy"] <= veh["up_sent_energy"] + 1e-9
                              and veh["down_emitted_energy"] <= veh["down_known_energy"] <= gnd["down_sent_energy"] + 1e-9),
         "lemma1_margin": veh.get("lemma1_margin"),
@@ -604,24 +603,22 @@ def register(sub) -> None:
     g.add_argument("--out", metavar="DIR", help="run directory: timeseries.csv, summary.json, process logs")
     g.add_argument("--quiet", action="store_true")
     # headless runs default to 30 s; with the dashboard the run lasts until you quit it
-    p.set_defaults(func=main, duration=None)
+    p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    from .cli import CliError, sim_config
+    from .cli import DEFAULT_DURATION_S, CliError, sim_config
 
     if args.scenario:
         from .scenario import run_scenario_cli
 
-        if args.duration is None:
-            args.duration = 30.0  # the CLI default: the scenario's own duration applies unless --duration is given
         return run_scenario_cli(args, harness="up")
     if args.duration is None and args.headless:
-        args.duration = 30.0      # with the dashboard, the run lasts until the operator quits
+        args.duration = DEFAULT_DURATION_S   # with the dashboard, the run lasts until the operator quits
     import argparse
 
     check = argparse.Namespace(**vars(args))
-    check.duration = args.duration if args.duration is not None else 30.0
+    check.duration = args.duration if args.duration is not None else DEFAULT_DURATION_S
     sim_config(check)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
     if not (1 <= args.vehicle_id <= 255):
         raise CliError(f"--vehicle-id must be in 1..255, got {args.vehicle_id}")

@@ -57,6 +57,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from wavehil.shared.config import LoopConfig, flag_for, loop_flag_changes
+
 __all__ = [
     "Check",
     "Criteria",
@@ -702,7 +704,6 @@ def load_scenario(path) -> Scenario:
         out-of-range value, a negative time or a missing/bad trace file.  The message names the
         file, the key path and the bad value.
     """
-    from wavehil.shared.lag import LagGains
     from wavehil.vehicle.params import VehicleConfig
 
     from .simulator import SimConfig, VerdictLimits
@@ -742,10 +743,6 @@ def load_scenario(path) -> Scenario:
             raise ctx.fail("criteria.recover_after_blackout_s", "the scenario has no blackout to recover from")
 
     try:
-        gains = LagGains(**gains_v)
-    except ValueError as exc:
-        raise ctx.fail("gains", str(exc)) from None
-    try:
         limits = VerdictLimits(**limits_v)
     except (TypeError, ValueError) as exc:
         raise ctx.fail("limits", str(exc)) from None
@@ -753,20 +750,27 @@ def load_scenario(path) -> Scenario:
     ratio = period_ms / step_ms
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ctx.fail("run.period_ms", f"must be a whole multiple of step_ms = {step_ms:g}, got {period_ms!r}")
-    period_s = period_ms / 1000.0
-    extra = {k: run[k] for k in ("failsafe", "failsafe_after_s") if k in run}
+    loop_settings = {key: run[key] for key in ("controller", "receiver", "playout_ticks", "model", "epsilon",
+                                               "discretisation", "anti_aliasing", "failsafe", "failsafe_after_s")
+                     if key in run}
+    if "period_ms" in run:
+        loop_settings["period_s"] = run["period_ms"] / 1000.0
+    if "step_ms" in run:
+        loop_settings["step_s"] = run["step_ms"] / 1000.0
+    try:
+        loop = LoopConfig().replace(**loop_settings)
+    except ValueError as exc:
+        raise ctx.fail("run", str(exc)) from None
+    try:
+        loop = loop.replace(**gains_v)
+    except ValueError as exc:
+        raise ctx.fail("gains", str(exc)) from None
     try:
         config = SimConfig(
-            **extra,
             duration_s=run.get("duration_s", 30.0),
             setpoints=setpoints,
             start=start,
-            controller=run.get("controller", "passive"),
-            receiver=run.get("receiver", "budget"),
-            playout_delay_ticks=run.get("playout_ticks", 2),
-            model=run.get("model", "exact"),
-            epsilon=run.get("epsilon"),
-            period_s=period_s,
+            loop=loop,
             up=links["up"][0],
             down=links["down"][0],
             up_schedule=links["up"][1],
@@ -774,11 +778,6 @@ def load_scenario(path) -> Scenario:
             up_trace=links["up"][2],
             down_trace=links["down"][2],
             seed=run.get("seed", 0),
-            telemetry_period_s=period_s,
-            vehicle=VehicleConfig(step_s=step_ms / 1000.0),
-            gains=gains,
-            discretisation=run.get("discretisation", "tustin"),
-            anti_aliasing=run.get("anti_aliasing", True),
             limits=limits,
         )
     except ValueError as exc:
@@ -912,89 +911,28 @@ def evaluate(scenario: Scenario, result, config=None) -> Evaluation:
 
 
 # --------------------------------------------------------------------------- CLI
-#: ``wavehil sim`` dests that are not run parameters (never "overrides").
-_NON_OVERRIDES = {"scenario", "json", "out", "quiet", "func", "command", "_argv"}
 _LINK_DESTS = {"delay_ms": "delay_ms", "jitter_ms": "jitter_ms", "loss": "loss", "loss_corr": "loss_corr",
                "duplicate": "duplicate", "corrupt": "corrupt"}
-_RUN_DESTS = {"duration", "setpoint", "controller", "receiver", "playout_ticks", "model", "epsilon", "period_ms",
-              "step_ms", "discretisation", "kp", "ki", "omega_i", "epsilon_b", "seed", "jitter_dist", "reorder",
-              "blackout", "failsafe", "failsafe_after_s"} | set(_LINK_DESTS) | {f"{d}_{k}" for d in ("up", "down") for k in _LINK_DESTS}
 
 
-class _ParseFailed(Exception):
-    pass
+def explicit_cli_flags(args) -> set[str]:
+    """Names (argparse dests) of the run options given explicitly on ``wavehil sim`` / ``wavehil up``.
 
-
-def _parser_suppressed(command: str):
-    """A fresh ``wavehil`` parser whose ``command`` options all default to SUPPRESS and whose
-    errors raise instead of printing and exiting."""
-    from . import cli
-
-    parser = cli.build_parser()
-
-    def error(message):
-        raise _ParseFailed(message)
-
-    parser.error = error
-    target = None
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for name, sub in action.choices.items():
-                sub.error = error
-                if name == command:
-                    target = sub
-    if target is None:
-        raise _ParseFailed(f"no {command!r} subcommand")
-    for action in target._actions:
-        if action.dest != "help":
-            action.default = argparse.SUPPRESS
-    return parser
-
-
-def _command_defaults(command: str) -> dict:
-    """``{dest: default}`` of a subcommand's options (read from the parser, nothing parsed)."""
-    from . import cli
-
-    for action in cli.build_parser()._actions:
-        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
-            sub = action.choices[command]
-            return {a.dest: a.default for a in sub._actions if a.dest != "help"}
-    return {}
-
-
-def explicit_cli_flags(args, argv=None) -> set[str]:
-    """Names (argparse dests) of the options given explicitly on ``args.command`` (``sim``).
-
-    argparse fills absent options with their defaults, so ``args`` alone cannot tell
-    ``--controller passive`` from nothing.  In order:
-
-    1. the command line itself, when known: ``argv`` if given, else ``args._argv`` (set it in
-       ``cli.main`` to make detection exact for programmatic calls), else ``sys.argv[1:]`` —
-       re-parsed with every default of the subcommand replaced by ``argparse.SUPPRESS``, so only
-       options actually present appear.  It is used only if it re-parses to the same
-       subcommand and scenario with values equal to ``args`` (so a foreign ``sys.argv``, e.g.
-       pytest's, is ignored);
-    2. otherwise, options whose value differs from the parser default.  Limitation of this
-       fallback: an option given with exactly its default value (``--duration 30``) is not
-       seen as an override.
+    No parser internals: every option a scenario can be overridden with has a default that
+    means "not given" — the loop flags default to SUPPRESS (absent from ``args``, see
+    :mod:`wavehil.shared.config`), ``--duration``, ``--seed``, ``--jitter-dist`` and the link
+    flags to None, ``--setpoint`` and ``--blackout`` to an empty list, ``--reorder`` to False.
+    So ``--controller passive`` on a naive scenario is seen, though it equals the default.
     """
-    command = getattr(args, "command", None) or "sim"
-    if argv is not None:
-        cand = list(argv)
-    elif getattr(args, "_argv", None) is not None:
-        cand = list(args._argv)
-    else:
-        cand = list(sys.argv[1:])
-    try:
-        parsed = vars(_parser_suppressed(command).parse_args(cand))
-    except (_ParseFailed, SystemExit):
-        parsed = None
-    if (parsed is not None and parsed.get("command") == command
-            and parsed.get("scenario") == getattr(args, "scenario", None)
-            and all(getattr(args, k, object()) == v for k, v in parsed.items() if k != "func")):
-        return set(parsed) - _NON_OVERRIDES
-    return {k for k, d in _command_defaults(command).items()
-            if k not in _NON_OVERRIDES and hasattr(args, k) and getattr(args, k) != d}
+    given = {"loop_" + name for name in loop_flag_changes(args)}
+    for dest in ("duration", "seed", "jitter_dist", *_LINK_DESTS,
+                 *(f"{d}_{k}" for d in ("up", "down") for k in _LINK_DESTS)):
+        if getattr(args, dest, None) is not None:
+            given.add(dest)
+    for dest in ("setpoint", "blackout", "reorder"):
+        if getattr(args, dest, None):
+            given.add(dest)
+    return given
 
 
 def apply_cli_overrides(config, args, explicit: set[str]):
@@ -1003,29 +941,23 @@ def apply_cli_overrides(config, args, explicit: set[str]):
     Raises
     ------
     wavehil.app.cli.CliError
-        For a combination SimConfig / LinkProfile rejects (message names the value).
+        For a combination SimConfig / LoopConfig / LinkProfile rejects (message names the value).
     """
     from .cli import CliError, _blackouts
 
     changes: dict[str, Any] = {}
-    simple = {"duration": "duration_s", "controller": "controller", "receiver": "receiver",
-              "playout_ticks": "playout_delay_ticks", "model": "model", "epsilon": "epsilon",
-              "discretisation": "discretisation", "seed": "seed", "failsafe": "failsafe",
-              "failsafe_after_s": "failsafe_after_s"}
-    for dest, attr in simple.items():
-        if dest in explicit:
-            changes[attr] = getattr(args, dest)
+    if "duration" in explicit:
+        changes["duration_s"] = args.duration
+    if "seed" in explicit:
+        changes["seed"] = args.seed
     if "setpoint" in explicit:
         changes["setpoints"] = tuple(args.setpoint)
-    if "period_ms" in explicit:
-        changes["period_s"] = args.period_ms / 1000.0
-        changes["telemetry_period_s"] = args.period_ms / 1000.0
-    if "step_ms" in explicit:
-        changes["vehicle"] = dataclasses.replace(config.vehicle, step_s=args.step_ms / 1000.0)
-    gain_changes = {k: getattr(args, k) for k in ("kp", "ki", "omega_i", "epsilon_b") if k in explicit}
     try:
-        if gain_changes:
-            changes["gains"] = dataclasses.replace(config.gains, **gain_changes)
+        loop_changes = {k: v for k, v in loop_flag_changes(args).items() if "loop_" + k in explicit}
+        if loop_changes:
+            changes["loop"] = config.loop.replace(**loop_changes)
+            if "step_s" in loop_changes and config.vehicle is not None:
+                changes["vehicle"] = dataclasses.replace(config.vehicle, step_s=loop_changes["step_s"])
         for direction in ("up", "down"):
             prof_changes: dict[str, Any] = {}
             for dest, attr in _LINK_DESTS.items():
@@ -1050,20 +982,19 @@ _FLAG_FIELDS = ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corr
 
 
 def up_args_for(config, args) -> argparse.Namespace:
-    """A copy of ``args`` (parsed ``wavehil up`` flags) carrying ``config`` as flags.
+    """A copy of ``args`` (parsed ``wavehil up`` flags) carrying ``config``.
 
-    The real-process harness takes its loop and network from command-line flags, so only the
-    part of a scenario that flags can express is forwarded: setpoints (trajectories arrive as
-    their waypoints), controller, receiver, model, ε, periods, gains, seed, and per direction
-    ``delay_ms``, ``jitter_ms``, ``loss``, ``loss_corr``, ``duplicate``, ``corrupt`` plus a
-    common ``jitter_dist``, ``reorder`` and blackout list.
+    The loop reaches the processes whole (``ns.loop``, written to the run's loop file), the
+    network in full as a links file (:func:`wavehil.netem.shim.write_links_file`); the rest must
+    be expressible as the launcher's flags: setpoints (trajectories arrive as their waypoints),
+    seed, and per direction ``delay_ms``, ``jitter_ms``, ``loss``, ``loss_corr``, ``duplicate``,
+    ``corrupt`` plus a common ``jitter_dist``, ``reorder`` and blackout list.
 
     Raises
     ------
     wavehil.app.cli.CliError
-        Naming every scenario feature that cannot be forwarded (timed changes, traces,
-        Gilbert–Elliott, rate, queue limit, jitter correlation, per-direction jitter shape /
-        reordering / blackouts, a start point other than the origin, custom verdict limits …).
+        Naming every scenario feature that cannot be forwarded (a start point other than the
+        origin, custom verdict limits, a non-default vehicle, a telemetry period other than T_N).
     """
     from wavehil.vehicle.params import VehicleConfig
 
@@ -1072,17 +1003,13 @@ def up_args_for(config, args) -> argparse.Namespace:
 
     problems = []
     up, down = config.up, config.down
-    # the network in full (profiles, timed changes, traces) reaches the shim as a links file
-    # (wavehil.netem.shim.write_links_file); only the rest has to be expressible as flags
     if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
         problems.append("run.start")
-    if not config.anti_aliasing:
-        problems.append("run.anti_aliasing = false")
     if config.limits != VerdictLimits():
         problems.append("[limits]")
-    if config.vehicle != VehicleConfig(step_s=config.vehicle.step_s):
+    if config.vehicle is not None and config.vehicle != VehicleConfig(step_s=config.loop.step_s):
         problems.append("a non-default vehicle configuration")
-    if abs(config.telemetry_period_s - config.period_s) > 1e-12:
+    if abs(config.telemetry_period - config.period_s) > 1e-12:
         problems.append("a telemetry period other than T_N")
     if problems:
         raise CliError("wavehil up cannot forward " + ", ".join(problems)
@@ -1090,20 +1017,8 @@ def up_args_for(config, args) -> argparse.Namespace:
     ns = argparse.Namespace(**vars(args))
     ns.duration = config.duration_s
     ns.setpoint = [(t, tuple(v)) for t, v in config.setpoints]
-    ns.controller = config.controller.value
-    ns.receiver = config.receiver.value
-    ns.playout_ticks = config.playout_delay_ticks
-    ns.model = config.model.value
-    ns.epsilon = config.epsilon
-    ns.period_ms = config.period_s * 1000.0
-    ns.step_ms = config.vehicle.step_s * 1000.0
-    ns.discretisation = config.discretisation
-    ns.kp, ns.ki, ns.omega_i, ns.epsilon_b = (config.gains.kp, config.gains.ki, config.gains.omega_i,
-                                              config.gains.epsilon_b)
+    ns.loop = config.loop
     ns.seed = config.seed
-    if hasattr(config, "failsafe"):
-        ns.failsafe = config.failsafe
-        ns.failsafe_after_s = config.failsafe_after_s
     for name in _FLAG_FIELDS:
         setattr(ns, name, None)
         setattr(ns, f"up_{name}", getattr(up, name))
@@ -1152,12 +1067,16 @@ def _up_runner(args):
 
 
 def _flag(dest: str) -> str:
+    if dest.startswith("loop_"):
+        return flag_for(dest[len("loop_"):])
     return "--" + dest.replace("_", "-")
 
 
 def _flag_value(args, dest: str) -> str:
     """``--flag=value`` as given (lists repeated, store_true bare)."""
     value = getattr(args, dest, None)
+    if dest.startswith("loop_"):   # in the flag's own unit (ms for the periods)
+        return f"{_flag(dest)}={vars(args)[dest]}"
     if isinstance(value, bool):
         return _flag(dest)
     if isinstance(value, list):
@@ -1208,11 +1127,8 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
     explicit = explicit_cli_flags(args)
-    ignored = sorted(explicit - _RUN_DESTS) if harness == "sim" else []
-    for dest in ignored:
-        print(f"wavehil: warning: {_flag(dest)} is not applied to scenario runs", file=sys.stderr)
     try:
-        config = apply_cli_overrides(scenario.sim_config, args, explicit & _RUN_DESTS)
+        config = apply_cli_overrides(scenario.sim_config, args, explicit)
     except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
@@ -1237,7 +1153,7 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     else:
         result = runner(config)
     ev = evaluate(scenario, result, config)
-    overrides = [_flag_value(args, d) for d in sorted(explicit & _RUN_DESTS)]
+    overrides = [_flag_value(args, d) for d in sorted(explicit)]
     result.summary["scenario"] = {"path": scenario.path, "description": scenario.description,
                                   "harness": harness, "overrides": overrides,
                                   "blackouts": blackout_windows(config),

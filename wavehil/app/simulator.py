@@ -31,22 +31,18 @@ from typing import Callable
 
 import numpy as np
 
-from wavehil.shared.baseline import NaiveCompensator
-from wavehil.shared.lag import LagGains, recommended_epsilon
-from wavehil.groundstation.compensator import WaveCompensator
-from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
+from wavehil.groundstation.node import GroundNode
+from wavehil.groundstation.node import WAVE as GROUND_WAVE
+from wavehil.groundstation.setpoint import SetpointSchedule
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
-from wavehil.vehicle.failsafe import LinkLossFailsafe
+from wavehil.shared.config import LoopConfig
+from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from wavehil.shared.options import Verdict
+from wavehil.shared.samples import Direction
+from wavehil.vehicle.node import WAVE as VEHICLE_WAVE
+from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
-from wavehil.shared.options import ModelVariant
-from wavehil.vehicle.quadrotor import CHANNELS, LoopMode, QuadrotorLoop
-
-from wavehil.shared.options import ControllerKind, Verdict
-from wavehil.shared.mavcodec import MavlinkWaveCodec
-from wavehil.shared.samples import Direction, WavePacket, sample_energy
-from wavehil.shared.packets import RejectCounter, RejectedFrame
-from wavehil.shared.receivers import ReceiverPolicy, make_receiver
-from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
+from wavehil.vehicle.quadrotor import CHANNELS
 
 
 # A packet due "at" a tick must be delivered on that tick: j·T_N + delay is computed in
@@ -67,17 +63,13 @@ class VerdictLimits:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything a virtual-time run needs.  Validated at construction."""
+    """Everything a virtual-time run needs: the loop (:class:`~wavehil.shared.config.LoopConfig`), the
+    network and the run.  Validated at construction."""
 
     duration_s: float = 30.0
     setpoints: tuple[tuple[float, tuple[float, float, float, float]], ...] = ()
     start: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    controller: ControllerKind = ControllerKind.PASSIVE
-    receiver: ReceiverPolicy = ReceiverPolicy.BUDGET
-    playout_delay_ticks: int = 2
-    model: ModelVariant = ModelVariant.EXACT
-    epsilon: float | None = None            # ε; None: K_P + K_I (default, docs/theory.md §1.7)
-    period_s: float = 0.02                  # T_N
+    loop: LoopConfig = field(default_factory=LoopConfig)
     up: LinkProfile = field(default_factory=LinkProfile)
     down: LinkProfile = field(default_factory=LinkProfile)
     up_schedule: tuple = ()                 # ((t_s, LinkProfile | dict of changes), ...) per direction
@@ -85,15 +77,10 @@ class SimConfig:
     up_trace: DelayLossTrace | None = None  # replay of a recorded delay/loss trace
     down_trace: DelayLossTrace | None = None
     seed: int = 0
-    telemetry_period_s: float = 0.02
-    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
-    gains: LagGains = field(default_factory=LagGains)
-    discretisation: str = "tustin"          # or "ipesh"
-    anti_aliasing: bool = True
+    telemetry_period_s: float | None = None  # rows of the time series; None: every T_N
+    vehicle: VehicleConfig | None = None     # quadrotor parameters; None: the defaults at the loop's h
     vehicle_id: int = 1
     limits: VerdictLimits = field(default_factory=VerdictLimits)
-    failsafe: str = "hold"                  # link-loss failsafe: hold | rtl | land | none
-    failsafe_after_s: float = 2.0
     # a real-time run's deliveries ((seq, tick), ...), see DeliveryReplay; None: the link's own timing
     up_deliveries: tuple | None = None
     down_deliveries: tuple | None = None
@@ -101,40 +88,38 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ValueError(f"duration must be a finite positive number of seconds, got {self.duration_s!r}")
-        object.__setattr__(self, "controller", ControllerKind(self.controller))
-        object.__setattr__(self, "receiver", ReceiverPolicy(self.receiver))
-        object.__setattr__(self, "model", ModelVariant(self.model))
-        if self.epsilon is not None and not (math.isfinite(self.epsilon) and self.epsilon > 0):
-            raise ValueError(f"epsilon (scattering gain ε) must be finite and > 0, got {self.epsilon!r}")
-        h = self.vehicle.step_s
-        ratio = self.period_s / h
-        if not (math.isfinite(self.period_s) and self.period_s > 0) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        if not isinstance(self.loop, LoopConfig):
+            raise ValueError(f"loop must be a LoopConfig, got {type(self.loop).__name__}")
+        if self.vehicle is not None and abs(self.vehicle.step_s - self.loop.step_s) > 1e-15:
+            raise ValueError(f"vehicle step h={self.vehicle.step_s} s differs from the loop's {self.loop.step_s} s")
+        tel = self.telemetry_period / self.loop.period_s
+        if not (math.isfinite(self.telemetry_period) and self.telemetry_period > 0) or abs(tel - round(tel)) > 1e-9:
             raise ValueError(
-                f"network period T_N={self.period_s!r} s must be a positive whole multiple of the vehicle step h={h} s"
-            )
-        tel = self.telemetry_period_s / self.period_s
-        if not (math.isfinite(self.telemetry_period_s) and self.telemetry_period_s > 0) or abs(tel - round(tel)) > 1e-9:
-            raise ValueError(
-                f"telemetry period {self.telemetry_period_s!r} s must be a positive whole multiple of T_N={self.period_s} s"
-            )
-        if self.playout_delay_ticks < 0:
-            raise ValueError(f"playout delay must be >= 0 ticks, got {self.playout_delay_ticks}")
+                f"telemetry period {self.telemetry_period_s!r} s must be a positive whole multiple of "
+                f"T_N={self.loop.period_s} s")
         start = np.asarray(self.start, dtype=float)
         if start.shape != (4,) or not np.all(np.isfinite(start)):
             raise ValueError(f"start must be 4 finite values (N, E, D, yaw), got {self.start!r}")
-        if self.discretisation not in ("tustin", "ipesh"):
-            raise ValueError(f"discretisation must be 'tustin' or 'ipesh', got {self.discretisation!r}")
         self.up.validate()
         self.down.validate()
 
     @property
+    def telemetry_period(self) -> float:
+        return self.telemetry_period_s if self.telemetry_period_s is not None else self.loop.period_s
+
+    @property
+    def period_s(self) -> float:
+        """T_N."""
+        return self.loop.period_s
+
+    @property
     def ratio(self) -> int:
         """N = T_N / h."""
-        return int(round(self.period_s / self.vehicle.step_s))
+        return self.loop.ratio
 
     @property
     def scattering_gain(self) -> float:
-        return self.epsilon if self.epsilon is not None else recommended_epsilon(self.gains)
+        return self.loop.scattering_gain
 
 
 @dataclass
@@ -279,108 +264,82 @@ def read_deliveries(path: str) -> tuple[tuple[int, int], ...]:
     return tuple(rows)
 
 
-class _Side:
-    """One receiving end: decode, count rejections, feed the receiver."""
-
-    def __init__(self, codec, direction: Direction, vehicle_id: int, receiver, rejects: RejectCounter):
-        self.codec = codec
-        self.direction = direction
-        self.vehicle_id = vehicle_id
-        self.receiver = receiver
-        self.rejects = rejects
-
-    def take(self, deliveries) -> int:
-        """Decode and offer every delivery; returns how many were valid."""
-        accepted = 0
-        for item in deliveries:
-            try:
-                packet = self.codec.decode(item.payload, vehicle_id=self.vehicle_id, direction=self.direction)
-            except RejectedFrame as exc:
-                self.rejects.add(exc.reason)
-                continue
-            self.receiver.offer(packet)
-            accepted += 1
-        return accepted
-
-
 class Simulation:
-    """A configured run; :meth:`run` executes it and returns a :class:`RunResult`."""
+    """A configured run; :meth:`run` executes it and returns a :class:`RunResult`.
+
+    A thin shell: the per-tick logic is the :class:`~wavehil.vehicle.node.VehicleNode` and the
+    :class:`~wavehil.groundstation.node.GroundNode` the real-time processes run; this class holds
+    virtual time, the two impaired links and the record.
+    """
 
     def __init__(self, config: SimConfig, codec=None):
         self.config = config
         cfg = config
+        loop = cfg.loop
         self.codec = codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id)
-        self.period = cfg.period_s
-        self.ratio = cfg.ratio
-        self.passive = cfg.controller is ControllerKind.PASSIVE
-        self.epsilon = cfg.scattering_gain
+        self.period = loop.period_s
+        self.ratio = loop.ratio
+        self.passive = loop.controller.value == "passive"
+        self.epsilon = loop.scattering_gain
         start = np.asarray(cfg.start, dtype=float)
         self.schedule = SetpointSchedule(start, list(cfg.setpoints))
-        self.vehicle = QuadrotorLoop(cfg.vehicle, cfg.model,
-                                     LoopMode.PASSIVE if self.passive else LoopMode.NAIVE,
-                                     self.epsilon, start_ned=start[:3], start_yaw=start[3])
+        self.vehicle_node = VehicleNode(loop, self.codec, MavEndpoint(cfg.vehicle_id, 1), cfg.vehicle_id,
+                                        start=start, vehicle=cfg.vehicle)
+        self.ground_node = GroundNode(loop, self.codec, MavEndpoint(255, 190), cfg.vehicle_id, setpoints=self.schedule)
+        self.vehicle = self.vehicle_node.loop
         seeds = link_seeds(cfg.seed)
         self.up_link = ImpairedLink(cfg.up, seed=seeds[0], schedule=cfg.up_schedule, trace=cfg.up_trace)
         self.down_link = ImpairedLink(cfg.down, seed=seeds[1], schedule=cfg.down_schedule,
                                       trace=cfg.down_trace)
-        self.rejects = RejectCounter()
-        if self.passive:
-            up_policy = down_policy = cfg.receiver
-            aa = default_aa_filter(self.ratio) if cfg.anti_aliasing else None
-            self.sampler = PassiveSampler(CHANNELS, cfg.vehicle.step_s, self.ratio, aa)
-            self.hold = PassiveHold(CHANNELS, self.period)
-            self.compensator = WaveCompensator(cfg.gains, self.period, self.epsilon, CHANNELS,
-                                               method=cfg.discretisation)
-        else:
-            # the baseline holds whatever arrived last: the ordinary networked PI loop
-            up_policy = down_policy = ReceiverPolicy.HOLD_LAST
-            self.sampler = None
-            self.hold = None
-            self.compensator = NaiveCompensator(cfg.gains, self.period, CHANNELS, method=cfg.discretisation)
-        self.rx_up = make_receiver(up_policy, CHANNELS, cfg.playout_delay_ticks)
-        self.rx_down = make_receiver(down_policy, CHANNELS, cfg.playout_delay_ticks)
-        self.ground_side = _Side(self.codec, Direction.UP, cfg.vehicle_id, self.rx_up, self.rejects)
-        self.vehicle_side = _Side(self.codec, Direction.DOWN, cfg.vehicle_id, self.rx_down, self.rejects)
-        self.failsafe = LinkLossFailsafe(cfg.failsafe, self.period, cfg.failsafe_after_s, gains=cfg.gains)
-        self.block_in_failsafe = False
-        self.sent_energy = {Direction.UP: 0.0, Direction.DOWN: 0.0}
         self.ledger_violations = 0
         self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
+        self.events: list[tuple[float, str]] = []
         self.replay = {Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
                        Direction.DOWN: None if cfg.down_deliveries is None else DeliveryReplay(cfg.down_deliveries)}
 
-    # ------------------------------------------------------------------ helpers
-    def _send(self, link: ImpairedLink, direction: Direction, seq: int, t: float, values) -> None:
-        values = tuple(float(x) for x in values)
-        energy = self.sent_energy[direction] + sample_energy(values)
-        self.sent_energy[direction] = energy
-        packet = WavePacket(self.config.vehicle_id, direction, seq, int(round(t * 1e6)), values, energy,
-                            int(round(self.period * 1e6)))
-        frame = self.codec.encode(packet)
-        link.send(t, frame)
-        replay = self.replay[direction]
-        if replay is not None:
-            replay.sent(seq, frame)
+    # the receivers, as the record and the tests know them
+    @property
+    def rx_up(self):
+        return self.ground_node.rx
 
-    def _delivered(self, link: ImpairedLink, direction: Direction, j: int, t: float):
+    @property
+    def rx_down(self):
+        return self.vehicle_node.rx
+
+    @property
+    def rejects(self):
+        return self.vehicle_node.rejects.merged(self.ground_node.rejects)
+
+    # ------------------------------------------------------------------ helpers
+    def _send(self, link: ImpairedLink, direction: Direction, j: int, t: float, frames: list[bytes]) -> None:
+        replay = self.replay[direction]
+        for frame in frames:
+            link.send(t, frame)
+            if replay is not None:
+                replay.sent(j, frame)
+
+    def _delivered(self, link: ImpairedLink, direction: Direction, j: int, t: float, tag: str):
         deliveries = link.deliver(t + TICK_SLACK_S)
         replay = self.replay[direction]
-        return deliveries if replay is None else replay.due(j)
+        return [(tag, item.payload) for item in (deliveries if replay is None else replay.due(j))]
 
     def _ledgers_hold(self) -> bool:
         tol = 1e-9
-        up_ok = self.rx_up.ledger.emitted <= self.sent_energy[Direction.UP] * (1 + tol) + tol
-        down_ok = self.rx_down.ledger.emitted <= self.sent_energy[Direction.DOWN] * (1 + tol) + tol
+        up_ok = self.ground_node.up_emitted_energy <= self.vehicle_node.sent_energy * (1 + tol) + tol
+        down_ok = self.vehicle_node.down_emitted_energy <= self.ground_node.sent_energy * (1 + tol) + tol
         return up_ok and down_ok
+
+    def _events(self, t: float, events: list[str]) -> None:
+        for text in events:
+            self.events.append((t, text))
 
     # ------------------------------------------------------------------ run
     def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
         cfg = self.config
         period = self.period
+        vehicle, ground = self.vehicle_node, self.ground_node
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
-        tel_every = int(round(cfg.telemetry_period_s / period))
-        fast = np.zeros((self.ratio, CHANNELS))
-        hold_input = np.zeros(CHANNELS)
+        tel_every = int(round(cfg.telemetry_period / period))
         rows = []
         verdict = Verdict.OK
         limits = cfg.limits
@@ -390,45 +349,15 @@ class Simulation:
         ticks_done = 0
         for j in range(ticks + 1):
             t = j * period
-            # 1. vehicle → uplink (nothing for a block the failsafe flew: its wave is not the loop's)
-            if self.block_in_failsafe:
-                pass
-            elif self.passive:
-                if j >= 1:
-                    u_s = self.sampler.sample_block(fast)
-                    self._send(self.up_link, Direction.UP, j, t, u_s)
-            else:
-                vbar, _, _, _ = self.vehicle.outputs()
-                self._send(self.up_link, Direction.UP, j, t, vbar)
+            # 1. vehicle → uplink
+            self._send(self.up_link, Direction.UP, j, t, vehicle.sample(j, t))
             # 2. ground station
-            self.ground_side.take(self._delivered(self.up_link, Direction.UP, j, t))
-            received_up = self.rx_up.tick(j)
-            if self.passive:
-                r_c = ipes_reference(self.schedule, j, period)
-                out = self.compensator.step(received_up, r_c)
-            else:
-                out = self.compensator.step(received_up, self.schedule.value_at(t))
-            self._send(self.down_link, Direction.DOWN, j, t, out)
-            # 3. vehicle ← downlink
-            fresh = self.vehicle_side.take(self._delivered(self.down_link, Direction.DOWN, j, t)) > 0
-            received_down = self.rx_down.tick(j)
-            was_active = self.failsafe.active
-            self.failsafe.tick(fresh, self.vehicle.z[0:3], self.vehicle.z[8])
-            if self.failsafe.active:
-                if not was_active:
-                    self.vehicle.mode = LoopMode.NAIVE
-                vbar, _, _, _ = self.vehicle.outputs()
-                hold_input[:] = self.failsafe.command(vbar, self.vehicle.z[0:3])
-            else:
-                if was_active:
-                    self.vehicle.mode = LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
-                    if self.sampler is not None:
-                        self.sampler.reset()
-                if self.passive:
-                    hold_input[:] = self.hold.hold(received_down)
-                else:
-                    hold_input[:] = -received_down
-            self.block_in_failsafe = self.failsafe.active
+            out = ground.tick(j, t, self._delivered(self.up_link, Direction.UP, j, t, GROUND_WAVE))
+            self._events(t, out.events)
+            self._send(self.down_link, Direction.DOWN, j, t, out.frames)
+            # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
+            out = vehicle.receive(j, t, self._delivered(self.down_link, Direction.DOWN, j, t, VEHICLE_WAVE))
+            self._events(t, out.events)
             if not self._ledgers_hold() and self.passive:
                 self.ledger_violations += 1
             # telemetry at t_j
@@ -444,8 +373,7 @@ class Simulation:
                 ticks_done = j
                 break
             # 4. integrate the block [t_j, t_j+1)
-            _, energy = self.vehicle.advance(hold_input, self.ratio, fast)
-            self.fast_energy += energy
+            self.fast_energy += vehicle.advance_block()
             if progress is not None and (j & 63) == 0:
                 now = time.perf_counter()
                 if now - last_progress > 0.5:
@@ -481,9 +409,10 @@ class Simulation:
         margin = veh.supply_integral - (storage - veh.storage0)
         return [
             t, *z[0:9], *setpoint, *ubar, *vbar, storage, margin,
-            self.sent_energy[Direction.UP], self.rx_up.ledger.emitted,
-            self.sent_energy[Direction.DOWN], self.rx_down.ledger.emitted,
-            up.delivered, up.dropped, down.delivered, down.dropped, self.rejects.total,
+            self.vehicle_node.sent_energy, self.ground_node.up_emitted_energy,
+            self.ground_node.sent_energy, self.vehicle_node.down_emitted_energy,
+            up.delivered, up.dropped, down.delivered, down.dropped,
+            self.vehicle_node.rejects.total + self.ground_node.rejects.total,
             *z[12:16], err,
         ]
 
@@ -504,19 +433,19 @@ class Simulation:
 
         lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
         ledger = {
-            "up": {"sent": self.sent_energy[Direction.UP], "emitted": self.rx_up.ledger.emitted},
-            "down": {"sent": self.sent_energy[Direction.DOWN], "emitted": self.rx_down.ledger.emitted},
+            "up": {"sent": self.vehicle_node.sent_energy, "emitted": self.ground_node.up_emitted_energy},
+            "down": {"sent": self.ground_node.sent_energy, "emitted": self.vehicle_node.down_emitted_energy},
         }
         ledger_ok = self.passive and self.ledger_violations == 0 and self._ledgers_hold()
         return {
             "duration_s": cfg.duration_s,
             "simulated_s": simulated,
-            "controller": cfg.controller.value,
+            "controller": cfg.loop.controller.value,
             "receiver": self.rx_up.policy.value,
-            "model": cfg.model.value,
+            "model": cfg.loop.model.value,
             "epsilon": self.epsilon,
             "period_s": self.period,
-            "step_s": cfg.vehicle.step_s,
+            "step_s": cfg.loop.step_s,
             "seed": cfg.seed,
             "stable": verdict.stable,
             "verdict": verdict_text(verdict, cfg.limits),
@@ -529,22 +458,16 @@ class Simulation:
             "ledger_holds": bool(ledger_ok),
             "lemma1_margin": clean(lemma),
             "rotor_saturated_steps": int(veh.saturated_steps),
-            "failsafe": {"action": self.failsafe.action.value, "activations": self.failsafe.activations,
-                         "recoveries": self.failsafe.recoveries,
-                         "state_at_exit": self.failsafe.state.name.lower()},
+            "failsafe": self.vehicle_node.failsafe_summary(),
             "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
             "rejected": self.rejects.as_dict(),
-            "receiver_counts": {"up": _receiver_counts(self.rx_up), "down": _receiver_counts(self.rx_down)},
+            "receiver_counts": {"up": self.ground_node.receiver_counts(), "down": self.vehicle_node.receiver_counts()},
+            "events": [{"t": t, "text": text} for t, text in self.events],
             **({"deliveries_replayed": {d.name.lower(): r.counts() for d, r in self.replay.items() if r is not None}}
                if any(r is not None for r in self.replay.values()) else {}),
             "realtime_factor": simulated / wall if wall > 0 else None,
             "wall_s": wall,
         }
-
-
-def _receiver_counts(receiver) -> dict:
-    return {name: int(getattr(receiver, name)) for name in
-            ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
 
 
 def simulate(config: SimConfig, progress=None, codec=None) -> RunResult:

@@ -98,14 +98,16 @@ def point_config(point: SweepPoint, duration_s: float, setpoints, reorder: bool 
                  jitter_dist: str = "uniform", model: str = "exact"):
     """The SimConfig of a grid point (raises ValueError for bad values)."""
     from wavehil.netem.model import LinkProfile
+    from wavehil.shared.config import LoopConfig
 
     from .simulator import SimConfig
 
     link = LinkProfile(delay_ms=point.delay_ms, jitter_ms=point.jitter_ms, loss=point.loss, reorder=reorder,
                        jitter_dist=jitter_dist)
     receiver = point.receiver if point.controller == "passive" else "budget"  # ignored by the naive loop
-    return SimConfig(duration_s=duration_s, setpoints=tuple(setpoints), controller=point.controller,
-                     receiver=receiver, model=model, up=link, down=link, seed=point.seed)
+    loop = LoopConfig(controller=point.controller, receiver=receiver, model=model)
+    return SimConfig(duration_s=duration_s, setpoints=tuple(setpoints), loop=loop, up=link, down=link,
+                     seed=point.seed)
 
 
 def _row(point: SweepPoint, config, summary: dict | None, error: str | None = None) -> dict:

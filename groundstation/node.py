@@ -1,0 +1,174 @@
+"""The ground station's per-tick logic, pure: one object that the simulator and the real-time process both drive.
+
+A :class:`GroundNode` owns the uplink receiver, the compensator (the wave port of the strictly output
+passive lag, :class:`~wavehil.groundstation.compensator.WaveCompensator`, or the non-passive baseline),
+the setpoint schedule x_d(t) with its limits, live mode switches, the energy ledger of what it sent,
+validation of what it takes in and every counter.  No sockets, no clocks, no threads.
+
+Per network tick j (t_j = j·T_N) :meth:`GroundNode.tick` takes the frames delivered since the last
+tick (uplink waves, setpoints, mode switches), lets the receiver emit u_c(j), solves the algebraic
+loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T_N)∫x_d over the period
+(passive) — or forms y_c = H(v̄ − x_d(t_j)) (naive) — and returns the one downlink frame.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import numpy as np
+
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.config import LoopConfig
+from wavehil.shared.options import ControllerKind
+from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.samples import Direction, WavePacket, sample_energy
+
+from .compensator import WaveCompensator
+from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference
+
+CHANNELS = 4
+#: Tags of the frames a ground station takes in.
+WAVE, SETPOINT, MODE = "up", "setpoint", "mode"
+#: SET_POSITION_TARGET_LOCAL_NED type_mask bits: x, y, z ignored (0..2) and yaw ignored (10).
+_POSITION_BITS, _YAW_IGNORED_BIT = 0b111, 1 << 10
+
+__all__ = ["CHANNELS", "GroundNode", "MODE", "SETPOINT", "WAVE"]
+
+
+class GroundNode:
+    """The ground-station side of the loop, given its configuration, a wave codec and a MAVLink endpoint.
+
+    ``setpoints``: the schedule x_d(t) (from the command line or a scenario; live setpoints are added
+    to it after passing ``limits``).  ``endpoint`` parses setpoint and mode messages; without one
+    such frames are counted as ``foreign_message``.  ``max_lead_ticks`` as in
+    :class:`~wavehil.vehicle.node.VehicleNode`.
+    """
+
+    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
+                 setpoints: SetpointSchedule | None = None, limits: SetpointLimits | None = None,
+                 max_lead_ticks: int | None = None):
+        self.config = config
+        self.codec = codec
+        self.endpoint = endpoint
+        self.vehicle_id = vehicle_id
+        self.max_lead_ticks = max_lead_ticks
+        self.period_s = config.period_s
+        self.gains = config.gains
+        self.method = config.discretisation.value
+        self.controller = config.controller
+        self.policy = config.receiver
+        self.epsilon = config.scattering_gain
+        self.schedule = setpoints if setpoints is not None else SetpointSchedule(np.zeros(4))
+        self.limits = limits if limits is not None else SetpointLimits()
+        self.rejects = RejectCounter()
+        self.setpoint_rejects = 0
+        self.sent_energy = 0.0
+        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
+        self.ticks = 0
+        self.sent = 0
+        self.vehicle_seen = False
+        self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self._build_loop()
+
+    @property
+    def passive(self) -> bool:
+        return self.controller is ControllerKind.PASSIVE
+
+    def _build_loop(self) -> None:
+        if self.passive:
+            self.compensator = WaveCompensator(self.gains, self.period_s, self.epsilon, CHANNELS, method=self.method)
+            self.rx = make_receiver(self.policy, CHANNELS, self.config.playout_ticks)
+        else:
+            # the baseline holds whatever arrived last: the ordinary networked PI loop
+            self.compensator = NaiveCompensator(self.gains, self.period_s, CHANNELS, method=self.method)
+            self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks)
+
+    # ------------------------------------------------------------------ inputs
+    def take_setpoint(self, msg, t: float, events: list[str]) -> None:
+        """A SET_POSITION_TARGET_LOCAL_NED: position + yaw within the limits, from time t on."""
+        if msg.target_system not in (0, self.vehicle_id):
+            self.setpoint_rejects += 1
+            return
+        if (msg.type_mask & _POSITION_BITS) != 0 or (msg.type_mask & _YAW_IGNORED_BIT):
+            self.setpoint_rejects += 1
+            events.append("ground: setpoint without position+yaw ignored")
+            return
+        try:
+            value = self.limits.check((msg.x, msg.y, msg.z, msg.yaw), self.schedule.value_at(t))
+        except ValueError as exc:
+            self.setpoint_rejects += 1
+            events.append(f"ground: rejected: {exc}")
+            return
+        self.schedule.add(t, value)
+        events.append(f"ground: setpoint {value[0]:.2f},{value[1]:.2f},{value[2]:.2f},{value[3]:.2f}")
+
+    def apply_mode(self, msg, events: list[str]) -> None:
+        """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
+        from wavehil.shared.mavcodec import controller_name, receiver_name
+
+        if msg.vehicle_id != self.vehicle_id:
+            self.rejects.add("wrong_vehicle")
+            return
+        if msg.controller != 255:
+            self.controller = ControllerKind(controller_name(msg.controller))
+        if msg.receiver != 255:
+            self.policy = ReceiverPolicy(receiver_name(msg.receiver))
+        if msg.epsilon == msg.epsilon and msg.epsilon > 0:
+            self.epsilon = float(msg.epsilon)
+        self.emitted_offset += self.rx.ledger.emitted
+        self._build_loop()
+        events.append(f"ground: mode {self.controller.value}/{self.rx.policy.value} ε={self.epsilon:g}")
+
+    # ------------------------------------------------------------------ tick
+    def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
+        out = TickOutput()
+        for tag, payload in delivered:
+            if tag == WAVE:
+                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.UP, j,
+                                     self.max_lead_ticks, self.rejects)
+                if packet is None:
+                    continue
+                self.rx.offer(packet)
+                out.accepted.append(packet.seq)
+                self.vehicle_seen = True
+            elif tag in (SETPOINT, MODE) and self.endpoint is not None:
+                for msg in self.endpoint.parse(payload):
+                    kind = msg.get_type()
+                    if tag == SETPOINT and kind == "SET_POSITION_TARGET_LOCAL_NED":
+                        self.take_setpoint(msg, t, out.events)
+                    elif tag == MODE and kind == "WAVEHIL_MODE":
+                        self.apply_mode(msg, out.events)
+                    else:
+                        self.rejects.add("foreign_message")
+            else:
+                self.rejects.add("foreign_message")
+        received = self.rx.tick(j)
+        if self.passive:
+            command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
+        else:
+            command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
+        values = tuple(float(x) for x in command)
+        if all(math.isfinite(x) for x in values):
+            self.sent_energy += sample_energy(values)
+            packet = WavePacket(self.vehicle_id, Direction.DOWN, j, int(round(t * 1e6)), values, self.sent_energy,
+                                int(round(self.period_s * 1e6)))
+            out.frames.append(self.codec.encode(packet))
+            self.sent += 1
+        else:
+            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+        self.ticks += 1
+        if not self.vehicle_seen and j == self._silence_warning_tick:
+            out.events.append("ground: no uplink from the vehicle after 3 s")
+        return out
+
+    # ------------------------------------------------------------------ state
+    @property
+    def up_emitted_energy(self) -> float:
+        """Energy the uplink receivers emitted so far (ledger, across live switches)."""
+        return self.emitted_offset + self.rx.ledger.emitted
+
+    def receiver_counts(self) -> dict:
+        return {n: int(getattr(self.rx, n)) for n in
+                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}

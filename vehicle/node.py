@@ -1,0 +1,254 @@
+"""The vehicle's per-tick logic, pure: one object that the simulator and the real-time process both drive.
+
+A :class:`VehicleNode` owns the plant + backstepping loop (:class:`~wavehil.vehicle.quadrotor.QuadrotorLoop`,
+strictly output passive from ū to v̄, with the wave transform (16)), the passive sampler and hold
+(docs/theory.md §3), the downlink receiver, the link-loss failsafe, live mode switches, the energy
+ledger of what it sent, validation of what it takes in and every counter.  It has no sockets, no
+clocks and no threads: a harness calls, per network tick j (t_j = j·T_N),
+
+1. :meth:`VehicleNode.sample` — the uplink frames to send: the sampled wave u_s(j) covering
+   ((j−1)T_N, jT_N] (passive loop) or v̄(t_j) (naive loop), none for a block the failsafe flew;
+2. :meth:`VehicleNode.receive` with the frames delivered since the last tick — the receiver emits one
+   sample and the hold command for [t_j, t_{j+1}) is set (:attr:`VehicleNode.hold_input`);
+3. :meth:`VehicleNode.step` N times (real time, one per h) or :meth:`VehicleNode.advance_block` once
+   (virtual time) to integrate the plant over the block.
+
+The virtual-time simulator runs the ground station between 1 and 2 (a zero-delay downlink sample
+reaches the vehicle on the same tick); the real-time process calls :meth:`tick` (1 then 2).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import numpy as np
+
+from wavehil.shared.config import LoopConfig
+from wavehil.shared.options import ControllerKind
+from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
+from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
+
+from .failsafe import LinkLossFailsafe
+from .params import VehicleConfig
+from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
+
+#: Tags of the frames a vehicle takes in: wave samples from the ground, and mode switches.
+WAVE, MODE = "down", "mode"
+#: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
+TILT_LIMIT_RAD = 1.2
+
+
+class VehicleNode:
+    """The vehicle side of the loop, given its configuration, a wave codec and a MAVLink endpoint.
+
+    ``codec`` encodes/decodes ``WavePacket`` (``encode(packet) -> bytes``,
+    ``decode(data, vehicle_id=, direction=)`` raising ``RejectedFrame``); ``endpoint`` parses
+    mode messages (``parse(bytes) -> messages``).  ``max_lead_ticks``: with a shared epoch no
+    honest sender is ahead of our tick, so a sample more than this many ticks ahead is rejected
+    as ``future_seq``; None accepts any.
+    """
+
+    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
+                 start=(0.0, 0.0, 0.0, 0.0), vehicle: VehicleConfig | None = None,
+                 max_lead_ticks: int | None = None):
+        self.config = config
+        self.codec = codec
+        self.endpoint = endpoint
+        self.vehicle_id = vehicle_id
+        self.max_lead_ticks = max_lead_ticks
+        self.period_s = config.period_s
+        self.ratio = config.ratio
+        vehicle = vehicle if vehicle is not None else VehicleConfig(step_s=config.step_s)
+        if abs(vehicle.step_s - config.step_s) > 1e-15:
+            raise ValueError(f"vehicle step {vehicle.step_s} s differs from the loop's h={config.step_s} s")
+        self.controller = config.controller
+        self.policy = config.receiver
+        self.epsilon = config.scattering_gain
+        start = np.asarray(start, dtype=float)
+        self.loop = QuadrotorLoop(vehicle, config.model, self._loop_mode(), self.epsilon,
+                                  start_ned=start[:3], start_yaw=float(start[3]))
+        aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
+        self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
+        self.hold = PassiveHold(CHANNELS, self.period_s)
+        self.rx = self._make_receiver()
+        self.failsafe = LinkLossFailsafe(config.failsafe, self.period_s, config.failsafe_after_s, gains=config.gains)
+        self.block_in_failsafe = False
+        self.rejects = RejectCounter()
+        self.sent_energy = 0.0
+        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
+        self.fast = np.zeros((self.ratio, CHANNELS))   # u_p over the current block, for the sampler
+        self.hold_input = np.zeros(CHANNELS)
+        self.ticks = 0
+        self.sent = 0
+        self.ground_seen = False
+        self.frozen = False
+        self._silence_warning_tick = int(round(3.0 / self.period_s))
+
+    # ------------------------------------------------------------------ modes
+    @property
+    def passive(self) -> bool:
+        return self.controller is ControllerKind.PASSIVE
+
+    def _loop_mode(self) -> LoopMode:
+        return LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
+
+    def _make_receiver(self):
+        policy = self.policy if self.passive else ReceiverPolicy.HOLD_LAST
+        return make_receiver(policy, CHANNELS, self.config.playout_ticks)
+
+    def apply_mode(self, msg, events: list[str]) -> None:
+        """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
+        from wavehil.shared.mavcodec import controller_name, receiver_name
+
+        if msg.vehicle_id != self.vehicle_id:
+            self.rejects.add("wrong_vehicle")
+            return
+        changed = []
+        if msg.controller != 255:
+            self.controller = ControllerKind(controller_name(msg.controller))
+            self.loop.mode = self._loop_mode()
+            changed.append(self.controller.value)
+        if msg.receiver != 255:
+            self.policy = ReceiverPolicy(receiver_name(msg.receiver))
+            changed.append(self.policy.value)
+        if msg.epsilon == msg.epsilon and msg.epsilon > 0:
+            self.epsilon = float(msg.epsilon)
+            self.loop.epsilon = self.epsilon
+            changed.append(f"ε={self.epsilon:g}")
+        if changed:
+            self.emitted_offset += self.rx.ledger.emitted
+            self.rx = self._make_receiver()
+            events.append(f"vehicle: mode {' '.join(changed)}")
+
+    # ------------------------------------------------------------------ per tick
+    def sample(self, j: int, t: float) -> list[bytes]:
+        """Step 1 of tick j: the uplink frames (none for a block flown by the failsafe: its wave is not the loop's)."""
+        if self.block_in_failsafe:
+            return []
+        if self.passive:
+            if j < 1:
+                return []
+            values = self.sampler.sample_block(self.fast)
+        else:
+            values, _, _, _ = self.loop.outputs()
+        frame = self._frame(j, t, values)
+        return [] if frame is None else [frame]
+
+    def _frame(self, j: int, t: float, values) -> bytes | None:
+        values = tuple(float(x) for x in values)
+        if not all(math.isfinite(x) for x in values):
+            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+            return None
+        self.sent_energy += sample_energy(values)
+        packet = WavePacket(self.vehicle_id, Direction.UP, j, int(round(t * 1e6)), values, self.sent_energy,
+                            int(round(self.period_s * 1e6)))
+        self.sent += 1
+        return self.codec.encode(packet)
+
+    def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
+        """Steps 2–3 of tick j: take what was delivered, set the hold for [t_j, t_{j+1})."""
+        out = TickOutput()
+        fresh = False
+        for tag, payload in delivered:
+            if tag == WAVE:
+                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.DOWN, j,
+                                     self.max_lead_ticks, self.rejects)
+                if packet is None:
+                    continue
+                self.rx.offer(packet)
+                out.accepted.append(packet.seq)
+                self.ground_seen = True
+                fresh = True
+            elif tag == MODE and self.endpoint is not None:
+                for msg in self.endpoint.parse(payload):
+                    if msg.get_type() == "WAVEHIL_MODE":
+                        self.apply_mode(msg, out.events)
+                    else:
+                        self.rejects.add("foreign_message")
+            else:
+                self.rejects.add("foreign_message")
+        received = self.rx.tick(j)
+        loop = self.loop
+        was_active = self.failsafe.active
+        state = self.failsafe.tick(fresh, loop.z[0:3], loop.z[8])
+        if self.failsafe.active:
+            if not was_active:
+                loop.mode = LoopMode.NAIVE
+                out.events.append(f"vehicle: FAILSAFE {state.name}: no downlink for "
+                                  f"{self.failsafe.link_silence_s():.1f} s")
+            vbar, _, _, _ = loop.outputs()
+            self.hold_input[:] = self.failsafe.command(vbar, loop.z[0:3])
+        else:
+            if was_active:
+                loop.mode = self._loop_mode()
+                self.sampler.reset()
+                out.events.append("vehicle: downlink back, wave loop resumed")
+            if self.passive:
+                self.hold_input[:] = self.hold.hold(received)
+            else:
+                self.hold_input[:] = -received
+        self.block_in_failsafe = self.failsafe.active
+        self.ticks += 1
+        if not self.ground_seen and j == self._silence_warning_tick:
+            out.events.append("vehicle: no downlink from a ground station after 3 s (holding position)")
+        return out
+
+    def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
+        """One whole network tick as the real-time process runs it: :meth:`sample`, then :meth:`receive`."""
+        frames = self.sample(j, t)
+        out = self.receive(j, t, delivered)
+        out.frames = frames
+        return out
+
+    # ------------------------------------------------------------------ plant
+    def step(self, idx: int) -> str | None:
+        """Integrate one vehicle step h with the held command, as step ``idx`` (0..N−1) of the block.
+
+        Once the state is non-finite or a g_(j,i) lost rank the plant is frozen; the first frozen
+        step returns the event text, later ones None.
+        """
+        loop = self.loop
+        if not (loop.nonfinite or loop.singular):
+            loop.advance(self.hold_input, 1, self.fast[idx:idx + 1])
+            return None
+        if not self.frozen:
+            self.frozen = True
+            return f"vehicle: {self.verdict()}, plant frozen"
+        return None
+
+    def advance_block(self) -> float:
+        """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
+        _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
+        return energy
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels now rather than at t = 0 (zero steps change nothing)."""
+        self.loop.advance(self.hold_input, 0, self.fast[0:0])
+
+    # ------------------------------------------------------------------ state
+    def verdict(self) -> str:
+        loop = self.loop
+        if loop.nonfinite:
+            return "nan"
+        if loop.singular:
+            return "singular"
+        if abs(loop.z[6]) > TILT_LIMIT_RAD or abs(loop.z[7]) > TILT_LIMIT_RAD:
+            return "tilt"
+        return "ok"
+
+    @property
+    def down_emitted_energy(self) -> float:
+        """Energy the downlink receivers emitted so far (ledger, across live switches)."""
+        return self.emitted_offset + self.rx.ledger.emitted
+
+    def receiver_counts(self) -> dict:
+        return {n: int(getattr(self.rx, n)) for n in
+                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+
+    def failsafe_summary(self) -> dict:
+        fs = self.failsafe
+        return {"action": fs.action.value, "activations": fs.activations, "recoveries": fs.recoveries,
+                "state_at_exit": fs.state.name.lower()}
