@@ -38,9 +38,7 @@ class NaiveCompensator:
 
     __slots__ = ("_gains", "_period", "_method", "_lag", "_n", "_yc")
 
-    def __init__(
-        self, gains: LagGains, period_s: float, channels: int = 4, method: str = "tustin"
-    ) -> None:
+    def __init__(self, gains: LagGains, period_s: float, channels: int = 4, method: str = "tustin") -> None:
         if not isinstance(gains, LagGains):
             raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
         self._gains = gains
@@ -91,7 +89,7 @@ class NaiveCompensator:
         """
         v = _channel_values(v_bar_sample, self._n, "v_bar_sample")
         xd = _channel_values(x_d, self._n, "x_d")
-        y = self._lag.step(np.array([vi - xi for vi, xi in zip(v, xd)]))
+        y = self._lag.step(np.array([vi - xi for vi, xi in zip(v, xd, strict=True)]))
         self._yc = y
         return y.copy()
 

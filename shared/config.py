@@ -18,15 +18,24 @@ import argparse
 import dataclasses
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from .lag import LagGains, recommended_epsilon
 from .options import ControllerKind, Discretisation, FailsafeAction, ModelVariant, choices
 from .receivers import ReceiverPolicy
 
-__all__ = ["FLAGS", "ConfigError", "Flag", "LoopConfig", "add_loop_config_flags", "loop_config_from_args",
-           "read_loop_config", "write_loop_config"]
+__all__ = [
+    "FLAGS",
+    "ConfigError",
+    "Flag",
+    "LoopConfig",
+    "add_loop_config_flags",
+    "loop_config_from_args",
+    "read_loop_config",
+    "write_loop_config",
+]
 
 
 class ConfigError(ValueError):
@@ -59,9 +68,13 @@ class LoopConfig:
     telemetry_hz: float = 50.0
 
     def __post_init__(self) -> None:
-        for name, enum_cls in (("controller", ControllerKind), ("receiver", ReceiverPolicy),
-                               ("model", ModelVariant), ("discretisation", Discretisation),
-                               ("failsafe", FailsafeAction)):
+        for name, enum_cls in (
+            ("controller", ControllerKind),
+            ("receiver", ReceiverPolicy),
+            ("model", ModelVariant),
+            ("discretisation", Discretisation),
+            ("failsafe", FailsafeAction),
+        ):
             value = getattr(self, name)
             try:
                 object.__setattr__(self, name, enum_cls(value))
@@ -80,16 +93,21 @@ class LoopConfig:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.epsilon is not None:
-            if isinstance(self.epsilon, bool) or not isinstance(self.epsilon, (int, float)) \
-                    or not (math.isfinite(self.epsilon) and self.epsilon > 0):
+            if (
+                isinstance(self.epsilon, bool)
+                or not isinstance(self.epsilon, (int, float))
+                or not (math.isfinite(self.epsilon) and self.epsilon > 0)
+            ):
                 raise ConfigError(f"epsilon (scattering gain ε) must be finite and > 0, got {self.epsilon!r}")
             object.__setattr__(self, "epsilon", float(self.epsilon))
         if not isinstance(self.anti_aliasing, bool):
             raise ConfigError(f"anti_aliasing must be true or false, got {self.anti_aliasing!r}")
         ratio = self.period_s / self.step_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ConfigError(f"network period T_N={self.period_s * 1e3:g} ms must be a positive whole multiple "
-                              f"of the vehicle step h={self.step_s * 1e3:g} ms")
+            raise ConfigError(
+                f"network period T_N={self.period_s * 1e3:g} ms must be a positive whole multiple "
+                f"of the vehicle step h={self.step_s * 1e3:g} ms"
+            )
 
     # ------------------------------------------------------------------ derived
     @property
@@ -160,6 +178,7 @@ def read_loop_config(path: str) -> LoopConfig:
 # ---------------------------------------------------------------------- flags
 def _number(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], float]:
     """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail at the flag, not in the math."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -171,6 +190,7 @@ def _number(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], floa
             left = "(" if lo_open else "["
             raise argparse.ArgumentTypeError(f"must be in {left}{lo:g}, {hi:g}], got {text!r}")
         return value
+
     return parse
 
 
@@ -198,27 +218,53 @@ class Flag:
 
 
 FLAGS: tuple[Flag, ...] = (
-    Flag("controller", "--controller", None, "passive: wave variables + strictly output passive lag; "
-         "naive: the ordinary networked PI baseline (not passive)", choices=tuple(choices(ControllerKind))),
+    Flag(
+        "controller",
+        "--controller",
+        None,
+        "passive: wave variables + strictly output passive lag; "
+        "naive: the ordinary networked PI baseline (not passive)",
+        choices=tuple(choices(ControllerKind)),
+    ),
     Flag("receiver", "--receiver", None, "wave receiver policy of the passive loop", choices=tuple(RECEIVER_CHOICES)),
     Flag("playout_ticks", "--playout-ticks", _ticks, "playout receiver delay in network periods", "D"),
     Flag("model", "--model", None, "design model of the backstepping controller", choices=tuple(choices(ModelVariant))),
-    Flag("epsilon", "--epsilon", _number(1e-6, 1e6), "scattering gain ε of the wave transforms (default K_P + K_I)",
-         "EPS"),
+    Flag(
+        "epsilon",
+        "--epsilon",
+        _number(1e-6, 1e6),
+        "scattering gain ε of the wave transforms (default K_P + K_I)",
+        "EPS",
+    ),
     Flag("period_s", "--period-ms", _number(0, 10000, lo_open=True), "network period T_N [ms]", "MS", scale=1e-3),
     Flag("step_s", "--step-ms", _number(0.01, 1000), "vehicle step h [ms]", "MS", scale=1e-3),
-    Flag("discretisation", "--discretisation", None, "lag compensator discretisation",
-         choices=tuple(choices(Discretisation))),
+    Flag(
+        "discretisation",
+        "--discretisation",
+        None,
+        "lag compensator discretisation",
+        choices=tuple(choices(Discretisation)),
+    ),
     Flag("kp", "--kp", _number(0, 1e6), "lag compensator K_P"),
     Flag("ki", "--ki", _number(0, 1e6, lo_open=True), "lag compensator K_I"),
     Flag("omega_i", "--omega-i", _number(0, 1e6, lo_open=True), "lag compensator ω_I [rad/s]"),
-    Flag("epsilon_b", "--epsilon-b", _number(0, 1e3, lo_open=True),
-         "lag compensator ε_b, which makes it strictly output passive"),
+    Flag(
+        "epsilon_b",
+        "--epsilon-b",
+        _number(0, 1e3, lo_open=True),
+        "lag compensator ε_b, which makes it strictly output passive",
+    ),
     Flag("failsafe", "--failsafe", None, "the vehicle's link-loss failsafe", choices=tuple(choices(FailsafeAction))),
-    Flag("failsafe_after_s", "--failsafe-after-s", _number(0, 1e6, lo_open=True),
-         "downlink silence that triggers the failsafe [s]", "S"),
-    Flag("telemetry_hz", "--telemetry-hz", _number(0, 1000, lo_open=True), "telemetry rate of the processes [Hz]",
-         "HZ"),
+    Flag(
+        "failsafe_after_s",
+        "--failsafe-after-s",
+        _number(0, 1e6, lo_open=True),
+        "downlink silence that triggers the failsafe [s]",
+        "S",
+    ),
+    Flag(
+        "telemetry_hz", "--telemetry-hz", _number(0, 1000, lo_open=True), "telemetry rate of the processes [Hz]", "HZ"
+    ),
 )
 
 
@@ -236,20 +282,31 @@ def _default_text(flag: Flag) -> str:
 def add_loop_config_flags(parser: Any, config_file: bool = True) -> None:
     """Add one flag per :data:`FLAGS` entry (and ``--loop-config FILE``) to ``parser`` or an argument group."""
     for flag in FLAGS:
-        kwargs: dict[str, Any] = {"dest": "loop_" + flag.field, "default": argparse.SUPPRESS,
-                                  "help": flag.help + _default_text(flag)}
+        kwargs: dict[str, Any] = {
+            "dest": "loop_" + flag.field,
+            "default": argparse.SUPPRESS,
+            "help": flag.help + _default_text(flag),
+        }
         if flag.choices is not None:
             kwargs["choices"] = list(flag.choices)
         else:
             kwargs["type"] = flag.parse
             kwargs["metavar"] = flag.metavar or "X"
         parser.add_argument(flag.flag, **kwargs)
-    parser.add_argument("--no-anti-aliasing", dest="loop_anti_aliasing", action="store_false",
-                        default=argparse.SUPPRESS, help="sample without the passive anti-aliasing filter")
+    parser.add_argument(
+        "--no-anti-aliasing",
+        dest="loop_anti_aliasing",
+        action="store_false",
+        default=argparse.SUPPRESS,
+        help="sample without the passive anti-aliasing filter",
+    )
     if config_file:
-        parser.add_argument("--loop-config", metavar="FILE", default=None,
-                            help="start from this loop configuration (JSON, as wavehil up writes it); "
-                                 "flags given here override it")
+        parser.add_argument(
+            "--loop-config",
+            metavar="FILE",
+            default=None,
+            help="start from this loop configuration (JSON, as wavehil up writes it); flags given here override it",
+        )
 
 
 def loop_flag_changes(args: Any) -> dict[str, Any]:

@@ -254,9 +254,7 @@ def ipesh_transform(A, B, C, D, T_s):
     if C.shape[1] != n:
         raise ValueError(f"C must have {n} columns to match A, got shape {C.shape}")
     if D.shape != (C.shape[0], B.shape[1]):
-        raise ValueError(
-            f"D must have shape {(C.shape[0], B.shape[1])} to match C and B, got shape {D.shape}"
-        )
+        raise ValueError(f"D must have shape {(C.shape[0], B.shape[1])} to match C and B, got shape {D.shape}")
     if n == 0:
         return A.copy(), B.copy(), C.copy(), D.copy()
     # expm([[A, I, 0], [0, 0, I], [0, 0, 0]] T) = [[e^{AT}, Ψ, Λ], [0, I, T I], [0, 0, I]]
@@ -440,7 +438,7 @@ class DiscreteLag:
         """Output ``y = c x + d e`` for input ``e`` (shape (channels,)) without updating ``x``."""
         ev = _channel_values(e, self._n, "e")
         c, d = self._c, self._d
-        return np.array([c * x + d * ei for x, ei in zip(self._x, ev)])
+        return np.array([c * x + d * ei for x, ei in zip(self._x, ev, strict=True)])
 
     def step(self, e) -> np.ndarray:
         """Advance one period with input ``e`` (shape (channels,)); return the output ``y``.
@@ -453,8 +451,8 @@ class DiscreteLag:
         ev = _channel_values(e, self._n, "e")
         a, b, c, d = self._a, self._b, self._c, self._d
         xs = self._x
-        y = [c * x + d * ei for x, ei in zip(xs, ev)]
-        self._x = [a * x + b * ei for x, ei in zip(xs, ev)]
+        y = [c * x + d * ei for x, ei in zip(xs, ev, strict=True)]
+        self._x = [a * x + b * ei for x, ei in zip(xs, ev, strict=True)]
         return np.array(y)
 
     def reset(self) -> None:

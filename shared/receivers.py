@@ -61,7 +61,7 @@ DUPLICATE_WINDOW = 1024
 _WINDOW_MASK = (1 << DUPLICATE_WINDOW) - 1
 #: Relative shrink applied when rounding makes a scaled output overshoot the
 #: budget by an ulp or so.
-_SHRINK = 1.0 - 8.0 * 2.0 ** -52
+_SHRINK = 1.0 - 8.0 * 2.0**-52
 
 
 class ReceiverPolicy(str, enum.Enum):
@@ -151,8 +151,8 @@ class Receiver:
         self.empty_ticks = 0
         self.scaled_ticks = 0
         self.overflow = 0
-        self._hi = -1        # highest seq seen
-        self._seen = 0       # bit k set <=> seq (hi - k) seen
+        self._hi = -1  # highest seq seen
+        self._seen = 0  # bit k set <=> seq (hi - k) seen
         self._last_tick: int | None = None
 
     @property
@@ -175,8 +175,9 @@ class Receiver:
             If the packet's value count differs from ``channels``.
         """
         if len(packet.values) != self._channels:
-            raise ValueError(f"packet seq {packet.seq} has {len(packet.values)} values, "
-                             f"receiver expects {self._channels}")
+            raise ValueError(
+                f"packet seq {packet.seq} has {len(packet.values)} values, receiver expects {self._channels}"
+            )
         self.offered += 1
         led = self.ledger
         if packet.energy > led.sent_known:
@@ -280,7 +281,7 @@ class ZeroReceiver(Receiver):
         if pending is None:
             self._pending = packet
         else:
-            self.stale += 1          # one of the two will never be used
+            self.stale += 1  # one of the two will never be used
             if seq > pending.seq:
                 self._pending = packet
 
@@ -322,7 +323,7 @@ class BudgetReceiver(Receiver):
             self.stale += 1
             return
         if self._fresh:
-            self.stale += 1          # superseded before it was emitted
+            self.stale += 1  # superseded before it was emitted
         self._newest = packet.values
         self._newest_seq = packet.seq
         self._fresh = True
@@ -378,7 +379,7 @@ class PlayoutReceiver(Receiver):
         self._delay = delay_ticks
         self._max_pending = max_pending
         self._buf: dict[int, tuple[float, ...]] = {}
-        self._last_slot = -1                 # nothing with seq <= this can still be played
+        self._last_slot = -1  # nothing with seq <= this can still be played
         self._held: tuple[float, ...] | None = None
         self._held_seq = -1
 
@@ -482,8 +483,7 @@ _CLASSES: dict[ReceiverPolicy, type[Receiver]] = {
 }
 
 
-def make_receiver(policy: ReceiverPolicy | str, channels: int,
-                  playout_delay_ticks: int = 2) -> Receiver:
+def make_receiver(policy: ReceiverPolicy | str, channels: int, playout_delay_ticks: int = 2) -> Receiver:
     """Build a receiver for a policy given by enum member or name.
 
     Parameters

@@ -105,15 +105,13 @@ class WavePacket:
             try:
                 setattr_(self, "direction", Direction(self.direction))
             except ValueError:
-                raise ValueError(f"WavePacket.direction must be 0 (UP) or 1 (DOWN), "
-                                 f"got {self.direction!r}") from None
+                raise ValueError(f"WavePacket.direction must be 0 (UP) or 1 (DOWN), got {self.direction!r}") from None
         if type(self.vehicle_id) is not int or self.vehicle_id < 0:
             setattr_(self, "vehicle_id", _check_int("vehicle_id", self.vehicle_id, 0))
         if type(self.seq) is not int or self.seq < 0:
             setattr_(self, "seq", _check_int("seq", self.seq, 0))
         if type(self.sender_time_us) is not int:
-            setattr_(self, "sender_time_us",
-                     _check_int("sender_time_us", self.sender_time_us, -(1 << 63)))
+            setattr_(self, "sender_time_us", _check_int("sender_time_us", self.sender_time_us, -(1 << 63)))
         if type(self.period_us) is not int or self.period_us <= 0:
             setattr_(self, "period_us", _check_int("period_us", self.period_us, 1))
         vals = self.values
@@ -121,8 +119,7 @@ class WavePacket:
             try:
                 vals = tuple(map(float, vals))
             except (TypeError, ValueError):
-                raise ValueError(f"WavePacket.values must be a sequence of floats, "
-                                 f"got {self.values!r}") from None
+                raise ValueError(f"WavePacket.values must be a sequence of floats, got {self.values!r}") from None
             setattr_(self, "values", vals)
         isfinite = math.isfinite
         try:
@@ -170,8 +167,9 @@ class PacketSequencer:
 
     __slots__ = ("_vehicle_id", "_direction", "_channels", "_period_us", "seq", "energy")
 
-    def __init__(self, vehicle_id: int, direction: Direction, channels: int,
-                 period_us: int, first_seq: int = 0) -> None:
+    def __init__(
+        self, vehicle_id: int, direction: Direction, channels: int, period_us: int, first_seq: int = 0
+    ) -> None:
         probe = WavePacket(vehicle_id, direction, first_seq, 0, (0.0,), 0.0, period_us)
         if isinstance(channels, bool) or not isinstance(channels, int) or channels <= 0:
             raise ValueError(f"channels must be a positive integer, got {channels!r}")
@@ -200,8 +198,7 @@ class PacketSequencer:
         if len(vals) != self._channels:
             raise ValueError(f"sample has {len(vals)} values, expected {self._channels}")
         energy = self.energy + sample_energy(vals)
-        pkt = WavePacket(self._vehicle_id, self._direction, self.seq, sender_time_us,
-                         vals, energy, self._period_us)
+        pkt = WavePacket(self._vehicle_id, self._direction, self.seq, sender_time_us, vals, energy, self._period_us)
         self.energy = energy
         self.seq += 1
         return pkt

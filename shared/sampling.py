@@ -74,7 +74,7 @@ def _positive_float(name: str, value) -> float:
 
 def _autocorr_cheb(c: np.ndarray) -> np.ndarray:
     """Chebyshev coefficients (in x = cos w) of |C(e^{jw})|^2 for real coefficients c."""
-    r = np.correlate(c, c, mode="full")[c.size - 1:]
+    r = np.correlate(c, c, mode="full")[c.size - 1 :]
     cheb = r.copy()
     cheb[1:] *= 2.0
     return cheb
@@ -150,8 +150,7 @@ def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarr
         bb = np.array(b, dtype=float)
         aa = np.array(a, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"aa_filter must be two real coefficient sequences (b, a), "
-                         f"got b={b!r}, a={a!r}") from None
+        raise ValueError(f"aa_filter must be two real coefficient sequences (b, a), got b={b!r}, a={a!r}") from None
     if bb.ndim != 1 or aa.ndim != 1 or bb.size == 0 or aa.size == 0:
         raise ValueError(f"aa_filter b and a must be non-empty 1-D sequences, got b={b!r}, a={a!r}")
     if not (np.isfinite(bb).all() and np.isfinite(aa).all()):
@@ -162,12 +161,15 @@ def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarr
     if aa.size > 1:
         radius = float(np.max(np.abs(np.roots(aa)))) if np.any(aa[1:]) else 0.0
         if not radius < 1.0:
-            raise ValueError(f"aa_filter must be stable (poles inside the unit circle), "
-                             f"got a={a!r} with pole radius {radius:.6g}")
+            raise ValueError(
+                f"aa_filter must be stable (poles inside the unit circle), got a={a!r} with pole radius {radius:.6g}"
+            )
     peak = aa_peak_gain(bb, aa)
     if peak > 1.0 + AA_GAIN_TOLERANCE:
-        raise ValueError(f"aa_filter peak gain max|H_aa| must be <= 1 (passivity, docs/theory.md §3.2), "
-                         f"got {peak:.12g} for b={b!r}, a={a!r}")
+        raise ValueError(
+            f"aa_filter peak gain max|H_aa| must be <= 1 (passivity, docs/theory.md §3.2), "
+            f"got {peak:.12g} for b={b!r}, a={a!r}"
+        )
     return bb, aa
 
 
@@ -203,6 +205,7 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
 try:
     from numba import njit as _njit
 except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
+
     def _njit(*args, **kwargs):
         return args[0] if args and callable(args[0]) else (lambda fn: fn)
 
@@ -267,11 +270,28 @@ class PassiveSampler:
     The filter is not redesigned when the ratio changes.
     """
 
-    __slots__ = ("_channels", "_h", "_ratio", "_inv_sqrt_n", "_b", "_a", "_zi", "_gain",
-                 "fast_energy", "filtered_energy", "sent_energy", "blocks")
+    __slots__ = (
+        "_channels",
+        "_h",
+        "_ratio",
+        "_inv_sqrt_n",
+        "_b",
+        "_a",
+        "_zi",
+        "_gain",
+        "fast_energy",
+        "filtered_energy",
+        "sent_energy",
+        "blocks",
+    )
 
-    def __init__(self, channels: int, fast_period_s: float, ratio: int,
-                 aa_filter: tuple[Sequence[float], Sequence[float]] | None = None) -> None:
+    def __init__(
+        self,
+        channels: int,
+        fast_period_s: float,
+        ratio: int,
+        aa_filter: tuple[Sequence[float], Sequence[float]] | None = None,
+    ) -> None:
         self._channels = _positive_int("channels", channels)
         self._h = _positive_float("fast_period_s", fast_period_s)
         self._ratio = _positive_int("ratio", ratio)
@@ -290,7 +310,7 @@ class PassiveSampler:
             self._b = np.pad(self._b, (0, size - self._b.size))
             self._a = np.pad(self._a, (0, size - self._a.size))
             if size == 1:
-                self._gain = float(self._b[0])   # static gain |g| <= 1: no state needed
+                self._gain = float(self._b[0])  # static gain |g| <= 1: no state needed
         self.reset()
 
     def reset(self) -> None:
@@ -361,8 +381,9 @@ class PassiveSampler:
         """
         u = np.asarray(fast, dtype=float)
         if u.shape != (self._ratio, self._channels):
-            raise ValueError(f"fast block must have shape (ratio, channels) = "
-                             f"{(self._ratio, self._channels)}, got {u.shape}")
+            raise ValueError(
+                f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
+            )
         if not np.isfinite(u).all():
             raise ValueError(f"fast block must be finite, got {u!r}")
         e_fast = float(np.vdot(u, u))

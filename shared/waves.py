@@ -58,13 +58,9 @@ def _pair(a, b, name_a: str, name_b: str) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray(a, dtype=float)
     y = np.asarray(b, dtype=float)
     if x.shape != y.shape:
-        raise ValueError(
-            f"{name_a} and {name_b} must have the same shape, got {x.shape} and {y.shape}"
-        )
+        raise ValueError(f"{name_a} and {name_b} must have the same shape, got {x.shape} and {y.shape}")
     if not (np.isfinite(x).all() and np.isfinite(y).all()):
-        raise ValueError(
-            f"{name_a} and {name_b} must be finite, got {name_a}={x!r}, {name_b}={y!r}"
-        )
+        raise ValueError(f"{name_a} and {name_b} must be finite, got {name_a}={x!r}, {name_b}={y!r}")
     return x, y
 
 

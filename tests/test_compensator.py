@@ -12,10 +12,20 @@ import numpy as np
 import pytest
 from scipy import linalg, signal
 
-from wavehil.shared.baseline import NaiveCompensator
-from wavehil.shared.lag import METHODS, DiscreteLag, LagGains, ipesh_transform, lag_coefficients, lag_continuous, lag_ipesh, lag_tustin, recommended_epsilon
 from wavehil.groundstation.compensator import WaveCompensator
 from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference
+from wavehil.shared.baseline import NaiveCompensator
+from wavehil.shared.lag import (
+    METHODS,
+    DiscreteLag,
+    LagGains,
+    ipesh_transform,
+    lag_coefficients,
+    lag_continuous,
+    lag_ipesh,
+    lag_tustin,
+    recommended_epsilon,
+)
 
 # Gain sets: the report's default, no proportional part, a fast lag, and a large ε_b whose
 # pole p·T reaches 0.1–0.3 (exercises the non-series branch of the IPESH closed form).
@@ -57,9 +67,7 @@ def ss_response(Ad, Bd, Cd, Dd, z):
 
 def unit_circle(T, n=400, include_dc=False):
     """z = e^{jωT} for ω on a log+linear grid in (0, π/T) (ω = π/T itself maps s to ∞)."""
-    w = np.unique(
-        np.concatenate([np.logspace(-6, np.log10(0.999 * np.pi), n), np.linspace(0.01, 3.14, n)])
-    )
+    w = np.unique(np.concatenate([np.logspace(-6, np.log10(0.999 * np.pi), n), np.linspace(0.01, 3.14, n)]))
     if include_dc:
         w = np.concatenate([[0.0], w])
     return np.exp(1j * w)
@@ -244,11 +252,13 @@ def test_ipesh_transform_second_order_matches_impulse_formula(seed, T):
     D = rng.standard_normal((1, 1))
     Ad, Bd, Cd, Dd = ipesh_transform(A, B, C, D, T)
     n = 40
-    h = np.array([Dd[0, 0]] + [(Cd @ np.linalg.matrix_power(Ad, k - 1) @ Bd)[0, 0]
-                               for k in range(1, n)])
+    h = np.array([Dd[0, 0]] + [(Cd @ np.linalg.matrix_power(Ad, k - 1) @ Bd)[0, 0] for k in range(1, n)])
     Ainv = np.linalg.inv(A)
+
     # g = L⁻¹{H/s²} = D t + C A⁻²(e^{At} − I − A t) B (A invertible)
-    g = lambda t: (D * t + C @ Ainv @ Ainv @ (linalg.expm(A * t) - np.eye(2) - A * t) @ B)[0, 0]
+    def g(t):
+        return (D * t + C @ Ainv @ Ainv @ (linalg.expm(A * t) - np.eye(2) - A * t) @ B)[0, 0]
+
     h_ref = ipesh_impulse_from_g(g, T, n)
     # A⁻² and the second difference each cost digits of the reference: measured ≤ 2e-13 of
     # max|h| over these seeds, asserted 1e-10.
@@ -306,12 +316,14 @@ def test_discrete_lag_strictly_output_passive_in_time_domain(gains, method):
     # white noise, a biased random walk (low-frequency content, where the sector is tight)
     # and a square wave, one per channel
     k = np.arange(3000)
-    e = np.column_stack([
-        rng.standard_normal(k.size),
-        np.cumsum(rng.standard_normal(k.size)) * 0.1 + 1.0,
-        rng.uniform(-5, 5, k.size),
-        np.sign(np.sin(2 * np.pi * k / 250.0)),
-    ])
+    e = np.column_stack(
+        [
+            rng.standard_normal(k.size),
+            np.cumsum(rng.standard_normal(k.size)) * 0.1 + 1.0,
+            rng.uniform(-5, 5, k.size),
+            np.sign(np.sin(2 * np.pi * k / 250.0)),
+        ]
+    )
     y = np.array([lag.step(ek) for ek in e])
     eb = gains.epsilon_b
     margin = np.cumsum(e * y, axis=0) - eb * np.cumsum(y * y, axis=0)
@@ -422,9 +434,7 @@ def test_discrete_lag_rejects_bad_input_without_changing_state():
     with pytest.raises(ValueError, match="channels"):
         DiscreteLag((1.0, 0.0, 0.0), channels=0)
     # lists and int arrays are accepted and converted
-    np.testing.assert_array_equal(
-        DiscreteLag((2.0, 0.0, 0.0), channels=2).step([1, 2]), [2.0, 4.0]
-    )
+    np.testing.assert_array_equal(DiscreteLag((2.0, 0.0, 0.0), channels=2).step([1, 2]), [2.0, 4.0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -455,9 +465,7 @@ def test_wave_compensator_solves_algebraic_loop_exactly(gains, eps, method):
         assert np.all(np.abs(e - (r + s * u - y / eps)) <= 1e-12 * sc)
         sc = np.abs(c * x) + np.abs(d * e) + np.abs(y)
         assert np.all(np.abs(y - (c * x + d * e)) <= 1e-12 * sc)
-        np.testing.assert_allclose(
-            comp.state, a * x + b * e, rtol=1e-12, atol=1e-12 * np.abs(x).max()
-        )
+        np.testing.assert_allclose(comp.state, a * x + b * e, rtol=1e-12, atol=1e-12 * np.abs(x).max())
         # the wave transform (17), written inline, reproduces v_c and y_dp
         v17, ydp17 = wave17(u, y, eps)
         np.testing.assert_allclose(v, v17, rtol=1e-13, atol=1e-13 * np.abs(u).max())
@@ -571,9 +579,7 @@ def run_sampled_loop(comp, schedule, P0, a, steps):
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("eps_choice", ["recommended", 0.5, 30.0])
-@pytest.mark.parametrize(
-    "gains", [LagGains(), LagGains(epsilon_b=0.05)], ids=["eb=0.002", "eb=0.05"]
-)
+@pytest.mark.parametrize("gains", [LagGains(), LagGains(epsilon_b=0.05)], ids=["eb=0.002", "eb=0.05"])
 def test_closed_loop_converges_to_theory_ratio(gains, eps_choice, method):
     eps = recommended_epsilon(gains) if eps_choice == "recommended" else eps_choice
     T = 0.02
@@ -606,8 +612,8 @@ def test_naive_compensator_is_the_lag_of_the_error(method):
     lag = DiscreteLag(lag_coefficients(g, T, method), channels=4)
     v = rng.standard_normal((200, 4))
     xd = rng.standard_normal((200, 4))
-    out = np.array([naive.step(vk, xk) for vk, xk in zip(v, xd)])
-    ref = np.array([lag.step(vk - xk) for vk, xk in zip(v, xd)])
+    out = np.array([naive.step(vk, xk) for vk, xk in zip(v, xd, strict=True)])
+    ref = np.array([lag.step(vk - xk) for vk, xk in zip(v, xd, strict=True)])
     # same arithmetic in the same order: equal to the last bit
     np.testing.assert_array_equal(out, ref)
     # and independently: lfilter of (v̄ − x_d) with the lag's coefficients; sign is +H(v̄ − x_d)

@@ -7,8 +7,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from wavehil.shared.receivers import (
+    BudgetReceiver,
+    HoldLastReceiver,
+    PlayoutReceiver,
+    ReceiverPolicy,
+    ZeroReceiver,
+    make_receiver,
+)
 from wavehil.shared.samples import Direction, PacketSequencer, WavePacket, sample_energy
-from wavehil.shared.receivers import BudgetReceiver, HoldLastReceiver, PlayoutReceiver, ReceiverPolicy, ZeroReceiver, make_receiver
 
 M = 4
 # Relative tolerance when comparing the receiver's ledger with energies recomputed here by another
@@ -35,18 +42,18 @@ def channels(draw):
     arrivals: dict[int, list[tuple[float, WavePacket]]] = {}
     for p in pkts:
         copies = 0 if draw(st.integers(0, loss_one_in - 1)) == 0 else 1
-        copies += draw(st.integers(0, 2)) if copies else 0       # duplicates of delivered packets
+        copies += draw(st.integers(0, 2)) if copies else 0  # duplicates of delivered packets
         for _ in range(copies):
             d = draw(st.integers(0, max_delay))
-            key = draw(st.floats(0.0, 1.0))                       # order within the tick
-            arrivals.setdefault(p.seq + d, []).append((key, p))   # sent at tick seq, causal
+            key = draw(st.floats(0.0, 1.0))  # order within the tick
+            arrivals.setdefault(p.seq + d, []).append((key, p))  # sent at tick seq, causal
     schedule = {t: [p for _, p in sorted(lst, key=lambda kp: kp[0])] for t, lst in arrivals.items()}
     return pkts, schedule, len(pkts) + max_delay + 3
 
 
 def _run_and_check_ledger(rx, pkts, schedule, ticks):
     """Drive a receiver; after every tick check the ledger against what was actually sent."""
-    sent_cum = [p.energy for p in pkts]                      # E_s(k), from the sender
+    sent_cum = [p.energy for p in pkts]  # E_s(k), from the sender
     emitted = 0.0
     outs = []
     for t in range(ticks):
@@ -56,10 +63,10 @@ def _run_and_check_ledger(rx, pkts, schedule, ticks):
         assert out.shape == (M,)
         outs.append(out)
         emitted += float(out @ out)
-        sent_by_t = sent_cum[min(t, len(pkts) - 1)]          # everything sent at ticks <= t
+        sent_by_t = sent_cum[min(t, len(pkts) - 1)]  # everything sent at ticks <= t
         led = rx.ledger
-        assert led.sent_known <= sent_by_t                   # causality of the test channel
-        assert led.emitted <= led.sent_known                 # exact: the clamp is float-exact
+        assert led.sent_known <= sent_by_t  # causality of the test channel
+        assert led.emitted <= led.sent_known  # exact: the clamp is float-exact
         assert led.margin >= 0.0
         assert emitted <= led.sent_known * (1 + REL) + 1e-300
         assert emitted <= sent_by_t * (1 + REL) + 1e-300
@@ -96,7 +103,7 @@ def test_zero_ledger_every_prefix(ch):
     rx = ZeroReceiver(M)
     outs = _run_and_check_ledger(rx, pkts, schedule, ticks)
     sent = {p.values for p in pkts}
-    for o in outs:                                           # each output is a sample or zero
+    for o in outs:  # each output is a sample or zero
         assert not np.any(o) or tuple(o.tolist()) in sent
     _count_invariant(rx, 0)
     assert rx.empty_ticks + rx.used == ticks
@@ -147,7 +154,7 @@ def test_zero_no_impairment_is_identity():
     rx = ZeroReceiver(M)
     for t, p in enumerate(_packets(samples)):
         rx.offer(p)
-        np.testing.assert_array_equal(rx.tick(t), samples[t])    # exact: no arithmetic on values
+        np.testing.assert_array_equal(rx.tick(t), samples[t])  # exact: no arithmetic on values
     assert rx.used == 50 and rx.stale == rx.duplicates == rx.empty_ticks == rx.scaled_ticks == 0
 
 
@@ -190,8 +197,7 @@ def test_playout_absorbs_jitter_up_to_d(delay):
 
 def test_zero_stale_and_duplicate_counting():
     p = _packets([(float(k), 0.0, 0.0, 0.0) for k in range(7)])
-    schedule = {0: [p[0]], 1: [p[1], p[0]], 2: [p[3], p[2]], 3: [p[2]], 4: [p[4], p[4]],
-                5: [p[6]], 6: [p[5]]}
+    schedule = {0: [p[0]], 1: [p[1], p[0]], 2: [p[3], p[2]], 3: [p[2]], 4: [p[4], p[4]], 5: [p[6]], 6: [p[5]]}
     rx = ZeroReceiver(M)
     firsts = []
     for t in range(7):
@@ -209,69 +215,72 @@ def test_budget_stale_duplicate_and_scaling():
     p = _packets([(1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.0)])
     rx = BudgetReceiver(M)
     rx.offer(p[0])
-    assert rx.tick(0)[0] == 1.0                     # emitted 1 = known 1
-    assert rx.tick(1)[0] == 0.0                     # holding w0 would exceed the budget: scaled to 0
-    rx.offer(p[2])                                  # known 6: the lost w1's energy is now known
-    rx.offer(p[0])                                  # duplicate
-    assert rx.tick(2)[0] == 2.0                     # emitted 1 + 4 = 5 <= 6
-    assert rx.tick(3)[0] == 1.0                     # held w2 scaled by sqrt(1/4): energy 1 left
+    assert rx.tick(0)[0] == 1.0  # emitted 1 = known 1
+    assert rx.tick(1)[0] == 0.0  # holding w0 would exceed the budget: scaled to 0
+    rx.offer(p[2])  # known 6: the lost w1's energy is now known
+    rx.offer(p[0])  # duplicate
+    assert rx.tick(2)[0] == 2.0  # emitted 1 + 4 = 5 <= 6
+    assert rx.tick(3)[0] == 1.0  # held w2 scaled by sqrt(1/4): energy 1 left
     assert rx.tick(4)[0] == 0.0
-    rx.offer(p[1])                                  # late, older than the newest: stale
+    rx.offer(p[1])  # late, older than the newest: stale
     assert rx.tick(5)[0] == 0.0
     assert rx.ledger.emitted == rx.ledger.sent_known == 6.0
     assert (rx.used, rx.stale, rx.duplicates, rx.empty_ticks) == (2, 1, 1, 4)
-    assert rx.scaled_ticks == 4                     # ticks 1, 3, 4, 5
+    assert rx.scaled_ticks == 4  # ticks 1, 3, 4, 5
 
 
 def test_playout_fallback_late_and_overflow():
     p = _packets([(float(k + 1), 0.0, 0.0, 0.0) for k in range(6)])
     rx = PlayoutReceiver(M, delay_ticks=1, max_pending=2)
     rx.offer(p[0])
-    assert rx.tick(0)[0] == 0.0                     # slot -1: nothing due yet
-    assert rx.tick(1)[0] == 1.0                     # slot 0 played
+    assert rx.tick(0)[0] == 0.0  # slot -1: nothing due yet
+    assert rx.tick(1)[0] == 1.0  # slot 0 played
     # p1 missing at slot 1: fallback holds w0 under the budget (known E_s(0) = 1, all spent)
     assert rx.tick(2)[0] == 0.0
-    rx.offer(p[1])                                  # late for slot 1: stale, but becomes fallback
-    rx.offer(p[3]); rx.offer(p[4]); rx.offer(p[5])  # buffer of 2: p5 (farthest) dropped
+    rx.offer(p[1])  # late for slot 1: stale, but becomes fallback
+    rx.offer(p[3])
+    rx.offer(p[4])
+    rx.offer(p[5])  # buffer of 2: p5 (farthest) dropped
     assert (rx.stale, rx.overflow, rx.pending) == (1, 1, 2)
     # the dropped p5 was still sent: its E_s counts, known = E_s(5) = 1+4+9+16+25+36 = 91
     assert rx.ledger.sent_known == 91.0
-    assert rx.tick(3)[0] == 2.0                     # slot 2 missing: fallback w1 = 2 (energy 4)
-    assert rx.tick(4)[0] == 4.0                     # slot 3 played
-    assert rx.tick(5)[0] == 5.0                     # slot 4 played
+    assert rx.tick(3)[0] == 2.0  # slot 2 missing: fallback w1 = 2 (energy 4)
+    assert rx.tick(4)[0] == 4.0  # slot 3 played
+    assert rx.tick(5)[0] == 5.0  # slot 4 played
     assert rx.ledger.emitted == 1 + 4 + 16 + 25
     _count_invariant(rx, rx.pending)
-    rx.offer(p[5])                                  # a copy of a seq already offered: duplicate
+    rx.offer(p[5])  # a copy of a seq already offered: duplicate
     assert rx.duplicates == 1 and rx.pending == 0
-    assert rx.tick(9)[0] == 5.0                     # slot 8 missing: hold w4 (71 <= 91)
-    out = rx.tick(10)[0]                            # 71 + 25 > 91: scaled to sqrt(20)
+    assert rx.tick(9)[0] == 5.0  # slot 8 missing: hold w4 (71 <= 91)
+    out = rx.tick(10)[0]  # 71 + 25 > 91: scaled to sqrt(20)
     assert out == pytest.approx(math.sqrt(20.0), rel=1e-15)
     assert rx.ledger.emitted <= rx.ledger.sent_known == 91.0
-    assert rx.tick(11)[0] == pytest.approx(0.0, abs=1e-7)   # budget spent (up to rounding)
+    assert rx.tick(11)[0] == pytest.approx(0.0, abs=1e-7)  # budget spent (up to rounding)
     _count_invariant(rx, rx.pending)
 
 
 def test_playout_skipped_ticks():
     # D = 0 and the ticks jump over slots. A buffered sample whose slot was skipped is stale, but
     # as the newest due value it becomes the fallback.
-    p = _packets([(float(k + 1), 0.0, 0.0, 0.0) for k in range(4)])   # E_s = 1, 5, 14, 30
+    p = _packets([(float(k + 1), 0.0, 0.0, 0.0) for k in range(4)])  # E_s = 1, 5, 14, 30
     rx = PlayoutReceiver(M, 0)
     for q in p[:3]:
         rx.offer(q)
     assert rx.tick(0)[0] == 1.0
-    assert rx.tick(2)[0] == 3.0                     # slot 1 skipped, slot 2 played
+    assert rx.tick(2)[0] == 3.0  # slot 1 skipped, slot 2 played
     assert (rx.used, rx.stale, rx.pending) == (2, 1, 0)
     # slot 3 missing: hold w2 = 3 (energy 9), but only 14 - 10 = 4 is left: scaled to 2
     assert rx.tick(3)[0] == pytest.approx(2.0, rel=1e-15)
     assert rx.ledger.emitted <= rx.ledger.sent_known == 14.0
 
     rx2 = PlayoutReceiver(M, 0)
-    rx2.offer(p[0]); rx2.offer(p[1])
+    rx2.offer(p[0])
+    rx2.offer(p[1])
     assert rx2.tick(0)[0] == 1.0
-    rx2.offer(p[3])                                 # known 30; waits for slot 3
-    assert rx2.tick(2)[0] == 2.0                    # slot 1 skipped -> w1 is the fallback, in full
+    rx2.offer(p[3])  # known 30; waits for slot 3
+    assert rx2.tick(2)[0] == 2.0  # slot 1 skipped -> w1 is the fallback, in full
     assert (rx2.used, rx2.stale, rx2.pending, rx2.empty_ticks) == (1, 1, 1, 1)
-    assert rx2.tick(3)[0] == 4.0                    # slot 3 played
+    assert rx2.tick(3)[0] == 4.0  # slot 3 played
     _count_invariant(rx2, rx2.pending)
 
 

@@ -27,36 +27,38 @@ def _filter_choice(kind: str, ratio: int):
         return None
     if kind == "butter":
         return default_aa_filter(ratio)
-    if kind == "first_order":          # (1-p)/(1 - p z^-1): DC gain 1 = peak gain
+    if kind == "first_order":  # (1-p)/(1 - p z^-1): DC gain 1 = peak gain
         return (0.3,), (1.0, -0.7)
-    if kind == "fir_boxcar":           # (1 + z^-1)/2: peak gain 1 at DC
+    if kind == "fir_boxcar":  # (1 + z^-1)/2: peak gain 1 at DC
         return (0.5, 0.5), (1.0,)
-    if kind == "static":               # a pure gain < 1
+    if kind == "static":  # a pure gain < 1
         return (0.8,), (1.0,)
     raise AssertionError(kind)
 
 
 @settings(max_examples=150, deadline=None)
-@given(data=st.data(),
-       channels=st.integers(1, 4),
-       h=st.sampled_from([1e-3, 2.5e-3, 0.01]),
-       ratios=st.lists(st.integers(1, 8), min_size=1, max_size=10),
-       kind=st.sampled_from(["none", "butter", "first_order", "fir_boxcar", "static"]))
+@given(
+    data=st.data(),
+    channels=st.integers(1, 4),
+    h=st.sampled_from([1e-3, 2.5e-3, 0.01]),
+    ratios=st.lists(st.integers(1, 8), min_size=1, max_size=10),
+    kind=st.sampled_from(["none", "butter", "first_order", "fir_boxcar", "static"]),
+)
 def test_sampler_energy_chain_every_prefix(data, channels, h, ratios, kind):
     # Piecewise-linear u_p(t): linear from a to b over each fast step of length h, so exactly
     #   integral u_p = h (a + b) / 2  and  integral u_p^2 = h (a^2 + a b + b^2) / 3.
     steps = sum(ratios)
     knots = data.draw(arrays(np.float64, (steps + 1, channels), elements=knot))
     a, b = knots[:-1], knots[1:]
-    fast = math.sqrt(h) * (a + b) / 2.0                     # IPES u(i) = (1/sqrt h) * integral
+    fast = math.sqrt(h) * (a + b) / 2.0  # IPES u(i) = (1/sqrt h) * integral
     cont = (h * (a * a + a * b + b * b) / 3.0).sum(axis=1)  # integral of |u_p|^2 per step
 
     sampler = PassiveSampler(channels, h, ratios[0], _filter_choice(kind, ratios[0]))
     i = 0
     sent_direct = 0.0
     for n in ratios:
-        sampler.set_ratio(n)                               # rate change at a block boundary
-        us = sampler.sample_block(fast[i:i + n])
+        sampler.set_ratio(n)  # rate change at a block boundary
+        us = sampler.sample_block(fast[i : i + n])
         i += n
         assert us.shape == (channels,)
         sent_direct += float(us @ us)
@@ -72,9 +74,11 @@ def test_sampler_energy_chain_every_prefix(data, channels, h, ratios, kind):
 
 
 @settings(max_examples=100, deadline=None)
-@given(u=arrays(np.float64, (4,), elements=knot),
-       h=st.sampled_from([1e-3, 5e-3]),
-       ratios=st.lists(st.integers(1, 8), min_size=1, max_size=6))
+@given(
+    u=arrays(np.float64, (4,), elements=knot),
+    h=st.sampled_from([1e-3, 5e-3]),
+    ratios=st.lists(st.integers(1, 8), min_size=1, max_size=6),
+)
 def test_dc_consistency_no_filter(u, h, ratios):
     # A constant wave U gives u(i) = sqrt(h) U, and u_s = sqrt(N h) U = sqrt(T_N) U for every block,
     # including after a ratio change. Tolerance 1e-14 relative: a sum of N <= 8 equal terms and two
@@ -106,10 +110,10 @@ def test_default_filter_properties():
     assert default_aa_filter(1) == ((1.0,), (1.0,))
     for n in (2, 3, 4, 8, 20, 50):
         b, a = default_aa_filter(n)
-        assert len(b) == len(a) == 3                      # 2nd order
-        assert aa_peak_gain(b, a) <= 1.0 + 1e-12          # passes the bound by rounding only
-        assert sum(b) / sum(a) == pytest.approx(1.0, rel=1e-12)   # unity DC gain
-        validate_aa_filter(b, a)                          # accepted
+        assert len(b) == len(a) == 3  # 2nd order
+        assert aa_peak_gain(b, a) <= 1.0 + 1e-12  # passes the bound by rounding only
+        assert sum(b) / sum(a) == pytest.approx(1.0, rel=1e-12)  # unity DC gain
+        validate_aa_filter(b, a)  # accepted
 
 
 def test_filter_with_gain_above_one_rejected():
@@ -130,20 +134,23 @@ def test_narrow_resonance_between_grid_points_is_found():
     r = 1.0 - 1e-6
     w0 = 1000.5 * math.pi / 8191
     a = np.array([1.0, -2.0 * r * math.cos(w0), r * r])
-    peak_unit = abs(1.0 / np.polyval(a[::-1], np.exp(-1j * w0)))   # |1/A(e^{j w0})|
+    peak_unit = abs(1.0 / np.polyval(a[::-1], np.exp(-1j * w0)))  # |1/A(e^{j w0})|
     b = [1.01 / peak_unit]
     assert aa_peak_gain(b, a) == pytest.approx(1.01, rel=1e-3)
     with pytest.raises(ValueError, match="peak gain"):
         validate_aa_filter(b, a)
 
 
-@pytest.mark.parametrize("b,a,match", [
-    ((0.5,), (1.0, -1.5), "stable"),
-    ((0.5,), (0.0, 1.0), r"a\[0\]"),
-    ((), (1.0,), "non-empty"),
-    ((np.nan,), (1.0,), "finite"),
-    ("ab", (1.0,), "real coefficient"),
-])
+@pytest.mark.parametrize(
+    "b,a,match",
+    [
+        ((0.5,), (1.0, -1.5), "stable"),
+        ((0.5,), (0.0, 1.0), r"a\[0\]"),
+        ((), (1.0,), "non-empty"),
+        ((np.nan,), (1.0,), "finite"),
+        ("ab", (1.0,), "real coefficient"),
+    ],
+)
 def test_bad_filters(b, a, match):
     with pytest.raises(ValueError, match=match):
         validate_aa_filter(b, a)
@@ -153,15 +160,16 @@ def test_filter_normalised_and_state_carries_across_blocks():
     # a[0] = 2 is normalised away; the filter state spans blocks, so filtering 2 blocks of 3 equals
     # filtering 6 samples at once. Compared with scipy directly; 1e-15 absolute on O(1) values.
     from scipy import signal
+
     bb, aa = (0.6, 0.2), (2.0, -0.6)
     s = PassiveSampler(1, 1e-3, 3, (bb, aa))
     assert s.aa_filter == ((0.3, 0.1), (1.0, -0.3))
     x = np.array([[1.0], [2.0], [-1.0], [0.5], [0.0], [4.0]])
     us = [s.sample_block(x[:3]), s.sample_block(x[3:])]
     yf = signal.lfilter(bb, aa, x[:, 0])
-    np.testing.assert_allclose([us[0][0], us[1][0]],
-                               [yf[:3].sum() / math.sqrt(3), yf[3:].sum() / math.sqrt(3)],
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose(
+        [us[0][0], us[1][0]], [yf[:3].sum() / math.sqrt(3), yf[3:].sum() / math.sqrt(3)], rtol=0, atol=1e-15
+    )
     assert s.filtered_energy == pytest.approx(float(yf @ yf), rel=1e-15)
     s.reset()
     assert (s.fast_energy, s.filtered_energy, s.sent_energy, s.blocks) == (0.0, 0.0, 0.0, 0)
@@ -176,7 +184,7 @@ def test_sampler_input_validation():
         s.sample_block(np.full((4, 4), np.inf))
     s.set_ratio(2)
     with pytest.raises(ValueError, match="shape"):
-        s.sample_block(np.zeros((4, 4)))           # the new ratio applies to the next block
+        s.sample_block(np.zeros((4, 4)))  # the new ratio applies to the next block
     assert s.sample_block(np.zeros((2, 4))).shape == (4,)
     for bad in (0, -1, 1.5, True, "4"):
         with pytest.raises(ValueError, match="ratio"):
@@ -194,8 +202,10 @@ def test_sampler_input_validation():
 
 
 @settings(max_examples=100, deadline=None)
-@given(vs=st.lists(arrays(np.float64, (4,), elements=knot), min_size=1, max_size=20),
-       periods=st.lists(st.sampled_from([1e-3, 4e-3, 0.02, 0.05]), min_size=1, max_size=20))
+@given(
+    vs=st.lists(arrays(np.float64, (4,), elements=knot), min_size=1, max_size=20),
+    periods=st.lists(st.sampled_from([1e-3, 4e-3, 0.02, 0.05]), min_size=1, max_size=20),
+)
 def test_hold_lossless(vs, periods):
     # integral of v_p^2 over the hold intervals, computed here from the returned levels and the
     # period in force, equals sum v_c^2 (lossless). Rounding: one multiply, square and divide per

@@ -50,13 +50,13 @@ def test_zero_delay_transparency(y_p, y_c, eps):
     #   v_c = u_p - sqrt(2/eps) y_c and u_p = -v_c + sqrt(2 eps) y_p
     #   => v_c = (sqrt(2 eps) y_p - sqrt(2/eps) y_c) / 2.
     v_c = 0.5 * (math.sqrt(2 * eps) * y_p - math.sqrt(2 / eps) * y_c)
-    u_p, y_dc = plant_wave(v_c, y_p, eps)          # v_p = v_c
-    v_c2, y_dp = controller_wave(u_p, y_c, eps)    # u_c = u_p
+    u_p, y_dc = plant_wave(v_c, y_p, eps)  # v_p = v_c
+    v_c2, y_dp = controller_wave(u_p, y_c, eps)  # u_c = u_p
     scale = float(np.max(np.abs(y_p)) + np.max(np.abs(y_c)))
     tol = _tol(scale, eps)
-    assert np.max(np.abs(v_c2 - v_c)) <= tol      # the loop is consistent
-    assert np.max(np.abs(y_dc - y_c)) <= tol      # plant sees the controller output
-    assert np.max(np.abs(y_dp - y_p)) <= tol      # controller sees the plant output
+    assert np.max(np.abs(v_c2 - v_c)) <= tol  # the loop is consistent
+    assert np.max(np.abs(y_dc - y_c)) <= tol  # plant sees the controller output
+    assert np.max(np.abs(y_dp - y_p)) <= tol  # controller sees the plant output
 
 
 def test_formulas_exact_values():
@@ -73,7 +73,7 @@ def test_any_shape_and_scalars():
     a = np.arange(12.0).reshape(3, 2, 2)
     u, y = plant_wave(a, a, 0.5)
     assert u.shape == y.shape == (3, 2, 2)
-    u, y = controller_wave(1.0, 2.0, 8.0)   # sqrt(2/8) = 0.5, 1/8 exact
+    u, y = controller_wave(1.0, 2.0, 8.0)  # sqrt(2/8) = 0.5, 1/8 exact
     assert (float(u), float(y)) == (0.0, 0.5 - 0.25)
 
 
