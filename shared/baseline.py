@@ -11,6 +11,7 @@ Never present it as a passive option.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .lag import DiscreteLag, LagGains, _channel_values, _method_name, _positive_float, lag_coefficients
 
@@ -70,16 +71,16 @@ class NaiveCompensator:
         return self._lag.coeffs
 
     @property
-    def state(self) -> np.ndarray:
+    def state(self) -> NDArray[np.float64]:
         """Copy of the lag state."""
         return self._lag.state
 
     @property
-    def y_c(self) -> np.ndarray:
+    def y_c(self) -> NDArray[np.float64]:
         """Copy of the last output y_c (zeros before the first step)."""
         return self._yc.copy()
 
-    def step(self, v_bar_sample, x_d) -> np.ndarray:
+    def step(self, v_bar_sample: ArrayLike, x_d: ArrayLike) -> NDArray[np.float64]:
         """One period: sampled v̄ and setpoint x_d (both shape (channels,)) in, y_c out.
 
         Raises

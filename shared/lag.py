@@ -17,10 +17,12 @@ Everything here is pure: no I/O, no clocks, no module-level state.  ``epsilon_b`
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from numbers import Integral, Real
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
 from .options import Discretisation, choices
@@ -48,7 +50,7 @@ _F64 = np.dtype(np.float64)
 # --------------------------------------------------------------------------------------------
 
 
-def _finite_float(value, name: str) -> float:
+def _finite_float(value: object, name: str) -> float:
     """Return ``value`` as a float, or raise ValueError naming it if it is not a finite real."""
     if isinstance(value, bool) or not isinstance(value, Real):
         raise ValueError(f"{name} must be a finite real number, got {value!r}")
@@ -58,33 +60,33 @@ def _finite_float(value, name: str) -> float:
     return out
 
 
-def _positive_float(value, name: str) -> float:
+def _positive_float(value: object, name: str) -> float:
     out = _finite_float(value, name)
     if out <= 0.0:
         raise ValueError(f"{name} must be > 0, got {value!r}")
     return out
 
 
-def _channel_count(channels) -> int:
+def _channel_count(channels: object) -> int:
     if isinstance(channels, bool) or not isinstance(channels, Integral) or channels < 1:
         raise ValueError(f"channels must be a positive integer, got {channels!r}")
     return int(channels)
 
 
-def _method_name(method) -> str:
+def _method_name(method: str) -> str:
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     return method
 
 
-def _channel_values(x, n: int, name: str) -> list:
+def _channel_values(x: ArrayLike, n: int, name: str) -> list[float]:
     """Return ``x`` as a list of ``n`` finite floats, or raise ValueError naming it.
 
     The fast path (a float64 ndarray of shape ``(n,)``) costs well under a microsecond; it is
     what the simulators pass at every step.
     """
     if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n,):
-        vals = x.tolist()
+        vals: list[float] = x.tolist()
     else:
         arr = np.asarray(x)
         if arr.dtype.kind not in "iuf":
@@ -98,7 +100,7 @@ def _channel_values(x, n: int, name: str) -> list:
     return vals
 
 
-def _as_matrix(m, name: str) -> np.ndarray:
+def _as_matrix(m: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(m)
     if arr.dtype.kind not in "iuf":
         raise ValueError(f"{name} must be a real numeric matrix, got {m!r}")
@@ -106,10 +108,10 @@ def _as_matrix(m, name: str) -> np.ndarray:
         arr = arr.reshape(1, 1)
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D matrix (or a scalar), got shape {arr.shape}")
-    arr = arr.astype(np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr!r}")
-    return arr
+    out = arr.astype(np.float64)
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} must be finite, got {out!r}")
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,7 +192,9 @@ def _lag_partial_fractions(gains: LagGains) -> tuple[float, float, float]:
     return d, c, gains.pole
 
 
-def lag_continuous(gains: LagGains) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def lag_continuous(
+    gains: LagGains,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """First-order state-space realisation of H_sop(s).
 
     Parameters
@@ -214,7 +218,9 @@ def lag_continuous(gains: LagGains) -> tuple[np.ndarray, np.ndarray, np.ndarray,
 # --------------------------------------------------------------------------------------------
 
 
-def ipesh_transform(A, B, C, D, T_s):
+def ipesh_transform(
+    A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike, T_s: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """IPESH transform of a continuous state-space system (docs/theory.md §5.3).
 
     The discrete system is the exact sampled-data equivalent of the pairing
@@ -263,7 +269,7 @@ def ipesh_transform(A, B, C, D, T_s):
     M[:n, :n] = A * T
     M[:n, n : 2 * n] = eye * T
     M[n : 2 * n, 2 * n :] = eye * T
-    E = expm(M)
+    E: NDArray[np.float64] = expm(M)
     phi = E[:n, :n]
     psi = E[:n, n : 2 * n]
     lam = E[:n, 2 * n :]
@@ -271,7 +277,7 @@ def ipesh_transform(A, B, C, D, T_s):
     return phi, psi @ B / rt, C @ psi / rt, D + C @ lam @ B / T
 
 
-def lag_tustin(gains: LagGains, T_s) -> tuple[float, float, float]:
+def lag_tustin(gains: LagGains, T_s: float) -> tuple[float, float, float]:
     """Tustin (bilinear) discretisation of H_sop, closed form of docs/theory.md §5.2.
 
     Parameters
@@ -312,7 +318,7 @@ def _phi2(x: float) -> float:
     return (x + math.expm1(-x)) / (x * x)
 
 
-def lag_ipesh(gains: LagGains, T_s) -> tuple[float, float, float]:
+def lag_ipesh(gains: LagGains, T_s: float) -> tuple[float, float, float]:
     """IPESH-transform discretisation of H_sop, closed form of docs/theory.md §5.3.
 
     With H_sop(s) = d + c/(s + p), x = pT and β = e^{−x}:
@@ -343,7 +349,7 @@ def lag_ipesh(gains: LagGains, T_s) -> tuple[float, float, float]:
     return b0, -beta * b0 + kappa1, -beta
 
 
-def lag_coefficients(gains: LagGains, T_s, method: str = "tustin") -> tuple[float, float, float]:
+def lag_coefficients(gains: LagGains, T_s: float, method: str = "tustin") -> tuple[float, float, float]:
     """``(b0, b1, a1)`` of H_sop discretised at ``T_s`` by ``method`` ("tustin" or "ipesh")."""
     method = _method_name(method)
     return lag_tustin(gains, T_s) if method == "tustin" else lag_ipesh(gains, T_s)
@@ -383,7 +389,7 @@ class DiscreteLag:
 
     __slots__ = ("_coeffs", "_n", "_a", "_b", "_c", "_d", "_x")
 
-    def __init__(self, coeffs, channels: int = 4) -> None:
+    def __init__(self, coeffs: Iterable[float], channels: int = 4) -> None:
         try:
             b0, b1, a1 = coeffs
         except (TypeError, ValueError):
@@ -430,17 +436,17 @@ class DiscreteLag:
         return self._a, self._b, self._c, self._d
 
     @property
-    def state(self) -> np.ndarray:
+    def state(self) -> NDArray[np.float64]:
         """Copy of the per-channel state ``x``, shape (channels,)."""
         return np.array(self._x)
 
-    def output(self, e) -> np.ndarray:
+    def output(self, e: ArrayLike) -> NDArray[np.float64]:
         """Output ``y = c x + d e`` for input ``e`` (shape (channels,)) without updating ``x``."""
         ev = _channel_values(e, self._n, "e")
         c, d = self._c, self._d
         return np.array([c * x + d * ei for x, ei in zip(self._x, ev, strict=True)])
 
-    def step(self, e) -> np.ndarray:
+    def step(self, e: ArrayLike) -> NDArray[np.float64]:
         """Advance one period with input ``e`` (shape (channels,)); return the output ``y``.
 
         Raises

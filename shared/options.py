@@ -56,5 +56,5 @@ class Discretisation(str, enum.Enum):
     IPESH = "ipesh"
 
 
-def choices(enum_cls) -> list[str]:
+def choices(enum_cls: type[enum.Enum]) -> list[str]:
     return [member.value for member in enum_cls]

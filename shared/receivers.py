@@ -38,9 +38,11 @@ from __future__ import annotations
 import enum
 import math
 import operator
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .samples import WavePacket, sample_energy
 
@@ -202,7 +204,7 @@ class Receiver:
         raise NotImplementedError
 
     # -- output ----------------------------------------------------------------
-    def tick(self, j: int) -> np.ndarray:
+    def tick(self, j: int) -> NDArray[np.float64]:
         """Emit exactly one output sample for receiver tick ``j``.
 
         Parameters
@@ -222,10 +224,10 @@ class Receiver:
         self._last_tick = j
         return np.array(self._emit(j))
 
-    def _emit(self, j: int):  # pragma: no cover - abstract
+    def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _budget(self, values):
+    def _budget(self, values: Sequence[float]) -> Sequence[float]:
         """Return ``values`` or a scaled-down copy that fits the energy budget.
 
         The result satisfies ``emitted + |out|^2 <= sent_known`` in float64
@@ -285,7 +287,7 @@ class ZeroReceiver(Receiver):
             if seq > pending.seq:
                 self._pending = packet
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         p = self._pending
         if p is None:
             self.empty_ticks += 1
@@ -328,7 +330,7 @@ class BudgetReceiver(Receiver):
         self._newest_seq = packet.seq
         self._fresh = True
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         w = self._newest
         if w is None:
             self.empty_ticks += 1
@@ -414,7 +416,7 @@ class PlayoutReceiver(Receiver):
             del buf[far]
         buf[seq] = packet.values
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         slot = j - self._delay
         buf = self._buf
         if slot > self._last_slot + 1 and buf:
@@ -461,7 +463,7 @@ class HoldLastReceiver(Receiver):
         self._newest_seq = packet.seq
         self._fresh = True
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         w = self._newest
         if w is None:
             self.empty_ticks += 1

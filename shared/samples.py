@@ -47,7 +47,7 @@ def sample_energy(values: Iterable[float]) -> float:
         return math.inf
 
 
-def _check_int(name: str, value, low: int) -> int:
+def _check_int(name: str, value: int, low: int) -> int:
     if isinstance(value, bool):
         raise ValueError(f"WavePacket.{name} must be an integer, got {value!r}")
     try:

@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
+from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 __all__ = [
@@ -50,7 +52,7 @@ AA_GAIN_TOLERANCE = 1e-9
 _GRID_POINTS = 8192
 
 
-def _positive_int(name: str, value) -> int:
+def _positive_int(name: str, value: int) -> int:
     if isinstance(value, bool):
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     try:
@@ -62,7 +64,7 @@ def _positive_int(name: str, value) -> int:
     return n
 
 
-def _positive_float(name: str, value) -> float:
+def _positive_float(name: str, value: float) -> float:
     try:
         x = float(value)
     except (TypeError, ValueError):
@@ -72,21 +74,22 @@ def _positive_float(name: str, value) -> float:
     return x
 
 
-def _autocorr_cheb(c: np.ndarray) -> np.ndarray:
+def _autocorr_cheb(c: NDArray[np.float64]) -> NDArray[np.float64]:
     """Chebyshev coefficients (in x = cos w) of |C(e^{jw})|^2 for real coefficients c."""
-    r = np.correlate(c, c, mode="full")[c.size - 1 :]
+    r: NDArray[np.float64] = np.correlate(c, c, mode="full")[c.size - 1 :]
     cheb = r.copy()
     cheb[1:] *= 2.0
     return cheb
 
 
-def _gain_at(b: np.ndarray, a: np.ndarray, w: np.ndarray) -> np.ndarray:
+def _gain_at(b: NDArray[np.float64], a: NDArray[np.float64], w: NDArray[np.float64]) -> NDArray[np.float64]:
     zb = np.exp(-1j * np.outer(w, np.arange(b.size)))
     za = np.exp(-1j * np.outer(w, np.arange(a.size)))
-    return np.abs((zb @ b) / (za @ a))
+    gain: NDArray[np.float64] = np.abs((zb @ b) / (za @ a))
+    return gain
 
 
-def aa_peak_gain(b: Sequence[float], a: Sequence[float]) -> float:
+def aa_peak_gain(b: ArrayLike, a: ArrayLike) -> float:
     """Return the peak magnitude ``max_w |H(e^{jw})|`` of a real discrete filter.
 
     Two methods are combined. First, the magnitude is evaluated on a dense
@@ -108,23 +111,23 @@ def aa_peak_gain(b: Sequence[float], a: Sequence[float]) -> float:
         The peak gain. It is meaningful only for a stable filter; see
         :func:`validate_aa_filter`.
     """
-    b = np.asarray(b, dtype=float)
-    a = np.asarray(a, dtype=float)
+    bv = np.asarray(b, dtype=float)
+    av = np.asarray(a, dtype=float)
     w = np.linspace(0.0, math.pi, _GRID_POINTS)
-    peak = float(np.max(_gain_at(b, a, w)))
-    nb = C.Chebyshev(_autocorr_cheb(b))
-    na = C.Chebyshev(_autocorr_cheb(a))
+    peak = float(np.max(_gain_at(bv, av, w)))
+    nb = C.Chebyshev(_autocorr_cheb(bv))
+    na = C.Chebyshev(_autocorr_cheb(av))
     stationary = nb.deriv() * na - nb * na.deriv()
     if np.any(stationary.coef):
         roots = stationary.roots()
         x = roots.real[(np.abs(roots.imag) <= 1e-9) & (np.abs(roots.real) <= 1.0 + 1e-12)]
         if x.size:
             wx = np.arccos(np.clip(x, -1.0, 1.0))
-            peak = max(peak, float(np.max(_gain_at(b, a, wx))))
+            peak = max(peak, float(np.max(_gain_at(bv, av, wx))))
     return peak
 
 
-def validate_aa_filter(b: Sequence[float], a: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def validate_aa_filter(b: ArrayLike, a: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Check that ``(b, a)`` is an admissible anti-aliasing filter H_aa (docs/theory.md §3.2).
 
     Admissible means: real, finite coefficients; ``a[0] != 0``; all poles
@@ -202,16 +205,26 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
     return tuple(float(x) for x in b), tuple(float(x) for x in a)
 
 
-try:
-    from numba import njit as _njit
-except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
-
-    def _njit(*args, **kwargs):
-        return args[0] if args and callable(args[0]) else (lambda fn: fn)
+_Kernel = TypeVar("_Kernel", bound=Callable[..., None])
 
 
-@_njit(cache=True)
-def _lfilter_df2t(b, a, x, zi, y):
+def _compiled(fn: _Kernel) -> _Kernel:
+    """``fn`` compiled by ``numba.njit(cache=True)``, or ``fn`` itself where numba is missing."""
+    try:
+        from numba import njit
+    except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
+        return fn
+    return cast(_Kernel, njit(cache=True)(fn))
+
+
+@_compiled
+def _lfilter_df2t(
+    b: NDArray[np.float64],
+    a: NDArray[np.float64],
+    x: NDArray[np.float64],
+    zi: NDArray[np.float64],
+    y: NDArray[np.float64],
+) -> None:
     """y = H(z)x column-wise, transposed direct form II, state ``zi`` (order, channels) updated in place.
 
     The same recursion as ``scipy.signal.lfilter(b, a, x, axis=0, zi=zi)`` for a
@@ -296,8 +309,9 @@ class PassiveSampler:
         self._h = _positive_float("fast_period_s", fast_period_s)
         self._ratio = _positive_int("ratio", ratio)
         self._inv_sqrt_n = 1.0 / math.sqrt(self._ratio)
-        self._b: np.ndarray | None = None
-        self._a: np.ndarray | None = None
+        self._b: NDArray[np.float64] | None = None
+        self._a: NDArray[np.float64] | None = None
+        self._zi: NDArray[np.float64] | None = None
         self._gain: float | None = None
         if aa_filter is not None:
             try:
@@ -316,7 +330,7 @@ class PassiveSampler:
     def reset(self) -> None:
         """Return the filter to rest and zero the energy bookkeeping."""
         self._zi = None
-        if self._b is not None and self._gain is None:
+        if self._b is not None and self._a is not None and self._gain is None:
             order = max(self._b.size, self._a.size) - 1
             self._zi = np.zeros((order, self._channels))
         self.fast_energy = 0.0
@@ -347,7 +361,7 @@ class PassiveSampler:
     @property
     def aa_filter(self) -> tuple[tuple[float, ...], tuple[float, ...]] | None:
         """The normalised anti-aliasing filter ``(b, a)``, or None."""
-        if self._b is None:
+        if self._b is None or self._a is None:
             return None
         return tuple(self._b.tolist()), tuple(self._a.tolist())
 
@@ -360,7 +374,7 @@ class PassiveSampler:
         self._ratio = _positive_int("ratio", ratio)
         self._inv_sqrt_n = 1.0 / math.sqrt(self._ratio)
 
-    def sample_block(self, fast: np.ndarray) -> np.ndarray:
+    def sample_block(self, fast: ArrayLike) -> NDArray[np.float64]:
         """Filter and downsample one block of fast IPES samples.
 
         Parameters
@@ -388,6 +402,7 @@ class PassiveSampler:
             raise ValueError(f"fast block must be finite, got {u!r}")
         e_fast = float(np.vdot(u, u))
         if self._zi is not None:
+            assert self._b is not None and self._a is not None  # set together in __init__
             uf = np.empty_like(u)
             _lfilter_df2t(self._b, self._a, u, self._zi, uf)  # scipy.signal.lfilter's form, compiled
             e_filt = float(np.vdot(uf, uf))
@@ -397,7 +412,7 @@ class PassiveSampler:
         else:
             uf = u
             e_filt = e_fast
-        us = uf.sum(axis=0) * self._inv_sqrt_n
+        us: NDArray[np.float64] = uf.sum(axis=0) * self._inv_sqrt_n
         self.fast_energy += e_fast
         self.filtered_energy += e_filt
         self.sent_energy += float(np.vdot(us, us))
@@ -455,7 +470,7 @@ class PassiveHold:
         self._period = _positive_float("period_s", period_s)
         self._inv_sqrt_t = 1.0 / math.sqrt(self._period)
 
-    def hold(self, v_c: np.ndarray) -> np.ndarray:
+    def hold(self, v_c: ArrayLike) -> NDArray[np.float64]:
         """Convert one received wave sample into the level to hold.
 
         Parameters

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["plant_wave", "controller_wave", "check_epsilon"]
 
@@ -53,7 +54,7 @@ def check_epsilon(epsilon: float) -> float:
     return eps
 
 
-def _pair(a, b, name_a: str, name_b: str) -> tuple[np.ndarray, np.ndarray]:
+def _pair(a: ArrayLike, b: ArrayLike, name_a: str, name_b: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Convert two signals to float arrays of equal shape with finite values."""
     x = np.asarray(a, dtype=float)
     y = np.asarray(b, dtype=float)
@@ -64,7 +65,7 @@ def _pair(a, b, name_a: str, name_b: str) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
-def plant_wave(v_p, y_p, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+def plant_wave(v_p: ArrayLike, y_p: ArrayLike, epsilon: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Plant-side wave transform, eq. (16).
 
     Computes ``u_p = -v_p + sqrt(2 eps) y_p`` and
@@ -105,7 +106,7 @@ def plant_wave(v_p, y_p, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
     return s * y - v, eps * y - s * v
 
 
-def controller_wave(u_c, y_c, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
+def controller_wave(u_c: ArrayLike, y_c: ArrayLike, epsilon: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Controller-side wave transform, eq. (17).
 
     Computes ``v_c = u_c - sqrt(2/eps) y_c`` and
