@@ -7,6 +7,7 @@ computed independently of the code under test; each tolerance is justified where
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -483,12 +484,12 @@ def test_wave_compensator_solves_algebraic_loop_exactly(gains, eps, method):
     assert comp.steps == 400
     # running Σ e_cᵀ y_c, summed in a different order: 1e-12 relative
     assert comp.supply_energy == pytest.approx(supply, rel=1e-12)
-    y_hist = np.array(y_hist)
-    assert comp.output_energy == pytest.approx(np.sum(y_hist**2), rel=1e-12)
+    y_arr = np.array(y_hist)
+    assert comp.output_energy == pytest.approx(np.sum(y_arr**2), rel=1e-12)
     # the controller inside is exactly the stated lag: replaying e_c through DiscreteLag gives y_c
     lag = DiscreteLag(comp.coeffs, channels=4)
     y_re = np.array([lag.step(ek) for ek in e_hist])
-    np.testing.assert_allclose(y_re, y_hist, rtol=0, atol=1e-9 * np.abs(y_hist).max())
+    np.testing.assert_allclose(y_re, y_arr, rtol=0, atol=1e-9 * np.abs(y_arr).max())
     # strict output passivity from the zero state: Σ e_c y_c ≥ ε_b Σ y_c² (1e-9 relative)
     assert comp.supply_energy >= gains.epsilon_b * comp.output_energy - 1e-9 * comp.output_energy
 
@@ -530,7 +531,7 @@ def test_wave_compensator_copies_reset_and_validation():
     comp.reset()
     np.testing.assert_array_equal(comp.state, 0.0)
     assert comp.supply_energy == 0.0 and comp.output_energy == 0.0 and comp.steps == 0
-    for kwargs, name in [
+    bad: list[tuple[dict[str, Any], str]] = [
         ({"epsilon": 0.0}, "epsilon"),
         ({"epsilon": -1.0}, "epsilon"),
         ({"epsilon": float("nan")}, "epsilon"),
@@ -539,8 +540,9 @@ def test_wave_compensator_copies_reset_and_validation():
         ({"channels": 0}, "channels"),
         ({"channels": 2.5}, "channels"),
         ({"method": "zoh"}, "method"),
-    ]:
-        args = {"gains": LagGains(), "period_s": 0.02, "epsilon": 6.0, **kwargs}
+    ]
+    for kwargs, name in bad:
+        args: dict[str, Any] = {"gains": LagGains(), "period_s": 0.02, "epsilon": 6.0, **kwargs}
         with pytest.raises(ValueError, match=name):
             WaveCompensator(**args)
     with pytest.raises(TypeError):

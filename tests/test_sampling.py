@@ -188,7 +188,7 @@ def test_sampler_input_validation():
     assert s.sample_block(np.zeros((2, 4))).shape == (4,)
     for bad in (0, -1, 1.5, True, "4"):
         with pytest.raises(ValueError, match="ratio"):
-            s.set_ratio(bad)
+            s.set_ratio(bad)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="fast_period_s"):
         PassiveSampler(4, 0.0, 4)
     with pytest.raises(ValueError, match="fast_period_s"):
@@ -196,7 +196,7 @@ def test_sampler_input_validation():
     with pytest.raises(ValueError, match="channels"):
         PassiveSampler(0, 1e-3, 4)
     with pytest.raises(ValueError, match="aa_filter"):
-        PassiveSampler(4, 1e-3, 4, (1.0,))
+        PassiveSampler(4, 1e-3, 4, (1.0,))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="ratio"):
         default_aa_filter(0)
 
