@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Static checks: ruff (lint and format) and mypy, on the files held to them so far.
+#   bash scripts/lint.sh
+# Installs wavehil with its pinned lint tools (the `lint` extra) into .venv first, as
+# scripts/test.sh does with the test tools; exits non-zero if any check fails.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+repo=$PWD
+python3 -m venv .venv
+.venv/bin/python -m pip install -q -e '.[lint]'
+
+# The files that pass `ruff check` and `ruff format --check`.  The list grows, a file or a
+# folder at a time, until it is the whole repository: then both commands take `.` and the
+# list goes.  (`ruff check .` shows what is left.)
+RUFF_FILES=(
+    shared/waves.py shared/sampling.py shared/receivers.py shared/lag.py
+    shared/baseline.py shared/options.py shared/samples.py shared/config.py
+    tests/test_waves.py tests/test_sampling.py tests/test_receivers.py tests/test_compensator.py
+)
+# The modules mypy checks; pyproject.toml says which are strict ([[tool.mypy.overrides]]).
+MYPY_MODULES=(
+    -p wavehil.shared.waves -p wavehil.shared.sampling -p wavehil.shared.receivers -p wavehil.shared.lag
+    -p wavehil.shared.baseline -p wavehil.shared.options -p wavehil.shared.samples -p wavehil.shared.config
+    -m tests.test_waves -m tests.test_sampling -m tests.test_receivers -m tests.test_compensator
+)
+
+status=0
+echo "== ruff check"
+.venv/bin/ruff check "${RUFF_FILES[@]}" || status=1
+echo "== ruff format --check"
+.venv/bin/ruff format --check "${RUFF_FILES[@]}" || status=1
+
+# mypy cannot see through setuptools' editable-install import hook, and it puts the current
+# directory first on its search path, where wavehil/ has no shared/.  So it runs in a tree of
+# links laid out as installed (wavehil/shared -> shared/, ...), made from
+# [tool.setuptools.package-dir]; its report names the files as they are in the checkout.
+echo "== mypy"
+tree=$(mktemp -d)
+trap 'rm -rf "$tree"' EXIT
+.venv/bin/python - "$tree" <<'EOF'
+import os
+import sys
+import tomllib
+
+tree = sys.argv[1]
+with open("pyproject.toml", "rb") as fh:
+    package_dir = tomllib.load(fh)["tool"]["setuptools"]["package-dir"]
+top = os.path.join(tree, "wavehil")
+os.mkdir(top)
+for entry in os.listdir(package_dir["wavehil"]):  # the top package's own files and sub-packages
+    os.symlink(os.path.abspath(os.path.join(package_dir["wavehil"], entry)), os.path.join(top, entry))
+for name, folder in package_dir.items():  # the folders mapped under it
+    if name != "wavehil":
+        os.symlink(os.path.abspath(folder), os.path.join(tree, *name.split(".")))
+os.symlink(os.path.abspath("tests"), os.path.join(tree, "tests"))
+EOF
+(cd "$tree" && "$repo/.venv/bin/python" -m mypy --config-file "$repo/pyproject.toml" \
+    --cache-dir "$repo/.mypy_cache" "${MYPY_MODULES[@]}") \
+    | sed -E 's#^wavehil/(shared|vehicle|groundstation|netem)/#\1/#' || status=1
+exit "$status"
