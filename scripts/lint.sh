@@ -2,12 +2,13 @@
 # Static checks: ruff (lint and format) and mypy, on the files held to them so far.
 #   bash scripts/lint.sh
 # Installs wavehil with its pinned lint tools (the `lint` extra) into .venv first, as
-# scripts/test.sh does with the test tools; exits non-zero if any check fails.
+# scripts/test.sh does with the test tools, and those too: mypy reads the checked tests'
+# imports (pytest, hypothesis).  Exits non-zero if any check fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 repo=$PWD
 python3 -m venv .venv
-.venv/bin/python -m pip install -q -e '.[lint]'
+.venv/bin/python -m pip install -q -e '.[test,lint]'
 
 # The files that pass `ruff check` and `ruff format --check`.  The list grows, a file or a
 # folder at a time, until it is the whole repository: then both commands take `.` and the
