@@ -11,6 +11,7 @@ Never present it as a passive option.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .lag import DiscreteLag, LagGains, _channel_values, _method_name, _positive_float, lag_coefficients
 
@@ -38,9 +39,7 @@ class NaiveCompensator:
 
     __slots__ = ("_gains", "_period", "_method", "_lag", "_n", "_yc")
 
-    def __init__(
-        self, gains: LagGains, period_s: float, channels: int = 4, method: str = "tustin"
-    ) -> None:
+    def __init__(self, gains: LagGains, period_s: float, channels: int = 4, method: str = "tustin") -> None:
         if not isinstance(gains, LagGains):
             raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")
         self._gains = gains
@@ -72,16 +71,16 @@ class NaiveCompensator:
         return self._lag.coeffs
 
     @property
-    def state(self) -> np.ndarray:
+    def state(self) -> NDArray[np.float64]:
         """Copy of the lag state."""
         return self._lag.state
 
     @property
-    def y_c(self) -> np.ndarray:
+    def y_c(self) -> NDArray[np.float64]:
         """Copy of the last output y_c (zeros before the first step)."""
         return self._yc.copy()
 
-    def step(self, v_bar_sample, x_d) -> np.ndarray:
+    def step(self, v_bar_sample: ArrayLike, x_d: ArrayLike) -> NDArray[np.float64]:
         """One period: sampled v̄ and setpoint x_d (both shape (channels,)) in, y_c out.
 
         Raises
@@ -91,7 +90,7 @@ class NaiveCompensator:
         """
         v = _channel_values(v_bar_sample, self._n, "v_bar_sample")
         xd = _channel_values(x_d, self._n, "x_d")
-        y = self._lag.step(np.array([vi - xi for vi, xi in zip(v, xd)]))
+        y = self._lag.step(np.array([vi - xi for vi, xi in zip(v, xd, strict=True)]))
         self._yc = y
         return y.copy()
 

@@ -38,9 +38,11 @@ from __future__ import annotations
 import enum
 import math
 import operator
+from collections.abc import Sequence
 from typing import ClassVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .samples import WavePacket, sample_energy
 
@@ -61,7 +63,7 @@ DUPLICATE_WINDOW = 1024
 _WINDOW_MASK = (1 << DUPLICATE_WINDOW) - 1
 #: Relative shrink applied when rounding makes a scaled output overshoot the
 #: budget by an ulp or so.
-_SHRINK = 1.0 - 8.0 * 2.0 ** -52
+_SHRINK = 1.0 - 8.0 * 2.0**-52
 
 
 class ReceiverPolicy(str, enum.Enum):
@@ -151,8 +153,8 @@ class Receiver:
         self.empty_ticks = 0
         self.scaled_ticks = 0
         self.overflow = 0
-        self._hi = -1        # highest seq seen
-        self._seen = 0       # bit k set <=> seq (hi - k) seen
+        self._hi = -1  # highest seq seen
+        self._seen = 0  # bit k set <=> seq (hi - k) seen
         self._last_tick: int | None = None
 
     @property
@@ -175,8 +177,9 @@ class Receiver:
             If the packet's value count differs from ``channels``.
         """
         if len(packet.values) != self._channels:
-            raise ValueError(f"packet seq {packet.seq} has {len(packet.values)} values, "
-                             f"receiver expects {self._channels}")
+            raise ValueError(
+                f"packet seq {packet.seq} has {len(packet.values)} values, receiver expects {self._channels}"
+            )
         self.offered += 1
         led = self.ledger
         if packet.energy > led.sent_known:
@@ -201,7 +204,7 @@ class Receiver:
         raise NotImplementedError
 
     # -- output ----------------------------------------------------------------
-    def tick(self, j: int) -> np.ndarray:
+    def tick(self, j: int) -> NDArray[np.float64]:
         """Emit exactly one output sample for receiver tick ``j``.
 
         Parameters
@@ -221,10 +224,10 @@ class Receiver:
         self._last_tick = j
         return np.array(self._emit(j))
 
-    def _emit(self, j: int):  # pragma: no cover - abstract
+    def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _budget(self, values):
+    def _budget(self, values: Sequence[float]) -> Sequence[float]:
         """Return ``values`` or a scaled-down copy that fits the energy budget.
 
         The result satisfies ``emitted + |out|^2 <= sent_known`` in float64
@@ -280,11 +283,11 @@ class ZeroReceiver(Receiver):
         if pending is None:
             self._pending = packet
         else:
-            self.stale += 1          # one of the two will never be used
+            self.stale += 1  # one of the two will never be used
             if seq > pending.seq:
                 self._pending = packet
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         p = self._pending
         if p is None:
             self.empty_ticks += 1
@@ -322,12 +325,12 @@ class BudgetReceiver(Receiver):
             self.stale += 1
             return
         if self._fresh:
-            self.stale += 1          # superseded before it was emitted
+            self.stale += 1  # superseded before it was emitted
         self._newest = packet.values
         self._newest_seq = packet.seq
         self._fresh = True
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         w = self._newest
         if w is None:
             self.empty_ticks += 1
@@ -378,7 +381,7 @@ class PlayoutReceiver(Receiver):
         self._delay = delay_ticks
         self._max_pending = max_pending
         self._buf: dict[int, tuple[float, ...]] = {}
-        self._last_slot = -1                 # nothing with seq <= this can still be played
+        self._last_slot = -1  # nothing with seq <= this can still be played
         self._held: tuple[float, ...] | None = None
         self._held_seq = -1
 
@@ -413,7 +416,7 @@ class PlayoutReceiver(Receiver):
             del buf[far]
         buf[seq] = packet.values
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         slot = j - self._delay
         buf = self._buf
         if slot > self._last_slot + 1 and buf:
@@ -460,7 +463,7 @@ class HoldLastReceiver(Receiver):
         self._newest_seq = packet.seq
         self._fresh = True
 
-    def _emit(self, j: int):
+    def _emit(self, j: int) -> Sequence[float]:
         w = self._newest
         if w is None:
             self.empty_ticks += 1
@@ -482,8 +485,7 @@ _CLASSES: dict[ReceiverPolicy, type[Receiver]] = {
 }
 
 
-def make_receiver(policy: ReceiverPolicy | str, channels: int,
-                  playout_delay_ticks: int = 2) -> Receiver:
+def make_receiver(policy: ReceiverPolicy | str, channels: int, playout_delay_ticks: int = 2) -> Receiver:
     """Build a receiver for a policy given by enum member or name.
 
     Parameters
