@@ -20,6 +20,7 @@ import numpy as np
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.config import LoopConfig
+from wavehil.shared.mavcodec import controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
 from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
@@ -106,8 +107,6 @@ class GroundNode:
 
     def apply_mode(self, msg, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
-        from wavehil.shared.mavcodec import controller_name, receiver_name
-
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
             return

@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from wavehil.shared.mavcodec import controller_code, receiver_code
+from wavehil.shared.signing import process_signing
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
@@ -39,8 +41,6 @@ class GroundProcess:
     """
 
     def __init__(self, node: Node, args, clock: Clock, bridge_factory=None):
-        from wavehil.shared.signing import process_signing
-
         self.node = node
         self.keys = node.keys
         self.vid = self.keys.vehicle_id
@@ -93,8 +93,6 @@ class GroundProcess:
             self.event(text)
 
     def status(self, t: float) -> None:
-        from wavehil.shared.mavcodec import controller_code, receiver_code
-
         g = self.ground
         sp = g.schedule.value_at(t)
         self.pub_status.put(self.ep.ground_status(

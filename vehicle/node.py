@@ -25,6 +25,7 @@ from typing import Iterable
 import numpy as np
 
 from wavehil.shared.config import LoopConfig
+from wavehil.shared.mavcodec import controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
 from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
@@ -101,8 +102,6 @@ class VehicleNode:
 
     def apply_mode(self, msg, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
-        from wavehil.shared.mavcodec import controller_name, receiver_name
-
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
             return

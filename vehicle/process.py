@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 
+from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
+from wavehil.shared.signing import process_signing
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, log, serve
@@ -33,8 +35,6 @@ class VehicleProcess:
     """Timing and I/O around one :class:`~wavehil.vehicle.node.VehicleNode` (the loop itself)."""
 
     def __init__(self, node: Node, args, clock: Clock):
-        from wavehil.shared.signing import process_signing
-
         self.node = node
         self.keys = node.keys
         self.clock = clock
@@ -94,8 +94,6 @@ class VehicleProcess:
         return self.vehicle.verdict()
 
     def telemetry(self, t: float) -> None:
-        from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
-
         loop = self.loop
         z = loop.z
         ms = int(max(t, 0.0) * 1000) & 0xFFFFFFFF
