@@ -130,6 +130,9 @@ class VehicleNode:
         if self.passive:
             if j < 1:
                 return []
+            if not np.all(np.isfinite(self.fast)):   # the plant went non-finite during the block
+                self.rejects.add("non_finite_outgoing")
+                return []
             values = self.sampler.sample_block(self.fast)
         else:
             values, _, _, _ = self.loop.outputs()
