@@ -20,11 +20,10 @@ named once in the docstrings and then used under plain Python names: ``epsilon_b
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from wavehil.shared.lag import DiscreteLag, LagGains, _channel_values, _method_name, _positive_float, lag_coefficients, recommended_epsilon
+from wavehil.shared.waves import controller_effort, controller_gain, controller_outgoing
 
 __all__ = ["WaveCompensator"]
 
@@ -61,7 +60,10 @@ class WaveCompensator:
     ``supply_energy`` accumulates Σ e_cᵀ y_c and ``output_energy`` Σ |y_c|²; from the zero
     state a strictly output passive lag keeps ``supply_energy >= epsilon_b * output_energy``
     (a passivity monitor can check this).  Plain float arithmetic per channel is used because
-    it is several times faster than numpy for four channels.
+    it is several times faster than numpy for four channels; the transform (17) itself is
+    :mod:`wavehil.shared.waves`' per-channel primitives, the ones
+    :func:`wavehil.shared.waves.controller_wave`
+    applies to arrays.
     """
 
     __slots__ = (
@@ -90,7 +92,7 @@ class WaveCompensator:
         self._a, self._b, self._c, self._d = lag.state_space
         if not self._eps + self._d > 0.0:  # d > 0 for H_sop; kept as a guard for well-posedness
             raise ValueError(f"epsilon + d must be > 0 (epsilon={self._eps!r}, d={self._d!r})")
-        self._s = math.sqrt(2.0 / self._eps)
+        self._s = controller_gain(self._eps)
         self._inv_eps = 1.0 / self._eps
         self._g = self._eps / (self._eps + self._d)
         self.reset()
@@ -200,14 +202,14 @@ class WaveCompensator:
         for i in range(n):
             u = uv[i]
             r = rv[i]
-            y = (c * xs[i] + d * (r + s * u)) * g
-            yd = s * u - y * inv_eps
+            y = (c * xs[i] + d * (r + s * u)) * g  # the algebraic loop, solved exactly
+            yd = controller_effort(u, y, s, inv_eps)
             e = r + yd
             xn[i] = a * xs[i] + b * e
             yc[i] = y
             ydp[i] = yd
             ec[i] = e
-            vc[i] = u - s * y
+            vc[i] = controller_outgoing(u, y, s)
             supply += e * y
             out_e += y * y
         self._x = xn

@@ -14,6 +14,14 @@ sample (docs/theory.md §1.2):
 
 and with zero delay (``u_c = u_p``, ``v_p = v_c``) they give ``y_dc = y_c``
 and ``y_dp = y_p`` (docs/theory.md §1.4), so the wave channel is transparent.
+
+The per-channel formulas are written once, as scalar primitives that production calls
+directly: the vehicle's numba kernels (:mod:`wavehil.vehicle.quadrotor`) call the compiled
+plant-side ones (``plant_*_jit``), the ground station's :class:`~wavehil.groundstation.compensator.WaveCompensator`
+the controller-side ones, and :func:`plant_wave` / :func:`controller_wave` apply the same
+primitives to whole arrays.  The gains are passed in precomputed (``plant_gain(eps)`` =
+sqrt(2 eps), ``controller_gain(eps)`` = sqrt(2/eps) and ``1/eps``) so a kernel computes them
+once per call, not once per channel.
 """
 
 from __future__ import annotations
@@ -21,8 +29,69 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
-__all__ = ["plant_wave", "controller_wave", "check_epsilon"]
+__all__ = [
+    "check_epsilon",
+    "controller_effort",
+    "controller_gain",
+    "controller_outgoing",
+    "controller_wave",
+    "plant_effort",
+    "plant_effort_jit",
+    "plant_gain",
+    "plant_gain_jit",
+    "plant_outgoing",
+    "plant_outgoing_jit",
+    "plant_wave",
+]
+
+
+# ---- per-channel primitives ----------------------------------------------------------------
+# Plain functions of floats (or of numpy arrays, elementwise).  The plant-side ones also exist
+# numba-compiled (``*_jit``, the same Python source) so the vehicle's kernels can call them; a
+# compiled call from a kernel is inlined by LLVM.  The controller side runs in plain Python
+# (WaveCompensator).  The operand order of every expression is part of the contract: production
+# results are bit-identical to the inline code these replaced.
+
+def plant_gain(epsilon):
+    """sqrt(2 eps), the gain of transform (16) for the impedance ``epsilon`` (unchecked)."""
+    return math.sqrt(2.0 * epsilon)
+
+
+def plant_outgoing(v_p, y_p, gain):
+    """u_p = -v_p + sqrt(2 eps) y_p, the plant's outgoing wave of (16); ``gain`` = plant_gain(eps)."""
+    return -v_p + gain * y_p
+
+
+def plant_effort(v_p, y_p, gain, epsilon):
+    """y_dc = -sqrt(2 eps) v_p + eps y_p, the controller effort seen by the plant, (16)."""
+    return -gain * v_p + epsilon * y_p
+
+
+_kernel = njit(cache=True, error_model="numpy")
+plant_gain_jit = _kernel(plant_gain)
+plant_outgoing_jit = _kernel(plant_outgoing)
+plant_effort_jit = _kernel(plant_effort)
+
+
+def controller_gain(epsilon):
+    """sqrt(2/eps), the gain of transform (17) for the impedance ``epsilon`` (unchecked)."""
+    return math.sqrt(2.0 / epsilon)
+
+
+def controller_outgoing(u_c, y_c, gain):
+    """v_c = u_c - sqrt(2/eps) y_c, the controller's outgoing wave of (17); ``gain`` = controller_gain(eps)."""
+    return u_c - gain * y_c
+
+
+def controller_effort(u_c, y_c, gain, inv_epsilon):
+    """y_dp = sqrt(2/eps) u_c - y_c/eps, the plant output seen by the controller, (17).
+
+    ``inv_epsilon`` is ``1.0 / eps`` computed once by the caller (a product, not a division,
+    per sample).
+    """
+    return gain * u_c - y_c * inv_epsilon
 
 
 def check_epsilon(epsilon: float) -> float:
@@ -105,8 +174,8 @@ def plant_wave(v_p, y_p, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
     """
     eps = check_epsilon(epsilon)
     v, y = _pair(v_p, y_p, "v_p", "y_p")
-    s = math.sqrt(2.0 * eps)
-    return s * y - v, eps * y - s * v
+    s = plant_gain(eps)
+    return plant_outgoing(v, y, s), plant_effort(v, y, s, eps)
 
 
 def controller_wave(u_c, y_c, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
@@ -144,11 +213,11 @@ def controller_wave(u_c, y_c, epsilon: float) -> tuple[np.ndarray, np.ndarray]:
     -----
     The compensator has a direct feedthrough, so in the ground station
     ``y_c`` and ``y_dp`` form an algebraic loop; it is solved exactly in
-    closed form by the compensator (docs/theory.md §5.4), which then uses this function
-    (or the same formulas) for the outgoing wave. Per sample
+    closed form by the compensator (docs/theory.md §5.4), which then uses the same
+    primitives (:func:`controller_outgoing`, :func:`controller_effort`) per channel. Per sample
     ``y_dp . y_c = (|u_c|^2 - |v_c|^2)/2`` (docs/theory.md §1.2).
     """
     eps = check_epsilon(epsilon)
     u, y = _pair(u_c, y_c, "u_c", "y_c")
-    s = math.sqrt(2.0 / eps)
-    return u - s * y, s * u - y / eps
+    s = controller_gain(eps)
+    return controller_outgoing(u, y, s), controller_effort(u, y, s, 1.0 / eps)

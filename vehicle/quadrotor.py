@@ -27,9 +27,11 @@ import enum
 import math
 
 import numpy as np
+from numba import njit
 
-from .backstepping import SINGULAR, ChainSpec, ChainSystem, controller_eval, njit, storage_value, supply_rate, FIRST, W, XO, XIO, UBO
+from .backstepping import SINGULAR, ChainSpec, ChainSystem, controller_eval, storage_value, supply_rate, FIRST, W, XO, XIO, UBO
 from wavehil.shared.options import ModelVariant
+from wavehil.shared.waves import plant_effort_jit, plant_gain_jit, plant_outgoing_jit
 
 from .params import VehicleConfig
 
@@ -45,7 +47,7 @@ STATUS_NONFINITE = 4            # the state became NaN/inf
 class LoopMode(enum.IntEnum):
     """How ū is formed on board."""
 
-    PASSIVE = 0  # ū = −y_dc = √(2ε)·v_p − ε·v̄  (wave transform (16), r_p = 0)
+    PASSIVE = 0  # ū = −y_dc = √(2ε)·v_p − ε·v̄  (wave transform (16), r_p = 0; shared.waves)
     NAIVE = 1    # ū = the held command from the non-passive baseline
 
 
@@ -283,10 +285,10 @@ def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, eps
     to_triangular(s, p, x)
     quad_fg(x, p, f, g)
     _vbar_of(x, cs, table, vbar)
-    root = math.sqrt(2.0 * eps)
+    root = plant_gain_jit(eps)
     if mode == 0:
         for k in range(CHANNELS):
-            ubar[k] = root * inp[k] - eps * vbar[k]
+            ubar[k] = -plant_effort_jit(inp[k], vbar[k], root, eps)  # ū = −y_dc, e_p = r_p − y_dc, r_p = 0
     else:
         for k in range(CHANNELS):
             ubar[k] = inp[k]
@@ -299,7 +301,7 @@ def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, eps
     dz[base] = supply_rate(v, ubar, table, epsilon_b)
     sq = 0.0
     for k in range(CHANNELS):
-        up = -inp[k] + root * vbar[k]
+        up = plant_outgoing_jit(inp[k], vbar[k], root)
         dz[base + 1 + k] = up
         sq += up * up
     dz[base + 5] = sq
@@ -370,9 +372,9 @@ def evaluate_outputs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, r
     to_triangular(s, p, ws_x)
     quad_fg(ws_x, p, ws_f, ws_g)
     _vbar_of(ws_x, cs, table, ws_vbar)
-    root = math.sqrt(2.0 * eps)
+    root = plant_gain_jit(eps)
     for k in range(CHANNELS):
-        ws_ubar[k] = root * inp[k] - eps * ws_vbar[k] if mode == 0 else inp[k]
+        ws_ubar[k] = -plant_effort_jit(inp[k], ws_vbar[k], root, eps) if mode == 0 else inp[k]
     controller_eval(ws_x, ws_f, ws_g, cs, ws_ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
                     scratch, ws_u, ws_v, ws_alpha, ws_work)
     rotor_commands(ws_u, p, ws_tid)
