@@ -30,6 +30,7 @@ import operator
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 from numpy.polynomial import chebyshev as C
 from scipy import signal
 
@@ -200,14 +201,7 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
     return tuple(float(x) for x in b), tuple(float(x) for x in a)
 
 
-try:
-    from numba import njit as _njit
-except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
-    def _njit(*args, **kwargs):
-        return args[0] if args and callable(args[0]) else (lambda fn: fn)
-
-
-@_njit(cache=True)
+@njit(cache=True)
 def _lfilter_df2t(b, a, x, zi, y):
     """y = H(z)x column-wise, transposed direct form II, state ``zi`` (order, channels) updated in place.
 

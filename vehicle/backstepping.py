@@ -29,8 +29,7 @@ state without allocating; the plant's f and g come from a caller-supplied kernel
 ``fg(x, params, f, g)`` filling flat buffers laid out by :class:`Layout`.
 :func:`simulate_triangular` closes the loop on a plant that *is* the triangular
 model (used to check Lemma 1 on random systems); ``wavehil.vehicle.quadrotor`` closes it
-on the physical quadrotor.  Without numba installed the kernels run as plain
-Python (same code, much slower).
+on the physical quadrotor.
 """
 
 from __future__ import annotations
@@ -39,16 +38,10 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
 from .params import FilterParams
 
-try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
-    from numba import njit
-except ImportError:  # pragma: no cover
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda fn: fn
 
 # Layout columns (one row per level, levels of a chain consecutive, chains in order)
 W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
