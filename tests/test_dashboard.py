@@ -239,10 +239,10 @@ def test_impairment_text_rejects(args, match):
         parse_impairment(*args)
 
 
-@pytest.mark.parametrize("name, count", [("square", 6), ("circle", 18), ("figure-8", 26)])
+@pytest.mark.parametrize("name, count", [("square", 6), ("circle", 18), ("figure-8", 26), ("figure8", 26)])
 def test_presets_stay_around_the_centre_and_come_back(name, count):
     centre = (1.0, -2.0, -1.5, 0.4)
-    wps = preset_waypoints(name, centre, size_m=1.5)
+    wps = preset_waypoints(name, centre, size_m=3.0)   # square side / circle diameter / figure-8 length
     assert len(wps) == count and wps[-1] == centre
     arr = np.asarray(wps)
     assert np.all(np.hypot(arr[:, 0] - 1.0, arr[:, 1] + 2.0) <= 1.5 * math.sqrt(2) + 1e-9)
@@ -731,7 +731,7 @@ def test_nudge_and_home_keys():
 def test_preset_trajectories_publish_successive_waypoints():
     async def go():
         async with Harness() as (app, pilot, feed):
-            for key, name in (("r", "square"), ("o", "circle"), ("8", "figure-8")):
+            for key, name in (("r", "square"), ("o", "circle"), ("8", "figure8")):
                 app.commands.commanded = None
                 feed.sent.clear()
                 await pilot.press(key)

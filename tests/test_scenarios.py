@@ -305,6 +305,22 @@ def test_trajectory_generators(kind):
         assert n.max() == pytest.approx(size / 2) and e.max() == pytest.approx(size / 4)
 
 
+def test_trajectory_kind_aliases_load_the_same_waypoints(tmp_path):
+    # "figure-8" / "eight" are accepted spellings of figure8 (wavehil.groundstation.trajectory)
+    body = """
+        [[trajectory]]
+        kind = "{}"
+        t = 0.0
+        size_m = 3.0
+        period_s = 6.0
+        [criteria]
+        stable = true
+    """
+    loaded = [load_scenario(_write(tmp_path, body.format(k), name=f"{k}.toml")).sim_config.setpoints
+              for k in ("figure8", "figure-8", "eight")]
+    assert loaded[0] == loaded[1] == loaded[2] and len(loaded[0]) == 13
+
+
 # --------------------------------------------------------------------------- loader: bad files
 BAD = [
     # (toml body, key path that must be named, bad value that must be quoted)

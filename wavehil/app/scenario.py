@@ -18,8 +18,9 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
 ``[[setpoints]]``
     ``{t = 1.0, ned = [1, 0.5, -1], yaw = 0.3}``; ``yaw`` defaults to the previous setpoint's.
 ``[[trajectory]]``
-    Generators ``square``, ``circle``, ``figure8`` expanded into piecewise-constant waypoints
-    every ``step_s`` (default 0.5 s); see :func:`expand_trajectory`.
+    Generators ``square``, ``circle``, ``figure8`` (:mod:`wavehil.groundstation.trajectory`)
+    expanded into piecewise-constant waypoints every ``step_s`` (default 0.5 s); see
+    :func:`expand_trajectory`.
 ``[link.both]``, ``[link.up]``, ``[link.down]``
     Base :class:`wavehil.netem.model.LinkProfile` fields per direction (``both`` applies to up and
     down, a direction's own keys override it), ``trace = "traces/x.csv"`` (relative to the
@@ -57,6 +58,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
+
 __all__ = [
     "Check",
     "Criteria",
@@ -76,7 +79,8 @@ __all__ = [
     "up_args_for",
 ]
 
-TRAJECTORY_KINDS = ("square", "circle", "figure8")
+#: Trajectory kinds a scenario's ``[[trajectory]]`` may name (``figure-8``, ``eight`` are accepted too).
+TRAJECTORY_KINDS = tuple(k.value for k in TrajectoryKind)
 #: Default spacing of the waypoints a trajectory generator emits [s].
 DEFAULT_TRAJECTORY_STEP_S = 0.5
 
@@ -429,24 +433,6 @@ LINK_FIELDS: dict[str, Callable] = {
 
 
 # --------------------------------------------------------------------------- trajectories
-def _shape_point(kind: str, s: float, size: float) -> tuple[float, float]:
-    """Offset (north, east) [m] of a unit-lap pattern at phase s ∈ [0, 1)."""
-    s = s % 1.0
-    if kind == "circle":
-        r = size / 2.0
-        return r * math.cos(2 * math.pi * s), r * math.sin(2 * math.pi * s)
-    if kind == "figure8":
-        return (size / 2.0) * math.sin(2 * math.pi * s), (size / 4.0) * math.sin(4 * math.pi * s)
-    # square, clockwise seen from above (N up, E right) from the north-west corner
-    a = size / 2.0
-    corners = [(a, -a), (a, a), (-a, a), (-a, -a)]
-    q = s * 4.0
-    k = int(q) % 4
-    f = q - int(q)
-    (n0, e0), (n1, e1) = corners[k], corners[(k + 1) % 4]
-    return n0 + f * (n1 - n0), e0 + f * (e1 - e0)
-
-
 def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, altitude_m: float = 1.0,
                       center=(0.0, 0.0), yaw: float = 0.0, laps: int = 1,
                       step_s: float = DEFAULT_TRAJECTORY_STEP_S):
@@ -454,12 +440,13 @@ def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, alti
 
     Parameters
     ----------
-    kind : {"square", "circle", "figure8"}
-        ``square``: side ``size_m``, centred on ``center``, from its north-west corner clockwise
-        (seen from above: N → E) at constant speed along the perimeter.  ``circle``: diameter
-        ``size_m``, from its northern point clockwise.  ``figure8``: a lemniscate of Gerono
-        n = (size/2)·sin(2πs), e = (size/4)·sin(4πs) through ``center`` (``size_m`` long along N,
-        half as wide along E).
+    kind : TrajectoryKind or str
+        ``square``, ``circle`` or ``figure8`` (also ``figure-8``), the patterns of
+        :func:`wavehil.groundstation.trajectory.shape_point`: ``square``: side ``size_m``,
+        centred on ``center``, from its north-west corner clockwise (seen from above: N → E) at
+        constant speed along the perimeter.  ``circle``: diameter ``size_m``, from its northern
+        point clockwise.  ``figure8``: a lemniscate of Gerono n = (size/2)·sin(2πs),
+        e = (size/4)·sin(4πs) through ``center`` (``size_m`` long along N, half as wide along E).
     t0 : float
         Start time [s].
     size_m, period_s : float
@@ -479,6 +466,7 @@ def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, alti
     -------
     list of (float, tuple)
     """
+    kind = TrajectoryKind.parse(kind)
     total = laps * period_s
     n_steps = int(math.floor(total / step_s + 1e-9))
     times = [k * step_s for k in range(n_steps + 1)]
@@ -488,7 +476,7 @@ def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, alti
         times[-1] = total
     out = []
     for tau in times:
-        dn, de = _shape_point(kind, tau / period_s, size_m)
+        dn, de = shape_point(kind, tau / period_s, size_m)
         out.append((t0 + tau, (center[0] + dn, center[1] + de, -altitude_m, yaw)))
     return out
 
@@ -552,7 +540,11 @@ def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
         key = f"trajectory[{i}]"
         tr = _table(ctx, key, tr)
         _keys(ctx, key, tr, _TRAJ_KEYS, required=("kind", "t", "size_m", "period_s"))
-        kind = _choice(ctx, f"{key}.kind", tr["kind"], TRAJECTORY_KINDS)
+        try:
+            kind = TrajectoryKind.parse(tr["kind"])
+        except ValueError:
+            raise ctx.fail(f"{key}.kind", f"must be one of {', '.join(map(repr, TRAJECTORY_KINDS))}, "
+                                          f"{_got(tr['kind'])}") from None
         t0 = _time_s(ctx, f"{key}.t", tr["t"])
         size = _number(ctx, f"{key}.size_m", tr["size_m"], lo=0.0, lo_open=True)
         period = _number(ctx, f"{key}.period_s", tr["period_s"], lo=0.0, lo_open=True)

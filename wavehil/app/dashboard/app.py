@@ -26,6 +26,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Footer, Input, Label, Static
 
 from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.groundstation.trajectory import TrajectoryKind
 
 from . import views
 from .model import PRESET_DWELL_S, Commands, Snapshot, WaypointRunner, parse_blackout, parse_impairment, parse_setpoint_fields, preset_waypoints
@@ -62,7 +63,7 @@ KEYMAP: tuple[tuple[str, str, str, str], ...] = (
     ("h", "home", "go home (the --home setpoint)", "Home"),
     ("r", "preset('square')", "fly the square preset (3 m side around the setpoint, 4 s per corner)", ""),
     ("o", "preset('circle')", "fly the circle preset (radius 1.5 m, 16 points, 1 s each)", ""),
-    ("8", "preset('figure-8')", "fly the figure-8 preset (3 m × 1.5 m, 24 points, 1 s each)", ""),
+    ("8", "preset('figure8')", "fly the figure-8 preset (3 m north × 1.5 m east, 24 points, 1 s each)", ""),
     ("a", "add_waypoint", "add the form's setpoint to the waypoint list", ""),
     ("w", "fly_waypoints", "fly the waypoint list", ""),
     ("x", "clear_waypoints", "clear the waypoint list", ""),
@@ -552,8 +553,9 @@ class DashboardApp(App):
             self._set_msg("#sp-msg", why)
 
     def action_preset(self, name: str) -> None:
+        kind = TrajectoryKind.parse(name)
         centre = self.commands.current_setpoint(self.snapshot.setpoint, self.clock())
-        self.runner.load(preset_waypoints(name, centre), name, PRESET_DWELL_S[name])
+        self.runner.load(preset_waypoints(kind, centre), kind.value, PRESET_DWELL_S[kind])
         self._start_runner()
 
     def action_add_waypoint(self) -> None:
@@ -575,7 +577,7 @@ class DashboardApp(App):
         if self.runner.name != "waypoints":
             self.notify_error("#sp-msg", "no waypoint list (a adds the form's setpoint)")
             return
-        self.runner.dwell_s = PRESET_DWELL_S["square"]
+        self.runner.dwell_s = PRESET_DWELL_S[TrajectoryKind.SQUARE]
         self._start_runner()
 
     def action_clear_waypoints(self) -> None:

@@ -77,6 +77,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.groundstation.trajectory import TrajectoryKind, lap_points
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
 from wavehil.shared.mavcodec import MavEndpoint, controller_name, direction_code, mav, receiver_name, verdict_name
 from wavehil.shared.transport import Keys
@@ -939,31 +940,31 @@ class Commands:
 
 
 # --------------------------------------------------------------------------- trajectories
-#: name -> (waypoint generator, dwell per waypoint [s])
-PRESETS = ("square", "circle", "figure-8")
-PRESET_DWELL_S = {"square": 4.0, "circle": 1.0, "figure-8": 1.0}
+#: The preset patterns (wavehil.groundstation.trajectory), in key order r, o, 8.
+PRESETS = tuple(TrajectoryKind)
+#: Waypoints per lap of each preset: the square's corners, 16 and 24 points on the curves.
+PRESET_POINTS = {TrajectoryKind.SQUARE: 4, TrajectoryKind.CIRCLE: 16, TrajectoryKind.FIGURE8: 24}
+#: Dwell per waypoint [s].
+PRESET_DWELL_S = {TrajectoryKind.SQUARE: 4.0, TrajectoryKind.CIRCLE: 1.0, TrajectoryKind.FIGURE8: 1.0}
+#: Pattern size [m] (wavehil.groundstation.trajectory: square side, circle diameter, figure-8 length).
+PRESET_SIZE_M = 3.0
 
 
-def preset_waypoints(name: str, centre, size_m: float = 1.5) -> list[tuple[float, float, float, float]]:
+def preset_waypoints(name, centre, size_m: float = PRESET_SIZE_M) -> list[tuple[float, float, float, float]]:
     """Waypoints of a preset trajectory around ``centre`` (n, e, d, yaw), ending back at it.
 
-    ``square``: the four corners of a square of side 2·size_m, then the centre;
-    ``circle``: 16 points on a circle of radius size_m starting north of the centre;
-    ``figure-8``: 24 points on a lemniscate of Gerono (E = size·sin θ, N = size·sin θ cos θ:
-    ±size_m east-west, ±size_m/2 north-south, through the centre). Altitude and yaw stay the
-    centre's.
+    ``name`` is a :class:`~wavehil.groundstation.trajectory.TrajectoryKind` or its name
+    (``figure-8`` and ``eight`` are accepted).  One lap of the pattern of
+    :func:`wavehil.groundstation.trajectory.shape_point` sampled at ``PRESET_POINTS[kind]``
+    evenly spaced phases, its start point repeated at the end, then the centre:
+    ``square``: the corners of a square of side size_m from the north-west corner clockwise;
+    ``circle``: 16 points on a circle of diameter size_m from its northern point clockwise;
+    ``figure-8``: 24 points on a lemniscate of Gerono through the centre, size_m long along
+    north and size_m/2 wide along east. Altitude and yaw stay the centre's.
     """
+    kind = TrajectoryKind.parse(name)
     n0, e0, d0, yaw0 = (float(x) for x in centre)
-    a = float(size_m)
-    if name == "square":
-        pts = [(a, a), (a, -a), (-a, -a), (-a, a), (a, a)]
-    elif name == "circle":
-        pts = [(a * math.cos(2 * math.pi * k / 16), a * math.sin(2 * math.pi * k / 16)) for k in range(17)]
-    elif name in ("figure-8", "figure8", "eight"):
-        pts = [(a * math.sin(2 * math.pi * k / 24) * math.cos(2 * math.pi * k / 24),
-                a * math.sin(2 * math.pi * k / 24)) for k in range(25)]
-    else:
-        raise ValueError(f"unknown preset {name!r}; one of {list(PRESETS)}")
+    pts = lap_points(kind, float(size_m), PRESET_POINTS[kind])
     out = [(n0 + dn, e0 + de, d0, yaw0) for dn, de in pts]
     out.append((n0, e0, d0, yaw0))
     return out
