@@ -55,6 +55,8 @@ import math
 
 import numpy as np
 
+from wavehil.shared.options import JitterDist, choices
+
 __all__ = [
     "JITTER_DISTS",
     "PARETO_SHAPE",
@@ -64,8 +66,9 @@ __all__ = [
     "lag1_corr",
 ]
 
-#: Accepted values of ``LinkProfile.jitter_dist`` (index = internal code).
-JITTER_DISTS: tuple[str, ...] = ("uniform", "normal", "pareto", "paretonormal")
+#: Accepted values of ``LinkProfile.jitter_dist``: wavehil.shared.options.JitterDist's values
+#: (index = the kernels' internal code).
+JITTER_DISTS: tuple[str, ...] = tuple(choices(JitterDist))
 
 #: Shape parameter ``a`` of the Pareto part (as netem's tables).
 PARETO_SHAPE = 3.0

@@ -66,12 +66,15 @@ from functools import lru_cache
 from typing import Any
 
 from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.options import ControllerKind, FailsafeAction, JitterDist, ModelVariant, Verdict, choices
+from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [
     "CONTROLLERS",
     "DIRECTIONS",
+    "FAILSAFES",
     "JITTER_DISTS",
     "LINK_CONFIG_FLAGS",
     "MODELS",
@@ -90,6 +93,8 @@ __all__ = [
     "direction_name",
     "enum_code",
     "enum_name",
+    "failsafe_code",
+    "failsafe_name",
     "jitter_dist_code",
     "jitter_dist_name",
     "link_config_changes",
@@ -177,14 +182,35 @@ _ZERO_PAD = tuple((0.0,) * k for k in range(_WAVE_MAX_CH + 1))
 
 
 # --------------------------------------------------------------------------- enums <-> strings
-#: Names used throughout the project (wavehil.shared.options, wavehil.shared.receivers, netem),
-#: indexed by the wire code of the matching WAVEHIL_* enum.
-CONTROLLERS: tuple[str, ...] = ("passive", "naive")
-RECEIVERS: tuple[str, ...] = ("zero", "budget", "playout", "hold_last")
-MODELS: tuple[str, ...] = ("exact", "paper")
-VERDICTS: tuple[str, ...] = ("ok", "bounded", "nan", "singular", "fly-away", "diverging", "tilt")
-JITTER_DISTS: tuple[str, ...] = ("uniform", "normal", "pareto", "paretonormal")
-DIRECTIONS: tuple[str, ...] = ("up", "down", "both")
+def _wire_names(xml_enum: str, values) -> tuple[str, ...]:
+    """The project names ``values`` ordered by their wire code in the dialect's ``xml_enum``.
+
+    An entry ``WAVEHIL_X_FLY_AWAY`` matches the name ``"fly-away"`` (upper case, ``-`` as ``_``).
+    The dialect and the project must list the same names, codes 0..n-1: this is checked at
+    import, so an edit of either side that is not mirrored in the other fails loudly.
+    """
+    xml = {v: e.name for v, e in mav.enums[xml_enum].items() if not e.name.endswith("_ENUM_END")}
+    by_entry = {f"{xml_enum}_{_norm(str(n)).upper()}": str(n) for n in values}
+    if sorted(xml) != list(range(len(xml))) or set(xml.values()) != set(by_entry):
+        raise ImportError(f"{xml_enum} in wavehil.xml {sorted(xml.values())} differs from the project's "
+                          f"names {sorted(by_entry)}: update the dialect or the enum")
+    return tuple(by_entry[xml[code]] for code in range(len(xml)))
+
+
+def _norm(name: str) -> str:
+    return name.strip().lower().replace("-", "_")
+
+
+#: Names used throughout the project, from their enums (wavehil.shared.options,
+#: wavehil.shared.receivers), indexed by the wire code of the matching WAVEHIL_* enum.
+CONTROLLERS: tuple[str, ...] = _wire_names("WAVEHIL_CONTROLLER", choices(ControllerKind))
+RECEIVERS: tuple[str, ...] = _wire_names("WAVEHIL_RECEIVER", choices(ReceiverPolicy))
+MODELS: tuple[str, ...] = _wire_names("WAVEHIL_MODEL", choices(ModelVariant))
+VERDICTS: tuple[str, ...] = _wire_names("WAVEHIL_VERDICT", choices(Verdict))
+JITTER_DISTS: tuple[str, ...] = _wire_names("WAVEHIL_JITTER_DIST", choices(JitterDist))
+FAILSAFES: tuple[str, ...] = _wire_names("WAVEHIL_FAILSAFE", choices(FailsafeAction))
+#: Direction has no project enum for "both" (shared.samples.Direction is a packet's up/down).
+DIRECTIONS: tuple[str, ...] = _wire_names("WAVEHIL_DIRECTION", [d.name.lower() for d in Direction] + ["both"])
 
 _ENUM_TABLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "controller": ("WAVEHIL_CONTROLLER", CONTROLLERS),
@@ -192,14 +218,9 @@ _ENUM_TABLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "model": ("WAVEHIL_MODEL", MODELS),
     "verdict": ("WAVEHIL_VERDICT", VERDICTS),
     "jitter_dist": ("WAVEHIL_JITTER_DIST", JITTER_DISTS),
+    "failsafe": ("WAVEHIL_FAILSAFE", FAILSAFES),
     "direction": ("WAVEHIL_DIRECTION", DIRECTIONS),
 }
-for _kind, (_enum, _names) in _ENUM_TABLES.items():  # the tables must match the XML
-    _xml = {v: e.name for v, e in mav.enums[_enum].items() if not e.name.endswith("_ENUM_END")}
-    _want = {i: f"{_enum}_{n.upper().replace('-', '_')}" for i, n in enumerate(_names)}
-    if _xml != _want:  # pragma: no cover - guards a dialect edit
-        raise ImportError(f"{_enum} in wavehil.xml differs from wavehil.shared.mavcodec tables")
-del _kind, _enum, _names, _xml, _want
 
 #: Wire value meaning "leave unchanged" in WAVEHIL_MODE (controller, receiver)
 #: and in its uint16 field playout_d.
@@ -207,15 +228,11 @@ UNCHANGED_U8 = 255
 UNCHANGED_U16 = 65535
 
 
-def _norm(name: str) -> str:
-    return name.strip().lower().replace("-", "_")
-
-
 def enum_name(kind: str, code: int) -> str:
     """Return the project name of a wire enum code.
 
     ``kind`` is one of ``controller``, ``receiver``, ``model``, ``verdict``,
-    ``jitter_dist``, ``direction``. Names are the project's spellings
+    ``jitter_dist``, ``failsafe``, ``direction``. Names are the project's spellings
     (``wavehil.shared.options.Verdict`` values, e.g. ``"fly-away"``).
 
     Raises
@@ -321,6 +338,16 @@ def jitter_dist_name(code: int) -> str:
 def jitter_dist_code(name: Any) -> int:
     """Jitter distribution name -> ``WAVEHIL_JITTER_DIST`` code."""
     return enum_code("jitter_dist", name)
+
+
+def failsafe_name(code: int) -> str:
+    """``WAVEHIL_FAILSAFE`` code -> ``FailsafeAction`` value (``"none"``, ``"hold"``, ``"rtl"``, ``"land"``)."""
+    return enum_name("failsafe", code)
+
+
+def failsafe_code(name: Any) -> int:
+    """``FailsafeAction`` value or member -> ``WAVEHIL_FAILSAFE`` code."""
+    return enum_code("failsafe", name)
 
 
 def direction_name(code: int) -> str:

@@ -56,5 +56,18 @@ class Discretisation(str, enum.Enum):
     IPESH = "ipesh"
 
 
+class JitterDist(str, enum.Enum):
+    """Distribution of the netem delay jitter (netem/jitter.py).
+
+    The definition order is the integer code of the impairment kernels (netem/model.py).
+    """
+
+    UNIFORM = "uniform"
+    NORMAL = "normal"
+    PARETO = "pareto"
+    PARETONORMAL = "paretonormal"
+
+
 def choices(enum_cls) -> list[str]:
+    """The values of ``enum_cls`` in definition order (argparse ``choices``, validation lists)."""
     return [member.value for member in enum_cls]

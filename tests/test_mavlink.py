@@ -565,3 +565,21 @@ def test_f32_decimal_near_the_float32_maximum():
     y = _f32(x)
     assert struct.pack("<f", y) == struct.pack("<f", x)
     assert _f32(0.10000000149011612) == 0.1
+
+
+def test_wire_tables_come_from_the_enums_in_dialect_order():
+    from wavehil.shared.options import FailsafeAction, JitterDist, ModelVariant, choices
+
+    # the enums' definition order need not be the wire order: the dialect decides the codes
+    assert mavcodec.MODELS[mav.WAVEHIL_MODEL_EXACT] == ModelVariant.EXACT.value
+    assert sorted(mavcodec.MODELS) == sorted(choices(ModelVariant))
+    assert mavcodec.FAILSAFES == tuple(mavcodec.failsafe_name(c) for c in range(4)) == ("none", "hold", "rtl", "land")
+    assert sorted(mavcodec.FAILSAFES) == sorted(choices(FailsafeAction))
+    assert mavcodec.failsafe_code(FailsafeAction.RTL) == mav.WAVEHIL_FAILSAFE_RTL
+    assert mavcodec.JITTER_DISTS == tuple(choices(JitterDist))
+    # the import-time check: a project enum that lost or gained a name no longer matches the XML
+    with pytest.raises(ImportError, match="WAVEHIL_MODEL"):
+        mavcodec._wire_names("WAVEHIL_MODEL", ["exact"])
+    with pytest.raises(ImportError, match="WAVEHIL_MODEL"):
+        mavcodec._wire_names("WAVEHIL_MODEL", ["exact", "paper", "hybrid"])
+    assert mavcodec._wire_names("WAVEHIL_MODEL", ["paper", "exact"]) == ("exact", "paper")

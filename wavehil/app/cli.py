@@ -14,15 +14,17 @@ import math
 import os
 import sys
 
-from wavehil.shared.options import ControllerKind, choices
+from wavehil.shared.options import ControllerKind, JitterDist, choices
+from wavehil.shared.receivers import ReceiverPolicy
 
-RECEIVERS = ["zero", "budget", "playout"]
+#: Receiver policies offered on the command line: the passive ones (hold_last is the naive loop's).
+RECEIVERS = [p.value for p in ReceiverPolicy if p.passive]
 
 # modules that add subcommands: each has ``register(subparsers)``
 SUBCOMMAND_MODULES: list[str] = ["wavehil.vehicle.process", "wavehil.groundstation.process", "wavehil.netem.shim", "wavehil.app.launcher",
                                   "wavehil.app.sweep", "wavehil.app.report", "wavehil.app.router", "wavehil.app.gcs", "wavehil.app.tlog",
                                   "wavehil.app.dashboard", "wavehil.shared.signing"]
-JITTER_DISTS = ["uniform", "normal", "pareto", "paretonormal"]
+JITTER_DISTS = choices(JitterDist)
 
 
 class CliError(Exception):

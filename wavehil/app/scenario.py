@@ -59,6 +59,8 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
+from wavehil.shared.options import ControllerKind, Discretisation, FailsafeAction, JitterDist, ModelVariant, choices
+from wavehil.shared.receivers import ReceiverPolicy
 
 __all__ = [
     "Check",
@@ -84,11 +86,11 @@ TRAJECTORY_KINDS = tuple(k.value for k in TrajectoryKind)
 #: Default spacing of the waypoints a trajectory generator emits [s].
 DEFAULT_TRAJECTORY_STEP_S = 0.5
 
-_CONTROLLERS = ("passive", "naive")
+_CONTROLLERS = tuple(choices(ControllerKind))
 # hold_last is deliberately absent: it is not passive (docs/theory.md §4.3) and is not offered as a policy.
-_RECEIVERS = ("zero", "budget", "playout")
-_MODELS = ("exact", "paper")
-_DISCRETISATIONS = ("tustin", "ipesh")
+_RECEIVERS = tuple(p.value for p in ReceiverPolicy if p.passive)
+_MODELS = tuple(choices(ModelVariant))
+_DISCRETISATIONS = tuple(choices(Discretisation))
 _DIRECTIONS = ("both", "up", "down")
 
 
@@ -371,9 +373,7 @@ def _nonneg(ctx, key, v):
 
 
 def _jitter_dist(ctx, key, v):
-    from wavehil.netem.jitter import JITTER_DISTS
-
-    return _choice(ctx, key, v, tuple(JITTER_DISTS))
+    return _choice(ctx, key, v, tuple(choices(JitterDist)))
 
 
 def _gilbert(ctx, key, v):
@@ -485,7 +485,7 @@ def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, alti
 _TOP_KEYS = ("name", "description", "run", "gains", "limits", "setpoints", "trajectory", "link", "criteria")
 _RUN_KEYS = ("duration_s", "seed", "controller", "receiver", "playout_ticks", "model", "epsilon",
              "period_ms", "step_ms", "discretisation", "anti_aliasing", "start", "failsafe", "failsafe_after_s")
-_FAILSAFES = ("hold", "rtl", "land", "none")
+_FAILSAFES = tuple(choices(FailsafeAction))
 _GAIN_KEYS = ("kp", "ki", "omega_i", "epsilon_b")
 _LIMIT_KEYS = ("fly_away_m", "tilt_rad", "diverging_m", "tracking_m")
 _CRITERIA_KEYS = tuple(f.name for f in dataclasses.fields(Criteria))

@@ -45,6 +45,8 @@ import sys
 import time
 from dataclasses import dataclass
 
+from wavehil.shared.options import ControllerKind, ModelVariant, choices
+
 __all__ = ["SweepPoint", "RESULT_COLUMNS", "build_grid", "run_sweep", "write_results", "plot_sweep",
            "register", "main"]
 
@@ -419,8 +421,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="Bernoulli loss probability each way [0..1] (default 0)")
     g.add_argument("--jitter-ms", type=_list_of(_nonneg, "--jitter-ms"), default=[0.0], metavar="LIST",
                    help="delay jitter [ms] (default 0)")
-    g.add_argument("--controller", type=_list_of(_choice_item(["passive", "naive"]), "--controller"),
-                   default=["passive", "naive"], metavar="LIST", help="passive,naive (default both)")
+    g.add_argument("--controller", type=_list_of(_choice_item(choices(ControllerKind)), "--controller"),
+                   default=choices(ControllerKind), metavar="LIST", help="passive,naive (default both)")
     g.add_argument("--receiver", type=_list_of(_choice_item(RECEIVERS), "--receiver"), default=["budget"],
                    metavar="LIST", help="wave receivers of the passive runs: zero,budget,playout (default budget)")
     g.add_argument("--seed", type=_list_of(_seed_item, "--seed"), default=[0], metavar="LIST",
@@ -431,7 +433,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="as wavehil sim (repeatable); default the step 1:1,0.5,-1,0.3")
     f.add_argument("--reorder", action="store_true", help="let jittered packets overtake (default FIFO)")
     f.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform", help="jitter distribution")
-    f.add_argument("--model", choices=["exact", "paper"], default="exact", help="backstepping design model")
+    f.add_argument("--model", choices=choices(ModelVariant), default=ModelVariant.EXACT.value,
+                   help="backstepping design model")
     o = p.add_argument_group("execution and output")
     o.add_argument("--jobs", type=_jobs, default=None, metavar="N",
                    help=f"worker processes (default os.cpu_count() = {os.cpu_count()})")

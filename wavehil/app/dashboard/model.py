@@ -79,7 +79,8 @@ import numpy as np
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind, lap_points
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from wavehil.shared.mavcodec import MavEndpoint, controller_name, direction_code, mav, receiver_name, verdict_name
+from wavehil.shared.mavcodec import FAILSAFES, MavEndpoint, controller_name, direction_code, receiver_name, verdict_name
+from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.transport import Keys
 
 __all__ = [
@@ -106,12 +107,11 @@ __all__ = [
 #: then the ground station's setpoint N, E, D [m], yaw [rad] at that time (NaN until known).
 SERIES_COLUMNS: tuple[str, ...] = ("t", "n", "e", "d", "yaw", "sp_n", "sp_e", "sp_d", "sp_yaw")
 
-PASSIVE_RECEIVERS = frozenset({"zero", "budget", "playout"})
+PASSIVE_RECEIVERS = frozenset(p.value for p in ReceiverPolicy if p.passive)
 ROLES_SHOWN = ("vehicle", "ground", "netem")
 NAN4 = (math.nan,) * 4
 DIRECTION_LABELS = {"up": "uplink", "down": "downlink"}
-_FAILSAFE_NAMES = {code: e.name.removeprefix("WAVEHIL_FAILSAFE_").lower()
-                   for code, e in mav.enums["WAVEHIL_FAILSAFE"].items() if not e.name.endswith("_ENUM_END")}
+_FAILSAFE_NAMES = dict(enumerate(FAILSAFES))  # FailsafeAction values by WAVEHIL_FAILSAFE code
 
 
 # --------------------------------------------------------------------------- ring buffer
