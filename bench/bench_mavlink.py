@@ -2,7 +2,7 @@
 
 Round trip = ``MavlinkWaveCodec.encode`` + ``decode`` of one 4-channel
 ``WAVEHIL_WAVE_SAMPLE`` (103-byte frame), best of 5 repeats. For comparison:
-the temporary ``BinaryCodec``, pymavlink's own generic path (message
+pymavlink's own generic path (message
 ``pack`` + ``MAVLink.decode``) and ``MavEndpoint.parse`` of the same frame.
 
     python bench/bench_mavlink.py            # 5 x 50 000
@@ -21,7 +21,6 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, mav  # noqa: E402
 from wavehil.shared.samples import Direction, WavePacket
-from wavehil.shared.packets import BinaryCodec  # noqa: E402
 
 
 def best_us(fn, number: int, repeat: int) -> float:
@@ -38,7 +37,6 @@ def main(argv: list[str] | None = None) -> int:
     codec = MavlinkWaveCodec(4)
     frame = codec.encode(pkt)
     assert codec.decode(frame) == pkt
-    binary = BinaryCodec(4)
 
     tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     rx = mav.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -53,7 +51,6 @@ def main(argv: list[str] | None = None) -> int:
         ("MavlinkWaveCodec encode", lambda: codec.encode(pkt)),
         ("MavlinkWaveCodec decode", lambda: codec.decode(frame)),
         ("MavlinkWaveCodec round trip", lambda: codec.decode(codec.encode(pkt))),
-        ("BinaryCodec round trip (reference)", lambda: binary.decode(binary.encode(pkt))),
         ("pymavlink pack + MAVLink.decode", pymavlink_rt),
         ("MavEndpoint.parse (1 frame)", lambda: ep.parse(frame)),
     ]

@@ -1,7 +1,7 @@
 """Soak every decoder with valid, mutated, truncated and random frames (prints figures; exit 1 on a crash).
 
 Decoders: ``MavlinkWaveCodec.decode`` (plain and with a signing verifier),
-``BinaryCodec.decode``, ``MavEndpoint.parse`` (plain and with a verifier).
+``MavEndpoint.parse`` (plain and with a verifier).
 Per decoder ``--frames`` inputs (default 100 000) drawn from a seeded mix:
 
     valid      a fresh, correct frame (for the signed paths: freshly signed)
@@ -37,7 +37,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec  # noqa: E402
 from wavehil.shared.samples import Direction, WavePacket
-from wavehil.shared.packets import BinaryCodec, RejectedFrame  # noqa: E402
+from wavehil.shared.packets import RejectedFrame  # noqa: E402
 from wavehil.shared.signing import Signer, Verifier  # noqa: E402
 
 KEY = bytes(range(32))
@@ -249,7 +249,6 @@ def main(argv: list[str] | None = None) -> int:
         soak_codec("MavlinkWaveCodec.decode", MavlinkWaveCodec(CHANNELS), MavlinkWaveCodec(CHANNELS), b"\xfd", n, seed),
         soak_codec("MavlinkWaveCodec.decode, signed (Verifier)", MavlinkWaveCodec(CHANNELS, signer=Signer(KEY, 1)),
                    MavlinkWaveCodec(CHANNELS, verifier=Verifier(KEY)), b"\xfd", n, seed + 1, replay=True),
-        soak_codec("BinaryCodec.decode", BinaryCodec(CHANNELS), BinaryCodec(CHANNELS), b"WV\x01", n, seed + 2),
         soak_endpoint("MavEndpoint.parse", MavEndpoint(1, 1), MavEndpoint(255, 190), n, seed + 3),
         soak_endpoint("MavEndpoint.parse, signed (Verifier)", MavEndpoint(1, 1, signer=Signer(KEY, 2)),
                       MavEndpoint(255, 190, verifier=Verifier(KEY)), n, seed + 4, replay=True),

@@ -5,8 +5,7 @@ Two pieces, both built on the committed dialect module
 by ``tools/gen_dialect.py``; imported directly, never through ``mavutil``):
 
 :class:`MavlinkWaveCodec`
-    A drop-in replacement for :class:`wavehil.shared.packets.BinaryCodec` (the
-    :class:`wavehil.shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
+    The wave codec (the :class:`wavehil.shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
     complete MAVLink 2 frame of ``WAVEHIL_WAVE_SAMPLE`` (id 25000). Values and
     the cumulative energy are doubles on the wire, so the round trip is bit
     exact and the receivers' energy ledgers see the sender's numbers.
@@ -69,7 +68,7 @@ from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.options import ControllerKind, FailsafeAction, JitterDist, ModelVariant, Verdict, choices
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.samples import Direction, WavePacket
-from wavehil.shared.packets import RejectCounter, RejectedFrame
+from wavehil.shared.packets import REJECT_REASONS, RejectCounter, RejectedFrame
 
 __all__ = [
     "CONTROLLERS",
@@ -108,28 +107,9 @@ __all__ = [
     "verdict_name",
 ]
 
-#: Reasons :meth:`MavlinkWaveCodec.decode` gives, in the order the checks run.
-WAVE_REJECT_REASONS: tuple[str, ...] = (
-    "truncated",        # shorter than the MAVLink 2 header + CRC, or than the header's length byte needs
-    "bad_magic",        # first byte is not 0xFD (not a MAVLink 2 frame; MAVLink 1 included)
-    "trailing_bytes",   # more bytes than one frame: a second frame or junk after the frame
-    "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
-    "bad_crc",          # CRC mismatch (checked for every message id the dialect knows)
-    "foreign_message",  # a valid frame of another message (e.g. HEARTBEAT) or an unknown id
-    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
-    "bad_signature",    # with a verifier: signature does not match the key
-    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
-    "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
-    "bad_length",       # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
-    "bad_channels",     # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
-    "bad_direction",    # direction byte is not 0 or 1
-    "non_finite",       # a used value or the energy is NaN or infinite
-    "bad_energy",       # negative cumulative energy
-    "bad_period",       # period_us == 0
-    "wrong_vehicle",    # valid frame for another vehicle id
-    "wrong_direction",  # valid frame for the other direction
-    "malformed",        # anything else (defensive; not expected)
-)
+#: Reasons :meth:`MavlinkWaveCodec.decode` gives, in the order the checks run (defined, with
+#: what each means, as :data:`wavehil.shared.packets.REJECT_REASONS`).
+WAVE_REJECT_REASONS: tuple[str, ...] = REJECT_REASONS
 
 #: Reasons :meth:`MavEndpoint.parse` counts in :attr:`MavEndpoint.rejects`.
 PARSE_REJECT_REASONS: tuple[str, ...] = (
@@ -364,7 +344,7 @@ def direction_code(name: Any) -> int:
 class MavlinkWaveCodec:
     """:class:`WavePacket` as one MAVLink 2 ``WAVEHIL_WAVE_SAMPLE`` frame.
 
-    Same seam as :class:`wavehil.shared.packets.BinaryCodec`: ``encode(packet) ->
+    The :class:`wavehil.shared.packets.WaveCodec` seam: ``encode(packet) ->
     bytes`` and ``decode(data, vehicle_id=None, direction=None) ->
     WavePacket`` raising :class:`RejectedFrame`.
 

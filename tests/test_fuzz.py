@@ -2,7 +2,7 @@
 
 Contract checked for each entry point, for any input:
 
-* ``MavlinkWaveCodec.decode`` / ``BinaryCodec.decode``: a valid
+* ``MavlinkWaveCodec.decode``: a valid
   :class:`WavePacket` or :class:`RejectedFrame` with a documented reason,
   nothing else; the signed paths (signer + verifier) likewise, and a mutated
   signed frame is never accepted.
@@ -41,7 +41,7 @@ from hypothesis import strategies as st
 from wavehil.netem.model import GilbertElliott, LinkProfile
 from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, link_config_changes, mav, mode_changes
 from wavehil.shared.samples import Direction, WavePacket
-from wavehil.shared.packets import REJECT_REASONS, BinaryCodec, RejectedFrame
+from wavehil.shared.packets import RejectedFrame
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
 from wavehil.shared.signing import SIGNING_REJECT_REASONS, Signer, Verifier
 
@@ -122,15 +122,13 @@ def _decode_or_reject(codec, data, reasons, **kw):
 # --------------------------------------------------------------------------- wave codecs
 @FUZZ
 @given(data=st.one_of(st.binary(max_size=300), st.binary(max_size=140).map(lambda b: b"\xfd" + b),
-                      st.binary(max_size=140).map(lambda b: b"WV\x01" + b)),
+                      st.binary(max_size=140).map(lambda b: b"\xfd" + bytes([len(b) % 256]) + b)),
        m=st.integers(1, 8))
 def test_codecs_on_random_bytes(data, m):
     _decode_or_reject(MavlinkWaveCodec(m), data, WAVE_REJECT_REASONS)
-    _decode_or_reject(BinaryCodec(m), data, REJECT_REASONS)
     _decode_or_reject(MavlinkWaveCodec(m, verifier=Verifier(KEY)), data, WAVE_REJECT_REASONS)
     for view in (bytearray(data), memoryview(data)):
         _decode_or_reject(MavlinkWaveCodec(m), view, WAVE_REJECT_REASONS)
-        _decode_or_reject(BinaryCodec(m), view, REJECT_REASONS)
 
 
 @FUZZ
@@ -143,17 +141,6 @@ def test_mavlink_codec_on_mutated_frames(data, m):
                             vehicle_id=data.draw(st.none() | st.integers(0, 255)),
                             direction=data.draw(st.none() | st.sampled_from(Direction)))
     if bad == frame and got is not None:
-        assert got == pkt
-
-
-@FUZZ
-@given(data=st.data(), m=st.integers(1, 8))
-def test_binary_codec_on_mutated_frames(data, m):
-    pkt = data.draw(packets(m, max_seq=2**64 - 1, max_vid=65535))
-    frame = BinaryCodec(m).encode(pkt)
-    bad = data.draw(mutated(frame))
-    got = _decode_or_reject(BinaryCodec(m), bad, REJECT_REASONS)
-    if bad == frame:
         assert got == pkt
 
 

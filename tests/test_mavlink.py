@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import struct
+import zlib
 from pathlib import Path
 
 import pytest
@@ -540,14 +541,41 @@ def test_every_other_message_has_a_generic_builder():
 
 
 # --------------------------------------------------------------------------- the simulator seam
+class _Crc32Codec:
+    """A second, test-local implementation of the WaveCodec seam: struct fields + CRC-32.
+
+    CRC-32 detects every single-bit flip (the shim's corruption), so, like the MAVLink codec, it
+    rejects exactly the corrupted copies; the loop must then not care which codec carries it.
+    """
+
+    def __init__(self, channels: int) -> None:
+        self._body = struct.Struct(f"<BHQqId{channels}d")
+
+    def encode(self, p: WavePacket) -> bytes:
+        body = self._body.pack(p.direction, p.vehicle_id, p.seq, p.sender_time_us, p.period_us, p.energy, *p.values)
+        return body + struct.pack("<I", zlib.crc32(body))
+
+    def decode(self, data, vehicle_id=None, direction=None) -> WavePacket:
+        data = bytes(data)
+        if len(data) != self._body.size + 4:
+            raise RejectedFrame("truncated")
+        if zlib.crc32(data[:-4]) != struct.unpack_from("<I", data, len(data) - 4)[0]:
+            raise RejectedFrame("bad_crc")
+        d, vid, seq, t_us, period, energy, *values = self._body.unpack_from(data)
+        if vehicle_id is not None and vid != vehicle_id:
+            raise RejectedFrame("wrong_vehicle")
+        if direction is not None and d != direction:
+            raise RejectedFrame("wrong_direction")
+        return WavePacket(vid, Direction(d), seq, t_us, tuple(values), energy, period)
+
+
 def test_simulator_behaves_identically_with_the_mavlink_codec():
     from wavehil.netem.model import LinkProfile
-    from wavehil.shared.packets import BinaryCodec
     from wavehil.app.simulator import SimConfig, simulate
 
     link = LinkProfile(delay_ms=60, jitter_ms=10, loss=0.1, duplicate=0.05, corrupt=0.1)
     cfg = SimConfig(duration_s=2.0, setpoints=((0.5, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link, seed=3)
-    a = simulate(cfg, codec=BinaryCodec(4))
+    a = simulate(cfg, codec=_Crc32Codec(4))
     b = simulate(cfg, codec=MavlinkWaveCodec(4))
     assert (a.rows == b.rows).all()                       # same bytes-independent behaviour, bit for bit
     corrupted = sum(b.summary["packets"][d]["corrupted"] for d in ("up", "down"))
