@@ -497,16 +497,6 @@ def supply_rate(v, ubar, table, epsilon_b):
 
 
 @njit(cache=True, error_model="numpy")
-def extract_vbar(v, table, out):
-    for l in range(table.shape[0]):
-        if table[l, FIRST] == 1:
-            xo = table[l, XO]
-            uo = table[l, UBO]
-            for r in range(table[l, W]):
-                out[uo + r] = v[xo + r]
-
-
-@njit(cache=True, error_model="numpy")
 def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
                     epsilon_b, nx, nc, f, g, v, alpha, u, work, dz):
     """Closed loop of the controller with a plant that *is* the triangular model.

@@ -147,11 +147,6 @@ def runs_to_text(row) -> Text:
     return text
 
 
-def rows_to_text(rows) -> Text:
-    """Rows of runs as one multi-line Rich Text (tests, export)."""
-    return Text("\n").join(runs_to_text(r) for r in rows)
-
-
 def fit_runs(row, width: int) -> list:
     """Crop or pad a row of runs to exactly ``width`` cells (all runs here are 1 cell per char)."""
     out, used = [], 0
