@@ -5,8 +5,7 @@ Two pieces, both built on the committed dialect module
 by ``tools/gen_dialect.py``; imported directly, never through ``mavutil``):
 
 :class:`MavlinkWaveCodec`
-    A drop-in replacement for :class:`wavehil.shared.packets.BinaryCodec` (the
-    :class:`wavehil.shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
+    The wave codec (the :class:`wavehil.shared.packets.WaveCodec` seam): one :class:`WavePacket` is one
     complete MAVLink 2 frame of ``WAVEHIL_WAVE_SAMPLE`` (id 25000). Values and
     the cumulative energy are doubles on the wire, so the round trip is bit
     exact and the receivers' energy ledgers see the sender's numbers.
@@ -66,12 +65,15 @@ from functools import lru_cache
 from typing import Any
 
 from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.options import ControllerKind, FailsafeAction, JitterDist, ModelVariant, Verdict, choices
+from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.samples import Direction, WavePacket
-from wavehil.shared.packets import RejectCounter, RejectedFrame
+from wavehil.shared.packets import REJECT_REASONS, RejectCounter, RejectedFrame
 
 __all__ = [
     "CONTROLLERS",
     "DIRECTIONS",
+    "FAILSAFES",
     "JITTER_DISTS",
     "LINK_CONFIG_FLAGS",
     "MODELS",
@@ -90,6 +92,8 @@ __all__ = [
     "direction_name",
     "enum_code",
     "enum_name",
+    "failsafe_code",
+    "failsafe_name",
     "jitter_dist_code",
     "jitter_dist_name",
     "link_config_changes",
@@ -103,28 +107,9 @@ __all__ = [
     "verdict_name",
 ]
 
-#: Reasons :meth:`MavlinkWaveCodec.decode` gives, in the order the checks run.
-WAVE_REJECT_REASONS: tuple[str, ...] = (
-    "truncated",        # shorter than the MAVLink 2 header + CRC, or than the header's length byte needs
-    "bad_magic",        # first byte is not 0xFD (not a MAVLink 2 frame; MAVLink 1 included)
-    "trailing_bytes",   # more bytes than one frame: a second frame or junk after the frame
-    "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
-    "bad_crc",          # CRC mismatch (checked for every message id the dialect knows)
-    "foreign_message",  # a valid frame of another message (e.g. HEARTBEAT) or an unknown id
-    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
-    "bad_signature",    # with a verifier: signature does not match the key
-    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
-    "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
-    "bad_length",       # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
-    "bad_channels",     # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
-    "bad_direction",    # direction byte is not 0 or 1
-    "non_finite",       # a used value or the energy is NaN or infinite
-    "bad_energy",       # negative cumulative energy
-    "bad_period",       # period_us == 0
-    "wrong_vehicle",    # valid frame for another vehicle id
-    "wrong_direction",  # valid frame for the other direction
-    "malformed",        # anything else (defensive; not expected)
-)
+#: Reasons :meth:`MavlinkWaveCodec.decode` gives, in the order the checks run (defined, with
+#: what each means, as :data:`wavehil.shared.packets.REJECT_REASONS`).
+WAVE_REJECT_REASONS: tuple[str, ...] = REJECT_REASONS
 
 #: Reasons :meth:`MavEndpoint.parse` counts in :attr:`MavEndpoint.rejects`.
 PARSE_REJECT_REASONS: tuple[str, ...] = (
@@ -177,14 +162,35 @@ _ZERO_PAD = tuple((0.0,) * k for k in range(_WAVE_MAX_CH + 1))
 
 
 # --------------------------------------------------------------------------- enums <-> strings
-#: Names used throughout the project (wavehil.shared.options, wavehil.shared.receivers, netem),
-#: indexed by the wire code of the matching WAVEHIL_* enum.
-CONTROLLERS: tuple[str, ...] = ("passive", "naive")
-RECEIVERS: tuple[str, ...] = ("zero", "budget", "playout", "hold_last")
-MODELS: tuple[str, ...] = ("exact", "paper")
-VERDICTS: tuple[str, ...] = ("ok", "bounded", "nan", "singular", "fly-away", "diverging", "tilt")
-JITTER_DISTS: tuple[str, ...] = ("uniform", "normal", "pareto", "paretonormal")
-DIRECTIONS: tuple[str, ...] = ("up", "down", "both")
+def _wire_names(xml_enum: str, values) -> tuple[str, ...]:
+    """The project names ``values`` ordered by their wire code in the dialect's ``xml_enum``.
+
+    An entry ``WAVEHIL_X_FLY_AWAY`` matches the name ``"fly-away"`` (upper case, ``-`` as ``_``).
+    The dialect and the project must list the same names, codes 0..n-1: this is checked at
+    import, so an edit of either side that is not mirrored in the other fails loudly.
+    """
+    xml = {v: e.name for v, e in mav.enums[xml_enum].items() if not e.name.endswith("_ENUM_END")}
+    by_entry = {f"{xml_enum}_{_norm(str(n)).upper()}": str(n) for n in values}
+    if sorted(xml) != list(range(len(xml))) or set(xml.values()) != set(by_entry):
+        raise ImportError(f"{xml_enum} in wavehil.xml {sorted(xml.values())} differs from the project's "
+                          f"names {sorted(by_entry)}: update the dialect or the enum")
+    return tuple(by_entry[xml[code]] for code in range(len(xml)))
+
+
+def _norm(name: str) -> str:
+    return name.strip().lower().replace("-", "_")
+
+
+#: Names used throughout the project, from their enums (wavehil.shared.options,
+#: wavehil.shared.receivers), indexed by the wire code of the matching WAVEHIL_* enum.
+CONTROLLERS: tuple[str, ...] = _wire_names("WAVEHIL_CONTROLLER", choices(ControllerKind))
+RECEIVERS: tuple[str, ...] = _wire_names("WAVEHIL_RECEIVER", choices(ReceiverPolicy))
+MODELS: tuple[str, ...] = _wire_names("WAVEHIL_MODEL", choices(ModelVariant))
+VERDICTS: tuple[str, ...] = _wire_names("WAVEHIL_VERDICT", choices(Verdict))
+JITTER_DISTS: tuple[str, ...] = _wire_names("WAVEHIL_JITTER_DIST", choices(JitterDist))
+FAILSAFES: tuple[str, ...] = _wire_names("WAVEHIL_FAILSAFE", choices(FailsafeAction))
+#: Direction has no project enum for "both" (shared.samples.Direction is a packet's up/down).
+DIRECTIONS: tuple[str, ...] = _wire_names("WAVEHIL_DIRECTION", [d.name.lower() for d in Direction] + ["both"])
 
 _ENUM_TABLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "controller": ("WAVEHIL_CONTROLLER", CONTROLLERS),
@@ -192,14 +198,9 @@ _ENUM_TABLES: dict[str, tuple[str, tuple[str, ...]]] = {
     "model": ("WAVEHIL_MODEL", MODELS),
     "verdict": ("WAVEHIL_VERDICT", VERDICTS),
     "jitter_dist": ("WAVEHIL_JITTER_DIST", JITTER_DISTS),
+    "failsafe": ("WAVEHIL_FAILSAFE", FAILSAFES),
     "direction": ("WAVEHIL_DIRECTION", DIRECTIONS),
 }
-for _kind, (_enum, _names) in _ENUM_TABLES.items():  # the tables must match the XML
-    _xml = {v: e.name for v, e in mav.enums[_enum].items() if not e.name.endswith("_ENUM_END")}
-    _want = {i: f"{_enum}_{n.upper().replace('-', '_')}" for i, n in enumerate(_names)}
-    if _xml != _want:  # pragma: no cover - guards a dialect edit
-        raise ImportError(f"{_enum} in wavehil.xml differs from wavehil.shared.mavcodec tables")
-del _kind, _enum, _names, _xml, _want
 
 #: Wire value meaning "leave unchanged" in WAVEHIL_MODE (controller, receiver)
 #: and in its uint16 field playout_d.
@@ -207,15 +208,11 @@ UNCHANGED_U8 = 255
 UNCHANGED_U16 = 65535
 
 
-def _norm(name: str) -> str:
-    return name.strip().lower().replace("-", "_")
-
-
 def enum_name(kind: str, code: int) -> str:
     """Return the project name of a wire enum code.
 
     ``kind`` is one of ``controller``, ``receiver``, ``model``, ``verdict``,
-    ``jitter_dist``, ``direction``. Names are the project's spellings
+    ``jitter_dist``, ``failsafe``, ``direction``. Names are the project's spellings
     (``wavehil.shared.options.Verdict`` values, e.g. ``"fly-away"``).
 
     Raises
@@ -323,6 +320,16 @@ def jitter_dist_code(name: Any) -> int:
     return enum_code("jitter_dist", name)
 
 
+def failsafe_name(code: int) -> str:
+    """``WAVEHIL_FAILSAFE`` code -> ``FailsafeAction`` value (``"none"``, ``"hold"``, ``"rtl"``, ``"land"``)."""
+    return enum_name("failsafe", code)
+
+
+def failsafe_code(name: Any) -> int:
+    """``FailsafeAction`` value or member -> ``WAVEHIL_FAILSAFE`` code."""
+    return enum_code("failsafe", name)
+
+
 def direction_name(code: int) -> str:
     """``WAVEHIL_DIRECTION`` code -> ``"up"``, ``"down"``, ``"both"``."""
     return enum_name("direction", code)
@@ -337,7 +344,7 @@ def direction_code(name: Any) -> int:
 class MavlinkWaveCodec:
     """:class:`WavePacket` as one MAVLink 2 ``WAVEHIL_WAVE_SAMPLE`` frame.
 
-    Same seam as :class:`wavehil.shared.packets.BinaryCodec`: ``encode(packet) ->
+    The :class:`wavehil.shared.packets.WaveCodec` seam: ``encode(packet) ->
     bytes`` and ``decode(data, vehicle_id=None, direction=None) ->
     WavePacket`` raising :class:`RejectedFrame`.
 

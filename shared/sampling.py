@@ -31,6 +31,7 @@ from collections.abc import Callable, Sequence
 from typing import TypeVar, cast
 
 import numpy as np
+from numba import njit
 from numpy.polynomial import chebyshev as C
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
@@ -209,11 +210,7 @@ _Kernel = TypeVar("_Kernel", bound=Callable[..., None])
 
 
 def _compiled(fn: _Kernel) -> _Kernel:
-    """``fn`` compiled by ``numba.njit(cache=True)``, or ``fn`` itself where numba is missing."""
-    try:
-        from numba import njit
-    except ImportError:  # pragma: no cover - numba is a dependency; plain Python works too
-        return fn
+    """``fn`` compiled by ``numba.njit(cache=True)``, with its annotations kept for the type checker."""
     return cast(_Kernel, njit(cache=True)(fn))
 
 

@@ -29,8 +29,7 @@ state without allocating; the plant's f and g come from a caller-supplied kernel
 ``fg(x, params, f, g)`` filling flat buffers laid out by :class:`Layout`.
 :func:`simulate_triangular` closes the loop on a plant that *is* the triangular
 model (used to check Lemma 1 on random systems); ``wavehil.vehicle.quadrotor`` closes it
-on the physical quadrotor.  Without numba installed the kernels run as plain
-Python (same code, much slower).
+on the physical quadrotor.
 """
 
 from __future__ import annotations
@@ -39,16 +38,10 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from numba import njit
 
 from .params import FilterParams
 
-try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
-    from numba import njit
-except ImportError:  # pragma: no cover
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda fn: fn
 
 # Layout columns (one row per level, levels of a chain consecutive, chains in order)
 W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
@@ -501,16 +494,6 @@ def supply_rate(v, ubar, table, epsilon_b):
                 vb = v[xo + r]
                 s += vb * ubar[uo + r] - epsilon_b * vb * vb
     return s
-
-
-@njit(cache=True, error_model="numpy")
-def extract_vbar(v, table, out):
-    for l in range(table.shape[0]):
-        if table[l, FIRST] == 1:
-            xo = table[l, XO]
-            uo = table[l, UBO]
-            for r in range(table[l, W]):
-                out[uo + r] = v[xo + r]
 
 
 @njit(cache=True, error_model="numpy")
