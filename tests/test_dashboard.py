@@ -27,7 +27,9 @@ from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.app.dashboard import dashboard_command
 from wavehil.app.dashboard.app import KEYMAP, DashboardApp, HelpScreen, keymap_markdown, keymap_rows
 from wavehil.app.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
-from wavehil.app.dashboard.model import GE_PRESET, Commands, DashboardState, LedgerCheck, Ring, preset_waypoints, parse_impairment, parse_setpoint_fields
+from wavehil.app.dashboard.commands import GE_PRESET, Commands, parse_impairment, parse_setpoint_fields
+from wavehil.app.dashboard.model import DashboardState, LedgerCheck, Ring
+from wavehil.app.dashboard.waypoints import preset_waypoints
 from wavehil.app.dashboard import views
 from wavehil.app.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
 from wavehil.app.dashboard.synthetic import SyntheticSystem, fill_state

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wavehil.app.dashboard.model import PRESET_DWELL_S, PRESET_POINTS, PRESETS, preset_waypoints
+from wavehil.app.dashboard.waypoints import PRESET_DWELL_S, PRESET_POINTS, PRESETS, preset_waypoints
 from wavehil.app.scenario import TRAJECTORY_KINDS, expand_trajectory
 from wavehil.groundstation.trajectory import TrajectoryKind, lap_points, shape_point
 

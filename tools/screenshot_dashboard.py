@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from wavehil.app.dashboard.app import DashboardApp  # noqa: E402
 from wavehil.app.dashboard.feed import QueueFeed  # noqa: E402
-from wavehil.app.dashboard.model import PRESET_DWELL_S, preset_waypoints  # noqa: E402
+from wavehil.app.dashboard.waypoints import PRESET_DWELL_S, preset_waypoints  # noqa: E402
 from wavehil.app.dashboard.synthetic import SyntheticSystem  # noqa: E402
 
 ROLES = {"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"}

@@ -3,7 +3,7 @@
 Thin shell: the data live in :mod:`wavehil.app.dashboard.model` (built on the feed
 thread, handed over as immutable snapshots at ≤ 10 Hz through a latest-wins
 slot), the text in :mod:`wavehil.app.dashboard.views`, commands are built and
-validated by :class:`~wavehil.app.dashboard.model.Commands` and published through
+validated by :class:`~wavehil.app.dashboard.commands.Commands` and published through
 the feed.  At 80×24 the panels are five pages (keys 1–5); from 150×40 on the
 first four are shown at once, with the fault history (page 5) under the controller.
 """
@@ -29,7 +29,9 @@ from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
 
 from . import views
-from .model import PRESET_DWELL_S, Commands, Snapshot, WaypointRunner, parse_blackout, parse_impairment, parse_setpoint_fields, preset_waypoints
+from .commands import Commands, parse_blackout, parse_impairment, parse_setpoint_fields
+from .model import Snapshot
+from .waypoints import PRESET_DWELL_S, WaypointRunner, preset_waypoints
 from .widgets import Plot, TextPanel
 
 PAGES = (("flight", "Flight"), ("link", "Link"), ("passivity", "Passivity"), ("command", "Command"),

@@ -30,7 +30,8 @@ from typing import Callable
 
 from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
 
-from .model import DashboardState, RecordingPublisher, Snapshot
+from .commands import RecordingPublisher
+from .model import DashboardState, Snapshot
 
 __all__ = ["FeedPump", "LatestSlot", "QueueFeed", "ZenohFeed"]
 
