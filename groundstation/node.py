@@ -47,9 +47,16 @@ class GroundNode:
     :class:`~wavehil.vehicle.node.VehicleNode`.
     """
 
-    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
-                 setpoints: SetpointSchedule | None = None, limits: SetpointLimits | None = None,
-                 max_lead_ticks: int | None = None):
+    def __init__(
+        self,
+        config: LoopConfig,
+        codec,
+        endpoint=None,
+        vehicle_id: int = 1,
+        setpoints: SetpointSchedule | None = None,
+        limits: SetpointLimits | None = None,
+        max_lead_ticks: int | None = None,
+    ):
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -66,7 +73,7 @@ class GroundNode:
         self.rejects = RejectCounter()
         self.setpoint_rejects = 0
         self.sent_energy = 0.0
-        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
+        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
         self.ticks = 0
         self.sent = 0
         self.vehicle_seen = False
@@ -125,8 +132,9 @@ class GroundNode:
         out = TickOutput()
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.UP, j,
-                                     self.max_lead_ticks, self.rejects)
+                packet = decode_wave(
+                    self.codec, payload, self.vehicle_id, Direction.UP, j, self.max_lead_ticks, self.rejects
+                )
                 if packet is None:
                     continue
                 self.rx.offer(packet)
@@ -151,12 +159,19 @@ class GroundNode:
         values = tuple(float(x) for x in command)
         if all(math.isfinite(x) for x in values):
             self.sent_energy += sample_energy(values)
-            packet = WavePacket(self.vehicle_id, Direction.DOWN, j, int(round(t * 1e6)), values, self.sent_energy,
-                                int(round(self.period_s * 1e6)))
+            packet = WavePacket(
+                self.vehicle_id,
+                Direction.DOWN,
+                j,
+                int(round(t * 1e6)),
+                values,
+                self.sent_energy,
+                int(round(self.period_s * 1e6)),
+            )
             out.frames.append(self.codec.encode(packet))
             self.sent += 1
         else:
-            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
         self.ticks += 1
         if not self.vehicle_seen and j == self._silence_warning_tick:
             out.events.append("ground: no uplink from the vehicle after 3 s")
@@ -169,5 +184,7 @@ class GroundNode:
         return self.emitted_offset + self.rx.ledger.emitted
 
     def receiver_counts(self) -> dict:
-        return {n: int(getattr(self.rx, n)) for n in
-                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+        return {
+            n: int(getattr(self.rx, n))
+            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+        }

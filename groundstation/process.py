@@ -55,9 +55,15 @@ class GroundProcess:
         self.signed = signing.enabled
         shared_epoch = bool(args.wait_start or args.epoch is not None)
         limits = SetpointLimits(args.geofence_m, args.max_altitude_m, args.min_altitude_m)
-        self.ground = GroundNode(config, codec, self.ep, self.vid,
-                                 setpoints=SetpointSchedule(np.zeros(4), list(args.setpoint)), limits=limits,
-                                 max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None)
+        self.ground = GroundNode(
+            config,
+            codec,
+            self.ep,
+            self.vid,
+            setpoints=SetpointSchedule(np.zeros(4), list(args.setpoint)),
+            limits=limits,
+            max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None,
+        )
         self.schedule = self.ground.schedule
         self.pub_down = node.publisher(self.keys.wave("down", "raw"))
         self.pub_status = node.publisher(self.keys.ground, realtime=False)
@@ -95,13 +101,22 @@ class GroundProcess:
     def status(self, t: float) -> None:
         g = self.ground
         sp = g.schedule.value_at(t)
-        self.pub_status.put(self.ep.ground_status(
-            time_usec=int(max(t, 0) * 1e6), vehicle_id=self.vid, controller=controller_code(g.controller.value),
-            receiver=receiver_code(g.rx.policy.value), epsilon=g.epsilon, setpoint=[float(x) for x in sp],
-            up_emitted_energy=g.up_emitted_energy, up_known_energy=g.rx.ledger.sent_known,
-            down_sent_energy=g.sent_energy, ticks=g.ticks & 0xFFFFFFFF,
-            rejected=(g.rejects.total + g.setpoint_rejects + self.ep.rejects.total) & 0xFFFFFFFF,
-            playout_d=self.config.playout_ticks if g.rx.policy is ReceiverPolicy.PLAYOUT else 0))
+        self.pub_status.put(
+            self.ep.ground_status(
+                time_usec=int(max(t, 0) * 1e6),
+                vehicle_id=self.vid,
+                controller=controller_code(g.controller.value),
+                receiver=receiver_code(g.rx.policy.value),
+                epsilon=g.epsilon,
+                setpoint=[float(x) for x in sp],
+                up_emitted_energy=g.up_emitted_energy,
+                up_known_energy=g.rx.ledger.sent_known,
+                down_sent_energy=g.sent_energy,
+                ticks=g.ticks & 0xFFFFFFFF,
+                rejected=(g.rejects.total + g.setpoint_rejects + self.ep.rejects.total) & 0xFFFFFFFF,
+                playout_d=self.config.playout_ticks if g.rx.policy is ReceiverPolicy.PLAYOUT else 0,
+            )
+        )
 
     def run(self, stop: StopFlag, duration_s: float | None) -> None:
         try:
@@ -124,7 +139,7 @@ class GroundProcess:
             if late > 5 * T:  # stalled: skip the missed ticks rather than bursting them out
                 j = int(math.ceil((clock.now() - 0.5 * T) / T))
                 self.event(f"ground: stalled {late * 1e3:.0f} ms, resynchronised")
-                self.node.reannounce()   # in case a peer dropped the session meanwhile
+                self.node.reannounce()  # in case a peer dropped the session meanwhile
                 continue
             self.tick(j, t)
             j += 1
@@ -158,5 +173,6 @@ def main(args, bridge_factory=None) -> int:
 
     Nice −5 for the process and its Zenoh threads (the loop thread ticks at T_N: no SCHED_FIFO).
     """
-    return serve("ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory),
-                 realtime=True, fifo=False)
+    return serve(
+        "ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True, fifo=False
+    )

@@ -35,9 +35,7 @@ def _time(t, name: str = "t") -> float:
 def _setpoint(value, name: str) -> tuple[float, float, float, float]:
     arr = np.asarray(value)
     if arr.dtype.kind not in "iuf" or arr.shape != (SETPOINT_SIZE,):
-        raise ValueError(
-            f"{name} must be 4 real numbers (n, e, d, yaw), got {value!r}"
-        )
+        raise ValueError(f"{name} must be 4 real numbers (n, e, d, yaw), got {value!r}")
     vals = tuple(float(v) for v in arr.astype(np.float64))
     if not all(math.isfinite(v) for v in vals):
         raise ValueError(f"{name} must be finite, got {value!r}")
@@ -71,9 +69,7 @@ class SetpointSchedule:
             try:
                 t, value = item
             except (TypeError, ValueError):
-                raise ValueError(
-                    f"entries[{k}] must be a pair (t_s, (n, e, d, yaw)), got {item!r}"
-                ) from None
+                raise ValueError(f"entries[{k}] must be a pair (t_s, (n, e, d, yaw)), got {item!r}") from None
             parsed.append(self._check_entry(t, value, f"entries[{k}]"))
         parsed.sort(key=lambda tv: tv[0])  # stable: equal times keep input order
         self._times: list[float] = []
@@ -202,16 +198,12 @@ def parse_setpoint(text: str) -> tuple[float, tuple[float, float, float, float]]
     head, sep, tail = text.strip().partition(":")
     fields = tail.split(",")
     if not sep or ":" in tail or len(fields) != SETPOINT_SIZE:
-        raise ValueError(
-            f"invalid setpoint {text!r}: expected 'T:N,E,D,YAW', e.g. '1:1,0.5,-1,0.3'"
-        )
+        raise ValueError(f"invalid setpoint {text!r}: expected 'T:N,E,D,YAW', e.g. '1:1,0.5,-1,0.3'")
     try:
         t = float(head)
         vals = tuple(float(f) for f in fields)
     except ValueError:
-        raise ValueError(
-            f"invalid setpoint {text!r}: T, N, E, D and YAW must be numbers"
-        ) from None
+        raise ValueError(f"invalid setpoint {text!r}: T, N, E, D and YAW must be numbers") from None
     if not (math.isfinite(t) and all(math.isfinite(v) for v in vals)):
         raise ValueError(f"invalid setpoint {text!r}: values must be finite")
     if t < 0.0:
@@ -237,10 +229,14 @@ class SetpointLimits:
     never asks for more than half a turn.
     """
 
-    def __init__(self, geofence_m: float = 50.0, max_altitude_m: float = 30.0, min_altitude_m: float = 0.0,
-                 max_step_m: float = 20.0):
-        for name, value in (("geofence_m", geofence_m), ("max_altitude_m", max_altitude_m),
-                            ("max_step_m", max_step_m)):
+    def __init__(
+        self,
+        geofence_m: float = 50.0,
+        max_altitude_m: float = 30.0,
+        min_altitude_m: float = 0.0,
+        max_step_m: float = 20.0,
+    ):
+        for name, value in (("geofence_m", geofence_m), ("max_altitude_m", max_altitude_m), ("max_step_m", max_step_m)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         if not (math.isfinite(min_altitude_m) and min_altitude_m < max_altitude_m):

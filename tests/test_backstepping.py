@@ -62,10 +62,14 @@ def _random_system(rng, n_chains, max_levels, max_width, tight_limits):
         for i in range(levels - 1):
             wn = widths[i + 1]
             lim = 0.3 if tight_limits else 50.0
-            filters.append(FilterParams(
-                omega_n=float(rng.uniform(10, 40)), zeta=float(rng.uniform(0.5, 1.0)),
-                magnitude=tuple((-lim, lim) for _ in range(wn)),
-                rate=tuple((-5 * lim, 5 * lim) for _ in range(wn))))
+            filters.append(
+                FilterParams(
+                    omega_n=float(rng.uniform(10, 40)),
+                    zeta=float(rng.uniform(0.5, 1.0)),
+                    magnitude=tuple((-lim, lim) for _ in range(wn)),
+                    rate=tuple((-5 * lim, 5 * lim) for _ in range(wn)),
+                )
+            )
         chains.append(ChainSpec(tuple(widths), tuple(gains), tuple(filters)))
     return ChainSystem(chains)
 
@@ -80,15 +84,20 @@ def _random_params(rng, system: ChainSystem, amp: float):
         w, wn, go = int(row[0]), int(row[1]), int(row[3])
         block = rng.normal(scale=0.3, size=(w, wn))
         block[:, :w] += np.eye(w) * rng.choice([-1.0, 1.0]) * 1.5  # keeps full row rank for small amp
-        g0[go:go + w * wn] = block.ravel()
+        g0[go : go + w * wn] = block.ravel()
     C = rng.normal(scale=0.5, size=(ng, nx))
     phase = rng.uniform(0, 2 * np.pi, size=ng)
     return np.concatenate([[nx, ng, amp], F.ravel(), f0, g0, C.ravel(), phase])
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 2**31 - 1), n_chains=st.integers(1, 3), max_levels=st.integers(1, 4),
-       max_width=st.integers(1, 3), tight=st.booleans())
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_chains=st.integers(1, 3),
+    max_levels=st.integers(1, 4),
+    max_width=st.integers(1, 3),
+    tight=st.booleans(),
+)
 def test_lemma1_random_m_triangular(seed, n_chains, max_levels, max_width, tight):
     rng = np.random.default_rng(seed)
     system = _random_system(rng, n_chains, max_levels, max_width, tight)
@@ -99,8 +108,7 @@ def test_lemma1_random_m_triangular(seed, n_chains, max_levels, max_width, tight
     t = np.arange(steps) * h
     freqs = rng.uniform(0.2, 3.0, size=lay.n_bar)
     ubar = np.sin(np.outer(t, freqs) * 2 * np.pi) * rng.uniform(0.2, 2.0, size=lay.n_bar)
-    traj, storage, singular = simulate_triangular(system, random_fg, params, x0, np.zeros(lay.n_ctrl),
-                                                  ubar, h)
+    traj, storage, singular = simulate_triangular(system, random_fg, params, x0, np.zeros(lay.n_ctrl), ubar, h)
     assume(not singular and np.all(np.isfinite(traj)))
     supply = traj[:, -1]
     margin = supply - (storage - storage[0])
@@ -126,21 +134,23 @@ def test_lemma1_margin_fails_without_xi_compensation():
     params = _random_params(rng, system, amp=0.0)
     steps, h = 3000, 1e-3
     ubar = np.full((steps, lay.n_bar), 3.0)
-    traj, storage, singular = simulate_triangular(system, random_fg, params, np.zeros(lay.n_state),
-                                                  np.zeros(lay.n_ctrl), ubar, h)
+    traj, storage, singular = simulate_triangular(
+        system, random_fg, params, np.zeros(lay.n_state), np.zeros(lay.n_ctrl), ubar, h
+    )
     assert not singular
     # recompute V with ξ removed: v = x − x_c
     nx = lay.n_state
     xs = traj[:, :nx]
-    cs = traj[:, nx:nx + lay.n_ctrl]
+    cs = traj[:, nx : nx + lay.n_ctrl]
     v_no_xi = xs.copy()
     for level in range(1, system.chains[0].levels):
         sl = system.level_slice(0, level)
         q1, _ = system.filter_slices(0, level - 1)
         v_no_xi[:, sl] -= cs[:, q1]
-    storage_wrong = 0.5 * np.sum(v_no_xi ** 2, axis=1)
-    supply_wrong = np.concatenate([[0.0], np.cumsum(
-        h * (np.sum(v_no_xi[:-1, :1] * ubar[:, :1], axis=1) - lay.epsilon_b * v_no_xi[:-1, 0] ** 2))])
+    storage_wrong = 0.5 * np.sum(v_no_xi**2, axis=1)
+    supply_wrong = np.concatenate(
+        [[0.0], np.cumsum(h * (np.sum(v_no_xi[:-1, :1] * ubar[:, :1], axis=1) - lay.epsilon_b * v_no_xi[:-1, 0] ** 2))]
+    )
     margin_wrong = supply_wrong - (storage_wrong - storage_wrong[0])
     margin_right = traj[:, -1] - (storage - storage[0])
     assert margin_right.min() >= -1e-6
@@ -173,7 +183,7 @@ def test_command_filter_is_second_order_when_unsaturated(omega, zeta):
     h = 1e-4
     got = _filter_step(omega, zeta, 0.7, (-1e9, 1e9, -1e9, 1e9), t_end=1.0, h=h)
     t = np.arange(0, got.shape[0] + 1) * h  # scipy's response starts at t[0] = 0
-    _, ref = signal.step(signal.lti([omega ** 2], [1, 2 * zeta * omega, omega ** 2]), T=t)
+    _, ref = signal.step(signal.lti([omega**2], [1, 2 * zeta * omega, omega**2]), T=t)
     ref = ref[1:]
     # RK4 at h = 1e-4 s vs scipy's exact matrix-exponential step: agreement to 1e-6
     # of the step size is far above rounding and far below any modelling error.
@@ -202,8 +212,9 @@ def test_singular_g_is_reported():
         g[0] = x[0]
 
     system = ChainSystem([ChainSpec((1, 1), (1.0,), ())])
-    _, _, singular = simulate_triangular(system, degenerate_fg, np.zeros(1), np.zeros(1), np.zeros(0),
-                                         np.ones((10, 1)), 1e-3)
+    _, _, singular = simulate_triangular(
+        system, degenerate_fg, np.zeros(1), np.zeros(1), np.zeros(0), np.ones((10, 1)), 1e-3
+    )
     assert singular
 
 

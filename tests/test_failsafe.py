@@ -27,11 +27,11 @@ def test_not_engaged_before_the_link_was_ever_seen():
 def test_engages_after_the_configured_silence_and_recovers():
     fs = LinkLossFailsafe("hold", T, after_s=1.0, recover_s=0.5)
     states = _run(fs, [True] * 10 + [False] * 49)
-    assert states[-1] is FailsafeState.NONE           # 49 silent periods < 1.0 s
-    assert fs.tick(False, (1.0, 2.0, -3.0), 0.5) is FailsafeState.HOLD   # the 50th: 1.0 s
-    np.testing.assert_array_equal(fs.target, [1.0, 2.0, -3.0, 0.5])   # holds where the link was lost
+    assert states[-1] is FailsafeState.NONE  # 49 silent periods < 1.0 s
+    assert fs.tick(False, (1.0, 2.0, -3.0), 0.5) is FailsafeState.HOLD  # the 50th: 1.0 s
+    np.testing.assert_array_equal(fs.target, [1.0, 2.0, -3.0, 0.5])  # holds where the link was lost
     states = _run(fs, [True] * 24)
-    assert states[-1] is FailsafeState.HOLD           # 0.48 s of fresh samples: not yet
+    assert states[-1] is FailsafeState.HOLD  # 0.48 s of fresh samples: not yet
     assert fs.tick(True, (1, 2, -3), 0.5) is FailsafeState.NONE
     assert (fs.activations, fs.recoveries) == (1, 1)
 
@@ -41,7 +41,7 @@ def test_interrupted_recovery_restarts_the_count():
     _run(fs, [True] + [False] * 10)
     assert fs.active
     _run(fs, [True] * 9 + [False] + [True] * 9)
-    assert fs.active                                   # never 10 fresh periods in a row
+    assert fs.active  # never 10 fresh periods in a row
     fs.tick(True, (0, 0, 0), 0)
     assert not fs.active
 
@@ -51,11 +51,11 @@ def test_rtl_goes_home_then_lands():
     _run(fs, [True] + [False] * 5, position=(5.0, 0.0, -2.0))
     assert fs.state is FailsafeState.RTL
     np.testing.assert_array_equal(fs.target[:3], [0.0, 0.0, -2.0])  # home at the current altitude
-    fs.command(np.zeros(4), (0.1, 0.0, -2.0))           # within the home radius
+    fs.command(np.zeros(4), (0.1, 0.0, -2.0))  # within the home radius
     assert fs.state is FailsafeState.LAND
     for _ in range(500):
         fs.command(np.zeros(4), (0.0, 0.0, -2.0))
-    assert fs.target[2] == 0.0                         # descended to the ground and no further
+    assert fs.target[2] == 0.0  # descended to the ground and no further
 
 
 @pytest.mark.parametrize("bad", [dict(after_s=0.0), dict(period_s=-1.0), dict(action="hover")])
@@ -70,8 +70,9 @@ STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
 @pytest.mark.parametrize("action", ["hold", "rtl", "land"])
 def test_ten_second_blackout_in_the_simulator(action):
     """The vehicle stays bounded during a 10 s blackout and tracks again once the link is back."""
-    s = simulate(SimConfig(duration_s=32.0, setpoints=STEP, up=_blackout(), down=_blackout(),
-                           loop=LoopConfig(failsafe=action))).summary
+    s = simulate(
+        SimConfig(duration_s=32.0, setpoints=STEP, up=_blackout(), down=_blackout(), loop=LoopConfig(failsafe=action))
+    ).summary
     assert s["stable"], s["verdict"]
     assert s["failsafe"]["activations"] == 1 and s["failsafe"]["recoveries"] == 1
     assert s["final_error_m"] < 0.05
@@ -79,8 +80,9 @@ def test_ten_second_blackout_in_the_simulator(action):
 
 
 def test_hold_keeps_the_vehicle_near_where_the_link_was_lost():
-    res = simulate(SimConfig(duration_s=16.0, setpoints=STEP, up=_blackout(), down=_blackout(),
-                           loop=LoopConfig(failsafe="hold")))
+    res = simulate(
+        SimConfig(duration_s=16.0, setpoints=STEP, up=_blackout(), down=_blackout(), loop=LoopConfig(failsafe="hold"))
+    )
     cols = res.columns
     t = res.rows[:, cols.index("t")]
     pos = res.rows[:, [cols.index(c) for c in ("n", "e", "d")]]

@@ -105,8 +105,7 @@ def test_up_hands_both_sides_the_same_loop_file(tmp_path):
     args = cli.build_parser().parse_args(["up", "--headless", "--no-signing", *GAIN_FLAGS, "--period-ms", "10"])
     cli.resolve_loop(args)
     commands = child_commands(args, str(tmp_path))
-    loop_files = {role: cmd[cmd.index("--loop-config") + 1] for role, cmd in commands.items()
-                  if "--loop-config" in cmd}
+    loop_files = {role: cmd[cmd.index("--loop-config") + 1] for role, cmd in commands.items() if "--loop-config" in cmd}
     assert set(loop_files) == {"vehicle", "ground"} and len(set(loop_files.values())) == 1
     for role in ("vehicle", "ground"):
         child = _process_args(role, "--loop-config", loop_files[role])
@@ -135,7 +134,7 @@ def test_bad_loop_file_is_one_line_exit_2(tmp_path, capsys):
 def test_simulator_drops_a_non_finite_uplink_sample_and_says_so():
     """A state gone NaN before the first sample: nothing non-finite reaches the link, the run ends as nan."""
     sim = Simulation(SimConfig(duration_s=1.0, setpoints=STEP, loop=LoopConfig(controller="naive")))
-    sim.vehicle.z[0] = math.nan        # v̄ is computed from the state: the naive uplink sample is NaN
+    sim.vehicle.z[0] = math.nan  # v̄ is computed from the state: the naive uplink sample is NaN
     summary = sim.run().summary
     assert summary["rejected"].get("non_finite_outgoing", 0) >= 1
     assert sim.up_link.stats.sent == 0
@@ -144,11 +143,11 @@ def test_simulator_drops_a_non_finite_uplink_sample_and_says_so():
 
 def test_real_time_vehicle_drops_a_non_finite_uplink_sample():
     proc, node = _vehicle_process()
-    proc.vehicle.fast[:] = math.nan     # the block the passive sampler integrates
+    proc.vehicle.fast[:] = math.nan  # the block the passive sampler integrates
     proc.tick(1, 0.02)
     assert node.pubs[node.keys.wave("up", "raw")].frames == []
     assert proc.vehicle.rejects.as_dict() == {"non_finite_outgoing": 1}
-    assert proc.vehicle.sent_energy == 0.0   # nothing counted as sent energy either
+    assert proc.vehicle.sent_energy == 0.0  # nothing counted as sent energy either
 
 
 class _NanCompensator:
@@ -167,7 +166,7 @@ def test_simulator_ground_drops_a_non_finite_command():
     _nan_compensator(sim.ground_node)
     summary = sim.run().summary
     assert sim.down_link.stats.sent == 0
-    assert summary["rejected"]["non_finite_outgoing"] == 6     # one per tick, t = 0 … 0.1 s
+    assert summary["rejected"]["non_finite_outgoing"] == 6  # one per tick, t = 0 … 0.1 s
     assert summary["ledger"]["down"]["sent"] == 0.0
 
 
@@ -188,8 +187,11 @@ def test_vehicle_node_counts_foreign_and_future_frames():
     node = VehicleNode(LoopConfig(), _codec(), MavEndpoint(1, 1), max_lead_ticks=10)
     far = WavePacket(1, Direction.DOWN, 500, 0, (0.1,) * CHANNELS, 0.04, 20000)
     up = WavePacket(1, Direction.UP, 1, 0, (0.1,) * CHANNELS, 0.04, 20000)
-    out = node.receive(1, 0.02, [("down", _codec().encode(far)), ("down", _codec().encode(up)),
-                                 ("down", b"\x00garbage"), ("telemetry", b"x")])
+    out = node.receive(
+        1,
+        0.02,
+        [("down", _codec().encode(far)), ("down", _codec().encode(up)), ("down", b"\x00garbage"), ("telemetry", b"x")],
+    )
     assert out.accepted == []
     counts = node.rejects.as_dict()
     assert counts["future_seq"] == 1 and counts["wrong_direction"] == 1 and counts["foreign_message"] == 1
@@ -201,15 +203,17 @@ def test_ground_node_takes_a_setpoint_within_limits_and_rejects_one_outside():
     node = GroundNode(LoopConfig(), _codec(), endpoint)
     gcs = MavEndpoint(250, 1)
     mask = 0b0000_1001_1111_1000
-    good = gcs.pack(gcs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, mask, 1.0, 0.0, -2.0,
-                                                                 0, 0, 0, 0, 0, 0, 0.5, 0))
-    fenced = gcs.pack(gcs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, mask, 900.0, 0.0, -2.0,
-                                                                   0, 0, 0, 0, 0, 0, 0.0, 0))
+    good = gcs.pack(
+        gcs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, mask, 1.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.5, 0)
+    )
+    fenced = gcs.pack(
+        gcs.mav.set_position_target_local_ned_encode(0, 1, 1, 1, mask, 900.0, 0.0, -2.0, 0, 0, 0, 0, 0, 0, 0.0, 0)
+    )
     out = node.tick(0, 0.0, [("setpoint", good), ("setpoint", fenced)])
     assert node.schedule.value_at(0.0).tolist() == pytest.approx([1.0, 0.0, -2.0, 0.5])
     assert node.setpoint_rejects == 1
     assert any(text.startswith("ground: rejected") for text in out.events)
-    assert len(out.frames) == 1    # one downlink sample per tick, whatever came in
+    assert len(out.frames) == 1  # one downlink sample per tick, whatever came in
 
 
 def test_nodes_close_the_loop_without_any_harness():
@@ -227,7 +231,7 @@ def test_nodes_close_the_loop_without_any_harness():
         vehicle.receive(j, t, [("down", f) for f in down])
         vehicle.advance_block()
     error = np.linalg.norm(vehicle.loop.z[0:3] - np.array(STEP[0][1][:3]))
-    assert error < 0.05   # the simulator is within 5 mm at 8 s; 5 cm is the tracking requirement
+    assert error < 0.05  # the simulator is within 5 mm at 8 s; 5 cm is the tracking requirement
     assert ground.up_emitted_energy <= vehicle.sent_energy + 1e-9
     assert vehicle.down_emitted_energy <= ground.sent_energy + 1e-9
 

@@ -43,9 +43,7 @@ def test_integral_matches_hand_computed_piecewise_sums():
     # empty interval
     np.testing.assert_array_equal(s.integral(2.0, 2.0), 0.0)
     # non-binary fractions: 0.3 s of START + 0.7 s of A + 0.1 s of B ... to rounding (1e-15)
-    np.testing.assert_allclose(
-        s.integral(0.7, 3.1), np.array(A) * 2.0 + np.array(B) * 0.1, rtol=1e-14, atol=1e-15
-    )
+    np.testing.assert_allclose(s.integral(0.7, 3.1), np.array(A) * 2.0 + np.array(B) * 0.1, rtol=1e-14, atol=1e-15)
     with pytest.raises(ValueError, match="t0 <= t1"):
         s.integral(2.0, 1.0)
     with pytest.raises(ValueError, match="t1"):
@@ -84,9 +82,7 @@ def test_integral_matches_overlap_reference_and_is_additive(start, entries, t0, 
     scale = 100.0 * max(dt, 1.0)  # |value| ≤ 100: absolute rounding bound ~1e-13 of this
     np.testing.assert_allclose(s.integral(t0, t1), ref, rtol=0, atol=1e-12 * scale)
     # additivity over a split point (same bound)
-    np.testing.assert_allclose(
-        s.integral(t0, tm) + s.integral(tm, t1), s.integral(t0, t1), rtol=0, atol=1e-12 * scale
-    )
+    np.testing.assert_allclose(s.integral(t0, tm) + s.integral(tm, t1), s.integral(t0, t1), rtol=0, atol=1e-12 * scale)
 
 
 def test_entries_are_sorted_and_equal_times_keep_the_last():

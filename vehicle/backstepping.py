@@ -45,10 +45,12 @@ from .params import FilterParams
 try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
     from numba import njit
 except ImportError:  # pragma: no cover
+
     def njit(*args, **kwargs):
         if args and callable(args[0]):
             return args[0]
         return lambda fn: fn
+
 
 # Layout columns (one row per level, levels of a chain consecutive, chains in order)
 W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
@@ -93,9 +95,7 @@ class ChainSpec:
             raise ValueError(f"chain with {n} levels needs {n - 1} command filters, got {len(self.filters)}")
         for i, flt in enumerate(self.filters):
             if flt.width != self.widths[i + 1]:
-                raise ValueError(
-                    f"filter {i + 1} has width {flt.width}, level {i + 2} has width {self.widths[i + 1]}"
-                )
+                raise ValueError(f"filter {i + 1} has width {flt.width}, level {i + 2} has width {self.widths[i + 1]}")
         for i, k in enumerate(self.gains):
             _gain_matrix(k, self.widths[i])
 
@@ -121,27 +121,30 @@ def _gain_matrix(k, w: int) -> np.ndarray:
 class Layout:
     """Flat-array packing of a :class:`ChainSystem` for the numba kernels."""
 
-    table: np.ndarray        # int64 (levels, N_LAYOUT)
-    gains: np.ndarray        # flat k matrices
-    filter_a: np.ndarray     # a = 2ζω_n per level (0 for last levels)
-    filter_b: np.ndarray     # b = ω_n/(2ζ)
+    table: np.ndarray  # int64 (levels, N_LAYOUT)
+    gains: np.ndarray  # flat k matrices
+    filter_a: np.ndarray  # a = 2ζω_n per level (0 for last levels)
+    filter_b: np.ndarray  # b = ω_n/(2ζ)
     mag_lo: np.ndarray
     mag_hi: np.ndarray
     rate_lo: np.ndarray
     rate_hi: np.ndarray
-    n_state: int             # total width of x
-    n_ctrl: int              # controller state: q1, q2 per filter, ξ per non-last level
-    n_g: int                 # flat size of all g matrices
+    n_state: int  # total width of x
+    n_ctrl: int  # controller state: q1, q2 per filter, ξ per non-last level
+    n_g: int  # flat size of all g matrices
     n_alpha: int
-    n_input: int             # total width of u = (u_1, …, u_m)
-    n_bar: int               # width of ū and v̄
+    n_input: int  # total width of u = (u_1, …, u_m)
+    n_bar: int  # width of ū and v̄
     max_width: int
-    epsilon_b: float         # λ_min(diag k_(j,1))
+    epsilon_b: float  # λ_min(diag k_(j,1))
 
     def buffers(self) -> "Workspace":
         return Workspace(
-            f=np.zeros(self.n_state), g=np.zeros(self.n_g), v=np.zeros(self.n_state),
-            alpha=np.zeros(self.n_alpha), u=np.zeros(self.n_input),
+            f=np.zeros(self.n_state),
+            g=np.zeros(self.n_g),
+            v=np.zeros(self.n_state),
+            alpha=np.zeros(self.n_alpha),
+            u=np.zeros(self.n_input),
             work=np.zeros(4 * self.max_width * self.max_width + 4 * self.max_width),
         )
 
@@ -223,11 +226,20 @@ class ChainSystem:
         self.layout = Layout(
             table=np.array(rows, dtype=np.int64),
             gains=np.array(kflat, dtype=np.float64),
-            filter_a=np.array(fa), filter_b=np.array(fb),
-            mag_lo=np.array(mlo, dtype=np.float64), mag_hi=np.array(mhi, dtype=np.float64),
-            rate_lo=np.array(rlo, dtype=np.float64), rate_hi=np.array(rhi, dtype=np.float64),
-            n_state=xo, n_ctrl=xio, n_g=go, n_alpha=ao, n_input=uo, n_bar=ubo,
-            max_width=max(widths), epsilon_b=float(min(first_gains)),
+            filter_a=np.array(fa),
+            filter_b=np.array(fb),
+            mag_lo=np.array(mlo, dtype=np.float64),
+            mag_hi=np.array(mhi, dtype=np.float64),
+            rate_lo=np.array(rlo, dtype=np.float64),
+            rate_hi=np.array(rhi, dtype=np.float64),
+            n_state=xo,
+            n_ctrl=xio,
+            n_g=go,
+            n_alpha=ao,
+            n_input=uo,
+            n_bar=ubo,
+            max_width=max(widths),
+            epsilon_b=float(min(first_gains)),
         )
 
     @property
@@ -323,7 +335,7 @@ def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
         out[ao] = rhs[0] / d
         return True
     a = work[: w * w].reshape((w, w))
-    b = work[w * w: w * w + w]
+    b = work[w * w : w * w + w]
     if w == wn:
         for r in range(w):
             b[r] = rhs[r]
@@ -372,8 +384,7 @@ def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
 
 
 @njit(cache=True, error_model="numpy")
-def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                    dcs, u, v, alpha, work):
+def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, dcs, u, v, alpha, work):
     """Evaluate the Section V controller at one instant.
 
     Parameters
@@ -400,7 +411,7 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
             mw = table[l, WN]
         if table[l, W] > mw:
             mw = table[l, W]
-    rhs = work[4 * mw * mw + mw: 4 * mw * mw + 2 * mw]
+    rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
     status = 0
     for l in range(nlev):
         w = table[l, W]
@@ -460,8 +471,8 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
         for k in range(wn):
             dcs[qo + k] = cs[qo + wn + k]
             dcs[qo + wn + k] = command_filter_accel(
-                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b,
-                mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k])
+                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b, mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k]
+            )
         # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
         nxt_last = table[l + 1, LAST] == 1
         xio = table[l, XIO]
@@ -514,17 +525,19 @@ def extract_vbar(v, table, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                    epsilon_b, nx, nc, f, g, v, alpha, u, work, dz):
+def _triangular_rhs(
+    z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work, dz
+):
     """Closed loop of the controller with a plant that *is* the triangular model.
 
     z = [x (nx), controller state (nc), ∫ supply].  Returns the controller status.
     """
     x = z[:nx]
-    cs = z[nx:nx + nc]
+    cs = z[nx : nx + nc]
     fg(x, fg_params, f, g)
-    status = controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                             dz[nx:nx + nc], u, v, alpha, work)
+    status = controller_eval(
+        x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, dz[nx : nx + nc], u, v, alpha, work
+    )
     for l in range(table.shape[0]):
         w = table[l, W]
         wn = table[l, WN]
@@ -544,8 +557,9 @@ def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, 
 
 
 @njit(cache=True, error_model="numpy")
-def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi,
-                         rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work):
+def _simulate_triangular(
+    z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work
+):
     """RK4 with ū held per step; returns (trajectory of z, V per step, status)."""
     nsteps = ubar_seq.shape[0]
     nz = z0.shape[0]
@@ -560,39 +574,170 @@ def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, ml
     tmp = np.empty(nz)
     # V at t = 0
     fg(z[:nx], fg_params, f, g)
-    controller_eval(z[:nx], f, g, z[nx:nx + nc], ubar_seq[0], table, kmat, fa, fb, mlo, mhi,
-                    rlo, rhi, k1[nx:nx + nc], u, v, alpha, work)
+    controller_eval(
+        z[:nx],
+        f,
+        g,
+        z[nx : nx + nc],
+        ubar_seq[0],
+        table,
+        kmat,
+        fa,
+        fb,
+        mlo,
+        mhi,
+        rlo,
+        rhi,
+        k1[nx : nx + nc],
+        u,
+        v,
+        alpha,
+        work,
+    )
     storage[0] = storage_value(v)
     status = 0
     for n in range(nsteps):
         ub = ubar_seq[n]
-        status |= _triangular_rhs(z, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k1)
+        status |= _triangular_rhs(
+            z,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k1,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k1[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k2)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k2,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k2[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k3)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k3,
+        )
         for k in range(nz):
             tmp[k] = z[k] + h * k3[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k4)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k4,
+        )
         for k in range(nz):
             z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
         traj[n + 1] = z
         # storage at the new state (the supply integral needs V(t) − V(0))
         fg(z[:nx], fg_params, f, g)
-        controller_eval(z[:nx], f, g, z[nx:nx + nc], ub, table, kmat, fa, fb, mlo, mhi,
-                        rlo, rhi, tmp[nx:nx + nc], u, v, alpha, work)
+        controller_eval(
+            z[:nx],
+            f,
+            g,
+            z[nx : nx + nc],
+            ub,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            tmp[nx : nx + nc],
+            u,
+            v,
+            alpha,
+            work,
+        )
         storage[n + 1] = storage_value(v)
     return traj, storage, status
 
 
-def simulate_triangular(system: ChainSystem, fg, fg_params: np.ndarray, x0: np.ndarray,
-                        ctrl0: np.ndarray, ubar_seq: np.ndarray, step_s: float):
+def simulate_triangular(
+    system: ChainSystem,
+    fg,
+    fg_params: np.ndarray,
+    x0: np.ndarray,
+    ctrl0: np.ndarray,
+    ubar_seq: np.ndarray,
+    step_s: float,
+):
     """Integrate the controller in closed loop with its own triangular model.
 
     Parameters
@@ -617,8 +762,27 @@ def simulate_triangular(system: ChainSystem, fg, fg_params: np.ndarray, x0: np.n
         raise ValueError("x0/ctrl0 have the wrong size for this system")
     ubar_seq = np.ascontiguousarray(ubar_seq, dtype=np.float64)
     traj, storage, status = _simulate_triangular(
-        z0, ubar_seq, float(step_s), fg, np.asarray(fg_params, dtype=np.float64), lay.table,
-        lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi,
-        lay.epsilon_b, lay.n_state, lay.n_ctrl, buf.f, buf.g, buf.v, buf.alpha, buf.u, buf.work,
+        z0,
+        ubar_seq,
+        float(step_s),
+        fg,
+        np.asarray(fg_params, dtype=np.float64),
+        lay.table,
+        lay.gains,
+        lay.filter_a,
+        lay.filter_b,
+        lay.mag_lo,
+        lay.mag_hi,
+        lay.rate_lo,
+        lay.rate_hi,
+        lay.epsilon_b,
+        lay.n_state,
+        lay.n_ctrl,
+        buf.f,
+        buf.g,
+        buf.v,
+        buf.alpha,
+        buf.u,
+        buf.work,
     )
     return traj, storage, bool(status & SINGULAR)

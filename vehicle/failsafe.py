@@ -58,12 +58,24 @@ class LinkLossFailsafe:
         Home position (NED) for ``rtl``.
     """
 
-    def __init__(self, action: FailsafeAction | str = FailsafeAction.HOLD, period_s: float = 0.02,
-                 after_s: float = 2.0, recover_s: float = 1.0, gains: LagGains | None = None,
-                 home=(0.0, 0.0, 0.0), land_speed_mps: float = 0.5, home_radius_m: float = 0.3):
+    def __init__(
+        self,
+        action: FailsafeAction | str = FailsafeAction.HOLD,
+        period_s: float = 0.02,
+        after_s: float = 2.0,
+        recover_s: float = 1.0,
+        gains: LagGains | None = None,
+        home=(0.0, 0.0, 0.0),
+        land_speed_mps: float = 0.5,
+        home_radius_m: float = 0.3,
+    ):
         self.action = FailsafeAction(action)
-        for name, value in (("period_s", period_s), ("after_s", after_s), ("recover_s", recover_s),
-                            ("land_speed_mps", land_speed_mps)):
+        for name, value in (
+            ("period_s", period_s),
+            ("after_s", after_s),
+            ("recover_s", recover_s),
+            ("land_speed_mps", land_speed_mps),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"failsafe {name} must be finite and > 0, got {value!r}")
         self.period_s = float(period_s)
@@ -78,7 +90,7 @@ class LinkLossFailsafe:
         self.fresh_run = 0
         self.seen_link = False
         self.target = np.zeros(4)
-        self.last_link_pose = (np.zeros(3), 0.0)   # where the vehicle was at the last valid sample
+        self.last_link_pose = (np.zeros(3), 0.0)  # where the vehicle was at the last valid sample
         self.local: NaiveCompensator | None = None
         self.activations = 0
         self.recoveries = 0
@@ -120,8 +132,11 @@ class LinkLossFailsafe:
         self.activations += 1
         self.local = NaiveCompensator(self.gains, self.period_s, 4)
         self.target = np.array([position[0], position[1], position[2], yaw])
-        self.state = {FailsafeAction.HOLD: FailsafeState.HOLD, FailsafeAction.RTL: FailsafeState.RTL,
-                      FailsafeAction.LAND: FailsafeState.LAND}[self.action]
+        self.state = {
+            FailsafeAction.HOLD: FailsafeState.HOLD,
+            FailsafeAction.RTL: FailsafeState.RTL,
+            FailsafeAction.LAND: FailsafeState.LAND,
+        }[self.action]
         if self.state is FailsafeState.RTL:
             self.target[0:2] = self.home[0:2]
 

@@ -52,9 +52,16 @@ class VehicleNode:
     as ``future_seq``; None accepts any.
     """
 
-    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
-                 start=(0.0, 0.0, 0.0, 0.0), vehicle: VehicleConfig | None = None,
-                 max_lead_ticks: int | None = None):
+    def __init__(
+        self,
+        config: LoopConfig,
+        codec,
+        endpoint=None,
+        vehicle_id: int = 1,
+        start=(0.0, 0.0, 0.0, 0.0),
+        vehicle: VehicleConfig | None = None,
+        max_lead_ticks: int | None = None,
+    ):
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -69,8 +76,9 @@ class VehicleNode:
         self.policy = config.receiver
         self.epsilon = config.scattering_gain
         start = np.asarray(start, dtype=float)
-        self.loop = QuadrotorLoop(vehicle, config.model, self._loop_mode(), self.epsilon,
-                                  start_ned=start[:3], start_yaw=float(start[3]))
+        self.loop = QuadrotorLoop(
+            vehicle, config.model, self._loop_mode(), self.epsilon, start_ned=start[:3], start_yaw=float(start[3])
+        )
         aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
         self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
         self.hold = PassiveHold(CHANNELS, self.period_s)
@@ -79,8 +87,8 @@ class VehicleNode:
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
         self.sent_energy = 0.0
-        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
-        self.fast = np.zeros((self.ratio, CHANNELS))   # u_p over the current block, for the sampler
+        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
+        self.fast = np.zeros((self.ratio, CHANNELS))  # u_p over the current block, for the sampler
         self.hold_input = np.zeros(CHANNELS)
         self.ticks = 0
         self.sent = 0
@@ -130,7 +138,7 @@ class VehicleNode:
         if self.passive:
             if j < 1:
                 return []
-            if not np.all(np.isfinite(self.fast)):   # the plant went non-finite during the block
+            if not np.all(np.isfinite(self.fast)):  # the plant went non-finite during the block
                 self.rejects.add("non_finite_outgoing")
                 return []
             values = self.sampler.sample_block(self.fast)
@@ -142,11 +150,18 @@ class VehicleNode:
     def _frame(self, j: int, t: float, values) -> bytes | None:
         values = tuple(float(x) for x in values)
         if not all(math.isfinite(x) for x in values):
-            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
             return None
         self.sent_energy += sample_energy(values)
-        packet = WavePacket(self.vehicle_id, Direction.UP, j, int(round(t * 1e6)), values, self.sent_energy,
-                            int(round(self.period_s * 1e6)))
+        packet = WavePacket(
+            self.vehicle_id,
+            Direction.UP,
+            j,
+            int(round(t * 1e6)),
+            values,
+            self.sent_energy,
+            int(round(self.period_s * 1e6)),
+        )
         self.sent += 1
         return self.codec.encode(packet)
 
@@ -156,8 +171,9 @@ class VehicleNode:
         fresh = False
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.DOWN, j,
-                                     self.max_lead_ticks, self.rejects)
+                packet = decode_wave(
+                    self.codec, payload, self.vehicle_id, Direction.DOWN, j, self.max_lead_ticks, self.rejects
+                )
                 if packet is None:
                     continue
                 self.rx.offer(packet)
@@ -179,8 +195,9 @@ class VehicleNode:
         if self.failsafe.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
-                out.events.append(f"vehicle: FAILSAFE {state.name}: no downlink for "
-                                  f"{self.failsafe.link_silence_s():.1f} s")
+                out.events.append(
+                    f"vehicle: FAILSAFE {state.name}: no downlink for {self.failsafe.link_silence_s():.1f} s"
+                )
             vbar, _, _, _ = loop.outputs()
             self.hold_input[:] = self.failsafe.command(vbar, loop.z[0:3])
         else:
@@ -214,7 +231,7 @@ class VehicleNode:
         """
         loop = self.loop
         if not (loop.nonfinite or loop.singular):
-            loop.advance(self.hold_input, 1, self.fast[idx:idx + 1])
+            loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
             return None
         if not self.frozen:
             self.frozen = True
@@ -247,10 +264,16 @@ class VehicleNode:
         return self.emitted_offset + self.rx.ledger.emitted
 
     def receiver_counts(self) -> dict:
-        return {n: int(getattr(self.rx, n)) for n in
-                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+        return {
+            n: int(getattr(self.rx, n))
+            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+        }
 
     def failsafe_summary(self) -> dict:
         fs = self.failsafe
-        return {"action": fs.action.value, "activations": fs.activations, "recoveries": fs.recoveries,
-                "state_at_exit": fs.state.name.lower()}
+        return {
+            "action": fs.action.value,
+            "activations": fs.activations,
+            "recoveries": fs.recoveries,
+            "state_at_exit": fs.state.name.lower(),
+        }

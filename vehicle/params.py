@@ -59,10 +59,7 @@ class QuadrotorParams:
         for name in ("arm_m", "yaw_moment_m", "thrust_max_n", "rotor_lag_s", "gravity"):
             _finite_positive(name, getattr(self, name))
         if 4 * self.thrust_max_n <= self.mass_kg * self.gravity:
-            raise ValueError(
-                f"thrust_max_n={self.thrust_max_n} cannot lift mass_kg={self.mass_kg}: "
-                "need 4*T_max > m*g"
-            )
+            raise ValueError(f"thrust_max_n={self.thrust_max_n} cannot lift mass_kg={self.mass_kg}: need 4*T_max > m*g")
 
     @property
     def hover_thrust_n(self) -> float:
@@ -73,8 +70,17 @@ class QuadrotorParams:
         """Packed float64 vector read by the compiled kernels (see ``wavehil.vehicle.quadrotor``)."""
         ixx, iyy, izz = self.inertia_kgm2
         return np.array(
-            [self.mass_kg, ixx, iyy, izz, self.arm_m, self.yaw_moment_m,
-             self.thrust_max_n, self.rotor_lag_s, self.gravity],
+            [
+                self.mass_kg,
+                ixx,
+                iyy,
+                izz,
+                self.arm_m,
+                self.yaw_moment_m,
+                self.thrust_max_n,
+                self.rotor_lag_s,
+                self.gravity,
+            ],
             dtype=np.float64,
         )
 
@@ -139,18 +145,18 @@ def default_filters(quad: QuadrotorParams) -> tuple[tuple[FilterParams, ...], ..
     thrust_hi = min(2.2 * mg, 0.95 * 4 * quad.thrust_max_n)
     z = 0.9
     chain1 = (
-        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2)),          # v_N, v_E  [m/s]
-        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2)),         # φ, θ      [rad]
-        FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),         # p, q      [rad/s]
-        FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),     # γ_x, γ_y  [N m]
+        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2)),  # v_N, v_E  [m/s]
+        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2)),  # φ, θ      [rad]
+        FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),  # p, q      [rad/s]
+        FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),  # γ_x, γ_y  [N m]
     )
     chain2 = (
-        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1)),          # v_D       [m/s]
+        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1)),  # v_D       [m/s]
         FilterParams(40.0, z, ((0.4 * mg, thrust_hi),), _sym(30.0, 1)),  # T [N]
     )
     chain3 = (
-        FilterParams(25.0, z, _sym(1.5, 1), _sym(3.0, 1)),          # r         [rad/s]
-        FilterParams(40.0, z, _sym(gamma_z, 1), _sym(1.0, 1)),      # γ_z       [N m]
+        FilterParams(25.0, z, _sym(1.5, 1), _sym(3.0, 1)),  # r         [rad/s]
+        FilterParams(40.0, z, _sym(gamma_z, 1), _sym(1.0, 1)),  # γ_z       [N m]
     )
     return (chain1, chain2, chain3)
 

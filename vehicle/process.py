@@ -51,8 +51,9 @@ class VehicleProcess:
         self.signed = signing.enabled
         shared_epoch = bool(args.wait_start or args.epoch is not None)
         # with a shared epoch 2 s of clock disagreement are tolerated; a sample further ahead is not honest
-        self.vehicle = VehicleNode(config, codec, self.ep, self.vid,
-                                   max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None)
+        self.vehicle = VehicleNode(
+            config, codec, self.ep, self.vid, max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None
+        )
         self.loop = self.vehicle.loop
         self.pub_up = node.publisher(self.keys.wave("up", "raw"))
         self.pub_tel = node.publisher(self.keys.telemetry, realtime=False)
@@ -61,15 +62,17 @@ class VehicleProcess:
         node.subscribe(self.keys.mode, MODE)
         node.watch_presence()
         self.deliveries = DeliveryLog(getattr(args, "deliveries_file", None))
-        self.vehicle.warm_up()   # load the compiled kernels now, not at t = 0
+        self.vehicle.warm_up()  # load the compiled kernels now, not at t = 0
         self.late = LatencyStats()
         self.skipped_steps = 0
         self.last_heartbeat = -1.0
 
     def started(self, priority: str) -> None:
         v = self.vehicle
-        self.event(f"vehicle {self.vid}: {v.controller.value}/{v.rx.policy.value} "
-                   f"h={self.step_s * 1e3:g}ms T_N={self.period_s * 1e3:g}ms {priority}")
+        self.event(
+            f"vehicle {self.vid}: {v.controller.value}/{v.rx.policy.value} "
+            f"h={self.step_s * 1e3:g}ms T_N={self.period_s * 1e3:g}ms {priority}"
+        )
 
     def event(self, text: str) -> None:
         log("vehicle", text)
@@ -109,19 +112,32 @@ class VehicleProcess:
         saturated = sum(1 << i for i in range(4) if tid[i] <= 0.0 or tid[i] >= tmax)
         v = self.vehicle
         policy = v.rx.policy
-        pub.put(ep.loop_status(
-            time_usec=int(max(t, 0.0) * 1e6), vehicle_id=self.vid,
-            controller=controller_code(v.controller.value), receiver=receiver_code(policy.value),
-            model=model_code(self.config.model.value), verdict=verdict_code(v.verdict()),
-            epsilon=v.epsilon, period_ms=self.period_s * 1e3, ubar=[float(x) for x in ubar],
-            vbar=[float(x) for x in vbar], storage=storage, lemma1_margin=loop.supply_integral - (storage - loop.storage0),
-            rotor_thrust=[float(x) for x in z[12:16]], saturated=saturated,
-            up_sent_energy=v.sent_energy, down_emitted_energy=v.down_emitted_energy,
-            down_known_energy=v.rx.ledger.sent_known,
-            step_late_p99_us=self.late.quantile(0.99) * 1e6 if self.late.n else 0.0,
-            steps=loop.steps & 0xFFFFFFFF,
-            playout_d=self.config.playout_ticks if policy is ReceiverPolicy.PLAYOUT else 0,
-            failsafe=int(v.failsafe.state), link_silence_s=v.failsafe.link_silence_s()))
+        pub.put(
+            ep.loop_status(
+                time_usec=int(max(t, 0.0) * 1e6),
+                vehicle_id=self.vid,
+                controller=controller_code(v.controller.value),
+                receiver=receiver_code(policy.value),
+                model=model_code(self.config.model.value),
+                verdict=verdict_code(v.verdict()),
+                epsilon=v.epsilon,
+                period_ms=self.period_s * 1e3,
+                ubar=[float(x) for x in ubar],
+                vbar=[float(x) for x in vbar],
+                storage=storage,
+                lemma1_margin=loop.supply_integral - (storage - loop.storage0),
+                rotor_thrust=[float(x) for x in z[12:16]],
+                saturated=saturated,
+                up_sent_energy=v.sent_energy,
+                down_emitted_energy=v.down_emitted_energy,
+                down_known_energy=v.rx.ledger.sent_known,
+                step_late_p99_us=self.late.quantile(0.99) * 1e6 if self.late.n else 0.0,
+                steps=loop.steps & 0xFFFFFFFF,
+                playout_d=self.config.playout_ticks if policy is ReceiverPolicy.PLAYOUT else 0,
+                failsafe=int(v.failsafe.state),
+                link_silence_s=v.failsafe.link_silence_s(),
+            )
+        )
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: StopFlag, duration_s: float | None, max_catchup: int = 200) -> None:
@@ -143,7 +159,7 @@ class VehicleProcess:
                 now_k += (-now_k) % ratio
                 self.skipped_steps += now_k - k
                 self.event(f"vehicle: stalled {lateness * 1e3:.0f} ms, resynchronised")
-                self.node.reannounce()   # in case a peer dropped the session meanwhile
+                self.node.reannounce()  # in case a peer dropped the session meanwhile
                 k = now_k
                 continue
             self.late.add(lateness)
