@@ -14,7 +14,7 @@ loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

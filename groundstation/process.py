@@ -21,10 +21,10 @@ import math
 import numpy as np
 
 from wavehil.shared.mavcodec import controller_code, receiver_code
-from wavehil.shared.signing import process_signing
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
+from wavehil.shared.signing import process_signing
 from wavehil.shared.transport import Node
 
 from .node import MODE, SETPOINT, WAVE, GroundNode

@@ -96,7 +96,7 @@ class SetpointSchedule:
     @property
     def entries(self) -> tuple[tuple[float, tuple[float, float, float, float]], ...]:
         """The sorted entries as ``((t_s, (n, e, d, yaw)), ...)`` (an immutable copy)."""
-        return tuple(zip(self._times, self._values))
+        return tuple(zip(self._times, self._values, strict=True))
 
     def __len__(self) -> int:
         return len(self._times)

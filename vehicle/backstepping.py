@@ -35,8 +35,8 @@ Python (same code, much slower).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -86,7 +86,7 @@ class ChainSpec:
             raise ValueError("a chain needs at least one level and an input width")
         if any(int(w) != w or w < 1 for w in self.widths):
             raise ValueError(f"widths must be positive integers, got {self.widths}")
-        for a, b in zip(self.widths[:-1], self.widths[1:]):
+        for a, b in zip(self.widths[:-1], self.widths[1:], strict=True):
             if b < a:
                 raise ValueError(f"widths must not shrink along a chain (full row rank g), got {self.widths}")
         if len(self.gains) != n:
@@ -138,7 +138,7 @@ class Layout:
     max_width: int
     epsilon_b: float  # λ_min(diag k_(j,1))
 
-    def buffers(self) -> "Workspace":
+    def buffers(self) -> Workspace:
         return Workspace(
             f=np.zeros(self.n_state),
             g=np.zeros(self.n_g),

@@ -20,7 +20,7 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
 
 import numpy as np
 

@@ -54,7 +54,7 @@ class QuadrotorParams:
         _finite_positive("mass_kg", self.mass_kg)
         if len(self.inertia_kgm2) != 3:
             raise ValueError(f"inertia_kgm2 needs 3 values, got {self.inertia_kgm2!r}")
-        for name, value in zip(("I_xx", "I_yy", "I_zz"), self.inertia_kgm2):
+        for name, value in zip(("I_xx", "I_yy", "I_zz"), self.inertia_kgm2, strict=True):
             _finite_positive(name, value)
         for name in ("arm_m", "yaw_moment_m", "thrust_max_n", "rotor_lag_s", "gravity"):
             _finite_positive(name, getattr(self, name))
@@ -199,5 +199,5 @@ class VehicleConfig:
     def resolved_filters(self) -> tuple[tuple[FilterParams, ...], ...]:
         return self.filters if self.filters is not None else default_filters(self.quad)
 
-    def replace(self, **changes) -> "VehicleConfig":
+    def replace(self, **changes) -> VehicleConfig:
         return replace(self, **changes)
