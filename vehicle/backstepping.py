@@ -35,21 +35,37 @@ Python (same code, much slower).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .params import FilterParams
 
-try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
-    from numba import njit
-except ImportError:  # pragma: no cover
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
 
-    def njit(*args, **kwargs):
-        if args and callable(args[0]):
-            return args[0]
-        return lambda fn: fn
+if TYPE_CHECKING:
+    # numba has no stubs: to mypy its njit is Any, which would make every kernel untyped.  Only the
+    # njit(options) form is used; it returns the function compiled, called with the same arguments.
+    def njit(*args: Any, **kwargs: Any) -> Callable[[_Fn], _Fn]: ...
+
+else:
+    try:  # pragma: no cover - exercised by the benchmark's pure-Python comparison
+        from numba import njit
+    except ImportError:  # pragma: no cover
+
+        def njit(*args, **kwargs):
+            if args and callable(args[0]):
+                return args[0]
+            return lambda fn: fn
+
+
+F64 = NDArray[np.float64]  # the kernels' float arrays
+I64 = NDArray[np.int64]  # the layout table
+# a plant's numba kernel fg(x, params, f, g): fills the flat f_(j,i)(x) and g_(j,i)(x) in place
+FgKernel = Callable[[F64, F64, F64, F64], None]
 
 
 # Layout columns (one row per level, levels of a chain consecutive, chains in order)
@@ -77,7 +93,7 @@ class ChainSpec:
     """
 
     widths: tuple[int, ...]
-    gains: tuple
+    gains: tuple[ArrayLike, ...]
     filters: tuple[FilterParams, ...]
 
     def __post_init__(self) -> None:
@@ -104,7 +120,7 @@ class ChainSpec:
         return len(self.widths) - 1
 
 
-def _gain_matrix(k, w: int) -> np.ndarray:
+def _gain_matrix(k: ArrayLike, w: int) -> F64:
     mat = np.asarray(k, dtype=float)
     if mat.ndim == 0:
         mat = float(mat) * np.eye(w)
@@ -121,14 +137,14 @@ def _gain_matrix(k, w: int) -> np.ndarray:
 class Layout:
     """Flat-array packing of a :class:`ChainSystem` for the numba kernels."""
 
-    table: np.ndarray  # int64 (levels, N_LAYOUT)
-    gains: np.ndarray  # flat k matrices
-    filter_a: np.ndarray  # a = 2ζω_n per level (0 for last levels)
-    filter_b: np.ndarray  # b = ω_n/(2ζ)
-    mag_lo: np.ndarray
-    mag_hi: np.ndarray
-    rate_lo: np.ndarray
-    rate_hi: np.ndarray
+    table: I64  # int64 (levels, N_LAYOUT)
+    gains: F64  # flat k matrices
+    filter_a: F64  # a = 2ζω_n per level (0 for last levels)
+    filter_b: F64  # b = ω_n/(2ζ)
+    mag_lo: F64
+    mag_hi: F64
+    rate_lo: F64
+    rate_hi: F64
     n_state: int  # total width of x
     n_ctrl: int  # controller state: q1, q2 per filter, ξ per non-last level
     n_g: int  # flat size of all g matrices
@@ -153,12 +169,12 @@ class Layout:
 class Workspace:
     """Scratch buffers so the kernels never allocate in the inner loop."""
 
-    f: np.ndarray
-    g: np.ndarray
-    v: np.ndarray
-    alpha: np.ndarray
-    u: np.ndarray
-    work: np.ndarray
+    f: F64
+    g: F64
+    v: F64
+    alpha: F64
+    u: F64
+    work: F64
 
 
 class ChainSystem:
@@ -173,10 +189,16 @@ class ChainSystem:
         if not chains:
             raise ValueError("an m-triangular system needs at least one chain")
         self.chains = tuple(chains)
-        rows, kflat = [], []
-        fa, fb, mlo, mhi, rlo, rhi = [], [], [], [], [], []
+        rows: list[list[int]] = []
+        kflat: list[float] = []
+        fa: list[float] = []
+        fb: list[float] = []
+        mlo: list[float] = []
+        mhi: list[float] = []
+        rlo: list[float] = []
+        rhi: list[float] = []
         xo = go = ko = qo = ao = ubo = uo = limo = 0
-        first_gains = []
+        first_gains: list[float] = []
         for j, chain in enumerate(self.chains):
             n = chain.levels
             for i in range(n):
@@ -277,7 +299,7 @@ class ChainSystem:
 
 
 @njit(cache=True, error_model="numpy")
-def _solve_inplace(a, b, n):
+def _solve_inplace(a: F64, b: F64, n: int) -> bool:
     """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
 
     Overwrites ``a`` and leaves y in ``b``.  Returns False if a pivot is
@@ -323,7 +345,7 @@ def _solve_inplace(a, b, n):
 
 
 @njit(cache=True, error_model="numpy")
-def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
+def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
     For square g this is g⁻¹.  Returns False when g is singular.
@@ -364,7 +386,17 @@ def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
 
 
 @njit(cache=True, error_model="numpy")
-def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
+def command_filter_accel(
+    q1: float,
+    q2: float,
+    alpha: float,
+    a: float,
+    b: float,
+    mag_lo: float,
+    mag_hi: float,
+    rate_lo: float,
+    rate_hi: float,
+) -> float:
     """q̇2 of the Fig. 1 command filter for one component (q̇1 = q2).
 
     q̇2 = a[S^R(b[S^M(α) − q1]) − q2] with S^M, S^R clamps to [mag_lo, mag_hi]
@@ -384,7 +416,26 @@ def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
 
 
 @njit(cache=True, error_model="numpy")
-def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, dcs, u, v, alpha, work):
+def controller_eval(
+    x: F64,
+    f: F64,
+    g: F64,
+    cs: F64,
+    ubar: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    dcs: F64,
+    u: F64,
+    v: F64,
+    alpha: F64,
+    work: F64,
+) -> int:
     """Evaluate the Section V controller at one instant.
 
     Parameters
@@ -492,7 +543,7 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, 
 
 
 @njit(cache=True, error_model="numpy")
-def storage_value(v):
+def storage_value(v: F64) -> float:
     """V = ½vᵀv, the storage function of Lemma 1."""
     s = 0.0
     for k in range(v.shape[0]):
@@ -501,7 +552,7 @@ def storage_value(v):
 
 
 @njit(cache=True, error_model="numpy")
-def supply_rate(v, ubar, table, epsilon_b):
+def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
     s = 0.0
     for l in range(table.shape[0]):
@@ -515,7 +566,7 @@ def supply_rate(v, ubar, table, epsilon_b):
 
 
 @njit(cache=True, error_model="numpy")
-def extract_vbar(v, table, out):
+def extract_vbar(v: F64, table: I64, out: F64) -> None:
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
             xo = table[l, XO]
@@ -526,8 +577,29 @@ def extract_vbar(v, table, out):
 
 @njit(cache=True, error_model="numpy")
 def _triangular_rhs(
-    z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work, dz
-):
+    z: F64,
+    ubar: F64,
+    fg: FgKernel,
+    fg_params: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nx: int,
+    nc: int,
+    f: F64,
+    g: F64,
+    v: F64,
+    alpha: F64,
+    u: F64,
+    work: F64,
+    dz: F64,
+) -> int:
     """Closed loop of the controller with a plant that *is* the triangular model.
 
     z = [x (nx), controller state (nc), ∫ supply].  Returns the controller status.
@@ -558,8 +630,29 @@ def _triangular_rhs(
 
 @njit(cache=True, error_model="numpy")
 def _simulate_triangular(
-    z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work
-):
+    z0: F64,
+    ubar_seq: F64,
+    h: float,
+    fg: FgKernel,
+    fg_params: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nx: int,
+    nc: int,
+    f: F64,
+    g: F64,
+    v: F64,
+    alpha: F64,
+    u: F64,
+    work: F64,
+) -> tuple[F64, F64, int]:
     """RK4 with ū held per step; returns (trajectory of z, V per step, status)."""
     nsteps = ubar_seq.shape[0]
     nz = z0.shape[0]
@@ -731,13 +824,13 @@ def _simulate_triangular(
 
 def simulate_triangular(
     system: ChainSystem,
-    fg,
-    fg_params: np.ndarray,
-    x0: np.ndarray,
-    ctrl0: np.ndarray,
-    ubar_seq: np.ndarray,
+    fg: FgKernel,
+    fg_params: ArrayLike,
+    x0: ArrayLike,
+    ctrl0: ArrayLike,
+    ubar_seq: ArrayLike,
     step_s: float,
-):
+) -> tuple[F64, F64, bool]:
     """Integrate the controller in closed loop with its own triangular model.
 
     Parameters

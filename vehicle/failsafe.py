@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.lag import LagGains
@@ -65,10 +67,10 @@ class LinkLossFailsafe:
         after_s: float = 2.0,
         recover_s: float = 1.0,
         gains: LagGains | None = None,
-        home=(0.0, 0.0, 0.0),
+        home: ArrayLike = (0.0, 0.0, 0.0),
         land_speed_mps: float = 0.5,
         home_radius_m: float = 0.3,
-    ):
+    ) -> None:
         self.action = FailsafeAction(action)
         for name, value in (
             ("period_s", period_s),
@@ -102,7 +104,7 @@ class LinkLossFailsafe:
     def link_silence_s(self) -> float:
         return self.silent_ticks * self.period_s
 
-    def tick(self, fresh: bool, position, yaw: float) -> FailsafeState:
+    def tick(self, fresh: bool, position: ArrayLike, yaw: float) -> FailsafeState:
         """Advance one network period; ``fresh`` = a valid downlink sample arrived in it.
 
         Returns the state after this period (the caller asks :meth:`command` when active).
@@ -128,7 +130,7 @@ class LinkLossFailsafe:
             self.recoveries += 1
         return self.state
 
-    def _engage(self, position: np.ndarray, yaw: float) -> None:
+    def _engage(self, position: NDArray[np.float64], yaw: float) -> None:
         self.activations += 1
         self.local = NaiveCompensator(self.gains, self.period_s, 4)
         self.target = np.array([position[0], position[1], position[2], yaw])
@@ -140,7 +142,7 @@ class LinkLossFailsafe:
         if self.state is FailsafeState.RTL:
             self.target[0:2] = self.home[0:2]
 
-    def command(self, vbar, position) -> np.ndarray:
+    def command(self, vbar: ArrayLike, position: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
         """ū for the next period from the on-board lag: ū = −H(v̄ − x_target)."""
         if self.state is FailsafeState.RTL:
             if math.hypot(position[0] - self.home[0], position[1] - self.home[1]) < self.home_radius:
@@ -148,4 +150,5 @@ class LinkLossFailsafe:
         if self.state is FailsafeState.LAND:
             # D grows towards 0 (the ground) at the landing speed
             self.target[2] = min(0.0, self.target[2] + self.land_speed * self.period_s)
+        assert self.local is not None, "command() is asked only while the failsafe is active"
         return -self.local.step(np.asarray(vbar, dtype=float), self.target)

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 def _finite_positive(name: str, value: float) -> None:
@@ -66,7 +68,7 @@ class QuadrotorParams:
         """Total thrust m·g that holds hover."""
         return self.mass_kg * self.gravity
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> NDArray[np.float64]:
         """Packed float64 vector read by the compiled kernels (see ``wavehil.vehicle.quadrotor``)."""
         ixx, iyy, izz = self.inertia_kgm2
         return np.array(
@@ -199,5 +201,5 @@ class VehicleConfig:
     def resolved_filters(self) -> tuple[tuple[FilterParams, ...], ...]:
         return self.filters if self.filters is not None else default_filters(self.quad)
 
-    def replace(self, **changes) -> VehicleConfig:
+    def replace(self, **changes: Any) -> VehicleConfig:
         return replace(self, **changes)
