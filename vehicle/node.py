@@ -21,14 +21,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import controller_name, receiver_name
+from wavehil.shared.mavcodec import MavEndpoint, controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
-from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
 from wavehil.shared.samples import Direction, WavePacket, sample_energy
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 
@@ -55,13 +57,13 @@ class VehicleNode:
     def __init__(
         self,
         config: LoopConfig,
-        codec,
-        endpoint=None,
+        codec: WaveCodec,
+        endpoint: MavEndpoint | None = None,
         vehicle_id: int = 1,
-        start=(0.0, 0.0, 0.0, 0.0),
+        start: ArrayLike = (0.0, 0.0, 0.0, 0.0),
         vehicle: VehicleConfig | None = None,
         max_lead_ticks: int | None = None,
-    ):
+    ) -> None:
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -75,9 +77,9 @@ class VehicleNode:
         self.controller = config.controller
         self.policy = config.receiver
         self.epsilon = config.scattering_gain
-        start = np.asarray(start, dtype=float)
+        start_a = np.asarray(start, dtype=float)
         self.loop = QuadrotorLoop(
-            vehicle, config.model, self._loop_mode(), self.epsilon, start_ned=start[:3], start_yaw=float(start[3])
+            vehicle, config.model, self._loop_mode(), self.epsilon, start_ned=start_a[:3], start_yaw=float(start_a[3])
         )
         aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
         self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
@@ -104,16 +106,17 @@ class VehicleNode:
     def _loop_mode(self) -> LoopMode:
         return LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
 
-    def _make_receiver(self):
+    def _make_receiver(self) -> Receiver:
         policy = self.policy if self.passive else ReceiverPolicy.HOLD_LAST
         return make_receiver(policy, CHANNELS, self.config.playout_ticks)
 
-    def apply_mode(self, msg, events: list[str]) -> None:
+    def apply_mode(self, msg: Any, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
+        # msg: a pymavlink message object (untyped: its fields are attributes generated from the dialect)
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
             return
-        changed = []
+        changed: list[str] = []
         if msg.controller != 255:
             self.controller = ControllerKind(controller_name(msg.controller))
             self.loop.mode = self._loop_mode()
@@ -147,8 +150,8 @@ class VehicleNode:
         frame = self._frame(j, t, values)
         return [] if frame is None else [frame]
 
-    def _frame(self, j: int, t: float, values) -> bytes | None:
-        values = tuple(float(x) for x in values)
+    def _frame(self, j: int, t: float, wave: Iterable[float]) -> bytes | None:
+        values = tuple(float(x) for x in wave)
         if not all(math.isfinite(x) for x in values):
             self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
             return None
@@ -240,6 +243,7 @@ class VehicleNode:
 
     def advance_block(self) -> float:
         """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
+        energy: float  # QuadrotorLoop.advance is not annotated yet
         _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
         return energy
 
@@ -263,13 +267,13 @@ class VehicleNode:
         """Energy the downlink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict:
+    def receiver_counts(self) -> dict[str, int]:
         return {
             n: int(getattr(self.rx, n))
             for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
         }
 
-    def failsafe_summary(self) -> dict:
+    def failsafe_summary(self) -> dict[str, int | str]:
         fs = self.failsafe
         return {
             "action": fs.action.value,
