@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_left, bisect_right
+from collections.abc import Iterable
 from numbers import Integral, Real
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["SetpointSchedule", "SetpointLimits", "ipes_reference", "parse_setpoint", "SETPOINT_SIZE"]
 
@@ -23,7 +25,7 @@ __all__ = ["SetpointSchedule", "SetpointLimits", "ipes_reference", "parse_setpoi
 SETPOINT_SIZE = 4
 
 
-def _time(t, name: str = "t") -> float:
+def _time(t: object, name: str = "t") -> float:
     if isinstance(t, bool) or not isinstance(t, Real):
         raise ValueError(f"{name} must be a finite real number of seconds, got {t!r}")
     out = float(t)
@@ -32,7 +34,7 @@ def _time(t, name: str = "t") -> float:
     return out
 
 
-def _setpoint(value, name: str) -> tuple[float, float, float, float]:
+def _setpoint(value: ArrayLike, name: str) -> tuple[float, float, float, float]:
     arr = np.asarray(value)
     if arr.dtype.kind not in "iuf" or arr.shape != (SETPOINT_SIZE,):
         raise ValueError(f"{name} must be 4 real numbers (n, e, d, yaw), got {value!r}")
@@ -62,9 +64,9 @@ class SetpointSchedule:
 
     __slots__ = ("_start", "_times", "_values")
 
-    def __init__(self, start, entries=()) -> None:
+    def __init__(self, start: ArrayLike, entries: Iterable[tuple[float, ArrayLike]] = ()) -> None:
         self._start = _setpoint(start, "start")
-        parsed = []
+        parsed: list[tuple[float, tuple[float, float, float, float]]] = []
         for k, item in enumerate(entries):
             try:
                 t, value = item
@@ -82,14 +84,14 @@ class SetpointSchedule:
                 self._values.append(v)
 
     @staticmethod
-    def _check_entry(t, value, name: str):
+    def _check_entry(t: object, value: ArrayLike, name: str) -> tuple[float, tuple[float, float, float, float]]:
         ts = _time(t, f"{name} time")
         if ts < 0.0:
             raise ValueError(f"{name} time must be >= 0, got {t!r}")
         return ts, _setpoint(value, f"{name} value")
 
     @property
-    def start(self) -> np.ndarray:
+    def start(self) -> NDArray[np.float64]:
         """Copy of the setpoint held before the first entry."""
         return np.array(self._start)
 
@@ -104,7 +106,7 @@ class SetpointSchedule:
     def __repr__(self) -> str:
         return f"SetpointSchedule(start={self._start!r}, entries={list(self.entries)!r})"
 
-    def add(self, t_s, value) -> None:
+    def add(self, t_s: float, value: ArrayLike) -> None:
         """Live setpoint: from ``t_s`` on the setpoint is ``value``.
 
         Every entry at or after ``t_s`` is discarded (the new command supersedes the plan).
@@ -116,15 +118,15 @@ class SetpointSchedule:
         self._times.append(ts)
         self._values.append(v)
 
-    def _value_tuple(self, t: float):
+    def _value_tuple(self, t: float) -> tuple[float, float, float, float]:
         k = bisect_right(self._times, t) - 1
         return self._start if k < 0 else self._values[k]
 
-    def value_at(self, t) -> np.ndarray:
+    def value_at(self, t: float) -> NDArray[np.float64]:
         """x_d(t), shape (4,).  At an entry's time the new value already holds."""
         return np.array(self._value_tuple(_time(t)))
 
-    def integral(self, t0, t1) -> np.ndarray:
+    def integral(self, t0: float, t1: float) -> NDArray[np.float64]:
         """∫_{t0}^{t1} x_d(t) dt, exact for the piecewise-constant x_d; requires t0 <= t1."""
         a = _time(t0, "t0")
         b = _time(t1, "t1")
@@ -148,7 +150,7 @@ class SetpointSchedule:
         return np.array(acc)
 
 
-def ipes_reference(schedule: SetpointSchedule, j, period_s) -> np.ndarray:
+def ipes_reference(schedule: SetpointSchedule, j: int, period_s: float) -> NDArray[np.float64]:
     """Non-causal IPES reference r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt.
 
     See docs/theory.md §1.6.  Computed as −√T_N times the mean of x_d over the period,
@@ -235,7 +237,7 @@ class SetpointLimits:
         max_altitude_m: float = 30.0,
         min_altitude_m: float = 0.0,
         max_step_m: float = 20.0,
-    ):
+    ) -> None:
         for name, value in (("geofence_m", geofence_m), ("max_altitude_m", max_altitude_m), ("max_step_m", max_step_m)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
@@ -246,7 +248,7 @@ class SetpointLimits:
         self.min_altitude_m = float(min_altitude_m)
         self.max_step_m = float(max_step_m)
 
-    def check(self, value, current=None) -> tuple[float, float, float, float]:
+    def check(self, value: ArrayLike, current: ArrayLike | None = None) -> tuple[float, float, float, float]:
         """Return the validated setpoint (yaw wrapped near ``current``) or raise ValueError saying why."""
         n, e, d, yaw = _setpoint(value, "setpoint")
         if math.hypot(n, e) > self.geofence_m:
