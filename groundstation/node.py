@@ -15,15 +15,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import controller_name, receiver_name
+from wavehil.shared.mavcodec import MavEndpoint, controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
-from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
 from wavehil.shared.samples import Direction, WavePacket, sample_energy
 
 from .compensator import WaveCompensator
@@ -50,13 +51,13 @@ class GroundNode:
     def __init__(
         self,
         config: LoopConfig,
-        codec,
-        endpoint=None,
+        codec: WaveCodec,
+        endpoint: MavEndpoint | None = None,
         vehicle_id: int = 1,
         setpoints: SetpointSchedule | None = None,
         limits: SetpointLimits | None = None,
         max_lead_ticks: int | None = None,
-    ):
+    ) -> None:
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -78,6 +79,8 @@ class GroundNode:
         self.sent = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
+        self.rx: Receiver
         self._build_loop()
 
     @property
@@ -94,8 +97,9 @@ class GroundNode:
             self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks)
 
     # ------------------------------------------------------------------ inputs
-    def take_setpoint(self, msg, t: float, events: list[str]) -> None:
+    def take_setpoint(self, msg: Any, t: float, events: list[str]) -> None:
         """A SET_POSITION_TARGET_LOCAL_NED: position + yaw within the limits, from time t on."""
+        # msg (here and in apply_mode): a pymavlink message object, untyped (fields are generated attributes)
         if msg.target_system not in (0, self.vehicle_id):
             self.setpoint_rejects += 1
             return
@@ -112,7 +116,7 @@ class GroundNode:
         self.schedule.add(t, value)
         events.append(f"ground: setpoint {value[0]:.2f},{value[1]:.2f},{value[2]:.2f},{value[3]:.2f}")
 
-    def apply_mode(self, msg, events: list[str]) -> None:
+    def apply_mode(self, msg: Any, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
@@ -183,7 +187,7 @@ class GroundNode:
         """Energy the uplink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict:
+    def receiver_counts(self) -> dict[str, int]:
         return {
             n: int(getattr(self.rx, n))
             for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
