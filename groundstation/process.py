@@ -16,7 +16,10 @@ STATUSTEXT saying why.
 
 from __future__ import annotations
 
+import argparse
 import math
+from collections.abc import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -24,13 +27,25 @@ from wavehil.shared.mavcodec import controller_code, receiver_code
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
-from wavehil.shared.signing import process_signing
+from wavehil.shared.signing import SigningSetup, process_signing
 from wavehil.shared.transport import Node
 
 from .node import MODE, SETPOINT, WAVE, GroundNode
 from .setpoint import SetpointLimits, SetpointSchedule
 
 POSITION_YAW_MASK = 0b0000_1001_1111_1000  # ignore velocity, acceleration, yaw rate: use x, y, z, yaw
+
+
+class Bridge(Protocol):
+    """What the ground process needs of the GCS bridge the application layer builds."""
+
+    def close(self) -> None: ...
+
+    def summary(self) -> dict[str, Any]: ...
+
+
+#: ``bridge_factory(node, args, signing)``: the bridge, or None when none is configured
+BridgeFactory = Callable[[Node, argparse.Namespace, SigningSetup], Bridge | None]
 
 
 class GroundProcess:
@@ -40,7 +55,9 @@ class GroundProcess:
     process, built by the application layer; it needs ``close()`` and ``summary()``.
     """
 
-    def __init__(self, node: Node, args, clock: Clock, bridge_factory=None):
+    def __init__(
+        self, node: Node, args: argparse.Namespace, clock: Clock, bridge_factory: BridgeFactory | None = None
+    ) -> None:
         self.node = node
         self.keys = node.keys
         self.vid = self.keys.vehicle_id
@@ -144,7 +161,7 @@ class GroundProcess:
             self.tick(j, t)
             j += 1
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         g = self.ground
         self.deliveries.write()
         return {
@@ -168,7 +185,7 @@ class GroundProcess:
         }
 
 
-def main(args, bridge_factory=None) -> int:
+def main(args: argparse.Namespace, bridge_factory: BridgeFactory | None = None) -> int:
     """Run the ground process (``args.loop``: the resolved LoopConfig; the CLI is in :mod:`wavehil.app.sides`).
 
     Nice −5 for the process and its Zenoh threads (the loop thread ticks at T_N: no SCHED_FIFO).

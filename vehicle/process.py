@@ -15,7 +15,9 @@ the network ticks stay aligned with the other processes.
 
 from __future__ import annotations
 
+import argparse
 import math
+from typing import Any
 
 from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
 from wavehil.shared.packets import TickOutput
@@ -34,7 +36,7 @@ MAV_AUTOPILOT_GENERIC = 0
 class VehicleProcess:
     """Timing and I/O around one :class:`~wavehil.vehicle.node.VehicleNode` (the loop itself)."""
 
-    def __init__(self, node: Node, args, clock: Clock):
+    def __init__(self, node: Node, args: argparse.Namespace, clock: Clock) -> None:
         self.node = node
         self.keys = node.keys
         self.clock = clock
@@ -171,7 +173,7 @@ class VehicleProcess:
                 self.event(text)
             k += 1
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, Any]:
         v = self.vehicle
         loop = v.loop
         self.deliveries.write()
@@ -204,6 +206,6 @@ class VehicleProcess:
         }
 
 
-def main(args) -> int:
+def main(args: argparse.Namespace) -> int:
     """Run the vehicle process (``args.loop``: the resolved LoopConfig; the CLI is in :mod:`wavehil.app.sides`)."""
     return serve("vehicle", args, lambda node, clock: VehicleProcess(node, args, clock), realtime=args.realtime)
