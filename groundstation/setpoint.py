@@ -15,6 +15,7 @@ import math
 from bisect import bisect_left, bisect_right
 from collections.abc import Iterable
 from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -150,7 +151,7 @@ class SetpointSchedule:
         return np.array(acc)
 
 
-def ipes_reference(schedule: SetpointSchedule, j: int, period_s: float) -> NDArray[np.float64]:
+def ipes_reference(schedule: SetpointSchedule, j: int | np.integer[Any], period_s: float) -> NDArray[np.float64]:
     """Non-causal IPES reference r_c(j) = −(1/√T_N) ∫_{jT_N}^{(j+1)T_N} x_d(t) dt.
 
     See docs/theory.md §1.6.  Computed as −√T_N times the mean of x_d over the period,

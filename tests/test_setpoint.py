@@ -156,7 +156,7 @@ def test_ipes_reference_validation():
     s = schedule()
     for j in (-1, 1.5, True, "1"):
         with pytest.raises(ValueError, match="j"):
-            ipes_reference(s, j, 0.02)
+            ipes_reference(s, j, 0.02)  # type: ignore[arg-type]  # the wrong types are the point
     for T in (0.0, -0.02, math.nan, math.inf):
         with pytest.raises(ValueError, match="period_s"):
             ipes_reference(s, 0, T)
