@@ -14,16 +14,17 @@ loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import controller_name, receiver_name
+from wavehil.shared.mavcodec import MavEndpoint, controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
-from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
 from wavehil.shared.samples import Direction, WavePacket, sample_energy
 
 from .compensator import WaveCompensator
@@ -47,9 +48,16 @@ class GroundNode:
     :class:`~wavehil.vehicle.node.VehicleNode`.
     """
 
-    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
-                 setpoints: SetpointSchedule | None = None, limits: SetpointLimits | None = None,
-                 max_lead_ticks: int | None = None):
+    def __init__(
+        self,
+        config: LoopConfig,
+        codec: WaveCodec,
+        endpoint: MavEndpoint | None = None,
+        vehicle_id: int = 1,
+        setpoints: SetpointSchedule | None = None,
+        limits: SetpointLimits | None = None,
+        max_lead_ticks: int | None = None,
+    ) -> None:
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -66,11 +74,13 @@ class GroundNode:
         self.rejects = RejectCounter()
         self.setpoint_rejects = 0
         self.sent_energy = 0.0
-        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
+        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
         self.ticks = 0
         self.sent = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
+        self.rx: Receiver
         self._build_loop()
 
     @property
@@ -87,8 +97,9 @@ class GroundNode:
             self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks)
 
     # ------------------------------------------------------------------ inputs
-    def take_setpoint(self, msg, t: float, events: list[str]) -> None:
+    def take_setpoint(self, msg: Any, t: float, events: list[str]) -> None:
         """A SET_POSITION_TARGET_LOCAL_NED: position + yaw within the limits, from time t on."""
+        # msg (here and in apply_mode): a pymavlink message object, untyped (fields are generated attributes)
         if msg.target_system not in (0, self.vehicle_id):
             self.setpoint_rejects += 1
             return
@@ -105,7 +116,7 @@ class GroundNode:
         self.schedule.add(t, value)
         events.append(f"ground: setpoint {value[0]:.2f},{value[1]:.2f},{value[2]:.2f},{value[3]:.2f}")
 
-    def apply_mode(self, msg, events: list[str]) -> None:
+    def apply_mode(self, msg: Any, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
@@ -125,8 +136,9 @@ class GroundNode:
         out = TickOutput()
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.UP, j,
-                                     self.max_lead_ticks, self.rejects)
+                packet = decode_wave(
+                    self.codec, payload, self.vehicle_id, Direction.UP, j, self.max_lead_ticks, self.rejects
+                )
                 if packet is None:
                     continue
                 self.rx.offer(packet)
@@ -151,12 +163,19 @@ class GroundNode:
         values = tuple(float(x) for x in command)
         if all(math.isfinite(x) for x in values):
             self.sent_energy += sample_energy(values)
-            packet = WavePacket(self.vehicle_id, Direction.DOWN, j, int(round(t * 1e6)), values, self.sent_energy,
-                                int(round(self.period_s * 1e6)))
+            packet = WavePacket(
+                self.vehicle_id,
+                Direction.DOWN,
+                j,
+                int(round(t * 1e6)),
+                values,
+                self.sent_energy,
+                int(round(self.period_s * 1e6)),
+            )
             out.frames.append(self.codec.encode(packet))
             self.sent += 1
         else:
-            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
         self.ticks += 1
         if not self.vehicle_seen and j == self._silence_warning_tick:
             out.events.append("ground: no uplink from the vehicle after 3 s")
@@ -168,6 +187,8 @@ class GroundNode:
         """Energy the uplink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict:
-        return {n: int(getattr(self.rx, n)) for n in
-                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+    def receiver_counts(self) -> dict[str, int]:
+        return {
+            n: int(getattr(self.rx, n))
+            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+        }

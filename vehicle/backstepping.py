@@ -34,13 +34,30 @@ on the physical quadrotor.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
-from numba import njit
+from numpy.typing import ArrayLike, NDArray
 
 from .params import FilterParams
+
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
+
+if TYPE_CHECKING:
+    # numba has no stubs: to mypy its njit is Any, which would make every kernel untyped.  Only the
+    # njit(options) form is used; it returns the function compiled, called with the same arguments.
+    def njit(*args: Any, **kwargs: Any) -> Callable[[_Fn], _Fn]: ...
+
+else:
+    from numba import njit
+
+
+F64 = NDArray[np.float64]  # the kernels' float arrays
+I64 = NDArray[np.int64]  # the layout table
+# a plant's numba kernel fg(x, params, f, g): fills the flat f_(j,i)(x) and g_(j,i)(x) in place
+FgKernel = Callable[[F64, F64, F64, F64], None]
 
 
 # Layout columns (one row per level, levels of a chain consecutive, chains in order)
@@ -68,7 +85,7 @@ class ChainSpec:
     """
 
     widths: tuple[int, ...]
-    gains: tuple
+    gains: tuple[ArrayLike, ...]
     filters: tuple[FilterParams, ...]
 
     def __post_init__(self) -> None:
@@ -77,7 +94,7 @@ class ChainSpec:
             raise ValueError("a chain needs at least one level and an input width")
         if any(int(w) != w or w < 1 for w in self.widths):
             raise ValueError(f"widths must be positive integers, got {self.widths}")
-        for a, b in zip(self.widths[:-1], self.widths[1:]):
+        for a, b in zip(self.widths[:-1], self.widths[1:], strict=True):
             if b < a:
                 raise ValueError(f"widths must not shrink along a chain (full row rank g), got {self.widths}")
         if len(self.gains) != n:
@@ -86,9 +103,7 @@ class ChainSpec:
             raise ValueError(f"chain with {n} levels needs {n - 1} command filters, got {len(self.filters)}")
         for i, flt in enumerate(self.filters):
             if flt.width != self.widths[i + 1]:
-                raise ValueError(
-                    f"filter {i + 1} has width {flt.width}, level {i + 2} has width {self.widths[i + 1]}"
-                )
+                raise ValueError(f"filter {i + 1} has width {flt.width}, level {i + 2} has width {self.widths[i + 1]}")
         for i, k in enumerate(self.gains):
             _gain_matrix(k, self.widths[i])
 
@@ -97,7 +112,7 @@ class ChainSpec:
         return len(self.widths) - 1
 
 
-def _gain_matrix(k, w: int) -> np.ndarray:
+def _gain_matrix(k: ArrayLike, w: int) -> F64:
     mat = np.asarray(k, dtype=float)
     if mat.ndim == 0:
         mat = float(mat) * np.eye(w)
@@ -114,27 +129,30 @@ def _gain_matrix(k, w: int) -> np.ndarray:
 class Layout:
     """Flat-array packing of a :class:`ChainSystem` for the numba kernels."""
 
-    table: np.ndarray        # int64 (levels, N_LAYOUT)
-    gains: np.ndarray        # flat k matrices
-    filter_a: np.ndarray     # a = 2ζω_n per level (0 for last levels)
-    filter_b: np.ndarray     # b = ω_n/(2ζ)
-    mag_lo: np.ndarray
-    mag_hi: np.ndarray
-    rate_lo: np.ndarray
-    rate_hi: np.ndarray
-    n_state: int             # total width of x
-    n_ctrl: int              # controller state: q1, q2 per filter, ξ per non-last level
-    n_g: int                 # flat size of all g matrices
+    table: I64  # int64 (levels, N_LAYOUT)
+    gains: F64  # flat k matrices
+    filter_a: F64  # a = 2ζω_n per level (0 for last levels)
+    filter_b: F64  # b = ω_n/(2ζ)
+    mag_lo: F64
+    mag_hi: F64
+    rate_lo: F64
+    rate_hi: F64
+    n_state: int  # total width of x
+    n_ctrl: int  # controller state: q1, q2 per filter, ξ per non-last level
+    n_g: int  # flat size of all g matrices
     n_alpha: int
-    n_input: int             # total width of u = (u_1, …, u_m)
-    n_bar: int               # width of ū and v̄
+    n_input: int  # total width of u = (u_1, …, u_m)
+    n_bar: int  # width of ū and v̄
     max_width: int
-    epsilon_b: float         # λ_min(diag k_(j,1))
+    epsilon_b: float  # λ_min(diag k_(j,1))
 
-    def buffers(self) -> "Workspace":
+    def buffers(self) -> Workspace:
         return Workspace(
-            f=np.zeros(self.n_state), g=np.zeros(self.n_g), v=np.zeros(self.n_state),
-            alpha=np.zeros(self.n_alpha), u=np.zeros(self.n_input),
+            f=np.zeros(self.n_state),
+            g=np.zeros(self.n_g),
+            v=np.zeros(self.n_state),
+            alpha=np.zeros(self.n_alpha),
+            u=np.zeros(self.n_input),
             work=np.zeros(4 * self.max_width * self.max_width + 4 * self.max_width),
         )
 
@@ -143,12 +161,12 @@ class Layout:
 class Workspace:
     """Scratch buffers so the kernels never allocate in the inner loop."""
 
-    f: np.ndarray
-    g: np.ndarray
-    v: np.ndarray
-    alpha: np.ndarray
-    u: np.ndarray
-    work: np.ndarray
+    f: F64
+    g: F64
+    v: F64
+    alpha: F64
+    u: F64
+    work: F64
 
 
 class ChainSystem:
@@ -163,10 +181,16 @@ class ChainSystem:
         if not chains:
             raise ValueError("an m-triangular system needs at least one chain")
         self.chains = tuple(chains)
-        rows, kflat = [], []
-        fa, fb, mlo, mhi, rlo, rhi = [], [], [], [], [], []
+        rows: list[list[int]] = []
+        kflat: list[float] = []
+        fa: list[float] = []
+        fb: list[float] = []
+        mlo: list[float] = []
+        mhi: list[float] = []
+        rlo: list[float] = []
+        rhi: list[float] = []
         xo = go = ko = qo = ao = ubo = uo = limo = 0
-        first_gains = []
+        first_gains: list[float] = []
         for j, chain in enumerate(self.chains):
             n = chain.levels
             for i in range(n):
@@ -216,11 +240,20 @@ class ChainSystem:
         self.layout = Layout(
             table=np.array(rows, dtype=np.int64),
             gains=np.array(kflat, dtype=np.float64),
-            filter_a=np.array(fa), filter_b=np.array(fb),
-            mag_lo=np.array(mlo, dtype=np.float64), mag_hi=np.array(mhi, dtype=np.float64),
-            rate_lo=np.array(rlo, dtype=np.float64), rate_hi=np.array(rhi, dtype=np.float64),
-            n_state=xo, n_ctrl=xio, n_g=go, n_alpha=ao, n_input=uo, n_bar=ubo,
-            max_width=max(widths), epsilon_b=float(min(first_gains)),
+            filter_a=np.array(fa),
+            filter_b=np.array(fb),
+            mag_lo=np.array(mlo, dtype=np.float64),
+            mag_hi=np.array(mhi, dtype=np.float64),
+            rate_lo=np.array(rlo, dtype=np.float64),
+            rate_hi=np.array(rhi, dtype=np.float64),
+            n_state=xo,
+            n_ctrl=xio,
+            n_g=go,
+            n_alpha=ao,
+            n_input=uo,
+            n_bar=ubo,
+            max_width=max(widths),
+            epsilon_b=float(min(first_gains)),
         )
 
     @property
@@ -258,7 +291,7 @@ class ChainSystem:
 
 
 @njit(cache=True, error_model="numpy")
-def _solve_inplace(a, b, n):
+def _solve_inplace(a: F64, b: F64, n: int) -> bool:
     """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
 
     Overwrites ``a`` and leaves y in ``b``.  Returns False if a pivot is
@@ -304,7 +337,7 @@ def _solve_inplace(a, b, n):
 
 
 @njit(cache=True, error_model="numpy")
-def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
+def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
     For square g this is g⁻¹.  Returns False when g is singular.
@@ -316,7 +349,7 @@ def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
         out[ao] = rhs[0] / d
         return True
     a = work[: w * w].reshape((w, w))
-    b = work[w * w: w * w + w]
+    b = work[w * w : w * w + w]
     if w == wn:
         for r in range(w):
             b[r] = rhs[r]
@@ -345,7 +378,17 @@ def _right_inverse_apply(g, go, w, wn, rhs, out, ao, work):
 
 
 @njit(cache=True, error_model="numpy")
-def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
+def command_filter_accel(
+    q1: float,
+    q2: float,
+    alpha: float,
+    a: float,
+    b: float,
+    mag_lo: float,
+    mag_hi: float,
+    rate_lo: float,
+    rate_hi: float,
+) -> float:
     """q̇2 of the Fig. 1 command filter for one component (q̇1 = q2).
 
     q̇2 = a[S^R(b[S^M(α) − q1]) − q2] with S^M, S^R clamps to [mag_lo, mag_hi]
@@ -365,8 +408,26 @@ def command_filter_accel(q1, q2, alpha, a, b, mag_lo, mag_hi, rate_lo, rate_hi):
 
 
 @njit(cache=True, error_model="numpy")
-def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                    dcs, u, v, alpha, work):
+def controller_eval(
+    x: F64,
+    f: F64,
+    g: F64,
+    cs: F64,
+    ubar: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    dcs: F64,
+    u: F64,
+    v: F64,
+    alpha: F64,
+    work: F64,
+) -> int:
     """Evaluate the Section V controller at one instant.
 
     Parameters
@@ -393,7 +454,7 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
             mw = table[l, WN]
         if table[l, W] > mw:
             mw = table[l, W]
-    rhs = work[4 * mw * mw + mw: 4 * mw * mw + 2 * mw]
+    rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
     status = 0
     for l in range(nlev):
         w = table[l, W]
@@ -453,8 +514,8 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
         for k in range(wn):
             dcs[qo + k] = cs[qo + wn + k]
             dcs[qo + wn + k] = command_filter_accel(
-                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b,
-                mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k])
+                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b, mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k]
+            )
         # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
         nxt_last = table[l + 1, LAST] == 1
         xio = table[l, XIO]
@@ -474,7 +535,7 @@ def controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
 
 
 @njit(cache=True, error_model="numpy")
-def storage_value(v):
+def storage_value(v: F64) -> float:
     """V = ½vᵀv, the storage function of Lemma 1."""
     s = 0.0
     for k in range(v.shape[0]):
@@ -483,7 +544,7 @@ def storage_value(v):
 
 
 @njit(cache=True, error_model="numpy")
-def supply_rate(v, ubar, table, epsilon_b):
+def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
     s = 0.0
     for l in range(table.shape[0]):
@@ -497,17 +558,40 @@ def supply_rate(v, ubar, table, epsilon_b):
 
 
 @njit(cache=True, error_model="numpy")
-def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                    epsilon_b, nx, nc, f, g, v, alpha, u, work, dz):
+def _triangular_rhs(
+    z: F64,
+    ubar: F64,
+    fg: FgKernel,
+    fg_params: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nx: int,
+    nc: int,
+    f: F64,
+    g: F64,
+    v: F64,
+    alpha: F64,
+    u: F64,
+    work: F64,
+    dz: F64,
+) -> int:
     """Closed loop of the controller with a plant that *is* the triangular model.
 
     z = [x (nx), controller state (nc), ∫ supply].  Returns the controller status.
     """
     x = z[:nx]
-    cs = z[nx:nx + nc]
+    cs = z[nx : nx + nc]
     fg(x, fg_params, f, g)
-    status = controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                             dz[nx:nx + nc], u, v, alpha, work)
+    status = controller_eval(
+        x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, dz[nx : nx + nc], u, v, alpha, work
+    )
     for l in range(table.shape[0]):
         w = table[l, W]
         wn = table[l, WN]
@@ -527,8 +611,30 @@ def _triangular_rhs(z, ubar, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, 
 
 
 @njit(cache=True, error_model="numpy")
-def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, mlo, mhi,
-                         rlo, rhi, epsilon_b, nx, nc, f, g, v, alpha, u, work):
+def _simulate_triangular(
+    z0: F64,
+    ubar_seq: F64,
+    h: float,
+    fg: FgKernel,
+    fg_params: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nx: int,
+    nc: int,
+    f: F64,
+    g: F64,
+    v: F64,
+    alpha: F64,
+    u: F64,
+    work: F64,
+) -> tuple[F64, F64, int]:
     """RK4 with ū held per step; returns (trajectory of z, V per step, status)."""
     nsteps = ubar_seq.shape[0]
     nz = z0.shape[0]
@@ -543,39 +649,170 @@ def _simulate_triangular(z0, ubar_seq, h, fg, fg_params, table, kmat, fa, fb, ml
     tmp = np.empty(nz)
     # V at t = 0
     fg(z[:nx], fg_params, f, g)
-    controller_eval(z[:nx], f, g, z[nx:nx + nc], ubar_seq[0], table, kmat, fa, fb, mlo, mhi,
-                    rlo, rhi, k1[nx:nx + nc], u, v, alpha, work)
+    controller_eval(
+        z[:nx],
+        f,
+        g,
+        z[nx : nx + nc],
+        ubar_seq[0],
+        table,
+        kmat,
+        fa,
+        fb,
+        mlo,
+        mhi,
+        rlo,
+        rhi,
+        k1[nx : nx + nc],
+        u,
+        v,
+        alpha,
+        work,
+    )
     storage[0] = storage_value(v)
     status = 0
     for n in range(nsteps):
         ub = ubar_seq[n]
-        status |= _triangular_rhs(z, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k1)
+        status |= _triangular_rhs(
+            z,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k1,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k1[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k2)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k2,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k2[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k3)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k3,
+        )
         for k in range(nz):
             tmp[k] = z[k] + h * k3[k]
-        status |= _triangular_rhs(tmp, ub, fg, fg_params, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                                  epsilon_b, nx, nc, f, g, v, alpha, u, work, k4)
+        status |= _triangular_rhs(
+            tmp,
+            ub,
+            fg,
+            fg_params,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nx,
+            nc,
+            f,
+            g,
+            v,
+            alpha,
+            u,
+            work,
+            k4,
+        )
         for k in range(nz):
             z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
         traj[n + 1] = z
         # storage at the new state (the supply integral needs V(t) − V(0))
         fg(z[:nx], fg_params, f, g)
-        controller_eval(z[:nx], f, g, z[nx:nx + nc], ub, table, kmat, fa, fb, mlo, mhi,
-                        rlo, rhi, tmp[nx:nx + nc], u, v, alpha, work)
+        controller_eval(
+            z[:nx],
+            f,
+            g,
+            z[nx : nx + nc],
+            ub,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            tmp[nx : nx + nc],
+            u,
+            v,
+            alpha,
+            work,
+        )
         storage[n + 1] = storage_value(v)
     return traj, storage, status
 
 
-def simulate_triangular(system: ChainSystem, fg, fg_params: np.ndarray, x0: np.ndarray,
-                        ctrl0: np.ndarray, ubar_seq: np.ndarray, step_s: float):
+def simulate_triangular(
+    system: ChainSystem,
+    fg: FgKernel,
+    fg_params: ArrayLike,
+    x0: ArrayLike,
+    ctrl0: ArrayLike,
+    ubar_seq: ArrayLike,
+    step_s: float,
+) -> tuple[F64, F64, bool]:
     """Integrate the controller in closed loop with its own triangular model.
 
     Parameters
@@ -600,8 +837,27 @@ def simulate_triangular(system: ChainSystem, fg, fg_params: np.ndarray, x0: np.n
         raise ValueError("x0/ctrl0 have the wrong size for this system")
     ubar_seq = np.ascontiguousarray(ubar_seq, dtype=np.float64)
     traj, storage, status = _simulate_triangular(
-        z0, ubar_seq, float(step_s), fg, np.asarray(fg_params, dtype=np.float64), lay.table,
-        lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi,
-        lay.epsilon_b, lay.n_state, lay.n_ctrl, buf.f, buf.g, buf.v, buf.alpha, buf.u, buf.work,
+        z0,
+        ubar_seq,
+        float(step_s),
+        fg,
+        np.asarray(fg_params, dtype=np.float64),
+        lay.table,
+        lay.gains,
+        lay.filter_a,
+        lay.filter_b,
+        lay.mag_lo,
+        lay.mag_hi,
+        lay.rate_lo,
+        lay.rate_hi,
+        lay.epsilon_b,
+        lay.n_state,
+        lay.n_ctrl,
+        buf.f,
+        buf.g,
+        buf.v,
+        buf.alpha,
+        buf.u,
+        buf.work,
     )
     return traj, storage, bool(status & SINGULAR)

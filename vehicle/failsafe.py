@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.lag import LagGains
@@ -58,12 +60,24 @@ class LinkLossFailsafe:
         Home position (NED) for ``rtl``.
     """
 
-    def __init__(self, action: FailsafeAction | str = FailsafeAction.HOLD, period_s: float = 0.02,
-                 after_s: float = 2.0, recover_s: float = 1.0, gains: LagGains | None = None,
-                 home=(0.0, 0.0, 0.0), land_speed_mps: float = 0.5, home_radius_m: float = 0.3):
+    def __init__(
+        self,
+        action: FailsafeAction | str = FailsafeAction.HOLD,
+        period_s: float = 0.02,
+        after_s: float = 2.0,
+        recover_s: float = 1.0,
+        gains: LagGains | None = None,
+        home: ArrayLike = (0.0, 0.0, 0.0),
+        land_speed_mps: float = 0.5,
+        home_radius_m: float = 0.3,
+    ) -> None:
         self.action = FailsafeAction(action)
-        for name, value in (("period_s", period_s), ("after_s", after_s), ("recover_s", recover_s),
-                            ("land_speed_mps", land_speed_mps)):
+        for name, value in (
+            ("period_s", period_s),
+            ("after_s", after_s),
+            ("recover_s", recover_s),
+            ("land_speed_mps", land_speed_mps),
+        ):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"failsafe {name} must be finite and > 0, got {value!r}")
         self.period_s = float(period_s)
@@ -78,7 +92,7 @@ class LinkLossFailsafe:
         self.fresh_run = 0
         self.seen_link = False
         self.target = np.zeros(4)
-        self.last_link_pose = (np.zeros(3), 0.0)   # where the vehicle was at the last valid sample
+        self.last_link_pose = (np.zeros(3), 0.0)  # where the vehicle was at the last valid sample
         self.local: NaiveCompensator | None = None
         self.activations = 0
         self.recoveries = 0
@@ -90,7 +104,7 @@ class LinkLossFailsafe:
     def link_silence_s(self) -> float:
         return self.silent_ticks * self.period_s
 
-    def tick(self, fresh: bool, position, yaw: float) -> FailsafeState:
+    def tick(self, fresh: bool, position: ArrayLike, yaw: float) -> FailsafeState:
         """Advance one network period; ``fresh`` = a valid downlink sample arrived in it.
 
         Returns the state after this period (the caller asks :meth:`command` when active).
@@ -116,16 +130,19 @@ class LinkLossFailsafe:
             self.recoveries += 1
         return self.state
 
-    def _engage(self, position: np.ndarray, yaw: float) -> None:
+    def _engage(self, position: NDArray[np.float64], yaw: float) -> None:
         self.activations += 1
         self.local = NaiveCompensator(self.gains, self.period_s, 4)
         self.target = np.array([position[0], position[1], position[2], yaw])
-        self.state = {FailsafeAction.HOLD: FailsafeState.HOLD, FailsafeAction.RTL: FailsafeState.RTL,
-                      FailsafeAction.LAND: FailsafeState.LAND}[self.action]
+        self.state = {
+            FailsafeAction.HOLD: FailsafeState.HOLD,
+            FailsafeAction.RTL: FailsafeState.RTL,
+            FailsafeAction.LAND: FailsafeState.LAND,
+        }[self.action]
         if self.state is FailsafeState.RTL:
             self.target[0:2] = self.home[0:2]
 
-    def command(self, vbar, position) -> np.ndarray:
+    def command(self, vbar: ArrayLike, position: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
         """ū for the next period from the on-board lag: ū = −H(v̄ − x_target)."""
         if self.state is FailsafeState.RTL:
             if math.hypot(position[0] - self.home[0], position[1] - self.home[1]) < self.home_radius:
@@ -133,4 +150,5 @@ class LinkLossFailsafe:
         if self.state is FailsafeState.LAND:
             # D grows towards 0 (the ground) at the landing speed
             self.target[2] = min(0.0, self.target[2] + self.land_speed * self.period_s)
+        assert self.local is not None, "command() is asked only while the failsafe is active"
         return -self.local.step(np.asarray(vbar, dtype=float), self.target)

@@ -20,15 +20,17 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import controller_name, receiver_name
+from wavehil.shared.mavcodec import MavEndpoint, controller_name, receiver_name
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, decode_wave
-from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
 from wavehil.shared.samples import Direction, WavePacket, sample_energy
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 
@@ -52,9 +54,16 @@ class VehicleNode:
     as ``future_seq``; None accepts any.
     """
 
-    def __init__(self, config: LoopConfig, codec, endpoint=None, vehicle_id: int = 1,
-                 start=(0.0, 0.0, 0.0, 0.0), vehicle: VehicleConfig | None = None,
-                 max_lead_ticks: int | None = None):
+    def __init__(
+        self,
+        config: LoopConfig,
+        codec: WaveCodec,
+        endpoint: MavEndpoint | None = None,
+        vehicle_id: int = 1,
+        start: ArrayLike = (0.0, 0.0, 0.0, 0.0),
+        vehicle: VehicleConfig | None = None,
+        max_lead_ticks: int | None = None,
+    ) -> None:
         self.config = config
         self.codec = codec
         self.endpoint = endpoint
@@ -68,9 +77,10 @@ class VehicleNode:
         self.controller = config.controller
         self.policy = config.receiver
         self.epsilon = config.scattering_gain
-        start = np.asarray(start, dtype=float)
-        self.loop = QuadrotorLoop(vehicle, config.model, self._loop_mode(), self.epsilon,
-                                  start_ned=start[:3], start_yaw=float(start[3]))
+        start_a = np.asarray(start, dtype=float)
+        self.loop = QuadrotorLoop(
+            vehicle, config.model, self._loop_mode(), self.epsilon, start_ned=start_a[:3], start_yaw=float(start_a[3])
+        )
         aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
         self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
         self.hold = PassiveHold(CHANNELS, self.period_s)
@@ -79,8 +89,8 @@ class VehicleNode:
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
         self.sent_energy = 0.0
-        self.emitted_offset = 0.0   # ledger of receivers replaced by a live mode switch
-        self.fast = np.zeros((self.ratio, CHANNELS))   # u_p over the current block, for the sampler
+        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
+        self.fast = np.zeros((self.ratio, CHANNELS))  # u_p over the current block, for the sampler
         self.hold_input = np.zeros(CHANNELS)
         self.ticks = 0
         self.sent = 0
@@ -96,16 +106,17 @@ class VehicleNode:
     def _loop_mode(self) -> LoopMode:
         return LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
 
-    def _make_receiver(self):
+    def _make_receiver(self) -> Receiver:
         policy = self.policy if self.passive else ReceiverPolicy.HOLD_LAST
         return make_receiver(policy, CHANNELS, self.config.playout_ticks)
 
-    def apply_mode(self, msg, events: list[str]) -> None:
+    def apply_mode(self, msg: Any, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
+        # msg: a pymavlink message object (untyped: its fields are attributes generated from the dialect)
         if msg.vehicle_id != self.vehicle_id:
             self.rejects.add("wrong_vehicle")
             return
-        changed = []
+        changed: list[str] = []
         if msg.controller != 255:
             self.controller = ControllerKind(controller_name(msg.controller))
             self.loop.mode = self._loop_mode()
@@ -130,7 +141,7 @@ class VehicleNode:
         if self.passive:
             if j < 1:
                 return []
-            if not np.all(np.isfinite(self.fast)):   # the plant went non-finite during the block
+            if not np.all(np.isfinite(self.fast)):  # the plant went non-finite during the block
                 self.rejects.add("non_finite_outgoing")
                 return []
             values = self.sampler.sample_block(self.fast)
@@ -139,14 +150,21 @@ class VehicleNode:
         frame = self._frame(j, t, values)
         return [] if frame is None else [frame]
 
-    def _frame(self, j: int, t: float, values) -> bytes | None:
-        values = tuple(float(x) for x in values)
+    def _frame(self, j: int, t: float, wave: Iterable[float]) -> bytes | None:
+        values = tuple(float(x) for x in wave)
         if not all(math.isfinite(x) for x in values):
-            self.rejects.add("non_finite_outgoing")   # never put NaN on the wire, never count it as energy
+            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
             return None
         self.sent_energy += sample_energy(values)
-        packet = WavePacket(self.vehicle_id, Direction.UP, j, int(round(t * 1e6)), values, self.sent_energy,
-                            int(round(self.period_s * 1e6)))
+        packet = WavePacket(
+            self.vehicle_id,
+            Direction.UP,
+            j,
+            int(round(t * 1e6)),
+            values,
+            self.sent_energy,
+            int(round(self.period_s * 1e6)),
+        )
         self.sent += 1
         return self.codec.encode(packet)
 
@@ -156,8 +174,9 @@ class VehicleNode:
         fresh = False
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(self.codec, payload, self.vehicle_id, Direction.DOWN, j,
-                                     self.max_lead_ticks, self.rejects)
+                packet = decode_wave(
+                    self.codec, payload, self.vehicle_id, Direction.DOWN, j, self.max_lead_ticks, self.rejects
+                )
                 if packet is None:
                     continue
                 self.rx.offer(packet)
@@ -179,8 +198,9 @@ class VehicleNode:
         if self.failsafe.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
-                out.events.append(f"vehicle: FAILSAFE {state.name}: no downlink for "
-                                  f"{self.failsafe.link_silence_s():.1f} s")
+                out.events.append(
+                    f"vehicle: FAILSAFE {state.name}: no downlink for {self.failsafe.link_silence_s():.1f} s"
+                )
             vbar, _, _, _ = loop.outputs()
             self.hold_input[:] = self.failsafe.command(vbar, loop.z[0:3])
         else:
@@ -214,7 +234,7 @@ class VehicleNode:
         """
         loop = self.loop
         if not (loop.nonfinite or loop.singular):
-            loop.advance(self.hold_input, 1, self.fast[idx:idx + 1])
+            loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
             return None
         if not self.frozen:
             self.frozen = True
@@ -223,6 +243,7 @@ class VehicleNode:
 
     def advance_block(self) -> float:
         """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
+        energy: float  # QuadrotorLoop.advance is not annotated yet
         _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
         return energy
 
@@ -246,11 +267,17 @@ class VehicleNode:
         """Energy the downlink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict:
-        return {n: int(getattr(self.rx, n)) for n in
-                ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")}
+    def receiver_counts(self) -> dict[str, int]:
+        return {
+            n: int(getattr(self.rx, n))
+            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+        }
 
-    def failsafe_summary(self) -> dict:
+    def failsafe_summary(self) -> dict[str, int | str]:
         fs = self.failsafe
-        return {"action": fs.action.value, "activations": fs.activations, "recoveries": fs.recoveries,
-                "state_at_exit": fs.state.name.lower()}
+        return {
+            "action": fs.action.value,
+            "activations": fs.activations,
+            "recoveries": fs.recoveries,
+            "state_at_exit": fs.state.name.lower(),
+        }

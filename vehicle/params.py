@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 def _finite_positive(name: str, value: float) -> None:
@@ -54,27 +56,33 @@ class QuadrotorParams:
         _finite_positive("mass_kg", self.mass_kg)
         if len(self.inertia_kgm2) != 3:
             raise ValueError(f"inertia_kgm2 needs 3 values, got {self.inertia_kgm2!r}")
-        for name, value in zip(("I_xx", "I_yy", "I_zz"), self.inertia_kgm2):
+        for name, value in zip(("I_xx", "I_yy", "I_zz"), self.inertia_kgm2, strict=True):
             _finite_positive(name, value)
         for name in ("arm_m", "yaw_moment_m", "thrust_max_n", "rotor_lag_s", "gravity"):
             _finite_positive(name, getattr(self, name))
         if 4 * self.thrust_max_n <= self.mass_kg * self.gravity:
-            raise ValueError(
-                f"thrust_max_n={self.thrust_max_n} cannot lift mass_kg={self.mass_kg}: "
-                "need 4*T_max > m*g"
-            )
+            raise ValueError(f"thrust_max_n={self.thrust_max_n} cannot lift mass_kg={self.mass_kg}: need 4*T_max > m*g")
 
     @property
     def hover_thrust_n(self) -> float:
         """Total thrust m·g that holds hover."""
         return self.mass_kg * self.gravity
 
-    def as_array(self) -> np.ndarray:
+    def as_array(self) -> NDArray[np.float64]:
         """Packed float64 vector read by the compiled kernels (see ``wavehil.vehicle.quadrotor``)."""
         ixx, iyy, izz = self.inertia_kgm2
         return np.array(
-            [self.mass_kg, ixx, iyy, izz, self.arm_m, self.yaw_moment_m,
-             self.thrust_max_n, self.rotor_lag_s, self.gravity],
+            [
+                self.mass_kg,
+                ixx,
+                iyy,
+                izz,
+                self.arm_m,
+                self.yaw_moment_m,
+                self.thrust_max_n,
+                self.rotor_lag_s,
+                self.gravity,
+            ],
             dtype=np.float64,
         )
 
@@ -139,18 +147,18 @@ def default_filters(quad: QuadrotorParams) -> tuple[tuple[FilterParams, ...], ..
     thrust_hi = min(2.2 * mg, 0.95 * 4 * quad.thrust_max_n)
     z = 0.9
     chain1 = (
-        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2)),          # v_N, v_E  [m/s]
-        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2)),         # φ, θ      [rad]
-        FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),         # p, q      [rad/s]
-        FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),     # γ_x, γ_y  [N m]
+        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2)),  # v_N, v_E  [m/s]
+        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2)),  # φ, θ      [rad]
+        FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),  # p, q      [rad/s]
+        FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),  # γ_x, γ_y  [N m]
     )
     chain2 = (
-        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1)),          # v_D       [m/s]
+        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1)),  # v_D       [m/s]
         FilterParams(40.0, z, ((0.4 * mg, thrust_hi),), _sym(30.0, 1)),  # T [N]
     )
     chain3 = (
-        FilterParams(25.0, z, _sym(1.5, 1), _sym(3.0, 1)),          # r         [rad/s]
-        FilterParams(40.0, z, _sym(gamma_z, 1), _sym(1.0, 1)),      # γ_z       [N m]
+        FilterParams(25.0, z, _sym(1.5, 1), _sym(3.0, 1)),  # r         [rad/s]
+        FilterParams(40.0, z, _sym(gamma_z, 1), _sym(1.0, 1)),  # γ_z       [N m]
     )
     return (chain1, chain2, chain3)
 
@@ -193,5 +201,5 @@ class VehicleConfig:
     def resolved_filters(self) -> tuple[tuple[FilterParams, ...], ...]:
         return self.filters if self.filters is not None else default_filters(self.quad)
 
-    def replace(self, **changes) -> "VehicleConfig":
+    def replace(self, **changes: Any) -> VehicleConfig:
         return replace(self, **changes)
