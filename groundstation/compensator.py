@@ -21,8 +21,16 @@ named once in the docstrings and then used under plain Python names: ``epsilon_b
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
-from wavehil.shared.lag import DiscreteLag, LagGains, _channel_values, _method_name, _positive_float, lag_coefficients, recommended_epsilon
+from wavehil.shared.lag import (
+    DiscreteLag,
+    LagGains,
+    _channel_values,
+    _method_name,
+    _positive_float,
+    lag_coefficients,
+)
 from wavehil.shared.waves import controller_effort, controller_gain, controller_outgoing
 
 __all__ = ["WaveCompensator"]
@@ -71,6 +79,13 @@ class WaveCompensator:
         "_a", "_b", "_c", "_d", "_s", "_inv_eps", "_g",
         "_x", "_yc", "_ydp", "_ec", "_supply", "_out_energy", "_steps",
     )  # fmt: skip
+    _x: list[float]
+    _yc: list[float]
+    _ydp: list[float]
+    _ec: list[float]
+    _supply: float
+    _out_energy: float
+    _steps: int
 
     def __init__(
         self,
@@ -165,7 +180,7 @@ class WaveCompensator:
         return self._steps
 
     # ---- stepping ------------------------------------------------------------------------
-    def step(self, u_c, r_c) -> np.ndarray:
+    def step(self, u_c: ArrayLike, r_c: ArrayLike) -> NDArray[np.float64]:
         """One controller period: received wave ``u_c`` and reference ``r_c`` in, ``v_c`` out.
 
         Parameters

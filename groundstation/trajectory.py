@@ -39,7 +39,7 @@ class TrajectoryKind(str, enum.Enum):
     FIGURE8 = "figure8"
 
     @classmethod
-    def parse(cls, name) -> "TrajectoryKind":
+    def parse(cls, name: TrajectoryKind | str) -> TrajectoryKind:
         """The kind named ``name`` (a kind, its value, or an alias such as ``figure-8``)."""
         if isinstance(name, cls):
             return name
@@ -49,14 +49,15 @@ class TrajectoryKind(str, enum.Enum):
             for kind in cls:
                 if kind.value == key:
                     return kind
-        raise ValueError(f"unknown trajectory {name!r}; one of {', '.join(k.value for k in cls)}"
-                         f" (also {', '.join(_ALIASES)})")
+        raise ValueError(
+            f"unknown trajectory {name!r}; one of {', '.join(k.value for k in cls)} (also {', '.join(_ALIASES)})"
+        )
 
 
 _ALIASES = {"figure-8": "figure8", "eight": "figure8"}
 
 
-def shape_point(kind, phase: float, size_m: float) -> tuple[float, float]:
+def shape_point(kind: TrajectoryKind | str, phase: float, size_m: float) -> tuple[float, float]:
     """Offset (north, east) [m] from the centre of pattern ``kind`` at lap phase ``phase``.
 
     ``phase`` is taken modulo 1 (1.0 is the start point again: every pattern is closed).
@@ -78,7 +79,7 @@ def shape_point(kind, phase: float, size_m: float) -> tuple[float, float]:
     return n0 + f * (n1 - n0), e0 + f * (e1 - e0)
 
 
-def lap_points(kind, size_m: float, count: int) -> list[tuple[float, float]]:
+def lap_points(kind: TrajectoryKind | str, size_m: float, count: int) -> list[tuple[float, float]]:
     """``count + 1`` offsets (north, east) at phases 0, 1/count, …, 1 (one closed lap)."""
     if int(count) != count or count < 1:
         raise ValueError(f"count must be an integer >= 1, got {count!r}")

@@ -17,8 +17,9 @@ RUFF_FILES=(
     shared/waves.py shared/sampling.py shared/receivers.py shared/lag.py
     shared/baseline.py shared/options.py shared/samples.py shared/config.py
     vehicle/__init__.py vehicle/node.py vehicle/process.py vehicle/failsafe.py vehicle/params.py
-    vehicle/backstepping.py
+    vehicle/backstepping.py vehicle/quadrotor.py
     groundstation/__init__.py groundstation/node.py groundstation/process.py groundstation/setpoint.py
+    groundstation/trajectory.py groundstation/compensator.py
     tests/test_waves.py tests/test_sampling.py tests/test_receivers.py tests/test_compensator.py
     tests/test_nodes.py tests/test_failsafe.py tests/test_backstepping.py tests/test_setpoint.py
 )
@@ -27,9 +28,9 @@ MYPY_MODULES=(
     -p wavehil.shared.waves -p wavehil.shared.sampling -p wavehil.shared.receivers -p wavehil.shared.lag
     -p wavehil.shared.baseline -p wavehil.shared.options -p wavehil.shared.samples -p wavehil.shared.config
     -m wavehil.vehicle -m wavehil.vehicle.node -m wavehil.vehicle.process -m wavehil.vehicle.failsafe
-    -m wavehil.vehicle.params -m wavehil.vehicle.backstepping
+    -m wavehil.vehicle.params -m wavehil.vehicle.backstepping -m wavehil.vehicle.quadrotor
     -m wavehil.groundstation -m wavehil.groundstation.node -m wavehil.groundstation.process
-    -m wavehil.groundstation.setpoint
+    -m wavehil.groundstation.setpoint -m wavehil.groundstation.trajectory -m wavehil.groundstation.compensator
     -m tests.test_waves -m tests.test_sampling -m tests.test_receivers -m tests.test_compensator
     -m tests.test_backstepping -m tests.test_setpoint
 )

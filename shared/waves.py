@@ -27,7 +27,8 @@ once per call, not once per channel.
 from __future__ import annotations
 
 import math
-from typing import TypeVar
+from collections.abc import Callable
+from typing import TypeVar, cast
 
 import numpy as np
 from numba import njit
@@ -75,10 +76,11 @@ def plant_effort(v_p: _Value, y_p: _Value, gain: float, epsilon: float) -> _Valu
     return -gain * v_p + epsilon * y_p
 
 
+# numba's dispatchers are untyped to mypy: the compiled functions keep the scalar signatures
 _kernel = njit(cache=True, error_model="numpy")
-plant_gain_jit = _kernel(plant_gain)
-plant_outgoing_jit = _kernel(plant_outgoing)
-plant_effort_jit = _kernel(plant_effort)
+plant_gain_jit = cast(Callable[[float], float], _kernel(plant_gain))
+plant_outgoing_jit = cast(Callable[[float, float, float], float], _kernel(plant_outgoing))
+plant_effort_jit = cast(Callable[[float, float, float, float], float], _kernel(plant_effort))
 
 
 def controller_gain(epsilon: float) -> float:

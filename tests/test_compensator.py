@@ -523,7 +523,7 @@ def test_wave_compensator_copies_reset_and_validation():
         (np.zeros(4), ["a", "b", "c", "d"], "r_c"),
     ]:
         with pytest.raises(ValueError, match=name):
-            comp.step(bad_u, bad_r)
+            comp.step(bad_u, bad_r)  # type: ignore[arg-type]  # wrong on purpose
     # a rejected step changes nothing
     np.testing.assert_array_equal(comp.state, x)
     np.testing.assert_array_equal(comp.e_c, e)

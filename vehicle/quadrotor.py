@@ -27,42 +27,59 @@ import enum
 import math
 
 import numpy as np
-from numba import njit
+from numpy.typing import ArrayLike
 
-from .backstepping import SINGULAR, ChainSpec, ChainSystem, controller_eval, storage_value, supply_rate, FIRST, W, XO, XIO, UBO
 from wavehil.shared.options import ModelVariant
 from wavehil.shared.waves import plant_effort_jit, plant_gain_jit, plant_outgoing_jit
 
+from .backstepping import (
+    F64,
+    FIRST,
+    I64,
+    SINGULAR,
+    UBO,
+    XIO,
+    XO,
+    ChainSpec,
+    ChainSystem,
+    W,
+    controller_eval,
+    njit,
+    storage_value,
+    supply_rate,
+)
 from .params import VehicleConfig
 
 N_PLANT = 16
 CHANNELS = 4  # ū, v̄ ordered (N, E, D, ψ)
 
 # status bits returned by the block integrator
-STATUS_SINGULAR = SINGULAR      # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = ±90°)
-STATUS_SATURATED = 2            # some rotor command was clipped to [0, T_max]
-STATUS_NONFINITE = 4            # the state became NaN/inf
+STATUS_SINGULAR = SINGULAR  # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = ±90°)
+STATUS_SATURATED = 2  # some rotor command was clipped to [0, T_max]
+STATUS_NONFINITE = 4  # the state became NaN/inf
 
 
 class LoopMode(enum.IntEnum):
     """How ū is formed on board."""
 
     PASSIVE = 0  # ū = −y_dc = √(2ε)·v_p − ε·v̄  (wave transform (16), r_p = 0; shared.waves)
-    NAIVE = 1    # ū = the held command from the non-passive baseline
+    NAIVE = 1  # ū = the held command from the non-passive baseline
 
 
 def quadrotor_system(config: VehicleConfig) -> ChainSystem:
     """The 3-triangular realisation of Section VIII with the configured gains and filters."""
     f1, f2, f3 = config.resolved_filters()
     k1, k2, k3 = config.gains.as_chains()
-    return ChainSystem([
-        ChainSpec(widths=(2, 2, 2, 2, 2, 2), gains=k1, filters=f1),
-        ChainSpec(widths=(1, 1, 1, 1), gains=k2, filters=f2),
-        ChainSpec(widths=(1, 1, 1, 1), gains=k3, filters=f3),
-    ])
+    return ChainSystem(
+        [
+            ChainSpec(widths=(2, 2, 2, 2, 2, 2), gains=k1, filters=f1),
+            ChainSpec(widths=(1, 1, 1, 1), gains=k2, filters=f2),
+            ChainSpec(widths=(1, 1, 1, 1), gains=k3, filters=f3),
+        ]
+    )
 
 
-def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> np.ndarray:
+def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> F64:
     """Float vector read by :func:`quad_fg` and the plant kernels."""
     variant = ModelVariant(variant)
     return np.concatenate([config.quad.as_array(), [1.0 if variant is ModelVariant.EXACT else 0.0]])
@@ -73,7 +90,7 @@ P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT = range(10)
 
 
 @njit(cache=True, error_model="numpy")
-def to_triangular(s, p, x):
+def to_triangular(s: F64, p: F64, x: F64) -> None:
     """Map the physical state s to the triangular state x (rotor thrusts → γ, T by (14))."""
     arm = p[P_ARM]
     kt = p[P_KT]
@@ -100,7 +117,7 @@ def to_triangular(s, p, x):
 
 
 @njit(cache=True, error_model="numpy")
-def quad_fg(x, p, f, g):
+def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~wavehil.vehicle.backstepping.Layout` order."""
     m = p[P_M]
     ixx = p[P_IXX]
@@ -185,7 +202,7 @@ def quad_fg(x, p, f, g):
 
 
 @njit(cache=True, error_model="numpy")
-def rotor_commands(u, p, out):
+def rotor_commands(u: F64, p: F64, out: F64) -> bool:
     """Inverse of the mixing (14): (γ_xd, γ_yd, T_d, γ_zd) → T_id, clipped to [0, T_max].
 
     ``u`` is the controller output (u_1 = (γ_xd, γ_yd), u_2 = T_d, u_3 = γ_zd).
@@ -214,7 +231,7 @@ def rotor_commands(u, p, out):
 
 
 @njit(cache=True, error_model="numpy")
-def plant_rhs(s, tid, p, ds):
+def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
     m = p[P_M]
     ixx = p[P_IXX]
@@ -262,7 +279,7 @@ def plant_rhs(s, tid, p, ds):
 
 
 @njit(cache=True, error_model="numpy")
-def _vbar_of(x, cs, table, out):
+def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
     """v̄ = [v_(1,1); v_(2,1); v_(3,1)] = x_(j,1) − ξ_(j,1) (x_(j,1),c = 0)."""
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
@@ -273,15 +290,41 @@ def _vbar_of(x, cs, table, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
-              x, f, g, v, alpha, u, work, ubar, vbar, tid, dz):
+def _loop_rhs(
+    z: F64,
+    mode: int,
+    inp: F64,
+    eps: float,
+    p: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nc: int,
+    x: F64,
+    f: F64,
+    g: F64,
+    v: F64,
+    alpha: F64,
+    u: F64,
+    work: F64,
+    ubar: F64,
+    vbar: F64,
+    tid: F64,
+    dz: F64,
+) -> int:
     """Closed loop: physical plant + backstepping + on-board wave transform (16).
 
     z = [s (16), controller (nc), ∫supply, ∫u_p over the step (4), ∫|u_p|² over the step].
     Returns status bits.
     """
     s = z[:N_PLANT]
-    cs = z[N_PLANT:N_PLANT + nc]
+    cs = z[N_PLANT : N_PLANT + nc]
     to_triangular(s, p, x)
     quad_fg(x, p, f, g)
     _vbar_of(x, cs, table, vbar)
@@ -292,8 +335,9 @@ def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, eps
     else:
         for k in range(CHANNELS):
             ubar[k] = inp[k]
-    status = controller_eval(x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                             dz[N_PLANT:N_PLANT + nc], u, v, alpha, work)
+    status = controller_eval(
+        x, f, g, cs, ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, dz[N_PLANT : N_PLANT + nc], u, v, alpha, work
+    )
     if rotor_commands(u, p, tid):
         status |= STATUS_SATURATED
     plant_rhs(s, tid, p, dz[:N_PLANT])
@@ -309,9 +353,41 @@ def _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, eps
 
 
 @njit(cache=True, error_model="numpy")
-def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                  epsilon_b, nc, fast_out, ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work,
-                  ws_ubar, ws_vbar, ws_tid, k1, k2, k3, k4, tmp):
+def advance_block(
+    z: F64,
+    mode: int,
+    inp: F64,
+    eps: float,
+    nsteps: int,
+    h: float,
+    p: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nc: int,
+    fast_out: F64,
+    ws_x: F64,
+    ws_f: F64,
+    ws_g: F64,
+    ws_v: F64,
+    ws_alpha: F64,
+    ws_u: F64,
+    ws_work: F64,
+    ws_ubar: F64,
+    ws_vbar: F64,
+    ws_tid: F64,
+    k1: F64,
+    k2: F64,
+    k3: F64,
+    k4: F64,
+    tmp: F64,
+) -> tuple[int, float, int]:
     """Integrate ``nsteps`` RK4 steps of length h with the hold input ``inp`` constant.
 
     Writes the fast IPES samples u(i) = (1/√h)∫u_p dt of each step into
@@ -327,20 +403,124 @@ def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi
     for n in range(nsteps):
         for k in range(5):
             z[base + 1 + k] = 0.0
-        st = _loop_rhs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
-                       ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k1)
+        st = _loop_rhs(
+            z,
+            mode,
+            inp,
+            eps,
+            p,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nc,
+            ws_x,
+            ws_f,
+            ws_g,
+            ws_v,
+            ws_alpha,
+            ws_u,
+            ws_work,
+            ws_ubar,
+            ws_vbar,
+            ws_tid,
+            k1,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k1[k]
-        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
-                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k2)
+        st |= _loop_rhs(
+            tmp,
+            mode,
+            inp,
+            eps,
+            p,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nc,
+            ws_x,
+            ws_f,
+            ws_g,
+            ws_v,
+            ws_alpha,
+            ws_u,
+            ws_work,
+            ws_ubar,
+            ws_vbar,
+            ws_tid,
+            k2,
+        )
         for k in range(nz):
             tmp[k] = z[k] + 0.5 * h * k2[k]
-        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
-                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k3)
+        st |= _loop_rhs(
+            tmp,
+            mode,
+            inp,
+            eps,
+            p,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nc,
+            ws_x,
+            ws_f,
+            ws_g,
+            ws_v,
+            ws_alpha,
+            ws_u,
+            ws_work,
+            ws_ubar,
+            ws_vbar,
+            ws_tid,
+            k3,
+        )
         for k in range(nz):
             tmp[k] = z[k] + h * k3[k]
-        st |= _loop_rhs(tmp, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, epsilon_b, nc,
-                        ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, k4)
+        st |= _loop_rhs(
+            tmp,
+            mode,
+            inp,
+            eps,
+            p,
+            table,
+            kmat,
+            fa,
+            fb,
+            mlo,
+            mhi,
+            rlo,
+            rhi,
+            epsilon_b,
+            nc,
+            ws_x,
+            ws_f,
+            ws_g,
+            ws_v,
+            ws_alpha,
+            ws_u,
+            ws_work,
+            ws_ubar,
+            ws_vbar,
+            ws_tid,
+            k4,
+        )
         finite = True
         for k in range(nz):
             z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
@@ -364,19 +544,45 @@ def advance_block(z, mode, inp, eps, nsteps, h, p, table, kmat, fa, fb, mlo, mhi
 
 
 @njit(cache=True, error_model="numpy")
-def evaluate_outputs(z, mode, inp, eps, p, table, kmat, fa, fb, mlo, mhi, rlo, rhi, nc,
-                     ws_x, ws_f, ws_g, ws_v, ws_alpha, ws_u, ws_work, ws_ubar, ws_vbar, ws_tid, scratch):
+def evaluate_outputs(
+    z: F64,
+    mode: int,
+    inp: F64,
+    eps: float,
+    p: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    nc: int,
+    ws_x: F64,
+    ws_f: F64,
+    ws_g: F64,
+    ws_v: F64,
+    ws_alpha: F64,
+    ws_u: F64,
+    ws_work: F64,
+    ws_ubar: F64,
+    ws_vbar: F64,
+    ws_tid: F64,
+    scratch: F64,
+) -> float:
     """At the current state: fill ws_vbar (v̄), ws_ubar (ū), ws_u, ws_tid; return V = ½vᵀv."""
     s = z[:N_PLANT]
-    cs = z[N_PLANT:N_PLANT + nc]
+    cs = z[N_PLANT : N_PLANT + nc]
     to_triangular(s, p, ws_x)
     quad_fg(ws_x, p, ws_f, ws_g)
     _vbar_of(ws_x, cs, table, ws_vbar)
     root = plant_gain_jit(eps)
     for k in range(CHANNELS):
         ws_ubar[k] = -plant_effort_jit(inp[k], ws_vbar[k], root, eps) if mode == 0 else inp[k]
-    controller_eval(ws_x, ws_f, ws_g, cs, ws_ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi,
-                    scratch, ws_u, ws_v, ws_alpha, ws_work)
+    controller_eval(
+        ws_x, ws_f, ws_g, cs, ws_ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, scratch, ws_u, ws_v, ws_alpha, ws_work
+    )
     rotor_commands(ws_u, p, ws_tid)
     return storage_value(ws_v)
 
@@ -401,9 +607,15 @@ class QuadrotorLoop:
         Initial position (hover there).
     """
 
-    def __init__(self, config: VehicleConfig | None = None, variant: ModelVariant | str = "exact",
-                 mode: LoopMode = LoopMode.PASSIVE, epsilon: float = 6.0,
-                 start_ned=(0.0, 0.0, 0.0), start_yaw: float = 0.0):
+    def __init__(
+        self,
+        config: VehicleConfig | None = None,
+        variant: ModelVariant | str = "exact",
+        mode: LoopMode = LoopMode.PASSIVE,
+        epsilon: float = 6.0,
+        start_ned: ArrayLike = (0.0, 0.0, 0.0),
+        start_yaw: float = 0.0,
+    ) -> None:
         self.config = config or VehicleConfig()
         self.variant = ModelVariant(variant)
         self.mode = LoopMode(mode)
@@ -427,8 +639,18 @@ class QuadrotorLoop:
         q1, _ = self.system.filter_slices(1, 1)
         self.z[N_PLANT + q1.start] = hover
         buf = lay.buffers()
-        self._ws = (np.zeros(lay.n_state), buf.f, buf.g, buf.v, buf.alpha, buf.u, buf.work,
-                    np.zeros(CHANNELS), np.zeros(CHANNELS), np.zeros(4))
+        self._ws = (
+            np.zeros(lay.n_state),
+            buf.f,
+            buf.g,
+            buf.v,
+            buf.alpha,
+            buf.u,
+            buf.work,
+            np.zeros(CHANNELS),
+            np.zeros(CHANNELS),
+            np.zeros(4),
+        )
         nz = self.z.shape[0]
         self._rk = tuple(np.zeros(nz) for _ in range(5))
         self._scratch = np.zeros(self.nc)
@@ -436,12 +658,20 @@ class QuadrotorLoop:
         self.status = 0
         self.saturated_steps = 0
         self.steps = 0
-        self._lay_args = (lay.table, lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi,
-                          lay.rate_lo, lay.rate_hi)
+        self._lay_args = (
+            lay.table,
+            lay.gains,
+            lay.filter_a,
+            lay.filter_b,
+            lay.mag_lo,
+            lay.mag_hi,
+            lay.rate_lo,
+            lay.rate_hi,
+        )
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
-    def advance(self, inp, nsteps: int, fast_out: np.ndarray | None = None):
+    def advance(self, inp: ArrayLike, nsteps: int, fast_out: F64 | None = None) -> tuple[F64, float]:
         """Integrate ``nsteps`` vehicle steps with the hold input ``inp`` (4,) constant.
 
         In PASSIVE mode ``inp`` is v_p, the held downlink wave level v_c/√T_N; in
@@ -458,20 +688,36 @@ class QuadrotorLoop:
         ws = self._ws
         k1, k2, k3, k4, tmp = self._rk
         status, energy, sat = advance_block(
-            self.z, int(self.mode), self._inp, self.epsilon, int(nsteps), self.config.step_s,
-            self.params, *self._lay_args, self.layout.epsilon_b, self.nc, fast_out,
-            *ws, k1, k2, k3, k4, tmp)
+            self.z,
+            int(self.mode),
+            self._inp,
+            self.epsilon,
+            int(nsteps),
+            self.config.step_s,
+            self.params,
+            *self._lay_args,
+            self.layout.epsilon_b,
+            self.nc,
+            fast_out,
+            *ws,
+            k1,
+            k2,
+            k3,
+            k4,
+            tmp,
+        )
         self.status |= status
         self.saturated_steps += sat
         self.steps += nsteps
         return fast_out, energy
 
     # ------------------------------------------------------------------ outputs
-    def outputs(self):
+    def outputs(self) -> tuple[F64, F64, float, F64]:
         """(v̄, ū, V, rotor commands) at the current state with the current hold input."""
         ws = self._ws
-        storage = evaluate_outputs(self.z, int(self.mode), self._inp, self.epsilon, self.params,
-                                   *self._lay_args, self.nc, *ws, self._scratch)
+        storage = evaluate_outputs(
+            self.z, int(self.mode), self._inp, self.epsilon, self.params, *self._lay_args, self.nc, *ws, self._scratch
+        )
         return ws[8].copy(), ws[7].copy(), float(storage), ws[9].copy()
 
     def storage(self) -> float:
@@ -488,23 +734,23 @@ class QuadrotorLoop:
         return self.supply_integral - (self.storage() - self.storage0)
 
     @property
-    def position(self) -> np.ndarray:
+    def position(self) -> F64:
         return self.z[0:3].copy()
 
     @property
-    def velocity(self) -> np.ndarray:
+    def velocity(self) -> F64:
         return self.z[3:6].copy()
 
     @property
-    def attitude(self) -> np.ndarray:
+    def attitude(self) -> F64:
         return self.z[6:9].copy()
 
     @property
-    def rates(self) -> np.ndarray:
+    def rates(self) -> F64:
         return self.z[9:12].copy()
 
     @property
-    def rotor_thrusts(self) -> np.ndarray:
+    def rotor_thrusts(self) -> F64:
         return self.z[12:16].copy()
 
     @property
