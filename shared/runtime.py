@@ -12,12 +12,19 @@ import faulthandler
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
 import time
 
 import numpy as np
+
+from .mavcodec import MavEndpoint
+from .packets import RejectedFrame
+from .signing import SigningKeyError, add_signing_flags, signing_from_args
+from .supervision import add_parent_flag, watch_parent
+from .transport import Keys, Node, add_transport_flags, held_endpoint, transport_from_args
 
 
 class Clock:
@@ -155,8 +162,6 @@ def wait_for_start(node, stop: StopFlag, signing=None, timeout_s: float = 120.0)
     start would shift every network tick of the process.
     Returns the epoch (Unix seconds) or None if stopped / timed out.
     """
-    from .mavcodec import MavEndpoint
-
     verifier = signing.verifier() if signing is not None else None
     endpoint = MavEndpoint(system_id=node.keys.vehicle_id, component_id=250, verifier=verifier)
     node.subscribe(f"{node.keys.base}/start", "start")
@@ -226,10 +231,6 @@ def raise_priority(role: str, fifo: bool = True) -> str:
 
 def add_process_flags(parser) -> None:
     """Flags every real-time process takes: run length, shared clock, summary file, transport."""
-    from .signing import add_signing_flags
-    from .supervision import add_parent_flag
-    from .transport import add_transport_flags
-
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)")
     parser.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
     parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
@@ -244,8 +245,6 @@ def add_process_flags(parser) -> None:
 
 def resolve_signing(role: str, args) -> bool:
     """Resolve the signing key into ``args.signing_setup``; False (after saying why) when it cannot be."""
-    from .signing import SigningKeyError, signing_from_args
-
     try:
         args.signing_setup = signing_from_args(args)
     except SigningKeyError as exc:  # MissingKeyError included: the message says how to make one
@@ -263,8 +262,6 @@ def open_node(role: str, keys, transport, stop: StopFlag):
     :class:`~wavehil.shared.transport.Node`, or None (after saying why) when the session could
     not be opened or a stop was asked for first.
     """
-    from .transport import Node
-
     result: dict = {}
 
     def opener():
@@ -288,8 +285,6 @@ def open_node(role: str, keys, transport, stop: StopFlag):
 
 def zenoh_error_text(exc: Exception) -> str:
     """Zenoh's error as one line: a held port is named plainly, the Rust source locations are cut."""
-    import re
-
     text = str(exc)
     held = re.search(r"bound to ((?:tcp|udp)/[^:\s]+:\d+)\S*: .*Address already in use", text)
     if held:
@@ -313,9 +308,6 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     as one line before Zenoh is asked (exit 2).  Should the session not close, the
     process still ends once its summary is written.
     """
-    from .supervision import watch_parent
-    from .transport import Keys, held_endpoint, transport_from_args
-
     if realtime or nice:
         raise_process_priority()   # first, so that every thread made from here on inherits it
     stop = StopFlag().install()
@@ -421,8 +413,6 @@ def accept_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, ma
     ``max_lead_ticks`` (None without a shared epoch): with a shared epoch no honest sender
     is ahead of our tick, and a far-future seq would make every later sample look stale.
     """
-    from .packets import RejectedFrame
-
     try:
         packet = codec.decode(payload, vehicle_id=vehicle_id, direction=direction)
     except RejectedFrame as exc:

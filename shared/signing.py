@@ -74,6 +74,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, _crc16, mav
 from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [
@@ -309,8 +310,6 @@ def _reflag(body: bytes, signed: bool, crc_extra: int | None) -> bytes:
     """Header + payload (no CRC) with the signed flag set or cleared, and the CRC recomputed over
     it (the flag is covered by the CRC); ``crc_extra`` defaults to the dialect's for the message id."""
     if crc_extra is None:
-        from wavehil.shared.mavcodec import mav
-
         msgid = body[7] | (body[8] << 8) | (body[9] << 16)
         cls = mav.mavlink_map.get(msgid)
         if cls is None:
@@ -327,18 +326,6 @@ def resign(frame: bytes, signer: "Signer | None") -> bytes:
     definition) removed and, with a ``signer``, signed afresh (``wavehil tlog replay``)."""
     plain = strip_signature(frame)
     return plain if signer is None else signer.sign(plain)
-
-
-_crc_fn: Callable[[bytes], int] | None = None
-
-
-def _crc16(buf: bytes) -> int:
-    global _crc_fn
-    if _crc_fn is None:
-        from wavehil.shared.mavcodec import _crc16 as crc
-
-        _crc_fn = crc
-    return _crc_fn(buf)
 
 
 # --------------------------------------------------------------------------- verifier
@@ -695,15 +682,11 @@ class SigningSetup:
     def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
         """A :class:`~wavehil.shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
         and, with ``verify``, checks what it parses with its own verifier."""
-        from .mavcodec import MavEndpoint
-
         return MavEndpoint(system_id, component_id, signer=self.signer(LINK_IDS[role]),
                            verifier=self.verifier() if verify else None)
 
     def wave_codec(self, role: str, channels: int, system_id: int, component_id: int):
         """A :class:`~wavehil.shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
-        from .mavcodec import MavlinkWaveCodec
-
         return MavlinkWaveCodec(channels, system_id, component_id, signer=self.signer(LINK_IDS[role]),
                                 verifier=self.verifier())
 

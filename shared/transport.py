@@ -29,12 +29,16 @@ close (``Node`` is a context manager).
 from __future__ import annotations
 
 import argparse
-import sys
+import errno
 import json
 import queue
+import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
+
+import zenoh
 
 ROLES = ("netem", "vehicle", "ground", "dashboard", "launcher", "router")
 DEFAULT_BASE_PORT = 17447
@@ -132,8 +136,6 @@ class TransportConfig:
             raise ValueError(f"handshake timeout must be >= 100 ms, got {self.handshake_timeout_ms}")
 
     def zenoh_config(self):
-        import zenoh
-
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps(self.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
@@ -170,8 +172,6 @@ def tcp_endpoint_in_use(endpoint: str) -> bool:
     the same process does not count as in use.  Other protocols and unparsable endpoints: False
     (Zenoh itself reports those).
     """
-    import socket
-
     proto, _, addr = endpoint.partition("/")
     host, _, port = addr.rpartition(":")
     if proto != "tcp" or not port.isdigit() or not host:
@@ -183,8 +183,6 @@ def tcp_endpoint_in_use(endpoint: str) -> bool:
         try:
             sock.bind((host, int(port)))
         except OSError as exc:
-            import errno
-
             return exc.errno == errno.EADDRINUSE
     return False
 
@@ -284,8 +282,6 @@ class Node:
     """
 
     def __init__(self, role: str, keys: Keys, transport: TransportConfig, announce: bool = True):
-        import zenoh
-
         self.role = role
         self.keys = keys
         self.inbox: queue.Queue = queue.Queue()  # not SimpleQueue: its get(timeout) can hang for good after a signal (seen in the shim)
