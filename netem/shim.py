@@ -12,13 +12,18 @@ loop sleeps until the next arrival or the next due delivery, whichever is first.
 
 from __future__ import annotations
 
+import json
 import math
 import queue
 
-from wavehil.shared.runtime import Clock, StopFlag, add_process_flags, log, serve
+import numpy as np
+
+from wavehil.shared.mavcodec import link_config_changes
+from wavehil.shared.runtime import Clock, StopFlag, log, serve
+from wavehil.shared.signing import OFF, process_signing
 from wavehil.shared.transport import Node
 
-from .model import ImpairedLink, LinkProfile, link_seeds
+from .model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 
 DIRECTIONS = ("up", "down")
 
@@ -26,7 +31,6 @@ DIRECTIONS = ("up", "down")
 def write_links_file(path: str, config) -> None:
     """Everything the shim needs from a SimConfig-like ``config`` as JSON: both profiles, the
     timed changes and the replay traces.  Lets ``wavehil up`` run any scenario's network."""
-    import json
 
     def sched(entries):
         return [[t, p.as_dict() if isinstance(p, LinkProfile) else dict(p)] for t, p in entries]
@@ -44,10 +48,6 @@ def write_links_file(path: str, config) -> None:
 
 def read_links_file(path: str) -> tuple[dict, int]:
     """``({direction: (profile, schedule, trace)}, seed)`` from :func:`write_links_file`'s JSON."""
-    import json
-
-    from .model import DelayLossTrace
-
     try:
         with open(path) as fh:
             data = json.load(fh)
@@ -71,8 +71,6 @@ class Shim:
 
     def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
                  schedules: dict | None = None, traces: dict | None = None, signing=None):
-        from wavehil.shared.signing import OFF
-
         self.node = node
         self.keys = node.keys
         self.clock = clock
@@ -99,8 +97,6 @@ class Shim:
 
     # ------------------------------------------------------------------ control
     def apply_control(self, payload: bytes) -> None:
-        from wavehil.shared.mavcodec import link_config_changes
-
         for msg in self.endpoint.parse(payload):
             if msg.get_type() != "WAVEHIL_LINK_CONFIG":
                 self.control_rejected += 1
@@ -217,8 +213,6 @@ class Shim:
 
 
 def _quantiles(values) -> dict:
-    import numpy as np
-
     if not values:
         return {"count": 0}
     arr = np.asarray(values)
@@ -226,36 +220,10 @@ def _quantiles(values) -> dict:
             "max": float(arr.max())}
 
 
-def register(sub) -> None:
-    p = sub.add_parser("netem", help="run the impairment shim process (raw → delivered wave keys)",
-                       description="Application-level netem shim between the vehicle and the ground station.")
-    from wavehil.app.cli import add_link_flags
-
-    add_link_flags(p)
-    p.add_argument("--seed", type=int, default=0, help="impairment random seed")
-    p.add_argument("--links-file", metavar="FILE", default=None,
-                   help="take both links (profiles, timed changes, traces, seed) from this JSON file "
-                        "(written by wavehil up for scenario runs) instead of the flags")
-    add_process_flags(p)
-    p.set_defaults(func=main)
-
-
-def main(args) -> int:
-    from wavehil.app.cli import CliError, link_profiles
-
-    if args.links_file:
-        try:
-            links, seed = read_links_file(args.links_file)
-        except ValueError as exc:
-            raise CliError(str(exc)) from None
-        profiles = {d: links[d][0] for d in DIRECTIONS}
-        schedules = {d: links[d][1] for d in DIRECTIONS}
-        traces = {d: links[d][2] for d in DIRECTIONS}
-    else:
-        up, down = link_profiles(args)
-        profiles, schedules, traces, seed = {"up": up, "down": down}, None, None, args.seed
-    from wavehil.shared.signing import process_signing
-
+def main(args, profiles: dict, seed: int, schedules: dict | None = None, traces: dict | None = None) -> int:
+    """Run the shim process with the built links: ``profiles`` (and optional timed ``schedules`` and
+    replay ``traces``) per direction, from the flags or a links file (the CLI is in
+    :mod:`wavehil.app.sides`); ``args`` carries the process, transport and signing flags."""
     # nice -5 for the relay and its Zenoh threads: every wave frame passes through them, and at
     # normal priority a CPU hog held the transmit threads past Zenoh's 1 ms wait-before-drop
     # (frames lost under congestion). No SCHED_FIFO and the default GIL interval, as before.

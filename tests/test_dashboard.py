@@ -297,14 +297,14 @@ def test_dashboard_command_forwards_transport_flags():
 def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
     import argparse
 
-    import wavehil.app.dashboard.feed as feed_module
-    from wavehil.shared import supervision
+    import wavehil.app.dashboard.app as app_module
     from wavehil.app.dashboard import register
     from wavehil.app.dashboard.app import run_dashboard
 
     calls = []
-    monkeypatch.setattr(feed_module, "ZenohFeed", lambda keys, transport, rate_hz, signing: QueueFeed(keys))
-    monkeypatch.setattr(supervision, "watch_parent", lambda pid, on_gone: calls.append(("watch", pid, on_gone)))
+    # patched where run_dashboard looks them up (imported at the top of the app module)
+    monkeypatch.setattr(app_module, "ZenohFeed", lambda keys, transport, rate_hz, signing: QueueFeed(keys))
+    monkeypatch.setattr(app_module, "watch_parent", lambda pid, on_gone: calls.append(("watch", pid, on_gone)))
     monkeypatch.setattr(DashboardApp, "run", lambda self: calls.append(("run", self.handle_signals)))
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
@@ -942,7 +942,7 @@ def test_help_blocks_other_keys_survives_updates_and_ctrl_c_quits():
 def test_run_dashboard_rejects_bad_flags_before_opening_zenoh():
     import argparse
 
-    from wavehil.app.cli import CliError
+    from wavehil.app.flags import CliError
     from wavehil.app.dashboard import register
     from wavehil.app.dashboard.app import run_dashboard
 

@@ -13,7 +13,7 @@ from wavehil.shared.config import LoopConfig
 
 import pytest
 
-from wavehil.app.cli import DASH, format_summary
+from wavehil.app.summary import DASH, format_summary
 from wavehil.app.launcher import held_ports, merge_summary, startup_error
 from wavehil.shared.runtime import StopFlag, zenoh_error_text
 from wavehil.shared.transport import (DEFAULT_LEASE_MS, LOCAL_HANDSHAKE_TIMEOUT_MS, REAL_TIME_QUEUE_BATCHES, TransportConfig,

@@ -14,7 +14,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from wavehil.app import cli
+from wavehil.app import cli, flags
 from wavehil.app.scenario import Criteria, Scenario, ScenarioError, apply_cli_overrides, blackout_end_s, evaluate, expand_trajectory, explicit_cli_flags, load_scenario, recovery_time_s
 from wavehil.app.simulator import COLUMNS, RunResult, SimConfig, simulate
 from wavehil.shared.config import LoopConfig
@@ -547,7 +547,7 @@ def test_up_args_forward_what_flags_can_express():
     assert ns.delay_ms is None and ns.loss is None and ns.blackout == []
     assert args.duration is None  # the caller's namespace is not modified
     # the forwarded flags rebuild the same configuration through the ordinary CLI path
-    rebuilt = cli.sim_config(ns)
+    rebuilt = flags.sim_config(ns)
     for attr in ("duration_s", "setpoints", "loop", "up", "down", "seed"):
         assert getattr(rebuilt, attr) == getattr(sc.sim_config, attr), attr
     bo = load_scenario(_path("blackout_recovery"))
@@ -588,5 +588,5 @@ def test_up_args_refuse_what_the_processes_cannot_take(tmp_path):
     text = open(_path("ideal")).read().replace("[run]", "[run]\nstart = { ned = [1.0, 0.0, 0.0], yaw = 0.0 }", 1)
     f = tmp_path / "start.toml"
     f.write_text(text)
-    with pytest.raises(cli.CliError, match="run.start"):
+    with pytest.raises(flags.CliError, match="run.start"):
         up_args_for(load_scenario(str(f)).sim_config, cli.build_parser().parse_args(["sim"]))

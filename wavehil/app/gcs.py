@@ -72,12 +72,21 @@ import queue
 import select
 import socket
 import struct
+import sys
 import threading
 import time
 from dataclasses import dataclass
+from importlib.metadata import version
 from typing import Callable
 
-from wavehil.shared.mavcodec import MavEndpoint, mav
+from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.shared.config import LoopConfig, loop_flag_changes
+from wavehil.shared.mavcodec import MavEndpoint, controller_code, mav, receiver_code, verdict_name
+from wavehil.shared.runtime import StopFlag, log, write_json
+from wavehil.shared.signing import OFF, add_signing_flags, signing_from_args
+from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
+
+from .flags import CliError
 
 __all__ = [
     "DEFAULT_HOME",
@@ -286,9 +295,6 @@ def params_from_args(args) -> dict:
 
     ``args.loop`` (a LoopConfig) when the command resolved one; otherwise the loop flags given.
     """
-    from wavehil.shared.config import LoopConfig, loop_flag_changes
-    from wavehil.shared.mavcodec import controller_code, receiver_code
-
     loop = getattr(args, "loop", None)
     if not isinstance(loop, LoopConfig):
         loop = LoopConfig().replace(**loop_flag_changes(args))   # ConfigError (a ValueError) names a bad value
@@ -304,8 +310,6 @@ def params_from_args(args) -> dict:
 
 def limits_from_args(args):
     """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
-    from wavehil.groundstation.setpoint import SetpointLimits
-
     return SetpointLimits(getattr(args, "geofence_m", None) or 50.0, getattr(args, "max_altitude_m", None) or 30.0,
                           _first(getattr(args, "min_altitude_m", None), -5.0),
                           getattr(args, "max_step_m", None) or 20.0)
@@ -389,9 +393,6 @@ class GcsBridge:
     def __init__(self, node, endpoint_spec: str = "udp:127.0.0.1:14550", home=DEFAULT_HOME,
                  vehicle_id: int | None = None, params: dict | None = None, limits=None,
                  clock: Callable[[], float] = time.monotonic, signing=None):
-        from wavehil.groundstation.setpoint import SetpointLimits
-        from wavehil.shared.transport import Keys
-
         self.node = node
         self.vid = node.keys.vehicle_id if vehicle_id is None else int(vehicle_id)
         self.keys = node.keys if self.vid == node.keys.vehicle_id else Keys(self.vid)
@@ -418,8 +419,6 @@ class GcsBridge:
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
         self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
-        from wavehil.shared.signing import OFF
-
         signing = signing or OFF
         self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
         self.zenoh_rx = {tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT)
@@ -556,8 +555,6 @@ class GcsBridge:
         except Exception as exc:  # a bug must not kill the owner's loop or the thread; count and report once
             self.internal_errors += 1
             if self.internal_errors == 1:
-                from wavehil.shared.runtime import log
-
                 log("gcs", f"internal error (counted, continuing): {type(exc).__name__}: {exc}")
 
     def _drain_zenoh(self, now: float) -> None:
@@ -676,8 +673,6 @@ class GcsBridge:
         return int(src.time_boot_ms) if src is not None else 0
 
     def verdict(self) -> str:
-        from wavehil.shared.mavcodec import verdict_name
-
         if self.loop_status is None:
             return "ok"
         try:
@@ -1081,8 +1076,6 @@ def _cm_s(v: float) -> int:
 def _version_word() -> int:
     """AUTOPILOT_VERSION.flight_sw_version: the project version as major<<24|minor<<16|patch<<8|DEV."""
     try:
-        from importlib.metadata import version
-
         parts = [int(x) for x in version("wavehil").split(".")[:3]]
     except Exception:
         parts = [0, 1, 0]
@@ -1093,9 +1086,6 @@ def _version_word() -> int:
 # --------------------------------------------------------------------------- its own process
 def register(sub) -> None:
     """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
-    from wavehil.shared.signing import add_signing_flags
-    from wavehil.shared.transport import add_transport_flags
-
     p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
                        description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
                                    "MAVProxy or MAVSDK, relaying telemetry and setpoints through Zenoh.")
@@ -1117,11 +1107,6 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from wavehil.app.cli import CliError
-    from wavehil.shared.runtime import StopFlag, log, write_json
-    from wavehil.shared.signing import signing_from_args
-    from wavehil.shared.transport import Keys, Node, transport_from_args
-
     stop = StopFlag().install()
     try:
         keys = Keys(args.vehicle_id)
@@ -1154,10 +1139,6 @@ def main(args) -> int:
 
 def _main(argv=None) -> int:
     """``python -m wavehil.app.gcs [gcs-bridge flags]`` (same as ``wavehil gcs-bridge``)."""
-    import sys
-
-    from wavehil.app.cli import CliError
-
     parser = argparse.ArgumentParser(prog="python -m wavehil.app.gcs")
     sub = parser.add_subparsers(dest="command")
     register(sub)

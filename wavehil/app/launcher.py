@@ -11,6 +11,8 @@ cleanly (SIGINT, then SIGKILL after a grace period) on Ctrl-C, at the end of
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
 import queue
@@ -23,12 +25,24 @@ import time
 
 import numpy as np
 
+from wavehil.netem.shim import write_links_file
 from wavehil.shared.config import write_loop_config
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
-from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
+from wavehil.shared.signing import (MissingKeyError, SigningKeyError, add_signing_flags, create_key, key_fingerprint,
+                                    signing_from_args)
+from wavehil.shared.transport import (LOCAL_HANDSHAKE_TIMEOUT_MS, PEER_ROLES, Keys, Node, TransportConfig,
+                                      add_transport_flags, held_endpoint, local_endpoint, local_mesh)
+
+from .dashboard import dashboard_command
+from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, sim_config
+from .gcs import add_gcs_flags, bridge_from_args
 from .health import StallWatch
-from wavehil.shared.transport import LOCAL_HANDSHAKE_TIMEOUT_MS, Keys, Node, TransportConfig, add_transport_flags, local_endpoint
+from .recorder import Recorder
+from .scenario import run_scenario_cli, up_args_for
+from .simulator import COLUMNS, RunResult, VerdictLimits, judge, verdict_text
+from .summary import format_summary
+from .tlog import attach
 
 ROLES = ("netem", "vehicle", "ground")
 
@@ -86,9 +100,6 @@ def run_signing(args, run_dir: str):
     machine, and a process started by hand later needs ``--signing-key`` or a
     ``wavehil keygen`` key. A key that exists but is unreadable is an error.
     """
-    from .cli import CliError
-    from wavehil.shared.signing import MissingKeyError, SigningKeyError, create_key, key_fingerprint, signing_from_args
-
     if not args.signing:
         return signing_from_args(args), ["--no-signing"]
     extra = ["--allow-unsigned"] if args.allow_unsigned else []
@@ -110,54 +121,6 @@ def run_signing(args, run_dir: str):
     return setup, ["--signing-key", path] + extra
 
 
-class Recorder:
-    """Builds the ``wavehil sim``-style time series from live telemetry."""
-
-    def __init__(self, endpoint):
-        self.ep = endpoint
-        self.rows: list[list[float]] = []
-        self.attitude = [math.nan] * 3
-        self.loop = None
-        self.ground = None
-        self.stats = {0: None, 1: None}
-        self.events: list[str] = []
-        self.setpoint = np.zeros(4)
-
-    def take(self, item) -> None:
-        for msg in self.ep.parse(item.payload):
-            kind = msg.get_type()
-            if kind == "ATTITUDE":
-                self.attitude = [msg.roll, msg.pitch, msg.yaw]
-            elif kind == "WAVEHIL_LOOP_STATUS":
-                self.loop = msg
-            elif kind == "WAVEHIL_GROUND_STATUS":
-                self.ground = msg
-                self.setpoint = np.array(msg.setpoint, dtype=float)
-            elif kind == "WAVEHIL_LINK_STATS":
-                self.stats[msg.direction] = msg
-            elif kind == "STATUSTEXT":
-                self.events.append(msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace"))
-            elif kind == "LOCAL_POSITION_NED":
-                self._row(msg)
-
-    def _row(self, pos) -> None:
-        nan4 = [math.nan] * 4
-        lp, gs = self.loop, self.ground
-        up, down = self.stats[0], self.stats[1]
-        sp = self.setpoint
-        err = math.dist((pos.x, pos.y, pos.z), sp[:3])
-        self.rows.append([
-            pos.time_boot_ms / 1000.0, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz, *self.attitude, *sp,
-            *(lp.ubar if lp else nan4), *(lp.vbar if lp else nan4),
-            lp.storage if lp else math.nan, lp.lemma1_margin if lp else math.nan,
-            lp.up_sent_energy if lp else math.nan, gs.up_emitted_energy if gs else math.nan,
-            gs.down_sent_energy if gs else math.nan, lp.down_emitted_energy if lp else math.nan,
-            up.delivered if up else math.nan, up.dropped if up else math.nan,
-            down.delivered if down else math.nan, down.dropped if down else math.nan,
-            gs.rejected if gs else math.nan, *(lp.rotor_thrust if lp else nan4), err,
-        ])
-
-
 def _stop_dashboard(dash) -> None:
     """SIGTERM ends the dashboard cleanly (terminal restored, Zenoh closed); kill if it hangs."""
     if dash is None or dash.poll() is not None:
@@ -168,48 +131,6 @@ def _stop_dashboard(dash) -> None:
     except subprocess.TimeoutExpired:
         dash.kill()
         dash.wait()
-
-
-def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
-    """What can be said about a run from its telemetry alone (a replayed or foreign .tlog)."""
-    from wavehil.shared.mavcodec import enum_name
-
-    errors = rows[:, -1] if rows.size else np.zeros(0)
-    limits = VerdictLimits()
-    lp, gs = recorder.loop, recorder.ground
-    hard = Verdict.OK
-    if lp is not None:
-        name = enum_name("verdict", lp.verdict)
-        hard = Verdict(name) if name in {v.value for v in Verdict} else Verdict.OK
-    verdict = judge(errors, limits, hard)
-
-    def clean(x):
-        return float(x) if x is not None and math.isfinite(x) else None
-
-    stats = {d: recorder.stats[i] for i, d in enumerate(("up", "down"))}
-    return {
-        "harness": "tlog",
-        "simulated_s": float(rows[-1, 0] - rows[0, 0]) if rows.size else 0.0,
-        "controller": enum_name("controller", lp.controller) if lp else None,
-        "receiver": enum_name("receiver", lp.receiver) if lp else None,
-        "model": enum_name("model", lp.model) if lp else None,
-        "epsilon": clean(lp.epsilon) if lp else None,
-        "period_s": clean(lp.period_ms / 1e3) if lp else None,
-        "stable": verdict.stable,
-        "verdict": verdict_text(verdict, limits),
-        "final_error_m": clean(float(errors[-1])) if errors.size else None,
-        "max_error_m": clean(float(errors.max())) if errors.size else None,
-        "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
-        "ledger": {
-            "up": {"sent": lp.up_sent_energy if lp else None, "emitted": gs.up_emitted_energy if gs else None},
-            "down": {"sent": gs.down_sent_energy if gs else None, "emitted": lp.down_emitted_energy if lp else None},
-        },
-        "lemma1_margin": clean(lp.lemma1_margin) if lp else None,
-        "packets": {d: ({k: getattr(st, k) for k in ("sent", "delivered", "dropped", "duplicated", "reordered",
-                                                      "corrupted", "delay_p50_ms", "delay_p99_ms")} if st else {})
-                    for d, st in stats.items()},
-        "events": recorder.events[-50:],
-    }
 
 
 def _tail(path: str, lines: int = 8) -> str:
@@ -237,8 +158,6 @@ def startup_error(role: str, log_path: str) -> str | None:
 def held_ports(args) -> str | None:
     """``role: endpoint is in use by another program`` for the first child listen port another
     program holds now (default local mesh only), so ``up`` refuses at once, before starting anything."""
-    from wavehil.shared.transport import PEER_ROLES, held_endpoint, local_mesh
-
     if args.connect:
         return None
     for role in PEER_ROLES:
@@ -253,8 +172,6 @@ class StartupError(RuntimeError):
 
 
 def _read_json(path: str) -> dict | None:
-    import json
-
     try:
         with open(path) as fh:
             return json.load(fh)
@@ -348,9 +265,6 @@ def run(args) -> int:
             for key, tag in ((keys.telemetry, "vehicle"), (keys.ground, "ground"), (keys.netem_stats, "netem"),
                              (keys.events, "events")):
                 node.subscribe(key, tag)
-            from .gcs import bridge_from_args
-            from .tlog import attach
-
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
             tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)   # None without --gcs; runs on its own thread
@@ -361,8 +275,6 @@ def run(args) -> int:
                 if args.headless:
                     log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
                 else:
-                    from .dashboard import dashboard_command
-
                     # a child in the terminal's foreground group (no new session): it owns the screen
                     dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _fly(args, node, launcher, stop, recorder, health, dash)
@@ -482,8 +394,6 @@ def _fly(args, node, launcher: Launcher, stop: StopFlag, recorder: Recorder, hea
 
 def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
     """The summary on stdout; a terminal that is gone (SIGHUP) is no reason to fail after the files are written."""
-    from .cli import format_summary
-
     def pct(x):
         return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and math.isfinite(x) else "—"
 
@@ -577,19 +487,13 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
 
 
 def register(sub) -> None:
-    from .cli import add_link_flags, add_loop_flags
-
     p = sub.add_parser("up", help="start vehicle, ground station and netem shim locally and fly",
                        description="Launch the real-time system on this machine (Zenoh peers on loopback).")
     p.add_argument("scenario", nargs="?", metavar="SCENARIO.toml", help="run a scenario file with real processes")
     add_loop_flags(p)
     add_link_flags(p)
     add_transport_flags(p)
-    from .gcs import add_gcs_flags
-
     add_gcs_flags(p)        # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
-    from wavehil.shared.signing import add_signing_flags
-
     add_signing_flags(p)    # on by default; a per-run key when there is none (see run_signing)
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
@@ -607,16 +511,10 @@ def register(sub) -> None:
 
 
 def main(args) -> int:
-    from .cli import DEFAULT_DURATION_S, CliError, sim_config
-
     if args.scenario:
-        from .scenario import run_scenario_cli
-
-        return run_scenario_cli(args, harness="up")
+        return run_scenario_cli(args, harness="up", runner=up_runner(args))
     if args.duration is None and args.headless:
         args.duration = DEFAULT_DURATION_S   # with the dashboard, the run lasts until the operator quits
-    import argparse
-
     check = argparse.Namespace(**vars(args))
     check.duration = args.duration if args.duration is not None else DEFAULT_DURATION_S
     sim_config(check)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
@@ -625,3 +523,32 @@ def main(args) -> int:
     if not args.headless and not sys.stdin.isatty():
         raise CliError("the dashboard needs a terminal; use --headless (with --duration) for scripted runs")
     return run(args)
+
+
+def up_runner(args):
+    """The runner of a scenario under ``wavehil up`` (``run_scenario_cli(harness="up")``): forward
+    the config as flags to :func:`run` and read the run directory back as a RunResult."""
+
+    def run_config(config):
+        ns = up_args_for(config, args)
+        keep = args.out is not None
+        ns.out = args.out if keep else tempfile.mkdtemp(prefix="wavehil-up-scenario-")
+        os.makedirs(ns.out, exist_ok=True)
+        ns.links_file = os.path.join(ns.out, "links.json")
+        write_links_file(ns.links_file, config)
+        ns.json = None
+        ns.quiet = True
+        try:
+            status = run(ns)
+            with open(os.path.join(ns.out, "summary.json")) as fh:
+                summary = json.load(fh)
+            with open(os.path.join(ns.out, "timeseries.csv")) as fh:
+                columns = fh.readline().strip().split(",")
+            rows = np.loadtxt(os.path.join(ns.out, "timeseries.csv"), delimiter=",", skiprows=1, ndmin=2)
+        finally:
+            if not keep:
+                shutil.rmtree(ns.out, ignore_errors=True)
+        summary["harness_status"] = status
+        return RunResult(summary, columns, rows.reshape(-1, len(columns)))
+
+    return run_config

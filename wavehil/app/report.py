@@ -33,8 +33,12 @@ import json
 import math
 import os
 import sys
+import warnings
 
 import numpy as np
+
+from .flags import CliError
+from .tlog import tlog_to_run_dir
 
 __all__ = ["RunData", "load_run", "write_report", "register", "main", "REPORT_FILES"]
 
@@ -102,8 +106,6 @@ def load_run(run_dir) -> RunData:
         missing = [c for c in REQUIRED_COLUMNS if c not in columns]
         if missing:
             raise ReportError(f"{ts}: missing column(s) {', '.join(missing)}")
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # numpy warns on an empty body; handled below
             rows = np.loadtxt(ts, delimiter=",", skiprows=1, ndmin=2)
@@ -382,8 +384,6 @@ def write_report(run_dir, out_dir=None) -> list[str]:
     run_dir = os.fspath(run_dir)
     if os.path.isfile(run_dir) and run_dir.endswith(".tlog"):
         # a recorded run: rebuild the time series from its telemetry first
-        from .tlog import tlog_to_run_dir
-
         try:
             run_dir = tlog_to_run_dir(run_dir, out_dir if out_dir is not None else run_dir + ".report")
         except (OSError, ValueError) as exc:
@@ -423,8 +423,6 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_report(args) -> int:
-    from .cli import CliError
-
     try:
         paths = write_report(args.run_dir, args.out)
     except ReportError as exc:
@@ -437,17 +435,12 @@ def cmd_report(args) -> int:
 
 def main(argv=None) -> int:
     """``python -m wavehil.app.report RUN_DIR`` (same as ``wavehil report RUN_DIR``)."""
-    from . import cli
-    from .sweep import _subparsers_action
-
-    parser = cli.build_parser()
-    sub = _subparsers_action(parser)
-    if "report" not in sub.choices:
-        register(sub)
+    parser = argparse.ArgumentParser(prog="wavehil")
+    register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["report", *(sys.argv[1:] if argv is None else argv)])
     try:
         return args.func(args)
-    except cli.CliError as exc:
+    except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
 

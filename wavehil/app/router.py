@@ -23,8 +23,12 @@ import argparse
 import sys
 import time
 
+import zenoh
+
 from wavehil.shared.runtime import StopFlag, log
 from wavehil.shared.transport import DEFAULT_BASE_PORT, DEFAULT_LEASE_MS, TransportConfig, _load_extra, local_endpoint
+
+from .flags import CliError
 
 ALIVE_KEY = "wavehil/router/alive"
 READY_LINE = "router: listening on"
@@ -59,10 +63,6 @@ def router_config(args) -> TransportConfig:
 
 
 def run_router(args) -> int:
-    from .cli import CliError
-
-    import zenoh
-
     if not (0 < args.base_port <= 65535):
         raise CliError(f"--base-port must be in 1..65535, got {args.base_port}")
     if args.duration is not None and not args.duration > 0:
@@ -117,8 +117,6 @@ def register(sub) -> None:
 
 def main_argv(argv=None) -> int:
     """Run ``wavehil router`` with these arguments (usable before the subcommand is registered)."""
-    from .cli import CliError
-
     parser = argparse.ArgumentParser(prog="wavehil router", description="A Zenoh router for wavehil clients.")
     add_router_flags(parser)
     args = parser.parse_args(argv)

@@ -57,7 +57,15 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from wavehil.netem.jitter import JITTER_DISTS
+from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile
+from wavehil.netem.trace import DelayLossTrace
 from wavehil.shared.config import LoopConfig, flag_for, loop_flag_changes
+from wavehil.vehicle.params import VehicleConfig
+
+from .flags import CliError, _progress_printer, parse_blackouts
+from .simulator import SimConfig, VerdictLimits, simulate
+from .summary import format_summary
 
 __all__ = [
     "Check",
@@ -369,14 +377,10 @@ def _nonneg(ctx, key, v):
 
 
 def _jitter_dist(ctx, key, v):
-    from wavehil.netem.jitter import JITTER_DISTS
-
     return _choice(ctx, key, v, tuple(JITTER_DISTS))
 
 
 def _gilbert(ctx, key, v):
-    from wavehil.netem.model import GilbertElliott
-
     if v == "off":
         return None
     if not isinstance(v, dict):
@@ -598,8 +602,6 @@ def _parse_fields(ctx, key, table: dict) -> dict:
 
 def _parse_link(ctx, raw, base_dir):
     """Per direction: (base field dict, trace or None, schedule entries)."""
-    from wavehil.netem.trace import DelayLossTrace
-
     link = _table(ctx, "link", raw)
     _keys(ctx, "link", link, _DIRECTIONS)
     parsed = {}
@@ -633,8 +635,6 @@ def _parse_link(ctx, raw, base_dir):
 
 
 def _build_links(ctx, parsed):
-    from wavehil.netem.model import ImpairedLink, LinkProfile
-
     both_fields, both_trace, both_sched = parsed["both"]
     out = {}
     for direction in ("up", "down"):
@@ -704,10 +704,6 @@ def load_scenario(path) -> Scenario:
         out-of-range value, a negative time or a missing/bad trace file.  The message names the
         file, the key path and the bad value.
     """
-    from wavehil.vehicle.params import VehicleConfig
-
-    from .simulator import SimConfig, VerdictLimits
-
     file = os.fspath(path)
     ctx = _Ctx(file)
     try:
@@ -940,11 +936,9 @@ def apply_cli_overrides(config, args, explicit: set[str]):
 
     Raises
     ------
-    wavehil.app.cli.CliError
+    wavehil.app.flags.CliError
         For a combination SimConfig / LoopConfig / LinkProfile rejects (message names the value).
     """
-    from .cli import CliError, _blackouts
-
     changes: dict[str, Any] = {}
     if "duration" in explicit:
         changes["duration_s"] = args.duration
@@ -970,7 +964,7 @@ def apply_cli_overrides(config, args, explicit: set[str]):
             if "reorder" in explicit:
                 prof_changes["reorder"] = bool(args.reorder)
             if "blackout" in explicit:
-                prof_changes["blackouts"] = _blackouts(args.blackout)
+                prof_changes["blackouts"] = parse_blackouts(args.blackout)
             if prof_changes:
                 changes[direction] = getattr(config, direction).replace(**prof_changes)
         return dataclasses.replace(config, **changes)
@@ -992,15 +986,10 @@ def up_args_for(config, args) -> argparse.Namespace:
 
     Raises
     ------
-    wavehil.app.cli.CliError
+    wavehil.app.flags.CliError
         Naming every scenario feature that cannot be forwarded (a start point other than the
         origin, custom verdict limits, a non-default vehicle, a telemetry period other than T_N).
     """
-    from wavehil.vehicle.params import VehicleConfig
-
-    from .cli import CliError
-    from .simulator import VerdictLimits
-
     problems = []
     up, down = config.up, config.down
     if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
@@ -1027,43 +1016,6 @@ def up_args_for(config, args) -> argparse.Namespace:
     ns.reorder = up.reorder
     ns.blackout = [f"{a!r}:{b!r}" for a, b in up.blackouts]
     return ns
-
-
-def _up_runner(args):
-    """Runner for ``harness="up"``: forward the config as flags to :func:`wavehil.app.launcher.run`
-    and read the run directory back as a RunResult."""
-    import shutil
-    import tempfile
-
-    from .simulator import RunResult
-
-    def run(config):
-        from .launcher import run as launch
-
-        from wavehil.netem.shim import write_links_file
-
-        ns = up_args_for(config, args)
-        keep = args.out is not None
-        ns.out = args.out if keep else tempfile.mkdtemp(prefix="wavehil-up-scenario-")
-        os.makedirs(ns.out, exist_ok=True)
-        ns.links_file = os.path.join(ns.out, "links.json")
-        write_links_file(ns.links_file, config)
-        ns.json = None
-        ns.quiet = True
-        try:
-            status = launch(ns)
-            with open(os.path.join(ns.out, "summary.json")) as fh:
-                summary = json.load(fh)
-            with open(os.path.join(ns.out, "timeseries.csv")) as fh:
-                columns = fh.readline().strip().split(",")
-            rows = np.loadtxt(os.path.join(ns.out, "timeseries.csv"), delimiter=",", skiprows=1, ndmin=2)
-        finally:
-            if not keep:
-                shutil.rmtree(ns.out, ignore_errors=True)
-        summary["harness_status"] = status
-        return RunResult(summary, columns, rows.reshape(-1, len(columns)))
-
-    return run
 
 
 def _flag(dest: str) -> str:
@@ -1106,12 +1058,14 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     args : argparse.Namespace
         Parsed ``wavehil sim`` arguments (``args.scenario`` is the file).
     harness : str
-        ``"sim"`` runs :func:`wavehil.app.simulator.simulate`; ``"up"`` forwards the configuration
-        as flags to the real-process launcher (:func:`up_args_for`: scenarios with features
-        flags cannot express are refused with exit 2).  Other harnesses pass ``runner``.
+        ``"sim"`` runs :func:`wavehil.app.simulator.simulate`; ``"up"`` refuses, before anything
+        starts, a scenario with features the real-process launcher's flags cannot express
+        (:func:`up_args_for`, exit 2), and runs it with ``runner``.  Any harness but ``"sim"``
+        needs ``runner``.
     runner : callable, optional
-        ``runner(config: SimConfig) -> RunResult`` replacing the virtual-time simulator (the
-        real-process harness).
+        ``runner(config: SimConfig) -> RunResult`` replacing the virtual-time simulator (for
+        ``"up"``: :func:`wavehil.app.launcher.up_runner`, which forwards the configuration to the
+        real processes).
 
     Returns
     -------
@@ -1119,8 +1073,6 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
         0 if every criterion passed, 1 if one failed, 2 for a bad scenario file or override
         (one-line ``wavehil: error: …`` on stderr, no traceback).
     """
-    from .cli import CliError, _progress_printer, format_summary
-
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -1132,19 +1084,16 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
-    if runner is None and harness == "up":
+    if harness == "up":
         try:
             up_args_for(config, args)  # refuse before anything starts
         except CliError as exc:
             print(f"wavehil: error: {exc}", file=sys.stderr)
             return 2
-        runner = _up_runner(args)
     if runner is None:
         if harness != "sim":
             print(f"wavehil: error: harness {harness!r} needs a runner", file=sys.stderr)
             return 2
-        from .simulator import simulate
-
         show_progress = not args.quiet and sys.stderr.isatty()
         progress = _progress_printer(sys.stderr) if show_progress else None
         result = simulate(config, progress=progress)

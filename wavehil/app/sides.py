@@ -1,17 +1,22 @@
-"""``wavehil vehicle`` and ``wavehil ground``: the command lines of the two real-time sides.
+"""``wavehil vehicle``, ``wavehil ground`` and ``wavehil netem``: the command lines of the three real-time sides.
 
-The sides (:mod:`wavehil.vehicle.process`, :mod:`wavehil.groundstation.process`) hold timing and
-I/O around their pure nodes and know nothing of the command line; this module defines their
-flags (the loop's generated from :mod:`wavehil.shared.config`) and, for the ground station,
-builds the optional GCS bridge (:mod:`wavehil.app.gcs`) that lives in its process.
+The sides (:mod:`wavehil.vehicle.process`, :mod:`wavehil.groundstation.process`,
+:mod:`wavehil.netem.shim`) hold timing and I/O around their pure parts and know nothing of the
+command line; this module defines their flags (the loop's generated from
+:mod:`wavehil.shared.config`), builds what they are handed (the shim's links from the impairment
+flags or a links file) and, for the ground station, the optional GCS bridge
+(:mod:`wavehil.app.gcs`) that lives in its process.
 """
 
 from __future__ import annotations
 
+from wavehil.groundstation import process as ground_process
+from wavehil.netem import shim
 from wavehil.shared.config import add_loop_config_flags
 from wavehil.shared.runtime import add_process_flags
+from wavehil.vehicle import process as vehicle_process
 
-from .cli import _bounded, _setpoint
+from .flags import CliError, _bounded, _setpoint, add_link_flags, link_profiles
 from .gcs import add_gcs_flags, bridge_from_args
 
 
@@ -40,14 +45,33 @@ def register(sub) -> None:
     add_process_flags(g)
     g.set_defaults(func=_ground)
 
+    n = sub.add_parser("netem", help="run the impairment shim process (raw → delivered wave keys)",
+                       description="Application-level netem shim between the vehicle and the ground station.")
+    add_link_flags(n)
+    n.add_argument("--seed", type=int, default=0, help="impairment random seed")
+    n.add_argument("--links-file", metavar="FILE", default=None,
+                   help="take both links (profiles, timed changes, traces, seed) from this JSON file "
+                        "(written by wavehil up for scenario runs) instead of the flags")
+    add_process_flags(n)
+    n.set_defaults(func=_netem)
+
 
 def _vehicle(args) -> int:
-    from wavehil.vehicle.process import main
-
-    return main(args)
+    return vehicle_process.main(args)
 
 
 def _ground(args) -> int:
-    from wavehil.groundstation.process import main
+    return ground_process.main(args, bridge_factory=lambda node, a, signing: bridge_from_args(node, a, signing=signing))
 
-    return main(args, bridge_factory=lambda node, a, signing: bridge_from_args(node, a, signing=signing))
+
+def _netem(args) -> int:
+    if args.links_file:
+        try:
+            links, seed = shim.read_links_file(args.links_file)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        return shim.main(args, {d: links[d][0] for d in shim.DIRECTIONS}, seed,
+                         schedules={d: links[d][1] for d in shim.DIRECTIONS},
+                         traces={d: links[d][2] for d in shim.DIRECTIONS})
+    up, down = link_profiles(args)
+    return shim.main(args, {"up": up, "down": down}, args.seed)

@@ -45,6 +45,14 @@ import sys
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
+from wavehil.netem.model import LinkProfile
+from wavehil.shared.config import LoopConfig
+
+from .flags import JITTER_DISTS, RECEIVERS, CliError, _nonneg, _positive, _probability, _setpoint
+from .simulator import SimConfig, simulate
+
 __all__ = ["SweepPoint", "RESULT_COLUMNS", "build_grid", "run_sweep", "write_results", "plot_sweep",
            "register", "main"]
 
@@ -97,11 +105,6 @@ def build_grid(delays_ms, losses, jitters_ms, controllers, receivers, seeds=(0,)
 def point_config(point: SweepPoint, duration_s: float, setpoints, reorder: bool = False,
                  jitter_dist: str = "uniform", model: str = "exact"):
     """The SimConfig of a grid point (raises ValueError for bad values)."""
-    from wavehil.netem.model import LinkProfile
-    from wavehil.shared.config import LoopConfig
-
-    from .simulator import SimConfig
-
     link = LinkProfile(delay_ms=point.delay_ms, jitter_ms=point.jitter_ms, loss=point.loss, reorder=reorder,
                        jitter_dist=jitter_dist)
     receiver = point.receiver if point.controller == "passive" else "budget"  # ignored by the naive loop
@@ -132,8 +135,6 @@ def _work(item):
     """Worker: run one point; never raises (an exception becomes an ``error:`` verdict)."""
     point, config = item
     try:
-        from .simulator import simulate
-
         return _row(point, config, simulate(config).summary)
     except Exception as exc:  # noqa: BLE001 - reported in results.csv, the sweep goes on
         return _row(point, config, None, f"{type(exc).__name__}: {exc}")
@@ -299,7 +300,6 @@ def plot_stability(path: str, rows: list[dict]) -> None:
 
 def plot_error_map(path: str, rows: list[dict], key: str, title: str) -> None:
     """Heat map of the median ``key`` over seeds (stable runs only) per delay × loss cell."""
-    import numpy as np
     from matplotlib.colors import LogNorm
 
     combos, jitters, delays, losses = _panels(rows)
@@ -407,8 +407,6 @@ def _jobs(text):
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``wavehil sweep`` to a subparsers action."""
-    from .cli import JITTER_DISTS, RECEIVERS, _nonneg, _positive, _probability, _setpoint
-
     p = subparsers.add_parser(
         "sweep", help="run an impairment grid in parallel; results.csv + stability/error plots",
         description="Run a delay × loss × jitter × controller × receiver grid in virtual time, in parallel. "
@@ -454,8 +452,6 @@ def _summary_lines(rows) -> list[str]:
 
 
 def cmd_sweep(args) -> int:
-    from .cli import CliError
-
     setpoints = tuple(args.setpoint) if args.setpoint else (DEFAULT_SETPOINT,)
     points = build_grid(args.delay_ms, args.loss, args.jitter_ms, args.controller, args.receiver, args.seed)
     items = []
@@ -496,25 +492,14 @@ def cmd_sweep(args) -> int:
     return 1 if errors else 0
 
 
-def _subparsers_action(parser):
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return action
-    raise RuntimeError("parser has no subcommands")  # pragma: no cover
-
-
 def main(argv=None) -> int:
     """``python -m wavehil.app.sweep …`` (same as ``wavehil sweep …``)."""
-    from . import cli
-
-    parser = cli.build_parser()
-    sub = _subparsers_action(parser)
-    if "sweep" not in sub.choices:
-        register(sub)
+    parser = argparse.ArgumentParser(prog="wavehil")
+    register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["sweep", *(sys.argv[1:] if argv is None else argv)])
     try:
         return args.func(args)
-    except cli.CliError as exc:
+    except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
 

@@ -60,8 +60,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import mmap
 import os
 import queue
+import runpy
 import struct
 import sys
 import threading
@@ -70,7 +72,18 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator
 
+import numpy as np
+import pymavlink.dialects.v20 as v20pkg
+
+from wavehil.shared.mavcodec import MavEndpoint
 from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.runtime import StopFlag, log
+from wavehil.shared.signing import LINK_IDS, UncheckedSignatures, add_signing_flags, resign, signing_from_args
+from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
+
+from .flags import CliError
+from .recorder import Recorder, summary_from_rows
+from .simulator import COLUMNS
 
 __all__ = [
     "INDEX_SUFFIX",
@@ -500,8 +513,6 @@ def iter_records(path: str, decode: bool = True, keys: bool = True) -> Iterator[
     TlogFormatError
         If a record does not start with a MAVLink magic byte.
     """
-    import mmap
-
     decoder = mav.MAVLink(None, srcSystem=0, srcComponent=0)
     index = read_index(path) if keys else None
     with open(path, "rb") as fh:
@@ -654,8 +665,6 @@ def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | No
     ``signer`` (a :class:`wavehil.shared.signing.Signer`), or unsigned without one —
     a recorded signature is stale, and a replay, to any live verifier.
     """
-    from wavehil.shared.signing import resign
-
     base = base or node.keys.base
     allowed = set(keys)
     pubs: dict = {}
@@ -686,8 +695,6 @@ def register_dialect(name: str = "wavehil") -> None:
     ``MAVLINK20=1`` (mavutil decides its wire version at import).
     """
     os.environ["MAVLINK20"] = "1"
-    import pymavlink.dialects.v20 as v20pkg
-
     sys.modules[f"pymavlink.dialects.v20.{name}"] = mav
     setattr(v20pkg, name, mav)
 
@@ -698,8 +705,6 @@ def mavlogdump(argv: list[str]) -> int:
     ``argv`` are mavlogdump's own arguments (``FILE``, ``--types``,
     ``--format json``, ``--show-source`` ...; a later ``--dialect`` wins).
     """
-    import runpy
-
     register_dialect("wavehil")
     saved = sys.argv
     sys.argv = ["mavlogdump.py", "--dialect", "wavehil", *argv]
@@ -750,9 +755,6 @@ def _add_actions(p) -> None:
     r.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast, 0 = no waiting)")
     r.add_argument("--wait-s", type=float, default=10.0, metavar="S",
                    help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)")
-    from wavehil.shared.signing import add_signing_flags
-    from wavehil.shared.transport import add_transport_flags
-
     add_transport_flags(r)
     add_signing_flags(r)    # the replayed frames are signed afresh with this key (or unsigned: --no-signing)
     r.set_defaults(func=_cmd_replay)
@@ -760,18 +762,12 @@ def _add_actions(p) -> None:
 
 def _cmd_replay(args) -> int:
     """Publish the log's frames on their recorded keys (needs the ``.keys`` index)."""
-    from .cli import CliError
-    from wavehil.shared.runtime import StopFlag, log
-    from wavehil.shared.transport import Keys, Node, transport_from_args
-
     if not os.path.isfile(args.file):
         raise CliError(f"{args.file}: no such file")
     if not os.path.isfile(args.file + ".keys"):
         raise CliError(f"{args.file}.keys: missing; replay needs the key index written beside the log")
     if not (args.speed >= 0):
         raise CliError(f"--speed must be >= 0, got {args.speed}")
-    from wavehil.shared.signing import LINK_IDS, signing_from_args
-
     try:
         signing = signing_from_args(args)
     except ValueError as exc:  # no key / a bad one: the message says what to do
@@ -802,19 +798,11 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
     The rows are made by the same recorder ``wavehil up`` uses on live telemetry,
     so ``wavehil report`` can plot a recorded (or someone else's) run.
     """
-    import numpy as np
-
-    from .launcher import Recorder, summary_from_rows
-    from wavehil.shared.mavcodec import MavEndpoint
-    from .simulator import COLUMNS
-
     class _Item:
         __slots__ = ("payload",)
 
         def __init__(self, payload):
             self.payload = payload
-
-    from wavehil.shared.signing import UncheckedSignatures
 
     # a signed run's frames are read without their signatures checked: offline there is no key
     recorder = Recorder(MavEndpoint(system_id=254, component_id=191, verifier=UncheckedSignatures()))

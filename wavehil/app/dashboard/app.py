@@ -11,6 +11,7 @@ first four are shown at once, with the fault history (page 5) under the controll
 from __future__ import annotations
 
 import asyncio
+import io
 import math
 import signal
 import time
@@ -25,9 +26,14 @@ from textual.message import Message
 from textual.screen import ModalScreen
 from textual.widgets import Footer, Input, Label, Static
 
+from wavehil.app.flags import CliError
 from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.shared.signing import add_signing_flags, signing_from_args
+from wavehil.shared.supervision import add_parent_flag, signal_self, watch_parent
+from wavehil.shared.transport import Keys, add_transport_flags, transport_from_args
 
 from . import views
+from .feed import ZenohFeed
 from .model import PRESET_DWELL_S, Commands, Snapshot, WaypointRunner, parse_blackout, parse_impairment, parse_setpoint_fields, preset_waypoints
 from .widgets import Plot, TextPanel
 
@@ -292,8 +298,6 @@ class DashboardApp(App):
 
     def export_text(self) -> str:
         """The current screen as plain text (what export_screenshot draws, without styles)."""
-        import io
-
         from rich.console import Console
 
         width, height = self.size
@@ -710,13 +714,6 @@ def run_dashboard(args) -> int:
     session is closed in every case.  With ``--parent-pid`` (``wavehil up`` passes it)
     the death of that process sends this one SIGTERM (:mod:`wavehil.shared.supervision`).
     """
-    from wavehil.app.cli import CliError
-    from wavehil.shared.signing import signing_from_args
-    from wavehil.shared.supervision import signal_self, watch_parent
-    from wavehil.shared.transport import Keys, transport_from_args
-
-    from .feed import ZenohFeed
-
     try:
         keys = Keys(args.vehicle_id)
         limits = SetpointLimits(getattr(args, "geofence_m", 50.0), getattr(args, "max_altitude_m", 30.0),
@@ -746,10 +743,6 @@ def main(args) -> int:
 
 
 def register(sub) -> None:
-    from wavehil.shared.signing import add_signing_flags
-    from wavehil.shared.supervision import add_parent_flag
-    from wavehil.shared.transport import add_transport_flags
-
     p = sub.add_parser("dashboard", help="terminal dashboard of a running system (Zenoh)",
                        description="Live view and operator controls of a running wavehil system: vehicle, "
                                    "tracking, link, passivity; setpoints, presets, impairments, controller.")

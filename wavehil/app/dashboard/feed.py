@@ -28,6 +28,7 @@ import threading
 import time
 from typing import Callable
 
+from wavehil.shared.signing import OFF
 from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
 
 from .model import DashboardState, RecordingPublisher, Snapshot
@@ -237,8 +238,6 @@ class ZenohFeed(_FeedBase):
 
     def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, signing=None,
                  **state_kw) -> None:
-        from wavehil.shared.signing import OFF
-
         self.keys = keys
         signing = signing or OFF
         #: signs setpoints, mode switches and link configs (``Commands`` builds with it)

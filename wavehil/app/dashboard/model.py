@@ -78,7 +78,8 @@ import numpy as np
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from wavehil.shared.mavcodec import MavEndpoint, controller_name, direction_code, mav, receiver_name, verdict_name
+from wavehil.shared.mavcodec import (MavEndpoint, controller_name, direction_code, mav, model_name, receiver_name,
+                                     verdict_name)
 from wavehil.shared.transport import Keys
 
 __all__ = [
@@ -758,8 +759,6 @@ def _name(fn, code) -> str:
 
 
 def _model_name(code) -> str:
-    from wavehil.shared.mavcodec import model_name
-
     return _name(model_name, code)
 
 
