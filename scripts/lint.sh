@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Static checks: ruff (lint and format) and mypy, on the files held to them so far.
+# Static checks: ruff (lint and format) and mypy, on the files held to them so far, and
+# import-linter's contracts (.importlinter) on the whole package.
 #   bash scripts/lint.sh
 # Installs wavehil with its pinned lint tools (the `lint` extra) into .venv first, as
 # scripts/test.sh does with the test tools, and those too: mypy reads the checked tests'
@@ -17,12 +18,14 @@ RUFF_FILES=(
     shared/waves.py shared/sampling.py shared/receivers.py shared/lag.py
     shared/baseline.py shared/options.py shared/samples.py shared/config.py
     tests/test_waves.py tests/test_sampling.py tests/test_receivers.py tests/test_compensator.py
+    tests/test_layers.py
 )
 # The modules mypy checks; pyproject.toml says which are strict ([[tool.mypy.overrides]]).
 MYPY_MODULES=(
     -p wavehil.shared.waves -p wavehil.shared.sampling -p wavehil.shared.receivers -p wavehil.shared.lag
     -p wavehil.shared.baseline -p wavehil.shared.options -p wavehil.shared.samples -p wavehil.shared.config
     -m tests.test_waves -m tests.test_sampling -m tests.test_receivers -m tests.test_compensator
+    -m tests.test_layers
 )
 
 status=0
@@ -31,11 +34,11 @@ echo "== ruff check"
 echo "== ruff format --check"
 .venv/bin/ruff format --check "${RUFF_FILES[@]}" || status=1
 
-# mypy cannot see through setuptools' editable-install import hook, and it puts the current
-# directory first on its search path, where wavehil/ has no shared/.  So it runs in a tree of
-# links laid out as installed (wavehil/shared -> shared/, ...), made from
-# [tool.setuptools.package-dir]; its report names the files as they are in the checkout.
-echo "== mypy"
+# mypy and import-linter (grimp) cannot see through setuptools' editable-install import hook:
+# grimp finds wavehil/ and nothing mapped under it, and mypy puts the current directory first
+# on its search path, where wavehil/ has no shared/.  So both run in a tree of links laid out as
+# installed (wavehil/shared -> shared/, ...), made from [tool.setuptools.package-dir]; mypy's
+# report names the files as they are in the checkout.
 tree=$(mktemp -d)
 trap 'rm -rf "$tree"' EXIT
 .venv/bin/python - "$tree" <<'EOF'
@@ -55,7 +58,16 @@ for name, folder in package_dir.items():  # the folders mapped under it
         os.symlink(os.path.abspath(folder), os.path.join(tree, *name.split(".")))
 os.symlink(os.path.abspath("tests"), os.path.join(tree, "tests"))
 EOF
+echo "== mypy"
 (cd "$tree" && "$repo/.venv/bin/python" -m mypy --config-file "$repo/pyproject.toml" \
     --cache-dir "$repo/.mypy_cache" "${MYPY_MODULES[@]}") \
     | sed -E 's#^wavehil/(shared|vehicle|groundstation|netem)/#\1/#' || status=1
+
+# The layers, no import cycle, installed names only: every import counts, even one inside a
+# function.  This is `lint-imports` (that script calls the same function).  Not
+# `python -m importlinter.cli`: the module has no main block, so that runs nothing and exits 0.
+echo "== import-linter"
+(cd "$tree" && "$repo/.venv/bin/python" -c \
+    'import sys; from importlinter.cli import lint_imports_command; sys.argv[0] = "lint-imports"; lint_imports_command()' \
+    "$repo/.importlinter" --no-cache) || status=1
 exit "$status"
