@@ -72,7 +72,14 @@ from typing import NamedTuple
 import numpy as np
 
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from wavehil.shared.mavcodec import FAILSAFES, MavEndpoint, controller_name, receiver_name, verdict_name
+from wavehil.shared.mavcodec import (
+    FAILSAFES,
+    MavEndpoint,
+    controller_name,
+    model_name,
+    receiver_name,
+    verdict_name,
+)
 from wavehil.shared.receivers import ReceiverPolicy
 
 __all__ = [
@@ -751,6 +758,4 @@ def _name(fn, code) -> str:
 
 
 def _model_name(code) -> str:
-    from wavehil.shared.mavcodec import model_name
-
     return _name(model_name, code)
