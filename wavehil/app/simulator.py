@@ -24,7 +24,9 @@ frame, encoded and decoded as in the real-time processes (the codec seam: any ob
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -132,9 +134,6 @@ class RunResult:
 
     def write(self, out_dir) -> None:
         """Write ``timeseries.csv`` (pandas-readable) and ``summary.json`` into ``out_dir``."""
-        import json
-        import os
-
         os.makedirs(out_dir, exist_ok=True)
         np.savetxt(os.path.join(out_dir, "timeseries.csv"), self.rows, delimiter=",",
                    header=",".join(self.columns), comments="", fmt="%.9g")
