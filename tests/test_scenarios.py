@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from wavehil.app import cli, flags
-from wavehil.app.scenario import Criteria, Scenario, ScenarioError, apply_cli_overrides, blackout_end_s, evaluate, expand_trajectory, explicit_cli_flags, load_scenario, recovery_time_s
+from wavehil.app.criteria import evaluate, recovery_time_s
+from wavehil.app.scenario import Criteria, Scenario, ScenarioError, blackout_end_s, expand_trajectory, load_scenario
+from wavehil.app.scenario_cli import apply_cli_overrides, explicit_cli_flags
 from wavehil.app.simulator import COLUMNS, RunResult, SimConfig, simulate
 from wavehil.shared.config import LoopConfig
 
@@ -552,7 +554,7 @@ def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
 
 # --------------------------------------------------------------------------- the real-process harness adapter
 def test_up_args_forward_what_flags_can_express():
-    from wavehil.app.scenario import up_args_for
+    from wavehil.app.scenario_cli import up_args_for
 
     sc = load_scenario(_path("figure8_250ms"))
     args = cli.build_parser().parse_args(["sim", _path("figure8_250ms")])
@@ -576,7 +578,7 @@ def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
     file; the shim's links then drop and delay exactly the packets the simulator's would."""
     from wavehil.netem.model import ImpairedLink, link_seeds
     from wavehil.netem.shim import read_links_file, write_links_file
-    from wavehil.app.scenario import up_args_for
+    from wavehil.app.scenario_cli import up_args_for
 
     cfg = load_scenario(_path(name)).sim_config
     up_args_for(cfg, cli.build_parser().parse_args(["sim"]))  # accepted
@@ -599,7 +601,7 @@ def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
 
 
 def test_up_args_refuse_what_the_processes_cannot_take(tmp_path):
-    from wavehil.app.scenario import up_args_for
+    from wavehil.app.scenario_cli import up_args_for
 
     text = open(_path("ideal")).read().replace("[run]", "[run]\nstart = { ned = [1.0, 0.0, 0.0], yaw = 0.0 }", 1)
     f = tmp_path / "start.toml"

@@ -19,7 +19,7 @@ from wavehil.shared import signing
 
 from . import dashboard, gcs, launcher, report, router, sides, sweep, tlog
 from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
-from .scenario import run_scenario_cli
+from .scenario_cli import run_scenario_cli
 from .simulator import Simulation
 from .summary import format_summary
 

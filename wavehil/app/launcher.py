@@ -39,7 +39,7 @@ from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags,
 from .gcs import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
-from .scenario import run_scenario_cli, up_args_for
+from .scenario_cli import run_scenario_cli, up_args_for
 from .simulator import COLUMNS, RunResult, VerdictLimits, judge, verdict_text
 from .summary import format_summary
 from .tlog import attach

@@ -35,59 +35,30 @@ Validation is strict: an unknown key, a wrong type, an out-of-range value, a neg
 missing trace file raises :class:`ScenarioError` naming the file, the key path (for example
 ``link.up.at[2].loss``) and the bad value.
 
-Command-line overrides (``wavehil sim SCENARIO.toml --flag …``)
-    Explicit flags override the scenario; see :func:`explicit_cli_flags` for how "explicit" is
-    detected (argparse defaults hide it).  Link flags change the *base* profile of the affected
-    direction(s); the scenario's timed changes still apply on top of it from their times on.
-    ``--setpoint`` replaces the scenario's whole setpoint list, ``--blackout`` its base
-    blackouts (both directions).  The criteria are still evaluated, which is the point of
-    forcing e.g. ``--controller naive`` on a passive scenario.
+Evaluating the criteria against a result is :mod:`wavehil.app.criteria`; running a scenario from
+the command line, with explicit flags overriding the file, is :mod:`wavehil.app.scenario_cli`.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import math
 import os
-import sys
 import tomllib
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
-
-import numpy as np
+from typing import Any, Callable
 
 from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
 from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile
 from wavehil.netem.trace import DelayLossTrace
-from wavehil.shared.config import LoopConfig, flag_for, loop_flag_changes
+from wavehil.shared.config import LoopConfig
 from wavehil.shared.options import ControllerKind, Discretisation, FailsafeAction, JitterDist, ModelVariant, choices
 from wavehil.shared.receivers import ReceiverPolicy
-from wavehil.vehicle.params import VehicleConfig
 
-from .flags import CliError, _progress_printer, parse_blackouts
-from .simulator import SimConfig, VerdictLimits, simulate
-from .summary import format_summary
+from .simulator import SimConfig, VerdictLimits
 
-__all__ = [
-    "Check",
-    "Criteria",
-    "Evaluation",
-    "Scenario",
-    "ScenarioError",
-    "TRAJECTORY_KINDS",
-    "apply_cli_overrides",
-    "blackout_end_s",
-    "blackout_windows",
-    "evaluate",
-    "expand_trajectory",
-    "explicit_cli_flags",
-    "load_scenario",
-    "recovery_time_s",
-    "run_scenario_cli",
-    "up_args_for",
-]
+__all__ = ["Criteria", "Scenario", "ScenarioError", "TRAJECTORY_KINDS", "blackout_end_s", "blackout_windows",
+           "expand_trajectory", "load_scenario"]
 
 #: Trajectory kinds a scenario's ``[[trajectory]]`` may name (``figure-8``, ``eight`` are accepted too).
 TRAJECTORY_KINDS = tuple(k.value for k in TrajectoryKind)
@@ -166,76 +137,6 @@ class Criteria:
         if not self.expect_unstable:
             d.pop("expect_unstable")
         return d
-
-
-class Check(NamedTuple):
-    """One evaluated criterion: ``(criterion, passed, measured, limit)``."""
-
-    criterion: str
-    passed: bool
-    measured: Any
-    limit: Any
-
-    def describe(self) -> str:
-        op = _OPS.get(self.criterion, "=")
-        return f"{self.criterion} {_fmt(self.measured)} (required {op + ' ' if op else ''}{_fmt(self.limit)})"
-
-
-_OPS = {
-    "final_error_m": "<=", "rms_error_m": "<=", "max_error_m": "<=", "final_yaw_error_rad": "<=",
-    "lemma1_margin_min": ">=", "recover_after_blackout_s": "<=", "rejected_min": ">=", "expect_unstable": "",
-}
-
-
-def _fmt(x) -> str:
-    if x is None:
-        return "n/a"
-    if isinstance(x, bool):
-        return str(x)
-    if isinstance(x, float):
-        return f"{x:.4g}"
-    return str(x)
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """Result of :func:`evaluate`.
-
-    Attributes
-    ----------
-    passed : bool
-        All checks passed.
-    checks : list of Check
-        One entry per criterion, in a fixed order.
-    name : str
-        Scenario name.
-    """
-
-    passed: bool
-    checks: list
-    name: str = ""
-
-    @property
-    def failed(self) -> list:
-        return [c for c in self.checks if not c.passed]
-
-    @property
-    def verdict(self) -> str:
-        """``PASS <name>: …`` or ``FAIL <name>: …`` naming every failed criterion."""
-        if self.passed:
-            return f"PASS {self.name}: all {len(self.checks)} criteria met"
-        return f"FAIL {self.name}: " + "; ".join(c.describe() for c in self.failed)
-
-    def as_dict(self) -> dict:
-        return {
-            "name": self.name,
-            "passed": self.passed,
-            "verdict": self.verdict,
-            "checks": [
-                {"criterion": c.criterion, "passed": c.passed, "measured": c.measured, "limit": c.limit}
-                for c in self.checks
-            ],
-        }
 
 
 @dataclass(frozen=True)
@@ -774,7 +675,7 @@ def load_scenario(path) -> Scenario:
                     path=file)
 
 
-# --------------------------------------------------------------------------- evaluation
+# --------------------------------------------------------------------------- blackouts
 def _windows(profile, schedule):
     """Effective blackout windows of one direction, as ``[(start, end), …]``.
 
@@ -813,306 +714,3 @@ def blackout_windows(config) -> dict:
 def blackout_end_s(config) -> float | None:
     """End [s] of the last non-empty blackout window of a SimConfig (either direction), or None."""
     return blackout_end_s_of(config.up, config.up_schedule, config.down, config.down_schedule)
-
-
-def recovery_time_s(result, after_s: float, threshold_m: float) -> float | None:
-    """Time after ``after_s`` from which the error stays below ``threshold_m`` to the end.
-
-    Uses the ``t`` and ``error_m`` columns of ``result.rows`` (one row per telemetry period, so
-    the resolution is that period).  Returns 0.0 if no row at or after ``after_s`` reaches the
-    threshold, None if the run did not reach ``after_s`` or the last row is still at or above
-    it (never recovered), else ``t_r − after_s`` where ``t_r`` is the row following the last one
-    at or above the threshold.
-    """
-    cols = list(result.columns)
-    rows = np.asarray(result.rows, dtype=float)
-    if rows.ndim != 2 or rows.shape[0] == 0:
-        return None
-    t = rows[:, cols.index("t")]
-    err = rows[:, cols.index("error_m")]
-    if t[-1] <= after_s:  # nothing after the blackout: recovery not shown
-        return None
-    mask = t >= after_s
-    above = np.nonzero(mask & ~(err < threshold_m))[0]  # NaN counts as above
-    if above.size == 0:
-        return 0.0
-    last = above[-1]
-    if last == rows.shape[0] - 1:
-        return None
-    return float(t[last + 1] - after_s)
-
-
-def evaluate(scenario: Scenario, result, config=None) -> Evaluation:
-    """Check a run against the scenario's criteria.
-
-    Parameters
-    ----------
-    scenario : Scenario
-    result : wavehil.app.simulator.RunResult
-        Its ``summary`` gives the scalar measures; ``rows``/``columns`` (``t``, ``error_m``)
-        the recovery time.
-    config : SimConfig, optional
-        The configuration actually run (after CLI overrides); defaults to
-        ``scenario.sim_config``.  Its blackouts define the recovery reference time.
-
-    Returns
-    -------
-    Evaluation
-    """
-    c = scenario.criteria
-    s = result.summary
-    cfg = config if config is not None else scenario.sim_config
-    checks: list[Check] = []
-    stable = bool(s.get("stable"))
-    if c.expect_unstable:
-        checks.append(Check("expect_unstable", not stable, s.get("verdict"), "unstable"))
-    if c.stable is not None:
-        checks.append(Check("stable", stable == c.stable, stable, c.stable))
-
-    def upper(name, measured, limit):
-        ok = measured is not None and math.isfinite(measured) and measured <= limit
-        checks.append(Check(name, bool(ok), measured, limit))
-
-    for name in ("final_error_m", "rms_error_m", "max_error_m"):
-        limit = getattr(c, name)
-        if limit is not None:
-            upper(name, s.get(name), limit)
-    if c.final_yaw_error_rad is not None:
-        y = s.get("final_yaw_error_rad")
-        upper("final_yaw_error_rad", abs(y) if y is not None else None, c.final_yaw_error_rad)
-    if c.ledgers_hold is not None:
-        held = bool(s.get("ledger_holds"))
-        checks.append(Check("ledgers_hold", held == c.ledgers_hold, held, c.ledgers_hold))
-    if c.lemma1_margin_min is not None:
-        m = s.get("lemma1_margin")
-        ok = m is not None and math.isfinite(m) and m >= c.lemma1_margin_min
-        checks.append(Check("lemma1_margin_min", bool(ok), m, c.lemma1_margin_min))
-    if c.recover_after_blackout_s is not None:
-        end = blackout_end_s(cfg)
-        rec = recovery_time_s(result, end, c.recover_error_m) if end is not None else None
-        ok = rec is not None and rec <= c.recover_after_blackout_s
-        checks.append(Check("recover_after_blackout_s", bool(ok), rec, c.recover_after_blackout_s))
-    if c.rejected_min is not None:
-        rej = int(sum((s.get("rejected") or {}).values()))
-        checks.append(Check("rejected_min", rej >= c.rejected_min, rej, c.rejected_min))
-    return Evaluation(passed=all(ch.passed for ch in checks), checks=checks, name=scenario.name)
-
-
-# --------------------------------------------------------------------------- CLI
-_LINK_DESTS = {"delay_ms": "delay_ms", "jitter_ms": "jitter_ms", "loss": "loss", "loss_corr": "loss_corr",
-               "duplicate": "duplicate", "corrupt": "corrupt"}
-
-
-def explicit_cli_flags(args) -> set[str]:
-    """Names (argparse dests) of the run options given explicitly on ``wavehil sim`` / ``wavehil up``.
-
-    No parser internals: every option a scenario can be overridden with has a default that
-    means "not given" — the loop flags default to SUPPRESS (absent from ``args``, see
-    :mod:`wavehil.shared.config`), ``--duration``, ``--seed``, ``--jitter-dist`` and the link
-    flags to None, ``--setpoint`` and ``--blackout`` to an empty list, ``--reorder`` to False.
-    So ``--controller passive`` on a naive scenario is seen, though it equals the default.
-    """
-    given = {"loop_" + name for name in loop_flag_changes(args)}
-    for dest in ("duration", "seed", "jitter_dist", *_LINK_DESTS,
-                 *(f"{d}_{k}" for d in ("up", "down") for k in _LINK_DESTS)):
-        if getattr(args, dest, None) is not None:
-            given.add(dest)
-    for dest in ("setpoint", "blackout", "reorder"):
-        if getattr(args, dest, None):
-            given.add(dest)
-    return given
-
-
-def apply_cli_overrides(config, args, explicit: set[str]):
-    """Return ``config`` with the explicitly given ``wavehil sim`` options applied.
-
-    Raises
-    ------
-    wavehil.app.flags.CliError
-        For a combination SimConfig / LoopConfig / LinkProfile rejects (message names the value).
-    """
-    changes: dict[str, Any] = {}
-    if "duration" in explicit:
-        changes["duration_s"] = args.duration
-    if "seed" in explicit:
-        changes["seed"] = args.seed
-    if "setpoint" in explicit:
-        changes["setpoints"] = tuple(args.setpoint)
-    try:
-        loop_changes = {k: v for k, v in loop_flag_changes(args).items() if "loop_" + k in explicit}
-        if loop_changes:
-            changes["loop"] = config.loop.replace(**loop_changes)
-            if "step_s" in loop_changes and config.vehicle is not None:
-                changes["vehicle"] = dataclasses.replace(config.vehicle, step_s=loop_changes["step_s"])
-        for direction in ("up", "down"):
-            prof_changes: dict[str, Any] = {}
-            for dest, attr in _LINK_DESTS.items():
-                if f"{direction}_{dest}" in explicit:
-                    prof_changes[attr] = getattr(args, f"{direction}_{dest}")
-                elif dest in explicit:
-                    prof_changes[attr] = getattr(args, dest)
-            if "jitter_dist" in explicit:
-                prof_changes["jitter_dist"] = args.jitter_dist
-            if "reorder" in explicit:
-                prof_changes["reorder"] = bool(args.reorder)
-            if "blackout" in explicit:
-                prof_changes["blackouts"] = parse_blackouts(args.blackout)
-            if prof_changes:
-                changes[direction] = getattr(config, direction).replace(**prof_changes)
-        return dataclasses.replace(config, **changes)
-    except ValueError as exc:
-        raise CliError(f"scenario override: {exc}") from None
-
-
-_FLAG_FIELDS = ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corrupt")
-
-
-def up_args_for(config, args) -> argparse.Namespace:
-    """A copy of ``args`` (parsed ``wavehil up`` flags) carrying ``config``.
-
-    The loop reaches the processes whole (``ns.loop``, written to the run's loop file), the
-    network in full as a links file (:func:`wavehil.netem.shim.write_links_file`); the rest must
-    be expressible as the launcher's flags: setpoints (trajectories arrive as their waypoints),
-    seed, and per direction ``delay_ms``, ``jitter_ms``, ``loss``, ``loss_corr``, ``duplicate``,
-    ``corrupt`` plus a common ``jitter_dist``, ``reorder`` and blackout list.
-
-    Raises
-    ------
-    wavehil.app.flags.CliError
-        Naming every scenario feature that cannot be forwarded (a start point other than the
-        origin, custom verdict limits, a non-default vehicle, a telemetry period other than T_N).
-    """
-    problems = []
-    up, down = config.up, config.down
-    if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
-        problems.append("run.start")
-    if config.limits != VerdictLimits():
-        problems.append("[limits]")
-    if config.vehicle is not None and config.vehicle != VehicleConfig(step_s=config.loop.step_s):
-        problems.append("a non-default vehicle configuration")
-    if abs(config.telemetry_period - config.period_s) > 1e-12:
-        problems.append("a telemetry period other than T_N")
-    if problems:
-        raise CliError("wavehil up cannot forward " + ", ".join(problems)
-                       + " to the real processes yet; run this scenario with wavehil sim")
-    ns = argparse.Namespace(**vars(args))
-    ns.duration = config.duration_s
-    ns.setpoint = [(t, tuple(v)) for t, v in config.setpoints]
-    ns.loop = config.loop
-    ns.seed = config.seed
-    for name in _FLAG_FIELDS:
-        setattr(ns, name, None)
-        setattr(ns, f"up_{name}", getattr(up, name))
-        setattr(ns, f"down_{name}", getattr(down, name))
-    ns.jitter_dist = up.jitter_dist
-    ns.reorder = up.reorder
-    ns.blackout = [f"{a!r}:{b!r}" for a, b in up.blackouts]
-    return ns
-
-
-def _flag(dest: str) -> str:
-    if dest.startswith("loop_"):
-        return flag_for(dest[len("loop_"):])
-    return "--" + dest.replace("_", "-")
-
-
-def _flag_value(args, dest: str) -> str:
-    """``--flag=value`` as given (lists repeated, store_true bare)."""
-    value = getattr(args, dest, None)
-    if dest.startswith("loop_"):   # in the flag's own unit (ms for the periods)
-        return f"{_flag(dest)}={vars(args)[dest]}"
-    if isinstance(value, bool):
-        return _flag(dest)
-    if isinstance(value, list):
-        def item(v):
-            if isinstance(v, tuple) and len(v) == 2 and isinstance(v[1], tuple):  # a parsed setpoint
-                return f"{v[0]:g}:" + ",".join(f"{x:g}" for x in v[1])
-            return str(v)
-        return " ".join(f"{_flag(dest)}={item(v)}" for v in value)
-    return f"{_flag(dest)}={value}"
-
-
-def format_evaluation(ev: Evaluation) -> str:
-    lines = [f"scenario      {ev.verdict}"]
-    for ch in ev.checks:
-        mark = "ok  " if ch.passed else "FAIL"
-        op = _OPS.get(ch.criterion, "=")
-        req = f"{op} {_fmt(ch.limit)}" if op else _fmt(ch.limit)
-        lines.append(f"  {mark} {ch.criterion:<26} measured {_fmt(ch.measured):<12} required {req}")
-    return "\n".join(lines)
-
-
-def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
-    """``wavehil sim SCENARIO.toml [flags]``: load, override, run, print, evaluate.
-
-    Parameters
-    ----------
-    args : argparse.Namespace
-        Parsed ``wavehil sim`` arguments (``args.scenario`` is the file).
-    harness : str
-        ``"sim"`` runs :func:`wavehil.app.simulator.simulate`; ``"up"`` refuses, before anything
-        starts, a scenario with features the real-process launcher's flags cannot express
-        (:func:`up_args_for`, exit 2), and runs it with ``runner``.  Any harness but ``"sim"``
-        needs ``runner``.
-    runner : callable, optional
-        ``runner(config: SimConfig) -> RunResult`` replacing the virtual-time simulator (for
-        ``"up"``: :func:`wavehil.app.launcher.up_runner`, which forwards the configuration to the
-        real processes).
-
-    Returns
-    -------
-    int
-        0 if every criterion passed, 1 if one failed, 2 for a bad scenario file or override
-        (one-line ``wavehil: error: …`` on stderr, no traceback).
-    """
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(f"wavehil: error: {exc}", file=sys.stderr)
-        return 2
-    explicit = explicit_cli_flags(args)
-    try:
-        config = apply_cli_overrides(scenario.sim_config, args, explicit)
-    except CliError as exc:
-        print(f"wavehil: error: {exc}", file=sys.stderr)
-        return 2
-    if harness == "up":
-        try:
-            up_args_for(config, args)  # refuse before anything starts
-        except CliError as exc:
-            print(f"wavehil: error: {exc}", file=sys.stderr)
-            return 2
-    if runner is None:
-        if harness != "sim":
-            print(f"wavehil: error: harness {harness!r} needs a runner", file=sys.stderr)
-            return 2
-        show_progress = not args.quiet and sys.stderr.isatty()
-        progress = _progress_printer(sys.stderr) if show_progress else None
-        result = simulate(config, progress=progress)
-        if show_progress:
-            sys.stderr.write("\r" + " " * 72 + "\r")
-    else:
-        result = runner(config)
-    ev = evaluate(scenario, result, config)
-    overrides = [_flag_value(args, d) for d in sorted(explicit)]
-    result.summary["scenario"] = {"path": scenario.path, "description": scenario.description,
-                                  "harness": harness, "overrides": overrides,
-                                  "blackouts": blackout_windows(config),
-                                  "blackout_end_s": blackout_end_s(config)} | ev.as_dict()
-    if args.out:
-        result.write(args.out)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result.summary, fh, indent=2)
-            fh.write("\n")
-    if not args.quiet:
-        head = f"scenario file {scenario.path}"
-        if overrides:
-            head += f"   (overridden: {' '.join(overrides)})"
-        print(head)
-        print(format_summary(result.summary))
-        print(format_evaluation(ev))
-    status = result.summary.get("harness_status", 0)
-    if status == 130:
-        return 130
-    return 0 if ev.passed and not status else 1
