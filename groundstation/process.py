@@ -23,7 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from wavehil.shared.mavcodec import controller_code, receiver_code
+from wavehil.shared.mavcodes import controller_code, receiver_code
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve

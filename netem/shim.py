@@ -18,7 +18,7 @@ import queue
 
 import numpy as np
 
-from wavehil.shared.mavcodec import link_config_changes
+from wavehil.shared.mavendpoint import link_config_changes
 from wavehil.shared.runtime import Clock, StopFlag, log, serve
 from wavehil.shared.signing import OFF, process_signing
 from wavehil.shared.transport import Node

@@ -74,7 +74,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, _crc16, mav
+from wavehil.shared.mavcodec import MavlinkWaveCodec, _crc16, mav
+
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [

@@ -33,7 +33,8 @@ from wavehil.app.dashboard.waypoints import preset_waypoints
 from wavehil.app.dashboard import views
 from wavehil.app.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
 from wavehil.app.dashboard.synthetic import SyntheticSystem, fill_state
-from wavehil.shared.mavcodec import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint, mav
+from wavehil.shared.mavcodec import mav
+from wavehil.shared.mavendpoint import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint
 from wavehil.shared.transport import Keys, local_mesh
 
 from tests.support import free_base_port, leftover, signing_for_tests  # noqa: E402

@@ -39,7 +39,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from wavehil.netem.model import GilbertElliott, LinkProfile
-from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, link_config_changes, mav, mode_changes
+from wavehil.shared.mavcodec import WAVE_REJECT_REASONS, MavlinkWaveCodec, mav
+from wavehil.shared.mavendpoint import PARSE_REJECT_REASONS, MavEndpoint, link_config_changes, mode_changes
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver

@@ -29,7 +29,8 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported 
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.app.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodetic, parse_endpoint, parse_home
-from wavehil.shared.mavcodec import MavEndpoint, mav
+from wavehil.shared.mavcodec import mav
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 from tests.support import free_base_port as _free_base_port  # noqa: E402

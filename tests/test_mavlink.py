@@ -12,8 +12,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from wavehil.shared import mavcodec
-from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, TYPE_MASK_POSITION_YAW, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, enum_code, enum_name, link_config_changes, mav, mode_changes
+from wavehil.shared import mavcodes
+from wavehil.shared.mavcodec import WAVE_REJECT_REASONS, MavlinkWaveCodec, mav
+from wavehil.shared.mavcodes import enum_code, enum_name
+from wavehil.shared.mavendpoint import PARSE_REJECT_REASONS, TYPE_MASK_POSITION_YAW, MavEndpoint, link_config_changes, mode_changes
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame
 
@@ -112,16 +114,16 @@ def test_enum_tables_match_the_project_and_the_xml():
     from wavehil.shared.options import ControllerKind, Verdict
     from wavehil.shared.receivers import ReceiverPolicy
 
-    assert mavcodec.CONTROLLERS == tuple(k.value for k in ControllerKind)
-    assert mavcodec.VERDICTS == tuple(v.value for v in Verdict)
-    assert mavcodec.RECEIVERS == tuple(r.value for r in ReceiverPolicy)
-    assert mavcodec.JITTER_DISTS == tuple(JITTER_DISTS)
-    assert mavcodec.MODELS == ("exact", "paper")
+    assert mavcodes.CONTROLLERS == tuple(k.value for k in ControllerKind)
+    assert mavcodes.VERDICTS == tuple(v.value for v in Verdict)
+    assert mavcodes.RECEIVERS == tuple(r.value for r in ReceiverPolicy)
+    assert mavcodes.JITTER_DISTS == tuple(JITTER_DISTS)
+    assert mavcodes.MODELS == ("exact", "paper")
     assert (mav.WAVEHIL_VERDICT_FLY_AWAY, mav.WAVEHIL_RECEIVER_HOLD_LAST, mav.WAVEHIL_JITTER_DIST_PARETONORMAL,
             mav.WAVEHIL_CONTROLLER_NAIVE, mav.WAVEHIL_MODEL_PAPER, mav.WAVEHIL_DIRECTION_BOTH) == (4, 3, 3, 1, 1, 2)
-    for kind, names in (("controller", mavcodec.CONTROLLERS), ("receiver", mavcodec.RECEIVERS),
-                        ("model", mavcodec.MODELS), ("verdict", mavcodec.VERDICTS),
-                        ("jitter_dist", mavcodec.JITTER_DISTS), ("direction", mavcodec.DIRECTIONS)):
+    for kind, names in (("controller", mavcodes.CONTROLLERS), ("receiver", mavcodes.RECEIVERS),
+                        ("model", mavcodes.MODELS), ("verdict", mavcodes.VERDICTS),
+                        ("jitter_dist", mavcodes.JITTER_DISTS), ("direction", mavcodes.DIRECTIONS)):
         for code, name in enumerate(names):
             assert enum_name(kind, code) == name
             assert enum_code(kind, name) == code == enum_code(kind, code)
@@ -137,10 +139,10 @@ def test_enum_tables_match_the_project_and_the_xml():
         enum_name("receiver", 4)
     # the per-kind shorthands the processes use
     for kind in ("controller", "receiver", "model", "verdict", "jitter_dist", "direction"):
-        to_name, to_code = getattr(mavcodec, f"{kind}_name"), getattr(mavcodec, f"{kind}_code")
-        for code in range(len(getattr(mavcodec, {"jitter_dist": "JITTER_DISTS"}.get(kind, kind.upper() + "S")))):
+        to_name, to_code = getattr(mavcodes, f"{kind}_name"), getattr(mavcodes, f"{kind}_code")
+        for code in range(len(getattr(mavcodes, {"jitter_dist": "JITTER_DISTS"}.get(kind, kind.upper() + "S")))):
             assert to_code(to_name(code)) == code and to_name(code) == enum_name(kind, code)
-    assert mavcodec.verdict_code(Verdict.FLY_AWAY.value) == 4 and mavcodec.receiver_name(2) == "playout"
+    assert mavcodes.verdict_code(Verdict.FLY_AWAY.value) == 4 and mavcodes.receiver_name(2) == "playout"
 
 
 # --------------------------------------------------------------------------- codec: round trip
@@ -587,8 +589,7 @@ def test_f32_decimal_near_the_float32_maximum():
     past float32's range; the shortest decimal that does round-trip is returned (found by test_fuzz)."""
     import struct
 
-    from wavehil.shared.mavcodec import _f32
-
+    from wavehil.shared.mavendpoint import _f32
     x = struct.unpack("<f", struct.pack("<f", 3.4025001647762064e+38))[0]
     y = _f32(x)
     assert struct.pack("<f", y) == struct.pack("<f", x)
@@ -599,15 +600,15 @@ def test_wire_tables_come_from_the_enums_in_dialect_order():
     from wavehil.shared.options import FailsafeAction, JitterDist, ModelVariant, choices
 
     # the enums' definition order need not be the wire order: the dialect decides the codes
-    assert mavcodec.MODELS[mav.WAVEHIL_MODEL_EXACT] == ModelVariant.EXACT.value
-    assert sorted(mavcodec.MODELS) == sorted(choices(ModelVariant))
-    assert mavcodec.FAILSAFES == tuple(mavcodec.failsafe_name(c) for c in range(4)) == ("none", "hold", "rtl", "land")
-    assert sorted(mavcodec.FAILSAFES) == sorted(choices(FailsafeAction))
-    assert mavcodec.failsafe_code(FailsafeAction.RTL) == mav.WAVEHIL_FAILSAFE_RTL
-    assert mavcodec.JITTER_DISTS == tuple(choices(JitterDist))
+    assert mavcodes.MODELS[mav.WAVEHIL_MODEL_EXACT] == ModelVariant.EXACT.value
+    assert sorted(mavcodes.MODELS) == sorted(choices(ModelVariant))
+    assert mavcodes.FAILSAFES == tuple(mavcodes.failsafe_name(c) for c in range(4)) == ("none", "hold", "rtl", "land")
+    assert sorted(mavcodes.FAILSAFES) == sorted(choices(FailsafeAction))
+    assert mavcodes.failsafe_code(FailsafeAction.RTL) == mav.WAVEHIL_FAILSAFE_RTL
+    assert mavcodes.JITTER_DISTS == tuple(choices(JitterDist))
     # the import-time check: a project enum that lost or gained a name no longer matches the XML
     with pytest.raises(ImportError, match="WAVEHIL_MODEL"):
-        mavcodec._wire_names("WAVEHIL_MODEL", ["exact"])
+        mavcodes._wire_names("WAVEHIL_MODEL", ["exact"])
     with pytest.raises(ImportError, match="WAVEHIL_MODEL"):
-        mavcodec._wire_names("WAVEHIL_MODEL", ["exact", "paper", "hybrid"])
-    assert mavcodec._wire_names("WAVEHIL_MODEL", ["paper", "exact"]) == ("exact", "paper")
+        mavcodes._wire_names("WAVEHIL_MODEL", ["exact", "paper", "hybrid"])
+    assert mavcodes._wire_names("WAVEHIL_MODEL", ["paper", "exact"]) == ("exact", "paper")

@@ -24,7 +24,8 @@ from wavehil.groundstation.node import GroundNode
 from wavehil.groundstation.process import GroundProcess
 from wavehil.shared.config import LoopConfig
 from wavehil.shared.lag import LagGains
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.transport import Keys
 from wavehil.vehicle.node import VehicleNode

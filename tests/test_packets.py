@@ -14,7 +14,6 @@ from wavehil.shared.packets import REJECT_REASONS, RejectCounter, RejectedFrame
 
 def test_reject_reasons_are_the_wave_codecs():
     from wavehil.shared.mavcodec import WAVE_REJECT_REASONS
-
     assert WAVE_REJECT_REASONS is REJECT_REASONS
     assert len(set(REJECT_REASONS)) == len(REJECT_REASONS)
     assert all(r == r.lower() and " " not in r for r in REJECT_REASONS)   # snake_case keys of the counters

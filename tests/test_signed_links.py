@@ -16,7 +16,9 @@ import os
 import subprocess
 import time
 
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.signing import LINK_IDS, Signer
 from wavehil.shared.transport import Keys

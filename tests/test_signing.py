@@ -21,7 +21,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from wavehil.shared import signing
-from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, mav
+from wavehil.shared.mavcodec import WAVE_REJECT_REASONS, MavlinkWaveCodec, mav
+from wavehil.shared.mavendpoint import PARSE_REJECT_REASONS, MavEndpoint
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame
 from wavehil.shared.signing import EPOCH_2015_UNIX, NEW_STREAM_MAX_AGE, SIGNING_REJECT_REASONS, MissingKeyError, Signer, SigningKeyError, Verifier, create_key, default_key_path, key_fingerprint, key_from_text, load_key, missing_key_message, passphrase_key, timestamp_now

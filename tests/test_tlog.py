@@ -20,7 +20,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from wavehil.shared.mavcodec import MavEndpoint
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.app.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRecorder, attach, iter_records,
                          read_index, read_tlog, replay, split_frames, tlog_counts, zenoh_publisher)
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint

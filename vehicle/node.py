@@ -27,7 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import MavEndpoint, controller_name, receiver_name
+from wavehil.shared.mavcodes import controller_name, receiver_name
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
 from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
 from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver

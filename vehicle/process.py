@@ -19,7 +19,7 @@ import argparse
 import math
 from typing import Any
 
-from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, verdict_code
+from wavehil.shared.mavcodes import controller_code, model_code, receiver_code, verdict_code
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, log, serve

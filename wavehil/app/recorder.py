@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from wavehil.shared.mavcodec import enum_name
+from wavehil.shared.mavcodes import enum_name
 from wavehil.shared.options import Verdict
 
 from .simulator import VerdictLimits, judge, verdict_text

@@ -38,7 +38,8 @@ from wavehil.groundstation.node import WAVE as GROUND_WAVE
 from wavehil.groundstation.setpoint import SetpointSchedule
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 from wavehil.shared.config import LoopConfig
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import Verdict
 from wavehil.shared.samples import Direction
 from wavehil.vehicle.node import WAVE as VEHICLE_WAVE

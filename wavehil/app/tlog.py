@@ -75,7 +75,7 @@ from typing import Any, Callable, Iterable, Iterator
 import numpy as np
 import pymavlink.dialects.v20 as v20pkg
 
-from wavehil.shared.mavcodec import MavEndpoint
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.runtime import StopFlag, log
 from wavehil.shared.signing import LINK_IDS, UncheckedSignatures, add_signing_flags, resign, signing_from_args

@@ -16,7 +16,8 @@ from typing import Protocol
 
 
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.shared.mavcodec import MavEndpoint, direction_code
+from wavehil.shared.mavcodes import direction_code
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.transport import Keys
 
 

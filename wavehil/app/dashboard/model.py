@@ -72,14 +72,8 @@ from typing import NamedTuple
 import numpy as np
 
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
-from wavehil.shared.mavcodec import (
-    FAILSAFES,
-    MavEndpoint,
-    controller_name,
-    model_name,
-    receiver_name,
-    verdict_name,
-)
+from wavehil.shared.mavcodes import FAILSAFES, controller_name, model_name, receiver_name, verdict_name
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.receivers import ReceiverPolicy
 
 __all__ = [

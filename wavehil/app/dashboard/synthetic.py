@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from wavehil.shared.mavcodec import MavEndpoint
+from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.transport import Keys
 
 
