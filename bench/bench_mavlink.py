@@ -19,7 +19,8 @@ import timeit
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, mav  # noqa: E402
+from wavehil.shared.mavcodec import MavlinkWaveCodec, mav  # noqa: E402
+from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
 from wavehil.shared.samples import Direction, WavePacket
 
 

@@ -23,7 +23,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from wavehil.shared.mavcodec import MavEndpoint  # noqa: E402
+from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
 from wavehil.app.tlog import TlogRecorder, replay  # noqa: E402
 
 

@@ -35,7 +35,8 @@ from collections import Counter
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec  # noqa: E402
+from wavehil.shared.mavcodec import MavlinkWaveCodec  # noqa: E402
+from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame  # noqa: E402
 from wavehil.shared.signing import Signer, Verifier  # noqa: E402

@@ -682,7 +682,7 @@ class SigningSetup:
         return Verifier(self.key, allow_unsigned=self.allow_unsigned, reorder_window=window)
 
     def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
-        """A :class:`~wavehil.shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
+        """A :class:`~wavehil.shared.mavendpoint.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
         and, with ``verify``, checks what it parses with its own verifier."""
         return MavEndpoint(system_id, component_id, signer=self.signer(LINK_IDS[role]),
                            verifier=self.verifier() if verify else None)
