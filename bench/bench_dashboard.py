@@ -44,7 +44,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from wavehil.shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
+from wavehil.shared.keys import create_key, key_fingerprint  # noqa: E402
+from wavehil.shared.signing_setup import OFF, SigningSetup, signing_from_args  # noqa: E402
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
 from tests.support import free_base_port as _free_base_port  # noqa: E402
 

@@ -36,7 +36,8 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from wavehil.shared.samples import Direction, WavePacket  # noqa: E402
-from wavehil.shared.signing import OFF, SigningSetup, create_key, key_fingerprint, signing_from_args  # noqa: E402
+from wavehil.shared.keys import create_key, key_fingerprint  # noqa: E402
+from wavehil.shared.signing_setup import OFF, SigningSetup, signing_from_args  # noqa: E402
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint  # noqa: E402
 from tests.support import free_base_port  # noqa: E402
 

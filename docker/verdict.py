@@ -54,14 +54,15 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=float, default=3.0, metavar="S", help="must hold this long [s] (default 3)")
     p.add_argument("--min-samples", type=int, default=10, metavar="N")
     p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="give up after [s] (default 30)")
-    from wavehil.shared.signing import add_signing_flags
+    from wavehil.shared.signing_setup import add_signing_flags
 
     add_signing_flags(p)
     args = p.parse_args(argv)
     target = args.target or (last_setpoint_target(env_target) if env_target.strip() else None)
 
     import zenoh
-    from wavehil.shared.signing import SigningKeyError, signing_from_args
+    from wavehil.shared.keys import SigningKeyError
+    from wavehil.shared.signing_setup import signing_from_args
     from wavehil.shared.transport import Keys, TransportConfig
 
     keys = Keys(args.vehicle_id)

@@ -27,7 +27,7 @@ from wavehil.shared.mavcodec import controller_code, receiver_code
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
-from wavehil.shared.signing import SigningSetup, process_signing
+from wavehil.shared.signing_setup import SigningSetup, process_signing
 from wavehil.shared.transport import Node
 
 from .node import MODE, SETPOINT, WAVE, GroundNode

@@ -20,7 +20,7 @@ import numpy as np
 
 from wavehil.shared.mavcodec import link_config_changes
 from wavehil.shared.runtime import Clock, StopFlag, log, serve
-from wavehil.shared.signing import OFF, process_signing
+from wavehil.shared.signing_setup import OFF, process_signing
 from wavehil.shared.transport import Node
 
 from .model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds

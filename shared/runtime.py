@@ -20,8 +20,9 @@ import time
 
 import numpy as np
 
+from .keys import SigningKeyError
 from .mavcodec import MavEndpoint
-from .signing import SigningKeyError, add_signing_flags, signing_from_args
+from .signing_setup import add_signing_flags, signing_from_args
 from .supervision import add_parent_flag, watch_parent
 from .transport import Keys, Node, add_transport_flags, held_endpoint, transport_from_args
 

@@ -37,11 +37,9 @@ the flag must be set *before* the CRC is computed.
     whose signature is *wrong*.
 
 Keys
-    32 bytes. A key file or the ``WAVEHIL_SIGNING_KEY`` environment variable
-    holds either 64 hexadecimal characters (the key itself, what
-    ``wavehil keygen`` writes) or a passphrase, hashed with SHA-256 as
-    MAVProxy's ``signing setup PASSPHRASE`` does, so a passphrase shared with
-    MAVProxy/ArduPilot gives the same key. See :func:`load_key`.
+    32 bytes, read, written and named by :mod:`wavehil.shared.keys`; what a
+    process builds from them and its signing flags is in
+    :mod:`wavehil.shared.signing_setup`.
 
 Examples
 --------
@@ -60,57 +58,32 @@ True
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import hmac
-import os
-import re
-import secrets
 import struct
-import sys
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
-from wavehil.shared.mavcodec import MavEndpoint, MavlinkWaveCodec, _crc16, mav
+from wavehil.shared.keys import KEY_LEN, key_fingerprint
+from wavehil.shared.mavcodec import _crc16, mav
 from wavehil.shared.packets import RejectCounter, RejectedFrame
 
 __all__ = [
-    "DEFAULT_ENV",
     "EPOCH_2015_UNIX",
-    "KEY_LEN",
     "LINK_IDS",
     "MAX_TIMESTAMP",
     "NEW_STREAM_MAX_AGE",
     "SIGNATURE_BLOCK_LEN",
     "SIGNING_REJECT_REASONS",
-    "MissingKeyError",
     "Signer",
-    "SigningKeyError",
-    "SigningSetup",
+    "UncheckedSignatures",
     "Verifier",
-    "add_signing_flags",
-    "create_key",
-    "default_key_path",
-    "generate_key",
-    "key_fingerprint",
-    "key_from_text",
-    "load_key",
-    "missing_key_message",
     "resign",
     "strip_signature",
-    "UncheckedSignatures",
-    "process_signing",
-    "passphrase_key",
-    "register",
-    "signing_from_args",
     "timestamp_now",
 ]
 
-#: Length of a MAVLink 2 signing key in bytes.
-KEY_LEN = 32
 #: Bytes appended to a signed frame: link_id (1) + timestamp (6) + signature (6).
 SIGNATURE_BLOCK_LEN = 13
 #: Unix time of the signing epoch, 2015-01-01 00:00:00 UTC.
@@ -119,9 +92,6 @@ EPOCH_2015_UNIX = 1420070400
 MAX_TIMESTAMP = (1 << 48) - 1
 #: A new stream may start at most this far (in 10 µs units: 60 s) behind the verifier's clock.
 NEW_STREAM_MAX_AGE = 60 * 100_000
-#: Environment variable holding the key (64 hex characters or a passphrase);
-#: ``<DEFAULT_ENV>_FILE`` may name a key file instead.
-DEFAULT_ENV = "WAVEHIL_SIGNING_KEY"
 
 #: Reasons :class:`Verifier` rejects a frame with, in the order the checks run.
 SIGNING_REJECT_REASONS: tuple[str, ...] = (
@@ -141,7 +111,6 @@ LINK_IDS: dict[str, int] = {"netem": 1, "vehicle": 2, "ground": 3, "dashboard": 
 _MAGIC_V2 = 0xFD
 _HEADER_LEN = 10
 _SIGNED_FLAG = 0x01
-_HEX64 = re.compile(r"[0-9a-fA-F]{64}")
 _TS = struct.Struct("<Q")
 _CRC = struct.Struct("<H")
 _sha256 = hashlib.sha256
@@ -470,297 +439,3 @@ class Verifier:
     def __repr__(self) -> str:
         return (f"Verifier(key={key_fingerprint(self._key)}, allow_unsigned={self.allow_unsigned}, "
                 f"accepted={self.accepted}, rejects={self.rejects.as_dict()})")
-
-
-# --------------------------------------------------------------------------- keys
-class SigningKeyError(ValueError):
-    """A signing key could not be read or is not valid."""
-
-
-class MissingKeyError(SigningKeyError):
-    """Signing is on but no key was found; ``str(exc)`` is :func:`missing_key_message`."""
-
-
-def default_key_path() -> Path:
-    """``$XDG_CONFIG_HOME/wavehil/signing.key`` (``~/.config/wavehil/signing.key``)."""
-    base = os.environ.get("XDG_CONFIG_HOME") or os.path.join(os.path.expanduser("~"), ".config")
-    return Path(base) / "wavehil" / "signing.key"
-
-
-def passphrase_key(passphrase: str) -> bytes:
-    """SHA-256 of the UTF-8 passphrase (MAVProxy's ``signing setup PASSPHRASE``)."""
-    return _sha256(passphrase.encode("utf-8")).digest()
-
-
-def key_from_text(text: str) -> bytes:
-    """Key from text: 64 hex characters are the key itself, anything else is a passphrase.
-
-    Leading and trailing whitespace (a newline at the end of a file) is
-    ignored.
-
-    Raises
-    ------
-    SigningKeyError
-        For empty text.
-    """
-    s = text.strip()
-    if not s:
-        raise SigningKeyError("empty signing key (expected 64 hex characters or a passphrase)")
-    if _HEX64.fullmatch(s):
-        return bytes.fromhex(s)
-    return passphrase_key(s)
-
-
-def key_fingerprint(key: bytes) -> str:
-    """Short public identifier of a key (first 8 hex digits of SHA-256(key)), safe to log."""
-    return _sha256(b"wavehil-key-id" + bytes(key)).hexdigest()[:8]
-
-
-def _read_key_file(path: Path) -> bytes:
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise
-    except OSError as exc:
-        raise SigningKeyError(f"cannot read signing key {str(path)!r}: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError:
-        raise SigningKeyError(f"signing key file {str(path)!r} is not text (expected 64 hex characters "
-                              "or a passphrase)") from None
-    try:
-        return key_from_text(text)
-    except SigningKeyError as exc:
-        raise SigningKeyError(f"{path}: {exc}") from None
-
-
-def load_key(path: str | os.PathLike | None = None, env: str | None = DEFAULT_ENV) -> bytes:
-    """Find and read the signing key.
-
-    Lookup order: ``path`` if given (it must exist); else the environment
-    variable ``env`` (64 hex characters or a passphrase); else the file named
-    by ``<env>_FILE``; else :func:`default_key_path`.
-
-    Returns
-    -------
-    bytes
-        The 32-byte key.
-
-    Raises
-    ------
-    MissingKeyError
-        If no key is found (the message says how to create one).
-    SigningKeyError
-        If a key is found but unreadable or empty.
-    """
-    if path is not None:
-        p = Path(os.fspath(path)).expanduser()
-        try:
-            return _read_key_file(p)
-        except FileNotFoundError:
-            raise MissingKeyError(missing_key_message(p, env)) from None
-    if env:
-        value = os.environ.get(env)
-        if value is not None and value.strip():
-            try:
-                return key_from_text(value)
-            except SigningKeyError as exc:
-                raise SigningKeyError(f"${env}: {exc}") from None
-        file_value = os.environ.get(f"{env}_FILE")
-        if file_value:
-            p = Path(file_value).expanduser()
-            try:
-                return _read_key_file(p)
-            except FileNotFoundError:
-                raise MissingKeyError(missing_key_message(p, env)) from None
-    p = default_key_path()
-    try:
-        return _read_key_file(p)
-    except FileNotFoundError:
-        raise MissingKeyError(missing_key_message(None, env)) from None
-
-
-def missing_key_message(path: str | os.PathLike | None = None, env: str | None = DEFAULT_ENV) -> str:
-    """First-run text for a process that signs but found no key."""
-    where = Path(os.fspath(path)) if path is not None else default_key_path()
-    looked = f"{where}" + (f", ${env} or ${env}_FILE" if env and path is None else "")
-    return (
-        f"MAVLink signing is on but no signing key was found (looked for {looked}).\n"
-        f"  Create one (once per machine/user):   wavehil keygen"
-        + ("" if path is None else f" --out {where}") + "\n"
-        f"  or set {env or 'WAVEHIL_SIGNING_KEY'} to 64 hex characters or a passphrase shared by all processes,\n"
-        f"  or pass --signing-key FILE; every process of one system needs the same key.\n"
-        f"  To run without authentication (trusted loopback only): --no-signing."
-    )
-
-
-def generate_key() -> bytes:
-    """A new random 32-byte key (``secrets.token_bytes``)."""
-    return secrets.token_bytes(KEY_LEN)
-
-
-def create_key(path: str | os.PathLike | None = None, overwrite: bool = False) -> Path:
-    """Write a new random key as 64 hex characters to ``path`` (mode 0600).
-
-    Parameters
-    ----------
-    path : path-like, optional
-        Default :func:`default_key_path`. Missing directories are created
-        (mode 0700).
-    overwrite : bool
-        Replace an existing file (every process must then get the new key).
-
-    Returns
-    -------
-    pathlib.Path
-        Where the key was written.
-
-    Raises
-    ------
-    FileExistsError
-        If the file exists and ``overwrite`` is False.
-    """
-    p = Path(os.fspath(path)).expanduser() if path is not None else default_key_path()
-    if p.parent and not p.parent.exists():
-        p.parent.mkdir(parents=True, mode=0o700, exist_ok=True)
-    data = (generate_key().hex() + "\n").encode("ascii")
-    if overwrite:
-        tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        try:
-            os.write(fd, data)
-        finally:
-            os.close(fd)
-        os.replace(tmp, p)
-    else:
-        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        try:
-            os.write(fd, data)
-        finally:
-            os.close(fd)
-    return p
-
-
-# --------------------------------------------------------------------------- process glue
-#: Reorder window of the verifiers of wave streams and of control/telemetry endpoints (1 s in 10 µs
-#: units): the shim reorders and delays wave samples and one sender's frames reach a subscriber on
-#: several keys, so the strict MAVLink rule would turn reordering into loss; exact duplicates
-#: (a replay, or the shim's duplication) are still rejected as ``replayed``.
-STREAM_REORDER_WINDOW = 100_000
-
-@dataclass(frozen=True)
-class SigningSetup:
-    """What a process needs for signing: the key (None = signing off) and options."""
-
-    key: bytes | None
-    allow_unsigned: bool = False
-    reorder_window: int = 0
-    _signers: dict = field(default_factory=dict, compare=False, repr=False)
-
-    @property
-    def enabled(self) -> bool:
-        return self.key is not None
-
-    def signer(self, link_id: int) -> Signer | None:
-        """The :class:`Signer` of ``link_id`` (None when signing is off), one per link id and setup:
-        the codec and the endpoint of one process sign one stream (link id, sysid, compid), so they
-        must share its strictly increasing timestamp (a Signer is thread-safe)."""
-        if self.key is None:
-            return None
-        signer = self._signers.get(link_id)
-        if signer is None:
-            signer = self._signers.setdefault(link_id, Signer(self.key, link_id))
-        return signer
-
-    def verifier(self, reorder_window: int | None = None) -> Verifier | None:
-        """A new :class:`Verifier` (None when signing is off); use one per subscription."""
-        if self.key is None:
-            return None
-        window = self.reorder_window if reorder_window is None else reorder_window
-        return Verifier(self.key, allow_unsigned=self.allow_unsigned, reorder_window=window)
-
-    def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
-        """A :class:`~wavehil.shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
-        and, with ``verify``, checks what it parses with its own verifier."""
-        return MavEndpoint(system_id, component_id, signer=self.signer(LINK_IDS[role]),
-                           verifier=self.verifier() if verify else None)
-
-    def wave_codec(self, role: str, channels: int, system_id: int, component_id: int):
-        """A :class:`~wavehil.shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
-        return MavlinkWaveCodec(channels, system_id, component_id, signer=self.signer(LINK_IDS[role]),
-                                verifier=self.verifier())
-
-    def describe(self) -> str:
-        if self.key is None:
-            return "MAVLink signing off"
-        return (f"MAVLink signing on (key {key_fingerprint(self.key)}"
-                + (", unsigned frames accepted" if self.allow_unsigned else "") + ")")
-
-
-def add_signing_flags(parser: argparse.ArgumentParser) -> None:
-    """``--signing-key FILE``, ``--no-signing``, ``--allow-unsigned`` (signing on by default)."""
-    g = parser.add_argument_group("MAVLink signing")
-    g.add_argument("--signing-key", metavar="FILE", default=None,
-                   help=f"signing key file (default: ${DEFAULT_ENV}, ${DEFAULT_ENV}_FILE, "
-                        f"then {default_key_path()}; create one with `wavehil keygen`)")
-    g.add_argument("--no-signing", dest="signing", action="store_false", default=True,
-                   help="send unsigned frames and accept them (no authentication; trusted networks only)")
-    g.add_argument("--allow-unsigned", action="store_true", default=False,
-                   help="sign outgoing frames but also accept unsigned ones (migration); "
-                        "badly signed frames are still rejected")
-
-
-def signing_from_args(args) -> SigningSetup:
-    """Build the :class:`SigningSetup` from :func:`add_signing_flags` flags.
-
-    Raises
-    ------
-    MissingKeyError
-        Signing is on and no key was found; print ``str(exc)`` and exit 2.
-    SigningKeyError
-        The key file is unreadable or empty.
-    """
-    if not getattr(args, "signing", True):
-        return SigningSetup(None)
-    key = load_key(getattr(args, "signing_key", None))
-    return SigningSetup(key, allow_unsigned=bool(getattr(args, "allow_unsigned", False)),
-                        reorder_window=STREAM_REORDER_WINDOW)
-
-
-OFF = SigningSetup(None)
-
-
-def process_signing(args) -> SigningSetup:
-    """The setup :func:`wavehil.shared.runtime.serve` resolved into ``args.signing_setup``; signing off
-    for objects built without it (unit tests that construct a process directly)."""
-    setup = getattr(args, "signing_setup", None)
-    return setup if isinstance(setup, SigningSetup) else OFF
-
-
-def cmd_keygen(args) -> int:
-    try:
-        path = create_key(args.out, overwrite=args.force)
-    except FileExistsError:
-        target = args.out or default_key_path()
-        print(f"wavehil: error: {target} exists; keep it, or replace it with --force "
-              "(every process must then use the new key)", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"wavehil: error: cannot write the key: {exc}", file=sys.stderr)
-        return 2
-    key = load_key(path)
-    print(f"wrote a new MAVLink signing key to {path} (key id {key_fingerprint(key)}, mode 0600)")
-    if args.out is not None and Path(args.out).expanduser() != default_key_path():
-        print(f"processes read it with --signing-key {path} or {DEFAULT_ENV}_FILE={path}")
-    return 0
-
-
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add ``wavehil keygen [--out PATH] [--force]``."""
-    p = subparsers.add_parser("keygen", help="create a MAVLink signing key",
-                              description="Write a new random 32-byte MAVLink 2 signing key as 64 hex "
-                                          f"characters (mode 0600). Default: {default_key_path()}.")
-    p.add_argument("--out", metavar="PATH", default=None, help=f"key file (default {default_key_path()})")
-    p.add_argument("--force", action="store_true", help="replace an existing key file")
-    p.set_defaults(func=cmd_keygen)
-    return p

@@ -20,11 +20,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from wavehil.shared import signing
+from wavehil.app import keygen
+from wavehil.shared import signing_setup
 from wavehil.shared.mavcodec import PARSE_REJECT_REASONS, WAVE_REJECT_REASONS, MavEndpoint, MavlinkWaveCodec, mav
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame
-from wavehil.shared.signing import EPOCH_2015_UNIX, NEW_STREAM_MAX_AGE, SIGNING_REJECT_REASONS, MissingKeyError, Signer, SigningKeyError, Verifier, create_key, default_key_path, key_fingerprint, key_from_text, load_key, missing_key_message, passphrase_key, timestamp_now
+from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, default_key_path, key_fingerprint, key_from_text, load_key, missing_key_message, passphrase_key
+from wavehil.shared.signing import EPOCH_2015_UNIX, LINK_IDS, NEW_STREAM_MAX_AGE, SIGNING_REJECT_REASONS, Signer, Verifier, timestamp_now
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -161,7 +163,7 @@ def test_key_fingerprint_is_short_and_not_the_key():
 
 def test_keygen_subcommand(no_key_env, capsys):
     parser = argparse.ArgumentParser(prog="wavehil")
-    signing.register(parser.add_subparsers(dest="command"))
+    keygen.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["keygen"])
     assert args.func(args) == 0
     assert default_key_path().exists() and "key id" in capsys.readouterr().out
@@ -178,16 +180,16 @@ def test_keygen_subcommand(no_key_env, capsys):
 
 def test_signing_flags_and_setup(no_key_env, monkeypatch):
     parser = argparse.ArgumentParser()
-    signing.add_signing_flags(parser)
-    setup = signing.signing_from_args(parser.parse_args(["--no-signing"]))
+    signing_setup.add_signing_flags(parser)
+    setup = signing_setup.signing_from_args(parser.parse_args(["--no-signing"]))
     assert not setup.enabled and setup.signer(1) is None and setup.verifier() is None
     assert "off" in setup.describe()
     with pytest.raises(MissingKeyError):
-        signing.signing_from_args(parser.parse_args([]))  # signing is on by default
+        signing_setup.signing_from_args(parser.parse_args([]))  # signing is on by default
     monkeypatch.setenv("WAVEHIL_SIGNING_KEY", KEY.hex())
-    setup = signing.signing_from_args(parser.parse_args(["--allow-unsigned"]))
+    setup = signing_setup.signing_from_args(parser.parse_args(["--allow-unsigned"]))
     assert setup.enabled and setup.key == KEY and key_fingerprint(KEY) in setup.describe()
-    signer, verifier = setup.signer(signing.LINK_IDS["vehicle"]), setup.verifier()
+    signer, verifier = setup.signer(LINK_IDS["vehicle"]), setup.verifier()
     assert signer.link_id == 2 and verifier.allow_unsigned
     # one process's wave codec and endpoint sign one stream with one signer: timestamps never tie or
     # go back across the two, so a verifier seeing both never takes one for a replay
@@ -200,7 +202,7 @@ def test_signing_flags_and_setup(no_key_env, monkeypatch):
         stamps.append(int.from_bytes(frame[-12:-6], "little"))
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     key_file = create_key(no_key_env / "k")
-    assert signing.signing_from_args(parser.parse_args(["--signing-key", str(key_file)])).key == load_key(key_file)
+    assert signing_setup.signing_from_args(parser.parse_args(["--signing-key", str(key_file)])).key == load_key(key_file)
 
 
 def test_timestamp_epoch():

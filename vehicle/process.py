@@ -23,7 +23,7 @@ from wavehil.shared.mavcodec import controller_code, model_code, receiver_code, 
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, log, serve
-from wavehil.shared.signing import process_signing
+from wavehil.shared.signing_setup import process_signing
 from wavehil.shared.transport import Node
 
 from .node import MODE, WAVE, VehicleNode

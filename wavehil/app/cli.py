@@ -15,17 +15,16 @@ import os
 import sys
 
 import wavehil
-from wavehil.shared import signing
 
-from . import dashboard, gcs, launcher, report, router, sides, sweep, tlog
+from . import dashboard, gcs, keygen, launcher, report, router, sides, sweep, tlog
 from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
 from .scenario import run_scenario_cli
 from .simulator import Simulation
 from .summary import format_summary
 
 # modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
-SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs, tlog, dashboard,
-                                                      signing)]
+SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs, tlog,
+                                                      dashboard, keygen)]
 
 
 def cmd_sim(args) -> int:

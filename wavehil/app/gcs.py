@@ -83,7 +83,7 @@ from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.config import LoopConfig, loop_flag_changes
 from wavehil.shared.mavcodec import MavEndpoint, controller_code, mav, receiver_code, verdict_name
 from wavehil.shared.runtime import StopFlag, log, write_json
-from wavehil.shared.signing import OFF, add_signing_flags, signing_from_args
+from wavehil.shared.signing_setup import OFF, add_signing_flags, signing_from_args
 from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
 from .flags import CliError

@@ -27,10 +27,10 @@ import numpy as np
 
 from wavehil.netem.shim import write_links_file
 from wavehil.shared.config import write_loop_config
+from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, key_fingerprint
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
-from wavehil.shared.signing import (MissingKeyError, SigningKeyError, add_signing_flags, create_key, key_fingerprint,
-                                    signing_from_args)
+from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import (LOCAL_HANDSHAKE_TIMEOUT_MS, PEER_ROLES, Keys, Node, TransportConfig,
                                       add_transport_flags, held_endpoint, local_endpoint, local_mesh)
 

@@ -78,7 +78,8 @@ import pymavlink.dialects.v20 as v20pkg
 from wavehil.shared.mavcodec import MavEndpoint
 from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.runtime import StopFlag, log
-from wavehil.shared.signing import LINK_IDS, UncheckedSignatures, add_signing_flags, resign, signing_from_args
+from wavehil.shared.signing import LINK_IDS, UncheckedSignatures, resign
+from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
 from .flags import CliError

@@ -29,7 +29,7 @@ from textual.widgets import Footer, Input, Label, Static
 from wavehil.app.flags import CliError
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
-from wavehil.shared.signing import add_signing_flags, signing_from_args
+from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.supervision import add_parent_flag, signal_self, watch_parent
 from wavehil.shared.transport import Keys, add_transport_flags, transport_from_args
 

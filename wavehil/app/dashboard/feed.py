@@ -28,7 +28,7 @@ import threading
 import time
 from typing import Callable
 
-from wavehil.shared.signing import OFF
+from wavehil.shared.signing_setup import OFF
 from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
 
 from .commands import RecordingPublisher
