@@ -1,4 +1,4 @@
-"""GCS bridge: standard MAVLink 2 on UDP (wavehil.app.gcs).
+"""GCS bridge: standard MAVLink 2 on UDP (the package wavehil.app.gcs).
 
 Unit tests drive a bridge in poll mode with a fake Zenoh node, a fake clock and
 a raw UDP client on loopback.  The integration tests run a real system
@@ -28,7 +28,9 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere in this process
 
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.app.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodetic, parse_endpoint, parse_home
+from wavehil.app.gcs.bridge import PX4_MODES, GcsBridge
+from wavehil.app.gcs.geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
+from wavehil.app.gcs.params import PARAMS
 from wavehil.shared.mavcodec import MavEndpoint, mav
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 

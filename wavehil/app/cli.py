@@ -16,14 +16,15 @@ import sys
 
 import wavehil
 
-from . import dashboard, gcs, keygen, launcher, report, router, sides, sweep, tlog
+from . import dashboard, keygen, launcher, report, router, sides, sweep, tlog
+from .gcs import process as gcs_process
 from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
 from .scenario import run_scenario_cli
 from .simulator import Simulation
 from .summary import format_summary
 
 # modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
-SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs, tlog,
+SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs_process, tlog,
                                                       dashboard, keygen)]
 
 

@@ -36,7 +36,7 @@ from wavehil.shared.transport import (LOCAL_HANDSHAKE_TIMEOUT_MS, PEER_ROLES, Ke
 
 from .dashboard import dashboard_command
 from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, sim_config
-from .gcs import add_gcs_flags, bridge_from_args
+from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
 from .scenario import run_scenario_cli, up_args_for

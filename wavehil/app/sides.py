@@ -5,7 +5,7 @@ The sides (:mod:`wavehil.vehicle.process`, :mod:`wavehil.groundstation.process`,
 command line; this module defines their flags (the loop's generated from
 :mod:`wavehil.shared.config`), builds what they are handed (the shim's links from the impairment
 flags or a links file) and, for the ground station, the optional GCS bridge
-(:mod:`wavehil.app.gcs`) that lives in its process.
+(:mod:`wavehil.app.gcs.bridge`) that lives in its process.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from wavehil.shared.runtime import add_process_flags
 from wavehil.vehicle import process as vehicle_process
 
 from .flags import CliError, _bounded, _setpoint, add_link_flags, link_profiles
-from .gcs import add_gcs_flags, bridge_from_args
+from .gcs.arguments import add_gcs_flags, bridge_from_args
 
 
 def register(sub) -> None:

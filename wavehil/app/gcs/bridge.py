@@ -43,7 +43,7 @@ Armed (SAFETY_ARMED) while the loop runs; system_status ACTIVE, CRITICAL on a
 tilt verdict, EMERGENCY when the plant is frozen (nan/singular).
 
 Received: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (table
-:data:`PARAMS`, all MAV_PARAM_TYPE_REAL32), COMMAND_LONG and COMMAND_INT
+:data:`~wavehil.app.gcs.params.PARAMS`, all MAV_PARAM_TYPE_REAL32), COMMAND_LONG and COMMAND_INT
 (answered with COMMAND_ACK, see :meth:`GcsBridge._command`),
 SET_POSITION_TARGET_LOCAL_NED (position + yaw only, validated with the same
 :class:`~wavehil.groundstation.setpoint.SetpointLimits` as the dashboard, the ground
@@ -66,49 +66,27 @@ node.
 
 from __future__ import annotations
 
-import argparse
 import math
 import queue
 import select
 import socket
 import struct
-import sys
 import threading
 import time
-from dataclasses import dataclass
 from importlib.metadata import version
 from typing import Callable
 
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.shared.config import LoopConfig, loop_flag_changes
-from wavehil.shared.mavcodec import MavEndpoint, controller_code, mav, receiver_code, verdict_name
-from wavehil.shared.runtime import StopFlag, log, write_json
-from wavehil.shared.signing_setup import OFF, add_signing_flags, signing_from_args
-from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
+from wavehil.shared.mavcodec import MavEndpoint, mav, verdict_name
+from wavehil.shared.runtime import log
+from wavehil.shared.signing_setup import OFF
+from wavehil.shared.transport import Keys
 
-from .flags import CliError
+from .geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
+from .params import PARAM_INDEX, PARAMS
 
-__all__ = [
-    "DEFAULT_HOME",
-    "EARTH_RADIUS_M",
-    "PARAMS",
-    "PX4_MODES",
-    "GcsBridge",
-    "Param",
-    "add_gcs_flags",
-    "bridge_from_args",
-    "limits_from_args",
-    "ned_to_geodetic",
-    "params_from_args",
-    "parse_endpoint",
-    "parse_home",
-    "register",
-]
+__all__ = ["DEFAULT_STREAMS", "PX4_MODES", "REQUESTABLE", "GcsBridge"]
 
-#: PX4 SITL's default home (lat °, lon °, alt m AMSL).
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)
-#: Radius of the flat-earth conversion (WGS-84 equatorial radius): 1 m north = 8.983e-6° latitude.
-EARTH_RADIUS_M = 6378137.0
 TELEMETRY_TIMEOUT_S = 1.5
 SETPOINT_RESEND_S = 1.0      # a repeated identical GCS setpoint is forwarded at most this often
 TEXT_REPEAT_S = 1.0          # an identical STATUSTEXT is sent at most this often
@@ -168,199 +146,8 @@ _FTP_NAK = 129
 _FTP_ERR_UNKNOWN_COMMAND = 7
 
 
-# --------------------------------------------------------------------------- geodesy
-def ned_to_geodetic(n: float, e: float, d: float, home=DEFAULT_HOME) -> tuple[float, float, float]:
-    """Flat-earth NED [m] around ``home`` -> (lat °, lon °, alt m AMSL).
-
-    ``lat = lat0 + n/R``, ``lon = lon0 + e/(R cos lat0)``, ``alt = alt0 - d``
-    with R = :data:`EARTH_RADIUS_M`; good to well below a metre within the
-    geofence (tens of metres) away from the poles.
-    """
-    lat0, lon0, alt0 = home
-    lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-    return lat, lon, alt0 - d
-
-
-def parse_home(text) -> tuple[float, float, float]:
-    """``"LAT,LON,ALT"`` (°, °, m AMSL) -> tuple; ValueError saying what is wrong."""
-    if isinstance(text, (tuple, list)):
-        parts = list(text)
-    else:
-        parts = str(text).split(",")
-    try:
-        lat, lon, alt = (float(p) for p in parts)
-    except (TypeError, ValueError):
-        raise ValueError(f"home must be LAT,LON,ALT (degrees, degrees, metres AMSL), got {text!r}") from None
-    if not (math.isfinite(lat) and -89.0 <= lat <= 89.0):
-        raise ValueError(f"home latitude must be in [-89, 89] degrees, got {lat!r}")
-    if not (math.isfinite(lon) and -180.0 <= lon <= 180.0):
-        raise ValueError(f"home longitude must be in [-180, 180] degrees, got {lon!r}")
-    if not (math.isfinite(alt) and -1000.0 <= alt <= 10000.0):
-        raise ValueError(f"home altitude must be in [-1000, 10000] m AMSL, got {alt!r}")
-    return lat, lon, alt
-
-
-def parse_endpoint(spec: str) -> tuple[str, str, int]:
-    """``udp:HOST:PORT`` / ``udpout:`` (send to) or ``udpin:HOST:PORT`` (listen) -> (mode, host, port)."""
-    if not isinstance(spec, str):
-        raise ValueError(f"GCS endpoint must be text like udp:127.0.0.1:14550, got {spec!r}")
-    scheme, _, rest = spec.strip().partition(":")
-    host, _, port_text = rest.rpartition(":")
-    scheme = scheme.lower()
-    if scheme not in ("udp", "udpout", "udpin") or not host or not port_text:
-        raise ValueError(f"GCS endpoint must be udp:HOST:PORT (send to a GCS) or udpin:HOST:PORT (listen), "
-                         f"got {spec!r}")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ValueError(f"GCS endpoint port must be an integer, got {spec!r}") from None
-    mode = "in" if scheme == "udpin" else "out"
-    if not (0 <= port <= 65535) or (mode == "out" and port == 0):
-        raise ValueError(f"GCS endpoint port out of range in {spec!r}")
-    return mode, host.strip("[]"), port
-
-
-# --------------------------------------------------------------------------- parameters
-@dataclass(frozen=True)
-class Param:
-    """One GCS parameter (sent as MAV_PARAM_TYPE_REAL32).
-
-    ``live`` names the WAVEHIL_MODE field a PARAM_SET switches at once
-    (``controller``, ``receiver``, ``epsilon``), ``"bridge"`` a setting of
-    the bridge itself, None a value that is only stored and reported (it
-    applies at the next start).  ``readonly`` ones reject every PARAM_SET.
-    """
-
-    name: str
-    default: float
-    lo: float
-    hi: float
-    integer: bool = False
-    lo_open: bool = False
-    live: str | None = None
-    readonly: bool = False
-    doc: str = ""
-
-    def check(self, value) -> float:
-        """The accepted value, or ValueError saying why not."""
-        if self.readonly:
-            raise ValueError("read-only")
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"not a number: {value!r}") from None
-        if not math.isfinite(v):
-            raise ValueError("not finite")
-        if self.integer:
-            if v != round(v):
-                raise ValueError("must be an integer")
-            v = float(round(v))
-        if v < self.lo or v > self.hi or (self.lo_open and v == self.lo):
-            lo = "(" if self.lo_open else "["
-            raise ValueError(f"outside {lo}{self.lo:g}, {self.hi:g}]")
-        return v
-
-
-#: The parameter table, in PARAM_VALUE index order.
-PARAMS: tuple[Param, ...] = (
-    Param("WH_CONTROLLER", 0, 0, 1, integer=True, live="controller", doc="0 passive (wave variables), 1 naive"),
-    Param("WH_RECEIVER", 1, 0, 2, integer=True, live="receiver", doc="wave receiver: 0 zero, 1 budget, 2 playout"),
-    Param("WH_EPSILON", 6.0, 0.0, 1000.0, lo_open=True, live="epsilon", doc="scattering gain ε"),
-    Param("WH_KP", 2.0, 0.0, 1000.0, doc="compensator K_P"),
-    Param("WH_KI", 4.0, 0.0, 1000.0, lo_open=True, doc="compensator K_I"),
-    Param("WH_OMEGA_I", 3.0, 0.0, 1000.0, lo_open=True, doc="compensator ω_I [rad/s]"),
-    Param("WH_EPSILON_B", 0.002, 0.0, 1.0, lo_open=True, doc="compensator ε_b"),
-    Param("WH_PERIOD_MS", 20.0, 0.0, 1000.0, lo_open=True, doc="network period T_N [ms]"),
-    Param("WH_STEP_MS", 1.0, 0.0, 100.0, lo_open=True, doc="vehicle step h [ms]"),
-    Param("WH_TELEM_HZ", 50.0, 0.0, 1000.0, lo_open=True, doc="vehicle telemetry rate [Hz]"),
-    Param("WH_PLAYOUT_D", 2, 0, 1000, integer=True, doc="playout receiver delay [periods]"),
-    Param("WH_TKOFF_ALT", 2.5, -1000.0, 1000.0, live="bridge",
-          doc="NAV_TAKEOFF altitude above home when param7 is NaN [m]"),
-    Param("WH_FENCE_M", 50.0, 0, 0, readonly=True, doc="horizontal geofence radius [m]"),
-    Param("WH_ALT_MAX_M", 30.0, 0, 0, readonly=True, doc="highest setpoint altitude [m]"),
-    Param("WH_ALT_MIN_M", -5.0, 0, 0, readonly=True, doc="lowest setpoint altitude [m]"),
-    Param("WH_MAX_STEP_M", 20.0, 0, 0, readonly=True, doc="largest setpoint jump [m]"),
-)
-_PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
-
-
 def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
-
-
-# --------------------------------------------------------------------------- argparse helpers
-def params_from_args(args) -> dict:
-    """Initial parameter values from the loop configuration of a parsed ``up`` / ``ground`` namespace.
-
-    ``args.loop`` (a LoopConfig) when the command resolved one; otherwise the loop flags given.
-    """
-    loop = getattr(args, "loop", None)
-    if not isinstance(loop, LoopConfig):
-        loop = LoopConfig().replace(**loop_flag_changes(args))   # ConfigError (a ValueError) names a bad value
-    return {
-        "WH_CONTROLLER": controller_code(loop.controller.value),
-        "WH_RECEIVER": receiver_code(loop.receiver.value),
-        "WH_KP": loop.kp, "WH_KI": loop.ki, "WH_OMEGA_I": loop.omega_i, "WH_EPSILON_B": loop.epsilon_b,
-        "WH_PERIOD_MS": loop.period_s * 1e3, "WH_STEP_MS": loop.step_s * 1e3,
-        "WH_TELEM_HZ": loop.telemetry_hz, "WH_PLAYOUT_D": loop.playout_ticks,
-        "WH_EPSILON": loop.scattering_gain,
-    }
-
-
-def limits_from_args(args):
-    """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
-    return SetpointLimits(getattr(args, "geofence_m", None) or 50.0, getattr(args, "max_altitude_m", None) or 30.0,
-                          _first(getattr(args, "min_altitude_m", None), -5.0),
-                          getattr(args, "max_step_m", None) or 20.0)
-
-
-def _first(value, default):
-    return default if value is None else value
-
-
-def _home_arg(text: str):
-    try:
-        return parse_home(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _endpoint_arg(text: str) -> str:
-    try:
-        parse_endpoint(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
-    """``--gcs ENDPOINT`` (default: no bridge) and ``--gcs-home LAT,LON,ALT`` for ``up`` / ``ground``."""
-    g = parser.add_argument_group("ground-control station (MAVLink on UDP)") \
-        if isinstance(parser, argparse.ArgumentParser) else parser
-    g.add_argument("--gcs", type=_endpoint_arg, default=None, metavar="udp:HOST:PORT",
-                   help="speak standard MAVLink 2 to a GCS: udp:HOST:PORT sends to a GCS listening there "
-                        "(QGroundControl: udp:127.0.0.1:14550), udpin:HOST:PORT listens")
-    g.add_argument(home_flag, dest="gcs_home", type=_home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                   help="geodetic position of the NED origin shown to the GCS (default PX4 SITL's "
-                        f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]},{DEFAULT_HOME[2]:g})")
-
-
-def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge | None":
-    """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
-
-    ``signing``: the process's ``wavehil.shared.signing.SigningSetup`` when Zenoh frames are signed.
-    """
-    spec = getattr(args, "gcs", None)
-    if not spec:
-        return None
-    bridge = GcsBridge(node, spec, home=getattr(args, "gcs_home", DEFAULT_HOME),
-                       vehicle_id=getattr(args, "vehicle_id", None), params=params_from_args(args),
-                       limits=limits_from_args(args), signing=signing)
-    if start:
-        bridge.start()
-    return bridge
-
 
 # --------------------------------------------------------------------------- the bridge
 class GcsBridge:
@@ -377,8 +164,8 @@ class GcsBridge:
     vehicle_id : int, optional
         MAVLink system id and Zenoh key prefix (default ``node.keys.vehicle_id``).
     params : dict, optional
-        Initial values by parameter name (see :data:`PARAMS`), e.g. from
-        :func:`params_from_args`.  ValueError for unknown names or invalid values.
+        Initial values by parameter name (see :data:`~wavehil.app.gcs.params.PARAMS`), e.g. from
+        :func:`~wavehil.app.gcs.arguments.params_from_args`.  ValueError for unknown names or invalid values.
     limits : wavehil.groundstation.setpoint.SetpointLimits, optional
         Validation of every GCS setpoint (default: the dashboard's).
     clock : callable
@@ -406,11 +193,11 @@ class GcsBridge:
         lim = self.limits
         for name, value in (("WH_FENCE_M", lim.geofence_m), ("WH_ALT_MAX_M", lim.max_altitude_m),
                             ("WH_ALT_MIN_M", lim.min_altitude_m), ("WH_MAX_STEP_M", lim.max_step_m)):
-            self.values[_PARAM_INDEX[name]] = float(value)
+            self.values[PARAM_INDEX[name]] = float(value)
         for name, value in (params or {}).items():
-            idx = _PARAM_INDEX.get(name)
+            idx = PARAM_INDEX.get(name)
             if idx is None:
-                raise ValueError(f"unknown GCS parameter {name!r}; known: {', '.join(_PARAM_INDEX)}")
+                raise ValueError(f"unknown GCS parameter {name!r}; known: {', '.join(PARAM_INDEX)}")
             try:
                 self.values[idx] = PARAMS[idx].check(value)
             except ValueError as exc:
@@ -759,7 +546,7 @@ class GcsBridge:
 
     def param(self, name: str) -> float:
         """Current value of a parameter by name."""
-        return self.values[_PARAM_INDEX[name]]
+        return self.values[PARAM_INDEX[name]]
 
     def _sync_live_params(self, gs, now: float) -> None:
         """Follow mode switches made elsewhere (dashboard): the ground status is the truth."""
@@ -767,7 +554,7 @@ class GcsBridge:
         if gs.receiver <= 2:   # 3 = hold_last (naive loop): not a settable receiver
             reported["WH_RECEIVER"] = float(gs.receiver)
         for name, value in reported.items():
-            idx = _PARAM_INDEX[name]
+            idx = PARAM_INDEX[name]
             if now - self._pending.get(idx, -math.inf) < 2.0 or not math.isfinite(value):
                 continue
             if _f32(self.values[idx]) != _f32(value):
@@ -777,7 +564,7 @@ class GcsBridge:
     def _param_set(self, msg, now: float) -> None:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
         name = name.rstrip("\x00")
-        idx = _PARAM_INDEX.get(name)
+        idx = PARAM_INDEX.get(name)
         if idx is None:
             self._statustext(mav.MAV_SEVERITY_WARNING, f"unknown parameter {name}", now)
             return
@@ -976,7 +763,7 @@ class GcsBridge:
                 self._send_msg(self.param_value(i))
         elif kind == "PARAM_REQUEST_READ":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
-            idx = msg.param_index if msg.param_index >= 0 else _PARAM_INDEX.get(name.rstrip("\x00"), -1)
+            idx = msg.param_index if msg.param_index >= 0 else PARAM_INDEX.get(name.rstrip("\x00"), -1)
             if 0 <= idx < len(PARAMS):
                 self._send_msg(self.param_value(idx))
             else:
@@ -1081,74 +868,3 @@ def _version_word() -> int:
         parts = [0, 1, 0]
     parts += [0] * (3 - len(parts))
     return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | mav.FIRMWARE_VERSION_TYPE_DEV
-
-
-# --------------------------------------------------------------------------- its own process
-def register(sub) -> None:
-    """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
-    p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
-                       description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
-                                   "MAVProxy or MAVSDK, relaying telemetry and setpoints through Zenoh.")
-    p.add_argument("--gcs", type=_endpoint_arg, default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT",
-                   help="udp:HOST:PORT sends to a GCS listening there (default udp:127.0.0.1:14550, "
-                        "QGroundControl's port); udpin:HOST:PORT listens for a GCS")
-    p.add_argument("--home", dest="gcs_home", type=_home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                   help="geodetic position of the NED origin (default PX4 SITL's home)")
-    p.add_argument("--geofence-m", type=float, default=50.0, help="horizontal geofence radius for GCS setpoints [m]")
-    p.add_argument("--max-altitude-m", type=float, default=30.0, help="highest allowed setpoint altitude [m]")
-    p.add_argument("--min-altitude-m", type=float, default=-5.0, help="lowest allowed setpoint altitude [m]")
-    p.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m]")
-    p.add_argument("--duration", type=float, default=None,
-                   help="stop after this many seconds (default: until signalled)")
-    p.add_argument("--summary-file", metavar="FILE", help="write the counters as JSON here on exit")
-    add_transport_flags(p)
-    add_signing_flags(p)
-    p.set_defaults(func=main)
-
-
-def main(args) -> int:
-    stop = StopFlag().install()
-    try:
-        keys = Keys(args.vehicle_id)
-        limits = limits_from_args(args)
-        transport = transport_from_args(args, "gcs")
-        signing = signing_from_args(args)
-    except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
-        raise CliError(str(exc)) from None
-    log("gcs", signing.describe())
-    with Node("gcs", keys, transport) as node:
-        try:
-            bridge = GcsBridge(node, args.gcs, home=args.gcs_home, limits=limits, signing=signing)
-        except (OSError, ValueError) as exc:
-            raise CliError(f"cannot start the GCS bridge on {args.gcs}: {exc}") from None
-        try:
-            log("gcs", bridge.describe())
-            node.announce("gcs.running")
-            end = None if args.duration is None else time.monotonic() + args.duration
-            while not stop.is_set() and (end is None or time.monotonic() < end):
-                bridge.wait(0.02)
-                bridge.poll()
-        finally:
-            bridge.close()
-        summary = bridge.summary()
-        log("gcs", f"stopped: {summary['rx_datagrams']} datagrams in, {sum(summary['tx'].values())} messages out, "
-                   f"{bridge.bad_input} bad, {summary['setpoints_forwarded']} setpoints forwarded")
-        write_json(args.summary_file, summary)
-    return 0
-
-
-def _main(argv=None) -> int:
-    """``python -m wavehil.app.gcs [gcs-bridge flags]`` (same as ``wavehil gcs-bridge``)."""
-    parser = argparse.ArgumentParser(prog="python -m wavehil.app.gcs")
-    sub = parser.add_subparsers(dest="command")
-    register(sub)
-    args = parser.parse_args(["gcs-bridge", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return args.func(args)
-    except CliError as exc:
-        print(f"wavehil: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(_main())

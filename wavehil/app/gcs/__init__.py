@@ -1,0 +1,13 @@
+"""Bridge to a real ground-control station: standard MAVLink 2 on UDP (QGroundControl, MAVProxy, MAVSDK).
+
+:mod:`.geo`
+    the flat-earth NED -> geodetic conversion, the home and the UDP endpoint texts
+:mod:`.params`
+    the parameter table the GCS reads and sets (:class:`~.params.Param`, :data:`~.params.PARAMS`)
+:mod:`.bridge`
+    :class:`~.bridge.GcsBridge`, the component that lives in a process with a Zenoh node
+:mod:`.arguments`
+    ``--gcs`` / ``--gcs-home`` for ``wavehil up`` and ``wavehil ground``, and the bridge they build
+:mod:`.process`
+    ``wavehil gcs-bridge``, the bridge as its own process (also ``python -m wavehil.app.gcs``)
+"""
