@@ -113,7 +113,7 @@ TEST_SIGNING_KEY = bytes.fromhex("5761766548494c2074657374206b6579206f6e6c79202d
 
 
 def signing_for_tests():
-    """The :class:`~wavehil.shared.signing.SigningSetup` of the test key, as the processes resolve it."""
+    """The :class:`~wavehil.shared.signing_setup.SigningSetup` of the test key, as the processes resolve it."""
     from wavehil.shared.signing_setup import STREAM_REORDER_WINDOW, SigningSetup
 
     return SigningSetup(TEST_SIGNING_KEY, reorder_window=STREAM_REORDER_WINDOW)

@@ -73,7 +73,7 @@ def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
 def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge | None":
     """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
 
-    ``signing``: the process's ``wavehil.shared.signing.SigningSetup`` when Zenoh frames are signed.
+    ``signing``: the process's ``wavehil.shared.signing_setup.SigningSetup`` when Zenoh frames are signed.
     """
     spec = getattr(args, "gcs", None)
     if not spec:

@@ -170,7 +170,7 @@ class GcsBridge:
         Validation of every GCS setpoint (default: the dashboard's).
     clock : callable
         Monotonic seconds (tests may pass a fake).
-    signing : wavehil.shared.signing.SigningSetup, optional
+    signing : wavehil.shared.signing_setup.SigningSetup, optional
         When the Zenoh side signs (``signing.enabled``): what the bridge
         publishes is signed with link id ``LINK_IDS["gcs"]`` and each of its
         three subscriptions verifies with its own verifier (frames of one
