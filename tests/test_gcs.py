@@ -1,4 +1,4 @@
-"""GCS bridge: standard MAVLink 2 on UDP (wavehil.app.gcs).
+"""GCS bridge: standard MAVLink 2 on UDP (the package wavehil.app.gcs).
 
 Unit tests drive a bridge in poll mode with a fake Zenoh node, a fake clock and
 a raw UDP client on loopback.  The integration tests run a real system
@@ -27,14 +27,15 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere in this process
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
+from tests.support import leftover, signing_for_tests  # noqa: E402
+from wavehil.app.gcs.bridge import PX4_MODES, GcsBridge
+from wavehil.app.gcs.geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
+from wavehil.app.gcs.params import PARAMS
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.app.gcs import DEFAULT_HOME, PARAMS, PX4_MODES, GcsBridge, ned_to_geodetic, parse_endpoint, parse_home
 from wavehil.shared.mavcodec import mav
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
-
-from tests.support import free_base_port as _free_base_port  # noqa: E402
-from tests.support import leftover, signing_for_tests  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable

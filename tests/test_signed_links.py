@@ -17,7 +17,6 @@ import subprocess
 import time
 
 from wavehil.shared.mavcodec import MavlinkWaveCodec
-
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.signing import LINK_IDS, Signer

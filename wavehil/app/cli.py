@@ -15,17 +15,17 @@ import os
 import sys
 
 import wavehil
-from wavehil.shared import signing
 
-from . import dashboard, gcs, launcher, report, router, sides, sweep, tlog
+from . import dashboard, keygen, launcher, report, router, sides, sweep, tlog
+from .gcs import process as gcs_process
 from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
 from .scenario_cli import run_scenario_cli
 from .simulator import Simulation
 from .summary import format_summary
 
 # modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
-SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs, tlog, dashboard,
-                                                      signing)]
+SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs_process, tlog,
+                                                      dashboard, keygen)]
 
 
 def cmd_sim(args) -> int:

@@ -27,16 +27,16 @@ import numpy as np
 
 from wavehil.netem.shim import write_links_file
 from wavehil.shared.config import write_loop_config
+from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, key_fingerprint
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
-from wavehil.shared.signing import (MissingKeyError, SigningKeyError, add_signing_flags, create_key, key_fingerprint,
-                                    signing_from_args)
+from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import (LOCAL_HANDSHAKE_TIMEOUT_MS, PEER_ROLES, Keys, Node, TransportConfig,
                                       add_transport_flags, held_endpoint, local_endpoint, local_mesh)
 
 from .dashboard import dashboard_command
 from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, sim_config
-from .gcs import add_gcs_flags, bridge_from_args
+from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
 from .scenario_cli import run_scenario_cli, up_args_for
