@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import multiprocessing as mp
@@ -112,6 +113,27 @@ def point_config(point: SweepPoint, duration_s: float, setpoints, reorder: bool 
                      seed=point.seed)
 
 
+def scenario_items(scenario, seeds, controllers=None, receivers=None) -> list:
+    """``[(SweepPoint, SimConfig), …]`` of a scenario swept over seeds (and, if given, controllers and
+    receivers); everything else is the scenario's own ``SimConfig``, network schedule included.
+
+    The points' ``delay_ms``/``loss``/``jitter_ms`` are ``None`` (blank in ``results.csv``): the
+    scenario's network is a profile per direction over time, not one grid value.
+    """
+    base = scenario.sim_config
+    controllers = _unique(controllers or [base.loop.controller.value])
+    receivers = _unique(receivers or [base.loop.receiver.value])
+    items = []
+    for controller in controllers:
+        for receiver in (receivers if controller == "passive" else ["hold_last"]):
+            for seed in _unique(seeds):
+                loop = base.loop.replace(controller=controller,
+                                         receiver=receiver if controller == "passive" else base.loop.receiver)
+                pt = SweepPoint(len(items), controller, receiver, None, None, None, int(seed))  # type: ignore[arg-type]
+                items.append((pt, dataclasses.replace(base, loop=loop, seed=int(seed))))
+    return items
+
+
 def _row(point: SweepPoint, config, summary: dict | None, error: str | None = None) -> dict:
     row = {"run": point.run, "controller": point.controller, "receiver": point.receiver,
            "delay_ms": point.delay_ms, "loss": point.loss, "jitter_ms": point.jitter_ms, "seed": point.seed,
@@ -180,31 +202,163 @@ def _context():
     return mp.get_context("spawn")
 
 
-def run_sweep(items, jobs: int | None = None, progress: bool = True, stream=None) -> list[dict]:
+class LocalPool:
+    """The local executor: ``jobs`` worker processes (see the module docstring); 1 runs in this process."""
+
+    name = "local"
+
+    def __init__(self, jobs: int | None = None):
+        self.jobs = max(1, int(jobs or os.cpu_count() or 1))
+        self.retried: list[int] = []   # the local pool never retries: a crashed pool ends the sweep
+        self.workers = self.jobs
+
+    def describe(self) -> dict:
+        return {"executor": "local", "jobs": self.jobs}
+
+    def rows(self, items):
+        """Yield the row of every item, in completion order."""
+        if self.jobs == 1 or len(items) <= 1:
+            for item in items:
+                yield _work(item)
+            return
+        with _context().Pool(processes=min(self.jobs, len(items))) as pool:
+            yield from pool.imap_unordered(_work, items, chunksize=1)
+
+
+#: Seconds ``--dask`` waits to reach the scheduler and for its first worker.
+DASK_CONNECT_TIMEOUT_S = 10.0
+#: Resubmissions of a run whose task *raised* on a worker (``_work`` itself never raises, so this
+#: covers failures around it, e.g. unpickling on a broken worker).  A worker that *dies* mid-run is
+#: handled by the scheduler: it reschedules the run elsewhere, up to its ``allowed-failures``
+#: (default 3) deaths per run, after which the run fails for good with ``KilledWorker``.
+DASK_RETRIES = 2
+
+
+class DaskError(Exception):
+    """``--dask`` cannot be used: dask missing, scheduler unreachable or without workers."""
+
+
+class DaskCluster:
+    """An existing Dask distributed cluster as executor (``wavehil sweep --dask tcp://HOST:PORT``).
+
+    Every item becomes one task running the same :func:`_work` on a worker (which must have
+    wavehil installed).  Runs rescheduled after a lost worker are listed in :attr:`retried`
+    (run indices), from the scheduler's ``remove-worker`` events.  dask is imported here only.
+    """
+
+    name = "dask"
+
+    def __init__(self, address: str, timeout_s: float = DASK_CONNECT_TIMEOUT_S, retries: int = DASK_RETRIES):
+        self.address = address
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.retried: list[int] = []
+        self.workers = 0
+        self._client = None
+
+    def describe(self) -> dict:
+        return {"executor": "dask", "address": self.address, "workers": self.workers, "retries": self.retries,
+                "retried_runs": self.retried}
+
+    def connect(self):
+        """Reach the scheduler and wait for a worker (raises :class:`DaskError`); return the client."""
+        if self._client is not None:
+            return self._client
+        try:
+            from distributed import Client
+        except ImportError:
+            raise DaskError("--dask needs dask distributed: pip install 'wavehil[dask]'") from None
+        from distributed.comm.addressing import parse_address, parse_host_port
+
+        try:  # a malformed address is told before a Client exists (a half-made one complains when collected)
+            parse_host_port(parse_address(self.address, strict=True)[1])
+        except ValueError as exc:
+            raise DaskError(f"--dask expects a scheduler address like tcp://HOST:PORT, got {self.address!r} "
+                            f"({exc})") from None
+        try:
+            client = Client(self.address, timeout=self.timeout_s, set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise DaskError(f"cannot reach the Dask scheduler at {self.address} within {self.timeout_s:g} s: "
+                            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+        try:
+            client.wait_for_workers(1, timeout=self.timeout_s)
+        except (OSError, TimeoutError) as exc:
+            client.close()
+            raise DaskError(f"the Dask scheduler at {self.address} has no worker after {self.timeout_s:g} s") from exc
+        try:
+            self.workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        except TypeError:  # older distributed: no n_workers argument
+            self.workers = len(client.scheduler_info().get("workers", {}))
+        self._client = client
+        return client
+
+    def rows(self, items):
+        """Yield the row of every item, in completion order (a run that failed for good: an error row)."""
+        import uuid
+
+        from distributed import as_completed
+
+        client = self.connect()
+        tag = uuid.uuid4().hex[:12]
+        keys = {}
+        try:
+            futures = []
+            for point, config in items:
+                key = f"wavehil-sweep-{tag}-run{point.run}"
+                keys[key] = point.run
+                futures.append(client.submit(_work, (point, config), key=key, pure=False, retries=self.retries))
+            by_key = {f.key: item for f, item in zip(futures, items, strict=True)}
+            for fut in as_completed(futures, loop=client.loop):
+                point, config = by_key[fut.key]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler: the run's error row
+                    row = _row(point, config, None, f"{type(exc).__name__}: {exc}")
+                fut.release()   # the worker may free it; a result not held cannot be lost and recomputed
+                yield row
+            self.retried = sorted(keys[k] for k in self._rescheduled(client) if k in keys)
+        finally:
+            self._client = None
+            client.close()
+
+    @staticmethod
+    def _rescheduled(client) -> set[str]:
+        """Keys that were running on (or held by) a worker the scheduler lost."""
+        keys: set[str] = set()
+        try:
+            events = client.get_events("all")
+        except Exception:  # noqa: BLE001 - the count is a report, not a result
+            return keys
+        for _, msg in events:
+            if isinstance(msg, dict) and msg.get("action") == "remove-worker":
+                for k in list(msg.get("processing-tasks") or ()) + list(msg.get("lost-computed-tasks") or ()):
+                    keys.add(str(k))
+        return keys
+
+
+def run_sweep(items, jobs: int | None = None, progress: bool = True, stream=None, executor=None) -> list[dict]:
     """Run ``[(SweepPoint, SimConfig), …]``; return the result rows in grid order.
 
     Parameters
     ----------
     items : list of (SweepPoint, SimConfig)
     jobs : int, optional
-        Worker processes (default ``os.cpu_count()``); 1 runs in this process.
+        Worker processes of the default :class:`LocalPool` (default ``os.cpu_count()``); 1 runs in
+        this process.  Ignored when ``executor`` is given.
     progress : bool
         Show progress on ``stream`` (default stderr).
+    executor : LocalPool or DaskCluster, optional
+        Where the runs go; either yields the rows of the same pure :func:`_work`, so a run's row
+        does not depend on where it ran (but for its wall-clock columns).
     """
     stream = sys.stderr if stream is None else stream
-    jobs = max(1, int(jobs or os.cpu_count() or 1))
+    executor = LocalPool(jobs) if executor is None else executor
     bar = _Progress(len(items), stream, progress)
     rows = []
     bar.update(0)
-    if jobs == 1 or len(items) <= 1:
-        for item in items:
-            rows.append(_work(item))
-            bar.update(len(rows))
-    else:
-        with _context().Pool(processes=min(jobs, len(items))) as pool:
-            for row in pool.imap_unordered(_work, items, chunksize=1):
-                rows.append(row)
-                bar.update(len(rows))
+    for row in executor.rows(items):
+        rows.append(row)
+        bar.update(len(rows))
     rows.sort(key=lambda r: r["run"])
     return rows
 
@@ -417,29 +571,39 @@ def register(subparsers) -> argparse.ArgumentParser:
                     "Grid flags take comma lists. The naive controller ignores --receiver (it holds the last "
                     "sample) and is run once per network point.")
     g = p.add_argument_group("grid (comma lists)")
-    g.add_argument("--delay-ms", type=_list_of(_nonneg, "--delay-ms"), default=[0.0], metavar="LIST",
+    # network, controller and receiver default to None here, so that --scenario can tell given from default
+    g.add_argument("--delay-ms", type=_list_of(_nonneg, "--delay-ms"), default=None, metavar="LIST",
                    help="one-way delay each way [ms] (default 0)")
-    g.add_argument("--loss", type=_list_of(_probability, "--loss"), default=[0.0], metavar="LIST",
+    g.add_argument("--loss", type=_list_of(_probability, "--loss"), default=None, metavar="LIST",
                    help="Bernoulli loss probability each way [0..1] (default 0)")
-    g.add_argument("--jitter-ms", type=_list_of(_nonneg, "--jitter-ms"), default=[0.0], metavar="LIST",
+    g.add_argument("--jitter-ms", type=_list_of(_nonneg, "--jitter-ms"), default=None, metavar="LIST",
                    help="delay jitter [ms] (default 0)")
     g.add_argument("--controller", type=_list_of(_choice_item(choices(ControllerKind)), "--controller"),
-                   default=choices(ControllerKind), metavar="LIST", help="passive,naive (default both)")
-    g.add_argument("--receiver", type=_list_of(_choice_item(RECEIVERS), "--receiver"), default=["budget"],
-                   metavar="LIST", help="wave receivers of the passive runs: zero,budget,playout (default budget)")
+                   default=None, metavar="LIST", help="passive,naive (default both; with --scenario its own)")
+    g.add_argument("--receiver", type=_list_of(_choice_item(RECEIVERS), "--receiver"), default=None,
+                   metavar="LIST", help="wave receivers of the passive runs: zero,budget,playout (default budget; "
+                                        "with --scenario its own)")
     g.add_argument("--seed", type=_list_of(_seed_item, "--seed"), default=[0], metavar="LIST",
                    help="impairment seeds (default 0); several give replicates")
     f = p.add_argument_group("fixed for every run")
-    f.add_argument("--duration", type=_positive, default=30.0, metavar="S", help="run length [s] (default 30)")
+    f.add_argument("--duration", type=_positive, default=None, metavar="S", help="run length [s] (default 30)")
     f.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
                    help="as wavehil sim (repeatable); default the step 1:1,0.5,-1,0.3")
     f.add_argument("--reorder", action="store_true", help="let jittered packets overtake (default FIFO)")
-    f.add_argument("--jitter-dist", choices=JITTER_DISTS, default="uniform", help="jitter distribution")
-    f.add_argument("--model", choices=choices(ModelVariant), default=ModelVariant.EXACT.value,
-                   help="backstepping design model")
+    f.add_argument("--jitter-dist", choices=JITTER_DISTS, default=None, help="jitter distribution (default uniform)")
+    f.add_argument("--model", choices=choices(ModelVariant), default=None,
+                   help="backstepping design model (default exact)")
+    g.add_argument("--scenario", default=None, metavar="FILE.toml",
+                   help="sweep a scenario file instead of the grid: its runs over --seed (and --controller/"
+                        "--receiver if given); the network flags and the fixed-run flags do not combine with it")
     o = p.add_argument_group("execution and output")
     o.add_argument("--jobs", type=_jobs, default=None, metavar="N",
                    help=f"worker processes (default os.cpu_count() = {os.cpu_count()})")
+    o.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
+                   help="run on an existing Dask distributed cluster (its scheduler's address) instead of the "
+                        "local pool; needs the dask extra")
+    o.add_argument("--dask-timeout", type=_positive, default=DASK_CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"seconds to reach the scheduler and its first worker (default {DASK_CONNECT_TIMEOUT_S:g})")
     o.add_argument("--out", required=True, metavar="DIR", help="write results.csv, sweep.json and PNGs here")
     o.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     o.add_argument("--quiet", action="store_true", help="no progress, no summary")
@@ -456,10 +620,15 @@ def _summary_lines(rows) -> list[str]:
     return lines
 
 
-def cmd_sweep(args) -> int:
+#: Grid flags that --scenario replaces (the scenario sets the network and the run).
+_SCENARIO_EXCLUDES = {"delay_ms": "--delay-ms", "loss": "--loss", "jitter_ms": "--jitter-ms", "duration": "--duration",
+                      "setpoint": "--setpoint", "reorder": "--reorder", "jitter_dist": "--jitter-dist",
+                      "model": "--model"}
+
+
+def _grid_items(args, setpoints):
     from .cli import CliError
 
-    setpoints = tuple(args.setpoint) if args.setpoint else (DEFAULT_SETPOINT,)
     points = build_grid(args.delay_ms, args.loss, args.jitter_ms, args.controller, args.receiver, args.seed)
     items = []
     for pt in points:
@@ -468,28 +637,80 @@ def cmd_sweep(args) -> int:
                                            args.model)))
         except ValueError as exc:
             raise CliError(f"grid point {pt}: {exc}") from None
+    return items
+
+
+def _scenario_sweep_items(args):
+    from .cli import CliError
+    from .scenario import ScenarioError, load_scenario
+
+    given = [flag for dest, flag in _SCENARIO_EXCLUDES.items() if getattr(args, dest) not in (None, [], False)]
+    if given:
+        raise CliError(f"--scenario sets the network and the run; {', '.join(given)} cannot be combined with it")
+    try:
+        scenario = load_scenario(args.scenario)
+        return scenario, scenario_items(scenario, args.seed, args.controller, args.receiver)
+    except (ScenarioError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_sweep(args) -> int:
+    from .cli import CliError
+
+    scenario = None
+    if args.scenario:
+        scenario, items = _scenario_sweep_items(args)
+        setpoints = scenario.sim_config.setpoints
+        args.duration = scenario.sim_config.duration_s
+    else:
+        for dest, default in (("delay_ms", [0.0]), ("loss", [0.0]), ("jitter_ms", [0.0]),
+                              ("controller", choices(ControllerKind)), ("receiver", ["budget"]), ("duration", 30.0),
+                              ("jitter_dist", "uniform"), ("model", ModelVariant.EXACT.value)):
+            if getattr(args, dest) is None:
+                setattr(args, dest, default)
+        setpoints = tuple(args.setpoint) if args.setpoint else (DEFAULT_SETPOINT,)
+        items = _grid_items(args, setpoints)
     try:
         os.makedirs(args.out, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create --out {args.out!r}: {exc.strerror or exc}") from None
+    if args.dask:
+        executor = DaskCluster(args.dask, timeout_s=args.dask_timeout)
+        try:
+            executor.connect()
+        except DaskError as exc:
+            raise CliError(str(exc)) from None
+    else:
+        executor = LocalPool(args.jobs)
     t0 = time.perf_counter()
-    rows = run_sweep(items, jobs=args.jobs, progress=not args.quiet)
+    rows = run_sweep(items, progress=not args.quiet, executor=executor)
     wall = time.perf_counter() - t0
     path = write_results(args.out, rows)
     with open(os.path.join(args.out, "sweep.json"), "w") as fh:
-        json.dump({
+        meta = {
             "grid": {"delay_ms": args.delay_ms, "loss": args.loss, "jitter_ms": args.jitter_ms,
                      "controller": args.controller, "receiver": args.receiver, "seed": args.seed},
             "duration_s": args.duration, "setpoints": [[t, list(v)] for t, v in setpoints],
             "reorder": args.reorder, "jitter_dist": args.jitter_dist, "model": args.model,
-            "runs": len(rows), "jobs": args.jobs or os.cpu_count(), "wall_s": wall,
+            "runs": len(rows), "jobs": executor.workers, "wall_s": wall, **executor.describe(),
             "note": "naive runs ignore the receiver (hold_last) and are run once per network point",
-        }, fh, indent=2)
+        }
+        if scenario is not None:
+            meta["scenario"] = {"name": scenario.name, "path": os.path.abspath(scenario.path)}
+        json.dump(meta, fh, indent=2)
         fh.write("\n")
-    plots = [] if args.no_plots else plot_sweep(args.out, rows)
+    # the delay x loss maps need grid values; a scenario's network is a profile over time
+    plots = [] if args.no_plots or scenario is not None else plot_sweep(args.out, rows)
     errors = [r for r in rows if r["stable"] is None]
     if not args.quiet:
-        print(f"{len(rows)} runs in {wall:.1f} s ({len(rows) / wall:.2f} runs/s) -> {path}")
+        where = (f"on the Dask cluster {args.dask} ({executor.workers} worker(s))" if args.dask
+                 else f"on {executor.jobs} local worker(s)")
+        print(f"{len(rows)} runs in {wall:.1f} s ({len(rows) / wall:.2f} runs/s) {where} -> {path}")
+        if scenario is not None:
+            print(f"  scenario {scenario.name} ({scenario.path}) over seeds {', '.join(map(str, args.seed))}")
+        if args.dask:
+            print(f"  {len(executor.retried)} run(s) retried after a lost worker, {len(errors)} failed for good"
+                  + (f" (retried: {', '.join(map(str, executor.retried))})" if executor.retried else ""))
         for line in _summary_lines(rows):
             print("  " + line)
         for p in plots:
