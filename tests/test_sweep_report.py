@@ -171,3 +171,38 @@ def test_report_bad_run_dir_exits_2(tmp_path, wavehil, capsys, breakage):
     err = capsys.readouterr().err
     assert err.startswith("wavehil: error: ") and err.count("\n") == 1 and "Traceback" not in err
     assert not (tmp_path / "r" / "report.md").exists()
+
+
+def test_scenario_sweep_over_seeds(tmp_path, wavehil, capsys):
+    import dataclasses
+
+    from wavehil.app.scenario import load_scenario
+    from wavehil.app.simulator import simulate
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenarios", "loss_20.toml")
+    out = tmp_path / "sc"
+    rc = wavehil(["sweep", "--scenario", path, "--seed", "0,1", "--jobs", "1", "--out", str(out), "--quiet"])
+    assert rc == 0, capsys.readouterr()
+    with open(out / "results.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    # the scenario's own loop (passive / budget) and its network: no grid values to record
+    assert [(r["run"], r["controller"], r["receiver"], r["seed"]) for r in rows] == [
+        ("0", "passive", "budget", "0"), ("1", "passive", "budget", "1")]
+    assert all(r["delay_ms"] == r["loss"] == r["jitter_ms"] == "" for r in rows)
+    assert float(rows[1]["duration_s"]) == 30.0   # the scenario's duration, not the sweep's default
+    # each row is the scenario run with that seed, straight through the simulator
+    base = load_scenario(path).sim_config
+    ref = simulate(dataclasses.replace(base, seed=1)).summary
+    assert float(rows[1]["final_error_m"]) == ref["final_error_m"]
+    assert int(rows[1]["up_dropped"]) == ref["packets"]["up"]["dropped"]
+    assert rows[0]["up_dropped"] != rows[1]["up_dropped"]   # the seed reached the 20 % loss draw
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["scenario"]["name"] == "loss_20" and meta["executor"] == "local"
+    assert not (out / "stability.png").exists()   # no delay x loss grid to map
+
+
+@pytest.mark.parametrize("flag", [["--delay-ms", "100"], ["--duration", "5"], ["--model", "paper"], ["--reorder"]])
+def test_scenario_sweep_rejects_grid_network_flags(tmp_path, wavehil, capsys, flag):
+    rc = wavehil(["sweep", "--scenario", "scenarios/loss_20.toml", *flag, "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"{flag[0]} cannot be combined with it" in err, err
