@@ -4,12 +4,16 @@
    (acceptance: under 2 minutes on 2 cores, every passive run stable, naive at 500 ms unstable).
 2. A 200-run grid of 30 s runs: delay 0..1000 ms (10 values) × loss 0/0.1/0.2/0.3/0.5 ×
    jitter 0/50 ms × passive/naive (goal: <= 5 minutes).
+3. Executors: runs/s of a 1000-run grid of 2 s runs (the 200-run grid × 5 seeds) on the local
+   pool and on a Dask cluster of two local workers (``wavehil sweep --dask``; a scheduler and two
+   one-thread workers started on loopback here); ``--quick``: a 20-run grid.  Needs the ``dask``
+   extra.  The rows of the two must be identical but for their wall-clock columns.
 
 Wall times include the worker pool start-up (forkserver + numba cache load), as a user sees
 them. No assertions: figures are printed.
 
-    python bench/bench_sweep.py            # both
-    python bench/bench_sweep.py --quick    # only the 8-run sweep
+    python bench/bench_sweep.py            # all three
+    python bench/bench_sweep.py --quick    # the 8-run sweep and the 20-run executor comparison
     python bench/bench_sweep.py --jobs 4 --out DIR   # keep results.csv + plots in DIR
 """
 
@@ -49,9 +53,43 @@ def sweep(name, delays, losses, jitters, duration, jobs, out_dir, plots):
     return wall, rows
 
 
+def executors(n_runs, duration, jobs, out_dir):
+    """runs/s of one ``n_runs`` grid on the local pool and on a Dask cluster of two local workers."""
+    from tests.support import LocalDaskCluster
+    from wavehil.app.sweep import DaskCluster, LocalPool
+
+    seeds = {20: [0], 1000: [0, 1, 2, 3, 4]}.get(n_runs, [0])
+    delays = [0, 100, 200, 300, 400, 500, 600, 700, 850, 1000] if n_runs == 1000 else [0, 250, 500, 750, 1000]
+    losses = [0, 0.1, 0.2, 0.3, 0.5] if n_runs == 1000 else [0, 0.2]
+    jitters = [0, 50] if n_runs == 1000 else [0]
+    points = build_grid(delays, losses, jitters, ["passive", "naive"], ["budget"], seeds)
+    assert len(points) == n_runs, len(points)
+    items = [(p, point_config(p, duration, (DEFAULT_SETPOINT,))) for p in points]
+    results = {}
+    cluster = LocalDaskCluster(tempfile.mkdtemp(prefix="dask-", dir=out_dir), nworkers=2)
+    try:
+        took = cluster.wait_for_workers(2, 60.0)
+        print(f"dask cluster {cluster.address}: scheduler + 2 workers (1 thread each) up in {took:.1f} s")
+        for name, executor in (("local", LocalPool(jobs)), ("dask", DaskCluster(cluster.address))):
+            t0 = time.perf_counter()
+            rows = run_sweep(items, progress=True, executor=executor)
+            wall = time.perf_counter() - t0
+            results[name] = rows
+            where = f"local pool, {jobs} worker(s)" if name == "local" else "Dask cluster, 2 local workers"
+            print(f"grid{n_runs} {name}: {len(rows)} runs of {duration:g} s on the {where}: wall {wall:.1f} s, "
+                  f"{len(rows) / wall:.2f} runs/s")
+    finally:
+        cluster.stop()
+    wall_clock = ("wall_s", "realtime_factor")
+    same = [{k: v for k, v in r.items() if k not in wall_clock} for r in results["local"]] == \
+        [{k: v for k, v in r.items() if k not in wall_clock} for r in results["dask"]]
+    print(f"  rows identical on both (without {', '.join(wall_clock)}): {'yes' if same else 'NO'}")
+    return same
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="only the 8-run sweep")
+    ap.add_argument("--quick", action="store_true", help="the 8-run sweep and a 20-run executor comparison")
     ap.add_argument("--jobs", type=int, default=os.cpu_count(), help="workers (default os.cpu_count())")
     ap.add_argument("--out", default=None, help="keep results here (default a temporary directory)")
     ap.add_argument("--plots", action="store_true", help="also draw the PNGs (not timed)")
@@ -67,7 +105,8 @@ def main() -> int:
         delays = [0, 100, 200, 300, 400, 500, 600, 700, 850, 1000]
         wall200, _ = sweep("grid200", delays, [0, 0.1, 0.2, 0.3, 0.5], [0, 50], 30.0, args.jobs, out, args.plots)
         print(f"  goal (<= 300 s): {'met' if wall200 <= 300 else 'NOT met'}")
-    return 0
+    same = executors(20 if args.quick else 1000, 2.0, args.jobs, out)
+    return 0 if same else 1
 
 
 if __name__ == "__main__":

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import fcntl
 import os
+import signal
 import socket
+import subprocess
+import sys
 import tempfile
+import time
 
 #: Where the test processes of this machine record which port blocks they hold.
 PORT_LOCK_DIR = os.path.join(tempfile.gettempdir(), "wavehil-test-ports")
@@ -106,6 +110,106 @@ def wait_until(predicate, timeout_s: float, poll_s: float = 0.05, what: str = "c
         value = predicate()
     assert value, f"{what}: not within {timeout_s:g} s (last seen: {value!r})"
     return value
+
+
+# --------------------------------------------------------------------------- Dask
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def dask_cluster_processes(port: int) -> list[str]:
+    """Command lines of live processes of the test cluster on ``port`` (scheduler or workers)."""
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid() or not _alive(int(pid)):
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if "distributed.cli.dask_" in cmd and (f"127.0.0.1:{port} " in cmd + " " or f"--port {port} " in cmd + " "):
+            found.append(cmd)
+    return found
+
+
+class LocalDaskCluster:
+    """A Dask scheduler and ``nworkers`` worker processes (one thread each, no nanny) on loopback.
+
+    Started as ``python -m distributed.cli.dask_scheduler`` / ``…dask_worker`` (what the ``dask
+    scheduler`` / ``dask worker`` commands run), each in its own session, on ports of one
+    :func:`free_base_port` block (scheduler ``base``, workers ``base + 1`` …); logs in
+    ``workdir``.  :meth:`wait_for_workers` waits on registration, :meth:`stop` ends them all.
+    """
+
+    def __init__(self, workdir: str, nworkers: int = 2):
+        base = free_base_port()
+        self.port = base
+        self.address = f"tcp://127.0.0.1:{base}"
+        self.procs: list[subprocess.Popen] = []
+        self.logs = []
+        py = sys.executable
+        self._start("scheduler", [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                  "--port", str(base), "--no-dashboard"], workdir)
+        self.workers = []
+        for i in range(nworkers):
+            self.workers.append(self._start(f"worker{i}", [
+                py, "-m", "distributed.cli.dask_worker", self.address, "--host", "127.0.0.1",
+                "--worker-port", str(base + 1 + i), "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                "--name", f"wavehil-test-{i}", "--local-directory", os.path.join(workdir, f"worker{i}")], workdir))
+
+    def _start(self, name, cmd, workdir):
+        log = open(os.path.join(workdir, f"{name}.log"), "w")
+        self.logs.append((name, log))
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+        self.procs.append(proc)
+        return proc
+
+    def wait_for_workers(self, n: int, timeout_s: float) -> float:
+        """Wait until the scheduler has ``n`` workers (a Client asks it); return the seconds it took."""
+        from distributed import Client
+
+        t0 = time.monotonic()
+        # the scheduler may not listen yet: Client retries its connect until its timeout
+        client = Client(self.address, timeout=timeout_s, set_as_default=False)
+        try:
+            client.wait_for_workers(n, timeout=max(1.0, timeout_s - (time.monotonic() - t0)))
+            workers = client.scheduler_info(n_workers=-1)["workers"]
+            assert len(workers) == n, workers
+        finally:
+            client.close()
+        return time.monotonic() - t0
+
+    def log_text(self) -> str:
+        out = []
+        for name, fh in self.logs:
+            fh.flush()
+            with open(fh.name) as r:
+                out.append(f"--- {name}\n" + "".join(r.readlines()[-15:]))
+        return "\n".join(out)
+
+    def stop(self):
+        """Workers first (a worker whose scheduler is gone first waits on it before it exits), then the
+        scheduler; SIGTERM, SIGKILL what is still there after 15 s."""
+        for group in (self.procs[1:], self.procs[:1]):
+            for proc in group:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGTERM)
+            deadline = time.monotonic() + 15
+            for proc in group:
+                try:
+                    proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait(timeout=10)
+        for _, fh in self.logs:
+            fh.close()
+
 
 
 #: The signing key every test process uses (tests/conftest.py puts it in WAVEHIL_SIGNING_KEY).

@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from tests.support import free_base_port, wait_until
+from tests.support import LocalDaskCluster, dask_cluster_processes, free_base_port, wait_until
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 WALL_CLOCK_COLUMNS = ("wall_s", "realtime_factor")
@@ -36,107 +36,17 @@ def _sweep_cmd(out_dir, *flags) -> list[str]:
     return [sys.executable, "-m", "wavehil.app.sweep", *flags, "--out", str(out_dir), "--no-plots"]
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _cluster_processes(port: int) -> list[str]:
-    """Command lines of live processes of the test cluster on ``port`` (scheduler or workers)."""
-    found = []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit() or int(pid) == os.getpid() or not _alive(int(pid)):
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as fh:
-                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
-        except OSError:
-            continue
-        if "distributed.cli.dask_" in cmd and (f"127.0.0.1:{port} " in cmd + " " or f"--port {port} " in cmd + " "):
-            found.append(cmd)
-    return found
-
-
-class Cluster:
-    """``dask scheduler`` and two ``dask worker`` processes (one thread each, no nanny) on loopback."""
-
-    def __init__(self, tmp_path):
-        base = free_base_port()
-        self.port = base
-        self.address = f"tcp://127.0.0.1:{base}"
-        self.procs: list[subprocess.Popen] = []
-        self.logs = []
-        py = sys.executable
-        self._start("scheduler", [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                                  "--port", str(base), "--no-dashboard"], tmp_path)
-        self.workers = []
-        for i in range(2):
-            self.workers.append(self._start(f"worker{i}", [
-                py, "-m", "distributed.cli.dask_worker", self.address, "--host", "127.0.0.1",
-                "--worker-port", str(base + 1 + i), "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                "--name", f"wavehil-test-{i}", "--local-directory", str(tmp_path / f"worker{i}")], tmp_path))
-
-    def _start(self, name, cmd, tmp_path):
-        log = open(tmp_path / f"{name}.log", "w")
-        self.logs.append((name, log))
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
-                                start_new_session=True)
-        self.procs.append(proc)
-        return proc
-
-    def wait_for_workers(self, n: int = 2) -> float:
-        from distributed import Client
-
-        t0 = time.monotonic()
-        # the scheduler may not listen yet: Client retries its connect until its timeout
-        client = Client(self.address, timeout=CLUSTER_DEADLINE_S, set_as_default=False)
-        try:
-            client.wait_for_workers(n, timeout=max(1.0, CLUSTER_DEADLINE_S - (time.monotonic() - t0)))
-            workers = client.scheduler_info(n_workers=-1)["workers"]
-            assert len(workers) == n, workers
-        finally:
-            client.close()
-        return time.monotonic() - t0
-
-    def log_text(self) -> str:
-        out = []
-        for name, fh in self.logs:
-            fh.flush()
-            with open(fh.name) as r:
-                out.append(f"--- {name}\n" + "".join(r.readlines()[-15:]))
-        return "\n".join(out)
-
-    def stop(self):
-        """Workers first (a worker whose scheduler is gone first waits on it before it exits), then the
-        scheduler; SIGTERM, SIGKILL what is still there after 15 s."""
-        for group in (self.procs[1:], self.procs[:1]):
-            for proc in group:
-                if proc.poll() is None:
-                    os.killpg(proc.pid, signal.SIGTERM)
-            deadline = time.monotonic() + 15
-            for proc in group:
-                try:
-                    proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait(timeout=10)
-        for _, fh in self.logs:
-            fh.close()
-
-
 @pytest.fixture
 def cluster(tmp_path):
-    c = Cluster(tmp_path)
+    c = LocalDaskCluster(str(tmp_path))
     try:
-        took = c.wait_for_workers(2)
+        took = c.wait_for_workers(2, CLUSTER_DEADLINE_S)
         print(f"\ncluster {c.address}: scheduler + 2 workers registered after {took:.1f} s")
         yield c
     finally:
         c.stop()
-        wait_until(lambda: not _cluster_processes(c.port), 20, what=f"no cluster process left on port {c.port}")
+        wait_until(lambda: not dask_cluster_processes(c.port), 20,
+                   what=f"no cluster process left on port {c.port}")
 
 
 def _run(cmd, timeout=240):

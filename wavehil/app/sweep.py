@@ -24,6 +24,17 @@ Parallelism
     already imported.  ``--jobs 1`` runs in this process.  Progress goes to stderr as plain
     text (a ``\\r`` bar on a terminal, a line per 10 % otherwise).
 
+On a Dask cluster
+    ``--dask tcp://HOST:PORT`` sends every run to an existing Dask distributed cluster instead
+    (:class:`DaskCluster`; the ``dask`` extra, imported only then).  The local pool and the
+    cluster take the same ``(point, config)`` items and run the same pure :func:`_work`, so the
+    rows are identical but for ``wall_s`` and ``realtime_factor``.  Runs on a worker that dies
+    are rescheduled by the scheduler; the summary and ``sweep.json`` list them.
+
+Scenario sweeps
+    ``--scenario FILE --seed LIST`` sweeps a scenario file's run over seeds (and ``--controller``
+    / ``--receiver`` if given) instead of the grid (:func:`scenario_items`).
+
 Outputs in ``--out DIR``
     ``results.csv`` (one row per run: the grid values and the summary fields, see
     :data:`RESULT_COLUMNS`), ``sweep.json`` (the grid and fixed parameters), and PNG plots:
@@ -48,8 +59,8 @@ from dataclasses import dataclass
 
 from wavehil.shared.options import ControllerKind, ModelVariant, choices
 
-__all__ = ["SweepPoint", "RESULT_COLUMNS", "build_grid", "run_sweep", "write_results", "plot_sweep",
-           "register", "main"]
+__all__ = ["SweepPoint", "RESULT_COLUMNS", "build_grid", "scenario_items", "LocalPool", "DaskCluster", "DaskError",
+           "run_sweep", "write_results", "plot_sweep", "register", "main"]
 
 DEFAULT_SETPOINT = (1.0, (1.0, 0.5, -1.0, 0.3))
 
@@ -63,7 +74,8 @@ RESULT_COLUMNS = GRID_COLUMNS + SUMMARY_COLUMNS
 
 @dataclass(frozen=True)
 class SweepPoint:
-    """One grid point (``receiver`` is ``hold_last`` for the naive controller)."""
+    """One grid point (``receiver`` is ``hold_last`` for the naive controller; ``delay_ms``, ``loss`` and
+    ``jitter_ms`` are ``None`` in a scenario sweep, whose network is the scenario's)."""
 
     run: int
     controller: str
