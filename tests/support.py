@@ -178,7 +178,8 @@ class LocalDaskCluster:
         # the scheduler may not listen yet: Client retries its connect until its timeout
         client = Client(self.address, timeout=timeout_s, set_as_default=False)
         try:
-            client.wait_for_workers(n, timeout=max(1.0, timeout_s - (time.monotonic() - t0)))
+            if n > 0:   # n = 0: the scheduler answers
+                client.wait_for_workers(n, timeout=max(1.0, timeout_s - (time.monotonic() - t0)))
             workers = client.scheduler_info(n_workers=-1)["workers"]
             assert len(workers) == n, workers
         finally:

@@ -136,6 +136,28 @@ def test_dask_unreachable_is_one_line_exit_2(tmp_path):
     print(f"\n{lines[0]}  ({took:.1f} s)")
 
 
+@pytest.mark.system
+def test_dask_scheduler_without_workers_is_one_line_exit_2(tmp_path):
+    cluster = LocalDaskCluster(str(tmp_path), nworkers=0)
+    try:
+        cluster.wait_for_workers(0, CLUSTER_DEADLINE_S)   # the scheduler answers
+        proc = _run(_sweep_cmd(tmp_path / "x", "--duration", "1", "--dask", cluster.address, "--dask-timeout", "2"))
+    finally:
+        cluster.stop()
+        wait_until(lambda: not dask_cluster_processes(cluster.port), 20, what="no scheduler left")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0] == f"wavehil: error: the Dask scheduler at {cluster.address} has no worker after 2 s", lines
+    print(f"\n{lines[0]}")
+
+
+def test_dask_with_jobs_is_refused(tmp_path, capsys):
+    from wavehil.app.sweep import main
+
+    rc = main(["--duration", "1", "--dask", "tcp://127.0.0.1:1", "--jobs", "2", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--jobs sets the local pool" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("address", ["nonsense", "tcp://127.0.0.1", "127.0.0.1:8786"])
 def test_dask_malformed_address_exit_2(tmp_path, address, capsys):
     from wavehil.app.sweep import main

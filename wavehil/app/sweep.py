@@ -55,6 +55,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 
 from wavehil.shared.options import ControllerKind, ModelVariant, choices
@@ -217,11 +218,10 @@ def _context():
 class LocalPool:
     """The local executor: ``jobs`` worker processes (see the module docstring); 1 runs in this process."""
 
-    name = "local"
-
     def __init__(self, jobs: int | None = None):
         self.jobs = max(1, int(jobs or os.cpu_count() or 1))
-        self.retried: list[int] = []   # the local pool never retries: a crashed pool ends the sweep
+        # never retries: a pool worker killed mid-run loses that run (multiprocessing waits for it for good)
+        self.retried: list[int] = []
         self.workers = self.jobs
 
     def describe(self) -> dict:
@@ -257,8 +257,6 @@ class DaskCluster:
     wavehil installed).  Runs rescheduled after a lost worker are listed in :attr:`retried`
     (run indices), from the scheduler's ``remove-worker`` events.  dask is imported here only.
     """
-
-    name = "dask"
 
     def __init__(self, address: str, timeout_s: float = DASK_CONNECT_TIMEOUT_S, retries: int = DASK_RETRIES):
         self.address = address
@@ -306,8 +304,6 @@ class DaskCluster:
 
     def rows(self, items):
         """Yield the row of every item, in completion order (a run that failed for good: an error row)."""
-        import uuid
-
         from distributed import as_completed
 
         client = self.connect()
@@ -686,6 +682,8 @@ def cmd_sweep(args) -> int:
         os.makedirs(args.out, exist_ok=True)
     except OSError as exc:
         raise CliError(f"cannot create --out {args.out!r}: {exc.strerror or exc}") from None
+    if args.dask and args.jobs is not None:
+        raise CliError("--jobs sets the local pool; with --dask the cluster's workers run the sweep")
     if args.dask:
         executor = DaskCluster(args.dask, timeout_s=args.dask_timeout)
         try:
