@@ -44,10 +44,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
 from wavehil.shared.keys import create_key, key_fingerprint  # noqa: E402
 from wavehil.shared.signing_setup import OFF, SigningSetup, signing_from_args  # noqa: E402
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_mesh  # noqa: E402
-from tests.support import free_base_port as _free_base_port  # noqa: E402
 
 FAST_RETRY = (("connect/retry", {"period_init_ms": 50, "period_max_ms": 200, "period_increase_factor": 2}),)
 
@@ -97,7 +97,7 @@ def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing
                 continue
             if t_due > duration:
                 break
-            t = time.time() - epoch   # stamp with the real publish time
+            t = time.time() - epoch  # stamp with the real publish time
             hb = k % int(round(rate_hz)) == 0
             for key, payload in system.vehicle(t, heartbeat=hb) + system.ground(t):
                 pubs[key].put(payload)
@@ -109,14 +109,19 @@ def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing
 
 
 # --------------------------------------------------------------------------- measurement
-async def measure(base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0,
-                  signing: SigningSetup = OFF) -> dict:
+async def measure(
+    base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0, signing: SigningSetup = OFF
+) -> dict:
     from wavehil.app.dashboard.app import DashboardApp
     from wavehil.app.dashboard.feed import ZenohFeed
 
-    endpoint = signing.endpoint("dashboard", 255, 192)   # what ZenohFeed builds; kept to read its rejects
-    feed = ZenohFeed(Keys(1), TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
-                                              extra=FAST_RETRY), signing=signing, endpoint=endpoint)
+    endpoint = signing.endpoint("dashboard", 255, 192)  # what ZenohFeed builds; kept to read its rejects
+    feed = ZenohFeed(
+        Keys(1),
+        TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect, extra=FAST_RETRY),
+        signing=signing,
+        endpoint=endpoint,
+    )
     app = DashboardApp(feed, record_frames=True)
     try:
         async with app.run_test(size=size) as pilot:
@@ -124,8 +129,10 @@ async def measure(base: int, duration: float, size, epoch_getter, warmup_s: floa
             while not np.isfinite(app.snapshot.vehicle_t_s) and time.monotonic() < t_wait:
                 await pilot.pause(0.05)
             if not np.isfinite(app.snapshot.vehicle_t_s):
-                raise RuntimeError("no telemetry reached the dashboard (frames rejected: "
-                                   f"{ {k: v for k, v in endpoint.rejects.as_dict().items() if v} })")
+                raise RuntimeError(
+                    "no telemetry reached the dashboard (frames rejected: "
+                    f"{ {k: v for k, v in endpoint.rejects.as_dict().items() if v} })"
+                )
             await pilot.pause(warmup_s)
             if os.environ.get("BENCH_PAUSED"):
                 await pilot.press("p")
@@ -155,10 +162,20 @@ async def measure(base: int, duration: float, size, epoch_getter, warmup_s: floa
     mono_to_unix = time.time() - time.monotonic()
     lags = np.array([(m + mono_to_unix) - (epoch + t) for m, t in log if np.isfinite(t)]) * 1e3
     return {
-        "cpu_share": cpu / wall, "wall_s": wall, "snapshots_shown_per_s": shown / wall,
-        "messages_ingested": ingested, "frames": len(log), "rejected": rejects,
-        "lag_ms": {"p50": float(np.percentile(lags, 50)), "p90": float(np.percentile(lags, 90)),
-                   "p99": float(np.percentile(lags, 99)), "max": float(lags.max())} if lags.size else None,
+        "cpu_share": cpu / wall,
+        "wall_s": wall,
+        "snapshots_shown_per_s": shown / wall,
+        "messages_ingested": ingested,
+        "frames": len(log),
+        "rejected": rejects,
+        "lag_ms": {
+            "p50": float(np.percentile(lags, 50)),
+            "p90": float(np.percentile(lags, 90)),
+            "p99": float(np.percentile(lags, 99)),
+            "max": float(lags.max()),
+        }
+        if lags.size
+        else None,
     }
 
 
@@ -166,9 +183,24 @@ def bench_synthetic(args, signing: SigningSetup, signing_flags: list[str]) -> di
     base = free_base_port()
     epoch = time.time() + 1.0
     total = args.duration + args.warmup + 10.0
-    child = subprocess.Popen([sys.executable, __file__, "--source", "--base-port", str(base), "--epoch", repr(epoch),
-                              "--duration", str(total), "--rate-hz", str(args.rate_hz), *signing_flags],
-                             cwd=ROOT, start_new_session=True)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            __file__,
+            "--source",
+            "--base-port",
+            str(base),
+            "--epoch",
+            repr(epoch),
+            "--duration",
+            str(total),
+            "--rate-hz",
+            str(args.rate_hz),
+            *signing_flags,
+        ],
+        cwd=ROOT,
+        start_new_session=True,
+    )
     try:
         return asyncio.run(measure(base, args.duration, args.size, lambda: epoch, args.warmup, signing))
     finally:
@@ -182,20 +214,47 @@ def bench_live(args, signing: SigningSetup, signing_flags: list[str]) -> dict:
     (~0.2 ms on loopback), so the vehicle→dashboard path stays fully inside the measured lag."""
     base = free_base_port()
     keys = Keys(1)
-    probe = Node("bench", keys, TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect,
-                                                extra=FAST_RETRY), announce=False)
+    probe = Node(
+        "bench",
+        keys,
+        TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect, extra=FAST_RETRY),
+        announce=False,
+    )
     probe.subscribe(keys.netem_stats, "stats")
-    child = subprocess.Popen([sys.executable, "-m", "wavehil", "up", "--headless", "--quiet", "--base-port", str(base),
-                              "--duration", str(args.duration + args.warmup + 20), "--setpoint", "1:1,0.5,-1,0.3",
-                              "--delay-ms", "100", "--loss", "0.05", *signing_flags],
-                             cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "wavehil",
+            "up",
+            "--headless",
+            "--quiet",
+            "--base-port",
+            str(base),
+            "--duration",
+            str(args.duration + args.warmup + 20),
+            "--setpoint",
+            "1:1,0.5,-1,0.3",
+            "--delay-ms",
+            "100",
+            "--loss",
+            "0.05",
+            *signing_flags,
+        ],
+        cwd=ROOT,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+    )
 
     def epoch() -> float:
-        ep = signing.endpoint("tools", 254, 1)   # verifies the shim's signed stats
+        ep = signing.endpoint("tools", 254, 1)  # verifies the shim's signed stats
         mono_to_unix = time.time() - time.monotonic()
-        offsets = [item.t_mono + mono_to_unix - msg.time_usec / 1e6
-                   for item in probe.drain() for msg in ep.parse(item.payload)
-                   if msg.get_type() == "WAVEHIL_LINK_STATS"]
+        offsets = [
+            item.t_mono + mono_to_unix - msg.time_usec / 1e6
+            for item in probe.drain()
+            for msg in ep.parse(item.payload)
+            if msg.get_type() == "WAVEHIL_LINK_STATS"
+        ]
         if not offsets:
             raise RuntimeError(f"no WAVEHIL_LINK_STATS reached the probe (rejected: {ep.rejects.as_dict()})")
         return min(offsets)
@@ -226,9 +285,13 @@ def main() -> int:
     p.add_argument("--size", default="120x40", help="terminal size WxH (default 120x40; 160x48 = full layout)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="synthetic telemetry rate (default 50)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--no-signing", dest="signing", action="store_false",
-                   help="run everything unsigned (default: sign with a fresh per-run key)")
-    p.add_argument("--signing-key", help=argparse.SUPPRESS)   # the source child's key
+    p.add_argument(
+        "--no-signing",
+        dest="signing",
+        action="store_false",
+        help="run everything unsigned (default: sign with a fresh per-run key)",
+    )
+    p.add_argument("--signing-key", help=argparse.SUPPRESS)  # the source child's key
     p.add_argument("--source", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--base-port", type=int, help=argparse.SUPPRESS)
     p.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
@@ -238,8 +301,9 @@ def main() -> int:
     if args.warmup is None:
         args.warmup = 1.0 if args.quick else 2.0
     if args.source:
-        return run_source(args.base_port, args.epoch, args.duration, args.rate_hz,
-                          resolve_signing(args.signing_key, args.signing))
+        return run_source(
+            args.base_port, args.epoch, args.duration, args.rate_hz, resolve_signing(args.signing_key, args.signing)
+        )
     w, h = (int(x) for x in args.size.lower().split("x"))
     args.size = (w, h)
     with tempfile.TemporaryDirectory(prefix="wavehil-bench-dashboard-") as tmp:
@@ -252,13 +316,19 @@ def main() -> int:
     src = "live wavehil up" if args.live else f"synthetic {args.rate_hz:g} Hz telemetry + 10 Hz stats"
     lag = res["lag_ms"]
     print(f"source          {src}, terminal {w}x{h}, {res['wall_s']:.1f} s measured")
-    print("signing         " + (f"on (fresh run key {res['signing']}); the feed verifies every frame"
-                                if res["signing"] else "off"))
+    print(
+        "signing         "
+        + (f"on (fresh run key {res['signing']}); the feed verifies every frame" if res["signing"] else "off")
+    )
     print(f"dashboard CPU   {100 * res['cpu_share']:.1f} % of one core (target < 20 %)")
-    print(f"redraws         {res['snapshots_shown_per_s']:.1f} snapshots/s shown; {res['messages_ingested']} messages in")
+    print(
+        f"redraws         {res['snapshots_shown_per_s']:.1f} snapshots/s shown; {res['messages_ingested']} messages in"
+    )
     if lag:
-        print(f"display lag     p50 {lag['p50']:.0f} ms  p90 {lag['p90']:.0f} ms  p99 {lag['p99']:.0f} ms  "
-              f"max {lag['max']:.0f} ms  (publish → rendered)")
+        print(
+            f"display lag     p50 {lag['p50']:.0f} ms  p90 {lag['p90']:.0f} ms  p99 {lag['p99']:.0f} ms  "
+            f"max {lag['max']:.0f} ms  (publish → rendered)"
+        )
     if res["rejected"]:
         print(f"rejected        {res['rejected']}")
     return 0

@@ -21,7 +21,7 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavlinkWaveCodec, mav  # noqa: E402
 from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
-from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.samples import Direction, WavePacket  # noqa: E402
 
 
 def best_us(fn, number: int, repeat: int) -> float:
@@ -43,8 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     rx = mav.MAVLink(None, srcSystem=255, srcComponent=190)
 
     def pymavlink_rt():
-        m = tx.wavehil_wave_sample_encode(pkt.sender_time_us, pkt.energy, pkt.seq, pkt.period_us,
-                                          pkt.vehicle_id, 0, 4, list(pkt.values) + [0.0] * 4)
+        m = tx.wavehil_wave_sample_encode(
+            pkt.sender_time_us, pkt.energy, pkt.seq, pkt.period_us, pkt.vehicle_id, 0, 4, list(pkt.values) + [0.0] * 4
+        )
         rx.decode(bytearray(m.pack(tx)))
 
     ep = MavEndpoint(255, 190)

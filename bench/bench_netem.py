@@ -19,9 +19,15 @@ PROFILES = {
         delay_ms=50.0, jitter_ms=10.0, jitter_dist="normal", jitter_corr=0.5, loss=0.05, loss_corr=0.3
     ),
     "everything (paretonormal, GE, dup, corrupt, rate, reorder)": LinkProfile(
-        delay_ms=50.0, jitter_ms=10.0, jitter_dist="paretonormal", jitter_corr=0.5, reorder=True,
+        delay_ms=50.0,
+        jitter_ms=10.0,
+        jitter_dist="paretonormal",
+        jitter_corr=0.5,
+        reorder=True,
         gilbert_elliott=GilbertElliott(p=0.01, r=0.3, loss_bad=0.9, loss_good=0.001),
-        duplicate=0.01, corrupt=0.01, rate_kbps=10_000.0,
+        duplicate=0.01,
+        corrupt=0.01,
+        rate_kbps=10_000.0,
     ),
     "no impairment": LinkProfile(),
 }
@@ -45,8 +51,9 @@ def bench(profile: LinkProfile, n: int, dt_s: float = 0.001, payload: bytes = by
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("n_packets", nargs="?", type=int, default=None,
-                   help="packets per profile (default 100000; 20000 with --quick)")
+    p.add_argument(
+        "n_packets", nargs="?", type=int, default=None, help="packets per profile (default 100000; 20000 with --quick)"
+    )
     p.add_argument("--quick", action="store_true", help="20 000 packets per profile (CI smoke)")
     args = p.parse_args(argv)
     n = args.n_packets if args.n_packets is not None else (20_000 if args.quick else 100_000)

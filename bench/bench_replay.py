@@ -23,8 +23,8 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
 from wavehil.app.tlog import TlogRecorder, replay  # noqa: E402
+from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
 
 
 def write_log(path: str, seconds: float) -> int:
@@ -35,9 +35,12 @@ def write_log(path: str, seconds: float) -> int:
         for j in range(int(seconds / 0.02)):
             t = t0 + 0.02 * j
             ms = int(20 * j)
-            for frame in (ep.attitude(ms, 0.01, 0.02, 0.3, 0.0, 0.0, 0.0),
-                          ep.local_position_ned(ms, 1.0, 0.5, -1.0, 0.0, 0.0, 0.0),
-                          ep.heartbeat(), ep.statustext(6, "bench")):
+            for frame in (
+                ep.attitude(ms, 0.01, 0.02, 0.3, 0.0, 0.0, 0.0),
+                ep.local_position_ned(ms, 1.0, 0.5, -1.0, 0.0, 0.0, 0.0),
+                ep.heartbeat(),
+                ep.statustext(6, "bench"),
+            ):
                 rec.record(frame, t, key="telemetry")
                 n += 1
     return n
@@ -67,8 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"replay of a synthetic {seconds:g} s log ({n} records)")
         for speed in (1.0, 4.0):
             r = measure(path, speed)
-            print(f"  {speed:g}x: lateness p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  "
-                  f"max {r['max_ms']:.3f} ms")
+            print(
+                f"  {speed:g}x: lateness p50 {r['p50_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms  max {r['max_ms']:.3f} ms"
+            )
     return 0
 
 

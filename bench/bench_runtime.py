@@ -35,11 +35,11 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from wavehil.shared.samples import Direction, WavePacket  # noqa: E402
+from tests.support import free_base_port  # noqa: E402
 from wavehil.shared.keys import create_key, key_fingerprint  # noqa: E402
+from wavehil.shared.samples import Direction, WavePacket  # noqa: E402
 from wavehil.shared.signing_setup import OFF, SigningSetup, signing_from_args  # noqa: E402
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint  # noqa: E402
-from tests.support import free_base_port  # noqa: E402
 
 CLI = [sys.executable, "-m", "wavehil"]
 
@@ -60,9 +60,13 @@ class Shim:
     def __init__(self, base: int, delay_ms: float, signing_flags: list[str], tmp: str):
         self.log_path = os.path.join(tmp, f"netem-{base}.log")
         with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(CLI + ["netem", "--base-port", str(base), "--delay-ms", str(delay_ms),
-                                                *signing_flags], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                         start_new_session=True)
+            self.proc = subprocess.Popen(
+                CLI + ["netem", "--base-port", str(base), "--delay-ms", str(delay_ms), *signing_flags],
+                cwd=ROOT,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
 
     def describe_failure(self) -> str:
         state = "running" if self.proc.poll() is None else f"exited with {self.proc.returncode}"
@@ -86,8 +90,9 @@ def measure(shim: Shim, base: int, rate_hz: float, count: int, direction: str, s
     The samples are signed and verified with ``signing`` as the vehicle (up) or the ground
     station (down) would; the shim passes wave frames unchanged."""
     keys = Keys(1)
-    transport = TransportConfig(mode="peer", listen=(local_endpoint("vehicle", base),),
-                                connect=(local_endpoint("netem", base),))
+    transport = TransportConfig(
+        mode="peer", listen=(local_endpoint("vehicle", base),), connect=(local_endpoint("netem", base),)
+    )
     role = "vehicle" if direction == "up" else "ground"
     codec = signing.wave_codec(role, 4, 1, 1)
     d = Direction.UP if direction == "up" else Direction.DOWN
@@ -137,10 +142,18 @@ def fmt(arr: np.ndarray) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer samples, an 8 s `wavehil up` (CI smoke)")
-    parser.add_argument("--base-port", type=int, default=None,
-                        help="first of three base ports (N, N+10, N+20; default: free ones from 26000)")
-    parser.add_argument("--no-signing", dest="signing", action="store_false",
-                        help="run every process unsigned (default: sign with a fresh per-run key)")
+    parser.add_argument(
+        "--base-port",
+        type=int,
+        default=None,
+        help="first of three base ports (N, N+10, N+20; default: free ones from 26000)",
+    )
+    parser.add_argument(
+        "--no-signing",
+        dest="signing",
+        action="store_false",
+        help="run every process unsigned (default: sign with a fresh per-run key)",
+    )
     args = parser.parse_args()
     n_fast = 1500 if args.quick else 5000
     n_slow = 200 if args.quick else 750
@@ -150,8 +163,10 @@ def main() -> int:
         bases = [args.base_port + 10 * k for k in range(3)]
     with tempfile.TemporaryDirectory(prefix="wavehil-bench-runtime-") as tmp:
         signing, signing_flags = run_signing(tmp, args.signing)
-        print(f"signing                    : "
-              + (f"on (fresh run key {key_fingerprint(signing.key)})" if signing.enabled else "off"))
+        print(
+            "signing                    : "
+            + (f"on (fresh run key {key_fingerprint(signing.key)})" if signing.enabled else "off")
+        )
         shim = Shim(bases[0], 0.0, signing_flags, tmp)
         try:
             zero = {}
@@ -174,13 +189,32 @@ def main() -> int:
             shim.stop()
         out = os.path.join(tmp, "s.json")
         duration = "8" if args.quick else "15"
-        subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(bases[2]), "--duration", duration,
-                              "--setpoint", "1:1,0.5,-1,0.3", "--json", out, *signing_flags], cwd=ROOT, check=True)
+        subprocess.run(
+            CLI
+            + [
+                "up",
+                "--headless",
+                "--quiet",
+                "--base-port",
+                str(bases[2]),
+                "--duration",
+                duration,
+                "--setpoint",
+                "1:1,0.5,-1,0.3",
+                "--json",
+                out,
+                *signing_flags,
+            ],
+            cwd=ROOT,
+            check=True,
+        )
         with open(out) as fh:
             s = json.load(fh)
     late = s["vehicle_lateness"]
-    print(f"vehicle step lateness      : p50 {late['p50_ms']} ms  p99 {late['p99_ms']} ms  max {late['max_ms']} ms "
-          f"({late['count']} steps, skipped {s['skipped_steps']})")
+    print(
+        f"vehicle step lateness      : p50 {late['p50_ms']} ms  p99 {late['p99_ms']} ms  max {late['max_ms']} ms "
+        f"({late['count']} steps, skipped {s['skipped_steps']})"
+    )
     for role, p in s["processes"].items():
         print(f"cpu share {role:<8}         : {100 * p['cpu_share']:.1f} % of one core")
     return 0

@@ -27,8 +27,8 @@ sys.path.insert(0, ROOT)
 
 
 def run_once(duration: float, impaired: bool) -> float:
-    from wavehil.netem.model import LinkProfile
     from wavehil.app.simulator import SimConfig, simulate
+    from wavehil.netem.model import LinkProfile
 
     link = LinkProfile(delay_ms=200, jitter_ms=20, loss=0.1) if impaired else LinkProfile()
     config = SimConfig(duration_s=duration, setpoints=((1.0, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link)
@@ -39,8 +39,8 @@ def run_once(duration: float, impaired: bool) -> float:
 def pure_python_factor(duration: float) -> float:
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     code = (
-        "import sys, json; sys.path.insert(0, %r);"
-        "from bench.bench_sim import run_once; print(json.dumps(run_once(%r, False)))" % (ROOT, duration)
+        f"import sys, json; sys.path.insert(0, {ROOT!r});"
+        f"from bench.bench_sim import run_once; print(json.dumps(run_once({duration!r}, False)))"
     )
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])

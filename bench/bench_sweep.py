@@ -42,14 +42,21 @@ def sweep(name, delays, losses, jitters, duration, jobs, out_dir, plots):
     if plots:
         plot_sweep(d, rows)
     simulated = sum(r["simulated_s"] or 0.0 for r in rows)
-    print(f"{name}: {len(rows)} runs of {duration:g} s on {jobs} worker(s): wall {wall:.1f} s, "
-          f"{len(rows) / wall:.2f} runs/s, {simulated / wall:.0f} simulated s per wall s  -> {d}")
+    print(
+        f"{name}: {len(rows)} runs of {duration:g} s on {jobs} worker(s): wall {wall:.1f} s, "
+        f"{len(rows) / wall:.2f} runs/s, {simulated / wall:.0f} simulated s per wall s  -> {d}"
+    )
     for ctrl in ("passive", "naive"):
         g = [r for r in rows if r["controller"] == ctrl]
         unstable = sorted({(r["delay_ms"], r["loss"], r["jitter_ms"]) for r in g if not r["stable"]})
-        print(f"  {ctrl:8s} {sum(1 for r in g if r['stable'])}/{len(g)} stable"
-              + (f"; unstable at (delay, loss, jitter) {unstable[:12]}{' …' if len(unstable) > 12 else ''}"
-                 if unstable else ""))
+        print(
+            f"  {ctrl:8s} {sum(1 for r in g if r['stable'])}/{len(g)} stable"
+            + (
+                f"; unstable at (delay, loss, jitter) {unstable[:12]}{' …' if len(unstable) > 12 else ''}"
+                if unstable
+                else ""
+            )
+        )
     return wall, rows
 
 
@@ -76,13 +83,16 @@ def executors(n_runs, duration, jobs, out_dir):
             wall = time.perf_counter() - t0
             results[name] = rows
             where = f"local pool, {jobs} worker(s)" if name == "local" else "Dask cluster, 2 local workers"
-            print(f"grid{n_runs} {name}: {len(rows)} runs of {duration:g} s on the {where}: wall {wall:.1f} s, "
-                  f"{len(rows) / wall:.2f} runs/s")
+            print(
+                f"grid{n_runs} {name}: {len(rows)} runs of {duration:g} s on the {where}: wall {wall:.1f} s, "
+                f"{len(rows) / wall:.2f} runs/s"
+            )
     finally:
         cluster.stop()
     wall_clock = ("wall_s", "realtime_factor")
-    same = [{k: v for k, v in r.items() if k not in wall_clock} for r in results["local"]] == \
-        [{k: v for k, v in r.items() if k not in wall_clock} for r in results["dask"]]
+    same = [{k: v for k, v in r.items() if k not in wall_clock} for r in results["local"]] == [
+        {k: v for k, v in r.items() if k not in wall_clock} for r in results["dask"]
+    ]
     print(f"  rows identical on both (without {', '.join(wall_clock)}): {'yes' if same else 'NO'}")
     return same
 
@@ -98,9 +108,12 @@ def main() -> int:
     print(f"cores: {os.cpu_count()}, jobs: {args.jobs}")
     wall8, rows8 = sweep("sweep8", [0, 500], [0, 0.2], [0], 25.0, args.jobs, out, args.plots)
     ok = all(r["stable"] for r in rows8 if r["controller"] == "passive") and not any(
-        r["stable"] for r in rows8 if r["controller"] == "naive" and r["delay_ms"] == 500)
-    print(f"  acceptance (< 120 s, passive all stable, naive@500 ms unstable): "
-          f"{'met' if ok and wall8 < 120 else 'NOT met'}")
+        r["stable"] for r in rows8 if r["controller"] == "naive" and r["delay_ms"] == 500
+    )
+    print(
+        f"  acceptance (< 120 s, passive all stable, naive@500 ms unstable): "
+        f"{'met' if ok and wall8 < 120 else 'NOT met'}"
+    )
     if not args.quick:
         delays = [0, 100, 200, 300, 400, 500, 600, 700, 850, 1000]
         wall200, _ = sweep("grid200", delays, [0, 0.1, 0.2, 0.3, 0.5], [0, 50], 30.0, args.jobs, out, args.plots)

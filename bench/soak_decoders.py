@@ -37,8 +37,8 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 from wavehil.shared.mavcodec import MavlinkWaveCodec  # noqa: E402
 from wavehil.shared.mavendpoint import MavEndpoint  # noqa: E402
-from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame  # noqa: E402
+from wavehil.shared.samples import Direction, WavePacket  # noqa: E402
 from wavehil.shared.signing import Signer, Verifier  # noqa: E402
 
 KEY = bytes(range(32))
@@ -75,7 +75,7 @@ def mutate(rng: random.Random, frame: bytes, magic: bytes) -> bytes:
             data[i:i] = rng.randbytes(rng.randint(1, 8))
         elif op == 3 and n:
             i = rng.randrange(n)
-            del data[i:i + rng.randint(1, 8)]
+            del data[i : i + rng.randint(1, 8)]
         elif op == 4 and n > 3:
             data[rng.randint(1, min(9, n - 1))] = rng.choice((0, 1, 2, 3, 0x7F, 0xFD, 0xFE, 0xFF))
         else:
@@ -98,16 +98,21 @@ def inputs(rng: random.Random, n: int, make_valid, magic: bytes, replay: bool):
                 yield "mutated", mutate(rng, make_valid(i), magic)
         elif r < 0.80:
             f = make_valid(i)
-            yield "truncated", f[:rng.randrange(len(f))]
+            yield "truncated", f[: rng.randrange(len(f))]
         else:
             body = rng.randbytes(rng.randint(0, 140))
             yield "random", (magic + body) if rng.random() < 0.5 else body
 
 
 def check_packet(pkt) -> bool:
-    return (isinstance(pkt, WavePacket) and len(pkt.values) == CHANNELS
-            and all(math.isfinite(v) for v in pkt.values) and math.isfinite(pkt.energy) and pkt.energy >= 0
-            and pkt.period_us >= 1)
+    return (
+        isinstance(pkt, WavePacket)
+        and len(pkt.values) == CHANNELS
+        and all(math.isfinite(v) for v in pkt.values)
+        and math.isfinite(pkt.energy)
+        and pkt.energy >= 0
+        and pkt.period_us >= 1
+    )
 
 
 def soak_codec(name: str, encoder, decoder, magic: bytes, n: int, seed: int, replay: bool = False) -> dict:
@@ -138,8 +143,15 @@ def soak_codec(name: str, encoder, decoder, magic: bytes, n: int, seed: int, rep
             crashes.append((kind, frame.hex(), f"accepted an invalid packet {pkt!r}"))
         accepted += 1
     dt = time.perf_counter() - t0
-    return {"name": name, "frames": n, "seconds": dt, "accepted": accepted, "reasons": reasons, "kinds": kinds,
-            "crashes": crashes}
+    return {
+        "name": name,
+        "frames": n,
+        "seconds": dt,
+        "accepted": accepted,
+        "reasons": reasons,
+        "kinds": kinds,
+        "crashes": crashes,
+    }
 
 
 def soak_endpoint(name: str, tx: MavEndpoint, rx: MavEndpoint, n: int, seed: int, replay: bool = False) -> dict:
@@ -171,8 +183,15 @@ def soak_endpoint(name: str, tx: MavEndpoint, rx: MavEndpoint, n: int, seed: int
         except Exception as exc:  # parse must never raise
             crashes.append((kind, payload.hex(), f"{type(exc).__name__}: {exc}"))
     dt = time.perf_counter() - t0
-    return {"name": name, "frames": n, "seconds": dt, "accepted": messages, "reasons": Counter(rx.rejects.as_dict()),
-            "kinds": kinds, "crashes": crashes}
+    return {
+        "name": name,
+        "frames": n,
+        "seconds": dt,
+        "accepted": messages,
+        "reasons": Counter(rx.rejects.as_dict()),
+        "kinds": kinds,
+        "crashes": crashes,
+    }
 
 
 def report(r: dict) -> None:
@@ -221,10 +240,14 @@ def signing_cost(number: int = 20_000, repeat: int = 5) -> None:
         ("wave round trip, signed (encode + sign + decode + verify)", best(lambda: rx.decode(tx.encode(pkt)))),
         ("  of which Signer.sign_block", best(lambda: signer.sign_block(frame))),
         ("  of which Verifier.check", verify_us()),
-        ("HEARTBEAT via MavEndpoint, unsigned (build + parse)",
-         best(lambda: ep_plain_rx.parse(ep_plain_tx.heartbeat()))),
-        ("HEARTBEAT via MavEndpoint, signed (build + sign + parse + verify)",
-         best(lambda: ep_rx.parse(ep_tx.heartbeat()))),
+        (
+            "HEARTBEAT via MavEndpoint, unsigned (build + parse)",
+            best(lambda: ep_plain_rx.parse(ep_plain_tx.heartbeat())),
+        ),
+        (
+            "HEARTBEAT via MavEndpoint, signed (build + sign + parse + verify)",
+            best(lambda: ep_rx.parse(ep_tx.heartbeat())),
+        ),
     ]
     assert ep_rx.rejects.total == 0 and rx.verifier.rejects.total == 0
     print(f"\nsigning cost (best of {repeat} x {number}):")
@@ -234,10 +257,12 @@ def signing_cost(number: int = 20_000, repeat: int = 5) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true",
-                   help="10 000 inputs per decoder and a shorter signing cost timing (CI smoke)")
-    p.add_argument("--frames", type=int, default=None, metavar="N",
-                   help="inputs per decoder (default 100000; 10000 with --quick)")
+    p.add_argument(
+        "--quick", action="store_true", help="10 000 inputs per decoder and a shorter signing cost timing (CI smoke)"
+    )
+    p.add_argument(
+        "--frames", type=int, default=None, metavar="N", help="inputs per decoder (default 100000; 10000 with --quick)"
+    )
     p.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     p.add_argument("--no-cost", action="store_true", help="skip the signing cost measurement")
     args = p.parse_args(argv)
@@ -248,11 +273,24 @@ def main(argv: list[str] | None = None) -> int:
     n, seed = args.frames, args.seed
     results = [
         soak_codec("MavlinkWaveCodec.decode", MavlinkWaveCodec(CHANNELS), MavlinkWaveCodec(CHANNELS), b"\xfd", n, seed),
-        soak_codec("MavlinkWaveCodec.decode, signed (Verifier)", MavlinkWaveCodec(CHANNELS, signer=Signer(KEY, 1)),
-                   MavlinkWaveCodec(CHANNELS, verifier=Verifier(KEY)), b"\xfd", n, seed + 1, replay=True),
+        soak_codec(
+            "MavlinkWaveCodec.decode, signed (Verifier)",
+            MavlinkWaveCodec(CHANNELS, signer=Signer(KEY, 1)),
+            MavlinkWaveCodec(CHANNELS, verifier=Verifier(KEY)),
+            b"\xfd",
+            n,
+            seed + 1,
+            replay=True,
+        ),
         soak_endpoint("MavEndpoint.parse", MavEndpoint(1, 1), MavEndpoint(255, 190), n, seed + 3),
-        soak_endpoint("MavEndpoint.parse, signed (Verifier)", MavEndpoint(1, 1, signer=Signer(KEY, 2)),
-                      MavEndpoint(255, 190, verifier=Verifier(KEY)), n, seed + 4, replay=True),
+        soak_endpoint(
+            "MavEndpoint.parse, signed (Verifier)",
+            MavEndpoint(1, 1, signer=Signer(KEY, 2)),
+            MavEndpoint(255, 190, verifier=Verifier(KEY)),
+            n,
+            seed + 4,
+            replay=True,
+        ),
     ]
     for r in results:
         report(r)

@@ -47,9 +47,14 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--connect", default=os.environ.get("WAVEHIL_ROUTER") or "tcp/127.0.0.1:7447", metavar="ENDPOINT")
     p.add_argument("--vehicle-id", type=int, default=int(os.environ.get("VEHICLE_ID") or 1), metavar="ID")
-    p.add_argument("--target", type=_target, default=None, metavar="N,E,D",
-                   help="position to reach [m, NED] (default: the last of $WAVEHIL_SETPOINTS, else the ground "
-                        "station's reported setpoint)")
+    p.add_argument(
+        "--target",
+        type=_target,
+        default=None,
+        metavar="N,E,D",
+        help="position to reach [m, NED] (default: the last of $WAVEHIL_SETPOINTS, else the ground "
+        "station's reported setpoint)",
+    )
     p.add_argument("--tolerance", type=float, default=0.3, metavar="M", help="allowed distance [m] (default 0.3)")
     p.add_argument("--window", type=float, default=3.0, metavar="S", help="must hold this long [s] (default 3)")
     p.add_argument("--min-samples", type=int, default=10, metavar="N")
@@ -61,6 +66,7 @@ def main(argv=None) -> int:
     target = args.target or (last_setpoint_target(env_target) if env_target.strip() else None)
 
     import zenoh
+
     from wavehil.shared.keys import SigningKeyError
     from wavehil.shared.signing_setup import signing_from_args
     from wavehil.shared.transport import Keys, TransportConfig
@@ -82,7 +88,7 @@ def main(argv=None) -> int:
         print(json.dumps(result))
         return 1
     t0 = time.monotonic()
-    recent: list[tuple[float, float]] = []   # (arrival time, error)
+    recent: list[tuple[float, float]] = []  # (arrival time, error)
     last = None
     ok = False
     try:
@@ -104,8 +110,11 @@ def main(argv=None) -> int:
                     recent.append((t, err))
             while recent and recent[0][0] < time.monotonic() - args.window:
                 recent.pop(0)
-            if (len(recent) >= args.min_samples and time.monotonic() - t0 >= args.window
-                    and max(e for _, e in recent) <= args.tolerance):
+            if (
+                len(recent) >= args.min_samples
+                and time.monotonic() - t0 >= args.window
+                and max(e for _, e in recent) <= args.tolerance
+            ):
                 ok = True
                 break
     finally:
@@ -119,8 +128,11 @@ def main(argv=None) -> int:
         waited_s=round(time.monotonic() - t0, 2),
     )
     if not ok:
-        result["reason"] = ("no telemetry received" if not result["samples"]
-                            else f"not within {args.tolerance} m for {args.window} s after {args.timeout} s")
+        result["reason"] = (
+            "no telemetry received"
+            if not result["samples"]
+            else f"not within {args.tolerance} m for {args.window} s after {args.timeout} s"
+        )
     print(json.dumps(result))
     return 0 if ok else 1
 

@@ -84,15 +84,11 @@ _TINY = 1e-300  # keeps U > 0 (U underflows only for z > 38, probability ~1e-316
 # exp(-z**2 / 12), so the rule is accurate to ~1e-12 (checked in the tests).
 _QUAD_Z = np.linspace(-20.0, 20.0, 4001)
 _QUAD_W = np.exp(-0.5 * _QUAD_Z**2) / math.sqrt(2.0 * math.pi) * (_QUAD_Z[1] - _QUAD_Z[0])
-_QUAD_U = np.maximum(
-    np.array([0.5 * math.erfc(v * _INV_SQRT2) for v in _QUAD_Z.tolist()]), _TINY
-)  # Phi(-z)
+_QUAD_U = np.maximum(np.array([0.5 * math.erfc(v * _INV_SQRT2) for v in _QUAD_Z.tolist()]), _TINY)  # Phi(-z)
 _QUAD_P = _QUAD_U**_NEG_INV_A  # U**(-1/a): Pareto(a, 1), comonotone with z
 
 #: Standard deviation of ``z/4 + U**(-1/3)`` (``z`` and ``U = Phi(-z)`` comonotone).
-PARETONORMAL_SCALE: float = math.sqrt(
-    1.0 / 16.0 + _PARETO_STD**2 + 0.5 * float(np.sum(_QUAD_Z * _QUAD_P * _QUAD_W))
-)
+PARETONORMAL_SCALE: float = math.sqrt(1.0 / 16.0 + _PARETO_STD**2 + 0.5 * float(np.sum(_QUAD_Z * _QUAD_P * _QUAD_W)))
 
 _N_HERMITE = 80  # a_k**2 decays like 2**-k for these shapes: tail < 1e-20
 

@@ -46,7 +46,16 @@ from typing import Any
 
 import numpy as np
 
-from .jitter import _INV_SQRT2, _NEG_INV_A, _PARETO_MEAN, _PARETO_STD, _TINY, JITTER_DISTS, PARETONORMAL_SCALE, gaussian_corr
+from .jitter import (
+    _INV_SQRT2,
+    _NEG_INV_A,
+    _PARETO_MEAN,
+    _PARETO_STD,
+    _TINY,
+    JITTER_DISTS,
+    PARETONORMAL_SCALE,
+    gaussian_corr,
+)
 from .trace import DelayLossTrace
 
 __all__ = [
@@ -398,9 +407,7 @@ class Delivery:
 # Fast construction of the frozen, slotted Delivery (bypasses the generated
 # __init__, which costs ~1 us because of the frozen-setattr guard).
 _D_NEW = object.__new__
-_D_SET = tuple(
-    Delivery.__dict__[n].__set__ for n in ("payload", "sent_s", "due_s", "index", "duplicate", "corrupted")
-)
+_D_SET = tuple(Delivery.__dict__[n].__set__ for n in ("payload", "sent_s", "due_s", "index", "duplicate", "corrupted"))
 
 
 def _make_delivery(payload: bytes, sent_s: float, due_s: float, index: int, dup: bool, cor: bool) -> Delivery:
@@ -469,9 +476,7 @@ class LinkStats:
     corrupted: int = 0
     in_flight: int = 0
     _hist: list[int] = field(default_factory=lambda: _zeros(_HIST_BINS), repr=False, compare=False)
-    _coarse: list[int] = field(
-        default_factory=lambda: _zeros(_HIST_BINS // _HIST_COARSE), repr=False, compare=False
-    )
+    _coarse: list[int] = field(default_factory=lambda: _zeros(_HIST_BINS // _HIST_COARSE), repr=False, compare=False)
     _overflow: int = field(default=0, repr=False, compare=False)
     _n: int = field(default=0, repr=False, compare=False)
     _shift: float = field(default=0.0, repr=False, compare=False)
@@ -534,7 +539,7 @@ class LinkStats:
             return self._max
         rank = max(1, math.ceil(q * n - 1e-9))
         cum = 0
-        for ci, c in enumerate(self._coarse):
+        for ci, c in enumerate(self._coarse):  # noqa: B007 - ci is read after the loop
             if cum + c >= rank:
                 break
             cum += c

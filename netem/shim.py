@@ -40,8 +40,11 @@ def write_links_file(path: str, config) -> None:
 
     data = {"seed": int(config.seed)}
     for d in DIRECTIONS:
-        data[d] = {"profile": getattr(config, d).as_dict(), "schedule": sched(getattr(config, f"{d}_schedule")),
-                   "trace": trace(getattr(config, f"{d}_trace"))}
+        data[d] = {
+            "profile": getattr(config, d).as_dict(),
+            "schedule": sched(getattr(config, f"{d}_schedule")),
+            "trace": trace(getattr(config, f"{d}_trace")),
+        }
     with open(path, "w") as fh:
         json.dump(data, fh)
 
@@ -55,10 +58,12 @@ def read_links_file(path: str) -> tuple[dict, int]:
         for d in DIRECTIONS:
             part = data[d]
             tr = part.get("trace")
-            out[d] = (LinkProfile(**part["profile"]),
-                      # a full profile written as a dict of every field changes the link to exactly it
-                      [(float(t), dict(p)) for t, p in part["schedule"]],
-                      DelayLossTrace(tr["t_s"], tr["delay_ms"]) if tr else None)
+            out[d] = (
+                LinkProfile(**part["profile"]),
+                # a full profile written as a dict of every field changes the link to exactly it
+                [(float(t), dict(p)) for t, p in part["schedule"]],
+                DelayLossTrace(tr["t_s"], tr["delay_ms"]) if tr else None,
+            )
         return out, int(data.get("seed", 0))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"links file {path!r}: {exc}") from None
@@ -67,18 +72,29 @@ def read_links_file(path: str) -> tuple[dict, int]:
 class Shim:
     """The relay loop.  Pure bookkeeping here; ``run`` does the I/O."""
 
-    STALL_S = 1.0   # a loop pass longer than this is reported as a stall
+    STALL_S = 1.0  # a loop pass longer than this is reported as a stall
 
-    def __init__(self, node: Node, profiles: dict, seed: int, clock: Clock, stats_period_s: float = 0.1,
-                 schedules: dict | None = None, traces: dict | None = None, signing=None):
+    def __init__(
+        self,
+        node: Node,
+        profiles: dict,
+        seed: int,
+        clock: Clock,
+        stats_period_s: float = 0.1,
+        schedules: dict | None = None,
+        traces: dict | None = None,
+        signing=None,
+    ):
         self.node = node
         self.keys = node.keys
         self.clock = clock
         seeds = link_seeds(seed)
         schedules = schedules or {}
         traces = traces or {}
-        self.links = {d: ImpairedLink(profiles[d], seed=seeds[i], schedule=schedules.get(d, ()), trace=traces.get(d))
-                      for i, d in enumerate(DIRECTIONS)}
+        self.links = {
+            d: ImpairedLink(profiles[d], seed=seeds[i], schedule=schedules.get(d, ()), trace=traces.get(d))
+            for i, d in enumerate(DIRECTIONS)
+        }
         self.base_profiles = dict(profiles)
         # signs the shim's own stats and events, verifies link configs; wave frames pass unchanged
         self.endpoint = (signing or OFF).endpoint("netem", system_id=node.keys.vehicle_id, component_id=200)
@@ -121,15 +137,20 @@ class Shim:
                         new = new.replace(blackouts=tuple(new.blackouts) + ((now, now + blackout),))
                     link.set_profile(new, t_s=now)
                 self.control_applied += 1
-                self.event(f"netem: {'+'.join(targets)} {changes or ''}{' blackout %.1fs' % blackout if blackout else ''}"
-                           f"{' reset' if reset else ''}")
+                self.event(
+                    f"netem: {'+'.join(targets)} {changes or ''}{f' blackout {blackout:.1f}s' if blackout else ''}"
+                    f"{' reset' if reset else ''}"
+                )
             except (ValueError, IndexError, TypeError) as exc:
                 self.control_rejected += 1
                 self.event(f"netem: rejected link config: {exc}")
 
     def started(self, priority: str) -> None:
-        log("netem", f"relaying {self.keys.base}/wave/*/raw -> delivered ({priority}) "
-                     f"up={self.links['up'].profile} down={self.links['down'].profile}")
+        log(
+            "netem",
+            f"relaying {self.keys.base}/wave/*/raw -> delivered ({priority}) "
+            f"up={self.links['up'].profile} down={self.links['down'].profile}",
+        )
 
     def event(self, text: str) -> None:
         log("netem", text)
@@ -147,14 +168,27 @@ class Shim:
                 return float("nan") if x is None else float(x)
 
             frame = self.endpoint.link_stats(
-                time_usec=int(now * 1e6), vehicle_id=self.keys.vehicle_id, direction=i,
-                sent=st["sent"], delivered=st["delivered"], dropped=st["dropped"], duplicated=st["duplicated"],
-                reordered=st["reordered"], corrupted=st["corrupted"], in_flight=link.in_flight,
-                delay_p50_ms=f(st["delay_p50_ms"]), delay_p99_ms=f(st["delay_p99_ms"]),
-                delay_mean_ms=f(st["delay_mean_ms"]), delay_ms=prof.delay_ms, jitter_ms=prof.jitter_ms,
+                time_usec=int(now * 1e6),
+                vehicle_id=self.keys.vehicle_id,
+                direction=i,
+                sent=st["sent"],
+                delivered=st["delivered"],
+                dropped=st["dropped"],
+                duplicated=st["duplicated"],
+                reordered=st["reordered"],
+                corrupted=st["corrupted"],
+                in_flight=link.in_flight,
+                delay_p50_ms=f(st["delay_p50_ms"]),
+                delay_p99_ms=f(st["delay_p99_ms"]),
+                delay_mean_ms=f(st["delay_mean_ms"]),
+                delay_ms=prof.delay_ms,
+                jitter_ms=prof.jitter_ms,
                 loss=prof.loss if prof.gilbert_elliott is None else prof.mean_loss,
-                blackout_active=int(active), loss_dropped=st["loss_dropped"],
-                blackout_dropped=st["blackout_dropped"], queue_dropped=st["queue_dropped"])
+                blackout_active=int(active),
+                loss_dropped=st["loss_dropped"],
+                blackout_dropped=st["blackout_dropped"],
+                queue_dropped=st["queue_dropped"],
+            )
             self.stats_pub.put(frame)
 
     # ------------------------------------------------------------------ loop
@@ -168,9 +202,9 @@ class Shim:
             now = clock.now()
             if duration_s is not None and now >= duration_s:
                 break
-            if now - last_pass > self.STALL_S:   # a pass waits 50 ms at most: this was a stall
+            if now - last_pass > self.STALL_S:  # a pass waits 50 ms at most: this was a stall
                 self.event(f"netem: stalled {(now - last_pass) * 1e3:.0f} ms")
-                self.node.reannounce()   # in case a peer dropped the session meanwhile
+                self.node.reannounce()  # in case a peer dropped the session meanwhile
             last_pass = now
             due = [t for t in (links[d].next_due() for d in DIRECTIONS) if t is not None]
             wait = min(min(due) - now if due else 0.05, self.next_stats - now, 0.05)
@@ -216,8 +250,12 @@ def _quantiles(values) -> dict:
     if not values:
         return {"count": 0}
     arr = np.asarray(values)
-    return {"count": int(arr.size), "p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
-            "max": float(arr.max())}
+    return {
+        "count": int(arr.size),
+        "p50": float(np.percentile(arr, 50)),
+        "p99": float(np.percentile(arr, 99)),
+        "max": float(arr.max()),
+    }
 
 
 def main(args, profiles: dict, seed: int, schedules: dict | None = None, traces: dict | None = None) -> int:
@@ -227,6 +265,11 @@ def main(args, profiles: dict, seed: int, schedules: dict | None = None, traces:
     # nice -5 for the relay and its Zenoh threads: every wave frame passes through them, and at
     # normal priority a CPU hog held the transmit threads past Zenoh's 1 ms wait-before-drop
     # (frames lost under congestion). No SCHED_FIFO and the default GIL interval, as before.
-    return serve("netem", args, lambda node, clock: Shim(node, profiles, seed, clock, schedules=schedules,
-                                                         traces=traces, signing=process_signing(args)),
-                 nice=True)
+    return serve(
+        "netem",
+        args,
+        lambda node, clock: Shim(
+            node, profiles, seed, clock, schedules=schedules, traces=traces, signing=process_signing(args)
+        ),
+        nice=True,
+    )

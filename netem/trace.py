@@ -45,13 +45,11 @@ class DelayLossTrace:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"trace t_s and delay_ms must be sequences of numbers: {exc}") from None
         if len(times) != len(delays):
-            raise ValueError(
-                f"trace t_s and delay_ms must have the same length, got {len(times)} and {len(delays)}"
-            )
+            raise ValueError(f"trace t_s and delay_ms must have the same length, got {len(times)} and {len(delays)}")
         if not times:
             raise ValueError("trace must have at least one row, got 0")
         prev = -math.inf
-        for i, (t, d) in enumerate(zip(times, delays)):
+        for i, (t, d) in enumerate(zip(times, delays, strict=True)):
             if not math.isfinite(t):
                 raise ValueError(f"trace t_s[{i}] must be finite, got {t!r}")
             if not t > prev:

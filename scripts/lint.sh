@@ -11,20 +11,9 @@ repo=$PWD
 python3 -m venv .venv
 .venv/bin/python -m pip install -q -e '.[test,lint]'
 
-# The files that pass `ruff check` and `ruff format --check`.  The list grows, a file or a
-# folder at a time, until it is the whole repository: then both commands take `.` and the
-# list goes.  (`ruff check .` shows what is left.)
-RUFF_FILES=(
-    shared/waves.py shared/sampling.py shared/receivers.py shared/lag.py
-    shared/baseline.py shared/options.py shared/samples.py shared/config.py
-    vehicle/__init__.py vehicle/node.py vehicle/process.py vehicle/failsafe.py vehicle/params.py
-    vehicle/backstepping.py vehicle/quadrotor.py
-    groundstation/__init__.py groundstation/node.py groundstation/process.py groundstation/setpoint.py
-    groundstation/trajectory.py groundstation/compensator.py
-    tests/test_waves.py tests/test_sampling.py tests/test_receivers.py tests/test_compensator.py
-    tests/test_nodes.py tests/test_failsafe.py tests/test_backstepping.py tests/test_setpoint.py
-    tests/test_layers.py
-)
+# ruff (lint and format) holds the whole repository (the generated dialect excepted, see
+# pyproject.toml); mypy is strict on the loop pieces, vehicle/ and groundstation/.
+RUFF_FILES=(.)
 # The modules mypy checks; pyproject.toml says which are strict ([[tool.mypy.overrides]]).
 MYPY_MODULES=(
     -p wavehil.shared.waves -p wavehil.shared.sampling -p wavehil.shared.receivers -p wavehil.shared.lag

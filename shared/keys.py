@@ -94,8 +94,9 @@ def _read_key_file(path: Path) -> bytes:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise SigningKeyError(f"signing key file {str(path)!r} is not text (expected 64 hex characters "
-                              "or a passphrase)") from None
+        raise SigningKeyError(
+            f"signing key file {str(path)!r} is not text (expected 64 hex characters or a passphrase)"
+        ) from None
     try:
         return key_from_text(text)
     except SigningKeyError as exc:
@@ -154,8 +155,7 @@ def missing_key_message(path: str | os.PathLike | None = None, env: str | None =
     looked = f"{where}" + (f", ${env} or ${env}_FILE" if env and path is None else "")
     return (
         f"MAVLink signing is on but no signing key was found (looked for {looked}).\n"
-        f"  Create one (once per machine/user):   wavehil keygen"
-        + ("" if path is None else f" --out {where}") + "\n"
+        f"  Create one (once per machine/user):   wavehil keygen" + ("" if path is None else f" --out {where}") + "\n"
         f"  or set {env or 'WAVEHIL_SIGNING_KEY'} to 64 hex characters or a passphrase shared by all processes,\n"
         f"  or pass --signing-key FILE; every process of one system needs the same key.\n"
         f"  To run without authentication (trusted loopback only): --no-signing."

@@ -79,8 +79,8 @@ __all__ = [
 #: what each means, as :data:`wavehil.shared.packets.REJECT_REASONS`).
 WAVE_REJECT_REASONS: tuple[str, ...] = REJECT_REASONS
 
-_MAGIC = mav.PROTOCOL_MARKER_V2          # 0xFD
-_HEADER_LEN = mav.HEADER_LEN_V2          # 10
+_MAGIC = mav.PROTOCOL_MARKER_V2  # 0xFD
+_HEADER_LEN = mav.HEADER_LEN_V2  # 10
 _SIG_LEN = mav.MAVLINK_SIGNATURE_BLOCK_LEN
 _MIN_FRAME = _HEADER_LEN + 2
 _HEADER = struct.Struct("<BBBBBBBHB")
@@ -96,8 +96,10 @@ if mav.mcrf4xx is not None:  # fastcrc, the normal case
     def _crc16(buf) -> int:
         return _mcrf4xx(buf, 0xFFFF)
 else:  # pragma: no cover - pure-Python fallback of the generated module
+
     def _crc16(buf) -> int:
         return mav.x25crc(bytes(buf)).crc
+
 
 _WAVE = mav.MAVLink_wavehil_wave_sample_message
 _WAVE_ID = _WAVE.id
@@ -105,9 +107,11 @@ _WAVE_STRUCT = _WAVE.unpacker
 _WAVE_LEN = _WAVE_STRUCT.size
 _WAVE_MAX_CH = 8
 _WAVE_EXTRA = bytes((_WAVE.crc_extra,))
-if (_WAVE.ordered_fieldnames != ["time_usec", "energy", "values", "seq", "period_us",
-                                 "vehicle_id", "direction", "channels"]
-        or _WAVE_STRUCT.format != "<Qd8dIIBBB"):  # pragma: no cover - guards a dialect edit
+if (
+    _WAVE.ordered_fieldnames
+    != ["time_usec", "energy", "values", "seq", "period_us", "vehicle_id", "direction", "channels"]
+    or _WAVE_STRUCT.format != "<Qd8dIIBBB"
+):  # pragma: no cover - guards a dialect edit
     raise ImportError("WAVEHIL_WAVE_SAMPLE layout changed: update shared/mavcodec.py")
 _DIRS = (Direction.UP, Direction.DOWN)
 _ZERO_PAD = tuple((0.0,) * k for k in range(_WAVE_MAX_CH + 1))
@@ -162,8 +166,9 @@ class MavlinkWaveCodec:
 
     __slots__ = ("_channels", "_system_id", "_component_id", "_seq", "_pad", "_signer", "_verifier")
 
-    def __init__(self, channels: int = 4, system_id: int = 1, component_id: int = 1,
-                 signer=None, verifier=None) -> None:
+    def __init__(
+        self, channels: int = 4, system_id: int = 1, component_id: int = 1, signer=None, verifier=None
+    ) -> None:
         if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= _WAVE_MAX_CH:
             raise ValueError(f"channels must be an integer in 1..{_WAVE_MAX_CH}, got {channels!r}")
         for name, v in (("system_id", system_id), ("component_id", component_id)):
@@ -215,11 +220,11 @@ class MavlinkWaveCodec:
             raise ValueError(f"sender_time_us outside int64: {t!r}")
         d = int(pkt.direction)
         try:
-            payload = _WAVE_STRUCT.pack(t & _U64, pkt.energy, *vals, *self._pad, pkt.seq,
-                                        pkt.period_us, pkt.vehicle_id, d, n)
+            payload = _WAVE_STRUCT.pack(
+                t & _U64, pkt.energy, *vals, *self._pad, pkt.seq, pkt.period_us, pkt.vehicle_id, d, n
+            )
         except struct.error as exc:
-            raise ValueError(f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} "
-                             f"(packet {pkt!r})") from None
+            raise ValueError(f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (packet {pkt!r})") from None
         # MAVLink 2 drops trailing zero bytes of the payload (never the first).
         # The last byte is `channels` >= 1, so nothing is dropped in practice.
         if payload[-1] == 0:  # pragma: no cover - unreachable with channels >= 1
@@ -227,17 +232,24 @@ class MavlinkWaveCodec:
         seq = self._seq[d]
         self._seq[d] = (seq + 1) & 0xFF
         signer = self._signer
-        header = _HEADER.pack(_MAGIC, len(payload), 0 if signer is None else 1, 0, seq,
-                              pkt.vehicle_id if d == 0 else self._system_id,
-                              self._component_id, _WAVE_ID & 0xFFFF, _WAVE_ID >> 16)
+        header = _HEADER.pack(
+            _MAGIC,
+            len(payload),
+            0 if signer is None else 1,
+            0,
+            seq,
+            pkt.vehicle_id if d == 0 else self._system_id,
+            self._component_id,
+            _WAVE_ID & 0xFFFF,
+            _WAVE_ID >> 16,
+        )
         body = header + payload
         frame = body + _CRC.pack(_crc16(body[1:] + _WAVE_EXTRA))
         if signer is None:
             return frame
         return frame + signer.sign_block(frame)
 
-    def decode(self, data: bytes, vehicle_id: int | None = None,
-               direction: Direction | None = None) -> WavePacket:
+    def decode(self, data: bytes, vehicle_id: int | None = None, direction: Direction | None = None) -> WavePacket:
         """Parse and check one frame.
 
         Parameters
@@ -296,8 +308,10 @@ class MavlinkWaveCodec:
             raise RejectedFrame("trailing_bytes", f"{n} bytes, one frame is {total}")
         verifier = self._verifier
         if flags and (verifier is None or flags & ~1):
-            raise RejectedFrame("bad_flags", f"incompat_flags 0x{flags:02x}" +
-                                (" (no signing verifier configured)" if verifier is None else ""))
+            raise RejectedFrame(
+                "bad_flags",
+                f"incompat_flags 0x{flags:02x}" + (" (no signing verifier configured)" if verifier is None else ""),
+            )
         msgid = data[7] | (data[8] << 8) | (data[9] << 16)
         (crc,) = _CRC.unpack_from(data, end)
         if msgid != _WAVE_ID:
@@ -315,8 +329,7 @@ class MavlinkWaveCodec:
         payload = data[_HEADER_LEN:end]
         if mlen < _WAVE_LEN:  # MAVLink 2 trailing-zero truncation
             payload += bytes(_WAVE_LEN - mlen)
-        (t, energy, v0, v1, v2, v3, v4, v5, v6, v7,
-         seq, period, vid, dirn, ch) = _WAVE_STRUCT.unpack(payload)
+        (t, energy, v0, v1, v2, v3, v4, v5, v6, v7, seq, period, vid, dirn, ch) = _WAVE_STRUCT.unpack(payload)
         vals = (v0, v1, v2, v3, v4, v5, v6, v7)
         if ch != self._channels:
             raise RejectedFrame("bad_channels", f"{ch} channels, expected {self._channels}")

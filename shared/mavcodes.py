@@ -54,8 +54,10 @@ def _wire_names(xml_enum: str, values) -> tuple[str, ...]:
     xml = {v: e.name for v, e in mav.enums[xml_enum].items() if not e.name.endswith("_ENUM_END")}
     by_entry = {f"{xml_enum}_{_norm(str(n)).upper()}": str(n) for n in values}
     if sorted(xml) != list(range(len(xml))) or set(xml.values()) != set(by_entry):
-        raise ImportError(f"{xml_enum} in wavehil.xml {sorted(xml.values())} differs from the project's "
-                          f"names {sorted(by_entry)}: update the dialect or the enum")
+        raise ImportError(
+            f"{xml_enum} in wavehil.xml {sorted(xml.values())} differs from the project's "
+            f"names {sorted(by_entry)}: update the dialect or the enum"
+        )
     return tuple(by_entry[xml[code]] for code in range(len(xml)))
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import inspect
 import math
 import struct
-from functools import lru_cache
+from functools import cache
 from typing import Any
 
 from wavehil.shared.mavlink import wavehil_v20 as mav
@@ -35,28 +35,30 @@ __all__ = [
 
 #: Reasons :meth:`MavEndpoint.parse` counts in :attr:`MavEndpoint.rejects`.
 PARSE_REJECT_REASONS: tuple[str, ...] = (
-    "bad_type",         # the payload is not bytes-like
-    "bad_magic",        # a run of bytes not starting a MAVLink 2 frame (counted once per run)
-    "truncated",        # the payload ends inside a frame (counted once; parsing stops there)
-    "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
+    "bad_type",  # the payload is not bytes-like
+    "bad_magic",  # a run of bytes not starting a MAVLink 2 frame (counted once per run)
+    "truncated",  # the payload ends inside a frame (counted once; parsing stops there)
+    "bad_flags",  # incompat_flags != 0 (signed frames, unknown incompatible features)
     "unknown_message",  # message id not in the dialect (CRC cannot be checked)
-    "bad_crc",          # CRC mismatch; the frame's declared length is skipped
-    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
-    "bad_signature",    # with a verifier: signature does not match the key
-    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
+    "bad_crc",  # CRC mismatch; the frame's declared length is skipped
+    "unsigned",  # with a verifier: frame not signed (and unsigned frames not allowed)
+    "bad_signature",  # with a verifier: signature does not match the key
+    "replayed",  # with a verifier: timestamp not newer than the stream's last verified one
     "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
-    "bad_payload",      # pymavlink could not unpack the payload
-    "malformed",        # anything else (defensive; not expected)
+    "bad_payload",  # pymavlink could not unpack the payload
+    "malformed",  # anything else (defensive; not expected)
 )
-
 
 
 #: SET_POSITION_TARGET_LOCAL_NED type_mask for "position + yaw" (ignore
 #: velocity, acceleration and yaw rate): 8|16|32|64|128|256|2048 = 2552.
 TYPE_MASK_POSITION_YAW = (
-    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 
@@ -83,12 +85,12 @@ LINK_CONFIG_FLAGS: dict[str, int] = {
 _ENUM_FIELDS = {"controller", "receiver", "model", "verdict", "jitter_dist", "direction"}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _field_info(cls) -> tuple[dict[str, int], frozenset[str]]:
     """(array length by field, fields whose constructor argument has a default)."""
     params = inspect.signature(cls.__init__).parameters
     optional = frozenset(n for n, p in params.items() if p.default is not inspect.Parameter.empty)
-    return dict(zip(cls.ordered_fieldnames, cls.array_lengths)), optional
+    return dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)), optional
 
 
 def _f32(x: float) -> float:
@@ -105,7 +107,7 @@ def _f32(x: float) -> float:
         try:
             if struct.pack("<f", y) == bits:
                 return y
-        except OverflowError:   # near the float32 maximum a short decimal can round past it
+        except OverflowError:  # near the float32 maximum a short decimal can round past it
             continue
     return x  # pragma: no cover - 9 digits always round-trip a float32
 
@@ -142,8 +144,7 @@ def link_config_changes(msg) -> dict[str, Any]:
         raise ValueError(f"WAVEHIL_LINK_CONFIG.direction must be 0, 1 or 2, got {d}")
     flags = msg.flags
     out: dict[str, Any] = {"vehicle_id": msg.vehicle_id, "directions": dirs, "reset": bool(msg.reset)}
-    for name in ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corrupt",
-                 "blackout_s", "jitter_corr"):
+    for name in ("delay_ms", "jitter_ms", "loss", "loss_corr", "duplicate", "corrupt", "blackout_s", "jitter_corr"):
         if flags & LINK_CONFIG_FLAGS[name]:
             out[name] = _f32(getattr(msg, name))
     if flags & LINK_CONFIG_FLAGS["rate_kbps"]:
@@ -156,8 +157,12 @@ def link_config_changes(msg) -> dict[str, Any]:
     if flags & LINK_CONFIG_FLAGS["queue_limit"]:
         out["queue_limit"] = int(msg.queue_limit)
     if flags & mav.WAVEHIL_LINK_CONFIG_FLAG_GE:
-        ge = {"p": _f32(msg.ge_p), "r": _f32(msg.ge_r),
-              "loss_bad": _f32(msg.ge_loss_bad), "loss_good": _f32(msg.ge_loss_good)}
+        ge = {
+            "p": _f32(msg.ge_p),
+            "r": _f32(msg.ge_r),
+            "loss_bad": _f32(msg.ge_loss_bad),
+            "loss_good": _f32(msg.ge_loss_good),
+        }
         out["gilbert_elliott"] = ge if any(ge.values()) else None
     elif flags & mav.WAVEHIL_LINK_CONFIG_FLAG_LOSS:
         out["gilbert_elliott"] = None
@@ -299,12 +304,11 @@ class MavEndpoint:
             raise TypeError(f"unknown MAVLink message {msgname!r}")
         unknown = set(fields).difference(cls.fieldnames)
         if unknown:
-            raise TypeError(f"{cls.msgname} has no field(s) {sorted(unknown)}; "
-                            f"fields are {cls.fieldnames}")
+            raise TypeError(f"{cls.msgname} has no field(s) {sorted(unknown)}; fields are {cls.fieldnames}")
         custom = cls.msgname.startswith("WAVEHIL_")
         lengths, optional = _field_info(cls)
         args: dict[str, Any] = {}
-        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
             length = lengths[name]
             if name not in fields:
                 if name in optional:
@@ -325,8 +329,7 @@ class MavEndpoint:
                 if isinstance(value, str):
                     value = value.encode("ascii", errors="replace")
                 if not isinstance(value, (bytes, bytearray)) or len(value) > max(length, 1):
-                    raise ValueError(f"{cls.msgname}.{name} must be at most {max(length, 1)} "
-                                     f"bytes, got {value!r}")
+                    raise ValueError(f"{cls.msgname}.{name} must be at most {max(length, 1)} bytes, got {value!r}")
                 value = bytes(value)
             elif length:
                 value = list(value)
@@ -346,8 +349,9 @@ class MavEndpoint:
             raise AttributeError(name)
         encode = getattr(self.__dict__.get("mav"), f"{name}_encode", None)
         if encode is None:
-            raise AttributeError(f"{type(self).__name__!s} has no attribute {name!r} "
-                                 f"(and the dialect has no message {name.upper()!r})")
+            raise AttributeError(
+                f"{type(self).__name__!s} has no attribute {name!r} (and the dialect has no message {name.upper()!r})"
+            )
 
         def builder(*args: Any, **kwargs: Any) -> bytes:
             return self.pack(encode(*args, **kwargs))
@@ -357,9 +361,14 @@ class MavEndpoint:
         return builder
 
     # ------------------------------------------------------------------ standard messages
-    def heartbeat(self, type: int = mav.MAV_TYPE_QUADROTOR,  # noqa: A002 - MAVLink's name
-                  autopilot: int = mav.MAV_AUTOPILOT_GENERIC, base_mode: int = 0,
-                  custom_mode: int = 0, system_status: int = mav.MAV_STATE_ACTIVE) -> bytes:
+    def heartbeat(
+        self,
+        type: int = mav.MAV_TYPE_QUADROTOR,  # noqa: A002 - MAVLink's name
+        autopilot: int = mav.MAV_AUTOPILOT_GENERIC,
+        base_mode: int = 0,
+        custom_mode: int = 0,
+        system_status: int = mav.MAV_STATE_ACTIVE,
+    ) -> bytes:
         """HEARTBEAT (defaults: a generic quadrotor autopilot, active).
 
         A ground station sends ``type=mav.MAV_TYPE_GCS,
@@ -367,29 +376,61 @@ class MavEndpoint:
         """
         return self.pack(self.mav.heartbeat_encode(type, autopilot, base_mode, custom_mode, system_status))
 
-    def attitude(self, time_boot_ms: int, roll: float, pitch: float, yaw: float,
-                 rollspeed: float, pitchspeed: float, yawspeed: float) -> bytes:
+    def attitude(
+        self,
+        time_boot_ms: int,
+        roll: float,
+        pitch: float,
+        yaw: float,
+        rollspeed: float,
+        pitchspeed: float,
+        yawspeed: float,
+    ) -> bytes:
         """ATTITUDE: ms since boot, Euler angles in rad, body rates in rad/s."""
-        return self.pack(self.mav.attitude_encode(time_boot_ms, roll, pitch, yaw,
-                                                  rollspeed, pitchspeed, yawspeed))
+        return self.pack(self.mav.attitude_encode(time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed))
 
-    def local_position_ned(self, time_boot_ms: int, x: float, y: float, z: float,
-                           vx: float, vy: float, vz: float) -> bytes:
+    def local_position_ned(
+        self, time_boot_ms: int, x: float, y: float, z: float, vx: float, vy: float, vz: float
+    ) -> bytes:
         """LOCAL_POSITION_NED: ms since boot, position (N, E, D) in m, velocity in m/s."""
         return self.pack(self.mav.local_position_ned_encode(time_boot_ms, x, y, z, vx, vy, vz))
 
-    def set_position_target_local_ned(self, time_boot_ms: int, target_system: int,
-                                      n: float, e: float, d: float, yaw: float,
-                                      target_component: int = mav.MAV_COMP_ID_AUTOPILOT1) -> bytes:
+    def set_position_target_local_ned(
+        self,
+        time_boot_ms: int,
+        target_system: int,
+        n: float,
+        e: float,
+        d: float,
+        yaw: float,
+        target_component: int = mav.MAV_COMP_ID_AUTOPILOT1,
+    ) -> bytes:
         """SET_POSITION_TARGET_LOCAL_NED for a position (m, NED) + yaw (rad) setpoint.
 
         ``coordinate_frame = MAV_FRAME_LOCAL_NED`` and ``type_mask =``
         :data:`TYPE_MASK_POSITION_YAW` (2552: velocity, acceleration and yaw
         rate ignored); the ignored fields are sent as 0.
         """
-        return self.pack(self.mav.set_position_target_local_ned_encode(
-            time_boot_ms, target_system, target_component, mav.MAV_FRAME_LOCAL_NED,
-            TYPE_MASK_POSITION_YAW, n, e, d, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw, 0.0))
+        return self.pack(
+            self.mav.set_position_target_local_ned_encode(
+                time_boot_ms,
+                target_system,
+                target_component,
+                mav.MAV_FRAME_LOCAL_NED,
+                TYPE_MASK_POSITION_YAW,
+                n,
+                e,
+                d,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                yaw,
+                0.0,
+            )
+        )
 
     def statustext(self, severity: int | str, text: str) -> bytes:
         """STATUSTEXT. ``severity`` is a MAV_SEVERITY code or name (``"info"``,
@@ -455,19 +496,27 @@ class MavEndpoint:
         """WAVEHIL_GROUND_STATUS (missing fields are 0; enum fields accept names)."""
         return self.build("WAVEHIL_GROUND_STATUS", **fields)
 
-    def mode(self, vehicle_id: int, controller: Any = None, receiver: Any = None,
-             epsilon: float | None = None, playout_d: int | None = None) -> bytes:
+    def mode(
+        self,
+        vehicle_id: int,
+        controller: Any = None,
+        receiver: Any = None,
+        epsilon: float | None = None,
+        playout_d: int | None = None,
+    ) -> bytes:
         """WAVEHIL_MODE: request to switch the loop of ``vehicle_id``.
 
         ``None`` leaves a setting unchanged (sent as 255 / NaN / 65535);
         controller and receiver accept names or codes.
         """
         return self.build(
-            "WAVEHIL_MODE", vehicle_id=vehicle_id,
+            "WAVEHIL_MODE",
+            vehicle_id=vehicle_id,
             controller=UNCHANGED_U8 if controller is None else enum_code("controller", controller),
             receiver=UNCHANGED_U8 if receiver is None else enum_code("receiver", receiver),
             epsilon=math.nan if epsilon is None else float(epsilon),
-            playout_d=UNCHANGED_U16 if playout_d is None else playout_d)
+            playout_d=UNCHANGED_U16 if playout_d is None else playout_d,
+        )
 
     # ------------------------------------------------------------------ parsing
     def parse(self, data: Any) -> list:
@@ -549,4 +598,3 @@ class MavEndpoint:
 
 
 _MESSAGES_BY_NAME: dict[str, type] = {cls.msgname: cls for cls in _MAP.values()}
-

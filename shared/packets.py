@@ -41,25 +41,25 @@ class RejectedFrame(Exception):
 #: without a signing verifier) gives, in the order its checks run; mavcodec exports it as
 #: ``WAVE_REJECT_REASONS``.
 REJECT_REASONS: tuple[str, ...] = (
-    "truncated",        # shorter than the MAVLink 2 header + CRC, or than the header's length byte needs
-    "bad_magic",        # first byte is not 0xFD (not a MAVLink 2 frame; MAVLink 1 included)
-    "trailing_bytes",   # more bytes than one frame: a second frame or junk after the frame
-    "bad_flags",        # incompat_flags != 0 (signed frames, unknown incompatible features)
-    "bad_crc",          # CRC mismatch (checked for every message id the dialect knows)
+    "truncated",  # shorter than the MAVLink 2 header + CRC, or than the header's length byte needs
+    "bad_magic",  # first byte is not 0xFD (not a MAVLink 2 frame; MAVLink 1 included)
+    "trailing_bytes",  # more bytes than one frame: a second frame or junk after the frame
+    "bad_flags",  # incompat_flags != 0 (signed frames, unknown incompatible features)
+    "bad_crc",  # CRC mismatch (checked for every message id the dialect knows)
     "foreign_message",  # a valid frame of another message (e.g. HEARTBEAT) or an unknown id
-    "unsigned",         # with a verifier: frame not signed (and unsigned frames not allowed)
-    "bad_signature",    # with a verifier: signature does not match the key
-    "replayed",         # with a verifier: timestamp not newer than the stream's last verified one
+    "unsigned",  # with a verifier: frame not signed (and unsigned frames not allowed)
+    "bad_signature",  # with a verifier: signature does not match the key
+    "replayed",  # with a verifier: timestamp not newer than the stream's last verified one
     "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
-    "bad_length",       # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
-    "bad_channels",     # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
-    "bad_direction",    # direction byte is not 0 or 1
-    "non_finite",       # a used value or the energy is NaN or infinite
-    "bad_energy",       # negative cumulative energy
-    "bad_period",       # period_us == 0
-    "wrong_vehicle",    # valid frame for another vehicle id
+    "bad_length",  # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
+    "bad_channels",  # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
+    "bad_direction",  # direction byte is not 0 or 1
+    "non_finite",  # a used value or the energy is NaN or infinite
+    "bad_energy",  # negative cumulative energy
+    "bad_period",  # period_us == 0
+    "wrong_vehicle",  # valid frame for another vehicle id
     "wrong_direction",  # valid frame for the other direction
-    "malformed",        # anything else (defensive; not expected)
+    "malformed",  # anything else (defensive; not expected)
 )
 
 
@@ -68,8 +68,7 @@ class WaveCodec(Protocol):
 
     def encode(self, pkt: WavePacket) -> bytes: ...
 
-    def decode(self, data: bytes, vehicle_id: int | None = None,
-               direction: Direction | None = None) -> WavePacket: ...
+    def decode(self, data: bytes, vehicle_id: int | None = None, direction: Direction | None = None) -> WavePacket: ...
 
 
 class RejectCounter:
@@ -115,8 +114,9 @@ class RejectCounter:
         return f"RejectCounter({self._counts!r})"
 
 
-def decode_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, max_lead_ticks: int | None,
-                rejects: RejectCounter):
+def decode_wave(
+    codec, payload: bytes, vehicle_id: int, direction, tick: int, max_lead_ticks: int | None, rejects: RejectCounter
+):
     """Decode one delivered wave frame for this receiver, or count why not and return None.
 
     ``max_lead_ticks`` (None without a shared epoch): with a shared epoch no honest sender
@@ -137,6 +137,6 @@ def decode_wave(codec, payload: bytes, vehicle_id: int, direction, tick: int, ma
 class TickOutput:
     """What one call of a vehicle or ground node returns to its harness."""
 
-    frames: list[bytes] = field(default_factory=list)   # wave frames to send
-    events: list[str] = field(default_factory=list)     # one-line operator events
-    accepted: list[int] = field(default_factory=list)   # seqs of the wave samples taken in (delivery log)
+    frames: list[bytes] = field(default_factory=list)  # wave frames to send
+    events: list[str] = field(default_factory=list)  # one-line operator events
+    accepted: list[int] = field(default_factory=list)  # seqs of the wave samples taken in (delivery log)

@@ -67,14 +67,14 @@ class StopFlag:
     def __init__(self):
         self.event = threading.Event()
         self.reason = ""
-        self.signalled = False   # a signal (not just a stop request) has arrived
+        self.signalled = False  # a signal (not just a stop request) has arrived
 
-    def install(self) -> "StopFlag":
+    def install(self) -> StopFlag:
         def handler(signum, _frame):
-            if self.signalled:   # the second signal: the operator insists
+            if self.signalled:  # the second signal: the operator insists
                 os._exit(128 + signum)
             self.signalled = True
-            if not self.event.is_set():   # a stop already asked for (launcher gone) keeps its reason
+            if not self.event.is_set():  # a stop already asked for (launcher gone) keeps its reason
                 self.reason = signal.Signals(signum).name
                 self.event.set()
             # should the process not be gone in 8 s, print every thread's stack (works without the GIL)
@@ -125,9 +125,13 @@ class LatencyStats:
         def ms(x):
             return None if not math.isfinite(x) else round(x * 1e3, 4)
 
-        return {"count": self.n, "p50_ms": ms(self.quantile(0.5)), "p99_ms": ms(self.quantile(0.99)),
-                "max_ms": ms(self.maximum) if self.n else None,
-                "mean_ms": ms(self.total / self.n) if self.n else None}
+        return {
+            "count": self.n,
+            "p50_ms": ms(self.quantile(0.5)),
+            "p99_ms": ms(self.quantile(0.99)),
+            "max_ms": ms(self.maximum) if self.n else None,
+            "mean_ms": ms(self.total / self.n) if self.n else None,
+        }
 
 
 def write_json(path: str | None, data: dict) -> None:
@@ -206,7 +210,7 @@ def raise_process_priority() -> str:
     their tick.  Returns ``"nice -5"`` or ``"normal"``.
     """
     try:
-        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)   # on Linux: this thread, inherited by later ones
+        os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)  # on Linux: this thread, inherited by later ones
         return f"nice {LOOP_NICE}"
     except (AttributeError, PermissionError, OSError):
         return "normal"
@@ -231,13 +235,18 @@ def raise_priority(role: str, fifo: bool = True) -> str:
 
 def add_process_flags(parser) -> None:
     """Flags every real-time process takes: run length, shared clock, summary file, transport."""
-    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)")
+    parser.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)"
+    )
     parser.add_argument("--epoch", type=float, default=None, help="shared Unix time of t = 0 (default: now)")
     parser.add_argument("--wait-start", action="store_true", help="wait for the launcher's start message")
     parser.add_argument("--summary-file", metavar="FILE", help="write counters as JSON here on exit")
-    parser.add_argument("--deliveries-file", metavar="FILE",
-                        help="write the tick at which each wave packet was taken in, as CSV (seq,tick), on exit "
-                             "(vehicle and ground; wavehil up --out does this for `wavehil sim --deliveries-from`)")
+    parser.add_argument(
+        "--deliveries-file",
+        metavar="FILE",
+        help="write the tick at which each wave packet was taken in, as CSV (seq,tick), on exit "
+        "(vehicle and ground; wavehil up --out does this for `wavehil sim --deliveries-from`)",
+    )
     add_parent_flag(parser)
     add_transport_flags(parser)
     add_signing_flags(parser)
@@ -309,7 +318,7 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     process still ends once its summary is written.
     """
     if realtime or nice:
-        raise_process_priority()   # first, so that every thread made from here on inherits it
+        raise_process_priority()  # first, so that every thread made from here on inherits it
     stop = StopFlag().install()
 
     def launcher_gone(reason: str) -> None:
@@ -330,18 +339,17 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     if node is None:
         if stop.is_set():
             sys.stderr.flush()
-            os._exit(1)    # the half-opened session's threads would hold the interpreter's exit
+            os._exit(1)  # the half-opened session's threads would hold the interpreter's exit
         return 2
     with node:
         status = _serve_open(role, args, build, node, stop, realtime, fifo, cpu0, wall0)
     if node.close_hung:
         sys.stderr.flush()
-        os._exit(status)   # everything is written; a session that will not close must not keep us alive
+        os._exit(status)  # everything is written; a session that will not close must not keep us alive
     return status
 
 
-def _serve_open(role, args, build, node, stop: StopFlag, realtime: bool, fifo: bool, cpu0: float,
-                wall0: float) -> int:
+def _serve_open(role, args, build, node, stop: StopFlag, realtime: bool, fifo: bool, cpu0: float, wall0: float) -> int:
     try:
         proc = build(node, Clock(args.epoch))
     except (ValueError, OverflowError) as exc:  # a flag the components refuse: say which, no traceback
@@ -350,8 +358,10 @@ def _serve_open(role, args, build, node, stop: StopFlag, realtime: bool, fifo: b
     if args.wait_start:
         epoch = wait_for_start(node, stop, getattr(args, "signing_setup", None))
         if epoch is None:
-            log(role, "stopped before the start message" if stop.is_set()
-                else "no start message from the launcher; exiting")
+            log(
+                role,
+                "stopped before the start message" if stop.is_set() else "no start message from the launcher; exiting",
+            )
             return 0 if stop.is_set() else 1
         proc.clock = Clock(epoch)
     priority = "normal"
@@ -380,7 +390,7 @@ class DeliveryLog:
     it) can be flown again in virtual time from the same deliveries.
     """
 
-    LIMIT = 2_000_000   # ~11 h at T_N = 20 ms; beyond that the log says it was cut
+    LIMIT = 2_000_000  # ~11 h at T_N = 20 ms; beyond that the log says it was cut
 
     def __init__(self, path: str | None):
         self.path = path
@@ -405,4 +415,3 @@ class DeliveryLog:
             if self.cut:
                 fh.write("# cut at the row limit\n")
         os.replace(tmp, self.path)
-

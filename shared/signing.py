@@ -63,7 +63,8 @@ import hmac
 import struct
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from wavehil.shared.keys import KEY_LEN, key_fingerprint
 from wavehil.shared.mavcodec import _crc16, mav
@@ -95,18 +96,17 @@ NEW_STREAM_MAX_AGE = 60 * 100_000
 
 #: Reasons :class:`Verifier` rejects a frame with, in the order the checks run.
 SIGNING_REJECT_REASONS: tuple[str, ...] = (
-    "truncated",        # not even a signed MAVLink 2 frame's length (only when used on its own)
-    "unsigned",         # no signature, and allow_unsigned is False
-    "bad_signature",    # signature does not match the key (forged, corrupted or another key)
-    "replayed",         # timestamp <= the newest verified one of its (link_id, sysid, compid) stream
+    "truncated",  # not even a signed MAVLink 2 frame's length (only when used on its own)
+    "unsigned",  # no signature, and allow_unsigned is False
+    "bad_signature",  # signature does not match the key (forged, corrupted or another key)
+    "replayed",  # timestamp <= the newest verified one of its (link_id, sysid, compid) stream
     "stale_timestamp",  # first frame of a stream, > 60 s behind the verifier's clock
 )
 
 #: Suggested signing link id per role, so the streams of different senders
 #: never share a (link_id, sysid, compid) key even if two roles use the same
 #: system and component id.
-LINK_IDS: dict[str, int] = {"netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5,
-                            "gcs": 6, "tools": 7}
+LINK_IDS: dict[str, int] = {"netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5, "gcs": 6, "tools": 7}
 
 _MAGIC_V2 = 0xFD
 _HEADER_LEN = 10
@@ -131,8 +131,10 @@ def _check_key(key: Any) -> bytes:
     if isinstance(key, (bytearray, memoryview)):
         key = bytes(key)
     if not isinstance(key, bytes) or len(key) != KEY_LEN:
-        raise ValueError(f"a MAVLink signing key is {KEY_LEN} bytes, got "
-                         f"{len(key) if isinstance(key, bytes) else type(key).__name__}")
+        raise ValueError(
+            f"a MAVLink signing key is {KEY_LEN} bytes, got "
+            f"{len(key) if isinstance(key, bytes) else type(key).__name__}"
+        )
     return key
 
 
@@ -166,13 +168,17 @@ class Signer:
 
     __slots__ = ("_key", "_link_id", "_link", "_clock", "_ts", "_lock", "signed")
 
-    def __init__(self, key: bytes, link_id: int = 0, clock: Callable[[], float] = time.time,
-                 initial_timestamp: int = 0) -> None:
+    def __init__(
+        self, key: bytes, link_id: int = 0, clock: Callable[[], float] = time.time, initial_timestamp: int = 0
+    ) -> None:
         self._key = _check_key(key)
         if isinstance(link_id, bool) or not isinstance(link_id, int) or not 0 <= link_id <= 255:
             raise ValueError(f"link_id must be an integer in 0..255, got {link_id!r}")
-        if isinstance(initial_timestamp, bool) or not isinstance(initial_timestamp, int) \
-                or not 0 <= initial_timestamp <= MAX_TIMESTAMP:
+        if (
+            isinstance(initial_timestamp, bool)
+            or not isinstance(initial_timestamp, int)
+            or not 0 <= initial_timestamp <= MAX_TIMESTAMP
+        ):
             raise ValueError(f"initial_timestamp must be an integer in 0..2**48-1, got {initial_timestamp!r}")
         self._link_id = link_id
         self._link = bytes((link_id,))
@@ -233,8 +239,10 @@ class Signer:
         if n < _HEADER_LEN + 2 or frame[0] != _MAGIC_V2:
             raise ValueError("not a MAVLink 2 frame")
         if n != _HEADER_LEN + frame[1] + 2:
-            raise ValueError(f"frame is {n} bytes, its header announces {_HEADER_LEN + frame[1] + 2}"
-                             " (already signed, or not exactly one frame)")
+            raise ValueError(
+                f"frame is {n} bytes, its header announces {_HEADER_LEN + frame[1] + 2}"
+                " (already signed, or not exactly one frame)"
+            )
         if frame[2] & _SIGNED_FLAG:
             raise ValueError("frame is already signed")
         body = _reflag(frame[:-2], True, crc_extra)
@@ -270,8 +278,9 @@ def strip_signature(frame: bytes, crc_extra: int | None = None) -> bytes:
         return frame
     end = _HEADER_LEN + frame[1]
     if len(frame) != end + 2 + SIGNATURE_BLOCK_LEN:
-        raise ValueError(f"frame is {len(frame)} bytes, a signed frame of this payload has "
-                         f"{end + 2 + SIGNATURE_BLOCK_LEN}")
+        raise ValueError(
+            f"frame is {len(frame)} bytes, a signed frame of this payload has {end + 2 + SIGNATURE_BLOCK_LEN}"
+        )
     return _reflag(frame[:end], False, crc_extra)
 
 
@@ -290,7 +299,7 @@ def _reflag(body: bytes, signed: bool, crc_extra: int | None) -> bytes:
     return bytes(out)
 
 
-def resign(frame: bytes, signer: "Signer | None") -> bytes:
+def resign(frame: bytes, signer: Signer | None) -> bytes:
     """A recorded frame made fit to send again now: its old signature (stale, and a replay by
     definition) removed and, with a ``signer``, signed afresh (``wavehil tlog replay``)."""
     plain = strip_signature(frame)
@@ -339,11 +348,22 @@ class Verifier:
     be shared between threads.
     """
 
-    __slots__ = ("_key", "allow_unsigned", "_clock", "_window", "_streams", "_recent",
-                 "_clock_ts", "rejects", "accepted", "unsigned_accepted")
+    __slots__ = (
+        "_key",
+        "allow_unsigned",
+        "_clock",
+        "_window",
+        "_streams",
+        "_recent",
+        "_clock_ts",
+        "rejects",
+        "accepted",
+        "unsigned_accepted",
+    )
 
-    def __init__(self, key: bytes, allow_unsigned: bool = False, clock: Callable[[], float] = time.time,
-                 reorder_window: int = 0) -> None:
+    def __init__(
+        self, key: bytes, allow_unsigned: bool = False, clock: Callable[[], float] = time.time, reorder_window: int = 0
+    ) -> None:
         self._key = _check_key(key)
         self.allow_unsigned = bool(allow_unsigned)
         self._clock = clock
@@ -402,8 +422,7 @@ class Verifier:
         last = self._streams.get(stream)
         if last is None:
             if ts + NEW_STREAM_MAX_AGE < self.now():
-                raise self._reject("stale_timestamp", f"new stream {stream} is "
-                                   f"{(self.now() - ts) / 1e5:.1f} s behind")
+                raise self._reject("stale_timestamp", f"new stream {stream} is {(self.now() - ts) / 1e5:.1f} s behind")
             self._streams[stream] = ts
             if self._window:
                 self._recent[stream] = [{ts}, 64]
@@ -437,5 +456,7 @@ class Verifier:
         return True
 
     def __repr__(self) -> str:
-        return (f"Verifier(key={key_fingerprint(self._key)}, allow_unsigned={self.allow_unsigned}, "
-                f"accepted={self.accepted}, rejects={self.rejects.as_dict()})")
+        return (
+            f"Verifier(key={key_fingerprint(self._key)}, allow_unsigned={self.allow_unsigned}, "
+            f"accepted={self.accepted}, rejects={self.rejects.as_dict()})"
+        )

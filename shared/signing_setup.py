@@ -60,32 +60,49 @@ class SigningSetup:
     def endpoint(self, role: str, system_id: int, component_id: int, verify: bool = True):
         """A :class:`~wavehil.shared.mavcodec.MavEndpoint` that signs as ``role`` (link id :data:`LINK_IDS`)
         and, with ``verify``, checks what it parses with its own verifier."""
-        return MavEndpoint(system_id, component_id, signer=self.signer(LINK_IDS[role]),
-                           verifier=self.verifier() if verify else None)
+        return MavEndpoint(
+            system_id, component_id, signer=self.signer(LINK_IDS[role]), verifier=self.verifier() if verify else None
+        )
 
     def wave_codec(self, role: str, channels: int, system_id: int, component_id: int):
         """A :class:`~wavehil.shared.mavcodec.MavlinkWaveCodec` signing as ``role`` and verifying what it decodes."""
-        return MavlinkWaveCodec(channels, system_id, component_id, signer=self.signer(LINK_IDS[role]),
-                                verifier=self.verifier())
+        return MavlinkWaveCodec(
+            channels, system_id, component_id, signer=self.signer(LINK_IDS[role]), verifier=self.verifier()
+        )
 
     def describe(self) -> str:
         if self.key is None:
             return "MAVLink signing off"
-        return (f"MAVLink signing on (key {key_fingerprint(self.key)}"
-                + (", unsigned frames accepted" if self.allow_unsigned else "") + ")")
+        return (
+            f"MAVLink signing on (key {key_fingerprint(self.key)}"
+            + (", unsigned frames accepted" if self.allow_unsigned else "")
+            + ")"
+        )
 
 
 def add_signing_flags(parser: argparse.ArgumentParser) -> None:
     """``--signing-key FILE``, ``--no-signing``, ``--allow-unsigned`` (signing on by default)."""
     g = parser.add_argument_group("MAVLink signing")
-    g.add_argument("--signing-key", metavar="FILE", default=None,
-                   help=f"signing key file (default: ${DEFAULT_ENV}, ${DEFAULT_ENV}_FILE, "
-                        f"then {default_key_path()}; create one with `wavehil keygen`)")
-    g.add_argument("--no-signing", dest="signing", action="store_false", default=True,
-                   help="send unsigned frames and accept them (no authentication; trusted networks only)")
-    g.add_argument("--allow-unsigned", action="store_true", default=False,
-                   help="sign outgoing frames but also accept unsigned ones (migration); "
-                        "badly signed frames are still rejected")
+    g.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help=f"signing key file (default: ${DEFAULT_ENV}, ${DEFAULT_ENV}_FILE, "
+        f"then {default_key_path()}; create one with `wavehil keygen`)",
+    )
+    g.add_argument(
+        "--no-signing",
+        dest="signing",
+        action="store_false",
+        default=True,
+        help="send unsigned frames and accept them (no authentication; trusted networks only)",
+    )
+    g.add_argument(
+        "--allow-unsigned",
+        action="store_true",
+        default=False,
+        help="sign outgoing frames but also accept unsigned ones (migration); badly signed frames are still rejected",
+    )
 
 
 def signing_from_args(args) -> SigningSetup:
@@ -101,8 +118,9 @@ def signing_from_args(args) -> SigningSetup:
     if not getattr(args, "signing", True):
         return SigningSetup(None)
     key = load_key(getattr(args, "signing_key", None))
-    return SigningSetup(key, allow_unsigned=bool(getattr(args, "allow_unsigned", False)),
-                        reorder_window=STREAM_REORDER_WINDOW)
+    return SigningSetup(
+        key, allow_unsigned=bool(getattr(args, "allow_unsigned", False)), reorder_window=STREAM_REORDER_WINDOW
+    )
 
 
 OFF = SigningSetup(None)

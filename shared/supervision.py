@@ -25,7 +25,7 @@ import threading
 import time
 from collections.abc import Callable
 
-PR_SET_PDEATHSIG = 1   # <linux/prctl.h>
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def set_parent_death_signal(signum: int = signal.SIGTERM) -> bool:
@@ -46,8 +46,14 @@ class ParentWatch:
     flag or send a signal); ``grace_s`` later the process is ended with ``exit_code``.
     """
 
-    def __init__(self, parent_pid: int, on_gone: Callable[[str], None], poll_s: float = 0.2,
-                 grace_s: float = 3.0, exit_code: int = 129):
+    def __init__(
+        self,
+        parent_pid: int,
+        on_gone: Callable[[str], None],
+        poll_s: float = 0.2,
+        grace_s: float = 3.0,
+        exit_code: int = 129,
+    ):
         self.parent_pid = int(parent_pid)
         self.on_gone = on_gone
         self.poll_s = poll_s
@@ -60,7 +66,7 @@ class ParentWatch:
     def parent_alive(self) -> bool:
         return os.getppid() == self.parent_pid
 
-    def start(self) -> "ParentWatch":
+    def start(self) -> ParentWatch:
         self.kernel_signal = set_parent_death_signal(signal.SIGTERM)
         self._thread = threading.Thread(target=self._watch, name="parent-watch", daemon=True)
         self._thread.start()
@@ -76,7 +82,7 @@ class ParentWatch:
         try:
             sys.stderr.write(f"[supervision] still running {self.grace_s:g} s after the launcher died: exiting\n")
             sys.stderr.flush()
-        except (OSError, ValueError):   # the terminal may be gone with the launcher
+        except (OSError, ValueError):  # the terminal may be gone with the launcher
             pass
         os._exit(self.exit_code)
 
@@ -91,11 +97,18 @@ def watch_parent(parent_pid: int | None, on_gone: Callable[[str], None], **kwarg
 def signal_self(signum: int = signal.SIGTERM) -> Callable[[str], None]:
     """An ``on_gone`` that sends this process ``signum`` (for a program whose clean stop is a signal
     handler that may run twice, such as the dashboard's SIGTERM → exit)."""
+
     def on_gone(_reason: str) -> None:
         os.kill(os.getpid(), signum)
+
     return on_gone
 
 
 def add_parent_flag(parser) -> None:
-    parser.add_argument("--parent-pid", type=int, default=None, metavar="PID",
-                        help="stop when process PID ends (wavehil up passes its own pid to the processes it starts)")
+    parser.add_argument(
+        "--parent-pid",
+        type=int,
+        default=None,
+        metavar="PID",
+        help="stop when process PID ends (wavehil up passes its own pid to the processes it starts)",
+    )

@@ -116,7 +116,7 @@ class Keys:
 class TransportConfig:
     """How a process joins the Zenoh network."""
 
-    mode: str = "peer"                       # peer | client | router
+    mode: str = "peer"  # peer | client | router
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     multicast: bool = False
@@ -195,18 +195,36 @@ def held_endpoint(endpoints) -> str | None:
 def add_transport_flags(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("transport (Zenoh)")
     g.add_argument("--vehicle-id", type=int, default=1, metavar="ID", help="vehicle id / MAVLink system id (default 1)")
-    g.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="PORT",
-                   help=f"first loopback port of the default local mesh (default {DEFAULT_BASE_PORT}; "
-                        "router +0, netem +1, vehicle +2, ground +3)")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="connect to this Zenoh endpoint instead of the local mesh (repeatable), e.g. tcp/10.0.0.2:7447")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="listen on this Zenoh endpoint (repeatable)")
-    g.add_argument("--zenoh-mode", choices=["peer", "client"], default="peer",
-                   help="peer (default) or client (through a router given by --connect)")
+    g.add_argument(
+        "--base-port",
+        type=int,
+        default=DEFAULT_BASE_PORT,
+        metavar="PORT",
+        help=f"first loopback port of the default local mesh (default {DEFAULT_BASE_PORT}; "
+        "router +0, netem +1, vehicle +2, ground +3)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="connect to this Zenoh endpoint instead of the local mesh (repeatable), e.g. tcp/10.0.0.2:7447",
+    )
+    g.add_argument(
+        "--listen", action="append", default=[], metavar="ENDPOINT", help="listen on this Zenoh endpoint (repeatable)"
+    )
+    g.add_argument(
+        "--zenoh-mode",
+        choices=["peer", "client"],
+        default="peer",
+        help="peer (default) or client (through a router given by --connect)",
+    )
     g.add_argument("--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)")
-    g.add_argument("--zenoh-config", metavar="FILE",
-                   help="JSON5 file of extra Zenoh settings as {\"key/path\": value} (TLS, auth, access control)")
+    g.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help='JSON5 file of extra Zenoh settings as {"key/path": value} (TLS, auth, access control)',
+    )
 
 
 def transport_from_args(args, role: str) -> TransportConfig:
@@ -214,11 +232,22 @@ def transport_from_args(args, role: str) -> TransportConfig:
     if getattr(args, "zenoh_config", None):
         extra = tuple(_load_extra(args.zenoh_config).items())
     if args.connect or args.listen or args.zenoh_mode != "peer":
-        return TransportConfig(mode=args.zenoh_mode, listen=tuple(args.listen), connect=tuple(args.connect),
-                               multicast=args.multicast, extra=extra)
+        return TransportConfig(
+            mode=args.zenoh_mode,
+            listen=tuple(args.listen),
+            connect=tuple(args.connect),
+            multicast=args.multicast,
+            extra=extra,
+        )
     mesh = local_mesh(role, args.base_port)
-    return TransportConfig(mode="peer", listen=mesh.listen, connect=mesh.connect, multicast=args.multicast,
-                           handshake_timeout_ms=mesh.handshake_timeout_ms, extra=extra)
+    return TransportConfig(
+        mode="peer",
+        listen=mesh.listen,
+        connect=mesh.connect,
+        multicast=args.multicast,
+        handshake_timeout_ms=mesh.handshake_timeout_ms,
+        extra=extra,
+    )
 
 
 def _load_extra(path: str) -> dict:
@@ -284,14 +313,16 @@ class Node:
     def __init__(self, role: str, keys: Keys, transport: TransportConfig, announce: bool = True):
         self.role = role
         self.keys = keys
-        self.inbox: queue.Queue = queue.Queue()  # not SimpleQueue: its get(timeout) can hang for good after a signal (seen in the shim)
+        self.inbox: queue.Queue = (
+            queue.Queue()
+        )  # not SimpleQueue: its get(timeout) can hang for good after a signal (seen in the shim)
         self.presence = Presence()
         self._zenoh = zenoh
         self.session = zenoh.open(transport.zenoh_config())
         self._declared = []
         self._closed = False
-        self.close_error: str | None = None   # what session.close() reported, if it failed
-        self.close_hung = False               # session.close() did not return within CLOSE_TIMEOUT_S
+        self.close_error: str | None = None  # what session.close() reported, if it failed
+        self.close_hung = False  # session.close() did not return within CLOSE_TIMEOUT_S
         self._tokens: dict[str, object] = {}  # liveliness tokens by role name (see announce / reannounce)
         self.reannounced = 0
         if announce:
@@ -334,7 +365,7 @@ class Node:
         put_kind = self._zenoh.SampleKind.PUT
 
         def on_token(sample):
-            role = str(sample.key_expr)[len(prefix):]
+            role = str(sample.key_expr)[len(prefix) :]
             presence.update(role, sample.kind == put_kind)
 
         sub = self.session.liveliness().declare_subscriber(self.keys.alive("*"), on_token, history=True)

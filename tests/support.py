@@ -16,8 +16,8 @@ PORT_LOCK_DIR = os.path.join(tempfile.gettempdir(), "wavehil-test-ports")
 #: Port blocks are taken from here: below the kernel's ephemeral range (32768 and up on
 #: Linux), so no outgoing connection of any program is ever given one of them.
 PORT_RANGE = (10000, 32000)
-BLOCK = 10      # ports per block: router … launcher use base + 0 … base + 5
-_held: list = []   # lock files of the blocks this process holds (released when it exits)
+BLOCK = 10  # ports per block: router … launcher use base + 0 … base + 5
+_held: list = []  # lock files of the blocks this process holds (released when it exits)
 
 
 def _ephemeral_low() -> int:
@@ -153,20 +153,44 @@ class LocalDaskCluster:
         self.procs: list[subprocess.Popen] = []
         self.logs = []
         py = sys.executable
-        self._start("scheduler", [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                                  "--port", str(base), "--no-dashboard"], workdir)
+        self._start(
+            "scheduler",
+            [py, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(base), "--no-dashboard"],
+            workdir,
+        )
         self.workers = []
         for i in range(nworkers):
-            self.workers.append(self._start(f"worker{i}", [
-                py, "-m", "distributed.cli.dask_worker", self.address, "--host", "127.0.0.1",
-                "--worker-port", str(base + 1 + i), "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                "--name", f"wavehil-test-{i}", "--local-directory", os.path.join(workdir, f"worker{i}")], workdir))
+            self.workers.append(
+                self._start(
+                    f"worker{i}",
+                    [
+                        py,
+                        "-m",
+                        "distributed.cli.dask_worker",
+                        self.address,
+                        "--host",
+                        "127.0.0.1",
+                        "--worker-port",
+                        str(base + 1 + i),
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--no-dashboard",
+                        "--name",
+                        f"wavehil-test-{i}",
+                        "--local-directory",
+                        os.path.join(workdir, f"worker{i}"),
+                    ],
+                    workdir,
+                )
+            )
 
     def _start(self, name, cmd, workdir):
         log = open(os.path.join(workdir, f"{name}.log"), "w")
         self.logs.append((name, log))
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
         self.procs.append(proc)
         return proc
 
@@ -178,7 +202,7 @@ class LocalDaskCluster:
         # the scheduler may not listen yet: Client retries its connect until its timeout
         client = Client(self.address, timeout=timeout_s, set_as_default=False)
         try:
-            if n > 0:   # n = 0: the scheduler answers
+            if n > 0:  # n = 0: the scheduler answers
                 client.wait_for_workers(n, timeout=max(1.0, timeout_s - (time.monotonic() - t0)))
             workers = client.scheduler_info(n_workers=-1)["workers"]
             assert len(workers) == n, workers
@@ -210,7 +234,6 @@ class LocalDaskCluster:
                     proc.wait(timeout=10)
         for _, fh in self.logs:
             fh.close()
-
 
 
 #: The signing key every test process uses (tests/conftest.py puts it in WAVEHIL_SIGNING_KEY).

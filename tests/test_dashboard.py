@@ -23,26 +23,24 @@ import numpy as np
 import pytest
 from textual.widgets import Input, Static
 
-from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.app.dashboard import dashboard_command
+from tests.support import free_base_port, leftover, signing_for_tests  # noqa: E402
+from wavehil.app.dashboard import dashboard_command, views
 from wavehil.app.dashboard.app import KEYMAP, DashboardApp, HelpScreen, keymap_markdown, keymap_rows
-from wavehil.app.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
 from wavehil.app.dashboard.commands import GE_PRESET, Commands, parse_impairment, parse_setpoint_fields
+from wavehil.app.dashboard.feed import LatestSlot, QueueFeed, ZenohFeed
 from wavehil.app.dashboard.model import DashboardState, LedgerCheck, Ring
-from wavehil.app.dashboard.waypoints import preset_waypoints
-from wavehil.app.dashboard import views
 from wavehil.app.dashboard.plot import Canvas, bar, equal_limits, heading_arrow
 from wavehil.app.dashboard.synthetic import SyntheticSystem, fill_state
+from wavehil.app.dashboard.waypoints import preset_waypoints
+from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.mavcodec import mav
 from wavehil.shared.mavendpoint import LINK_CONFIG_FLAGS, TYPE_MASK_POSITION_YAW, MavEndpoint
 from wavehil.shared.transport import Keys, local_mesh
 
-from tests.support import free_base_port, leftover, signing_for_tests  # noqa: E402
-
 ROOT = Path(__file__).resolve().parents[1]
 ROLES = frozenset({"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"})
 T_END = 12.0
-SP = (1.0, 0.5, -1.0, 0.3)          # the synthetic ground station's setpoint
+SP = (1.0, 0.5, -1.0, 0.3)  # the synthetic ground station's setpoint
 
 
 def run(coro):
@@ -205,12 +203,15 @@ def test_ledger_not_checked_for_naive_and_rebaselined_after_a_switch():
     assert check.receiver(4.0, "passive", "budget", 6.0, known=12.0, emitted=63.0) != []
 
 
-@pytest.mark.parametrize("texts, match", [
-    (("nan", "0", "-1", "0"), "N must be finite"),
-    (("1", "inf", "-1", "0"), "E must be finite"),
-    (("1", "0", "", "0"), "D is empty"),
-    (("1", "0", "-1", "abc"), "yaw 'abc' is not a number"),
-])
+@pytest.mark.parametrize(
+    "texts, match",
+    [
+        (("nan", "0", "-1", "0"), "N must be finite"),
+        (("1", "inf", "-1", "0"), "E must be finite"),
+        (("1", "0", "", "0"), "D is empty"),
+        (("1", "0", "-1", "abc"), "yaw 'abc' is not a number"),
+    ],
+)
 def test_setpoint_text_rejects(texts, match):
     with pytest.raises(ValueError, match=match):
         parse_setpoint_fields(*texts)
@@ -230,13 +231,16 @@ def test_setpoint_fields_and_limits():
     assert (msg.x, msg.y, msg.z, msg.yaw) == pytest.approx((1, 2, -3, -math.pi / 2), abs=1e-6)
 
 
-@pytest.mark.parametrize("args, match", [
-    (("", "", ""), "type a delay"),
-    (("-5", "", ""), "delay must be in"),
-    (("", "x", ""), "not a number"),
-    (("", "", "150"), "loss % must be in"),
-    (("nan", "", ""), "finite"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (("", "", ""), "type a delay"),
+        (("-5", "", ""), "delay must be in"),
+        (("", "x", ""), "not a number"),
+        (("", "", "150"), "loss % must be in"),
+        (("nan", "", ""), "finite"),
+    ],
+)
 def test_impairment_text_rejects(args, match):
     with pytest.raises(ValueError, match=match):
         parse_impairment(*args)
@@ -245,7 +249,7 @@ def test_impairment_text_rejects(args, match):
 @pytest.mark.parametrize("name, count", [("square", 6), ("circle", 18), ("figure-8", 26), ("figure8", 26)])
 def test_presets_stay_around_the_centre_and_come_back(name, count):
     centre = (1.0, -2.0, -1.5, 0.4)
-    wps = preset_waypoints(name, centre, size_m=3.0)   # square side / circle diameter / figure-8 length
+    wps = preset_waypoints(name, centre, size_m=3.0)  # square side / circle diameter / figure-8 length
     assert len(wps) == count and wps[-1] == centre
     arr = np.asarray(wps)
     assert np.all(np.hypot(arr[:, 0] - 1.0, arr[:, 1] + 2.0) <= 1.5 * math.sqrt(2) + 1e-9)
@@ -281,19 +285,37 @@ def test_keymap_lists_every_binding_once():
 
 def test_dashboard_command_forwards_transport_flags():
     class A:
-        vehicle_id, base_port, connect, zenoh_mode, multicast, zenoh_config = 4, 24000, ["tcp/h:1"], "client", True, None
+        vehicle_id, base_port, connect, zenoh_mode, multicast, zenoh_config = (
+            4,
+            24000,
+            ["tcp/h:1"],
+            "client",
+            True,
+            None,
+        )
 
     cmd = dashboard_command(A())
     assert cmd[1:4] == ["-m", "wavehil", "dashboard"]
-    assert cmd[4:] == ["--vehicle-id", "4", "--base-port", "24000", "--connect", "tcp/h:1", "--zenoh-mode",
-                       "client", "--multicast", "--parent-pid", str(os.getpid())]   # the launcher is the parent
+    assert cmd[4:] == [
+        "--vehicle-id",
+        "4",
+        "--base-port",
+        "24000",
+        "--connect",
+        "tcp/h:1",
+        "--zenoh-mode",
+        "client",
+        "--multicast",
+        "--parent-pid",
+        str(os.getpid()),
+    ]  # the launcher is the parent
     import argparse
 
     from wavehil.app.dashboard import register
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
-    args = parser.parse_args(cmd[3:])               # the dashboard accepts every flag it is given
+    args = parser.parse_args(cmd[3:])  # the dashboard accepts every flag it is given
     assert args.parent_pid == os.getpid() and args.connect == ["tcp/h:1"] and args.base_port == 24000
 
 
@@ -313,7 +335,7 @@ def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
     register(parser.add_subparsers())
     assert run_dashboard(parser.parse_args(["dashboard", "--parent-pid", "4242"])) == 0
     assert [c[:2] for c in calls] == [("watch", 4242), ("run", True)]
-    got = []                                        # the parent's death is a SIGTERM to the dashboard itself
+    got = []  # the parent's death is a SIGTERM to the dashboard itself
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: got.append(signum))
     try:
         calls[0][2]("launcher (pid 4242) gone")
@@ -325,7 +347,7 @@ def test_run_dashboard_watches_its_parent_before_the_app_runs(monkeypatch):
     assert got == [signal.SIGTERM]
     calls.clear()
     assert run_dashboard(parser.parse_args(["dashboard"])) == 0
-    assert [c[:2] for c in calls] == [("watch", None), ("run", True)]   # watch_parent(None): not watched
+    assert [c[:2] for c in calls] == [("watch", None), ("run", True)]  # watch_parent(None): not watched
 
 
 def test_cli_registers_dashboard_subcommand():
@@ -337,7 +359,7 @@ def test_cli_registers_dashboard_subcommand():
     register(parser.add_subparsers())
     args = parser.parse_args(["dashboard", "--vehicle-id", "2", "--base-port", "25000", "--rate-hz", "5"])
     assert args.vehicle_id == 2 and args.base_port == 25000 and args.rate_hz == 5 and callable(args.func)
-    assert args.parent_pid is None                  # started by hand: not watched
+    assert args.parent_pid is None  # started by hand: not watched
     assert local_mesh("dashboard", 25000).listen == ()
 
 
@@ -353,8 +375,15 @@ LOOP_BASE_LEN = mav.MAVLink_wavehil_loop_status_message.unpacker.size - 5
 
 def loop_frame(t: float, **ext) -> bytes:
     """A WAVEHIL_LOOP_STATUS of vehicle 1 at vehicle time ``t``; ``ext``: failsafe / link_silence_s."""
-    return VEH.loop_status(time_usec=int(t * 1e6), vehicle_id=1, controller="passive", receiver="budget",
-                           epsilon=6.0, period_ms=20.0, **ext)
+    return VEH.loop_status(
+        time_usec=int(t * 1e6),
+        vehicle_id=1,
+        controller="passive",
+        receiver="budget",
+        epsilon=6.0,
+        period_ms=20.0,
+        **ext,
+    )
 
 
 def fault_texts(snap) -> list[str]:
@@ -363,13 +392,13 @@ def fault_texts(snap) -> list[str]:
 
 def test_failsafe_engage_and_clear_give_one_history_entry_per_transition():
     state = DashboardState()
-    for k in range(5):                                  # link up: a period of silence at most
+    for k in range(5):  # link up: a period of silence at most
         state.ingest(1.0 + 0.02 * k, loop_frame(1.0 + 0.02 * k, failsafe=0, link_silence_s=0.02))
     snap = state.snapshot(1.1)
     assert snap.failsafe == "none" and snap.link_silence_s == pytest.approx(0.02)
     assert snap.faults == () and "link ok" in views.vehicle_panel(snap).plain
     assert views.failsafe_banner(snap) is None
-    for k in range(10):                                 # repeated HOLD frames: one entry
+    for k in range(10):  # repeated HOLD frames: one entry
         t = 3.0 + 0.1 * k
         state.ingest(t, loop_frame(t, failsafe=mav.WAVEHIL_FAILSAFE_HOLD, link_silence_s=2.0 + 0.1 * k))
     snap = state.snapshot(4.0)
@@ -386,8 +415,10 @@ def test_failsafe_engage_and_clear_give_one_history_entry_per_transition():
         state.ingest(9.0 + 0.02 * k, loop_frame(9.0 + 0.02 * k))
     snap = state.snapshot(9.1)
     assert snap.failsafe == "none" and snap.link_silence_s == 0.0
-    assert fault_texts(snap) == ["FAILSAFE HOLD: no downlink for 2.0 s",
-                                 "failsafe cleared after 6.0 s (HOLD): downlink back"]
+    assert fault_texts(snap) == [
+        "FAILSAFE HOLD: no downlink for 2.0 s",
+        "failsafe cleared after 6.0 s (HOLD): downlink back",
+    ]
     assert snap.faults[1].level == "ok" and snap.faults[1].t == 9.0
     assert "verdict ok  link ok" in views.vehicle_panel(snap).plain and views.failsafe_banner(snap) is None
     # RTL turning into LAND near home is a transition too
@@ -407,18 +438,18 @@ def test_link_quiet_is_shown_before_the_failsafe_engages():
 def test_peer_running_token_lost_and_back_gives_two_history_entries():
     state = DashboardState()
     state.set_presence({"vehicle", "ground", "netem"}, 0.5)
-    state.set_presence(ROLES, 1.0)                      # first start of the loops: not a fault
+    state.set_presence(ROLES, 1.0)  # first start of the loops: not a fault
     assert state.snapshot(1.0).faults == ()
-    for t in (2.0, 2.1, 2.2):                           # the ground loop stops, its session stays
+    for t in (2.0, 2.1, 2.2):  # the ground loop stops, its session stays
         state.set_presence(ROLES - {"ground.running"}, t)
     state.set_presence(ROLES, 4.0)
     state.set_presence(ROLES, 4.1)
     snap = state.snapshot(5.0)
     assert fault_texts(snap) == ["ground stopped (running token lost, session up)", "ground running again"]
     assert [(f.t, f.level) for f in snap.faults] == [(2.0, "error"), (4.0, "ok")]
-    state.set_presence(ROLES - {"vehicle", "vehicle.running"}, 6.0)   # the vehicle process killed
+    state.set_presence(ROLES - {"vehicle", "vehicle.running"}, 6.0)  # the vehicle process killed
     snap = state.snapshot(6.0)
-    assert fault_texts(snap)[2:] == ["vehicle gone (session lost)"]   # one entry for both tokens
+    assert fault_texts(snap)[2:] == ["vehicle gone (session lost)"]  # one entry for both tokens
     assert snap.faults[-1].level == "error"
 
 
@@ -432,7 +463,7 @@ class Traffic:
         self.feed = QueueFeed(presence=roles, threaded=False, **state_kw)
         self.state = self.feed.state
         self.system = SyntheticSystem()
-        self.k = 0                                  # next 50 Hz tick
+        self.k = 0  # next 50 Hz tick
 
     def until(self, t_end: float, silent=None) -> None:
         silent = silent or {}
@@ -448,12 +479,12 @@ class Traffic:
                 frames += self.system.vehicle(t)
             if sends("ground"):
                 frames += self.system.ground(t)
-            if self.k % 5 == 0 and sends("netem"):   # link stats at the shim's 10 Hz
+            if self.k % 5 == 0 and sends("netem"):  # link stats at the shim's 10 Hz
                 frames += self.system.link(t)
             for _, payload in frames:
                 self.state.ingest(t, payload)
             if self.k % 5 == 0:
-                self.feed.pump.frame(t)             # set_presence(roles, t) and a snapshot, as the thread does
+                self.feed.pump.frame(t)  # set_presence(roles, t) and a snapshot, as the thread does
             self.k += 1
 
     def faults(self) -> list[tuple[float, str, str]]:
@@ -463,9 +494,10 @@ class Traffic:
 def test_vehicle_silent_4_s_with_its_tokens_up_is_stalled_then_back_never_gone():
     tr = Traffic()
     tr.until(2.0)
-    assert tr.faults() == [] and tr.state.snapshot(2.0).health == dict.fromkeys(("vehicle", "ground", "netem"),
-                                                                                  "running")
-    tr.until(4.0, silent={"vehicle": (2.0, 6.0)})   # SIGSTOP: nothing for 4 s, the session stays up
+    assert tr.faults() == [] and tr.state.snapshot(2.0).health == dict.fromkeys(
+        ("vehicle", "ground", "netem"), "running"
+    )
+    tr.until(4.0, silent={"vehicle": (2.0, 6.0)})  # SIGSTOP: nothing for 4 s, the session stays up
     snap = tr.state.snapshot(4.0)
     assert snap.health == {"vehicle": "stalled", "ground": "running", "netem": "running"}
     assert views.role_state(snap, "vehicle") == ("●", "bold yellow")
@@ -477,8 +509,10 @@ def test_vehicle_silent_4_s_with_its_tokens_up_is_stalled_then_back_never_gone()
     assert tr.faults() == [(3.02, "vehicle stalled (silent 1.0 s, session up)", "warning")]
     tr.until(10.0, silent={"vehicle": (2.0, 6.0)})
     snap = tr.state.snapshot(10.0)
-    assert tr.faults() == [(3.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
-                           (6.0, "vehicle back after 4.0 s stalled", "ok")]
+    assert tr.faults() == [
+        (3.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
+        (6.0, "vehicle back after 4.0 s stalled", "ok"),
+    ]
     assert snap.health["vehicle"] == "running" and views.role_state(snap, "vehicle") == ("●", "bold green")
     assert "vehicle running heard < 1 s" in views.process_panel(snap).plain
     assert tr.state.health.counts["vehicle"] == {"stalls": 1, "longest_stall_s": 4.0, "gone": 0}
@@ -489,19 +523,24 @@ def test_lost_tokens_are_one_gone_entry_and_a_restart_one_running_again():
     tr = Traffic()
     tr.until(2.0)
     killed = ROLES - {"vehicle", "vehicle.running"}
-    tr.feed.roles = set(killed)                      # kill -9: both tokens go (seen at the 2.1 s frame)
+    tr.feed.roles = set(killed)  # kill -9: both tokens go (seen at the 2.1 s frame)
     tr.until(8.0, silent={"vehicle": (2.0, math.inf)})
     snap = tr.state.snapshot(8.0)
-    assert tr.faults() == [(2.1, "vehicle gone (session lost)", "error")]   # no "stalled", no second "gone"
+    assert tr.faults() == [(2.1, "vehicle gone (session lost)", "error")]  # no "stalled", no second "gone"
     assert snap.health["vehicle"] == "gone"
-    assert views.role_state(snap, "vehicle") == ("○", "red") and views.role_word(snap, "vehicle") == ("gone", "bold red")
-    tr.feed.roles = set(killed | {"vehicle"})        # restarted: its session first ...
+    assert views.role_state(snap, "vehicle") == ("○", "red") and views.role_word(snap, "vehicle") == (
+        "gone",
+        "bold red",
+    )
+    tr.feed.roles = set(killed | {"vehicle"})  # restarted: its session first ...
     tr.until(8.4, silent={"vehicle": (2.0, math.inf)})
-    tr.feed.roles = set(ROLES)                       # ... then its loop, and data again
+    tr.feed.roles = set(ROLES)  # ... then its loop, and data again
     tr.until(12.0, silent={"vehicle": (2.0, 8.6)})
-    assert tr.faults() == [(2.1, "vehicle gone (session lost)", "error"),
-                           (8.1, "vehicle session back", "ok"),
-                           (8.5, "vehicle running again", "ok")]
+    assert tr.faults() == [
+        (2.1, "vehicle gone (session lost)", "error"),
+        (8.1, "vehicle session back", "ok"),
+        (8.5, "vehicle running again", "ok"),
+    ]
     assert tr.state.snapshot(12.0).health["vehicle"] == "running"
     # both tokens back at once: one entry; then a stall of the restarted vehicle is told as usual
     tr.feed.roles = set(killed)
@@ -509,10 +548,12 @@ def test_lost_tokens_are_one_gone_entry_and_a_restart_one_running_again():
     tr.feed.roles = set(ROLES)
     tr.until(14.0, silent={"vehicle": (12.0, 13.3)})
     tr.until(16.0, silent={"vehicle": (14.0, 15.5)})
-    assert tr.faults()[3:] == [(12.1, "vehicle gone (session lost)", "error"),
-                               (13.1, "vehicle running again", "ok"),
-                               (15.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
-                               (15.5, "vehicle back after 1.5 s stalled", "ok")]
+    assert tr.faults()[3:] == [
+        (12.1, "vehicle gone (session lost)", "error"),
+        (13.1, "vehicle running again", "ok"),
+        (15.02, "vehicle stalled (silent 1.0 s, session up)", "warning"),
+        (15.5, "vehicle back after 1.5 s stalled", "ok"),
+    ]
     assert tr.state.health.counts["vehicle"] == {"stalls": 1, "longest_stall_s": 1.5, "gone": 2}
 
 
@@ -520,10 +561,12 @@ def test_a_stall_that_ends_in_a_lost_session_is_stalled_then_gone():
     tr = Traffic()
     tr.until(2.0)
     tr.until(5.0, silent={"ground": (2.0, math.inf)})
-    tr.feed.roles = set(ROLES - {"ground", "ground.running"})   # the lease expired
+    tr.feed.roles = set(ROLES - {"ground", "ground.running"})  # the lease expired
     tr.until(7.0, silent={"ground": (2.0, math.inf)})
-    assert tr.faults() == [(3.02, "ground stalled (silent 1.0 s, session up)", "warning"),
-                           (5.1, "ground gone (session lost)", "error")]
+    assert tr.faults() == [
+        (3.02, "ground stalled (silent 1.0 s, session up)", "warning"),
+        (5.1, "ground gone (session lost)", "error"),
+    ]
     assert tr.state.health.counts["ground"] == {"stalls": 1, "longest_stall_s": 0.0, "gone": 1}
 
 
@@ -535,11 +578,13 @@ def test_a_stopped_loop_is_stopped_not_also_stalled():
     snap = tr.state.snapshot(6.0)
     assert tr.faults() == [(2.1, "netem stopped (running token lost, session up)", "error")]
     assert views.role_word(snap, "netem") == ("up", "yellow") and views.role_state(snap, "netem") == ("◐", "yellow")
-    tr.feed.roles = set(ROLES)                      # running again, but silent: judged afresh from then
+    tr.feed.roles = set(ROLES)  # running again, but silent: judged afresh from then
     tr.until(8.0, silent={"netem": (2.0, 7.5)})
-    assert tr.faults()[1:] == [(6.1, "netem running again", "ok"),
-                               (7.12, "netem stalled (silent 1.0 s, session up)", "warning"),
-                               (7.5, "netem back after 1.4 s stalled", "ok")]
+    assert tr.faults()[1:] == [
+        (6.1, "netem running again", "ok"),
+        (7.12, "netem stalled (silent 1.0 s, session up)", "warning"),
+        (7.5, "netem back after 1.4 s stalled", "ok"),
+    ]
 
 
 def test_a_silence_seen_only_between_two_receipts_is_one_stall():
@@ -550,14 +595,15 @@ def test_a_silence_seen_only_between_two_receipts_is_one_stall():
     state.ingest(5.0, loop_frame(5.0))
     assert [(f.t, f.text, f.level) for f in state.snapshot(5.0).faults] == [
         (5.0, "vehicle stalled (silent 4.0 s, session up)", "warning"),
-        (5.0, "vehicle back after 4.0 s stalled", "ok")]
+        (5.0, "vehicle back after 4.0 s stalled", "ok"),
+    ]
 
 
 def test_data_without_a_running_token_is_never_called_stalled():
     """Without a ``<role>.running`` token the dashboard cannot say "session up": no stall entries."""
     state = DashboardState()
     state.ingest(1.0, loop_frame(1.0))
-    state.ingest(5.0, loop_frame(5.0))              # 4 s of silence, no liveliness at all
+    state.ingest(5.0, loop_frame(5.0))  # 4 s of silence, no liveliness at all
     snap = state.snapshot(10.0)
     assert snap.faults == () and snap.health["vehicle"] == "stalled"
     assert views.role_word(snap, "vehicle") == ("absent", "")
@@ -566,13 +612,13 @@ def test_data_without_a_running_token_is_never_called_stalled():
 def test_stall_threshold_is_well_above_every_publish_period():
     import inspect
 
-    from wavehil.netem.shim import Shim
     from wavehil.app.health import DEFAULT_STALL_AFTER_S
+    from wavehil.netem.shim import Shim
 
     stats_period_s = inspect.signature(Shim.__init__).parameters["stats_period_s"].default
     assert DashboardState().health.stall_after_s == DEFAULT_STALL_AFTER_S
     assert 5 * stats_period_s <= DEFAULT_STALL_AFTER_S, "the shim's link stats would look like stalls"
-    assert 5 * (1 / 50) <= DEFAULT_STALL_AFTER_S                      # vehicle telemetry and ground status
+    assert 5 * (1 / 50) <= DEFAULT_STALL_AFTER_S  # vehicle telemetry and ground status
     assert DashboardState(stall_after_s=3.0).health.stall_after_s == 3.0
     with pytest.raises(ValueError, match="stall_after_s"):
         DashboardState(stall_after_s=0.0)
@@ -582,19 +628,31 @@ def test_blackout_start_and_end_per_direction():
     state = DashboardState()
 
     def stats(t, direction, active, blackout_dropped=0):
-        state.ingest(t, NET.link_stats(time_usec=int(t * 1e6), vehicle_id=1, direction=direction, sent=int(50 * t),
-                                       blackout_active=active, blackout_dropped=blackout_dropped))
+        state.ingest(
+            t,
+            NET.link_stats(
+                time_usec=int(t * 1e6),
+                vehicle_id=1,
+                direction=direction,
+                sent=int(50 * t),
+                blackout_active=active,
+                blackout_dropped=blackout_dropped,
+            ),
+        )
 
     stats(1.0, 0, False)
     stats(1.0, 1, False)
-    for k in range(5):                                  # 0 → 1 on the uplink, repeated
+    for k in range(5):  # 0 → 1 on the uplink, repeated
         stats(2.0 + 0.1 * k, 0, True, 5 * k)
         stats(2.0 + 0.1 * k, 1, False)
     snap = state.snapshot(2.5)
     assert fault_texts(snap) == ["uplink blackout started"]
-    assert "now link" not in views.faults_panel(snap).plain                # failsafe not reported here
-    assert "uplink BLACKOUT" in views.faults_panel(snap).plain and "downlink BLACKOUT" not in views.faults_panel(snap).plain
-    stats(12.0, 0, False, 500)                          # 1 → 0
+    assert "now link" not in views.faults_panel(snap).plain  # failsafe not reported here
+    assert (
+        "uplink BLACKOUT" in views.faults_panel(snap).plain
+        and "downlink BLACKOUT" not in views.faults_panel(snap).plain
+    )
+    stats(12.0, 0, False, 500)  # 1 → 0
     stats(12.1, 0, False, 500)
     snap = state.snapshot(12.1)
     assert fault_texts(snap) == ["uplink blackout started", "uplink blackout ended after 10.0 s (500 dropped)"]
@@ -604,12 +662,23 @@ def test_blackout_start_and_end_per_direction():
 
 def test_ground_rejected_counter_is_summarised_at_most_once_a_second():
     state = DashboardState()
-    for t, rejected in ((1.0, 3), (1.2, 5), (1.5, 9), (2.0, 9), (2.3, 12), (2.4, 12),
-                        (5.0, 0), (7.0, 1)):             # 5.0: the ground station restarted
+    for t, rejected in (
+        (1.0, 3),
+        (1.2, 5),
+        (1.5, 9),
+        (2.0, 9),
+        (2.3, 12),
+        (2.4, 12),
+        (5.0, 0),
+        (7.0, 1),
+    ):  # 5.0: the ground station restarted
         state.ingest(t, GND.ground_status(time_usec=int(t * 1e6), vehicle_id=1, rejected=rejected))
     snap = state.snapshot(7.0)
-    assert fault_texts(snap) == ["ground rejected +2 frames (5 total)", "ground rejected +7 frames (12 total)",
-                                 "ground rejected +1 frames (1 total)"]
+    assert fault_texts(snap) == [
+        "ground rejected +2 frames (5 total)",
+        "ground rejected +7 frames (12 total)",
+        "ground rejected +1 frames (1 total)",
+    ]
     assert [f.t for f in snap.faults] == [1.2, 2.3, 7.0]
 
 
@@ -630,13 +699,13 @@ def test_loop_status_without_extension_bytes_reads_as_no_failsafe():
     trimmed) means failsafe NONE, silence 0, as the receiver zero-fills; only a message object of a
     dialect without the fields at all leaves the state unknown."""
     system = SyntheticSystem()
-    system.failsafe = None                              # an older vehicle: no failsafe / link_silence_s
+    system.failsafe = None  # an older vehicle: no failsafe / link_silence_s
     state = DashboardState()
     payload = system.vehicle(1.0)[-1][1]
-    assert payload[1] <= LOOP_BASE_LEN                  # the payload length: no extension bytes
+    assert payload[1] <= LOOP_BASE_LEN  # the payload length: no extension bytes
     state.ingest(1.0, payload)
     snap = state.snapshot(1.0)
-    assert snap.controller == "passive" and snap.lemma_checks == 1      # the rest of the frame is used
+    assert snap.controller == "passive" and snap.lemma_checks == 1  # the rest of the frame is used
     assert snap.failsafe == "none" and snap.link_silence_s == 0.0 and snap.faults == ()
     assert "verdict ok  link ok" in views.vehicle_panel(snap).plain
     assert views.failsafe_banner(snap) is None
@@ -672,13 +741,14 @@ def test_failsafe_banner_flight_panel_and_faults_page_in_the_app():
             assert "t   12.0 s    0 s ago  ground stopped (running token lost, session up)" in text
             order = [text.index(s) for s in ("FAILSAFE HOLD: no downlink", "ground stopped")]
             assert order == sorted(order), "newest last"
-            feed.state.ingest(T_END + 5, SyntheticSystem().vehicle(T_END + 5)[-1][1])   # downlink back
+            feed.state.ingest(T_END + 5, SyntheticSystem().vehicle(T_END + 5)[-1][1])  # downlink back
             feed.roles = set(ROLES)
             await frame(app, pilot, T_END + 5)
             text = app.export_text()
             assert "now link ok" in text and "FAILSAFE HOLD (no downlink" not in text
             assert "failsafe cleared after 5.0 s (HOLD): downlink back" in text and "ground running again" in text
             assert "5 s ago  FAILSAFE HOLD: no downlink" in text
+
     run(go())
 
 
@@ -700,6 +770,7 @@ def test_setpoint_form_typed_and_sent():
             assert "sent N +2.00 E -1.00 D -2.50" in app.export_text()
             await pilot.press("escape")
             assert app.focused is None
+
     run(go())
 
 
@@ -712,7 +783,7 @@ NUDGES = [
     (("pagedown",), (1.0, 0.5, -0.5, 0.3)),
     (("right_square_bracket",), (1.0, 0.5, -1.0, 0.3 + math.radians(15))),
     (("left_square_bracket",), (1.0, 0.5, -1.0, 0.3 - math.radians(15))),
-    (("up", "up", "left"), (2.0, 0.0, -1.0, 0.3)),      # nudges accumulate on what we sent
+    (("up", "up", "left"), (2.0, 0.0, -1.0, 0.3)),  # nudges accumulate on what we sent
     (("h",), (0.0, 0.0, 0.0, 0.0)),
 ]
 
@@ -721,13 +792,14 @@ def test_nudge_and_home_keys():
     async def go():
         async with Harness() as (app, pilot, feed):
             for keys, expected in NUDGES:
-                app.commands.commanded = None           # start each case from the ground's setpoint
+                app.commands.commanded = None  # start each case from the ground's setpoint
                 feed.sent.clear()
                 await pilot.press(*keys)
                 msgs = sent_messages(feed, "wavehil/1/setpoint")
                 assert len(msgs) == len(keys), keys
                 m = msgs[-1]
                 assert (m.x, m.y, m.z, m.yaw) == pytest.approx(expected, abs=1e-6), keys
+
     run(go())
 
 
@@ -746,6 +818,7 @@ def test_preset_trajectories_publish_successive_waypoints():
                 for g, w in zip(got, want):
                     assert g == pytest.approx(w, abs=1e-5), name
                 assert f"{name} finished" in app.export_text()
+
     run(go())
 
 
@@ -759,13 +832,14 @@ def test_stop_trajectory_key():
             assert not app.runner.active
             await pilot.pause(0.3)
             assert len(feed.sent) == 1
+
     run(go())
 
 
 def test_waypoint_list_add_fly_clear():
     async def go():
         async with Harness() as (app, pilot, feed):
-            await pilot.press("w")                      # nothing to fly yet
+            await pilot.press("w")  # nothing to fly yet
             assert feed.sent == [] and "no waypoint list" in app.export_text()
             for values in (("2", "0", "-1", "0"), ("2", "2", "-1.5", "45")):
                 for wid, text in zip(("sp-n", "sp-e", "sp-d", "sp-yaw"), values):
@@ -782,6 +856,7 @@ def test_waypoint_list_add_fly_clear():
             assert got[1] == pytest.approx((2, 2, -1.5, math.radians(45)), abs=1e-6)
             await pilot.press("x")
             assert app.runner.waypoints == [] and "no waypoints" in app.export_text()
+
     run(go())
 
 
@@ -795,21 +870,22 @@ def test_direction_selector_and_delay_steps():
     async def go():
         async with Harness() as (app, pilot, feed):
             await pilot.press("plus")
-            await pilot.press("u", "minus")             # up only
-            await pilot.press("u", "plus")              # down only
-            await pilot.press("u")                      # back to both
+            await pilot.press("u", "minus")  # up only
+            await pilot.press("u", "plus")  # down only
+            await pilot.press("u")  # back to both
             assert app.direction == "both"
             msgs = link_msgs(feed)
             assert [m.direction for m in msgs] == [2, 0, 1]
-            assert [m.delay_ms for m in msgs] == [250.0, 150.0, 250.0]   # from the configured 200 ms
+            assert [m.delay_ms for m in msgs] == [250.0, 150.0, 250.0]  # from the configured 200 ms
             assert all(m.flags == LINK_CONFIG_FLAGS["delay_ms"] for m in msgs)
+
     run(go())
 
 
 def test_impairment_form_applies_delay_jitter_loss():
     async def go():
         async with Harness() as (app, pilot, feed):
-            await pilot.press("u")                      # up
+            await pilot.press("u")  # up
             await pilot.press("i")
             assert app.page == "link" and app.focused.id == "imp-delay"
             await pilot.press("3", "0", "0", "tab", "2", "5", "tab", "1", "2", ".", "5", "enter")
@@ -825,6 +901,7 @@ def test_impairment_form_applies_delay_jitter_loss():
             m = link_msgs(feed)[-1]
             assert m.flags == LINK_CONFIG_FLAGS["delay_ms"] and m.delay_ms == 40
             assert "up: delay 40ms" in app.export_text()
+
     run(go())
 
 
@@ -833,15 +910,17 @@ def test_burst_blackout_reset_keys():
         async with Harness() as (app, pilot, feed):
             await pilot.press("g", "b")
             await type_into(pilot, app, "imp-blackout", "5.5")
-            await pilot.press("enter")                  # enter in the blackout field starts it
+            await pilot.press("enter")  # enter in the blackout field starts it
             await pilot.press("escape", "n")
             ge, b1, b2, reset = link_msgs(feed)
             assert ge.flags == mav.WAVEHIL_LINK_CONFIG_FLAG_GE and ge.direction == 2
             assert (ge.ge_p, ge.ge_r, ge.ge_loss_bad, ge.ge_loss_good) == pytest.approx(
-                tuple(GE_PRESET[k] for k in ("ge_p", "ge_r", "ge_loss_bad", "ge_loss_good")), abs=1e-6)
+                tuple(GE_PRESET[k] for k in ("ge_p", "ge_r", "ge_loss_bad", "ge_loss_good")), abs=1e-6
+            )
             assert b1.flags == mav.WAVEHIL_LINK_CONFIG_FLAG_BLACKOUT and b1.blackout_s == 2.0
             assert b2.blackout_s == 5.5
             assert reset.reset == 1 and reset.flags == 0
+
     run(go())
 
 
@@ -860,6 +939,7 @@ def test_controller_switch_and_naive_banner():
             assert "NAIVE controller (vehicle): NOT passive" in text and "NAIVE" in text.splitlines()[0]
             await pilot.press("m")
             assert sent_messages(feed, "wavehil/1/mode")[-1].controller == 0
+
     run(go())
 
 
@@ -877,6 +957,7 @@ def test_alarm_banner_and_acknowledge_key():
             assert "PASSIVITY VIOLATED" not in app.export_text()
             await pilot.press("3")
             assert "no violation since acknowledgement #1" in app.export_text()
+
     run(go())
 
 
@@ -892,14 +973,20 @@ def test_pause_freezes_the_view_and_resume_shows_latest():
             await pilot.press("p")
             assert app.updates == shown + 1 and app.snapshot.setpoint == pytest.approx((3, 3, -2, 0))
             assert "PAUSED" not in app.export_text()
+
     run(go())
 
 
 def test_page_keys_and_help_screen_and_quit():
     async def go():
         async with Harness() as (app, pilot, feed):
-            titles = {"1": "Vehicle", "2": "Link per direction", "3": "Passivity ledgers", "4": "Waypoints & presets",
-                      "5": "Fault history"}
+            titles = {
+                "1": "Vehicle",
+                "2": "Link per direction",
+                "3": "Passivity ledgers",
+                "4": "Waypoints & presets",
+                "5": "Fault history",
+            }
             for key, title in titles.items():
                 await pilot.press(key)
                 text = app.export_text()
@@ -910,7 +997,7 @@ def test_page_keys_and_help_screen_and_quit():
             assert isinstance(app.screen, HelpScreen)
             assert "wavehil dashboard — keys" in app.export_text()
             body = app.screen.query_one("#help-body", Static).render()
-            for keys, what in keymap_rows():      # every key is listed (the body scrolls at 80×24)
+            for keys, what in keymap_rows():  # every key is listed (the body scrolls at 80×24)
                 assert keys in str(body) and what in str(body)
             scroll = app.screen.query_one("#help-scroll")
             assert scroll.max_scroll_y > 0
@@ -921,6 +1008,7 @@ def test_page_keys_and_help_screen_and_quit():
             await pilot.press("q")
             await pilot.pause()
             assert not app.is_running
+
     run(go())
 
 
@@ -929,30 +1017,35 @@ def test_help_blocks_other_keys_survives_updates_and_ctrl_c_quits():
         async with Harness() as (app, pilot, feed):
             await pilot.press("f1")
             assert isinstance(app.screen, HelpScreen)
-            await pilot.press("m", "h", "up")          # no command while the help is open
+            await pilot.press("m", "h", "up")  # no command while the help is open
             assert feed.sent == []
             feed.state.ingest(T_END + 1, SyntheticSystem(setpoint=(2, 2, -2, 0)).ground(T_END + 1)[0][1])
-            await frame(app, pilot, T_END + 1)          # the main screen keeps updating underneath
+            await frame(app, pilot, T_END + 1)  # the main screen keeps updating underneath
             assert app.snapshot.setpoint == pytest.approx((2, 2, -2, 0))
-            await pilot.press("q")                      # q closes the help first
+            await pilot.press("q")  # q closes the help first
             assert not isinstance(app.screen, HelpScreen) and app.is_running
             await pilot.press("ctrl+c")
             await pilot.pause()
             assert not app.is_running
+
     run(go())
 
 
 def test_run_dashboard_rejects_bad_flags_before_opening_zenoh():
     import argparse
 
-    from wavehil.app.flags import CliError
     from wavehil.app.dashboard import register
     from wavehil.app.dashboard.app import run_dashboard
+    from wavehil.app.flags import CliError
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())
-    for argv, match in ((["--home", "1,2"], "--home expects"), (["--home", "99,0,0,0"], "geofence"),
-                        (["--rate-hz", "0"], "--rate-hz"), (["--geofence-m", "-1"], "geofence_m")):
+    for argv, match in (
+        (["--home", "1,2"], "--home expects"),
+        (["--home", "99,0,0,0"], "geofence"),
+        (["--rate-hz", "0"], "--rate-hz"),
+        (["--geofence-m", "-1"], "geofence_m"),
+    ):
         with pytest.raises(CliError, match=match):
             run_dashboard(parser.parse_args(["dashboard", *argv]))
 
@@ -961,7 +1054,7 @@ def test_run_dashboard_rejects_bad_flags_before_opening_zenoh():
 def test_setpoint_outside_geofence_or_nan_publishes_nothing():
     async def go():
         async with Harness(limits=SetpointLimits(geofence_m=1.2, min_altitude_m=-5)) as (app, pilot, feed):
-            await pilot.press("up")                     # (1.5, 0.5) is 1.58 m out: beyond the 1.2 m fence
+            await pilot.press("up")  # (1.5, 0.5) is 1.58 m out: beyond the 1.2 m fence
             assert feed.sent == []
             await pilot.press("4")
             assert "✗ setpoint N=1.5, E=0.5 is outside the 1.2 m geofence" in app.export_text()
@@ -973,9 +1066,10 @@ def test_setpoint_outside_geofence_or_nan_publishes_nothing():
             await type_into(pilot, app, "sp-n", "5")
             await pilot.press("enter")
             assert feed.sent == [] and "outside the 1.2 m geofence" in app.export_text()
-            await pilot.press("escape", "r")            # the square leaves the fence: rejected before flying
+            await pilot.press("escape", "r")  # the square leaves the fence: rejected before flying
             assert feed.sent == [] and not app.runner.active
             assert "waypoint 1:" in app.export_text()
+
     run(go())
 
 
@@ -991,6 +1085,7 @@ def test_bad_impairment_values_publish_nothing():
             await type_into(pilot, app, "imp-blackout", "-1")
             await pilot.press("enter")
             assert feed.sent == [] and "✗ blackout must be in (0, 600] s" in app.export_text()
+
     run(go())
 
 
@@ -1013,23 +1108,44 @@ def test_screens_80x24_deterministic():
                 assert needle in top
             assert top.rstrip().endswith("⇄both"), top
             flight = "\n".join(pages["1"])
-            for needle in ("N   +0.97  E   +0.53  D   -1.00 m", "ψ   +17.2°", "3.07N SAT", "verdict ok  link ok",
-                           "t 12.0 s",
-                           "sp  +1.00  +0.50  -1.00 ψ +17°", "N–E map", "m across", "sp  +1.00m", "ψ  +17.18°"):
+            for needle in (
+                "N   +0.97  E   +0.53  D   -1.00 m",
+                "ψ   +17.2°",
+                "3.07N SAT",
+                "verdict ok  link ok",
+                "t 12.0 s",
+                "sp  +1.00  +0.50  -1.00 ψ +17°",
+                "N–E map",
+                "m across",
+                "sp  +1.00m",
+                "ψ  +17.18°",
+            ):
                 assert needle in flight, needle
             link = "\n".join(pages["2"])
-            for needle in ("200 │ 200.4 / 201.6", "10.0 │ 5 s 10.0", "reord 1  dup 2  corrupt 1", "600 / 531",
-                           "3 at ground", "applies to (u):  both"):
+            for needle in (
+                "200 │ 200.4 / 201.6",
+                "10.0 │ 5 s 10.0",
+                "reord 1  dup 2  corrupt 1",
+                "600 / 531",
+                "3 at ground",
+                "applies to (u):  both",
+            ):
                 assert needle in link, needle
             passivity = "\n".join(pages["3"])
-            for needle in ("up                 48        47.2      45.312      1.888  ✓ budget", "Lemma 1",
-                           "601 checks", "no violation since the dashboard started", "vehicle running heard < 1 s",
-                           "step late p99 0.85 ms",
-                           "ground: setpoint 1.00"):
+            for needle in (
+                "up                 48        47.2      45.312      1.888  ✓ budget",
+                "Lemma 1",
+                "601 checks",
+                "no violation since the dashboard started",
+                "vehicle running heard < 1 s",
+                "step late p99 0.85 ms",
+                "ground: setpoint 1.00",
+            ):
                 assert needle in passivity, needle
             command = "\n".join(pages["4"])
             for needle in ("now +1.00 +0.50 -1.00 +17°", "fence 50 m  alt -5..30 m", "controller PASSIVE"):
                 assert needle in command, needle
+
     run(go())
 
 
@@ -1039,17 +1155,29 @@ def test_full_layout_on_a_big_terminal_shows_every_panel():
             assert app.full_layout
             lines = _check_frame(app.export_text(), (160, 48))
             text = "\n".join(lines)
-            for title in ("Vehicle", "N–E map", "N E D ψ vs setpoint", "Link per direction", "Impairments",
-                          "Passivity ledgers", "Processes", "Setpoint", "Waypoints", "Controller", "Fault history"):
+            for title in (
+                "Vehicle",
+                "N–E map",
+                "N E D ψ vs setpoint",
+                "Link per direction",
+                "Impairments",
+                "Passivity ledgers",
+                "Processes",
+                "Setpoint",
+                "Waypoints",
+                "Controller",
+                "Fault history",
+            ):
                 assert title in text, title
             assert "no faults since the dashboard started" in text
-            assert "1 Flight" not in text          # no page bar: everything is on screen
-            await pilot.press("o")                  # waypoints appear on the map as digits
+            assert "1 Flight" not in text  # no page bar: everything is on screen
+            await pilot.press("o")  # waypoints appear on the map as digits
             await frame(app, pilot)
             assert "circle: 18 points" in app.export_text()
             await pilot.resize_terminal(80, 24)
             await pilot.pause()
             assert not app.full_layout and "1 Flight" in app.export_text()
+
     run(go())
 
 
@@ -1071,12 +1199,12 @@ def test_ten_thousand_messages_give_a_bounded_number_of_ui_updates():
             n = 0
             k = 0
             while n < 10000:
-                t = k / 1000.0                      # a 1 kHz source, delivered as fast as possible
+                t = k / 1000.0  # a 1 kHz source, delivered as fast as possible
                 for _, payload in system.vehicle(t, position_only=True):
                     feed.put(payload)
                     n += 1
                 k += 1
-            last_n = float(np.float32(system._state((k - 1) / 1000.0)[0]))   # LOCAL_POSITION_NED is float32
+            last_n = float(np.float32(system._state((k - 1) / 1000.0)[0]))  # LOCAL_POSITION_NED is float32
             assert await wait_until(pilot, lambda: feed.inbox.empty() and app.snapshot.position[0] == last_n, 20.0)
             await pilot.pause(0.3)
             elapsed = time.monotonic() - t0
@@ -1085,6 +1213,7 @@ def test_ten_thousand_messages_give_a_bounded_number_of_ui_updates():
             assert 1 <= app.received_updates <= bound, (app.received_updates, elapsed)
             assert app.updates == app.received_updates
             assert app.snapshot.series.shape[0] == feed.state.series.capacity  # 10 s at 1 kHz > 6000 rows kept
+
     run(go())
 
 
@@ -1100,11 +1229,13 @@ def _seen(app, t0: float, log_path: Path | None = None) -> str:
     s = app.snapshot
     ages = {k: round(v, 1) for k, v in sorted(s.heard_age_s.items())}
     faults = "".join(f"\n    t+{f.t - t0:6.1f} s [{f.level}] {f.text}" for f in s.faults) or " (none)"
-    out = (f"\n  {time.monotonic() - t0:.1f} s after the launch"
-           f"\n  presence {sorted(s.presence)}\n  health {s.health}  heard ages {ages}"
-           f"\n  controller vehicle {s.controller!r} ground {s.ground_controller!r}  failsafe {s.failsafe!r}"
-           f"\n  position {s.position}  setpoint {s.setpoint}  links {sorted(s.links)}"
-           f"\n  fault history:{faults}\n  events {list(s.events)}")
+    out = (
+        f"\n  {time.monotonic() - t0:.1f} s after the launch"
+        f"\n  presence {sorted(s.presence)}\n  health {s.health}  heard ages {ages}"
+        f"\n  controller vehicle {s.controller!r} ground {s.ground_controller!r}  failsafe {s.failsafe!r}"
+        f"\n  position {s.position}  setpoint {s.setpoint}  links {sorted(s.links)}"
+        f"\n  fault history:{faults}\n  events {list(s.events)}"
+    )
     if log_path is not None and log_path.exists():
         tail = log_path.read_text(errors="replace").splitlines()[-15:]
         out += "\n  wavehil up output (last lines):" + "".join(f"\n    {line}" for line in tail)
@@ -1116,16 +1247,27 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
     base = free_base_port()
     # the run must outlast every wait below (worst case ~45 s after the vehicle is seen): a run that
     # ends mid-test would look like a lost vehicle.  The test stops it with SIGINT when done.
-    cmd = [sys.executable, "-m", "wavehil", "up", "--headless", "--duration", "120", "--base-port", str(base),
-           "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "wavehil",
+        "up",
+        "--headless",
+        "--duration",
+        "120",
+        "--base-port",
+        str(base),
+        "--quiet",
+    ]
     log_path = tmp_path / "up.log"
     t0 = time.monotonic()
     with open(log_path, "wb") as log:
-        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+        )
     try:
         deadline = time.monotonic() + 45
-        while not _port_open(base + 2):                  # the vehicle listens
+        while not _port_open(base + 2):  # the vehicle listens
             assert proc.poll() is None, f"wavehil up exited early ({proc.returncode}): {log_path.read_text()}"
             assert time.monotonic() < deadline, f"the vehicle does not listen after 45 s: {log_path.read_text()}"
             time.sleep(0.1)
@@ -1135,12 +1277,15 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
             app = DashboardApp(feed)
             try:
                 async with app.run_test(size=(100, 30)) as pilot:
+
                     def seen() -> str:
                         return _seen(app, t0, log_path)
 
-                    assert await wait_until(pilot, lambda: "vehicle.running" in app.snapshot.presence
-                                            and math.isfinite(app.snapshot.position[0]), 40.0), \
-                        f"vehicle not seen:{seen()}"
+                    assert await wait_until(
+                        pilot,
+                        lambda: "vehicle.running" in app.snapshot.presence and math.isfinite(app.snapshot.position[0]),
+                        40.0,
+                    ), f"vehicle not seen:{seen()}"
                     await pilot.press("s")
                     for wid, text in zip(("sp-n", "sp-e", "sp-d", "sp-yaw"), ("1", "0.5", "-1", "0")):
                         await type_into(pilot, app, wid, text)
@@ -1149,27 +1294,37 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
 
                     def arrived():
                         s = app.snapshot
-                        return (s.setpoint is not None and s.setpoint[:3] == pytest.approx(target, abs=1e-6)
-                                and math.dist(s.position, target) < 0.3)
+                        return (
+                            s.setpoint is not None
+                            and s.setpoint[:3] == pytest.approx(target, abs=1e-6)
+                            and math.dist(s.position, target) < 0.3
+                        )
 
                     assert await wait_until(pilot, arrived, 20.0), f"not arrived at {target}:{seen()}"
                     # the energy ledgers must hold; Lemma 1 may dip only after rotor saturation
                     # (its assumption), and the alarm must then say so
                     alarm = app.snapshot.alarm
-                    assert not alarm.latched or all("rotors saturated" in a for a in (alarm.first, alarm.last)), \
+                    assert not alarm.latched or all("rotors saturated" in a for a in (alarm.first, alarm.last)), (
                         f"{alarm}{seen()}"
+                    )
                     assert app.snapshot.controller == "passive" and app.snapshot.links, seen()
                     # the other two command channels reach the shim and the loop
-                    await pilot.press("escape", "plus", "b")   # leave the form; +50 ms both ways; 2 s blackout
-                    assert await wait_until(pilot, lambda: all(
-                        v.delay_ms == 50 for v in app.snapshot.links.values()) and any(
-                        v.blackout_active for v in app.snapshot.links.values()), 8.0), \
-                        f"no +50 ms and blackout on the links {app.snapshot.links}:{seen()}"
+                    await pilot.press("escape", "plus", "b")  # leave the form; +50 ms both ways; 2 s blackout
+                    assert await wait_until(
+                        pilot,
+                        lambda: (
+                            all(v.delay_ms == 50 for v in app.snapshot.links.values())
+                            and any(v.blackout_active for v in app.snapshot.links.values())
+                        ),
+                        8.0,
+                    ), f"no +50 ms and blackout on the links {app.snapshot.links}:{seen()}"
                     await pilot.press("m")
                     # 15 s: a loaded CI machine once missed 8 s (the message says what was seen)
-                    assert await wait_until(pilot, lambda: app.snapshot.controller == "naive"
-                                            and app.snapshot.ground_controller == "naive", 15.0), \
-                        f"the switch to naive was not confirmed:{seen()}"
+                    assert await wait_until(
+                        pilot,
+                        lambda: app.snapshot.controller == "naive" and app.snapshot.ground_controller == "naive",
+                        15.0,
+                    ), f"the switch to naive was not confirmed:{seen()}"
                     assert "NAIVE controller (vehicle and ground)" in app.export_text(), seen()
                     # late is fine (stalled → back); a lost session is not
                     gone = [f.text for f in app.snapshot.faults if " gone " in f.text or "stopped" in f.text]

@@ -8,8 +8,6 @@ LOCAL_POSITION_NED to measure recovery.
 
 from __future__ import annotations
 
-import pytest
-
 import json
 import math
 import os
@@ -18,12 +16,13 @@ import subprocess
 import sys
 import time
 
+import pytest
 
-from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
-pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
+pytestmark = pytest.mark.system  # real processes / Zenoh sessions on loopback
 
 CLI = [sys.executable, "-m", "wavehil"]
 TARGET = (1.0, 0.5, -1.0)
@@ -52,12 +51,19 @@ class System:
 
         self.generation["router"] += 1
         log = open(self.tmp / f"router{self.generation['router']}.log", "w")
-        self.procs["router"] = subprocess.Popen(CLI + ["router", "--base-port", str(self.base)], cwd=ROOT,
-                                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.procs["router"] = subprocess.Popen(
+            CLI + ["router", "--base-port", str(self.base)],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         log.close()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            assert self.procs["router"].poll() is None, (self.tmp / f"router{self.generation['router']}.log").read_text()
+            assert self.procs["router"].poll() is None, (
+                self.tmp / f"router{self.generation['router']}.log"
+            ).read_text()
             with socket.socket() as s:
                 if s.connect_ex(("127.0.0.1", self.base)) == 0:
                     return
@@ -66,13 +72,20 @@ class System:
 
     def start(self, role: str) -> None:
         self.generation[role] += 1
-        args = {"vehicle": ["vehicle"], "ground": ["ground", "--setpoint", "1:1,0.5,-1,0"],
-                "netem": ["netem", "--delay-ms", "50"]}[role] + self.extra.get(role, [])
+        args = {
+            "vehicle": ["vehicle"],
+            "ground": ["ground", "--setpoint", "1:1,0.5,-1,0"],
+            "netem": ["netem", "--delay-ms", "50"],
+        }[role] + self.extra.get(role, [])
         summary = self.tmp / f"{role}{self.generation[role]}.json"
         log = open(self.tmp / f"{role}{self.generation[role]}.log", "w")
-        self.procs[role] = subprocess.Popen(CLI + args + ["--base-port", str(self.base), "--epoch", repr(self.epoch),
-                                                          "--summary-file", str(summary)],
-                                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.procs[role] = subprocess.Popen(
+            CLI + args + ["--base-port", str(self.base), "--epoch", repr(self.epoch), "--summary-file", str(summary)],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         log.close()
 
     def summary(self, role: str) -> dict:
@@ -80,7 +93,7 @@ class System:
 
     def stop_all(self) -> dict[str, int]:
         codes = {}
-        for role, proc in self.procs.items():
+        for proc in self.procs.values():
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGINT)
         for role, proc in self.procs.items():
@@ -110,8 +123,9 @@ class Watcher:
         if routed:
             transport = TransportConfig(mode="client", connect=(local_endpoint("router", base),))
         else:
-            transport = TransportConfig(mode="peer",
-                                        connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
+            transport = TransportConfig(
+                mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground"))
+            )
         self.node = Node("tester", Keys(1), transport)
         self.node.watch_presence()
         self.node.subscribe(Keys(1).telemetry, "tel")
@@ -167,7 +181,9 @@ def _fly(tmp_path, fault, extra=None, settle_s=30.0, after_s=14.0, routed=False)
         deadline = time.monotonic() + settle_s
         while not watcher.settled(tol_m=0.1, for_s=1.0) and time.monotonic() < deadline:
             watcher.pump(0.5)
-        assert watcher.settled(tol_m=0.1, for_s=1.0), f"did not reach the setpoint before the fault: {watcher.track[-3:]}"
+        assert watcher.settled(tol_m=0.1, for_s=1.0), (
+            f"did not reach the setpoint before the fault: {watcher.track[-3:]}"
+        )
         t_fault = time.time() - system.epoch
         fault(system, watcher)
         watcher.pump(after_s)
@@ -233,6 +249,7 @@ def test_kill9_and_restart_router(tmp_path):
     Zenoh clients reconnect to the restarted router on their own (measured ~1 s after it listens);
     the outage is ~2-3 s, so the failsafe may hold the vehicle meanwhile.
     """
+
     def fault(system, watcher):
         system.procs["router"].send_signal(signal.SIGKILL)
         system.procs["router"].wait()

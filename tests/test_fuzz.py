@@ -41,9 +41,9 @@ from hypothesis import strategies as st
 from wavehil.netem.model import GilbertElliott, LinkProfile
 from wavehil.shared.mavcodec import WAVE_REJECT_REASONS, MavlinkWaveCodec, mav
 from wavehil.shared.mavendpoint import PARSE_REJECT_REASONS, MavEndpoint, link_config_changes, mode_changes
-from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.packets import RejectedFrame
 from wavehil.shared.receivers import ReceiverPolicy, make_receiver
+from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.signing import SIGNING_REJECT_REASONS, Signer, Verifier
 
 FUZZ = settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -52,11 +52,30 @@ KEY = bytes(range(32))
 ROOT = Path(__file__).resolve().parent.parent
 
 # --------------------------------------------------------------------------- strategies
-big = st.sampled_from([0.0, -0.0, 5e-324, -5e-324, 2.2e-308, 1.0, -1.0, 1e154, -1e154, 1e155, 1.3e154,
-                       1.7976931348623157e308, -1.7976931348623157e308, 3.4e38, 1e-300])
+big = st.sampled_from(
+    [
+        0.0,
+        -0.0,
+        5e-324,
+        -5e-324,
+        2.2e-308,
+        1.0,
+        -1.0,
+        1e154,
+        -1e154,
+        1e155,
+        1.3e154,
+        1.7976931348623157e308,
+        -1.7976931348623157e308,
+        3.4e38,
+        1e-300,
+    ]
+)
 finite = st.one_of(st.floats(allow_nan=False, allow_infinity=False), big)
-energies = st.one_of(st.floats(min_value=0.0, allow_nan=False, allow_infinity=False),
-                     st.sampled_from([0.0, 5e-324, 1.7976931348623157e308, 1e300]))
+energies = st.one_of(
+    st.floats(min_value=0.0, allow_nan=False, allow_infinity=False),
+    st.sampled_from([0.0, 5e-324, 1.7976931348623157e308, 1e300]),
+)
 any_float = st.floats(allow_nan=True, allow_infinity=True)
 u32_edges = st.sampled_from([0, 1, 2**31 - 1, 2**31, 2**32 - 2, 2**32 - 1])
 
@@ -87,18 +106,19 @@ def mutated(draw, base: bytes) -> bytes:
         elif op == "set" and n:
             data[draw(st.integers(0, n - 1))] = draw(st.integers(0, 255))
         elif op == "truncate":
-            del data[draw(st.integers(0, n)):]
+            del data[draw(st.integers(0, n)) :]
         elif op == "insert":
             i = draw(st.integers(0, n))
             data[i:i] = draw(st.binary(min_size=1, max_size=8))
         elif op == "delete" and n:
             i = draw(st.integers(0, n - 1))
-            del data[i:i + draw(st.integers(1, 8))]
+            del data[i : i + draw(st.integers(1, 8))]
         elif op == "append":
             data += draw(st.binary(min_size=1, max_size=20))
         elif op == "header" and n > 3:
-            data[draw(st.integers(1, min(9, n - 1)))] = draw(st.sampled_from([0, 1, 2, 3, 0x7F, 0x80, 0xFD, 0xFE,
-                                                                              0xFF]))
+            data[draw(st.integers(1, min(9, n - 1)))] = draw(
+                st.sampled_from([0, 1, 2, 3, 0x7F, 0x80, 0xFD, 0xFE, 0xFF])
+            )
     return bytes(data)
 
 
@@ -122,9 +142,14 @@ def _decode_or_reject(codec, data, reasons, **kw):
 
 # --------------------------------------------------------------------------- wave codecs
 @FUZZ
-@given(data=st.one_of(st.binary(max_size=300), st.binary(max_size=140).map(lambda b: b"\xfd" + b),
-                      st.binary(max_size=140).map(lambda b: b"\xfd" + bytes([len(b) % 256]) + b)),
-       m=st.integers(1, 8))
+@given(
+    data=st.one_of(
+        st.binary(max_size=300),
+        st.binary(max_size=140).map(lambda b: b"\xfd" + b),
+        st.binary(max_size=140).map(lambda b: b"\xfd" + bytes([len(b) % 256]) + b),
+    ),
+    m=st.integers(1, 8),
+)
 def test_codecs_on_random_bytes(data, m):
     _decode_or_reject(MavlinkWaveCodec(m), data, WAVE_REJECT_REASONS)
     _decode_or_reject(MavlinkWaveCodec(m, verifier=Verifier(KEY)), data, WAVE_REJECT_REASONS)
@@ -138,9 +163,13 @@ def test_mavlink_codec_on_mutated_frames(data, m):
     pkt = data.draw(packets(m))
     frame = MavlinkWaveCodec(m).encode(pkt)
     bad = data.draw(mutated(frame))
-    got = _decode_or_reject(MavlinkWaveCodec(m), bad, WAVE_REJECT_REASONS,
-                            vehicle_id=data.draw(st.none() | st.integers(0, 255)),
-                            direction=data.draw(st.none() | st.sampled_from(Direction)))
+    got = _decode_or_reject(
+        MavlinkWaveCodec(m),
+        bad,
+        WAVE_REJECT_REASONS,
+        vehicle_id=data.draw(st.none() | st.integers(0, 255)),
+        direction=data.draw(st.none() | st.sampled_from(Direction)),
+    )
     if bad == frame and got is not None:
         assert got == pkt
 
@@ -162,10 +191,20 @@ def test_signed_codec_never_accepts_a_mutated_frame(data, m):
 
 
 @FEW
-@given(fields=st.fixed_dictionaries({
-    "time_usec": st.integers(0, 2**64 - 1), "energy": any_float, "seq": u32_edges | st.integers(0, 2**32 - 1),
-    "period_us": u32_edges, "vehicle_id": st.integers(0, 255), "direction": st.integers(0, 255),
-    "channels": st.integers(0, 255), "values": st.lists(any_float, min_size=8, max_size=8)}))
+@given(
+    fields=st.fixed_dictionaries(
+        {
+            "time_usec": st.integers(0, 2**64 - 1),
+            "energy": any_float,
+            "seq": u32_edges | st.integers(0, 2**32 - 1),
+            "period_us": u32_edges,
+            "vehicle_id": st.integers(0, 255),
+            "direction": st.integers(0, 255),
+            "channels": st.integers(0, 255),
+            "values": st.lists(any_float, min_size=8, max_size=8),
+        }
+    )
+)
 def test_mavlink_codec_on_any_field_values(fields):
     """Frames with correct CRC but any field values (NaN, inf, bad counts) built by pymavlink."""
     tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -178,9 +217,14 @@ def test_mavlink_codec_on_any_field_values(fields):
 
 # --------------------------------------------------------------------------- endpoint
 def _sample_frames(ep: MavEndpoint) -> list[bytes]:
-    return [ep.heartbeat(), ep.attitude(1, 0.1, 0.2, 0.3, 0, 0, 0), ep.statustext("info", "hi"),
-            ep.mode(1, controller="naive"), ep.link_config(vehicle_id=1, delay_ms=20.0),
-            ep.wave_sample(values=[1.0, 2.0], energy=5.0, period_us=1, seq=1)]
+    return [
+        ep.heartbeat(),
+        ep.attitude(1, 0.1, 0.2, 0.3, 0, 0, 0),
+        ep.statustext("info", "hi"),
+        ep.mode(1, controller="naive"),
+        ep.link_config(vehicle_id=1, delay_ms=20.0),
+        ep.wave_sample(values=[1.0, 2.0], energy=5.0, period_us=1, seq=1),
+    ]
 
 
 @FUZZ
@@ -192,8 +236,11 @@ def test_endpoint_parse_never_raises(data):
     parts = data.draw(st.lists(st.one_of(st.sampled_from(frames), st.binary(max_size=40)), max_size=6))
     payload = data.draw(mutated(b"".join(parts)))
     as_type = data.draw(st.sampled_from([bytes, bytearray, memoryview]))
-    for rx in (MavEndpoint(255, 190), MavEndpoint(255, 190, verifier=Verifier(KEY)),
-               MavEndpoint(255, 190, verifier=Verifier(KEY, allow_unsigned=True))):
+    for rx in (
+        MavEndpoint(255, 190),
+        MavEndpoint(255, 190, verifier=Verifier(KEY)),
+        MavEndpoint(255, 190, verifier=Verifier(KEY, allow_unsigned=True)),
+    ):
         out = rx.parse(as_type(payload))
         assert isinstance(out, list) and rx.received == len(out)
         assert set(rx.rejects.as_dict()) <= set(PARSE_REJECT_REASONS)
@@ -210,9 +257,15 @@ def test_endpoint_parse_non_bytes(junk):
 
 # --------------------------------------------------------------------------- signer / verifier
 @FUZZ
-@given(data=st.one_of(st.binary(max_size=120), st.binary(max_size=60).map(lambda b: b"\xfd" + b),
-                      st.sampled_from(_sample_frames(MavEndpoint(3, 1))).flatmap(mutated)),
-       crc_extra=st.none() | st.integers(0, 255), allow=st.booleans())
+@given(
+    data=st.one_of(
+        st.binary(max_size=120),
+        st.binary(max_size=60).map(lambda b: b"\xfd" + b),
+        st.sampled_from(_sample_frames(MavEndpoint(3, 1))).flatmap(mutated),
+    ),
+    crc_extra=st.none() | st.integers(0, 255),
+    allow=st.booleans(),
+)
 def test_signer_and_verifier_on_random_bytes(data, crc_extra, allow):
     v = Verifier(KEY, allow_unsigned=allow)
     try:
@@ -245,8 +298,13 @@ def receiver_ops(draw, channels: int):
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(policy=st.sampled_from(list(ReceiverPolicy)), m=st.integers(1, 8), data=st.data(),
-       j0=st.integers(-(2**63), 2**63), delay=st.integers(0, 5))
+@given(
+    policy=st.sampled_from(list(ReceiverPolicy)),
+    m=st.integers(1, 8),
+    data=st.data(),
+    j0=st.integers(-(2**63), 2**63),
+    delay=st.integers(0, 5),
+)
 def test_receivers_with_extreme_valid_packets(policy, m, data, j0, delay):
     rx = make_receiver(policy, m, playout_delay_ticks=delay)
     ops = data.draw(receiver_ops(m))
@@ -274,8 +332,9 @@ def test_receivers_with_extreme_valid_packets(policy, m, data, j0, delay):
 
 
 @FEW
-@given(policy=st.sampled_from(list(ReceiverPolicy)), values=st.lists(any_float, min_size=2, max_size=2),
-       energy=any_float)
+@given(
+    policy=st.sampled_from(list(ReceiverPolicy)), values=st.lists(any_float, min_size=2, max_size=2), energy=any_float
+)
 def test_nan_and_inf_never_reach_a_receiver(policy, values, energy):
     """Non-finite values are stopped by WavePacket and by both codecs before any receiver sees them."""
     bad = not all(math.isfinite(v) for v in values) or not (math.isfinite(energy) and energy >= 0)
@@ -296,18 +355,39 @@ def test_nan_and_inf_never_reach_a_receiver(policy, values, energy):
 
 
 # --------------------------------------------------------------------------- link config / profiles
-f32 = st.one_of(st.floats(width=32), st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 0.999, 1.0000001, 1e30,
-                                                      float("nan"), float("inf"), float("-inf")]))
+f32 = st.one_of(
+    st.floats(width=32),
+    st.sampled_from([0.0, -0.0, 1.0, -1.0, 0.5, 0.999, 1.0000001, 1e30, float("nan"), float("inf"), float("-inf")]),
+)
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(fields=st.fixed_dictionaries({
-    "vehicle_id": st.integers(0, 255), "direction": st.integers(0, 255),
-    "flags": st.one_of(st.integers(0, 65535), st.just(65535)),
-    "delay_ms": f32, "jitter_ms": f32, "loss": f32, "loss_corr": f32, "duplicate": f32, "corrupt": f32,
-    "rate_kbps": f32, "ge_p": f32, "ge_r": f32, "ge_loss_bad": f32, "ge_loss_good": f32,
-    "jitter_dist": st.integers(0, 255), "reorder": st.integers(0, 255), "blackout_s": f32,
-    "reset": st.integers(0, 255), "jitter_corr": f32, "queue_limit": st.integers(0, 65535)}))
+@given(
+    fields=st.fixed_dictionaries(
+        {
+            "vehicle_id": st.integers(0, 255),
+            "direction": st.integers(0, 255),
+            "flags": st.one_of(st.integers(0, 65535), st.just(65535)),
+            "delay_ms": f32,
+            "jitter_ms": f32,
+            "loss": f32,
+            "loss_corr": f32,
+            "duplicate": f32,
+            "corrupt": f32,
+            "rate_kbps": f32,
+            "ge_p": f32,
+            "ge_r": f32,
+            "ge_loss_bad": f32,
+            "ge_loss_good": f32,
+            "jitter_dist": st.integers(0, 255),
+            "reorder": st.integers(0, 255),
+            "blackout_s": f32,
+            "reset": st.integers(0, 255),
+            "jitter_corr": f32,
+            "queue_limit": st.integers(0, 65535),
+        }
+    )
+)
 def test_link_config_changes_on_any_field_values(fields):
     tx, rx = MavEndpoint(1, 1), MavEndpoint(1, 1)
     (msg,) = rx.parse(tx.build("WAVEHIL_LINK_CONFIG", **fields))
@@ -317,8 +397,7 @@ def test_link_config_changes_on_any_field_values(fields):
         return
     assert set(changes) >= {"vehicle_id", "directions", "reset"}
     assert changes["directions"] and all(isinstance(d, Direction) for d in changes["directions"])
-    profile_changes = {k: v for k, v in changes.items() if k not in ("vehicle_id", "directions", "reset",
-                                                                      "blackout_s")}
+    profile_changes = {k: v for k, v in changes.items() if k not in ("vehicle_id", "directions", "reset", "blackout_s")}
     for base in (LinkProfile(), LinkProfile(delay_ms=5.0, loss=0.1, gilbert_elliott={"p": 0.1, "r": 0.5})):
         try:
             new = base.replace(**profile_changes)  # what netem/shim.py does
@@ -330,9 +409,17 @@ def test_link_config_changes_on_any_field_values(fields):
 
 
 @FEW
-@given(fields=st.fixed_dictionaries({"vehicle_id": st.integers(0, 255), "controller": st.integers(0, 255),
-                                     "receiver": st.integers(0, 255), "epsilon": f32,
-                                     "playout_d": st.integers(0, 65535)}))
+@given(
+    fields=st.fixed_dictionaries(
+        {
+            "vehicle_id": st.integers(0, 255),
+            "controller": st.integers(0, 255),
+            "receiver": st.integers(0, 255),
+            "epsilon": f32,
+            "playout_d": st.integers(0, 65535),
+        }
+    )
+)
 def test_mode_changes_on_any_field_values(fields):
     tx, rx = MavEndpoint(1, 1), MavEndpoint(1, 1)
     (msg,) = rx.parse(tx.build("WAVEHIL_MODE", **fields))
@@ -344,23 +431,50 @@ def test_mode_changes_on_any_field_values(fields):
         assert math.isfinite(changes["epsilon"]) and changes["epsilon"] > 0
 
 
-weird = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.integers(), any_float, st.text(max_size=6),
-                  st.lists(st.integers(), max_size=3), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
-                  st.sampled_from(["uniform", "normal", "pareto", "paretonormal", "off", "", "NaN"]),
-                  st.sampled_from([np.float64(0.5), np.int64(5), np.bool_(True), np.float32("nan")]))
-blackout_values = st.one_of(weird, st.lists(st.one_of(st.tuples(any_float, any_float), st.lists(weird, max_size=3),
-                                                      weird), max_size=3))
-ge_values = st.one_of(weird, st.fixed_dictionaries({"p": any_float | weird, "r": any_float | weird}),
-                      st.dictionaries(st.sampled_from(["p", "r", "loss_bad", "loss_good", "x"]), any_float,
-                                      max_size=5),
-                      st.builds(GilbertElliott, p=st.floats(0, 1), r=st.floats(0, 1)))
+weird = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-3, 3),
+    st.integers(),
+    any_float,
+    st.text(max_size=6),
+    st.lists(st.integers(), max_size=3),
+    st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    st.sampled_from(["uniform", "normal", "pareto", "paretonormal", "off", "", "NaN"]),
+    st.sampled_from([np.float64(0.5), np.int64(5), np.bool_(True), np.float32("nan")]),
+)
+blackout_values = st.one_of(
+    weird, st.lists(st.one_of(st.tuples(any_float, any_float), st.lists(weird, max_size=3), weird), max_size=3)
+)
+ge_values = st.one_of(
+    weird,
+    st.fixed_dictionaries({"p": any_float | weird, "r": any_float | weird}),
+    st.dictionaries(st.sampled_from(["p", "r", "loss_bad", "loss_good", "x"]), any_float, max_size=5),
+    st.builds(GilbertElliott, p=st.floats(0, 1), r=st.floats(0, 1)),
+)
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(kwargs=st.fixed_dictionaries({}, optional={
-    "delay_ms": weird, "jitter_ms": weird, "jitter_dist": weird, "jitter_corr": weird, "reorder": weird,
-    "loss": weird, "loss_corr": weird, "gilbert_elliott": ge_values, "duplicate": weird, "corrupt": weird,
-    "rate_kbps": weird, "queue_limit": weird, "blackouts": blackout_values}))
+@given(
+    kwargs=st.fixed_dictionaries(
+        {},
+        optional={
+            "delay_ms": weird,
+            "jitter_ms": weird,
+            "jitter_dist": weird,
+            "jitter_corr": weird,
+            "reorder": weird,
+            "loss": weird,
+            "loss_corr": weird,
+            "gilbert_elliott": ge_values,
+            "duplicate": weird,
+            "corrupt": weird,
+            "rate_kbps": weird,
+            "queue_limit": weird,
+            "blackouts": blackout_values,
+        },
+    )
+)
 def test_link_profile_random_fields(kwargs):
     try:
         p = LinkProfile(**kwargs)
@@ -404,61 +518,145 @@ def to_toml(doc: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-leaf = st.one_of(st.booleans(), st.integers(-5, 100), st.integers(), st.floats(allow_nan=True),
-                 st.sampled_from([0.0, 0.5, 1.0, 1.5, 20.0, 1e9, -1.0, 1e308]), st.text(max_size=8),
-                 st.sampled_from(["passive", "naive", "zero", "budget", "playout", "off", "uniform", "x"]))
-weird_value = st.recursive(leaf, lambda inner: st.one_of(st.lists(inner, max_size=4),
-                                                          st.dictionaries(st.sampled_from(["t", "ned", "yaw", "x"]),
-                                                                          inner, max_size=3)), max_leaves=6)
+leaf = st.one_of(
+    st.booleans(),
+    st.integers(-5, 100),
+    st.integers(),
+    st.floats(allow_nan=True),
+    st.sampled_from([0.0, 0.5, 1.0, 1.5, 20.0, 1e9, -1.0, 1e308]),
+    st.text(max_size=8),
+    st.sampled_from(["passive", "naive", "zero", "budget", "playout", "off", "uniform", "x"]),
+)
+weird_value = st.recursive(
+    leaf,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.sampled_from(["t", "ned", "yaw", "x"]), inner, max_size=3)
+    ),
+    max_leaves=6,
+)
 pos = st.sampled_from([0.0, 0.01, 0.5, 1.0, 2.0, 5.0, 20.0])
 prob = st.sampled_from([0.0, 0.01, 0.1, 0.5, 0.99, 1.0])
 vec3 = st.lists(st.sampled_from([0.0, 1.0, -1.0, 0.5, -2.0]), min_size=3, max_size=3)
 #: Plausible (mostly valid) values per key; the generator swaps in a weird value now and then.
 PLAUSIBLE = {
     # [run]
-    "duration_s": pos, "seed": st.integers(0, 5), "controller": st.sampled_from(["passive", "naive"]),
-    "receiver": st.sampled_from(["zero", "budget", "playout"]), "playout_ticks": st.integers(0, 4),
-    "model": st.sampled_from(["exact", "paper"]), "epsilon": st.sampled_from([1.0, 6.0, 0.5]),
-    "period_ms": st.sampled_from([20.0, 10.0, 40.0]), "step_ms": st.sampled_from([1.0, 2.0, 0.5]),
-    "discretisation": st.sampled_from(["tustin", "ipesh"]), "anti_aliasing": st.booleans(),
+    "duration_s": pos,
+    "seed": st.integers(0, 5),
+    "controller": st.sampled_from(["passive", "naive"]),
+    "receiver": st.sampled_from(["zero", "budget", "playout"]),
+    "playout_ticks": st.integers(0, 4),
+    "model": st.sampled_from(["exact", "paper"]),
+    "epsilon": st.sampled_from([1.0, 6.0, 0.5]),
+    "period_ms": st.sampled_from([20.0, 10.0, 40.0]),
+    "step_ms": st.sampled_from([1.0, 2.0, 0.5]),
+    "discretisation": st.sampled_from(["tustin", "ipesh"]),
+    "anti_aliasing": st.booleans(),
     "start": st.fixed_dictionaries({}, optional={"ned": vec3, "yaw": pos}),
-    "failsafe": st.sampled_from(["hold", "rtl", "land", "none"]), "failsafe_after_s": pos,
+    "failsafe": st.sampled_from(["hold", "rtl", "land", "none"]),
+    "failsafe_after_s": pos,
     # [gains] / [limits]
-    "kp": pos, "ki": pos, "omega_i": pos, "epsilon_b": st.sampled_from([0.002, 0.1, 0.0]),
-    "fly_away_m": pos, "tilt_rad": pos, "diverging_m": pos, "tracking_m": pos,
+    "kp": pos,
+    "ki": pos,
+    "omega_i": pos,
+    "epsilon_b": st.sampled_from([0.002, 0.1, 0.0]),
+    "fly_away_m": pos,
+    "tilt_rad": pos,
+    "diverging_m": pos,
+    "tracking_m": pos,
     # [criteria]
-    "stable": st.booleans(), "final_error_m": pos, "rms_error_m": pos, "max_error_m": pos,
-    "final_yaw_error_rad": pos, "ledgers_hold": st.booleans(), "lemma1_margin_min": pos,
-    "recover_after_blackout_s": pos, "recover_error_m": pos, "rejected_min": st.integers(0, 5),
+    "stable": st.booleans(),
+    "final_error_m": pos,
+    "rms_error_m": pos,
+    "max_error_m": pos,
+    "final_yaw_error_rad": pos,
+    "ledgers_hold": st.booleans(),
+    "lemma1_margin_min": pos,
+    "recover_after_blackout_s": pos,
+    "recover_error_m": pos,
+    "rejected_min": st.integers(0, 5),
     "expect_unstable": st.booleans(),
     # setpoints / trajectory
-    "t": pos, "ned": vec3, "yaw": pos, "kind": st.sampled_from(["square", "circle", "figure8", "spiral"]),
-    "size_m": pos, "period_s": pos, "altitude_m": pos,
-    "center": st.lists(st.sampled_from([0.0, 1.0]), min_size=2, max_size=2), "laps": st.integers(1, 3),
+    "t": pos,
+    "ned": vec3,
+    "yaw": pos,
+    "kind": st.sampled_from(["square", "circle", "figure8", "spiral"]),
+    "size_m": pos,
+    "period_s": pos,
+    "altitude_m": pos,
+    "center": st.lists(st.sampled_from([0.0, 1.0]), min_size=2, max_size=2),
+    "laps": st.integers(1, 3),
     "step_s": st.sampled_from([0.5, 0.25, 1.0]),
     # link fields
-    "delay_ms": pos, "jitter_ms": pos, "jitter_dist": st.sampled_from(["uniform", "normal", "pareto", "paretonormal"]),
-    "jitter_corr": prob, "reorder": st.booleans(), "loss": prob, "loss_corr": prob,
-    "gilbert_elliott": st.one_of(st.just("off"), st.fixed_dictionaries({"p": prob, "r": prob},
-                                                                       optional={"loss_bad": prob})),
-    "duplicate": prob, "corrupt": prob, "rate_kbps": st.one_of(pos, st.just("off")),
-    "queue_limit": st.integers(1, 2000), "blackouts": st.lists(st.lists(pos, min_size=2, max_size=2), max_size=2),
+    "delay_ms": pos,
+    "jitter_ms": pos,
+    "jitter_dist": st.sampled_from(["uniform", "normal", "pareto", "paretonormal"]),
+    "jitter_corr": prob,
+    "reorder": st.booleans(),
+    "loss": prob,
+    "loss_corr": prob,
+    "gilbert_elliott": st.one_of(
+        st.just("off"), st.fixed_dictionaries({"p": prob, "r": prob}, optional={"loss_bad": prob})
+    ),
+    "duplicate": prob,
+    "corrupt": prob,
+    "rate_kbps": st.one_of(pos, st.just("off")),
+    "queue_limit": st.integers(1, 2000),
+    "blackouts": st.lists(st.lists(pos, min_size=2, max_size=2), max_size=2),
     "trace": st.sampled_from(["traces/missing.csv", "example.toml", ""]),
 }
-RUN_KEYS = ["duration_s", "seed", "controller", "receiver", "playout_ticks", "model", "epsilon", "period_ms",
-            "step_ms", "discretisation", "anti_aliasing", "start", "failsafe", "failsafe_after_s"]
-CRIT_KEYS = ["stable", "final_error_m", "rms_error_m", "max_error_m", "final_yaw_error_rad", "ledgers_hold",
-             "lemma1_margin_min", "recover_after_blackout_s", "recover_error_m", "rejected_min", "expect_unstable"]
-LINK_FIELDS = ["delay_ms", "jitter_ms", "jitter_dist", "jitter_corr", "reorder", "loss", "loss_corr",
-               "gilbert_elliott", "duplicate", "corrupt", "rate_kbps", "queue_limit", "blackouts"]
+RUN_KEYS = [
+    "duration_s",
+    "seed",
+    "controller",
+    "receiver",
+    "playout_ticks",
+    "model",
+    "epsilon",
+    "period_ms",
+    "step_ms",
+    "discretisation",
+    "anti_aliasing",
+    "start",
+    "failsafe",
+    "failsafe_after_s",
+]
+CRIT_KEYS = [
+    "stable",
+    "final_error_m",
+    "rms_error_m",
+    "max_error_m",
+    "final_yaw_error_rad",
+    "ledgers_hold",
+    "lemma1_margin_min",
+    "recover_after_blackout_s",
+    "recover_error_m",
+    "rejected_min",
+    "expect_unstable",
+]
+LINK_FIELDS = [
+    "delay_ms",
+    "jitter_ms",
+    "jitter_dist",
+    "jitter_corr",
+    "reorder",
+    "loss",
+    "loss_corr",
+    "gilbert_elliott",
+    "duplicate",
+    "corrupt",
+    "rate_kbps",
+    "queue_limit",
+    "blackouts",
+]
 
 
 # (rare branches test ``== 5``: hypothesis favours boundary values such as 0)
 @st.composite
 def _fields(draw, keys, max_size=4, required=()):
     out = {}
-    chosen = list(required) + [k for k in draw(st.lists(st.sampled_from(keys), max_size=max_size, unique=True))
-                               if k not in required]
+    chosen = list(required) + [
+        k for k in draw(st.lists(st.sampled_from(keys), max_size=max_size, unique=True)) if k not in required
+    ]
     for k in chosen:
         out[k] = draw(weird_value) if draw(st.integers(0, 12)) == 5 else draw(PLAUSIBLE[k])
     if draw(st.integers(0, 40)) == 5:
@@ -473,15 +671,24 @@ def scenario_docs(draw):
         doc["criteria"] = draw(_fields(CRIT_KEYS, 2, required=(draw(st.sampled_from(CRIT_KEYS[:7])),)))
     else:
         doc["criteria"] = draw(weird_value)
-    for name, keys in (("run", RUN_KEYS), ("gains", ["kp", "ki", "omega_i", "epsilon_b"]),
-                       ("limits", ["fly_away_m", "tilt_rad", "diverging_m", "tracking_m"])):
+    for name, keys in (
+        ("run", RUN_KEYS),
+        ("gains", ["kp", "ki", "omega_i", "epsilon_b"]),
+        ("limits", ["fly_away_m", "tilt_rad", "diverging_m", "tracking_m"]),
+    ):
         if draw(st.booleans()):
             doc[name] = draw(_fields(keys))
     if draw(st.booleans()):
         doc["setpoints"] = draw(st.lists(_fields(["yaw"], 1, required=("t", "ned")), max_size=3))
     if draw(st.integers(0, 3)) == 0:
-        doc["trajectory"] = draw(st.lists(_fields(["altitude_m", "center", "yaw", "laps", "step_s"], 2,
-                                                  required=("kind", "t", "size_m", "period_s")), max_size=2))
+        doc["trajectory"] = draw(
+            st.lists(
+                _fields(
+                    ["altitude_m", "center", "yaw", "laps", "step_s"], 2, required=("kind", "t", "size_m", "period_s")
+                ),
+                max_size=2,
+            )
+        )
     if draw(st.booleans()):
         link = {}
         for d in draw(st.lists(st.sampled_from(["both", "up", "down"]), max_size=3, unique=True)):
@@ -498,8 +705,11 @@ def scenario_docs(draw):
     return doc
 
 
-@settings(max_examples=int(os.environ.get("FUZZ_SCENARIO_EXAMPLES", "100")), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=int(os.environ.get("FUZZ_SCENARIO_EXAMPLES", "100")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(doc=scenario_docs())
 def test_scenario_loader_on_random_documents(doc, tmp_path):
     from wavehil.app.scenario import Scenario, ScenarioError, load_scenario
@@ -514,11 +724,25 @@ def test_scenario_loader_on_random_documents(doc, tmp_path):
     assert isinstance(sc, Scenario)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                   HealthCheck.function_scoped_fixture])
-@given(text=st.one_of(st.text(max_size=200), st.binary(max_size=200).map(lambda b: b.decode("latin-1")),
-                      st.sampled_from(["[criteria]\nverdict = 'ok'\n", "[criteria]\n[run]\nduration_s = -1\n",
-                                       "criteria = 1", "[[criteria]]", "\x00", "[link.up]\nat = [{t = 1}]\n"])))
+@settings(
+    max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
+@given(
+    text=st.one_of(
+        st.text(max_size=200),
+        st.binary(max_size=200).map(lambda b: b.decode("latin-1")),
+        st.sampled_from(
+            [
+                "[criteria]\nverdict = 'ok'\n",
+                "[criteria]\n[run]\nduration_s = -1\n",
+                "criteria = 1",
+                "[[criteria]]",
+                "\x00",
+                "[link.up]\nat = [{t = 1}]\n",
+            ]
+        ),
+    )
+)
 def test_scenario_loader_on_random_text(text, tmp_path):
     from wavehil.app.scenario import Scenario, ScenarioError, load_scenario
 
@@ -565,8 +789,10 @@ _NUM = {  # flag: (valid values, edge values)
     "--down-delay-ms": (["0", "40"], _BAD),
 }
 _CHOICE = {
-    "--setpoint": (["1:1,0,-1,0", "0:0,0,0,0.5", "0.01:2,2,-2,3"],
-                   ["x", "1:a,b,c,d", "-1:0,0,0,0", "1:nan,0,0,0", "1:1e308,0,0,0", "", "1:1,2", "1:1e300,1e300,0,0"]),
+    "--setpoint": (
+        ["1:1,0,-1,0", "0:0,0,0,0.5", "0.01:2,2,-2,3"],
+        ["x", "1:a,b,c,d", "-1:0,0,0,0", "1:nan,0,0,0", "1:1e308,0,0,0", "", "1:1,2", "1:1e300,1e300,0,0"],
+    ),
     "--controller": (["passive", "naive"], ["other", ""]),
     "--receiver": (["zero", "budget", "playout"], ["hold_last", "x"]),
     "--model": (["exact", "paper"], ["x"]),
@@ -634,8 +860,11 @@ def sim_argv(draw):
     return argv, pairs
 
 
-@settings(max_examples=int(os.environ.get("FUZZ_CLI_EXAMPLES", "80")), deadline=None,
-          suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=int(os.environ.get("FUZZ_CLI_EXAMPLES", "80")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(case=sim_argv())
 def test_cli_sim_random_flags(case):
     argv, pairs = case

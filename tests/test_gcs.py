@@ -141,10 +141,17 @@ def rig():
     node = FakeNode()
     clock = Clock()
     client = Client()
-    bridge = GcsBridge(node, f"udp:127.0.0.1:{client.port}", home=DEFAULT_HOME, vehicle_id=1,
-                       limits=SetpointLimits(50.0, 30.0, -5.0, 20.0), clock=clock)
-    rig = SimpleNamespace(node=node, clock=clock, client=client, bridge=bridge, veh=MavEndpoint(1, 1),
-                          gnd=MavEndpoint(255, 190))
+    bridge = GcsBridge(
+        node,
+        f"udp:127.0.0.1:{client.port}",
+        home=DEFAULT_HOME,
+        vehicle_id=1,
+        limits=SetpointLimits(50.0, 30.0, -5.0, 20.0),
+        clock=clock,
+    )
+    rig = SimpleNamespace(
+        node=node, clock=clock, client=client, bridge=bridge, veh=MavEndpoint(1, 1), gnd=MavEndpoint(255, 190)
+    )
 
     def telemetry(n=0.0, e=0.0, d=0.0, yaw=0.0, vn=0.0, ve=0.0, vd=0.0, ms=1000, verdict="ok"):
         keys = node.keys
@@ -153,8 +160,12 @@ def rig():
         node.session.deliver(keys.telemetry, rig.veh.loop_status(vehicle_id=1, verdict=verdict, epsilon=6.0))
 
     def ground(setpoint=(0.0, 0.0, 0.0, 0.0), controller=0, receiver=1, epsilon=6.0):
-        node.session.deliver(node.keys.ground, rig.gnd.ground_status(
-            vehicle_id=1, controller=controller, receiver=receiver, epsilon=epsilon, setpoint=list(setpoint)))
+        node.session.deliver(
+            node.keys.ground,
+            rig.gnd.ground_status(
+                vehicle_id=1, controller=controller, receiver=receiver, epsilon=epsilon, setpoint=list(setpoint)
+            ),
+        )
 
     def exchange(*frames, wait_for=None, timeout=2.0):
         """Send frames to the bridge, poll it until it has read them, return what came back."""
@@ -182,8 +193,15 @@ def test_endpoint_and_home_parsing():
     assert parse_endpoint("udp:127.0.0.1:14550") == ("out", "127.0.0.1", 14550)
     assert parse_endpoint("udpout:localhost:14540") == ("out", "localhost", 14540)
     assert parse_endpoint("udpin:0.0.0.0:14550") == ("in", "0.0.0.0", 14550)
-    for bad in ("tcp:127.0.0.1:5760", "udp:127.0.0.1", "udp::14550", "udp:127.0.0.1:x", "udp:127.0.0.1:70000",
-                "udp:127.0.0.1:0", 14550):
+    for bad in (
+        "tcp:127.0.0.1:5760",
+        "udp:127.0.0.1",
+        "udp::14550",
+        "udp:127.0.0.1:x",
+        "udp:127.0.0.1:70000",
+        "udp:127.0.0.1:0",
+        14550,
+    ):
         with pytest.raises(ValueError):
             parse_endpoint(bad)
     assert parse_home("47.397742,8.545594,488") == DEFAULT_HOME
@@ -219,8 +237,16 @@ def test_streams_identity_and_global_position(rig):
     b.poll()
     got = c.pump(0.2)
     kinds = {m.get_type() for m in got}
-    assert {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
-            "HOME_POSITION", "POSITION_TARGET_LOCAL_NED"} <= kinds
+    assert {
+        "HEARTBEAT",
+        "SYS_STATUS",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "GLOBAL_POSITION_INT",
+        "GPS_RAW_INT",
+        "HOME_POSITION",
+        "POSITION_TARGET_LOCAL_NED",
+    } <= kinds
     assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 1 for m in got)
     hb = of_type(got, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4)
@@ -271,8 +297,10 @@ def test_streams_identity_and_global_position(rig):
 
 
 def test_param_list_and_read(rig):
-    got = rig.exchange(rig.client.ep.mav.param_request_list_encode(1, 1).pack(rig.client.ep.mav),
-                       wait_for=lambda g: len(of_type(g, "PARAM_VALUE")) >= len(PARAMS))
+    got = rig.exchange(
+        rig.client.ep.mav.param_request_list_encode(1, 1).pack(rig.client.ep.mav),
+        wait_for=lambda g: len(of_type(g, "PARAM_VALUE")) >= len(PARAMS),
+    )
     values = of_type(got, "PARAM_VALUE")
     assert len(values) == len(PARAMS)
     assert sorted(v.param_index for v in values) == list(range(len(PARAMS)))
@@ -283,16 +311,23 @@ def test_param_list_and_read(rig):
         assert by_index[i].param_id == p.name and len(p.name) <= 16
     assert by_index[PARAMS.index(next(p for p in PARAMS if p.name == "WH_FENCE_M"))].param_value == 50.0
     ep = rig.client.ep
-    got = rig.exchange(ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KI",
-                                param_index=-1),
-                       ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"", param_index=2),
-                       wait_for=lambda g: len(of_type(g, "PARAM_VALUE")) >= 2)
+    got = rig.exchange(
+        ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KI", param_index=-1),
+        ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"", param_index=2),
+        wait_for=lambda g: len(of_type(g, "PARAM_VALUE")) >= 2,
+    )
     assert [(v.param_id, v.param_value) for v in of_type(got, "PARAM_VALUE")] == [("WH_KI", 4.0), ("WH_EPSILON", 6.0)]
 
 
 def _param_set(ep, name, value):
-    return ep.build("PARAM_SET", target_system=1, target_component=1, param_id=name.encode(), param_value=value,
-                    param_type=mav.MAV_PARAM_TYPE_REAL32)
+    return ep.build(
+        "PARAM_SET",
+        target_system=1,
+        target_component=1,
+        param_id=name.encode(),
+        param_value=value,
+        param_type=mav.MAV_PARAM_TYPE_REAL32,
+    )
 
 
 def test_param_set_live_stored_and_rejected(rig):
@@ -311,10 +346,17 @@ def test_param_set_live_stored_and_rejected(rig):
     assert of_type(got, "PARAM_VALUE")[0].param_value == 3.0 and rig.bridge.param("WH_KP") == 3.0
     assert len(rig.node.published(mode_key)) == 2
     # invalid: the old value is echoed back with a STATUSTEXT saying why
-    for name, value, old in (("WH_EPSILON", -1.0, 5.0), ("WH_EPSILON", float("nan"), 5.0), ("WH_RECEIVER", 1.5, 1.0),
-                             ("WH_CONTROLLER", 7.0, 1.0), ("WH_FENCE_M", 100.0, 50.0), ("WH_PERIOD_MS", 0.0, 20.0)):
-        got = rig.exchange(_param_set(ep, name, value),
-                           wait_for=lambda g: of_type(g, "PARAM_VALUE") and of_type(g, "STATUSTEXT"))
+    for name, value, old in (
+        ("WH_EPSILON", -1.0, 5.0),
+        ("WH_EPSILON", float("nan"), 5.0),
+        ("WH_RECEIVER", 1.5, 1.0),
+        ("WH_CONTROLLER", 7.0, 1.0),
+        ("WH_FENCE_M", 100.0, 50.0),
+        ("WH_PERIOD_MS", 0.0, 20.0),
+    ):
+        got = rig.exchange(
+            _param_set(ep, name, value), wait_for=lambda g: of_type(g, "PARAM_VALUE") and of_type(g, "STATUSTEXT")
+        )
         (pv,) = of_type(got, "PARAM_VALUE")
         assert (pv.param_id, pv.param_value) == (name, old), (name, value)
         assert name in of_type(got, "STATUSTEXT")[0].text
@@ -352,35 +394,43 @@ def _ack(got, command):
 def test_command_long(rig):
     ep, b = rig.client.ep, rig.bridge
     sp_key = rig.node.keys.setpoint
-    has_ack = lambda cmd: (lambda g: any(a.command == cmd for a in of_type(g, "COMMAND_ACK")))  # noqa: E731
+    has_ack = lambda cmd: lambda g: any(a.command == cmd for a in of_type(g, "COMMAND_ACK"))  # noqa: E731
     # before any telemetry: position commands are temporarily rejected
-    got = rig.exchange(_command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
-                       wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
     assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     rig.telemetry(n=1.0, e=-1.0, d=-0.5)
     rig.ground(setpoint=(1.0, -1.0, -0.5, 0.25))
     # takeoff: relative altitude (MAVProxy style), NaN yaw keeps the current one
-    got = rig.exchange(_command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
-                       wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
     assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
     assert sp.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and sp.type_mask == 2552 and sp.target_system == 1
     assert (sp.x, sp.y, sp.z, sp.yaw) == (1.0, -1.0, -5.0, 0.25)
     assert b.custom_mode == PX4_MODES["TAKEOFF"]
-    rig.telemetry(n=1.0, e=-1.0, d=-4.9)   # arrived: PX4 switches to hold (AUTO.LOITER)
+    rig.telemetry(n=1.0, e=-1.0, d=-4.9)  # arrived: PX4 switches to hold (AUTO.LOITER)
     b.poll()
     assert b.custom_mode == PX4_MODES["LOITER"]
     # takeoff as AMSL (PX4/QGroundControl style) and with a yaw in degrees
-    rig.exchange(_command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 90.0, 0, 0, DEFAULT_HOME[2] + 4.0),
-                 wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF))
+    rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 90.0, 0, 0, DEFAULT_HOME[2] + 4.0),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
     sp = rig.node.published(sp_key)[-1]
     assert sp.z == -4.0 and sp.yaw == pytest.approx(math.pi / 2)
     # takeoff above the altitude limit: denied, with a STATUSTEXT
     n_sp = len(rig.node.published(sp_key))
-    got = rig.exchange(_command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 100.0),
-                       wait_for=lambda g: has_ack(mav.MAV_CMD_NAV_TAKEOFF)(g) and of_type(g, "STATUSTEXT"))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 100.0),
+        wait_for=lambda g: has_ack(mav.MAV_CMD_NAV_TAKEOFF)(g) and of_type(g, "STATUSTEXT"),
+    )
     assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_DENIED
-    assert "above the 30 m limit" in "".join(t.text for t in of_type(got, "STATUSTEXT"))   # chunked past 50 chars
+    assert "above the 30 m limit" in "".join(t.text for t in of_type(got, "STATUSTEXT"))  # chunked past 50 chars
     assert len(rig.node.published(sp_key)) == n_sp
     # land: D = 0 above the current N, E
     rig.telemetry(n=2.0, e=3.0, d=-4.0)
@@ -389,8 +439,9 @@ def test_command_long(rig):
     sp = rig.node.published(sp_key)[-1]
     assert (sp.x, sp.y, sp.z) == (2.0, 3.0, 0.0) and b.custom_mode == PX4_MODES["LAND"]
     # return to launch: home N, E at the current altitude
-    got = rig.exchange(_command(ep, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH),
-                       wait_for=has_ack(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), wait_for=has_ack(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    )
     assert _ack(got, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
     assert (sp.x, sp.y, sp.z) == (0.0, 0.0, -4.0) and b.custom_mode == PX4_MODES["RTL"]
@@ -399,42 +450,57 @@ def test_command_long(rig):
     b.poll()
     assert of_type(rig.client.pump(0.2), "HEARTBEAT")[-1].custom_mode == PX4_MODES["RTL"]
     # messages on request
-    got = rig.exchange(_command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
-                       wait_for=lambda g: of_type(g, "AUTOPILOT_VERSION"))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+        wait_for=lambda g: of_type(g, "AUTOPILOT_VERSION"),
+    )
     assert _ack(got, mav.MAV_CMD_REQUEST_MESSAGE) == mav.MAV_RESULT_ACCEPTED
     av = of_type(got, "AUTOPILOT_VERSION")[0]
     assert av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     assert not av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_FTP
-    got = rig.exchange(_command(ep, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1),
-                       wait_for=lambda g: of_type(g, "AUTOPILOT_VERSION"))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1), wait_for=lambda g: of_type(g, "AUTOPILOT_VERSION")
+    )
     assert _ack(got, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES) == mav.MAV_RESULT_ACCEPTED
-    got = rig.exchange(_command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION),
-                       wait_for=lambda g: of_type(g, "HOME_POSITION"))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION),
+        wait_for=lambda g: of_type(g, "HOME_POSITION"),
+    )
     assert _ack(got, mav.MAV_CMD_REQUEST_MESSAGE) == mav.MAV_RESULT_ACCEPTED
     got = rig.exchange(_command(ep, mav.MAV_CMD_REQUEST_MESSAGE, 12345), wait_for=has_ack(mav.MAV_CMD_REQUEST_MESSAGE))
     assert _ack(got, mav.MAV_CMD_REQUEST_MESSAGE) == mav.MAV_RESULT_DENIED
     # message intervals
-    got = rig.exchange(_command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 100000),
-                       wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 100000),
+        wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL),
+    )
     assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_ACCEPTED
     assert b.intervals[mav.MAVLINK_MSG_ID_ATTITUDE] == pytest.approx(0.1)
-    got = rig.exchange(_command(ep, mav.MAV_CMD_GET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE),
-                       wait_for=lambda g: of_type(g, "MESSAGE_INTERVAL"))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_GET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE),
+        wait_for=lambda g: of_type(g, "MESSAGE_INTERVAL"),
+    )
     assert of_type(got, "MESSAGE_INTERVAL")[0].interval_us == 100000
-    got = rig.exchange(_command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 100000),
-                       wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 12345, 100000),
+        wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL),
+    )
     assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_DENIED
     # arm is a no-op (armed while the loop runs), disarm is refused; anything else is unsupported
-    got = rig.exchange(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-                       wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM))
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    )
     assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED
     got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_SERVO, 1, 1500), wait_for=has_ack(mav.MAV_CMD_DO_SET_SERVO))
     assert _ack(got, mav.MAV_CMD_DO_SET_SERVO) == mav.MAV_RESULT_UNSUPPORTED
     # COMMAND_INT goes through the same handler (takeoff with a relative-altitude frame)
-    rig.exchange(ep.mav.command_int_encode(1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_TAKEOFF, 0, 0,
-                                           0, 0, 0, float("nan"), 0, 0, 3.0).pack(ep.mav),
-                 wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF))
+    rig.exchange(
+        ep.mav.command_int_encode(
+            1, 1, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, float("nan"), 0, 0, 3.0
+        ).pack(ep.mav),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
     assert rig.node.published(sp_key)[-1].z == -3.0
     # another system's command: no ACK, counted
     before = b.wrong_target
@@ -449,25 +515,29 @@ def test_setpoints_from_the_gcs(rig):
     rig.ground()
 
     def target(x, y, z, yaw=0.0, mask=2552, frame=mav.MAV_FRAME_LOCAL_NED):
-        return ep.mav.set_position_target_local_ned_encode(0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0,
-                                                           yaw, 0).pack(ep.mav)
+        return ep.mav.set_position_target_local_ned_encode(
+            0, 1, 1, frame, mask, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0
+        ).pack(ep.mav)
 
     rig.exchange(target(1.5, -1.0, -2.0, 0.3))
     (sp,) = rig.node.published(sp_key)
     assert (sp.target_system, sp.coordinate_frame, sp.type_mask) == (1, mav.MAV_FRAME_LOCAL_NED, 2552)
     assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((1.5, -1.0, -2.0, 0.3))
     assert sp.get_srcSystem() == 255 and sp.get_srcComponent() == mav.MAV_COMP_ID_UDP_BRIDGE
-    rig.exchange(target(1.5, -1.0, -2.0, 0.3))   # a 10 Hz stream of the same target is not re-sent every time
+    rig.exchange(target(1.5, -1.0, -2.0, 0.3))  # a 10 Hz stream of the same target is not re-sent every time
     assert len(rig.node.published(sp_key)) == 1
     rig.clock.t += 1.5
     rig.telemetry()
-    rig.exchange(target(1.5, -1.0, -2.0, 0.3))   # ... but refreshed once a second
+    rig.exchange(target(1.5, -1.0, -2.0, 0.3))  # ... but refreshed once a second
     assert len(rig.node.published(sp_key)) == 2
-    for frame, why in ((target(60.0, 0.0, -2.0), "geofence"), (target(1.0, 0.0, -40.0), "above"),
-                       (target(float("nan"), 0.0, -1.0), "finite"),
-                       (target(1.0, 0.0, -1.0, mask=3527), "type_mask"),     # velocity only
-                       (target(1.0, 0.0, -1.0, mask=3576), "type_mask"),     # position without yaw
-                       (target(1.0, 0.0, -1.0, frame=mav.MAV_FRAME_BODY_NED), "frame")):
+    for frame, why in (
+        (target(60.0, 0.0, -2.0), "geofence"),
+        (target(1.0, 0.0, -40.0), "above"),
+        (target(float("nan"), 0.0, -1.0), "finite"),
+        (target(1.0, 0.0, -1.0, mask=3527), "type_mask"),  # velocity only
+        (target(1.0, 0.0, -1.0, mask=3576), "type_mask"),  # position without yaw
+        (target(1.0, 0.0, -1.0, frame=mav.MAV_FRAME_BODY_NED), "frame"),
+    ):
         got = rig.exchange(frame, wait_for=lambda g: of_type(g, "STATUSTEXT"))
         texts = "".join(t.text for t in of_type(got, "STATUSTEXT"))
         assert why in texts, (why, texts)
@@ -482,22 +552,33 @@ def test_bad_udp_input_is_counted_never_raises(rig):
     v1 = ep.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(ep.mav, force_mavlink1=True)
     bad_crc = bytearray(ep.heartbeat(type=6, autopilot=8))
     bad_crc[-1] ^= 0xFF
-    unknown = bytes([0xFD, 4, 0, 0, 0, 255, 190, 0xF8, 0x2A, 0]) + b"\x01\x02\x03\x04" + b"\x00\x00"   # id 11000
+    unknown = bytes([0xFD, 4, 0, 0, 0, 255, 190, 0xF8, 0x2A, 0]) + b"\x01\x02\x03\x04" + b"\x00\x00"  # id 11000
     signed = bytearray(ep.heartbeat(type=6, autopilot=8))
     signed[2] = 1
-    wrong = ep.build("PARAM_SET", target_system=9, target_component=1, param_id=b"WH_KP", param_value=9.0,
-                     param_type=9)
+    wrong = ep.build("PARAM_SET", target_system=9, target_component=1, param_id=b"WH_KP", param_value=9.0, param_type=9)
     long_text = b"\xfd" + os.urandom(300)
-    rig.exchange(b"", b"garbage that is not mavlink", bytes(v1), bytes(bad_crc), unknown, bytes(signed) + b"\x00" * 13,
-                 wrong, long_text, b"\xfd\x09", os.urandom(1000))
+    rig.exchange(
+        b"",
+        b"garbage that is not mavlink",
+        bytes(v1),
+        bytes(bad_crc),
+        unknown,
+        bytes(signed) + b"\x00" * 13,
+        wrong,
+        long_text,
+        b"\xfd\x09",
+        os.urandom(1000),
+    )
     rejects = b.rx_ep.rejects.as_dict()
     for reason in ("bad_magic", "bad_crc", "unknown_message", "bad_flags", "truncated"):
         assert rejects.get(reason, 0) >= 1, (reason, rejects)
     assert b.wrong_target == 1 and b.param("WH_KP") == 2.0
     assert b.internal_errors == 0
     # still serving
-    got = rig.exchange(ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KP",
-                                param_index=-1), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    got = rig.exchange(
+        ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KP", param_index=-1),
+        wait_for=lambda g: of_type(g, "PARAM_VALUE"),
+    )
     assert of_type(got, "PARAM_VALUE")[0].param_value == 2.0
     # and the count shows in SYS_STATUS.errors_comm
     rig.telemetry()
@@ -508,14 +589,18 @@ def test_bad_udp_input_is_counted_never_raises(rig):
 
 def test_mission_and_ftp_are_answered_at_once(rig):
     ep = rig.client.ep
-    got = rig.exchange(ep.mav.mission_request_list_encode(1, 1, 0).pack(ep.mav),
-                       ep.mav.mission_request_list_encode(1, 1, mav.MAV_MISSION_TYPE_FENCE).pack(ep.mav),
-                       wait_for=lambda g: len(of_type(g, "MISSION_COUNT")) >= 2)
+    got = rig.exchange(
+        ep.mav.mission_request_list_encode(1, 1, 0).pack(ep.mav),
+        ep.mav.mission_request_list_encode(1, 1, mav.MAV_MISSION_TYPE_FENCE).pack(ep.mav),
+        wait_for=lambda g: len(of_type(g, "MISSION_COUNT")) >= 2,
+    )
     assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0), (0, 1)]
-    req = list(struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00")   # OpenFileRO
+    req = list(struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00")  # OpenFileRO
     req += [0] * (251 - len(req))
-    got = rig.exchange(ep.mav.file_transfer_protocol_encode(0, 1, 1, req).pack(ep.mav),
-                       wait_for=lambda g: of_type(g, "FILE_TRANSFER_PROTOCOL"))
+    got = rig.exchange(
+        ep.mav.file_transfer_protocol_encode(0, 1, 1, req).pack(ep.mav),
+        wait_for=lambda g: of_type(g, "FILE_TRANSFER_PROTOCOL"),
+    )
     (nak,) = of_type(got, "FILE_TRANSFER_PROTOCOL")
     seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(nak.payload))
     assert (seq, opcode, size, req_opcode, nak.target_system, nak.target_component) == (8, 129, 1, 4, 255, 190)
@@ -616,14 +701,19 @@ def system(tmp_path_factory):
     base = free_base_port()
     log_path = tmp_path_factory.mktemp("up") / "up.log"
     log = open(log_path, "w")
-    up = subprocess.Popen([PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "40",
-                           "--base-port", str(base)], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                          start_new_session=True)
+    up = subprocess.Popen(
+        [PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "40", "--base-port", str(base)],
+        cwd=ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     log.close()
-    transport = TransportConfig(mode="peer",
-                                connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")),
-                                extra=(("connect/retry", {"period_init_ms": 100, "period_max_ms": 200,
-                                                          "period_increase_factor": 1.5}),))
+    transport = TransportConfig(
+        mode="peer",
+        connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")),
+        extra=(("connect/retry", {"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 1.5}),),
+    )
     node = Node("tester", Keys(1), transport)
     try:
         node.watch_presence()
@@ -641,18 +731,49 @@ def system(tmp_path_factory):
 def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
     port = free_udp_port()
     summary = tmp_path / "gcs.json"
-    bridge = subprocess.Popen([PY, "-m", "wavehil.app.gcs", "--gcs", f"udp:127.0.0.1:{port}",
-                               "--base-port", str(system.base), "--duration", "60", "--summary-file", str(summary)],
-                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                              start_new_session=True)
+    bridge = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "wavehil.app.gcs",
+            "--gcs",
+            f"udp:127.0.0.1:{port}",
+            "--base-port",
+            str(system.base),
+            "--duration",
+            "60",
+            "--summary-file",
+            str(summary),
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    mp = subprocess.Popen([PY, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--non-interactive", "--no-state",
-                           "--mav20", "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 takeoff 2"],
-                          cwd=str(tmp_path), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          stdin=subprocess.DEVNULL, text=True, start_new_session=True)
+    mp = subprocess.Popen(
+        [
+            PY,
+            MAVPROXY,
+            f"--master=udpin:127.0.0.1:{port}",
+            "--non-interactive",
+            "--no-state",
+            "--mav20",
+            "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 takeoff 2",
+        ],
+        cwd=str(tmp_path),
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
+    )
     out = LineReader(mp.stdout)
     pids = [bridge.pid, mp.pid]
     try:
+
         def seen(*needles):
             return lambda lines: all(any(n in ln for ln in lines) for n in needles)
 
@@ -673,7 +794,7 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
         climbed = out.wait_for(lambda lines: any(p["relative_alt"] > 1500 for p in positions(lines)), 20)
         assert climbed, out.text()[-3000:]
         for p in positions(out.lines):
-            assert abs(p["lat"] - 473977420) < 2000 and abs(p["lon"] - 85455940) < 3000   # within ~20 m of home
+            assert abs(p["lat"] - 473977420) < 2000 and abs(p["lon"] - 85455940) < 3000  # within ~20 m of home
             assert p["alt"] == pytest.approx(488000 + p["relative_alt"], abs=2)
         assert "fence breach" not in out.text()
     finally:
@@ -693,10 +814,12 @@ def test_gcs_setpoint_moves_the_vehicle(system):
     from pymavlink import mavutil
 
     port = free_udp_port()
-    bridge = GcsBridge(system.node, f"udp:127.0.0.1:{port}", limits=SetpointLimits(50.0, 30.0, -5.0, 20.0),
-                       signing=signing_for_tests())  # the system signs: the bridge verifies and signs too
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190,
-                                      dialect="common")
+    bridge = GcsBridge(
+        system.node, f"udp:127.0.0.1:{port}", limits=SetpointLimits(50.0, 30.0, -5.0, 20.0), signing=signing_for_tests()
+    )  # the system signs: the bridge verifies and signs too
+    conn = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190, dialect="common"
+    )
     try:
         bridge.start()
         hb = conn.wait_heartbeat(timeout=10)
@@ -708,8 +831,9 @@ def test_gcs_setpoint_moves_the_vehicle(system):
         texts = []
         while time.monotonic() < deadline and dist >= 0.3:
             if time.monotonic() >= next_send:
-                conn.mav.set_position_target_local_ned_send(0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 2552,
-                                                            *target[:3], 0, 0, 0, 0, 0, 0, target[3], 0)
+                conn.mav.set_position_target_local_ned_send(
+                    0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 2552, *target[:3], 0, 0, 0, 0, 0, 0, target[3], 0
+                )
                 next_send = time.monotonic() + 0.2
             msg = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.2)
             if msg is None:
@@ -725,7 +849,7 @@ def test_gcs_setpoint_moves_the_vehicle(system):
         assert abs(g.lat - lat * 1e7) < 0.4 * 89.9 and abs(g.lon - lon * 1e7) < 0.4 * 133.0
         assert abs(g.relative_alt - 2500) < 400 and abs(g.alt - alt * 1000) < 400
         assert bridge.setpoints_forwarded >= 1 and bridge.bad_input == 0 and bridge.internal_errors == 0
-        assert any("ground: setpoint 1.50,-1.00,-2.50" in t for t in texts), texts   # the ground station took it
+        assert any("ground: setpoint 1.50,-1.00,-2.50" in t for t in texts), texts  # the ground station took it
     finally:
         bridge.close()
         conn.close()

@@ -15,9 +15,15 @@ from hypothesis import strategies as st
 from wavehil.shared import mavcodes
 from wavehil.shared.mavcodec import WAVE_REJECT_REASONS, MavlinkWaveCodec, mav
 from wavehil.shared.mavcodes import enum_code, enum_name
-from wavehil.shared.mavendpoint import PARSE_REJECT_REASONS, TYPE_MASK_POSITION_YAW, MavEndpoint, link_config_changes, mode_changes
-from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.mavendpoint import (
+    PARSE_REJECT_REASONS,
+    TYPE_MASK_POSITION_YAW,
+    MavEndpoint,
+    link_config_changes,
+    mode_changes,
+)
 from wavehil.shared.packets import RejectedFrame
+from wavehil.shared.samples import Direction, WavePacket
 
 ROOT = Path(__file__).resolve().parent.parent
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -47,8 +53,16 @@ PKT = WavePacket(7, Direction.UP, 3, 100, (1.0, -2.0, 3.5, 0.25), 17.3125, 20000
 
 def _frame(**kw) -> bytes:
     """Pack a WAVEHIL_WAVE_SAMPLE with pymavlink itself (any field values, NaN included)."""
-    f = dict(time_usec=100, energy=1.0, seq=3, period_us=20000, vehicle_id=7, direction=0,
-             channels=4, values=[1.0, 2.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0])
+    f = dict(
+        time_usec=100,
+        energy=1.0,
+        seq=3,
+        period_us=20000,
+        vehicle_id=7,
+        direction=0,
+        channels=4,
+        values=[1.0, 2.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0],
+    )
     f.update(kw)
     tx = mav.MAVLink(None, srcSystem=7, srcComponent=1)
     return tx.wavehil_wave_sample_encode(**f).pack(tx)
@@ -56,8 +70,7 @@ def _frame(**kw) -> bytes:
 
 def _raw_frame(msgid: int, payload: bytes, crc_extra: int, flags: int = 0) -> bytes:
     """A MAVLink 2 frame built by hand (independent of pymavlink and of the codec)."""
-    body = struct.pack("<BBBBBBBHB", 0xFD, len(payload), flags, 0, 0, 1, 1,
-                       msgid & 0xFFFF, msgid >> 16) + payload
+    body = struct.pack("<BBBBBBBHB", 0xFD, len(payload), flags, 0, 0, 1, 1, msgid & 0xFFFF, msgid >> 16) + payload
     crc = mav.x25crc(body[1:] + bytes([crc_extra])).crc
     return body + struct.pack("<H", crc)
 
@@ -94,8 +107,14 @@ def test_message_ids_are_ours_and_free():
     from pymavlink.dialects.v20 import all as mav_all
 
     ours = {cls.id: cls.msgname for cls in mav.mavlink_map.values() if cls.msgname.startswith("WAVEHIL_")}
-    assert ours == {25000: "WAVEHIL_WAVE_SAMPLE", 25001: "WAVEHIL_LINK_CONFIG", 25002: "WAVEHIL_LINK_STATS",
-                    25003: "WAVEHIL_LOOP_STATUS", 25004: "WAVEHIL_GROUND_STATUS", 25005: "WAVEHIL_MODE"}
+    assert ours == {
+        25000: "WAVEHIL_WAVE_SAMPLE",
+        25001: "WAVEHIL_LINK_CONFIG",
+        25002: "WAVEHIL_LINK_STATS",
+        25003: "WAVEHIL_LOOP_STATUS",
+        25004: "WAVEHIL_GROUND_STATUS",
+        25005: "WAVEHIL_MODE",
+    }
     taken = set(mav_all.mavlink_map)
     assert not taken.intersection(range(25000, 25100))  # no registered dialect uses our block
     # the standard messages come from common.xml, unchanged
@@ -119,11 +138,22 @@ def test_enum_tables_match_the_project_and_the_xml():
     assert mavcodes.RECEIVERS == tuple(r.value for r in ReceiverPolicy)
     assert mavcodes.JITTER_DISTS == tuple(JITTER_DISTS)
     assert mavcodes.MODELS == ("exact", "paper")
-    assert (mav.WAVEHIL_VERDICT_FLY_AWAY, mav.WAVEHIL_RECEIVER_HOLD_LAST, mav.WAVEHIL_JITTER_DIST_PARETONORMAL,
-            mav.WAVEHIL_CONTROLLER_NAIVE, mav.WAVEHIL_MODEL_PAPER, mav.WAVEHIL_DIRECTION_BOTH) == (4, 3, 3, 1, 1, 2)
-    for kind, names in (("controller", mavcodes.CONTROLLERS), ("receiver", mavcodes.RECEIVERS),
-                        ("model", mavcodes.MODELS), ("verdict", mavcodes.VERDICTS),
-                        ("jitter_dist", mavcodes.JITTER_DISTS), ("direction", mavcodes.DIRECTIONS)):
+    assert (
+        mav.WAVEHIL_VERDICT_FLY_AWAY,
+        mav.WAVEHIL_RECEIVER_HOLD_LAST,
+        mav.WAVEHIL_JITTER_DIST_PARETONORMAL,
+        mav.WAVEHIL_CONTROLLER_NAIVE,
+        mav.WAVEHIL_MODEL_PAPER,
+        mav.WAVEHIL_DIRECTION_BOTH,
+    ) == (4, 3, 3, 1, 1, 2)
+    for kind, names in (
+        ("controller", mavcodes.CONTROLLERS),
+        ("receiver", mavcodes.RECEIVERS),
+        ("model", mavcodes.MODELS),
+        ("verdict", mavcodes.VERDICTS),
+        ("jitter_dist", mavcodes.JITTER_DISTS),
+        ("direction", mavcodes.DIRECTIONS),
+    ):
         for code, name in enumerate(names):
             assert enum_name(kind, code) == name
             assert enum_code(kind, name) == code == enum_code(kind, code)
@@ -153,7 +183,7 @@ def test_round_trip_exact(pkt):
     data = codec.encode(pkt)
     assert len(data) == codec.frame_size == 103
     out = codec.decode(data, vehicle_id=pkt.vehicle_id, direction=pkt.direction)
-    assert out == pkt                                    # doubles on the wire: bit exact
+    assert out == pkt  # doubles on the wire: bit exact
     assert [math.copysign(1, x) for x in out.values] == [math.copysign(1, x) for x in pkt.values]
     assert math.copysign(1, out.energy) == math.copysign(1, pkt.energy)
     assert type(out.direction) is Direction
@@ -167,11 +197,18 @@ def test_frames_are_what_pymavlink_writes_and_reads(pkt):
     data = codec.encode(pkt)
     src = pkt.vehicle_id if pkt.direction is Direction.UP else 200
     tx = mav.MAVLink(None, srcSystem=src, srcComponent=42)
-    ref = tx.wavehil_wave_sample_encode(pkt.sender_time_us % 2**64, pkt.energy, pkt.seq, pkt.period_us,
-                                        pkt.vehicle_id, int(pkt.direction), m,
-                                        list(pkt.values) + [0.0] * (8 - m))
+    ref = tx.wavehil_wave_sample_encode(
+        pkt.sender_time_us % 2**64,
+        pkt.energy,
+        pkt.seq,
+        pkt.period_us,
+        pkt.vehicle_id,
+        int(pkt.direction),
+        m,
+        list(pkt.values) + [0.0] * (8 - m),
+    )
     assert data == ref.pack(tx)
-    msgs = mav.MAVLink(None).parse_buffer(data)          # a fresh pymavlink parser
+    msgs = mav.MAVLink(None).parse_buffer(data)  # a fresh pymavlink parser
     assert len(msgs) == 1
     got = msgs[0]
     assert got.get_type() == "WAVEHIL_WAVE_SAMPLE" and got.get_srcSystem() == src
@@ -185,8 +222,8 @@ def test_header_ids_and_mavlink_seq_per_direction():
     for k in range(600):
         d = Direction.DOWN if k % 3 == 0 else Direction.UP
         f = codec.encode(WavePacket(9, d, k, k, (0.0, 0.0, 0.0, 0.0), 0.0, 1000))
-        assert f[4] == sent[d] % 256                       # MAVLink seq: per stream, mod 256, no gaps
-        assert f[5] == (9 if d is Direction.UP else 255)   # srcSystem: vehicle id up, ground id down
+        assert f[4] == sent[d] % 256  # MAVLink seq: per stream, mod 256, no gaps
+        assert f[5] == (9 if d is Direction.UP else 255)  # srcSystem: vehicle id up, ground id down
         assert f[6] == 190 and f[7:10] == (25000).to_bytes(3, "little")
         sent[d] += 1
         assert codec.decode(f).seq == k
@@ -195,8 +232,13 @@ def test_header_ids_and_mavlink_seq_per_direction():
 
 def test_encode_refuses_what_the_wire_cannot_carry():
     ok = dict(vehicle_id=1, direction=0, seq=0, sender_time_us=0, values=(0.0,) * 4, energy=0.0, period_us=1)
-    for change in (dict(vehicle_id=256), dict(seq=2**32), dict(sender_time_us=2**63),
-                   dict(period_us=2**32), dict(values=(0.0,) * 3)):
+    for change in (
+        dict(vehicle_id=256),
+        dict(seq=2**32),
+        dict(sender_time_us=2**63),
+        dict(period_us=2**32),
+        dict(values=(0.0,) * 3),
+    ):
         with pytest.raises(ValueError):
             C4.encode(WavePacket(**{**ok, **change}))
     for ch in (0, 9, True, 4.0):
@@ -246,11 +288,11 @@ def test_foreign_messages():
     assert _reason(ep.heartbeat()) == "foreign_message"
     assert _reason(ep.attitude(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)) == "foreign_message"
     assert _reason(ep.loop_status(vehicle_id=7)) == "foreign_message"
-    unknown = _raw_frame(42424, b"\x01\x02\x03", crc_extra=99)   # an id from someone else's dialect
+    unknown = _raw_frame(42424, b"\x01\x02\x03", crc_extra=99)  # an id from someone else's dialect
     assert 42424 not in mav.mavlink_map
     assert _reason(unknown) == "foreign_message"
     bad_hb = bytearray(ep.heartbeat())
-    bad_hb[12] ^= 0x10                                         # a corrupted HEARTBEAT fails its CRC
+    bad_hb[12] ^= 0x10  # a corrupted HEARTBEAT fails its CRC
     assert _reason(bytes(bad_hb)) == "bad_crc"
 
 
@@ -262,13 +304,16 @@ def test_wrong_vehicle_and_direction():
     assert _reason(_frame(direction=2)) == "bad_direction"
 
 
-@pytest.mark.parametrize("field, value", [
-    ("values", [math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
-    ("values", [0.0, 0.0, 0.0, -math.inf, 0.0, 0.0, 0.0, 0.0]),
-    ("values", [0.0, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
-    ("energy", math.nan),
-    ("energy", math.inf),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("values", [math.nan, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ("values", [0.0, 0.0, 0.0, -math.inf, 0.0, 0.0, 0.0, 0.0]),
+        ("values", [0.0, math.inf, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        ("energy", math.nan),
+        ("energy", math.inf),
+    ],
+)
 def test_non_finite(field, value):
     assert _reason(_frame(**{field: value})) == "non_finite"
 
@@ -277,19 +322,23 @@ def test_channel_count_energy_period_length():
     assert _reason(_frame(channels=9)) == "bad_channels"
     assert _reason(_frame(channels=255)) == "bad_channels"
     assert _reason(_frame(channels=0)) == "bad_channels"
-    assert _reason(_frame(channels=3)) == "bad_channels"                 # codec expects 4
+    assert _reason(_frame(channels=3)) == "bad_channels"  # codec expects 4
     assert _reason(_frame(channels=4), codec=CODECS[3]) == "bad_channels"
     assert _reason(_frame(values=[1.0, 2.0, 3.0, 4.0, 0.0, 0.0, 0.0, 1.0])) == "bad_channels"  # unused slot set
     assert C4.decode(_frame(values=[1.0, 2.0, 3.0, 4.0, -0.0, 0.0, 0.0, 0.0])).values == (1.0, 2.0, 3.0, 4.0)
     assert _reason(_frame(energy=-1.0)) == "bad_energy"
     assert _reason(_frame(energy=-5e-324)) == "bad_energy"
     assert _reason(_frame(period_us=0)) == "bad_period"
-    payload = _frame()[10:-2] + b"\x07"                                   # 92-byte payload, valid CRC
+    payload = _frame()[10:-2] + b"\x07"  # 92-byte payload, valid CRC
     assert _reason(_raw_frame(25000, payload, mav.MAVLink_wavehil_wave_sample_message.crc_extra)) == "bad_length"
     # MAVLink 2 trailing-zero truncation is undone: a short payload with valid CRC decodes
-    short = _raw_frame(25000, _frame(time_usec=5, values=[0.0] * 8, channels=4, vehicle_id=0,
-                                     direction=0, period_us=1, seq=0, energy=0.0)[10:-2],
-                       mav.MAVLink_wavehil_wave_sample_message.crc_extra)
+    short = _raw_frame(
+        25000,
+        _frame(time_usec=5, values=[0.0] * 8, channels=4, vehicle_id=0, direction=0, period_us=1, seq=0, energy=0.0)[
+            10:-2
+        ],
+        mav.MAVLink_wavehil_wave_sample_message.crc_extra,
+    )
     assert C4.decode(short) == WavePacket(0, Direction.UP, 0, 5, (0.0,) * 4, 0.0, 1)
 
 
@@ -309,14 +358,22 @@ def test_trailing_bytes_and_signed_frames():
 
 def test_a_bad_frame_does_not_poison_the_next_decode():
     good = C4.encode(PKT)
-    bad = [good[:40], b"\xfd\xff" + bytes(10), b"junk", good + good, bytes(good[:-1]) + b"\x00",
-           _frame(energy=math.nan), MavEndpoint().heartbeat(), b""]
+    bad = [
+        good[:40],
+        b"\xfd\xff" + bytes(10),
+        b"junk",
+        good + good,
+        bytes(good[:-1]) + b"\x00",
+        _frame(energy=math.nan),
+        MavEndpoint().heartbeat(),
+        b"",
+    ]
     for junk in bad:
         _reason(junk)
         assert C4.decode(good) == PKT
     ep = MavEndpoint()
     assert ep.parse(good[:50]) == [] and ep.rejects.as_dict() == {"truncated": 1}
-    (msg,) = ep.parse(good)                                # the half frame left nothing behind
+    (msg,) = ep.parse(good)  # the half frame left nothing behind
     assert msg.seq == PKT.seq
 
 
@@ -346,7 +403,7 @@ def mutated_frames(draw):
         elif op == "insert":
             frame[i:i] = draw(st.binary(min_size=1, max_size=8))
         elif op == "delete" and frame:
-            del frame[i:i + draw(st.integers(1, 8))]
+            del frame[i : i + draw(st.integers(1, 8))]
         elif op == "cut":
             del frame[i:]
     return bytes(frame)
@@ -359,7 +416,7 @@ def test_fuzz_mutated_frames(data):
         out = C4.decode(data)
     except RejectedFrame as exc:
         assert exc.reason in WAVE_REJECT_REASONS
-    else:                                   # a CRC collision (p ~ 2**-16) must still be a sound packet
+    else:  # a CRC collision (p ~ 2**-16) must still be a sound packet
         assert isinstance(out, WavePacket) and len(out.values) == 4
     ep = MavEndpoint()
     assert isinstance(ep.parse(data), list)
@@ -406,28 +463,48 @@ def test_parse_several_frames_in_one_payload():
         vehicle.attitude(10, 0.1, -0.2, 0.3, 0.01, 0.02, 0.03),
         vehicle.local_position_ned(10, 1.0, 2.0, -3.0, 0.5, 0.0, -0.5),
         vehicle.statustext("warning", "battery low"),
-        vehicle.loop_status(time_usec=5, vehicle_id=3, controller="naive", receiver="hold_last",
-                            model="paper", verdict="fly-away", ubar=[1, 2, 3, 4], up_sent_energy=0.1,
-                            steps=99, saturated=0b0101),
-        vehicle.link_stats(vehicle_id=3, direction=1, sent=10, delivered=9, delay_p99_ms=12.5,
-                           blackout_active=True),
+        vehicle.loop_status(
+            time_usec=5,
+            vehicle_id=3,
+            controller="naive",
+            receiver="hold_last",
+            model="paper",
+            verdict="fly-away",
+            ubar=[1, 2, 3, 4],
+            up_sent_energy=0.1,
+            steps=99,
+            saturated=0b0101,
+        ),
+        vehicle.link_stats(vehicle_id=3, direction=1, sent=10, delivered=9, delay_p99_ms=12.5, blackout_active=True),
     ]
-    assert [f[4] for f in frames] == list(range(6))             # MAVLink seq advances per frame
+    assert [f[4] for f in frames] == list(range(6))  # MAVLink seq advances per frame
     gcs = MavEndpoint(255, 190)
     msgs = gcs.parse(b"".join(frames))
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT",
-                                            "WAVEHIL_LOOP_STATUS", "WAVEHIL_LINK_STATS"]
+    assert [m.get_type() for m in msgs] == [
+        "HEARTBEAT",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "STATUSTEXT",
+        "WAVEHIL_LOOP_STATUS",
+        "WAVEHIL_LINK_STATS",
+    ]
     assert gcs.rejects.total == 0 and gcs.received == 6
     hb, att, pos, text, loop, stats = msgs
-    assert (hb.type, hb.autopilot, hb.system_status, hb.mavlink_version) == (mav.MAV_TYPE_QUADROTOR,
-                                                                            mav.MAV_AUTOPILOT_GENERIC,
-                                                                            mav.MAV_STATE_ACTIVE, 3)
+    assert (hb.type, hb.autopilot, hb.system_status, hb.mavlink_version) == (
+        mav.MAV_TYPE_QUADROTOR,
+        mav.MAV_AUTOPILOT_GENERIC,
+        mav.MAV_STATE_ACTIVE,
+        3,
+    )
     assert all(m.get_srcSystem() == 3 for m in msgs)
     assert att.pitch == pytest.approx(-0.2, abs=1e-7) and pos.z == -3.0
     assert (text.severity, text.text) == (mav.MAV_SEVERITY_WARNING, "battery low")
-    assert (enum_name("controller", loop.controller), enum_name("receiver", loop.receiver),
-            enum_name("model", loop.model), enum_name("verdict", loop.verdict)) == ("naive", "hold_last",
-                                                                                    "paper", "fly-away")
+    assert (
+        enum_name("controller", loop.controller),
+        enum_name("receiver", loop.receiver),
+        enum_name("model", loop.model),
+        enum_name("verdict", loop.verdict),
+    ) == ("naive", "hold_last", "paper", "fly-away")
     assert loop.ubar == [1.0, 2.0, 3.0, 4.0] and loop.up_sent_energy == 0.1 and loop.steps == 99
     assert (stats.sent, stats.delivered, stats.delay_p99_ms, stats.blackout_active) == (10, 9, 12.5, 1)
     # one frame per payload, as on Zenoh
@@ -447,8 +524,7 @@ def test_parse_counts_bad_frames_and_never_raises():
     data = b"garbage" + good + bytes(bad_crc) + unknown + signed + good + good[:7]
     msgs = rx.parse(data)
     assert [m.get_type() for m in msgs] == ["HEARTBEAT", "HEARTBEAT"]
-    assert rx.rejects.as_dict() == {"bad_magic": 1, "bad_crc": 1, "unknown_message": 1,
-                                    "bad_flags": 1, "truncated": 1}
+    assert rx.rejects.as_dict() == {"bad_magic": 1, "bad_crc": 1, "unknown_message": 1, "bad_flags": 1, "truncated": 1}
     assert rx.parse(None) == [] and rx.parse(12) == [] and rx.parse(b"") == []
     assert rx.rejects.as_dict()["bad_type"] == 2
     assert [m.get_type() for m in rx.parse(bytearray(good)) + rx.parse(memoryview(good))] == ["HEARTBEAT"] * 2
@@ -459,22 +535,52 @@ def test_link_config_builder_sets_only_the_flags_given():
     rx = MavEndpoint()
     (m,) = rx.parse(ep.link_config(vehicle_id=2, direction="both", delay_ms=200.1, jitter_dist="paretonormal"))
     assert m.flags == mav.WAVEHIL_LINK_CONFIG_FLAG_DELAY | mav.WAVEHIL_LINK_CONFIG_FLAG_JITTER_DIST
-    assert link_config_changes(m) == {"vehicle_id": 2, "directions": (Direction.UP, Direction.DOWN),
-                                      "reset": False, "delay_ms": 200.1, "jitter_dist": "paretonormal"}
-    (m,) = rx.parse(ep.link_config(vehicle_id=2, direction=1, reset=True, loss=0.3, loss_corr=0.25,
-                                   duplicate=0.01, corrupt=0.001, rate_kbps=None, reorder=True,
-                                   blackout_s=1.5, jitter_ms=20, jitter_corr=0.5, queue_limit=50))
     assert link_config_changes(m) == {
-        "vehicle_id": 2, "directions": (Direction.DOWN,), "reset": True, "loss": 0.3, "loss_corr": 0.25,
-        "duplicate": 0.01, "corrupt": 0.001, "rate_kbps": None, "reorder": True, "blackout_s": 1.5,
-        "jitter_ms": 20.0, "jitter_corr": 0.5, "queue_limit": 50, "gilbert_elliott": None}
+        "vehicle_id": 2,
+        "directions": (Direction.UP, Direction.DOWN),
+        "reset": False,
+        "delay_ms": 200.1,
+        "jitter_dist": "paretonormal",
+    }
+    (m,) = rx.parse(
+        ep.link_config(
+            vehicle_id=2,
+            direction=1,
+            reset=True,
+            loss=0.3,
+            loss_corr=0.25,
+            duplicate=0.01,
+            corrupt=0.001,
+            rate_kbps=None,
+            reorder=True,
+            blackout_s=1.5,
+            jitter_ms=20,
+            jitter_corr=0.5,
+            queue_limit=50,
+        )
+    )
+    assert link_config_changes(m) == {
+        "vehicle_id": 2,
+        "directions": (Direction.DOWN,),
+        "reset": True,
+        "loss": 0.3,
+        "loss_corr": 0.25,
+        "duplicate": 0.01,
+        "corrupt": 0.001,
+        "rate_kbps": None,
+        "reorder": True,
+        "blackout_s": 1.5,
+        "jitter_ms": 20.0,
+        "jitter_corr": 0.5,
+        "queue_limit": 50,
+        "gilbert_elliott": None,
+    }
     (m,) = rx.parse(ep.link_config(vehicle_id=1, direction=0, ge_p=0.01, ge_r=0.2, rate_kbps=256))
     ch = link_config_changes(m)
     assert ch["gilbert_elliott"] == {"p": 0.01, "r": 0.2, "loss_bad": 1.0, "loss_good": 0.0}
     assert ch["rate_kbps"] == 256.0 and "loss" not in ch
-    (m,) = rx.parse(ep.link_config(vehicle_id=1, direction=0, flags=mav.WAVEHIL_LINK_CONFIG_FLAG_GE,
-                                   ge_loss_bad=0.0))
-    assert link_config_changes(m)["gilbert_elliott"] is None   # all-zero GE group removes the model
+    (m,) = rx.parse(ep.link_config(vehicle_id=1, direction=0, flags=mav.WAVEHIL_LINK_CONFIG_FLAG_GE, ge_loss_bad=0.0))
+    assert link_config_changes(m)["gilbert_elliott"] is None  # all-zero GE group removes the model
     (m,) = rx.parse(ep.link_config(vehicle_id=1, direction=0, flags=0, delay_ms=5.0))
     assert set(link_config_changes(m)) == {"vehicle_id", "directions", "reset"}
     with pytest.raises(ValueError):
@@ -487,13 +593,16 @@ def test_mode_builder_and_decoder():
     assert (m.controller, m.receiver, m.playout_d) == (255, 255, 65535) and math.isnan(m.epsilon)
     assert mode_changes(m) == {"vehicle_id": 4}
     (m,) = rx.parse(ep.mode(4, controller="naive", receiver="playout", epsilon=0.7, playout_d=3))
-    assert mode_changes(m) == {"vehicle_id": 4, "controller": "naive", "receiver": "playout",
-                               "epsilon": 0.7, "playout_d": 3}
-    (m,) = rx.parse(ep.build("WAVEHIL_MODE", vehicle_id=4, controller=255, receiver=1, epsilon=0.0,
-                             playout_d=65535))
+    assert mode_changes(m) == {
+        "vehicle_id": 4,
+        "controller": "naive",
+        "receiver": "playout",
+        "epsilon": 0.7,
+        "playout_d": 3,
+    }
+    (m,) = rx.parse(ep.build("WAVEHIL_MODE", vehicle_id=4, controller=255, receiver=1, epsilon=0.0, playout_d=65535))
     assert mode_changes(m) == {"vehicle_id": 4, "receiver": "budget"}
-    (m,) = rx.parse(ep.build("WAVEHIL_MODE", vehicle_id=4, controller=255, receiver=255, epsilon=-1.0,
-                             playout_d=65535))
+    (m,) = rx.parse(ep.build("WAVEHIL_MODE", vehicle_id=4, controller=255, receiver=255, epsilon=-1.0, playout_d=65535))
     with pytest.raises(ValueError):
         mode_changes(m)
 
@@ -505,9 +614,9 @@ def test_builders_validate_their_arguments():
     with pytest.raises(TypeError):
         ep.build("NO_SUCH_MESSAGE")
     with pytest.raises(ValueError):
-        ep.loop_status(ubar=[1.0, 2.0])                  # float[4] needs 4 values
+        ep.loop_status(ubar=[1.0, 2.0])  # float[4] needs 4 values
     with pytest.raises(ValueError):
-        ep.ground_status(vehicle_id=300)                 # uint8
+        ep.ground_status(vehicle_id=300)  # uint8
     with pytest.raises(ValueError):
         ep.loop_status(verdict="wobbly")
     with pytest.raises(ValueError):
@@ -517,27 +626,40 @@ def test_builders_validate_their_arguments():
     seq_before = ep.mav.seq
     with pytest.raises(ValueError):
         ep.ground_status(ticks=-1)
-    assert ep.mav.seq == seq_before                      # a failed pack does not consume a seq number
+    assert ep.mav.seq == seq_before  # a failed pack does not consume a seq number
     (t,) = MavEndpoint().parse(ep.statustext("MAV_SEVERITY_INFO", "é" + "x" * 80))
     assert t.severity == mav.MAV_SEVERITY_INFO and t.text == "?" + "x" * 49
-    (g,) = MavEndpoint().parse(ep.ground_status(vehicle_id=1, controller="passive", receiver="zero",
-                                                setpoint=(1, 2, -3, 0.5), up_known_energy=2.5, rejected=4))
+    (g,) = MavEndpoint().parse(
+        ep.ground_status(
+            vehicle_id=1,
+            controller="passive",
+            receiver="zero",
+            setpoint=(1, 2, -3, 0.5),
+            up_known_energy=2.5,
+            rejected=4,
+        )
+    )
     assert (g.setpoint, g.up_known_energy, g.rejected) == ([1.0, 2.0, -3.0, 0.5], 2.5, 4)
     # a wave sample built by the endpoint is decoded by the codec
-    frame = ep.wave_sample(time_usec=9, energy=2.0, seq=1, period_us=10, vehicle_id=5, direction="down",
-                           values=[1.0, -1.0, 0.0, 0.0])
+    frame = ep.wave_sample(
+        time_usec=9, energy=2.0, seq=1, period_us=10, vehicle_id=5, direction="down", values=[1.0, -1.0, 0.0, 0.0]
+    )
     assert C4.decode(frame) == WavePacket(5, Direction.DOWN, 1, 9, (1.0, -1.0, 0.0, 0.0), 2.0, 10)
 
 
 def test_every_other_message_has_a_generic_builder():
     ep, rx = MavEndpoint(254, 191), MavEndpoint()
     (m,) = rx.parse(ep.system_time(1_700_000_000_000_000, 5))
-    assert (m.get_type(), m.time_unix_usec, m.time_boot_ms, m.get_srcSystem()) == ("SYSTEM_TIME",
-                                                                                   1_700_000_000_000_000, 5, 254)
+    assert (m.get_type(), m.time_unix_usec, m.time_boot_ms, m.get_srcSystem()) == (
+        "SYSTEM_TIME",
+        1_700_000_000_000_000,
+        5,
+        254,
+    )
     (m,) = rx.parse(ep.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED))
     assert (m.command, m.result) == (400, 0)
     with pytest.raises(AttributeError):
-        ep.no_such_message
+        ep.no_such_message  # noqa: B018 - the attribute access itself must raise
     with pytest.raises(ValueError):
         ep.system_time(-1, 0)
 
@@ -572,14 +694,14 @@ class _Crc32Codec:
 
 
 def test_simulator_behaves_identically_with_the_mavlink_codec():
-    from wavehil.netem.model import LinkProfile
     from wavehil.app.simulator import SimConfig, simulate
+    from wavehil.netem.model import LinkProfile
 
     link = LinkProfile(delay_ms=60, jitter_ms=10, loss=0.1, duplicate=0.05, corrupt=0.1)
     cfg = SimConfig(duration_s=2.0, setpoints=((0.5, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link, seed=3)
     a = simulate(cfg, codec=_Crc32Codec(4))
     b = simulate(cfg, codec=MavlinkWaveCodec(4))
-    assert (a.rows == b.rows).all()                       # same bytes-independent behaviour, bit for bit
+    assert (a.rows == b.rows).all()  # same bytes-independent behaviour, bit for bit
     corrupted = sum(b.summary["packets"][d]["corrupted"] for d in ("up", "down"))
     assert corrupted > 0 and sum(b.summary["rejected"].values()) == corrupted
 
@@ -590,7 +712,8 @@ def test_f32_decimal_near_the_float32_maximum():
     import struct
 
     from wavehil.shared.mavendpoint import _f32
-    x = struct.unpack("<f", struct.pack("<f", 3.4025001647762064e+38))[0]
+
+    x = struct.unpack("<f", struct.pack("<f", 3.4025001647762064e38))[0]
     y = _f32(x)
     assert struct.pack("<f", y) == struct.pack("<f", x)
     assert _f32(0.10000000149011612) == 0.1

@@ -82,7 +82,7 @@ def test_no_impairment_delivers_everything_at_send_time_in_order():
     t = 0.0
     sent = []
     got = []
-    for i in range(2000):
+    for _ in range(2000):
         t += rng.choice([0.0, 0.001, 0.0173])
         payload = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
         link.send(t, payload)
@@ -274,7 +274,10 @@ def _paretonormal_scale_quad():
     """sqrt(Var(z/4 + Phi(-z)**(-1/3))) by adaptive quadrature (independent of the module)."""
     ezq, _ = integrate.quad(
         lambda z: z * special.ndtr(-z) ** (-1 / 3) * math.exp(-z * z / 2) / math.sqrt(2 * math.pi),
-        -30, 30, limit=500, epsabs=1e-13,
+        -30,
+        30,
+        limit=500,
+        epsabs=1e-13,
     )
     return math.sqrt(1 / 16 + 3 / 4 + ezq / 2)
 
@@ -287,8 +290,8 @@ def test_unit_shapes_are_standardised_as_documented():
     assert PARETONORMAL_SCALE == pytest.approx(_paretonormal_scale_quad(), abs=1e-9)
     phi = lambda z: math.exp(-z * z / 2) / math.sqrt(2 * math.pi)  # noqa: E731
     for dist in JITTER_DISTS:
-        m, _ = integrate.quad(lambda z: standard_jitter(dist, z) * phi(z), -30, 30, limit=500)
-        v, _ = integrate.quad(lambda z: standard_jitter(dist, z) ** 2 * phi(z), -30, 30, limit=500)
+        m, _ = integrate.quad(lambda z, dist=dist: standard_jitter(dist, z) * phi(z), -30, 30, limit=500)
+        v, _ = integrate.quad(lambda z, dist=dist: standard_jitter(dist, z) ** 2 * phi(z), -30, 30, limit=500)
         assert m == pytest.approx(0.0, abs=1e-8)
         assert v == pytest.approx(1 / 3 if dist == "uniform" else 1.0, abs=1e-8)
     # quantile functions (T is increasing in z, so T(Phi^-1(q)) is the q-quantile)
@@ -371,7 +374,7 @@ def test_gaussian_corr_calibration_matches_independent_quadrature(dist, rho):
     rho_g = gaussian_corr(dist, rho)
     assert lag1_corr(dist, rho_g) == pytest.approx(rho, abs=1e-12)
     zz = np.linspace(-12, 12, 1201)
-    w = np.exp(-zz**2 / 2) / math.sqrt(2 * math.pi) * (zz[1] - zz[0])
+    w = np.exp(-(zz**2) / 2) / math.sqrt(2 * math.pi) * (zz[1] - zz[0])
 
     def T(z):
         if dist == "uniform":
@@ -621,8 +624,15 @@ def test_trace_from_csv_errors_name_the_line(tmp_path, text, match):
 
 # --------------------------------------------------------------------------- determinism / streams
 FULL = LinkProfile(
-    delay_ms=40.0, jitter_ms=15.0, jitter_dist="paretonormal", jitter_corr=0.4, reorder=True,
-    loss=0.15, loss_corr=0.3, duplicate=0.1, corrupt=0.05,
+    delay_ms=40.0,
+    jitter_ms=15.0,
+    jitter_dist="paretonormal",
+    jitter_corr=0.4,
+    reorder=True,
+    loss=0.15,
+    loss_corr=0.3,
+    duplicate=0.1,
+    corrupt=0.05,
 )
 
 
@@ -671,16 +681,36 @@ def test_loss_does_not_shift_delays_and_jitter_does_not_shift_losses():
 @pytest.mark.parametrize(
     "field, value",
     [
-        ("delay_ms", -1.0), ("delay_ms", math.nan), ("delay_ms", math.inf), ("delay_ms", "5"),
-        ("jitter_ms", -0.1), ("jitter_ms", math.inf),
-        ("jitter_dist", "cauchy"), ("jitter_dist", None),
-        ("jitter_corr", 1.0), ("jitter_corr", -0.1), ("jitter_corr", math.nan),
-        ("reorder", 1), ("loss", 1.5), ("loss", -0.01), ("loss", math.nan), ("loss", True),
-        ("loss_corr", 1.0), ("duplicate", 2.0), ("corrupt", -1.0),
-        ("rate_kbps", 0.0), ("rate_kbps", -5.0), ("rate_kbps", math.inf),
-        ("queue_limit", 0), ("queue_limit", 2.5), ("queue_limit", True),
-        ("blackouts", ((2.0, 1.0),)), ("blackouts", ((0.0, math.inf),)), ("blackouts", ((1.0,),)),
-        ("blackouts", 5), ("gilbert_elliott", 0.3),
+        ("delay_ms", -1.0),
+        ("delay_ms", math.nan),
+        ("delay_ms", math.inf),
+        ("delay_ms", "5"),
+        ("jitter_ms", -0.1),
+        ("jitter_ms", math.inf),
+        ("jitter_dist", "cauchy"),
+        ("jitter_dist", None),
+        ("jitter_corr", 1.0),
+        ("jitter_corr", -0.1),
+        ("jitter_corr", math.nan),
+        ("reorder", 1),
+        ("loss", 1.5),
+        ("loss", -0.01),
+        ("loss", math.nan),
+        ("loss", True),
+        ("loss_corr", 1.0),
+        ("duplicate", 2.0),
+        ("corrupt", -1.0),
+        ("rate_kbps", 0.0),
+        ("rate_kbps", -5.0),
+        ("rate_kbps", math.inf),
+        ("queue_limit", 0),
+        ("queue_limit", 2.5),
+        ("queue_limit", True),
+        ("blackouts", ((2.0, 1.0),)),
+        ("blackouts", ((0.0, math.inf),)),
+        ("blackouts", ((1.0,),)),
+        ("blackouts", 5),
+        ("gilbert_elliott", 0.3),
     ],
 )
 def test_bad_parameters_raise_value_error_naming_the_field(field, value):
@@ -739,9 +769,12 @@ def test_other_bad_inputs():
     with pytest.raises(ValueError, match="q must be"):
         link.stats.delay_quantile_ms(1.5)
     for args, match in [
-        (([0.0, 1.0], [1.0]), "same length"), (([], []), "at least one row"),
-        (([1.0, 0.5], [1.0, 1.0]), "strictly increasing"), (([0.0], [-1.0]), r"delay_ms\[0\]"),
-        (([0.0], [math.inf]), r"delay_ms\[0\]"), (([math.nan], [1.0]), r"t_s\[0\]"),
+        (([0.0, 1.0], [1.0]), "same length"),
+        (([], []), "at least one row"),
+        (([1.0, 0.5], [1.0, 1.0]), "strictly increasing"),
+        (([0.0], [-1.0]), r"delay_ms\[0\]"),
+        (([0.0], [math.inf]), r"delay_ms\[0\]"),
+        (([math.nan], [1.0]), r"t_s\[0\]"),
     ]:
         with pytest.raises(ValueError, match=match):
             DelayLossTrace(*args)
@@ -756,8 +789,18 @@ def test_profile_roundtrip_and_stats_dict():
     d = s.as_dict()
     assert d["delay_p50_ms"] is None and math.isnan(s.delay_quantile_ms(0.5))
     assert set(d) >= {
-        "sent", "delivered", "dropped", "duplicated", "reordered", "corrupted", "loss_dropped",
-        "blackout_dropped", "queue_dropped", "delay_p50_ms", "delay_p99_ms", "delay_mean_ms",
+        "sent",
+        "delivered",
+        "dropped",
+        "duplicated",
+        "reordered",
+        "corrupted",
+        "loss_dropped",
+        "blackout_dropped",
+        "queue_dropped",
+        "delay_p50_ms",
+        "delay_p99_ms",
+        "delay_mean_ms",
     }
     s.record_delays_ms([1.0, 2.0, 3.0, 20000.0])
     edges, counts, overflow = s.delay_histogram(bin_ms=1.0)

@@ -20,8 +20,12 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(out), str(ROOT)],
-                          capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(out), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     wheels = list(out.glob("wavehil-*.whl"))
     assert len(wheels) == 1, wheels
@@ -36,9 +40,16 @@ def test_the_wheels_only_top_level_name_is_wavehil(wheel):
     print(f"{wheel.name}: {len(names)} files, top level {sorted(tops)}")
     assert tops - dist_info == {"wavehil"}
     # every mandated folder is inside, under its wavehil name, with its package data
-    for path in ("wavehil/shared/waves.py", "wavehil/vehicle/node.py", "wavehil/groundstation/node.py",
-                 "wavehil/netem/model.py", "wavehil/app/cli.py", "wavehil/__main__.py",
-                 "wavehil/shared/mavlink/wavehil.xml", "wavehil/shared/mavlink/wavehil_v20.py"):
+    for path in (
+        "wavehil/shared/waves.py",
+        "wavehil/vehicle/node.py",
+        "wavehil/groundstation/node.py",
+        "wavehil/netem/model.py",
+        "wavehil/app/cli.py",
+        "wavehil/__main__.py",
+        "wavehil/shared/mavlink/wavehil.xml",
+        "wavehil/shared/mavlink/wavehil_v20.py",
+    ):
         assert path in names, path
     assert any(n.startswith("wavehil/app/dashboard/") and n.endswith(".tcss") for n in names)
     assert not any(n.startswith("tests/") for n in names)
@@ -47,17 +58,27 @@ def test_the_wheels_only_top_level_name_is_wavehil(wheel):
 def test_the_installed_wheel_runs_without_the_checkout(wheel, tmp_path):
     """Unpacked away from the repository, ``python -m wavehil`` runs a simulation from the wheel's files."""
     target = tmp_path / "site"
-    proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target", str(target),
-                           str(wheel)], capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--quiet", "--target", str(target), str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     env = dict(os.environ, PYTHONPATH=str(target))
-    code = ("import wavehil, wavehil.app.cli, wavehil.shared.mavcodec; print(wavehil.__file__)")
-    where = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
-                           timeout=120)
+    code = "import wavehil, wavehil.app.cli, wavehil.shared.mavcodec; print(wavehil.__file__)"
+    where = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+    )
     assert where.returncode == 0, where.stderr[-2000:]
     assert where.stdout.strip().startswith(str(target)), where.stdout
-    run = subprocess.run([sys.executable, "-m", "wavehil", "sim", "--duration", "1", "--quiet",
-                          "--json", str(tmp_path / "s.json")], cwd=tmp_path, env=env, capture_output=True,
-                         text=True, timeout=240)
+    run = subprocess.run(
+        [sys.executable, "-m", "wavehil", "sim", "--duration", "1", "--quiet", "--json", str(tmp_path / "s.json")],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert run.returncode == 0, run.stderr[-2000:]
     assert '"stable": true' in (tmp_path / "s.json").read_text()

@@ -8,15 +8,16 @@ import math
 
 import pytest
 
-from wavehil.shared.samples import Direction, PacketSequencer, WavePacket, sample_energy
 from wavehil.shared.packets import REJECT_REASONS, RejectCounter, RejectedFrame
+from wavehil.shared.samples import Direction, PacketSequencer, WavePacket, sample_energy
 
 
 def test_reject_reasons_are_the_wave_codecs():
     from wavehil.shared.mavcodec import WAVE_REJECT_REASONS
+
     assert WAVE_REJECT_REASONS is REJECT_REASONS
     assert len(set(REJECT_REASONS)) == len(REJECT_REASONS)
-    assert all(r == r.lower() and " " not in r for r in REJECT_REASONS)   # snake_case keys of the counters
+    assert all(r == r.lower() and " " not in r for r in REJECT_REASONS)  # snake_case keys of the counters
 
 
 def test_rejected_frame_carries_its_reason():
@@ -26,7 +27,7 @@ def test_rejected_frame_carries_its_reason():
 
 
 def test_wave_packet_validation_and_coercion():
-    p = WavePacket(1, 1, 2, 3, [1, 2.5], 7.25, 10)       # int direction, list values are converted
+    p = WavePacket(1, 1, 2, 3, [1, 2.5], 7.25, 10)  # int direction, list values are converted
     assert p.direction is Direction.DOWN and p.values == (1.0, 2.5)
     with pytest.raises(AttributeError):
         p.seq = 5  # type: ignore[misc]   frozen
@@ -42,8 +43,7 @@ def test_wave_packet_validation_and_coercion():
         (dict(values=("a",)), "values"),
         (dict(seq=1.5), "seq"),
     ]:
-        base = dict(vehicle_id=1, direction=0, seq=0, sender_time_us=0, values=(0.0,), energy=0.0,
-                    period_us=1)
+        base = dict(vehicle_id=1, direction=0, seq=0, sender_time_us=0, values=(0.0,), energy=0.0, period_us=1)
         base.update(kwargs)
         with pytest.raises(ValueError, match=match):
             WavePacket(**base)
@@ -57,7 +57,7 @@ def test_reject_counter():
     assert c.total == 3
     d = c.as_dict()
     assert d == {"bad_crc": 2, "truncated": 1}
-    d["bad_crc"] = 99                                   # a copy
+    d["bad_crc"] = 99  # a copy
     assert c.as_dict()["bad_crc"] == 2
 
 
@@ -65,7 +65,7 @@ def test_sequencer_stamps_seq_and_cumulative_energy():
     s = PacketSequencer(3, Direction.UP, 2, 20000)
     p0 = s.make((3.0, 4.0), 0)
     p1 = s.make([1.0, 0.0], 20000)
-    assert (p0.seq, p0.energy, p1.seq, p1.energy) == (0, 25.0, 1, 26.0)   # exact small integers
+    assert (p0.seq, p0.energy, p1.seq, p1.energy) == (0, 25.0, 1, 26.0)  # exact small integers
     assert p1.period_us == 20000 and p1.vehicle_id == 3 and p1.direction is Direction.UP
     s.set_period_us(10000)
     assert s.make((0.0, 0.0), 1).period_us == 10000
@@ -73,7 +73,7 @@ def test_sequencer_stamps_seq_and_cumulative_energy():
         s.make((1.0,), 0)
     with pytest.raises(ValueError, match="finite"):
         s.make((math.nan, 0.0), 0)
-    assert s.seq == 3                                   # failed calls do not advance
+    assert s.seq == 3  # failed calls do not advance
 
 
 def test_sample_energy_order_independent():

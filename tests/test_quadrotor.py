@@ -5,9 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wavehil.vehicle.params import QuadrotorParams, VehicleConfig
 from wavehil.shared.options import ModelVariant
-from wavehil.vehicle.quadrotor import LoopMode, QuadrotorLoop, kernel_params, plant_rhs, quad_fg, quadrotor_system, rotor_commands, to_triangular
+from wavehil.vehicle.params import QuadrotorParams, VehicleConfig
+from wavehil.vehicle.quadrotor import (
+    LoopMode,
+    QuadrotorLoop,
+    kernel_params,
+    plant_rhs,
+    quad_fg,
+    quadrotor_system,
+    rotor_commands,
+    to_triangular,
+)
 
 RNG = np.random.default_rng(2011)
 
@@ -31,9 +40,9 @@ def _design_derivative(system, p, x, u):
     dx = np.zeros(lay.n_state)
     for row in lay.table:
         w, wn, xo, go, last, uo = (int(row[k]) for k in (0, 1, 2, 3, 9, 11))
-        gmat = buf.g[go:go + w * wn].reshape(w, wn)
-        nxt = u[uo:uo + wn] if last else x[xo + w:xo + w + wn]
-        dx[xo:xo + w] = buf.f[xo:xo + w] + gmat @ nxt
+        gmat = buf.g[go : go + w * wn].reshape(w, wn)
+        nxt = u[uo : uo + wn] if last else x[xo + w : xo + w + wn]
+        dx[xo : xo + w] = buf.f[xo : xo + w] + gmat @ nxt
     return dx
 
 
@@ -130,7 +139,9 @@ def test_lemma1_along_quadrotor_exact_trajectory():
     margins = []
     for j in range(600):  # 12 s of a smooth, moderate ū(t)
         t = j * 0.02
-        ubar = np.array([0.3 * np.sin(0.7 * t), 0.2 * np.sin(0.5 * t + 1), -0.2 * np.sin(0.9 * t), 0.2 * np.sin(0.3 * t)])
+        ubar = np.array(
+            [0.3 * np.sin(0.7 * t), 0.2 * np.sin(0.5 * t + 1), -0.2 * np.sin(0.9 * t), 0.2 * np.sin(0.3 * t)]
+        )
         loop.advance(ubar, 20)
         margins.append(loop.lemma1_margin)
     assert loop.saturated_steps == 0

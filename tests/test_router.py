@@ -22,9 +22,9 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
+from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 from wavehil.app.router import ALIVE_KEY, READY_LINE, add_router_flags, router_config  # noqa: E402
 from wavehil.shared.transport import TransportConfig  # noqa: E402
-from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -48,8 +48,14 @@ class Router:
     """A router subprocess; stderr is collected by a thread so the pipe never fills."""
 
     def __init__(self, *args: str):
-        self.proc = subprocess.Popen(router_command(*args), cwd=ROOT, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            router_command(*args),
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.lines: list[str] = []
         self.ready = threading.Event()
         self.reader = threading.Thread(target=self._read, daemon=True)
@@ -114,7 +120,7 @@ def test_two_clients_exchange_ten_messages_and_router_stops_on_sigint(router):
             sub_session.declare_subscriber("wavehil/1/test", lambda s: received.put(s.payload.to_bytes()))
             pub = pub_session.declare_publisher("wavehil/1/test", congestion_control=zenoh.CongestionControl.BLOCK)
             deadline = time.monotonic() + 10
-            while not pub.matching_status.matching:   # the subscription has reached the publisher via the router
+            while not pub.matching_status.matching:  # the subscription has reached the publisher via the router
                 assert time.monotonic() < deadline, "subscriber never matched through the router"
                 time.sleep(0.02)
             for i in range(10):
@@ -204,24 +210,42 @@ def test_router_port_in_use_fails_at_once():
         s.bind(("127.0.0.1", 0))
         s.listen()
         port = s.getsockname()[1]
-        proc = subprocess.run(router_command("--listen", f"tcp/127.0.0.1:{port}"), cwd=ROOT, capture_output=True,
-                              text=True, timeout=30, stdin=subprocess.DEVNULL)
+        proc = subprocess.run(
+            router_command("--listen", f"tcp/127.0.0.1:{port}"),
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+            stdin=subprocess.DEVNULL,
+        )
     assert proc.returncode == 1
     assert "cannot open a router session" in proc.stderr and "Traceback" not in proc.stderr
 
 
 @pytest.mark.system
 def test_router_bad_endpoint_is_a_one_line_error():
-    proc = subprocess.run(router_command("--listen", "127.0.0.1:7447"), cwd=ROOT, capture_output=True, text=True,
-                          timeout=30, stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        router_command("--listen", "127.0.0.1:7447"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        stdin=subprocess.DEVNULL,
+    )
     assert proc.returncode == 2
     assert "zenoh endpoint must look like" in proc.stderr and "Traceback" not in proc.stderr
 
 
 @pytest.mark.system
 def test_router_duration_ends_it():
-    proc = subprocess.run(router_command("--base-port", str(free_port()), "--duration", "0.5"), cwd=ROOT,
-                          capture_output=True, text=True, timeout=30, stdin=subprocess.DEVNULL)
+    proc = subprocess.run(
+        router_command("--base-port", str(free_port()), "--duration", "0.5"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+        stdin=subprocess.DEVNULL,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "stopped (duration reached)" in proc.stderr
 
@@ -242,43 +266,114 @@ def test_router_config_defaults():
 
 # ---------------------------------------------------------------- container glue (pure functions)
 
+
 def test_entrypoint_maps_environment_to_flags():
     ep = _load("entrypoint")
-    env = {"WAVEHIL_ROUTER": "tcp/127.0.0.1:7447", "VEHICLE_ID": "3", "WAVEHIL_DELAY_MS": "200",
-           "WAVEHIL_LOSS": "0.1", "WAVEHIL_REORDER": "1", "WAVEHIL_SETPOINTS": "0:0,0,-1,0; 5:1,0.5,-2,0",
-           "WAVEHIL_CONTROLLER": "passive", "WAVEHIL_SUMMARY_DIR": "/run/wavehil", "WAVEHIL_JITTER_MS": ""}
+    env = {
+        "WAVEHIL_ROUTER": "tcp/127.0.0.1:7447",
+        "VEHICLE_ID": "3",
+        "WAVEHIL_DELAY_MS": "200",
+        "WAVEHIL_LOSS": "0.1",
+        "WAVEHIL_REORDER": "1",
+        "WAVEHIL_SETPOINTS": "0:0,0,-1,0; 5:1,0.5,-2,0",
+        "WAVEHIL_CONTROLLER": "passive",
+        "WAVEHIL_SUMMARY_DIR": "/run/wavehil",
+        "WAVEHIL_JITTER_MS": "",
+    }
     assert ep.build_argv(["netem"], env) == [
-        "wavehil", "netem", "--zenoh-mode", "client", "--connect", "tcp/127.0.0.1:7447", "--vehicle-id", "3",
-        "--delay-ms", "200", "--loss", "0.1", "--reorder", "--summary-file", "/run/wavehil/netem-3.json"]
+        "wavehil",
+        "netem",
+        "--zenoh-mode",
+        "client",
+        "--connect",
+        "tcp/127.0.0.1:7447",
+        "--vehicle-id",
+        "3",
+        "--delay-ms",
+        "200",
+        "--loss",
+        "0.1",
+        "--reorder",
+        "--summary-file",
+        "/run/wavehil/netem-3.json",
+    ]
     assert ep.build_argv(["ground"], env) == [
-        "wavehil", "ground", "--zenoh-mode", "client", "--connect", "tcp/127.0.0.1:7447", "--vehicle-id", "3",
-        "--controller", "passive", "--setpoint", "0:0,0,-1,0", "--setpoint", "5:1,0.5,-2,0",
-        "--summary-file", "/run/wavehil/ground-3.json"]
+        "wavehil",
+        "ground",
+        "--zenoh-mode",
+        "client",
+        "--connect",
+        "tcp/127.0.0.1:7447",
+        "--vehicle-id",
+        "3",
+        "--controller",
+        "passive",
+        "--setpoint",
+        "0:0,0,-1,0",
+        "--setpoint",
+        "5:1,0.5,-2,0",
+        "--summary-file",
+        "/run/wavehil/ground-3.json",
+    ]
     assert ep.build_argv(["router"], env) == ["wavehil", "router", "--listen", "tcp/127.0.0.1:7447"]
     # what the command line gives is not added again, other subcommands get nothing
     assert ep.build_argv(["ground", "--setpoint", "1:0,0,-3,0", "--vehicle-id", "4"], env) == [
-        "wavehil", "ground", "--zenoh-mode", "client", "--connect", "tcp/127.0.0.1:7447", "--controller", "passive",
-        "--summary-file", "/run/wavehil/ground-3.json", "--setpoint", "1:0,0,-3,0", "--vehicle-id", "4"]
+        "wavehil",
+        "ground",
+        "--zenoh-mode",
+        "client",
+        "--connect",
+        "tcp/127.0.0.1:7447",
+        "--controller",
+        "passive",
+        "--summary-file",
+        "/run/wavehil/ground-3.json",
+        "--setpoint",
+        "1:0,0,-3,0",
+        "--vehicle-id",
+        "4",
+    ]
     assert ep.build_argv(["sim", "--duration", "5"], env) == ["wavehil", "sim", "--duration", "5"]
     assert ep.build_argv(["--help"], env) == ["wavehil", "--help"]
     assert ep.build_argv(["vehicle"], {"WAVEHIL_ARGS": "--telemetry-hz 10"}) == [
-        "wavehil", "vehicle", "--telemetry-hz", "10"]
+        "wavehil",
+        "vehicle",
+        "--telemetry-hz",
+        "10",
+    ]
 
 
 def test_entrypoint_flags_parse_with_the_real_cli():
     from wavehil.app.cli import build_parser
 
     ep = _load("entrypoint")
-    env = {"WAVEHIL_ROUTER": "tcp/127.0.0.1:7447", "VEHICLE_ID": "2", "WAVEHIL_DELAY_MS": "200",
-           "WAVEHIL_LOSS": "0.1", "WAVEHIL_JITTER_DIST": "normal", "WAVEHIL_SEED": "7", "WAVEHIL_DURATION": "20",
-           "WAVEHIL_BLACKOUTS": "5:6", "WAVEHIL_SETPOINTS": "2:1,0.5,-2,0", "WAVEHIL_RECEIVER": "playout",
-           "WAVEHIL_PERIOD_MS": "20", "WAVEHIL_EPSILON": "6", "WAVEHIL_SUMMARY_DIR": "/tmp"}
+    env = {
+        "WAVEHIL_ROUTER": "tcp/127.0.0.1:7447",
+        "VEHICLE_ID": "2",
+        "WAVEHIL_DELAY_MS": "200",
+        "WAVEHIL_LOSS": "0.1",
+        "WAVEHIL_JITTER_DIST": "normal",
+        "WAVEHIL_SEED": "7",
+        "WAVEHIL_DURATION": "20",
+        "WAVEHIL_BLACKOUTS": "5:6",
+        "WAVEHIL_SETPOINTS": "2:1,0.5,-2,0",
+        "WAVEHIL_RECEIVER": "playout",
+        "WAVEHIL_PERIOD_MS": "20",
+        "WAVEHIL_EPSILON": "6",
+        "WAVEHIL_SUMMARY_DIR": "/tmp",
+    }
     parser = build_parser()
     for role in ("vehicle", "ground", "netem", "up"):
         args = parser.parse_args(ep.build_argv([role], env)[1:])
         assert args.connect == ["tcp/127.0.0.1:7447"] and args.zenoh_mode == "client" and args.vehicle_id == 2
     netem = parser.parse_args(ep.build_argv(["netem"], env)[1:])
-    assert (netem.delay_ms, netem.loss, netem.jitter_dist, netem.seed, netem.blackout) == (200, 0.1, "normal", 7, ["5:6"])
+    assert (netem.delay_ms, netem.loss, netem.jitter_dist, netem.seed, netem.blackout) == (
+        200,
+        0.1,
+        "normal",
+        7,
+        ["5:6"],
+    )
     ground = parser.parse_args(ep.build_argv(["ground"], env)[1:])
     assert ground.loop_receiver == "playout" and len(ground.setpoint) == 1
 
@@ -299,10 +394,10 @@ def test_compose_file_names_the_services():
     import re
 
     text = (ROOT / "docker-compose.yml").read_text()
-    body = text[text.index("\nservices:\n"):]
+    body = text[text.index("\nservices:\n") :]
     services = re.findall(r"^  ([a-z0-9_-]+):\s*(?:#.*)?$", body, flags=re.M)
     assert {"router", "netem", "vehicle", "ground"} <= set(services), services
     assert "--wait-start" not in text
     assert "network_mode: host" in text and "ports:" not in text
-    assert text.count("<<: *wavehil") == len(services)          # every service takes the host-network anchor
+    assert text.count("<<: *wavehil") == len(services)  # every service takes the host-network anchor
     assert body.count("condition: service_healthy") >= 4

@@ -15,13 +15,12 @@ import time
 import numpy as np
 import pytest
 
+from tests.support import free_base_port as _free_base_port  # noqa: E402
+from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
-from tests.support import free_base_port as _free_base_port  # noqa: E402
-from tests.support import leftover, signed_codec, signed_endpoint  # noqa: E402
-
-pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
+pytestmark = pytest.mark.system  # real processes / Zenoh sessions on loopback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "wavehil"]
@@ -33,8 +32,13 @@ def free_base_port() -> int:
 
 def run_up(tmp_path, base, *flags, timeout=120):
     out = tmp_path / "summary.json"
-    proc = subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out), *flags],
-                          cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out), *flags],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert not leftover(base), "processes left behind"
     assert out.exists(), f"no summary; exit {proc.returncode}\n{proc.stderr[-3000:]}"
     return json.loads(out.read_text()), proc
@@ -51,8 +55,9 @@ def test_hover_holds(tmp_path):
 
 def test_acceptance_200ms_10pct_loss(tmp_path):
     base = free_base_port()
-    s, proc = run_up(tmp_path, base, "--duration", "25", "--setpoint", "1:1,0.5,-1,0.3",
-                     "--delay-ms", "200", "--loss", "0.1")
+    s, proc = run_up(
+        tmp_path, base, "--duration", "25", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "200", "--loss", "0.1"
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert s["stable"], s["verdict"]
     assert s["final_error_m"] < 0.25
@@ -65,8 +70,9 @@ def test_acceptance_200ms_10pct_loss(tmp_path):
 
 def test_naive_baseline_500ms_diverges_and_is_reported(tmp_path):
     base = free_base_port()
-    s, proc = run_up(tmp_path, base, "--duration", "12", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "500",
-                     "--controller", "naive")
+    s, proc = run_up(
+        tmp_path, base, "--duration", "12", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "500", "--controller", "naive"
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert not s["stable"]
     assert s["verdict"].split(":")[0] in ("tilt", "fly-away", "diverging", "nan", "singular")
@@ -93,22 +99,30 @@ def test_sim_and_up_agree(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     for name in ("replay", "timing"):
         extra = ["--deliveries-from", str(tmp_path / "up")] if name == "replay" else []
-        subprocess.run(CLI + ["sim", "--quiet", "--out", str(tmp_path / name), "--down-delay-ms", "120", *flags, *extra],
-                       cwd=ROOT, check=True, timeout=120)
+        subprocess.run(
+            CLI + ["sim", "--quiet", "--out", str(tmp_path / name), "--down-delay-ms", "120", *flags, *extra],
+            cwd=ROOT,
+            check=True,
+            timeout=120,
+        )
     up = np.genfromtxt(tmp_path / "up" / "timeseries.csv", delimiter=",", names=True)
     assert up.shape[0] > 500
 
     def worst(run: str) -> dict:
         sim = np.genfromtxt(tmp_path / run / "timeseries.csv", delimiter=",", names=True)
-        return {col: float(np.max(np.abs(up[col] - np.interp(up["t"], sim["t"], sim[col]))))
-                for col in ("n", "e", "d", "yaw")}
+        return {
+            col: float(np.max(np.abs(up[col] - np.interp(up["t"], sim["t"], sim[col]))))
+            for col in ("n", "e", "d", "yaw")
+        }
 
     s_replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
     s_timing = json.loads((tmp_path / "timing" / "summary.json").read_text())
     slips = sum(s_up["receiver_counts"][d]["stale"] - s_timing["receiver_counts"][d]["stale"] for d in ("up", "down"))
     replayed, timed = worst("replay"), worst("timing")
-    print(f"sim vs up: {slips} tick slips; replayed deliveries {s_replay['deliveries_replayed']}: worst difference "
-          f"{max(replayed.values()):.3g}; own timing: {max(timed.values()):.3g}")
+    print(
+        f"sim vs up: {slips} tick slips; replayed deliveries {s_replay['deliveries_replayed']}: worst difference "
+        f"{max(replayed.values()):.3g}; own timing: {max(timed.values()):.3g}"
+    )
     counts = s_replay["deliveries_replayed"]
     assert counts["up"]["missing"] == 0 and counts["down"]["missing"] == 0, counts
     assert counts["up"]["offered"] > 400 and counts["down"]["offered"] > 400, counts
@@ -121,7 +135,9 @@ def test_sim_and_up_agree(tmp_path):
 
 
 def _attach(base: int) -> Node:
-    transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground")))
+    transport = TransportConfig(
+        mode="peer", connect=tuple(local_endpoint(r, base) for r in ("netem", "vehicle", "ground"))
+    )
     node = Node("tester", Keys(1), transport)
     node.watch_presence()
     return node
@@ -130,9 +146,26 @@ def _attach(base: int) -> Node:
 def test_bad_payloads_are_dropped_and_counted(tmp_path):
     base = free_base_port()
     out = tmp_path / "summary.json"
-    up = subprocess.Popen(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out),
-                                 "--duration", "12", "--setpoint", "1:0.5,0,-0.5,0"],
-                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    up = subprocess.Popen(
+        CLI
+        + [
+            "up",
+            "--headless",
+            "--quiet",
+            "--base-port",
+            str(base),
+            "--json",
+            str(out),
+            "--duration",
+            "12",
+            "--setpoint",
+            "1:0.5,0,-0.5,0",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     keys = Keys(1)
     try:
         with _attach(base) as node:
@@ -142,15 +175,31 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
             good = codec.encode(WavePacket(1, Direction.DOWN, 10**6, 0, (0.1, 0.0, 0.0, 0.0), 1.0, 20000))
             flipped = bytearray(good)
             flipped[20] ^= 0x10
-            nan_frame = signed_endpoint(1, 1).wave_sample(time_usec=0, energy=1.0, seq=5, period_us=20000, vehicle_id=1,
-                                                     direction=1, channels=4,
-                                                     values=[float("nan"), 0, 0, 0, 0, 0, 0, 0])
+            nan_frame = signed_endpoint(1, 1).wave_sample(
+                time_usec=0,
+                energy=1.0,
+                seq=5,
+                period_us=20000,
+                vehicle_id=1,
+                direction=1,
+                channels=4,
+                values=[float("nan"), 0, 0, 0, 0, 0, 0, 0],
+            )
             other_vehicle = codec.encode(WavePacket(7, Direction.DOWN, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
             wrong_dir = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
             heartbeat = signed_endpoint(1, 1).heartbeat()
             future_up = codec.encode(WavePacket(1, Direction.UP, 10**6, 0, (0.1, 0, 0, 0), 1.0, 20000))
-            bad = [b"", b"\x00" * 7, b"garbage not mavlink", good[:15], bytes(flipped), nan_frame, other_vehicle,
-                   heartbeat, good + good]
+            bad = [
+                b"",
+                b"\x00" * 7,
+                b"garbage not mavlink",
+                good[:15],
+                bytes(flipped),
+                nan_frame,
+                other_vehicle,
+                heartbeat,
+                good + good,
+            ]
             # BLOCK: a burst of 26 frames from this (normal-priority) test process must all arrive; with
             # DROP a loaded machine dropped most of them at the sender, which tests nothing of the receivers
             pubs = {d: node.publisher(keys.wave(d, "delivered"), block=True) for d in ("up", "down")}
@@ -165,8 +214,8 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
             pubs["up"].put(future_up)
             ep = signed_endpoint(255, 190)
             sp = node.publisher(keys.setpoint, block=True)
-            sp.put(ep.set_position_target_local_ned(0, 1, float("nan"), 0.0, -1.0, 0.0))   # non-finite
-            sp.put(ep.set_position_target_local_ned(0, 1, 500.0, 0.0, -1.0, 0.0))          # outside geofence
+            sp.put(ep.set_position_target_local_ned(0, 1, float("nan"), 0.0, -1.0, 0.0))  # non-finite
+            sp.put(ep.set_position_target_local_ned(0, 1, 500.0, 0.0, -1.0, 0.0))  # outside geofence
             sp.put(b"\xfd\x01junk")
             node.publisher(keys.netem_control, block=True).put(ep.link_config(vehicle_id=1, direction=0, loss=1.5))
             node.publisher(keys.mode, block=True).put(b"not a frame")
@@ -184,8 +233,16 @@ def test_bad_payloads_are_dropped_and_counted(tmp_path):
     wave_rejections = sum(v for k, v in rejected.items() if k not in ("setpoint_rejected", "control_rejected"))
     assert wave_rejections >= 2 * len(bad) + 4, rejected
     assert rejected.get("future_seq", 0) >= 2
-    for reason in ("truncated", "bad_magic", "bad_crc", "non_finite", "wrong_vehicle", "wrong_direction",
-                   "foreign_message", "trailing_bytes"):
+    for reason in (
+        "truncated",
+        "bad_magic",
+        "bad_crc",
+        "non_finite",
+        "wrong_vehicle",
+        "wrong_direction",
+        "foreign_message",
+        "trailing_bytes",
+    ):
         assert rejected.get(reason, 0) >= 1, (reason, rejected)
     assert rejected.get("setpoint_rejected", 0) >= 2
     assert rejected.get("control_rejected", 0) >= 1
@@ -196,8 +253,13 @@ def test_missing_peer_is_reported_not_a_hang(tmp_path):
     base = free_base_port()
     summary = tmp_path / "vehicle.json"
     t0 = time.monotonic()
-    proc = subprocess.run(CLI + ["vehicle", "--base-port", str(base), "--duration", "4", "--summary-file", str(summary)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        CLI + ["vehicle", "--base-port", str(base), "--duration", "4", "--summary-file", str(summary)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert time.monotonic() - t0 < 30
     s = json.loads(summary.read_text())
@@ -223,9 +285,23 @@ def test_shipped_scenarios_pass_with_real_processes(name, tmp_path):
     (reaches the shim as a links file), and a naive-baseline scenario that must diverge."""
     base = free_base_port()
     out = tmp_path / "s.json"
-    proc = subprocess.run(CLI + ["up", os.path.join(ROOT, "scenarios", f"{name}.toml"), "--headless", "--quiet",
-                                 "--base-port", str(base), "--json", str(out)],
-                          cwd=ROOT, capture_output=True, text=True, timeout=180)
+    proc = subprocess.run(
+        CLI
+        + [
+            "up",
+            os.path.join(ROOT, "scenarios", f"{name}.toml"),
+            "--headless",
+            "--quiet",
+            "--base-port",
+            str(base),
+            "--json",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert not leftover(base)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     s = json.loads(out.read_text())

@@ -52,15 +52,29 @@ def _mutated(name: str, **changes):
 # --------------------------------------------------------------------------- the shipped library
 def test_library_covers_the_issue():
     """At least 12 scenarios including every family the issue asks for and two naive pairs."""
-    required = {"ideal", "delay_50ms", "delay_250ms", "delay_500ms", "delay_1s", "jitter_reorder", "loss_20",
-                "loss_bursty", "blackout_recovery", "blackout_no_failsafe", "delay_ramp", "asymmetric", "dup_corrupt", "trace_replay",
-                "example"}
+    required = {
+        "ideal",
+        "delay_50ms",
+        "delay_250ms",
+        "delay_500ms",
+        "delay_1s",
+        "jitter_reorder",
+        "loss_20",
+        "loss_bursty",
+        "blackout_recovery",
+        "blackout_no_failsafe",
+        "delay_ramp",
+        "asymmetric",
+        "dup_corrupt",
+        "trace_replay",
+        "example",
+    }
     assert required <= set(NAMES)
     assert len(FILES) >= 12
-    pairs = [n for n in NAMES if n.startswith("naive_") and n[len("naive_"):] in NAMES]
+    pairs = [n for n in NAMES if n.startswith("naive_") and n[len("naive_") :] in NAMES]
     assert len(pairs) >= 2, pairs
     for n in pairs:
-        naive, passive = load_scenario(_path(n)), load_scenario(_path(n[len("naive_"):]))
+        naive, passive = load_scenario(_path(n)), load_scenario(_path(n[len("naive_") :]))
         assert naive.criteria.expect_unstable and naive.sim_config.loop.controller.value == "naive"
         assert passive.sim_config.loop.controller.value == "passive"
         # "same network": identical link configuration and setpoints in both halves
@@ -92,8 +106,7 @@ def test_trace_scenario_really_replays_the_trace():
 # --------------------------------------------------------------------------- criteria are meaningful
 # Forcing the naive controller on the passive scenarios with >= 250 ms of delay loses the
 # vehicle (the naive loop is measured unstable at 250 ms one-way in test_simulator too).
-NAIVE_DIVERGES = ["delay_250ms", "delay_500ms", "delay_1s", "delay_ramp", "asymmetric", "trace_replay",
-                  "figure8_250ms"]
+NAIVE_DIVERGES = ["delay_250ms", "delay_500ms", "delay_1s", "delay_ramp", "asymmetric", "trace_replay", "figure8_250ms"]
 
 
 @pytest.mark.parametrize("name", NAIVE_DIVERGES)
@@ -142,8 +155,16 @@ def test_non_passive_hold_last_receiver_fails_the_ledger(name):
 
 # The report's zero-insertion receiver collapses under loss/jitter (docs/theory.md §2.5, §4.3): the
 # tracking criteria of every lossy or jittery scenario must catch it.
-ZERO_FAILS_TRACKING = ["jitter_reorder", "loss_20", "loss_bursty", "asymmetric", "dup_corrupt", "trace_replay",
-                       "figure8_250ms", "example"]
+ZERO_FAILS_TRACKING = [
+    "jitter_reorder",
+    "loss_20",
+    "loss_bursty",
+    "asymmetric",
+    "dup_corrupt",
+    "trace_replay",
+    "figure8_250ms",
+    "example",
+]
 
 
 @pytest.mark.parametrize("name", ZERO_FAILS_TRACKING)
@@ -165,8 +186,11 @@ def test_passive_controller_fails_the_naive_half_of_a_pair(name):
 def test_recovery_criterion_fails_when_the_blackout_lasts_to_the_end(name):
     sc = load_scenario(_path(name))
     # a blackout that covers the rest of the run shows no recovery (even if the failsafe holds)
-    cfg = dataclasses.replace(sc.sim_config, down=sc.sim_config.down.replace(blackouts=((10.0, 25.0),)),
-                              up=sc.sim_config.up.replace(blackouts=((10.0, 25.0),)))
+    cfg = dataclasses.replace(
+        sc.sim_config,
+        down=sc.sim_config.down.replace(blackouts=((10.0, 25.0),)),
+        up=sc.sim_config.up.replace(blackouts=((10.0, 25.0),)),
+    )
     ev = evaluate(sc, simulate(cfg), cfg)
     check = {c.criterion: c for c in ev.checks}["recover_after_blackout_s"]
     assert not check.passed
@@ -186,8 +210,9 @@ def test_recovery_criterion_fails_for_a_slow_loop(name):
 
 def test_rejected_min_fails_without_corruption():
     sc = load_scenario(_path("dup_corrupt"))
-    cfg = dataclasses.replace(sc.sim_config, up=sc.sim_config.up.replace(corrupt=0.0),
-                              down=sc.sim_config.down.replace(corrupt=0.0))
+    cfg = dataclasses.replace(
+        sc.sim_config, up=sc.sim_config.up.replace(corrupt=0.0), down=sc.sim_config.down.replace(corrupt=0.0)
+    )
     ev = evaluate(sc, simulate(cfg), cfg)
     assert [c.criterion for c in ev.failed] == ["rejected_min"], ev.verdict
 
@@ -215,7 +240,9 @@ def test_minimal_file_uses_sim_defaults(tmp_path):
 def test_link_merging_schedules_and_trace(tmp_path):
     (tmp_path / "traces").mkdir()
     (tmp_path / "traces" / "t.csv").write_text("t_s,delay_ms\n0,10\n1,lost\n2,30\n")
-    path = _write(tmp_path, """
+    path = _write(
+        tmp_path,
+        """
         [link.both]
         delay_ms = 100
         loss = 0.1
@@ -236,7 +263,8 @@ def test_link_merging_schedules_and_trace(tmp_path):
         rate_kbps = 64
         [criteria]
         stable = true
-    """)
+    """,
+    )
     cfg = load_scenario(path).sim_config
     assert cfg.up.delay_ms == 100.0 and cfg.up.loss == 0.3 and cfg.up.gilbert_elliott.p == 0.1
     assert cfg.down.delay_ms == 100.0 and cfg.down.loss == 0.1 and cfg.down.rate_kbps == 64.0
@@ -251,7 +279,9 @@ def test_link_merging_schedules_and_trace(tmp_path):
 
 
 def test_setpoints_yaw_carry_forward_and_trajectory_merge(tmp_path):
-    path = _write(tmp_path, """
+    path = _write(
+        tmp_path,
+        """
         [run]
         start = { ned = [0, 0, -1], yaw = 0.2 }
         [[setpoints]]
@@ -272,36 +302,36 @@ def test_setpoints_yaw_carry_forward_and_trajectory_merge(tmp_path):
         ned = [0, 0, -2]
         [criteria]
         stable = true
-    """)
+    """,
+    )
     sp = load_scenario(path).sim_config.setpoints
-    assert sp[0] == (1.0, (1.0, 0.0, -1.0, 0.2))    # yaw from the start point
+    assert sp[0] == (1.0, (1.0, 0.0, -1.0, 0.2))  # yaw from the start point
     assert sp[1] == (2.0, (1.0, 1.0, -1.0, 0.5))
     times = [t for t, _ in sp]
     assert times == [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 7.0]
-    assert all(v[3] == 0.5 for _, v in sp[2:])       # the trajectory and later setpoints keep yaw 0.5
-    assert sp[-1] == (7.0, (0.0, 0.0, -2.0, 0.5))    # the later setpoint at the trajectory's end wins
+    assert all(v[3] == 0.5 for _, v in sp[2:])  # the trajectory and later setpoints keep yaw 0.5
+    assert sp[-1] == (7.0, (0.0, 0.0, -2.0, 0.5))  # the later setpoint at the trajectory's end wins
 
 
 @pytest.mark.parametrize("kind", ["square", "circle", "figure8"])
 def test_trajectory_generators(kind):
     size, period, step = 2.0, 8.0, 0.5
-    pts = expand_trajectory(kind, 3.0, size, period, altitude_m=1.5, center=(1.0, -1.0), yaw=0.1, laps=2,
-                            step_s=step)
+    pts = expand_trajectory(kind, 3.0, size, period, altitude_m=1.5, center=(1.0, -1.0), yaw=0.1, laps=2, step_s=step)
     times = np.array([t for t, _ in pts])
     xyz = np.array([v for _, v in pts])
     assert times[0] == 3.0 and times[-1] == pytest.approx(3.0 + 2 * period)
     assert np.allclose(np.diff(times), step)
     assert np.allclose(xyz[:, 2], -1.5) and np.allclose(xyz[:, 3], 0.1)
-    assert np.allclose(xyz[0], xyz[-1])             # closed: the final waypoint is the start point
+    assert np.allclose(xyz[0], xyz[-1])  # closed: the final waypoint is the start point
     n, e = xyz[:, 0] - 1.0, xyz[:, 1] + 1.0
     if kind == "circle":
         assert np.allclose(np.hypot(n, e), size / 2)
         assert (n[0], e[0]) == pytest.approx((1.0, 0.0))
-        assert e[int(period / step / 4)] == pytest.approx(1.0)   # a quarter lap later: east (clockwise)
+        assert e[int(period / step / 4)] == pytest.approx(1.0)  # a quarter lap later: east (clockwise)
     elif kind == "square":
         assert np.allclose(np.maximum(abs(n), abs(e)), size / 2)
-        assert (n[0], e[0]) == pytest.approx((1.0, -1.0))         # NW corner
-        assert (n[4], e[4]) == pytest.approx((1.0, 1.0))          # NE corner after a quarter lap
+        assert (n[0], e[0]) == pytest.approx((1.0, -1.0))  # NW corner
+        assert (n[4], e[4]) == pytest.approx((1.0, 1.0))  # NE corner after a quarter lap
     else:
         assert (n[0], e[0]) == pytest.approx((0.0, 0.0))
         assert n.max() == pytest.approx(size / 2) and e.max() == pytest.approx(size / 4)
@@ -318,8 +348,10 @@ def test_trajectory_kind_aliases_load_the_same_waypoints(tmp_path):
         [criteria]
         stable = true
     """
-    loaded = [load_scenario(_write(tmp_path, body.format(k), name=f"{k}.toml")).sim_config.setpoints
-              for k in ("figure8", "figure-8", "eight")]
+    loaded = [
+        load_scenario(_write(tmp_path, body.format(k), name=f"{k}.toml")).sim_config.setpoints
+        for k in ("figure8", "figure-8", "eight")
+    ]
     assert loaded[0] == loaded[1] == loaded[2] and len(loaded[0]) == 13
 
 
@@ -335,8 +367,11 @@ BAD = [
     ("[link.both]\nreorder = 1\n", "link.both.reorder", "1"),
     ("[link.down]\nloss = 1.5\n", "link.down.loss", "1.5"),
     ("[link.up]\nloss_corr = 1.0\n", "link.up.loss_corr", "1.0"),
-    ("[link.up]\n" + "[[link.up.at]]\nt = 1\ndelay_ms = 5\n" * 2 + "[[link.up.at]]\nt = 3\nloss = 1.5\n",
-     "link.up.at[2].loss", "1.5"),
+    (
+        "[link.up]\n" + "[[link.up.at]]\nt = 1\ndelay_ms = 5\n" * 2 + "[[link.up.at]]\nt = 3\nloss = 1.5\n",
+        "link.up.at[2].loss",
+        "1.5",
+    ),
     ("[[link.both.at]]\nt = 1\nlossy = 0.1\n", "link.both.at[0].lossy", "unknown key"),
     ("[[link.both.at]]\nt = -2.0\ndelay_ms = 5\n", "link.both.at[0].t", "-2.0"),
     ("[[link.both.at]]\ndelay_ms = 5\n", "link.both.at[0]", "'t'"),
@@ -351,10 +386,17 @@ BAD = [
     ("[[setpoints]]\nt = 1.0\nned = [0, 0]\n", "setpoints[0].ned", "[0, 0]"),
     ("[[setpoints]]\nt = 1.0\nned = [0, 0, 'up']\n", "setpoints[0].ned[2]", "'up'"),
     ("[[trajectory]]\nkind = 'spiral'\nt = 0\nsize_m = 1\nperiod_s = 5\n", "trajectory[0].kind", "'spiral'"),
-    ("[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n"
-     "[[trajectory]]\nkind = 'square'\nt = 4\nsize_m = 1\nperiod_s = 5\n", "trajectory[1]", "overlaps"),
-    ("[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n"
-     "[[setpoints]]\nt = 2.0\nned = [0, 0, -1]\n", "setpoints[0].t", "inside trajectory[0]"),
+    (
+        "[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n"
+        "[[trajectory]]\nkind = 'square'\nt = 4\nsize_m = 1\nperiod_s = 5\n",
+        "trajectory[1]",
+        "overlaps",
+    ),
+    (
+        "[[trajectory]]\nkind = 'circle'\nt = 0\nsize_m = 1\nperiod_s = 5\n[[setpoints]]\nt = 2.0\nned = [0, 0, -1]\n",
+        "setpoints[0].t",
+        "inside trajectory[0]",
+    ),
     ("[run]\nperiod_ms = 2.5\n", "run.period_ms", "2.5"),
     ("[run]\nduration_s = inf\n", "run.duration_s", "inf"),
     ("[run]\nfailsafe = 'panic'\n", "run.failsafe", "'panic'"),
@@ -371,17 +413,23 @@ def test_bad_file_names_file_key_and_value(tmp_path, body, key, value):
     assert info.value.key == key and isinstance(info.value, ValueError)
 
 
-@pytest.mark.parametrize("body,key,value", [
-    ("", "criteria", "missing"),
-    ("[criteria]\n", "criteria", "no criteria"),
-    ("[criteria]\nfinal_error = 0.1\n", "criteria.final_error", "unknown key"),
-    ("[criteria]\nfinal_error_m = -0.1\n", "criteria.final_error_m", "-0.1"),
-    ("[criteria]\nstable = 'yes'\n", "criteria.stable", "'yes'"),
-    ("[criteria]\nexpect_unstable = true\nstable = true\n", "criteria.expect_unstable", "stable"),
-    ("[criteria]\nrecover_after_blackout_s = 3.0\n", "criteria", "together"),
-    ("[criteria]\nrecover_after_blackout_s = 3.0\nrecover_error_m = 0.1\n", "criteria.recover_after_blackout_s",
-     "no blackout"),
-])
+@pytest.mark.parametrize(
+    "body,key,value",
+    [
+        ("", "criteria", "missing"),
+        ("[criteria]\n", "criteria", "no criteria"),
+        ("[criteria]\nfinal_error = 0.1\n", "criteria.final_error", "unknown key"),
+        ("[criteria]\nfinal_error_m = -0.1\n", "criteria.final_error_m", "-0.1"),
+        ("[criteria]\nstable = 'yes'\n", "criteria.stable", "'yes'"),
+        ("[criteria]\nexpect_unstable = true\nstable = true\n", "criteria.expect_unstable", "stable"),
+        ("[criteria]\nrecover_after_blackout_s = 3.0\n", "criteria", "together"),
+        (
+            "[criteria]\nrecover_after_blackout_s = 3.0\nrecover_error_m = 0.1\n",
+            "criteria.recover_after_blackout_s",
+            "no blackout",
+        ),
+    ],
+)
 def test_bad_criteria(tmp_path, body, key, value):
     path = _write(tmp_path, body, "crit.toml")
     with pytest.raises(ScenarioError) as info:
@@ -405,9 +453,17 @@ def _synthetic(t, err, **summary):
     rows = np.zeros((len(t), len(COLUMNS)))
     rows[:, COLUMNS.index("t")] = t
     rows[:, COLUMNS.index("error_m")] = err
-    base = {"stable": True, "verdict": "ok: stable", "final_error_m": float(err[-1]), "rms_error_m": 0.3,
-            "max_error_m": float(np.max(err)), "final_yaw_error_rad": -0.004, "ledger_holds": True,
-            "lemma1_margin": 1.0, "rejected": {"crc": 3, "length": 2}}
+    base = {
+        "stable": True,
+        "verdict": "ok: stable",
+        "final_error_m": float(err[-1]),
+        "rms_error_m": 0.3,
+        "max_error_m": float(np.max(err)),
+        "final_yaw_error_rad": -0.004,
+        "ledger_holds": True,
+        "lemma1_margin": 1.0,
+        "rejected": {"crc": 3, "length": 2},
+    }
     base.update(summary)
     return RunResult(base, list(COLUMNS), rows)
 
@@ -420,14 +476,30 @@ def test_evaluate_every_criterion_passes_and_fails():
     t = np.arange(0, 10.0001, 0.5)
     err = np.full(t.size, 0.01)
     res = _synthetic(t, err)
-    all_pass = dict(stable=True, final_error_m=0.02, rms_error_m=0.3, max_error_m=0.01, final_yaw_error_rad=0.004,
-                    ledgers_hold=True, lemma1_margin_min=0.0, rejected_min=5)
+    all_pass = dict(
+        stable=True,
+        final_error_m=0.02,
+        rms_error_m=0.3,
+        max_error_m=0.01,
+        final_yaw_error_rad=0.004,
+        ledgers_hold=True,
+        lemma1_margin_min=0.0,
+        rejected_min=5,
+    )
     ev = evaluate(_scenario(**all_pass), res)
     assert ev.passed and len(ev.checks) == 8 and ev.verdict.startswith("PASS synthetic")
     assert [tuple(c) for c in ev.checks][0] == ("stable", True, True, True)
     # limits are inclusive; now tighten each one just below the measured value
-    tight = dict(stable=False, final_error_m=0.0099, rms_error_m=0.29, max_error_m=0.0099,
-                 final_yaw_error_rad=0.0039, ledgers_hold=False, lemma1_margin_min=1.01, rejected_min=6)
+    tight = dict(
+        stable=False,
+        final_error_m=0.0099,
+        rms_error_m=0.29,
+        max_error_m=0.0099,
+        final_yaw_error_rad=0.0039,
+        ledgers_hold=False,
+        lemma1_margin_min=1.01,
+        rejected_min=6,
+    )
     for key, value in tight.items():
         ev = evaluate(_scenario(**(all_pass | {key: value})), res)
         assert not ev.passed and [c.criterion for c in ev.failed] == [key], (key, ev.verdict)
@@ -436,16 +508,25 @@ def test_evaluate_every_criterion_passes_and_fails():
 
 def test_evaluate_names_every_failed_criterion_and_handles_missing_values():
     t = np.arange(0, 5.0001, 0.5)
-    res = _synthetic(t, np.full(t.size, 1.0), stable=False, verdict="nan: state became NaN/inf",
-                     final_error_m=None, rms_error_m=float("nan"), lemma1_margin=None, ledger_holds=False)
-    ev = evaluate(_scenario(stable=True, final_error_m=1.0, rms_error_m=1.0, ledgers_hold=True,
-                            lemma1_margin_min=0.0), res)
+    res = _synthetic(
+        t,
+        np.full(t.size, 1.0),
+        stable=False,
+        verdict="nan: state became NaN/inf",
+        final_error_m=None,
+        rms_error_m=float("nan"),
+        lemma1_margin=None,
+        ledger_holds=False,
+    )
+    ev = evaluate(
+        _scenario(stable=True, final_error_m=1.0, rms_error_m=1.0, ledgers_hold=True, lemma1_margin_min=0.0), res
+    )
     names = [c.criterion for c in ev.failed]
     assert names == ["stable", "final_error_m", "rms_error_m", "ledgers_hold", "lemma1_margin_min"]
     for n in names:
         assert n in ev.verdict
     assert "n/a" in ev.verdict  # a missing measurement is shown, and fails
-    json.dumps(ev.as_dict())    # JSON-able for --json
+    json.dumps(ev.as_dict())  # JSON-able for --json
 
 
 def test_expect_unstable_logic():
@@ -464,15 +545,15 @@ def test_recovery_time_from_rows():
     assert blackout_end_s(cfg) == 4.0
     t = np.round(np.arange(0, 10.0001, 0.02), 10)
     err = np.where((t >= 3.0) & (t < 6.5), 1.0, 0.02)
-    err[np.isclose(t, 5.0)] = 0.05   # dips below the threshold do not count as recovered
+    err[np.isclose(t, 5.0)] = 0.05  # dips below the threshold do not count as recovered
     res = _synthetic(t, err)
     assert recovery_time_s(res, 4.0, 0.1) == pytest.approx(2.5)
     sc = _scenario(cfg, recover_after_blackout_s=2.5, recover_error_m=0.1)
     assert evaluate(sc, res).passed
     sc = _scenario(cfg, recover_after_blackout_s=2.48, recover_error_m=0.1)
     assert not evaluate(sc, res).passed
-    assert recovery_time_s(res, 4.0, 2.0) == 0.0                    # never above the threshold
-    assert recovery_time_s(_synthetic(t, np.ones(t.size)), 4.0, 0.1) is None   # never recovers
+    assert recovery_time_s(res, 4.0, 2.0) == 0.0  # never above the threshold
+    assert recovery_time_s(_synthetic(t, np.ones(t.size)), 4.0, 0.1) is None  # never recovers
     assert recovery_time_s(_synthetic(t[:100], err[:100]), 4.0, 0.1) is None  # run ended before the blackout did
     nan_err = err.copy()
     nan_err[-1] = np.nan
@@ -482,8 +563,11 @@ def test_recovery_time_from_rows():
 def test_timed_blackout_changes_replace_the_list():
     from wavehil.netem.model import LinkProfile
 
-    cfg = SimConfig(duration_s=10.0, up=LinkProfile(blackouts=((1.0, 8.0),)),
-                    up_schedule=((5.0, {"blackouts": ((6.0, 7.0),)}), (6.5, {"blackouts": ()})))
+    cfg = SimConfig(
+        duration_s=10.0,
+        up=LinkProfile(blackouts=((1.0, 8.0),)),
+        up_schedule=((5.0, {"blackouts": ((6.0, 7.0),)}), (6.5, {"blackouts": ()})),
+    )
     # the base window is cut at 5 s, the timed one at 6.5 s
     assert blackout_end_s(cfg) == 6.5
 
@@ -514,14 +598,25 @@ def test_cli_override_equal_to_the_default_is_seen_via_argv(monkeypatch, capsys)
     """--controller passive (the parser default) on a naive scenario must still override it."""
     argv = ["sim", _path("naive_delay_500ms"), "--controller", "passive", "--quiet"]
     monkeypatch.setattr(sys, "argv", ["wavehil", *argv])
-    assert cli.main(argv) == 1   # the passive loop is stable: expect_unstable fails
+    assert cli.main(argv) == 1  # the passive loop is stable: expect_unstable fails
 
 
 def test_explicit_flag_detection():
     """What was given is read off the namespace alone: a flag equal to its default still counts."""
     parser = cli.build_parser()
-    argv = ["sim", "x.toml", "--duration", "30", "--up-loss", "0.1", "--reorder", "--controller", "passive",
-            "--period-ms", "20"]
+    argv = [
+        "sim",
+        "x.toml",
+        "--duration",
+        "30",
+        "--up-loss",
+        "0.1",
+        "--reorder",
+        "--controller",
+        "passive",
+        "--period-ms",
+        "20",
+    ]
     args = parser.parse_args(argv)
     assert explicit_cli_flags(args) == {"duration", "up_loss", "reorder", "loop_controller", "loop_period_s"}
     assert explicit_cli_flags(parser.parse_args(["sim", "x.toml"])) == set()
@@ -530,8 +625,22 @@ def test_explicit_flag_detection():
 def test_apply_cli_overrides_changes_only_what_was_given():
     sc = load_scenario(_path("asymmetric"))
     parser = cli.build_parser()
-    argv = ["sim", "x", "--loss", "0.3", "--down-delay-ms", "10", "--seed", "9", "--kp", "1.5",
-            "--setpoint", "2:0,0,-2,0", "--blackout", "3:4"]
+    argv = [
+        "sim",
+        "x",
+        "--loss",
+        "0.3",
+        "--down-delay-ms",
+        "10",
+        "--seed",
+        "9",
+        "--kp",
+        "1.5",
+        "--setpoint",
+        "2:0,0,-2,0",
+        "--blackout",
+        "3:4",
+    ]
     args = parser.parse_args(argv)
     cfg = apply_cli_overrides(sc.sim_config, args, explicit_cli_flags(args))
     base = sc.sim_config
@@ -539,8 +648,11 @@ def test_apply_cli_overrides_changes_only_what_was_given():
     assert cfg.down == base.down.replace(loss=0.3, delay_ms=10.0, blackouts=((3.0, 4.0),))
     assert cfg.seed == 9 and cfg.loop.gains.kp == 1.5 and cfg.loop.gains.ki == base.loop.gains.ki
     assert cfg.setpoints == ((2.0, (0.0, 0.0, -2.0, 0.0)),)
-    assert (cfg.duration_s, cfg.loop.controller, cfg.loop.receiver) == (base.duration_s, base.loop.controller,
-                                                                        base.loop.receiver)
+    assert (cfg.duration_s, cfg.loop.controller, cfg.loop.receiver) == (
+        base.duration_s,
+        base.loop.controller,
+        base.loop.receiver,
+    )
 
 
 def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
@@ -576,9 +688,9 @@ def test_up_args_forward_what_flags_can_express():
 def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
     """Timed changes, traces, Gilbert–Elliott and per-direction shapes reach the shim as a links
     file; the shim's links then drop and delay exactly the packets the simulator's would."""
+    from wavehil.app.scenario_cli import up_args_for
     from wavehil.netem.model import ImpairedLink, link_seeds
     from wavehil.netem.shim import read_links_file, write_links_file
-    from wavehil.app.scenario_cli import up_args_for
 
     cfg = load_scenario(_path(name)).sim_config
     up_args_for(cfg, cli.build_parser().parse_args(["sim"]))  # accepted
@@ -590,8 +702,9 @@ def test_up_forwards_any_network_through_the_links_file(name, tmp_path):
     for i, d in enumerate(("up", "down")):
         profile, schedule, trace = links[d]
         a = ImpairedLink(profile, seed=seeds[i], schedule=schedule, trace=trace)
-        b = ImpairedLink(getattr(cfg, d), seed=seeds[i], schedule=getattr(cfg, f"{d}_schedule"),
-                         trace=getattr(cfg, f"{d}_trace"))
+        b = ImpairedLink(
+            getattr(cfg, d), seed=seeds[i], schedule=getattr(cfg, f"{d}_schedule"), trace=getattr(cfg, f"{d}_trace")
+        )
         for k in range(1500):  # 30 s at 50 Hz
             a.send(k * 0.02, b"x%d" % k)
             b.send(k * 0.02, b"x%d" % k)

@@ -10,24 +10,24 @@ legitimate streams go on steering the vehicle.
 
 from __future__ import annotations
 
-import pytest
-
 import os
 import subprocess
 import time
 
+import pytest
+
+from tests.support import TEST_SIGNING_KEY, free_base_port, leftover
+from tests.test_faults import CLI, ROOT, _fly
 from wavehil.shared.mavcodec import MavlinkWaveCodec
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.samples import Direction, WavePacket
 from wavehil.shared.signing import LINK_IDS, Signer
 from wavehil.shared.transport import Keys
-from tests.support import TEST_SIGNING_KEY, free_base_port, leftover
-from tests.test_faults import CLI, ROOT, _fly
 
-pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
+pytestmark = pytest.mark.system  # real processes / Zenoh sessions on loopback
 
 WRONG_KEY = bytes(range(32))
-ATTACK_TARGET = (5.0, 5.0, -3.0, 0.0)   # where a forged setpoint would send the vehicle
+ATTACK_TARGET = (5.0, 5.0, -3.0, 0.0)  # where a forged setpoint would send the vehicle
 
 
 def _far_future():
@@ -52,8 +52,9 @@ def test_only_signed_frames_steer_the_vehicle(tmp_path):
             setpoints.put(ep.set_position_target_local_ned(0, 1, *ATTACK_TARGET))
         # 2. the vehicle's wave input: 2 s of huge unsigned and forged (far-future) downlink samples
         plain_codec = MavlinkWaveCodec(4, system_id=255, component_id=190)
-        forged_codec = MavlinkWaveCodec(4, system_id=255, component_id=190,
-                                        signer=Signer(WRONG_KEY, LINK_IDS["ground"], clock=_far_future))
+        forged_codec = MavlinkWaveCodec(
+            4, system_id=255, component_id=190, signer=Signer(WRONG_KEY, LINK_IDS["ground"], clock=_far_future)
+        )
         t_attack = time.time() - system.epoch
         for _ in range(100):
             j = int((time.time() - system.epoch) / 0.02)
@@ -93,8 +94,9 @@ def test_only_signed_frames_steer_the_vehicle(tmp_path):
 def test_a_process_without_a_key_says_how_to_make_one(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("WAVEHIL_SIGNING_KEY")}
     env["XDG_CONFIG_HOME"] = str(tmp_path / "config")
-    out = subprocess.run(CLI + ["ground", "--duration", "1"], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        CLI + ["ground", "--duration", "1"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2
     assert "no signing key was found" in out.stderr and "wavehil keygen" in out.stderr
     assert "Traceback" not in out.stderr
@@ -105,8 +107,14 @@ def test_up_without_a_key_signs_with_a_fresh_run_key(tmp_path):
     env["XDG_CONFIG_HOME"] = str(tmp_path / "config")
     run_dir = tmp_path / "run"
     base = free_base_port(31000)
-    out = subprocess.run(CLI + ["up", "--headless", "--duration", "3", "--base-port", str(base), "--out", str(run_dir),
-                                "--quiet"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        CLI + ["up", "--headless", "--duration", "3", "--base-port", str(base), "--out", str(run_dir), "--quiet"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     key = run_dir / "signing.key"
     assert "fresh key" in out.stderr and str(key) in out.stderr

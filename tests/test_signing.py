@@ -170,8 +170,7 @@ def test_create_key_file(no_key_env):
 
 def test_missing_key_message_says_how_to_fix():
     msg = missing_key_message()
-    for needle in ("wavehil keygen", "WAVEHIL_SIGNING_KEY", "--signing-key", "--no-signing",
-                   str(default_key_path())):
+    for needle in ("wavehil keygen", "WAVEHIL_SIGNING_KEY", "--signing-key", "--no-signing", str(default_key_path())):
         assert needle in msg
 
 
@@ -216,12 +215,13 @@ def test_signing_flags_and_setup(no_key_env, monkeypatch):
     codec, ep = setup.wave_codec("vehicle", 4, 1, 1), setup.endpoint("vehicle", 1, 1)
     stamps = []
     for k in range(50):
-        frame = (codec.encode(WavePacket(1, Direction.UP, k, 0, (0.0,) * 4, 0.0, 20000)) if k % 2
-                 else ep.heartbeat())
+        frame = codec.encode(WavePacket(1, Direction.UP, k, 0, (0.0,) * 4, 0.0, 20000)) if k % 2 else ep.heartbeat()
         stamps.append(int.from_bytes(frame[-12:-6], "little"))
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     key_file = create_key(no_key_env / "k")
-    assert signing_setup.signing_from_args(parser.parse_args(["--signing-key", str(key_file)])).key == load_key(key_file)
+    assert signing_setup.signing_from_args(parser.parse_args(["--signing-key", str(key_file)])).key == load_key(
+        key_file
+    )
 
 
 def test_timestamp_epoch():
@@ -342,8 +342,8 @@ def test_verifier_accepts_and_rejects_each_reason():
     v.check(f1)
     v.check(f2)
     assert v.accepted == 2 and v.stream_timestamp(1, 1, 1) == _ts(f2)
-    assert _reason(v.check, f2) == "replayed"          # identical frame again
-    assert _reason(v.check, f1) == "replayed"          # older frame
+    assert _reason(v.check, f2) == "replayed"  # identical frame again
+    assert _reason(v.check, f1) == "replayed"  # older frame
     assert _reason(v.check, _unsigned_heartbeat()) == "unsigned"
     assert _reason(v.check, Signer(OTHER_KEY, 1, clock=clock).sign(_unsigned_heartbeat())) == "bad_signature"
     tampered = bytearray(s.sign(_unsigned_heartbeat()))
@@ -592,13 +592,23 @@ def test_endpoint_signing():
     clock = FakeClock()
     tx = MavEndpoint(7, 1, signer=Signer(KEY, 2, clock=clock))
     rx = MavEndpoint(255, 190, verifier=Verifier(KEY, clock=clock))
-    frames = [tx.heartbeat(), tx.mode(7, controller="naive"), tx.link_config(vehicle_id=7, delay_ms=20.0),
-              tx.build("SYSTEM_TIME", time_unix_usec=5), tx.system_time(6, 0)]
+    frames = [
+        tx.heartbeat(),
+        tx.mode(7, controller="naive"),
+        tx.link_config(vehicle_id=7, delay_ms=20.0),
+        tx.build("SYSTEM_TIME", time_unix_usec=5),
+        tx.system_time(6, 0),
+    ]
     assert all(f[2] == 1 for f in frames) and tx.mav.seq == 5
     assert [f[4] for f in frames] == [0, 1, 2, 3, 4]
     msgs = rx.parse(b"".join(frames))
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "WAVEHIL_MODE", "WAVEHIL_LINK_CONFIG",
-                                            "SYSTEM_TIME", "SYSTEM_TIME"]
+    assert [m.get_type() for m in msgs] == [
+        "HEARTBEAT",
+        "WAVEHIL_MODE",
+        "WAVEHIL_LINK_CONFIG",
+        "SYSTEM_TIME",
+        "SYSTEM_TIME",
+    ]
     assert msgs[1].controller == 1 and rx.rejects.total == 0 and rx.received == 5
     # mixed payload: replay, unsigned, foreign key, a good one, garbage, bad flags
     plain = MavEndpoint(7, 1).heartbeat()
@@ -608,8 +618,7 @@ def test_endpoint_signing():
     flags3[2] = 3
     out = rx.parse(frames[0] + plain + foreign + b"junk" + good + bytes(flags3))
     assert [m.get_type() for m in out] == ["HEARTBEAT"]
-    assert rx.rejects.as_dict() == {"replayed": 1, "unsigned": 1, "bad_signature": 1, "bad_magic": 1,
-                                    "bad_flags": 1}
+    assert rx.rejects.as_dict() == {"replayed": 1, "unsigned": 1, "bad_signature": 1, "bad_magic": 1, "bad_flags": 1}
     # without a verifier signed frames are bad_flags, as before
     plain_rx = MavEndpoint(255, 190)
     assert plain_rx.parse(good) == [] and plain_rx.rejects.as_dict() == {"bad_flags": 1}

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from wavehil.netem.model import LinkProfile
 from wavehil.app.cli import main
 from wavehil.app.simulator import SimConfig, Simulation, simulate
+from wavehil.netem.model import LinkProfile
 from wavehil.shared.config import LoopConfig
 
 STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
@@ -90,7 +90,7 @@ def test_corruption_is_rejected_and_counted():
 
 def test_singular_g_gives_a_verdict_not_a_traceback():
     sim = Simulation(SimConfig(duration_s=2.0, setpoints=STEP))
-    sim.vehicle.z[12:16] = 0.0            # no thrust: g_(1,2) = −T/m·[…] = 0
+    sim.vehicle.z[12:16] = 0.0  # no thrust: g_(1,2) = −T/m·[…] = 0
     q1, _ = sim.vehicle.system.filter_slices(1, 1)
     sim.vehicle.z[16 + q1.start] = 0.0
     summary = sim.run().summary
@@ -100,37 +100,85 @@ def test_singular_g_gives_a_verdict_not_a_traceback():
 
 def test_out_dir_writes_a_table_and_summary(tmp_path):
     out = tmp_path / "run"
-    code = main(["sim", "--duration", "2", "--setpoint", "0.5:0.2,0,-0.2,0", "--delay-ms", "40", "--loss", "0.1",
-                 "--out", str(out), "--json", str(tmp_path / "s.json"), "--quiet"])
+    code = main(
+        [
+            "sim",
+            "--duration",
+            "2",
+            "--setpoint",
+            "0.5:0.2,0,-0.2,0",
+            "--delay-ms",
+            "40",
+            "--loss",
+            "0.1",
+            "--out",
+            str(out),
+            "--json",
+            str(tmp_path / "s.json"),
+            "--quiet",
+        ]
+    )
     assert code == 0
     table = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
     assert table.shape[0] == 101  # t = 0, 0.02, …, 2.0
-    for col in ("t", "n", "e", "d", "yaw", "sp_n", "ubar_n", "vbar_n", "storage_V", "lemma1_margin",
-                "up_sent_energy", "up_emitted_energy", "down_dropped"):
+    for col in (
+        "t",
+        "n",
+        "e",
+        "d",
+        "yaw",
+        "sp_n",
+        "ubar_n",
+        "vbar_n",
+        "storage_V",
+        "lemma1_margin",
+        "up_sent_energy",
+        "up_emitted_energy",
+        "down_dropped",
+    ):
         assert col in table.dtype.names
     assert np.all(table["up_emitted_energy"] <= table["up_sent_energy"] + 1e-12)
     summary = json.loads((tmp_path / "s.json").read_text())
-    for key in ("duration_s", "controller", "receiver", "model", "epsilon", "seed", "stable", "verdict",
-                "final_error_m", "max_error_m", "rms_error_m", "final_yaw_error_rad", "ledger", "lemma1_margin",
-                "packets", "rejected", "realtime_factor"):
+    for key in (
+        "duration_s",
+        "controller",
+        "receiver",
+        "model",
+        "epsilon",
+        "seed",
+        "stable",
+        "verdict",
+        "final_error_m",
+        "max_error_m",
+        "rms_error_m",
+        "final_yaw_error_rad",
+        "ledger",
+        "lemma1_margin",
+        "packets",
+        "rejected",
+        "realtime_factor",
+    ):
         assert key in summary
     assert set(summary["packets"]["up"]) >= {"sent", "delivered", "dropped", "duplicated", "reordered", "corrupted"}
     assert json.loads((out / "summary.json").read_text())["seed"] == 0
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["--delay-ms", "-5"], "-5"),
-    (["--loss", "1.5"], "1.5"),
-    (["--setpoint", "1:nan,0,0,0"], "nan"),
-    (["--setpoint", "1:1,2"], "1:1,2"),
-    (["--kp", "-1"], "-1"),
-    (["--ki", "0"], "0"),
-    (["--epsilon", "0"], "0"),
-    (["--duration", "inf"], "inf"),
-    (["--blackout", "5:2"], "5:2"),
-    (["--period-ms", "2.5"], "T_N=2.5 ms"),
-    (["--controller", "pid"], "pid"),
-])
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--delay-ms", "-5"], "-5"),
+        (["--loss", "1.5"], "1.5"),
+        (["--setpoint", "1:nan,0,0,0"], "nan"),
+        (["--setpoint", "1:1,2"], "1:1,2"),
+        (["--kp", "-1"], "-1"),
+        (["--ki", "0"], "0"),
+        (["--epsilon", "0"], "0"),
+        (["--duration", "inf"], "inf"),
+        (["--blackout", "5:2"], "5:2"),
+        (["--period-ms", "2.5"], "T_N=2.5 ms"),
+        (["--controller", "pid"], "pid"),
+    ],
+)
 def test_bad_flags_give_a_clear_error(argv, needle, capsys):
     with pytest.raises(SystemExit) as exc:
         code = main(["sim", "--duration", "1", *argv])
@@ -147,10 +195,11 @@ def test_replayed_deliveries_reproduce_a_link_delay_exactly():
     sp = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
     ticks = int(8.0 / 0.02) + 1
     late = tuple((j, j + 1) for j in range(ticks))
-    late_up = late[1:]   # the uplink starts at tick 1 (the first sampled block)
+    late_up = late[1:]  # the uplink starts at tick 1 (the first sampled block)
     replayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up_deliveries=late_up, down_deliveries=late)).run()
-    delayed = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up=LinkProfile(delay_ms=20.0),
-                                   down=LinkProfile(delay_ms=20.0))).run()
+    delayed = Simulation(
+        SimConfig(duration_s=8.0, setpoints=sp, up=LinkProfile(delay_ms=20.0), down=LinkProfile(delay_ms=20.0))
+    ).run()
     from wavehil.app.simulator import COLUMNS
 
     # everything but the link's own counters (its zero-delay link delivers a tick earlier)
@@ -159,8 +208,9 @@ def test_replayed_deliveries_reproduce_a_link_delay_exactly():
     assert np.max(np.abs(replayed.rows[:, flight] - delayed.rows[:, flight])) < 1e-12
     counts = replayed.summary["deliveries_replayed"]
     assert counts["up"]["missing"] == 0 and counts["down"]["missing"] == 0
-    assert {d: counts[d]["offered"] for d in ("up", "down")} == \
-        {d: delayed.summary["receiver_counts"][d]["offered"] for d in ("up", "down")}
+    assert {d: counts[d]["offered"] for d in ("up", "down")} == {
+        d: delayed.summary["receiver_counts"][d]["offered"] for d in ("up", "down")
+    }
     # and a replay that shifts the downlink by two ticks instead is a different flight
     later = tuple((j, j + 2) for j in range(ticks))
     other = Simulation(SimConfig(duration_s=8.0, setpoints=sp, up_deliveries=late_up, down_deliveries=later)).run()

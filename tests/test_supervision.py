@@ -16,11 +16,11 @@ import time
 
 import pytest
 
+from tests.support import free_base_port, leftover, processes, wait_until
 from wavehil.shared.supervision import set_parent_death_signal
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
-from tests.support import free_base_port, leftover, processes, wait_until
 
-pytestmark = pytest.mark.system   # real processes on loopback
+pytestmark = pytest.mark.system  # real processes on loopback
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CLI = [sys.executable, "-m", "wavehil"]
@@ -33,15 +33,23 @@ NO_ORPHANS_AFTER_S = 5.0
 def _start_up(tmp_path, base: int, *flags: str) -> tuple[subprocess.Popen, object]:
     log = tmp_path / "up.log"
     fh = open(log, "w")
-    proc = subprocess.Popen(CLI + ["up", "--headless", "--base-port", str(base), "--json", str(tmp_path / "s.json"),
-                                   *flags], cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        CLI + ["up", "--headless", "--base-port", str(base), "--json", str(tmp_path / "s.json"), *flags],
+        cwd=ROOT,
+        stdout=fh,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+    )
     fh.close()
     return proc, log
 
 
 def _wait_flying(proc, log) -> None:
-    wait_until(lambda: "all processes running" in log.read_text() or proc.poll() is not None, BRING_UP_S,
-               what="up reports all processes running")
+    wait_until(
+        lambda: "all processes running" in log.read_text() or proc.poll() is not None,
+        BRING_UP_S,
+        what="up reports all processes running",
+    )
     assert proc.poll() is None, log.read_text()[-3000:]
 
 
@@ -66,8 +74,8 @@ def _kill_leftovers(proc: subprocess.Popen | None, base: int) -> None:
 
 
 def test_the_kernel_offers_a_parent_death_signal():
-    assert set_parent_death_signal(signal.SIGTERM) is True   # Linux prctl(PR_SET_PDEATHSIG)
-    set_parent_death_signal(0)                                # and clear it again for the test process
+    assert set_parent_death_signal(signal.SIGTERM) is True  # Linux prctl(PR_SET_PDEATHSIG)
+    set_parent_death_signal(0)  # and clear it again for the test process
 
 
 @pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGTERM, signal.SIGKILL], ids=lambda s: s.name)
@@ -104,8 +112,13 @@ def test_a_child_whose_launcher_dies_stops_even_without_the_kernel_signal():
     kernel for its death signal."""
     base = free_base_port()
     t0 = time.monotonic()
-    proc = subprocess.run(CLI + ["netem", "--base-port", str(base), "--parent-pid", "1", "--duration", "60"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        CLI + ["netem", "--base-port", str(base), "--parent-pid", "1", "--duration", "60"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     took = time.monotonic() - t0
     print(f"netem with a dead launcher exited {proc.returncode} after {took:.1f} s")
     # 0 once its loop ran, 1 when the stop came while its session was still opening
@@ -117,9 +130,11 @@ def test_a_child_whose_launcher_dies_stops_even_without_the_kernel_signal():
 
 def test_a_process_that_does_not_stop_is_ended_after_the_grace_period():
     """ParentWatch's last resort: should the clean stop not end the process, os._exit does."""
-    code = ("import time; from wavehil.shared.supervision import ParentWatch\n"
-            "ParentWatch(1, on_gone=lambda r: print('gone:', r, flush=True), grace_s=0.5).start()\n"
-            "time.sleep(60)\n")
+    code = (
+        "import time; from wavehil.shared.supervision import ParentWatch\n"
+        "ParentWatch(1, on_gone=lambda r: print('gone:', r, flush=True), grace_s=0.5).start()\n"
+        "time.sleep(60)\n"
+    )
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     took = time.monotonic() - t0
@@ -138,7 +153,8 @@ def test_kill9_of_an_intermediate_parent_stops_the_child_through_the_kernel(tmp_
         f" '--summary-file', {str(tmp_path / 'ground.json')!r}]\n"
         "p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
         f"open({str(child_pid_file)!r}, 'w').write(str(p.pid))\n"
-        "time.sleep(300)\n")
+        "time.sleep(300)\n"
+    )
     parent = subprocess.Popen([sys.executable, "-c", parent_code], cwd=ROOT, start_new_session=True)
     watcher = Node("tester", Keys(1), TransportConfig(mode="peer", connect=(local_endpoint("ground", base),)))
     try:
@@ -164,15 +180,20 @@ def test_a_port_held_by_another_program_is_one_line_and_exit_2(tmp_path):
     base = free_base_port()
     t_help = time.monotonic()
     subprocess.run(CLI + ["--help"], cwd=ROOT, capture_output=True, timeout=120, check=True)
-    help_s = time.monotonic() - t_help   # this machine's cost of starting the CLI at all, right now
+    help_s = time.monotonic() - t_help  # this machine's cost of starting the CLI at all, right now
     blocker = socket.socket()
     blocker.bind(("127.0.0.1", base + 1))  # the netem port
     blocker.listen()
     try:
         out = tmp_path / "s.json"
         t0 = time.monotonic()
-        proc = subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out),
-                                     "--duration", "5"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out), "--duration", "5"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         took = time.monotonic() - t0
     finally:
         blocker.close()
@@ -193,8 +214,13 @@ def test_a_child_started_by_hand_on_a_held_port_says_so(tmp_path):
     blocker.bind(("127.0.0.1", base + 2))  # the vehicle port
     blocker.listen()
     try:
-        proc = subprocess.run(CLI + ["vehicle", "--base-port", str(base), "--duration", "5"], cwd=ROOT,
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            CLI + ["vehicle", "--base-port", str(base), "--duration", "5"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     finally:
         blocker.close()
     assert proc.returncode == 2, proc.stderr[-2000:]
@@ -210,8 +236,14 @@ def test_sigint_stops_a_process_whose_zenoh_handshake_hangs(tmp_path):
     blocker.bind(("127.0.0.1", base + 1))
     blocker.listen()
     summary = tmp_path / "vehicle.json"
-    proc = subprocess.Popen(CLI + ["vehicle", "--base-port", str(base), "--summary-file", str(summary)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        CLI + ["vehicle", "--base-port", str(base), "--summary-file", str(summary)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     watcher = Node("tester", Keys(1), TransportConfig(mode="peer", connect=(local_endpoint("vehicle", base),)))
     try:
         watcher.watch_presence()
@@ -243,7 +275,7 @@ def _accepted(listener: socket.socket) -> list:
     try:
         while True:
             conn, _ = listener.accept()
-            _accepted_conns.append(conn)   # kept open and never answered: the handshake hangs
+            _accepted_conns.append(conn)  # kept open and never answered: the handshake hangs
     except BlockingIOError:
         pass
     return _accepted_conns
@@ -258,9 +290,9 @@ def test_a_stopped_vehicle_is_stalled_and_back_never_gone(tmp_path):
         _wait_flying(proc, log)
         vehicle = [pid for pid, cmd in processes(base) if " vehicle " in cmd]
         assert len(vehicle) == 1, processes(base)
-        time.sleep(3.0)                      # fly a little first (the fault is at t ≈ 3 s)
+        time.sleep(3.0)  # fly a little first (the fault is at t ≈ 3 s)
         os.kill(vehicle[0], signal.SIGSTOP)
-        time.sleep(4.0)                      # the fault: 4 s without a single instruction
+        time.sleep(4.0)  # the fault: 4 s without a single instruction
         os.kill(vehicle[0], signal.SIGCONT)
         code = proc.wait(timeout=120)
     finally:
@@ -271,7 +303,7 @@ def test_a_stopped_vehicle_is_stalled_and_back_never_gone(tmp_path):
     assert code == 0, text[-3000:]
     veh = summary["health"]["vehicle"]
     assert veh["gone"] == 0 and veh["stalls"] >= 1, summary["health"]
-    assert veh["longest_stall_s"] >= 3.5, summary["health"]   # the whole 4 s silence, seen as one stall
+    assert veh["longest_stall_s"] >= 3.5, summary["health"]  # the whole 4 s silence, seen as one stall
     assert "vehicle stalled" in text and "vehicle back after" in text
     assert "gone" not in " ".join(summary["events"])
     assert summary["stable"], summary["verdict"]
@@ -291,7 +323,7 @@ def test_kill9_of_up_also_ends_its_dashboard(tmp_path):
     screen = bytearray()
     done = threading.Event()
 
-    def drain():   # a terminal that nobody reads would block the dashboard's writes
+    def drain():  # a terminal that nobody reads would block the dashboard's writes
         while not done.is_set():
             try:
                 screen.extend(os.read(master, 65536))
@@ -304,12 +336,21 @@ def test_kill9_of_up_also_ends_its_dashboard(tmp_path):
     reader = threading.Thread(target=drain, daemon=True)
     reader.start()
     env = dict(os.environ, TERM="xterm-256color", COLUMNS="120", LINES="40")
-    proc = subprocess.Popen(CLI + ["up", "--base-port", str(base)], cwd=ROOT, stdin=slave, stdout=slave,
-                            stderr=slave, env=env, start_new_session=True)
+    proc = subprocess.Popen(
+        CLI + ["up", "--base-port", str(base)],
+        cwd=ROOT,
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=env,
+        start_new_session=True,
+    )
     os.close(slave)
     try:
         # the dashboard is live once it shows what the vehicle's telemetry says (its controller)
-        wait_until(lambda: b"passive" in screen, BRING_UP_S, what=f"the dashboard showing the vehicle: {processes(base)}")
+        wait_until(
+            lambda: b"passive" in screen, BRING_UP_S, what=f"the dashboard showing the vehicle: {processes(base)}"
+        )
         dash = [pid for pid, cmd in processes(base) if " dashboard " in cmd]
         assert len(dash) == 1 and proc.poll() is None, processes(base)
         t_kill = time.monotonic()

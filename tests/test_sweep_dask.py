@@ -45,8 +45,7 @@ def cluster(tmp_path):
         yield c
     finally:
         c.stop()
-        wait_until(lambda: not dask_cluster_processes(c.port), 20,
-                   what=f"no cluster process left on port {c.port}")
+        wait_until(lambda: not dask_cluster_processes(c.port), 20, what=f"no cluster process left on port {c.port}")
 
 
 def _run(cmd, timeout=240):
@@ -88,8 +87,13 @@ def test_dask_sweep_gives_the_local_pools_rows(cluster, tmp_path):
 def test_a_worker_killed_mid_sweep_costs_only_its_runs(cluster, tmp_path):
     # 16 runs of 20 s: about 1 s each, so ~8 s of sweep are left when the first result is in
     grid = ["--delay-ms", "0,250,500,750", "--loss", "0,0.2", "--controller", "passive,naive", "--duration", "20"]
-    proc = subprocess.Popen(_sweep_cmd(tmp_path / "dask", *grid, "--dask", cluster.address), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        _sweep_cmd(tmp_path / "dask", *grid, "--dask", cluster.address),
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     victim = cluster.workers[0]
     seen, killed_at = [], None
     try:
@@ -122,10 +126,12 @@ def test_a_worker_killed_mid_sweep_costs_only_its_runs(cluster, tmp_path):
 
 
 def test_dask_unreachable_is_one_line_exit_2(tmp_path):
-    port = free_base_port()   # held by this process, nothing listens on it
+    port = free_base_port()  # held by this process, nothing listens on it
     t0 = time.monotonic()
-    proc = _run(_sweep_cmd(tmp_path / "x", "--duration", "1", "--dask", f"tcp://127.0.0.1:{port}",
-                           "--dask-timeout", "2"), timeout=120)
+    proc = _run(
+        _sweep_cmd(tmp_path / "x", "--duration", "1", "--dask", f"tcp://127.0.0.1:{port}", "--dask-timeout", "2"),
+        timeout=120,
+    )
     took = time.monotonic() - t0
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
@@ -140,7 +146,7 @@ def test_dask_unreachable_is_one_line_exit_2(tmp_path):
 def test_dask_scheduler_without_workers_is_one_line_exit_2(tmp_path):
     cluster = LocalDaskCluster(str(tmp_path), nworkers=0)
     try:
-        cluster.wait_for_workers(0, CLUSTER_DEADLINE_S)   # the scheduler answers
+        cluster.wait_for_workers(0, CLUSTER_DEADLINE_S)  # the scheduler answers
         proc = _run(_sweep_cmd(tmp_path / "x", "--duration", "1", "--dask", cluster.address, "--dask-timeout", "2"))
     finally:
         cluster.stop()

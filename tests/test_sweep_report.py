@@ -36,15 +36,32 @@ def test_grid_runs_naive_once_per_network_point():
     pts = build_grid([0, 500, 500], [0, 0.2], [0], ["passive", "naive"], ["budget", "zero"], [0, 1])
     passive = [p for p in pts if p.controller == "passive"]
     naive = [p for p in pts if p.controller == "naive"]
-    assert len(passive) == 2 * 2 * 2 * 2 and len(naive) == 2 * 2 * 2   # duplicates removed, naive not per receiver
+    assert len(passive) == 2 * 2 * 2 * 2 and len(naive) == 2 * 2 * 2  # duplicates removed, naive not per receiver
     assert {p.receiver for p in naive} == {"hold_last"}
     assert [p.run for p in pts] == list(range(len(pts)))
 
 
 def test_tiny_sweep_writes_results_and_plots(tmp_path, wavehil, capsys):
     out = tmp_path / "sweep"
-    rc = wavehil(["sweep", "--delay-ms", "0,500", "--loss", "0,0.2", "--controller", "passive,naive",
-                  "--receiver", "budget,zero", "--duration", "3", "--jobs", "2", "--out", str(out)])
+    rc = wavehil(
+        [
+            "sweep",
+            "--delay-ms",
+            "0,500",
+            "--loss",
+            "0,0.2",
+            "--controller",
+            "passive,naive",
+            "--receiver",
+            "budget,zero",
+            "--duration",
+            "3",
+            "--jobs",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     assert "[wavehil sweep]" in captured.err and "12/12 runs" in captured.err
@@ -58,7 +75,9 @@ def test_tiny_sweep_writes_results_and_plots(tmp_path, wavehil, capsys):
     combos = {(r["controller"], r["receiver"]) for r in rows}
     assert combos == {("passive", "budget"), ("passive", "zero"), ("naive", "hold_last")}
     for combo in combos:
-        cell = sorted((float(r["delay_ms"]), float(r["loss"])) for r in rows if (r["controller"], r["receiver"]) == combo)
+        cell = sorted(
+            (float(r["delay_ms"]), float(r["loss"])) for r in rows if (r["controller"], r["receiver"]) == combo
+        )
         assert cell == [(0.0, 0.0), (0.0, 0.2), (500.0, 0.0), (500.0, 0.2)]
     for r in rows:
         assert r["stable"] in ("True", "False") and r["verdict"]
@@ -69,7 +88,7 @@ def test_tiny_sweep_writes_results_and_plots(tmp_path, wavehil, capsys):
         else:
             assert r["ledger_holds"] == "False"
         if float(r["loss"]) > 0:
-            assert int(r["up_dropped"]) > 0   # the loss really was applied
+            assert int(r["up_dropped"]) > 0  # the loss really was applied
     grid = json.loads((out / "sweep.json").read_text())
     assert grid["runs"] == 12 and grid["grid"]["delay_ms"] == [0.0, 500.0]
     for name in ("stability.png", "error_final.png", "error_rms.png"):
@@ -79,10 +98,31 @@ def test_tiny_sweep_writes_results_and_plots(tmp_path, wavehil, capsys):
 
 def test_sweep_in_process_and_replicate_seeds(tmp_path, wavehil, capsys):
     out = tmp_path / "s1"
-    rc = wavehil(["sweep", "--delay-ms", "100", "--loss", "0.3", "--jitter-ms", "0,20", "--controller", "passive",
-                  "--seed", "0,1", "--duration", "2", "--jobs", "1", "--out", str(out), "--quiet", "--no-plots"])
+    rc = wavehil(
+        [
+            "sweep",
+            "--delay-ms",
+            "100",
+            "--loss",
+            "0.3",
+            "--jitter-ms",
+            "0,20",
+            "--controller",
+            "passive",
+            "--seed",
+            "0,1",
+            "--duration",
+            "2",
+            "--jobs",
+            "1",
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-plots",
+        ]
+    )
     assert rc == 0
-    assert capsys.readouterr().err == ""   # --quiet: no progress
+    assert capsys.readouterr().err == ""  # --quiet: no progress
     with open(out / "results.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 4 and {r["seed"] for r in rows} == {"0", "1"}
@@ -92,10 +132,17 @@ def test_sweep_in_process_and_replicate_seeds(tmp_path, wavehil, capsys):
     assert not (out / "stability.png").exists()
 
 
-@pytest.mark.parametrize("argv", [
-    ["--loss", "0,1.5"], ["--delay-ms", "0,,5"], ["--controller", "passive,pid"], ["--receiver", "hold_last"],
-    ["--jobs", "0"], ["--seed", "-1"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--loss", "0,1.5"],
+        ["--delay-ms", "0,,5"],
+        ["--controller", "passive,pid"],
+        ["--receiver", "hold_last"],
+        ["--jobs", "0"],
+        ["--seed", "-1"],
+    ],
+)
 def test_sweep_bad_flags_exit_2(tmp_path, wavehil, argv, capsys):
     with pytest.raises(SystemExit) as info:
         wavehil(["sweep", *argv, "--out", str(tmp_path / "x")])
@@ -105,8 +152,25 @@ def test_sweep_bad_flags_exit_2(tmp_path, wavehil, argv, capsys):
 
 def test_report_on_a_short_run(tmp_path, wavehil, capsys):
     run = tmp_path / "run"
-    assert wavehil(["sim", "--duration", "3", "--setpoint", "0.5:1,0,-1,0", "--loss", "0.2", "--delay-ms", "40",
-                    "--out", str(run), "--quiet"]) == 0
+    assert (
+        wavehil(
+            [
+                "sim",
+                "--duration",
+                "3",
+                "--setpoint",
+                "0.5:1,0,-1,0",
+                "--loss",
+                "0.2",
+                "--delay-ms",
+                "40",
+                "--out",
+                str(run),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert wavehil(["report", str(run)]) == 0
     printed = capsys.readouterr().out.split()
     for name in ("trajectory.png", "track.png", "energy.png", "network.png", "waves.png"):
@@ -120,8 +184,9 @@ def test_report_on_a_short_run(tmp_path, wavehil, capsys):
 
 def test_report_of_a_scenario_run_has_the_verdict(tmp_path, wavehil):
     run = tmp_path / "bo"
-    scen = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenarios",
-                        "blackout_recovery.toml")
+    scen = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scenarios", "blackout_recovery.toml"
+    )
     assert wavehil(["sim", scen, "--out", str(run), "--quiet"]) == 0
     out = tmp_path / "elsewhere"
     assert wavehil(["report", str(run), "--out", str(out), "--quiet"]) == 0
@@ -138,8 +203,20 @@ def _make_run(tmp_path, wavehil, name="r"):
     return run
 
 
-@pytest.mark.parametrize("breakage", ["missing_dir", "empty_dir", "no_summary", "bad_json", "json_list",
-                                      "garbage_csv", "missing_column", "header_only", "is_a_file"])
+@pytest.mark.parametrize(
+    "breakage",
+    [
+        "missing_dir",
+        "empty_dir",
+        "no_summary",
+        "bad_json",
+        "json_list",
+        "garbage_csv",
+        "missing_column",
+        "header_only",
+        "is_a_file",
+    ],
+)
 def test_report_bad_run_dir_exits_2(tmp_path, wavehil, capsys, breakage):
     if breakage == "missing_dir":
         target = tmp_path / "nope"
@@ -187,18 +264,20 @@ def test_scenario_sweep_over_seeds(tmp_path, wavehil, capsys):
         rows = list(csv.DictReader(fh))
     # the scenario's own loop (passive / budget) and its network: no grid values to record
     assert [(r["run"], r["controller"], r["receiver"], r["seed"]) for r in rows] == [
-        ("0", "passive", "budget", "0"), ("1", "passive", "budget", "1")]
+        ("0", "passive", "budget", "0"),
+        ("1", "passive", "budget", "1"),
+    ]
     assert all(r["delay_ms"] == r["loss"] == r["jitter_ms"] == "" for r in rows)
-    assert float(rows[1]["duration_s"]) == 30.0   # the scenario's duration, not the sweep's default
+    assert float(rows[1]["duration_s"]) == 30.0  # the scenario's duration, not the sweep's default
     # each row is the scenario run with that seed, straight through the simulator
     base = load_scenario(path).sim_config
     ref = simulate(dataclasses.replace(base, seed=1)).summary
     assert float(rows[1]["final_error_m"]) == ref["final_error_m"]
     assert int(rows[1]["up_dropped"]) == ref["packets"]["up"]["dropped"]
-    assert rows[0]["up_dropped"] != rows[1]["up_dropped"]   # the seed reached the 20 % loss draw
+    assert rows[0]["up_dropped"] != rows[1]["up_dropped"]  # the seed reached the 20 % loss draw
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["scenario"]["name"] == "loss_20" and meta["executor"] == "local"
-    assert not (out / "stability.png").exists()   # no delay x loss grid to map
+    assert not (out / "stability.png").exists()  # no delay x loss grid to map
 
 
 @pytest.mark.parametrize("flag", [["--delay-ms", "100"], ["--duration", "5"], ["--model", "paper"], ["--reorder"]])

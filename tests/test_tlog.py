@@ -20,14 +20,25 @@ from types import SimpleNamespace
 
 import pytest
 
-from wavehil.shared.mavendpoint import MavEndpoint
-from wavehil.app.tlog import (INDEX_SUFFIX, REPLAY_SAFE_KEYS, TlogFormatError, TlogRecorder, attach, iter_records,
-                         read_index, read_tlog, replay, split_frames, tlog_counts, zenoh_publisher)
-from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
-
 from tests.support import free_base_port as _free_base_port  # noqa: E402
-from wavehil.shared.signing import strip_signature  # noqa: E402
 from tests.support import leftover  # noqa: E402
+from wavehil.app.tlog import (
+    INDEX_SUFFIX,
+    REPLAY_SAFE_KEYS,
+    TlogFormatError,
+    TlogRecorder,
+    attach,
+    iter_records,
+    read_index,
+    read_tlog,
+    replay,
+    split_frames,
+    tlog_counts,
+    zenoh_publisher,
+)
+from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.signing import strip_signature  # noqa: E402
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
@@ -40,9 +51,12 @@ def free_base_port() -> int:
 
 def fast_retry(connect=(), listen=()) -> TransportConfig:
     """Loopback peer that retries its connects every ≤ 200 ms (the default backs off to 4 s)."""
-    return TransportConfig(mode="peer", connect=tuple(connect), listen=tuple(listen),
-                           extra=(("connect/retry", {"period_init_ms": 100, "period_max_ms": 200,
-                                                     "period_increase_factor": 1.5}),))
+    return TransportConfig(
+        mode="peer",
+        connect=tuple(connect),
+        listen=tuple(listen),
+        extra=(("connect/retry", {"period_init_ms": 100, "period_max_ms": 200, "period_increase_factor": 1.5}),),
+    )
 
 
 # --------------------------------------------------------------------------- recorder / reader units
@@ -52,25 +66,28 @@ def test_recorder_reader_roundtrip(tmp_path):
     t0 = 1_700_000_000.0
     hb = ep.heartbeat()
     att, pos = ep.attitude(10, 0.1, 0.2, 0.3, 0, 0, 0), ep.local_position_ned(10, 1, 2, 3, 0, 0, 0)
-    wave = ep.wave_sample(time_usec=1, energy=0.5, seq=7, period_us=20000, vehicle_id=1, direction=0,
-                          values=[1.0, 2.0, 3.0, 4.0])
+    wave = ep.wave_sample(
+        time_usec=1, energy=0.5, seq=7, period_us=20000, vehicle_id=1, direction=0, values=[1.0, 2.0, 3.0, 4.0]
+    )
     bad_crc = bytearray(ep.heartbeat())
     bad_crc[-1] ^= 0xFF
     with TlogRecorder(path) as rec:
         assert rec.record(hb, t0, "telemetry") == 1
-        assert rec.record(att + pos, t0 + 0.010, "telemetry") == 2       # one payload, two frames, one time
-        assert rec.record(wave, t0 + 0.005, "wave/up/raw") == 1          # earlier than the last: clamped
+        assert rec.record(att + pos, t0 + 0.010, "telemetry") == 2  # one payload, two frames, one time
+        assert rec.record(wave, t0 + 0.005, "wave/up/raw") == 1  # earlier than the last: clamped
         for junk in (b"", b"garbage", wave[:20], wave + b"\x00", b"\xfe\x09" + bytes(15)):
             assert rec.record(junk, t0 + 0.02, "events") == 0
         assert rec.record(bytes(bad_crc), t0 + 0.03, "telemetry") == 1  # frames fine, CRC bad: kept as it came
         s = rec.summary()
     assert s["records"] == 5 and s["clamped"] == 1 and s["max_clamp_us"] == 5000
-    assert s["by_key"] == {"telemetry": {"HEARTBEAT": 2, "ATTITUDE": 1, "LOCAL_POSITION_NED": 1},
-                           "wave/up/raw": {WAVE: 1}}
+    assert s["by_key"] == {
+        "telemetry": {"HEARTBEAT": 2, "ATTITUDE": 1, "LOCAL_POSITION_NED": 1},
+        "wave/up/raw": {WAVE: 1},
+    }
     assert s["unframed"] == {"events": {"empty": 1, "bad_magic": 2, "truncated": 1, "trailing_bytes": 1}}
     # on disk: 8-byte big-endian µs + the raw frame, exactly
     raw = open(path, "rb").read()
-    assert raw[:8] == struct.pack(">Q", round(t0 * 1e6)) and raw[8:8 + len(hb)] == hb
+    assert raw[:8] == struct.pack(">Q", round(t0 * 1e6)) and raw[8 : 8 + len(hb)] == hb
     assert len(raw) == s["bytes"] == 5 * 8 + len(hb) + len(att) + len(pos) + len(wave) + len(bad_crc)
     recs = list(iter_records(path))
     assert [r.type for r in recs] == ["HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", WAVE, "BAD_DATA"]
@@ -112,11 +129,11 @@ def test_signed_frames_are_recorded_and_read(tmp_path):
     with TlogRecorder(path) as rec:
         assert rec.record(signed, 1.0, "telemetry") == 1
         assert rec.record(signed + signed, 2.0, "telemetry") == 2
-        assert rec.record(signed[:-1], 3.0, "telemetry") == 0       # signature cut short: not whole frames
+        assert rec.record(signed[:-1], 3.0, "telemetry") == 0  # signature cut short: not whole frames
     recs = list(iter_records(path))
     assert [r.type for r in recs] == ["HEARTBEAT"] * 3 and all(r.frame == signed for r in recs)
     tampered = bytearray(signed)
-    tampered[12] ^= 1                                                # payload bit: the CRC catches it
+    tampered[12] ^= 1  # payload bit: the CRC catches it
     with TlogRecorder(path) as rec:
         rec.record(bytes(tampered), 1.0)
     assert [r.type for r in iter_records(path)] == ["BAD_DATA"]
@@ -135,28 +152,58 @@ def recorded(tmp_path_factory):
     try:
         tap = attach(node, path)
         t_start = time.time()
-        proc = subprocess.run([PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "6",
-                               "--base-port", str(base), "--setpoint", "1:1,0.5,-1,0.3", "--out", str(run_dir),
-                               "--json", str(tmp / "summary.json")],
-                              cwd=ROOT, capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            [
+                PY,
+                "-m",
+                "wavehil",
+                "up",
+                "--headless",
+                "--quiet",
+                "--duration",
+                "6",
+                "--base-port",
+                str(base),
+                "--setpoint",
+                "1:1,0.5,-1,0.3",
+                "--out",
+                str(run_dir),
+                "--json",
+                str(tmp / "summary.json"),
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         t_end = time.time()
         assert proc.returncode == 0, proc.stderr[-3000:]
         children = {r: json.loads((run_dir / f"{r}.json").read_text()) for r in ("vehicle", "ground", "netem")}
-        want = {("wave/up/raw", WAVE): children["vehicle"]["up_sent"],
-                ("wave/down/raw", WAVE): children["ground"]["down_sent"],
-                ("wave/up/delivered", WAVE): children["netem"]["forwarded"]["up"],
-                ("wave/down/delivered", WAVE): children["netem"]["forwarded"]["down"]}
+        want = {
+            ("wave/up/raw", WAVE): children["vehicle"]["up_sent"],
+            ("wave/down/raw", WAVE): children["ground"]["down_sent"],
+            ("wave/up/delivered", WAVE): children["netem"]["forwarded"]["up"],
+            ("wave/down/delivered", WAVE): children["netem"]["forwarded"]["down"],
+        }
         # the last frames may still be between the children's sockets and the tap's queue: wait for them (bounded)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and any(tap.recorder.counts[k] < n for k, n in want.items()):
             time.sleep(0.05)
-        assert tap.wait_idle(0.2, 5.0)   # nothing else in flight (what the launcher would do before close)
+        assert tap.wait_idle(0.2, 5.0)  # nothing else in flight (what the launcher would do before close)
         summary = tap.close()
     finally:
         node.close()
     assert not leftover(base), "processes left behind"
-    return SimpleNamespace(path=path, summary=summary, children=children, want=want, run_dir=run_dir,
-                           up=json.loads((tmp / "summary.json").read_text()), t_start=t_start, t_end=t_end)
+    return SimpleNamespace(
+        path=path,
+        summary=summary,
+        children=children,
+        want=want,
+        run_dir=run_dir,
+        up=json.loads((tmp / "summary.json").read_text()),
+        t_start=t_start,
+        t_end=t_end,
+    )
 
 
 @pytest.mark.system
@@ -174,7 +221,7 @@ def test_frame_counts_reconcile_with_the_processes(recorded):
     rec, want = recorded.summary, recorded.want
     by_key = rec["by_key"]
     for (key, kind), n in want.items():
-        assert n > 200, (key, n)     # 6 s at 50 Hz
+        assert n > 200, (key, n)  # 6 s at 50 Hz
         assert by_key[key][kind] == n, (key, by_key[key][kind], n)
     assert rec["unframed"] == {} and rec["samples"] == rec["records"]
     # the file says the same as the recorder's counters (per key via the index, per type)
@@ -198,12 +245,12 @@ def test_frame_counts_reconcile_with_the_processes(recorded):
     for d, sender in (("up", "vehicle"), ("down", "ground")):
         raw, delivered = seqs[f"wave/{d}/raw"], seqs[f"wave/{d}/delivered"]
         assert all(b > a for a, b in zip(raw, raw[1:])), f"{d}: duplicate or reordered"
-        assert delivered == raw[:len(delivered)]
+        assert delivered == raw[: len(delivered)]
         # a gap in j is a tick the sender skipped after a stall (this machine is shared), and it says so
         gaps = raw[-1] - raw[0] + 1 - len(raw)
         assert gaps == 0 or any(t.startswith(f"{sender}: stalled") for t in texts), (d, gaps, texts)
-    assert seqs["wave/up/raw"][0] == 1          # the passive vehicle sends u_s(j) from j = 1: nothing missed at start
-    assert seqs["wave/down/raw"][0] == 0        # the ground station sends v_c(j) from j = 0
+    assert seqs["wave/up/raw"][0] == 1  # the passive vehicle sends u_s(j) from j = 1: nothing missed at start
+    assert seqs["wave/down/raw"][0] == 0  # the ground station sends v_c(j) from j = 0
     # (the launcher's `start` frames do not reach this tap: the launcher listens on no port, and peers do not
     # forward between peers; a tap inside the launcher records them too)
     for key in ("telemetry", "ground", "netem/stats", "events"):
@@ -224,8 +271,9 @@ def test_timestamps_monotonic_and_in_the_run(recorded):
 
 @pytest.mark.system
 def test_mavlogdump_reads_the_log_with_the_project_dialect(recorded):
-    proc = subprocess.run([PY, "-m", "wavehil.app.tlog", "dump", recorded.path], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        [PY, "-m", "wavehil.app.tlog", "dump", recorded.path], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     dumped = Counter()
     for line in proc.stdout.splitlines():
@@ -234,13 +282,26 @@ def test_mavlogdump_reads_the_log_with_the_project_dialect(recorded):
             dumped[rest.split(" ", 1)[0]] += 1
     ours = Counter(m.get_type() for _, m in read_tlog(recorded.path))
     assert dumped == ours
-    for kind in (WAVE, "LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "WAVEHIL_LOOP_STATUS", "WAVEHIL_GROUND_STATUS",
-                 "WAVEHIL_LINK_STATS", "STATUSTEXT"):
+    for kind in (
+        WAVE,
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "HEARTBEAT",
+        "WAVEHIL_LOOP_STATUS",
+        "WAVEHIL_GROUND_STATUS",
+        "WAVEHIL_LINK_STATS",
+        "STATUSTEXT",
+    ):
         assert dumped[kind] > 0, kind
     assert not any(k.startswith("UNKNOWN_") for k in dumped) and "BAD_DATA" not in dumped
     # mavlogdump's own filters work too
-    proc = subprocess.run([PY, "-m", "wavehil.app.tlog", "dump", recorded.path, "--types", "WAVEHIL_LOOP_STATUS",
-                           "--format", "json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [PY, "-m", "wavehil.app.tlog", "dump", recorded.path, "--types", "WAVEHIL_LOOP_STATUS", "--format", "json"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     rows = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
     assert len(rows) == ours["WAVEHIL_LOOP_STATUS"] and rows[-1]["data"]["controller"] == 0
 
@@ -268,8 +329,13 @@ def test_replay_reproduces_sequence_and_timing(recorded):
 
     fake = FakeTime()
     emitted = []
-    stats = replay(recorded.path, speed=4.0, publish=lambda rec: emitted.append((fake.now, rec)),
-                   clock=fake.clock, sleep=fake.sleep)
+    stats = replay(
+        recorded.path,
+        speed=4.0,
+        publish=lambda rec: emitted.append((fake.now, rec)),
+        clock=fake.clock,
+        sleep=fake.sleep,
+    )
     assert [(r.frame, r.key) for _, r in emitted] == [(r.frame, r.key) for r in original]
     assert stats["records"] == len(original)
     assert max(abs((w - 1000.0) - (r.t_unix - t0) / 4.0) for w, r in emitted) < 1e-6
@@ -279,10 +345,12 @@ def test_replay_reproduces_sequence_and_timing(recorded):
     w0 = clock()
     stats = replay(recorded.path, speed=4.0, publish=lambda rec: emitted.append((clock(), rec)))
     assert [(r.frame, r.key) for _, r in emitted] == [(r.frame, r.key) for r in original]
-    lead = [(r.t_unix - t0) / 4.0 - (w - w0) for w, r in emitted]   # > 0: emitted before its time
+    lead = [(r.t_unix - t0) / 4.0 - (w - w0) for w, r in emitted]  # > 0: emitted before its time
     lateness = sorted(-x for x in lead)
-    print(f"replay lateness at 4x: median {1e3 * lateness[len(lateness) // 2]:.2f} ms, "
-          f"max {1e3 * lateness[-1]:.1f} ms over {len(lateness)} records")
+    print(
+        f"replay lateness at 4x: median {1e3 * lateness[len(lateness) // 2]:.2f} ms, "
+        f"max {1e3 * lateness[-1]:.1f} ms over {len(lateness)} records"
+    )
     assert max(lead) < 1e-3, f"a record went out {1e3 * max(lead):.2f} ms early"
     span = (original[-1].t_unix - t0) / 4.0
     assert stats["wall_s"] >= span - 1e-3
@@ -300,8 +368,10 @@ def test_replay_into_zenoh_for_a_dashboard(recorded):
     """zenoh_publisher re-publishes the dashboard's keys (not wave/setpoint/mode) under another vehicle id."""
     port = free_base_port()
     listen = f"tcp/127.0.0.1:{port}"
-    with Node("replayer", Keys(9), fast_retry(listen=[listen])) as pub_node, \
-            Node("viewer", Keys(9), fast_retry(connect=[listen]), announce=False) as sub_node:
+    with (
+        Node("replayer", Keys(9), fast_retry(listen=[listen])) as pub_node,
+        Node("viewer", Keys(9), fast_retry(connect=[listen]), announce=False) as sub_node,
+    ):
         pub_node.watch_presence()
         sub_node.watch_presence()
         assert not sub_node.presence.wait_for({"replayer"}, 10)
@@ -314,8 +384,9 @@ def test_replay_into_zenoh_for_a_dashboard(recorded):
             time.sleep(0.05)
         stats = replay(recorded.path, speed=20.0, publish=zenoh_publisher(pub_node))
         # without a signer the replay sends each frame unsigned: its recorded signature is stale
-        wanted = [strip_signature(r.frame) for r in iter_records(recorded.path, decode=False)
-                  if r.key in REPLAY_SAFE_KEYS]
+        wanted = [
+            strip_signature(r.frame) for r in iter_records(recorded.path, decode=False) if r.key in REPLAY_SAFE_KEYS
+        ]
         assert stats["records"] == len(list(iter_records(recorded.path, decode=False)))
         got = []
         deadline = time.monotonic() + 10

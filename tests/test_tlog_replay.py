@@ -2,18 +2,18 @@
 
 from __future__ import annotations
 
-import pytest
-
 import json
 import subprocess
 import sys
 
-from wavehil.app.tlog import iter_records
-from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
+import pytest
+
 from tests.support import signed_endpoint
 from tests.test_runtime import ROOT, free_base_port, leftover
+from wavehil.app.tlog import iter_records
+from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
-pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
+pytestmark = pytest.mark.system  # real processes / Zenoh sessions on loopback
 
 CLI = [sys.executable, "-m", "wavehil"]
 
@@ -21,8 +21,25 @@ CLI = [sys.executable, "-m", "wavehil"]
 def test_report_and_replay_of_a_recorded_run(tmp_path):
     base = free_base_port()
     run = tmp_path / "run"
-    subprocess.run(CLI + ["up", "--headless", "--quiet", "--base-port", str(base), "--duration", "6",
-                          "--setpoint", "1:0.5,0,-0.5,0", "--out", str(run)], cwd=ROOT, check=True, timeout=120)
+    subprocess.run(
+        CLI
+        + [
+            "up",
+            "--headless",
+            "--quiet",
+            "--base-port",
+            str(base),
+            "--duration",
+            "6",
+            "--setpoint",
+            "1:0.5,0,-0.5,0",
+            "--out",
+            str(run),
+        ],
+        cwd=ROOT,
+        check=True,
+        timeout=120,
+    )
     tlog = run / "run.tlog"
     assert tlog.exists() and (run / "run.tlog.keys").exists()
     # report straight from the log: rows rebuilt from the recorded telemetry
@@ -42,8 +59,13 @@ def test_report_and_replay_of_a_recorded_run(tmp_path):
     ep = signed_endpoint(254, 1)  # the replay signs afresh: a live verifier takes its frames
     seen = []
     # the replay listens where a dashboard looks for the vehicle and waits for a subscriber
-    proc = subprocess.Popen(CLI + ["tlog", "replay", str(tlog), "--speed", "4", "--base-port", str(rbase)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        CLI + ["tlog", "replay", str(tlog), "--speed", "4", "--base-port", str(rbase)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     with Node("tester", Keys(1), transport) as node:
         node.subscribe(Keys(1).telemetry, "tel")
         out, err = proc.communicate(timeout=60)
@@ -56,8 +78,11 @@ def test_report_and_replay_of_a_recorded_run(tmp_path):
     # every replayed position is the recorded one of its time stamp, to the bit (float32 telemetry),
     # the last one included: what the replay sends is the recording, wherever a loaded machine had
     # flown the vehicle by then (it need not be at the setpoint)
-    recorded = {r.msg.time_boot_ms: (r.msg.x, r.msg.y, r.msg.z)
-                for r in iter_records(str(tlog)) if r.type == "LOCAL_POSITION_NED"}
+    recorded = {
+        r.msg.time_boot_ms: (r.msg.x, r.msg.y, r.msg.z)
+        for r in iter_records(str(tlog))
+        if r.type == "LOCAL_POSITION_NED"
+    }
     print(f"replayed {len(seen)} of {len(recorded)} recorded positions; last x {seen[-1].x:.4f} m")
     assert all((m.x, m.y, m.z) == recorded[m.time_boot_ms] for m in seen)
     assert seen[-1].time_boot_ms == max(recorded)

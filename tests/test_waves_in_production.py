@@ -60,7 +60,7 @@ def test_vehicle_fast_samples_follow_plant_wave_outgoing(eps):
     loop.advance(np.zeros(4), 50)
     for _ in range(20):
         v_p = rng.normal(scale=0.3, size=4)
-        loop.advance(v_p, 1)                       # hold the new input, then sample one step
+        loop.advance(v_p, 1)  # hold the new input, then sample one step
         before = plant_wave(v_p, loop.outputs()[0], eps)[0]
         fast, _ = loop.advance(v_p, 1)
         after = plant_wave(v_p, loop.outputs()[0], eps)[0]
@@ -68,4 +68,4 @@ def test_vehicle_fast_samples_follow_plant_wave_outgoing(eps):
         spread = np.abs(after - before)
         assert np.all(mean >= np.minimum(before, after) - spread - 1e-12)
         assert np.all(mean <= np.maximum(before, after) + spread + 1e-12)
-        assert np.any(np.abs(before) > 20 * (spread + 1e-12))   # the bound is tight: not vacuous
+        assert np.any(np.abs(before) > 20 * (spread + 1e-12))  # the bound is tight: not vacuous

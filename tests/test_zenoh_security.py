@@ -27,6 +27,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
+from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 from wavehil.shared.transport import (  # noqa: E402
     Keys,
     Node,
@@ -35,9 +36,8 @@ from wavehil.shared.transport import (  # noqa: E402
     add_transport_flags,
     transport_from_args,
 )
-from tests.support import free_port  # noqa: E402  (a locked port block: no bind-and-release race)
 
-pytestmark = pytest.mark.system   # real processes / Zenoh sessions on loopback
+pytestmark = pytest.mark.system  # real processes / Zenoh sessions on loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "docs" / "zenoh-security"
@@ -50,26 +50,64 @@ PLACEHOLDER_DIR = "/etc/wavehil/"
 
 # --------------------------------------------------------------------------- certificates
 def _openssl(*args: str, cwd: Path) -> None:
-    subprocess.run(["openssl", *args], cwd=cwd, check=True, timeout=30,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    subprocess.run(
+        ["openssl", *args], cwd=cwd, check=True, timeout=30, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
 
 
 def make_pki(d: Path, name: str) -> dict[str, Path]:
     """A CA and a CA-signed certificate for ``localhost`` (SAN DNS:localhost, IP:127.0.0.1), EC P-256."""
     d.mkdir(parents=True, exist_ok=True)
     ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
-    _openssl("req", "-x509", *ec, "-keyout", f"{name}-ca.key", "-out", f"{name}-ca.crt", "-days", "2",
-             "-subj", f"/CN=wavehil test CA {name}", "-addext", "basicConstraints=critical,CA:TRUE",
-             "-addext", "keyUsage=critical,keyCertSign,cRLSign", cwd=d)
-    _openssl("req", *ec, "-keyout", f"{name}-localhost.key", "-out", f"{name}-localhost.csr",
-             "-subj", "/CN=localhost", cwd=d)
-    (d / f"{name}-ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
-                                       "keyUsage=critical,digitalSignature\n"
-                                       "extendedKeyUsage=serverAuth,clientAuth\n")
-    _openssl("x509", "-req", "-in", f"{name}-localhost.csr", "-CA", f"{name}-ca.crt", "-CAkey", f"{name}-ca.key",
-             "-CAcreateserial", "-out", f"{name}-localhost.crt", "-days", "2", "-extfile", f"{name}-ext.cnf", cwd=d)
-    return {"ca.crt": d / f"{name}-ca.crt", "localhost.key": d / f"{name}-localhost.key",
-            "localhost.crt": d / f"{name}-localhost.crt"}
+    _openssl(
+        "req",
+        "-x509",
+        *ec,
+        "-keyout",
+        f"{name}-ca.key",
+        "-out",
+        f"{name}-ca.crt",
+        "-days",
+        "2",
+        "-subj",
+        f"/CN=wavehil test CA {name}",
+        "-addext",
+        "basicConstraints=critical,CA:TRUE",
+        "-addext",
+        "keyUsage=critical,keyCertSign,cRLSign",
+        cwd=d,
+    )
+    _openssl(
+        "req", *ec, "-keyout", f"{name}-localhost.key", "-out", f"{name}-localhost.csr", "-subj", "/CN=localhost", cwd=d
+    )
+    (d / f"{name}-ext.cnf").write_text(
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
+        "keyUsage=critical,digitalSignature\n"
+        "extendedKeyUsage=serverAuth,clientAuth\n"
+    )
+    _openssl(
+        "x509",
+        "-req",
+        "-in",
+        f"{name}-localhost.csr",
+        "-CA",
+        f"{name}-ca.crt",
+        "-CAkey",
+        f"{name}-ca.key",
+        "-CAcreateserial",
+        "-out",
+        f"{name}-localhost.crt",
+        "-days",
+        "2",
+        "-extfile",
+        f"{name}-ext.cnf",
+        cwd=d,
+    )
+    return {
+        "ca.crt": d / f"{name}-ca.crt",
+        "localhost.key": d / f"{name}-localhost.key",
+        "localhost.crt": d / f"{name}-localhost.crt",
+    }
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +123,7 @@ def example(name: str, files: dict[str, Path] | None = None, **override) -> dict
     cfg = _load_extra(str(EXAMPLES / name))
     for key, value in cfg.items():
         if isinstance(value, str) and value.startswith(PLACEHOLDER_DIR):
-            base = value[len(PLACEHOLDER_DIR):].split("/")[-1]
+            base = value[len(PLACEHOLDER_DIR) :].split("/")[-1]
             if base == "zenoh-users.txt":
                 cfg[key] = str(EXAMPLES / "zenoh-users.txt")
             else:
@@ -96,8 +134,16 @@ def example(name: str, files: dict[str, Path] | None = None, **override) -> dict
 
 
 # --------------------------------------------------------------------------- exchange helper
-def exchange(listener: dict, connector: dict, keys, expect, scheme: str = "tcp", host: str = "127.0.0.1",
-             listener_mode: str = "peer", connector_mode: str = "peer"):
+def exchange(
+    listener: dict,
+    connector: dict,
+    keys,
+    expect,
+    scheme: str = "tcp",
+    host: str = "127.0.0.1",
+    listener_mode: str = "peer",
+    connector_mode: str = "peer",
+):
     """Subscribe to ``keys`` on the listening node, publish them from the connecting node.
 
     Returns ``(received keys, number of peers/routers the connector sees)``.
@@ -139,14 +185,21 @@ def test_plain_tcp_control():
 
 def test_tls_right_ca_flows(pki):
     good = pki["good"]
-    got, peers = exchange(example("tls-peer.json", good), example("tls-client.json", good), [KEY], [KEY],
-                          scheme="tls", host="localhost")
+    got, peers = exchange(
+        example("tls-peer.json", good), example("tls-client.json", good), [KEY], [KEY], scheme="tls", host="localhost"
+    )
     assert got == {KEY} and peers == 1
 
 
 def test_tls_wrong_ca_blocks(pki):
-    got, peers = exchange(example("tls-peer.json", pki["good"]), example("tls-client.json", pki["other"]),
-                          [KEY], [], scheme="tls", host="localhost")
+    got, peers = exchange(
+        example("tls-peer.json", pki["good"]),
+        example("tls-client.json", pki["other"]),
+        [KEY],
+        [],
+        scheme="tls",
+        host="localhost",
+    )
     assert got == set() and peers == 0
 
 
@@ -179,8 +232,10 @@ def test_mtls_client_certificate_required(pki):
 
 # --------------------------------------------------------------------------- user / password
 def _user(name: str, password: str | None = None) -> dict:
-    return {"transport/auth/usrpwd/user": name,
-            "transport/auth/usrpwd/password": password if password is not None else f"CHANGE-ME-{name}"}
+    return {
+        "transport/auth/usrpwd/user": name,
+        "transport/auth/usrpwd/password": password if password is not None else f"CHANGE-ME-{name}",
+    }
 
 
 def test_usrpwd_right_password_flows():
@@ -191,9 +246,11 @@ def test_usrpwd_right_password_flows():
     assert got == {KEY} and peers == 1
 
 
-@pytest.mark.parametrize("creds", [_user("vehicle", "wrong"), _user("intruder"), {}], ids=["wrong-password",
-                                                                                         "unknown-user",
-                                                                                         "no-credentials"])
+@pytest.mark.parametrize(
+    "creds",
+    [_user("vehicle", "wrong"), _user("intruder"), {}],
+    ids=["wrong-password", "unknown-user", "no-credentials"],
+)
 def test_usrpwd_wrong_credentials_blocked(creds):
     got, peers = exchange(example("usrpwd-peer.json", **_user("ground")), creds, [KEY], [])
     assert got == set() and peers == 0
@@ -201,11 +258,21 @@ def test_usrpwd_wrong_credentials_blocked(creds):
 
 # --------------------------------------------------------------------------- access control
 def test_access_control_one_key_allowed():
-    acl = {"enabled": True, "default_permission": "deny",
-           "rules": [{"id": "setpoints", "messages": ["put", "declare_subscriber"], "flows": ["ingress", "egress"],
-                      "permission": "allow", "key_exprs": ["wavehil/1/setpoint"]}],
-           "subjects": [{"id": "anyone"}],
-           "policies": [{"rules": ["setpoints"], "subjects": ["anyone"]}]}
+    acl = {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {
+                "id": "setpoints",
+                "messages": ["put", "declare_subscriber"],
+                "flows": ["ingress", "egress"],
+                "permission": "allow",
+                "key_exprs": ["wavehil/1/setpoint"],
+            }
+        ],
+        "subjects": [{"id": "anyone"}],
+        "policies": [{"rules": ["setpoints"], "subjects": ["anyone"]}],
+    }
     keys = ["wavehil/1/setpoint", "wavehil/1/mode"]
     assert exchange({}, {}, keys, keys)[0] == set(keys)  # control: both flow without the ACL
     got, peers = exchange({"access_control": acl}, {}, keys, ["wavehil/1/setpoint"])
@@ -232,8 +299,11 @@ def test_access_control_router_example_per_user():
 
     up, down = "wavehil/1/wave/up/raw", "wavehil/1/wave/down/raw"
     got: set[tuple[str, str]] = set()
-    with Node("router", Keys(1), router, announce=False), \
-            Node("vehicle", Keys(1), client("vehicle")) as veh, Node("ground", Keys(1), client("ground")) as gnd:
+    with (
+        Node("router", Keys(1), router, announce=False),
+        Node("vehicle", Keys(1), client("vehicle")) as veh,
+        Node("ground", Keys(1), client("ground")) as gnd,
+    ):
         gnd.subscribe(up, tag="ground<-vehicle:up")
         gnd.subscribe(down, tag="ground<-vehicle:down")
         veh.subscribe(down, tag="vehicle<-ground:down")
@@ -277,10 +347,12 @@ def test_zenoh_config_flag_reaches_the_session(pki, tmp_path):
     port = free_port()
     parser = argparse.ArgumentParser()
     add_transport_flags(parser)
-    listen = transport_from_args(parser.parse_args(["--zenoh-config", str(cfg_file),
-                                                    "--listen", f"tls/localhost:{port}"]), "ground")
-    connect = transport_from_args(parser.parse_args(["--zenoh-config", str(cfg_file),
-                                                     "--connect", f"tls/localhost:{port}"]), "vehicle")
+    listen = transport_from_args(
+        parser.parse_args(["--zenoh-config", str(cfg_file), "--listen", f"tls/localhost:{port}"]), "ground"
+    )
+    connect = transport_from_args(
+        parser.parse_args(["--zenoh-config", str(cfg_file), "--connect", f"tls/localhost:{port}"]), "vehicle"
+    )
     assert dict(listen.extra)["transport/link/tls/root_ca_certificate"] == str(good["ca.crt"])
     got: set[str] = set()
     with Node("ground", Keys(1), listen, announce=False) as a, Node("vehicle", Keys(1), connect, announce=False) as b:

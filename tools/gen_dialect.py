@@ -63,8 +63,7 @@ def render(xml_path: Path = XML_PATH) -> bytes:
         src = tmp / xml_path.name
         shutil.copyfile(xml_path, src)
         out = tmp / _GEN_NAME
-        opts = mavgen.Opts(str(out), wire_protocol=mavparse.PROTOCOL_2_0,
-                           language="Python3", validate=True)
+        opts = mavgen.Opts(str(out), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=True)
         log = io.StringIO()
         try:
             with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
@@ -74,8 +73,7 @@ def render(xml_path: Path = XML_PATH) -> bytes:
         if not ok or not out.exists():
             raise RuntimeError(f"mavgen failed:\n{log.getvalue()}")
         text = out.read_text(encoding="utf-8")
-    text, n = re.subn(r'^DIALECT = "[^"\n]*"$', f'DIALECT = "{DIALECT_NAME}"', text,
-                      count=1, flags=re.MULTILINE)
+    text, n = re.subn(r'^DIALECT = "[^"\n]*"$', f'DIALECT = "{DIALECT_NAME}"', text, count=1, flags=re.MULTILINE)
     if n != 1:
         raise RuntimeError("generated module has no DIALECT line to normalise")
     if td in text:  # nothing path-dependent may remain
@@ -100,8 +98,11 @@ def generate(xml_path: Path = XML_PATH, out_path: Path = OUT_PATH) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--check", action="store_true",
-                   help="do not write; exit 1 if the committed module differs from a fresh generation")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="do not write; exit 1 if the committed module differs from a fresh generation",
+    )
     p.add_argument("--xml", type=Path, default=XML_PATH, help=f"dialect XML (default {XML_PATH})")
     p.add_argument("--out", type=Path, default=OUT_PATH, help=f"module to write (default {OUT_PATH})")
     args = p.parse_args(argv)

@@ -23,13 +23,13 @@ sys.path.insert(0, str(ROOT))
 
 from wavehil.app.dashboard.app import DashboardApp  # noqa: E402
 from wavehil.app.dashboard.feed import QueueFeed  # noqa: E402
-from wavehil.app.dashboard.waypoints import PRESET_DWELL_S, preset_waypoints  # noqa: E402
 from wavehil.app.dashboard.synthetic import SyntheticSystem  # noqa: E402
+from wavehil.app.dashboard.waypoints import PRESET_DWELL_S, preset_waypoints  # noqa: E402
 
 ROLES = {"vehicle", "vehicle.running", "ground", "ground.running", "netem", "netem.running"}
 HOVER = (0.0, 0.0, -1.5, 0.0)
-T_START = 6.0         # the circle starts here
-T_SHOT = 19.5         # screenshot time (mid-circle)
+T_START = 6.0  # the circle starts here
+T_SHOT = 19.5  # screenshot time (mid-circle)
 
 
 class FollowingVehicle(SyntheticSystem):
@@ -78,8 +78,12 @@ def build_feed() -> tuple[QueueFeed, list, float]:
             for _, payload in system.link(t, blackout_up=False):
                 feed.state.ingest(t, payload)
         k += 1
-    for text in ("ground: setpoint 0.00,0.00,-1.50,0.00", "netem: up+down {'delay_ms': 150.0, 'loss': 0.05}",
-                 "ground: setpoint 1.50,0.00,-1.50,0.00", "ground: setpoint 1.39,0.57,-1.50,0.00"):
+    for text in (
+        "ground: setpoint 0.00,0.00,-1.50,0.00",
+        "netem: up+down {'delay_ms': 150.0, 'loss': 0.05}",
+        "ground: setpoint 1.50,0.00,-1.50,0.00",
+        "ground: setpoint 1.39,0.57,-1.50,0.00",
+    ):
         feed.state.ingest(T_SHOT, system.event(text)[1])
     active = min(int((T_SHOT - T_START) / dwell), len(waypoints) - 1)
     return feed, waypoints, active

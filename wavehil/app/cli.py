@@ -17,15 +17,16 @@ import sys
 import wavehil
 
 from . import dashboard, keygen, launcher, report, router, sides, sweep, tlog
-from .gcs import process as gcs_process
 from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
+from .gcs import process as gcs_process
 from .scenario_cli import run_scenario_cli
 from .simulator import Simulation
 from .summary import format_summary
 
 # modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
-SUBCOMMAND_MODULES: list[str] = [m.__name__ for m in (sides, launcher, sweep, report, router, gcs_process, tlog,
-                                                      dashboard, keygen)]
+SUBCOMMAND_MODULES: list[str] = [
+    m.__name__ for m in (sides, launcher, sweep, report, router, gcs_process, tlog, dashboard, keygen)
+]
 
 
 def cmd_sim(args) -> int:
@@ -60,20 +61,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"wavehil {wavehil.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sim = sub.add_parser("sim", help="run the closed loop in virtual time (deterministic, fast)",
-                         description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.")
-    sim.add_argument("scenario", nargs="?", metavar="SCENARIO.toml",
-                     help="run a scenario file (see scenarios/); explicit flags override it")
+    sim = sub.add_parser(
+        "sim",
+        help="run the closed loop in virtual time (deterministic, fast)",
+        description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.",
+    )
+    sim.add_argument(
+        "scenario",
+        nargs="?",
+        metavar="SCENARIO.toml",
+        help="run a scenario file (see scenarios/); explicit flags override it",
+    )
     add_loop_flags(sim)
     add_link_flags(sim)
     out = sim.add_argument_group("output")
     out.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
     out.add_argument("--out", metavar="DIR", help="write timeseries.csv (one row per T_N) and summary.json into DIR")
     out.add_argument("--quiet", action="store_true", help="print nothing (use --json/--out)")
-    sim.add_argument("--deliveries-from", metavar="DIR",
-                     help="offer every wave packet at the tick a real-time run took it in (DIR: a `wavehil up "
-                          "--out` run directory with vehicle-deliveries.csv and ground-deliveries.csv); the same "
-                          "flags and seed as that run fly the same trajectory, tick slips included")
+    sim.add_argument(
+        "--deliveries-from",
+        metavar="DIR",
+        help="offer every wave packet at the tick a real-time run took it in (DIR: a `wavehil up "
+        "--out` run directory with vehicle-deliveries.csv and ground-deliveries.csv); the same "
+        "flags and seed as that run fly the same trajectory, tick slips included",
+    )
     sim.set_defaults(func=cmd_sim)
     for module in SUBCOMMAND_MODULES:
         importlib.import_module(module).register(sub)
@@ -88,7 +99,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        if hasattr(args, "loop_config"):   # a command with loop flags: resolve them once, here
+        if hasattr(args, "loop_config"):  # a command with loop flags: resolve them once, here
             resolve_loop(args)
         return args.func(args)
     except CliError as exc:

@@ -31,8 +31,14 @@ class Check(NamedTuple):
 
 
 _OPS = {
-    "final_error_m": "<=", "rms_error_m": "<=", "max_error_m": "<=", "final_yaw_error_rad": "<=",
-    "lemma1_margin_min": ">=", "recover_after_blackout_s": "<=", "rejected_min": ">=", "expect_unstable": "",
+    "final_error_m": "<=",
+    "rms_error_m": "<=",
+    "max_error_m": "<=",
+    "final_yaw_error_rad": "<=",
+    "lemma1_margin_min": ">=",
+    "recover_after_blackout_s": "<=",
+    "rejected_min": ">=",
+    "expect_unstable": "",
 }
 
 

@@ -68,12 +68,14 @@ def _probability(text: str) -> float:
 
 def _bounded(lo: float, hi: float, lo_open: bool = False):
     """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail here, not deep in the math."""
+
     def parse(text: str) -> float:
         value = _float(text)
         if value < lo or value > hi or (lo_open and value == lo):
             left = "(" if lo_open else "["
             raise argparse.ArgumentTypeError(f"must be in {left}{lo:g}, {hi:g}], got {text!r}")
         return value
+
     return parse
 
 
@@ -109,12 +111,17 @@ def add_link_flags(parser: argparse.ArgumentParser) -> None:
         g.add_argument(f"--{name}", type=typ, default=None, metavar="X", help=helptext)
         g.add_argument(f"--up-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
         g.add_argument(f"--down-{name}", type=typ, default=None, metavar="X", help=argparse.SUPPRESS)
-    g.add_argument("--jitter-dist", choices=JITTER_DISTS, default=None,
-                   help="jitter distribution (default uniform ±jitter)")
-    g.add_argument("--reorder", action="store_true",
-                   help="let jittered packets overtake each other (default FIFO)")
-    g.add_argument("--blackout", action="append", default=[], metavar="START:END",
-                   help="drop every packet sent in [START, END) seconds, both directions (repeatable)")
+    g.add_argument(
+        "--jitter-dist", choices=JITTER_DISTS, default=None, help="jitter distribution (default uniform ±jitter)"
+    )
+    g.add_argument("--reorder", action="store_true", help="let jittered packets overtake each other (default FIFO)")
+    g.add_argument(
+        "--blackout",
+        action="append",
+        default=[],
+        metavar="START:END",
+        help="drop every packet sent in [START, END) seconds, both directions (repeatable)",
+    )
 
 
 def parse_blackouts(items) -> tuple[tuple[float, float], ...]:
@@ -132,8 +139,14 @@ def parse_blackouts(items) -> tuple[tuple[float, float], ...]:
 
 def link_profiles(args):
     """Build the (up, down) LinkProfile pair from parsed flags."""
-    fields = {"delay-ms": "delay_ms", "jitter-ms": "jitter_ms", "loss": "loss", "loss-corr": "loss_corr",
-              "duplicate": "duplicate", "corrupt": "corrupt"}
+    fields = {
+        "delay-ms": "delay_ms",
+        "jitter-ms": "jitter_ms",
+        "loss": "loss",
+        "loss-corr": "loss_corr",
+        "duplicate": "duplicate",
+        "corrupt": "corrupt",
+    }
     blackouts = parse_blackouts(args.blackout)
     profiles = []
     for direction in ("up", "down"):
@@ -157,11 +170,22 @@ def link_profiles(args):
 def add_loop_flags(parser: argparse.ArgumentParser) -> None:
     """The run flags (duration, setpoints, seed) and the loop's, generated from LoopConfig's table."""
     g = parser.add_argument_group("run")
-    g.add_argument("--duration", type=_bounded(0, 1e7, lo_open=True), default=None, metavar="S",
-                   help="run length [s] (default 30, or the scenario's)")
-    g.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
-                   help="from time T [s] hold position N,E,D [m, NED: D<0 is up] and yaw [rad]; repeatable; "
-                        "before the first one the start position is held")
+    g.add_argument(
+        "--duration",
+        type=_bounded(0, 1e7, lo_open=True),
+        default=None,
+        metavar="S",
+        help="run length [s] (default 30, or the scenario's)",
+    )
+    g.add_argument(
+        "--setpoint",
+        type=_setpoint,
+        action="append",
+        default=[],
+        metavar="T:N,E,D,YAW",
+        help="from time T [s] hold position N,E,D [m, NED: D<0 is up] and yaw [rad]; repeatable; "
+        "before the first one the start position is held",
+    )
     g.add_argument("--seed", type=_seed, default=None, help="random seed of the impairment model (default 0)")
     add_loop_config_flags(parser.add_argument_group("loop (defaults → --loop-config FILE or scenario → these flags)"))
 
@@ -180,9 +204,11 @@ def sim_config(args):
     deliveries = {"up": None, "down": None}
     run_dir = getattr(args, "deliveries_from", None)
     if run_dir:
-        try:   # the ground station took in the uplink, the vehicle the downlink
-            deliveries = {d: read_deliveries(os.path.join(run_dir, f"{role}-deliveries.csv"))
-                          for d, role in (("up", "ground"), ("down", "vehicle"))}
+        try:  # the ground station took in the uplink, the vehicle the downlink
+            deliveries = {
+                d: read_deliveries(os.path.join(run_dir, f"{role}-deliveries.csv"))
+                for d, role in (("up", "ground"), ("down", "vehicle"))
+            }
         except ValueError as exc:
             raise CliError(f"--deliveries-from: {exc}") from None
     loop = getattr(args, "loop", None) or resolve_loop(args)
@@ -205,4 +231,5 @@ def _progress_printer(stream):
     def show(t: float, total: float, factor: float) -> None:
         stream.write(f"\r[wavehil sim] {t:7.1f}/{total:.1f} s  ({100 * t / total:5.1f} %)  {factor:6.0f}x real time")
         stream.flush()
+
     return show

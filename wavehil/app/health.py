@@ -30,7 +30,7 @@ class HealthEvent:
     t: float
     role: str
     kind: str
-    seconds: float = math.nan   # stalled: silence so far; back: the whole silence
+    seconds: float = math.nan  # stalled: silence so far; back: the whole silence
 
     @property
     def text(self) -> str:
@@ -65,7 +65,8 @@ class StallWatch:
         self._state: dict[str, str] = {r: "waiting" for r in self.roles}
         self._pending: list[HealthEvent] = []
         self.counts: dict[str, dict[str, float]] = {
-            r: {"stalls": 0, "longest_stall_s": 0.0, "gone": 0} for r in self.roles}
+            r: {"stalls": 0, "longest_stall_s": 0.0, "gone": 0} for r in self.roles
+        }
 
     def state(self, role: str) -> str:
         """``waiting``, ``running``, ``stalled`` or ``gone``."""
@@ -78,7 +79,7 @@ class StallWatch:
         self.last_heard[role] = t
         state = self._state[role]
         if state == "stalled":
-            stalled_for = max(t - previous, 0.0)   # the whole silence, not just the part past the threshold
+            stalled_for = max(t - previous, 0.0)  # the whole silence, not just the part past the threshold
             c = self.counts[role]
             c["longest_stall_s"] = max(c["longest_stall_s"], stalled_for)
             self._emit(HealthEvent(t, role, "back", stalled_for))

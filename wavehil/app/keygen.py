@@ -16,8 +16,11 @@ def cmd_keygen(args) -> int:
         path = create_key(args.out, overwrite=args.force)
     except FileExistsError:
         target = args.out or default_key_path()
-        print(f"wavehil: error: {target} exists; keep it, or replace it with --force "
-              "(every process must then use the new key)", file=sys.stderr)
+        print(
+            f"wavehil: error: {target} exists; keep it, or replace it with --force "
+            "(every process must then use the new key)",
+            file=sys.stderr,
+        )
         return 2
     except OSError as exc:
         print(f"wavehil: error: cannot write the key: {exc}", file=sys.stderr)
@@ -31,9 +34,12 @@ def cmd_keygen(args) -> int:
 
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``wavehil keygen [--out PATH] [--force]``."""
-    p = subparsers.add_parser("keygen", help="create a MAVLink signing key",
-                              description="Write a new random 32-byte MAVLink 2 signing key as 64 hex "
-                                          f"characters (mode 0600). Default: {default_key_path()}.")
+    p = subparsers.add_parser(
+        "keygen",
+        help="create a MAVLink signing key",
+        description="Write a new random 32-byte MAVLink 2 signing key as 64 hex "
+        f"characters (mode 0600). Default: {default_key_path()}.",
+    )
     p.add_argument("--out", metavar="PATH", default=None, help=f"key file (default {default_key_path()})")
     p.add_argument("--force", action="store_true", help="replace an existing key file")
     p.set_defaults(func=cmd_keygen)

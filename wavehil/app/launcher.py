@@ -31,8 +31,17 @@ from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, ke
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
-from wavehil.shared.transport import (LOCAL_HANDSHAKE_TIMEOUT_MS, PEER_ROLES, Keys, Node, TransportConfig,
-                                      add_transport_flags, held_endpoint, local_endpoint, local_mesh)
+from wavehil.shared.transport import (
+    LOCAL_HANDSHAKE_TIMEOUT_MS,
+    PEER_ROLES,
+    Keys,
+    Node,
+    TransportConfig,
+    add_transport_flags,
+    held_endpoint,
+    local_endpoint,
+    local_mesh,
+)
 
 from .dashboard import dashboard_command
 from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, sim_config
@@ -55,8 +64,16 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
     """Command lines of the three children, forwarding the relevant flags (``signing_flags`` from
     :func:`run_signing`)."""
     py = [sys.executable, "-m", "wavehil"]
-    common = ["--vehicle-id", str(args.vehicle_id), "--base-port", str(args.base_port), "--wait-start",
-              "--parent-pid", str(os.getpid()), *signing_flags]
+    common = [
+        "--vehicle-id",
+        str(args.vehicle_id),
+        "--base-port",
+        str(args.base_port),
+        "--wait-start",
+        "--parent-pid",
+        str(os.getpid()),
+        *signing_flags,
+    ]
     for ep in args.connect:
         common += ["--connect", ep]
     if args.zenoh_mode != "peer":
@@ -84,7 +101,7 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
     out = {"netem": netem, "vehicle": vehicle, "ground": ground}
     for role, cmd in out.items():
         cmd += common + ["--summary-file", os.path.join(run_dir, f"{role}.json")]
-    if getattr(args, "out", None):   # a kept run dir: the deliveries, for `wavehil sim --deliveries-from`
+    if getattr(args, "out", None):  # a kept run dir: the deliveries, for `wavehil sim --deliveries-from`
         for role in ("vehicle", "ground"):
             out[role] += ["--deliveries-file", os.path.join(run_dir, f"{role}-deliveries.csv")]
     return out
@@ -108,16 +125,21 @@ def run_signing(args, run_dir: str):
         return setup, (["--signing-key", args.signing_key] if args.signing_key else []) + extra
     except MissingKeyError:
         if args.signing_key:  # named explicitly but absent: the operator meant that file
-            raise CliError(f"--signing-key {args.signing_key}: no such file; create it with "
-                           f"`wavehil keygen --out {args.signing_key}`") from None
+            raise CliError(
+                f"--signing-key {args.signing_key}: no such file; create it with "
+                f"`wavehil keygen --out {args.signing_key}`"
+            ) from None
     except SigningKeyError as exc:
         raise CliError(str(exc)) from None
     path = str(create_key(os.path.join(run_dir, "signing.key")))
     args.signing_key = path
     setup = signing_from_args(args)
-    log("up", f"no MAVLink signing key found: this run signs with a fresh key {path} "
-              f"(key id {key_fingerprint(setup.key)}). Create a lasting one with `wavehil keygen`; "
-              "a dashboard or tool started by hand for this run needs --signing-key " + path)
+    log(
+        "up",
+        f"no MAVLink signing key found: this run signs with a fresh key {path} "
+        f"(key id {key_fingerprint(setup.key)}). Create a lasting one with `wavehil keygen`; "
+        "a dashboard or tool started by hand for this run needs --signing-key " + path,
+    )
     return setup, ["--signing-key", path] + extra
 
 
@@ -151,7 +173,7 @@ def startup_error(role: str, log_path: str) -> str | None:
     prefix = f"[{role}] error: "
     for line in reversed(lines):
         if line.startswith(prefix):
-            return f"{role}: {line[len(prefix):].strip()}"
+            return f"{role}: {line[len(prefix) :].strip()}"
     return None
 
 
@@ -187,15 +209,16 @@ class Launcher:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, str] = {}
         self.died: tuple[str, int] | None = None
-        self.epoch = math.nan     # Unix time of t = 0, once handed out
+        self.epoch = math.nan  # Unix time of t = 0, once handed out
 
     def start_children(self) -> None:
         for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags).items():
             path = os.path.join(self.run_dir, f"{role}.log")
             self.logs[role] = path
             fh = open(path, "w")
-            self.procs[role] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                                start_new_session=True)
+            self.procs[role] = subprocess.Popen(
+                cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
+            )
             fh.close()
 
     def check_children(self) -> tuple[str, int] | None:
@@ -229,7 +252,7 @@ class Launcher:
 
 
 def run(args) -> int:
-    stop = StopFlag().install()   # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
+    stop = StopFlag().install()  # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
     os.makedirs(run_dir, exist_ok=True)
@@ -243,8 +266,11 @@ def run(args) -> int:
     if args.connect:
         transport = TransportConfig(mode=args.zenoh_mode, connect=tuple(args.connect))
     else:
-        transport = TransportConfig(mode="peer", connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
-                                    handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS)
+        transport = TransportConfig(
+            mode="peer",
+            connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
+            handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
+        )
     launcher = Launcher(args, run_dir, signing_flags)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
     recorder = Recorder(ep)
@@ -262,12 +288,16 @@ def run(args) -> int:
     else:
         with Node("launcher", keys, transport) as node:
             node.watch_presence()
-            for key, tag in ((keys.telemetry, "vehicle"), (keys.ground, "ground"), (keys.netem_stats, "netem"),
-                             (keys.events, "events")):
+            for key, tag in (
+                (keys.telemetry, "vehicle"),
+                (keys.ground, "ground"),
+                (keys.netem_stats, "netem"),
+                (keys.events, "events"),
+            ):
                 node.subscribe(key, tag)
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
-            tap = attach(node, tlog_path) if tlog_path else None   # records every frame from before t = 0
-            bridge = bridge_from_args(node, args, signing=signing)   # None without --gcs; runs on its own thread
+            tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
+            bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
             launcher.start_children()
             try:
                 _bring_up(args, node, launcher, stop, ep, keys)
@@ -309,8 +339,14 @@ def run(args) -> int:
     if gcs_summary:
         summary["gcs"] = gcs_summary
     if args.out:
-        np.savetxt(os.path.join(run_dir, "timeseries.csv"), np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),
-                   delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g")
+        np.savetxt(
+            os.path.join(run_dir, "timeseries.csv"),
+            np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),
+            delimiter=",",
+            header=",".join(COLUMNS),
+            comments="",
+            fmt="%.9g",
+        )
         write_json(os.path.join(run_dir, "summary.json"), summary)
     if args.json:
         write_json(args.json, summary)
@@ -328,6 +364,7 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
 
     A child that dies on the way is a :class:`StartupError` naming it and its reason.
     """
+
     def died() -> None:
         if launcher.check_children():
             role, code = launcher.died
@@ -366,7 +403,7 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
 
 
 def _take(item, recorder: Recorder, health: StallWatch) -> None:
-    health.heard(item.tag, item.t_mono)   # the tag is the sending role (events: no role)
+    health.heard(item.tag, item.t_mono)  # the tag is the sending role (events: no role)
     recorder.take(item)
 
 
@@ -394,6 +431,7 @@ def _fly(args, node, launcher: Launcher, stop: StopFlag, recorder: Recorder, hea
 
 def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
     """The summary on stdout; a terminal that is gone (SIGHUP) is no reason to fail after the files are written."""
+
     def pct(x):
         return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and math.isfinite(x) else "—"
 
@@ -401,8 +439,10 @@ def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
     for role in ROLES:
         s = summaries.get(role) or {}
         late = s.get("lateness") or {}
-        lines.append(f"{role:<13} exit {codes.get(role, '—')}  cpu {pct(s.get('cpu_share'))}"
-                     + (f"  step lateness p99 {late.get('p99_ms')} ms" if role == "vehicle" and late else ""))
+        lines.append(
+            f"{role:<13} exit {codes.get(role, '—')}  cpu {pct(s.get('cpu_share'))}"
+            + (f"  step lateness p99 {late.get('p99_ms')} ms" if role == "vehicle" and late else "")
+        )
     try:
         print("\n".join(lines), flush=True)
     except (OSError, ValueError):
@@ -422,19 +462,37 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
     final_sp = rows[-1, 10:14] if rows.size else np.zeros(4)
     pos = np.array(veh.get("position_ned", [math.nan] * 3), dtype=float)
     rejected: dict = {}
-    for part in (veh.get("rejected", {}), gnd.get("rejected", {}), veh.get("message_rejected", {}),
-                 gnd.get("message_rejected", {}), net.get("message_rejected", {})):
+    for part in (
+        veh.get("rejected", {}),
+        gnd.get("rejected", {}),
+        veh.get("message_rejected", {}),
+        gnd.get("message_rejected", {}),
+        net.get("message_rejected", {}),
+    ):
         for k, v in part.items():
             rejected[k] = rejected.get(k, 0) + v
-    for key, value in (("setpoint_rejected", gnd.get("setpoint_rejected")),
-                       ("control_rejected", net.get("control_rejected"))):
+    for key, value in (
+        ("setpoint_rejected", gnd.get("setpoint_rejected")),
+        ("control_rejected", net.get("control_rejected")),
+    ):
         if value:
             rejected[key] = value
 
     def link(direction):
         st = (net.get("links") or {}).get(direction, {})
-        return {k: st.get(k) for k in ("sent", "delivered", "dropped", "duplicated", "reordered", "corrupted",
-                                       "delay_p50_ms", "delay_p99_ms")}
+        return {
+            k: st.get(k)
+            for k in (
+                "sent",
+                "delivered",
+                "dropped",
+                "duplicated",
+                "reordered",
+                "corrupted",
+                "delay_p50_ms",
+                "delay_p99_ms",
+            )
+        }
 
     def clean(x):
         return float(x) if x is not None and math.isfinite(x) else None
@@ -458,24 +516,31 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         "verdict": text,
         "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))) if pos.size == 3 else None,
         "max_error_m": clean(float(errors.max())) if errors.size else None,
-        "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+        "rms_error_m": clean(float(np.sqrt(np.mean(errors**2)))) if errors.size else None,
         "final_yaw_error_rad": clean(float(math.remainder(veh.get("yaw", math.nan) - final_sp[3], 2 * math.pi))),
         "final_position_ned": [clean(x) for x in pos],
         "ledger": {
             "up": {"sent": veh.get("up_sent_energy"), "emitted": gnd.get("up_emitted_energy")},
             "down": {"sent": gnd.get("down_sent_energy"), "emitted": veh.get("down_emitted_energy")},
         },
-        "ledger_holds": bool(loop.controller.value == "passive" and veh and gnd
-                             and gnd["up_emitted_energy"] <= gnd["up_known_energy"] <= veh["up_sent_energy"] + 1e-9
-                             and veh["down_emitted_energy"] <= veh["down_known_energy"] <= gnd["down_sent_energy"] + 1e-9),
+        "ledger_holds": bool(
+            loop.controller.value == "passive"
+            and veh
+            and gnd
+            and gnd["up_emitted_energy"] <= gnd["up_known_energy"] <= veh["up_sent_energy"] + 1e-9
+            and veh["down_emitted_energy"] <= veh["down_known_energy"] <= gnd["down_sent_energy"] + 1e-9
+        ),
         "lemma1_margin": veh.get("lemma1_margin"),
         "packets": {"up": link("up"), "down": link("down")},
         "rejected": rejected,
         "receiver_counts": {"up": gnd.get("receiver_counts"), "down": veh.get("receiver_counts")},
         "realtime_factor": (veh.get("steps", 0) + veh.get("skipped_steps", 0)) / expected_steps if veh else None,
         "processes": {
-            role: {"exit_code": codes.get(role), "cpu_share": (s.get(role) or {}).get("cpu_share"),
-                   "liveliness_reannounced": (s.get(role) or {}).get("liveliness_reannounced")}
+            role: {
+                "exit_code": codes.get(role),
+                "cpu_share": (s.get(role) or {}).get("cpu_share"),
+                "liveliness_reannounced": (s.get(role) or {}).get("liveliness_reannounced"),
+            }
             for role in ROLES
         },
         "vehicle_lateness": veh.get("lateness"),
@@ -487,22 +552,34 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
 
 
 def register(sub) -> None:
-    p = sub.add_parser("up", help="start vehicle, ground station and netem shim locally and fly",
-                       description="Launch the real-time system on this machine (Zenoh peers on loopback).")
+    p = sub.add_parser(
+        "up",
+        help="start vehicle, ground station and netem shim locally and fly",
+        description="Launch the real-time system on this machine (Zenoh peers on loopback).",
+    )
     p.add_argument("scenario", nargs="?", metavar="SCENARIO.toml", help="run a scenario file with real processes")
     add_loop_flags(p)
     add_link_flags(p)
     add_transport_flags(p)
-    add_gcs_flags(p)        # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
-    add_signing_flags(p)    # on by default; a per-run key when there is none (see run_signing)
+    add_gcs_flags(p)  # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
+    add_signing_flags(p)  # on by default; a per-run key when there is none (see run_signing)
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
-    g.add_argument("--tlog", metavar="FILE", default=None,
-                   help="record every frame of the run as a .tlog (default <--out DIR>/run.tlog)")
+    g.add_argument(
+        "--tlog",
+        metavar="FILE",
+        default=None,
+        help="record every frame of the run as a .tlog (default <--out DIR>/run.tlog)",
+    )
     g.add_argument("--no-tlog", dest="tlog_enabled", action="store_false", help="do not write run.tlog")
 
-    g.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
-                   help="how long to wait for every process to come up (default 60 s)")
+    g.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="how long to wait for every process to come up (default 60 s)",
+    )
     g.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
     g.add_argument("--out", metavar="DIR", help="run directory: timeseries.csv, summary.json, process logs")
     g.add_argument("--quiet", action="store_true")
@@ -514,7 +591,7 @@ def main(args) -> int:
     if args.scenario:
         return run_scenario_cli(args, harness="up", runner=up_runner(args))
     if args.duration is None and args.headless:
-        args.duration = DEFAULT_DURATION_S   # with the dashboard, the run lasts until the operator quits
+        args.duration = DEFAULT_DURATION_S  # with the dashboard, the run lasts until the operator quits
     check = argparse.Namespace(**vars(args))
     check.duration = args.duration if args.duration is not None else DEFAULT_DURATION_S
     sim_config(check)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts

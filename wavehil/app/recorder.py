@@ -53,16 +53,34 @@ class Recorder:
         up, down = self.stats[0], self.stats[1]
         sp = self.setpoint
         err = math.dist((pos.x, pos.y, pos.z), sp[:3])
-        self.rows.append([
-            pos.time_boot_ms / 1000.0, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz, *self.attitude, *sp,
-            *(lp.ubar if lp else nan4), *(lp.vbar if lp else nan4),
-            lp.storage if lp else math.nan, lp.lemma1_margin if lp else math.nan,
-            lp.up_sent_energy if lp else math.nan, gs.up_emitted_energy if gs else math.nan,
-            gs.down_sent_energy if gs else math.nan, lp.down_emitted_energy if lp else math.nan,
-            up.delivered if up else math.nan, up.dropped if up else math.nan,
-            down.delivered if down else math.nan, down.dropped if down else math.nan,
-            gs.rejected if gs else math.nan, *(lp.rotor_thrust if lp else nan4), err,
-        ])
+        self.rows.append(
+            [
+                pos.time_boot_ms / 1000.0,
+                pos.x,
+                pos.y,
+                pos.z,
+                pos.vx,
+                pos.vy,
+                pos.vz,
+                *self.attitude,
+                *sp,
+                *(lp.ubar if lp else nan4),
+                *(lp.vbar if lp else nan4),
+                lp.storage if lp else math.nan,
+                lp.lemma1_margin if lp else math.nan,
+                lp.up_sent_energy if lp else math.nan,
+                gs.up_emitted_energy if gs else math.nan,
+                gs.down_sent_energy if gs else math.nan,
+                lp.down_emitted_energy if lp else math.nan,
+                up.delivered if up else math.nan,
+                up.dropped if up else math.nan,
+                down.delivered if down else math.nan,
+                down.dropped if down else math.nan,
+                gs.rejected if gs else math.nan,
+                *(lp.rotor_thrust if lp else nan4),
+                err,
+            ]
+        )
 
 
 def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
@@ -92,14 +110,31 @@ def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
         "verdict": verdict_text(verdict, limits),
         "final_error_m": clean(float(errors[-1])) if errors.size else None,
         "max_error_m": clean(float(errors.max())) if errors.size else None,
-        "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+        "rms_error_m": clean(float(np.sqrt(np.mean(errors**2)))) if errors.size else None,
         "ledger": {
             "up": {"sent": lp.up_sent_energy if lp else None, "emitted": gs.up_emitted_energy if gs else None},
             "down": {"sent": gs.down_sent_energy if gs else None, "emitted": lp.down_emitted_energy if lp else None},
         },
         "lemma1_margin": clean(lp.lemma1_margin) if lp else None,
-        "packets": {d: ({k: getattr(st, k) for k in ("sent", "delivered", "dropped", "duplicated", "reordered",
-                                                      "corrupted", "delay_p50_ms", "delay_p99_ms")} if st else {})
-                    for d, st in stats.items()},
+        "packets": {
+            d: (
+                {
+                    k: getattr(st, k)
+                    for k in (
+                        "sent",
+                        "delivered",
+                        "dropped",
+                        "duplicated",
+                        "reordered",
+                        "corrupted",
+                        "delay_p50_ms",
+                        "delay_p99_ms",
+                    )
+                }
+                if st
+                else {}
+            )
+            for d, st in stats.items()
+        },
         "events": recorder.events[-50:],
     }

@@ -44,10 +44,34 @@ __all__ = ["RunData", "load_run", "write_report", "register", "main", "REPORT_FI
 
 REPORT_FILES = ("trajectory.png", "track.png", "energy.png", "network.png", "waves.png", "report.md")
 REQUIRED_COLUMNS = (
-    "t", "n", "e", "d", "yaw", "sp_n", "sp_e", "sp_d", "sp_yaw",
-    "ubar_n", "ubar_e", "ubar_d", "ubar_yaw", "vbar_n", "vbar_e", "vbar_d", "vbar_yaw",
-    "lemma1_margin", "up_sent_energy", "up_emitted_energy", "down_sent_energy", "down_emitted_energy",
-    "up_delivered", "up_dropped", "down_delivered", "down_dropped", "rejected", "error_m",
+    "t",
+    "n",
+    "e",
+    "d",
+    "yaw",
+    "sp_n",
+    "sp_e",
+    "sp_d",
+    "sp_yaw",
+    "ubar_n",
+    "ubar_e",
+    "ubar_d",
+    "ubar_yaw",
+    "vbar_n",
+    "vbar_e",
+    "vbar_d",
+    "vbar_yaw",
+    "lemma1_margin",
+    "up_sent_energy",
+    "up_emitted_energy",
+    "down_sent_energy",
+    "down_emitted_energy",
+    "up_delivered",
+    "up_dropped",
+    "down_delivered",
+    "down_dropped",
+    "rejected",
+    "error_m",
 )
 CHANNELS = ("n", "e", "d", "yaw")
 WINDOW_S = 0.5
@@ -201,8 +225,9 @@ def plot_energy(run: RunData, path: str) -> None:
     for d in ("up", "down"):
         axes[0].plot(t, run[f"{d}_sent_energy"], color=colours[d], label=f"{d}link sent Σ|w|²")
         axes[0].plot(t, run[f"{d}_emitted_energy"], color=colours[d], ls="--", label=f"{d}link emitted")
-        axes[1].plot(t, run[f"{d}_sent_energy"] - run[f"{d}_emitted_energy"], color=colours[d],
-                     label=f"{d}link sent − emitted")
+        axes[1].plot(
+            t, run[f"{d}_sent_energy"] - run[f"{d}_emitted_energy"], color=colours[d], label=f"{d}link sent − emitted"
+        )
     axes[0].set_ylabel("wave energy")
     axes[0].legend(fontsize=8, ncols=2)
     axes[1].axhline(0.0, color="black", lw=0.8)
@@ -268,8 +293,14 @@ def plot_network(run: RunData, path: str) -> None:
             lines.append(f"{d}: p50 {_num(p50, '{:.1f}')} ms, p99 {_num(p99, '{:.1f}')} ms")
         top = max([v for d in ("up", "down") for v in ((pk.get(d) or {}).get("delay_p99_ms"),) if v] or [1.0])
         axes[2].set_ylim(0.0, 1.6 * top)
-        axes[2].text(0.01, 0.95, "per-row delay not recorded; whole-run delay quantiles:\n" + "\n".join(lines),
-                     transform=axes[2].transAxes, va="top", fontsize=8)
+        axes[2].text(
+            0.01,
+            0.95,
+            "per-row delay not recorded; whole-run delay quantiles:\n" + "\n".join(lines),
+            transform=axes[2].transAxes,
+            va="top",
+            fontsize=8,
+        )
         if any(ln for ln in axes[2].get_lines()):
             axes[2].legend(fontsize=8, loc="lower right")
     axes[2].set_ylabel("delay [ms]")
@@ -337,15 +368,19 @@ def _markdown(run: RunData) -> str:
     pk = s.get("packets") or {}
     led = s.get("ledger") or {}
     if pk:
-        lines += ["| link | sent | delivered | dropped | duplicated | reordered | corrupted | delay p50 / p99 [ms] "
-                  "| energy sent | energy emitted |", "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "| link | sent | delivered | dropped | duplicated | reordered | corrupted | delay p50 / p99 [ms] "
+            "| energy sent | energy emitted |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
         for d in ("up", "down"):
             p = pk.get(d) or {}
             e = led.get(d) or {}
             lines.append(
                 f"| {d}link | {p.get('sent')} | {p.get('delivered')} | {p.get('dropped')} | {p.get('duplicated')} "
                 f"| {p.get('reordered')} | {p.get('corrupted')} | {_num(p.get('delay_p50_ms'))} / "
-                f"{_num(p.get('delay_p99_ms'))} | {_num(e.get('sent'))} | {_num(e.get('emitted'))} |")
+                f"{_num(p.get('delay_p99_ms'))} | {_num(e.get('sent'))} | {_num(e.get('emitted'))} |"
+            )
         rej = s.get("rejected") or {}
         lines += ["", f"Rejected frames: {sum(rej.values()) if rej else 0} {json.dumps(rej) if rej else ''}", ""]
     if isinstance(sc, dict):
@@ -356,8 +391,10 @@ def _markdown(run: RunData) -> str:
             lines += [f"Command-line overrides: `{' '.join(sc['overrides'])}`", ""]
         lines += [f"**{sc.get('verdict')}**", "", "| criterion | passed | measured | limit |", "|---|---|---|---|"]
         for ch in sc.get("checks", []):
-            lines.append(f"| {ch.get('criterion')} | {'yes' if ch.get('passed') else '**no**'} "
-                         f"| {_num(ch.get('measured'))} | {_num(ch.get('limit'))} |")
+            lines.append(
+                f"| {ch.get('criterion')} | {'yes' if ch.get('passed') else '**no**'} "
+                f"| {_num(ch.get('measured'))} | {_num(ch.get('limit'))} |"
+            )
         lines.append("")
     captions = {
         "trajectory.png": "Trajectory vs setpoint (N, E, D, yaw) and position error",
@@ -395,8 +432,13 @@ def write_report(run_dir, out_dir=None) -> list[str]:
     except OSError as exc:
         raise ReportError(f"{out}: cannot create: {exc.strerror or exc}") from None
     paths = []
-    for name, fn in (("trajectory.png", plot_trajectory), ("track.png", plot_track), ("energy.png", plot_energy),
-                     ("network.png", plot_network), ("waves.png", plot_waves)):
+    for name, fn in (
+        ("trajectory.png", plot_trajectory),
+        ("track.png", plot_track),
+        ("energy.png", plot_energy),
+        ("network.png", plot_network),
+        ("waves.png", plot_waves),
+    ):
         p = os.path.join(out, name)
         fn(run, p)
         paths.append(p)
@@ -411,11 +453,17 @@ def write_report(run_dir, out_dir=None) -> list[str]:
 # --------------------------------------------------------------------------- CLI
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``wavehil report`` to a subparsers action."""
-    p = subparsers.add_parser("report", help="plots and a Markdown summary of a wavehil sim --out directory",
-                              description="Write trajectory, track, energy, network and wave plots and report.md "
-                                          "for a run directory written by `wavehil sim --out DIR`.")
-    p.add_argument("run_dir", metavar="RUN_DIR", help="directory with timeseries.csv and summary.json, "
-                                                      "or a run.tlog (replayed into RUN.tlog.report/)")
+    p = subparsers.add_parser(
+        "report",
+        help="plots and a Markdown summary of a wavehil sim --out directory",
+        description="Write trajectory, track, energy, network and wave plots and report.md "
+        "for a run directory written by `wavehil sim --out DIR`.",
+    )
+    p.add_argument(
+        "run_dir",
+        metavar="RUN_DIR",
+        help="directory with timeseries.csv and summary.json, or a run.tlog (replayed into RUN.tlog.report/)",
+    )
     p.add_argument("--out", metavar="DIR", default=None, help="write the report here (default RUN_DIR)")
     p.add_argument("--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=cmd_report)

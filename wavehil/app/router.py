@@ -36,30 +36,69 @@ READY_LINE = "router: listening on"
 
 def add_router_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("router (Zenoh)")
-    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help="listen on this Zenoh endpoint (repeatable; default tcp/127.0.0.1:<base-port>); "
-                        "tcp/0.0.0.0:7447 exposes it on every interface")
-    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="also connect to this router or peer (repeatable), e.g. another host's router")
-    g.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="PORT",
-                   help=f"the default listen port is PORT + 0 (default {DEFAULT_BASE_PORT})")
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="listen on this Zenoh endpoint (repeatable; default tcp/127.0.0.1:<base-port>); "
+        "tcp/0.0.0.0:7447 exposes it on every interface",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect to this router or peer (repeatable), e.g. another host's router",
+    )
+    g.add_argument(
+        "--base-port",
+        type=int,
+        default=DEFAULT_BASE_PORT,
+        metavar="PORT",
+        help=f"the default listen port is PORT + 0 (default {DEFAULT_BASE_PORT})",
+    )
     g.add_argument("--multicast", action="store_true", help="enable Zenoh multicast scouting (off by default)")
-    g.add_argument("--zenoh-config", metavar="FILE",
-                   help="JSON file of extra Zenoh settings as {\"key/path\": value} (TLS, auth, access control)")
-    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
-                   help=f"transport lease: a silent client is dropped after this long (default {DEFAULT_LEASE_MS}; "
-                        "longer than the worst stall a client should survive)")
-    g.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after this many seconds (default: run until signalled)")
-    g.add_argument("--status-every", type=float, default=0.0, metavar="S",
-                   help="log the connected routers/peers every S seconds (default 0: never)")
+    g.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help='JSON file of extra Zenoh settings as {"key/path": value} (TLS, auth, access control)',
+    )
+    g.add_argument(
+        "--lease-ms",
+        type=int,
+        default=DEFAULT_LEASE_MS,
+        metavar="MS",
+        help=f"transport lease: a silent client is dropped after this long (default {DEFAULT_LEASE_MS}; "
+        "longer than the worst stall a client should survive)",
+    )
+    g.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after this many seconds (default: run until signalled)",
+    )
+    g.add_argument(
+        "--status-every",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="log the connected routers/peers every S seconds (default 0: never)",
+    )
 
 
 def router_config(args) -> TransportConfig:
     listen = tuple(args.listen) or (local_endpoint("router", args.base_port),)
     extra = tuple(_load_extra(args.zenoh_config).items()) if args.zenoh_config else ()
-    return TransportConfig(mode="router", listen=listen, connect=tuple(args.connect), multicast=args.multicast,
-                           lease_ms=args.lease_ms, extra=extra)
+    return TransportConfig(
+        mode="router",
+        listen=listen,
+        connect=tuple(args.connect),
+        multicast=args.multicast,
+        lease_ms=args.lease_ms,
+        extra=extra,
+    )
 
 
 def run_router(args) -> int:
@@ -81,9 +120,12 @@ def run_router(args) -> int:
     token = None
     try:
         token = session.liveliness().declare_token(ALIVE_KEY)
-        log("router", f"{READY_LINE} {', '.join(transport.listen)}"
-                      + (f"; connecting to {', '.join(transport.connect)}" if transport.connect else "")
-                      + f" (zid {session.info.zid()})")
+        log(
+            "router",
+            f"{READY_LINE} {', '.join(transport.listen)}"
+            + (f"; connecting to {', '.join(transport.connect)}" if transport.connect else "")
+            + f" (zid {session.info.zid()})",
+        )
         t_end = None if args.duration is None else time.monotonic() + args.duration
         next_status = time.monotonic() + args.status_every if args.status_every > 0 else None
         while not stop.is_set():
@@ -92,8 +134,10 @@ def run_router(args) -> int:
                 break
             if next_status is not None and now >= next_status:
                 next_status += args.status_every
-                log("router", f"routers {len(list(session.info.routers_zid()))}  "
-                              f"peers {len(list(session.info.peers_zid()))}")
+                log(
+                    "router",
+                    f"routers {len(list(session.info.routers_zid()))}  peers {len(list(session.info.peers_zid()))}",
+                )
             wait = 0.5 if t_end is None else min(0.5, max(t_end - now, 0.0))
             stop.event.wait(wait)
     finally:
@@ -108,9 +152,11 @@ def run_router(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("router", help="run a Zenoh router (for processes in client mode: containers, several hosts)",
-                       description="A Zenoh router session: clients connect with "
-                                   "--zenoh-mode client --connect tcp/127.0.0.1:<port>.")
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router (for processes in client mode: containers, several hosts)",
+        description="A Zenoh router session: clients connect with --zenoh-mode client --connect tcp/127.0.0.1:<port>.",
+    )
     add_router_flags(p)
     p.set_defaults(func=run_router)
 

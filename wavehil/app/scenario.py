@@ -45,8 +45,9 @@ import dataclasses
 import math
 import os
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
 from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile
@@ -57,8 +58,16 @@ from wavehil.shared.receivers import ReceiverPolicy
 
 from .simulator import SimConfig, VerdictLimits
 
-__all__ = ["Criteria", "Scenario", "ScenarioError", "TRAJECTORY_KINDS", "blackout_end_s", "blackout_windows",
-           "expand_trajectory", "load_scenario"]
+__all__ = [
+    "Criteria",
+    "Scenario",
+    "ScenarioError",
+    "TRAJECTORY_KINDS",
+    "blackout_end_s",
+    "blackout_windows",
+    "expand_trajectory",
+    "load_scenario",
+]
 
 #: Trajectory kinds a scenario's ``[[trajectory]]`` may name (``figure-8``, ``eight`` are accepted too).
 TRAJECTORY_KINDS = tuple(k.value for k in TrajectoryKind)
@@ -195,8 +204,9 @@ def _number(ctx, key, v, lo=None, hi=None, lo_open=False, hi_open=False) -> floa
     x = float(v)
     if not math.isfinite(x):
         raise ctx.fail(key, f"must be finite, got {v!r}")
-    bad = ((lo is not None and (x < lo or (lo_open and x == lo)))
-           or (hi is not None and (x > hi or (hi_open and x == hi))))
+    bad = (lo is not None and (x < lo or (lo_open and x == lo))) or (
+        hi is not None and (x > hi or (hi_open and x == hi))
+    )
     if bad:
         left = "" if lo is None else ("(" if lo_open else "[") + f"{lo:g}"
         right = "" if hi is None else f"{hi:g}" + (")" if hi_open else "]")
@@ -289,7 +299,7 @@ def _gilbert(ctx, key, v):
     if v == "off":
         return None
     if not isinstance(v, dict):
-        raise ctx.fail(key, f"must be a table {{p, r, loss_bad, loss_good}} or \"off\", {_got(v)}")
+        raise ctx.fail(key, f'must be a table {{p, r, loss_bad, loss_good}} or "off", {_got(v)}')
     t = v
     _keys(ctx, key, t, ("p", "r", "loss_bad", "loss_good"), required=("p", "r"))
     vals = {k: _prob(ctx, f"{key}.{k}", x) for k, x in t.items()}
@@ -340,9 +350,17 @@ LINK_FIELDS: dict[str, Callable] = {
 
 
 # --------------------------------------------------------------------------- trajectories
-def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, altitude_m: float = 1.0,
-                      center=(0.0, 0.0), yaw: float = 0.0, laps: int = 1,
-                      step_s: float = DEFAULT_TRAJECTORY_STEP_S):
+def expand_trajectory(
+    kind: str,
+    t0: float,
+    size_m: float,
+    period_s: float,
+    altitude_m: float = 1.0,
+    center=(0.0, 0.0),
+    yaw: float = 0.0,
+    laps: int = 1,
+    step_s: float = DEFAULT_TRAJECTORY_STEP_S,
+):
     """Waypoints ``[(t, (n, e, d, yaw)), …]`` of a trajectory generator.
 
     Parameters
@@ -390,8 +408,22 @@ def expand_trajectory(kind: str, t0: float, size_m: float, period_s: float, alti
 
 # --------------------------------------------------------------------------- loading
 _TOP_KEYS = ("name", "description", "run", "gains", "limits", "setpoints", "trajectory", "link", "criteria")
-_RUN_KEYS = ("duration_s", "seed", "controller", "receiver", "playout_ticks", "model", "epsilon",
-             "period_ms", "step_ms", "discretisation", "anti_aliasing", "start", "failsafe", "failsafe_after_s")
+_RUN_KEYS = (
+    "duration_s",
+    "seed",
+    "controller",
+    "receiver",
+    "playout_ticks",
+    "model",
+    "epsilon",
+    "period_ms",
+    "step_ms",
+    "discretisation",
+    "anti_aliasing",
+    "start",
+    "failsafe",
+    "failsafe_after_s",
+)
 _FAILSAFES = tuple(choices(FailsafeAction))
 _GAIN_KEYS = ("kp", "ki", "omega_i", "epsilon_b")
 _LIMIT_KEYS = ("fly_away_m", "tilt_rad", "diverging_m", "tracking_m")
@@ -450,8 +482,9 @@ def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
         try:
             kind = TrajectoryKind.parse(tr["kind"])
         except ValueError:
-            raise ctx.fail(f"{key}.kind", f"must be one of {', '.join(map(repr, TRAJECTORY_KINDS))}, "
-                                          f"{_got(tr['kind'])}") from None
+            raise ctx.fail(
+                f"{key}.kind", f"must be one of {', '.join(map(repr, TRAJECTORY_KINDS))}, {_got(tr['kind'])}"
+            ) from None
         t0 = _time_s(ctx, f"{key}.t", tr["t"])
         size = _number(ctx, f"{key}.size_m", tr["size_m"], lo=0.0, lo_open=True)
         period = _number(ctx, f"{key}.period_s", tr["period_s"], lo=0.0, lo_open=True)
@@ -469,7 +502,7 @@ def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
             if t0 < b and a < t1:
                 raise ctx.fail(key, f"overlaps {other} ([{t0:g}, {t1:g}] s vs [{a:g}, {b:g}] s)")
         windows.append((t0, t1, key))
-        for t, (n, e, d, yw) in expand_trajectory(kind, t0, size, period, alt, center, 0.0, laps, step):
+        for t, (n, e, d, _yaw) in expand_trajectory(kind, t0, size, period, alt, center, 0.0, laps, step):
             points.append((t, order, (n, e, d), yaw, key))
             order += 1
     for t, _, _, _, key in points:
@@ -568,11 +601,23 @@ def _parse_criteria(ctx, raw) -> Criteria:
     if (c.recover_after_blackout_s is None) != (c.recover_error_m is None):
         raise ctx.fail("criteria", "recover_after_blackout_s and recover_error_m must be given together")
     if c.expect_unstable:
-        clash = [k for k in ("stable", "final_error_m", "rms_error_m", "max_error_m", "final_yaw_error_rad",
-                             "recover_after_blackout_s") if getattr(c, k) is not None]
+        clash = [
+            k
+            for k in (
+                "stable",
+                "final_error_m",
+                "rms_error_m",
+                "max_error_m",
+                "final_yaw_error_rad",
+                "recover_after_blackout_s",
+            )
+            if getattr(c, k) is not None
+        ]
         if clash:
-            raise ctx.fail("criteria.expect_unstable",
-                           f"cannot be combined with {', '.join(clash)} (an unstable run has no tracking)")
+            raise ctx.fail(
+                "criteria.expect_unstable",
+                f"cannot be combined with {', '.join(clash)} (an unstable run has no tracking)",
+            )
     if not c.as_dict():
         raise ctx.fail("criteria", "no criteria given (a scenario must be able to fail)")
     return c
@@ -639,9 +684,21 @@ def load_scenario(path) -> Scenario:
     ratio = period_ms / step_ms
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ctx.fail("run.period_ms", f"must be a whole multiple of step_ms = {step_ms:g}, got {period_ms!r}")
-    loop_settings = {key: run[key] for key in ("controller", "receiver", "playout_ticks", "model", "epsilon",
-                                               "discretisation", "anti_aliasing", "failsafe", "failsafe_after_s")
-                     if key in run}
+    loop_settings = {
+        key: run[key]
+        for key in (
+            "controller",
+            "receiver",
+            "playout_ticks",
+            "model",
+            "epsilon",
+            "discretisation",
+            "anti_aliasing",
+            "failsafe",
+            "failsafe_after_s",
+        )
+        if key in run
+    }
     if "period_ms" in run:
         loop_settings["period_s"] = run["period_ms"] / 1000.0
     if "step_ms" in run:
@@ -671,8 +728,7 @@ def load_scenario(path) -> Scenario:
         )
     except ValueError as exc:
         raise ctx.fail("run", str(exc)) from None
-    return Scenario(name=name, description=description, sim_config=config, criteria=criteria,
-                    path=file)
+    return Scenario(name=name, description=description, sim_config=config, criteria=criteria, path=file)
 
 
 # --------------------------------------------------------------------------- blackouts
@@ -707,8 +763,10 @@ def blackout_end_s_of(up, up_schedule, down, down_schedule) -> float | None:
 
 def blackout_windows(config) -> dict:
     """``{"up": [[start, end], …], "down": […]}``: the effective blackout windows of a SimConfig."""
-    return {"up": [list(w) for w in _windows(config.up, config.up_schedule)],
-            "down": [list(w) for w in _windows(config.down, config.down_schedule)]}
+    return {
+        "up": [list(w) for w in _windows(config.up, config.up_schedule)],
+        "down": [list(w) for w in _windows(config.down, config.down_schedule)],
+    }
 
 
 def blackout_end_s(config) -> float | None:

@@ -23,8 +23,14 @@ from .scenario import ScenarioError, blackout_end_s, blackout_windows, load_scen
 from .simulator import VerdictLimits, simulate
 from .summary import format_summary
 
-_LINK_DESTS = {"delay_ms": "delay_ms", "jitter_ms": "jitter_ms", "loss": "loss", "loss_corr": "loss_corr",
-               "duplicate": "duplicate", "corrupt": "corrupt"}
+_LINK_DESTS = {
+    "delay_ms": "delay_ms",
+    "jitter_ms": "jitter_ms",
+    "loss": "loss",
+    "loss_corr": "loss_corr",
+    "duplicate": "duplicate",
+    "corrupt": "corrupt",
+}
 
 
 def explicit_cli_flags(args) -> set[str]:
@@ -37,8 +43,13 @@ def explicit_cli_flags(args) -> set[str]:
     So ``--controller passive`` on a naive scenario is seen, though it equals the default.
     """
     given = {"loop_" + name for name in loop_flag_changes(args)}
-    for dest in ("duration", "seed", "jitter_dist", *_LINK_DESTS,
-                 *(f"{d}_{k}" for d in ("up", "down") for k in _LINK_DESTS)):
+    for dest in (
+        "duration",
+        "seed",
+        "jitter_dist",
+        *_LINK_DESTS,
+        *(f"{d}_{k}" for d in ("up", "down") for k in _LINK_DESTS),
+    ):
         if getattr(args, dest, None) is not None:
             given.add(dest)
     for dest in ("setpoint", "blackout", "reorder"):
@@ -117,8 +128,11 @@ def up_args_for(config, args) -> argparse.Namespace:
     if abs(config.telemetry_period - config.period_s) > 1e-12:
         problems.append("a telemetry period other than T_N")
     if problems:
-        raise CliError("wavehil up cannot forward " + ", ".join(problems)
-                       + " to the real processes yet; run this scenario with wavehil sim")
+        raise CliError(
+            "wavehil up cannot forward "
+            + ", ".join(problems)
+            + " to the real processes yet; run this scenario with wavehil sim"
+        )
     ns = argparse.Namespace(**vars(args))
     ns.duration = config.duration_s
     ns.setpoint = [(t, tuple(v)) for t, v in config.setpoints]
@@ -136,22 +150,24 @@ def up_args_for(config, args) -> argparse.Namespace:
 
 def _flag(dest: str) -> str:
     if dest.startswith("loop_"):
-        return flag_for(dest[len("loop_"):])
+        return flag_for(dest[len("loop_") :])
     return "--" + dest.replace("_", "-")
 
 
 def _flag_value(args, dest: str) -> str:
     """``--flag=value`` as given (lists repeated, store_true bare)."""
     value = getattr(args, dest, None)
-    if dest.startswith("loop_"):   # in the flag's own unit (ms for the periods)
+    if dest.startswith("loop_"):  # in the flag's own unit (ms for the periods)
         return f"{_flag(dest)}={vars(args)[dest]}"
     if isinstance(value, bool):
         return _flag(dest)
     if isinstance(value, list):
+
         def item(v):
             if isinstance(v, tuple) and len(v) == 2 and isinstance(v[1], tuple):  # a parsed setpoint
                 return f"{v[0]:g}:" + ",".join(f"{x:g}" for x in v[1])
             return str(v)
+
         return " ".join(f"{_flag(dest)}={item(v)}" for v in value)
     return f"{_flag(dest)}={value}"
 
@@ -209,10 +225,14 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
         result = runner(config)
     ev = evaluate(scenario, result, config)
     overrides = [_flag_value(args, d) for d in sorted(explicit)]
-    result.summary["scenario"] = {"path": scenario.path, "description": scenario.description,
-                                  "harness": harness, "overrides": overrides,
-                                  "blackouts": blackout_windows(config),
-                                  "blackout_end_s": blackout_end_s(config)} | ev.as_dict()
+    result.summary["scenario"] = {
+        "path": scenario.path,
+        "description": scenario.description,
+        "harness": harness,
+        "overrides": overrides,
+        "blackouts": blackout_windows(config),
+        "blackout_end_s": blackout_end_s(config),
+    } | ev.as_dict()
     if args.out:
         result.write(args.out)
     if args.json:

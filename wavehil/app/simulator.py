@@ -28,13 +28,13 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from wavehil.groundstation.node import GroundNode
 from wavehil.groundstation.node import WAVE as GROUND_WAVE
+from wavehil.groundstation.node import GroundNode
 from wavehil.groundstation.setpoint import SetpointSchedule
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
 from wavehil.shared.config import LoopConfig
@@ -47,7 +47,6 @@ from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
 from wavehil.vehicle.quadrotor import CHANNELS
 
-
 # A packet due "at" a tick must be delivered on that tick: j·T_N + delay is computed in
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
@@ -58,10 +57,10 @@ TICK_SLACK_S = 1e-9
 class VerdictLimits:
     """Thresholds that turn a trajectory into a verdict."""
 
-    fly_away_m: float = 25.0       # distance from the setpoint that counts as lost
-    tilt_rad: float = 1.2          # |roll| or |pitch| beyond this: lost attitude
-    diverging_m: float = 3.0       # last-quarter error above this and twice the middle half's: diverging
-    tracking_m: float = 0.5        # final error above this: bounded but not tracking
+    fly_away_m: float = 25.0  # distance from the setpoint that counts as lost
+    tilt_rad: float = 1.2  # |roll| or |pitch| beyond this: lost attitude
+    diverging_m: float = 3.0  # last-quarter error above this and twice the middle half's: diverging
+    tracking_m: float = 0.5  # final error above this: bounded but not tracking
 
 
 @dataclass(frozen=True)
@@ -75,13 +74,13 @@ class SimConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     up: LinkProfile = field(default_factory=LinkProfile)
     down: LinkProfile = field(default_factory=LinkProfile)
-    up_schedule: tuple = ()                 # ((t_s, LinkProfile | dict of changes), ...) per direction
+    up_schedule: tuple = ()  # ((t_s, LinkProfile | dict of changes), ...) per direction
     down_schedule: tuple = ()
     up_trace: DelayLossTrace | None = None  # replay of a recorded delay/loss trace
     down_trace: DelayLossTrace | None = None
     seed: int = 0
     telemetry_period_s: float | None = None  # rows of the time series; None: every T_N
-    vehicle: VehicleConfig | None = None     # quadrotor parameters; None: the defaults at the loop's h
+    vehicle: VehicleConfig | None = None  # quadrotor parameters; None: the defaults at the loop's h
     vehicle_id: int = 1
     limits: VerdictLimits = field(default_factory=VerdictLimits)
     # a real-time run's deliveries ((seq, tick), ...), see DeliveryReplay; None: the link's own timing
@@ -99,7 +98,8 @@ class SimConfig:
         if not (math.isfinite(self.telemetry_period) and self.telemetry_period > 0) or abs(tel - round(tel)) > 1e-9:
             raise ValueError(
                 f"telemetry period {self.telemetry_period_s!r} s must be a positive whole multiple of "
-                f"T_N={self.loop.period_s} s")
+                f"T_N={self.loop.period_s} s"
+            )
         start = np.asarray(self.start, dtype=float)
         if start.shape != (4,) or not np.all(np.isfinite(start)):
             raise ValueError(f"start must be 4 finite values (N, E, D, yaw), got {self.start!r}")
@@ -136,21 +136,58 @@ class RunResult:
     def write(self, out_dir) -> None:
         """Write ``timeseries.csv`` (pandas-readable) and ``summary.json`` into ``out_dir``."""
         os.makedirs(out_dir, exist_ok=True)
-        np.savetxt(os.path.join(out_dir, "timeseries.csv"), self.rows, delimiter=",",
-                   header=",".join(self.columns), comments="", fmt="%.9g")
+        np.savetxt(
+            os.path.join(out_dir, "timeseries.csv"),
+            self.rows,
+            delimiter=",",
+            header=",".join(self.columns),
+            comments="",
+            fmt="%.9g",
+        )
         with open(os.path.join(out_dir, "summary.json"), "w") as fh:
             json.dump(self.summary, fh, indent=2)
             fh.write("\n")
 
 
 COLUMNS = [
-    "t", "n", "e", "d", "vn", "ve", "vd", "roll", "pitch", "yaw",
-    "sp_n", "sp_e", "sp_d", "sp_yaw",
-    "ubar_n", "ubar_e", "ubar_d", "ubar_yaw", "vbar_n", "vbar_e", "vbar_d", "vbar_yaw",
-    "storage_V", "lemma1_margin",
-    "up_sent_energy", "up_emitted_energy", "down_sent_energy", "down_emitted_energy",
-    "up_delivered", "up_dropped", "down_delivered", "down_dropped", "rejected",
-    "rotor1", "rotor2", "rotor3", "rotor4", "error_m",
+    "t",
+    "n",
+    "e",
+    "d",
+    "vn",
+    "ve",
+    "vd",
+    "roll",
+    "pitch",
+    "yaw",
+    "sp_n",
+    "sp_e",
+    "sp_d",
+    "sp_yaw",
+    "ubar_n",
+    "ubar_e",
+    "ubar_d",
+    "ubar_yaw",
+    "vbar_n",
+    "vbar_e",
+    "vbar_d",
+    "vbar_yaw",
+    "storage_V",
+    "lemma1_margin",
+    "up_sent_energy",
+    "up_emitted_energy",
+    "down_sent_energy",
+    "down_emitted_energy",
+    "up_delivered",
+    "up_dropped",
+    "down_delivered",
+    "down_dropped",
+    "rejected",
+    "rotor1",
+    "rotor2",
+    "rotor3",
+    "rotor4",
+    "error_m",
 ]
 
 
@@ -174,7 +211,7 @@ def judge(errors: np.ndarray, limits: VerdictLimits, verdict: Verdict = Verdict.
     if n >= 8:
         quarter = max(n // 4, 1)
         late = errors[-quarter:].max()
-        middle = errors[quarter:n - quarter].max()
+        middle = errors[quarter : n - quarter].max()
         if late > limits.diverging_m and late > 2.0 * middle:
             return Verdict.DIVERGING
     if errors[-1] > limits.tracking_m:
@@ -238,8 +275,12 @@ class DeliveryReplay:
         return out
 
     def counts(self) -> dict:
-        return {"rows": self.rows, "offered": self.offered, "missing": self.missing,
-                "not_reached": sum(len(v) for v in self.at.values())}
+        return {
+            "rows": self.rows,
+            "offered": self.offered,
+            "missing": self.missing,
+            "not_reached": sum(len(v) for v in self.at.values()),
+        }
 
 
 def read_deliveries(path: str) -> tuple[tuple[int, int], ...]:
@@ -283,19 +324,21 @@ class Simulation:
         self.epsilon = loop.scattering_gain
         start = np.asarray(cfg.start, dtype=float)
         self.schedule = SetpointSchedule(start, list(cfg.setpoints))
-        self.vehicle_node = VehicleNode(loop, self.codec, MavEndpoint(cfg.vehicle_id, 1), cfg.vehicle_id,
-                                        start=start, vehicle=cfg.vehicle)
+        self.vehicle_node = VehicleNode(
+            loop, self.codec, MavEndpoint(cfg.vehicle_id, 1), cfg.vehicle_id, start=start, vehicle=cfg.vehicle
+        )
         self.ground_node = GroundNode(loop, self.codec, MavEndpoint(255, 190), cfg.vehicle_id, setpoints=self.schedule)
         self.vehicle = self.vehicle_node.loop
         seeds = link_seeds(cfg.seed)
         self.up_link = ImpairedLink(cfg.up, seed=seeds[0], schedule=cfg.up_schedule, trace=cfg.up_trace)
-        self.down_link = ImpairedLink(cfg.down, seed=seeds[1], schedule=cfg.down_schedule,
-                                      trace=cfg.down_trace)
+        self.down_link = ImpairedLink(cfg.down, seed=seeds[1], schedule=cfg.down_schedule, trace=cfg.down_trace)
         self.ledger_violations = 0
         self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
         self.events: list[tuple[float, str]] = []
-        self.replay = {Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
-                       Direction.DOWN: None if cfg.down_deliveries is None else DeliveryReplay(cfg.down_deliveries)}
+        self.replay = {
+            Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
+            Direction.DOWN: None if cfg.down_deliveries is None else DeliveryReplay(cfg.down_deliveries),
+        }
 
     # the receivers, as the record and the tests know them
     @property
@@ -408,12 +451,24 @@ class Simulation:
         up, down = self.up_link.stats, self.down_link.stats
         margin = veh.supply_integral - (storage - veh.storage0)
         return [
-            t, *z[0:9], *setpoint, *ubar, *vbar, storage, margin,
-            self.vehicle_node.sent_energy, self.ground_node.up_emitted_energy,
-            self.ground_node.sent_energy, self.vehicle_node.down_emitted_energy,
-            up.delivered, up.dropped, down.delivered, down.dropped,
+            t,
+            *z[0:9],
+            *setpoint,
+            *ubar,
+            *vbar,
+            storage,
+            margin,
+            self.vehicle_node.sent_energy,
+            self.ground_node.up_emitted_energy,
+            self.ground_node.sent_energy,
+            self.vehicle_node.down_emitted_energy,
+            up.delivered,
+            up.dropped,
+            down.delivered,
+            down.dropped,
             self.vehicle_node.rejects.total + self.ground_node.rejects.total,
-            *z[12:16], err,
+            *z[12:16],
+            err,
         ]
 
     def _summary(self, verdict: Verdict, errors: np.ndarray, simulated: float, wall: float) -> dict:
@@ -426,7 +481,9 @@ class Simulation:
         def link_dict(link: ImpairedLink) -> dict:
             st = link.stats.as_dict()
             return {k: st[k] for k in ("sent", "delivered", "dropped", "duplicated", "reordered", "corrupted")} | {
-                "delay_p50_ms": st.get("delay_p50_ms"), "delay_p99_ms": st.get("delay_p99_ms")}
+                "delay_p50_ms": st.get("delay_p50_ms"),
+                "delay_p99_ms": st.get("delay_p99_ms"),
+            }
 
         def clean(x: float):
             return float(x) if math.isfinite(x) else None
@@ -451,7 +508,7 @@ class Simulation:
             "verdict": verdict_text(verdict, cfg.limits),
             "final_error_m": clean(float(np.linalg.norm(pos - final_sp[:3]))),
             "max_error_m": clean(float(errors.max())) if errors.size else None,
-            "rms_error_m": clean(float(np.sqrt(np.mean(errors ** 2)))) if errors.size else None,
+            "rms_error_m": clean(float(np.sqrt(np.mean(errors**2)))) if errors.size else None,
             "final_yaw_error_rad": clean(yaw_err),
             "final_position_ned": [clean(x) for x in pos],
             "ledger": ledger,
@@ -463,8 +520,11 @@ class Simulation:
             "rejected": self.rejects.as_dict(),
             "receiver_counts": {"up": self.ground_node.receiver_counts(), "down": self.vehicle_node.receiver_counts()},
             "events": [{"t": t, "text": text} for t, text in self.events],
-            **({"deliveries_replayed": {d.name.lower(): r.counts() for d, r in self.replay.items() if r is not None}}
-               if any(r is not None for r in self.replay.values()) else {}),
+            **(
+                {"deliveries_replayed": {d.name.lower(): r.counts() for d, r in self.replay.items() if r is not None}}
+                if any(r is not None for r in self.replay.values())
+                else {}
+            ),
             "realtime_factor": simulated / wall if wall > 0 else None,
             "wall_s": wall,
         }

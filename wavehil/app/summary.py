@@ -10,6 +10,7 @@ DASH = "—"
 def format_summary(s: dict) -> str:
     """The human-readable summary of a run; a field that is missing or None (a run that
     never started, a child that died) prints as ``—``, never raises."""
+
     def get(*path):
         x = s
         for key in path:
@@ -44,6 +45,8 @@ def format_summary(s: dict) -> str:
     total = sum(v for v in rej.values() if isinstance(v, (int, float)))
     lines.append(f"rejected      {total} {rej if rej else ''}".rstrip())
     lines.append(f"ledgers hold  {text(get('ledger_holds'))}   Lemma 1 margin {num(get('lemma1_margin'), '{:.4g}')}")
-    lines.append(f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
-                 f" ({num(get('simulated_s'), '{:.1f}')} s simulated)")
+    lines.append(
+        f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
+        f" ({num(get('simulated_s'), '{:.1f}')} s simulated)"
+    )
     return "\n".join(lines)

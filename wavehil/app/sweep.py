@@ -68,15 +68,40 @@ from .flags import JITTER_DISTS, RECEIVERS, CliError, _nonneg, _positive, _proba
 from .scenario import ScenarioError, load_scenario
 from .simulator import SimConfig, simulate
 
-__all__ = ["SweepPoint", "RESULT_COLUMNS", "build_grid", "scenario_items", "LocalPool", "DaskCluster", "DaskError",
-           "run_sweep", "write_results", "plot_sweep", "register", "main"]
+__all__ = [
+    "SweepPoint",
+    "RESULT_COLUMNS",
+    "build_grid",
+    "scenario_items",
+    "LocalPool",
+    "DaskCluster",
+    "DaskError",
+    "run_sweep",
+    "write_results",
+    "plot_sweep",
+    "register",
+    "main",
+]
 
 DEFAULT_SETPOINT = (1.0, (1.0, 0.5, -1.0, 0.3))
 
 GRID_COLUMNS = ["run", "controller", "receiver", "delay_ms", "loss", "jitter_ms", "seed", "duration_s"]
-SUMMARY_COLUMNS = ["stable", "verdict", "final_error_m", "rms_error_m", "max_error_m", "final_yaw_error_rad",
-                   "ledger_holds", "lemma1_margin", "up_dropped", "down_dropped", "rejected", "simulated_s",
-                   "realtime_factor", "wall_s"]
+SUMMARY_COLUMNS = [
+    "stable",
+    "verdict",
+    "final_error_m",
+    "rms_error_m",
+    "max_error_m",
+    "final_yaw_error_rad",
+    "ledger_holds",
+    "lemma1_margin",
+    "up_dropped",
+    "down_dropped",
+    "rejected",
+    "simulated_s",
+    "realtime_factor",
+    "wall_s",
+]
 #: Columns of ``results.csv``.
 RESULT_COLUMNS = GRID_COLUMNS + SUMMARY_COLUMNS
 
@@ -113,20 +138,35 @@ def build_grid(delays_ms, losses, jitters_ms, controllers, receivers, seeds=(0,)
                 for delay in _unique(delays_ms):
                     for loss in _unique(losses):
                         for seed in _unique(seeds):
-                            points.append(SweepPoint(len(points), controller, receiver, float(delay), float(loss),
-                                                     float(jitter), int(seed)))
+                            points.append(
+                                SweepPoint(
+                                    len(points),
+                                    controller,
+                                    receiver,
+                                    float(delay),
+                                    float(loss),
+                                    float(jitter),
+                                    int(seed),
+                                )
+                            )
     return points
 
 
-def point_config(point: SweepPoint, duration_s: float, setpoints, reorder: bool = False,
-                 jitter_dist: str = "uniform", model: str = "exact"):
+def point_config(
+    point: SweepPoint,
+    duration_s: float,
+    setpoints,
+    reorder: bool = False,
+    jitter_dist: str = "uniform",
+    model: str = "exact",
+):
     """The SimConfig of a grid point (raises ValueError for bad values)."""
-    link = LinkProfile(delay_ms=point.delay_ms, jitter_ms=point.jitter_ms, loss=point.loss, reorder=reorder,
-                       jitter_dist=jitter_dist)
+    link = LinkProfile(
+        delay_ms=point.delay_ms, jitter_ms=point.jitter_ms, loss=point.loss, reorder=reorder, jitter_dist=jitter_dist
+    )
     receiver = point.receiver if point.controller == "passive" else "budget"  # ignored by the naive loop
     loop = LoopConfig(controller=point.controller, receiver=receiver, model=model)
-    return SimConfig(duration_s=duration_s, setpoints=tuple(setpoints), loop=loop, up=link, down=link,
-                     seed=point.seed)
+    return SimConfig(duration_s=duration_s, setpoints=tuple(setpoints), loop=loop, up=link, down=link, seed=point.seed)
 
 
 def scenario_items(scenario, seeds, controllers=None, receivers=None) -> list:
@@ -141,25 +181,43 @@ def scenario_items(scenario, seeds, controllers=None, receivers=None) -> list:
     receivers = _unique(receivers or [base.loop.receiver.value])
     items = []
     for controller in controllers:
-        for receiver in (receivers if controller == "passive" else ["hold_last"]):
+        for receiver in receivers if controller == "passive" else ["hold_last"]:
             for seed in _unique(seeds):
-                loop = base.loop.replace(controller=controller,
-                                         receiver=receiver if controller == "passive" else base.loop.receiver)
+                loop = base.loop.replace(
+                    controller=controller, receiver=receiver if controller == "passive" else base.loop.receiver
+                )
                 pt = SweepPoint(len(items), controller, receiver, None, None, None, int(seed))  # type: ignore[arg-type]
                 items.append((pt, dataclasses.replace(base, loop=loop, seed=int(seed))))
     return items
 
 
 def _row(point: SweepPoint, config, summary: dict | None, error: str | None = None) -> dict:
-    row = {"run": point.run, "controller": point.controller, "receiver": point.receiver,
-           "delay_ms": point.delay_ms, "loss": point.loss, "jitter_ms": point.jitter_ms, "seed": point.seed,
-           "duration_s": config.duration_s}
+    row = {
+        "run": point.run,
+        "controller": point.controller,
+        "receiver": point.receiver,
+        "delay_ms": point.delay_ms,
+        "loss": point.loss,
+        "jitter_ms": point.jitter_ms,
+        "seed": point.seed,
+        "duration_s": config.duration_s,
+    }
     if summary is None:
         row.update({k: None for k in SUMMARY_COLUMNS})
         row["verdict"] = f"error: {error}"
         return row
-    for k in ("stable", "verdict", "final_error_m", "rms_error_m", "max_error_m", "final_yaw_error_rad",
-              "lemma1_margin", "simulated_s", "realtime_factor", "wall_s"):
+    for k in (
+        "stable",
+        "verdict",
+        "final_error_m",
+        "rms_error_m",
+        "max_error_m",
+        "final_yaw_error_rad",
+        "lemma1_margin",
+        "simulated_s",
+        "realtime_factor",
+        "wall_s",
+    ):
         row[k] = summary.get(k)
     row["ledger_holds"] = summary.get("ledger_holds")
     row["up_dropped"] = summary["packets"]["up"]["dropped"]
@@ -194,8 +252,10 @@ class _Progress:
         eta = elapsed / frac - elapsed if frac > 0 else float("nan")
         width = 30
         bar = "#" * int(width * frac) + "." * (width - int(width * frac))
-        text = (f"[wavehil sweep] [{bar}] {done}/{self.total} runs {100 * frac:5.1f} %  "
-                f"{elapsed:5.0f} s elapsed  eta {eta:4.0f} s")
+        text = (
+            f"[wavehil sweep] [{bar}] {done}/{self.total} runs {100 * frac:5.1f} %  "
+            f"{elapsed:5.0f} s elapsed  eta {eta:4.0f} s"
+        )
         if self.tty:
             self.stream.write("\r" + text)
             if done == self.total:
@@ -268,8 +328,13 @@ class DaskCluster:
         self._client = None
 
     def describe(self) -> dict:
-        return {"executor": "dask", "address": self.address, "workers": self.workers, "retries": self.retries,
-                "retried_runs": self.retried}
+        return {
+            "executor": "dask",
+            "address": self.address,
+            "workers": self.workers,
+            "retries": self.retries,
+            "retried_runs": self.retried,
+        }
 
     def connect(self):
         """Reach the scheduler and wait for a worker (raises :class:`DaskError`); return the client."""
@@ -284,13 +349,16 @@ class DaskCluster:
         try:  # a malformed address is told before a Client exists (a half-made one complains when collected)
             parse_host_port(parse_address(self.address, strict=True)[1])
         except ValueError as exc:
-            raise DaskError(f"--dask expects a scheduler address like tcp://HOST:PORT, got {self.address!r} "
-                            f"({exc})") from None
+            raise DaskError(
+                f"--dask expects a scheduler address like tcp://HOST:PORT, got {self.address!r} ({exc})"
+            ) from None
         try:
             client = Client(self.address, timeout=self.timeout_s, set_as_default=False)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise DaskError(f"cannot reach the Dask scheduler at {self.address} within {self.timeout_s:g} s: "
-                            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+            raise DaskError(
+                f"cannot reach the Dask scheduler at {self.address} within {self.timeout_s:g} s: "
+                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            ) from None
         try:
             client.wait_for_workers(1, timeout=self.timeout_s)
         except (OSError, TimeoutError) as exc:
@@ -323,7 +391,7 @@ class DaskCluster:
                     row = fut.result()
                 except Exception as exc:  # noqa: BLE001 - KilledWorker, lost scheduler: the run's error row
                     row = _row(point, config, None, f"{type(exc).__name__}: {exc}")
-                fut.release()   # the worker may free it; a result not held cannot be lost and recomputed
+                fut.release()  # the worker may free it; a result not held cannot be lost and recomputed
                 yield row
             self.retried = sorted(keys[k] for k in self._rescheduled(client) if k in keys)
         finally:
@@ -411,8 +479,14 @@ def _panels(rows):
 
 
 def _group(rows, combo, jitter, delay, loss):
-    return [r for r in rows if (r["controller"], r["receiver"]) == combo and r["jitter_ms"] == jitter
-            and r["delay_ms"] == delay and r["loss"] == loss]
+    return [
+        r
+        for r in rows
+        if (r["controller"], r["receiver"]) == combo
+        and r["jitter_ms"] == jitter
+        and r["delay_ms"] == delay
+        and r["loss"] == loss
+    ]
 
 
 def _figure(nrows, ncols, w=3.8, h=3.2):
@@ -429,8 +503,12 @@ def plot_stability(path: str, rows: list[dict]) -> None:
 
     combos, jitters, delays, losses = _panels(rows)
     fig, axes = _figure(len(jitters), len(combos))
-    styles = {"stable": ("o", "tab:green"), "unstable": ("X", "tab:red"), "mixed": ("^", "tab:orange"),
-              "error": ("s", "tab:gray")}
+    styles = {
+        "stable": ("o", "tab:green"),
+        "unstable": ("X", "tab:red"),
+        "mixed": ("^", "tab:orange"),
+        "error": ("s", "tab:gray"),
+    }
     for i, jit in enumerate(jitters):
         for k, combo in enumerate(combos):
             ax = axes[i][k]
@@ -455,8 +533,10 @@ def plot_stability(path: str, rows: list[dict]) -> None:
             ax.set_ylabel("loss [%]")
             ax.margins(0.15)
             ax.grid(alpha=0.3)
-    handles = [Line2D([], [], marker=m, color=c, linestyle="", markeredgecolor="black", markersize=8, label=k)
-               for k, (m, c) in styles.items()]
+    handles = [
+        Line2D([], [], marker=m, color=c, linestyle="", markeredgecolor="black", markersize=8, label=k)
+        for k, (m, c) in styles.items()
+    ]
     fig.legend(handles=handles, loc="outside lower center", ncols=4, fontsize=9)
     fig.suptitle("Stability over the impairment grid (same network both directions)")
     fig.savefig(path, dpi=110)
@@ -473,8 +553,11 @@ def plot_error_map(path: str, rows: list[dict], key: str, title: str) -> None:
             a = np.full((len(losses), len(delays)), np.nan)
             for x, d in enumerate(delays):
                 for y, loss in enumerate(losses):
-                    vals = [r[key] for r in _group(rows, combo, jit, d, loss)
-                            if r["stable"] and r[key] is not None and math.isfinite(r[key])]
+                    vals = [
+                        r[key]
+                        for r in _group(rows, combo, jit, d, loss)
+                        if r["stable"] and r[key] is not None and math.isfinite(r[key])
+                    ]
                     if vals:
                         a[y, x] = float(np.median(vals))
             grids[(jit, combo)] = a
@@ -538,6 +621,7 @@ def _list_of(item_type, name):
             except argparse.ArgumentTypeError as exc:
                 raise argparse.ArgumentTypeError(f"{name} item {x!r}: {exc}") from None
         return _unique(out)
+
     return parse
 
 
@@ -546,6 +630,7 @@ def _choice_item(options):
         if text not in options:
             raise argparse.ArgumentTypeError(f"must be one of {', '.join(options)}")
         return text
+
     return parse
 
 
@@ -572,44 +657,100 @@ def _jobs(text):
 def register(subparsers) -> argparse.ArgumentParser:
     """Add ``wavehil sweep`` to a subparsers action."""
     p = subparsers.add_parser(
-        "sweep", help="run an impairment grid in parallel; results.csv + stability/error plots",
+        "sweep",
+        help="run an impairment grid in parallel; results.csv + stability/error plots",
         description="Run a delay × loss × jitter × controller × receiver grid in virtual time, in parallel. "
-                    "Grid flags take comma lists. The naive controller ignores --receiver (it holds the last "
-                    "sample) and is run once per network point.")
+        "Grid flags take comma lists. The naive controller ignores --receiver (it holds the last "
+        "sample) and is run once per network point.",
+    )
     g = p.add_argument_group("grid (comma lists)")
     # network, controller and receiver default to None here, so that --scenario can tell given from default
-    g.add_argument("--delay-ms", type=_list_of(_nonneg, "--delay-ms"), default=None, metavar="LIST",
-                   help="one-way delay each way [ms] (default 0)")
-    g.add_argument("--loss", type=_list_of(_probability, "--loss"), default=None, metavar="LIST",
-                   help="Bernoulli loss probability each way [0..1] (default 0)")
-    g.add_argument("--jitter-ms", type=_list_of(_nonneg, "--jitter-ms"), default=None, metavar="LIST",
-                   help="delay jitter [ms] (default 0)")
-    g.add_argument("--controller", type=_list_of(_choice_item(choices(ControllerKind)), "--controller"),
-                   default=None, metavar="LIST", help="passive,naive (default both; with --scenario its own)")
-    g.add_argument("--receiver", type=_list_of(_choice_item(RECEIVERS), "--receiver"), default=None,
-                   metavar="LIST", help="wave receivers of the passive runs: zero,budget,playout (default budget; "
-                                        "with --scenario its own)")
-    g.add_argument("--seed", type=_list_of(_seed_item, "--seed"), default=[0], metavar="LIST",
-                   help="impairment seeds (default 0); several give replicates")
+    g.add_argument(
+        "--delay-ms",
+        type=_list_of(_nonneg, "--delay-ms"),
+        default=None,
+        metavar="LIST",
+        help="one-way delay each way [ms] (default 0)",
+    )
+    g.add_argument(
+        "--loss",
+        type=_list_of(_probability, "--loss"),
+        default=None,
+        metavar="LIST",
+        help="Bernoulli loss probability each way [0..1] (default 0)",
+    )
+    g.add_argument(
+        "--jitter-ms",
+        type=_list_of(_nonneg, "--jitter-ms"),
+        default=None,
+        metavar="LIST",
+        help="delay jitter [ms] (default 0)",
+    )
+    g.add_argument(
+        "--controller",
+        type=_list_of(_choice_item(choices(ControllerKind)), "--controller"),
+        default=None,
+        metavar="LIST",
+        help="passive,naive (default both; with --scenario its own)",
+    )
+    g.add_argument(
+        "--receiver",
+        type=_list_of(_choice_item(RECEIVERS), "--receiver"),
+        default=None,
+        metavar="LIST",
+        help="wave receivers of the passive runs: zero,budget,playout (default budget; with --scenario its own)",
+    )
+    g.add_argument(
+        "--seed",
+        type=_list_of(_seed_item, "--seed"),
+        default=[0],
+        metavar="LIST",
+        help="impairment seeds (default 0); several give replicates",
+    )
     f = p.add_argument_group("fixed for every run")
     f.add_argument("--duration", type=_positive, default=None, metavar="S", help="run length [s] (default 30)")
-    f.add_argument("--setpoint", type=_setpoint, action="append", default=[], metavar="T:N,E,D,YAW",
-                   help="as wavehil sim (repeatable); default the step 1:1,0.5,-1,0.3")
+    f.add_argument(
+        "--setpoint",
+        type=_setpoint,
+        action="append",
+        default=[],
+        metavar="T:N,E,D,YAW",
+        help="as wavehil sim (repeatable); default the step 1:1,0.5,-1,0.3",
+    )
     f.add_argument("--reorder", action="store_true", help="let jittered packets overtake (default FIFO)")
     f.add_argument("--jitter-dist", choices=JITTER_DISTS, default=None, help="jitter distribution (default uniform)")
-    f.add_argument("--model", choices=choices(ModelVariant), default=None,
-                   help="backstepping design model (default exact)")
-    g.add_argument("--scenario", default=None, metavar="FILE.toml",
-                   help="sweep a scenario file instead of the grid: its runs over --seed (and --controller/"
-                        "--receiver if given); the network flags and the fixed-run flags do not combine with it")
+    f.add_argument(
+        "--model", choices=choices(ModelVariant), default=None, help="backstepping design model (default exact)"
+    )
+    g.add_argument(
+        "--scenario",
+        default=None,
+        metavar="FILE.toml",
+        help="sweep a scenario file instead of the grid: its runs over --seed (and --controller/"
+        "--receiver if given); the network flags and the fixed-run flags do not combine with it",
+    )
     o = p.add_argument_group("execution and output")
-    o.add_argument("--jobs", type=_jobs, default=None, metavar="N",
-                   help=f"worker processes (default os.cpu_count() = {os.cpu_count()})")
-    o.add_argument("--dask", default=None, metavar="tcp://HOST:PORT",
-                   help="run on an existing Dask distributed cluster (its scheduler's address) instead of the "
-                        "local pool; needs the dask extra")
-    o.add_argument("--dask-timeout", type=_positive, default=DASK_CONNECT_TIMEOUT_S, metavar="S",
-                   help=f"seconds to reach the scheduler and its first worker (default {DASK_CONNECT_TIMEOUT_S:g})")
+    o.add_argument(
+        "--jobs",
+        type=_jobs,
+        default=None,
+        metavar="N",
+        help=f"worker processes (default os.cpu_count() = {os.cpu_count()})",
+    )
+    o.add_argument(
+        "--dask",
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="run on an existing Dask distributed cluster (its scheduler's address) instead of the "
+        "local pool; needs the dask extra",
+    )
+    o.add_argument(
+        "--dask-timeout",
+        type=_positive,
+        default=DASK_CONNECT_TIMEOUT_S,
+        metavar="S",
+        help=f"seconds to reach the scheduler and its first worker (default {DASK_CONNECT_TIMEOUT_S:g})",
+    )
     o.add_argument("--out", required=True, metavar="DIR", help="write results.csv, sweep.json and PNGs here")
     o.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     o.add_argument("--quiet", action="store_true", help="no progress, no summary")
@@ -627,9 +768,16 @@ def _summary_lines(rows) -> list[str]:
 
 
 #: Grid flags that --scenario replaces (the scenario sets the network and the run).
-_SCENARIO_EXCLUDES = {"delay_ms": "--delay-ms", "loss": "--loss", "jitter_ms": "--jitter-ms", "duration": "--duration",
-                      "setpoint": "--setpoint", "reorder": "--reorder", "jitter_dist": "--jitter-dist",
-                      "model": "--model"}
+_SCENARIO_EXCLUDES = {
+    "delay_ms": "--delay-ms",
+    "loss": "--loss",
+    "jitter_ms": "--jitter-ms",
+    "duration": "--duration",
+    "setpoint": "--setpoint",
+    "reorder": "--reorder",
+    "jitter_dist": "--jitter-dist",
+    "model": "--model",
+}
 
 
 def _grid_items(args, setpoints):
@@ -637,8 +785,7 @@ def _grid_items(args, setpoints):
     items = []
     for pt in points:
         try:
-            items.append((pt, point_config(pt, args.duration, setpoints, args.reorder, args.jitter_dist,
-                                           args.model)))
+            items.append((pt, point_config(pt, args.duration, setpoints, args.reorder, args.jitter_dist, args.model)))
         except ValueError as exc:
             raise CliError(f"grid point {pt}: {exc}") from None
     return items
@@ -662,9 +809,16 @@ def cmd_sweep(args) -> int:
         setpoints = scenario.sim_config.setpoints
         args.duration = scenario.sim_config.duration_s
     else:
-        for dest, default in (("delay_ms", [0.0]), ("loss", [0.0]), ("jitter_ms", [0.0]),
-                              ("controller", choices(ControllerKind)), ("receiver", ["budget"]), ("duration", 30.0),
-                              ("jitter_dist", "uniform"), ("model", ModelVariant.EXACT.value)):
+        for dest, default in (
+            ("delay_ms", [0.0]),
+            ("loss", [0.0]),
+            ("jitter_ms", [0.0]),
+            ("controller", choices(ControllerKind)),
+            ("receiver", ["budget"]),
+            ("duration", 30.0),
+            ("jitter_dist", "uniform"),
+            ("model", ModelVariant.EXACT.value),
+        ):
             if getattr(args, dest) is None:
                 setattr(args, dest, default)
         setpoints = tuple(args.setpoint) if args.setpoint else (DEFAULT_SETPOINT,)
@@ -689,11 +843,23 @@ def cmd_sweep(args) -> int:
     path = write_results(args.out, rows)
     with open(os.path.join(args.out, "sweep.json"), "w") as fh:
         meta = {
-            "grid": {"delay_ms": args.delay_ms, "loss": args.loss, "jitter_ms": args.jitter_ms,
-                     "controller": args.controller, "receiver": args.receiver, "seed": args.seed},
-            "duration_s": args.duration, "setpoints": [[t, list(v)] for t, v in setpoints],
-            "reorder": args.reorder, "jitter_dist": args.jitter_dist, "model": args.model,
-            "runs": len(rows), "jobs": executor.workers, "wall_s": wall, **executor.describe(),
+            "grid": {
+                "delay_ms": args.delay_ms,
+                "loss": args.loss,
+                "jitter_ms": args.jitter_ms,
+                "controller": args.controller,
+                "receiver": args.receiver,
+                "seed": args.seed,
+            },
+            "duration_s": args.duration,
+            "setpoints": [[t, list(v)] for t, v in setpoints],
+            "reorder": args.reorder,
+            "jitter_dist": args.jitter_dist,
+            "model": args.model,
+            "runs": len(rows),
+            "jobs": executor.workers,
+            "wall_s": wall,
+            **executor.describe(),
             "note": "naive runs ignore the receiver (hold_last) and are run once per network point",
         }
         if scenario is not None:
@@ -704,14 +870,19 @@ def cmd_sweep(args) -> int:
     plots = [] if args.no_plots or scenario is not None else plot_sweep(args.out, rows)
     errors = [r for r in rows if r["stable"] is None]
     if not args.quiet:
-        where = (f"on the Dask cluster {args.dask} ({executor.workers} worker(s))" if args.dask
-                 else f"on {executor.jobs} local worker(s)")
+        where = (
+            f"on the Dask cluster {args.dask} ({executor.workers} worker(s))"
+            if args.dask
+            else f"on {executor.jobs} local worker(s)"
+        )
         print(f"{len(rows)} runs in {wall:.1f} s ({len(rows) / wall:.2f} runs/s) {where} -> {path}")
         if scenario is not None:
             print(f"  scenario {scenario.name} ({scenario.path}) over seeds {', '.join(map(str, args.seed))}")
         if args.dask:
-            print(f"  {len(executor.retried)} run(s) retried after a lost worker, {len(errors)} failed for good"
-                  + (f" (retried: {', '.join(map(str, executor.retried))})" if executor.retried else ""))
+            print(
+                f"  {len(executor.retried)} run(s) retried after a lost worker, {len(errors)} failed for good"
+                + (f" (retried: {', '.join(map(str, executor.retried))})" if executor.retried else "")
+            )
         for line in _summary_lines(rows):
             print("  " + line)
         for p in plots:

@@ -69,8 +69,9 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 import numpy as np
 import pymavlink.dialects.v20 as v20pkg
@@ -166,7 +167,7 @@ def split_frames(payload) -> tuple[list[bytes], str | None]:
         total = _frame_len(data, i)
         if total is None or len(data) - i < _V2_HEADER + 2 or i + total > len(data):
             return [], "truncated"
-        frames.append(data[i:i + total])
+        frames.append(data[i : i + total])
         i += total
     return frames, None
 
@@ -364,7 +365,7 @@ class TlogTap:
             self._thread.start()
 
     def _tag(self, key: str) -> str:
-        return key[len(self._prefix):] if key.startswith(self._prefix) else key
+        return key[len(self._prefix) :] if key.startswith(self._prefix) else key
 
     def _write(self, batch: list) -> None:
         batch.sort(key=lambda item: item[0])  # stable: same-stamp items keep arrival order
@@ -530,7 +531,7 @@ def iter_records(path: str, decode: bool = True, keys: bool = True) -> Iterator[
                 raise TlogFormatError(f"{path}: record {k} at byte {i} does not hold a MAVLink frame")
             if i + 8 + total > n:
                 break  # the writer was stopped inside this record
-            frame = bytes(data[i + 8:i + 8 + total])
+            frame = bytes(data[i + 8 : i + 8 + total])
             msg = _decode(frame, decoder) if decode else None
             if msg is not None:
                 msg._timestamp = t_us / 1e6
@@ -584,9 +585,16 @@ def tlog_counts(path: str) -> dict:
 
 
 # --------------------------------------------------------------------------- replay
-def replay(path: str, speed: float = 1.0, publish: Callable[[TlogRecord], Any] = None, *,
-           keys: Iterable[str] | None = None, stop: threading.Event | None = None,
-           clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], Any] = time.sleep) -> dict:
+def replay(
+    path: str,
+    speed: float = 1.0,
+    publish: Callable[[TlogRecord], Any] = None,
+    *,
+    keys: Iterable[str] | None = None,
+    stop: threading.Event | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], Any] = time.sleep,
+) -> dict:
     """Re-emit the records of ``path`` to ``publish(record)`` with their original spacing.
 
     Parameters
@@ -651,8 +659,9 @@ def replay(path: str, speed: float = 1.0, publish: Callable[[TlogRecord], Any] =
     }
 
 
-def zenoh_publisher(node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | None = None,
-                    reliable: bool = True, signer=None):
+def zenoh_publisher(
+    node, keys: Iterable[str] = REPLAY_SAFE_KEYS, base: str | None = None, reliable: bool = True, signer=None
+):
     """A ``publish`` callable for :func:`replay` that puts each frame back on Zenoh.
 
     Records are published on ``<base>/<record key>`` (``base`` defaults to
@@ -732,32 +741,51 @@ def _cmd_stats(args) -> int:
     counts = tlog_counts(args.file)
     records = sum(sum(v.values()) for v in counts.values())
     times = [rec.t_unix for rec in iter_records(args.file, decode=False, keys=False)]
-    print(json.dumps({"file": args.file, "records": records,
-                      "span_s": (times[-1] - times[0]) if times else 0.0, "by_key": counts}, indent=2))
+    print(
+        json.dumps(
+            {
+                "file": args.file,
+                "records": records,
+                "span_s": (times[-1] - times[0]) if times else 0.0,
+                "by_key": counts,
+            },
+            indent=2,
+        )
+    )
     return 0
 
 
 def _add_actions(p) -> None:
     tsub = p.add_subparsers(dest="tlog_command", metavar="ACTION", required=True)
-    d = tsub.add_parser("dump", help="pymavlink mavlogdump.py with --dialect wavehil",
-                        description="FILE first; any further arguments go to mavlogdump (e.g. --types "
-                                    "LOCAL_POSITION_NED --format json, --show-source).")
+    d = tsub.add_parser(
+        "dump",
+        help="pymavlink mavlogdump.py with --dialect wavehil",
+        description="FILE first; any further arguments go to mavlogdump (e.g. --types "
+        "LOCAL_POSITION_NED --format json, --show-source).",
+    )
     d.add_argument("file", metavar="FILE")
     d.add_argument("mavlogdump_args", nargs=argparse.REMAINDER, metavar="...")
     d.set_defaults(func=_cmd_dump)
     s = tsub.add_parser("stats", help="records per key and message type (JSON)")
     s.add_argument("file", metavar="FILE")
     s.set_defaults(func=_cmd_stats)
-    r = tsub.add_parser("replay", help="re-publish a recorded run on Zenoh with its original timing "
-                                       "(watch it with wavehil dashboard)",
-                        description="Every frame goes back on the key it was recorded from; the dashboard "
-                                    "(same --base-port / --connect) shows the run as it happened.")
+    r = tsub.add_parser(
+        "replay",
+        help="re-publish a recorded run on Zenoh with its original timing (watch it with wavehil dashboard)",
+        description="Every frame goes back on the key it was recorded from; the dashboard "
+        "(same --base-port / --connect) shows the run as it happened.",
+    )
     r.add_argument("file", metavar="FILE")
     r.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast, 0 = no waiting)")
-    r.add_argument("--wait-s", type=float, default=10.0, metavar="S",
-                   help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)")
+    r.add_argument(
+        "--wait-s",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="wait up to S seconds for a subscriber (e.g. a dashboard) before starting (default 10)",
+    )
     add_transport_flags(r)
-    add_signing_flags(r)    # the replayed frames are signed afresh with this key (or unsigned: --no-signing)
+    add_signing_flags(r)  # the replayed frames are signed afresh with this key (or unsigned: --no-signing)
     r.set_defaults(func=_cmd_replay)
 
 
@@ -782,8 +810,11 @@ def _cmd_replay(args) -> int:
         # wait (bounded) for someone to watch: a peer subscribed to the vehicle's telemetry
         probe = node.publisher(node.keys.telemetry, realtime=False)
         deadline = time.monotonic() + args.wait_s
-        while not stop.is_set() and time.monotonic() < deadline and not (
-                node.session.info.peers_zid() and probe.matching_status.matching):
+        while (
+            not stop.is_set()
+            and time.monotonic() < deadline
+            and not (node.session.info.peers_zid() and probe.matching_status.matching)
+        ):
             time.sleep(0.05)
         if not probe.matching_status.matching:
             log("replay", f"nobody subscribed within {args.wait_s:g} s; replaying anyway")
@@ -799,6 +830,7 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
     The rows are made by the same recorder ``wavehil up`` uses on live telemetry,
     so ``wavehil report`` can plot a recorded (or someone else's) run.
     """
+
     class _Item:
         __slots__ = ("payload",)
 
@@ -813,8 +845,9 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
         records += 1
     rows = np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS))
     os.makedirs(out_dir, exist_ok=True)
-    np.savetxt(os.path.join(out_dir, "timeseries.csv"), rows, delimiter=",", header=",".join(COLUMNS),
-               comments="", fmt="%.9g")
+    np.savetxt(
+        os.path.join(out_dir, "timeseries.csv"), rows, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.9g"
+    )
     summary = summary_from_rows(recorder, rows)
     summary["source_tlog"] = os.path.abspath(path)
     summary["tlog_records"] = records
@@ -826,15 +859,19 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
 
 def register(sub) -> None:
     """``wavehil tlog dump FILE [mavlogdump args]`` and ``wavehil tlog stats FILE``."""
-    p = sub.add_parser("tlog", help="inspect a .tlog recording (mavlogdump with the project dialect, counts)",
-                       description="Read .tlog files written by wavehil (or any MAVLink tlog).")
+    p = sub.add_parser(
+        "tlog",
+        help="inspect a .tlog recording (mavlogdump with the project dialect, counts)",
+        description="Read .tlog files written by wavehil (or any MAVLink tlog).",
+    )
     _add_actions(p)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m wavehil.app.tlog dump|stats FILE ...`` (same as ``wavehil tlog ...``)."""
-    parser = argparse.ArgumentParser(prog="python -m wavehil.app.tlog",
-                                     description="Read .tlog files written by wavehil (or any MAVLink tlog).")
+    parser = argparse.ArgumentParser(
+        prog="python -m wavehil.app.tlog", description="Read .tlog files written by wavehil (or any MAVLink tlog)."
+    )
     _add_actions(parser)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     return args.func(args)

@@ -32,8 +32,16 @@ def dashboard_command(args) -> list[str]:
     calling process (the launcher) as ``--parent-pid``: the dashboard stops when it
     dies (:mod:`wavehil.shared.supervision`).
     """
-    cmd = [sys.executable, "-m", "wavehil", "dashboard", "--vehicle-id", str(args.vehicle_id),
-           "--base-port", str(args.base_port)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "wavehil",
+        "dashboard",
+        "--vehicle-id",
+        str(args.vehicle_id),
+        "--base-port",
+        str(args.base_port),
+    ]
     for ep in getattr(args, "connect", None) or []:
         cmd += ["--connect", ep]
     if getattr(args, "zenoh_mode", "peer") != "peer":

@@ -40,8 +40,13 @@ from .model import Snapshot
 from .waypoints import PRESET_DWELL_S, WaypointRunner, preset_waypoints
 from .widgets import Plot, TextPanel
 
-PAGES = (("flight", "Flight"), ("link", "Link"), ("passivity", "Passivity"), ("command", "Command"),
-         ("faults", "Faults"))
+PAGES = (
+    ("flight", "Flight"),
+    ("link", "Link"),
+    ("passivity", "Passivity"),
+    ("command", "Command"),
+    ("faults", "Faults"),
+)
 NUDGE_M = 0.5
 NUDGE_YAW_DEG = 15.0
 DELAY_STEP_MS = 50.0
@@ -87,23 +92,54 @@ KEYMAP: tuple[tuple[str, str, str, str], ...] = (
     ("A", "acknowledge", "acknowledge the latched passivity alarm (re-arms it)", ""),
 )
 
-_NO_FORM_ACTIONS = {"nudge", "home", "preset", "add_waypoint", "fly_waypoints", "clear_waypoints",
-                    "stop_trajectory", "cycle_direction", "delay_step", "burst", "blackout", "reset_link",
-                    "toggle_controller", "acknowledge", "page", "pause", "edit_setpoint", "edit_impairment",
-                    "help"}
+_NO_FORM_ACTIONS = {
+    "nudge",
+    "home",
+    "preset",
+    "add_waypoint",
+    "fly_waypoints",
+    "clear_waypoints",
+    "stop_trajectory",
+    "cycle_direction",
+    "delay_step",
+    "burst",
+    "blackout",
+    "reset_link",
+    "toggle_controller",
+    "acknowledge",
+    "page",
+    "pause",
+    "edit_setpoint",
+    "edit_impairment",
+    "help",
+}
 
 
 def _display_key(keys: str) -> str:
-    names = {"question_mark": "?", "right_square_bracket": "]", "left_square_bracket": "[", "plus": "+",
-             "minus": "-", "up": "↑", "down": "↓", "left": "←", "right": "→", "pageup": "PgUp",
-             "pagedown": "PgDn", "escape": "Esc", "f1": "F1", "ctrl+c": "Ctrl+C", "A": "Shift+A"}
+    names = {
+        "question_mark": "?",
+        "right_square_bracket": "]",
+        "left_square_bracket": "[",
+        "plus": "+",
+        "minus": "-",
+        "up": "↑",
+        "down": "↓",
+        "left": "←",
+        "right": "→",
+        "pageup": "PgUp",
+        "pagedown": "PgDn",
+        "escape": "Esc",
+        "f1": "F1",
+        "ctrl+c": "Ctrl+C",
+        "A": "Shift+A",
+    }
     return " / ".join(names.get(k, k) for k in keys.split(","))
 
 
 def keymap_rows() -> list[tuple[str, str]]:
     """(keys as typed, what they do) for every binding, plus the form keys."""
     rows = [(_display_key(k), d) for k, _, d, _ in KEYMAP]
-    at = 1 + next(i for i, (k, *_) in enumerate(KEYMAP) if k == "s")   # the form keys follow "s"
+    at = 1 + next(i for i, (k, *_) in enumerate(KEYMAP) if k == "s")  # the form keys follow "s"
     rows.insert(at, ("Enter", "in a form: send the setpoint / apply the impairment / start the blackout"))
     rows.insert(at + 1, ("Tab / Shift+Tab", "next / previous form field"))
     return rows
@@ -129,9 +165,12 @@ def help_text() -> Text:
     for k, d in keymap_rows():
         table.append(f"{k:>15}  ", style="bold cyan")
         table.append(d + "\n")
-    table.append("\nYaw is typed in degrees; positions are NED metres (D < 0 is up). Setpoints are checked "
-                 "against the geofence, altitude band and step limit before they are sent; the ground station "
-                 "checks them again.", style="dim")
+    table.append(
+        "\nYaw is typed in degrees; positions are NED metres (D < 0 is up). Setpoints are checked "
+        "against the geofence, altitude band and step limit before they are sent; the ground station "
+        "checks them again.",
+        style="dim",
+    )
     return table
 
 
@@ -167,9 +206,16 @@ class DashboardApp(App):
     VERTICAL_BREAKPOINTS = [(0, "-short"), (40, "-tall")]
     BINDINGS = [Binding(k, a, label or d, show=bool(label)) for k, a, d, label in KEYMAP]
 
-    def __init__(self, feed, limits: SetpointLimits | None = None, home=(0.0, 0.0, 0.0, 0.0),
-                 dwell_scale: float = 1.0, handle_signals: bool = False, clock=time.monotonic,
-                 record_frames: bool = False) -> None:
+    def __init__(
+        self,
+        feed,
+        limits: SetpointLimits | None = None,
+        home=(0.0, 0.0, 0.0, 0.0),
+        dwell_scale: float = 1.0,
+        handle_signals: bool = False,
+        clock=time.monotonic,
+        record_frames: bool = False,
+    ) -> None:
         super().__init__()
         self.feed = feed
         self.keys = feed.keys
@@ -183,8 +229,8 @@ class DashboardApp(App):
         self.page = "flight"
         self.snapshot = Snapshot(vehicle_id=feed.keys.vehicle_id)
         self.latest = self.snapshot
-        self.updates = 0            # snapshots shown
-        self.received_updates = 0   # SnapshotReady messages handled
+        self.updates = 0  # snapshots shown
+        self.received_updates = 0  # SnapshotReady messages handled
         self.last_link_cmd: dict[str, str] = {}
         self.message: tuple[str, bool] = ("", False)
         self.requested_controller = ""
@@ -245,7 +291,7 @@ class DashboardApp(App):
                     yield TextPanel(id="sp-info", classes="msg")
                 yield TextPanel(id="waypoints", classes="panel")
                 yield TextPanel(id="mode", classes="panel")
-                yield TextPanel(id="faults-wide", classes="panel")   # the full layout's page 5
+                yield TextPanel(id="faults-wide", classes="panel")  # the full layout's page 5
             with Vertical(id="page-faults", classes="page"):
                 yield TextPanel(id="faults", classes="panel")
         yield Footer()
@@ -266,11 +312,22 @@ class DashboardApp(App):
 
     def on_mount(self) -> None:
         self._main = self.screen
-        titles = {"vehicle": "Vehicle", "track": "N–E map", "series": "N E D ψ vs setpoint (30 s)",
-                  "link": "Link per direction", "impair": "Impairments → shim", "ledger": "Passivity ledgers",
-                  "alarm": "Alarm", "procs": "Processes", "events": "Events", "sp-panel": "Setpoint",
-                  "waypoints": "Waypoints & presets", "mode": "Controller", "faults": "Fault history",
-                  "faults-wide": "Fault history"}
+        titles = {
+            "vehicle": "Vehicle",
+            "track": "N–E map",
+            "series": "N E D ψ vs setpoint (30 s)",
+            "link": "Link per direction",
+            "impair": "Impairments → shim",
+            "ledger": "Passivity ledgers",
+            "alarm": "Alarm",
+            "procs": "Processes",
+            "events": "Events",
+            "sp-panel": "Setpoint",
+            "waypoints": "Waypoints & presets",
+            "mode": "Controller",
+            "faults": "Fault history",
+            "faults-wide": "Fault history",
+        }
         for wid, title in titles.items():
             self._q(f"#{wid}").border_title = title
         self._q("#impair").border_subtitle = "i edit · u dir · +/- delay · g burst · b blackout · n reset"
@@ -304,8 +361,16 @@ class DashboardApp(App):
         from rich.console import Console
 
         width, height = self.size
-        console = Console(width=width, height=height, file=io.StringIO(), force_terminal=True,
-                          color_system=None, record=True, legacy_windows=False, safe_box=False)
+        console = Console(
+            width=width,
+            height=height,
+            file=io.StringIO(),
+            force_terminal=True,
+            color_system=None,
+            record=True,
+            legacy_windows=False,
+            safe_box=False,
+        )
         console.print(self.screen._compositor.render_update(full=True, screen_stack=self._background_screens))
         return console.export_text()
 
@@ -389,8 +454,11 @@ class DashboardApp(App):
         cur = self.commands.current_setpoint(snap.setpoint, self.clock())
         info = Text(no_wrap=True, overflow="ellipsis")
         info.append(f"now {cur[0]:+.2f} {cur[1]:+.2f} {cur[2]:+.2f} {math.degrees(cur[3]):+.0f}°", style="yellow")
-        info.append(f"  fence {lim.geofence_m:g} m  alt {lim.min_altitude_m:g}..{lim.max_altitude_m:g} m  "
-                    f"step ≤ {lim.max_step_m:g} m", style="dim")
+        info.append(
+            f"  fence {lim.geofence_m:g} m  alt {lim.min_altitude_m:g}..{lim.max_altitude_m:g} m  "
+            f"step ≤ {lim.max_step_m:g} m",
+            style="dim",
+        )
         self._put("#sp-info", info)
         r = self.runner
         self._put("#waypoints", views.waypoint_panel(r.waypoints, r.index, r.name or "waypoints", r.dwell_s))
@@ -441,7 +509,7 @@ class DashboardApp(App):
         for name, _ in PAGES:
             self._q(f"#page-{name}").set_class(name == page, "-current")
         self._refresh_all(self.snapshot)
-        self.call_after_refresh(lambda: self._refresh_all(self.snapshot))   # panels sized to the new page
+        self.call_after_refresh(lambda: self._refresh_all(self.snapshot))  # panels sized to the new page
 
     def action_page(self, page: str) -> None:
         self._show_page(page)
@@ -545,8 +613,10 @@ class DashboardApp(App):
             return
         now = self.clock()
         k = self.runner.index
-        if not self._send_setpoint(lambda: self.commands.setpoint(wp, self.commands.current_setpoint(
-                self.snapshot.setpoint, now), now), f"{self.runner.name} {k + 1}:"):
+        if not self._send_setpoint(
+            lambda: self.commands.setpoint(wp, self.commands.current_setpoint(self.snapshot.setpoint, now), now),
+            f"{self.runner.name} {k + 1}:",
+        ):
             self._stop_trajectory()
         self._refresh_all(self.snapshot)
 
@@ -567,8 +637,11 @@ class DashboardApp(App):
     def action_add_waypoint(self) -> None:
         try:
             value = self.form_setpoint()
-            prev = self.runner.waypoints[-1] if self.runner.name == "waypoints" and self.runner.waypoints else \
-                self.commands.current_setpoint(self.snapshot.setpoint, self.clock())
+            prev = (
+                self.runner.waypoints[-1]
+                if self.runner.name == "waypoints" and self.runner.waypoints
+                else self.commands.current_setpoint(self.snapshot.setpoint, self.clock())
+            )
             value = self.commands.check_setpoint(value, prev)
         except ValueError as exc:
             self.notify_error("#sp-msg", str(exc))
@@ -604,7 +677,7 @@ class DashboardApp(App):
             self.notify_error("#imp-msg", str(exc))
             return
         self._publish(cmd)
-        for d in (("up", "down") if self.direction == "both" else (self.direction,)):
+        for d in ("up", "down") if self.direction == "both" else (self.direction,):
             self.last_link_cmd[d] = text
         self._set_msg("#imp-msg", f"✓ {self.direction}: {text}")
         self._refresh_all(self.snapshot)
@@ -621,12 +694,15 @@ class DashboardApp(App):
 
     def submit_impairment(self) -> None:
         def build():
-            imp = parse_impairment(self._q("#imp-delay", Input).value,
-                                   self._q("#imp-jitter", Input).value,
-                                   self._q("#imp-loss", Input).value)
+            imp = parse_impairment(
+                self._q("#imp-delay", Input).value,
+                self._q("#imp-jitter", Input).value,
+                self._q("#imp-loss", Input).value,
+            )
             self._pending_text = " ".join(
                 f"{k.replace('_ms', '')} {v * 100:g}%" if k == "loss" else f"{k.replace('_ms', '')} {v:g}ms"
-                for k, v in imp.fields().items())
+                for k, v in imp.fields().items()
+            )
             return self.commands.impairment(self.direction, imp)
 
         self._pending_text = ""
@@ -692,11 +768,19 @@ def add_dashboard_flags(p) -> None:
     g.add_argument("--rate-hz", type=float, default=10.0, metavar="HZ", help="redraw rate bound (default 10)")
     g.add_argument("--geofence-m", type=float, default=50.0, help="setpoint geofence radius [m] (default 50)")
     g.add_argument("--max-altitude-m", type=float, default=30.0, help="highest setpoint altitude [m] (default 30)")
-    g.add_argument("--min-altitude-m", type=float, default=-5.0,
-                   help="lowest setpoint altitude [m] (default -5, as the ground station)")
+    g.add_argument(
+        "--min-altitude-m",
+        type=float,
+        default=-5.0,
+        help="lowest setpoint altitude [m] (default -5, as the ground station)",
+    )
     g.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m] (default 20)")
-    g.add_argument("--home", default="0,0,0,0", metavar="N,E,D,YAW",
-                   help="'go home' setpoint: NED metres and yaw in radians (default 0,0,0,0)")
+    g.add_argument(
+        "--home",
+        default="0,0,0,0",
+        metavar="N,E,D,YAW",
+        help="'go home' setpoint: NED metres and yaw in radians (default 0,0,0,0)",
+    )
 
 
 def _home(text: str):
@@ -720,8 +804,12 @@ def run_dashboard(args) -> int:
     """
     try:
         keys = Keys(args.vehicle_id)
-        limits = SetpointLimits(getattr(args, "geofence_m", 50.0), getattr(args, "max_altitude_m", 30.0),
-                                getattr(args, "min_altitude_m", -5.0), getattr(args, "max_step_m", 20.0))
+        limits = SetpointLimits(
+            getattr(args, "geofence_m", 50.0),
+            getattr(args, "max_altitude_m", 30.0),
+            getattr(args, "min_altitude_m", -5.0),
+            getattr(args, "max_step_m", 20.0),
+        )
         home = _home(getattr(args, "home", "0,0,0,0"))
         rate = float(getattr(args, "rate_hz", 10.0))
         if not (math.isfinite(rate) and 0 < rate <= 60):
@@ -747,9 +835,12 @@ def main(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("dashboard", help="terminal dashboard of a running system (Zenoh)",
-                       description="Live view and operator controls of a running wavehil system: vehicle, "
-                                   "tracking, link, passivity; setpoints, presets, impairments, controller.")
+    p = sub.add_parser(
+        "dashboard",
+        help="terminal dashboard of a running system (Zenoh)",
+        description="Live view and operator controls of a running wavehil system: vehicle, "
+        "tracking, link, passivity; setpoints, presets, impairments, controller.",
+    )
     add_dashboard_flags(p)
     add_transport_flags(p)
     add_signing_flags(p)

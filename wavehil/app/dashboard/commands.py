@@ -14,11 +14,20 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.mavcodes import direction_code
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.transport import Keys
+
+__all__ = [
+    "Commands",
+    "Impairment",
+    "Publisher",
+    "RecordingPublisher",
+    "parse_blackout",
+    "parse_impairment",
+    "parse_setpoint_fields",
+]
 
 
 class Publisher(Protocol):
@@ -72,11 +81,14 @@ class Impairment:
 
     delay_ms: float | None = None
     jitter_ms: float | None = None
-    loss: float | None = None          # probability 0..1 (typed as %)
+    loss: float | None = None  # probability 0..1 (typed as %)
 
     def fields(self) -> dict:
-        return {k: v for k, v in (("delay_ms", self.delay_ms), ("jitter_ms", self.jitter_ms),
-                                  ("loss", self.loss)) if v is not None}
+        return {
+            k: v
+            for k, v in (("delay_ms", self.delay_ms), ("jitter_ms", self.jitter_ms), ("loss", self.loss))
+            if v is not None
+        }
 
 
 MAX_DELAY_MS = 10000.0
@@ -93,9 +105,11 @@ def parse_impairment(delay_ms: str = "", jitter_ms: str = "", loss_pct: str = ""
         or when every field is empty.
     """
     out = {}
-    for label, text, hi, key, scale in (("delay", delay_ms, MAX_DELAY_MS, "delay_ms", 1.0),
-                                        ("jitter", jitter_ms, MAX_DELAY_MS, "jitter_ms", 1.0),
-                                        ("loss %", loss_pct, 100.0, "loss", 0.01)):
+    for label, text, hi, key, scale in (
+        ("delay", delay_ms, MAX_DELAY_MS, "delay_ms", 1.0),
+        ("jitter", jitter_ms, MAX_DELAY_MS, "jitter_ms", 1.0),
+        ("loss %", loss_pct, 100.0, "loss", 0.01),
+    ):
         if str(text).strip():
             x = _number(label, text)
             if not 0.0 <= x <= hi:
@@ -133,14 +147,19 @@ class Commands:
         "Go home" target (validated like any setpoint).
     """
 
-    def __init__(self, keys: Keys, limits: SetpointLimits | None = None,
-                 home=(0.0, 0.0, 0.0, 0.0), endpoint: MavEndpoint | None = None) -> None:
+    def __init__(
+        self,
+        keys: Keys,
+        limits: SetpointLimits | None = None,
+        home=(0.0, 0.0, 0.0, 0.0),
+        endpoint: MavEndpoint | None = None,
+    ) -> None:
         self.keys = keys
         self.limits = limits or SetpointLimits(min_altitude_m=-5.0)
         self.home = tuple(float(x) for x in home)
         # ``endpoint``: one with a signer when the system signs (see wavehil.shared.signing)
         self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
-        self.commanded: tuple | None = None   # last setpoint we sent
+        self.commanded: tuple | None = None  # last setpoint we sent
         self.commanded_t = -math.inf
 
     def current_setpoint(self, reported, now: float, fresh_s: float = 2.0) -> tuple:
@@ -175,8 +194,7 @@ class Commands:
 
     def link(self, direction: str, **fields) -> tuple[str, bytes]:
         """WAVEHIL_LINK_CONFIG for ``direction`` (up, down, both) changing only ``fields``."""
-        frame = self.ep.link_config(vehicle_id=self.keys.vehicle_id, direction=direction_code(direction),
-                                    **fields)
+        frame = self.ep.link_config(vehicle_id=self.keys.vehicle_id, direction=direction_code(direction), **fields)
         return self.keys.netem_control, frame
 
     def impairment(self, direction: str, imp: Impairment) -> tuple[str, bytes]:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from wavehil.shared.signing_setup import OFF
 from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
@@ -80,8 +80,14 @@ class FeedPump:
         Deliver at least this often even when nothing changed (ages, staleness).
     """
 
-    def __init__(self, state: DashboardState, inbox, presence: Callable[[], set] | None = None,
-                 rate_hz: float = 10.0, idle_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        state: DashboardState,
+        inbox,
+        presence: Callable[[], set] | None = None,
+        rate_hz: float = 10.0,
+        idle_s: float = 1.0,
+    ) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         self.state = state
@@ -200,14 +206,14 @@ class _FeedBase:
 class QueueFeed(_FeedBase):
     """A feed from a plain queue (tests, synthetic benchmarks); records what is published."""
 
-    def __init__(self, keys: Keys | None = None, rate_hz: float = 10.0, presence=None, threaded: bool = True,
-                 **state_kw) -> None:
+    def __init__(
+        self, keys: Keys | None = None, rate_hz: float = 10.0, presence=None, threaded: bool = True, **state_kw
+    ) -> None:
         self.keys = keys or Keys(1)
         self.threaded = threaded
         self.inbox: queue.Queue = queue.Queue()  # see wavehil.shared.transport.Node.inbox
         self.roles = set(presence or ())
-        self.pump = FeedPump(DashboardState(self.keys.vehicle_id, **state_kw), self.inbox,
-                             lambda: self.roles, rate_hz)
+        self.pump = FeedPump(DashboardState(self.keys.vehicle_id, **state_kw), self.inbox, lambda: self.roles, rate_hz)
         self.recorder = RecordingPublisher()
         self.closed = False
 
@@ -237,8 +243,7 @@ class ZenohFeed(_FeedBase):
     ``netem/control``.
     """
 
-    def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, signing=None,
-                 **state_kw) -> None:
+    def __init__(self, keys: Keys, transport: TransportConfig, rate_hz: float = 10.0, signing=None, **state_kw) -> None:
         self.keys = keys
         signing = signing or OFF
         #: signs setpoints, mode switches and link configs (``Commands`` builds with it)
@@ -250,8 +255,9 @@ class ZenohFeed(_FeedBase):
                 self.node.subscribe(key)
             self.node.watch_presence()
             self._pubs = {key: self.node.publisher(key) for key in (keys.setpoint, keys.mode, keys.netem_control)}
-            self.pump = FeedPump(DashboardState(keys.vehicle_id, **state_kw), self.node.inbox,
-                                 self.node.presence.snapshot, rate_hz)
+            self.pump = FeedPump(
+                DashboardState(keys.vehicle_id, **state_kw), self.node.inbox, self.node.presence.snapshot, rate_hz
+            )
         except BaseException:
             self.node.close()
             raise

@@ -78,22 +78,14 @@ from wavehil.shared.receivers import ReceiverPolicy
 
 __all__ = [
     "AlarmLatch",
-    "Commands",
     "DashboardState",
     "FaultEvent",
     "LedgerCheck",
     "LedgerView",
     "LinkView",
-    "Publisher",
-    "RecordingPublisher",
     "Ring",
     "SERIES_COLUMNS",
     "Snapshot",
-    "WaypointRunner",
-    "parse_impairment",
-    "parse_setpoint_fields",
-    "preset_waypoints",
-    "PRESETS",
 ]
 
 #: Columns of :attr:`Snapshot.series`: vehicle time [s], position N, E, D [m], yaw [rad],
@@ -165,19 +157,19 @@ class Ring:
         cap = self._buf.shape[0]
         start = (self._next - n) % cap
         if start + n <= cap:
-            return self._buf[start:start + n].copy()
-        return np.concatenate((self._buf[start:], self._buf[:(start + n) - cap]))
+            return self._buf[start : start + n].copy()
+        return np.concatenate((self._buf[start:], self._buf[: (start + n) - cap]))
 
 
 # --------------------------------------------------------------------------- alarm + ledgers
 @dataclass(frozen=True)
 class AlarmView:
     latched: bool = False
-    first: str = ""          # text of the first violation since the last acknowledgement
+    first: str = ""  # text of the first violation since the last acknowledgement
     first_t: float = math.nan  # receipt time of that violation (monotonic s)
     last: str = ""
-    count: int = 0           # violations since start (never reset)
-    acknowledged: int = 0    # how many times the operator acknowledged
+    count: int = 0  # violations since start (never reset)
+    acknowledged: int = 0  # how many times the operator acknowledged
 
 
 class AlarmLatch:
@@ -208,13 +200,13 @@ class LedgerView:
     """Energy ledger of one direction as last reported."""
 
     direction: str
-    sent: float = math.nan       # sender's cumulative E_s
-    known: float = math.nan      # largest E_s the receiver has seen
-    emitted: float = math.nan    # receiver's cumulative emitted energy
-    checked: bool = False        # receiver ledger currently checked (passive loop, passive receiver)
-    receiver: str = ""           # receiver policy of the receiving process
-    checks: int = 0              # checks done so far
-    baseline: float = 0.0        # E_e when the receiver was last rebuilt (mode switch), else 0
+    sent: float = math.nan  # sender's cumulative E_s
+    known: float = math.nan  # largest E_s the receiver has seen
+    emitted: float = math.nan  # receiver's cumulative emitted energy
+    checked: bool = False  # receiver ledger currently checked (passive loop, passive receiver)
+    receiver: str = ""  # receiver policy of the receiving process
+    checks: int = 0  # checks done so far
+    baseline: float = 0.0  # E_e when the receiver was last rebuilt (mode switch), else 0
 
     @property
     def margin(self) -> float:
@@ -254,8 +246,9 @@ class LedgerCheck:
         """The dashboard just asked for a mode switch: re-baseline for a while."""
         self._rebaseline_until = t + self.rebaseline_s
 
-    def receiver(self, t: float, controller: str, receiver: str, epsilon: float,
-                 known: float, emitted: float) -> list[str]:
+    def receiver(
+        self, t: float, controller: str, receiver: str, epsilon: float, known: float, emitted: float
+    ) -> list[str]:
         """Status of the receiving process; returns violation texts (empty if fine)."""
         out: list[str] = []
         mode = (controller, receiver, round(float(epsilon), 6))
@@ -273,8 +266,15 @@ class LedgerCheck:
                 out.append(f"{self.direction} receiver emitted {emitted - self._baseline:.6g} > known {known:.6g}")
         if math.isfinite(known):
             self._pending.append((t, known))
-        self.view = replace(self.view, known=known, emitted=emitted, checked=checked, receiver=receiver,
-                            checks=checks, baseline=self._baseline)
+        self.view = replace(
+            self.view,
+            known=known,
+            emitted=emitted,
+            checked=checked,
+            receiver=receiver,
+            checks=checks,
+            baseline=self._baseline,
+        )
         return out
 
     def sender(self, t: float, sent: float) -> list[str]:
@@ -312,15 +312,15 @@ class LinkView:
     delay_p50_ms: float = math.nan
     delay_p99_ms: float = math.nan
     delay_mean_ms: float = math.nan
-    delay_ms: float = math.nan     # configured
-    jitter_ms: float = math.nan    # configured
-    loss: float = math.nan         # configured mean loss (GE mean when a GE model is set)
+    delay_ms: float = math.nan  # configured
+    jitter_ms: float = math.nan  # configured
+    loss: float = math.nan  # configured mean loss (GE mean when a GE model is set)
     blackout_active: bool = False
     loss_dropped: int = 0
     blackout_dropped: int = 0
     queue_dropped: int = 0
     loss_window: float = math.nan  # measured drop fraction over the last ~5 s
-    t_s: float = math.nan          # shim clock
+    t_s: float = math.nan  # shim clock
 
     @property
     def loss_total(self) -> float:
@@ -330,10 +330,10 @@ class LinkView:
 class FaultEvent(NamedTuple):
     """One entry of the fault history: a transition, not a state."""
 
-    t: float                 # receipt time (monotonic s, the clock of Snapshot.now)
-    vehicle_t_s: float       # vehicle clock then (NaN before the vehicle was heard)
+    t: float  # receipt time (monotonic s, the clock of Snapshot.now)
+    vehicle_t_s: float  # vehicle clock then (NaN before the vehicle was heard)
     text: str
-    level: str = "warning"   # "error", "warning" or "ok" (a recovery)
+    level: str = "warning"  # "error", "warning" or "ok" (a recovery)
 
 
 @dataclass(frozen=True)
@@ -344,19 +344,19 @@ class Snapshot:
     version: int = 0
     vehicle_id: int = 1
     presence: frozenset = frozenset()
-    heard_age_s: dict = field(default_factory=dict)   # source -> seconds since its last message
-    health: dict = field(default_factory=dict)        # role -> StallWatch state: waiting, running, stalled, gone
+    heard_age_s: dict = field(default_factory=dict)  # source -> seconds since its last message
+    health: dict = field(default_factory=dict)  # role -> StallWatch state: waiting, running, stalled, gone
     # vehicle
-    vehicle_t_s: float = math.nan                     # vehicle clock of the newest position
-    position: tuple = (math.nan,) * 3                 # N, E, D [m]
-    velocity: tuple = (math.nan,) * 3                 # m/s
-    attitude: tuple = (math.nan,) * 3                 # roll, pitch, yaw [rad]
-    thrust: tuple = NAN4                              # T1..T4 [N]
-    saturated: int = 0                                # bitmask
+    vehicle_t_s: float = math.nan  # vehicle clock of the newest position
+    position: tuple = (math.nan,) * 3  # N, E, D [m]
+    velocity: tuple = (math.nan,) * 3  # m/s
+    attitude: tuple = (math.nan,) * 3  # roll, pitch, yaw [rad]
+    thrust: tuple = NAN4  # T1..T4 [N]
+    saturated: int = 0  # bitmask
     thrust_max_n: float = 3.07
     verdict: str = ""
     # loop
-    controller: str = ""                              # vehicle's loop ("" until heard)
+    controller: str = ""  # vehicle's loop ("" until heard)
     ground_controller: str = ""
     receiver_down: str = ""
     receiver_up: str = ""
@@ -368,18 +368,18 @@ class Snapshot:
     step_late_p99_us: float = math.nan
     storage: float = math.nan
     lemma1_margin: float = math.nan
-    setpoint: tuple | None = None                     # ground station's current setpoint (rad yaw)
+    setpoint: tuple | None = None  # ground station's current setpoint (rad yaw)
     ground_rejected: int = 0
-    failsafe: str = ""                                # "none", "hold", "rtl", "land"; "" = not reported
-    link_silence_s: float = math.nan                  # vehicle: seconds since the last downlink sample
+    failsafe: str = ""  # "none", "hold", "rtl", "land"; "" = not reported
+    link_silence_s: float = math.nan  # vehicle: seconds since the last downlink sample
     # series, links, ledgers, alarm, events
     series: np.ndarray = field(default_factory=lambda: np.zeros((0, len(SERIES_COLUMNS))))
-    links: dict = field(default_factory=dict)         # "up"/"down" -> LinkView
-    ledgers: dict = field(default_factory=dict)       # "up"/"down" -> LedgerView
+    links: dict = field(default_factory=dict)  # "up"/"down" -> LinkView
+    ledgers: dict = field(default_factory=dict)  # "up"/"down" -> LedgerView
     alarm: AlarmView = AlarmView()
     lemma_checks: int = 0
     events: tuple = ()
-    faults: tuple = ()                                # FaultEvent, oldest first
+    faults: tuple = ()  # FaultEvent, oldest first
     parse_rejects: int = 0
     received: int = 0
 
@@ -410,11 +410,17 @@ class DashboardState:
     LEMMA_TOL = 1e-6
     SATURATION_WINDOW_S = 3.0
     FAULTS_KEPT = 50
-    REJECTED_EVERY_S = 1.0   # the ground's rejected counter goes into the history at most this often
+    REJECTED_EVERY_S = 1.0  # the ground's rejected counter goes into the history at most this often
 
-    def __init__(self, vehicle_id: int = 1, capacity: int = 6000, window_s: float = 30.0,
-                 thrust_max_n: float = 3.07, endpoint: MavEndpoint | None = None,
-                 stall_after_s: float = DEFAULT_STALL_AFTER_S) -> None:
+    def __init__(
+        self,
+        vehicle_id: int = 1,
+        capacity: int = 6000,
+        window_s: float = 30.0,
+        thrust_max_n: float = 3.07,
+        endpoint: MavEndpoint | None = None,
+        stall_after_s: float = DEFAULT_STALL_AFTER_S,
+    ) -> None:
         self.vehicle_id = int(vehicle_id)
         # ``endpoint``: one with a verifier when the system signs (see wavehil.shared.signing)
         self.ep = endpoint if endpoint is not None else MavEndpoint(system_id=255, component_id=192)
@@ -430,25 +436,45 @@ class DashboardState:
         self.events: deque = deque(maxlen=8)
         self.faults: deque = deque(maxlen=self.FAULTS_KEPT)
         self.lemma_checks = 0
-        self._t = math.nan                        # latest receipt / presence time
-        self._vehicle_clock = math.nan            # latest vehicle time of any vehicle message
-        self._failsafe_since = math.nan           # vehicle time the failsafe engaged
-        self._running: dict[str, bool] = {}       # role -> its ".running" token is up
+        self._t = math.nan  # latest receipt / presence time
+        self._vehicle_clock = math.nan  # latest vehicle time of any vehicle message
+        self._failsafe_since = math.nan  # vehicle time the failsafe engaged
+        self._running: dict[str, bool] = {}  # role -> its ".running" token is up
         self.health = StallWatch(ROLES_SHOWN, stall_after_s)
-        self._gone: set[str] = set()              # roles whose session loss is in the history
-        self._stall_hidden: set[str] = set()      # roles silent because their loop stopped (not a stall)
-        self._blackout_start: dict[str, tuple[float, int]] = {}   # direction -> (shim time, blackout_dropped)
+        self._gone: set[str] = set()  # roles whose session loss is in the history
+        self._stall_hidden: set[str] = set()  # roles silent because their loop stopped (not a stall)
+        self._blackout_start: dict[str, tuple[float, int]] = {}  # direction -> (shim time, blackout_dropped)
         self._rejected_reported: int | None = None
         self._rejected_t = -math.inf
         self._ack_requested = False
         self._switch_requested: float | None = None
         self._last_saturation_t = -math.inf
-        self._v = dict(position=(math.nan,) * 3, velocity=(math.nan,) * 3, attitude=(math.nan,) * 3,
-                       vehicle_t_s=math.nan, thrust=NAN4, saturated=0, verdict="", controller="",
-                       receiver_down="", epsilon=math.nan, period_ms=math.nan, model="", playout_d=0, steps=0,
-                       step_late_p99_us=math.nan, storage=math.nan, lemma1_margin=math.nan,
-                       ground_controller="", receiver_up="", setpoint=None, ground_rejected=0,
-                       failsafe="", link_silence_s=math.nan, thrust_max_n=float(thrust_max_n))
+        self._v = dict(
+            position=(math.nan,) * 3,
+            velocity=(math.nan,) * 3,
+            attitude=(math.nan,) * 3,
+            vehicle_t_s=math.nan,
+            thrust=NAN4,
+            saturated=0,
+            verdict="",
+            controller="",
+            receiver_down="",
+            epsilon=math.nan,
+            period_ms=math.nan,
+            model="",
+            playout_d=0,
+            steps=0,
+            step_late_p99_us=math.nan,
+            storage=math.nan,
+            lemma1_margin=math.nan,
+            ground_controller="",
+            receiver_up="",
+            setpoint=None,
+            ground_rejected=0,
+            failsafe="",
+            link_silence_s=math.nan,
+            thrust_max_n=float(thrust_max_n),
+        )
 
     # ------------------------------------------------------------------ requests from the UI thread
     def acknowledge(self) -> None:
@@ -484,14 +510,14 @@ class DashboardState:
         if t is not None:
             self._t = t
         t = self._t
-        self._poll_health(t)                     # silences up to now, judged with the tokens known so far
+        self._poll_health(t)  # silences up to now, judged with the tokens known so far
         if roles == self.presence:
             return
         before, self.presence = self.presence, roles
         self.version += 1
         self.health.presence(roles, t)
         session_events = {}
-        for event in self.health.poll(t):        # gone / returned (stalls were polled just above)
+        for event in self.health.poll(t):  # gone / returned (stalls were polled just above)
             if event.kind in ("gone", "returned"):
                 session_events[event.role] = event
             else:
@@ -501,21 +527,21 @@ class DashboardState:
             session = role in roles
             event = session_events.get(role)
             was = self._running.get(role)
-            if was is not None or running:       # not running yet: its first start is not a fault
+            if was is not None or running:  # not running yet: its first start is not a fault
                 self._running[role] = running
             running_again = was is False and running
             if event is not None and event.kind == "gone":
                 self._health_event(event)
             elif was is not None and role in before and not session:
-                self._health_event(HealthEvent(t, role, "gone"))   # not heard since: StallWatch had no say
+                self._health_event(HealthEvent(t, role, "gone"))  # not heard since: StallWatch had no say
             if session:
                 self._gone.discard(role)
             if event is not None and event.kind == "returned" and not running_again:
-                self._health_event(event)        # the session is back, its loop not yet
+                self._health_event(event)  # the session is back, its loop not yet
             if running_again:
                 self._fault(t, f"{role} running again", "ok")
-                if role in self._stall_hidden:   # judge the restarted loop afresh from now
-                    self.health.heard(role, t)   # (its "back" is dropped: the stall was never shown)
+                if role in self._stall_hidden:  # judge the restarted loop afresh from now
+                    self.health.heard(role, t)  # (its "back" is dropped: the stall was never shown)
             elif was and not running and session:
                 self._fault(t, f"{role} stopped (running token lost, session up)", "error")
 
@@ -527,7 +553,7 @@ class DashboardState:
         """A StallWatch transition into the history (at most one entry per transition)."""
         role = event.role
         if event.kind == "stalled" and f"{role}.running" not in self.presence:
-            self._stall_hidden.add(role)         # its loop stopped (or never said it runs): no stall
+            self._stall_hidden.add(role)  # its loop stopped (or never said it runs): no stall
             return
         if event.kind == "back" and role in self._stall_hidden:
             self._stall_hidden.discard(role)
@@ -544,10 +570,10 @@ class DashboardState:
         """Take one received payload (one or more MAVLink frames) received at monotonic ``t``."""
         self._apply_requests()
         self._t = t
-        self._poll_health(t)          # a silence that ends with this payload was a stall up to now
+        self._poll_health(t)  # a silence that ends with this payload was a stall up to now
         for msg in self.ep.parse(payload):
             self.ingest_message(t, msg)
-        self._poll_health(t)          # ... and its end ("back") goes into the history at once
+        self._poll_health(t)  # ... and its end ("back") goes into the history at once
 
     def ingest_message(self, t: float, msg) -> None:
         kind = msg.get_type()
@@ -599,10 +625,21 @@ class DashboardState:
         v = self._v
         ctrl = _name(controller_name, msg.controller)
         rx = _name(receiver_name, msg.receiver)
-        v.update(controller=ctrl, receiver_down=rx, epsilon=msg.epsilon, period_ms=msg.period_ms,
-                 verdict=_name(verdict_name, msg.verdict), playout_d=msg.playout_d, steps=msg.steps,
-                 step_late_p99_us=msg.step_late_p99_us, storage=msg.storage, lemma1_margin=msg.lemma1_margin,
-                 thrust=tuple(msg.rotor_thrust), saturated=msg.saturated, model=_model_name(msg.model))
+        v.update(
+            controller=ctrl,
+            receiver_down=rx,
+            epsilon=msg.epsilon,
+            period_ms=msg.period_ms,
+            verdict=_name(verdict_name, msg.verdict),
+            playout_d=msg.playout_d,
+            steps=msg.steps,
+            step_late_p99_us=msg.step_late_p99_us,
+            storage=msg.storage,
+            lemma1_margin=msg.lemma1_margin,
+            thrust=tuple(msg.rotor_thrust),
+            saturated=msg.saturated,
+            model=_model_name(msg.model),
+        )
         self._heard("vehicle", t)
         violations = []
         margin = msg.lemma1_margin
@@ -618,8 +655,9 @@ class DashboardState:
             sat = t_vehicle - self._last_saturation_t
             why = f" (rotors saturated {sat:.1f} s before)" if 0 <= sat < self.SATURATION_WINDOW_S else ""
             violations.append(f"Lemma 1 margin {margin:.3g} < 0{why}")
-        violations += self.ledgers["down"].receiver(t, ctrl, rx, msg.epsilon, msg.down_known_energy,
-                                                    msg.down_emitted_energy)
+        violations += self.ledgers["down"].receiver(
+            t, ctrl, rx, msg.epsilon, msg.down_known_energy, msg.down_emitted_energy
+        )
         violations += self.ledgers["up"].sender(t, msg.up_sent_energy)
         self._trip(t, violations)
 
@@ -662,14 +700,13 @@ class DashboardState:
             v["epsilon"] = msg.epsilon
         self._heard("ground", t)
         self._on_rejected(t, msg.rejected)
-        violations = self.ledgers["up"].receiver(t, ctrl, rx, msg.epsilon, msg.up_known_energy,
-                                                 msg.up_emitted_energy)
+        violations = self.ledgers["up"].receiver(t, ctrl, rx, msg.epsilon, msg.up_known_energy, msg.up_emitted_energy)
         violations += self.ledgers["down"].sender(t, msg.down_sent_energy)
         self._trip(t, violations)
 
     def _on_rejected(self, t: float, rejected: int) -> None:
         reported = self._rejected_reported
-        if reported is None or rejected < reported:     # first status, or the ground station restarted
+        if reported is None or rejected < reported:  # first status, or the ground station restarted
             self._rejected_reported = rejected
         elif rejected > reported and t - self._rejected_t >= self.REJECTED_EVERY_S:
             self._fault(t, f"ground rejected +{rejected - reported} frames ({rejected} total)")
@@ -701,13 +738,27 @@ class DashboardState:
                 lost = f" ({dropped} dropped)" if dropped >= 0 else ""
                 self._fault(t, f"{name} blackout ended{lasted}{lost}", "ok")
         self.links[d] = LinkView(
-            direction=d, sent=msg.sent, delivered=msg.delivered, dropped=msg.dropped,
-            duplicated=msg.duplicated, reordered=msg.reordered, corrupted=msg.corrupted,
-            in_flight=msg.in_flight, delay_p50_ms=msg.delay_p50_ms, delay_p99_ms=msg.delay_p99_ms,
-            delay_mean_ms=msg.delay_mean_ms, delay_ms=msg.delay_ms, jitter_ms=msg.jitter_ms, loss=msg.loss,
-            blackout_active=bool(msg.blackout_active), loss_dropped=msg.loss_dropped,
-            blackout_dropped=msg.blackout_dropped, queue_dropped=msg.queue_dropped,
-            loss_window=window, t_s=ts)
+            direction=d,
+            sent=msg.sent,
+            delivered=msg.delivered,
+            dropped=msg.dropped,
+            duplicated=msg.duplicated,
+            reordered=msg.reordered,
+            corrupted=msg.corrupted,
+            in_flight=msg.in_flight,
+            delay_p50_ms=msg.delay_p50_ms,
+            delay_p99_ms=msg.delay_p99_ms,
+            delay_mean_ms=msg.delay_mean_ms,
+            delay_ms=msg.delay_ms,
+            jitter_ms=msg.jitter_ms,
+            loss=msg.loss,
+            blackout_active=bool(msg.blackout_active),
+            loss_dropped=msg.loss_dropped,
+            blackout_dropped=msg.blackout_dropped,
+            queue_dropped=msg.queue_dropped,
+            loss_window=window,
+            t_s=ts,
+        )
         self._heard("netem", t)
 
     def _on_statustext(self, t, msg):
@@ -735,13 +786,23 @@ class DashboardState:
             rows = rows[rows[:, 0] >= t_last - self.window_s]
         v = self._v
         return Snapshot(
-            now=now, version=self.version, vehicle_id=self.vehicle_id, presence=self.presence,
+            now=now,
+            version=self.version,
+            vehicle_id=self.vehicle_id,
+            presence=self.presence,
             heard_age_s={k: now - t for k, t in self.heard.items()},
             health={r: self.health.state(r) for r in self.health.roles},
-            series=rows, links=dict(self.links),
-            ledgers={d: c.view for d, c in self.ledgers.items()}, alarm=self.alarm.view,
-            lemma_checks=self.lemma_checks, events=tuple(self.events), faults=tuple(self.faults),
-            parse_rejects=self.ep.rejects.total, received=self.ep.received, **v)
+            series=rows,
+            links=dict(self.links),
+            ledgers={d: c.view for d, c in self.ledgers.items()},
+            alarm=self.alarm.view,
+            lemma_checks=self.lemma_checks,
+            events=tuple(self.events),
+            faults=tuple(self.faults),
+            parse_rejects=self.ep.rejects.total,
+            received=self.ep.received,
+            **v,
+        )
 
 
 def _name(fn, code) -> str:

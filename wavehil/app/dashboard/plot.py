@@ -117,7 +117,7 @@ class Canvas:
             codes[mr, mc] = ord(ch)
             owner[mr, mc] = len(styles)
             styles.append(st)
-        styles.append("")                     # index -1: unstyled
+        styles.append("")  # index -1: unstyled
         # forward-fill blank cells with the owner on their left
         cols = np.where(owner >= 0, np.arange(w), 0)
         np.maximum.accumulate(cols, axis=1, out=cols)
@@ -174,8 +174,9 @@ def nice_limits(values, min_span: float, pad: float = 0.1) -> tuple[float, float
     return (mid - half, mid + half)
 
 
-def equal_limits(xs, ys, width_cells: int, height_cells: int, min_span: float = 2.0,
-                 pad: float = 0.1) -> tuple[tuple[float, float], tuple[float, float]]:
+def equal_limits(
+    xs, ys, width_cells: int, height_cells: int, min_span: float = 2.0, pad: float = 0.1
+) -> tuple[tuple[float, float], tuple[float, float]]:
     """x and y limits with equal units per braille dot (a square dot is ½ × ¼ cell)."""
     xs = np.asarray(xs, dtype=float)
     ys = np.asarray(ys, dtype=float)

@@ -30,8 +30,14 @@ class SyntheticSystem:
         Shown as the shim's configured values; measured delay is delay_ms + 0.4 ms.
     """
 
-    def __init__(self, vehicle_id: int = 1, setpoint=(1.0, 0.5, -1.0, 0.3), controller: str = "passive",
-                 delay_ms: float = 200.0, loss: float = 0.1) -> None:
+    def __init__(
+        self,
+        vehicle_id: int = 1,
+        setpoint=(1.0, 0.5, -1.0, 0.3),
+        controller: str = "passive",
+        delay_ms: float = 200.0,
+        loss: float = 0.1,
+    ) -> None:
         self.keys = Keys(vehicle_id)
         self.vid = vehicle_id
         self.setpoint = tuple(float(x) for x in setpoint)
@@ -41,10 +47,10 @@ class SyntheticSystem:
         self.veh = MavEndpoint(system_id=vehicle_id, component_id=1)
         self.gnd = MavEndpoint(system_id=255, component_id=190)
         self.net = MavEndpoint(system_id=vehicle_id, component_id=200)
-        self.break_ledger = None   # "up" / "down": make that receiver emit more than it knows
+        self.break_ledger = None  # "up" / "down": make that receiver emit more than it knows
         self.break_lemma = False
-        self.saturated = 0b0100    # rotor 3 at its limit
-        self.failsafe = 0           # WAVEHIL_FAILSAFE code; None: an older vehicle (no extension bytes on the wire)
+        self.saturated = 0b0100  # rotor 3 at its limit
+        self.failsafe = 0  # WAVEHIL_FAILSAFE code; None: an older vehicle (no extension bytes on the wire)
         self.link_silence_s = 0.02  # one network period since the last downlink sample
 
     def _state(self, t: float):
@@ -74,38 +80,90 @@ class SyntheticSystem:
             down_emitted = 9.0 * t + 5.0
         hover = 0.5 * 9.81 / 4 * 1.25
         ext = {} if self.failsafe is None else {"failsafe": self.failsafe, "link_silence_s": self.link_silence_s}
-        out.append((key, self.veh.loop_status(
-            time_usec=int(t * 1e6), vehicle_id=self.vid, controller=self.controller,
-            receiver="budget" if self.controller == "passive" else "hold_last", model="exact", verdict="ok",
-            epsilon=6.0, period_ms=20.0, ubar=[0.1, 0.05, -0.1, 0.03], vbar=[n, e, d, yaw],
-            storage=0.5 * (n * n + e * e + d * d) + 0.01, lemma1_margin=-0.5 if self.break_lemma else 0.2 * t,
-            rotor_thrust=[hover + 0.1, hover - 0.1, 3.07, hover], saturated=self.saturated,
-            up_sent_energy=energy, down_emitted_energy=down_emitted, down_known_energy=9.0 * max(t - 0.2, 0.0)
-            if self.break_ledger == "down" else 9.0 * t, step_late_p99_us=850.0, steps=int(t * 1000), **ext)))
+        out.append(
+            (
+                key,
+                self.veh.loop_status(
+                    time_usec=int(t * 1e6),
+                    vehicle_id=self.vid,
+                    controller=self.controller,
+                    receiver="budget" if self.controller == "passive" else "hold_last",
+                    model="exact",
+                    verdict="ok",
+                    epsilon=6.0,
+                    period_ms=20.0,
+                    ubar=[0.1, 0.05, -0.1, 0.03],
+                    vbar=[n, e, d, yaw],
+                    storage=0.5 * (n * n + e * e + d * d) + 0.01,
+                    lemma1_margin=-0.5 if self.break_lemma else 0.2 * t,
+                    rotor_thrust=[hover + 0.1, hover - 0.1, 3.07, hover],
+                    saturated=self.saturated,
+                    up_sent_energy=energy,
+                    down_emitted_energy=down_emitted,
+                    down_known_energy=9.0 * max(t - 0.2, 0.0) if self.break_ledger == "down" else 9.0 * t,
+                    step_late_p99_us=850.0,
+                    steps=int(t * 1000),
+                    **ext,
+                ),
+            )
+        )
         return out
 
     def ground(self, t: float) -> list[tuple[str, bytes]]:
         sp = self.setpoint if t >= 0.0 else (0.0, 0.0, 0.0, 0.0)
         up_known = 4.0 * max(t - 0.2, 0.0)
         up_emitted = 0.96 * up_known if self.break_ledger != "up" else up_known + 3.0
-        return [(self.keys.ground, self.gnd.ground_status(
-            time_usec=int(t * 1e6), vehicle_id=self.vid, controller=self.controller,
-            receiver="budget" if self.controller == "passive" else "hold_last", epsilon=6.0,
-            setpoint=list(sp), up_emitted_energy=up_emitted, up_known_energy=up_known,
-            down_sent_energy=9.0 * t + 0.01, ticks=int(t * 50), rejected=3))]
+        return [
+            (
+                self.keys.ground,
+                self.gnd.ground_status(
+                    time_usec=int(t * 1e6),
+                    vehicle_id=self.vid,
+                    controller=self.controller,
+                    receiver="budget" if self.controller == "passive" else "hold_last",
+                    epsilon=6.0,
+                    setpoint=list(sp),
+                    up_emitted_energy=up_emitted,
+                    up_known_energy=up_known,
+                    down_sent_energy=9.0 * t + 0.01,
+                    ticks=int(t * 50),
+                    rejected=3,
+                ),
+            )
+        ]
 
     def link(self, t: float, blackout_up: bool = False) -> list[tuple[str, bytes]]:
         out = []
         sent = int(t * 50)
         for direction in (0, 1):
             dropped = int(sent * self.loss)
-            out.append((self.keys.netem_stats, self.net.link_stats(
-                time_usec=int(t * 1e6), vehicle_id=self.vid, direction=direction, sent=sent,
-                delivered=max(sent - dropped - 10 + direction, 0), dropped=dropped, duplicated=direction * 2,
-                reordered=1, corrupted=direction, in_flight=10, delay_p50_ms=self.delay_ms + 0.4,
-                delay_p99_ms=self.delay_ms + 1.6, delay_mean_ms=self.delay_ms + 0.5, delay_ms=self.delay_ms,
-                jitter_ms=0.0, loss=self.loss, blackout_active=blackout_up and direction == 0,
-                loss_dropped=dropped, blackout_dropped=0, queue_dropped=0)))
+            out.append(
+                (
+                    self.keys.netem_stats,
+                    self.net.link_stats(
+                        time_usec=int(t * 1e6),
+                        vehicle_id=self.vid,
+                        direction=direction,
+                        sent=sent,
+                        delivered=max(sent - dropped - 10 + direction, 0),
+                        dropped=dropped,
+                        duplicated=direction * 2,
+                        reordered=1,
+                        corrupted=direction,
+                        in_flight=10,
+                        delay_p50_ms=self.delay_ms + 0.4,
+                        delay_p99_ms=self.delay_ms + 1.6,
+                        delay_mean_ms=self.delay_ms + 0.5,
+                        delay_ms=self.delay_ms,
+                        jitter_ms=0.0,
+                        loss=self.loss,
+                        blackout_active=blackout_up and direction == 0,
+                        loss_dropped=dropped,
+                        blackout_dropped=0,
+                        queue_dropped=0,
+                    ),
+                )
+            )
         return out
 
     def event(self, text: str) -> tuple[str, bytes]:

@@ -17,7 +17,7 @@ from .plot import Canvas, bar, equal_limits, fit_runs, heading_arrow, nice_limit
 DASH = "–"
 ROLE_LABELS = (("vehicle", "veh"), ("ground", "gnd"), ("netem", "net"))
 STALE_S = 2.0
-QUIET_S = 0.5          # downlink silence shown as "quiet" before the failsafe engages
+QUIET_S = 0.5  # downlink silence shown as "quiet" before the failsafe engages
 FAILSAFE_DOES = {"hold": "holding its position", "rtl": "flying home to land", "land": "landing in place"}
 FAULT_STYLES = {"error": "bold red", "warning": "yellow", "ok": "green"}
 
@@ -29,7 +29,7 @@ def num(x, fmt: str = "{:+.2f}", width: int = 0) -> str:
         ok = False
     s = fmt.format(x) if ok else DASH
     if ok and s.lstrip().startswith("-") and not any(c in s for c in "123456789"):
-        s = s.replace("-", "+" if "+" in fmt else " ", 1)   # no "-0.00"
+        s = s.replace("-", "+" if "+" in fmt else " ", 1)  # no "-0.00"
     return s.rjust(width) if width else s
 
 
@@ -49,12 +49,12 @@ def role_state(snap: Snapshot, role: str) -> tuple[str, str]:
     health = snap.health.get(role)
     if present and running:
         if health == "stalled" or (health in (None, "waiting", "gone") and age >= STALE_S):
-            return "●", "bold yellow"   # running but silent: stalled, or not heard yet
+            return "●", "bold yellow"  # running but silent: stalled, or not heard yet
         return "●", "bold green"
     if present:
-        return "◐", "yellow"        # session up, loop not running (yet)
+        return "◐", "yellow"  # session up, loop not running (yet)
     if age < STALE_S:
-        return "○", "yellow"        # data but no liveliness token (another router path?)
+        return "○", "yellow"  # data but no liveliness token (another router path?)
     return "○", "red"
 
 
@@ -99,8 +99,10 @@ def status_line(snap: Snapshot, paused: bool, direction: str, width: int = 80) -
     t.append(f" ε{num(snap.epsilon, '{:g}')} T_N{num(snap.period_ms, '{:g}')}ms")
     t.append(" │ ", style="dim")
     verdict = snap.verdict or DASH
-    t.append(verdict, style="bold green" if verdict in ("ok", "bounded") else
-             ("dim" if verdict == DASH else "bold white on red"))
+    t.append(
+        verdict,
+        style="bold green" if verdict in ("ok", "bounded") else ("dim" if verdict == DASH else "bold white on red"),
+    )
     t.append(" │ ", style="dim")
     if snap.alarm.latched:
         t.append("ALARM", style="bold white on red")
@@ -117,8 +119,13 @@ def naive_banner(snap: Snapshot) -> Text | None:
     if "naive" not in ctrl:
         return None
     where = " and ".join(w for w, c in zip(("vehicle", "ground"), ctrl) if c == "naive")
-    return Text(f" NAIVE controller ({where}): NOT passive — delay can destabilise it.  m: back to passive ",
-                style="bold white on red", justify="center", no_wrap=True, overflow="ellipsis")
+    return Text(
+        f" NAIVE controller ({where}): NOT passive — delay can destabilise it.  m: back to passive ",
+        style="bold white on red",
+        justify="center",
+        no_wrap=True,
+        overflow="ellipsis",
+    )
 
 
 def alarm_banner(snap: Snapshot) -> Text | None:
@@ -126,8 +133,12 @@ def alarm_banner(snap: Snapshot) -> Text | None:
     if not a.latched:
         return None
     more = f" (+{a.count - 1} more)" if a.count > 1 else ""
-    return Text(f" ⚠ PASSIVITY VIOLATED (latched): {a.first}{more}  —  A: acknowledge ",
-                style="bold white on dark_red", no_wrap=True, overflow="ellipsis")
+    return Text(
+        f" ⚠ PASSIVITY VIOLATED (latched): {a.first}{more}  —  A: acknowledge ",
+        style="bold white on dark_red",
+        no_wrap=True,
+        overflow="ellipsis",
+    )
 
 
 def failsafe_active(snap: Snapshot) -> bool:
@@ -140,8 +151,10 @@ def failsafe_text(snap: Snapshot, short: bool = False) -> tuple[str, str]:
     silence = num(snap.link_silence_s, "{:.1f}")
     if failsafe_active(snap):
         name = snap.failsafe.upper()
-        return (f"FAILSAFE {name} {silence} s" if short else f"FAILSAFE {name} (no downlink {silence} s)",
-                "bold white on red")
+        return (
+            f"FAILSAFE {name} {silence} s" if short else f"FAILSAFE {name} (no downlink {silence} s)",
+            "bold white on red",
+        )
     if snap.failsafe == "none":
         if math.isfinite(snap.link_silence_s) and snap.link_silence_s >= QUIET_S:
             return f"link quiet {silence} s", "bold yellow"
@@ -154,8 +167,13 @@ def failsafe_banner(snap: Snapshot) -> Text | None:
         return None
     does = FAILSAFE_DOES.get(snap.failsafe, "")
     text, _ = failsafe_text(snap)
-    return Text(f" ⚠ {text}{' — ' + does if does else ''} · 5: faults ",
-                style="bold white on dark_orange3", justify="center", no_wrap=True, overflow="ellipsis")
+    return Text(
+        f" ⚠ {text}{' — ' + does if does else ''} · 5: faults ",
+        style="bold white on dark_orange3",
+        justify="center",
+        no_wrap=True,
+        overflow="ellipsis",
+    )
 
 
 def page_bar(current: str, pages, message: str = "", error: bool = False) -> Text:
@@ -204,10 +222,12 @@ def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
         t.append("\n")
     verdict = snap.verdict or DASH
     t.append("verdict ")
-    t.append(verdict, style="bold green" if verdict in ("ok", "bounded") else
-             ("dim" if verdict == DASH else "bold white on red"))
+    t.append(
+        verdict,
+        style="bold green" if verdict in ("ok", "bounded") else ("dim" if verdict == DASH else "bold white on red"),
+    )
     t.append("  ")
-    t.append(*failsafe_text(snap, short=True))   # the vehicle clock is the panel's subtitle
+    t.append(*failsafe_text(snap, short=True))  # the vehicle clock is the panel's subtitle
     t.append("\n")
     sp = snap.setpoint
     if sp is not None:
@@ -218,8 +238,12 @@ def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
 
 
 # --------------------------------------------------------------------------- tracking
-SERIES = (("N", 1, 5, 1.0, "m", 0.5), ("E", 2, 6, 1.0, "m", 0.5), ("D", 3, 7, 1.0, "m", 0.5),
-          ("ψ", 4, 8, 180.0 / math.pi, "°", 10.0))
+SERIES = (
+    ("N", 1, 5, 1.0, "m", 0.5),
+    ("E", 2, 6, 1.0, "m", 0.5),
+    ("D", 3, 7, 1.0, "m", 0.5),
+    ("ψ", 4, 8, 180.0 / math.pi, "°", 10.0),
+)
 LABEL_W = 13
 
 
@@ -254,8 +278,7 @@ def series_plot(snap: Snapshot, channel: int, width: int, height: int, window_s:
     return out
 
 
-def track_plot(snap: Snapshot, width: int, height: int, waypoints=(), active: int = -1,
-               track_s: float = 60.0) -> list:
+def track_plot(snap: Snapshot, width: int, height: int, waypoints=(), active: int = -1, track_s: float = 60.0) -> list:
     """Top-down N–E map (north up, east right): track, setpoint, waypoints, vehicle heading.
     Rows of (text, style) runs; the last row is a scale legend."""
     rows = snap.series
@@ -301,8 +324,13 @@ def _link_cells(v: LinkView | None) -> list:
     return [
         [(f"{num(v.delay_ms, '{:.0f}')} │ {num(v.delay_p50_ms, '{:.1f}')} / {num(v.delay_p99_ms, '{:.1f}')}", "")],
         [(f"{num(v.jitter_ms, '{:.0f}')} │ p99−p50 {num(spread, '{:.1f}')}", "")],
-        [(f"{num(100 * v.loss, '{:.1f}')} │ 5 s {num(100 * v.loss_window, '{:.1f}')}  "
-          f"all {num(100 * v.loss_total, '{:.1f}')}", "")],
+        [
+            (
+                f"{num(100 * v.loss, '{:.1f}')} │ 5 s {num(100 * v.loss_window, '{:.1f}')}  "
+                f"all {num(100 * v.loss_total, '{:.1f}')}",
+                "",
+            )
+        ],
         [(f"loss {v.loss_dropped}  blk {v.blackout_dropped}  queue {v.queue_dropped}", "")],
         [("ACTIVE", "bold white on red")] if v.blackout_active else [("no", "dim")],
         [(f"reord {v.reordered}  dup {v.duplicated}  corrupt {v.corrupted}", "")],
@@ -311,8 +339,16 @@ def _link_cells(v: LinkView | None) -> list:
     ]
 
 
-LINK_ROWS = ("delay ms cfg│p50/p99", "jitter ms cfg│meas", "loss % cfg│meas", "drops", "blackout",
-             "order/copies", "in flight", "sent / deliv")
+LINK_ROWS = (
+    "delay ms cfg│p50/p99",
+    "jitter ms cfg│meas",
+    "loss % cfg│meas",
+    "drops",
+    "blackout",
+    "order/copies",
+    "in flight",
+    "sent / deliv",
+)
 
 
 def _grid(rows, widths, styles=None) -> Text:
@@ -335,11 +371,17 @@ def link_panel(snap: Snapshot, last_cmd: dict | None = None) -> Text:
     down = _link_cells(snap.links.get("down"))
     rows = [[[("", "")], [("uplink (veh→gnd)", "bold")], [("downlink (gnd→veh)", "bold")]]]
     rows += [[[(label, "bold")], a, b] for label, a, b in zip(LINK_ROWS, up, down)]
-    rows.append([[("rejected", "bold")], [(f"{snap.ground_rejected} at ground" if snap.ledgers else DASH, "")],
-                 [("(vehicle: not reported)", "dim")]])
+    rows.append(
+        [
+            [("rejected", "bold")],
+            [(f"{snap.ground_rejected} at ground" if snap.ledgers else DASH, "")],
+            [("(vehicle: not reported)", "dim")],
+        ]
+    )
     if last_cmd:
-        rows.append([[("last command", "bold")], [(last_cmd.get("up", ""), "cyan")],
-                     [(last_cmd.get("down", ""), "cyan")]])
+        rows.append(
+            [[("last command", "bold")], [(last_cmd.get("up", ""), "cyan")], [(last_cmd.get("down", ""), "cyan")]]
+        )
     return _grid(rows, (20, 28, 28))
 
 
@@ -364,24 +406,36 @@ def _ledger_row(v: LedgerView | None) -> list:
     else:
         mark = [(f"✗ {v.receiver}", "bold white on red")]
     star = "*" if v.baseline else " "
-    return [[(num(x, fmt).rjust(11), "")] for x, fmt in ((v.sent, "{:.6g}"), (v.known, "{:.6g}"),
-                                                         (v.emitted, "{:.6g}"))] + \
-        [[(num(margin, "{:.4g}").rjust(10) + star, "")], mark]
+    return [
+        [(num(x, fmt).rjust(11), "")] for x, fmt in ((v.sent, "{:.6g}"), (v.known, "{:.6g}"), (v.emitted, "{:.6g}"))
+    ] + [[(num(margin, "{:.4g}").rjust(10) + star, "")], mark]
 
 
 def passivity_panel(snap: Snapshot) -> Text:
-    head = [[(h.rjust(w) if k else h, "bold")] for k, (h, w) in enumerate(
-        (("energy", 9), ("sent E_s", 11), ("known K", 11), ("emitted E_e", 11), ("K − E_e", 11), ("receiver", 8)))]
+    head = [
+        [(h.rjust(w) if k else h, "bold")]
+        for k, (h, w) in enumerate(
+            (("energy", 9), ("sent E_s", 11), ("known K", 11), ("emitted E_e", 11), ("K − E_e", 11), ("receiver", 8))
+        )
+    ]
     rows = [head]
     for d in ("up", "down"):
         rows.append([[(d, "bold")]] + _ledger_row(snap.ledgers.get(d)))
     lemma = snap.lemma1_margin
     ok = math.isfinite(lemma) and lemma >= -1e-6
-    verdict = [("≥ 0 ✓", "green")] if ok else ([("≥ 0 ✗", "bold white on red")] if snap.lemma_checks
-                                               else [(DASH, "dim")])
-    rows.append([[("storage V", "bold")], [(num(snap.storage, "{:.4g}").rjust(11), "")],
-                 [("Lemma 1".rjust(11), "bold")], [(num(lemma, "{:.4g}").rjust(11), "")],
-                 [(" " * 6, "")] + verdict, [(f"{snap.lemma_checks} checks", "dim")]])
+    verdict = (
+        [("≥ 0 ✓", "green")] if ok else ([("≥ 0 ✗", "bold white on red")] if snap.lemma_checks else [(DASH, "dim")])
+    )
+    rows.append(
+        [
+            [("storage V", "bold")],
+            [(num(snap.storage, "{:.4g}").rjust(11), "")],
+            [("Lemma 1".rjust(11), "bold")],
+            [(num(lemma, "{:.4g}").rjust(11), "")],
+            [(" " * 6, "")] + verdict,
+            [(f"{snap.lemma_checks} checks", "dim")],
+        ]
+    )
     if any(v.baseline for v in snap.ledgers.values()):
         rows.append([[("", "")], [("* E_e counted from the last controller/receiver switch", "dim")]])
     return _grid(rows, (9, 11, 11, 11, 11, 20))
@@ -397,8 +451,9 @@ def alarm_panel(snap: Snapshot) -> Text:
         t.append("\n  A acknowledges and re-arms", style="dim")
         return t
     if a.count:
-        return Text(f"✓ no violation since acknowledgement #{a.acknowledged} ({a.count} before; last: {a.last})",
-                    style="yellow")
+        return Text(
+            f"✓ no violation since acknowledgement #{a.acknowledged} ({a.count} before; last: {a.last})", style="yellow"
+        )
     if snap.lemma_checks:
         return Text("✓ no violation since the dashboard started", style="green")
     return Text("waiting for vehicle status…", style="dim")
@@ -418,13 +473,14 @@ def process_panel(snap: Snapshot) -> Text:
         t.append(f"{sym} ", style=style)
         t.append(f"{role:<8}", style="bold")
         t.append(f"{state:<8}", style=state_style or None)
-        heard = ("never heard" if not math.isfinite(age) else "heard < 1 s" if age < 1.0 else
-                 f"heard {age:.0f} s ago")
+        heard = "never heard" if not math.isfinite(age) else "heard < 1 s" if age < 1.0 else f"heard {age:.0f} s ago"
         t.append(f"{heard:<15}", style="dim" if age < STALE_S else "yellow")
         t.append(desc[role] + "\n")
     playout = f"  playout D {snap.playout_d}" if snap.playout_d else ""
-    t.append(f"ε {num(snap.epsilon, '{:g}')}  T_N {num(snap.period_ms, '{:g}')} ms{playout}  "
-             f"vehicle step late p99 {num(snap.step_late_p99_us / 1e3, '{:.2f}')} ms")
+    t.append(
+        f"ε {num(snap.epsilon, '{:g}')}  T_N {num(snap.period_ms, '{:g}')} ms{playout}  "
+        f"vehicle step late p99 {num(snap.step_late_p99_us / 1e3, '{:.2f}')} ms"
+    )
     others = sorted(r for r in snap.presence if "." not in r and r not in ("vehicle", "ground", "netem"))
     if others:
         t.append(f"\nalso: {', '.join(others)}", style="dim")
@@ -460,7 +516,7 @@ def faults_panel(snap: Snapshot, lines: int = 6) -> Text:
         if v is not None and v.blackout_active:
             t.append("  ")
             t.append(f"{label} BLACKOUT", style="bold white on red")
-    faults = list(snap.faults)[-max(lines, 0):] if lines > 0 else []
+    faults = list(snap.faults)[-max(lines, 0) :] if lines > 0 else []
     if not faults:
         t.append("\nno faults since the dashboard started", style="dim")
         return t
@@ -479,14 +535,18 @@ def waypoint_panel(waypoints, active: int, name: str, dwell_s: float, lines: int
         t.append("no waypoints: r square, o circle, 8 figure-8, a adds the form's setpoint", style="dim")
         return t
     state = f"flying {active + 1}/{len(waypoints)}" if active >= 0 else "stopped (w flies the list)"
-    t.append(f"{name}: {len(waypoints)} points, {dwell_s:g} s each — {state}\n",
-             style="bold magenta" if active >= 0 else "")
+    t.append(
+        f"{name}: {len(waypoints)} points, {dwell_s:g} s each — {state}\n", style="bold magenta" if active >= 0 else ""
+    )
     start = max(0, min(active - 1, len(waypoints) - lines)) if active >= 0 else 0
-    shown = waypoints[start:start + lines]
+    shown = waypoints[start : start + lines]
     for k, w in enumerate(shown, start):
         style = "bold black on magenta" if k == active else ""
-        t.append(f"{k + 1:>2} N {num(w[0], '{:+6.2f}')} E {num(w[1], '{:+6.2f}')} D {num(w[2], '{:+6.2f}')} "
-                 f"ψ {num(deg(w[3]), '{:+4.0f}')}°", style=style)
+        t.append(
+            f"{k + 1:>2} N {num(w[0], '{:+6.2f}')} E {num(w[1], '{:+6.2f}')} D {num(w[2], '{:+6.2f}')} "
+            f"ψ {num(deg(w[3]), '{:+4.0f}')}°",
+            style=style,
+        )
         if k < start + len(shown) - 1:
             t.append("\n")
     return t

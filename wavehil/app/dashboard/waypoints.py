@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-
-
 from wavehil.groundstation.trajectory import TrajectoryKind, lap_points
-
 
 #: The preset patterns (wavehil.groundstation.trajectory), in key order r, o, 8.
 PRESETS = tuple(TrajectoryKind)
@@ -15,6 +12,8 @@ PRESET_POINTS = {TrajectoryKind.SQUARE: 4, TrajectoryKind.CIRCLE: 16, Trajectory
 PRESET_DWELL_S = {TrajectoryKind.SQUARE: 4.0, TrajectoryKind.CIRCLE: 1.0, TrajectoryKind.FIGURE8: 1.0}
 #: Pattern size [m] (wavehil.groundstation.trajectory: square side, circle diameter, figure-8 length).
 PRESET_SIZE_M = 3.0
+
+__all__ = ["PRESETS", "PRESET_DWELL_S", "PRESET_POINTS", "PRESET_SIZE_M", "WaypointRunner", "preset_waypoints"]
 
 
 def preset_waypoints(name, centre, size_m: float = PRESET_SIZE_M) -> list[tuple[float, float, float, float]]:
@@ -47,7 +46,7 @@ class WaypointRunner:
     def __init__(self) -> None:
         self.waypoints: list[tuple] = []
         self.name = ""
-        self.index = -1          # waypoint last sent, -1 = not running
+        self.index = -1  # waypoint last sent, -1 = not running
         self.dwell_s = 2.0
 
     @property

@@ -139,8 +139,10 @@ class Plot(Widget):
         w, h = self.content_size
         if self._strips is None or self._strips_size != (w, h):
             self._strips_size = (w, h)
-            self._strips = [Strip([Segment(t, style_of(s)) for t, s in fit_runs(row, w)], w)
-                            for row in (self.rows(w, h) if w >= 2 and h >= 1 else [])]
+            self._strips = [
+                Strip([Segment(t, style_of(s)) for t, s in fit_runs(row, w)], w)
+                for row in (self.rows(w, h) if w >= 2 and h >= 1 else [])
+            ]
         if y < len(self._strips):
             return self._strips[y]
         return Strip.blank(w)

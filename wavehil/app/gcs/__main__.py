@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..flags import CliError
+from wavehil.app.flags import CliError
+
 from .process import register
 
 

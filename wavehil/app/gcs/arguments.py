@@ -21,22 +21,30 @@ def params_from_args(args) -> dict:
     """
     loop = getattr(args, "loop", None)
     if not isinstance(loop, LoopConfig):
-        loop = LoopConfig().replace(**loop_flag_changes(args))   # ConfigError (a ValueError) names a bad value
+        loop = LoopConfig().replace(**loop_flag_changes(args))  # ConfigError (a ValueError) names a bad value
     return {
         "WH_CONTROLLER": controller_code(loop.controller.value),
         "WH_RECEIVER": receiver_code(loop.receiver.value),
-        "WH_KP": loop.kp, "WH_KI": loop.ki, "WH_OMEGA_I": loop.omega_i, "WH_EPSILON_B": loop.epsilon_b,
-        "WH_PERIOD_MS": loop.period_s * 1e3, "WH_STEP_MS": loop.step_s * 1e3,
-        "WH_TELEM_HZ": loop.telemetry_hz, "WH_PLAYOUT_D": loop.playout_ticks,
+        "WH_KP": loop.kp,
+        "WH_KI": loop.ki,
+        "WH_OMEGA_I": loop.omega_i,
+        "WH_EPSILON_B": loop.epsilon_b,
+        "WH_PERIOD_MS": loop.period_s * 1e3,
+        "WH_STEP_MS": loop.step_s * 1e3,
+        "WH_TELEM_HZ": loop.telemetry_hz,
+        "WH_PLAYOUT_D": loop.playout_ticks,
         "WH_EPSILON": loop.scattering_gain,
     }
 
 
 def limits_from_args(args):
     """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
-    return SetpointLimits(getattr(args, "geofence_m", None) or 50.0, getattr(args, "max_altitude_m", None) or 30.0,
-                          _first(getattr(args, "min_altitude_m", None), -5.0),
-                          getattr(args, "max_step_m", None) or 20.0)
+    return SetpointLimits(
+        getattr(args, "geofence_m", None) or 50.0,
+        getattr(args, "max_altitude_m", None) or 30.0,
+        _first(getattr(args, "min_altitude_m", None), -5.0),
+        getattr(args, "max_step_m", None) or 20.0,
+    )
 
 
 def _first(value, default):
@@ -60,17 +68,31 @@ def endpoint_arg(text: str) -> str:
 
 def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
     """``--gcs ENDPOINT`` (default: no bridge) and ``--gcs-home LAT,LON,ALT`` for ``up`` / ``ground``."""
-    g = parser.add_argument_group("ground-control station (MAVLink on UDP)") \
-        if isinstance(parser, argparse.ArgumentParser) else parser
-    g.add_argument("--gcs", type=endpoint_arg, default=None, metavar="udp:HOST:PORT",
-                   help="speak standard MAVLink 2 to a GCS: udp:HOST:PORT sends to a GCS listening there "
-                        "(QGroundControl: udp:127.0.0.1:14550), udpin:HOST:PORT listens")
-    g.add_argument(home_flag, dest="gcs_home", type=home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                   help="geodetic position of the NED origin shown to the GCS (default PX4 SITL's "
-                        f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]},{DEFAULT_HOME[2]:g})")
+    g = (
+        parser.add_argument_group("ground-control station (MAVLink on UDP)")
+        if isinstance(parser, argparse.ArgumentParser)
+        else parser
+    )
+    g.add_argument(
+        "--gcs",
+        type=endpoint_arg,
+        default=None,
+        metavar="udp:HOST:PORT",
+        help="speak standard MAVLink 2 to a GCS: udp:HOST:PORT sends to a GCS listening there "
+        "(QGroundControl: udp:127.0.0.1:14550), udpin:HOST:PORT listens",
+    )
+    g.add_argument(
+        home_flag,
+        dest="gcs_home",
+        type=home_arg,
+        default=DEFAULT_HOME,
+        metavar="LAT,LON,ALT",
+        help="geodetic position of the NED origin shown to the GCS (default PX4 SITL's "
+        f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]},{DEFAULT_HOME[2]:g})",
+    )
 
 
-def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge | None":
+def bridge_from_args(node, args, start: bool = True, signing=None) -> GcsBridge | None:
     """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
 
     ``signing``: the process's ``wavehil.shared.signing_setup.SigningSetup`` when Zenoh frames are signed.
@@ -78,10 +100,15 @@ def bridge_from_args(node, args, start: bool = True, signing=None) -> "GcsBridge
     spec = getattr(args, "gcs", None)
     if not spec:
         return None
-    bridge = GcsBridge(node, spec, home=getattr(args, "gcs_home", DEFAULT_HOME),
-                       vehicle_id=getattr(args, "vehicle_id", None), params=params_from_args(args),
-                       limits=limits_from_args(args), signing=signing)
+    bridge = GcsBridge(
+        node,
+        spec,
+        home=getattr(args, "gcs_home", DEFAULT_HOME),
+        vehicle_id=getattr(args, "vehicle_id", None),
+        params=params_from_args(args),
+        limits=limits_from_args(args),
+        signing=signing,
+    )
     if start:
         bridge.start()
     return bridge
-

@@ -73,8 +73,8 @@ import socket
 import struct
 import threading
 import time
+from collections.abc import Callable
 from importlib.metadata import version
-from typing import Callable
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.mavcodec import mav
@@ -90,15 +90,15 @@ from .params import PARAM_INDEX, PARAMS
 __all__ = ["DEFAULT_STREAMS", "PX4_MODES", "REQUESTABLE", "GcsBridge"]
 
 TELEMETRY_TIMEOUT_S = 1.5
-SETPOINT_RESEND_S = 1.0      # a repeated identical GCS setpoint is forwarded at most this often
-TEXT_REPEAT_S = 1.0          # an identical STATUSTEXT is sent at most this often
-MIN_INTERVAL_S = 0.01        # SET_MESSAGE_INTERVAL: at most 100 Hz
+SETPOINT_RESEND_S = 1.0  # a repeated identical GCS setpoint is forwarded at most this often
+TEXT_REPEAT_S = 1.0  # an identical STATUSTEXT is sent at most this often
+MIN_INTERVAL_S = 0.01  # SET_MESSAGE_INTERVAL: at most 100 Hz
 TYPE_MASK_POSITION_YAW = 2552
-_VEL_ACC_BITS = 0b1_1111_1000   # ignore vx vy vz afx afy afz
+_VEL_ACC_BITS = 0b1_1111_1000  # ignore vx vy vz afx afy afz
 _POS_BITS = 0b111
 _YAW_BIT = 1 << 10
 _UINT16_MAX = 65535
-_BRIDGE_COMPONENT = mav.MAV_COMP_ID_UDP_BRIDGE   # 240: the bridge's id on the Zenoh side (sysid 255)
+_BRIDGE_COMPONENT = mav.MAV_COMP_ID_UDP_BRIDGE  # 240: the bridge's id on the Zenoh side (sysid 255)
 
 
 def _px4_mode(main: int, sub: int = 0) -> int:
@@ -114,19 +114,37 @@ PX4_MODES = {
     "RTL": _px4_mode(4, 5),
     "LAND": _px4_mode(4, 6),
 }
-_BASE_MODE = (mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_AUTO_ENABLED
-              | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED)   # 29, as PX4 sends
+_BASE_MODE = (
+    mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    | mav.MAV_MODE_FLAG_AUTO_ENABLED
+    | mav.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+)  # 29, as PX4 sends
 
-_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mav.MAV_SYS_STATUS_SENSOR_3D_MAG | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-            | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-            | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_GEOFENCE | mav.MAV_SYS_STATUS_AHRS
-            | mav.MAV_SYS_STATUS_PREARM_CHECK)
-_CONTROL_BITS = (mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                 | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                 | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_AHRS)
+_SENSORS = (
+    mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mav.MAV_SYS_STATUS_SENSOR_GPS
+    | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mav.MAV_SYS_STATUS_GEOFENCE
+    | mav.MAV_SYS_STATUS_AHRS
+    | mav.MAV_SYS_STATUS_PREARM_CHECK
+)
+_CONTROL_BITS = (
+    mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mav.MAV_SYS_STATUS_AHRS
+)
 
 #: Streams and their default intervals [s].
 DEFAULT_STREAMS: dict[int, float] = {
@@ -150,6 +168,7 @@ _FTP_ERR_UNKNOWN_COMMAND = 7
 
 def _f32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
+
 
 # --------------------------------------------------------------------------- the bridge
 class GcsBridge:
@@ -179,9 +198,17 @@ class GcsBridge:
         sender arrive on several keys).  The UDP side is not signed.
     """
 
-    def __init__(self, node, endpoint_spec: str = "udp:127.0.0.1:14550", home=DEFAULT_HOME,
-                 vehicle_id: int | None = None, params: dict | None = None, limits=None,
-                 clock: Callable[[], float] = time.monotonic, signing=None):
+    def __init__(
+        self,
+        node,
+        endpoint_spec: str = "udp:127.0.0.1:14550",
+        home=DEFAULT_HOME,
+        vehicle_id: int | None = None,
+        params: dict | None = None,
+        limits=None,
+        clock: Callable[[], float] = time.monotonic,
+        signing=None,
+    ):
         self.node = node
         self.vid = node.keys.vehicle_id if vehicle_id is None else int(vehicle_id)
         self.keys = node.keys if self.vid == node.keys.vehicle_id else Keys(self.vid)
@@ -193,8 +220,12 @@ class GcsBridge:
         # parameters
         self.values = [float(p.default) for p in PARAMS]
         lim = self.limits
-        for name, value in (("WH_FENCE_M", lim.geofence_m), ("WH_ALT_MAX_M", lim.max_altitude_m),
-                            ("WH_ALT_MIN_M", lim.min_altitude_m), ("WH_MAX_STEP_M", lim.max_step_m)):
+        for name, value in (
+            ("WH_FENCE_M", lim.geofence_m),
+            ("WH_ALT_MAX_M", lim.max_altitude_m),
+            ("WH_ALT_MIN_M", lim.min_altitude_m),
+            ("WH_MAX_STEP_M", lim.max_step_m),
+        ):
             self.values[PARAM_INDEX[name]] = float(value)
         for name, value in (params or {}).items():
             idx = PARAM_INDEX.get(name)
@@ -204,14 +235,15 @@ class GcsBridge:
                 self.values[idx] = PARAMS[idx].check(value)
             except ValueError as exc:
                 raise ValueError(f"GCS parameter {name}={value!r}: {exc}") from None
-        self._pending: dict[int, float] = {}      # param index -> time of a live PARAM_SET
+        self._pending: dict[int, float] = {}  # param index -> time of a live PARAM_SET
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
         self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
         signing = signing or OFF
         self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
-        self.zenoh_rx = {tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT)
-                         for tag in ("telemetry", "ground", "events")}
+        self.zenoh_rx = {
+            tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT) for tag in ("telemetry", "ground", "events")
+        }
         # UDP
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -234,8 +266,12 @@ class GcsBridge:
         self._inbox: queue.Queue = queue.Queue()  # see wavehil.shared.transport.Node.inbox
         self._subs = []
         inbox = self._inbox
-        for key, tag in ((self.keys.telemetry, "telemetry"), (self.keys.ground, "ground"),
-                         (self.keys.events, "events")):
+        for key, tag in (
+            (self.keys.telemetry, "telemetry"),
+            (self.keys.ground, "ground"),
+            (self.keys.events, "events"),
+        ):
+
             def on_sample(sample, tag=tag):  # Zenoh thread: enqueue only
                 inbox.put((tag, sample.payload.to_bytes()))
 
@@ -248,9 +284,9 @@ class GcsBridge:
         self.last_telemetry = -math.inf
         # commanded state
         self.custom_mode = PX4_MODES["OFFBOARD"]
-        self.target: tuple | None = None       # last setpoint forwarded (n, e, d, yaw)
+        self.target: tuple | None = None  # last setpoint forwarded (n, e, d, yaw)
         self.target_t = -math.inf
-        self._auto_target = None               # takeoff / RTL target to switch to LOITER at
+        self._auto_target = None  # takeoff / RTL target to switch to LOITER at
         # streams
         self.intervals = dict(DEFAULT_STREAMS)
         self._next_due = {mid: 0.0 for mid in self.intervals}
@@ -273,11 +309,11 @@ class GcsBridge:
         self._text_id = 0
         self._thread = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()   # poll() vs summary() from another thread
+        self._lock = threading.Lock()  # poll() vs summary() from another thread
         self._closed = False
 
     # ------------------------------------------------------------------ lifecycle
-    def start(self) -> "GcsBridge":
+    def start(self) -> GcsBridge:
         """Run :meth:`poll` on a thread of its own (sleeps in ``select`` on the socket, ≤ 20 ms)."""
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=f"gcs-bridge-{self.vid}", daemon=True)
@@ -428,7 +464,7 @@ class GcsBridge:
             self._send_msg(m.statustext_encode(severity, raw))
         else:
             self._text_id = self._text_id % 65535 + 1
-            chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+            chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
             if len(raw) % 50 == 0:
                 chunks.append(b"")
             for seq, chunk in enumerate(chunks):
@@ -483,8 +519,13 @@ class GcsBridge:
         pos = self.position
         if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             verdict = self.verdict()
-            status = (mav.MAV_STATE_EMERGENCY if verdict in ("nan", "singular")
-                      else mav.MAV_STATE_CRITICAL if verdict == "tilt" else mav.MAV_STATE_ACTIVE)
+            status = (
+                mav.MAV_STATE_EMERGENCY
+                if verdict in ("nan", "singular")
+                else mav.MAV_STATE_CRITICAL
+                if verdict == "tilt"
+                else mav.MAV_STATE_ACTIVE
+            )
             base = _BASE_MODE | (mav.MAV_MODE_FLAG_SAFETY_ARMED if self.fresh(now) else 0)
             return m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, self.custom_mode, status)
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
@@ -494,8 +535,9 @@ class GcsBridge:
             if not self.inside_limits():
                 health &= ~mav.MAV_SYS_STATUS_GEOFENCE
             bad = self.rx_ep.rejects.total + self.wrong_target
-            return m.sys_status_encode(_SENSORS, _SENSORS, health, 0, _UINT16_MAX, -1, -1, 0,
-                                       min(bad, _UINT16_MAX), 0, 0, 0, 0)
+            return m.sys_status_encode(
+                _SENSORS, _SENSORS, health, 0, _UINT16_MAX, -1, -1, 0, min(bad, _UINT16_MAX), 0, 0, 0, 0
+            )
         if mid == mav.MAVLINK_MSG_ID_ATTITUDE:
             a = self.attitude
             if a is None:
@@ -512,39 +554,83 @@ class GcsBridge:
             hdg = _UINT16_MAX
             if self.attitude is not None:
                 hdg = int(round(math.degrees(self.attitude.yaw) * 100)) % 36000
-            return m.global_position_int_encode(pos.time_boot_ms, _deg_e7(lat), _deg_e7(lon), _mm(alt), _mm(-pos.z),
-                                                _cm_s(pos.vx), _cm_s(pos.vy), _cm_s(pos.vz), hdg)
+            return m.global_position_int_encode(
+                pos.time_boot_ms,
+                _deg_e7(lat),
+                _deg_e7(lon),
+                _mm(alt),
+                _mm(-pos.z),
+                _cm_s(pos.vx),
+                _cm_s(pos.vy),
+                _cm_s(pos.vz),
+                hdg,
+            )
         if mid == mav.MAVLINK_MSG_ID_GPS_RAW_INT:
             if pos is None:
                 return None
             lat, lon, alt = ned_to_geodetic(pos.x, pos.y, pos.z, self.home)
             speed = math.hypot(pos.vx, pos.vy)
             cog = int(round(math.degrees(math.atan2(pos.vy, pos.vx)) * 100)) % 36000 if speed > 0.2 else _UINT16_MAX
-            return m.gps_raw_int_encode(pos.time_boot_ms * 1000, mav.GPS_FIX_TYPE_3D_FIX, _deg_e7(lat), _deg_e7(lon),
-                                        _mm(alt), 80, 120, min(int(round(speed * 100)), _UINT16_MAX - 1), cog, 12)
+            return m.gps_raw_int_encode(
+                pos.time_boot_ms * 1000,
+                mav.GPS_FIX_TYPE_3D_FIX,
+                _deg_e7(lat),
+                _deg_e7(lon),
+                _mm(alt),
+                80,
+                120,
+                min(int(round(speed * 100)), _UINT16_MAX - 1),
+                cog,
+                12,
+            )
         if mid == mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
             sp = self.reported_setpoint()
             if sp is None:
                 return None
             n, e, d, yaw = sp
-            return m.position_target_local_ned_encode(self._time_boot_ms(), mav.MAV_FRAME_LOCAL_NED,
-                                                      TYPE_MASK_POSITION_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0)
+            return m.position_target_local_ned_encode(
+                self._time_boot_ms(), mav.MAV_FRAME_LOCAL_NED, TYPE_MASK_POSITION_YAW, n, e, d, 0, 0, 0, 0, 0, 0, yaw, 0
+            )
         if mid == mav.MAVLINK_MSG_ID_HOME_POSITION:
             lat, lon, alt = self.home
-            return m.home_position_encode(_deg_e7(lat), _deg_e7(lon), _mm(alt), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                          0.0, 0.0, 0.0, time_usec=self._time_boot_ms() * 1000)
+            return m.home_position_encode(
+                _deg_e7(lat),
+                _deg_e7(lon),
+                _mm(alt),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                time_usec=self._time_boot_ms() * 1000,
+            )
         if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return m.autopilot_version_encode(
-                mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
-                _version_word(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.vid)
+                mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                _version_word(),
+                0,
+                0,
+                0,
+                [0] * 8,
+                [0] * 8,
+                [0] * 8,
+                0,
+                0,
+                self.vid,
+            )
         return None
 
     # ------------------------------------------------------------------ parameters
     def param_value(self, index: int):
         p = PARAMS[index]
-        return self.gcs_ep.mav.param_value_encode(p.name.encode(), self.values[index], mav.MAV_PARAM_TYPE_REAL32,
-                                                  len(PARAMS), index)
+        return self.gcs_ep.mav.param_value_encode(
+            p.name.encode(), self.values[index], mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), index
+        )
 
     def param(self, name: str) -> float:
         """Current value of a parameter by name."""
@@ -553,7 +639,7 @@ class GcsBridge:
     def _sync_live_params(self, gs, now: float) -> None:
         """Follow mode switches made elsewhere (dashboard): the ground status is the truth."""
         reported = {"WH_CONTROLLER": float(gs.controller), "WH_EPSILON": float(gs.epsilon)}
-        if gs.receiver <= 2:   # 3 = hold_last (naive loop): not a settable receiver
+        if gs.receiver <= 2:  # 3 = hold_last (naive loop): not a settable receiver
             reported["WH_RECEIVER"] = float(gs.receiver)
         for name, value in reported.items():
             idx = PARAM_INDEX[name]
@@ -626,13 +712,19 @@ class GcsBridge:
         mask = msg.type_mask
         if msg.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
             self.setpoints_rejected += 1
-            self._statustext(mav.MAV_SEVERITY_WARNING,
-                             f"setpoint frame {msg.coordinate_frame} ignored: only MAV_FRAME_LOCAL_NED (1)", now)
+            self._statustext(
+                mav.MAV_SEVERITY_WARNING,
+                f"setpoint frame {msg.coordinate_frame} ignored: only MAV_FRAME_LOCAL_NED (1)",
+                now,
+            )
             return
         if mask & _POS_BITS or mask & _YAW_BIT or (mask & _VEL_ACC_BITS) != _VEL_ACC_BITS:
             self.setpoints_rejected += 1
-            self._statustext(mav.MAV_SEVERITY_WARNING,
-                             f"setpoint type_mask {mask} ignored: only position+yaw ({TYPE_MASK_POSITION_YAW})", now)
+            self._statustext(
+                mav.MAV_SEVERITY_WARNING,
+                f"setpoint type_mask {mask} ignored: only position+yaw ({TYPE_MASK_POSITION_YAW})",
+                now,
+            )
             return
         why = self.submit_setpoint((msg.x, msg.y, msg.z, msg.yaw), now)
         if why is not None:
@@ -704,13 +796,14 @@ class GcsBridge:
             if mid not in DEFAULT_STREAMS:
                 return mav.MAV_RESULT_ACCEPTED, [m.message_interval_encode(max(mid, 0) & 0xFFFF, 0)]
             interval = self.intervals[mid]
-            return mav.MAV_RESULT_ACCEPTED, [m.message_interval_encode(mid, -1 if interval <= 0 else
-                                                                       int(round(interval * 1e6)))]
+            return mav.MAV_RESULT_ACCEPTED, [
+                m.message_interval_encode(mid, -1 if interval <= 0 else int(round(interval * 1e6)))
+            ]
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if not self.fresh(now):
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED, []
             if params[0] == 1:
-                return mav.MAV_RESULT_ACCEPTED, []   # the loop runs: already armed
+                return mav.MAV_RESULT_ACCEPTED, []  # the loop runs: already armed
             self._statustext(mav.MAV_SEVERITY_WARNING, "disarm denied: the emulated loop runs until stopped", now)
             return mav.MAV_RESULT_DENIED, []
         return mav.MAV_RESULT_UNSUPPORTED, []
@@ -813,8 +906,11 @@ class GcsBridge:
 
     # ------------------------------------------------------------------ reporting
     def describe(self) -> str:
-        where = (f"sending to {self.remote[0]}:{self.remote[1]}" if self.mode == "out"
-                 else f"listening on {self.local_address[0]}:{self.local_address[1]}")
+        where = (
+            f"sending to {self.remote[0]}:{self.remote[1]}"
+            if self.mode == "out"
+            else f"listening on {self.local_address[0]}:{self.local_address[1]}"
+        )
         lat, lon, alt = self.home
         return f"GCS bridge for vehicle {self.vid}: MAVLink 2 {where}, home {lat:.6f},{lon:.6f},{alt:g}"
 

@@ -56,8 +56,9 @@ def parse_endpoint(spec: str) -> tuple[str, str, int]:
     host, _, port_text = rest.rpartition(":")
     scheme = scheme.lower()
     if scheme not in ("udp", "udpout", "udpin") or not host or not port_text:
-        raise ValueError(f"GCS endpoint must be udp:HOST:PORT (send to a GCS) or udpin:HOST:PORT (listen), "
-                         f"got {spec!r}")
+        raise ValueError(
+            f"GCS endpoint must be udp:HOST:PORT (send to a GCS) or udpin:HOST:PORT (listen), got {spec!r}"
+        )
     try:
         port = int(port_text)
     except ValueError:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import time
 
+from wavehil.app.flags import CliError
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
-from ..flags import CliError
 from .arguments import endpoint_arg, home_arg, limits_from_args
 from .bridge import GcsBridge
 from .geo import DEFAULT_HOME
@@ -18,20 +18,35 @@ __all__ = ["main", "register"]
 
 def register(sub) -> None:
     """``wavehil gcs-bridge``: the bridge as its own process against a running system."""
-    p = sub.add_parser("gcs-bridge", help="bridge a running system to a MAVLink ground-control station over UDP",
-                       description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
-                                   "MAVProxy or MAVSDK, relaying telemetry and setpoints through Zenoh.")
-    p.add_argument("--gcs", type=endpoint_arg, default="udp:127.0.0.1:14550", metavar="udp:HOST:PORT",
-                   help="udp:HOST:PORT sends to a GCS listening there (default udp:127.0.0.1:14550, "
-                        "QGroundControl's port); udpin:HOST:PORT listens for a GCS")
-    p.add_argument("--home", dest="gcs_home", type=home_arg, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                   help="geodetic position of the NED origin (default PX4 SITL's home)")
+    p = sub.add_parser(
+        "gcs-bridge",
+        help="bridge a running system to a MAVLink ground-control station over UDP",
+        description="Speak standard MAVLink 2 (PX4-style quadrotor) on UDP for QGroundControl, "
+        "MAVProxy or MAVSDK, relaying telemetry and setpoints through Zenoh.",
+    )
+    p.add_argument(
+        "--gcs",
+        type=endpoint_arg,
+        default="udp:127.0.0.1:14550",
+        metavar="udp:HOST:PORT",
+        help="udp:HOST:PORT sends to a GCS listening there (default udp:127.0.0.1:14550, "
+        "QGroundControl's port); udpin:HOST:PORT listens for a GCS",
+    )
+    p.add_argument(
+        "--home",
+        dest="gcs_home",
+        type=home_arg,
+        default=DEFAULT_HOME,
+        metavar="LAT,LON,ALT",
+        help="geodetic position of the NED origin (default PX4 SITL's home)",
+    )
     p.add_argument("--geofence-m", type=float, default=50.0, help="horizontal geofence radius for GCS setpoints [m]")
     p.add_argument("--max-altitude-m", type=float, default=30.0, help="highest allowed setpoint altitude [m]")
     p.add_argument("--min-altitude-m", type=float, default=-5.0, help="lowest allowed setpoint altitude [m]")
     p.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m]")
-    p.add_argument("--duration", type=float, default=None,
-                   help="stop after this many seconds (default: until signalled)")
+    p.add_argument(
+        "--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)"
+    )
     p.add_argument("--summary-file", metavar="FILE", help="write the counters as JSON here on exit")
     add_transport_flags(p)
     add_signing_flags(p)
@@ -63,7 +78,10 @@ def main(args) -> int:
         finally:
             bridge.close()
         summary = bridge.summary()
-        log("gcs", f"stopped: {summary['rx_datagrams']} datagrams in, {sum(summary['tx'].values())} messages out, "
-                   f"{bridge.bad_input} bad, {summary['setpoints_forwarded']} setpoints forwarded")
+        log(
+            "gcs",
+            f"stopped: {summary['rx_datagrams']} datagrams in, {sum(summary['tx'].values())} messages out, "
+            f"{bridge.bad_input} bad, {summary['setpoints_forwarded']} setpoints forwarded",
+        )
         write_json(args.summary_file, summary)
     return 0
