@@ -28,6 +28,7 @@ from .receivers import ReceiverPolicy
 
 __all__ = [
     "FLAGS",
+    "bounded_float",
     "ConfigError",
     "Flag",
     "LoopConfig",
@@ -176,7 +177,7 @@ def read_loop_config(path: str) -> LoopConfig:
 
 
 # ---------------------------------------------------------------------- flags
-def _number(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], float]:
+def bounded_float(lo: float, hi: float, lo_open: bool = False) -> Callable[[str], float]:
     """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail at the flag, not in the math."""
 
     def parse(text: str) -> float:
@@ -232,12 +233,12 @@ FLAGS: tuple[Flag, ...] = (
     Flag(
         "epsilon",
         "--epsilon",
-        _number(1e-6, 1e6),
+        bounded_float(1e-6, 1e6),
         "scattering gain ε of the wave transforms (default K_P + K_I)",
         "EPS",
     ),
-    Flag("period_s", "--period-ms", _number(0, 10000, lo_open=True), "network period T_N [ms]", "MS", scale=1e-3),
-    Flag("step_s", "--step-ms", _number(0.01, 1000), "vehicle step h [ms]", "MS", scale=1e-3),
+    Flag("period_s", "--period-ms", bounded_float(0, 10000, lo_open=True), "network period T_N [ms]", "MS", scale=1e-3),
+    Flag("step_s", "--step-ms", bounded_float(0.01, 1000), "vehicle step h [ms]", "MS", scale=1e-3),
     Flag(
         "discretisation",
         "--discretisation",
@@ -245,25 +246,29 @@ FLAGS: tuple[Flag, ...] = (
         "lag compensator discretisation",
         choices=tuple(choices(Discretisation)),
     ),
-    Flag("kp", "--kp", _number(0, 1e6), "lag compensator K_P"),
-    Flag("ki", "--ki", _number(0, 1e6, lo_open=True), "lag compensator K_I"),
-    Flag("omega_i", "--omega-i", _number(0, 1e6, lo_open=True), "lag compensator ω_I [rad/s]"),
+    Flag("kp", "--kp", bounded_float(0, 1e6), "lag compensator K_P"),
+    Flag("ki", "--ki", bounded_float(0, 1e6, lo_open=True), "lag compensator K_I"),
+    Flag("omega_i", "--omega-i", bounded_float(0, 1e6, lo_open=True), "lag compensator ω_I [rad/s]"),
     Flag(
         "epsilon_b",
         "--epsilon-b",
-        _number(0, 1e3, lo_open=True),
+        bounded_float(0, 1e3, lo_open=True),
         "lag compensator ε_b, which makes it strictly output passive",
     ),
     Flag("failsafe", "--failsafe", None, "the vehicle's link-loss failsafe", choices=tuple(choices(FailsafeAction))),
     Flag(
         "failsafe_after_s",
         "--failsafe-after-s",
-        _number(0, 1e6, lo_open=True),
+        bounded_float(0, 1e6, lo_open=True),
         "downlink silence that triggers the failsafe [s]",
         "S",
     ),
     Flag(
-        "telemetry_hz", "--telemetry-hz", _number(0, 1000, lo_open=True), "telemetry rate of the processes [Hz]", "HZ"
+        "telemetry_hz",
+        "--telemetry-hz",
+        bounded_float(0, 1000, lo_open=True),
+        "telemetry rate of the processes [Hz]",
+        "HZ",
     ),
 )
 

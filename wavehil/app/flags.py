@@ -15,7 +15,7 @@ import os
 
 from wavehil.groundstation.setpoint import parse_setpoint
 from wavehil.netem.model import LinkProfile
-from wavehil.shared.config import ConfigError, add_loop_config_flags, loop_config_from_args
+from wavehil.shared.config import ConfigError, add_loop_config_flags, bounded_float, loop_config_from_args
 from wavehil.shared.options import JitterDist, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
@@ -64,19 +64,6 @@ def _probability(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"probability must be in [0, 1], got {text!r}")
     return value
-
-
-def _bounded(lo: float, hi: float, lo_open: bool = False):
-    """A finite float in [lo, hi] (or (lo, hi]): huge or tiny values fail here, not deep in the math."""
-
-    def parse(text: str) -> float:
-        value = _float(text)
-        if value < lo or value > hi or (lo_open and value == lo):
-            left = "(" if lo_open else "["
-            raise argparse.ArgumentTypeError(f"must be in {left}{lo:g}, {hi:g}], got {text!r}")
-        return value
-
-    return parse
 
 
 def _seed(text: str) -> int:
@@ -172,7 +159,7 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("run")
     g.add_argument(
         "--duration",
-        type=_bounded(0, 1e7, lo_open=True),
+        type=bounded_float(0, 1e7, lo_open=True),
         default=None,
         metavar="S",
         help="run length [s] (default 30, or the scenario's)",

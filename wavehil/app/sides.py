@@ -12,11 +12,11 @@ from __future__ import annotations
 
 from wavehil.groundstation import process as ground_process
 from wavehil.netem import shim
-from wavehil.shared.config import add_loop_config_flags
+from wavehil.shared.config import add_loop_config_flags, bounded_float
 from wavehil.shared.runtime import add_process_flags
 from wavehil.vehicle import process as vehicle_process
 
-from .flags import CliError, _bounded, _setpoint, add_link_flags, link_profiles
+from .flags import CliError, _setpoint, add_link_flags, link_profiles
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 
 
@@ -50,19 +50,19 @@ def register(sub) -> None:
     )
     s.add_argument(
         "--geofence-m",
-        type=_bounded(0, 1e6, lo_open=True),
+        type=bounded_float(0, 1e6, lo_open=True),
         default=50.0,
         help="horizontal geofence radius for live setpoints [m] (default 50)",
     )
     s.add_argument(
         "--max-altitude-m",
-        type=_bounded(-1e4, 1e5),
+        type=bounded_float(-1e4, 1e5),
         default=30.0,
         help="highest allowed setpoint altitude [m] (default 30)",
     )
     s.add_argument(
         "--min-altitude-m",
-        type=_bounded(-1e4, 1e5),
+        type=bounded_float(-1e4, 1e5),
         default=-5.0,
         help="lowest allowed setpoint altitude [m] (default -5)",
     )
