@@ -7,6 +7,7 @@ that installed our folders under those names would break them, or be broken by t
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -20,8 +21,13 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
+    # a copy of the sources, so a stale build/ of the checkout (setuptools keeps what it copied there
+    # before, moved modules included) cannot leak into the wheel under test
+    src = tmp_path_factory.mktemp("src") / "wavehil"
+    skip = (".git", ".venv", "build", "*.egg-info", "__pycache__", "runs", ".mypy_cache", ".ruff_cache", ".hypothesis")
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(*skip))
     proc = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(out), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(out), str(src)],
         capture_output=True,
         text=True,
         timeout=240,
@@ -53,6 +59,20 @@ def test_the_wheels_only_top_level_name_is_wavehil(wheel):
         assert path in names, path
     assert any(n.startswith("wavehil/app/dashboard/") and n.endswith(".tcss") for n in names)
     assert not any(n.startswith("tests/") for n in names)
+    # and nothing else: every file of the package is a file of the checkout (no stale module of an
+    # earlier build), mapped back through [tool.setuptools.package-dir]
+    folders = {
+        "wavehil/shared/": "shared/",
+        "wavehil/vehicle/": "vehicle/",
+        "wavehil/groundstation/": "groundstation/",
+        "wavehil/netem/": "netem/",
+    }
+    for name in names:
+        if name.startswith("wavehil/") and not name.endswith("/"):
+            source = next(
+                (folder + name[len(prefix) :] for prefix, folder in folders.items() if name.startswith(prefix)), name
+            )
+            assert (ROOT / source).is_file(), f"{name} has no source {source}"
 
 
 def test_the_installed_wheel_runs_without_the_checkout(wheel, tmp_path):
