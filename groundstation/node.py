@@ -13,7 +13,6 @@ loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -24,9 +23,9 @@ from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavcodes import controller_name, receiver_name
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, WaveSender, decode_wave
 from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
-from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.samples import Direction
 
 from .compensator import WaveCompensator
 from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference
@@ -74,10 +73,9 @@ class GroundNode:
         self.limits = limits if limits is not None else SetpointLimits()
         self.rejects = RejectCounter()
         self.setpoint_rejects = 0
-        self.sent_energy = 0.0
+        self.sender = WaveSender(codec, vehicle_id, Direction.DOWN, self.period_s, self.rejects)
         self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
         self.ticks = 0
-        self.sent = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
         self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
@@ -161,22 +159,9 @@ class GroundNode:
             command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
         else:
             command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
-        values = tuple(float(x) for x in command)
-        if all(math.isfinite(x) for x in values):
-            self.sent_energy += sample_energy(values)
-            packet = WavePacket(
-                self.vehicle_id,
-                Direction.DOWN,
-                j,
-                int(round(t * 1e6)),
-                values,
-                self.sent_energy,
-                int(round(self.period_s * 1e6)),
-            )
-            out.frames.append(self.codec.encode(packet))
-            self.sent += 1
-        else:
-            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
+        frame = self.sender.frame(j, t, command)
+        if frame is not None:
+            out.frames.append(frame)
         self.ticks += 1
         if not self.vehicle_seen and j == self._silence_warning_tick:
             out.events.append("ground: no uplink from the vehicle after 3 s")
@@ -188,8 +173,12 @@ class GroundNode:
         """Energy the uplink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict[str, int]:
-        return {
-            n: int(getattr(self.rx, n))
-            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
-        }
+    @property
+    def sent_energy(self) -> float:
+        """E_s: the cumulative energy of the samples sent."""
+        return self.sender.sent_energy
+
+    @property
+    def sent(self) -> int:
+        """Samples sent."""
+        return self.sender.sent

@@ -181,7 +181,7 @@ class GroundProcess:
             "setpoints": [list(x) for x in g.schedule.entries],
             "vehicle_seen": g.vehicle_seen,
             "gcs": self.bridge.summary() if self.bridge is not None else None,
-            "receiver_counts": g.receiver_counts(),
+            "receiver_counts": g.rx.counts(),
         }
 
 

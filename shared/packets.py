@@ -10,10 +10,11 @@ A :class:`~wavehil.shared.samples.WavePacket` (the loop's data) becomes bytes th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from .samples import Direction, WavePacket
+from .samples import Direction, WavePacket, sample_energy
 
 __all__ = [
     "REJECT_REASONS",
@@ -140,3 +141,35 @@ class TickOutput:
     frames: list[bytes] = field(default_factory=list)  # wave frames to send
     events: list[str] = field(default_factory=list)  # one-line operator events
     accepted: list[int] = field(default_factory=list)  # seqs of the wave samples taken in (delivery log)
+
+
+class WaveSender:
+    """One node's outgoing wave samples: E_s kept, non-finite samples dropped and counted, frames encoded.
+
+    A sample with a NaN or infinite value never reaches the wire and never counts as sent energy;
+    it is counted in ``rejects`` as ``non_finite_outgoing``.
+    """
+
+    def __init__(
+        self, codec: WaveCodec, vehicle_id: int, direction: Direction, period_s: float, rejects: RejectCounter
+    ) -> None:
+        self.codec = codec
+        self.vehicle_id = vehicle_id
+        self.direction = direction
+        self.period_us = int(round(period_s * 1e6))
+        self.rejects = rejects
+        self.sent_energy = 0.0  # E_s, the cumulative energy of what was sent
+        self.sent = 0
+
+    def frame(self, seq: int, t: float, wave) -> bytes | None:
+        """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite."""
+        values = tuple(float(x) for x in wave)
+        if not all(math.isfinite(x) for x in values):
+            self.rejects.add("non_finite_outgoing")
+            return None
+        self.sent_energy += sample_energy(values)
+        packet = WavePacket(
+            self.vehicle_id, self.direction, seq, int(round(t * 1e6)), values, self.sent_energy, self.period_us
+        )
+        self.sent += 1
+        return self.codec.encode(packet)

@@ -203,6 +203,13 @@ class Receiver:
     def _accept(self, packet: WavePacket) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    #: the counters a summary reports
+    COUNTERS = ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+
+    def counts(self) -> dict[str, int]:
+        """The counters by name (for summaries)."""
+        return {name: int(getattr(self, name)) for name in self.COUNTERS}
+
     # -- output ----------------------------------------------------------------
     def tick(self, j: int) -> NDArray[np.float64]:
         """Emit exactly one output sample for receiver tick ``j``.

@@ -19,7 +19,6 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -30,9 +29,9 @@ from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavcodes import controller_name, receiver_name
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
-from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, decode_wave
+from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, WaveSender, decode_wave
 from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
-from wavehil.shared.samples import Direction, WavePacket, sample_energy
+from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 
 from .failsafe import LinkLossFailsafe
@@ -89,12 +88,11 @@ class VehicleNode:
         self.failsafe = LinkLossFailsafe(config.failsafe, self.period_s, config.failsafe_after_s, gains=config.gains)
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
-        self.sent_energy = 0.0
+        self.sender = WaveSender(codec, vehicle_id, Direction.UP, self.period_s, self.rejects)
         self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
         self.fast = np.zeros((self.ratio, CHANNELS))  # u_p over the current block, for the sampler
         self.hold_input = np.zeros(CHANNELS)
         self.ticks = 0
-        self.sent = 0
         self.ground_seen = False
         self.frozen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
@@ -148,26 +146,8 @@ class VehicleNode:
             values = self.sampler.sample_block(self.fast)
         else:
             values, _, _, _ = self.loop.outputs()
-        frame = self._frame(j, t, values)
+        frame = self.sender.frame(j, t, values)
         return [] if frame is None else [frame]
-
-    def _frame(self, j: int, t: float, wave: Iterable[float]) -> bytes | None:
-        values = tuple(float(x) for x in wave)
-        if not all(math.isfinite(x) for x in values):
-            self.rejects.add("non_finite_outgoing")  # never put NaN on the wire, never count it as energy
-            return None
-        self.sent_energy += sample_energy(values)
-        packet = WavePacket(
-            self.vehicle_id,
-            Direction.UP,
-            j,
-            int(round(t * 1e6)),
-            values,
-            self.sent_energy,
-            int(round(self.period_s * 1e6)),
-        )
-        self.sent += 1
-        return self.codec.encode(packet)
 
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         """Steps 2–3 of tick j: take what was delivered, set the hold for [t_j, t_{j+1})."""
@@ -268,11 +248,15 @@ class VehicleNode:
         """Energy the downlink receivers emitted so far (ledger, across live switches)."""
         return self.emitted_offset + self.rx.ledger.emitted
 
-    def receiver_counts(self) -> dict[str, int]:
-        return {
-            n: int(getattr(self.rx, n))
-            for n in ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
-        }
+    @property
+    def sent_energy(self) -> float:
+        """E_s: the cumulative energy of the samples sent."""
+        return self.sender.sent_energy
+
+    @property
+    def sent(self) -> int:
+        """Samples sent."""
+        return self.sender.sent
 
     def failsafe_summary(self) -> dict[str, int | str]:
         fs = self.failsafe

@@ -199,7 +199,7 @@ class VehicleProcess:
             "rejected": v.rejects.as_dict(),
             "message_rejected": self.ep.rejects.as_dict(),
             "signed": self.signed,
-            "receiver_counts": v.receiver_counts(),
+            "receiver_counts": v.rx.counts(),
             "rotor_saturated_steps": loop.saturated_steps,
             "ground_seen": v.ground_seen,
             "failsafe": v.failsafe_summary(),

@@ -518,7 +518,7 @@ class Simulation:
             "failsafe": self.vehicle_node.failsafe_summary(),
             "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
             "rejected": self.rejects.as_dict(),
-            "receiver_counts": {"up": self.ground_node.receiver_counts(), "down": self.vehicle_node.receiver_counts()},
+            "receiver_counts": {"up": self.ground_node.rx.counts(), "down": self.vehicle_node.rx.counts()},
             "events": [{"t": t, "text": text} for t, text in self.events],
             **(
                 {"deliveries_replayed": {d.name.lower(): r.counts() for d, r in self.replay.items() if r is not None}}
