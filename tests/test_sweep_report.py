@@ -91,7 +91,7 @@ def test_tiny_sweep_writes_results_and_plots(tmp_path, wavehil, capsys):
             assert int(r["up_dropped"]) > 0  # the loss really was applied
     grid = json.loads((out / "sweep.json").read_text())
     assert grid["runs"] == 12 and grid["grid"]["delay_ms"] == [0.0, 500.0]
-    for name in ("stability.png", "error_final.png", "error_rms.png"):
+    for name in ("stability.png", "tracking.png", "error_final.png", "error_rms.png"):
         _check_png(out / name)
     assert "passive / budget" in captured.out and "naive (hold-last)" in captured.out
 

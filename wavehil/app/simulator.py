@@ -47,6 +47,8 @@ from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
 from wavehil.vehicle.quadrotor import CHANNELS
 
+from .metrics import settling_time
+
 # A packet due "at" a tick must be delivered on that tick: j·T_N + delay is computed in
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
@@ -489,6 +491,8 @@ class Simulation:
             return float(x) if math.isfinite(x) else None
 
         lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
+        last_change = max((t for t, _ in self.schedule.entries if t <= simulated), default=0.0)
+        settling = settling_time(np.arange(errors.size) * self.period, errors, last_change) if errors.size else None
         ledger = {
             "up": {"sent": self.vehicle_node.sent_energy, "emitted": self.ground_node.up_emitted_energy},
             "down": {"sent": self.ground_node.sent_energy, "emitted": self.vehicle_node.down_emitted_energy},
@@ -510,6 +514,7 @@ class Simulation:
             "max_error_m": clean(float(errors.max())) if errors.size else None,
             "rms_error_m": clean(float(np.sqrt(np.mean(errors**2)))) if errors.size else None,
             "final_yaw_error_rad": clean(yaw_err),
+            "settling_time_s": settling,
             "final_position_ned": [clean(x) for x in pos],
             "ledger": ledger,
             "ledger_holds": bool(ledger_ok),

@@ -34,6 +34,9 @@ def format_summary(s: dict) -> str:
         f"final error   {num(get('final_error_m'))} m   max {num(get('max_error_m'))} m"
         f"   rms {num(get('rms_error_m'))} m   yaw {num(get('final_yaw_error_rad'))} rad",
     ]
+    if "settling_time_s" in s:  # virtual-time runs: from the last setpoint change into the 5 cm band
+        settled = get("settling_time_s")
+        lines[-1] += f"   settled in {num(settled, '{:.2f}')} s" if settled is not None else "   not settled"
     for d in ("up", "down"):
         lines.append(
             f"{d + 'link':<13} sent {num(get('packets', d, 'sent'), '{}')}  delivered {num(get('packets', d, 'delivered'), '{}')}"

@@ -39,7 +39,8 @@ Outputs in ``--out DIR``
     ``results.csv`` (one row per run: the grid values and the summary fields, see
     :data:`RESULT_COLUMNS`), ``sweep.json`` (the grid and fixed parameters), and PNG plots:
     ``stability.png`` (delay × loss, a marker per point: stable / unstable / mixed over seeds,
-    one panel per controller/receiver and jitter value) and ``error_final.png`` /
+    one panel per controller/receiver and jitter value), ``tracking.png`` (RMS error and settling
+    time against delay, a line per controller × loss) and ``error_final.png`` /
     ``error_rms.png`` (heat maps of the median error over seeds of the stable runs; cells where
     no run was stable are grey and marked ✗).
 """
@@ -93,6 +94,7 @@ SUMMARY_COLUMNS = [
     "rms_error_m",
     "max_error_m",
     "final_yaw_error_rad",
+    "settling_time_s",
     "ledger_holds",
     "lemma1_margin",
     "up_dropped",
@@ -213,6 +215,7 @@ def _row(point: SweepPoint, config, summary: dict | None, error: str | None = No
         "rms_error_m",
         "max_error_m",
         "final_yaw_error_rad",
+        "settling_time_s",
         "lemma1_margin",
         "simulated_s",
         "realtime_factor",
@@ -599,12 +602,84 @@ def plot_error_map(path: str, rows: list[dict], key: str, title: str) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _median_or_none(group: list[dict], key: str) -> float | None:
+    """Median of ``key`` over a cell's runs if every run is stable and has the figure, else None."""
+    vals = [r.get(key) for r in group]
+    if not group or not all(r["stable"] for r in group):
+        return None
+    if any(v is None or not math.isfinite(v) for v in vals):
+        return None
+    return float(np.median(vals))
+
+
+def plot_tracking(path: str, rows: list[dict]) -> None:
+    """Tracking figure: RMS error and settling time against delay, one line per controller × loss.
+
+    A cell (delay, loss) is drawn when every run in it (all seeds) is stable and, for the settling
+    time, settled; otherwise it is marked at the top of its panel: ✗ diverged (some run unstable),
+    ○ stable but never inside the 5 cm band by the end of the run.  Only the first jitter value
+    of the grid is drawn.
+    """
+    from matplotlib.lines import Line2D
+
+    combos, jitters, delays, losses = _panels(rows)
+    jit = jitters[0] if jitters else 0.0
+    fig, axes = _figure(1, 2, w=4.6, h=3.4)
+    colors = ["tab:blue", "tab:red", "tab:green", "tab:purple", "tab:brown"]
+    styles = ["-", "--", ":", "-."]
+    panels = (
+        (axes[0][0], "rms_error_m", "RMS position error [m]"),
+        (axes[0][1], "settling_time_s", "settling time [s]"),
+    )
+    for ax, key, ylabel in panels:
+        marks: list[tuple[float, str, str]] = []
+        for k, combo in enumerate(combos):
+            color = colors[k % len(colors)]
+            for m, loss in enumerate(losses):
+                xs, ys = [], []
+                for d in delays:
+                    g = _group(rows, combo, jit, d, loss)
+                    if not g:
+                        continue
+                    v = _median_or_none(g, key)
+                    if v is not None:
+                        xs.append(d)
+                        ys.append(v)
+                    else:
+                        marks.append((d, "x" if not all(r["stable"] for r in g) else "o", color))
+                if xs:
+                    ax.plot(xs, ys, linestyle=styles[m % len(styles)], marker=".", color=color)
+        if key == "rms_error_m":
+            ax.set_yscale("log")
+        ax.set_xlabel("one-way delay [ms]")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if marks:
+            top = ax.get_ylim()[1]
+            for d, marker, color in marks:
+                ax.scatter([d], [top], marker=marker, color=color, s=60, clip_on=False)
+    handles = [Line2D([], [], color=colors[k % len(colors)], label=_label(c)) for k, c in enumerate(combos)]
+    handles += [
+        Line2D([], [], color="black", linestyle=styles[m % len(styles)], label=f"loss {100 * loss:g} %")
+        for m, loss in enumerate(losses)
+    ]
+    handles += [
+        Line2D([], [], marker="x", color="black", linestyle="", label="diverged"),
+        Line2D([], [], marker="o", color="black", linestyle="", label="not settled"),
+    ]
+    fig.legend(handles=handles, loc="outside lower center", ncols=min(len(handles), 4), fontsize=9)
+    fig.suptitle("Tracking against delay (median over seeds; settling into 5 cm after the last step)")
+    fig.savefig(path, dpi=110)
+
+
 def plot_sweep(out_dir: str, rows: list[dict]) -> list[str]:
-    """Write ``stability.png``, ``error_final.png`` and ``error_rms.png``; return their paths."""
-    paths = [os.path.join(out_dir, n) for n in ("stability.png", "error_final.png", "error_rms.png")]
+    """Write ``stability.png``, ``tracking.png``, ``error_final.png`` and ``error_rms.png``; return their paths."""
+    names = ("stability.png", "tracking.png", "error_final.png", "error_rms.png")
+    paths = [os.path.join(out_dir, n) for n in names]
     plot_stability(paths[0], rows)
-    plot_error_map(paths[1], rows, "final_error_m", "Final position error")
-    plot_error_map(paths[2], rows, "rms_error_m", "RMS position error")
+    plot_tracking(paths[1], rows)
+    plot_error_map(paths[2], rows, "final_error_m", "Final position error")
+    plot_error_map(paths[3], rows, "rms_error_m", "RMS position error")
     return paths
 
 
