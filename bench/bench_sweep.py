@@ -104,7 +104,13 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="keep results here (default a temporary directory)")
     ap.add_argument("--plots", action="store_true", help="also draw the PNGs (not timed)")
     args = ap.parse_args()
-    out = args.out or tempfile.mkdtemp(prefix="wavehil-bench-sweep-")
+    if args.out is None:  # nothing to keep: a temporary directory, removed at the end
+        with tempfile.TemporaryDirectory(prefix="wavehil-bench-sweep-") as tmp:
+            return run(args, tmp)
+    return run(args, args.out)
+
+
+def run(args, out: str) -> int:
     print(f"cores: {os.cpu_count()}, jobs: {args.jobs}")
     wall8, rows8 = sweep("sweep8", [0, 500], [0, 0.2], [0], 25.0, args.jobs, out, args.plots)
     ok = all(r["stable"] for r in rows8 if r["controller"] == "passive") and not any(
