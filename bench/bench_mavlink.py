@@ -44,7 +44,15 @@ def main(argv: list[str] | None = None) -> int:
 
     def pymavlink_rt():
         m = tx.wavehil_wave_sample_encode(
-            pkt.sender_time_us, pkt.energy, pkt.seq, pkt.period_us, pkt.vehicle_id, 0, 4, list(pkt.values) + [0.0] * 4
+            pkt.sender_time_us,
+            pkt.energy,
+            pkt.seq,
+            pkt.period_us,
+            pkt.incarnation,
+            pkt.vehicle_id,
+            0,
+            4,
+            list(pkt.values) + [0.0] * 4,
         )
         rx.decode(bytearray(m.pack(tx)))
 

@@ -24,7 +24,7 @@ from wavehil.shared.mavcodes import controller_name, receiver_name
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
 from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, WaveSender, decode_wave
-from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver, offer
 from wavehil.shared.samples import Direction
 
 from .compensator import WaveCompensator
@@ -45,7 +45,7 @@ class GroundNode:
     ``setpoints``: the schedule x_d(t) (from the command line or a scenario; live setpoints are added
     to it after passing ``limits``).  ``endpoint`` parses setpoint and mode messages; without one
     such frames are counted as ``foreign_message``.  ``max_lead_ticks`` as in
-    :class:`~wavehil.vehicle.node.VehicleNode`.
+    :class:`~wavehil.vehicle.node.VehicleNode`, and so is ``incarnation``.
     """
 
     def __init__(
@@ -57,6 +57,7 @@ class GroundNode:
         setpoints: SetpointSchedule | None = None,
         limits: SetpointLimits | None = None,
         max_lead_ticks: int | None = None,
+        incarnation: int = 0,
     ) -> None:
         self.config = config
         self.codec = codec
@@ -73,8 +74,7 @@ class GroundNode:
         self.limits = limits if limits is not None else SetpointLimits()
         self.rejects = RejectCounter()
         self.setpoint_rejects = 0
-        self.sender = WaveSender(codec, vehicle_id, Direction.DOWN, self.period_s, self.rejects)
-        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
+        self.sender = WaveSender(codec, vehicle_id, Direction.DOWN, self.period_s, self.rejects, incarnation)
         self.ticks = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
@@ -86,7 +86,7 @@ class GroundNode:
     def passive(self) -> bool:
         return self.controller is ControllerKind.PASSIVE
 
-    def _build_loop(self) -> None:
+    def _build_loop(self, previous: Receiver | None = None) -> None:
         if self.passive:
             self.compensator = WaveCompensator(self.gains, self.period_s, self.epsilon, CHANNELS, method=self.method)
             self.rx = make_receiver(self.policy, CHANNELS, self.config.playout_ticks)
@@ -94,6 +94,8 @@ class GroundNode:
             # the baseline holds whatever arrived last: the ordinary networked PI loop
             self.compensator = NaiveCompensator(self.gains, self.period_s, CHANNELS, method=self.method)
             self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks)
+        if previous is not None:
+            self.rx.inherit(previous)  # one ledger across live switches: nothing credited twice
 
     # ------------------------------------------------------------------ inputs
     def take_setpoint(self, msg: Any, t: float, events: list[str]) -> None:
@@ -126,8 +128,7 @@ class GroundNode:
             self.policy = ReceiverPolicy(receiver_name(msg.receiver))
         if msg.epsilon == msg.epsilon and msg.epsilon > 0:
             self.epsilon = float(msg.epsilon)
-        self.emitted_offset += self.rx.ledger.emitted
-        self._build_loop()
+        self._build_loop(previous=self.rx)
         events.append(f"ground: mode {self.controller.value}/{self.rx.policy.value} ε={self.epsilon:g}")
 
     # ------------------------------------------------------------------ tick
@@ -140,7 +141,7 @@ class GroundNode:
                 )
                 if packet is None:
                     continue
-                self.rx.offer(packet)
+                offer(self.rx, packet, "ground: vehicle restarted", out.events)
                 out.accepted.append(packet.seq)
                 self.vehicle_seen = True
             elif tag in (SETPOINT, MODE) and self.endpoint is not None:
@@ -170,8 +171,8 @@ class GroundNode:
     # ------------------------------------------------------------------ state
     @property
     def up_emitted_energy(self) -> float:
-        """Energy the uplink receivers emitted so far (ledger, across live switches)."""
-        return self.emitted_offset + self.rx.ledger.emitted
+        """Energy the uplink receivers emitted so far (one ledger, kept across live switches)."""
+        return self.rx.ledger.emitted
 
     @property
     def sent_energy(self) -> float:

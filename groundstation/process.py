@@ -24,7 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from wavehil.shared.mavcodes import controller_code, receiver_code
-from wavehil.shared.packets import TickOutput
+from wavehil.shared.packets import TickOutput, new_incarnation
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
 from wavehil.shared.signing_setup import SigningSetup, process_signing
@@ -80,6 +80,7 @@ class GroundProcess:
             setpoints=SetpointSchedule(np.zeros(4), list(args.setpoint)),
             limits=limits,
             max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None,
+            incarnation=new_incarnation(),  # a restart is told apart by its peer
         )
         self.schedule = self.ground.schedule
         self.pub_down = node.publisher(self.keys.wave("down", "raw"))
@@ -174,6 +175,8 @@ class GroundProcess:
             "down_sent_energy": g.sent_energy,
             "up_emitted_energy": g.up_emitted_energy,
             "up_known_energy": g.rx.ledger.sent_known,
+            "incarnation": g.sender.incarnation,
+            "up_ledger": g.rx.ledger.as_dict(),
             "rejected": g.rejects.as_dict(),
             "setpoint_rejected": g.setpoint_rejects,
             "message_rejected": self.ep.rejects.as_dict(),

@@ -48,11 +48,11 @@ keeps per-stream timestamps, so decoding is then no longer independent of
 earlier calls. Without either, behaviour and output are byte for byte what
 they were before signing existed.
 
-Wave-sample frame (``WAVEHIL_WAVE_SAMPLE``, payload 91 bytes, frame 103 bytes)::
+Wave-sample frame (``WAVEHIL_WAVE_SAMPLE``, payload 95 bytes, frame 107 bytes)::
 
     header  0xFD len incompat=0 compat=0 seq sysid compid msgid(3, LE)
     payload time_usec u64, energy f64, values f64[8], seq u32, period_us u32,
-            vehicle_id u8, direction u8, channels u8      (MAVLink size order)
+            incarnation u32, vehicle_id u8, direction u8, channels u8      (MAVLink size order)
     crc     CRC-16/MCRF4XX over header[1:] + payload + CRC_EXTRA
 
 Rejection reasons of :meth:`MavlinkWaveCodec.decode`, in the order the checks
@@ -109,8 +109,8 @@ _WAVE_MAX_CH = 8
 _WAVE_EXTRA = bytes((_WAVE.crc_extra,))
 if (
     _WAVE.ordered_fieldnames
-    != ["time_usec", "energy", "values", "seq", "period_us", "vehicle_id", "direction", "channels"]
-    or _WAVE_STRUCT.format != "<Qd8dIIBBB"
+    != ["time_usec", "energy", "values", "seq", "period_us", "incarnation", "vehicle_id", "direction", "channels"]
+    or _WAVE_STRUCT.format != "<Qd8dIIIBBB"
 ):  # pragma: no cover - guards a dialect edit
     raise ImportError("WAVEHIL_WAVE_SAMPLE layout changed: update shared/mavcodec.py")
 _DIRS = (Direction.UP, Direction.DOWN)
@@ -142,7 +142,7 @@ class MavlinkWaveCodec:
     component_id : int
         MAVLink ``srcComponent`` of every frame.
     signer : wavehil.shared.signing.Signer or None
-        Sign every encoded frame (116 bytes instead of 103).
+        Sign every encoded frame (120 bytes instead of 107).
     verifier : wavehil.shared.signing.Verifier or None
         Verify every decoded frame (see the module docstring); without one,
         signed frames are rejected as ``bad_flags``.
@@ -199,7 +199,7 @@ class MavlinkWaveCodec:
 
     @property
     def frame_size(self) -> int:
-        """Length in bytes of every frame this codec encodes (103; 116 when signing)."""
+        """Length in bytes of every frame this codec encodes (107; 120 when signing)."""
         return _MIN_FRAME + _WAVE_LEN + (_SIG_LEN if self._signer is not None else 0)
 
     def encode(self, pkt: WavePacket) -> bytes:
@@ -221,7 +221,16 @@ class MavlinkWaveCodec:
         d = int(pkt.direction)
         try:
             payload = _WAVE_STRUCT.pack(
-                t & _U64, pkt.energy, *vals, *self._pad, pkt.seq, pkt.period_us, pkt.vehicle_id, d, n
+                t & _U64,
+                pkt.energy,
+                *vals,
+                *self._pad,
+                pkt.seq,
+                pkt.period_us,
+                pkt.incarnation,
+                pkt.vehicle_id,
+                d,
+                n,
             )
         except struct.error as exc:
             raise ValueError(f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (packet {pkt!r})") from None
@@ -329,7 +338,9 @@ class MavlinkWaveCodec:
         payload = data[_HEADER_LEN:end]
         if mlen < _WAVE_LEN:  # MAVLink 2 trailing-zero truncation
             payload += bytes(_WAVE_LEN - mlen)
-        (t, energy, v0, v1, v2, v3, v4, v5, v6, v7, seq, period, vid, dirn, ch) = _WAVE_STRUCT.unpack(payload)
+        (t, energy, v0, v1, v2, v3, v4, v5, v6, v7, seq, period, incarnation, vid, dirn, ch) = _WAVE_STRUCT.unpack(
+            payload
+        )
         vals = (v0, v1, v2, v3, v4, v5, v6, v7)
         if ch != self._channels:
             raise RejectedFrame("bad_channels", f"{ch} channels, expected {self._channels}")
@@ -351,4 +362,4 @@ class MavlinkWaveCodec:
             raise RejectedFrame("wrong_direction", f"{dirn}, expected {int(direction)}")
         if t >= _I64_LIM:
             t -= 1 << 64
-        return WavePacket(vid, _DIRS[dirn], seq, t, vals, energy, period)
+        return WavePacket(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)

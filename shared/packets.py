@@ -11,6 +11,7 @@ A :class:`~wavehil.shared.samples.WavePacket` (the loop's data) becomes bytes th
 from __future__ import annotations
 
 import math
+import secrets
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -52,7 +53,7 @@ REJECT_REASONS: tuple[str, ...] = (
     "bad_signature",  # with a verifier: signature does not match the key
     "replayed",  # with a verifier: timestamp not newer than the stream's last verified one
     "stale_timestamp",  # with a verifier: a new stream > 60 s behind the verifier's clock
-    "bad_length",  # payload longer than WAVEHIL_WAVE_SAMPLE's 91 bytes
+    "bad_length",  # payload longer than WAVEHIL_WAVE_SAMPLE's 95 bytes
     "bad_channels",  # channels is 0, > 8, differs from the codec's, or an unused value is non-zero
     "bad_direction",  # direction byte is not 0 or 1
     "non_finite",  # a used value or the energy is NaN or infinite
@@ -143,17 +144,32 @@ class TickOutput:
     accepted: list[int] = field(default_factory=list)  # seqs of the wave samples taken in (delivery log)
 
 
+def new_incarnation() -> int:
+    """A random non-zero 32-bit sender incarnation (0 is the harnesses' fixed default)."""
+    return secrets.randbits(32) or 1
+
+
 class WaveSender:
     """One node's outgoing wave samples: E_s kept, non-finite samples dropped and counted, frames encoded.
+
+    ``incarnation`` identifies this sender's lifetime (docs/theory.md §4.4): a process picks a
+    new one at every start (:func:`new_incarnation`), so receivers can tell that its E_s began again.
 
     A sample with a NaN or infinite value never reaches the wire and never counts as sent energy;
     it is counted in ``rejects`` as ``non_finite_outgoing``.
     """
 
     def __init__(
-        self, codec: WaveCodec, vehicle_id: int, direction: Direction, period_s: float, rejects: RejectCounter
+        self,
+        codec: WaveCodec,
+        vehicle_id: int,
+        direction: Direction,
+        period_s: float,
+        rejects: RejectCounter,
+        incarnation: int = 0,
     ) -> None:
         self.codec = codec
+        self.incarnation = incarnation  # stamped on every frame; a restarted sender has another one
         self.vehicle_id = vehicle_id
         self.direction = direction
         self.period_us = int(round(period_s * 1e6))
@@ -169,7 +185,14 @@ class WaveSender:
             return None
         self.sent_energy += sample_energy(values)
         packet = WavePacket(
-            self.vehicle_id, self.direction, seq, int(round(t * 1e6)), values, self.sent_energy, self.period_us
+            self.vehicle_id,
+            self.direction,
+            seq,
+            int(round(t * 1e6)),
+            values,
+            self.sent_energy,
+            self.period_us,
+            self.incarnation,
         )
         self.sent += 1
         return self.codec.encode(packet)

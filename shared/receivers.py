@@ -31,6 +31,14 @@ Policies (:class:`ReceiverPolicy`):
 Tick ``j`` and packet ``seq`` must count the same network periods (the
 sender's period index). ``playout`` depends on this; the other policies only
 compare sequence numbers with each other.
+
+Ledgers across switches and restarts (docs/theory.md §4.4): a receiver built
+by a live mode switch takes over its predecessor's ledger (:meth:`Receiver.inherit`),
+so the sender's cumulative E_s is never credited twice.  Every packet carries
+its sender's *incarnation* (chosen at process start); a new incarnation starts
+a new ledger segment: the known energy of earlier segments is kept and the new
+sender's E_s is added from its own zero.  Late frames of a retired incarnation
+are discarded and counted (``old_incarnation``).
 """
 
 from __future__ import annotations
@@ -55,6 +63,7 @@ __all__ = [
     "ReceiverPolicy",
     "ZeroReceiver",
     "make_receiver",
+    "offer",
 ]
 
 #: Duplicates are detected within this many sequence numbers below the highest
@@ -81,30 +90,87 @@ class ReceiverPolicy(str, enum.Enum):
 
 
 class EnergyLedger:
-    """Energy bookkeeping of one receiver (docs/theory.md §4.1).
+    """Energy bookkeeping of one direction's receivers (docs/theory.md §4.1, §4.4).
 
     Attributes
     ----------
     sent_known : float
-        The largest cumulative sent energy E_s seen in any offered packet.
-        It is a lower bound on the energy the sender has sent.
+        Known sent energy: the energies of earlier sender incarnations plus the
+        largest cumulative E_s seen from the current one. It is a lower bound on
+        the energy the senders have sent, and it never decreases.
     emitted : float
-        Sum of ``|out|^2`` over all ticks.
+        Sum of ``|out|^2`` over all ticks of every receiver that kept this ledger.
+        A passive receiver that takes over from the non-passive baseline
+        (``hold_last``) with ``emitted > sent_known`` emits nothing until the
+        sender's new energy has paid the baseline's excess back.
+    incarnation : int or None
+        Incarnation of the current sender (None before the first packet).
+    segment_base : float
+        Known energy of the earlier incarnations' segments.
+    segment_known : float
+        Largest E_s seen from the current incarnation (what its sender reports).
     """
 
-    __slots__ = ("sent_known", "emitted")
+    __slots__ = (
+        "sent_known",
+        "emitted",
+        "incarnation",
+        "segment_base",
+        "segment_known",
+        "retired",
+        "segments",
+    )
+
+    #: retired incarnations remembered (their late frames are discarded)
+    RETIRED_KEPT = 16
 
     def __init__(self) -> None:
         self.sent_known = 0.0
         self.emitted = 0.0
+        self.incarnation: int | None = None
+        self.segment_base = 0.0
+        self.segment_known = 0.0
+        self.retired: tuple[int, ...] = ()
+        self.segments = 0  # sender incarnations seen
 
     @property
     def margin(self) -> float:
-        """``sent_known - emitted``. A passive policy keeps it >= 0."""
+        """``sent_known - emitted``. A passive policy keeps it >= 0 (once any baseline excess is repaid)."""
         return self.sent_known - self.emitted
 
+    def new_segment(self, incarnation: int) -> None:
+        """A new sender incarnation: keep the known energy, count its E_s from zero."""
+        if self.incarnation is not None:
+            self.retired = (*self.retired, self.incarnation)[-self.RETIRED_KEPT :]
+        self.incarnation = incarnation
+        self.segments += 1
+        self.segment_base = self.sent_known
+        self.segment_known = 0.0
+
+    def know(self, energy: float) -> None:
+        """The current incarnation has sent at least ``energy`` (its cumulative E_s)."""
+        if energy > self.segment_known:
+            self.segment_known = energy
+            known = self.segment_base + energy
+            if known > self.sent_known:
+                self.sent_known = known
+
+    def as_dict(self) -> dict[str, float | int | None]:
+        """The ledger by name (for summaries)."""
+        return {
+            "known": self.sent_known,
+            "emitted": self.emitted,
+            "sender_incarnation": self.incarnation,
+            "segments": self.segments,
+            "known_before_segment": self.segment_base,
+            "known_this_segment": self.segment_known,
+        }
+
     def __repr__(self) -> str:
-        return f"EnergyLedger(sent_known={self.sent_known!r}, emitted={self.emitted!r})"
+        return (
+            f"EnergyLedger(sent_known={self.sent_known!r}, emitted={self.emitted!r}, "
+            f"incarnation={self.incarnation!r}, segments={self.segments!r})"
+        )
 
 
 class Receiver:
@@ -136,6 +202,8 @@ class Receiver:
         Ticks where the budget scaled the output down.
     overflow : int
         Packets dropped because a bounded buffer was full (playout only).
+    old_incarnation : int
+        Late packets of a retired sender incarnation, discarded.
     """
 
     policy: ClassVar[ReceiverPolicy]
@@ -153,6 +221,7 @@ class Receiver:
         self.empty_ticks = 0
         self.scaled_ticks = 0
         self.overflow = 0
+        self.old_incarnation = 0
         self._hi = -1  # highest seq seen
         self._seen = 0  # bit k set <=> seq (hi - k) seen
         self._last_tick: int | None = None
@@ -182,8 +251,18 @@ class Receiver:
             )
         self.offered += 1
         led = self.ledger
-        if packet.energy > led.sent_known:
-            led.sent_known = packet.energy
+        incarnation = packet.incarnation
+        if incarnation != led.incarnation:
+            if incarnation in led.retired:
+                self.old_incarnation += 1
+                return
+            fresh = led.incarnation is None
+            led.new_segment(incarnation)
+            if not fresh:  # the sender restarted: its seqs may begin again
+                self._hi = -1
+                self._seen = 0
+                self._restart_intake()
+        led.know(packet.energy)
         seq = packet.seq
         hi = self._hi
         if seq > hi:
@@ -203,8 +282,42 @@ class Receiver:
     def _accept(self, packet: WavePacket) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _restart_intake(self) -> None:
+        """Forget the sequence state of a retired sender (its seqs may begin again)."""
+
+    def _start_after(self, seq: int) -> None:
+        """Treat every seq up to ``seq`` as already handled (a predecessor saw them)."""
+
+    def inherit(self, previous: Receiver) -> Receiver:
+        """Take over ``previous``'s ledger and intake state (a live mode switch); returns self.
+
+        The ledger object itself is taken, so the known and emitted energies go on
+        from where the old receiver left them and no E_s is credited twice. Packets
+        the old receiver had seen count as duplicates or stale here. A passive
+        receiver taking over a ledger the non-passive baseline overdrew emits nothing
+        until the sender's new energy has paid the excess back (see :class:`EnergyLedger`).
+        """
+        if previous.channels != self._channels:
+            raise ValueError(f"cannot inherit from a {previous.channels}-channel receiver into {self._channels}")
+        self.ledger = previous.ledger
+        self._hi = previous._hi
+        self._seen = previous._seen
+        self._last_tick = previous._last_tick
+        if previous._hi >= 0:
+            self._start_after(previous._hi)
+        return self
+
     #: the counters a summary reports
-    COUNTERS = ("offered", "used", "stale", "duplicates", "empty_ticks", "scaled_ticks", "overflow")
+    COUNTERS = (
+        "offered",
+        "used",
+        "stale",
+        "duplicates",
+        "empty_ticks",
+        "scaled_ticks",
+        "overflow",
+        "old_incarnation",
+    )
 
     def counts(self) -> dict[str, int]:
         """The counters by name (for summaries)."""
@@ -240,21 +353,24 @@ class Receiver:
         The result satisfies ``emitted + |out|^2 <= sent_known`` in float64
         arithmetic, and the ledger is updated with exactly that sum, so the
         stored ledger never goes negative. The output is never scaled up.
+        (After an excess of the non-passive baseline, see :meth:`Receiver.inherit`,
+        the output is 0 until ``sent_known`` has caught up.)
         """
         led = self.ledger
+        cap = led.sent_known
         e = sample_energy(values)
         new = led.emitted + e
-        if new <= led.sent_known:
+        if new <= cap:
             led.emitted = new
             return values
         self.scaled_ticks += 1
-        rem = led.sent_known - led.emitted
+        rem = cap - led.emitted
         if rem > 0.0 and e < math.inf:
             s = math.sqrt(rem / e)
             for _ in range(8):
                 out = [x * s for x in values]
                 new = led.emitted + sample_energy(out)
-                if new <= led.sent_known:
+                if new <= cap:
                     led.emitted = new
                     return out
                 s *= _SHRINK
@@ -304,6 +420,13 @@ class ZeroReceiver(Receiver):
         self.used += 1
         return self._budget(p.values)
 
+    def _restart_intake(self) -> None:
+        self._last_used = -1
+        self._pending = None
+
+    def _start_after(self, seq: int) -> None:
+        self._last_used = seq
+
 
 class BudgetReceiver(Receiver):
     """Energy-budget receiver (``budget``, the default; docs/theory.md §4.3).
@@ -348,6 +471,13 @@ class BudgetReceiver(Receiver):
         else:
             self.empty_ticks += 1
         return self._budget(w)
+
+    def _restart_intake(self) -> None:
+        self._newest_seq = -1
+        self._fresh = False
+
+    def _start_after(self, seq: int) -> None:
+        self._newest_seq = seq
 
 
 class PlayoutReceiver(Receiver):
@@ -443,6 +573,11 @@ class PlayoutReceiver(Receiver):
             return self._zeros
         return self._budget(self._held)
 
+    def _restart_intake(self) -> None:
+        self.stale += len(self._buf)  # the retired sender's buffered samples are never played
+        self._buf.clear()
+        self._held_seq = -1
+
 
 class HoldLastReceiver(Receiver):
     """Hold-last-sample with no budget. **Not passive** (docs/theory.md §4.3).
@@ -483,6 +618,13 @@ class HoldLastReceiver(Receiver):
         self.ledger.emitted += sample_energy(w)
         return w
 
+    def _restart_intake(self) -> None:
+        self._newest_seq = -1
+        self._fresh = False
+
+    def _start_after(self, seq: int) -> None:
+        self._newest_seq = seq
+
 
 _CLASSES: dict[ReceiverPolicy, type[Receiver]] = {
     ReceiverPolicy.ZERO: ZeroReceiver,
@@ -519,3 +661,13 @@ def make_receiver(policy: ReceiverPolicy | str, channels: int, playout_delay_tic
     if policy is ReceiverPolicy.PLAYOUT:
         return PlayoutReceiver(channels, playout_delay_ticks)
     return _CLASSES[policy](channels)
+
+
+def offer(rx: Receiver, packet: WavePacket, restarted: str, events: list[str]) -> None:
+    """``rx.offer(packet)``, adding ``restarted`` (plus the new ledger segment) to ``events`` when
+    the packet is the first of a new sender incarnation (not for the very first sender)."""
+    before = rx.ledger.incarnation
+    rx.offer(packet)
+    if before is not None and rx.ledger.incarnation != before:
+        led = rx.ledger
+        events.append(f"{restarted}: new ledger segment, {led.segment_base:.6g} known before it")

@@ -83,6 +83,10 @@ class WavePacket:
         sample: ``sum_{k<=seq} |w(k)|^2``. Finite and >= 0.
     period_us : int
         Sender's network period ``T_N`` in microseconds, > 0.
+    incarnation : int
+        The sender's incarnation, 0..2**32-1, chosen once per sender process
+        (default 0). A restarted sender has a new one, and its ``energy``
+        counts from zero again (docs/theory.md §4.4).
 
     Raises
     ------
@@ -98,6 +102,7 @@ class WavePacket:
     values: tuple[float, ...]
     energy: float
     period_us: int
+    incarnation: int = 0
 
     def __post_init__(self) -> None:
         setattr_ = object.__setattr__
@@ -114,6 +119,11 @@ class WavePacket:
             setattr_(self, "sender_time_us", _check_int("sender_time_us", self.sender_time_us, -(1 << 63)))
         if type(self.period_us) is not int or self.period_us <= 0:
             setattr_(self, "period_us", _check_int("period_us", self.period_us, 1))
+        if type(self.incarnation) is not int or not 0 <= self.incarnation < 1 << 32:
+            inc = _check_int("incarnation", self.incarnation, 0)
+            if inc >= 1 << 32:
+                raise ValueError(f"WavePacket.incarnation must be < 2**32, got {inc!r}")
+            setattr_(self, "incarnation", inc)
         vals = self.values
         if type(vals) is not tuple:
             try:

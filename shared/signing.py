@@ -51,7 +51,7 @@ Examples
 >>> pkt = WavePacket(1, Direction.UP, 0, 0, (0.1, 0.2, 0.3, 0.4), 0.3, 20000)
 >>> frame = tx.encode(pkt)
 >>> len(frame), frame[2]
-(116, 1)
+(120, 1)
 >>> rx.decode(frame) == pkt
 True
 """

@@ -198,6 +198,7 @@ def test_signed_codec_never_accepts_a_mutated_frame(data, m):
             "energy": any_float,
             "seq": u32_edges | st.integers(0, 2**32 - 1),
             "period_us": u32_edges,
+            "incarnation": u32_edges,
             "vehicle_id": st.integers(0, 255),
             "direction": st.integers(0, 255),
             "channels": st.integers(0, 255),
@@ -339,7 +340,7 @@ def test_nan_and_inf_never_reach_a_receiver(policy, values, energy):
     """Non-finite values are stopped by WavePacket and by both codecs before any receiver sees them."""
     bad = not all(math.isfinite(v) for v in values) or not (math.isfinite(energy) and energy >= 0)
     tx = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    frame = tx.wavehil_wave_sample_encode(0, energy, 1, 20000, 1, 0, 2, values + [0.0] * 6).pack(tx)
+    frame = tx.wavehil_wave_sample_encode(0, energy, 1, 20000, 0, 1, 0, 2, values + [0.0] * 6).pack(tx)
     rx = make_receiver(policy, 2)
     try:
         pkt = MavlinkWaveCodec(2).decode(frame)

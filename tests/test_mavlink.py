@@ -45,6 +45,7 @@ def packets(draw, channels=None):
         values=tuple(draw(st.lists(finite, min_size=m, max_size=m))),
         energy=draw(energies),
         period_us=draw(st.integers(1, 2**32 - 1)),
+        incarnation=draw(st.integers(0, 2**32 - 1)),
     )
 
 
@@ -58,6 +59,7 @@ def _frame(**kw) -> bytes:
         energy=1.0,
         seq=3,
         period_us=20000,
+        incarnation=0,
         vehicle_id=7,
         direction=0,
         channels=4,
@@ -123,8 +125,8 @@ def test_message_ids_are_ours_and_free():
         ref = mav_all.mavlink_map[cls.id]
         assert (ref.msgname, ref.crc_extra) == (cls.msgname, cls.crc_extra)
     assert mav.WIRE_PROTOCOL_VERSION == "2.0"
-    # payloads fit MAVLink (<= 255 bytes); the wave sample is 91 bytes
-    assert mav.MAVLink_wavehil_wave_sample_message.unpacker.size == 91
+    # payloads fit MAVLink (<= 255 bytes); the wave sample is 95 bytes
+    assert mav.MAVLink_wavehil_wave_sample_message.unpacker.size == 95
     assert all(mav.mavlink_map[i].unpacker.size <= 255 for i in ours)
 
 
@@ -181,7 +183,7 @@ def test_enum_tables_match_the_project_and_the_xml():
 def test_round_trip_exact(pkt):
     codec = CODECS[len(pkt.values)]
     data = codec.encode(pkt)
-    assert len(data) == codec.frame_size == 103
+    assert len(data) == codec.frame_size == 107
     out = codec.decode(data, vehicle_id=pkt.vehicle_id, direction=pkt.direction)
     assert out == pkt  # doubles on the wire: bit exact
     assert [math.copysign(1, x) for x in out.values] == [math.copysign(1, x) for x in pkt.values]
@@ -202,6 +204,7 @@ def test_frames_are_what_pymavlink_writes_and_reads(pkt):
         pkt.energy,
         pkt.seq,
         pkt.period_us,
+        pkt.incarnation,
         pkt.vehicle_id,
         int(pkt.direction),
         m,
@@ -213,7 +216,7 @@ def test_frames_are_what_pymavlink_writes_and_reads(pkt):
     got = msgs[0]
     assert got.get_type() == "WAVEHIL_WAVE_SAMPLE" and got.get_srcSystem() == src
     assert (got.seq, got.channels, got.vehicle_id, got.direction) == (pkt.seq, m, pkt.vehicle_id, pkt.direction)
-    assert got.values[:m] == list(pkt.values) and got.energy == pkt.energy
+    assert got.values[:m] == list(pkt.values) and got.energy == pkt.energy and got.incarnation == pkt.incarnation
 
 
 def test_header_ids_and_mavlink_seq_per_direction():
@@ -274,7 +277,7 @@ def test_every_single_bit_flip_is_rejected():
 
 
 @settings(max_examples=300, deadline=None)
-@given(pkt=packets(channels=4), bits=st.lists(st.integers(0, 8 * 103 - 1), min_size=2, max_size=3, unique=True))
+@given(pkt=packets(channels=4), bits=st.lists(st.integers(0, 8 * 107 - 1), min_size=2, max_size=3, unique=True))
 def test_two_or_three_bit_flips_are_rejected(pkt, bits):
     # CRC-16/MCRF4XX has Hamming distance 4 at this length: any 2 or 3 flipped bits are caught
     frame = bytearray(C4.encode(pkt))
@@ -350,8 +353,8 @@ def test_trailing_bytes_and_signed_frames():
     tx.signing.secret_key = bytes(range(32))
     tx.signing.sign_outgoing = True
     tx.signing.timestamp = 1
-    signed = tx.wavehil_wave_sample_encode(100, 1.0, 3, 20000, 7, 0, 4, [1.0] * 4 + [0.0] * 4).pack(tx)
-    assert len(signed) == 103 + 13 and signed[2] == 1
+    signed = tx.wavehil_wave_sample_encode(100, 1.0, 3, 20000, 0, 7, 0, 4, [1.0] * 4 + [0.0] * 4).pack(tx)
+    assert len(signed) == 107 + 13 and signed[2] == 1
     assert _reason(signed) == "bad_flags"
     assert _reason(signed[:-13]) == "truncated"
 

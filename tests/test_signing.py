@@ -524,7 +524,7 @@ def test_codec_without_signing_is_unchanged():
     explicit = MavlinkWaveCodec(4, system_id=9, component_id=2, signer=None, verifier=None)
     pkts = [PKT, WavePacket(7, Direction.DOWN, 4, -5, (0.0,) * 4, 0.0, 1)]
     assert [plain.encode(p) for p in pkts] == [explicit.encode(p) for p in pkts]
-    assert plain.frame_size == 103 and plain.signer is None and plain.verifier is None
+    assert plain.frame_size == 107 and plain.signer is None and plain.verifier is None
     signed = MavlinkWaveCodec(4, signer=Signer(KEY, 1)).encode(PKT)
     assert _reason(plain.decode, signed) == "bad_flags"
 
@@ -537,7 +537,7 @@ def test_codec_signed_round_trip(m, data):
     pkts = data.draw(st.lists(packets(channels=m), min_size=1, max_size=4))
     for pkt in pkts:
         frame = tx.encode(pkt)
-        assert len(frame) == tx.frame_size == 116 and frame[2] == 1
+        assert len(frame) == tx.frame_size == 120 and frame[2] == 1
         assert rx.decode(frame) == pkt
         assert _reason(rx.decode, frame) == "replayed"
     assert rx.verifier.accepted == len(pkts)
@@ -575,7 +575,7 @@ def test_codec_signing_reasons_and_order():
 
 
 @settings(max_examples=200, deadline=None)
-@given(bits=st.lists(st.integers(0, 8 * 116 - 1), min_size=1, max_size=3, unique=True))
+@given(bits=st.lists(st.integers(0, 8 * 120 - 1), min_size=1, max_size=3, unique=True))
 def test_no_bit_flip_of_a_signed_frame_is_accepted(bits):
     tx = MavlinkWaveCodec(4, signer=Signer(KEY, 1))
     rx = MavlinkWaveCodec(4, verifier=Verifier(KEY))

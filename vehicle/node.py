@@ -30,7 +30,7 @@ from wavehil.shared.mavcodes import controller_name, receiver_name
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
 from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, WaveSender, decode_wave
-from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
+from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver, offer
 from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 
@@ -51,7 +51,8 @@ class VehicleNode:
     ``decode(data, vehicle_id=, direction=)`` raising ``RejectedFrame``); ``endpoint`` parses
     mode messages (``parse(bytes) -> messages``).  ``max_lead_ticks``: with a shared epoch no
     honest sender is ahead of our tick, so a sample more than this many ticks ahead is rejected
-    as ``future_seq``; None accepts any.
+    as ``future_seq``; None accepts any.  ``incarnation``: stamped on every uplink frame (a
+    process picks a new one per start, docs/theory.md §4.4).
     """
 
     def __init__(
@@ -63,6 +64,7 @@ class VehicleNode:
         start: ArrayLike = (0.0, 0.0, 0.0, 0.0),
         vehicle: VehicleConfig | None = None,
         max_lead_ticks: int | None = None,
+        incarnation: int = 0,
     ) -> None:
         self.config = config
         self.codec = codec
@@ -88,8 +90,7 @@ class VehicleNode:
         self.failsafe = LinkLossFailsafe(config.failsafe, self.period_s, config.failsafe_after_s, gains=config.gains)
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
-        self.sender = WaveSender(codec, vehicle_id, Direction.UP, self.period_s, self.rejects)
-        self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
+        self.sender = WaveSender(codec, vehicle_id, Direction.UP, self.period_s, self.rejects, incarnation)
         self.fast = np.zeros((self.ratio, CHANNELS))  # u_p over the current block, for the sampler
         self.hold_input = np.zeros(CHANNELS)
         self.ticks = 0
@@ -128,8 +129,7 @@ class VehicleNode:
             self.loop.epsilon = self.epsilon
             changed.append(f"ε={self.epsilon:g}")
         if changed:
-            self.emitted_offset += self.rx.ledger.emitted
-            self.rx = self._make_receiver()
+            self.rx = self._make_receiver().inherit(self.rx)  # one ledger: nothing credited twice
             events.append(f"vehicle: mode {' '.join(changed)}")
 
     # ------------------------------------------------------------------ per tick
@@ -160,7 +160,7 @@ class VehicleNode:
                 )
                 if packet is None:
                     continue
-                self.rx.offer(packet)
+                offer(self.rx, packet, "vehicle: ground station restarted", out.events)
                 out.accepted.append(packet.seq)
                 self.ground_seen = True
                 fresh = True
@@ -245,8 +245,8 @@ class VehicleNode:
 
     @property
     def down_emitted_energy(self) -> float:
-        """Energy the downlink receivers emitted so far (ledger, across live switches)."""
-        return self.emitted_offset + self.rx.ledger.emitted
+        """Energy the downlink receivers emitted so far (one ledger, kept across live switches)."""
+        return self.rx.ledger.emitted
 
     @property
     def sent_energy(self) -> float:

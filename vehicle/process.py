@@ -20,7 +20,7 @@ import math
 from typing import Any
 
 from wavehil.shared.mavcodes import controller_code, model_code, receiver_code, verdict_code
-from wavehil.shared.packets import TickOutput
+from wavehil.shared.packets import TickOutput, new_incarnation
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, log, serve
 from wavehil.shared.signing_setup import process_signing
@@ -54,7 +54,12 @@ class VehicleProcess:
         shared_epoch = bool(args.wait_start or args.epoch is not None)
         # with a shared epoch 2 s of clock disagreement are tolerated; a sample further ahead is not honest
         self.vehicle = VehicleNode(
-            config, codec, self.ep, self.vid, max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None
+            config,
+            codec,
+            self.ep,
+            self.vid,
+            max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None,
+            incarnation=new_incarnation(),  # a restart is told apart by its peer
         )
         self.loop = self.vehicle.loop
         self.pub_up = node.publisher(self.keys.wave("up", "raw"))
@@ -196,6 +201,8 @@ class VehicleProcess:
             "up_sent_energy": v.sent_energy,
             "down_emitted_energy": v.down_emitted_energy,
             "down_known_energy": v.rx.ledger.sent_known,
+            "incarnation": v.sender.incarnation,
+            "down_ledger": v.rx.ledger.as_dict(),
             "rejected": v.rejects.as_dict(),
             "message_rejected": self.ep.rejects.as_dict(),
             "signed": self.signed,

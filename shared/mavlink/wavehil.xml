@@ -165,6 +165,7 @@
       <field type="double" name="energy">Cumulative sent energy E_s(seq) = sum over k &lt;= seq of |w(k)|^2, including this sample. Finite and &gt;= 0.</field>
       <field type="uint32_t" name="seq">Sequence number j of the sample in its direction (index of the sender's network period).</field>
       <field type="uint32_t" name="period_us" units="us">Sender's network period T_N (us), &gt; 0.</field>
+      <field type="uint32_t" name="incarnation">Sender incarnation, chosen once per sender process start. A restarted sender has a new one and its energy counts from 0 again; receivers keep the earlier incarnations' energy and discard their late frames.</field>
       <field type="uint8_t" name="vehicle_id">Vehicle the sample belongs to.</field>
       <field type="uint8_t" name="direction" enum="WAVEHIL_DIRECTION">0 = up (vehicle to ground), 1 = down (ground to vehicle).</field>
       <field type="uint8_t" name="channels">Number of used entries of values (1..8); unused entries are 0.</field>

@@ -6670,22 +6670,22 @@ class MAVLink_wavehil_wave_sample_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_WAVEHIL_WAVE_SAMPLE
     msgname = "WAVEHIL_WAVE_SAMPLE"
-    fieldnames = ["time_usec", "energy", "seq", "period_us", "vehicle_id", "direction", "channels", "values"]
-    ordered_fieldnames = ["time_usec", "energy", "values", "seq", "period_us", "vehicle_id", "direction", "channels"]
-    fieldtypes = ["uint64_t", "double", "uint32_t", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "double"]
+    fieldnames = ["time_usec", "energy", "seq", "period_us", "incarnation", "vehicle_id", "direction", "channels", "values"]
+    ordered_fieldnames = ["time_usec", "energy", "values", "seq", "period_us", "incarnation", "vehicle_id", "direction", "channels"]
+    fieldtypes = ["uint64_t", "double", "uint32_t", "uint32_t", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "double"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"direction": "WAVEHIL_DIRECTION"}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "period_us": "us"}
-    native_format = bytearray(b"<QddIIBBB")
-    orders = [0, 1, 3, 4, 5, 6, 7, 2]
-    lengths = [1, 1, 8, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 8, 0, 0, 0, 0, 0]
-    crc_extra = 236
-    unpacker = struct.Struct("<Qd8dIIBBB")
+    native_format = bytearray(b"<QddIIIBBB")
+    orders = [0, 1, 3, 4, 5, 6, 7, 8, 2]
+    lengths = [1, 1, 8, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 8, 0, 0, 0, 0, 0, 0]
+    crc_extra = 122
+    unpacker = struct.Struct("<Qd8dIIIBBB")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, energy: float, seq: int, period_us: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float]):
+    def __init__(self, time_usec: int, energy: float, seq: int, period_us: int, incarnation: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float]):
         MAVLink_message.__init__(self, MAVLink_wavehil_wave_sample_message.id, MAVLink_wavehil_wave_sample_message.msgname)
         self._fieldnames = MAVLink_wavehil_wave_sample_message.fieldnames
         self._instance_field = MAVLink_wavehil_wave_sample_message.instance_field
@@ -6694,13 +6694,14 @@ class MAVLink_wavehil_wave_sample_message(MAVLink_message):
         self.energy = energy
         self.seq = seq
         self.period_us = period_us
+        self.incarnation = incarnation
         self.vehicle_id = vehicle_id
         self.direction = direction
         self.channels = channels
         self.values = values
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.energy, self.values[0], self.values[1], self.values[2], self.values[3], self.values[4], self.values[5], self.values[6], self.values[7], self.seq, self.period_us, self.vehicle_id, self.direction, self.channels), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.energy, self.values[0], self.values[1], self.values[2], self.values[3], self.values[4], self.values[5], self.values[6], self.values[7], self.seq, self.period_us, self.incarnation, self.vehicle_id, self.direction, self.channels), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17662,7 +17663,7 @@ class MAVLink(object):
         m._header = MAVLink_header(msgId, incompat_flags, compat_flags, mlen, seq, srcSystem, srcComponent)
         return m
 
-    def wavehil_wave_sample_encode(self, time_usec: int, energy: float, seq: int, period_us: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float]) -> MAVLink_wavehil_wave_sample_message:
+    def wavehil_wave_sample_encode(self, time_usec: int, energy: float, seq: int, period_us: int, incarnation: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float]) -> MAVLink_wavehil_wave_sample_message:
         """
         One wave sample of one direction. Values and energy are doubles so the
         receiver's energy ledger sees exactly the sender's numbers (no
@@ -17673,15 +17674,16 @@ class MAVLink(object):
         energy                    : Cumulative sent energy E_s(seq) = sum over k <= seq of |w(k)|^2, including this sample. Finite and >= 0. (type:double)
         seq                       : Sequence number j of the sample in its direction (index of the sender's network period). (type:uint32_t)
         period_us                 : Sender's network period T_N (us), > 0. [us] (type:uint32_t)
+        incarnation               : Sender incarnation, chosen once per sender process start. A restarted sender has a new one and its energy counts from 0 again; receivers keep the earlier incarnations' energy and discard their late frames. (type:uint32_t)
         vehicle_id                : Vehicle the sample belongs to. (type:uint8_t)
         direction                 : 0 = up (vehicle to ground), 1 = down (ground to vehicle). (type:uint8_t, values:WAVEHIL_DIRECTION)
         channels                  : Number of used entries of values (1..8); unused entries are 0. (type:uint8_t)
         values                    : Wave values w(j), channels entries used (order N, E, D, yaw for the quadrotor). (type:double)
 
         """
-        return MAVLink_wavehil_wave_sample_message(time_usec, energy, seq, period_us, vehicle_id, direction, channels, values)
+        return MAVLink_wavehil_wave_sample_message(time_usec, energy, seq, period_us, incarnation, vehicle_id, direction, channels, values)
 
-    def wavehil_wave_sample_send(self, time_usec: int, energy: float, seq: int, period_us: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float], force_mavlink1: bool = False) -> None:
+    def wavehil_wave_sample_send(self, time_usec: int, energy: float, seq: int, period_us: int, incarnation: int, vehicle_id: int, direction: int, channels: int, values: Sequence[float], force_mavlink1: bool = False) -> None:
         """
         One wave sample of one direction. Values and energy are doubles so the
         receiver's energy ledger sees exactly the sender's numbers (no
@@ -17692,13 +17694,14 @@ class MAVLink(object):
         energy                    : Cumulative sent energy E_s(seq) = sum over k <= seq of |w(k)|^2, including this sample. Finite and >= 0. (type:double)
         seq                       : Sequence number j of the sample in its direction (index of the sender's network period). (type:uint32_t)
         period_us                 : Sender's network period T_N (us), > 0. [us] (type:uint32_t)
+        incarnation               : Sender incarnation, chosen once per sender process start. A restarted sender has a new one and its energy counts from 0 again; receivers keep the earlier incarnations' energy and discard their late frames. (type:uint32_t)
         vehicle_id                : Vehicle the sample belongs to. (type:uint8_t)
         direction                 : 0 = up (vehicle to ground), 1 = down (ground to vehicle). (type:uint8_t, values:WAVEHIL_DIRECTION)
         channels                  : Number of used entries of values (1..8); unused entries are 0. (type:uint8_t)
         values                    : Wave values w(j), channels entries used (order N, E, D, yaw for the quadrotor). (type:double)
 
         """
-        self.send(self.wavehil_wave_sample_encode(time_usec, energy, seq, period_us, vehicle_id, direction, channels, values), force_mavlink1=force_mavlink1)
+        self.send(self.wavehil_wave_sample_encode(time_usec, energy, seq, period_us, incarnation, vehicle_id, direction, channels, values), force_mavlink1=force_mavlink1)
 
     def wavehil_link_config_encode(self, vehicle_id: int, direction: int, flags: int, delay_ms: float, jitter_ms: float, loss: float, loss_corr: float, duplicate: float, corrupt: float, rate_kbps: float, ge_p: float, ge_r: float, ge_loss_bad: float, ge_loss_good: float, jitter_dist: int, reorder: int, blackout_s: float, reset: int, jitter_corr: float, queue_limit: int) -> MAVLink_wavehil_link_config_message:
         """

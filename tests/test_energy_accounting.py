@@ -1,0 +1,327 @@
+"""Energy accounting that survives live switches, restarts and stalls (issue #13 part 3, docs/theory.md §4.4).
+
+Each "tried as a new user would" item has a test here that failed on the code before the fix:
+
+- a live switch of controller, receiver or ε built a fresh receiver with an empty ledger, and the
+  next packet handed it the sender's whole cumulative E_s: energy spent twice;
+- a restarted ground station's E_s began at 0 while the vehicle kept the old maximum, so the budget
+  receiver starved the link;
+- after a stall the real-time vehicle resynchronised and sampled the previous block's leftover
+  fast samples: energy the plant port never produced.
+
+Tolerances: the nodes' ledgers are compared with the other node's E_s, two float64 sums of the same
+samples in the same order, so they agree to a few ulps; 1e-9 relative (plus 1e-12) is far above
+that and far below any real double spend (whole samples, 1e-4 and up here).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from wavehil.groundstation.node import GroundNode
+from wavehil.groundstation.setpoint import SetpointSchedule
+from wavehil.shared.config import LoopConfig
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.receivers import BudgetReceiver, EnergyLedger, HoldLastReceiver, ZeroReceiver, make_receiver
+from wavehil.shared.samples import Direction, WavePacket
+from wavehil.vehicle.node import VehicleNode
+from wavehil.vehicle.quadrotor import CHANNELS
+
+TARGET = (1.0, 0.5, -1.0, 0.3)
+
+
+def _tol(x: float) -> float:
+    return 1e-9 * abs(x) + 1e-12
+
+
+def _pkt(seq: int, value: float, energy: float, incarnation: int = 0) -> WavePacket:
+    return WavePacket(1, Direction.DOWN, seq, 0, (value,), energy, 20000, incarnation)
+
+
+# ---------------------------------------------------------------------- receiver ledger, unit
+@pytest.mark.parametrize("new", ["zero", "budget", "playout"])
+def test_a_receiver_built_by_a_switch_inherits_the_ledger(new):
+    old = BudgetReceiver(1)
+    energy = 0.0
+    for j in range(5):  # five samples of energy 1, all emitted
+        energy += 1.0
+        old.offer(_pkt(j, 1.0, energy))
+        old.tick(j)
+    assert old.ledger.emitted == old.ledger.sent_known == 5.0
+    rx = make_receiver(new, 1, 0).inherit(old)
+    assert rx.ledger is old.ledger, "one ledger across the switch"
+    # the next packet carries the whole cumulative E_s = 6: only its own sample may be emitted
+    rx.offer(_pkt(5, 1.0, 6.0))
+    for j in range(5, 15):  # then ten ticks without anything new
+        rx.tick(j)
+    led = rx.ledger
+    assert led.emitted <= led.sent_known == 6.0
+    assert led.emitted == pytest.approx(6.0, abs=1e-12)  # the new sample, and nothing spent twice
+    # a copy of a packet the old receiver had seen is a duplicate, not fresh energy
+    before = rx.duplicates
+    rx.offer(_pkt(4, 1.0, 5.0))
+    assert rx.duplicates == before + 1
+
+
+def test_a_passive_receiver_after_the_naive_baseline_pays_its_excess_back():
+    naive = HoldLastReceiver(1)
+    naive.offer(_pkt(0, 1.0, 1.0))
+    for j in range(5):
+        naive.tick(j)  # the baseline re-emits the one sample five times: 5 emitted, 1 known
+    assert naive.ledger.margin == -4.0
+    rx = BudgetReceiver(1).inherit(naive)
+    led = rx.ledger
+    rx.offer(_pkt(5, 2.0, 5.0))  # a fresh sample of energy 4: it pays the debt
+    assert rx.tick(5)[0] == 0.0 and led.margin == 0.0
+    rx.offer(_pkt(6, 1.0, 6.0))  # the next one is spent again
+    assert rx.tick(6)[0] == 1.0 and led.emitted == led.sent_known == 6.0
+    assert rx.tick(7)[0] == 0.0, "and nothing more"
+
+
+def test_a_new_sender_incarnation_starts_a_ledger_segment_and_old_frames_are_discarded():
+    rx = BudgetReceiver(1)
+    for j in range(10):  # incarnation 1 sends 10 samples of energy 1; all emitted
+        rx.offer(_pkt(j, 1.0, j + 1.0, incarnation=1))
+        rx.tick(j)
+    led = rx.ledger
+    assert (led.sent_known, led.emitted) == (10.0, 10.0)
+    # the sender restarts (incarnation 2): its E_s counts from 0 again
+    rx.offer(_pkt(10, 0.5, 0.25, incarnation=2))
+    assert led.sent_known == 10.25 and led.segment_base == 10.0 and led.segment_known == 0.25
+    assert rx.tick(10)[0] == 0.5, "the restarted sender's sample is emitted in full"
+    # a late frame of incarnation 1 is discarded and counted, not taken for a third segment
+    rx.offer(_pkt(9, 1.0, 10.0, incarnation=1))
+    assert rx.old_incarnation == 1 and led.incarnation == 2 and led.sent_known == 10.25
+    assert rx.counts()["old_incarnation"] == 1
+    # the new sender's seqs may begin again (no shared epoch): they are not stale
+    rx.offer(_pkt(0, 0.5, 0.5, incarnation=2))
+    assert rx.tick(11)[0] == 0.5 and led.emitted <= led.sent_known == 10.5
+
+
+@pytest.mark.parametrize("cls", [ZeroReceiver, BudgetReceiver])
+def test_ledger_is_monotone_across_many_restarts(cls):
+    rx = cls(1)
+    known = []
+    j = 0
+    for inc in range(1, 6):
+        for k in range(4):
+            rx.offer(_pkt(k, 1.0, k + 1.0, incarnation=inc))
+            rx.tick(j)
+            j += 1
+            known.append(rx.ledger.sent_known)
+            assert rx.ledger.emitted <= rx.ledger.sent_known
+    assert known == sorted(known) and known[-1] == 20.0 and rx.ledger.segments == 5
+
+
+def test_an_out_of_range_incarnation_is_a_clear_error_and_a_bad_frame_a_counted_rejection():
+    with pytest.raises(ValueError, match="incarnation"):
+        WavePacket(1, Direction.UP, 0, 0, (0.0,), 0.0, 20000, 1 << 32)
+    codec = MavlinkWaveCodec(1)
+    frame = bytearray(codec.encode(WavePacket(1, Direction.UP, 0, 0, (0.5,), 0.25, 20000, 0xDEADBEEF)))
+    assert codec.decode(bytes(frame)).incarnation == 0xDEADBEEF
+    frame[10 + 8 + 8 + 64 + 8] ^= 1  # a bit of the incarnation: the CRC catches it
+    from wavehil.shared.packets import RejectCounter, decode_wave
+
+    rejects = RejectCounter()
+    assert decode_wave(codec, bytes(frame), 1, Direction.UP, 0, None, rejects) is None
+    assert rejects.as_dict() == {"bad_crc": 1}
+
+
+def test_the_incarnation_is_signed():
+    from wavehil.shared.packets import RejectedFrame
+    from wavehil.shared.signing import Signer, Verifier
+
+    key = bytes(range(32))
+    tx = MavlinkWaveCodec(1, signer=Signer(key, link_id=1))
+    rx = MavlinkWaveCodec(1, verifier=Verifier(key))
+    frame = bytearray(tx.encode(WavePacket(1, Direction.UP, 0, 0, (0.5,), 0.25, 20000, 7)))
+    assert rx.decode(bytes(frame)).incarnation == 7
+    frame[10 + 88] ^= 1  # forge the incarnation and fix the CRC: the signature still fails
+    from wavehil.shared.mavcodec import mav
+
+    end = 10 + frame[1]
+    crc = mav.x25crc(bytes(frame[1:end]) + bytes((mav.MAVLink_wavehil_wave_sample_message.crc_extra,))).crc
+    frame[end : end + 2] = crc.to_bytes(2, "little")
+    with pytest.raises(RejectedFrame) as info:
+        MavlinkWaveCodec(1, verifier=Verifier(key)).decode(bytes(frame))
+    assert info.value.reason == "bad_signature"
+
+
+# ---------------------------------------------------------------------- nodes back to back (virtual time)
+class Pair:
+    """Vehicle and ground nodes back to back: a downlink delay of ``delay`` ticks and an optional loss rule."""
+
+    def __init__(self, config: LoopConfig, delay: int = 2, lose=None):
+        self.config = config
+        self.codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+        self.gcs = MavEndpoint(250, 1)
+        self.vehicle = VehicleNode(config, self.codec, MavEndpoint(1, 1))
+        self.ground = self._ground()
+        self.delay = delay
+        self.lose = lose or (lambda j: False)
+        self.pipe: deque = deque()
+        self.j = 0
+        self.sent_before = 0.0  # E_s of ground stations that have been replaced (restarts)
+        self.pending_mode: list[bytes] = []
+        self.events: list[str] = []
+
+    def _ground(self) -> GroundNode:
+        return GroundNode(
+            self.config, self.codec, MavEndpoint(255, 190), setpoints=SetpointSchedule(np.zeros(4), [(0.5, TARGET)])
+        )
+
+    def switch(self, **mode):
+        self.pending_mode.append(self.gcs.mode(1, **mode))
+
+    def restart_ground(self, incarnation: int):
+        self.sent_before += self.ground.sent_energy
+        self.ground = self._ground()
+        self.ground.sender.incarnation = incarnation  # what the process does at each start
+
+    @property
+    def t(self) -> float:
+        return self.j * self.config.period_s
+
+    def run(self, seconds: float, check=None):
+        for _ in range(int(round(seconds / self.config.period_s))):
+            j, t = self.j, self.t
+            modes = [("mode", m) for m in self.pending_mode]
+            self.pending_mode = []
+            up = self.vehicle.sample(j, t)
+            out = self.ground.tick(j, t, [("up", f) for f in up] + modes)
+            self.events += out.events
+            self.pipe.append([] if self.lose(j) else out.frames)
+            down = self.pipe.popleft() if len(self.pipe) > self.delay else []
+            self.events += self.vehicle.receive(j, t, [("down", f) for f in down] + modes).events
+            self.vehicle.advance_block()
+            self.j += 1
+            if check is not None:
+                check(self)
+
+    def error(self) -> float:
+        return float(np.linalg.norm(self.vehicle.loop.z[0:3] - np.array(TARGET[:3])))
+
+
+def _ledgers_hold(pair: Pair):
+    v, g = pair.vehicle, pair.ground
+    down_sent = pair.sent_before + g.sent_energy
+    assert v.down_emitted_energy <= down_sent + _tol(down_sent), (pair.j, v.down_emitted_energy, down_sent)
+    assert g.up_emitted_energy <= v.sent_energy + _tol(v.sent_energy), (pair.j, g.up_emitted_energy)
+
+
+def _lossy(j: int) -> bool:
+    return j % 3 == 1  # a third of the downlink lost: the budget receiver holds, paid by the lost samples' E_s
+
+
+@pytest.mark.parametrize(
+    "mode",
+    [{"epsilon": 0.8}, {"receiver": "zero"}, {"receiver": "playout"}, {"receiver": "budget", "epsilon": 1.2}],
+    ids=["epsilon", "zero", "playout", "budget+epsilon"],
+)
+def test_a_live_switch_spends_nothing_twice(mode):
+    """New-user item "a live switch": before the fix the new receiver was handed the whole E_s again."""
+    pair = Pair(LoopConfig(), delay=2, lose=_lossy)
+    pair.run(4.0, _ledgers_hold)
+    pair.switch(**mode)
+    pair.run(4.0, _ledgers_hold)
+    v = pair.vehicle
+    # the same link flown in the new mode from the start: the switch itself costs no tracking
+    fields = {"receiver": mode.get("receiver", "budget"), "epsilon": mode.get("epsilon")}
+    reference = Pair(LoopConfig(**fields), delay=2, lose=_lossy)
+    reference.run(8.0)
+    print(
+        f"after {mode}: down emitted {v.down_emitted_energy:.6g} sent {pair.ground.sent_energy:.6g}; "
+        f"error {pair.error():.4f} m, {reference.error():.4f} m without the switch"
+    )
+    assert pair.error() < reference.error() + 0.05  # 5 cm: the tracking requirement
+
+
+def test_passive_naive_passive_keeps_the_passive_ledger_and_tracks():
+    """The baseline overdraws (that is what it is for); back in passive mode nothing more is overdrawn."""
+    pair = Pair(LoopConfig(), delay=2, lose=_lossy)
+    pair.run(4.0, _ledgers_hold)
+    pair.switch(controller="naive")
+    pair.run(2.0)
+    pair.lose = lambda j: True  # a 1 s downlink blackout: hold_last re-emits, more than was sent
+    pair.run(1.0)
+    pair.lose = _lossy
+    pair.switch(controller="passive")
+    pair.run(0.1)  # the switch reaches both nodes
+    v = pair.vehicle
+    excess = v.down_emitted_energy - v.rx.ledger.sent_known  # > 0 if the baseline overdrew the ledger
+    start_emitted = v.down_emitted_energy
+
+    def passive_ledger_holds(p: Pair):
+        # back in passive mode: nothing is spent until the excess is paid back, and then no more than known
+        known = p.vehicle.rx.ledger.sent_known
+        assert p.vehicle.down_emitted_energy <= max(start_emitted, known) + _tol(known)
+
+    pair.run(8.0, passive_ledger_holds)
+    led = v.rx.ledger
+    print(f"baseline excess {excess:.6g}; 8 s later emitted {led.emitted:.6g}, known {led.sent_known:.6g}")
+    assert led.emitted <= led.sent_known, "the cumulative ledger holds again"
+    assert pair.error() < 0.05, "and the vehicle tracks (5 cm)"
+
+
+def test_a_restarted_ground_station_does_not_starve_the_link():
+    """New-user item "a restarted ground station": before the fix the vehicle kept the old E_s maximum
+    and emitted nothing (budget spent) until the new station's E_s caught up."""
+    pair = Pair(LoopConfig(), delay=2)
+    pair.run(6.0, _ledgers_hold)
+    assert pair.error() < 0.05
+    pair.restart_ground(incarnation=7)
+    worst, back_at = 0.0, math.nan
+
+    def watch(p: Pair):
+        nonlocal worst, back_at
+        _ledgers_hold(p)
+        e = p.error()
+        worst = max(worst, e)
+        if e < 0.05 and math.isnan(back_at):
+            back_at = p.t
+        elif e >= 0.05:
+            back_at = math.nan
+
+    pair.run(10.0, watch)
+    led = pair.vehicle.rx.ledger
+    print(
+        f"worst {worst:.3f} m after the restart, back within 5 cm from t={back_at:.2f} s; "
+        f"ledger known {led.sent_known:.6g} emitted {led.emitted:.6g}"
+    )
+    # the restarted station's compensator starts from rest: a transient, bounded, then tracking again
+    assert worst < 0.5 and back_at < 6.0 + 8.0
+    assert led.emitted <= led.sent_known
+    assert any("ground station restarted" in e for e in pair.events) and led.segments == 2
+
+
+def test_a_vehicle_sees_each_restart_once_even_with_late_frames_of_the_old_station():
+    pair = Pair(LoopConfig(), delay=5)
+    pair.run(2.0)
+    in_flight = [f for frames in pair.pipe for f in frames]
+    pair.restart_ground(incarnation=9)
+    pair.run(1.0)
+    out = pair.vehicle.receive(pair.j, pair.t, [("down", f) for f in in_flight])  # replayed late
+    assert pair.vehicle.rx.old_incarnation == len(in_flight) > 0
+    assert not any("restarted" in e for e in out.events) and pair.vehicle.rx.ledger.segments == 2
+    pair.j += 1
+
+
+def test_ledger_segments_are_reported_in_a_summary():
+    led = EnergyLedger()
+    led.new_segment(3)
+    led.know(2.0)
+    led.new_segment(4)
+    led.know(1.0)
+    assert led.as_dict() == {
+        "known": 3.0,
+        "emitted": 0.0,
+        "sender_incarnation": 4,
+        "segments": 2,
+        "known_before_segment": 2.0,
+        "known_this_segment": 1.0,
+    }
