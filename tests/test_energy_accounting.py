@@ -209,6 +209,10 @@ class Pair:
 
 def _ledgers_hold(pair: Pair):
     v, g = pair.vehicle, pair.ground
+    # each receiving node's cumulative ledger, exact (both numbers are the node's own float sums) ...
+    assert v.down_emitted_energy <= v.rx.ledger.sent_known, (pair.j, v.down_emitted_energy, v.rx.ledger.sent_known)
+    assert g.up_emitted_energy <= g.rx.ledger.sent_known, (pair.j, g.up_emitted_energy, g.rx.ledger.sent_known)
+    # ... and against what the other node really sent
     down_sent = pair.sent_before + g.sent_energy
     assert v.down_emitted_energy <= down_sent + _tol(down_sent), (pair.j, v.down_emitted_energy, down_sent)
     assert g.up_emitted_energy <= v.sent_energy + _tol(v.sent_energy), (pair.j, g.up_emitted_energy)
@@ -218,6 +222,11 @@ def _lossy(j: int) -> bool:
     return j % 3 == 1  # a third of the downlink lost: the budget receiver holds, paid by the lost samples' E_s
 
 
+def _lossy_then_silent(j: int) -> bool:
+    # and right after the switch at 4 s, 0.4 s of nothing: the receiver holds with no new energy known
+    return _lossy(j) or 200 <= j < 220
+
+
 @pytest.mark.parametrize(
     "mode",
     [{"epsilon": 0.8}, {"receiver": "zero"}, {"receiver": "playout"}, {"receiver": "budget", "epsilon": 1.2}],
@@ -225,15 +234,15 @@ def _lossy(j: int) -> bool:
 )
 def test_a_live_switch_spends_nothing_twice(mode):
     """New-user item "a live switch": before the fix the new receiver was handed the whole E_s again."""
-    pair = Pair(LoopConfig(), delay=2, lose=_lossy)
+    pair = Pair(LoopConfig(), delay=2, lose=_lossy_then_silent)
     pair.run(4.0, _ledgers_hold)
     pair.switch(**mode)
-    pair.run(4.0, _ledgers_hold)
+    pair.run(8.0, _ledgers_hold)
     v = pair.vehicle
     # the same link flown in the new mode from the start: the switch itself costs no tracking
     fields = {"receiver": mode.get("receiver", "budget"), "epsilon": mode.get("epsilon")}
-    reference = Pair(LoopConfig(**fields), delay=2, lose=_lossy)
-    reference.run(8.0)
+    reference = Pair(LoopConfig(**fields), delay=2, lose=_lossy_then_silent)
+    reference.run(12.0)
     print(
         f"after {mode}: down emitted {v.down_emitted_energy:.6g} sent {pair.ground.sent_energy:.6g}; "
         f"error {pair.error():.4f} m, {reference.error():.4f} m without the switch"
@@ -261,9 +270,12 @@ def test_passive_naive_passive_keeps_the_passive_ledger_and_tracks():
         known = p.vehicle.rx.ledger.sent_known
         assert p.vehicle.down_emitted_energy <= max(start_emitted, known) + _tol(known)
 
-    pair.run(8.0, passive_ledger_holds)
+    pair.lose = lambda j: True  # 1.5 s with nothing new: the passive receiver may hold only what is known
+    pair.run(1.5, passive_ledger_holds)
+    pair.lose = _lossy
+    pair.run(10.0, passive_ledger_holds)
     led = v.rx.ledger
-    print(f"baseline excess {excess:.6g}; 8 s later emitted {led.emitted:.6g}, known {led.sent_known:.6g}")
+    print(f"baseline excess {excess:.6g}; 11.5 s later emitted {led.emitted:.6g}, known {led.sent_known:.6g}")
     assert led.emitted <= led.sent_known, "the cumulative ledger holds again"
     assert pair.error() < 0.05, "and the vehicle tracks (5 cm)"
 
@@ -325,3 +337,72 @@ def test_ledger_segments_are_reported_in_a_summary():
         "known_before_segment": 2.0,
         "known_this_segment": 1.0,
     }
+
+
+# ---------------------------------------------------------------------- stall resync (real-time vehicle, fake clock)
+class _StallClock:
+    """The process's clock, driven by its own sleeps: one stall of ``stall_s`` when step ``at_k`` is due."""
+
+    def __init__(self, h: float, at_k: int, stall_s: float):
+        self.t = 0.0
+        self.stall_at = at_k * h
+        self.stall_s = stall_s
+        self.stalled = False
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep_until(self, deadline: float, stop=None) -> float:
+        if not self.stalled and deadline >= self.stall_at - 1e-12:
+            self.stalled = True
+            self.t = deadline + self.stall_s  # SIGSTOP: the process wakes up this late
+        if self.t < deadline:
+            self.t = deadline
+        return self.t - deadline
+
+
+class _NoStop:
+    event = None
+
+    def is_set(self) -> bool:
+        return False
+
+
+@pytest.mark.parametrize("stall_idx", [3, 0], ids=["mid-block", "at-a-tick"])
+def test_stall_resync_samples_only_what_the_plant_port_produced(stall_idx):
+    """New-user item "after a stall over 200 ms": the resynchronised vehicle sampled the previous
+    block's leftover fast samples; every sampled block must hold exactly the rows the plant port
+    produced since the last sample (zeros where it produced none)."""
+    from tests.test_nodes import _process_args, _TransportNode
+    from wavehil.vehicle.process import VehicleProcess
+
+    args = _process_args("vehicle")
+    ratio = args.loop.ratio
+    h = args.loop.step_s
+    clock = _StallClock(h, at_k=7 * ratio + stall_idx, stall_s=0.3)
+    transport = _TransportNode()
+    transport.reannounce = lambda: None  # the resync re-announces the session; no session here
+    proc = VehicleProcess(transport, args, clock)
+    vehicle = proc.vehicle
+    vehicle.loop.z[0] = 0.5  # 0.5 m off: the port u_p is not zero, so stale rows would show
+    produced: dict[int, np.ndarray] = {}
+    checked = []
+    step, sample = vehicle.step, vehicle.sample
+
+    def spy_step(idx):
+        text = step(idx)
+        produced[idx] = vehicle.fast[idx].copy()
+        return text
+
+    def spy_sample(j, t):
+        expected = np.array([produced.get(i, np.zeros(CHANNELS)) for i in range(ratio)])
+        checked.append((j, len(produced), bool(np.array_equal(vehicle.fast, expected))))
+        produced.clear()
+        return sample(j, t)
+
+    vehicle.step, vehicle.sample = spy_step, spy_sample
+    proc.run(_NoStop(), duration_s=0.6)
+    after = [c for c in checked if c[0] > 7]
+    print(f"skipped {proc.skipped_steps} steps; first ticks after the stall (j, rows produced, exact): {after[:3]}")
+    assert proc.skipped_steps > 0 and after and after[0][1] == (stall_idx or ratio)
+    assert all(ok for _, _, ok in checked), [c for c in checked if not c[2]]

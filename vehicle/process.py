@@ -10,7 +10,9 @@ LOCAL_POSITION_NED, WAVEHIL_LOOP_STATUS) goes out every telemetry period.
 Lateness of every step against its deadline is recorded; after a stall longer
 than ``max_catchup`` steps (e.g. SIGSTOP) the plant is frozen for the missed time
 and the loop resynchronises to the wall clock (counted as ``skipped_steps``), so
-the network ticks stay aligned with the other processes.
+the network ticks stay aligned with the other processes.  The first sample after
+the resync covers only the fast samples the plant port produced before the stall
+(zeros for the frozen rest of the block), never the previous block's leftovers.
 """
 
 from __future__ import annotations
@@ -165,6 +167,10 @@ class VehicleProcess:
                 now_k = int(clock.now() / h)
                 now_k += (-now_k) % ratio
                 self.skipped_steps += now_k - k
+                if k % ratio:
+                    # the block was cut after k % ratio steps: its other rows still hold the previous
+                    # block's u_p (sampled and sent already); the frozen plant produced nothing there
+                    self.vehicle.fast[k % ratio :] = 0.0
                 self.event(f"vehicle: stalled {lateness * 1e3:.0f} ms, resynchronised")
                 self.node.reannounce()  # in case a peer dropped the session meanwhile
                 k = now_k
