@@ -190,17 +190,50 @@ def test_ledger_known_above_sent_is_caught_only_after_the_lag():
     assert check.sender(2.0, sent=12.0) == []
 
 
-def test_ledger_not_checked_for_naive_and_rebaselined_after_a_switch():
+def test_ledger_after_a_switch_is_the_true_cumulative_one_and_a_real_violation_alarms():
+    """No re-baselining on a switch (issue #13): 58 emitted against 12 known is a violation."""
     check = LedgerCheck("down")
     # naive: hold_last emits without a budget; nothing is checked
     assert check.receiver(1.0, "naive", "hold_last", 6.0, known=5.0, emitted=50.0) == []
-    assert not check.view.checked
-    # back to passive: the old receiver's 50 stay in the emitted total, the new one starts at 0
-    assert check.receiver(2.0, "passive", "budget", 6.0, known=8.0, emitted=50.0) == []
-    assert check.receiver(3.0, "passive", "budget", 6.0, known=12.0, emitted=58.0) == []
-    assert check.view.checked and check.view.checks == 2
-    assert check.view.baseline == 50.0 and check.view.margin == pytest.approx(12.0 - 8.0)
-    assert check.receiver(4.0, "passive", "budget", 6.0, known=12.0, emitted=63.0) != []
+    assert not check.view.checked and check.view.margin == -45.0
+    # back to passive: the baseline's excess is a real violation, said once
+    assert check.receiver(2.0, "passive", "budget", 6.0, known=8.0, emitted=50.0) == [
+        "down ledger overdrawn: emitted 50 > known 8"
+    ]
+    assert check.view.excess == 42.0 and check.view.margin == -42.0
+    # a receiver handed the whole E_s again (the old double spend): 58 emitted against 12 known
+    assert check.receiver(3.0, "passive", "budget", 6.0, known=12.0, emitted=58.0) == [
+        "down receiver emitted 58 > known 12"
+    ]
+    assert check.view.checked and check.view.checks == 2 and check.view.margin == -46.0
+
+
+def test_ledger_check_lets_the_excess_be_paid_back_and_alarms_when_it_grows_again():
+    check = LedgerCheck("down")
+    check.receiver(1.0, "naive", "hold_last", 6.0, known=5.0, emitted=50.0)
+    assert check.receiver(2.0, "passive", "budget", 6.0, known=8.0, emitted=50.0) != []
+    # the inherited ledger pays the excess back: K catches up, E_e does not move
+    assert check.receiver(3.0, "passive", "budget", 6.0, known=30.0, emitted=50.0) == []
+    assert check.receiver(4.0, "passive", "budget", 6.0, known=60.0, emitted=55.0) == []
+    assert check.view.excess == 0.0 and check.view.margin == 5.0
+    # negative control: once paid back, any E_e > K is a violation again
+    assert check.receiver(5.0, "passive", "zero", 1.2, known=61.0, emitted=62.0) == [
+        "down receiver emitted 62 > known 61"
+    ]
+
+
+def test_ledger_check_across_passive_switches_does_not_alarm():
+    check = LedgerCheck("up")
+    for t, (rx, eps, known, emitted) in enumerate(
+        [
+            ("budget", 6.0, 10.0, 9.0),
+            ("zero", 6.0, 14.0, 13.5),
+            ("playout", 1.2, 20.0, 19.0),
+            ("budget", 1.2, 24.0, 24.0),
+        ]
+    ):
+        assert check.receiver(float(t), "passive", rx, eps, known=known, emitted=emitted) == []
+    assert check.view.checks == 4 and check.view.excess == 0.0
 
 
 @pytest.mark.parametrize(

@@ -742,7 +742,6 @@ class DashboardApp(App):
         reported = self.snapshot.controller or self.snapshot.ground_controller or "passive"
         pending = self.requested_controller if now - self.requested_t < 3.0 else ""
         target = "passive" if (pending or reported) == "naive" else "naive"
-        self.feed.state.expect_switch(now)
         self._publish(self.commands.controller(target))
         self.requested_controller, self.requested_t = target, now
         self.notify(f"controller → {target.upper()}", severity="warning" if target == "naive" else "information")

@@ -20,10 +20,12 @@ the receiver has seen ("known") and E_e the energy the receiver emitted:
   relative).  The displayed *margin* is ``K - E_e``.  Checked only while the
   receiving process runs the passive controller with a passive receiver
   (zero, budget, playout); the naive baseline holds its last value without a
-  budget.  A process that rebuilds its receiver (a mode switch) keeps adding
-  the old receiver's emitted energy, so the check re-baselines: it then tests
-  ``E_e(t) - E_e(t_switch) <= K(t)``, which a passive receiver still
-  satisfies.
+  budget.  K and E_e are the true cumulative ledger: a live mode switch hands the
+  new receiver the old one's ledger (nothing is re-baselined), and a restarted
+  sender only opens a new segment of K (docs/theory.md §4.4).  If the naive
+  baseline left ``E_e > K`` behind, the first checked status says so (a real
+  violation, latched), and from then on the excess must not grow: the passive
+  receiver pays it back before it emits anything.
 * transport ``K <= E_s`` — K from the receiver's status, E_s from the
   sender's; K received at time r is compared with an E_s received at least
   ``lag_s`` later (E_s is non-decreasing, so this cannot fail spuriously
@@ -206,13 +208,13 @@ class LedgerView:
     checked: bool = False  # receiver ledger currently checked (passive loop, passive receiver)
     receiver: str = ""  # receiver policy of the receiving process
     checks: int = 0  # checks done so far
-    baseline: float = 0.0  # E_e when the receiver was last rebuilt (mode switch), else 0
+    excess: float = 0.0  # E_e - K left by the naive baseline when checking began, being paid back (else 0)
 
     @property
     def margin(self) -> float:
-        """``K - (E_e - baseline)``: >= 0 for a passive receiver (E_e counted from the last
-        mode switch, see :class:`LedgerCheck`); NaN until both are known."""
-        return self.known - (self.emitted - self.baseline)
+        """``K - E_e``, the true cumulative margin: >= 0 for a loop that has only been passive,
+        negative while a baseline excess is paid back; NaN until both are known."""
+        return self.known - self.emitted
 
 
 def _tol(x: float) -> float:
@@ -227,43 +229,41 @@ class LedgerCheck:
     direction : {"up", "down"}
     lag_s : float
         Minimum receipt-time gap between a K and the E_s it is compared with.
-    rebaseline_s : float
-        After :meth:`expect_switch`, re-baseline on every receiver status for this long.
     """
 
-    def __init__(self, direction: str, lag_s: float = 0.5, rebaseline_s: float = 0.5) -> None:
+    def __init__(self, direction: str, lag_s: float = 0.5) -> None:
         self.direction = direction
         self.lag_s = float(lag_s)
-        self.rebaseline_s = float(rebaseline_s)
         self.view = LedgerView(direction)
-        self._mode: tuple | None = None
-        self._baseline = 0.0
-        self._rebaseline_until = -math.inf
+        self._excess: float | None = None  # allowed E_e - K while checked; None: not checking now
         self._pending: deque = deque(maxlen=4096)  # (receipt time, known)
         self._last_sent = -math.inf
-
-    def expect_switch(self, t: float) -> None:
-        """The dashboard just asked for a mode switch: re-baseline for a while."""
-        self._rebaseline_until = t + self.rebaseline_s
 
     def receiver(
         self, t: float, controller: str, receiver: str, epsilon: float, known: float, emitted: float
     ) -> list[str]:
         """Status of the receiving process; returns violation texts (empty if fine)."""
         out: list[str] = []
-        mode = (controller, receiver, round(float(epsilon), 6))
-        if mode != self._mode or t <= self._rebaseline_until:
-            if self._mode is not None or t <= self._rebaseline_until:
-                self._baseline = emitted if math.isfinite(emitted) else 0.0
-            self._mode = mode
         checked = controller == "passive" and receiver in PASSIVE_RECEIVERS
         checks = self.view.checks
-        if checked:
+        if not checked:
+            self._excess = None
+        else:
             checks += 1
             if not (math.isfinite(known) and math.isfinite(emitted)):
                 out.append(f"{self.direction} ledger not finite (K={known:.6g}, E_e={emitted:.6g})")
-            elif emitted - self._baseline > known + _tol(known):
-                out.append(f"{self.direction} receiver emitted {emitted - self._baseline:.6g} > known {known:.6g}")
+            else:
+                over = emitted - known
+                tol = _tol(known)
+                if self._excess is None:  # checking begins: an excess here is the baseline's (or a bug's)
+                    self._excess = max(0.0, over)
+                    if over > tol:
+                        out.append(f"{self.direction} ledger overdrawn: emitted {emitted:.6g} > known {known:.6g}")
+                elif over > self._excess + tol:
+                    out.append(f"{self.direction} receiver emitted {emitted:.6g} > known {known:.6g}")
+                    self._excess = over
+                else:  # being paid back: the allowance only shrinks
+                    self._excess = min(self._excess, max(0.0, over))
         if math.isfinite(known):
             self._pending.append((t, known))
         self.view = replace(
@@ -273,7 +273,7 @@ class LedgerCheck:
             checked=checked,
             receiver=receiver,
             checks=checks,
-            baseline=self._baseline,
+            excess=self._excess or 0.0,
         )
         return out
 
@@ -403,8 +403,8 @@ class DashboardState:
         (:class:`wavehil.app.health.StallWatch`; every one of them publishes at 10 Hz or more).
 
     Not thread-safe: one thread ingests and snapshots (the feed thread);
-    :meth:`acknowledge` and :meth:`expect_switch` are single attribute updates
-    the UI thread may call (the feed applies them on its next ingest).
+    :meth:`acknowledge` is a single attribute update the UI thread may call
+    (the feed applies it on its next ingest).
     """
 
     LEMMA_TOL = 1e-6
@@ -447,7 +447,6 @@ class DashboardState:
         self._rejected_reported: int | None = None
         self._rejected_t = -math.inf
         self._ack_requested = False
-        self._switch_requested: float | None = None
         self._last_saturation_t = -math.inf
         self._v = dict(
             position=(math.nan,) * 3,
@@ -481,20 +480,11 @@ class DashboardState:
         """Operator acknowledged the latched alarm (applied on the next ingest/snapshot)."""
         self._ack_requested = True
 
-    def expect_switch(self, t: float) -> None:
-        """The dashboard sent a WAVEHIL_MODE at monotonic time ``t`` (re-baseline the ledgers)."""
-        self._switch_requested = t
-
     def _apply_requests(self) -> None:
         if self._ack_requested:
             self._ack_requested = False
             self.alarm.acknowledge()
             self.version += 1
-        t = self._switch_requested
-        if t is not None:
-            self._switch_requested = None
-            for check in self.ledgers.values():
-                check.expect_switch(t)
 
     # ------------------------------------------------------------------ input
     def set_presence(self, roles, t: float | None = None) -> None:

@@ -405,7 +405,7 @@ def _ledger_row(v: LedgerView | None) -> list:
         mark = [(f"✓ {v.receiver}", "green")]
     else:
         mark = [(f"✗ {v.receiver}", "bold white on red")]
-    star = "*" if v.baseline else " "
+    star = "*" if v.excess else " "
     return [
         [(num(x, fmt).rjust(11), "")] for x, fmt in ((v.sent, "{:.6g}"), (v.known, "{:.6g}"), (v.emitted, "{:.6g}"))
     ] + [[(num(margin, "{:.4g}").rjust(10) + star, "")], mark]
@@ -436,8 +436,8 @@ def passivity_panel(snap: Snapshot) -> Text:
             [(f"{snap.lemma_checks} checks", "dim")],
         ]
     )
-    if any(v.baseline for v in snap.ledgers.values()):
-        rows.append([[("", "")], [("* E_e counted from the last controller/receiver switch", "dim")]])
+    if any(v.excess for v in snap.ledgers.values()):
+        rows.append([[("", "")], [("* E_e > K left by the naive baseline, being paid back", "dim")]])
     return _grid(rows, (9, 11, 11, 11, 11, 20))
 
 
