@@ -17,6 +17,8 @@ that and far below any real double spend (whole samples, 1e-4 and up here).
 from __future__ import annotations
 
 import math
+import signal
+import time
 from collections import deque
 
 import numpy as np
@@ -406,3 +408,87 @@ def test_stall_resync_samples_only_what_the_plant_port_produced(stall_idx):
     print(f"skipped {proc.skipped_steps} steps; first ticks after the stall (j, rows produced, exact): {after[:3]}")
     assert proc.skipped_steps > 0 and after and after[0][1] == (stall_idx or ratio)
     assert all(ok for _, _, ok in checked), [c for c in checked if not c[2]]
+
+
+# ---------------------------------------------------------------------- real processes
+def _ledger_holds(summary: dict, direction: str) -> tuple[float, float]:
+    known, emitted = summary[f"{direction}_known_energy"], summary[f"{direction}_emitted_energy"]
+    assert emitted <= known + _tol(known), (direction, emitted, known)
+    return known, emitted
+
+
+@pytest.mark.system
+def test_live_passive_naive_passive_switch_with_real_processes(tmp_path):
+    """The acceptance line: a live passive→naive→passive switch, the ledger holding, tracking again."""
+    from tests.support import signed_endpoint
+    from tests.test_faults import _fly
+    from wavehil.shared.transport import Keys
+
+    def fault(system, watcher):
+        pub = watcher.node.publisher(Keys(1).mode)
+        ep = signed_endpoint(255, 190)
+        pub.put(ep.mode(1, controller="naive"))
+        watcher.pump(5.0)
+        pub.put(ep.mode(1, controller="passive"))
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault, after_s=20.0)
+    assert all(code == 0 for code in codes.values()), codes
+    veh, gnd = system.summary("vehicle"), system.summary("ground")
+    assert veh["controller"] == gnd["controller"] == "passive" and veh["verdict"] == "ok"
+    down = _ledger_holds(veh, "down")
+    up = _ledger_holds(gnd, "up")
+    # known <= what the other process sent (one sender incarnation each, no restart)
+    assert down[0] <= gnd["down_sent_energy"] + _tol(down[0]) and up[0] <= veh["up_sent_energy"] + _tol(up[0])
+    recovery = watcher.recovered_after(t_fault + 5.0, tol_m=0.05)
+    print(f"ledgers down {down} up {up}; back within 5 cm {recovery} s after the switch back")
+    for log in ("vehicle1.log", "ground1.log"):
+        print(log, [line for line in (tmp_path / log).read_text().splitlines() if "mode" in line])
+    assert recovery is not None and recovery < 15.0
+
+
+@pytest.mark.system
+def test_ground_station_restart_keeps_the_ledger_and_does_not_starve_the_link(tmp_path):
+    """The acceptance line: a ground restart with the ledger holding; the vehicle is back within 5 cm."""
+    from tests.test_faults import _fly
+    from wavehil.shared.transport import local_endpoint
+
+    def fault(system, watcher):
+        # the new station starts while the old one still runs, so the downlink never goes silent
+        # (no failsafe: what is measured is the ledger, not the outage); the old one is killed as
+        # soon as the vehicle has taken the new incarnation, and its frames still in flight are
+        # discarded as old
+        old = system.procs["ground"]
+        mesh = ["--connect", local_endpoint("netem", system.base), "--connect", local_endpoint("vehicle", system.base)]
+        # the old station still holds the ground's port: the new one listens on a spare port of the block
+        system.extra["ground"] = ["--listen", f"tcp/127.0.0.1:{system.base + 8}", *mesh]
+        system.start("ground")
+        vlog = tmp_path / "vehicle1.log"
+        deadline = time.monotonic() + 60.0
+        while "ground station restarted" not in vlog.read_text() and time.monotonic() < deadline:
+            watcher.pump(0.2)
+        old.send_signal(signal.SIGKILL)
+        old.wait()
+        fault.t_restart = time.time() - system.epoch
+
+    system, watcher, codes, t_fault = _fly(tmp_path, fault, after_s=15.0)
+    codes.pop("ground", None)  # the killed generation's code is not the restarted one's
+    t_fault = fault.t_restart
+    assert all(code == 0 for code in codes.values()), codes
+    veh, gnd = system.summary("vehicle"), system.summary("ground")
+    assert veh["verdict"] == "ok"
+    down = _ledger_holds(veh, "down")
+    led = veh["down_ledger"]
+    vlog = (tmp_path / "vehicle1.log").read_text()
+    recovery = watcher.recovered_after(t_fault, tol_m=0.05)
+    worst = max(e for t, e in watcher.track if t >= t_fault)
+    print(f"vehicle ledger {led}; worst {worst:.3f} m; back within 5 cm after {recovery} s")
+    print([line for line in vlog.splitlines() if "restarted" in line or "FAILSAFE" in line or "downlink" in line])
+    assert led["segments"] == 2 and led["sender_incarnation"] == gnd["incarnation"]
+    assert led["known_this_segment"] <= gnd["down_sent_energy"] + _tol(down[0])
+    assert "ground station restarted: new ledger segment" in vlog and "FAILSAFE" not in vlog
+    # the old station's frames that came after the new one's were discarded, not credited
+    print("receiver counts", veh["receiver_counts"])
+    assert veh["receiver_counts"]["old_incarnation"] > 0
+    # the restarted station's compensator starts from rest (a transient of ~0.2 m in virtual time);
+    # a starved link instead leaves the vehicle 1.5 m off, relaxing towards the origin
+    assert recovery is not None and recovery < 10.0, "the link is not starved after the restart"
