@@ -152,7 +152,7 @@ def new_incarnation() -> int:
 class WaveSender:
     """One node's outgoing wave samples: E_s kept, non-finite samples dropped and counted, frames encoded.
 
-    ``incarnation`` identifies this sender's lifetime (docs/theory.md §4.4): a process picks a
+    ``incarnation`` identifies this sender's lifetime (docs/theory.md §4.5): a process picks a
     new one at every start (:func:`new_incarnation`), so receivers can tell that its E_s began again.
 
     A sample with a NaN or infinite value never reaches the wire and never counts as sent energy;

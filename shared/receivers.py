@@ -32,7 +32,7 @@ Tick ``j`` and packet ``seq`` must count the same network periods (the
 sender's period index). ``playout`` depends on this; the other policies only
 compare sequence numbers with each other.
 
-Ledgers across switches and restarts (docs/theory.md §4.4): a receiver built
+Ledgers across switches and restarts (docs/theory.md §4.5): a receiver built
 by a live mode switch takes over its predecessor's ledger (:meth:`Receiver.inherit`),
 so the sender's cumulative E_s is never credited twice.  Every packet carries
 its sender's *incarnation* (chosen at process start); a new incarnation starts
@@ -90,7 +90,7 @@ class ReceiverPolicy(str, enum.Enum):
 
 
 class EnergyLedger:
-    """Energy bookkeeping of one direction's receivers (docs/theory.md §4.1, §4.4).
+    """Energy bookkeeping of one direction's receivers (docs/theory.md §4.1, §4.5).
 
     Attributes
     ----------

@@ -86,7 +86,7 @@ class WavePacket:
     incarnation : int
         The sender's incarnation, 0..2**32-1, chosen once per sender process
         (default 0). A restarted sender has a new one, and its ``energy``
-        counts from zero again (docs/theory.md §4.4).
+        counts from zero again (docs/theory.md §4.5).
 
     Raises
     ------

@@ -1,4 +1,4 @@
-"""Energy accounting that survives live switches, restarts and stalls (issue #13 part 3, docs/theory.md §4.4).
+"""Energy accounting that survives live switches, restarts and stalls (issue #13 part 3, docs/theory.md §4.5).
 
 Each "tried as a new user would" item has a test here that failed on the code before the fix:
 

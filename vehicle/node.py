@@ -52,7 +52,7 @@ class VehicleNode:
     mode messages (``parse(bytes) -> messages``).  ``max_lead_ticks``: with a shared epoch no
     honest sender is ahead of our tick, so a sample more than this many ticks ahead is rejected
     as ``future_seq``; None accepts any.  ``incarnation``: stamped on every uplink frame (a
-    process picks a new one per start, docs/theory.md §4.4).
+    process picks a new one per start, docs/theory.md §4.5).
     """
 
     def __init__(

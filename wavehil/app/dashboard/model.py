@@ -22,7 +22,7 @@ the receiver has seen ("known") and E_e the energy the receiver emitted:
   (zero, budget, playout); the naive baseline holds its last value without a
   budget.  K and E_e are the true cumulative ledger: a live mode switch hands the
   new receiver the old one's ledger (nothing is re-baselined), and a restarted
-  sender only opens a new segment of K (docs/theory.md §4.4).  If the naive
+  sender only opens a new segment of K (docs/theory.md §4.5).  If the naive
   baseline left ``E_e > K`` behind, the first checked status says so (a real
   violation, latched), and from then on the excess must not grow: the passive
   receiver pays it back before it emits anything.
