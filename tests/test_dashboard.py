@@ -190,6 +190,21 @@ def test_ledger_known_above_sent_is_caught_only_after_the_lag():
     assert check.sender(2.0, sent=12.0) == []
 
 
+def test_ledger_transport_check_survives_a_sender_restart_and_still_catches_a_lie():
+    """A restarted sender's E_s begins at 0; the receiver's K keeps the old segment (issue #13)."""
+    check = LedgerCheck("down", lag_s=0.5)
+    assert check.receiver(1.0, "passive", "budget", 6.0, known=100.0, emitted=99.0) == []
+    assert check.sender(1.6, sent=100.5) == []
+    assert check.sender(2.0, sent=0.3) == [], "the restart itself is no violation"
+    assert check.view.sent == 100.8
+    # the receiver opened a new segment: K = 100.25 (old) + 2 (new incarnation's E_s)
+    assert check.receiver(2.5, "passive", "budget", 6.0, known=102.25, emitted=101.0) == []
+    assert check.sender(3.1, sent=4.0) == []
+    # negative control: a K above everything both incarnations sent is still caught
+    assert check.receiver(3.2, "passive", "budget", 6.0, known=110.0, emitted=101.0) == []
+    assert check.sender(3.8, sent=5.0) == ["down known 110 > sent 105.5"]
+
+
 def test_ledger_after_a_switch_is_the_true_cumulative_one_and_a_real_violation_alarms():
     """No re-baselining on a switch (issue #13): 58 emitted against 12 known is a violation."""
     check = LedgerCheck("down")

@@ -29,7 +29,11 @@ the receiver has seen ("known") and E_e the energy the receiver emitted:
 * transport ``K <= E_s`` — K from the receiver's status, E_s from the
   sender's; K received at time r is compared with an E_s received at least
   ``lag_s`` later (E_s is non-decreasing, so this cannot fail spuriously
-  because the two processes' status messages race each other).
+  because the two processes' status messages race each other).  A restarted
+  sender's E_s begins again at 0, so E_s is summed over its restarts: an
+  earlier incarnation sent at least its last reported E_s and at least the K
+  known so far (the few frames it sent after its last status are covered by
+  the new incarnation's energy during ``lag_s``).
 * Lemma 1 — the vehicle's ``lemma1_margin`` = ∫(v̄ᵀū − ε_b|v̄|²)dt − (V(t) − V(0))
   must stay >= 0 (tolerance 1e-6, it travels as a float32).  The lemma assumes the
   rotors do not saturate; a violation within 3 s of a saturated rotor command says so.
@@ -238,6 +242,8 @@ class LedgerCheck:
         self._excess: float | None = None  # allowed E_e - K while checked; None: not checking now
         self._pending: deque = deque(maxlen=4096)  # (receipt time, known)
         self._last_sent = -math.inf
+        self._sent_before = 0.0  # E_s of earlier sender incarnations (a restarted sender counts from 0)
+        self._max_known = 0.0
 
     def receiver(
         self, t: float, controller: str, receiver: str, epsilon: float, known: float, emitted: float
@@ -266,6 +272,7 @@ class LedgerCheck:
                     self._excess = min(self._excess, max(0.0, over))
         if math.isfinite(known):
             self._pending.append((t, known))
+            self._max_known = max(self._max_known, known)
         self.view = replace(
             self.view,
             known=known,
@@ -283,9 +290,13 @@ class LedgerCheck:
         if not math.isfinite(sent):
             out.append(f"{self.direction} sent energy not finite ({sent})")
         else:
-            if sent < self._last_sent:  # the sender restarted: its counters began again
-                self._pending.clear()
+            if sent < self._last_sent:
+                # the sender restarted: its E_s began again at 0, while the receiver keeps the earlier
+                # incarnations' known energy as a ledger segment (docs/theory.md §4.5); what they sent
+                # is at least what was last reported sent, and at least what the receiver knew so far
+                self._sent_before = max(self._sent_before + self._last_sent, self._max_known)
             self._last_sent = sent
+            sent = self._sent_before + sent  # the cumulative sent energy of all incarnations
             pending = self._pending
             worst = -math.inf
             while pending and pending[0][0] <= t - self.lag_s:
