@@ -325,6 +325,27 @@ def test_a_vehicle_sees_each_restart_once_even_with_late_frames_of_the_old_stati
     pair.j += 1
 
 
+def test_a_ground_station_sees_a_restarted_vehicle_as_a_new_ledger_segment():
+    """The other direction: a restarted vehicle's uplink E_s begins at 0 again."""
+    config = LoopConfig()
+    codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+    ground = GroundNode(config, codec)
+    events: list[str] = []
+    energy = 0.0
+    for j in range(1, 40):
+        if j == 20:
+            energy = 0.0  # the vehicle process restarted with a new incarnation
+        energy += 0.01
+        inc = 5 if j < 20 else 6
+        frame = codec.encode(WavePacket(1, Direction.UP, j, 0, (0.1, 0.0, 0.0, 0.0), energy, 20000, inc))
+        events += ground.tick(j, j * config.period_s, [("up", frame)]).events
+    led = ground.rx.ledger
+    assert events == ["ground: vehicle restarted: new ledger segment, 0.19 known before it"]
+    assert led.segments == 2 and led.sent_known == pytest.approx(0.39, rel=1e-12)
+    assert ground.up_emitted_energy <= led.sent_known
+    assert ground.rx.used == 39, "the restarted vehicle's samples (seq continuing) are all used"
+
+
 def test_ledger_segments_are_reported_in_a_summary():
     led = EnergyLedger()
     led.new_segment(3)
