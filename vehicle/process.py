@@ -10,7 +10,9 @@ LOCAL_POSITION_NED, WAVEHIL_LOOP_STATUS) goes out every telemetry period.
 Lateness of every step against its deadline is recorded; after a stall longer
 than ``max_catchup`` steps (e.g. SIGSTOP) the plant is frozen for the missed time
 and the loop resynchronises to the wall clock (counted as ``skipped_steps``), so
-the network ticks stay aligned with the other processes.
+the network ticks stay aligned with the other processes.  The first sample after
+the resync covers only the fast samples the plant port produced before the stall
+(zeros for the frozen rest of the block), never the previous block's leftovers.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import math
 from typing import Any
 
 from wavehil.shared.mavcodes import controller_code, model_code, receiver_code, verdict_code
-from wavehil.shared.packets import TickOutput
+from wavehil.shared.packets import TickOutput, new_incarnation
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, log, serve
 from wavehil.shared.signing_setup import process_signing
@@ -54,7 +56,12 @@ class VehicleProcess:
         shared_epoch = bool(args.wait_start or args.epoch is not None)
         # with a shared epoch 2 s of clock disagreement are tolerated; a sample further ahead is not honest
         self.vehicle = VehicleNode(
-            config, codec, self.ep, self.vid, max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None
+            config,
+            codec,
+            self.ep,
+            self.vid,
+            max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None,
+            incarnation=new_incarnation(),  # a restart is told apart by its peer
         )
         self.loop = self.vehicle.loop
         self.pub_up = node.publisher(self.keys.wave("up", "raw"))
@@ -160,6 +167,10 @@ class VehicleProcess:
                 now_k = int(clock.now() / h)
                 now_k += (-now_k) % ratio
                 self.skipped_steps += now_k - k
+                if k % ratio:
+                    # the block was cut after k % ratio steps: its other rows still hold the previous
+                    # block's u_p (sampled and sent already); the frozen plant produced nothing there
+                    self.vehicle.fast[k % ratio :] = 0.0
                 self.event(f"vehicle: stalled {lateness * 1e3:.0f} ms, resynchronised")
                 self.node.reannounce()  # in case a peer dropped the session meanwhile
                 k = now_k
@@ -196,6 +207,8 @@ class VehicleProcess:
             "up_sent_energy": v.sent_energy,
             "down_emitted_energy": v.down_emitted_energy,
             "down_known_energy": v.rx.ledger.sent_known,
+            "incarnation": v.sender.incarnation,
+            "down_ledger": v.rx.ledger.as_dict(),
             "rejected": v.rejects.as_dict(),
             "message_rejected": self.ep.rejects.as_dict(),
             "signed": self.signed,
