@@ -92,6 +92,7 @@ class VehicleNode:
         self.emitted_offset = 0.0  # ledger of receivers replaced by a live mode switch
         self.fast = np.zeros((self.ratio, CHANNELS))  # u_p over the current block, for the sampler
         self.hold_input = np.zeros(CHANNELS)
+        self.port_energy = 0.0  # ∫|u_p|² dt so far, what the plant port produced (shared/monitors.py)
         self.ticks = 0
         self.ground_seen = False
         self.frozen = False
@@ -215,7 +216,8 @@ class VehicleNode:
         """
         loop = self.loop
         if not (loop.nonfinite or loop.singular):
-            loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
+            _, energy = loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
+            self.port_energy += energy
             return None
         if not self.frozen:
             self.frozen = True
@@ -226,6 +228,7 @@ class VehicleNode:
         """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
         energy: float  # QuadrotorLoop.advance is not annotated yet
         _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
+        self.port_energy += energy
         return energy
 
     def warm_up(self) -> None:

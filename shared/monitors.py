@@ -1,0 +1,367 @@
+"""Monitors that can fail: the energy chain per direction, Lemma 1 over windows, rotor saturation.
+
+Pure bookkeeping, no I/O.  A harness feeds each monitor once per network tick j (t_j = j·T_N) and
+reads its verdict; the same classes serve the simulator, the real-time vehicle, the recorder and the
+dashboard (docs/theory.md §4.5).
+
+* :class:`EnergyInequality` checks one link ``demand ≤ supply`` of the energy chain of
+  docs/theory.md §3.4 and §4.2 (e.g. the sampled Σ|u_s|² against the plant port's ∫|u_p|² dt, or
+  a receiver's emitted against the sender's E_s), cumulatively (every prefix) and, where the
+  inequality holds block by block, over a sliding window of the last ``window_ticks`` ticks.  A
+  window catches a local excess that the slack built up earlier in the run would hide from the
+  cumulative check.
+* :class:`Lemma1Window` keeps the running minimum of the Lemma 1 margin
+  ``M(t) = ∫₀ᵗ (v̄ᵀū − ε_b v̄ᵀv̄) dt − (V(t) − V(0))`` (ISIS-11-104 Sec. VI, docs/theory.md §2.4),
+  and the minimum over all windows of its increment ``M(t) − M(t − W)``: Lemma 1 is the pointwise
+  inequality V̇ ≤ v̄ᵀū − ε_b v̄ᵀv̄, so every window's increment is ≥ 0 while it holds.
+* :class:`SaturationClock` adds up the time any rotor command sat at a thrust limit.
+
+Tolerances (floating point, not physics):
+
+* :data:`ENERGY_RTOL` = 1e-9 relative to the two sides' sum, plus :data:`ENERGY_ATOL` = 1e-12.  Every
+  side is a float64 sum of n non-negative terms, whose rounding error is at most n·2⁻⁵³ of the
+  sum; 1e-9 covers n up to 10⁷ terms (a run of 5 h at 500 ticks/s, 4 channels), while an energy
+  excess of one part in a million is still caught.  The absolute term covers blocks where both sides
+  are (near) zero.
+* :data:`LEMMA1_ATOL` = 1e-9 plus :data:`LEMMA1_RTOL` = 1e-12 of ∫|supply| (the margin is a difference
+  of two integrals that grow over the run).  The margin's increment over a tick is computed from
+  the RK4-integrated supply and the storage V evaluated at the state: both are exact up to the
+  integrator's local error O(h⁵) and rounding; in the default runs its smallest increment is 0 to
+  within 1e-12 (docs/theory.md §4.5 gives the measurement).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "ENERGY_ATOL",
+    "ENERGY_RTOL",
+    "LEMMA1_ATOL",
+    "LEMMA1_RTOL",
+    "EnergyInequality",
+    "Increments",
+    "Lemma1Window",
+    "SaturationClock",
+    "Violation",
+    "window_ticks",
+]
+
+ENERGY_RTOL = 1e-9
+ENERGY_ATOL = 1e-12
+LEMMA1_ATOL = 1e-9
+LEMMA1_RTOL = 1e-12
+
+
+def window_ticks(window_s: float, period_s: float) -> int:
+    """The number of whole ticks of ``period_s`` in a window of ``window_s`` seconds (at least 1)."""
+    if not (math.isfinite(window_s) and window_s > 0):
+        raise ValueError(f"monitor window must be a finite number of seconds > 0, got {window_s!r}")
+    if not (math.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"network period must be a finite number of seconds > 0, got {period_s!r}")
+    return max(1, int(round(window_s / period_s)))
+
+
+@dataclass(frozen=True)
+class Violation:
+    """The first time a check failed: when, over what span, and by how much."""
+
+    t: float
+    span: str  # "cumulative" or "window"
+    excess: float  # demand − supply (energy) or −increment (Lemma 1), > tolerance
+
+    def as_dict(self) -> dict[str, float | str]:
+        return {"t": self.t, "span": self.span, "excess": self.excess}
+
+
+def _energy_delta(name: str, value: float) -> float:
+    x = float(value)
+    if not (math.isfinite(x) and x >= 0.0):
+        raise ValueError(f"{name} must be a finite energy >= 0, got {value!r}")
+    return x
+
+
+class Increments:
+    """Per-tick increments of a cumulative energy that its owner may reset to zero.
+
+    :meth:`delta` returns the growth since the last call; after a reset (``reset`` True, or the
+    value went down) the whole new value counts as growth.
+    """
+
+    __slots__ = ("last",)
+
+    def __init__(self) -> None:
+        self.last = 0.0
+
+    def delta(self, value: float, reset: bool = False) -> float:
+        v = float(value)
+        d = v if reset or v < self.last else v - self.last
+        self.last = v
+        return d
+
+
+class EnergyInequality:
+    """One link ``demand ≤ supply`` of the energy chain, cumulative and over sliding windows.
+
+    Parameters
+    ----------
+    name : str
+        What the check is, e.g. ``"up sampled <= port"``.
+    window_ticks : int
+        Length of the sliding window in ticks (>= 1).
+    windowed : bool
+        Check the windows too.  Only for a link that holds block by block (the IPES step, the
+        downsampler, the hold, the sender against its sampler); a receiver may spend in one
+        window the energy sent in an earlier one, and a filter may release energy it stored, so
+        those hold for every prefix only.
+
+    Feed :meth:`add` once per tick with that tick's energies (``>= 0``).
+    """
+
+    __slots__ = (
+        "name",
+        "windowed",
+        "supply",
+        "demand",
+        "ticks",
+        "violations",
+        "first",
+        "worst_margin",
+        "worst_window_margin",
+        "_ring",
+        "_next",
+        "_filled",
+    )
+
+    def __init__(self, name: str, window_ticks: int, windowed: bool = True) -> None:
+        if isinstance(window_ticks, bool) or not isinstance(window_ticks, int) or window_ticks < 1:
+            raise ValueError(f"window_ticks must be an integer >= 1, got {window_ticks!r}")
+        self.name = name
+        self.windowed = windowed
+        self.supply = 0.0
+        self.demand = 0.0
+        self.ticks = 0
+        self.violations = 0
+        self.first: Violation | None = None
+        self.worst_margin = math.inf  # min over prefixes of supply − demand
+        self.worst_window_margin = math.inf  # min over windows of supply − demand
+        self._ring: NDArray[np.float64] = np.zeros((2, window_ticks))
+        self._next = 0
+        self._filled = 0
+
+    @staticmethod
+    def tolerance(supply: float, demand: float) -> float:
+        """The rounding allowance for comparing two sums of non-negative terms (module docstring)."""
+        return ENERGY_RTOL * (supply + demand) + ENERGY_ATOL
+
+    def add(self, t: float, supply: float, demand: float) -> bool:
+        """Book one tick's ``supply`` and ``demand``; True if the inequality still holds."""
+        s = _energy_delta(f"{self.name}: supply", supply)
+        d = _energy_delta(f"{self.name}: demand", demand)
+        self.supply += s
+        self.demand += d
+        self.ticks += 1
+        ok = True
+        margin = self.supply - self.demand
+        self.worst_margin = min(self.worst_margin, margin)
+        if -margin > self.tolerance(self.supply, self.demand):
+            ok = self._violated(t, "cumulative", -margin)
+        if self.windowed:
+            ring = self._ring
+            ring[0, self._next] = s
+            ring[1, self._next] = d
+            self._next = (self._next + 1) % ring.shape[1]
+            self._filled = min(self._filled + 1, ring.shape[1])
+            win_s = float(ring[0].sum())  # exact sums of the window, no drift from a running sum
+            win_d = float(ring[1].sum())
+            self.worst_window_margin = min(self.worst_window_margin, win_s - win_d)
+            if win_d - win_s > self.tolerance(win_s, win_d) and ok:
+                ok = self._violated(t, "window", win_d - win_s)
+        return ok
+
+    def _violated(self, t: float, span: str, excess: float) -> bool:
+        self.violations += 1
+        if self.first is None:
+            self.first = Violation(t, span, excess)
+        return False
+
+    @property
+    def holds(self) -> bool:
+        return self.violations == 0
+
+    def as_dict(self) -> dict[str, object]:
+        def finite(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {
+            "holds": self.holds,
+            "supply": self.supply,
+            "demand": self.demand,
+            "worst_margin": finite(self.worst_margin),
+            "worst_window_margin": finite(self.worst_window_margin) if self.windowed else None,
+            "violations": self.violations,
+            "first_violation": None if self.first is None else self.first.as_dict(),
+        }
+
+
+class Lemma1Window:
+    """Running minimum of the Lemma 1 margin, cumulative and over sliding windows of its increment.
+
+    Parameters
+    ----------
+    window_s : float
+        Window length W in seconds: each :meth:`add` compares M(t) with the oldest margin booked
+        at or after t − W (while the run is shorter than W, with the first one).
+
+    Feed :meth:`add` once per tick (or telemetry frame) with the time, the margin M(t) and, for the
+    tolerance, the magnitude of the supply integral ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt.  A non-finite margin (the
+    plant blew up) is counted as a violation, never raises; a time that goes back (a restarted
+    vehicle) starts the window afresh.
+    """
+
+    __slots__ = (
+        "window_s",
+        "_history",
+        "min_margin",
+        "min_window_increment",
+        "last_window_increment",
+        "min_clean_increment",
+        "violations",
+        "excused",
+        "first",
+        "ticks",
+        "_first_saturated_t",
+        "_last_saturated_t",
+    )
+
+    #: Times within this of the window's start count as inside it (t_j = j·T_N in float64).
+    TIME_SLACK_S = 1e-9
+
+    def __init__(self, window_s: float) -> None:
+        w = float(window_s)
+        if not (math.isfinite(w) and w > 0):
+            raise ValueError(f"Lemma 1 window must be a finite number of seconds > 0, got {window_s!r}")
+        self.window_s = w
+        self._history: deque[tuple[float, float]] = deque()  # (t, M) over the last window, oldest first
+        self.min_margin = math.inf
+        self.min_window_increment = math.inf
+        self.last_window_increment = math.nan
+        self.min_clean_increment = math.inf  # over the windows without a saturated rotor
+        self.violations = 0
+        self.excused = 0  # deficits in a window with a saturated rotor, where the lemma does not apply
+        self.first: Violation | None = None
+        self.ticks = 0
+        self._first_saturated_t = math.inf
+        self._last_saturated_t = -math.inf
+
+    def add(self, t: float, margin: float, supply_scale: float = 0.0, saturated: bool = False) -> bool:
+        """Book M(t); True unless M or its increment over the last window is below −tolerance.
+
+        ``saturated``: a rotor command was clipped since the last call.  Lemma 1 assumes the
+        applied thrusts are the controller's (docs/theory.md §2.4), so a deficit of a window that
+        contains a clipped step, or of the cumulative margin after the first one, is counted in
+        :attr:`excused` instead of :attr:`violations`; the minima include every window.
+        """
+        m = float(margin)
+        t = float(t)
+        self.ticks += 1
+        if saturated:
+            self._first_saturated_t = min(self._first_saturated_t, t)
+            self._last_saturated_t = t
+        if not (math.isfinite(m) and math.isfinite(t)):
+            self.last_window_increment = math.nan
+            return self._violated(t, "cumulative", math.inf)
+        history = self._history
+        if history and t < history[-1][0]:
+            history.clear()
+        history.append((t, m))
+        while history[0][0] < t - self.window_s - self.TIME_SLACK_S:
+            history.popleft()
+        t_old, m_old = history[0]
+        increment = m - m_old
+        self.last_window_increment = increment
+        self.min_margin = min(self.min_margin, m)
+        self.min_window_increment = min(self.min_window_increment, increment)
+        window_clipped = self._last_saturated_t > t_old + self.TIME_SLACK_S
+        if not window_clipped and len(history) > 1:
+            self.min_clean_increment = min(self.min_clean_increment, increment)
+        tol = LEMMA1_ATOL + LEMMA1_RTOL * abs(float(supply_scale))
+        if m < -tol:
+            if self._first_saturated_t > t:
+                return self._violated(t, "cumulative", -m)
+            self.excused += 1
+        if increment < -tol:
+            if not window_clipped:
+                return self._violated(t, "window", -increment)
+            self.excused += 1
+        return True
+
+    def _violated(self, t: float, span: str, excess: float) -> bool:
+        self.violations += 1
+        if self.first is None:
+            self.first = Violation(t, span, excess)
+        return False
+
+    @property
+    def holds(self) -> bool:
+        return self.violations == 0
+
+    def as_dict(self) -> dict[str, object]:
+        def finite(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {
+            "holds": self.holds,
+            "window_s": self.window_s,
+            "margin_min": finite(self.min_margin),
+            "window_increment_min": finite(self.min_window_increment),
+            "unsaturated_window_increment_min": finite(self.min_clean_increment),
+            "violations": self.violations,
+            "excused_while_saturated": self.excused,
+            "first_violation": None if self.first is None else self.first.as_dict(),
+        }
+
+
+class SaturationClock:
+    """Time with a rotor command at a thrust limit (the rotor model's T_id ∈ [0, T_max] clip).
+
+    Two ways in: :meth:`add_steps` with the integrator's count of clipped vehicle steps (exact, both
+    harnesses), or :meth:`add_sample` with a telemetry sample's bitmask (bit i = rotor i+1) at time
+    t, which counts the interval up to the next sample as saturated when the mask is non-zero.
+    """
+
+    __slots__ = ("seconds", "_last_t", "_last_mask", "episodes", "_was")
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._last_t = math.nan
+        self._last_mask = 0
+        self.episodes = 0  # runs of consecutive saturated samples or steps
+        self._was = False
+
+    def add_steps(self, steps: int, step_s: float) -> None:
+        """Book ``steps`` clipped steps of ``step_s`` each since the last call."""
+        if steps < 0 or not (math.isfinite(step_s) and step_s > 0):
+            raise ValueError(f"saturated steps must be >= 0 and the step > 0 s, got {steps!r}, {step_s!r}")
+        self.seconds += steps * step_s
+        self._edge(steps > 0)
+
+    def add_sample(self, t: float, mask: int) -> None:
+        """A telemetry sample at ``t`` with saturation bitmask ``mask``; a time going back restarts."""
+        if not math.isfinite(t):
+            return
+        if math.isfinite(self._last_t) and t >= self._last_t and self._last_mask:
+            self.seconds += t - self._last_t
+        self._last_t = t
+        self._last_mask = int(mask) & 0xF
+        self._edge(bool(self._last_mask))
+
+    def _edge(self, saturated: bool) -> None:
+        if saturated and not self._was:
+            self.episodes += 1
+        self._was = saturated
