@@ -91,7 +91,8 @@ def test_shipped_scenario_passes(name):
     if not sc.criteria.expect_unstable:
         # every passive scenario demands stability, passivity and Lemma 1
         assert sc.criteria.stable is True and sc.criteria.ledgers_hold is True
-        assert sc.criteria.lemma1_margin_min == 0.0
+        # the running minimum of the margin, or, where the rotors clip, every window without a clipped rotor
+        assert sc.criteria.lemma1_margin_min == 0.0 or sc.criteria.lemma1_holds is True
         assert sc.criteria.final_error_m is not None and sc.criteria.rms_error_m is not None
 
 

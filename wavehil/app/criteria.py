@@ -162,9 +162,13 @@ def evaluate(scenario: Scenario, result, config=None) -> Evaluation:
         held = bool(s.get("ledger_holds"))
         checks.append(Check("ledgers_hold", held == c.ledgers_hold, held, c.ledgers_hold))
     if c.lemma1_margin_min is not None:
-        m = s.get("lemma1_margin")
+        # the running minimum over the run (wavehil.shared.monitors); a summary without one (a .tlog) has the final value
+        m = s.get("lemma1_margin_min") if "lemma1_margin_min" in s else s.get("lemma1_margin")
         ok = m is not None and math.isfinite(m) and m >= c.lemma1_margin_min
         checks.append(Check("lemma1_margin_min", bool(ok), m, c.lemma1_margin_min))
+    if c.lemma1_holds is not None:
+        held = s.get("lemma1_holds")
+        checks.append(Check("lemma1_holds", held is c.lemma1_holds, held, c.lemma1_holds))
     if c.recover_after_blackout_s is not None:
         end = blackout_end_s(cfg)
         rec = recovery_time_s(result, end, c.recover_error_m) if end is not None else None

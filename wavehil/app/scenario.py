@@ -116,7 +116,11 @@ class Criteria:
     ledgers_hold : bool or None
         Required value of the summary's ``ledger_holds`` (both receivers' energy ledgers).
     lemma1_margin_min : float or None
-        Lower limit on the Lemma 1 margin ∫v̄ᵀū − ΔV (≥ 0 means Lemma 1 held).
+        Lower limit on the running minimum of the Lemma 1 margin ∫v̄ᵀū − ε_b|v̄|² − ΔV over the run
+        (≥ 0 means the margin never dipped, saturated rotors or not).
+    lemma1_holds : bool or None
+        Required value of the summary's ``lemma1_holds``: the margin's increment is ≥ 0 over every
+        sliding window without a saturated rotor, the stretches Lemma 1 covers (wavehil.shared.monitors).
     recover_after_blackout_s, recover_error_m : float or None
         Given together: at most ``recover_after_blackout_s`` after the end of the last blackout
         (any direction, base profile or timed change) the error must be below
@@ -135,6 +139,7 @@ class Criteria:
     final_yaw_error_rad: float | None = None
     ledgers_hold: bool | None = None
     lemma1_margin_min: float | None = None
+    lemma1_holds: bool | None = None
     recover_after_blackout_s: float | None = None
     recover_error_m: float | None = None
     rejected_min: int | None = None
@@ -587,7 +592,7 @@ def _parse_criteria(ctx, raw) -> Criteria:
     vals: dict[str, Any] = {}
     for k, v in crit.items():
         key = f"criteria.{k}"
-        if k in ("stable", "ledgers_hold", "expect_unstable"):
+        if k in ("stable", "ledgers_hold", "lemma1_holds", "expect_unstable"):
             vals[k] = _boolean(ctx, key, v)
         elif k == "rejected_min":
             vals[k] = _integer(ctx, key, v, lo=0)

@@ -40,8 +40,10 @@ from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_
 from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavcodec import MavlinkWaveCodec
 from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.monitors import EnergyInequality, Increments
 from wavehil.shared.options import Verdict
 from wavehil.shared.samples import Direction
+from wavehil.vehicle.monitors import DEFAULT_WINDOW_S, VehicleMonitors
 from wavehil.vehicle.node import WAVE as VEHICLE_WAVE
 from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
@@ -86,6 +88,7 @@ class SimConfig:
     # a real-time run's deliveries ((seq, tick), ...), see DeliveryReplay; None: the link's own timing
     up_deliveries: tuple | None = None
     down_deliveries: tuple | None = None
+    monitor_window_s: float = DEFAULT_WINDOW_S  # sliding window of the monitors (wavehil.shared.monitors)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -187,7 +190,13 @@ COLUMNS = [
     "rotor2",
     "rotor3",
     "rotor4",
-    "error_m",
+    # the monitors (wavehil.shared.monitors): saturated time so far, Lemma 1 margin's increment over the
+    # last window, and the uplink's plant-port and sampled energy (the sampler chain)
+    "rotor_saturated_s",
+    "lemma1_window_increment",
+    "up_port_energy",
+    "up_sampled_energy",
+    "error_m",  # last: the recorder and the launcher read the error from the last column
 ]
 
 
@@ -334,6 +343,21 @@ class Simulation:
         self.down_link = ImpairedLink(cfg.down, seed=seeds[1], schedule=cfg.down_schedule, trace=cfg.down_trace)
         self.ledger_violations = 0
         self.fast_energy = 0.0  # ∫|u_p|² dt, the passive sampler's input energy
+        self.monitors = VehicleMonitors(self.vehicle_node, cfg.monitor_window_s)
+        # the receivers against the far sender, which only a harness that holds both nodes sees
+        k = self.monitors.window_ticks
+        self.cross = {
+            "up": (
+                EnergyInequality("up: ground emitted <= vehicle E_s", k, windowed=False),
+                Increments(),
+                Increments(),
+            ),
+            "down": (
+                EnergyInequality("down: vehicle emitted <= ground E_s", k, windowed=False),
+                Increments(),
+                Increments(),
+            ),
+        }
         self.events: list[tuple[float, str]] = []
         self.replay = {
             Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
@@ -372,6 +396,27 @@ class Simulation:
         down_ok = self.vehicle_node.down_emitted_energy <= self.ground_node.sent_energy * (1 + tol) + tol
         return up_ok and down_ok
 
+    def _monitor(self, t: float) -> None:
+        """Book tick t into the monitors (after the receive, before the block is integrated)."""
+        self._events(t, self.monitors.observe(t))
+        pairs = {
+            "up": (self.vehicle_node.sent_energy, self.ground_node.up_emitted_energy),
+            "down": (self.ground_node.sent_energy, self.vehicle_node.down_emitted_energy),
+        }
+        for d, (sent, emitted) in pairs.items():
+            check, sent_inc, emitted_inc = self.cross[d]
+            held = check.holds
+            if self.passive and not check.add(t, sent_inc.delta(sent), emitted_inc.delta(emitted)) and held:
+                self._events(t, [f"simulator: MONITOR {d} emitted<=sent failed at t={t:.2f} s"])
+
+    def monitors_summary(self) -> dict:
+        """The summary's ``monitors`` section: the vehicle's checks and the cross checks per direction."""
+        out = self.monitors.summary()
+        for d, (check, _, _) in self.cross.items():
+            out[d]["emitted<=sent"] = check.as_dict()
+        out["chain_holds"] = self.monitors.chain_holds and all(c.holds for c, _, _ in self.cross.values())
+        return out
+
     def _events(self, t: float, events: list[str]) -> None:
         for text in events:
             self.events.append((t, text))
@@ -403,6 +448,7 @@ class Simulation:
             self._events(t, out.events)
             if not self._ledgers_hold() and self.passive:
                 self.ledger_violations += 1
+            self._monitor(t)
             # telemetry at t_j
             position = self.vehicle.z[0:3]
             setpoint = self.schedule.value_at(t)
@@ -468,6 +514,10 @@ class Simulation:
             down.dropped,
             self.vehicle_node.rejects.total + self.ground_node.rejects.total,
             *z[12:16],
+            self.monitors.saturation.seconds,
+            self.monitors.lemma1.last_window_increment,
+            self.vehicle_node.port_energy,
+            self.monitors.up["sampled<=filtered"].demand,
             err,
         ]
 
@@ -493,7 +543,8 @@ class Simulation:
             "up": {"sent": self.vehicle_node.sent_energy, "emitted": self.ground_node.up_emitted_energy},
             "down": {"sent": self.ground_node.sent_energy, "emitted": self.vehicle_node.down_emitted_energy},
         }
-        ledger_ok = self.passive and self.ledger_violations == 0 and self._ledgers_hold()
+        monitors = self.monitors_summary()
+        ledger_ok = self.passive and self.ledger_violations == 0 and self._ledgers_hold() and monitors["chain_holds"]
         return {
             "duration_s": cfg.duration_s,
             "simulated_s": simulated,
@@ -514,7 +565,12 @@ class Simulation:
             "ledger": ledger,
             "ledger_holds": bool(ledger_ok),
             "lemma1_margin": clean(lemma),
+            "lemma1_margin_min": monitors["lemma1"]["margin_min"],
+            "lemma1_window_increment_min": monitors["lemma1"]["window_increment_min"],
+            "lemma1_holds": monitors["lemma1"]["holds"],
             "rotor_saturated_steps": int(veh.saturated_steps),
+            "rotor_saturated_s": monitors["rotor_saturated_s"],
+            "monitors": monitors,
             "failsafe": self.vehicle_node.failsafe_summary(),
             "packets": {"up": link_dict(self.up_link), "down": link_dict(self.down_link)},
             "rejected": self.rejects.as_dict(),

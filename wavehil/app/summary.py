@@ -45,8 +45,34 @@ def format_summary(s: dict) -> str:
     total = sum(v for v in rej.values() if isinstance(v, (int, float)))
     lines.append(f"rejected      {total} {rej if rej else ''}".rstrip())
     lines.append(f"ledgers hold  {text(get('ledger_holds'))}   Lemma 1 margin {num(get('lemma1_margin'), '{:.4g}')}")
+    lines += _monitor_lines(get, num, text)
     lines.append(
         f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
         f" ({num(get('simulated_s'), '{:.1f}')} s simulated)"
     )
     return "\n".join(lines)
+
+
+def _monitor_lines(get, num, text) -> list[str]:
+    """The monitors (wavehil.shared.monitors): the energy chain per direction, Lemma 1's running minimum
+    over windows, rotor saturation; the first failed check of a direction is named."""
+    lines = []
+    for d in ("up", "down"):
+        checks = get("monitors", d)
+        if not isinstance(checks, dict):
+            continue
+        failed = [k for k, c in checks.items() if isinstance(c, dict) and c.get("holds") is False]
+        first = get("monitors", d, failed[0], "first_violation", "t") if failed else None
+        state = f"FAILED {', '.join(failed)} (first at t={num(first, '{:.2f}')} s)" if failed else "holds"
+        lines.append(f"{d + ' chain':<13} {state}   ({len(checks)} checks: {', '.join(checks)})")
+    lines.append(
+        f"Lemma 1       holds {text(get('lemma1_holds'))}   min margin {num(get('lemma1_margin_min'), '{:.4g}')}"
+        f"   min increment over {num(get('monitors', 'lemma1', 'window_s'), '{:g}')} s"
+        f" {num(get('lemma1_window_increment_min'), '{:.4g}')}"
+        f" (unsaturated {num(get('monitors', 'lemma1', 'unsaturated_window_increment_min'), '{:.4g}')})"
+    )
+    lines.append(
+        f"rotors        saturated {num(get('rotor_saturated_s'), '{:.3f}')} s"
+        f" ({num(get('monitors', 'rotor_saturation_episodes'), '{}')} episodes)"
+    )
+    return lines

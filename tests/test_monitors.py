@@ -1,0 +1,274 @@
+"""Monitors that can fail (wavehil.shared.monitors, wavehil.vehicle.monitors; docs/theory.md §4.5).
+
+Each check of the energy chain, Lemma 1 and rotor saturation is shown to pass on an honest run and
+to fail on a negative control: a receiver that leaks energy, a sampler that over-reports, an ε_b
+larger than the gains give.  Tolerances are the module's (ENERGY_RTOL, LEMMA1_ATOL: rounding
+allowances); every injected fault is orders of magnitude above them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from wavehil.app.simulator import SimConfig, Simulation
+from wavehil.app.summary import format_summary
+from wavehil.netem.model import LinkProfile
+from wavehil.shared.monitors import (
+    ENERGY_RTOL,
+    EnergyInequality,
+    Increments,
+    Lemma1Window,
+    SaturationClock,
+    window_ticks,
+)
+from wavehil.shared.receivers import BudgetReceiver
+from wavehil.shared.samples import sample_energy
+from wavehil.shared.sampling import PassiveSampler
+
+STEP = ((0.5, (0.5, 0.3, -0.5, 0.2)),)  # a modest step, no rotor clipped: honest runs of 3 s
+# 80 ms delay, 60 ms uniform jitter, reordering (the jitter_reorder scenario's link): the step clips
+# the rotors and the Lemma 1 margin dips below 0 for a while; its final value is positive again
+JITTER = LinkProfile(delay_ms=80.0, jitter_ms=60.0, jitter_dist="uniform", reorder=True)
+
+
+def _run(sim: Simulation) -> dict:
+    result = sim.run()
+    json.dumps(result.summary)  # JSON-able, as `wavehil sim --out` writes it
+    return result.summary
+
+
+# ------------------------------------------------------------------ the pure checks
+def test_energy_inequality_window_catches_what_the_cumulative_slack_hides():
+    check = EnergyInequality("x", window_ticks=5)
+    for k in range(100):  # a lossy stage: demand 90 % of supply, slack builds up
+        assert check.add(0.02 * k, 1.0, 0.9)
+    assert check.holds and check.worst_margin == pytest.approx(0.1)
+    # one block over-reports by 60 %: the cumulative sum still has 9.4 units of slack
+    assert not check.add(2.0, 1.0, 1.6)
+    assert check.supply - check.demand == pytest.approx(9.4)  # the cumulative check alone would not see it
+    assert check.first is not None and check.first.span == "window"
+    assert check.first.excess == pytest.approx((4 * 0.9 + 1.6) - 5 * 1.0)
+
+
+def test_energy_inequality_cumulative_only_allows_spending_earlier_supply():
+    # a receiver may emit in one window what was sent in an earlier one: only prefixes count
+    check = EnergyInequality("rx", window_ticks=2, windowed=False)
+    for k in range(10):
+        assert check.add(k, 1.0, 0.0)
+    for k in range(10, 19):
+        assert check.add(k, 0.0, 1.0)
+    assert check.holds
+    assert not check.add(19, 0.0, 1.0 + 1e-6)  # one part in a million over: caught
+    assert check.first is not None and check.first.span == "cumulative"
+
+
+def test_energy_inequality_tolerance_is_rounding_only():
+    check = EnergyInequality("x", window_ticks=3)
+    assert check.add(0.0, 1.0, 1.0 + 0.5 * ENERGY_RTOL)  # inside the rounding allowance
+    assert not check.add(1.0, 1.0, 1.0 + 10 * ENERGY_RTOL)
+
+
+@pytest.mark.parametrize("bad", [-1e-3, math.nan, math.inf])
+def test_energy_inequality_rejects_a_bad_energy_with_a_clear_error(bad):
+    check = EnergyInequality("up: x", window_ticks=3)
+    with pytest.raises(ValueError, match="up: x: demand must be a finite energy >= 0"):
+        check.add(0.0, 1.0, bad)
+    with pytest.raises(ValueError, match="window_ticks"):
+        EnergyInequality("x", window_ticks=0)
+    with pytest.raises(ValueError, match="window"):
+        window_ticks(0.0, 0.02)
+
+
+def test_increments_follow_a_reset():
+    inc = Increments()
+    assert inc.delta(2.0) == 2.0 and inc.delta(5.0) == 3.0
+    assert inc.delta(1.5) == 1.5  # went down: the owner reset and booked 1.5 since
+    assert inc.delta(4.0, reset=True) == 4.0
+
+
+def test_lemma1_window_catches_a_dip_that_the_final_value_hides():
+    lemma = Lemma1Window(window_s=0.1)
+    t = np.arange(0, 2.0, 0.02)
+    margin = 0.5 * t  # growing: the lemma's dissipation
+    margin[50:55] -= np.linspace(0.0, 0.3, 5)  # a dip of 0.3 that recovers, total stays positive
+    margin[55:] -= 0.3
+    for ti, m in zip(t, margin):
+        lemma.add(float(ti), float(m))
+    assert margin[-1] > 0 and margin.min() >= 0  # the cumulative margin never went negative
+    assert not lemma.holds and lemma.first is not None and lemma.first.span == "window"
+    assert lemma.min_window_increment < -0.1
+
+
+def test_lemma1_window_excuses_only_windows_with_a_clipped_rotor():
+    lemma = Lemma1Window(window_s=0.1)
+    for k in range(20):  # a deficit from the clip at t = 0.1 s on, 0.01 per tick
+        lemma.add(0.02 * k, -0.01 * max(k - 4, 0), saturated=(k == 5))
+    # the cumulative deficit after the clip is excused, the windows once the clip is out of them are not
+    assert lemma.excused > 0 and not lemma.holds
+    assert lemma.first is not None and lemma.first.t == pytest.approx(0.2) and lemma.first.span == "window"
+    assert lemma.min_margin == pytest.approx(-0.15)
+
+
+def test_lemma1_window_counts_a_non_finite_margin_and_restarts_on_time_going_back():
+    lemma = Lemma1Window(window_s=1.0)
+    assert lemma.add(0.0, 0.0) and lemma.add(1.0, 1.0)
+    assert lemma.add(0.5, 0.2)  # a restarted vehicle: no increment against the old run's margins
+    assert lemma.last_window_increment == 0.0
+    assert not lemma.add(2.0, math.nan) and lemma.violations == 1
+    with pytest.raises(ValueError, match="Lemma 1 window"):
+        Lemma1Window(0.0)
+
+
+def test_saturation_clock_from_steps_and_from_telemetry_masks():
+    steps = SaturationClock()
+    steps.add_steps(3, 0.001)
+    steps.add_steps(0, 0.001)
+    steps.add_steps(2, 0.001)
+    assert steps.seconds == pytest.approx(0.005) and steps.episodes == 2
+    frames = SaturationClock()
+    for t, mask in [(0.0, 0), (0.1, 0b0100), (0.2, 0b0100), (0.3, 0), (0.4, 1), (0.5, 0)]:
+        frames.add_sample(t, mask)
+    assert frames.seconds == pytest.approx(0.3) and frames.episodes == 2
+
+
+# ------------------------------------------------------------------ honest runs pass
+def test_an_honest_run_passes_every_check():
+    s = _run(Simulation(SimConfig(duration_s=3.0, setpoints=STEP)))
+    mon = s["monitors"]
+    assert mon["chain_holds"] and s["ledger_holds"] and s["lemma1_holds"], mon
+    for d in ("up", "down"):
+        for name, check in mon[d].items():
+            assert check["holds"] and check["violations"] == 0, (d, name, check)
+    up = mon["up"]
+    # the chain of docs/theory.md §3.4, each stage's total at most the one before (rounding aside)
+    port, fast = up["fast<=port"]["supply"], up["fast<=port"]["demand"]
+    filt, sampled = up["sampled<=filtered"]["supply"], up["sampled<=filtered"]["demand"]
+    assert sampled <= filt * (1 + ENERGY_RTOL) and filt <= fast * (1 + ENERGY_RTOL)
+    assert fast <= port * (1 + ENERGY_RTOL) and sampled > 0
+    assert s["rotor_saturated_s"] == 0.0 and s["lemma1_margin_min"] >= 0.0
+
+
+# ------------------------------------------------------------------ negative controls
+class LeakyReceiver(BudgetReceiver):
+    """Emits 20 % more than the budget allows (and books what it emitted, honestly)."""
+
+    def _emit(self, j: int):
+        out = super()._emit(j)
+        leaked = [1.2 * x for x in out]
+        self.ledger.emitted += sample_energy(leaked) - sample_energy(out)
+        return leaked
+
+
+@pytest.mark.parametrize("direction", ["up", "down"])
+def test_a_receiver_that_leaks_energy_fails_its_direction(direction):
+    sim = Simulation(SimConfig(duration_s=3.0, setpoints=STEP))
+    node = sim.ground_node if direction == "up" else sim.vehicle_node
+    node.rx = LeakyReceiver(4)
+    s = _run(sim)
+    mon = s["monitors"]
+    assert not s["ledger_holds"] and not mon["chain_holds"]
+    assert not mon[direction]["emitted<=sent"]["holds"]
+    other = "down" if direction == "up" else "up"
+    assert mon[other]["emitted<=sent"]["holds"]
+    if direction == "down":
+        assert not mon["down"]["emitted<=known"]["holds"]  # the vehicle sees it alone, as in real time
+    assert any("MONITOR" in e["text"] for e in s["events"])
+    print(direction, {k: v["first_violation"] for k, v in mon[direction].items()})
+
+
+class OverReportingSampler(PassiveSampler):
+    """A sampler that sends 5 % more amplitude than its input supports, and books it as sampled."""
+
+    __slots__ = ()
+
+    def sample_block(self, fast):
+        honest = super().sample_block(fast)
+        louder = 1.05 * honest
+        self.sent_energy += float(np.vdot(louder, louder) - np.vdot(honest, honest))
+        return louder
+
+
+def test_a_sampler_that_over_reports_fails_the_uplink_chain():
+    cfg = SimConfig(duration_s=3.0, setpoints=STEP)
+    sim = Simulation(cfg)
+    v = sim.vehicle_node
+    v.sampler = OverReportingSampler(4, cfg.loop.step_s, cfg.ratio, v.sampler.aa_filter)
+    s = _run(sim)
+    up = s["monitors"]["up"]
+    # the receivers' ledgers still hold (what was sent is what is announced) ...
+    assert up["emitted<=sent"]["holds"] and s["monitors"]["down"]["emitted<=sent"]["holds"]
+    # ... but the sampled energy exceeds what the filter passed on, block by block
+    assert not up["sampled<=filtered"]["holds"]
+    assert up["sampled<=filtered"]["first_violation"]["span"] in ("window", "cumulative")
+    assert not s["ledger_holds"]
+    print(up["sampled<=filtered"])
+
+
+def test_a_sender_that_sends_more_than_its_sampler_fails_sent_le_sampled():
+    sim = Simulation(SimConfig(duration_s=2.0, setpoints=STEP))
+    sender = sim.vehicle_node.sender
+    honest_frame = sender.frame
+
+    def louder(j, t, values):
+        return honest_frame(j, t, 1.05 * np.asarray(values))
+
+    sender.frame = louder
+    s = _run(sim)
+    assert not s["monitors"]["up"]["sent<=sampled"]["holds"] and not s["ledger_holds"]
+
+
+def test_an_epsilon_b_the_gains_do_not_give_breaks_lemma1():
+    sim = Simulation(SimConfig(duration_s=3.0, setpoints=STEP))
+    loop = sim.vehicle
+    honest = loop.layout.epsilon_b
+    loop.layout = dataclasses.replace(loop.layout, epsilon_b=4.0 * honest)  # λ_min(diag k_(j,1)) is 1
+    s = _run(sim)
+    lemma = s["monitors"]["lemma1"]
+    assert s["rotor_saturated_s"] == 0.0  # no clipped rotor to excuse it
+    assert not s["lemma1_holds"] and lemma["violations"] > 0 and lemma["margin_min"] < 0
+    assert s["ledger_holds"]  # the energy chain is not what broke
+    print(lemma)
+
+
+# ------------------------------------------------------------------ the new user's item (issue #13)
+def test_the_monitors_are_not_blind():
+    """Issue #13, "the monitors": ledger_holds covered the receivers only, lemma1_margin_min was the
+    final value, rotor saturation was never reported.  Fails before the monitors (no such keys)."""
+    cfg = SimConfig(duration_s=3.0, setpoints=((1.0, (1.0, 0.5, -1.0, 0.3)),), up=JITTER, down=JITTER)
+    result = Simulation(cfg).run()
+    s = result.summary
+    # the rotors clip after the step, and it is reported in the summary, its text and the time series
+    assert s["rotor_saturated_s"] > 0.0
+    text = format_summary(s)
+    assert "rotors        saturated" in text and "0.000 s" not in text.split("rotors")[1].split("\n")[0]
+    sat = result.rows[:, result.columns.index("rotor_saturated_s")]
+    assert sat[-1] == pytest.approx(s["rotor_saturated_s"]) and np.all(np.diff(sat) >= 0)
+    # the margin dipped below 0 while they clipped, and the minimum says so though the final value is > 0
+    assert s["lemma1_margin_min"] < 0.0 < s["lemma1_margin"]
+    assert s["lemma1_holds"]  # every window without a clipped rotor kept Lemma 1
+    assert s["monitors"]["lemma1"]["excused_while_saturated"] > 0
+    # the sampler chain is part of ledger_holds: an over-reporting sampler turns it False
+    sim = Simulation(SimConfig(duration_s=2.0, setpoints=STEP))
+    v = sim.vehicle_node
+    v.sampler = OverReportingSampler(4, cfg.loop.step_s, cfg.ratio, v.sampler.aa_filter)
+    assert sim.run().summary["ledger_holds"] is False
+    print(text)
+
+
+def test_the_lemma1_holds_criterion_passes_and_fails():
+    from wavehil.app.criteria import evaluate
+    from wavehil.app.scenario import Criteria, Scenario
+
+    sim = Simulation(SimConfig(duration_s=2.0, setpoints=STEP))
+    result = sim.run()
+    scenario = Scenario("lemma", "", sim.config, Criteria(lemma1_holds=True, lemma1_margin_min=0.0), "<mem>")
+    assert evaluate(scenario, result).passed
+    result.summary["lemma1_holds"] = False
+    result.summary["lemma1_margin_min"] = -0.1  # the running minimum, not the final value, is compared
+    ev = evaluate(scenario, result)
+    assert [c.criterion for c in ev.failed] == ["lemma1_margin_min", "lemma1_holds"], ev.verdict
