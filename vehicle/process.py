@@ -26,6 +26,7 @@ from wavehil.shared.runtime import Clock, DeliveryLog, LatencyStats, StopFlag, l
 from wavehil.shared.signing_setup import process_signing
 from wavehil.shared.transport import Node
 
+from .monitors import VehicleMonitors
 from .node import MODE, WAVE, VehicleNode
 from .quadrotor import CHANNELS
 
@@ -57,6 +58,7 @@ class VehicleProcess:
             config, codec, self.ep, self.vid, max_lead_ticks=int(round(2.0 / self.period_s)) if shared_epoch else None
         )
         self.loop = self.vehicle.loop
+        self.monitors = VehicleMonitors(self.vehicle)  # energy chain, Lemma 1 over windows, saturation
         self.pub_up = node.publisher(self.keys.wave("up", "raw"))
         self.pub_tel = node.publisher(self.keys.telemetry, realtime=False)
         self.pub_evt = node.publisher(self.keys.events, realtime=False)
@@ -83,7 +85,9 @@ class VehicleProcess:
     # ------------------------------------------------------------------ per tick
     def tick(self, j: int, t: float) -> None:
         delivered = [(item.tag, item.payload) for item in self.node.drain() if item.tag in (WAVE, MODE)]
-        self.publish(j, self.vehicle.tick(j, t, delivered))
+        out = self.vehicle.tick(j, t, delivered)
+        out.events += self.monitors.observe(t)
+        self.publish(j, out)
         if j % self.tel_every == 0:
             self.telemetry(t)
 
@@ -201,6 +205,10 @@ class VehicleProcess:
             "signed": self.signed,
             "receiver_counts": v.rx.counts(),
             "rotor_saturated_steps": loop.saturated_steps,
+            "rotor_saturated_s": self.monitors.saturation.seconds,
+            "lemma1_margin_min": self.monitors.lemma1.as_dict()["margin_min"],
+            "lemma1_holds": self.monitors.lemma1.holds,
+            "monitors": self.monitors.summary() | {"chain_holds": self.monitors.chain_holds},
             "ground_seen": v.ground_seen,
             "failsafe": v.failsafe_summary(),
         }

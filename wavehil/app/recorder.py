@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from wavehil.shared.mavcodes import enum_name
+from wavehil.shared.monitors import Lemma1Window, SaturationClock
 from wavehil.shared.options import Verdict
 
 from .simulator import VerdictLimits, judge, verdict_text
@@ -29,6 +30,10 @@ class Recorder:
         self.stats = {0: None, 1: None}
         self.events: list[str] = []
         self.setpoint = np.zeros(4)
+        # the monitors telemetry allows (wavehil.shared.monitors): saturated time from the LOOP_STATUS
+        # bitmask, the Lemma 1 margin over 1 s windows; the sampler chain is the vehicle's own summary's
+        self.saturation = SaturationClock()
+        self.lemma1 = Lemma1Window(1.0)
 
     def take(self, item) -> None:
         for msg in self.ep.parse(item.payload):
@@ -37,6 +42,9 @@ class Recorder:
                 self.attitude = [msg.roll, msg.pitch, msg.yaw]
             elif kind == "WAVEHIL_LOOP_STATUS":
                 self.loop = msg
+                t = msg.time_usec / 1e6
+                self.saturation.add_sample(t, msg.saturated)
+                self.lemma1.add(t, msg.lemma1_margin, saturated=bool(msg.saturated))
             elif kind == "WAVEHIL_GROUND_STATUS":
                 self.ground = msg
                 self.setpoint = np.array(msg.setpoint, dtype=float)
@@ -78,6 +86,10 @@ class Recorder:
                 down.dropped if down else math.nan,
                 gs.rejected if gs else math.nan,
                 *(lp.rotor_thrust if lp else nan4),
+                self.saturation.seconds,
+                self.lemma1.last_window_increment,
+                math.nan,  # up_port_energy, up_sampled_energy: not in the telemetry
+                math.nan,
                 err,
             ]
         )
@@ -116,6 +128,8 @@ def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
             "down": {"sent": gs.down_sent_energy if gs else None, "emitted": lp.down_emitted_energy if lp else None},
         },
         "lemma1_margin": clean(lp.lemma1_margin) if lp else None,
+        "lemma1_margin_min": clean(recorder.lemma1.min_margin) if lp else None,
+        "rotor_saturated_s": recorder.saturation.seconds if lp else None,
         "packets": {
             d: (
                 {
