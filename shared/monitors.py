@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 __all__ = [
     "ENERGY_ATOL",
     "ENERGY_RTOL",
+    "FLOAT32_RTOL",
     "LEMMA1_ATOL",
     "LEMMA1_RTOL",
     "EnergyInequality",
@@ -56,6 +57,9 @@ ENERGY_RTOL = 1e-9
 ENERGY_ATOL = 1e-12
 LEMMA1_ATOL = 1e-9
 LEMMA1_RTOL = 1e-12
+#: Rounding of a margin sent as a float32 (WAVEHIL_LOOP_STATUS): 2⁻²⁴ of its size at each end of a
+#: window, doubled.
+FLOAT32_RTOL = 2.0**-22
 
 
 def window_ticks(window_s: float, period_s: float) -> int:
@@ -217,6 +221,10 @@ class Lemma1Window:
     window_s : float
         Window length W in seconds: each :meth:`add` compares M(t) with the oldest margin booked
         at or after t − W (while the run is shorter than W, with the first one).
+    atol, rtol : float
+        Tolerance ``atol + rtol·max(|M(t)|, |M(t − W)|)`` on top of the integrator's allowance
+        (module docstring); for a margin that travelled as a float32 (telemetry) use
+        :data:`FLOAT32_RTOL`.
 
     Feed :meth:`add` once per tick (or telemetry frame) with the time, the margin M(t) and, for the
     tolerance, the magnitude of the supply integral ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt.  A non-finite margin (the
@@ -226,6 +234,8 @@ class Lemma1Window:
 
     __slots__ = (
         "window_s",
+        "atol",
+        "rtol",
         "_history",
         "min_margin",
         "min_window_increment",
@@ -242,11 +252,15 @@ class Lemma1Window:
     #: Times within this of the window's start count as inside it (t_j = j·T_N in float64).
     TIME_SLACK_S = 1e-9
 
-    def __init__(self, window_s: float) -> None:
+    def __init__(self, window_s: float, atol: float = LEMMA1_ATOL, rtol: float = 0.0) -> None:
         w = float(window_s)
         if not (math.isfinite(w) and w > 0):
             raise ValueError(f"Lemma 1 window must be a finite number of seconds > 0, got {window_s!r}")
+        if not (math.isfinite(atol) and atol >= 0 and math.isfinite(rtol) and rtol >= 0):
+            raise ValueError(f"Lemma 1 tolerances must be finite and >= 0, got atol={atol!r}, rtol={rtol!r}")
         self.window_s = w
+        self.atol = float(atol)
+        self.rtol = float(rtol)
         self._history: deque[tuple[float, float]] = deque()  # (t, M) over the last window, oldest first
         self.min_margin = math.inf
         self.min_window_increment = math.inf
@@ -290,7 +304,7 @@ class Lemma1Window:
         window_clipped = self._last_saturated_t > t_old + self.TIME_SLACK_S
         if not window_clipped and len(history) > 1:
             self.min_clean_increment = min(self.min_clean_increment, increment)
-        tol = LEMMA1_ATOL + LEMMA1_RTOL * abs(float(supply_scale))
+        tol = self.atol + LEMMA1_RTOL * abs(float(supply_scale)) + self.rtol * max(abs(m), abs(m_old))
         if m < -tol:
             if self._first_saturated_t > t:
                 return self._violated(t, "cumulative", -m)

@@ -272,3 +272,56 @@ def test_the_lemma1_holds_criterion_passes_and_fails():
     result.summary["lemma1_margin_min"] = -0.1  # the running minimum, not the final value, is compared
     ev = evaluate(scenario, result)
     assert [c.criterion for c in ev.failed] == ["lemma1_margin_min", "lemma1_holds"], ev.verdict
+
+
+# ------------------------------------------------------------------ the dashboard
+class _DippingMargin:
+    """The synthetic vehicle's endpoint, with its Lemma 1 margin lowered by ``dip`` from ``t_dip`` on."""
+
+    def __init__(self, endpoint, t_dip: float, dip: float) -> None:
+        self._endpoint, self.t_dip, self.dip = endpoint, t_dip, dip
+
+    def __getattr__(self, name):
+        return getattr(self._endpoint, name)
+
+    def loop_status(self, **fields):
+        if fields["time_usec"] / 1e6 >= self.t_dip:
+            fields["lemma1_margin"] -= self.dip
+        return self._endpoint.loop_status(**fields)
+
+
+def test_dashboard_alarms_on_a_lemma1_dip_the_cumulative_margin_hides():
+    from wavehil.app.dashboard import views
+    from wavehil.app.dashboard.model import DashboardState
+    from wavehil.app.dashboard.synthetic import SyntheticSystem
+
+    system = SyntheticSystem()
+    system.saturated = 0  # Lemma 1 applies throughout
+    # the margin grows 0.2/s and is 0.4 at t = 2 s: a dip of 0.3 leaves it > 0, but it fell over the last second
+    system.veh = _DippingMargin(system.veh, t_dip=2.0, dip=0.3)
+    state = DashboardState()
+    frames = system.frames_until(2.1)
+    for t, _, payload in (f for f in frames if f[0] < 2.0):
+        state.ingest(t, payload)
+    assert not state.snapshot(1.99).alarm.latched
+    for t, _, payload in (f for f in frames if f[0] >= 2.0):
+        state.ingest(t, payload)
+    snap = state.snapshot(2.1)
+    assert snap.alarm.latched and "Lemma 1 margin fell 0.1" in snap.alarm.first, snap.alarm
+    assert snap.alarm.first_t == pytest.approx(2.0)
+    assert snap.lemma1_margin_min >= 0 and snap.lemma1_window_min == pytest.approx(-0.1, abs=0.01)  # 0 at t = 0
+    assert "min / Δ" in views.passivity_panel(snap).plain
+
+
+def test_dashboard_adds_up_the_rotor_saturation_time():
+    from wavehil.app.dashboard import views
+    from wavehil.app.dashboard.model import DashboardState
+    from wavehil.app.dashboard.synthetic import SyntheticSystem, fill_state
+
+    system = SyntheticSystem()  # rotor 3 at its limit all along
+    state = DashboardState()
+    fill_state(state, system, 2.0)
+    snap = state.snapshot(2.0)
+    assert snap.rotor_saturated_s == pytest.approx(2.0, abs=0.05)
+    assert "rotors sat 2.00 s" in views.passivity_panel(snap).plain
+    assert not snap.alarm.latched  # a margin that keeps growing: saturation alone is no violation

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from wavehil.shared.mavcodes import enum_name
-from wavehil.shared.monitors import Lemma1Window, SaturationClock
+from wavehil.shared.monitors import FLOAT32_RTOL, Lemma1Window, SaturationClock
 from wavehil.shared.options import Verdict
 
 from .simulator import VerdictLimits, judge, verdict_text
@@ -33,7 +33,7 @@ class Recorder:
         # the monitors telemetry allows (wavehil.shared.monitors): saturated time from the LOOP_STATUS
         # bitmask, the Lemma 1 margin over 1 s windows; the sampler chain is the vehicle's own summary's
         self.saturation = SaturationClock()
-        self.lemma1 = Lemma1Window(1.0)
+        self.lemma1 = Lemma1Window(1.0, atol=1e-6, rtol=FLOAT32_RTOL)  # the margin travels as a float32
 
     def take(self, item) -> None:
         for msg in self.ep.parse(item.payload):

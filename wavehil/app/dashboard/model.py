@@ -74,6 +74,7 @@ import numpy as np
 from wavehil.app.health import DEFAULT_STALL_AFTER_S, HealthEvent, StallWatch
 from wavehil.shared.mavcodes import FAILSAFES, controller_name, model_name, receiver_name, verdict_name
 from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.monitors import FLOAT32_RTOL, Lemma1Window, SaturationClock
 from wavehil.shared.receivers import ReceiverPolicy
 
 __all__ = [
@@ -378,6 +379,14 @@ class Snapshot:
     ledgers: dict = field(default_factory=dict)  # "up"/"down" -> LedgerView
     alarm: AlarmView = AlarmView()
     lemma_checks: int = 0
+    # the monitors (wavehil.shared.monitors): rotor saturation time (from the LOOP_STATUS bitmask), the
+    # running minimum of the Lemma 1 margin, its increment over the last window and the smallest one
+    # over windows without a saturated rotor
+    rotor_saturated_s: float = 0.0
+    lemma1_margin_min: float = math.nan
+    lemma1_window_s: float = 1.0
+    lemma1_window_increment: float = math.nan
+    lemma1_window_min: float = math.nan
     events: tuple = ()
     faults: tuple = ()  # FaultEvent, oldest first
     parse_rejects: int = 0
@@ -408,6 +417,7 @@ class DashboardState:
     """
 
     LEMMA_TOL = 1e-6
+    LEMMA_WINDOW_S = 1.0  # the sliding window of the Lemma 1 monitor
     SATURATION_WINDOW_S = 3.0
     FAULTS_KEPT = 50
     REJECTED_EVERY_S = 1.0  # the ground's rejected counter goes into the history at most this often
@@ -449,6 +459,8 @@ class DashboardState:
         self._ack_requested = False
         self._switch_requested: float | None = None
         self._last_saturation_t = -math.inf
+        self.saturation = SaturationClock()
+        self.lemma1 = Lemma1Window(self.LEMMA_WINDOW_S, atol=self.LEMMA_TOL, rtol=FLOAT32_RTOL)  # float32 margin
         self._v = dict(
             position=(math.nan,) * 3,
             velocity=(math.nan,) * 3,
@@ -645,6 +657,7 @@ class DashboardState:
         margin = msg.lemma1_margin
         t_vehicle = self._vehicle_clock = msg.time_usec / 1e6
         self._on_failsafe(t, t_vehicle, *self._failsafe_fields(msg))
+        violations += self._on_monitors(t_vehicle, msg)
         if msg.saturated:
             self._last_saturation_t = t_vehicle
         self.lemma_checks += 1
@@ -660,6 +673,29 @@ class DashboardState:
         )
         violations += self.ledgers["up"].sender(t, msg.up_sent_energy)
         self._trip(t, violations)
+
+    def _on_monitors(self, t_vehicle: float, msg) -> list[str]:
+        """Rotor saturation time and Lemma 1 over sliding windows from one LOOP_STATUS; the text of a
+        window whose margin fell with no rotor saturated while the cumulative margin, which the caller
+        checks and reports, is still >= 0 (a dip the cumulative check cannot see)."""
+        self.saturation.add_sample(t_vehicle, msg.saturated)
+        lemma = self.lemma1
+        before = lemma.violations
+        lemma.add(t_vehicle, msg.lemma1_margin, saturated=bool(msg.saturated))
+        fell = lemma.last_window_increment
+        if lemma.violations > before and math.isfinite(fell) and fell < 0 and msg.lemma1_margin >= -self.LEMMA_TOL:
+            return [f"Lemma 1 margin fell {-fell:.3g} within {lemma.window_s:g} s, no rotor saturated"]
+        return []
+
+    def _monitor_fields(self) -> dict:
+        lemma = self.lemma1
+        return {
+            "rotor_saturated_s": self.saturation.seconds,
+            "lemma1_margin_min": lemma.min_margin if math.isfinite(lemma.min_margin) else math.nan,
+            "lemma1_window_s": lemma.window_s,
+            "lemma1_window_increment": lemma.last_window_increment,
+            "lemma1_window_min": lemma.min_clean_increment if math.isfinite(lemma.min_clean_increment) else math.nan,
+        }
 
     @staticmethod
     def _failsafe_fields(msg) -> tuple[str, float]:
@@ -802,6 +838,7 @@ class DashboardState:
             parse_rejects=self.ep.rejects.total,
             received=self.ep.received,
             **v,
+            **self._monitor_fields(),
         )
 
 

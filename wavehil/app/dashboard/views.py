@@ -436,9 +436,26 @@ def passivity_panel(snap: Snapshot) -> Text:
             [(f"{snap.lemma_checks} checks", "dim")],
         ]
     )
+    rows.append(_monitor_row(snap))
     if any(v.baseline for v in snap.ledgers.values()):
         rows.append([[("", "")], [("* E_e counted from the last controller/receiver switch", "dim")]])
     return _grid(rows, (9, 11, 11, 11, 11, 20))
+
+
+def _monitor_row(snap: Snapshot) -> list:
+    """The monitors' row (wavehil.shared.monitors): the Lemma 1 margin's running minimum, its
+    increment over the last window and the smallest over windows without a saturated rotor, and the
+    time the rotors spent saturated."""
+    low = snap.lemma1_window_min
+    style = "bold white on red" if math.isfinite(low) and low < -1e-6 else ""
+    return [
+        [("min / Δ", "bold")],
+        [(num(snap.lemma1_margin_min, "{:.4g}").rjust(11), "")],
+        [(num(snap.lemma1_window_increment, "{:.4g}").rjust(11), "")],
+        [(num(low, "{:.4g}").rjust(11), style)],
+        [(f"/{snap.lemma1_window_s:g} s".rjust(11), "dim")],
+        [(f"rotors sat {num(snap.rotor_saturated_s, '{:.2f}')} s", "bold red" if snap.rotor_saturated_s > 0 else "")],
+    ]
 
 
 def alarm_panel(snap: Snapshot) -> Text:
