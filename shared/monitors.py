@@ -36,9 +36,6 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
 __all__ = [
     "ENERGY_ATOL",
     "ENERGY_RTOL",
@@ -137,10 +134,15 @@ class EnergyInequality:
         "first",
         "worst_margin",
         "worst_window_margin",
-        "_ring",
+        "_ring_s",
+        "_ring_d",
+        "_win_s",
+        "_win_d",
         "_next",
-        "_filled",
     )
+
+    #: A window whose running sums come within this fraction of a violation is re-added exactly.
+    _NEAR = 1e-6
 
     def __init__(self, name: str, window_ticks: int, windowed: bool = True) -> None:
         if isinstance(window_ticks, bool) or not isinstance(window_ticks, int) or window_ticks < 1:
@@ -154,9 +156,11 @@ class EnergyInequality:
         self.first: Violation | None = None
         self.worst_margin = math.inf  # min over prefixes of supply − demand
         self.worst_window_margin = math.inf  # min over windows of supply − demand
-        self._ring: NDArray[np.float64] = np.zeros((2, window_ticks))
+        self._ring_s = [0.0] * window_ticks  # the window's per-tick energies, oldest at _next
+        self._ring_d = [0.0] * window_ticks
+        self._win_s = 0.0  # running sums of the rings, re-added exactly once per window
+        self._win_d = 0.0
         self._next = 0
-        self._filled = 0
 
     @staticmethod
     def tolerance(supply: float, demand: float) -> float:
@@ -165,26 +169,40 @@ class EnergyInequality:
 
     def add(self, t: float, supply: float, demand: float) -> bool:
         """Book one tick's ``supply`` and ``demand``; True if the inequality still holds."""
-        s = _energy_delta(f"{self.name}: supply", supply)
-        d = _energy_delta(f"{self.name}: demand", demand)
+        s = float(supply)
+        d = float(demand)
+        if not (0.0 <= s < math.inf):
+            _energy_delta(f"{self.name}: supply", supply)
+        if not (0.0 <= d < math.inf):
+            _energy_delta(f"{self.name}: demand", demand)
         self.supply += s
         self.demand += d
         self.ticks += 1
         ok = True
         margin = self.supply - self.demand
-        self.worst_margin = min(self.worst_margin, margin)
-        if -margin > self.tolerance(self.supply, self.demand):
+        if margin < self.worst_margin:
+            self.worst_margin = margin
+        if -margin > ENERGY_RTOL * (self.supply + self.demand) + ENERGY_ATOL:
             ok = self._violated(t, "cumulative", -margin)
         if self.windowed:
-            ring = self._ring
-            ring[0, self._next] = s
-            ring[1, self._next] = d
-            self._next = (self._next + 1) % ring.shape[1]
-            self._filled = min(self._filled + 1, ring.shape[1])
-            win_s = float(ring[0].sum())  # exact sums of the window, no drift from a running sum
-            win_d = float(ring[1].sum())
-            self.worst_window_margin = min(self.worst_window_margin, win_s - win_d)
-            if win_d - win_s > self.tolerance(win_s, win_d) and ok:
+            i = self._next
+            ring_s, ring_d = self._ring_s, self._ring_d
+            win_s = self._win_s + s - ring_s[i]
+            win_d = self._win_d + d - ring_d[i]
+            ring_s[i] = s
+            ring_d[i] = d
+            i += 1
+            if i == len(ring_s):
+                i = 0
+            self._next = i
+            # the running sums drift by rounding; near a violation, and once per window, add exactly
+            if i == 0 or win_d - win_s > -self._NEAR * (win_s + win_d) - ENERGY_ATOL:
+                win_s = math.fsum(ring_s)
+                win_d = math.fsum(ring_d)
+            self._win_s, self._win_d = win_s, win_d
+            if win_s - win_d < self.worst_window_margin:
+                self.worst_window_margin = win_s - win_d
+            if win_d - win_s > ENERGY_RTOL * (win_s + win_d) + ENERGY_ATOL and ok:
                 ok = self._violated(t, "window", win_d - win_s)
         return ok
 

@@ -73,6 +73,17 @@ def test_energy_inequality_tolerance_is_rounding_only():
     assert not check.add(1.0, 1.0, 1.0 + 10 * ENERGY_RTOL)
 
 
+def test_energy_inequality_windows_do_not_drift_after_large_energies():
+    # running window sums after energies 10⁹ times larger: the window is re-added exactly near a violation
+    check = EnergyInequality("x", window_ticks=50)
+    for k in range(60):
+        assert check.add(k, 1e6, 1e6)
+    for k in range(60, 300):
+        assert check.add(k, 1e-3, 1e-3)  # equality, tick after tick: no false alarm
+    assert not check.add(300, 1e-3, 1e-3 * (1 + 1e-6))  # 1e-9 over on window sums of 0.05: caught
+    assert check.first is not None and check.first.span == "window"
+
+
 @pytest.mark.parametrize("bad", [-1e-3, math.nan, math.inf])
 def test_energy_inequality_rejects_a_bad_energy_with_a_clear_error(bad):
     check = EnergyInequality("up: x", window_ticks=3)

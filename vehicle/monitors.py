@@ -81,26 +81,27 @@ class VehicleMonitors:
         sent = self._sent.delta(node.sent_energy)
         # tick t's sample ran in the mode set at the last tick: the naive loop sends v̄ itself, no chain
         passive, self._was_passive = self._was_passive and node.passive, node.passive
+        ok = True
         if passive:
             up = self.up
-            up["fast<=port"].add(t, port, fast)
-            up["filtered<=fast"].add(t, fast, filtered)
-            up["sampled<=filtered"].add(t, filtered, sampled)
-            up["sent<=sampled"].add(t, sampled, sent)
+            ok = up["fast<=port"].add(t, port, fast)
+            ok &= up["filtered<=fast"].add(t, fast, filtered)
+            ok &= up["sampled<=filtered"].add(t, filtered, sampled)
+            ok &= up["sent<=sampled"].add(t, sampled, sent)
         self._known_max = max(self._known_max, node.rx.ledger.sent_known)
         down = self.down
         emitted = self._emitted.delta(node.down_emitted_energy)
-        down["emitted<=known"].add(t, self._known.delta(self._known_max), emitted)
+        ok &= down["emitted<=known"].add(t, self._known.delta(self._known_max), emitted)
         received = self._recv.delta(node.hold.received_energy)
-        down["received<=emitted"].add(t, emitted, received)
-        down["held<=received"].add(t, received, self._held.delta(node.hold.held_energy))
+        ok &= down["received<=emitted"].add(t, emitted, received)
+        ok &= down["held<=received"].add(t, received, self._held.delta(node.hold.held_energy))
         loop = node.loop
         clipped = loop.saturated_steps - self._saturated_steps
         self._saturated_steps = loop.saturated_steps
         self.saturation.add_steps(clipped, loop.config.step_s)
         margin = loop.lemma1_margin if not loop.nonfinite else math.nan
-        self.lemma1.add(t, margin, loop.supply_integral, saturated=clipped > 0)
-        return self._new_failures(t)
+        ok &= self.lemma1.add(t, margin, loop.supply_integral, saturated=clipped > 0)
+        return self._new_failures(t) if not ok else []
 
     def _new_failures(self, t: float) -> list[str]:
         texts = []
