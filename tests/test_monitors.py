@@ -336,3 +336,41 @@ def test_dashboard_adds_up_the_rotor_saturation_time():
     assert snap.rotor_saturated_s == pytest.approx(2.0, abs=0.05)
     assert "rotors sat 2.00 s" in views.passivity_panel(snap).plain
     assert not snap.alarm.latched  # a margin that keeps growing: saturation alone is no violation
+
+
+# ------------------------------------------------------------------ real processes
+@pytest.mark.system
+def test_the_real_time_vehicle_runs_the_monitors(tmp_path):
+    """`wavehil up` with a step under delay and loss: the vehicle's chain holds, the running Lemma 1
+    minimum and the saturated time are in its summary (the process exits on its own: no sleeps)."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.support import free_base_port, leftover
+
+    base = free_base_port(20000)
+    out = tmp_path / "summary.json"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    flags = ["--duration", "8", "--setpoint", "1:1,0.5,-1,0.3", "--delay-ms", "100", "--loss", "0.1"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "wavehil", "up", "--headless", "--quiet", "--base-port", str(base), "--json", str(out)]
+        + flags,
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert not leftover(base), "processes left behind"
+    assert out.exists(), f"no summary; exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    s = json.loads(out.read_text())
+    mon = s["monitors"]
+    print({k: s.get(k) for k in ("verdict", "ledger_holds", "lemma1_margin_min", "lemma1_holds", "rotor_saturated_s")})
+    for d in ("up", "down"):
+        print(d, {k: (c["holds"], c["worst_window_margin"]) for k, c in mon[d].items()})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert mon["chain_holds"] and s["ledger_holds"]
+    assert mon["up"]["sampled<=filtered"]["demand"] > 0  # the sampler chain was booked
+    assert s["lemma1_margin_min"] is not None and s["lemma1_margin_min"] <= s["lemma1_margin"]
+    assert s["rotor_saturated_s"] is not None and s["rotor_saturated_s"] >= 0.0
+    assert s["lemma1_holds"] is True
