@@ -24,6 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from wavehil.shared.mavcodes import controller_code, receiver_code
+from wavehil.shared.monitors import ReceiverLedger
 from wavehil.shared.packets import TickOutput
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
@@ -91,6 +92,7 @@ class GroundProcess:
         node.watch_presence()
         self.deliveries = DeliveryLog(getattr(args, "deliveries_file", None))
         self.bridge = bridge_factory(node, args, signing) if bridge_factory is not None else None
+        self.up_ledger = ReceiverLedger("up: receiver emitted <= known E_s")  # across switches (shared/monitors.py)
 
     def started(self, priority: str) -> None:
         g = self.ground
@@ -103,7 +105,12 @@ class GroundProcess:
     # ------------------------------------------------------------------ tick
     def tick(self, j: int, t: float) -> None:
         delivered = [(item.tag, item.payload) for item in self.node.drain() if item.tag in (WAVE, SETPOINT, MODE)]
-        self.publish(j, self.ground.tick(j, t, delivered))
+        out = self.ground.tick(j, t, delivered)
+        g = self.ground
+        held = self.up_ledger.observe(t, g.up_emitted_energy, g.rx.ledger.sent_known, g.rx.passive)
+        if not held and self.up_ledger.check.violations == 1:
+            out.events.append(f"ground: MONITOR up emitted<=known failed at t={t:.2f} s")
+        self.publish(j, out)
         if j % self.tel_every == 0:
             self.status(t)
 
@@ -182,6 +189,7 @@ class GroundProcess:
             "vehicle_seen": g.vehicle_seen,
             "gcs": self.bridge.summary() if self.bridge is not None else None,
             "receiver_counts": g.rx.counts(),
+            "monitors": {"up": {"emitted<=known": self.up_ledger.check.as_dict()}},
         }
 
 

@@ -45,6 +45,7 @@ __all__ = [
     "EnergyInequality",
     "Increments",
     "Lemma1Window",
+    "ReceiverLedger",
     "SaturationClock",
     "Violation",
     "window_ticks",
@@ -229,6 +230,32 @@ class EnergyInequality:
             "violations": self.violations,
             "first_violation": None if self.first is None else self.first.as_dict(),
         }
+
+
+class ReceiverLedger:
+    """A node's receivers, across live switches: what they emitted against the largest E_s known.
+
+    ``emitted ≤ known`` for every prefix (docs/theory.md §4.1): each receiver keeps it by itself, so
+    this fails only when energy is spent twice, e.g. by a fresh receiver after a switch that is handed
+    the sender's whole cumulative energy.  Feed :meth:`observe` with the node's cumulative emitted
+    energy (all receivers so far) and the current receiver's ``sent_known``.
+    """
+
+    __slots__ = ("check", "_known_max", "_known", "_emitted")
+
+    def __init__(self, name: str) -> None:
+        self.check = EnergyInequality(name, 1, windowed=False)
+        self._known_max = 0.0
+        self._known = Increments()
+        self._emitted = Increments()
+
+    def observe(self, t: float, emitted: float, known: float, passive: bool = True) -> bool:
+        """Book tick t; True if the ledger still holds.  ``passive`` False (a ``hold_last`` receiver, which
+        keeps no ledger): the tick is not checked."""
+        if known > self._known_max:
+            self._known_max = float(known)
+        supply, demand = self._known.delta(self._known_max), self._emitted.delta(emitted)
+        return self.check.add(t, supply, demand) if passive else True
 
 
 class Lemma1Window:

@@ -23,6 +23,7 @@ from wavehil.shared.monitors import (
     EnergyInequality,
     Increments,
     Lemma1Window,
+    ReceiverLedger,
     SaturationClock,
     window_ticks,
 )
@@ -93,6 +94,17 @@ def test_energy_inequality_rejects_a_bad_energy_with_a_clear_error(bad):
         EnergyInequality("x", window_ticks=0)
     with pytest.raises(ValueError, match="window"):
         window_ticks(0.0, 0.02)
+
+
+def test_receiver_ledger_catches_energy_spent_twice_across_a_switch():
+    ledger = ReceiverLedger("down")
+    assert ledger.observe(0.0, emitted=0.0, known=0.0)
+    assert ledger.observe(1.0, emitted=5.0, known=5.0)  # receiver 1 spent what it knew
+    # a fresh receiver after a live switch: the next packet hands it the sender's whole E_s (6)
+    assert not ledger.observe(2.0, emitted=5.0 + 6.0, known=6.0)
+    assert ledger.check.first is not None and ledger.check.first.excess == pytest.approx(5.0)
+    hold_last = ReceiverLedger("naive")
+    assert hold_last.observe(0.0, emitted=9.0, known=1.0, passive=False)  # no ledger to keep
 
 
 def test_increments_follow_a_reset():
@@ -374,3 +386,5 @@ def test_the_real_time_vehicle_runs_the_monitors(tmp_path):
     assert s["lemma1_margin_min"] is not None and s["lemma1_margin_min"] <= s["lemma1_margin"]
     assert s["rotor_saturated_s"] is not None and s["rotor_saturated_s"] >= 0.0
     assert s["lemma1_holds"] is True
+    ground = mon["ground"]["up"]["emitted<=known"]
+    assert ground["holds"] and ground["supply"] > 0  # the ground's receivers, across switches

@@ -23,7 +23,14 @@ from __future__ import annotations
 
 import math
 
-from wavehil.shared.monitors import EnergyInequality, Increments, Lemma1Window, SaturationClock, window_ticks
+from wavehil.shared.monitors import (
+    EnergyInequality,
+    Increments,
+    Lemma1Window,
+    ReceiverLedger,
+    SaturationClock,
+    window_ticks,
+)
 
 from .node import VehicleNode
 
@@ -47,6 +54,7 @@ class VehicleMonitors:
         self.window_ticks = window_ticks(window_s, node.period_s)
         self.window_s = self.window_ticks * node.period_s
         k = self.window_ticks
+        self._rx = ReceiverLedger("down: receiver emitted <= known E_s")
         self.up = {
             "fast<=port": EnergyInequality("up: fast samples Σu(i)² <= plant port ∫|u_p|²dt", k),
             "filtered<=fast": EnergyInequality("up: filtered Σu_f² <= fast Σu(i)²", k, windowed=False),
@@ -54,17 +62,16 @@ class VehicleMonitors:
             "sent<=sampled": EnergyInequality("up: sender E_s <= sampled Σu_s²", k),
         }
         self.down = {
-            "emitted<=known": EnergyInequality("down: receiver emitted <= known E_s", k, windowed=False),
+            "emitted<=known": self._rx.check,
             "received<=emitted": EnergyInequality("down: hold received Σv_c² <= receiver emitted", k, windowed=False),
             "held<=received": EnergyInequality("down: hold ∫|v_p|²dt <= received Σv_c²", k),
         }
         self.lemma1 = Lemma1Window(self.window_s)
         self.saturation = SaturationClock()
         self._port, self._fast, self._filt, self._samp, self._sent = (Increments() for _ in range(5))
-        self._emitted, self._known, self._recv, self._held = (Increments() for _ in range(4))
+        self._emitted, self._recv, self._held = (Increments() for _ in range(3))
         self._blocks = 0
         self._was_passive = node.passive
-        self._known_max = 0.0
         self._saturated_steps = 0
         self._reported: set[str] = set()
 
@@ -88,13 +95,15 @@ class VehicleMonitors:
             ok &= up["filtered<=fast"].add(t, fast, filtered)
             ok &= up["sampled<=filtered"].add(t, filtered, sampled)
             ok &= up["sent<=sampled"].add(t, sampled, sent)
-        self._known_max = max(self._known_max, node.rx.ledger.sent_known)
         down = self.down
+        rx_passive = node.rx.passive  # a hold_last receiver (the naive loop) keeps no ledger
+        ok &= self._rx.observe(t, node.down_emitted_energy, node.rx.ledger.sent_known, rx_passive)
         emitted = self._emitted.delta(node.down_emitted_energy)
-        ok &= down["emitted<=known"].add(t, self._known.delta(self._known_max), emitted)
         received = self._recv.delta(node.hold.received_energy)
-        ok &= down["received<=emitted"].add(t, emitted, received)
-        ok &= down["held<=received"].add(t, received, self._held.delta(node.hold.held_energy))
+        held = self._held.delta(node.hold.held_energy)
+        if rx_passive:
+            ok &= down["received<=emitted"].add(t, emitted, received)
+            ok &= down["held<=received"].add(t, received, held)
         loop = node.loop
         clipped = loop.saturated_steps - self._saturated_steps
         self._saturated_steps = loop.saturated_steps

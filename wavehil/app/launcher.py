@@ -530,12 +530,13 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
             and gnd["up_emitted_energy"] <= gnd["up_known_energy"] <= veh["up_sent_energy"] + 1e-9
             and veh["down_emitted_energy"] <= veh["down_known_energy"] <= gnd["down_sent_energy"] + 1e-9
             and (veh.get("monitors") or {}).get("chain_holds", True)  # the vehicle's sampler chain and hold
+            and _ground_ledger_holds(gnd)
         ),
         "lemma1_margin": veh.get("lemma1_margin"),
         "lemma1_margin_min": veh.get("lemma1_margin_min"),
         "lemma1_holds": veh.get("lemma1_holds"),
         "rotor_saturated_s": veh.get("rotor_saturated_s"),
-        "monitors": veh.get("monitors"),
+        "monitors": (veh.get("monitors") or {}) | {"ground": gnd.get("monitors")},
         "packets": {"up": link("up"), "down": link("down")},
         "rejected": rejected,
         "receiver_counts": {"up": gnd.get("receiver_counts"), "down": veh.get("receiver_counts")},
@@ -554,6 +555,12 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         "events": recorder.events[-50:],
         "wall_s": time.monotonic() - t_started if t_started else None,
     }
+
+
+def _ground_ledger_holds(gnd: dict) -> bool:
+    """The ground process's monitor of its uplink receivers across switches (True if it did not report one)."""
+    check = ((gnd.get("monitors") or {}).get("up") or {}).get("emitted<=known") or {}
+    return bool(check.get("holds", True))
 
 
 def register(sub) -> None:

@@ -361,6 +361,8 @@ def _markdown(run: RunData) -> str:
         ("ledgers hold", s.get("ledger_holds")),
         ("Lemma 1 margin", _num(s.get("lemma1_margin"))),
         ("rotor-saturated steps", s.get("rotor_saturated_steps")),
+        ("rotor-saturated [s]", _num(s.get("rotor_saturated_s"))),
+        ("Lemma 1 margin min / holds", f"{_num(s.get('lemma1_margin_min'))} / {s.get('lemma1_holds')}"),
         ("realtime factor", _num(s.get("realtime_factor"), "{:.0f}x")),
         ("seed", s.get("seed")),
     ]
