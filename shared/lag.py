@@ -23,7 +23,6 @@ from numbers import Integral, Real
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import expm
 
 from .options import Discretisation, choices
 
@@ -269,6 +268,8 @@ def ipesh_transform(
     M[:n, :n] = A * T
     M[:n, n : 2 * n] = eye * T
     M[n : 2 * n, 2 * n :] = eye * T
+    from scipy.linalg import expm  # here, not at import: scipy.linalg takes longer to load than the loop to start
+
     E: NDArray[np.float64] = expm(M)
     phi = E[:n, :n]
     psi = E[:n, n : 2 * n]

@@ -34,7 +34,6 @@ import numpy as np
 from numba import njit
 from numpy.polynomial import chebyshev as C
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 
 __all__ = [
     "AA_GAIN_TOLERANCE",
@@ -180,8 +179,10 @@ def validate_aa_filter(b: ArrayLike, a: ArrayLike) -> tuple[NDArray[np.float64],
 def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """Return the default anti-aliasing filter for a downsampling ratio.
 
-    The default is a 2nd-order Butterworth low-pass from ``scipy.signal.butter``.
-    Its cutoff ``Wn = 1/ratio`` is normalised to the fast Nyquist frequency, so
+    The default is a 2nd-order Butterworth low-pass, ``scipy.signal.butter(2, 1/ratio)``
+    in closed form (bilinear transform of the prewarped analogue prototype; the two agree to
+    rounding, tests/test_sampling.py, and this module needs no scipy at import).  Its cutoff
+    ``Wn = 1/ratio`` is normalised to the fast Nyquist frequency, so
     the -3 dB point is the network Nyquist frequency ``1/(2 T_N)``: 25 Hz for
     ``T_N = 20 ms`` (docs/theory.md §3.2). A Butterworth magnitude response is
     monotone with unity DC gain, so ``max |H_aa| = 1`` up to rounding, which
@@ -202,8 +203,12 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
     n = _positive_int("ratio", ratio)
     if n == 1:
         return (1.0,), (1.0,)
-    b, a = signal.butter(2, 1.0 / n)
-    return tuple(float(x) for x in b), tuple(float(x) for x in a)
+    # s-plane prototype 1/(s² + √2 s + 1) at the prewarped cutoff K = tan(π Wn / 2), s = (1 - z⁻¹)/(1 + z⁻¹)/K
+    k = math.tan(math.pi / (2.0 * n))
+    k2 = k * k
+    norm = 1.0 + math.sqrt(2.0) * k + k2
+    b0 = k2 / norm
+    return (b0, 2.0 * b0, b0), (1.0, 2.0 * (k2 - 1.0) / norm, (1.0 - math.sqrt(2.0) * k + k2) / norm)
 
 
 _Kernel = TypeVar("_Kernel", bound=Callable[..., None])

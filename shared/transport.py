@@ -38,8 +38,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import zenoh
-
 ROLES = ("netem", "vehicle", "ground", "dashboard", "launcher", "router")
 DEFAULT_BASE_PORT = 17447
 PORT_OFFSET = {"router": 0, "netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5}
@@ -136,6 +134,8 @@ class TransportConfig:
             raise ValueError(f"handshake timeout must be >= 100 ms, got {self.handshake_timeout_ms}")
 
     def zenoh_config(self):
+        import zenoh  # here, not at import: the commands' flags and --help do not load the Zenoh runtime
+
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps(self.mode))
         cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast)))
@@ -317,6 +317,8 @@ class Node:
             queue.Queue()
         )  # not SimpleQueue: its get(timeout) can hang for good after a signal (seen in the shim)
         self.presence = Presence()
+        import zenoh
+
         self._zenoh = zenoh
         self.session = zenoh.open(transport.zenoh_config())
         self._declared = []

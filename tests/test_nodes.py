@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from wavehil.app import cli
+from wavehil.app import flags as app_flags
 from wavehil.app.simulator import SimConfig, Simulation
 from wavehil.groundstation.node import GroundNode
 from wavehil.groundstation.process import GroundProcess
@@ -70,7 +71,7 @@ class _TransportNode:
 def _process_args(role: str, *flags: str) -> argparse.Namespace:
     """A side's namespace exactly as ``wavehil <role> …`` parses and resolves it."""
     args = cli.build_parser().parse_args([role, "--no-signing", *flags])
-    cli.resolve_loop(args)
+    app_flags.resolve_loop(args)
     return args
 
 
@@ -90,7 +91,7 @@ def _ground_process(*flags: str) -> tuple[GroundProcess, _TransportNode]:
 
 
 def test_failsafe_gains_are_the_loops_in_both_harnesses():
-    sim = Simulation(cli.sim_config(cli.build_parser().parse_args(["sim", *GAIN_FLAGS])))
+    sim = Simulation(app_flags.sim_config(cli.build_parser().parse_args(["sim", *GAIN_FLAGS])))
     proc, _ = _vehicle_process(*GAIN_FLAGS)
     assert sim.vehicle_node.failsafe.gains == EXPECTED_GAINS
     assert proc.vehicle.failsafe.gains == EXPECTED_GAINS
@@ -104,7 +105,7 @@ def test_up_hands_both_sides_the_same_loop_file(tmp_path):
     from wavehil.app.launcher import child_commands
 
     args = cli.build_parser().parse_args(["up", "--headless", "--no-signing", *GAIN_FLAGS, "--period-ms", "10"])
-    cli.resolve_loop(args)
+    app_flags.resolve_loop(args)
     commands = child_commands(args, str(tmp_path))
     loop_files = {role: cmd[cmd.index("--loop-config") + 1] for role, cmd in commands.items() if "--loop-config" in cmd}
     assert set(loop_files) == {"vehicle", "ground"} and len(set(loop_files.values())) == 1

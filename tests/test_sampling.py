@@ -116,6 +116,19 @@ def test_default_filter_properties():
         validate_aa_filter(b, a)  # accepted
 
 
+def test_default_filter_is_scipys_butterworth():
+    # the closed form replaces scipy.signal.butter(2, 1/N) (so that importing the sampler loads no
+    # scipy); both round a handful of float64 operations, so they agree to a few ulp: 1e-14 absolute
+    # on coefficients of magnitude <= 2, while a wrong prewarp or pole pair is off by > 1e-3
+    from scipy import signal
+
+    for n in (2, 3, 4, 5, 8, 10, 20, 50, 100, 1000):
+        b, a = default_aa_filter(n)
+        b_ref, a_ref = signal.butter(2, 1.0 / n)
+        np.testing.assert_allclose(b, b_ref, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(a, a_ref, rtol=0, atol=1e-14)
+
+
 def test_filter_with_gain_above_one_rejected():
     with pytest.raises(ValueError, match="peak gain"):
         PassiveSampler(4, 1e-3, 4, ((1.5,), (1.0,)))

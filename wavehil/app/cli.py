@@ -4,6 +4,11 @@
 subcommand registers itself from its module (``register(subparsers)``).  The flags, their
 checked types and the one user-facing error they share live in :mod:`wavehil.app.flags`; this
 module is the top of the application and no other module imports it.
+
+Start-up: a command imports only its own module.  ``wavehil --help`` is built from
+:data:`COMMANDS` alone (names and one-line helps, no subcommand module imported); ``wavehil CMD …``
+imports CMD's module, whose ``register`` builds CMD's complete parser, and lists the other
+commands from the table.  tests/test_startup.py checks the table against the modules.
 """
 
 from __future__ import annotations
@@ -16,22 +21,45 @@ import sys
 
 import wavehil
 
-from . import dashboard, keygen, launcher, report, router, sides, sweep, tlog
-from .flags import CliError, _progress_printer, add_link_flags, add_loop_flags, resolve_loop, sim_config
-from .gcs import process as gcs_process
-from .scenario_cli import run_scenario_cli
-from .simulator import Simulation
-from .summary import format_summary
+from .errors import CliError
 
-# modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
-SUBCOMMAND_MODULES: list[str] = [
-    m.__name__ for m in (sides, launcher, sweep, report, router, gcs_process, tlog, dashboard, keygen)
-]
+SIM_HELP = "run the closed loop in virtual time (deterministic, fast)"
+
+#: the subcommands other modules add, in the order of ``--help``: command → (module whose
+#: ``register(subparsers)`` adds it, its one-line help as that module gives it)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "vehicle": ("wavehil.app.sides", "run the real-time vehicle process"),
+    "ground": ("wavehil.app.sides", "run the real-time ground-station process"),
+    "netem": ("wavehil.app.sides", "run the impairment shim process (raw → delivered wave keys)"),
+    "up": ("wavehil.app.launcher", "start vehicle, ground station and netem shim locally and fly"),
+    "sweep": ("wavehil.app.sweep", "run an impairment grid in parallel; results.csv + stability/error plots"),
+    "report": ("wavehil.app.report", "plots and a Markdown summary of a wavehil sim --out directory"),
+    "router": ("wavehil.app.router", "run a Zenoh router (for processes in client mode: containers, several hosts)"),
+    "gcs-bridge": (
+        "wavehil.app.gcs.process",
+        "bridge a running system to a MAVLink ground-control station over UDP",
+    ),
+    "tlog": ("wavehil.app.tlog", "inspect a .tlog recording (mavlogdump with the project dialect, counts)"),
+    "dashboard": ("wavehil.app.dashboard", "terminal dashboard of a running system (Zenoh)"),
+    "keygen": ("wavehil.app.keygen", "create a MAVLink signing key"),
+}
+
+#: modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``
+SUBCOMMAND_MODULES: list[str] = list(dict.fromkeys(module for module, _ in COMMANDS.values()))
+
+#: ``build_parser(ALL)``: every module registers its commands (the complete parser, for tests)
+ALL = "*"
 
 
 def cmd_sim(args) -> int:
     if args.scenario:
+        from .scenario_cli import run_scenario_cli
+
         return run_scenario_cli(args, harness="sim")
+    from .flags import _progress_printer, sim_config
+    from .simulator import Simulation
+    from .summary import format_summary
+
     config = sim_config(args)
     show_progress = not args.quiet and sys.stderr.isatty()
     progress = _progress_printer(sys.stderr) if show_progress else None
@@ -54,16 +82,12 @@ def cmd_sim(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="wavehil",
-        description="Passivity-based networked control of a quadrotor: wave variables over a bad network.",
-    )
-    parser.add_argument("--version", action="version", version=f"wavehil {wavehil.__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+def _add_sim(sub) -> None:
+    from .flags import add_link_flags, add_loop_flags
+
     sim = sub.add_parser(
         "sim",
-        help="run the closed loop in virtual time (deterministic, fast)",
+        help=SIM_HELP,
         description="Run vehicle ⇄ impaired network ⇄ ground station in virtual time.",
     )
     sim.add_argument(
@@ -86,20 +110,60 @@ def build_parser() -> argparse.ArgumentParser:
         "flags and seed as that run fly the same trajectory, tick slips included",
     )
     sim.set_defaults(func=cmd_sim)
+
+
+def build_parser(command: str | None = ALL) -> argparse.ArgumentParser:
+    """The ``wavehil`` parser, with ``command``'s subparser complete.
+
+    ``ALL`` (the default) imports every subcommand module and builds every subparser; a command
+    name imports only the module of that command; ``None`` (``wavehil --help``) imports none.
+    The commands not built are listed with their one-line help, so ``--help`` and argparse's
+    "invalid choice" message name them all either way.
+    """
+    parser = argparse.ArgumentParser(
+        prog="wavehil",
+        description="Passivity-based networked control of a quadrotor: wave variables over a bad network.",
+    )
+    parser.add_argument("--version", action="version", version=f"wavehil {wavehil.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    if command in (ALL, "sim"):
+        _add_sim(sub)
+    else:
+        sub.add_parser("sim", help=SIM_HELP, add_help=False)
+    wanted = COMMANDS.get(command or "", ("", ""))[0]
+    listed = {owner for owner, _ in COMMANDS.values()}
     for module in SUBCOMMAND_MODULES:
-        importlib.import_module(module).register(sub)
+        if command == ALL or module == wanted or module not in listed:  # a module the table does not know: built
+            importlib.import_module(module).register(sub)
+        else:
+            for name, (owner, helptext) in COMMANDS.items():
+                if owner == module:
+                    sub.add_parser(name, help=helptext, add_help=False)
     return parser
 
 
+def _command_word(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names: its first word that is not an option (the top level's options take no value)."""
+    for word in argv:
+        if word == "--":
+            return None
+        if not word.startswith("-"):
+            return word
+    return None
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command_word(argv))
     args = parser.parse_args(argv)
-    args._argv = list(sys.argv[1:] if argv is None else argv)  # lets scenario runs tell given flags from defaults
+    args._argv = argv  # lets scenario runs tell given flags from defaults
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
         if hasattr(args, "loop_config"):  # a command with loop flags: resolve them once, here
+            from .flags import resolve_loop
+
             resolve_loop(args)
         return args.func(args)
     except CliError as exc:

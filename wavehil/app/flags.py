@@ -1,6 +1,6 @@
 """What the ``wavehil`` subcommands share on the command line.
 
-The one user-facing error (:class:`CliError`), the checked argparse types, the run, loop and
+The one user-facing error (:class:`CliError`, defined in :mod:`wavehil.app.errors`), the checked argparse types, the run, loop and
 impairment flags and what they build (:func:`link_profiles`, :func:`resolve_loop`,
 :func:`sim_config`).  Every flag states its unit; bad values give a one-line error naming
 the value (exit 2), never a traceback.  The subcommand modules import this module;
@@ -19,7 +19,7 @@ from wavehil.shared.config import ConfigError, add_loop_config_flags, bounded_fl
 from wavehil.shared.options import JitterDist, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
-from .simulator import SimConfig, read_deliveries
+from .errors import CliError
 
 #: Receiver policies offered on the command line: the passive ones (hold_last is the naive loop's).
 RECEIVERS = [p.value for p in ReceiverPolicy if p.passive]
@@ -29,10 +29,6 @@ JITTER_DISTS = choices(JitterDist)
 
 #: run length of ``sim`` and of a headless ``up`` when --duration is not given
 DEFAULT_DURATION_S = 30.0
-
-
-class CliError(Exception):
-    """A user-facing error: printed as ``wavehil: error: …``, exit status 2."""
 
 
 def _float(text: str) -> float:
@@ -187,6 +183,8 @@ def resolve_loop(args):
 
 
 def sim_config(args):
+    from .simulator import SimConfig, read_deliveries  # here: the simulator loads the compiled loop
+
     up, down = link_profiles(args)
     deliveries = {"up": None, "down": None}
     run_dir = getattr(args, "deliveries_from", None)

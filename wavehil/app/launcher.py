@@ -25,7 +25,6 @@ import time
 
 import numpy as np
 
-from wavehil.netem.shim import write_links_file
 from wavehil.shared.config import write_loop_config
 from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, key_fingerprint
 from wavehil.shared.options import Verdict
@@ -48,10 +47,7 @@ from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags,
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
-from .scenario_cli import run_scenario_cli, up_args_for
-from .simulator import COLUMNS, RunResult, VerdictLimits, judge, verdict_text
 from .summary import format_summary
-from .tlog import attach
 
 ROLES = ("netem", "vehicle", "ground")
 
@@ -252,6 +248,9 @@ class Launcher:
 
 
 def run(args) -> int:
+    from .simulator import COLUMNS  # here, not at import: --help loads no compiled loop
+    from .tlog import attach
+
     stop = StopFlag().install()  # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
@@ -450,6 +449,8 @@ def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
 
 
 def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t_started) -> dict:
+    from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
+
     veh, gnd, net = (s.get(r) or {} for r in ("vehicle", "ground", "netem"))
     rows = np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS))
     errors = rows[:, -1] if rows.size else np.zeros(0)
@@ -589,6 +590,8 @@ def register(sub) -> None:
 
 def main(args) -> int:
     if args.scenario:
+        from .scenario_cli import run_scenario_cli
+
         return run_scenario_cli(args, harness="up", runner=up_runner(args))
     if args.duration is None and args.headless:
         args.duration = DEFAULT_DURATION_S  # with the dashboard, the run lasts until the operator quits
@@ -605,6 +608,11 @@ def main(args) -> int:
 def up_runner(args):
     """The runner of a scenario under ``wavehil up`` (``run_scenario_cli(harness="up")``): forward
     the config as flags to :func:`run` and read the run directory back as a RunResult."""
+
+    from wavehil.netem.shim import write_links_file
+
+    from .scenario_cli import up_args_for
+    from .simulator import RunResult
 
     def run_config(config):
         ns = up_args_for(config, args)

@@ -14,8 +14,6 @@ import numpy as np
 from wavehil.shared.mavcodes import enum_name
 from wavehil.shared.options import Verdict
 
-from .simulator import VerdictLimits, judge, verdict_text
-
 
 class Recorder:
     """Builds the ``wavehil sim``-style time series from live telemetry."""
@@ -85,6 +83,12 @@ class Recorder:
 
 def summary_from_rows(recorder: Recorder, rows: np.ndarray) -> dict:
     """What can be said about a run from its telemetry alone (a replayed or foreign .tlog)."""
+    from .simulator import (
+        VerdictLimits,
+        judge,
+        verdict_text,
+    )  # here, not at import: the simulator loads the compiled loop (numba)
+
     errors = rows[:, -1] if rows.size else np.zeros(0)
     limits = VerdictLimits()
     lp, gs = recorder.loop, recorder.ground

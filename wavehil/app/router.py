@@ -23,8 +23,6 @@ import argparse
 import sys
 import time
 
-import zenoh
-
 from wavehil.shared.runtime import StopFlag, log
 from wavehil.shared.transport import DEFAULT_BASE_PORT, DEFAULT_LEASE_MS, TransportConfig, _load_extra, local_endpoint
 
@@ -102,6 +100,8 @@ def router_config(args) -> TransportConfig:
 
 
 def run_router(args) -> int:
+    import zenoh  # here: --help does not load the Zenoh runtime
+
     if not (0 < args.base_port <= 65535):
         raise CliError(f"--base-port must be in 1..65535, got {args.base_port}")
     if args.duration is not None and not args.duration > 0:

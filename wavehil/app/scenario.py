@@ -56,8 +56,6 @@ from wavehil.shared.config import LoopConfig
 from wavehil.shared.options import ControllerKind, Discretisation, FailsafeAction, JitterDist, ModelVariant, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
-from .simulator import SimConfig, VerdictLimits
-
 __all__ = [
     "Criteria",
     "Scenario",
@@ -642,6 +640,11 @@ def load_scenario(path) -> Scenario:
         out-of-range value, a negative time or a missing/bad trace file.  The message names the
         file, the key path and the bad value.
     """
+    from .simulator import (
+        SimConfig,
+        VerdictLimits,
+    )  # here, not at import: the simulator loads the compiled loop (numba)
+
     file = os.fspath(path)
     ctx = _Ctx(file)
     try:

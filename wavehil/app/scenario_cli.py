@@ -20,7 +20,6 @@ from wavehil.vehicle.params import VehicleConfig
 from .criteria import evaluate, format_evaluation
 from .flags import CliError, _progress_printer, parse_blackouts
 from .scenario import ScenarioError, blackout_end_s, blackout_windows, load_scenario
-from .simulator import VerdictLimits, simulate
 from .summary import format_summary
 
 _LINK_DESTS = {
@@ -117,6 +116,8 @@ def up_args_for(config, args) -> argparse.Namespace:
         Naming every scenario feature that cannot be forwarded (a start point other than the
         origin, custom verdict limits, a non-default vehicle, a telemetry period other than T_N).
     """
+    from .simulator import VerdictLimits  # here, not at import: the simulator loads the compiled loop (numba)
+
     problems = []
     up, down = config.up, config.down
     if tuple(config.start) != (0.0, 0.0, 0.0, 0.0):
@@ -195,6 +196,8 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
         0 if every criterion passed, 1 if one failed, 2 for a bad scenario file or override
         (one-line ``wavehil: error: …`` on stderr, no traceback).
     """
+    from .simulator import simulate  # here, not at import: the simulator loads the compiled loop (numba)
+
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:

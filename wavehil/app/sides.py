@@ -10,11 +10,8 @@ flags or a links file) and, for the ground station, the optional GCS bridge
 
 from __future__ import annotations
 
-from wavehil.groundstation import process as ground_process
-from wavehil.netem import shim
 from wavehil.shared.config import add_loop_config_flags, bounded_float
 from wavehil.shared.runtime import add_process_flags
-from wavehil.vehicle import process as vehicle_process
 
 from .flags import CliError, _setpoint, add_link_flags, link_profiles
 from .gcs.arguments import add_gcs_flags, bridge_from_args
@@ -88,15 +85,24 @@ def register(sub) -> None:
     n.set_defaults(func=_netem)
 
 
+# The sides are imported by the command that runs them, not with the flags: --help loads no compiled loop.
+
+
 def _vehicle(args) -> int:
+    from wavehil.vehicle import process as vehicle_process
+
     return vehicle_process.main(args)
 
 
 def _ground(args) -> int:
+    from wavehil.groundstation import process as ground_process
+
     return ground_process.main(args, bridge_factory=lambda node, a, signing: bridge_from_args(node, a, signing=signing))
 
 
 def _netem(args) -> int:
+    from wavehil.netem import shim
+
     if args.links_file:
         try:
             links, seed = shim.read_links_file(args.links_file)

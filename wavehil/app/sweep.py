@@ -66,7 +66,6 @@ from wavehil.shared.options import ControllerKind, ModelVariant, choices
 
 from .flags import JITTER_DISTS, RECEIVERS, CliError, _nonneg, _positive, _probability, _setpoint
 from .scenario import ScenarioError, load_scenario
-from .simulator import SimConfig, simulate
 
 __all__ = [
     "SweepPoint",
@@ -161,6 +160,8 @@ def point_config(
     model: str = "exact",
 ):
     """The SimConfig of a grid point (raises ValueError for bad values)."""
+    from .simulator import SimConfig  # here, not at import: the simulator loads the compiled loop (numba)
+
     link = LinkProfile(
         delay_ms=point.delay_ms, jitter_ms=point.jitter_ms, loss=point.loss, reorder=reorder, jitter_dist=jitter_dist
     )
@@ -230,6 +231,8 @@ def _work(item):
     """Worker: run one point; never raises (an exception becomes an ``error:`` verdict)."""
     point, config = item
     try:
+        from .simulator import simulate
+
         return _row(point, config, simulate(config).summary)
     except Exception as exc:  # noqa: BLE001 - reported in results.csv, the sweep goes on
         return _row(point, config, None, f"{type(exc).__name__}: {exc}")

@@ -85,7 +85,6 @@ from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_
 
 from .flags import CliError
 from .recorder import Recorder, summary_from_rows
-from .simulator import COLUMNS
 
 __all__ = [
     "INDEX_SUFFIX",
@@ -830,6 +829,7 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
     The rows are made by the same recorder ``wavehil up`` uses on live telemetry,
     so ``wavehil report`` can plot a recorded (or someone else's) run.
     """
+    from .simulator import COLUMNS  # here, not at import: the simulator loads the compiled loop (numba)
 
     class _Item:
         __slots__ = ("payload",)

@@ -18,10 +18,48 @@ import sys
 
 
 def register(sub) -> None:
-    """Add ``wavehil dashboard`` to the CLI's subparsers."""
-    from .app import register as _register
+    """Add ``wavehil dashboard`` to the CLI's subparsers (Textual and Zenoh are imported when it runs)."""
+    from wavehil.shared.signing_setup import add_signing_flags
+    from wavehil.shared.supervision import add_parent_flag
+    from wavehil.shared.transport import add_transport_flags
 
-    _register(sub)
+    p = sub.add_parser(
+        "dashboard",
+        help="terminal dashboard of a running system (Zenoh)",
+        description="Live view and operator controls of a running wavehil system: vehicle, "
+        "tracking, link, passivity; setpoints, presets, impairments, controller.",
+    )
+    add_dashboard_flags(p)
+    add_transport_flags(p)
+    add_signing_flags(p)
+    add_parent_flag(p)
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    from .app import run_dashboard
+
+    return run_dashboard(args)
+
+
+def add_dashboard_flags(p) -> None:
+    g = p.add_argument_group("dashboard")
+    g.add_argument("--rate-hz", type=float, default=10.0, metavar="HZ", help="redraw rate bound (default 10)")
+    g.add_argument("--geofence-m", type=float, default=50.0, help="setpoint geofence radius [m] (default 50)")
+    g.add_argument("--max-altitude-m", type=float, default=30.0, help="highest setpoint altitude [m] (default 30)")
+    g.add_argument(
+        "--min-altitude-m",
+        type=float,
+        default=-5.0,
+        help="lowest setpoint altitude [m] (default -5, as the ground station)",
+    )
+    g.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m] (default 20)")
+    g.add_argument(
+        "--home",
+        default="0,0,0,0",
+        metavar="N,E,D,YAW",
+        help="'go home' setpoint: NED metres and yaw in radians (default 0,0,0,0)",
+    )
 
 
 def dashboard_command(args) -> list[str]:

@@ -29,9 +29,9 @@ from textual.widgets import Footer, Input, Label, Static
 from wavehil.app.flags import CliError
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
-from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
-from wavehil.shared.supervision import add_parent_flag, signal_self, watch_parent
-from wavehil.shared.transport import Keys, add_transport_flags, transport_from_args
+from wavehil.shared.signing_setup import signing_from_args
+from wavehil.shared.supervision import signal_self, watch_parent
+from wavehil.shared.transport import Keys, transport_from_args
 
 from . import views
 from .commands import Commands, parse_blackout, parse_impairment, parse_setpoint_fields
@@ -763,26 +763,6 @@ class DashboardApp(App):
 
 
 # --------------------------------------------------------------------------- entry points
-def add_dashboard_flags(p) -> None:
-    g = p.add_argument_group("dashboard")
-    g.add_argument("--rate-hz", type=float, default=10.0, metavar="HZ", help="redraw rate bound (default 10)")
-    g.add_argument("--geofence-m", type=float, default=50.0, help="setpoint geofence radius [m] (default 50)")
-    g.add_argument("--max-altitude-m", type=float, default=30.0, help="highest setpoint altitude [m] (default 30)")
-    g.add_argument(
-        "--min-altitude-m",
-        type=float,
-        default=-5.0,
-        help="lowest setpoint altitude [m] (default -5, as the ground station)",
-    )
-    g.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m] (default 20)")
-    g.add_argument(
-        "--home",
-        default="0,0,0,0",
-        metavar="N,E,D,YAW",
-        help="'go home' setpoint: NED metres and yaw in radians (default 0,0,0,0)",
-    )
-
-
 def _home(text: str):
     parts = text.split(",")
     if len(parts) != 4:
@@ -797,7 +777,7 @@ def run_dashboard(args) -> int:
     """Run the dashboard against a live system; returns the exit status.
 
     ``args`` needs the transport flags (:func:`wavehil.shared.transport.add_transport_flags`)
-    and may carry the dashboard flags (:func:`add_dashboard_flags`; defaults apply
+    and may carry the dashboard flags (:func:`wavehil.app.dashboard.add_dashboard_flags`; defaults apply
     when missing).  Blocks until the user quits or SIGTERM/SIGHUP arrives; the Zenoh
     session is closed in every case.  With ``--parent-pid`` (``wavehil up`` passes it)
     the death of that process sends this one SIGTERM (:mod:`wavehil.shared.supervision`).
@@ -832,17 +812,3 @@ def run_dashboard(args) -> int:
 
 def main(args) -> int:
     return run_dashboard(args)
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "dashboard",
-        help="terminal dashboard of a running system (Zenoh)",
-        description="Live view and operator controls of a running wavehil system: vehicle, "
-        "tracking, link, passivity; setpoints, presets, impairments, controller.",
-    )
-    add_dashboard_flags(p)
-    add_transport_flags(p)
-    add_signing_flags(p)
-    add_parent_flag(p)
-    p.set_defaults(func=main)
