@@ -8,13 +8,16 @@ cache goes when the kernels' folders are read-only; that a run about to compile 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
 
 from wavehil.app import cli
+from wavehil.shared import jitcache
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the libraries that take seconds to load and that only some commands need when they run
@@ -87,3 +90,75 @@ def test_a_subcommand_parser_is_the_full_parsers():
     assert vars(cli.build_parser("sweep").parse_args(argv)) == vars(cli.build_parser(cli.ALL).parse_args(argv))
     argv = ["sim", "--duration", "2", "--delay-ms", "50"]
     assert vars(cli.build_parser("sim").parse_args(argv)) == vars(cli.build_parser(cli.ALL).parse_args(argv))
+
+
+def test_cache_dir_left_alone_when_the_kernel_folders_are_writable(tmp_path):
+    (tmp_path / "pkg").mkdir()  # a writable package folder, no __pycache__ yet: numba makes one
+    env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    assert jitcache.configure_cache_dir(env, folders=[str(tmp_path / "pkg" / "__pycache__")]) is None
+    assert "NUMBA_CACHE_DIR" not in env
+
+
+def test_cache_dir_falls_back_to_the_user_cache_when_the_package_is_read_only(tmp_path):
+    pkg = tmp_path / "site-packages" / "wavehil" / "vehicle"
+    pkg.mkdir(parents=True)
+    pkg.chmod(0o555)  # an installed wheel the user cannot write to
+    try:
+        if os.access(pkg, os.W_OK):
+            pytest.skip("running as a user who can write to read-only folders (root)")
+        env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+        got = jitcache.configure_cache_dir(env, folders=[str(pkg / "__pycache__")])
+    finally:
+        pkg.chmod(0o755)
+    print("cache dir:", got)
+    assert got == str(tmp_path / "cache" / "wavehil" / "numba") == env["NUMBA_CACHE_DIR"]
+    assert os.path.isdir(got)
+
+
+def test_cache_dir_decision_with_a_folder_nobody_can_create(tmp_path):
+    # as root nothing is read-only, so the "not writable" case is made of a path under a file
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
+    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")])
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wavehil" / "numba")
+    # the user cache unusable too: the temporary directory's folder
+    env = {"XDG_CACHE_HOME": str(blocker / "cache")}
+    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")])
+    assert got == env["NUMBA_CACHE_DIR"] and os.path.dirname(got) == tempfile.gettempdir()
+    assert os.path.basename(got).startswith("wavehil-numba-") and os.path.isdir(got)
+
+
+def test_the_users_own_numba_cache_dir_wins(tmp_path):
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "mine")}
+    assert jitcache.configure_cache_dir(env, folders=["/nonexistent/x/__pycache__"]) == str(tmp_path / "mine")
+    assert env == {"NUMBA_CACHE_DIR": str(tmp_path / "mine")}
+
+
+_ANNOUNCE = """
+import sys
+from wavehil.app.warmup import announce_compile
+printed = announce_compile(sys.stderr, "probe")
+if "--compile" in sys.argv:
+    from wavehil.app.simulator import SimConfig, simulate
+    simulate(SimConfig(duration_s=0.2))
+print(printed)
+"""
+
+
+def test_first_run_message_shown_when_compiling_and_not_after(tmp_path):
+    # a fresh compile cache: the run must compile and says so; once compiled, it says nothing
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def probe(*flags):
+        proc = subprocess.run(
+            [sys.executable, "-c", _ANNOUNCE, *flags], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        print(proc.stderr.strip() or "(nothing on stderr)")
+        return proc.stdout.split()[-1] == "True", proc.stderr
+
+    printed, err = probe("--compile")
+    assert printed and jitcache.COMPILING_MESSAGE in err
+    printed, err = probe()
+    assert not printed and jitcache.COMPILING_MESSAGE not in err

@@ -11,3 +11,8 @@ Everything installed lives under this one name.  The layers, lowest first
 """
 
 __version__ = "0.1.0"
+
+# before numba is first imported: a compile cache the user can write (wavehil.shared.jitcache)
+from wavehil.shared.jitcache import configure_cache_dir  # noqa: E402
+
+configure_cache_dir()

@@ -61,6 +61,10 @@ def cmd_sim(args) -> int:
     from .summary import format_summary
 
     config = sim_config(args)
+    if not args.quiet:
+        from .warmup import announce_compile
+
+        announce_compile(sys.stderr, "wavehil sim")
     show_progress = not args.quiet and sys.stderr.isatty()
     progress = _progress_printer(sys.stderr) if show_progress else None
     try:

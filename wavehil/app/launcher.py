@@ -297,6 +297,9 @@ def run(args) -> int:
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
             tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
+            from .warmup import announce_compile
+
+            announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
             launcher.start_children()
             try:
                 _bring_up(args, node, launcher, stop, ep, keys)

@@ -841,6 +841,10 @@ def cmd_sweep(args) -> int:
     else:
         executor = LocalPool(args.jobs)
     t0 = time.perf_counter()
+    if not args.quiet and not args.dask:  # the local workers share this machine's compile cache
+        from .warmup import announce_compile
+
+        announce_compile(sys.stderr, "wavehil sweep")
     rows = run_sweep(items, progress=not args.quiet, executor=executor)
     wall = time.perf_counter() - t0
     path = write_results(args.out, rows)
