@@ -60,6 +60,12 @@ LOCAL_HANDSHAKE_TIMEOUT_MS = 3_000
 #: places a short burst was dropped (a loaded machine lost 4–29 of 300 delivered frames).  A
 #: dead or stopped peer still only costs queue space: once it is full, frames are dropped.
 REAL_TIME_QUEUE_BATCHES = 16
+#: Connect retry of the local mesh, first and longest wait [ms] (Zenoh's default: 1 s doubling
+#: to 4 s).  ``wavehil up`` opens its own session before its children listen, and each child
+#: may start before the others: with Zenoh's default a connection came up to 4 s after the port
+#: was open, and the launcher saw every child late.  On loopback a refused connect costs
+#: microseconds, so retrying every 50-500 ms costs nothing.
+LOCAL_CONNECT_RETRY_MS = (50, 500)
 #: How long ``Node.close`` waits for the session to close before giving up on it.
 CLOSE_TIMEOUT_S = 4.0
 
@@ -120,6 +126,7 @@ class TransportConfig:
     multicast: bool = False
     lease_ms: int | None = DEFAULT_LEASE_MS
     handshake_timeout_ms: int | None = None  # open and accept timeouts (None: Zenoh's 10 s)
+    connect_retry_ms: tuple[int, int] | None = None  # first and longest connect retry wait (None: Zenoh's)
     extra: tuple[tuple[str, object], ...] = ()  # (json5 key path, value) pairs, e.g. TLS or auth settings
 
     def __post_init__(self):
@@ -149,7 +156,11 @@ class TransportConfig:
         if self.handshake_timeout_ms is not None:
             for key in ("open_timeout", "accept_timeout"):
                 cfg.insert_json5(f"transport/unicast/{key}", json.dumps(int(self.handshake_timeout_ms)))
-        for key, value in self.extra:
+        if self.connect_retry_ms is not None:
+            first, longest = self.connect_retry_ms
+            retry = {"period_init_ms": int(first), "period_max_ms": int(longest), "period_increase_factor": 2}
+            cfg.insert_json5("connect/retry", json.dumps(retry))
+        for key, value in self.extra:  # last: the user's settings win
             cfg.insert_json5(key, json.dumps(value))
         return cfg
 
@@ -162,7 +173,13 @@ def local_mesh(role: str, base_port: int = DEFAULT_BASE_PORT) -> TransportConfig
     """Default single-machine topology: each peer role listens on its own port, all connect to each other."""
     listen = (local_endpoint(role, base_port),) if role in PEER_ROLES else ()
     connect = tuple(local_endpoint(r, base_port) for r in PEER_ROLES if r != role)
-    return TransportConfig(mode="peer", listen=listen, connect=connect, handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS)
+    return TransportConfig(
+        mode="peer",
+        listen=listen,
+        connect=connect,
+        handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
+        connect_retry_ms=LOCAL_CONNECT_RETRY_MS,
+    )
 
 
 def tcp_endpoint_in_use(endpoint: str) -> bool:
@@ -246,6 +263,7 @@ def transport_from_args(args, role: str) -> TransportConfig:
         connect=mesh.connect,
         multicast=args.multicast,
         handshake_timeout_ms=mesh.handshake_timeout_ms,
+        connect_retry_ms=mesh.connect_retry_ms,
         extra=extra,
     )
 

@@ -162,3 +162,20 @@ def test_first_run_message_shown_when_compiling_and_not_after(tmp_path):
     assert printed and jitcache.COMPILING_MESSAGE in err
     printed, err = probe()
     assert not printed and jitcache.COMPILING_MESSAGE not in err
+
+
+def test_the_local_mesh_retries_connects_within_half_a_second():
+    # `wavehil up` opens its session before its children listen, and a child may start before the
+    # others: with Zenoh's default retry (1 s doubling to 4 s) a connection came up to 4 s after the
+    # peer's port opened.  Every local-mesh config, the launcher's included, retries faster.
+    from wavehil.shared.transport import LOCAL_CONNECT_RETRY_MS, TransportConfig, local_mesh
+
+    for role in ("vehicle", "ground", "netem", "dashboard"):
+        retry = json.loads(local_mesh(role, 20000).zenoh_config().get_json("connect/retry"))
+        print(role, retry)
+        assert retry["period_init_ms"] == LOCAL_CONNECT_RETRY_MS[0] <= 100
+        assert retry["period_max_ms"] == LOCAL_CONNECT_RETRY_MS[1] <= 500
+    # a user's own Zenoh settings (--zenoh-config) still win
+    mine = {"period_init_ms": 2000, "period_max_ms": 8000, "period_increase_factor": 2}
+    cfg = TransportConfig(connect_retry_ms=LOCAL_CONNECT_RETRY_MS, extra=(("connect/retry", mine),)).zenoh_config()
+    assert json.loads(cfg.get_json("connect/retry")) == mine

@@ -31,6 +31,7 @@ from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import (
+    LOCAL_CONNECT_RETRY_MS,
     LOCAL_HANDSHAKE_TIMEOUT_MS,
     PEER_ROLES,
     Keys,
@@ -269,6 +270,7 @@ def run(args) -> int:
             mode="peer",
             connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
             handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
+            connect_retry_ms=LOCAL_CONNECT_RETRY_MS,  # it connects before its children listen
         )
     launcher = Launcher(args, run_dir, signing_flags)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
@@ -285,7 +287,18 @@ def run(args) -> int:
         reason, status = held, 2
         log("up", f"error: {held}")
     else:
-        with Node("launcher", keys, transport) as node:
+        from .warmup import announce_compile
+
+        announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
+        # the children first: they import and build (seconds) while this session opens; they
+        # publish nothing before the start message, which goes out once this one subscribes
+        launcher.start_children()
+        try:
+            session = Node("launcher", keys, transport)
+        except BaseException:
+            launcher.stop_children()
+            raise
+        with session as node:
             node.watch_presence()
             for key, tag in (
                 (keys.telemetry, "vehicle"),
@@ -297,10 +310,6 @@ def run(args) -> int:
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
             tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
-            from .warmup import announce_compile
-
-            announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
-            launcher.start_children()
             try:
                 _bring_up(args, node, launcher, stop, ep, keys)
                 t_started = time.monotonic()
@@ -390,7 +399,7 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
     if stop.is_set():
         return
     # 2. hand out the epoch until every loop runs
-    epoch = time.time() + 1.0  # every child is built and subscribed: this only covers message delivery
+    epoch = time.time() + 0.5  # every child is built and subscribed: this only covers message delivery
     launcher.epoch = epoch
     start_pub = node.publisher(f"{keys.base}/start", realtime=False)
     running = {f"{r}.running" for r in ROLES}
