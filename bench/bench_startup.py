@@ -8,7 +8,8 @@ Every figure is the wall time of a fresh process, started the way a user starts 
   overhead (wall minus the loop's own time, from the summary's ``realtime_factor``);
 - ``wavehil up --headless --duration 1``, and inside it the time to "all processes running";
 - the dashboard's process until its first frame is drawn, headless (Textual's ``run_test``,
-  a feed without Zenoh): with the bring-up above, the demo's time to a live dashboard;
+  a feed without Zenoh); ``up`` starts it with its children, so the demo's dashboard is live
+  after the longer of the two;
 - the first run: ``wavehil sim --duration 30`` with a fresh numba cache in a temporary
   directory (``NUMBA_CACHE_DIR``), i.e. what a fresh install pays once.
 
@@ -158,8 +159,8 @@ def main() -> int:
     )
     imp, drawn = bench_dashboard(reps)
     print(
-        f"dashboard process to first frame     {drawn:6.2f} s   (import {imp:.2f} s; demo live ≈ bring-up + this "
-        f"= {up_ready + drawn:.2f} s, target 3)"
+        f"dashboard process to first frame     {drawn:6.2f} s   (import {imp:.2f} s; up starts it with the children: "
+        f"demo live ≈ max(bring-up, this) = {max(up_ready, drawn):.2f} s, target 3)"
     )
     first_duration = 5.0 if args.quick else 30.0
     first, said = bench_first_run(first_duration)

@@ -311,13 +311,14 @@ def run(args) -> int:
             tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
             try:
+                if not args.headless:
+                    # a child in the terminal's foreground group (no new session): it owns the screen;
+                    # started with the children, it is on screen while they come up (and loads meanwhile)
+                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _bring_up(args, node, launcher, stop, ep, keys)
                 t_started = time.monotonic()
                 if args.headless:
                     log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
-                else:
-                    # a child in the terminal's foreground group (no new session): it owns the screen
-                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _fly(args, node, launcher, stop, recorder, health, dash)
                 if stop.is_set():
                     reason = f"interrupted ({stop.reason})"
