@@ -18,7 +18,6 @@ commands can say so before a first run compiles ("compiling flight kernels, firs
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, MutableMapping
 from typing import Any
 
@@ -76,6 +75,8 @@ def configure_cache_dir(
         return chosen
     if all(_writable(f) for f in (kernel_cache_folders() if folders is None else folders)):
         return None
+    import tempfile  # only on this path: wavehil's import (every command, --help too) stays lean
+
     for candidate in (
         user_cache_dir(env),
         os.path.join(tempfile.gettempdir(), f"wavehil-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}"),
