@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from wavehil.netem.shim import write_links_file
 from wavehil.shared.config import write_loop_config
 from wavehil.shared.keys import MissingKeyError, SigningKeyError, create_key, key_fingerprint
 from wavehil.shared.options import Verdict
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import (
+    LOCAL_CONNECT_RETRY_MS,
     LOCAL_HANDSHAKE_TIMEOUT_MS,
     PEER_ROLES,
     Keys,
@@ -48,10 +48,7 @@ from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags,
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
-from .scenario_cli import run_scenario_cli, up_args_for
-from .simulator import COLUMNS, RunResult, VerdictLimits, judge, verdict_text
 from .summary import format_summary
-from .tlog import attach
 
 ROLES = ("netem", "vehicle", "ground")
 
@@ -252,6 +249,9 @@ class Launcher:
 
 
 def run(args) -> int:
+    from .simulator import COLUMNS  # here, not at import: --help loads no compiled loop
+    from .tlog import attach
+
     stop = StopFlag().install()  # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
@@ -270,6 +270,7 @@ def run(args) -> int:
             mode="peer",
             connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
             handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
+            connect_retry_ms=LOCAL_CONNECT_RETRY_MS,  # it connects before its children listen
         )
     launcher = Launcher(args, run_dir, signing_flags)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
@@ -286,7 +287,18 @@ def run(args) -> int:
         reason, status = held, 2
         log("up", f"error: {held}")
     else:
-        with Node("launcher", keys, transport) as node:
+        from .warmup import announce_compile
+
+        announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
+        # the children first: they import and build (seconds) while this session opens; they
+        # publish nothing before the start message, which goes out once this one subscribes
+        launcher.start_children()
+        try:
+            session = Node("launcher", keys, transport)
+        except BaseException:
+            launcher.stop_children()
+            raise
+        with session as node:
             node.watch_presence()
             for key, tag in (
                 (keys.telemetry, "vehicle"),
@@ -298,15 +310,15 @@ def run(args) -> int:
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
             tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
-            launcher.start_children()
             try:
+                if not args.headless:
+                    # a child in the terminal's foreground group (no new session): it owns the screen;
+                    # started with the children, it is on screen while they come up (and loads meanwhile)
+                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _bring_up(args, node, launcher, stop, ep, keys)
                 t_started = time.monotonic()
                 if args.headless:
                     log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
-                else:
-                    # a child in the terminal's foreground group (no new session): it owns the screen
-                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _fly(args, node, launcher, stop, recorder, health, dash)
                 if stop.is_set():
                     reason = f"interrupted ({stop.reason})"
@@ -388,7 +400,7 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
     if stop.is_set():
         return
     # 2. hand out the epoch until every loop runs
-    epoch = time.time() + 1.0  # every child is built and subscribed: this only covers message delivery
+    epoch = time.time() + 0.5  # every child is built and subscribed: this only covers message delivery
     launcher.epoch = epoch
     start_pub = node.publisher(f"{keys.base}/start", realtime=False)
     running = {f"{r}.running" for r in ROLES}
@@ -450,6 +462,8 @@ def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
 
 
 def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t_started) -> dict:
+    from .simulator import COLUMNS, VerdictLimits, judge, verdict_text
+
     veh, gnd, net = (s.get(r) or {} for r in ("vehicle", "ground", "netem"))
     rows = np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS))
     errors = rows[:, -1] if rows.size else np.zeros(0)
@@ -601,6 +615,8 @@ def register(sub) -> None:
 
 def main(args) -> int:
     if args.scenario:
+        from .scenario_cli import run_scenario_cli
+
         return run_scenario_cli(args, harness="up", runner=up_runner(args))
     if args.duration is None and args.headless:
         args.duration = DEFAULT_DURATION_S  # with the dashboard, the run lasts until the operator quits
@@ -617,6 +633,11 @@ def main(args) -> int:
 def up_runner(args):
     """The runner of a scenario under ``wavehil up`` (``run_scenario_cli(harness="up")``): forward
     the config as flags to :func:`run` and read the run directory back as a RunResult."""
+
+    from wavehil.netem.shim import write_links_file
+
+    from .scenario_cli import up_args_for
+    from .simulator import RunResult
 
     def run_config(config):
         ns = up_args_for(config, args)
