@@ -30,6 +30,13 @@ state without allocating; the plant's f and g come from a caller-supplied kernel
 :func:`simulate_triangular` closes the loop on a plant that *is* the triangular
 model (used to check Lemma 1 on random systems); ``wavehil.vehicle.quadrotor`` closes it
 on the physical quadrotor.
+
+The kernels that run per integration step never allocate, so they are compiled
+without numba's reference counting (``_nrt=False``): with it, every call
+incremented and decremented the count of every array argument atomically, which
+was about 40 % of a step's time.  A kernel that needs to allocate (like
+:func:`_simulate_triangular`) keeps it; an allocation in a ``_nrt=False`` kernel
+fails to compile rather than leak.
 """
 
 from __future__ import annotations
@@ -290,7 +297,7 @@ class ChainSystem:
 # ----------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _solve_inplace(a: F64, b: F64, n: int) -> bool:
     """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
 
@@ -336,7 +343,7 @@ def _solve_inplace(a: F64, b: F64, n: int) -> bool:
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
@@ -377,7 +384,7 @@ def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, a
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def command_filter_accel(
     q1: float,
     q2: float,
@@ -407,7 +414,7 @@ def command_filter_accel(
     return a * (rate - q2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def controller_eval(
     x: F64,
     f: F64,
@@ -534,7 +541,7 @@ def controller_eval(
     return status
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def storage_value(v: F64) -> float:
     """V = ½vᵀv, the storage function of Lemma 1."""
     s = 0.0
@@ -543,7 +550,7 @@ def storage_value(v: F64) -> float:
     return 0.5 * s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
     s = 0.0

@@ -89,7 +89,7 @@ def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> F64:
 P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT = range(10)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def to_triangular(s: F64, p: F64, x: F64) -> None:
     """Map the physical state s to the triangular state x (rotor thrusts → γ, T by (14))."""
     arm = p[P_ARM]
@@ -116,7 +116,7 @@ def to_triangular(s: F64, p: F64, x: F64) -> None:
     x[15] = kt * (-t1 + t2 - t3 + t4)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~wavehil.vehicle.backstepping.Layout` order."""
     m = p[P_M]
@@ -201,7 +201,7 @@ def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     g[25] = 1.0 / tau
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def rotor_commands(u: F64, p: F64, out: F64) -> bool:
     """Inverse of the mixing (14): (γ_xd, γ_yd, T_d, γ_zd) → T_id, clipped to [0, T_max].
 
@@ -230,7 +230,7 @@ def rotor_commands(u: F64, p: F64, out: F64) -> bool:
     return clipped
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
     m = p[P_M]
@@ -278,7 +278,7 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
         ds[12 + i] = (tid[i] - s[12 + i]) / tau
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
     """v̄ = [v_(1,1); v_(2,1); v_(3,1)] = x_(j,1) − ξ_(j,1) (x_(j,1),c = 0)."""
     for l in range(table.shape[0]):
@@ -289,7 +289,7 @@ def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
                 out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _loop_rhs(
     z: F64,
     mode: int,
@@ -352,7 +352,7 @@ def _loop_rhs(
     return status
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def advance_block(
     z: F64,
     mode: int,
@@ -543,7 +543,7 @@ def advance_block(
     return status, energy, saturated_steps
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def evaluate_outputs(
     z: F64,
     mode: int,
