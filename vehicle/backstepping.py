@@ -298,48 +298,50 @@ class ChainSystem:
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _solve_inplace(a: F64, b: F64, n: int) -> bool:
-    """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
+def _solve_inplace(m: F64, n: int) -> bool:
+    """Solve a y = b by Gaussian elimination with partial pivoting, a and b packed in ``m``.
 
-    Overwrites ``a`` and leaves y in ``b``.  Returns False if a pivot is
-    (numerically) zero.
+    ``a`` (n × n) is ``m[r * n + c]``, ``b`` is ``m[n * n + r]`` (flat rather than a 2-D view:
+    building the view was a tenth of the controller's time).  Overwrites ``a`` and leaves y in
+    ``b``.  Returns False if a pivot is (numerically) zero.
     """
+    bo = n * n
     scale = 0.0
     for r in range(n):
         for c in range(n):
-            if abs(a[r, c]) > scale:
-                scale = abs(a[r, c])
+            if abs(m[r * n + c]) > scale:
+                scale = abs(m[r * n + c])
     if scale == 0.0 or not np.isfinite(scale):
         return False
     tol = 1e-12 * scale
     for col in range(n):
         piv = col
-        best = abs(a[col, col])
+        best = abs(m[col * n + col])
         for r in range(col + 1, n):
-            if abs(a[r, col]) > best:
-                best = abs(a[r, col])
+            if abs(m[r * n + col]) > best:
+                best = abs(m[r * n + col])
                 piv = r
         if best <= tol:
             return False
         if piv != col:
             for c in range(n):
-                tmp = a[col, c]
-                a[col, c] = a[piv, c]
-                a[piv, c] = tmp
-            tmp = b[col]
-            b[col] = b[piv]
-            b[piv] = tmp
+                tmp = m[col * n + c]
+                m[col * n + c] = m[piv * n + c]
+                m[piv * n + c] = tmp
+            tmp = m[bo + col]
+            m[bo + col] = m[bo + piv]
+            m[bo + piv] = tmp
         for r in range(col + 1, n):
-            fac = a[r, col] / a[col, col]
+            fac = m[r * n + col] / m[col * n + col]
             if fac != 0.0:
                 for c in range(col, n):
-                    a[r, c] -= fac * a[col, c]
-                b[r] -= fac * b[col]
+                    m[r * n + c] -= fac * m[col * n + c]
+                m[bo + r] -= fac * m[bo + col]
     for r in range(n - 1, -1, -1):
-        acc = b[r]
+        acc = m[bo + r]
         for c in range(r + 1, n):
-            acc -= a[r, c] * b[c]
-        b[r] = acc / a[r, r]
+            acc -= m[r * n + c] * m[bo + c]
+        m[bo + r] = acc / m[r * n + r]
     return True
 
 
@@ -347,7 +349,8 @@ def _solve_inplace(a: F64, b: F64, n: int) -> bool:
 def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
-    For square g this is g⁻¹.  Returns False when g is singular.
+    For square g this is g⁻¹.  Returns False when g is singular.  ``work`` holds the
+    system solved (see :func:`_solve_inplace`).
     """
     if w == 1 and wn == 1:
         d = g[go]
@@ -355,31 +358,30 @@ def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, a
             return False
         out[ao] = rhs[0] / d
         return True
-    a = work[: w * w].reshape((w, w))
-    b = work[w * w : w * w + w]
+    bo = w * w
     if w == wn:
         for r in range(w):
-            b[r] = rhs[r]
+            work[bo + r] = rhs[r]
             for c in range(w):
-                a[r, c] = g[go + r * wn + c]
-        if not _solve_inplace(a, b, w):
+                work[r * w + c] = g[go + r * wn + c]
+        if not _solve_inplace(work, w):
             return False
         for r in range(w):
-            out[ao + r] = b[r]
+            out[ao + r] = work[bo + r]
         return True
     for r in range(w):
-        b[r] = rhs[r]
+        work[bo + r] = rhs[r]
         for c in range(w):
             acc = 0.0
             for k in range(wn):
                 acc += g[go + r * wn + k] * g[go + c * wn + k]
-            a[r, c] = acc
-    if not _solve_inplace(a, b, w):
+            work[r * w + c] = acc
+    if not _solve_inplace(work, w):
         return False
     for k in range(wn):
         acc = 0.0
         for r in range(w):
-            acc += g[go + r * wn + k] * b[r]
+            acc += g[go + r * wn + k] * work[bo + r]
         out[ao + k] = acc
     return True
 
