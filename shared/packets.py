@@ -163,8 +163,9 @@ class WaveSender:
 
     def frame(self, seq: int, t: float, wave) -> bytes | None:
         """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite."""
-        values = tuple(float(x) for x in wave)
-        if not all(math.isfinite(x) for x in values):
+        # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
+        values = tuple(map(float, wave.tolist() if hasattr(wave, "tolist") else wave))
+        if not all(map(math.isfinite, values)):
             self.rejects.add("non_finite_outgoing")
             return None
         self.sent_energy += sample_energy(values)

@@ -395,9 +395,9 @@ class PassiveSampler:
             raise ValueError(
                 f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
             )
-        if not np.isfinite(u).all():
-            raise ValueError(f"fast block must be finite, got {u!r}")
         e_fast = float(np.vdot(u, u))
+        if not math.isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
+            raise ValueError(f"fast block must be finite, got {u!r}")
         if self._zi is not None:
             assert self._b is not None and self._a is not None  # set together in __init__
             uf = np.empty_like(u)
@@ -488,10 +488,11 @@ class PassiveHold:
         v = np.asarray(v_c, dtype=float)
         if v.shape != (self._channels,):
             raise ValueError(f"v_c must have shape ({self._channels},), got {v.shape}")
-        if not np.isfinite(v).all():
+        energy = float(np.vdot(v, v))
+        if not math.isfinite(energy) and not np.isfinite(v).all():  # finite |v|² ⇒ every value finite
             raise ValueError(f"v_c must be finite, got {v!r}")
         vp = v * self._inv_sqrt_t
-        self.received_energy += float(np.vdot(v, v))
+        self.received_energy += energy
         self.held_energy += float(np.vdot(vp, vp)) * self._period
         self.holds += 1
         return vp

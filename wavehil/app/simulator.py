@@ -433,7 +433,7 @@ class Simulation:
 
     def _check(self, err: float, limits: VerdictLimits) -> Verdict:
         veh = self.vehicle
-        if veh.nonfinite or not np.all(np.isfinite(veh.z)):
+        if veh.nonfinite or not (math.isfinite(veh.z.sum()) or np.isfinite(veh.z).all()):  # finite sum ⇒ all finite
             return Verdict.NAN
         if veh.singular:
             return Verdict.SINGULAR
