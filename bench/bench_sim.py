@@ -6,24 +6,35 @@ receivers + compensator), for a clean link and an impaired one, and the same
 loop with numba disabled (the identical kernels run as plain Python), so the
 compiled kernels' pay-off is a ratio measured in one run.
 
+It first prints the headline figure, ``realtime_factor`` in the summary of a
+default 30 s run (``wavehil sim --duration 30``: hover, clean links), best of three in this
+process and once through the command line; next to it the same runs' factor in CPU time
+(simulated seconds per second of this process's CPU, which a machine shared with other
+jobs distorts far less than wall time) and the compiled plant + controller step alone
+(``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop.
+
     python bench/bench_sim.py            # full
     python bench/bench_sim.py --quick    # shorter runs (CI smoke)
 
-Target (docs/architecture.md §7): ≥ 20× real time as the bar for the control core, goal 100×.
+Targets (docs/architecture.md §7): the default 30 s run ≥ 150× real time on one core, goal 300×;
+every configuration ≥ 20×, goal 100×.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+DEFAULT_S = 30.0  # the headline run: `wavehil sim --duration 30`
 
 
 def run_once(duration: float, impaired: bool) -> float:
@@ -34,6 +45,51 @@ def run_once(duration: float, impaired: bool) -> float:
     config = SimConfig(duration_s=duration, setpoints=((1.0, (1.0, 0.5, -1.0, 0.3)),), up=link, down=link)
     result = simulate(config)
     return result.summary["realtime_factor"]
+
+
+def default_run(repeats: int) -> tuple[float, float]:
+    """Best summary ``realtime_factor`` (wall) and best CPU-time factor of the default 30 s run."""
+    from wavehil.app.simulator import SimConfig, simulate
+
+    best_wall = best_cpu = 0.0
+    for _ in range(repeats):
+        cpu0 = time.process_time()
+        result = simulate(SimConfig(duration_s=DEFAULT_S))
+        cpu = time.process_time() - cpu0
+        best_wall = max(best_wall, result.summary["realtime_factor"])
+        best_cpu = max(best_cpu, result.summary["simulated_s"] / cpu)
+    return best_wall, best_cpu
+
+
+def cli_factor() -> float:
+    """``realtime_factor`` from the summary of ``wavehil sim --duration 30`` run as a user runs it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "summary.json")
+        cmd = [sys.executable, "-m", "wavehil", "sim", "--duration", f"{DEFAULT_S:g}", "--quiet", "--json", path]
+        subprocess.run(cmd, cwd=ROOT, capture_output=True, check=True)
+        with open(path) as fh:
+            return json.load(fh)["realtime_factor"]
+
+
+def kernel_factor() -> float:
+    """Simulated s per CPU s of the compiled plant + controller step alone (30 s in blocks of N steps)."""
+    import numpy as np
+
+    from wavehil.shared.config import LoopConfig
+    from wavehil.vehicle.quadrotor import QuadrotorLoop
+
+    loop_cfg = LoopConfig()
+    loop = QuadrotorLoop()
+    hold = np.zeros(4)
+    fast = np.zeros((loop_cfg.ratio, 4))
+    blocks = int(round(DEFAULT_S / loop_cfg.period_s))
+    best = math.inf
+    for _ in range(3):
+        cpu0 = time.process_time()
+        for _ in range(blocks):
+            loop.advance(hold, loop_cfg.ratio, fast)
+        best = min(best, time.process_time() - cpu0)
+    return DEFAULT_S / best
 
 
 def pure_python_factor(duration: float) -> float:
@@ -54,16 +110,27 @@ def main() -> int:
     t0 = time.perf_counter()
     run_once(0.1, False)  # compile / load the numba cache
     warm = time.perf_counter() - t0
+    print(f"warm-up (numba compile or cache load): {warm:.2f} s")
+    # wall-clock factors on a shared machine say as much about the other jobs as about the loop
+    print(f"load average (1 min)         : {os.getloadavg()[0]:8.1f} on {os.cpu_count()} cores")
+    summary_rt, cpu_rt = default_run(3)
+    print(
+        f"default 30 s run, summary    : {summary_rt:8.1f}x real time  (best of 3; wall clock, as the summary reports)"
+    )
+    print(f"default 30 s run, command line: {cli_factor():8.1f}x real time  (`wavehil sim --duration 30`, once)")
+    print(f"default 30 s run, CPU time   : {cpu_rt:8.1f}x real time  (simulated s per CPU s of this process)")
+    print(f"plant + controller step alone: {kernel_factor():8.1f}x real time  (CPU time; the loop's ceiling)")
+    verdict = "PASS" if summary_rt >= 150 else "BELOW TARGET"
+    print(f"target >= 150x (goal 300x)   : {verdict}")
     clean = max(run_once(duration, False) for _ in range(3))
     impaired = max(run_once(duration, True) for _ in range(3))
     plain = pure_python_factor(1.0 if args.quick else 3.0)
-    print(f"warm-up (numba compile or cache load): {warm:.2f} s")
     print(f"full loop, clean link        : {clean:8.1f}x real time  (best of 3, {duration:.0f} s simulated)")
     print(f"full loop, 200 ms/20 ms/10 %  : {impaired:8.1f}x real time")
     print(f"same loop, numba disabled    : {plain:8.2f}x real time")
     print(f"compiled / plain speed-up    : {clean / plain:8.1f}x")
     verdict = "PASS" if min(clean, impaired) >= 20 else "BELOW TARGET"
-    print(f"target >= 20x (goal 100x)    : {verdict}")
+    print(f"every configuration >= 20x (goal 100x): {verdict}")
     return 0
 
 
