@@ -227,3 +227,49 @@ def test_chain_spec_validation_names_the_problem():
         ChainSpec((1, 1, 1), (1.0, 1.0), ())
     with pytest.raises(ValueError, match="zeta"):
         FilterParams(10.0, 1.5, ((-1, 1),), ((-1, 1),))
+
+
+def _solve_both(a, b):
+    """(ok, work) of the generic elimination and of the written-out 2 × 2 one on the same system."""
+    from wavehil.vehicle.backstepping import _solve2, _solve_inplace
+
+    generic = np.concatenate([np.ravel(a), b]).astype(np.float64)
+    fast = generic.copy()
+    return (_solve_inplace(generic, 2), generic), (_solve2(fast), fast)
+
+
+@pytest.mark.parametrize(
+    "a",
+    [
+        [[2.0, 1.0], [1.0, 3.0]],  # no pivoting
+        [[1e-3, 1.0], [2.0, 0.5]],  # row swap
+        [[0.0, 1.0], [1.0, 0.0]],  # zero leading entry
+        [[1.0, 2.0], [0.0, 4.0]],  # fac = 0: elimination skipped
+        [[1.0, 2.0], [2.0, 4.0]],  # singular
+        [[0.0, 0.0], [0.0, 0.0]],  # zero matrix
+        [[1.0, 1e-13], [0.0, 1e-13]],  # second pivot below the tolerance
+        [[1e-12, 0.0], [0.0, 1.0]],  # first pivot exactly at the tolerance 1e-12·scale: singular
+        [[1.0, 0.0], [0.0, 1e-12]],  # second pivot exactly at the tolerance
+        [[math.nan, 1.0], [1.0, 2.0]],  # NaN entry
+        [[math.inf, 1.0], [1.0, 2.0]],  # infinite entry
+        [[-3.0, 1e300], [1e-300, 2.0]],  # extreme magnitudes
+    ],
+)
+def test_written_out_2x2_solve_is_the_generic_elimination_bit_for_bit(a):
+    # The quadrotor's chain 1 uses the written-out solve; it must change no bit of any result, so
+    # the comparison is exact (array_equal, NaN positions included), including the singular verdict.
+    (ok_generic, w_generic), (ok_fast, w_fast) = _solve_both(a, np.array([0.7, -1.3]))
+    assert ok_generic == ok_fast
+    if ok_generic:
+        np.testing.assert_array_equal(w_fast[4:], w_generic[4:])
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False), min_size=6, max_size=6),
+)
+def test_written_out_2x2_solve_matches_on_random_systems(entries):
+    (ok_generic, w_generic), (ok_fast, w_fast) = _solve_both(np.reshape(entries[:4], (2, 2)), np.array(entries[4:]))
+    assert ok_generic == ok_fast
+    if ok_generic:
+        np.testing.assert_array_equal(w_fast[4:], w_generic[4:])

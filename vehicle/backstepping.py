@@ -346,6 +346,55 @@ def _solve_inplace(m: F64, n: int) -> bool:
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
+def _solve2(m: F64) -> bool:
+    """:func:`_solve_inplace` for n = 2 written out: the same comparisons and operations in the
+    same order (so the same bits), without the loops over a run-time n.  Chain 1 of the
+    quadrotor is five 2 × 2 levels, solved four times per RK4 step."""
+    a00 = m[0]
+    a01 = m[1]
+    a10 = m[2]
+    a11 = m[3]
+    b0 = m[4]
+    b1 = m[5]
+    scale = 0.0
+    if abs(a00) > scale:
+        scale = abs(a00)
+    if abs(a01) > scale:
+        scale = abs(a01)
+    if abs(a10) > scale:
+        scale = abs(a10)
+    if abs(a11) > scale:
+        scale = abs(a11)
+    if scale == 0.0 or not np.isfinite(scale):
+        return False
+    tol = 1e-12 * scale
+    if abs(a10) > abs(a00):
+        if abs(a10) <= tol:
+            return False
+        a00, a10 = a10, a00
+        a01, a11 = a11, a01
+        b0, b1 = b1, b0
+    elif abs(a00) <= tol:
+        return False
+    fac = a10 / a00
+    if fac != 0.0:
+        a10 -= fac * a00
+        a11 -= fac * a01
+        b1 -= fac * b0
+    if abs(a11) <= tol:
+        return False
+    b1 = b1 / a11
+    b0 = (b0 - a01 * b1) / a00
+    m[0] = a00
+    m[1] = a01
+    m[2] = a10
+    m[3] = a11
+    m[4] = b0
+    m[5] = b1
+    return True
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
@@ -364,7 +413,7 @@ def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, a
             work[bo + r] = rhs[r]
             for c in range(w):
                 work[r * w + c] = g[go + r * wn + c]
-        if not _solve_inplace(work, w):
+        if not (_solve2(work) if w == 2 else _solve_inplace(work, w)):
             return False
         for r in range(w):
             out[ao + r] = work[bo + r]
