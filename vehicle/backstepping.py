@@ -30,6 +30,13 @@ state without allocating; the plant's f and g come from a caller-supplied kernel
 :func:`simulate_triangular` closes the loop on a plant that *is* the triangular
 model (used to check Lemma 1 on random systems); ``wavehil.vehicle.quadrotor`` closes it
 on the physical quadrotor.
+
+The kernels that run per integration step never allocate, so they are compiled
+without numba's reference counting (``_nrt=False``): with it, every call
+incremented and decremented the count of every array argument atomically, which
+was about 40 % of a step's time.  A kernel that needs to allocate (like
+:func:`_simulate_triangular`) keeps it; an allocation in a ``_nrt=False`` kernel
+fails to compile rather than leak.
 """
 
 from __future__ import annotations
@@ -290,57 +297,109 @@ class ChainSystem:
 # ----------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True, error_model="numpy")
-def _solve_inplace(a: F64, b: F64, n: int) -> bool:
-    """Solve a[:n,:n] y = b[:n] by Gaussian elimination with partial pivoting.
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _solve_inplace(m: F64, n: int) -> bool:
+    """Solve a y = b by Gaussian elimination with partial pivoting, a and b packed in ``m``.
 
-    Overwrites ``a`` and leaves y in ``b``.  Returns False if a pivot is
-    (numerically) zero.
+    ``a`` (n × n) is ``m[r * n + c]``, ``b`` is ``m[n * n + r]`` (flat rather than a 2-D view:
+    building the view was a tenth of the controller's time).  Overwrites ``a`` and leaves y in
+    ``b``.  Returns False if a pivot is (numerically) zero.
     """
+    bo = n * n
     scale = 0.0
     for r in range(n):
         for c in range(n):
-            if abs(a[r, c]) > scale:
-                scale = abs(a[r, c])
+            if abs(m[r * n + c]) > scale:
+                scale = abs(m[r * n + c])
     if scale == 0.0 or not np.isfinite(scale):
         return False
     tol = 1e-12 * scale
     for col in range(n):
         piv = col
-        best = abs(a[col, col])
+        best = abs(m[col * n + col])
         for r in range(col + 1, n):
-            if abs(a[r, col]) > best:
-                best = abs(a[r, col])
+            if abs(m[r * n + col]) > best:
+                best = abs(m[r * n + col])
                 piv = r
         if best <= tol:
             return False
         if piv != col:
             for c in range(n):
-                tmp = a[col, c]
-                a[col, c] = a[piv, c]
-                a[piv, c] = tmp
-            tmp = b[col]
-            b[col] = b[piv]
-            b[piv] = tmp
+                tmp = m[col * n + c]
+                m[col * n + c] = m[piv * n + c]
+                m[piv * n + c] = tmp
+            tmp = m[bo + col]
+            m[bo + col] = m[bo + piv]
+            m[bo + piv] = tmp
         for r in range(col + 1, n):
-            fac = a[r, col] / a[col, col]
+            fac = m[r * n + col] / m[col * n + col]
             if fac != 0.0:
                 for c in range(col, n):
-                    a[r, c] -= fac * a[col, c]
-                b[r] -= fac * b[col]
+                    m[r * n + c] -= fac * m[col * n + c]
+                m[bo + r] -= fac * m[bo + col]
     for r in range(n - 1, -1, -1):
-        acc = b[r]
+        acc = m[bo + r]
         for c in range(r + 1, n):
-            acc -= a[r, c] * b[c]
-        b[r] = acc / a[r, r]
+            acc -= m[r * n + c] * m[bo + c]
+        m[bo + r] = acc / m[r * n + r]
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _solve2(m: F64) -> bool:
+    """:func:`_solve_inplace` for n = 2 written out: the same comparisons and operations in the
+    same order (so the same bits), without the loops over a run-time n.  Chain 1 of the
+    quadrotor is five 2 × 2 levels, solved four times per RK4 step."""
+    a00 = m[0]
+    a01 = m[1]
+    a10 = m[2]
+    a11 = m[3]
+    b0 = m[4]
+    b1 = m[5]
+    scale = 0.0
+    if abs(a00) > scale:
+        scale = abs(a00)
+    if abs(a01) > scale:
+        scale = abs(a01)
+    if abs(a10) > scale:
+        scale = abs(a10)
+    if abs(a11) > scale:
+        scale = abs(a11)
+    if scale == 0.0 or not np.isfinite(scale):
+        return False
+    tol = 1e-12 * scale
+    if abs(a10) > abs(a00):
+        if abs(a10) <= tol:
+            return False
+        a00, a10 = a10, a00
+        a01, a11 = a11, a01
+        b0, b1 = b1, b0
+    elif abs(a00) <= tol:
+        return False
+    fac = a10 / a00
+    if fac != 0.0:
+        a10 -= fac * a00
+        a11 -= fac * a01
+        b1 -= fac * b0
+    if abs(a11) <= tol:
+        return False
+    b1 = b1 / a11
+    b0 = (b0 - a01 * b1) / a00
+    m[0] = a00
+    m[1] = a01
+    m[2] = a10
+    m[3] = a11
+    m[4] = b0
+    m[5] = b1
+    return True
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, ao: int, work: F64) -> bool:
     """out[ao:ao+wn] = g⁺ rhs with g (w × wn) of full row rank, g⁺ = gᵀ(ggᵀ)⁻¹.
 
-    For square g this is g⁻¹.  Returns False when g is singular.
+    For square g this is g⁻¹.  Returns False when g is singular.  ``work`` holds the
+    system solved (see :func:`_solve_inplace`).
     """
     if w == 1 and wn == 1:
         d = g[go]
@@ -348,36 +407,35 @@ def _right_inverse_apply(g: F64, go: int, w: int, wn: int, rhs: F64, out: F64, a
             return False
         out[ao] = rhs[0] / d
         return True
-    a = work[: w * w].reshape((w, w))
-    b = work[w * w : w * w + w]
+    bo = w * w
     if w == wn:
         for r in range(w):
-            b[r] = rhs[r]
+            work[bo + r] = rhs[r]
             for c in range(w):
-                a[r, c] = g[go + r * wn + c]
-        if not _solve_inplace(a, b, w):
+                work[r * w + c] = g[go + r * wn + c]
+        if not (_solve2(work) if w == 2 else _solve_inplace(work, w)):
             return False
         for r in range(w):
-            out[ao + r] = b[r]
+            out[ao + r] = work[bo + r]
         return True
     for r in range(w):
-        b[r] = rhs[r]
+        work[bo + r] = rhs[r]
         for c in range(w):
             acc = 0.0
             for k in range(wn):
                 acc += g[go + r * wn + k] * g[go + c * wn + k]
-            a[r, c] = acc
-    if not _solve_inplace(a, b, w):
+            work[r * w + c] = acc
+    if not _solve_inplace(work, w):
         return False
     for k in range(wn):
         acc = 0.0
         for r in range(w):
-            acc += g[go + r * wn + k] * b[r]
+            acc += g[go + r * wn + k] * work[bo + r]
         out[ao + k] = acc
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def command_filter_accel(
     q1: float,
     q2: float,
@@ -407,7 +465,7 @@ def command_filter_accel(
     return a * (rate - q2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def controller_eval(
     x: F64,
     f: F64,
@@ -534,7 +592,7 @@ def controller_eval(
     return status
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def storage_value(v: F64) -> float:
     """V = ½vᵀv, the storage function of Lemma 1."""
     s = 0.0
@@ -543,7 +601,7 @@ def storage_value(v: F64) -> float:
     return 0.5 * s
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     """v̄ᵀū − ε_b v̄ᵀv̄, the right-hand side of Lemma 1."""
     s = 0.0
