@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from wavehil.shared.baseline import NaiveCompensator
-from wavehil.shared.config import LoopConfig
+from wavehil.shared.config import FreshnessWindow, LoopConfig
 from wavehil.shared.mavcodes import controller_name, receiver_name
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.options import ControllerKind
@@ -78,6 +78,9 @@ class GroundNode:
         self.ticks = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self.uplink = FreshnessWindow(self.period_s, config.failsafe_window_s, config.failsafe_after_s)
+        self.paused = False  # the lag is paused while the uplink is silent
+        self.pauses = 0
         self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
         self.rx: Receiver
         self._build_loop()
@@ -133,6 +136,7 @@ class GroundNode:
     # ------------------------------------------------------------------ tick
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         out = TickOutput()
+        fresh = 0
         for tag, payload in delivered:
             if tag == WAVE:
                 packet = decode_wave(
@@ -143,6 +147,7 @@ class GroundNode:
                 self.rx.offer(packet)
                 out.accepted.append(packet.seq)
                 self.vehicle_seen = True
+                fresh += 1
             elif tag in (SETPOINT, MODE) and self.endpoint is not None:
                 for msg in self.endpoint.parse(payload):
                     kind = msg.get_type()
@@ -155,7 +160,9 @@ class GroundNode:
             else:
                 self.rejects.add("foreign_message")
         received = self.rx.tick(j)
-        if self.passive:
+        if self._uplink_silent(fresh, out.events):
+            command = np.zeros(CHANNELS)  # the open port's wave (17): u_c = 0, y_c = 0 → v_c = 0
+        elif self.passive:
             command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
         else:
             command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
@@ -166,6 +173,27 @@ class GroundNode:
         if not self.vehicle_seen and j == self._silence_warning_tick:
             out.events.append("ground: no uplink from the vehicle after 3 s")
         return out
+
+    def _uplink_silent(self, fresh: int, events: list[str]) -> bool:
+        """Pause the lag while the uplink is silent (passive loop; docs/theory.md §7.1).
+
+        After a silence of the uplink that its recent loss rate makes improbable
+        (:class:`~wavehil.shared.config.FreshnessWindow`, at most ``failsafe_after_s``) — a
+        blackout, or a vehicle flying its failsafe, which sends no waves — the controller port is left open: the lag
+        does not step (its state does not integrate against u_c = 0) and the ground sends the
+        zero wave, which carries no energy and tells the vehicle that the ground is paused.
+        The first fresh sample resumes the lag where it stopped.
+        """
+        if self.vehicle_seen:
+            self.uplink.record(fresh)
+        silent = self.passive and self.vehicle_seen and self.uplink.outage
+        if silent and not self.paused:
+            self.pauses += 1
+            events.append(f"ground: uplink silent for {self.uplink.silent_ticks * self.period_s:.2f} s, lag paused")
+        elif self.paused and not silent:
+            events.append("ground: uplink back, lag resumed")
+        self.paused = silent
+        return silent
 
     # ------------------------------------------------------------------ state
     @property

@@ -27,7 +27,10 @@ from .options import ControllerKind, Discretisation, FailsafeAction, ModelVarian
 from .receivers import ReceiverPolicy
 
 __all__ = [
+    "FALSE_ALARM",
     "FLAGS",
+    "FreshnessWindow",
+    "MIN_SILENCE_S",
     "bounded_float",
     "ConfigError",
     "Flag",
@@ -65,7 +68,10 @@ class LoopConfig:
     epsilon_b: float = 0.002
     anti_aliasing: bool = True
     failsafe: FailsafeAction = FailsafeAction.HOLD
-    failsafe_after_s: float = 2.0
+    failsafe_after_s: float = 0.25
+    failsafe_window_s: float = 1.0
+    failsafe_engage_fraction: float = 0.25
+    failsafe_recover_fraction: float = 0.5
     telemetry_hz: float = 50.0
 
     def __post_init__(self) -> None:
@@ -83,16 +89,42 @@ class LoopConfig:
                 raise ConfigError(f"{name} must be one of {', '.join(choices(enum_cls))}, got {value!r}") from None
         if isinstance(self.playout_ticks, bool) or not isinstance(self.playout_ticks, int) or self.playout_ticks < 0:
             raise ConfigError(f"playout delay must be a whole number of ticks >= 0, got {self.playout_ticks!r}")
-        for name in ("period_s", "step_s", "kp", "ki", "omega_i", "epsilon_b", "failsafe_after_s", "telemetry_hz"):
+        for name in (
+            "period_s",
+            "step_s",
+            "kp",
+            "ki",
+            "omega_i",
+            "epsilon_b",
+            "failsafe_after_s",
+            "failsafe_window_s",
+            "failsafe_engage_fraction",
+            "failsafe_recover_fraction",
+            "telemetry_hz",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError(f"{name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))
         if self.kp < 0:
             raise ConfigError(f"K_P must be >= 0, got {self.kp!r}")
-        for name in ("period_s", "step_s", "ki", "omega_i", "epsilon_b", "failsafe_after_s", "telemetry_hz"):
+        for name in (
+            "period_s",
+            "step_s",
+            "ki",
+            "omega_i",
+            "epsilon_b",
+            "failsafe_after_s",
+            "failsafe_window_s",
+            "telemetry_hz",
+        ):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.failsafe_engage_fraction < self.failsafe_recover_fraction <= 1.0:
+            raise ConfigError(
+                "failsafe fractions must satisfy 0 <= failsafe_engage_fraction < failsafe_recover_fraction <= 1, "
+                f"got {self.failsafe_engage_fraction!r} and {self.failsafe_recover_fraction!r}"
+            )
         if self.epsilon is not None:
             if (
                 isinstance(self.epsilon, bool)
@@ -174,6 +206,108 @@ def read_loop_config(path: str) -> LoopConfig:
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not a loop configuration (JSON error at line {exc.lineno}: {exc.msg})") from None
     return LoopConfig.from_dict(data, source=path)
+
+
+# ---------------------------------------------------------------------- link freshness
+#: Probability per period, at a link's measured loss rate, of a silence that may count as an outage.
+FALSE_ALARM = 1e-4
+#: Samples counted in one period (jitter bunches them; duplicates beyond this are not link quality).
+SAMPLES_PER_PERIOD = 3
+#: Silences of the last this many windows set the least silence that counts as an outage.
+GAP_MEMORY_WINDOWS = 5
+#: The shortest silence that counts as an outage (never more than ``failsafe_after_s``): longer than
+#: the gap a 100 ms step of the delay opens, short enough that the wave loop has not starved for long.
+MIN_SILENCE_S = 0.12
+
+
+class FreshnessWindow:
+    """Which of the last ``window_ticks`` periods brought a fresh sample, and what silence is an outage.
+
+    Both nodes use it with the failsafe settings of :class:`LoopConfig`: the vehicle's
+    failsafe engages and hands back on it, the ground station pauses its lag on it
+    (docs/theory.md §7.1).  Pure: one :meth:`record` per network period.
+
+    At the loss rate p seen over the window a silence of k periods comes by with probability
+    p^k per period (for independent losses), so :meth:`outage_ticks` is the least k with
+    p^k <= :data:`FALSE_ALARM` plus the longest silence of jitter of the last
+    :data:`GAP_MEMORY_WINDOWS` windows (one that ends with two or more samples at once: they were
+    late, not lost), and longer than any silence of those windows (bursts of loss), between
+    ``min_s`` and ``after_s``; it is re-evaluated only at fresh periods, so the
+    silence itself does not raise it.
+    """
+
+    def __init__(self, period_s: float, window_s: float, after_s: float, min_s: float = MIN_SILENCE_S) -> None:
+        for name, value in (("period_s", period_s), ("window_s", window_s), ("after_s", after_s)):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise ConfigError(f"{name} must be finite and > 0, got {value!r}")
+        self.window_ticks = max(1, int(round(window_s / period_s)))
+        self.after_ticks = max(1, int(round(after_s / period_s)))
+        self.min_ticks = min(self.after_ticks, max(1, int(round(min_s / period_s))))
+        self._slots = [0] * self.window_ticks
+        self.fresh = 0  # samples in the window
+        self.ticks = 0  # periods recorded
+        self.silent_ticks = 0  # periods since the last fresh one
+        self._gaps: list[tuple[int, int, bool]] = []  # (tick it ended, length, of jitter) of the recent silences
+        self._outage_ticks = self.after_ticks
+
+    @property
+    def fraction(self) -> float:
+        """Samples per period over the last window, at most 1 (over the periods recorded, before a window is full)."""
+        return min(1.0, self.fresh / min(max(self.ticks, 1), self.window_ticks))
+
+    @property
+    def full(self) -> bool:
+        return self.ticks >= self.window_ticks
+
+    def reset(self) -> None:
+        """Forget the window (the silence count and the outage threshold stay)."""
+        self._slots = [0] * self.window_ticks
+        self.fresh = 0
+        self.ticks = 0
+
+    def record(self, fresh: int) -> None:
+        """One period that brought ``fresh`` valid samples (a bool counts as 0 or 1).
+
+        Samples rather than periods are counted (up to :data:`SAMPLES_PER_PERIOD`), so that
+        jitter, which bunches two samples into one period and none into the next, does not
+        read as loss.
+        """
+        count = min(max(int(fresh), 0), SAMPLES_PER_PERIOD)
+        slot = self.ticks % self.window_ticks
+        self.fresh += count - self._slots[slot]
+        self._slots[slot] = count
+        self.ticks += 1
+        if fresh:
+            if self.silent_ticks:  # jitter: late samples arriving together after the gap, not lost ones
+                self._gaps.append((self.ticks, self.silent_ticks, count > 1))
+            while self._gaps and self._gaps[0][0] <= self.ticks - GAP_MEMORY_WINDOWS * self.window_ticks:
+                self._gaps.pop(0)
+            self.silent_ticks = 0
+            self._outage_ticks = self._threshold()
+        else:
+            self.silent_ticks += 1
+
+    def outage_ticks(self) -> int:
+        """The silence, in periods, that counts as an outage on this link."""
+        return self._outage_ticks
+
+    @property
+    def outage(self) -> bool:
+        """The current silence is an outage."""
+        return self.silent_ticks >= self._outage_ticks
+
+    def _threshold(self) -> int:
+        loss = 1.0 - self.fraction
+        if loss >= 1.0 or not self.full:  # no estimate of the link yet
+            return self.after_ticks
+        k = 1 if loss <= 0.0 else math.ceil(math.log(FALSE_ALARM) / math.log(loss))
+        longest = max((length for _, length, _ in self._gaps), default=0)
+        jitter = max((length for _, length, late in self._gaps if late), default=0)
+        return min(self.after_ticks, max(self.min_ticks, k + jitter, longest + 1))
 
 
 # ---------------------------------------------------------------------- flags
@@ -262,6 +396,27 @@ FLAGS: tuple[Flag, ...] = (
         bounded_float(0, 1e6, lo_open=True),
         "downlink silence that triggers the failsafe [s]",
         "S",
+    ),
+    Flag(
+        "failsafe_window_s",
+        "--failsafe-window-s",
+        bounded_float(0, 1e6, lo_open=True),
+        "window over which the failsafe measures the fraction of fresh downlink periods [s]",
+        "S",
+    ),
+    Flag(
+        "failsafe_engage_fraction",
+        "--failsafe-engage-fraction",
+        bounded_float(0, 1),
+        "engage the failsafe when fewer periods than this fraction of the window were fresh",
+        "F",
+    ),
+    Flag(
+        "failsafe_recover_fraction",
+        "--failsafe-recover-fraction",
+        bounded_float(0, 1, lo_open=True),
+        "hand back to the wave loop when at least this fraction of the window was fresh",
+        "F",
     ),
     Flag(
         "telemetry_hz",

@@ -196,14 +196,15 @@ def test_recovery_criterion_fails_when_the_blackout_lasts_to_the_end(name):
     assert not check.passed
 
 
-@pytest.mark.parametrize("name", ["blackout_recovery", "blackout_no_failsafe"])
-def test_recovery_criterion_fails_for_a_slow_loop(name):
-    """The same blackout over a 1 s link (instead of 50 ms) still ends stable but needs 10.5 s
-    (no failsafe) / 11.2 s (hold failsafe) to get back within 0.1 m (measured): the 6.5 s
-    limit (measured 5.3 s / 5.5 s on the 50 ms link) is a real limit."""
+@pytest.mark.parametrize(("name", "delay_ms"), [("blackout_recovery", 2000.0), ("blackout_no_failsafe", 1000.0)])
+def test_recovery_criterion_fails_for_a_slow_loop(name, delay_ms):
+    """The same blackout over a slow link (instead of 50 ms) still ends stable but needs 11.6 s
+    (no failsafe, 1 s link) / 11.9 s (hold failsafe, 2 s link; 3.9 s over 1 s since the failsafe
+    rejoins the wave loop without a kick) to get back within 0.1 m (measured): the 6.5 s limit is
+    a real limit."""
     sc = load_scenario(_path(name))
     base = sc.sim_config
-    cfg = dataclasses.replace(base, up=base.up.replace(delay_ms=1000.0), down=base.down.replace(delay_ms=1000.0))
+    cfg = dataclasses.replace(base, up=base.up.replace(delay_ms=delay_ms), down=base.down.replace(delay_ms=delay_ms))
     ev = evaluate(sc, simulate(cfg), cfg)
     assert "recover_after_blackout_s" in {c.criterion for c in ev.failed}, ev.verdict
 

@@ -33,6 +33,7 @@ from wavehil.shared.packets import RejectCounter, TickOutput, WaveCodec, WaveSen
 from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver
 from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
+from wavehil.shared.waves import plant_gain
 
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
@@ -85,7 +86,15 @@ class VehicleNode:
         self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
         self.hold = PassiveHold(CHANNELS, self.period_s)
         self.rx = self._make_receiver()
-        self.failsafe = LinkLossFailsafe(config.failsafe, self.period_s, config.failsafe_after_s, gains=config.gains)
+        self.failsafe = LinkLossFailsafe(
+            config.failsafe,
+            self.period_s,
+            config.failsafe_after_s,
+            config.failsafe_window_s,
+            gains=config.gains,
+            engage_fraction=config.failsafe_engage_fraction,
+            recover_fraction=config.failsafe_recover_fraction,
+        )
         self.block_in_failsafe = False
         self.rejects = RejectCounter()
         self.sender = WaveSender(codec, vehicle_id, Direction.UP, self.period_s, self.rejects)
@@ -152,7 +161,7 @@ class VehicleNode:
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         """Steps 2–3 of tick j: take what was delivered, set the hold for [t_j, t_{j+1})."""
         out = TickOutput()
-        fresh = False
+        fresh, live = 0, False
         for tag, payload in delivered:
             if tag == WAVE:
                 packet = decode_wave(
@@ -163,7 +172,8 @@ class VehicleNode:
                 self.rx.offer(packet)
                 out.accepted.append(packet.seq)
                 self.ground_seen = True
-                fresh = True
+                fresh += 1
+                live = live or any(value != 0.0 for value in packet.values)  # zero wave: a paused ground station
             elif tag == MODE and self.endpoint is not None:
                 for msg in self.endpoint.parse(payload):
                     if msg.get_type() == "WAVEHIL_MODE":
@@ -173,31 +183,53 @@ class VehicleNode:
             else:
                 self.rejects.add("foreign_message")
         received = self.rx.tick(j)
-        loop = self.loop
-        was_active = self.failsafe.active
-        state = self.failsafe.tick(fresh, loop.z[0:3], loop.z[8])
-        if self.failsafe.active:
-            if not was_active:
-                loop.mode = LoopMode.NAIVE
-                out.events.append(
-                    f"vehicle: FAILSAFE {state.name}: no downlink for {self.failsafe.link_silence_s():.1f} s"
-                )
-            vbar, _, _, _ = loop.outputs()
-            self.hold_input[:] = self.failsafe.command(vbar, loop.z[0:3])
-        else:
-            if was_active:
-                loop.mode = self._loop_mode()
-                self.sampler.reset()
-                out.events.append("vehicle: downlink back, wave loop resumed")
-            if self.passive:
-                self.hold_input[:] = self.hold.hold(received)
-            else:
-                self.hold_input[:] = -received
-        self.block_in_failsafe = self.failsafe.active
+        self._failsafe_block(fresh, live, received, out.events)
         self.ticks += 1
         if not self.ground_seen and j == self._silence_warning_tick:
             out.events.append("vehicle: no downlink from a ground station after 3 s (holding position)")
         return out
+
+    def _failsafe_block(self, fresh: int, live: bool, received: np.ndarray, events: list[str]) -> None:
+        """Set the hold for the next block: the wave loop's, or the failsafe's (docs/theory.md §7).
+
+        Rejoining (passive loop), the failsafe still chooses ū but the plant runs in the wave
+        loop with the wave v_p that makes its port apply that ū at t_j, ū = √(2ε)v_p − εv̄ (16),
+        so the uplink carries the port's own waves and the ground station restarts from them.
+        """
+        loop = self.loop
+        fs = self.failsafe
+        was_active, was_rejoining = fs.active, fs.rejoining
+        # ū of the wave loop, remembered at each live period for a bumpless engagement
+        command = loop.outputs()[1] if live and not was_active else None
+        state = fs.tick(fresh, loop.z[0:3], loop.z[8], command, live if self.passive else None)
+        if fs.active:
+            if not was_active:
+                loop.mode = LoopMode.NAIVE
+                events.append(f"vehicle: FAILSAFE {state.name}: no downlink for {fs.link_silence_s():.1f} s")
+            vbar, _, _, _ = loop.outputs()
+            ubar = fs.command(vbar, loop.z[0:3])
+            if fs.rejoining:
+                if not was_rejoining:
+                    loop.mode = LoopMode.PASSIVE
+                    self.sampler.reset()
+                    events.append("vehicle: downlink back, rejoining the wave loop")
+                self.hold_input[:] = (ubar + self.epsilon * vbar) / plant_gain(self.epsilon)
+            else:
+                if was_rejoining:
+                    loop.mode = LoopMode.NAIVE
+                    events.append("vehicle: no answer from the ground station, failsafe continues")
+                self.hold_input[:] = ubar
+        else:
+            if was_active:
+                loop.mode = self._loop_mode()
+                if not was_rejoining:
+                    self.sampler.reset()
+                events.append("vehicle: downlink back, wave loop resumed")
+            if self.passive:
+                self.hold_input[:] = self.hold.hold(received)
+            else:
+                self.hold_input[:] = -received
+        self.block_in_failsafe = fs.active and not fs.rejoining
 
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         """One whole network tick as the real-time process runs it: :meth:`sample`, then :meth:`receive`."""
