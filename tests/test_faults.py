@@ -286,7 +286,8 @@ def test_ten_second_blackout_with_real_processes(tmp_path):
     _, _, veh = _check(system, watcher, codes, t_fault, max_error_m=2.5)
     assert veh["failsafe"]["activations"] == 1 and veh["failsafe"]["recoveries"] == 1
     net = system.summary("netem")
-    # the ground keeps sending through the whole 10 s (≈ 500 frames at 50 Hz); the vehicle only until
-    # its failsafe engages after 2 s of silence (≈ 100 frames), then sends no wave it is not closing
+    # the ground keeps sending through the whole 10 s (≈ 500 frames at 50 Hz; zero waves while its lag
+    # is paused); the vehicle only until its failsafe engages after a few periods of silence, then sends
+    # no wave it is not closing
     assert net["links"]["down"]["blackout_dropped"] > 400
-    assert 50 < net["links"]["up"]["blackout_dropped"] < 200
+    assert 0 < net["links"]["up"]["blackout_dropped"] < 50

@@ -187,3 +187,36 @@ def test_failsafe_flags_reach_the_vehicle(tmp_path):
         main(["sim", "--duration", "1", "--quiet", "--failsafe-recover-fraction", "0"])
     assert exc.value.code == 2
     assert main(["sim", "--duration", "1", "--quiet", "--failsafe-engage-fraction", "0.6"]) == 2  # not < 0.5
+
+
+# ---------------------------------------------------------------------- real processes
+@pytest.mark.system
+def test_blackout_hand_back_and_a_later_setpoint_with_real_processes(tmp_path):
+    """``wavehil up --headless``: a 10 s blackout at 300 ms + 10 % loss, the hand-back, and a setpoint
+    given after it.  Tolerances are looser than in virtual time (0.5 m, 0.1 m): on a loaded 2-core
+    machine a stalled process adds silences the virtual-time run does not have."""
+    from tests.test_runtime import free_base_port, run_up
+
+    base = free_base_port()
+    run_dir = tmp_path / "run"
+    s, proc = run_up(
+        tmp_path,
+        base,
+        *("--duration", "42", "--setpoint", "1:1,0.5,-1,0.3", "--setpoint", "28:0,1,-1.5,0"),
+        *("--delay-ms", "300", "--loss", "0.1", "--blackout", "12:22", "--out", str(run_dir)),
+        timeout=240,
+    )
+    print(s["verdict"], s["failsafe"], s["final_error_m"], s["ledger_holds"])
+    print("\n".join(str(e) for e in s["events"]))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["stable"], s["verdict"]
+    fs = s["failsafe"]
+    assert fs["activations"] >= 1 and fs["recoveries"] == fs["activations"] and fs["state_at_exit"] == "none"
+    assert s["final_error_m"] < 0.1  # the setpoint given after the blackout was flown
+    assert s["ledger_holds"]
+    rows = np.genfromtxt(run_dir / "timeseries.csv", delimiter=",", names=True)
+    t, pos = rows["t"], np.column_stack([rows["n"], rows["e"], rows["d"]])
+    at_start = pos[np.searchsorted(t, 12.0)]
+    excursion = np.linalg.norm(pos[(t >= 12.0) & (t < 28.0)] - at_start, axis=1).max()
+    print(f"excursion from the blackout's start to the later setpoint: {excursion:.3f} m")
+    assert excursion < 0.5
