@@ -211,8 +211,8 @@ def test_hold_keeps_the_vehicle_near_where_the_link_was_lost():
     t = res.rows[:, cols.index("t")]
     pos = res.rows[:, [cols.index(c) for c in ("n", "e", "d")]]
     at_loss = pos[np.searchsorted(t, 5.0)]
-    # engaged at 7 s (2 s of silence, during which the wave loop relaxed towards home);
-    # the on-board lag flies back and has settled by 12.5 s
+    # engaged a few periods into the silence (the wave loop starved meanwhile);
+    # the on-board lag holds and has settled by 12.5 s
     during = pos[(t > 12.5) & (t < 15.0)]
     # the on-board lag holds the loss-time position to centimetres (its DC gain leaves ~0.2 %)
     assert np.abs(during - at_loss).max() < 0.1
