@@ -167,7 +167,7 @@ class GroundNode:
             command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
         else:
             command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
-        frame = self.sender.frame(j, t, command)
+        frame = self.sender.frame(j, t, command, passive=self.passive)
         if frame is not None:
             out.frames.append(frame)
         self.ticks += 1
@@ -200,7 +200,7 @@ class GroundNode:
     @property
     def up_emitted_energy(self) -> float:
         """Energy the uplink receivers emitted so far (one ledger, kept across live switches)."""
-        return self.rx.ledger.emitted
+        return self.rx.wave_ledger.emitted
 
     @property
     def sent_energy(self) -> float:

@@ -108,7 +108,7 @@ class GroundProcess:
         delivered = [(item.tag, item.payload) for item in self.node.drain() if item.tag in (WAVE, SETPOINT, MODE)]
         out = self.ground.tick(j, t, delivered)
         g = self.ground
-        held = self.up_ledger.observe(t, g.up_emitted_energy, g.rx.ledger.sent_known, g.rx.passive)
+        held = self.up_ledger.observe(t, g.up_emitted_energy, g.rx.wave_ledger.sent_known, g.rx.passive)
         if not held and self.up_ledger.check.violations == 1:
             out.events.append(f"ground: MONITOR up emitted<=known failed at t={t:.2f} s")
         self.publish(j, out)
@@ -135,7 +135,7 @@ class GroundProcess:
                 epsilon=g.epsilon,
                 setpoint=[float(x) for x in sp],
                 up_emitted_energy=g.up_emitted_energy,
-                up_known_energy=g.rx.ledger.sent_known,
+                up_known_energy=g.rx.wave_ledger.sent_known,
                 down_sent_energy=g.sent_energy,
                 ticks=g.ticks & 0xFFFFFFFF,
                 rejected=(g.rejects.total + g.setpoint_rejects + self.ep.rejects.total) & 0xFFFFFFFF,
@@ -181,9 +181,9 @@ class GroundProcess:
             "down_sent": g.sent,
             "down_sent_energy": g.sent_energy,
             "up_emitted_energy": g.up_emitted_energy,
-            "up_known_energy": g.rx.ledger.sent_known,
+            "up_known_energy": g.rx.wave_ledger.sent_known,
             "incarnation": g.sender.incarnation,
-            "up_ledger": g.rx.ledger.as_dict(),
+            "up_ledger": g.rx.wave_ledger.as_dict(),
             "rejected": g.rejects.as_dict(),
             "setpoint_rejected": g.setpoint_rejects,
             "message_rejected": self.ep.rejects.as_dict(),

@@ -174,17 +174,25 @@ class WaveSender:
         self.direction = direction
         self.period_us = int(round(period_s * 1e6))
         self.rejects = rejects
-        self.sent_energy = 0.0  # E_s, the cumulative energy of what was sent
+        self.sent_energy = 0.0  # E_s, the cumulative energy of the waves sent
+        self.baseline_energy = 0.0  # Σ|·|² of the non-passive baseline's samples (not waves, not in E_s)
         self.sent = 0
 
-    def frame(self, seq: int, t: float, wave) -> bytes | None:
-        """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite."""
+    def frame(self, seq: int, t: float, wave, passive: bool = True) -> bytes | None:
+        """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite.
+
+        ``passive`` False: a sample of the non-passive baseline (v̄ or y_c, not a wave); its
+        energy is booked in ``baseline_energy``, not in E_s, and the frame carries E_s unchanged.
+        """
         # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
         values = tuple(map(float, wave.tolist() if hasattr(wave, "tolist") else wave))
         if not all(map(math.isfinite, values)):
             self.rejects.add("non_finite_outgoing")
             return None
-        self.sent_energy += sample_energy(values)
+        if passive:
+            self.sent_energy += sample_energy(values)
+        else:
+            self.baseline_energy += sample_energy(values)
         packet = WavePacket(
             self.vehicle_id,
             self.direction,

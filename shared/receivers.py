@@ -100,9 +100,8 @@ class EnergyLedger:
         the energy the senders have sent, and it never decreases.
     emitted : float
         Sum of ``|out|^2`` over all ticks of every receiver that kept this ledger.
-        A passive receiver that takes over from the non-passive baseline
-        (``hold_last``) with ``emitted > sent_known`` emits nothing until the
-        sender's new energy has paid the baseline's excess back.
+        The non-passive baseline (``hold_last``) books its own emission apart
+        (see :meth:`Receiver.inherit`), so it never adds to this sum.
     incarnation : int or None
         Incarnation of the current sender (None before the first packet).
     segment_base : float
@@ -214,6 +213,8 @@ class Receiver:
         self._channels = channels
         self._zeros = (0.0,) * channels
         self.ledger = EnergyLedger()
+        # the passive loop's ledger: this receiver's own, unless it is the non-passive baseline
+        self.wave_ledger = self.ledger
         self.offered = 0
         self.used = 0
         self.stale = 0
@@ -291,15 +292,27 @@ class Receiver:
     def inherit(self, previous: Receiver) -> Receiver:
         """Take over ``previous``'s ledger and intake state (a live mode switch); returns self.
 
-        The ledger object itself is taken, so the known and emitted energies go on
-        from where the old receiver left them and no E_s is credited twice. Packets
-        the old receiver had seen count as duplicates or stale here. A passive
-        receiver taking over a ledger the non-passive baseline overdrew emits nothing
-        until the sender's new energy has paid the excess back (see :class:`EnergyLedger`).
+        The passive loop's ledger object itself is taken, so the known and emitted
+        energies go on from where the old receiver left them and no E_s is credited
+        twice. Packets the old receiver had seen count as duplicates or stale here.
+        A leg of the non-passive baseline (``hold_last``) carries signals, not waves:
+        its senders add nothing to E_s, and it books what it emits in a ledger of its
+        own (:attr:`ledger`), so the passive loop's ledger (:attr:`wave_ledger`) is
+        the one the next passive receiver takes over, untouched by the leg.
         """
         if previous.channels != self._channels:
             raise ValueError(f"cannot inherit from a {previous.channels}-channel receiver into {self._channels}")
-        self.ledger = previous.ledger
+        wave = previous.wave_ledger
+        self.wave_ledger = wave
+        if self.passive:
+            self.ledger = wave
+        else:
+            own = EnergyLedger()
+            own.incarnation, own.retired, own.segments = wave.incarnation, wave.retired, wave.segments
+            own.segment_base = own.sent_known = wave.sent_known
+            own.segment_known = wave.segment_known
+            own.emitted = wave.emitted
+            self.ledger = own
         self._hi = previous._hi
         self._seen = previous._seen
         self._last_tick = previous._last_tick
@@ -591,6 +604,7 @@ class HoldLastReceiver(Receiver):
 
     def __init__(self, channels: int) -> None:
         super().__init__(channels)
+        self.wave_ledger = EnergyLedger()  # the baseline keeps none of the passive loop's
         self._newest: tuple[float, ...] | None = None
         self._newest_seq = -1
         self._fresh = False

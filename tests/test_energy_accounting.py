@@ -70,19 +70,23 @@ def test_a_receiver_built_by_a_switch_inherits_the_ledger(new):
     assert rx.duplicates == before + 1
 
 
-def test_a_passive_receiver_after_the_naive_baseline_pays_its_excess_back():
-    naive = HoldLastReceiver(1)
-    naive.offer(_pkt(0, 1.0, 1.0))
-    for j in range(5):
-        naive.tick(j)  # the baseline re-emits the one sample five times: 5 emitted, 1 known
-    assert naive.ledger.margin == -4.0
+def test_a_naive_leg_is_booked_apart_and_does_not_starve_the_passive_receiver_after_it():
+    rx0 = BudgetReceiver(1)
+    rx0.offer(_pkt(0, 1.0, 1.0))
+    rx0.tick(0)  # the passive loop: 1 known, 1 emitted
+    naive = HoldLastReceiver(1).inherit(rx0)
+    naive.offer(_pkt(1, 1.0, 1.0))  # the baseline's sender adds nothing to E_s (signals, not waves)
+    for j in range(1, 6):
+        naive.tick(j)  # the baseline re-emits its sample five times ...
+    assert naive.ledger.margin < 0, "... and its own ledger shows it"
+    assert naive.wave_ledger is rx0.ledger
+    assert (rx0.ledger.sent_known, rx0.ledger.emitted) == (1.0, 1.0), "the passive ledger is untouched by the leg"
     rx = BudgetReceiver(1).inherit(naive)
-    led = rx.ledger
-    rx.offer(_pkt(5, 2.0, 5.0))  # a fresh sample of energy 4: it pays the debt
-    assert rx.tick(5)[0] == 0.0 and led.margin == 0.0
-    rx.offer(_pkt(6, 1.0, 6.0))  # the next one is spent again
-    assert rx.tick(6)[0] == 1.0 and led.emitted == led.sent_known == 6.0
-    assert rx.tick(7)[0] == 0.0, "and nothing more"
+    assert rx.ledger is rx0.ledger
+    rx.offer(_pkt(6, 2.0, 5.0))  # the passive sender's next wave, of energy 4
+    assert rx.tick(6)[0] == 2.0, "emitted in full: the leg left no debt to starve the loop"
+    assert rx.ledger.emitted == rx.ledger.sent_known == 5.0
+    assert rx.tick(7)[0] == 0.0, "and nothing more than is known"
 
 
 def test_a_new_sender_incarnation_starts_a_ledger_segment_and_old_frames_are_discarded():

@@ -237,8 +237,8 @@ def test_a_sender_that_sends_more_than_its_sampler_fails_sent_le_sampled():
     sender = sim.vehicle_node.sender
     honest_frame = sender.frame
 
-    def louder(j, t, values):
-        return honest_frame(j, t, 1.05 * np.asarray(values))
+    def louder(j, t, values, **kw):
+        return honest_frame(j, t, 1.05 * np.asarray(values), **kw)
 
     sender.frame = louder
     s = _run(sim)

@@ -97,7 +97,7 @@ class VehicleMonitors:
             ok &= up["sent<=sampled"].add(t, sampled, sent)
         down = self.down
         rx_passive = node.rx.passive  # a hold_last receiver (the naive loop) keeps no ledger
-        ok &= self._rx.observe(t, node.down_emitted_energy, node.rx.ledger.sent_known, rx_passive)
+        ok &= self._rx.observe(t, node.down_emitted_energy, node.rx.wave_ledger.sent_known, rx_passive)
         emitted = self._emitted.delta(node.down_emitted_energy)
         received = self._recv.delta(node.hold.received_energy)
         held = self._held.delta(node.hold.held_energy)

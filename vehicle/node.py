@@ -163,7 +163,7 @@ class VehicleNode:
             values = self.sampler.sample_block(self.fast)
         else:
             values, _, _, _ = self.loop.outputs()
-        frame = self.sender.frame(j, t, values)
+        frame = self.sender.frame(j, t, values, passive=self.passive)
         return [] if frame is None else [frame]
 
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
@@ -288,7 +288,7 @@ class VehicleNode:
     @property
     def down_emitted_energy(self) -> float:
         """Energy the downlink receivers emitted so far (one ledger, kept across live switches)."""
-        return self.rx.ledger.emitted
+        return self.rx.wave_ledger.emitted
 
     @property
     def sent_energy(self) -> float:

@@ -22,10 +22,10 @@ the receiver has seen ("known") and E_e the energy the receiver emitted:
   (zero, budget, playout); the naive baseline holds its last value without a
   budget.  K and E_e are the true cumulative ledger: a live mode switch hands the
   new receiver the old one's ledger (nothing is re-baselined), and a restarted
-  sender only opens a new segment of K (docs/theory.md §4.5).  If the naive
-  baseline left ``E_e > K`` behind, the first checked status says so (a real
-  violation, latched), and from then on the excess must not grow: the passive
-  receiver pays it back before it emits anything.
+  sender only opens a new segment of K (docs/theory.md §4.5); a leg of the naive
+  baseline is booked apart and leaves both untouched.  If a status ever shows
+  ``E_e > K`` when checking (re)starts, it says so (a real violation, latched), and
+  from then on the excess must not grow.
 * transport ``K <= E_s`` — K from the receiver's status, E_s from the
   sender's; K received at time r is compared with an E_s received at least
   ``lag_s`` later (E_s is non-decreasing, so this cannot fail spuriously

@@ -438,7 +438,7 @@ def passivity_panel(snap: Snapshot) -> Text:
     )
     rows.append(_monitor_row(snap))
     if any(v.excess for v in snap.ledgers.values()):
-        rows.append([[("", "")], [("* E_e > K left by the naive baseline, being paid back", "dim")]])
+        rows.append([[("", "")], [("* E_e > K when checking began: it must not grow", "dim")]])
     return _grid(rows, (9, 11, 11, 11, 11, 20))
 
 
