@@ -29,6 +29,7 @@ from wavehil.shared.samples import Direction
 
 from .compensator import WaveCompensator
 from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference
+from .shaper import ReferenceShaper, ShaperLimits, dc_compensation
 
 CHANNELS = 4
 #: Tags of the frames a ground station takes in.
@@ -78,6 +79,11 @@ class GroundNode:
         self.ticks = 0
         self.vehicle_seen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self.shaper = self._make_shaper()
+        self._last_tick = 0
+        self._dc_factor = dc_compensation(config.epsilon_b)
+        self._shaped_tick: int | None = None  # the next tick the shaper steps
+        self._shaped = (self.schedule.start, self.schedule.start)  # (x_s(t_j), mean over the period)
         self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
         self.rx: Receiver
         self._build_loop()
@@ -155,7 +161,13 @@ class GroundNode:
             else:
                 self.rejects.add("foreign_message")
         received = self.rx.tick(j)
-        if self.passive:
+        self._last_tick = j
+        if self.shaper is not None:
+            now, mean = self._shape(j)
+            # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6)
+            reference = self._dc_factor * (-np.sqrt(self.period_s) * mean if self.passive else now)
+            command = self.compensator.step(received, reference)
+        elif self.passive:
             command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
         else:
             command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
@@ -166,6 +178,39 @@ class GroundNode:
         if not self.vehicle_seen and j == self._silence_warning_tick:
             out.events.append("ground: no uplink from the vehicle after 3 s")
         return out
+
+    # ------------------------------------------------------------------ reference
+    def _make_shaper(self) -> ReferenceShaper | None:
+        cfg = self.config
+        if not cfg.shaper:
+            return None
+        limits = ShaperLimits(
+            cfg.shape_speed_h,
+            cfg.shape_accel_h,
+            cfg.shape_speed_v,
+            cfg.shape_accel_v,
+            cfg.shape_yaw_rate,
+            cfg.shape_yaw_accel,
+        )
+        return ReferenceShaper(limits, self.period_s, self.schedule.start)
+
+    def _shape(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """The shaped reference x_s(t_j) and its mean over [t_j, t_j+1), stepping the shaper through skipped ticks."""
+        assert self.shaper is not None
+        if self._shaped_tick is None:
+            self._shaped_tick = j  # the first tick this node runs (a shared epoch need not start at 0)
+        while self._shaped_tick <= j:
+            k = self._shaped_tick
+            self._shaped = self.shaper.step(self.schedule.value_at(k * self.period_s))
+            self._shaped_tick = k + 1
+        return self._shaped  # a repeated or earlier tick: the last reference again
+
+    @property
+    def reference(self) -> np.ndarray:
+        """The position/yaw reference the loop is commanded at the last tick: x_s(t_j), or x_d(t_j) unshaped."""
+        if self.shaper is None:
+            return self.schedule.value_at(max(self._last_tick, 0) * self.period_s)
+        return self._shaped[0]
 
     # ------------------------------------------------------------------ state
     @property

@@ -43,6 +43,17 @@ class ConfigError(ValueError):
     """A loop configuration value that cannot be flown; the message names the setting."""
 
 
+#: The reference shaper's limits: N/E speed [m/s] and acceleration [m/s²], D the same, yaw [rad/s, rad/s²].
+SHAPER_FIELDS = (
+    "shape_speed_h",
+    "shape_accel_h",
+    "shape_speed_v",
+    "shape_accel_v",
+    "shape_yaw_rate",
+    "shape_yaw_accel",
+)
+
+
 #: Receiver policies a user may pick; ``hold_last`` is the baseline's own, not an option.
 RECEIVER_CHOICES = [p.value for p in ReceiverPolicy if p.passive]
 
@@ -67,6 +78,14 @@ class LoopConfig:
     failsafe: FailsafeAction = FailsafeAction.HOLD
     failsafe_after_s: float = 2.0
     telemetry_hz: float = 50.0
+    # the ground station's reference shaper (docs/theory.md §2.5): per-axis speed/acceleration limits
+    shaper: bool = True
+    shape_speed_h: float = 1.5
+    shape_accel_h: float = 1.0
+    shape_speed_v: float = 1.0
+    shape_accel_v: float = 0.5
+    shape_yaw_rate: float = 0.5
+    shape_yaw_accel: float = 0.5
 
     def __post_init__(self) -> None:
         for name, enum_cls in (
@@ -103,12 +122,26 @@ class LoopConfig:
             object.__setattr__(self, "epsilon", float(self.epsilon))
         if not isinstance(self.anti_aliasing, bool):
             raise ConfigError(f"anti_aliasing must be true or false, got {self.anti_aliasing!r}")
+        self._check_shaper()
         ratio = self.period_s / self.step_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
                 f"network period T_N={self.period_s * 1e3:g} ms must be a positive whole multiple "
                 f"of the vehicle step h={self.step_s * 1e3:g} ms"
             )
+
+    def _check_shaper(self) -> None:
+        if not isinstance(self.shaper, bool):
+            raise ConfigError(f"shaper must be true or false, got {self.shaper!r}")
+        for name in SHAPER_FIELDS:
+            value = getattr(self, name)
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise ConfigError(f"{name} must be finite and > 0, got {value!r}")
+            object.__setattr__(self, name, float(value))
 
     # ------------------------------------------------------------------ derived
     @property
@@ -270,6 +303,42 @@ FLAGS: tuple[Flag, ...] = (
         "telemetry rate of the processes [Hz]",
         "HZ",
     ),
+    Flag(
+        "shape_speed_h",
+        "--shape-speed-h",
+        bounded_float(0, 100, lo_open=True),
+        "shaper: N and E speed limit [m/s]",
+        "MPS",
+    ),
+    Flag(
+        "shape_accel_h",
+        "--shape-accel-h",
+        bounded_float(0, 100, lo_open=True),
+        "shaper: N and E acceleration limit [m/s²]",
+        "MPS2",
+    ),
+    Flag("shape_speed_v", "--shape-speed-v", bounded_float(0, 100, lo_open=True), "shaper: D speed limit [m/s]", "MPS"),
+    Flag(
+        "shape_accel_v",
+        "--shape-accel-v",
+        bounded_float(0, 100, lo_open=True),
+        "shaper: D acceleration limit [m/s²]",
+        "MPS2",
+    ),
+    Flag(
+        "shape_yaw_rate",
+        "--shape-yaw-rate",
+        bounded_float(0, 100, lo_open=True),
+        "shaper: yaw rate limit [rad/s]",
+        "RPS",
+    ),
+    Flag(
+        "shape_yaw_accel",
+        "--shape-yaw-accel",
+        bounded_float(0, 100, lo_open=True),
+        "shaper: yaw acceleration limit [rad/s²]",
+        "RPS2",
+    ),
 )
 
 
@@ -305,6 +374,13 @@ def add_loop_config_flags(parser: Any, config_file: bool = True) -> None:
         default=argparse.SUPPRESS,
         help="sample without the passive anti-aliasing filter",
     )
+    parser.add_argument(
+        "--no-shaper",
+        dest="loop_shaper",
+        action="store_false",
+        default=argparse.SUPPRESS,
+        help="command the setpoints unshaped (steps as given; big steps saturate the command filters)",
+    )
     if config_file:
         parser.add_argument(
             "--loop-config",
@@ -323,6 +399,8 @@ def loop_flag_changes(args: Any) -> dict[str, Any]:
             changes[flag.field] = value * flag.scale if flag.scale != 1.0 else value
     if hasattr(args, "loop_anti_aliasing"):
         changes["anti_aliasing"] = bool(args.loop_anti_aliasing)
+    if hasattr(args, "loop_shaper"):
+        changes["shaper"] = bool(args.loop_shaper)
     return changes
 
 
@@ -344,4 +422,6 @@ def flag_for(field: str) -> str:
             return flag.flag
     if field == "anti_aliasing":
         return "--no-anti-aliasing"
+    if field == "shaper":
+        return "--no-shaper"
     raise KeyError(field)

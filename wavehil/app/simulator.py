@@ -406,7 +406,8 @@ class Simulation:
             # telemetry at t_j
             position = self.vehicle.z[0:3]
             setpoint = self.schedule.value_at(t)
-            err = float(np.linalg.norm(position - setpoint[:3]))
+            # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
+            err = float(np.linalg.norm(position - ground.reference[:3]))
             errors.append(err)
             if j % tel_every == 0:
                 rows.append(self._row(t, setpoint, err))

@@ -1,0 +1,209 @@
+"""The reference shaper: the reference x_s(t) the ground station actually commands (docs/theory.md §2.5).
+
+A setpoint schedule x_d(t) is piecewise constant: a 50 m step asks the loop for a jump that the
+vehicle's command filters S^M (level 1: ±2 m/s horizontally, ±1.5 m/s vertically) cannot follow,
+and a saturated filter winds the backstepping states ξ up.  The shaper turns x_d into a reference
+that moves at most ``speed`` and accelerates at most ``accel`` per axis (N, E, D [m], yaw [rad]):
+per network period it takes the target x_d(t_j) and plans the time-optimal trapezoidal profile
+from its own state (position, velocity) at t_j to rest at the target; the reference over
+[t_j, t_j+1) is that profile.  Within a period the acceleration is piecewise constant, so the
+reference is piecewise quadratic and both its value at the grid points and its integral over each
+period are computed in closed form: the IPES reference r_c(j) = −(1/√T_N)∫_{t_j}^{t_j+1} x_s dt of
+the passive loop is exact, and a held target is reached exactly (position = target, velocity 0) at
+the end of its profile, never approached asymptotically.
+
+It is causal (x_d at t_j only), deterministic, and outside the passive loop: it only changes the
+external input r_c of the loop, so every passivity argument is untouched.  Pure module: no I/O,
+no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["ShaperLimits", "ReferenceShaper", "VEHICLE_DC_GAIN", "dc_compensation", "plan_axis"]
+
+AXES = 4
+
+#: P0, the vehicle's DC gain ū → v̄ per axis (N, E, D, ψ) with the default backstepping gains
+#: (docs/theory.md §2.5; tests/test_shaper.py recomputes it from the vehicle's parameters).
+VEHICLE_DC_GAIN = (0.94747680187168, 0.94747680187168, 0.7727272727272727, 0.9998401278976817)
+
+
+def dc_compensation(epsilon_b: float, dc_gain: tuple[float, ...] = VEHICLE_DC_GAIN) -> NDArray[np.float64]:
+    """Per-axis factor (1 + P0·k_c)/(P0·k_c) = 1 + ε_b/P0 that undoes the loop's steady-state gain.
+
+    With the compensator's DC gain k_c = 1/ε_b the loop settles at v̄ = P0·k_c/(1 + P0·k_c)·x_d
+    (docs/theory.md §1.6): 99.79 % of a north setpoint, 10 cm short at 50 m.  Commanding the
+    reference times this factor makes the held setpoint exact; it scales the external input only.
+    """
+    if not (math.isfinite(epsilon_b) and epsilon_b > 0):
+        raise ValueError(f"epsilon_b must be finite and > 0, got {epsilon_b!r}")
+    return 1.0 + epsilon_b / np.asarray(dc_gain, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ShaperLimits:
+    """Speed and acceleration limits of the shaped reference, per axis.
+
+    The defaults keep this airframe's level-1 command filters (±2 m/s N/E, ±1.5 m/s D, tilt
+    0.35 rad) out of saturation with margin for the tracking transient: 1.5 m/s and 1 m/s²
+    horizontally (a tilt of about 0.1 rad), 1 m/s and 0.5 m/s² vertically, 0.5 rad/s and
+    0.5 rad/s² in yaw.  ``math.inf`` for a speed or acceleration disables that limit.
+    """
+
+    horizontal_speed: float = 1.5  # m/s, N and E each
+    horizontal_accel: float = 1.0  # m/s²
+    vertical_speed: float = 1.0  # m/s, D
+    vertical_accel: float = 0.5  # m/s²
+    yaw_rate: float = 0.5  # rad/s
+    yaw_accel: float = 0.5  # rad/s²
+
+    def __post_init__(self) -> None:
+        for name in (
+            "horizontal_speed",
+            "horizontal_accel",
+            "vertical_speed",
+            "vertical_accel",
+            "yaw_rate",
+            "yaw_accel",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
+                raise ValueError(f"shaper {name} must be a number > 0 (inf: no limit), got {value!r}")
+            object.__setattr__(self, name, float(value))
+
+    @property
+    def speeds(self) -> tuple[float, float, float, float]:
+        return (self.horizontal_speed, self.horizontal_speed, self.vertical_speed, self.yaw_rate)
+
+    @property
+    def accels(self) -> tuple[float, float, float, float]:
+        return (self.horizontal_accel, self.horizontal_accel, self.vertical_accel, self.yaw_accel)
+
+    @property
+    def unlimited(self) -> bool:
+        """No limit at all: the shaper passes x_d through."""
+        return all(math.isinf(x) for x in self.speeds + self.accels)
+
+
+# A segment of constant acceleration: (duration [s], acceleration).
+Segment = tuple[float, float]
+
+
+def plan_axis(position: float, velocity: float, target: float, speed: float, accel: float) -> list[Segment]:
+    """The time-optimal profile from (position, velocity) to rest at ``target`` with |v| ≤ speed, |a| ≤ accel.
+
+    Returns the segments of constant acceleration (at most three: towards the peak speed,
+    cruise, brake); after the last one the state is (target, 0).  ``speed`` and ``accel`` must be
+    finite and > 0; a velocity above ``speed`` is first brought down to it.
+    """
+    d = target - position
+    stop = velocity * abs(velocity) / (2.0 * accel)  # signed stopping distance at full braking
+    rest = d - stop
+    if rest == 0.0 and velocity == 0.0:
+        return []
+    s = 1.0 if (rest > 0.0 or (rest == 0.0 and velocity > 0.0)) else -1.0
+    # peak speed along s without cruise: accelerate from v0 to s·vp, brake from s·vp to 0
+    vp_sq = accel * s * d + 0.5 * velocity * velocity
+    vp = math.sqrt(max(vp_sq, 0.0))
+    cruise = 0.0
+    if vp > speed:
+        vp = speed
+        first = (vp * vp - velocity * velocity) / (2.0 * accel * (1.0 if s * velocity <= vp else -1.0))
+        brake = vp * vp / (2.0 * accel)
+        cruise = max((s * d - first - brake) / vp, 0.0)
+    dv = s * vp - velocity
+    a1 = accel if dv > 0 else -accel
+    segments: list[Segment] = []
+    if dv != 0.0:
+        segments.append((abs(dv) / accel, a1))
+    if cruise > 0.0:
+        segments.append((cruise, 0.0))
+    if vp > 0.0:
+        segments.append((vp / accel, -s * accel))
+    return segments
+
+
+def _advance(
+    position: float, velocity: float, segments: list[Segment], duration: float
+) -> tuple[float, float, float, bool]:
+    """(position, velocity, ∫ position dt, finished) after ``duration`` s along ``segments``."""
+    p, v, area, left = position, velocity, 0.0, duration
+    for length, a in segments:
+        tau = min(length, left)
+        area += p * tau + 0.5 * v * tau * tau + a * tau**3 / 6.0
+        p += v * tau + 0.5 * a * tau * tau
+        v += a * tau
+        left -= tau
+        if left <= 0.0 and tau < length:
+            return p, v, area, False
+    return p, v, area, True
+
+
+class ReferenceShaper:
+    """Causal, deterministic speed/acceleration limiter of a setpoint, on the network grid t_j = j·T_N.
+
+    Parameters
+    ----------
+    limits : ShaperLimits
+    period_s : float
+        T_N [s].
+    start : array_like, shape (4,)
+        The reference at t_0, at rest (the vehicle's initial hover point).
+
+    :meth:`step` (once per tick, in order) takes the target x_d(t_j) and returns the reference at
+    t_j and its mean over [t_j, t_j+1); the internal state then holds the reference at t_j+1.
+    """
+
+    def __init__(self, limits: ShaperLimits, period_s: float, start: ArrayLike) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"period_s must be finite and > 0, got {period_s!r}")
+        self.limits = limits
+        self.period_s = float(period_s)
+        self.position = np.array(start, dtype=np.float64).reshape(AXES)
+        self.velocity = np.zeros(AXES)
+        self._speeds = limits.speeds
+        self._accels = limits.accels
+
+    @property
+    def moving(self) -> bool:
+        return bool(np.any(self.velocity != 0.0))
+
+    def step(self, target: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(reference at t_j, mean reference over [t_j, t_j+1)) for the target x_d(t_j); advances one period."""
+        goal = np.asarray(target, dtype=np.float64).reshape(AXES)
+        now = self.position.copy()
+        mean = np.empty(AXES)
+        T = self.period_s
+        for i in range(AXES):
+            speed, accel = self._speeds[i], self._accels[i]
+            p, v, g = float(self.position[i]), float(self.velocity[i]), float(goal[i])
+            if math.isinf(speed) and math.isinf(accel):
+                mean[i] = g  # no shaping: x_d held over the period
+                self.position[i], self.velocity[i] = g, 0.0
+                continue
+            if math.isinf(accel):  # pure rate limit: velocity jumps
+                move = max(-speed * T, min(speed * T, g - p))
+                end = p + move
+                mean[i] = 0.5 * (p + end) if abs(move) == speed * T else _rate_limited_mean(p, g, speed, T)
+                self.position[i], self.velocity[i] = end, (0.0 if end == g else math.copysign(speed, move))
+                continue
+            segments = plan_axis(p, v, g, speed if math.isfinite(speed) else math.inf, accel)
+            p1, v1, area, done = _advance(p, v, segments, T)
+            if done:  # at rest on the target within this period: exactly there
+                p1, v1 = g, 0.0
+                area += g * (T - sum(length for length, _ in segments))
+            mean[i] = area / T
+            self.position[i], self.velocity[i] = p1, v1
+        return now, mean
+
+
+def _rate_limited_mean(p: float, g: float, speed: float, T: float) -> float:
+    """Mean over one period of a reference moving at ``speed`` from p until it reaches g (within the period)."""
+    tau = abs(g - p) / speed
+    return (p * tau + 0.5 * (g - p) * tau + g * (T - tau)) / T

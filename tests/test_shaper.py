@@ -1,0 +1,140 @@
+"""The reference shaper (groundstation/shaper.py) and the big steps it makes flyable (issue #13 part 1).
+
+Virtual-time runs through the simulator API: each is a few seconds of wall time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from wavehil.groundstation.shaper import VEHICLE_DC_GAIN, ReferenceShaper, ShaperLimits, dc_compensation, plan_axis
+from wavehil.shared.config import ConfigError, LoopConfig
+from wavehil.vehicle.params import VehicleConfig
+
+T = 0.02
+LIMITS = ShaperLimits()
+
+
+def _run_shaper(limits: ShaperLimits, period: float, target, steps: int, start=(0.0, 0.0, 0.0, 0.0)):
+    shaper = ReferenceShaper(limits, period, start)
+    now, mean, vel = [], [], []
+    for _ in range(steps):
+        p, m = shaper.step(target)
+        now.append(p)
+        mean.append(m)
+        vel.append(shaper.velocity.copy())
+    return np.array(now), np.array(mean), np.array(vel)
+
+
+@pytest.mark.parametrize(
+    "target",
+    [(50.0, 0.0, 0.0, 0.0), (-30.0, 40.0, -10.0, 3.1), (0.3, -0.01, 2.0, -0.2), (1e-9, 0.0, 0.0, 0.0)],
+)
+def test_limits_hold_and_the_target_is_reached_exactly(target):
+    now, _, vel = _run_shaper(LIMITS, T, target, 4000)
+    speeds = np.array(LIMITS.speeds)
+    accels = np.array(LIMITS.accels)
+    # 1e-12: rounding of sums of a few hundred terms of size ≤ 50
+    assert np.all(np.abs(vel) <= speeds + 1e-12)
+    assert np.all(np.abs(np.diff(vel, axis=0)) <= accels * T + 1e-12)
+    # exactly at rest on the target, not asymptotically near it
+    assert tuple(now[-1]) == tuple(target)
+    assert np.all(vel[-1] == 0.0)
+    # no overshoot: each axis moves monotonically towards its target from rest
+    for i in range(4):
+        path = now[:, i] * math.copysign(1.0, target[i] or 1.0)
+        assert np.all(np.diff(path) >= -1e-12)
+
+
+def test_travel_time_is_the_time_optimal_one():
+    """50 m at 1.5 m/s and 1 m/s²: 1.5 s accelerating, 1.5 s braking, 50/1.5 − 1.5 s cruising."""
+    now, _, _ = _run_shaper(LIMITS, T, (50.0, 0.0, 0.0, 0.0), 3000)
+    arrival = np.argmax(now[:, 0] == 50.0) * T
+    expected = 50.0 / 1.5 + 1.5
+    assert abs(arrival - expected) <= T  # reached within the period the profile ends in
+
+
+def test_grid_exactness_a_finer_grid_gives_the_same_reference():
+    """The reference is one piecewise-quadratic function of time: sampled every T or every T/10, its
+    values at the common grid points and its period means agree (to rounding, 1e-9 m)."""
+    target = (12.0, -7.0, -4.0, 1.0)
+    coarse_now, coarse_mean, _ = _run_shaper(LIMITS, T, target, 1000)
+    fine_now, fine_mean, _ = _run_shaper(LIMITS, T / 10, target, 10000)
+    np.testing.assert_allclose(coarse_now, fine_now[::10], atol=1e-9)
+    np.testing.assert_allclose(coarse_mean, fine_mean.reshape(1000, 10, 4).mean(axis=1), atol=1e-9)
+
+
+def test_mean_is_the_integral_of_the_profile():
+    """Mean over a period from the closed form against a 2000-point midpoint rule (error ~1e-9)."""
+    shaper = ReferenceShaper(LIMITS, 1.0, (0.0, 0.0, 0.0, 0.0))
+    shaper.step((10.0, 0.0, 0.0, 0.0))
+    p0, v0 = float(shaper.position[0]), float(shaper.velocity[0])
+    segments = plan_axis(p0, v0, 10.0, LIMITS.horizontal_speed, LIMITS.horizontal_accel)
+    _, mean = shaper.step((10.0, 0.0, 0.0, 0.0))
+    ts = (np.arange(2000) + 0.5) / 2000
+
+    def position(t):
+        p, v, left = p0, v0, t
+        for length, a in segments:
+            tau = min(length, left)
+            p, v, left = p + v * tau + 0.5 * a * tau * tau, v + a * tau, left - tau
+        return p
+
+    assert abs(mean[0] - np.mean([position(t) for t in ts])) < 1e-6
+
+
+def test_live_retarget_mid_flight_brakes_and_turns_back_within_the_limits():
+    shaper = ReferenceShaper(LIMITS, T, (0.0, 0.0, 0.0, 0.0))
+    for _ in range(300):
+        shaper.step((50.0, 0.0, 0.0, 0.0))
+    assert shaper.velocity[0] == pytest.approx(1.5)
+    previous = shaper.velocity.copy()
+    for _ in range(3000):
+        shaper.step((0.0, 0.0, 0.0, 0.0))
+        assert abs(shaper.velocity[0] - previous[0]) <= LIMITS.horizontal_accel * T + 1e-12
+        previous = shaper.velocity.copy()
+    assert shaper.position[0] == 0.0 and shaper.velocity[0] == 0.0
+
+
+def test_unlimited_limits_pass_the_setpoint_through():
+    inf = math.inf
+    now, mean, _ = _run_shaper(ShaperLimits(inf, inf, inf, inf, inf, inf), T, (5.0, 1.0, -2.0, 0.5), 3)
+    np.testing.assert_array_equal(mean[0], (5.0, 1.0, -2.0, 0.5))
+    np.testing.assert_array_equal(now[1], (5.0, 1.0, -2.0, 0.5))
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), True, "2"])
+def test_bad_limits_are_refused_with_a_message(bad):
+    with pytest.raises(ValueError, match="horizontal_speed"):
+        ShaperLimits(horizontal_speed=bad)
+    with pytest.raises(ConfigError, match="shape_speed_h"):
+        LoopConfig(shape_speed_h=bad)
+
+
+def test_loop_config_shaper_flags_round_trip():
+    cfg = LoopConfig(shape_speed_h=2.0, shaper=False)
+    assert LoopConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match="shaper"):
+        LoopConfig(shaper="yes")
+
+
+def test_dc_gain_constants_are_the_vehicles():
+    """P0 per axis from the continued fraction of the default gains (docs/theory.md §2.5), to 1e-12."""
+
+    def chain_gain(gains, couplings):
+        acc = gains[-1]
+        for k, g in zip(reversed(gains[:-1]), reversed(couplings), strict=True):
+            acc = k + g * g / acc
+        return 1.0 / acc
+
+    cfg = VehicleConfig()
+    quad = cfg.quad
+    ixx, _, izz = quad.inertia_kgm2
+    p0_ne = chain_gain(cfg.gains.chain1, [1.0, quad.gravity, 1.0, 1 / ixx])
+    p0_d = chain_gain(cfg.gains.chain2, [1.0, 1 / quad.mass_kg])
+    p0_psi = chain_gain(cfg.gains.chain3, [1.0, 1 / izz])
+    np.testing.assert_allclose(VEHICLE_DC_GAIN, (p0_ne, p0_ne, p0_d, p0_psi), rtol=1e-12)
+    np.testing.assert_allclose(dc_compensation(0.002), 1 + 0.002 / np.array(VEHICLE_DC_GAIN), rtol=1e-15)
