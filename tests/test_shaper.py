@@ -10,7 +10,9 @@ import math
 import numpy as np
 import pytest
 
+from wavehil.app.simulator import SimConfig, simulate
 from wavehil.groundstation.shaper import VEHICLE_DC_GAIN, ReferenceShaper, ShaperLimits, dc_compensation, plan_axis
+from wavehil.netem.model import LinkProfile
 from wavehil.shared.config import ConfigError, LoopConfig
 from wavehil.vehicle.params import VehicleConfig
 
@@ -138,3 +140,51 @@ def test_dc_gain_constants_are_the_vehicles():
     p0_psi = chain_gain(cfg.gains.chain3, [1.0, 1 / izz])
     np.testing.assert_allclose(VEHICLE_DC_GAIN, (p0_ne, p0_ne, p0_d, p0_psi), rtol=1e-12)
     np.testing.assert_allclose(dc_compensation(0.002), 1 + 0.002 / np.array(VEHICLE_DC_GAIN), rtol=1e-15)
+
+
+# ---------------------------------------------------------------------- closed loop, virtual time
+def _fly(setpoint, duration, **link):
+    profile = LinkProfile(**link)
+    return simulate(SimConfig(duration_s=duration, setpoints=((1.0, setpoint),), up=profile, down=profile)).summary
+
+
+@pytest.mark.parametrize(
+    ("setpoint", "duration"),
+    [((50.0, 0.0, 0.0, 0.0), 90.0), ((0.0, 0.0, -20.0, 0.0), 60.0), ((-30.0, 40.0, -10.0, 3.1), 120.0)],
+)
+def test_big_steps_on_a_perfect_link_are_reached(setpoint, duration):
+    """Acceptance: stable, final error < 5 cm, final yaw error < 0.02 rad (the issue's bounds)."""
+    s = _fly(setpoint, duration)
+    print(setpoint, s["verdict"], s["final_error_m"], s["final_yaw_error_rad"], s["max_error_m"])
+    assert s["stable"] and s["verdict"].startswith("ok")
+    assert s["final_error_m"] < 0.05
+    assert abs(s["final_yaw_error_rad"]) < 0.02
+    assert s["rotor_saturated_steps"] == 0
+
+
+@pytest.mark.parametrize("setpoint", [(4.0, 0.0, 0.0, 0.0), (0.0, 0.0, -10.0, 0.0), (0.0, 0.0, -5.0, 0.0)])
+def test_the_steps_that_flew_away_now_reach_the_setpoint(setpoint):
+    """Before: 4 m north flew away (25 m off at 10 s), 10 m up flew away, 5 m up stalled 4.1 m short."""
+    s = _fly(setpoint, 20.0)
+    print(setpoint, s["verdict"], s["final_error_m"])
+    assert s["verdict"].startswith("ok")
+    assert s["final_error_m"] < 0.05
+
+
+def test_the_verdict_measures_from_the_shaped_reference():
+    """A 50 m step is no fly-away at t = 1 s: 5 s into it the vehicle is where the reference is."""
+    s = _fly((50.0, 0.0, 0.0, 0.0), 5.0)
+    print(s["verdict"], s["max_error_m"], s["final_position_ned"])
+    assert s["verdict"].startswith("ok") and s["simulated_s"] == pytest.approx(5.0)
+    assert s["max_error_m"] < 0.5  # tracking error from the shaped reference, not 50 m from the target
+    assert 2.0 < s["final_position_ned"][0] < 6.0  # on its way: 1.5 m/s after 1.5 s of acceleration
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known: under 20 % loss the wave signals' errors scale with |v̄| (tens of m): tilt beyond 1.2 rad",
+)
+def test_big_step_under_delay_and_loss():
+    s = _fly((20.0, 10.0, -5.0, 0.0), 90.0, delay_ms=500.0, loss=0.2)
+    print(s["verdict"], s["final_error_m"])
+    assert s["verdict"].startswith("ok") and s["final_error_m"] < 0.10

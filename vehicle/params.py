@@ -146,14 +146,19 @@ def default_filters(quad: QuadrotorParams) -> tuple[tuple[FilterParams, ...], ..
     gamma_z = 0.8 * quad.yaw_moment_m * 2.0 * min(hover_rotor, quad.thrust_max_n - hover_rotor)
     thrust_hi = min(2.2 * mg, 0.95 * 4 * quad.thrust_max_n)
     z = 0.9
+    # The references of the upper levels are not the physical velocity and attitude: hovering at
+    # v̄ = p they hold offsets linear in p (about 0.055 (m/s)/m in v_N, v_E, 0.09 rad/m in φ, θ and
+    # 0.29 (m/s)/m in v_D with the default gains, docs/theory.md §2.6).  Their S^M bounds cover those
+    # offsets over the geofence (50 m, 30 m up) plus the physical range, so a held far setpoint
+    # never saturates them; the reference shaper keeps the physical velocity and tilt small.
     chain1 = (
-        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2)),  # v_N, v_E  [m/s]
-        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2)),  # φ, θ      [rad]
+        FilterParams(25.0, z, _sym(6.0, 2), _sym(5.0, 2)),  # v_N, v_E  [m/s]
+        FilterParams(30.0, z, _sym(6.0, 2), _sym(3.0, 2)),  # φ, θ      [rad]
         FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),  # p, q      [rad/s]
         FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),  # γ_x, γ_y  [N m]
     )
     chain2 = (
-        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1)),  # v_D       [m/s]
+        FilterParams(25.0, z, _sym(12.0, 1), _sym(4.0, 1)),  # v_D       [m/s]
         FilterParams(40.0, z, ((0.4 * mg, thrust_hi),), _sym(30.0, 1)),  # T [N]
     )
     chain3 = (
