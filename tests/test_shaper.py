@@ -188,3 +188,37 @@ def test_big_step_under_delay_and_loss():
     s = _fly((20.0, 10.0, -5.0, 0.0), 90.0, delay_ms=500.0, loss=0.2)
     print(s["verdict"], s["final_error_m"])
     assert s["verdict"].startswith("ok") and s["final_error_m"] < 0.10
+
+
+def _fixed_bound_filters():
+    from dataclasses import replace
+
+    from wavehil.vehicle.params import default_filters
+
+    return tuple(tuple(replace(f, growth=None) for f in chain) for chain in default_filters(VehicleConfig().quad))
+
+
+def test_without_growing_bounds_a_far_setpoint_saturates_at_rest_and_flies_away():
+    """Negative control for docs/theory.md §2.6: shaped, but with the old fixed S^M bounds, 50 m north
+    still flies away (the attitude reference's offset at rest exceeds 0.35 rad beyond ~3.9 m)."""
+    vehicle = VehicleConfig(filters=_fixed_bound_filters())
+    s = simulate(SimConfig(duration_s=60.0, setpoints=((1.0, (50.0, 0.0, 0.0, 0.0)),), vehicle=vehicle)).summary
+    print(s["verdict"], s["max_error_m"])
+    assert not s["verdict"].startswith("ok")
+
+
+def test_growth_coefficients_are_validated_and_packed():
+    from wavehil.vehicle.params import FilterParams
+    from wavehil.vehicle.quadrotor import quadrotor_system
+
+    with pytest.raises(ValueError, match="growth"):
+        FilterParams(25.0, 0.9, ((-1.0, 1.0),), ((-1.0, 1.0),), growth=(-0.1,))
+    with pytest.raises(ValueError, match="growth"):
+        FilterParams(25.0, 0.9, ((-1.0, 1.0),), ((-1.0, 1.0),), growth=(0.1, 0.1))
+    grown = quadrotor_system(VehicleConfig()).layout
+    fixed = quadrotor_system(VehicleConfig(filters=_fixed_bound_filters())).layout
+    n = fixed.mag_lo.shape[0]
+    # without growth the layout is as before; with it, the coefficients follow the upper bounds
+    assert fixed.mag_hi.shape == (n,) and grown.mag_hi.shape == (2 * n,)
+    np.testing.assert_array_equal(grown.mag_hi[:n], fixed.mag_hi)
+    assert grown.mag_hi[n] == pytest.approx(0.077)

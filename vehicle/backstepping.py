@@ -187,6 +187,7 @@ class ChainSystem:
         fb: list[float] = []
         mlo: list[float] = []
         mhi: list[float] = []
+        growth: list[float] = []
         rlo: list[float] = []
         rhi: list[float] = []
         xo = go = ko = qo = ao = ubo = uo = limo = 0
@@ -218,6 +219,7 @@ class ChainSystem:
                     fb.append(flt.omega_n / (2 * flt.zeta))
                     mlo.extend(lo for lo, _ in flt.magnitude)
                     mhi.extend(hi for _, hi in flt.magnitude)
+                    growth.extend(flt.growth if flt.growth is not None else (0.0,) * flt.width)
                     rlo.extend(lo for lo, _ in flt.rate)
                     rhi.extend(hi for _, hi in flt.rate)
                 rows.append(row)
@@ -243,7 +245,8 @@ class ChainSystem:
             filter_a=np.array(fa),
             filter_b=np.array(fb),
             mag_lo=np.array(mlo, dtype=np.float64),
-            mag_hi=np.array(mhi, dtype=np.float64),
+            # the upper bounds, then (when any is non-zero) the bounds' growth with |v_(j,1)| (§2.6)
+            mag_hi=np.array(mhi + (growth if any(growth) else []), dtype=np.float64),
             rate_lo=np.array(rlo, dtype=np.float64),
             rate_hi=np.array(rhi, dtype=np.float64),
             n_state=xo,
@@ -511,10 +514,20 @@ def controller_eval(
         ao = table[l, AO]
         a = fa[l]
         b = fb[l]
+        widen = _magnitude_widening(v, table, l) if mhi.shape[0] > mlo.shape[0] else 0.0
         for k in range(wn):
+            grow = widen * mhi[mlo.shape[0] + lo + k] if widen > 0.0 else 0.0
             dcs[qo + k] = cs[qo + wn + k]
             dcs[qo + wn + k] = command_filter_accel(
-                cs[qo + k], cs[qo + wn + k], alpha[ao + k], a, b, mlo[lo + k], mhi[lo + k], rlo[lo + k], rhi[lo + k]
+                cs[qo + k],
+                cs[qo + wn + k],
+                alpha[ao + k],
+                a,
+                b,
+                mlo[lo + k] - grow,
+                mhi[lo + k] + grow,
+                rlo[lo + k],
+                rhi[lo + k],
             )
         # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
         nxt_last = table[l + 1, LAST] == 1
@@ -532,6 +545,20 @@ def controller_eval(
                 acc -= kmat[ko + r * w + c] * cs[xio + c]
             dcs[xio + r] = acc
     return status
+
+
+@njit(cache=True, error_model="numpy")
+def _magnitude_widening(v: F64, table: I64, level: int) -> float:
+    """|v_(j,1)| of the chain that ``level`` belongs to: the S^M bounds grow by this times their
+    growth coefficients, covering the references' steady-state offsets (docs/theory.md §2.6)."""
+    first = level
+    while table[first, FIRST] != 1:
+        first -= 1
+    xo = table[first, XO]
+    acc = 0.0
+    for r in range(table[first, W]):
+        acc += v[xo + r] * v[xo + r]
+    return float(np.sqrt(acc))
 
 
 @njit(cache=True, error_model="numpy")

@@ -104,12 +104,16 @@ class FilterParams:
         S^M limits on the filtered reference x_(j,i+1),c.
     rate : tuple of (lo, hi) per component
         S^R limits on the rate command, hence on ẋ_(j,i+1),c.
+    growth : tuple of float per component, optional
+        The S^M bounds widen by growth·|v_(j,1)| (each side): room for the steady-state offset the
+        reference holds far from the origin (docs/theory.md §2.6).  None: fixed bounds.
     """
 
     omega_n: float
     zeta: float
     magnitude: tuple[tuple[float, float], ...]
     rate: tuple[tuple[float, float], ...]
+    growth: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         _finite_positive("omega_n", self.omega_n)
@@ -121,6 +125,12 @@ class FilterParams:
             for lo, hi in pairs:
                 if not (lo < hi) or math.isnan(lo) or math.isnan(hi):
                     raise ValueError(f"{kind} limit needs lo < hi, got ({lo}, {hi})")
+        if self.growth is not None:
+            if len(self.growth) != len(self.magnitude):
+                raise ValueError("growth needs one coefficient per component")
+            for c in self.growth:
+                if not (math.isfinite(c) and c >= 0):
+                    raise ValueError(f"growth coefficients must be finite and >= 0, got {c!r}")
 
     @property
     def width(self) -> int:
@@ -148,17 +158,17 @@ def default_filters(quad: QuadrotorParams) -> tuple[tuple[FilterParams, ...], ..
     z = 0.9
     # The references of the upper levels are not the physical velocity and attitude: hovering at
     # v̄ = p they hold offsets linear in p (about 0.055 (m/s)/m in v_N, v_E, 0.09 rad/m in φ, θ and
-    # 0.29 (m/s)/m in v_D with the default gains, docs/theory.md §2.6).  Their S^M bounds cover those
-    # offsets over the geofence (50 m, 30 m up) plus the physical range, so a held far setpoint
-    # never saturates them; the reference shaper keeps the physical velocity and tilt small.
+    # 0.29 (m/s)/m in v_D with the default gains, docs/theory.md §2.6).  Their S^M bounds grow with
+    # |v_(j,1)| by 1.4 times that, so a held far setpoint never saturates them while near the
+    # origin they stay the physical bounds; the reference shaper keeps the transients inside.
     chain1 = (
-        FilterParams(25.0, z, _sym(6.0, 2), _sym(5.0, 2)),  # v_N, v_E  [m/s]
-        FilterParams(30.0, z, _sym(6.0, 2), _sym(3.0, 2)),  # φ, θ      [rad]
+        FilterParams(25.0, z, _sym(2.0, 2), _sym(5.0, 2), growth=(0.077, 0.077)),  # v_N, v_E  [m/s]
+        FilterParams(30.0, z, _sym(0.35, 2), _sym(3.0, 2), growth=(0.126, 0.126)),  # φ, θ      [rad]
         FilterParams(40.0, z, _sym(3.0, 2), _sym(40.0, 2)),  # p, q      [rad/s]
         FilterParams(60.0, z, _sym(gamma_xy, 2), _sym(5.0, 2)),  # γ_x, γ_y  [N m]
     )
     chain2 = (
-        FilterParams(25.0, z, _sym(12.0, 1), _sym(4.0, 1)),  # v_D       [m/s]
+        FilterParams(25.0, z, _sym(1.5, 1), _sym(4.0, 1), growth=(0.41,)),  # v_D       [m/s]
         FilterParams(40.0, z, ((0.4 * mg, thrust_hi),), _sym(30.0, 1)),  # T [N]
     )
     chain3 = (
