@@ -134,6 +134,22 @@ class GroundProcess:
                 playout_d=self.config.playout_ticks if g.rx.policy is ReceiverPolicy.PLAYOUT else 0,
             )
         )
+        self.pub_status.put(self._reference_message(t))
+
+    def _reference_message(self, t: float) -> bytes:
+        """POSITION_TARGET_LOCAL_NED: the (shaped) reference the loop is commanded, which the verdict measures from."""
+        n, e, d, yaw = (float(x) for x in self.ground.reference)
+        frame: bytes = self.ep.build(
+            "POSITION_TARGET_LOCAL_NED",
+            time_boot_ms=int(max(t, 0) * 1e3) & 0xFFFFFFFF,
+            coordinate_frame=1,  # MAV_FRAME_LOCAL_NED
+            type_mask=0b0000101111111000,  # position and yaw only
+            x=n,
+            y=e,
+            z=d,
+            yaw=yaw,
+        )
+        return frame
 
     def run(self, stop: StopFlag, duration_s: float | None) -> None:
         try:

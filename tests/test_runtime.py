@@ -68,6 +68,18 @@ def test_acceptance_200ms_10pct_loss(tmp_path):
         assert s["packets"][d]["dropped"] > 0
 
 
+def test_a_20m_step_is_reached_through_the_shaper(tmp_path):
+    """Issue #13: a 20 m step on a perfect link, real processes (the shaper takes 14.8 s to move it)."""
+    base = free_base_port()
+    s, proc = run_up(tmp_path, base, "--duration", "30", "--setpoint", "1:20,0,0,0", timeout=240)
+    print(s["verdict"], s["final_error_m"], s["max_error_m"], s.get("final_position_ned"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert s["stable"], s["verdict"]  # measured from the shaped reference: no fly-away at t = 1 s
+    assert s["final_error_m"] < 0.05  # 14 s to settle after the profile ends at 16.8 s
+    # from the shaped reference: 0.31 m on a quiet machine, 1.03 m seen under heavy load (tick lateness)
+    assert s["max_error_m"] < 2.0
+
+
 def test_naive_baseline_500ms_diverges_and_is_reported(tmp_path):
     base = free_base_port()
     s, proc = run_up(

@@ -29,6 +29,7 @@ class Recorder:
         self.stats = {0: None, 1: None}
         self.events: list[str] = []
         self.setpoint = np.zeros(4)
+        self.reference: np.ndarray | None = None  # the ground's commanded (shaped) reference, once heard
 
     def take(self, item) -> None:
         for msg in self.ep.parse(item.payload):
@@ -40,6 +41,8 @@ class Recorder:
             elif kind == "WAVEHIL_GROUND_STATUS":
                 self.ground = msg
                 self.setpoint = np.array(msg.setpoint, dtype=float)
+            elif kind == "POSITION_TARGET_LOCAL_NED":
+                self.reference = np.array((msg.x, msg.y, msg.z), dtype=float)
             elif kind == "WAVEHIL_LINK_STATS":
                 self.stats[msg.direction] = msg
             elif kind == "STATUSTEXT":
@@ -52,7 +55,8 @@ class Recorder:
         lp, gs = self.loop, self.ground
         up, down = self.stats[0], self.stats[1]
         sp = self.setpoint
-        err = math.dist((pos.x, pos.y, pos.z), sp[:3])
+        # the verdict's error: from the reference the loop is commanded (shaped), as in the simulator
+        err = math.dist((pos.x, pos.y, pos.z), sp[:3] if self.reference is None else self.reference)
         self.rows.append(
             [
                 pos.time_boot_ms / 1000.0,
