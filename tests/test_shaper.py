@@ -160,6 +160,8 @@ def test_big_steps_on_a_perfect_link_are_reached(setpoint, duration):
     assert s["final_error_m"] < 0.05
     assert abs(s["final_yaw_error_rad"]) < 0.02
     assert s["rotor_saturated_steps"] == 0
+    assert s["lemma1_margin"] >= 0.0  # the growing S^M bounds act inside Lemma 1 (docs/theory.md §2.6)
+    assert s["ledger_holds"]
 
 
 @pytest.mark.parametrize("setpoint", [(4.0, 0.0, 0.0, 0.0), (0.0, 0.0, -10.0, 0.0), (0.0, 0.0, -5.0, 0.0)])
