@@ -226,7 +226,9 @@ class SetpointLimits:
     min_altitude_m : float
         Lowest allowed altitude −D [m] (0: never below the take-off point).
     max_step_m : float
-        Largest jump from the current setpoint in one command [m] (speed-of-change guard).
+        Largest jump from the current setpoint in one command [m].  The default, 100 m, is the
+        geofence's diameter: the reference shaper moves the vehicle at a bounded speed whatever the
+        jump, so only a deliberately tighter limit rejects a jump inside the fence.
 
     Yaw is wrapped to (−π, π] relative to the current setpoint's yaw, so a command
     never asks for more than half a turn.
@@ -237,7 +239,7 @@ class SetpointLimits:
         geofence_m: float = 50.0,
         max_altitude_m: float = 30.0,
         min_altitude_m: float = 0.0,
-        max_step_m: float = 20.0,
+        max_step_m: float = 100.0,
     ) -> None:
         for name, value in (("geofence_m", geofence_m), ("max_altitude_m", max_altitude_m), ("max_step_m", max_step_m)):
             if not (math.isfinite(value) and value > 0):

@@ -205,3 +205,19 @@ def test_parse_setpoint_round_trips_into_a_schedule():
     s = SetpointSchedule(START)
     s.add(t, value)
     np.testing.assert_array_equal(s.value_at(1.0), [1.0, 0.5, -1.0, 0.3])
+
+
+def test_big_jumps_inside_the_geofence_are_accepted_and_the_fence_still_holds():
+    """Issue #13: the shaper moves the vehicle at a bounded speed, so the old 20 m jump limit is gone by
+    default (100 m, the fence's diameter); the geofence and the altitude band still reject."""
+    from wavehil.groundstation.setpoint import SetpointLimits
+
+    limits = SetpointLimits()
+    assert limits.check((50.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))[0] == 50.0
+    assert limits.check((-30.0, 40.0, -10.0, 3.1), (0.0, 0.0, 0.0, 0.0))[:3] == (-30.0, 40.0, -10.0)
+    with pytest.raises(ValueError, match="geofence"):
+        limits.check((50.1, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="above the 30 m limit"):
+        limits.check((0.0, 0.0, -30.5, 0.0), (0.0, 0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="step limit"):
+        SetpointLimits(max_step_m=20.0).check((25.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))

@@ -774,7 +774,7 @@ def add_dashboard_flags(p) -> None:
         default=-5.0,
         help="lowest setpoint altitude [m] (default -5, as the ground station)",
     )
-    g.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m] (default 20)")
+    g.add_argument("--max-step-m", type=float, default=100.0, help="largest setpoint jump [m] (default 100)")
     g.add_argument(
         "--home",
         default="0,0,0,0",
@@ -808,7 +808,7 @@ def run_dashboard(args) -> int:
             getattr(args, "geofence_m", 50.0),
             getattr(args, "max_altitude_m", 30.0),
             getattr(args, "min_altitude_m", -5.0),
-            getattr(args, "max_step_m", 20.0),
+            getattr(args, "max_step_m", 100.0),
         )
         home = _home(getattr(args, "home", "0,0,0,0"))
         rate = float(getattr(args, "rate_hz", 10.0))

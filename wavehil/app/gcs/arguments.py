@@ -38,12 +38,12 @@ def params_from_args(args) -> dict:
 
 
 def limits_from_args(args):
-    """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 20)."""
+    """The dashboard's SetpointLimits from ``--geofence-m`` ... when present (defaults 50, 30, -5, 100)."""
     return SetpointLimits(
         getattr(args, "geofence_m", None) or 50.0,
         getattr(args, "max_altitude_m", None) or 30.0,
         _first(getattr(args, "min_altitude_m", None), -5.0),
-        getattr(args, "max_step_m", None) or 20.0,
+        getattr(args, "max_step_m", None) or 100.0,
     )
 
 

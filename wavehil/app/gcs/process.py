@@ -43,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--geofence-m", type=float, default=50.0, help="horizontal geofence radius for GCS setpoints [m]")
     p.add_argument("--max-altitude-m", type=float, default=30.0, help="highest allowed setpoint altitude [m]")
     p.add_argument("--min-altitude-m", type=float, default=-5.0, help="lowest allowed setpoint altitude [m]")
-    p.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m]")
+    p.add_argument("--max-step-m", type=float, default=100.0, help="largest setpoint jump [m]")
     p.add_argument(
         "--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)"
     )
