@@ -50,7 +50,11 @@ def test_sim_summary_reports_settling_from_the_last_step():
     assert s["stable"] and s["final_error_m"] < SETTLING_BAND_M
     # recompute from the timeseries (telemetry rows): the same definition, coarser sampling
     cols = run.columns
-    t, err = run.rows[:, cols.index("t")], run.rows[:, cols.index("error_m")]
+    rows = run.rows
+    t = rows[:, cols.index("t")]
+    pos = rows[:, [cols.index(c) for c in ("n", "e", "d")]]
+    target = rows[:, [cols.index(c) for c in ("sp_n", "sp_e", "sp_d")]]
+    err = np.linalg.norm(pos - target, axis=1)  # from the target itself (error_m is from the shaped reference)
     coarse = settling_time(t, err, since_s=1.0)
     assert s["settling_time_s"] is not None and coarse is not None
     # the summary uses every tick, the timeseries every telemetry period: they differ by < 1 period of it

@@ -32,6 +32,7 @@ class Recorder:
         # bitmask, the Lemma 1 margin over 1 s windows; the sampler chain is the vehicle's own summary's
         self.saturation = SaturationClock()
         self.lemma1 = Lemma1Window(1.0, atol=1e-6, rtol=FLOAT32_RTOL)  # the margin travels as a float32
+        self.reference: np.ndarray | None = None  # the ground's commanded (shaped) reference, once heard
 
     def take(self, item) -> None:
         for msg in self.ep.parse(item.payload):
@@ -46,6 +47,8 @@ class Recorder:
             elif kind == "WAVEHIL_GROUND_STATUS":
                 self.ground = msg
                 self.setpoint = np.array(msg.setpoint, dtype=float)
+            elif kind == "POSITION_TARGET_LOCAL_NED":
+                self.reference = np.array((msg.x, msg.y, msg.z), dtype=float)
             elif kind == "WAVEHIL_LINK_STATS":
                 self.stats[msg.direction] = msg
             elif kind == "STATUSTEXT":
@@ -58,7 +61,8 @@ class Recorder:
         lp, gs = self.loop, self.ground
         up, down = self.stats[0], self.stats[1]
         sp = self.setpoint
-        err = math.dist((pos.x, pos.y, pos.z), sp[:3])
+        # the verdict's error: from the reference the loop is commanded (shaped), as in the simulator
+        err = math.dist((pos.x, pos.y, pos.z), sp[:3] if self.reference is None else self.reference)
         self.rows.append(
             [
                 pos.time_boot_ms / 1000.0,

@@ -436,6 +436,8 @@ class Simulation:
         wall0 = time.perf_counter()
         last_progress = wall0
         errors = []
+        target_errors: list[float] = []
+        self._target_errors = target_errors
         ticks_done = 0
         for j in range(ticks + 1):
             t = j * period
@@ -454,8 +456,10 @@ class Simulation:
             # telemetry at t_j
             position = self.vehicle.z[0:3]
             setpoint = self.schedule.value_at(t)
-            err = float(np.linalg.norm(position - setpoint[:3]))
+            # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
+            err = float(np.linalg.norm(position - ground.reference[:3]))
             errors.append(err)
+            target_errors.append(float(np.linalg.norm(position - setpoint[:3])))  # for the settling time
             if j % tel_every == 0:
                 rows.append(self._row(t, setpoint, err))
             # verdict checks at t_j
@@ -542,7 +546,9 @@ class Simulation:
 
         lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
         last_change = max((t for t, _ in self.schedule.entries if t <= simulated), default=0.0)
-        settling = settling_time(np.arange(errors.size) * self.period, errors, last_change) if errors.size else None
+        # settling: into the band around the target itself (the pilot's setpoint), not the shaped reference
+        target = np.asarray(getattr(self, "_target_errors", []), dtype=float)
+        settling = settling_time(np.arange(target.size) * self.period, target, last_change) if target.size else None
         ledger = {
             "up": {"sent": self.vehicle_node.sent_energy, "emitted": self.ground_node.up_emitted_energy},
             "down": {"sent": self.ground_node.sent_energy, "emitted": self.vehicle_node.down_emitted_energy},

@@ -53,7 +53,7 @@ def add_dashboard_flags(p) -> None:
         default=-5.0,
         help="lowest setpoint altitude [m] (default -5, as the ground station)",
     )
-    g.add_argument("--max-step-m", type=float, default=20.0, help="largest setpoint jump [m] (default 20)")
+    g.add_argument("--max-step-m", type=float, default=100.0, help="largest setpoint jump [m] (default 100)")
     g.add_argument(
         "--home",
         default="0,0,0,0",

@@ -787,7 +787,7 @@ def run_dashboard(args) -> int:
             getattr(args, "geofence_m", 50.0),
             getattr(args, "max_altitude_m", 30.0),
             getattr(args, "min_altitude_m", -5.0),
-            getattr(args, "max_step_m", 20.0),
+            getattr(args, "max_step_m", 100.0),
         )
         home = _home(getattr(args, "home", "0,0,0,0"))
         rate = float(getattr(args, "rate_hz", 10.0))
