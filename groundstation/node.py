@@ -102,9 +102,9 @@ class GroundNode:
         else:
             # the baseline holds whatever arrived last: the ordinary networked PI loop
             self.compensator = NaiveCompensator(self.gains, self.period_s, CHANNELS, method=self.method)
-            self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks)
+            self.rx = make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks).book_apart()
         if previous is not None:
-            self.rx.inherit(previous)  # one ledger across live switches: nothing credited twice
+            self.rx.inherit(previous, apart=not self.passive)  # one ledger across live switches: nothing credited twice
 
     # ------------------------------------------------------------------ inputs
     def take_setpoint(self, msg: Any, t: float, events: list[str]) -> None:
@@ -228,6 +228,12 @@ class GroundNode:
         assert self.shaper is not None
         if self._shaped_tick is None:
             self._shaped_tick = j  # the first tick this node runs (a shared epoch need not start at 0)
+            if j > 0:
+                # joining a flight under way (a restarted station): start from the setpoint in force,
+                # which the vehicle has been flying to, not from the schedule's start
+                self.shaper = ReferenceShaper(
+                    self.shaper.limits, self.period_s, self.schedule.value_at(j * self.period_s)
+                )
         while self._shaped_tick <= j:
             k = self._shaped_tick
             self._shaped = self.shaper.step(self.schedule.value_at(k * self.period_s))

@@ -289,22 +289,33 @@ class Receiver:
     def _start_after(self, seq: int) -> None:
         """Treat every seq up to ``seq`` as already handled (a predecessor saw them)."""
 
-    def inherit(self, previous: Receiver) -> Receiver:
+    def book_apart(self) -> Receiver:
+        """Book this receiver's emission apart from the passive loop's ledger; returns self.
+
+        For a receiver of the non-passive baseline controller: its frames carry signals, not
+        waves, so what it emits is no spending of wave energy (:meth:`inherit`).
+        """
+        self.wave_ledger = EnergyLedger()
+        return self
+
+    def inherit(self, previous: Receiver, apart: bool = False) -> Receiver:
         """Take over ``previous``'s ledger and intake state (a live mode switch); returns self.
 
         The passive loop's ledger object itself is taken, so the known and emitted
         energies go on from where the old receiver left them and no E_s is credited
         twice. Packets the old receiver had seen count as duplicates or stale here.
-        A leg of the non-passive baseline (``hold_last``) carries signals, not waves:
-        its senders add nothing to E_s, and it books what it emits in a ledger of its
-        own (:attr:`ledger`), so the passive loop's ledger (:attr:`wave_ledger`) is
-        the one the next passive receiver takes over, untouched by the leg.
+        ``apart``: this receiver serves a leg of the non-passive baseline controller, whose
+        frames carry signals, not waves: its senders add nothing to E_s, and it books what it
+        emits in a ledger of its own (:attr:`ledger`), so the passive loop's ledger
+        (:attr:`wave_ledger`) is the one the next passive receiver takes over, untouched by
+        the leg.  (A non-passive *receiver* in the passive loop, ``hold_last`` under the
+        passive controller, is not apart: its over-spending is the loop's and shows.)
         """
         if previous.channels != self._channels:
             raise ValueError(f"cannot inherit from a {previous.channels}-channel receiver into {self._channels}")
         wave = previous.wave_ledger
         self.wave_ledger = wave
-        if self.passive:
+        if not apart:
             self.ledger = wave
         else:
             own = EnergyLedger()
@@ -604,7 +615,6 @@ class HoldLastReceiver(Receiver):
 
     def __init__(self, channels: int) -> None:
         super().__init__(channels)
-        self.wave_ledger = EnergyLedger()  # the baseline keeps none of the passive loop's
         self._newest: tuple[float, ...] | None = None
         self._newest_seq = -1
         self._fresh = False

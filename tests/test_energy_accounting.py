@@ -74,7 +74,7 @@ def test_a_naive_leg_is_booked_apart_and_does_not_starve_the_passive_receiver_af
     rx0 = BudgetReceiver(1)
     rx0.offer(_pkt(0, 1.0, 1.0))
     rx0.tick(0)  # the passive loop: 1 known, 1 emitted
-    naive = HoldLastReceiver(1).inherit(rx0)
+    naive = HoldLastReceiver(1).inherit(rx0, apart=True)  # the baseline controller's leg
     naive.offer(_pkt(1, 1.0, 1.0))  # the baseline's sender adds nothing to E_s (signals, not waves)
     for j in range(1, 6):
         naive.tick(j)  # the baseline re-emits its sample five times ...

@@ -124,8 +124,9 @@ class VehicleNode:
         return LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
 
     def _make_receiver(self) -> Receiver:
-        policy = self.policy if self.passive else ReceiverPolicy.HOLD_LAST
-        return make_receiver(policy, CHANNELS, self.config.playout_ticks)
+        if not self.passive:  # the baseline's signals are booked apart from the wave ledger
+            return make_receiver(ReceiverPolicy.HOLD_LAST, CHANNELS, self.config.playout_ticks).book_apart()
+        return make_receiver(self.policy, CHANNELS, self.config.playout_ticks)
 
     def apply_mode(self, msg: Any, events: list[str]) -> None:
         """A WAVEHIL_MODE message: switch controller, receiver and/or ε live (255 / NaN: unchanged)."""
@@ -146,7 +147,9 @@ class VehicleNode:
             self.loop.epsilon = self.epsilon
             changed.append(f"ε={self.epsilon:g}")
         if changed:
-            self.rx = self._make_receiver().inherit(self.rx)  # one ledger: nothing credited twice
+            self.rx = self._make_receiver().inherit(
+                self.rx, apart=not self.passive
+            )  # one ledger: nothing credited twice
             events.append(f"vehicle: mode {' '.join(changed)}")
 
     # ------------------------------------------------------------------ per tick
