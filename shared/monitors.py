@@ -107,7 +107,30 @@ class Increments:
         return d
 
 
-class EnergyInequality:
+def _finite(x: float) -> float | None:
+    """``x``, or None for a non-finite value (JSON has no inf or NaN)."""
+    return x if math.isfinite(x) else None
+
+
+class _Check:
+    """What every check has: a count of violations and the first one."""
+
+    __slots__ = ("violations", "first")
+    violations: int
+    first: Violation | None
+
+    def _violated(self, t: float, span: str, excess: float) -> bool:
+        self.violations += 1
+        if self.first is None:
+            self.first = Violation(t, span, excess)
+        return False
+
+    @property
+    def holds(self) -> bool:
+        return self.violations == 0
+
+
+class EnergyInequality(_Check):
     """One link ``demand ≤ supply`` of the energy chain, cumulative and over sliding windows.
 
     Parameters
@@ -131,8 +154,6 @@ class EnergyInequality:
         "supply",
         "demand",
         "ticks",
-        "violations",
-        "first",
         "worst_margin",
         "worst_window_margin",
         "_ring_s",
@@ -207,26 +228,13 @@ class EnergyInequality:
                 ok = self._violated(t, "window", win_d - win_s)
         return ok
 
-    def _violated(self, t: float, span: str, excess: float) -> bool:
-        self.violations += 1
-        if self.first is None:
-            self.first = Violation(t, span, excess)
-        return False
-
-    @property
-    def holds(self) -> bool:
-        return self.violations == 0
-
     def as_dict(self) -> dict[str, object]:
-        def finite(x: float) -> float | None:
-            return x if math.isfinite(x) else None
-
         return {
             "holds": self.holds,
             "supply": self.supply,
             "demand": self.demand,
-            "worst_margin": finite(self.worst_margin),
-            "worst_window_margin": finite(self.worst_window_margin) if self.windowed else None,
+            "worst_margin": _finite(self.worst_margin),
+            "worst_window_margin": _finite(self.worst_window_margin) if self.windowed else None,
             "violations": self.violations,
             "first_violation": None if self.first is None else self.first.as_dict(),
         }
@@ -258,7 +266,7 @@ class ReceiverLedger:
         return self.check.add(t, supply, demand) if passive else True
 
 
-class Lemma1Window:
+class Lemma1Window(_Check):
     """Running minimum of the Lemma 1 margin, cumulative and over sliding windows of its increment.
 
     Parameters
@@ -286,9 +294,7 @@ class Lemma1Window:
         "min_window_increment",
         "last_window_increment",
         "min_clean_increment",
-        "violations",
         "excused",
-        "first",
         "ticks",
         "_first_saturated_t",
         "_last_saturated_t",
@@ -360,26 +366,13 @@ class Lemma1Window:
             self.excused += 1
         return True
 
-    def _violated(self, t: float, span: str, excess: float) -> bool:
-        self.violations += 1
-        if self.first is None:
-            self.first = Violation(t, span, excess)
-        return False
-
-    @property
-    def holds(self) -> bool:
-        return self.violations == 0
-
     def as_dict(self) -> dict[str, object]:
-        def finite(x: float) -> float | None:
-            return x if math.isfinite(x) else None
-
         return {
             "holds": self.holds,
             "window_s": self.window_s,
-            "margin_min": finite(self.min_margin),
-            "window_increment_min": finite(self.min_window_increment),
-            "unsaturated_window_increment_min": finite(self.min_clean_increment),
+            "margin_min": _finite(self.min_margin),
+            "window_increment_min": _finite(self.min_window_increment),
+            "unsaturated_window_increment_min": _finite(self.min_clean_increment),
             "violations": self.violations,
             "excused_while_saturated": self.excused,
             "first_violation": None if self.first is None else self.first.as_dict(),
