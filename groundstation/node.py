@@ -228,12 +228,8 @@ class GroundNode:
         assert self.shaper is not None
         if self._shaped_tick is None:
             self._shaped_tick = j  # the first tick this node runs (a shared epoch need not start at 0)
-            if j > 0:
-                # joining a flight under way (a restarted station): start from the setpoint in force,
-                # which the vehicle has been flying to, not from the schedule's start
-                self.shaper = ReferenceShaper(
-                    self.shaper.limits, self.period_s, self.schedule.value_at(j * self.period_s)
-                )
+            # A late first tick is no sign of a restart (a loaded machine starts the loop late too):
+            # the shaper always starts at the schedule's start, so no step is ever commanded unshaped.
         while self._shaped_tick <= j:
             k = self._shaped_tick
             self._shaped = self.shaper.step(self.schedule.value_at(k * self.period_s))

@@ -357,7 +357,9 @@ def test_replay_reproduces_sequence_and_timing(recorded):
     # key filter and early stop
     only = []
     replay(recorded.path, speed=0, publish=only.append, keys=["ground"])
-    assert len(only) == recorded.summary["by_key"]["ground"]["WAVEHIL_GROUND_STATUS"]
+    # the ground key carries the ground status and the commanded (shaped) reference
+    assert len(only) == sum(recorded.summary["by_key"]["ground"].values())
+    assert set(recorded.summary["by_key"]["ground"]) == {"WAVEHIL_GROUND_STATUS", "POSITION_TARGET_LOCAL_NED"}
     stop = threading.Event()
     stop.set()
     assert replay(recorded.path, speed=1.0, publish=only.append, stop=stop)["records"] == 0
