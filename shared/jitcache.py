@@ -6,10 +6,17 @@ later processes only load it.  Next to the source is not always writable: an ins
 in a system ``site-packages``, a read-only container image.  numba then tries the user-wide
 cache dir, and when that is not writable either it refuses to cache at all (an error at
 import).  :func:`configure_cache_dir` runs before numba is imported (``wavehil/__init__.py``)
-and, when the kernels' folders are not writable and the user has not chosen
-``NUMBA_CACHE_DIR``, points numba at a folder the user can write: ``$XDG_CACHE_HOME/wavehil/
-numba`` (``~/.cache/wavehil/numba``), else one under the temporary directory.  Children
-(``wavehil up``'s processes, sweep workers) inherit the choice through the environment.
+and, unless the user has chosen ``NUMBA_CACHE_DIR``, points numba at a folder named after the
+kernels' sources (:func:`kernel_fingerprint`): ``numba-<fingerprint>`` in the kernels'
+``__pycache__`` when that is writable, else ``$XDG_CACHE_HOME/wavehil/numba/<fingerprint>``
+(``~/.cache/…``), else one under the temporary directory.  Children (``wavehil up``'s
+processes, sweep workers) inherit the choice through the environment.
+
+Why a fingerprint: numba stamps a kernel's cache with its *own* source file only, and the plant
+kernels of ``vehicle/quadrotor.py`` compile the controller of ``vehicle/backstepping.py`` into
+themselves.  An edit or upgrade of backstepping.py alone left quadrotor.py's cache "fresh", and
+the loop flew the old controller (a 20 m step flew away with the old command-filter bounds).
+A folder per fingerprint of every kernel source makes any such change a fresh cache.
 
 :func:`kernels_cached` tells whether the cache holds code for every given kernel, so the
 commands can say so before a first run compiles ("compiling flight kernels, first run only").
@@ -17,12 +24,16 @@ commands can say so before a first run compiles ("compiling flight kernels, firs
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Iterable, Mapping, MutableMapping
 from typing import Any
 
 #: the packages whose modules hold ``njit(cache=True)`` kernels (folders next to this one)
 KERNEL_PACKAGES = ("shared", "vehicle")
+
+#: every source file with ``njit(cache=True)`` kernels, relative to the folder holding the packages
+KERNEL_SOURCES = ("shared/sampling.py", "shared/waves.py", "vehicle/backstepping.py", "vehicle/quadrotor.py")
 
 #: what a command prints before a run that compiles the kernels
 COMPILING_MESSAGE = "compiling flight kernels, first run only (about 10-20 s; later runs load them)"
@@ -44,6 +55,20 @@ def kernel_cache_folders() -> list[str]:
     return [os.path.join(parent, name, "__pycache__") for name in KERNEL_PACKAGES]
 
 
+def kernel_fingerprint(root: str | None = None) -> str:
+    """16 hex digits of SHA-256 over the contents of every :data:`KERNEL_SOURCES` file (under ``root``)."""
+    parent = root if root is not None else os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    digest = hashlib.sha256()
+    for rel in KERNEL_SOURCES:
+        digest.update(rel.encode() + b"\0")
+        try:
+            with open(os.path.join(parent, rel), "rb") as fh:
+                digest.update(fh.read())
+        except OSError:
+            digest.update(b"missing\0")
+    return digest.hexdigest()[:16]
+
+
 def user_cache_dir(environ: Mapping[str, str]) -> str:
     """``$XDG_CACHE_HOME/wavehil/numba``, or ``~/.cache/wavehil/numba``."""
     base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
@@ -51,9 +76,11 @@ def user_cache_dir(environ: Mapping[str, str]) -> str:
 
 
 def configure_cache_dir(
-    environ: MutableMapping[str, str] | None = None, folders: Iterable[str] | None = None
+    environ: MutableMapping[str, str] | None = None,
+    folders: Iterable[str] | None = None,
+    fingerprint: str | None = None,
 ) -> str | None:
-    """Set ``NUMBA_CACHE_DIR`` when numba could not cache next to the kernels' source.
+    """Set ``NUMBA_CACHE_DIR`` to a folder for this version of the kernels' sources.
 
     Parameters
     ----------
@@ -61,26 +88,32 @@ def configure_cache_dir(
         The environment to read and update (default ``os.environ``; numba reads it when it is
         first imported).
     folders : iterable of str, optional
-        The folders numba would cache in by default (default :func:`kernel_cache_folders`).
+        The kernels' ``__pycache__`` folders (default :func:`kernel_cache_folders`); the first
+        holds the cache when all are writable.
+    fingerprint : str, optional
+        The sources' fingerprint (default :func:`kernel_fingerprint`).
 
     Returns
     -------
     str or None
         The cache folder set, the user's own ``NUMBA_CACHE_DIR`` if there is one, or None when
-        numba's default (next to the source) is writable and nothing was changed.
+        no candidate folder could be made (numba then compiles in every process; it still runs).
     """
     env: MutableMapping[str, str] = os.environ if environ is None else environ
     chosen = env.get("NUMBA_CACHE_DIR")
     if chosen:
         return chosen
-    if all(_writable(f) for f in (kernel_cache_folders() if folders is None else folders)):
-        return None
-    import tempfile  # only on this path: wavehil's import (every command, --help too) stays lean
+    fp = fingerprint if fingerprint is not None else kernel_fingerprint()
+    pycache = list(kernel_cache_folders() if folders is None else folders)
+    candidates = []
+    if pycache and all(_writable(f) for f in pycache):
+        candidates.append(os.path.join(pycache[0], f"numba-{fp}"))
+    candidates.append(os.path.join(user_cache_dir(env), fp))
+    import tempfile  # only here: wavehil's import (every command, --help too) stays lean
 
-    for candidate in (
-        user_cache_dir(env),
-        os.path.join(tempfile.gettempdir(), f"wavehil-numba-{os.getuid() if hasattr(os, 'getuid') else 'user'}"),
-    ):
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    candidates.append(os.path.join(tempfile.gettempdir(), f"wavehil-numba-{uid}", fp))
+    for candidate in candidates:
         try:
             os.makedirs(candidate, exist_ok=True)
         except OSError:
@@ -88,7 +121,7 @@ def configure_cache_dir(
         if _writable(candidate):
             env["NUMBA_CACHE_DIR"] = candidate
             return candidate
-    return None  # nowhere to write: numba compiles in every process (it still runs)
+    return None
 
 
 def kernels_cached(dispatchers: Iterable[Any]) -> bool:

@@ -92,11 +92,30 @@ def test_a_subcommand_parser_is_the_full_parsers():
     assert vars(cli.build_parser("sim").parse_args(argv)) == vars(cli.build_parser(cli.ALL).parse_args(argv))
 
 
-def test_cache_dir_left_alone_when_the_kernel_folders_are_writable(tmp_path):
-    (tmp_path / "pkg").mkdir()  # a writable package folder, no __pycache__ yet: numba makes one
+def test_cache_dir_is_next_to_the_kernels_and_named_after_their_sources(tmp_path):
+    (tmp_path / "pkg").mkdir()  # a writable package folder, no __pycache__ yet
     env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-    assert jitcache.configure_cache_dir(env, folders=[str(tmp_path / "pkg" / "__pycache__")]) is None
-    assert "NUMBA_CACHE_DIR" not in env
+    got = jitcache.configure_cache_dir(env, folders=[str(tmp_path / "pkg" / "__pycache__")], fingerprint="f00d")
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "pkg" / "__pycache__" / "numba-f00d")
+    assert os.path.isdir(got)
+
+
+def test_the_fingerprint_changes_with_any_kernel_source_and_only_with_them(tmp_path):
+    # numba stamps a kernel's cache with its own file only: quadrotor.py's kernels compile
+    # backstepping.py's controller in, so an edit there alone must give a fresh cache folder too
+    for rel in jitcache.KERNEL_SOURCES:
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_text(f"# {rel}\n")
+    (tmp_path / "vehicle" / "node.py").write_text("# not a kernel source\n")
+    before = jitcache.kernel_fingerprint(str(tmp_path))
+    (tmp_path / "vehicle" / "node.py").write_text("# edited\n")
+    assert jitcache.kernel_fingerprint(str(tmp_path)) == before
+    (tmp_path / "vehicle" / "backstepping.py").write_text("# the controller changed\n")
+    after = jitcache.kernel_fingerprint(str(tmp_path))
+    assert after != before and len(after) == 16
+    # the installed package's own sources are all there (a missing one would hash as missing)
+    here = os.path.dirname(os.path.dirname(jitcache.__file__))
+    assert all(os.path.isfile(os.path.join(here, rel)) for rel in jitcache.KERNEL_SOURCES)
 
 
 def test_cache_dir_falls_back_to_the_user_cache_when_the_package_is_read_only(tmp_path):
@@ -107,11 +126,11 @@ def test_cache_dir_falls_back_to_the_user_cache_when_the_package_is_read_only(tm
         if os.access(pkg, os.W_OK):
             pytest.skip("running as a user who can write to read-only folders (root)")
         env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-        got = jitcache.configure_cache_dir(env, folders=[str(pkg / "__pycache__")])
+        got = jitcache.configure_cache_dir(env, folders=[str(pkg / "__pycache__")], fingerprint="f00d")
     finally:
         pkg.chmod(0o755)
     print("cache dir:", got)
-    assert got == str(tmp_path / "cache" / "wavehil" / "numba") == env["NUMBA_CACHE_DIR"]
+    assert got == str(tmp_path / "cache" / "wavehil" / "numba" / "f00d") == env["NUMBA_CACHE_DIR"]
     assert os.path.isdir(got)
 
 
@@ -120,13 +139,14 @@ def test_cache_dir_decision_with_a_folder_nobody_can_create(tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     env: dict[str, str] = {"XDG_CACHE_HOME": str(tmp_path / "cache")}
-    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")])
-    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wavehil" / "numba")
+    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")], fingerprint="f00d")
+    assert got == env["NUMBA_CACHE_DIR"] == str(tmp_path / "cache" / "wavehil" / "numba" / "f00d")
     # the user cache unusable too: the temporary directory's folder
     env = {"XDG_CACHE_HOME": str(blocker / "cache")}
-    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")])
-    assert got == env["NUMBA_CACHE_DIR"] and os.path.dirname(got) == tempfile.gettempdir()
-    assert os.path.basename(got).startswith("wavehil-numba-") and os.path.isdir(got)
+    got = jitcache.configure_cache_dir(env, folders=[str(blocker / "pkg" / "__pycache__")], fingerprint="f00d")
+    assert got == env["NUMBA_CACHE_DIR"] and os.path.basename(got) == "f00d"
+    assert os.path.dirname(os.path.dirname(got)) == tempfile.gettempdir()
+    assert os.path.basename(os.path.dirname(got)).startswith("wavehil-numba-") and os.path.isdir(got)
 
 
 def test_the_users_own_numba_cache_dir_wins(tmp_path):
