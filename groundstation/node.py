@@ -106,6 +106,12 @@ class GroundNode:
         if previous is not None:
             self.rx.inherit(previous, apart=not self.passive)  # one ledger across live switches: nothing credited twice
 
+    def warm_up(self) -> None:
+        """Load (on a first run: compile) the compensator's kernels now, on a throwaway copy, not after t = 0."""
+        WaveCompensator(self.gains, self.period_s, self.epsilon, CHANNELS, method=self.method).step(
+            np.zeros(CHANNELS), np.zeros(CHANNELS)
+        )
+
     # ------------------------------------------------------------------ inputs
     def take_setpoint(self, msg: Any, t: float, events: list[str]) -> None:
         """A SET_POSITION_TARGET_LOCAL_NED: position + yaw within the limits, from time t on."""

@@ -84,6 +84,7 @@ class GroundProcess:
             incarnation=new_incarnation(),  # a restart is told apart by its peer
         )
         self.schedule = self.ground.schedule
+        self.ground.warm_up()  # load the compiled kernels now, not at t = 0
         self.pub_down = node.publisher(self.keys.wave("down", "raw"))
         self.pub_status = node.publisher(self.keys.ground, realtime=False)
         self.pub_evt = node.publisher(self.keys.events, realtime=False)

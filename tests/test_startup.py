@@ -199,3 +199,46 @@ def test_the_local_mesh_retries_connects_within_half_a_second():
     mine = {"period_init_ms": 2000, "period_max_ms": 8000, "period_increase_factor": 2}
     cfg = TransportConfig(connect_retry_ms=LOCAL_CONNECT_RETRY_MS, extra=(("connect/retry", mine),)).zenoh_config()
     assert json.loads(cfg.get_json("connect/retry")) == mine
+
+
+_WARM_UP_PROBE = """
+import numpy as np
+from numba.core.registry import CPUDispatcher
+import wavehil.shared.sampling, wavehil.shared.waves, wavehil.vehicle.backstepping, wavehil.vehicle.quadrotor
+from wavehil.groundstation.node import GroundNode
+from wavehil.shared.config import LoopConfig
+from wavehil.shared.mavcodec import MavlinkWaveCodec
+from wavehil.vehicle.node import VehicleNode
+
+mods = (wavehil.shared.sampling, wavehil.shared.waves, wavehil.vehicle.backstepping, wavehil.vehicle.quadrotor)
+
+def loaded():
+    return {(m.__name__, k, s) for m in mods for k, d in vars(m).items() if isinstance(d, CPUDispatcher)
+            for s in d.signatures}
+
+codec = MavlinkWaveCodec(4, system_id=1)
+cfg = LoopConfig()
+vehicle, ground = VehicleNode(cfg, codec), GroundNode(cfg, codec)
+vehicle.warm_up()
+ground.warm_up()
+before = loaded()
+down = []
+for j in range(60):  # a step at t = 0.4 s: every stage of a tick runs
+    t = j * cfg.period_s
+    up = vehicle.sample(j, t)
+    out = ground.tick(j, t, [("up", f) for f in up])
+    vehicle.receive(j, t, [("down", f) for f in down])
+    down = out.frames
+    vehicle.advance_block()
+    vehicle.loop.outputs()
+print(sorted(loaded() - before))
+"""
+
+
+def test_warm_up_loads_every_kernel_a_tick_uses():
+    # a kernel first loaded (on a first run: compiled, ~20 s) in flight stalls the real-time loop; in a
+    # fresh process nothing is loaded until used, so what a tick loads after warm_up() is what it missed
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    print("loaded in flight after warm_up:", out.stdout.strip())
+    assert out.stdout.strip() == "[]"

@@ -274,8 +274,16 @@ class VehicleNode:
         return energy
 
     def warm_up(self) -> None:
-        """Load the compiled kernels now rather than at t = 0 (zero steps change nothing)."""
+        """Load (on a first run: compile) every kernel of a tick now rather than after t = 0.
+
+        Zero plant steps and an output evaluation change nothing; the sampler and hold kernels run
+        on throwaway copies.  A kernel first compiled in flight stalls the loop for seconds.
+        """
         self.loop.advance(self.hold_input, 0, self.fast[0:0])
+        self.loop.outputs()
+        aa = default_aa_filter(self.ratio) if self.config.anti_aliasing else None
+        sampler = PassiveSampler(CHANNELS, self.config.step_s, self.ratio, aa)
+        PassiveHold(CHANNELS, self.period_s).hold(sampler.sample_block(np.zeros((self.ratio, CHANNELS))))
 
     # ------------------------------------------------------------------ state
     def verdict(self) -> str:
