@@ -55,7 +55,8 @@ def _run(cmd, timeout=240):
 
 @pytest.mark.system
 def test_dask_sweep_gives_the_local_pools_rows(cluster, tmp_path):
-    grid = ["--delay-ms", "0,500", "--loss", "0,0.2", "--controller", "passive,naive", "--duration", "5"]
+    # naive at 1000 ms diverges within the 5 s (at 500 ms the shaped step only leaves it bounded by then)
+    grid = ["--delay-ms", "0,1000", "--loss", "0,0.2", "--controller", "passive,naive", "--duration", "5"]
     dask = _run(_sweep_cmd(tmp_path / "dask", *grid, "--dask", cluster.address))
     assert dask.returncode == 0, dask.stdout + dask.stderr + cluster.log_text()
     local = _run(_sweep_cmd(tmp_path / "local", *grid, "--jobs", "2"))
