@@ -91,8 +91,8 @@ class VehicleNode:
         self.loop = QuadrotorLoop(
             vehicle, config.model, self._loop_mode(), self.epsilon, start_ned=start_a[:3], start_yaw=float(start_a[3])
         )
-        aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
-        self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, aa)
+        self._aa = default_aa_filter(self.ratio) if config.anti_aliasing else None
+        self.sampler = PassiveSampler(CHANNELS, config.step_s, self.ratio, self._aa)
         self.hold = PassiveHold(CHANNELS, self.period_s)
         self.rx = self._make_receiver()
         self.failsafe = LinkLossFailsafe(
@@ -281,8 +281,7 @@ class VehicleNode:
         """
         self.loop.advance(self.hold_input, 0, self.fast[0:0])
         self.loop.outputs()
-        aa = default_aa_filter(self.ratio) if self.config.anti_aliasing else None
-        sampler = PassiveSampler(CHANNELS, self.config.step_s, self.ratio, aa)
+        sampler = PassiveSampler(CHANNELS, self.config.step_s, self.ratio, self._aa)
         PassiveHold(CHANNELS, self.period_s).hold(sampler.sample_block(np.zeros((self.ratio, CHANNELS))))
 
     # ------------------------------------------------------------------ state

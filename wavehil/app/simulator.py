@@ -437,7 +437,6 @@ class Simulation:
         last_progress = wall0
         errors = []
         target_errors: list[float] = []
-        self._target_errors = target_errors
         ticks_done = 0
         for j in range(ticks + 1):
             t = j * period
@@ -480,7 +479,7 @@ class Simulation:
             rows.append(self._row(simulated, self.schedule.value_at(simulated), errors[-1]))
         errors_arr = np.asarray(errors)
         verdict = judge(errors_arr, limits, verdict)
-        summary = self._summary(verdict, errors_arr, simulated, wall)
+        summary = self._summary(verdict, errors_arr, np.asarray(target_errors), simulated, wall)
         return RunResult(summary, list(COLUMNS), np.asarray(rows, dtype=float))
 
     def _check(self, err: float, limits: VerdictLimits) -> Verdict:
@@ -527,7 +526,7 @@ class Simulation:
             err,
         ]
 
-    def _summary(self, verdict: Verdict, errors: np.ndarray, simulated: float, wall: float) -> dict:
+    def _summary(self, verdict: Verdict, errors: np.ndarray, target: np.ndarray, simulated: float, wall: float) -> dict:
         cfg = self.config
         veh = self.vehicle
         final_sp = self.schedule.value_at(simulated)
@@ -547,7 +546,6 @@ class Simulation:
         lemma = veh.lemma1_margin if not veh.nonfinite else float("nan")
         last_change = max((t for t, _ in self.schedule.entries if t <= simulated), default=0.0)
         # settling: into the band around the target itself (the pilot's setpoint), not the shaped reference
-        target = np.asarray(getattr(self, "_target_errors", []), dtype=float)
         settling = settling_time(np.arange(target.size) * self.period, target, last_change) if target.size else None
         ledger = {
             "up": {"sent": self.vehicle_node.sent_energy, "emitted": self.ground_node.up_emitted_energy},
