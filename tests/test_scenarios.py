@@ -239,6 +239,67 @@ def test_minimal_file_uses_sim_defaults(tmp_path):
     assert sc.criteria == Criteria(stable=True)
 
 
+def test_shaper_and_failsafe_keys_reach_the_loop(tmp_path):
+    sc = load_scenario(
+        _write(
+            tmp_path,
+            """
+            [run]
+            failsafe_window_s = 2.0
+            failsafe_engage_fraction = 0.1
+            failsafe_recover_fraction = 0.8
+            [shaper]
+            speed_h = 0.5
+            accel_v = 0.25
+            yaw_rate = 0.2
+            """
+            + MINIMAL_CRITERIA,
+        )
+    )
+    loop = sc.sim_config.loop
+    assert (loop.failsafe_window_s, loop.failsafe_engage_fraction, loop.failsafe_recover_fraction) == (2.0, 0.1, 0.8)
+    assert (loop.shape_speed_h, loop.shape_accel_v, loop.shape_yaw_rate) == (0.5, 0.25, 0.2)
+    assert loop.shaper and loop.shape_accel_h == LoopConfig().shape_accel_h  # untouched keys keep the defaults
+    off = load_scenario(_write(tmp_path, "[shaper]\nenabled = false\n" + MINIMAL_CRITERIA, "off.toml"))
+    assert off.sim_config.loop.shaper is False
+    # an impossible pair (hand back below the engage fraction) names the table it came from
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(
+            _write(
+                tmp_path,
+                "[run]\nfailsafe_engage_fraction = 0.6\nfailsafe_recover_fraction = 0.5\n" + MINIMAL_CRITERIA,
+                "pair.toml",
+            )
+        )
+    assert info.value.key == "run" and "failsafe_engage_fraction" in str(info.value)
+
+
+def test_a_scenario_shaper_flies_the_step_at_its_own_speed(tmp_path):
+    """The file's [shaper] limits reach the ground station's shaper in the simulator: a 3 m step
+    north at 0.5 m/s is still far from done when the 1.5 m/s default has arrived (a ramp at 0.5 m/s
+    needs >= 6 s for 3 m; the default needs about 3.5 s), and both arrive in the end."""
+    body = """
+        [run]
+        duration_s = {d}
+        [[setpoints]]
+        t = 0.0
+        ned = [3.0, 0.0, 0.0]
+        {shaper}
+        """
+    slow = load_scenario(
+        _write(tmp_path, body.format(d=14, shaper="[shaper]\nspeed_h = 0.5") + MINIMAL_CRITERIA, "slow.toml")
+    )
+    fast = load_scenario(_write(tmp_path, body.format(d=14, shaper="") + MINIMAL_CRITERIA, "fast.toml"))
+    rs, rf = simulate(slow.sim_config), simulate(fast.sim_config)
+    north = COLUMNS.index("n")
+    t_col = COLUMNS.index("t")
+    at = lambda r, t: float(r.rows[np.searchsorted(r.rows[:, t_col], t), north])  # noqa: E731
+    print("north at 4 s: slow", at(rs, 4.0), "fast", at(rf, 4.0))
+    # at 4 s a 0.5 m/s ramp has covered at most 2 m (plus the loop's lag it is behind that)
+    assert at(rs, 4.0) < 2.05 and at(rf, 4.0) > 2.8
+    assert abs(rs.summary["final_error_m"]) < 0.05 and abs(rf.summary["final_error_m"]) < 0.05
+
+
 def test_link_merging_schedules_and_trace(tmp_path):
     (tmp_path / "traces").mkdir()
     (tmp_path / "traces" / "t.csv").write_text("t_s,delay_ms\n0,10\n1,lost\n2,30\n")
@@ -402,6 +463,12 @@ BAD = [
     ("[run]\nperiod_ms = 2.5\n", "run.period_ms", "2.5"),
     ("[run]\nduration_s = inf\n", "run.duration_s", "inf"),
     ("[run]\nfailsafe = 'panic'\n", "run.failsafe", "'panic'"),
+    ("[run]\nfailsafe_engage_fraction = 1.5\n", "run.failsafe_engage_fraction", "1.5"),
+    ("[run]\nfailsafe_window_s = 0\n", "run.failsafe_window_s", "0"),
+    ("[shaper]\nspeed_h = 0\n", "shaper.speed_h", "0"),
+    ("[shaper]\nyaw_rate = -1.0\n", "shaper.yaw_rate", "-1.0"),
+    ("[shaper]\nenabled = 'no'\n", "shaper.enabled", "'no'"),
+    ("[shaper]\nspeed = 2.0\n", "shaper.speed", "unknown key"),
 ]
 
 

@@ -9,12 +9,18 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     ``duration_s``, ``seed``, ``controller`` (passive | naive), ``receiver`` (zero | budget |
     playout), ``playout_ticks``, ``model`` (exact | paper), ``epsilon``, ``period_ms``,
     ``step_ms``, ``discretisation`` (tustin | ipesh), ``anti_aliasing``, ``start = {ned, yaw}``,
-    ``failsafe`` (hold | rtl | land | none) and ``failsafe_after_s`` (the vehicle's link-loss
+    ``failsafe`` (hold | rtl | land | none), ``failsafe_after_s``, ``failsafe_window_s``,
+    ``failsafe_engage_fraction`` and ``failsafe_recover_fraction`` (the vehicle's link-loss
     failsafe, see :mod:`wavehil.vehicle.failsafe`).
     Defaults are the ``wavehil sim`` defaults.
 ``[gains]``, ``[limits]``
     Ground-station lag gains (kp, ki, omega_i, epsilon_b) and verdict thresholds
     (fly_away_m, tilt_rad, diverging_m, tracking_m) of :class:`wavehil.app.simulator.VerdictLimits`.
+``[shaper]``
+    The ground station's reference shaper (:mod:`wavehil.groundstation.shaper`): ``enabled``
+    (default true), ``speed_h`` / ``accel_h`` (north and east, m/s and m/s²), ``speed_v`` /
+    ``accel_v`` (down), ``yaw_rate`` / ``yaw_accel`` (rad/s, rad/s²); the ``--shape-*`` and
+    ``--no-shaper`` flags of ``sim`` and ``up`` override them.
 ``[[setpoints]]``
     ``{t = 1.0, ned = [1, 0.5, -1], yaw = 0.3}``; ``yaw`` defaults to the previous setpoint's.
 ``[[trajectory]]``
@@ -410,7 +416,18 @@ def expand_trajectory(
 
 
 # --------------------------------------------------------------------------- loading
-_TOP_KEYS = ("name", "description", "run", "gains", "limits", "setpoints", "trajectory", "link", "criteria")
+_TOP_KEYS = (
+    "name",
+    "description",
+    "run",
+    "gains",
+    "limits",
+    "shaper",
+    "setpoints",
+    "trajectory",
+    "link",
+    "criteria",
+)
 _RUN_KEYS = (
     "duration_s",
     "seed",
@@ -426,10 +443,23 @@ _RUN_KEYS = (
     "start",
     "failsafe",
     "failsafe_after_s",
+    "failsafe_window_s",
+    "failsafe_engage_fraction",
+    "failsafe_recover_fraction",
 )
 _FAILSAFES = tuple(choices(FailsafeAction))
 _GAIN_KEYS = ("kp", "ki", "omega_i", "epsilon_b")
 _LIMIT_KEYS = ("fly_away_m", "tilt_rad", "diverging_m", "tracking_m")
+#: ``[shaper]`` key -> LoopConfig field (the ground station's reference shaper, groundstation/shaper.py)
+_SHAPER_KEYS = {
+    "enabled": "shaper",
+    "speed_h": "shape_speed_h",
+    "accel_h": "shape_accel_h",
+    "speed_v": "shape_speed_v",
+    "accel_v": "shape_accel_v",
+    "yaw_rate": "shape_yaw_rate",
+    "yaw_accel": "shape_yaw_accel",
+}
 _CRITERIA_KEYS = tuple(f.name for f in dataclasses.fields(Criteria))
 _TRAJ_KEYS = ("kind", "t", "size_m", "period_s", "altitude_m", "center", "yaw", "laps", "step_s")
 
@@ -451,6 +481,9 @@ def _parse_run(ctx, run: dict) -> dict:
         "anti_aliasing": lambda k, v: _boolean(ctx, k, v),
         "failsafe": lambda k, v: _choice(ctx, k, v, _FAILSAFES),
         "failsafe_after_s": lambda k, v: _number(ctx, k, v, lo=0.0, lo_open=True),
+        "failsafe_window_s": lambda k, v: _number(ctx, k, v, lo=0.0, lo_open=True),
+        "failsafe_engage_fraction": lambda k, v: _number(ctx, k, v, lo=0.0, hi=1.0),
+        "failsafe_recover_fraction": lambda k, v: _number(ctx, k, v, lo=0.0, hi=1.0),
     }
     for k, v in run.items():
         if k == "start":
@@ -461,6 +494,18 @@ def _parse_run(ctx, run: dict) -> dict:
             out["start"] = (*ned, yaw)
         else:
             out[k] = checks[k](f"run.{k}", v)
+    return out
+
+
+def _parse_shaper(ctx, table: dict) -> dict:
+    """``[shaper]`` -> LoopConfig changes: ``enabled`` (bool), speeds and accelerations (> 0)."""
+    _keys(ctx, "shaper", table, tuple(_SHAPER_KEYS))
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if k == "enabled":
+            out[_SHAPER_KEYS[k]] = _boolean(ctx, f"shaper.{k}", v)
+        else:
+            out[_SHAPER_KEYS[k]] = _number(ctx, f"shaper.{k}", v, lo=0.0, lo_open=True)
     return out
 
 
@@ -704,6 +749,9 @@ def load_scenario(path) -> Scenario:
             "anti_aliasing",
             "failsafe",
             "failsafe_after_s",
+            "failsafe_window_s",
+            "failsafe_engage_fraction",
+            "failsafe_recover_fraction",
         )
         if key in run
     }
@@ -719,6 +767,11 @@ def load_scenario(path) -> Scenario:
         loop = loop.replace(**gains_v)
     except ValueError as exc:
         raise ctx.fail("gains", str(exc)) from None
+    shaper_v = _parse_shaper(ctx, _table(ctx, "shaper", doc.get("shaper", {})))
+    try:
+        loop = loop.replace(**shaper_v)
+    except ValueError as exc:
+        raise ctx.fail("shaper", str(exc)) from None
     try:
         config = SimConfig(
             duration_s=run.get("duration_s", 30.0),
