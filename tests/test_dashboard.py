@@ -1397,3 +1397,37 @@ def test_end_to_end_setpoint_typed_in_the_form_flies_the_real_vehicle(tmp_path):
         time.sleep(0.1)
     assert leftover(base) == [], "leftover wavehil processes"
     assert proc.returncode in (0, 130), f"{proc.returncode}: {log_path.read_text(errors='replace')[-3000:]}"
+
+
+def _reference_frame(t: float, n: float, e: float, d: float, yaw: float) -> bytes:
+    """The ground's POSITION_TARGET_LOCAL_NED: its shaped reference at ground time ``t``."""
+    return GND.build(
+        "POSITION_TARGET_LOCAL_NED",
+        time_boot_ms=int(t * 1e3),
+        coordinate_frame=1,
+        type_mask=0b0000101111111000,
+        x=n,
+        y=e,
+        z=d,
+        yaw=yaw,
+    )
+
+
+def test_vehicle_panel_shows_the_shaped_reference_and_what_it_has_to_go():
+    state = DashboardState()
+    assert "ref –" in views.vehicle_panel(state.snapshot(0.0)).plain  # nothing heard yet
+    # a 20 m step north: the ground reports the setpoint, its shaper has flown 4.5 m of it
+    state.ingest(1.0, GND.ground_status(time_usec=1_000_000, vehicle_id=1, setpoint=(20.0, 0.0, -2.0, 0.0)))
+    state.ingest(1.0, _reference_frame(1.0, 4.5, 0.0, -2.0, 0.0))
+    snap = state.snapshot(1.0)
+    assert snap.reference == pytest.approx((4.5, 0.0, -2.0, 0.0))
+    text, style = views.reference_text(snap)
+    assert text == "ref  +4.50  +0.00  -2.00 →15.5m" and style == "cyan"
+    # a non-finite reference is not shown: the last good one stays
+    state.ingest(1.1, _reference_frame(1.1, math.nan, 0.0, -2.0, 0.0))
+    assert state.snapshot(1.1).reference == pytest.approx((4.5, 0.0, -2.0, 0.0))
+    # arrived: the reference sits at the setpoint (within 1 cm and 0.01 rad)
+    state.ingest(20.0, _reference_frame(20.0, 20.0, 0.0, -2.0, 0.0))
+    text, style = views.reference_text(state.snapshot(20.0))
+    assert text == "ref +20.00  +0.00  -2.00 ψ +0°" and style == "dim"
+    assert text in views.vehicle_panel(state.snapshot(20.0)).plain

@@ -381,6 +381,9 @@ class Snapshot:
     storage: float = math.nan
     lemma1_margin: float = math.nan
     setpoint: tuple | None = None  # ground station's current setpoint (rad yaw)
+    # the reference the loop is commanded now: the setpoint flown through the ground station's
+    # reference shaper (POSITION_TARGET_LOCAL_NED on the ground key); None until heard
+    reference: tuple | None = None
     ground_rejected: int = 0
     failsafe: str = ""  # "none", "hold", "rtl", "land"; "" = not reported
     link_silence_s: float = math.nan  # vehicle: seconds since the last downlink sample
@@ -492,6 +495,7 @@ class DashboardState:
             ground_controller="",
             receiver_up="",
             setpoint=None,
+            reference=None,
             ground_rejected=0,
             failsafe="",
             link_silence_s=math.nan,
@@ -741,6 +745,13 @@ class DashboardState:
         violations += self.ledgers["down"].sender(t, msg.down_sent_energy)
         self._trip(t, violations)
 
+    def _on_reference(self, t, msg):
+        """The ground's shaped reference; a frame with a non-finite field is not shown (kept the last)."""
+        ref = (msg.x, msg.y, msg.z, msg.yaw)
+        if not all(math.isfinite(x) for x in ref):
+            return False
+        self._v["reference"] = tuple(float(x) for x in ref)
+
     def _on_rejected(self, t: float, rejected: int) -> None:
         reported = self._rejected_reported
         if reported is None or rejected < reported:  # first status, or the ground station restarted
@@ -808,6 +819,7 @@ class DashboardState:
         "LOCAL_POSITION_NED": _on_position,
         "WAVEHIL_LOOP_STATUS": _on_loop,
         "WAVEHIL_GROUND_STATUS": _on_ground,
+        "POSITION_TARGET_LOCAL_NED": _on_reference,
         "WAVEHIL_LINK_STATS": _on_link,
         "STATUSTEXT": _on_statustext,
     }

@@ -234,7 +234,23 @@ def vehicle_panel(snap: Snapshot, width: int = 34) -> Text:
         t.append(f"sp {sp[0]:+6.2f} {sp[1]:+6.2f} {sp[2]:+6.2f} ψ {deg(sp[3]):+.0f}°", style="yellow")
     else:
         t.append("sp –", style="dim")
+    t.append("\n")
+    t.append(*reference_text(snap))
     return t
+
+
+def reference_text(snap: Snapshot) -> tuple[str, str]:
+    """The shaped reference the loop flies now (one 34-column line, like the setpoint's), and
+    while the shaper is still under way how far it has to go to the setpoint."""
+    ref, sp = snap.reference, snap.setpoint
+    if ref is None:
+        return "ref –", "dim"
+    if sp is not None:
+        to_go = math.dist(ref[:3], sp[:3])
+        yaw_to_go = abs(math.remainder(sp[3] - ref[3], math.tau))
+        if to_go >= 0.01 or yaw_to_go >= 0.01:
+            return f"ref {ref[0]:+6.2f} {ref[1]:+6.2f} {ref[2]:+6.2f} →{to_go:.1f}m", "cyan"
+    return f"ref {ref[0]:+6.2f} {ref[1]:+6.2f} {ref[2]:+6.2f} ψ {deg(ref[3]):+.0f}°", "dim"
 
 
 # --------------------------------------------------------------------------- tracking
