@@ -13,10 +13,12 @@ loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from wavehil.shared.baseline import NaiveCompensator
 from wavehil.shared.config import FreshnessWindow, LoopConfig
@@ -34,6 +36,8 @@ from .shaper import ReferenceShaper, ShaperLimits, dc_compensation
 CHANNELS = 4
 #: Tags of the frames a ground station takes in.
 WAVE, SETPOINT, MODE = "up", "setpoint", "mode"
+#: How long after its first tick a station may still start its shaper at the vehicle's pose [s].
+RESUME_WINDOW_S = 1.0
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits: x, y, z ignored (0..2) and yaw ignored (10).
 _POSITION_BITS, _YAW_IGNORED_BIT = 0b111, 1 << 10
 
@@ -241,6 +245,34 @@ class GroundNode:
             self._shaped = self.shaper.step(self.schedule.value_at(k * self.period_s))
             self._shaped_tick = k + 1
         return self._shaped  # a repeated or earlier tick: the last reference again
+
+    def resume_reference(self, t: float, position: ArrayLike, velocity: ArrayLike | None = None) -> bool:
+        """Start the shaper where the vehicle is, not at the schedule's start; in the first second only.
+
+        A restarted ground station has lost its predecessor's shaped reference.  Started at the
+        schedule's start it would fly the whole profile again, dragging a vehicle that hovers at
+        its target back towards the start (0.70 m measured).  ``position`` is the vehicle's
+        N, E, D [m] and yaw [rad] from its telemetry (yaw is unwrapped next to the schedule's
+        yaw x_d(t), so the shaper turns the short way); ``velocity`` its N, E, D, yaw rate (default
+        at rest).  The telemetry may come a few ticks after the station's first (its session is
+        still connecting), so this is accepted during the first second of ticks
+        (:data:`RESUME_WINDOW_S`): from then on the shaper flies from the vehicle's pose.  Only the
+        reference's state changes: the shaper stays outside the passive loop (docs/theory.md §2.5).
+        Returns False (and changes nothing) if there is no shaper, the window has passed, or a
+        value is not finite.
+        """
+        if self.shaper is None or self.ticks * self.period_s >= RESUME_WINDOW_S:
+            return False
+        p = np.asarray(position, dtype=np.float64).reshape(4).copy()
+        v = np.zeros(4) if velocity is None else np.asarray(velocity, dtype=np.float64).reshape(4)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return False
+        target_yaw = float(self.schedule.value_at(t)[3])
+        p[3] = target_yaw + math.remainder(p[3] - target_yaw, math.tau)
+        self.shaper.position[:] = p
+        self.shaper.velocity[:] = v
+        self._shaped = (p.copy(), p.copy())
+        return True
 
     @property
     def reference(self) -> np.ndarray:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -29,10 +30,12 @@ from wavehil.shared.packets import TickOutput, new_incarnation
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
 from wavehil.shared.signing_setup import SigningSetup, process_signing
-from wavehil.shared.transport import Node
+from wavehil.shared.transport import Inbound, Node
 
-from .node import MODE, SETPOINT, WAVE, GroundNode
+from .node import MODE, RESUME_WINDOW_S, SETPOINT, WAVE, GroundNode
 from .setpoint import SetpointLimits, SetpointSchedule
+
+TELEMETRY = "telemetry"  # the vehicle's LOCAL_POSITION_NED and ATTITUDE (read until the first tick)
 
 POSITION_YAW_MASK = 0b0000_1001_1111_1000  # ignore velocity, acceleration, yaw rate: use x, y, z, yaw
 
@@ -84,6 +87,11 @@ class GroundProcess:
             incarnation=new_incarnation(),  # a restart is told apart by its peer
         )
         self.schedule = self.ground.schedule
+        # the vehicle's telemetry until the first tick: a restarted station starts its reference shaper
+        # where the vehicle is instead of flying the whole profile again (GroundNode.resume_reference)
+        node.subscribe(self.keys.telemetry, TELEMETRY)
+        self._vehicle_state: dict[str, tuple[float, tuple[float, ...]]] = {}  # kind -> (heard at, values)
+        self._resuming = True  # until the shaper has started at the vehicle, or the window has passed
         self.ground.warm_up()  # load the compiled kernels now, not at t = 0
         self.pub_down = node.publisher(self.keys.wave("down", "raw"))
         self.pub_status = node.publisher(self.keys.ground, realtime=False)
@@ -106,7 +114,10 @@ class GroundProcess:
 
     # ------------------------------------------------------------------ tick
     def tick(self, j: int, t: float) -> None:
-        delivered = [(item.tag, item.payload) for item in self.node.drain() if item.tag in (WAVE, SETPOINT, MODE)]
+        items = self.node.drain()
+        delivered = [(item.tag, item.payload) for item in items if item.tag in (WAVE, SETPOINT, MODE)]
+        if self._resuming:
+            self._resume_from_telemetry(t, [item for item in items if item.tag == TELEMETRY])
         out = self.ground.tick(j, t, delivered)
         g = self.ground
         held = self.up_ledger.observe(t, g.up_emitted_energy, g.rx.wave_ledger.sent_known, g.rx.passive)
@@ -115,6 +126,30 @@ class GroundProcess:
         self.publish(j, out)
         if j % self.tel_every == 0:
             self.status(t)
+
+    def _resume_from_telemetry(self, t: float, items: list[Inbound]) -> None:
+        """Start the shaper at the vehicle's last reported pose (heard in the last second), once, in the
+        station's first second (:meth:`GroundNode.resume_reference`); after that telemetry is not read."""
+        for item in items:
+            for msg in self.ep.parse(item.payload):  # signed and checked like every frame taken
+                if msg.get_srcSystem() != self.vid:
+                    continue
+                kind = msg.get_type()
+                if kind == "LOCAL_POSITION_NED":
+                    self._vehicle_state[kind] = (item.t_mono, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+                elif kind == "ATTITUDE":
+                    self._vehicle_state[kind] = (item.t_mono, (msg.yaw, msg.yawspeed))
+        if self.ground.ticks * self.period_s >= RESUME_WINDOW_S:
+            self._resuming = False  # not heard in time (a first start: the vehicle waits at the start)
+            return
+        pos, att = self._vehicle_state.get("LOCAL_POSITION_NED"), self._vehicle_state.get("ATTITUDE")
+        if pos is None or att is None or time.monotonic() - min(pos[0], att[0]) > 1.0:
+            return
+        n, e, d, vn, ve, vd = pos[1]
+        yaw, yaw_rate = att[1]
+        if self.ground.resume_reference(t, (n, e, d, yaw), (vn, ve, vd, yaw_rate)):
+            self._resuming = False
+            self.event(f"ground: shaper starts at vehicle N{n:.1f} E{e:.1f} D{d:.1f}")
 
     def publish(self, j: int, out: TickOutput) -> None:
         for frame in out.frames:

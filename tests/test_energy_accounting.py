@@ -319,6 +319,61 @@ def test_a_restarted_ground_station_does_not_starve_the_link():
     assert any("ground station restarted" in e for e in pair.events) and led.segments == 2
 
 
+def _restart_transient(resume: bool) -> float:
+    """Worst distance from the target over 10 s after a ground restart at 6 s (vehicle settled there)."""
+    pair = Pair(LoopConfig(), delay=2)
+    pair.run(6.0)
+    pair.restart_ground(incarnation=7)
+    if resume:  # what the process does with the vehicle's telemetry before its first tick
+        z = pair.vehicle.loop.z
+        assert pair.ground.resume_reference(pair.t, (z[0], z[1], z[2], z[8]), (z[3], z[4], z[5], 0.0))
+    worst = 0.0
+
+    def watch(p: Pair):
+        nonlocal worst
+        _ledgers_hold(p)
+        worst = max(worst, p.error())
+
+    pair.run(10.0, watch)
+    assert pair.error() < 0.05
+    return worst
+
+
+def test_a_restarted_station_resumes_its_reference_at_the_vehicle():
+    """The restarted station's shaper starts where the vehicle hovers instead of at the schedule's start:
+    measured 0.70 m → 0.29 m (the rest is its compensator starting from rest).  The bound 0.35 m is
+    the measured value plus 6 cm; the run is deterministic."""
+    fresh, resumed = _restart_transient(False), _restart_transient(True)
+    print(f"worst after a restart: {fresh:.3f} m from the schedule's start, {resumed:.3f} m resumed")
+    assert resumed < 0.35 and resumed < 0.5 * fresh
+
+
+def test_resume_reference_only_in_the_first_second_and_only_finite():
+    cfg = LoopConfig()
+    codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+    sched = SetpointSchedule(np.zeros(4), [(0.0, (20.0, 0.0, -2.0, 3.0))])
+    g = GroundNode(cfg, codec, MavEndpoint(255, 190), setpoints=sched)
+    assert not g.resume_reference(0.0, (1.0, math.nan, -2.0, 0.0)), "a NaN pose changes nothing"
+    # the vehicle reports yaw -3.1 (wrapped) while the target is +3.0: the shaper turns the short way
+    assert g.resume_reference(0.0, (5.0, 1.0, -2.0, -3.1))
+    assert g.reference == pytest.approx((5.0, 1.0, -2.0, -3.1 + math.tau))
+    g.tick(0, 0.0, [])
+    ref = g.reference
+    assert ref[0] == pytest.approx(5.0) and ref[3] == pytest.approx(-3.1 + math.tau)  # starts there, at rest
+    # telemetry that comes a few ticks late (a session still connecting) still counts ...
+    assert g.resume_reference(0.02, (6.0, 1.0, -2.0, 3.0))
+    g.tick(1, 0.02, [])
+    assert g.reference[0] == pytest.approx(6.0)
+    # ... but not after the first second: by then the station flies its own reference
+    for j in range(2, 51):
+        g.tick(j, 0.02 * j, [])
+    ref = g.reference
+    assert not g.resume_reference(1.02, (0.0, 0.0, 0.0, 0.0)), "too late: the shaper is already flying"
+    assert g.reference == pytest.approx(ref)
+    no_shaper = GroundNode(cfg.replace(shaper=False), codec, MavEndpoint(255, 190), setpoints=sched)
+    assert not no_shaper.resume_reference(0.0, (5.0, 1.0, -2.0, 0.0))
+
+
 def test_a_vehicle_sees_each_restart_once_even_with_late_frames_of_the_old_station():
     pair = Pair(LoopConfig(), delay=5)
     pair.run(2.0)
@@ -516,6 +571,14 @@ def test_ground_station_restart_keeps_the_ledger_and_does_not_starve_the_link(tm
     # the old station's frames that came after the new one's were discarded, not credited
     print("receiver counts", veh["receiver_counts"])
     assert veh["receiver_counts"]["old_incarnation"] > 0
+    # the restarted station (its log is ground2.log) heard the vehicle's telemetry and started its
+    # shaper where the vehicle hovers, at the target (1, 0.5, -1), not at the schedule's start
+    glog = (tmp_path / "ground2.log").read_text()
+    print([line for line in glog.splitlines() if "shaper starts" in line])
+    assert "ground: shaper starts at vehicle N1.0 E0.5 D-1.0" in glog
+    # measured 0.34 m with the resumed shaper, 0.79 m when it re-flew the profile from the origin;
+    # 0.6 m lies between the two with room for a loaded machine's timing
+    assert worst < 0.6, f"the restart transient is {worst:.3f} m"
     # the restarted station's compensator starts from rest (a transient of ~0.2 m in virtual time);
     # a starved link instead leaves the vehicle 1.5 m off, relaxing towards the origin
     assert recovery is not None and recovery < 10.0, "the link is not starved after the restart"
