@@ -1,0 +1,166 @@
+"""The plant's disturbance models against their defining statistics (vehicle/disturbances.py).
+
+Every expected value here is computed independently of the code under test: the Dryden parameters
+by hand from MIL-HDBK-1797's formulas, the spectra from their closed forms, the gust from its
+definition.  Statistical tolerances are stated where they are used, sized from the number of
+independent samples (about four standard errors).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from wavehil.vehicle.disturbances import (
+    DrydenTurbulence,
+    Gust,
+    SensorNoise,
+    SensorNoiseSpec,
+    TurbulenceLevel,
+    WindField,
+    WindSpec,
+    dryden_parameters,
+    dryden_psd,
+    parse_gust,
+    parse_sensor_noise,
+    parse_vector,
+)
+
+
+def test_dryden_parameters_match_the_handbook_formulas_by_hand():
+    # moderate (W20 = 30 kt = 15.433 m/s) at 10 m = 32.808 ft: 0.177 + 0.000823·32.808 = 0.204001;
+    # σ_w = 1.5433 m/s, σ_u = σ_w/0.204001^0.4 = 2.9148 m/s, L_u = 32.808 ft/0.204001^1.2 = 221.02 ft
+    sigma, length = dryden_parameters(TurbulenceLevel.MODERATE, 10.0)
+    assert sigma == pytest.approx([2.9148, 2.9148, 1.54333], rel=2e-4)
+    assert length == pytest.approx([67.366, 67.366, 10.0], rel=2e-4)
+    light, _ = dryden_parameters(TurbulenceLevel.LIGHT, 10.0)
+    severe, _ = dryden_parameters(TurbulenceLevel.SEVERE, 10.0)
+    assert light == pytest.approx(sigma / 2) and severe == pytest.approx(sigma * 1.5)
+    # below 10 ft the model is used at 10 ft
+    assert dryden_parameters(TurbulenceLevel.LIGHT, 0.0)[1][2] == pytest.approx(10 * 0.3048)
+    with pytest.raises(ValueError, match="altitude"):
+        dryden_parameters(TurbulenceLevel.LIGHT, -1.0)
+
+
+@pytest.mark.parametrize("component", ["u", "w"])
+def test_each_spectrum_integrates_to_its_variance(component):
+    # ∫₀^∞ Φ dω = σ² by the closed forms (trapezoid on a log grid; 1e-3 covers the truncated tails)
+    omega = np.logspace(-5, 5, 200001)
+    psd = dryden_psd(omega, 2.0, 30.0, 5.0, component)
+    area = float(np.sum(0.5 * (psd[1:] + psd[:-1]) * np.diff(omega)))
+    assert area == pytest.approx(4.0, rel=1e-3)
+
+
+def _welch(x: np.ndarray, dt: float, nseg: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided PSD per rad/s (Hann window, 50 % overlap), written out so the test depends on numpy only."""
+    window = np.hanning(nseg)
+    scale = 1.0 / (np.sum(window**2) / dt)  # per Hz, then one-sided and per rad/s below
+    segments = [x[i : i + nseg] for i in range(0, len(x) - nseg + 1, nseg // 2)]
+    power = np.mean([np.abs(np.fft.rfft(window * (s - s.mean()))) ** 2 for s in segments], axis=0) * scale
+    freq_hz = np.fft.rfftfreq(nseg, dt)
+    return 2 * math.pi * freq_hz, 2.0 * power / (2 * math.pi)
+
+
+def test_turbulence_has_the_dryden_variance_correlation_and_spectra():
+    dt = 0.05
+    turb = DrydenTurbulence(TurbulenceLevel.MODERATE, dt, seed=3, altitude_m=10.0, airspeed_m_s=5.0)
+    x = turb.next(1 << 18)  # 13107 s
+    sigma, length = turb.sigma, turb.length_m
+    # variance: the record holds 13107 s / (2 L/V) ≈ 490 independent stretches of u (L_u/V = 13.5 s),
+    # so the relative standard error of σ² is about sqrt(2/490) = 6 %: 25 % is four of them
+    assert x.std(axis=0) == pytest.approx(sigma, rel=0.25 / 2)
+    # u's autocorrelation is exactly exponential: e^(−1) at τ = L_u/V (± 0.1: ~4 standard errors)
+    lag = int(round(length[0] / 5.0 / dt))
+    u = x[:, 0] - x[:, 0].mean()
+    rho = float(np.dot(u[:-lag], u[lag:]) / np.dot(u, u))
+    assert rho == pytest.approx(math.exp(-1.0), abs=0.1)
+    # spectra: segments long enough to resolve ωL/V ≈ 0.1 (u: 819 s, 31 of them; w: 102 s, 255), so the
+    # PSD's relative error per bin is 18 % and 6 %, and less over the several bins of a band; bins are
+    # grouped around the corner ωL/V = 1 and compared with the closed forms within 25 %
+    for k, comp, nseg in ((0, "u", 16384), (2, "w", 2048)):
+        om, psd = _welch(x[:, k], dt, nseg)
+        xs = om * length[k] / 5.0
+        for lo, hi in ((0.3, 1.0), (1.0, 3.0), (3.0, 10.0)):
+            band = (xs >= lo) & (xs < hi)
+            assert band.sum() >= 2, (comp, lo, hi)
+            ratio = psd[band].mean() / dryden_psd(om[band], sigma[k], length[k], 5.0, comp).mean()
+            assert ratio == pytest.approx(1.0, abs=0.25), (comp, lo, hi, ratio)
+    # the two shapes differ: at ωL/V = 3 the v/w form is (1+27)/(1+9)² = 0.28 of its DC value, u's is 0.1
+    assert dryden_psd(3.0, 1.0, 1.0, 1.0, "w") / dryden_psd(0.0, 1.0, 1.0, 1.0, "w") == pytest.approx(0.28)
+    assert dryden_psd(3.0, 1.0, 1.0, 1.0, "u") / dryden_psd(0.0, 1.0, 1.0, 1.0, "u") == pytest.approx(0.1)
+
+
+def test_turbulence_is_seeded_and_chunking_does_not_change_it():
+    a = DrydenTurbulence(TurbulenceLevel.LIGHT, 0.02, seed=5)
+    b = DrydenTurbulence(TurbulenceLevel.LIGHT, 0.02, seed=5)
+    c = DrydenTurbulence(TurbulenceLevel.LIGHT, 0.02, seed=6)
+    whole = a.next(300)
+    assert np.array_equal(np.vstack([b.next(100), b.next(1), b.next(199)]), whole)
+    assert not np.allclose(c.next(300), whole)
+
+
+def test_gust_is_one_minus_cosine():
+    g = Gust(2.0, 4.0, (3.0, 0.0, -1.0))
+    t = np.array([0.0, 1.999, 2.0, 3.0, 4.0, 5.0, 6.0, 6.001, 10.0])
+    v = g.at(t)
+    # ½A(1 − cos 2π(t − 2)/4): 0 at the ends, A/2 at the quarter points, A at the middle
+    assert v[:, 0] == pytest.approx([0, 0, 0, 1.5, 3.0, 1.5, 0, 0, 0], abs=1e-12)
+    assert v[:, 2] == pytest.approx(-v[:, 0] / 3.0, abs=1e-12)
+    # its integral is A·T/2
+    tt = np.linspace(0, 10, 100001)
+    assert float(np.trapezoid(g.at(tt)[:, 0], tt)) == pytest.approx(6.0, rel=1e-6)
+    for bad in ((-1.0, 1.0, (1, 0, 0)), (0.0, 0.0, (1, 0, 0)), (0.0, 1.0, (1, math.nan, 0))):
+        with pytest.raises(ValueError):
+            Gust(*bad)
+
+
+def test_wind_field_sums_steady_gusts_and_turbulence_in_the_mean_wind_frame():
+    calm = WindSpec()
+    assert calm.calm and not WindSpec(steady=(0, 3, 0)).calm
+    steady = WindField(WindSpec(steady=(0.0, 3.0, 0.0), gusts=(Gust(1.0, 2.0, (0.0, 0.0, 1.0)),)), dt=0.5)
+    v = steady.next(8)  # t = 0, 0.5, …, 3.5
+    assert v[:, 1] == pytest.approx([3.0] * 8) and v[:, 0] == pytest.approx([0.0] * 8)
+    assert v[:, 2] == pytest.approx([0, 0, 0, 0.5, 1.0, 0.5, 0, 0], abs=1e-12)  # 1 s to 3 s, peak at 2 s
+    # turbulence convected with a 12 m/s east wind: the along-wind component u (σ_u > σ_w) lies east
+    field = WindField(WindSpec(steady=(0.0, 12.0, 0.0), turbulence=TurbulenceLevel.SEVERE, seed=2), dt=0.05)
+    assert field.turbulence is not None and field.turbulence.airspeed_m_s == pytest.approx(12.0)
+    x = field.next(1 << 16) - np.array([0.0, 12.0, 0.0])
+    # the mean wind is still 12 m/s east: its error over 3277 s is a few tenths of σ_u/sqrt(records)
+    assert x.mean(axis=0) == pytest.approx([0, 0, 0], abs=0.6)
+    # u along east, v along north (to its left: the frame turned by +90°): both σ_u, w down σ_w
+    sigma = field.turbulence.sigma
+    assert x.std(axis=0) == pytest.approx([sigma[1], sigma[0], sigma[2]], rel=0.25)
+
+
+def test_sensor_noise_has_its_bias_and_standard_deviation():
+    spec = SensorNoiseSpec(position=0.02, velocity=0.05, attitude=0.01, rate=0.0, position_bias=(0.1, 0, -0.1), seed=4)
+    x = SensorNoise(spec).next(40000)
+    # 40000 white samples: the standard error of a mean is σ/200, of a σ estimate 0.35 %; 4 of each
+    assert x.mean(axis=0)[:3] == pytest.approx([0.1, 0.0, -0.1], abs=4 * 0.02 / 200)
+    assert x.std(axis=0) == pytest.approx(spec.sigmas, rel=0.014, abs=1e-15)
+    assert np.all(x[:, 9:] == 0.0), "rates exact: σ = 0 and no bias"
+    assert np.array_equal(SensorNoise(spec).next(10), SensorNoise(spec).next(10))
+    assert SensorNoiseSpec().exact and not spec.exact
+
+
+def test_text_forms_and_their_errors():
+    assert parse_vector("1,-2,0.5") == (1.0, -2.0, 0.5)
+    assert parse_gust("10:2.5:0,4,0") == Gust(10.0, 2.5, (0.0, 4.0, 0.0))
+    spec = parse_sensor_noise("position=0.02, attitude=0.005, velocity_bias=0.1/0/0", seed=9)
+    assert (spec.position, spec.attitude, spec.velocity_bias, spec.seed) == (0.02, 0.005, (0.1, 0.0, 0.0), 9)
+    for bad, match in (
+        (lambda: parse_vector("1,2"), "three finite"),
+        (lambda: parse_vector("1,x,2"), "N,E,D"),
+        (lambda: parse_vector("1,nan,2"), "three finite"),
+        (lambda: parse_gust("10:2"), "START:DURATION"),
+        (lambda: parse_gust("a:2:1,0,0"), "numbers"),
+        (lambda: parse_gust("1:-2:1,0,0"), "duration"),
+        (lambda: parse_sensor_noise("altitude=0.1"), "KEY=SIGMA"),
+        (lambda: parse_sensor_noise("position=-1"), ">= 0"),
+        (lambda: parse_sensor_noise("position=abc"), "bad value"),
+        (lambda: parse_sensor_noise("rate_bias=1/2"), "bad value"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            bad()
