@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["ShaperLimits", "ReferenceShaper", "VEHICLE_DC_GAIN", "dc_compensation", "plan_axis"]
+__all__ = ["ShaperLimits", "ReferenceShaper", "VEHICLE_DC_GAIN", "arrival_time", "dc_compensation", "plan_axis"]
 
 AXES = 4
 
@@ -207,3 +207,20 @@ def _rate_limited_mean(p: float, g: float, speed: float, T: float) -> float:
     """Mean over one period of a reference moving at ``speed`` from p until it reaches g (within the period)."""
     tau = abs(g - p) / speed
     return (p * tau + 0.5 * (g - p) * tau + g * (T - tau)) / T
+
+
+def arrival_time(limits: ShaperLimits, period_s: float, start: ArrayLike, target: ArrayLike) -> float:
+    """Seconds the shaper takes from ``start`` at rest to rest at ``target`` (a whole number of T_N).
+
+    The time the reference needs for a step; a flight-quality figure counts settling from it.
+    Raises ValueError for a target no limit lets it reach within a day.
+    """
+    shaper = ReferenceShaper(limits, period_s, start)
+    goal = np.asarray(target, dtype=np.float64).reshape(AXES)
+    if np.array_equal(shaper.position, goal):
+        return 0.0
+    for k in range(1, int(math.ceil(86400.0 / shaper.period_s)) + 1):
+        shaper.step(goal)
+        if not shaper.moving and np.array_equal(shaper.position, goal):
+            return k * shaper.period_s
+    raise ValueError(f"the shaper does not reach {goal.tolist()} within a day")
