@@ -1,6 +1,7 @@
 """Where the GCS sees the vehicle and where the bridge talks to it.
 
-The flat-earth conversion of the loop's NED position around a geodetic home, the
+The flat-earth conversion of the loop's NED position around a geodetic home (both ways:
+:func:`ned_to_geodetic` for telemetry, :func:`geodetic_to_ned` for mission items), the
 ``LAT,LON,ALT`` home text and the ``udp:`` / ``udpin:`` endpoint text.
 """
 
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["DEFAULT_HOME", "EARTH_RADIUS_M", "ned_to_geodetic", "parse_endpoint", "parse_home"]
+__all__ = ["DEFAULT_HOME", "EARTH_RADIUS_M", "geodetic_to_ned", "ned_to_geodetic", "parse_endpoint", "parse_home"]
 
 #: PX4 SITL's default home (lat °, lon °, alt m AMSL).
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
@@ -27,6 +28,20 @@ def ned_to_geodetic(n: float, e: float, d: float, home=DEFAULT_HOME) -> tuple[fl
     lat = lat0 + math.degrees(n / EARTH_RADIUS_M)
     lon = lon0 + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
     return lat, lon, alt0 - d
+
+
+def geodetic_to_ned(lat: float, lon: float, alt: float, home=DEFAULT_HOME) -> tuple[float, float, float]:
+    """(lat °, lon °, alt m AMSL) -> flat-earth NED [m] around ``home``; the inverse of :func:`ned_to_geodetic`.
+
+    ``n = R (lat - lat0)``, ``e = R cos(lat0) (lon - lon0)`` (angles in radians),
+    ``d = alt0 - alt``.  The longitude difference is taken the short way round
+    (a home at 179.9° and a point at -179.9° are 0.2° apart, not 359.8°).
+    """
+    lat0, lon0, alt0 = home
+    dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
+    n = math.radians(lat - lat0) * EARTH_RADIUS_M
+    e = math.radians(dlon) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    return n, e, alt0 - alt
 
 
 def parse_home(text) -> tuple[float, float, float]:
