@@ -33,7 +33,7 @@ HOME = DEFAULT_HOME
 GCS_ID = (255, 190)
 OTHER_GCS_ID = (254, 190)
 REL = mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-WP, LOITER, RTL, LAND, TAKEOFF, SPEED = 16, 19, 20, 21, 22, 178
+WP, LOITER, RTL, LAND, TAKEOFF, DELAY, SPEED = 16, 19, 20, 21, 22, 93, 178
 
 
 # --------------------------------------------------------------------------- helpers
@@ -494,19 +494,16 @@ class Follower:
             self.p = [self.p[i] + delta[i] * step / dist for i in range(3)]
 
 
-def fly(runner, vehicle, max_s=200.0, on_rtl=None):
-    """Step the runner until done; returns the log of (t, step, position)."""
+def fly(runner, vehicle, max_s=200.0):
+    """Step the runner until "done" or "rtl" (the bridge leaves the mission); the log of (t, step, position)."""
     log = []
     runner.start(0, vehicle.t)
     while vehicle.t < max_s:
         step = runner.step(tuple(vehicle.p), 0.0, vehicle.t)
         log.append((vehicle.t, step, tuple(vehicle.p)))
-        if step.action == "done":
+        if step.action in ("done", "rtl"):
             return log
-        target = step.target
-        if step.action == "rtl":  # the bridge's RTL: climb-free straight home, then down
-            target = (0.0, 0.0, vehicle.p[2]) if math.hypot(vehicle.p[0], vehicle.p[1]) > 0.1 else (0.0, 0.0, 0.0)
-        vehicle.move(target)
+        vehicle.move(step.target)
     raise AssertionError(f"mission not done after {max_s} s at item {runner.current}")
 
 
@@ -530,8 +527,9 @@ def test_a_four_waypoint_mission_is_flown_in_order_from_the_ground():
     items = accepted(four_waypoints(link))
     runner = MissionRunner(items, home=HOME, takeoff_alt_m=2.5, acceptance_radius_m=0.5)
     log = fly(runner, Follower())
-    assert reached(log) == [0, 1, 2, 3, 4]
-    assert currents(log) == [(0, 3), (1, 3), (2, 3), (3, 3), (4, 3), (4, mav.MISSION_STATE_COMPLETE)]
+    assert reached(log) == [0, 1, 2, 3]  # the RTL item (4) hands over to the bridge's RTL, never "reached"
+    active = mav.MISSION_STATE_ACTIVE
+    assert currents(log) == [(0, active), (1, active), (2, active), (3, active), (4, active)]
     # PX4's implicit takeoff: straight up over the start until 5 m (the first waypoint's altitude)
     leave = next(p for _, _, p in log if math.hypot(p[0], p[1]) > 0.05)
     assert leave[2] == pytest.approx(-5.0, abs=0.5 + 0.1)  # within the acceptance radius (+ one 0.1 m move)
@@ -546,8 +544,10 @@ def test_a_four_waypoint_mission_is_flown_in_order_from_the_ground():
     done1 = next(t for t, s, p in log if 1 in [m.seq for m in s.messages if m.get_type() == "MISSION_ITEM_REACHED"])
     assert 1.0 <= done1 - arrive <= 1.0 + 0.05 + 1e-9
     assert [s.action for _, s, _ in log if s.action == "loiter"]  # held
-    end = log[-1][2]
-    assert math.hypot(end[0], end[1]) <= 0.5 and -end[2] < GROUND_ALT_M  # RTL: home, landed
+    last = log[-1][1]
+    assert last.action == "rtl" and last.target is None and runner.current == 4
+    again = runner.step((0.0, 0.0, -5.0), 0.0, 999.0)  # until the bridge leaves the mission
+    assert again.action == "rtl" and again.messages == []
     print(f"flown in {log[-1][0]:.2f} s virtual, {len(log)} steps, items reached {reached(log)}")
 
 
@@ -561,7 +561,8 @@ def test_takeoff_speed_loiter_land_then_rtl():
             item_int(link, 3, SPEED, frame=2, p1=1.0, p2=-2.0, alt=0.0),
             item_int(link, 4, LAND, 6, 6, alt=0.0),
             item_int(link, 5, TAKEOFF, alt=3.0),
-            item_int(link, 6, RTL, alt=0.0),
+            _set(item_int(link, 6, DELAY, frame=2, p1=1.5, p2=-1.0, p3=-1.0, p4=-1.0, alt=0.0), z=0.0),
+            item_int(link, 7, RTL, alt=0.0),
         ]
     )
     runner = MissionRunner(items, home=HOME, takeoff_alt_m=3.0)
@@ -588,8 +589,13 @@ def test_takeoff_speed_loiter_land_then_rtl():
     landing = [p for t, s, p in log[step_of[3] : step_of[4]] if s.action == "land"]
     assert landing and all(math.hypot(p[0] - ln, p[1] - le) <= 0.5 + 1e-9 for p in landing)
     assert landing[0][2] == pytest.approx(-3.0, abs=1e-9)  # the descent starts at the loiter's altitude
-    assert all(s.target is None for _, s, _ in log if s.action == "rtl")
-    assert log[-1][1].action == "done"
+    # NAV_DELAY: 1.5 s where the takeoff left the vehicle (3 m over the landing point)
+    # (it starts in the step that completes the takeoff and ends 1.5 s later, within one 0.05 s step)
+    assert log[step_of[6]][0] - log[step_of[5]][0] == pytest.approx(1.5, abs=0.05 + 1e-9)
+    delay = log[step_of[5] : step_of[6]]
+    assert {s.action for _, s, _ in delay} == {"loiter"}
+    assert {s.target for _, s, _ in delay} == {log[step_of[5] - 1][1].target}
+    assert log[-1][1].action == "rtl" and log[-1][1].target is None
 
 
 def test_the_qgc_home_item_is_reached_at_once_on_the_ground():
@@ -653,3 +659,48 @@ def test_runner_refuses_bad_starts_and_an_empty_mission_is_done():
     empty.start()
     step = empty.step((0.0, 0.0, 0.0), 0.0, 0.0)
     assert step.action == "done" and step.target is None
+
+
+def mavsdk_items(link, with_takeoff_and_land=False):
+    """The MISSION_ITEM_INTs MAVSDK's mission plugin builds (mission_impl.cpp, convert_to_int_items) for
+    four MissionItems at 5 m, the first with speed_m_s 3 and loiter_time_s 2, then
+    set_return_to_launch_after_mission(True)."""
+    nan = math.nan
+    out = []
+
+    def add(frame, command, p, x=0, y=0, z=0.0):
+        seq = len(out)
+        out.append(link.m.mission_item_int_encode(1, 1, seq, frame, command, int(seq == 0), 1, *p, x, y, z))
+
+    corners = [(10, 0), (10, 10), (0, 10), (0, 0)]
+    if with_takeoff_and_land:
+        add(REL, TAKEOFF, (nan, nan, nan, nan), *geo(0, 0), 5.0)
+    for i, (n, e) in enumerate(corners):
+        add(REL, WP, (0.5, 1.0, 0.0, nan), *geo(n, e), 5.0)  # hold 0.5 s (not fly-through), radius 1 m
+        if i == 0:
+            add(mav.MAV_FRAME_MISSION, SPEED, (1.0, 3.0, -1.0, 0.0), 0, 0, nan)
+            add(mav.MAV_FRAME_MISSION, DELAY, (2.0, -1.0, -1.0, -1.0))
+    if with_takeoff_and_land:
+        add(REL, LAND, (nan, nan, nan, nan), *geo(0, 0), 0.0)
+    else:
+        add(mav.MAV_FRAME_MISSION, RTL, (nan, nan, nan, nan))
+    return out
+
+
+@pytest.mark.parametrize("with_takeoff_and_land", [False, True], ids=["then RTL", "takeoff and land actions"])
+def test_a_mission_as_mavsdk_builds_it_is_accepted_flown_and_seen_finished(with_takeoff_and_land):
+    link, proto = Link(), make_protocol()
+    sent = mavsdk_items(link, with_takeoff_and_land)
+    _, ack = upload(proto, link, sent)
+    assert ack.type == mav.MAV_MISSION_ACCEPTED, proto.last_error
+    assert [wire_fields(m) for m in download(proto, link)] == [wire_fields(link.to_vehicle(m)) for m in sent]
+    runner = MissionRunner(proto.items, home=HOME, takeoff_alt_m=2.5)
+    log = fly(runner, Follower())
+    seqs = reached(log)
+    assert seqs == sorted(seqs) == list(range(len(seqs)))
+    # MAVSDK's is_mission_finished: last reached + (2 with RTL after the mission, else 1) == item count
+    assert seqs[-1] + (1 if with_takeoff_and_land else 2) == len(sent)
+    assert log[-1][1].action == ("done" if with_takeoff_and_land else "rtl")
+    if with_takeoff_and_land:
+        assert currents(log)[-1] == (len(sent) - 1, mav.MISSION_STATE_COMPLETE)
+        assert -log[-1][2][2] < GROUND_ALT_M

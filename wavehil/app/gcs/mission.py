@@ -32,14 +32,14 @@ Refusals (each counted in :attr:`MissionProtocol.rejected` and by reason in
 any refusal of an item ends the upload)
     ========================================  =================================
     fence or rally mission_type               MAV_MISSION_UNSUPPORTED
-    command other than the six below          MAV_MISSION_UNSUPPORTED
+    command not in :data:`COMMANDS`           MAV_MISSION_UNSUPPORTED
     frame other than GLOBAL(_INT),            MAV_MISSION_UNSUPPORTED_FRAME
     GLOBAL_RELATIVE_ALT(_INT), LOCAL_NED
-    (MISSION also for RTL / DO_CHANGE_SPEED)
+    (MISSION also for DO / RTL / DELAY)
     latitude / north NaN or out of range      MAV_MISSION_INVALID_PARAM5_X
     longitude / east NaN or out of range      MAV_MISSION_INVALID_PARAM6_Y
     altitude NaN or beyond 100 km             MAV_MISSION_INVALID_PARAM7
-    hold / loiter time, speed type            MAV_MISSION_INVALID_PARAM1
+    hold / loiter / delay time, speed type    MAV_MISSION_INVALID_PARAM1
     acceptance radius, speed                  MAV_MISSION_INVALID_PARAM2
     yaw infinite                              MAV_MISSION_INVALID_PARAM4
     item seq ahead of the one requested       MAV_MISSION_INVALID_SEQUENCE
@@ -77,9 +77,13 @@ Runner
     vertically to max(item altitude, ``takeoff_alt_m``) above home.  NAV_LOITER_TIME:
     fly to the point, loiter param1 s.  NAV_LAND: fly to the point at the current
     altitude, then ``action == "land"`` down to the ground (reached when less than
-    :data:`GROUND_ALT_M` above home).  NAV_RETURN_TO_LAUNCH: ``action == "rtl"``
-    with no target (the bridge runs its RTL), reached when landed within the
-    acceptance radius of home.  DO_CHANGE_SPEED: speed type 0/1 (air/ground) sets
+    :data:`GROUND_ALT_M` above home).  NAV_DELAY (what MAVSDK sends for a
+    ``loiter_time_s``): hold where the last item left the vehicle for param1 s.
+    NAV_RETURN_TO_LAUNCH: ``action == "rtl"`` with no target from then on: the bridge
+    switches to its RTL, as PX4 leaves the mission for AUTO.RTL; the item is never
+    reported reached (PX4 does not either, and MAVSDK counts on that: with
+    ``set_return_to_launch_after_mission`` it sees the mission finished when the item
+    before the RTL is reached).  DO_CHANGE_SPEED: speed type 0/1 (air/ground) sets
     :attr:`MissionStep.speed_m_s` (-1 no change, -2 back to the default, None);
     types 2/3 (climb/descent) are accepted and ignored; the item is passed at once.
     As PX4, a landed vehicle (less than :data:`GROUND_ALT_M` above home) whose next
@@ -129,9 +133,10 @@ _LOITER_TIME = mav.MAV_CMD_NAV_LOITER_TIME  # 19
 _RTL = mav.MAV_CMD_NAV_RETURN_TO_LAUNCH  # 20
 _LAND = mav.MAV_CMD_NAV_LAND  # 21
 _TAKEOFF = mav.MAV_CMD_NAV_TAKEOFF  # 22
+_DELAY = mav.MAV_CMD_NAV_DELAY  # 93
 _CHANGE_SPEED = mav.MAV_CMD_DO_CHANGE_SPEED  # 178
 #: The commands a mission may hold.
-COMMANDS = frozenset({_WAYPOINT, _LOITER_TIME, _RTL, _LAND, _TAKEOFF, _CHANGE_SPEED})
+COMMANDS = frozenset({_WAYPOINT, _LOITER_TIME, _RTL, _LAND, _TAKEOFF, _DELAY, _CHANGE_SPEED})
 _POSITIONAL = frozenset({_WAYPOINT, _LOITER_TIME, _LAND, _TAKEOFF})
 _HERE_ALLOWED = frozenset({_LAND, _TAKEOFF})  # lat = lon = 0: where the vehicle is
 
@@ -446,7 +451,7 @@ class MissionProtocol:
         def bad(code: int, name: str, value) -> _Refusal:
             return _Refusal(code, name, f"Mission item {seq}: {name} {_num(value)} invalid")
 
-        if c in (_WAYPOINT, _LOITER_TIME) and not (_finite(item.param1) and 0.0 <= item.param1 <= MAX_HOLD_S):
+        if c in (_WAYPOINT, _LOITER_TIME, _DELAY) and not (_finite(item.param1) and 0.0 <= item.param1 <= MAX_HOLD_S):
             raise bad(mav.MAV_MISSION_INVALID_PARAM1, "hold time", item.param1)
         if c == _WAYPOINT and not (_finite(item.param2) and 0.0 <= item.param2 <= MAX_RADIUS_M):
             raise bad(mav.MAV_MISSION_INVALID_PARAM2, "acceptance radius", item.param2)
@@ -646,7 +651,9 @@ class MissionStep:
 
 
 class MissionRunner:
-    """Flies the accepted items in order (see the module docstring, "Runner").
+    """Flies the accepted items in order: NAV_WAYPOINT (acceptance radius param2, hold param1),
+    NAV_TAKEOFF, NAV_LOITER_TIME, NAV_LAND, NAV_DELAY, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED
+    (see the module docstring, "Runner").
 
     Parameters
     ----------
@@ -744,6 +751,10 @@ class MissionRunner:
             if c == _RTL:
                 self._target = (0.0, 0.0, 0.0)
                 self._phase = "rtl"
+            elif c == _DELAY:
+                self._target = self._last_target[:3] if self._last_target is not None else (n, e, d)
+                self._hold_until = now + item.param1
+                self._phase = "hold"
             elif c == _TAKEOFF:
                 assert point is not None
                 alt = max(-point[2], self.takeoff_alt_m)
@@ -782,10 +793,8 @@ class MissionRunner:
             if not landed:
                 return "land", self._with_yaw(target)
             return self._complete(item, messages)
-        if self._phase == "rtl":
-            if not (landed and math.hypot(n, e) <= self.acceptance_radius_m):
-                return "rtl", None
-            return self._complete(item, messages)
+        if self._phase == "rtl":  # the bridge's RTL from here on; PX4 never reports this item reached
+            return "rtl", None
         if self._phase == "go":
             if _dist3(target, (n, e, d)) > radius:
                 return "fly", self._with_yaw(target)
