@@ -598,6 +598,17 @@ def test_takeoff_speed_loiter_land_then_rtl():
     assert log[-1][1].action == "rtl" and log[-1][1].target is None
 
 
+def test_mis_takeoff_alt_zero_takes_off_to_the_first_waypoint():
+    """PX4's MIS_TAKEOFF_ALT may be 0 (the bridge's parameter table allows it): no crash, the climb
+    goes to the waypoint's own altitude."""
+    link = Link()
+    runner = MissionRunner(accepted([item_int(link, 0, WP, 4, 0, alt=3.0)]), home=HOME, takeoff_alt_m=0.0)
+    runner.start()
+    first = runner.step((0.0, 0.0, 0.0), 0.0, 0.0)
+    assert first.action == "fly" and first.target == pytest.approx((0.0, 0.0, -3.0, 0.0))
+    assert reached(fly(runner, Follower())) == [0]
+
+
 def test_the_qgc_home_item_is_reached_at_once_on_the_ground():
     link = Link()
     home_item = link.m.mission_item_int_encode(
@@ -653,8 +664,11 @@ def test_runner_refuses_bad_starts_and_an_empty_mission_is_done():
     runner = MissionRunner(accepted(four_waypoints(link)), home=HOME, takeoff_alt_m=2.5)
     with pytest.raises(ValueError, match="cannot start at 5"):
         runner.start(5)
-    with pytest.raises(ValueError):
-        MissionRunner((), home=HOME, takeoff_alt_m=0.0)
+    for bad in (-1.0, math.nan):
+        with pytest.raises(ValueError, match="takeoff_alt_m"):
+            MissionRunner((), home=HOME, takeoff_alt_m=bad)
+    with pytest.raises(ValueError, match="acceptance_radius_m"):
+        MissionRunner((), home=HOME, takeoff_alt_m=2.5, acceptance_radius_m=0.0)
     empty = MissionRunner((), home=HOME, takeoff_alt_m=2.5)
     empty.start()
     step = empty.step((0.0, 0.0, 0.0), 0.0, 0.0)

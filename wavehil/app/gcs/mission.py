@@ -662,7 +662,8 @@ class MissionRunner:
     home : (lat °, lon °, alt m AMSL)
         The NED origin (the same home as the protocol's).
     takeoff_alt_m : float
-        MIS_TAKEOFF_ALT: the least takeoff height above home [m] (> 0).
+        MIS_TAKEOFF_ALT: the least takeoff height above home [m] (>= 0; PX4 allows 0:
+        then a takeoff climbs to the item's altitude only).
     acceptance_radius_m : float
         Reached distance [m] of items without their own (> 0).
     """
@@ -670,8 +671,8 @@ class MissionRunner:
     def __init__(
         self, items, *, home: tuple[float, float, float], takeoff_alt_m: float, acceptance_radius_m: float = 0.5
     ) -> None:
-        if not (_finite(takeoff_alt_m) and takeoff_alt_m > 0):
-            raise ValueError(f"takeoff_alt_m must be a positive number of metres, got {takeoff_alt_m!r}")
+        if not (_finite(takeoff_alt_m) and takeoff_alt_m >= 0):
+            raise ValueError(f"takeoff_alt_m must be a number of metres >= 0, got {takeoff_alt_m!r}")
         if not (_finite(acceptance_radius_m) and acceptance_radius_m > 0):
             raise ValueError(f"acceptance_radius_m must be a positive number of metres, got {acceptance_radius_m!r}")
         self.items: tuple[MissionItem, ...] = tuple(items)
