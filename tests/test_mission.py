@@ -362,6 +362,16 @@ def test_fence_and_rally_are_unsupported(kind, mission_type):
     assert proto.rejections == {"mission_type": 1} and not proto.uploading
 
 
+@pytest.mark.parametrize("kind", ["write", "request"])
+def test_partial_transfers_are_unsupported_not_silent(kind):
+    link, proto = Link(), make_protocol()
+    upload(proto, link, four_waypoints(link))
+    build = link.m.mission_write_partial_list_encode if kind == "write" else link.m.mission_request_partial_list_encode
+    text, ack = link.to_gcs(proto.handle(link.to_vehicle(build(1, 1, 1, 2)), 0.0))
+    assert ack.type == mav.MAV_MISSION_UNSUPPORTED and proto.rejections == {"partial": 1}
+    assert len(proto.items) == 5 and proto.generation == 1
+
+
 def test_a_repeated_item_is_requested_on_not_refused():
     link, proto = Link(), make_protocol()
     items = four_waypoints(link)

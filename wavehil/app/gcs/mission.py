@@ -32,6 +32,7 @@ Refusals (each counted in :attr:`MissionProtocol.rejected` and by reason in
 any refusal of an item ends the upload)
     ========================================  =================================
     fence or rally mission_type               MAV_MISSION_UNSUPPORTED
+    partial upload / download                 MAV_MISSION_UNSUPPORTED
     command not in :data:`COMMANDS`           MAV_MISSION_UNSUPPORTED
     frame other than GLOBAL(_INT),            MAV_MISSION_UNSUPPORTED_FRAME
     GLOBAL_RELATIVE_ALT(_INT), LOCAL_NED
@@ -327,6 +328,8 @@ class MissionProtocol:
                 return self._set_current(msg)
             if kind == "MISSION_ACK":
                 return self._ack(msg, partner)
+            if kind in ("MISSION_WRITE_PARTIAL_LIST", "MISSION_REQUEST_PARTIAL_LIST"):
+                raise _Refusal(mav.MAV_MISSION_UNSUPPORTED, "partial", "Partial mission transfers not supported")
         except _Refusal as refusal:
             mission_type = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
             return self._refuse(refusal, partner, mission_type)
