@@ -608,6 +608,16 @@ def test_takeoff_speed_loiter_land_then_rtl():
     assert log[-1][1].action == "rtl" and log[-1][1].target is None
 
 
+def test_a_takeoff_item_above_its_altitude_is_reached_at_once_not_flown_down_to():
+    link = Link()
+    items = accepted([item_int(link, 0, TAKEOFF, alt=3.0), item_int(link, 1, WP, 4, 0, alt=10.0)])
+    runner = MissionRunner(items, home=HOME, takeoff_alt_m=2.5)
+    runner.start()
+    first = runner.step((0.0, 0.0, -10.0), 0.0, 0.0)
+    assert [m.get_type() for m in first.messages] == ["MISSION_CURRENT", "MISSION_ITEM_REACHED", "MISSION_CURRENT"]
+    assert runner.current == 1 and first.target[2] == pytest.approx(-10.0)
+
+
 def test_mis_takeoff_alt_zero_takes_off_to_the_first_waypoint():
     """PX4's MIS_TAKEOFF_ALT may be 0 (the bridge's parameter table allows it): no crash, the climb
     goes to the waypoint's own altitude."""

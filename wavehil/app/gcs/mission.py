@@ -75,7 +75,8 @@ Runner
     Flies the items in order.  NAV_WAYPOINT: fly to the point, reached within the
     acceptance radius (param2, else ``acceptance_radius_m``; 3-D distance), then hold
     param1 s; yaw param4 ° when finite, else the yaw held so far.  NAV_TAKEOFF: climb
-    vertically to max(item altitude, ``takeoff_alt_m``) above home.  NAV_LOITER_TIME:
+    vertically to max(item altitude, ``takeoff_alt_m``) above home (reached at once when
+    already higher).  NAV_LOITER_TIME:
     fly to the point, loiter param1 s.  NAV_LAND: fly to the point at the current
     altitude, then ``action == "land"`` down to the ground (reached when less than
     :data:`GROUND_ALT_M` above home).  NAV_DELAY (what MAVSDK sends for a
@@ -784,8 +785,8 @@ class MissionRunner:
             if abs(d - self._climb_to[2]) > self.acceptance_radius_m:
                 return "fly", self._with_yaw(self._climb_to)
             self._phase = "go"
-        if self._phase == "climb":  # NAV_TAKEOFF
-            if abs(d - target[2]) > self.acceptance_radius_m:
+        if self._phase == "climb":  # NAV_TAKEOFF: done once high enough (never a descent, as PX4)
+            if d - target[2] > self.acceptance_radius_m:
                 return "fly", self._with_yaw(target)
             return self._complete(item, messages)
         if self._phase == "approach":  # NAV_LAND, above the point
