@@ -19,8 +19,9 @@ Protocol (mavlink devguide, mission protocol; mission_type MISSION (0) only)
     Download: MISSION_REQUEST_LIST -> MISSION_COUNT, then each MISSION_REQUEST_INT ->
     MISSION_ITEM_INT (MISSION_REQUEST -> MISSION_ITEM, float degrees), ended by the
     GCS's MISSION_ACK.  MISSION_CLEAR_ALL (mission or ALL) -> MISSION_ACK ACCEPTED.
-    MISSION_SET_CURRENT -> MISSION_CURRENT (the bridge restarts its runner at
-    :attr:`MissionProtocol.current_seq` when :attr:`MissionProtocol.current_requests` changes).
+    MISSION_SET_CURRENT -> MISSION_CURRENT (a bridge flying the mission is to restart its
+    runner at :attr:`MissionProtocol.current_seq` when :attr:`MissionProtocol.current_requests`
+    changes, and to start the next mission there).
     Timing as PX4's ``mavlink_mission.cpp``: an item not received within
     :data:`RETRY_S` (0.25 s) is requested again; no item for :data:`TIMEOUT_S` (5 s)
     cancels the upload with MISSION_ACK MAV_MISSION_OPERATION_CANCELLED.  A GCS's
@@ -58,8 +59,9 @@ any refusal of an item ends the upload)
     or whose altitude differs from home's by more than ``max_vertical_m``, ends the
     upload with MAV_MISSION_ERROR (what PX4's feasibility check gives: no dedicated
     result code exists) and a STATUSTEXT ``Mission item 3 outside geofence: 62 m > 50 m``
-    (every refusal's text fits one 50-character STATUSTEXT).  A TAKEOFF or LAND item at latitude = longitude = 0
-    means "where the vehicle is" and skips the horizontal check; a LAND item's
+    (every refusal's text fits one 50-character STATUSTEXT).  A TAKEOFF or LAND item at
+    latitude = longitude = 0 means "where the vehicle is" and skips the horizontal
+    check; a LAND item's
     altitude is not checked (the vehicle lands on the ground whatever it says).  A
     repeated item (seq behind the one requested, a retransmission) is not refused:
     it is counted in :attr:`MissionProtocol.duplicates` and the awaited item is
@@ -76,8 +78,7 @@ Runner
     acceptance radius (param2, else ``acceptance_radius_m``; 3-D distance), then hold
     param1 s; yaw param4 ° when finite, else the yaw held so far.  NAV_TAKEOFF: climb
     vertically to max(item altitude, ``takeoff_alt_m``) above home (reached at once when
-    already higher).  NAV_LOITER_TIME:
-    fly to the point, loiter param1 s.  NAV_LAND: fly to the point at the current
+    already higher).  NAV_LOITER_TIME: fly to the point, loiter param1 s.  NAV_LAND: fly to the point at the current
     altitude, then ``action == "land"`` down to the ground (reached when less than
     :data:`GROUND_ALT_M` above home).  NAV_DELAY (what MAVSDK sends for a
     ``loiter_time_s``): hold where the last item left the vehicle for param1 s.
@@ -87,11 +88,12 @@ Runner
     ``set_return_to_launch_after_mission`` it sees the mission finished when the item
     before the RTL is reached).  DO_CHANGE_SPEED: speed type 0/1 (air/ground) sets
     :attr:`MissionStep.speed_m_s` (-1 no change, -2 back to the default, None);
-    types 2/3 (climb/descent) are accepted and ignored; the item is passed at once.
+    types 2/3 (climb/descent) are accepted and ignored; the item is passed (and reported
+    reached) at once.
     As PX4, a landed vehicle (less than :data:`GROUND_ALT_M` above home) whose next
     WAYPOINT / LOITER_TIME is not already reached first climbs vertically to
     max(``takeoff_alt_m``, the item's altitude): a mission without a TAKEOFF item
-    (MAVSDK's never has one) starts with a takeoff.  MISSION_ITEM_REACHED is sent when
+    (MAVSDK's, unless an item has VehicleAction.TAKEOFF) starts with a takeoff.  MISSION_ITEM_REACHED is sent when
     an item is completed (after its hold, as PX4), MISSION_CURRENT whenever the current
     item changes; an item with autocontinue 0 is held after it is reached.  After the
     last item: ``action == "done"`` holding the last target (None if none), and a
