@@ -29,7 +29,9 @@ On a Dask cluster
     (:class:`DaskCluster`; the ``dask`` extra, imported only then).  The local pool and the
     cluster take the same ``(point, config)`` items and run the same pure :func:`_work`, so the
     rows are identical but for ``wall_s`` and ``realtime_factor``.  Runs on a worker that dies
-    are rescheduled by the scheduler; the summary and ``sweep.json`` list them.
+    are rescheduled by the scheduler; the summary and ``sweep.json`` list them.  On the local pool
+    a worker that dies (killed, out of memory) costs only the runs it was running: they run again
+    (:class:`LocalPool`), and a run that kills every worker it meets gets an error row.
 
 Scenario sweeps
     ``--scenario FILE --seed LIST`` sweeps a scenario file's run over seeds (and ``--controller``
@@ -282,26 +284,101 @@ def _context():
     return mp.get_context("spawn")
 
 
-class LocalPool:
-    """The local executor: ``jobs`` worker processes (see the module docstring); 1 runs in this process."""
+#: Times a run is tried again on the local pool after the worker running it died (killed, out of
+#: memory): then its row says so and the sweep goes on.
+LOCAL_RETRIES = 2
 
-    def __init__(self, jobs: int | None = None):
+_started = None  # in a pool worker: the shared array where it marks the run it starts (_pool_init)
+
+
+def _pool_init(started) -> None:
+    global _started
+    _started = started
+
+
+def _tracked(work, index: int, item):
+    """Pool worker: mark run ``index`` as started (so a dead worker's run is known), then work."""
+    if _started is not None:
+        _started[index] = 1
+    return index, work(item)
+
+
+class LocalPool:
+    """The local executor: ``jobs`` worker processes (see the module docstring); 1 runs in this process.
+
+    A worker that dies mid-run (killed, out of memory) breaks the pool, and the pool ends the
+    other workers' runs with it.  The runs that were running then (each worker marks the run it
+    starts in shared memory) are *suspects*; they run again one at a time in a pool of their own,
+    so the run that kills its worker is told apart from those that happened to run beside it, and
+    the runs still queued go on in a fresh pool.  A run whose worker dies on its own more than
+    :data:`LOCAL_RETRIES` times gets an ``error: worker died`` row; the sweep never hangs on it.
+    Runs that ran again are listed in :attr:`retried` (run numbers).  ``work`` replaces
+    :func:`_work` (tests).
+    """
+
+    def __init__(self, jobs: int | None = None, work=None):
         self.jobs = max(1, int(jobs or os.cpu_count() or 1))
-        # never retries: a pool worker killed mid-run loses that run (multiprocessing waits for it for good)
         self.retried: list[int] = []
         self.workers = self.jobs
+        self.work = work if work is not None else _work
 
     def describe(self) -> dict:
-        return {"executor": "local", "jobs": self.jobs}
+        return {"executor": "local", "jobs": self.jobs, "retried_runs": self.retried}
 
     def rows(self, items):
         """Yield the row of every item, in completion order."""
         if self.jobs == 1 or len(items) <= 1:
             for item in items:
-                yield _work(item)
+                yield self.work(item)
             return
-        with _context().Pool(processes=min(self.jobs, len(items))) as pool:
-            yield from pool.imap_unordered(_work, items, chunksize=1)
+        ctx = _context()
+        pending = dict(enumerate(items))
+        suspects: list[int] = []  # ran beside a worker that died: run alone next
+        deaths = dict.fromkeys(pending, 0)
+        while pending:
+            alone = bool(suspects)
+            batch = suspects[:1] if alone else list(pending)
+            started = ctx.Array("b", len(items), lock=False)
+            lost = []
+            for index, row in self._run_batch(ctx, batch, pending, started, 1 if alone else self.jobs):
+                if row is None:
+                    lost.append(index)
+                    continue
+                del pending[index]
+                if index in suspects:
+                    suspects.remove(index)
+                yield row
+            for index in lost:
+                if not started[index]:
+                    continue  # still queued when the pool broke: not a suspect
+                if index not in suspects:
+                    suspects.append(index)
+                run = pending[index][0].run
+                if run not in self.retried:
+                    self.retried.append(run)
+                if alone:  # it killed its own worker
+                    deaths[index] += 1
+                    if deaths[index] > LOCAL_RETRIES:
+                        suspects.remove(index)
+                        point, config = pending.pop(index)
+                        yield _row(point, config, None, f"worker died {deaths[index]} times running this run")
+        self.retried.sort()
+
+    def _run_batch(self, ctx, batch, pending, started, jobs):
+        """Run ``batch`` (indices into ``pending``) on a fresh pool; yield (index, row) as runs finish,
+        (index, None) for a run the broken pool lost."""
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+
+        with ProcessPoolExecutor(
+            max_workers=min(jobs, len(batch)), mp_context=ctx, initializer=_pool_init, initargs=(started,)
+        ) as pool:
+            futures = {pool.submit(_tracked, self.work, i, pending[i]): i for i in batch}
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    yield futures[fut], None
 
 
 #: Seconds ``--dask`` waits to reach the scheduler and for its first worker.
@@ -960,7 +1037,7 @@ def cmd_sweep(args) -> int:
         print(f"{len(rows)} runs in {wall:.1f} s ({len(rows) / wall:.2f} runs/s) {where} -> {path}")
         if scenario is not None:
             print(f"  scenario {scenario.name} ({scenario.path}) over seeds {', '.join(map(str, args.seed))}")
-        if args.dask:
+        if args.dask or executor.retried:
             print(
                 f"  {len(executor.retried)} run(s) retried after a lost worker, {len(errors)} failed for good"
                 + (f" (retried: {', '.join(map(str, executor.retried))})" if executor.retried else "")
