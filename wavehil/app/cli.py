@@ -33,6 +33,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "netem": ("wavehil.app.sides", "run the impairment shim process (raw → delivered wave keys)"),
     "up": ("wavehil.app.launcher", "start vehicle, ground station and netem shim locally and fly"),
     "sweep": ("wavehil.app.sweep", "run an impairment grid in parallel; results.csv + stability/error plots"),
+    "tune": (
+        "wavehil.app.tune",
+        "search ε and the lag gains for an impairment profile; prints flags, writes a tuning file",
+    ),
     "report": ("wavehil.app.report", "plots and a Markdown summary of a wavehil sim --out directory"),
     "router": ("wavehil.app.router", "run a Zenoh router (for processes in client mode: containers, several hosts)"),
     "gcs-bridge": (

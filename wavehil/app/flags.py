@@ -15,7 +15,14 @@ import os
 
 from wavehil.groundstation.setpoint import parse_setpoint
 from wavehil.netem.model import LinkProfile
-from wavehil.shared.config import ConfigError, add_loop_config_flags, bounded_float, loop_config_from_args
+from wavehil.shared.config import (
+    ConfigError,
+    LoopConfig,
+    add_loop_config_flags,
+    bounded_float,
+    loop_config_from_args,
+    read_loop_config,
+)
 from wavehil.shared.options import JitterDist, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
@@ -170,13 +177,26 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
         "before the first one the start position is held",
     )
     g.add_argument("--seed", type=_seed, default=None, help="random seed of the impairment model (default 0)")
-    add_loop_config_flags(parser.add_argument_group("loop (defaults → --loop-config FILE or scenario → these flags)"))
+    loop = parser.add_argument_group("loop (defaults → --loop-config FILE or scenario → --tuning FILE → these flags)")
+    add_loop_config_flags(loop)
+    loop.add_argument(
+        "--tuning",
+        metavar="FILE",
+        default=None,
+        help="apply a tuning file (TOML, as wavehil tune writes it: ε and the lag gains); flags given here override it",
+    )
 
 
 def resolve_loop(args):
-    """``args.loop``: the LoopConfig resolved once from ``--loop-config`` and the loop flags (CliError if bad)."""
+    """``args.loop``: the LoopConfig resolved once from ``--loop-config``, ``--tuning`` and the loop flags (CliError if bad)."""
     try:
-        args.loop = loop_config_from_args(args)
+        base = None
+        if getattr(args, "tuning", None) and not getattr(args, "scenario", None):  # a scenario's: scenario_cli
+            from .tuning import apply_tuning
+
+            path = getattr(args, "loop_config", None)
+            base = apply_tuning(read_loop_config(path) if path else LoopConfig(), args.tuning)
+        args.loop = loop_config_from_args(args, base)
     except ConfigError as exc:
         raise CliError(str(exc)) from None
     return args.loop

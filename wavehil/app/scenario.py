@@ -36,6 +36,9 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     ``gilbert_elliott = "off"`` / ``rate_kbps = "off"`` switch those features off in a change.
 ``[criteria]``
     See :class:`Criteria`.
+``tuning``
+    A tuning file written by ``wavehil tune`` (path relative to the scenario): its ε and lag gains
+    replace the defaults; the scenario's own ``[run] epsilon`` and ``[gains]`` keys win over it.
 
 Validation is strict: an unknown key, a wrong type, an out-of-range value, a negative time or a
 missing trace file raises :class:`ScenarioError` naming the file, the key path (for example
@@ -427,6 +430,7 @@ _TOP_KEYS = (
     "trajectory",
     "link",
     "criteria",
+    "tuning",
 )
 _RUN_KEYS = (
     "duration_s",
@@ -759,8 +763,18 @@ def load_scenario(path) -> Scenario:
         loop_settings["period_s"] = run["period_ms"] / 1000.0
     if "step_ms" in run:
         loop_settings["step_s"] = run["step_ms"] / 1000.0
+    base_loop = LoopConfig()
+    if "tuning" in doc:  # a tuning file (wavehil tune) under the scenario's own [run] / [gains] keys
+        from .tuning import TuningError, apply_tuning
+
+        rel = _string(ctx, "tuning", doc["tuning"])
+        tuning_path = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(file)), rel))
+        try:
+            base_loop = apply_tuning(base_loop, tuning_path)
+        except TuningError as exc:
+            raise ctx.fail("tuning", f"bad tuning file {rel!r}: {exc}") from None
     try:
-        loop = LoopConfig().replace(**loop_settings)
+        loop = base_loop.replace(**loop_settings)
     except ValueError as exc:
         raise ctx.fail("run", str(exc)) from None
     try:

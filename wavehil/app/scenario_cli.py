@@ -51,7 +51,7 @@ def explicit_cli_flags(args) -> set[str]:
     ):
         if getattr(args, dest, None) is not None:
             given.add(dest)
-    for dest in ("setpoint", "blackout", "reorder"):
+    for dest in ("setpoint", "blackout", "reorder", "tuning"):
         if getattr(args, dest, None):
             given.add(dest)
     return given
@@ -73,9 +73,14 @@ def apply_cli_overrides(config, args, explicit: set[str]):
     if "setpoint" in explicit:
         changes["setpoints"] = tuple(args.setpoint)
     try:
+        loop = config.loop
+        if "tuning" in explicit:  # --tuning FILE over the scenario's own settings, under the explicit flags
+            from .tuning import apply_tuning
+
+            loop = apply_tuning(loop, args.tuning)
         loop_changes = {k: v for k, v in loop_flag_changes(args).items() if "loop_" + k in explicit}
-        if loop_changes:
-            changes["loop"] = config.loop.replace(**loop_changes)
+        if loop_changes or loop is not config.loop:
+            changes["loop"] = loop.replace(**loop_changes)
             if "step_s" in loop_changes and config.vehicle is not None:
                 changes["vehicle"] = dataclasses.replace(config.vehicle, step_s=loop_changes["step_s"])
         for direction in ("up", "down"):
