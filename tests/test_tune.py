@@ -129,6 +129,9 @@ def test_the_defaults_win_when_nothing_is_strictly_better():
     at_defaults = {"kp": 2.0, "ki": 4.0, "omega_i": 3.0, "epsilon": 6.0}
     res = tune.search(problem(), budget=25, seed=3, executor=FakeExecutor(at_defaults))
     assert res.best is res.defaults
+    # a tie is not an improvement: on a flat cost every candidate equals the defaults
+    res = tune.search(problem(), budget=15, seed=3, executor=FakeExecutor({}))
+    assert len({c.cost for c in res.evaluated}) == 1 and res.best is res.defaults
     # and when every other candidate is infeasible
     res = tune.search(
         problem(), budget=12, seed=3, executor=FakeExecutor(OPTIMUM, infeasible=lambda loop: loop != LoopConfig())
@@ -255,6 +258,23 @@ def test_a_missing_tuning_file(tmp_path, capsys):
         load_scenario(sc)
 
 
+def test_the_link_flag_profile_and_its_default_steps():
+    args = build_parser("tune").parse_args(["tune", "--delay-ms", "250", "--loss", "0.1", "--up-loss", "0.2"])
+    problem, profile, steps = tune.build_problem(args)
+    assert problem.seeds == (0, 1, 2) and problem.base_loop == LoopConfig()
+    assert len(problem.runs) == 2  # the 1 m and the 5 m diagonal, each its own run
+    for number, ((config, (step,)), size) in enumerate(zip(problem.runs, (1.0, 5.0), strict=True)):
+        assert (config.up.delay_ms, config.up.loss, config.down.delay_ms, config.down.loss) == (250.0, 0.2, 250.0, 0.1)
+        assert step.index == number and step.step_s == tune.STEP_AT_S and step.target[3] == 1.0
+        assert math.dist(step.target[:3], (0.0, 0.0, 0.0)) == pytest.approx(size, rel=1e-12)
+        assert config.duration_s == pytest.approx(step.arrival_s + tune.DEFAULT_SETTLE_WINDOW_S, rel=1e-12)
+        assert step.arrival_s > step.step_s  # the shaped reference takes time to get there
+    assert "up delay 250 ms loss 0.2" in profile and "down delay 250 ms loss 0.1" in profile
+    args = build_parser("tune").parse_args(["tune", "--step", "0,0,-2,0", "--seed", "5", "--seeds", "2"])
+    problem, _, steps = tune.build_problem(args)
+    assert problem.seeds == (5, 6) and steps == "0,0,-2,0" and len(problem.runs) == 1
+
+
 def test_tune_refuses_link_flags_with_a_scenario(capsys):
     assert main(["tune", "--scenario", SCENARIO, "--delay-ms", "100", "--quiet"]) == 2
     assert "--delay-ms cannot be combined" in capsys.readouterr().err
@@ -285,3 +305,35 @@ def test_acceptance_tune_on_delay_500ms_is_no_worse_than_the_defaults_and_reprod
     values = tune.read_tuning(tmp_path / "a.toml")
     args = build_parser("sim").parse_args(["sim", "--tuning", str(tmp_path / "a.toml")])
     assert resolve_loop(args) == LoopConfig().replace(**values)
+
+
+@pytest.mark.system
+def test_tune_on_a_dask_cluster_gives_the_local_pools_tuning(tmp_path):
+    # a scheduler and two workers on loopback (tests/support.py); the same search through --dask and
+    # through --jobs 2 must write the same tuning file, byte for byte (the runs are deterministic)
+    import os
+    import subprocess
+    import sys
+
+    from tests.support import LocalDaskCluster, dask_cluster_processes, wait_until
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    cluster = LocalDaskCluster(str(tmp_path))
+    try:
+        took = cluster.wait_for_workers(2, 60.0)
+        print(f"cluster {cluster.address}: 2 workers after {took:.1f} s")
+        argv = [sys.executable, "-m", "wavehil.app.tune", "--scenario", SCENARIO, "--seeds", "2", "--budget", "3"]
+        argv += ["--duration", "8"]
+        outs = {}
+        for name, where in (("dask", ["--dask", cluster.address]), ("local", ["--jobs", "2"])):
+            out = tmp_path / f"{name}.toml"
+            proc = subprocess.run(
+                [*argv, *where, "--out", str(out)], capture_output=True, text=True, cwd=root, timeout=300
+            )
+            print(name, proc.stdout, proc.stderr[-1500:])
+            assert proc.returncode == 0, proc.stderr + cluster.log_text()
+            outs[name] = out.read_bytes()
+        assert outs["dask"] == outs["local"]
+    finally:
+        cluster.stop()
+        wait_until(lambda: not dask_cluster_processes(cluster.port), 20, what="no cluster process left")

@@ -275,7 +275,7 @@ class _Executor:
             from distributed import as_completed
 
             futures = [self._client.submit(_run_case, c, pure=False, retries=2) for c in cases]
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, loop=self._client.loop):
                 try:
                     yield fut.result()
                 except Exception as exc:  # noqa: BLE001 - a lost run makes its candidate infeasible
