@@ -284,8 +284,8 @@ def test_tune_refuses_link_flags_with_a_scenario(capsys):
 def test_acceptance_tune_on_delay_500ms_is_no_worse_than_the_defaults_and_reproducible(tmp_path, capsys):
     # issue #17: `wavehil tune --scenario scenarios/delay_500ms.toml` finds a tuning at least as good as
     # the defaults on its cost, reproducibly for a fixed seed.  Cheap for CI: 12 s runs (the step at
-    # 1 s settles by ~5 s at the defaults), 2 seeds, 5 candidates, 2 jobs: about 10 s wall per search
-    # on a loaded 2-core machine.
+    # 1 s settles by ~5 s at the defaults), 2 seeds, 5 candidates, 2 jobs: about 9 s wall per search on a
+    # loaded 2-core machine (18 s for this test; 57 s when another tuning ran beside it).
     outs = []
     for name in ("a.toml", "b.toml"):
         out = tmp_path / name
