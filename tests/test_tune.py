@@ -337,3 +337,44 @@ def test_tune_on_a_dask_cluster_gives_the_local_pools_tuning(tmp_path):
     finally:
         cluster.stop()
         wait_until(lambda: not dask_cluster_processes(cluster.port), 20, what="no cluster process left")
+
+
+@pytest.mark.system
+def test_ctrl_c_prints_and_writes_the_best_so_far(tmp_path):
+    # a real search on the local pool, interrupted once the defaults are known (SIGINT to its process
+    # group, as a terminal's Ctrl-C): exit 130, the table printed, the file written and marked
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.support import wait_until
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out, err_path = tmp_path / "t.toml", tmp_path / "stderr.txt"
+    argv = [sys.executable, "-m", "wavehil.app.tune", "--scenario", SCENARIO, "--seeds", "2", "--duration", "12"]
+    with open(err_path, "w") as err:
+        proc = subprocess.Popen(
+            [*argv, "--budget", "400", "--jobs", "2", "--out", str(out)],
+            cwd=root,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            wait_until(lambda: "1/400 candidates" in err_path.read_text(), 180, 0.2, what="the defaults evaluated")
+            os.killpg(proc.pid, signal.SIGINT)
+            stdout, _ = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+    stderr = err_path.read_text()
+    print(stdout, stderr)
+    assert proc.returncode == 130, stderr
+    assert "interrupted, best so far" in stdout and "recommended  --kp" in stdout
+    assert "Traceback" not in stderr and "PoolWorker" not in stderr  # the workers leave Ctrl-C to the search
+    doc = tomllib.loads(out.read_text())
+    assert doc["tuned_for"]["interrupted"] is True and 1 <= doc["tuned_for"]["evaluations"] < 400
+    assert doc["tuned_for"]["cost"] <= doc["tuned_for"]["default_cost"]

@@ -234,6 +234,13 @@ def _run_case(case):
         return key, [], f"{type(exc).__name__}: {exc}"
 
 
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the search, which stops them (no traceback from each worker)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class _Executor:
     """Runs cases on a local process pool (kept for the whole search) or a Dask cluster."""
 
@@ -258,7 +265,7 @@ class _Executor:
         elif self.jobs > 1:
             from .sweep import _context
 
-            self._pool = _context().Pool(processes=self.jobs)
+            self._pool = _context().Pool(processes=self.jobs, initializer=_ignore_sigint)
         return self
 
     def __exit__(self, *exc):
