@@ -36,6 +36,7 @@ from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from wavehil.shared.waves import plant_gain
 
+from .disturbances import WindField
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
 from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
@@ -114,6 +115,9 @@ class VehicleNode:
         self.ground_seen = False
         self.frozen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self.air: WindField | None = None  # the air the plant flies in (set_air); None: the report's plant
+        self._air_drag = 0.0
+        self._air_next = 0  # the next tick the wind field produces
 
     # ------------------------------------------------------------------ modes
     @property
@@ -195,6 +199,8 @@ class VehicleNode:
                 self.rejects.add("foreign_message")
         received = self.rx.tick(j)
         self._failsafe_block(fresh, live, received, out.events)
+        if self.air is not None:
+            self._apply_air(j)
         self.ticks += 1
         if not self.ground_seen and j == self._silence_warning_tick:
             out.events.append("vehicle: no downlink from a ground station after 3 s (holding position)")
@@ -250,6 +256,27 @@ class VehicleNode:
         return out
 
     # ------------------------------------------------------------------ plant
+    def set_air(self, air: WindField | None, drag_ns_m: float) -> None:
+        """Fly in ``air`` (steady wind, gusts, turbulence at the network period, docs/theory.md §7.2)
+        through a linear drag ``drag_ns_m`` [N·s/m]; None: calm air and the report's drag-free plant."""
+        if air is not None and abs(air.dt - self.period_s) > 1e-12:
+            raise ValueError(f"the wind field's step {air.dt} s must be the network period {self.period_s} s")
+        self.air = air
+        self._air_drag = float(drag_ns_m) if air is not None else 0.0
+        self._air_next = 0
+        if air is None:
+            self.loop.set_wind(0.0, (0.0, 0.0, 0.0))
+
+    def _apply_air(self, j: int) -> None:
+        """The air over [t_j, t_{j+1}): the field's sample at t_j, held for the block (skipped ticks
+        advance the field, so the same tick always meets the same air)."""
+        assert self.air is not None
+        if j < self._air_next:
+            return
+        samples = self.air.next(j - self._air_next + 1)
+        self._air_next = j + 1
+        self.loop.set_wind(self._air_drag, samples[-1])
+
     def step(self, idx: int) -> str | None:
         """Integrate one vehicle step h with the held command, as step ``idx`` (0..N−1) of the block.
 

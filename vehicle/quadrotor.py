@@ -80,13 +80,19 @@ def quadrotor_system(config: VehicleConfig) -> ChainSystem:
 
 
 def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> F64:
-    """Float vector read by :func:`quad_fg` and the plant kernels."""
+    """Float vector read by :func:`quad_fg` and the plant kernels.
+
+    After the airframe's parameters and the design-model flag come the air: the linear drag
+    coefficient c_d [N·s/m] (0: the report's drag-free plant) and the air's NED velocity w [m/s],
+    which :meth:`QuadrotorLoop.set_wind` updates per block (docs/theory.md §7.2).
+    """
     variant = ModelVariant(variant)
-    return np.concatenate([config.quad.as_array(), [1.0 if variant is ModelVariant.EXACT else 0.0]])
+    exact = 1.0 if variant is ModelVariant.EXACT else 0.0
+    return np.concatenate([config.quad.as_array(), [exact, 0.0, 0.0, 0.0, 0.0]])
 
 
 # parameter vector indices
-P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT = range(10)
+P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT, P_CD, P_WN, P_WE, P_WD = range(14)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -271,6 +277,11 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     ds[6] = pr + (sphi * qr + cphi * rr) * sth / cth
     ds[7] = cphi * qr - sphi * rr
     ds[8] = (sphi * qr + cphi * rr) / cth
+    cd = p[P_CD]
+    if cd != 0.0:  # the air's drag c_d(w − ṗ) (docs/theory.md §7.2); the report's plant has none
+        ds[3] += cd * (p[P_WN] - s[3]) / m
+        ds[4] += cd * (p[P_WE] - s[4]) / m
+        ds[5] += cd * (p[P_WD] - s[5]) / m
     ds[9] = ((iyy - izz) * qr * rr + gx) / ixx
     ds[10] = ((izz - ixx) * pr * rr + gy) / iyy
     ds[11] = ((ixx - iyy) * pr * qr + gz) / izz
@@ -710,6 +721,20 @@ class QuadrotorLoop:
         self.saturated_steps += sat
         self.steps += nsteps
         return fast_out, energy
+
+    def set_wind(self, drag_ns_m: float, air_ned: ArrayLike) -> None:
+        """The air for the next blocks: linear drag c_d [N·s/m] and the air's NED velocity [m/s].
+
+        The drag force c_d(w − ṗ) acts on the plant only (docs/theory.md §7.2); c_d = 0 is the
+        report's drag-free plant, bit for bit.
+        """
+        w = np.asarray(air_ned, dtype=np.float64)
+        if not (math.isfinite(drag_ns_m) and drag_ns_m >= 0) or w.shape != (3,) or not np.all(np.isfinite(w)):
+            raise ValueError(
+                f"wind needs a finite drag >= 0 and three finite NED values, got {drag_ns_m!r}, {air_ned!r}"
+            )
+        self.params[P_CD] = drag_ns_m
+        self.params[P_WN : P_WD + 1] = w
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> tuple[F64, F64, float, F64]:
