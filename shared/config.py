@@ -57,6 +57,27 @@ SHAPER_FIELDS = (
 )
 
 
+#: Dryden turbulence intensities (MIL-HDBK-1797), or none.
+TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+#: The largest air speed a wind or gust component may have [m/s] (a quadrotor's flight envelope is far below).
+MAX_AIR_M_S = 50.0
+
+
+def _finite(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _air_vector(value: Any, name: str) -> tuple[float, float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        raise ConfigError(f"{name} must be three numbers N, E, D [m/s], got {value!r}")
+    n, e, d = (_finite(x, name) for x in value)
+    if max(abs(n), abs(e), abs(d)) > MAX_AIR_M_S:
+        raise ConfigError(f"{name} components must be within ±{MAX_AIR_M_S:g} m/s, got {value!r}")
+    return (n, e, d)
+
+
 #: Receiver policies a user may pick; ``hold_last`` is the baseline's own, not an option.
 RECEIVER_CHOICES = [p.value for p in ReceiverPolicy if p.passive]
 
@@ -92,6 +113,15 @@ class LoopConfig:
     shape_accel_v: float = 0.5
     shape_yaw_rate: float = 0.5
     shape_yaw_accel: float = 0.5
+    # the air the plant flies in (docs/theory.md §7.2; vehicle/disturbances.py): steady NED wind [m/s],
+    # 1−cos gusts (start s, duration s, peak N, E, D m/s), Dryden turbulence and its seed, and the
+    # linear drag [N·s/m] that couples the air to the airframe (used only when the air is not calm:
+    # calm air is the report's drag-free plant)
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gusts: tuple[tuple[float, float, float, float, float], ...] = ()
+    turbulence: str = "none"
+    turbulence_seed: int = 0
+    drag_ns_m: float = 0.2
 
     def __post_init__(self) -> None:
         for name, enum_cls in (
@@ -155,6 +185,7 @@ class LoopConfig:
         if not isinstance(self.anti_aliasing, bool):
             raise ConfigError(f"anti_aliasing must be true or false, got {self.anti_aliasing!r}")
         self._check_shaper()
+        self._check_air()
         ratio = self.period_s / self.step_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
@@ -174,6 +205,48 @@ class LoopConfig:
             ):
                 raise ConfigError(f"{name} must be finite and > 0, got {value!r}")
             object.__setattr__(self, name, float(value))
+
+    def _check_air(self) -> None:
+        object.__setattr__(self, "wind", _air_vector(self.wind, "wind"))
+        gusts = self.gusts
+        if not isinstance(gusts, (list, tuple)):
+            raise ConfigError(f"gusts must be a list of (start_s, duration_s, N, E, D), got {gusts!r}")
+        checked = []
+        for gust in gusts:
+            if not isinstance(gust, (list, tuple)) or len(gust) != 5:
+                raise ConfigError(f"a gust must be (start_s, duration_s, N, E, D), got {gust!r}")
+            start, duration = _finite(gust[0], "gust start"), _finite(gust[1], "gust duration")
+            if start < 0 or duration <= 0:
+                raise ConfigError(f"a gust needs start >= 0 s and duration > 0 s, got {gust!r}")
+            checked.append((start, duration, *_air_vector(gust[2:], "gust peak")))
+        object.__setattr__(self, "gusts", tuple(checked))
+        if self.turbulence not in TURBULENCE_LEVELS:
+            raise ConfigError(f"turbulence must be one of {', '.join(TURBULENCE_LEVELS)}, got {self.turbulence!r}")
+        seed = self.turbulence_seed
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"turbulence_seed must be a whole number >= 0, got {seed!r}")
+        drag = _finite(self.drag_ns_m, "drag_ns_m")
+        if not 0 <= drag <= 100:
+            raise ConfigError(f"drag_ns_m must be in [0, 100] N·s/m, got {self.drag_ns_m!r}")
+        object.__setattr__(self, "drag_ns_m", drag)
+
+    @property
+    def calm(self) -> bool:
+        """No wind, gust or turbulence: the plant is the report's, drag-free."""
+        return not any(self.wind) and not self.gusts and self.turbulence == "none"
+
+    def air_dict(self) -> dict[str, Any] | None:
+        """The air for a run's summary (None when calm), with why Lemma 1 is not judged under it."""
+        if self.calm:
+            return None
+        return {
+            "wind": list(self.wind),
+            "gusts": [list(g) for g in self.gusts],
+            "turbulence": self.turbulence,
+            "turbulence_seed": self.turbulence_seed,
+            "drag_ns_m": self.drag_ns_m,
+            "lemma1": "not judged: the air does work on the vehicle that Lemma 1's supply does not count",
+        }
 
     # ------------------------------------------------------------------ derived
     @property
@@ -362,6 +435,45 @@ def bounded_float(lo: float, hi: float, lo_open: bool = False) -> Callable[[str]
     return parse
 
 
+def _air_flag(text: str) -> tuple[float, float, float]:
+    """``N,E,D`` [m/s] for ``--wind``."""
+    try:
+        return _air_vector([float(x) for x in text.split(",")], "wind")
+    except (ValueError, ConfigError) as exc:
+        raise argparse.ArgumentTypeError(f"expected N,E,D in m/s, got {text!r} ({exc})") from None
+
+
+def _gusts_flag(text: str) -> tuple[tuple[float, float, float, float, float], ...]:
+    """``START:DURATION:N,E,D`` (s, s, peak m/s), several separated by ``;``, for ``--gust``."""
+    gusts: list[tuple[float, float, float, float, float]] = []
+    for part in filter(None, (p.strip() for p in text.split(";"))):
+        fields = part.split(":")
+        try:
+            if len(fields) != 3:
+                raise ValueError("three fields")
+            start, duration = float(fields[0]), float(fields[1])
+            peak = [float(x) for x in fields[2].split(",")]
+            if len(peak) != 3:
+                raise ValueError("the peak is N,E,D")
+            gusts.append((start, duration, peak[0], peak[1], peak[2]))
+            LoopConfig(gusts=tuple(gusts))  # the same checks as a file's
+        except (ValueError, ConfigError) as exc:
+            raise argparse.ArgumentTypeError(
+                f"expected START:DURATION:N,E,D (s, s, m/s), several separated by ';', got {part!r} ({exc})"
+            ) from None
+    return tuple(gusts)
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
 def _ticks(text: str) -> int:
     try:
         value = int(text)
@@ -494,13 +606,38 @@ FLAGS: tuple[Flag, ...] = (
         "shaper: yaw acceleration limit [rad/s²]",
         "RPS2",
     ),
+    Flag("wind", "--wind", _air_flag, "steady wind: the air's N,E,D velocity [m/s]", "N,E,D"),
+    Flag(
+        "gusts",
+        "--gust",
+        _gusts_flag,
+        "1−cos gusts: START:DURATION:N,E,D (s, s, peak m/s), several separated by ';'",
+        "T:D:N,E,D",
+    ),
+    Flag(
+        "turbulence",
+        "--turbulence",
+        None,
+        "Dryden turbulence (MIL-HDBK-1797 low altitude)",
+        choices=TURBULENCE_LEVELS,
+    ),
+    Flag("turbulence_seed", "--turbulence-seed", _seed, "seed of the turbulence", "N"),
+    Flag(
+        "drag_ns_m",
+        "--drag",
+        bounded_float(0, 100),
+        "linear drag coupling the air to the airframe [N·s/m]; calm air flies the report's drag-free plant",
+        "NSM",
+    ),
 )
 
 
 def _default_text(flag: Flag) -> str:
     value = getattr(LoopConfig(), flag.field)
-    if value is None:
+    if value is None or value == ():
         return ""
+    if isinstance(value, tuple):
+        return " (default " + ",".join(f"{x:g}" for x in value) + ")"
     if hasattr(value, "value"):
         value = value.value
     if flag.scale != 1.0:

@@ -214,3 +214,87 @@ def test_moderate_turbulence_is_rejected(delay_ms, loss, rms_limit):
     assert summary["stable"] and summary["ledger_holds"], "the wind acts on the plant only: the ledgers hold"
     if rms_limit is not None:
         assert rms < rms_limit
+
+
+# --------------------------------------------------------------------------- flags, files, summaries
+def test_loop_config_carries_the_air_and_round_trips_through_json():
+    import json
+
+    from wavehil.shared.config import ConfigError, LoopConfig
+
+    cfg = LoopConfig(wind=[3, 0, 0], gusts=[[5, 2, 0, 4, 0]], turbulence="moderate", turbulence_seed=2)
+    assert cfg.wind == (3.0, 0.0, 0.0) and cfg.gusts == ((5.0, 2.0, 0.0, 4.0, 0.0),) and not cfg.calm
+    assert LoopConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg  # what `up` hands its processes
+    assert LoopConfig().calm and LoopConfig().air_dict() is None
+    for bad, match in (
+        ({"wind": (1, 2)}, "three numbers"),
+        ({"wind": (0, 0, 99)}, "±50"),
+        ({"gusts": ((1, 0, 1, 0, 0),)}, "duration > 0"),
+        ({"gusts": ((1, 1, 1, 0),)}, "START|start_s"),
+        ({"turbulence": "strong"}, "one of none, light, moderate, severe"),
+        ({"turbulence_seed": -1}, ">= 0"),
+        ({"drag_ns_m": float("nan")}, "finite"),
+    ):
+        with pytest.raises(ConfigError, match=match):
+            LoopConfig(**bad)
+
+
+def test_vehicle_node_flies_in_the_configured_air():
+    from wavehil.shared.config import LoopConfig
+    from wavehil.shared.mavcodec import MavlinkWaveCodec
+    from wavehil.vehicle.node import VehicleNode
+    from wavehil.vehicle.quadrotor import CHANNELS, P_CD, P_WN
+
+    codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+    calm = VehicleNode(LoopConfig(), codec)
+    assert calm.air is None and calm.loop.params[P_CD] == 0.0
+    windy = VehicleNode(LoopConfig(wind=(0, 3, 0), drag_ns_m=0.3), codec)
+    windy.receive(0, 0.0, [])
+    assert windy.loop.params[P_CD] == 0.3 and list(windy.loop.params[P_WN : P_WN + 3]) == [0.0, 3.0, 0.0]
+
+
+def test_sim_flags_and_summary_of_a_windy_run(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "s.json"
+    cmd = [sys.executable, "-m", "wavehil", "sim", "--duration", "4", "--setpoint", "1:1,0,-1,0"]
+    run = subprocess.run(
+        [*cmd, "--wind", "3,0,0", "--gust", "2:1:0,2,0", "--json", str(out)], capture_output=True, text=True
+    )
+    assert run.returncode == 0, run.stderr
+    s = json.loads(out.read_text())
+    assert s["air"]["wind"] == [3.0, 0.0, 0.0] and s["air"]["gusts"] == [[2.0, 1.0, 0.0, 2.0, 0.0]]
+    assert s["lemma1_holds"] is None and s["ledger_holds"] is True
+    assert "air           wind 3,0,0 m/s  gusts 1" in run.stdout
+    for flag, value, match in (
+        ("--wind", "3,0", "expected N,E,D"),
+        ("--gust", "2:0:1,0,0", "duration > 0"),
+        ("--turbulence", "strong", "invalid choice"),
+    ):
+        bad = subprocess.run([*cmd, flag, value], capture_output=True, text=True)
+        assert bad.returncode == 2 and match in bad.stderr, bad.stderr
+
+
+def test_scenario_air_table(tmp_path):
+    from wavehil.app.scenario import ScenarioError, load_scenario
+
+    path = tmp_path / "windy.toml"
+    path.write_text(
+        "[air]\nwind = [0, 2, 0]\nturbulence = 'light'\nturbulence_seed = 4\n"
+        "gusts = [{t = 3.0, duration = 1.5, peak = [1, 0, 0]}]\n[criteria]\nstable = true\n"
+    )
+    loop = load_scenario(str(path)).sim_config.loop
+    assert (loop.wind, loop.turbulence, loop.turbulence_seed) == ((0.0, 2.0, 0.0), "light", 4)
+    assert loop.gusts == ((3.0, 1.5, 1.0, 0.0, 0.0),)
+    for body, key in (
+        ("[air]\nwind = [0, 2]\n", "air.wind"),
+        ("[air]\ngusts = [{t = 3.0, peak = [1, 0, 0]}]\n", "air.gusts[0]"),
+        ("[air]\nturbulence = 'gale'\n", "air.turbulence"),
+        ("[air]\nbreeze = 1\n", "air.breeze"),
+    ):
+        path.write_text(body + "[criteria]\nstable = true\n")
+        with pytest.raises(ScenarioError) as info:
+            load_scenario(str(path))
+        assert info.value.key == key, str(info.value)

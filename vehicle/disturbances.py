@@ -57,6 +57,7 @@ __all__ = [
     "TurbulenceLevel",
     "WindField",
     "WindSpec",
+    "air_from_config",
     "dryden_parameters",
     "dryden_psd",
     "parse_gust",
@@ -331,6 +332,24 @@ class SensorNoise:
 
     def next(self, n: int) -> NDArray[np.float64]:
         return self.spec.biases[None, :] + self._rng.standard_normal((n, 12)) * self.spec.sigmas[None, :]
+
+
+def air_from_config(
+    wind: ArrayLike,
+    gusts: tuple[tuple[float, float, float, float, float], ...],
+    turbulence: str,
+    seed: int,
+    period_s: float,
+) -> WindField | None:
+    """The wind field a loop configuration asks for (its ``wind``, ``gusts``, ``turbulence``,
+    ``turbulence_seed``), sampled at the network period; None for calm air."""
+    spec = WindSpec(
+        steady=tuple(float(x) for x in np.asarray(wind, dtype=np.float64).reshape(3)),  # type: ignore[arg-type]
+        gusts=tuple(Gust(g[0], g[1], (g[2], g[3], g[4])) for g in gusts),
+        turbulence=None if turbulence == "none" else TurbulenceLevel(turbulence),
+        seed=seed,
+    )
+    return None if spec.calm else WindField(spec, period_s)
 
 
 # --------------------------------------------------------------------------- text forms (flags, files)

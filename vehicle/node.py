@@ -36,7 +36,7 @@ from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from wavehil.shared.waves import plant_gain
 
-from .disturbances import WindField
+from .disturbances import WindField, air_from_config
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
 from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
@@ -118,6 +118,9 @@ class VehicleNode:
         self.air: WindField | None = None  # the air the plant flies in (set_air); None: the report's plant
         self._air_drag = 0.0
         self._air_next = 0  # the next tick the wind field produces
+        air = air_from_config(config.wind, config.gusts, config.turbulence, config.turbulence_seed, self.period_s)
+        if air is not None:
+            self.set_air(air, config.drag_ns_m)
 
     # ------------------------------------------------------------------ modes
     @property

@@ -21,6 +21,12 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     (default true), ``speed_h`` / ``accel_h`` (north and east, m/s and m/s²), ``speed_v`` /
     ``accel_v`` (down), ``yaw_rate`` / ``yaw_accel`` (rad/s, rad/s²); the ``--shape-*`` and
     ``--no-shaper`` flags of ``sim`` and ``up`` override them.
+``[air]``
+    The air the plant flies in (docs/theory.md §7.2): ``wind = [N, E, D]`` m/s, ``gusts =
+    [{t = 5.0, duration = 2.0, peak = [0, 4, 0]}, …]`` (1−cos), ``turbulence`` (none | light |
+    moderate | severe, Dryden), ``turbulence_seed``, ``drag_ns_m`` (default 0.2); the ``--wind``,
+    ``--gust``, ``--turbulence`` and ``--drag`` flags override them.  Under wind Lemma 1 is not
+    judged (``lemma1_holds`` is null in the summary).
 ``[[setpoints]]``
     ``{t = 1.0, ned = [1, 0.5, -1], yaw = 0.3}``; ``yaw`` defaults to the previous setpoint's.
 ``[[trajectory]]``
@@ -61,7 +67,7 @@ from typing import Any
 from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
 from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile
 from wavehil.netem.trace import DelayLossTrace
-from wavehil.shared.config import LoopConfig
+from wavehil.shared.config import TURBULENCE_LEVELS, LoopConfig
 from wavehil.shared.options import ControllerKind, Discretisation, FailsafeAction, JitterDist, ModelVariant, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
@@ -426,6 +432,7 @@ _TOP_KEYS = (
     "gains",
     "limits",
     "shaper",
+    "air",
     "setpoints",
     "trajectory",
     "link",
@@ -510,6 +517,35 @@ def _parse_shaper(ctx, table: dict) -> dict:
             out[_SHAPER_KEYS[k]] = _boolean(ctx, f"shaper.{k}", v)
         else:
             out[_SHAPER_KEYS[k]] = _number(ctx, f"shaper.{k}", v, lo=0.0, lo_open=True)
+    return out
+
+
+_AIR_KEYS = ("wind", "gusts", "turbulence", "turbulence_seed", "drag_ns_m")
+
+
+def _parse_air(ctx, table: dict) -> dict:
+    """``[air]`` -> LoopConfig changes: ``wind = [N, E, D]``, ``gusts = [{t, duration, peak}, …]``,
+    ``turbulence``, ``turbulence_seed``, ``drag_ns_m`` (docs/theory.md §7.2)."""
+    _keys(ctx, "air", table, _AIR_KEYS)
+    out: dict[str, Any] = {}
+    if "wind" in table:
+        out["wind"] = _vector(ctx, "air.wind", table["wind"], 3)
+    if "gusts" in table:
+        gusts = []
+        for k, g in enumerate(_array(ctx, "air.gusts", table["gusts"])):
+            key = f"air.gusts[{k}]"
+            g = _table(ctx, key, g)
+            _keys(ctx, key, g, ("t", "duration", "peak"), required=("t", "duration", "peak"))
+            start = _number(ctx, f"{key}.t", g["t"], lo=0.0)
+            duration = _number(ctx, f"{key}.duration", g["duration"], lo=0.0, lo_open=True)
+            gusts.append((start, duration, *_vector(ctx, f"{key}.peak", g["peak"], 3)))
+        out["gusts"] = tuple(gusts)
+    if "turbulence" in table:
+        out["turbulence"] = _choice(ctx, "air.turbulence", table["turbulence"], TURBULENCE_LEVELS)
+    if "turbulence_seed" in table:
+        out["turbulence_seed"] = _integer(ctx, "air.turbulence_seed", table["turbulence_seed"], lo=0)
+    if "drag_ns_m" in table:
+        out["drag_ns_m"] = _number(ctx, "air.drag_ns_m", table["drag_ns_m"], lo=0.0, hi=100.0)
     return out
 
 
@@ -786,6 +822,11 @@ def load_scenario(path) -> Scenario:
         loop = loop.replace(**shaper_v)
     except ValueError as exc:
         raise ctx.fail("shaper", str(exc)) from None
+    air_v = _parse_air(ctx, _table(ctx, "air", doc.get("air", {})))
+    try:
+        loop = loop.replace(**air_v)
+    except ValueError as exc:
+        raise ctx.fail("air", str(exc)) from None
     try:
         config = SimConfig(
             duration_s=run.get("duration_s", 30.0),

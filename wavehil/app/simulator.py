@@ -576,7 +576,9 @@ class Simulation:
             "lemma1_margin": clean(lemma),
             "lemma1_margin_min": monitors["lemma1"]["margin_min"],
             "lemma1_window_increment_min": monitors["lemma1"]["window_increment_min"],
-            "lemma1_holds": monitors["lemma1"]["holds"],
+            # Lemma 1 is a statement about the undisturbed plant: under wind it is not judged (theory §7.2)
+            "lemma1_holds": monitors["lemma1"]["holds"] if cfg.loop.calm else None,
+            "air": cfg.loop.air_dict(),
             "rotor_saturated_steps": int(veh.saturated_steps),
             "rotor_saturated_s": monitors["rotor_saturated_s"],
             "monitors": monitors,

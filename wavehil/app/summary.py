@@ -48,6 +48,14 @@ def format_summary(s: dict) -> str:
     total = sum(v for v in rej.values() if isinstance(v, (int, float)))
     lines.append(f"rejected      {total} {rej if rej else ''}".rstrip())
     lines.append(f"ledgers hold  {text(get('ledger_holds'))}   Lemma 1 margin {num(get('lemma1_margin'), '{:.4g}')}")
+    air = s.get("air")
+    if isinstance(air, dict):  # the plant flew in wind: Lemma 1 is not judged (docs/theory.md §7.2)
+        gusts = air.get("gusts") or []
+        lines.append(
+            f"air           wind {','.join(f'{x:g}' for x in air.get('wind', []))} m/s  gusts {len(gusts)}"
+            f"  turbulence {text(air.get('turbulence'))}  drag {num(air.get('drag_ns_m'), '{:g}')} N·s/m"
+            "  (Lemma 1 not judged)"
+        )
     lines += _monitor_lines(get, num, text)
     lines.append(
         f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
