@@ -243,7 +243,10 @@ def read_loop_config(path: str) -> LoopConfig:
 
 # ---------------------------------------------------------------------- link freshness
 #: Probability per period, at a link's measured loss rate, of a silence that may count as an outage.
-FALSE_ALARM = 1e-4
+#: 1e-6 (was 1e-4): at 20 % loss a 90 s run met a run of 6 losses one time in four, and a failsafe
+#: engaged and rejoined 20 m from the origin jolts the loop; the receivers' reserve bridges the
+#: longer silence instead (docs/theory.md §7.1).
+FALSE_ALARM = 1e-6
 #: Samples counted in one period (jitter bunches them; duplicates beyond this are not link quality).
 SAMPLES_PER_PERIOD = 3
 #: Silences of the last this many windows set the least silence that counts as an outage.

@@ -19,7 +19,8 @@ Policies (:class:`ReceiverPolicy`):
     used at most once.
 ``budget`` (default)
     Emit the newest value; scale it down when the emitted energy would exceed
-    ``sent_known`` (docs/theory.md §4.3).
+    ``sent_known``; once a tick went without a fresh sample, keep a reserve of a
+    few samples' energy so that later misses hold the output (docs/theory.md §4.3).
 ``playout``
     Playout buffer of ``D`` ticks (docs/theory.md §4.3). At tick ``j``, emit
     seq ``j - D`` if it has arrived, else fall back to the budget rule.
@@ -456,23 +457,59 @@ class BudgetReceiver(Receiver):
     """Energy-budget receiver (``budget``, the default; docs/theory.md §4.3).
 
     Keeps the newest value ``w`` (highest seq seen so far, not necessarily
-    new). It emits ``w`` if ``emitted + |w|^2 <= sent_known``, and otherwise
-    ``w * sqrt(max(0, sent_known - emitted) / |w|^2)``. It emits 0 before the
-    first packet.
+    new). On a fresh sample it emits ``w`` if ``emitted + |w|^2 <= sent_known``,
+    and otherwise ``w * sqrt(max(0, sent_known - emitted) / |w|^2)``; on a tick
+    without one it holds its last output under the same budget. It emits 0
+    before the first packet.
 
     With a constant delay and no loss, each new sample arrives with exactly
     the energy it needs, so the output is the input delayed (transparency).
     After a loss, the lost sample's energy is known from the next packet's
     E_s, and it pays for holding the value.
+
+    **Reserve** (``reserve_ticks`` L > 0, docs/theory.md §4.3): once a tick has
+    gone without a fresh sample, the receiver keeps a reserve of about L
+    samples' energy unspent, so that the next misses hold the output instead
+    of dropping it to 0 (a jolt of ε|v̄| when the waves are large).  It builds
+    the reserve by emitting each fresh sample scaled by ``s``,
+    ``1 - s**2 <= RESERVE_RATE``, only while the reserve is short of
+    ``L * |w|**2``, with ``s`` moving by at most ``RESERVE_SLEW`` a tick (a slow
+    drift, never a step); each miss's hold is repaid when the next packet
+    reveals the lost sample's energy, and a paused sender's zero wave after a
+    live stream is held over like a miss.  On a loss-free stream no miss happens and the
+    output is the input, as with L = 0.  Every output still goes through the
+    budget clamp.
     """
 
     policy = ReceiverPolicy.BUDGET
+    #: samples' energy kept in reserve once a tick went without a fresh sample
+    RESERVE_TICKS = 12
+    #: largest fraction of a fresh sample's energy withheld per tick to build the reserve
+    RESERVE_RATE = 0.02
+    #: largest change of the reserve's scale factor per tick
+    RESERVE_SLEW = 1e-4
 
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, reserve_ticks: int | None = None) -> None:
         super().__init__(channels)
+        if reserve_ticks is None:
+            reserve_ticks = self.RESERVE_TICKS
+        if isinstance(reserve_ticks, bool) or not isinstance(reserve_ticks, int) or reserve_ticks < 0:
+            raise ValueError(f"reserve_ticks must be an integer >= 0, got {reserve_ticks!r}")
+        self._reserve_ticks = reserve_ticks
         self._newest: tuple[float, ...] | None = None
         self._newest_seq = -1
         self._fresh = False
+        self._missed = False  # a tick has gone without a fresh sample since the first one
+        self._paused = False  # the newest packet is a paused sender's zero wave
+        self._last_out: Sequence[float] = self._zeros
+        self._scale = 1.0  # the reserve's scale factor on fresh samples
+        self.reserve_ticks_scaled = 0  # fresh samples scaled down to build the reserve
+        self.paused_holds = 0  # ticks held on a paused sender's zero wave
+
+    @property
+    def reserve_ticks(self) -> int:
+        """L: samples' energy kept in reserve once a miss has been seen (0: the plain budget rule)."""
+        return self._reserve_ticks
 
     def _accept(self, packet: WavePacket) -> None:
         if packet.seq <= self._newest_seq:
@@ -480,21 +517,59 @@ class BudgetReceiver(Receiver):
             return
         if self._fresh:
             self.stale += 1  # superseded before it was emitted
-        self._newest = packet.values
         self._newest_seq = packet.seq
         self._fresh = True
+        newest = self._newest
+        if self._reserve_ticks and newest is not None and any(newest) and not any(packet.values):
+            # the zero wave of a paused sender (docs/theory.md §7.1) after a live stream: it carries
+            # no energy and no value, so the output is held as on a miss, from the reserve
+            self._paused = True
+            return
+        self._paused = False
+        self._newest = packet.values
+
+    def _reserve_scale(self, values: tuple[float, ...]) -> Sequence[float]:
+        """``values``, scaled down a little while the reserve is short of L samples' energy.
+
+        The scale moves by at most ``RESERVE_SLEW`` per tick, so that it is a slow drift of the
+        output and never a step: with waves of tens of units, even a 1 % step is a jolt.
+        """
+        e = sample_energy(values)
+        led = self.ledger
+        # what stays unspent after emitting values in full, against the reserve wanted
+        short = self._reserve_ticks * e - (led.sent_known - led.emitted - e)
+        target = 1.0
+        if short > 0.0 and e > 0.0 and e < math.inf:
+            target = math.sqrt(1.0 - min(short / e, self.RESERVE_RATE))
+        scale = self._scale
+        scale = max(target, scale - self.RESERVE_SLEW) if target < scale else min(target, scale + self.RESERVE_SLEW)
+        self._scale = scale
+        if scale == 1.0:
+            return values
+        self.reserve_ticks_scaled += 1
+        return [x * scale for x in values]
 
     def _emit(self, j: int) -> Sequence[float]:
         w = self._newest
         if w is None:
             self.empty_ticks += 1
             return self._zeros
-        if self._fresh:
+        if self._fresh and self._paused:
             self._fresh = False
             self.used += 1
+            self.paused_holds += 1
+            out = self._last_out
+        elif self._fresh:
+            self._fresh = False
+            self.used += 1
+            out = self._reserve_scale(w) if self._missed and self._reserve_ticks else w
         else:
             self.empty_ticks += 1
-        return self._budget(w)
+            self._missed = True
+            out = self._last_out if self._reserve_ticks else w
+        out = self._budget(out)
+        self._last_out = out
+        return out
 
     def _restart_intake(self) -> None:
         self._newest_seq = -1

@@ -87,9 +87,11 @@ def test_stays_in_the_failsafe_when_most_samples_are_lost():
     assert fs.active and fs.recoveries == 0
 
 
-@pytest.mark.parametrize(("loss", "most_ticks"), [(0.0, 6), (0.1, 6), (0.2, 6), (0.4, 11)])
+@pytest.mark.parametrize(("loss", "most_ticks"), [(0.0, 6), (0.1, 6), (0.2, 9), (0.4, 12)])
 def test_engagement_silence_adapts_to_the_loss_rate(loss, most_ticks):
-    """Engage after the silence with p^k <= 1e-4 at the loss rate p seen, so the wave loop starves briefly.
+    """Engage after the silence with p^k <= 1e-6 at the loss rate p seen (at most after_s = 12 periods).
+
+    The receivers' reserve bridges that silence (docs/theory.md §4.3, §7.1), so the wave loop does not starve.
 
     The measured rate of a 50-period window is noisy, so the bound is checked on a fixed
     pattern with exactly that rate.

@@ -213,7 +213,7 @@ def test_zero_stale_and_duplicate_counting():
 def test_budget_stale_duplicate_and_scaling():
     # samples: w0 = (1,0,0,0), w1 lost, w2 = (2,0,0,0); energies E_s = 1, 2, 6 (exact)
     p = _packets([(1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.0)])
-    rx = BudgetReceiver(M)
+    rx = BudgetReceiver(M, reserve_ticks=0)  # the plain budget rule; the reserve has its own tests
     rx.offer(p[0])
     assert rx.tick(0)[0] == 1.0  # emitted 1 = known 1
     assert rx.tick(1)[0] == 0.0  # holding w0 would exceed the budget: scaled to 0
@@ -318,3 +318,104 @@ def test_lying_sender_cannot_break_budget_ledger():
         out = rx.tick(0)
         assert out[0] == pytest.approx(0.5, rel=1e-15) and rx.ledger.emitted <= 0.25
         assert sample_energy(out.tolist()) <= 0.25
+
+
+# ---------------------------------------------------------------------- the budget receiver's reserve
+@settings(max_examples=100, deadline=None)
+@given(ch=channels(), reserve=st.integers(0, 3))
+def test_budget_with_any_reserve_keeps_the_ledger_every_prefix(ch, reserve):
+    """The reserve only withholds and holds: the ledger still holds after every tick, every output is a
+    shrink of a sent sample, and the counters add up, for any L (small L: the reserve fills and runs out)."""
+    pkts, schedule, ticks = ch
+    rx = BudgetReceiver(M, reserve_ticks=reserve)
+    outs = _run_and_check_ledger(rx, pkts, schedule, ticks)
+    assert all(_parallel_shrink_of_some_sample(o, pkts) for o in outs)
+    _count_invariant(rx, 0)
+    assert rx.empty_ticks + rx.used == ticks
+
+
+def _large_wave_with_loss(reserve_ticks, ticks=3000, seed=3):
+    """A wave of the size the loop carries 20 m from the origin, slowly growing, 20 % independent loss.
+
+    Returns the outputs, the samples they stand for (the newest sent by each tick), which ticks
+    brought their sample, and the receiver.
+    """
+    rng = np.random.default_rng(seed)
+    base = np.array([5.7, 2.9, -1.5, 0.0])
+    samples = [tuple(base * (1.0 + 0.1 * k / ticks)) for k in range(ticks)]
+    pkts = _packets(samples)
+    rx = BudgetReceiver(M, reserve_ticks=reserve_ticks)
+    outs, delivered = [], []
+    for t, p in enumerate(pkts):
+        delivered.append(rng.random() >= 0.2)
+        if delivered[-1]:
+            rx.offer(p)
+        outs.append(rx.tick(t))
+    return np.array(outs), np.array(samples), np.array(delivered), rx
+
+
+def test_reserve_holds_through_misses_where_the_plain_budget_emits_zero():
+    """The cause of the tilt of issue #13's impaired big step, and its fix (docs/theory.md §4.3).
+
+    Without a reserve the first miss after a stream with constant delay has no budget left: the
+    output is 0, a jolt of the whole wave (ū jumps by ε|v̄|, 130 units 20 m out).  With the reserve
+    every miss after the first 5 s (while the reserve builds) holds the last output, and the reserve's
+    scaling stays a slow drift of at most 1 % (1 − √0.98) in amplitude.
+    """
+    outs_plain, samples, _, plain = _large_wave_with_loss(0)
+    outs, _, delivered, rx = _large_wave_with_loss(BudgetReceiver.RESERVE_TICKS)
+    norm = np.linalg.norm(samples, axis=1)
+    late = slice(250, None)  # after 5 s: the reserve is built from the first miss on, at most 2 % a tick
+    ratio_plain = np.linalg.norm(outs_plain, axis=1)[late] / norm[late]
+    ratio = np.linalg.norm(outs, axis=1)[late] / norm[late]
+    print("plain: zero outputs", int(np.sum(ratio_plain == 0.0)), "reserve: smallest ratio", ratio.min())
+    assert np.sum(ratio_plain == 0.0) >= 3  # the plain rule drops to 0 again and again (5 times here)
+    assert ratio.min() > 0.985  # the 1 % drift of the scale, and the wave's growth over a hold
+    assert rx.reserve_ticks_scaled > 0 and rx.scaled_ticks < plain.scaled_ticks
+    # the scale moves by at most RESERVE_SLEW per fresh sample (plus rounding, 1e-12), once the budget
+    # no longer clamps (the first seconds)
+    fresh = np.flatnonzero(delivered)
+    fresh = fresh[fresh >= 250]
+    scales = np.linalg.norm(outs[fresh], axis=1) / norm[fresh]
+    assert np.max(np.abs(np.diff(scales))) <= BudgetReceiver.RESERVE_SLEW + 1e-12
+    assert rx.ledger.emitted <= rx.ledger.sent_known
+
+
+def test_reserve_is_not_built_on_a_loss_free_stream():
+    """No miss, no reserve: the output is the input exactly (the transparency of §4.3 stays)."""
+    rng = np.random.default_rng(5)
+    samples = [tuple(rng.normal(size=M) * 30.0) for _ in range(200)]
+    rx = BudgetReceiver(M)
+    assert rx.reserve_ticks == BudgetReceiver.RESERVE_TICKS > 0
+    for t, p in enumerate(_packets(samples)):
+        rx.offer(p)
+        np.testing.assert_array_equal(rx.tick(t), samples[t])
+    assert rx.reserve_ticks_scaled == 0 and rx.ledger.margin == 0.0
+
+
+def test_a_paused_senders_zero_wave_is_held_not_emitted():
+    """A zero wave after a live stream (a paused ground station, docs/theory.md §7.1) carries no energy:
+    the reserve holds the last output over it instead of jolting to 0; the plain rule emits it."""
+    w = (4.0, 2.0, -1.0, 0.0)
+    zero = (0.0, 0.0, 0.0, 0.0)
+    stream = [w] * 600 + [zero] * 3 + [w] * 5  # 12 s: the reserve has been built by the pause
+    for reserve, expect_hold in ((BudgetReceiver.RESERVE_TICKS, True), (0, False)):
+        pkts = _packets(stream)
+        rx = BudgetReceiver(M, reserve_ticks=reserve)
+        outs = []
+        for t, p in enumerate(pkts):
+            if t != 5:  # one loss: the reserve starts to build
+                rx.offer(p)
+            outs.append(rx.tick(t))
+        paused = np.array(outs[600:603])
+        if expect_hold:
+            assert np.all(np.linalg.norm(paused, axis=1) > 0.9 * np.linalg.norm(w)) and rx.paused_holds == 3
+        else:
+            assert not np.any(paused) and rx.paused_holds == 0
+        assert rx.ledger.emitted <= rx.ledger.sent_known
+
+
+def test_reserve_ticks_is_validated():
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(ValueError, match="reserve_ticks"):
+            BudgetReceiver(M, reserve_ticks=bad)  # type: ignore[arg-type]

@@ -143,9 +143,10 @@ def test_dc_gain_constants_are_the_vehicles():
 
 
 # ---------------------------------------------------------------------- closed loop, virtual time
-def _fly(setpoint, duration, **link):
+def _fly(setpoint, duration, seed=0, **link):
     profile = LinkProfile(**link)
-    return simulate(SimConfig(duration_s=duration, setpoints=((1.0, setpoint),), up=profile, down=profile)).summary
+    config = SimConfig(duration_s=duration, setpoints=((1.0, setpoint),), up=profile, down=profile, seed=seed)
+    return simulate(config).summary
 
 
 @pytest.mark.parametrize(
@@ -182,14 +183,20 @@ def test_the_verdict_measures_from_the_shaped_reference():
     assert 2.0 < s["final_position_ned"][0] < 6.0  # on its way: 1.5 m/s after 1.5 s of acceleration
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known: under 20 % loss the wave signals' errors scale with |v̄| (tens of m): tilt beyond 1.2 rad",
-)
-def test_big_step_under_delay_and_loss():
-    s = _fly((20.0, 10.0, -5.0, 0.0), 90.0, delay_ms=500.0, loss=0.2)
-    print(s["verdict"], s["final_error_m"])
+@pytest.mark.parametrize("seed", [0, 6])
+def test_big_step_under_delay_and_loss(seed):
+    """Acceptance (issue #13): 20 m N, 10 m E, 5 m up at 500 ms and 20 % loss, 90 s: stable, < 10 cm.
+
+    It tilted before the receivers kept an energy reserve (docs/theory.md §4.3): at 20 m the waves are
+    tens of units, and a miss with no budget left emitted 0, a jolt of ε|v̄| in ū.  Seed 6 also has a
+    run of 7 lost downlink samples, which engaged the failsafe (and its rejoin jolted) before the
+    outage threshold's false-alarm rate went down to 1e-6 (docs/theory.md §7.1).
+    """
+    s = _fly((20.0, 10.0, -5.0, 0.0), 90.0, delay_ms=500.0, loss=0.2, seed=seed)
+    print(seed, s["verdict"], s["final_error_m"], s["max_error_m"], s["rotor_saturated_s"], s["failsafe"])
     assert s["verdict"].startswith("ok") and s["final_error_m"] < 0.10
+    assert s["ledger_holds"] and s["monitors"]["chain_holds"]
+    assert s["failsafe"]["activations"] == 0  # a run of losses is bridged by the reserve, not by the failsafe
 
 
 def _fixed_bound_filters():
