@@ -231,3 +231,49 @@ def test_growth_coefficients_are_validated_and_packed():
     assert fixed.mag_hi.shape == (n,) and grown.mag_hi.shape == (2 * n,)
     np.testing.assert_array_equal(grown.mag_hi[:n], fixed.mag_hi)
     assert grown.mag_hi[n] == pytest.approx(0.077)
+
+
+# ---------------------------------------------------------------------- ξ anti-windup (docs/theory.md §2.6)
+def _forced_saturation_filters(anti_windup: bool):
+    """The old fixed S^M bounds (growth None): a step beyond ~3.9 m saturates the attitude reference at rest."""
+    from dataclasses import replace
+
+    from wavehil.vehicle.params import default_filters
+
+    return tuple(
+        tuple(replace(f, growth=None, anti_windup=anti_windup) for f in chain)
+        for chain in default_filters(VehicleConfig().quad)
+    )
+
+
+@pytest.mark.parametrize("north", [4.0, 10.0])
+def test_anti_windup_keeps_lemma1_and_removes_the_fly_away_of_a_saturated_filter(north):
+    """Forced saturation: with fixed S^M bounds 4 m and 10 m north fly away (ξ absorbs the clipped
+    deficit and the vehicle cruises; the issue's first report).  With the slack-gated conditional
+    integration of ξ the same steps are reached, and Lemma 1 holds over every window: its margin never
+    falls below its start (tolerance 1e-9: rounding of the integrated supply, docs/theory.md §4.6)."""
+    cfg = dict(duration_s=60.0, setpoints=((1.0, (north, 0.0, 0.0, 0.0)),))
+    before = simulate(SimConfig(**cfg, vehicle=VehicleConfig(filters=_forced_saturation_filters(False)))).summary
+    after = simulate(SimConfig(**cfg, vehicle=VehicleConfig(filters=_forced_saturation_filters(True)))).summary
+    print(north, before["verdict"], before["simulated_s"], "|", after["verdict"], after["final_error_m"])
+    assert before["verdict"].startswith("fly-away")
+    assert after["verdict"].startswith("ok") and after["simulated_s"] == pytest.approx(60.0)
+    # 10 cm: the saturated equilibrium is approached slowly (5.7 cm at 60 s for 10 m, 0.4 cm for 4 m)
+    assert after["final_error_m"] < 0.10
+    assert after["rotor_saturated_steps"] == 0
+    assert after["lemma1_holds"] and after["lemma1_margin_min"] >= -1e-9
+
+
+def test_anti_windup_is_validated_and_packed_after_the_rate_bounds():
+    from wavehil.vehicle.params import FilterParams
+    from wavehil.vehicle.quadrotor import quadrotor_system
+
+    with pytest.raises(ValueError, match="anti_windup"):
+        FilterParams(25.0, 0.9, ((-1.0, 1.0),), ((-1.0, 1.0),), anti_windup=1)  # type: ignore[arg-type]
+    off = quadrotor_system(VehicleConfig(filters=_forced_saturation_filters(False))).layout
+    on = quadrotor_system(VehicleConfig(filters=_forced_saturation_filters(True))).layout
+    n = off.mag_lo.shape[0]
+    # off (the default): the layout is as before; on: one switch per filter component after the bounds
+    assert off.rate_lo.shape == (n,) and on.rate_lo.shape == (2 * n,)
+    np.testing.assert_array_equal(on.rate_lo[:n], off.rate_lo)
+    assert np.all(on.rate_lo[n:] == 1.0)

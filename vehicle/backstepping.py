@@ -195,6 +195,7 @@ class ChainSystem:
         mlo: list[float] = []
         mhi: list[float] = []
         growth: list[float] = []
+        windup: list[float] = []
         rlo: list[float] = []
         rhi: list[float] = []
         xo = go = ko = qo = ao = ubo = uo = limo = 0
@@ -227,6 +228,7 @@ class ChainSystem:
                     mlo.extend(lo for lo, _ in flt.magnitude)
                     mhi.extend(hi for _, hi in flt.magnitude)
                     growth.extend(flt.growth if flt.growth is not None else (0.0,) * flt.width)
+                    windup.extend((1.0 if flt.anti_windup else 0.0,) * flt.width)
                     rlo.extend(lo for lo, _ in flt.rate)
                     rhi.extend(hi for _, hi in flt.rate)
                 rows.append(row)
@@ -254,7 +256,8 @@ class ChainSystem:
             mag_lo=np.array(mlo, dtype=np.float64),
             # the upper bounds, then (when any is non-zero) the bounds' growth with |v_(j,1)| (§2.6)
             mag_hi=np.array(mhi + (growth if any(growth) else []), dtype=np.float64),
-            rate_lo=np.array(rlo, dtype=np.float64),
+            # the lower rate bounds, then (when any filter has it) the ξ anti-windup switch (§2.6)
+            rate_lo=np.array(rlo + (windup if any(windup) else []), dtype=np.float64),
             rate_hi=np.array(rhi, dtype=np.float64),
             n_state=xo,
             n_ctrl=xio,
@@ -561,6 +564,27 @@ def controller_eval(
         if last:
             for k in range(wn):
                 u[table[l, UO] + k] = alpha[table[l, AO] + k]
+    # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
+    # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
+    lam = 0.0
+    if rlo.shape[0] > mlo.shape[0]:
+        slack = 0.0
+        cost = 0.0
+        for l in range(nlev):
+            w = table[l, W]
+            xo = table[l, XO]
+            ko = table[l, KO]
+            if table[l, FIRST] != 1:
+                for r in range(w):
+                    for c in range(w):
+                        slack += v[xo + r] * kmat[ko + r * w + c] * v[xo + c]
+            if table[l, LAST] != 1:
+                cost += _xi_clip_cost(v, g, alpha, mlo, mhi, rlo, table, l)
+        lam = 1.0
+        if cost < 0.0:
+            lam = max(0.0, slack) / -cost
+            if lam > 1.0:
+                lam = 1.0
     # filter and ξ derivatives
     for l in range(nlev):
         if table[l, LAST] == 1:
@@ -598,11 +622,47 @@ def controller_eval(
                 d = cs[qo + k] - alpha[ao + k]
                 if not nxt_last:
                     d += cs[table[l + 1, XIO] + k]
+                if lam > 0.0 and rlo[mlo.shape[0] + lo + k] != 0.0:
+                    grow = widen * mhi[mlo.shape[0] + lo + k] if widen > 0.0 else 0.0
+                    d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
                 acc += g[go + r * wn + k] * d
             for c in range(w):
                 acc -= kmat[ko + r * w + c] * cs[xio + c]
             dcs[xio + r] = acc
     return status
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _clipped(alpha: float, lo: float, hi: float) -> float:
+    """S^M(α) − α: what the magnitude limit cut off (0 inside the bounds)."""
+    if alpha < lo:
+        return lo - alpha
+    if alpha > hi:
+        return hi - alpha
+    return 0.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _xi_clip_cost(v: F64, g: F64, alpha: F64, mlo: F64, mhi: F64, rlo: F64, table: I64, l: int) -> float:
+    """Σ_r v_r δ_r at level l for δ = −g·(S^M(α) − α) over the components with the anti-windup on:
+    the anti-windup's change of ξ̇ at λ = 1 (V̇ changes by −λ·this; docs/theory.md §2.6)."""
+    w = table[l, W]
+    wn = table[l, WN]
+    xo = table[l, XO]
+    go = table[l, GO]
+    lo = table[l, LIMO]
+    ao = table[l, AO]
+    widen = _magnitude_widening(v, table, l) if mhi.shape[0] > mlo.shape[0] else 0.0
+    acc = 0.0
+    for r in range(w):
+        dr = 0.0
+        for k in range(wn):
+            if rlo[mlo.shape[0] + lo + k] == 0.0:
+                continue
+            grow = widen * mhi[mlo.shape[0] + lo + k] if widen > 0.0 else 0.0
+            dr -= g[go + r * wn + k] * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
+        acc += v[xo + r] * dr
+    return acc
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)

@@ -107,6 +107,10 @@ class FilterParams:
     growth : tuple of float per component, optional
         The S^M bounds widen by growth·|v_(j,1)| (each side): room for the steady-state offset the
         reference holds far from the origin (docs/theory.md §2.6).  None: fixed bounds.
+    anti_windup : bool
+        Conditional integration of the ξ filter of this level: the part of α that S^M clips off
+        no longer drives ξ, scaled so that Lemma 1 keeps holding (docs/theory.md §2.6).  Off by
+        default.
     """
 
     omega_n: float
@@ -114,6 +118,7 @@ class FilterParams:
     magnitude: tuple[tuple[float, float], ...]
     rate: tuple[tuple[float, float], ...]
     growth: tuple[float, ...] | None = None
+    anti_windup: bool = False
 
     def __post_init__(self) -> None:
         _finite_positive("omega_n", self.omega_n)
@@ -125,6 +130,8 @@ class FilterParams:
             for lo, hi in pairs:
                 if not (lo < hi) or math.isnan(lo) or math.isnan(hi):
                     raise ValueError(f"{kind} limit needs lo < hi, got ({lo}, {hi})")
+        if not isinstance(self.anti_windup, bool):
+            raise ValueError(f"anti_windup must be a bool, got {self.anti_windup!r}")
         if self.growth is not None:
             if len(self.growth) != len(self.magnitude):
                 raise ValueError("growth needs one coefficient per component")
