@@ -86,11 +86,19 @@ def test_hand_back_under_20pct_loss_with_40ms_jitter():
 
 @pytest.mark.parametrize("loss", [0.0, 0.1, 0.2, 0.4])
 def test_ten_second_blackout_loss_matrix_with_jitter(loss):
-    """0/10/20/40 % loss with 40 ms jitter: one engagement, a hand-back within 3 s of the link's
-    return, no kick, and the later setpoint flown; the ledgers hold throughout."""
-    s, _, after, hand_back = _flight((15.0, 25.0), later_at=30.0, duration=40.0, loss=loss, jitter_ms=40.0)
+    """0/10/20/40 % loss with 40 ms jitter: one engagement, ≤ 0.25 m during the blackout, a hand-back
+    within 3 s of the link's return, no kick, and the later setpoint flown; the ledgers hold throughout.
+
+    During the blackout it was 0.42/0.53/0.47/0.23 m: until the failsafe engaged (0.12–0.25 s of
+    silence) the budget receiver ran out of energy to hold with, so v_p = 0 and ū = −εv̄ pulled the
+    vehicle home; jitter made it worse because the outage threshold adds the longest jitter gap, so
+    the failsafe engaged later (at 10 % loss 0.52 s into the blackout instead of 0.40 s) while the
+    receiver starved.  The reserve (docs/theory.md §4.3, §7.1) holds the last wave over the silence.
+    """
+    s, during, after, hand_back = _flight((15.0, 25.0), later_at=30.0, duration=40.0, loss=loss, jitter_ms=40.0)
     assert s["stable"], s["verdict"]
     assert s["failsafe"]["activations"] == 1 and s["failsafe"]["recoveries"] == 1
+    assert during <= 0.25
     assert hand_back is not None and hand_back < 28.0
     assert after <= 0.25
     assert s["final_error_m"] < 0.05
