@@ -115,6 +115,13 @@ if (
     raise ImportError("WAVEHIL_WAVE_SAMPLE layout changed: update shared/mavcodec.py")
 _DIRS = (Direction.UP, Direction.DOWN)
 _ZERO_PAD = tuple((0.0,) * k for k in range(_WAVE_MAX_CH + 1))
+# The whole unsigned frame in one layout (header, payload, and for decoding the CRC): the same
+# bytes as _HEADER.pack(...) + _WAVE_STRUCT.pack(...) + _CRC.pack(...), one struct call each way.
+_WAVE_BODY = struct.Struct("<BBBBBBBHB" + _WAVE_STRUCT.format[1:])
+_WAVE_FRAME = struct.Struct(_WAVE_BODY.format + "H")
+_WAVE_FRAME_LEN = _WAVE_FRAME.size  # 107
+_WAVE_ID_LO, _WAVE_ID_HI = _WAVE_ID & 0xFFFF, _WAVE_ID >> 16
+_trusted_packet = WavePacket.trusted
 
 
 # --------------------------------------------------------------------------- wave codec
@@ -211,48 +218,71 @@ class MavlinkWaveCodec:
             If the packet's value count differs from ``channels`` or a field
             does not fit the wire format (see the class notes).
         """
-        vals = pkt.values
-        n = len(vals)
+        return self.encode_fields(
+            pkt.vehicle_id,
+            int(pkt.direction),
+            pkt.seq,
+            pkt.sender_time_us,
+            pkt.values,
+            pkt.energy,
+            pkt.period_us,
+            pkt.incarnation,
+        )
+
+    def encode_fields(
+        self,
+        vehicle_id: int,
+        direction: int,
+        seq: int,
+        sender_time_us: int,
+        values: tuple[float, ...],
+        energy: float,
+        period_us: int,
+        incarnation: int = 0,
+    ) -> bytes:
+        """The frame :meth:`encode` writes for ``WavePacket(vehicle_id, direction, seq, ...)``, byte for byte,
+        without building the packet: the senders' path (:class:`wavehil.shared.packets.WaveSender`), whose
+        fields are their own.  The wire checks are the same (``ValueError`` outside the wire format); the
+        packet's own checks (finite values and energy) are the caller's.
+        """
+        n = len(values)
         if n != self._channels:
             raise ValueError(f"packet has {n} values, codec expects {self._channels}")
-        t = pkt.sender_time_us
-        if not _I64_MIN <= t < _I64_LIM:
-            raise ValueError(f"sender_time_us outside int64: {t!r}")
-        d = int(pkt.direction)
+        if not _I64_MIN <= sender_time_us < _I64_LIM:
+            raise ValueError(f"sender_time_us outside int64: {sender_time_us!r}")
+        if direction not in (0, 1):
+            raise ValueError(f"direction must be 0 (UP) or 1 (DOWN), got {direction!r}")
+        d = 1 if direction else 0
+        # MAVLink 2 drops trailing zero bytes of the payload (never the first); the last byte is
+        # `channels` >= 1, so the payload is always the full 95 bytes.
+        seq8 = self._seq[d]
+        signer = self._signer
         try:
-            payload = _WAVE_STRUCT.pack(
-                t & _U64,
-                pkt.energy,
-                *vals,
+            body = _WAVE_BODY.pack(
+                _MAGIC,
+                _WAVE_LEN,
+                0 if signer is None else 1,
+                0,
+                seq8,
+                vehicle_id if d == 0 else self._system_id,
+                self._component_id,
+                _WAVE_ID_LO,
+                _WAVE_ID_HI,
+                sender_time_us & _U64,
+                energy,
+                *values,
                 *self._pad,
-                pkt.seq,
-                pkt.period_us,
-                pkt.incarnation,
-                pkt.vehicle_id,
+                seq,
+                period_us,
+                incarnation,
+                vehicle_id,
                 d,
                 n,
             )
         except struct.error as exc:
-            raise ValueError(f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (packet {pkt!r})") from None
-        # MAVLink 2 drops trailing zero bytes of the payload (never the first).
-        # The last byte is `channels` >= 1, so nothing is dropped in practice.
-        if payload[-1] == 0:  # pragma: no cover - unreachable with channels >= 1
-            payload = payload.rstrip(b"\x00") or payload[:1]
-        seq = self._seq[d]
-        self._seq[d] = (seq + 1) & 0xFF
-        signer = self._signer
-        header = _HEADER.pack(
-            _MAGIC,
-            len(payload),
-            0 if signer is None else 1,
-            0,
-            seq,
-            pkt.vehicle_id if d == 0 else self._system_id,
-            self._component_id,
-            _WAVE_ID & 0xFFFF,
-            _WAVE_ID >> 16,
-        )
-        body = header + payload
+            fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+            raise ValueError(f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (fields {fields!r})") from None
+        self._seq[d] = (seq8 + 1) & 0xFF
         frame = body + _CRC.pack(_crc16(body[1:] + _WAVE_EXTRA))
         if signer is None:
             return frame
@@ -293,6 +323,8 @@ class MavlinkWaveCodec:
                 raise TypeError(f"data must be bytes-like, got {type(data).__name__}")
             data = bytes(data)
         try:
+            if len(data) == _WAVE_FRAME_LEN and data[0] == _MAGIC and data[1] == _WAVE_LEN and not data[2]:
+                return self._decode_unsigned(data, vehicle_id, direction)  # every frame a sender writes unsigned
             return self._decode(data, vehicle_id, direction)
         except RejectedFrame:
             raise
@@ -363,3 +395,72 @@ class MavlinkWaveCodec:
         if t >= _I64_LIM:
             t -= 1 << 64
         return WavePacket(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)
+
+    def _decode_unsigned(self, data: bytes, vehicle_id, direction) -> WavePacket:
+        """:meth:`_decode` of a full-length unsigned frame (107 bytes, length byte 95, no flags): the
+        same checks with the same reasons in the same order, the frame unpacked in one call.  The
+        packet is built without :class:`WavePacket`'s own checks, which these imply.  With a
+        verifier an unsigned frame is still checked (and rejected) by the verifier, as in :meth:`_decode`."""
+        (
+            _,
+            _,
+            _,
+            _,
+            _,
+            _,
+            _,
+            id_lo,
+            id_hi,
+            t,
+            energy,
+            v0,
+            v1,
+            v2,
+            v3,
+            v4,
+            v5,
+            v6,
+            v7,
+            seq,
+            period,
+            incarnation,
+            vid,
+            dirn,
+            ch,
+            crc,
+        ) = _WAVE_FRAME.unpack(data)
+        if id_lo != _WAVE_ID_LO or id_hi != _WAVE_ID_HI:
+            msgid = id_lo | (id_hi << 16)
+            cls = _MAP.get(msgid)
+            if cls is not None and _crc16(data[1:-2] + bytes((cls.crc_extra,))) != crc:
+                raise RejectedFrame("bad_crc", f"msgid {msgid}")
+            name = cls.msgname if cls is not None else "unknown"
+            raise RejectedFrame("foreign_message", f"msgid {msgid} ({name})")
+        if _crc16(data[1:-2] + _WAVE_EXTRA) != crc:
+            raise RejectedFrame("bad_crc")
+        verifier = self._verifier
+        if verifier is not None:
+            verifier.check(data)
+        if ch != self._channels:
+            raise RejectedFrame("bad_channels", f"{ch} channels, expected {self._channels}")
+        vals = (v0, v1, v2, v3, v4, v5, v6, v7)
+        if ch < _WAVE_MAX_CH:
+            if any(vals[ch:]):
+                raise RejectedFrame("bad_channels", f"non-zero value beyond channel {ch}")
+            vals = vals[:ch]
+        if dirn > 1:
+            raise RejectedFrame("bad_direction", str(dirn))
+        isfinite = math.isfinite
+        if not isfinite(energy) or not all(map(isfinite, vals)):
+            raise RejectedFrame("non_finite")
+        if energy < 0.0:
+            raise RejectedFrame("bad_energy", repr(energy))
+        if period == 0:
+            raise RejectedFrame("bad_period")
+        if vehicle_id is not None and vid != vehicle_id:
+            raise RejectedFrame("wrong_vehicle", f"{vid}, expected {vehicle_id}")
+        if direction is not None and dirn != direction:
+            raise RejectedFrame("wrong_direction", f"{dirn}, expected {int(direction)}")
+        if t >= _I64_LIM:
+            t -= 1 << 64
+        return _trusted_packet(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)

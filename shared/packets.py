@@ -15,7 +15,7 @@ import secrets
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from .samples import Direction, WavePacket, sample_energy
+from .samples import Direction, WavePacket, _check_int, sample_energy
 
 __all__ = [
     "REJECT_REASONS",
@@ -177,6 +177,11 @@ class WaveSender:
         self.sent_energy = 0.0  # E_s, the cumulative energy of the waves sent
         self.baseline_energy = 0.0  # Σ|·|² of the non-passive baseline's samples (not waves, not in E_s)
         self.sent = 0
+        # the fields every frame shares are checked once, here, as a packet would check them
+        probe = WavePacket(vehicle_id, direction, 0, 0, (), 0.0, self.period_us, incarnation)
+        self._direction_code = int(probe.direction)
+        # a codec that can write a frame from the fields (MavlinkWaveCodec.encode_fields) skips the packet
+        self._encode_fields = getattr(codec, "encode_fields", None)
 
     def frame(self, seq: int, t: float, wave, passive: bool = True) -> bytes | None:
         """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite.
@@ -185,7 +190,8 @@ class WaveSender:
         energy is booked in ``baseline_energy``, not in E_s, and the frame carries E_s unchanged.
         """
         # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
-        values = tuple(map(float, wave.tolist() if hasattr(wave, "tolist") else wave))
+        tolist = getattr(wave, "tolist", None)
+        values = tuple(map(float, wave if tolist is None else tolist()))
         if not all(map(math.isfinite, values)):
             self.rejects.add("non_finite_outgoing")
             return None
@@ -193,15 +199,35 @@ class WaveSender:
             self.sent_energy += sample_energy(values)
         else:
             self.baseline_energy += sample_energy(values)
-        packet = WavePacket(
+        energy = self.sent_energy
+        encode_fields = self._encode_fields
+        if encode_fields is None or not math.isfinite(energy):
+            # any other codec takes a packet; an E_s beyond the float range is the packet's ValueError
+            packet = WavePacket(
+                self.vehicle_id,
+                self.direction,
+                seq,
+                int(round(t * 1e6)),
+                values,
+                energy,
+                self.period_us,
+                self.incarnation,
+            )
+            self.sent += 1
+            return self.codec.encode(packet)
+        # the fields are this sender's own (values checked finite above, E_s finite and >= 0): the codec
+        # writes the frame of WavePacket(...) without building and re-checking the packet
+        if type(seq) is not int or seq < 0:
+            seq = _check_int("seq", seq, 0)
+        frame = encode_fields(
             self.vehicle_id,
-            self.direction,
+            self._direction_code,
             seq,
             int(round(t * 1e6)),
             values,
-            self.sent_energy,
+            energy,
             self.period_us,
             self.incarnation,
         )
         self.sent += 1
-        return self.codec.encode(packet)
+        return frame

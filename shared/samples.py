@@ -146,6 +146,40 @@ class WavePacket:
         if not ok:
             raise ValueError(f"WavePacket.energy must be finite and >= 0, got {e!r}")
 
+    @classmethod
+    def trusted(
+        cls,
+        vehicle_id: int,
+        direction: Direction,
+        seq: int,
+        sender_time_us: int,
+        values: tuple[float, ...],
+        energy: float,
+        period_us: int,
+        incarnation: int,
+    ) -> WavePacket:
+        """A packet whose fields are already known to pass the checks of the constructor, built without them.
+
+        For a decoder that has just checked the same conditions on untrusted bytes
+        (:class:`wavehil.shared.mavcodec.MavlinkWaveCodec`): exact ``int`` fields in range, a
+        :class:`Direction`, a tuple of finite floats, finite energy >= 0, period > 0.  Validation
+        happens once, at the boundary where the bytes come in; anything else uses the constructor.
+        """
+        pkt = _new(cls)
+        _set(pkt, "vehicle_id", vehicle_id)
+        _set(pkt, "direction", direction)
+        _set(pkt, "seq", seq)
+        _set(pkt, "sender_time_us", sender_time_us)
+        _set(pkt, "values", values)
+        _set(pkt, "energy", energy)
+        _set(pkt, "period_us", period_us)
+        _set(pkt, "incarnation", incarnation)
+        return pkt
+
+
+_new = object.__new__
+_set = object.__setattr__
+
 
 class PacketSequencer:
     """Stamp outgoing wave samples with sequence numbers and cumulative energy.

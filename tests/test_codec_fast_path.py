@@ -1,0 +1,239 @@
+"""The wave codec's per-tick paths against its general ones and against pymavlink.
+
+The simulator and the processes write every wave frame with
+:meth:`~wavehil.shared.mavcodec.MavlinkWaveCodec.encode_fields` (no packet object) and read every
+full-length unsigned frame with a one-call unpack that builds the packet without re-checking it
+(:meth:`~wavehil.shared.samples.WavePacket.trusted`).  These tests hold the fast paths to the
+frames pymavlink writes (byte for byte, CRC included) and to the general decoder's verdict on
+every malformed frame (same reason, same packet), with exact comparisons (tolerance 0: the
+wire carries doubles, nothing is rounded).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from wavehil.shared.mavcodec import MavlinkWaveCodec, mav
+from wavehil.shared.packets import RejectCounter, RejectedFrame, WaveSender, decode_wave
+from wavehil.shared.samples import Direction, WavePacket
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+anyfloat = st.floats(width=64)  # NaN and ±inf included
+
+
+@st.composite
+def fields(draw):
+    m = draw(st.integers(1, 8))
+    return dict(
+        vehicle_id=draw(st.integers(0, 255)),
+        direction=draw(st.sampled_from(Direction)),
+        seq=draw(st.integers(0, 2**32 - 1)),
+        sender_time_us=draw(st.integers(-(2**63), 2**63 - 1)),
+        values=tuple(draw(st.lists(finite, min_size=m, max_size=m))),
+        energy=draw(st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)),
+        period_us=draw(st.integers(1, 2**32 - 1)),
+        incarnation=draw(st.integers(0, 2**32 - 1)),
+    )
+
+
+def _pymavlink_frame(f: dict, src: int, comp: int, mavseq: int) -> bytes:
+    m = len(f["values"])
+    tx = mav.MAVLink(None, srcSystem=src, srcComponent=comp)
+    tx.seq = mavseq
+    msg = tx.wavehil_wave_sample_encode(
+        f["sender_time_us"] % 2**64,
+        f["energy"],
+        f["seq"],
+        f["period_us"],
+        f["incarnation"],
+        f["vehicle_id"],
+        int(f["direction"]),
+        m,
+        list(f["values"]) + [0.0] * (8 - m),
+    )
+    return msg.pack(tx)
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=fields(), k=st.integers(0, 300))
+def test_encode_fields_writes_pymavlinks_frame(f, k):
+    """encode_fields, encode(WavePacket) and pymavlink's packer agree byte for byte (CRC included),
+    also after the per-direction MAVLink sequence number has wrapped."""
+    m = len(f["values"])
+    fast, slow = (
+        MavlinkWaveCodec(m, system_id=200, component_id=42),
+        MavlinkWaveCodec(m, system_id=200, component_id=42),
+    )
+    for _ in range(k):  # advance both streams' sequence numbers
+        fast.encode_fields(**{**f, "direction": Direction.UP})
+        slow.encode(WavePacket(**{**f, "direction": Direction.UP}))
+    data = fast.encode_fields(**f)
+    assert data == slow.encode(WavePacket(**f))
+    src = f["vehicle_id"] if f["direction"] is Direction.UP else 200
+    mavseq = (k if f["direction"] is Direction.UP else 0) % 256
+    assert data == _pymavlink_frame(f, src, 42, mavseq)
+
+
+def test_encode_fields_refuses_what_the_wire_cannot_carry():
+    codec = MavlinkWaveCodec(4)
+    ok = dict(
+        vehicle_id=1,
+        direction=0,
+        seq=3,
+        sender_time_us=0,
+        values=(0.0,) * 4,
+        energy=0.0,
+        period_us=20000,
+        incarnation=0,
+    )
+    codec.encode_fields(**ok)
+    for bad in (
+        {"values": (0.0,) * 3},
+        {"vehicle_id": 256},
+        {"vehicle_id": -1},
+        {"seq": 2**32},
+        {"period_us": 2**32},
+        {"incarnation": -1},
+        {"sender_time_us": 2**63},
+        {"direction": 2},
+    ):
+        with pytest.raises(ValueError):
+            codec.encode_fields(**{**ok, **bad})
+    # a refused frame does not use up a MAVLink sequence number
+    assert codec.encode_fields(**ok)[4] == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=fields())
+def test_decoded_packet_equals_the_constructed_one(f):
+    """The packet the fast decoder builds without checks is the one the constructor builds."""
+    codec = MavlinkWaveCodec(len(f["values"]))
+    out = codec.decode(codec.encode_fields(**f), vehicle_id=f["vehicle_id"], direction=f["direction"])
+    ref = WavePacket(**f)
+    assert out == ref
+    assert [type(getattr(out, name)) for name in ref.__slots__] == [type(getattr(ref, name)) for name in ref.__slots__]
+    assert [math.copysign(1, x) for x in out.values] == [math.copysign(1, x) for x in ref.values]
+
+
+def _general(codec: MavlinkWaveCodec, data: bytes, **kw):
+    """The general decoder's verdict: the packet, or the reason."""
+    try:
+        return codec._decode(bytes(data), kw.get("vehicle_id"), kw.get("direction"))
+    except RejectedFrame as exc:
+        return exc.reason
+
+
+def _fast(codec: MavlinkWaveCodec, data: bytes, **kw):
+    try:
+        return codec.decode(data, **kw)
+    except RejectedFrame as exc:
+        return exc.reason
+
+
+def _valid_crc(payload: bytes, msgid: int = 25000, crc_extra: int | None = None) -> bytes:
+    extra = mav.MAVLink_wavehil_wave_sample_message.crc_extra if crc_extra is None else crc_extra
+    body = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, 0, 1, 1, msgid & 0xFFFF, msgid >> 16) + payload
+    return body + struct.pack("<H", mav.x25crc(body[1:] + bytes([extra])).crc)
+
+
+WAVE = struct.Struct("<Qd8dIIIBBB")
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    t=st.integers(0, 2**64 - 1),
+    energy=anyfloat,
+    head=st.lists(st.one_of(finite, finite, anyfloat), min_size=4, max_size=4),
+    tail=st.one_of(st.just([0.0] * 4), st.lists(st.one_of(st.just(0.0), anyfloat), min_size=4, max_size=4)),
+    seq=st.integers(0, 2**32 - 1),
+    period=st.integers(0, 3),
+    inc=st.integers(0, 2**32 - 1),
+    vid=st.integers(0, 3),
+    dirn=st.integers(0, 3),
+    ch=st.sampled_from([4, 4, 4, 4, 0, 3, 5, 8, 9]),  # mostly the codec's count, so the later checks are reached
+    want_vid=st.sampled_from([None, 1]),
+    want_dir=st.sampled_from([None, Direction.UP, Direction.DOWN]),
+)
+def test_fast_decoder_gives_the_general_verdict_on_crc_valid_payloads(
+    t, energy, head, tail, seq, period, inc, vid, dirn, ch, want_vid, want_dir
+):
+    """Frames with a valid CRC and any field values: same packet or same rejection reason."""
+    data = _valid_crc(WAVE.pack(t, energy, *head, *tail, seq, period, inc, vid, dirn, ch))
+    assert len(data) == 107
+    codec = MavlinkWaveCodec(4)
+    kw = {"vehicle_id": want_vid, "direction": want_dir}
+    assert _fast(codec, data, **kw) == _general(codec, data, **kw)
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=fields(), flips=st.lists(st.integers(0, 107 * 8 - 1), min_size=1, max_size=3))
+def test_fast_decoder_gives_the_general_verdict_on_corrupted_frames(f, flips):
+    """Bit flips anywhere (header, payload, CRC): same verdict as the general decoder."""
+    codec = MavlinkWaveCodec(len(f["values"]))
+    data = bytearray(codec.encode_fields(**f))
+    for bit in flips:
+        data[bit >> 3] ^= 1 << (bit & 7)
+    kw = {"vehicle_id": f["vehicle_id"], "direction": f["direction"]}
+    got = _fast(codec, bytes(data), **kw)
+    assert got == _general(codec, bytes(data), **kw)
+
+
+def test_foreign_message_of_wave_length_and_wrong_crc():
+    """A 107-byte frame of another message id takes the foreign/bad_crc branch like the general path."""
+    payload = bytes(95)
+    heartbeat = mav.MAVLink_heartbeat_message
+    for data in (
+        _valid_crc(payload, heartbeat.id, heartbeat.crc_extra),
+        _valid_crc(payload, heartbeat.id, (heartbeat.crc_extra + 1) & 0xFF),
+        _valid_crc(payload, 0xFFFFFF, 0),
+    ):
+        codec = MavlinkWaveCodec(4)
+        assert _fast(codec, data) == _general(codec, data) in ("foreign_message", "bad_crc")
+
+
+def test_sender_counts_and_the_receiver_counts_malformed_frames():
+    """The sender's fast path: E_s as before, non-finite samples counted not sent; the receiving side
+    counts every malformed frame by reason and never raises."""
+    codec = MavlinkWaveCodec(4)
+    tx_rejects, rx_rejects = RejectCounter(), RejectCounter()
+    sender = WaveSender(codec, 3, Direction.UP, 0.02, tx_rejects)
+    good = sender.frame(5, 0.1, (1.0, 2.0, 3.0, 4.0))
+    assert sender.sent_energy == 30.0 and sender.sent == 1
+    assert sender.frame(6, 0.12, (1.0, math.nan, 0.0, 0.0)) is None
+    assert tx_rejects.as_dict() == {"non_finite_outgoing": 1} and sender.sent == 1
+    pkt = decode_wave(codec, good, 3, Direction.UP, 5, None, rx_rejects)
+    assert pkt == WavePacket(3, Direction.UP, 5, 100000, (1.0, 2.0, 3.0, 4.0), 30.0, 20000)
+    bad = bytearray(good)
+    bad[30] ^= 0x10
+    for data in (bytes(bad), good[:-1], good + b"\x00", good, b""):
+        decode_wave(codec, data, 4 if data == good else 3, Direction.UP, 5, None, rx_rejects)
+    assert rx_rejects.as_dict() == {"bad_crc": 1, "truncated": 2, "trailing_bytes": 1, "wrong_vehicle": 1}
+
+
+def test_sender_checks_its_fixed_fields_once():
+    with pytest.raises(ValueError):
+        WaveSender(MavlinkWaveCodec(4), -1, Direction.UP, 0.02, RejectCounter())
+    with pytest.raises(ValueError):
+        WaveSender(MavlinkWaveCodec(4), 1, 7, 0.02, RejectCounter())
+
+
+def test_sender_with_a_packet_only_codec_builds_packets():
+    """A codec without encode_fields (the seam's two methods only) still gets WavePackets."""
+    seen = []
+
+    class PacketCodec:
+        def encode(self, pkt):
+            seen.append(pkt)
+            return b"x"
+
+        def decode(self, data, vehicle_id=None, direction=None):  # pragma: no cover - not used here
+            raise RejectedFrame("malformed")
+
+    sender = WaveSender(PacketCodec(), 2, Direction.DOWN, 0.02, RejectCounter())
+    assert sender.frame(1, 0.02, [0.5, 0.5, 0.0, 0.0]) == b"x"
+    assert seen == [WavePacket(2, Direction.DOWN, 1, 20000, (0.5, 0.5, 0.0, 0.0), 0.5, 20000)]
