@@ -27,6 +27,8 @@ SETPOINT_SIZE = 4
 
 
 def _time(t: object, name: str = "t") -> float:
+    if type(t) is float and t - t == 0.0:  # the common case: a finite float (inf − inf and NaN − NaN are NaN)
+        return t
     if isinstance(t, bool) or not isinstance(t, Real):
         raise ValueError(f"{name} must be a finite real number of seconds, got {t!r}")
     out = float(t)
@@ -126,6 +128,10 @@ class SetpointSchedule:
     def value_at(self, t: float) -> NDArray[np.float64]:
         """x_d(t), shape (4,).  At an entry's time the new value already holds."""
         return np.array(self._value_tuple(_time(t)))
+
+    def value_tuple(self, t: float) -> tuple[float, float, float, float]:
+        """x_d(t) as a tuple (:meth:`value_at` without the array, for a per-tick reader)."""
+        return self._value_tuple(_time(t))
 
     def integral(self, t0: float, t1: float) -> NDArray[np.float64]:
         """∫_{t0}^{t1} x_d(t) dt, exact for the piecewise-constant x_d; requires t0 <= t1."""

@@ -75,8 +75,11 @@ class VehicleMonitors:
         self._saturated_steps = 0
         self._reported: set[str] = set()
 
-    def observe(self, t: float) -> list[str]:
-        """Book tick t's changes; returns an event text for each check that failed for the first time."""
+    def observe(self, t: float, margin: float | None = None) -> list[str]:
+        """Book tick t's changes; returns an event text for each check that failed for the first time.
+
+        ``margin``: the Lemma 1 margin at t if the caller has just evaluated the plant's outputs
+        (the simulator does, for its record); None: read from the node."""
         node = self.node
         sampler = node.sampler
         reset = sampler.blocks < self._blocks
@@ -108,7 +111,10 @@ class VehicleMonitors:
         clipped = loop.saturated_steps - self._saturated_steps
         self._saturated_steps = loop.saturated_steps
         self.saturation.add_steps(clipped, loop.config.step_s)
-        margin = loop.lemma1_margin if not loop.nonfinite else math.nan
+        if loop.nonfinite:
+            margin = math.nan
+        elif margin is None:
+            margin = node.lemma1_margin
         ok &= self.lemma1.add(t, margin, loop.supply_integral, saturated=clipped > 0)
         return self._new_failures(t) if not ok else []
 

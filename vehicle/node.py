@@ -114,6 +114,29 @@ class VehicleNode:
         self.ground_seen = False
         self.frozen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self._outputs: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
+        self._outputs_key: tuple[int, LoopMode, float] | None = None
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """(v̄, ū, V, rotor commands) of the loop now (:meth:`QuadrotorLoop.outputs`), evaluated once per state.
+
+        The plant's outputs change only when it integrates, or when its mode or ε is switched, so
+        they are kept until one of these happens (the loop's step count, mode and ε are the key; the
+        node drops them whenever it integrates).  The arrays are shared: read them, do not write.
+        """
+        loop = self.loop
+        key = (loop.steps, loop.mode, loop.epsilon)
+        if self._outputs is None or key != self._outputs_key:
+            self._outputs = loop.outputs()
+            self._outputs_key = key
+        return self._outputs
+
+    @property
+    def lemma1_margin(self) -> float:
+        """M(t) = ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt − (V(t) − V(0)) now (:attr:`QuadrotorLoop.lemma1_margin`, from :meth:`outputs`)."""
+        loop = self.loop
+        return loop.supply_integral - (self.outputs()[2] - loop.storage0)
 
     # ------------------------------------------------------------------ modes
     @property
@@ -165,7 +188,7 @@ class VehicleNode:
                 return []
             values = self.sampler.sample_block(self.fast)
         else:
-            values, _, _, _ = self.loop.outputs()
+            values = self.outputs()[0]
         frame = self.sender.frame(j, t, values, passive=self.passive)
         return [] if frame is None else [frame]
 
@@ -211,13 +234,13 @@ class VehicleNode:
         fs = self.failsafe
         was_active, was_rejoining = fs.active, fs.rejoining
         # ū of the wave loop, remembered at each live period for a bumpless engagement
-        command = loop.outputs()[1] if live and not was_active else None
+        command = self.outputs()[1] if live and not was_active else None
         state = fs.tick(fresh, loop.z[0:3], loop.z[8], command, live if self.passive else None)
         if fs.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
                 events.append(f"vehicle: FAILSAFE {state.name}: no downlink for {fs.link_silence_s():.1f} s")
-            vbar, _, _, _ = loop.outputs()
+            vbar = self.outputs()[0]
             ubar = fs.command(vbar, loop.z[0:3])
             if fs.rejoining:
                 if not was_rejoining:
@@ -258,6 +281,7 @@ class VehicleNode:
         """
         loop = self.loop
         if not (loop.nonfinite or loop.singular):
+            self._outputs = None
             _, energy = loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
             self.port_energy += energy
             return None
@@ -269,6 +293,7 @@ class VehicleNode:
     def advance_block(self) -> float:
         """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
         energy: float  # QuadrotorLoop.advance is not annotated yet
+        self._outputs = None
         _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
         self.port_energy += energy
         return energy
@@ -279,6 +304,7 @@ class VehicleNode:
         Zero plant steps and an output evaluation change nothing; the sampler and hold kernels run
         on throwaway copies.  A kernel first compiled in flight stalls the loop for seconds.
         """
+        self._outputs = None  # the loop took the hold input
         self.loop.advance(self.hold_input, 0, self.fast[0:0])
         self.loop.outputs()
         sampler = PassiveSampler(CHANNELS, self.config.step_s, self.ratio, self._aa)

@@ -380,17 +380,18 @@ class Simulation:
         return self.vehicle_node.rejects.merged(self.ground_node.rejects)
 
     # ------------------------------------------------------------------ helpers
-    def _send(self, link: ImpairedLink, direction: Direction, j: int, t: float, frames: list[bytes]) -> None:
-        replay = self.replay[direction]
+    def _send(self, link: ImpairedLink, replay: DeliveryReplay | None, j: int, t: float, frames: list[bytes]) -> None:
         for frame in frames:
             link.send(t, frame)
             if replay is not None:
                 replay.sent(j, frame)
 
-    def _delivered(self, link: ImpairedLink, direction: Direction, j: int, t: float, tag: str):
+    @staticmethod
+    def _delivered(link: ImpairedLink, replay: DeliveryReplay | None, j: int, t: float, tag: str):
         deliveries = link.deliver(t + TICK_SLACK_S)
-        replay = self.replay[direction]
-        return [(tag, item.payload) for item in (deliveries if replay is None else replay.due(j))]
+        if replay is not None:
+            deliveries = replay.due(j)
+        return [(tag, item.payload) for item in deliveries] if deliveries else ()
 
     def _ledgers_hold(self) -> bool:
         tol = 1e-9
@@ -398,14 +399,17 @@ class Simulation:
         down_ok = self.vehicle_node.down_emitted_energy <= self.ground_node.sent_energy * (1 + tol) + tol
         return up_ok and down_ok
 
-    def _monitor(self, t: float) -> None:
-        """Book tick t into the monitors (after the receive, before the block is integrated)."""
-        self._events(t, self.monitors.observe(t))
-        pairs = {
-            "up": (self.vehicle_node.sent_energy, self.ground_node.up_emitted_energy),
-            "down": (self.ground_node.sent_energy, self.vehicle_node.down_emitted_energy),
-        }
-        for d, (sent, emitted) in pairs.items():
+    def _monitor(self, t: float, margin: float | None = None) -> None:
+        """Book tick t into the monitors (after the receive, before the block is integrated);
+        ``margin``: the Lemma 1 margin at t if the caller has it."""
+        events = self.monitors.observe(t, margin)
+        if events:
+            self._events(t, events)
+        vehicle, ground = self.vehicle_node, self.ground_node
+        for d, sent, emitted in (
+            ("up", vehicle.sent_energy, ground.up_emitted_energy),
+            ("down", ground.sent_energy, vehicle.down_emitted_energy),
+        ):
             check, sent_inc, emitted_inc = self.cross[d]
             held = check.holds
             if self.passive and not check.add(t, sent_inc.delta(sent), emitted_inc.delta(emitted)) and held:
@@ -428,46 +432,74 @@ class Simulation:
         cfg = self.config
         period = self.period
         vehicle, ground = self.vehicle_node, self.ground_node
+        veh = self.vehicle
+        up_link, down_link = self.up_link, self.down_link
+        up_replay, down_replay = self.replay[Direction.UP], self.replay[Direction.DOWN]
+        schedule_value = self.schedule.value_tuple
+        sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
-        rows = []
+        rows: list[list[float]] = []
         verdict = Verdict.OK
         limits = cfg.limits
+        tilt, fly_away = limits.tilt_rad, limits.fly_away_m
+        passive = self.passive
         wall0 = time.perf_counter()
         last_progress = wall0
-        errors = []
+        errors: list[float] = []
         target_errors: list[float] = []
         ticks_done = 0
+        sqrt, isfinite = math.sqrt, math.isfinite
         for j in range(ticks + 1):
             t = j * period
             # 1. vehicle → uplink
-            self._send(self.up_link, Direction.UP, j, t, vehicle.sample(j, t))
+            frames = sample(j, t)
+            if frames:
+                self._send(up_link, up_replay, j, t, frames)
             # 2. ground station
-            out = ground.tick(j, t, self._delivered(self.up_link, Direction.UP, j, t, GROUND_WAVE))
-            self._events(t, out.events)
-            self._send(self.down_link, Direction.DOWN, j, t, out.frames)
+            out = ground_tick(j, t, self._delivered(up_link, up_replay, j, t, GROUND_WAVE))
+            if out.events:
+                self._events(t, out.events)
+            if out.frames:
+                self._send(down_link, down_replay, j, t, out.frames)
             # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
-            out = vehicle.receive(j, t, self._delivered(self.down_link, Direction.DOWN, j, t, VEHICLE_WAVE))
-            self._events(t, out.events)
-            if not self._ledgers_hold() and self.passive:
+            out = receive(j, t, self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE))
+            if out.events:
+                self._events(t, out.events)
+            if passive and not self._ledgers_hold():
                 self.ledger_violations += 1
-            self._monitor(t)
+            # the plant's outputs at t_j, once for the monitors and the record
+            outputs = vehicle.outputs()
+            margin = veh.supply_integral - (outputs[2] - veh.storage0)
+            self._monitor(t, margin)
             # telemetry at t_j
-            position = self.vehicle.z[0:3]
-            setpoint = self.schedule.value_at(t)
+            position = veh.z[0:3]
+            setpoint = schedule_value(t)
             # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
-            err = float(np.linalg.norm(position - ground.reference[:3]))
+            d = position - ground.reference[:3]
+            err = sqrt(d.dot(d))  # np.linalg.norm's arithmetic: √(d·d)
             errors.append(err)
-            target_errors.append(float(np.linalg.norm(position - setpoint[:3])))  # for the settling time
+            d = position - setpoint[:3]
+            target_errors.append(sqrt(d.dot(d)))  # for the settling time
             if j % tel_every == 0:
-                rows.append(self._row(t, setpoint, err))
-            # verdict checks at t_j
-            verdict = self._check(err, limits)
+                rows.append(self._row(t, setpoint, err, outputs, margin))
+            # verdict checks at t_j (Simulation._check)
+            if veh.nonfinite or veh.singular:
+                verdict = self._check(err, limits)
+            else:
+                roll, pitch = veh.z[6:8].tolist()
+                z_sum = veh.z.sum()
+                if not isfinite(z_sum) and not np.isfinite(veh.z).all():  # finite sum ⇒ all finite
+                    verdict = Verdict.NAN
+                elif abs(roll) > tilt or abs(pitch) > tilt:
+                    verdict = Verdict.TILT
+                elif err > fly_away:
+                    verdict = Verdict.FLY_AWAY
             if verdict is not Verdict.OK or j == ticks:
                 ticks_done = j
                 break
             # 4. integrate the block [t_j, t_j+1)
-            self.fast_energy += vehicle.advance_block()
+            self.fast_energy += advance()
             if progress is not None and (j & 63) == 0:
                 now = time.perf_counter()
                 if now - last_progress > 0.5:
@@ -476,7 +508,7 @@ class Simulation:
         wall = time.perf_counter() - wall0
         simulated = ticks_done * period
         if rows and rows[-1][0] != simulated:
-            rows.append(self._row(simulated, self.schedule.value_at(simulated), errors[-1]))
+            rows.append(self._row(simulated, self.schedule.value_tuple(simulated), errors[-1]))
         errors_arr = np.asarray(errors)
         verdict = judge(errors_arr, limits, verdict)
         summary = self._summary(verdict, errors_arr, np.asarray(target_errors), simulated, wall)
@@ -495,34 +527,44 @@ class Simulation:
             return Verdict.FLY_AWAY
         return Verdict.OK
 
-    def _row(self, t: float, setpoint: np.ndarray, err: float) -> list[float]:
+    def _row(
+        self,
+        t: float,
+        setpoint: tuple[float, ...],
+        err: float,
+        outputs: tuple | None = None,
+        margin: float | None = None,
+    ) -> list[float]:
+        """One row of the time series (:data:`COLUMNS`), as Python floats."""
         veh = self.vehicle
-        vbar, ubar, storage, _ = veh.outputs()
+        vbar, ubar, storage, _ = outputs if outputs is not None else self.vehicle_node.outputs()
         z = veh.z
         up, down = self.up_link.stats, self.down_link.stats
-        margin = veh.supply_integral - (storage - veh.storage0)
+        if margin is None:
+            margin = veh.supply_integral - (storage - veh.storage0)
+        vehicle, ground, monitors = self.vehicle_node, self.ground_node, self.monitors
         return [
             t,
-            *z[0:9],
+            *z[0:9].tolist(),
             *setpoint,
-            *ubar,
-            *vbar,
+            *ubar.tolist(),
+            *vbar.tolist(),
             storage,
             margin,
-            self.vehicle_node.sent_energy,
-            self.ground_node.up_emitted_energy,
-            self.ground_node.sent_energy,
-            self.vehicle_node.down_emitted_energy,
+            vehicle.sent_energy,
+            ground.up_emitted_energy,
+            ground.sent_energy,
+            vehicle.down_emitted_energy,
             up.delivered,
             up.dropped,
             down.delivered,
             down.dropped,
-            self.vehicle_node.rejects.total + self.ground_node.rejects.total,
-            *z[12:16],
-            self.monitors.saturation.seconds,
-            self.monitors.lemma1.last_window_increment,
-            self.vehicle_node.port_energy,
-            self.monitors.up["sampled<=filtered"].demand,
+            vehicle.rejects.total + ground.rejects.total,
+            *z[12:16].tolist(),
+            monitors.saturation.seconds,
+            monitors.lemma1.last_window_increment,
+            vehicle.port_energy,
+            monitors.up["sampled<=filtered"].demand,
             err,
         ]
 
