@@ -85,6 +85,7 @@ class GroundNode:
         self.shaper = self._make_shaper()
         self._last_tick = 0
         self._dc_factor = dc_compensation(config.epsilon_b)
+        self._neg_root_period = -np.sqrt(self.period_s)  # −√T_N of the IPES reference, once
         self._shaped_tick: int | None = None  # the next tick the shaper steps
         self._shaped = (self.schedule.start, self.schedule.start)  # (x_s(t_j), mean over the period)
         self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
@@ -179,7 +180,7 @@ class GroundNode:
         elif self.shaper is not None:
             now, mean = self._shape(j)
             # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6)
-            reference = self._dc_factor * (-np.sqrt(self.period_s) * mean if self.passive else now)
+            reference = self._dc_factor * (self._neg_root_period * mean if self.passive else now)
             command = self.compensator.step(received, reference)
         elif self.passive:
             command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))

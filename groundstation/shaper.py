@@ -176,22 +176,31 @@ class ReferenceShaper:
 
     def step(self, target: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(reference at t_j, mean reference over [t_j, t_j+1)) for the target x_d(t_j); advances one period."""
-        goal = np.asarray(target, dtype=np.float64).reshape(AXES)
+        goal = np.asarray(target, dtype=np.float64).reshape(AXES).tolist()
         now = self.position.copy()
-        mean = np.empty(AXES)
+        # the per-axis arithmetic on Python floats (the arrays' own values), written back once
+        position = self.position.tolist()
+        velocity = self.velocity.tolist()
+        mean = [0.0] * AXES
         T = self.period_s
+        isinf = math.isinf
         for i in range(AXES):
             speed, accel = self._speeds[i], self._accels[i]
-            p, v, g = float(self.position[i]), float(self.velocity[i]), float(goal[i])
-            if math.isinf(speed) and math.isinf(accel):
-                mean[i] = g  # no shaping: x_d held over the period
-                self.position[i], self.velocity[i] = g, 0.0
-                continue
-            if math.isinf(accel):  # pure rate limit: velocity jumps
+            p, v, g = position[i], velocity[i], goal[i]
+            if isinf(accel):
+                if isinf(speed):
+                    mean[i] = g  # no shaping: x_d held over the period
+                    position[i], velocity[i] = g, 0.0
+                    continue
+                # pure rate limit: velocity jumps
                 move = max(-speed * T, min(speed * T, g - p))
                 end = p + move
                 mean[i] = 0.5 * (p + end) if abs(move) == speed * T else _rate_limited_mean(p, g, speed, T)
-                self.position[i], self.velocity[i] = end, (0.0 if end == g else math.copysign(speed, move))
+                position[i], velocity[i] = end, (0.0 if end == g else math.copysign(speed, move))
+                continue
+            if v == 0.0 and g == p:  # at rest on the target: no segments (plan_axis), the reference stays there
+                mean[i] = (0.0 + g * T) / T  # the general branch's arithmetic for an empty plan
+                position[i], velocity[i] = g, 0.0
                 continue
             segments = plan_axis(p, v, g, speed if math.isfinite(speed) else math.inf, accel)
             p1, v1, area, done = _advance(p, v, segments, T)
@@ -199,8 +208,10 @@ class ReferenceShaper:
                 p1, v1 = g, 0.0
                 area += g * (T - sum(length for length, _ in segments))
             mean[i] = area / T
-            self.position[i], self.velocity[i] = p1, v1
-        return now, mean
+            position[i], velocity[i] = p1, v1
+        self.position[:] = position
+        self.velocity[:] = velocity
+        return now, np.array(mean)
 
 
 def _rate_limited_mean(p: float, g: float, speed: float, T: float) -> float:

@@ -60,6 +60,10 @@ LEMMA1_RTOL = 1e-12
 FLOAT32_RTOL = 2.0**-22
 
 
+_INF = math.inf
+_fsum = math.fsum
+
+
 def window_ticks(window_s: float, period_s: float) -> int:
     """The number of whole ticks of ``period_s`` in a window of ``window_s`` seconds (at least 1)."""
     if not (math.isfinite(window_s) and window_s > 0):
@@ -101,7 +105,7 @@ class Increments:
         self.last = 0.0
 
     def delta(self, value: float, reset: bool = False) -> float:
-        v = float(value)
+        v = value if type(value) is float else float(value)
         d = v if reset or v < self.last else v - self.last
         self.last = v
         return d
@@ -191,20 +195,22 @@ class EnergyInequality(_Check):
 
     def add(self, t: float, supply: float, demand: float) -> bool:
         """Book one tick's ``supply`` and ``demand``; True if the inequality still holds."""
-        s = float(supply)
-        d = float(demand)
-        if not (0.0 <= s < math.inf):
+        s = supply if type(supply) is float else float(supply)
+        d = demand if type(demand) is float else float(demand)
+        if not (0.0 <= s < _INF):
             _energy_delta(f"{self.name}: supply", supply)
-        if not (0.0 <= d < math.inf):
+        if not (0.0 <= d < _INF):
             _energy_delta(f"{self.name}: demand", demand)
-        self.supply += s
-        self.demand += d
+        total_s = self.supply + s
+        total_d = self.demand + d
+        self.supply = total_s
+        self.demand = total_d
         self.ticks += 1
         ok = True
-        margin = self.supply - self.demand
+        margin = total_s - total_d
         if margin < self.worst_margin:
             self.worst_margin = margin
-        if -margin > ENERGY_RTOL * (self.supply + self.demand) + ENERGY_ATOL:
+        if -margin > ENERGY_RTOL * (total_s + total_d) + ENERGY_ATOL:
             ok = self._violated(t, "cumulative", -margin)
         if self.windowed:
             i = self._next
@@ -219,8 +225,8 @@ class EnergyInequality(_Check):
             self._next = i
             # the running sums drift by rounding; near a violation, and once per window, add exactly
             if i == 0 or win_d - win_s > -self._NEAR * (win_s + win_d) - ENERGY_ATOL:
-                win_s = math.fsum(ring_s)
-                win_d = math.fsum(ring_d)
+                win_s = _fsum(ring_s)
+                win_d = _fsum(ring_d)
             self._win_s, self._win_d = win_s, win_d
             if win_s - win_d < self.worst_window_margin:
                 self.worst_window_margin = win_s - win_d

@@ -214,6 +214,15 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
 _Kernel = TypeVar("_Kernel", bound=Callable[..., None])
 
 
+# the per-block calls, looked up once (the same functions: the arithmetic is unchanged)
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
+_vdot = np.vdot
+_empty_like = np.empty_like
+_add_reduce = np.add.reduce
+_isfinite = math.isfinite
+
+
 def _compiled(fn: _Kernel) -> _Kernel:
     """``fn`` compiled by ``numba.njit(cache=True)``, with its annotations kept for the type checker."""
     return cast(_Kernel, njit(cache=True)(fn))
@@ -395,29 +404,29 @@ class PassiveSampler:
         ValueError
             If the shape is wrong or a value is not finite.
         """
-        u = np.asarray(fast, dtype=float)
+        u = fast if type(fast) is _NDARRAY and fast.dtype == _F64 else np.asarray(fast, dtype=float)
         if u.shape != (self._ratio, self._channels):
             raise ValueError(
                 f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
             )
-        e_fast = float(np.vdot(u, u))
-        if not math.isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
+        e_fast = float(_vdot(u, u))
+        if not _isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
             raise ValueError(f"fast block must be finite, got {u!r}")
         if self._zi is not None:
             assert self._b is not None and self._a is not None  # set together in __init__
-            uf = np.empty_like(u)
+            uf = _empty_like(u)
             _lfilter_df2t(self._b, self._a, u, self._zi, uf)  # scipy.signal.lfilter's form, compiled
-            e_filt = float(np.vdot(uf, uf))
+            e_filt = float(_vdot(uf, uf))
         elif self._gain is not None:
             uf = u * self._gain
-            e_filt = float(np.vdot(uf, uf))
+            e_filt = float(_vdot(uf, uf))
         else:
             uf = u
             e_filt = e_fast
-        us: NDArray[np.float64] = uf.sum(axis=0) * self._inv_sqrt_n
+        us: NDArray[np.float64] = _add_reduce(uf, 0) * self._inv_sqrt_n  # uf.sum(axis=0)
         self.fast_energy += e_fast
         self.filtered_energy += e_filt
-        self.sent_energy += float(np.vdot(us, us))
+        self.sent_energy += float(_vdot(us, us))
         self.blocks += 1
         return us
 
@@ -490,14 +499,14 @@ class PassiveHold:
         ValueError
             If the shape is wrong or a value is not finite.
         """
-        v = np.asarray(v_c, dtype=float)
+        v = v_c if type(v_c) is _NDARRAY and v_c.dtype == _F64 else np.asarray(v_c, dtype=float)
         if v.shape != (self._channels,):
             raise ValueError(f"v_c must have shape ({self._channels},), got {v.shape}")
-        energy = float(np.vdot(v, v))
-        if not math.isfinite(energy) and not np.isfinite(v).all():  # finite |v|² ⇒ every value finite
+        energy = float(_vdot(v, v))
+        if not _isfinite(energy) and not np.isfinite(v).all():  # finite |v|² ⇒ every value finite
             raise ValueError(f"v_c must be finite, got {v!r}")
         vp = v * self._inv_sqrt_t
         self.received_energy += energy
-        self.held_energy += float(np.vdot(vp, vp)) * self._period
+        self.held_energy += float(_vdot(vp, vp)) * self._period
         self.holds += 1
         return vp

@@ -207,7 +207,7 @@ class VehicleNode:
                 out.accepted.append(packet.seq)
                 self.ground_seen = True
                 fresh += 1
-                live = live or any(value != 0.0 for value in packet.values)  # zero wave: a paused ground station
+                live = live or any(packet.values)  # all zero (±0.0) wave: a paused ground station
             elif tag == MODE and self.endpoint is not None:
                 for msg in self.endpoint.parse(payload):
                     if msg.get_type() == "WAVEHIL_MODE":
