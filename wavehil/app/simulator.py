@@ -24,11 +24,14 @@ frame, encoded and decoded as in the real-time processes (the codec seam: any ob
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +58,73 @@ from .metrics import settling_time
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
+
+
+# OpenBLAS's thread-count controls, by the names numpy's and scipy's builds export them under
+_OPENBLAS_CONTROLS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+_blas_lock = threading.Lock()
+_blas_users = 0
+_blas_restore: list[tuple[Callable[[int], object], int]] = []
+
+
+def _openblas_thread_controls() -> list[tuple[Callable[[], int], Callable[[int], object]]]:
+    """(get, set) of the thread count of every OpenBLAS loaded in this process (none found: empty)."""
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and "/" in line})
+    except OSError:  # not Linux: leave BLAS as it is
+        return []
+    controls = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get_name, set_name in _OPENBLAS_CONTROLS:
+            if hasattr(lib, get_name) and hasattr(lib, set_name):
+                get, set_ = getattr(lib, get_name), getattr(lib, set_name)
+                get.restype, get.argtypes = ctypes.c_int, []
+                set_.restype, set_.argtypes = None, [ctypes.c_int]
+                controls.append((get, set_))
+                break
+    return controls
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with OpenBLAS on one thread, then restore its thread count.
+
+    The loop's BLAS calls are dot products of 3 to 80 numbers (the sampler's, the hold's and the
+    errors' energies): a second BLAS thread never helps them, while its pool costs every call
+    about a microsecond more, and on a loaded machine its spinning worker takes a core from the
+    loop (measured: the default run at 24x real time instead of 62x under a load average of 4).
+    One thread computes the same sums (OpenBLAS splits only vectors far longer than these).
+    Nested and concurrent runs share one setting; the last to leave restores it.
+    """
+    global _blas_users
+    with _blas_lock:
+        if _blas_users == 0:
+            _blas_restore.clear()
+            for get, set_ in _openblas_thread_controls():
+                n = get()
+                if n != 1:
+                    set_(1)
+                    _blas_restore.append((set_, n))
+        _blas_users += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_users -= 1
+            if _blas_users == 0:
+                for set_, n in _blas_restore:
+                    set_(n)
+                _blas_restore.clear()
 
 
 @dataclass(frozen=True)
@@ -429,6 +499,10 @@ class Simulation:
 
     # ------------------------------------------------------------------ run
     def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
+        with one_blas_thread():
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[float, float, float], None] | None) -> RunResult:
         cfg = self.config
         period = self.period
         vehicle, ground = self.vehicle_node, self.ground_node
