@@ -385,6 +385,25 @@ class PassiveSampler:
         self._ratio = _positive_int("ratio", ratio)
         self._inv_sqrt_n = 1.0 / math.sqrt(self._ratio)
 
+    def sample_finite_block(self, fast: ArrayLike) -> NDArray[np.float64] | None:
+        """:meth:`sample_block`, or None (nothing booked, the filter untouched) if a value is not finite.
+
+        For a caller that counts a non-finite block rather than treating it as an error (the vehicle
+        node); the finiteness test is the one :meth:`sample_block` makes anyway.
+        """
+        u = self._block(fast)
+        if not _isfinite(float(_vdot(u, u))) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
+            return None
+        return self.sample_block(u)  # (a subclass's sample_block included)
+
+    def _block(self, fast: ArrayLike) -> NDArray[np.float64]:
+        u = fast if type(fast) is _NDARRAY and fast.dtype == _F64 else np.asarray(fast, dtype=float)
+        if u.shape != (self._ratio, self._channels):
+            raise ValueError(
+                f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
+            )
+        return u
+
     def sample_block(self, fast: ArrayLike) -> NDArray[np.float64]:
         """Filter and downsample one block of fast IPES samples.
 
@@ -404,14 +423,14 @@ class PassiveSampler:
         ValueError
             If the shape is wrong or a value is not finite.
         """
-        u = fast if type(fast) is _NDARRAY and fast.dtype == _F64 else np.asarray(fast, dtype=float)
-        if u.shape != (self._ratio, self._channels):
-            raise ValueError(
-                f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
-            )
+        u = self._block(fast)
         e_fast = float(_vdot(u, u))
         if not _isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
             raise ValueError(f"fast block must be finite, got {u!r}")
+        return self._book(u, e_fast)
+
+    def _book(self, u: NDArray[np.float64], e_fast: float) -> NDArray[np.float64]:
+        """Filter and downsample the checked block ``u`` whose energy is ``e_fast``; book the energies."""
         if self._zi is not None:
             assert self._b is not None and self._a is not None  # set together in __init__
             uf = _empty_like(u)

@@ -19,7 +19,6 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -44,12 +43,6 @@ from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 WAVE, MODE = "down", "mode"
 #: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
 TILT_LIMIT_RAD = 1.2
-
-
-def _all_finite(values: np.ndarray) -> bool:
-    """Whether every entry is finite: a finite sum proves it (NaN and ±inf never sum to a finite number),
-    and only a non-finite sum (NaN/inf, or an overflow of finite values) needs the element-wise check."""
-    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
 
 
 class VehicleNode:
@@ -183,10 +176,10 @@ class VehicleNode:
         if self.passive:
             if j < 1:
                 return []
-            if not _all_finite(self.fast):  # the plant went non-finite during the block
+            values = self.sampler.sample_finite_block(self.fast)
+            if values is None:  # the plant went non-finite during the block
                 self.rejects.add("non_finite_outgoing")
                 return []
-            values = self.sampler.sample_block(self.fast)
         else:
             values = self.outputs()[0]
         frame = self.sender.frame(j, t, values, passive=self.passive)

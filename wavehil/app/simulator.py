@@ -561,9 +561,9 @@ class Simulation:
             if veh.nonfinite or veh.singular:
                 verdict = self._check(err, limits)
             else:
-                roll, pitch = veh.z[6:8].tolist()
-                z_sum = veh.z.sum()
-                if not isfinite(z_sum) and not np.isfinite(veh.z).all():  # finite sum ⇒ all finite
+                z = veh.z.tolist()
+                roll, pitch = z[6], z[7]
+                if not isfinite(sum(z)) and not all(map(isfinite, z)):  # finite sum ⇒ all finite
                     verdict = Verdict.NAN
                 elif abs(roll) > tilt or abs(pitch) > tilt:
                     verdict = Verdict.TILT
