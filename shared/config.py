@@ -334,12 +334,17 @@ class FreshnessWindow:
         return self.silent_ticks >= self._outage_ticks
 
     def _threshold(self) -> int:
-        loss = 1.0 - self.fraction
-        if loss >= 1.0 or not self.full:  # no estimate of the link yet
+        if self.ticks < self.window_ticks:  # not full: no estimate of the link yet
+            return self.after_ticks
+        loss = 1.0 - min(1.0, self.fresh / self.window_ticks)  # 1 − fraction of a full window
+        if loss >= 1.0:  # nothing in the window: no estimate either
             return self.after_ticks
         k = 1 if loss <= 0.0 else math.ceil(math.log(FALSE_ALARM) / math.log(loss))
-        longest = max((length for _, length, _ in self._gaps), default=0)
-        jitter = max((length for _, length, late in self._gaps if late), default=0)
+        gaps = self._gaps
+        if not gaps:  # the usual case on a clean link
+            return min(self.after_ticks, max(self.min_ticks, k, 1))
+        longest = max(length for _, length, _ in gaps)
+        jitter = max((length for _, length, late in gaps if late), default=0)
         return min(self.after_ticks, max(self.min_ticks, k + jitter, longest + 1))
 
 

@@ -356,11 +356,14 @@ class Lemma1Window(_Check):
         t_old, m_old = history[0]
         increment = m - m_old
         self.last_window_increment = increment
-        self.min_margin = min(self.min_margin, m)
-        self.min_window_increment = min(self.min_window_increment, increment)
+        # (the minima as min(old, new) keeps them: the old one unless the new one is smaller)
+        if m < self.min_margin:
+            self.min_margin = m
+        if increment < self.min_window_increment:
+            self.min_window_increment = increment
         window_clipped = self._last_saturated_t > t_old + self.TIME_SLACK_S
-        if not window_clipped and len(history) > 1:
-            self.min_clean_increment = min(self.min_clean_increment, increment)
+        if not window_clipped and len(history) > 1 and increment < self.min_clean_increment:
+            self.min_clean_increment = increment
         tol = self.atol + LEMMA1_RTOL * abs(float(supply_scale)) + self.rtol * max(abs(m), abs(m_old))
         if m < -tol:
             if self._first_saturated_t > t:

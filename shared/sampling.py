@@ -392,9 +392,12 @@ class PassiveSampler:
         node); the finiteness test is the one :meth:`sample_block` makes anyway.
         """
         u = self._block(fast)
-        if not _isfinite(float(_vdot(u, u))) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
+        e_fast = float(_vdot(u, u))
+        if not _isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
             return None
-        return self.sample_block(u)  # (a subclass's sample_block included)
+        if type(self).sample_block is not PassiveSampler.sample_block:
+            return self.sample_block(u)  # a subclass's own sampling
+        return self._book(u, e_fast)
 
     def _block(self, fast: ArrayLike) -> NDArray[np.float64]:
         u = fast if type(fast) is _NDARRAY and fast.dtype == _F64 else np.asarray(fast, dtype=float)
