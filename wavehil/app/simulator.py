@@ -511,6 +511,10 @@ class Simulation:
         up_replay, down_replay = self.replay[Direction.UP], self.replay[Direction.DOWN]
         schedule_value = self.schedule.value_tuple
         sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
+        up_send, up_deliver = up_link.send, up_link.deliver
+        down_send, down_deliver = down_link.send, down_link.deliver
+        setpoint_seen: tuple[float, ...] | None = None
+        setpoint_ned = np.zeros(3)
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
         rows: list[list[float]] = []
@@ -528,16 +532,30 @@ class Simulation:
             t = j * period
             # 1. vehicle → uplink
             frames = sample(j, t)
-            if frames:
+            if up_replay is not None:
                 self._send(up_link, up_replay, j, t, frames)
+            else:
+                for frame in frames:
+                    up_send(t, frame)
             # 2. ground station
-            out = ground_tick(j, t, self._delivered(up_link, up_replay, j, t, GROUND_WAVE))
+            if up_replay is not None:
+                delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
+            else:
+                delivered = [(GROUND_WAVE, item.payload) for item in up_deliver(t + TICK_SLACK_S)]
+            out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
-            if out.frames:
+            if down_replay is not None:
                 self._send(down_link, down_replay, j, t, out.frames)
+            else:
+                for frame in out.frames:
+                    down_send(t, frame)
             # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
-            out = receive(j, t, self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE))
+            if down_replay is not None:
+                delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
+            else:
+                delivered = [(VEHICLE_WAVE, item.payload) for item in down_deliver(t + TICK_SLACK_S)]
+            out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
             if passive and not self._ledgers_hold():
@@ -553,7 +571,10 @@ class Simulation:
             d = position - ground.reference[:3]
             err = sqrt(d.dot(d))  # np.linalg.norm's arithmetic: √(d·d)
             errors.append(err)
-            d = position - setpoint[:3]
+            if setpoint is not setpoint_seen:  # the schedule hands out one tuple per entry
+                setpoint_seen = setpoint
+                setpoint_ned = np.array(setpoint[:3])
+            d = position - setpoint_ned
             target_errors.append(sqrt(d.dot(d)))  # for the settling time
             if j % tel_every == 0:
                 rows.append(self._row(t, setpoint, err, outputs, margin))
