@@ -61,6 +61,37 @@ def default_run(repeats: int) -> tuple[float, float]:
     return best_wall, best_cpu
 
 
+def time_split(repeats: int = 3) -> tuple[float, float]:
+    """(CPU s of the default 30 s run, CPU s of its compiled plant + controller blocks), best of ``repeats``.
+
+    The blocks are timed inside the run (``VehicleNode.advance_block``, the kernel and its Python call),
+    so the difference is everything else a tick does: sampler, codec, links, receivers, compensator,
+    shaper, monitors and the record.
+    """
+    from wavehil.app.simulator import SimConfig, Simulation
+
+    best = (math.inf, math.inf)
+    for _ in range(repeats):
+        sim = Simulation(SimConfig(duration_s=DEFAULT_S))
+        node = sim.vehicle_node
+        advance = node.advance_block
+        spent = [0.0]
+
+        def timed_advance(advance=advance, spent=spent) -> float:
+            c0 = time.thread_time()
+            energy = advance()
+            spent[0] += time.thread_time() - c0
+            return energy
+
+        node.advance_block = timed_advance  # type: ignore[method-assign]
+        c0 = time.thread_time()
+        sim.run()
+        total = time.thread_time() - c0
+        if total < best[0]:
+            best = (total, spent[0])
+    return best
+
+
 def cli_factor() -> float:
     """``realtime_factor`` from the summary of ``wavehil sim --duration 30`` run as a user runs it."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -120,6 +151,15 @@ def main() -> int:
     print(f"default 30 s run, command line: {cli_factor():8.1f}x real time  (`wavehil sim --duration 30`, once)")
     print(f"default 30 s run, CPU time   : {cpu_rt:8.1f}x real time  (simulated s per CPU s of this process)")
     print(f"plant + controller step alone: {kernel_factor():8.1f}x real time  (CPU time; the loop's ceiling)")
+    total, blocks = time_split()
+    from wavehil.shared.config import LoopConfig
+
+    ticks = int(round(DEFAULT_S / LoopConfig().period_s)) + 1
+    print(
+        f"where the default run's CPU goes: {total * 1e3:.0f} ms, of which the plant + controller blocks "
+        f"{blocks * 1e3:.0f} ms ({100 * blocks / total:.0f} %), the rest of the tick {(total - blocks) * 1e3:.0f} ms "
+        f"({(total - blocks) / ticks * 1e6:.0f} us per tick)"
+    )
     verdict = "PASS" if summary_rt >= 150 else "BELOW TARGET"
     print(f"target >= 150x (goal 300x)   : {verdict}")
     clean = max(run_once(duration, False) for _ in range(3))

@@ -499,6 +499,11 @@ class Simulation:
 
     # ------------------------------------------------------------------ run
     def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
+        # Load every compiled kernel a tick calls before the clock starts (numba loads a cached
+        # kernel at its first call; a no-op once loaded; no state changes): the summary's
+        # realtime_factor is the loop's speed, the cache's load time is start-up.
+        self.vehicle_node.warm_up()
+        self.ground_node.warm_up()
         with one_blas_thread():
             return self._run(progress)
 
