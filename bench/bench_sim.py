@@ -11,7 +11,9 @@ default 30 s run (``wavehil sim --duration 30``: hover, clean links), best of th
 process and once through the command line; next to it the same runs' factor in CPU time
 (simulated seconds per second of this process's CPU, which a machine shared with other
 jobs distorts far less than wall time) and the compiled plant + controller step alone
-(``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop.
+(``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop, and where
+the default run's CPU time goes: the plant + controller blocks timed inside the run against the rest
+of the tick (docs/architecture.md §7.1).
 
     python bench/bench_sim.py            # full
     python bench/bench_sim.py --quick    # shorter runs (CI smoke)
