@@ -68,6 +68,7 @@ _OPENBLAS_CONTROLS = (
     ("openblas_get_num_threads", "openblas_set_num_threads"),
 )
 _blas_lock = threading.Lock()
+_kernels_loaded = False  # Simulation.run has loaded the tick's kernels in this process
 _blas_users = 0
 _blas_restore: list[tuple[Callable[[int], object], int]] = []
 
@@ -500,10 +501,13 @@ class Simulation:
     # ------------------------------------------------------------------ run
     def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
         # Load every compiled kernel a tick calls before the clock starts (numba loads a cached
-        # kernel at its first call; a no-op once loaded; no state changes): the summary's
+        # kernel at its first call; no state changes), once per process: the summary's
         # realtime_factor is the loop's speed, the cache's load time is start-up.
-        self.vehicle_node.warm_up()
-        self.ground_node.warm_up()
+        global _kernels_loaded
+        if not _kernels_loaded:
+            self.vehicle_node.warm_up()
+            self.ground_node.warm_up()
+            _kernels_loaded = True
         with one_blas_thread():
             return self._run(progress)
 
