@@ -11,7 +11,9 @@ default 30 s run (``wavehil sim --duration 30``: hover, clean links), best of th
 process and once through the command line; next to it the same runs' factor in CPU time
 (simulated seconds per second of this process's CPU, which a machine shared with other
 jobs distorts far less than wall time) and the compiled plant + controller step alone
-(``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop.
+(``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop, and where
+the default run's CPU time goes: the plant + controller blocks timed inside the run against the rest
+of the tick (docs/architecture.md §7.1).
 
     python bench/bench_sim.py            # full
     python bench/bench_sim.py --quick    # shorter runs (CI smoke)
@@ -59,6 +61,37 @@ def default_run(repeats: int) -> tuple[float, float]:
         best_wall = max(best_wall, result.summary["realtime_factor"])
         best_cpu = max(best_cpu, result.summary["simulated_s"] / cpu)
     return best_wall, best_cpu
+
+
+def time_split(repeats: int = 3) -> tuple[float, float]:
+    """(CPU s of the default 30 s run, CPU s of its compiled plant + controller blocks), best of ``repeats``.
+
+    The blocks are timed inside the run (``VehicleNode.advance_block``, the kernel and its Python call),
+    so the difference is everything else a tick does: sampler, codec, links, receivers, compensator,
+    shaper, monitors and the record.
+    """
+    from wavehil.app.simulator import SimConfig, Simulation
+
+    best = (math.inf, math.inf)
+    for _ in range(repeats):
+        sim = Simulation(SimConfig(duration_s=DEFAULT_S))
+        node = sim.vehicle_node
+        advance = node.advance_block
+        spent = [0.0]
+
+        def timed_advance(advance=advance, spent=spent) -> float:
+            c0 = time.thread_time()
+            energy = advance()
+            spent[0] += time.thread_time() - c0
+            return energy
+
+        node.advance_block = timed_advance  # type: ignore[method-assign]
+        c0 = time.thread_time()
+        sim.run()
+        total = time.thread_time() - c0
+        if total < best[0]:
+            best = (total, spent[0])
+    return best
 
 
 def cli_factor() -> float:
@@ -120,6 +153,15 @@ def main() -> int:
     print(f"default 30 s run, command line: {cli_factor():8.1f}x real time  (`wavehil sim --duration 30`, once)")
     print(f"default 30 s run, CPU time   : {cpu_rt:8.1f}x real time  (simulated s per CPU s of this process)")
     print(f"plant + controller step alone: {kernel_factor():8.1f}x real time  (CPU time; the loop's ceiling)")
+    total, blocks = time_split()
+    from wavehil.shared.config import LoopConfig
+
+    ticks = int(round(DEFAULT_S / LoopConfig().period_s)) + 1
+    print(
+        f"where the default run's CPU goes: {total * 1e3:.0f} ms, of which the plant + controller blocks "
+        f"{blocks * 1e3:.0f} ms ({100 * blocks / total:.0f} %), the rest of the tick {(total - blocks) * 1e3:.0f} ms "
+        f"({(total - blocks) / ticks * 1e6:.0f} us per tick)"
+    )
     verdict = "PASS" if summary_rt >= 150 else "BELOW TARGET"
     print(f"target >= 150x (goal 300x)   : {verdict}")
     clean = max(run_once(duration, False) for _ in range(3))

@@ -19,7 +19,6 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -45,12 +44,6 @@ from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 WAVE, MODE = "down", "mode"
 #: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
 TILT_LIMIT_RAD = 1.2
-
-
-def _all_finite(values: np.ndarray) -> bool:
-    """Whether every entry is finite: a finite sum proves it (NaN and ±inf never sum to a finite number),
-    and only a non-finite sum (NaN/inf, or an overflow of finite values) needs the element-wise check."""
-    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
 
 
 class VehicleNode:
@@ -115,12 +108,35 @@ class VehicleNode:
         self.ground_seen = False
         self.frozen = False
         self._silence_warning_tick = int(round(3.0 / self.period_s))
+        self._outputs: tuple[np.ndarray, np.ndarray, float, np.ndarray] | None = None
+        self._outputs_key: tuple[int, LoopMode, float] | None = None
         self.air: WindField | None = None  # the air the plant flies in (set_air); None: the report's plant
         self._air_drag = 0.0
         self._air_next = 0  # the next tick the wind field produces
         air = air_from_config(config.wind, config.gusts, config.turbulence, config.turbulence_seed, self.period_s)
         if air is not None:
             self.set_air(air, config.drag_ns_m)
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """(v̄, ū, V, rotor commands) of the loop now (:meth:`QuadrotorLoop.outputs`), evaluated once per state.
+
+        The plant's outputs change only when it integrates, or when its mode or ε is switched, so
+        they are kept until one of these happens (the loop's step count, mode and ε are the key; the
+        node drops them whenever it integrates).  The arrays are shared: read them, do not write.
+        """
+        loop = self.loop
+        key = (loop.steps, loop.mode, loop.epsilon)
+        if self._outputs is None or key != self._outputs_key:
+            self._outputs = loop.outputs()
+            self._outputs_key = key
+        return self._outputs
+
+    @property
+    def lemma1_margin(self) -> float:
+        """M(t) = ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt − (V(t) − V(0)) now (:attr:`QuadrotorLoop.lemma1_margin`, from :meth:`outputs`)."""
+        loop = self.loop
+        return loop.supply_integral - (self.outputs()[2] - loop.storage0)
 
     # ------------------------------------------------------------------ modes
     @property
@@ -167,12 +183,12 @@ class VehicleNode:
         if self.passive:
             if j < 1:
                 return []
-            if not _all_finite(self.fast):  # the plant went non-finite during the block
+            values = self.sampler.sample_finite_block(self.fast)
+            if values is None:  # the plant went non-finite during the block
                 self.rejects.add("non_finite_outgoing")
                 return []
-            values = self.sampler.sample_block(self.fast)
         else:
-            values, _, _, _ = self.loop.outputs()
+            values = self.outputs()[0]
         frame = self.sender.frame(j, t, values, passive=self.passive)
         return [] if frame is None else [frame]
 
@@ -191,7 +207,7 @@ class VehicleNode:
                 out.accepted.append(packet.seq)
                 self.ground_seen = True
                 fresh += 1
-                live = live or any(value != 0.0 for value in packet.values)  # zero wave: a paused ground station
+                live = live or any(packet.values)  # all zero (±0.0) wave: a paused ground station
             elif tag == MODE and self.endpoint is not None:
                 for msg in self.endpoint.parse(payload):
                     if msg.get_type() == "WAVEHIL_MODE":
@@ -220,13 +236,13 @@ class VehicleNode:
         fs = self.failsafe
         was_active, was_rejoining = fs.active, fs.rejoining
         # ū of the wave loop, remembered at each live period for a bumpless engagement
-        command = loop.outputs()[1] if live and not was_active else None
+        command = self.outputs()[1] if live and not was_active else None
         state = fs.tick(fresh, loop.z[0:3], loop.z[8], command, live if self.passive else None)
         if fs.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
                 events.append(f"vehicle: FAILSAFE {state.name}: no downlink for {fs.link_silence_s():.1f} s")
-            vbar, _, _, _ = loop.outputs()
+            vbar = self.outputs()[0]
             ubar = fs.command(vbar, loop.z[0:3])
             if fs.rejoining:
                 if not was_rejoining:
@@ -288,6 +304,7 @@ class VehicleNode:
         """
         loop = self.loop
         if not (loop.nonfinite or loop.singular):
+            self._outputs = None
             _, energy = loop.advance(self.hold_input, 1, self.fast[idx : idx + 1])
             self.port_energy += energy
             return None
@@ -299,6 +316,7 @@ class VehicleNode:
     def advance_block(self) -> float:
         """Integrate the whole block [t_j, t_{j+1}) (N steps); returns ∫|u_p|² dt over it."""
         energy: float  # QuadrotorLoop.advance is not annotated yet
+        self._outputs = None
         _, energy = self.loop.advance(self.hold_input, self.ratio, self.fast)
         self.port_energy += energy
         return energy
@@ -309,6 +327,7 @@ class VehicleNode:
         Zero plant steps and an output evaluation change nothing; the sampler and hold kernels run
         on throwaway copies.  A kernel first compiled in flight stalls the loop for seconds.
         """
+        self._outputs = None  # the loop took the hold input
         self.loop.advance(self.hold_input, 0, self.fast[0:0])
         self.loop.outputs()
         sampler = PassiveSampler(CHANNELS, self.config.step_s, self.ratio, self._aa)

@@ -24,11 +24,14 @@ frame, encoded and decoded as in the real-time processes (the codec seam: any ob
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,6 +58,74 @@ from .metrics import settling_time
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
+
+
+# OpenBLAS's thread-count controls, by the names numpy's and scipy's builds export them under
+_OPENBLAS_CONTROLS = (
+    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+    ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+    ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+    ("openblas_get_num_threads", "openblas_set_num_threads"),
+)
+_blas_lock = threading.Lock()
+_kernels_loaded = False  # Simulation.run has loaded the tick's kernels in this process
+_blas_users = 0
+_blas_restore: list[tuple[Callable[[int], object], int]] = []
+
+
+def _openblas_thread_controls() -> list[tuple[Callable[[], int], Callable[[int], object]]]:
+    """(get, set) of the thread count of every OpenBLAS loaded in this process (none found: empty)."""
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and "/" in line})
+    except OSError:  # not Linux: leave BLAS as it is
+        return []
+    controls = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get_name, set_name in _OPENBLAS_CONTROLS:
+            if hasattr(lib, get_name) and hasattr(lib, set_name):
+                get, set_ = getattr(lib, get_name), getattr(lib, set_name)
+                get.restype, get.argtypes = ctypes.c_int, []
+                set_.restype, set_.argtypes = None, [ctypes.c_int]
+                controls.append((get, set_))
+                break
+    return controls
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run the block with OpenBLAS on one thread, then restore its thread count.
+
+    The loop's BLAS calls are dot products of 3 to 80 numbers (the sampler's, the hold's and the
+    errors' energies): a second BLAS thread never helps them, while its pool costs every call
+    about a microsecond more, and on a loaded machine its spinning worker takes a core from the
+    loop (measured: the default run at 24x real time instead of 62x under a load average of 4).
+    One thread computes the same sums (OpenBLAS splits only vectors far longer than these).
+    Nested and concurrent runs share one setting; the last to leave restores it.
+    """
+    global _blas_users
+    with _blas_lock:
+        if _blas_users == 0:
+            _blas_restore.clear()
+            for get, set_ in _openblas_thread_controls():
+                n = get()
+                if n != 1:
+                    set_(1)
+                    _blas_restore.append((set_, n))
+        _blas_users += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_users -= 1
+            if _blas_users == 0:
+                for set_, n in _blas_restore:
+                    set_(n)
+                _blas_restore.clear()
 
 
 @dataclass(frozen=True)
@@ -380,17 +451,18 @@ class Simulation:
         return self.vehicle_node.rejects.merged(self.ground_node.rejects)
 
     # ------------------------------------------------------------------ helpers
-    def _send(self, link: ImpairedLink, direction: Direction, j: int, t: float, frames: list[bytes]) -> None:
-        replay = self.replay[direction]
+    def _send(self, link: ImpairedLink, replay: DeliveryReplay | None, j: int, t: float, frames: list[bytes]) -> None:
         for frame in frames:
             link.send(t, frame)
             if replay is not None:
                 replay.sent(j, frame)
 
-    def _delivered(self, link: ImpairedLink, direction: Direction, j: int, t: float, tag: str):
+    @staticmethod
+    def _delivered(link: ImpairedLink, replay: DeliveryReplay | None, j: int, t: float, tag: str):
         deliveries = link.deliver(t + TICK_SLACK_S)
-        replay = self.replay[direction]
-        return [(tag, item.payload) for item in (deliveries if replay is None else replay.due(j))]
+        if replay is not None:
+            deliveries = replay.due(j)
+        return [(tag, item.payload) for item in deliveries] if deliveries else ()
 
     def _ledgers_hold(self) -> bool:
         tol = 1e-9
@@ -398,14 +470,17 @@ class Simulation:
         down_ok = self.vehicle_node.down_emitted_energy <= self.ground_node.sent_energy * (1 + tol) + tol
         return up_ok and down_ok
 
-    def _monitor(self, t: float) -> None:
-        """Book tick t into the monitors (after the receive, before the block is integrated)."""
-        self._events(t, self.monitors.observe(t))
-        pairs = {
-            "up": (self.vehicle_node.sent_energy, self.ground_node.up_emitted_energy),
-            "down": (self.ground_node.sent_energy, self.vehicle_node.down_emitted_energy),
-        }
-        for d, (sent, emitted) in pairs.items():
+    def _monitor(self, t: float, margin: float | None = None) -> None:
+        """Book tick t into the monitors (after the receive, before the block is integrated);
+        ``margin``: the Lemma 1 margin at t if the caller has it."""
+        events = self.monitors.observe(t, margin)
+        if events:
+            self._events(t, events)
+        vehicle, ground = self.vehicle_node, self.ground_node
+        for d, sent, emitted in (
+            ("up", vehicle.sent_energy, ground.up_emitted_energy),
+            ("down", ground.sent_energy, vehicle.down_emitted_energy),
+        ):
             check, sent_inc, emitted_inc = self.cross[d]
             held = check.holds
             if self.passive and not check.add(t, sent_inc.delta(sent), emitted_inc.delta(emitted)) and held:
@@ -425,49 +500,110 @@ class Simulation:
 
     # ------------------------------------------------------------------ run
     def run(self, progress: Callable[[float, float, float], None] | None = None) -> RunResult:
+        # Load every compiled kernel a tick calls before the clock starts (numba loads a cached
+        # kernel at its first call; no state changes), once per process: the summary's
+        # realtime_factor is the loop's speed, the cache's load time is start-up.
+        global _kernels_loaded
+        if not _kernels_loaded:
+            self.vehicle_node.warm_up()
+            self.ground_node.warm_up()
+            _kernels_loaded = True
+        with one_blas_thread():
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[float, float, float], None] | None) -> RunResult:
         cfg = self.config
         period = self.period
         vehicle, ground = self.vehicle_node, self.ground_node
+        veh = self.vehicle
+        up_link, down_link = self.up_link, self.down_link
+        up_replay, down_replay = self.replay[Direction.UP], self.replay[Direction.DOWN]
+        schedule_value = self.schedule.value_tuple
+        sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
+        up_send, up_deliver = up_link.send, up_link.deliver
+        down_send, down_deliver = down_link.send, down_link.deliver
+        setpoint_seen: tuple[float, ...] | None = None
+        setpoint_ned = np.zeros(3)
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
-        rows = []
+        rows: list[list[float]] = []
         verdict = Verdict.OK
         limits = cfg.limits
+        tilt, fly_away = limits.tilt_rad, limits.fly_away_m
+        passive = self.passive
         wall0 = time.perf_counter()
         last_progress = wall0
-        errors = []
+        errors: list[float] = []
         target_errors: list[float] = []
         ticks_done = 0
+        sqrt, isfinite = math.sqrt, math.isfinite
         for j in range(ticks + 1):
             t = j * period
             # 1. vehicle → uplink
-            self._send(self.up_link, Direction.UP, j, t, vehicle.sample(j, t))
+            frames = sample(j, t)
+            if up_replay is not None:
+                self._send(up_link, up_replay, j, t, frames)
+            else:
+                for frame in frames:
+                    up_send(t, frame)
             # 2. ground station
-            out = ground.tick(j, t, self._delivered(self.up_link, Direction.UP, j, t, GROUND_WAVE))
-            self._events(t, out.events)
-            self._send(self.down_link, Direction.DOWN, j, t, out.frames)
+            if up_replay is not None:
+                delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
+            else:
+                delivered = [(GROUND_WAVE, item.payload) for item in up_deliver(t + TICK_SLACK_S)]
+            out = ground_tick(j, t, delivered)
+            if out.events:
+                self._events(t, out.events)
+            if down_replay is not None:
+                self._send(down_link, down_replay, j, t, out.frames)
+            else:
+                for frame in out.frames:
+                    down_send(t, frame)
             # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
-            out = vehicle.receive(j, t, self._delivered(self.down_link, Direction.DOWN, j, t, VEHICLE_WAVE))
-            self._events(t, out.events)
-            if not self._ledgers_hold() and self.passive:
+            if down_replay is not None:
+                delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
+            else:
+                delivered = [(VEHICLE_WAVE, item.payload) for item in down_deliver(t + TICK_SLACK_S)]
+            out = receive(j, t, delivered)
+            if out.events:
+                self._events(t, out.events)
+            if passive and not self._ledgers_hold():
                 self.ledger_violations += 1
-            self._monitor(t)
+            # the plant's outputs at t_j, once for the monitors and the record
+            outputs = vehicle.outputs()
+            margin = veh.supply_integral - (outputs[2] - veh.storage0)
+            self._monitor(t, margin)
             # telemetry at t_j
-            position = self.vehicle.z[0:3]
-            setpoint = self.schedule.value_at(t)
+            position = veh.z[0:3]
+            setpoint = schedule_value(t)
             # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
-            err = float(np.linalg.norm(position - ground.reference[:3]))
+            d = position - ground.reference[:3]
+            err = sqrt(d.dot(d))  # np.linalg.norm's arithmetic: √(d·d)
             errors.append(err)
-            target_errors.append(float(np.linalg.norm(position - setpoint[:3])))  # for the settling time
+            if setpoint is not setpoint_seen:  # the schedule hands out one tuple per entry
+                setpoint_seen = setpoint
+                setpoint_ned = np.array(setpoint[:3])
+            d = position - setpoint_ned
+            target_errors.append(sqrt(d.dot(d)))  # for the settling time
             if j % tel_every == 0:
-                rows.append(self._row(t, setpoint, err))
-            # verdict checks at t_j
-            verdict = self._check(err, limits)
+                rows.append(self._row(t, setpoint, err, outputs, margin))
+            # verdict checks at t_j (Simulation._check)
+            if veh.nonfinite or veh.singular:
+                verdict = self._check(err, limits)
+            else:
+                z = veh.z.tolist()
+                roll, pitch = z[6], z[7]
+                if not isfinite(sum(z)) and not all(map(isfinite, z)):  # finite sum ⇒ all finite
+                    verdict = Verdict.NAN
+                elif abs(roll) > tilt or abs(pitch) > tilt:
+                    verdict = Verdict.TILT
+                elif err > fly_away:
+                    verdict = Verdict.FLY_AWAY
             if verdict is not Verdict.OK or j == ticks:
                 ticks_done = j
                 break
             # 4. integrate the block [t_j, t_j+1)
-            self.fast_energy += vehicle.advance_block()
+            self.fast_energy += advance()
             if progress is not None and (j & 63) == 0:
                 now = time.perf_counter()
                 if now - last_progress > 0.5:
@@ -476,7 +612,7 @@ class Simulation:
         wall = time.perf_counter() - wall0
         simulated = ticks_done * period
         if rows and rows[-1][0] != simulated:
-            rows.append(self._row(simulated, self.schedule.value_at(simulated), errors[-1]))
+            rows.append(self._row(simulated, self.schedule.value_tuple(simulated), errors[-1]))
         errors_arr = np.asarray(errors)
         verdict = judge(errors_arr, limits, verdict)
         summary = self._summary(verdict, errors_arr, np.asarray(target_errors), simulated, wall)
@@ -495,34 +631,44 @@ class Simulation:
             return Verdict.FLY_AWAY
         return Verdict.OK
 
-    def _row(self, t: float, setpoint: np.ndarray, err: float) -> list[float]:
+    def _row(
+        self,
+        t: float,
+        setpoint: tuple[float, ...],
+        err: float,
+        outputs: tuple | None = None,
+        margin: float | None = None,
+    ) -> list[float]:
+        """One row of the time series (:data:`COLUMNS`), as Python floats."""
         veh = self.vehicle
-        vbar, ubar, storage, _ = veh.outputs()
+        vbar, ubar, storage, _ = outputs if outputs is not None else self.vehicle_node.outputs()
         z = veh.z
         up, down = self.up_link.stats, self.down_link.stats
-        margin = veh.supply_integral - (storage - veh.storage0)
+        if margin is None:
+            margin = veh.supply_integral - (storage - veh.storage0)
+        vehicle, ground, monitors = self.vehicle_node, self.ground_node, self.monitors
         return [
             t,
-            *z[0:9],
+            *z[0:9].tolist(),
             *setpoint,
-            *ubar,
-            *vbar,
+            *ubar.tolist(),
+            *vbar.tolist(),
             storage,
             margin,
-            self.vehicle_node.sent_energy,
-            self.ground_node.up_emitted_energy,
-            self.ground_node.sent_energy,
-            self.vehicle_node.down_emitted_energy,
+            vehicle.sent_energy,
+            ground.up_emitted_energy,
+            ground.sent_energy,
+            vehicle.down_emitted_energy,
             up.delivered,
             up.dropped,
             down.delivered,
             down.dropped,
-            self.vehicle_node.rejects.total + self.ground_node.rejects.total,
-            *z[12:16],
-            self.monitors.saturation.seconds,
-            self.monitors.lemma1.last_window_increment,
-            self.vehicle_node.port_energy,
-            self.monitors.up["sampled<=filtered"].demand,
+            vehicle.rejects.total + ground.rejects.total,
+            *z[12:16].tolist(),
+            monitors.saturation.seconds,
+            monitors.lemma1.last_window_increment,
+            vehicle.port_energy,
+            monitors.up["sampled<=filtered"].demand,
             err,
         ]
 
