@@ -246,12 +246,19 @@ def test_streams_identity_and_global_position(rig):
         "GPS_RAW_INT",
         "HOME_POSITION",
         "POSITION_TARGET_LOCAL_NED",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
     } <= kinds
     assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 1 for m in got)
     hb = of_type(got, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4)
-    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert hb.custom_mode == PX4_MODES["OFFBOARD"] and hb.system_status == mav.MAV_STATE_ACTIVE
+    # as PX4 boots: disarmed, in hold (AUTO.LOITER), standby
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.custom_mode == PX4_MODES["LOITER"] and hb.system_status == mav.MAV_STATE_STANDBY
+    ext = of_type(got, "EXTENDED_SYS_STATE")[0]
+    assert ext.vtol_state == mav.MAV_VTOL_STATE_MC and ext.landed_state == mav.MAV_LANDED_STATE_IN_AIR  # 3 m up
+    bat = of_type(got, "BATTERY_STATUS")[0]
+    assert bat.battery_remaining == 100 and bat.voltages[0] > 4000 and bat.voltages[3] == 65535  # 3 cells
     st = of_type(got, "SYS_STATUS")[0]
     assert st.onboard_control_sensors_health == st.onboard_control_sensors_present == st.onboard_control_sensors_enabled
     assert st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE  # no false "fence breach" in MAVProxy
@@ -305,10 +312,15 @@ def test_param_list_and_read(rig):
     assert len(values) == len(PARAMS)
     assert sorted(v.param_index for v in values) == list(range(len(PARAMS)))
     assert {v.param_count for v in values} == {len(PARAMS)}
-    assert all(v.param_type == mav.MAV_PARAM_TYPE_REAL32 for v in values)
     by_index = {v.param_index: v for v in values}
     for i, p in enumerate(PARAMS):
         assert by_index[i].param_id == p.name and len(p.name) <= 16
+        assert by_index[i].param_type == p.ptype  # PX4's types: WH_* REAL32, NAV_DLL_ACT … INT32
+    assert by_index[PARAMS.index(next(p for p in PARAMS if p.name == "MIS_TAKEOFF_ALT"))].param_value == 2.5
+    # an INT32 goes byte-wise in the float field (3 cells = the float whose bits are 0x00000003)
+    cells = by_index[PARAMS.index(next(p for p in PARAMS if p.name == "BAT1_N_CELLS"))]
+    assert cells.param_type == mav.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", cells.param_value))[0] == 3
     assert by_index[PARAMS.index(next(p for p in PARAMS if p.name == "WH_FENCE_M"))].param_value == 50.0
     ep = rig.client.ep
     got = rig.exchange(
@@ -401,9 +413,19 @@ def test_command_long(rig):
         wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
     )
     assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    rig.telemetry(n=1.0, e=-1.0, d=-0.5)
-    rig.ground(setpoint=(1.0, -1.0, -0.5, 0.25))
-    # takeoff: relative altitude (MAVProxy style), NaN yaw keeps the current one
+    rig.telemetry(n=1.0, e=-1.0, d=-0.3, yaw=0.25)
+    rig.ground(setpoint=(1.0, -1.0, -0.3, 0.25))
+    # disarmed (as PX4 boots): no takeoff
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
+    assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_DENIED
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    )
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED and b.armed
+    # takeoff: relative altitude (MAVProxy style), NaN yaw keeps the vehicle's heading
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
         wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
@@ -438,13 +460,17 @@ def test_command_long(rig):
     assert _ack(got, mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
     assert (sp.x, sp.y, sp.z) == (2.0, 3.0, 0.0) and b.custom_mode == PX4_MODES["LAND"]
-    # return to launch: home N, E at the current altitude
+    # return to launch: climb to RTL_RETURN_ALT (10 m) where it is, then home at that altitude
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), wait_for=has_ack(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     )
     assert _ack(got, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
-    assert (sp.x, sp.y, sp.z) == (0.0, 0.0, -4.0) and b.custom_mode == PX4_MODES["RTL"]
+    assert (sp.x, sp.y, sp.z) == (2.0, 3.0, -10.0) and b.custom_mode == PX4_MODES["RTL"]
+    rig.telemetry(n=2.0, e=3.0, d=-9.9)
+    b.poll()
+    sp = rig.node.published(sp_key)[-1]
+    assert (sp.x, sp.y, sp.z) == (0.0, 0.0, -10.0) and b.custom_mode == PX4_MODES["RTL"]
     # the heartbeat shows the mode
     rig.clock.t += 1.0
     b.poll()
@@ -487,13 +513,18 @@ def test_command_long(rig):
         wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL),
     )
     assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_DENIED
-    # arm is a no-op (armed while the loop runs), disarm is refused; anything else is unsupported
+    # arm again: accepted (already armed); disarm in air: denied as PX4 does; anything else is unsupported
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
     )
     assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    )
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_DENIED and b.armed
     got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_SERVO, 1, 1500), wait_for=has_ack(mav.MAV_CMD_DO_SET_SERVO))
     assert _ack(got, mav.MAV_CMD_DO_SET_SERVO) == mav.MAV_RESULT_UNSUPPORTED
+    assert b.command_rejections["MAV_CMD_DO_SET_SERVO"] == 1 and b.command_rejections["MAV_CMD_NAV_TAKEOFF"] >= 2
     # COMMAND_INT goes through the same handler (takeoff with a relative-altitude frame)
     rig.exchange(
         ep.mav.command_int_encode(
@@ -520,6 +551,13 @@ def test_setpoints_from_the_gcs(rig):
         ).pack(ep.mav)
 
     rig.exchange(target(1.5, -1.0, -2.0, 0.3))
+    # PX4's offboard contract: the stream comes first, then the mode switch and the arm
+    assert [(s.x, s.y, s.z) for s in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)]  # held on the ground
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["OFFBOARD"]
+    got = rig.exchange(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED
+    rig.node.pubs[sp_key].frames.pop(0)
     (sp,) = rig.node.published(sp_key)
     assert (sp.target_system, sp.coordinate_frame, sp.type_mask) == (1, mav.MAV_FRAME_LOCAL_NED, 2552)
     assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((1.5, -1.0, -2.0, 0.3))

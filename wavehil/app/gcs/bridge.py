@@ -84,8 +84,17 @@ from wavehil.shared.runtime import log
 from wavehil.shared.signing_setup import OFF
 from wavehil.shared.transport import Keys
 
+from .battery import Battery, BatteryConfig
+from .flightmode import FORCE_DISARM, FlightConfig, FlightModes, Telemetry
+from .flightmode import MODES as _FLIGHT_MODES
+from .flightmode import custom_mode as _custom_mode
 from .geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
-from .params import PARAM_INDEX, PARAMS
+from .params import INT32, PARAM_INDEX, PARAMS, decode_value, encode_value
+
+try:  # the mission protocol (its own module; the bridge works without it: no missions)
+    from . import mission as _mission
+except ImportError:  # pragma: no cover - only while the mission module is absent
+    _mission = None  # type: ignore[assignment]
 
 __all__ = ["DEFAULT_STREAMS", "PX4_MODES", "REQUESTABLE", "GcsBridge"]
 
@@ -101,19 +110,10 @@ _UINT16_MAX = 65535
 _BRIDGE_COMPONENT = mav.MAV_COMP_ID_UDP_BRIDGE  # 240: the bridge's id on the Zenoh side (sysid 255)
 
 
-def _px4_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
-
-#: PX4 custom_mode values the bridge reports (px4_custom_mode.h: main OFFBOARD 6, AUTO 4 with
-#: sub modes TAKEOFF 2, LOITER 3, RTL 5, LAND 6).
-PX4_MODES = {
-    "OFFBOARD": _px4_mode(6),
-    "TAKEOFF": _px4_mode(4, 2),
-    "LOITER": _px4_mode(4, 3),
-    "RTL": _px4_mode(4, 5),
-    "LAND": _px4_mode(4, 6),
-}
+#: PX4 custom_mode values the bridge reports (px4_custom_mode.h: main POSCTL 3, OFFBOARD 6, AUTO 4
+#: with sub modes TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6).
+PX4_MODES = {name: _custom_mode(*mm) for name, mm in _FLIGHT_MODES.items()}
+GCS_FORGET_S = 30.0  # a GCS address that sent nothing valid for this long gets no more streams
 _BASE_MODE = (
     mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     | mav.MAV_MODE_FLAG_AUTO_ENABLED
@@ -136,6 +136,7 @@ _SENSORS = (
     | mav.MAV_SYS_STATUS_GEOFENCE
     | mav.MAV_SYS_STATUS_AHRS
     | mav.MAV_SYS_STATUS_PREARM_CHECK
+    | mav.MAV_SYS_STATUS_SENSOR_BATTERY
 )
 _CONTROL_BITS = (
     mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
@@ -156,9 +157,15 @@ DEFAULT_STREAMS: dict[int, float] = {
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5,
     mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.5,
     mav.MAVLINK_MSG_ID_HOME_POSITION: 2.0,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mav.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mav.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for.
 REQUESTABLE = set(DEFAULT_STREAMS) | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+#: MAV_CMD_DO_SET_MODE / MAV_CMD_MISSION_START (numbers of common.xml, named here for readability).
+_CMD_DO_SET_MODE = mav.MAV_CMD_DO_SET_MODE
+_CMD_MISSION_START = mav.MAV_CMD_MISSION_START
 
 # MAVFTP (mavlink devguide, file transfer protocol): header <HBBBBBBI then data
 _FTP_HEADER = struct.Struct("<HBBBBBBI")
@@ -235,6 +242,10 @@ class GcsBridge:
                 self.values[idx] = PARAMS[idx].check(value)
             except ValueError as exc:
                 raise ValueError(f"GCS parameter {name}={value!r}: {exc}") from None
+        self.values[PARAM_INDEX["GF_MAX_HOR_DIST"]] = min(self.param("GF_MAX_HOR_DIST"), lim.geofence_m)
+        self.values[PARAM_INDEX["GF_MAX_VER_DIST"]] = min(self.param("GF_MAX_VER_DIST"), lim.max_altitude_m)
+        self.values[PARAM_INDEX["MAV_SYS_ID"]] = float(self.vid)
+        self._loop_limits = lim  # the loop's own (the ground checks again with these); GF_* only tighten them
         self._pending: dict[int, float] = {}  # param index -> time of a live PARAM_SET
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
@@ -282,11 +293,28 @@ class GcsBridge:
         self.loop_status = None
         self.ground_status = None
         self.last_telemetry = -math.inf
-        # commanded state
-        self.custom_mode = PX4_MODES["OFFBOARD"]
+        # commanded state: PX4's modes (starts disarmed and landed, holding the vehicle at home)
         self.target: tuple | None = None  # last setpoint forwarded (n, e, d, yaw)
         self.target_t = -math.inf
-        self._auto_target = None  # takeoff / RTL target to switch to LOITER at
+        self.flight = FlightModes(check=self._check_target, mission_factory=self._mission_runner)
+        self.battery = Battery()
+        self.missions = None
+        if _mission is not None:
+            self.missions = _mission.MissionProtocol(
+                system_id=self.vid,
+                component_id=mav.MAV_COMP_ID_AUTOPILOT1,
+                home=self.home,
+                max_horizontal_m=self.param("GF_MAX_HOR_DIST"),
+                max_vertical_m=self.param("GF_MAX_VER_DIST"),
+            )
+        self._apply_bridge_params()
+        self.gcs_last = None  # time of the last valid GCS frame (link-loss failsafe)
+        self.remotes: dict[tuple, float] = {}  # every GCS address that sent a valid frame -> when
+        self.command_rejections: dict[str, int] = {}
+        self.pings = 0
+        self.offboard_setpoints = 0
+        self._reply_to = None  # the sender of the message being handled
+        self._mission_peer = None  # the GCS of the mission transfer in progress
         # streams
         self.intervals = dict(DEFAULT_STREAMS)
         self._next_due = {mid: 0.0 for mid in self.intervals}
@@ -375,7 +403,12 @@ class GcsBridge:
         try:
             with self._lock:
                 self._drain_zenoh(now)
+                self._cycle(now)  # commands act on the latest telemetry
                 self._drain_udp(now)
+                self._cycle(now)
+                if self.missions is not None:
+                    for msg in self.missions.poll(now):
+                        self._send_msg(msg, to=self._mission_peer)
                 self._send_streams(now)
         except Exception as exc:  # a bug must not kill the owner's loop or the thread; count and report once
             self.internal_errors += 1
@@ -402,7 +435,6 @@ class GcsBridge:
                 self.attitude = msg
             elif kind == "LOCAL_POSITION_NED":
                 self.position = msg
-                self._check_auto_target()
             elif kind == "WAVEHIL_LOOP_STATUS":
                 self.loop_status = msg
         elif tag == "ground" and kind == "WAVEHIL_GROUND_STATUS":
@@ -427,28 +459,54 @@ class GcsBridge:
                 return
             self.rx_datagrams += 1
             msgs = self.rx_ep.parse(data)
-            if msgs and self.mode == "in":
-                self.remote = addr
+            if msgs:  # a GCS that sent a valid frame gets the streams (several GCSs at once)
+                self.remotes[addr] = now
+                self.gcs_last = now
+                if self.mode == "in":
+                    self.remote = addr
             for msg in msgs:
-                self._handle(msg, addr, now)
+                self._reply_to = addr
+                try:
+                    self._handle(msg, addr, now)
+                finally:
+                    self._reply_to = None
 
     # ------------------------------------------------------------------ sending
-    def _send(self, frame: bytes, kind: str) -> None:
-        if self.remote is None:
+    def destinations(self, now: float | None = None) -> list[tuple]:
+        """Where the streams go: the configured GCS (``udp:``) and every address heard from lately."""
+        now = self.clock() if now is None else now
+        out = [self.remote] if self.remote is not None and self.mode == "out" else []
+        for addr, seen in list(self.remotes.items()):
+            if now - seen > GCS_FORGET_S and addr != self.remote:
+                del self.remotes[addr]
+            elif addr not in out:
+                out.append(addr)
+        if not out and self.remote is not None:
+            out.append(self.remote)
+        return out
+
+    def _send(self, frame: bytes, kind: str, to=None) -> None:
+        targets = [to] if to is not None else self.destinations()
+        if not targets:
             self.tx_no_remote += 1
             return
-        try:
-            self.sock.sendto(frame, self.remote)
-        except OSError:
-            self.tx_errors += 1
-            return
-        self.tx[kind] = self.tx.get(kind, 0) + 1
+        for addr in targets:
+            try:
+                self.sock.sendto(frame, addr)
+            except OSError:
+                self.tx_errors += 1
+                continue
+            self.tx[kind] = self.tx.get(kind, 0) + 1
 
     def _pack(self, msg) -> bytes:
         return self.gcs_ep.pack(msg)
 
-    def _send_msg(self, msg) -> None:
-        self._send(self._pack(msg), msg.get_type())
+    def _send_msg(self, msg, to=None) -> None:
+        self._send(self._pack(msg), msg.get_type(), to)
+
+    def _reply(self, msg) -> None:
+        """To the sender of the message being handled (every GCS when there is none)."""
+        self._send_msg(msg, to=self._reply_to)
 
     def _statustext(self, severity: int, text: str, now: float, zenoh: bool = False) -> None:
         """STATUSTEXT to the GCS (chunked past 50 characters); identical texts at most once per second."""
@@ -478,7 +536,7 @@ class GcsBridge:
         return now - self.last_telemetry < TELEMETRY_TIMEOUT_S
 
     def _send_streams(self, now: float) -> None:
-        if not self.fresh(now) or self.remote is None:
+        if not self.fresh(now) or not self.destinations(now):
             return
         for mid, interval in self.intervals.items():
             if interval <= 0:
@@ -525,8 +583,10 @@ class GcsBridge:
                 else mav.MAV_STATE_CRITICAL
                 if verdict == "tilt"
                 else mav.MAV_STATE_ACTIVE
+                if self.flight.armed
+                else mav.MAV_STATE_STANDBY  # PX4: STANDBY while disarmed, ACTIVE armed
             )
-            base = _BASE_MODE | (mav.MAV_MODE_FLAG_SAFETY_ARMED if self.fresh(now) else 0)
+            base = _BASE_MODE | (mav.MAV_MODE_FLAG_SAFETY_ARMED if self.flight.armed else 0)
             return m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, self.custom_mode, status)
         if mid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             health = _SENSORS
@@ -534,10 +594,36 @@ class GcsBridge:
                 health &= ~_CONTROL_BITS
             if not self.inside_limits():
                 health &= ~mav.MAV_SYS_STATUS_GEOFENCE
+            if self.battery.level != "ok":
+                health &= ~mav.MAV_SYS_STATUS_SENSOR_BATTERY
             bad = self.rx_ep.rejects.total + self.wrong_target
+            bat = self.battery
             return m.sys_status_encode(
-                _SENSORS, _SENSORS, health, 0, _UINT16_MAX, -1, -1, 0, min(bad, _UINT16_MAX), 0, 0, 0, 0
+                _SENSORS,
+                _SENSORS,
+                health,
+                0,
+                min(int(round(bat.voltage * 1000)), _UINT16_MAX - 1),
+                min(int(round(bat.current_a * 100)), 32767),
+                int(round(bat.remaining * 100)),
+                0,
+                min(bad, _UINT16_MAX),
+                0,
+                0,
+                0,
+                0,
             )
+        if mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return m.extended_sys_state_encode(mav.MAV_VTOL_STATE_MC, self.flight.landed_state)
+        if mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self._battery_status()
+        if mid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
+            if self.missions is None:
+                return None
+            runner = self.flight.runner
+            current = int(getattr(runner, "current", 0)) if runner is not None else 0
+            total = len(self.missions.items)
+            return m.mission_current_encode(min(current, _UINT16_MAX), total=min(total, _UINT16_MAX))
         if mid == mav.MAVLINK_MSG_ID_ATTITUDE:
             a = self.attitude
             if a is None:
@@ -610,8 +696,10 @@ class GcsBridge:
             return m.autopilot_version_encode(
                 mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED,
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | (mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT if self.missions is not None else 0),
                 _version_word(),
                 0,
                 0,
@@ -625,11 +713,37 @@ class GcsBridge:
             )
         return None
 
+    def _battery_status(self):
+        bat = self.battery
+        cells = bat.config.cells
+        cell_mv = min(int(round(bat.cell_voltage * 1000)), _UINT16_MAX - 1)
+        voltages = [cell_mv] * min(cells, 10) + [_UINT16_MAX] * (10 - min(cells, 10))
+        charge = {
+            "ok": mav.MAV_BATTERY_CHARGE_STATE_OK,
+            "low": mav.MAV_BATTERY_CHARGE_STATE_LOW,
+            "critical": mav.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+            "emergency": mav.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+        }[bat.level]
+        return self.gcs_ep.mav.battery_status_encode(
+            0,
+            mav.MAV_BATTERY_FUNCTION_ALL,
+            mav.MAV_BATTERY_TYPE_LIPO,
+            32767,  # temperature unknown (INT16_MAX)
+            voltages,
+            min(int(round(bat.current_a * 100)), 32767),
+            int(round(bat.consumed_mah)),
+            int(round(bat.energy_j / 100.0)),
+            int(round(bat.remaining * 100)),
+            time_remaining=bat.time_remaining_s,
+            charge_state=charge,
+        )
+
     # ------------------------------------------------------------------ parameters
     def param_value(self, index: int):
+        """PARAM_VALUE with PX4's type; an INT32 value byte-wise in the float field."""
         p = PARAMS[index]
         return self.gcs_ep.mav.param_value_encode(
-            p.name.encode(), self.values[index], mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), index
+            p.name.encode(), encode_value(self.values[index], p.ptype), p.ptype, len(PARAMS), index
         )
 
     def param(self, name: str) -> float:
@@ -658,7 +772,11 @@ class GcsBridge:
             return
         p = PARAMS[idx]
         try:
-            value = p.check(msg.param_value)
+            value = p.check(decode_value(msg.param_value, msg.param_type if p.ptype == INT32 else p.ptype))
+            if name in ("GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "MIS_TAKEOFF_ALT", "RTL_RETURN_ALT"):
+                loop = self._loop_limits.geofence_m if name == "GF_MAX_HOR_DIST" else self._loop_limits.max_altitude_m
+                if value > loop:
+                    raise ValueError(f"above the loop's limit {loop:g} m")
         except ValueError as exc:
             self._statustext(mav.MAV_SEVERITY_WARNING, f"{name} rejected: {exc}", now, zenoh=True)
             self._send_msg(self.param_value(idx))  # the old value, so the GCS shows what holds
@@ -672,7 +790,9 @@ class GcsBridge:
         elif p.live is None:
             self._statustext(mav.MAV_SEVERITY_INFO, f"{name}={value:g} stored (applies at next start)", now)
         self.values[idx] = value
-        self._send_msg(self.param_value(idx))
+        if p.live == "bridge":
+            self._apply_bridge_params()
+        self._send_msg(self.param_value(idx))  # PX4 broadcasts the new value to every GCS
 
     # ------------------------------------------------------------------ setpoints
     def reported_setpoint(self) -> tuple | None:
@@ -692,14 +812,14 @@ class GcsBridge:
             return reported
         return self.target if self.target is not None else (0.0, 0.0, 0.0, 0.0)
 
-    def submit_setpoint(self, value, now: float) -> str | None:
+    def submit_setpoint(self, value, now: float, force: bool = False) -> str | None:
         """Validate and publish a setpoint; returns None or why it was rejected."""
         try:
             checked = self.limits.check(value, self.current_setpoint(now))
         except ValueError as exc:
             self.setpoints_rejected += 1
             return str(exc)
-        if checked != self.target or now - self.target_t >= SETPOINT_RESEND_S:
+        if force or checked != self.target or now - self.target_t >= SETPOINT_RESEND_S:
             n, e, d, yaw = checked
             ms = self._time_boot_ms() & 0xFFFFFFFF
             self.pub_setpoint.put(self.zep.set_position_target_local_ned(ms, self.vid, n, e, d, yaw))
@@ -726,49 +846,163 @@ class GcsBridge:
                 now,
             )
             return
-        why = self.submit_setpoint((msg.x, msg.y, msg.z, msg.yaw), now)
+        why = self.flight.offboard_setpoint((msg.x, msg.y, msg.z, msg.yaw), now)
         if why is not None:
+            self.setpoints_rejected += 1
             self._statustext(mav.MAV_SEVERITY_WARNING, f"setpoint rejected: {why}", now, zenoh=True)
             return
-        self.custom_mode = PX4_MODES["OFFBOARD"]
-        self._auto_target = None
+        self.offboard_setpoints += 1
+        if self.flight.mode == "OFFBOARD" and self.flight.armed:  # on to the loop at once, refreshed once a second
+            self.submit_setpoint(self.flight.target, now)
 
-    def _check_auto_target(self) -> None:
-        """AUTO.TAKEOFF / AUTO.RTL become AUTO.LOITER on arrival (as PX4 switches to Hold)."""
-        if self._auto_target is None or self.position is None:
+    @property
+    def custom_mode(self) -> int:
+        return self.flight.custom_mode
+
+    @property
+    def armed(self) -> bool:
+        return self.flight.armed
+
+    def _check_target(self, target) -> tuple:
+        """The flight modes' validation of a target: the bridge's limits against the current setpoint."""
+        return self.limits.check(target, self.current_setpoint(self.clock()))
+
+    def _mission_runner(self, first_seq: int, now: float):
+        """A runner for the accepted mission from item ``first_seq`` (None: no mission)."""
+        if _mission is None or self.missions is None or not self.missions.items:
+            return None
+        runner = _mission.MissionRunner(
+            self.missions.items,
+            home=self.home,
+            takeoff_alt_m=self.param("MIS_TAKEOFF_ALT"),
+            acceptance_radius_m=self.param("NAV_ACC_RAD"),
+        )
+        runner.start(max(0, min(int(first_seq), len(self.missions.items) - 1)), now)
+        return runner
+
+    def _apply_bridge_params(self) -> None:
+        """Make the live ("bridge") parameters take effect: flight modes, limits, battery, missions."""
+        lim = self._loop_limits
+        self.limits = SetpointLimits(
+            min(lim.geofence_m, self.param("GF_MAX_HOR_DIST")),
+            min(lim.max_altitude_m, self.param("GF_MAX_VER_DIST")),
+            lim.min_altitude_m,
+            lim.max_step_m,
+        )
+        self.flight.config = FlightConfig(
+            takeoff_alt_m=self.param("MIS_TAKEOFF_ALT"),
+            rtl_return_alt_m=self.param("RTL_RETURN_ALT"),
+            disarm_land_s=self.param("COM_DISARM_LAND"),
+            disarm_preflight_s=self.param("COM_DISARM_PRFLT"),
+            offboard_loss_s=self.param("COM_OF_LOSS_T"),
+            datalink_loss_s=self.param("COM_DL_LOSS_T"),
+            datalink_action=int(self.param("NAV_DLL_ACT")),
+        )
+        self.battery.reconfigure(
+            BatteryConfig(
+                capacity_mah=self.param("BAT1_CAPACITY"),
+                cells=int(self.param("BAT1_N_CELLS")),
+                v_charged=self.param("BAT1_V_CHARGED"),
+                v_empty=min(self.param("BAT1_V_EMPTY"), self.param("BAT1_V_CHARGED") - 0.05),
+            )
+        )
+        if self.missions is not None:  # the fence of the next upload
+            for name, value in (
+                ("max_horizontal_m", self.limits.geofence_m),
+                ("max_vertical_m", self.limits.max_altitude_m),
+            ):
+                if hasattr(self.missions, name):
+                    setattr(self.missions, name, value)
+
+    def _cycle(self, now: float) -> None:
+        """Once per poll: the flight modes see the latest telemetry; the battery drains; the target goes out."""
+        p, a = self.position, self.attitude
+        telemetry = None
+        if p is not None and self.fresh(now):
+            telemetry = Telemetry(p.x, p.y, p.z, p.vx, p.vy, p.vz, a.yaw if a is not None else 0.0)
+        self.flight.update(telemetry, now, self.gcs_last)
+        if telemetry is not None:
+            thrust = None
+            if self.loop_status is not None:
+                total = float(sum(self.loop_status.rotor_thrust))
+                thrust = total if math.isfinite(total) and total > 0 else None
+            warning = self.battery.update(now, thrust, self.flight.armed)
+            if warning is not None:
+                self._statustext(
+                    mav.MAV_SEVERITY_CRITICAL if self.battery.level != "low" else mav.MAV_SEVERITY_WARNING,
+                    warning,
+                    now,
+                    zenoh=True,
+                )
+        for severity, text in self.flight.events:
+            self._statustext(severity, text, now, zenoh=severity <= mav.MAV_SEVERITY_CRITICAL)
+        self.flight.events.clear()
+        for msg in self.flight.outbox:
+            self._send_msg(msg)
+        self.flight.outbox.clear()
+        self._drive(now)
+
+    def _drive(self, now: float) -> None:
+        """Submit the flight modes' target when it changed, or again when the ground holds another one."""
+        if not self.fresh(now):
             return
-        p = self.position
-        if math.dist((p.x, p.y, p.z), self._auto_target[:3]) < 0.3:
-            self.custom_mode = PX4_MODES["LOITER"]
-            self._auto_target = None
+        target = self.flight.target
+        reported = self.reported_setpoint()
+        differs = reported is not None and max(abs(x - y) for x, y in zip(reported, target)) > 1e-3
+        if self.target is None or tuple(target) != tuple(self.target) or (differs and now - self.target_t >= 2.0):
+            why = self.submit_setpoint(target, now, force=True)
+            if why is not None:
+                self._statustext(mav.MAV_SEVERITY_WARNING, f"target refused by the limits: {why}", now)
 
     # ------------------------------------------------------------------ commands
     def _command(self, command: int, params: list, frame: int | None, now: float) -> tuple[int, list]:
-        """Result code and messages to send after the COMMAND_ACK."""
+        """Result code and messages to send after the COMMAND_ACK (a refusal is counted by command)."""
+        result, after = self._command_result(command, params, frame, now)
+        if result != mav.MAV_RESULT_ACCEPTED:
+            key = mav.enums["MAV_CMD"][command].name if command in mav.enums["MAV_CMD"] else str(command)
+            self.command_rejections[key] = self.command_rejections.get(key, 0) + 1
+        return result, after
+
+    def _command_result(self, command: int, params: list, frame: int | None, now: float) -> tuple[int, list]:
         m = self.gcs_ep.mav
-        if command in (mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_NAV_LAND, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            if self.position is None or not self.fresh(now):
+        fl = self.flight
+        fresh = self.position is not None and self.fresh(now)
+        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = params[1] == FORCE_DISARM
+            if params[0] == 1:
+                return fl.arm(now, fresh, force=force), []
+            return fl.disarm(now, force=force), []
+        if command in (
+            mav.MAV_CMD_NAV_TAKEOFF,
+            mav.MAV_CMD_NAV_LAND,
+            mav.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            _CMD_DO_SET_MODE,
+            _CMD_MISSION_START,
+        ):
+            if not fresh:
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED, []
-            p = self.position
-            yaw = self.current_setpoint(now)[3]
             if command == mav.MAV_CMD_NAV_TAKEOFF:
-                if math.isfinite(params[3]):
-                    yaw = math.radians(params[3])
-                target = (p.x, p.y, -self._takeoff_altitude(params[6], frame), yaw)
-                mode = "TAKEOFF"
+                yaw = math.radians(params[3]) if math.isfinite(params[3]) else None
+                alt = self._takeoff_altitude(params[6], frame)
+                result = fl.takeoff(alt, yaw, now)
             elif command == mav.MAV_CMD_NAV_LAND:
-                target = (p.x, p.y, 0.0, yaw)
-                mode = "LAND"
+                result = fl.land(now)
+            elif command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                result = fl.rtl(now)
+            elif command == _CMD_MISSION_START:
+                first = int(params[0]) if math.isfinite(params[0]) and params[0] >= 0 else 0
+                result = fl.mission(first, now)
             else:
-                target = (0.0, 0.0, p.z, yaw)
-                mode = "RTL"
-            why = self.submit_setpoint(target, now)
-            if why is not None:
-                self._statustext(mav.MAV_SEVERITY_WARNING, f"{mode.lower()} rejected: {why}", now, zenoh=True)
-                return mav.MAV_RESULT_DENIED, []
-            self.custom_mode = PX4_MODES[mode]
-            self._auto_target = self.target if mode != "LAND" else None
-            return mav.MAV_RESULT_ACCEPTED, []
+                base = int(params[0]) if math.isfinite(params[0]) else 0
+                if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                    fl.rejections["set_mode"] = fl.rejections.get("set_mode", 0) + 1
+                    self._statustext(mav.MAV_SEVERITY_WARNING, "DO_SET_MODE without custom mode: PX4 modes only", now)
+                    return mav.MAV_RESULT_UNSUPPORTED, []
+                main = int(params[1]) if math.isfinite(params[1]) else -1
+                sub = int(params[2]) if math.isfinite(params[2]) else 0
+                result = fl.set_mode(main, sub, now)
+            self._cycle(now)  # the new target at once, the texts before the ACK's followers
+            return result, []
         if command == mav.MAV_CMD_REQUEST_MESSAGE:
             mid = int(params[0]) if math.isfinite(params[0]) else -1
             if mid not in REQUESTABLE:
@@ -780,7 +1014,7 @@ class GcsBridge:
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(params[0]) if math.isfinite(params[0]) else -1
             interval_us = params[1]
-            if mid not in DEFAULT_STREAMS or not math.isfinite(interval_us):
+            if mid not in DEFAULT_STREAMS or not math.isfinite(interval_us):  # every stream the bridge sends
                 return mav.MAV_RESULT_DENIED, []
             if interval_us == 0:
                 interval = DEFAULT_STREAMS[mid]
@@ -799,19 +1033,13 @@ class GcsBridge:
             return mav.MAV_RESULT_ACCEPTED, [
                 m.message_interval_encode(mid, -1 if interval <= 0 else int(round(interval * 1e6)))
             ]
-        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            if not self.fresh(now):
-                return mav.MAV_RESULT_TEMPORARILY_REJECTED, []
-            if params[0] == 1:
-                return mav.MAV_RESULT_ACCEPTED, []  # the loop runs: already armed
-            self._statustext(mav.MAV_SEVERITY_WARNING, "disarm denied: the emulated loop runs until stopped", now)
-            return mav.MAV_RESULT_DENIED, []
+        self._statustext(mav.MAV_SEVERITY_WARNING, f"command {command} unsupported", now)
         return mav.MAV_RESULT_UNSUPPORTED, []
 
     def _takeoff_altitude(self, value: float, frame: int | None) -> float:
         """Takeoff altitude above home [m] from param7 / z.
 
-        NaN: ``WH_TKOFF_ALT``.  COMMAND_INT says which: GLOBAL frames are AMSL,
+        NaN: ``MIS_TAKEOFF_ALT``.  COMMAND_INT says which: GLOBAL frames are AMSL,
         *_RELATIVE_ALT frames relative.  COMMAND_LONG has no frame: PX4 reads
         AMSL (QGroundControl sends home + relative) while ArduPilot-style
         clients (MAVProxy ``takeoff 10``) send a relative altitude; a value that
@@ -819,7 +1047,7 @@ class GcsBridge:
         anything else as relative.
         """
         if not math.isfinite(value):
-            return self.param("WH_TKOFF_ALT")
+            return self.param("MIS_TAKEOFF_ALT")
         home_alt = self.home[2]
         if frame in (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT):
             return value - home_alt
@@ -853,14 +1081,16 @@ class GcsBridge:
             return
         m = self.gcs_ep.mav
         src, srccomp = msg.get_srcSystem(), msg.get_srcComponent()
-        if kind == "PARAM_REQUEST_LIST":
+        if kind == "PING":
+            self._ping(msg, src, srccomp, now)
+        elif kind == "PARAM_REQUEST_LIST":
             for i in range(len(PARAMS)):
-                self._send_msg(self.param_value(i))
+                self._reply(self.param_value(i))
         elif kind == "PARAM_REQUEST_READ":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
             idx = msg.param_index if msg.param_index >= 0 else PARAM_INDEX.get(name.rstrip("\x00"), -1)
             if 0 <= idx < len(PARAMS):
-                self._send_msg(self.param_value(idx))
+                self._reply(self.param_value(idx))
             else:
                 self._count_ignored("PARAM_REQUEST_READ(unknown)")
         elif kind == "PARAM_SET":
@@ -873,17 +1103,24 @@ class GcsBridge:
                 params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
                 frame = msg.frame
             result, after = self._command(msg.command, params, frame, now)
-            self._send_msg(m.command_ack_encode(msg.command, result, target_system=src, target_component=srccomp))
+            self._reply(m.command_ack_encode(msg.command, result, target_system=src, target_component=srccomp))
             for extra in after:
                 if extra is not None:
-                    self._send_msg(extra)
+                    self._reply(extra)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._set_position_target(msg, now)
+        elif kind.startswith("MISSION_") and self.missions is not None:
+            self._mission_peer = self._reply_to
+            generation = self.missions.generation
+            for reply in self.missions.handle(msg, now):
+                self._reply(reply)
+            if self.missions.generation != generation and self.flight.mode == "MISSION":
+                self.flight.hold(now)  # the mission flown was replaced: hold, as PX4 does on a new upload
         elif kind == "MISSION_REQUEST_LIST":
-            self._send_msg(m.mission_count_encode(src, srccomp, 0, msg.mission_type))
+            self._reply(m.mission_count_encode(src, srccomp, 0, msg.mission_type))
         elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
             result = mav.MAV_MISSION_UNSUPPORTED if kind == "MISSION_COUNT" else mav.MAV_MISSION_ACCEPTED
-            self._send_msg(m.mission_ack_encode(src, srccomp, result, msg.mission_type))
+            self._reply(m.mission_ack_encode(src, srccomp, result, msg.mission_type))
         elif kind == "FILE_TRANSFER_PROTOCOL":
             self._ftp_nak(msg, src, srccomp)
         else:
@@ -902,7 +1139,14 @@ class GcsBridge:
         head = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
         body = list(head + bytes((_FTP_ERR_UNKNOWN_COMMAND,)))
         body += [0] * (251 - len(body))
-        self._send_msg(self.gcs_ep.mav.file_transfer_protocol_encode(0, src, srccomp, body))
+        self._reply(self.gcs_ep.mav.file_transfer_protocol_encode(0, src, srccomp, body))
+
+    def _ping(self, msg, src: int, srccomp: int, now: float) -> None:
+        """PING (mavlink devguide, ping protocol): a request (target 0/0) is answered to its sender
+        with the same time_usec and seq; a reply addressed to us is only counted."""
+        self.pings += 1
+        if msg.target_system == 0 and msg.target_component == 0:
+            self._reply(self.gcs_ep.mav.ping_encode(msg.time_usec, msg.seq, src, srccomp))
 
     # ------------------------------------------------------------------ reporting
     def describe(self) -> str:
