@@ -632,7 +632,11 @@ def test_mission_and_ftp_are_answered_at_once(rig):
         ep.mav.mission_request_list_encode(1, 1, mav.MAV_MISSION_TYPE_FENCE).pack(ep.mav),
         wait_for=lambda g: len(of_type(g, "MISSION_COUNT")) >= 2,
     )
-    assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0), (0, 1)]
+    if rig.bridge.missions is None:  # without the mission module: "no mission" of every type
+        assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0), (0, 1)]
+    else:  # with it: no mission yet, and fences are not supported
+        assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0)]
+        assert [a.type for a in of_type(got, "MISSION_ACK")] == [mav.MAV_MISSION_UNSUPPORTED]
     req = list(struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00")  # OpenFileRO
     req += [0] * (251 - len(req))
     got = rig.exchange(
@@ -642,6 +646,142 @@ def test_mission_and_ftp_are_answered_at_once(rig):
     (nak,) = of_type(got, "FILE_TRANSFER_PROTOCOL")
     seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(nak.payload))
     assert (seq, opcode, size, req_opcode, nak.target_system, nak.target_component) == (8, 129, 1, 4, 255, 190)
+
+
+def test_do_set_mode_ping_and_stream_intervals(rig):
+    ep, b = rig.client.ep, rig.bridge
+    rig.telemetry()
+    rig.ground()
+    ack = lambda cmd: lambda g: any(a.command == cmd for a in of_type(g, "COMMAND_ACK"))  # noqa: E731
+    # DO_SET_MODE with PX4's main / sub modes: hold is fine on the ground, stick modes are not emulated
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 4, 3), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["LOITER"]
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 1, 0), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_UNSUPPORTED
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 0, 4, 3), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_UNSUPPORTED  # no custom-mode flag
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # offboard: no stream
+    assert "stream setpoints first" in "".join(t.text for t in of_type(got, "STATUSTEXT"))
+    got = rig.exchange(_command(ep, mav.MAV_CMD_MISSION_START), wait_for=ack(mav.MAV_CMD_MISSION_START))
+    assert _ack(got, mav.MAV_CMD_MISSION_START) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # no mission uploaded
+    assert b.command_rejections["MAV_CMD_DO_SET_MODE"] == 3
+    # PING: a request is answered to its sender with its time and sequence
+    got = rig.exchange(ep.mav.ping_encode(123456789, 42, 0, 0).pack(ep.mav), wait_for=lambda g: of_type(g, "PING"))
+    (pong,) = of_type(got, "PING")
+    assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (123456789, 42, 255, 190)
+    # SET_MESSAGE_INTERVAL for the new streams; GET reports it back
+    for mid in (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav.MAVLINK_MSG_ID_BATTERY_STATUS):
+        got = rig.exchange(
+            _command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 200000), wait_for=ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+        )
+        assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_ACCEPTED
+        assert b.intervals[mid] == pytest.approx(0.2)
+    rig.client.pump(0.1)
+    t0 = rig.clock.t
+    got = []
+    for k in range(1, 101):  # 1 s of fake time: 5 of each at 5 Hz (±1: float rounding of due times)
+        rig.clock.t = t0 + k * 0.01
+        if k % 10 == 0:
+            rig.telemetry()
+        b.poll()
+        got += rig.client.pump(0.0)
+    got += rig.client.pump(0.2)
+    assert abs(len(of_type(got, "EXTENDED_SYS_STATE")) - 5) <= 1 and abs(len(of_type(got, "BATTERY_STATUS")) - 5) <= 1
+
+
+def test_int32_params_and_live_px4_params(rig):
+    ep, b = rig.client.ep, rig.bridge
+    rig.telemetry()
+    rig.ground()
+
+    def int_set(name, value):
+        raw = struct.unpack("<f", struct.pack("<i", value))[0]
+        return ep.build(
+            "PARAM_SET", target_system=1, target_component=1, param_id=name.encode(), param_value=raw,
+            param_type=mav.MAV_PARAM_TYPE_INT32,
+        )  # fmt: skip
+
+    got = rig.exchange(int_set("NAV_DLL_ACT", 2), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    (pv,) = of_type(got, "PARAM_VALUE")
+    assert pv.param_type == mav.MAV_PARAM_TYPE_INT32 and struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 2
+    assert b.param("NAV_DLL_ACT") == 2.0 and b.flight.config.datalink_action == 2  # live
+    got = rig.exchange(int_set("NAV_DLL_ACT", 5), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert b.param("NAV_DLL_ACT") == 2.0 and "NAV_DLL_ACT rejected" in of_type(got, "STATUSTEXT")[0].text
+    # MIS_TAKEOFF_ALT is the NaN-altitude takeoff; GF_MAX_HOR_DIST tightens the setpoint fence at once
+    rig.exchange(_param_set(ep, "MIS_TAKEOFF_ALT", 4.0), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    rig.exchange(_param_set(ep, "GF_MAX_HOR_DIST", 10.0), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    assert b.limits.geofence_m == 10.0
+    got = rig.exchange(_param_set(ep, "GF_MAX_HOR_DIST", 80.0), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert b.param("GF_MAX_HOR_DIST") == 10.0 and "above the loop's limit" in of_type(got, "STATUSTEXT")[0].text
+    rig.exchange(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, float("nan")),
+        wait_for=lambda g: of_type(g, "COMMAND_ACK"),
+    )
+    assert rig.node.published(rig.node.keys.setpoint)[-1].z == -4.0
+    # a failsafe is told: offboard stream lost
+    target = ep.mav.set_position_target_local_ned_encode(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 2552, 1.0, 0.0, -4.0, 0, 0, 0, 0, 0, 0, 0.0, 0
+    ).pack(ep.mav)
+    rig.exchange(target)
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED
+    got = rig.exchange(target)  # outside the geofence of 10 m? no: 1 m north, flown
+    rig.clock.t += 1.5
+    rig.telemetry(d=-4.0)
+    b.poll()
+    texts = [t.text for t in of_type(rig.client.pump(0.2), "STATUSTEXT")]
+    assert any("offboard setpoints lost" in t for t in texts), texts
+    assert b.custom_mode == PX4_MODES["LOITER"]
+    failsafe = [m.text for m in rig.node.published(rig.node.keys.events)]
+    assert any("offboard setpoints lost" in t for t in failsafe)  # critical: also in the dashboard's log
+
+
+def test_several_ground_stations():
+    node = FakeNode()
+    clock = Clock()
+    b = GcsBridge(node, "udpin:127.0.0.1:0", clock=clock)
+    one, two = Client(), Client()
+    veh = MavEndpoint(1, 1)
+    try:
+        for c in (one, two):
+            c.send(c.ep.heartbeat(type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID), b.local_address)
+        deadline = time.monotonic() + 5
+        while b.rx_datagrams < 2 and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+        clock.t += 1.0
+        b.poll()
+        for c in (one, two):  # both get the streams
+            assert of_type(c.pump(0.2), "HEARTBEAT"), c.port
+        # a request is answered to its sender only
+        two.send(
+            two.ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KP", param_index=-1),
+            b.local_address,
+        )
+        while b.rx_datagrams < 3 and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        assert of_type(two.pump(0.2), "PARAM_VALUE") and not of_type(one.pump(0.2), "PARAM_VALUE")
+        # one that goes quiet is forgotten after 30 s; the other stays
+        for k in range(31):
+            clock.t += 1.0
+            node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+            if k % 5 == 0:
+                two.send(two.ep.heartbeat(type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID), b.local_address)
+                select.select([b.sock], [], [], 0.2)
+            b.poll()
+        one.pump(0.1), two.pump(0.1)
+        clock.t += 1.0
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+        b.poll()
+        assert of_type(two.pump(0.2), "HEARTBEAT") and not one.pump(0.2)
+    finally:
+        b.close()
+        one.close()
+        two.close()
 
 
 def test_udpin_mode_and_thread():
@@ -798,7 +938,8 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
             "--non-interactive",
             "--no-state",
             "--mav20",
-            "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 takeoff 2",
+            # PX4 starts disarmed: arm, then take off (both repeated until they take: an early one finds no vehicle)
+            "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 arm throttle; repeat add 3 takeoff 2",
         ],
         cwd=str(tmp_path),
         env=env,
@@ -815,9 +956,9 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
         def seen(*needles):
             return lambda lines: all(any(n in ln for ln in lines) for n in needles)
 
-        ok = out.wait_for(seen("Detected vehicle 1:1", "online system 1", "Mode OFFBOARD", "ARMED"), 30)
+        ok = out.wait_for(seen("Detected vehicle 1:1", "online system 1", "Mode LOITER", "ARMED", "Mode TAKEOFF"), 30)
         assert ok, out.text()[-3000:]
-        ok = out.wait_for(seen("Received 16 parameters", "Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED"), 20)
+        ok = out.wait_for(seen(f"Received {len(PARAMS)} parameters", "Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED"), 20)
         assert ok, out.text()[-3000:]
 
         def positions(lines):
@@ -864,19 +1005,32 @@ def test_gcs_setpoint_moves_the_vehicle(system):
         assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
         target = (1.5, -1.0, -2.5, 0.3)
         deadline = time.monotonic() + 25
-        next_send = 0.0
+        next_send = next_command = 0.0
         dist = math.inf
         texts = []
+        sent = 0
+        offboard_armed = False
         while time.monotonic() < deadline and dist >= 0.3:
             if time.monotonic() >= next_send:
                 conn.mav.set_position_target_local_ned_send(
                     0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 2552, *target[:3], 0, 0, 0, 0, 0, 0, target[3], 0
                 )
+                sent += 1
                 next_send = time.monotonic() + 0.2
-            msg = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.2)
+            if sent >= 3 and not offboard_armed and time.monotonic() >= next_command:
+                # PX4's offboard contract: a stream first, then OFFBOARD (DO_SET_MODE main 6), then arm
+                conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+                conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                next_command = time.monotonic() + 1.0
+            msg = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT", "HEARTBEAT"], blocking=True, timeout=0.2)
             if msg is None:
                 continue
-            if msg.get_type() == "STATUSTEXT":
+            if msg.get_type() == "HEARTBEAT":
+                offboard_armed = offboard_armed or (
+                    msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                    and msg.custom_mode == PX4_MODES["OFFBOARD"]
+                )
+            elif msg.get_type() == "STATUSTEXT":
                 texts.append(msg.text)
             else:
                 dist = math.dist((msg.x, msg.y, msg.z), target[:3])
