@@ -13,6 +13,7 @@ loop of the compensator with (17) against the IPES reference r_c(j) = −(1/√T
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 from typing import Any
 
@@ -146,6 +147,29 @@ class GroundNode:
         self._build_loop(previous=self.rx)
         events.append(f"ground: mode {self.controller.value}/{self.rx.policy.value} ε={self.epsilon:g}")
 
+    def apply_shaper_param(self, msg: Any, events: list[str]) -> None:
+        """A PARAM_SET on the mode key: ``SHAPE_SPEED_H`` / ``SHAPE_SPEED_V`` [m/s] set the reference
+        shaper's speed limits live (the GCS bridge's MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_*)."""
+        if msg.target_system not in (0, self.vehicle_id):
+            self.rejects.add("wrong_vehicle")
+            return
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        value = float(msg.param_value)
+        field = {"SHAPE_SPEED_H": "horizontal_speed", "SHAPE_SPEED_V": "vertical_speed"}.get(name)
+        if field is None or not (value > 0 and value != float("inf")):
+            self.rejects.add("bad_param")
+            events.append(f"ground: {name}={value!r} ignored (SHAPE_SPEED_H / SHAPE_SPEED_V > 0 only)")
+            return
+        if self.shaper is None:
+            events.append(f"ground: no reference shaper in this loop, {name} ignored")
+            return
+        limits = dataclasses.replace(self.shaper.limits, **{field: value})
+        self.shaper.set_limits(limits)
+        events.append(
+            f"ground: shaper {limits.horizontal_speed:g} m/s horizontal, {limits.vertical_speed:g} m/s vertical"
+        )
+
     # ------------------------------------------------------------------ tick
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         out = TickOutput()
@@ -168,6 +192,8 @@ class GroundNode:
                         self.take_setpoint(msg, t, out.events)
                     elif tag == MODE and kind == "WAVEHIL_MODE":
                         self.apply_mode(msg, out.events)
+                    elif tag == MODE and kind == "PARAM_SET":
+                        self.apply_shaper_param(msg, out.events)
                     else:
                         self.rejects.add("foreign_message")
             else:

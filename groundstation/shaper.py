@@ -170,6 +170,16 @@ class ReferenceShaper:
         self._speeds = limits.speeds
         self._accels = limits.accels
 
+    def set_limits(self, limits: ShaperLimits) -> None:
+        """New limits from the next :meth:`step` on; the state (position, velocity) carries over.
+
+        A velocity above a lowered speed limit is brought down to it at the acceleration limit
+        (:func:`plan_axis`), so a live change never makes the reference jump.
+        """
+        self.limits = limits
+        self._speeds = limits.speeds
+        self._accels = limits.accels
+
     @property
     def moving(self) -> bool:
         return bool(np.any(self.velocity != 0.0))

@@ -720,6 +720,17 @@ def test_int32_params_and_live_px4_params(rig):
         wait_for=lambda g: of_type(g, "COMMAND_ACK"),
     )
     assert rig.node.published(rig.node.keys.setpoint)[-1].z == -4.0
+    # the speed limits go to the ground's shaper: a PARAM_SET on the mode key (the lower of UP/DN is vertical)
+    rig.exchange(_param_set(ep, "MPC_XY_VEL_MAX", 0.8), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    rig.exchange(_param_set(ep, "MPC_Z_VEL_MAX_DN", 0.6), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    sent = [m for m in rig.node.published(rig.node.keys.mode) if m.get_type() == "PARAM_SET"]
+    assert [(m.param_id, round(m.param_value, 6), m.target_system) for m in sent] == [
+        ("SHAPE_SPEED_H", 0.8, 1),
+        ("SHAPE_SPEED_V", 0.6, 1),
+    ]
+    got = rig.exchange(_param_set(ep, "MPC_XY_VEL_MAX", 5.0), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert "command filters saturate" in "".join(t.text for t in of_type(got, "STATUSTEXT"))
+    assert b.param("MPC_XY_VEL_MAX") == pytest.approx(0.8)
     # a failsafe is told: offboard stream lost
     target = ep.mav.set_position_target_local_ned_encode(
         0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 2552, 1.0, 0.0, -4.0, 0, 0, 0, 0, 0, 0, 0.0, 0

@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from tests.support import free_base_port, leftover
@@ -289,6 +290,49 @@ def test_battery_drains_with_thrust():
     assert [w.split()[0] for w in said] == ["Low", "Critical", "Emergency"]
     with pytest.raises(ValueError):
         BatteryConfig(v_empty=5.0)
+
+
+def test_ground_takes_shaper_speed_limits_live():
+    """MPC_XY_VEL_MAX reaches the loop: the ground's shaper then moves the reference at most that fast."""
+    from wavehil.groundstation.node import GroundNode
+    from wavehil.shared.config import LoopConfig
+    from wavehil.shared.mavcodec import MavlinkWaveCodec
+    from wavehil.shared.mavendpoint import MavEndpoint
+    from wavehil.vehicle.quadrotor import CHANNELS
+
+    bridge = MavEndpoint(255, mav.MAV_COMP_ID_UDP_BRIDGE)
+
+    def param_set(name, value, target=1):
+        return bridge.build("PARAM_SET", target_system=target, target_component=0, param_id=name.encode(),
+                            param_value=value, param_type=mav.MAV_PARAM_TYPE_REAL32)  # fmt: skip
+
+    config = LoopConfig()
+    setpoint = bridge.pack(
+        bridge.mav.set_position_target_local_ned_encode(0, 1, 1, 1, 2552, 10.0, 0.0, -3.0, 0, 0, 0, 0, 0, 0, 0.0, 0)
+    )
+
+    def peak_speeds(frames):
+        node = GroundNode(config, MavlinkWaveCodec(CHANNELS, system_id=1), MavEndpoint(255, 190))
+        out = node.tick(0, 0.0, [("mode", f) for f in frames] + [("setpoint", setpoint)])
+        previous, peak = node.reference.copy(), np.zeros(4)
+        for j in range(1, int(6.0 / config.period_s)):
+            node.tick(j, j * config.period_s, [])
+            peak = np.maximum(peak, np.abs(node.reference - previous) / config.period_s)
+            previous = node.reference.copy()
+        return node, out.events, peak
+
+    _, _, default = peak_speeds([])
+    node, events, slow = peak_speeds([param_set("SHAPE_SPEED_H", 0.5), param_set("SHAPE_SPEED_V", 0.25)])
+    # the shaper's profile is exact: its speed never exceeds the limit (1e-9: float rounding of a difference)
+    assert default[0] == pytest.approx(config.shape_speed_h, abs=1e-9)
+    assert slow[0] <= 0.5 + 1e-9 and slow[0] == pytest.approx(0.5, abs=1e-9)
+    assert slow[2] <= 0.25 + 1e-9 and slow[2] == pytest.approx(0.25, abs=1e-9)
+    assert any("shaper 0.5 m/s horizontal, 0.25 m/s vertical" in e for e in events), events
+    # bad ones are counted, never raise
+    node.tick(400, 8.0, [("mode", param_set("SHAPE_SPEED_H", -1.0)), ("mode", param_set("NOPE", 1.0)),
+                         ("mode", param_set("SHAPE_SPEED_H", float("nan"))), ("mode", param_set("SHAPE_SPEED_H", 1.0, 7))])  # fmt: skip
+    assert node.rejects.as_dict().get("bad_param") == 3 and node.rejects.as_dict().get("wrong_vehicle") == 1
+    assert node.shaper.limits.horizontal_speed == 0.5
 
 
 # --------------------------------------------------------------------------- MAVSDK against `wavehil up --gcs`

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.config import LoopConfig, loop_flag_changes
@@ -34,6 +35,14 @@ def params_from_args(args) -> dict:
         "WH_TELEM_HZ": loop.telemetry_hz,
         "WH_PLAYOUT_D": loop.playout_ticks,
         "WH_EPSILON": loop.scattering_gain,
+    } | {  # PX4's speed limits are the ground's reference shaper limits (an unlimited one keeps the default)
+        name: value
+        for name, value in (
+            ("MPC_XY_VEL_MAX", loop.shape_speed_h),
+            ("MPC_Z_VEL_MAX_UP", loop.shape_speed_v),
+            ("MPC_Z_VEL_MAX_DN", loop.shape_speed_v),
+        )
+        if math.isfinite(value)
     }
 
 

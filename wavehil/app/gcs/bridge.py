@@ -166,6 +166,9 @@ REQUESTABLE = set(DEFAULT_STREAMS) | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 #: MAV_CMD_DO_SET_MODE / MAV_CMD_MISSION_START (numbers of common.xml, named here for readability).
 _CMD_DO_SET_MODE = mav.MAV_CMD_DO_SET_MODE
 _CMD_MISSION_START = mav.MAV_CMD_MISSION_START
+#: The level-1 command filters S^M of the vehicle saturate beyond these speeds (vehicle/params.py):
+#: a live speed limit above them is refused.
+_COMMAND_FILTER_SPEED = {"MPC_XY_VEL_MAX": 2.0, "MPC_Z_VEL_MAX_UP": 1.5, "MPC_Z_VEL_MAX_DN": 1.5}
 
 # MAVFTP (mavlink devguide, file transfer protocol): header <HBBBBBBI then data
 _FTP_HEADER = struct.Struct("<HBBBBBBI")
@@ -763,6 +766,24 @@ class GcsBridge:
                 self.values[idx] = value
                 self._send_msg(self.param_value(idx))
 
+    def _send_shaper_speed(self, name: str, now: float) -> None:
+        """MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_* to the ground's reference shaper (a PARAM_SET on the mode key)."""
+        if name == "MPC_XY_VEL_MAX":
+            ground_name, value = "SHAPE_SPEED_H", self.param("MPC_XY_VEL_MAX")
+        else:  # the shaper has one vertical limit: the lower of ascent and descent
+            ground_name, value = "SHAPE_SPEED_V", min(self.param("MPC_Z_VEL_MAX_UP"), self.param("MPC_Z_VEL_MAX_DN"))
+        frame = self.zep.build(
+            "PARAM_SET",
+            target_system=self.vid,
+            target_component=0,
+            param_id=ground_name.encode(),
+            param_value=value,
+            param_type=mav.MAV_PARAM_TYPE_REAL32,
+        )
+        self.pub_mode.put(frame)
+        self.modes_published += 1
+        self._statustext(mav.MAV_SEVERITY_INFO, f"{name}: shaper {ground_name}={value:g} m/s sent to the loop", now)
+
     def _param_set(self, msg, now: float) -> None:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
         name = name.rstrip("\x00")
@@ -777,11 +798,17 @@ class GcsBridge:
                 loop = self._loop_limits.geofence_m if name == "GF_MAX_HOR_DIST" else self._loop_limits.max_altitude_m
                 if value > loop:
                     raise ValueError(f"above the loop's limit {loop:g} m")
+            cap = _COMMAND_FILTER_SPEED.get(name)
+            if cap is not None and value > cap:
+                raise ValueError(f"above {cap:g} m/s, where the vehicle's command filters saturate")
         except ValueError as exc:
             self._statustext(mav.MAV_SEVERITY_WARNING, f"{name} rejected: {exc}", now, zenoh=True)
             self._send_msg(self.param_value(idx))  # the old value, so the GCS shows what holds
             return
-        if p.live in ("controller", "receiver", "epsilon"):
+        if p.live == "shaper":
+            self.values[idx] = value
+            self._send_shaper_speed(name, now)
+        elif p.live in ("controller", "receiver", "epsilon"):
             kwargs = {p.live: int(value) if p.integer else value}
             self.pub_mode.put(self.zep.mode(self.vid, **kwargs))
             self.modes_published += 1

@@ -43,8 +43,10 @@ class Param:
     """One GCS parameter.
 
     ``live`` names what a PARAM_SET changes at once: a WAVEHIL_MODE field (``controller``,
-    ``receiver``, ``epsilon``), ``"bridge"`` a setting of the bridge itself (flight modes, limits,
-    battery), None a value that is only stored and reported (it applies at the next start).
+    ``receiver``, ``epsilon``), ``"shaper"`` a speed limit of the ground's reference shaper (sent
+    to the ground station as a PARAM_SET ``SHAPE_SPEED_H`` / ``SHAPE_SPEED_V`` on the mode key),
+    ``"bridge"`` a setting of the bridge itself (flight modes, limits, battery), None a value that
+    is only stored and reported (it applies at the next start).
     ``readonly`` ones reject every PARAM_SET.  ``ptype`` is the MAV_PARAM_TYPE on the wire.
     """
 
@@ -109,27 +111,27 @@ PARAMS: tuple[Param, ...] = (
         1.5,
         0.0,
         20.0,
-        "horizontal speed limit = the ground's reference shaper limit [m/s] (stored: applies at next start)",
+        "horizontal speed: the ground's reference shaper limit [m/s]",
         lo_open=True,
-        live=None,
+        live="shaper",
     ),
     _px4(
         "MPC_Z_VEL_MAX_UP",
         1.0,
         0.0,
         8.0,
-        "ascent speed limit = the shaper's vertical limit [m/s] (stored: applies at next start)",
+        "ascent speed: the shaper's vertical limit (the lower of UP, DN) [m/s]",
         lo_open=True,
-        live=None,
+        live="shaper",
     ),
     _px4(
         "MPC_Z_VEL_MAX_DN",
         1.0,
         0.0,
         4.0,
-        "descent speed limit = the shaper's vertical limit [m/s] (stored: applies at next start)",
+        "descent speed: the shaper's vertical limit (the lower of UP, DN) [m/s]",
         lo_open=True,
-        live=None,
+        live="shaper",
     ),
     _px4("NAV_DLL_ACT", 0, 0, 3, "GCS link-loss action: 0 off, 1 hold, 2 return, 3 land", INT32),
     _px4("COM_DL_LOSS_T", 10, 5, 300, "GCS link loss after this many seconds without a GCS frame [s]", INT32),
