@@ -795,6 +795,99 @@ def test_several_ground_stations():
         two.close()
 
 
+class _FakeProtocol:
+    """The mission contract's MissionProtocol, reduced: an upload of any count accepts two items."""
+
+    def __init__(self, *, system_id, component_id, home, max_horizontal_m, max_vertical_m):
+        self.items, self.generation, self.rejected = (), 0, 0
+        self.fence = (max_horizontal_m, max_vertical_m)
+        self.seen, self.polls = [], 0
+        self.ep = MavEndpoint(system_id, component_id)
+
+    def handle(self, msg, now):
+        self.seen.append(msg.get_type())
+        if msg.get_type() == "MISSION_COUNT":
+            self.items, self.generation = ("wp0", "wp1"), self.generation + 1
+            return [self.ep.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, 0)]
+        return []
+
+    def poll(self, now):
+        self.polls += 1
+        return []
+
+
+class _FakeRunner:
+    """The contract's MissionRunner: fly to (2, 0, -3), then (2, 2, -3), then land; says MISSION_CURRENT."""
+
+    def __init__(self, items, *, home, takeoff_alt_m, acceptance_radius_m=0.5):
+        self.items, self.current, self.args = items, 0, (home, takeoff_alt_m, acceptance_radius_m)
+
+    def start(self, seq=0, now=0.0):
+        self.current = seq
+
+    def step(self, position_ned, yaw, now):
+        legs = [(2.0, 0.0, -3.0, 0.0), (2.0, 2.0, -3.0, 0.0)]
+        if self.current < len(legs) and math.dist(position_ned, legs[self.current][:3]) < 0.5:
+            self.current += 1
+        msgs = [mav.MAVLink_mission_current_message(self.current, 2, 0, 0)]
+        if self.current >= len(legs):
+            return SimpleNamespace(target=None, action="land", speed_m_s=None, messages=msgs)
+        return SimpleNamespace(target=legs[self.current], action="fly", speed_m_s=None, messages=msgs)
+
+
+def test_missions_are_routed_and_flown_through_the_contract(monkeypatch):
+    """The bridge's side of the mission interface, against fakes of mission.py's classes."""
+    import wavehil.app.gcs.bridge as bridge_module
+
+    monkeypatch.setattr(
+        bridge_module, "_mission", SimpleNamespace(MissionProtocol=_FakeProtocol, MissionRunner=_FakeRunner)
+    )
+    node, clock, client = FakeNode(), Clock(), Client()
+    b = GcsBridge(node, f"udp:127.0.0.1:{client.port}", vehicle_id=1, clock=clock)
+    ep = client.ep
+    veh = MavEndpoint(1, 1)
+
+    def telemetry(n=0.0, e=0.0, d=0.0):
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(1000, n, e, d, 0, 0, 0))
+
+    def send(frame):
+        before = b.rx_datagrams
+        client.send(frame, b.local_address)
+        deadline = time.monotonic() + 2
+        while b.rx_datagrams == before and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        return client.pump(0.2)
+
+    try:
+        assert b.missions.fence == (50.0, 30.0)
+        telemetry()
+        got = send(_command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        assert of_type(got, "AUTOPILOT_VERSION")[0].capabilities & mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        got = send(_command(ep, mav.MAV_CMD_MISSION_START))
+        assert _ack(got, mav.MAV_CMD_MISSION_START) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # nothing uploaded
+        got = send(ep.mav.mission_count_encode(1, 1, 2, 0).pack(ep.mav))
+        assert of_type(got, "MISSION_ACK") and b.missions.seen == ["MISSION_COUNT"] and b.missions.polls > 0
+        # AUTO.MISSION by DO_SET_MODE (main 4, sub 4); arming starts it
+        got = send(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 4, 4))
+        assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["MISSION"]
+        send(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        assert b.flight.runner.args == ((47.397742, 8.545594, 488.0), 2.5, 0.5)  # home, MIS_TAKEOFF_ALT, NAV_ACC_RAD
+        sp_key = node.keys.setpoint
+        for pos in ((0.0, 0.0, -1.0), (2.0, 0.0, -3.0), (2.0, 2.0, -3.0)):
+            clock.t += 0.1
+            telemetry(*pos)
+            b.poll()
+        targets = [(m.x, m.y, m.z) for m in node.published(sp_key)]
+        assert targets == [(0.0, 0.0, 0.0), (2.0, 0.0, -3.0), (2.0, 2.0, -3.0), (2.0, 2.0, 0.0)]
+        assert b.flight.landed_state == mav.MAV_LANDED_STATE_LANDING
+        currents = [m.seq for m in of_type(client.pump(0.2), "MISSION_CURRENT")]
+        assert currents[:3] == [0, 1, 2], currents
+    finally:
+        b.close()
+        client.close()
+
+
 def test_udpin_mode_and_thread():
     node = FakeNode()
     b = GcsBridge(node, "udpin:127.0.0.1:0").start()

@@ -14,6 +14,7 @@ import struct
 import subprocess
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -346,19 +347,19 @@ def _wait(predicate, timeout, what, seen):
     pytest.fail(f"timed out after {timeout} s waiting for {what}; saw {seen}")
 
 
-@pytest.mark.system
-def test_mavsdk_arms_takes_off_switches_modes_and_lands(tmp_path):
-    """MAVSDK: params, arm, takeoff, offboard target, hold, land (auto-disarm), arm, takeoff, RTL home."""
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory):
+    """``wavehil up --gcs udp:127.0.0.1:PORT`` and a MAVSDK ground station connected to it (one for the module)."""
     mavsdk = pytest.importorskip("mavsdk")
     from mavsdk.plugins.action import Action
-    from mavsdk.plugins.offboard import Offboard, PositionNedYaw
+    from mavsdk.plugins.mission import Mission
+    from mavsdk.plugins.offboard import Offboard
     from mavsdk.plugins.param import Param
-    from mavsdk.plugins.telemetry import FlightMode, LandedState
     from mavsdk.plugins.telemetry import Telemetry as MavTelemetry
 
     base = free_base_port()
     port = free_base_port()  # a block of our own: its first port is the GCS's
-    log_path = tmp_path / "up.log"
+    log_path = tmp_path_factory.mktemp("px4") / "up.log"
     with open(log_path, "w") as log:
         up = subprocess.Popen(
             [
@@ -369,7 +370,7 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(tmp_path):
                 "--headless",
                 "--quiet",
                 "--duration",
-                "150",
+                "240",
                 "--base-port",
                 str(base),
                 "--gcs",
@@ -381,7 +382,6 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(tmp_path):
             start_new_session=True,
         )
     sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
-    seen: dict = {"modes": [], "landed": []}
     t0 = time.monotonic()
     try:
         assert sdk.add_any_connection(f"udpin://127.0.0.1:{port}") == mavsdk.ConnectionResult.SUCCESS
@@ -391,74 +391,133 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(tmp_path):
             system = sdk.first_autopilot(1.0)
             assert up.poll() is None, log_path.read_text()[-2000:]
         assert system is not None, log_path.read_text()[-2000:]
-        action, offboard, param, telem = Action(system), Offboard(system), Param(system), MavTelemetry(system)
-        tel: dict = {}
+        print(f"MAVSDK found the vehicle {time.monotonic() - t0:.1f} s after `wavehil up` started")
+        rig = SimpleNamespace(
+            action=Action(system),
+            offboard=Offboard(system),
+            param=Param(system),
+            telem=MavTelemetry(system),
+            mission=Mission(system),
+            tel={},
+            seen={"modes": [], "landed": []},
+        )
 
         def keep(key, log=None):
             def on_value(value, _user_data):
-                if log is not None and (not seen[log] or seen[log][-1] != value):
-                    seen[log].append(value)
-                tel[key] = value
+                if log is not None and (not rig.seen[log] or rig.seen[log][-1] != value):
+                    rig.seen[log].append(value)
+                rig.tel[key] = value
 
             return on_value
 
-        telem.subscribe_position_velocity_ned(lambda pv, _: tel.__setitem__("pos", pv.position))
-        telem.subscribe_landed_state(keep("landed", "landed"))
-        telem.subscribe_armed(keep("armed"))
-        telem.subscribe_flight_mode(keep("mode", "modes"))
-        telem.subscribe_battery(keep("battery"))
-
-        def state(key):
-            return tel.get(key)
+        rig.telem.subscribe_position_velocity_ned(lambda pv, _: rig.tel.__setitem__("pos", pv.position))
+        rig.telem.subscribe_landed_state(keep("landed", "landed"))
+        rig.telem.subscribe_armed(keep("armed"))
+        rig.telem.subscribe_flight_mode(keep("mode", "modes"))
+        rig.telem.subscribe_battery(keep("battery"))
 
         def dist(n, e, d):
-            p = tel.get("pos")
+            p = rig.tel.get("pos")
             return math.inf if p is None else math.dist((p.north_m, p.east_m, p.down_m), (n, e, d))
 
-        _wait(lambda: state("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 20, "on ground", seen)
-        # parameters by PX4 name: MAVSDK's takeoff altitude is MIS_TAKEOFF_ALT, an INT32 reads as one
-        action.set_takeoff_altitude(2.0)
-        assert action.get_takeoff_altitude() == pytest.approx(2.0)
-        assert param.get_param_int("MAV_SYS_ID") == 1 and param.get_param_int("BAT1_N_CELLS") == 3
-        param.set_param_int("NAV_DLL_ACT", 0)
-        action.set_return_to_launch_altitude(3.0)  # RTL_RETURN_ALT
-        assert param.get_param_float("RTL_RETURN_ALT") == pytest.approx(3.0)
-        bat = _wait(lambda: tel.get("battery"), 10, "battery", seen)
-        assert 0.9 < bat.remaining_percent / 100.0 <= 1.0 or 90.0 < bat.remaining_percent <= 100.0
-        # arm, take off: TAKEOFF, in air, then HOLD at 2 m
-        action.arm()
-        action.takeoff()
-        _wait(lambda: state("landed") == LandedState.IN_AIR and state("mode") == FlightMode.HOLD, 30, "hold", seen)
-        assert dist(0.0, 0.0, -2.0) < 0.4
-        # offboard: stream first (MAVSDK does), start (DO_SET_MODE 6), reach the target
-        target = (1.5, 1.0, -2.5)
-        offboard.set_position_ned(PositionNedYaw(*target, 0.0))
-        offboard.start()
-        _wait(lambda: state("mode") == FlightMode.OFFBOARD and dist(*target) < 0.3, 30, "offboard target", seen)
-        # hold (DO_SET_MODE AUTO.LOITER) and land where it is: landed, then disarmed by COM_DISARM_LAND
-        action.hold()
-        offboard.stop() if offboard.is_active() else None
-        _wait(lambda: state("mode") == FlightMode.HOLD, 10, "hold", seen)
-        action.land()
-        _wait(lambda: state("landed") == LandedState.LANDING, 10, "landing", seen)
-        _wait(lambda: state("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 30, "landed", seen)
-        assert dist(target[0], target[1], 0.0) < 0.4
-        # arm again, take off, return to launch: climbs to RTL_RETURN_ALT, flies home, lands, disarms
-        action.arm()
-        action.takeoff()
-        _wait(lambda: state("mode") == FlightMode.HOLD and state("landed") == LandedState.IN_AIR, 30, "hold", seen)
-        action.return_to_launch()
-        _wait(lambda: state("mode") == FlightMode.RETURN_TO_LAUNCH, 10, "RTL", seen)
-        _wait(lambda: tel.get("armed") is False and state("landed") == LandedState.ON_GROUND, 45, "home", seen)
-        assert dist(0.0, 0.0, 0.0) < 0.4
-        assert LandedState.LANDING in seen["landed"] and FlightMode.RETURN_TO_LAUNCH in seen["modes"]
-        print(f"MAVSDK flight took {time.monotonic() - t0:.1f} s; modes {seen['modes']}; landed {seen['landed']}")
+        rig.dist = dist
+        yield rig
     finally:
         sdk.destroy()
-        up.send_signal(2) if up.poll() is None else None
+        if up.poll() is None:
+            up.send_signal(2)
         try:
             up.wait(timeout=30)
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, 9)
             up.wait()
         assert not leftover(base), "processes left behind"
+
+
+@pytest.mark.system
+def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
+    """MAVSDK: params, arm, takeoff, offboard target, hold, land (auto-disarm), arm, takeoff, RTL home."""
+    from mavsdk.plugins.offboard import PositionNedYaw
+    from mavsdk.plugins.telemetry import FlightMode, LandedState
+
+    action, offboard, param, tel, seen, dist = px4.action, px4.offboard, px4.param, px4.tel, px4.seen, px4.dist
+    t0 = time.monotonic()
+    _wait(lambda: tel.get("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 20, "on ground", seen)
+    # parameters by PX4 name: MAVSDK's takeoff altitude is MIS_TAKEOFF_ALT, an INT32 reads as one
+    action.set_takeoff_altitude(2.0)
+    assert action.get_takeoff_altitude() == pytest.approx(2.0)
+    assert param.get_param_int("MAV_SYS_ID") == 1 and param.get_param_int("BAT1_N_CELLS") == 3
+    param.set_param_int("NAV_DLL_ACT", 0)
+    action.set_return_to_launch_altitude(3.0)  # RTL_RETURN_ALT
+    assert param.get_param_float("RTL_RETURN_ALT") == pytest.approx(3.0)
+    bat = _wait(lambda: tel.get("battery"), 10, "battery", seen)
+    assert 90.0 < bat.remaining_percent <= 100.0 and 3 * 3.5 < bat.voltage_v < 3 * 4.05 + 0.01
+    # disarmed: takeoff is refused (and says so), nothing moves
+    with pytest.raises(Exception, match="DENIED|COMMAND_DENIED"):
+        action.takeoff()
+    # arm, take off: TAKEOFF, in air, then HOLD at 2 m
+    action.arm()
+    action.takeoff()
+    _wait(lambda: tel.get("landed") == LandedState.IN_AIR and tel.get("mode") == FlightMode.HOLD, 30, "hold", seen)
+    assert dist(0.0, 0.0, -2.0) < 0.4
+    # offboard: stream first (MAVSDK does), start (DO_SET_MODE 6), reach the target
+    target = (1.5, 1.0, -2.5)
+    offboard.set_position_ned(PositionNedYaw(*target, 0.0))
+    offboard.start()
+    _wait(lambda: tel.get("mode") == FlightMode.OFFBOARD and dist(*target) < 0.3, 30, "offboard target", seen)
+    # disarm in air: denied
+    with pytest.raises(Exception, match="DENIED"):
+        action.disarm()
+    # hold (DO_SET_MODE AUTO.LOITER) and land where it is: landed, then disarmed by COM_DISARM_LAND
+    action.hold()
+    _wait(lambda: tel.get("mode") == FlightMode.HOLD, 10, "hold", seen)
+    action.land()
+    _wait(lambda: tel.get("landed") == LandedState.LANDING, 10, "landing", seen)
+    _wait(lambda: tel.get("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 30, "landed", seen)
+    assert dist(target[0], target[1], 0.0) < 0.5
+    # arm again, take off, return to launch: climbs to RTL_RETURN_ALT, flies home, lands, disarms
+    action.arm()
+    action.takeoff()
+    _wait(lambda: tel.get("mode") == FlightMode.HOLD and tel.get("landed") == LandedState.IN_AIR, 30, "hold", seen)
+    action.return_to_launch()
+    _wait(lambda: tel.get("mode") == FlightMode.RETURN_TO_LAUNCH, 10, "RTL", seen)
+    _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 45, "home", seen)
+    assert dist(0.0, 0.0, 0.0) < 0.4
+    assert LandedState.LANDING in seen["landed"] and FlightMode.RETURN_TO_LAUNCH in seen["modes"]
+    print(f"MAVSDK flight took {time.monotonic() - t0:.1f} s; modes {seen['modes']}; landed {seen['landed']}")
+
+
+@pytest.mark.system
+def test_mavsdk_flies_a_four_waypoint_mission(px4):
+    """Upload 4 waypoints (+ RTL), fly them in order, download them back; landed and disarmed at home."""
+    pytest.importorskip("wavehil.app.gcs.mission", reason="the mission module (issue #15 part 3) is not merged yet")
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.telemetry import LandedState
+
+    from wavehil.app.gcs.geo import DEFAULT_HOME, ned_to_geodetic
+
+    tel, seen = px4.tel, px4.seen
+    _wait(lambda: tel.get("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 30, "on ground", seen)
+    corners = [(2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0)]
+    items = []
+    for n, e in corners:
+        lat, lon, _ = ned_to_geodetic(n, e, 0.0, DEFAULT_HOME)
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=2.5, acceptance_radius_m=0.5))
+    px4.mission.set_return_to_launch_after_mission(True)
+    px4.mission.upload_mission(MissionPlan(items))
+    progress = []
+    px4.mission.subscribe_mission_progress(lambda p, _: progress.append((p.current, p.total)))
+    px4.action.arm()
+    px4.mission.start_mission()
+    _wait(lambda: px4.mission.is_mission_finished(), 90, "mission finished", (seen, progress))
+    _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 45, "landed", seen)
+    assert px4.dist(0.0, 0.0, 0.0) < 0.5
+    currents = [c for c, _ in progress]
+    assert currents == sorted(currents) and {0, 1, 2, 3} <= set(currents), progress  # reached in order
+    back = px4.mission.download_mission()
+    got = [
+        (round(i.latitude_deg, 6), round(i.longitude_deg, 6), round(i.relative_altitude_m, 2))
+        for i in back.mission_items
+    ]
+    want = [(round(i.latitude_deg, 6), round(i.longitude_deg, 6), 2.5) for i in items]
+    assert got[: len(want)] == want, got

@@ -18,37 +18,52 @@ UDP side (common.xml messages only, sysid = vehicle id, compid 1)
     ``udp:HOST:PORT`` (or ``udpout:``) *sends* to a GCS listening on
     HOST:PORT, the way PX4 SITL sends to QGroundControl on 14550; replies
     come back to the bridge's own ephemeral port.  ``udpin:HOST:PORT``
-    listens on HOST:PORT and answers whoever sent the last valid frame.
+    listens on HOST:PORT.  Several ground stations at once: every address
+    that sent a valid frame in the last 30 s gets the streams; replies
+    (PARAM_VALUE on request, COMMAND_ACK, PING, MISSION_*) go to the sender.
     (Note that pymavlink's ``mavutil`` reads a bare ``udp:`` as *listen*;
     here it means *send*, as in PX4's and QGroundControl's usage.)
 
-Sent streams (default rates; ``MAV_CMD_SET_MESSAGE_INTERVAL`` changes them):
-HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, ATTITUDE 20 Hz, LOCAL_POSITION_NED 20 Hz,
+Sent streams (default rates; ``MAV_CMD_SET_MESSAGE_INTERVAL`` changes any of them):
+HEARTBEAT 1 Hz, SYS_STATUS 1 Hz (with the battery), ATTITUDE 20 Hz, LOCAL_POSITION_NED 20 Hz,
 GLOBAL_POSITION_INT 10 Hz, GPS_RAW_INT 2 Hz (3D fix), POSITION_TARGET_LOCAL_NED
-2 Hz (the ground station's current setpoint), HOME_POSITION 0.5 Hz;
-AUTOPILOT_VERSION on request.  Streams run only while the vehicle's telemetry
+2 Hz (the ground station's current setpoint), HOME_POSITION 0.5 Hz,
+EXTENDED_SYS_STATE 1 Hz (landed state, VTOL state MC), BATTERY_STATUS 1 Hz
+(:mod:`~wavehil.app.gcs.battery`, drains with the rotor thrusts), MISSION_CURRENT 1 Hz
+(with the mission module); AUTOPILOT_VERSION on request.  Streams run only while the vehicle's telemetry
 is fresh (< 1.5 s old): when the vehicle stops, the GCS sees the link go quiet
 instead of a heartbeat from a bridge that does not know the vehicle's state
 (mavlink devguide, heartbeat service).
 
-Identity: ``MAV_TYPE_QUADROTOR`` with ``MAV_AUTOPILOT_PX4``.  The bridge
-implements PX4's *offboard* contract - position + yaw
-SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, PX4's SITL ports and
-default home - and PX4's custom_mode encoding (main mode << 16 | sub mode <<
-24) names exactly what it does: OFFBOARD while following GCS setpoints,
-AUTO.TAKEOFF / AUTO.LOITER / AUTO.LAND / AUTO.RTL after the matching commands
-(GCSs decode these to names; MAVProxy prints ``Mode OFFBOARD``).  ArduPilot's
-id would make GCSs expect ArduPilot's parameter set and mode numbers.
-Armed (SAFETY_ARMED) while the loop runs; system_status ACTIVE, CRITICAL on a
-tilt verdict, EMERGENCY when the plant is frozen (nan/singular).
+Identity: ``MAV_TYPE_QUADROTOR`` with ``MAV_AUTOPILOT_PX4``, and PX4's behaviour:
+:class:`~wavehil.app.gcs.flightmode.FlightModes` (a pure state machine fed each poll with
+the vehicle's telemetry) *starts disarmed and landed* and holds the vehicle at home on
+the ground (setpoint N = E = D = 0) until a GCS arms it; MAV_CMD_COMPONENT_ARM_DISARM
+(disarm only when landed, unless forced with 21196), NAV_TAKEOFF, NAV_LAND,
+NAV_RETURN_TO_LAUNCH, MAV_CMD_DO_SET_MODE with PX4's main / sub modes (POSCTL, OFFBOARD,
+AUTO.TAKEOFF / LOITER / MISSION / RTL / LAND) and MAV_CMD_MISSION_START; PX4's offboard
+contract (position + yaw SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED, streamed
+before OFFBOARD is accepted, flown only in OFFBOARD), PX4's SITL ports and default home,
+and PX4's custom_mode encoding (main mode << 16 | sub mode << 24).  ArduPilot's id would
+make GCSs expect ArduPilot's parameter set and mode numbers.  HEARTBEAT: SAFETY_ARMED
+while armed; system_status STANDBY disarmed, ACTIVE armed, CRITICAL on a tilt verdict,
+EMERGENCY when the plant is frozen (nan/singular).  STATUSTEXT tells every mode change,
+denial and failsafe (offboard loss, GCS link loss per NAV_DLL_ACT, battery levels);
+critical ones also go to the dashboard's event log.
+
+This PX4 behaviour applies where a bridge is attached (``--gcs``): ``wavehil up`` without
+one flies its setpoints as before (the demo), with one the GCS is the pilot.
 
 Received: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (table
-:data:`~wavehil.app.gcs.params.PARAMS`, all MAV_PARAM_TYPE_REAL32), COMMAND_LONG and COMMAND_INT
-(answered with COMMAND_ACK, see :meth:`GcsBridge._command`),
+:data:`~wavehil.app.gcs.params.PARAMS`: the ``WH_*`` tunables and PX4's names with PX4's types,
+INT32 byte-wise), COMMAND_LONG and COMMAND_INT
+(answered with COMMAND_ACK, see :meth:`GcsBridge._command`; every refusal is counted in
+``command_rejections``), PING (a request is answered to its sender),
 SET_POSITION_TARGET_LOCAL_NED (position + yaw only, validated with the same
 :class:`~wavehil.groundstation.setpoint.SetpointLimits` as the dashboard, the ground
-station validates again), MISSION_REQUEST_LIST (``MISSION_COUNT 0``: no mission
-support, but GCSs stop waiting), FILE_TRANSFER_PROTOCOL (answered with a NAK so
+station validates again), MISSION_* (to the mission module's ``MissionProtocol`` when it
+is installed; without it MISSION_REQUEST_LIST gets ``MISSION_COUNT 0`` so GCSs stop
+waiting), FILE_TRANSFER_PROTOCOL (answered with a NAK so
 MAVProxy falls back to PARAM_REQUEST_LIST at once instead of after a 10 s FTP
 timeout), HEARTBEAT (GCS presence).  Everything else is counted in
 ``ignored``; undecodable input (garbage, other dialects' messages, signed or
@@ -406,9 +421,8 @@ class GcsBridge:
         try:
             with self._lock:
                 self._drain_zenoh(now)
-                self._cycle(now)  # commands act on the latest telemetry
+                self._cycle(now)  # before the commands: they act on the latest telemetry (and re-run it)
                 self._drain_udp(now)
-                self._cycle(now)
                 if self.missions is not None:
                     for msg in self.missions.poll(now):
                         self._send_msg(msg, to=self._mission_peer)
@@ -996,9 +1010,9 @@ class GcsBridge:
         fresh = self.position is not None and self.fresh(now)
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             force = params[1] == FORCE_DISARM
-            if params[0] == 1:
-                return fl.arm(now, fresh, force=force), []
-            return fl.disarm(now, force=force), []
+            result = fl.arm(now, fresh, force=force) if params[0] == 1 else fl.disarm(now, force=force)
+            self._cycle(now)  # armed in OFFBOARD / MISSION: the target goes out at once
+            return result, []
         if command in (
             mav.MAV_CMD_NAV_TAKEOFF,
             mav.MAV_CMD_NAV_LAND,
@@ -1209,6 +1223,26 @@ class GcsBridge:
             "texts_suppressed": self.texts_suppressed,
             "internal_errors": self.internal_errors,
             "params": {p.name: self.values[i] for i, p in enumerate(PARAMS)},
+            "armed": self.flight.armed,
+            "flight_mode": self.flight.mode,
+            "landed": self.flight.landed,
+            "command_rejections": dict(self.command_rejections),
+            "flight_rejections": dict(self.flight.rejections),
+            "offboard_setpoints": self.offboard_setpoints,
+            "pings": self.pings,
+            "gcs_addresses": [list(a) for a in self.remotes],
+            "battery": {
+                "remaining": round(self.battery.remaining, 4),
+                "consumed_mah": round(self.battery.consumed_mah, 2),
+                "voltage_v": round(self.battery.voltage, 3),
+            },
+            "missions": None
+            if self.missions is None
+            else {
+                "items": len(self.missions.items),
+                "generation": self.missions.generation,
+                "rejected": self.missions.rejected,
+            },
         }
 
     @property
