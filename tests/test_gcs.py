@@ -252,13 +252,15 @@ def test_streams_identity_and_global_position(rig):
     assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 1 for m in got)
     hb = of_type(got, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4)
-    # as PX4 boots: disarmed, in hold (AUTO.LOITER), standby
-    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert hb.custom_mode == PX4_MODES["LOITER"] and hb.system_status == mav.MAV_STATE_STANDBY
+    # attached to a vehicle already 3 m up: armed, in hold (AUTO.LOITER) where it is, active
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert hb.custom_mode == PX4_MODES["LOITER"] and hb.system_status == mav.MAV_STATE_ACTIVE
     ext = of_type(got, "EXTENDED_SYS_STATE")[0]
-    assert ext.vtol_state == mav.MAV_VTOL_STATE_MC and ext.landed_state == mav.MAV_LANDED_STATE_IN_AIR  # 3 m up
+    assert ext.vtol_state == mav.MAV_VTOL_STATE_MC and ext.landed_state == mav.MAV_LANDED_STATE_IN_AIR
+    assert [(m.x, m.y, m.z) for m in rig.node.published(rig.node.keys.setpoint)] == [(1.0, 2.0, -3.0)]  # held there
     bat = of_type(got, "BATTERY_STATUS")[0]
-    assert bat.battery_remaining == 100 and bat.voltages[0] > 4000 and bat.voltages[3] == 65535  # 3 cells
+    # full, 3 cells, 4.05 V each less the sag of the hover current (6.3 A x 15 mOhm)
+    assert bat.battery_remaining == 100 and 3900 < bat.voltages[0] < 4050 and bat.voltages[3] == 65535
     st = of_type(got, "SYS_STATUS")[0]
     assert st.onboard_control_sensors_health == st.onboard_control_sensors_present == st.onboard_control_sensors_enabled
     assert st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE  # no false "fence breach" in MAVProxy

@@ -71,6 +71,13 @@ def test_starts_disarmed_landed_and_holds_on_the_ground():
     assert fm.target == (0.0, 0.0, 0.0, 0.0) and not fm.armed
 
 
+def test_attached_to_a_flying_vehicle_it_holds_there():
+    fm = machine()
+    fm.update(Telemetry(3.0, -2.0, -4.0, yaw=0.5), 0.0)
+    assert fm.armed and not fm.landed and fm.mode == "LOITER" and fm.target == (3.0, -2.0, -4.0, 0.5)
+    assert fm.landed_state == mav.MAV_LANDED_STATE_IN_AIR and "already in air" in texts(fm)
+
+
 def test_arm_is_refused_without_fresh_telemetry():
     fm = machine()
     fly(fm, 0.0)

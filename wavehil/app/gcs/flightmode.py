@@ -9,7 +9,8 @@ commands with the time ``now`` and submits :attr:`FlightModes.target` through it
 
 What it does, as PX4 does it
     * starts disarmed and landed; while disarmed the target is the landed position on the ground
-      (D = 0), so the loop holds the vehicle there;
+      (D = 0), so the loop holds the vehicle there (attached to a vehicle that is already in air,
+      it starts armed, holding where the vehicle is);
     * arm (refused while the vehicle's telemetry is not fresh), disarm only when landed unless
       forced (param2 = 21196), auto-disarm ``COM_DISARM_LAND`` s after landing and
       ``COM_DISARM_PRFLT`` s after an arm without takeoff;
@@ -397,6 +398,14 @@ class FlightModes:
     # ------------------------------------------------------------------ the cycle
     def update(self, telemetry: Telemetry | None, now: float, gcs_last: float | None = None) -> None:
         """One cycle: land detection, legs, failsafes, auto-disarm, the mission runner."""
+        if telemetry is not None and self.telemetry is None and telemetry.altitude > AIRBORNE_ALT_M:
+            # attached to a vehicle that is already flying (a bridge started against a running loop):
+            # it is armed and in air; hold where it is rather than pull it down to home
+            self.telemetry = telemetry
+            self.armed, self._took_off, self._armed_t = True, True, now
+            self.detector.landed = False
+            self.target = (telemetry.n, telemetry.e, telemetry.d, telemetry.yaw)
+            self._say("Vehicle already in air: armed, holding", mav.MAV_SEVERITY_WARNING)
         if telemetry is not None:
             self.telemetry = telemetry
             was_landed = self.landed
