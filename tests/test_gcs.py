@@ -751,6 +751,28 @@ def test_int32_params_and_live_px4_params(rig):
     assert any("offboard setpoints lost" in t for t in failsafe)  # critical: also in the dashboard's log
 
 
+def test_disarmed_it_stays_on_the_ground_whatever_else_sends(rig):
+    b, sp_key = rig.bridge, rig.node.keys.setpoint
+    rig.telemetry()
+    rig.ground()
+    b.poll()
+    assert [(m.x, m.y, m.z) for m in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)]
+    rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))  # e.g. the dashboard: while disarmed the hold is sent again
+    for _ in range(3):
+        rig.clock.t += 1.0
+        rig.telemetry()
+        rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))
+        b.poll()
+    assert [(m.x, m.y, m.z) for m in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)] * 2
+    b.flight.arm(rig.clock.t, fresh=True)  # armed, another source's setpoint is let be
+    for _ in range(3):
+        rig.clock.t += 1.0
+        rig.telemetry()
+        rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))
+        b.poll()
+    assert len(rig.node.published(sp_key)) == 2
+
+
 def test_several_ground_stations():
     node = FakeNode()
     clock = Clock()

@@ -984,13 +984,16 @@ class GcsBridge:
         self._drive(now)
 
     def _drive(self, now: float) -> None:
-        """Submit the flight modes' target when it changed, or again when the ground holds another one."""
+        """Submit the flight modes' target when it changed; while disarmed also whenever the ground holds
+        another one for 2 s (a disarmed vehicle stays on the ground whatever else sends setpoints; armed,
+        a dashboard setpoint is let be)."""
         if not self.fresh(now):
             return
         target = self.flight.target
         reported = self.reported_setpoint()
         differs = reported is not None and max(abs(x - y) for x, y in zip(reported, target)) > 1e-3
-        if self.target is None or tuple(target) != tuple(self.target) or (differs and now - self.target_t >= 2.0):
+        stray = differs and not self.flight.armed and now - self.target_t >= 2.0
+        if self.target is None or tuple(target) != tuple(self.target) or stray:
             why = self.submit_setpoint(target, now, force=True)
             if why is not None:
                 self._statustext(mav.MAV_SEVERITY_WARNING, f"target refused by the limits: {why}", now)
