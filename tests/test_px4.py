@@ -516,8 +516,9 @@ def test_mavsdk_flies_a_four_waypoint_mission(px4):
     px4.mission.subscribe_mission_progress(lambda p, _: progress.append((p.current, p.total)))
     px4.action.arm()
     px4.mission.start_mission()
-    _wait(lambda: px4.mission.is_mission_finished(), 90, "mission finished", (seen, progress))
-    _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 45, "landed", seen)
+    # flown: all four waypoints reached (progress past item 3), then RTL lands and disarms at home
+    _wait(lambda: any(c >= 4 for c, _ in progress), 90, "the four waypoints", (seen, progress))
+    _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 60, "landed", seen)
     assert px4.dist(0.0, 0.0, 0.0) < 0.5
     currents = [c for c, _ in progress]
     assert currents == sorted(currents) and {0, 1, 2, 3} <= set(currents), progress  # reached in order

@@ -333,6 +333,7 @@ class GcsBridge:
         self.offboard_setpoints = 0
         self._reply_to = None  # the sender of the message being handled
         self._mission_peer = None  # the GCS of the mission transfer in progress
+        self.mission_seq = 0  # MISSION_CURRENT.seq: the item flown (or last flown)
         # streams
         self.intervals = dict(DEFAULT_STREAMS)
         self._next_due = {mid: 0.0 for mid in self.intervals}
@@ -637,10 +638,8 @@ class GcsBridge:
         if mid == mav.MAVLINK_MSG_ID_MISSION_CURRENT:
             if self.missions is None:
                 return None
-            runner = self.flight.runner
-            current = int(getattr(runner, "current", 0)) if runner is not None else 0
             total = len(self.missions.items)
-            return m.mission_current_encode(min(current, _UINT16_MAX), total=min(total, _UINT16_MAX))
+            return m.mission_current_encode(min(self.mission_seq, _UINT16_MAX), total=min(total, _UINT16_MAX))
         if mid == mav.MAVLINK_MSG_ID_ATTITUDE:
             a = self.attitude
             if a is None:
@@ -981,6 +980,8 @@ class GcsBridge:
         for msg in self.flight.outbox:
             self._send_msg(msg)
         self.flight.outbox.clear()
+        if self.flight.runner is not None:  # kept after the mission ends (RTL, landing): PX4 reports the last item
+            self.mission_seq = int(getattr(self.flight.runner, "current", 0))
         self._drive(now)
 
     def _drive(self, now: float) -> None:
@@ -1158,8 +1159,10 @@ class GcsBridge:
             generation = self.missions.generation
             for reply in self.missions.handle(msg, now):
                 self._reply(reply)
-            if self.missions.generation != generation and self.flight.mode == "MISSION":
-                self.flight.hold(now)  # the mission flown was replaced: hold, as PX4 does on a new upload
+            if self.missions.generation != generation:
+                self.mission_seq = 0
+                if self.flight.mode == "MISSION":
+                    self.flight.hold(now)  # the mission flown was replaced: hold, as PX4 does on a new upload
         elif kind == "MISSION_REQUEST_LIST":
             self._reply(m.mission_count_encode(src, srccomp, 0, msg.mission_type))
         elif kind in ("MISSION_COUNT", "MISSION_CLEAR_ALL"):
