@@ -422,6 +422,8 @@ def px4(tmp_path_factory):
         rig.telem.subscribe_armed(keep("armed"))
         rig.telem.subscribe_flight_mode(keep("mode", "modes"))
         rig.telem.subscribe_battery(keep("battery"))
+        rig.texts = []
+        rig.telem.subscribe_status_text(lambda st, _: rig.texts.append(st.text))
 
         def dist(n, e, d):
             p = rig.tel.get("pos")
@@ -457,6 +459,9 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
     param.set_param_int("NAV_DLL_ACT", 0)
     action.set_return_to_launch_altitude(3.0)  # RTL_RETURN_ALT
     assert param.get_param_float("RTL_RETURN_ALT") == pytest.approx(3.0)
+    # a speed limit reaches the ground's reference shaper live (it says so on the event log)
+    param.set_param_float("MPC_XY_VEL_MAX", 1.2)
+    _wait(lambda: any("shaper 1.2 m/s horizontal" in t for t in px4.texts), 10, "the ground's shaper", px4.texts)
     bat = _wait(lambda: tel.get("battery"), 10, "battery", seen)
     assert 90.0 < bat.remaining_percent <= 100.0 and 3 * 3.5 < bat.voltage_v < 3 * 4.05 + 0.01
     # disarmed: takeoff is refused (and says so), nothing moves
