@@ -502,7 +502,6 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
 @pytest.mark.system
 def test_mavsdk_flies_a_four_waypoint_mission(px4):
     """Upload 4 waypoints (+ RTL), fly them in order, download them back; landed and disarmed at home."""
-    pytest.importorskip("wavehil.app.gcs.mission", reason="the mission module (issue #15 part 3) is not merged yet")
     from mavsdk.plugins.mission import MissionItem, MissionPlan
     from mavsdk.plugins.telemetry import LandedState
 
@@ -526,7 +525,11 @@ def test_mavsdk_flies_a_four_waypoint_mission(px4):
     _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 60, "landed", seen)
     assert px4.dist(0.0, 0.0, 0.0) < 0.5
     currents = [c for c, _ in progress]
-    assert currents == sorted(currents) and {0, 1, 2, 3} <= set(currents), progress  # reached in order
+    # reached in order: each item first shows after the one before (once the RTL takes over MAVSDK's own
+    # mapping of MAVLink sequence numbers to its items may show 3 and 4 alternately, as against PX4)
+    assert {0, 1, 2, 3, 4} <= set(currents), progress
+    firsts = [currents.index(k) for k in range(5)]
+    assert firsts == sorted(firsts), progress
     back = px4.mission.download_mission()
     got = [
         (round(i.latitude_deg, 6), round(i.longitude_deg, 6), round(i.relative_altitude_m, 2))

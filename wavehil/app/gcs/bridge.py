@@ -980,8 +980,9 @@ class GcsBridge:
         for msg in self.flight.outbox:
             self._send_msg(msg)
         self.flight.outbox.clear()
-        if self.flight.runner is not None:  # kept after the mission ends (RTL, landing): PX4 reports the last item
-            self.mission_seq = int(getattr(self.flight.runner, "current", 0))
+        if self.flight.mission_current is not None:  # kept after the mission ends (RTL, landing), as PX4 reports
+            self.mission_seq = self.flight.mission_current
+            self.flight.mission_current = None
         self._drive(now)
 
     def _drive(self, now: float) -> None:
@@ -1045,7 +1046,8 @@ class GcsBridge:
                     return mav.MAV_RESULT_UNSUPPORTED, []
                 main = int(params[1]) if math.isfinite(params[1]) else -1
                 sub = int(params[2]) if math.isfinite(params[2]) else 0
-                result = fl.set_mode(main, sub, now)
+                first = int(getattr(self.missions, "current_seq", 0)) if self.missions is not None else 0
+                result = fl.set_mode(main, sub, now, first_seq=first)  # AUTO.MISSION resumes at the current item
             self._cycle(now)  # the new target at once, the texts before the ACK's followers
             return result, []
         if command == mav.MAV_CMD_REQUEST_MESSAGE:
@@ -1157,8 +1159,13 @@ class GcsBridge:
         elif kind.startswith("MISSION_") and self.missions is not None:
             self._mission_peer = self._reply_to
             generation = self.missions.generation
+            requests = getattr(self.missions, "current_requests", 0)
             for reply in self.missions.handle(msg, now):
                 self._reply(reply)
+            if getattr(self.missions, "current_requests", 0) != requests:  # MISSION_SET_CURRENT
+                self.mission_seq = int(self.missions.current_seq)
+                if self.flight.mode == "MISSION" and self.flight.runner is not None:
+                    self.flight.runner.start(self.mission_seq, now)
             if self.missions.generation != generation:
                 self.mission_seq = 0
                 if self.flight.mode == "MISSION":

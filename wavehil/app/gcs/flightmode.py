@@ -193,6 +193,7 @@ class FlightModes:
         self.runner: Any = None
         self.mission_landing = False
         self.speed_m_s: float | None = None  # DO_CHANGE_SPEED of the mission in effect
+        self.mission_current: int | None = None  # the runner's item after its last step (taken by the owner)
         self._offboard: tuple[float, float, float, float] | None = None
         self._offboard_t = -math.inf
         self._armed_t = -math.inf
@@ -490,6 +491,7 @@ class FlightModes:
 
     def _mission_step(self, t: Telemetry, now: float) -> None:
         step = self.runner.step((t.n, t.e, t.d), t.yaw, now)
+        self.mission_current = int(getattr(self.runner, "current", 0))  # before an RTL item drops the runner
         self.outbox.extend(step.messages)
         self.speed_m_s = step.speed_m_s
         if step.target is not None:
