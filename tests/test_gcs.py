@@ -1003,12 +1003,12 @@ class LineReader:
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory):
-    """A running `wavehil up` (40 s budget; stopped by SIGINT when the tests are done) and a tester node."""
+    """A running `wavehil up` (120 s budget; stopped by SIGINT when the tests are done) and a tester node."""
     base = free_base_port()
     log_path = tmp_path_factory.mktemp("up") / "up.log"
     log = open(log_path, "w")
     up = subprocess.Popen(
-        [PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "40", "--base-port", str(base)],
+        [PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "120", "--base-port", str(base)],
         cwd=ROOT,
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -1173,3 +1173,100 @@ def test_gcs_setpoint_moves_the_vehicle(system):
     finally:
         bridge.close()
         conn.close()
+
+
+@pytest.mark.system
+def test_mavproxy_wp_load_flies_a_qgc_wpl_file(system, tmp_path):
+    """MAVProxy loads a QGC WPL 110 file (item 0 = home) with ``wp load``, switches to MISSION and arms:
+    the items are reached in order, the RTL item brings it home, it lands and disarms."""
+    port = free_udp_port()
+    lat0, lon0, alt0 = DEFAULT_HOME
+    rows = [(0, 1, 0, 16, lat0, lon0, alt0), (1, 0, 3, 22, 0.0, 0.0, 2.0)]  # home (AMSL); takeoff to 2 m
+    for seq, (n, e) in enumerate(((2.0, 0.0), (2.0, 2.0)), start=2):
+        lat, lon, _ = ned_to_geodetic(n, e, 0.0, DEFAULT_HOME)
+        rows.append((seq, 0, 3, 16, lat, lon, 2.5))  # NAV_WAYPOINT, relative altitude
+    rows.append((4, 0, 3, 20, 0.0, 0.0, 0.0))  # NAV_RETURN_TO_LAUNCH
+    plan = tmp_path / "square.waypoints"
+    plan.write_text(
+        "QGC WPL 110\n"
+        + "".join(
+            f"{seq}\t{cur}\t{frame}\t{cmd}\t0\t0.5\t0\t0\t{lat:.8f}\t{lon:.8f}\t{alt:.3f}\t1\n"
+            for seq, cur, frame, cmd, lat, lon, alt in rows
+        )
+    )
+    bridge = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "wavehil.app.gcs",
+            "--gcs",
+            f"udp:127.0.0.1:{port}",
+            "--base-port",
+            str(system.base),
+            "--duration",
+            "90",
+        ],  # fmt: skip
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    mp = subprocess.Popen(
+        [PY, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state", "--mav20"],
+        cwd=str(tmp_path),
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    out = LineReader(mp.stdout)
+    pids = [bridge.pid, mp.pid]
+
+    def say(command):
+        mp.stdin.write(command + "\n")
+        mp.stdin.flush()
+
+    def seen(*needles):
+        return lambda lines: all(any(n in ln for ln in lines) for n in needles)
+
+    try:
+        assert out.wait_for(seen("online system 1"), 30), out.text()[-3000:]
+        if out.wait_for(seen("already in air"), 3):  # after the other tests the vehicle flies: land it first
+            say("long NAV_LAND")
+            assert out.wait_for(seen("Disarmed after landing"), 40), out.text()[-3000:]
+        landings = sum("Disarmed after landing" in ln for ln in out.lines)
+        say("param set RTL_RETURN_ALT 3")  # return at 3 m, not the default 10 m (CI's time)
+        for _ in range(8):  # MAVProxy sends the set from its idle loop and prints a value only when fetched
+            say("param fetch RTL_RETURN_ALT")
+            if out.wait_for(seen("RTL_RETURN_ALT = 3.0"), 2):
+                break
+        assert out.wait_for(seen("RTL_RETURN_ALT = 3.0"), 0.1), out.text()[-3000:]
+        say(f"wp load {plan}")
+        assert out.wait_for(seen("Sent all 5 waypoints"), 30), out.text()[-3000:]
+        # AUTO.MISSION by DO_SET_MODE (MAVProxy 1.8.75's own `mode MISSION` fails for PX4 in pymavlink's
+        # set_mode: "required argument is not a float"), then arm: the mission starts
+        say("long DO_SET_MODE 1 4 4")
+        assert out.wait_for(seen("Mode MISSION"), 15), out.text()[-3000:]
+        say("arm throttle")
+        # MAVProxy announces each new MISSION_CURRENT ("waypoint N"); RTL lands and disarms (PX4's STATUSTEXTs)
+        ok = out.wait_for(
+            lambda lines: (
+                seen("waypoint 2", "waypoint 3", "waypoint 4", "RTL: landing at home")(lines)
+                and sum("Disarmed after landing" in ln for ln in lines) > landings
+            ),
+            90,
+        )
+        assert ok, out.text()[-3000:]
+        order = [int(ln.split("waypoint ")[1].split()[0]) for ln in out.lines if ln.strip().startswith("waypoint ")]
+        assert [order.index(k) for k in (2, 3, 4)] == sorted(order.index(k) for k in (2, 3, 4)), order
+        print(f"MAVProxy saw MISSION_CURRENT {order}; texts: {[ln for ln in out.lines if 'AP:' in ln][-6:]}")
+        say("wp list")  # downloaded back: the same five items
+        assert out.wait_for(seen("Requesting 5 waypoints"), 15), out.text()[-3000:]
+    finally:
+        stop(mp)
+        code = stop(bridge)
+    assert not alive_pids(pids), "MAVProxy or the bridge is still running"
+    assert code == 0, bridge.stderr.read()[-2000:]

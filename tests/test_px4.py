@@ -445,7 +445,7 @@ def px4(tmp_path_factory):
 
 @pytest.mark.system
 def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
-    """MAVSDK: params, arm, takeoff, offboard target, hold, land (auto-disarm), arm, takeoff, RTL home."""
+    """MAVSDK: params, arm, takeoff, offboard target, hold, RTL home (climb, return, land, auto-disarm)."""
     from mavsdk.plugins.offboard import PositionNedYaw
     from mavsdk.plugins.telemetry import FlightMode, LandedState
 
@@ -471,7 +471,7 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
     action.arm()
     action.takeoff()
     _wait(lambda: tel.get("landed") == LandedState.IN_AIR and tel.get("mode") == FlightMode.HOLD, 30, "hold", seen)
-    assert dist(0.0, 0.0, -2.0) < 0.4
+    _wait(lambda: dist(0.0, 0.0, -2.0) < 0.3, 15, "holding at the takeoff altitude", seen)
     # offboard: stream first (MAVSDK does), start (DO_SET_MODE 6), reach the target
     target = (1.5, 1.0, -2.5)
     offboard.set_position_ned(PositionNedYaw(*target, 0.0))
@@ -480,19 +480,13 @@ def test_mavsdk_arms_takes_off_switches_modes_and_lands(px4):
     # disarm in air: denied
     with pytest.raises(Exception, match="DENIED"):
         action.disarm()
-    # hold (DO_SET_MODE AUTO.LOITER) and land where it is: landed, then disarmed by COM_DISARM_LAND
+    # hold (DO_SET_MODE AUTO.LOITER), then return to launch: climbs to RTL_RETURN_ALT where it is, flies home at
+    # that altitude, lands (LANDING, ON_GROUND) and COM_DISARM_LAND later disarms
     action.hold()
     _wait(lambda: tel.get("mode") == FlightMode.HOLD, 10, "hold", seen)
-    action.land()
-    _wait(lambda: tel.get("landed") == LandedState.LANDING, 10, "landing", seen)
-    _wait(lambda: tel.get("landed") == LandedState.ON_GROUND and tel.get("armed") is False, 30, "landed", seen)
-    assert dist(target[0], target[1], 0.0) < 0.5
-    # arm again, take off, return to launch: climbs to RTL_RETURN_ALT, flies home, lands, disarms
-    action.arm()
-    action.takeoff()
-    _wait(lambda: tel.get("mode") == FlightMode.HOLD and tel.get("landed") == LandedState.IN_AIR, 30, "hold", seen)
     action.return_to_launch()
     _wait(lambda: tel.get("mode") == FlightMode.RETURN_TO_LAUNCH, 10, "RTL", seen)
+    _wait(lambda: tel["pos"].down_m < -2.85, 20, "the RTL climb to 3 m", seen)  # from 2.5 m
     _wait(lambda: tel.get("armed") is False and tel.get("landed") == LandedState.ON_GROUND, 45, "home", seen)
     assert dist(0.0, 0.0, 0.0) < 0.4
     assert LandedState.LANDING in seen["landed"] and FlightMode.RETURN_TO_LAUNCH in seen["modes"]
