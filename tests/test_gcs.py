@@ -856,7 +856,8 @@ class _FakeRunner:
         msgs = [mav.MAVLink_mission_current_message(self.current, 2, 0, 0)]
         if self.current >= len(legs):
             return SimpleNamespace(target=None, action="land", speed_m_s=None, messages=msgs)
-        return SimpleNamespace(target=legs[self.current], action="fly", speed_m_s=None, messages=msgs)
+        speed = 0.8 if self.current == 1 else None  # a DO_CHANGE_SPEED on the second leg
+        return SimpleNamespace(target=legs[self.current], action="fly", speed_m_s=speed, messages=msgs)
 
 
 def test_missions_are_routed_and_flown_through_the_contract(monkeypatch):
@@ -905,6 +906,9 @@ def test_missions_are_routed_and_flown_through_the_contract(monkeypatch):
         targets = [(m.x, m.y, m.z) for m in node.published(sp_key)]
         assert targets == [(0.0, 0.0, 0.0), (2.0, 0.0, -3.0), (2.0, 2.0, -3.0), (2.0, 2.0, 0.0)]
         assert b.flight.landed_state == mav.MAV_LANDED_STATE_LANDING
+        # the DO_CHANGE_SPEED went to the ground's shaper for its leg, then MPC_XY_VEL_MAX again
+        speeds = [(m.param_id, round(m.param_value, 6)) for m in node.published(node.keys.mode)]
+        assert speeds == [("SHAPE_SPEED_H", 0.8), ("SHAPE_SPEED_H", 1.5)], speeds
         currents = [m.seq for m in of_type(client.pump(0.2), "MISSION_CURRENT")]
         assert currents[:3] == [0, 1, 2], currents
     finally:

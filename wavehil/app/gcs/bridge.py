@@ -334,6 +334,7 @@ class GcsBridge:
         self._reply_to = None  # the sender of the message being handled
         self._mission_peer = None  # the GCS of the mission transfer in progress
         self.mission_seq = 0  # MISSION_CURRENT.seq: the item flown (or last flown)
+        self._speed_h_sent = self.param("MPC_XY_VEL_MAX")  # the shaper's horizontal limit as last sent (or started)
         # streams
         self.intervals = dict(DEFAULT_STREAMS)
         self._next_due = {mid: 0.0 for mid in self.intervals}
@@ -779,10 +780,24 @@ class GcsBridge:
                 self.values[idx] = value
                 self._send_msg(self.param_value(idx))
 
-    def _send_shaper_speed(self, name: str, now: float) -> None:
+    def _mission_speed(self, now: float) -> None:
+        """A mission's DO_CHANGE_SPEED is the shaper's horizontal limit while AUTO.MISSION flies (at most where the
+        command filters saturate); MPC_XY_VEL_MAX again once the mission ends or is left."""
+        speed = self.flight.speed_m_s if self.flight.mode == "MISSION" and self.flight.armed else None
+        cap = _COMMAND_FILTER_SPEED["MPC_XY_VEL_MAX"]
+        wanted = self.param("MPC_XY_VEL_MAX") if speed is None or not speed > 0 else min(float(speed), cap)
+        if _f32(wanted) == _f32(self._speed_h_sent):
+            return
+        if speed is not None and speed > cap:
+            self._statustext(mav.MAV_SEVERITY_WARNING, f"mission speed {speed:g} m/s limited to {cap:g} m/s", now)
+        self._send_shaper_speed("MPC_XY_VEL_MAX", now, value=wanted)
+
+    def _send_shaper_speed(self, name: str, now: float, value: float | None = None) -> None:
         """MPC_XY_VEL_MAX / MPC_Z_VEL_MAX_* to the ground's reference shaper (a PARAM_SET on the mode key)."""
         if name == "MPC_XY_VEL_MAX":
-            ground_name, value = "SHAPE_SPEED_H", self.param("MPC_XY_VEL_MAX")
+            ground_name = "SHAPE_SPEED_H"
+            value = self.param("MPC_XY_VEL_MAX") if value is None else value
+            self._speed_h_sent = value
         else:  # the shaper has one vertical limit: the lower of ascent and descent
             ground_name, value = "SHAPE_SPEED_V", min(self.param("MPC_Z_VEL_MAX_UP"), self.param("MPC_Z_VEL_MAX_DN"))
         frame = self.zep.build(
@@ -980,6 +995,7 @@ class GcsBridge:
         for msg in self.flight.outbox:
             self._send_msg(msg)
         self.flight.outbox.clear()
+        self._mission_speed(now)
         if self.flight.mission_current is not None:  # kept after the mission ends (RTL, landing), as PX4 reports
             self.mission_seq = self.flight.mission_current
             self.flight.mission_current = None
