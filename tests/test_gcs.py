@@ -246,12 +246,21 @@ def test_streams_identity_and_global_position(rig):
         "GPS_RAW_INT",
         "HOME_POSITION",
         "POSITION_TARGET_LOCAL_NED",
+        "EXTENDED_SYS_STATE",
+        "BATTERY_STATUS",
     } <= kinds
     assert all(m.get_srcSystem() == 1 and m.get_srcComponent() == 1 for m in got)
     hb = of_type(got, "HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4)
+    # attached to a vehicle already 3 m up: armed, in hold (AUTO.LOITER) where it is, active
     assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert hb.custom_mode == PX4_MODES["OFFBOARD"] and hb.system_status == mav.MAV_STATE_ACTIVE
+    assert hb.custom_mode == PX4_MODES["LOITER"] and hb.system_status == mav.MAV_STATE_ACTIVE
+    ext = of_type(got, "EXTENDED_SYS_STATE")[0]
+    assert ext.vtol_state == mav.MAV_VTOL_STATE_MC and ext.landed_state == mav.MAV_LANDED_STATE_IN_AIR
+    assert [(m.x, m.y, m.z) for m in rig.node.published(rig.node.keys.setpoint)] == [(1.0, 2.0, -3.0)]  # held there
+    bat = of_type(got, "BATTERY_STATUS")[0]
+    # full, 3 cells, 4.05 V each less the sag of the hover current (6.3 A x 15 mOhm)
+    assert bat.battery_remaining == 100 and 3900 < bat.voltages[0] < 4050 and bat.voltages[3] == 65535
     st = of_type(got, "SYS_STATUS")[0]
     assert st.onboard_control_sensors_health == st.onboard_control_sensors_present == st.onboard_control_sensors_enabled
     assert st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_GEOFENCE  # no false "fence breach" in MAVProxy
@@ -305,10 +314,15 @@ def test_param_list_and_read(rig):
     assert len(values) == len(PARAMS)
     assert sorted(v.param_index for v in values) == list(range(len(PARAMS)))
     assert {v.param_count for v in values} == {len(PARAMS)}
-    assert all(v.param_type == mav.MAV_PARAM_TYPE_REAL32 for v in values)
     by_index = {v.param_index: v for v in values}
     for i, p in enumerate(PARAMS):
         assert by_index[i].param_id == p.name and len(p.name) <= 16
+        assert by_index[i].param_type == p.ptype  # PX4's types: WH_* REAL32, NAV_DLL_ACT … INT32
+    assert by_index[PARAMS.index(next(p for p in PARAMS if p.name == "MIS_TAKEOFF_ALT"))].param_value == 2.5
+    # an INT32 goes byte-wise in the float field (3 cells = the float whose bits are 0x00000003)
+    cells = by_index[PARAMS.index(next(p for p in PARAMS if p.name == "BAT1_N_CELLS"))]
+    assert cells.param_type == mav.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", cells.param_value))[0] == 3
     assert by_index[PARAMS.index(next(p for p in PARAMS if p.name == "WH_FENCE_M"))].param_value == 50.0
     ep = rig.client.ep
     got = rig.exchange(
@@ -401,9 +415,19 @@ def test_command_long(rig):
         wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
     )
     assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    rig.telemetry(n=1.0, e=-1.0, d=-0.5)
-    rig.ground(setpoint=(1.0, -1.0, -0.5, 0.25))
-    # takeoff: relative altitude (MAVProxy style), NaN yaw keeps the current one
+    rig.telemetry(n=1.0, e=-1.0, d=-0.3, yaw=0.25)
+    rig.ground(setpoint=(1.0, -1.0, -0.3, 0.25))
+    # disarmed (as PX4 boots): no takeoff
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
+        wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
+    )
+    assert _ack(got, mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_DENIED
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    )
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED and b.armed
+    # takeoff: relative altitude (MAVProxy style), NaN yaw keeps the vehicle's heading
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, 5.0),
         wait_for=has_ack(mav.MAV_CMD_NAV_TAKEOFF),
@@ -438,13 +462,17 @@ def test_command_long(rig):
     assert _ack(got, mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
     assert (sp.x, sp.y, sp.z) == (2.0, 3.0, 0.0) and b.custom_mode == PX4_MODES["LAND"]
-    # return to launch: home N, E at the current altitude
+    # return to launch: climb to RTL_RETURN_ALT (10 m) where it is, then home at that altitude
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH), wait_for=has_ack(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)
     )
     assert _ack(got, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mav.MAV_RESULT_ACCEPTED
     sp = rig.node.published(sp_key)[-1]
-    assert (sp.x, sp.y, sp.z) == (0.0, 0.0, -4.0) and b.custom_mode == PX4_MODES["RTL"]
+    assert (sp.x, sp.y, sp.z) == (2.0, 3.0, -10.0) and b.custom_mode == PX4_MODES["RTL"]
+    rig.telemetry(n=2.0, e=3.0, d=-9.9)
+    b.poll()
+    sp = rig.node.published(sp_key)[-1]
+    assert (sp.x, sp.y, sp.z) == (0.0, 0.0, -10.0) and b.custom_mode == PX4_MODES["RTL"]
     # the heartbeat shows the mode
     rig.clock.t += 1.0
     b.poll()
@@ -487,13 +515,18 @@ def test_command_long(rig):
         wait_for=has_ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL),
     )
     assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_DENIED
-    # arm is a no-op (armed while the loop runs), disarm is refused; anything else is unsupported
+    # arm again: accepted (already armed); disarm in air: denied as PX4 does; anything else is unsupported
     got = rig.exchange(
         _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
     )
     assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED
+    got = rig.exchange(
+        _command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0), wait_for=has_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    )
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_DENIED and b.armed
     got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_SERVO, 1, 1500), wait_for=has_ack(mav.MAV_CMD_DO_SET_SERVO))
     assert _ack(got, mav.MAV_CMD_DO_SET_SERVO) == mav.MAV_RESULT_UNSUPPORTED
+    assert b.command_rejections["MAV_CMD_DO_SET_SERVO"] == 1 and b.command_rejections["MAV_CMD_NAV_TAKEOFF"] >= 2
     # COMMAND_INT goes through the same handler (takeoff with a relative-altitude frame)
     rig.exchange(
         ep.mav.command_int_encode(
@@ -520,6 +553,13 @@ def test_setpoints_from_the_gcs(rig):
         ).pack(ep.mav)
 
     rig.exchange(target(1.5, -1.0, -2.0, 0.3))
+    # PX4's offboard contract: the stream comes first, then the mode switch and the arm
+    assert [(s.x, s.y, s.z) for s in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)]  # held on the ground
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["OFFBOARD"]
+    got = rig.exchange(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_COMPONENT_ARM_DISARM) == mav.MAV_RESULT_ACCEPTED
+    rig.node.pubs[sp_key].frames.pop(0)
     (sp,) = rig.node.published(sp_key)
     assert (sp.target_system, sp.coordinate_frame, sp.type_mask) == (1, mav.MAV_FRAME_LOCAL_NED, 2552)
     assert (sp.x, sp.y, sp.z, sp.yaw) == pytest.approx((1.5, -1.0, -2.0, 0.3))
@@ -594,7 +634,11 @@ def test_mission_and_ftp_are_answered_at_once(rig):
         ep.mav.mission_request_list_encode(1, 1, mav.MAV_MISSION_TYPE_FENCE).pack(ep.mav),
         wait_for=lambda g: len(of_type(g, "MISSION_COUNT")) >= 2,
     )
-    assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0), (0, 1)]
+    if rig.bridge.missions is None:  # without the mission module: "no mission" of every type
+        assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0), (0, 1)]
+    else:  # with it: no mission yet, and fences are not supported
+        assert [(m.count, m.mission_type) for m in of_type(got, "MISSION_COUNT")] == [(0, 0)]
+        assert [a.type for a in of_type(got, "MISSION_ACK")] == [mav.MAV_MISSION_UNSUPPORTED]
     req = list(struct.pack("<HBBBBBBI", 7, 0, 4, 0, 0, 0, 0, 0) + b"@PARAM/param.pck\x00")  # OpenFileRO
     req += [0] * (251 - len(req))
     got = rig.exchange(
@@ -604,6 +648,272 @@ def test_mission_and_ftp_are_answered_at_once(rig):
     (nak,) = of_type(got, "FILE_TRANSFER_PROTOCOL")
     seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(nak.payload))
     assert (seq, opcode, size, req_opcode, nak.target_system, nak.target_component) == (8, 129, 1, 4, 255, 190)
+
+
+def test_do_set_mode_ping_and_stream_intervals(rig):
+    ep, b = rig.client.ep, rig.bridge
+    rig.telemetry()
+    rig.ground()
+    ack = lambda cmd: lambda g: any(a.command == cmd for a in of_type(g, "COMMAND_ACK"))  # noqa: E731
+    # DO_SET_MODE with PX4's main / sub modes: hold is fine on the ground, stick modes are not emulated
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 4, 3), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["LOITER"]
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 1, 0), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_UNSUPPORTED
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 0, 4, 3), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_UNSUPPORTED  # no custom-mode flag
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6, 0), wait_for=ack(mav.MAV_CMD_DO_SET_MODE))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # offboard: no stream
+    assert "stream setpoints first" in "".join(t.text for t in of_type(got, "STATUSTEXT"))
+    got = rig.exchange(_command(ep, mav.MAV_CMD_MISSION_START), wait_for=ack(mav.MAV_CMD_MISSION_START))
+    assert _ack(got, mav.MAV_CMD_MISSION_START) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # no mission uploaded
+    assert b.command_rejections["MAV_CMD_DO_SET_MODE"] == 3
+    # PING: a request is answered to its sender with its time and sequence
+    got = rig.exchange(ep.mav.ping_encode(123456789, 42, 0, 0).pack(ep.mav), wait_for=lambda g: of_type(g, "PING"))
+    (pong,) = of_type(got, "PING")
+    assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (123456789, 42, 255, 190)
+    # SET_MESSAGE_INTERVAL for the new streams; GET reports it back
+    for mid in (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav.MAVLINK_MSG_ID_BATTERY_STATUS):
+        got = rig.exchange(
+            _command(ep, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 200000), wait_for=ack(mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+        )
+        assert _ack(got, mav.MAV_CMD_SET_MESSAGE_INTERVAL) == mav.MAV_RESULT_ACCEPTED
+        assert b.intervals[mid] == pytest.approx(0.2)
+    rig.client.pump(0.1)
+    t0 = rig.clock.t
+    got = []
+    for k in range(1, 101):  # 1 s of fake time: 5 of each at 5 Hz (±1: float rounding of due times)
+        rig.clock.t = t0 + k * 0.01
+        if k % 10 == 0:
+            rig.telemetry()
+        b.poll()
+        got += rig.client.pump(0.0)
+    got += rig.client.pump(0.2)
+    assert abs(len(of_type(got, "EXTENDED_SYS_STATE")) - 5) <= 1 and abs(len(of_type(got, "BATTERY_STATUS")) - 5) <= 1
+
+
+def test_int32_params_and_live_px4_params(rig):
+    ep, b = rig.client.ep, rig.bridge
+    rig.telemetry()
+    rig.ground()
+
+    def int_set(name, value):
+        raw = struct.unpack("<f", struct.pack("<i", value))[0]
+        return ep.build(
+            "PARAM_SET", target_system=1, target_component=1, param_id=name.encode(), param_value=raw,
+            param_type=mav.MAV_PARAM_TYPE_INT32,
+        )  # fmt: skip
+
+    got = rig.exchange(int_set("NAV_DLL_ACT", 2), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    (pv,) = of_type(got, "PARAM_VALUE")
+    assert pv.param_type == mav.MAV_PARAM_TYPE_INT32 and struct.unpack("<i", struct.pack("<f", pv.param_value))[0] == 2
+    assert b.param("NAV_DLL_ACT") == 2.0 and b.flight.config.datalink_action == 2  # live
+    got = rig.exchange(int_set("NAV_DLL_ACT", 5), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert b.param("NAV_DLL_ACT") == 2.0 and "NAV_DLL_ACT rejected" in of_type(got, "STATUSTEXT")[0].text
+    # MIS_TAKEOFF_ALT is the NaN-altitude takeoff; GF_MAX_HOR_DIST tightens the setpoint fence at once
+    rig.exchange(_param_set(ep, "MIS_TAKEOFF_ALT", 4.0), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    rig.exchange(_param_set(ep, "GF_MAX_HOR_DIST", 10.0), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    assert b.limits.geofence_m == 10.0
+    got = rig.exchange(_param_set(ep, "GF_MAX_HOR_DIST", 80.0), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert b.param("GF_MAX_HOR_DIST") == 10.0 and "above the loop's limit" in of_type(got, "STATUSTEXT")[0].text
+    rig.exchange(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    rig.exchange(
+        _command(ep, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), 0, 0, float("nan")),
+        wait_for=lambda g: of_type(g, "COMMAND_ACK"),
+    )
+    assert rig.node.published(rig.node.keys.setpoint)[-1].z == -4.0
+    # the speed limits go to the ground's shaper: a PARAM_SET on the mode key (the lower of UP/DN is vertical)
+    rig.exchange(_param_set(ep, "MPC_XY_VEL_MAX", 0.8), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    rig.exchange(_param_set(ep, "MPC_Z_VEL_MAX_DN", 0.6), wait_for=lambda g: of_type(g, "PARAM_VALUE"))
+    sent = [m for m in rig.node.published(rig.node.keys.mode) if m.get_type() == "PARAM_SET"]
+    assert [(m.param_id, round(m.param_value, 6), m.target_system) for m in sent] == [
+        ("SHAPE_SPEED_H", 0.8, 1),
+        ("SHAPE_SPEED_V", 0.6, 1),
+    ]
+    got = rig.exchange(_param_set(ep, "MPC_XY_VEL_MAX", 5.0), wait_for=lambda g: of_type(g, "STATUSTEXT"))
+    assert "command filters saturate" in "".join(t.text for t in of_type(got, "STATUSTEXT"))
+    assert b.param("MPC_XY_VEL_MAX") == pytest.approx(0.8)
+    # a failsafe is told: offboard stream lost
+    target = ep.mav.set_position_target_local_ned_encode(
+        0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 2552, 1.0, 0.0, -4.0, 0, 0, 0, 0, 0, 0, 0.0, 0
+    ).pack(ep.mav)
+    rig.exchange(target)
+    got = rig.exchange(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 6), wait_for=lambda g: of_type(g, "COMMAND_ACK"))
+    assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED
+    got = rig.exchange(target)  # outside the geofence of 10 m? no: 1 m north, flown
+    rig.clock.t += 1.5
+    rig.telemetry(d=-4.0)
+    b.poll()
+    texts = [t.text for t in of_type(rig.client.pump(0.2), "STATUSTEXT")]
+    assert any("offboard setpoints lost" in t for t in texts), texts
+    assert b.custom_mode == PX4_MODES["LOITER"]
+    failsafe = [m.text for m in rig.node.published(rig.node.keys.events)]
+    assert any("offboard setpoints lost" in t for t in failsafe)  # critical: also in the dashboard's log
+
+
+def test_disarmed_it_stays_on_the_ground_whatever_else_sends(rig):
+    b, sp_key = rig.bridge, rig.node.keys.setpoint
+    rig.telemetry()
+    rig.ground()
+    b.poll()
+    assert [(m.x, m.y, m.z) for m in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)]
+    rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))  # e.g. the dashboard: while disarmed the hold is sent again
+    for _ in range(3):
+        rig.clock.t += 1.0
+        rig.telemetry()
+        rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))
+        b.poll()
+    assert [(m.x, m.y, m.z) for m in rig.node.published(sp_key)] == [(0.0, 0.0, 0.0)] * 2
+    b.flight.arm(rig.clock.t, fresh=True)  # armed, another source's setpoint is let be
+    for _ in range(3):
+        rig.clock.t += 1.0
+        rig.telemetry()
+        rig.ground(setpoint=(5.0, 0.0, -3.0, 0.0))
+        b.poll()
+    assert len(rig.node.published(sp_key)) == 2
+
+
+def test_several_ground_stations():
+    node = FakeNode()
+    clock = Clock()
+    b = GcsBridge(node, "udpin:127.0.0.1:0", clock=clock)
+    one, two = Client(), Client()
+    veh = MavEndpoint(1, 1)
+    try:
+        for c in (one, two):
+            c.send(c.ep.heartbeat(type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID), b.local_address)
+        deadline = time.monotonic() + 5
+        while b.rx_datagrams < 2 and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+        clock.t += 1.0
+        b.poll()
+        for c in (one, two):  # both get the streams
+            assert of_type(c.pump(0.2), "HEARTBEAT"), c.port
+        # a request is answered to its sender only
+        two.send(
+            two.ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"WH_KP", param_index=-1),
+            b.local_address,
+        )
+        while b.rx_datagrams < 3 and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        assert of_type(two.pump(0.2), "PARAM_VALUE") and not of_type(one.pump(0.2), "PARAM_VALUE")
+        # one that goes quiet is forgotten after 30 s; the other stays
+        for k in range(31):
+            clock.t += 1.0
+            node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+            if k % 5 == 0:
+                two.send(two.ep.heartbeat(type=mav.MAV_TYPE_GCS, autopilot=mav.MAV_AUTOPILOT_INVALID), b.local_address)
+                select.select([b.sock], [], [], 0.2)
+            b.poll()
+        one.pump(0.1), two.pump(0.1)
+        clock.t += 1.0
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(10, 0.5, 0.0, -1.0, 0, 0, 0))
+        b.poll()
+        assert of_type(two.pump(0.2), "HEARTBEAT") and not one.pump(0.2)
+    finally:
+        b.close()
+        one.close()
+        two.close()
+
+
+class _FakeProtocol:
+    """The mission contract's MissionProtocol, reduced: an upload of any count accepts two items."""
+
+    def __init__(self, *, system_id, component_id, home, max_horizontal_m, max_vertical_m):
+        self.items, self.generation, self.rejected = (), 0, 0
+        self.fence = (max_horizontal_m, max_vertical_m)
+        self.seen, self.polls = [], 0
+        self.ep = MavEndpoint(system_id, component_id)
+
+    def handle(self, msg, now):
+        self.seen.append(msg.get_type())
+        if msg.get_type() == "MISSION_COUNT":
+            self.items, self.generation = ("wp0", "wp1"), self.generation + 1
+            return [self.ep.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, 0)]
+        return []
+
+    def poll(self, now):
+        self.polls += 1
+        return []
+
+
+class _FakeRunner:
+    """The contract's MissionRunner: fly to (2, 0, -3), then (2, 2, -3), then land; says MISSION_CURRENT."""
+
+    def __init__(self, items, *, home, takeoff_alt_m, acceptance_radius_m=0.5):
+        self.items, self.current, self.args = items, 0, (home, takeoff_alt_m, acceptance_radius_m)
+
+    def start(self, seq=0, now=0.0):
+        self.current = seq
+
+    def step(self, position_ned, yaw, now):
+        legs = [(2.0, 0.0, -3.0, 0.0), (2.0, 2.0, -3.0, 0.0)]
+        if self.current < len(legs) and math.dist(position_ned, legs[self.current][:3]) < 0.5:
+            self.current += 1
+        msgs = [mav.MAVLink_mission_current_message(self.current, 2, 0, 0)]
+        if self.current >= len(legs):
+            return SimpleNamespace(target=None, action="land", speed_m_s=None, messages=msgs)
+        speed = 0.8 if self.current == 1 else None  # a DO_CHANGE_SPEED on the second leg
+        return SimpleNamespace(target=legs[self.current], action="fly", speed_m_s=speed, messages=msgs)
+
+
+def test_missions_are_routed_and_flown_through_the_contract(monkeypatch):
+    """The bridge's side of the mission interface, against fakes of mission.py's classes."""
+    import wavehil.app.gcs.bridge as bridge_module
+
+    monkeypatch.setattr(
+        bridge_module, "_mission", SimpleNamespace(MissionProtocol=_FakeProtocol, MissionRunner=_FakeRunner)
+    )
+    node, clock, client = FakeNode(), Clock(), Client()
+    b = GcsBridge(node, f"udp:127.0.0.1:{client.port}", vehicle_id=1, clock=clock)
+    ep = client.ep
+    veh = MavEndpoint(1, 1)
+
+    def telemetry(n=0.0, e=0.0, d=0.0):
+        node.session.deliver(node.keys.telemetry, veh.local_position_ned(1000, n, e, d, 0, 0, 0))
+
+    def send(frame):
+        before = b.rx_datagrams
+        client.send(frame, b.local_address)
+        deadline = time.monotonic() + 2
+        while b.rx_datagrams == before and time.monotonic() < deadline:
+            select.select([b.sock], [], [], 0.05)
+            b.poll()
+        return client.pump(0.2)
+
+    try:
+        assert b.missions.fence == (50.0, 30.0)
+        telemetry()
+        got = send(_command(ep, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        assert of_type(got, "AUTOPILOT_VERSION")[0].capabilities & mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        got = send(_command(ep, mav.MAV_CMD_MISSION_START))
+        assert _ack(got, mav.MAV_CMD_MISSION_START) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # nothing uploaded
+        got = send(ep.mav.mission_count_encode(1, 1, 2, 0).pack(ep.mav))
+        assert of_type(got, "MISSION_ACK") and b.missions.seen == ["MISSION_COUNT"] and b.missions.polls > 0
+        # AUTO.MISSION by DO_SET_MODE (main 4, sub 4); arming starts it
+        got = send(_command(ep, mav.MAV_CMD_DO_SET_MODE, 1, 4, 4))
+        assert _ack(got, mav.MAV_CMD_DO_SET_MODE) == mav.MAV_RESULT_ACCEPTED and b.custom_mode == PX4_MODES["MISSION"]
+        send(_command(ep, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        assert b.flight.runner.args == ((47.397742, 8.545594, 488.0), 2.5, 0.5)  # home, MIS_TAKEOFF_ALT, NAV_ACC_RAD
+        sp_key = node.keys.setpoint
+        for pos in ((0.0, 0.0, -1.0), (2.0, 0.0, -3.0), (2.0, 2.0, -3.0)):
+            clock.t += 0.1
+            telemetry(*pos)
+            b.poll()
+        targets = [(m.x, m.y, m.z) for m in node.published(sp_key)]
+        assert targets == [(0.0, 0.0, 0.0), (2.0, 0.0, -3.0), (2.0, 2.0, -3.0), (2.0, 2.0, 0.0)]
+        assert b.flight.landed_state == mav.MAV_LANDED_STATE_LANDING
+        # the DO_CHANGE_SPEED went to the ground's shaper for its leg, then MPC_XY_VEL_MAX again
+        speeds = [(m.param_id, round(m.param_value, 6)) for m in node.published(node.keys.mode)]
+        assert speeds == [("SHAPE_SPEED_H", 0.8), ("SHAPE_SPEED_H", 1.5)], speeds
+        currents = [m.seq for m in of_type(client.pump(0.2), "MISSION_CURRENT")]
+        assert currents[:3] == [0, 1, 2], currents
+    finally:
+        b.close()
+        client.close()
 
 
 def test_udpin_mode_and_thread():
@@ -697,12 +1007,12 @@ class LineReader:
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory):
-    """A running `wavehil up` (40 s budget; stopped by SIGINT when the tests are done) and a tester node."""
+    """A running `wavehil up` (120 s budget; stopped by SIGINT when the tests are done) and a tester node."""
     base = free_base_port()
     log_path = tmp_path_factory.mktemp("up") / "up.log"
     log = open(log_path, "w")
     up = subprocess.Popen(
-        [PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "40", "--base-port", str(base)],
+        [PY, "-m", "wavehil", "up", "--headless", "--quiet", "--duration", "120", "--base-port", str(base)],
         cwd=ROOT,
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -760,7 +1070,8 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
             "--non-interactive",
             "--no-state",
             "--mav20",
-            "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 takeoff 2",
+            # PX4 starts disarmed: arm, then take off (both repeated until they take: an early one finds no vehicle)
+            "--cmd=repeat add 1 status GLOBAL_POSITION_INT; repeat add 3 arm throttle; repeat add 3 takeoff 2",
         ],
         cwd=str(tmp_path),
         env=env,
@@ -777,9 +1088,9 @@ def test_mavproxy_sees_the_quadrotor_and_commands_a_takeoff(system, tmp_path):
         def seen(*needles):
             return lambda lines: all(any(n in ln for ln in lines) for n in needles)
 
-        ok = out.wait_for(seen("Detected vehicle 1:1", "online system 1", "Mode OFFBOARD", "ARMED"), 30)
+        ok = out.wait_for(seen("Detected vehicle 1:1", "online system 1", "Mode LOITER", "ARMED", "Mode TAKEOFF"), 30)
         assert ok, out.text()[-3000:]
-        ok = out.wait_for(seen("Received 16 parameters", "Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED"), 20)
+        ok = out.wait_for(seen(f"Received {len(PARAMS)} parameters", "Got COMMAND_ACK: NAV_TAKEOFF: ACCEPTED"), 20)
         assert ok, out.text()[-3000:]
 
         def positions(lines):
@@ -826,19 +1137,32 @@ def test_gcs_setpoint_moves_the_vehicle(system):
         assert hb is not None and hb.get_srcSystem() == 1 and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
         target = (1.5, -1.0, -2.5, 0.3)
         deadline = time.monotonic() + 25
-        next_send = 0.0
+        next_send = next_command = 0.0
         dist = math.inf
         texts = []
+        sent = 0
+        offboard_armed = False
         while time.monotonic() < deadline and dist >= 0.3:
             if time.monotonic() >= next_send:
                 conn.mav.set_position_target_local_ned_send(
                     0, 1, 1, mavutil.mavlink.MAV_FRAME_LOCAL_NED, 2552, *target[:3], 0, 0, 0, 0, 0, 0, target[3], 0
                 )
+                sent += 1
                 next_send = time.monotonic() + 0.2
-            msg = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.2)
+            if sent >= 3 and not offboard_armed and time.monotonic() >= next_command:
+                # PX4's offboard contract: a stream first, then OFFBOARD (DO_SET_MODE main 6), then arm
+                conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+                conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                next_command = time.monotonic() + 1.0
+            msg = conn.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT", "HEARTBEAT"], blocking=True, timeout=0.2)
             if msg is None:
                 continue
-            if msg.get_type() == "STATUSTEXT":
+            if msg.get_type() == "HEARTBEAT":
+                offboard_armed = offboard_armed or (
+                    msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                    and msg.custom_mode == PX4_MODES["OFFBOARD"]
+                )
+            elif msg.get_type() == "STATUSTEXT":
                 texts.append(msg.text)
             else:
                 dist = math.dist((msg.x, msg.y, msg.z), target[:3])
@@ -853,3 +1177,100 @@ def test_gcs_setpoint_moves_the_vehicle(system):
     finally:
         bridge.close()
         conn.close()
+
+
+@pytest.mark.system
+def test_mavproxy_wp_load_flies_a_qgc_wpl_file(system, tmp_path):
+    """MAVProxy loads a QGC WPL 110 file (item 0 = home) with ``wp load``, switches to MISSION and arms:
+    the items are reached in order, the RTL item brings it home, it lands and disarms."""
+    port = free_udp_port()
+    lat0, lon0, alt0 = DEFAULT_HOME
+    rows = [(0, 1, 0, 16, lat0, lon0, alt0), (1, 0, 3, 22, 0.0, 0.0, 2.0)]  # home (AMSL); takeoff to 2 m
+    for seq, (n, e) in enumerate(((2.0, 0.0), (2.0, 2.0)), start=2):
+        lat, lon, _ = ned_to_geodetic(n, e, 0.0, DEFAULT_HOME)
+        rows.append((seq, 0, 3, 16, lat, lon, 2.5))  # NAV_WAYPOINT, relative altitude
+    rows.append((4, 0, 3, 20, 0.0, 0.0, 0.0))  # NAV_RETURN_TO_LAUNCH
+    plan = tmp_path / "square.waypoints"
+    plan.write_text(
+        "QGC WPL 110\n"
+        + "".join(
+            f"{seq}\t{cur}\t{frame}\t{cmd}\t0\t0.5\t0\t0\t{lat:.8f}\t{lon:.8f}\t{alt:.3f}\t1\n"
+            for seq, cur, frame, cmd, lat, lon, alt in rows
+        )
+    )
+    bridge = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "wavehil.app.gcs",
+            "--gcs",
+            f"udp:127.0.0.1:{port}",
+            "--base-port",
+            str(system.base),
+            "--duration",
+            "90",
+        ],  # fmt: skip
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    mp = subprocess.Popen(
+        [PY, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--no-state", "--mav20"],
+        cwd=str(tmp_path),
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    out = LineReader(mp.stdout)
+    pids = [bridge.pid, mp.pid]
+
+    def say(command):
+        mp.stdin.write(command + "\n")
+        mp.stdin.flush()
+
+    def seen(*needles):
+        return lambda lines: all(any(n in ln for ln in lines) for n in needles)
+
+    try:
+        assert out.wait_for(seen("online system 1"), 30), out.text()[-3000:]
+        if out.wait_for(seen("already in air"), 3):  # after the other tests the vehicle flies: land it first
+            say("long NAV_LAND")
+            assert out.wait_for(seen("Disarmed after landing"), 40), out.text()[-3000:]
+        landings = sum("Disarmed after landing" in ln for ln in out.lines)
+        say("param set RTL_RETURN_ALT 3")  # return at 3 m, not the default 10 m (CI's time)
+        for _ in range(8):  # MAVProxy sends the set from its idle loop and prints a value only when fetched
+            say("param fetch RTL_RETURN_ALT")
+            if out.wait_for(seen("RTL_RETURN_ALT = 3.0"), 2):
+                break
+        assert out.wait_for(seen("RTL_RETURN_ALT = 3.0"), 0.1), out.text()[-3000:]
+        say(f"wp load {plan}")
+        assert out.wait_for(seen("Sent all 5 waypoints"), 30), out.text()[-3000:]
+        # AUTO.MISSION by DO_SET_MODE (MAVProxy 1.8.75's own `mode MISSION` fails for PX4 in pymavlink's
+        # set_mode: "required argument is not a float"), then arm: the mission starts
+        say("long DO_SET_MODE 1 4 4")
+        assert out.wait_for(seen("Mode MISSION"), 15), out.text()[-3000:]
+        say("arm throttle")
+        # MAVProxy announces each new MISSION_CURRENT ("waypoint N"); RTL lands and disarms (PX4's STATUSTEXTs)
+        ok = out.wait_for(
+            lambda lines: (
+                seen("waypoint 2", "waypoint 3", "waypoint 4", "RTL: landing at home")(lines)
+                and sum("Disarmed after landing" in ln for ln in lines) > landings
+            ),
+            90,
+        )
+        assert ok, out.text()[-3000:]
+        order = [int(ln.split("waypoint ")[1].split()[0]) for ln in out.lines if ln.strip().startswith("waypoint ")]
+        assert [order.index(k) for k in (2, 3, 4)] == sorted(order.index(k) for k in (2, 3, 4)), order
+        print(f"MAVProxy saw MISSION_CURRENT {order}; texts: {[ln for ln in out.lines if 'AP:' in ln][-6:]}")
+        say("wp list")  # downloaded back: the same five items
+        assert out.wait_for(seen("Requesting 5 waypoints"), 15), out.text()[-3000:]
+    finally:
+        stop(mp)
+        code = stop(bridge)
+    assert not alive_pids(pids), "MAVProxy or the bridge is still running"
+    assert code == 0, bridge.stderr.read()[-2000:]
