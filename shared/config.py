@@ -107,6 +107,8 @@ class LoopConfig:
     telemetry_hz: float = 50.0
     # the ground station's reference shaper (docs/theory.md §2.5): per-axis speed/acceleration limits
     shaper: bool = True
+    # ξ anti-windup of the vehicle's command filters (docs/theory.md §2.6): off by default
+    anti_windup: bool = False
     shape_speed_h: float = 1.5
     shape_accel_h: float = 1.0
     shape_speed_v: float = 1.0
@@ -184,6 +186,8 @@ class LoopConfig:
             object.__setattr__(self, "epsilon", float(self.epsilon))
         if not isinstance(self.anti_aliasing, bool):
             raise ConfigError(f"anti_aliasing must be true or false, got {self.anti_aliasing!r}")
+        if not isinstance(self.anti_windup, bool):
+            raise ConfigError(f"anti_windup must be true or false, got {self.anti_windup!r}")
         self._check_shaper()
         self._check_air()
         ratio = self.period_s / self.step_s
@@ -681,6 +685,13 @@ def add_loop_config_flags(parser: Any, config_file: bool = True) -> None:
         default=argparse.SUPPRESS,
         help="command the setpoints unshaped (steps as given; big steps saturate the command filters)",
     )
+    parser.add_argument(
+        "--anti-windup",
+        dest="loop_anti_windup",
+        action="store_true",
+        default=argparse.SUPPRESS,
+        help="ξ anti-windup of the command filters: conditional integration that keeps Lemma 1 (off by default)",
+    )
     if config_file:
         parser.add_argument(
             "--loop-config",
@@ -701,6 +712,8 @@ def loop_flag_changes(args: Any) -> dict[str, Any]:
         changes["anti_aliasing"] = bool(args.loop_anti_aliasing)
     if hasattr(args, "loop_shaper"):
         changes["shaper"] = bool(args.loop_shaper)
+    if hasattr(args, "loop_anti_windup"):
+        changes["anti_windup"] = bool(args.loop_anti_windup)
     return changes
 
 
@@ -724,4 +737,6 @@ def flag_for(field: str) -> str:
         return "--no-anti-aliasing"
     if field == "shaper":
         return "--no-shaper"
+    if field == "anti_windup":
+        return "--anti-windup"
     raise KeyError(field)

@@ -207,7 +207,7 @@ def test_steady_wind_is_rejected_to_the_final_error_target():
 )
 def test_moderate_turbulence_is_rejected(delay_ms, loss, rms_limit):
     """Issue #17 part 3: moderate turbulence, RMS error < 10 cm on a perfect link, < 25 cm at 250 ms +
-    10 % loss, stable at 500 ms + 20 % (measured 2.6, 4.2 and 4.4 cm RMS with seed 1)."""
+    10 % loss, stable at 500 ms + 20 % (measured 2.6, 3.4 and 4.1 cm RMS with seed 1)."""
     summary, err = _fly_in(WindSpec(turbulence=TurbulenceLevel.MODERATE, seed=1), delay_ms, loss)
     rms = float(np.sqrt(np.mean(err**2)))
     print(f"moderate turbulence at {delay_ms:g} ms + {loss:.0%}: RMS {rms:.4f} m, max {err.max():.3f} m")

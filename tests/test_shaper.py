@@ -277,3 +277,24 @@ def test_anti_windup_is_validated_and_packed_after_the_rate_bounds():
     assert off.rate_lo.shape == (n,) and on.rate_lo.shape == (2 * n,)
     np.testing.assert_array_equal(on.rate_lo[:n], off.rate_lo)
     assert np.all(on.rate_lo[n:] == 1.0)
+
+
+def test_anti_windup_flag_reaches_every_command_filter():
+    """`--anti-windup` (LoopConfig.anti_windup) turns on the conditional integration on every filter of
+    the vehicle's loop; off by default, where the kernel is the one without it, bit for bit."""
+    import argparse
+
+    from wavehil.shared.config import LoopConfig, add_loop_config_flags, loop_flag_changes
+    from wavehil.shared.mavcodec import MavlinkWaveCodec
+    from wavehil.vehicle.node import VehicleNode
+    from wavehil.vehicle.quadrotor import CHANNELS
+
+    codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+    off = VehicleNode(LoopConfig(), codec)
+    on = VehicleNode(LoopConfig(anti_windup=True), codec)
+    assert not any(f.anti_windup for chain in off.loop.config.resolved_filters() for f in chain)
+    assert all(f.anti_windup for chain in on.loop.config.resolved_filters() for f in chain)
+    parser = argparse.ArgumentParser()
+    add_loop_config_flags(parser)
+    assert loop_flag_changes(parser.parse_args(["--anti-windup"])) == {"anti_windup": True}
+    assert loop_flag_changes(parser.parse_args([])) == {}

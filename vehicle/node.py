@@ -19,6 +19,7 @@ reaches the vehicle on the same tick); the real-time process calls :meth:`tick` 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable
 from typing import Any
 
@@ -76,6 +77,11 @@ class VehicleNode:
         self.period_s = config.period_s
         self.ratio = config.ratio
         vehicle = vehicle if vehicle is not None else VehicleConfig(step_s=config.step_s)
+        if config.anti_windup:  # docs/theory.md §2.6: conditional integration of ξ on every filter
+            filters = tuple(
+                tuple(dataclasses.replace(f, anti_windup=True) for f in chain) for chain in vehicle.resolved_filters()
+            )
+            vehicle = vehicle.replace(filters=filters)
         if abs(vehicle.step_s - config.step_s) > 1e-15:
             raise ValueError(f"vehicle step {vehicle.step_s} s differs from the loop's h={config.step_s} s")
         self.controller = config.controller
