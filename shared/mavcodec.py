@@ -65,7 +65,7 @@ from __future__ import annotations
 import math
 import struct
 
-from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.packets import REJECT_REASONS, RejectedFrame
 from wavehil.shared.samples import Direction, WavePacket
 

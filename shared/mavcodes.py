@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.options import ControllerKind, FailsafeAction, JitterDist, ModelVariant, Verdict, choices
 from wavehil.shared.receivers import ReceiverPolicy
 from wavehil.shared.samples import Direction

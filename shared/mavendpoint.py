@@ -7,6 +7,11 @@ payloads of one or more frames without ever raising (bad frames counted by reaso
 the helpers of :mod:`wavehil.shared.mavcodec`; see its docstring for why pymavlink's stream
 parser is not used.  :func:`link_config_changes` and :func:`mode_changes` decode the two
 command messages into plain dicts.
+
+An endpoint speaks the wave link's slice of the dialect (:mod:`wavehil.shared.mavlink.wavelink_v20`:
+the project's messages and the few standard ones the processes exchange) unless it is given the
+whole dialect (``MavEndpoint(dialect=wavehil_v20)``: the GCS bridge, the tlog tools), so that a
+process of the loop never loads the 1.8 MB module.
 """
 
 from __future__ import annotations
@@ -17,11 +22,11 @@ import struct
 from functools import cache
 from typing import Any
 
-from wavehil.shared.mavlink import wavehil_v20 as mav
+from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.packets import RejectCounter, RejectedFrame
 from wavehil.shared.samples import Direction
 
-from .mavcodec import _CRC, _DIRS, _HEADER_LEN, _MAGIC, _MAP, _MIN_FRAME, _SIG_LEN, _WAVE_MAX_CH, _crc16
+from .mavcodec import _CRC, _DIRS, _HEADER_LEN, _MAGIC, _MIN_FRAME, _SIG_LEN, _WAVE_MAX_CH, _crc16
 from .mavcodes import UNCHANGED_U8, UNCHANGED_U16, enum_code, enum_name
 
 __all__ = [
@@ -216,10 +221,15 @@ class MavEndpoint:
         are dropped and counted in :attr:`rejects` by reason (``unsigned``,
         ``bad_signature``, ``replayed``, ``stale_timestamp``). Without one,
         signed frames are dropped as ``bad_flags``.
+    dialect : module or None
+        The generated dialect module whose messages this endpoint packs and parses: by default
+        the wave link's slice (:mod:`wavehil.shared.mavlink.wavelink_v20`); the GCS bridge and
+        the tlog tools pass the whole dialect (:mod:`wavehil.shared.mavlink.wavehil_v20`).
+        A frame of a message outside it counts as ``unknown_message``.
 
     Attributes
     ----------
-    mav : wavehil.shared.mavlink.wavehil_v20.MAVLink
+    mav : the dialect module's MAVLink
         The generated MAVLink object (``*_encode`` helpers build message
         objects for :meth:`pack`). Do not call its ``*_send`` helpers or
         ``parse_*`` methods through this endpoint.
@@ -241,11 +251,14 @@ class MavEndpoint:
     :meth:`parse` is guaranteed never to raise. Not thread-safe.
     """
 
-    def __init__(self, system_id: int = 1, component_id: int = 1, signer=None, verifier=None) -> None:
+    def __init__(self, system_id: int = 1, component_id: int = 1, signer=None, verifier=None, dialect=None) -> None:
         for name, v in (("system_id", system_id), ("component_id", component_id)):
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 255:
                 raise ValueError(f"{name} must be an integer in 0..255, got {v!r}")
-        self.mav = mav.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        dialect = mav if dialect is None else dialect
+        self.mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._map = dialect.mavlink_map
+        self._by_name = _messages_by_name(dialect)
         self.rejects = RejectCounter()
         self.received = 0
         self.signer = signer
@@ -299,7 +312,7 @@ class MavEndpoint:
         ValueError
             For a value that does not fit its wire type.
         """
-        cls = _MESSAGES_BY_NAME.get(msgname.upper())
+        cls = self._by_name.get(msgname.upper())
         if cls is None:
             raise TypeError(f"unknown MAVLink message {msgname!r}")
         unknown = set(fields).difference(cls.fieldnames)
@@ -570,7 +583,7 @@ class MavEndpoint:
                     self.rejects.add("bad_flags")
                     continue
                 msgid = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-                cls = _MAP.get(msgid)
+                cls = self._map.get(msgid)
                 if cls is None:
                     self.rejects.add("unknown_message")
                     continue
@@ -597,4 +610,7 @@ class MavEndpoint:
         return out
 
 
-_MESSAGES_BY_NAME: dict[str, type] = {cls.msgname: cls for cls in _MAP.values()}
+@cache
+def _messages_by_name(dialect) -> dict[str, type]:
+    """A dialect module's message classes by MAVLink name."""
+    return {cls.msgname: cls for cls in dialect.mavlink_map.values()}

@@ -289,7 +289,11 @@ def _reflag(body: bytes, signed: bool, crc_extra: int | None) -> bytes:
     it (the flag is covered by the CRC); ``crc_extra`` defaults to the dialect's for the message id."""
     if crc_extra is None:
         msgid = body[7] | (body[8] << 8) | (body[9] << 16)
-        cls = mav.mavlink_map.get(msgid)
+        cls = mav.mavlink_map.get(msgid)  # the wave link's slice of the dialect
+        if cls is None:  # e.g. a GCS message in a tlog: the whole dialect, loaded only then
+            from wavehil.shared.mavlink import wavehil_v20
+
+            cls = wavehil_v20.mavlink_map.get(msgid)
         if cls is None:
             raise ValueError(f"unknown message id {msgid}: pass crc_extra")
         crc_extra = cls.crc_extra

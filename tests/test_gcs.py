@@ -33,8 +33,8 @@ from wavehil.app.gcs.bridge import PX4_MODES, GcsBridge
 from wavehil.app.gcs.geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
 from wavehil.app.gcs.params import PARAMS
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.shared.mavcodec import mav
 from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -107,8 +107,8 @@ class Client:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.port = self.sock.getsockname()[1]
-        self.ep = MavEndpoint(255, 190)
-        self.rx = MavEndpoint(0, 0)
+        self.ep = MavEndpoint(255, 190, dialect=mav)  # a GCS speaks the whole dialect
+        self.rx = MavEndpoint(0, 0, dialect=mav)
         self.got: list = []
 
     def send(self, frame: bytes, to):

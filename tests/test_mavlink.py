@@ -659,8 +659,16 @@ def test_every_other_message_has_a_generic_builder():
         5,
         254,
     )
-    (m,) = rx.parse(ep.command_ack(mav.MAV_CMD_COMPONENT_ARM_DISARM, mav.MAV_RESULT_ACCEPTED))
+    # a message outside the wave link's slice (wavelink_v20): an endpoint of the whole dialect builds
+    # and parses it; a default endpoint has no builder for it and counts its frame as unknown
+    from wavehil.shared.mavlink import wavehil_v20 as full
+
+    gcs, gcs_rx = MavEndpoint(254, 191, dialect=full), MavEndpoint(dialect=full)
+    frame = gcs.command_ack(full.MAV_CMD_COMPONENT_ARM_DISARM, full.MAV_RESULT_ACCEPTED)
+    (m,) = gcs_rx.parse(frame)
     assert (m.command, m.result) == (400, 0)
+    assert not hasattr(ep, "command_ack")
+    assert rx.parse(frame) == [] and rx.rejects.as_dict().get("unknown_message") == 1
     with pytest.raises(AttributeError):
         ep.no_such_message  # noqa: B018 - the attribute access itself must raise
     with pytest.raises(ValueError):

@@ -55,6 +55,7 @@ def test_the_wheels_only_top_level_name_is_wavehil(wheel):
         "wavehil/__main__.py",
         "wavehil/shared/mavlink/wavehil.xml",
         "wavehil/shared/mavlink/wavehil_v20.py",
+        "wavehil/shared/mavlink/wavelink_v20.py",
     ):
         assert path in names, path
     assert any(n.startswith("wavehil/app/dashboard/") and n.endswith(".tcss") for n in names)

@@ -838,7 +838,7 @@ def tlog_to_run_dir(path: str, out_dir: str) -> str:
             self.payload = payload
 
     # a signed run's frames are read without their signatures checked: offline there is no key
-    recorder = Recorder(MavEndpoint(system_id=254, component_id=191, verifier=UncheckedSignatures()))
+    recorder = Recorder(MavEndpoint(system_id=254, component_id=191, verifier=UncheckedSignatures(), dialect=mav))
     records = 0
     for rec in iter_records(path, keys=False):
         recorder.take(_Item(rec.frame))

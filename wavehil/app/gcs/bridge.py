@@ -77,9 +77,9 @@ from collections.abc import Callable
 from importlib.metadata import version
 
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.shared.mavcodec import mav
 from wavehil.shared.mavcodes import verdict_name
 from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.runtime import log
 from wavehil.shared.signing_setup import OFF
 from wavehil.shared.transport import Keys
@@ -237,8 +237,8 @@ class GcsBridge:
                 raise ValueError(f"GCS parameter {name}={value!r}: {exc}") from None
         self._pending: dict[int, float] = {}  # param index -> time of a live PARAM_SET
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
-        self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
-        self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1)
+        self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1, dialect=mav)
+        self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1, dialect=mav)
         signing = signing or OFF
         self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
         self.zenoh_rx = {
