@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from wavehil.shared.jitcache import skip_blas_probe
 from wavehil.shared.mavcodes import controller_code, receiver_code
 from wavehil.shared.monitors import ReceiverLedger
 from wavehil.shared.packets import TickOutput, new_incarnation
@@ -218,6 +219,7 @@ def main(args: argparse.Namespace, bridge_factory: BridgeFactory | None = None) 
 
     Nice −5 for the process and its Zenoh threads (the loop thread ticks at T_N: no SCHED_FIFO).
     """
+    skip_blas_probe()  # before the kernels load: numba's BLAS probe would import scipy.linalg (0.4 s)
     return serve(
         "ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True, fifo=False
     )

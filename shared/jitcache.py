@@ -20,6 +20,15 @@ A folder per fingerprint of every kernel source makes any such change a fresh ca
 
 :func:`kernels_cached` tells whether the cache holds code for every given kernel, so the
 commands can say so before a first run compiles ("compiling flight kernels, first run only").
+
+:func:`skip_blas_probe`: loading the first kernel (compiled or cached) makes numba import its
+lowering registries, and one of them, ``numba.np.arraymath``, probes for SciPy's BLAS at import
+(``import scipy.linalg.cython_blas``, which loads the whole of ``scipy.linalg``: 0.4 s of every
+process start).  The probe's answer only chooses how numba compiles ``np.correlate`` and
+``np.convolve``, which no kernel calls (tests/test_startup.py checks the sources); the function
+imports that registry with ``scipy.linalg`` hidden, so the probe answers "no" at once.
+``np.dot`` and ``np.linalg`` in a kernel would still work: they look for BLAS themselves when
+they compile, after the probe.
 """
 
 from __future__ import annotations
@@ -37,6 +46,25 @@ KERNEL_SOURCES = ("shared/sampling.py", "shared/waves.py", "vehicle/backstepping
 
 #: what a command prints before a run that compiles the kernels
 COMPILING_MESSAGE = "compiling flight kernels, first run only (about 10-20 s; later runs load them)"
+
+
+def skip_blas_probe() -> bool:
+    """Import numba's array-math registry without its SciPy BLAS probe (see the module docstring).
+
+    Call it before the first kernel is compiled or loaded.  Does nothing when the registry is
+    loaded already or ``scipy.linalg`` is (then the probe costs nothing).  Returns True if it
+    imported the registry with the probe skipped.
+    """
+    import sys
+
+    if "numba.np.arraymath" in sys.modules or "scipy.linalg" in sys.modules:
+        return False
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # an import of it now fails at once
+    try:
+        import numba.np.arraymath  # noqa: F401 - imported for its side effect on numba's registries
+    finally:
+        del sys.modules["scipy.linalg"]
+    return True
 
 
 def _writable(folder: str) -> bool:

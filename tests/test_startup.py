@@ -242,3 +242,41 @@ def test_warm_up_loads_every_kernel_a_tick_uses():
     assert out.returncode == 0, out.stderr[-2000:]
     print("loaded in flight after warm_up:", out.stdout.strip())
     assert out.stdout.strip() == "[]"
+
+
+_BLAS_PROBE = """
+import json, sys
+from wavehil.app.simulator import SimConfig, simulate
+simulate(SimConfig(duration_s=0.2))
+import numba.np.arraymath
+print(json.dumps({"scipy.linalg": "scipy.linalg" in sys.modules, "blas": numba.np.arraymath._HAVE_BLAS}))
+"""
+
+
+def test_a_run_skips_numbas_blas_probe():
+    # numba's array-math registry probes for SciPy's BLAS when the first kernel loads, importing the
+    # whole of scipy.linalg (0.4 s of every start); a run loads its kernels without that import
+    proc = subprocess.run([sys.executable, "-c", _BLAS_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(got)
+    assert got == {"scipy.linalg": False, "blas": False}
+    # afterwards scipy.linalg imports as usual (the lag model's expm needs it)
+    assert jitcache.skip_blas_probe() in (True, False)
+    import scipy.linalg
+
+    assert callable(scipy.linalg.expm)
+
+
+def test_no_kernel_uses_what_the_blas_probe_decides():
+    # the probe's answer only picks numba's implementation of np.correlate / np.convolve: with no
+    # kernel calling them, skipping it cannot change a compiled kernel
+    import inspect
+
+    from wavehil.app.warmup import flight_kernels
+
+    kernels = flight_kernels()
+    assert len(kernels) > 10
+    for kernel in kernels:
+        source = inspect.getsource(kernel.py_func)
+        assert "correlate" not in source and "convolve" not in source, kernel.py_func.__qualname__

@@ -60,6 +60,10 @@ if TYPE_CHECKING:
 else:
     from numba import njit
 
+    from wavehil.shared.jitcache import skip_blas_probe
+
+    skip_blas_probe()  # before any kernel loads: numba's BLAS probe would import scipy.linalg (0.4 s)
+
 
 F64 = NDArray[np.float64]  # the kernels' float arrays
 I64 = NDArray[np.int64]  # the layout table
