@@ -543,50 +543,6 @@ def advance_block(
     return status, energy, saturated_steps
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
-def evaluate_outputs(
-    z: F64,
-    mode: int,
-    inp: F64,
-    eps: float,
-    p: F64,
-    table: I64,
-    kmat: F64,
-    fa: F64,
-    fb: F64,
-    mlo: F64,
-    mhi: F64,
-    rlo: F64,
-    rhi: F64,
-    nc: int,
-    ws_x: F64,
-    ws_f: F64,
-    ws_g: F64,
-    ws_v: F64,
-    ws_alpha: F64,
-    ws_u: F64,
-    ws_work: F64,
-    ws_ubar: F64,
-    ws_vbar: F64,
-    ws_tid: F64,
-    scratch: F64,
-) -> float:
-    """At the current state: fill ws_vbar (v̄), ws_ubar (ū), ws_u, ws_tid; return V = ½vᵀv."""
-    s = z[:N_PLANT]
-    cs = z[N_PLANT : N_PLANT + nc]
-    to_triangular(s, p, ws_x)
-    quad_fg(ws_x, p, ws_f, ws_g)
-    _vbar_of(ws_x, cs, table, ws_vbar)
-    root = plant_gain_jit(eps)
-    for k in range(CHANNELS):
-        ws_ubar[k] = -plant_effort_jit(inp[k], ws_vbar[k], root, eps) if mode == 0 else inp[k]
-    controller_eval(
-        ws_x, ws_f, ws_g, cs, ws_ubar, table, kmat, fa, fb, mlo, mhi, rlo, rhi, scratch, ws_u, ws_v, ws_alpha, ws_work
-    )
-    rotor_commands(ws_u, p, ws_tid)
-    return storage_value(ws_v)
-
-
 class QuadrotorLoop:
     """The vehicle's continuous-time side: plant + backstepping + wave transform (16).
 
@@ -653,7 +609,7 @@ class QuadrotorLoop:
         )
         nz = self.z.shape[0]
         self._rk = tuple(np.zeros(nz) for _ in range(5))
-        self._scratch = np.zeros(self.nc)
+        self._scratch = np.zeros(nz)  # the derivative outputs() computes and drops
         self._inp = np.zeros(CHANNELS)
         self.status = 0
         self.saturated_steps = 0
@@ -715,10 +671,21 @@ class QuadrotorLoop:
     def outputs(self) -> tuple[F64, F64, float, F64]:
         """(v̄, ū, V, rotor commands) at the current state with the current hold input."""
         ws = self._ws
-        storage = evaluate_outputs(
-            self.z, int(self.mode), self._inp, self.epsilon, self.params, *self._lay_args, self.nc, *ws, self._scratch
+        # the loop's own right-hand side at the current state (its derivative into a scratch array):
+        # no second kernel compiling the controller again (issue #14, first run)
+        _loop_rhs(
+            self.z,
+            int(self.mode),
+            self._inp,
+            self.epsilon,
+            self.params,
+            *self._lay_args,
+            self.layout.epsilon_b,
+            self.nc,
+            *ws,
+            self._scratch,
         )
-        return ws[8].copy(), ws[7].copy(), float(storage), ws[9].copy()
+        return ws[8].copy(), ws[7].copy(), storage_value(ws[3]), ws[9].copy()
 
     def storage(self) -> float:
         return self.outputs()[2]
