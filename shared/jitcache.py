@@ -45,7 +45,7 @@ KERNEL_PACKAGES = ("shared", "vehicle")
 KERNEL_SOURCES = ("shared/sampling.py", "shared/waves.py", "vehicle/backstepping.py", "vehicle/quadrotor.py")
 
 #: what a command prints before a run that compiles the kernels
-COMPILING_MESSAGE = "compiling flight kernels, first run only (about 10-20 s; later runs load them)"
+COMPILING_MESSAGE = "compiling flight kernels, first run only (about 8-15 s; later runs load them)"
 
 
 def skip_blas_probe() -> bool:

@@ -66,6 +66,12 @@ REAL_TIME_QUEUE_BATCHES = 16
 #: was open, and the launcher saw every child late.  On loopback a refused connect costs
 #: microseconds, so retrying every 50-500 ms costs nothing.
 LOCAL_CONNECT_RETRY_MS = (50, 500)
+#: In peer mode ``zenoh.open`` waits up to Zenoh's scouting delay (500 ms) for the connect
+#: endpoints before it returns.  On the local mesh the peers start together and none of them
+#: listens yet when the first opens, so every process of ``wavehil up`` sat out the whole delay
+#: before building (loading its kernels).  The local mesh's sessions return at once and connect
+#: in the background (retrying as above); readiness is what the liveliness tokens say, as before.
+LOCAL_WAIT_FOR_PEERS_AT_OPEN = False
 #: How long ``Node.close`` waits for the session to close before giving up on it.
 CLOSE_TIMEOUT_S = 4.0
 
@@ -127,6 +133,7 @@ class TransportConfig:
     lease_ms: int | None = DEFAULT_LEASE_MS
     handshake_timeout_ms: int | None = None  # open and accept timeouts (None: Zenoh's 10 s)
     connect_retry_ms: tuple[int, int] | None = None  # first and longest connect retry wait (None: Zenoh's)
+    wait_for_peers_at_open: bool | None = None  # open returns once connected, up to 500 ms (None: Zenoh's, True)
     extra: tuple[tuple[str, object], ...] = ()  # (json5 key path, value) pairs, e.g. TLS or auth settings
 
     def __post_init__(self):
@@ -160,6 +167,8 @@ class TransportConfig:
             first, longest = self.connect_retry_ms
             retry = {"period_init_ms": int(first), "period_max_ms": int(longest), "period_increase_factor": 2}
             cfg.insert_json5("connect/retry", json.dumps(retry))
+        if self.wait_for_peers_at_open is not None:
+            cfg.insert_json5("open/return_conditions/connect_scouted", json.dumps(bool(self.wait_for_peers_at_open)))
         for key, value in self.extra:  # last: the user's settings win
             cfg.insert_json5(key, json.dumps(value))
         return cfg
@@ -179,6 +188,7 @@ def local_mesh(role: str, base_port: int = DEFAULT_BASE_PORT) -> TransportConfig
         connect=connect,
         handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
         connect_retry_ms=LOCAL_CONNECT_RETRY_MS,
+        wait_for_peers_at_open=LOCAL_WAIT_FOR_PEERS_AT_OPEN,
     )
 
 
@@ -264,6 +274,7 @@ def transport_from_args(args, role: str) -> TransportConfig:
         multicast=args.multicast,
         handshake_timeout_ms=mesh.handshake_timeout_ms,
         connect_retry_ms=mesh.connect_retry_ms,
+        wait_for_peers_at_open=mesh.wait_for_peers_at_open,
         extra=extra,
     )
 

@@ -201,6 +201,24 @@ def test_the_local_mesh_retries_connects_within_half_a_second():
     assert json.loads(cfg.get_json("connect/retry")) == mine
 
 
+def test_the_local_mesh_opens_without_waiting_for_its_peers():
+    # in peer mode zenoh.open waits up to 500 ms for its connect endpoints; on the local mesh every
+    # process of `wavehil up` opened before the others listened and sat the wait out before building.
+    # The local mesh (and the launcher's session) return at once; the liveliness tokens say when
+    # the peers are there.  Elsewhere (--connect, routers) Zenoh's default stays.
+    from wavehil.shared.transport import TransportConfig, local_mesh
+
+    key = "open/return_conditions/connect_scouted"
+    for role in ("vehicle", "ground", "netem", "dashboard"):
+        got = json.loads(local_mesh(role, 20000).zenoh_config().get_json(key))
+        print(role, key, got)
+        assert got is False
+    assert json.loads(TransportConfig(connect=("tcp/10.0.0.1:7447",)).zenoh_config().get_json(key)) is None
+    # a user's own setting wins
+    cfg = TransportConfig(wait_for_peers_at_open=False, extra=((key, True),)).zenoh_config()
+    assert json.loads(cfg.get_json(key)) is True
+
+
 _WARM_UP_PROBE = """
 import numpy as np
 from numba.core.registry import CPUDispatcher

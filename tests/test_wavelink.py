@@ -115,13 +115,16 @@ import json, sys
 from wavehil.app.simulator import SimConfig, simulate
 import wavehil.vehicle.process, wavehil.groundstation.process, wavehil.netem.shim
 import wavehil.shared.signing_setup, wavehil.shared.runtime
+import wavehil.app.sides, wavehil.app.launcher  # the children's command module, `wavehil up` itself
+import wavehil.app.dashboard.app
 simulate(SimConfig(duration_s=0.2))
 print(json.dumps(sorted(m for m in sys.modules if m.startswith("wavehil.shared.mavlink."))))
 """
 
 
 def test_the_loop_never_loads_the_full_dialect():
-    # a simulation and the modules of the three real-time processes: the slice only
+    # a simulation, the modules of the three real-time processes, the launcher's and the dashboard's:
+    # the slice only (the GCS bridge and the tlog tools load the whole dialect when they are used)
     proc = subprocess.run([sys.executable, "-c", _LOOP_IMPORTS], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     loaded = json.loads(proc.stdout.strip().splitlines()[-1])

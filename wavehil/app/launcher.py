@@ -33,6 +33,7 @@ from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import (
     LOCAL_CONNECT_RETRY_MS,
     LOCAL_HANDSHAKE_TIMEOUT_MS,
+    LOCAL_WAIT_FOR_PEERS_AT_OPEN,
     PEER_ROLES,
     Keys,
     Node,
@@ -249,9 +250,6 @@ class Launcher:
 
 
 def run(args) -> int:
-    from .simulator import COLUMNS  # here, not at import: --help loads no compiled loop
-    from .tlog import attach
-
     stop = StopFlag().install()  # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
@@ -271,6 +269,7 @@ def run(args) -> int:
             connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
             handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
             connect_retry_ms=LOCAL_CONNECT_RETRY_MS,  # it connects before its children listen
+            wait_for_peers_at_open=LOCAL_WAIT_FOR_PEERS_AT_OPEN,  # the liveliness tokens say when they are there
         )
     launcher = Launcher(args, run_dir, signing_flags)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
@@ -287,15 +286,20 @@ def run(args) -> int:
         reason, status = held, 2
         log("up", f"error: {held}")
     else:
+        # the children first: they import and build (seconds) while this process does the rest; they
+        # publish nothing before the start message, which goes out once this one subscribes
+        launcher.start_children()
+        if not args.headless:
+            # a child in the terminal's foreground group (no new session): it owns the screen; started
+            # with the children, it loads (seconds: Textual, Zenoh) while they come up and is on screen meanwhile
+            dash = subprocess.Popen(dashboard_command(args) + signing_flags)
         from .warmup import announce_compile
 
         announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
-        # the children first: they import and build (seconds) while this session opens; they
-        # publish nothing before the start message, which goes out once this one subscribes
-        launcher.start_children()
         try:
             session = Node("launcher", keys, transport)
         except BaseException:
+            _stop_dashboard(dash)
             launcher.stop_children()
             raise
         with session as node:
@@ -308,13 +312,13 @@ def run(args) -> int:
             ):
                 node.subscribe(key, tag)
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
-            tap = attach(node, tlog_path) if tlog_path else None  # records every frame from before t = 0
+            tap = None
+            if tlog_path:
+                from .tlog import attach  # here: the tlog tools load the whole dialect (half a second)
+
+                tap = attach(node, tlog_path)  # records every frame from before t = 0
             bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
             try:
-                if not args.headless:
-                    # a child in the terminal's foreground group (no new session): it owns the screen;
-                    # started with the children, it is on screen while they come up (and loads meanwhile)
-                    dash = subprocess.Popen(dashboard_command(args) + signing_flags)
                 _bring_up(args, node, launcher, stop, ep, keys)
                 t_started = time.monotonic()
                 if args.headless:
@@ -351,6 +355,8 @@ def run(args) -> int:
     if gcs_summary:
         summary["gcs"] = gcs_summary
     if args.out:
+        from .simulator import COLUMNS  # here, not at import or start: it loads the compiled loop
+
         np.savetxt(
             os.path.join(run_dir, "timeseries.csv"),
             np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),

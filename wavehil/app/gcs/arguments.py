@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.config import LoopConfig, loop_flag_changes
 from wavehil.shared.mavcodes import controller_code, receiver_code
 
-from .bridge import GcsBridge
 from .geo import DEFAULT_HOME, parse_endpoint, parse_home
+
+if TYPE_CHECKING:
+    from .bridge import GcsBridge
 
 __all__ = ["add_gcs_flags", "bridge_from_args", "endpoint_arg", "home_arg", "limits_from_args", "params_from_args"]
 
@@ -100,6 +103,9 @@ def bridge_from_args(node, args, start: bool = True, signing=None) -> GcsBridge 
     spec = getattr(args, "gcs", None)
     if not spec:
         return None
+    # here: the bridge speaks the whole dialect (1.8 MB); a run without --gcs never loads it
+    from .bridge import GcsBridge
+
     bridge = GcsBridge(
         node,
         spec,
