@@ -826,7 +826,7 @@ class _FakeProtocol:
         self.items, self.generation, self.rejected = (), 0, 0
         self.fence = (max_horizontal_m, max_vertical_m)
         self.seen, self.polls = [], 0
-        self.ep = MavEndpoint(system_id, component_id)
+        self.ep = MavEndpoint(system_id, component_id, dialect=mav)  # the contract: messages of the whole dialect
 
     def handle(self, msg, now):
         self.seen.append(msg.get_type())

@@ -26,8 +26,8 @@ from wavehil.app.gcs.mission import (
     MissionRunner,
     item_position_ned,
 )
-from wavehil.shared.mavcodec import mav
 from wavehil.shared.mavendpoint import MavEndpoint
+from wavehil.shared.mavlink import wavehil_v20 as mav
 
 HOME = DEFAULT_HOME
 GCS_ID = (255, 190)
@@ -41,10 +41,10 @@ class Link:
     """A GCS and a vehicle endpoint: what goes in and out of the protocol crosses the wire."""
 
     def __init__(self, gcs_id=GCS_ID) -> None:
-        self.gcs = MavEndpoint(*gcs_id)
-        self.gcs_rx = MavEndpoint(*gcs_id)
-        self.veh = MavEndpoint(1, 1)
-        self.veh_rx = MavEndpoint(1, 1)
+        self.gcs = MavEndpoint(*gcs_id, dialect=mav)
+        self.gcs_rx = MavEndpoint(*gcs_id, dialect=mav)
+        self.veh = MavEndpoint(1, 1, dialect=mav)
+        self.veh_rx = MavEndpoint(1, 1, dialect=mav)
         self.m = self.gcs.mav  # message builders
 
     def to_vehicle(self, msg):

@@ -24,7 +24,7 @@ from wavehil.app.gcs.battery import Battery, BatteryConfig
 from wavehil.app.gcs.flightmode import FORCE_DISARM, LANDED_HOLD_S, FlightConfig, FlightModes, Telemetry, custom_mode
 from wavehil.app.gcs.params import INT32, PARAM_INDEX, PARAMS, REAL32, decode_value, encode_value
 from wavehil.groundstation.setpoint import SetpointLimits
-from wavehil.shared.mavcodec import mav
+from wavehil.shared.mavlink import wavehil_v20 as mav
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable

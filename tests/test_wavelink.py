@@ -49,7 +49,7 @@ def test_the_slice_holds_the_wave_link_messages_with_the_full_dialects_layout():
     }
     got = {c.msgname for c in slim.mavlink_map.values()}
     print(sorted(got))
-    assert got == wanted and len(got) == 13
+    assert got == wanted and len(got) == 14  # 8 common.xml messages (PARAM_SET for the live shaper) + 6 of wavehil.xml
     for msgid, cls in slim.mavlink_map.items():
         ref = full.mavlink_map[msgid]
         assert (cls.msgname, cls.id, cls.crc_extra) == (ref.msgname, ref.id, ref.crc_extra)

@@ -62,6 +62,7 @@ WAVELINK_MESSAGES = (
     "SET_POSITION_TARGET_LOCAL_NED",
     "POSITION_TARGET_LOCAL_NED",
     "STATUSTEXT",
+    "PARAM_SET",  # the GCS bridge's live shaper limits to the ground station, on the mode key
 )
 #: enums the slice keeps although no kept message's field names them (endpoint defaults)
 WAVELINK_EXTRA_ENUMS = ("MAV_COMPONENT",)

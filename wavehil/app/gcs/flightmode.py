@@ -37,7 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from wavehil.shared.mavcodec import mav
+from wavehil.shared.mavlink import wavehil_v20 as mav  # the whole dialect: a GCS speaks common.xml
 
 __all__ = [
     "AIRBORNE_ALT_M",

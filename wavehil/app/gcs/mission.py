@@ -105,7 +105,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from wavehil.shared.mavcodec import mav
+from wavehil.shared.mavlink import wavehil_v20 as mav  # the whole dialect: a GCS speaks common.xml
 
 from .geo import geodetic_to_ned
 
