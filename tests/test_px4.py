@@ -111,6 +111,22 @@ def test_takeoff_to_hold_land_and_auto_disarm():
     assert "Disarmed after landing" in texts(fm)
 
 
+def test_do_set_mode_auto_land_lands_where_it_is_and_disarms():
+    """DO_SET_MODE AUTO.LAND (main 4, sub 6) as a GCS sends it: the same landing as MAV_CMD_NAV_LAND,
+    at the vehicle's position, then COM_DISARM_LAND's disarm."""
+    fm = machine(disarm_land_s=1.0)
+    t = fly(fm, 0.0)
+    fm.arm(t, fresh=True)
+    assert fm.takeoff(None, None, t) == OK
+    t = fly(fm, t + 0.1, d=-2.45)  # at the takeoff altitude: hold
+    t = fly(fm, t + 0.1, n=1.0, e=2.0, d=-2.4)  # and somewhere else when the GCS asks to land
+    assert fm.mode == "LOITER"
+    assert fm.set_mode(4, 6, t) == OK and fm.mode == "LAND" and fm.custom_mode == custom_mode(4, 6)
+    assert fm.target[:3] == (1.0, 2.0, 0.0) and fm.landed_state == mav.MAV_LANDED_STATE_LANDING
+    t = fly(fm, t + 0.1, n=1.0, e=2.0, d=-0.05, seconds=LANDED_HOLD_S + 1.1)
+    assert fm.landed and not fm.armed and "Disarmed after landing" in texts(fm)
+
+
 def test_forced_disarm_and_preflight_disarm():
     fm = machine(disarm_preflight_s=10.0)
     t = fly(fm, 0.0)
