@@ -182,6 +182,19 @@ def test_report_on_a_short_run(tmp_path, wavehil, capsys):
     assert "| final error [m] |" in md and "| uplink |" in md and "ledgers hold" in md
 
 
+def test_report_states_the_air_and_that_lemma1_is_not_judged_in_wind(tmp_path, wavehil):
+    calm, windy = tmp_path / "calm", tmp_path / "windy"
+    base = ["sim", "--duration", "2", "--setpoint", "0.5:1,0,-1,0", "--quiet", "--out"]
+    assert wavehil([*base, str(calm)]) == 0
+    assert wavehil([*base, str(windy), "--wind", "3,0,0", "--turbulence", "light"]) == 0
+    for run in (calm, windy):
+        assert wavehil(["report", str(run), "--quiet"]) == 0
+    calm_md, windy_md = (calm / "report.md").read_text(), (windy / "report.md").read_text()
+    assert "| air | calm (the report's drag-free plant) |" in calm_md
+    assert "| air | wind (3, 0, 0) m/s; 0 gust(s); turbulence light; drag 0.2 N·s/m |" in windy_md
+    assert "/ not judged (wind) |" in windy_md and "/ not judged" not in calm_md
+
+
 def test_report_of_a_scenario_run_has_the_verdict(tmp_path, wavehil):
     run = tmp_path / "bo"
     scen = os.path.join(

@@ -342,6 +342,22 @@ def _num(x, fmt="{:.4g}") -> str:
     return str(x)
 
 
+def _lemma1_holds(s: dict) -> str:
+    """Lemma 1's verdict; under wind it is not judged (the air does work its supply does not count)."""
+    if s.get("lemma1_holds") is None and isinstance(s.get("air"), dict):
+        return "not judged (wind)"
+    return str(s.get("lemma1_holds"))
+
+
+def _air_text(air) -> str:
+    """The air the plant flew in (docs/theory.md §7.2), or calm."""
+    if not isinstance(air, dict):
+        return "calm (the report's drag-free plant)"
+    wind = ", ".join(_num(x) for x in air.get("wind") or [])
+    parts = [f"wind ({wind}) m/s", f"{len(air.get('gusts') or [])} gust(s)", f"turbulence {air.get('turbulence')}"]
+    return "; ".join(parts) + f"; drag {_num(air.get('drag_ns_m'))} N·s/m"
+
+
 def _markdown(run: RunData) -> str:
     s = run.summary
     sc = s.get("scenario")
@@ -362,7 +378,8 @@ def _markdown(run: RunData) -> str:
         ("Lemma 1 margin", _num(s.get("lemma1_margin"))),
         ("rotor-saturated steps", s.get("rotor_saturated_steps")),
         ("rotor-saturated [s]", _num(s.get("rotor_saturated_s"))),
-        ("Lemma 1 margin min / holds", f"{_num(s.get('lemma1_margin_min'))} / {s.get('lemma1_holds')}"),
+        ("Lemma 1 margin min / holds", f"{_num(s.get('lemma1_margin_min'))} / {_lemma1_holds(s)}"),
+        ("air", _air_text(s.get("air"))),
         ("realtime factor", _num(s.get("realtime_factor"), "{:.0f}x")),
         ("seed", s.get("seed")),
     ]
