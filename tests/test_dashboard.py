@@ -1431,3 +1431,32 @@ def test_vehicle_panel_shows_the_shaped_reference_and_what_it_has_to_go():
     text, style = views.reference_text(state.snapshot(20.0))
     assert text == "ref +20.00  +0.00  -2.00 ψ +0°" and style == "dim"
     assert text in views.vehicle_panel(state.snapshot(20.0)).plain
+
+
+def test_process_panel_shows_the_runs_shaper_and_air(tmp_path):
+    """`wavehil up` hands the dashboard its loop.json: the shaper limits and the air are on screen."""
+    from wavehil.shared.config import LoopConfig, write_loop_config
+
+    snap = DashboardState().snapshot(0.0)
+    assert "shaper" not in views.process_panel(snap).plain  # attached by hand, without a loop file: nothing
+    calm = views.process_panel(snap, LoopConfig()).plain
+    assert "shaper 1.5 m/s 1 m/s² h, 1 m/s 0.5 m/s² v  air calm" in calm
+    windy = LoopConfig(wind=(3, 0, 0), gusts=((5, 2, 0, 4, 0),), turbulence="moderate", shaper=False)
+    text = views.loop_settings_text(windy)
+    assert text == "shaper off  air wind 3,0,0 m/s, 1 gust, moderate turbulence (Lemma 1 not judged)"
+    # the flag reads the file up writes; a broken file is a clear error, not a crash
+    from wavehil.app.dashboard import dashboard_command  # noqa: F401  (the flag lives beside it)
+    from wavehil.app.dashboard.app import run_dashboard
+    from wavehil.app.flags import CliError
+
+    path = tmp_path / "loop.json"
+    write_loop_config(windy, str(path))
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"wind": [1, 2]}')
+
+    class Args:
+        vehicle_id = 1
+        loop_config = str(bad)
+
+    with pytest.raises(CliError, match="wind"):
+        run_dashboard(Args())

@@ -292,7 +292,8 @@ def run(args) -> int:
         if not args.headless:
             # a child in the terminal's foreground group (no new session): it owns the screen; started
             # with the children, it loads (seconds: Textual, Zenoh) while they come up and is on screen meanwhile
-            dash = subprocess.Popen(dashboard_command(args) + signing_flags)
+            loop_file = ["--loop-config", os.path.join(run_dir, "loop.json")]  # its shaper and air, to show
+            dash = subprocess.Popen(dashboard_command(args) + signing_flags + loop_file)
         from .warmup import announce_compile
 
         announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait

@@ -60,6 +60,12 @@ def add_dashboard_flags(p) -> None:
         metavar="N,E,D,YAW",
         help="'go home' setpoint: NED metres and yaw in radians (default 0,0,0,0)",
     )
+    g.add_argument(
+        "--loop-config",
+        default=None,
+        metavar="FILE",
+        help="the run's loop configuration (wavehil up passes its loop.json): its shaper limits and air are shown",
+    )
 
 
 def dashboard_command(args) -> list[str]:

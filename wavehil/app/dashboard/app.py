@@ -29,6 +29,7 @@ from textual.widgets import Footer, Input, Label, Static
 from wavehil.app.flags import CliError
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
+from wavehil.shared.config import LoopConfig, read_loop_config
 from wavehil.shared.signing_setup import signing_from_args
 from wavehil.shared.supervision import signal_self, watch_parent
 from wavehil.shared.transport import Keys, transport_from_args
@@ -215,9 +216,11 @@ class DashboardApp(App):
         handle_signals: bool = False,
         clock=time.monotonic,
         record_frames: bool = False,
+        loop: LoopConfig | None = None,
     ) -> None:
         super().__init__()
         self.feed = feed
+        self.loop = loop  # the run's loop configuration, when known: its shaper and air are shown
         self.keys = feed.keys
         self.commands = Commands(feed.keys, limits, home, endpoint=getattr(feed, "command_endpoint", None))
         self.runner = WaypointRunner()
@@ -437,7 +440,7 @@ class DashboardApp(App):
         if self._visible("passivity"):
             self._put("#ledger", views.passivity_panel(snap))
             self._put("#alarm", views.alarm_panel(snap))
-            self._put("#procs", views.process_panel(snap))
+            self._put("#procs", views.process_panel(snap, self.loop))
             self._put("#events", views.events_panel(snap))
         if self._visible("command"):
             self._update_command(snap)
@@ -790,6 +793,8 @@ def run_dashboard(args) -> int:
             getattr(args, "max_step_m", 100.0),
         )
         home = _home(getattr(args, "home", "0,0,0,0"))
+        loop_path = getattr(args, "loop_config", None)
+        loop = read_loop_config(loop_path) if loop_path else None
         rate = float(getattr(args, "rate_hz", 10.0))
         if not (math.isfinite(rate) and 0 < rate <= 60):
             raise ValueError(f"--rate-hz must be in (0, 60], got {rate:g}")
@@ -799,7 +804,7 @@ def run_dashboard(args) -> int:
     except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
         raise CliError(str(exc)) from None
     feed = ZenohFeed(keys, transport, rate_hz=rate, signing=signing)
-    app = DashboardApp(feed, limits=limits, home=home, handle_signals=True)
+    app = DashboardApp(feed, limits=limits, home=home, handle_signals=True, loop=loop)
     try:
         # the app's SIGTERM handler exits cleanly (closing the Zenoh session)
         watch_parent(getattr(args, "parent_pid", None), signal_self(signal.SIGTERM))

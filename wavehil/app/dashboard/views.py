@@ -492,7 +492,30 @@ def alarm_panel(snap: Snapshot) -> Text:
     return Text("waiting for vehicle status…", style="dim")
 
 
-def process_panel(snap: Snapshot) -> Text:
+def loop_settings_text(loop) -> str:
+    """The run's reference shaper and air (from its loop configuration), one line."""
+    if loop is None:
+        return ""
+    if loop.shaper:
+        shaper = (
+            f"shaper {loop.shape_speed_h:g} m/s {loop.shape_accel_h:g} m/s² h, "
+            f"{loop.shape_speed_v:g} m/s {loop.shape_accel_v:g} m/s² v"
+        )
+    else:
+        shaper = "shaper off"
+    if loop.calm:
+        return shaper + "  air calm"
+    parts = []
+    if any(loop.wind):
+        parts.append("wind " + ",".join(f"{x:g}" for x in loop.wind) + " m/s")
+    if loop.gusts:
+        parts.append(f"{len(loop.gusts)} gust{'s' if len(loop.gusts) > 1 else ''}")
+    if loop.turbulence != "none":
+        parts.append(f"{loop.turbulence} turbulence")
+    return shaper + "  air " + ", ".join(parts) + " (Lemma 1 not judged)"
+
+
+def process_panel(snap: Snapshot, loop=None) -> Text:
     t = Text(no_wrap=True, overflow="ellipsis")
     desc = {
         "vehicle": f"controller {snap.controller or DASH}  rx {snap.receiver_down or DASH}  model {snap.model or DASH}",
@@ -514,6 +537,9 @@ def process_panel(snap: Snapshot) -> Text:
         f"ε {num(snap.epsilon, '{:g}')}  T_N {num(snap.period_ms, '{:g}')} ms{playout}  "
         f"vehicle step late p99 {num(snap.step_late_p99_us / 1e3, '{:.2f}')} ms"
     )
+    settings = loop_settings_text(loop)
+    if settings:
+        t.append("\n" + settings, style="dim")
     others = sorted(r for r in snap.presence if "." not in r and r not in ("vehicle", "ground", "netem"))
     if others:
         t.append(f"\nalso: {', '.join(others)}", style="dim")
