@@ -125,6 +125,45 @@ _trusted_packet = WavePacket.trusted
 
 
 # --------------------------------------------------------------------------- wave codec
+def _checked_fields(
+    vals: tuple[float, ...],
+    t: int,
+    energy: float,
+    period: int,
+    vid: int,
+    dirn: int,
+    ch: int,
+    channels: int,
+    vehicle_id: int | None,
+    direction: Direction | None,
+) -> tuple[int, tuple[float, ...]]:
+    """The checks of a decoded wave sample's fields, in order, each with its reason; (signed t, the
+    ``ch`` values).  Both decoders (:meth:`MavlinkWaveCodec._decode` and its one-unpack fast path)
+    call this one, so they cannot disagree on what is rejected or why."""
+    if ch != channels:
+        raise RejectedFrame("bad_channels", f"{ch} channels, expected {channels}")
+    if ch < _WAVE_MAX_CH:
+        if any(vals[ch:]):
+            raise RejectedFrame("bad_channels", f"non-zero value beyond channel {ch}")
+        vals = vals[:ch]
+    if dirn > 1:
+        raise RejectedFrame("bad_direction", str(dirn))
+    isfinite = math.isfinite
+    if not isfinite(energy) or not all(map(isfinite, vals)):
+        raise RejectedFrame("non_finite")
+    if energy < 0.0:
+        raise RejectedFrame("bad_energy", repr(energy))
+    if period == 0:
+        raise RejectedFrame("bad_period")
+    if vehicle_id is not None and vid != vehicle_id:
+        raise RejectedFrame("wrong_vehicle", f"{vid}, expected {vehicle_id}")
+    if direction is not None and dirn != direction:
+        raise RejectedFrame("wrong_direction", f"{dirn}, expected {int(direction)}")
+    if t >= _I64_LIM:
+        t -= 1 << 64
+    return t, vals
+
+
 class MavlinkWaveCodec:
     """:class:`WavePacket` as one MAVLink 2 ``WAVEHIL_WAVE_SAMPLE`` frame.
 
@@ -373,27 +412,9 @@ class MavlinkWaveCodec:
         (t, energy, v0, v1, v2, v3, v4, v5, v6, v7, seq, period, incarnation, vid, dirn, ch) = _WAVE_STRUCT.unpack(
             payload
         )
-        vals = (v0, v1, v2, v3, v4, v5, v6, v7)
-        if ch != self._channels:
-            raise RejectedFrame("bad_channels", f"{ch} channels, expected {self._channels}")
-        if ch < _WAVE_MAX_CH and any(vals[ch:]):
-            raise RejectedFrame("bad_channels", f"non-zero value beyond channel {ch}")
-        if dirn > 1:
-            raise RejectedFrame("bad_direction", str(dirn))
-        vals = vals[:ch]
-        isfinite = math.isfinite
-        if not isfinite(energy) or not all(map(isfinite, vals)):
-            raise RejectedFrame("non_finite")
-        if energy < 0.0:
-            raise RejectedFrame("bad_energy", repr(energy))
-        if period == 0:
-            raise RejectedFrame("bad_period")
-        if vehicle_id is not None and vid != vehicle_id:
-            raise RejectedFrame("wrong_vehicle", f"{vid}, expected {vehicle_id}")
-        if direction is not None and dirn != direction:
-            raise RejectedFrame("wrong_direction", f"{dirn}, expected {int(direction)}")
-        if t >= _I64_LIM:
-            t -= 1 << 64
+        t, vals = _checked_fields(
+            (v0, v1, v2, v3, v4, v5, v6, v7), t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction
+        )
         return WavePacket(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)
 
     def _decode_unsigned(self, data: bytes, vehicle_id, direction) -> WavePacket:
@@ -441,26 +462,7 @@ class MavlinkWaveCodec:
         verifier = self._verifier
         if verifier is not None:
             verifier.check(data)
-        if ch != self._channels:
-            raise RejectedFrame("bad_channels", f"{ch} channels, expected {self._channels}")
-        vals = (v0, v1, v2, v3, v4, v5, v6, v7)
-        if ch < _WAVE_MAX_CH:
-            if any(vals[ch:]):
-                raise RejectedFrame("bad_channels", f"non-zero value beyond channel {ch}")
-            vals = vals[:ch]
-        if dirn > 1:
-            raise RejectedFrame("bad_direction", str(dirn))
-        isfinite = math.isfinite
-        if not isfinite(energy) or not all(map(isfinite, vals)):
-            raise RejectedFrame("non_finite")
-        if energy < 0.0:
-            raise RejectedFrame("bad_energy", repr(energy))
-        if period == 0:
-            raise RejectedFrame("bad_period")
-        if vehicle_id is not None and vid != vehicle_id:
-            raise RejectedFrame("wrong_vehicle", f"{vid}, expected {vehicle_id}")
-        if direction is not None and dirn != direction:
-            raise RejectedFrame("wrong_direction", f"{dirn}, expected {int(direction)}")
-        if t >= _I64_LIM:
-            t -= 1 << 64
+        t, vals = _checked_fields(
+            (v0, v1, v2, v3, v4, v5, v6, v7), t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction
+        )
         return _trusted_packet(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)
