@@ -476,13 +476,14 @@ def _gusts_flag(text: str) -> tuple[tuple[float, float, float, float, float], ..
     return tuple(gusts)
 
 
-def _seed(text: str) -> int:
+def seed_arg(text: str) -> int:
+    """A random seed flag (``--seed``, ``--turbulence-seed``): a whole number in [0, 2^63)."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"seed must be in [0, 2^63), got {text!r}")
     return value
 
 
@@ -633,7 +634,7 @@ FLAGS: tuple[Flag, ...] = (
         "Dryden turbulence (MIL-HDBK-1797 low altitude)",
         choices=TURBULENCE_LEVELS,
     ),
-    Flag("turbulence_seed", "--turbulence-seed", _seed, "seed of the turbulence", "N"),
+    Flag("turbulence_seed", "--turbulence-seed", seed_arg, "seed of the turbulence", "N"),
     Flag(
         "drag_ns_m",
         "--drag",

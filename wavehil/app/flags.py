@@ -22,6 +22,7 @@ from wavehil.shared.config import (
     bounded_float,
     loop_config_from_args,
     read_loop_config,
+    seed_arg,
 )
 from wavehil.shared.options import JitterDist, choices
 from wavehil.shared.receivers import ReceiverPolicy
@@ -69,14 +70,7 @@ def _probability(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"seed must be in [0, 2^63), got {text!r}")
-    return value
+_seed = seed_arg  # the seed parser of the loop's flags (shared/config.py), one for every seed flag
 
 
 def _setpoint(text: str):
