@@ -273,6 +273,11 @@ class GroundNode:
             self._shaped_tick = k + 1
         return self._shaped  # a repeated or earlier tick: the last reference again
 
+    @property
+    def resume_open(self) -> bool:
+        """Whether :meth:`resume_reference` can still take the vehicle's pose: a shaper, in the first second."""
+        return self.shaper is not None and self.ticks * self.period_s < RESUME_WINDOW_S
+
     def resume_reference(self, t: float, position: ArrayLike, velocity: ArrayLike | None = None) -> bool:
         """Start the shaper where the vehicle is, not at the schedule's start; in the first second only.
 
@@ -288,7 +293,8 @@ class GroundNode:
         Returns False (and changes nothing) if there is no shaper, the window has passed, or a
         value is not finite.
         """
-        if self.shaper is None or self.ticks * self.period_s >= RESUME_WINDOW_S:
+        shaper = self.shaper
+        if shaper is None or not self.resume_open:
             return False
         p = np.asarray(position, dtype=np.float64).reshape(4).copy()
         v = np.zeros(4) if velocity is None else np.asarray(velocity, dtype=np.float64).reshape(4)
@@ -296,8 +302,8 @@ class GroundNode:
             return False
         target_yaw = float(self.schedule.value_at(t)[3])
         p[3] = target_yaw + math.remainder(p[3] - target_yaw, math.tau)
-        self.shaper.position[:] = p
-        self.shaper.velocity[:] = v
+        shaper.position[:] = p
+        shaper.velocity[:] = v
         self._shaped = (p.copy(), p.copy())
         return True
 

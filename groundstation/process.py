@@ -33,7 +33,7 @@ from wavehil.shared.runtime import Clock, DeliveryLog, StopFlag, log, serve
 from wavehil.shared.signing_setup import SigningSetup, process_signing
 from wavehil.shared.transport import Inbound, Node
 
-from .node import MODE, RESUME_WINDOW_S, SETPOINT, WAVE, GroundNode
+from .node import MODE, SETPOINT, WAVE, GroundNode
 from .setpoint import SetpointLimits, SetpointSchedule
 
 TELEMETRY = "telemetry"  # the vehicle's LOCAL_POSITION_NED and ATTITUDE (read until the first tick)
@@ -90,7 +90,7 @@ class GroundProcess:
         self.schedule = self.ground.schedule
         # the vehicle's telemetry until the first tick: a restarted station starts its reference shaper
         # where the vehicle is instead of flying the whole profile again (GroundNode.resume_reference)
-        node.subscribe(self.keys.telemetry, TELEMETRY)
+        self._telemetry_sub = node.subscribe(self.keys.telemetry, TELEMETRY)
         self._vehicle_state: dict[str, tuple[float, tuple[float, ...]]] = {}  # kind -> (heard at, values)
         self._resuming = True  # until the shaper has started at the vehicle, or the window has passed
         self.ground.warm_up()  # load the compiled kernels now, not at t = 0
@@ -140,8 +140,8 @@ class GroundProcess:
                     self._vehicle_state[kind] = (item.t_mono, (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
                 elif kind == "ATTITUDE":
                     self._vehicle_state[kind] = (item.t_mono, (msg.yaw, msg.yawspeed))
-        if self.ground.ticks * self.period_s >= RESUME_WINDOW_S:
-            self._resuming = False  # not heard in time (a first start: the vehicle waits at the start)
+        if not self.ground.resume_open:
+            self._stop_resuming()  # not heard in time (a first start: the vehicle waits at the start)
             return
         pos, att = self._vehicle_state.get("LOCAL_POSITION_NED"), self._vehicle_state.get("ATTITUDE")
         if pos is None or att is None or time.monotonic() - min(pos[0], att[0]) > 1.0:
@@ -149,8 +149,17 @@ class GroundProcess:
         n, e, d, vn, ve, vd = pos[1]
         yaw, yaw_rate = att[1]
         if self.ground.resume_reference(t, (n, e, d, yaw), (vn, ve, vd, yaw_rate)):
-            self._resuming = False
+            self._stop_resuming()
             self.event(f"ground: shaper starts at vehicle N{n:.1f} E{e:.1f} D{d:.1f}")
+
+    def _stop_resuming(self) -> None:
+        """Telemetry is read in the first second only: drop the subscription, so the rest of the run's
+        ticks do not drain (and Zenoh does not queue) 50 Hz of frames nobody reads."""
+        self._resuming = False
+        try:
+            self._telemetry_sub.undeclare()
+        except Exception:  # noqa: BLE001 - the session is going away: nothing left to stop
+            pass
 
     def publish(self, j: int, out: TickOutput) -> None:
         for frame in out.frames:
