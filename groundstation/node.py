@@ -250,14 +250,7 @@ class GroundNode:
         cfg = self.config
         if not cfg.shaper:
             return None
-        limits = ShaperLimits(
-            cfg.shape_speed_h,
-            cfg.shape_accel_h,
-            cfg.shape_speed_v,
-            cfg.shape_accel_v,
-            cfg.shape_yaw_rate,
-            cfg.shape_yaw_accel,
-        )
+        limits = ShaperLimits.of(cfg)
         return ReferenceShaper(limits, self.period_s, self.schedule.start)
 
     def _shape(self, j: int) -> tuple[np.ndarray, np.ndarray]:

@@ -21,9 +21,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+if TYPE_CHECKING:
+    from wavehil.shared.config import LoopConfig
 
 __all__ = ["ShaperLimits", "ReferenceShaper", "VEHICLE_DC_GAIN", "arrival_time", "dc_compensation", "plan_axis"]
 
@@ -76,6 +80,18 @@ class ShaperLimits:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value) or value <= 0:
                 raise ValueError(f"shaper {name} must be a number > 0 (inf: no limit), got {value!r}")
             object.__setattr__(self, name, float(value))
+
+    @classmethod
+    def of(cls, loop: LoopConfig) -> ShaperLimits:
+        """The limits a loop configuration sets (its ``shape_*`` fields, ``--shape-*`` flags)."""
+        return cls(
+            loop.shape_speed_h,
+            loop.shape_accel_h,
+            loop.shape_speed_v,
+            loop.shape_accel_v,
+            loop.shape_yaw_rate,
+            loop.shape_yaw_accel,
+        )
 
     @property
     def speeds(self) -> tuple[float, float, float, float]:

@@ -166,14 +166,7 @@ def _arrival(loop: LoopConfig, start, target, step_s: float) -> float:
 
     if not loop.shaper:
         return step_s
-    limits = ShaperLimits(
-        loop.shape_speed_h,
-        loop.shape_accel_h,
-        loop.shape_speed_v,
-        loop.shape_accel_v,
-        loop.shape_yaw_rate,
-        loop.shape_yaw_accel,
-    )
+    limits = ShaperLimits.of(loop)
     return step_s + arrival_time(limits, loop.period_s, np.asarray(start, dtype=float), target)
 
 
