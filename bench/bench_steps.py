@@ -41,41 +41,25 @@ def directions(size: float) -> list[tuple[float, float, float, float]]:
 
 
 def run_step(step: tuple[float, float, float, float], link: str) -> dict:
-    import numpy as np
-
-    from wavehil.app.metrics import step_metrics
-    from wavehil.app.simulator import COLUMNS, SimConfig, simulate
-    from wavehil.groundstation.shaper import ShaperLimits, arrival_time
+    """One run of ``step`` over ``link``, measured as the tuner measures a step (``wavehil.app.tune``)."""
+    from wavehil.app.simulator import SimConfig
+    from wavehil.app.tune import _run_case, steps_of
     from wavehil.netem.model import LinkProfile
 
     delay_ms, loss = LINKS[link]
-    cfg0 = SimConfig()
-    limits = ShaperLimits(
-        cfg0.loop.shape_speed_h,
-        cfg0.loop.shape_accel_h,
-        cfg0.loop.shape_speed_v,
-        cfg0.loop.shape_accel_v,
-        cfg0.loop.shape_yaw_rate,
-        cfg0.loop.shape_yaw_accel,
-    )
-    arrive = STEP_AT_S + arrival_time(limits, cfg0.loop.period_s, np.zeros(4), step)
+    (measured,) = steps_of([(STEP_AT_S, step)], (0.0, 0.0, 0.0, 0.0), SimConfig().loop)
     profile = LinkProfile(delay_ms=delay_ms, loss=loss)
     cfg = SimConfig(
-        duration_s=arrive + SETTLE_WINDOW_S, setpoints=((STEP_AT_S, step),), up=profile, down=profile, seed=0
+        duration_s=measured.arrival_s + SETTLE_WINDOW_S,
+        setpoints=((STEP_AT_S, step),),
+        up=profile,
+        down=profile,
+        seed=0,
     )
-    result = simulate(cfg)
-    col = {c: i for i, c in enumerate(COLUMNS)}
-    rows = result.rows
-    m = step_metrics(
-        rows[:, col["t"]],
-        rows[:, [col["n"], col["e"], col["d"]]],
-        rows[:, col["yaw"]],
-        (0.0, 0.0, 0.0, 0.0),
-        step,
-        STEP_AT_S,
-        arrive,
-    )
-    return {"step": step, "link": link, "arrive": arrive, "stable": result.summary["stable"], **m.as_dict()}
+    _, figures, error = _run_case((link, cfg, [measured]))
+    if error is not None:
+        raise RuntimeError(f"{step} over {link}: {error}")
+    return {**figures[0], "step": step, "link": link, "arrive": measured.arrival_s}
 
 
 def verdict(row: dict) -> str:
