@@ -23,9 +23,7 @@ from wavehil.vehicle.disturbances import (
     WindSpec,
     dryden_parameters,
     dryden_psd,
-    parse_gust,
     parse_sensor_noise,
-    parse_vector,
 )
 
 
@@ -146,23 +144,27 @@ def test_sensor_noise_has_its_bias_and_standard_deviation():
 
 
 def test_text_forms_and_their_errors():
-    assert parse_vector("1,-2,0.5") == (1.0, -2.0, 0.5)
-    assert parse_gust("10:2.5:0,4,0") == Gust(10.0, 2.5, (0.0, 4.0, 0.0))
+    import argparse
+
+    from wavehil.shared.config import _air_flag, _gusts_flag  # what --wind and --gust read
+
+    assert _air_flag("1,-2,0.5") == (1.0, -2.0, 0.5)
+    assert _gusts_flag("10:2.5:0,4,0") == ((10.0, 2.5, 0.0, 4.0, 0.0),)
     spec = parse_sensor_noise("position=0.02, attitude=0.005, velocity_bias=0.1/0/0", seed=9)
     assert (spec.position, spec.attitude, spec.velocity_bias, spec.seed) == (0.02, 0.005, (0.1, 0.0, 0.0), 9)
-    for bad, match in (
-        (lambda: parse_vector("1,2"), "three finite"),
-        (lambda: parse_vector("1,x,2"), "N,E,D"),
-        (lambda: parse_vector("1,nan,2"), "three finite"),
-        (lambda: parse_gust("10:2"), "START:DURATION"),
-        (lambda: parse_gust("a:2:1,0,0"), "numbers"),
-        (lambda: parse_gust("1:-2:1,0,0"), "duration"),
-        (lambda: parse_sensor_noise("altitude=0.1"), "KEY=SIGMA"),
-        (lambda: parse_sensor_noise("position=-1"), ">= 0"),
-        (lambda: parse_sensor_noise("position=abc"), "bad value"),
-        (lambda: parse_sensor_noise("rate_bias=1/2"), "bad value"),
+    for bad, error, match in (
+        (lambda: _air_flag("1,2"), argparse.ArgumentTypeError, "three numbers"),
+        (lambda: _air_flag("1,x,2"), argparse.ArgumentTypeError, "N,E,D"),
+        (lambda: _air_flag("1,nan,2"), argparse.ArgumentTypeError, "finite"),
+        (lambda: _gusts_flag("10:2"), argparse.ArgumentTypeError, "START:DURATION"),
+        (lambda: _gusts_flag("a:2:1,0,0"), argparse.ArgumentTypeError, "could not convert"),
+        (lambda: _gusts_flag("1:-2:1,0,0"), argparse.ArgumentTypeError, "duration > 0"),
+        (lambda: parse_sensor_noise("altitude=0.1"), ValueError, "KEY=SIGMA"),
+        (lambda: parse_sensor_noise("position=-1"), ValueError, ">= 0"),
+        (lambda: parse_sensor_noise("position=abc"), ValueError, "bad value"),
+        (lambda: parse_sensor_noise("rate_bias=1/2"), ValueError, "bad value"),
     ):
-        with pytest.raises(ValueError, match=match):
+        with pytest.raises(error, match=match):
             bad()
 
 

@@ -60,9 +60,7 @@ __all__ = [
     "air_from_config",
     "dryden_parameters",
     "dryden_psd",
-    "parse_gust",
     "parse_sensor_noise",
-    "parse_vector",
 ]
 
 FT = 0.3048  # m
@@ -352,31 +350,8 @@ def air_from_config(
     return None if spec.calm else WindField(spec, period_s)
 
 
-# --------------------------------------------------------------------------- text forms (flags, files)
-def parse_vector(text: str, name: str = "wind") -> tuple[float, float, float]:
-    """``"N,E,D"`` → a finite 3-tuple; ValueError naming ``name`` otherwise."""
-    parts = str(text).split(",")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise ValueError(f"{name} must be N,E,D in m/s, got {text!r}") from None
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise ValueError(f"{name} must be three finite numbers N,E,D in m/s, got {text!r}")
-    return (values[0], values[1], values[2])
-
-
-def parse_gust(text: str) -> Gust:
-    """``"T0:DURATION:N,E,D"`` (s, s, peak m/s) → :class:`Gust`."""
-    parts = str(text).split(":")
-    if len(parts) != 3:
-        raise ValueError(f"gust must be START:DURATION:N,E,D (s, s, m/s), got {text!r}")
-    try:
-        start, duration = float(parts[0]), float(parts[1])
-    except ValueError:
-        raise ValueError(f"gust start and duration must be numbers in s, got {text!r}") from None
-    return Gust(start, duration, parse_vector(parts[2], "gust peak"))
-
-
+# --------------------------------------------------------------------------- text forms
+# (wind and gusts are read by the loop configuration's flags, shared/config.py)
 _NOISE_KEYS = ("position", "velocity", "attitude", "rate")
 
 
