@@ -37,7 +37,9 @@ __all__ = [
     "LoopConfig",
     "add_loop_config_flags",
     "loop_config_from_args",
+    "parse_sensor_noise_text",
     "read_loop_config",
+    "sensor_noise_text",
     "write_loop_config",
 ]
 
@@ -61,6 +63,9 @@ SHAPER_FIELDS = (
 TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
 #: The largest air speed a wind or gust component may have [m/s] (a quadrotor's flight envelope is far below).
 MAX_AIR_M_S = 50.0
+#: The sensor groups the controller reads (docs/theory.md §7.3) and the largest σ or |bias| each may have:
+#: position [m], velocity [m/s], attitude [rad], body rates [rad/s].
+SENSOR_GROUPS = {"position": 10.0, "velocity": 10.0, "attitude": 1.0, "rate": 10.0}
 
 
 def _finite(value: Any, name: str) -> float:
@@ -76,6 +81,71 @@ def _air_vector(value: Any, name: str) -> tuple[float, float, float]:
     if max(abs(n), abs(e), abs(d)) > MAX_AIR_M_S:
         raise ConfigError(f"{name} components must be within ±{MAX_AIR_M_S:g} m/s, got {value!r}")
     return (n, e, d)
+
+
+def parse_sensor_noise_text(text: str) -> dict[str, float | tuple[float, float, float]]:
+    """The ``--sensor-noise`` text → σ and bias of every group of :data:`SENSOR_GROUPS` (0 when unnamed).
+
+    ``"none"`` (or empty) is exact; otherwise ``KEY=SIGMA`` and ``KEY_bias=X/Y/Z`` entries separated by
+    ``,``, e.g. ``"position=0.02,velocity=0.05,attitude_bias=0.01/0/0"``.  ValueError names the bad entry.
+    """
+    values: dict[str, float | tuple[float, float, float]] = {}
+    for group in SENSOR_GROUPS:
+        values[group] = 0.0
+        values[group + "_bias"] = (0.0, 0.0, 0.0)
+    text = str(text).strip()
+    if text.lower() in ("", "none"):
+        return values
+    seen: set[str] = set()
+    for item in filter(None, (p.strip() for p in text.split(","))):
+        key, sep, value = (part.strip() for part in item.partition("="))
+        group = key.removesuffix("_bias")
+        if not sep or group not in SENSOR_GROUPS:
+            raise ValueError(
+                f"entries are KEY=SIGMA or KEY_bias=X/Y/Z with KEY one of {', '.join(SENSOR_GROUPS)} "
+                f"(or 'none'), got {item!r}"
+            )
+        if key in seen:
+            raise ValueError(f"{key} is given twice")
+        seen.add(key)
+        limit = SENSOR_GROUPS[group]
+        try:
+            numbers = [float(x) for x in value.split("/")]
+        except ValueError:
+            raise ValueError(f"{key} has a bad value {value!r}") from None
+        if not all(math.isfinite(x) for x in numbers):
+            raise ValueError(f"{key} must be finite, got {value!r}")
+        if key.endswith("_bias"):
+            if len(numbers) != 3:
+                raise ValueError(f"{key} has a bad value {value!r}: expected three numbers X/Y/Z")
+            if max(abs(x) for x in numbers) > limit:
+                raise ValueError(f"{key} components must be within ±{limit:g}, got {value!r}")
+            values[key] = (numbers[0], numbers[1], numbers[2])
+        else:
+            if len(numbers) != 1:
+                raise ValueError(f"{key} has a bad value {value!r}: expected one standard deviation")
+            if not 0.0 <= numbers[0] <= limit:
+                raise ValueError(f"{key} must be a standard deviation in [0, {limit:g}], got {value!r}")
+            values[key] = numbers[0]
+    return values
+
+
+def sensor_noise_text(values: dict[str, float | tuple[float, float, float]]) -> str:
+    """The canonical ``--sensor-noise`` text of :func:`parse_sensor_noise_text`'s values ("none": exact).
+
+    Groups in :data:`SENSOR_GROUPS` order, σ then bias, zeros left out, numbers in their shortest exact
+    form, so a configuration read back from loop.json is the same value.
+    """
+    parts = []
+    for group in SENSOR_GROUPS:
+        sigma = float(values.get(group, 0.0))  # type: ignore[arg-type]
+        if sigma:
+            parts.append(f"{group}={sigma!r}")
+    for group in SENSOR_GROUPS:
+        bias = tuple(float(x) for x in values.get(group + "_bias", (0.0, 0.0, 0.0)))  # type: ignore[union-attr]
+        if any(bias):
+            parts.append(f"{group}_bias=" + "/".join(repr(x) for x in bias))
+    return ",".join(parts) or "none"
 
 
 #: Receiver policies a user may pick; ``hold_last`` is the baseline's own, not an option.
@@ -124,6 +194,10 @@ class LoopConfig:
     turbulence: str = "none"
     turbulence_seed: int = 0
     drag_ns_m: float = 0.2
+    # noise and bias on the state the controller reads (docs/theory.md §7.3; vehicle/disturbances.py), in the
+    # --sensor-noise text form ("none": exact), and the seed of its white noise
+    sensor_noise: str = "none"
+    sensor_noise_seed: int = 0
 
     def __post_init__(self) -> None:
         for name, enum_cls in (
@@ -190,6 +264,7 @@ class LoopConfig:
             raise ConfigError(f"anti_windup must be true or false, got {self.anti_windup!r}")
         self._check_shaper()
         self._check_air()
+        self._check_sensors()
         ratio = self.period_s / self.step_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
@@ -233,6 +308,39 @@ class LoopConfig:
         if not 0 <= drag <= 100:
             raise ConfigError(f"drag_ns_m must be in [0, 100] N·s/m, got {self.drag_ns_m!r}")
         object.__setattr__(self, "drag_ns_m", drag)
+
+    def _check_sensors(self) -> None:
+        if not isinstance(self.sensor_noise, str):
+            raise ConfigError(f"sensor_noise must be text such as 'position=0.02,rate=0.01', got {self.sensor_noise!r}")
+        try:
+            values = parse_sensor_noise_text(self.sensor_noise)
+        except ValueError as exc:
+            raise ConfigError(f"sensor_noise: {exc}") from None
+        object.__setattr__(self, "sensor_noise", sensor_noise_text(values))
+        seed = self.sensor_noise_seed
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise ConfigError(f"sensor_noise_seed must be a whole number in [0, 2^63), got {seed!r}")
+
+    @property
+    def noisy(self) -> bool:
+        """The controller reads the state with noise or bias (docs/theory.md §7.3)."""
+        return self.sensor_noise != "none"
+
+    @property
+    def lemma1_judged(self) -> bool:
+        """Lemma 1's monitor gives a verdict: calm air and exact sensors (docs/theory.md §7.2, §7.3)."""
+        return self.calm and not self.noisy
+
+    def sensors_dict(self) -> dict[str, Any] | None:
+        """The sensor noise for a run's summary (None when exact), with why Lemma 1 is not judged under it."""
+        if not self.noisy:
+            return None
+        values = parse_sensor_noise_text(self.sensor_noise)
+        out: dict[str, Any] = {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+        out["text"] = self.sensor_noise
+        out["seed"] = self.sensor_noise_seed
+        out["lemma1"] = "not judged: the controller's storage is evaluated on the measured state, not the plant's"
+        return out
 
     @property
     def calm(self) -> bool:
@@ -476,6 +584,14 @@ def _gusts_flag(text: str) -> tuple[tuple[float, float, float, float, float], ..
     return tuple(gusts)
 
 
+def _sensor_noise_flag(text: str) -> str:
+    """``KEY=SIGMA,KEY_bias=X/Y/Z,…`` or ``none`` for ``--sensor-noise`` (the canonical text)."""
+    try:
+        return sensor_noise_text(parse_sensor_noise_text(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def seed_arg(text: str) -> int:
     """A random seed flag (``--seed``, ``--turbulence-seed``): a whole number in [0, 2^63)."""
     try:
@@ -642,6 +758,16 @@ FLAGS: tuple[Flag, ...] = (
         "linear drag coupling the air to the airframe [N·s/m]; calm air flies the report's drag-free plant",
         "NSM",
     ),
+    Flag(
+        "sensor_noise",
+        "--sensor-noise",
+        _sensor_noise_flag,
+        "noise and bias on the state the controller reads: KEY=SIGMA and KEY_bias=X/Y/Z entries separated "
+        "by ',', KEY one of position [m], velocity [m/s], attitude [rad], rate [rad/s]; white per vehicle "
+        "step h, e.g. position=0.02,velocity=0.05,attitude_bias=0.01/0/0; none: exact",
+        "SPEC",
+    ),
+    Flag("sensor_noise_seed", "--sensor-noise-seed", seed_arg, "seed of the sensor noise", "N"),
 )
 
 

@@ -143,6 +143,30 @@ def test_sensor_noise_has_its_bias_and_standard_deviation():
     assert SensorNoiseSpec().exact and not spec.exact
 
 
+def test_sensor_noise_is_white_seeded_and_the_same_in_any_chunking():
+    spec = SensorNoiseSpec(position=0.02, velocity=0.05, attitude=0.005, rate=0.001, seed=11)
+    n = 40000
+    x = (SensorNoise(spec).next(n) - spec.biases) / spec.sigmas  # standardised: unit white noise if right
+    # white: the lag-1 autocorrelation of each axis and the correlation between axes are 0 within
+    # 4 standard errors, 4/sqrt(n) = 0.02
+    lag1 = [float(np.dot(x[:-1, k], x[1:, k]) / np.dot(x[:, k], x[:, k])) for k in range(12)]
+    assert np.max(np.abs(lag1)) < 4 / math.sqrt(n), lag1
+    corr = np.corrcoef(x.T) - np.eye(12)
+    assert np.max(np.abs(corr)) < 4 / math.sqrt(n)
+    # seeded: the same seed the same stream, another seed another; drawn 1, 7 or 992 rows at a time
+    # (the real-time vehicle steps one h at a time, the simulator a block) or in place, the same numbers
+    a, b = SensorNoise(spec), SensorNoise(spec)
+    whole = a.next(1000)
+    parts = [b.next(1), b.next(7), np.empty((992, 12))]
+    b.fill(parts[2])
+    assert np.array_equal(np.vstack(parts), whole)
+    other = SensorNoise(SensorNoiseSpec(position=0.02, velocity=0.05, attitude=0.005, rate=0.001, seed=12))
+    assert not np.any(other.next(1000) == whole)
+    # switching a group on does not change another group's stream
+    only_position = SensorNoise(SensorNoiseSpec(position=0.02, seed=11)).next(1000)
+    assert np.array_equal(only_position[:, :3], whole[:, :3])
+
+
 def test_text_forms_and_their_errors():
     import argparse
 
@@ -160,9 +184,12 @@ def test_text_forms_and_their_errors():
         (lambda: _gusts_flag("a:2:1,0,0"), argparse.ArgumentTypeError, "could not convert"),
         (lambda: _gusts_flag("1:-2:1,0,0"), argparse.ArgumentTypeError, "duration > 0"),
         (lambda: parse_sensor_noise("altitude=0.1"), ValueError, "KEY=SIGMA"),
-        (lambda: parse_sensor_noise("position=-1"), ValueError, ">= 0"),
+        (lambda: parse_sensor_noise("position=-1"), ValueError, r"in \[0, 10\]"),
         (lambda: parse_sensor_noise("position=abc"), ValueError, "bad value"),
         (lambda: parse_sensor_noise("rate_bias=1/2"), ValueError, "bad value"),
+        (lambda: parse_sensor_noise("rate=inf"), ValueError, "finite"),
+        (lambda: parse_sensor_noise("attitude=2"), ValueError, r"in \[0, 1\]"),
+        (lambda: parse_sensor_noise("position=1,position=2"), ValueError, "twice"),
     ):
         with pytest.raises(error, match=match):
             bad()
@@ -300,3 +327,199 @@ def test_scenario_air_table(tmp_path):
         with pytest.raises(ScenarioError) as info:
             load_scenario(str(path))
         assert info.value.key == key, str(info.value)
+
+
+# --------------------------------------------------------------------------- sensor noise in the loop
+MODERATE_NOISE = "position=0.02,velocity=0.05,attitude=0.005,rate=0.001"
+
+
+def test_the_controller_reads_the_true_state_plus_the_noise_and_the_plant_stays_true():
+    """The kernel's own measured state (the buffer the controller's triangular state is built from) is
+    the true state plus this step's generator row, exactly: (s + n) − s = n to within one rounding of
+    s (|s| ≤ 2 here, so 1e-15)."""
+    from wavehil.vehicle.quadrotor import N_PLANT, QuadrotorLoop, to_triangular
+
+    spec = SensorNoiseSpec(position=0.02, velocity=0.05, attitude=0.005, rate=0.001, attitude_bias=(0.01, 0, 0))
+    reference = SensorNoise(spec).next(41)  # the stream the loop must read, drawn independently
+    loop = QuadrotorLoop(start_ned=(0.0, 0.0, -1.0))
+    loop.set_sensor_noise(SensorNoise(spec))
+    hold = np.array([0.3, -0.2, 0.1, 0.05])
+    for steps_done, chunk in ((0, 0), (20, 20), (21, 1), (40, 19)):
+        loop.advance(hold, chunk)
+        true = loop.z[:N_PLANT].copy()
+        measured = loop.measured_state()
+        assert np.allclose(measured[:12] - true[:12], reference[steps_done], rtol=0, atol=1e-15), steps_done
+        assert np.array_equal(measured[12:], true[12:]), "the rotor thrusts are not sensed"
+        # the controller's triangular state is the measured one's (chain 1, 2, 3 levels)
+        x_true = np.zeros(loop.layout.n_state)
+        x_meas = np.zeros(loop.layout.n_state)
+        to_triangular(true, loop.params, x_true)
+        to_triangular(measured, loop.params, x_meas)
+        assert np.array_equal(loop._ws[0], x_meas) and not np.array_equal(x_meas, x_true)
+    assert np.array_equal(loop.position, loop.z[0:3]), "the state reported (telemetry, rows) is the true one"
+
+
+def test_noise_off_is_the_exact_loop_bit_for_bit():
+    """Exact sensors run the old kernel path; a generator that adds only zeros runs the noisy path and
+    must give the same bits (the noise is the path's only change)."""
+    from wavehil.app.simulator import SimConfig, Simulation
+    from wavehil.shared.config import LoopConfig
+
+    setpoints = ((0.5, (1.0, 0.5, -1.0, 0.3)),)
+    exact = Simulation(SimConfig(duration_s=3.0, setpoints=setpoints)).run()
+    named_off = Simulation(SimConfig(duration_s=3.0, setpoints=setpoints, loop=LoopConfig(sensor_noise="none"))).run()
+    zeros = Simulation(SimConfig(duration_s=3.0, setpoints=setpoints))
+    zeros.vehicle_node.loop.set_sensor_noise(SensorNoise(SensorNoiseSpec()))  # σ = 0, bias 0: adds +0.0
+    zero_rows = zeros.run().rows
+    assert exact.rows.tobytes() == named_off.rows.tobytes() == zero_rows.tobytes()
+    assert exact.summary["sensors"] is None and exact.summary["lemma1_holds"] is True
+
+
+def test_per_step_and_per_block_read_the_same_noise():
+    """The real-time vehicle steps once per h, the simulator once per block: with noise, the same bits."""
+    from wavehil.shared.config import LoopConfig
+    from wavehil.shared.mavcodec import MavlinkWaveCodec
+    from wavehil.vehicle.node import VehicleNode
+    from wavehil.vehicle.quadrotor import CHANNELS
+
+    config = LoopConfig(sensor_noise=MODERATE_NOISE, sensor_noise_seed=3)
+    codec = MavlinkWaveCodec(CHANNELS, system_id=1)
+    per_step, per_block = VehicleNode(config, codec), VehicleNode(config, codec)
+    for node in (per_step, per_block):
+        node.hold_input[:] = (0.2, 0.1, -0.1, 0.0)
+    for _ in range(60):  # 1.2 s, 1200 steps: past the first refill of the 1024-row buffer
+        for idx in range(config.ratio):
+            per_step.step(idx)
+        per_block.advance_block()
+    np.testing.assert_array_equal(per_step.loop.z, per_block.loop.z)
+    exact = VehicleNode(LoopConfig(), codec)
+    exact.hold_input[:] = per_block.hold_input
+    for _ in range(60):
+        exact.advance_block()
+    assert not np.array_equal(exact.loop.z, per_block.loop.z), "the noise must reach the plant through the controller"
+
+
+def _fly_noisy(noise: str, seed: int = 0, duration_s: float = 30.0):
+    from wavehil.app.simulator import COLUMNS, SimConfig, Simulation
+    from wavehil.shared.config import LoopConfig
+
+    loop = LoopConfig(sensor_noise=noise, sensor_noise_seed=seed)
+    cfg = SimConfig(duration_s=duration_s, setpoints=((1.0, (1.0, 0.5, -1.0, 0.3)),), loop=loop)
+    result = Simulation(cfg).run()
+    col = {c: i for i, c in enumerate(COLUMNS)}
+    rows = result.rows
+    late = rows[rows[:, col["t"]] > 10.0]
+    return result.summary, late[:, [col["n"], col["e"], col["d"]]]
+
+
+def test_a_position_bias_moves_the_true_vehicle_by_minus_the_bias():
+    """The controller drives the *measured* position to the setpoint, so a bias b leaves the true
+    vehicle at setpoint − b: the defining effect of a bias, and proof that it reaches the controller.
+    Integral action makes it exact at rest: within 2 mm (measured 0.1 mm) after 30 s."""
+    summary, ned = _fly_noisy("position_bias=0.1/-0.05/0.02")
+    final = ned[-1]
+    print("biased: final true position", final, "summary final error", summary["final_error_m"])
+    assert np.allclose(final, [0.9, 0.55, -1.02], atol=2e-3)
+    assert summary["stable"] and summary["ledger_holds"] and summary["lemma1_holds"] is None
+
+
+def test_moderate_sensor_noise_stays_stable_within_a_stated_rms_error():
+    """Moderate noise (2 cm, 5 cm/s, 5 mrad, 1 mrad/s white at 1 kHz): stable, every ledger holding,
+    RMS error of the true position after 10 s below 2 cm (measured 4 mm with seed 0; the bound is the
+    target's 5× margin, and an order of magnitude under the turbulence targets of issue #17).  The
+    rates are the sensitive group: the backstepping law feeds p, q, r into the rotor commands with a
+    gain of 123 and 255 N per rad/s (docs/theory.md §7.3)."""
+    summary, ned = _fly_noisy(MODERATE_NOISE)
+    err = np.linalg.norm(ned - np.array([1.0, 0.5, -1.0]), axis=1)
+    rms = float(np.sqrt(np.mean(err**2)))
+    print(f"moderate sensor noise: RMS {rms:.4f} m, max {err.max():.4f} m, verdict {summary['verdict']}")
+    assert summary["stable"] and summary["ledger_holds"], "the noise enters the controller, not a port"
+    assert summary["lemma1_holds"] is None and summary["sensors"]["position"] == 0.02
+    assert 1e-4 < rms < 0.02, "noise that reaches the controller moves the vehicle, and not by much"
+
+
+def test_loop_config_carries_the_sensor_noise_and_round_trips_through_json():
+    import json
+
+    from wavehil.shared.config import ConfigError, LoopConfig
+
+    cfg = LoopConfig(sensor_noise=" velocity=0.05 , position=0.020, rate_bias=0/0/0.001", sensor_noise_seed=7)
+    assert cfg.sensor_noise == "position=0.02,velocity=0.05,rate_bias=0.0/0.0/0.001"  # canonical order and form
+    assert cfg.noisy and not cfg.lemma1_judged and cfg.calm
+    assert LoopConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg  # what `up` hands its processes
+    sensors = cfg.sensors_dict()
+    assert sensors is not None and sensors["rate_bias"] == [0.0, 0.0, 0.001] and sensors["seed"] == 7
+    assert LoopConfig(sensor_noise="position=0").sensor_noise == "none" and LoopConfig().sensors_dict() is None
+    for bad, match in (
+        ({"sensor_noise": "altitude=1"}, "sensor_noise: entries are KEY=SIGMA"),
+        ({"sensor_noise": "position=x"}, "sensor_noise: position has a bad value"),
+        ({"sensor_noise": 0.02}, "must be text"),
+        ({"sensor_noise_seed": -1}, "sensor_noise_seed"),
+    ):
+        with pytest.raises(ConfigError, match=match):
+            LoopConfig(**bad)
+
+
+def test_sim_flags_and_summary_of_a_noisy_run(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "s.json"
+    cmd = [sys.executable, "-m", "wavehil", "sim", "--duration", "2", "--setpoint", "0.5:1,0,-1,0"]
+    run = subprocess.run(
+        [*cmd, "--sensor-noise", "position=0.01,attitude_bias=0.002/0/0", "--sensor-noise-seed", "5"]
+        + ["--json", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    s = json.loads(out.read_text())
+    assert s["sensors"]["position"] == 0.01 and s["sensors"]["attitude_bias"] == [0.002, 0.0, 0.0]
+    assert s["sensors"]["seed"] == 5 and s["lemma1_holds"] is None and s["ledger_holds"] is True
+    assert "sensors       position=0.01,attitude_bias=0.002/0.0/0.0  seed 5  (Lemma 1 not judged)" in run.stdout
+    for value, match in (
+        ("position=abc", "position has a bad value 'abc'"),
+        ("gps=0.1", "entries are KEY=SIGMA"),
+        ("rate=-1", "rate must be a standard deviation in [0, 10]"),
+        ("velocity_bias=1/2", "expected three numbers"),
+    ):
+        bad = subprocess.run([*cmd, "--sensor-noise", value], capture_output=True, text=True)
+        errors = [line for line in bad.stderr.splitlines() if "error" in line]
+        assert bad.returncode == 2 and len(errors) == 1, bad.stderr
+        assert "argument --sensor-noise" in errors[0] and match in errors[0], bad.stderr
+
+
+def test_scenario_sensors_table(tmp_path):
+    from wavehil.app.scenario import ScenarioError, load_scenario
+
+    path = tmp_path / "noisy.toml"
+    path.write_text(
+        "[sensors]\nposition = 0.02\nrate = 0.001\nvelocity_bias = [0.1, 0, 0]\nseed = 4\n[criteria]\nstable = true\n"
+    )
+    loop = load_scenario(str(path)).sim_config.loop
+    assert loop.sensor_noise == "position=0.02,rate=0.001,velocity_bias=0.1/0.0/0.0" and loop.sensor_noise_seed == 4
+    for body, key in (
+        ("[sensors]\nposition = -0.1\n", "sensors.position"),
+        ("[sensors]\nattitude = 'big'\n", "sensors.attitude"),
+        ("[sensors]\nrate_bias = [0, 0]\n", "sensors.rate_bias"),
+        ("[sensors]\nposition_bias = [0, 0, 99]\n", "sensors.position_bias[2]"),
+        ("[sensors]\nseed = -1\n", "sensors.seed"),
+        ("[sensors]\ngps = 1\n", "sensors.gps"),
+    ):
+        path.write_text(body + "[criteria]\nstable = true\n")
+        with pytest.raises(ScenarioError) as info:
+            load_scenario(str(path))
+        assert info.value.key == key, str(info.value)
+
+
+def test_report_states_the_sensor_noise(tmp_path):
+    from wavehil.app.report import _lemma1_holds, _sensors_text
+    from wavehil.shared.config import LoopConfig
+
+    sensors = LoopConfig(sensor_noise="rate=0.001,position_bias=0.1/0/0", sensor_noise_seed=2).sensors_dict()
+    assert _sensors_text(sensors) == "position σ 0 m bias (0.1, 0, 0); rate σ 0.001 rad/s; seed 2"
+    assert _sensors_text(None) == "exact (the controller reads the true state)"
+    assert _lemma1_holds({"lemma1_holds": None, "sensors": sensors}) == "not judged (sensor noise)"
+    assert _lemma1_holds({"lemma1_holds": None, "sensors": sensors, "air": {}}) == "not judged (wind, sensor noise)"
+    assert _lemma1_holds({"lemma1_holds": True, "sensors": None}) == "True"

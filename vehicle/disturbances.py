@@ -34,7 +34,11 @@ Dryden turbulence (MIL-HDBK-1797, low altitude)
     no airspeed of its own, so V is the mean wind's speed, at least :data:`MIN_AIRSPEED_M_S`.
 Sensor noise
     Gaussian white noise of standard deviation σ plus a constant bias, per group (position m,
-    velocity m/s, attitude rad, body rates rad/s) and axis, seeded.
+    velocity m/s, attitude rad, body rates rad/s) and axis, seeded: the offsets n added to the
+    state the controller reads, x̂ = x + n (docs/theory.md §7.3).  One sample per vehicle step h
+    (a 1 kHz sensor by default), independent across steps and axes; the stream does not depend
+    on how it is drawn in chunks, so the real-time vehicle (one step at a time) and the simulator
+    (a block at a time) read the same noise.
 
 All generators are deterministic for a seed and pure: no I/O, no clocks, no module state.
 """
@@ -48,6 +52,8 @@ from enum import Enum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from wavehil.shared.config import parse_sensor_noise_text
+
 __all__ = [
     "MIN_AIRSPEED_M_S",
     "DrydenTurbulence",
@@ -60,6 +66,7 @@ __all__ = [
     "air_from_config",
     "dryden_parameters",
     "dryden_psd",
+    "noise_from_config",
     "parse_sensor_noise",
 ]
 
@@ -320,7 +327,11 @@ class SensorNoiseSpec:
 
 @dataclass
 class SensorNoise:
-    """Offsets (n, 12) to add to the readings position, velocity, attitude, rates at the next n steps."""
+    """Offsets (n, 12) to add to the readings position, velocity, attitude, rates at the next n steps.
+
+    Every step draws twelve standard normals whatever the σ (a group with σ = 0 reads its bias
+    exactly), so switching one group on does not change another's stream.
+    """
 
     spec: SensorNoiseSpec
     _rng: np.random.Generator = field(init=False, repr=False)
@@ -330,6 +341,12 @@ class SensorNoise:
 
     def next(self, n: int) -> NDArray[np.float64]:
         return self.spec.biases[None, :] + self._rng.standard_normal((n, 12)) * self.spec.sigmas[None, :]
+
+    def fill(self, out: NDArray[np.float64]) -> None:
+        """Write the next ``len(out)`` steps' offsets into ``out`` (n, 12): :meth:`next` without a new array."""
+        self._rng.standard_normal(out=out)
+        out *= self.spec.sigmas[None, :]
+        out += self.spec.biases[None, :]
 
 
 def air_from_config(
@@ -351,30 +368,18 @@ def air_from_config(
 
 
 # --------------------------------------------------------------------------- text forms
-# (wind and gusts are read by the loop configuration's flags, shared/config.py)
-_NOISE_KEYS = ("position", "velocity", "attitude", "rate")
+# (wind, gusts and sensor noise are read by the loop configuration's flags, shared/config.py: one parser each)
 
 
 def parse_sensor_noise(text: str, seed: int = 0) -> SensorNoiseSpec:
-    """``"position=0.02,velocity=0.05,attitude=0.005,rate=0.01"`` (σ each) and ``KEY_bias=N/E/D``
-    entries (three numbers separated by ``/``) → :class:`SensorNoiseSpec`; unnamed groups are exact."""
-    values: dict[str, object] = {}
-    for item in filter(None, (p.strip() for p in str(text).split(","))):
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or (key not in _NOISE_KEYS and key.removesuffix("_bias") not in _NOISE_KEYS):
-            raise ValueError(
-                f"sensor noise entries are KEY=SIGMA or KEY_bias=X/Y/Z with KEY one of {', '.join(_NOISE_KEYS)}, "
-                f"got {item!r}"
-            )
-        try:
-            if key.endswith("_bias"):
-                bias = tuple(float(x) for x in value.split("/"))
-                if len(bias) != 3:
-                    raise ValueError
-                values[key] = bias
-            else:
-                values[key] = float(value)
-        except ValueError:
-            raise ValueError(f"sensor noise {key} has a bad value {value!r}") from None
-    return SensorNoiseSpec(seed=seed, **values)  # type: ignore[arg-type]
+    """``"position=0.02,velocity=0.05,attitude=0.005,rate=0.01"`` (σ each) and ``KEY_bias=X/Y/Z``
+    entries → :class:`SensorNoiseSpec`; unnamed groups are exact.  The text is read by the parser of
+    ``--sensor-noise`` (:func:`wavehil.shared.config.parse_sensor_noise_text`); ValueError names the entry."""
+    return SensorNoiseSpec(seed=seed, **parse_sensor_noise_text(text))  # type: ignore[arg-type]
+
+
+def noise_from_config(text: str, seed: int) -> SensorNoise | None:
+    """The sensor noise a loop configuration asks for (its ``sensor_noise``, ``sensor_noise_seed``);
+    None for exact sensors."""
+    spec = parse_sensor_noise(text, seed)
+    return None if spec.exact else SensorNoise(spec)

@@ -36,7 +36,7 @@ from wavehil.shared.samples import Direction
 from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filter
 from wavehil.shared.waves import plant_gain
 
-from .disturbances import WindField, air_from_config
+from .disturbances import WindField, air_from_config, noise_from_config
 from .failsafe import LinkLossFailsafe
 from .params import VehicleConfig
 from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
@@ -122,6 +122,8 @@ class VehicleNode:
         air = air_from_config(config.wind, config.gusts, config.turbulence, config.turbulence_seed, self.period_s)
         if air is not None:
             self.set_air(air, config.drag_ns_m)
+        # the controller reads the state through the sensors (docs/theory.md §7.3); exact: the report's loop
+        self.loop.set_sensor_noise(noise_from_config(config.sensor_noise, config.sensor_noise_seed))
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
@@ -243,13 +245,15 @@ class VehicleNode:
         was_active, was_rejoining = fs.active, fs.rejoining
         # ū of the wave loop, remembered at each live period for a bumpless engagement
         command = self.outputs()[1] if live and not was_active else None
-        state = fs.tick(fresh, loop.z[0:3], loop.z[8], command, live if self.passive else None)
+        # the failsafe knows the pose as the controller reads it (with sensor noise, not the true one)
+        sensed = loop.z if loop.sensor_noise is None else loop.measured_state()
+        state = fs.tick(fresh, sensed[0:3], sensed[8], command, live if self.passive else None)
         if fs.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
                 events.append(f"vehicle: FAILSAFE {state.name}: no downlink for {fs.link_silence_s():.1f} s")
             vbar = self.outputs()[0]
-            ubar = fs.command(vbar, loop.z[0:3])
+            ubar = fs.command(vbar, sensed[0:3])
             if fs.rejoining:
                 if not was_rejoining:
                     loop.mode = LoopMode.PASSIVE

@@ -220,8 +220,9 @@ class VehicleProcess:
             "rotor_saturated_steps": loop.saturated_steps,
             "rotor_saturated_s": self.monitors.saturation.seconds,
             "lemma1_margin_min": self.monitors.lemma1.as_dict()["margin_min"],
-            "lemma1_holds": self.monitors.lemma1.holds if self.vehicle.config.calm else None,  # theory §7.2
+            "lemma1_holds": self.monitors.lemma1.holds if self.vehicle.config.lemma1_judged else None,  # §7.2, §7.3
             "air": self.vehicle.config.air_dict(),
+            "sensors": self.vehicle.config.sensors_dict(),
             "monitors": self.monitors.summary() | {"chain_holds": self.monitors.chain_holds},
             "ground_seen": v.ground_seen,
             "failsafe": v.failsafe_summary(),

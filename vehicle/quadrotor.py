@@ -48,9 +48,11 @@ from .backstepping import (
     storage_value,
     supply_rate,
 )
+from .disturbances import SensorNoise
 from .params import VehicleConfig
 
 N_PLANT = 16
+N_MEASURED = 12  # the sensed part of s: position, velocity, attitude, rates (vehicle/disturbances.py SensorNoise)
 CHANNELS = 4  # ū, v̄ ordered (N, E, D, ψ)
 
 # status bits returned by the block integrator
@@ -317,6 +319,8 @@ def _loop_rhs(
     rhi: F64,
     epsilon_b: float,
     nc: int,
+    noise: F64,
+    row: int,
     x: F64,
     f: F64,
     g: F64,
@@ -327,16 +331,29 @@ def _loop_rhs(
     ubar: F64,
     vbar: F64,
     tid: F64,
+    meas: F64,
     dz: F64,
 ) -> int:
     """Closed loop: physical plant + backstepping + on-board wave transform (16).
 
     z = [s (16), controller (nc), ∫supply, ∫u_p over the step (4), ∫|u_p|² over the step].
     Returns status bits.
+
+    Sensor noise (docs/theory.md §7.3): with ``row >= 0`` the controller reads the measured state
+    ŝ = s + n, n = ``noise[row]`` (position, velocity, attitude, rates; the rotor thrusts are not
+    measured), written into ``meas``; the plant integrates the true s.  ``row < 0``: exact sensors,
+    the controller reads s itself (the same operations as before noise existed, bit for bit).
     """
     s = z[:N_PLANT]
     cs = z[N_PLANT : N_PLANT + nc]
-    to_triangular(s, p, x)
+    if row >= 0:
+        for k in range(N_MEASURED):
+            meas[k] = s[k] + noise[row, k]
+        for k in range(N_MEASURED, N_PLANT):
+            meas[k] = s[k]
+        to_triangular(meas, p, x)
+    else:
+        to_triangular(s, p, x)
     quad_fg(x, p, f, g)
     _vbar_of(x, cs, table, vbar)
     root = plant_gain_jit(eps)
@@ -382,6 +399,8 @@ def advance_block(
     rhi: F64,
     epsilon_b: float,
     nc: int,
+    noise: F64,
+    row0: int,
     fast_out: F64,
     ws_x: F64,
     ws_f: F64,
@@ -393,6 +412,7 @@ def advance_block(
     ws_ubar: F64,
     ws_vbar: F64,
     ws_tid: F64,
+    ws_meas: F64,
     k1: F64,
     k2: F64,
     k3: F64,
@@ -404,6 +424,11 @@ def advance_block(
     Writes the fast IPES samples u(i) = (1/√h)∫u_p dt of each step into
     ``fast_out[i]`` and returns (status bits, Σ∫|u_p|² dt over the block,
     number of steps with a clipped rotor).
+
+    ``row0 >= 0``: step n's sensor noise is ``noise[row0 + n]``, held over its four RK4 stages (one
+    reading per step h, as a sampled sensor gives; redrawn per stage, white noise would enter the
+    stages with RK4's weights and its effect would depend on the integrator, not on σ and h);
+    ``row0 < 0``: exact sensors.
     """
     nz = z.shape[0]
     base = N_PLANT + nc
@@ -412,6 +437,7 @@ def advance_block(
     energy = 0.0
     saturated_steps = 0
     for n in range(nsteps):
+        row = row0 + n if row0 >= 0 else -1
         for k in range(5):
             z[base + 1 + k] = 0.0
         st = _loop_rhs(
@@ -430,6 +456,8 @@ def advance_block(
             rhi,
             epsilon_b,
             nc,
+            noise,
+            row,
             ws_x,
             ws_f,
             ws_g,
@@ -440,6 +468,7 @@ def advance_block(
             ws_ubar,
             ws_vbar,
             ws_tid,
+            ws_meas,
             k1,
         )
         for k in range(nz):
@@ -460,6 +489,8 @@ def advance_block(
             rhi,
             epsilon_b,
             nc,
+            noise,
+            row,
             ws_x,
             ws_f,
             ws_g,
@@ -470,6 +501,7 @@ def advance_block(
             ws_ubar,
             ws_vbar,
             ws_tid,
+            ws_meas,
             k2,
         )
         for k in range(nz):
@@ -490,6 +522,8 @@ def advance_block(
             rhi,
             epsilon_b,
             nc,
+            noise,
+            row,
             ws_x,
             ws_f,
             ws_g,
@@ -500,6 +534,7 @@ def advance_block(
             ws_ubar,
             ws_vbar,
             ws_tid,
+            ws_meas,
             k3,
         )
         for k in range(nz):
@@ -520,6 +555,8 @@ def advance_block(
             rhi,
             epsilon_b,
             nc,
+            noise,
+            row,
             ws_x,
             ws_f,
             ws_g,
@@ -530,6 +567,7 @@ def advance_block(
             ws_ubar,
             ws_vbar,
             ws_tid,
+            ws_meas,
             k4,
         )
         finite = True
@@ -617,7 +655,12 @@ class QuadrotorLoop:
             np.zeros(CHANNELS),
             np.zeros(CHANNELS),
             np.zeros(4),
+            np.zeros(N_PLANT),  # the measured state ŝ the controller read (sensor noise)
         )
+        # sensor noise (set_sensor_noise): offsets drawn ahead into a buffer, rows consumed one per step
+        self.sensor_noise: SensorNoise | None = None
+        self._noise = np.zeros((0, N_MEASURED))
+        self._noise_at = 0  # the row of the next step (and of the reading outputs() evaluates)
         nz = self.z.shape[0]
         self._rk = tuple(np.zeros(nz) for _ in range(5))
         self._scratch = np.zeros(nz)  # the derivative outputs() computes and drops
@@ -654,6 +697,10 @@ class QuadrotorLoop:
             fast_out = np.zeros((nsteps, CHANNELS))
         ws = self._ws
         k1, k2, k3, k4, tmp = self._rk
+        row0 = -1
+        if self.sensor_noise is not None:
+            row0 = self._noise_rows(nsteps)
+            self._noise_at += nsteps
         status, energy, sat = advance_block(
             self.z,
             int(self.mode),
@@ -665,6 +712,8 @@ class QuadrotorLoop:
             *self._lay_args,
             self.layout.epsilon_b,
             self.nc,
+            self._noise,
+            row0,
             fast_out,
             *ws,
             k1,
@@ -692,10 +741,44 @@ class QuadrotorLoop:
         self.params[P_CD] = drag_ns_m
         self.params[P_WN : P_WD + 1] = w
 
+    def set_sensor_noise(self, noise: SensorNoise | None) -> None:
+        """Let the controller read the state through ``noise`` from the next step on (docs/theory.md §7.3).
+
+        Step n reads ŝ = s + n-th offset of the generator (position, velocity, attitude, rates), held
+        over the step's RK4 stages; the plant integrates the true s, and :attr:`position` and the
+        other state properties stay the true state.  None: exact sensors, the report's loop bit for bit.
+        """
+        self.sensor_noise = noise
+        self._noise = np.zeros((0 if noise is None else 1024, N_MEASURED))
+        self._noise_at = self._noise.shape[0]  # empty: the first use draws
+
+    def _noise_rows(self, nsteps: int) -> int:
+        """The buffer row of the next step, with at least ``nsteps`` + 1 rows drawn from there on
+        (the one after the last step is the reading :meth:`outputs` evaluates at the block's end)."""
+        assert self.sensor_noise is not None
+        buf, at = self._noise, self._noise_at
+        need = nsteps + 1
+        if at + need > buf.shape[0]:
+            left = buf.shape[0] - at
+            if need > buf.shape[0]:
+                grown = np.empty((need + 1024, N_MEASURED))
+                grown[:left] = buf[at:]
+                self._noise = buf = grown
+            else:
+                buf[:left] = buf[at:].copy()
+            self.sensor_noise.fill(buf[left:])  # the stream continues in order: chunking does not change it
+            self._noise_at = at = 0
+        return at
+
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> tuple[F64, F64, float, F64]:
-        """(v̄, ū, V, rotor commands) at the current state with the current hold input."""
+        """(v̄, ū, V, rotor commands) at the current state with the current hold input.
+
+        With sensor noise they are the controller's, at the reading the next step will hold (the
+        offsets are drawn ahead, so evaluating them consumes nothing).
+        """
         ws = self._ws
+        row = self._noise_rows(0) if self.sensor_noise is not None else -1
         # the loop's own right-hand side at the current state (its derivative into a scratch array):
         # no second kernel compiling the controller again (issue #14, first run)
         _loop_rhs(
@@ -707,10 +790,20 @@ class QuadrotorLoop:
             *self._lay_args,
             self.layout.epsilon_b,
             self.nc,
+            self._noise,
+            row,
             *ws,
             self._scratch,
         )
         return ws[8].copy(), ws[7].copy(), storage_value(ws[3]), ws[9].copy()
+
+    def measured_state(self) -> F64:
+        """ŝ: the 16 physical states as the controller reads them now (the true ones without sensor
+        noise); the kernel's own copy, written by the evaluation :meth:`outputs` makes."""
+        if self.sensor_noise is None:
+            return self.z[:N_PLANT].copy()
+        self.outputs()
+        return self._ws[10].copy()
 
     def storage(self) -> float:
         return self.outputs()[2]

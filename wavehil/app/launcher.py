@@ -556,6 +556,7 @@ def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t
         "lemma1_margin": veh.get("lemma1_margin"),
         "lemma1_margin_min": veh.get("lemma1_margin_min"),
         "lemma1_holds": veh.get("lemma1_holds"),
+        "sensors": loop.sensors_dict(),  # sensor noise (docs/theory.md §7.3); None: exact
         "rotor_saturated_s": veh.get("rotor_saturated_s"),
         "monitors": (veh.get("monitors") or {}) | {"ground": gnd.get("monitors")},
         "packets": {"up": link("up"), "down": link("down")},

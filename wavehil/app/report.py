@@ -343,10 +343,29 @@ def _num(x, fmt="{:.4g}") -> str:
 
 
 def _lemma1_holds(s: dict) -> str:
-    """Lemma 1's verdict; under wind it is not judged (the air does work its supply does not count)."""
-    if s.get("lemma1_holds") is None and isinstance(s.get("air"), dict):
-        return "not judged (wind)"
+    """Lemma 1's verdict; under wind it is not judged (the air does work its supply does not count), nor
+    under sensor noise (the controller's storage is the measured state's, docs/theory.md §7.3)."""
+    if s.get("lemma1_holds") is None:
+        why = [w for w, key in (("wind", "air"), ("sensor noise", "sensors")) if isinstance(s.get(key), dict)]
+        if why:
+            return f"not judged ({', '.join(why)})"
     return str(s.get("lemma1_holds"))
+
+
+def _sensors_text(sensors) -> str:
+    """The noise on the state the controller read (docs/theory.md §7.3), or exact."""
+    if not isinstance(sensors, dict):
+        return "exact (the controller reads the true state)"
+    units = {"position": "m", "velocity": "m/s", "attitude": "rad", "rate": "rad/s"}
+    parts = []
+    for group, unit in units.items():
+        sigma, bias = sensors.get(group) or 0.0, sensors.get(group + "_bias") or [0.0, 0.0, 0.0]
+        if sigma or any(bias):
+            text = f"{group} σ {_num(sigma)} {unit}"
+            if any(bias):
+                text += " bias (" + ", ".join(_num(x) for x in bias) + ")"
+            parts.append(text)
+    return "; ".join(parts) + f"; seed {sensors.get('seed')}"
 
 
 def _air_text(air) -> str:
@@ -380,6 +399,7 @@ def _markdown(run: RunData) -> str:
         ("rotor-saturated [s]", _num(s.get("rotor_saturated_s"))),
         ("Lemma 1 margin min / holds", f"{_num(s.get('lemma1_margin_min'))} / {_lemma1_holds(s)}"),
         ("air", _air_text(s.get("air"))),
+        ("sensors", _sensors_text(s.get("sensors"))),
         ("realtime factor", _num(s.get("realtime_factor"), "{:.0f}x")),
         ("seed", s.get("seed")),
     ]

@@ -27,6 +27,12 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     moderate | severe, Dryden), ``turbulence_seed``, ``drag_ns_m`` (default 0.2); the ``--wind``,
     ``--gust``, ``--turbulence`` and ``--drag`` flags override them.  Under wind Lemma 1 is not
     judged (``lemma1_holds`` is null in the summary).
+``[sensors]``
+    Noise and bias on the state the controller reads (docs/theory.md §7.3): ``position``,
+    ``velocity``, ``attitude``, ``rate`` (σ in m, m/s, rad, rad/s, white per vehicle step h),
+    ``position_bias = [x, y, z]`` and likewise for the other groups, ``seed``; the
+    ``--sensor-noise`` and ``--sensor-noise-seed`` flags override them.  Off by default; under
+    noise Lemma 1 is not judged either.
 ``[[setpoints]]``
     ``{t = 1.0, ned = [1, 0.5, -1], yaw = 0.3}``; ``yaw`` defaults to the previous setpoint's.
 ``[[trajectory]]``
@@ -67,7 +73,7 @@ from typing import Any
 from wavehil.groundstation.trajectory import TrajectoryKind, shape_point
 from wavehil.netem.model import GilbertElliott, ImpairedLink, LinkProfile
 from wavehil.netem.trace import DelayLossTrace
-from wavehil.shared.config import TURBULENCE_LEVELS, LoopConfig
+from wavehil.shared.config import SENSOR_GROUPS, TURBULENCE_LEVELS, LoopConfig, sensor_noise_text
 from wavehil.shared.options import ControllerKind, Discretisation, FailsafeAction, JitterDist, ModelVariant, choices
 from wavehil.shared.receivers import ReceiverPolicy
 
@@ -433,6 +439,7 @@ _TOP_KEYS = (
     "limits",
     "shaper",
     "air",
+    "sensors",
     "setpoints",
     "trajectory",
     "link",
@@ -547,6 +554,34 @@ def _parse_air(ctx, table: dict) -> dict:
     if "drag_ns_m" in table:
         out["drag_ns_m"] = _number(ctx, "air.drag_ns_m", table["drag_ns_m"], lo=0.0, hi=100.0)
     return out
+
+
+# --- [sensors] (sensor noise, docs/theory.md §7.3) ---------------------------------------------------
+_SENSOR_KEYS = (*SENSOR_GROUPS, *(g + "_bias" for g in SENSOR_GROUPS), "seed")
+
+
+def _parse_sensors(ctx, table: dict) -> dict:
+    """``[sensors]`` -> LoopConfig changes: σ per group, ``<group>_bias = [x, y, z]``, ``seed``."""
+    _keys(ctx, "sensors", table, _SENSOR_KEYS)
+    out: dict[str, Any] = {}
+    values: dict[str, Any] = {}
+    for k, v in table.items():
+        if k == "seed":
+            out["sensor_noise_seed"] = _integer(ctx, "sensors.seed", v, lo=0)
+        elif k.endswith("_bias"):
+            limit = SENSOR_GROUPS[k.removesuffix("_bias")]
+            values[k] = tuple(
+                _number(ctx, f"sensors.{k}[{i}]", x, lo=-limit, hi=limit)
+                for i, x in enumerate(_vector(ctx, f"sensors.{k}", v, 3))
+            )
+        else:
+            values[k] = _number(ctx, f"sensors.{k}", v, lo=0.0, hi=SENSOR_GROUPS[k])
+    if values:
+        out["sensor_noise"] = sensor_noise_text(values)
+    return out
+
+
+# --- end of [sensors] ----------------------------------------------------------------------------------
 
 
 def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
@@ -827,6 +862,11 @@ def load_scenario(path) -> Scenario:
         loop = loop.replace(**air_v)
     except ValueError as exc:
         raise ctx.fail("air", str(exc)) from None
+    sensors_v = _parse_sensors(ctx, _table(ctx, "sensors", doc.get("sensors", {})))  # sensor noise
+    try:
+        loop = loop.replace(**sensors_v)
+    except ValueError as exc:
+        raise ctx.fail("sensors", str(exc)) from None
     try:
         config = SimConfig(
             duration_s=run.get("duration_s", 30.0),

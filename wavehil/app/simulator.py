@@ -723,8 +723,9 @@ class Simulation:
             "lemma1_margin_min": monitors["lemma1"]["margin_min"],
             "lemma1_window_increment_min": monitors["lemma1"]["window_increment_min"],
             # Lemma 1 is a statement about the undisturbed plant: under wind it is not judged (theory §7.2)
-            "lemma1_holds": monitors["lemma1"]["holds"] if cfg.loop.calm else None,
+            "lemma1_holds": monitors["lemma1"]["holds"] if cfg.loop.lemma1_judged else None,
             "air": cfg.loop.air_dict(),
+            "sensors": cfg.loop.sensors_dict(),
             "rotor_saturated_steps": int(veh.saturated_steps),
             "rotor_saturated_s": monitors["rotor_saturated_s"],
             "monitors": monitors,

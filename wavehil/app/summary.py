@@ -56,6 +56,11 @@ def format_summary(s: dict) -> str:
             f"  turbulence {text(air.get('turbulence'))}  drag {num(air.get('drag_ns_m'), '{:g}')} N·s/m"
             "  (Lemma 1 not judged)"
         )
+    sensors = s.get("sensors")
+    if isinstance(sensors, dict):  # the controller read a noisy state: Lemma 1 is not judged (docs/theory.md §7.3)
+        lines.append(
+            f"sensors       {text(sensors.get('text'))}  seed {text(sensors.get('seed'))}  (Lemma 1 not judged)"
+        )
     lines += _monitor_lines(get, num, text)
     lines.append(
         f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
