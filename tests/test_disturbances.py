@@ -523,3 +523,30 @@ def test_report_states_the_sensor_noise(tmp_path):
     assert _lemma1_holds({"lemma1_holds": None, "sensors": sensors}) == "not judged (sensor noise)"
     assert _lemma1_holds({"lemma1_holds": None, "sensors": sensors, "air": {}}) == "not judged (wind, sensor noise)"
     assert _lemma1_holds({"lemma1_holds": True, "sensors": None}) == "True"
+
+
+def test_the_failsafe_holds_the_pose_the_vehicle_reads():
+    """A vehicle only knows its measured pose: with a position bias b the failsafe of a downlink
+    blackout holds the measured pose, so the true flight is the unbiased one shifted by −b throughout
+    (holding the true pose with a biased controller would shift it by −2b while the failsafe flies).
+    A bias is a change of coordinates, so the shift is exact up to the integration's rounding: 1 mm."""
+    from wavehil.app.simulator import COLUMNS, SimConfig, Simulation
+    from wavehil.netem.model import LinkProfile
+    from wavehil.shared.config import LoopConfig
+
+    col = {c: i for i, c in enumerate(COLUMNS)}
+    north = {}
+    for noise in ("none", "position_bias=0.1/0/0"):
+        cfg = SimConfig(
+            duration_s=20.0,
+            setpoints=((1.0, (1.0, 0.5, -1.0, 0.0)),),
+            loop=LoopConfig(sensor_noise=noise),
+            down=LinkProfile(blackouts=((12.0, 18.0),)),
+        )
+        result = Simulation(cfg).run()
+        assert result.summary["failsafe"]["activations"] == 1, result.summary["failsafe"]
+        rows = result.rows
+        north[noise] = rows[rows[:, col["t"]] > 10.0, col["n"]]
+    shift = north["position_bias=0.1/0/0"] - north["none"]
+    print("true north, biased − unbiased, from 10 s (blackout 12–18 s):", shift.min(), shift.max())
+    assert np.allclose(shift, -0.1, atol=1e-3)
