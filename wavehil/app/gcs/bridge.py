@@ -83,8 +83,6 @@ from __future__ import annotations
 
 import math
 import queue
-import select
-import socket
 import struct
 import threading
 import time
@@ -103,7 +101,8 @@ from .battery import Battery, BatteryConfig
 from .flightmode import FORCE_DISARM, FlightConfig, FlightModes, Telemetry
 from .flightmode import MODES as _FLIGHT_MODES
 from .flightmode import custom_mode as _custom_mode
-from .geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
+from .geo import DEFAULT_HOME, ned_to_geodetic, parse_home
+from .link import GCS_FORGET_S, UdpLink
 from .params import INT32, PARAM_INDEX, PARAMS, decode_value, encode_value
 
 try:  # the mission protocol (its own module; the bridge works without it: no missions)
@@ -111,7 +110,7 @@ try:  # the mission protocol (its own module; the bridge works without it: no mi
 except ImportError:  # pragma: no cover - only while the mission module is absent
     _mission = None  # type: ignore[assignment]
 
-__all__ = ["DEFAULT_STREAMS", "PX4_MODES", "REQUESTABLE", "GcsBridge"]
+__all__ = ["BROADCAST_COMMANDS", "DEFAULT_STREAMS", "GCS_FORGET_S", "PX4_MODES", "REQUESTABLE", "GcsBridge"]
 
 TELEMETRY_TIMEOUT_S = 1.5
 SETPOINT_RESEND_S = 1.0  # a repeated identical GCS setpoint is forwarded at most this often
@@ -128,7 +127,6 @@ _BRIDGE_COMPONENT = mav.MAV_COMP_ID_UDP_BRIDGE  # 240: the bridge's id on the Ze
 #: PX4 custom_mode values the bridge reports (px4_custom_mode.h: main POSCTL 3, OFFBOARD 6, AUTO 4
 #: with sub modes TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6).
 PX4_MODES = {name: _custom_mode(*mm) for name, mm in _FLIGHT_MODES.items()}
-GCS_FORGET_S = 30.0  # a GCS address that sent nothing valid for this long gets no more streams
 _BASE_MODE = (
     mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     | mav.MAV_MODE_FLAG_AUTO_ENABLED
@@ -178,6 +176,9 @@ DEFAULT_STREAMS: dict[int, float] = {
 }
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for.
 REQUESTABLE = set(DEFAULT_STREAMS) | {mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+#: Commands PX4 takes with target_system 0 (mavlink_receiver's evaluate_target_ok): in a fleet every
+#: vehicle answers them; any other command so addressed gets COMMAND_ACK FAILED from each vehicle.
+BROADCAST_COMMANDS = frozenset({mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mav.MAV_CMD_REQUEST_PROTOCOL_VERSION})
 #: MAV_CMD_DO_SET_MODE / MAV_CMD_MISSION_START (numbers of common.xml, named here for readability).
 _CMD_DO_SET_MODE = mav.MAV_CMD_DO_SET_MODE
 _CMD_MISSION_START = mav.MAV_CMD_MISSION_START
@@ -221,6 +222,12 @@ class GcsBridge:
         publishes is signed with link id ``LINK_IDS["gcs"]`` and each of its
         three subscriptions verifies with its own verifier (frames of one
         sender arrive on several keys).  The UDP side is not signed.
+    link : wavehil.app.gcs.link.UdpLink, optional
+        The UDP side shared with the other vehicles of a fleet
+        (:class:`~wavehil.app.gcs.fleet.FleetBridge`, which reads it and routes each
+        message by ``target_system`` to :meth:`receive`; this bridge then has no thread or
+        socket of its own, and ``target_system`` 0 is taken as PX4 takes it, see
+        :meth:`_broadcast_refused`).  Default: a socket of its own on ``endpoint_spec``.
     """
 
     def __init__(
@@ -233,6 +240,7 @@ class GcsBridge:
         limits=None,
         clock: Callable[[], float] = time.monotonic,
         signing=None,
+        link: UdpLink | None = None,
     ):
         self.node = node
         self.vid = node.keys.vehicle_id if vehicle_id is None else int(vehicle_id)
@@ -240,8 +248,10 @@ class GcsBridge:
         self.home = parse_home(home)
         self.limits = limits if limits is not None else SetpointLimits(min_altitude_m=-5.0)
         self.clock = clock
-        self.mode, host, port = parse_endpoint(endpoint_spec)
-        self.endpoint_spec = endpoint_spec
+        # UDP: a socket of our own, or the one of the fleet this bridge is a member of
+        self._owns_link = link is None
+        self.link = UdpLink(endpoint_spec, self.vid) if link is None else link
+        self._px4_broadcast = not self._owns_link  # fleet member: target_system 0 as PX4 treats it
         # parameters
         self.values = [float(p.default) for p in PARAMS]
         lim = self.limits
@@ -267,27 +277,11 @@ class GcsBridge:
         self._pending: dict[int, float] = {}  # param index -> time of a live PARAM_SET
         # MAVLink endpoints: GCS-facing (the vehicle's ids) and Zenoh-facing (a ground-side component)
         self.gcs_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1, dialect=mav)
-        self.rx_ep = MavEndpoint(system_id=self.vid, component_id=mav.MAV_COMP_ID_AUTOPILOT1, dialect=mav)
         signing = signing or OFF
         self.zep = signing.endpoint("gcs", 255, _BRIDGE_COMPONENT, verify=False)
         self.zenoh_rx = {
             tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT) for tag in ("telemetry", "ground", "events")
         }
-        # UDP
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.setblocking(False)
-            if self.mode == "in":
-                self.sock.bind((host, port))
-                self.remote = None
-            else:
-                self.remote = (socket.gethostbyname(host), port)
-                local = "127.0.0.1" if self.remote[0].startswith("127.") else "0.0.0.0"
-                self.sock.bind((local, 0))
-        except OSError:
-            self.sock.close()
-            raise
-        self.local_address = self.sock.getsockname()
         # Zenoh
         self.pub_setpoint = node.publisher(self.keys.setpoint)
         self.pub_mode = node.publisher(self.keys.mode)
@@ -326,8 +320,6 @@ class GcsBridge:
                 max_vertical_m=self.param("GF_MAX_VER_DIST"),
             )
         self._apply_bridge_params()
-        self.gcs_last = None  # time of the last valid GCS frame (link-loss failsafe)
-        self.remotes: dict[tuple, float] = {}  # every GCS address that sent a valid frame -> when
         self.command_rejections: dict[str, int] = {}
         self.pings = 0
         self.offboard_setpoints = 0
@@ -339,7 +331,6 @@ class GcsBridge:
         self.intervals = dict(DEFAULT_STREAMS)
         self._next_due = {mid: 0.0 for mid in self.intervals}
         # counters
-        self.rx_datagrams = 0
         self.rx_messages: dict[str, int] = {}
         self.ignored: dict[str, int] = {}
         self.wrong_target = 0
@@ -357,12 +348,55 @@ class GcsBridge:
         self._text_id = 0
         self._thread = None
         self._stop = threading.Event()
-        self._lock = threading.Lock()  # poll() vs summary() from another thread
+        self._lock = self.link.lock  # poll() vs summary() from another thread (one lock for a whole fleet)
         self._closed = False
+
+    # ------------------------------------------------------------------ the UDP side (this bridge's or its fleet's)
+    @property
+    def sock(self):
+        return self.link.sock
+
+    @property
+    def mode(self) -> str:
+        return self.link.mode
+
+    @property
+    def endpoint_spec(self) -> str:
+        return self.link.endpoint_spec
+
+    @property
+    def local_address(self):
+        return self.link.local_address
+
+    @property
+    def rx_ep(self) -> MavEndpoint:
+        return self.link.rx_ep
+
+    @property
+    def rx_datagrams(self) -> int:
+        return self.link.rx_datagrams
+
+    @property
+    def remotes(self) -> dict:
+        return self.link.remotes
+
+    @property
+    def remote(self):
+        return self.link.remote
+
+    @remote.setter
+    def remote(self, value) -> None:
+        self.link.remote = value
+
+    @property
+    def gcs_last(self) -> float | None:
+        return self.link.gcs_last
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> GcsBridge:
         """Run :meth:`poll` on a thread of its own (sleeps in ``select`` on the socket, ≤ 20 ms)."""
+        if not self._owns_link:
+            raise RuntimeError(f"vehicle {self.vid} is a fleet member: its fleet's thread polls it")
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name=f"gcs-bridge-{self.vid}", daemon=True)
             self._thread.start()
@@ -377,11 +411,7 @@ class GcsBridge:
 
     def wait(self, max_s: float = 0.02) -> None:
         """Sleep until UDP input arrives, a stream is due, or ``max_s`` passes."""
-        timeout = max(0.0, min(max_s, self.next_wakeup()))
-        try:
-            select.select([self.sock], [], [], timeout)
-        except (OSError, ValueError):  # socket closed under us: close() is running
-            time.sleep(timeout)
+        self.link.wait(min(max_s, self.next_wakeup()))
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -405,7 +435,8 @@ class GcsBridge:
                 sub.undeclare()
             except Exception:  # already gone with the session
                 pass
-        self.sock.close()
+        if self._owns_link:
+            self.link.close()
 
     def __enter__(self):
         return self
@@ -422,17 +453,29 @@ class GcsBridge:
         now = self.clock() if now is None else now
         try:
             with self._lock:
-                self._drain_zenoh(now)
-                self._cycle(now)  # before the commands: they act on the latest telemetry (and re-run it)
+                self.before_udp(now)
                 self._drain_udp(now)
-                if self.missions is not None:
-                    for msg in self.missions.poll(now):
-                        self._send_msg(msg, to=self._mission_peer)
-                self._send_streams(now)
+                self.after_udp(now)
         except Exception as exc:  # a bug must not kill the owner's loop or the thread; count and report once
-            self.internal_errors += 1
-            if self.internal_errors == 1:
-                log("gcs", f"internal error (counted, continuing): {type(exc).__name__}: {exc}")
+            self.count_internal_error(exc)
+
+    def count_internal_error(self, exc: BaseException) -> None:
+        self.internal_errors += 1
+        if self.internal_errors == 1:
+            log("gcs", f"vehicle {self.vid}: internal error (counted, continuing): {type(exc).__name__}: {exc}")
+
+    def before_udp(self, now: float) -> None:
+        """The part of a poll before the GCS's input: the Zenoh queue, then the flight modes' cycle
+        (the commands act on the latest telemetry, and re-run it).  Caller holds ``link.lock``."""
+        self._drain_zenoh(now)
+        self._cycle(now)
+
+    def after_udp(self, now: float) -> None:
+        """The part of a poll after the GCS's input: mission retries, the streams that are due."""
+        if self.missions is not None:
+            for msg in self.missions.poll(now):
+                self._send_msg(msg, to=self._mission_peer)
+        self._send_streams(now)
 
     def _drain_zenoh(self, now: float) -> None:
         inbox = self._inbox
@@ -468,41 +511,25 @@ class GcsBridge:
             self._statustext(msg.severity, text.rstrip("\x00"), now)
 
     def _drain_udp(self, now: float) -> None:
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # e.g. ICMP port unreachable reported on the socket
-                self.tx_errors += 1
-                return
-            self.rx_datagrams += 1
-            msgs = self.rx_ep.parse(data)
-            if msgs:  # a GCS that sent a valid frame gets the streams (several GCSs at once)
-                self.remotes[addr] = now
-                self.gcs_last = now
-                if self.mode == "in":
-                    self.remote = addr
+        errors = self.link.rx_errors
+        batch = self.link.receive(now)
+        self.tx_errors += self.link.rx_errors - errors  # e.g. ICMP port unreachable reported on the socket
+        for addr, msgs in batch:
             for msg in msgs:
-                self._reply_to = addr
-                try:
-                    self._handle(msg, addr, now)
-                finally:
-                    self._reply_to = None
+                self.receive(msg, addr, now)
+
+    def receive(self, msg, addr, now: float) -> None:
+        """Handle one message a GCS at ``addr`` sent (replies go back there).  Caller holds ``link.lock``."""
+        self._reply_to = addr
+        try:
+            self._handle(msg, addr, now)
+        finally:
+            self._reply_to = None
 
     # ------------------------------------------------------------------ sending
     def destinations(self, now: float | None = None) -> list[tuple]:
         """Where the streams go: the configured GCS (``udp:``) and every address heard from lately."""
-        now = self.clock() if now is None else now
-        out = [self.remote] if self.remote is not None and self.mode == "out" else []
-        for addr, seen in list(self.remotes.items()):
-            if now - seen > GCS_FORGET_S and addr != self.remote:
-                del self.remotes[addr]
-            elif addr not in out:
-                out.append(addr)
-        if not out and self.remote is not None:
-            out.append(self.remote)
-        return out
+        return self.link.destinations(self.clock() if now is None else now)
 
     def _send(self, frame: bytes, kind: str, to=None) -> None:
         targets = [to] if to is not None else self.destinations()
@@ -1144,6 +1171,12 @@ class GcsBridge:
             return
         m = self.gcs_ep.mav
         src, srccomp = msg.get_srcSystem(), msg.get_srcComponent()
+        if (
+            self._px4_broadcast
+            and getattr(msg, "target_system", None) == 0
+            and self._broadcast_refused(msg, src, srccomp)
+        ):
+            return
         if kind == "PING":
             self._ping(msg, src, srccomp, now)
         elif kind == "PARAM_REQUEST_LIST":
@@ -1196,6 +1229,30 @@ class GcsBridge:
         else:
             self._count_ignored(kind)
 
+    def _broadcast_refused(self, msg, src: int, srccomp: int) -> bool:
+        """PX4's rules for ``target_system`` 0, as each of several PX4s on one network applies them (a fleet
+        member's; a lone bridge takes 0 as its own id).  Taken by every vehicle: PING, SET_POSITION_TARGET_LOCAL_NED,
+        FILE_TRANSFER_PROTOCOL and the :data:`BROADCAST_COMMANDS`.  Refused: any other command (COMMAND_ACK
+        FAILED, counted in ``command_rejections`` as ``NAME(broadcast)``); PARAM_* and MISSION_*, which PX4 takes
+        only for its own id (ignored, counted in ``ignored`` as ``KIND(broadcast)``)."""
+        kind = msg.get_type()
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.command in BROADCAST_COMMANDS:
+                return False
+            cmds = mav.enums["MAV_CMD"]
+            key = (cmds[msg.command].name if msg.command in cmds else str(msg.command)) + "(broadcast)"
+            self.command_rejections[key] = self.command_rejections.get(key, 0) + 1
+            self._reply(
+                self.gcs_ep.mav.command_ack_encode(
+                    msg.command, mav.MAV_RESULT_FAILED, target_system=src, target_component=srccomp
+                )
+            )
+            return True
+        if kind.startswith(("PARAM_", "MISSION_")):
+            self._count_ignored(f"{kind}(broadcast)")
+            return True
+        return False
+
     def _count_ignored(self, kind: str) -> None:
         self.ignored[kind] = self.ignored.get(kind, 0) + 1
 
@@ -1220,13 +1277,8 @@ class GcsBridge:
 
     # ------------------------------------------------------------------ reporting
     def describe(self) -> str:
-        where = (
-            f"sending to {self.remote[0]}:{self.remote[1]}"
-            if self.mode == "out"
-            else f"listening on {self.local_address[0]}:{self.local_address[1]}"
-        )
         lat, lon, alt = self.home
-        return f"GCS bridge for vehicle {self.vid}: MAVLink 2 {where}, home {lat:.6f},{lon:.6f},{alt:g}"
+        return f"GCS bridge for vehicle {self.vid}: MAVLink 2 {self.link.describe()}, home {lat:.6f},{lon:.6f},{alt:g}"
 
     def summary(self) -> dict:
         """Counters (JSON-ready); safe to call from any thread."""
