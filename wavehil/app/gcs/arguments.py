@@ -10,10 +10,13 @@ from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.shared.config import LoopConfig, loop_flag_changes
 from wavehil.shared.mavcodes import controller_code, receiver_code
 
-from .geo import DEFAULT_HOME, parse_endpoint, parse_home
+from .geo import DEFAULT_HOME, parse_endpoint, parse_home, shifted_home
 
 if TYPE_CHECKING:
+    from wavehil.app.fleet import Fleet
+
     from .bridge import GcsBridge
+    from .fleetbridge import FleetBridge
 
 __all__ = ["add_gcs_flags", "bridge_from_args", "endpoint_arg", "home_arg", "limits_from_args", "params_from_args"]
 
@@ -104,10 +107,16 @@ def add_gcs_flags(parser, home_flag: str = "--gcs-home") -> None:
     )
 
 
-def bridge_from_args(node, args, start: bool = True, signing=None) -> GcsBridge | None:
+def bridge_from_args(
+    node, args, start: bool = True, signing=None, fleet: Fleet | None = None
+) -> GcsBridge | FleetBridge | None:
     """A bridge configured from ``args`` (None when ``--gcs`` was not given); started unless ``start=False``.
 
     ``signing``: the process's ``wavehil.shared.signing_setup.SigningSetup`` when Zenoh frames are signed.
+    ``fleet``: a :class:`wavehil.app.fleet.Fleet`; with more than one vehicle the result is a
+    :class:`~wavehil.app.gcs.fleetbridge.FleetBridge` (every vehicle its own MAVLink system behind the one
+    ``--gcs`` endpoint, on one thread; same ``start`` / ``poll`` / ``wait`` / ``close`` / ``summary`` /
+    ``describe``); with one, that vehicle's bridge (its id, its home shifted onto ``--gcs-home``).
     """
     spec = getattr(args, "gcs", None)
     if not spec:
@@ -115,15 +124,31 @@ def bridge_from_args(node, args, start: bool = True, signing=None) -> GcsBridge 
     # here: the bridge speaks the whole dialect (1.8 MB); a run without --gcs never loads it
     from .bridge import GcsBridge
 
-    bridge = GcsBridge(
-        node,
-        spec,
-        home=getattr(args, "gcs_home", DEFAULT_HOME),
-        vehicle_id=getattr(args, "vehicle_id", None),
-        params=params_from_args(args),
-        limits=limits_from_args(args),
-        signing=signing,
-    )
+    home = getattr(args, "gcs_home", DEFAULT_HOME)
+    bridge: GcsBridge | FleetBridge
+    if fleet is not None and fleet.size > 1:
+        from .fleetbridge import FleetBridge
+
+        bridge = FleetBridge(
+            node,
+            spec,
+            fleet,
+            home=home,
+            params=params_from_args(args),
+            limits=limits_from_args(args),
+            signing=signing,
+        )
+    else:
+        member = fleet.members[0] if fleet is not None else None
+        bridge = GcsBridge(
+            node,
+            spec,
+            home=home if member is None else shifted_home(home, member.home),
+            vehicle_id=getattr(args, "vehicle_id", None) if member is None else member.vehicle_id,
+            params=params_from_args(args),
+            limits=limits_from_args(args),
+            signing=signing,
+        )
     if start:
         bridge.start()
     return bridge

@@ -9,7 +9,15 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["DEFAULT_HOME", "EARTH_RADIUS_M", "geodetic_to_ned", "ned_to_geodetic", "parse_endpoint", "parse_home"]
+__all__ = [
+    "DEFAULT_HOME",
+    "EARTH_RADIUS_M",
+    "geodetic_to_ned",
+    "ned_to_geodetic",
+    "parse_endpoint",
+    "parse_home",
+    "shifted_home",
+]
 
 #: PX4 SITL's default home (lat °, lon °, alt m AMSL).
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)
@@ -42,6 +50,17 @@ def geodetic_to_ned(lat: float, lon: float, alt: float, home=DEFAULT_HOME) -> tu
     n = math.radians(lat - lat0) * EARTH_RADIUS_M
     e = math.radians(dlon) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
     return n, e, alt0 - alt
+
+
+def shifted_home(origin, offset_ned) -> tuple[float, float, float]:
+    """The geodetic home of a vehicle whose home is ``offset_ned`` (N, E, D [m]) from ``origin`` in the fleet frame.
+
+    Flat earth around ``origin`` (:func:`ned_to_geodetic`); the vehicle's own positions are then
+    converted around the result, so a fleet position home + local lands where the flat earth of
+    ``origin`` puts it to within the conversion's curvature term (millimetres for homes tens of
+    metres apart)."""
+    n, e, d = (float(x) for x in offset_ned)
+    return ned_to_geodetic(n, e, d, parse_home(origin))
 
 
 def parse_home(text) -> tuple[float, float, float]:

@@ -1,17 +1,24 @@
-"""``wavehil gcs-bridge``: the bridge as its own process against a running system."""
+"""``wavehil gcs-bridge``: the bridge as its own process against a running system.
+
+With ``--vehicles N`` (ids from ``--vehicle-id`` on, homes ``--spacing`` m apart east) or
+``--fleet FILE`` (a :meth:`wavehil.app.fleet.Fleet.to_json` file) it serves every vehicle as its own
+MAVLink system behind the one ``--gcs`` endpoint (:class:`~wavehil.app.gcs.fleetbridge.FleetBridge`).
+"""
 
 from __future__ import annotations
 
 import time
 
 from wavehil.app.flags import CliError
+from wavehil.app.fleet import Fleet, add_fleet_flags, fleet_from_args
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
 
 from .arguments import endpoint_arg, home_arg, limits_from_args
 from .bridge import GcsBridge
-from .geo import DEFAULT_HOME
+from .fleetbridge import FleetBridge
+from .geo import DEFAULT_HOME, shifted_home
 
 __all__ = ["main", "register"]
 
@@ -48,15 +55,45 @@ def register(sub) -> None:
         "--duration", type=float, default=None, help="stop after this many seconds (default: until signalled)"
     )
     p.add_argument("--summary-file", metavar="FILE", help="write the counters as JSON here on exit")
+    add_fleet_flags(p)
+    p.add_argument(
+        "--fleet",
+        metavar="FILE",
+        default=None,
+        help="the fleet as JSON (wavehil.app.fleet.Fleet.to_json): every vehicle its own MAVLink system "
+        "and home; instead of --vehicles / --spacing",
+    )
     add_transport_flags(p)
     add_signing_flags(p)
     p.set_defaults(func=main)
 
 
+def fleet_of(args) -> Fleet | None:
+    """The fleet of ``--fleet FILE`` or ``--vehicles N`` (> 1), else None; ValueError saying which flag is wrong."""
+    path = getattr(args, "fleet", None)
+    vehicles = int(getattr(args, "vehicles", 1) or 1)
+    if path:
+        if vehicles != 1:
+            raise ValueError("give --fleet FILE or --vehicles N, not both")
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
+        except OSError as exc:
+            raise ValueError(f"--fleet {path}: {exc.strerror or exc}") from None
+        try:
+            return Fleet.from_json(text)
+        except ValueError as exc:
+            raise ValueError(f"--fleet {path}: {exc}") from None
+    if vehicles != 1:
+        return fleet_from_args(args)
+    return None
+
+
 def main(args) -> int:
     stop = StopFlag().install()
     try:
-        keys = Keys(args.vehicle_id)
+        fleet = fleet_of(args)
+        keys = Keys(args.vehicle_id if fleet is None else fleet.ids[0])
         limits = limits_from_args(args)
         transport = transport_from_args(args, "gcs")
         signing = signing_from_args(args)
@@ -64,8 +101,15 @@ def main(args) -> int:
         raise CliError(str(exc)) from None
     log("gcs", signing.describe())
     with Node("gcs", keys, transport) as node:
+        bridge: GcsBridge | FleetBridge
         try:
-            bridge = GcsBridge(node, args.gcs, home=args.gcs_home, limits=limits, signing=signing)
+            if fleet is not None and fleet.size > 1:
+                bridge = FleetBridge(node, args.gcs, fleet, home=args.gcs_home, limits=limits, signing=signing)
+            else:
+                home = args.gcs_home if fleet is None else shifted_home(args.gcs_home, fleet.members[0].home)
+                bridge = GcsBridge(
+                    node, args.gcs, home=home, vehicle_id=keys.vehicle_id, limits=limits, signing=signing
+                )
         except (OSError, ValueError) as exc:
             raise CliError(f"cannot start the GCS bridge on {args.gcs}: {exc}") from None
         try:
