@@ -202,14 +202,16 @@ class FleetBridge:
         )
 
     def summary(self) -> dict:
-        """The first vehicle's summary (today's keys) plus ``vehicles`` (every one's, by id) and the link's
-        ``unknown_target``; safe to call from any thread."""
+        """The first vehicle's summary (today's keys; ``internal_errors`` summed over the fleet) plus ``vehicles``
+        (every one's, by id, with its geodetic ``home``), ``systems`` and the link's ``unknown_target``; safe to call
+        from any thread."""
         with self.link.lock:
             per = {str(vid): b._summary() | {"home": list(b.home)} for vid, b in self.members.items()}
         out = dict(per[str(self.vid)])
         out["vehicles"] = per
         out["systems"] = list(self.fleet.ids)
         out["unknown_target"] = self.unknown_target
+        out["internal_errors"] = sum(v["internal_errors"] for v in per.values())  # the fleet's, not the first's
         return out
 
     @property
