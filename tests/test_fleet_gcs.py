@@ -497,3 +497,26 @@ def test_mavproxy_lists_the_systems_switches_and_arms_the_second(fleet_system, t
     assert {k: v[k]["armed"] for k in v} == {"1": False, "2": True, "3": False}
     assert [v[k]["params"]["COM_DISARM_PRFLT"] for k in ("1", "2", "3")] == [10.0, -1.0, 10.0]
     assert s["rx_rejects"] == {} and s["internal_errors"] == 0
+
+
+def test_gcs_bridge_command_takes_the_fleet_flags_and_a_fleet_file(tmp_path):
+    from wavehil.app.fleet import Fleet, Member
+    from wavehil.app.gcs.process import fleet_of
+
+    assert fleet_of(SimpleNamespace(fleet=None, vehicles=1, spacing=2.0, vehicle_id=1)) is None  # as before
+    f = fleet_of(SimpleNamespace(fleet=None, vehicles=3, spacing=5.0, vehicle_id=7))
+    assert f.ids == (7, 8, 9) and f.members[2].home == (0.0, 10.0, 0.0)
+    path = tmp_path / "fleet.json"
+    path.write_text(Fleet((Member(4, (1.0, 0.0, 0.0)), Member(9, (0.0, -3.0, 0.0)))).to_json())
+    f = fleet_of(SimpleNamespace(fleet=str(path), vehicles=1, spacing=2.0, vehicle_id=1))
+    assert f.ids == (4, 9) and f.member(9).home == (0.0, -3.0, 0.0)
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"members": [{"vehicle_id": 300}]}')
+    for ns, message in (
+        (SimpleNamespace(fleet=str(path), vehicles=3, spacing=2.0, vehicle_id=1), "not both"),
+        (SimpleNamespace(fleet=str(tmp_path / "none.json"), vehicles=1, spacing=2.0, vehicle_id=1), "No such file"),
+        (SimpleNamespace(fleet=str(bad), vehicles=1, spacing=2.0, vehicle_id=1), "1..255"),
+        (SimpleNamespace(fleet=None, vehicles=3, spacing=0.1, vehicle_id=1), "--spacing"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            fleet_of(ns)
