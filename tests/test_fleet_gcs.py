@@ -520,3 +520,26 @@ def test_gcs_bridge_command_takes_the_fleet_flags_and_a_fleet_file(tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             fleet_of(ns)
+
+
+def test_a_mission_is_flown_in_its_vehicles_own_frame(fleet_rig):
+    """The same geodetic waypoint is 2 m north of vehicle 1's home and 2 m north, 4 m west of vehicle 3's."""
+    from wavehil.app.gcs.mission import item_position_ned
+
+    rig, m = fleet_rig, fleet_rig.m
+    members = rig.bridge.members
+    lat, lon, _ = ned_to_geodetic(2.0, 0.0, 0.0, DEFAULT_HOME)  # fleet frame (2, 0): north of vehicle 1's home
+    for vid in (1, 3):
+        got = rig.exchange(frame(rig, m.mission_count_encode(vid, 1, 1, mav.MAV_MISSION_TYPE_MISSION)))
+        assert list(from_system(got, "MISSION_REQUEST_INT")) == [vid]
+        item = m.mission_item_int_encode(
+            vid, 1, 0, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mav.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0.5, 0, 0,
+            int(round(lat * 1e7)), int(round(lon * 1e7)), 2.5, mav.MAV_MISSION_TYPE_MISSION,
+        )  # fmt: skip
+        acks = from_system(rig.exchange(frame(rig, item)), "MISSION_ACK")
+        assert list(acks) == [vid] and acks[vid][0].type == mav.MAV_MISSION_ACCEPTED
+    local = {vid: item_position_ned(members[vid].missions.items[0], members[vid].home) for vid in (1, 3)}
+    # 1e-7 degree rounding of the item: about 1 cm
+    assert local[1] == pytest.approx((2.0, 0.0, -2.5), abs=0.02)
+    assert local[3] == pytest.approx((2.0, -4.0, -2.5), abs=0.02)
+    assert len(members[2].missions.items) == 0
