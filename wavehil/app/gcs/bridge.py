@@ -101,7 +101,7 @@ from .battery import Battery, BatteryConfig
 from .flightmode import FORCE_DISARM, FlightConfig, FlightModes, Telemetry
 from .flightmode import MODES as _FLIGHT_MODES
 from .flightmode import custom_mode as _custom_mode
-from .geo import DEFAULT_HOME, ned_to_geodetic, parse_home
+from .geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
 from .link import GCS_FORGET_S, UdpLink
 from .params import INT32, PARAM_INDEX, PARAMS, decode_value, encode_value
 
@@ -224,7 +224,7 @@ class GcsBridge:
         sender arrive on several keys).  The UDP side is not signed.
     link : wavehil.app.gcs.link.UdpLink, optional
         The UDP side shared with the other vehicles of a fleet
-        (:class:`~wavehil.app.gcs.fleet.FleetBridge`, which reads it and routes each
+        (:class:`~wavehil.app.gcs.fleetbridge.FleetBridge`, which reads it and routes each
         message by ``target_system`` to :meth:`receive`; this bridge then has no thread or
         socket of its own, and ``target_system`` 0 is taken as PX4 takes it, see
         :meth:`_broadcast_refused`).  Default: a socket of its own on ``endpoint_spec``.
@@ -248,10 +248,7 @@ class GcsBridge:
         self.home = parse_home(home)
         self.limits = limits if limits is not None else SetpointLimits(min_altitude_m=-5.0)
         self.clock = clock
-        # UDP: a socket of our own, or the one of the fleet this bridge is a member of
-        self._owns_link = link is None
-        self.link = UdpLink(endpoint_spec, self.vid) if link is None else link
-        self._px4_broadcast = not self._owns_link  # fleet member: target_system 0 as PX4 treats it
+        parse_endpoint(endpoint_spec)  # ValueError before anything is opened
         # parameters
         self.values = [float(p.default) for p in PARAMS]
         lim = self.limits
@@ -282,6 +279,10 @@ class GcsBridge:
         self.zenoh_rx = {
             tag: signing.endpoint("gcs", 255, _BRIDGE_COMPONENT) for tag in ("telemetry", "ground", "events")
         }
+        # UDP: a socket of our own, or the one of the fleet this bridge is a member of
+        self._owns_link = link is None
+        self.link = UdpLink(endpoint_spec, self.vid) if link is None else link
+        self._px4_broadcast = not self._owns_link  # fleet member: target_system 0 as PX4 treats it
         # Zenoh
         self.pub_setpoint = node.publisher(self.keys.setpoint)
         self.pub_mode = node.publisher(self.keys.mode)
