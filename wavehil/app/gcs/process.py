@@ -122,10 +122,14 @@ def main(args) -> int:
         finally:
             bridge.close()
         summary = bridge.summary()
+        each = list(summary.get("vehicles", {"": summary}).values())  # a fleet: every vehicle's counts
+        sent = sum(sum(v["tx"].values()) for v in each)
+        forwarded = sum(v["setpoints_forwarded"] for v in each)
         log(
             "gcs",
-            f"stopped: {summary['rx_datagrams']} datagrams in, {sum(summary['tx'].values())} messages out, "
-            f"{bridge.bad_input} bad, {summary['setpoints_forwarded']} setpoints forwarded",
+            f"stopped: {summary['rx_datagrams']} datagrams in, {sent} messages out"
+            + (f" for {len(each)} systems" if "vehicles" in summary else "")
+            + f", {bridge.bad_input} bad, {forwarded} setpoints forwarded",
         )
         write_json(args.summary_file, summary)
     return 0
