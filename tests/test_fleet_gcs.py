@@ -543,3 +543,24 @@ def test_a_mission_is_flown_in_its_vehicles_own_frame(fleet_rig):
     assert local[1] == pytest.approx((2.0, 0.0, -2.5), abs=0.02)
     assert local[3] == pytest.approx((2.0, -4.0, -2.5), abs=0.02)
     assert len(members[2].missions.items) == 0
+
+
+def test_an_offboard_target_reaches_its_vehicles_key_space_only(fleet_rig):
+    rig, m = fleet_rig, fleet_rig.m
+    before = {v: len(rig.published(v, "setpoint")) for v in IDS}
+    sp = m.set_position_target_local_ned_encode(
+        0, 3, 1, mav.MAV_FRAME_LOCAL_NED, 2552, 1.0, 0.5, -2.0, 0, 0, 0, 0, 0, 0, 0.25, 0
+    )
+    rig.exchange(frame(rig, sp))  # PX4's offboard contract: a stream first
+    got = rig.exchange(
+        frame(rig, m.command_long_encode(3, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)),
+        frame(rig, m.command_long_encode(3, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)),
+    )
+    acks = from_system(got, "COMMAND_ACK")
+    assert list(acks) == [3] and [a.result for a in acks[3]] == [mav.MAV_RESULT_ACCEPTED] * 2
+    rig.exchange(frame(rig, sp))
+    after = {v: rig.published(v, "setpoint") for v in IDS}
+    assert {v: len(after[v]) - before[v] for v in (1, 2)} == {1: 0, 2: 0}
+    last = after[3][-1]
+    assert (last.x, last.y, last.z, last.yaw) == (1.0, 0.5, -2.0, 0.25) and last.target_system == 3
+    assert rig.bridge.members[3].flight.mode == "OFFBOARD" and rig.bridge.members[1].flight.mode == "LOITER"
