@@ -61,23 +61,35 @@ def cmd_sim(args) -> int:
 
         return run_scenario_cli(args, harness="sim")
     from .flags import _progress_printer, sim_config
-    from .simulator import Simulation
+    from .fleet import fleet_from_args
+    from .fleetsim import fleet_configs, progress_printer, run_fleet
     from .summary import format_summary
 
+    try:
+        fleet = fleet_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if fleet.size > 1 and args.deliveries_from:
+        raise CliError("--deliveries-from replays one vehicle's real-time run; it cannot fly --vehicles > 1")
     config = sim_config(args)
     if not args.quiet:
         from .warmup import announce_compile
 
         announce_compile(sys.stderr, "wavehil sim")
     show_progress = not args.quiet and sys.stderr.isatty()
-    progress = _progress_printer(sys.stderr) if show_progress else None
-    try:
-        sim = Simulation(config)  # builds every component: a value they refuse is a one-line error
+    printer = _progress_printer if fleet.size == 1 else (lambda stream: progress_printer(stream, fleet.size))
+    progress = printer(sys.stderr) if show_progress else None
+    try:  # building every component: a value they refuse is a one-line error
+        configs = fleet_configs(config, fleet)
+        from .simulator import Simulation
+
+        for c in configs:  # before any vehicle flies (a fleet's would fail in a worker)
+            Simulation(c)
     except (ValueError, OverflowError) as exc:
         raise CliError(str(exc)) from None
-    result = sim.run(progress)
+    result = run_fleet(configs, fleet, progress=progress)
     if show_progress:
-        sys.stderr.write("\r" + " " * 72 + "\r")
+        sys.stderr.write("\r" + " " * 80 + "\r")
     summary = result.summary
     if args.out:
         result.write(args.out)
@@ -91,7 +103,7 @@ def cmd_sim(args) -> int:
 
 
 def _add_sim(sub) -> None:
-    from .flags import add_link_flags, add_loop_flags
+    from .flags import add_link_flags, add_loop_flags, add_sim_fleet_flags
 
     sim = sub.add_parser(
         "sim",
@@ -106,9 +118,15 @@ def _add_sim(sub) -> None:
     )
     add_loop_flags(sim)
     add_link_flags(sim)
+    add_sim_fleet_flags(sim)
     out = sim.add_argument_group("output")
     out.add_argument("--json", metavar="FILE", help="write the summary as JSON to FILE")
-    out.add_argument("--out", metavar="DIR", help="write timeseries.csv (one row per T_N) and summary.json into DIR")
+    out.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write timeseries.csv (one row per T_N; a fleet's first vehicle) and summary.json into DIR, "
+        "and every vehicle's own into DIR/vehicles/ID/",
+    )
     out.add_argument("--quiet", action="store_true", help="print nothing (use --json/--out)")
     sim.add_argument(
         "--deliveries-from",

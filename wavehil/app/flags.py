@@ -181,6 +181,21 @@ def add_loop_flags(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_sim_fleet_flags(parser: argparse.ArgumentParser) -> None:
+    """``--vehicles N``, ``--spacing M`` (:func:`wavehil.app.fleet.add_fleet_flags`) and ``--vehicle-id``
+    (the first vehicle's id), for ``wavehil sim``."""
+    from .fleet import add_fleet_flags
+
+    add_fleet_flags(parser)
+    parser.add_argument(
+        "--vehicle-id",
+        type=int,
+        default=1,
+        metavar="ID",
+        help="the (first) vehicle's id, its MAVLink system id (default 1)",
+    )
+
+
 def resolve_loop(args):
     """``args.loop``: the LoopConfig resolved once from ``--loop-config``, ``--tuning`` and the loop flags (CliError if bad)."""
     try:

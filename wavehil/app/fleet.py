@@ -183,3 +183,20 @@ def fleet_from_args(args: argparse.Namespace) -> Fleet:
         float(getattr(args, "spacing", DEFAULT_SPACING_M)),
         int(getattr(args, "vehicle_id", 1) or 1),
     )
+
+
+def vehicle_seed(run_seed: int, fleet: Fleet, vehicle_id: int) -> int:
+    """The seed vehicle ``vehicle_id`` of ``fleet`` runs its links with, for a run's ``--seed``.
+
+    The fleet's first vehicle keeps ``run_seed`` itself, so a one-vehicle fleet (and the first
+    vehicle of any fleet) draws exactly the random streams of today's single-vehicle run.  Every
+    other vehicle's seed is drawn from ``(run_seed, vehicle_id)`` by NumPy's ``SeedSequence``, so no
+    two vehicles share a stream, and a vehicle keeps its own when the fleet around it changes.
+    Its link seeds per direction are then ``link_seeds`` of this seed, as for one vehicle.
+    """
+    import numpy as np
+
+    fleet.member(vehicle_id)  # KeyError for a vehicle not in the fleet
+    if vehicle_id == fleet.ids[0]:
+        return int(run_seed)
+    return int(np.random.SeedSequence((int(run_seed), int(vehicle_id))).generate_state(1)[0])

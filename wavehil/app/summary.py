@@ -1,4 +1,5 @@
-"""The human-readable summary of a run, as ``wavehil sim``, ``up`` and scenario runs print it."""
+"""The human-readable summary of a run, as ``wavehil sim``, ``up`` and scenario runs print it (a fleet's: the
+fleet's lines, then one line per vehicle and the fleet's verdict)."""
 
 from __future__ import annotations
 
@@ -61,7 +62,42 @@ def format_summary(s: dict) -> str:
         f"speed         {num(get('realtime_factor'), '{:.0f}')}x real time"
         f" ({num(get('simulated_s'), '{:.1f}')} s simulated)"
     )
+    vehicles = s.get("vehicles")
+    if isinstance(vehicles, dict) and len(vehicles) > 1:  # a fleet: the lines above are the fleet's (fleetsim.py)
+        lines += _fleet_lines(s, vehicles, num, text)
     return "\n".join(lines)
+
+
+def _fleet_lines(s: dict, vehicles: dict, num, text) -> list[str]:
+    """One line per vehicle (home, verdict, errors, ledgers, Lemma 1, packets delivered/sent) and the fleet's verdict."""
+    fleet = s.get("fleet") if isinstance(s.get("fleet"), dict) else {}
+    homes = fleet.get("homes") if isinstance(fleet.get("homes"), dict) else {}
+    lines = [f"vehicles      {len(vehicles)}   (errors in each vehicle's own frame; home in the fleet frame)"]
+    for vid, v in vehicles.items():
+        if not isinstance(v, dict):
+            lines.append(f"  vehicle {vid:<3} {DASH}")
+            continue
+        home = homes.get(str(vid))
+        where = ",".join(f"{x:g}" for x in home) if isinstance(home, list) else DASH
+        pk = v.get("packets") if isinstance(v.get("packets"), dict) else {}
+
+        def link(d, pk=pk):
+            p = pk.get(d) if isinstance(pk.get(d), dict) else {}
+            return f"{num(p.get('delivered'), '{}')}/{num(p.get('sent'), '{}')}"
+
+        verdict = text(v.get("verdict")).split(":")[0]
+        lines.append(
+            f"  vehicle {vid:<3} home {where:<12} {verdict:<9} final {num(v.get('final_error_m'))} m"
+            f"  max {num(v.get('max_error_m'))}  rms {num(v.get('rms_error_m'))}"
+            f"  ledgers {text(v.get('ledger_holds'))}  Lemma 1 {text(v.get('lemma1_holds'))}"
+            f"  up {link('up')}  down {link('down')}"
+        )
+    stable = sum(1 for v in vehicles.values() if isinstance(v, dict) and v.get("stable"))
+    state = "STABLE" if s.get("stable") else "NOT STABLE"
+    lines.append(
+        f"fleet         {state}: {stable} of {len(vehicles)} vehicles stable; verdict {text(s.get('verdict'))}"
+    )
+    return lines
 
 
 def _monitor_lines(get, num, text) -> list[str]:
