@@ -178,10 +178,12 @@ def add_fleet_flags(parser: argparse.ArgumentParser) -> None:
 
 def fleet_from_args(args: argparse.Namespace) -> Fleet:
     """The fleet of ``--vehicles`` / ``--spacing`` / ``--vehicle-id`` (ValueError with the flag's name if bad)."""
-    return line_fleet(
-        int(getattr(args, "vehicles", 1) or 1),
-        float(getattr(args, "spacing", DEFAULT_SPACING_M)),
-        int(getattr(args, "vehicle_id", 1) or 1),
+    count, first = getattr(args, "vehicles", None), getattr(args, "vehicle_id", None)
+    spacing = getattr(args, "spacing", None)
+    return line_fleet(  # None: not given; 0 is a bad value, not the default
+        1 if count is None else int(count),
+        DEFAULT_SPACING_M if spacing is None else float(spacing),
+        1 if first is None else int(first),
     )
 
 
