@@ -790,3 +790,135 @@ def test_up_args_refuse_what_the_processes_cannot_take(tmp_path):
     f.write_text(text)
     with pytest.raises(flags.CliError, match="run.start"):
         up_args_for(load_scenario(str(f)).sim_config, cli.build_parser().parse_args(["sim"]))
+
+
+# --------------------------------------------------------------------------- fleets: vehicles = N, [[vehicles]]
+def test_fleet_scenario_builds_each_vehicle_from_its_table():
+    from wavehil.app.fleetsim import fleet_configs
+    from wavehil.app.scenario import fleet_of
+    from wavehil.netem.model import LinkProfile
+
+    sc = load_scenario(_path("fleet_3"))
+    fleet = fleet_of(sc)
+    assert fleet.ids == (1, 2, 3) and [m.home for m in fleet.members] == [(0, 0, 0), (0, 2, 0), (0, 4, 0)]
+    one, two, three = fleet_configs(sc.sim_config, fleet)
+    assert one.up == LinkProfile() and one.setpoints == sc.sim_config.setpoints  # the fleet-wide ones
+    assert (two.up.delay_ms, two.up.loss, two.down.delay_ms, two.down.loss) == (250.0, 0.1, 250.0, 0.1)
+    assert two.setpoints == ((1.0, (0.5, 0.0, -1.5, 0.0)), (12.0, (1.0, -0.5, -1.0, 0.0)))  # yaw carried on
+    assert three.up.blackouts == ((10.0, 12.0),) == three.down.blackouts and three.up.loss == 0.2
+    assert blackout_end_s(three) == 12.0 and blackout_end_s(one) is None
+    # the real-time harness takes the Fleet: it survives its JSON form
+    from wavehil.app.fleet import Fleet
+
+    assert Fleet.from_json(fleet.to_json()).members[2].up == three.up
+
+
+def test_vehicle_links_fall_back_to_the_fleet_key_by_key(tmp_path):
+    from wavehil.app.fleetsim import fleet_configs
+    from wavehil.app.scenario import fleet_of
+
+    path = _write(
+        tmp_path,
+        """
+        spacing = 3.0
+        [link.both]
+        delay_ms = 100.0
+        loss = 0.05
+        [[link.up.at]]
+        t = 5.0
+        delay_ms = 200.0
+        [[vehicles]]
+        [[vehicles]]
+        id = 7
+        [vehicles.link.down]
+        loss = 0.3
+        [[vehicles.link.down.at]]
+        t = 2.0
+        jitter_ms = 10.0
+        """
+        + MINIMAL_CRITERIA,
+    )
+    sc = load_scenario(path)
+    fleet = fleet_of(sc)
+    assert fleet.ids == (1, 7) and fleet.members[1].home == (0.0, 3.0, 0.0)
+    first, seventh = fleet_configs(sc.sim_config, fleet)
+    assert first.down == sc.sim_config.down and first.up_schedule == ((5.0, {"delay_ms": 200.0}),)
+    assert (seventh.down.delay_ms, seventh.down.loss, seventh.up.loss) == (100.0, 0.3, 0.05)
+    assert seventh.down_schedule == ((2.0, {"jitter_ms": 10.0}),) and seventh.up_schedule == first.up_schedule
+    # the shorthand: a line of N vehicles
+    shorthand = load_scenario(_write(tmp_path, "vehicles = 4\nspacing = 1.5\n" + MINIMAL_CRITERIA, "n.toml"))
+    assert fleet_of(shorthand).ids == (1, 2, 3, 4) and fleet_of(shorthand).members[3].home == (0.0, 4.5, 0.0)
+    assert fleet_of(load_scenario(_path("ideal"))).ids == (1,) and load_scenario(_path("ideal")).fleet is None
+
+
+FLEET_BAD = [
+    ("vehicles = 0\n", "vehicles", "0"),
+    ("vehicles = 'three'\n", "vehicles", "'three'"),
+    ("spacing = 2.0\n", "spacing", "needs vehicles"),
+    ("vehicles = 2\nspacing = 0.1\n", "spacing", "0.1"),
+    ("[[vehicles]]\ncolour = 'red'\n", "vehicles[0].colour", "unknown key"),
+    ("[[vehicles]]\nid = 2\n[[vehicles]]\nid = 2\n", "vehicles[1].id", "2"),
+    ("[[vehicles]]\nid = 300\n", "vehicles[0].id", "300"),
+    ("[[vehicles]]\nhome = [0, 1]\n", "vehicles[0].home", "[0, 1]"),
+    ("[[vehicles]]\n[[vehicles]]\n[vehicles.link.up]\ndelay_ms = -5.0\n", "vehicles[1].link.up.delay_ms", "-5.0"),
+    ("[[vehicles]]\n[vehicles.link.both]\ntrace = 'x.csv'\n", "vehicles[0].link.both.trace", "unknown key"),
+    ("[[vehicles]]\n[[vehicles.setpoints]]\nt = -1.0\nned = [0, 0, -1]\n", "vehicles[0].setpoints[0].t", "-1.0"),
+]
+
+
+@pytest.mark.parametrize("body,key,value", FLEET_BAD, ids=[b[1] + ":" + b[2] for b in FLEET_BAD])
+def test_bad_vehicles_name_file_key_and_value(tmp_path, body, key, value):
+    path = _write(tmp_path, body + MINIMAL_CRITERIA, "bad.toml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    msg = str(info.value)
+    assert path in msg and f": {key}: " in msg and value in msg, msg
+
+
+def test_fleet_recovery_criterion_needs_a_blackout_on_every_vehicle(tmp_path):
+    body = "[[vehicles]]\n[vehicles.link.both]\nblackouts = [[1.0, 2.0]]\n[[vehicles]]\n"
+    body += "[criteria]\nrecover_after_blackout_s = 3.0\nrecover_error_m = 0.1\n"
+    with pytest.raises(ScenarioError, match=r"criteria\.recover_after_blackout_s: vehicle 2 \(vehicles\[1\]\)"):
+        load_scenario(_write(tmp_path, body))
+
+
+def test_fleet_scenario_passes_on_every_vehicle(tmp_path, capsys):
+    js = tmp_path / "fleet.json"
+    assert cli.main(["sim", _path("fleet_3"), "--json", str(js)]) == 0
+    text = capsys.readouterr().out
+    s = json.loads(js.read_text())
+    print({k: (v["rms_error_m"], v["max_error_m"]) for k, v in s["vehicles"].items()})
+    assert s["scenario"]["passed"] is True and "PASS fleet_3 (3 vehicles)" in text
+    for vid in ("1", "2", "3"):
+        assert s["vehicles"][vid]["scenario"]["passed"] is True and f"PASS fleet_3 vehicle {vid}" in text
+    assert s["vehicles"]["3"]["scenario"]["blackouts"] == {"up": [[10.0, 12.0]], "down": [[10.0, 12.0]]}
+    # the fleet's measured value is the worst vehicle's
+    rms = {c["criterion"]: c["measured"] for c in s["scenario"]["checks"]}["rms_error_m"]
+    assert rms == max(v["rms_error_m"] for v in s["vehicles"].values())
+
+
+def test_forcing_naive_fails_the_fleet_scenario(tmp_path, capsys):
+    """The naive loop loses the vehicles on 250 ms and 500 ms; the clean one still passes, the fleet fails."""
+    js = tmp_path / "naive.json"
+    assert cli.main(["sim", _path("fleet_3"), "--controller", "naive", "--json", str(js), "--quiet"]) == 1
+    s = json.loads(js.read_text())
+    passed = {vid: v["scenario"]["passed"] for vid, v in s["vehicles"].items()}
+    print(passed, s["verdict"])
+    assert passed == {"1": False, "2": False, "3": False} or passed == {"1": True, "2": False, "3": False}
+    assert not passed["2"] and not passed["3"] and s["scenario"]["passed"] is False and s["stable"] is False
+
+
+def test_fleet_scenario_refuses_vehicles_flag_and_up(capsys):
+    assert cli.main(["sim", _path("fleet_3"), "--vehicles", "4", "--quiet"]) == 2
+    assert "lists its own vehicles" in capsys.readouterr().err
+
+
+def test_vehicles_flag_flies_a_one_vehicle_scenario_as_a_line(tmp_path):
+    js = tmp_path / "two.json"
+    assert cli.main(["sim", _path("ideal"), "--vehicles", "2", "--spacing", "4", "--json", str(js), "--quiet"]) == 0
+    s = json.loads(js.read_text())
+    assert s["fleet"]["homes"] == {"1": [0.0, 0.0, 0.0], "2": [0.0, 4.0, 0.0]} and s["scenario"]["passed"] is True
+    # vehicle 1 is the scenario's one-vehicle run; vehicle 2 flies the same perfect network and setpoints
+    sc, alone = _run("ideal")
+    assert s["vehicles"]["1"]["rms_error_m"] == alone.summary["rms_error_m"]
+    assert s["vehicles"]["2"]["rms_error_m"] == pytest.approx(alone.summary["rms_error_m"], abs=1e-9)

@@ -40,6 +40,11 @@ A scenario is one TOML file (``scenarios/example.toml`` is the commented referen
     which become the ``ImpairedLink`` schedule (``both.at`` entries go to both directions;
     at equal times a direction's own entry is applied after the ``both`` one).
     ``gilbert_elliott = "off"`` / ``rate_kbps = "off"`` switch those features off in a change.
+``vehicles = N`` / ``spacing``, ``[[vehicles]]``
+    A fleet (:func:`fleet_of`): N vehicles in a line, or one table per vehicle with ``id``,
+    ``home``, its own ``setpoints`` / ``trajectory`` (relative to its home) and ``link`` tables
+    overriding the fleet's ``[link.*]`` key by key (see :func:`_parse_vehicles`).  Every criterion
+    then holds on every vehicle (:mod:`wavehil.app.scenario_cli`).
 ``[criteria]``
     See :class:`Criteria`.
 ``tuning``
@@ -79,6 +84,7 @@ __all__ = [
     "blackout_end_s",
     "blackout_windows",
     "expand_trajectory",
+    "fleet_of",
     "load_scenario",
 ]
 
@@ -178,6 +184,9 @@ class Scenario:
     criteria : Criteria
     path : str
         The source file.
+    fleet : wavehil.app.fleet.Fleet or None
+        The scenario's vehicles (``vehicles = N`` or ``[[vehicles]]``), None for one vehicle; see
+        :func:`fleet_of`.  ``sim_config`` is the fleet-wide configuration every vehicle starts from.
     """
 
     name: str
@@ -185,6 +194,7 @@ class Scenario:
     sim_config: Any
     criteria: Criteria
     path: str
+    fleet: Any = None
 
 
 # --------------------------------------------------------------------------- value checkers
@@ -438,6 +448,8 @@ _TOP_KEYS = (
     "link",
     "criteria",
     "tuning",
+    "vehicles",
+    "spacing",
 )
 _RUN_KEYS = (
     "duration_s",
@@ -549,13 +561,14 @@ def _parse_air(ctx, table: dict) -> dict:
     return out
 
 
-def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
-    """Merged, time-sorted setpoint entries ``((t, (n, e, d, yaw)), …)``."""
+def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float, prefix: str = ""):
+    """Merged, time-sorted setpoint entries ``((t, (n, e, d, yaw)), …)``; ``prefix`` goes before the key
+    paths in errors (``vehicles[1].``)."""
     points = []  # (t, order, ned, yaw or None)
     windows = []  # (t0, t1, key)
     order = 0
-    for i, sp in enumerate(_array(ctx, "setpoints", raw_sp)):
-        key = f"setpoints[{i}]"
+    for i, sp in enumerate(_array(ctx, f"{prefix}setpoints", raw_sp)):
+        key = f"{prefix}setpoints[{i}]"
         sp = _table(ctx, key, sp)
         _keys(ctx, key, sp, ("t", "ned", "yaw"), required=("t", "ned"))
         t = _time_s(ctx, f"{key}.t", sp["t"])
@@ -563,8 +576,8 @@ def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
         yaw = _number(ctx, f"{key}.yaw", sp["yaw"]) if "yaw" in sp else None
         points.append((t, order, ned, yaw, key))
         order += 1
-    for i, tr in enumerate(_array(ctx, "trajectory", raw_traj)):
-        key = f"trajectory[{i}]"
+    for i, tr in enumerate(_array(ctx, f"{prefix}trajectory", raw_traj)):
+        key = f"{prefix}trajectory[{i}]"
         tr = _table(ctx, key, tr)
         _keys(ctx, key, tr, _TRAJ_KEYS, required=("kind", "t", "size_m", "period_s"))
         try:
@@ -593,14 +606,15 @@ def _parse_setpoints(ctx, raw_sp, raw_traj, start_yaw: float):
         for t, (n, e, d, _yaw) in expand_trajectory(kind, t0, size, period, alt, center, 0.0, laps, step):
             points.append((t, order, (n, e, d), yaw, key))
             order += 1
+    explicit = f"{prefix}setpoints"
     for t, _, _, _, key in points:
-        if key.startswith("setpoints"):
+        if key.startswith(explicit):
             for a, b, other in windows:
                 if a < t < b:
                     raise ctx.fail(f"{key}.t", f"{t:g} s falls inside {other} ([{a:g}, {b:g}] s)")
     # by time; at equal times trajectory waypoints first, so an explicit setpoint wins (the last
     # entry at a time wins in SetpointSchedule), then in the order given
-    points.sort(key=lambda p: (p[0], p[4].startswith("setpoints"), p[1]))
+    points.sort(key=lambda p: (p[0], p[4].startswith(explicit), p[1]))
     out = []
     yaw_now = start_yaw
     for t, _, ned, yaw, _ in points:
@@ -614,15 +628,16 @@ def _parse_fields(ctx, key, table: dict) -> dict:
     return {k: LINK_FIELDS[k](ctx, f"{key}.{k}", v) for k, v in table.items()}
 
 
-def _parse_link(ctx, raw, base_dir):
-    """Per direction: (base field dict, trace or None, schedule entries)."""
-    link = _table(ctx, "link", raw)
-    _keys(ctx, "link", link, _DIRECTIONS)
+def _parse_link(ctx, raw, base_dir, where: str = "link", traces: bool = True):
+    """Per direction: (base field dict, trace or None, schedule entries).  ``where``: the table's key
+    path (``vehicles[1].link``); ``traces``: whether ``trace`` is allowed there."""
+    link = _table(ctx, where, raw)
+    _keys(ctx, where, link, _DIRECTIONS)
     parsed = {}
     for direction in _DIRECTIONS:
-        key = f"link.{direction}"
+        key = f"{where}.{direction}"
         sec = _table(ctx, key, link.get(direction, {}))
-        _keys(ctx, key, sec, (*LINK_FIELDS, "at", "trace"))
+        _keys(ctx, key, sec, (*LINK_FIELDS, "at", *(("trace",) if traces else ())))
         fields = _parse_fields(ctx, key, {k: v for k, v in sec.items() if k in LINK_FIELDS})
         trace = None
         if "trace" in sec:
@@ -763,9 +778,12 @@ def load_scenario(path) -> Scenario:
     limits_v = {k: _number(ctx, f"limits.{k}", v, lo=0.0, lo_open=True) for k, v in limits_t.items()}
     start = run.get("start", (0.0, 0.0, 0.0, 0.0))
     setpoints = _parse_setpoints(ctx, doc.get("setpoints", []), doc.get("trajectory", []), start[3])
-    links = _build_links(ctx, _parse_link(ctx, doc.get("link", {}), os.path.dirname(os.path.abspath(file))))
+    base_dir = os.path.dirname(os.path.abspath(file))
+    parsed_link = _parse_link(ctx, doc.get("link", {}), base_dir)
+    links = _build_links(ctx, parsed_link)
+    fleet = _parse_vehicles(ctx, doc, parsed_link, start[3], base_dir)
     criteria = _parse_criteria(ctx, doc["criteria"])
-    if criteria.recover_after_blackout_s is not None:
+    if criteria.recover_after_blackout_s is not None and fleet is None:  # a fleet's: every vehicle, below
         if blackout_end_s_of(links["up"][0], links["up"][1], links["down"][0], links["down"][1]) is None:
             raise ctx.fail("criteria.recover_after_blackout_s", "the scenario has no blackout to recover from")
 
@@ -844,7 +862,117 @@ def load_scenario(path) -> Scenario:
         )
     except ValueError as exc:
         raise ctx.fail("run", str(exc)) from None
-    return Scenario(name=name, description=description, sim_config=config, criteria=criteria, path=file)
+    if fleet is not None and criteria.recover_after_blackout_s is not None:
+        from .fleetsim import member_config
+
+        for k, m in enumerate(fleet.members):
+            if blackout_end_s(member_config(config, fleet, m)) is None:
+                raise ctx.fail(
+                    "criteria.recover_after_blackout_s",
+                    f"vehicle {m.vehicle_id} (vehicles[{k}]) has no blackout to recover from; every vehicle is judged",
+                )
+    return Scenario(name=name, description=description, sim_config=config, criteria=criteria, path=file, fleet=fleet)
+
+
+# --------------------------------------------------------------------------- fleets
+_VEHICLE_KEYS = ("id", "home", "setpoints", "trajectory", "link")
+
+
+def _parse_vehicles(ctx, doc: dict, fleet_link, start_yaw: float, base_dir: str):
+    """``vehicles = N`` / ``spacing`` or ``[[vehicles]]`` → a :class:`~wavehil.app.fleet.Fleet` (None: no key).
+
+    A table's ``id`` defaults to the previous vehicle's + 1 (the first: 1), its ``home`` to
+    ``spacing · k`` metres east (k = its index); its ``setpoints`` / ``trajectory`` (relative to
+    its home) replace the fleet's; its ``link`` tables override the fleet's ``[link.*]`` key by
+    key (fleet both < fleet direction < vehicle both < vehicle direction), and its timed changes
+    follow the fleet's (:func:`_vehicle_links`).
+    """
+    from .fleet import DEFAULT_SPACING_M, MAX_VEHICLES, MIN_SPACING_M, Fleet, Member, line_fleet
+
+    raw = doc.get("vehicles")
+    if raw is None:
+        if "spacing" in doc:
+            raise ctx.fail("spacing", "needs vehicles (vehicles = N or [[vehicles]] tables)")
+        return None
+    spacing = _number(ctx, "spacing", doc.get("spacing", DEFAULT_SPACING_M), lo=MIN_SPACING_M)
+    if isinstance(raw, int) and not isinstance(raw, bool):
+        if not 1 <= raw <= MAX_VEHICLES:
+            raise ctx.fail("vehicles", f"must be in [1, {MAX_VEHICLES}], got {raw!r}")
+        return line_fleet(raw, spacing)
+    if not isinstance(raw, list):
+        raise ctx.fail("vehicles", f"must be a number of vehicles or an array of [[vehicles]] tables, {_got(raw)}")
+    if not 1 <= len(raw) <= MAX_VEHICLES:
+        raise ctx.fail("vehicles", f"must list 1 to {MAX_VEHICLES} vehicles, got {len(raw)}")
+    members = []
+    seen: dict[int, str] = {}
+    next_id = 1
+    for k, table in enumerate(raw):
+        key = f"vehicles[{k}]"
+        table = _table(ctx, key, table)
+        _keys(ctx, key, table, _VEHICLE_KEYS)
+        vid = _integer(ctx, f"{key}.id", table.get("id", next_id), lo=1)
+        if vid > 255:
+            raise ctx.fail(f"{key}.id", f"must be <= 255 (a MAVLink system id), got {vid!r}")
+        if vid in seen:
+            raise ctx.fail(f"{key}.id", f"vehicle id {vid} is {seen[vid]}'s already")
+        seen[vid] = key
+        home = _vector(ctx, f"{key}.home", table["home"], 3) if "home" in table else (0.0, spacing * k, 0.0)
+        setpoints = None
+        if "setpoints" in table or "trajectory" in table:
+            setpoints = _parse_setpoints(
+                ctx, table.get("setpoints", []), table.get("trajectory", []), start_yaw, prefix=f"{key}."
+            )
+        links = {"up": (None, ()), "down": (None, ())}
+        if "link" in table:
+            own = _parse_link(ctx, table["link"], base_dir, where=f"{key}.link", traces=False)
+            links = _vehicle_links(ctx, fleet_link, own, f"{key}.link")
+        try:
+            members.append(
+                Member(
+                    vid,
+                    home,
+                    setpoints,
+                    up=links["up"][0],
+                    down=links["down"][0],
+                    up_schedule=links["up"][1],
+                    down_schedule=links["down"][1],
+                )
+            )
+        except ValueError as exc:
+            raise ctx.fail(key, str(exc)) from None
+        next_id = vid + 1
+    return Fleet(tuple(members))
+
+
+def _vehicle_links(ctx, fleet_link, own, where: str) -> dict:
+    """Per direction: (the vehicle's LinkProfile, its timed changes: the fleet's, then its own at equal times)."""
+    out = {}
+    for direction in ("up", "down"):
+        fields = {**fleet_link["both"][0], **fleet_link[direction][0], **own["both"][0], **own[direction][0]}
+        try:
+            profile = LinkProfile(**fields)
+        except ValueError as exc:
+            raise ctx.fail(f"{where}.{direction}", str(exc)) from None
+        entries = fleet_link["both"][2] + fleet_link[direction][2] + own["both"][2] + own[direction][2]
+        schedule = tuple((t, dict(ch)) for t, ch, _ in sorted(entries, key=lambda e: e[0]))
+        trace = fleet_link[direction][1] if fleet_link[direction][1] is not None else fleet_link["both"][1]
+        try:
+            ImpairedLink(profile, seed=0, schedule=schedule, trace=trace)
+        except ValueError as exc:
+            raise ctx.fail(f"{where}.{direction}.at", str(exc)) from None
+        out[direction] = (profile, schedule)
+    return out
+
+
+def fleet_of(scenario: Scenario):
+    """The :class:`~wavehil.app.fleet.Fleet` a scenario flies: its ``vehicles`` (each
+    :class:`~wavehil.app.fleet.Member` with its home, and its own setpoints, link profiles and
+    timed changes where the file gives them), or one vehicle (id 1 at the origin) flying
+    ``scenario.sim_config`` as it stands.  Vehicle k flies
+    ``wavehil.app.fleetsim.member_config(scenario.sim_config, fleet, member)``."""
+    from .fleet import Fleet, Member
+
+    return scenario.fleet if scenario.fleet is not None else Fleet((Member(scenario.sim_config.vehicle_id),))
 
 
 # --------------------------------------------------------------------------- blackouts

@@ -17,9 +17,9 @@ from typing import Any
 from wavehil.shared.config import flag_for, loop_flag_changes
 from wavehil.vehicle.params import VehicleConfig
 
-from .criteria import evaluate, format_evaluation
+from .criteria import _OPS, Check, Evaluation, evaluate, format_evaluation
 from .flags import CliError, _progress_printer, parse_blackouts
-from .scenario import ScenarioError, blackout_end_s, blackout_windows, load_scenario
+from .scenario import ScenarioError, blackout_end_s, blackout_windows, fleet_of, load_scenario
 from .summary import format_summary
 
 _LINK_DESTS = {
@@ -57,6 +57,91 @@ def explicit_cli_flags(args) -> set[str]:
     return given
 
 
+def link_changes(args, explicit: set[str], direction: str) -> dict[str, Any]:
+    """The LinkProfile fields the explicit link flags set for ``direction`` (``up`` / ``down``)."""
+    prof_changes: dict[str, Any] = {}
+    for dest, attr in _LINK_DESTS.items():
+        if f"{direction}_{dest}" in explicit:
+            prof_changes[attr] = getattr(args, f"{direction}_{dest}")
+        elif dest in explicit:
+            prof_changes[attr] = getattr(args, dest)
+    if "jitter_dist" in explicit:
+        prof_changes["jitter_dist"] = args.jitter_dist
+    if "reorder" in explicit:
+        prof_changes["reorder"] = bool(args.reorder)
+    if "blackout" in explicit:
+        prof_changes["blackouts"] = parse_blackouts(args.blackout)
+    return prof_changes
+
+
+def fleet_overridden(scenario, args, explicit: set[str]):
+    """The scenario's fleet (:func:`wavehil.app.scenario.fleet_of`) under the command line: ``--vehicles N``
+    (> 1) / ``--spacing`` / ``--vehicle-id`` fly a line of N vehicles of a one-vehicle scenario (a
+    scenario that lists its vehicles refuses them); ``--setpoint`` replaces every vehicle's own
+    setpoints; the link flags change every vehicle's own profiles as they change the fleet's.
+
+    Raises
+    ------
+    wavehil.app.flags.CliError
+    """
+    from .fleet import fleet_from_args
+
+    count = int(getattr(args, "vehicles", 1) or 1)
+    if scenario.fleet is not None:
+        if count > 1:
+            raise CliError(f"{scenario.path} lists its own vehicles; --vehicles cannot change them")
+        fleet = scenario.fleet
+    else:
+        try:
+            fleet = fleet_from_args(args) if hasattr(args, "vehicles") else fleet_of(scenario)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+    members = []
+    for m in fleet.members:
+        changes: dict[str, Any] = {}
+        if "setpoint" in explicit:
+            changes["setpoints"] = None
+        for d in ("up", "down"):
+            own = getattr(m, d)
+            fields = link_changes(args, explicit, d)
+            if own is not None and fields:
+                try:
+                    changes[d] = own.replace(**fields)
+                except ValueError as exc:
+                    raise CliError(f"scenario override: vehicle {m.vehicle_id}: {exc}") from None
+        members.append(dataclasses.replace(m, **changes) if changes else m)
+    return dataclasses.replace(fleet, members=tuple(members))
+
+
+def fleet_evaluation(name: str, per_vehicle: dict) -> Evaluation:
+    """The fleet's evaluation: every criterion passes only if it passes on every vehicle.
+
+    ``per_vehicle``: vehicle id → that vehicle's :class:`~wavehil.app.criteria.Evaluation` (the same
+    criteria, so the same checks in the same order).  A check's ``measured`` is the first failing
+    vehicle's value, or, when all pass, the worst one (the largest for an upper limit, the lowest for
+    a lower limit, else the first vehicle's).
+    """
+    evs = list(per_vehicle.values())
+    checks = []
+    for i, first in enumerate(evs[0].checks):
+        column = [ev.checks[i] for ev in evs]
+        failed = [c for c in column if not c.passed]
+        measured = first.measured
+        if failed:
+            measured = failed[0].measured
+        else:
+            numbers = [
+                c.measured for c in column if isinstance(c.measured, int | float) and not isinstance(c.measured, bool)
+            ]
+            op = _OPS.get(first.criterion, "=")
+            if numbers and op == "<=":
+                measured = max(numbers)
+            elif numbers and op == ">=":
+                measured = min(numbers)
+        checks.append(Check(first.criterion, not failed, measured, first.limit))
+    return Evaluation(passed=all(ev.passed for ev in evs), checks=checks, name=f"{name} ({len(evs)} vehicles)")
+
+
 def apply_cli_overrides(config, args, explicit: set[str]):
     """Return ``config`` with the explicitly given ``wavehil sim`` options applied.
 
@@ -84,18 +169,7 @@ def apply_cli_overrides(config, args, explicit: set[str]):
             if "step_s" in loop_changes and config.vehicle is not None:
                 changes["vehicle"] = dataclasses.replace(config.vehicle, step_s=loop_changes["step_s"])
         for direction in ("up", "down"):
-            prof_changes: dict[str, Any] = {}
-            for dest, attr in _LINK_DESTS.items():
-                if f"{direction}_{dest}" in explicit:
-                    prof_changes[attr] = getattr(args, f"{direction}_{dest}")
-                elif dest in explicit:
-                    prof_changes[attr] = getattr(args, dest)
-            if "jitter_dist" in explicit:
-                prof_changes["jitter_dist"] = args.jitter_dist
-            if "reorder" in explicit:
-                prof_changes["reorder"] = bool(args.reorder)
-            if "blackout" in explicit:
-                prof_changes["blackouts"] = parse_blackouts(args.blackout)
+            prof_changes = link_changes(args, explicit, direction)
             if prof_changes:
                 changes[direction] = getattr(config, direction).replace(**prof_changes)
         return dataclasses.replace(config, **changes)
@@ -214,6 +288,22 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     except CliError as exc:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
+    try:
+        fleet = fleet_overridden(scenario, args, explicit)
+    except CliError as exc:
+        print(f"wavehil: error: {exc}", file=sys.stderr)
+        return 2
+    if fleet.size > 1:
+        if harness != "sim" or runner is not None:
+            print(f"wavehil: error: {scenario.path}: a fleet scenario runs with wavehil sim (for now)", file=sys.stderr)
+            return 2
+        return _run_fleet_scenario(scenario, config, fleet, args, explicit)
+    if (
+        scenario.fleet is not None or fleet.ids[0] != config.vehicle_id
+    ):  # one vehicle of its own (vehicles = 1, --vehicle-id)
+        from .fleetsim import member_config
+
+        config = member_config(config, fleet, fleet.members[0])
     if harness == "up":
         try:
             up_args_for(config, args)  # refuse before anything starts
@@ -258,3 +348,59 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     if status == 130:
         return 130
     return 0 if ev.passed and not status else 1
+
+
+def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str]) -> int:
+    """A scenario of several vehicles in virtual time: every vehicle judged by the criteria, the fleet
+    passing only if every vehicle does (:func:`fleet_evaluation`); exit status as for one vehicle."""
+    from .fleetsim import fleet_configs, progress_printer, run_fleet
+    from .simulator import Simulation
+
+    try:
+        configs = fleet_configs(config, fleet)
+        for c in configs:  # every vehicle's components accept their values before any flies
+            Simulation(c)
+    except ValueError as exc:
+        print(f"wavehil: error: scenario override: {exc}", file=sys.stderr)
+        return 2
+    show_progress = not args.quiet and sys.stderr.isatty()
+    progress = progress_printer(sys.stderr, fleet.size) if show_progress else None
+    result = run_fleet(configs, fleet, progress=progress)
+    if show_progress:
+        sys.stderr.write("\r" + " " * 80 + "\r")
+    per_vehicle = {}
+    for c in configs:
+        ev = dataclasses.replace(
+            evaluate(scenario, result.results[c.vehicle_id], c), name=f"{scenario.name} vehicle {c.vehicle_id}"
+        )
+        per_vehicle[c.vehicle_id] = ev
+        result.summary["vehicles"][str(c.vehicle_id)]["scenario"] = {
+            "blackouts": blackout_windows(c),
+            "blackout_end_s": blackout_end_s(c),
+        } | ev.as_dict()
+    ev = fleet_evaluation(scenario.name, per_vehicle)
+    overrides = [_flag_value(args, d) for d in sorted(explicit)]
+    result.summary["scenario"] = {
+        "path": scenario.path,
+        "description": scenario.description,
+        "harness": "sim",
+        "overrides": overrides,
+        "blackouts": blackout_windows(configs[0]),
+        "blackout_end_s": blackout_end_s(configs[0]),
+    } | ev.as_dict()
+    if args.out:
+        result.write(args.out)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(result.summary, fh, indent=2)
+            fh.write("\n")
+    if not args.quiet:
+        head = f"scenario file {scenario.path}"
+        if overrides:
+            head += f"   (overridden: {' '.join(overrides)})"
+        print(head)
+        print(format_summary(result.summary))
+        print(format_evaluation(ev))
+        for vev in per_vehicle.values():
+            print(f"  {vev.verdict}")
+    return 0 if ev.passed else 1
