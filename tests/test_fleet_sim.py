@@ -219,3 +219,17 @@ def test_unparsable_fleet_flags_exit_2_without_a_traceback(argv, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("wavehil sim: error: argument")
+
+
+def test_worker_processes_fly_exactly_what_this_process_flies():
+    """The pool (fork) and the in-process loop give the same vehicles, value for value (exact)."""
+    fleet, configs = _three(duration_s=4.0)
+    pooled, alone = run_fleet(configs, fleet, jobs=2), run_fleet(configs, fleet, jobs=1)
+    for vid in fleet.ids:
+        a, b = pooled.results[vid], alone.results[vid]
+        assert (a.rows == b.rows).all(), vid
+        assert {k: v for k, v in a.summary.items() if k not in ("wall_s", "realtime_factor")} == {
+            k: v for k, v in b.summary.items() if k not in ("wall_s", "realtime_factor")
+        }
+    with pytest.raises(ValueError, match="not the fleet's"):
+        run_fleet(configs[::-1], fleet)
