@@ -178,8 +178,27 @@ def add_fleet_flags(parser: argparse.ArgumentParser) -> None:
 
 def fleet_from_args(args: argparse.Namespace) -> Fleet:
     """The fleet of ``--vehicles`` / ``--spacing`` / ``--vehicle-id`` (ValueError with the flag's name if bad)."""
-    return line_fleet(
-        int(getattr(args, "vehicles", 1) or 1),
-        float(getattr(args, "spacing", DEFAULT_SPACING_M)),
-        int(getattr(args, "vehicle_id", 1) or 1),
+    count, first = getattr(args, "vehicles", None), getattr(args, "vehicle_id", None)
+    spacing = getattr(args, "spacing", None)
+    return line_fleet(  # None: not given; 0 is a bad value, not the default
+        1 if count is None else int(count),
+        DEFAULT_SPACING_M if spacing is None else float(spacing),
+        1 if first is None else int(first),
     )
+
+
+def vehicle_seed(run_seed: int, fleet: Fleet, vehicle_id: int) -> int:
+    """The seed vehicle ``vehicle_id`` of ``fleet`` runs its links with, for a run's ``--seed``.
+
+    The fleet's first vehicle keeps ``run_seed`` itself, so a one-vehicle fleet (and the first
+    vehicle of any fleet) draws exactly the random streams of today's single-vehicle run.  Every
+    other vehicle's seed is drawn from ``(run_seed, vehicle_id)`` by NumPy's ``SeedSequence``, so no
+    two vehicles share a stream, and a vehicle keeps its own when the fleet around it changes.
+    Its link seeds per direction are then ``link_seeds`` of this seed, as for one vehicle.
+    """
+    import numpy as np
+
+    fleet.member(vehicle_id)  # KeyError for a vehicle not in the fleet
+    if vehicle_id == fleet.ids[0]:
+        return int(run_seed)
+    return int(np.random.SeedSequence((int(run_seed), int(vehicle_id))).generate_state(1)[0])
