@@ -16,6 +16,7 @@ from wavehil.app.fleetsim import fleet_configs, member_config, merge_fleet_summa
 from wavehil.app.report import load_run
 from wavehil.app.simulator import SimConfig, simulate
 from wavehil.netem.model import LinkProfile
+from wavehil.shared.config import LoopConfig
 
 STEP = ((1.0, (1.0, 0.5, -1.0, 0.3)),)
 #: three vehicles, three networks: clean; 250 ms + 10 % loss; 500 ms + 20 % loss
@@ -57,6 +58,18 @@ def test_each_vehicle_flies_its_own_configuration():
     own = Member(9, setpoints=((0.0, (0.0, 0.0, -2.0, 0.0)),))
     cfg = member_config(SimConfig(up=LINKS[1]), Fleet((Member(1), own)), own)
     assert cfg.setpoints == own.setpoints and cfg.up == LINKS[1] and cfg.vehicle_id == 9
+
+
+def test_each_vehicle_flies_its_own_gusts_and_reads_its_own_noise():
+    """Turbulence and sensor noise are seeded per vehicle as the links are: the first vehicle keeps the
+    run's seeds, no two vehicles share one (identical streams would make a fleet's vehicles move as one)."""
+    loop = LoopConfig(turbulence="moderate", turbulence_seed=3, sensor_noise="position=0.01", sensor_noise_seed=5)
+    fleet = line_fleet(3)
+    configs = fleet_configs(SimConfig(loop=loop), fleet)
+    assert configs[0].loop == loop
+    assert len({c.loop.turbulence_seed for c in configs}) == 3 and len({c.loop.sensor_noise_seed for c in configs}) == 3
+    assert configs[2].loop.turbulence_seed == vehicle_seed(3, fleet, 3)
+    assert dataclasses.replace(configs[1].loop, turbulence_seed=3, sensor_noise_seed=5) == loop  # nothing else differs
 
 
 def test_three_vehicles_with_different_impairments_track_with_ledgers_holding():

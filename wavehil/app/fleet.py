@@ -202,3 +202,19 @@ def vehicle_seed(run_seed: int, fleet: Fleet, vehicle_id: int) -> int:
     if vehicle_id == fleet.ids[0]:
         return int(run_seed)
     return int(np.random.SeedSequence((int(run_seed), int(vehicle_id))).generate_state(1)[0])
+
+
+def vehicle_loop(loop, fleet: Fleet, vehicle_id: int):
+    """The loop configuration vehicle ``vehicle_id`` of ``fleet`` flies: ``loop`` with its own
+    turbulence and sensor-noise seeds (:func:`vehicle_seed` of the fleet's), so no two vehicles fly
+    the same gusts or read the same noise; the first vehicle keeps ``loop`` as it is."""
+    import dataclasses
+
+    if vehicle_id == fleet.ids[0]:
+        fleet.member(vehicle_id)
+        return loop
+    return dataclasses.replace(
+        loop,
+        turbulence_seed=vehicle_seed(loop.turbulence_seed, fleet, vehicle_id),
+        sensor_noise_seed=vehicle_seed(loop.sensor_noise_seed, fleet, vehicle_id),
+    )

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fleet import DEFAULT_SPACING_M, Fleet, Member, vehicle_seed
+from .fleet import DEFAULT_SPACING_M, Fleet, Member, vehicle_loop, vehicle_seed
 
 __all__ = [
     "FleetResult",
@@ -53,10 +53,14 @@ def member_config(base, fleet: Fleet, member: Member):
 
     ``base`` is the fleet-wide configuration (the command line's or the scenario's); the member's
     own setpoints, link profiles and timed changes replace the fleet's where it has them (None /
-    empty: the fleet's).  Its seed is :func:`~wavehil.app.fleet.vehicle_seed` of the base seed, so
+    empty: the fleet's).  Its loop has its own turbulence and noise seeds (:func:`~wavehil.app.fleet.vehicle_loop`); its seed is :func:`~wavehil.app.fleet.vehicle_seed` of the base seed, so
     the fleet's first vehicle without changes of its own flies ``base`` exactly.
     """
-    changes: dict = {"vehicle_id": member.vehicle_id, "seed": vehicle_seed(base.seed, fleet, member.vehicle_id)}
+    changes: dict = {
+        "vehicle_id": member.vehicle_id,
+        "seed": vehicle_seed(base.seed, fleet, member.vehicle_id),
+        "loop": vehicle_loop(base.loop, fleet, member.vehicle_id),
+    }
     if member.setpoints is not None:
         changes["setpoints"] = tuple(member.setpoints)
     for d in ("up", "down"):
