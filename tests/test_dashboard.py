@@ -1460,3 +1460,430 @@ def test_process_panel_shows_the_runs_shaper_and_air(tmp_path):
 
     with pytest.raises(CliError, match="wind"):
         run_dashboard(Args())
+
+
+# =========================================================================== fleet page (#16)
+def make_fleet_feed(count: int = 3, t_end: float = T_END, fleet=None, **fleet_kw):
+    """A fleet feed without its thread on ``t_end`` s of synthetic traffic of every vehicle:
+    vehicle k (k = 0 …) flies to SP + (0.5 k, 0, 0, 0) in its own frame, link delay 200 + 50 k ms."""
+    from wavehil.app.dashboard.feed import FleetQueueFeed
+    from wavehil.app.dashboard.synthetic import SyntheticFleet
+    from wavehil.app.fleet import line_fleet
+
+    fleet = fleet or line_fleet(count, 2.0)
+    feed = FleetQueueFeed(fleet, presence={v: ROLES for v in fleet.ids}, threaded=False)
+    traffic = SyntheticFleet(fleet, **fleet_kw)
+    return feed, traffic
+
+
+class FleetHarness(Harness):
+    """``Harness`` on a fleet: ``async with FleetHarness(3) as (app, pilot, feed)``; ``self.traffic``
+    holds each vehicle's SyntheticSystem (break one before entering)."""
+
+    def __init__(self, count: int = 3, size=(80, 24), t_end=T_END, fleet=None, prepare=None, **fleet_kw):
+        from wavehil.app.dashboard.synthetic import fill_fleet_state
+
+        self.feed, self.traffic = make_fleet_feed(count, t_end, fleet, **fleet_kw)
+        if prepare is not None:
+            prepare(self.traffic.systems)
+        fill_fleet_state(self.feed.state, self.traffic, t_end)
+        self.app = DashboardApp(self.feed, dwell_scale=0.01)
+        self.size = size
+        self.t_end = t_end
+
+
+def fleet_rows(text: str) -> dict[int, str]:
+    """The fleet table's row of each vehicle id, from the screen text."""
+    import re
+
+    rows = {}
+    for line in text.splitlines():
+        m = re.match(r"│ ([▶ ])\s*(\d+) ", line)
+        if m:
+            rows[int(m.group(2))] = line
+    return rows
+
+
+def map_marks(text: str, chars: str) -> dict[str, list[tuple[int, int]]]:
+    """(row, column) of each of ``chars`` inside the fleet map panel (between its title and legend)."""
+    lines = text.splitlines()
+    top = next(i for i, s in enumerate(lines) if "Fleet map" in s)
+    bottom = next(i for i, s in enumerate(lines) if "m across" in s and i > top)
+    out: dict[str, list[tuple[int, int]]] = {c: [] for c in chars}
+    for r in range(top + 1, bottom):
+        for c, ch in enumerate(lines[r][1:-1]):
+            if ch in out:
+                out[ch].append((r, c))
+    return out
+
+
+def test_fleet_state_routes_by_tag_and_counts_what_belongs_to_no_vehicle():
+    from wavehil.app.dashboard.fleetmodel import FleetState
+    from wavehil.app.fleet import line_fleet
+    from wavehil.shared.transport import Inbound
+
+    state = FleetState(line_fleet(2))
+    one, two = SyntheticSystem(1, setpoint=(1, 0, -1, 0)), SyntheticSystem(2, setpoint=(-3, 0, -2, 0))
+    for t in (0.0, 5.0):
+        for _, payload in one.vehicle(t):
+            state.ingest_item(Inbound("1", t, payload))
+        for _, payload in two.vehicle(t):
+            state.ingest_item(Inbound("2", t, payload))
+    # vehicle 2's frames tagged as vehicle 1's are not vehicle 1's: its state checks the source id
+    state.ingest_item(Inbound("1", 6.0, two.vehicle(6.0, position_only=True)[0][1]))
+    state.ingest_item(Inbound("9", 6.0, one.vehicle(6.0)[0][1]))  # no vehicle 9 in the fleet
+    state.ingest_item(Inbound("2", 6.0, b"\x00garbage"))  # a bad payload: rejected by its parser
+    snap = state.snapshot(6.0)
+    assert snap.unrouted == 1
+    # each vehicle's own newest position (LOCAL_POSITION_NED carries float32: 1e-6 m)
+    assert snap.vehicle(1).position[0] == pytest.approx(one._state(5.0)[0], abs=1e-6)
+    assert snap.vehicle(2).position[0] == pytest.approx(two._state(5.0)[0], abs=1e-6)
+    assert snap.vehicle(1).series.shape[0] == 2 and snap.vehicle(2).series.shape[0] == 2
+    # fleet frame = home + local: vehicle 2's home is 2 m east
+    assert snap.fleet_position(2)[1] == pytest.approx(2.0 + snap.vehicle(2).position[1])
+    assert snap.vehicle(2).parse_rejects >= 1 and snap.vehicle(1).parse_rejects == 0
+
+
+def test_fleet_presence_reads_every_vehicles_tokens_from_one_wildcard():
+    from wavehil.app.dashboard.feed import FleetPresence
+
+    p = FleetPresence((1, 2, 3))
+    p.update("wavehil/2/alive/vehicle", True)
+    p.update("wavehil/2/alive/vehicle.running", True)
+    p.update("wavehil/3/alive/ground", True)
+    p.update("wavehil/9/alive/vehicle", True)  # not in the fleet
+    p.update("wavehil/x/alive/vehicle", True)  # not a vehicle id
+    p.update("other/1/alive/vehicle", True)
+    p.update("wavehil/1/telemetry", True)
+    p.update("wavehil/3/alive/ground", False)
+    assert p.snapshot() == {1: set(), 2: {"vehicle", "vehicle.running"}, 3: set()}
+
+
+def test_fleet_page_shows_every_vehicle_at_its_fleet_position():
+    async def go():
+        async with FleetHarness(3) as (app, pilot, feed):
+            assert app.page == "fleet"  # a fleet opens on its fleet page
+            text = "\n".join(_check_frame(app.export_text(), (80, 24)))
+            assert "6 Fleet" in text and "Vehicles" in text and "Fleet map" in text
+            rows = fleet_rows(text)
+            assert sorted(rows) == [1, 2, 3], text
+            snap = app.fleet_snapshot
+            for k, vid in enumerate((1, 2, 3)):
+                # local position ≈ SP + (0.5 k, 0, 0) (12 s of a τ = 1.5 s approach, ±0.03 m wobble);
+                # the fleet frame adds the home, 2 k m east: the row shows both sums to 0.1 m
+                n, e, d = snap.fleet_position(vid)
+                assert (n, e, d) == pytest.approx((1.0 + 0.5 * k, 0.5 + 2.0 * k, -1.0), abs=0.1)
+                assert f"{n:+5.1f} {e:+5.1f} {d:+5.1f}" in rows[vid], rows[vid]
+                assert "200ms" in rows[1] and f"{200 + 50 * k}ms" in rows[vid]  # each its own link
+                assert "✓✓" in rows[vid] and "ALARM" not in rows[vid]
+            assert rows[1].startswith("│ ▶") and not rows[2].startswith("│ ▶")
+            marks = map_marks(text, "123H")
+            assert all(len(marks[c]) == 1 for c in "123"), marks
+            (r1, c1), (r2, c2), (r3, c3) = (marks[c][0] for c in "123")
+            assert c1 < c2 < c3, "homes 2 m apart east: vehicle 1 west of 2 west of 3"
+            assert r1 >= r2 >= r3 and r1 > r3, "vehicle 3 flies 1 m further north than vehicle 1"
+            assert len(marks["H"]) == 3 and len({r for r, _ in marks["H"]}) == 1, "three homes on one east line"
+            assert [c for _, c in sorted(marks["H"], key=lambda m: m[1])] == sorted(c for _, c in marks["H"])
+
+    run(go())
+
+
+def test_fleet_map_uses_the_fleets_own_homes():
+    """Homes from the fleet description, not a line: a vehicle whose home is 6 m north shows there."""
+    from wavehil.app.fleet import Fleet, Member
+
+    fleet = Fleet.from_json(Fleet((Member(4, (0.0, 0.0, 0.0)), Member(7, (6.0, -3.0, 0.0)))).to_json())
+
+    async def go():
+        async with FleetHarness(fleet=fleet, step=(0.0, 0.0, 0.0, 0.0)) as (app, pilot, feed):
+            text = app.export_text()
+            rows = fleet_rows(text)
+            assert sorted(rows) == [4, 7]
+            assert "+1.0  +0.5  -1.0" in rows[4] and "+7.0  -2.5  -1.0" in rows[7], rows
+            marks = map_marks(text, "47")
+            (r4, c4), (r7, c7) = marks["4"][0], marks["7"][0]
+            assert r7 < r4 and c7 < c4, "vehicle 7 is north-west of vehicle 4"
+
+    run(go())
+
+
+def test_selecting_vehicle_2_sends_its_setpoints_and_commands_on_its_own_keys():
+    async def go():
+        async with FleetHarness(3) as (app, pilot, feed):
+            await pilot.press("v")
+            assert app.selected == 2
+            assert " wavehil 2  2/3" in app.export_text().splitlines()[0]
+            await pilot.press("s")  # the form opens with vehicle 2's setpoint (its own frame)
+            assert app.page == "command" and app.query_one("#sp-n", Input).value == "1.5"
+            await pilot.press("2", "tab", "-", "1", "tab", "-", "2", "tab", "0", "enter")
+            assert [k for k, _ in feed.sent] == ["wavehil/2/setpoint"]
+            m = sent_messages(feed)[0]
+            assert m.target_system == 2 and (m.x, m.y, m.z) == pytest.approx((2, -1, -2), abs=1e-6)
+            assert "✓ 2: sent N +2.00 E -1.00 D -2.00" in app.export_text()
+            await pilot.press("escape", "up", "m", "plus")
+            keys = [k for k, _ in feed.sent]
+            assert keys == ["wavehil/2/setpoint", "wavehil/2/setpoint", "wavehil/2/mode", "wavehil/2/netem/control"]
+            nudge, mode, link = sent_messages(feed)[1:]
+            assert nudge.target_system == 2 and nudge.x == pytest.approx(2.5, abs=1e-6)  # from what we sent
+            assert mode.vehicle_id == 2 and link.vehicle_id == 2
+            assert link.delay_ms == 300.0  # vehicle 2's configured 250 ms + 50
+            feed.sent.clear()
+            await pilot.press("V", "up")  # back to vehicle 1: its own setpoint, not vehicle 2's
+            assert app.selected == 1
+            (m,) = sent_messages(feed, "wavehil/1/setpoint")
+            assert m.target_system == 1 and m.x == pytest.approx(SP[0] + 0.5, abs=1e-6)
+            assert not any(k.startswith("wavehil/2/") for k, _ in feed.sent)
+            await pilot.press("V")
+            assert app.selected == 3  # cycles
+
+    run(go())
+
+
+def test_a_trajectory_goes_on_on_its_vehicle_while_another_is_operated():
+    async def go():
+        async with FleetHarness(2) as (app, pilot, feed):
+            app.dwell_scale = 0.25  # 1 s a corner: time to operate vehicle 2 meanwhile
+            await pilot.press("r")  # the square on vehicle 1
+            await pilot.press("v", "down")  # vehicle 2 nudged south while 1 flies
+            assert app.ops[1].runner.active and not app.ops[2].runner.active
+            assert await wait_until(pilot, lambda: not app.ops[1].runner.active, 10.0)
+            ones = sent_messages(feed, "wavehil/1/setpoint")
+            twos = sent_messages(feed, "wavehil/2/setpoint")
+            want = preset_waypoints("square", SP)
+            assert len(ones) == len(want) and all(m.target_system == 1 for m in ones)
+            for g, w in zip(ones, want):
+                assert (g.x, g.y, g.z, g.yaw) == pytest.approx(w, abs=1e-5)
+            assert len(twos) == 1 and twos[0].x == pytest.approx(SP[0] + 0.5 - 0.5, abs=1e-6)
+
+    run(go())
+
+
+def test_a_vehicle_whose_ledger_fails_or_failsafe_engages_shows_in_its_row_and_the_fleet_alarm():
+    def prepare(systems):
+        systems[3].break_ledger = "down"  # vehicle 3's downlink receiver emits more than it knows
+
+    async def go():
+        async with FleetHarness(3, prepare=prepare) as (app, pilot, feed):
+            hold = SyntheticSystem(2, setpoint=(1.5, 0.5, -1.0, 0.3))
+            hold.failsafe, hold.link_silence_s = mav.WAVEHIL_FAILSAFE_HOLD, 2.3
+            feed.state.ingest(2, T_END + 0.02, hold.vehicle(T_END + 0.02)[-1][1])
+            await frame(app, pilot, T_END + 0.02)
+            text = "\n".join(_check_frame(app.export_text(), (80, 24)))
+            assert "⚠ FLEET: vehicle 3 PASSIVITY VIOLATED · vehicle 2 FAILSAFE HOLD" in text
+            rows = fleet_rows(text)
+            assert "✓✗" in rows[3] and "ALARM" in rows[3], rows[3]
+            assert "HOLD 2.3s" in rows[2] and "ALARM" not in rows[2], rows[2]
+            assert "✓✓" in rows[1] and " ok " in rows[1] and "ALARM" not in rows[1], rows[1]
+            await pilot.press("1")  # vehicle 1's own pages: no alarm of its own, the fleet alarm stays
+            text = app.export_text()
+            assert "⚠ FLEET: vehicle 3" in text and "PASSIVITY VIOLATED (latched)" not in text
+            await pilot.press("v", "v")  # vehicle 3: its own alarm banner; A acknowledges its alarm only
+            text = app.export_text()
+            assert "PASSIVITY VIOLATED (latched): down receiver" in text or "down ledger" in text, text
+            await pilot.press("A")
+            await frame(app, pilot, T_END + 0.04)
+            assert not app.fleet_snapshot.vehicle(3).alarm.latched
+            text = app.export_text()
+            assert "vehicle 3 PASSIVITY VIOLATED" not in text and "vehicle 2 FAILSAFE HOLD" in text
+
+    run(go())
+
+
+def test_a_fleet_of_one_looks_as_today():
+    """A one-vehicle fleet is today's dashboard: the same screens, no page 6, v does nothing."""
+    from wavehil.app.dashboard.feed import FleetQueueFeed
+    from wavehil.app.fleet import line_fleet
+
+    async def screens(app, feed):
+        out = []
+        async with app.run_test(size=(80, 24)) as pilot:
+            feed.pump.frame(T_END, force=True)
+            await pilot.pause()
+            for key in "123456v":
+                await pilot.press(key)
+                out.append(app.export_text())
+        return out
+
+    today, _ = make_feed()
+    one = FleetQueueFeed(line_fleet(1), presence={1: ROLES}, threaded=False)
+    fill_state(one.state.state(1), SyntheticSystem(), T_END, events=["ground: setpoint 1.00,0.50,-1.00,0.30"])
+    app_today, app_one = DashboardApp(today), DashboardApp(one)
+    assert not app_one.is_fleet and app_one.pages == app_today.pages
+    shown = run(screens(app_one, one))
+    assert shown == run(screens(app_today, today))
+    assert "6 Fleet" not in shown[0] and "Vehicles" not in shown[5] and "wavehil 1 " in shown[6]
+
+
+def test_fleet_snapshots_stay_bounded_with_four_vehicles():
+    """The one pump and latest-wins slot bound the UI at 10 snapshots a second whatever N is."""
+    from wavehil.app.dashboard.feed import FleetQueueFeed
+    from wavehil.app.fleet import line_fleet
+
+    async def go():
+        fleet = line_fleet(4)
+        feed = FleetQueueFeed(fleet, presence={v: ROLES for v in fleet.ids}, rate_hz=10.0)  # the real thread
+        systems = {v: SyntheticSystem(v) for v in fleet.ids}
+        app = DashboardApp(feed)
+        async with app.run_test(size=(80, 24)) as pilot:
+            t0 = time.monotonic()
+            n = k = 0
+            while n < 10000:
+                t = k / 1000.0  # four 1 kHz sources, delivered as fast as possible
+                for vid, system in systems.items():
+                    for _, payload in system.vehicle(t, position_only=True):
+                        feed.put(vid, payload)
+                        n += 1
+                k += 1
+            last_n = float(np.float32(systems[4]._state((k - 1) / 1000.0)[0]))
+
+            def done():
+                return feed.inbox.empty() and app.fleet_snapshot.vehicle(4).position[0] == last_n
+
+            assert await wait_until(pilot, done, 20.0)
+            await pilot.pause(0.3)
+            elapsed = time.monotonic() - t0
+            assert feed.pump.ingested == n
+            assert 1 <= app.received_updates <= 10.0 * elapsed + 3, (app.received_updates, elapsed)
+            assert all(app.fleet_snapshot.vehicle(v).series.shape[0] == k for v in fleet.ids)
+
+    run(go())
+
+
+def test_dashboard_command_forwards_the_fleet(tmp_path):
+    import argparse
+
+    from wavehil.app.dashboard import register
+    from wavehil.app.fleet import line_fleet
+
+    class A:
+        vehicle_id, base_port, vehicles, spacing = 3, 24000, 4, 2.5
+
+    path = tmp_path / "fleet.json"
+    cmd = dashboard_command(A(), fleet_file=path)
+    assert cmd[cmd.index("--fleet") + 1] == str(path) and "--vehicles" not in cmd
+    cmd_flags = dashboard_command(A())  # no file: the flags themselves
+    assert cmd_flags[cmd_flags.index("--vehicles") + 1 :][:3] == ["4", "--spacing", "2.5"]
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    from wavehil.app.dashboard.app import fleet_of_args
+
+    path.write_text(line_fleet(4, 2.5, 3).to_json())
+    assert fleet_of_args(parser.parse_args(cmd[3:])) == line_fleet(4, 2.5, 3)
+    assert fleet_of_args(parser.parse_args(cmd_flags[3:])) == line_fleet(4, 2.5, 3)
+
+
+def test_run_dashboard_opens_a_fleet_feed_for_a_fleet_and_rejects_a_bad_one(monkeypatch, tmp_path):
+    import argparse
+
+    import wavehil.app.dashboard.app as app_module
+    from wavehil.app.dashboard import register
+    from wavehil.app.dashboard.app import run_dashboard
+    from wavehil.app.dashboard.feed import FleetQueueFeed
+    from wavehil.app.flags import CliError
+    from wavehil.app.fleet import Fleet, Member
+
+    opened = []
+    monkeypatch.setattr(
+        app_module, "ZenohFeed", lambda keys, transport, rate_hz, signing: opened.append(keys) or QueueFeed(keys)
+    )
+    monkeypatch.setattr(
+        app_module,
+        "FleetZenohFeed",
+        lambda fleet, transport, rate_hz, signing: opened.append(fleet) or FleetQueueFeed(fleet),
+    )
+    monkeypatch.setattr(DashboardApp, "run", lambda self: opened.append(("ran", self.fleet_ids)))
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    assert run_dashboard(parser.parse_args(["dashboard", "--vehicles", "3", "--vehicle-id", "5"])) == 0
+    assert opened[0].ids == (5, 6, 7) and opened[0].member(7).home == (0.0, 4.0, 0.0)
+    assert opened[1] == ("ran", (5, 6, 7))
+    opened.clear()
+    path = tmp_path / "fleet.json"
+    path.write_text(Fleet((Member(2, (1.0, 1.0, 0.0)), Member(9))).to_json())
+    assert run_dashboard(parser.parse_args(["dashboard", "--fleet", str(path)])) == 0
+    assert opened[0].ids == (2, 9) and opened[1] == ("ran", (2, 9))
+    opened.clear()
+    assert run_dashboard(parser.parse_args(["dashboard", "--vehicles", "1", "--vehicle-id", "4"])) == 0
+    assert isinstance(opened[0], Keys) and opened[0].vehicle_id == 4  # a fleet of one: today's feed
+    opened.clear()
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"members": [{"vehicle_id": 1}, {"vehicle_id": 1}]}')
+    for argv, match in (
+        (["--fleet", str(bad)], "given twice"),
+        (["--fleet", str(tmp_path / "missing.json")], "cannot read"),
+        (["--fleet", str(path), "--vehicles", "2"], "not both"),
+        (["--vehicles", "40"], "--vehicles"),
+        (["--vehicles", "2", "--spacing", "0.1"], "--spacing"),
+    ):
+        with pytest.raises(CliError, match=match):
+            run_dashboard(parser.parse_args(["dashboard", *argv]))
+    assert opened == [], "nothing opened for a bad fleet"
+
+
+@pytest.mark.system
+def test_fleet_zenoh_feed_routes_each_vehicles_traffic_and_publishes_on_its_keys():
+    """Three vehicles' traffic and tokens on one Zenoh mesh reach their own rows; a command for
+    vehicle 2 is published on wavehil/2/… only."""
+    from wavehil.app.dashboard.feed import FleetZenohFeed
+    from wavehil.app.fleet import line_fleet
+    from wavehil.shared.transport import Node
+
+    base = free_base_port()
+    fleet = line_fleet(3)
+    source = Node("vehicle", Keys(1), local_mesh("vehicle", base), announce=False)
+    feed = None
+    tokens: list = []
+    try:
+        liveliness = source.session.liveliness()
+        tokens = [liveliness.declare_token(Keys(vid).alive("vehicle")) for vid in fleet.ids]
+        tokens += [liveliness.declare_token(Keys(vid).alive("vehicle.running")) for vid in (1, 2)]  # not 3
+        for vid in fleet.ids:
+            source.subscribe(Keys(vid).setpoint, f"sp{vid}")
+        pubs = {vid: source.publisher(Keys(vid).telemetry, realtime=False) for vid in fleet.ids}
+        feed = FleetZenohFeed(fleet, local_mesh("dashboard", base))
+        feed.pump.start(lambda: None, thread=False)
+        systems = {vid: SyntheticSystem(vid, setpoint=(vid, 0.0, -1.0, 0.0)) for vid in fleet.ids}
+
+        def arrived(snap) -> bool:
+            return (
+                snap is not None
+                and all(0.5 * v < snap.vehicle(v).position[0] < v + 0.1 for v in fleet.ids)
+                and all("vehicle.running" in snap.vehicle(v).presence for v in (1, 2))
+            )
+
+        deadline = time.monotonic() + 30
+        t = 0.0
+        snap = None
+        while time.monotonic() < deadline:
+            for vid, system in systems.items():
+                for _, payload in system.vehicle(t, position_only=True):
+                    pubs[vid].put(payload)
+            t += 0.5
+            time.sleep(0.05)
+            feed.pump.drain()
+            feed.pump.frame(time.monotonic(), force=True)
+            snap = feed.take()
+            if arrived(snap):
+                break
+        seen = {v: (snap.vehicle(v).position, sorted(snap.vehicle(v).presence)) for v in fleet.ids} if snap else None
+        print("seen", seen)
+        # vehicle v flies to N = v (τ = 1.5 s): each row holds its own vehicle's position, nobody else's
+        assert arrived(snap), seen
+        assert "vehicle.running" not in snap.vehicle(3).presence and "vehicle" in snap.vehicle(3).presence, seen
+        cmd = Commands(Keys(2)).setpoint((1.0, 2.0, -1.0, 0.0), (0.0, 0.0, 0.0, 0.0), 1.0)
+        got = []
+        deadline = time.monotonic() + 20
+        while not got and time.monotonic() < deadline:
+            feed.publish(*cmd)
+            time.sleep(0.1)
+            got = source.drain()
+        print("received", [(i.tag, len(i.payload)) for i in got])
+        assert got and {i.tag for i in got} == {"sp2"}
+        with pytest.raises(KeyError):
+            feed.publish("wavehil/9/setpoint", cmd[1])
+    finally:
+        if feed is not None:
+            feed.close()
+        for token in tokens:
+            token.undeclare()
+        source.close()

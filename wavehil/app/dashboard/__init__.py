@@ -19,6 +19,7 @@ import sys
 
 def register(sub) -> None:
     """Add ``wavehil dashboard`` to the CLI's subparsers (Textual and Zenoh are imported when it runs)."""
+    from wavehil.app.fleet import add_fleet_flags
     from wavehil.shared.signing_setup import add_signing_flags
     from wavehil.shared.supervision import add_parent_flag
     from wavehil.shared.transport import add_transport_flags
@@ -27,9 +28,11 @@ def register(sub) -> None:
         "dashboard",
         help="terminal dashboard of a running system (Zenoh)",
         description="Live view and operator controls of a running wavehil system: vehicle, "
-        "tracking, link, passivity; setpoints, presets, impairments, controller.",
+        "tracking, link, passivity; setpoints, presets, impairments, controller.  With a fleet "
+        "(--vehicles N or --fleet FILE) a fleet page shows every vehicle and v / V selects the one operated.",
     )
     add_dashboard_flags(p)
+    add_fleet_flags(p)
     add_transport_flags(p)
     add_signing_flags(p)
     add_parent_flag(p)
@@ -66,15 +69,26 @@ def add_dashboard_flags(p) -> None:
         metavar="FILE",
         help="the run's loop configuration (wavehil up passes its loop.json): its shaper limits and air are shown",
     )
+    g.add_argument(
+        "--fleet",
+        default=None,
+        metavar="FILE",
+        help="the run's fleet (a Fleet.to_json file; wavehil up passes its fleet.json): its vehicle ids and "
+        "homes, instead of --vehicles / --spacing",
+    )
 
 
-def dashboard_command(args) -> list[str]:
+def dashboard_command(args, fleet_file=None) -> list[str]:
     """Command line that starts the dashboard as a child process of ``wavehil up``.
 
     Forwards the transport flags of the launcher's ``args`` (vehicle id, base
     port, connect endpoints, Zenoh mode, multicast, extra config) and passes the
     calling process (the launcher) as ``--parent-pid``: the dashboard stops when it
     dies (:mod:`wavehil.shared.supervision`).
+
+    The fleet: ``fleet_file`` (the path of the run's ``Fleet.to_json`` file, e.g.
+    ``RUN_DIR/fleet.json``) is passed as ``--fleet``; without one, ``--vehicles`` and
+    ``--spacing`` of ``args`` are forwarded when they ask for more than one vehicle.
     """
     cmd = [
         sys.executable,
@@ -94,6 +108,10 @@ def dashboard_command(args) -> list[str]:
         cmd.append("--multicast")
     if getattr(args, "zenoh_config", None):
         cmd += ["--zenoh-config", args.zenoh_config]
+    if fleet_file is not None:
+        cmd += ["--fleet", os.fspath(fleet_file)]
+    elif int(getattr(args, "vehicles", 1) or 1) > 1:
+        cmd += ["--vehicles", str(int(args.vehicles)), "--spacing", repr(float(args.spacing))]
     cmd += ["--parent-pid", str(os.getpid())]
     return cmd
 

@@ -6,6 +6,15 @@ slot), the text in :mod:`wavehil.app.dashboard.views`, commands are built and
 validated by :class:`~wavehil.app.dashboard.commands.Commands` and published through
 the feed.  At 80×24 the panels are five pages (keys 1–5); from 150×40 on the
 first four are shown at once, with the fault history (page 5) under the controller.
+
+A fleet of several vehicles (:mod:`wavehil.app.fleet`, fed by
+:class:`~wavehil.app.dashboard.feed.FleetZenohFeed`) adds page 6, Fleet: every vehicle on one map
+in the fleet frame (home + local position) and a table of their links, ledgers, failsafes and
+alarms, with a fleet alarm banner on every page.  One vehicle is *selected* (v / V cycle): pages
+1–5 show it and every key of the single-vehicle dashboard operates it, in its own key space
+``wavehil/<id>/…`` and its own local frame (setpoints relative to its home).  Each vehicle keeps
+its own operator state (:class:`VehicleOps`: last setpoint, waypoint runner, link commands), so
+a trajectory flown on one goes on while another is operated.  A fleet of one is today's dashboard.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Footer, Input, Label, Static
 
 from wavehil.app.flags import CliError
+from wavehil.app.fleet import Fleet, fleet_from_args
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
 from wavehil.shared.config import LoopConfig, read_loop_config
@@ -36,7 +46,8 @@ from wavehil.shared.transport import Keys, transport_from_args
 
 from . import views
 from .commands import Commands, parse_blackout, parse_impairment, parse_setpoint_fields
-from .feed import ZenohFeed
+from .feed import FleetZenohFeed, ZenohFeed
+from .fleetmodel import FleetSnapshot
 from .model import Snapshot
 from .waypoints import PRESET_DWELL_S, WaypointRunner, preset_waypoints
 from .widgets import Plot, TextPanel
@@ -48,6 +59,7 @@ PAGES = (
     ("command", "Command"),
     ("faults", "Faults"),
 )
+FLEET_PAGE = ("fleet", "Fleet")  # page 6, only with a fleet of several vehicles
 NUDGE_M = 0.5
 NUDGE_YAW_DEG = 15.0
 DELAY_STEP_MS = 50.0
@@ -64,6 +76,9 @@ KEYMAP: tuple[tuple[str, str, str, str], ...] = (
     ("3", "page('passivity')", "page Passivity: energy ledgers, V, Lemma 1, processes", ""),
     ("4", "page('command')", "page Command: setpoint form, waypoints, controller", ""),
     ("5", "page('faults')", "page Faults: failsafe state, fault history (failsafe, peers, blackouts, rejects)", ""),
+    ("6", "page('fleet')", "page Fleet (a fleet only): every vehicle on one map, links, ledgers, failsafes", ""),
+    ("v", "select_vehicle(1)", "fleet: select the next vehicle (pages 1–5 and every key act on it)", ""),
+    ("V", "select_vehicle(-1)", "fleet: select the previous vehicle", ""),
     ("s", "edit_setpoint", "edit the setpoint (N, E, D m; ψ deg); enter sends", "Setpoint"),
     ("escape", "leave_form", "leave a form / close help", "Leave form"),
     ("up", "nudge(1, 0, 0, 0)", "nudge setpoint north +0.5 m", ""),
@@ -113,7 +128,9 @@ _NO_FORM_ACTIONS = {
     "edit_setpoint",
     "edit_impairment",
     "help",
+    "select_vehicle",
 }
+FLEET_ACTIONS = {"select_vehicle"}  # and page('fleet'): nothing to do without a fleet
 
 
 def _display_key(keys: str) -> str:
@@ -133,6 +150,7 @@ def _display_key(keys: str) -> str:
         "f1": "F1",
         "ctrl+c": "Ctrl+C",
         "A": "Shift+A",
+        "V": "Shift+V",
     }
     return " / ".join(names.get(k, k) for k in keys.split(","))
 
@@ -193,6 +211,23 @@ class HelpScreen(ModalScreen):
         self.app.pop_screen()
 
 
+class VehicleOps:
+    """What the operator has going on one vehicle: its command builder (its key space ``wavehil/<id>/…``,
+    its last setpoint), its waypoint runner and timer, the last link commands, the controller asked for."""
+
+    def __init__(self, commands: Commands) -> None:
+        self.commands = commands
+        self.runner = WaypointRunner()
+        self.timer = None
+        self.last_link_cmd: dict[str, str] = {}
+        self.requested_controller = ""
+        self.requested_t = -math.inf
+
+    @property
+    def vehicle_id(self) -> int:
+        return self.commands.keys.vehicle_id
+
+
 class DashboardApp(App):
     """The dashboard.  ``feed``: a :class:`~wavehil.app.dashboard.feed.ZenohFeed` or
     :class:`~wavehil.app.dashboard.feed.QueueFeed` (anything with ``keys``, ``state``,
@@ -222,28 +257,77 @@ class DashboardApp(App):
         self.feed = feed
         self.loop = loop  # the run's loop configuration, when known: its shaper and air are shown
         self.keys = feed.keys
-        self.commands = Commands(feed.keys, limits, home, endpoint=getattr(feed, "command_endpoint", None))
-        self.runner = WaypointRunner()
+        fleet = getattr(feed, "fleet", None)
+        #: the fleet's vehicle ids in order (one id: the single-vehicle dashboard)
+        self.fleet_ids: tuple[int, ...] = tuple(fleet.ids) if fleet is not None else (feed.keys.vehicle_id,)
+        self.is_fleet = len(self.fleet_ids) > 1
+        self.pages = PAGES + ((FLEET_PAGE,) if self.is_fleet else ())
+        endpoint = getattr(feed, "command_endpoint", None)  # one signer for every vehicle: one link
+        self.ops = {
+            vid: VehicleOps(Commands(feed.keys if vid == feed.keys.vehicle_id else Keys(vid), limits, home, endpoint))
+            for vid in self.fleet_ids
+        }
+        self.selected = self.fleet_ids[0]
         self.dwell_scale = float(dwell_scale)
         self.handle_signals = handle_signals
         self.clock = clock
         self.direction = "both"
         self.paused = False
         self.page = "flight"
-        self.snapshot = Snapshot(vehicle_id=feed.keys.vehicle_id)
-        self.latest = self.snapshot
+        self.snapshot = Snapshot(vehicle_id=self.selected)  # the selected vehicle's
+        self.fleet_snapshot = FleetSnapshot(
+            ids=self.fleet_ids, homes={m.vehicle_id: m.home for m in fleet.members} if fleet is not None else {}
+        )
+        self.latest = self.snapshot  # the newest snapshot received (a FleetSnapshot with a fleet)
+        self._shown = self.snapshot  # the one shown
         self.updates = 0  # snapshots shown
         self.received_updates = 0  # SnapshotReady messages handled
-        self.last_link_cmd: dict[str, str] = {}
         self.message: tuple[str, bool] = ("", False)
-        self.requested_controller = ""
-        self.requested_t = -math.inf
         self.frame_log: deque | None = deque(maxlen=100000) if record_frames else None
-        self._traj_timer = None
         self._closed = False
         self._widgets: dict = {}
         self._last_content: dict = {}
         self._main = None
+
+    # ------------------------------------------------------------------ the selected vehicle
+    @property
+    def op(self) -> VehicleOps:
+        """The selected vehicle's operator state."""
+        return self.ops[self.selected]
+
+    @property
+    def commands(self) -> Commands:
+        return self.op.commands
+
+    @property
+    def runner(self) -> WaypointRunner:
+        return self.op.runner
+
+    @property
+    def last_link_cmd(self) -> dict[str, str]:
+        return self.op.last_link_cmd
+
+    @property
+    def requested_controller(self) -> str:
+        return self.op.requested_controller
+
+    @requested_controller.setter
+    def requested_controller(self, value: str) -> None:
+        self.op.requested_controller = value
+
+    @property
+    def requested_t(self) -> float:
+        return self.op.requested_t
+
+    @requested_t.setter
+    def requested_t(self, value: float) -> None:
+        self.op.requested_t = value
+
+    def vehicle_snapshot(self, vehicle_id: int) -> Snapshot:
+        """The newest shown snapshot of one vehicle of the fleet."""
+        if vehicle_id == self.selected or not self.is_fleet:
+            return self.snapshot
+        return self.fleet_snapshot.vehicle(vehicle_id)
 
     # ------------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -251,6 +335,7 @@ class DashboardApp(App):
         yield TextPanel(id="naive-banner")
         yield TextPanel(id="alarm-banner")
         yield TextPanel(id="failsafe-banner")
+        yield TextPanel(id="fleet-banner")
         yield TextPanel(id="pages")
         with Vertical(id="body"):
             with Vertical(id="page-flight", classes="page -current"):
@@ -297,6 +382,9 @@ class DashboardApp(App):
                 yield TextPanel(id="faults-wide", classes="panel")  # the full layout's page 5
             with Vertical(id="page-faults", classes="page"):
                 yield TextPanel(id="faults", classes="panel")
+            with Vertical(id="page-fleet", classes="page"):
+                yield Plot("fleet", id="fleet-map", classes="panel")
+                yield TextPanel(id="fleet-table", classes="panel")
         yield Footer()
 
     def _q(self, selector: str, _type=None):
@@ -330,11 +418,20 @@ class DashboardApp(App):
             "mode": "Controller",
             "faults": "Fault history",
             "faults-wide": "Fault history",
+            "fleet-map": "Fleet map (N–E, fleet frame: home + local)",
+            "fleet-table": "Vehicles",
         }
         for wid, title in titles.items():
             self._q(f"#{wid}").border_title = title
         self._q("#impair").border_subtitle = "i edit · u dir · +/- delay · g burst · b blackout · n reset"
         self._q("#sp-panel").border_subtitle = "s edit · enter send · arrows/PgUp/PgDn/[ ] nudge · h home"
+        self._q("#fleet-table").border_subtitle = "v / V select · every key acts on the selected (▶)"
+        self._main.set_class(self.is_fleet, "-fleet")
+        if self.is_fleet:  # a fleet opens on its fleet page
+            self.page = "fleet"
+            self._q("#page-flight").set_class(False, "-current")
+            self._q("#page-fleet").set_class(True, "-current")
+            self._main.set_class(True, "-fleetpage")
         self._refresh_all(self.snapshot)
         self._set_msg("#sp-msg", "")
         self._set_msg("#imp-msg", "")
@@ -394,14 +491,21 @@ class DashboardApp(App):
             return
         self.show_snapshot(snap)
 
-    def show_snapshot(self, snap: Snapshot) -> None:
-        """Render ``snap`` (tests call this directly with deterministic snapshots)."""
-        self.snapshot = snap
+    def show_snapshot(self, snap: Snapshot | FleetSnapshot) -> None:
+        """Render ``snap`` (tests call this directly with deterministic snapshots); a
+        :class:`FleetSnapshot` shows the fleet page and the selected vehicle's pages."""
+        if isinstance(snap, FleetSnapshot):
+            self.fleet_snapshot = snap
+            vehicle = snap.vehicle(self.selected)
+        else:
+            vehicle = snap
+        self.snapshot = vehicle
+        self._shown = snap
         self.latest = snap if snap.now >= self.latest.now else self.latest
         self.updates += 1
-        self._refresh_all(snap)
+        self._refresh_all(vehicle)
         if self.frame_log is not None:
-            t_data = snap.vehicle_t_s
+            t_data = vehicle.vehicle_t_s
             self.call_after_refresh(lambda: self.frame_log.append((time.monotonic(), t_data)))
 
     @property
@@ -409,6 +513,8 @@ class DashboardApp(App):
         return self.screen.has_class("-wide") and self.screen.has_class("-tall")
 
     def _visible(self, page: str) -> bool:
+        if page == "fleet" or self.page == "fleet":  # the fleet page is shown alone, at any size
+            return self.page == page
         return self.page == page or self.full_layout
 
     def _refresh_all(self, snap: Snapshot) -> None:
@@ -425,6 +531,11 @@ class DashboardApp(App):
         self._q("#failsafe-banner").set_class(failsafe is not None, "-on")
         if failsafe is not None:
             self._put("#failsafe-banner", failsafe)
+        if self.is_fleet:
+            fleet_alarm = views.fleet_banner(self.fleet_snapshot)
+            self._q("#fleet-banner").set_class(fleet_alarm is not None, "-on")
+            if fleet_alarm is not None:
+                self._put("#fleet-banner", fleet_alarm)
         self._update_pages()
         wp, active = self.runner.waypoints, self.runner.index
         if self._visible("flight"):
@@ -448,9 +559,13 @@ class DashboardApp(App):
             panel = "#faults-wide" if self.full_layout else "#faults"
             height = self._q(panel).content_size.height
             self._put(panel, views.faults_panel(snap, height - 1 if height > 1 else 6))
+        if self._visible("fleet"):
+            self._q("#fleet-map", Plot).show(self.fleet_snapshot, selected=self.selected)
+            self._put("#fleet-table", views.fleet_table(self.fleet_snapshot, self.selected))
 
     def _update_status(self) -> None:
-        self._put("#status", views.status_line(self.snapshot, self.paused, self.direction, self.size.width))
+        fleet = self.fleet_ids if self.is_fleet else ()
+        self._put("#status", views.status_line(self.snapshot, self.paused, self.direction, self.size.width, fleet))
 
     def _update_command(self, snap: Snapshot) -> None:
         lim = self.commands.limits
@@ -475,7 +590,7 @@ class DashboardApp(App):
         self._put("#mode", t)
 
     def _update_pages(self) -> None:
-        self._put("#pages", views.page_bar(self.page, PAGES, *self.message))
+        self._put("#pages", views.page_bar(self.page, self.pages, *self.message))
 
     def _set_msg(self, selector: str, text: str, error: bool = False) -> None:
         """Show an operator message inline (``selector``) and in the page bar."""
@@ -495,6 +610,8 @@ class DashboardApp(App):
             return in_form
         if action in _NO_FORM_ACTIONS and in_form:
             return False
+        if not self.is_fleet and (action in FLEET_ACTIONS or (action == "page" and tuple(parameters) == ("fleet",))):
+            return False
         if isinstance(self.screen, HelpScreen) and action not in ("quit",):
             return False
         return True
@@ -509,8 +626,9 @@ class DashboardApp(App):
 
     def _show_page(self, page: str) -> None:
         self.page = page
-        for name, _ in PAGES:
+        for name, _ in self.pages:
             self._q(f"#page-{name}").set_class(name == page, "-current")
+        self._main.set_class(page == "fleet", "-fleetpage")
         self._refresh_all(self.snapshot)
         self.call_after_refresh(lambda: self._refresh_all(self.snapshot))  # panels sized to the new page
 
@@ -523,7 +641,7 @@ class DashboardApp(App):
 
     def action_pause(self) -> None:
         self.paused = not self.paused
-        if not self.paused and self.latest is not self.snapshot:
+        if not self.paused and self.latest is not self._shown:
             self.show_snapshot(self.latest)
         else:
             self._update_status()
@@ -532,15 +650,18 @@ class DashboardApp(App):
         self.set_focus(None)
 
     # ------------------------------------------------------------------ setpoints
-    def _send_setpoint(self, build, msg_prefix: str = "sent") -> bool:
+    def _send_setpoint(self, build, msg_prefix: str = "sent", op: VehicleOps | None = None) -> bool:
+        """Publish what ``build()`` makes (on ``op``'s vehicle, default the selected), or say why not."""
+        op = op or self.op
         try:
             cmd = build()
         except ValueError as exc:
             self.notify_error("#sp-msg", str(exc))
             return False
         self._publish(cmd)
-        n, e, d, yaw = self.commands.commanded
-        self._set_msg("#sp-msg", f"✓ {msg_prefix} N {n:+.2f} E {e:+.2f} D {d:+.2f} ψ {math.degrees(yaw):+.1f}°")
+        n, e, d, yaw = op.commands.commanded
+        who = f"{op.vehicle_id}: " if self.is_fleet else ""
+        self._set_msg("#sp-msg", f"✓ {who}{msg_prefix} N {n:+.2f} E {e:+.2f} D {d:+.2f} ψ {math.degrees(yaw):+.1f}°")
         if self._visible("command"):
             self._update_command(self.snapshot)
         return True
@@ -551,7 +672,7 @@ class DashboardApp(App):
             self._q(f"#{wid}", Input).value = f"{x:g}" if abs(x) >= 1e-9 else "0"
 
     def action_edit_setpoint(self) -> None:
-        if not self.full_layout:
+        if not self._visible("command"):
             self._show_page("command")
         if not any(self._q(f"#{w}", Input).value for w in ("sp-n", "sp-e", "sp-d", "sp-yaw")):
             self._fill_form(self.commands.current_setpoint(self.snapshot.setpoint, self.clock()))
@@ -586,50 +707,58 @@ class DashboardApp(App):
 
     # ------------------------------------------------------------------ trajectories
     def _start_runner(self) -> None:
+        """Fly the selected vehicle's runner; it goes on (on that vehicle) when another is selected."""
+        op = self.op
+        runner, commands = op.runner, op.commands
         now = self.clock()
-        cur = self.commands.current_setpoint(self.snapshot.setpoint, now)
+        cur = commands.current_setpoint(self.snapshot.setpoint, now)
         prev = cur
-        for k, w in enumerate(self.runner.waypoints):  # validate the whole chain before flying it
+        for k, w in enumerate(runner.waypoints):  # validate the whole chain before flying it
             try:
-                prev = self.commands.check_setpoint(w, prev)
+                prev = commands.check_setpoint(w, prev)
             except ValueError as exc:
-                self.runner.stop()
+                runner.stop()
                 self.notify_error("#sp-msg", f"waypoint {k + 1}: {exc}")
                 self._refresh_all(self.snapshot)
                 return
-        first = self.runner.start()
+        first = runner.start()
         if first is None:
             self.notify_error("#sp-msg", "the waypoint list is empty")
             return
-        if self._traj_timer is not None:
-            self._traj_timer.stop()
-        if self._send_setpoint(lambda: self.commands.setpoint(first, cur, now), f"{self.runner.name} 1:"):
-            self._traj_timer = self.set_interval(self.runner.dwell_s * self.dwell_scale, self._trajectory_tick)
+        if op.timer is not None:
+            op.timer.stop()
+        if self._send_setpoint(lambda: commands.setpoint(first, cur, now), f"{runner.name} 1:", op):
+            op.timer = self.set_interval(runner.dwell_s * self.dwell_scale, lambda: self._trajectory_tick(op))
         else:
-            self.runner.stop()
+            runner.stop()
         self._refresh_all(self.snapshot)
 
-    def _trajectory_tick(self) -> None:
-        wp = self.runner.next()
+    def _trajectory_tick(self, op: VehicleOps | None = None) -> None:
+        op = op or self.op
+        runner, commands = op.runner, op.commands
+        wp = runner.next()
         if wp is None:
-            self._stop_trajectory(f"{self.runner.name} finished")
+            self._stop_trajectory(f"{runner.name} finished", op)
             return
         now = self.clock()
-        k = self.runner.index
+        k = runner.index
+        reported = self.vehicle_snapshot(op.vehicle_id).setpoint
         if not self._send_setpoint(
-            lambda: self.commands.setpoint(wp, self.commands.current_setpoint(self.snapshot.setpoint, now), now),
-            f"{self.runner.name} {k + 1}:",
+            lambda: commands.setpoint(wp, commands.current_setpoint(reported, now), now),
+            f"{runner.name} {k + 1}:",
+            op,
         ):
-            self._stop_trajectory()
+            self._stop_trajectory(op=op)
         self._refresh_all(self.snapshot)
 
-    def _stop_trajectory(self, why: str = "") -> None:
-        self.runner.stop()
-        if self._traj_timer is not None:
-            self._traj_timer.stop()
-            self._traj_timer = None
+    def _stop_trajectory(self, why: str = "", op: VehicleOps | None = None) -> None:
+        op = op or self.op
+        op.runner.stop()
+        if op.timer is not None:
+            op.timer.stop()
+            op.timer = None
         if why:
-            self._set_msg("#sp-msg", why)
+            self._set_msg("#sp-msg", f"{op.vehicle_id}: {why}" if self.is_fleet else why)
 
     def action_preset(self, name: str) -> None:
         kind = TrajectoryKind.parse(name)
@@ -672,6 +801,20 @@ class DashboardApp(App):
         self._stop_trajectory("trajectory stopped" if self.runner.active else "")
         self._refresh_all(self.snapshot)
 
+    # ------------------------------------------------------------------ fleet
+    def action_select_vehicle(self, step: int) -> None:
+        """Select the next (``step`` 1) or previous (−1) vehicle of the fleet: pages 1–5 show it and
+        every key operates it.  The setpoint form is emptied (``s`` fills it from the new one)."""
+        ids = self.fleet_ids
+        self.selected = ids[(ids.index(self.selected) + step) % len(ids)]
+        self.snapshot = self.fleet_snapshot.vehicle(self.selected)
+        for wid in ("sp-n", "sp-e", "sp-d", "sp-yaw"):
+            self._q(f"#{wid}", Input).value = ""
+        self._set_msg("#sp-msg", "")
+        self._set_msg("#imp-msg", "")
+        self.message = (f"operating vehicle {self.selected} (wavehil/{self.selected}/…)", False)
+        self._refresh_all(self.snapshot)
+
     # ------------------------------------------------------------------ impairments
     def _link(self, build, text: str) -> None:
         try:
@@ -682,7 +825,8 @@ class DashboardApp(App):
         self._publish(cmd)
         for d in ("up", "down") if self.direction == "both" else (self.direction,):
             self.last_link_cmd[d] = text
-        self._set_msg("#imp-msg", f"✓ {self.direction}: {text}")
+        who = f"{self.selected} " if self.is_fleet else ""
+        self._set_msg("#imp-msg", f"✓ {who}{self.direction}: {text}")
         self._refresh_all(self.snapshot)
 
     def action_cycle_direction(self) -> None:
@@ -691,7 +835,7 @@ class DashboardApp(App):
         self._set_msg("#imp-msg", f"impairments now apply to: {self.direction}")
 
     def action_edit_impairment(self) -> None:
-        if not self.full_layout:
+        if not self._visible("link"):
             self._show_page("link")
         self._q("#imp-delay", Input).focus()
 
@@ -747,11 +891,15 @@ class DashboardApp(App):
         target = "passive" if (pending or reported) == "naive" else "naive"
         self._publish(self.commands.controller(target))
         self.requested_controller, self.requested_t = target, now
-        self.notify(f"controller → {target.upper()}", severity="warning" if target == "naive" else "information")
+        who = f"vehicle {self.selected} " if self.is_fleet else ""
+        self.notify(f"{who}controller → {target.upper()}", severity="warning" if target == "naive" else "information")
         self._refresh_all(self.snapshot)
 
     def action_acknowledge(self) -> None:
-        self.feed.state.acknowledge()
+        if self.is_fleet:
+            self.feed.state.acknowledge(self.selected)  # the selected vehicle's alarm
+        else:
+            self.feed.state.acknowledge()
 
     # ------------------------------------------------------------------ forms
     def on_input_submitted(self, event: Input.Submitted) -> None:
@@ -775,6 +923,25 @@ def _home(text: str):
     return vals
 
 
+def fleet_of_args(args) -> Fleet:
+    """The fleet the dashboard shows: ``--fleet FILE`` (a :meth:`Fleet.to_json` file), else
+    ``--vehicles`` / ``--spacing`` / ``--vehicle-id``; ValueError saying which flag is wrong."""
+    path = getattr(args, "fleet", None)
+    if path:
+        if int(getattr(args, "vehicles", 1) or 1) != 1:
+            raise ValueError("give --fleet FILE or --vehicles N, not both")
+        try:
+            with open(path, encoding="utf-8") as fh:
+                text = fh.read()
+        except OSError as exc:
+            raise ValueError(f"--fleet: cannot read {path!r}: {exc.strerror or exc}") from None
+        try:
+            return Fleet.from_json(text)
+        except ValueError as exc:
+            raise ValueError(f"--fleet {path!r}: {exc}") from None
+    return fleet_from_args(args)
+
+
 def run_dashboard(args) -> int:
     """Run the dashboard against a live system; returns the exit status.
 
@@ -785,7 +952,8 @@ def run_dashboard(args) -> int:
     the death of that process sends this one SIGTERM (:mod:`wavehil.shared.supervision`).
     """
     try:
-        keys = Keys(args.vehicle_id)
+        fleet = fleet_of_args(args)
+        keys = Keys(fleet.ids[0])
         limits = SetpointLimits(
             getattr(args, "geofence_m", 50.0),
             getattr(args, "max_altitude_m", 30.0),
@@ -803,7 +971,10 @@ def run_dashboard(args) -> int:
         signing = signing_from_args(args)
     except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
         raise CliError(str(exc)) from None
-    feed = ZenohFeed(keys, transport, rate_hz=rate, signing=signing)
+    if fleet.size > 1:
+        feed = FleetZenohFeed(fleet, transport, rate_hz=rate, signing=signing)
+    else:
+        feed = ZenohFeed(keys, transport, rate_hz=rate, signing=signing)
     app = DashboardApp(feed, limits=limits, home=home, handle_signals=True, loop=loop)
     try:
         # the app's SIGTERM handler exits cleanly (closing the Zenoh session)

@@ -19,6 +19,16 @@ when the session closes (docs/architecture.md §6).
 :class:`QueueFeed` is the same pump fed from a plain queue, for tests and the
 synthetic benchmark: put ``Inbound`` items in ``feed.inbox``; published
 commands are recorded in ``feed.sent``.
+
+A fleet of more than one vehicle (:class:`wavehil.app.fleet.Fleet`) has its own two feeds,
+:class:`FleetZenohFeed` and :class:`FleetQueueFeed`: the same single pump and latest-wins slot
+(so the UI still gets at most ``rate_hz`` snapshots a second, whatever N is), feeding a
+:class:`~wavehil.app.dashboard.fleetmodel.FleetState`.  Subscriptions are one per vehicle and
+key (``wavehil/<id>/telemetry`` …), tagged with the vehicle id, rather than one wildcard
+``wavehil/*/telemetry``: the tag routes a sample to its vehicle without reading its key
+expression in the Zenoh callback (a string built per sample, on Zenoh's thread), and vehicles
+outside the fleet are never delivered.  Liveliness, which changes rarely, is one wildcard
+subscription ``wavehil/*/alive/*`` routed by its key.
 """
 
 from __future__ import annotations
@@ -32,9 +42,10 @@ from wavehil.shared.signing_setup import OFF
 from wavehil.shared.transport import Inbound, Keys, Node, TransportConfig
 
 from .commands import RecordingPublisher
+from .fleetmodel import FleetState, vehicle_tag
 from .model import DashboardState, Snapshot
 
-__all__ = ["FeedPump", "LatestSlot", "QueueFeed", "ZenohFeed"]
+__all__ = ["FeedPump", "FleetQueueFeed", "FleetZenohFeed", "LatestSlot", "QueueFeed", "ZenohFeed"]
 
 
 class LatestSlot:
@@ -126,7 +137,7 @@ class FeedPump:
 
     def _ingest(self, item: Inbound) -> None:
         try:
-            self.state.ingest(item.t_mono, item.payload)
+            self.state.ingest_item(item)
         except Exception:  # noqa: BLE001 - a bad payload must never stop the feed
             self.errors += 1
         self.ingested += 1
@@ -274,4 +285,153 @@ class ZenohFeed(_FeedBase):
             return
         self._closed = True
         self.pump.stop()
+        self.node.close()
+
+
+# --------------------------------------------------------------------------- fleets
+class FleetQueueFeed(_FeedBase):
+    """A fleet's feed from a plain queue (tests, synthetic benchmarks); records what is published.
+
+    ``presence``: ``{vehicle id: roles}`` (``feed.roles`` may be changed later); put items with
+    :meth:`put` (tagged with their vehicle id, as the Zenoh feed's subscriptions tag them).
+    """
+
+    def __init__(self, fleet, rate_hz: float = 10.0, presence=None, threaded: bool = True, **state_kw) -> None:
+        self.fleet = fleet
+        self.keys = Keys(fleet.ids[0])
+        self.threaded = threaded
+        self.inbox: queue.Queue = queue.Queue()
+        self.roles: dict[int, set] = {vid: set((presence or {}).get(vid, ())) for vid in fleet.ids}
+        self.pump = FeedPump(
+            FleetState(fleet, **state_kw), self.inbox, lambda: {v: set(r) for v, r in self.roles.items()}, rate_hz
+        )
+        self.recorder = RecordingPublisher()
+        self.closed = False
+
+    @property
+    def state(self) -> FleetState:
+        return self.pump.state
+
+    def start(self, notify) -> None:
+        self.pump.start(notify, thread=self.threaded)
+
+    @property
+    def sent(self) -> list[tuple[str, bytes]]:
+        return self.recorder.sent
+
+    def put(self, vehicle_id: int, payload: bytes, t: float | None = None) -> None:
+        self.inbox.put(Inbound(vehicle_tag(vehicle_id), time.monotonic() if t is None else t, payload))
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.recorder.publish(key, payload)
+
+    def close(self) -> None:
+        self.pump.stop()
+        self.closed = True
+
+
+class FleetPresence:
+    """Liveliness of every vehicle's roles, from one ``wavehil/*/alive/*`` subscription."""
+
+    def __init__(self, ids, prefix: str = "wavehil") -> None:
+        self._lock = threading.Lock()
+        self._alive: dict[int, set] = {int(v): set() for v in ids}
+        self._prefix = prefix + "/"
+
+    def update(self, key: str, present: bool) -> None:
+        """A token ``wavehil/<id>/alive/<role>`` appeared or went (other keys are ignored)."""
+        if not key.startswith(self._prefix):
+            return
+        parts = key[len(self._prefix) :].split("/", 2)
+        if len(parts) != 3 or parts[1] != "alive" or not parts[0].isdigit():
+            return
+        roles = self._alive.get(int(parts[0]))
+        if roles is None:
+            return
+        with self._lock:
+            if present:
+                roles.add(parts[2])
+            else:
+                roles.discard(parts[2])
+
+    def snapshot(self) -> dict[int, set]:
+        with self._lock:
+            return {v: set(r) for v, r in self._alive.items()}
+
+
+class FleetZenohFeed(_FeedBase):
+    """The live feed of a fleet: one Zenoh node as role ``dashboard`` (always :meth:`close` it).
+
+    Per vehicle: subscribes to its ``telemetry``, ``ground``, ``netem/stats`` and ``events``
+    (tagged with its id), declares publishers for its ``setpoint``, ``mode`` and
+    ``netem/control``, and announces a ``dashboard`` token in its key space.
+    """
+
+    def __init__(self, fleet, transport: TransportConfig, rate_hz: float = 10.0, signing=None, **state_kw) -> None:
+        self.fleet = fleet
+        self.keys = Keys(fleet.ids[0])
+        signing = signing or OFF
+        self.command_endpoint = signing.endpoint("dashboard", 255, 192, verify=False)
+        import zenoh
+
+        prefix = self.keys.base.rsplit("/", 1)[0]  # "wavehil"
+        self.node = Node("dashboard", self.keys, transport)
+        self.presence = FleetPresence(fleet.ids, prefix)
+        self._extra: list = []  # liveliness subscriber and the other vehicles' tokens
+        try:
+            session = self.node.session
+            put_kind = zenoh.SampleKind.PUT
+            presence = self.presence
+
+            def on_token(sample):
+                presence.update(str(sample.key_expr), sample.kind == put_kind)
+
+            wildcard = f"{prefix}/*/alive/*"
+            self._extra.append(session.liveliness().declare_subscriber(wildcard, on_token, history=True))
+            self._pubs: dict = {}
+            for vid in fleet.ids:
+                keys = Keys(vid)
+                tag = vehicle_tag(vid)
+                for key in (keys.telemetry, keys.ground, keys.netem_stats, keys.events):
+                    self.node.subscribe(key, tag)
+                for key in (keys.setpoint, keys.mode, keys.netem_control):
+                    self._pubs[key] = self.node.publisher(key)
+                if vid != self.keys.vehicle_id:  # the node announced the first's
+                    self._extra.append(session.liveliness().declare_token(keys.alive("dashboard")))
+            self.pump = FeedPump(
+                FleetState(fleet, endpoint=lambda: signing.endpoint("dashboard", 255, 192), **state_kw),
+                self.node.inbox,
+                self.presence.snapshot,
+                rate_hz,
+            )
+        except BaseException:
+            self._undeclare()
+            self.node.close()
+            raise
+        self._closed = False
+
+    @property
+    def state(self) -> FleetState:
+        return self.pump.state
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            raise KeyError(f"the dashboard does not publish on {key!r}")
+        pub.put(payload)
+
+    def _undeclare(self) -> None:
+        for item in reversed(self._extra):
+            try:
+                item.undeclare()
+            except Exception:  # noqa: BLE001 - already gone with the session
+                pass
+        self._extra.clear()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.pump.stop()
+        self._undeclare()
         self.node.close()

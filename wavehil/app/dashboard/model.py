@@ -592,6 +592,10 @@ class DashboardState:
             self.ingest_message(t, msg)
         self._poll_health(t)  # ... and its end ("back") goes into the history at once
 
+    def ingest_item(self, item) -> None:
+        """One :class:`wavehil.shared.transport.Inbound` item of the feed (its tag is not needed here)."""
+        self.ingest(item.t_mono, item.payload)
+
     def ingest_message(self, t: float, msg) -> None:
         kind = msg.get_type()
         handler = self._HANDLERS.get(kind)

@@ -191,3 +191,47 @@ def fill_state(state, system: SyntheticSystem, t_end: float, events=()) -> None:
         state.ingest(t, payload)
     for text in events:
         state.ingest(t_end, system.event(text)[1])
+
+
+class SyntheticFleet:
+    """The traffic of every vehicle of a fleet: one :class:`SyntheticSystem` per member, each in
+    its own key space and its own local frame (vehicle k flies to ``setpoint`` + k · ``step``,
+    relative to its home, and with ``delay_ms`` + k · ``delay_step_ms`` on its links, so the
+    vehicles are told apart on screen).
+
+    ``systems``: vehicle id -> its :class:`SyntheticSystem` (break a ledger or engage a failsafe
+    on one of them as on a single system).
+    """
+
+    def __init__(
+        self,
+        fleet,
+        setpoint=(1.0, 0.5, -1.0, 0.3),
+        step=(0.5, 0.0, 0.0, 0.0),
+        delay_ms: float = 200.0,
+        delay_step_ms: float = 50.0,
+        **system_kw,
+    ) -> None:
+        self.fleet = fleet
+        self.systems = {
+            m.vehicle_id: SyntheticSystem(
+                m.vehicle_id,
+                tuple(s + k * d for s, d in zip(setpoint, step)),
+                delay_ms=delay_ms + k * delay_step_ms,
+                **system_kw,
+            )
+            for k, m in enumerate(fleet.members)
+        }
+
+    def frames_until(self, t_end: float, rate_hz: float = 50.0, stats_hz: float = 10.0):
+        """Every vehicle's frames from t = 0 to ``t_end``, in time order: (t, vehicle id, key, payload)."""
+        per_vehicle = {vid: system.frames_until(t_end, rate_hz, stats_hz) for vid, system in self.systems.items()}
+        out = [(t, vid, key, payload) for vid, frames in per_vehicle.items() for t, key, payload in frames]
+        out.sort(key=lambda f: f[0])  # stable: at one instant, vehicles in fleet order
+        return out
+
+
+def fill_fleet_state(state, fleet: SyntheticFleet, t_end: float) -> None:
+    """Ingest ``t_end`` seconds of every vehicle's synthetic traffic into a FleetState (receipt time = t)."""
+    for t, vid, _key, payload in fleet.frames_until(t_end):
+        state.ingest(vid, t, payload)

@@ -11,6 +11,7 @@ import math
 import numpy as np
 from rich.text import Text
 
+from .fleetmodel import FleetSnapshot
 from .model import LedgerView, LinkView, Snapshot
 from .plot import Canvas, bar, equal_limits, fit_runs, heading_arrow, nice_limits
 
@@ -73,14 +74,17 @@ def role_word(snap: Snapshot, role: str) -> tuple[str, str]:
     return "absent", ""
 
 
-def status_line(snap: Snapshot, paused: bool, direction: str, width: int = 80) -> Text:
-    """One line: presence, controller, receivers, ε, T_N, verdict, passivity, time, link direction."""
+def status_line(snap: Snapshot, paused: bool, direction: str, width: int = 80, fleet: tuple = ()) -> Text:
+    """One line: presence, controller, receivers, ε, T_N, verdict, passivity, time, link direction.
+    ``fleet``: the fleet's vehicle ids when there are several (the line says which one is selected)."""
     t = Text(no_wrap=True, overflow="ellipsis")
     if paused:
         t.append(" PAUSED ", style="bold black on yellow")
         t.append(f" {snap.vehicle_id} ", style="bold reverse")
     else:
         t.append(f" wavehil {snap.vehicle_id} ", style="bold reverse")
+    if len(fleet) > 1 and snap.vehicle_id in fleet:
+        t.append(f" {fleet.index(snap.vehicle_id) + 1}/{len(fleet)}", style="bold cyan")
     for role, label in ROLE_LABELS:
         sym, style = role_state(snap, role)
         t.append(" " + sym, style=style)
@@ -609,3 +613,130 @@ def waypoint_panel(waypoints, active: int, name: str, dwell_s: float, lines: int
         if k < start + len(shown) - 1:
             t.append("\n")
     return t
+
+
+# --------------------------------------------------------------------------- fleet
+def fleet_banner(fleet: FleetSnapshot) -> Text | None:
+    """The fleet alarm: every vehicle with a latched passivity alarm or an engaged failsafe."""
+    alarmed, failsafes = fleet.alarmed, fleet.failsafes
+    if not alarmed and not failsafes:
+        return None
+    parts = [f"vehicle {v} PASSIVITY VIOLATED" for v in alarmed]
+    parts += [f"vehicle {v} FAILSAFE {fleet.vehicle(v).failsafe.upper()}" for v in failsafes]
+    return Text(
+        f" ⚠ FLEET: {' · '.join(parts)}  —  v/V select, 6 fleet ",
+        style="bold white on dark_red",
+        no_wrap=True,
+        overflow="ellipsis",
+    )
+
+
+def _ledger_mark(v: LedgerView | None) -> tuple[str, str]:
+    """One character for a direction's receiver ledger: ✓ holds, ✗ overdrawn, · not checked, – unknown."""
+    if v is None or not math.isfinite(v.margin):
+        return DASH, "dim"
+    if not v.checked:
+        return "·", "dim"
+    if v.margin >= -1e-9 * max(1.0, abs(v.known)):
+        return "✓", "green"
+    return "✗", "bold white on red"
+
+
+def _link_cell(v: LinkView | None) -> list:
+    """Measured median delay and 5 s loss of one direction, ``201ms 10%``."""
+    if v is None:
+        return [(DASH, "dim")]
+    loss = v.loss_window if math.isfinite(v.loss_window) else v.loss_total
+    style = "bold white on red" if v.blackout_active else ""
+    return [(f"{num(v.delay_p50_ms, '{:.0f}')}ms {num(100 * loss, '{:.0f}')}%", style)]
+
+
+def _fleet_failsafe(snap: Snapshot) -> tuple[str, str]:
+    silence = num(snap.link_silence_s, "{:.1f}")
+    if failsafe_active(snap):
+        return f"{snap.failsafe.upper()} {silence}s", "bold white on red"
+    if snap.failsafe == "none":
+        if math.isfinite(snap.link_silence_s) and snap.link_silence_s >= QUIET_S:
+            return f"quiet {silence}s", "bold yellow"
+        return "ok", "green"
+    return DASH, "dim"
+
+
+FLEET_COLUMNS = (("", 4), ("N E D fleet m", 17), ("err", 4), ("up ms loss", 10), ("down", 10), ("ldg", 3))
+FLEET_COLUMNS += (("failsafe", 10), ("alarm", 5), ("vgn", 3))
+
+
+def fleet_table(fleet: FleetSnapshot, selected: int) -> Text:
+    """One row per vehicle: id (▶ selected), position in the fleet frame, distance to its setpoint,
+    each direction's measured delay and loss, its ledgers (up, down), failsafe, alarm, processes."""
+    rows = [[[(h, "bold")] for h, _ in FLEET_COLUMNS]]
+    for vid in fleet.ids:
+        s = fleet.vehicle(vid)
+        n, e, d = fleet.fleet_position(vid)
+        sel = vid == selected
+        err = math.dist(s.position, s.setpoint[:3]) if s.setpoint is not None else math.nan
+        up, down = (_ledger_mark(s.ledgers.get(k)) for k in ("up", "down"))
+        if s.alarm.latched:
+            alarm = ("ALARM", "bold white on red")
+        elif s.lemma_checks:
+            alarm = ("ok", "green")
+        else:
+            alarm = (DASH, "dim")
+        procs = [role_state(s, role) for role, _ in ROLE_LABELS]
+        rows.append(
+            [
+                [(f"{'▶' if sel else ' '}{vid:>3}", "bold black on cyan" if sel else "bold")],
+                [(f"{num(n, '{:+5.1f}')} {num(e, '{:+5.1f}')} {num(d, '{:+5.1f}')}", "bold" if sel else "")],
+                [(num(err, "{:.2f}"), "")],
+                _link_cell(s.links.get("up")),
+                _link_cell(s.links.get("down")),
+                [up, down],
+                [_fleet_failsafe(s)],
+                [alarm],
+                procs,
+            ]
+        )
+    return _grid(rows, tuple(w for _, w in FLEET_COLUMNS))
+
+
+def fleet_map_plot(fleet: FleetSnapshot, selected: int, width: int, height: int) -> list:
+    """Top-down N–E map of the whole fleet in the fleet frame (home + local; north up, east right):
+    every vehicle's track and setpoint, its home (H) and its id's last digit where it is now,
+    the selected one highlighted and a vehicle in alarm or failsafe in red.  Rows of (text, style)
+    runs; the last row is a legend."""
+    canvas = Canvas(width, max(height - 1, 1))
+    xs, ys, drawn = [], [], []
+    for vid in fleet.ids:
+        s = fleet.vehicle(vid)
+        hn, he, _ = fleet.home(vid)
+        rows = s.series
+        n = rows[:, 1] + hn if rows.shape[0] else np.zeros(0)
+        e = rows[:, 2] + he if rows.shape[0] else np.zeros(0)
+        sp = None if s.setpoint is None else (s.setpoint[0] + hn, s.setpoint[1] + he)
+        now = fleet.fleet_position(vid)
+        xs += [e, np.array([he, now[1]])]
+        ys += [n, np.array([hn, now[0]])]
+        if sp is not None:
+            xs.append(np.array([sp[1]]))
+            ys.append(np.array([sp[0]]))
+        drawn.append((vid, s, (hn, he), n, e, sp, now))
+    xlim, ylim = equal_limits(np.concatenate(xs), np.concatenate(ys), canvas.w, canvas.h)
+    for vid, _s, _home, n, e, _sp, _now in drawn:
+        canvas.plot(e, n, xlim, ylim, "bold cyan" if vid == selected else "cyan")
+    for _vid, _s, home, *_ in drawn:
+        canvas.mark(home[1], home[0], xlim, ylim, "H", "dim")
+    for vid, _s, _home, _n, _e, sp, _now in drawn:
+        if sp is not None:
+            canvas.mark(sp[1], sp[0], xlim, ylim, "✚", "bold yellow" if vid == selected else "yellow")
+    for vid, s, _home, _n, _e, _sp, now in drawn:
+        if vid == selected:
+            continue  # drawn last, on top
+        bad = s.alarm.latched or failsafe_active(s)
+        canvas.mark(now[1], now[0], xlim, ylim, str(vid)[-1], "bold white on red" if bad else "bold white")
+    for vid, s, _home, _n, _e, _sp, now in drawn:
+        if vid == selected:
+            bad = s.alarm.latched or failsafe_active(s)
+            canvas.mark(now[1], now[0], xlim, ylim, str(vid)[-1], "bold white on red" if bad else "bold black on cyan")
+    span = xlim[1] - xlim[0]
+    foot = fit_runs([(f"↑N →E  {span:.1f} m across  digit: vehicle (▶ {selected})  H home ✚ sp", "dim")], width)
+    return canvas.runs() + [foot]

@@ -106,8 +106,10 @@ class TextPanel(Widget):
 
 
 class Plot(Widget):
-    """A braille plot (``kind``: ``track`` or ``series`` + channel): rows of (text, style)
-    runs from :mod:`.views` become cached strips, rebuilt only on new data or a new size."""
+    """A braille plot (``kind``: ``track``, ``series`` + channel, or ``fleet``: the fleet map of a
+    :class:`~wavehil.app.dashboard.fleetmodel.FleetSnapshot` with vehicle ``selected`` highlighted):
+    rows of (text, style) runs from :mod:`.views` become cached strips, rebuilt only on new data
+    or a new size."""
 
     DEFAULT_CSS = "Plot { height: 1fr; }"
 
@@ -118,19 +120,23 @@ class Plot(Widget):
         self.snap = None
         self.waypoints: list = []
         self.active = -1
+        self.selected = 0
         self._strips: list[Strip] | None = None
         self._strips_size = None
 
-    def show(self, snap, waypoints=(), active: int = -1) -> None:
+    def show(self, snap, waypoints=(), active: int = -1, selected: int = 0) -> None:
         self.snap = snap
         self.waypoints = list(waypoints)
         self.active = active
+        self.selected = selected
         self._strips = None
         self.refresh()
 
     def rows(self, width: int, height: int) -> list:
         if self.snap is None:
             return []
+        if self.kind == "fleet":
+            return views.fleet_map_plot(self.snap, self.selected, width, height)
         if self.kind == "track":
             return views.track_plot(self.snap, width, height, self.waypoints, self.active)
         return views.series_plot(self.snap, self.channel, width, height)
