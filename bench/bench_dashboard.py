@@ -9,6 +9,12 @@ Two sources:
   e.g. 1000 to check that a 1 kHz source does not flood the UI).
 * ``--live``: a real ``wavehil up --headless`` run (vehicle, ground station, shim).
 
+``--vehicles N`` (synthetic only): the source publishes N vehicles' traffic, each in its own key
+space ``wavehil/<id>/…`` at the rates above (:class:`~wavehil.app.dashboard.synthetic.SyntheticFleet`),
+and the dashboard runs its fleet feed (one subscription per vehicle and key) and opens on the fleet
+page; ``--page 1`` … ``6`` presses that page's key before measuring (the selected vehicle's Flight
+page, say).
+
 Printed: the dashboard process's CPU share (all its threads: Textual, feed, Zenoh; the
 source runs in other processes), snapshots shown per second, and the display lag — from a
 LOCAL_POSITION_NED's publish time (epoch + time_boot_ms) to the screen refresh after the
@@ -20,7 +26,7 @@ temporary directory) and gives it to every process it starts (``--signing-key``)
 source signs what it publishes and the dashboard's feed verifies it, as ``wavehil dashboard``
 does.  ``--no-signing`` runs everything unsigned.
 
-Run: ``.venv/bin/python bench/bench_dashboard.py [--live] [--duration 15] [--size 120x40] [--quick]``
+Run: ``.venv/bin/python bench/bench_dashboard.py [--live] [--vehicles N] [--page K] [--duration 15] [--size 120x40] [--quick]``
 (``--quick``: 5 s measured after a 1 s warm-up, the CI smoke;
 ``BENCH_PAUSED=1``: measure with the view paused, i.e. transport + feed only;
 ``BENCH_PROFILE=1``: cProfile of the UI thread while measuring).
@@ -72,20 +78,30 @@ def run_signing(tmp: str, enabled: bool = True) -> tuple[SigningSetup, list[str]
 
 
 # --------------------------------------------------------------------------- synthetic source (child)
-def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing: SigningSetup = OFF) -> int:
-    from wavehil.app.dashboard.synthetic import SyntheticSystem
+def run_source(
+    base: int, epoch: float, duration: float, rate_hz: float, signing: SigningSetup = OFF, vehicles: int = 1
+) -> int:
+    from wavehil.app.dashboard.synthetic import SyntheticFleet
+    from wavehil.app.fleet import line_fleet
     from wavehil.shared.runtime import StopFlag
 
     stop = StopFlag().install()
     keys = Keys(1)
-    system = SyntheticSystem(delay_ms=150.0, loss=0.05)
-    # sign as the three real processes do (one link id each, their system and component ids)
-    system.veh = signing.endpoint("vehicle", system.vid, 1, verify=False)
-    system.gnd = signing.endpoint("ground", 255, 190, verify=False)
-    system.net = signing.endpoint("netem", system.vid, 200, verify=False)
+    systems = list(SyntheticFleet(line_fleet(vehicles), delay_ms=150.0, loss=0.05).systems.values())
+    for system in systems:  # sign as the three real processes do (one link id each, their system and component ids)
+        system.veh = signing.endpoint("vehicle", system.vid, 1, verify=False)
+        system.gnd = signing.endpoint("ground", 255, 190, verify=False)
+        system.net = signing.endpoint("netem", system.vid, 200, verify=False)
     with Node("vehicle", keys, local_mesh("vehicle", base)) as node:
         node.announce("vehicle.running")
-        pubs = {k: node.publisher(k, realtime=False) for k in (keys.telemetry, keys.ground, keys.netem_stats)}
+        liveliness = node.session.liveliness()
+        tokens = [
+            liveliness.declare_token(Keys(s.vid).alive(r)) for s in systems[1:] for r in ("vehicle", "vehicle.running")
+        ]
+        pubs = {}
+        for system in systems:
+            k = system.keys
+            pubs.update({key: node.publisher(key, realtime=False) for key in (k.telemetry, k.ground, k.netem_stats)})
         period = 1.0 / rate_hz
         stats_every = max(1, int(round(rate_hz / 10.0)))
         k = 0
@@ -99,40 +115,68 @@ def run_source(base: int, epoch: float, duration: float, rate_hz: float, signing
                 break
             t = time.time() - epoch  # stamp with the real publish time
             hb = k % int(round(rate_hz)) == 0
-            for key, payload in system.vehicle(t, heartbeat=hb) + system.ground(t):
-                pubs[key].put(payload)
-            if k % stats_every == 0:
-                for key, payload in system.link(t):
+            for system in systems:
+                for key, payload in system.vehicle(t, heartbeat=hb) + system.ground(t):
                     pubs[key].put(payload)
+                if k % stats_every == 0:
+                    for key, payload in system.link(t):
+                        pubs[key].put(payload)
             k += 1
+        for token in tokens:
+            token.undeclare()
     return 0
 
 
 # --------------------------------------------------------------------------- measurement
 async def measure(
-    base: int, duration: float, size, epoch_getter, warmup_s: float = 2.0, signing: SigningSetup = OFF
+    base: int,
+    duration: float,
+    size,
+    epoch_getter,
+    warmup_s: float = 2.0,
+    signing: SigningSetup = OFF,
+    vehicles: int = 1,
+    page: str | None = None,
 ) -> dict:
     from wavehil.app.dashboard.app import DashboardApp
-    from wavehil.app.dashboard.feed import ZenohFeed
+    from wavehil.app.dashboard.feed import FleetZenohFeed, ZenohFeed
+    from wavehil.app.fleet import line_fleet
 
-    endpoint = signing.endpoint("dashboard", 255, 192)  # what ZenohFeed builds; kept to read its rejects
-    feed = ZenohFeed(
-        Keys(1),
-        TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect, extra=FAST_RETRY),
-        signing=signing,
-        endpoint=endpoint,
-    )
+    transport = TransportConfig(mode="peer", connect=local_mesh("dashboard", base).connect, extra=FAST_RETRY)
+    if vehicles > 1:
+        feed = FleetZenohFeed(line_fleet(vehicles), transport, signing=signing)
+        endpoints = [s.ep for s in feed.state.states.values()]
+    else:
+        endpoint = signing.endpoint("dashboard", 255, 192)  # what ZenohFeed builds; kept to read its rejects
+        feed = ZenohFeed(Keys(1), transport, signing=signing, endpoint=endpoint)
+        endpoints = [endpoint]
+
+    def rejected() -> dict:
+        out: dict = {}
+        for ep in endpoints:
+            for k, v in ep.rejects.as_dict().items():
+                if v:
+                    out[k] = out.get(k, 0) + v
+        return out
+
+    def everyone_heard() -> bool:
+        if vehicles == 1:
+            return bool(np.isfinite(app.snapshot.vehicle_t_s))
+        fleet = app.fleet_snapshot
+        return all(np.isfinite(fleet.vehicle(v).vehicle_t_s) for v in fleet.ids)
+
     app = DashboardApp(feed, record_frames=True)
     try:
         async with app.run_test(size=size) as pilot:
             t_wait = time.monotonic() + 60
-            while not np.isfinite(app.snapshot.vehicle_t_s) and time.monotonic() < t_wait:
+            while not everyone_heard() and time.monotonic() < t_wait:
                 await pilot.pause(0.05)
-            if not np.isfinite(app.snapshot.vehicle_t_s):
+            if not everyone_heard():
                 raise RuntimeError(
-                    "no telemetry reached the dashboard (frames rejected: "
-                    f"{ {k: v for k, v in endpoint.rejects.as_dict().items() if v} })"
+                    f"no telemetry reached the dashboard from every vehicle (frames rejected: {rejected()})"
                 )
+            if page:
+                await pilot.press(page)
             await pilot.pause(warmup_s)
             if os.environ.get("BENCH_PAUSED"):
                 await pilot.press("p")
@@ -155,7 +199,8 @@ async def measure(
             shown = app.updates - shown0
             log = list(app.frame_log)
             ingested = feed.pump.ingested
-            rejects = {k: v for k, v in endpoint.rejects.as_dict().items() if v}
+            rejects = rejected()
+            shown_page = app.page
     finally:
         feed.close()
     epoch = epoch_getter()
@@ -168,6 +213,8 @@ async def measure(
         "messages_ingested": ingested,
         "frames": len(log),
         "rejected": rejects,
+        "vehicles": vehicles,
+        "page": shown_page,
         "lag_ms": {
             "p50": float(np.percentile(lags, 50)),
             "p90": float(np.percentile(lags, 90)),
@@ -196,13 +243,17 @@ def bench_synthetic(args, signing: SigningSetup, signing_flags: list[str]) -> di
             str(total),
             "--rate-hz",
             str(args.rate_hz),
+            "--vehicles",
+            str(args.vehicles),
             *signing_flags,
         ],
         cwd=ROOT,
         start_new_session=True,
     )
     try:
-        return asyncio.run(measure(base, args.duration, args.size, lambda: epoch, args.warmup, signing))
+        return asyncio.run(
+            measure(base, args.duration, args.size, lambda: epoch, args.warmup, signing, args.vehicles, args.page)
+        )
     finally:
         _stop(child)
 
@@ -260,7 +311,7 @@ def bench_live(args, signing: SigningSetup, signing_flags: list[str]) -> dict:
         return min(offsets)
 
     try:
-        return asyncio.run(measure(base, args.duration, args.size, epoch, args.warmup, signing))
+        return asyncio.run(measure(base, args.duration, args.size, epoch, args.warmup, signing, page=args.page))
     finally:
         probe.close()
         _stop(child)
@@ -284,6 +335,10 @@ def main() -> int:
     p.add_argument("--warmup", type=float, default=None, help="seconds before measuring (default 2; 1 with --quick)")
     p.add_argument("--size", default="120x40", help="terminal size WxH (default 120x40; 160x48 = full layout)")
     p.add_argument("--rate-hz", type=float, default=50.0, help="synthetic telemetry rate (default 50)")
+    p.add_argument(
+        "--vehicles", type=int, default=1, metavar="N", help="synthetic fleet of N vehicles (default 1: one vehicle)"
+    )
+    p.add_argument("--page", default=None, metavar="K", help="press page key K (1-6) before measuring")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument(
         "--no-signing",
@@ -302,8 +357,17 @@ def main() -> int:
         args.warmup = 1.0 if args.quick else 2.0
     if args.source:
         return run_source(
-            args.base_port, args.epoch, args.duration, args.rate_hz, resolve_signing(args.signing_key, args.signing)
+            args.base_port,
+            args.epoch,
+            args.duration,
+            args.rate_hz,
+            resolve_signing(args.signing_key, args.signing),
+            args.vehicles,
         )
+    if not 1 <= args.vehicles <= 32:
+        p.error(f"--vehicles must be in 1..32, got {args.vehicles}")
+    if args.live and args.vehicles > 1:
+        p.error("--vehicles is for the synthetic source (wavehil up --vehicles is the launcher's part)")
     w, h = (int(x) for x in args.size.lower().split("x"))
     args.size = (w, h)
     with tempfile.TemporaryDirectory(prefix="wavehil-bench-dashboard-") as tmp:
@@ -314,6 +378,8 @@ def main() -> int:
         print(json.dumps(res, indent=2))
         return 0
     src = "live wavehil up" if args.live else f"synthetic {args.rate_hz:g} Hz telemetry + 10 Hz stats"
+    if args.vehicles > 1:
+        src += f" × {args.vehicles} vehicles, page {res['page']}"
     lag = res["lag_ms"]
     print(f"source          {src}, terminal {w}x{h}, {res['wall_s']:.1f} s measured")
     print(

@@ -5,9 +5,12 @@ Usage::
 
     python tools/screenshot_dashboard.py                     # docs/dashboard.svg, 160×48 (all panels)
     python tools/screenshot_dashboard.py --size 80x24 --page 1 --out /tmp/compact.svg
+    python tools/screenshot_dashboard.py --vehicles 4 --out docs/dashboard-fleet.svg   # the fleet page
 
 The vehicle flies the circle preset (a first-order lag behind each waypoint) with
 150 ms delay and 5 % loss on the link; no Zenoh, no clocks: the same bytes every run.
+With ``--vehicles N`` a fleet of N (homes 2 m apart east) flies a formation, vehicle k to
+(1 + 0.5 k, 0.5, −1) in its own frame, and vehicle 3's failsafe holds (the fleet alarm).
 """
 
 from __future__ import annotations
@@ -106,14 +109,45 @@ async def shoot(out: Path, size, page: str) -> None:
         app.runner.stop()  # no timer is running: the runner was loaded by hand
 
 
+def build_fleet_feed(count: int):
+    from wavehil.app.dashboard.feed import FleetQueueFeed
+    from wavehil.app.dashboard.synthetic import SyntheticFleet, fill_fleet_state
+    from wavehil.app.fleet import line_fleet
+    from wavehil.shared.mavcodec import mav
+
+    fleet = line_fleet(count, 2.0)
+    feed = FleetQueueFeed(fleet, presence={v: ROLES for v in fleet.ids}, threaded=False)
+    traffic = SyntheticFleet(fleet, delay_ms=150.0, delay_step_ms=25.0, loss=0.05)
+    if 3 in traffic.systems:
+        traffic.systems[3].failsafe, traffic.systems[3].link_silence_s = mav.WAVEHIL_FAILSAFE_HOLD, 1.6
+    fill_fleet_state(feed.state, traffic, T_SHOT)
+    return feed
+
+
+async def shoot_fleet(out: Path, size, count: int) -> None:
+    feed = build_fleet_feed(count)
+    app = DashboardApp(feed)
+    async with app.run_test(size=size) as pilot:
+        feed.pump.frame(T_SHOT, force=True)
+        await pilot.pause()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        app.save_screenshot(out.name, str(out.parent))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default=str(ROOT / "docs" / "dashboard.svg"))
     p.add_argument("--size", default="160x48", help="terminal WxH (default 160x48: every panel at once)")
     p.add_argument("--page", default="1", choices="1234", help="page shown in the compact layout")
+    p.add_argument("--vehicles", type=int, default=1, metavar="N", help="a fleet of N (2..9): its fleet page")
     args = p.parse_args()
     w, h = (int(x) for x in args.size.lower().split("x"))
-    asyncio.run(shoot(Path(args.out), (w, h), args.page))
+    if args.vehicles > 1:
+        if args.vehicles > 9:
+            p.error("--vehicles: 2..9 (one digit each on the map)")
+        asyncio.run(shoot_fleet(Path(args.out), (w, h), args.vehicles))
+    else:
+        asyncio.run(shoot(Path(args.out), (w, h), args.page))
     print(f"wrote {args.out}")
     return 0
 

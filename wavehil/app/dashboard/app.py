@@ -307,6 +307,10 @@ class DashboardApp(App):
     def last_link_cmd(self) -> dict[str, str]:
         return self.op.last_link_cmd
 
+    @last_link_cmd.setter
+    def last_link_cmd(self, value: dict[str, str]) -> None:
+        self.op.last_link_cmd = dict(value)
+
     @property
     def requested_controller(self) -> str:
         return self.op.requested_controller
