@@ -1887,3 +1887,20 @@ def test_fleet_zenoh_feed_routes_each_vehicles_traffic_and_publishes_on_its_keys
         for token in tokens:
             token.undeclare()
         source.close()
+
+
+def test_fleet_pause_freezes_every_vehicle_and_resume_shows_the_latest():
+    async def go():
+        async with FleetHarness(2) as (app, pilot, feed):
+            await pilot.press("v", "p")
+            shown = app.updates
+            moved = SyntheticSystem(2, setpoint=(3, 3, -2, 0)).ground(T_END + 1)[0][1]
+            feed.state.ingest(2, T_END + 1, moved)
+            await frame(app, pilot, T_END + 1)
+            assert app.updates == shown and app.snapshot.setpoint == pytest.approx((1.5, 0.5, -1.0, 0.3), abs=1e-6)
+            await pilot.press("p")
+            assert app.updates == shown + 1 and app.snapshot.setpoint == pytest.approx((3, 3, -2, 0))
+            assert app.fleet_snapshot.vehicle(2).setpoint == pytest.approx((3, 3, -2, 0))
+            assert app.fleet_snapshot.vehicle(1).setpoint == pytest.approx(SP, abs=1e-6)  # vehicle 1 untouched
+
+    run(go())
