@@ -27,7 +27,9 @@ A fleet of more than one vehicle (:class:`wavehil.app.fleet.Fleet`) has its own 
 key (``wavehil/<id>/telemetry`` …), tagged with the vehicle id, rather than one wildcard
 ``wavehil/*/telemetry``: the tag routes a sample to its vehicle without reading its key
 expression in the Zenoh callback (a string built per sample, on Zenoh's thread), and vehicles
-outside the fleet are never delivered.  Liveliness, which changes rarely, is one wildcard
+outside the fleet are never delivered.  The receiving costs the same either way within the noise
+(4 vehicles' 880 samples a second: 5.7–6.6 % of a core with 16 subscriptions, 6.4–7.2 % with 4
+wildcards, on the loaded 2-core CI machine): the cost is per sample, not per subscription.  Liveliness, which changes rarely, is one wildcard
 subscription ``wavehil/*/alive/*`` routed by its key.
 """
 
