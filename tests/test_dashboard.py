@@ -1444,6 +1444,9 @@ def test_process_panel_shows_the_runs_shaper_and_air(tmp_path):
     windy = LoopConfig(wind=(3, 0, 0), gusts=((5, 2, 0, 4, 0),), turbulence="moderate", shaper=False)
     text = views.loop_settings_text(windy)
     assert text == "shaper off  air wind 3,0,0 m/s, 1 gust, moderate turbulence (Lemma 1 not judged)"
+    noisy = views.loop_settings_text(LoopConfig(sensor_noise="position=0.02"))
+    assert noisy.endswith("air calm  sensors position=0.02 (Lemma 1 not judged)"), noisy
+    assert "sensors" not in views.loop_settings_text(LoopConfig())
     # the flag reads the file up writes; a broken file is a clear error, not a crash
     from wavehil.app.dashboard import dashboard_command  # noqa: F401  (the flag lives beside it)
     from wavehil.app.dashboard.app import run_dashboard

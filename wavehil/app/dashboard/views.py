@@ -497,7 +497,7 @@ def alarm_panel(snap: Snapshot) -> Text:
 
 
 def loop_settings_text(loop) -> str:
-    """The run's reference shaper and air (from its loop configuration), one line."""
+    """The run's reference shaper, air and sensor noise (from its loop configuration), one line."""
     if loop is None:
         return ""
     if loop.shaper:
@@ -507,8 +507,10 @@ def loop_settings_text(loop) -> str:
         )
     else:
         shaper = "shaper off"
+    sensors = f"  sensors {loop.sensor_noise}" if loop.noisy else ""
+    judged = "" if loop.lemma1_judged else " (Lemma 1 not judged)"
     if loop.calm:
-        return shaper + "  air calm"
+        return shaper + "  air calm" + sensors + judged
     parts = []
     if any(loop.wind):
         parts.append("wind " + ",".join(f"{x:g}" for x in loop.wind) + " m/s")
@@ -516,7 +518,7 @@ def loop_settings_text(loop) -> str:
         parts.append(f"{len(loop.gusts)} gust{'s' if len(loop.gusts) > 1 else ''}")
     if loop.turbulence != "none":
         parts.append(f"{loop.turbulence} turbulence")
-    return shaper + "  air " + ", ".join(parts) + " (Lemma 1 not judged)"
+    return shaper + "  air " + ", ".join(parts) + sensors + judged
 
 
 def process_panel(snap: Snapshot, loop=None) -> Text:
