@@ -101,6 +101,7 @@ class LatencyStats:
         self.n = 0
         self.total = 0.0
         self.maximum = 0.0
+        self.top = 0  # the highest bin used: quantiles sum only up to it
 
     def add(self, value_s: float) -> None:
         if not math.isfinite(value_s):
@@ -112,12 +113,19 @@ class LatencyStats:
         self.total += value_s
         if value_s > self.maximum:
             self.maximum = value_s
+        if idx > self.top:
+            self.top = idx
 
     def quantile(self, q: float) -> float:
+        """The upper edge of the bin holding the ``q`` quantile.
+
+        Sums the bins up to the highest one used, not all 100 001: the vehicle asks for its p99 in
+        every telemetry frame, and a cumulative sum over the whole histogram cost it 0.3-1 ms per
+        tick on a loaded machine (the steps after the tick were late by as much)."""
         if self.n == 0:
             return float("nan")
         target = q * self.n
-        cum = np.cumsum(self.counts)
+        cum = np.cumsum(self.counts[: self.top + 1])
         idx = int(np.searchsorted(cum, target, side="left"))
         return (idx + 1) * self.bin_s  # upper edge of the bin: never optimistic
 

@@ -36,6 +36,19 @@ MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_GENERIC = 0
 
 
+def telemetry_step(ratio: int, vehicle_id: int) -> int:
+    """The step of each block (0 … ratio−1) at which the vehicle sends its telemetry.
+
+    Not the tick's step: building the four telemetry frames costs about as much as the tick, and
+    the vehicles of a fleet tick at the same instants (one epoch).  Each sends its telemetry at its
+    own step, away from the tick (vehicle 1: mid-block), so no step carries both and the
+    vehicles' telemetry does not pile up on the same millisecond.  With one step per tick: 0.
+    """
+    if ratio <= 1:
+        return 0
+    return 1 + (ratio // 2 - 1 + 3 * (vehicle_id - 1)) % (ratio - 1)
+
+
 class VehicleProcess:
     """Timing and I/O around one :class:`~wavehil.vehicle.node.VehicleNode` (the loop itself)."""
 
@@ -50,6 +63,7 @@ class VehicleProcess:
         self.period_s = config.period_s
         self.ratio = config.ratio
         self.tel_every = max(1, int(round(1.0 / (config.telemetry_hz * self.period_s))))
+        self.tel_step = telemetry_step(self.ratio, self.vid)
         signing = process_signing(args)  # MAVLink 2 signing of every frame sent, checked on every frame taken
         codec = signing.wave_codec("vehicle", CHANNELS, system_id=self.vid, component_id=1)
         self.ep = signing.endpoint("vehicle", system_id=self.vid, component_id=1)
@@ -95,8 +109,6 @@ class VehicleProcess:
         out = self.vehicle.tick(j, t, delivered)
         out.events += self.monitors.observe(t)
         self.publish(j, out)
-        if j % self.tel_every == 0:
-            self.telemetry(t)
 
     def publish(self, j: int, out: TickOutput) -> None:
         for frame in out.frames:
@@ -183,6 +195,8 @@ class VehicleProcess:
             idx = k % ratio
             if idx == 0:
                 self.tick(k // ratio, deadline)
+            if idx == self.tel_step and (k // ratio) % self.tel_every == 0:
+                self.telemetry(deadline)
             text = self.vehicle.step(idx)
             if text is not None:
                 self.event(text)
