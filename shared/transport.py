@@ -42,6 +42,11 @@ ROLES = ("netem", "vehicle", "ground", "dashboard", "launcher", "router")
 DEFAULT_BASE_PORT = 17447
 PORT_OFFSET = {"router": 0, "netem": 1, "vehicle": 2, "ground": 3, "dashboard": 4, "launcher": 5}
 PEER_ROLES = ("netem", "vehicle", "ground")  # the roles that listen in the default mesh
+#: Ports per vehicle of a fleet on the default local mesh.  Vehicle k (k = 0 … N−1) of
+#: ``wavehil up --vehicles N`` has its own vehicle, ground and netem processes, which listen on
+#: ``fleet_base_port(base, k) + PORT_OFFSET[role]``: the first vehicle keeps the single-vehicle
+#: ports, and each further one takes the next block of ten (a fleet of N needs 10·N ports).
+FLEET_PORT_STRIDE = 10
 
 #: Zenoh transport lease.  A peer that sends nothing (not even a keep-alive, sent lease/4
 #: apart by Zenoh's own threads) for this long is dropped with its liveliness tokens.  It
@@ -83,6 +88,7 @@ class Keys:
         if not (isinstance(vehicle_id, int) and 1 <= vehicle_id <= 255):
             raise ValueError(f"vehicle id must be an integer in 1..255 (a MAVLink system id), got {vehicle_id!r}")
         self.vehicle_id = vehicle_id
+        self.prefix = prefix
         self.base = f"{prefix}/{vehicle_id}"
 
     def wave(self, direction: str, stage: str) -> str:
@@ -178,6 +184,22 @@ def local_endpoint(role: str, base_port: int = DEFAULT_BASE_PORT) -> str:
     return f"tcp/127.0.0.1:{base_port + PORT_OFFSET[role]}"
 
 
+def fleet_base_port(base_port: int, index: int) -> int:
+    """The base port of vehicle ``index`` (0 … N−1) of a fleet on the local mesh (see ``FLEET_PORT_STRIDE``)."""
+    if not (isinstance(index, int) and index >= 0):
+        raise ValueError(f"fleet index must be an integer >= 0, got {index!r}")
+    port = base_port + FLEET_PORT_STRIDE * index
+    if port + max(PORT_OFFSET.values()) > 65535:
+        raise ValueError(f"vehicle {index + 1} of the fleet needs ports from {port}, past 65535: lower --base-port")
+    return port
+
+
+def fleet_endpoints(base_port: int, count: int, roles=PEER_ROLES) -> tuple[str, ...]:
+    """Every listening endpoint of a fleet of ``count`` vehicles on the local mesh (what the launcher and
+    a fleet dashboard connect to)."""
+    return tuple(local_endpoint(r, fleet_base_port(base_port, k)) for k in range(count) for r in roles)
+
+
 def local_mesh(role: str, base_port: int = DEFAULT_BASE_PORT) -> TransportConfig:
     """Default single-machine topology: each peer role listens on its own port, all connect to each other."""
     listen = (local_endpoint(role, base_port),) if role in PEER_ROLES else ()
@@ -228,7 +250,7 @@ def add_transport_flags(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_BASE_PORT,
         metavar="PORT",
         help=f"first loopback port of the default local mesh (default {DEFAULT_BASE_PORT}; "
-        "router +0, netem +1, vehicle +2, ground +3)",
+        "router +0, netem +1, vehicle +2, ground +3; vehicle k of a fleet adds 10·k)",
     )
     g.add_argument(
         "--connect",
@@ -400,6 +422,21 @@ class Node:
             presence.update(role, sample.kind == put_kind)
 
         sub = self.session.liveliness().declare_subscriber(self.keys.alive("*"), on_token, history=True)
+        self._declared.append(sub)
+        return sub
+
+    def watch_fleet_presence(self):
+        """Track the liveliness of every vehicle's roles (``self.presence`` holds ``"<vehicle id>/<role>"``),
+        for a process that serves a fleet (the launcher of ``wavehil up --vehicles N``)."""
+        prefix = f"{self.keys.prefix}/"
+        presence = self.presence
+        put_kind = self._zenoh.SampleKind.PUT
+
+        def on_token(sample):
+            vid, _, role = str(sample.key_expr)[len(prefix) :].partition("/alive/")
+            presence.update(f"{vid}/{role}", sample.kind == put_kind)
+
+        sub = self.session.liveliness().declare_subscriber(f"{prefix}*/alive/*", on_token, history=True)
         self._declared.append(sub)
         return sub
 

@@ -39,8 +39,9 @@ def _block_free(base: int) -> bool:
     return True
 
 
-def free_base_port(start: int | None = None) -> int:
-    """A block of ten loopback ports (base … base + 9) that this test process owns.
+def free_base_port(start: int | None = None, blocks: int = 1) -> int:
+    """A block of ten loopback ports (base … base + 9) that this test process owns; with ``blocks``,
+    that many consecutive blocks (base … base + 10·blocks − 1: a fleet of that many vehicles).
 
     No bind-and-release race with other test runs: a block is claimed by an exclusive
     ``flock`` on ``PORT_LOCK_DIR/<base>.lock``, held until this process exits, and only
@@ -50,24 +51,28 @@ def free_base_port(start: int | None = None) -> int:
     """
     os.makedirs(PORT_LOCK_DIR, exist_ok=True)
     low, high = PORT_RANGE
-    high = min(high, _ephemeral_low() - BLOCK)
+    high = min(high, _ephemeral_low() - BLOCK * blocks)
     first = low if start is None else max(low, min(int(start), high))
     first -= (first - low) % BLOCK
     span = (high - low) // BLOCK
     offset = ((first - low) // BLOCK + (os.getpid() % 64) * 7) % span  # parallel runs start apart
     for i in range(span):
         base = low + ((offset + i) % span) * BLOCK
-        fh = open(os.path.join(PORT_LOCK_DIR, f"{base}.lock"), "w")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            fh.close()
-            continue
-        if _block_free(base):
-            _held.append(fh)
+        locks = []
+        for b in range(base, base + BLOCK * blocks, BLOCK):
+            fh = open(os.path.join(PORT_LOCK_DIR, f"{b}.lock"), "w")
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                fh.close()
+                break
+            locks.append(fh)
+        if len(locks) == blocks and all(_block_free(fh_base) for fh_base in range(base, base + BLOCK * blocks, BLOCK)):
+            _held.extend(locks)
             return base
-        fh.close()
-    raise RuntimeError(f"no free block of {BLOCK} loopback ports in {low}..{high}")
+        for fh in locks:
+            fh.close()
+    raise RuntimeError(f"no free {blocks} block(s) of {BLOCK} loopback ports in {low}..{high}")
 
 
 def free_port() -> int:

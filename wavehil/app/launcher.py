@@ -22,6 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,13 +40,15 @@ from wavehil.shared.transport import (
     Node,
     TransportConfig,
     add_transport_flags,
+    fleet_base_port,
+    fleet_endpoints,
     held_endpoint,
-    local_endpoint,
     local_mesh,
 )
 
 from .dashboard import dashboard_command
-from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, sim_config
+from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, link_profiles, sim_config
+from .fleet import Fleet, Member, add_fleet_flags, fleet_from_args
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
@@ -58,15 +61,100 @@ def _flag(name: str, value) -> list[str]:
     return [] if value is None else [f"--{name}", str(value)]
 
 
-def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[str, list[str]]:
-    """Command lines of the three children, forwarding the relevant flags (``signing_flags`` from
-    :func:`run_signing`)."""
+@dataclass(frozen=True)
+class Child:
+    """One child process of ``up``: a ``role`` (netem, vehicle, ground) of vehicle ``vehicle_id``.
+
+    ``label``: how it is named in logs, errors and the health summary (``vehicle`` when one vehicle
+    flies, as before; ``vehicle 2`` in a fleet); ``stem``: its files in the run directory
+    (``vehicle.json`` / ``vehicle-2.json``, ``.log``).
+    """
+
+    role: str
+    vehicle_id: int
+    index: int
+    single: bool
+
+    @property
+    def label(self) -> str:
+        return self.role if self.single else f"{self.role} {self.vehicle_id}"
+
+    @property
+    def stem(self) -> str:
+        return self.role if self.single else f"{self.role}-{self.vehicle_id}"
+
+
+def fleet_of(args) -> Fleet:
+    """The fleet ``up`` flies: ``args.fleet`` when set (a :class:`~wavehil.app.fleet.Fleet`), else the
+    one of ``--vehicles`` / ``--spacing`` / ``--vehicle-id``."""
+    fleet = getattr(args, "fleet", None)
+    if fleet is not None:
+        return fleet
+    try:
+        return fleet_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def fleet_children(fleet: Fleet) -> list[Child]:
+    """Every child of the run, vehicle by vehicle (each vehicle has its own shim, vehicle and ground station)."""
+    single = fleet.size == 1
+    return [Child(role, m.vehicle_id, k, single) for k, m in enumerate(fleet.members) for role in ROLES]
+
+
+def _has_own_links(member: Member) -> bool:
+    return bool(member.up or member.down or member.up_schedule or member.down_schedule)
+
+
+def _member_links_file(args, member: Member, index: int, path: str) -> str:
+    """The shim's links file for ``member``: the run's links (``--links-file`` or the impairment flags)
+    with the member's own profiles and timed changes put in, and the seed ``seed + index`` (so two
+    vehicles with the same profile do not lose the same packets)."""
+    from wavehil.netem.shim import DIRECTIONS, read_links_file
+
+    if getattr(args, "links_file", None):
+        links, seed = read_links_file(args.links_file)
+    else:
+        up, down = link_profiles(args)
+        links, seed = {"up": (up, [], None), "down": (down, [], None)}, int(args.seed or 0)
+    data: dict = {"seed": seed + index}
+    for d in DIRECTIONS:
+        profile, schedule, trace = links[d]
+        own = getattr(member, d)
+        own_schedule = getattr(member, f"{d}_schedule")
+        data[d] = {
+            "profile": (own if own is not None else profile).as_dict(),
+            "schedule": [
+                [float(t), p.as_dict() if hasattr(p, "as_dict") else dict(p)]
+                for t, p in (own_schedule if own_schedule else schedule)
+            ],
+            "trace": None
+            if trace is None
+            else {"t_s": list(map(float, trace.t_s)), "delay_ms": list(map(float, trace.delay_ms))},
+        }
+    with open(path, "w") as fh:
+        json.dump(data, fh)
+    return path
+
+
+def child_commands(
+    args, run_dir: str, signing_flags: list[str] = (), member: Member | None = None, index: int = 0, single: bool = True
+) -> dict[str, list[str]]:
+    """Command lines of the three children of one vehicle, forwarding the relevant flags
+    (``signing_flags`` from :func:`run_signing`).
+
+    ``member`` (default: the one vehicle of ``--vehicle-id``) is vehicle ``index`` of the fleet: its
+    own setpoints and links replace the command line's, and on the local mesh its children listen on
+    the ports of ``fleet_base_port(--base-port, index)``.  ``single``: the only vehicle of the run
+    (files ``vehicle.json`` …; in a fleet ``vehicle-<id>.json`` …).
+    """
+    member = member if member is not None else Member(args.vehicle_id)
     py = [sys.executable, "-m", "wavehil"]
     common = [
         "--vehicle-id",
-        str(args.vehicle_id),
+        str(member.vehicle_id),
         "--base-port",
-        str(args.base_port),
+        str(fleet_base_port(args.base_port, index)),
         "--wait-start",
         "--parent-pid",
         str(os.getpid()),
@@ -81,10 +169,17 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
     write_loop_config(args.loop, loop_file)
     vehicle = py + ["vehicle", "--loop-config", loop_file]
     ground = py + ["ground", "--loop-config", loop_file]
-    for t, (n, e, d, yaw) in args.setpoint:
+    # a member's own setpoints replace the command line's; both are relative to the vehicle's home
+    setpoints = member.setpoints if member.setpoints is not None else args.setpoint
+    for t, (n, e, d, yaw) in setpoints:
         ground += ["--setpoint", f"{t!r}:{n!r},{e!r},{d!r},{yaw!r}"]
+    stem = {r: Child(r, member.vehicle_id, index, single).stem for r in ROLES}
+    own_links = index > 0 or _has_own_links(member)
     netem = py + ["netem", "--seed", str(args.seed or 0), "--jitter-dist", args.jitter_dist or "uniform"]
-    if getattr(args, "links_file", None):
+    if own_links:
+        path = os.path.join(run_dir, f"links-{member.vehicle_id}.json")
+        netem += ["--links-file", _member_links_file(args, member, index, path)]
+    elif getattr(args, "links_file", None):
         netem += ["--links-file", args.links_file]
     if args.reorder:
         netem.append("--reorder")
@@ -98,10 +193,10 @@ def child_commands(args, run_dir: str, signing_flags: list[str] = ()) -> dict[st
         netem += ["--blackout", b]
     out = {"netem": netem, "vehicle": vehicle, "ground": ground}
     for role, cmd in out.items():
-        cmd += common + ["--summary-file", os.path.join(run_dir, f"{role}.json")]
+        cmd += common + ["--summary-file", os.path.join(run_dir, f"{stem[role]}.json")]
     if getattr(args, "out", None):  # a kept run dir: the deliveries, for `wavehil sim --deliveries-from`
         for role in ("vehicle", "ground"):
-            out[role] += ["--deliveries-file", os.path.join(run_dir, f"{role}-deliveries.csv")]
+            out[role] += ["--deliveries-file", os.path.join(run_dir, f"{stem[role]}-deliveries.csv")]
     return out
 
 
@@ -175,15 +270,19 @@ def startup_error(role: str, log_path: str) -> str | None:
     return None
 
 
-def held_ports(args) -> str | None:
+def held_ports(args, fleet: Fleet | None = None) -> str | None:
     """``role: endpoint is in use by another program`` for the first child listen port another
-    program holds now (default local mesh only), so ``up`` refuses at once, before starting anything."""
+    program holds now (default local mesh only, every vehicle of ``fleet``), so ``up`` refuses at
+    once, before starting anything."""
     if args.connect:
         return None
-    for role in PEER_ROLES:
-        held = held_endpoint(local_mesh(role, args.base_port).listen)
+    fleet = fleet if fleet is not None else fleet_of(args)
+    for child in fleet_children(fleet):
+        if child.role not in PEER_ROLES:
+            continue
+        held = held_endpoint(local_mesh(child.role, fleet_base_port(args.base_port, child.index)).listen)
         if held:
-            return f"{role}: {held} is in use by another program"
+            return f"{child.label}: {held} is in use by another program"
     return None
 
 
@@ -200,30 +299,42 @@ def _read_json(path: str) -> dict | None:
 
 
 class Launcher:
-    def __init__(self, args, run_dir: str, signing_flags: list[str] = ()):
+    """The children of one run (three per vehicle), by label (``vehicle``, or ``vehicle 2`` in a fleet)."""
+
+    def __init__(self, args, run_dir: str, signing_flags: list[str] = (), fleet: Fleet | None = None):
         self.args = args
         self.run_dir = run_dir
         self.signing_flags = list(signing_flags)
+        self.fleet = fleet if fleet is not None else fleet_of(args)
+        self.children = {c.label: c for c in fleet_children(self.fleet)}
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, str] = {}
         self.died: tuple[str, int] | None = None
         self.epoch = math.nan  # Unix time of t = 0, once handed out
 
+    def commands(self) -> dict[str, list[str]]:
+        single = self.fleet.size == 1
+        out = {}
+        for k, member in enumerate(self.fleet.members):
+            for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags, member, k, single).items():
+                out[Child(role, member.vehicle_id, k, single).label] = cmd
+        return out
+
     def start_children(self) -> None:
-        for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags).items():
-            path = os.path.join(self.run_dir, f"{role}.log")
-            self.logs[role] = path
+        for label, cmd in self.commands().items():
+            path = os.path.join(self.run_dir, f"{self.children[label].stem}.log")
+            self.logs[label] = path
             fh = open(path, "w")
-            self.procs[role] = subprocess.Popen(
+            self.procs[label] = subprocess.Popen(
                 cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True
             )
             fh.close()
 
     def check_children(self) -> tuple[str, int] | None:
-        for role, proc in self.procs.items():
+        for label, proc in self.procs.items():
             code = proc.poll()
             if code is not None:
-                self.died = (role, code)
+                self.died = (label, code)
                 return self.died
         return None
 
@@ -236,21 +347,66 @@ class Launcher:
                     pass
         deadline = time.monotonic() + grace_s
         codes = {}
-        for role, proc in self.procs.items():
+        for label, proc in self.procs.items():
             try:
-                codes[role] = proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+                codes[label] = proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
             except subprocess.TimeoutExpired:
                 try:
                     os.killpg(proc.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
-                codes[role] = proc.wait()
-                log("up", f"{role} did not stop within {grace_s:.0f} s: killed")
+                codes[label] = proc.wait()
+                log("up", f"{label} did not stop within {grace_s:.0f} s: killed")
         return codes
 
 
+class FleetWatch:
+    """What the launcher hears, sorted by vehicle: one :class:`Recorder` per vehicle, one
+    :class:`StallWatch` over every child's label, the liveliness tokens of every vehicle's roles."""
+
+    def __init__(self, fleet: Fleet, ep):
+        self.fleet = fleet
+        self.children = fleet_children(fleet)
+        self.single = fleet.size == 1
+        self.recorders = {m.vehicle_id: Recorder(ep) for m in fleet.members}
+        self.health = StallWatch([c.label for c in self.children])
+        self.vehicle_of: dict[str, int] = {}  # subscription tag -> vehicle id
+
+    def subscribe(self, node) -> None:
+        for m in self.fleet.members:
+            keys = Keys(m.vehicle_id)
+            tags = {r: Child(r, m.vehicle_id, 0, self.single).label for r in ROLES}
+            events = "events" if self.single else f"events {m.vehicle_id}"
+            for key, tag in (
+                (keys.telemetry, tags["vehicle"]),
+                (keys.ground, tags["ground"]),
+                (keys.netem_stats, tags["netem"]),
+                (keys.events, events),
+            ):
+                self.vehicle_of[tag] = m.vehicle_id
+                node.subscribe(key, tag)
+
+    def take(self, item) -> None:
+        self.health.heard(item.tag, item.t_mono)  # the tag is the sending child (events: none)
+        vid = self.vehicle_of.get(item.tag)
+        if vid is not None:
+            self.recorders[vid].take(item)
+
+    def tokens(self, presence: set, suffix: str = "") -> set[str]:
+        """The labels of the children whose ``<role><suffix>`` token is live (``presence`` holds
+        ``"<vehicle id>/<token>"``, :meth:`~wavehil.shared.transport.Node.watch_fleet_presence`)."""
+        return {c.label for c in self.children if f"{c.vehicle_id}/{c.role}{suffix}" in presence}
+
+    @property
+    def labels(self) -> set[str]:
+        return {c.label for c in self.children}
+
+
 def run(args) -> int:
+    """Fly ``args.fleet`` (a :class:`~wavehil.app.fleet.Fleet`) when set, else the fleet of
+    ``--vehicles`` (one vehicle by default): three children per vehicle, one summary."""
     stop = StopFlag().install()  # SIGINT, SIGTERM and SIGHUP (a closed terminal): one clean stop
+    fleet = fleet_of(args)
     keep_dir = args.out is not None
     run_dir = args.out or tempfile.mkdtemp(prefix="wavehil-up-")
     os.makedirs(run_dir, exist_ok=True)
@@ -260,28 +416,31 @@ def run(args) -> int:
         if not keep_dir:
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
-    keys = Keys(args.vehicle_id)
+    fleet_file = os.path.join(run_dir, "fleet.json")
+    with open(fleet_file, "w") as fh:
+        fh.write(fleet.to_json())
+    keys = Keys(fleet.ids[0])
     if args.connect:
         transport = TransportConfig(mode=args.zenoh_mode, connect=tuple(args.connect))
     else:
         transport = TransportConfig(
             mode="peer",
-            connect=tuple(local_endpoint(r, args.base_port) for r in ROLES),
+            connect=fleet_endpoints(args.base_port, fleet.size),
             handshake_timeout_ms=LOCAL_HANDSHAKE_TIMEOUT_MS,
             connect_retry_ms=LOCAL_CONNECT_RETRY_MS,  # it connects before its children listen
             wait_for_peers_at_open=LOCAL_WAIT_FOR_PEERS_AT_OPEN,  # the liveliness tokens say when they are there
         )
-    launcher = Launcher(args, run_dir, signing_flags)
+    launcher = Launcher(args, run_dir, signing_flags, fleet)
     ep = signing.endpoint("launcher", system_id=254, component_id=191)
-    recorder = Recorder(ep)
-    health = StallWatch(ROLES)
+    watch = FleetWatch(fleet, ep)
+    health = watch.health
     status = 0
     reason = ""
     t_started = None
     dash = None
     codes: dict = {}
     gcs_summary = tlog_summary = None
-    held = held_ports(args)
+    held = held_ports(args, fleet)
     if held:
         reason, status = held, 2
         log("up", f"error: {held}")
@@ -293,7 +452,9 @@ def run(args) -> int:
             # a child in the terminal's foreground group (no new session): it owns the screen; started
             # with the children, it loads (seconds: Textual, Zenoh) while they come up and is on screen meanwhile
             loop_file = ["--loop-config", os.path.join(run_dir, "loop.json")]  # its shaper and air, to show
-            dash = subprocess.Popen(dashboard_command(args) + signing_flags + loop_file)
+            # the fleet to show; passed only to a fleet's dashboard until every dashboard reads it
+            fleet_flag = ["--fleet", fleet_file] if fleet.size > 1 else []
+            dash = subprocess.Popen(dashboard_command(args) + signing_flags + loop_file + fleet_flag)
         from .warmup import announce_compile
 
         announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
@@ -304,27 +465,25 @@ def run(args) -> int:
             launcher.stop_children()
             raise
         with session as node:
-            node.watch_presence()
-            for key, tag in (
-                (keys.telemetry, "vehicle"),
-                (keys.ground, "ground"),
-                (keys.netem_stats, "netem"),
-                (keys.events, "events"),
-            ):
-                node.subscribe(key, tag)
+            node.watch_fleet_presence()
+            watch.subscribe(node)
             tlog_path = args.tlog or (os.path.join(run_dir, "run.tlog") if args.out and args.tlog_enabled else None)
             tap = None
             if tlog_path:
                 from .tlog import attach  # here: the tlog tools load the whole dialect (half a second)
 
-                tap = attach(node, tlog_path)  # records every frame from before t = 0
-            bridge = bridge_from_args(node, args, signing=signing)  # None without --gcs; runs on its own thread
+                # records every frame from before t = 0 (of every vehicle: a fleet's keys are kept in full)
+                tap = attach(node, tlog_path, None if fleet.size == 1 else [f"{Keys(v).base}/**" for v in fleet.ids])
+            # None without --gcs; runs on its own thread; a fleet's serves every vehicle (main checks it can)
+            fleet_kw = {"fleet": fleet} if fleet.size > 1 and getattr(args, "gcs", None) else {}
+            bridge = bridge_from_args(node, args, signing=signing, **fleet_kw)
             try:
-                _bring_up(args, node, launcher, stop, ep, keys)
+                _bring_up(args, node, launcher, stop, ep, watch)
                 t_started = time.monotonic()
                 if args.headless:
-                    log("up", f"all processes running; flying for {args.duration:g} s (logs in {run_dir})")
-                _fly(args, node, launcher, stop, recorder, health, dash)
+                    what = "all processes" if fleet.size == 1 else f"{fleet.size} vehicles"
+                    log("up", f"{what} running; flying for {args.duration:g} s (logs in {run_dir})")
+                _fly(args, node, launcher, stop, watch, dash)
                 if stop.is_set():
                     reason = f"interrupted ({stop.reason})"
                     status = 130
@@ -341,15 +500,40 @@ def run(args) -> int:
                 _stop_dashboard(dash)
                 codes = launcher.stop_children()
                 for item in node.drain():
-                    _take(item, recorder, health)
+                    watch.take(item)
                 if bridge is not None:
                     bridge.close()
                     gcs_summary = bridge.summary()
                 if tap is not None:
                     tap.wait_idle(0.2, 2.0)
                     tlog_summary = tap.close()
-    summaries = {role: _read_json(os.path.join(run_dir, f"{role}.json")) for role in ROLES}
-    summary = merge_summary(args, recorder, summaries, codes, reason, t_started)
+    children = launcher.children
+    summaries = {label: _read_json(os.path.join(run_dir, f"{c.stem}.json")) for label, c in children.items()}
+    per_vehicle = {}
+    for k, member in enumerate(fleet.members):
+        mine = {c.role: label for label, c in children.items() if c.vehicle_id == member.vehicle_id}
+        one = merge_summary(
+            args,
+            watch.recorders[member.vehicle_id],
+            {role: summaries[label] for role, label in mine.items()},
+            {role: codes[label] for role, label in mine.items() if label in codes},
+            reason,
+            t_started,
+        )
+        one["vehicle_id"] = member.vehicle_id
+        one["home_ned"] = list(member.home)
+        one["seed"] = (args.seed or 0) + k
+        per_vehicle[str(member.vehicle_id)] = one
+    summary = fleet_summary(per_vehicle, fleet)
+    if fleet.size > 1:
+        summary["processes"] = {
+            label: {
+                "exit_code": codes.get(label),
+                "cpu_share": (summaries.get(label) or {}).get("cpu_share"),
+                "liveliness_reannounced": (summaries.get(label) or {}).get("liveliness_reannounced"),
+            }
+            for label in children
+        }
     summary["health"] = health.summary()
     if tlog_summary:
         summary["tlog"] = tlog_summary
@@ -358,19 +542,25 @@ def run(args) -> int:
     if args.out:
         from .simulator import COLUMNS  # here, not at import or start: it loads the compiled loop
 
-        np.savetxt(
-            os.path.join(run_dir, "timeseries.csv"),
-            np.asarray(recorder.rows, dtype=float).reshape(-1, len(COLUMNS)),
-            delimiter=",",
-            header=",".join(COLUMNS),
-            comments="",
-            fmt="%.9g",
-        )
+        for k, vid in enumerate(fleet.ids):
+            # the first vehicle's series keeps its name (what one vehicle always wrote); each vehicle's
+            # in its own local frame
+            names = ["timeseries.csv"] if k == 0 else []
+            names += [] if fleet.size == 1 else [f"timeseries-{vid}.csv"]
+            for name in names:
+                np.savetxt(
+                    os.path.join(run_dir, name),
+                    np.asarray(watch.recorders[vid].rows, dtype=float).reshape(-1, len(COLUMNS)),
+                    delimiter=",",
+                    header=",".join(COLUMNS),
+                    comments="",
+                    fmt="%.9g",
+                )
         write_json(os.path.join(run_dir, "summary.json"), summary)
     if args.json:
         write_json(args.json, summary)
     if not args.quiet:
-        _print_summary(summary, summaries, codes)
+        _print_summary(summary, summaries, codes, launcher.children)
     if not keep_dir:
         shutil.rmtree(run_dir, ignore_errors=True)
     if status == 0 and any(code not in (0, None) for code in codes.values()):
@@ -378,7 +568,7 @@ def run(args) -> int:
     return status
 
 
-def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
+def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, watch: FleetWatch) -> None:
     """Wait for every child's session, then hand out the epoch until every loop runs.
 
     A child that dies on the way is a :class:`StartupError` naming it and its reason.
@@ -386,86 +576,186 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, keys) -> None:
 
     def died() -> None:
         if launcher.check_children():
-            role, code = launcher.died
-            raise StartupError(startup_error(role, launcher.logs[role]) or f"{role} exited with code {code}")
+            label, code = launcher.died
+            role = launcher.children[label].role
+            why = startup_error(role, launcher.logs[label])
+            if why and label != role:
+                why = label + why[len(role) :]
+            raise StartupError(why or f"{label} exited with code {code}")
 
     # 1. every child built and listening for the epoch (its ``<role>.ready`` token), while
     #    watching for early deaths; a session alone is not enough: building (compiled kernels)
     #    can take seconds on a loaded machine
     deadline = time.monotonic() + args.ready_timeout
-    ready = {f"{r}.ready" for r in ROLES}
     while not stop.is_set():
         died()
-        missing = ready - node.presence.snapshot()
+        missing = watch.labels - watch.tokens(node.presence.snapshot(), ".ready")
         if not missing:
             break
         if time.monotonic() > deadline:
-            names = sorted(m.split(".")[0] for m in missing)
-            raise StartupError(f"{', '.join(names)} not ready after {args.ready_timeout:.0f} s")
+            raise StartupError(f"{', '.join(sorted(missing))} not ready after {args.ready_timeout:.0f} s")
         node.presence.changed.wait(0.1)
         node.presence.changed.clear()
     if stop.is_set():
         return
-    # 2. hand out the epoch until every loop runs
+    # 2. hand out the epoch, on every vehicle's start key, until every loop runs
     epoch = time.time() + 0.5  # every child is built and subscribed: this only covers message delivery
     launcher.epoch = epoch
-    start_pub = node.publisher(f"{keys.base}/start", realtime=False)
-    running = {f"{r}.running" for r in ROLES}
+    start_pubs = [node.publisher(f"{Keys(vid).base}/start", realtime=False) for vid in watch.fleet.ids]
     deadline = time.monotonic() + args.ready_timeout
-    while not stop.is_set() and not running <= node.presence.snapshot():
-        start_pub.put(ep.system_time(int(epoch * 1e6), 0))  # signed afresh: a resent copy is a replay
+    while not stop.is_set():
+        waiting = watch.labels - watch.tokens(node.presence.snapshot(), ".running")
+        if not waiting:
+            break
+        for pub in start_pubs:
+            pub.put(ep.system_time(int(epoch * 1e6), 0))  # signed afresh: a resent copy is a replay
         died()
         if time.monotonic() > deadline:
-            raise StartupError(f"{', '.join(sorted(running - node.presence.snapshot()))} did not start")
+            raise StartupError(f"{', '.join(sorted(waiting))} did not start")
         node.presence.changed.wait(0.2)
         node.presence.changed.clear()
 
 
-def _take(item, recorder: Recorder, health: StallWatch) -> None:
-    health.heard(item.tag, item.t_mono)  # the tag is the sending role (events: no role)
-    recorder.take(item)
-
-
-def _fly(args, node, launcher: Launcher, stop: StopFlag, recorder: Recorder, health: StallWatch, dash) -> None:
+def _fly(args, node, launcher: Launcher, stop: StopFlag, watch: FleetWatch, dash) -> None:
     """Record until --duration, or until the operator quits the dashboard; report stalls as they happen."""
     end_unix = launcher.epoch + args.duration if args.duration is not None else math.inf
+    health = watch.health
     while not stop.is_set() and time.time() < end_unix:
         if dash is not None and dash.poll() is not None:
             break
         try:
-            _take(node.inbox.get(timeout=0.05), recorder, health)
+            watch.take(node.inbox.get(timeout=0.05))
         except queue.Empty:
             pass
         for item in node.drain():
-            _take(item, recorder, health)
+            watch.take(item)
         now = time.monotonic()
-        health.presence(node.presence.snapshot(), now)
+        health.presence(watch.tokens(node.presence.snapshot()), now)
         for event in health.poll(now):
             log("up", event.text)
-            recorder.events.append(f"up: {event.text}")
+            vid = launcher.children[event.role].vehicle_id if event.role in launcher.children else None
+            if vid is not None:
+                watch.recorders[vid].events.append(f"up: {event.text}")
         if launcher.check_children():
-            role, code = launcher.died
-            raise RuntimeError(f"{role} exited with code {code} during the run")
+            label, code = launcher.died
+            raise RuntimeError(f"{label} exited with code {code} during the run")
 
 
-def _print_summary(summary: dict, summaries: dict, codes: dict) -> None:
+def _print_summary(summary: dict, summaries: dict, codes: dict, children: dict) -> None:
     """The summary on stdout; a terminal that is gone (SIGHUP) is no reason to fail after the files are written."""
 
     def pct(x):
         return f"{100 * x:.0f} %" if isinstance(x, (int, float)) and math.isfinite(x) else "—"
 
     lines = [format_summary(summary)]
-    for role in ROLES:
-        s = summaries.get(role) or {}
+    vehicles = summary.get("vehicles") or {}
+    if len(vehicles) > 1:
+        for vid, v in vehicles.items():
+            err = v.get("final_error_m")
+            lines.append(
+                f"vehicle {vid:<5} {'stable' if v.get('stable') else 'NOT stable'}  final error "
+                + (f"{err:.3f} m" if isinstance(err, (int, float)) else "— m")
+                + f"  ledger {'holds' if v.get('ledger_holds') else 'FAILS'}"
+            )
+    for label, child in children.items():
+        s = summaries.get(label) or {}
         late = s.get("lateness") or {}
         lines.append(
-            f"{role:<13} exit {codes.get(role, '—')}  cpu {pct(s.get('cpu_share'))}"
-            + (f"  step lateness p99 {late.get('p99_ms')} ms" if role == "vehicle" and late else "")
+            f"{label:<13} exit {codes.get(label, '—')}  cpu {pct(s.get('cpu_share'))}"
+            + (f"  step lateness p99 {late.get('p99_ms')} ms" if child.role == "vehicle" and late else "")
         )
     try:
         print("\n".join(lines), flush=True)
     except (OSError, ValueError):
         pass
+
+
+def _worst(values, key=None):
+    vals = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    return max(vals, key=key) if vals else None
+
+
+def _least(values):
+    vals = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+    return min(vals) if vals else None
+
+
+def _summed(dicts):
+    """Counts added key by key (nested dicts too); a non-number keeps the first vehicle's value."""
+    dicts = [d for d in dicts if isinstance(d, dict)]
+    if not dicts:
+        return None
+    out: dict = {}
+    for d in dicts:
+        for k, v in d.items():
+            if isinstance(v, dict):
+                out[k] = _summed([out.get(k) or {}, v])
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
+                prev = out.get(k)
+                out[k] = v if not isinstance(prev, (int, float)) else prev + v
+            else:
+                out.setdefault(k, v)
+    return out
+
+
+def fleet_summary(per_vehicle: dict[str, dict], fleet: Fleet) -> dict:
+    """One run's summary from its vehicles' (``{"<id>": merge_summary(…)}``): today's top-level keys,
+    plus ``vehicles`` holding each vehicle's.
+
+    One vehicle: its summary unchanged (plus ``vehicles``).  A fleet: ``stable`` and every "holds"
+    only if every vehicle's is, errors and lateness the worst vehicle's, counts summed, the speed
+    the slowest vehicle's; what has no fleet value (a position, a failsafe state) is in ``vehicles``.
+    """
+    vehicles = {str(v): per_vehicle[str(v)] for v in fleet.ids}
+    first = vehicles[str(fleet.ids[0])]
+    out = {k: v for k, v in first.items() if k not in ("vehicle_id", "home_ned")}  # a vehicle's own, not the fleet's
+    out["vehicles"] = vehicles
+    if fleet.size == 1:
+        return out
+    vs = list(vehicles.values())
+
+    def all_of(key):
+        vals = [v.get(key) for v in vs]
+        return None if all(x is None for x in vals) else all(bool(x) for x in vals)
+
+    unstable = [vid for vid, v in vehicles.items() if not v.get("stable")]
+    out["stable"] = not unstable
+    verdicts = {v.get("verdict") for v in vs}
+    if not unstable:
+        out["verdict"] = f"stable: all {fleet.size} vehicles"
+    elif len(verdicts) == 1:  # one reason for all (a run cut short): said once
+        out["verdict"] = first.get("verdict")
+    else:
+        out["verdict"] = f"not stable: vehicle {', '.join(unstable)} of {fleet.size}: " + str(
+            vehicles[unstable[0]].get("verdict", "")
+        )
+    for key in ("ledger_holds", "lemma1_holds"):
+        out[key] = all_of(key)
+    for key in ("final_error_m", "max_error_m", "rms_error_m", "rotor_saturated_s", "wall_s", "duration_s"):
+        out[key] = _worst(v.get(key) for v in vs)
+    out["final_yaw_error_rad"] = _worst((v.get("final_yaw_error_rad") for v in vs), key=abs)
+    for key in ("lemma1_margin", "lemma1_margin_min", "realtime_factor", "simulated_s"):
+        out[key] = _least(v.get(key) for v in vs)
+    out["skipped_steps"] = sum(v.get("skipped_steps") or 0 for v in vs)
+    out["final_position_ned"] = None  # each vehicle's is in its own local frame: see vehicles
+    out["failsafe"] = None
+    out["monitors"] = None
+    out["ledger"] = _summed(v.get("ledger") for v in vs)
+    out["rejected"] = _summed(v.get("rejected") for v in vs) or {}
+    out["receiver_counts"] = _summed(v.get("receiver_counts") for v in vs)
+    packets = _summed(v.get("packets") for v in vs) or {}
+    for d, st in packets.items():  # delays are not counts: the worst vehicle's
+        for k in ("delay_p50_ms", "delay_p99_ms"):
+            if isinstance(st, dict):
+                st[k] = _worst(((v.get("packets") or {}).get(d) or {}).get(k) for v in vs)
+    out["packets"] = packets
+    lateness = [v.get("vehicle_lateness") or {} for v in vs]
+    out["vehicle_lateness"] = {
+        "count": sum(x.get("count") or 0 for x in lateness),
+        **{k: _worst(x.get(k) for x in lateness) for k in ("p50_ms", "p99_ms", "max_ms", "mean_ms")},
+    }
+    out["events"] = [f"{vid}: {e}" for vid, v in vehicles.items() for e in v.get("events", [])][-50:]
+    return out
 
 
 def merge_summary(args, recorder: Recorder, s: dict, codes: dict, reason: str, t_started) -> dict:
@@ -587,7 +877,7 @@ def _ground_ledger_holds(gnd: dict) -> bool:
 def register(sub) -> None:
     p = sub.add_parser(
         "up",
-        help="start vehicle, ground station and netem shim locally and fly",
+        help="start vehicle, ground station and netem shim locally (each vehicle's, with --vehicles) and fly",
         description="Launch the real-time system on this machine (Zenoh peers on loopback).",
     )
     p.add_argument("scenario", nargs="?", metavar="SCENARIO.toml", help="run a scenario file with real processes")
@@ -596,6 +886,16 @@ def register(sub) -> None:
     add_transport_flags(p)
     add_gcs_flags(p)  # --gcs udp:HOST:PORT (default off), --gcs-home LAT,LON,ALT
     add_signing_flags(p)  # on by default; a per-run key when there is none (see run_signing)
+    if "--vehicles" not in p._option_string_actions:  # the run flags may bring them (as for `wavehil sim`)
+        add_fleet_flags(p)  # --vehicles N, --spacing M: N vehicles, each with its own three processes
+    p.add_argument(
+        "--fleet",
+        dest="fleet_file",
+        metavar="FILE",
+        default=None,
+        help="fly the fleet of FILE (JSON, as the run writes to RUN_DIR/fleet.json: each vehicle's id, "
+        "home, and optionally its own setpoints and links) instead of --vehicles / --spacing",
+    )
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
     g.add_argument(
@@ -632,9 +932,32 @@ def main(args) -> int:
     sim_config(check)  # the same validation as `wavehil sim`: bad flags fail here, before anything starts
     if not (1 <= args.vehicle_id <= 255):
         raise CliError(f"--vehicle-id must be in 1..255, got {args.vehicle_id}")
+    if getattr(args, "fleet_file", None):
+        if getattr(args, "vehicles", 1) != 1:
+            raise CliError("--fleet FILE gives the vehicles: drop --vehicles")
+        try:
+            with open(args.fleet_file) as fh:
+                args.fleet = Fleet.from_json(fh.read())
+        except (OSError, ValueError) as exc:
+            raise CliError(f"--fleet {args.fleet_file}: {exc}") from None
+    fleet = fleet_of(args)  # --vehicles / --spacing checked here, before anything starts
+    if fleet.size > 1 and getattr(args, "gcs", None) and not _bridge_serves_fleets():
+        raise CliError("--gcs flies one vehicle in this version: drop --gcs or use --vehicles 1")
+    if not args.connect:
+        try:
+            fleet_base_port(args.base_port, fleet.size - 1)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     if not args.headless and not sys.stdin.isatty():
         raise CliError("the dashboard needs a terminal; use --headless (with --duration) for scripted runs")
     return run(args)
+
+
+def _bridge_serves_fleets() -> bool:
+    """Whether this build's GCS bridge takes a fleet (``bridge_from_args(…, fleet=…)``)."""
+    import inspect
+
+    return "fleet" in inspect.signature(bridge_from_args).parameters
 
 
 def up_runner(args):
