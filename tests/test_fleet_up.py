@@ -334,3 +334,38 @@ def test_a_killed_vehicle_ends_the_run_naming_it(tmp_path):
     assert code == 1, text[-3000:]
     assert "error: vehicle 2 exited with code -9 during the run" in text
     assert "Traceback" not in text
+
+
+@pytest.mark.system
+def test_kill9_of_up_leaves_no_process_of_any_vehicle(tmp_path):
+    """kill -9 of ``up`` flying two vehicles: every one of the six children is gone within 5 s
+    (each has ``--parent-pid``: the kernel's parent-death signal and its own watch)."""
+    base = free_base_port(blocks=2)
+    log = tmp_path / "up.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen(
+            CLI + ["up", "--headless", "--base-port", str(base), "--vehicles", "2", "--duration", "60"],
+            cwd=ROOT,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+        )
+    try:
+        wait_until(
+            lambda: "2 vehicles running" in log.read_text() or proc.poll() is not None,
+            BRING_UP_S,
+            what="up reports the vehicles running",
+        )
+        assert proc.poll() is None, log.read_text()[-3000:]
+        children = _leftovers(base, 2)
+        assert len(children) == 7, children  # up and its six children
+        proc.kill()
+        proc.wait()
+        t0 = time.monotonic()
+        wait_until(lambda: not _leftovers(base, 2), 5.0, what="every child gone after kill -9 of up")
+        print(f"children gone {time.monotonic() - t0:.2f} s after kill -9 of up")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        _kill_all(base, 2)

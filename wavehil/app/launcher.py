@@ -888,14 +888,15 @@ def register(sub) -> None:
     add_signing_flags(p)  # on by default; a per-run key when there is none (see run_signing)
     if "--vehicles" not in p._option_string_actions:  # the run flags may bring them (as for `wavehil sim`)
         add_fleet_flags(p)  # --vehicles N, --spacing M: N vehicles, each with its own three processes
-    p.add_argument(
-        "--fleet",
-        dest="fleet_file",
-        metavar="FILE",
-        default=None,
-        help="fly the fleet of FILE (JSON, as the run writes to RUN_DIR/fleet.json: each vehicle's id, "
-        "home, and optionally its own setpoints and links) instead of --vehicles / --spacing",
-    )
+    if "--fleet" not in p._option_string_actions:  # the same guard: one --fleet, whoever defines it
+        p.add_argument(
+            "--fleet",
+            dest="fleet_file",
+            metavar="FILE",
+            default=None,
+            help="fly the fleet of FILE (JSON, as the run writes to RUN_DIR/fleet.json: each vehicle's id, "
+            "home, and optionally its own setpoints and links) instead of --vehicles / --spacing",
+        )
     g = p.add_argument_group("launcher")
     g.add_argument("--headless", action="store_true", help="no dashboard")
     g.add_argument(
