@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from tests.support import free_base_port, leftover, processes, wait_until
-from wavehil.app.fleet import Fleet, Member
+from wavehil.app.fleet import Fleet, Member, vehicle_loop, vehicle_seed
+from wavehil.shared.config import read_loop_config
 from wavehil.shared.runtime import LatencyStats
 from wavehil.vehicle.process import telemetry_step
 
@@ -107,10 +108,22 @@ def test_each_vehicle_gets_its_own_ports_setpoints_links_and_seed(tmp_path):
     # vehicle 1 keeps today's flags; the others get their own links file
     assert flag(cmds["netem 1"], "--delay-ms") == ["20.0"] and not flag(cmds["netem 1"], "--links-file")
     links2, seed2 = read_links_file(flag(cmds["netem 2"], "--links-file")[0])
-    assert links2["up"][0] == LinkProfile(loss=0.2) and links2["down"][0].delay_ms == 20.0 and seed2 == 6
+    assert links2["up"][0] == LinkProfile(loss=0.2) and links2["down"][0].delay_ms == 20.0
     links7, seed7 = read_links_file(flag(cmds["netem 7"], "--links-file")[0])
     assert links7["up"][0].delay_ms == 20.0 and links7["down"][1] == [(3.0, {"blackouts": [[3.0, 4.0]]})]
-    assert seed7 == 7
+    # the seeds wavehil sim gives the same fleet (one rule for both harnesses), no two alike
+    assert (seed2, seed7) == (vehicle_seed(5, args.fleet, 2), vehicle_seed(5, args.fleet, 7)) and len(
+        {5, seed2, seed7}
+    ) == 3
+    # and each vehicle but the first its own turbulence and sensor-noise seeds, in its own loop file
+    assert flag(cmds["vehicle 1"], "--loop-config") == [str(tmp_path / "loop.json")]
+    assert (
+        flag(cmds["ground 2"], "--loop-config")
+        == flag(cmds["vehicle 2"], "--loop-config")
+        == [str(tmp_path / "loop-2.json")]
+    )
+    loop2 = read_loop_config(str(tmp_path / "loop-2.json"))
+    assert loop2 == vehicle_loop(args.loop, args.fleet, 2) != args.loop
 
 
 def test_the_fleet_summary_keeps_todays_keys_and_the_simple_rules():
@@ -141,7 +154,7 @@ def test_the_fleet_summary_keeps_todays_keys_and_the_simple_rules():
         "3": vehicle(True, 0.02, True, 1, 0.1),
     }
     s = fleet_summary(per, fleet)
-    assert s["stable"] and s["ledger_holds"] and s["verdict"] == "stable: all 3 vehicles"
+    assert s["stable"] and s["ledger_holds"] and s["verdict"] == "ok"  # the common verdict
     assert s["final_error_m"] == 0.05 and s["max_error_m"] == 0.1  # the worst vehicle's
     assert s["packets"]["up"]["sent"] == 13 and s["packets"]["up"]["dropped"] == 3  # counts: summed
     assert s["packets"]["up"]["delay_p99_ms"] == 0.9  # delays: the worst
@@ -150,7 +163,7 @@ def test_the_fleet_summary_keeps_todays_keys_and_the_simple_rules():
     assert list(s["vehicles"]) == ["1", "2", "3"] and s["vehicles"]["2"]["final_error_m"] == 0.05
     per["2"] = vehicle(False, 3.0, False, 7, 0.9)
     s = fleet_summary(per, fleet)
-    assert not s["stable"] and s["ledger_holds"] is False and s["verdict"].startswith("not stable: vehicle 2 of 3")
+    assert not s["stable"] and s["ledger_holds"] is False and s["verdict"] == "vehicle 2: diverged"
 
 
 def test_a_bad_fleet_file_is_one_line_exit_2(tmp_path, capsys):

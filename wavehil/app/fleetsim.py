@@ -248,8 +248,10 @@ def merge_fleet_summaries(
     simulated = simulated_s if simulated_s is not None else max((x for x in col("simulated_s") if _num(x)), default=0.0)
     wall = wall_s if wall_s is not None else max((x for x in col("wall_s") if _num(x)), default=0.0)
     events = sorted(
-        (
+        (  # an event of `wavehil sim` is {t, text}; one of `wavehil up` is its text
             {"t": e.get("t"), "text": f"vehicle {vid}: {e.get('text')}"}
+            if isinstance(e, dict)
+            else {"t": None, "text": f"vehicle {vid}: {e}"}
             for vid, s in per.items()
             for e in s.get("events") or []
         ),

@@ -48,7 +48,8 @@ from wavehil.shared.transport import (
 
 from .dashboard import dashboard_command
 from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, link_profiles, sim_config
-from .fleet import Fleet, Member, add_fleet_flags, fleet_from_args
+from .fleet import Fleet, Member, add_fleet_flags, fleet_from_args, vehicle_loop, vehicle_seed
+from .fleetsim import merge_fleet_summaries
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
 from .recorder import Recorder
@@ -106,10 +107,11 @@ def _has_own_links(member: Member) -> bool:
     return bool(member.up or member.down or member.up_schedule or member.down_schedule)
 
 
-def _member_links_file(args, member: Member, index: int, path: str) -> str:
+def _member_links_file(args, member: Member, seed_of, path: str) -> str:
     """The shim's links file for ``member``: the run's links (``--links-file`` or the impairment flags)
-    with the member's own profiles and timed changes put in, and the seed ``seed + index`` (so two
-    vehicles with the same profile do not lose the same packets)."""
+    with the member's own profiles and timed changes put in, and its own seed ``seed_of(run seed)``
+    (:func:`~wavehil.app.fleet.vehicle_seed`, as ``wavehil sim`` seeds it: two vehicles with the same
+    profile do not lose the same packets)."""
     from wavehil.netem.shim import DIRECTIONS, read_links_file
 
     if getattr(args, "links_file", None):
@@ -117,7 +119,7 @@ def _member_links_file(args, member: Member, index: int, path: str) -> str:
     else:
         up, down = link_profiles(args)
         links, seed = {"up": (up, [], None), "down": (down, [], None)}, int(args.seed or 0)
-    data: dict = {"seed": seed + index}
+    data: dict = {"seed": seed_of(seed)}
     for d in DIRECTIONS:
         profile, schedule, trace = links[d]
         own = getattr(member, d)
@@ -138,7 +140,13 @@ def _member_links_file(args, member: Member, index: int, path: str) -> str:
 
 
 def child_commands(
-    args, run_dir: str, signing_flags: list[str] = (), member: Member | None = None, index: int = 0, single: bool = True
+    args,
+    run_dir: str,
+    signing_flags: list[str] = (),
+    member: Member | None = None,
+    index: int = 0,
+    single: bool = True,
+    fleet: Fleet | None = None,
 ) -> dict[str, list[str]]:
     """Command lines of the three children of one vehicle, forwarding the relevant flags
     (``signing_flags`` from :func:`run_signing`).
@@ -146,9 +154,13 @@ def child_commands(
     ``member`` (default: the one vehicle of ``--vehicle-id``) is vehicle ``index`` of the fleet: its
     own setpoints and links replace the command line's, and on the local mesh its children listen on
     the ports of ``fleet_base_port(--base-port, index)``.  ``single``: the only vehicle of the run
-    (files ``vehicle.json`` …; in a fleet ``vehicle-<id>.json`` …).
+    (files ``vehicle.json`` …; in a fleet ``vehicle-<id>.json`` …).  ``fleet``: the run's (default:
+    ``member`` alone); every vehicle but its first flies its own seeds (links, turbulence, sensor
+    noise: :func:`~wavehil.app.fleet.vehicle_seed`, :func:`~wavehil.app.fleet.vehicle_loop`), as in
+    ``wavehil sim``.
     """
     member = member if member is not None else Member(args.vehicle_id)
+    fleet = fleet if fleet is not None else Fleet((member,))
     py = [sys.executable, "-m", "wavehil"]
     common = [
         "--vehicle-id",
@@ -165,8 +177,8 @@ def child_commands(
     if args.zenoh_mode != "peer":
         common += ["--zenoh-mode", args.zenoh_mode]
     # the loop configuration, resolved once by this launcher, reaches both sides as one file
-    loop_file = os.path.join(run_dir, "loop.json")
-    write_loop_config(args.loop, loop_file)
+    loop_file = os.path.join(run_dir, "loop.json" if index == 0 else f"loop-{member.vehicle_id}.json")
+    write_loop_config(vehicle_loop(args.loop, fleet, member.vehicle_id), loop_file)
     vehicle = py + ["vehicle", "--loop-config", loop_file]
     ground = py + ["ground", "--loop-config", loop_file]
     # a member's own setpoints replace the command line's; both are relative to the vehicle's home
@@ -178,7 +190,10 @@ def child_commands(
     netem = py + ["netem", "--seed", str(args.seed or 0), "--jitter-dist", args.jitter_dist or "uniform"]
     if own_links:
         path = os.path.join(run_dir, f"links-{member.vehicle_id}.json")
-        netem += ["--links-file", _member_links_file(args, member, index, path)]
+        netem += [
+            "--links-file",
+            _member_links_file(args, member, lambda seed: vehicle_seed(seed, fleet, member.vehicle_id), path),
+        ]
     elif getattr(args, "links_file", None):
         netem += ["--links-file", args.links_file]
     if args.reorder:
@@ -316,7 +331,9 @@ class Launcher:
         single = self.fleet.size == 1
         out = {}
         for k, member in enumerate(self.fleet.members):
-            for role, cmd in child_commands(self.args, self.run_dir, self.signing_flags, member, k, single).items():
+            for role, cmd in child_commands(
+                self.args, self.run_dir, self.signing_flags, member, k, single, self.fleet
+            ).items():
                 out[Child(role, member.vehicle_id, k, single).label] = cmd
         return out
 
@@ -452,9 +469,9 @@ def run(args) -> int:
             # a child in the terminal's foreground group (no new session): it owns the screen; started
             # with the children, it loads (seconds: Textual, Zenoh) while they come up and is on screen meanwhile
             loop_file = ["--loop-config", os.path.join(run_dir, "loop.json")]  # its shaper and air, to show
-            # the fleet to show; passed only to a fleet's dashboard until every dashboard reads it
-            fleet_flag = ["--fleet", fleet_file] if fleet.size > 1 else []
-            dash = subprocess.Popen(dashboard_command(args) + signing_flags + loop_file + fleet_flag)
+            # a fleet's dashboard shows every vehicle (its fleet page); one vehicle's looks as it always has
+            cmd = dashboard_command(args, fleet_file=fleet_file if fleet.size > 1 else None)
+            dash = subprocess.Popen(cmd + signing_flags + loop_file)
         from .warmup import announce_compile
 
         announce_compile(sys.stderr, "up")  # the children compile them: say so before the wait
@@ -474,9 +491,8 @@ def run(args) -> int:
 
                 # records every frame from before t = 0 (of every vehicle: a fleet's keys are kept in full)
                 tap = attach(node, tlog_path, None if fleet.size == 1 else [f"{Keys(v).base}/**" for v in fleet.ids])
-            # None without --gcs; runs on its own thread; a fleet's serves every vehicle (main checks it can)
-            fleet_kw = {"fleet": fleet} if fleet.size > 1 and getattr(args, "gcs", None) else {}
-            bridge = bridge_from_args(node, args, signing=signing, **fleet_kw)
+            # None without --gcs; runs on its own thread; a fleet's: every vehicle its own MAVLink system
+            bridge = bridge_from_args(node, args, signing=signing, fleet=fleet)
             try:
                 _bring_up(args, node, launcher, stop, ep, watch)
                 t_started = time.monotonic()
@@ -510,7 +526,7 @@ def run(args) -> int:
     children = launcher.children
     summaries = {label: _read_json(os.path.join(run_dir, f"{c.stem}.json")) for label, c in children.items()}
     per_vehicle = {}
-    for k, member in enumerate(fleet.members):
+    for member in fleet.members:
         mine = {c.role: label for label, c in children.items() if c.vehicle_id == member.vehicle_id}
         one = merge_summary(
             args,
@@ -522,7 +538,7 @@ def run(args) -> int:
         )
         one["vehicle_id"] = member.vehicle_id
         one["home_ned"] = list(member.home)
-        one["seed"] = (args.seed or 0) + k
+        one["seed"] = vehicle_seed(args.seed or 0, fleet, member.vehicle_id)
         per_vehicle[str(member.vehicle_id)] = one
     summary = fleet_summary(per_vehicle, fleet)
     if fleet.size > 1:
@@ -675,86 +691,26 @@ def _worst(values, key=None):
     return max(vals, key=key) if vals else None
 
 
-def _least(values):
-    vals = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
-    return min(vals) if vals else None
-
-
-def _summed(dicts):
-    """Counts added key by key (nested dicts too); a non-number keeps the first vehicle's value."""
-    dicts = [d for d in dicts if isinstance(d, dict)]
-    if not dicts:
-        return None
-    out: dict = {}
-    for d in dicts:
-        for k, v in d.items():
-            if isinstance(v, dict):
-                out[k] = _summed([out.get(k) or {}, v])
-            elif isinstance(v, (int, float)) and not isinstance(v, bool):
-                prev = out.get(k)
-                out[k] = v if not isinstance(prev, (int, float)) else prev + v
-            else:
-                out.setdefault(k, v)
-    return out
-
-
 def fleet_summary(per_vehicle: dict[str, dict], fleet: Fleet) -> dict:
-    """One run's summary from its vehicles' (``{"<id>": merge_summary(…)}``): today's top-level keys,
-    plus ``vehicles`` holding each vehicle's.
-
-    One vehicle: its summary unchanged (plus ``vehicles``).  A fleet: ``stable`` and every "holds"
-    only if every vehicle's is, errors and lateness the worst vehicle's, counts summed, the speed
-    the slowest vehicle's; what has no fleet value (a position, a failsafe state) is in ``vehicles``.
+    """One run's summary from its vehicles' (``{"<id>": merge_summary(…)}``): the merge rule of
+    ``wavehil sim`` (:func:`~wavehil.app.fleetsim.merge_fleet_summaries`, one rule for both harnesses),
+    plus what only a real-time run has: ``skipped_steps`` summed, ``vehicle_lateness`` the worst
+    vehicle's quantiles over every vehicle's steps.  A vehicle's own ``vehicle_id`` and ``home_ned``
+    stay in ``vehicles``; the speed is the whole run's (every vehicle flies the same wall time).
     """
-    vehicles = {str(v): per_vehicle[str(v)] for v in fleet.ids}
-    first = vehicles[str(fleet.ids[0])]
-    out = {k: v for k, v in first.items() if k not in ("vehicle_id", "home_ned")}  # a vehicle's own, not the fleet's
-    out["vehicles"] = vehicles
+    per = {int(k): v for k, v in per_vehicle.items()}
+    out = merge_fleet_summaries(per, fleet)
+    for key in ("vehicle_id", "home_ned"):
+        out.pop(key, None)
     if fleet.size == 1:
         return out
-    vs = list(vehicles.values())
-
-    def all_of(key):
-        vals = [v.get(key) for v in vs]
-        return None if all(x is None for x in vals) else all(bool(x) for x in vals)
-
-    unstable = [vid for vid, v in vehicles.items() if not v.get("stable")]
-    out["stable"] = not unstable
-    verdicts = {v.get("verdict") for v in vs}
-    if not unstable:
-        out["verdict"] = f"stable: all {fleet.size} vehicles"
-    elif len(verdicts) == 1:  # one reason for all (a run cut short): said once
-        out["verdict"] = first.get("verdict")
-    else:
-        out["verdict"] = f"not stable: vehicle {', '.join(unstable)} of {fleet.size}: " + str(
-            vehicles[unstable[0]].get("verdict", "")
-        )
-    for key in ("ledger_holds", "lemma1_holds"):
-        out[key] = all_of(key)
-    for key in ("final_error_m", "max_error_m", "rms_error_m", "rotor_saturated_s", "wall_s", "duration_s"):
-        out[key] = _worst(v.get(key) for v in vs)
-    out["final_yaw_error_rad"] = _worst((v.get("final_yaw_error_rad") for v in vs), key=abs)
-    for key in ("lemma1_margin", "lemma1_margin_min", "realtime_factor", "simulated_s"):
-        out[key] = _least(v.get(key) for v in vs)
+    vs = list(per.values())
     out["skipped_steps"] = sum(v.get("skipped_steps") or 0 for v in vs)
-    out["final_position_ned"] = None  # each vehicle's is in its own local frame: see vehicles
-    out["failsafe"] = None
-    out["monitors"] = None
-    out["ledger"] = _summed(v.get("ledger") for v in vs)
-    out["rejected"] = _summed(v.get("rejected") for v in vs) or {}
-    out["receiver_counts"] = _summed(v.get("receiver_counts") for v in vs)
-    packets = _summed(v.get("packets") for v in vs) or {}
-    for d, st in packets.items():  # delays are not counts: the worst vehicle's
-        for k in ("delay_p50_ms", "delay_p99_ms"):
-            if isinstance(st, dict):
-                st[k] = _worst(((v.get("packets") or {}).get(d) or {}).get(k) for v in vs)
-    out["packets"] = packets
     lateness = [v.get("vehicle_lateness") or {} for v in vs]
     out["vehicle_lateness"] = {
         "count": sum(x.get("count") or 0 for x in lateness),
         **{k: _worst(x.get(k) for x in lateness) for k in ("p50_ms", "p99_ms", "max_ms", "mean_ms")},
     }
-    out["events"] = [f"{vid}: {e}" for vid, v in vehicles.items() for e in v.get("events", [])][-50:]
     return out
 
 
@@ -943,8 +899,6 @@ def main(args) -> int:
         except (OSError, ValueError) as exc:
             raise CliError(f"--fleet {args.fleet_file}: {exc}") from None
     fleet = fleet_of(args)  # --vehicles / --spacing checked here, before anything starts
-    if fleet.size > 1 and getattr(args, "gcs", None) and not _bridge_serves_fleets():
-        raise CliError("--gcs flies one vehicle in this version: drop --gcs or use --vehicles 1")
     if not args.connect:
         try:
             fleet_base_port(args.base_port, fleet.size - 1)
@@ -953,13 +907,6 @@ def main(args) -> int:
     if not args.headless and not sys.stdin.isatty():
         raise CliError("the dashboard needs a terminal; use --headless (with --duration) for scripted runs")
     return run(args)
-
-
-def _bridge_serves_fleets() -> bool:
-    """Whether this build's GCS bridge takes a fleet (``bridge_from_args(…, fleet=…)``)."""
-    import inspect
-
-    return "fleet" in inspect.signature(bridge_from_args).parameters
 
 
 def up_runner(args):

@@ -20,6 +20,7 @@ a trajectory flown on one goes on while another is operated.  A fleet of one is 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import io
 import math
 import signal
@@ -42,7 +43,7 @@ from wavehil.groundstation.trajectory import TrajectoryKind
 from wavehil.shared.config import LoopConfig, read_loop_config
 from wavehil.shared.signing_setup import signing_from_args
 from wavehil.shared.supervision import signal_self, watch_parent
-from wavehil.shared.transport import Keys, transport_from_args
+from wavehil.shared.transport import Keys, fleet_endpoints, transport_from_args
 
 from . import views
 from .commands import Commands, parse_blackout, parse_impairment, parse_setpoint_fields
@@ -972,6 +973,9 @@ def run_dashboard(args) -> int:
             raise ValueError(f"--rate-hz must be in (0, 60], got {rate:g}")
         limits.check(home)
         transport = transport_from_args(args, "dashboard")
+        if fleet.size > 1 and not (args.connect or args.listen or args.zenoh_mode != "peer"):
+            # the local mesh of a fleet: every vehicle's processes listen on their own block of ports
+            transport = dataclasses.replace(transport, connect=fleet_endpoints(args.base_port, fleet.size))
         signing = signing_from_args(args)
     except ValueError as exc:  # a SigningKeyError too: the message says how to make a key
         raise CliError(str(exc)) from None
