@@ -18,7 +18,7 @@ RUFF_FILES=(.)
 MYPY_MODULES=(
     -p wavehil.shared.waves -p wavehil.shared.sampling -p wavehil.shared.receivers -p wavehil.shared.lag
     -p wavehil.shared.baseline -p wavehil.shared.options -p wavehil.shared.samples -p wavehil.shared.config
-    -p wavehil.shared.monitors -m wavehil.vehicle.monitors
+    -p wavehil.shared.monitors -p wavehil.shared.monitor_kernels -m wavehil.vehicle.monitors
     -m wavehil.vehicle -m wavehil.vehicle.node -m wavehil.vehicle.process -m wavehil.vehicle.failsafe
     -m wavehil.vehicle.params -m wavehil.vehicle.backstepping -m wavehil.vehicle.quadrotor
     -m wavehil.groundstation -m wavehil.groundstation.node -m wavehil.groundstation.process

@@ -42,7 +42,13 @@ from typing import Any
 KERNEL_PACKAGES = ("shared", "vehicle")
 
 #: every source file with ``njit(cache=True)`` kernels, relative to the folder holding the packages
-KERNEL_SOURCES = ("shared/sampling.py", "shared/waves.py", "vehicle/backstepping.py", "vehicle/quadrotor.py")
+KERNEL_SOURCES = (
+    "shared/sampling.py",
+    "shared/waves.py",
+    "shared/monitor_kernels.py",
+    "vehicle/backstepping.py",
+    "vehicle/quadrotor.py",
+)
 
 #: what a command prints before a run that compiles the kernels
 COMPILING_MESSAGE = "compiling flight kernels, first run only (about 8-15 s; later runs load them)"

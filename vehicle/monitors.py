@@ -17,12 +17,23 @@ downlink
 
 A harness that also sees the other node (the simulator) adds the cross checks of its receivers
 against the far sender itself.
+
+Two ways to feed them, with the same verdicts, first violations and final state, bit for bit:
+:meth:`VehicleMonitors.observe` books one tick now (the real-time vehicle); :meth:`VehicleMonitors.record`
+only keeps the tick's readings and :meth:`VehicleMonitors.flush` books every kept tick at once in
+compiled code (:mod:`wavehil.shared.monitor_kernels`; the virtual-time simulator, which needs the
+verdicts only at the end of the run).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
+from wavehil.shared.monitor_kernels import energy_add_many
 from wavehil.shared.monitors import (
     EnergyInequality,
     Increments,
@@ -36,6 +47,42 @@ from .node import VehicleNode
 
 #: Default length of the sliding windows, in seconds.
 DEFAULT_WINDOW_S = 1.0
+
+
+#: one tick's readings (VehicleMonitors.record): t, the port's, fast, filtered, sampled and sent energies,
+#: the downlink's emitted and known E_s, the hold's received and held energies, the Lemma 1 margin and
+#: supply integral; the sampler's blocks, the clipped steps; the node's and its receiver's passivity
+_Reading = tuple[
+    float, float, float, float, float, float, float, float, float, float, float, float, int, int, bool, bool
+]
+
+
+@dataclass(frozen=True)
+class FlushResult:
+    """What :meth:`VehicleMonitors.flush` booked: per tick kept, in order, the values a per-tick harness
+    reads after :meth:`~VehicleMonitors.observe` (for its record), and the failure events."""
+
+    t: NDArray[np.float64]
+    saturated_s: NDArray[np.float64]  # saturation.seconds
+    lemma1_window_increment: NDArray[np.float64]  # lemma1.last_window_increment
+    up_sampled_energy: NDArray[np.float64]  # up["sampled<=filtered"].demand
+    events: list[tuple[int, str]]  # (index of the tick, text), in the order observe would return them
+
+
+def increments(
+    inc: Increments, values: NDArray[np.float64], reset: NDArray[np.bool_] | None = None
+) -> NDArray[np.float64]:
+    """:meth:`Increments.delta` of each value in turn (same arithmetic), leaving ``inc`` as the last call would."""
+    if values.size == 0:
+        return values
+    previous = np.empty_like(values)
+    previous[0] = inc.last
+    previous[1:] = values[:-1]
+    grew = values < previous
+    if reset is not None:
+        grew |= reset
+    inc.last = float(values[-1])
+    return np.where(grew, values, values - previous)
 
 
 class VehicleMonitors:
@@ -74,6 +121,137 @@ class VehicleMonitors:
         self._was_passive = node.passive
         self._saturated_steps = 0
         self._reported: set[str] = set()
+        self._pending: list[_Reading] = []  # readings kept by record, booked by flush
+
+    def record(self, t: float, margin: float | None = None) -> None:
+        """Keep tick t's readings for :meth:`flush` (what :meth:`observe` reads, read now)."""
+        node = self.node
+        sampler = node.sampler
+        loop = node.loop
+        rx = node.rx
+        if loop.nonfinite:
+            margin = math.nan
+        elif margin is None:
+            margin = node.lemma1_margin
+        hold = node.hold
+        self._pending.append(
+            (
+                t,
+                node.port_energy,
+                sampler.fast_energy,
+                sampler.filtered_energy,
+                sampler.sent_energy,
+                node.sender.sent_energy,
+                rx.wave_ledger.emitted,
+                rx.wave_ledger.sent_known,
+                hold.received_energy,
+                hold.held_energy,
+                margin,
+                loop.supply_integral,
+                sampler.blocks,
+                loop.saturated_steps,
+                node.passive,
+                rx.passive,
+            )
+        )
+
+    @property
+    def pending(self) -> int:
+        """Ticks kept by :meth:`record` and not booked yet."""
+        return len(self._pending)
+
+    def flush(self) -> FlushResult:
+        """Book every tick kept by :meth:`record`, in order, as :meth:`observe` would have booked each."""
+        rows, self._pending = self._pending, []
+        n = len(rows)
+        cols = list(zip(*rows, strict=True)) if rows else [()] * 16
+        f = [np.array(c, dtype=np.float64) for c in cols[:10]]
+        t, port_e, fast_e, filt_e, samp_e, sent_e, emitted_e, known_e, recv_e, held_e = f
+        blocks = np.array(cols[12], dtype=np.int64)
+        node_passive = np.array(cols[14], dtype=np.bool_)
+        rx_passive = np.array(cols[15], dtype=np.bool_)
+        ok = np.ones(n, dtype=np.bool_)
+        # per check: the index of its first failed tick in this flush (failed before it: -1, never: n)
+        first_bad = {name: (-1 if not c.holds else n) for name, c in self.checks().items()}
+
+        def book(name: str, idx: NDArray[np.intp], good: NDArray[np.bool_]) -> None:
+            ok[idx] &= good
+            bad = np.flatnonzero(~good)
+            if bad.size and first_bad[name] == n:
+                first_bad[name] = int(idx[bad[0]])
+
+        up_sampled = np.empty(n)
+        if n:
+            previous_blocks = np.concatenate(([self._blocks], blocks[:-1]))
+            reset = blocks < previous_blocks
+            self._blocks = int(blocks[-1])
+            port = increments(self._port, port_e)
+            fast = increments(self._fast, fast_e, reset)
+            filtered = increments(self._filt, filt_e, reset)
+            sampled = increments(self._samp, samp_e, reset)
+            sent = increments(self._sent, sent_e)
+            was = np.concatenate(([self._was_passive], node_passive[:-1]))
+            passive = was & node_passive
+            self._was_passive = bool(node_passive[-1])
+            demand0 = self.up["sampled<=filtered"].demand
+            idx = np.flatnonzero(passive)
+            tp = t[idx]
+            for name, supply, demand in (
+                ("fast<=port", port, fast),
+                ("filtered<=fast", fast, filtered),
+                ("sampled<=filtered", filtered, sampled),
+                ("sent<=sampled", sampled, sent),
+            ):
+                good, after = energy_add_many(self.up[name], tp, supply[idx], demand[idx])
+                book(f"up {name}", idx, good)
+                if name == "sampled<=filtered":
+                    # the demand as it stands after each tick: unchanged on the ticks not booked
+                    filled = np.full(n, np.nan)
+                    filled[idx] = after
+                    up_sampled = _carry_forward(filled, demand0)
+            # down: the receivers' ledger across switches (its largest E_s known; fmax keeps it over a NaN,
+            # as `known > largest` does), then the hold
+            ledger = self._rx
+            known_max = np.fmax.accumulate(np.concatenate(([ledger._known_max], known_e)))[1:]
+            ledger._known_max = float(known_max[-1])
+            supply_rx = increments(ledger._known, known_max)
+            demand_rx = increments(ledger._emitted, emitted_e)
+            emitted = increments(self._emitted, emitted_e)
+            received = increments(self._recv, recv_e)
+            held = increments(self._held, held_e)
+            idx = np.flatnonzero(rx_passive)
+            tp = t[idx]
+            good, _ = energy_add_many(ledger.check, tp, supply_rx[idx], demand_rx[idx])
+            book("down emitted<=known", idx, good)
+            good, _ = energy_add_many(self.down["received<=emitted"], tp, emitted[idx], received[idx])
+            book("down received<=emitted", idx, good)
+            good, _ = energy_add_many(self.down["held<=received"], tp, received[idx], held[idx])
+            book("down held<=received", idx, good)
+        # rotor saturation and Lemma 1: one call per tick, as observe makes them
+        saturated_s = np.empty(n)
+        increment = np.empty(n)
+        good = np.empty(n, dtype=np.bool_)
+        step_s = self.node.loop.config.step_s
+        clock, lemma = self.saturation, self.lemma1
+        last = self._saturated_steps
+        for k, row in enumerate(rows):
+            total = row[13]
+            clipped = total - last
+            last = total
+            clock.add_steps(clipped, step_s)
+            saturated_s[k] = clock.seconds
+            good[k] = lemma.add(row[0], row[10], row[11], saturated=clipped > 0)
+            increment[k] = lemma.last_window_increment
+        self._saturated_steps = last
+        book("lemma1", np.arange(n), good)
+        # observe's events: at each failed tick, every check failed by then and not reported yet
+        events: list[tuple[int, str]] = []
+        for k in np.flatnonzero(~ok).tolist():
+            for name, at in first_bad.items():
+                if at <= k and name not in self._reported:
+                    self._reported.add(name)
+                    events.append((k, f"vehicle: MONITOR {name} failed at t={float(t[k]):.2f} s"))
+        return FlushResult(t, saturated_s, increment, up_sampled, events)
 
     def observe(self, t: float, margin: float | None = None) -> list[str]:
         """Book tick t's changes; returns an event text for each check that failed for the first time.
@@ -147,3 +325,15 @@ class VehicleMonitors:
             "rotor_saturated_s": self.saturation.seconds,
             "rotor_saturation_episodes": self.saturation.episodes,
         }
+
+
+def _carry_forward(values: NDArray[np.float64], first: float) -> NDArray[np.float64]:
+    """Each NaN replaced by the last value before it (``first`` before the first value)."""
+    out = values.copy()
+    last = first
+    for k in range(out.shape[0]):
+        if out[k] != out[k]:
+            out[k] = last
+        else:
+            last = out[k]
+    return out

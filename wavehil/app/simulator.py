@@ -25,6 +25,7 @@ frame, encoded and decoded as in the real-time processes (the codec seam: any ob
 from __future__ import annotations
 
 import ctypes
+import heapq
 import json
 import math
 import os
@@ -40,13 +41,14 @@ from wavehil.groundstation.node import WAVE as GROUND_WAVE
 from wavehil.groundstation.node import GroundNode
 from wavehil.groundstation.setpoint import SetpointSchedule
 from wavehil.netem.model import DelayLossTrace, ImpairedLink, LinkProfile, link_seeds
+from wavehil.shared import monitor_kernels
 from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavcodec import MavlinkWaveCodec
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.monitors import EnergyInequality, Increments
 from wavehil.shared.options import Verdict
 from wavehil.shared.samples import Direction
-from wavehil.vehicle.monitors import DEFAULT_WINDOW_S, VehicleMonitors
+from wavehil.vehicle.monitors import DEFAULT_WINDOW_S, VehicleMonitors, increments
 from wavehil.vehicle.node import WAVE as VEHICLE_WAVE
 from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
@@ -58,6 +60,10 @@ from .metrics import settling_time
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
+
+#: ticks the simulator's monitors keep before booking them (Simulation.batch_monitors): bounds the
+#: readings held in memory on a long run (about 1 kB per tick kept)
+MONITOR_BATCH_TICKS = 4096
 
 
 # OpenBLAS's thread-count controls, by the names numpy's and scipy's builds export them under
@@ -273,6 +279,11 @@ COLUMNS = [
 ]
 
 
+_COL_SATURATED = COLUMNS.index("rotor_saturated_s")
+_COL_INCREMENT = COLUMNS.index("lemma1_window_increment")
+_COL_SAMPLED = COLUMNS.index("up_sampled_energy")
+
+
 def judge(errors: np.ndarray, limits: VerdictLimits, verdict: Verdict = Verdict.OK) -> Verdict:
     """Turn a tracking-error history into a verdict (shared by both harnesses).
 
@@ -395,8 +406,11 @@ class Simulation:
     virtual time, the two impaired links and the record.
     """
 
-    def __init__(self, config: SimConfig, codec=None):
+    def __init__(self, config: SimConfig, codec=None, batch_monitors: bool = True):
         self.config = config
+        # book the monitors in batches (VehicleMonitors.record / flush) instead of per tick (observe):
+        # the same verdicts, events and record, bit for bit (tests/test_monitor_batch.py), in less time
+        self.batch_monitors = batch_monitors
         cfg = config
         loop = cfg.loop
         self.codec = codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id)
@@ -432,6 +446,9 @@ class Simulation:
             ),
         }
         self.events: list[tuple[float, str]] = []
+        self._monitor_events: list[tuple[float, str]] = []  # the batched monitors' events, merged in at the end
+        self._cross_pending: list[tuple[float, float, float, float, float]] = []
+        self._rows_pending: list[tuple[list[float], int]] = []  # (row, index of its tick in the pending batch)
         self.replay = {
             Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
             Direction.DOWN: None if cfg.down_deliveries is None else DeliveryReplay(cfg.down_deliveries),
@@ -486,6 +503,57 @@ class Simulation:
             if self.passive and not check.add(t, sent_inc.delta(sent), emitted_inc.delta(emitted)) and held:
                 self._events(t, [f"simulator: MONITOR {d} emitted<=sent failed at t={t:.2f} s"])
 
+    def _monitor_record(self, t: float, margin: float) -> None:
+        """:meth:`_monitor`'s readings of tick t, booked by :meth:`_monitor_flush`."""
+        self.monitors.record(t, margin)
+        vehicle, ground = self.vehicle_node, self.ground_node
+        self._cross_pending.append(
+            (
+                t,
+                vehicle.sender.sent_energy,
+                ground.rx.wave_ledger.emitted,
+                ground.sender.sent_energy,
+                vehicle.rx.wave_ledger.emitted,
+            )
+        )
+
+    def _monitor_flush(self) -> None:
+        """Book the ticks kept by :meth:`_monitor_record` as :meth:`_monitor` would have booked each:
+        the same checks, events (kept apart, merged by time at the end) and record columns."""
+        if not self.monitors.pending:
+            return
+        booked = self.monitors.flush()
+        cross, self._cross_pending = self._cross_pending, []
+        t = booked.t
+        ordered = [(k, 0, text) for k, text in booked.events]
+        if self.passive:
+            columns = np.array([c[1:] for c in cross], dtype=np.float64).reshape(len(cross), 4)
+            for order, (d, sent_col, emitted_col) in enumerate((("up", 0, 1), ("down", 2, 3)), start=1):
+                check, sent_inc, emitted_inc = self.cross[d]
+                held = check.holds
+                sent = increments(sent_inc, np.ascontiguousarray(columns[:, sent_col]))
+                emitted = increments(emitted_inc, np.ascontiguousarray(columns[:, emitted_col]))
+                good, _ = monitor_kernels.energy_add_many(check, t, sent, emitted)
+                bad = np.flatnonzero(~good)
+                if held and bad.size:
+                    k = int(bad[0])
+                    ordered.append((k, order, f"simulator: MONITOR {d} emitted<=sent failed at t={float(t[k]):.2f} s"))
+        ordered.sort(key=lambda e: (e[0], e[1]))
+        self._monitor_events += [(float(t[k]), text) for k, _, text in ordered]
+        saturated, increment, sampled = booked.saturated_s, booked.lemma1_window_increment, booked.up_sampled_energy
+        for row, k in self._rows_pending:
+            row[_COL_SATURATED] = float(saturated[k])
+            row[_COL_INCREMENT] = float(increment[k])
+            row[_COL_SAMPLED] = float(sampled[k])
+        self._rows_pending.clear()
+
+    def _merge_monitor_events(self) -> None:
+        """Put the batched monitors' events where :meth:`_monitor` would have: after the nodes' events of
+        their tick (heapq.merge keeps the first iterable's items first among equal times)."""
+        if self._monitor_events:
+            self.events = list(heapq.merge(self.events, self._monitor_events, key=lambda e: e[0]))
+            self._monitor_events = []
+
     def monitors_summary(self) -> dict:
         """The summary's ``monitors`` section: the vehicle's checks and the cross checks per direction."""
         out = self.monitors.summary()
@@ -507,6 +575,7 @@ class Simulation:
         if not _kernels_loaded:
             self.vehicle_node.warm_up()
             self.ground_node.warm_up()
+            monitor_kernels.warm_up()
             _kernels_loaded = True
         with one_blas_thread():
             return self._run(progress)
@@ -537,6 +606,13 @@ class Simulation:
         target_errors: list[float] = []
         ticks_done = 0
         sqrt, isfinite = math.sqrt, math.isfinite
+        batch = self.batch_monitors
+        record, rows_pending = self._monitor_record, self._rows_pending
+        monitors = self.monitors
+
+        def pending() -> int:
+            return monitors.pending - 1
+
         for j in range(ticks + 1):
             t = j * period
             # 1. vehicle → uplink
@@ -572,7 +648,10 @@ class Simulation:
             # the plant's outputs at t_j, once for the monitors and the record
             outputs = vehicle.outputs()
             margin = veh.supply_integral - (outputs[2] - veh.storage0)
-            self._monitor(t, margin)
+            if batch:
+                record(t, margin)
+            else:
+                self._monitor(t, margin)
             # telemetry at t_j
             position = veh.z[0:3]
             setpoint = schedule_value(t)
@@ -586,7 +665,12 @@ class Simulation:
             d = position - setpoint_ned
             target_errors.append(sqrt(d.dot(d)))  # for the settling time
             if j % tel_every == 0:
-                rows.append(self._row(t, setpoint, err, outputs, margin))
+                row = self._row(t, setpoint, err, outputs, margin)
+                rows.append(row)
+                if batch:  # its monitor columns are filled in when the tick is booked
+                    rows_pending.append((row, pending()))
+            if batch and j % MONITOR_BATCH_TICKS == MONITOR_BATCH_TICKS - 1:
+                self._monitor_flush()
             # verdict checks at t_j (Simulation._check)
             if veh.nonfinite or veh.singular:
                 verdict = self._check(err, limits)
@@ -609,7 +693,11 @@ class Simulation:
                 if now - last_progress > 0.5:
                     last_progress = now
                     progress(t, cfg.duration_s, t / max(now - wall0, 1e-9))
+        if batch:
+            self._monitor_flush()
         wall = time.perf_counter() - wall0
+        if batch:
+            self._merge_monitor_events()
         simulated = ticks_done * period
         if rows and rows[-1][0] != simulated:
             rows.append(self._row(simulated, self.schedule.value_tuple(simulated), errors[-1]))

@@ -17,6 +17,7 @@ from wavehil.shared.jitcache import COMPILING_MESSAGE, kernels_cached
 KERNEL_MODULES = (
     "wavehil.shared.waves",
     "wavehil.shared.sampling",
+    "wavehil.shared.monitor_kernels",
     "wavehil.vehicle.backstepping",
     "wavehil.vehicle.quadrotor",
 )
