@@ -13,7 +13,8 @@ process and once through the command line; next to it the same runs' factor in C
 jobs distorts far less than wall time) and the compiled plant + controller step alone
 (``QuadrotorLoop.advance``, no sampler, codec, links or nodes), the ceiling of the loop, and where
 the default run's CPU time goes: the plant + controller blocks timed inside the run against the rest
-of the tick (docs/architecture.md §7.1).
+of the tick, and the monitors' share booked per tick (as before batching) and in batches, the default
+(docs/architecture.md §7.1).
 
     python bench/bench_sim.py            # full
     python bench/bench_sim.py --quick    # shorter runs (CI smoke)
@@ -94,6 +95,42 @@ def time_split(repeats: int = 3) -> tuple[float, float]:
     return best
 
 
+def monitor_split(repeats: int = 3) -> dict[str, tuple[float, float]]:
+    """CPU s of the default 30 s run and of its monitors, booked per tick and in batches, best of ``repeats``.
+
+    ``"per tick"``: ``Simulation._monitor`` every tick (``VehicleMonitors.observe`` and the cross checks, as
+    before batching); ``"batched"``: ``_monitor_record`` every tick plus the ``_monitor_flush`` calls
+    (``Simulation(batch_monitors=True)``, the default).  Both give the same result bit for bit.
+    """
+    from wavehil.app.simulator import SimConfig, Simulation
+
+    out: dict[str, tuple[float, float]] = {}
+    for name, batch, hooks in (
+        ("per tick", False, ("_monitor",)),
+        ("batched", True, ("_monitor_record", "_monitor_flush")),
+    ):
+        best = (math.inf, math.inf)
+        for _ in range(repeats):
+            sim = Simulation(SimConfig(duration_s=DEFAULT_S), batch_monitors=batch)
+            spent = [0.0]
+            for hook in hooks:
+                fn = getattr(sim, hook)
+
+                def timed(*args, fn=fn, spent=spent):
+                    c0 = time.thread_time()
+                    fn(*args)
+                    spent[0] += time.thread_time() - c0
+
+                setattr(sim, hook, timed)
+            c0 = time.thread_time()
+            sim.run()
+            total = time.thread_time() - c0
+            if total < best[0]:
+                best = (total, spent[0])
+        out[name] = best
+    return out
+
+
 def cli_factor() -> float:
     """``realtime_factor`` from the summary of ``wavehil sim --duration 30`` run as a user runs it."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -162,6 +199,11 @@ def main() -> int:
         f"{blocks * 1e3:.0f} ms ({100 * blocks / total:.0f} %), the rest of the tick {(total - blocks) * 1e3:.0f} ms "
         f"({(total - blocks) / ticks * 1e6:.0f} us per tick)"
     )
+    for name, (run_s, mon_s) in monitor_split().items():
+        print(
+            f"  monitors booked {name:8s}: {mon_s * 1e3:5.0f} ms of the run's {run_s * 1e3:.0f} ms "
+            f"({mon_s / ticks * 1e6:.1f} us per tick)"
+        )
     verdict = "PASS" if summary_rt >= 150 else "BELOW TARGET"
     print(f"target >= 150x (goal 300x)   : {verdict}")
     clean = max(run_once(duration, False) for _ in range(3))

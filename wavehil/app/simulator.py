@@ -653,6 +653,7 @@ class Simulation:
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
+            z = veh.z.tolist()  # the state as Python floats, once for the record and the verdict
             position = veh.z[0:3]
             setpoint = schedule_value(t)
             # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
@@ -665,7 +666,7 @@ class Simulation:
             d = position - setpoint_ned
             target_errors.append(sqrt(d.dot(d)))  # for the settling time
             if j % tel_every == 0:
-                row = self._row(t, setpoint, err, outputs, margin)
+                row = self._row(t, setpoint, err, outputs, margin, z, batch)
                 rows.append(row)
                 if batch:  # its monitor columns are filled in when the tick is booked
                     rows_pending.append((row, pending()))
@@ -675,7 +676,6 @@ class Simulation:
             if veh.nonfinite or veh.singular:
                 verdict = self._check(err, limits)
             else:
-                z = veh.z.tolist()
                 roll, pitch = z[6], z[7]
                 if not isfinite(sum(z)) and not all(map(isfinite, z)):  # finite sum ⇒ all finite
                     verdict = Verdict.NAN
@@ -726,18 +726,29 @@ class Simulation:
         err: float,
         outputs: tuple | None = None,
         margin: float | None = None,
+        state: list[float] | None = None,
+        monitors_later: bool = False,
     ) -> list[float]:
-        """One row of the time series (:data:`COLUMNS`), as Python floats."""
+        """One row of the time series (:data:`COLUMNS`), as Python floats.
+
+        ``state``: the plant's state ``z.tolist()`` if the caller has it; ``monitors_later``: the monitors'
+        columns are left 0.0, for the batched monitors to fill in when they book the tick."""
         veh = self.vehicle
         vbar, ubar, storage, _ = outputs if outputs is not None else self.vehicle_node.outputs()
-        z = veh.z
+        z = state if state is not None else veh.z.tolist()
         up, down = self.up_link.stats, self.down_link.stats
         if margin is None:
             margin = veh.supply_integral - (storage - veh.storage0)
         vehicle, ground, monitors = self.vehicle_node, self.ground_node, self.monitors
+        if monitors_later:
+            saturated = window_increment = sampled = 0.0
+        else:
+            saturated = monitors.saturation.seconds
+            window_increment = monitors.lemma1.last_window_increment
+            sampled = monitors.up["sampled<=filtered"].demand
         return [
             t,
-            *z[0:9].tolist(),
+            *z[0:9],
             *setpoint,
             *ubar.tolist(),
             *vbar.tolist(),
@@ -752,11 +763,11 @@ class Simulation:
             down.delivered,
             down.dropped,
             vehicle.rejects.total + ground.rejects.total,
-            *z[12:16].tolist(),
-            monitors.saturation.seconds,
-            monitors.lemma1.last_window_increment,
+            *z[12:16],
+            saturated,
+            window_increment,
             vehicle.port_energy,
-            monitors.up["sampled<=filtered"].demand,
+            sampled,
             err,
         ]
 
