@@ -31,7 +31,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "vehicle": ("wavehil.app.sides", "run the real-time vehicle process"),
     "ground": ("wavehil.app.sides", "run the real-time ground-station process"),
     "netem": ("wavehil.app.sides", "run the impairment shim process (raw → delivered wave keys)"),
-    "up": ("wavehil.app.launcher", "start vehicle, ground station and netem shim locally and fly"),
+    "up": (
+        "wavehil.app.launcher",
+        "start vehicle, ground station and netem shim locally (each vehicle's, with --vehicles) and fly",
+    ),
     "sweep": ("wavehil.app.sweep", "run an impairment grid in parallel; results.csv + stability/error plots"),
     "tune": (
         "wavehil.app.tune",
