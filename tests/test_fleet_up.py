@@ -382,3 +382,32 @@ def test_kill9_of_up_leaves_no_process_of_any_vehicle(tmp_path):
             proc.kill()
             proc.wait()
         _kill_all(base, 2)
+
+
+@pytest.mark.system
+def test_a_fleet_scenario_flies_on_the_real_processes(tmp_path):
+    """``wavehil up scenarios/fleet_3.toml``: the scenario's three vehicles with their own links and
+    setpoints on real processes, every criterion judged on every vehicle (the blackout of vehicle 3 at
+    10-12 s included: 20 s of flight).  A scenario the real processes cannot fly is refused as for one
+    vehicle; here it flies, and the fleet's verdict is the scenario's."""
+    base = free_base_port(blocks=3)
+    out = tmp_path / "run"
+    cmd = CLI + ["up", os.path.join(ROOT, "scenarios", "fleet_3.toml"), "--headless", "--quiet", "--duration", "20"]
+    cmd += ["--base-port", str(base), "--out", str(out)]
+    try:
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    finally:
+        left = _leftovers(base, 3)
+        _kill_all(base, 3)
+    assert not left, f"processes left behind: {left}"
+    assert (out / "summary.json").exists(), f"no summary; exit {proc.returncode}\n{proc.stderr[-3000:]}"
+    s = json.loads((out / "summary.json").read_text())
+    _show(s)
+    print(s["scenario"]["verdict"] if "verdict" in s["scenario"] else s["scenario"])
+    assert s["scenario"]["harness"] == "up" and s["scenario"]["passed"], s["scenario"]
+    assert set(s["vehicles"]) == {"1", "2", "3"} and all(v["scenario"]["passed"] for v in s["vehicles"].values())
+    v1, v3 = s["vehicles"]["1"], s["vehicles"]["3"]
+    assert v1["packets"]["up"]["dropped"] == 0 < v3["packets"]["up"]["dropped"]  # each vehicle its own links
+    assert v3["packets"]["up"]["delay_p50_ms"] == pytest.approx(500.0, abs=10.0)
+    assert all((out / f"timeseries-{vid}.csv").exists() for vid in (1, 2, 3))
+    assert proc.returncode == 0, proc.stderr[-3000:]

@@ -940,4 +940,50 @@ def up_runner(args):
         summary["harness_status"] = status
         return RunResult(summary, columns, rows.reshape(-1, len(columns)))
 
+    def run_fleet_config(config, fleet: Fleet) -> UpFleetResult:
+        """A fleet scenario on the real processes: ``config`` the fleet-wide configuration, ``fleet``
+        its vehicles (their own setpoints and links); every vehicle's RunResult read back."""
+        ns = up_args_for(config, args)
+        ns.fleet = fleet
+        ns.vehicles = fleet.size
+        keep = args.out is not None
+        ns.out = args.out if keep else tempfile.mkdtemp(prefix="wavehil-up-scenario-")
+        os.makedirs(ns.out, exist_ok=True)
+        ns.links_file = os.path.join(ns.out, "links.json")
+        write_links_file(ns.links_file, config)  # the fleet's; a member's own links are put in per vehicle
+        ns.json = None
+        ns.quiet = True
+        results = {}
+        try:
+            status = run(ns)
+            with open(os.path.join(ns.out, "summary.json")) as fh:
+                summary = json.load(fh)
+            for vid in fleet.ids:
+                path = os.path.join(ns.out, f"timeseries-{vid}.csv")
+                with open(path) as fh:
+                    columns = fh.readline().strip().split(",")
+                rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(columns))
+                results[vid] = RunResult(summary["vehicles"][str(vid)], columns, rows)
+        finally:
+            if not keep:
+                shutil.rmtree(ns.out, ignore_errors=True)
+        summary["harness_status"] = status
+        return UpFleetResult(summary, results, fleet)
+
+    run_config.run_fleet = run_fleet_config  # type: ignore[attr-defined]  # what a fleet scenario calls
     return run_config
+
+
+@dataclass
+class UpFleetResult:
+    """A fleet scenario flown by ``wavehil up``: the fleet summary, every vehicle's RunResult by id.
+    ``write`` puts the summary (with the scenario's verdict) into the run directory, beside the
+    time series the launcher wrote there."""
+
+    summary: dict
+    results: dict
+    fleet: Fleet
+
+    def write(self, out_dir) -> None:
+        os.makedirs(out_dir, exist_ok=True)
+        write_json(os.path.join(out_dir, "summary.json"), self.summary)

@@ -294,10 +294,17 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
         print(f"wavehil: error: {exc}", file=sys.stderr)
         return 2
     if fleet.size > 1:
-        if harness != "sim" or runner is not None:
-            print(f"wavehil: error: {scenario.path}: a fleet scenario runs with wavehil sim (for now)", file=sys.stderr)
+        fleet_runner = getattr(runner, "run_fleet", None) if runner is not None else None
+        if runner is not None and fleet_runner is None:
+            print(f"wavehil: error: {scenario.path}: harness {harness!r} flies one vehicle", file=sys.stderr)
             return 2
-        return _run_fleet_scenario(scenario, config, fleet, args, explicit)
+        if harness == "up":
+            try:
+                up_args_for(config, args)  # refuse before anything starts
+            except CliError as exc:
+                print(f"wavehil: error: {exc}", file=sys.stderr)
+                return 2
+        return _run_fleet_scenario(scenario, config, fleet, args, explicit, harness, fleet_runner)
     if (
         scenario.fleet is not None or fleet.ids[0] != config.vehicle_id
     ):  # one vehicle of its own (vehicles = 1, --vehicle-id)
@@ -350,9 +357,11 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     return 0 if ev.passed and not status else 1
 
 
-def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str]) -> int:
-    """A scenario of several vehicles in virtual time: every vehicle judged by the criteria, the fleet
-    passing only if every vehicle does (:func:`fleet_evaluation`); exit status as for one vehicle."""
+def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str], harness="sim", fleet_runner=None) -> int:
+    """A scenario of several vehicles: every vehicle judged by the criteria, the fleet passing only
+    if every vehicle does (:func:`fleet_evaluation`); exit status as for one vehicle.  In virtual
+    time (``wavehil sim``) or, with ``fleet_runner(config, fleet)`` (``wavehil up``'s), on the real
+    processes; either gives the fleet summary and every vehicle's RunResult."""
     from .fleetsim import fleet_configs, progress_printer, run_fleet
     from .simulator import Simulation
 
@@ -363,11 +372,14 @@ def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str]) -> in
     except ValueError as exc:
         print(f"wavehil: error: scenario override: {exc}", file=sys.stderr)
         return 2
-    show_progress = not args.quiet and sys.stderr.isatty()
-    progress = progress_printer(sys.stderr, fleet.size) if show_progress else None
-    result = run_fleet(configs, fleet, progress=progress)
-    if show_progress:
-        sys.stderr.write("\r" + " " * 80 + "\r")
+    if fleet_runner is not None:
+        result = fleet_runner(config, fleet)
+    else:
+        show_progress = not args.quiet and sys.stderr.isatty()
+        progress = progress_printer(sys.stderr, fleet.size) if show_progress else None
+        result = run_fleet(configs, fleet, progress=progress)
+        if show_progress:
+            sys.stderr.write("\r" + " " * 80 + "\r")
     per_vehicle = {}
     for c in configs:
         ev = dataclasses.replace(
@@ -383,7 +395,7 @@ def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str]) -> in
     result.summary["scenario"] = {
         "path": scenario.path,
         "description": scenario.description,
-        "harness": "sim",
+        "harness": harness,
         "overrides": overrides,
         "blackouts": blackout_windows(configs[0]),
         "blackout_end_s": blackout_end_s(configs[0]),
@@ -403,4 +415,7 @@ def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str]) -> in
         print(format_evaluation(ev))
         for vev in per_vehicle.values():
             print(f"  {vev.verdict}")
-    return 0 if ev.passed else 1
+    status = result.summary.get("harness_status", 0)
+    if status == 130:
+        return 130
+    return 0 if ev.passed and not status else 1
