@@ -15,7 +15,7 @@ setting meets them with margin, docs/theory.md §1.8):
 
 They are asserted for the vehicle-matched wave impedance of docs/theory.md §1.8 (``--epsilon 0.7
 --omega-i 2``, :data:`MATCHED`), which meets all of them.  It is not the default: flown as the
-default it changes the outcome of five existing scenario and accounting tests (§1.8).  The defaults
+default it changes the outcome of six existing scenario and accounting tests (§1.8).  The defaults
 (ε = K_P + K_I = 6, ω_I = 3 rad/s) are the negative control: they overshoot a 1 m step by 57 % at
 500 ms + 20 %, so the check can fail.
 """
