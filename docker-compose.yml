@@ -5,6 +5,7 @@
 #   wavehil dashboard --zenoh-mode client --connect tcp/127.0.0.1:7447    # from the host
 #   docker-compose run --rm check              # one-shot: did vehicle 1 reach its setpoint?
 #   docker-compose --profile fleet up -d       # + vehicle 2 with its own netem and ground station
+#   WAVEHIL_VEHICLES=4 docker-compose run --rm fleet-up   # N vehicles (ids 11…) in one `wavehil up --vehicles N`
 #   docker-compose run --rm scenario           # `wavehil up` of a scenario file, through the router
 #   docker-compose down
 #
@@ -152,6 +153,22 @@ services:
     environment:
       <<: *env
       VEHICLE_ID: ${WAVEHIL_SCENARIO_VEHICLE_ID:-9}   # its own vehicle id: no clash with the stack above
+    depends_on:
+      router:
+        condition: service_healthy
+
+  fleet-up:                   # docker-compose run --rm fleet-up: N vehicles (`wavehil up --vehicles N`) through the router
+    <<: *wavehil
+    profiles: ["fleet-up"]
+    cap_add: [SYS_NICE]
+    command: ["up", "--headless", "--duration", "${WAVEHIL_FLEET_DURATION_S:-30}", "--json", "/run/wavehil/fleet-summary.json"]
+    environment:
+      <<: [*env, *loop-env, *link-env]
+      # ids from 11 on: each vehicle its own key space wavehil/<id>/…, no clash with the stack above
+      VEHICLE_ID: ${WAVEHIL_FLEET_FIRST_ID:-11}
+      WAVEHIL_VEHICLES: ${WAVEHIL_VEHICLES:-4}
+      WAVEHIL_SPACING: ${WAVEHIL_SPACING:-2}
+      WAVEHIL_SETPOINTS: ${WAVEHIL_SETPOINTS:-2:1,0.5,-2,0}
     depends_on:
       router:
         condition: service_healthy

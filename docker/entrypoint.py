@@ -26,6 +26,9 @@ WAVEHIL_DELAY_MS …       --delay-ms, --jitter-ms, --loss,    netem up
                          (WAVEHIL_BLACKOUTS, space/';'),
                          --reorder (WAVEHIL_REORDER=1)
 WAVEHIL_DURATION         --duration S                        vehicle ground netem up router
+WAVEHIL_VEHICLES         --vehicles N (a fleet, ids from     up dashboard
+                         VEHICLE_ID on)
+WAVEHIL_SPACING          --spacing M                         up dashboard
 WAVEHIL_SUMMARY_DIR      --summary-file DIR/ROLE-ID.json     vehicle ground netem
 WAVEHIL_ARGS             appended as is (shell words)        any
 =======================  ==================================  ===============================
@@ -60,6 +63,8 @@ SIMPLE = [
     ("WAVEHIL_JITTER_DIST", "--jitter-dist", LINK_ROLES),
     ("WAVEHIL_SEED", "--seed", LINK_ROLES),
     ("WAVEHIL_DURATION", "--duration", ("vehicle", "ground", "netem", "up", "router")),
+    ("WAVEHIL_VEHICLES", "--vehicles", ("up", "dashboard")),
+    ("WAVEHIL_SPACING", "--spacing", ("up", "dashboard")),
 ]
 # (environment variable holding several values, repeatable flag, subcommands)
 LISTS = [

@@ -376,6 +376,12 @@ def test_entrypoint_flags_parse_with_the_real_cli():
     )
     ground = parser.parse_args(ep.build_argv(["ground"], env)[1:])
     assert ground.loop_receiver == "playout" and len(ground.setpoint) == 1
+    # a fleet: up and the dashboard fly / show N vehicles from VEHICLE_ID on; a lone process ignores it
+    fleet_env = env | {"WAVEHIL_VEHICLES": "4", "WAVEHIL_SPACING": "3"}
+    for role in ("up", "dashboard"):
+        args = parser.parse_args(ep.build_argv([role], fleet_env)[1:])
+        assert (args.vehicles, args.spacing, args.vehicle_id) == (4, 3.0, 2), role
+    assert "--vehicles" not in ep.build_argv(["vehicle"], fleet_env)
 
 
 def test_healthcheck_keys_and_verdict_target():
@@ -396,7 +402,7 @@ def test_compose_file_names_the_services():
     text = (ROOT / "docker-compose.yml").read_text()
     body = text[text.index("\nservices:\n") :]
     services = re.findall(r"^  ([a-z0-9_-]+):\s*(?:#.*)?$", body, flags=re.M)
-    assert {"router", "netem", "vehicle", "ground"} <= set(services), services
+    assert {"router", "netem", "vehicle", "ground", "fleet-up"} <= set(services), services
     assert "--wait-start" not in text
     assert "network_mode: host" in text and "ports:" not in text
     assert text.count("<<: *wavehil") == len(services)  # every service takes the host-network anchor
