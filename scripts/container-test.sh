@@ -5,6 +5,7 @@
 #   build the base image (debootstrap + docker import) if missing, the wheelhouse if empty,
 #   build the project image (legacy builder), validate docker-compose.yml,
 #   bring router, netem, vehicle and ground up with an impairment and a setpoint,
+#   fly a fleet of three (fleet-up) beside them,
 #   wait until every service is healthy, fly, check that the vehicle holds the setpoint
 #   (a one-shot `check` container reading LOCAL_POSITION_NED through the router),
 #   stop (every process must exit 0 and write its summary), tear down, print timings.
@@ -15,6 +16,8 @@
 #   WAVEHIL_DELAY_MS=200 WAVEHIL_LOSS=0.1 WAVEHIL_SETPOINTS=2:1,0.5,-2,0 WAVEHIL_TOLERANCE_M=0.3
 #   WAVEHIL_ROUTER_PORT=7447  (a free port is picked if it is taken)
 #   FLEET=1                   also fly vehicle 2 (profile fleet) and check it
+#   FLEET_UP=3 FLEET_UP_S=12  a fleet of 3 vehicles (`fleet-up`: wavehil up --vehicles 3 in one container,
+#                             ids 11-13) for 12 s through the same router, every vehicle stable; 0 skips it
 #   KEEP_DOCKERD=1            leave a dockerd this script started running
 #   KEEP_IMAGES=1             (default) keep the images; KEEP_IMAGES=0 removes wavehil:ci-test
 #   WORK=/tmp/...             where logs go (default: a new temp dir)
@@ -36,6 +39,8 @@ export WAVEHIL_RUN_DIR="$WORK/run"
 export WAVEHIL_CONFIG_DIR="$WORK/config"   # holds this test's MAVLink signing key (signing.key)
 FLY_S="${FLY_S:-20}"
 FLEET="${FLEET:-0}"
+FLEET_UP="${FLEET_UP:-3}"
+FLEET_UP_S="${FLEET_UP_S:-12}"
 mkdir -p "$WAVEHIL_RUN_DIR"
 mkdir -p "$WAVEHIL_CONFIG_DIR"
 # every container signs and verifies with the key the compose file names (/config/signing.key), as
@@ -212,6 +217,24 @@ if [ "$FLEET" = 1 ]; then
     verdict2=$(compose run --rm -T -e VEHICLE_ID=2 -e WAVEHIL_SETPOINTS="${WAVEHIL_SETPOINTS_2:-2:-1,1,-1.5,0}" check \
                2>>"$WORK/check.log") || die "vehicle 2 check failed: $verdict2"
     log "vehicle 2: $verdict2"
+fi
+
+# ------------------------------------------------------------------ 7b. a fleet: `wavehil up --vehicles N` in one container
+if [ "$FLEET_UP" -gt 0 ]; then
+    phase "fleet-up: ${FLEET_UP} vehicles, ${FLEET_UP_S} s (one-shot container)"
+    rm -f "$WAVEHIL_RUN_DIR/fleet-summary.json"
+    compose run --rm -T -e WAVEHIL_VEHICLES="$FLEET_UP" -e WAVEHIL_FLEET_DURATION_S="$FLEET_UP_S" fleet-up \
+        >"$WORK/fleet-up.log" 2>&1 || { tail -n 30 "$WORK/fleet-up.log" >&2; die "fleet-up failed"; }
+    fleet=$(python3 - "$WAVEHIL_RUN_DIR/fleet-summary.json" "$FLEET_UP" <<'EOF'
+import json, sys
+s = json.load(open(sys.argv[1]))
+vs = s.get("vehicles", {})
+print(f"fleet stable {s.get('stable')}, ledgers {s.get('ledger_holds')}; " + ", ".join(
+    f"vehicle {k}: {v.get('verdict')} final {v.get('final_error_m', float('nan')):.3f} m" for k, v in vs.items()))
+sys.exit(0 if s.get("stable") and s.get("ledger_holds") and len(vs) == int(sys.argv[2]) else 1)
+EOF
+) || die "fleet summary says: $fleet"
+    log "$fleet"
 fi
 
 # ------------------------------------------------------------------ 8. stop: clean exits and summaries
