@@ -176,6 +176,29 @@ def add_fleet_flags(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def read_fleet_file(path: str) -> Fleet:
+    """The fleet of a ``--fleet FILE`` (:meth:`Fleet.to_json`'s text); ValueError naming the file."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise ValueError(f"--fleet {path}: cannot read it: {exc.strerror or exc}") from None
+    try:
+        return Fleet.from_json(text)
+    except ValueError as exc:
+        raise ValueError(f"--fleet {path}: {exc}") from None
+
+
+def fleet_of_flags(path: str | None, args: argparse.Namespace) -> Fleet:
+    """The fleet a command's flags give: ``--fleet FILE`` (``path``) or ``--vehicles`` / ``--spacing`` /
+    ``--vehicle-id``, not both; ValueError saying which flag is wrong."""
+    if path:
+        if int(getattr(args, "vehicles", 1) or 1) != 1:
+            raise ValueError("give --fleet FILE or --vehicles N, not both")
+        return read_fleet_file(path)
+    return fleet_from_args(args)
+
+
 def fleet_from_args(args: argparse.Namespace) -> Fleet:
     """The fleet of ``--vehicles`` / ``--spacing`` / ``--vehicle-id`` (ValueError with the flag's name if bad)."""
     count, first = getattr(args, "vehicles", None), getattr(args, "vehicle_id", None)

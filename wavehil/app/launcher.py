@@ -48,7 +48,7 @@ from wavehil.shared.transport import (
 
 from .dashboard import dashboard_command
 from .flags import DEFAULT_DURATION_S, CliError, add_link_flags, add_loop_flags, link_profiles, sim_config
-from .fleet import Fleet, Member, add_fleet_flags, fleet_from_args, vehicle_loop, vehicle_seed
+from .fleet import Fleet, Member, add_fleet_flags, fleet_from_args, fleet_of_flags, vehicle_loop, vehicle_seed
 from .fleetsim import merge_fleet_summaries
 from .gcs.arguments import add_gcs_flags, bridge_from_args
 from .health import StallWatch
@@ -891,13 +891,10 @@ def main(args) -> int:
     if not (1 <= args.vehicle_id <= 255):
         raise CliError(f"--vehicle-id must be in 1..255, got {args.vehicle_id}")
     if getattr(args, "fleet_file", None):
-        if getattr(args, "vehicles", 1) != 1:
-            raise CliError("--fleet FILE gives the vehicles: drop --vehicles")
         try:
-            with open(args.fleet_file) as fh:
-                args.fleet = Fleet.from_json(fh.read())
-        except (OSError, ValueError) as exc:
-            raise CliError(f"--fleet {args.fleet_file}: {exc}") from None
+            args.fleet = fleet_of_flags(args.fleet_file, args)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     fleet = fleet_of(args)  # --vehicles / --spacing checked here, before anything starts
     if not args.connect:
         try:

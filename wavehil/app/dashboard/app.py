@@ -37,7 +37,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Footer, Input, Label, Static
 
 from wavehil.app.flags import CliError
-from wavehil.app.fleet import Fleet, fleet_from_args
+from wavehil.app.fleet import Fleet, fleet_of_flags
 from wavehil.groundstation.setpoint import SetpointLimits
 from wavehil.groundstation.trajectory import TrajectoryKind
 from wavehil.shared.config import LoopConfig, read_loop_config
@@ -931,20 +931,7 @@ def _home(text: str):
 def fleet_of_args(args) -> Fleet:
     """The fleet the dashboard shows: ``--fleet FILE`` (a :meth:`Fleet.to_json` file), else
     ``--vehicles`` / ``--spacing`` / ``--vehicle-id``; ValueError saying which flag is wrong."""
-    path = getattr(args, "fleet", None)
-    if path:
-        if int(getattr(args, "vehicles", 1) or 1) != 1:
-            raise ValueError("give --fleet FILE or --vehicles N, not both")
-        try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read()
-        except OSError as exc:
-            raise ValueError(f"--fleet: cannot read {path!r}: {exc.strerror or exc}") from None
-        try:
-            return Fleet.from_json(text)
-        except ValueError as exc:
-            raise ValueError(f"--fleet {path!r}: {exc}") from None
-    return fleet_from_args(args)
+    return fleet_of_flags(getattr(args, "fleet", None), args)
 
 
 def run_dashboard(args) -> int:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 
 from wavehil.app.flags import CliError
-from wavehil.app.fleet import Fleet, add_fleet_flags, fleet_from_args
+from wavehil.app.fleet import Fleet, add_fleet_flags, fleet_of_flags
 from wavehil.shared.runtime import StopFlag, log, write_json
 from wavehil.shared.signing_setup import add_signing_flags, signing_from_args
 from wavehil.shared.transport import Keys, Node, add_transport_flags, transport_from_args
@@ -71,21 +71,8 @@ def register(sub) -> None:
 def fleet_of(args) -> Fleet | None:
     """The fleet of ``--fleet FILE`` or ``--vehicles N`` (> 1), else None; ValueError saying which flag is wrong."""
     path = getattr(args, "fleet", None)
-    vehicles = int(getattr(args, "vehicles", 1) or 1)
-    if path:
-        if vehicles != 1:
-            raise ValueError("give --fleet FILE or --vehicles N, not both")
-        try:
-            with open(path, encoding="utf-8") as fh:
-                text = fh.read()
-        except OSError as exc:
-            raise ValueError(f"--fleet {path}: {exc.strerror or exc}") from None
-        try:
-            return Fleet.from_json(text)
-        except ValueError as exc:
-            raise ValueError(f"--fleet {path}: {exc}") from None
-    if vehicles != 1:
-        return fleet_from_args(args)
+    if path or int(getattr(args, "vehicles", 1) or 1) != 1:
+        return fleet_of_flags(path, args)
     return None
 
 
