@@ -22,14 +22,11 @@ summary, keyed by its id as a string) and ``fleet`` (size, spacing, homes).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-
-import numpy as np
 
 from .fleet import DEFAULT_SPACING_M, Fleet, Member, vehicle_loop, vehicle_seed
 
@@ -326,18 +323,8 @@ class FleetResult:
         ``summary.json`` and ``timeseries.csv`` in ``out_dir/vehicles/<id>/``."""
         for vid, result in self.results.items():
             result.write(os.path.join(out_dir, VEHICLES_DIR, str(vid)))
-        first = self.first
-        np.savetxt(
-            os.path.join(out_dir, "timeseries.csv"),
-            first.rows,
-            delimiter=",",
-            header=",".join(first.columns),
-            comments="",
-            fmt="%.9g",
-        )
-        with open(os.path.join(out_dir, "summary.json"), "w") as fh:
-            json.dump(self.summary, fh, indent=2)
-            fh.write("\n")
+        # the first vehicle's time series and the fleet's summary, written as a one-vehicle run writes its own
+        dataclasses.replace(self.first, summary=self.summary).write(out_dir)
 
 
 _progress_slots = None  # in a worker: the shared array of simulated seconds per vehicle
