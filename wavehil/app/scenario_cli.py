@@ -329,32 +329,7 @@ def run_scenario_cli(args, harness: str = "sim", runner=None) -> int:
     else:
         result = runner(config)
     ev = evaluate(scenario, result, config)
-    overrides = [_flag_value(args, d) for d in sorted(explicit)]
-    result.summary["scenario"] = {
-        "path": scenario.path,
-        "description": scenario.description,
-        "harness": harness,
-        "overrides": overrides,
-        "blackouts": blackout_windows(config),
-        "blackout_end_s": blackout_end_s(config),
-    } | ev.as_dict()
-    if args.out:
-        result.write(args.out)
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(result.summary, fh, indent=2)
-            fh.write("\n")
-    if not args.quiet:
-        head = f"scenario file {scenario.path}"
-        if overrides:
-            head += f"   (overridden: {' '.join(overrides)})"
-        print(head)
-        print(format_summary(result.summary))
-        print(format_evaluation(ev))
-    status = result.summary.get("harness_status", 0)
-    if status == 130:
-        return 130
-    return 0 if ev.passed and not status else 1
+    return _report(scenario, result, ev, config, args, explicit, harness)
 
 
 def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str], harness="sim", fleet_runner=None) -> int:
@@ -391,14 +366,21 @@ def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str], harne
             "blackout_end_s": blackout_end_s(c),
         } | ev.as_dict()
     ev = fleet_evaluation(scenario.name, per_vehicle)
+    return _report(scenario, result, ev, configs[0], args, explicit, harness, [v.verdict for v in per_vehicle.values()])
+
+
+def _report(scenario, result, ev, config, args, explicit: set[str], harness: str, lines=()) -> int:
+    """A scenario run's end, for one vehicle or a fleet: the scenario's verdict into the summary, the
+    files of ``--out`` / ``--json``, the printed summary and evaluation (``lines``: one more each, a
+    fleet's per-vehicle verdicts), and the exit status (0 passed, 1 failed, 130 interrupted)."""
     overrides = [_flag_value(args, d) for d in sorted(explicit)]
     result.summary["scenario"] = {
         "path": scenario.path,
         "description": scenario.description,
         "harness": harness,
         "overrides": overrides,
-        "blackouts": blackout_windows(configs[0]),
-        "blackout_end_s": blackout_end_s(configs[0]),
+        "blackouts": blackout_windows(config),
+        "blackout_end_s": blackout_end_s(config),
     } | ev.as_dict()
     if args.out:
         result.write(args.out)
@@ -413,8 +395,8 @@ def _run_fleet_scenario(scenario, config, fleet, args, explicit: set[str], harne
         print(head)
         print(format_summary(result.summary))
         print(format_evaluation(ev))
-        for vev in per_vehicle.values():
-            print(f"  {vev.verdict}")
+        for line in lines:
+            print(f"  {line}")
     status = result.summary.get("harness_status", 0)
     if status == 130:
         return 130
