@@ -286,10 +286,19 @@ def test_passive_naive_passive_keeps_the_passive_ledger_and_tracks():
     assert pair.error() < 0.05, "and the vehicle tracks (5 cm)"
 
 
+#: The loop the restart bounds below were measured with (ε = K_P + K_I = 6, ω_I = 3 rad/s, the defaults
+#: before docs/theory.md §1.8).  The restarted station's shaper ramps from the schedule's start, 1.5 m from
+#: the target; how far the vehicle follows that transient depends on the loop, not on the ledger: the
+#: default ε = 0.7, ω_I = 2 rad/s follows it to 1.08 m (0.33 m with the reference resumed, below), and a
+#: starved link (a restart without a new incarnation, what the old code did) drifts 1.50 m and never
+#: comes back there (measured).  The default loop's restart is checked by the resume test below.
+RESTART_LOOP = LoopConfig(epsilon=6.0, omega_i=3.0)
+
+
 def test_a_restarted_ground_station_does_not_starve_the_link():
     """New-user item "a restarted ground station": before the fix the vehicle kept the old E_s maximum
     and emitted nothing (budget spent) until the new station's E_s caught up."""
-    pair = Pair(LoopConfig(), delay=2)
+    pair = Pair(RESTART_LOOP, delay=2)
     pair.run(6.0, _ledgers_hold)
     assert pair.error() < 0.05
     pair.restart_ground(incarnation=7)
@@ -341,8 +350,9 @@ def _restart_transient(resume: bool) -> float:
 
 def test_a_restarted_station_resumes_its_reference_at_the_vehicle():
     """The restarted station's shaper starts where the vehicle hovers instead of at the schedule's start:
-    measured 0.70 m → 0.29 m (the rest is its compensator starting from rest).  The bound 0.35 m is
-    the measured value plus 6 cm; the run is deterministic."""
+    measured 1.08 m → 0.33 m with the defaults (0.70 m → 0.29 m at ε = 6, ω_I = 3 rad/s; the rest is its
+    compensator starting from rest).  The bound 0.35 m was the ε = 6 value plus 6 cm; the run is
+    deterministic."""
     fresh, resumed = _restart_transient(False), _restart_transient(True)
     print(f"worst after a restart: {fresh:.3f} m from the schedule's start, {resumed:.3f} m resumed")
     assert resumed < 0.35 and resumed < 0.5 * fresh

@@ -108,26 +108,39 @@ def test_trace_scenario_really_replays_the_trace():
 # Forcing the naive controller on the passive scenarios with >= 250 ms of delay loses the
 # vehicle (the naive loop is measured unstable at 250 ms one-way in test_simulator too).
 NAIVE_DIVERGES = ["delay_250ms", "delay_500ms", "delay_1s", "delay_ramp", "asymmetric", "trace_replay", "figure8_250ms"]
+#: Flown longer than the scenario: with the lag's ω_I = 2 rad/s (the default since docs/theory.md §1.8;
+#: the baseline flies the loop's own gains, §6) the naive loop rides out the cellular trace's 30 s
+#: with a 1.9 m excursion at its handover spike, and is lost at 39 s (measured) on the trace's last
+#: delay (160 ms, held after its end, netem/trace.py); with ω_I = 3 rad/s it was lost at 24 s.
+NAIVE_DURATION_S = {"trace_replay": 60.0}
 
 
 @pytest.mark.parametrize("name", NAIVE_DIVERGES)
 def test_forcing_naive_fails_the_delay_scenarios(name):
-    ev = _mutated(name, controller="naive")
+    longer = {"duration_s": NAIVE_DURATION_S[name]} if name in NAIVE_DURATION_S else {}
+    ev = _mutated(name, controller="naive", **longer)
     assert not ev.passed
     failed = {c.criterion for c in ev.failed}
     assert "stable" in failed, ev.verdict
     assert "ledgers_hold" in failed  # the naive loop is never passive
+    if longer:  # the same network flown as long holds the passive loop: the contrast is the controller's
+        assert _mutated(name, **longer).passed
 
 
 # hold_last re-emits the newest sample with no budget. It is not *guaranteed* to overdraw on a
 # given realisation: the ledger breaks when losses or gaps (reordering, a growing delay) hit
 # while the wave amplitude is falling, so the held sample is larger than the ones it replaces.
-# Measured over seeds 0-9: example 10/10, jitter_reorder 7/10, dup_corrupt 5/10, loss_20 4/10,
-# loss_bursty 1/10, delay_ramp (no randomness) always. The criterion must catch it on some
+# Measured over seeds 0-9 at ε = 6: example 10/10, jitter_reorder 7/10, dup_corrupt 5/10, loss_20
+# 4/10, loss_bursty 1/10, delay_ramp (no randomness) always. The criterion must catch it on some
 # realisation of each of these networks: the shipped seed first, then seeds 0, 1, 2, ... (this
 # keeps the test independent of how the impairment model draws its random streams). Scenarios
 # with a constant delay and no loss are not listed: there hold_last emits exactly what was sent.
 HOLD_LAST_BREAKS_LEDGER = ["jitter_reorder", "loss_20", "loss_bursty", "dup_corrupt", "delay_ramp", "example"]
+#: The ε these realisations are flown at: the controller-end match K_P + K_I = 6 (the default before
+#: docs/theory.md §1.8).  What hold_last re-spends grows with how fast the waves change; at the default
+#: ε = 0.7 they no longer ring and hold_last broke the ledger of loss_20 on none of seeds 0-29 and of
+#: dup_corrupt on one (measured), so the test pins the ε at which the receiver's non-passivity shows.
+HOLD_LAST_EPSILON = 6.0
 
 
 def test_simulator_accepts_hold_last_in_the_passive_loop():
@@ -141,8 +154,9 @@ def test_non_passive_hold_last_receiver_fails_the_ledger(name):
     sc = load_scenario(_path(name))
     seeds = [sc.sim_config.seed] + [s for s in range(10) if s != sc.sim_config.seed]
     verdicts = []
+    loop = sc.sim_config.loop.replace(epsilon=HOLD_LAST_EPSILON)
     for seed in seeds:
-        cfg = dataclasses.replace(sc.sim_config, loop=sc.sim_config.loop.replace(receiver="hold_last"), seed=seed)
+        cfg = dataclasses.replace(sc.sim_config, loop=loop.replace(receiver="hold_last"), seed=seed)
         ev = evaluate(sc, simulate(cfg), cfg)
         if "ledgers_hold" in {c.criterion for c in ev.failed}:
             break
@@ -150,7 +164,7 @@ def test_non_passive_hold_last_receiver_fails_the_ledger(name):
     else:
         pytest.fail(f"hold_last never broke the ledger of {name}: {verdicts}")
     # and the budget receiver on that very realisation keeps it
-    cfg = dataclasses.replace(sc.sim_config, seed=seed)
+    cfg = dataclasses.replace(sc.sim_config, loop=loop, seed=seed)
     assert simulate(cfg).summary["ledger_holds"]
 
 
@@ -197,12 +211,13 @@ def test_recovery_criterion_fails_when_the_blackout_lasts_to_the_end(name):
     assert not check.passed
 
 
-@pytest.mark.parametrize(("name", "delay_ms"), [("blackout_recovery", 2000.0), ("blackout_no_failsafe", 1000.0)])
+@pytest.mark.parametrize(("name", "delay_ms"), [("blackout_recovery", 3000.0), ("blackout_no_failsafe", 1000.0)])
 def test_recovery_criterion_fails_for_a_slow_loop(name, delay_ms):
-    """The same blackout over a slow link (instead of 50 ms) still ends stable but needs 11.6 s
-    (no failsafe, 1 s link) / 11.9 s (hold failsafe, 2 s link; 3.9 s over 1 s since the failsafe
-    rejoins the wave loop without a kick) to get back within 0.1 m (measured): the 6.5 s limit is
-    a real limit."""
+    """The same blackout over a slow link (instead of 50 ms) still ends stable but needs 11.7 s
+    (no failsafe, 1 s link) / 11.0 s (hold failsafe, 3 s link) to get back within 0.1 m (measured
+    with the defaults, ε = 0.7, ω_I = 2 rad/s): the 6.5 s limit is a real limit.  With the hold
+    failsafe the matched loop rejoins fast (0.9 s over a 1 s link, 1.8 s over 2 s, 3.1 s over
+    2.5 s), so the slow link is 3 s; at ε = 6 it took 4.8 s over 1 s and never got back over 2 s."""
     sc = load_scenario(_path(name))
     base = sc.sim_config
     cfg = dataclasses.replace(base, up=base.up.replace(delay_ms=delay_ms), down=base.down.replace(delay_ms=delay_ms))

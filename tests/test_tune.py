@@ -94,8 +94,14 @@ class FakeExecutor:
             yield key, [fig(itae=1.0 + d, seed=config.seed, step=s.index, stable=ok) for s in steps], None
 
 
+#: Where the stand-in searches start: a fixed point, so they test the search, not the defaults (these are
+#: the defaults before docs/theory.md §1.8, ε = K_P + K_I = 6 and ω_I = 3 rad/s, the bowl below was laid out
+#: around them).
+SEARCH_START = LoopConfig(epsilon=6.0, omega_i=3.0)
+
+
 def problem(seeds=(0, 1)):
-    loop = LoopConfig()
+    loop = SEARCH_START
     steps = tuple(tune.steps_of(((1.0, (1.0, 0.0, 0.0, 0.0)),), (0.0, 0.0, 0.0, 0.0), loop))
     from wavehil.app.simulator import SimConfig
 
@@ -134,7 +140,7 @@ def test_the_defaults_win_when_nothing_is_strictly_better():
     assert len({c.cost for c in res.evaluated}) == 1 and res.best is res.defaults
     # and when every other candidate is infeasible
     res = tune.search(
-        problem(), budget=12, seed=3, executor=FakeExecutor(OPTIMUM, infeasible=lambda loop: loop != LoopConfig())
+        problem(), budget=12, seed=3, executor=FakeExecutor(OPTIMUM, infeasible=lambda loop: loop != SEARCH_START)
     )
     assert res.best is res.defaults and math.isfinite(res.best.cost)
 
