@@ -15,7 +15,7 @@ step or 5 cm, whichever is larger, and settling <= 3 s on a perfect link; oversh
 
     python bench/bench_steps.py            # 1, 5, 20 m along N, D and a diagonal with yaw, 3 networks
     python bench/bench_steps.py --quick    # 1 and 5 m north, perfect link and 250 ms + 10 %
-    python bench/bench_steps.py --epsilon 0.7 --omega-i 2   # the vehicle-matched ε (docs/theory.md §1.8)
+    python bench/bench_steps.py --epsilon 6 --omega-i 3     # the defaults before docs/theory.md §1.8
 """
 
 from __future__ import annotations

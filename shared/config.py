@@ -7,9 +7,10 @@ flags are generated from :data:`FLAGS`, one table: a flag that is not given leav
 alone (its argparse default is ``SUPPRESS``), so "given explicitly" needs no parser internals.
 
 Symbols: ``period_s`` is the network period T_N, ``step_s`` the vehicle step h (T_N = N·h),
-``epsilon`` the scattering gain ε of the wave transforms (16)/(17) (None: K_P + K_I,
-docs/theory.md §1.7), ``kp``/``ki``/``omega_i``/``epsilon_b`` the lag's K_P, K_I, ω_I, ε_b
-(ISIS-11-104 Sec. IX, docs/theory.md §5).
+``epsilon`` the scattering gain ε of the wave transforms (16)/(17) (default
+:data:`~wavehil.shared.lag.DEFAULT_EPSILON` = 0.7, docs/theory.md §1.8; None: K_P + K_I, §1.7),
+``kp``/``ki``/``omega_i``/``epsilon_b`` the lag's K_P, K_I, ω_I, ε_b (ISIS-11-104 Sec. IX,
+docs/theory.md §5).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .lag import LagGains, recommended_epsilon
+from .lag import DEFAULT_EPSILON, LagGains, recommended_epsilon
 from .options import ControllerKind, Discretisation, FailsafeAction, ModelVariant, choices
 from .receivers import ReceiverPolicy
 
@@ -160,13 +161,14 @@ class LoopConfig:
     receiver: ReceiverPolicy = ReceiverPolicy.BUDGET
     playout_ticks: int = 2
     model: ModelVariant = ModelVariant.EXACT
-    epsilon: float | None = None
+    # ε matched to the vehicle's end (docs/theory.md §1.8; was K_P + K_I = 6, which None still gives)
+    epsilon: float | None = DEFAULT_EPSILON
     period_s: float = 0.02
     step_s: float = 0.001
     discretisation: Discretisation = Discretisation.TUSTIN
     kp: float = 2.0
     ki: float = 4.0
-    omega_i: float = 3.0
+    omega_i: float = 2.0  # was 3 rad/s (docs/theory.md §1.8)
     epsilon_b: float = 0.002
     anti_aliasing: bool = True
     failsafe: FailsafeAction = FailsafeAction.HOLD
@@ -373,7 +375,7 @@ class LoopConfig:
 
     @property
     def scattering_gain(self) -> float:
-        """ε: the configured one, or K_P + K_I (docs/theory.md §1.7)."""
+        """ε: the configured one (default 0.7, docs/theory.md §1.8), or K_P + K_I when unset (§1.7)."""
         return self.epsilon if self.epsilon is not None else recommended_epsilon(self.gains)
 
     @property
@@ -642,7 +644,7 @@ FLAGS: tuple[Flag, ...] = (
         "epsilon",
         "--epsilon",
         bounded_float(1e-6, 1e6),
-        "scattering gain ε of the wave transforms (default K_P + K_I)",
+        "scattering gain ε of the wave transforms (default 0.7, matched to the vehicle)",
         "EPS",
     ),
     Flag("period_s", "--period-ms", bounded_float(0, 10000, lo_open=True), "network period T_N [ms]", "MS", scale=1e-3),

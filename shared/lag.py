@@ -35,6 +35,7 @@ __all__ = [
     "lag_coefficients",
     "DiscreteLag",
     "recommended_epsilon",
+    "DEFAULT_EPSILON",
     "METHODS",
 ]
 
@@ -145,7 +146,9 @@ class LagGains:
 
     kp: float = 2.0
     ki: float = 4.0
-    omega_i: float = 3.0
+    # 2 rad/s (was 3): the slower integral term keeps a 1 m step within 10 % on a perfect link at the
+    # vehicle-matched ε (docs/theory.md §1.8)
+    omega_i: float = 2.0
     epsilon_b: float = 0.002
 
     def __post_init__(self) -> None:
@@ -356,12 +359,20 @@ def lag_coefficients(gains: LagGains, T_s: float, method: str = "tustin") -> tup
     return lag_tustin(gains, T_s) if method == "tustin" else lag_ipesh(gains, T_s)
 
 
-def recommended_epsilon(gains: LagGains) -> float:
-    """Default wave impedance ε = K_P + K_I, the compensator's high-frequency gain (matched impedance).
+#: The default wave impedance ε, matched to the vehicle's end of the channel (docs/theory.md §1.8):
+#: near its DC impedance 1/P0 (1.06 for N and E), so the echoes of a long round trip are absorbed
+#: there instead of ringing, and a little below it, so a lost sample disturbs the vehicle less.
+#: Any ε > 0 gives a stable loop (Lemma 2-I of ISIS-11-104).
+DEFAULT_EPSILON = 0.7
 
-    Any ε > 0 gives a stable loop (Lemma 2-I of ISIS-11-104); tracking is best near this matched
-    impedance (docs/theory.md §1.7).  Note that it is the PI's K_a, slightly above H_sop's own
-    high-frequency gain K_a/(1 + ε_b K_a).
+
+def recommended_epsilon(gains: LagGains) -> float:
+    """The controller-end match ε = K_P + K_I, the compensator's high-frequency gain (the default before #17).
+
+    Any ε > 0 gives a stable loop (Lemma 2-I of ISIS-11-104).  The loop's default is now
+    :data:`DEFAULT_EPSILON`, matched to the vehicle's end (docs/theory.md §1.8); this is what an
+    unset ε (``LoopConfig(epsilon=None)``) resolves to (docs/theory.md §1.7).  Note that it is the
+    PI's K_a, slightly above H_sop's own high-frequency gain K_a/(1 + ε_b K_a).
     """
     if not isinstance(gains, LagGains):
         raise TypeError(f"gains must be a LagGains, got {type(gains).__name__}")

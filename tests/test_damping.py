@@ -13,11 +13,10 @@ setting meets them with margin, docs/theory.md §1.8):
   after the reference arrives;
 - 500 ms each way + 20 % loss: overshoot <= 25 % of the step, and stable.
 
-They are asserted for the vehicle-matched wave impedance of docs/theory.md §1.8 (``--epsilon 0.7
---omega-i 2``, :data:`MATCHED`), which meets all of them.  It is not the default: flown as the
-default it changes the outcome of six existing scenario and accounting tests (§1.8).  The defaults
-(ε = K_P + K_I = 6, ω_I = 3 rad/s) are the negative control: they overshoot a 1 m step by 57 % at
-500 ms + 20 %, so the check can fail.
+They are asserted for the defaults, the vehicle-matched wave impedance of docs/theory.md §1.8
+(ε = 0.7, ω_I = 2 rad/s, :data:`MATCHED`, which must be ``LoopConfig()``), which meet all of them.
+The old defaults (ε = K_P + K_I = 6, ω_I = 3 rad/s, :data:`OLD_DEFAULTS`) are the negative control:
+they overshoot a 1 m step by 57 % at 500 ms + 20 %, so the check can fail.
 """
 
 from __future__ import annotations
@@ -35,6 +34,8 @@ STEP_AT_S = 1.0
 WINDOW_S = 15.0  # flown after the shaped reference arrives, as in bench/bench_steps.py
 #: The wave impedance matched to the vehicle's port and the slower integral term (docs/theory.md §1.8).
 MATCHED = LoopConfig(epsilon=0.7, omega_i=2.0)
+#: The defaults before §1.8: ε = K_P + K_I (the controller end's high-frequency match) and ω_I = 3 rad/s.
+OLD_DEFAULTS = LoopConfig(epsilon=6.0, omega_i=3.0)
 
 
 def _steps() -> list[tuple[float, float, float, float]]:
@@ -93,10 +94,15 @@ def test_the_1m_steps_hold_the_500ms_target_on_other_seeds(step, seed):
     assert f["stable"] and f["overshoot_fraction"] <= 0.25
 
 
-def test_the_defaults_fail_the_target_so_the_check_can_fail():
+def test_the_matched_setting_is_the_default():
+    """Issue #17 part 1 asks for *defaults* that meet the targets: what this file flies is what a user gets."""
+    assert LoopConfig() == MATCHED
+    assert LoopConfig().scattering_gain == 0.7 and LoopConfig().gains.omega_i == 2.0
+
+
+def test_the_old_defaults_fail_the_target_so_the_check_can_fail():
     """ε = K_P + K_I = 6 and ω_I = 3 rad/s: 1 m north at 500 ms + 20 % overshoots 57 %."""
-    default = LoopConfig()
-    assert default.scattering_gain == 6.0 and default.omega_i == 3.0
-    f = fly(STEPS[0], 500.0, 0.2, loop=default)
+    assert OLD_DEFAULTS.scattering_gain == OLD_DEFAULTS.kp + OLD_DEFAULTS.ki == 6.0
+    f = fly(STEPS[0], 500.0, 0.2, loop=OLD_DEFAULTS)
     assert f["stable"]
     assert f["overshoot_fraction"] > 0.25

@@ -24,7 +24,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink.mavutil is imported anywhere in this process
 
 from tests.support import free_base_port, leftover  # noqa: E402
-from tests.test_gcs import Client, Clock, FakeNode, LineReader, alive_pids, of_type, stop  # noqa: E402
+from tests.test_gcs import EPSILON, Client, Clock, FakeNode, LineReader, alive_pids, of_type, stop  # noqa: E402
 from wavehil.app.fleet import line_fleet  # noqa: E402
 from wavehil.app.gcs.arguments import bridge_from_args  # noqa: E402
 from wavehil.app.gcs.bridge import GcsBridge  # noqa: E402
@@ -176,7 +176,7 @@ def test_params_missions_and_setpoints_reach_their_target_system_only(fleet_rig)
     # PARAM_SET of a live parameter on vehicle 2: reaches wavehil/2/mode only, and only 2's table changes
     got = rig.exchange(frame(rig, m.param_set_encode(2, 1, b"WH_EPSILON", 8.0, mav.MAV_PARAM_TYPE_REAL32)))
     assert list(from_system(got, "PARAM_VALUE")) == [2]
-    assert [b.param("WH_EPSILON") for b in members.values()] == [6.0, 8.0, 6.0]
+    assert [b.param("WH_EPSILON") for b in members.values()] == [EPSILON, 8.0, EPSILON]
     assert [len(rig.published(v, "mode")) for v in IDS] == [0, 1, 0]
     assert rig.published(2, "mode")[0].get_type() == "WAVEHIL_MODE"
     # a mission upload to vehicle 1: MISSION_REQUEST_INT comes from system 1, the others keep no transfer
@@ -345,7 +345,9 @@ class Publisher:
                 tel.put(self.veh[vid].attitude(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
                 tel.put(self.veh[vid].local_position_ned(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
                 gnd.put(
-                    self.gnd.ground_status(vehicle_id=vid, controller=0, receiver=1, epsilon=6.0, setpoint=[0.0] * 4)
+                    self.gnd.ground_status(
+                        vehicle_id=vid, controller=0, receiver=1, epsilon=EPSILON, setpoint=[0.0] * 4
+                    )
                 )
             self.sent += 1
 

@@ -33,9 +33,13 @@ from wavehil.app.gcs.bridge import PX4_MODES, GcsBridge
 from wavehil.app.gcs.geo import DEFAULT_HOME, ned_to_geodetic, parse_endpoint, parse_home
 from wavehil.app.gcs.params import PARAMS
 from wavehil.groundstation.setpoint import SetpointLimits
+from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavendpoint import MavEndpoint
 from wavehil.shared.mavlink import wavehil_v20 as mav
 from wavehil.shared.transport import Keys, Node, TransportConfig, local_endpoint
+
+#: The ε the stand-in vehicle and ground station report: the loop's default, as a real pair started without flags.
+EPSILON = LoopConfig().scattering_gain
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PY = sys.executable
@@ -157,9 +161,9 @@ def rig():
         keys = node.keys
         node.session.deliver(keys.telemetry, rig.veh.attitude(ms, 0.01, -0.02, yaw, 0.0, 0.0, 0.0))
         node.session.deliver(keys.telemetry, rig.veh.local_position_ned(ms, n, e, d, vn, ve, vd))
-        node.session.deliver(keys.telemetry, rig.veh.loop_status(vehicle_id=1, verdict=verdict, epsilon=6.0))
+        node.session.deliver(keys.telemetry, rig.veh.loop_status(vehicle_id=1, verdict=verdict, epsilon=EPSILON))
 
-    def ground(setpoint=(0.0, 0.0, 0.0, 0.0), controller=0, receiver=1, epsilon=6.0):
+    def ground(setpoint=(0.0, 0.0, 0.0, 0.0), controller=0, receiver=1, epsilon=EPSILON):
         node.session.deliver(
             node.keys.ground,
             rig.gnd.ground_status(
@@ -330,7 +334,18 @@ def test_param_list_and_read(rig):
         ep.build("PARAM_REQUEST_READ", target_system=1, target_component=1, param_id=b"", param_index=2),
         wait_for=lambda g: len(of_type(g, "PARAM_VALUE")) >= 2,
     )
-    assert [(v.param_id, v.param_value) for v in of_type(got, "PARAM_VALUE")] == [("WH_KI", 4.0), ("WH_EPSILON", 6.0)]
+    got = [(v.param_id, v.param_value) for v in of_type(got, "PARAM_VALUE")]
+    assert got == [("WH_KI", 4.0), ("WH_EPSILON", pytest.approx(EPSILON))]  # float32 on the wire
+
+
+def test_the_loop_parameters_default_to_the_loops_defaults():
+    """The table's WH_* defaults are what a loop started without flags flies (the bridge then sets them from
+    the loop it serves, wavehil/app/gcs/arguments.py); they were ε = 6, ω_I = 3 rad/s before docs/theory.md §1.8."""
+    loop = LoopConfig()
+    default = {p.name: p.default for p in PARAMS}
+    want = {"WH_EPSILON": loop.scattering_gain, "WH_KP": loop.kp, "WH_KI": loop.ki, "WH_OMEGA_I": loop.omega_i}
+    want |= {"WH_EPSILON_B": loop.epsilon_b, "WH_PERIOD_MS": loop.period_s * 1e3, "WH_STEP_MS": loop.step_s * 1e3}
+    assert {name: default[name] for name in want} == want
 
 
 def _param_set(ep, name, value):

@@ -29,6 +29,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from wavehil.shared.lag import DEFAULT_EPSILON
 from wavehil.shared.options import ModelVariant
 from wavehil.shared.waves import plant_effort_jit, plant_gain_jit, plant_outgoing_jit
 
@@ -607,7 +608,8 @@ class QuadrotorLoop:
     mode : LoopMode
         PASSIVE (wave variables) or NAIVE (ū applied directly).
     epsilon : float
-        ε, the scattering gain of (16) (ignored in NAIVE mode except for reporting).
+        ε, the scattering gain of (16) (ignored in NAIVE mode except for reporting); default the
+        loop's, :data:`~wavehil.shared.lag.DEFAULT_EPSILON`.
     start_ned : sequence of 3 floats
         Initial position (hover there).
     """
@@ -617,7 +619,7 @@ class QuadrotorLoop:
         config: VehicleConfig | None = None,
         variant: ModelVariant | str = "exact",
         mode: LoopMode = LoopMode.PASSIVE,
-        epsilon: float = 6.0,
+        epsilon: float = DEFAULT_EPSILON,
         start_ned: ArrayLike = (0.0, 0.0, 0.0),
         start_yaw: float = 0.0,
     ) -> None:

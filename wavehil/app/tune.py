@@ -323,7 +323,7 @@ class Problem:
     def cases(self, key, values: dict[str, float]):
         import dataclasses
 
-        # the defaults fly the base loop itself (ε unset: K_P + K_I, the same value as in ``values``)
+        # the defaults fly the base loop itself (its ε, or K_P + K_I when unset: the same value as in ``values``)
         loop = self.base_loop if values == self.defaults() else self.base_loop.replace(**values)
         for config, steps in self.runs:
             for seed in self.seeds:

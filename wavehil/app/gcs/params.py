@@ -89,10 +89,10 @@ def _px4(name: str, default: float, lo: float, hi: float, doc: str, ptype: int =
 PARAMS: tuple[Param, ...] = (
     Param("WH_CONTROLLER", 0, 0, 1, integer=True, live="controller", doc="0 passive (wave variables), 1 naive"),
     Param("WH_RECEIVER", 1, 0, 2, integer=True, live="receiver", doc="wave receiver: 0 zero, 1 budget, 2 playout"),
-    Param("WH_EPSILON", 6.0, 0.0, 1000.0, lo_open=True, live="epsilon", doc="scattering gain ε"),
+    Param("WH_EPSILON", 0.7, 0.0, 1000.0, lo_open=True, live="epsilon", doc="scattering gain ε"),
     Param("WH_KP", 2.0, 0.0, 1000.0, doc="compensator K_P"),
     Param("WH_KI", 4.0, 0.0, 1000.0, lo_open=True, doc="compensator K_I"),
-    Param("WH_OMEGA_I", 3.0, 0.0, 1000.0, lo_open=True, doc="compensator ω_I [rad/s]"),
+    Param("WH_OMEGA_I", 2.0, 0.0, 1000.0, lo_open=True, doc="compensator ω_I [rad/s]"),
     Param("WH_EPSILON_B", 0.002, 0.0, 1.0, lo_open=True, doc="compensator ε_b"),
     Param("WH_PERIOD_MS", 20.0, 0.0, 1000.0, lo_open=True, doc="network period T_N [ms]"),
     Param("WH_STEP_MS", 1.0, 0.0, 100.0, lo_open=True, doc="vehicle step h [ms]"),
