@@ -10,7 +10,7 @@ mode, once through the command line as a user runs it (process start and the com
 loading included).  Every vehicle flies the standard step ``1:1,0.5,-1,0.3`` on clean links.
 
     python bench/bench_fleet_sim.py            # 30 s runs (the issue's figure: 16 vehicles >= 10x real time)
-    python bench/bench_fleet_sim.py --quick    # 10 s runs, no command-line run (CI smoke, < 60 s)
+    python bench/bench_fleet_sim.py --quick    # 5 s runs, no one-job row, no command-line run (CI smoke, ~15 s)
 
 Asserts nothing about speed.
 """
@@ -77,15 +77,17 @@ def cli_run(count: int, duration_s: float) -> tuple[float, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="10 s runs and no command-line run (CI smoke)")
+    parser.add_argument("--quick", action="store_true", help="5 s runs, no one-job row and no command-line run (CI smoke)")
     args = parser.parse_args()
-    duration = 10.0 if args.quick else 30.0
+    duration = 5.0 if args.quick else 30.0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"fleet in virtual time: {duration:g} s per vehicle, {os.cpu_count()} cores, load average {load:.1f}")
     from wavehil.app.simulator import SimConfig, simulate
 
     simulate(SimConfig(duration_s=0.1))  # load the compiled loop once, outside every figure
-    rows = [fly(1, duration), fly(4, duration), fly(16, duration), fly(16, duration, jobs=1)]
+    rows = [fly(1, duration), fly(4, duration), fly(16, duration)]
+    if not args.quick:  # the pool against one process: what the workers buy
+        rows.append(fly(16, duration, jobs=1))
     print(
         f"{'vehicles':>8} {'jobs':>4} {'real-time factor':>17} {'wall s':>7} {'CPU s':>6} {'veh-s per CPU s':>16} stable"
     )

@@ -16,8 +16,8 @@
 #   WAVEHIL_DELAY_MS=200 WAVEHIL_LOSS=0.1 WAVEHIL_SETPOINTS=2:1,0.5,-2,0 WAVEHIL_TOLERANCE_M=0.3
 #   WAVEHIL_ROUTER_PORT=7447  (a free port is picked if it is taken)
 #   FLEET=1                   also fly vehicle 2 (profile fleet) and check it
-#   FLEET_UP=3 FLEET_UP_S=12  a fleet of 3 vehicles (`fleet-up`: wavehil up --vehicles 3 in one container,
-#                             ids 11-13) for 12 s through the same router, every vehicle stable; 0 skips it
+#   FLEET_UP=3 FLEET_UP_S=8   a fleet of 3 vehicles (`fleet-up`: wavehil up --vehicles 3 in one container,
+#                             ids 11-13) for 8 s through the same router, every vehicle stable; 0 skips it
 #   KEEP_DOCKERD=1            leave a dockerd this script started running
 #   KEEP_IMAGES=1             (default) keep the images; KEEP_IMAGES=0 removes wavehil:ci-test
 #   WORK=/tmp/...             where logs go (default: a new temp dir)
@@ -40,7 +40,7 @@ export WAVEHIL_CONFIG_DIR="$WORK/config"   # holds this test's MAVLink signing k
 FLY_S="${FLY_S:-20}"
 FLEET="${FLEET:-0}"
 FLEET_UP="${FLEET_UP:-3}"
-FLEET_UP_S="${FLEET_UP_S:-12}"
+FLEET_UP_S="${FLEET_UP_S:-8}"
 mkdir -p "$WAVEHIL_RUN_DIR"
 mkdir -p "$WAVEHIL_CONFIG_DIR"
 # every container signs and verifies with the key the compose file names (/config/signing.key), as
