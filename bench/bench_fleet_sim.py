@@ -77,7 +77,9 @@ def cli_run(count: int, duration_s: float) -> tuple[float, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="5 s runs, no one-job row and no command-line run (CI smoke)")
+    parser.add_argument(
+        "--quick", action="store_true", help="5 s runs, no one-job row and no command-line run (CI smoke)"
+    )
     args = parser.parse_args()
     duration = 5.0 if args.quick else 30.0
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
