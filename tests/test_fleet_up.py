@@ -309,10 +309,9 @@ def test_one_vehicle_flies_as_before(tmp_path):
     assert "vehicle_id" not in s and s["stable"] and s["ledger_holds"]
 
 
-@pytest.mark.system
-def test_a_killed_vehicle_ends_the_run_naming_it(tmp_path):
-    """kill -9 of vehicle 2's process mid-flight: the run stops with one line naming ``vehicle 2``,
-    nothing of the run is left."""
+def _two_vehicles_flying(tmp_path):
+    """``up --vehicles 2`` started (60 s) and waited for until it reports both vehicles running:
+    ``(base port, its log, the process)``; the caller stops it."""
     base = free_base_port(blocks=2)
     log = tmp_path / "up.log"
     with open(log, "w") as fh:
@@ -330,6 +329,19 @@ def test_a_killed_vehicle_ends_the_run_naming_it(tmp_path):
             what="up reports the vehicles running",
         )
         assert proc.poll() is None, log.read_text()[-3000:]
+    except BaseException:
+        proc.kill()
+        _kill_all(base, 2)
+        raise
+    return base, log, proc
+
+
+@pytest.mark.system
+def test_a_killed_vehicle_ends_the_run_naming_it(tmp_path):
+    """kill -9 of vehicle 2's process mid-flight: the run stops with one line naming ``vehicle 2``,
+    nothing of the run is left."""
+    base, log, proc = _two_vehicles_flying(tmp_path)
+    try:
         second = [pid for pid, cmd in processes(base + 10) if " vehicle " in cmd]
         assert len(second) == 1, processes(base + 10)
         os.kill(second[0], signal.SIGKILL)
@@ -353,23 +365,8 @@ def test_a_killed_vehicle_ends_the_run_naming_it(tmp_path):
 def test_kill9_of_up_leaves_no_process_of_any_vehicle(tmp_path):
     """kill -9 of ``up`` flying two vehicles: every one of the six children is gone within 5 s
     (each has ``--parent-pid``: the kernel's parent-death signal and its own watch)."""
-    base = free_base_port(blocks=2)
-    log = tmp_path / "up.log"
-    with open(log, "w") as fh:
-        proc = subprocess.Popen(
-            CLI + ["up", "--headless", "--base-port", str(base), "--vehicles", "2", "--duration", "60"],
-            cwd=ROOT,
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-        )
+    base, log, proc = _two_vehicles_flying(tmp_path)
     try:
-        wait_until(
-            lambda: "2 vehicles running" in log.read_text() or proc.poll() is not None,
-            BRING_UP_S,
-            what="up reports the vehicles running",
-        )
-        assert proc.poll() is None, log.read_text()[-3000:]
         children = _leftovers(base, 2)
         assert len(children) == 7, children  # up and its six children
         proc.kill()
