@@ -113,6 +113,25 @@ def aa_peak_gain(b: ArrayLike, a: ArrayLike) -> float:
     """
     bv = np.asarray(b, dtype=float)
     av = np.asarray(a, dtype=float)
+    # the same filter (every vehicle's default one) is checked once per process: a pure function of the
+    # coefficients' bits, so the cached peak is the one this call would compute
+    key = (bv.tobytes(), av.tobytes(), bv.shape, av.shape)
+    peak = _PEAK_CACHE.get(key)
+    if peak is None:
+        peak = _peak_gain(bv, av)
+        if len(_PEAK_CACHE) >= _PEAK_CACHE_SIZE:
+            _PEAK_CACHE.clear()
+        _PEAK_CACHE[key] = peak
+    return peak
+
+
+#: aa_peak_gain's results by the coefficients' bytes (a few filters per process; cleared when full)
+_PEAK_CACHE: dict[tuple[bytes, bytes, tuple[int, ...], tuple[int, ...]], float] = {}
+_PEAK_CACHE_SIZE = 64
+
+
+def _peak_gain(bv: NDArray[np.float64], av: NDArray[np.float64]) -> float:
+    """:func:`aa_peak_gain` computed: the grid, then the stationary points of |H|²."""
     w = np.linspace(0.0, math.pi, _GRID_POINTS)
     peak = float(np.max(_gain_at(bv, av, w)))
     nb = C.Chebyshev(_autocorr_cheb(bv))

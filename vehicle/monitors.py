@@ -123,17 +123,19 @@ class VehicleMonitors:
         self._reported: set[str] = set()
         self._pending: list[_Reading] = []  # readings kept by record, booked by flush
 
-    def record(self, t: float, margin: float | None = None) -> None:
-        """Keep tick t's readings for :meth:`flush` (what :meth:`observe` reads, read now)."""
+    def record(self, t: float, margin: float | None = None, supply: float | None = None) -> None:
+        """Keep tick t's readings for :meth:`flush` (what :meth:`observe` reads, read now); ``supply``: the
+        loop's supply integral ∫(v̄ᵀū − ε_b v̄ᵀv̄) dt now, if the caller has just read it."""
         node = self.node
         sampler = node.sampler
         loop = node.loop
         rx = node.rx
+        ledger = rx.wave_ledger
+        hold = node.hold
         if loop.nonfinite:
             margin = math.nan
         elif margin is None:
             margin = node.lemma1_margin
-        hold = node.hold
         self._pending.append(
             (
                 t,
@@ -142,12 +144,12 @@ class VehicleMonitors:
                 sampler.filtered_energy,
                 sampler.sent_energy,
                 node.sender.sent_energy,
-                rx.wave_ledger.emitted,
-                rx.wave_ledger.sent_known,
+                ledger.emitted,
+                ledger.sent_known,
                 hold.received_energy,
                 hold.held_energy,
                 margin,
-                loop.supply_integral,
+                loop.supply_integral if supply is None else supply,
                 sampler.blocks,
                 loop.saturated_steps,
                 node.passive,

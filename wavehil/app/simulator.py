@@ -503,19 +503,27 @@ class Simulation:
             if self.passive and not check.add(t, sent_inc.delta(sent), emitted_inc.delta(emitted)) and held:
                 self._events(t, [f"simulator: MONITOR {d} emitted<=sent failed at t={t:.2f} s"])
 
-    def _monitor_record(self, t: float, margin: float) -> None:
-        """:meth:`_monitor`'s readings of tick t, booked by :meth:`_monitor_flush`."""
-        self.monitors.record(t, margin)
+    def _ledgers(self) -> tuple[float, float, float, float]:
+        """(vehicle E_s, ground emitted, ground E_s, vehicle emitted) now: the two ledgers' four sides."""
         vehicle, ground = self.vehicle_node, self.ground_node
-        self._cross_pending.append(
-            (
-                t,
-                vehicle.sender.sent_energy,
-                ground.rx.wave_ledger.emitted,
-                ground.sender.sent_energy,
-                vehicle.rx.wave_ledger.emitted,
-            )
+        return (
+            vehicle.sender.sent_energy,
+            ground.rx.wave_ledger.emitted,
+            ground.sender.sent_energy,
+            vehicle.rx.wave_ledger.emitted,
         )
+
+    def _monitor_record(
+        self,
+        t: float,
+        margin: float,
+        supply: float | None = None,
+        ledgers: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        """:meth:`_monitor`'s readings of tick t, booked by :meth:`_monitor_flush`; ``supply`` and
+        ``ledgers`` (:meth:`_ledgers`): the loop's supply integral and the ledgers now, if the caller has them."""
+        self.monitors.record(t, margin, supply)
+        self._cross_pending.append((t, *(ledgers if ledgers is not None else self._ledgers())))
 
     def _monitor_flush(self) -> None:
         """Book the ticks kept by :meth:`_monitor_record` as :meth:`_monitor` would have booked each:
@@ -592,7 +600,6 @@ class Simulation:
         up_send, up_deliver = up_link.send, up_link.deliver
         down_send, down_deliver = down_link.send, down_link.deliver
         setpoint_seen: tuple[float, ...] | None = None
-        setpoint_ned = np.zeros(3)
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
         rows: list[list[float]] = []
@@ -608,10 +615,13 @@ class Simulation:
         sqrt, isfinite = math.sqrt, math.isfinite
         batch = self.batch_monitors
         record, rows_pending = self._monitor_record, self._rows_pending
-        monitors = self.monitors
-
-        def pending() -> int:
-            return monitors.pending - 1
+        booked_every = MONITOR_BATCH_TICKS
+        kept = 0  # ticks recorded since the last flush (the index of the next one in the pending batch)
+        tol = 1e-9  # the ledgers' allowance (_ledgers_hold)
+        tol1 = 1 + tol
+        row_of = self._row
+        errors_append, target_append, rows_append = errors.append, target_errors.append, rows.append
+        sp_n = sp_e = sp_d = 0.0
 
         for j in range(ticks + 1):
             t = j * period
@@ -643,35 +653,49 @@ class Simulation:
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
-            if passive and not self._ledgers_hold():
+            # the ledgers' four sides, read once for the check, the monitors and the record
+            ledgers = (
+                vehicle.sender.sent_energy,
+                ground.rx.wave_ledger.emitted,
+                ground.sender.sent_energy,
+                vehicle.rx.wave_ledger.emitted,
+            )
+            if passive and not (  # _ledgers_hold's test
+                ledgers[1] <= ledgers[0] * tol1 + tol and ledgers[3] <= ledgers[2] * tol1 + tol
+            ):
                 self.ledger_violations += 1
             # the plant's outputs at t_j, once for the monitors and the record
             outputs = vehicle.outputs()
-            margin = veh.supply_integral - (outputs[2] - veh.storage0)
+            supply = veh.supply_integral
+            margin = supply - (outputs[2] - veh.storage0)
             if batch:
-                record(t, margin)
+                record(t, margin, supply, ledgers)
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
             z = veh.z.tolist()  # the state as Python floats, once for the record and the verdict
-            position = veh.z[0:3]
             setpoint = schedule_value(t)
-            # the verdict's error: from the reference the loop is commanded (the shaped one), not the target
-            d = position - ground.reference[:3]
-            err = sqrt(d.dot(d))  # np.linalg.norm's arithmetic: √(d·d)
-            errors.append(err)
+            # the verdict's error: from the reference the loop is commanded (the shaped one), not the target;
+            # np.linalg.norm's arithmetic √(d·d), d·d summed in order, on Python floats (the same IEEE operations)
+            r = ground.reference.tolist()
+            n, e, dd = z[0] - r[0], z[1] - r[1], z[2] - r[2]
+            err = sqrt(n * n + e * e + dd * dd)
+            errors_append(err)
             if setpoint is not setpoint_seen:  # the schedule hands out one tuple per entry
                 setpoint_seen = setpoint
-                setpoint_ned = np.array(setpoint[:3])
-            d = position - setpoint_ned
-            target_errors.append(sqrt(d.dot(d)))  # for the settling time
+                sp_n, sp_e, sp_d = (float(x) for x in setpoint[:3])
+            n, e, dd = z[0] - sp_n, z[1] - sp_e, z[2] - sp_d
+            target_append(sqrt(n * n + e * e + dd * dd))  # for the settling time
             if j % tel_every == 0:
-                row = self._row(t, setpoint, err, outputs, margin, z, batch)
-                rows.append(row)
+                row = row_of(t, setpoint, err, outputs, margin, z, batch, ledgers)
+                rows_append(row)
                 if batch:  # its monitor columns are filled in when the tick is booked
-                    rows_pending.append((row, pending()))
-            if batch and j % MONITOR_BATCH_TICKS == MONITOR_BATCH_TICKS - 1:
-                self._monitor_flush()
+                    rows_pending.append((row, kept))
+            if batch:
+                kept += 1
+                if j % booked_every == booked_every - 1:
+                    self._monitor_flush()
+                    kept = 0
             # verdict checks at t_j (Simulation._check)
             if veh.nonfinite or veh.singular:
                 verdict = self._check(err, limits)
@@ -728,11 +752,13 @@ class Simulation:
         margin: float | None = None,
         state: list[float] | None = None,
         monitors_later: bool = False,
+        ledgers: tuple[float, float, float, float] | None = None,
     ) -> list[float]:
         """One row of the time series (:data:`COLUMNS`), as Python floats.
 
         ``state``: the plant's state ``z.tolist()`` if the caller has it; ``monitors_later``: the monitors'
-        columns are left 0.0, for the batched monitors to fill in when they book the tick."""
+        columns are left 0.0, for the batched monitors to fill in when they book the tick; ``ledgers``:
+        :meth:`_ledgers` if the caller has read them."""
         veh = self.vehicle
         vbar, ubar, storage, _ = outputs if outputs is not None else self.vehicle_node.outputs()
         z = state if state is not None else veh.z.tolist()
@@ -740,6 +766,7 @@ class Simulation:
         if margin is None:
             margin = veh.supply_integral - (storage - veh.storage0)
         vehicle, ground, monitors = self.vehicle_node, self.ground_node, self.monitors
+        up_sent, up_emitted, down_sent, down_emitted = ledgers if ledgers is not None else self._ledgers()
         if monitors_later:
             saturated = window_increment = sampled = 0.0
         else:
@@ -754,10 +781,10 @@ class Simulation:
             *vbar.tolist(),
             storage,
             margin,
-            vehicle.sent_energy,
-            ground.up_emitted_energy,
-            ground.sent_energy,
-            vehicle.down_emitted_energy,
+            up_sent,
+            up_emitted,
+            down_sent,
+            down_emitted,
             up.delivered,
             up.dropped,
             down.delivered,
