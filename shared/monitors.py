@@ -375,6 +375,60 @@ class Lemma1Window(_Check):
             self.excused += 1
         return True
 
+    def add_many(
+        self, ts: list[float], margins: list[float], supply_scales: list[float], saturated: list[bool]
+    ) -> tuple[list[bool], list[float]]:
+        """:meth:`add` for each tick k in turn (the same operations in the same order, without a call
+        per tick); returns what each call returned and :attr:`last_window_increment` after each."""
+        good: list[bool] = []
+        increments: list[float] = []
+        history = self._history
+        append, popleft = history.append, history.popleft
+        window, slack, atol, rtol = self.window_s, self.TIME_SLACK_S, self.atol, self.rtol
+        isfinite = math.isfinite
+        for k in range(len(ts)):
+            m = float(margins[k])
+            t = float(ts[k])
+            self.ticks += 1
+            if saturated[k]:
+                self._first_saturated_t = min(self._first_saturated_t, t)
+                self._last_saturated_t = t
+            if not (isfinite(m) and isfinite(t)):
+                self.last_window_increment = math.nan
+                good.append(self._violated(t, "cumulative", math.inf))
+                increments.append(math.nan)
+                continue
+            if history and t < history[-1][0]:
+                history.clear()
+            append((t, m))
+            while history[0][0] < t - window - slack:
+                popleft()
+            t_old, m_old = history[0]
+            increment = m - m_old
+            self.last_window_increment = increment
+            increments.append(increment)
+            if m < self.min_margin:
+                self.min_margin = m
+            if increment < self.min_window_increment:
+                self.min_window_increment = increment
+            window_clipped = self._last_saturated_t > t_old + slack
+            if not window_clipped and len(history) > 1 and increment < self.min_clean_increment:
+                self.min_clean_increment = increment
+            tol = atol + LEMMA1_RTOL * abs(float(supply_scales[k])) + rtol * max(abs(m), abs(m_old))
+            ok = True
+            if m < -tol:
+                if self._first_saturated_t > t:
+                    ok = self._violated(t, "cumulative", -m)
+                else:
+                    self.excused += 1
+            if ok and increment < -tol:
+                if not window_clipped:
+                    ok = self._violated(t, "window", -increment)
+                else:
+                    self.excused += 1
+            good.append(ok)
+        return good, increments
+
     def as_dict(self) -> dict[str, object]:
         return {
             "holds": self.holds,
@@ -411,6 +465,26 @@ class SaturationClock:
             raise ValueError(f"saturated steps must be >= 0 and the step > 0 s, got {steps!r}, {step_s!r}")
         self.seconds += steps * step_s
         self._edge(steps > 0)
+
+    def add_steps_many(self, totals: list[int], last: int, step_s: float) -> list[float]:
+        """:meth:`add_steps` for each tick, given the running count of clipped steps ``totals`` (``last``:
+        the count at the previous call); returns :attr:`seconds` after each."""
+        out: list[float] = []
+        for total in totals:
+            steps = total - last
+            last = total
+            if steps:
+                self.add_steps(steps, step_s)
+            else:
+                self._no_steps(step_s)
+            out.append(self.seconds)
+        return out
+
+    def _no_steps(self, step_s: float) -> None:
+        """:meth:`add_steps` of 0 steps: ``seconds + 0 * step_s`` is ``seconds`` (a float ≥ 0 plus +0.0)."""
+        if not (math.isfinite(step_s) and step_s > 0):
+            raise ValueError(f"saturated steps must be >= 0 and the step > 0 s, got 0, {step_s!r}")
+        self._was = False
 
     def add_sample(self, t: float, mask: int) -> None:
         """A telemetry sample at ``t`` with saturation bitmask ``mask``; a time going back restarts."""

@@ -147,6 +147,50 @@ def test_lemma1_window_counts_a_non_finite_margin_and_restarts_on_time_going_bac
         Lemma1Window(0.0)
 
 
+def _lemma_state(lemma: Lemma1Window) -> tuple:
+    return tuple(getattr(lemma, name) for name in Lemma1Window.__slots__ if name != "_history") + (
+        tuple(lemma._history),
+    )
+
+
+def test_lemma1_add_many_is_add_tick_by_tick_bit_for_bit():
+    """The batched flush's Lemma 1 path: the same returns, increments and state as one add per tick,
+    through deficits (excused and not), a restart (time going back) and a non-finite margin."""
+    rng = np.random.default_rng(7)
+    t = [0.02 * k for k in range(300)]
+    t[150:] = [0.02 * k for k in range(150)]  # a restarted vehicle
+    margin = np.cumsum(rng.normal(0.0, 1e-9, 300)).tolist()
+    margin[40:46] = [-1e-6 * k for k in range(6)]  # a dip: cumulative and window deficits
+    margin[200] = math.nan
+    supply = np.abs(rng.normal(0.0, 10.0, 300)).tolist()
+    saturated = (rng.random(300) < 0.05).tolist()
+    one, many = Lemma1Window(0.1), Lemma1Window(0.1)
+    ok_one, inc_one = [], []
+    for k in range(300):
+        ok_one.append(one.add(t[k], margin[k], supply[k], saturated=saturated[k]))
+        inc_one.append(one.last_window_increment)
+    ok_many, inc_many = many.add_many(t, margin, supply, saturated)
+    assert ok_many == ok_one and not all(ok_one) and one.excused > 0
+    assert np.array_equal(np.array(inc_many), np.array(inc_one), equal_nan=True)
+    assert repr(_lemma_state(many)) == repr(_lemma_state(one))
+
+
+def test_saturation_clock_add_steps_many_is_add_steps_per_tick():
+    totals = [0, 0, 3, 3, 7, 7, 7, 8]
+    one, many = SaturationClock(), SaturationClock()
+    seconds, last = [], 0
+    for total in totals:
+        one.add_steps(total - last, 0.001)
+        last = total
+        seconds.append(one.seconds)
+    assert many.add_steps_many(totals, 0, 0.001) == seconds
+    assert (many.seconds, many.episodes, many._was) == (one.seconds, one.episodes, one._was) and one.episodes == 3
+    with pytest.raises(ValueError, match="saturated steps"):
+        many.add_steps_many([7, 5], 7, 0.001)  # a count going back
+    with pytest.raises(ValueError, match="saturated steps"):
+        SaturationClock().add_steps_many([0], 0, 0.0)
+
+
 def test_saturation_clock_from_steps_and_from_telemetry_masks():
     steps = SaturationClock()
     steps.add_steps(3, 0.001)

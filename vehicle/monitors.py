@@ -229,22 +229,16 @@ class VehicleMonitors:
             book("down received<=emitted", idx, good)
             good, _ = energy_add_many(self.down["held<=received"], tp, received[idx], held[idx])
             book("down held<=received", idx, good)
-        # rotor saturation and Lemma 1: one call per tick, as observe makes them
-        saturated_s = np.empty(n)
-        increment = np.empty(n)
-        good = np.empty(n, dtype=np.bool_)
+        # rotor saturation and Lemma 1: tick by tick, as observe books them
         step_s = self.node.loop.config.step_s
-        clock, lemma = self.saturation, self.lemma1
+        totals = list(cols[13])
         last = self._saturated_steps
-        for k, row in enumerate(rows):
-            total = row[13]
-            clipped = total - last
-            last = total
-            clock.add_steps(clipped, step_s)
-            saturated_s[k] = clock.seconds
-            good[k] = lemma.add(row[0], row[10], row[11], saturated=clipped > 0)
-            increment[k] = lemma.last_window_increment
-        self._saturated_steps = last
+        clipped = [b > a for a, b in zip([last, *totals][:-1], totals, strict=True)]
+        saturated_s = np.array(self.saturation.add_steps_many(totals, last, step_s), dtype=np.float64)
+        self._saturated_steps = totals[-1] if n else last
+        oks, incs = self.lemma1.add_many(list(cols[0]), list(cols[10]), list(cols[11]), clipped)
+        good = np.array(oks, dtype=np.bool_).reshape(n)
+        increment = np.array(incs, dtype=np.float64).reshape(n)
         book("lemma1", np.arange(n), good)
         # observe's events: at each failed tick, every check failed by then and not reported yet
         events: list[tuple[int, str]] = []
@@ -331,11 +325,7 @@ class VehicleMonitors:
 
 def _carry_forward(values: NDArray[np.float64], first: float) -> NDArray[np.float64]:
     """Each NaN replaced by the last value before it (``first`` before the first value)."""
-    out = values.copy()
-    last = first
-    for k in range(out.shape[0]):
-        if out[k] != out[k]:
-            out[k] = last
-        else:
-            last = out[k]
-    return out
+    n = values.shape[0]
+    # the index of the last value at or before each k (-1: none yet), then that value, exactly
+    at = np.maximum.accumulate(np.where(np.isnan(values), -1, np.arange(n)))
+    return np.where(at >= 0, values[np.maximum(at, 0)], first)
