@@ -476,6 +476,9 @@ class FreshnessWindow:
         self.silent_ticks = 0  # periods since the last fresh one
         self._gaps: list[tuple[int, int, bool]] = []  # (tick it ended, length, of jitter) of the recent silences
         self._outage_ticks = self.after_ticks
+        # the loss estimate's k of a full window, by the samples in it (0: no estimate), for window_ticks
+        self._k_by_fresh: dict[int, int] = {}
+        self._k_window = self.window_ticks
 
     @property
     def fraction(self) -> float:
@@ -499,20 +502,36 @@ class FreshnessWindow:
         jitter, which bunches two samples into one period and none into the next, does not
         read as loss.
         """
-        count = min(max(int(fresh), 0), SAMPLES_PER_PERIOD)
-        slot = self.ticks % self.window_ticks
-        self.fresh += count - self._slots[slot]
-        self._slots[slot] = count
-        self.ticks += 1
+        if type(fresh) is int and 0 <= fresh <= SAMPLES_PER_PERIOD:  # the common case, already clamped
+            count = fresh
+        else:
+            count = min(max(int(fresh), 0), SAMPLES_PER_PERIOD)
+        slots = self._slots
+        ticks = self.ticks
+        slot = ticks % self.window_ticks
+        self.fresh += count - slots[slot]
+        slots[slot] = count
+        self.ticks = ticks = ticks + 1
         if fresh:
+            gaps = self._gaps
             if self.silent_ticks:  # jitter: late samples arriving together after the gap, not lost ones
-                self._gaps.append((self.ticks, self.silent_ticks, count > 1))
-            while self._gaps and self._gaps[0][0] <= self.ticks - GAP_MEMORY_WINDOWS * self.window_ticks:
-                self._gaps.pop(0)
+                gaps.append((ticks, self.silent_ticks, count > 1))
+            if gaps:
+                horizon = ticks - GAP_MEMORY_WINDOWS * self.window_ticks
+                while gaps and gaps[0][0] <= horizon:
+                    gaps.pop(0)
             self.silent_ticks = 0
             self._outage_ticks = self._threshold()
         else:
             self.silent_ticks += 1
+
+    @staticmethod
+    def _loss_k(fresh: int, window: int) -> int:
+        """The least k with p^k <= FALSE_ALARM at the loss p of a full window with ``fresh`` samples (0: no estimate)."""
+        loss = 1.0 - min(1.0, fresh / window)  # 1 − fraction of a full window
+        if loss >= 1.0:
+            return 0
+        return 1 if loss <= 0.0 else math.ceil(math.log(FALSE_ALARM) / math.log(loss))
 
     def outage_ticks(self) -> int:
         """The silence, in periods, that counts as an outage on this link."""
@@ -524,12 +543,17 @@ class FreshnessWindow:
         return self.silent_ticks >= self._outage_ticks
 
     def _threshold(self) -> int:
-        if self.ticks < self.window_ticks:  # not full: no estimate of the link yet
+        window = self.window_ticks
+        if self.ticks < window:  # not full: no estimate of the link yet
             return self.after_ticks
-        loss = 1.0 - min(1.0, self.fresh / self.window_ticks)  # 1 − fraction of a full window
-        if loss >= 1.0:  # nothing in the window: no estimate either
+        if window != self._k_window:
+            self._k_by_fresh.clear()
+            self._k_window = window
+        k = self._k_by_fresh.get(self.fresh)
+        if k is None:  # a pure function of the window's samples: computed once per count
+            k = self._k_by_fresh[self.fresh] = self._loss_k(self.fresh, window)
+        if k == 0:  # nothing in the window: no estimate either
             return self.after_ticks
-        k = 1 if loss <= 0.0 else math.ceil(math.log(FALSE_ALARM) / math.log(loss))
         gaps = self._gaps
         if not gaps:  # the usual case on a clean link
             return min(self.after_ticks, max(self.min_ticks, k, 1))

@@ -224,3 +224,48 @@ def _blackout():
     from wavehil.netem.model import LinkProfile
 
     return LinkProfile(blackouts=((5.0, 15.0),))
+
+
+def _outage_reference(pattern, window_ticks, after_ticks, min_ticks):
+    """FreshnessWindow's outage threshold after each period, recomputed from its definition (the least k
+    with p^k <= FALSE_ALARM at the window's loss p, plus the remembered silences), with no state kept."""
+    import math
+
+    from wavehil.shared.config import FALSE_ALARM, GAP_MEMORY_WINDOWS, SAMPLES_PER_PERIOD
+
+    counts, gaps, silent, threshold, out = [], [], 0, after_ticks, []
+    for n, fresh in enumerate(pattern, start=1):
+        count = min(max(int(fresh), 0), SAMPLES_PER_PERIOD)
+        counts.append(count)
+        if fresh:
+            if silent:
+                gaps.append((n, silent, count > 1))
+            gaps = [g for g in gaps if g[0] > n - GAP_MEMORY_WINDOWS * window_ticks]
+            silent = 0
+            loss = 1.0 - min(1.0, sum(counts[-window_ticks:]) / window_ticks)
+            if n < window_ticks or loss >= 1.0:
+                threshold = after_ticks
+            else:
+                k = 1 if loss <= 0.0 else math.ceil(math.log(FALSE_ALARM) / math.log(loss))
+                longest = max((g[1] for g in gaps), default=0)
+                jitter = max((g[1] for g in gaps if g[2]), default=0)
+                threshold = min(after_ticks, max(min_ticks, k + jitter, longest + 1, 1))
+        else:
+            silent += 1
+        out.append(threshold)
+    return out
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.1, 0.4, 0.8])
+def test_freshness_window_outage_threshold_follows_its_definition(loss):
+    from wavehil.shared.config import FreshnessWindow
+
+    rng = np.random.default_rng(int(loss * 10))
+    pattern = [int(x) for x in (rng.random(3000) >= loss) * rng.integers(1, 5, 3000)]  # 0 to 4 samples a period
+    window = FreshnessWindow(T, 1.0, 0.5)
+    got = []
+    for fresh in pattern:
+        window.record(fresh)
+        got.append(window.outage_ticks())
+    assert got == _outage_reference(pattern, window.window_ticks, window.after_ticks, window.min_ticks)
+    assert len(set(got)) > 1 or loss == 0.0  # the threshold moved with the link

@@ -56,6 +56,10 @@ class FailsafeState(enum.IntEnum):
     LAND = 3
 
 
+_NOT_ACTIVE = FailsafeState.NONE  # looked up once: an enum member's class attribute costs a lookup per tick
+_NO_ACTION = FailsafeAction.NONE
+
+
 class LinkLossFailsafe:
     """Detects link loss from downlink freshness and produces the local command.
 
@@ -133,7 +137,7 @@ class LinkLossFailsafe:
 
     @property
     def active(self) -> bool:
-        return self.state is not FailsafeState.NONE
+        return self.state is not _NOT_ACTIVE
 
     def link_silence_s(self) -> float:
         """Time since the last sample of the ground station's loop."""
@@ -175,19 +179,20 @@ class LinkLossFailsafe:
         station on the pad is not in failsafe.
         """
         is_live = bool(fresh) if live is None else bool(live and fresh)
+        active = self.state is not _NOT_ACTIVE
         if is_live:
             self.seen_link = True
-            if not self.active:
+            if not active:
                 self.last_link_pose = (np.array(position, dtype=float), float(yaw))
                 self.last_link_command = np.zeros(4) if command is None else np.array(command, dtype=float)
-        if not self.seen_link:
+        elif not self.seen_link:
             return self.state
         self.live_window.record(fresh if is_live else 0)
         self.link_window.record(fresh)
         self.ticks_in_state += 1
-        if self.action is FailsafeAction.NONE:
+        if self.action is _NO_ACTION:
             return self.state
-        if not self.active:
+        if not active:
             window = self.live_window
             if window.outage or (window.full and window.fraction < self.engage_fraction):
                 self._engage(*self.last_link_pose)

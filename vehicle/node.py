@@ -43,6 +43,7 @@ from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 
 #: Tags of the frames a vehicle takes in: wave samples from the ground, and mode switches.
 WAVE, MODE = "down", "mode"
+_PASSIVE = ControllerKind.PASSIVE  # looked up once: an enum member's class attribute costs a lookup per call
 #: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
 TILT_LIMIT_RAD = 1.2
 
@@ -149,7 +150,7 @@ class VehicleNode:
     # ------------------------------------------------------------------ modes
     @property
     def passive(self) -> bool:
-        return self.controller is ControllerKind.PASSIVE
+        return self.controller is _PASSIVE
 
     def _loop_mode(self) -> LoopMode:
         return LoopMode.PASSIVE if self.passive else LoopMode.NAIVE
@@ -188,7 +189,8 @@ class VehicleNode:
         """Step 1 of tick j: the uplink frames (none for a block flown by the failsafe: its wave is not the loop's)."""
         if self.block_in_failsafe:
             return []
-        if self.passive:
+        passive = self.controller is _PASSIVE
+        if passive:
             if j < 1:
                 return []
             values = self.sampler.sample_finite_block(self.fast)
@@ -197,7 +199,7 @@ class VehicleNode:
                 return []
         else:
             values = self.outputs()[0]
-        frame = self.sender.frame(j, t, values, passive=self.passive)
+        frame = self.sender.frame(j, t, values, passive=passive)
         return [] if frame is None else [frame]
 
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
@@ -242,12 +244,13 @@ class VehicleNode:
         """
         loop = self.loop
         fs = self.failsafe
+        passive = self.controller is _PASSIVE
         was_active, was_rejoining = fs.active, fs.rejoining
         # ū of the wave loop, remembered at each live period for a bumpless engagement
         command = self.outputs()[1] if live and not was_active else None
         # the failsafe knows the pose as the controller reads it (with sensor noise, not the true one)
         sensed = loop.z if loop.sensor_noise is None else loop.measured_state()
-        state = fs.tick(fresh, sensed[0:3], sensed[8], command, live if self.passive else None)
+        state = fs.tick(fresh, sensed[0:3], sensed[8], command, live if passive else None)
         if fs.active:
             if not was_active:
                 loop.mode = LoopMode.NAIVE
@@ -271,7 +274,7 @@ class VehicleNode:
                 if not was_rejoining:
                     self.sampler.reset()
                 events.append("vehicle: downlink back, wave loop resumed")
-            if self.passive:
+            if passive:
                 self.hold_input[:] = self.hold.hold(received)
             else:
                 self.hold_input[:] = -received
