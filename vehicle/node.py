@@ -43,7 +43,9 @@ from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 
 #: Tags of the frames a vehicle takes in: wave samples from the ground, and mode switches.
 WAVE, MODE = "down", "mode"
-_PASSIVE = ControllerKind.PASSIVE  # looked up once: an enum member's class attribute costs a lookup per call
+# looked up once: an enum member's class attribute costs a lookup per call
+_PASSIVE = ControllerKind.PASSIVE
+_DOWN = Direction.DOWN
 #: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
 TILT_LIMIT_RAD = 1.2
 
@@ -208,9 +210,7 @@ class VehicleNode:
         fresh, live = 0, False
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(
-                    self.codec, payload, self.vehicle_id, Direction.DOWN, j, self.max_lead_ticks, self.rejects
-                )
+                packet = decode_wave(self.codec, payload, self.vehicle_id, _DOWN, j, self.max_lead_ticks, self.rejects)
                 if packet is None:
                     continue
                 offer(self.rx, packet, "vehicle: ground station restarted", out.events)

@@ -603,7 +603,7 @@ class Simulation:
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
         rows: list[list[float]] = []
-        verdict = Verdict.OK
+        verdict = verdict_ok = Verdict.OK
         limits = cfg.limits
         tilt, fly_away = limits.tilt_rad, limits.fly_away_m
         passive = self.passive
@@ -707,7 +707,7 @@ class Simulation:
                     verdict = Verdict.TILT
                 elif err > fly_away:
                     verdict = Verdict.FLY_AWAY
-            if verdict is not Verdict.OK or j == ticks:
+            if verdict is not verdict_ok or j == ticks:
                 ticks_done = j
                 break
             # 4. integrate the block [t_j, t_j+1)
