@@ -6,9 +6,9 @@ per check instead of one call per tick: :func:`energy_add_many` is
 of a tick being most of the monitors' cost.  The kernel does the same float operations in the same
 order as the per-tick method, so the state it leaves (sums, minima, rings, window sums, violation
 counts, the first violation) and what it returns per tick are the per-tick path's, bit for bit;
-tests/test_monitor_batch.py checks it against that path.  (Lemma 1 and the saturation clock,
-one call per tick, stay in Python: a kernel for them saved 2 µs a tick and cost about 2 s more
-of a first run's compile.)  The exact
+tests/test_monitor_batch.py checks it against that path.  (Lemma 1 and the saturation clock stay
+out of compiled code: a kernel for them saved 2 µs a tick and cost about 2 s more of a first run's
+compile; :func:`lemma1_add_many` books a batch of Lemma 1 ticks in numpy instead.)  The exact
 window re-add of the per-tick path (``math.fsum``) is :func:`_fsum`, CPython's own algorithm
 (Shewchuk's exact partials, then the half-even correction): an exactly rounded sum is one number,
 so it is ``math.fsum``'s.
@@ -26,9 +26,9 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from .monitors import ENERGY_ATOL, ENERGY_RTOL, EnergyInequality, Violation
+from .monitors import ENERGY_ATOL, ENERGY_RTOL, LEMMA1_RTOL, EnergyInequality, Lemma1Window, Violation
 
-__all__ = ["energy_add_many", "warm_up"]
+__all__ = ["energy_add_many", "lemma1_add_many", "warm_up"]
 
 #: span codes of the kernels' per-tick outputs
 _NONE, _CUMULATIVE, _WINDOW = 0, 1, 2
@@ -183,6 +183,79 @@ def energy_add_many(
     check._ring_d[:] = ring_d.tolist()
     _book_violations(check, t, span, excess)
     return span == _NONE, after
+
+
+def lemma1_add_many(
+    lemma: Lemma1Window, ts: list[float], margins: list[float], supply_scales: list[float], saturated: list[bool]
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """``lemma.add(ts[k], margins[k], supply_scales[k], saturated=saturated[k])`` for every k, in order.
+
+    Returns (what each call returned, :attr:`~Lemma1Window.last_window_increment` after each).  Elementwise
+    numpy on the same float64 operations as :meth:`~Lemma1Window.add` (the window's oldest margin found by
+    a search instead of popping a deque, the running minima as accumulations that keep the earlier of two
+    equal values, as ``<`` does); a batch with a non-finite time or margin, or a time going back (a
+    restarted vehicle), goes through :meth:`~Lemma1Window.add_many`, tick by tick.
+    """
+    n = len(ts)
+    t = np.array(ts, dtype=np.float64).reshape(n)
+    m = np.array(margins, dtype=np.float64).reshape(n)
+    history = lemma._history
+    if (
+        n == 0
+        or not (bool(np.isfinite(t).all()) and bool(np.isfinite(m).all()))
+        or bool((t[1:] < t[:-1]).any())
+        or (history and t[0] < history[-1][0])
+    ):
+        good, incs = lemma.add_many(ts, margins, supply_scales, saturated)
+        return np.array(good, dtype=np.bool_).reshape(n), np.array(incs, dtype=np.float64).reshape(n)
+    sat = np.array(saturated, dtype=np.bool_).reshape(n)
+    scale = np.abs(np.array(supply_scales, dtype=np.float64).reshape(n))
+    kept = len(history)
+    h_t = np.concatenate((np.array([h[0] for h in history], dtype=np.float64), t))
+    h_m = np.concatenate((np.array([h[1] for h in history], dtype=np.float64), m))
+    slack = lemma.TIME_SLACK_S
+    # the oldest (t, M) kept at tick k: the first with t >= t_k − W − slack (add pops the ones before it)
+    oldest = np.searchsorted(h_t, (t - lemma.window_s) - slack, side="left")
+    t_old, m_old = h_t[oldest], h_m[oldest]
+    increment = m - m_old
+    # the saturated times as add keeps them: the earliest so far, and the latest (assigned, not a maximum)
+    first_sat = np.minimum.accumulate(np.concatenate(([lemma._first_saturated_t], np.where(sat, t, np.inf))))[1:]
+    last_at = np.maximum.accumulate(np.where(sat, np.arange(n), -1))
+    last_sat = np.where(last_at >= 0, t[np.maximum(last_at, 0)], lemma._last_saturated_t)
+    window_clipped = last_sat > t_old + slack
+    clean = ~window_clipped & (oldest < kept + np.arange(n))  # len(history) > 1
+    tol = (lemma.atol + LEMMA1_RTOL * scale) + lemma.rtol * np.maximum(np.abs(m), np.abs(m_old))
+    cumulative_bad = m < -tol
+    cumulative = cumulative_bad & (first_sat > t)
+    window_bad = ~cumulative & (increment < -tol)
+    window = window_bad & ~window_clipped
+    excused = int(np.count_nonzero(cumulative_bad & ~cumulative)) + int(np.count_nonzero(window_bad & window_clipped))
+    # the state add leaves: minima kept on ties (np.minimum keeps its first argument), history, counters
+    lemma.min_margin = float(np.minimum.accumulate(np.concatenate(([lemma.min_margin], m)))[-1])
+    lemma.min_window_increment = float(
+        np.minimum.accumulate(np.concatenate(([lemma.min_window_increment], increment)))[-1]
+    )
+    lemma.min_clean_increment = float(
+        np.minimum.accumulate(np.concatenate(([lemma.min_clean_increment], increment[clean])))[-1]
+    )
+    lemma._first_saturated_t = float(first_sat[-1])
+    lemma._last_saturated_t = float(last_sat[-1])
+    lemma.last_window_increment = float(increment[-1])
+    lemma.ticks += n
+    lemma.excused += excused
+    history.clear()
+    history.extend(zip(h_t[oldest[-1] :].tolist(), h_m[oldest[-1] :].tolist(), strict=True))
+    failed = cumulative | window
+    bad = np.flatnonzero(failed)
+    if bad.size:
+        lemma.violations += int(bad.size)
+        if lemma.first is None:
+            k = int(bad[0])
+            if cumulative[k]:
+                lemma.first = Violation(float(t[k]), "cumulative", float(-m[k]))
+            else:
+                lemma.first = Violation(float(t[k]), "window", float(-increment[k]))
+    return ~failed, increment
 
 
 def _book_violations(check: Any, t: NDArray[np.float64], span: NDArray[np.int64], excess: NDArray[np.float64]) -> None:

@@ -195,3 +195,45 @@ def test_a_run_with_batched_monitors_is_the_per_tick_run(name, batch_ticks, monk
     if fault is not None:  # the negative controls do fail, so their events and first violations are compared
         assert events and not (per_tick.summary["monitors"]["chain_holds"] and per_tick.summary["lemma1_holds"])
     print(name, per_tick.summary["monitors"]["chain_holds"], events)
+
+
+def _lemma_full_state(lemma) -> str:
+    from wavehil.shared.monitors import Lemma1Window
+
+    first = None if lemma.first is None else lemma.first.as_dict()
+    fields = [getattr(lemma, name) for name in Lemma1Window.__slots__ if name not in ("_history", "first")]
+    return repr((fields, first, list(lemma._history), lemma.violations))
+
+
+@pytest.mark.parametrize("rtol", [0.0, 1e-3])
+def test_lemma1_add_many_in_numpy_is_add_tick_by_tick_bit_for_bit(rtol):
+    """Batches of a monotone clock (the numpy path) and batches with a restart or a NaN (the per-tick
+    fallback), one after the other, against one Lemma1Window.add per tick: the same returns,
+    increments and state, including the history carried from one batch to the next."""
+    from wavehil.shared.monitor_kernels import lemma1_add_many
+    from wavehil.shared.monitors import Lemma1Window
+
+    rng = np.random.default_rng(11)
+    one, many = Lemma1Window(0.1, rtol=rtol), Lemma1Window(0.1, rtol=rtol)
+    clock = 0.0
+    for batch in range(8):
+        n = int(rng.integers(1, 40))
+        t = [clock + 0.02 * k for k in range(n)]
+        clock = t[-1] + 0.02
+        margin = (np.cumsum(rng.normal(0.0, 1e-9, n)) - 1e-6 * (rng.random(n) < 0.1)).tolist()  # dips
+        if batch == 5:
+            t[n // 2 :] = [0.02 * k for k in range(n - n // 2)]  # a restarted vehicle: time goes back
+            clock = t[-1] + 0.02
+        if batch == 6:
+            margin[0] = math.nan
+        supply = np.abs(rng.normal(0.0, 1e3, n)).tolist()
+        saturated = (rng.random(n) < 0.15).tolist()
+        expected, increments = [], []
+        for k in range(n):
+            expected.append(one.add(t[k], margin[k], supply[k], saturated=saturated[k]))
+            increments.append(one.last_window_increment)
+        good, inc = lemma1_add_many(many, t, margin, supply, saturated)
+        assert good.tolist() == expected
+        assert all(_same(a, b) for a, b in zip(inc.tolist(), increments, strict=True))
+        assert _lemma_full_state(many) == _lemma_full_state(one)
+    assert one.violations > 0 and one.excused > 0  # both branches were taken

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from wavehil.shared.monitor_kernels import energy_add_many
+from wavehil.shared.monitor_kernels import energy_add_many, lemma1_add_many
 from wavehil.shared.monitors import (
     EnergyInequality,
     Increments,
@@ -236,9 +236,7 @@ class VehicleMonitors:
         clipped = [b > a for a, b in zip([last, *totals][:-1], totals, strict=True)]
         saturated_s = np.array(self.saturation.add_steps_many(totals, last, step_s), dtype=np.float64)
         self._saturated_steps = totals[-1] if n else last
-        oks, incs = self.lemma1.add_many(list(cols[0]), list(cols[10]), list(cols[11]), clipped)
-        good = np.array(oks, dtype=np.bool_).reshape(n)
-        increment = np.array(incs, dtype=np.float64).reshape(n)
+        good, increment = lemma1_add_many(self.lemma1, list(cols[0]), list(cols[10]), list(cols[11]), clipped)
         book("lemma1", np.arange(n), good)
         # observe's events: at each failed tick, every check failed by then and not reported yet
         events: list[tuple[int, str]] = []
