@@ -239,6 +239,7 @@ _F64 = np.dtype(np.float64)
 _vdot = np.vdot
 _empty_like = np.empty_like
 _add_reduce = np.add.reduce
+_multiply = np.multiply
 _isfinite = math.isfinite
 
 
@@ -522,18 +523,21 @@ class PassiveHold:
         self._period = _positive_float("period_s", period_s)
         self._inv_sqrt_t = 1.0 / math.sqrt(self._period)
 
-    def hold(self, v_c: ArrayLike) -> NDArray[np.float64]:
+    def hold(self, v_c: ArrayLike, out: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Convert one received wave sample into the level to hold.
 
         Parameters
         ----------
         v_c : numpy.ndarray, shape (channels,)
             The wave sample from the downlink receiver.
+        out : numpy.ndarray, shape (channels,), float64, optional
+            Where to write the level (the caller's hold input); written only once ``v_c`` passed
+            the checks.  None: a new array.
 
         Returns
         -------
         numpy.ndarray, shape (channels,)
-            The constant ``v_p = v_c / sqrt(T_N)`` for the next interval.
+            The constant ``v_p = v_c / sqrt(T_N)`` for the next interval (``out`` if given).
 
         Raises
         ------
@@ -546,7 +550,7 @@ class PassiveHold:
         energy = float(_vdot(v, v))
         if not _isfinite(energy) and not np.isfinite(v).all():  # finite |v|² ⇒ every value finite
             raise ValueError(f"v_c must be finite, got {v!r}")
-        vp = v * self._inv_sqrt_t
+        vp = v * self._inv_sqrt_t if out is None else _multiply(v, self._inv_sqrt_t, out=out)
         self.received_energy += energy
         self.held_energy += float(_vdot(vp, vp)) * self._period
         self.holds += 1

@@ -254,6 +254,21 @@ def test_hold_validation():
     assert h.period_s == 0.02
 
 
+def test_hold_into_the_callers_array_is_hold_bit_for_bit():
+    rng = np.random.default_rng(5)
+    a, b = PassiveHold(4, 0.02), PassiveHold(4, 0.02)
+    out = np.zeros(4)
+    for _ in range(50):
+        v = rng.standard_normal(4)
+        expected = a.hold(v)
+        assert b.hold(v, out=out) is out and out.tobytes() == expected.tobytes()
+    assert (b.received_energy, b.held_energy, b.holds) == (a.received_energy, a.held_energy, a.holds)
+    before = out.copy()
+    with pytest.raises(ValueError, match="finite"):
+        b.hold(np.array([0.0, np.nan, 0.0, 0.0]), out=out)
+    assert out.tobytes() == before.tobytes()  # a rejected sample leaves the caller's hold input alone
+
+
 def test_compiled_filter_matches_scipy_lfilter():
     """The sampler's compiled recursion is scipy.signal.lfilter's transposed direct form II.
 

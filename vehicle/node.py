@@ -275,7 +275,7 @@ class VehicleNode:
                     self.sampler.reset()
                 events.append("vehicle: downlink back, wave loop resumed")
             if passive:
-                self.hold_input[:] = self.hold.hold(received)
+                self.hold.hold(received, out=self.hold_input)
             else:
                 self.hold_input[:] = -received
         self.block_in_failsafe = fs.active and not fs.rejoining
