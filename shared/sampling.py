@@ -235,7 +235,7 @@ _Kernel = TypeVar("_Kernel", bound=Callable[..., None])
 
 # the per-block calls, looked up once (the same functions: the arithmetic is unchanged)
 _NDARRAY = np.ndarray
-_F64 = np.dtype(np.float64)
+_F64 = np.dtype(np.float64)  # the float64 arrays' own dtype object (an equal one elsewhere: np.asarray, no copy)
 _vdot = np.vdot
 _empty_like = np.empty_like
 _add_reduce = np.add.reduce
@@ -327,6 +327,7 @@ class PassiveSampler:
         "filtered_energy",
         "sent_energy",
         "blocks",
+        "_own_sampling",
     )
 
     def __init__(
@@ -344,6 +345,8 @@ class PassiveSampler:
         self._a: NDArray[np.float64] | None = None
         self._zi: NDArray[np.float64] | None = None
         self._gain: float | None = None
+        # sample_finite_block books the block itself unless a subclass samples its own way
+        self._own_sampling = type(self).sample_block is PassiveSampler.sample_block
         if aa_filter is not None:
             try:
                 b, a = aa_filter
@@ -415,12 +418,12 @@ class PassiveSampler:
         e_fast = float(_vdot(u, u))
         if not _isfinite(e_fast) and not np.isfinite(u).all():  # finite |u|² ⇒ every value finite
             return None
-        if type(self).sample_block is not PassiveSampler.sample_block:
+        if not self._own_sampling:
             return self.sample_block(u)  # a subclass's own sampling
         return self._book(u, e_fast)
 
     def _block(self, fast: ArrayLike) -> NDArray[np.float64]:
-        u = fast if type(fast) is _NDARRAY and fast.dtype == _F64 else np.asarray(fast, dtype=float)
+        u = fast if type(fast) is _NDARRAY and fast.dtype is _F64 else np.asarray(fast, dtype=float)
         if u.shape != (self._ratio, self._channels):
             raise ValueError(
                 f"fast block must have shape (ratio, channels) = {(self._ratio, self._channels)}, got {u.shape}"
@@ -544,7 +547,7 @@ class PassiveHold:
         ValueError
             If the shape is wrong or a value is not finite.
         """
-        v = v_c if type(v_c) is _NDARRAY and v_c.dtype == _F64 else np.asarray(v_c, dtype=float)
+        v = v_c if type(v_c) is _NDARRAY and v_c.dtype is _F64 else np.asarray(v_c, dtype=float)
         if v.shape != (self._channels,):
             raise ValueError(f"v_c must have shape ({self._channels},), got {v.shape}")
         energy = float(_vdot(v, v))
