@@ -131,3 +131,18 @@ def test_a_run_holds_blas_at_one_thread_and_restores_it():
             assert get() == 1
         assert get() == 1  # the outer run still holds it
     assert get() == 2
+
+
+def test_blas_controls_are_scanned_again_only_after_an_import(monkeypatch):
+    import sys
+    import types
+
+    scans = []
+    monkeypatch.setattr(simulator, "_scan_openblas_thread_controls", lambda: scans.append(1) or [])
+    monkeypatch.setattr(simulator, "_controls_seen", None)
+    simulator._openblas_thread_controls()
+    simulator._openblas_thread_controls()
+    assert len(scans) == 1  # the mappings read once while nothing new was imported
+    monkeypatch.setitem(sys.modules, "wavehil_test_new_module", types.ModuleType("wavehil_test_new_module"))
+    simulator._openblas_thread_controls()
+    assert len(scans) == 2  # a new module may have brought its own OpenBLAS: scanned again

@@ -29,6 +29,7 @@ import heapq
 import json
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -79,8 +80,25 @@ _blas_users = 0
 _blas_restore: list[tuple[Callable[[int], object], int]] = []
 
 
+_controls_seen: tuple[int, list[tuple[Callable[[], int], Callable[[int], object]]]] | None = None
+
+
 def _openblas_thread_controls() -> list[tuple[Callable[[], int], Callable[[int], object]]]:
-    """(get, set) of the thread count of every OpenBLAS loaded in this process (none found: empty)."""
+    """(get, set) of the thread count of every OpenBLAS loaded in this process (none found: empty).
+
+    Scanning the process's mappings costs about a millisecond, every run: the result is kept until a
+    module is imported (the way a library brings its own OpenBLAS in).  One it missed would only leave
+    that library's threads as they are: the sums are the same on any number of threads."""
+    global _controls_seen
+    modules = len(sys.modules)
+    if _controls_seen is not None and _controls_seen[0] == modules:
+        return _controls_seen[1]
+    controls = _scan_openblas_thread_controls()
+    _controls_seen = (modules, controls)
+    return controls
+
+
+def _scan_openblas_thread_controls() -> list[tuple[Callable[[], int], Callable[[int], object]]]:
     try:
         with open("/proc/self/maps") as fh:
             paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and "/" in line})
