@@ -566,11 +566,14 @@ class Simulation:
                     ordered.append((k, order, f"simulator: MONITOR {d} emitted<=sent failed at t={float(t[k]):.2f} s"))
         ordered.sort(key=lambda e: (e[0], e[1]))
         self._monitor_events += [(float(t[k]), text) for k, _, text in ordered]
-        saturated, increment, sampled = booked.saturated_s, booked.lemma1_window_increment, booked.up_sampled_energy
+        # as Python floats once (tolist: each element's float), then one list index per cell
+        saturated = booked.saturated_s.tolist()
+        increment = booked.lemma1_window_increment.tolist()
+        sampled = booked.up_sampled_energy.tolist()
         for row, k in self._rows_pending:
-            row[_COL_SATURATED] = float(saturated[k])
-            row[_COL_INCREMENT] = float(increment[k])
-            row[_COL_SAMPLED] = float(sampled[k])
+            row[_COL_SATURATED] = saturated[k]
+            row[_COL_INCREMENT] = increment[k]
+            row[_COL_SAMPLED] = sampled[k]
         self._rows_pending.clear()
 
     def _merge_monitor_events(self) -> None:
