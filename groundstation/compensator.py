@@ -26,12 +26,13 @@ from numpy.typing import ArrayLike, NDArray
 from wavehil.shared.lag import (
     DiscreteLag,
     LagGains,
+    _channel_list,
     _channel_values,
     _method_name,
     _positive_float,
     lag_coefficients,
 )
-from wavehil.shared.waves import controller_effort, controller_gain, controller_outgoing
+from wavehil.shared.waves import controller_gain
 
 __all__ = ["WaveCompensator"]
 
@@ -69,9 +70,8 @@ class WaveCompensator:
     state a strictly output passive lag keeps ``supply_energy >= epsilon_b * output_energy``
     (a passivity monitor can check this).  Plain float arithmetic per channel is used because
     it is several times faster than numpy for four channels; the transform (17) itself is
-    :mod:`wavehil.shared.waves`' per-channel primitives, the ones
-    :func:`wavehil.shared.waves.controller_wave`
-    applies to arrays.
+    :mod:`wavehil.shared.waves`' per-channel primitives written out (the same operations as
+    :func:`wavehil.shared.waves.controller_wave` applies to arrays, held to it by a test).
     """
 
     __slots__ = (
@@ -202,29 +202,45 @@ class WaveCompensator:
             is changed, so the caller can count the fault and carry on.
         """
         n = self._n
-        uv = _channel_values(u_c, n, "u_c")
-        rv = _channel_values(r_c, n, "r_c")
+        return np.array(self._step(_channel_values(u_c, n, "u_c"), _channel_values(r_c, n, "r_c")))
+
+    def step_values(self, u_c: ArrayLike, r_c: ArrayLike) -> list[float]:
+        """:meth:`step` for a caller holding Python floats (the ground node, every tick): lists in, a list out.
+
+        ``u_c`` and ``r_c`` are lists of ``channels`` Python floats (any other array-like goes through
+        :meth:`step`'s conversion, see :func:`~wavehil.shared.lag._channel_list`); the arithmetic and
+        the checks are :meth:`step`'s (ValueError on a wrong length or a non-finite entry, nothing
+        changed), without the arrays.
+        """
+        n = self._n
+        return self._step(_channel_list(u_c, n, "u_c"), _channel_list(r_c, n, "r_c"))
+
+    def _step(self, uv: list[float], rv: list[float]) -> list[float]:
+        """One period on checked inputs (lists of ``channels`` finite floats); returns v_c.
+
+        The transform (17) is written out here, operand for operand the per-channel primitives'
+        (``controller_effort``: √(2/ε)·u_c − y_c·(1/ε); ``controller_outgoing``: u_c − √(2/ε)·y_c):
+        one call each per channel cost a third of this step.  tests/test_waves_in_production.py
+        holds the results to :func:`wavehil.shared.waves.controller_wave`'s, bit for bit.
+        """
         a, b, c, d = self._a, self._b, self._c, self._d
         s, inv_eps, g = self._s, self._inv_eps, self._g
-        xs = self._x
-        xn = [0.0] * n
-        yc = [0.0] * n
-        ydp = [0.0] * n
-        ec = [0.0] * n
-        vc = [0.0] * n
+        xn: list[float] = []
+        yc: list[float] = []
+        ydp: list[float] = []
+        ec: list[float] = []
+        vc: list[float] = []
         supply = 0.0
         out_e = 0.0
-        for i in range(n):
-            u = uv[i]
-            r = rv[i]
-            y = (c * xs[i] + d * (r + s * u)) * g  # the algebraic loop, solved exactly
-            yd = controller_effort(u, y, s, inv_eps)
+        for x, u, r in zip(self._x, uv, rv, strict=True):
+            y = (c * x + d * (r + s * u)) * g  # the algebraic loop, solved exactly
+            yd = s * u - y * inv_eps  # y_dp of (17)
             e = r + yd
-            xn[i] = a * xs[i] + b * e
-            yc[i] = y
-            ydp[i] = yd
-            ec[i] = e
-            vc[i] = controller_outgoing(u, y, s)
+            xn.append(a * x + b * e)
+            yc.append(y)
+            ydp.append(yd)
+            ec.append(e)
+            vc.append(u - s * y)  # v_c of (17)
             supply += e * y
             out_e += y * y
         self._x = xn
@@ -234,7 +250,7 @@ class WaveCompensator:
         self._supply += supply
         self._out_energy += out_e
         self._steps += 1
-        return np.array(vc)
+        return vc
 
     def reset(self) -> None:
         """Zero the state, the last signals and the energy counters."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -41,6 +41,9 @@ WAVE, SETPOINT, MODE = "up", "setpoint", "mode"
 RESUME_WINDOW_S = 1.0
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits: x, y, z ignored (0..2) and yaw ignored (10).
 _POSITION_BITS, _YAW_IGNORED_BIT = 0b111, 1 << 10
+_PASSIVE, _UP = ControllerKind.PASSIVE, Direction.UP  # looked up once, not per tick
+#: The open port's wave (17): u_c = 0, y_c = 0 → v_c = 0.
+_ZERO_WAVE = (0.0,) * CHANNELS
 
 __all__ = ["CHANNELS", "GroundNode", "MODE", "SETPOINT", "WAVE"]
 
@@ -89,10 +92,16 @@ class GroundNode:
         self.pauses = 0
         self.shaper = self._make_shaper()
         self._last_tick = 0
-        self._dc_factor = dc_compensation(config.epsilon_b)
-        self._neg_root_period = -np.sqrt(self.period_s)  # −√T_N of the IPES reference, once
+        # the DC compensation per axis and −√T_N of the IPES reference, once, as Python floats
+        self._dc_factor: list[float] = dc_compensation(config.epsilon_b).tolist()
+        self._neg_root_period = float(-np.sqrt(self.period_s))
         self._shaped_tick: int | None = None  # the next tick the shaper steps
-        self._shaped = (self.schedule.start, self.schedule.start)  # (x_s(t_j), mean over the period)
+        start = self.schedule.start.tolist()
+        self._shaped: tuple[list[float], list[float]] = (start, start)  # (x_s(t_j), mean over the period)
+        # the last r_c made from a shaped reference: (the shaper's list it was made from, passive, r_c);
+        # a shaper at rest hands out the same lists every tick, so r_c is made once
+        self._shaped_rc: tuple[object, bool, list[float]] = ((), False, [])
+        self._reference_array: tuple[object, np.ndarray] = ((), np.zeros(0))  # (x_s list, its array)
         self.compensator: WaveCompensator | NaiveCompensator  # by the controller; set by _build_loop
         self.rx: Receiver
         self._build_loop()
@@ -178,15 +187,14 @@ class GroundNode:
     # ------------------------------------------------------------------ tick
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         out = TickOutput()
+        events = out.events
         fresh = 0
         for tag, payload in delivered:
             if tag == WAVE:
-                packet = decode_wave(
-                    self.codec, payload, self.vehicle_id, Direction.UP, j, self.max_lead_ticks, self.rejects
-                )
+                packet = decode_wave(self.codec, payload, self.vehicle_id, _UP, j, self.max_lead_ticks, self.rejects)
                 if packet is None:
                     continue
-                offer(self.rx, packet, "ground: vehicle restarted", out.events)
+                offer(self.rx, packet, "ground: vehicle restarted", events)
                 out.accepted.append(packet.seq)
                 self.vehicle_seen = True
                 fresh += 1
@@ -194,29 +202,43 @@ class GroundNode:
                 for msg in self.endpoint.parse(payload):
                     kind = msg.get_type()
                     if tag == SETPOINT and kind == "SET_POSITION_TARGET_LOCAL_NED":
-                        self.take_setpoint(msg, t, out.events)
+                        self.take_setpoint(msg, t, events)
                     elif tag == MODE and kind == "WAVEHIL_MODE":
-                        self.apply_mode(msg, out.events)
+                        self.apply_mode(msg, events)
                     elif tag == MODE and kind == "PARAM_SET":
-                        self.apply_shaper_param(msg, out.events)
+                        self.apply_shaper_param(msg, events)
                     else:
                         self.rejects.add("foreign_message")
             else:
                 self.rejects.add("foreign_message")
         received = self.rx.tick(j)
         self._last_tick = j
-        if self._uplink_silent(fresh, out.events):
-            command = np.zeros(CHANNELS)  # the open port's wave (17): u_c = 0, y_c = 0 → v_c = 0
+        passive = self.controller is _PASSIVE  # after the frames: a mode message may have switched it
+        compensator = self.compensator
+        if self._uplink_silent(fresh, passive, events):
+            command: Sequence[float] | np.ndarray = _ZERO_WAVE
         elif self.shaper is not None:
             now, mean = self._shape(j)
-            # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6)
-            reference = self._dc_factor * (self._neg_root_period * mean if self.passive else now)
-            command = self.compensator.step(received, reference)
-        elif self.passive:
-            command = self.compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
+            source, was_passive, reference = self._shaped_rc
+            if source is not (mean if passive else now) or was_passive is not passive:
+                # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6):
+                # dc · (−√T_N · mean) (passive) or dc · x_s(t_j), per axis, in the arrays' order of operations
+                if passive:
+                    nrp = self._neg_root_period
+                    reference = [f * (nrp * m) for f, m in zip(self._dc_factor, mean, strict=True)]
+                    self._shaped_rc = (mean, passive, reference)
+                else:
+                    reference = [f * x for f, x in zip(self._dc_factor, now, strict=True)]
+                    self._shaped_rc = (now, passive, reference)
+            if type(compensator) is WaveCompensator:
+                command = compensator.step_values(received, reference)
+            else:
+                command = compensator.step(received, reference)
+        elif passive:
+            command = compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
         else:
-            command = self.compensator.step(received, self.schedule.value_at(j * self.period_s))
-        frame = self.sender.frame(j, t, command, passive=self.passive)
+            command = compensator.step(received, self.schedule.value_at(j * self.period_s))
+        frame = self.sender.frame(j, t, command, passive=passive)
         if frame is not None:
             out.frames.append(frame)
         self.ticks += 1
@@ -224,7 +246,7 @@ class GroundNode:
             out.events.append("ground: no uplink from the vehicle after 3 s")
         return out
 
-    def _uplink_silent(self, fresh: int, events: list[str]) -> bool:
+    def _uplink_silent(self, fresh: int, passive: bool, events: list[str]) -> bool:
         """Pause the lag while the uplink is silent (passive loop; docs/theory.md §7.1).
 
         After a silence of the uplink that its recent loss rate makes improbable
@@ -236,7 +258,7 @@ class GroundNode:
         """
         if self.vehicle_seen:
             self.uplink.record(fresh)
-        silent = self.passive and self.vehicle_seen and self.uplink.outage
+        silent = passive and self.vehicle_seen and self.uplink.outage
         if silent and not self.paused:
             self.pauses += 1
             events.append(f"ground: uplink silent for {self.uplink.silent_ticks * self.period_s:.2f} s, lag paused")
@@ -253,17 +275,23 @@ class GroundNode:
         limits = ShaperLimits.of(cfg)
         return ReferenceShaper(limits, self.period_s, self.schedule.start)
 
-    def _shape(self, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """The shaped reference x_s(t_j) and its mean over [t_j, t_j+1), stepping the shaper through skipped ticks."""
-        assert self.shaper is not None
-        if self._shaped_tick is None:
-            self._shaped_tick = j  # the first tick this node runs (a shared epoch need not start at 0)
+    def _shape(self, j: int) -> tuple[list[float], list[float]]:
+        """The shaped reference x_s(t_j) and its mean over [t_j, t_j+1), stepping the shaper through skipped ticks.
+
+        Python floats, the shaper's own lists (:meth:`ReferenceShaper.step_values`): read, not changed.
+        """
+        shaper = self.shaper
+        assert shaper is not None
+        k = self._shaped_tick
+        if k is None:
+            k = self._shaped_tick = j  # the first tick this node runs (a shared epoch need not start at 0)
             # A late first tick is no sign of a restart (a loaded machine starts the loop late too):
             # the shaper always starts at the schedule's start, so no step is ever commanded unshaped.
-        while self._shaped_tick <= j:
-            k = self._shaped_tick
-            self._shaped = self.shaper.step(self.schedule.value_at(k * self.period_s))
-            self._shaped_tick = k + 1
+        if k <= j:
+            target, period = self.schedule.value_tuple, self.period_s
+            while k <= j:
+                self._shaped = shaper.step_values(target(k * period))
+                k = self._shaped_tick = k + 1
         return self._shaped  # a repeated or earlier tick: the last reference again
 
     @property
@@ -295,9 +323,8 @@ class GroundNode:
             return False
         target_yaw = float(self.schedule.value_at(t)[3])
         p[3] = target_yaw + math.remainder(p[3] - target_yaw, math.tau)
-        shaper.position[:] = p
-        shaper.velocity[:] = v
-        self._shaped = (p.copy(), p.copy())
+        shaper.set_state(p.tolist(), v.tolist())
+        self._shaped = (p.tolist(), p.tolist())
         return True
 
     @property
@@ -305,7 +332,13 @@ class GroundNode:
         """The position/yaw reference the loop is commanded at the last tick: x_s(t_j), or x_d(t_j) unshaped."""
         if self.shaper is None:
             return self.schedule.value_at(max(self._last_tick, 0) * self.period_s)
-        return self._shaped[0]
+        now = self._shaped[0]
+        made_from, array = self._reference_array
+        if made_from is not now:  # a new x_s(t_j); a shaper at rest hands out the same list every tick
+            array = np.array(now)
+            array.flags.writeable = False  # one array per x_s(t_j), shared by every reader: not to be changed
+            self._reference_array = (now, array)
+        return array
 
     # ------------------------------------------------------------------ state
     @property

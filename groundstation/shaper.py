@@ -20,6 +20,7 @@ no clocks.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -174,6 +175,14 @@ class ReferenceShaper:
 
     :meth:`step` (once per tick, in order) takes the target x_d(t_j) and returns the reference at
     t_j and its mean over [t_j, t_j+1); the internal state then holds the reference at t_j+1.
+    :meth:`step_values` is the same step on Python floats (the ground node's, every tick).
+
+    The state (``position``, ``velocity``) is kept in Python floats; the arrays ``position`` and
+    ``velocity`` are made at their first reading and from then on are the state itself (writes to
+    them are the next step's state, and each step updates them in place, as before).  A step
+    that leaves the state bit for bit where it was (at rest on the target) is remembered: the next
+    step towards that same target (the same tuple, e.g. a schedule entry's) with the same limits
+    and period returns its result without recomputing it, which is what the step would compute.
     """
 
     def __init__(self, limits: ShaperLimits, period_s: float, start: ArrayLike) -> None:
@@ -181,10 +190,50 @@ class ReferenceShaper:
             raise ValueError(f"period_s must be finite and > 0, got {period_s!r}")
         self.limits = limits
         self.period_s = float(period_s)
-        self.position = np.array(start, dtype=np.float64).reshape(AXES)
-        self.velocity = np.zeros(AXES)
+        self._p: list[float] = np.array(start, dtype=np.float64).reshape(AXES).tolist()
+        self._v: list[float] = [0.0] * AXES
+        # (position, velocity) once read: from then on the state is these arrays
+        self._arrays: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._speeds = limits.speeds
         self._accels = limits.accels
+        # (target, speeds, accels, period, mean) of a step that changed nothing: its fixed point
+        self._rest: tuple[object, object, object, float, list[float]] | None = None
+
+    def _state_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        arrays = self._arrays
+        if arrays is None:
+            arrays = self._arrays = (np.array(self._p), np.array(self._v))
+            self._rest = None  # the arrays can be written from outside: no fixed point is trusted any more
+        return arrays
+
+    @property
+    def position(self) -> NDArray[np.float64]:
+        """The reference at the next grid point, shape (4,): the state itself (writes change it)."""
+        return self._state_arrays()[0]
+
+    @position.setter
+    def position(self, value: ArrayLike) -> None:
+        self._arrays = (np.asarray(value, dtype=np.float64).reshape(AXES), self._state_arrays()[1])
+
+    @property
+    def velocity(self) -> NDArray[np.float64]:
+        """The reference's rate at the next grid point, shape (4,): the state itself (writes change it)."""
+        return self._state_arrays()[1]
+
+    @velocity.setter
+    def velocity(self, value: ArrayLike) -> None:
+        self._arrays = (self._state_arrays()[0], np.asarray(value, dtype=np.float64).reshape(AXES))
+
+    def set_state(self, position: Sequence[float], velocity: Sequence[float]) -> None:
+        """Put the reference at ``position`` moving at ``velocity`` (4 floats each), from the next step on."""
+        if len(position) != AXES or len(velocity) != AXES:
+            raise ValueError(f"position and velocity must have {AXES} entries, got {position!r}, {velocity!r}")
+        self._rest = None
+        if self._arrays is None:
+            self._p, self._v = [float(x) for x in position], [float(x) for x in velocity]
+        else:
+            self._arrays[0][:] = position
+            self._arrays[1][:] = velocity
 
     def set_limits(self, limits: ShaperLimits) -> None:
         """New limits from the next :meth:`step` on; the state (position, velocity) carries over.
@@ -195,21 +244,55 @@ class ReferenceShaper:
         self.limits = limits
         self._speeds = limits.speeds
         self._accels = limits.accels
+        self._rest = None
 
     @property
     def moving(self) -> bool:
-        return bool(np.any(self.velocity != 0.0))
+        velocity = self._v if self._arrays is None else self._arrays[1].tolist()
+        return any(v != 0.0 for v in velocity)
 
     def step(self, target: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(reference at t_j, mean reference over [t_j, t_j+1)) for the target x_d(t_j); advances one period."""
-        goal = np.asarray(target, dtype=np.float64).reshape(AXES).tolist()
-        now = self.position.copy()
-        # the per-axis arithmetic on Python floats (the arrays' own values), written back once
-        position = self.position.tolist()
-        velocity = self.velocity.tolist()
+        now, mean = self._period(np.asarray(target, dtype=np.float64).reshape(AXES).tolist())
+        return np.array(now), np.array(mean)
+
+    def step_values(self, target: Sequence[float]) -> tuple[list[float], list[float]]:
+        """:meth:`step` on Python floats: ``target`` x_d(t_j) as 4 floats, the two references as lists.
+
+        A tuple of 4 is taken as it is (a :meth:`SetpointSchedule.value_tuple
+        <wavehil.groundstation.setpoint.SetpointSchedule.value_tuple>` holds finite floats); anything
+        else is converted as :meth:`step` converts it.  The lists are the shaper's own: read them,
+        do not change them.
+        """
+        rest = self._rest
+        if (
+            rest is not None
+            and target is rest[0]
+            and self._speeds is rest[1]
+            and self._accels is rest[2]
+            and self.period_s is rest[3]
+        ):
+            return self._p, rest[4]  # the state is this step's fixed point: its result again
+        if type(target) is not tuple or len(target) != AXES:
+            target = np.asarray(target, dtype=np.float64).reshape(AXES).tolist()
+        return self._period(target)
+
+    def _period(self, goal: Sequence[float]) -> tuple[list[float], list[float]]:
+        """One period towards ``goal`` (4 floats): the reference at t_j (the state before) and the mean."""
+        arrays = self._arrays
+        if arrays is None:
+            now = self._p
+            velocity = self._v
+        else:
+            now = arrays[0].tolist()
+            velocity = arrays[1].tolist()
+        # the per-axis arithmetic on Python floats, into a new position list (``now`` is handed out)
+        position = now[:]
         mean = [0.0] * AXES
         T = self.period_s
-        isinf = math.isinf
+        isinf, copysign = math.isinf, math.copysign
+        # whether every axis stays bit for bit where it is (only a tuple target can be recognised again)
+        resting = arrays is None and type(goal) is tuple
         for i in range(AXES):
             speed, accel = self._speeds[i], self._accels[i]
             p, v, g = position[i], velocity[i], goal[i]
@@ -217,16 +300,19 @@ class ReferenceShaper:
                 if isinf(speed):
                     mean[i] = g  # no shaping: x_d held over the period
                     position[i], velocity[i] = g, 0.0
+                    resting = resting and p is g and v == 0.0 and copysign(1.0, v) == 1.0
                     continue
                 # pure rate limit: velocity jumps
                 move = max(-speed * T, min(speed * T, g - p))
                 end = p + move
                 mean[i] = 0.5 * (p + end) if abs(move) == speed * T else _rate_limited_mean(p, g, speed, T)
                 position[i], velocity[i] = end, (0.0 if end == g else math.copysign(speed, move))
+                resting = False
                 continue
             if v == 0.0 and g == p:  # at rest on the target: no segments (plan_axis), the reference stays there
                 mean[i] = (0.0 + g * T) / T  # the general branch's arithmetic for an empty plan
                 position[i], velocity[i] = g, 0.0
+                resting = resting and p is g and copysign(1.0, v) == 1.0
                 continue
             segments = plan_axis(p, v, g, speed if math.isfinite(speed) else math.inf, accel)
             p1, v1, area, done = _advance(p, v, segments, T)
@@ -235,9 +321,16 @@ class ReferenceShaper:
                 area += g * (T - sum(length for length, _ in segments))
             mean[i] = area / T
             position[i], velocity[i] = p1, v1
-        self.position[:] = position
-        self.velocity[:] = velocity
-        return now, np.array(mean)
+            resting = False
+        if arrays is None:
+            self._p = position
+            self._v = velocity
+        else:
+            arrays[0][:] = position
+            arrays[1][:] = velocity
+        # the same target again finds the state unchanged: this result again (step_values)
+        self._rest = (goal, self._speeds, self._accels, T, mean) if resting else None
+        return now, mean
 
 
 def _rate_limited_mean(p: float, g: float, speed: float, T: float) -> float:

@@ -82,11 +82,15 @@ def _method_name(method: str) -> str:
 def _channel_values(x: ArrayLike, n: int, name: str) -> list[float]:
     """Return ``x`` as a list of ``n`` finite floats, or raise ValueError naming it.
 
-    The fast path (a float64 ndarray of shape ``(n,)``) costs well under a microsecond; it is
-    what the simulators pass at every step.
+    The fast paths (a float64 ndarray of shape ``(n,)``, a list of ``n`` Python floats) cost well
+    under a microsecond; they are what the simulators pass at every step.  Finiteness is checked
+    on the sum (NaN and ±inf propagate through a sum); only a sum that is not finite (a bad
+    entry, or an overflow of finite ones) looks at each entry.
     """
     if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n,):
         vals: list[float] = x.tolist()
+    elif isinstance(x, list) and len(x) == n and all(type(v) is float for v in x):  # Python floats already
+        vals = x[:]
     else:
         arr = np.asarray(x)
         if arr.dtype.kind not in "iuf":
@@ -94,10 +98,24 @@ def _channel_values(x: ArrayLike, n: int, name: str) -> list[float]:
         if arr.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
         vals = arr.astype(np.float64).tolist()
-    for i, v in enumerate(vals):
-        if not math.isfinite(v):
-            raise ValueError(f"{name}[{i}] must be finite, got {v!r} in {name}={vals!r}")
+    if not math.isfinite(sum(vals)):  # a finite sum ⇒ every entry finite; else find the culprit
+        for i, v in enumerate(vals):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}[{i}] must be finite, got {v!r} in {name}={vals!r}")
     return vals
+
+
+def _channel_list(x: ArrayLike, n: int, name: str) -> list[float]:
+    """:func:`_channel_values` for a caller that holds its numbers in a list: a list of ``n`` finite
+    reals is returned as it is (not copied, not converted), anything else goes through
+    :func:`_channel_values` (and its ValueError).  The per-tick form for the ground node's lists."""
+    if isinstance(x, list) and len(x) == n:
+        try:
+            if math.isfinite(sum(x)):  # a finite sum ⇒ every entry finite
+                return x
+        except (TypeError, OverflowError):  # not numbers, or an int beyond the float range
+            pass
+    return _channel_values(x, n, name)
 
 
 def _as_matrix(m: ArrayLike, name: str) -> NDArray[np.float64]:

@@ -549,6 +549,61 @@ def test_wave_compensator_copies_reset_and_validation():
         WaveCompensator((2, 4, 3, 0.002), 0.02, 6.0)  # type: ignore[arg-type]
 
 
+def test_step_values_is_step_on_python_floats():
+    """The node's per-tick form gives step's wave, state and energies bit for bit, and refuses what step refuses."""
+    rng = np.random.default_rng(5)
+    arrays, lists = WaveCompensator(LagGains(), 0.02, 0.7), WaveCompensator(LagGains(), 0.02, 0.7)
+    for k in range(300):
+        u, r = rng.normal(scale=2.0, size=4), rng.normal(size=4)
+        v = arrays.step(u, r)
+        w = lists.step_values(u if k % 2 else u.tolist(), r.tolist())  # the receiver's array, or a list
+        assert type(w) is list and np.array(w).tobytes() == v.tobytes(), k
+    assert lists.state.tobytes() == arrays.state.tobytes() and lists.y_c.tobytes() == arrays.y_c.tobytes()
+    assert lists.y_dp.tobytes() == arrays.y_dp.tobytes() and lists.e_c.tobytes() == arrays.e_c.tobytes()
+    assert (lists.supply_energy, lists.output_energy, lists.steps) == (
+        arrays.supply_energy,
+        arrays.output_energy,
+        arrays.steps,
+    )
+    x, energy = lists.state, lists.supply_energy
+    zeros = [0.0] * 4
+    bad: list[tuple[Any, Any, str]] = [
+        ([0.0, math.nan, 0.0, 0.0], zeros, r"u_c\[1\]"),
+        (np.array([0.0, np.nan, 0.0, 0.0]), zeros, r"u_c\[1\]"),
+        (zeros, [0.0, 0.0, 0.0, -math.inf], r"r_c\[3\]"),
+        ([0.0] * 3, zeros, "u_c"),
+        (zeros, ["a", "b", "c", "d"], "r_c"),
+        (zeros, [10**400, 0, 0, 0], "r_c"),  # an int beyond the float range
+        (zeros, (math.nan, 0.0, 0.0, 0.0), r"r_c\[0\]"),  # not a list: step's conversion
+    ]
+    for bad_u, bad_r, name in bad:
+        with pytest.raises(ValueError, match=name):
+            lists.step_values(bad_u, bad_r)
+    np.testing.assert_array_equal(lists.state, x)  # a rejected step changes nothing
+    assert lists.supply_energy == energy and lists.steps == 300
+
+
+def test_channel_checks_find_the_bad_entry_behind_a_non_finite_sum():
+    """Finiteness is judged on the sum first: an overflowing sum of finite entries is still accepted."""
+    from wavehil.shared.lag import _channel_list, _channel_values
+
+    big = [1e308, 1e308, -1e308, 0.0]  # finite entries, their sum overflows
+    assert _channel_values(big, 4, "x") == big and _channel_values(np.array(big), 4, "x") == big
+    assert _channel_list(big, 4, "x") == big  # (checked entry by entry)
+    small = [0.5, -1.0, 0.0, 2.0]
+    assert _channel_list(small, 4, "x") is small  # a list of finite floats is taken as it is
+    for vals, where in [([0.0, 1.0, math.inf, -math.inf], 2), ([math.nan, 1.0, 2.0, 3.0], 0)]:
+        for x in (vals, np.array(vals)):
+            with pytest.raises(ValueError, match=rf"x\[{where}\] must be finite"):
+                _channel_values(x, 4, "x")
+            with pytest.raises(ValueError, match=rf"x\[{where}\] must be finite"):
+                _channel_list(x, 4, "x")
+    assert _channel_values([1, 2, 3, 4], 4, "x") == [1.0, 2.0, 3.0, 4.0]  # ints: converted, not taken as they are
+    assert all(type(v) is float for v in _channel_values([1, 2.0, 3, 4], 4, "x"))
+    with pytest.raises(ValueError, match="shape"):
+        _channel_values([0.0] * 3, 4, "x")
+
+
 # ---------------------------------------------------------------------------------------------
 # closed loop against a trivial passive plant (docs/theory.md §1.6 steady-state ratio)
 # ---------------------------------------------------------------------------------------------

@@ -298,3 +298,72 @@ def test_anti_windup_flag_reaches_every_command_filter():
     add_loop_config_flags(parser)
     assert loop_flag_changes(parser.parse_args(["--anti-windup"])) == {"anti_windup": True}
     assert loop_flag_changes(parser.parse_args([])) == {}
+
+
+def _bits(x) -> bytes:
+    return np.asarray(x, dtype=np.float64).tobytes()
+
+
+@pytest.mark.parametrize(
+    "limits",
+    [
+        LIMITS,
+        ShaperLimits(math.inf, 1.0, 1.0, math.inf, math.inf, math.inf),
+        ShaperLimits(0.7, 3.0, 0.2, 0.1, 2.0, 0.3),
+    ],
+)
+def test_the_float_state_and_the_rest_shortcut_give_the_array_steps_results(limits):
+    """Three shapers fly the same targets: one read as arrays every step (its state the arrays, the
+    form tests/test_loop_speed_paths.py holds to the old array-based step), one stepped by
+    :meth:`step` and one by :meth:`step_values` (schedule-like tuples, so its rest shortcut
+    serves the held targets), never read until the end.  Bit for bit equal references, states,
+    through a live limit change and a resumed state, the sign of zero included."""
+    start = (0.0, -0.0, -1.0, 0.25)
+    arrays, floats, values = (ReferenceShaper(limits, T, start) for _ in range(3))
+    rng = np.random.default_rng(3)
+    target = start
+    served = 0  # steps the rest shortcut answered
+    for k in range(2400):
+        if k % 400 == 0:  # a new target now and then, held long enough to arrive and rest on it
+            target = tuple(np.round(rng.uniform(-3, 3, 4), int(rng.integers(0, 3))).tolist())
+            if k % 800 == 0:
+                target = (target[0], -0.0, 0.0, target[3])
+        if k == 1000:  # a live limit change, at rest or on the way
+            for shaper in (arrays, floats, values):
+                shaper.set_limits(ShaperLimits(horizontal_speed=0.3))
+        if k == 1500:  # a restarted station resumes at the vehicle's pose, moving
+            pose, rate = (1.0, 2.0, -0.0, 0.5), (0.1, 0.0, -0.2, 0.0)
+            arrays.position[:], arrays.velocity[:] = pose, rate
+            floats.set_state(pose, rate)
+            values.set_state(pose, rate)
+        served += values._rest is not None and values._rest[0] is target
+        a_now, a_mean = arrays.step(target)
+        f_now, f_mean = floats.step(np.array(target))
+        v_now, v_mean = values.step_values(target)
+        assert _bits(a_now) == _bits(f_now) == _bits(v_now), k
+        assert _bits(a_mean) == _bits(f_mean) == _bits(v_mean), k
+        assert _bits(arrays.position) + _bits(arrays.velocity) != b""  # read every step: the arrays are its state
+        assert arrays.moving == floats.moving == values.moving, k
+    assert served > 100  # the held targets (every case's limits are finite after the change at k = 1000)
+    for shaper in (floats, values):  # read at last
+        assert _bits(shaper.position) == _bits(arrays.position) and _bits(shaper.velocity) == _bits(arrays.velocity)
+
+
+def test_the_rest_shortcut_does_not_outlive_a_change_of_state():
+    """At rest on a target, a new state (resumed, or written into the arrays) is flown from, not skipped."""
+    target = (2.0, 0.0, -1.0, 0.0)
+    shaper = ReferenceShaper(LIMITS, T, (0.0, 0.0, 0.0, 0.0))
+    for _ in range(400):
+        shaper.step_values(target)
+    now, mean = shaper.step_values(target)
+    assert now == list(target) and not shaper.moving  # resting on it
+    shaper.set_state((1.0, 0.0, -1.0, 0.0), (0.0, 0.0, 0.0, 0.0))
+    now, mean = shaper.step_values(target)
+    assert now[0] == 1.0 and 1.0 < mean[0] < 1.01 and shaper.moving
+    for _ in range(200):
+        shaper.step_values(target)
+    assert shaper.step_values(target)[0] == list(target)
+    shaper.position[0] = 1.5  # the arrays, once read, are the state
+    assert shaper.step_values(target)[0][0] == 1.5 and shaper.position[0] > 1.5
+    with pytest.raises(ValueError, match="4 entries"):
+        shaper.set_state((0.0, 0.0), (0.0, 0.0, 0.0, 0.0))
