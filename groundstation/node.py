@@ -31,7 +31,7 @@ from wavehil.shared.receivers import Receiver, ReceiverPolicy, make_receiver, of
 from wavehil.shared.samples import Direction
 
 from .compensator import WaveCompensator
-from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference
+from .setpoint import SetpointLimits, SetpointSchedule, ipes_reference_values
 from .shaper import ReferenceShaper, ShaperLimits, dc_compensation
 
 CHANNELS = 4
@@ -215,29 +215,31 @@ class GroundNode:
         self._last_tick = j
         passive = self.controller is _PASSIVE  # after the frames: a mode message may have switched it
         compensator = self.compensator
+        reference: Sequence[float]
         if self._uplink_silent(fresh, passive, events):
             command: Sequence[float] | np.ndarray = _ZERO_WAVE
-        elif self.shaper is not None:
-            now, mean = self._shape(j)
-            source, was_passive, reference = self._shaped_rc
-            if source is not (mean if passive else now) or was_passive is not passive:
-                # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6):
-                # dc · (−√T_N · mean) (passive) or dc · x_s(t_j), per axis, in the arrays' order of operations
-                if passive:
-                    nrp = self._neg_root_period
-                    reference = [f * (nrp * m) for f, m in zip(self._dc_factor, mean, strict=True)]
-                    self._shaped_rc = (mean, passive, reference)
-                else:
-                    reference = [f * x for f, x in zip(self._dc_factor, now, strict=True)]
-                    self._shaped_rc = (now, passive, reference)
+        else:
+            if self.shaper is not None:
+                now, mean = self._shape(j)
+                source, was_passive, reference = self._shaped_rc
+                if source is not (mean if passive else now) or was_passive is not passive:
+                    # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6):
+                    # dc · (−√T_N · mean) (passive) or dc · x_s(t_j), per axis, in the arrays' order of operations
+                    if passive:
+                        nrp = self._neg_root_period
+                        reference = [f * (nrp * m) for f, m in zip(self._dc_factor, mean, strict=True)]
+                        self._shaped_rc = (mean, passive, reference)
+                    else:
+                        reference = [f * x for f, x in zip(self._dc_factor, now, strict=True)]
+                        self._shaped_rc = (now, passive, reference)
+            elif passive:
+                reference = ipes_reference_values(self.schedule, j, self.period_s)
+            else:
+                reference = self.schedule.value_tuple(j * self.period_s)
             if type(compensator) is WaveCompensator:
                 command = compensator.step_values(received, reference)
             else:
                 command = compensator.step(received, reference)
-        elif passive:
-            command = compensator.step(received, ipes_reference(self.schedule, j, self.period_s))
-        else:
-            command = compensator.step(received, self.schedule.value_at(j * self.period_s))
         frame = self.sender.frame(j, t, command, passive=passive)
         if frame is not None:
             out.frames.append(frame)

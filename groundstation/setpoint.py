@@ -20,7 +20,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["SetpointSchedule", "SetpointLimits", "ipes_reference", "parse_setpoint", "SETPOINT_SIZE"]
+__all__ = [
+    "SetpointSchedule",
+    "SetpointLimits",
+    "ipes_reference",
+    "ipes_reference_values",
+    "parse_setpoint",
+    "SETPOINT_SIZE",
+]
 
 #: Components of a setpoint: N, E, D [m] and yaw [rad].
 SETPOINT_SIZE = 4
@@ -135,6 +142,10 @@ class SetpointSchedule:
 
     def integral(self, t0: float, t1: float) -> NDArray[np.float64]:
         """∫_{t0}^{t1} x_d(t) dt, exact for the piecewise-constant x_d; requires t0 <= t1."""
+        return np.array(self.integral_values(t0, t1))
+
+    def integral_values(self, t0: float, t1: float) -> list[float]:
+        """:meth:`integral` as a list of Python floats (for a per-tick reader)."""
         a = _time(t0, "t0")
         b = _time(t1, "t1")
         if b < a:
@@ -154,7 +165,7 @@ class SetpointSchedule:
         dt = b - t
         for i in range(SETPOINT_SIZE):
             acc[i] += cur[i] * dt
-        return np.array(acc)
+        return acc
 
 
 def ipes_reference(schedule: SetpointSchedule, j: int | np.integer[Any], period_s: float) -> NDArray[np.float64]:
@@ -176,17 +187,24 @@ def ipes_reference(schedule: SetpointSchedule, j: int | np.integer[Any], period_
     -------
     ndarray, shape (4,)
     """
+    return np.array(ipes_reference_values(schedule, j, period_s))
+
+
+def ipes_reference_values(schedule: SetpointSchedule, j: int | np.integer[Any], period_s: float) -> list[float]:
+    """:func:`ipes_reference` as a list of Python floats (the ground node's, every tick); the same checks."""
     if not isinstance(schedule, SetpointSchedule):
         raise TypeError(f"schedule must be a SetpointSchedule, got {type(schedule).__name__}")
-    if isinstance(j, bool) or not isinstance(j, Integral) or j < 0:
+    if type(j) is not int and (isinstance(j, bool) or not isinstance(j, Integral)) or j < 0:
         raise ValueError(f"j must be an integer >= 0, got {j!r}")
     T = _time(period_s, "period_s")
     if T <= 0.0:
         raise ValueError(f"period_s must be > 0, got {period_s!r}")
     t0 = int(j) * T
     t1 = (int(j) + 1) * T
-    mean = schedule.integral(t0, t1) / (t1 - t0)
-    return -math.sqrt(T) * mean
+    dt = t1 - t0
+    root = -math.sqrt(T)
+    # −√T_N · (∫x_d / (t1 − t0)), per axis: the arithmetic of the array form, in its order
+    return [root * (x / dt) for x in schedule.integral_values(t0, t1)]
 
 
 def parse_setpoint(text: str) -> tuple[float, tuple[float, float, float, float]]:

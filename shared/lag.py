@@ -82,15 +82,15 @@ def _method_name(method: str) -> str:
 def _channel_values(x: ArrayLike, n: int, name: str) -> list[float]:
     """Return ``x`` as a list of ``n`` finite floats, or raise ValueError naming it.
 
-    The fast paths (a float64 ndarray of shape ``(n,)``, a list of ``n`` Python floats) cost well
+    The fast paths (a float64 ndarray of shape ``(n,)``, a list or tuple of ``n`` Python floats) cost well
     under a microsecond; they are what the simulators pass at every step.  Finiteness is checked
     on the sum (NaN and ±inf propagate through a sum); only a sum that is not finite (a bad
     entry, or an overflow of finite ones) looks at each entry.
     """
     if type(x) is np.ndarray and x.dtype is _F64 and x.shape == (n,):
         vals: list[float] = x.tolist()
-    elif isinstance(x, list) and len(x) == n and all(type(v) is float for v in x):  # Python floats already
-        vals = x[:]
+    elif isinstance(x, (list, tuple)) and len(x) == n and all(type(v) is float for v in x):  # Python floats
+        vals = list(x)
     else:
         arr = np.asarray(x)
         if arr.dtype.kind not in "iuf":

@@ -64,3 +64,23 @@ def test_the_shaped_reference_is_the_array_formulas_across_controller_switches()
         with pytest.raises(ValueError):
             reference[0] = 1.0  # shared by every reader of this tick: not to be changed
     assert 0 < passive_ticks < 450 and not oracle.moving  # both loops, and the last ticks at rest
+
+
+def test_the_unshaped_reference_is_the_array_formulas():
+    """Without a shaper: r_c = ipes_reference (passive) or x_d(t_j) (naive), as arrays gave them."""
+    config = LoopConfig(shaper=False)
+    schedule = SetpointSchedule((0.0, -0.0, -1.0, 0.2), [(0.05, (1.0, 0.5, -2.0, 0.1)), (0.31, (0.0, 0.0, -0.0, 0.0))])
+    node = GroundNode(config, MavlinkWaveCodec(4, system_id=1), setpoints=schedule)
+    recorder = _Recorder()
+    node.compensator = recorder  # type: ignore[assignment]  # a stand-in on purpose
+    T = config.period_s
+    for j in range(40):
+        node.controller = ControllerKind.NAIVE if 10 <= j < 20 else ControllerKind.PASSIVE
+        node.tick(j, j * T, [])
+        if node.controller is ControllerKind.PASSIVE:
+            t0, t1 = j * T, (j + 1) * T
+            expected = -np.sqrt(T) * (schedule.integral(t0, t1) / (t1 - t0))
+        else:
+            expected = schedule.value_at(j * T)
+        assert recorder.references[-1].tobytes() == expected.tobytes(), j
+        assert node.reference.tobytes() == schedule.value_at(j * T).tobytes()

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference, parse_setpoint
+from wavehil.groundstation.setpoint import SetpointSchedule, ipes_reference, ipes_reference_values, parse_setpoint
 
 START = (0.0, 0.0, 0.0, 0.0)
 A = (1.0, 2.0, 3.0, 4.0)
@@ -161,6 +161,24 @@ def test_ipes_reference_validation():
         with pytest.raises(ValueError, match="period_s"):
             ipes_reference(s, 0, T)
     assert ipes_reference(s, np.int64(3), 0.02).shape == (4,)  # numpy integers are fine
+
+
+def test_ipes_reference_values_are_the_array_formulas_floats():
+    """The per-tick list form gives −√T·(∫x_d/(t1 − t0)) of the arrays bit for bit, straddling changes too."""
+    s = SetpointSchedule((0.0, -0.0, -1.0, 0.3), [(0.031, (1.0, 0.5, -2.0, 0.1)), (0.5, (-3.0, 0.0, -0.0, 2.0))])
+    for T in (0.02, 0.013):
+        for j in range(60):
+            t0, t1 = j * T, (j + 1) * T
+            expected = -math.sqrt(T) * (s.integral(t0, t1) / (t1 - t0))  # the formula before the list form
+            values = ipes_reference_values(s, j, T)
+            assert all(type(v) is float for v in values)
+            assert np.array(values).tobytes() == expected.tobytes() == ipes_reference(s, j, T).tobytes(), (T, j)
+            assert s.integral_values(t0, t1) == s.integral(t0, t1).tolist()
+    bad: tuple[object, ...] = (-1, 1.5, True)
+    for wrong in bad:
+        with pytest.raises(ValueError, match="j"):
+            ipes_reference_values(s, wrong, 0.02)  # type: ignore[arg-type]  # the wrong types are the point
+    assert len(ipes_reference_values(s, np.int64(3), 0.02)) == 4
 
 
 @pytest.mark.parametrize(
