@@ -20,13 +20,14 @@ named once in the docstrings and then used under plain Python names: ``epsilon_b
 
 from __future__ import annotations
 
+from math import isfinite
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from wavehil.shared.lag import (
     DiscreteLag,
     LagGains,
-    _channel_list,
     _channel_values,
     _method_name,
     _positive_float,
@@ -35,6 +36,8 @@ from wavehil.shared.lag import (
 from wavehil.shared.waves import controller_gain
 
 __all__ = ["WaveCompensator"]
+
+_F64 = np.dtype(np.float64)
 
 
 class WaveCompensator:
@@ -207,13 +210,22 @@ class WaveCompensator:
     def step_values(self, u_c: ArrayLike, r_c: ArrayLike) -> list[float]:
         """:meth:`step` for a caller holding Python floats (the ground node, every tick): lists in, a list out.
 
-        ``u_c`` and ``r_c`` are lists of ``channels`` Python floats (any other array-like goes through
-        :meth:`step`'s conversion, see :func:`~wavehil.shared.lag._channel_list`); the arithmetic and
-        the checks are :meth:`step`'s (ValueError on a wrong length or a non-finite entry, nothing
-        changed), without the arrays.
+        ``u_c`` and ``r_c`` are lists of ``channels`` Python floats, or float64 arrays of that shape
+        (anything else goes through :meth:`step`'s conversion); the arithmetic and the checks are
+        :meth:`step`'s (ValueError on a wrong length or a non-finite entry, nothing changed),
+        without the arrays.
         """
         n = self._n
-        return self._step(_channel_list(u_c, n, "u_c"), _channel_list(r_c, n, "r_c"))
+        # the common case inline: the receiver's float64 array (or a list) and the node's list of floats
+        uv = u_c.tolist() if type(u_c) is np.ndarray and u_c.dtype is _F64 and u_c.shape == (n,) else u_c
+        if isinstance(uv, list) and isinstance(r_c, list) and len(uv) == n and len(r_c) == n:
+            try:
+                if isfinite(sum(uv, sum(r_c))):  # a finite sum ⇒ every entry finite
+                    return self._step(uv, r_c)
+            except (TypeError, OverflowError):  # not numbers, or an int beyond the float range
+                pass
+        # anything else, or a sum that is not finite: step's conversion and checks (and their ValueError)
+        return self._step(_channel_values(u_c, n, "u_c"), _channel_values(r_c, n, "r_c"))
 
     def _step(self, uv: list[float], rv: list[float]) -> list[float]:
         """One period on checked inputs (lists of ``channels`` finite floats); returns v_c.

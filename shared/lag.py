@@ -105,19 +105,6 @@ def _channel_values(x: ArrayLike, n: int, name: str) -> list[float]:
     return vals
 
 
-def _channel_list(x: ArrayLike, n: int, name: str) -> list[float]:
-    """:func:`_channel_values` for a caller that holds its numbers in a list: a list of ``n`` finite
-    reals is returned as it is (not copied, not converted), anything else goes through
-    :func:`_channel_values` (and its ValueError).  The per-tick form for the ground node's lists."""
-    if isinstance(x, list) and len(x) == n:
-        try:
-            if math.isfinite(sum(x)):  # a finite sum ⇒ every entry finite
-                return x
-        except (TypeError, OverflowError):  # not numbers, or an int beyond the float range
-            pass
-    return _channel_values(x, n, name)
-
-
 def _as_matrix(m: ArrayLike, name: str) -> NDArray[np.float64]:
     arr = np.asarray(m)
     if arr.dtype.kind not in "iuf":

@@ -585,21 +585,21 @@ def test_step_values_is_step_on_python_floats():
 
 def test_channel_checks_find_the_bad_entry_behind_a_non_finite_sum():
     """Finiteness is judged on the sum first: an overflowing sum of finite entries is still accepted."""
-    from wavehil.shared.lag import _channel_list, _channel_values
+    from wavehil.shared.lag import _channel_values
 
     big = [1e308, 1e308, -1e308, 0.0]  # finite entries, their sum overflows
     assert _channel_values(big, 4, "x") == big and _channel_values(np.array(big), 4, "x") == big
-    assert _channel_list(big, 4, "x") == big  # (checked entry by entry)
-    small = [0.5, -1.0, 0.0, 2.0]
-    assert _channel_list(small, 4, "x") is small  # a list of finite floats is taken as it is
+    assert _channel_values(tuple(big), 4, "x") == big
+    comp = WaveCompensator(LagGains(), 0.02, 0.7)
+    comp.step_values(big, [0.0] * 4)  # accepted (checked entry by entry), as step accepts it
+    comp.step(np.array(big), np.zeros(4))
+    assert comp.steps == 2
     for vals, where in [([0.0, 1.0, math.inf, -math.inf], 2), ([math.nan, 1.0, 2.0, 3.0], 0)]:
-        for x in (vals, np.array(vals)):
+        for x in (vals, tuple(vals), np.array(vals)):
             with pytest.raises(ValueError, match=rf"x\[{where}\] must be finite"):
                 _channel_values(x, 4, "x")
-            with pytest.raises(ValueError, match=rf"x\[{where}\] must be finite"):
-                _channel_list(x, 4, "x")
     assert _channel_values([1, 2, 3, 4], 4, "x") == [1.0, 2.0, 3.0, 4.0]  # ints: converted, not taken as they are
-    assert all(type(v) is float for v in _channel_values([1, 2.0, 3, 4], 4, "x"))
+    assert all(type(v) is float for v in _channel_values((1, 2.0, 3, 4), 4, "x"))
     with pytest.raises(ValueError, match="shape"):
         _channel_values([0.0] * 3, 4, "x")
 
