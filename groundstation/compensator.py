@@ -232,11 +232,32 @@ class WaveCompensator:
 
         The transform (17) is written out here, operand for operand the per-channel primitives'
         (``controller_effort``: √(2/ε)·u_c − y_c·(1/ε); ``controller_outgoing``: u_c − √(2/ε)·y_c):
-        one call each per channel cost a third of this step.  tests/test_waves_in_production.py
-        holds the results to :func:`wavehil.shared.waves.controller_wave`'s, bit for bit.
+        one call each per channel cost a third of this step.  The loop's four channels are
+        unrolled (the general loop's operations and sums, in its order; a few µs per tick less).
+        tests/test_waves_in_production.py holds the results to
+        :func:`wavehil.shared.waves.controller_wave`'s, and tests/test_compensator.py the unrolled
+        step to the loop, bit for bit.
         """
         a, b, c, d = self._a, self._b, self._c, self._d
         s, inv_eps, g = self._s, self._inv_eps, self._g
+        if self._n == 4:  # the loop's four channels (N, E, D, ψ), unrolled: the loop's operations, channel by channel
+            x0, x1, x2, x3 = self._x
+            u0, u1, u2, u3 = uv
+            r0, r1, r2, r3 = rv
+            y0 = (c * x0 + d * (r0 + s * u0)) * g
+            y1 = (c * x1 + d * (r1 + s * u1)) * g
+            y2 = (c * x2 + d * (r2 + s * u2)) * g
+            y3 = (c * x3 + d * (r3 + s * u3)) * g
+            d0, d1, d2, d3 = s * u0 - y0 * inv_eps, s * u1 - y1 * inv_eps, s * u2 - y2 * inv_eps, s * u3 - y3 * inv_eps
+            e0, e1, e2, e3 = r0 + d0, r1 + d1, r2 + d2, r3 + d3
+            self._x = [a * x0 + b * e0, a * x1 + b * e1, a * x2 + b * e2, a * x3 + b * e3]
+            self._yc = [y0, y1, y2, y3]
+            self._ydp = [d0, d1, d2, d3]
+            self._ec = [e0, e1, e2, e3]
+            self._supply += (((0.0 + e0 * y0) + e1 * y1) + e2 * y2) + e3 * y3
+            self._out_energy += (((0.0 + y0 * y0) + y1 * y1) + y2 * y2) + y3 * y3
+            self._steps += 1
+            return [u0 - s * y0, u1 - s * y1, u2 - s * y2, u3 - s * y3]
         xn: list[float] = []
         yc: list[float] = []
         ydp: list[float] = []

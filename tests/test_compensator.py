@@ -583,6 +583,24 @@ def test_step_values_is_step_on_python_floats():
     assert lists.supply_energy == energy and lists.steps == 300
 
 
+def test_the_four_channel_step_is_the_general_loop():
+    """Four channels are stepped unrolled; a fifth, idle channel runs the general loop: the same numbers."""
+    rng = np.random.default_rng(9)
+    for method in METHODS:
+        four, five = (
+            WaveCompensator(LagGains(), 0.02, 0.7, 4, method),
+            WaveCompensator(LagGains(), 0.02, 0.7, 5, method),
+        )
+        for k in range(300):
+            u, r = rng.normal(scale=2.0, size=4).tolist(), rng.normal(size=4).tolist()
+            v4, v5 = four.step_values(u, r), five.step_values([*u, 0.0], [*r, 0.0])
+            assert v4 == v5[:4] and v5[4] == 0.0, k
+        for name in ("state", "y_c", "y_dp", "e_c"):
+            assert getattr(four, name).tobytes() == getattr(five, name)[:4].tobytes(), name
+        # the idle channel adds 0.0 · 0.0 to each sum: equal (up to the sign of a zero sum)
+        assert four.supply_energy == five.supply_energy and four.output_energy == five.output_energy
+
+
 def test_channel_checks_find_the_bad_entry_behind_a_non_finite_sum():
     """Finiteness is judged on the sum first: an overflowing sum of finite entries is still accepted."""
     from wavehil.shared.lag import _channel_values
