@@ -20,6 +20,8 @@ named once in the docstrings and then used under plain Python names: ``epsilon_b
 
 from __future__ import annotations
 
+from math import isfinite
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -31,9 +33,11 @@ from wavehil.shared.lag import (
     _positive_float,
     lag_coefficients,
 )
-from wavehil.shared.waves import controller_effort, controller_gain, controller_outgoing
+from wavehil.shared.waves import controller_gain
 
 __all__ = ["WaveCompensator"]
+
+_F64 = np.dtype(np.float64)
 
 
 class WaveCompensator:
@@ -69,9 +73,8 @@ class WaveCompensator:
     state a strictly output passive lag keeps ``supply_energy >= epsilon_b * output_energy``
     (a passivity monitor can check this).  Plain float arithmetic per channel is used because
     it is several times faster than numpy for four channels; the transform (17) itself is
-    :mod:`wavehil.shared.waves`' per-channel primitives, the ones
-    :func:`wavehil.shared.waves.controller_wave`
-    applies to arrays.
+    :mod:`wavehil.shared.waves`' per-channel primitives written out (the same operations as
+    :func:`wavehil.shared.waves.controller_wave` applies to arrays, held to it by a test).
     """
 
     __slots__ = (
@@ -202,29 +205,75 @@ class WaveCompensator:
             is changed, so the caller can count the fault and carry on.
         """
         n = self._n
-        uv = _channel_values(u_c, n, "u_c")
-        rv = _channel_values(r_c, n, "r_c")
+        return np.array(self._step(_channel_values(u_c, n, "u_c"), _channel_values(r_c, n, "r_c")))
+
+    def step_values(self, u_c: ArrayLike, r_c: ArrayLike) -> list[float]:
+        """:meth:`step` for a caller holding Python floats (the ground node, every tick): lists in, a list out.
+
+        ``u_c`` and ``r_c`` are lists of ``channels`` Python floats, or float64 arrays of that shape
+        (anything else goes through :meth:`step`'s conversion); the arithmetic and the checks are
+        :meth:`step`'s (ValueError on a wrong length or a non-finite entry, nothing changed),
+        without the arrays.
+        """
+        n = self._n
+        # the common case inline: the receiver's float64 array (or a list) and the node's list of floats
+        uv = u_c.tolist() if type(u_c) is np.ndarray and u_c.dtype is _F64 and u_c.shape == (n,) else u_c
+        if isinstance(uv, list) and isinstance(r_c, list) and len(uv) == n and len(r_c) == n:
+            try:
+                if isfinite(sum(uv, sum(r_c))):  # a finite sum ⇒ every entry finite
+                    return self._step(uv, r_c)
+            except (TypeError, OverflowError):  # not numbers, or an int beyond the float range
+                pass
+        # anything else, or a sum that is not finite: step's conversion and checks (and their ValueError)
+        return self._step(_channel_values(u_c, n, "u_c"), _channel_values(r_c, n, "r_c"))
+
+    def _step(self, uv: list[float], rv: list[float]) -> list[float]:
+        """One period on checked inputs (lists of ``channels`` finite floats); returns v_c.
+
+        The transform (17) is written out here, operand for operand the per-channel primitives'
+        (``controller_effort``: √(2/ε)·u_c − y_c·(1/ε); ``controller_outgoing``: u_c − √(2/ε)·y_c):
+        one call each per channel cost a third of this step.  The loop's four channels are
+        unrolled (the general loop's operations and sums, in its order; a few µs per tick less).
+        tests/test_waves_in_production.py holds the results to
+        :func:`wavehil.shared.waves.controller_wave`'s, and tests/test_compensator.py the unrolled
+        step to the loop, bit for bit.
+        """
         a, b, c, d = self._a, self._b, self._c, self._d
         s, inv_eps, g = self._s, self._inv_eps, self._g
-        xs = self._x
-        xn = [0.0] * n
-        yc = [0.0] * n
-        ydp = [0.0] * n
-        ec = [0.0] * n
-        vc = [0.0] * n
+        if self._n == 4:  # the loop's four channels (N, E, D, ψ), unrolled: the loop's operations, channel by channel
+            x0, x1, x2, x3 = self._x
+            u0, u1, u2, u3 = uv
+            r0, r1, r2, r3 = rv
+            y0 = (c * x0 + d * (r0 + s * u0)) * g
+            y1 = (c * x1 + d * (r1 + s * u1)) * g
+            y2 = (c * x2 + d * (r2 + s * u2)) * g
+            y3 = (c * x3 + d * (r3 + s * u3)) * g
+            d0, d1, d2, d3 = s * u0 - y0 * inv_eps, s * u1 - y1 * inv_eps, s * u2 - y2 * inv_eps, s * u3 - y3 * inv_eps
+            e0, e1, e2, e3 = r0 + d0, r1 + d1, r2 + d2, r3 + d3
+            self._x = [a * x0 + b * e0, a * x1 + b * e1, a * x2 + b * e2, a * x3 + b * e3]
+            self._yc = [y0, y1, y2, y3]
+            self._ydp = [d0, d1, d2, d3]
+            self._ec = [e0, e1, e2, e3]
+            self._supply += (((0.0 + e0 * y0) + e1 * y1) + e2 * y2) + e3 * y3
+            self._out_energy += (((0.0 + y0 * y0) + y1 * y1) + y2 * y2) + y3 * y3
+            self._steps += 1
+            return [u0 - s * y0, u1 - s * y1, u2 - s * y2, u3 - s * y3]
+        xn: list[float] = []
+        yc: list[float] = []
+        ydp: list[float] = []
+        ec: list[float] = []
+        vc: list[float] = []
         supply = 0.0
         out_e = 0.0
-        for i in range(n):
-            u = uv[i]
-            r = rv[i]
-            y = (c * xs[i] + d * (r + s * u)) * g  # the algebraic loop, solved exactly
-            yd = controller_effort(u, y, s, inv_eps)
+        for x, u, r in zip(self._x, uv, rv, strict=True):
+            y = (c * x + d * (r + s * u)) * g  # the algebraic loop, solved exactly
+            yd = s * u - y * inv_eps  # y_dp of (17)
             e = r + yd
-            xn[i] = a * xs[i] + b * e
-            yc[i] = y
-            ydp[i] = yd
-            ec[i] = e
-            vc[i] = controller_outgoing(u, y, s)
+            xn.append(a * x + b * e)
+            yc.append(y)
+            ydp.append(yd)
+            ec.append(e)
+            vc.append(u - s * y)  # v_c of (17)
             supply += e * y
             out_e += y * y
         self._x = xn
@@ -234,7 +283,7 @@ class WaveCompensator:
         self._supply += supply
         self._out_energy += out_e
         self._steps += 1
-        return np.array(vc)
+        return vc
 
     def reset(self) -> None:
         """Zero the state, the last signals and the energy counters."""
