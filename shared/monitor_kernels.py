@@ -23,9 +23,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from .kernels import njit
 from .monitors import ENERGY_ATOL, ENERGY_RTOL, EnergyInequality, Violation
 
 __all__ = ["energy_add_many", "warm_up"]

@@ -28,12 +28,13 @@ from __future__ import annotations
 import math
 import operator
 from collections.abc import Callable, Sequence
-from typing import TypeVar, cast
+from typing import TypeVar
 
 import numpy as np
-from numba import njit
 from numpy.polynomial import chebyshev as C
 from numpy.typing import ArrayLike, NDArray
+
+from .kernels import njit
 
 __all__ = [
     "AA_GAIN_TOLERANCE",
@@ -224,8 +225,8 @@ _isfinite = math.isfinite
 
 
 def _compiled(fn: _Kernel) -> _Kernel:
-    """``fn`` compiled by ``numba.njit(cache=True)``, with its annotations kept for the type checker."""
-    return cast(_Kernel, njit(cache=True)(fn))
+    """``fn`` compiled by ``numba.njit(cache=True)`` (lazily: wavehil.shared.kernels), its annotations kept."""
+    return njit(cache=True)(fn)
 
 
 @_compiled

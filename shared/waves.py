@@ -31,8 +31,9 @@ from collections.abc import Callable
 from typing import TypeVar, cast
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from .kernels import njit
 
 __all__ = [
     "check_epsilon",

@@ -43,27 +43,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from wavehil.shared.kernels import njit as njit  # numba's njit, lazy (re-exported to quadrotor.py)
+
 from .params import FilterParams
-
-_Fn = TypeVar("_Fn", bound=Callable[..., Any])
-
-if TYPE_CHECKING:
-    # numba has no stubs: to mypy its njit is Any, which would make every kernel untyped.  Only the
-    # njit(options) form is used; it returns the function compiled, called with the same arguments.
-    def njit(*args: Any, **kwargs: Any) -> Callable[[_Fn], _Fn]: ...
-
-else:
-    from numba import njit
-
-    from wavehil.shared.jitcache import skip_blas_probe
-
-    skip_blas_probe()  # before any kernel loads: numba's BLAS probe would import scipy.linalg (0.4 s)
-
 
 F64 = NDArray[np.float64]  # the kernels' float arrays
 I64 = NDArray[np.int64]  # the layout table

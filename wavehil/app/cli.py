@@ -49,6 +49,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tlog": ("wavehil.app.tlog", "inspect a .tlog recording (mavlogdump with the project dialect, counts)"),
     "dashboard": ("wavehil.app.dashboard", "terminal dashboard of a running system (Zenoh)"),
     "keygen": ("wavehil.app.keygen", "create a MAVLink signing key"),
+    "compile": (
+        "wavehil.app.compile",
+        "build the flight kernels ahead of time (once per install: later runs start without numba)",
+    ),
 }
 
 #: modules that add subcommands, each with ``register(subparsers)``, in the order of ``--help``

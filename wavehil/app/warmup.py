@@ -3,14 +3,17 @@
 The first run after an install (or after a kernel's source changed) compiles the numba kernels
 of the plant, the controller, the wave transform and the sampler; later runs load them from the
 cache.  :func:`announce_compile` prints :data:`~wavehil.shared.jitcache.COMPILING_MESSAGE` when
-that first run is about to happen, so the wait is not silent.
+that first run is about to happen, so the wait is not silent.  With the ahead-of-time extension
+(``wavehil compile``, :mod:`wavehil.shared.kernels`) nothing compiles and numba is not imported.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any, TextIO
 
+from wavehil.shared import kernels
 from wavehil.shared.jitcache import COMPILING_MESSAGE, kernels_cached
 
 #: the modules whose module-level numba kernels a run calls
@@ -23,22 +26,33 @@ KERNEL_MODULES = (
 )
 
 
-def flight_kernels() -> list[Any]:
-    """Every ``njit`` dispatcher defined at module level in :data:`KERNEL_MODULES`."""
-    from numba.core.registry import CPUDispatcher
-
-    found: dict[int, Any] = {}
+def import_kernel_modules() -> None:
+    """Import every module of :data:`KERNEL_MODULES` (their kernels register themselves)."""
     for name in KERNEL_MODULES:
-        for value in vars(importlib.import_module(name)).values():
-            if isinstance(value, CPUDispatcher):
-                found[id(value)] = value
-    return list(found.values())
+        importlib.import_module(name)
+
+
+def flight_kernels() -> list[Any]:
+    """numba's dispatcher of every kernel of :data:`KERNEL_MODULES` (imports numba)."""
+    import_kernel_modules()
+    return kernels.dispatchers()
 
 
 def announce_compile(stream: TextIO, prefix: str = "wavehil") -> bool:
-    """Print the first-run message on ``stream`` if the kernels are not cached; True if printed."""
-    if kernels_cached(flight_kernels()):
+    """Print the first-run message on ``stream`` if the run will JIT-compile the kernels; True if printed.
+
+    Nothing to say (and numba not imported) when the ahead-of-time extension is loaded.  When the
+    run compiles and an extension for older kernel sources exists, also a hint to rebuild it.
+    """
+    import_kernel_modules()
+    if kernels.aot_loaded() or kernels_cached(flight_kernels()):
         return False
     stream.write(f"[{prefix}] {COMPILING_MESSAGE}\n")
+    stale = kernels.stale_extensions()
+    if stale and os.environ.get(kernels.AOT_ENV, "1") != "0":
+        stream.write(
+            f"[{prefix}] the kernels' ahead-of-time extension ({stale[0]}) is for other kernel sources: "
+            "run `wavehil compile` again to start without compiling\n"
+        )
     stream.flush()
     return True
