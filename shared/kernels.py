@@ -37,7 +37,6 @@ from __future__ import annotations
 import importlib.machinery
 import importlib.util
 import json
-import operator
 import os
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
@@ -54,19 +53,31 @@ AOT_ENV = "WAVEHIL_AOT"
 EXTENSION_PREFIX = "wavehil_kernels_"
 
 _ND = np.ndarray
-_is = operator.is_
 #: scalar argument types and their numba types (numba.typeof of a Python int that fits is int64)
 _SCALARS: dict[type, str] = {float: "float64", int: "int64", bool: "boolean", np.float64: "float64"}
 
 #: every kernel made by :func:`njit`, in the order of definition
 _REGISTRY: list[LazyKernel] = []
 #: the process's choice, made at the first kernel call: None (not yet), or the extension's tables
-_aot_tables: dict[str, dict[tuple[Any, ...], Callable[..., Any]]] | None = None
+_aot_tables: dict[str, list[_Entry]] | None = None
 #: why no extension is used (None while undecided or when one is loaded)
 _aot_reason: str | None = None
 #: the recording of ``wavehil compile``: kernel key -> {argument key: numba types}, or None
 _recording: dict[str, dict[tuple[Any, ...], tuple[Any, ...]]] | None = None
 _numba_ready = False
+#: no extension in this process: the modules' kernel names are numba's dispatchers (see _rebind_to_dispatchers)
+_jit_only = False
+
+#: an argument spec (see shared/argcheck.c) and the extension's function for it
+_Entry = tuple[tuple[Any, ...], Callable[..., Any]]
+
+
+def _no_extension(spec: tuple[Any, ...], args: tuple[Any, ...]) -> bool:
+    return False
+
+
+#: the argument check of the loaded extension (argcheck.c's ``matches``)
+_matches: Callable[[tuple[Any, ...], tuple[Any, ...]], bool] = _no_extension
 
 
 def njit(**options: Any) -> Callable[[_Fn], _Fn]:
@@ -78,6 +89,8 @@ def njit(**options: Any) -> Callable[[_Fn], _Fn]:
 
     def decorate(fn: _Fn) -> _Fn:
         kernel = LazyKernel(fn, options)
+        if _jit_only:  # a module imported after the process chose the JIT: numba's dispatcher, as before
+            return kernel.dispatcher  # type: ignore[no-any-return]
         return kernel  # type: ignore[return-value]  # called like fn (see the docstring)
 
     return decorate
@@ -86,12 +99,13 @@ def njit(**options: Any) -> Callable[[_Fn], _Fn]:
 def arg_key(value: Any) -> Any:
     """What determines numba's type of an argument, or None for a kind the extension never takes.
 
-    Arrays: (dtype, ndim, C-contiguous, F-contiguous, writeable, aligned); scalars: their type.
+    Arrays: (dtype, ndim, numba's layout "C", "F" or "A", writeable, aligned); scalars: their type's name.
     """
     t = type(value)
     if t is _ND:
         flags = value.flags
-        return (value.dtype.str, value.ndim, flags.c_contiguous, flags.f_contiguous, flags.writeable, flags.aligned)
+        layout = "C" if flags.c_contiguous else "F" if flags.f_contiguous else "A"
+        return (value.dtype.str, value.ndim, layout, flags.writeable, flags.aligned)
     if t in _SCALARS:
         if t is int and not -(2**63) <= value < 2**63:
             return None
@@ -121,10 +135,10 @@ class LazyKernel:
         self.key = f"{fn.__module__}:{fn.__qualname__}"
         self.__wrapped__ = fn
         self._dispatcher: Any = None
-        self._table: dict[tuple[Any, ...], Callable[..., Any]] | None = None
-        # (array positions getter or None, the arrays, the argument types, the extension function)
-        self._hot: tuple[Callable[[tuple[Any, ...]], Any] | None, Any, tuple[type, ...], Callable[..., Any]] | None
-        self._hot = None
+        #: the extension's (argument spec, function) pairs of this kernel (None: not looked up yet)
+        self._table: list[_Entry] | None = None
+        #: the pair the last call matched
+        self._hot: _Entry | None = None
         if any(k.key == self.key for k in _REGISTRY):
             self.key = f"{self.key}#{len(_REGISTRY)}"
         _REGISTRY.append(self)
@@ -140,30 +154,23 @@ class LazyKernel:
 
     def __call__(self, *args: Any) -> Any:
         hot = self._hot
-        if hot is not None:
-            pick, arrays, types, fn = hot
-            if tuple(map(type, args)) == types and (pick is None or all(map(_is, pick(args), arrays))):
-                return fn(*args)
+        if hot is not None and _matches(hot[0], args):  # the types of the last call again (checked in C)
+            return hot[1](*args)
         return self._call(args)
 
     def _call(self, args: tuple[Any, ...]) -> Any:
         table = self._table
         if table is None:
-            table = self._table = _tables().get(self.key, {})
-        if table:
-            key = tuple(map(arg_key, args))
-            fn = table.get(key)
-            if fn is not None:
-                positions = [i for i, a in enumerate(args) if type(a) is _ND]
-                pick = operator.itemgetter(*positions, positions[0]) if positions else None
-                arrays = pick(args) if pick is not None else ()
-                self._hot = (pick, arrays, tuple(map(type, args)), fn)
-                return fn(*args)
+            table = self._table = _tables().get(self.key, [])
+        for entry in table:
+            if _matches(entry[0], args):
+                self._hot = entry
+                return entry[1](*args)
         dispatcher = self.dispatcher
+        if _recording is None and _aot_tables == {} and not _jit_only:
+            _rebind_to_dispatchers()  # no extension in this process: the modules call numba's dispatchers directly
         if LazyKernel in map(type, args):  # a kernel passed to a kernel: numba's own object
             args = tuple(a.dispatcher if type(a) is LazyKernel else a for a in args)
-        elif _recording is None and not table:  # numba's dispatcher checks the types itself
-            self._hot = (None, (), tuple(map(type, args)), dispatcher)
         if _recording is None:
             return dispatcher(*args)
         import numba
@@ -210,6 +217,23 @@ def _ready_numba() -> None:
     for kernel in _REGISTRY:
         if kernel._dispatcher is None:
             kernel._make_dispatcher()
+
+
+def _rebind_to_dispatchers() -> None:
+    """Replace every kernel name in the kernel modules by numba's dispatcher (no extension in this process).
+
+    A module's own Python calls of its kernels then cost what they cost before the kernels were
+    lazy (numba's dispatcher, no :meth:`LazyKernel.__call__` in between); other modules holding a
+    :class:`LazyKernel` still reach the same dispatcher through it.
+    """
+    global _jit_only
+    _jit_only = True
+    _ready_numba()
+    spaces = {id(k.py_func.__globals__): k.py_func.__globals__ for k in _REGISTRY}
+    for space in spaces.values():
+        for name, value in list(space.items()):
+            if type(value) is LazyKernel:
+                space[name] = value.dispatcher
 
 
 def registered() -> list[LazyKernel]:
@@ -313,14 +337,53 @@ def stale_extensions() -> list[str]:
         found += [
             os.path.join(folder, n)
             for n in names
-            if n.startswith(EXTENSION_PREFIX) and n.endswith(extension_suffix()) and n != current
+            if n.startswith(EXTENSION_PREFIX)
+            and n.endswith(extension_suffix())
+            and not n.endswith("_check" + extension_suffix())
+            and n != current
         ]
     return found
 
 
-def _load_extension(path: str) -> dict[str, dict[tuple[Any, ...], Callable[..., Any]]]:
-    """The per-kernel tables of the extension at ``path``: argument key -> compiled function."""
-    global _aot_reason
+#: numpy's array flags (numpy/ndarraytypes.h) that decide numba's type of an array
+_C_CONTIGUOUS, _F_CONTIGUOUS, _ALIGNED, _WRITEABLE = 0x1, 0x2, 0x100, 0x400
+_SCALAR_TYPES = {t.__name__: t for t in _SCALARS}
+
+
+def _spec(key: tuple[Any, ...]) -> tuple[Any, ...] | None:
+    """argcheck.c's spec of an argument key (:func:`arg_key`), or None if it cannot check that key."""
+    out: list[Any] = []
+    for item in key:
+        if isinstance(item, str):
+            if item not in _SCALAR_TYPES:
+                return None
+            out.append(_SCALAR_TYPES[item])
+            continue
+        dtype_str, ndim, layout, writeable, aligned = item
+        dtype = np.dtype(dtype_str)
+        if not dtype.isnative or dtype.kind not in "biufc":
+            return None
+        mask, want = {"C": (_C_CONTIGUOUS, _C_CONTIGUOUS), "F": (_C_CONTIGUOUS | _F_CONTIGUOUS, _F_CONTIGUOUS)}.get(
+            layout, (_C_CONTIGUOUS | _F_CONTIGUOUS, 0)
+        )
+        mask |= _WRITEABLE | _ALIGNED
+        want |= (_WRITEABLE if writeable else 0) | (_ALIGNED if aligned else 0)
+        out.append((dtype.num, int(ndim), mask, want))
+    return tuple(out)
+
+
+def _load_module(name: str, path: str) -> Any:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _load_extension(path: str) -> dict[str, list[_Entry]]:
+    """The per-kernel tables of the extension at ``path``: (argument spec, compiled function) pairs."""
+    global _aot_reason, _matches
     with open(path + ".json", encoding="utf-8") as fh:
         manifest = json.load(fh)
     if manifest.get("build") != build_tag():
@@ -329,20 +392,23 @@ def _load_extension(path: str) -> dict[str, dict[tuple[Any, ...], Callable[..., 
             "run `wavehil compile` again"
         )
         return {}
-    name = os.path.basename(path)[: -len(extension_suffix())]
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        _aot_reason = f"cannot load {path}"
-        return {}
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    tables: dict[str, dict[tuple[Any, ...], Callable[..., Any]]] = {}
+    folder = os.path.dirname(path)
+    checker = manifest["checker"]
+    matches = _load_module(checker[: -len(extension_suffix())], os.path.join(folder, checker)).matches
+    module = _load_module(os.path.basename(path)[: -len(extension_suffix())], path)
+    tables: dict[str, list[_Entry]] = {}
     for kernel_key, entries in manifest["kernels"].items():
-        tables[kernel_key] = {_key_from_json(key): getattr(module, symbol) for key, symbol in entries}
+        rows = []
+        for key, symbol in entries:
+            spec = _spec(_key_from_json(key))
+            if spec is not None:
+                rows.append((spec, getattr(module, symbol)))
+        tables[kernel_key] = rows
+    _matches = matches
     return tables
 
 
-def _tables() -> dict[str, dict[tuple[Any, ...], Callable[..., Any]]]:
+def _tables() -> dict[str, list[_Entry]]:
     """The extension's tables, decided once per process (empty: every kernel JITs)."""
     global _aot_tables, _aot_reason
     if _aot_tables is None:

@@ -158,6 +158,8 @@ def build_extension(
             n += 1
         manifest["kernels"][kernel_key] = rows
     manifest["build"] = kernels.build_tag()
+    checker = name + "_check"
+    manifest["checker"] = checker + kernels.extension_suffix()
     if log is not None:
         log.write(f"  exporting {n} signatures of {len(signatures)} kernels (target CPU: host)\n")
         log.flush()
@@ -168,10 +170,38 @@ def build_extension(
         path = os.path.join(folder, name + kernels.extension_suffix())
         if not os.path.isfile(built) or os.path.basename(built) != os.path.basename(path):
             raise OSError(f"numba.pycc wrote {os.listdir(tmp)}, not {os.path.basename(path)}")
-        # the manifest first: an extension that exists has its manifest
+        checker_built = _build_checker(checker, tmp)
+        # the checker and the manifest first: an extension that exists has both
+        os.replace(checker_built, os.path.join(folder, manifest["checker"]))
         _write_atomically(path + ".json", json.dumps(manifest, indent=1).encode())
         os.replace(built, path)
     return path
+
+
+def _build_checker(name: str, build_dir: str) -> str:
+    """Compile shared/argcheck.c into the extension module ``name`` in ``build_dir``; its path."""
+    import numpy as np
+    from numba.pycc.platform import Toolchain
+
+    from wavehil.shared import kernels
+
+    source = os.path.join(os.path.dirname(os.path.abspath(kernels.__file__)), "argcheck.c")
+    toolchain = Toolchain()
+    objects = toolchain.compile_objects(
+        [source],
+        build_dir,
+        include_dirs=[*toolchain.get_python_include_dirs(), np.get_include()],
+        macros=[("WAVEHIL_ARGCHECK_NAME", name)],
+    )
+    output = os.path.join(build_dir, name + kernels.extension_suffix())
+    toolchain.link_shared(
+        output,
+        objects,
+        toolchain.get_python_libraries(),
+        toolchain.get_python_library_dirs(),
+        export_symbols=[f"PyInit_{name}"],
+    )
+    return output
 
 
 def cmd_compile(args) -> int:
@@ -210,7 +240,11 @@ def cmd_compile(args) -> int:
     out.write(f"[wavehil compile] wrote {path} in {t2 - t1:.1f} s (total {t2 - t0:.1f} s)\n")
     for old in kernels.stale_extensions():
         if os.path.dirname(old) == folder:
-            for stale in (old, old + ".json"):
+            for stale in (
+                old,
+                old + ".json",
+                old[: -len(kernels.extension_suffix())] + "_check" + kernels.extension_suffix(),
+            ):
                 try:
                     os.unlink(stale)
                 except OSError:

@@ -1,0 +1,181 @@
+"""The ahead-of-time flight kernels (``wavehil compile``, wavehil.shared.kernels): same rows, no numba.
+
+One extension is built per test module into a temporary folder (~20 s; ``XDG_CACHE_HOME`` points
+there and the kernels' own ``__pycache__`` is hidden from the search, so an extension the user
+built is not the one tested); the runs are subprocesses so that each starts with no kernel loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wavehil.shared import kernels
+from wavehil.shared.jitcache import kernel_fingerprint
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: a short run through the impaired link, the sensor noise and the failsafe: rows, summary, and
+#: what the process loaded (the extension or numba)
+_RUN = """
+import json, sys
+import numpy as np
+from wavehil.shared import kernels
+kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]  # not the checkout's
+from wavehil.app.cli import build_parser
+from wavehil.app.flags import resolve_loop, sim_config
+from wavehil.app.simulator import Simulation
+argv = ["sim", "--duration", "3", "--setpoint", "0.5:1,0.5,-1,0.3", "--delay-ms", "80", "--jitter-ms", "20",
+        "--loss", "0.1", "--blackout", "1:2", "--failsafe", "hold", "--sensor-noise", "position=0.02,velocity=0.05",
+        "--wind", "1,2,0", "--seed", "5"]
+args = build_parser("sim").parse_args(argv)
+resolve_loop(args)
+r = Simulation(sim_config(args)).run(None)
+np.save(sys.argv[1], np.ascontiguousarray(r.rows))
+from wavehil.app.warmup import announce_compile
+said = announce_compile(sys.stderr, "probe") if "--announce" in sys.argv else None
+print(json.dumps({"aot": kernels.aot_loaded(), "numba": "numba" in sys.modules, "reason": kernels.aot_reason(),
+                  "said": said}))
+"""
+
+
+def _env(tmp: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != kernels.AOT_ENV}
+    env["XDG_CACHE_HOME"] = str(tmp / "cache")
+    env.update(extra)
+    return env
+
+
+def _run(tmp: Path, name: str, env: dict[str, str], *flags: str) -> tuple[np.ndarray, dict, str]:
+    out = tmp / f"{name}.npy"
+    proc = subprocess.run(
+        [sys.executable, "-c", _RUN, str(out), *flags], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    info = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(name, info, proc.stderr.strip()[-500:])
+    return np.load(out), info, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """(temporary folder, extension path): ``wavehil compile`` run into ``tmp/cache/wavehil/aot``."""
+    from wavehil.app.compile import c_compiler
+
+    if c_compiler() is None:
+        pytest.skip("no C compiler: wavehil compile builds nothing (tested in test_compile_without_a_c_compiler)")
+    tmp = tmp_path_factory.mktemp("aot")
+    script = (
+        "import sys\n"
+        "from wavehil.shared import kernels\n"
+        "kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]\n"
+        "from wavehil.app.cli import main\n"
+        "sys.exit(main(['compile', '--force']))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, env=_env(tmp), capture_output=True, text=True, timeout=900
+    )
+    print(proc.stderr)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    path = tmp / "cache" / "wavehil" / "aot" / (kernels.extension_name() + kernels.extension_suffix())
+    assert path.is_file() and Path(str(path) + ".json").is_file()
+    assert "wrote" in proc.stderr and "signatures" in proc.stderr
+    return tmp, path
+
+
+def test_aot_rows_are_the_jits_bit_for_bit_and_numba_is_not_imported(built):
+    tmp, _ = built
+    rows_aot, info_aot, _ = _run(tmp, "aot", _env(tmp))
+    assert info_aot["aot"] is True and info_aot["numba"] is False
+    rows_jit, info_jit, _ = _run(tmp, "jit", _env(tmp, **{kernels.AOT_ENV: "0"}))
+    assert info_jit["aot"] is False and info_jit["numba"] is True and kernels.AOT_ENV in info_jit["reason"]
+    assert rows_aot.shape == rows_jit.shape and rows_aot.shape[0] > 100
+    assert rows_aot.tobytes() == rows_jit.tobytes()
+
+
+def test_a_stale_extension_is_ignored_and_the_run_says_to_rebuild(built, tmp_path):
+    # an edit of a kernel source changes the fingerprint: the extension built for the old
+    # sources must not run (the JIT does, and says so when its cache is cold)
+    tmp, path = built
+    folder = tmp_path / "cache" / "wavehil" / "aot"
+    folder.mkdir(parents=True)
+    old = folder / (kernels.EXTENSION_PREFIX + "0123456789abcdef" + kernels.extension_suffix())
+    old.write_bytes(path.read_bytes())
+    Path(str(old) + ".json").write_text(Path(str(path) + ".json").read_text())
+    assert kernel_fingerprint() != "0123456789abcdef"
+    env = _env(tmp_path, NUMBA_CACHE_DIR=str(tmp / "numba-jit"))  # the JIT cache the previous test filled
+    _, info, _ = _run(tmp_path, "stale", env)
+    assert info["aot"] is False and info["numba"] is True and "no extension" in info["reason"]
+    # with a cold JIT cache the first-run message names the stale extension
+    env = _env(tmp_path, NUMBA_CACHE_DIR=str(tmp_path / "numba-cold"))
+    probe = (
+        "import sys\n"
+        "from wavehil.shared import kernels\n"
+        "kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]\n"
+        "from wavehil.app.warmup import announce_compile\n"
+        "print(announce_compile(sys.stderr, 'probe'))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    print(proc.stderr)
+    assert proc.returncode == 0 and proc.stdout.split()[-1] == "True", proc.stderr[-2000:]
+    assert "compiling flight kernels" in proc.stderr and "wavehil compile" in proc.stderr and str(old) in proc.stderr
+
+
+def test_an_extension_for_another_build_is_ignored(built, tmp_path):
+    # same sources, but built for another numpy / numba / CPU: its code may not run here
+    tmp, path = built
+    folder = tmp_path / "cache" / "wavehil" / "aot"
+    folder.mkdir(parents=True)
+    copy = folder / path.name
+    copy.write_bytes(path.read_bytes())
+    manifest = json.loads(Path(str(path) + ".json").read_text())
+    manifest["build"]["cpu"] = "another-cpu"
+    Path(str(copy) + ".json").write_text(json.dumps(manifest))
+    _, info, _ = _run(tmp_path, "other-build", _env(tmp_path, NUMBA_CACHE_DIR=str(tmp / "numba-jit")))
+    assert info["aot"] is False and info["numba"] is True and "another-cpu" in info["reason"]
+
+
+def test_arguments_the_extension_was_not_built_for_go_to_the_jit(built):
+    # the extension's functions do not check their arguments: a call of other types (a float32
+    # array, a 2-D array where 1-D was recorded) must reach numba's dispatcher, not the extension
+    tmp, _ = built
+    probe = """
+import json, sys
+import numpy as np
+from wavehil.shared import kernels
+kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]
+from wavehil.vehicle.backstepping import storage_value
+v = np.array([3.0, 4.0])
+a = storage_value(v)
+loaded = "numba" in sys.modules
+b = storage_value(np.array([[3.0, 4.0]])[0, ::1].copy())  # the same types again: the extension
+c = storage_value(np.array([3.0, 0.0, 4.0])[::2])  # not contiguous: the JIT
+print(json.dumps({"aot": kernels.aot_loaded(), "numba_after_aot_calls": loaded, "numba": "numba" in sys.modules,
+                  "values": [a, b, c]}))
+"""
+    proc = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, env=_env(tmp), capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(got)
+    assert got == {"aot": True, "numba_after_aot_calls": False, "numba": True, "values": [12.5, 12.5, 12.5]}
+
+
+def test_compile_without_a_c_compiler_says_so_and_builds_nothing(tmp_path):
+    script = "import sys\nfrom wavehil.app.cli import main\nsys.exit(main(sys.argv[1:]))\n"
+    env = _env(tmp_path, PATH=str(tmp_path / "empty"), CC="no-such-cc")
+    for flags, code in ((["compile", "--force"], 1), (["compile", "--force", "--optional"], 0)):
+        proc = subprocess.run(
+            [sys.executable, "-c", script, *flags], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+        )
+        print(proc.stderr)
+        assert proc.returncode == code, proc.stderr[-2000:]
+        assert "no C compiler" in proc.stderr and "nothing built" in proc.stderr
+    assert not (tmp_path / "cache" / "wavehil" / "aot").exists()
