@@ -43,8 +43,12 @@ RUN set -e; \
         pip install /src; \
     fi; \
     rm -rf /tmp/wheels /src; \
-    wavehil --help >/dev/null
+    wavehil --help >/dev/null; \
+    wavehil compile --optional
 
+# 2b. `wavehil compile` above: the flight kernels ahead of time, next to the installed sources (gcc and
+#     python3-dev come with the base image, docker/build-base-image.sh); a host whose CPU differs from
+#     the build machine's ignores them and runs the JIT, whose cache the next step warms.
 # 3. container glue, scenarios, and a warm numba cache (else every vehicle start compiles ~10 s)
 COPY docker/entrypoint.py docker/healthcheck.py docker/verdict.py /usr/local/lib/wavehil-docker/
 COPY scenarios/ /opt/wavehil-scenarios/
@@ -53,7 +57,7 @@ RUN set -e; \
     ln -s /usr/local/lib/wavehil-docker/entrypoint.py /usr/local/bin/wavehil-entrypoint; \
     ln -s /usr/local/lib/wavehil-docker/healthcheck.py /usr/local/bin/wavehil-healthcheck; \
     ln -s /usr/local/lib/wavehil-docker/verdict.py /usr/local/bin/wavehil-verdict; \
-    wavehil sim --duration 2 --quiet; \
+    WAVEHIL_AOT=0 wavehil sim --duration 2 --quiet; \
     mkdir -p /run/wavehil /config
 
 WORKDIR /work

@@ -17,7 +17,8 @@ set -euo pipefail
 
 TAG="${1:-${BASE_IMAGE:-wavehil-base:bookworm}}"
 SUITE="${SUITE:-bookworm}"
-PACKAGES="python3,python3-venv,python3-pip,ca-certificates"
+# gcc, libc6-dev, python3-dev: `wavehil compile` (numba.pycc) builds the flight kernels in the image
+PACKAGES="python3,python3-venv,python3-pip,ca-certificates,gcc,libc6-dev,python3-dev"
 
 log() { printf '[build-base-image] %s\n' "$*" >&2; }
 

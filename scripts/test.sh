@@ -10,6 +10,8 @@ if ! command -v openssl >/dev/null 2>&1; then
 fi
 python3 -m venv .venv
 .venv/bin/pip install -q -e '.[test]'
+# the flight kernels compiled ahead of time, once per install (~20 s; needs gcc: without it the runs JIT as before)
+.venv/bin/wavehil compile --optional
 # MAVProxy is the real GCS of the interop test.  Headless it needs none of its GUI and
 # map dependencies (vtk, opencv, ~1 GB), so it is installed without them.
 .venv/bin/pip install -q --no-deps MAVProxy==1.8.75 pyserial pynmeagps defusedxml

@@ -256,7 +256,6 @@ def build_tag() -> dict[str, str]:
     the CPU is the hash of its feature flags (``target_cpu = "host"`` code may use every one).
     """
     import hashlib
-    import platform
     import re
     import sys
 
@@ -269,7 +268,7 @@ def build_tag() -> dict[str, str]:
             numba_version = found.group(1) if found else "?"
         except OSError:
             pass
-    cpu = platform.machine() + " " + platform.processor()
+    cpu = os.uname().machine if hasattr(os, "uname") else sys.platform
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:

@@ -168,7 +168,8 @@ print(printed)
 
 def test_first_run_message_shown_when_compiling_and_not_after(tmp_path):
     # a fresh compile cache: the run must compile and says so; once compiled, it says nothing
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    # (under the JIT: with the ahead-of-time extension nothing compiles, tests/test_aot.py)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "WAVEHIL_AOT": "0"}
 
     def probe(*flags):
         proc = subprocess.run(
@@ -221,18 +222,16 @@ def test_the_local_mesh_opens_without_waiting_for_its_peers():
 
 _WARM_UP_PROBE = """
 import numpy as np
-from numba.core.registry import CPUDispatcher
 import wavehil.shared.sampling, wavehil.shared.waves, wavehil.vehicle.backstepping, wavehil.vehicle.quadrotor
 from wavehil.groundstation.node import GroundNode
 from wavehil.shared.config import LoopConfig
 from wavehil.shared.mavcodec import MavlinkWaveCodec
 from wavehil.vehicle.node import VehicleNode
 
-mods = (wavehil.shared.sampling, wavehil.shared.waves, wavehil.vehicle.backstepping, wavehil.vehicle.quadrotor)
+from wavehil.shared import kernels
 
-def loaded():
-    return {(m.__name__, k, s) for m in mods for k, d in vars(m).items() if isinstance(d, CPUDispatcher)
-            for s in d.signatures}
+def loaded():  # every kernel's compiled signatures (numba's dispatcher of each, wavehil.shared.kernels)
+    return {(k.key, s) for k in kernels.registered() for s in k.dispatcher.signatures}
 
 codec = MavlinkWaveCodec(4, system_id=1)
 cfg = LoopConfig()
@@ -256,7 +255,10 @@ print(sorted(loaded() - before))
 def test_warm_up_loads_every_kernel_a_tick_uses():
     # a kernel first loaded (on a first run: compiled, ~20 s) in flight stalls the real-time loop; in a
     # fresh process nothing is loaded until used, so what a tick loads after warm_up() is what it missed
-    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE], capture_output=True, text=True, timeout=600)
+    # under the JIT (with the ahead-of-time extension nothing loads in flight: tests/test_aot.py
+    # checks that a run never imports numba)
+    env = {**os.environ, "WAVEHIL_AOT": "0"}
+    out = subprocess.run([sys.executable, "-c", _WARM_UP_PROBE], capture_output=True, text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     print("loaded in flight after warm_up:", out.stdout.strip())
     assert out.stdout.strip() == "[]"
@@ -274,7 +276,10 @@ print(json.dumps({"scipy.linalg": "scipy.linalg" in sys.modules, "blas": numba.n
 def test_a_run_skips_numbas_blas_probe():
     # numba's array-math registry probes for SciPy's BLAS when the first kernel loads, importing the
     # whole of scipy.linalg (0.4 s of every start); a run loads its kernels without that import
-    proc = subprocess.run([sys.executable, "-c", _BLAS_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    env = {**os.environ, "WAVEHIL_AOT": "0"}  # the JIT's start (the ahead-of-time kernels never import numba)
+    proc = subprocess.run(
+        [sys.executable, "-c", _BLAS_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=600, env=env
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     print(got)

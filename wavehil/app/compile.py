@@ -54,23 +54,21 @@ REPRESENTATIVE_RUNS: tuple[tuple[str, ...], ...] = (
 
 
 def c_compiler() -> str | None:
-    """The C compiler numba.pycc would use, if it compiles a trivial file; else None."""
+    """The C compiler numba.pycc would use, if it compiles a file including ``Python.h``; else None."""
+    import subprocess
     import sysconfig
 
     cc = (os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc").split()[0]
     path = shutil.which(cc) or shutil.which("cc") or shutil.which("gcc")
     if path is None:
         return None
-    import subprocess
-
     with tempfile.TemporaryDirectory() as tmp:
         src = os.path.join(tmp, "probe.c")
         with open(src, "w") as fh:
-            fh.write("int main(void) { return 0; }\n")
+            fh.write("#include <Python.h>\nint probe(void) { return 0; }\n")
+        command = [path, "-I", sysconfig.get_paths()["include"], "-c", src, "-o", os.path.join(tmp, "probe.o")]
         try:
-            done = subprocess.run(
-                [path, "-c", src, "-o", os.path.join(tmp, "probe.o")], capture_output=True, timeout=60
-            )
+            done = subprocess.run(command, capture_output=True, timeout=60)
         except (OSError, subprocess.SubprocessError):
             return None
     return path if done.returncode == 0 else None
@@ -212,13 +210,14 @@ def cmd_compile(args) -> int:
     t0 = time.perf_counter()
     fp = kernel_fingerprint()
     existing = kernels.find_extension(fp)
-    if existing and not args.force:
+    if existing and not args.force and _built_for(existing) == kernels.build_tag():
         out.write(f"[wavehil compile] the kernels' extension for these sources is built: {existing}\n")
         return 0
     compiler = c_compiler()
     if compiler is None:
         out.write(
-            "[wavehil compile] no C compiler found (numba.pycc needs one: e.g. apt-get install gcc): nothing built; "
+            "[wavehil compile] no C compiler found that builds against Python.h (numba.pycc needs one: e.g. "
+            "apt-get install gcc python3-dev): nothing built; "
             "runs JIT-compile the kernels on their first call as before\n"
         )
         return 0 if args.optional else 1
@@ -250,6 +249,15 @@ def cmd_compile(args) -> int:
                 except OSError:
                     pass
     return 0
+
+
+def _built_for(path: str) -> object:
+    """The build tag in the manifest of the extension at ``path`` (None if unreadable)."""
+    try:
+        with open(path + ".json", encoding="utf-8") as fh:
+            return json.load(fh).get("build")
+    except (OSError, ValueError):
+        return None
 
 
 def _jit_cached() -> bool:

@@ -48,11 +48,14 @@ def announce_compile(stream: TextIO, prefix: str = "wavehil") -> bool:
     if kernels.aot_loaded() or kernels_cached(flight_kernels()):
         return False
     stream.write(f"[{prefix}] {COMPILING_MESSAGE}\n")
-    stale = kernels.stale_extensions()
-    if stale and os.environ.get(kernels.AOT_ENV, "1") != "0":
-        stream.write(
-            f"[{prefix}] the kernels' ahead-of-time extension ({stale[0]}) is for other kernel sources: "
-            "run `wavehil compile` again to start without compiling\n"
-        )
+    if os.environ.get(kernels.AOT_ENV, "1") != "0":
+        stale = kernels.stale_extensions()
+        if kernels.find_extension() is not None:  # built for these sources, but not for this build or CPU
+            stream.write(f"[{prefix}] {kernels.aot_reason()}\n")
+        elif stale:
+            stream.write(
+                f"[{prefix}] the kernels' ahead-of-time extension ({stale[0]}) is for other kernel sources: "
+                "run `wavehil compile` again to start without compiling\n"
+            )
     stream.flush()
     return True
