@@ -23,13 +23,12 @@ exports thin trampolines that call the dispatchers, so each kernel keeps its opt
 results are bit for bit those of the JIT (tests/test_aot.py compares them).
 
 Argument checks: numba's dispatcher picks (or compiles) code for the types of the arguments.
-The extension's functions do not check them (an array of the wrong dimension would be read as
-the wrong shape), so :meth:`LazyKernel.__call__` does: the types of the arguments (for arrays:
-dtype, dimensions, layout, writeable, aligned) must be a set the extension exports, or the call
-goes to the JIT.  The check is cached per kernel for the last arguments seen: the same array
-objects and the same scalar types again (a tick's workspaces) cost one identity test each.  An
-array reshaped or re-typed *in place* (``a.shape = …``, ``a.dtype = …``) between two calls is not
-seen by that cache; no caller does that to a kernel's workspace.
+The extension's functions do not check them (an array of another dimension would be read as
+the exported shape), so every call is checked first, in C as numba's dispatcher does it, by the
+extension's companion module (``shared/argcheck.c``, built with it): the arguments' types (arrays:
+exact ``ndarray``, dtype in native byte order, dimensions, numba's layout, writeable, aligned;
+scalars: exact type, a Python int within int64) must be a signature the extension exports, or
+the call goes to the JIT.  The signature the last call matched is tried first.
 """
 
 from __future__ import annotations
@@ -315,18 +314,35 @@ def extension_suffix() -> str:
 
 
 def find_extension(fingerprint: str | None = None) -> str | None:
-    """Path of the installed extension for ``fingerprint`` (default: the current sources), or None."""
+    """Nominal path of the installed extension for ``fingerprint`` (default: the current sources), or None.
+
+    The extension is its manifest ``PATH.json`` (written last, atomically) and the modules it lists.
+    """
     name = extension_name(fingerprint) + extension_suffix()
     for folder in extension_folders():
         path = os.path.join(folder, name)
-        if os.path.isfile(path) and os.path.isfile(path + ".json"):
+        if os.path.isfile(path + ".json"):
             return path
     return None
 
 
+def extension_files(path: str) -> list[str]:
+    """The files of the extension at nominal ``path``: its manifest and what it lists."""
+    files = [path + ".json"]
+    try:
+        with open(path + ".json", encoding="utf-8") as fh:
+            manifest = json.load(fh)
+        listed = [*manifest.get("modules", []), manifest.get("checker")]
+        files += [os.path.join(os.path.dirname(path), n) for n in listed if isinstance(n, str) and os.sep not in n]
+    except (OSError, ValueError, AttributeError):
+        pass
+    return files
+
+
 def stale_extensions() -> list[str]:
     """Extensions built for other kernel sources (an edit or upgrade since ``wavehil compile``)."""
-    current = extension_name() + extension_suffix()
+    current = extension_name() + extension_suffix() + ".json"
+    tail = extension_suffix() + ".json"
     found = []
     for folder in extension_folders():
         try:
@@ -334,12 +350,9 @@ def stale_extensions() -> list[str]:
         except OSError:
             continue
         found += [
-            os.path.join(folder, n)
+            os.path.join(folder, n[: -len(".json")])
             for n in names
-            if n.startswith(EXTENSION_PREFIX)
-            and n.endswith(extension_suffix())
-            and not n.endswith("_check" + extension_suffix())
-            and n != current
+            if n.startswith(EXTENSION_PREFIX) and n.endswith(tail) and n != current
         ]
     return found
 
@@ -394,14 +407,14 @@ def _load_extension(path: str) -> dict[str, list[_Entry]]:
     folder = os.path.dirname(path)
     checker = manifest["checker"]
     matches = _load_module(checker[: -len(extension_suffix())], os.path.join(folder, checker)).matches
-    module = _load_module(os.path.basename(path)[: -len(extension_suffix())], path)
+    modules = {n: _load_module(n[: -len(extension_suffix())], os.path.join(folder, n)) for n in manifest["modules"]}
     tables: dict[str, list[_Entry]] = {}
     for kernel_key, entries in manifest["kernels"].items():
         rows = []
-        for key, symbol in entries:
+        for key, module, symbol in entries:
             spec = _spec(_key_from_json(key))
             if spec is not None:
-                rows.append((spec, getattr(module, symbol)))
+                rows.append((spec, getattr(modules[module], symbol)))
         tables[kernel_key] = rows
     _matches = matches
     return tables

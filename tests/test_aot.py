@@ -1,14 +1,16 @@
 """The ahead-of-time flight kernels (``wavehil compile``, wavehil.shared.kernels): same rows, no numba.
 
-One extension is built per test module into a temporary folder (~20 s; ``XDG_CACHE_HOME`` points
-there and the kernels' own ``__pycache__`` is hidden from the search, so an extension the user
-built is not the one tested); the runs are subprocesses so that each starts with no kernel loaded.
+The runs use an extension in a temporary folder (``XDG_CACHE_HOME`` points there and the
+kernels' own ``__pycache__`` is hidden from the search): a copy of the one ``wavehil compile``
+built for these sources (scripts/test.sh builds it), else one built here once per module (~20 s).
+The runs are subprocesses, so that each starts with no kernel loaded.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -71,22 +73,39 @@ def built(tmp_path_factory):
     if c_compiler() is None:
         pytest.skip("no C compiler: wavehil compile builds nothing (tested in test_compile_without_a_c_compiler)")
     tmp = tmp_path_factory.mktemp("aot")
-    script = (
-        "import sys\n"
-        "from wavehil.shared import kernels\n"
-        "kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]\n"
-        "from wavehil.app.cli import main\n"
-        "sys.exit(main(['compile', '--force']))\n"
-    )
-    proc = subprocess.run(
-        [sys.executable, "-c", script], cwd=ROOT, env=_env(tmp), capture_output=True, text=True, timeout=900
-    )
-    print(proc.stderr)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    folder = tmp / "cache" / "wavehil" / "aot"
+    mine = kernels.find_extension()
+    if mine is not None and _build_of(mine) == kernels.build_tag():
+        # the one scripts/test.sh built (`wavehil compile`) for these sources: copied, not rebuilt (~20 s)
+        folder.mkdir(parents=True)
+        for name in kernels.extension_files(mine):
+            shutil.copy(name, folder / os.path.basename(name))
+        print("using the built extension", mine)
+    else:
+        script = (
+            "import sys\n"
+            "from wavehil.shared import kernels\n"
+            "kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]\n"
+            "from wavehil.app.cli import main\n"
+            "sys.exit(main(['compile', '--force']))\n"
+        )
+        proc = subprocess.run(
+            [sys.executable, "-c", script], cwd=ROOT, env=_env(tmp), capture_output=True, text=True, timeout=900
+        )
+        print(proc.stderr)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert "wrote" in proc.stderr and "signatures" in proc.stderr
     path = tmp / "cache" / "wavehil" / "aot" / (kernels.extension_name() + kernels.extension_suffix())
-    assert path.is_file() and Path(str(path) + ".json").is_file()
-    assert "wrote" in proc.stderr and "signatures" in proc.stderr
+    files = kernels.extension_files(str(path))
+    assert len(files) >= 3 and all(os.path.isfile(f) for f in files), files
     return tmp, path
+
+
+def _build_of(path: str) -> object:
+    try:
+        return json.loads(Path(path + ".json").read_text()).get("build")
+    except (OSError, ValueError):
+        return None
 
 
 def test_aot_rows_are_the_jits_bit_for_bit_and_numba_is_not_imported(built):
@@ -106,11 +125,11 @@ def test_a_stale_extension_is_ignored_and_the_run_says_to_rebuild(built, tmp_pat
     folder = tmp_path / "cache" / "wavehil" / "aot"
     folder.mkdir(parents=True)
     old = folder / (kernels.EXTENSION_PREFIX + "0123456789abcdef" + kernels.extension_suffix())
-    old.write_bytes(path.read_bytes())
-    Path(str(old) + ".json").write_text(Path(str(path) + ".json").read_text())
+    for name in kernels.extension_files(str(path)):  # the same files, under another fingerprint's manifest
+        shutil.copy(name, folder / os.path.basename(name))
+    os.rename(folder / (path.name + ".json"), str(old) + ".json")
     assert kernel_fingerprint() != "0123456789abcdef"
-    env = _env(tmp_path, NUMBA_CACHE_DIR=str(tmp / "numba-jit"))  # the JIT cache the previous test filled
-    _, info, _ = _run(tmp_path, "stale", env)
+    _, info, _ = _run(tmp_path, "stale", _env(tmp_path))  # (numba's cache: this process's, warm)
     assert info["aot"] is False and info["numba"] is True and "no extension" in info["reason"]
     # with a cold JIT cache the first-run message names the stale extension
     env = _env(tmp_path, NUMBA_CACHE_DIR=str(tmp_path / "numba-cold"))
@@ -133,11 +152,12 @@ def test_an_extension_for_another_build_is_ignored(built, tmp_path):
     folder = tmp_path / "cache" / "wavehil" / "aot"
     folder.mkdir(parents=True)
     copy = folder / path.name
-    copy.write_bytes(path.read_bytes())
+    for name in kernels.extension_files(str(path)):
+        shutil.copy(name, folder / os.path.basename(name))
     manifest = json.loads(Path(str(path) + ".json").read_text())
     manifest["build"]["cpu"] = "another-cpu"
     Path(str(copy) + ".json").write_text(json.dumps(manifest))
-    _, info, _ = _run(tmp_path, "other-build", _env(tmp_path, NUMBA_CACHE_DIR=str(tmp / "numba-jit")))
+    _, info, _ = _run(tmp_path, "other-build", _env(tmp_path))
     assert info["aot"] is False and info["numba"] is True and "another-cpu" in info["reason"]
 
 

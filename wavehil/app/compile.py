@@ -10,10 +10,11 @@ later process still imports numba and loads its cache (~0.7 s).  The command
 2. exports those signatures with ``numba.pycc`` (``target_cpu = "host"``): one trampoline per
    kernel and signature calling numba's dispatcher, so each kernel is numba's own code with its
    own options and the results are bit for bit the JIT's;
-3. writes the extension, named after the kernels' sources (``kernel_fingerprint``), with its
-   manifest (kernel, argument types → exported function; what it was built for) into the first
-   writable of :func:`wavehil.shared.kernels.extension_folders`, atomically (a temporary name,
-   then a rename).
+3. writes the extension, named after the kernels' sources (``kernel_fingerprint``): two modules
+   (the ``_nrt=False`` kernels built without numba's reference counting, the others with it),
+   the argument check (``shared/argcheck.c``) and, last and atomically, the manifest (kernel,
+   argument types → module and function; what it was built for), into the first writable of
+   :func:`wavehil.shared.kernels.extension_folders`.
 
 An edit of a kernel source changes the fingerprint: the old extension is ignored (the runs JIT
 and say so) until ``wavehil compile`` runs again.  Without a C compiler the command says so and
@@ -138,12 +139,22 @@ def build_extension(
     # numba's toolchain check also wants a C++ compiler, which the extension (C sources only)
     # never uses: c_compiler() has checked the C compiler already
     numba.pycc.platform.external_compiler_works = lambda: True
-    cc = CC(name)
-    cc.target_cpu = "host"
-    cc.verbose = False
+    # two modules: the kernels compiled without numba's reference counting (``_nrt=False``, the
+    # per-tick ones) in one built without it, whose calls skip a meminfo per array argument
+    # (advance_block: ~1 µs a call instead of ~4 µs), the others in one with it
+    modules = {False: CC(name + "_plain"), True: CC(name + "_nrt")}
+    for nrt, cc in modules.items():
+        cc.target_cpu = "host"
+        cc.verbose = False
+        cc.use_nrt = nrt
+    used: set[bool] = set()
     n = 0
     for kernel_key, entries in sorted(signatures.items()):
-        dispatcher = kernels.kernel_by_key(kernel_key).dispatcher
+        kernel = kernels.kernel_by_key(kernel_key)
+        dispatcher = kernel.dispatcher
+        nrt = kernel.options.get("_nrt", True) is not False
+        cc = modules[nrt]
+        used.add(nrt)
         rows = []
         for arg_key, types in entries.items():
             ret = dispatcher.overloads[types].signature.return_type
@@ -152,27 +163,32 @@ def build_extension(
             exec(f"def entry({params}):\n    return _kernel({params})\n", scope)  # a trampoline: the kernel's own code
             symbol = f"k{n}"
             cc.export(symbol, ret(*types))(scope["entry"])
-            rows.append([kernels.key_to_json(arg_key), symbol])
+            rows.append([kernels.key_to_json(arg_key), cc.name + kernels.extension_suffix(), symbol])
             n += 1
         manifest["kernels"][kernel_key] = rows
     manifest["build"] = kernels.build_tag()
     checker = name + "_check"
     manifest["checker"] = checker + kernels.extension_suffix()
+    manifest["modules"] = sorted(modules[nrt].name + kernels.extension_suffix() for nrt in used)
     if log is not None:
         log.write(f"  exporting {n} signatures of {len(signatures)} kernels (target CPU: host)\n")
         log.flush()
+    path = os.path.join(folder, name + kernels.extension_suffix())
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
-        cc.output_dir = tmp
-        cc.compile()
-        built = os.path.join(tmp, cc.output_file)
-        path = os.path.join(folder, name + kernels.extension_suffix())
-        if not os.path.isfile(built) or os.path.basename(built) != os.path.basename(path):
-            raise OSError(f"numba.pycc wrote {os.listdir(tmp)}, not {os.path.basename(path)}")
-        checker_built = _build_checker(checker, tmp)
-        # the checker and the manifest first: an extension that exists has both
-        os.replace(checker_built, os.path.join(folder, manifest["checker"]))
+        built = []
+        for nrt in sorted(used):
+            cc = modules[nrt]
+            cc.output_dir = tmp
+            cc.compile()
+            out = os.path.join(tmp, cc.output_file)
+            if not os.path.isfile(out) or os.path.basename(out) != cc.name + kernels.extension_suffix():
+                raise OSError(f"numba.pycc wrote {os.listdir(tmp)}, not {cc.name + kernels.extension_suffix()}")
+            built.append(out)
+        built.append(_build_checker(checker, tmp))
+        # the modules first, the manifest last: an extension whose manifest exists is complete
+        for out in built:
+            os.replace(out, os.path.join(folder, os.path.basename(out)))
         _write_atomically(path + ".json", json.dumps(manifest, indent=1).encode())
-        os.replace(built, path)
     return path
 
 
@@ -236,7 +252,7 @@ def cmd_compile(args) -> int:
     out.flush()
     path = build_extension(signatures, folder, log=out)
     t2 = time.perf_counter()
-    out.write(f"[wavehil compile] wrote {path} in {t2 - t1:.1f} s (total {t2 - t0:.1f} s)\n")
+    out.write(f"[wavehil compile] wrote {path}.json and its modules in {t2 - t1:.1f} s (total {t2 - t0:.1f} s)\n")
     for old in kernels.stale_extensions():
         if os.path.dirname(old) == folder:
             for stale in (

@@ -57,5 +57,7 @@ def announce_compile(stream: TextIO, prefix: str = "wavehil") -> bool:
                 f"[{prefix}] the kernels' ahead-of-time extension ({stale[0]}) is for other kernel sources: "
                 "run `wavehil compile` again to start without compiling\n"
             )
+        else:
+            stream.write(f"[{prefix}] `wavehil compile` builds them once per install instead (needs a C compiler)\n")
     stream.flush()
     return True
