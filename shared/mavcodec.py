@@ -67,7 +67,7 @@ import struct
 
 from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.packets import REJECT_REASONS, RejectedFrame
-from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.samples import Direction, WavePacket, trusted_packet
 
 __all__ = [
     "WAVE_REJECT_REASONS",
@@ -88,13 +88,13 @@ _CRC = struct.Struct("<H")
 _U64 = (1 << 64) - 1
 _I64_MIN = -(1 << 63)
 _I64_LIM = 1 << 63
+_INF = math.inf
 _MAP = mav.mavlink_map
 
-if mav.mcrf4xx is not None:  # fastcrc, the normal case
-    _mcrf4xx = mav.mcrf4xx
-
-    def _crc16(buf) -> int:
-        return _mcrf4xx(buf, 0xFFFF)
+if mav.mcrf4xx is not None:  # fastcrc, the normal case: called as it is, no Python frame around it
+    _crc16 = mav.mcrf4xx  # its initial value defaults to CRC-16/MCRF4XX's 0xFFFF
+    if _crc16(b"123456789") != 0x6F91:  # pragma: no cover - the algorithm's check value
+        raise ImportError("fastcrc.crc16.mcrf4xx does not compute CRC-16/MCRF4XX")
 else:  # pragma: no cover - pure-Python fallback of the generated module
 
     def _crc16(buf) -> int:
@@ -121,7 +121,7 @@ _WAVE_BODY = struct.Struct("<BBBBBBBHB" + _WAVE_STRUCT.format[1:])
 _WAVE_FRAME = struct.Struct(_WAVE_BODY.format + "H")
 _WAVE_FRAME_LEN = _WAVE_FRAME.size  # 107
 _WAVE_ID_LO, _WAVE_ID_HI = _WAVE_ID & 0xFFFF, _WAVE_ID >> 16
-_trusted_packet = WavePacket.trusted
+_trusted_packet = trusted_packet
 
 
 # --------------------------------------------------------------------------- wave codec
@@ -462,7 +462,23 @@ class MavlinkWaveCodec:
         verifier = self._verifier
         if verifier is not None:
             verifier.check(data)
-        t, vals = _checked_fields(
-            (v0, v1, v2, v3, v4, v5, v6, v7), t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction
-        )
+        vals = (v0, v1, v2, v3, v4, v5, v6, v7)
+        if (
+            ch == self._channels
+            and dirn <= 1
+            and energy >= 0.0
+            and -_INF < v0 + v1 + v2 + v3 + v4 + v5 + v6 + v7 + energy < _INF  # finite sum => every term finite
+            and period
+            and (vehicle_id is None or vid == vehicle_id)
+            and (direction is None or dirn == direction)
+            and (ch == _WAVE_MAX_CH or not any(vals[ch:]))
+        ):
+            # every check of _checked_fields passed at once (the frames of honest senders); any other
+            # frame goes through it for its reason (or, if only the sum overflowed, is accepted there)
+            if ch < _WAVE_MAX_CH:
+                vals = vals[:ch]
+            if t >= _I64_LIM:
+                t -= 1 << 64
+        else:
+            t, vals = _checked_fields(vals, t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction)
         return _trusted_packet(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)

@@ -10,11 +10,13 @@ the receivers (:mod:`wavehil.shared.receivers`) consume it.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import operator
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = ["Direction", "PacketSequencer", "WavePacket", "sample_energy"]
 
@@ -165,20 +167,69 @@ class WavePacket:
         :class:`Direction`, a tuple of finite floats, finite energy >= 0, period > 0.  Validation
         happens once, at the boundary where the bytes come in; anything else uses the constructor.
         """
-        pkt = _new(cls)
-        _set(pkt, "vehicle_id", vehicle_id)
-        _set(pkt, "direction", direction)
-        _set(pkt, "seq", seq)
-        _set(pkt, "sender_time_us", sender_time_us)
-        _set(pkt, "values", values)
-        _set(pkt, "energy", energy)
-        _set(pkt, "period_us", period_us)
-        _set(pkt, "incarnation", incarnation)
-        return pkt
+        if cls is not WavePacket:  # a subclass may add fields: the generic way
+            pkt = _new(cls)
+            fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+            for name, value in zip(_FIELDS, fields, strict=True):
+                _set(pkt, name, value)
+            return pkt
+        return trusted_packet(vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
 
 
 _new = object.__new__
 _set = object.__setattr__
+_FIELDS = WavePacket.__slots__
+
+
+class _TrustedFields:
+    """:class:`WavePacket`'s slots in the same layout, writable: filled by a plain ``__init__`` (slot
+    stores, no frozen-dataclass ``object.__setattr__`` per field) and then made a WavePacket by
+    ``__class__`` assignment, which CPython allows between classes of the same slot layout."""
+
+    __slots__ = _FIELDS
+
+    def __init__(
+        self,
+        vehicle_id: int,
+        direction: Direction,
+        seq: int,
+        sender_time_us: int,
+        values: tuple[float, ...],
+        energy: float,
+        period_us: int,
+        incarnation: int,
+    ) -> None:
+        self.vehicle_id = vehicle_id
+        self.direction = direction
+        self.seq = seq
+        self.sender_time_us = sender_time_us
+        self.values = values
+        self.energy = energy
+        self.period_us = period_us
+        self.incarnation = incarnation
+
+
+if (
+    _FIELDS != tuple(f.name for f in dataclasses.fields(WavePacket))
+    or _FIELDS != (_TrustedFields.__init__.__code__.co_varnames[1:9])
+):  # pragma: no cover - guards an edit of WavePacket
+    raise ImportError("WavePacket's fields changed: update _TrustedFields in shared/samples.py")
+
+
+def trusted_packet(
+    vehicle_id: int,
+    direction: Direction,
+    seq: int,
+    sender_time_us: int,
+    values: tuple[float, ...],
+    energy: float,
+    period_us: int,
+    incarnation: int,
+) -> WavePacket:
+    """:meth:`WavePacket.trusted` as a plain function (the decoders' per-frame path)."""
+    pkt: Any = _TrustedFields(vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+    pkt.__class__ = WavePacket
+    return pkt  # type: ignore[no-any-return]
 
 
 class PacketSequencer:

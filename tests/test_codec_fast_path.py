@@ -183,6 +183,29 @@ def test_fast_decoder_gives_the_general_verdict_on_corrupted_frames(f, flips):
     assert got == _general(codec, bytes(data), **kw)
 
 
+@pytest.mark.parametrize(
+    "energy, head",
+    [
+        (1e308, [1e308, 1e308, -1e308, 1.0]),  # every term finite, their sum overflows: accepted
+        (0.0, [1e308, 1e308, 1e308, 1e308]),
+        (1e308, [math.inf, -math.inf, 0.0, 0.0]),  # inf - inf: non_finite, not a finite sum
+        (math.nan, [1.0, 2.0, 3.0, 4.0]),
+        (-0.0, [-0.0, 0.0, -0.0, 5e-324]),
+    ],
+)
+def test_fast_decoder_on_sums_that_overflow_or_cancel(energy, head):
+    """The one-test finiteness check (a finite sum of the values and E_s) leaves the verdict to the general
+    checks when it fails: an overflowing sum of finite numbers is accepted, inf - inf rejected."""
+    data = _valid_crc(WAVE.pack(7, energy, *head, 0.0, 0.0, 0.0, 0.0, 3, 20_000, 0, 1, 0, 4))
+    codec = MavlinkWaveCodec(4)
+    got = _fast(codec, data, vehicle_id=1, direction=Direction.UP)
+    assert got == _general(codec, data, vehicle_id=1, direction=Direction.UP)
+    finite_ = all(map(math.isfinite, [energy, *head]))
+    assert isinstance(got, WavePacket) == finite_
+    if finite_:
+        assert got.values == tuple(head) and got.energy == energy
+
+
 def test_foreign_message_of_wave_length_and_wrong_crc():
     """A 107-byte frame of another message id takes the foreign/bad_crc branch like the general path."""
     payload = bytes(95)
@@ -237,3 +260,28 @@ def test_sender_with_a_packet_only_codec_builds_packets():
     sender = WaveSender(PacketCodec(), 2, Direction.DOWN, 0.02, RejectCounter())
     assert sender.frame(1, 0.02, [0.5, 0.5, 0.0, 0.0]) == b"x"
     assert seen == [WavePacket(2, Direction.DOWN, 1, 20000, (0.5, 0.5, 0.0, 0.0), 0.5, 20000)]
+
+
+def test_trusted_packet_is_a_frozen_wave_packet():
+    """The decoders' packet (built in a writable twin of WavePacket's slots, then given its class) is a
+    WavePacket in every respect: its type, equality, hash, immutability, pickling; a subclass gets its own."""
+    import dataclasses
+    import pickle
+
+    from wavehil.shared.samples import trusted_packet
+
+    f = (3, Direction.DOWN, 9, -5, (0.5, -0.0), 2.25, 20_000, 7)
+    ref = WavePacket(*f)
+    for pkt in (trusted_packet(*f), WavePacket.trusted(*f)):
+        assert type(pkt) is WavePacket
+        assert pkt == ref and hash(pkt) == hash(ref) and repr(pkt) == repr(ref)
+        assert pickle.loads(pickle.dumps(pkt)) == ref
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            pkt.seq = 10  # type: ignore[misc]
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Tagged(WavePacket):
+        tag: str = "x"
+
+    sub = Tagged.trusted(*f)
+    assert type(sub) is Tagged and sub.seq == 9 and sub.incarnation == 7
