@@ -64,6 +64,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 
 from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.packets import REJECT_REASONS, RejectedFrame
@@ -326,6 +327,76 @@ class MavlinkWaveCodec:
         if signer is None:
             return frame
         return frame + signer.sign_block(frame)
+
+    def frame_writer(
+        self, vehicle_id: int, direction: int
+    ) -> Callable[[int, int, tuple[float, ...], float, int, int], bytes]:
+        """:meth:`encode_fields` with ``vehicle_id`` and ``direction`` bound: ``write(seq, sender_time_us,
+        values, energy, period_us, incarnation) -> bytes``, the same frame byte for byte (one MAVLink
+        sequence counter per direction, shared with :meth:`encode_fields`), the same ``ValueError`` for what
+        the wire cannot carry; the codec's constants are looked up once, here (a sender's per-tick path).
+        """
+        if direction not in (0, 1):
+            raise ValueError(f"direction must be 0 (UP) or 1 (DOWN), got {direction!r}")
+        d = 1 if direction else 0
+        if self._signer is not None:  # signing is not the per-tick fast path
+            encode = self.encode_fields
+
+            def write_signed(
+                seq: int,
+                sender_time_us: int,
+                values: tuple[float, ...],
+                energy: float,
+                period_us: int,
+                incarnation: int,
+            ) -> bytes:
+                return encode(vehicle_id, d, seq, sender_time_us, values, energy, period_us, incarnation)
+
+            return write_signed
+        seqs, channels, pad, component_id = self._seq, self._channels, self._pad, self._component_id
+        system_id = vehicle_id if d == 0 else self._system_id
+        pack, crc16, crc_pack, extra = _WAVE_BODY.pack, _crc16, _CRC.pack, _WAVE_EXTRA
+
+        def write(
+            seq: int, sender_time_us: int, values: tuple[float, ...], energy: float, period_us: int, incarnation: int
+        ) -> bytes:
+            n = len(values)
+            if n != channels:
+                raise ValueError(f"packet has {n} values, codec expects {channels}")
+            if not _I64_MIN <= sender_time_us < _I64_LIM:
+                raise ValueError(f"sender_time_us outside int64: {sender_time_us!r}")
+            seq8 = seqs[d]
+            try:
+                body = pack(
+                    _MAGIC,
+                    _WAVE_LEN,
+                    0,
+                    0,
+                    seq8,
+                    system_id,
+                    component_id,
+                    _WAVE_ID_LO,
+                    _WAVE_ID_HI,
+                    sender_time_us & _U64,
+                    energy,
+                    *values,
+                    *pad,
+                    seq,
+                    period_us,
+                    incarnation,
+                    vehicle_id,
+                    d,
+                    n,
+                )
+            except struct.error as exc:
+                fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+                raise ValueError(
+                    f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (fields {fields!r})"
+                ) from None
+            seqs[d] = (seq8 + 1) & 0xFF
+            return body + crc_pack(crc16(body[1:] + extra))
+
+        return write
 
     def decode(self, data: bytes, vehicle_id: int | None = None, direction: Direction | None = None) -> WavePacket:
         """Parse and check one frame.

@@ -13,7 +13,10 @@ from __future__ import annotations
 import math
 import secrets
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Protocol
+
+import numpy as np
 
 from .samples import Direction, WavePacket, _check_int, sample_energy
 
@@ -149,6 +152,11 @@ def new_incarnation() -> int:
     return secrets.randbits(32) or 1
 
 
+_NDARRAY = np.ndarray
+_F64 = np.dtype(np.float64)
+_INF = math.inf
+
+
 class WaveSender:
     """One node's outgoing wave samples: E_s kept, non-finite samples dropped and counted, frames encoded.
 
@@ -180,8 +188,14 @@ class WaveSender:
         # the fields every frame shares are checked once, here, as a packet would check them
         probe = WavePacket(vehicle_id, direction, 0, 0, (), 0.0, self.period_us, incarnation)
         self._direction_code = int(probe.direction)
-        # a codec that can write a frame from the fields (MavlinkWaveCodec.encode_fields) skips the packet
-        self._encode_fields = getattr(codec, "encode_fields", None)
+        # a codec that can write a frame from the fields (MavlinkWaveCodec.frame_writer, or its encode_fields)
+        # skips the packet
+        writer = getattr(codec, "frame_writer", None)
+        if writer is not None:
+            self._write = writer(vehicle_id, self._direction_code)
+        else:
+            encode_fields = getattr(codec, "encode_fields", None)
+            self._write = None if encode_fields is None else partial(encode_fields, vehicle_id, self._direction_code)
 
     def frame(self, seq: int, t: float, wave, passive: bool = True) -> bytes | None:
         """The encoded sample ``seq`` sent at ``t``, or None (counted) if a value is not finite.
@@ -189,19 +203,25 @@ class WaveSender:
         ``passive`` False: a sample of the non-passive baseline (v̄ or y_c, not a wave); its
         energy is booked in ``baseline_energy``, not in E_s, and the frame carries E_s unchanged.
         """
-        # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
-        tolist = getattr(wave, "tolist", None)
-        values = tuple(map(float, wave if tolist is None else tolist()))
-        if not all(map(math.isfinite, values)):
+        if type(wave) is _NDARRAY and wave.dtype is _F64 and wave.ndim == 1:
+            values = tuple(wave.tolist())  # Python floats already: float(x) of each is x
+        else:
+            # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
+            tolist = getattr(wave, "tolist", None)
+            values = tuple(map(float, wave if tolist is None else tolist()))
+        energy = sample_energy(values)
+        # a NaN or infinite value makes |w|^2 NaN or inf (finite values only if it overflows): one test of
+        # the energy stands for the test of every value
+        if not energy < _INF and not all(map(math.isfinite, values)):
             self.rejects.add("non_finite_outgoing")
             return None
         if passive:
-            self.sent_energy += sample_energy(values)
+            self.sent_energy += energy
         else:
-            self.baseline_energy += sample_energy(values)
+            self.baseline_energy += energy
         energy = self.sent_energy
-        encode_fields = self._encode_fields
-        if encode_fields is None or not math.isfinite(energy):
+        write = self._write
+        if write is None or not energy < _INF:
             # any other codec takes a packet; an E_s beyond the float range is the packet's ValueError
             packet = WavePacket(
                 self.vehicle_id,
@@ -219,15 +239,6 @@ class WaveSender:
         # writes the frame of WavePacket(...) without building and re-checking the packet
         if type(seq) is not int or seq < 0:
             seq = _check_int("seq", seq, 0)
-        frame = encode_fields(
-            self.vehicle_id,
-            self._direction_code,
-            seq,
-            int(round(t * 1e6)),
-            values,
-            energy,
-            self.period_us,
-            self.incarnation,
-        )
+        frame = write(seq, int(round(t * 1e6)), values, energy, self.period_us, self.incarnation)
         self.sent += 1
         return frame

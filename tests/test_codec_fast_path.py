@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -77,6 +78,76 @@ def test_encode_fields_writes_pymavlinks_frame(f, k):
     src = f["vehicle_id"] if f["direction"] is Direction.UP else 200
     mavseq = (k if f["direction"] is Direction.UP else 0) % 256
     assert data == _pymavlink_frame(f, src, 42, mavseq)
+
+
+@settings(max_examples=200, deadline=None)
+@given(f=fields(), order=st.lists(st.booleans(), min_size=1, max_size=12))
+def test_frame_writer_is_encode_fields_bound(f, order):
+    """frame_writer(vehicle_id, direction) writes encode_fields' frame byte for byte, interleaved with
+    encode_fields on the same codec (one MAVLink sequence counter per direction)."""
+    m = len(f["values"])
+    a, b = MavlinkWaveCodec(m, system_id=9, component_id=3), MavlinkWaveCodec(m, system_id=9, component_id=3)
+    rest = {k: v for k, v in f.items() if k not in ("vehicle_id", "direction")}
+    write = a.frame_writer(f["vehicle_id"], int(f["direction"]))
+    for use_writer in order:
+        got = write(**rest) if use_writer else a.encode_fields(**f)
+        assert got == b.encode_fields(**f)
+
+
+def test_frame_writer_refuses_what_encode_fields_refuses():
+    codec, ref = MavlinkWaveCodec(4), MavlinkWaveCodec(4)
+    ok = dict(seq=3, sender_time_us=0, values=(0.0,) * 4, energy=0.0, period_us=20000, incarnation=0)
+    with pytest.raises(ValueError):
+        codec.frame_writer(1, 2)
+    for vid, bad in (
+        (1, {"values": (0.0,) * 3}),
+        (256, {}),
+        (-1, {}),
+        (1, {"seq": 2**32}),
+        (1, {"period_us": 2**32}),
+        (1, {"incarnation": -1}),
+        (1, {"sender_time_us": 2**63}),
+    ):
+        write = codec.frame_writer(vid, 1)
+        with pytest.raises(ValueError) as got:
+            write(**{**ok, **bad})
+        with pytest.raises(ValueError) as want:
+            ref.encode_fields(vid, 1, **{**ok, **bad})
+        assert str(got.value) == str(want.value)
+    # a refused frame does not use up a MAVLink sequence number
+    assert codec.frame_writer(1, 1)(**ok)[4] == 0
+
+
+def test_sender_values_from_any_sequence_are_the_same_floats():
+    """The sender's shortcut for a 1-d float64 array gives the frame of the general conversion (lists,
+    float32 and integer arrays, big-endian doubles), and a non-finite value is refused on every path."""
+    codec_a, codec_b = MavlinkWaveCodec(4), MavlinkWaveCodec(4)
+    wave = [0.1, -2.5, 1e-300, 7.0]
+    for other in (
+        wave,
+        tuple(wave),
+        np.array(wave, dtype=">f8"),
+        np.array(wave, dtype=np.float32),
+        np.array([1, 2, 3, 4]),
+        np.array([1, 2, 3, 4], dtype=np.float32),
+    ):
+        fast = WaveSender(codec_a, 1, Direction.UP, 0.02, RejectCounter())
+        slow = WaveSender(codec_b, 1, Direction.UP, 0.02, RejectCounter())
+        expected = [float(x) for x in other]
+        assert fast.frame(0, 0.0, np.array(expected)) == slow.frame(0, 0.0, other)
+        assert fast.sent_energy == slow.sent_energy
+    for bad in (math.nan, math.inf, -math.inf):
+        rejects = RejectCounter()
+        sender = WaveSender(MavlinkWaveCodec(4), 1, Direction.UP, 0.02, rejects)
+        assert sender.frame(0, 0.0, np.array([0.0, bad, 0.0, 0.0])) is None
+        assert sender.frame(1, 0.0, [0.0, bad, 0.0, 0.0]) is None
+        assert rejects.as_dict() == {"non_finite_outgoing": 2} and sender.sent_energy == 0.0 and sender.sent == 0
+    # finite values whose energy overflows: not a non-finite sample, but an E_s the wire cannot carry
+    rejects = RejectCounter()
+    sender = WaveSender(MavlinkWaveCodec(4), 1, Direction.UP, 0.02, rejects)
+    with pytest.raises(ValueError, match="energy"):
+        sender.frame(0, 0.0, np.array([1e200, 0.0, 0.0, 0.0]))
+    assert rejects.total == 0
 
 
 def test_encode_fields_refuses_what_the_wire_cannot_carry():
