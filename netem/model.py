@@ -36,12 +36,12 @@ Examples
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import math
 import numbers
 from bisect import bisect_right
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from heapq import heappop, heappush
 from typing import Any
 
 import numpy as np
@@ -72,6 +72,8 @@ __all__ = [
 BLOCK = 1024
 
 _INF = math.inf
+# the copies of one send that the link queues, by (lost, duplicated): 0 the original, 1 the duplicate
+_COPIES = (((0,), (0, 1)), ((), (1,)))
 
 
 # --------------------------------------------------------------------------- validation helpers
@@ -404,22 +406,33 @@ class Delivery:
     corrupted: bool
 
 
-# Fast construction of the frozen, slotted Delivery (bypasses the generated
-# __init__, which costs ~1 us because of the frozen-setattr guard).
-_D_NEW = object.__new__
-_D_SET = tuple(Delivery.__dict__[n].__set__ for n in ("payload", "sent_s", "due_s", "index", "duplicate", "corrupted"))
+class _DeliveryFields:
+    """:class:`Delivery`'s slots in the same layout, writable: a plain ``__init__`` fills them (slot stores,
+    not the frozen dataclass's ``object.__setattr__`` per field) and ``__class__`` assignment, which
+    CPython allows between classes of one slot layout, makes the object a Delivery."""
+
+    __slots__ = Delivery.__slots__
+
+    def __init__(self, payload: bytes, sent_s: float, due_s: float, index: int, duplicate: bool, corrupted: bool):
+        self.payload = payload
+        self.sent_s = sent_s
+        self.due_s = due_s
+        self.index = index
+        self.duplicate = duplicate
+        self.corrupted = corrupted
+
+
+if (
+    Delivery.__slots__ != tuple(f.name for f in dataclasses.fields(Delivery))
+    or Delivery.__slots__ != (_DeliveryFields.__init__.__code__.co_varnames[1:7])
+):  # pragma: no cover - guards an edit of Delivery
+    raise ImportError("Delivery's fields changed: update _DeliveryFields in netem/model.py")
 
 
 def _make_delivery(payload: bytes, sent_s: float, due_s: float, index: int, dup: bool, cor: bool) -> Delivery:
-    d = _D_NEW(Delivery)
-    s0, s1, s2, s3, s4, s5 = _D_SET
-    s0(d, payload)
-    s1(d, sent_s)
-    s2(d, due_s)
-    s3(d, index)
-    s4(d, dup)
-    s5(d, cor)
-    return d
+    d: Any = _DeliveryFields(payload, sent_s, due_s, index, dup, cor)
+    d.__class__ = Delivery
+    return d  # type: ignore[no-any-return]
 
 
 _HIST_BIN_MS = 0.1
@@ -927,14 +940,13 @@ class ImpairedLink:
 
         occ = self._occ
         while occ and occ[0] <= t_s:
-            heapq.heappop(occ)
+            heappop(occ)
         heap = self._heap
-        for copy in (0, 1):
-            if copy == 0:
-                if lost:
-                    continue
-            elif not dup:
-                break
+        max_due = self._max_due
+        jitter = self._jitter_ms > 0.0
+        bits_per_s = self._bits_per_s
+        cor_p = self._cor_p
+        for copy in _COPIES[lost][dup]:  # (original first) the copies that survived loss
             if len(occ) >= self._limit:
                 st.queue_dropped += 1
                 st.dropped += 1
@@ -942,25 +954,25 @@ class ImpairedLink:
             # delay of this copy
             if trace is not None:
                 d_ms = trace_ms
-            elif self._jitter_ms > 0.0:
+            elif jitter:
                 d_ms = self._jitter(z if copy == 0 else self._rho * z + self._innov * self._bdz[k])
             else:
                 d_ms = self._delay_ms
             due = t_s + d_ms / 1000.0
-            if self._bits_per_s:
-                if due < self._max_due:
-                    due = self._max_due
-                due += len(payload) * 8.0 / self._bits_per_s
-            elif self._fifo and due < self._max_due:
-                due = self._max_due
-            if due > self._max_due:
-                self._max_due = due
+            if bits_per_s:
+                if due < max_due:
+                    due = max_due
+                due += len(payload) * 8.0 / bits_per_s
+            elif self._fifo and due < max_due:
+                due = max_due
+            if due > max_due:
+                max_due = due
             if due > t_s:
-                heapq.heappush(occ, due)
+                heappush(occ, due)
             # corruption of this copy
             data = payload
             cor = False
-            if self._cor_p > 0.0 and payload and self._bc[4 * k + 2 * copy] < self._cor_p:
+            if cor_p > 0.0 and payload and self._bc[4 * k + 2 * copy] < cor_p:
                 nbits = 8 * len(payload)
                 bit = int(self._bc[4 * k + 2 * copy + 1] * nbits)
                 if bit >= nbits:
@@ -969,8 +981,10 @@ class ImpairedLink:
                 buf[bit >> 3] ^= 1 << (bit & 7)
                 data = bytes(buf)
                 cor = True
-            heapq.heappush(heap, (due, self._seq, data, t_s, index, copy == 1, cor))
-            self._seq += 1
+            seq = self._seq
+            heappush(heap, (due, seq, data, t_s, index, copy == 1, cor))
+            self._seq = seq + 1
+        self._max_due = max_due
         st.in_flight = len(heap)
 
     def deliver(self, t_s: float) -> list[Delivery]:
@@ -997,17 +1011,37 @@ class ImpairedLink:
         if not heap or heap[0][0] > t_s:
             return []
         st = self.stats
-        pop = heapq.heappop
-        out = []
+        pop = heappop
+        out: list[Delivery] = []
         append = out.append
-        delays = []
-        dappend = delays.append
         hi = self._max_delivered_index
         reordered = corrupted = 0
+        # the delay bookkeeping of LinkStats.record_delays_ms over these copies' delays, in line: the
+        # same operations in the same order (tests/test_netem_model.py holds the two together)
+        hist, coarse, n, shift = st._hist, st._coarse, st._n, st._shift
+        total, total_sq, lo, top, over = st._sum, st._sumsq, st._min, st._max, 0
         while heap and heap[0][0] <= t_s:
             due, _, data, sent, index, dup, cor = pop(heap)
-            append(_make_delivery(data, sent, due, index, dup, cor))
-            dappend((due - sent) * 1000.0)
+            item: Any = _DeliveryFields(data, sent, due, index, dup, cor)
+            item.__class__ = Delivery  # as _make_delivery
+            append(item)
+            d = (due - sent) * 1000.0
+            if n == 0:
+                shift = d
+            n += 1
+            b = int(d * 10.0)
+            if b < _HIST_BINS:
+                hist[b] += 1
+                coarse[b // _HIST_COARSE] += 1
+            else:
+                over += 1
+            x = d - shift
+            total += x
+            total_sq += x * x
+            if d < lo:
+                lo = d
+            if d > top:
+                top = d
             if index < hi:
                 reordered += 1
             else:
@@ -1015,7 +1049,8 @@ class ImpairedLink:
             if cor:
                 corrupted += 1
         self._max_delivered_index = hi
-        st.record_delays_ms(delays)
+        st._n, st._shift, st._sum, st._sumsq, st._min, st._max = n, shift, total, total_sq, lo, top
+        st._overflow += over
         st.delivered += len(out)
         st.reordered += reordered
         st.corrupted += corrupted

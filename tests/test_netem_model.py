@@ -866,3 +866,43 @@ def test_random_profiles_never_raise_and_counts_reconcile(profile, other, seed, 
     if fifo_only:
         idx = [d.index for d in delivered]
         assert idx == sorted(idx) and s.reordered == 0
+
+
+_DELAY_STATE = ("_hist", "_coarse", "_overflow", "_n", "_shift", "_sum", "_sumsq", "_min", "_max")
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(profile=profiles, seed=st.integers(0, 2**32), ops=steps)
+def test_deliver_books_delays_as_record_delays_ms(profile, seed, ops):
+    """deliver() keeps the delay bookkeeping in line: bit for bit what LinkStats.record_delays_ms makes of
+    the same delays in the same batches (histogram, running sums from the first delay, min, max)."""
+    link = ImpairedLink(profile, seed=seed)
+    ref = LinkStats()
+    t = 0.0
+    for dt, op, payload in [*ops, (10.0, "deliver", b"")]:
+        t += dt
+        if op in ("send", "both"):
+            link.send(t, payload)
+        if op in ("deliver", "both"):
+            ref.record_delays_ms([(d.due_s - d.sent_s) * 1000.0 for d in link.deliver(t)])
+        for name in _DELAY_STATE:
+            assert getattr(link.stats, name) == getattr(ref, name), name
+
+    def delay_summary(stats: LinkStats) -> dict:
+        return {k: v for k, v in stats.as_dict().items() if k.startswith("delay_")}
+
+    assert delay_summary(link.stats) == delay_summary(ref)
+
+
+def test_delivery_is_a_frozen_delivery():
+    """The link's Delivery (built in a writable twin of its slots, then given its class) is a Delivery."""
+    import dataclasses
+    import pickle
+
+    link = ImpairedLink(LinkProfile(), seed=0)
+    link.send(0.0, b"ab")
+    (d,) = link.deliver(0.0)
+    assert type(d) is Delivery and d == Delivery(b"ab", 0.0, 0.0, 0, False, False)
+    assert hash(d) == hash(Delivery(b"ab", 0.0, 0.0, 0, False, False)) and pickle.loads(pickle.dumps(d)) == d
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.index = 1  # type: ignore[misc]
