@@ -264,7 +264,12 @@ class Receiver:
                 self._hi = -1
                 self._seen = 0
                 self._restart_intake()
-        led.know(packet.energy)
+        energy = packet.energy  # led.know(energy), in line
+        if energy > led.segment_known:
+            led.segment_known = energy
+            known = led.segment_base + energy
+            if known > led.sent_known:
+                led.sent_known = known
         seq = packet.seq
         hi = self._hi
         if seq > hi:
@@ -520,7 +525,7 @@ class BudgetReceiver(Receiver):
         self._newest_seq = packet.seq
         self._fresh = True
         newest = self._newest
-        if self._reserve_ticks and newest is not None and any(newest) and not any(packet.values):
+        if self._reserve_ticks and newest is not None and not any(packet.values) and any(newest):
             # the zero wave of a paused sender (docs/theory.md §7.1) after a live stream: it carries
             # no energy and no value, so the output is held as on a miss, from the reserve
             self._paused = True
@@ -567,7 +572,13 @@ class BudgetReceiver(Receiver):
             self.empty_ticks += 1
             self._missed = True
             out = self._last_out if self._reserve_ticks else w
-        out = self._budget(out)
+        # the budget clamp (_budget), its common case in line: out fits, the ledger books it
+        led = self.ledger
+        new = led.emitted + sample_energy(out)
+        if new <= led.sent_known:
+            led.emitted = new
+        else:
+            out = self._budget(out)
         self._last_out = out
         return out
 

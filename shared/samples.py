@@ -42,11 +42,18 @@ def sample_energy(values: Iterable[float]) -> float:
     so the cumulative energies they keep agree bit for bit when they sum the
     same samples.
     """
-    v = values if isinstance(values, (tuple, list)) else tuple(values)
+    v = values if type(values) is tuple or isinstance(values, (tuple, list)) else tuple(values)
     try:
-        return math.fsum(map(operator.mul, v, v))
+        if len(v) == 4:  # the loop's four channels: the same squares, without the map's per-element calls
+            a, b, c, d = v
+            return _fsum((a * a, b * b, c * c, d * d))
+        return _fsum(map(_mul, v, v))
     except OverflowError:  # partial sums beyond float range
         return math.inf
+
+
+_fsum = math.fsum
+_mul = operator.mul
 
 
 def _check_int(name: str, value: int, low: int) -> int:

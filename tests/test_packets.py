@@ -76,6 +76,35 @@ def test_sequencer_stamps_seq_and_cumulative_energy():
     assert s.seq == 3  # failed calls do not advance
 
 
+def _fsum_of_squares(values) -> float:
+    """The definition: math.fsum of the float64 squares, inf when a partial sum overflows."""
+    try:
+        return math.fsum(x * x for x in values)
+    except OverflowError:
+        return math.inf
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, 5, 8])
+def test_sample_energy_is_the_correctly_rounded_sum_of_squares_for_every_length(n):
+    """Four values (the loop's channels) take an unrolled path: the same float as the definition, for
+    floats, ints, numpy scalars and arrays, -0.0, subnormals, non-finite values and overflow."""
+    import random
+
+    import numpy as np
+
+    rnd = random.Random(n)
+    cases = [[rnd.uniform(-1e3, 1e3) for _ in range(n)] for _ in range(200)]
+    cases += [[1e154] * n, [1e300] + [1.0] * (n - 1), [5e-324] * n, [-0.0] * n, [math.inf] * n]
+    cases += [[math.nan] + [1.0] * (n - 1), [10**200] * n, list(range(n))]
+    for v in cases:
+        want = _fsum_of_squares(v)
+        got = [sample_energy(v), sample_energy(tuple(v)), sample_energy(iter(v))]
+        if all(isinstance(x, float) for x in v):
+            with np.errstate(over="ignore"):  # numpy scalars' squares overflow with a warning
+                got += [sample_energy(np.array(v)), sample_energy(tuple(np.array(v)))]
+        assert all(g == want or (g != g and want != want) for g in got), (v, got, want)
+
+
 def test_sample_energy_order_independent():
     # fsum is correctly rounded, so any order of the same squares gives the same float
     v = [1e16, 1.0, -1e16, 3.0]
