@@ -353,9 +353,12 @@ class MavlinkWaveCodec:
                 return encode(vehicle_id, d, seq, sender_time_us, values, energy, period_us, incarnation)
 
             return write_signed
-        seqs, channels, pad, component_id = self._seq, self._channels, self._pad, self._component_id
+        seqs, channels, component_id = self._seq, self._channels, self._component_id
         system_id = vehicle_id if d == 0 else self._system_id
-        pack, crc16, crc_pack, extra = _WAVE_BODY.pack, _crc16, _CRC.pack, _WAVE_EXTRA
+        # _WAVE_BODY with the constant zeros as pad bytes (incompat and compat flags, the unused values:
+        # +0.0 is eight zero bytes), so that fewer arguments are packed
+        pack = struct.Struct(f"<BB2xBBBHBQd{channels}d{8 * (_WAVE_MAX_CH - channels)}xIIIBBB").pack
+        crc16, crc_pack, extra = _crc16, _CRC.pack, _WAVE_EXTRA
 
         def write(
             seq: int, sender_time_us: int, values: tuple[float, ...], energy: float, period_us: int, incarnation: int
@@ -370,8 +373,6 @@ class MavlinkWaveCodec:
                 body = pack(
                     _MAGIC,
                     _WAVE_LEN,
-                    0,
-                    0,
                     seq8,
                     system_id,
                     component_id,
@@ -380,7 +381,6 @@ class MavlinkWaveCodec:
                     sender_time_us & _U64,
                     energy,
                     *values,
-                    *pad,
                     seq,
                     period_us,
                     incarnation,
