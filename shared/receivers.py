@@ -70,7 +70,9 @@ __all__ = [
 #: Duplicates are detected within this many sequence numbers below the highest
 #: seq seen. Older copies are always stale too, so they are counted as stale.
 DUPLICATE_WINDOW = 1024
-_WINDOW_MASK = (1 << DUPLICATE_WINDOW) - 1
+_SLOT_MASK = DUPLICATE_WINDOW - 1  # the window is a power of two: seq & _SLOT_MASK is seq mod the window
+if DUPLICATE_WINDOW & _SLOT_MASK:  # pragma: no cover - guards an edit
+    raise ImportError("DUPLICATE_WINDOW must be a power of two")
 #: Relative shrink applied when rounding makes a scaled output overshoot the
 #: budget by an ulp or so.
 _SHRINK = 1.0 - 8.0 * 2.0**-52
@@ -225,7 +227,10 @@ class Receiver:
         self.overflow = 0
         self.old_incarnation = 0
         self._hi = -1  # highest seq seen
-        self._seen = 0  # bit k set <=> seq (hi - k) seen
+        # seqs seen within the window below hi: slot (seq mod window) holds the last seq seen there, so
+        # seq (hi - window < seq <= hi) has been seen <=> _ring[seq & _SLOT_MASK] == seq (a slot is only
+        # written by seqs in the window, and a later one there is at least a window higher)
+        self._ring = [-1] * DUPLICATE_WINDOW
         self._last_tick: int | None = None
 
     @property
@@ -262,7 +267,7 @@ class Receiver:
             led.new_segment(incarnation)
             if not fresh:  # the sender restarted: its seqs may begin again
                 self._hi = -1
-                self._seen = 0
+                self._ring = [-1] * DUPLICATE_WINDOW
                 self._restart_intake()
         energy = packet.energy  # led.know(energy), in line
         if energy > led.segment_known:
@@ -271,19 +276,16 @@ class Receiver:
             if known > led.sent_known:
                 led.sent_known = known
         seq = packet.seq
-        hi = self._hi
-        if seq > hi:
-            shift = seq - hi
-            self._seen = ((self._seen << shift) | 1) & _WINDOW_MASK if shift < DUPLICATE_WINDOW else 1
+        if seq > self._hi:
             self._hi = seq
-        else:
-            off = hi - seq
-            if off < DUPLICATE_WINDOW:
-                bit = 1 << off
-                if self._seen & bit:
-                    self.duplicates += 1
-                    return
-                self._seen |= bit
+            self._ring[seq & _SLOT_MASK] = seq
+        elif self._hi - seq < DUPLICATE_WINDOW:
+            ring = self._ring
+            slot = seq & _SLOT_MASK
+            if ring[slot] == seq:
+                self.duplicates += 1
+                return
+            ring[slot] = seq
         self._accept(packet)
 
     def _accept(self, packet: WavePacket) -> None:  # pragma: no cover - abstract
@@ -331,7 +333,7 @@ class Receiver:
             own.emitted = wave.emitted
             self.ledger = own
         self._hi = previous._hi
-        self._seen = previous._seen
+        self._ring = list(previous._ring)
         self._last_tick = previous._last_tick
         if previous._hi >= 0:
             self._start_after(previous._hi)

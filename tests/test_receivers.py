@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wavehil.shared.receivers import (
+    DUPLICATE_WINDOW,
     BudgetReceiver,
     HoldLastReceiver,
     PlayoutReceiver,
@@ -419,3 +420,54 @@ def test_reserve_ticks_is_validated():
     for bad in (-1, 1.5, True, "3"):
         with pytest.raises(ValueError, match="reserve_ticks"):
             BudgetReceiver(M, reserve_ticks=bad)  # type: ignore[arg-type]
+
+
+class _BitmaskWindow:
+    """The duplicate window as a bitmask (bit k set <=> seq hi - k seen): the reference for the ring."""
+
+    def __init__(self, window: int) -> None:
+        self.window, self.hi, self.seen = window, -1, 0
+
+    def duplicate(self, seq: int) -> bool:
+        if seq > self.hi:
+            shift = seq - self.hi
+            self.seen = ((self.seen << shift) | 1) & ((1 << self.window) - 1) if shift < self.window else 1
+            self.hi = seq
+            return False
+        off = self.hi - seq
+        if off < self.window:
+            if self.seen & (1 << off):
+                return True
+            self.seen |= 1 << off
+        return False
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    steps=st.lists(
+        st.one_of(
+            st.integers(-3, 3),  # near the newest: duplicates, small reorders
+            st.integers(-DUPLICATE_WINDOW - 2, -DUPLICATE_WINDOW + 2),  # at the window's edge
+            st.integers(DUPLICATE_WINDOW - 2, DUPLICATE_WINDOW + 2),  # jumps of about a window
+            st.just("restart"),
+        ),
+        max_size=300,
+    ),
+    policy=st.sampled_from(["zero", "budget", "playout", "hold_last"]),
+)
+def test_duplicate_window_is_the_bitmasks(steps, policy):
+    """Which packets count as duplicates: exactly the bitmask window's verdict, across jumps, the window's
+    edge and sender restarts (a new incarnation forgets the seqs)."""
+    rx = make_receiver(policy, 1)
+    ref = _BitmaskWindow(DUPLICATE_WINDOW)
+    seq, incarnation, duplicates = 0, 1, 0
+    for step in steps:
+        if step == "restart":
+            incarnation += 1
+            seq = 0
+            ref = _BitmaskWindow(DUPLICATE_WINDOW)
+        else:
+            seq = max(0, seq + step)
+        duplicates += ref.duplicate(seq)
+        rx.offer(WavePacket(0, Direction.UP, seq, 0, (0.5,), 1.0 + seq, 20_000, incarnation))
+        assert rx.duplicates == duplicates
