@@ -128,7 +128,7 @@ def decode_wave(
     is ahead of our tick, and a far-future seq would make every later sample look stale.
     """
     try:
-        packet = codec.decode(payload, vehicle_id=vehicle_id, direction=direction)
+        packet = codec.decode(payload, vehicle_id, direction)  # positional: the seam's signature, cheaper
     except RejectedFrame as exc:
         rejects.add(exc.reason)
         return None

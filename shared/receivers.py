@@ -70,6 +70,7 @@ __all__ = [
 #: Duplicates are detected within this many sequence numbers below the highest
 #: seq seen. Older copies are always stale too, so they are counted as stale.
 DUPLICATE_WINDOW = 1024
+_array = np.array
 _SLOT_MASK = DUPLICATE_WINDOW - 1  # the window is a power of two: seq & _SLOT_MASK is seq mod the window
 if DUPLICATE_WINDOW & _SLOT_MASK:  # pragma: no cover - guards an edit
     raise ImportError("DUPLICATE_WINDOW must be a power of two")
@@ -371,10 +372,11 @@ class Receiver:
         """
         if type(j) is not int:
             j = operator.index(j)
-        if self._last_tick is not None and j <= self._last_tick:
-            raise ValueError(f"tick index must increase strictly, got {j} after {self._last_tick}")
+        last = self._last_tick
+        if last is not None and j <= last:
+            raise ValueError(f"tick index must increase strictly, got {j} after {last}")
         self._last_tick = j
-        return np.array(self._emit(j))
+        return _array(self._emit(j))
 
     def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
