@@ -70,13 +70,13 @@ __all__ = [
 #: Duplicates are detected within this many sequence numbers below the highest
 #: seq seen. Older copies are always stale too, so they are counted as stale.
 DUPLICATE_WINDOW = 1024
-_array = np.array
 _SLOT_MASK = DUPLICATE_WINDOW - 1  # the window is a power of two: seq & _SLOT_MASK is seq mod the window
 if DUPLICATE_WINDOW & _SLOT_MASK:  # pragma: no cover - guards an edit
     raise ImportError("DUPLICATE_WINDOW must be a power of two")
 #: Relative shrink applied when rounding makes a scaled output overshoot the
 #: budget by an ulp or so.
 _SHRINK = 1.0 - 8.0 * 2.0**-52
+_array = np.array
 
 
 class ReceiverPolicy(str, enum.Enum):
