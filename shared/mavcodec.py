@@ -64,10 +64,11 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 
 from wavehil.shared.mavlink import wavelink_v20 as mav
 from wavehil.shared.packets import REJECT_REASONS, RejectedFrame
-from wavehil.shared.samples import Direction, WavePacket
+from wavehil.shared.samples import Direction, WavePacket, trusted_packet
 
 __all__ = [
     "WAVE_REJECT_REASONS",
@@ -88,13 +89,13 @@ _CRC = struct.Struct("<H")
 _U64 = (1 << 64) - 1
 _I64_MIN = -(1 << 63)
 _I64_LIM = 1 << 63
+_INF = math.inf
 _MAP = mav.mavlink_map
 
-if mav.mcrf4xx is not None:  # fastcrc, the normal case
-    _mcrf4xx = mav.mcrf4xx
-
-    def _crc16(buf) -> int:
-        return _mcrf4xx(buf, 0xFFFF)
+if mav.mcrf4xx is not None:  # fastcrc, the normal case: called as it is, no Python frame around it
+    _crc16 = mav.mcrf4xx  # its initial value defaults to CRC-16/MCRF4XX's 0xFFFF
+    if _crc16(b"123456789") != 0x6F91:  # pragma: no cover - the algorithm's check value
+        raise ImportError("fastcrc.crc16.mcrf4xx does not compute CRC-16/MCRF4XX")
 else:  # pragma: no cover - pure-Python fallback of the generated module
 
     def _crc16(buf) -> int:
@@ -121,7 +122,7 @@ _WAVE_BODY = struct.Struct("<BBBBBBBHB" + _WAVE_STRUCT.format[1:])
 _WAVE_FRAME = struct.Struct(_WAVE_BODY.format + "H")
 _WAVE_FRAME_LEN = _WAVE_FRAME.size  # 107
 _WAVE_ID_LO, _WAVE_ID_HI = _WAVE_ID & 0xFFFF, _WAVE_ID >> 16
-_trusted_packet = WavePacket.trusted
+_trusted_packet = trusted_packet
 
 
 # --------------------------------------------------------------------------- wave codec
@@ -327,6 +328,76 @@ class MavlinkWaveCodec:
             return frame
         return frame + signer.sign_block(frame)
 
+    def frame_writer(
+        self, vehicle_id: int, direction: int
+    ) -> Callable[[int, int, tuple[float, ...], float, int, int], bytes]:
+        """:meth:`encode_fields` with ``vehicle_id`` and ``direction`` bound: ``write(seq, sender_time_us,
+        values, energy, period_us, incarnation) -> bytes``, the same frame byte for byte (one MAVLink
+        sequence counter per direction, shared with :meth:`encode_fields`), the same ``ValueError`` for what
+        the wire cannot carry; the codec's constants are looked up once, here (a sender's per-tick path).
+        """
+        if direction not in (0, 1):
+            raise ValueError(f"direction must be 0 (UP) or 1 (DOWN), got {direction!r}")
+        d = 1 if direction else 0
+        if self._signer is not None:  # signing is not the per-tick fast path
+            encode = self.encode_fields
+
+            def write_signed(
+                seq: int,
+                sender_time_us: int,
+                values: tuple[float, ...],
+                energy: float,
+                period_us: int,
+                incarnation: int,
+            ) -> bytes:
+                return encode(vehicle_id, d, seq, sender_time_us, values, energy, period_us, incarnation)
+
+            return write_signed
+        seqs, channels, component_id = self._seq, self._channels, self._component_id
+        system_id = vehicle_id if d == 0 else self._system_id
+        # _WAVE_BODY with the constant zeros as pad bytes (incompat and compat flags, the unused values:
+        # +0.0 is eight zero bytes), so that fewer arguments are packed
+        pack = struct.Struct(f"<BB2xBBBHBQd{channels}d{8 * (_WAVE_MAX_CH - channels)}xIIIBBB").pack
+        crc16, crc_pack, extra = _crc16, _CRC.pack, _WAVE_EXTRA
+
+        def write(
+            seq: int, sender_time_us: int, values: tuple[float, ...], energy: float, period_us: int, incarnation: int
+        ) -> bytes:
+            n = len(values)
+            if n != channels:
+                raise ValueError(f"packet has {n} values, codec expects {channels}")
+            if not _I64_MIN <= sender_time_us < _I64_LIM:
+                raise ValueError(f"sender_time_us outside int64: {sender_time_us!r}")
+            seq8 = seqs[d]
+            try:
+                body = pack(
+                    _MAGIC,
+                    _WAVE_LEN,
+                    seq8,
+                    system_id,
+                    component_id,
+                    _WAVE_ID_LO,
+                    _WAVE_ID_HI,
+                    sender_time_us & _U64,
+                    energy,
+                    *values,
+                    seq,
+                    period_us,
+                    incarnation,
+                    vehicle_id,
+                    d,
+                    n,
+                )
+            except struct.error as exc:
+                fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+                raise ValueError(
+                    f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (fields {fields!r})"
+                ) from None
+            seqs[d] = (seq8 + 1) & 0xFF
+            return body + crc_pack(crc16(body[1:] + extra))
+
+        return write
+
     def decode(self, data: bytes, vehicle_id: int | None = None, direction: Direction | None = None) -> WavePacket:
         """Parse and check one frame.
 
@@ -462,7 +533,23 @@ class MavlinkWaveCodec:
         verifier = self._verifier
         if verifier is not None:
             verifier.check(data)
-        t, vals = _checked_fields(
-            (v0, v1, v2, v3, v4, v5, v6, v7), t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction
-        )
+        vals = (v0, v1, v2, v3, v4, v5, v6, v7)
+        if (
+            ch == self._channels
+            and dirn <= 1
+            and energy >= 0.0
+            and -_INF < v0 + v1 + v2 + v3 + v4 + v5 + v6 + v7 + energy < _INF  # finite sum => every term finite
+            and period
+            and (vehicle_id is None or vid == vehicle_id)
+            and (direction is None or dirn == direction)
+            and (ch == _WAVE_MAX_CH or not any(vals[ch:]))
+        ):
+            # every check of _checked_fields passed at once (the frames of honest senders); any other
+            # frame goes through it for its reason (or, if only the sum overflowed, is accepted there)
+            if ch < _WAVE_MAX_CH:
+                vals = vals[:ch]
+            if t >= _I64_LIM:
+                t -= 1 << 64
+        else:
+            t, vals = _checked_fields(vals, t, energy, period, vid, dirn, ch, self._channels, vehicle_id, direction)
         return _trusted_packet(vid, _DIRS[dirn], seq, t, vals, energy, period, incarnation)

@@ -70,10 +70,13 @@ __all__ = [
 #: Duplicates are detected within this many sequence numbers below the highest
 #: seq seen. Older copies are always stale too, so they are counted as stale.
 DUPLICATE_WINDOW = 1024
-_WINDOW_MASK = (1 << DUPLICATE_WINDOW) - 1
+_SLOT_MASK = DUPLICATE_WINDOW - 1  # the window is a power of two: seq & _SLOT_MASK is seq mod the window
+if DUPLICATE_WINDOW & _SLOT_MASK:  # pragma: no cover - guards an edit
+    raise ImportError("DUPLICATE_WINDOW must be a power of two")
 #: Relative shrink applied when rounding makes a scaled output overshoot the
 #: budget by an ulp or so.
 _SHRINK = 1.0 - 8.0 * 2.0**-52
+_array = np.array
 
 
 class ReceiverPolicy(str, enum.Enum):
@@ -225,7 +228,10 @@ class Receiver:
         self.overflow = 0
         self.old_incarnation = 0
         self._hi = -1  # highest seq seen
-        self._seen = 0  # bit k set <=> seq (hi - k) seen
+        # seqs seen within the window below hi: slot (seq mod window) holds the last seq seen there, so
+        # seq (hi - window < seq <= hi) has been seen <=> _ring[seq & _SLOT_MASK] == seq (a slot is only
+        # written by seqs in the window, and a later one there is at least a window higher)
+        self._ring = [-1] * DUPLICATE_WINDOW
         self._last_tick: int | None = None
 
     @property
@@ -262,23 +268,25 @@ class Receiver:
             led.new_segment(incarnation)
             if not fresh:  # the sender restarted: its seqs may begin again
                 self._hi = -1
-                self._seen = 0
+                self._ring = [-1] * DUPLICATE_WINDOW
                 self._restart_intake()
-        led.know(packet.energy)
+        energy = packet.energy  # led.know(energy), in line
+        if energy > led.segment_known:
+            led.segment_known = energy
+            known = led.segment_base + energy
+            if known > led.sent_known:
+                led.sent_known = known
         seq = packet.seq
-        hi = self._hi
-        if seq > hi:
-            shift = seq - hi
-            self._seen = ((self._seen << shift) | 1) & _WINDOW_MASK if shift < DUPLICATE_WINDOW else 1
+        if seq > self._hi:
             self._hi = seq
-        else:
-            off = hi - seq
-            if off < DUPLICATE_WINDOW:
-                bit = 1 << off
-                if self._seen & bit:
-                    self.duplicates += 1
-                    return
-                self._seen |= bit
+            self._ring[seq & _SLOT_MASK] = seq
+        elif self._hi - seq < DUPLICATE_WINDOW:
+            ring = self._ring
+            slot = seq & _SLOT_MASK
+            if ring[slot] == seq:
+                self.duplicates += 1
+                return
+            ring[slot] = seq
         self._accept(packet)
 
     def _accept(self, packet: WavePacket) -> None:  # pragma: no cover - abstract
@@ -326,7 +334,7 @@ class Receiver:
             own.emitted = wave.emitted
             self.ledger = own
         self._hi = previous._hi
-        self._seen = previous._seen
+        self._ring = list(previous._ring)
         self._last_tick = previous._last_tick
         if previous._hi >= 0:
             self._start_after(previous._hi)
@@ -364,10 +372,11 @@ class Receiver:
         """
         if type(j) is not int:
             j = operator.index(j)
-        if self._last_tick is not None and j <= self._last_tick:
-            raise ValueError(f"tick index must increase strictly, got {j} after {self._last_tick}")
+        last = self._last_tick
+        if last is not None and j <= last:
+            raise ValueError(f"tick index must increase strictly, got {j} after {last}")
         self._last_tick = j
-        return np.array(self._emit(j))
+        return _array(self._emit(j))
 
     def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -520,7 +529,7 @@ class BudgetReceiver(Receiver):
         self._newest_seq = packet.seq
         self._fresh = True
         newest = self._newest
-        if self._reserve_ticks and newest is not None and any(newest) and not any(packet.values):
+        if self._reserve_ticks and newest is not None and not any(packet.values) and any(newest):
             # the zero wave of a paused sender (docs/theory.md §7.1) after a live stream: it carries
             # no energy and no value, so the output is held as on a miss, from the reserve
             self._paused = True
@@ -567,7 +576,13 @@ class BudgetReceiver(Receiver):
             self.empty_ticks += 1
             self._missed = True
             out = self._last_out if self._reserve_ticks else w
-        out = self._budget(out)
+        # the budget clamp (_budget), its common case in line: out fits, the ledger books it
+        led = self.ledger
+        new = led.emitted + sample_energy(out)
+        if new <= led.sent_known:
+            led.emitted = new
+        else:
+            out = self._budget(out)
         self._last_out = out
         return out
 
