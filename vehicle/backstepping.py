@@ -356,16 +356,12 @@ def _solve_inplace(m: F64, n: int) -> bool:
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _solve2(m: F64) -> bool:
-    """:func:`_solve_inplace` for n = 2 written out: the same comparisons and operations in the
-    same order (so the same bits), without the loops over a run-time n.  Chain 1 of the
-    quadrotor is five 2 × 2 levels, solved four times per RK4 step."""
-    a00 = m[0]
-    a01 = m[1]
-    a10 = m[2]
-    a11 = m[3]
-    b0 = m[4]
-    b1 = m[5]
+def _solve2_values(
+    a00: float, a01: float, a10: float, a11: float, b0: float, b1: float
+) -> tuple[bool, float, float, float, float, float, float]:
+    """:func:`_solve_inplace` for n = 2 written out on scalars: the same comparisons and operations in
+    the same order (so the same bits), without the loops over a run-time n.  Returns (ok, the
+    eliminated a00, a01, a10, a11, y0, y1); on failure the values are meaningless."""
     scale = 0.0
     if abs(a00) > scale:
         scale = abs(a00)
@@ -376,25 +372,36 @@ def _solve2(m: F64) -> bool:
     if abs(a11) > scale:
         scale = abs(a11)
     if scale == 0.0 or not np.isfinite(scale):
-        return False
+        return False, a00, a01, a10, a11, b0, b1
     tol = 1e-12 * scale
     if abs(a10) > abs(a00):
         if abs(a10) <= tol:
-            return False
+            return False, a00, a01, a10, a11, b0, b1
         a00, a10 = a10, a00
         a01, a11 = a11, a01
         b0, b1 = b1, b0
     elif abs(a00) <= tol:
-        return False
+        return False, a00, a01, a10, a11, b0, b1
     fac = a10 / a00
     if fac != 0.0:
         a10 -= fac * a00
         a11 -= fac * a01
         b1 -= fac * b0
     if abs(a11) <= tol:
-        return False
+        return False, a00, a01, a10, a11, b0, b1
     b1 = b1 / a11
     b0 = (b0 - a01 * b1) / a00
+    return True, a00, a01, a10, a11, b0, b1
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _solve2(m: F64) -> bool:
+    """:func:`_solve_inplace` for n = 2 (:func:`_solve2_values` on ``m``): the same comparisons and
+    operations in the same order (so the same bits).  Chain 1 of the quadrotor is five 2 × 2
+    levels, solved four times per RK4 step."""
+    ok, a00, a01, a10, a11, b0, b1 = _solve2_values(m[0], m[1], m[2], m[3], m[4], m[5])
+    if not ok:
+        return False
     m[0] = a00
     m[1] = a01
     m[2] = a10
@@ -514,6 +521,10 @@ def controller_eval(
     -------
     int
         0, or SINGULAR if some g_(j,i) had no right inverse (u is then left 0).
+
+    Levels of width 1 → 1 and 2 → 2 (all of the quadrotor's) are written out with scalars: the
+    same operations in the same order as the generic loops (so the same bits), without loops over
+    run-time widths and with every table entry read once per level, not once per use.
     """
     nlev = table.shape[0]
     mw = 0
@@ -523,55 +534,134 @@ def controller_eval(
         if table[l, W] > mw:
             mw = table[l, W]
     rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
+    nm = mlo.shape[0]
     status = 0
+    # previous level's offsets (unused on a chain's first level)
+    pqo = 0
+    pwn = 0
+    pgo = 0
+    pw = 0
+    pxo = 0
     for l in range(nlev):
         w = table[l, W]
         wn = table[l, WN]
         xo = table[l, XO]
         ko = table[l, KO]
+        go = table[l, GO]
+        ao = table[l, AO]
         first = table[l, FIRST] == 1
         last = table[l, LAST] == 1
-        # x̃ and v at this level
-        for r in range(w):
-            xc = 0.0
+        xio = table[l, XIO]
+        ubo = table[l, UBO]
+        if not first:
+            pqo = table[l - 1, QO]
+            pwn = table[l - 1, WN]
+            pgo = table[l - 1, GO]
+            pw = table[l - 1, W]
+            pxo = table[l - 1, XO]
+        if w == 1 and wn == 1:
+            # x̃, v, rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1}), α = rhs / g
+            xc0 = 0.0 if first else cs[pqo]
+            xt0 = x[xo] - xc0
+            xi0 = 0.0 if last else cs[xio]
+            v[xo] = xt0 - xi0
+            acc0 = -f[xo]
             if not first:
-                xc = cs[table[l - 1, QO] + r]
-            xt = x[xo + r] - xc
-            xi = 0.0
-            if not last:
-                xi = cs[table[l, XIO] + r]
-            v[xo + r] = xt - xi
-        # rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1})
-        for r in range(w):
-            acc = -f[xo + r]
+                acc0 += cs[pqo + pwn]
+            acc0 -= kmat[ko] * xt0
+            if first:
+                acc0 += ubar[ubo]
+            else:
+                for k in range(pw):
+                    acc0 -= g[pgo + k] * v[pxo + k]
+            d = g[go]
+            if d == 0.0 or not np.isfinite(d) or abs(d) < 1e-300:
+                status = SINGULAR
+                alpha[ao] = 0.0
+            else:
+                alpha[ao] = acc0 / d
+        elif w == 2 and wn == 2:
+            if first:
+                xc0 = 0.0
+                xc1 = 0.0
+            else:
+                xc0 = cs[pqo]
+                xc1 = cs[pqo + 1]
+            xt0 = x[xo] - xc0
+            xt1 = x[xo + 1] - xc1
+            if last:
+                xi0 = 0.0
+                xi1 = 0.0
+            else:
+                xi0 = cs[xio]
+                xi1 = cs[xio + 1]
+            v[xo] = xt0 - xi0
+            v[xo + 1] = xt1 - xi1
+            acc0 = -f[xo]
+            acc1 = -f[xo + 1]
             if not first:
-                acc += cs[table[l - 1, QO] + table[l - 1, WN] + r]
-            for c in range(w):
+                acc0 += cs[pqo + pwn]
+                acc1 += cs[pqo + pwn + 1]
+            acc0 -= kmat[ko] * xt0
+            acc0 -= kmat[ko + 1] * xt1
+            acc1 -= kmat[ko + 2] * xt0
+            acc1 -= kmat[ko + 3] * xt1
+            if first:
+                acc0 += ubar[ubo]
+                acc1 += ubar[ubo + 1]
+            else:
+                for k in range(pw):
+                    vk = v[pxo + k]
+                    acc0 -= g[pgo + k * 2] * vk
+                    acc1 -= g[pgo + k * 2 + 1] * vk
+            ok, _, _, _, _, y0, y1 = _solve2_values(g[go], g[go + 1], g[go + 2], g[go + 3], acc0, acc1)
+            if ok:
+                alpha[ao] = y0
+                alpha[ao + 1] = y1
+            else:
+                status = SINGULAR
+                alpha[ao] = 0.0
+                alpha[ao + 1] = 0.0
+        else:
+            # x̃ and v at this level
+            for r in range(w):
                 xc = 0.0
                 if not first:
-                    xc = cs[table[l - 1, QO] + c]
-                acc -= kmat[ko + r * w + c] * (x[xo + c] - xc)
-            if first:
-                acc += ubar[table[l, UBO] + r]
-            else:
-                pgo = table[l - 1, GO]
-                pw = table[l - 1, W]
-                pxo = table[l - 1, XO]
-                for k in range(pw):
-                    acc -= g[pgo + k * w + r] * v[pxo + k]
-            rhs[r] = acc
-        ok = _right_inverse_apply(g, table[l, GO], w, wn, rhs, alpha, table[l, AO], work)
-        if not ok:
-            status = SINGULAR
-            for k in range(wn):
-                alpha[table[l, AO] + k] = 0.0
+                    xc = cs[pqo + r]
+                xt = x[xo + r] - xc
+                xi = 0.0
+                if not last:
+                    xi = cs[xio + r]
+                v[xo + r] = xt - xi
+            # rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1})
+            for r in range(w):
+                acc = -f[xo + r]
+                if not first:
+                    acc += cs[pqo + pwn + r]
+                for c in range(w):
+                    xc = 0.0
+                    if not first:
+                        xc = cs[pqo + c]
+                    acc -= kmat[ko + r * w + c] * (x[xo + c] - xc)
+                if first:
+                    acc += ubar[ubo + r]
+                else:
+                    for k in range(pw):
+                        acc -= g[pgo + k * w + r] * v[pxo + k]
+                rhs[r] = acc
+            ok = _right_inverse_apply(g, go, w, wn, rhs, alpha, ao, work)
+            if not ok:
+                status = SINGULAR
+                for k in range(wn):
+                    alpha[ao + k] = 0.0
         if last:
+            uo = table[l, UO]
             for k in range(wn):
-                u[table[l, UO] + k] = alpha[table[l, AO] + k]
+                u[uo + k] = alpha[ao + k]
     # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
     # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
     lam = 0.0
-    if rlo.shape[0] > mlo.shape[0]:
+    if rlo.shape[0] > nm:
         slack = 0.0
         cost = 0.0
         for l in range(nlev):
@@ -589,8 +679,12 @@ def controller_eval(
             lam = max(0.0, slack) / -cost
             if lam > 1.0:
                 lam = 1.0
-    # filter and ξ derivatives
+    # filter and ξ derivatives; the S^M bounds' widening |v_(j,1)| once per chain, at its first level
+    growing = mhi.shape[0] > nm
+    widen = 0.0
     for l in range(nlev):
+        if growing and table[l, FIRST] == 1:
+            widen = _magnitude_widening(v, table, l)
         if table[l, LAST] == 1:
             continue
         w = table[l, W]
@@ -600,9 +694,8 @@ def controller_eval(
         ao = table[l, AO]
         a = fa[l]
         b = fb[l]
-        widen = _magnitude_widening(v, table, l) if mhi.shape[0] > mlo.shape[0] else 0.0
         for k in range(wn):
-            grow = widen * mhi[mlo.shape[0] + lo + k] if widen > 0.0 else 0.0
+            grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
             dcs[qo + k] = cs[qo + wn + k]
             dcs[qo + wn + k] = command_filter_accel(
                 cs[qo + k],
@@ -617,22 +710,62 @@ def controller_eval(
             )
         # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
         nxt_last = table[l + 1, LAST] == 1
+        nxio = table[l + 1, XIO]
         xio = table[l, XIO]
         go = table[l, GO]
         ko = table[l, KO]
-        for r in range(w):
-            acc = 0.0
-            for k in range(wn):
-                d = cs[qo + k] - alpha[ao + k]
-                if not nxt_last:
-                    d += cs[table[l + 1, XIO] + k]
-                if lam > 0.0 and rlo[mlo.shape[0] + lo + k] != 0.0:
-                    grow = widen * mhi[mlo.shape[0] + lo + k] if widen > 0.0 else 0.0
-                    d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
-                acc += g[go + r * wn + k] * d
-            for c in range(w):
-                acc -= kmat[ko + r * w + c] * cs[xio + c]
-            dcs[xio + r] = acc
+        if w == 1 and wn == 1:
+            d0 = cs[qo] - alpha[ao]
+            if not nxt_last:
+                d0 += cs[nxio]
+            if lam > 0.0 and rlo[nm + lo] != 0.0:
+                grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+                d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+            acc0 = 0.0
+            acc0 += g[go] * d0
+            acc0 -= kmat[ko] * cs[xio]
+            dcs[xio] = acc0
+        elif w == 2 and wn == 2:
+            d0 = cs[qo] - alpha[ao]
+            d1 = cs[qo + 1] - alpha[ao + 1]
+            if not nxt_last:
+                d0 += cs[nxio]
+                d1 += cs[nxio + 1]
+            if lam > 0.0:
+                if rlo[nm + lo] != 0.0:
+                    grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+                    d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+                if rlo[nm + lo + 1] != 0.0:
+                    grow = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+                    d1 -= lam * _clipped(alpha[ao + 1], mlo[lo + 1] - grow, mhi[lo + 1] + grow)
+            xi0 = cs[xio]
+            xi1 = cs[xio + 1]
+            acc0 = 0.0
+            acc0 += g[go] * d0
+            acc0 += g[go + 1] * d1
+            acc0 -= kmat[ko] * xi0
+            acc0 -= kmat[ko + 1] * xi1
+            acc1 = 0.0
+            acc1 += g[go + 2] * d0
+            acc1 += g[go + 3] * d1
+            acc1 -= kmat[ko + 2] * xi0
+            acc1 -= kmat[ko + 3] * xi1
+            dcs[xio] = acc0
+            dcs[xio + 1] = acc1
+        else:
+            for r in range(w):
+                acc = 0.0
+                for k in range(wn):
+                    d = cs[qo + k] - alpha[ao + k]
+                    if not nxt_last:
+                        d += cs[nxio + k]
+                    if lam > 0.0 and rlo[nm + lo + k] != 0.0:
+                        grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+                        d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
+                    acc += g[go + r * wn + k] * d
+                for c in range(w):
+                    acc -= kmat[ko + r * w + c] * cs[xio + c]
+                dcs[xio + r] = acc
     return status
 
 
