@@ -128,6 +128,20 @@ def to_triangular(s: F64, p: F64, x: F64) -> None:
 @njit(cache=True, error_model="numpy", _nrt=False)
 def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~wavehil.vehicle.backstepping.Layout` order."""
+    phi = x[4]
+    theta = x[5]
+    psi = x[13]
+    _quad_fg_trig(
+        x, p, f, g, math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    )
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _quad_fg_trig(
+    x: F64, p: F64, f: F64, g: F64, cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float
+) -> None:
+    """:func:`quad_fg` with the cosines and sines of φ, θ, ψ = x[4], x[5], x[13] given (the loop's RHS
+    reads the same angles for the plant: one libm call each, the same values)."""
     m = p[P_M]
     ixx = p[P_IXX]
     iyy = p[P_IYY]
@@ -140,15 +154,8 @@ def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     pr = x[6]
     qr = x[7]
     thrust = x[12]
-    psi = x[13]
     rr = x[14]
-    cphi = math.cos(phi)
-    sphi = math.sin(phi)
-    cth = math.cos(theta)
-    sth = math.sin(theta)
     tth = sth / cth
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
     # chain 1 ------------------------------------------------------------ level (1,1)
     f[0] = 0.0
     f[1] = 0.0
@@ -242,6 +249,19 @@ def rotor_commands(u: F64, p: F64, out: F64) -> bool:
 @njit(cache=True, error_model="numpy", _nrt=False)
 def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
+    phi = s[6]
+    theta = s[7]
+    psi = s[8]
+    _plant_rhs_trig(
+        s, tid, p, ds, math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    )
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _plant_rhs_trig(
+    s: F64, tid: F64, p: F64, ds: F64, cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float
+) -> None:
+    """:func:`plant_rhs` with the cosines and sines of φ, θ, ψ = s[6], s[7], s[8] given."""
     m = p[P_M]
     ixx = p[P_IXX]
     iyy = p[P_IYY]
@@ -250,9 +270,6 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     kt = p[P_KT]
     tau = p[P_TAU]
     grav = p[P_G]
-    phi = s[6]
-    theta = s[7]
-    psi = s[8]
     pr = s[9]
     qr = s[10]
     rr = s[11]
@@ -264,12 +281,6 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     gx = arm * (t4 - t2)
     gy = arm * (t1 - t3)
     gz = kt * (-t1 + t2 - t3 + t4)
-    cphi = math.cos(phi)
-    sphi = math.sin(phi)
-    cth = math.cos(theta)
-    sth = math.sin(theta)
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
     ds[0] = s[3]
     ds[1] = s[4]
     ds[2] = s[5]
@@ -303,7 +314,7 @@ def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
                 out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _loop_rhs(
     z: F64,
     mode: int,
@@ -347,15 +358,24 @@ def _loop_rhs(
     """
     s = z[:N_PLANT]
     cs = z[N_PLANT : N_PLANT + nc]
+    # cos, sin of the true φ, θ, ψ (the plant's); with exact sensors also the controller's (x[4], x[5],
+    # x[13] are copies of s[6], s[7], s[8]): computed once, the same libm calls on the same values
+    cphi = math.cos(s[6])
+    sphi = math.sin(s[6])
+    cth = math.cos(s[7])
+    sth = math.sin(s[7])
+    cpsi = math.cos(s[8])
+    spsi = math.sin(s[8])
     if row >= 0:
         for k in range(N_MEASURED):
             meas[k] = s[k] + noise[row, k]
         for k in range(N_MEASURED, N_PLANT):
             meas[k] = s[k]
         to_triangular(meas, p, x)
+        quad_fg(x, p, f, g)
     else:
         to_triangular(s, p, x)
-    quad_fg(x, p, f, g)
+        _quad_fg_trig(x, p, f, g, cphi, sphi, cth, sth, cpsi, spsi)
     _vbar_of(x, cs, table, vbar)
     root = plant_gain_jit(eps)
     if mode == 0:
@@ -369,7 +389,7 @@ def _loop_rhs(
     )
     if rotor_commands(u, p, tid):
         status |= STATUS_SATURATED
-    plant_rhs(s, tid, p, dz[:N_PLANT])
+    _plant_rhs_trig(s, tid, p, dz[:N_PLANT], cphi, sphi, cth, sth, cpsi, spsi)
     base = N_PLANT + nc
     dz[base] = supply_rate(v, ubar, table, epsilon_b)
     sq = 0.0
@@ -437,140 +457,53 @@ def advance_block(
     status = 0
     energy = 0.0
     saturated_steps = 0
+    half_h = 0.5 * h
+    stages = (k1, k2, k3, k4)
     for n in range(nsteps):
         row = row0 + n if row0 >= 0 else -1
         for k in range(5):
             z[base + 1 + k] = 0.0
-        st = _loop_rhs(
-            z,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k1,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + 0.5 * h * k1[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k2,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + 0.5 * h * k2[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k3,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + h * k3[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k4,
-        )
+        st = 0
+        for stage in range(4):
+            # RK4's stage points: z, z + h/2·k1, z + h/2·k2, z + h·k3 (one call site of the RHS)
+            at = z
+            if stage > 0:
+                prev = stages[stage - 1]
+                c = h if stage == 3 else half_h
+                for k in range(nz):
+                    tmp[k] = z[k] + c * prev[k]
+                at = tmp
+            st |= _loop_rhs(
+                at,
+                mode,
+                inp,
+                eps,
+                p,
+                table,
+                kmat,
+                fa,
+                fb,
+                mlo,
+                mhi,
+                rlo,
+                rhi,
+                epsilon_b,
+                nc,
+                noise,
+                row,
+                ws_x,
+                ws_f,
+                ws_g,
+                ws_v,
+                ws_alpha,
+                ws_u,
+                ws_work,
+                ws_ubar,
+                ws_vbar,
+                ws_tid,
+                ws_meas,
+                stages[stage],
+            )
         finite = True
         for k in range(nz):
             z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
