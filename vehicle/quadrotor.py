@@ -613,6 +613,10 @@ class QuadrotorLoop:
             lay.rate_lo,
             lay.rate_hi,
         )
+        # the kernels' fixed arguments, unpacked once per call from two tuples built here: the layout
+        # (and ε_b, n_c) after the parameter vector, the workspace (and RK4 stages) at the end
+        self._lay_tail = (*self._lay_args, lay.epsilon_b, self.nc)
+        self._ws_rk = (*self._ws, *self._rk)
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
@@ -630,8 +634,6 @@ class QuadrotorLoop:
         self._inp[:] = inp
         if fast_out is None:
             fast_out = np.zeros((nsteps, CHANNELS))
-        ws = self._ws
-        k1, k2, k3, k4, tmp = self._rk
         row0 = -1
         if self.sensor_noise is not None:
             row0 = self._noise_rows(nsteps)
@@ -644,18 +646,11 @@ class QuadrotorLoop:
             int(nsteps),
             self.config.step_s,
             self.params,
-            *self._lay_args,
-            self.layout.epsilon_b,
-            self.nc,
+            *self._lay_tail,
             self._noise,
             row0,
             fast_out,
-            *ws,
-            k1,
-            k2,
-            k3,
-            k4,
-            tmp,
+            *self._ws_rk,
         )
         self.status |= status
         self.saturated_steps += sat
@@ -722,9 +717,7 @@ class QuadrotorLoop:
             self._inp,
             self.epsilon,
             self.params,
-            *self._lay_args,
-            self.layout.epsilon_b,
-            self.nc,
+            *self._lay_tail,
             self._noise,
             row,
             *ws,
