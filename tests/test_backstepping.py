@@ -273,3 +273,128 @@ def test_written_out_2x2_solve_matches_on_random_systems(entries):
     assert ok_generic == ok_fast
     if ok_generic:
         np.testing.assert_array_equal(w_fast[4:], w_generic[4:])
+
+
+def _generic_controller(x, f, g, cs, ubar, lay, dcs, u, v, alpha, work):
+    """The controller's generic loops (every level through them, as before the 1 → 1 and 2 → 2
+    levels were written out), in Python floats with the kernel's own helpers: the reference the
+    written-out levels must reproduce bit for bit."""
+    from wavehil.vehicle import backstepping as bs
+
+    table, kmat, fa, fb = lay.table, lay.gains, lay.filter_a, lay.filter_b
+    mlo, mhi, rlo, rhi = lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi
+    col = {name: getattr(bs, name) for name in ("W", "WN", "XO", "GO", "KO", "QO", "XIO", "AO", "FIRST", "LAST")}
+    W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST = col.values()
+    t = [[int(e) for e in row] for row in table]
+    mw = max(max(r[W], r[WN]) for r in t)
+    rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
+    status = 0
+    for l, row in enumerate(t):
+        w, wn, xo, ko, first, last = row[W], row[WN], row[XO], row[KO], row[FIRST] == 1, row[LAST] == 1
+        for r in range(w):
+            xc = 0.0 if first else float(cs[t[l - 1][QO] + r])
+            xi = 0.0 if last else float(cs[row[XIO] + r])
+            v[xo + r] = (float(x[xo + r]) - xc) - xi
+        for r in range(w):
+            acc = -float(f[xo + r])
+            if not first:
+                acc += float(cs[t[l - 1][QO] + t[l - 1][WN] + r])
+            for c in range(w):
+                xc = 0.0 if first else float(cs[t[l - 1][QO] + c])
+                acc -= float(kmat[ko + r * w + c]) * (float(x[xo + c]) - xc)
+            if first:
+                acc += float(ubar[row[bs.UBO] + r])
+            else:
+                for k in range(t[l - 1][W]):
+                    acc -= float(g[t[l - 1][GO] + k * w + r]) * float(v[t[l - 1][XO] + k])
+            rhs[r] = acc
+        if not bs._right_inverse_apply(g, row[GO], w, wn, rhs, alpha, row[AO], work):
+            status = bs.SINGULAR
+            alpha[row[AO] : row[AO] + wn] = 0.0
+        if last:
+            u[row[bs.UO] : row[bs.UO] + wn] = alpha[row[AO] : row[AO] + wn]
+    nm = mlo.shape[0]
+    lam = 0.0
+    if rlo.shape[0] > nm:
+        slack = cost = 0.0
+        for l, row in enumerate(t):
+            w, xo, ko = row[W], row[XO], row[KO]
+            if row[FIRST] != 1:
+                for r in range(w):
+                    for c in range(w):
+                        slack += float(v[xo + r]) * float(kmat[ko + r * w + c]) * float(v[xo + c])
+            if row[LAST] != 1:
+                cost += bs._xi_clip_cost(v, g, alpha, mlo, mhi, rlo, table, l)
+        lam = 1.0
+        if cost < 0.0:
+            lam = min(max(0.0, slack) / -cost, 1.0)
+    for l, row in enumerate(t):
+        if row[LAST] == 1:
+            continue
+        w, wn, qo, lo, ao, ko = row[W], row[WN], row[QO], row[bs.LIMO], row[AO], row[KO]
+        widen = bs._magnitude_widening(v, table, l) if mhi.shape[0] > nm else 0.0
+        for k in range(wn):
+            grow = widen * float(mhi[nm + lo + k]) if widen > 0.0 else 0.0
+            dcs[qo + k] = cs[qo + wn + k]
+            dcs[qo + wn + k] = command_filter_accel(
+                cs[qo + k], cs[qo + wn + k], alpha[ao + k], fa[l], fb[l],
+                float(mlo[lo + k]) - grow, float(mhi[lo + k]) + grow, rlo[lo + k], rhi[lo + k],
+            )  # fmt: skip
+        for r in range(w):
+            acc = 0.0
+            for k in range(wn):
+                d = float(cs[qo + k]) - float(alpha[ao + k])
+                if t[l + 1][LAST] != 1:
+                    d += float(cs[t[l + 1][XIO] + k])
+                if lam > 0.0 and rlo[nm + lo + k] != 0.0:
+                    grow = widen * float(mhi[nm + lo + k]) if widen > 0.0 else 0.0
+                    d -= lam * bs._clipped(alpha[ao + k], float(mlo[lo + k]) - grow, float(mhi[lo + k]) + grow)
+                acc += float(g[row[GO] + r * wn + k]) * d
+            for c in range(w):
+                acc -= float(kmat[ko + r * w + c]) * float(cs[row[XIO] + c])
+            dcs[row[XIO] + r] = acc
+    return status
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_written_out_levels_are_the_generic_loops_bit_for_bit(seed):
+    # controller_eval writes the 1 → 1 and 2 → 2 levels out on scalars (all of the quadrotor's);
+    # they must be the generic loops' operations in the same order, so every output is compared
+    # byte for byte, on systems mixing them with generic levels, with the S^M growth and the ξ
+    # anti-windup on and off and some g singular or NaN
+    from wavehil.vehicle.backstepping import controller_eval
+
+    rng = np.random.default_rng(seed)
+    widths = [(2, 2, 2, 2), (1, 1, 1), (1, 2, 2), (2, 3)][: 2 + seed % 3]
+    growth, windup = seed % 2 == 0, seed % 3 != 0
+    chains = []
+    for ws in widths:
+        gains = []
+        for w in ws[:-1]:  # scalar × I or a full symmetric positive definite matrix (the cross terms count)
+            a = rng.normal(size=(w, w))
+            gains.append(float(rng.uniform(0.5, 5.0)) if rng.random() < 0.4 else a @ a.T + w * np.eye(w))
+        flts = [
+            FilterParams(
+                float(rng.uniform(5.0, 50.0)), 0.9, ((-1.0, 1.0),) * wn, ((-3.0, 3.0),) * wn,
+                growth=tuple(float(c) for c in rng.uniform(0.0, 0.5, wn)) if growth else None, anti_windup=windup,
+            )
+            for wn in ws[1:-1]
+        ]  # fmt: skip
+        chains.append(ChainSpec(ws, tuple(gains), tuple(flts)))
+    lay = ChainSystem(chains).layout
+    for trial in range(200):
+        x = rng.normal(size=lay.n_state) * rng.choice([0.1, 1.0, 5.0])
+        f = rng.normal(size=lay.n_state)
+        g = rng.normal(size=lay.n_g)
+        if trial % 13 == 0:
+            g[rng.integers(lay.n_g)] = 0.0 if trial % 2 else math.nan
+        cs = rng.normal(size=lay.n_ctrl) * rng.choice([0.1, 1.0, 5.0])
+        ub = rng.normal(size=lay.n_bar)
+        got, want = lay.buffers(), lay.buffers()
+        dcs_got, dcs_want = np.full(lay.n_ctrl, 7.0), np.full(lay.n_ctrl, 7.0)
+        arrays = (lay.table, lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi)
+        st_got = controller_eval(x, f, g, cs, ub, *arrays, dcs_got, got.u, got.v, got.alpha, got.work)
+        st_want = _generic_controller(x, f, g, cs, ub, lay, dcs_want, want.u, want.v, want.alpha, want.work)
+        assert st_got == st_want
+        for a, b in ((dcs_got, dcs_want), (got.u, want.u), (got.v, want.v), (got.alpha, want.alpha)):
+            assert a.tobytes() == b.tobytes(), (trial, a, b)
