@@ -694,20 +694,36 @@ def controller_eval(
         ao = table[l, AO]
         a = fa[l]
         b = fb[l]
-        for k in range(wn):
-            grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
-            dcs[qo + k] = cs[qo + wn + k]
-            dcs[qo + wn + k] = command_filter_accel(
-                cs[qo + k],
-                cs[qo + wn + k],
-                alpha[ao + k],
-                a,
-                b,
-                mlo[lo + k] - grow,
-                mhi[lo + k] + grow,
-                rlo[lo + k],
-                rhi[lo + k],
+        if wn == 2:
+            q10 = cs[qo]
+            q11 = cs[qo + 1]
+            q20 = cs[qo + 2]
+            q21 = cs[qo + 3]
+            grow0 = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+            grow1 = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+            dcs[qo] = q20
+            dcs[qo + 1] = q21
+            dcs[qo + 2] = command_filter_accel(
+                q10, q20, alpha[ao], a, b, mlo[lo] - grow0, mhi[lo] + grow0, rlo[lo], rhi[lo]
             )
+            dcs[qo + 3] = command_filter_accel(
+                q11, q21, alpha[ao + 1], a, b, mlo[lo + 1] - grow1, mhi[lo + 1] + grow1, rlo[lo + 1], rhi[lo + 1]
+            )
+        else:
+            for k in range(wn):
+                grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+                dcs[qo + k] = cs[qo + wn + k]
+                dcs[qo + wn + k] = command_filter_accel(
+                    cs[qo + k],
+                    cs[qo + wn + k],
+                    alpha[ao + k],
+                    a,
+                    b,
+                    mlo[lo + k] - grow,
+                    mhi[lo + k] + grow,
+                    rlo[lo + k],
+                    rhi[lo + k],
+                )
         # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
         nxt_last = table[l + 1, LAST] == 1
         nxio = table[l + 1, XIO]
