@@ -350,7 +350,9 @@ def test_the_controller_reads_the_true_state_plus_the_noise_and_the_plant_stays_
         measured = loop.measured_state()
         assert np.allclose(measured[:12] - true[:12], reference[steps_done], rtol=0, atol=1e-15), steps_done
         assert np.array_equal(measured[12:], true[12:]), "the rotor thrusts are not sensed"
-        # the controller's triangular state is the measured one's (chain 1, 2, 3 levels)
+        # the controller's triangular state is the measured one's (chain 1, 2, 3 levels): the kernel's
+        # evaluation at this state (outputs) builds it from its own s + n, bit for bit measured_state()'s
+        loop.outputs()
         x_true = np.zeros(loop.layout.n_state)
         x_meas = np.zeros(loop.layout.n_state)
         to_triangular(true, loop.params, x_true)

@@ -727,11 +727,14 @@ class QuadrotorLoop:
 
     def measured_state(self) -> F64:
         """ŝ: the 16 physical states as the controller reads them now (the true ones without sensor
-        noise); the kernel's own copy, written by the evaluation :meth:`outputs` makes."""
+        noise): s + the offsets of the reading the next step holds, the kernel's sum ``s[k] + n[k]``
+        (the same additions, without evaluating the loop's right-hand side for them)."""
         if self.sensor_noise is None:
             return self.z[:N_PLANT].copy()
-        self.outputs()
-        return self._ws[10].copy()
+        row = self._noise_rows(0)
+        meas = self.z[:N_PLANT].copy()
+        meas[:N_MEASURED] += self._noise[row]
+        return meas
 
     def storage(self) -> float:
         return self.outputs()[2]
