@@ -61,6 +61,12 @@ STATUS_SINGULAR = SINGULAR  # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = 
 STATUS_SATURATED = 2  # some rotor command was clipped to [0, T_max]
 STATUS_NONFINITE = 4  # the state became NaN/inf
 
+# the kernels' scratch arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace
+# x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative
+WS_X, WS_F, WS_G, WS_V, WS_ALPHA, WS_U, WS_WORK, WS_UBAR, WS_VBAR, WS_TID, WS_MEAS, WS_K1 = range(12)
+WS_TMP = WS_K1 + 4
+WS_SCRATCH = WS_TMP + 1
+
 
 class LoopMode(enum.IntEnum):
     """How ū is formed on board."""
@@ -423,22 +429,8 @@ def advance_block(
     noise: F64,
     row0: int,
     fast_out: F64,
-    ws_x: F64,
-    ws_f: F64,
-    ws_g: F64,
-    ws_v: F64,
-    ws_alpha: F64,
-    ws_u: F64,
-    ws_work: F64,
-    ws_ubar: F64,
-    ws_vbar: F64,
-    ws_tid: F64,
-    ws_meas: F64,
-    k1: F64,
-    k2: F64,
-    k3: F64,
-    k4: F64,
-    tmp: F64,
+    buf: F64,
+    bounds: I64,
 ) -> tuple[int, float, int]:
     """Integrate ``nsteps`` RK4 steps of length h with the hold input ``inp`` constant.
 
@@ -450,7 +442,26 @@ def advance_block(
     reading per step h, as a sampled sensor gives; redrawn per stage, white noise would enter the
     stages with RK4's weights and its effect would depend on the integrator, not on σ and h);
     ``row0 < 0``: exact sensors.
+
+    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages), ``buf[bounds[i] :
+    bounds[i + 1]]`` the i-th: one array and its bounds cost less to pass than the 16 arrays.
     """
+    ws_x = buf[bounds[WS_X] : bounds[WS_X + 1]]
+    ws_f = buf[bounds[WS_F] : bounds[WS_F + 1]]
+    ws_g = buf[bounds[WS_G] : bounds[WS_G + 1]]
+    ws_v = buf[bounds[WS_V] : bounds[WS_V + 1]]
+    ws_alpha = buf[bounds[WS_ALPHA] : bounds[WS_ALPHA + 1]]
+    ws_u = buf[bounds[WS_U] : bounds[WS_U + 1]]
+    ws_work = buf[bounds[WS_WORK] : bounds[WS_WORK + 1]]
+    ws_ubar = buf[bounds[WS_UBAR] : bounds[WS_UBAR + 1]]
+    ws_vbar = buf[bounds[WS_VBAR] : bounds[WS_VBAR + 1]]
+    ws_tid = buf[bounds[WS_TID] : bounds[WS_TID + 1]]
+    ws_meas = buf[bounds[WS_MEAS] : bounds[WS_MEAS + 1]]
+    k1 = buf[bounds[WS_K1] : bounds[WS_K1 + 1]]
+    k2 = buf[bounds[WS_K1 + 1] : bounds[WS_K1 + 2]]
+    k3 = buf[bounds[WS_K1 + 2] : bounds[WS_K1 + 3]]
+    k4 = buf[bounds[WS_K1 + 3] : bounds[WS_K1 + 4]]
+    tmp = buf[bounds[WS_TMP] : bounds[WS_TMP + 1]]
     nz = z.shape[0]
     base = N_PLANT + nc
     inv_root_h = 1.0 / math.sqrt(h)
@@ -526,6 +537,65 @@ def advance_block(
     return status, energy, saturated_steps
 
 
+@njit(cache=True, error_model="numpy", _nrt=False)
+def evaluate_outputs(
+    z: F64,
+    mode: int,
+    inp: F64,
+    eps: float,
+    p: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nc: int,
+    noise: F64,
+    row: int,
+    buf: F64,
+    bounds: I64,
+) -> float:
+    """The loop's right-hand side at z (the derivative into the scratch array, dropped): the
+    workspace in ``buf`` (see :func:`advance_block`) then holds v̄, ū, v and the rotor commands
+    there.  Returns V = ½vᵀv.  The same RHS as the steps' (no second controller kernel, issue #14)."""
+    _loop_rhs(
+        z,
+        mode,
+        inp,
+        eps,
+        p,
+        table,
+        kmat,
+        fa,
+        fb,
+        mlo,
+        mhi,
+        rlo,
+        rhi,
+        epsilon_b,
+        nc,
+        noise,
+        row,
+        buf[bounds[WS_X] : bounds[WS_X + 1]],
+        buf[bounds[WS_F] : bounds[WS_F + 1]],
+        buf[bounds[WS_G] : bounds[WS_G + 1]],
+        buf[bounds[WS_V] : bounds[WS_V + 1]],
+        buf[bounds[WS_ALPHA] : bounds[WS_ALPHA + 1]],
+        buf[bounds[WS_U] : bounds[WS_U + 1]],
+        buf[bounds[WS_WORK] : bounds[WS_WORK + 1]],
+        buf[bounds[WS_UBAR] : bounds[WS_UBAR + 1]],
+        buf[bounds[WS_VBAR] : bounds[WS_VBAR + 1]],
+        buf[bounds[WS_TID] : bounds[WS_TID + 1]],
+        buf[bounds[WS_MEAS] : bounds[WS_MEAS + 1]],
+        buf[bounds[WS_SCRATCH] : bounds[WS_SCRATCH + 1]],
+    )
+    return storage_value(buf[bounds[WS_V] : bounds[WS_V + 1]])
+
+
 class QuadrotorLoop:
     """The vehicle's continuous-time side: plant + backstepping + wave transform (16).
 
@@ -578,27 +648,22 @@ class QuadrotorLoop:
         # thrust command filter (chain 2, filter 2) starts at m·g (docs/theory.md §2.3, point 4)
         q1, _ = self.system.filter_slices(1, 1)
         self.z[N_PLANT + q1.start] = hover
-        buf = lay.buffers()
-        self._ws = (
-            np.zeros(lay.n_state),
-            buf.f,
-            buf.g,
-            buf.v,
-            buf.alpha,
-            buf.u,
-            buf.work,
-            np.zeros(CHANNELS),
-            np.zeros(CHANNELS),
-            np.zeros(4),
-            np.zeros(N_PLANT),  # the measured state ŝ the controller read (sensor noise)
-        )
+        nz = self.z.shape[0]
+        # the scratch arrays (WS_* order) are views of one buffer, which the kernels take with its bounds
+        sizes = [lay.n_state, lay.n_state, lay.n_g, lay.n_state, lay.n_alpha, lay.n_input, lay.buffers().work.shape[0]]
+        sizes += [CHANNELS, CHANNELS, 4, N_PLANT] + [nz] * 6
+        self._bounds = np.zeros(len(sizes) + 1, dtype=np.int64)
+        self._bounds[1:] = np.cumsum(sizes)
+        self._buf = np.zeros(int(self._bounds[-1]))
+        views = tuple(self._buf[self._bounds[i] : self._bounds[i + 1]] for i in range(len(sizes)))
+        # x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ (the measured state the controller read)
+        self._ws = views[:WS_K1]
+        self._rk = views[WS_K1:WS_SCRATCH]  # k1..k4 and the stage point
+        self._scratch = views[WS_SCRATCH]  # the derivative outputs() computes and drops
         # sensor noise (set_sensor_noise): offsets drawn ahead into a buffer, rows consumed one per step
         self.sensor_noise: SensorNoise | None = None
         self._noise = np.zeros((0, N_MEASURED))
         self._noise_at = 0  # the row of the next step (and of the reading outputs() evaluates)
-        nz = self.z.shape[0]
-        self._rk = tuple(np.zeros(nz) for _ in range(5))
-        self._scratch = np.zeros(nz)  # the derivative outputs() computes and drops
         self._inp = np.zeros(CHANNELS)
         self.status = 0
         self.saturated_steps = 0
@@ -616,7 +681,6 @@ class QuadrotorLoop:
         # the kernels' fixed arguments, unpacked once per call from two tuples built here: the layout
         # (and ε_b, n_c) after the parameter vector, the workspace (and RK4 stages) at the end
         self._lay_tail = (*self._lay_args, lay.epsilon_b, self.nc)
-        self._ws_rk = (*self._ws, *self._rk)
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
@@ -650,7 +714,8 @@ class QuadrotorLoop:
             self._noise,
             row0,
             fast_out,
-            *self._ws_rk,
+            self._buf,
+            self._bounds,
         )
         self.status |= status
         self.saturated_steps += sat
@@ -711,7 +776,7 @@ class QuadrotorLoop:
         row = self._noise_rows(0) if self.sensor_noise is not None else -1
         # the loop's own right-hand side at the current state (its derivative into a scratch array):
         # no second kernel compiling the controller again (issue #14, first run)
-        _loop_rhs(
+        storage = evaluate_outputs(
             self.z,
             int(self.mode),
             self._inp,
@@ -720,10 +785,10 @@ class QuadrotorLoop:
             *self._lay_tail,
             self._noise,
             row,
-            *ws,
-            self._scratch,
+            self._buf,
+            self._bounds,
         )
-        return ws[8].copy(), ws[7].copy(), storage_value(ws[3]), ws[9].copy()
+        return ws[WS_VBAR].copy(), ws[WS_UBAR].copy(), storage, ws[WS_TID].copy()
 
     def measured_state(self) -> F64:
         """ŝ: the 16 physical states as the controller reads them now (the true ones without sensor
