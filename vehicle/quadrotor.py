@@ -61,6 +61,12 @@ STATUS_SINGULAR = SINGULAR  # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = 
 STATUS_SATURATED = 2  # some rotor command was clipped to [0, T_max]
 STATUS_NONFINITE = 4  # the state became NaN/inf
 
+# the kernels' scratch arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace
+# x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative
+WS_X, WS_F, WS_G, WS_V, WS_ALPHA, WS_U, WS_WORK, WS_UBAR, WS_VBAR, WS_TID, WS_MEAS, WS_K1 = range(12)
+WS_TMP = WS_K1 + 4
+WS_SCRATCH = WS_TMP + 1
+
 
 class LoopMode(enum.IntEnum):
     """How ū is formed on board."""
@@ -128,6 +134,20 @@ def to_triangular(s: F64, p: F64, x: F64) -> None:
 @njit(cache=True, error_model="numpy", _nrt=False)
 def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     """f_(j,i)(x), g_(j,i)(x) of Section VIII, flat in :class:`~wavehil.vehicle.backstepping.Layout` order."""
+    phi = x[4]
+    theta = x[5]
+    psi = x[13]
+    _quad_fg_trig(
+        x, p, f, g, math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    )
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _quad_fg_trig(
+    x: F64, p: F64, f: F64, g: F64, cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float
+) -> None:
+    """:func:`quad_fg` with the cosines and sines of φ, θ, ψ = x[4], x[5], x[13] given (the loop's RHS
+    reads the same angles for the plant: one libm call each, the same values)."""
     m = p[P_M]
     ixx = p[P_IXX]
     iyy = p[P_IYY]
@@ -140,15 +160,8 @@ def quad_fg(x: F64, p: F64, f: F64, g: F64) -> None:
     pr = x[6]
     qr = x[7]
     thrust = x[12]
-    psi = x[13]
     rr = x[14]
-    cphi = math.cos(phi)
-    sphi = math.sin(phi)
-    cth = math.cos(theta)
-    sth = math.sin(theta)
     tth = sth / cth
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
     # chain 1 ------------------------------------------------------------ level (1,1)
     f[0] = 0.0
     f[1] = 0.0
@@ -242,6 +255,19 @@ def rotor_commands(u: F64, p: F64, out: F64) -> bool:
 @njit(cache=True, error_model="numpy", _nrt=False)
 def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     """Physical plant derivative, eqs. (8)–(15), for rotor commands ``tid``."""
+    phi = s[6]
+    theta = s[7]
+    psi = s[8]
+    _plant_rhs_trig(
+        s, tid, p, ds, math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    )
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _plant_rhs_trig(
+    s: F64, tid: F64, p: F64, ds: F64, cphi: float, sphi: float, cth: float, sth: float, cpsi: float, spsi: float
+) -> None:
+    """:func:`plant_rhs` with the cosines and sines of φ, θ, ψ = s[6], s[7], s[8] given."""
     m = p[P_M]
     ixx = p[P_IXX]
     iyy = p[P_IYY]
@@ -250,9 +276,6 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     kt = p[P_KT]
     tau = p[P_TAU]
     grav = p[P_G]
-    phi = s[6]
-    theta = s[7]
-    psi = s[8]
     pr = s[9]
     qr = s[10]
     rr = s[11]
@@ -264,12 +287,6 @@ def plant_rhs(s: F64, tid: F64, p: F64, ds: F64) -> None:
     gx = arm * (t4 - t2)
     gy = arm * (t1 - t3)
     gz = kt * (-t1 + t2 - t3 + t4)
-    cphi = math.cos(phi)
-    sphi = math.sin(phi)
-    cth = math.cos(theta)
-    sth = math.sin(theta)
-    cpsi = math.cos(psi)
-    spsi = math.sin(psi)
     ds[0] = s[3]
     ds[1] = s[4]
     ds[2] = s[5]
@@ -303,7 +320,7 @@ def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
                 out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def _loop_rhs(
     z: F64,
     mode: int,
@@ -347,15 +364,24 @@ def _loop_rhs(
     """
     s = z[:N_PLANT]
     cs = z[N_PLANT : N_PLANT + nc]
+    # cos, sin of the true φ, θ, ψ (the plant's); with exact sensors also the controller's (x[4], x[5],
+    # x[13] are copies of s[6], s[7], s[8]): computed once, the same libm calls on the same values
+    cphi = math.cos(s[6])
+    sphi = math.sin(s[6])
+    cth = math.cos(s[7])
+    sth = math.sin(s[7])
+    cpsi = math.cos(s[8])
+    spsi = math.sin(s[8])
     if row >= 0:
         for k in range(N_MEASURED):
             meas[k] = s[k] + noise[row, k]
         for k in range(N_MEASURED, N_PLANT):
             meas[k] = s[k]
         to_triangular(meas, p, x)
+        quad_fg(x, p, f, g)
     else:
         to_triangular(s, p, x)
-    quad_fg(x, p, f, g)
+        _quad_fg_trig(x, p, f, g, cphi, sphi, cth, sth, cpsi, spsi)
     _vbar_of(x, cs, table, vbar)
     root = plant_gain_jit(eps)
     if mode == 0:
@@ -369,7 +395,7 @@ def _loop_rhs(
     )
     if rotor_commands(u, p, tid):
         status |= STATUS_SATURATED
-    plant_rhs(s, tid, p, dz[:N_PLANT])
+    _plant_rhs_trig(s, tid, p, dz[:N_PLANT], cphi, sphi, cth, sth, cpsi, spsi)
     base = N_PLANT + nc
     dz[base] = supply_rate(v, ubar, table, epsilon_b)
     sq = 0.0
@@ -403,22 +429,8 @@ def advance_block(
     noise: F64,
     row0: int,
     fast_out: F64,
-    ws_x: F64,
-    ws_f: F64,
-    ws_g: F64,
-    ws_v: F64,
-    ws_alpha: F64,
-    ws_u: F64,
-    ws_work: F64,
-    ws_ubar: F64,
-    ws_vbar: F64,
-    ws_tid: F64,
-    ws_meas: F64,
-    k1: F64,
-    k2: F64,
-    k3: F64,
-    k4: F64,
-    tmp: F64,
+    buf: F64,
+    bounds: I64,
 ) -> tuple[int, float, int]:
     """Integrate ``nsteps`` RK4 steps of length h with the hold input ``inp`` constant.
 
@@ -430,147 +442,79 @@ def advance_block(
     reading per step h, as a sampled sensor gives; redrawn per stage, white noise would enter the
     stages with RK4's weights and its effect would depend on the integrator, not on σ and h);
     ``row0 < 0``: exact sensors.
+
+    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages), ``buf[bounds[i] :
+    bounds[i + 1]]`` the i-th: one array and its bounds cost less to pass than the 16 arrays.
     """
+    ws_x = buf[bounds[WS_X] : bounds[WS_X + 1]]
+    ws_f = buf[bounds[WS_F] : bounds[WS_F + 1]]
+    ws_g = buf[bounds[WS_G] : bounds[WS_G + 1]]
+    ws_v = buf[bounds[WS_V] : bounds[WS_V + 1]]
+    ws_alpha = buf[bounds[WS_ALPHA] : bounds[WS_ALPHA + 1]]
+    ws_u = buf[bounds[WS_U] : bounds[WS_U + 1]]
+    ws_work = buf[bounds[WS_WORK] : bounds[WS_WORK + 1]]
+    ws_ubar = buf[bounds[WS_UBAR] : bounds[WS_UBAR + 1]]
+    ws_vbar = buf[bounds[WS_VBAR] : bounds[WS_VBAR + 1]]
+    ws_tid = buf[bounds[WS_TID] : bounds[WS_TID + 1]]
+    ws_meas = buf[bounds[WS_MEAS] : bounds[WS_MEAS + 1]]
+    k1 = buf[bounds[WS_K1] : bounds[WS_K1 + 1]]
+    k2 = buf[bounds[WS_K1 + 1] : bounds[WS_K1 + 2]]
+    k3 = buf[bounds[WS_K1 + 2] : bounds[WS_K1 + 3]]
+    k4 = buf[bounds[WS_K1 + 3] : bounds[WS_K1 + 4]]
+    tmp = buf[bounds[WS_TMP] : bounds[WS_TMP + 1]]
     nz = z.shape[0]
     base = N_PLANT + nc
     inv_root_h = 1.0 / math.sqrt(h)
     status = 0
     energy = 0.0
     saturated_steps = 0
+    half_h = 0.5 * h
+    stages = (k1, k2, k3, k4)
     for n in range(nsteps):
         row = row0 + n if row0 >= 0 else -1
         for k in range(5):
             z[base + 1 + k] = 0.0
-        st = _loop_rhs(
-            z,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k1,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + 0.5 * h * k1[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k2,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + 0.5 * h * k2[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k3,
-        )
-        for k in range(nz):
-            tmp[k] = z[k] + h * k3[k]
-        st |= _loop_rhs(
-            tmp,
-            mode,
-            inp,
-            eps,
-            p,
-            table,
-            kmat,
-            fa,
-            fb,
-            mlo,
-            mhi,
-            rlo,
-            rhi,
-            epsilon_b,
-            nc,
-            noise,
-            row,
-            ws_x,
-            ws_f,
-            ws_g,
-            ws_v,
-            ws_alpha,
-            ws_u,
-            ws_work,
-            ws_ubar,
-            ws_vbar,
-            ws_tid,
-            ws_meas,
-            k4,
-        )
+        st = 0
+        for stage in range(4):
+            # RK4's stage points: z, z + h/2·k1, z + h/2·k2, z + h·k3 (one call site of the RHS)
+            at = z
+            if stage > 0:
+                prev = stages[stage - 1]
+                c = h if stage == 3 else half_h
+                for k in range(nz):
+                    tmp[k] = z[k] + c * prev[k]
+                at = tmp
+            st |= _loop_rhs(
+                at,
+                mode,
+                inp,
+                eps,
+                p,
+                table,
+                kmat,
+                fa,
+                fb,
+                mlo,
+                mhi,
+                rlo,
+                rhi,
+                epsilon_b,
+                nc,
+                noise,
+                row,
+                ws_x,
+                ws_f,
+                ws_g,
+                ws_v,
+                ws_alpha,
+                ws_u,
+                ws_work,
+                ws_ubar,
+                ws_vbar,
+                ws_tid,
+                ws_meas,
+                stages[stage],
+            )
         finite = True
         for k in range(nz):
             z[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
@@ -591,6 +535,65 @@ def advance_block(
         if status & SINGULAR:
             break
     return status, energy, saturated_steps
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def evaluate_outputs(
+    z: F64,
+    mode: int,
+    inp: F64,
+    eps: float,
+    p: F64,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    epsilon_b: float,
+    nc: int,
+    noise: F64,
+    row: int,
+    buf: F64,
+    bounds: I64,
+) -> float:
+    """The loop's right-hand side at z (the derivative into the scratch array, dropped): the
+    workspace in ``buf`` (see :func:`advance_block`) then holds v̄, ū, v and the rotor commands
+    there.  Returns V = ½vᵀv.  The same RHS as the steps' (no second controller kernel, issue #14)."""
+    _loop_rhs(
+        z,
+        mode,
+        inp,
+        eps,
+        p,
+        table,
+        kmat,
+        fa,
+        fb,
+        mlo,
+        mhi,
+        rlo,
+        rhi,
+        epsilon_b,
+        nc,
+        noise,
+        row,
+        buf[bounds[WS_X] : bounds[WS_X + 1]],
+        buf[bounds[WS_F] : bounds[WS_F + 1]],
+        buf[bounds[WS_G] : bounds[WS_G + 1]],
+        buf[bounds[WS_V] : bounds[WS_V + 1]],
+        buf[bounds[WS_ALPHA] : bounds[WS_ALPHA + 1]],
+        buf[bounds[WS_U] : bounds[WS_U + 1]],
+        buf[bounds[WS_WORK] : bounds[WS_WORK + 1]],
+        buf[bounds[WS_UBAR] : bounds[WS_UBAR + 1]],
+        buf[bounds[WS_VBAR] : bounds[WS_VBAR + 1]],
+        buf[bounds[WS_TID] : bounds[WS_TID + 1]],
+        buf[bounds[WS_MEAS] : bounds[WS_MEAS + 1]],
+        buf[bounds[WS_SCRATCH] : bounds[WS_SCRATCH + 1]],
+    )
+    return storage_value(buf[bounds[WS_V] : bounds[WS_V + 1]])
 
 
 class QuadrotorLoop:
@@ -645,27 +648,22 @@ class QuadrotorLoop:
         # thrust command filter (chain 2, filter 2) starts at m·g (docs/theory.md §2.3, point 4)
         q1, _ = self.system.filter_slices(1, 1)
         self.z[N_PLANT + q1.start] = hover
-        buf = lay.buffers()
-        self._ws = (
-            np.zeros(lay.n_state),
-            buf.f,
-            buf.g,
-            buf.v,
-            buf.alpha,
-            buf.u,
-            buf.work,
-            np.zeros(CHANNELS),
-            np.zeros(CHANNELS),
-            np.zeros(4),
-            np.zeros(N_PLANT),  # the measured state ŝ the controller read (sensor noise)
-        )
+        nz = self.z.shape[0]
+        # the scratch arrays (WS_* order) are views of one buffer, which the kernels take with its bounds
+        sizes = [lay.n_state, lay.n_state, lay.n_g, lay.n_state, lay.n_alpha, lay.n_input, lay.buffers().work.shape[0]]
+        sizes += [CHANNELS, CHANNELS, 4, N_PLANT] + [nz] * 6
+        self._bounds = np.zeros(len(sizes) + 1, dtype=np.int64)
+        self._bounds[1:] = np.cumsum(sizes)
+        self._buf = np.zeros(int(self._bounds[-1]))
+        views = tuple(self._buf[self._bounds[i] : self._bounds[i + 1]] for i in range(len(sizes)))
+        # x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ (the measured state the controller read)
+        self._ws = views[:WS_K1]
+        self._rk = views[WS_K1:WS_SCRATCH]  # k1..k4 and the stage point
+        self._scratch = views[WS_SCRATCH]  # the derivative outputs() computes and drops
         # sensor noise (set_sensor_noise): offsets drawn ahead into a buffer, rows consumed one per step
         self.sensor_noise: SensorNoise | None = None
         self._noise = np.zeros((0, N_MEASURED))
         self._noise_at = 0  # the row of the next step (and of the reading outputs() evaluates)
-        nz = self.z.shape[0]
-        self._rk = tuple(np.zeros(nz) for _ in range(5))
-        self._scratch = np.zeros(nz)  # the derivative outputs() computes and drops
         self._inp = np.zeros(CHANNELS)
         self.status = 0
         self.saturated_steps = 0
@@ -680,6 +678,9 @@ class QuadrotorLoop:
             lay.rate_lo,
             lay.rate_hi,
         )
+        # the kernels' fixed arguments, unpacked once per call from two tuples built here: the layout
+        # (and ε_b, n_c) after the parameter vector, the workspace (and RK4 stages) at the end
+        self._lay_tail = (*self._lay_args, lay.epsilon_b, self.nc)
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
@@ -697,8 +698,6 @@ class QuadrotorLoop:
         self._inp[:] = inp
         if fast_out is None:
             fast_out = np.zeros((nsteps, CHANNELS))
-        ws = self._ws
-        k1, k2, k3, k4, tmp = self._rk
         row0 = -1
         if self.sensor_noise is not None:
             row0 = self._noise_rows(nsteps)
@@ -711,18 +710,12 @@ class QuadrotorLoop:
             int(nsteps),
             self.config.step_s,
             self.params,
-            *self._lay_args,
-            self.layout.epsilon_b,
-            self.nc,
+            *self._lay_tail,
             self._noise,
             row0,
             fast_out,
-            *ws,
-            k1,
-            k2,
-            k3,
-            k4,
-            tmp,
+            self._buf,
+            self._bounds,
         )
         self.status |= status
         self.saturated_steps += sat
@@ -783,29 +776,30 @@ class QuadrotorLoop:
         row = self._noise_rows(0) if self.sensor_noise is not None else -1
         # the loop's own right-hand side at the current state (its derivative into a scratch array):
         # no second kernel compiling the controller again (issue #14, first run)
-        _loop_rhs(
+        storage = evaluate_outputs(
             self.z,
             int(self.mode),
             self._inp,
             self.epsilon,
             self.params,
-            *self._lay_args,
-            self.layout.epsilon_b,
-            self.nc,
+            *self._lay_tail,
             self._noise,
             row,
-            *ws,
-            self._scratch,
+            self._buf,
+            self._bounds,
         )
-        return ws[8].copy(), ws[7].copy(), storage_value(ws[3]), ws[9].copy()
+        return ws[WS_VBAR].copy(), ws[WS_UBAR].copy(), storage, ws[WS_TID].copy()
 
     def measured_state(self) -> F64:
         """ŝ: the 16 physical states as the controller reads them now (the true ones without sensor
-        noise); the kernel's own copy, written by the evaluation :meth:`outputs` makes."""
+        noise): s + the offsets of the reading the next step holds, the kernel's sum ``s[k] + n[k]``
+        (the same additions, without evaluating the loop's right-hand side for them)."""
         if self.sensor_noise is None:
             return self.z[:N_PLANT].copy()
-        self.outputs()
-        return self._ws[10].copy()
+        row = self._noise_rows(0)
+        meas = self.z[:N_PLANT].copy()
+        meas[:N_MEASURED] += self._noise[row]
+        return meas
 
     def storage(self) -> float:
         return self.outputs()[2]
