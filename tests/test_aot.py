@@ -162,22 +162,29 @@ def test_an_extension_for_another_build_is_ignored(built, tmp_path):
 
 
 def test_arguments_the_extension_was_not_built_for_go_to_the_jit(built):
-    # the extension's functions do not check their arguments: a call of other types (a float32
-    # array, a 2-D array where 1-D was recorded) must reach numba's dispatcher, not the extension
+    # the extension's functions do not check their arguments: a call of other types (here a strided
+    # array where a C-contiguous one was recorded) must reach numba's dispatcher, not the extension,
+    # and give the same numbers (read as C-contiguous it would filter the wrong memory)
     tmp, _ = built
     probe = """
 import json, sys
 import numpy as np
 from wavehil.shared import kernels
 kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]
-from wavehil.vehicle.backstepping import storage_value
-v = np.array([3.0, 4.0])
-a = storage_value(v)
+from wavehil.shared.sampling import _lfilter_df2t  # an entry every run calls from Python: exported
+b, a = np.array([0.5, 0.5]), np.array([1.0, -0.25])
+x = np.arange(12.0).reshape(6, 2)
+def filtered(x):
+    zi, y = np.zeros((1, 2)), np.zeros((6, 2))
+    _lfilter_df2t(b, a, x, zi, y)
+    return y.tolist()
+first = filtered(x)
 loaded = "numba" in sys.modules
-b = storage_value(np.array([[3.0, 4.0]])[0, ::1].copy())  # the same types again: the extension
-c = storage_value(np.array([3.0, 0.0, 4.0])[::2])  # not contiguous: the JIT
+same_types = filtered(np.ascontiguousarray(x.copy()))  # the exported types again: the extension
+wide = np.zeros((6, 4)); wide[:, ::2] = x
+strided = filtered(wide[:, ::2])  # not C-contiguous: the JIT
 print(json.dumps({"aot": kernels.aot_loaded(), "numba_after_aot_calls": loaded, "numba": "numba" in sys.modules,
-                  "values": [a, b, c]}))
+                  "same": [same_types == first, strided == first]}))
 """
     proc = subprocess.run(
         [sys.executable, "-c", probe], cwd=ROOT, env=_env(tmp), capture_output=True, text=True, timeout=300
@@ -185,7 +192,7 @@ print(json.dumps({"aot": kernels.aot_loaded(), "numba_after_aot_calls": loaded, 
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     print(got)
-    assert got == {"aot": True, "numba_after_aot_calls": False, "numba": True, "values": [12.5, 12.5, 12.5]}
+    assert got == {"aot": True, "numba_after_aot_calls": False, "numba": True, "same": [True, True]}
 
 
 def test_compile_without_a_c_compiler_says_so_and_builds_nothing(tmp_path):
