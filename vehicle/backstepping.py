@@ -513,13 +513,10 @@ def controller_eval(
     run-time widths and with every table entry read once per level, not once per use.
     """
     nlev = table.shape[0]
-    mw = 0
-    for l in range(nlev):
-        if table[l, WN] > mw:
-            mw = table[l, WN]
-        if table[l, W] > mw:
-            mw = table[l, W]
-    rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
+    # the generic levels' rhs lives in ``work`` after the widest level's system (its width found on
+    # the first generic level: the quadrotor's levels, all 1 → 1 or 2 → 2, never need it)
+    mw = -1
+    rhs = work[0:0]
     nm = mlo.shape[0]
     status = 0
     # previous level's offsets (unused on a chain's first level)
@@ -609,6 +606,14 @@ def controller_eval(
                 alpha[ao] = 0.0
                 alpha[ao + 1] = 0.0
         else:
+            if mw < 0:
+                mw = 0
+                for m in range(nlev):
+                    if table[m, WN] > mw:
+                        mw = table[m, WN]
+                    if table[m, W] > mw:
+                        mw = table[m, W]
+                rhs = work[4 * mw * mw + mw : 4 * mw * mw + 2 * mw]
             # x̃ and v at this level
             for r in range(w):
                 xc = 0.0
