@@ -61,11 +61,14 @@ STATUS_SINGULAR = SINGULAR  # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = 
 STATUS_SATURATED = 2  # some rotor command was clipped to [0, T_max]
 STATUS_NONFINITE = 4  # the state became NaN/inf
 
-# the kernels' scratch arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace
-# x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative
+# the kernels' arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace x, f, g, v, α,
+# u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative; then the
+# inputs the kernels read: the parameter vector, the hold input, the layout's k, a, b, S^M and S^R
+# bounds (one array and its bounds unbox faster than the arrays one by one: numba checks each)
 WS_X, WS_F, WS_G, WS_V, WS_ALPHA, WS_U, WS_WORK, WS_UBAR, WS_VBAR, WS_TID, WS_MEAS, WS_K1 = range(12)
 WS_TMP = WS_K1 + 4
 WS_SCRATCH = WS_TMP + 1
+WS_P, WS_INP, WS_KMAT, WS_FA, WS_FB, WS_MLO, WS_MHI, WS_RLO, WS_RHI = range(WS_SCRATCH + 1, WS_SCRATCH + 10)
 
 
 class LoopMode(enum.IntEnum):
@@ -407,23 +410,31 @@ def _loop_rhs(
     return status
 
 
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _inputs(buf: F64, bounds: I64) -> tuple[F64, F64, F64, F64, F64, F64, F64, F64, F64]:
+    """The kernels' inputs in ``buf`` (see :func:`advance_block`): p, the hold input, k, a, b, the
+    S^M bounds (low, high + growth) and the S^R bounds (low + anti-windup, high)."""
+    return (
+        buf[bounds[WS_P] : bounds[WS_P + 1]],
+        buf[bounds[WS_INP] : bounds[WS_INP + 1]],
+        buf[bounds[WS_KMAT] : bounds[WS_KMAT + 1]],
+        buf[bounds[WS_FA] : bounds[WS_FA + 1]],
+        buf[bounds[WS_FB] : bounds[WS_FB + 1]],
+        buf[bounds[WS_MLO] : bounds[WS_MLO + 1]],
+        buf[bounds[WS_MHI] : bounds[WS_MHI + 1]],
+        buf[bounds[WS_RLO] : bounds[WS_RLO + 1]],
+        buf[bounds[WS_RHI] : bounds[WS_RHI + 1]],
+    )
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def advance_block(
     z: F64,
     mode: int,
-    inp: F64,
     eps: float,
     nsteps: int,
     h: float,
-    p: F64,
     table: I64,
-    kmat: F64,
-    fa: F64,
-    fb: F64,
-    mlo: F64,
-    mhi: F64,
-    rlo: F64,
-    rhi: F64,
     epsilon_b: float,
     nc: int,
     noise: F64,
@@ -443,9 +454,11 @@ def advance_block(
     stages with RK4's weights and its effect would depend on the integrator, not on σ and h);
     ``row0 < 0``: exact sensors.
 
-    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages), ``buf[bounds[i] :
-    bounds[i + 1]]`` the i-th: one array and its bounds cost less to pass than the 16 arrays.
+    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages) and the inputs (the
+    parameter vector p, the hold input, the layout's float arrays), ``buf[bounds[i] : bounds[i + 1]]``
+    the i-th (``WS_*`` order): one array and its bounds cost less to pass than the 25 arrays.
     """
+    p, inp, kmat, fa, fb, mlo, mhi, rlo, rhi = _inputs(buf, bounds)
     ws_x = buf[bounds[WS_X] : bounds[WS_X + 1]]
     ws_f = buf[bounds[WS_F] : bounds[WS_F + 1]]
     ws_g = buf[bounds[WS_G] : bounds[WS_G + 1]]
@@ -541,17 +554,8 @@ def advance_block(
 def evaluate_outputs(
     z: F64,
     mode: int,
-    inp: F64,
     eps: float,
-    p: F64,
     table: I64,
-    kmat: F64,
-    fa: F64,
-    fb: F64,
-    mlo: F64,
-    mhi: F64,
-    rlo: F64,
-    rhi: F64,
     epsilon_b: float,
     nc: int,
     noise: F64,
@@ -562,6 +566,7 @@ def evaluate_outputs(
     """The loop's right-hand side at z (the derivative into the scratch array, dropped): the
     workspace in ``buf`` (see :func:`advance_block`) then holds v̄, ū, v and the rotor commands
     there.  Returns V = ½vᵀv.  The same RHS as the steps' (no second controller kernel, issue #14)."""
+    p, inp, kmat, fa, fb, mlo, mhi, rlo, rhi = _inputs(buf, bounds)
     _loop_rhs(
         z,
         mode,
@@ -635,7 +640,7 @@ class QuadrotorLoop:
         self.system = quadrotor_system(self.config)
         lay = self.system.layout
         self.layout = lay
-        self.params = kernel_params(self.config, self.variant)
+        params = kernel_params(self.config, self.variant)
         self.nc = lay.n_ctrl
         self.z = np.zeros(N_PLANT + self.nc + 6)
         start = np.asarray(start_ned, dtype=float)
@@ -652,10 +657,17 @@ class QuadrotorLoop:
         # the scratch arrays (WS_* order) are views of one buffer, which the kernels take with its bounds
         sizes = [lay.n_state, lay.n_state, lay.n_g, lay.n_state, lay.n_alpha, lay.n_input, lay.buffers().work.shape[0]]
         sizes += [CHANNELS, CHANNELS, 4, N_PLANT] + [nz] * 6
+        inputs = [params, np.zeros(CHANNELS), lay.gains, lay.filter_a, lay.filter_b]
+        inputs += [lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi]
+        sizes += [a.shape[0] for a in inputs]
         self._bounds = np.zeros(len(sizes) + 1, dtype=np.int64)
         self._bounds[1:] = np.cumsum(sizes)
         self._buf = np.zeros(int(self._bounds[-1]))
         views = tuple(self._buf[self._bounds[i] : self._bounds[i + 1]] for i in range(len(sizes)))
+        for view, values in zip(views[WS_P:], inputs, strict=True):
+            view[:] = values  # copies: the layout's arrays are fixed once the system is built
+        # the parameter vector (set_wind updates it) and the hold input, the kernels' own views
+        self.params = views[WS_P]
         # x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ (the measured state the controller read)
         self._ws = views[:WS_K1]
         self._rk = views[WS_K1:WS_SCRATCH]  # k1..k4 and the stage point
@@ -664,23 +676,12 @@ class QuadrotorLoop:
         self.sensor_noise: SensorNoise | None = None
         self._noise = np.zeros((0, N_MEASURED))
         self._noise_at = 0  # the row of the next step (and of the reading outputs() evaluates)
-        self._inp = np.zeros(CHANNELS)
+        self._inp = views[WS_INP]
         self.status = 0
         self.saturated_steps = 0
         self.steps = 0
-        self._lay_args = (
-            lay.table,
-            lay.gains,
-            lay.filter_a,
-            lay.filter_b,
-            lay.mag_lo,
-            lay.mag_hi,
-            lay.rate_lo,
-            lay.rate_hi,
-        )
-        # the kernels' fixed arguments, unpacked once per call from two tuples built here: the layout
-        # (and ε_b, n_c) after the parameter vector, the workspace (and RK4 stages) at the end
-        self._lay_tail = (*self._lay_args, lay.epsilon_b, self.nc)
+        # the kernels' fixed arguments after the table (the layout's float arrays are in the buffer)
+        self._lay_tail = (lay.table, lay.epsilon_b, self.nc)
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
@@ -705,11 +706,9 @@ class QuadrotorLoop:
         status, energy, sat = advance_block(
             self.z,
             int(self.mode),
-            self._inp,
             self.epsilon,
             int(nsteps),
             self.config.step_s,
-            self.params,
             *self._lay_tail,
             self._noise,
             row0,
@@ -779,9 +778,7 @@ class QuadrotorLoop:
         storage = evaluate_outputs(
             self.z,
             int(self.mode),
-            self._inp,
             self.epsilon,
-            self.params,
             *self._lay_tail,
             self._noise,
             row,
