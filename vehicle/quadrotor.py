@@ -96,15 +96,25 @@ def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> F64:
 
     After the airframe's parameters and the design-model flag come the air: the linear drag
     coefficient c_d [N·s/m] (0: the report's drag-free plant) and the air's NED velocity w [m/s],
-    which :meth:`QuadrotorLoop.set_wind` updates per block (docs/theory.md §7.2).
+    which :meth:`QuadrotorLoop.set_wind` updates per block (docs/theory.md §7.2).  Last, constants
+    of :func:`quad_fg` that depend on the airframe only, computed here once with the kernel's own
+    operations (the same IEEE divisions, so the same bits): (I_yy − I_zz)/I_xx, (I_zz − I_xx)/I_yy,
+    (I_xx − I_yy)/I_zz, 1/I_xx, 1/I_yy, 1/I_zz and 1/τ.
     """
     variant = ModelVariant(variant)
     exact = 1.0 if variant is ModelVariant.EXACT else 0.0
-    return np.concatenate([config.quad.as_array(), [exact, 0.0, 0.0, 0.0, 0.0]])
+    quad = config.quad.as_array()
+    ixx, iyy, izz, tau = quad[P_IXX], quad[P_IYY], quad[P_IZZ], quad[P_TAU]
+    with np.errstate(all="ignore"):  # float64 scalars: inf rather than an exception, as in the kernel
+        derived = [(iyy - izz) / ixx, (izz - ixx) / iyy, (ixx - iyy) / izz]
+        derived += [1.0 / ixx, 1.0 / iyy, 1.0 / izz, 1.0 / tau]
+    return np.concatenate([quad, [exact, 0.0, 0.0, 0.0, 0.0], derived])
 
 
 # parameter vector indices
 P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT, P_CD, P_WN, P_WE, P_WD = range(14)
+# the derived constants (kernel_params): inertia ratios of ṗ, q̇, ṙ in f; 1/I_xx, 1/I_yy, 1/I_zz, 1/τ in g
+P_RX, P_RY, P_RZ, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_INV_TAU = range(14, 21)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -152,10 +162,8 @@ def _quad_fg_trig(
     """:func:`quad_fg` with the cosines and sines of φ, θ, ψ = x[4], x[5], x[13] given (the loop's RHS
     reads the same angles for the plant: one libm call each, the same values)."""
     m = p[P_M]
-    ixx = p[P_IXX]
-    iyy = p[P_IYY]
-    izz = p[P_IZZ]
     tau = p[P_TAU]
+    inv_tau = p[P_INV_TAU]
     grav = p[P_G]
     exact = p[P_EXACT] > 0.5
     phi = x[4]
@@ -194,36 +202,36 @@ def _quad_fg_trig(
     g[10] = 0.0
     g[11] = cphi
     # level (1,4): (ṗ, q̇)
-    f[6] = (iyy - izz) / ixx * rr * qr
-    f[7] = (izz - ixx) / iyy * rr * pr
-    g[12] = 1.0 / ixx
+    f[6] = p[P_RX] * rr * qr  # (I_yy − I_zz)/I_xx · r · q, the ratio from kernel_params
+    f[7] = p[P_RY] * rr * pr
+    g[12] = p[P_INV_IXX]
     g[13] = 0.0
     g[14] = 0.0
-    g[15] = 1.0 / iyy
+    g[15] = p[P_INV_IYY]
     # level (1,5): rotor lag on (γ_x, γ_y)
     f[8] = -x[8] / tau
     f[9] = -x[9] / tau
-    g[16] = 1.0 / tau
+    g[16] = inv_tau
     g[17] = 0.0
     g[18] = 0.0
-    g[19] = 1.0 / tau
+    g[19] = inv_tau
     # chain 2 ------------------------------------------------------------
     f[10] = 0.0
     g[20] = 1.0
     f[11] = grav
     g[21] = -cphi * cth / m
     f[12] = -thrust / tau
-    g[22] = 1.0 / tau
+    g[22] = inv_tau
     # chain 3 ------------------------------------------------------------
     if exact:
         f[13] = (sphi * qr + cphi * rr) / cth - rr
     else:
         f[13] = qr * phi
     g[23] = 1.0
-    f[14] = (ixx - iyy) / izz * pr * qr
-    g[24] = 1.0 / izz
+    f[14] = p[P_RZ] * pr * qr
+    g[24] = p[P_INV_IZZ]
     f[15] = -x[15] / tau
-    g[25] = 1.0 / tau
+    g[25] = inv_tau
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
