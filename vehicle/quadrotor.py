@@ -61,11 +61,14 @@ STATUS_SINGULAR = SINGULAR  # 1: a g_(j,i) lost full row rank (e.g. T = 0, φ = 
 STATUS_SATURATED = 2  # some rotor command was clipped to [0, T_max]
 STATUS_NONFINITE = 4  # the state became NaN/inf
 
-# the kernels' scratch arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace
-# x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative
+# the kernels' arrays, in this order, in one buffer (QuadrotorLoop._buf): the workspace x, f, g, v, α,
+# u, work, ū, v̄, rotor commands, ŝ; the RK4 stages k1..k4 and point; outputs()'s derivative; then the
+# inputs the kernels read: the parameter vector, the hold input, the layout's k, a, b, S^M and S^R
+# bounds (one array and its bounds unbox faster than the arrays one by one: numba checks each)
 WS_X, WS_F, WS_G, WS_V, WS_ALPHA, WS_U, WS_WORK, WS_UBAR, WS_VBAR, WS_TID, WS_MEAS, WS_K1 = range(12)
 WS_TMP = WS_K1 + 4
 WS_SCRATCH = WS_TMP + 1
+WS_P, WS_INP, WS_KMAT, WS_FA, WS_FB, WS_MLO, WS_MHI, WS_RLO, WS_RHI = range(WS_SCRATCH + 1, WS_SCRATCH + 10)
 
 
 class LoopMode(enum.IntEnum):
@@ -93,15 +96,25 @@ def kernel_params(config: VehicleConfig, variant: ModelVariant | str) -> F64:
 
     After the airframe's parameters and the design-model flag come the air: the linear drag
     coefficient c_d [N·s/m] (0: the report's drag-free plant) and the air's NED velocity w [m/s],
-    which :meth:`QuadrotorLoop.set_wind` updates per block (docs/theory.md §7.2).
+    which :meth:`QuadrotorLoop.set_wind` updates per block (docs/theory.md §7.2).  Last, constants
+    of :func:`quad_fg` that depend on the airframe only, computed here once with the kernel's own
+    operations (the same IEEE divisions, so the same bits): (I_yy − I_zz)/I_xx, (I_zz − I_xx)/I_yy,
+    (I_xx − I_yy)/I_zz, 1/I_xx, 1/I_yy, 1/I_zz and 1/τ.
     """
     variant = ModelVariant(variant)
     exact = 1.0 if variant is ModelVariant.EXACT else 0.0
-    return np.concatenate([config.quad.as_array(), [exact, 0.0, 0.0, 0.0, 0.0]])
+    quad = config.quad.as_array()
+    ixx, iyy, izz, tau = quad[P_IXX], quad[P_IYY], quad[P_IZZ], quad[P_TAU]
+    with np.errstate(all="ignore"):  # float64 scalars: inf rather than an exception, as in the kernel
+        derived = [(iyy - izz) / ixx, (izz - ixx) / iyy, (ixx - iyy) / izz]
+        derived += [1.0 / ixx, 1.0 / iyy, 1.0 / izz, 1.0 / tau]
+    return np.concatenate([quad, [exact, 0.0, 0.0, 0.0, 0.0], derived])
 
 
 # parameter vector indices
 P_M, P_IXX, P_IYY, P_IZZ, P_ARM, P_KT, P_TMAX, P_TAU, P_G, P_EXACT, P_CD, P_WN, P_WE, P_WD = range(14)
+# the derived constants (kernel_params): inertia ratios of ṗ, q̇, ṙ in f; 1/I_xx, 1/I_yy, 1/I_zz, 1/τ in g
+P_RX, P_RY, P_RZ, P_INV_IXX, P_INV_IYY, P_INV_IZZ, P_INV_TAU = range(14, 21)
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -149,10 +162,8 @@ def _quad_fg_trig(
     """:func:`quad_fg` with the cosines and sines of φ, θ, ψ = x[4], x[5], x[13] given (the loop's RHS
     reads the same angles for the plant: one libm call each, the same values)."""
     m = p[P_M]
-    ixx = p[P_IXX]
-    iyy = p[P_IYY]
-    izz = p[P_IZZ]
     tau = p[P_TAU]
+    inv_tau = p[P_INV_TAU]
     grav = p[P_G]
     exact = p[P_EXACT] > 0.5
     phi = x[4]
@@ -191,36 +202,36 @@ def _quad_fg_trig(
     g[10] = 0.0
     g[11] = cphi
     # level (1,4): (ṗ, q̇)
-    f[6] = (iyy - izz) / ixx * rr * qr
-    f[7] = (izz - ixx) / iyy * rr * pr
-    g[12] = 1.0 / ixx
+    f[6] = p[P_RX] * rr * qr  # (I_yy − I_zz)/I_xx · r · q, the ratio from kernel_params
+    f[7] = p[P_RY] * rr * pr
+    g[12] = p[P_INV_IXX]
     g[13] = 0.0
     g[14] = 0.0
-    g[15] = 1.0 / iyy
+    g[15] = p[P_INV_IYY]
     # level (1,5): rotor lag on (γ_x, γ_y)
     f[8] = -x[8] / tau
     f[9] = -x[9] / tau
-    g[16] = 1.0 / tau
+    g[16] = inv_tau
     g[17] = 0.0
     g[18] = 0.0
-    g[19] = 1.0 / tau
+    g[19] = inv_tau
     # chain 2 ------------------------------------------------------------
     f[10] = 0.0
     g[20] = 1.0
     f[11] = grav
     g[21] = -cphi * cth / m
     f[12] = -thrust / tau
-    g[22] = 1.0 / tau
+    g[22] = inv_tau
     # chain 3 ------------------------------------------------------------
     if exact:
         f[13] = (sphi * qr + cphi * rr) / cth - rr
     else:
         f[13] = qr * phi
     g[23] = 1.0
-    f[14] = (ixx - iyy) / izz * pr * qr
-    g[24] = 1.0 / izz
+    f[14] = p[P_RZ] * pr * qr
+    g[24] = p[P_INV_IZZ]
     f[15] = -x[15] / tau
-    g[25] = 1.0 / tau
+    g[25] = inv_tau
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -407,23 +418,31 @@ def _loop_rhs(
     return status
 
 
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _inputs(buf: F64, bounds: I64) -> tuple[F64, F64, F64, F64, F64, F64, F64, F64, F64]:
+    """The kernels' inputs in ``buf`` (see :func:`advance_block`): p, the hold input, k, a, b, the
+    S^M bounds (low, high + growth) and the S^R bounds (low + anti-windup, high)."""
+    return (
+        buf[bounds[WS_P] : bounds[WS_P + 1]],
+        buf[bounds[WS_INP] : bounds[WS_INP + 1]],
+        buf[bounds[WS_KMAT] : bounds[WS_KMAT + 1]],
+        buf[bounds[WS_FA] : bounds[WS_FA + 1]],
+        buf[bounds[WS_FB] : bounds[WS_FB + 1]],
+        buf[bounds[WS_MLO] : bounds[WS_MLO + 1]],
+        buf[bounds[WS_MHI] : bounds[WS_MHI + 1]],
+        buf[bounds[WS_RLO] : bounds[WS_RLO + 1]],
+        buf[bounds[WS_RHI] : bounds[WS_RHI + 1]],
+    )
+
+
 @njit(cache=True, error_model="numpy", _nrt=False)
 def advance_block(
     z: F64,
     mode: int,
-    inp: F64,
     eps: float,
     nsteps: int,
     h: float,
-    p: F64,
     table: I64,
-    kmat: F64,
-    fa: F64,
-    fb: F64,
-    mlo: F64,
-    mhi: F64,
-    rlo: F64,
-    rhi: F64,
     epsilon_b: float,
     nc: int,
     noise: F64,
@@ -443,9 +462,11 @@ def advance_block(
     stages with RK4's weights and its effect would depend on the integrator, not on σ and h);
     ``row0 < 0``: exact sensors.
 
-    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages), ``buf[bounds[i] :
-    bounds[i + 1]]`` the i-th: one array and its bounds cost less to pass than the 16 arrays.
+    ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages) and the inputs (the
+    parameter vector p, the hold input, the layout's float arrays), ``buf[bounds[i] : bounds[i + 1]]``
+    the i-th (``WS_*`` order): one array and its bounds cost less to pass than the 25 arrays.
     """
+    p, inp, kmat, fa, fb, mlo, mhi, rlo, rhi = _inputs(buf, bounds)
     ws_x = buf[bounds[WS_X] : bounds[WS_X + 1]]
     ws_f = buf[bounds[WS_F] : bounds[WS_F + 1]]
     ws_g = buf[bounds[WS_G] : bounds[WS_G + 1]]
@@ -541,17 +562,8 @@ def advance_block(
 def evaluate_outputs(
     z: F64,
     mode: int,
-    inp: F64,
     eps: float,
-    p: F64,
     table: I64,
-    kmat: F64,
-    fa: F64,
-    fb: F64,
-    mlo: F64,
-    mhi: F64,
-    rlo: F64,
-    rhi: F64,
     epsilon_b: float,
     nc: int,
     noise: F64,
@@ -562,6 +574,7 @@ def evaluate_outputs(
     """The loop's right-hand side at z (the derivative into the scratch array, dropped): the
     workspace in ``buf`` (see :func:`advance_block`) then holds v̄, ū, v and the rotor commands
     there.  Returns V = ½vᵀv.  The same RHS as the steps' (no second controller kernel, issue #14)."""
+    p, inp, kmat, fa, fb, mlo, mhi, rlo, rhi = _inputs(buf, bounds)
     _loop_rhs(
         z,
         mode,
@@ -635,7 +648,7 @@ class QuadrotorLoop:
         self.system = quadrotor_system(self.config)
         lay = self.system.layout
         self.layout = lay
-        self.params = kernel_params(self.config, self.variant)
+        params = kernel_params(self.config, self.variant)
         self.nc = lay.n_ctrl
         self.z = np.zeros(N_PLANT + self.nc + 6)
         start = np.asarray(start_ned, dtype=float)
@@ -652,10 +665,17 @@ class QuadrotorLoop:
         # the scratch arrays (WS_* order) are views of one buffer, which the kernels take with its bounds
         sizes = [lay.n_state, lay.n_state, lay.n_g, lay.n_state, lay.n_alpha, lay.n_input, lay.buffers().work.shape[0]]
         sizes += [CHANNELS, CHANNELS, 4, N_PLANT] + [nz] * 6
+        inputs = [params, np.zeros(CHANNELS), lay.gains, lay.filter_a, lay.filter_b]
+        inputs += [lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi]
+        sizes += [a.shape[0] for a in inputs]
         self._bounds = np.zeros(len(sizes) + 1, dtype=np.int64)
         self._bounds[1:] = np.cumsum(sizes)
         self._buf = np.zeros(int(self._bounds[-1]))
         views = tuple(self._buf[self._bounds[i] : self._bounds[i + 1]] for i in range(len(sizes)))
+        for view, values in zip(views[WS_P:], inputs, strict=True):
+            view[:] = values  # copies: the layout's arrays are fixed once the system is built
+        # the parameter vector (set_wind updates it) and the hold input, the kernels' own views
+        self.params = views[WS_P]
         # x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ (the measured state the controller read)
         self._ws = views[:WS_K1]
         self._rk = views[WS_K1:WS_SCRATCH]  # k1..k4 and the stage point
@@ -664,23 +684,12 @@ class QuadrotorLoop:
         self.sensor_noise: SensorNoise | None = None
         self._noise = np.zeros((0, N_MEASURED))
         self._noise_at = 0  # the row of the next step (and of the reading outputs() evaluates)
-        self._inp = np.zeros(CHANNELS)
+        self._inp = views[WS_INP]
         self.status = 0
         self.saturated_steps = 0
         self.steps = 0
-        self._lay_args = (
-            lay.table,
-            lay.gains,
-            lay.filter_a,
-            lay.filter_b,
-            lay.mag_lo,
-            lay.mag_hi,
-            lay.rate_lo,
-            lay.rate_hi,
-        )
-        # the kernels' fixed arguments, unpacked once per call from two tuples built here: the layout
-        # (and ε_b, n_c) after the parameter vector, the workspace (and RK4 stages) at the end
-        self._lay_tail = (*self._lay_args, lay.epsilon_b, self.nc)
+        # the kernels' fixed arguments after the table (the layout's float arrays are in the buffer)
+        self._lay_tail = (lay.table, lay.epsilon_b, self.nc)
         self.storage0 = self.storage()
 
     # ------------------------------------------------------------------ stepping
@@ -705,11 +714,9 @@ class QuadrotorLoop:
         status, energy, sat = advance_block(
             self.z,
             int(self.mode),
-            self._inp,
             self.epsilon,
             int(nsteps),
             self.config.step_s,
-            self.params,
             *self._lay_tail,
             self._noise,
             row0,
@@ -779,9 +786,7 @@ class QuadrotorLoop:
         storage = evaluate_outputs(
             self.z,
             int(self.mode),
-            self._inp,
             self.epsilon,
-            self.params,
             *self._lay_tail,
             self._noise,
             row,
