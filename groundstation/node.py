@@ -211,7 +211,7 @@ class GroundNode:
                         self.rejects.add("foreign_message")
             else:
                 self.rejects.add("foreign_message")
-        received = self.rx.tick(j)
+        received = self.rx.tick_values(j)  # a list of floats: what the compensator's step_values takes
         self._last_tick = j
         passive = self.controller is _PASSIVE  # after the frames: a mode message may have switched it
         compensator = self.compensator
@@ -341,6 +341,15 @@ class GroundNode:
             array.flags.writeable = False  # one array per x_s(t_j), shared by every reader: not to be changed
             self._reference_array = (now, array)
         return array
+
+    def reference_values(self) -> list[float]:
+        """:attr:`reference` as Python floats, its array's elements (a per-tick reader's, no array made).
+
+        With a shaper, the shaper's own list x_s(t_j): read it, do not change it."""
+        if self.shaper is None:
+            values: list[float] = self.reference.tolist()
+            return values
+        return self._shaped[0]
 
     # ------------------------------------------------------------------ state
     @property

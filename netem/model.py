@@ -1010,9 +1010,26 @@ class ImpairedLink:
         heap = self._heap
         if not heap or heap[0][0] > t_s:
             return []
+        return self._pop_due(t_s, True)
+
+    def deliver_payloads(self, t_s: float) -> list[bytes]:
+        """:meth:`deliver`, returning only each copy's payload (``Delivery.payload``), in the same order.
+
+        The same state changes and statistics as :meth:`deliver` (the virtual-time simulator's
+        per-tick path, which reads nothing but the payloads)."""
+        if t_s != t_s:
+            raise ValueError("t_s must not be NaN")
+        heap = self._heap
+        if not heap or heap[0][0] > t_s:
+            return []
+        return self._pop_due(t_s, False)
+
+    def _pop_due(self, t_s: float, full: bool) -> list[Any]:
+        """Pop every copy due by ``t_s`` (some is) and book it: Delivery items if ``full``, else payloads."""
+        heap = self._heap
         st = self.stats
         pop = heappop
-        out: list[Delivery] = []
+        out: list[Any] = []
         append = out.append
         hi = self._max_delivered_index
         reordered = corrupted = 0
@@ -1022,9 +1039,12 @@ class ImpairedLink:
         total, total_sq, lo, top, over = st._sum, st._sumsq, st._min, st._max, 0
         while heap and heap[0][0] <= t_s:
             due, _, data, sent, index, dup, cor = pop(heap)
-            item: Any = _DeliveryFields(data, sent, due, index, dup, cor)
-            item.__class__ = Delivery  # as _make_delivery
-            append(item)
+            if full:
+                item: Any = _DeliveryFields(data, sent, due, index, dup, cor)
+                item.__class__ = Delivery  # as _make_delivery
+                append(item)
+            else:
+                append(data)
             d = (due - sent) * 1000.0
             if n == 0:
                 shift = d

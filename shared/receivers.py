@@ -378,6 +378,20 @@ class Receiver:
         self._last_tick = j
         return _array(self._emit(j))
 
+    def tick_values(self, j: int) -> list[float]:
+        """:meth:`tick` as a list of Python floats (the ground node's per-tick path, no array round trip).
+
+        The same checks, state changes and counters as :meth:`tick`; the values are its array's
+        elements (``tick(j).tolist()``: the emitted floats as they are).
+        """
+        if type(j) is not int:
+            j = operator.index(j)
+        last = self._last_tick
+        if last is not None and j <= last:
+            raise ValueError(f"tick index must increase strictly, got {j} after {last}")
+        self._last_tick = j
+        return list(map(float, self._emit(j)))
+
     def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
 

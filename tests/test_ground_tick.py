@@ -61,6 +61,8 @@ def test_the_shaped_reference_is_the_array_formulas_across_controller_switches()
         assert recorder.references[-1].tobytes() == expected.tobytes(), j
         reference = node.reference
         assert reference.tobytes() == now.tobytes() and node.reference is reference
+        values = node.reference_values()  # the simulator's per-tick reading: the array's elements, as floats
+        assert all(type(x) is float for x in values) and np.array(values).tobytes() == now.tobytes()
         with pytest.raises(ValueError):
             reference[0] = 1.0  # shared by every reader of this tick: not to be changed
     assert 0 < passive_ticks < 450 and not oracle.moving  # both loops, and the last ticks at rest
@@ -84,3 +86,4 @@ def test_the_unshaped_reference_is_the_array_formulas():
             expected = schedule.value_at(j * T)
         assert recorder.references[-1].tobytes() == expected.tobytes(), j
         assert node.reference.tobytes() == schedule.value_at(j * T).tobytes()
+        assert node.reference_values() == node.reference.tolist()

@@ -906,3 +906,26 @@ def test_delivery_is_a_frozen_delivery():
     assert hash(d) == hash(Delivery(b"ab", 0.0, 0.0, 0, False, False)) and pickle.loads(pickle.dumps(d)) == d
     with pytest.raises(dataclasses.FrozenInstanceError):
         d.index = 1  # type: ignore[misc]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(profile=profiles, seed=st.integers(0, 2**32), ops=steps)
+def test_deliver_payloads_is_deliver_without_the_items(profile, seed, ops):
+    """deliver_payloads() (the simulator's per-tick path) pops the same copies in the same order as
+    deliver() and leaves the link and its statistics exactly as deliver() leaves them."""
+    a, b = ImpairedLink(profile, seed=seed), ImpairedLink(profile, seed=seed)
+    t = 0.0
+    for dt, op, payload in [*ops, (10.0, "deliver", b"")]:
+        t += dt
+        if op in ("send", "both"):
+            a.send(t, payload)
+            b.send(t, payload)
+        if op in ("deliver", "both"):
+            got = b.deliver_payloads(t)
+            assert got == [d.payload for d in a.deliver(t)]
+            assert all(type(p) is bytes for p in got)
+        assert a.stats.as_dict() == b.stats.as_dict() and a.in_flight == b.in_flight
+        for name in _DELAY_STATE:
+            assert getattr(a.stats, name) == getattr(b.stats, name), name
+    with pytest.raises(ValueError, match="NaN"):
+        b.deliver_payloads(math.nan)

@@ -471,3 +471,29 @@ def test_duplicate_window_is_the_bitmasks(steps, policy):
         duplicates += ref.duplicate(seq)
         rx.offer(WavePacket(0, Direction.UP, seq, 0, (0.5,), 1.0 + seq, 20_000, incarnation))
         assert rx.duplicates == duplicates
+
+
+@settings(max_examples=80, deadline=None)
+@given(ch=channels(), policy=st.sampled_from(list(ReceiverPolicy)), reserve=st.booleans())
+def test_tick_values_is_tick_as_floats(ch, policy, reserve):
+    """tick_values() (the ground node's per-tick path) emits tick()'s values as Python floats and leaves
+    the receiver (counters, ledger) exactly as tick() leaves it; a non-increasing tick is refused alike."""
+    pkts, schedule, ticks = ch
+
+    def make():
+        rx = make_receiver(policy, M, 2)
+        if reserve and isinstance(rx, BudgetReceiver):
+            rx = BudgetReceiver(M, reserve_ticks=3)
+        return rx
+
+    a, b = make(), make()
+    for t in range(ticks):
+        for p in schedule.get(t, []):
+            a.offer(p)
+            b.offer(p)
+        out, values = a.tick(t), b.tick_values(t)
+        assert all(type(x) is float for x in values) and np.array(values).tobytes() == out.tobytes(), t
+        assert a.counts() == b.counts()
+        assert (a.ledger.emitted, a.ledger.sent_known) == (b.ledger.emitted, b.ledger.sent_known)
+    with pytest.raises(ValueError, match="increase strictly"):
+        b.tick_values(ticks - 1)

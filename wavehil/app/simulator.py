@@ -618,8 +618,9 @@ class Simulation:
         up_replay, down_replay = self.replay[Direction.UP], self.replay[Direction.DOWN]
         schedule_value = self.schedule.value_tuple
         sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
-        up_send, up_deliver = up_link.send, up_link.deliver
-        down_send, down_deliver = down_link.send, down_link.deliver
+        reference_values = ground.reference_values
+        up_send, up_deliver = up_link.send, up_link.deliver_payloads
+        down_send, down_deliver = down_link.send, down_link.deliver_payloads
         setpoint_seen: tuple[float, ...] | None = None
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
@@ -657,7 +658,7 @@ class Simulation:
             if up_replay is not None:
                 delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
             else:
-                delivered = [(GROUND_WAVE, item.payload) for item in up_deliver(t + TICK_SLACK_S)]
+                delivered = [(GROUND_WAVE, payload) for payload in up_deliver(t + TICK_SLACK_S)]
             out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
@@ -670,7 +671,7 @@ class Simulation:
             if down_replay is not None:
                 delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
             else:
-                delivered = [(VEHICLE_WAVE, item.payload) for item in down_deliver(t + TICK_SLACK_S)]
+                delivered = [(VEHICLE_WAVE, payload) for payload in down_deliver(t + TICK_SLACK_S)]
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
@@ -698,7 +699,7 @@ class Simulation:
             setpoint = schedule_value(t)
             # the verdict's error: from the reference the loop is commanded (the shaped one), not the target;
             # np.linalg.norm's arithmetic √(d·d), d·d summed in order, on Python floats (the same IEEE operations)
-            r = ground.reference.tolist()
+            r = reference_values()
             n, e, dd = z[0] - r[0], z[1] - r[1], z[2] - r[2]
             err = sqrt(n * n + e * e + dd * dd)
             errors_append(err)
