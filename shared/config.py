@@ -521,6 +521,12 @@ class FreshnessWindow:
                 while gaps and gaps[0][0] <= horizon:
                     gaps.pop(0)
             self.silent_ticks = 0
+            if not gaps and ticks >= self.window_ticks and self.window_ticks == self._k_window:
+                # _threshold's usual case in line (a full window, no recent silence, its k known)
+                k = self._k_by_fresh.get(self.fresh)
+                if k:
+                    self._outage_ticks = min(self.after_ticks, max(self.min_ticks, k, 1))
+                    return
             self._outage_ticks = self._threshold()
         else:
             self.silent_ticks += 1

@@ -206,6 +206,8 @@ class WaveSender:
         """
         if type(wave) is _NDARRAY and wave.dtype is _F64 and wave.ndim == 1:
             values = tuple(wave.tolist())  # Python floats already: float(x) of each is x
+        elif type(wave) is list:  # the compensator's list of floats (the ground node's every tick)
+            values = tuple(map(float, wave))
         else:
             # an ndarray's tolist() holds the numbers float(x) of each element gives, at a fraction of the cost
             tolist = getattr(wave, "tolist", None)

@@ -549,7 +549,8 @@ class Simulation:
         if not self.monitors.pending:
             return
         booked = self.monitors.flush()
-        cross, self._cross_pending = self._cross_pending, []
+        cross = self._cross_pending[:]  # the list itself stays: _run appends to it through a bound method
+        self._cross_pending.clear()
         t = booked.t
         ordered = [(k, 0, text) for k, text in booked.events]
         if self.passive:
@@ -636,7 +637,8 @@ class Simulation:
         ticks_done = 0
         sqrt, isfinite = math.sqrt, math.isfinite
         batch = self.batch_monitors
-        record, rows_pending = self._monitor_record, self._rows_pending
+        # _monitor_record, in line: the vehicle's monitors keep the tick, the cross checks its ledgers
+        record, cross_append, rows_pending = self.monitors.record, self._cross_pending.append, self._rows_pending
         booked_every = MONITOR_BATCH_TICKS
         kept = 0  # ticks recorded since the last flush (the index of the next one in the pending batch)
         tol = 1e-9  # the ledgers' allowance (_ledgers_hold)
@@ -691,7 +693,8 @@ class Simulation:
             supply = veh.supply_integral
             margin = supply - (outputs[2] - veh.storage0)
             if batch:
-                record(t, margin, supply, ledgers)
+                record(t, margin, supply)
+                cross_append((t, *ledgers))
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
