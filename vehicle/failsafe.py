@@ -58,6 +58,14 @@ class FailsafeState(enum.IntEnum):
 
 _NOT_ACTIVE = FailsafeState.NONE  # looked up once: an enum member's class attribute costs a lookup per tick
 _NO_ACTION = FailsafeAction.NONE
+_NDARRAY, _F64 = np.ndarray, np.dtype(np.float64)
+
+
+def _float_copy(x: ArrayLike) -> NDArray[np.float64]:
+    """``np.array(x, dtype=float)``: a float64 array's copy directly (the node's every live period), anything else converted."""
+    if type(x) is _NDARRAY and x.dtype is _F64:
+        return x.copy(order="K")  # np.array's default layout
+    return np.array(x, dtype=float)
 
 
 class LinkLossFailsafe:
@@ -183,8 +191,8 @@ class LinkLossFailsafe:
         if is_live:
             self.seen_link = True
             if not active:
-                self.last_link_pose = (np.array(position, dtype=float), float(yaw))
-                self.last_link_command = np.zeros(4) if command is None else np.array(command, dtype=float)
+                self.last_link_pose = (_float_copy(position), float(yaw))
+                self.last_link_command = np.zeros(4) if command is None else _float_copy(command)
         elif not self.seen_link:
             return self.state
         self.live_window.record(fresh if is_live else 0)
