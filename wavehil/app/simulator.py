@@ -549,7 +549,8 @@ class Simulation:
         if not self.monitors.pending:
             return
         booked = self.monitors.flush()
-        cross, self._cross_pending = self._cross_pending, []
+        cross = self._cross_pending[:]  # the list itself stays: _run appends to it through a bound method
+        self._cross_pending.clear()
         t = booked.t
         ordered = [(k, 0, text) for k, text in booked.events]
         if self.passive:
@@ -618,8 +619,9 @@ class Simulation:
         up_replay, down_replay = self.replay[Direction.UP], self.replay[Direction.DOWN]
         schedule_value = self.schedule.value_tuple
         sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
-        up_send, up_deliver = up_link.send, up_link.deliver
-        down_send, down_deliver = down_link.send, down_link.deliver
+        reference_values = ground.reference_values
+        up_send, up_deliver = up_link.send, up_link.deliver_payloads
+        down_send, down_deliver = down_link.send, down_link.deliver_payloads
         setpoint_seen: tuple[float, ...] | None = None
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
@@ -635,7 +637,8 @@ class Simulation:
         ticks_done = 0
         sqrt, isfinite = math.sqrt, math.isfinite
         batch = self.batch_monitors
-        record, rows_pending = self._monitor_record, self._rows_pending
+        # _monitor_record, in line: the vehicle's monitors keep the tick, the cross checks its ledgers
+        record, cross_append, rows_pending = self.monitors.record, self._cross_pending.append, self._rows_pending
         booked_every = MONITOR_BATCH_TICKS
         kept = 0  # ticks recorded since the last flush (the index of the next one in the pending batch)
         tol = 1e-9  # the ledgers' allowance (_ledgers_hold)
@@ -657,7 +660,7 @@ class Simulation:
             if up_replay is not None:
                 delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
             else:
-                delivered = [(GROUND_WAVE, item.payload) for item in up_deliver(t + TICK_SLACK_S)]
+                delivered = [(GROUND_WAVE, payload) for payload in up_deliver(t + TICK_SLACK_S)]
             out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
@@ -670,7 +673,7 @@ class Simulation:
             if down_replay is not None:
                 delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
             else:
-                delivered = [(VEHICLE_WAVE, item.payload) for item in down_deliver(t + TICK_SLACK_S)]
+                delivered = [(VEHICLE_WAVE, payload) for payload in down_deliver(t + TICK_SLACK_S)]
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
@@ -690,7 +693,8 @@ class Simulation:
             supply = veh.supply_integral
             margin = supply - (outputs[2] - veh.storage0)
             if batch:
-                record(t, margin, supply, ledgers)
+                record(t, margin, supply)
+                cross_append((t, *ledgers))
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
@@ -698,7 +702,7 @@ class Simulation:
             setpoint = schedule_value(t)
             # the verdict's error: from the reference the loop is commanded (the shaped one), not the target;
             # np.linalg.norm's arithmetic √(d·d), d·d summed in order, on Python floats (the same IEEE operations)
-            r = ground.reference.tolist()
+            r = reference_values()
             n, e, dd = z[0] - r[0], z[1] - r[1], z[2] - r[2]
             err = sqrt(n * n + e * e + dd * dd)
             errors_append(err)
