@@ -43,6 +43,7 @@ from .backstepping import (
     XO,
     ChainSpec,
     ChainSystem,
+    Layout,
     W,
     controller_eval,
     njit,
@@ -673,7 +674,8 @@ class QuadrotorLoop:
         self._buf = np.zeros(int(self._bounds[-1]))
         views = tuple(self._buf[self._bounds[i] : self._bounds[i + 1]] for i in range(len(sizes)))
         for view, values in zip(views[WS_P:], inputs, strict=True):
-            view[:] = values  # copies: the layout's arrays are fixed once the system is built
+            view[:] = values  # copies: assigning ``layout`` later copies the new one's (the setter)
+        self._views = views
         # the parameter vector (set_wind updates it) and the hold input, the kernels' own views
         self.params = views[WS_P]
         # x, f, g, v, α, u, work, ū, v̄, rotor commands, ŝ (the measured state the controller read)
@@ -691,6 +693,29 @@ class QuadrotorLoop:
         # the kernels' fixed arguments after the table (the layout's float arrays are in the buffer)
         self._lay_tail = (lay.table, lay.epsilon_b, self.nc)
         self.storage0 = self.storage()
+
+    @property
+    def layout(self) -> Layout:
+        """The controller's layout (table, gains, command filters, bounds, ε_b) the kernels fly."""
+        return self._layout
+
+    @layout.setter
+    def layout(self, lay: Layout) -> None:
+        """A new layout takes effect at the next step: its arrays are copied into the kernels' buffer.
+
+        It must have the shape of the one the loop was built with (the same chain system).
+        """
+        self._layout = lay
+        if not hasattr(self, "_views"):  # __init__: the buffer is made from it next
+            return
+        if lay.n_ctrl != self.nc or lay.table.shape != self._lay_tail[0].shape:
+            raise ValueError("a layout for another chain system: build a new QuadrotorLoop for it")
+        arrays = (lay.gains, lay.filter_a, lay.filter_b, lay.mag_lo, lay.mag_hi, lay.rate_lo, lay.rate_hi)
+        for view, values in zip(self._views[WS_P + 2 :], arrays, strict=True):
+            if view.shape != np.shape(values):
+                raise ValueError("a layout for another chain system: build a new QuadrotorLoop for it")
+            view[:] = values
+        self._lay_tail = (lay.table, lay.epsilon_b, self.nc)
 
     # ------------------------------------------------------------------ stepping
     def advance(self, inp: ArrayLike, nsteps: int, fast_out: F64 | None = None) -> tuple[F64, float]:
