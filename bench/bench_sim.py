@@ -163,7 +163,8 @@ def kernel_factor() -> float:
 
 
 def pure_python_factor(duration: float) -> float:
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    # WAVEHIL_AOT=0: with a built extension (wavehil compile) the kernels would run compiled anyway
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", WAVEHIL_AOT="0")
     code = (
         f"import sys, json; sys.path.insert(0, {ROOT!r});"
         f"from bench.bench_sim import run_once; print(json.dumps(run_once({duration!r}, False)))"
