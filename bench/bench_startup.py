@@ -53,7 +53,8 @@ q.advance_block = lambda *args: seen.append(args) or k(*args)
 from wavehil.app.simulator import SimConfig, simulate
 simulate(SimConfig(duration_s=0.1))
 args = list(seen[-1])
-args[4] = 0  # nsteps: the call's own cost
+import inspect
+args[list(inspect.signature(k.py_func).parameters).index("nsteps")] = 0  # the call's own cost
 args = tuple(args)
 f = k if kernels.aot_loaded() else k.dispatcher  # what quadrotor.py calls in each mode
 f(*args)
