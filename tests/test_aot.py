@@ -206,3 +206,30 @@ def test_compile_without_a_c_compiler_says_so_and_builds_nothing(tmp_path):
         assert proc.returncode == code, proc.stderr[-2000:]
         assert "no C compiler" in proc.stderr and "nothing built" in proc.stderr
     assert not (tmp_path / "cache" / "wavehil" / "aot").exists()
+
+
+def test_a_failing_build_says_so_and_the_optional_install_step_carries_on(tmp_path):
+    # the compiler is there but the build breaks (here: pycc's compile raises): one line, no
+    # traceback, exit 1, or 0 with --optional (the README's demo command and the image go on to JIT)
+    script = (
+        "import sys\n"
+        "import wavehil.app.compile as c\n"
+        "def broken(*a, **k):\n"
+        "    raise RuntimeError('linker exploded')\n"
+        "c.build_extension = broken\n"
+        "from wavehil.app.cli import main\n"
+        "sys.exit(main(sys.argv[1:]))\n"
+    )
+    for flags, code in ((["compile", "--force"], 1), (["compile", "--force", "--optional"], 0)):
+        proc = subprocess.run(
+            [sys.executable, "-c", script, *flags],
+            cwd=ROOT,
+            env=_env(tmp_path),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        print(proc.stderr[-1500:])
+        assert proc.returncode == code, proc.stderr[-2000:]
+        assert "building the extension failed (RuntimeError: linker exploded)" in proc.stderr
+        assert "Traceback" not in proc.stderr

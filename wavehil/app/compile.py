@@ -250,7 +250,14 @@ def cmd_compile(args) -> int:
     folder = target_folder()
     out.write(f"[wavehil compile] 2/2 building the extension with numba.pycc into {folder} (~15-25 s)\n")
     out.flush()
-    path = build_extension(signatures, folder, log=out)
+    try:
+        path = build_extension(signatures, folder, log=out)
+    except Exception as exc:  # noqa: BLE001 - pycc/distutils/the compiler fail in many ways; each is one line here
+        out.write(
+            f"[wavehil compile] building the extension failed ({type(exc).__name__}: {str(exc).strip()[:300]}): "
+            "nothing built; runs JIT-compile the kernels on their first call as before\n"
+        )
+        return 0 if args.optional else 1
     t2 = time.perf_counter()
     out.write(f"[wavehil compile] wrote {path}.json and its modules in {t2 - t1:.1f} s (total {t2 - t0:.1f} s)\n")
     for old in kernels.stale_extensions():
