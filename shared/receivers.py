@@ -370,13 +370,7 @@ class Receiver:
         -------
         numpy.ndarray, shape (channels,)
         """
-        if type(j) is not int:
-            j = operator.index(j)
-        last = self._last_tick
-        if last is not None and j <= last:
-            raise ValueError(f"tick index must increase strictly, got {j} after {last}")
-        self._last_tick = j
-        return _array(self._emit(j))
+        return _array(self._emit(self._next_tick(j)))
 
     def tick_values(self, j: int) -> list[float]:
         """:meth:`tick` as a list of Python floats (the ground node's per-tick path, no array round trip).
@@ -384,13 +378,17 @@ class Receiver:
         The same checks, state changes and counters as :meth:`tick`; the values are its array's
         elements (``tick(j).tolist()``: the emitted floats as they are).
         """
+        return list(map(float, self._emit(self._next_tick(j))))
+
+    def _next_tick(self, j: int) -> int:
+        """``j`` as an int, after checking that tick indices increase strictly (recorded as the last)."""
         if type(j) is not int:
             j = operator.index(j)
         last = self._last_tick
         if last is not None and j <= last:
             raise ValueError(f"tick index must increase strictly, got {j} after {last}")
         self._last_tick = j
-        return list(map(float, self._emit(j)))
+        return j
 
     def _emit(self, j: int) -> Sequence[float]:  # pragma: no cover - abstract
         raise NotImplementedError
