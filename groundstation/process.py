@@ -261,9 +261,11 @@ class GroundProcess:
 def main(args: argparse.Namespace, bridge_factory: BridgeFactory | None = None) -> int:
     """Run the ground process (``args.loop``: the resolved LoopConfig; the CLI is in :mod:`wavehil.app.sides`).
 
-    Nice −5 for the process and its Zenoh threads (the loop thread ticks at T_N: no SCHED_FIFO).
+    SCHED_RR (else nice −5) for the process and its Zenoh threads, SCHED_FIFO for the loop thread
+    below the vehicle's (:data:`~wavehil.shared.runtime.FIFO_PRIORITY`): a ground tick a CPU hog
+    delays past the half period of headroom reaches the vehicle a tick late.
     """
     skip_blas_probe()  # before the kernels load: numba's BLAS probe would import scipy.linalg (0.4 s)
     return serve(
-        "ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True, fifo=False
+        "ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True
     )

@@ -262,9 +262,10 @@ def main(args, profiles: dict, seed: int, schedules: dict | None = None, traces:
     """Run the shim process with the built links: ``profiles`` (and optional timed ``schedules`` and
     replay ``traces``) per direction, from the flags or a links file (the CLI is in
     :mod:`wavehil.app.sides`); ``args`` carries the process, transport and signing flags."""
-    # nice -5 for the relay and its Zenoh threads: every wave frame passes through them, and at
-    # normal priority a CPU hog held the transmit threads past Zenoh's 1 ms wait-before-drop
-    # (frames lost under congestion). No SCHED_FIFO and the default GIL interval, as before.
+    # SCHED_RR (else nice -5) for the relay and its Zenoh threads: every wave frame passes through
+    # them, and at normal priority a CPU hog held the transmit threads past Zenoh's 1 ms
+    # wait-before-drop (frames lost under congestion) and past the receivers' tick. No SCHED_FIFO
+    # loop thread and the default GIL interval.
     return serve(
         "netem",
         args,

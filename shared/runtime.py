@@ -203,38 +203,55 @@ def cpu_seconds() -> float:
     return t.user + t.system
 
 
-#: Nice value of the loop processes (vehicle, ground, shim) and of every thread they start.
+#: Nice value of the loop processes (vehicle, ground, shim) and of every thread they start, where
+#: real-time scheduling is not allowed.
 LOOP_NICE = -5
+#: SCHED_RR priority of every thread of the loop processes (below the loop threads' SCHED_FIFO)
+PROCESS_RR_PRIORITY = 1
 
 
 def raise_process_priority() -> str:
-    """Best effort (needs root / CAP_SYS_NICE): nice −5 for the calling thread, called before the
-    process starts any other thread.
+    """Best effort (needs root / CAP_SYS_NICE), called before the process starts any other thread:
+    SCHED_RR at :data:`PROCESS_RR_PRIORITY` for the calling thread, and nice −5 as the fallback.
 
-    Linux keeps the nice value per thread and a new thread inherits its creator's, so every
-    thread made afterwards runs at −5 too: Zenoh's network threads and the Python callback
-    thread through which every delivered frame passes.  Raising only the loop thread (as
-    before) left that delivery path at normal priority, where a CPU hog delayed frames past
-    their tick.  Returns ``"nice -5"`` or ``"normal"``.
+    Linux keeps the policy and the nice value per thread and a new thread inherits its creator's, so
+    every thread made afterwards has them too: Zenoh's network threads and the Python callback
+    thread through which every delivered frame passes.  At nice −5 alone a CPU hog still held that
+    path past the half period of headroom (wave packets a tick late, failsafes engaged on clean
+    links); real-time, it kept every packet on time at the same CPU (measured in
+    docs/architecture.md, "The delivery path under load").  These threads sleep until a frame or a
+    tick is due, so the policy removes the hog's delay and cannot starve the machine (the kernel's
+    real-time throttling keeps 5 % for everything else anyway).
+    Returns ``"SCHED_RR"``, ``"nice -5"`` or ``"normal"``.
     """
     try:
         os.setpriority(os.PRIO_PROCESS, 0, LOOP_NICE)  # on Linux: this thread, inherited by later ones
-        return f"nice {LOOP_NICE}"
+        got = f"nice {LOOP_NICE}"
     except (AttributeError, PermissionError, OSError):
-        return "normal"
+        got = "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(PROCESS_RR_PRIORITY))
+        return "SCHED_RR"
+    except (AttributeError, PermissionError, OSError):
+        return got
+
+
+#: SCHED_FIFO priorities of the loop threads: the vehicle's 1 kHz step preempts the ground's T_N tick
+FIFO_PRIORITY = {"vehicle": 10, "ground": 5}
 
 
 def raise_priority(role: str, fifo: bool = True) -> str:
-    """Best effort: run the calling (loop) thread under SCHED_FIFO (needs root/CAP_SYS_NICE).
+    """Best effort: run the calling (loop) thread under SCHED_FIFO (needs root/CAP_SYS_NICE),
+    at the role's :data:`FIFO_PRIORITY`.
 
-    The vehicle's 1 kHz loop sleeps most of each step, so a real-time priority
-    only removes scheduling jitter; it cannot starve the machine.  Returns the
-    loop thread's resulting priority.
+    The vehicle's 1 kHz loop and the ground's T_N tick sleep most of each period, so a real-time
+    priority only removes scheduling jitter; it cannot starve the machine.  Returns the loop
+    thread's resulting priority.
     """
     nice = os.getpriority(os.PRIO_PROCESS, 0)
     if fifo:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY.get(role, 10)))
             return "SCHED_FIFO"
         except (AttributeError, PermissionError, OSError):
             pass
@@ -317,8 +334,9 @@ def serve(role: str, args, build, realtime: bool = False, fifo: bool = True, nic
     (called once its loop is about to run).  The object is built *before* the
     start message arrives, so imports and compiled-kernel loading never delay t = 0.
 
-    ``realtime``: nice −5 for the whole process (every thread), SCHED_FIFO for the loop thread
-    (``fifo``) and a short GIL switch interval; ``nice`` alone: only the nice −5.
+    ``realtime``: SCHED_RR (else nice −5) for the whole process (every thread,
+    :func:`raise_process_priority`), SCHED_FIFO for the loop thread (``fifo``) and a short GIL switch
+    interval; ``nice`` alone: only the whole process's.
 
     Started by ``wavehil up`` (``--parent-pid``), the process stops when the launcher
     dies (``wavehil.shared.supervision``).  A listen port held by another program is reported

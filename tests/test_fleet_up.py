@@ -124,6 +124,13 @@ def test_each_vehicle_gets_its_own_ports_setpoints_links_and_seed(tmp_path):
     )
     loop2 = read_loop_config(str(tmp_path / "loop-2.json"))
     assert loop2 == vehicle_loop(args.loop, args.fleet, 2) != args.loop
+    # with a run length the loops end by themselves at it; the shims relay until they are stopped
+    assert not any(flag(cmd, "--duration") for cmd in cmds.values())
+    args.duration = 7.5
+    cmds = Launcher(args, str(tmp_path)).commands()
+    for vid in (1, 2, 7):
+        assert flag(cmds[f"vehicle {vid}"], "--duration") == flag(cmds[f"ground {vid}"], "--duration") == ["7.5"]
+        assert flag(cmds[f"netem {vid}"], "--duration") == []
 
 
 def test_the_fleet_summary_keeps_todays_keys_and_the_simple_rules():
@@ -270,10 +277,17 @@ def test_a_blackout_on_one_vehicle_leaves_the_others_tracking_unchanged(tmp_path
     else's), the clean vehicles' final errors agree with each other within 2 cm, and vehicle 2
     recovers and tracks again.
 
-    Tolerance: in real time each vehicle's tick timing jitters, so two clean vehicles never end on
-    exactly the same error; on this machine their final errors were 1-10 mm (4-vehicle runs),
-    so 2 cm is a few times that spread and still fifty times below the 1 m step.  A blackout that
-    leaked into another vehicle's links would drop its packets, which is asserted exactly.
+    Every loop ends by itself at t = 12 s (the launcher hands --duration on), so every vehicle flies
+    exactly 12 000 steps (asserted: a loop stopped by a late signal, or cut short, would not).
+
+    Tolerance: with the delivery path real-time (SCHED_RR, docs/architecture.md) the clean
+    vehicles' final errors were 3.9 µm each, the simulator's figure, in three runs under
+    ``stress-ng --cpu 2`` plus other work.  Where a loaded machine still delivers a packet a tick
+    late, the budget receiver's reserve then withholds up to 1 % of the downlink for ~12 s: about
+    1.9 cm short of this 1 m step (measured, one late packet at t = 2 s, docs/theory.md §4.3).  So 2 cm between the clean
+    vehicles and 5 cm each allow for one such packet in one of them, and are still twenty times
+    below the step.  A blackout that leaked into another vehicle's links would drop its packets,
+    which is asserted exactly.
     """
     from wavehil.netem.model import LinkProfile
 
@@ -291,6 +305,8 @@ def test_a_blackout_on_one_vehicle_leaves_the_others_tracking_unchanged(tmp_path
         assert v["packets"]["up"]["dropped"] == 0 and v["packets"]["down"]["dropped"] == 0
         assert v["stable"] and v["ledger_holds"] and v["final_error_m"] < 0.05
     assert abs(v1["final_error_m"] - v3["final_error_m"]) < 0.02
+    for v in (v1, v2, v3):  # each loop ended at t = 12 s by itself: 12 000 steps of 1 ms, stalls included
+        assert v["vehicle_lateness"]["count"] + (v.get("skipped_steps") or 0) == 12000, v["vehicle_lateness"]
     assert v2["ledger_holds"] and v2["final_error_m"] < 0.1  # rides out the blackout, ledgers holding
 
 

@@ -72,10 +72,14 @@ def test_a_20m_step_is_reached_through_the_shaper(tmp_path):
     """Issue #13: a 20 m step on a perfect link, real processes (the shaper takes 14.8 s to move it)."""
     base = free_base_port()
     s, proc = run_up(tmp_path, base, "--duration", "30", "--setpoint", "1:20,0,0,0", timeout=240)
-    print(s["verdict"], s["final_error_m"], s["max_error_m"], s.get("final_position_ned"))
+    late = {d: s["receiver_counts"][d]["stale"] for d in ("up", "down")}
+    print(s["verdict"], s["final_error_m"], s["max_error_m"], s.get("final_position_ned"), "late packets", late)
+    print("lateness", s["vehicle_lateness"], "events", s["events"][-5:])
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert s["stable"], s["verdict"]  # measured from the shaped reference: no fly-away at t = 1 s
-    assert s["final_error_m"] < 0.05  # 14 s to settle after the profile ends at 16.8 s
+    # 14 s to settle after the profile ends at 16.8 s (3e-8 m with every packet on time; a packet a
+    # tick late costs up to 1 % of the 20 m while the receiver's reserve builds, docs/theory.md §4.3)
+    assert s["final_error_m"] < 0.05, f"{late} packets a tick late"
     # from the shaped reference: 0.31 m on a quiet machine, 1.03 m seen under heavy load (tick lateness)
     assert s["max_error_m"] < 2.0
 

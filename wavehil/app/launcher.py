@@ -56,6 +56,10 @@ from .recorder import Recorder
 from .summary import format_summary
 
 ROLES = ("netem", "vehicle", "ground")
+#: the roles whose loops end by themselves at t = --duration (the shim relays until they have)
+SELF_ENDING = ("vehicle", "ground")
+#: how much earlier than the launcher's clock a loop may end at --duration and still have finished
+END_EARLY_S = 0.5
 
 
 def _flag(name: str, value) -> list[str]:
@@ -209,6 +213,12 @@ def child_commands(
     out = {"netem": netem, "vehicle": vehicle, "ground": ground}
     for role, cmd in out.items():
         cmd += common + ["--summary-file", os.path.join(run_dir, f"{stem[role]}.json")]
+    if args.duration is not None:
+        # the loops end on their own at t = --duration of the shared epoch, every vehicle after the same
+        # number of ticks (the final position is the one at t = duration, not wherever each vehicle got
+        # to while the launcher's stop signals reached the processes one by one on a loaded machine)
+        for role in ("vehicle", "ground"):
+            out[role] += ["--duration", repr(float(args.duration))]
     if getattr(args, "out", None):  # a kept run dir: the deliveries, for `wavehil sim --deliveries-from`
         for role in ("vehicle", "ground"):
             out[role] += ["--deliveries-file", os.path.join(run_dir, f"{stem[role]}-deliveries.csv")]
@@ -354,6 +364,28 @@ class Launcher:
                 self.died = (label, code)
                 return self.died
         return None
+
+    def ended_early(self, end_unix: float) -> tuple[str, int] | None:
+        """At the end of the run (from :data:`END_EARLY_S` before ``end_unix``): the first child that has
+        exited other than a vehicle's or ground station's loop stopping with code 0 at t = --duration,
+        as :meth:`check_children` reports it; None if there is none."""
+        for label, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None and not (code == 0 and self.children[label].role in SELF_ENDING):
+                self.died = (label, code)
+                return self.died
+        return None
+
+    def await_loops(self, end_unix: float, grace_s: float = 5.0) -> None:
+        """After the run's end, give the vehicles' and ground stations' loops ``grace_s`` to end on their
+        own (they have --duration); whatever still runs then is stopped by :meth:`stop_children`."""
+        deadline = max(end_unix, time.time()) + grace_s
+        for label, proc in self.procs.items():
+            if self.children[label].role in SELF_ENDING:
+                try:
+                    proc.wait(timeout=max(deadline - time.time(), 0.01))
+                except subprocess.TimeoutExpired:
+                    pass
 
     def stop_children(self, grace_s: float = 8.0) -> dict[str, int]:
         for proc in self.procs.values():
@@ -633,7 +665,12 @@ def _bring_up(args, node, launcher: Launcher, stop: StopFlag, ep, watch: FleetWa
 
 
 def _fly(args, node, launcher: Launcher, stop: StopFlag, watch: FleetWatch, dash) -> None:
-    """Record until --duration, or until the operator quits the dashboard; report stalls as they happen."""
+    """Record until --duration, or until the operator quits the dashboard; report stalls as they happen.
+
+    With --duration the vehicles' and ground stations' loops end by themselves at t = duration (they
+    have the flag too): in the last :data:`END_EARLY_S` their sessions closing is the run's end, so
+    the health record stops there, and the launcher then waits for those loops
+    (:meth:`Launcher.await_loops`) before it stops the rest."""
     end_unix = launcher.epoch + args.duration if args.duration is not None else math.inf
     health = watch.health
     while not stop.is_set() and time.time() < end_unix:
@@ -645,6 +682,13 @@ def _fly(args, node, launcher: Launcher, stop: StopFlag, watch: FleetWatch, dash
             pass
         for item in node.drain():
             watch.take(item)
+        if time.time() >= end_unix - END_EARLY_S:
+            # the loops are about to end on their own (--duration): their sessions closing now is the
+            # run's end, not a process gone; what they did up to here is in the health record
+            if launcher.ended_early(end_unix):
+                label, code = launcher.died
+                raise RuntimeError(f"{label} exited with code {code} during the run")
+            continue
         now = time.monotonic()
         health.presence(watch.tokens(node.presence.snapshot()), now)
         for event in health.poll(now):
@@ -655,6 +699,8 @@ def _fly(args, node, launcher: Launcher, stop: StopFlag, watch: FleetWatch, dash
         if launcher.check_children():
             label, code = launcher.died
             raise RuntimeError(f"{label} exited with code {code} during the run")
+    if not stop.is_set() and math.isfinite(end_unix) and time.time() >= end_unix - END_EARLY_S:
+        launcher.await_loops(end_unix)
 
 
 def _print_summary(summary: dict, summaries: dict, codes: dict, children: dict) -> None:
