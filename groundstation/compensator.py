@@ -207,7 +207,7 @@ class WaveCompensator:
         n = self._n
         return np.array(self._step(_channel_values(u_c, n, "u_c"), _channel_values(r_c, n, "r_c")))
 
-    def step_values(self, u_c: ArrayLike, r_c: ArrayLike) -> list[float]:
+    def step_values(self, u_c: list[float] | ArrayLike, r_c: list[float] | ArrayLike) -> list[float]:
         """:meth:`step` for a caller holding Python floats (the ground node, every tick): lists in, a list out.
 
         ``u_c`` and ``r_c`` are lists of ``channels`` Python floats, or float64 arrays of that shape
@@ -216,7 +216,13 @@ class WaveCompensator:
         without the arrays.
         """
         n = self._n
-        # the common case inline: the receiver's float64 array (or a list) and the node's list of floats
+        if type(u_c) is list and type(r_c) is list and n == 4 and len(u_c) == 4 and len(r_c) == 4:
+            # the node's every tick (the receiver's list, the node's list): the step itself judges finiteness
+            try:
+                return self._step4(u_c, r_c, False)
+            except (TypeError, OverflowError):  # not numbers, or an int beyond the float range: the checks below
+                pass
+        # the receiver's float64 array (or a list of another length or a tuple) and the node's list of floats
         uv = u_c.tolist() if type(u_c) is np.ndarray and u_c.dtype is _F64 and u_c.shape == (n,) else u_c
         if isinstance(uv, list) and isinstance(r_c, list) and len(uv) == n and len(r_c) == n:
             try:
@@ -238,26 +244,10 @@ class WaveCompensator:
         :func:`wavehil.shared.waves.controller_wave`'s, and tests/test_compensator.py the unrolled
         step to the loop, bit for bit.
         """
+        if self._n == 4:  # the loop's four channels (N, E, D, ψ), unrolled
+            return self._step4(uv, rv, True)
         a, b, c, d = self._a, self._b, self._c, self._d
         s, inv_eps, g = self._s, self._inv_eps, self._g
-        if self._n == 4:  # the loop's four channels (N, E, D, ψ), unrolled: the loop's operations, channel by channel
-            x0, x1, x2, x3 = self._x
-            u0, u1, u2, u3 = uv
-            r0, r1, r2, r3 = rv
-            y0 = (c * x0 + d * (r0 + s * u0)) * g
-            y1 = (c * x1 + d * (r1 + s * u1)) * g
-            y2 = (c * x2 + d * (r2 + s * u2)) * g
-            y3 = (c * x3 + d * (r3 + s * u3)) * g
-            d0, d1, d2, d3 = s * u0 - y0 * inv_eps, s * u1 - y1 * inv_eps, s * u2 - y2 * inv_eps, s * u3 - y3 * inv_eps
-            e0, e1, e2, e3 = r0 + d0, r1 + d1, r2 + d2, r3 + d3
-            self._x = [a * x0 + b * e0, a * x1 + b * e1, a * x2 + b * e2, a * x3 + b * e3]
-            self._yc = [y0, y1, y2, y3]
-            self._ydp = [d0, d1, d2, d3]
-            self._ec = [e0, e1, e2, e3]
-            self._supply += (((0.0 + e0 * y0) + e1 * y1) + e2 * y2) + e3 * y3
-            self._out_energy += (((0.0 + y0 * y0) + y1 * y1) + y2 * y2) + y3 * y3
-            self._steps += 1
-            return [u0 - s * y0, u1 - s * y1, u2 - s * y2, u3 - s * y3]
         xn: list[float] = []
         yc: list[float] = []
         ydp: list[float] = []
@@ -284,6 +274,40 @@ class WaveCompensator:
         self._out_energy += out_e
         self._steps += 1
         return vc
+
+    def _step4(self, uv: list[float], rv: list[float], checked: bool) -> list[float]:
+        """:meth:`_step` for four channels, unrolled: the general loop's operations and sums, channel by channel.
+
+        ``checked`` False: ``uv`` and ``rv`` are lists of four numbers not yet known to be finite.  The
+        step is computed first and committed only if Σ y_c² is finite, which it is not if an entry
+        (or the state) is not: y_c = (c x + d (r_c + √(2/ε) u_c)) · ε/(ε + d) with d, ε > 0 carries
+        a NaN or ±inf of u_c or r_c.  Otherwise the entries are checked one by one as :meth:`step`
+        checks them (ValueError naming the first bad one, nothing changed), and finite ones (an
+        overflow) are committed as :meth:`step` commits them.
+        """
+        a, b, c, d = self._a, self._b, self._c, self._d
+        s, inv_eps, g = self._s, self._inv_eps, self._g
+        x0, x1, x2, x3 = self._x
+        u0, u1, u2, u3 = uv
+        r0, r1, r2, r3 = rv
+        y0 = (c * x0 + d * (r0 + s * u0)) * g
+        y1 = (c * x1 + d * (r1 + s * u1)) * g
+        y2 = (c * x2 + d * (r2 + s * u2)) * g
+        y3 = (c * x3 + d * (r3 + s * u3)) * g
+        out_e = (((0.0 + y0 * y0) + y1 * y1) + y2 * y2) + y3 * y3
+        if not checked and out_e - out_e != 0.0:  # Σ y_c² is NaN or ±inf: a bad entry, or an overflow
+            _channel_values(uv, 4, "u_c")
+            _channel_values(rv, 4, "r_c")
+        d0, d1, d2, d3 = s * u0 - y0 * inv_eps, s * u1 - y1 * inv_eps, s * u2 - y2 * inv_eps, s * u3 - y3 * inv_eps
+        e0, e1, e2, e3 = r0 + d0, r1 + d1, r2 + d2, r3 + d3
+        self._x = [a * x0 + b * e0, a * x1 + b * e1, a * x2 + b * e2, a * x3 + b * e3]
+        self._yc = [y0, y1, y2, y3]
+        self._ydp = [d0, d1, d2, d3]
+        self._ec = [e0, e1, e2, e3]
+        self._supply += (((0.0 + e0 * y0) + e1 * y1) + e2 * y2) + e3 * y3
+        self._out_energy += out_e
+        self._steps += 1
+        return [u0 - s * y0, u1 - s * y1, u2 - s * y2, u3 - s * y3]
 
     def reset(self) -> None:
         """Zero the state, the last signals and the energy counters."""

@@ -214,13 +214,27 @@ class GroundNode:
         received = self.rx.tick_values(j)  # a list of floats: what the compensator's step_values takes
         self._last_tick = j
         passive = self.controller is _PASSIVE  # after the frames: a mode message may have switched it
-        compensator = self.compensator
+        # the uplink's silence (see _pause): the window records every tick once the vehicle was seen
+        if self.vehicle_seen:
+            uplink = self.uplink
+            uplink.record(fresh)
+            silent = passive and uplink.outage
+        else:
+            silent = False
+        if silent or self.paused:
+            self._pause(silent, events)
         reference: Sequence[float]
-        if self._uplink_silent(fresh, passive, events):
+        if silent:
             command: Sequence[float] | np.ndarray = _ZERO_WAVE
         else:
+            compensator = self.compensator
             if self.shaper is not None:
-                now, mean = self._shape(j)
+                if self._shaped_tick == j:  # _shape's common case in line: the tick after the last one shaped
+                    self._shaped = shaped = self.shaper.step_values(self.schedule.value_tuple(j * self.period_s))
+                    self._shaped_tick = j + 1
+                else:
+                    shaped = self._shape(j)
+                now, mean = shaped
                 source, was_passive, reference = self._shaped_rc
                 if source is not (mean if passive else now) or was_passive is not passive:
                     # the shaped reference, scaled so that the loop's steady state is exact (docs/theory.md §2.6):
@@ -240,15 +254,15 @@ class GroundNode:
                 command = compensator.step_values(received, reference)
             else:
                 command = compensator.step(received, reference)
-        frame = self.sender.frame(j, t, command, passive=passive)
+        frame = self.sender.frame(j, t, command, passive)
         if frame is not None:
             out.frames.append(frame)
         self.ticks += 1
         if not self.vehicle_seen and j == self._silence_warning_tick:
-            out.events.append("ground: no uplink from the vehicle after 3 s")
+            events.append("ground: no uplink from the vehicle after 3 s")
         return out
 
-    def _uplink_silent(self, fresh: int, passive: bool, events: list[str]) -> bool:
+    def _pause(self, silent: bool, events: list[str]) -> None:
         """Pause the lag while the uplink is silent (passive loop; docs/theory.md §7.1).
 
         After a silence of the uplink that its recent loss rate makes improbable
@@ -257,17 +271,17 @@ class GroundNode:
         does not step (its state does not integrate against u_c = 0) and the ground sends the
         zero wave, which carries no energy and tells the vehicle that the ground is paused.
         The first fresh sample resumes the lag where it stopped.
+
+        :meth:`tick` decides ``silent`` (passive, the vehicle seen, the uplink window's outage) and
+        calls this when the uplink is silent or was at the last tick: it counts a new pause and
+        tells of a pause and of a resume.
         """
-        if self.vehicle_seen:
-            self.uplink.record(fresh)
-        silent = passive and self.vehicle_seen and self.uplink.outage
         if silent and not self.paused:
             self.pauses += 1
             events.append(f"ground: uplink silent for {self.uplink.silent_ticks * self.period_s:.2f} s, lag paused")
         elif self.paused and not silent:
             events.append("ground: uplink back, lag resumed")
         self.paused = silent
-        return silent
 
     # ------------------------------------------------------------------ reference
     def _make_shaper(self) -> ReferenceShaper | None:

@@ -12,6 +12,7 @@ in the setpoint would command a full turn.  Pure module: no I/O, no clocks.
 from __future__ import annotations
 
 import math
+import sys
 from bisect import bisect_left, bisect_right
 from collections.abc import Iterable
 from numbers import Integral, Real
@@ -31,6 +32,8 @@ __all__ = [
 
 #: Components of a setpoint: N, E, D [m] and yaw [rad].
 SETPOINT_SIZE = 4
+#: An empty interval (no t lies in it): the value at t must be looked up.
+_NO_SPAN: tuple[float, float, tuple[float, float, float, float]] = (math.inf, -math.inf, (0.0, 0.0, 0.0, 0.0))
 
 
 def _time(t: object, name: str = "t") -> float:
@@ -72,7 +75,7 @@ class SetpointSchedule:
         On a non-finite or negative time, or a value that is not 4 finite numbers.
     """
 
-    __slots__ = ("_start", "_times", "_values")
+    __slots__ = ("_start", "_times", "_values", "_span")
 
     def __init__(self, start: ArrayLike, entries: Iterable[tuple[float, ArrayLike]] = ()) -> None:
         self._start = _setpoint(start, "start")
@@ -92,6 +95,7 @@ class SetpointSchedule:
             else:
                 self._times.append(t)
                 self._values.append(v)
+        self._span = _NO_SPAN
 
     @staticmethod
     def _check_entry(t: object, value: ArrayLike, name: str) -> tuple[float, tuple[float, float, float, float]]:
@@ -127,17 +131,37 @@ class SetpointSchedule:
         del self._values[k:]
         self._times.append(ts)
         self._values.append(v)
+        self._span = _NO_SPAN  # the entries changed: the last value's interval is looked up again
 
     def _value_tuple(self, t: float) -> tuple[float, float, float, float]:
-        k = bisect_right(self._times, t) - 1
-        return self._start if k < 0 else self._values[k]
+        lo, hi, value = self._span
+        if lo <= t < hi:
+            return value
+        times = self._times
+        k = bisect_right(times, t) - 1
+        value = self._start if k < 0 else self._values[k]
+        # the interval of entry k, as bisect_right sees it: times[k] <= t < times[k + 1]
+        self._span = (
+            times[k] if k >= 0 else -sys.float_info.max,  # the start's: every finite t before the first entry
+            times[k + 1] if k + 1 < len(times) else math.inf,
+            value,
+        )
+        return value
 
     def value_at(self, t: float) -> NDArray[np.float64]:
         """x_d(t), shape (4,).  At an entry's time the new value already holds."""
         return np.array(self._value_tuple(_time(t)))
 
     def value_tuple(self, t: float) -> tuple[float, float, float, float]:
-        """x_d(t) as a tuple (:meth:`value_at` without the array, for a per-tick reader)."""
+        """x_d(t) as a tuple (:meth:`value_at` without the array, for a per-tick reader).
+
+        The interval [lo, hi) on which the last value looked up holds is kept: a float t in it (a
+        per-tick reader's, most of the time) is answered without the time check and the search.
+        Every t in an interval passes that check (lo is finite; ±inf and NaN lie in none).
+        """
+        lo, hi, value = self._span
+        if type(t) is float and lo <= t < hi:
+            return value
         return self._value_tuple(_time(t))
 
     def integral(self, t0: float, t1: float) -> NDArray[np.float64]:
