@@ -250,9 +250,9 @@ class GroundNode:
                 reference = ipes_reference_values(self.schedule, j, self.period_s)
             else:
                 reference = self.schedule.value_tuple(j * self.period_s)
-            if type(compensator) is WaveCompensator:
+            if type(compensator) is WaveCompensator or type(compensator) is NaiveCompensator:
                 command = compensator.step_values(received, reference)
-            else:
+            else:  # any other compensator (a test's stand-in) takes arrays
                 command = compensator.step(received, reference)
         frame = self.sender.frame(j, t, command, passive)
         if frame is not None:

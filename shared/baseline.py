@@ -47,7 +47,7 @@ class NaiveCompensator:
         self._method = _method_name(method)
         self._lag = DiscreteLag(lag_coefficients(gains, self._period, self._method), channels)
         self._n = self._lag.channels
-        self._yc = np.zeros(self._n)
+        self._yc: list[float] = [0.0] * self._n
 
     @property
     def gains(self) -> LagGains:
@@ -78,7 +78,7 @@ class NaiveCompensator:
     @property
     def y_c(self) -> NDArray[np.float64]:
         """Copy of the last output y_c (zeros before the first step)."""
-        return self._yc.copy()
+        return np.array(self._yc)
 
     def step(self, v_bar_sample: ArrayLike, x_d: ArrayLike) -> NDArray[np.float64]:
         """One period: sampled v̄ and setpoint x_d (both shape (channels,)) in, y_c out.
@@ -88,13 +88,20 @@ class NaiveCompensator:
         ValueError
             On a wrong shape or a non-finite entry; the state is then unchanged.
         """
+        return np.array(self.step_values(v_bar_sample, x_d))
+
+    def step_values(self, v_bar_sample: ArrayLike, x_d: ArrayLike) -> list[float]:
+        """:meth:`step` with y_c as a list of Python floats (the ground node's, every tick), no arrays made.
+
+        The same checks (ValueError, the state unchanged), arithmetic and state as :meth:`step`.
+        """
         v = _channel_values(v_bar_sample, self._n, "v_bar_sample")
         xd = _channel_values(x_d, self._n, "x_d")
-        y = self._lag.step(np.array([vi - xi for vi, xi in zip(v, xd, strict=True)]))
+        y = self._lag.step_values([vi - xi for vi, xi in zip(v, xd, strict=True)])
         self._yc = y
-        return y.copy()
+        return y[:]  # the caller's own copy
 
     def reset(self) -> None:
         """Zero the lag state and the last output."""
         self._lag.reset()
-        self._yc = np.zeros(self._n)
+        self._yc = [0.0] * self._n

@@ -471,12 +471,19 @@ class DiscreteLag:
         ValueError
             If ``e`` has the wrong shape or a non-finite entry; the state is then unchanged.
         """
+        return np.array(self.step_values(e))
+
+    def step_values(self, e: ArrayLike) -> list[float]:
+        """:meth:`step` with the output as a list of Python floats (the baseline's every tick), no array made.
+
+        The same checks (ValueError, the state unchanged), arithmetic and state as :meth:`step`.
+        """
         ev = _channel_values(e, self._n, "e")
         a, b, c, d = self._a, self._b, self._c, self._d
         xs = self._x
         y = [c * x + d * ei for x, ei in zip(xs, ev, strict=True)]
         self._x = [a * x + b * ei for x, ei in zip(xs, ev, strict=True)]
-        return np.array(y)
+        return y
 
     def reset(self) -> None:
         """Zero the state."""
