@@ -712,3 +712,29 @@ def test_naive_compensator_validation():
         NaiveCompensator(LagGains(), -0.02)
     with pytest.raises(ValueError, match="method"):
         NaiveCompensator(LagGains(), 0.02, method="euler")
+
+
+def test_naive_step_values_is_the_array_step_on_python_floats():
+    """The node's per-tick form of the baseline: the arrays' y = c x + d e, x⁺ = a x + b e, bit for bit."""
+    rng = np.random.default_rng(13)
+    naive = NaiveCompensator(LagGains(), 0.02)
+    a, b, c, d = DiscreteLag(lag_coefficients(LagGains(), 0.02), 4).state_space
+    x = np.zeros(4)
+    for k in range(300):
+        v, xd = rng.normal(scale=2.0, size=4), rng.normal(size=4)
+        e = v - xd
+        y, x = c * x + d * e, a * x + b * e
+        got = naive.step_values(v.tolist(), tuple(xd.tolist()) if k % 2 else xd.tolist())  # a tuple: x_d(t_j)
+        assert type(got) is list and all(type(g) is float for g in got)
+        assert np.array(got).tobytes() == y.tobytes() and naive.y_c.tobytes() == y.tobytes(), k
+        got[0] = 1e9  # the caller's copy
+        assert naive.y_c.tobytes() == y.tobytes()
+    assert naive.state.tobytes() == x.tobytes()
+    for bad_v, bad_xd, name in [
+        ([0.0, math.inf, 0.0, 0.0], [0.0] * 4, r"v_bar_sample\[1\]"),
+        ([0.0] * 4, [0.0] * 3, "x_d"),
+        ([1e308, 0.0, 0.0, 0.0], [-1e308, 0.0, 0.0, 0.0], r"e\[0\]"),  # finite, their difference is not
+    ]:
+        with pytest.raises(ValueError, match=name):
+            naive.step_values(bad_v, bad_xd)
+    assert naive.state.tobytes() == x.tobytes()  # a rejected step changes nothing

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 
 import numpy as np
 import pytest
@@ -104,6 +105,38 @@ def test_add_replaces_later_entries():
     with pytest.raises(ValueError, match="setpoint"):
         s.add(1.0, (0.0, 0.0, math.nan, 0.0))
     assert s.entries == ((1.0, B),)  # a rejected add changes nothing
+
+
+def _searched(s: SetpointSchedule, t: float):
+    """x_d(t) found by the search alone (the pre-interval lookup): the entry in force at t, or the start."""
+    k = bisect_right([ts for ts, _ in s.entries], t) - 1
+    return s.entries[k][1] if k >= 0 else tuple(s.start.tolist())
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    entries=st.lists(st.tuples(st.sampled_from([0.0, -0.0, 0.02, 0.5, 1.0, 1.5, 3.0]), setpoints), max_size=5),
+    times=st.lists(st.sampled_from([-1.0, -0.0, 0.0, 0.01, 0.02, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 1e9]), max_size=30),
+    add_at=st.integers(0, 30),
+)
+def test_value_tuple_keeps_the_answer_of_the_search_across_intervals_and_adds(entries, times, add_at):
+    """The interval kept of the last lookup answers what the search answers, at the edges too, and after an add."""
+    s = SetpointSchedule(START, entries)
+    for k, t in enumerate(times):
+        if k == add_at:
+            s.add(0.75, B)  # the entries change under the kept interval
+        got = s.value_tuple(t)
+        assert got == _searched(s, t) and got is s.value_tuple(t), (t, s.entries)
+        np.testing.assert_array_equal(s.value_at(t), got)
+
+
+def test_value_tuple_checks_every_time_outside_the_kept_interval():
+    s = SetpointSchedule(START, [(1.0, A)])
+    assert s.value_tuple(0.5) == tuple(START) and s.value_tuple(2.0) == A  # the start's interval, then the last one
+    for bad in (math.inf, -math.inf, math.nan, True):
+        with pytest.raises(ValueError):
+            s.value_tuple(bad)
+    assert s.value_tuple(-5.0) == tuple(START) and s.value_tuple(5) == A  # any finite time, an int too
 
 
 @pytest.mark.parametrize(
