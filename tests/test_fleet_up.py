@@ -233,6 +233,8 @@ def _show(s: dict) -> None:
             f"ledger {v['ledger_holds']} up sent {up['sent']} dropped {up['dropped']} p50 {up['delay_p50_ms']} ms, "
             f"down dropped {down['dropped']}, lateness {v['vehicle_lateness']}"
         )
+        print(f"  receivers {v['receiver_counts']} position {v['final_position_ned']}")
+        print(f"  events {v['events'][-8:]}")
 
 
 @pytest.mark.system
