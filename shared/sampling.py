@@ -231,7 +231,7 @@ def default_aa_filter(ratio: int) -> tuple[tuple[float, ...], tuple[float, ...]]
     return (b0, 2.0 * b0, b0), (1.0, 2.0 * (k2 - 1.0) / norm, (1.0 - math.sqrt(2.0) * k + k2) / norm)
 
 
-_Kernel = TypeVar("_Kernel", bound=Callable[..., None])
+_Kernel = TypeVar("_Kernel", bound=Callable[..., object])
 
 
 # the per-block calls, looked up once (the same functions: the arithmetic is unchanged)
@@ -239,9 +239,43 @@ _NDARRAY = np.ndarray
 _F64 = np.dtype(np.float64)  # the float64 arrays' own dtype object (an equal one elsewhere: np.asarray, no copy)
 _vdot = np.vdot
 _empty_like = np.empty_like
+_empty = np.empty
 _add_reduce = np.add.reduce
 _multiply = np.multiply
 _isfinite = math.isfinite
+
+#: float64 vectors shorter than this are dotted by OpenBLAS's ddot in its plain loop (``dot += y[i]*x[i]``;
+#: longer ones in its SIMD kernel, another summation order)
+_SHORT_DOT = 16
+#: :func:`sequential_dot_is_numpys` by vector length (decided once per process)
+_SEQUENTIAL_DOT: dict[int, bool] = {}
+
+
+def sequential_dot_is_numpys(n: int) -> bool:
+    """Whether ``Σ x_i²`` summed in order from 0.0 in float64 is, bit for bit, ``np.vdot(x, x)`` for length ``n`` here.
+
+    ``np.vdot`` of float64 is ``0.0 +`` the BLAS ``ddot``; OpenBLAS's ddot sums a vector shorter than
+    16 in a plain loop, which is this sum unless the library's build contracts it into fused
+    multiply-adds.  So it is checked once per length, on probe vectors with mixed signs and magnitudes
+    (a fused or reordered sum differs on a large share of them); False for ``n >= 16`` or any
+    mismatch, and the callers keep ``np.vdot``.  The energies of the sampler and the hold are then
+    the same numbers either way, and the short sums skip numpy's per-call cost (~1.5 us each).
+    """
+    ok = _SEQUENTIAL_DOT.get(n)
+    if ok is None:
+        ok = 0 < n < _SHORT_DOT
+        if ok:
+            rng = np.random.default_rng(20240611)
+            probes = rng.standard_normal((512, n)) * np.exp(rng.uniform(-30.0, 30.0, (512, 1)))
+            for x in probes:
+                total = 0.0
+                for value in x.tolist():
+                    total += value * value
+                if total != float(_vdot(x, x)):
+                    ok = False
+                    break
+        _SEQUENTIAL_DOT[n] = ok
+    return ok
 
 
 def _compiled(fn: _Kernel) -> _Kernel:
@@ -272,6 +306,42 @@ def _lfilter_df2t(
                 zi[i - 1, c] = b[i] * xk - a[i] * yk + zi[i, c]
             zi[order - 1, c] = b[order] * xk - a[order] * yk
             y[k, c] = yk
+
+
+@_compiled
+def _filter_downsample(
+    b: NDArray[np.float64],
+    a: NDArray[np.float64],
+    x: NDArray[np.float64],
+    zi: NDArray[np.float64],
+    y: NDArray[np.float64],
+    us: NDArray[np.float64],
+    scale: float,
+) -> float:
+    """:func:`_lfilter_df2t` into ``y`` (C-contiguous), then ``us = scale · Σ_k y[k]`` per column; returns ``Σ us²``.
+
+    The same operations in the same order as the sampler's numpy code for a C-contiguous block of
+    two or more columns: ``np.add.reduce(y, 0)`` adds each column's rows in order from 0.0 (its
+    inner loop runs over the columns), times ``scale``; the energy is summed in order from 0.0, as
+    ``np.vdot(us, us)`` does when :func:`sequential_dot_is_numpys` (the caller's condition to use it).
+    """
+    order = b.shape[0] - 1
+    n, m = x.shape
+    energy = 0.0
+    for c in range(m):
+        total = 0.0
+        for k in range(n):
+            xk = x[k, c]
+            yk = b[0] * xk + zi[0, c]
+            for i in range(1, order):
+                zi[i - 1, c] = b[i] * xk - a[i] * yk + zi[i, c]
+            zi[order - 1, c] = b[order] * xk - a[order] * yk
+            y[k, c] = yk
+            total += yk
+        value = total * scale
+        us[c] = value
+        energy += value * value
+    return energy
 
 
 class PassiveSampler:
@@ -329,6 +399,8 @@ class PassiveSampler:
         "sent_energy",
         "blocks",
         "_own_sampling",
+        "_uf",
+        "_us_short",
     )
 
     def __init__(
@@ -348,6 +420,10 @@ class PassiveSampler:
         self._gain: float | None = None
         # sample_finite_block books the block itself unless a subclass samples its own way
         self._own_sampling = type(self).sample_block is PassiveSampler.sample_block
+        # the filter's output block, reused (internal: never returned); its shape follows the ratio
+        self._uf: NDArray[np.float64] | None = None
+        # the compiled block (filter, downsampler and Σu_s²) for >= 2 channels: see _filter_downsample
+        self._us_short = self._channels >= 2 and sequential_dot_is_numpys(self._channels)
         if aa_filter is not None:
             try:
                 b, a = aa_filter
@@ -458,6 +534,19 @@ class PassiveSampler:
 
     def _book(self, u: NDArray[np.float64], e_fast: float) -> NDArray[np.float64]:
         """Filter and downsample the checked block ``u`` whose energy is ``e_fast``; book the energies."""
+        if self._zi is not None and self._us_short and u.flags.c_contiguous:
+            assert self._b is not None and self._a is not None  # set together in __init__
+            uf = self._uf
+            if uf is None or uf.shape != u.shape:
+                uf = self._uf = _empty(u.shape)
+            sampled = _empty(self._channels)
+            # _book's numpy arithmetic below for this case, compiled as one kernel (same operations, same order)
+            e_sent = _filter_downsample(self._b, self._a, u, self._zi, uf, sampled, self._inv_sqrt_n)
+            self.fast_energy += e_fast
+            self.filtered_energy += float(_vdot(uf, uf))
+            self.sent_energy += e_sent
+            self.blocks += 1
+            return sampled
         if self._zi is not None:
             assert self._b is not None and self._a is not None  # set together in __init__
             uf = _empty_like(u)
@@ -503,10 +592,12 @@ class PassiveHold:
         called. It equals ``received_energy`` up to float rounding.
     """
 
-    __slots__ = ("_channels", "_period", "_inv_sqrt_t", "received_energy", "held_energy", "holds")
+    __slots__ = ("_channels", "_period", "_inv_sqrt_t", "received_energy", "held_energy", "holds", "_short")
 
     def __init__(self, channels: int, period_s: float) -> None:
         self._channels = _positive_int("channels", channels)
+        # |v_c|² and |v_p|² summed on Python floats, the same numbers as np.vdot (sequential_dot_is_numpys)
+        self._short = sequential_dot_is_numpys(self._channels)
         self.set_period(period_s)
         self.received_energy = 0.0
         self.held_energy = 0.0
@@ -551,6 +642,8 @@ class PassiveHold:
         v = v_c if type(v_c) is _NDARRAY and v_c.dtype is _F64 else np.asarray(v_c, dtype=float)
         if v.shape != (self._channels,):
             raise ValueError(f"v_c must have shape ({self._channels},), got {v.shape}")
+        if self._short and type(out) is _NDARRAY and out.dtype is _F64:
+            return self.hold_floats(v.tolist(), out)
         energy = float(_vdot(v, v))
         if not _isfinite(energy) and not np.isfinite(v).all():  # finite |v|² ⇒ every value finite
             raise ValueError(f"v_c must be finite, got {v!r}")
@@ -559,3 +652,48 @@ class PassiveHold:
         self.held_energy += float(_vdot(vp, vp)) * self._period
         self.holds += 1
         return vp
+
+    def hold_floats(self, v_c: list[float], out: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`hold` of a sample given as Python floats (:meth:`Receiver.tick_values`), into ``out``.
+
+        The same checks, numbers and bookkeeping as ``hold(np.array(v_c), out=out)``: the level is
+        ``v_c[i] · (1/√T_N)``, the IEEE products numpy forms, and the energies are summed in order
+        (``np.vdot``'s sums for this length, :func:`sequential_dot_is_numpys`; numpy's otherwise).
+        """
+        n = self._channels
+        if len(v_c) != n or out.shape != (n,):
+            if len(v_c) != n:
+                raise ValueError(f"v_c must have shape ({n},), got ({len(v_c)},)")
+            raise ValueError(f"out must have shape ({n},), got {out.shape}")
+        if not self._short:
+            return self.hold(np.array(v_c, dtype=float), out=out)
+        inv = self._inv_sqrt_t
+        if n == 4:  # the quadrotor's four channels: the sums and products written out
+            a, b, c, d = v_c
+            energy = a * a + b * b + c * c + d * d
+            if not _isfinite(energy) and not all(map(_isfinite, v_c)):  # finite |v|² ⇒ every value finite
+                raise ValueError(f"v_c must be finite, got {np.array(v_c)!r}")
+            a *= inv
+            b *= inv
+            c *= inv
+            d *= inv
+            out[0] = a
+            out[1] = b
+            out[2] = c
+            out[3] = d
+            held = a * a + b * b + c * c + d * d
+        else:
+            energy = 0.0
+            for x in v_c:
+                energy += x * x
+            if not _isfinite(energy) and not all(map(_isfinite, v_c)):
+                raise ValueError(f"v_c must be finite, got {np.array(v_c)!r}")
+            levels = [x * inv for x in v_c]
+            out[:] = levels
+            held = 0.0
+            for x in levels:
+                held += x * x
+        self.received_energy += energy
+        self.held_energy += held * self._period
+        self.holds += 1
+        return out

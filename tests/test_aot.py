@@ -171,13 +171,13 @@ import json, sys
 import numpy as np
 from wavehil.shared import kernels
 kernels.extension_folders = lambda environ=None, _f=kernels.extension_folders: _f(environ)[1:]
-from wavehil.shared.sampling import _lfilter_df2t  # an entry every run calls from Python: exported
+from wavehil.shared.sampling import _filter_downsample  # an entry every run calls from Python: exported
 b, a = np.array([0.5, 0.5]), np.array([1.0, -0.25])
 x = np.arange(12.0).reshape(6, 2)
 def filtered(x):
-    zi, y = np.zeros((1, 2)), np.zeros((6, 2))
-    _lfilter_df2t(b, a, x, zi, y)
-    return y.tolist()
+    zi, y, us = np.zeros((1, 2)), np.zeros((6, 2)), np.zeros(2)
+    energy = _filter_downsample(b, a, x, zi, y, us, 0.5)
+    return [y.tolist(), us.tolist(), energy]
 first = filtered(x)
 loaded = "numba" in sys.modules
 same_types = filtered(np.ascontiguousarray(x.copy()))  # the exported types again: the extension

@@ -297,3 +297,69 @@ def test_filters_with_unequal_numerator_and_denominator_lengths():
         for _ in range(20):
             sampler.sample_block(rng.normal(size=(4, 2)))
         assert sampler.sent_energy <= sampler.filtered_energy <= sampler.fast_energy
+
+
+def test_short_sums_are_numpys_vdot_where_the_sampler_and_hold_use_them():
+    """sequential_dot_is_numpys(n) True means Σx² in order is np.vdot(x, x) bit for bit (fresh vectors,
+    not the probe's); never True from 16 values on, where OpenBLAS's SIMD kernel sums in another order."""
+    from wavehil.shared.sampling import sequential_dot_is_numpys
+
+    rng = np.random.default_rng(77)
+    for n in range(1, 20):
+        if not sequential_dot_is_numpys(n):
+            continue
+        assert n < 16
+        for x in rng.standard_normal((2000, n)) * np.exp(rng.uniform(-20.0, 20.0, (2000, 1))):
+            total = 0.0
+            for value in x.tolist():
+                total += value * value
+            assert total == float(np.vdot(x, x))
+    assert not sequential_dot_is_numpys(16) and not sequential_dot_is_numpys(80)
+
+
+@pytest.mark.parametrize("channels", [2, 3, 4, 7])
+@pytest.mark.parametrize("kind", ["butter", "first_order", "fir_boxcar"])
+@pytest.mark.parametrize("ratio", [1, 5, 20])
+def test_compiled_block_is_the_numpy_sampler_bit_for_bit(channels, kind, ratio):
+    """The one-kernel block (filter, Σ over the block, 1/√N, Σu_s²) gives numpy's numbers exactly,
+    -0.0 sums included; a non-C-contiguous block takes the numpy way and agrees too."""
+    aa = _filter_choice(kind, ratio) if kind != "butter" or ratio > 1 else None
+    fast = PassiveSampler(channels, 0.001, ratio, aa)
+    slow = PassiveSampler(channels, 0.001, ratio, aa)
+    slow._us_short = False  # the numpy arithmetic the kernel replaces
+    rng = np.random.default_rng(channels * 100 + ratio)
+    for k in range(60):
+        x = rng.standard_normal((ratio, channels)) * math.exp(rng.uniform(-10.0, 10.0))
+        if k % 7 == 3:
+            x[:] = -0.0
+        if k % 11 == 5:
+            x = np.asfortranarray(x)
+        got, want = fast.sample_block(x), slow.sample_block(x.copy(order="K"))
+        assert got.tobytes() == want.tobytes()
+        assert (fast.fast_energy, fast.filtered_energy, fast.sent_energy, fast.blocks) == (
+            slow.fast_energy,
+            slow.filtered_energy,
+            slow.sent_energy,
+            slow.blocks,
+        )
+
+
+@pytest.mark.parametrize("channels", [1, 4, 6, 16])
+def test_hold_of_python_floats_is_hold_bit_for_bit(channels):
+    rng = np.random.default_rng(channels)
+    a, b = PassiveHold(channels, 0.02), PassiveHold(channels, 0.02)
+    a._short = False  # numpy's vdot throughout
+    out = np.zeros(channels)
+    for _ in range(200):
+        v = rng.standard_normal(channels) * math.exp(rng.uniform(-30.0, 30.0))
+        expected = a.hold(v)
+        assert b.hold_floats(v.tolist(), out) is out and out.tobytes() == expected.tobytes()
+    assert (b.received_energy, b.held_energy, b.holds) == (a.received_energy, a.held_energy, a.holds)
+    before = out.copy()
+    with pytest.raises(ValueError, match="finite"):
+        b.hold_floats([math.nan] + [0.0] * (channels - 1), out)
+    with pytest.raises(ValueError, match="shape"):
+        b.hold_floats([0.0] * (channels + 1), out)
+    with pytest.raises(ValueError, match="shape"):
+        b.hold_floats([0.0] * channels, np.zeros(channels + 1))
+    assert out.tobytes() == before.tobytes() and b.holds == 200  # a rejected sample books and writes nothing

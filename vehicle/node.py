@@ -201,7 +201,7 @@ class VehicleNode:
                 return []
         else:
             values = self.outputs()[0]
-        frame = self.sender.frame(j, t, values, passive=passive)
+        frame = self.sender.frame(j, t, values, passive)
         return [] if frame is None else [frame]
 
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
@@ -226,7 +226,7 @@ class VehicleNode:
                         self.rejects.add("foreign_message")
             else:
                 self.rejects.add("foreign_message")
-        received = self.rx.tick(j)
+        received = self.rx.tick_values(j)  # tick(j)'s values as Python floats, what the hold sums
         self._failsafe_block(fresh, live, received, out.events)
         if self.air is not None:
             self._apply_air(j)
@@ -235,7 +235,7 @@ class VehicleNode:
             out.events.append("vehicle: no downlink from a ground station after 3 s (holding position)")
         return out
 
-    def _failsafe_block(self, fresh: int, live: bool, received: np.ndarray, events: list[str]) -> None:
+    def _failsafe_block(self, fresh: int, live: bool, received: list[float], events: list[str]) -> None:
         """Set the hold for the next block: the wave loop's, or the failsafe's (docs/theory.md §7).
 
         Rejoining (passive loop), the failsafe still chooses ū but the plant runs in the wave
@@ -275,9 +275,9 @@ class VehicleNode:
                     self.sampler.reset()
                 events.append("vehicle: downlink back, wave loop resumed")
             if passive:
-                self.hold.hold(received, out=self.hold_input)
+                self.hold.hold_floats(received, self.hold_input)
             else:
-                self.hold_input[:] = -received
+                self.hold_input[:] = [-x for x in received]  # −v, each sign flipped (exact)
         self.block_in_failsafe = fs.active and not fs.rejoining
 
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
