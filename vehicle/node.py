@@ -37,7 +37,7 @@ from wavehil.shared.sampling import PassiveHold, PassiveSampler, default_aa_filt
 from wavehil.shared.waves import plant_gain
 
 from .disturbances import WindField, air_from_config, noise_from_config
-from .failsafe import LinkLossFailsafe
+from .failsafe import FailsafeState, LinkLossFailsafe
 from .params import VehicleConfig
 from .quadrotor import CHANNELS, LoopMode, QuadrotorLoop
 
@@ -46,6 +46,7 @@ WAVE, MODE = "down", "mode"
 # looked up once: an enum member's class attribute costs a lookup per call
 _PASSIVE = ControllerKind.PASSIVE
 _DOWN = Direction.DOWN
+_NO_FAILSAFE = FailsafeState.NONE
 #: |roll| or |pitch| beyond this is lost attitude (the real-time verdict; the simulator's limit is configurable).
 TILT_LIMIT_RAD = 1.2
 
@@ -245,13 +246,14 @@ class VehicleNode:
         loop = self.loop
         fs = self.failsafe
         passive = self.controller is _PASSIVE
-        was_active, was_rejoining = fs.active, fs.rejoining
+        was_active = fs.state is not _NO_FAILSAFE  # fs.active, fs.rejoining: the attributes they read
+        was_rejoining = fs.rejoin_ticks >= 0
         # ū of the wave loop, remembered at each live period for a bumpless engagement
         command = self.outputs()[1] if live and not was_active else None
         # the failsafe knows the pose as the controller reads it (with sensor noise, not the true one)
         sensed = loop.z if loop.sensor_noise is None else loop.measured_state()
         state = fs.tick(fresh, sensed[0:3], sensed[8], command, live if passive else None)
-        if fs.active:
+        if state is not _NO_FAILSAFE:  # fs.tick returns fs.state
             if not was_active:
                 loop.mode = LoopMode.NAIVE
                 events.append(f"vehicle: FAILSAFE {state.name}: no downlink for {fs.link_silence_s():.1f} s")
@@ -268,6 +270,7 @@ class VehicleNode:
                     loop.mode = LoopMode.NAIVE
                     events.append("vehicle: no answer from the ground station, failsafe continues")
                 self.hold_input[:] = ubar
+            self.block_in_failsafe = not fs.rejoining
         else:
             if was_active:
                 loop.mode = self._loop_mode()
@@ -278,7 +281,7 @@ class VehicleNode:
                 self.hold.hold_floats(received, self.hold_input)
             else:
                 self.hold_input[:] = [-x for x in received]  # −v, each sign flipped (exact)
-        self.block_in_failsafe = fs.active and not fs.rejoining
+            self.block_in_failsafe = False
 
     def tick(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
         """One whole network tick as the real-time process runs it: :meth:`sample`, then :meth:`receive`."""
