@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import operator
+import random
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
@@ -265,13 +266,14 @@ def sequential_dot_is_numpys(n: int) -> bool:
     if ok is None:
         ok = 0 < n < _SHORT_DOT
         if ok:
-            rng = np.random.default_rng(20240611)
-            probes = rng.standard_normal((512, n)) * np.exp(rng.uniform(-30.0, 30.0, (512, 1)))
-            for x in probes:
+            rng = random.Random(20240611)  # the stdlib's: numpy.random's first use costs ~20 ms
+            for _ in range(128):
+                scale = math.exp(rng.uniform(-30.0, 30.0))
+                values = [rng.gauss(0.0, 1.0) * scale for _ in range(n)]
                 total = 0.0
-                for value in x.tolist():
+                for value in values:
                     total += value * value
-                if total != float(_vdot(x, x)):
+                if total != float(_vdot(np.array(values), np.array(values))):
                     ok = False
                     break
         _SEQUENTIAL_DOT[n] = ok

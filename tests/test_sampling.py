@@ -363,3 +363,21 @@ def test_hold_of_python_floats_is_hold_bit_for_bit(channels):
     with pytest.raises(ValueError, match="shape"):
         b.hold_floats([0.0] * channels, np.zeros(channels + 1))
     assert out.tobytes() == before.tobytes() and b.holds == 200  # a rejected sample books and writes nothing
+
+
+def test_the_short_sum_probe_rejects_a_dot_that_sums_in_another_order(monkeypatch):
+    """A BLAS that pairs the squares ((x0²+x2²)+(x1²+x3²), a SIMD order) or fuses them is caught by the
+    probe: the hold and sampler then keep np.vdot."""
+    from wavehil.shared import sampling
+
+    def paired(x, y):
+        p = [a * b for a, b in zip(x.tolist(), y.tolist(), strict=True)]
+        return (p[0] + p[2]) + (p[1] + p[3])
+
+    monkeypatch.setattr(sampling, "_SEQUENTIAL_DOT", {})
+    monkeypatch.setattr(sampling, "_vdot", paired)
+    assert not sampling.sequential_dot_is_numpys(4)
+    hold = PassiveHold(4, 0.02)
+    assert not hold._short
+    hold.hold_floats([1.0, 2.0, 3.0, 4.0], np.zeros(4))  # numpy's way (here: the patched dot)
+    assert hold.received_energy == paired(np.array([1.0, 2.0, 3.0, 4.0]), np.array([1.0, 2.0, 3.0, 4.0]))
