@@ -202,7 +202,7 @@ class VehicleNode:
                 return []
         else:
             values = self.outputs()[0]
-        frame = self.sender.frame(j, t, values, passive)
+        frame = self.sender.frame(j, t, values, passive=passive)
         return [] if frame is None else [frame]
 
     def receive(self, j: int, t: float, delivered: Iterable[tuple[str, bytes]]) -> TickOutput:
