@@ -246,3 +246,28 @@ def test_worker_processes_fly_exactly_what_this_process_flies():
         }
     with pytest.raises(ValueError, match="not the fleet's"):
         run_fleet(configs[::-1], fleet)
+
+
+def test_simulations_built_beforehand_are_the_ones_flown():
+    """``run_fleet(built=…)`` flies the given simulations (the command line builds each once, to check
+    its flags, and does not build it again): each is run once, and the results are a fresh run's."""
+    from wavehil.app.simulator import Simulation
+
+    fleet, configs = _three(duration_s=2.0)
+    built = [Simulation(c) for c in configs]
+    runs = []
+    for sim in built:
+        run = sim.run
+        sim.run = lambda progress=None, run=run, sim=sim: (runs.append(sim), run(progress))[1]
+    given = run_fleet(configs, fleet, jobs=1, built=built)
+    assert runs == built  # each built simulation flown once, in the fleet's order
+    fresh = run_fleet(configs, fleet, jobs=1)
+    for vid in fleet.ids:
+        assert (given.results[vid].rows == fresh.results[vid].rows).all(), vid
+    one, ran = Simulation(configs[0]), []
+    run = one.run
+    one.run = lambda progress=None: (ran.append(1), run(progress))[1]
+    alone = run_fleet(configs[:1], Fleet(fleet.members[:1]), built=[one])
+    assert ran == [1] and (alone.first.rows == fresh.results[fleet.ids[0]].rows).all()
+    with pytest.raises(ValueError, match="2 built simulations for 3"):
+        run_fleet(configs, fleet, jobs=1, built=built[:2])

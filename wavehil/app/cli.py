@@ -69,7 +69,7 @@ def cmd_sim(args) -> int:
         return run_scenario_cli(args, harness="sim")
     from .flags import _progress_printer, sim_config
     from .fleet import fleet_from_args
-    from .fleetsim import fleet_configs, progress_printer, run_fleet
+    from .fleetsim import default_jobs, fleet_configs, progress_printer, run_fleet
     from .summary import format_summary
 
     try:
@@ -90,11 +90,12 @@ def cmd_sim(args) -> int:
         configs = fleet_configs(config, fleet)
         from .simulator import Simulation
 
-        for c in configs:  # before any vehicle flies (a fleet's would fail in a worker)
-            Simulation(c)
+        built = [Simulation(c) for c in configs]  # before any vehicle flies (a fleet's would fail in a worker)
     except (ValueError, OverflowError) as exc:
         raise CliError(str(exc)) from None
-    result = run_fleet(configs, fleet, progress=progress)
+    if default_jobs(len(configs)) > 1:
+        built = None  # the workers build their own; the parent's heap stays small for the fork
+    result = run_fleet(configs, fleet, progress=progress, built=built)
     if show_progress:
         sys.stderr.write("\r" + " " * 80 + "\r")
     summary = result.summary

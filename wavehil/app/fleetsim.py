@@ -367,6 +367,7 @@ def run_fleet(
     fleet: Fleet | None = None,
     jobs: int | None = None,
     progress: Callable[[float, float, float], None] | None = None,
+    built: Sequence | None = None,
 ) -> FleetResult:
     """Fly every configuration (one vehicle each) and merge the summaries.
 
@@ -383,6 +384,10 @@ def run_fleet(
     progress : callable, optional
         ``progress(t, total, factor)`` as :meth:`Simulation.run` calls it, with ``t`` the mean
         simulated time over the vehicles and ``factor`` the fleet's speed so far.
+    built : sequence of Simulation, optional
+        The configurations' simulations already built (and not yet run), one per configuration: a
+        run in this process flies them instead of building them again (worker processes build
+        their own).
 
     Returns
     -------
@@ -404,15 +409,22 @@ def run_fleet(
         )
     count = len(configs)
     jobs = default_jobs(count) if jobs is None else max(1, min(int(jobs), count))
+    if built is not None and len(built) != count:
+        raise ValueError(f"{len(built)} built simulations for {count} configurations")
+    sims = list(built) if built is not None else [None] * count
+
+    def simulation(k: int):
+        return sims[k] if sims[k] is not None else Simulation(configs[k])
+
     results: dict[int, object] = {}
     if count == 1:  # exactly today's single-vehicle run
-        results[configs[0].vehicle_id] = Simulation(configs[0]).run(progress)
+        results[configs[0].vehicle_id] = simulation(0).run(progress)
         wall = results[configs[0].vehicle_id].summary["wall_s"]
     elif jobs == 1:
         total = sum(c.duration_s for c in configs)
         done = 0.0
         wall0 = time.perf_counter()
-        for c in configs:
+        for k, c in enumerate(configs):
 
             def one(t, _total, _factor, done=done):
                 if progress is not None:
@@ -420,7 +432,7 @@ def run_fleet(
                     mean = (done + t) / count
                     progress(mean, total / count, mean / now)
 
-            result = Simulation(c).run(one if progress is not None else None)
+            result = simulation(k).run(one if progress is not None else None)
             done += result.summary["simulated_s"]
             results[c.vehicle_id] = result
         wall = time.perf_counter() - wall0
