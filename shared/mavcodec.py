@@ -193,6 +193,17 @@ class MavlinkWaveCodec:
     verifier : wavehil.shared.signing.Verifier or None
         Verify every decoded frame (see the module docstring); without one,
         signed frames are rejected as ``bad_flags``.
+    recall : int, default 0
+        Remember the last ``recall`` frames written by :meth:`frame_writer`'s ``exact`` writers, each with the
+        fields :meth:`decode` would read from it, so that decoding one of those very ``bytes`` objects
+        (``data is frame``) takes the fields instead of unpacking, CRC-checking and checking them
+        again: the same packet (bytes are immutable: the object holds the bytes written, whose CRC
+        was computed from them).  Only frames whose fields pass every check of the decoder that does
+        not depend on its arguments are remembered; the arguments (``vehicle_id``, ``direction``)
+        are still checked, and any other frame (an equal copy, a corrupted copy, bytes from a
+        socket) is decoded in full.  For a harness in which one codec writes and reads every frame
+        (the virtual-time simulator); a process reading frames from a socket gains nothing from it.
+        Ignored (0) with a signer or a verifier.
 
     Notes
     -----
@@ -211,10 +222,28 @@ class MavlinkWaveCodec:
     Not thread-safe (the sequence counters); use one codec per thread.
     """
 
-    __slots__ = ("_channels", "_system_id", "_component_id", "_seq", "_pad", "_signer", "_verifier")
+    __slots__ = (
+        "_channels",
+        "_system_id",
+        "_component_id",
+        "_seq",
+        "_pad",
+        "_signer",
+        "_verifier",
+        "_recall",
+        "_recalled",
+        "_recall_ring",
+        "_recall_at",
+    )
 
     def __init__(
-        self, channels: int = 4, system_id: int = 1, component_id: int = 1, signer=None, verifier=None
+        self,
+        channels: int = 4,
+        system_id: int = 1,
+        component_id: int = 1,
+        signer=None,
+        verifier=None,
+        recall: int = 0,
     ) -> None:
         if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= _WAVE_MAX_CH:
             raise ValueError(f"channels must be an integer in 1..{_WAVE_MAX_CH}, got {channels!r}")
@@ -228,6 +257,18 @@ class MavlinkWaveCodec:
         self._pad = _ZERO_PAD[_WAVE_MAX_CH - channels]
         self._signer = signer
         self._verifier = verifier
+        if isinstance(recall, bool) or not isinstance(recall, int) or recall < 0:
+            raise ValueError(f"recall must be an integer >= 0, got {recall!r}")
+        # the frames written last (recall): id(frame) -> (frame, the fields decode would read from it)
+        self._recall = recall if signer is None and verifier is None else 0
+        self._recalled: dict[int, tuple[bytes, tuple]] = {}
+        self._recall_ring: list[bytes | None] = [None] * self._recall
+        self._recall_at = [0]
+
+    @property
+    def recall(self) -> int:
+        """How many of the frames it wrote last this codec recognises when it decodes them (0: none)."""
+        return self._recall
 
     @property
     def channels(self) -> int:
@@ -329,12 +370,17 @@ class MavlinkWaveCodec:
         return frame + signer.sign_block(frame)
 
     def frame_writer(
-        self, vehicle_id: int, direction: int
+        self, vehicle_id: int, direction: int, exact: bool = False
     ) -> Callable[[int, int, tuple[float, ...], float, int, int], bytes]:
         """:meth:`encode_fields` with ``vehicle_id`` and ``direction`` bound: ``write(seq, sender_time_us,
         values, energy, period_us, incarnation) -> bytes``, the same frame byte for byte (one MAVLink
         sequence counter per direction, shared with :meth:`encode_fields`), the same ``ValueError`` for what
         the wire cannot carry; the codec's constants are looked up once, here (a sender's per-tick path).
+
+        ``exact``: the caller passes what a decoded packet holds, exactly: ``int`` ids, ``seq``,
+        ``sender_time_us`` and ``period_us > 0``, a ``tuple`` of finite ``float`` values and a finite
+        ``float`` energy (a :class:`wavehil.shared.packets.WaveSender`'s own checked fields); with
+        ``recall`` the writer then remembers its frames for :meth:`decode` (see the class notes).
         """
         if direction not in (0, 1):
             raise ValueError(f"direction must be 0 (UP) or 1 (DOWN), got {direction!r}")
@@ -396,7 +442,64 @@ class MavlinkWaveCodec:
             seqs[d] = (seq8 + 1) & 0xFF
             return body + crc_pack(crc16(body[1:] + extra))
 
-        return write
+        if not (exact and self._recall):
+            return write
+        recalled, ring, at, size = self._recalled, self._recall_ring, self._recall_at, self._recall
+        vid, direction_member = int(vehicle_id), _DIRS[d]
+
+        def write_exact(
+            seq: int, sender_time_us: int, values: tuple[float, ...], energy: float, period_us: int, incarnation: int
+        ) -> bytes:
+            """``write``, remembering the frame with the fields the decoder reads from it (recall)."""
+            n = len(values)
+            if n != channels:
+                raise ValueError(f"packet has {n} values, codec expects {channels}")
+            if not _I64_MIN <= sender_time_us < _I64_LIM:
+                raise ValueError(f"sender_time_us outside int64: {sender_time_us!r}")
+            seq8 = seqs[d]
+            try:
+                body = pack(
+                    _MAGIC,
+                    _WAVE_LEN,
+                    seq8,
+                    system_id,
+                    component_id,
+                    _WAVE_ID_LO,
+                    _WAVE_ID_HI,
+                    sender_time_us & _U64,
+                    energy,
+                    *values,
+                    seq,
+                    period_us,
+                    incarnation,
+                    vehicle_id,
+                    d,
+                    n,
+                )
+            except struct.error as exc:
+                fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
+                raise ValueError(
+                    f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (fields {fields!r})"
+                ) from None
+            seqs[d] = (seq8 + 1) & 0xFF
+            frame = body + crc_pack(crc16(body[1:] + extra))
+            # the caller's contract gives the rest of the decoder's checks (finite values and energy, period
+            # > 0, exact ints); the fields a sender keeps as attributes are checked (a frame failing one is not
+            # remembered: its decoding gives the reason)
+            if type(energy) is float and energy >= 0.0 and type(incarnation) is int:
+                i = at[0]
+                old = ring[i]
+                if old is not None:  # alive (the ring holds it): no other object has its id
+                    del recalled[id(old)]
+                ring[i] = frame
+                at[0] = i + 1 if i + 1 < size else 0
+                recalled[id(frame)] = (
+                    frame,
+                    (vid, direction_member, seq, sender_time_us, values, energy, period_us, incarnation),
+                )
+            return frame
+
+        return write_exact
 
     def decode(self, data: bytes, vehicle_id: int | None = None, direction: Direction | None = None) -> WavePacket:
         """Parse and check one frame.
@@ -422,12 +525,17 @@ class MavlinkWaveCodec:
         RejectedFrame
             For any malformed, corrupted or unwanted frame, with a reason
             from :data:`WAVE_REJECT_REASONS`. No other exception is raised
-            for any byte string. Each call is independent of all earlier
-            ones (unless a verifier is set: it remembers stream
-            timestamps).
+            for any byte string. Each call's result is independent of all
+            earlier ones (unless a verifier is set: it remembers stream
+            timestamps; ``recall`` changes only the cost).
         TypeError
             If ``data`` is not bytes-like (a programming error).
         """
+        recalled = self._recalled.get(id(data))
+        if recalled is not None and recalled[0] is data:  # a frame this codec wrote (recall), the object itself
+            fields = recalled[1]
+            if (vehicle_id is None or fields[0] == vehicle_id) and (direction is None or fields[1] == direction):
+                return _trusted_packet(*fields)
         if type(data) is not bytes:
             if not isinstance(data, (bytes, bytearray, memoryview)):
                 raise TypeError(f"data must be bytes-like, got {type(data).__name__}")

@@ -193,7 +193,10 @@ class WaveSender:
         # skips the packet
         writer = getattr(codec, "frame_writer", None)
         if writer is not None:
-            self._write = writer(vehicle_id, self._direction_code)
+            # exact: frame() passes a tuple of Python floats and int fields, as a decoded packet holds them
+            # (the probe's normalised ids): a codec that recalls its frames can then remember them
+            exact = {"exact": True} if getattr(codec, "recall", 0) else {}
+            self._write = writer(probe.vehicle_id, self._direction_code, **exact)
         else:
             encode_fields = getattr(codec, "encode_fields", None)
             self._write = None if encode_fields is None else partial(encode_fields, vehicle_id, self._direction_code)

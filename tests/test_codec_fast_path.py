@@ -356,3 +356,82 @@ def test_trusted_packet_is_a_frozen_wave_packet():
 
     sub = Tagged.trusted(*f)
     assert type(sub) is Tagged and sub.seq == 9 and sub.incarnation == 7
+
+
+def _exact(pkt: WavePacket) -> tuple:
+    """A packet's fields with their types and float bit patterns (== alone takes -0.0 for 0.0)."""
+    out = []
+    for name in WavePacket.__slots__:
+        v = getattr(pkt, name)
+        items = v if name == "values" else (v,)
+        out.append((name, type(v), tuple((type(x), struct.pack("<d", x) if type(x) is float else x) for x in items)))
+    return tuple(out)
+
+
+def _verdict(codec: MavlinkWaveCodec, data, vehicle_id=None, direction=None):
+    try:
+        return _exact(codec.decode(data, vehicle_id, direction))
+    except RejectedFrame as exc:
+        return exc.reason
+
+
+@settings(max_examples=200, deadline=None)
+@given(f=fields(), args=st.sampled_from([(None, None), ("own", "own"), ("other", "own"), ("own", "other")]))
+def test_recalled_frames_decode_to_the_general_decoders_packet(f, args):
+    """A codec with recall decodes the frames its exact writer wrote (the objects themselves) to the very
+    packet, or the very rejection, that a codec without it gives for a copy of the bytes."""
+    m = len(f["values"])
+    codec, plain = MavlinkWaveCodec(m, recall=4), MavlinkWaveCodec(m)
+    assert codec.recall == 4 and plain.recall == 0
+    rest = {k: v for k, v in f.items() if k not in ("vehicle_id", "direction")}
+    rest["values"] = tuple(map(float, rest["values"]))
+    rest["energy"] = float(rest["energy"])
+    data = codec.frame_writer(f["vehicle_id"], int(f["direction"]), exact=True)(**rest)
+    assert data == plain.frame_writer(f["vehicle_id"], int(f["direction"]))(**rest)  # the same bytes
+    assert id(data) in codec._recalled
+    vid = {None: None, "own": f["vehicle_id"], "other": (f["vehicle_id"] + 1) % 256}[args[0]]
+    dirn = {None: None, "own": f["direction"], "other": Direction(1 - f["direction"])}[args[1]]
+    assert _verdict(codec, data, vid, dirn) == _verdict(plain, bytes(bytearray(data)), vid, dirn)
+
+
+def test_recall_keeps_the_last_frames_and_only_what_the_decoder_accepts():
+    codec, plain = MavlinkWaveCodec(4, recall=3), MavlinkWaveCodec(4)
+    write = codec.frame_writer(7, 0, exact=True)
+    frames = [write(j, 20_000 * j, (0.5, -0.0, 1.0, 2.0), 5.25 * (j + 1), 20_000, 0) for j in range(5)]
+    assert sorted(codec._recalled) == sorted(map(id, frames[-3:]))  # the last three, nothing older
+    for data in frames:  # recalled or not, the same packets
+        assert _verdict(codec, data, 7, Direction.UP) == _verdict(plain, bytes(bytearray(data)), 7, Direction.UP)
+    # a negative energy or a non-int incarnation is not remembered: the decoder gives its reason
+    negative = write(9, 0, (0.0,) * 4, -1.0, 20_000, 0)
+    assert id(negative) not in codec._recalled and _verdict(codec, negative) == "bad_energy"
+    flagged = write(10, 0, (0.0,) * 4, 1.0, 20_000, True)
+    assert id(flagged) not in codec._recalled and _verdict(codec, flagged) == _verdict(plain, bytes(flagged))
+    # an equal copy and a corrupted copy are decoded in full
+    copy = bytes(bytearray(frames[-1]))
+    assert copy == frames[-1] and _verdict(codec, copy) == _verdict(plain, copy)
+    bad = bytearray(frames[-1])
+    bad[30] ^= 0x10
+    assert _verdict(codec, bytes(bad)) == "bad_crc"
+    # not an exact writer, a signer or a verifier: nothing is remembered
+    codec.frame_writer(7, 1)(0, 0, (0.0,) * 4, 0.0, 20_000, 0)
+    assert len(codec._recalled) == 3
+    from wavehil.shared.signing import Signer, Verifier
+
+    assert MavlinkWaveCodec(4, signer=Signer(b"k" * 32, 1), recall=8).recall == 0
+    assert MavlinkWaveCodec(4, verifier=Verifier(b"k" * 32), recall=8).recall == 0
+    for bad_recall in (-1, 1.5, True):
+        with pytest.raises(ValueError):
+            MavlinkWaveCodec(4, recall=bad_recall)
+
+
+def test_sender_on_a_recalling_codec_writes_the_same_frames():
+    """WaveSender uses the exact writer of a codec with recall: the same bytes, the same packets decoded."""
+    a, b = MavlinkWaveCodec(4, recall=16), MavlinkWaveCodec(4)
+    sa = WaveSender(a, 3, Direction.DOWN, 0.02, RejectCounter(), incarnation=5)
+    sb = WaveSender(b, 3, Direction.DOWN, 0.02, RejectCounter(), incarnation=5)
+    rng = np.random.default_rng(1)
+    for j in range(40):
+        w = rng.normal(size=4)
+        fa, fb = sa.frame(j, j * 0.02, w), sb.frame(j, j * 0.02, w)
+        assert fa == fb and id(fa) in a._recalled
+        assert _verdict(a, fa, 3, Direction.DOWN) == _verdict(b, fb, 3, Direction.DOWN)

@@ -62,6 +62,10 @@ from .metrics import settling_time
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
 
+#: frames the simulator's codec recalls (MavlinkWaveCodec's ``recall``): two a tick, so a frame delayed by up
+#: to 128 periods (2.56 s at T_N = 20 ms) is still recognised; a later one is decoded in full
+CODEC_RECALL = 256
+
 #: ticks the simulator's monitors keep before booking them (Simulation.batch_monitors): bounds the
 #: readings held in memory on a long run (about 1 kB per tick kept)
 MONITOR_BATCH_TICKS = 4096
@@ -431,7 +435,11 @@ class Simulation:
         self.batch_monitors = batch_monitors
         cfg = config
         loop = cfg.loop
-        self.codec = codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id)
+        # one codec writes and reads every frame here: it recalls the frames it wrote (MavlinkWaveCodec's
+        # recall), so a frame a link hands over as it was sent is not unpacked and checked again
+        self.codec = (
+            codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id, recall=CODEC_RECALL)
+        )
         self.period = loop.period_s
         self.ratio = loop.ratio
         self.passive = loop.controller.value == "passive"
