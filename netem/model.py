@@ -782,6 +782,17 @@ class ImpairedLink:
                 merged.append([start, end])
         self._bo_starts = [w[0] for w in merged]
         self._bo_ends = [w[1] for w in merged]
+        # nothing delays, drops, copies or changes a packet: relay()'s straight path may be taken
+        self._clean = (
+            self._trace is None
+            and prof.delay_ms == 0.0
+            and prof.jitter_ms == 0.0
+            and self._loss_mode == 0
+            and prof.duplicate == 0.0
+            and prof.corrupt == 0.0
+            and prof.rate_kbps is None
+            and not merged
+        )
 
     def _apply_schedule(self, t_s: float) -> None:
         sched = self._schedule
@@ -986,6 +997,82 @@ class ImpairedLink:
             self._seq = seq + 1
         self._max_due = max_due
         st.in_flight = len(heap)
+
+    def relay(self, t_s: float, payloads: Sequence[bytes], until_s: float) -> list[bytes]:
+        """:meth:`send` each of ``payloads`` at ``t_s`` (in order), then :meth:`deliver_payloads` at ``until_s``.
+
+        The same state changes, statistics, result and errors as those calls (the virtual-time
+        simulator's per-tick path).  When the profile delays, drops, copies and changes nothing (the
+        default one), nothing is in flight and ``t_s <= until_s``, one packet goes straight through:
+        the steps :meth:`send` and the delivery would take for it (its random draws, its jitter and
+        loss chains' steps, its zero delay booked), without the queue in between.
+        """
+        if (
+            self._clean
+            and len(payloads) == 1
+            and not self._heap
+            and type(t_s) is float
+            and self._t_last <= t_s <= until_s
+            and t_s < self._next_sched_t
+            and t_s < _INF
+            and self._max_due <= t_s
+        ):
+            payload = payloads[0]
+            occ = self._occ
+            while occ and occ[0] <= t_s:
+                heappop(occ)
+            if type(payload) is bytes and not occ:
+                return self._straight(t_s, payload)
+        for payload in payloads:
+            self.send(t_s, payload)
+        return self.deliver_payloads(until_s)
+
+    def _straight(self, t_s: float, payload: bytes) -> list[bytes]:
+        """:meth:`relay` of one packet on a clean link with nothing in flight (its conditions hold)."""
+        # send(): the schedule has nothing due, the block has a draw left or is refilled
+        self._t_last = t_s
+        k = self._k
+        if k >= BLOCK:
+            self._refill()
+            k = 0
+        self._k = k + 1
+        index = self._index
+        self._index = index + 1
+        st = self.stats
+        st.sent += 1
+        zp = self._z  # the jitter chain's step (its value delays nothing here)
+        self._z = self._bz[k] if zp is None else self._rho * zp + self._innov * self._bz[k]
+        self._loss_last = False  # loss mode 0: not lost, not duplicated, no blackout, the queue is empty
+        due = t_s + self._delay_ms / 1000.0  # the base delay, 0: due is t_s (FIFO: max_due <= t_s <= due)
+        if due > self._max_due:
+            self._max_due = due
+        self._seq += 1  # due > t_s is false: no queue slot taken
+        # _pop_due of that one copy (due <= t_s <= until_s, nothing else in flight): the same booking
+        d = (due - t_s) * 1000.0
+        n = st._n
+        if n == 0:
+            st._shift = d
+        st._n = n + 1
+        b = int(d * 10.0)
+        if b < _HIST_BINS:
+            st._hist[b] += 1
+            st._coarse[b // _HIST_COARSE] += 1
+        else:  # pragma: no cover - d is 0 here
+            st._overflow += 1
+        x = d - st._shift
+        st._sum += x
+        st._sumsq += x * x
+        if d < st._min:
+            st._min = d
+        if d > st._max:
+            st._max = d
+        if index < self._max_delivered_index:  # pragma: no cover - the newest index is the highest
+            st.reordered += 1
+        else:
+            self._max_delivered_index = index
+        st.delivered += 1
+        st.in_flight = 0
+        return [payload]
 
     def deliver(self, t_s: float) -> list[Delivery]:
         """Pop every pending copy with ``due_s <= t_s``.

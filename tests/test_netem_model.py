@@ -929,3 +929,84 @@ def test_deliver_payloads_is_deliver_without_the_items(profile, seed, ops):
             assert getattr(a.stats, name) == getattr(b.stats, name), name
     with pytest.raises(ValueError, match="NaN"):
         b.deliver_payloads(math.nan)
+
+
+def _link_state(link: ImpairedLink) -> dict:
+    """Everything a link holds: its attributes, its statistics' and its random streams' states."""
+    out = {}
+    for name, value in vars(link).items():
+        if name == "_straight":  # a test's spy
+            continue
+        if isinstance(value, np.random.Generator):
+            out[name] = value.bit_generator.state
+        elif isinstance(value, LinkStats):
+            out[name] = dict(vars(value))
+        elif isinstance(value, float) and math.isnan(value):
+            out[name] = "nan"
+        else:
+            out[name] = value
+    return out
+
+
+relay_steps = st.lists(
+    st.tuples(
+        st.floats(0.0, 0.05),
+        st.integers(0, 2),  # packets sent this step
+        st.binary(max_size=24),
+        st.sampled_from([0.0, 1e-9, 0.02, -0.001]),  # until_s - t_s
+    ),
+    max_size=120,
+)
+
+
+def _relay_both(a: ImpairedLink, b: ImpairedLink, ops, spy: list | None = None) -> None:
+    """Drive ``a`` with send + deliver_payloads and ``b`` with relay; the results and states stay equal."""
+    t = 0.0
+    for dt, n, payload, ahead in ops:
+        t += dt
+        payloads = [payload + bytes([i]) for i in range(n)]
+        for p in payloads:
+            a.send(t, p)
+        want = a.deliver_payloads(t + ahead)
+        got = b.relay(t, payloads, t + ahead)
+        assert got == want and all(type(p) is bytes for p in got)
+        assert _link_state(a) == _link_state(b)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    profile=profiles,
+    seed=st.integers(0, 2**32),
+    ops=relay_steps,
+    switch_at=st.floats(0.0, 3.0),
+    clean_first=st.booleans(),
+)
+def test_relay_is_send_then_deliver_payloads(profile, seed, ops, switch_at, clean_first):
+    """relay() (the simulator's per-tick path, straight through a clean link) returns what send() of each
+    packet then deliver_payloads() return, and leaves the link, its statistics and its random streams
+    exactly as they leave them, also across a schedule switch between a clean profile and any other."""
+    first, then = (LinkProfile(), profile) if clean_first else (profile, LinkProfile())
+    a = ImpairedLink(first, seed=seed, schedule=[(switch_at, then)])
+    b = ImpairedLink(first, seed=seed, schedule=[(switch_at, then)])
+    _relay_both(a, b, ops)
+
+
+def test_relay_takes_the_straight_path_on_a_clean_link_across_block_refills():
+    a, b = ImpairedLink(LinkProfile(), seed=4), ImpairedLink(LinkProfile(), seed=4)
+    straight = []
+    inner = b._straight
+    b._straight = lambda t, p: straight.append(t) or inner(t, p)  # type: ignore[method-assign]
+    ops = [(0.02, 1, b"frame", 1e-9)] * (2 * BLOCK + 5) + [(0.02, 0, b"", 1e-9), (0.02, 2, b"xy", 0.0)]
+    _relay_both(a, b, ops)
+    assert len(straight) == 2 * BLOCK + 5 and b.stats.delivered == 2 * BLOCK + 7
+    # a delay, a packet in flight or a bad time: the general path, its errors
+    c = ImpairedLink(LinkProfile(), seed=4, schedule=[(1.0, {"delay_ms": 30.0})])
+    assert (
+        c.relay(0.5, [b"a"], 0.5) == [b"a"]
+        and c.relay(1.0, [b"b"], 1.0) == []
+        and c.relay(1.01, [b"c"], 1.035) == [b"b"]
+    )
+    with pytest.raises(ValueError, match="non-decreasing"):
+        c.relay(0.9, [b"d"], 1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        c.relay(2.0, [b"e"], math.nan)

@@ -628,8 +628,7 @@ class Simulation:
         schedule_value = self.schedule.value_tuple
         sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
         reference_values = ground.reference_values
-        up_send, up_deliver = up_link.send, up_link.deliver_payloads
-        down_send, down_deliver = down_link.send, down_link.deliver_payloads
+        up_relay, down_relay = up_link.relay, down_link.relay
         setpoint_seen: tuple[float, ...] | None = None
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
@@ -659,29 +658,21 @@ class Simulation:
             t = j * period
             # 1. vehicle → uplink
             frames = sample(j, t)
+            # 2. ground station, with what the uplink delivered by t_j (the link's send, then its deliver)
             if up_replay is not None:
                 self._send(up_link, up_replay, j, t, frames)
-            else:
-                for frame in frames:
-                    up_send(t, frame)
-            # 2. ground station
-            if up_replay is not None:
                 delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
             else:
-                delivered = [(GROUND_WAVE, payload) for payload in up_deliver(t + TICK_SLACK_S)]
+                delivered = [(GROUND_WAVE, payload) for payload in up_relay(t, frames, t + TICK_SLACK_S)]
             out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
-            if down_replay is not None:
-                self._send(down_link, down_replay, j, t, out.frames)
-            else:
-                for frame in out.frames:
-                    down_send(t, frame)
             # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
             if down_replay is not None:
+                self._send(down_link, down_replay, j, t, out.frames)
                 delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
             else:
-                delivered = [(VEHICLE_WAVE, payload) for payload in down_deliver(t + TICK_SLACK_S)]
+                delivered = [(VEHICLE_WAVE, payload) for payload in down_relay(t, out.frames, t + TICK_SLACK_S)]
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
