@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -53,7 +54,7 @@ from wavehil.vehicle.monitors import DEFAULT_WINDOW_S, VehicleMonitors, incremen
 from wavehil.vehicle.node import WAVE as VEHICLE_WAVE
 from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
-from wavehil.vehicle.quadrotor import CHANNELS
+from wavehil.vehicle.quadrotor import CHANNELS, STATUS_NONFINITE, STATUS_SINGULAR
 
 from .metrics import settling_time
 
@@ -473,7 +474,7 @@ class Simulation:
         }
         self.events: list[tuple[float, str]] = []
         self._monitor_events: list[tuple[float, str]] = []  # the batched monitors' events, merged in at the end
-        self._cross_pending: list[tuple[float, float, float, float, float]] = []
+        self._cross_pending: list[tuple[float, float, float, float]] = []  # the ledgers (_ledgers) of each tick kept
         self._rows_pending: list[tuple[list[float], int]] = []  # (row, index of its tick in the pending batch)
         self.replay = {
             Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
@@ -549,7 +550,7 @@ class Simulation:
         """:meth:`_monitor`'s readings of tick t, booked by :meth:`_monitor_flush`; ``supply`` and
         ``ledgers`` (:meth:`_ledgers`): the loop's supply integral and the ledgers now, if the caller has them."""
         self.monitors.record(t, margin, supply)
-        self._cross_pending.append((t, *(ledgers if ledgers is not None else self._ledgers())))
+        self._cross_pending.append(ledgers if ledgers is not None else self._ledgers())
 
     def _monitor_flush(self) -> None:
         """Book the ticks kept by :meth:`_monitor_record` as :meth:`_monitor` would have booked each:
@@ -562,7 +563,8 @@ class Simulation:
         t = booked.t
         ordered = [(k, 0, text) for k, text in booked.events]
         if self.passive:
-            columns = np.array([c[1:] for c in cross], dtype=np.float64).reshape(len(cross), 4)
+            # np.array(cross)'s doubles, from one flat iteration (numpy's discovery of nested tuples costs more)
+            columns = np.fromiter(chain.from_iterable(cross), np.float64, 4 * len(cross)).reshape(len(cross), 4)
             for order, (d, sent_col, emitted_col) in enumerate((("up", 0, 1), ("down", 2, 3)), start=1):
                 check, sent_inc, emitted_inc = self.cross[d]
                 held = check.holds
@@ -653,6 +655,8 @@ class Simulation:
         row_of = self._row
         errors_append, target_append, rows_append = errors.append, target_errors.append, rows.append
         sp_n = sp_e = sp_d = 0.0
+        vehicle_sender, ground_sender = vehicle.sender, ground.sender  # a node's sender is its own for its life
+        hard_status = STATUS_NONFINITE | STATUS_SINGULAR
 
         for j in range(ticks + 1):
             t = j * period
@@ -663,7 +667,8 @@ class Simulation:
                 self._send(up_link, up_replay, j, t, frames)
                 delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
             else:
-                delivered = [(GROUND_WAVE, payload) for payload in up_relay(t, frames, t + TICK_SLACK_S)]
+                got = up_relay(t, frames, t + TICK_SLACK_S)
+                delivered = [(GROUND_WAVE, got[0])] if len(got) == 1 else [(GROUND_WAVE, p) for p in got]
             out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
@@ -672,15 +677,16 @@ class Simulation:
                 self._send(down_link, down_replay, j, t, out.frames)
                 delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
             else:
-                delivered = [(VEHICLE_WAVE, payload) for payload in down_relay(t, out.frames, t + TICK_SLACK_S)]
+                got = down_relay(t, out.frames, t + TICK_SLACK_S)
+                delivered = [(VEHICLE_WAVE, got[0])] if len(got) == 1 else [(VEHICLE_WAVE, p) for p in got]
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
             # the ledgers' four sides, read once for the check, the monitors and the record
             ledgers = (
-                vehicle.sender.sent_energy,
+                vehicle_sender.sent_energy,
                 ground.rx.wave_ledger.emitted,
-                ground.sender.sent_energy,
+                ground_sender.sent_energy,
                 vehicle.rx.wave_ledger.emitted,
             )
             if passive and not (  # _ledgers_hold's test
@@ -693,7 +699,7 @@ class Simulation:
             margin = supply - (outputs[2] - veh.storage0)
             if batch:
                 record(t, margin, supply)
-                cross_append((t, *ledgers))
+                cross_append(ledgers)
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
@@ -721,7 +727,7 @@ class Simulation:
                     self._monitor_flush()
                     kept = 0
             # verdict checks at t_j (Simulation._check)
-            if veh.nonfinite or veh.singular:
+            if veh.status & hard_status:  # veh.nonfinite or veh.singular
                 verdict = self._check(err, limits)
             else:
                 roll, pitch = z[6], z[7]
