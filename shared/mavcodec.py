@@ -194,11 +194,12 @@ class MavlinkWaveCodec:
         Verify every decoded frame (see the module docstring); without one,
         signed frames are rejected as ``bad_flags``.
     recall : int, default 0
-        Remember the last ``recall`` frames written by :meth:`frame_writer`'s ``exact`` writers, each with the
-        fields :meth:`decode` would read from it, so that decoding one of those very ``bytes`` objects
-        (``data is frame``) takes the fields instead of unpacking, CRC-checking and checking them
-        again: the same packet (bytes are immutable: the object holds the bytes written, whose CRC
-        was computed from them).  Only frames whose fields pass every check of the decoder that does
+        Remember up to ``recall`` frames written by :meth:`frame_writer`'s ``exact`` writers and not
+        decoded yet, each with the fields :meth:`decode` would read from it, so that decoding one of
+        those very ``bytes`` objects (``data is frame``) takes the fields instead of unpacking,
+        CRC-checking and checking them again: the same packet (bytes are immutable: the object holds
+        the bytes written, whose CRC was computed from them).  A frame is forgotten when it is
+        decoded, and all are when ``recall`` are kept (frames a lossy link never delivers).  Only frames whose fields pass every check of the decoder that does
         not depend on its arguments are remembered; the arguments (``vehicle_id``, ``direction``)
         are still checked, and any other frame (an equal copy, a corrupted copy, bytes from a
         socket) is decoded in full.  For a harness in which one codec writes and reads every frame
@@ -232,8 +233,6 @@ class MavlinkWaveCodec:
         "_verifier",
         "_recall",
         "_recalled",
-        "_recall_ring",
-        "_recall_at",
     )
 
     def __init__(
@@ -259,11 +258,9 @@ class MavlinkWaveCodec:
         self._verifier = verifier
         if isinstance(recall, bool) or not isinstance(recall, int) or recall < 0:
             raise ValueError(f"recall must be an integer >= 0, got {recall!r}")
-        # the frames written last (recall): id(frame) -> (frame, the fields decode would read from it)
+        # the frames written and not decoded yet (recall): id(frame) -> (frame, the fields decode would read from it)
         self._recall = recall if signer is None and verifier is None else 0
         self._recalled: dict[int, tuple[bytes, tuple]] = {}
-        self._recall_ring: list[bytes | None] = [None] * self._recall
-        self._recall_at = [0]
 
     @property
     def recall(self) -> int:
@@ -444,7 +441,7 @@ class MavlinkWaveCodec:
 
         if not (exact and self._recall):
             return write
-        recalled, ring, at, size = self._recalled, self._recall_ring, self._recall_at, self._recall
+        recalled, size = self._recalled, self._recall
         vid, direction_member = int(vehicle_id), _DIRS[d]
 
         def write_exact(
@@ -487,12 +484,9 @@ class MavlinkWaveCodec:
             # > 0, exact ints); the fields a sender keeps as attributes are checked (a frame failing one is not
             # remembered: its decoding gives the reason)
             if type(energy) is float and energy >= 0.0 and type(incarnation) is int:
-                i = at[0]
-                old = ring[i]
-                if old is not None:  # alive (the ring holds it): no other object has its id
-                    del recalled[id(old)]
-                ring[i] = frame
-                at[0] = i + 1 if i + 1 < size else 0
+                if len(recalled) >= size:  # frames never decoded (lost, or decoded elsewhere): forgotten at once
+                    recalled.clear()
+                # the entry holds the frame: while it is kept, no other object has its id
                 recalled[id(frame)] = (
                     frame,
                     (vid, direction_member, seq, sender_time_us, values, energy, period_us, incarnation),
@@ -531,7 +525,7 @@ class MavlinkWaveCodec:
         TypeError
             If ``data`` is not bytes-like (a programming error).
         """
-        recalled = self._recalled.get(id(data))
+        recalled = self._recalled.pop(id(data), None)  # decoded once: forgotten (a second copy is decoded in full)
         if recalled is not None and recalled[0] is data:  # a frame this codec wrote (recall), the object itself
             fields = recalled[1]
             if (vehicle_id is None or fields[0] == vehicle_id) and (direction is None or fields[1] == direction):

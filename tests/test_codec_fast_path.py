@@ -398,9 +398,13 @@ def test_recall_keeps_the_last_frames_and_only_what_the_decoder_accepts():
     codec, plain = MavlinkWaveCodec(4, recall=3), MavlinkWaveCodec(4)
     write = codec.frame_writer(7, 0, exact=True)
     frames = [write(j, 20_000 * j, (0.5, -0.0, 1.0, 2.0), 5.25 * (j + 1), 20_000, 0) for j in range(5)]
-    assert sorted(codec._recalled) == sorted(map(id, frames[-3:]))  # the last three, nothing older
+    # at most three kept: the fourth frame found them full and forgot them
+    assert sorted(codec._recalled) == sorted(map(id, frames[3:]))
     for data in frames:  # recalled or not, the same packets
         assert _verdict(codec, data, 7, Direction.UP) == _verdict(plain, bytes(bytearray(data)), 7, Direction.UP)
+    assert not codec._recalled  # a decoded frame is forgotten: a second copy of it is decoded in full
+    assert _verdict(codec, frames[4], 7, Direction.UP) == _verdict(plain, frames[4], 7, Direction.UP)
+    frames = [write(j, 0, (0.5, -0.0, 1.0, 2.0), 40.0, 20_000, 0) for j in range(5, 8)]
     # a negative energy or a non-int incarnation is not remembered: the decoder gives its reason
     negative = write(9, 0, (0.0,) * 4, -1.0, 20_000, 0)
     assert id(negative) not in codec._recalled and _verdict(codec, negative) == "bad_energy"
@@ -414,7 +418,7 @@ def test_recall_keeps_the_last_frames_and_only_what_the_decoder_accepts():
     assert _verdict(codec, bytes(bad)) == "bad_crc"
     # not an exact writer, a signer or a verifier: nothing is remembered
     codec.frame_writer(7, 1)(0, 0, (0.0,) * 4, 0.0, 20_000, 0)
-    assert len(codec._recalled) == 3
+    assert sorted(codec._recalled) == sorted(map(id, frames))
     from wavehil.shared.signing import Signer, Verifier
 
     assert MavlinkWaveCodec(4, signer=Signer(b"k" * 32, 1), recall=8).recall == 0
