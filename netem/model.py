@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from array import array
 from bisect import bisect_right
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -440,8 +441,11 @@ _HIST_BINS = 100_000  # 0 .. 10 s
 _HIST_COARSE = 1000  # fine bins per coarse bin (100 ms)
 
 
-def _zeros(n: int) -> list[int]:
-    return [0] * n
+def _zeros(n: int) -> array[int]:
+    """``n`` zero counts as C int64s: the same counting as a list of ints, but an array of numbers is no
+    container the garbage collector scans (a list of 100 000 ints cost each collection that reached it
+    about 8 ms, two of them in a 30 s simulator run: 10 us per tick)."""
+    return array("q", bytes(8 * n))
 
 
 @dataclass
@@ -488,8 +492,8 @@ class LinkStats:
     reordered: int = 0
     corrupted: int = 0
     in_flight: int = 0
-    _hist: list[int] = field(default_factory=lambda: _zeros(_HIST_BINS), repr=False, compare=False)
-    _coarse: list[int] = field(default_factory=lambda: _zeros(_HIST_BINS // _HIST_COARSE), repr=False, compare=False)
+    _hist: array[int] = field(default_factory=lambda: _zeros(_HIST_BINS), repr=False, compare=False)
+    _coarse: array[int] = field(default_factory=lambda: _zeros(_HIST_BINS // _HIST_COARSE), repr=False, compare=False)
     _overflow: int = field(default=0, repr=False, compare=False)
     _n: int = field(default=0, repr=False, compare=False)
     _shift: float = field(default=0.0, repr=False, compare=False)

@@ -1010,3 +1010,18 @@ def test_relay_takes_the_straight_path_on_a_clean_link_across_block_refills():
         c.relay(0.9, [b"d"], 1.0)
     with pytest.raises(ValueError, match="NaN"):
         c.relay(2.0, [b"e"], math.nan)
+
+
+def test_delay_histogram_is_no_container_for_the_garbage_collector():
+    """The 100 000 delay bins are C int64 counts (not a list whose every element the collector visits at
+    every collection that reaches it), counted and reported as before."""
+    import gc
+
+    link = ImpairedLink(LinkProfile(delay_ms=12.34), seed=0)
+    assert len(gc.get_referents(link.stats._hist)) <= 1 and len(gc.get_referents(link.stats._coarse)) <= 1
+    for j in range(5):
+        link.send(j * 0.02, b"x")
+    link.deliver(1.0)
+    edges, counts, overflow = link.stats.delay_histogram(0.1)
+    assert counts.dtype == np.int64 and counts.sum() == 5 and counts[123] == 5 and overflow == 0
+    assert link.stats.delay_quantile_ms(0.5) == pytest.approx(12.34)  # the bin centre, clamped to [min, max]
