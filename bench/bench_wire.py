@@ -2,8 +2,9 @@
 
 One direction of the simulator's tick, piece by piece and end to end, best of ``repeat``:
 ``WaveSender.frame`` (E_s, framing, MAVLink encode and CRC), the impaired link (``send`` +
-``deliver``, default and an impaired profile), ``decode_wave`` (CRC and checks) and the
-receiver (``offer`` + ``tick``, the default budget policy), on a 4-channel wave.
+``deliver`` and the simulator's ``relay``, default and an impaired profile), ``decode_wave`` (CRC and
+checks, or a frame the codec recalls) and the receiver (``offer`` + ``tick``, the default budget
+policy), on a 4-channel wave.
 
     python bench/bench_wire.py            # 5 x 20 000
     python bench/bench_wire.py --quick    # 3 x 2 000 (CI smoke)
@@ -37,10 +38,11 @@ def _waves(n: int) -> list[np.ndarray]:
     return list(rng.normal(size=(n, 4)))
 
 
-def run(n: int, part: str, profile: LinkProfile) -> float:
-    """CPU seconds of ``n`` packets through ``part`` (frames, links and receivers built fresh)."""
+def run(n: int, part: str, profile: LinkProfile, recall: bool = False) -> float:
+    """CPU seconds of ``n`` packets through ``part`` (frames, links and receivers built fresh); ``recall``: the
+    codec recalls every frame it wrote (MavlinkWaveCodec's ``recall``, as the simulator's one codec does)."""
     waves = _waves(n)
-    codec = MavlinkWaveCodec(4)
+    codec = MavlinkWaveCodec(4, recall=n + 1 if recall else 0)
     sender = WaveSender(codec, 1, Direction.UP, PERIOD, RejectCounter())
     frames = [sender.frame(j, j * PERIOD, w) for j, w in enumerate(waves)]
     sender = WaveSender(codec, 1, Direction.UP, PERIOD, RejectCounter())
@@ -48,8 +50,9 @@ def run(n: int, part: str, profile: LinkProfile) -> float:
     rx = make_receiver("budget", 4)
     rejects = RejectCounter()
     events: list[str] = []
-    packets = [decode_wave(codec, f, 1, Direction.UP, j, None, rejects) for j, f in enumerate(frames)]
-    send, deliver, frame, tick = link.send, link.deliver, sender.frame, rx.tick
+    # decoded by another codec: the frames stay recalled by this one for the timed part
+    packets = [decode_wave(MavlinkWaveCodec(4), f, 1, Direction.UP, j, None, rejects) for j, f in enumerate(frames)]
+    send, deliver, relay, frame, tick = link.send, link.deliver, link.relay, sender.frame, rx.tick
     t0 = time.process_time()
     if part == "frame":
         for j, w in enumerate(waves):
@@ -59,12 +62,24 @@ def run(n: int, part: str, profile: LinkProfile) -> float:
             t = j * PERIOD
             send(t, f)
             deliver(t + SLACK)
+    elif part == "relay":  # the simulator's per-tick path: send, then deliver the payloads
+        for j, f in enumerate(frames):
+            t = j * PERIOD
+            relay(t, [f], t + SLACK)
     elif part == "decode":
         for j, f in enumerate(frames):
             decode_wave(codec, f, 1, Direction.UP, j, None, rejects)
     elif part == "receiver":
         for j, p in enumerate(packets):
             offer(rx, p, "restarted", events)
+            tick(j)
+    elif part == "sim":  # the whole path as the simulator takes it (relay; with recall)
+        for j, w in enumerate(waves):
+            t = j * PERIOD
+            for payload in relay(t, [frame(j, t, w)], t + SLACK):
+                p = decode_wave(codec, payload, 1, Direction.UP, j, None, rejects)
+                if p is not None:
+                    offer(rx, p, "restarted", events)
             tick(j)
     else:  # the whole path
         for j, w in enumerate(waves):
@@ -84,17 +99,22 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     n, repeat = (2_000, 3) if args.quick else (20_000, 5)
     rows = [
-        ("WaveSender.frame (E_s + encode)", "frame", LinkProfile()),
-        ("link send + deliver (no impairment)", "link", LinkProfile()),
-        ("link send + deliver (100+-20 ms, 10 % loss)", "link", IMPAIRED),
-        ("decode_wave", "decode", LinkProfile()),
-        ("budget receiver offer + tick", "receiver", LinkProfile()),
-        ("whole path (no impairment)", "all", LinkProfile()),
-        ("whole path (impaired)", "all", IMPAIRED),
+        ("WaveSender.frame (E_s + encode)", "frame", LinkProfile(), False),
+        ("WaveSender.frame (recalling codec)", "frame", LinkProfile(), True),
+        ("link send + deliver (no impairment)", "link", LinkProfile(), False),
+        ("link relay (no impairment)", "relay", LinkProfile(), False),
+        ("link send + deliver (100+-20 ms, 10 % loss)", "link", IMPAIRED, False),
+        ("link relay (100+-20 ms, 10 % loss)", "relay", IMPAIRED, False),
+        ("decode_wave", "decode", LinkProfile(), False),
+        ("decode_wave (a frame the codec recalls)", "decode", LinkProfile(), True),
+        ("budget receiver offer + tick", "receiver", LinkProfile(), False),
+        ("whole path (no impairment)", "all", LinkProfile(), False),
+        ("whole path (impaired)", "all", IMPAIRED, False),
+        ("simulator's path (relay, recall; no impairment)", "sim", LinkProfile(), True),
     ]
     print(f"per packet, best of {repeat} x {n} (CPU time)")
-    for name, part, prof in rows:
-        best = min(run(n, part, prof) for _ in range(repeat))
+    for name, part, prof, recall in rows:
+        best = min(run(n, part, prof, recall) for _ in range(repeat))
         print(f"  {name:<46} {best / n * 1e6:7.2f} us")
     return 0
 
