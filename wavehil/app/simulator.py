@@ -63,8 +63,9 @@ from .metrics import settling_time
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
 
-#: frames the simulator's codec recalls (MavlinkWaveCodec's ``recall``): two a tick, so a frame delayed by up
-#: to 128 periods (2.56 s at T_N = 20 ms) is still recognised; a later one is decoded in full
+#: frames the simulator's codec recalls (MavlinkWaveCodec's ``recall``) until they are decoded: two are written a
+#: tick, so frames delayed by up to 128 periods (2.56 s at T_N = 20 ms) fit; once 256 are kept (a longer delay,
+#: or lost frames piling up) all are forgotten, and those are decoded in full
 CODEC_RECALL = 256
 
 #: ticks the simulator's monitors keep before booking them (Simulation.batch_monitors): bounds the
