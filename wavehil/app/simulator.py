@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -53,7 +54,7 @@ from wavehil.vehicle.monitors import DEFAULT_WINDOW_S, VehicleMonitors, incremen
 from wavehil.vehicle.node import WAVE as VEHICLE_WAVE
 from wavehil.vehicle.node import VehicleNode
 from wavehil.vehicle.params import VehicleConfig
-from wavehil.vehicle.quadrotor import CHANNELS
+from wavehil.vehicle.quadrotor import CHANNELS, STATUS_NONFINITE, STATUS_SINGULAR
 
 from .metrics import settling_time
 
@@ -61,6 +62,11 @@ from .metrics import settling_time
 # floating point (0.06 + 0.1 = 0.16000000000000003 > 0.16), so deliveries are taken up to
 # 1 ns past the tick.  1 ns is 10⁷ times the rounding error and 10⁻⁷ of a period.
 TICK_SLACK_S = 1e-9
+
+#: frames the simulator's codec recalls (MavlinkWaveCodec's ``recall``) until they are decoded: two are written a
+#: tick, so frames delayed by up to 128 periods (2.56 s at T_N = 20 ms) fit; once 256 are kept (a longer delay,
+#: or lost frames piling up) all are forgotten, and those are decoded in full
+CODEC_RECALL = 256
 
 #: ticks the simulator's monitors keep before booking them (Simulation.batch_monitors): bounds the
 #: readings held in memory on a long run (about 1 kB per tick kept)
@@ -431,7 +437,11 @@ class Simulation:
         self.batch_monitors = batch_monitors
         cfg = config
         loop = cfg.loop
-        self.codec = codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id)
+        # one codec writes and reads every frame here: it recalls the frames it wrote (MavlinkWaveCodec's
+        # recall), so a frame a link hands over as it was sent is not unpacked and checked again
+        self.codec = (
+            codec if codec is not None else MavlinkWaveCodec(CHANNELS, system_id=cfg.vehicle_id, recall=CODEC_RECALL)
+        )
         self.period = loop.period_s
         self.ratio = loop.ratio
         self.passive = loop.controller.value == "passive"
@@ -465,7 +475,7 @@ class Simulation:
         }
         self.events: list[tuple[float, str]] = []
         self._monitor_events: list[tuple[float, str]] = []  # the batched monitors' events, merged in at the end
-        self._cross_pending: list[tuple[float, float, float, float, float]] = []
+        self._cross_pending: list[tuple[float, float, float, float]] = []  # the ledgers (_ledgers) of each tick kept
         self._rows_pending: list[tuple[list[float], int]] = []  # (row, index of its tick in the pending batch)
         self.replay = {
             Direction.UP: None if cfg.up_deliveries is None else DeliveryReplay(cfg.up_deliveries),
@@ -541,7 +551,7 @@ class Simulation:
         """:meth:`_monitor`'s readings of tick t, booked by :meth:`_monitor_flush`; ``supply`` and
         ``ledgers`` (:meth:`_ledgers`): the loop's supply integral and the ledgers now, if the caller has them."""
         self.monitors.record(t, margin, supply)
-        self._cross_pending.append((t, *(ledgers if ledgers is not None else self._ledgers())))
+        self._cross_pending.append(ledgers if ledgers is not None else self._ledgers())
 
     def _monitor_flush(self) -> None:
         """Book the ticks kept by :meth:`_monitor_record` as :meth:`_monitor` would have booked each:
@@ -554,7 +564,8 @@ class Simulation:
         t = booked.t
         ordered = [(k, 0, text) for k, text in booked.events]
         if self.passive:
-            columns = np.array([c[1:] for c in cross], dtype=np.float64).reshape(len(cross), 4)
+            # np.array(cross)'s doubles, from one flat iteration (numpy's discovery of nested tuples costs more)
+            columns = np.fromiter(chain.from_iterable(cross), np.float64, 4 * len(cross)).reshape(len(cross), 4)
             for order, (d, sent_col, emitted_col) in enumerate((("up", 0, 1), ("down", 2, 3)), start=1):
                 check, sent_inc, emitted_inc = self.cross[d]
                 held = check.holds
@@ -620,8 +631,7 @@ class Simulation:
         schedule_value = self.schedule.value_tuple
         sample, ground_tick, receive, advance = vehicle.sample, ground.tick, vehicle.receive, vehicle.advance_block
         reference_values = ground.reference_values
-        up_send, up_deliver = up_link.send, up_link.deliver_payloads
-        down_send, down_deliver = down_link.send, down_link.deliver_payloads
+        up_relay, down_relay = up_link.relay, down_link.relay
         setpoint_seen: tuple[float, ...] | None = None
         ticks = int(math.ceil(cfg.duration_s / period - 1e-9))
         tel_every = int(round(cfg.telemetry_period / period))
@@ -646,42 +656,38 @@ class Simulation:
         row_of = self._row
         errors_append, target_append, rows_append = errors.append, target_errors.append, rows.append
         sp_n = sp_e = sp_d = 0.0
+        vehicle_sender, ground_sender = vehicle.sender, ground.sender  # a node's sender is its own for its life
+        hard_status = STATUS_NONFINITE | STATUS_SINGULAR
 
         for j in range(ticks + 1):
             t = j * period
             # 1. vehicle → uplink
             frames = sample(j, t)
+            # 2. ground station, with what the uplink delivered by t_j (the link's send, then its deliver)
             if up_replay is not None:
                 self._send(up_link, up_replay, j, t, frames)
-            else:
-                for frame in frames:
-                    up_send(t, frame)
-            # 2. ground station
-            if up_replay is not None:
                 delivered = self._delivered(up_link, up_replay, j, t, GROUND_WAVE)
             else:
-                delivered = [(GROUND_WAVE, payload) for payload in up_deliver(t + TICK_SLACK_S)]
+                got = up_relay(t, frames, t + TICK_SLACK_S)
+                delivered = [(GROUND_WAVE, got[0])] if len(got) == 1 else [(GROUND_WAVE, p) for p in got]
             out = ground_tick(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
-            if down_replay is not None:
-                self._send(down_link, down_replay, j, t, out.frames)
-            else:
-                for frame in out.frames:
-                    down_send(t, frame)
             # 3. vehicle ← downlink: the hold for [t_j, t_j+1)
             if down_replay is not None:
+                self._send(down_link, down_replay, j, t, out.frames)
                 delivered = self._delivered(down_link, down_replay, j, t, VEHICLE_WAVE)
             else:
-                delivered = [(VEHICLE_WAVE, payload) for payload in down_deliver(t + TICK_SLACK_S)]
+                got = down_relay(t, out.frames, t + TICK_SLACK_S)
+                delivered = [(VEHICLE_WAVE, got[0])] if len(got) == 1 else [(VEHICLE_WAVE, p) for p in got]
             out = receive(j, t, delivered)
             if out.events:
                 self._events(t, out.events)
             # the ledgers' four sides, read once for the check, the monitors and the record
             ledgers = (
-                vehicle.sender.sent_energy,
+                vehicle_sender.sent_energy,
                 ground.rx.wave_ledger.emitted,
-                ground.sender.sent_energy,
+                ground_sender.sent_energy,
                 vehicle.rx.wave_ledger.emitted,
             )
             if passive and not (  # _ledgers_hold's test
@@ -694,7 +700,7 @@ class Simulation:
             margin = supply - (outputs[2] - veh.storage0)
             if batch:
                 record(t, margin, supply)
-                cross_append((t, *ledgers))
+                cross_append(ledgers)
             else:
                 self._monitor(t, margin)
             # telemetry at t_j
@@ -722,7 +728,7 @@ class Simulation:
                     self._monitor_flush()
                     kept = 0
             # verdict checks at t_j (Simulation._check)
-            if veh.nonfinite or veh.singular:
+            if veh.status & hard_status:  # veh.nonfinite or veh.singular
                 verdict = self._check(err, limits)
             else:
                 roll, pitch = z[6], z[7]
