@@ -468,7 +468,7 @@ def command_filter_accel(
     return a * (rate - q2)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def controller_eval(
     x: F64,
     f: F64,
