@@ -469,6 +469,124 @@ def command_filter_accel(
 
 
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _filter_xi_level(
+    l: int,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    g: F64,
+    cs: F64,
+    alpha: F64,
+    lam: float,
+    widen: float,
+    dcs: F64,
+) -> None:
+    """Level l's (not a last one) command-filter derivatives q̇1 = q2, q̇2 (Fig. 1) and ξ̇ into ``dcs``,
+    from its α and the state; λ the anti-windup's scale, ``widen`` its chain's |v_(j,1)| (§2.6)."""
+    nm = mlo.shape[0]
+    w = table[l, W]
+    wn = table[l, WN]
+    qo = table[l, QO]
+    lo = table[l, LIMO]
+    ao = table[l, AO]
+    a = fa[l]
+    b = fb[l]
+    if wn == 2:
+        q10 = cs[qo]
+        q11 = cs[qo + 1]
+        q20 = cs[qo + 2]
+        q21 = cs[qo + 3]
+        grow0 = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+        grow1 = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+        dcs[qo] = q20
+        dcs[qo + 1] = q21
+        dcs[qo + 2] = command_filter_accel(
+            q10, q20, alpha[ao], a, b, mlo[lo] - grow0, mhi[lo] + grow0, rlo[lo], rhi[lo]
+        )
+        dcs[qo + 3] = command_filter_accel(
+            q11, q21, alpha[ao + 1], a, b, mlo[lo + 1] - grow1, mhi[lo + 1] + grow1, rlo[lo + 1], rhi[lo + 1]
+        )
+    else:
+        for k in range(wn):
+            grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+            dcs[qo + k] = cs[qo + wn + k]
+            dcs[qo + wn + k] = command_filter_accel(
+                cs[qo + k],
+                cs[qo + wn + k],
+                alpha[ao + k],
+                a,
+                b,
+                mlo[lo + k] - grow,
+                mhi[lo + k] + grow,
+                rlo[lo + k],
+                rhi[lo + k],
+            )
+    # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
+    nxt_last = table[l + 1, LAST] == 1
+    nxio = table[l + 1, XIO]
+    xio = table[l, XIO]
+    go = table[l, GO]
+    ko = table[l, KO]
+    if w == 1 and wn == 1:
+        d0 = cs[qo] - alpha[ao]
+        if not nxt_last:
+            d0 += cs[nxio]
+        if lam > 0.0 and rlo[nm + lo] != 0.0:
+            grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+            d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+        acc0 = 0.0
+        acc0 += g[go] * d0
+        acc0 -= kmat[ko] * cs[xio]
+        dcs[xio] = acc0
+    elif w == 2 and wn == 2:
+        d0 = cs[qo] - alpha[ao]
+        d1 = cs[qo + 1] - alpha[ao + 1]
+        if not nxt_last:
+            d0 += cs[nxio]
+            d1 += cs[nxio + 1]
+        if lam > 0.0:
+            if rlo[nm + lo] != 0.0:
+                grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+                d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+            if rlo[nm + lo + 1] != 0.0:
+                grow = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+                d1 -= lam * _clipped(alpha[ao + 1], mlo[lo + 1] - grow, mhi[lo + 1] + grow)
+        xi0 = cs[xio]
+        xi1 = cs[xio + 1]
+        acc0 = 0.0
+        acc0 += g[go] * d0
+        acc0 += g[go + 1] * d1
+        acc0 -= kmat[ko] * xi0
+        acc0 -= kmat[ko + 1] * xi1
+        acc1 = 0.0
+        acc1 += g[go + 2] * d0
+        acc1 += g[go + 3] * d1
+        acc1 -= kmat[ko + 2] * xi0
+        acc1 -= kmat[ko + 3] * xi1
+        dcs[xio] = acc0
+        dcs[xio + 1] = acc1
+    else:
+        for r in range(w):
+            acc = 0.0
+            for k in range(wn):
+                d = cs[qo + k] - alpha[ao + k]
+                if not nxt_last:
+                    d += cs[nxio + k]
+                if lam > 0.0 and rlo[nm + lo + k] != 0.0:
+                    grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+                    d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
+                acc += g[go + r * wn + k] * d
+            for c in range(w):
+                acc -= kmat[ko + r * w + c] * cs[xio + c]
+            dcs[xio + r] = acc
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def controller_eval(
     x: F64,
     f: F64,
@@ -519,6 +637,11 @@ def controller_eval(
     rhs = work[0:0]
     nm = mlo.shape[0]
     status = 0
+    # without the ξ anti-windup (no switch after the rate bounds) λ = 0 and each level's filter and ξ
+    # derivatives follow its α in the same pass; with it λ needs every level's α and v first
+    fused = rlo.shape[0] <= nm
+    growing = mhi.shape[0] > nm
+    widen = 0.0
     # previous level's offsets (unused on a chain's first level)
     pqo = 0
     pwn = 0
@@ -649,10 +772,16 @@ def controller_eval(
             uo = table[l, UO]
             for k in range(wn):
                 u[uo + k] = alpha[ao + k]
-    # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
-    # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
-    lam = 0.0
-    if rlo.shape[0] > nm:
+        if fused:
+            # no anti-windup (λ = 0): level l's filter and ξ derivatives need only its own α, so they
+            # follow it here rather than in a second pass over the table (the same operations)
+            if growing and first:
+                widen = _magnitude_widening(v, table, l)
+            if not last:
+                _filter_xi_level(l, table, kmat, fa, fb, mlo, mhi, rlo, rhi, g, cs, alpha, 0.0, widen, dcs)
+    if not fused:
+        # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
+        # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
         slack = 0.0
         cost = 0.0
         for l in range(nlev):
@@ -670,109 +799,13 @@ def controller_eval(
             lam = max(0.0, slack) / -cost
             if lam > 1.0:
                 lam = 1.0
-    # filter and ξ derivatives; the S^M bounds' widening |v_(j,1)| once per chain, at its first level
-    growing = mhi.shape[0] > nm
-    widen = 0.0
-    for l in range(nlev):
-        if growing and table[l, FIRST] == 1:
-            widen = _magnitude_widening(v, table, l)
-        if table[l, LAST] == 1:
-            continue
-        w = table[l, W]
-        wn = table[l, WN]
-        qo = table[l, QO]
-        lo = table[l, LIMO]
-        ao = table[l, AO]
-        a = fa[l]
-        b = fb[l]
-        if wn == 2:
-            q10 = cs[qo]
-            q11 = cs[qo + 1]
-            q20 = cs[qo + 2]
-            q21 = cs[qo + 3]
-            grow0 = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-            grow1 = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
-            dcs[qo] = q20
-            dcs[qo + 1] = q21
-            dcs[qo + 2] = command_filter_accel(
-                q10, q20, alpha[ao], a, b, mlo[lo] - grow0, mhi[lo] + grow0, rlo[lo], rhi[lo]
-            )
-            dcs[qo + 3] = command_filter_accel(
-                q11, q21, alpha[ao + 1], a, b, mlo[lo + 1] - grow1, mhi[lo + 1] + grow1, rlo[lo + 1], rhi[lo + 1]
-            )
-        else:
-            for k in range(wn):
-                grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
-                dcs[qo + k] = cs[qo + wn + k]
-                dcs[qo + wn + k] = command_filter_accel(
-                    cs[qo + k],
-                    cs[qo + wn + k],
-                    alpha[ao + k],
-                    a,
-                    b,
-                    mlo[lo + k] - grow,
-                    mhi[lo + k] + grow,
-                    rlo[lo + k],
-                    rhi[lo + k],
-                )
-        # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
-        nxt_last = table[l + 1, LAST] == 1
-        nxio = table[l + 1, XIO]
-        xio = table[l, XIO]
-        go = table[l, GO]
-        ko = table[l, KO]
-        if w == 1 and wn == 1:
-            d0 = cs[qo] - alpha[ao]
-            if not nxt_last:
-                d0 += cs[nxio]
-            if lam > 0.0 and rlo[nm + lo] != 0.0:
-                grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-                d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
-            acc0 = 0.0
-            acc0 += g[go] * d0
-            acc0 -= kmat[ko] * cs[xio]
-            dcs[xio] = acc0
-        elif w == 2 and wn == 2:
-            d0 = cs[qo] - alpha[ao]
-            d1 = cs[qo + 1] - alpha[ao + 1]
-            if not nxt_last:
-                d0 += cs[nxio]
-                d1 += cs[nxio + 1]
-            if lam > 0.0:
-                if rlo[nm + lo] != 0.0:
-                    grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-                    d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
-                if rlo[nm + lo + 1] != 0.0:
-                    grow = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
-                    d1 -= lam * _clipped(alpha[ao + 1], mlo[lo + 1] - grow, mhi[lo + 1] + grow)
-            xi0 = cs[xio]
-            xi1 = cs[xio + 1]
-            acc0 = 0.0
-            acc0 += g[go] * d0
-            acc0 += g[go + 1] * d1
-            acc0 -= kmat[ko] * xi0
-            acc0 -= kmat[ko + 1] * xi1
-            acc1 = 0.0
-            acc1 += g[go + 2] * d0
-            acc1 += g[go + 3] * d1
-            acc1 -= kmat[ko + 2] * xi0
-            acc1 -= kmat[ko + 3] * xi1
-            dcs[xio] = acc0
-            dcs[xio + 1] = acc1
-        else:
-            for r in range(w):
-                acc = 0.0
-                for k in range(wn):
-                    d = cs[qo + k] - alpha[ao + k]
-                    if not nxt_last:
-                        d += cs[nxio + k]
-                    if lam > 0.0 and rlo[nm + lo + k] != 0.0:
-                        grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
-                        d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
-                    acc += g[go + r * wn + k] * d
-                for c in range(w):
-                    acc -= kmat[ko + r * w + c] * cs[xio + c]
-                dcs[xio + r] = acc
+        # filter and ξ derivatives; the S^M bounds' widening |v_(j,1)| once per chain, at its first level
+        widen = 0.0
+        for l in range(nlev):
+            if growing and table[l, FIRST] == 1:
+                widen = _magnitude_widening(v, table, l)
+            if table[l, LAST] != 1:
+                _filter_xi_level(l, table, kmat, fa, fb, mlo, mhi, rlo, rhi, g, cs, alpha, lam, widen, dcs)
     return status
 
 
