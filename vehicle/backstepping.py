@@ -368,15 +368,21 @@ def _solve2_values(
         b0, b1 = b1, b0
     elif abs(a00) <= tol:
         return False, a00, a01, a10, a11, b0, b1
-    fac = a10 / a00
-    if fac != 0.0:
-        a10 -= fac * a00
-        a11 -= fac * a01
-        b1 -= fac * b0
+    # the divisions are the solve's latency, so the ones whose result is known are not made: with
+    # a10 = 0 the factor is ±0 and the elimination is skipped anyway; x / 1 = x exactly (IEEE)
+    if a10 != 0.0:
+        fac = a10 / a00
+        if fac != 0.0:
+            a10 -= fac * a00
+            a11 -= fac * a01
+            b1 -= fac * b0
     if abs(a11) <= tol:
         return False, a00, a01, a10, a11, b0, b1
-    b1 = b1 / a11
-    b0 = (b0 - a01 * b1) / a00
+    if a11 != 1.0:
+        b1 = b1 / a11
+    b0 = b0 - a01 * b1
+    if a00 != 1.0:
+        b0 = b0 / a00
     return True, a00, a01, a10, a11, b0, b1
 
 
@@ -684,6 +690,8 @@ def controller_eval(
             if d == 0.0 or not np.isfinite(d) or abs(d) < 1e-300:
                 status = SINGULAR
                 alpha[ao] = 0.0
+            elif d == 1.0:  # x / 1 = x exactly: no division (g = 1 at every chain's first level here)
+                alpha[ao] = acc0
             else:
                 alpha[ao] = acc0 / d
         elif w == 2 and wn == 2:
