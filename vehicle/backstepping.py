@@ -62,6 +62,11 @@ W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
 N_LAYOUT = 14
 
 SINGULAR = 1  # controller_eval status: a g_(j,i) had no right inverse
+# The layout's offsets and widths are far below 2^30 (ChainSystem checks).  The kernels read them
+# masked with this: the compiler then knows every index built from them is non-negative and drops
+# numba's negative-index wrap-around (a compare and an add per array access, ~20 % of the block).
+# A -1 entry (no such offset at this level) is never used as an index, masked or not.
+OFFSET_MASK = 0x3FFFFFFF
 
 
 @dataclass(frozen=True)
@@ -238,6 +243,8 @@ class ChainSystem:
                 row[XIO] = xio
                 xio += row[W]
         widths = [r[W] for r in rows] + [r[WN] for r in rows]
+        if max(max(r) for r in rows) > OFFSET_MASK:
+            raise ValueError("the chain system is too large for the kernels' offsets (2^30 floats)")
         self.layout = Layout(
             table=np.array(rows, dtype=np.int64),
             gains=np.array(kflat, dtype=np.float64),
@@ -495,11 +502,11 @@ def _filter_xi_level(
     """Level l's (not a last one) command-filter derivatives q̇1 = q2, q̇2 (Fig. 1) and ξ̇ into ``dcs``,
     from its α and the state; λ the anti-windup's scale, ``widen`` its chain's |v_(j,1)| (§2.6)."""
     nm = mlo.shape[0]
-    w = table[l, W]
-    wn = table[l, WN]
-    qo = table[l, QO]
-    lo = table[l, LIMO]
-    ao = table[l, AO]
+    w = table[l, W] & OFFSET_MASK
+    wn = table[l, WN] & OFFSET_MASK
+    qo = table[l, QO] & OFFSET_MASK
+    lo = table[l, LIMO] & OFFSET_MASK
+    ao = table[l, AO] & OFFSET_MASK
     a = fa[l]
     b = fb[l]
     if wn == 2:
@@ -534,10 +541,10 @@ def _filter_xi_level(
             )
     # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
     nxt_last = table[l + 1, LAST] == 1
-    nxio = table[l + 1, XIO]
-    xio = table[l, XIO]
-    go = table[l, GO]
-    ko = table[l, KO]
+    nxio = table[l + 1, XIO] & OFFSET_MASK
+    xio = table[l, XIO] & OFFSET_MASK
+    go = table[l, GO] & OFFSET_MASK
+    ko = table[l, KO] & OFFSET_MASK
     if w == 1 and wn == 1:
         d0 = cs[qo] - alpha[ao]
         if not nxt_last:
@@ -655,22 +662,22 @@ def controller_eval(
     pw = 0
     pxo = 0
     for l in range(nlev):
-        w = table[l, W]
-        wn = table[l, WN]
-        xo = table[l, XO]
-        ko = table[l, KO]
-        go = table[l, GO]
-        ao = table[l, AO]
+        w = table[l, W] & OFFSET_MASK
+        wn = table[l, WN] & OFFSET_MASK
+        xo = table[l, XO] & OFFSET_MASK
+        ko = table[l, KO] & OFFSET_MASK
+        go = table[l, GO] & OFFSET_MASK
+        ao = table[l, AO] & OFFSET_MASK
         first = table[l, FIRST] == 1
         last = table[l, LAST] == 1
-        xio = table[l, XIO]
-        ubo = table[l, UBO]
+        xio = table[l, XIO] & OFFSET_MASK
+        ubo = table[l, UBO] & OFFSET_MASK
         if not first:
-            pqo = table[l - 1, QO]
-            pwn = table[l - 1, WN]
-            pgo = table[l - 1, GO]
-            pw = table[l - 1, W]
-            pxo = table[l - 1, XO]
+            pqo = table[l - 1, QO] & OFFSET_MASK
+            pwn = table[l - 1, WN] & OFFSET_MASK
+            pgo = table[l - 1, GO] & OFFSET_MASK
+            pw = table[l - 1, W] & OFFSET_MASK
+            pxo = table[l - 1, XO] & OFFSET_MASK
         if w == 1 and wn == 1:
             # x̃, v, rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1}), α = rhs / g
             xc0 = 0.0 if first else cs[pqo]
@@ -777,7 +784,7 @@ def controller_eval(
                 for k in range(wn):
                     alpha[ao + k] = 0.0
         if last:
-            uo = table[l, UO]
+            uo = table[l, UO] & OFFSET_MASK
             for k in range(wn):
                 u[uo + k] = alpha[ao + k]
         if fused:
@@ -857,9 +864,9 @@ def _magnitude_widening(v: F64, table: I64, level: int) -> float:
     first = level
     while table[first, FIRST] != 1:
         first -= 1
-    xo = table[first, XO]
+    xo = table[first, XO] & OFFSET_MASK
     acc = 0.0
-    for r in range(table[first, W]):
+    for r in range(table[first, W] & OFFSET_MASK):
         acc += v[xo + r] * v[xo + r]
     return float(np.sqrt(acc))
 
@@ -879,9 +886,9 @@ def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     s = 0.0
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
-            xo = table[l, XO]
-            uo = table[l, UBO]
-            for r in range(table[l, W]):
+            xo = table[l, XO] & OFFSET_MASK
+            uo = table[l, UBO] & OFFSET_MASK
+            for r in range(table[l, W] & OFFSET_MASK):
                 vb = v[xo + r]
                 s += vb * ubar[uo + r] - epsilon_b * vb * vb
     return s

@@ -37,6 +37,7 @@ from .backstepping import (
     F64,
     FIRST,
     I64,
+    OFFSET_MASK,
     SINGULAR,
     UBO,
     XIO,
@@ -326,10 +327,11 @@ def _vbar_of(x: F64, cs: F64, table: I64, out: F64) -> None:
     """v̄ = [v_(1,1); v_(2,1); v_(3,1)] = x_(j,1) − ξ_(j,1) (x_(j,1),c = 0)."""
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
-            xo = table[l, XO]
-            uo = table[l, UBO]
-            for r in range(table[l, W]):
-                out[uo + r] = x[xo + r] - cs[table[l, XIO] + r]
+            xo = table[l, XO] & OFFSET_MASK
+            uo = table[l, UBO] & OFFSET_MASK
+            xio = table[l, XIO] & OFFSET_MASK
+            for r in range(table[l, W] & OFFSET_MASK):
+                out[uo + r] = x[xo + r] - cs[xio + r]
 
 
 @njit(cache=True, error_model="numpy", _nrt=False, inline="always")
@@ -408,7 +410,7 @@ def _loop_rhs(
     if rotor_commands(u, p, tid):
         status |= STATUS_SATURATED
     _plant_rhs_trig(s, tid, p, dz[:N_PLANT], cphi, sphi, cth, sth, cpsi, spsi)
-    base = N_PLANT + nc
+    base = N_PLANT + (nc & OFFSET_MASK)  # masked: non-negative to the compiler (see OFFSET_MASK)
     dz[base] = supply_rate(v, ubar, table, epsilon_b)
     sq = 0.0
     for k in range(CHANNELS):
@@ -485,7 +487,7 @@ def advance_block(
     k4 = buf[bounds[WS_K1 + 3] : bounds[WS_K1 + 4]]
     tmp = buf[bounds[WS_TMP] : bounds[WS_TMP + 1]]
     nz = z.shape[0]
-    base = N_PLANT + nc
+    base = N_PLANT + (nc & OFFSET_MASK)  # masked: non-negative to the compiler (see OFFSET_MASK)
     inv_root_h = 1.0 / math.sqrt(h)
     status = 0
     energy = 0.0
