@@ -501,7 +501,7 @@ def _filter_xi_level(
 ) -> None:
     """Level l's (not a last one) command-filter derivatives q̇1 = q2, q̇2 (Fig. 1) and ξ̇ into ``dcs``,
     from its α and the state; λ the anti-windup's scale, ``widen`` its chain's |v_(j,1)| (§2.6)."""
-    nm = mlo.shape[0]
+    nm = mlo.shape[0] & OFFSET_MASK
     w = table[l, W] & OFFSET_MASK
     wn = table[l, WN] & OFFSET_MASK
     qo = table[l, QO] & OFFSET_MASK
@@ -648,7 +648,7 @@ def controller_eval(
     # the first generic level: the quadrotor's levels, all 1 → 1 or 2 → 2, never need it)
     mw = -1
     rhs = work[0:0]
-    nm = mlo.shape[0]
+    nm = mlo.shape[0] & OFFSET_MASK
     status = 0
     # without the ξ anti-windup (no switch after the rate bounds) λ = 0 and each level's filter and ξ
     # derivatives follow its α in the same pass; with it λ needs every level's α and v first
