@@ -162,3 +162,38 @@ def test_nan_state_is_flagged_not_raised():
     fast, _ = loop.advance(np.array([np.nan, 0, 0, 0]), 5)
     assert loop.nonfinite
     assert np.all(np.isfinite(fast))
+
+
+def test_hold_input_of_any_array_like_flies_the_same_bits():
+    """advance() hands a float64 (4,) hold input to the kernel as it is and converts any other
+    array-like first: a list, a float32 array and a strided view give the float64 array's bits."""
+    hold = np.array([0.3, -0.2, 0.1, 0.05])
+    f32 = np.array([0.5, -0.25, 0.125, 0.0625], dtype=np.float32)  # exact in float32
+    runs = {}
+    for name, inputs in (
+        ("float64", (hold, f32.astype(np.float64))),
+        ("list", (hold.tolist(), [float(v) for v in f32])),
+        ("other", (np.repeat(hold, 2)[::2], f32)),
+    ):
+        loop = QuadrotorLoop()
+        fasts = [loop.advance(inp, 20)[0] for inp in inputs]
+        runs[name] = (loop.z.copy(), np.concatenate(fasts), loop.outputs()[1])
+    for name in ("list", "other"):
+        for got, want in zip(runs[name], runs["float64"], strict=True):
+            assert np.array_equal(got, want), name
+    with pytest.raises(ValueError):
+        QuadrotorLoop().advance(np.zeros(3), 1)
+
+
+def test_mode_switch_reaches_the_kernels():
+    """LoopMode set on the loop is what the next evaluation uses: NAIVE applies the hold input as ū."""
+    loop = QuadrotorLoop()
+    hold = np.array([0.3, -0.2, 0.1, 0.05])
+    loop.advance(hold, 1)
+    passive_ubar = loop.outputs()[1]
+    loop.mode = LoopMode.NAIVE
+    assert loop.mode is LoopMode.NAIVE
+    naive_ubar = loop.outputs()[1]
+    assert np.array_equal(naive_ubar, hold) and not np.array_equal(passive_ubar, hold)
+    loop.mode = LoopMode.PASSIVE
+    assert np.array_equal(loop.outputs()[1], passive_ubar)

@@ -747,8 +747,9 @@ class QuadrotorLoop:
         fast : (nsteps, 4) array of fast IPES samples u(i) = (1/√h)∫u_p dt
         energy : float, ∫|u_p|² dt over the block
         """
-        if type(inp) is not np.ndarray or inp.dtype is not _F64 or inp.shape != (CHANNELS,):
-            self._inp[:] = inp  # any array-like (numpy's checks); the kernel then copies it onto itself
+        if type(inp) is not np.ndarray or inp.dtype is not _F64 or inp.shape != (CHANNELS,) or inp.strides != (8,):
+            # any other array-like through numpy's conversion and checks; the kernel copies it onto itself
+            self._inp[:] = inp
             inp = self._inp
         if fast_out is None:
             fast_out = np.zeros((nsteps, CHANNELS))
