@@ -165,8 +165,8 @@ def test_nan_state_is_flagged_not_raised():
 
 
 def test_hold_input_of_any_array_like_flies_the_same_bits():
-    """advance() hands a float64 (4,) hold input to the kernel as it is and converts any other
-    array-like first: a list, a float32 array and a strided view give the float64 array's bits."""
+    """The hold input is any array-like of 4 values: a list, a float32 array and a strided view fly
+    the float64 array's bits; a wrong length is refused."""
     hold = np.array([0.3, -0.2, 0.1, 0.05])
     f32 = np.array([0.5, -0.25, 0.125, 0.0625], dtype=np.float32)  # exact in float32
     runs = {}

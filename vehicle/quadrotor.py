@@ -55,7 +55,6 @@ from .disturbances import SensorNoise
 from .params import VehicleConfig
 
 N_PLANT = 16
-_F64 = np.dtype(np.float64)  # the hold input's dtype the kernels take as is
 N_MEASURED = 12  # the sensed part of s: position, velocity, attitude, rates (vehicle/disturbances.py SensorNoise)
 CHANNELS = 4  # ū, v̄ ordered (N, E, D, ψ)
 
@@ -454,7 +453,6 @@ def advance_block(
     fast_out: F64,
     buf: F64,
     bounds: I64,
-    hold: F64,
 ) -> tuple[int, float, int]:
     """Integrate ``nsteps`` RK4 steps of length h with the hold input ``inp`` constant.
 
@@ -470,12 +468,8 @@ def advance_block(
     ``buf`` holds the scratch arrays (:attr:`QuadrotorLoop._ws`, the RK4 stages) and the inputs (the
     parameter vector p, the hold input, the layout's float arrays), ``buf[bounds[i] : bounds[i + 1]]``
     the i-th (``WS_*`` order): one array and its bounds cost less to pass than the 25 arrays.
-    ``hold`` (4,) is the block's hold input, copied into the buffer's first (one array argument
-    costs less than numpy's slice assignment in the caller); it may be that part of the buffer.
     """
     p, inp, kmat, fa, fb, mlo, mhi, rlo, rhi = _inputs(buf, bounds)
-    for k in range(CHANNELS):
-        inp[k] = hold[k]
     ws_x = buf[bounds[WS_X] : bounds[WS_X + 1]]
     ws_f = buf[bounds[WS_F] : bounds[WS_F + 1]]
     ws_g = buf[bounds[WS_G] : bounds[WS_G + 1]]
@@ -747,10 +741,7 @@ class QuadrotorLoop:
         fast : (nsteps, 4) array of fast IPES samples u(i) = (1/√h)∫u_p dt
         energy : float, ∫|u_p|² dt over the block
         """
-        if type(inp) is not np.ndarray or inp.dtype is not _F64 or inp.shape != (CHANNELS,) or inp.strides != (8,):
-            # any other array-like through numpy's conversion and checks; the kernel copies it onto itself
-            self._inp[:] = inp
-            inp = self._inp
+        self._inp[:] = inp
         if fast_out is None:
             fast_out = np.zeros((nsteps, CHANNELS))
         row0 = -1
@@ -769,7 +760,6 @@ class QuadrotorLoop:
             fast_out,
             self._buf,
             self._bounds,
-            inp,
         )
         self.status |= status
         self.saturated_steps += sat
