@@ -353,8 +353,9 @@ def _solve2_values(
     a00: float, a01: float, a10: float, a11: float, b0: float, b1: float
 ) -> tuple[bool, float, float, float, float, float, float]:
     """:func:`_solve_inplace` for n = 2 written out on scalars: the same comparisons and operations in
-    the same order (so the same bits), without the loops over a run-time n.  Returns (ok, the
-    eliminated a00, a01, a10, a11, y0, y1); on failure the values are meaningless."""
+    the same order (so the same bits), without the loops over a run-time n and without the
+    divisions whose result is known (a zero factor, a division by 1).  Returns (ok, the eliminated
+    a00, a01, a10, a11, y0, y1); on failure the values are meaningless."""
     scale = 0.0
     if abs(a00) > scale:
         scale = abs(a00)
