@@ -62,6 +62,11 @@ W, WN, XO, GO, KO, QO, XIO, AO, FIRST, LAST, UBO, UO, LIMO, CHAIN = range(14)
 N_LAYOUT = 14
 
 SINGULAR = 1  # controller_eval status: a g_(j,i) had no right inverse
+# The layout's offsets and widths are far below 2^30 (ChainSystem checks).  The kernels read them
+# masked with this: the compiler then knows every index built from them is non-negative and drops
+# numba's negative-index wrap-around (a compare and an add per array access, ~20 % of the block).
+# A -1 entry (no such offset at this level) is never used as an index, masked or not.
+OFFSET_MASK = 0x3FFFFFFF
 
 
 @dataclass(frozen=True)
@@ -238,6 +243,8 @@ class ChainSystem:
                 row[XIO] = xio
                 xio += row[W]
         widths = [r[W] for r in rows] + [r[WN] for r in rows]
+        if max(max(r) for r in rows) > OFFSET_MASK:
+            raise ValueError("the chain system is too large for the kernels' offsets (2^30 floats)")
         self.layout = Layout(
             table=np.array(rows, dtype=np.int64),
             gains=np.array(kflat, dtype=np.float64),
@@ -346,8 +353,9 @@ def _solve2_values(
     a00: float, a01: float, a10: float, a11: float, b0: float, b1: float
 ) -> tuple[bool, float, float, float, float, float, float]:
     """:func:`_solve_inplace` for n = 2 written out on scalars: the same comparisons and operations in
-    the same order (so the same bits), without the loops over a run-time n.  Returns (ok, the
-    eliminated a00, a01, a10, a11, y0, y1); on failure the values are meaningless."""
+    the same order (so the same bits), without the loops over a run-time n and without the
+    divisions whose result is known (a zero factor, a division by 1).  Returns (ok, the eliminated
+    a00, a01, a10, a11, y0, y1); on failure the values are meaningless."""
     scale = 0.0
     if abs(a00) > scale:
         scale = abs(a00)
@@ -368,15 +376,21 @@ def _solve2_values(
         b0, b1 = b1, b0
     elif abs(a00) <= tol:
         return False, a00, a01, a10, a11, b0, b1
-    fac = a10 / a00
-    if fac != 0.0:
-        a10 -= fac * a00
-        a11 -= fac * a01
-        b1 -= fac * b0
+    # the divisions are the solve's latency, so the ones whose result is known are not made: with
+    # a10 = 0 the factor is ±0 and the elimination is skipped anyway; x / 1 = x exactly (IEEE)
+    if a10 != 0.0:
+        fac = a10 / a00
+        if fac != 0.0:
+            a10 -= fac * a00
+            a11 -= fac * a01
+            b1 -= fac * b0
     if abs(a11) <= tol:
         return False, a00, a01, a10, a11, b0, b1
-    b1 = b1 / a11
-    b0 = (b0 - a01 * b1) / a00
+    if a11 != 1.0:
+        b1 = b1 / a11
+    b0 = b0 - a01 * b1
+    if a00 != 1.0:
+        b0 = b0 / a00
     return True, a00, a01, a10, a11, b0, b1
 
 
@@ -468,7 +482,125 @@ def command_filter_accel(
     return a * (rate - q2)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
+def _filter_xi_level(
+    l: int,
+    table: I64,
+    kmat: F64,
+    fa: F64,
+    fb: F64,
+    mlo: F64,
+    mhi: F64,
+    rlo: F64,
+    rhi: F64,
+    g: F64,
+    cs: F64,
+    alpha: F64,
+    lam: float,
+    widen: float,
+    dcs: F64,
+) -> None:
+    """Level l's (not a last one) command-filter derivatives q̇1 = q2, q̇2 (Fig. 1) and ξ̇ into ``dcs``,
+    from its α and the state; λ the anti-windup's scale, ``widen`` its chain's |v_(j,1)| (§2.6)."""
+    nm = mlo.shape[0] & OFFSET_MASK
+    w = table[l, W] & OFFSET_MASK
+    wn = table[l, WN] & OFFSET_MASK
+    qo = table[l, QO] & OFFSET_MASK
+    lo = table[l, LIMO] & OFFSET_MASK
+    ao = table[l, AO] & OFFSET_MASK
+    a = fa[l]
+    b = fb[l]
+    if wn == 2:
+        q10 = cs[qo]
+        q11 = cs[qo + 1]
+        q20 = cs[qo + 2]
+        q21 = cs[qo + 3]
+        grow0 = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+        grow1 = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+        dcs[qo] = q20
+        dcs[qo + 1] = q21
+        dcs[qo + 2] = command_filter_accel(
+            q10, q20, alpha[ao], a, b, mlo[lo] - grow0, mhi[lo] + grow0, rlo[lo], rhi[lo]
+        )
+        dcs[qo + 3] = command_filter_accel(
+            q11, q21, alpha[ao + 1], a, b, mlo[lo + 1] - grow1, mhi[lo + 1] + grow1, rlo[lo + 1], rhi[lo + 1]
+        )
+    else:
+        for k in range(wn):
+            grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+            dcs[qo + k] = cs[qo + wn + k]
+            dcs[qo + wn + k] = command_filter_accel(
+                cs[qo + k],
+                cs[qo + wn + k],
+                alpha[ao + k],
+                a,
+                b,
+                mlo[lo + k] - grow,
+                mhi[lo + k] + grow,
+                rlo[lo + k],
+                rhi[lo + k],
+            )
+    # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
+    nxt_last = table[l + 1, LAST] == 1
+    nxio = table[l + 1, XIO] & OFFSET_MASK
+    xio = table[l, XIO] & OFFSET_MASK
+    go = table[l, GO] & OFFSET_MASK
+    ko = table[l, KO] & OFFSET_MASK
+    if w == 1 and wn == 1:
+        d0 = cs[qo] - alpha[ao]
+        if not nxt_last:
+            d0 += cs[nxio]
+        if lam > 0.0 and rlo[nm + lo] != 0.0:
+            grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+            d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+        acc0 = 0.0
+        acc0 += g[go] * d0
+        acc0 -= kmat[ko] * cs[xio]
+        dcs[xio] = acc0
+    elif w == 2 and wn == 2:
+        d0 = cs[qo] - alpha[ao]
+        d1 = cs[qo + 1] - alpha[ao + 1]
+        if not nxt_last:
+            d0 += cs[nxio]
+            d1 += cs[nxio + 1]
+        if lam > 0.0:
+            if rlo[nm + lo] != 0.0:
+                grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
+                d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
+            if rlo[nm + lo + 1] != 0.0:
+                grow = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
+                d1 -= lam * _clipped(alpha[ao + 1], mlo[lo + 1] - grow, mhi[lo + 1] + grow)
+        xi0 = cs[xio]
+        xi1 = cs[xio + 1]
+        acc0 = 0.0
+        acc0 += g[go] * d0
+        acc0 += g[go + 1] * d1
+        acc0 -= kmat[ko] * xi0
+        acc0 -= kmat[ko + 1] * xi1
+        acc1 = 0.0
+        acc1 += g[go + 2] * d0
+        acc1 += g[go + 3] * d1
+        acc1 -= kmat[ko + 2] * xi0
+        acc1 -= kmat[ko + 3] * xi1
+        dcs[xio] = acc0
+        dcs[xio + 1] = acc1
+    else:
+        for r in range(w):
+            acc = 0.0
+            for k in range(wn):
+                d = cs[qo + k] - alpha[ao + k]
+                if not nxt_last:
+                    d += cs[nxio + k]
+                if lam > 0.0 and rlo[nm + lo + k] != 0.0:
+                    grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
+                    d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
+                acc += g[go + r * wn + k] * d
+            for c in range(w):
+                acc -= kmat[ko + r * w + c] * cs[xio + c]
+            dcs[xio + r] = acc
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, inline="always")
 def controller_eval(
     x: F64,
     f: F64,
@@ -517,8 +649,13 @@ def controller_eval(
     # the first generic level: the quadrotor's levels, all 1 → 1 or 2 → 2, never need it)
     mw = -1
     rhs = work[0:0]
-    nm = mlo.shape[0]
+    nm = mlo.shape[0] & OFFSET_MASK
     status = 0
+    # without the ξ anti-windup (no switch after the rate bounds) λ = 0 and each level's filter and ξ
+    # derivatives follow its α in the same pass; with it λ needs every level's α and v first
+    fused = rlo.shape[0] <= nm
+    growing = mhi.shape[0] > nm
+    widen = 0.0
     # previous level's offsets (unused on a chain's first level)
     pqo = 0
     pwn = 0
@@ -526,22 +663,22 @@ def controller_eval(
     pw = 0
     pxo = 0
     for l in range(nlev):
-        w = table[l, W]
-        wn = table[l, WN]
-        xo = table[l, XO]
-        ko = table[l, KO]
-        go = table[l, GO]
-        ao = table[l, AO]
+        w = table[l, W] & OFFSET_MASK
+        wn = table[l, WN] & OFFSET_MASK
+        xo = table[l, XO] & OFFSET_MASK
+        ko = table[l, KO] & OFFSET_MASK
+        go = table[l, GO] & OFFSET_MASK
+        ao = table[l, AO] & OFFSET_MASK
         first = table[l, FIRST] == 1
         last = table[l, LAST] == 1
-        xio = table[l, XIO]
-        ubo = table[l, UBO]
+        xio = table[l, XIO] & OFFSET_MASK
+        ubo = table[l, UBO] & OFFSET_MASK
         if not first:
-            pqo = table[l - 1, QO]
-            pwn = table[l - 1, WN]
-            pgo = table[l - 1, GO]
-            pw = table[l - 1, W]
-            pxo = table[l - 1, XO]
+            pqo = table[l - 1, QO] & OFFSET_MASK
+            pwn = table[l - 1, WN] & OFFSET_MASK
+            pgo = table[l - 1, GO] & OFFSET_MASK
+            pw = table[l - 1, W] & OFFSET_MASK
+            pxo = table[l - 1, XO] & OFFSET_MASK
         if w == 1 and wn == 1:
             # x̃, v, rhs = ẋ_c − k x̃ − f (+ ū | − g_{i−1}ᵀ v_{i−1}), α = rhs / g
             xc0 = 0.0 if first else cs[pqo]
@@ -561,6 +698,8 @@ def controller_eval(
             if d == 0.0 or not np.isfinite(d) or abs(d) < 1e-300:
                 status = SINGULAR
                 alpha[ao] = 0.0
+            elif d == 1.0:  # x / 1 = x exactly: no division (g = 1 at every chain's first level here)
+                alpha[ao] = acc0
             else:
                 alpha[ao] = acc0 / d
         elif w == 2 and wn == 2:
@@ -646,13 +785,19 @@ def controller_eval(
                 for k in range(wn):
                     alpha[ao + k] = 0.0
         if last:
-            uo = table[l, UO]
+            uo = table[l, UO] & OFFSET_MASK
             for k in range(wn):
                 u[uo + k] = alpha[ao + k]
-    # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
-    # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
-    lam = 0.0
-    if rlo.shape[0] > nm:
+        if fused:
+            # no anti-windup (λ = 0): level l's filter and ξ derivatives need only its own α, so they
+            # follow it here rather than in a second pass over the table (the same operations)
+            if growing and first:
+                widen = _magnitude_widening(v, table, l)
+            if not last:
+                _filter_xi_level(l, table, kmat, fa, fb, mlo, mhi, rlo, rhi, g, cs, alpha, 0.0, widen, dcs)
+    if not fused:
+        # ξ anti-windup (docs/theory.md §2.6): the part of the ξ drive that S^M clipped off, scaled by
+        # lam so that its storage cost Σ vᵀδ never exceeds the slack Σ_{i≥2} v_iᵀK_i v_i of Lemma 1
         slack = 0.0
         cost = 0.0
         for l in range(nlev):
@@ -670,109 +815,13 @@ def controller_eval(
             lam = max(0.0, slack) / -cost
             if lam > 1.0:
                 lam = 1.0
-    # filter and ξ derivatives; the S^M bounds' widening |v_(j,1)| once per chain, at its first level
-    growing = mhi.shape[0] > nm
-    widen = 0.0
-    for l in range(nlev):
-        if growing and table[l, FIRST] == 1:
-            widen = _magnitude_widening(v, table, l)
-        if table[l, LAST] == 1:
-            continue
-        w = table[l, W]
-        wn = table[l, WN]
-        qo = table[l, QO]
-        lo = table[l, LIMO]
-        ao = table[l, AO]
-        a = fa[l]
-        b = fb[l]
-        if wn == 2:
-            q10 = cs[qo]
-            q11 = cs[qo + 1]
-            q20 = cs[qo + 2]
-            q21 = cs[qo + 3]
-            grow0 = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-            grow1 = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
-            dcs[qo] = q20
-            dcs[qo + 1] = q21
-            dcs[qo + 2] = command_filter_accel(
-                q10, q20, alpha[ao], a, b, mlo[lo] - grow0, mhi[lo] + grow0, rlo[lo], rhi[lo]
-            )
-            dcs[qo + 3] = command_filter_accel(
-                q11, q21, alpha[ao + 1], a, b, mlo[lo + 1] - grow1, mhi[lo + 1] + grow1, rlo[lo + 1], rhi[lo + 1]
-            )
-        else:
-            for k in range(wn):
-                grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
-                dcs[qo + k] = cs[qo + wn + k]
-                dcs[qo + wn + k] = command_filter_accel(
-                    cs[qo + k],
-                    cs[qo + wn + k],
-                    alpha[ao + k],
-                    a,
-                    b,
-                    mlo[lo + k] - grow,
-                    mhi[lo + k] + grow,
-                    rlo[lo + k],
-                    rhi[lo + k],
-                )
-        # ξ̇ = g[(x_c,next − α) + ξ_next] − k ξ
-        nxt_last = table[l + 1, LAST] == 1
-        nxio = table[l + 1, XIO]
-        xio = table[l, XIO]
-        go = table[l, GO]
-        ko = table[l, KO]
-        if w == 1 and wn == 1:
-            d0 = cs[qo] - alpha[ao]
-            if not nxt_last:
-                d0 += cs[nxio]
-            if lam > 0.0 and rlo[nm + lo] != 0.0:
-                grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-                d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
-            acc0 = 0.0
-            acc0 += g[go] * d0
-            acc0 -= kmat[ko] * cs[xio]
-            dcs[xio] = acc0
-        elif w == 2 and wn == 2:
-            d0 = cs[qo] - alpha[ao]
-            d1 = cs[qo + 1] - alpha[ao + 1]
-            if not nxt_last:
-                d0 += cs[nxio]
-                d1 += cs[nxio + 1]
-            if lam > 0.0:
-                if rlo[nm + lo] != 0.0:
-                    grow = widen * mhi[nm + lo] if widen > 0.0 else 0.0
-                    d0 -= lam * _clipped(alpha[ao], mlo[lo] - grow, mhi[lo] + grow)
-                if rlo[nm + lo + 1] != 0.0:
-                    grow = widen * mhi[nm + lo + 1] if widen > 0.0 else 0.0
-                    d1 -= lam * _clipped(alpha[ao + 1], mlo[lo + 1] - grow, mhi[lo + 1] + grow)
-            xi0 = cs[xio]
-            xi1 = cs[xio + 1]
-            acc0 = 0.0
-            acc0 += g[go] * d0
-            acc0 += g[go + 1] * d1
-            acc0 -= kmat[ko] * xi0
-            acc0 -= kmat[ko + 1] * xi1
-            acc1 = 0.0
-            acc1 += g[go + 2] * d0
-            acc1 += g[go + 3] * d1
-            acc1 -= kmat[ko + 2] * xi0
-            acc1 -= kmat[ko + 3] * xi1
-            dcs[xio] = acc0
-            dcs[xio + 1] = acc1
-        else:
-            for r in range(w):
-                acc = 0.0
-                for k in range(wn):
-                    d = cs[qo + k] - alpha[ao + k]
-                    if not nxt_last:
-                        d += cs[nxio + k]
-                    if lam > 0.0 and rlo[nm + lo + k] != 0.0:
-                        grow = widen * mhi[nm + lo + k] if widen > 0.0 else 0.0
-                        d -= lam * _clipped(alpha[ao + k], mlo[lo + k] - grow, mhi[lo + k] + grow)
-                    acc += g[go + r * wn + k] * d
-                for c in range(w):
-                    acc -= kmat[ko + r * w + c] * cs[xio + c]
-                dcs[xio + r] = acc
+        # filter and ξ derivatives; the S^M bounds' widening |v_(j,1)| once per chain, at its first level
+        widen = 0.0
+        for l in range(nlev):
+            if growing and table[l, FIRST] == 1:
+                widen = _magnitude_widening(v, table, l)
+            if table[l, LAST] != 1:
+                _filter_xi_level(l, table, kmat, fa, fb, mlo, mhi, rlo, rhi, g, cs, alpha, lam, widen, dcs)
     return status
 
 
@@ -816,9 +865,9 @@ def _magnitude_widening(v: F64, table: I64, level: int) -> float:
     first = level
     while table[first, FIRST] != 1:
         first -= 1
-    xo = table[first, XO]
+    xo = table[first, XO] & OFFSET_MASK
     acc = 0.0
-    for r in range(table[first, W]):
+    for r in range(table[first, W] & OFFSET_MASK):
         acc += v[xo + r] * v[xo + r]
     return float(np.sqrt(acc))
 
@@ -838,9 +887,9 @@ def supply_rate(v: F64, ubar: F64, table: I64, epsilon_b: float) -> float:
     s = 0.0
     for l in range(table.shape[0]):
         if table[l, FIRST] == 1:
-            xo = table[l, XO]
-            uo = table[l, UBO]
-            for r in range(table[l, W]):
+            xo = table[l, XO] & OFFSET_MASK
+            uo = table[l, UBO] & OFFSET_MASK
+            for r in range(table[l, W] & OFFSET_MASK):
                 vb = v[xo + r]
                 s += vb * ubar[uo + r] - epsilon_b * vb * vb
     return s
