@@ -99,9 +99,13 @@ def test_sim_and_up_agree(tmp_path):
 
     1. Replayed deliveries (any load): ``up --out`` logs the tick at which the vehicle and the
        ground station took in each wave packet; ``sim --deliveries-from`` offers every packet at
-       exactly those ticks.  The trajectories then agree to the float32 precision of the
-       LOCAL_POSITION_NED telemetry (~1e-7 m; asserted ≤ 1 mm) however many tick slips a loaded
-       machine caused.
+       exactly those ticks.  The trajectories then agree to what comparing them costs: the
+       telemetry is taken mid-block (``telemetry_step``) and the simulator's 20 ms rows are
+       interpolated to its times, worst 1e-4 m and 4e-4 rad of yaw (asserted ≤ 1e-3), however
+       many tick slips a loaded machine caused.  A stall is not replayed (a ground tick skipped after 100 ms of silence, a
+       vehicle's plant frozen after 200 ms): the failure message says if one happened.  With the
+       loop processes real-time (docs/architecture.md) neither happened here under
+       ``stress-ng --cpu 2`` (0 slips, worst difference 3.9e-4, in runs with a CI run beside them).
     2. The timing model (when the machine allowed it): the real-time ground station ticks half a
        period after the vehicle, so its v_c(j) reaches the vehicle one period later than in the
        simulator; a simulated downlink with that period (20 ms) added, on its own timing, then
@@ -142,8 +146,10 @@ def test_sim_and_up_agree(tmp_path):
     counts = s_replay["deliveries_replayed"]
     assert counts["up"]["missing"] == 0 and counts["down"]["missing"] == 0, counts
     assert counts["up"]["offered"] > 400 and counts["down"]["offered"] > 400, counts
+    stalls = [e for e in s_up["events"] if "stalled" in e]
+    seen = f"{slips} tick slips, {s_up.get('skipped_steps')} vehicle steps skipped, stalls {stalls[:3]}"
     for col, value in replayed.items():
-        assert value < 1e-3, f"{col} differs by {value:.3g} with the run's own deliveries ({slips} tick slips)"
+        assert value < 1e-3, f"{col} differs by {value:.3g} with the run's own deliveries ({seen})"
     if slips == 0:
         for col, value in timed.items():
             assert value < 1e-3, f"{col} differs by {value:.3g} with no tick slip"
