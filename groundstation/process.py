@@ -266,6 +266,4 @@ def main(args: argparse.Namespace, bridge_factory: BridgeFactory | None = None) 
     delays past the half period of headroom reaches the vehicle a tick late.
     """
     skip_blas_probe()  # before the kernels load: numba's BLAS probe would import scipy.linalg (0.4 s)
-    return serve(
-        "ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True
-    )
+    return serve("ground", args, lambda node, clock: GroundProcess(node, args, clock, bridge_factory), realtime=True)

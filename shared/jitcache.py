@@ -41,8 +41,10 @@ from typing import Any
 #: the packages whose modules hold ``njit(cache=True)`` kernels (folders next to this one)
 KERNEL_PACKAGES = ("shared", "vehicle")
 
-#: every source file with ``njit(cache=True)`` kernels, relative to the folder holding the packages
+#: every source file with ``njit(cache=True)`` kernels, and the lazy ``njit`` that compiles them,
+#: relative to the folder holding the packages
 KERNEL_SOURCES = (
+    "shared/kernels.py",  # how they are compiled: which callees numba inlines depends on it
     "shared/sampling.py",
     "shared/waves.py",
     "shared/monitor_kernels.py",

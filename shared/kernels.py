@@ -171,12 +171,14 @@ class LazyKernel:
         if LazyKernel in map(type, args):  # a kernel passed to a kernel: numba's own object
             args = tuple(a.dispatcher if type(a) is LazyKernel else a for a in args)
         if _recording is None:
-            return dispatcher(*args)
+            if _jit_only:
+                return dispatcher(*args)
+            return _compiling_with_dispatchers(dispatcher, args)  # an extension's miss: numba may compile
         import numba
 
         typeof: Callable[[Any], Any] = numba.typeof
         types = tuple(typeof(a) for a in args)
-        result = dispatcher(*args)
+        result = _compiling_with_dispatchers(dispatcher, args)
         key = tuple(map(arg_key, args))
         if None not in key and types in dispatcher.overloads:  # exactly this overload ran
             _recording.setdefault(self.key, {})[key] = types
@@ -216,6 +218,33 @@ def _ready_numba() -> None:
     for kernel in _REGISTRY:
         if kernel._dispatcher is None:
             kernel._make_dispatcher()
+
+
+def _compiling_with_dispatchers(dispatcher: Any, args: tuple[Any, ...]) -> Any:
+    """``dispatcher(*args)`` with every kernel name of the kernel modules bound to numba's dispatcher
+    meanwhile, then back to its :class:`LazyKernel`.
+
+    numba reads a kernel's globals when it compiles it, and inlines a callee declared
+    ``inline="always"`` only when the global is numba's dispatcher: with a :class:`LazyKernel`
+    there the callee is compiled on its own and called (LLVM may still inline that call, but
+    without what numba's inlining lets it prove, such as the masked layout offsets being
+    non-negative).  That is what ``wavehil compile``'s recording (and an extension's
+    miss) used to compile and cache: measured, the block with the controller called instead of
+    inlined took 78 µs a call instead of 40 µs, the JIT cache kept that code for later processes
+    and the extension was built from it.  The modules' own Python calls keep going through their
+    :class:`LazyKernel` (recorded, or served by the extension) once this call returns.
+    """
+    swapped = []
+    for space in {id(k.py_func.__globals__): k.py_func.__globals__ for k in _REGISTRY}.values():
+        for name, value in list(space.items()):
+            if type(value) is LazyKernel:
+                space[name] = value.dispatcher
+                swapped.append((space, name, value))
+    try:
+        return dispatcher(*args)
+    finally:
+        for space, name, value in swapped:
+            space[name] = value
 
 
 def _rebind_to_dispatchers() -> None:

@@ -233,3 +233,52 @@ def test_a_failing_build_says_so_and_the_optional_install_step_carries_on(tmp_pa
         assert proc.returncode == code, proc.stderr[-2000:]
         assert "building the extension failed (RuntimeError: linker exploded)" in proc.stderr
         assert "Traceback" not in proc.stderr
+
+
+_INLINE_PROBE = r"""
+import sys, types
+from wavehil.shared import kernels
+
+SOURCE = '''
+from wavehil.shared.kernels import njit
+
+@njit(inline="always")
+def inner(x):
+    return x * 3.0 + 1.0
+
+@njit()
+def outer(x):
+    return inner(x) - 2.0
+'''
+
+def toy(name):
+    mod = types.ModuleType(name)
+    sys.modules[name] = mod
+    exec(compile(SOURCE, name, "exec"), mod.__dict__)
+    return mod
+
+def calls_inner(mod):
+    # inlined by numba, the callee is never compiled on its own; called, it has its own overload
+    return len(mod.inner.dispatcher.overloads) > 0
+
+kernels.start_recording()
+recorded, bare = toy("toy_recorded"), toy("toy_bare")
+assert recorded.outer(1.5) == 3.5
+bare.outer.dispatcher(1.5)  # numba's dispatcher with the module's LazyKernel globals: the old recording's compile
+print("recorded", "calls" if calls_inner(recorded) else "inlines", "bare", "calls" if calls_inner(bare) else "inlines")
+"""
+
+
+def test_recording_compiles_inline_callees_inlined(tmp_path):
+    """``wavehil compile`` records the kernels' types under the JIT, and what numba compiles then is
+    cached and built into the extension: a callee declared ``inline="always"`` must be inlined there
+    as in a plain JIT run.  numba inlines it only when the global it reads at compile time is its
+    dispatcher, not a :class:`LazyKernel`: else the callee is compiled on its own and called (the
+    bare compile of the probe, the negative control).  The recording binds the dispatchers while
+    numba compiles (``_compiling_with_dispatchers``).  The flight block compiled the other way took
+    78 µs a call instead of 40."""
+    env = {**os.environ, "WAVEHIL_AOT": "0", "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+    out = subprocess.run([sys.executable, "-c", _INLINE_PROBE], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    print(out.stdout.strip())
+    assert out.stdout.split() == ["recorded", "inlines", "bare", "calls"], out.stdout
