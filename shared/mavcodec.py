@@ -448,38 +448,7 @@ class MavlinkWaveCodec:
             seq: int, sender_time_us: int, values: tuple[float, ...], energy: float, period_us: int, incarnation: int
         ) -> bytes:
             """``write``, remembering the frame with the fields the decoder reads from it (recall)."""
-            n = len(values)
-            if n != channels:
-                raise ValueError(f"packet has {n} values, codec expects {channels}")
-            if not _I64_MIN <= sender_time_us < _I64_LIM:
-                raise ValueError(f"sender_time_us outside int64: {sender_time_us!r}")
-            seq8 = seqs[d]
-            try:
-                body = pack(
-                    _MAGIC,
-                    _WAVE_LEN,
-                    seq8,
-                    system_id,
-                    component_id,
-                    _WAVE_ID_LO,
-                    _WAVE_ID_HI,
-                    sender_time_us & _U64,
-                    energy,
-                    *values,
-                    seq,
-                    period_us,
-                    incarnation,
-                    vehicle_id,
-                    d,
-                    n,
-                )
-            except struct.error as exc:
-                fields = (vehicle_id, direction, seq, sender_time_us, values, energy, period_us, incarnation)
-                raise ValueError(
-                    f"packet field out of range for WAVEHIL_WAVE_SAMPLE: {exc} (fields {fields!r})"
-                ) from None
-            seqs[d] = (seq8 + 1) & 0xFF
-            frame = body + crc_pack(crc16(body[1:] + extra))
+            frame = write(seq, sender_time_us, values, energy, period_us, incarnation)
             # the caller's contract gives the rest of the decoder's checks (finite values and energy, period
             # > 0, exact ints); the fields a sender keeps as attributes are checked (a frame failing one is not
             # remembered: its decoding gives the reason)
