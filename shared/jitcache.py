@@ -53,7 +53,7 @@ KERNEL_SOURCES = (
 )
 
 #: what a command prints before a run that compiles the kernels
-COMPILING_MESSAGE = "compiling flight kernels, first run only (about 8-15 s; later runs load them)"
+COMPILING_MESSAGE = "compiling flight kernels, first run only (about 45 s; later runs load them)"
 
 
 def skip_blas_probe() -> bool:

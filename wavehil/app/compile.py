@@ -1,6 +1,6 @@
 """``wavehil compile``: build the flight kernels ahead of time, once per install (:mod:`wavehil.shared.kernels`).
 
-Without it the first run of a fresh install JIT-compiles the numba kernels (~12 s) and every
+Without it the first run of a fresh install JIT-compiles the numba kernels (~45 s) and every
 later process still imports numba and loads its cache (~0.7 s).  The command
 
 1. learns the types every kernel is called with from Python: it flies a few short runs under the
@@ -239,7 +239,7 @@ def cmd_compile(args) -> int:
         return 0 if args.optional else 1
     out.write(f"[wavehil compile] kernel sources {fp}; C compiler {compiler}\n")
     out.write("[wavehil compile] 1/2 learning the kernels' argument types from short runs under the JIT")
-    out.write(" (the first time on this install: JIT-compiling them, ~10 s)\n" if not _jit_cached() else "\n")
+    out.write(" (the first time on this install: JIT-compiling them, ~40 s)\n" if not _jit_cached() else "\n")
     out.flush()
     signatures = record_signatures()
     t1 = time.perf_counter()
@@ -248,7 +248,7 @@ def cmd_compile(args) -> int:
         f"{len(signatures)} kernels in {t1 - t0:.1f} s\n"
     )
     folder = target_folder()
-    out.write(f"[wavehil compile] 2/2 building the extension with numba.pycc into {folder} (~15-25 s)\n")
+    out.write(f"[wavehil compile] 2/2 building the extension with numba.pycc into {folder} (~10 s)\n")
     out.flush()
     try:
         path = build_extension(signatures, folder, log=out)
