@@ -357,21 +357,14 @@ class Launcher:
             )
             fh.close()
 
-    def check_children(self) -> tuple[str, int] | None:
-        for label, proc in self.procs.items():
-            code = proc.poll()
-            if code is not None:
-                self.died = (label, code)
-                return self.died
-        return None
+    def check_children(self, at_end: bool = False) -> tuple[str, int] | None:
+        """The first child that has exited, as ``(label, code)`` (kept in :attr:`died`), or None.
 
-    def ended_early(self, end_unix: float) -> tuple[str, int] | None:
-        """At the end of the run (from :data:`END_EARLY_S` before ``end_unix``): the first child that has
-        exited other than a vehicle's or ground station's loop stopping with code 0 at t = --duration,
-        as :meth:`check_children` reports it; None if there is none."""
+        ``at_end`` (from :data:`END_EARLY_S` before the run's end): a vehicle's or ground station's
+        loop that stopped with code 0 has reached --duration and is not counted."""
         for label, proc in self.procs.items():
             code = proc.poll()
-            if code is not None and not (code == 0 and self.children[label].role in SELF_ENDING):
+            if code is not None and not (at_end and code == 0 and self.children[label].role in SELF_ENDING):
                 self.died = (label, code)
                 return self.died
         return None
@@ -682,21 +675,18 @@ def _fly(args, node, launcher: Launcher, stop: StopFlag, watch: FleetWatch, dash
             pass
         for item in node.drain():
             watch.take(item)
-        if time.time() >= end_unix - END_EARLY_S:
-            # the loops are about to end on their own (--duration): their sessions closing now is the
-            # run's end, not a process gone; what they did up to here is in the health record
-            if launcher.ended_early(end_unix):
-                label, code = launcher.died
-                raise RuntimeError(f"{label} exited with code {code} during the run")
-            continue
-        now = time.monotonic()
-        health.presence(watch.tokens(node.presence.snapshot()), now)
-        for event in health.poll(now):
-            log("up", event.text)
-            vid = launcher.children[event.role].vehicle_id if event.role in launcher.children else None
-            if vid is not None:
-                watch.recorders[vid].events.append(f"up: {event.text}")
-        if launcher.check_children():
+        # in the last moments the loops end on their own (--duration): their sessions closing is the
+        # run's end, not a process gone, so the health record stops there
+        at_end = time.time() >= end_unix - END_EARLY_S
+        if not at_end:
+            now = time.monotonic()
+            health.presence(watch.tokens(node.presence.snapshot()), now)
+            for event in health.poll(now):
+                log("up", event.text)
+                vid = launcher.children[event.role].vehicle_id if event.role in launcher.children else None
+                if vid is not None:
+                    watch.recorders[vid].events.append(f"up: {event.text}")
+        if launcher.check_children(at_end):
             label, code = launcher.died
             raise RuntimeError(f"{label} exited with code {code} during the run")
     if not stop.is_set() and math.isfinite(end_unix) and time.time() >= end_unix - END_EARLY_S:
